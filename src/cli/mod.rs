@@ -1,0 +1,46 @@
+//! Owns the `stitch4d` command line: argument parsing (clap) and dispatch to the
+//! library. Each subcommand lives in its own file with an `Args` struct and `run`.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// stitch4d — one shared 4D Gaussian scene from far-apart 360° cameras.
+///
+/// Typical flow: `stitch4d synth` makes a scene bag (or record your own cameras),
+/// `stitch4d bag info` checks it, `stitch4d eval` reconstructs and scores it.
+/// Set RUST_LOG=debug for more detail.
+#[derive(Parser, Debug)]
+#[command(name = "stitch4d", version, about, long_about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+}
+
+/// Parses the command line, sets up logging and runs the subcommand.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging();
+    let result: anyhow::Result<()> = match cli.command {};
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `tracing` to stderr, level from RUST_LOG (default info).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}

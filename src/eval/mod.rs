@@ -1,0 +1,1 @@
+//! Owns image metrics (PSNR, SSIM, LPIPS) and the U-S4D evaluation protocol and reports.

@@ -1,0 +1,17 @@
+//! stitch4d: sparse multi-location 4D reconstruction from far-apart 360° cameras.
+//!
+//! Data flows one way: camera streams → ingest (decode, validate, sync, views, depth, masks)
+//! → bridge (synthesized panoramas between neighbouring cameras) → reconstruction (one shared
+//! set of time-varying Gaussians) → render responses. See README.md, "Architecture".
+#![cfg_attr(test, allow(clippy::unwrap_used))]
+
+pub mod bag;
+pub mod cli;
+pub mod eval;
+pub mod geometry;
+pub mod img;
+pub mod msgs;
+pub mod scene;
+pub mod splat;
+pub mod train;
+pub mod util;

@@ -1,0 +1,1 @@
+//! Owns optimisation: losses, Adam, densification, checkpoints, export, the trainer loop.
