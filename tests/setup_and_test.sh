@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Installs everything the test suite needs on a fresh Debian machine, then runs it.
+#   - Debian: a C compiler (zstd/lz4 in the mcap crate build bundled C) and python3-venv.
+#   - Python peers in ./.venv: rosbags, mcap, mcap-ros2-support, numpy (tests/py/*.txt).
+#   - LPIPS weights: STITCH4D_LPIPS_WEIGHTS (default ../shared/weights/...), see README.
+# Then: cargo fmt --check, cargo clippy (warnings are errors), cargo test (dev profile,
+# which is optimised; see Cargo.toml).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+
+need_apt=()
+command -v cc >/dev/null 2>&1 || need_apt+=(build-essential)
+python3 -c "import ensurepip" >/dev/null 2>&1 || need_apt+=(python3-venv)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  echo "== apt-get install ${need_apt[*]}"
+  if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}"
+fi
+
+if [ ! -x .venv/bin/python ]; then
+  echo "== creating .venv"
+  python3 -m venv .venv
+fi
+echo "== pip install test peers"
+for req in tests/py/requirements*.txt; do
+  [ -f "$req" ] && .venv/bin/pip install -q --disable-pip-version-check -r "$req"
+done
+
+export STITCH4D_PYTHON="$root/.venv/bin/python"
+export STITCH4D_LPIPS_WEIGHTS="${STITCH4D_LPIPS_WEIGHTS:-$root/../shared/weights/lpips_alex_v0.1.safetensors}"
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy"
+cargo clippy --all-targets -q -- -D warnings
+echo "== cargo test"
+cargo test --no-fail-fast 2>&1 | tee target/test.log
