@@ -16,11 +16,22 @@ const EPS: f64 = 1e-6;
 /// An analytic shape.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Shape {
-    Box { min: DVec3, max: DVec3 },
+    Box {
+        min: DVec3,
+        max: DVec3,
+    },
     /// Vertical cylinder with caps.
-    CylZ { c: DVec2, r: f64, z0: f64, z1: f64 },
+    CylZ {
+        c: DVec2,
+        r: f64,
+        z0: f64,
+        z1: f64,
+    },
     /// Axis-aligned ellipsoid with centre `c` and radii `r`.
-    Ellipsoid { c: DVec3, r: DVec3 },
+    Ellipsoid {
+        c: DVec3,
+        r: DVec3,
+    },
 }
 
 /// A shape with its material and bounding box.
@@ -264,8 +275,12 @@ impl Dda {
         let xr = (xr.0 as i64, xr.1 as i64);
         let yr = (yr.0 as i64, yr.1 as i64);
         let inv_cell = 1.0 / cell;
-        let ix = materials::ifloor((p.x - origin.x) * inv_cell).0.clamp(xr.0, xr.1 - 1);
-        let iy = materials::ifloor((p.y - origin.y) * inv_cell).0.clamp(yr.0, yr.1 - 1);
+        let ix = materials::ifloor((p.x - origin.x) * inv_cell)
+            .0
+            .clamp(xr.0, xr.1 - 1);
+        let iy = materials::ifloor((p.y - origin.y) * inv_cell)
+            .0
+            .clamp(yr.0, yr.1 - 1);
         let step_x: i64 = if d.x >= 0.0 { 1 } else { -1 };
         let step_y: i64 = if d.y >= 0.0 { 1 } else { -1 };
         let (tmx, dtx) = if d.x.abs() < 1e-15 {
@@ -547,9 +562,7 @@ impl<'a> Frame<'a> {
                 let mut direct = 0.0;
                 if ndl > 0.0 {
                     let lit = !sc.params.shadows
-                        || self
-                            .intersect(p + n * 1e-4, sun, SKY_DEPTH, true)
-                            .is_none();
+                        || self.intersect(p + n * 1e-4, sun, SKY_DEPTH, true).is_none();
                     if lit {
                         direct = ndl;
                     }
@@ -572,5 +585,70 @@ impl<'a> Frame<'a> {
             point: o + d * t.min(SKY_DEPTH),
             normal: n,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const M: Material = Material::Kerb;
+
+    fn hit(p: &Prim, o: DVec3, d: DVec3) -> Option<(f64, DVec3)> {
+        let d = d.normalize();
+        p.intersect(o, d, safe_inv(d), 1e9)
+    }
+
+    #[test]
+    fn analytic_primitives() {
+        let b = Prim::cuboid(DVec3::new(1.0, -1.0, 0.0), DVec3::new(3.0, 1.0, 2.0), M);
+        let (t, n) = hit(&b, DVec3::new(0.0, 0.0, 1.0), DVec3::X).unwrap();
+        assert!((t - 1.0).abs() < 1e-12 && n == -DVec3::X);
+        assert!(hit(&b, DVec3::new(0.0, 0.0, 3.0), DVec3::X).is_none());
+        // axis-parallel ray lying exactly in a face plane's extension: no NaN trouble
+        assert!(hit(&b, DVec3::new(0.0, 5.0, 1.0), DVec3::X).is_none());
+        let c = Prim::new(
+            Shape::CylZ {
+                c: DVec2::new(5.0, 0.0),
+                r: 0.5,
+                z0: 0.0,
+                z1: 4.0,
+            },
+            M,
+        );
+        let (t, n) = hit(&c, DVec3::new(0.0, 0.0, 1.0), DVec3::X).unwrap();
+        assert!((t - 4.5).abs() < 1e-12 && (n + DVec3::X).length() < 1e-12);
+        let (t, n) = hit(&c, DVec3::new(5.0, 0.2, 10.0), -DVec3::Z).unwrap();
+        assert!((t - 6.0).abs() < 1e-12 && n == DVec3::Z);
+        let e = Prim::new(
+            Shape::Ellipsoid {
+                c: DVec3::new(0.0, 10.0, 3.0),
+                r: DVec3::new(1.0, 2.0, 1.0),
+            },
+            M,
+        );
+        let (t, n) = hit(&e, DVec3::new(0.0, 0.0, 3.0), DVec3::Y).unwrap();
+        assert!((t - 8.0).abs() < 1e-9 && (n + DVec3::Y).length() < 1e-9);
+        assert!(hit(&e, DVec3::new(0.0, 0.0, 4.5), DVec3::Y).is_none());
+    }
+
+    #[test]
+    fn grid_lists_every_overlapped_cell() {
+        let dims = GridDims {
+            origin: DVec2::ZERO,
+            cell: 1.0,
+            nx: 4,
+            ny: 4,
+        };
+        let prims = [Prim::cuboid(
+            DVec3::new(0.5, 0.5, 0.0),
+            DVec3::new(2.5, 1.5, 3.0),
+            M,
+        )];
+        let g = Grid::build(&prims, &dims);
+        let occupied: Vec<usize> = (0..16).filter(|&c| !g.cell_items(c).is_empty()).collect();
+        assert_eq!(occupied, vec![0, 1, 2, 4, 5, 6]);
+        assert_eq!(g.zmax[5], 3.0);
+        assert_eq!(g.zmax[15], f64::NEG_INFINITY);
     }
 }
