@@ -1,0 +1,354 @@
+//! Owns pixel conversion between `sensor_msgs` images and [`ImageF32`]: decoding
+//! `Image` (rgb8, bgr8, rgba8, bgra8, mono8, 32FC1) and `CompressedImage` (png, jpeg via the
+//! `image` crate), and encoding RGB / depth / mask images for bags.
+//!
+//! Values: 8-bit samples map to [0, 1] (v / 255); 32FC1 keeps its float value (depth in m).
+//! Every size field is validated before any pixel is touched: `step ≥ width × bytes per
+//! pixel` (row padding allowed) and `data.len() == step × height`.
+
+use super::sensor_msgs::{CompressedImage, Image};
+use super::std_msgs::Header;
+use crate::img::ImageF32;
+
+/// Errors from turning an image message into pixels. The bag layer adds topic and index.
+#[derive(Debug, thiserror::Error)]
+pub enum ImageDecodeError {
+    /// Occurs for encodings other than rgb8, bgr8, rgba8, bgra8, mono8, 32FC1.
+    #[error(
+        "unsupported image encoding {0:?} (supported: rgb8, bgr8, rgba8, bgra8, mono8, 32FC1)"
+    )]
+    UnsupportedEncoding(String),
+    /// Occurs when step, width, height and data length disagree.
+    #[error("image size mismatch: {0}")]
+    SizeMismatch(String),
+    /// Occurs when a compressed image's format is neither png nor jpeg.
+    #[error("unsupported compressed image format {0:?} (supported: png, jpeg)")]
+    UnsupportedFormat(String),
+    /// Occurs when the png/jpeg bytes do not decode.
+    #[error("cannot decode {format} image: {source}")]
+    Codec {
+        format: String,
+        source: image::ImageError,
+    },
+    /// Occurs when an image has a channel count the requested conversion cannot use.
+    #[error("expected a {expected}-channel image, got {got} channels")]
+    Channels { expected: usize, got: usize },
+}
+
+/// Bytes per pixel and channel count of a supported raw encoding.
+fn layout(encoding: &str) -> Option<(usize, usize)> {
+    Some(match encoding {
+        "rgb8" | "bgr8" => (3, 3),
+        "rgba8" | "bgra8" => (4, 4),
+        "mono8" | "8UC1" => (1, 1),
+        "32FC1" => (4, 1),
+        _ => return None,
+    })
+}
+
+/// Decodes a raw image to floats with the encoding's own channels, in RGB(A) order
+/// (bgr8/bgra8 are swapped to RGB).
+pub fn image_to_f32(msg: &Image) -> Result<ImageF32, ImageDecodeError> {
+    let (bpp, ch) = layout(&msg.encoding)
+        .ok_or_else(|| ImageDecodeError::UnsupportedEncoding(msg.encoding.clone()))?;
+    let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
+    let row = w
+        .checked_mul(bpp)
+        .ok_or_else(|| ImageDecodeError::SizeMismatch(format!("width {w} too large")))?;
+    if step < row {
+        return Err(ImageDecodeError::SizeMismatch(format!(
+            "step {step} < width {w} x {bpp} bytes per pixel ({})",
+            msg.encoding
+        )));
+    }
+    let expected = step
+        .checked_mul(h)
+        .ok_or_else(|| ImageDecodeError::SizeMismatch(format!("step {step} x height {h}")))?;
+    if msg.data.len() != expected {
+        return Err(ImageDecodeError::SizeMismatch(format!(
+            "data has {} bytes, step {step} x height {h} = {expected}",
+            msg.data.len()
+        )));
+    }
+    let mut out = Vec::with_capacity(w * h * ch);
+    let swap = msg.encoding.starts_with("bgr");
+    let big = msg.is_bigendian != 0;
+    for y in 0..h {
+        let r = &msg.data[y * step..y * step + row];
+        match msg.encoding.as_str() {
+            "32FC1" => out.extend(r.chunks_exact(4).map(|b| {
+                let b = [b[0], b[1], b[2], b[3]];
+                if big {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                }
+            })),
+            _ if swap => {
+                for px in r.chunks_exact(bpp) {
+                    out.extend([px[2], px[1], px[0]].iter().map(|&v| v as f32 / 255.0));
+                    if bpp == 4 {
+                        out.push(px[3] as f32 / 255.0);
+                    }
+                }
+            }
+            _ => out.extend(r.iter().map(|&v| v as f32 / 255.0)),
+        }
+    }
+    Ok(ImageF32 {
+        width: w,
+        height: h,
+        channels: ch,
+        data: out,
+    })
+}
+
+/// Decodes a raw colour or grey image to 3-channel RGB (grey replicated, alpha dropped);
+/// 32FC1 is rejected as it is not a colour image.
+pub fn image_to_rgb(msg: &Image) -> Result<ImageF32, ImageDecodeError> {
+    if msg.encoding == "32FC1" {
+        return Err(ImageDecodeError::UnsupportedEncoding(format!(
+            "{} (not a colour image)",
+            msg.encoding
+        )));
+    }
+    Ok(to_rgb(image_to_f32(msg)?))
+}
+
+fn to_rgb(img: ImageF32) -> ImageF32 {
+    match img.channels {
+        3 => img,
+        c => {
+            let data = img
+                .data
+                .chunks_exact(c)
+                .flat_map(|p| {
+                    if c == 1 {
+                        [p[0]; 3]
+                    } else {
+                        [p[0], p[1], p[2]]
+                    }
+                })
+                .collect();
+            ImageF32 {
+                width: img.width,
+                height: img.height,
+                channels: 3,
+                data,
+            }
+        }
+    }
+}
+
+/// The codec named by a CompressedImage `format` (`png`, `jpeg`, `rgb8; jpeg compressed bgr8`).
+fn codec_of(format: &str) -> Option<image::ImageFormat> {
+    let f = format.to_ascii_lowercase();
+    // The codec is named after the `;` in image_transport's "<enc>; <codec> compressed <enc>".
+    let tail = f.rsplit(';').next().unwrap_or(&f);
+    if tail.contains("png") {
+        Some(image::ImageFormat::Png)
+    } else if tail.contains("jpeg") || tail.contains("jpg") {
+        Some(image::ImageFormat::Jpeg)
+    } else {
+        None
+    }
+}
+
+/// Decodes a png/jpeg CompressedImage to 3-channel RGB in [0, 1].
+pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<ImageF32, ImageDecodeError> {
+    let fmt = codec_of(&msg.format)
+        .ok_or_else(|| ImageDecodeError::UnsupportedFormat(msg.format.clone()))?;
+    let img = image::load_from_memory_with_format(&msg.data, fmt).map_err(|source| {
+        ImageDecodeError::Codec {
+            format: msg.format.clone(),
+            source,
+        }
+    })?;
+    let rgb = img.to_rgb8();
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    Ok(ImageF32 {
+        width: w,
+        height: h,
+        channels: 3,
+        data: rgb.as_raw().iter().map(|&v| v as f32 / 255.0).collect(),
+    })
+}
+
+/// An rgb8 `Image` from a 3-channel image (values clamped to [0, 1], rounded).
+pub fn rgb8_image(header: Header, img: &ImageF32) -> Result<Image, ImageDecodeError> {
+    if img.channels != 3 {
+        return Err(ImageDecodeError::Channels {
+            expected: 3,
+            got: img.channels,
+        });
+    }
+    Ok(Image {
+        header,
+        height: img.height as u32,
+        width: img.width as u32,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: (img.width * 3) as u32,
+        data: img.to_u8(),
+    })
+}
+
+/// A little-endian 32FC1 `Image` from a 1-channel float image (e.g. range in metres).
+pub fn float_image(header: Header, img: &ImageF32) -> Result<Image, ImageDecodeError> {
+    if img.channels != 1 {
+        return Err(ImageDecodeError::Channels {
+            expected: 1,
+            got: img.channels,
+        });
+    }
+    Ok(Image {
+        header,
+        height: img.height as u32,
+        width: img.width as u32,
+        encoding: "32FC1".into(),
+        is_bigendian: 0,
+        step: (img.width * 4) as u32,
+        data: bytemuck::cast_slice::<f32, u8>(&img.data).to_vec(),
+    })
+}
+
+/// A mono8 `Image` mask: samples > 0.5 become 255, others 0.
+pub fn mask_image(header: Header, mask: &ImageF32) -> Result<Image, ImageDecodeError> {
+    if mask.channels != 1 {
+        return Err(ImageDecodeError::Channels {
+            expected: 1,
+            got: mask.channels,
+        });
+    }
+    Ok(Image {
+        header,
+        height: mask.height as u32,
+        width: mask.width as u32,
+        encoding: "mono8".into(),
+        is_bigendian: 0,
+        step: mask.width as u32,
+        data: mask
+            .data
+            .iter()
+            .map(|&v| if v > 0.5 { 255 } else { 0 })
+            .collect(),
+    })
+}
+
+/// A png `CompressedImage` from a 3-channel image (lossless).
+pub fn png_compressed(header: Header, img: &ImageF32) -> Result<CompressedImage, ImageDecodeError> {
+    if img.channels != 3 {
+        return Err(ImageDecodeError::Channels {
+            expected: 3,
+            got: img.channels,
+        });
+    }
+    let mut data = Vec::new();
+    let enc = image::codecs::png::PngEncoder::new(&mut data);
+    image::ImageEncoder::write_image(
+        enc,
+        &img.to_u8(),
+        img.width as u32,
+        img.height as u32,
+        image::ExtendedColorType::Rgb8,
+    )
+    .map_err(|source| ImageDecodeError::Codec {
+        format: "png".into(),
+        source,
+    })?;
+    Ok(CompressedImage {
+        header,
+        format: "rgb8; png compressed rgb8".into(),
+        data,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn img(encoding: &str, w: u32, h: u32, step: u32, data: Vec<u8>) -> Image {
+        Image {
+            header: Header::default(),
+            height: h,
+            width: w,
+            encoding: encoding.into(),
+            is_bigendian: 0,
+            step,
+            data,
+        }
+    }
+
+    #[test]
+    fn rgb_bgr_mono_with_row_padding() {
+        // 2x2 rgb8, step 8 (2 bytes padding per row).
+        let d = vec![
+            10, 20, 30, 40, 50, 60, 0, 0, 70, 80, 90, 100, 110, 120, 0, 0,
+        ];
+        let a = image_to_f32(&img("rgb8", 2, 2, 8, d.clone())).unwrap();
+        assert_eq!(a.channels, 3);
+        assert_eq!(a.get(1, 1, 2), 120.0 / 255.0);
+        let b = image_to_f32(&img("bgr8", 2, 2, 8, d)).unwrap();
+        assert_eq!(b.get(0, 0, 0), 30.0 / 255.0);
+        assert_eq!(b.get(0, 0, 2), 10.0 / 255.0);
+        let m = image_to_rgb(&img("mono8", 2, 1, 2, vec![0, 255])).unwrap();
+        assert_eq!(m.channels, 3);
+        assert_eq!(m.pixel(1, 0), &[1.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn float_big_and_little_endian() {
+        let mut le = img("32FC1", 1, 1, 4, 2.5f32.to_le_bytes().to_vec());
+        assert_eq!(image_to_f32(&le).unwrap().data, vec![2.5]);
+        le.is_bigendian = 1;
+        le.data = 2.5f32.to_be_bytes().to_vec();
+        assert_eq!(image_to_f32(&le).unwrap().data, vec![2.5]);
+        let depth = ImageF32::from_vec(2, 1, 1, vec![1.5, 30.0]).unwrap();
+        let back = image_to_f32(&float_image(Header::default(), &depth).unwrap()).unwrap();
+        assert_eq!(back, depth);
+    }
+
+    #[test]
+    fn errors_for_bad_encoding_and_sizes() {
+        let e = image_to_f32(&img("yuv422", 2, 2, 4, vec![0; 8])).unwrap_err();
+        assert!(e.to_string().contains("yuv422"), "{e}");
+        let e = image_to_f32(&img("rgb8", 2, 2, 5, vec![0; 10])).unwrap_err();
+        assert!(e.to_string().contains("step 5 < width 2"), "{e}");
+        let e = image_to_f32(&img("rgb8", 2, 2, 6, vec![0; 11])).unwrap_err();
+        assert!(e.to_string().contains("data has 11 bytes"), "{e}");
+        let e = image_to_f32(&img("rgb8", u32::MAX, u32::MAX, u32::MAX, vec![])).unwrap_err();
+        assert!(matches!(e, ImageDecodeError::SizeMismatch(_)));
+    }
+
+    #[test]
+    fn png_round_trip_and_format_strings() {
+        let mut src = ImageF32::new(3, 2, 3);
+        for (i, v) in src.data.iter_mut().enumerate() {
+            *v = (i * 13 % 256) as f32 / 255.0;
+        }
+        let c = png_compressed(Header::default(), &src).unwrap();
+        let back = compressed_to_rgb(&c).unwrap();
+        assert_eq!(back.to_u8(), src.to_u8());
+        assert_eq!(
+            codec_of("rgb8; jpeg compressed bgr8"),
+            Some(image::ImageFormat::Jpeg)
+        );
+        assert_eq!(codec_of("png"), Some(image::ImageFormat::Png));
+        let bad = CompressedImage {
+            format: "tiff".into(),
+            ..c.clone()
+        };
+        assert!(matches!(
+            compressed_to_rgb(&bad),
+            Err(ImageDecodeError::UnsupportedFormat(_))
+        ));
+        let junk = CompressedImage {
+            data: vec![1, 2, 3],
+            ..c
+        };
+        assert!(matches!(
+            compressed_to_rgb(&junk),
+            Err(ImageDecodeError::Codec { .. })
+        ));
+    }
+}
