@@ -1,2 +1,179 @@
-//! Owns rosbag2 MCAP storage: writing and streaming reading of bags, and the topic layout
-//! of stitch4d scene bags. Does not own message layouts (`msgs`).
+//! Owns rosbag2 MCAP storage: writing ([`BagWriter`]) and streaming reading ([`BagReader`])
+//! of bags, `bag info` ([`info`]), and the topic layout of stitch4d scene bags
+//! ([`scene_bag`], with ground truth kept apart in [`ground_truth`]). Does not own message
+//! layouts (`msgs`).
+//!
+//! Bags follow rosbag2_storage_mcap (see `shared/notes/ros2.md` §3): header profile `ros2`;
+//! one schema per type, name `pkg/msg/Type`, encoding `ros2msg`, data the definition text of
+//! [`RosMessage::definition`](crate::msgs::RosMessage::definition); one channel per topic with
+//! message encoding `cdr` and metadata `offered_qos_profiles`; message data is the CDR payload
+//! including its 4-byte encapsulation header; `log_time = publish_time =` the message stamp in
+//! ns; zstd chunks with message indexes, chunk indexes and statistics in the summary.
+//!
+//! QoS metadata: written as the YAML list rosbag2 Humble/Iron write (metadata version ≤ 8),
+//! with rmw *integer* enums (history keep_last = 1, reliability reliable = 1 / best_effort = 2,
+//! durability transient_local = 1 / volatile = 2, liveliness automatic = 1) and "infinite"
+//! durations as `sec: 9223372036, nsec: 854775807`. Humble can only read integers; Jazzy's
+//! reader accepts both integers and its own strings, so integers serve both.
+//!
+//! Reading is streaming (see [`reader`]): memory holds one chunk (compressed + decompressed)
+//! plus the messages of that chunk that pass the topic filter, whatever the bag's length.
+
+pub mod ground_truth;
+pub mod info;
+pub(crate) mod mcap_io;
+pub mod reader;
+pub mod scene_bag;
+pub mod writer;
+
+pub use info::{info, BagInfo, TopicInfo};
+pub use reader::{BagReader, RawMessage};
+pub use writer::{BagWriter, WriterOptions};
+
+use crate::geometry::GeometryError;
+use crate::msgs::{DecodeError, ImageDecodeError};
+
+/// Errors of bag I/O. Message-level variants name the topic and the message's 0-based index
+/// within that topic.
+#[derive(Debug, thiserror::Error)]
+pub enum BagError {
+    /// Occurs when a file cannot be opened, read, written or renamed.
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    /// Occurs when a file does not start with the MCAP magic.
+    #[error("{path} is not an MCAP file: {reason}")]
+    NotMcap { path: String, reason: String },
+    /// Occurs when a chunk or record is damaged (bad CRC, undecodable compression, bad
+    /// record inside a chunk).
+    #[error("{path}: corrupt record at byte offset {offset}: {reason}")]
+    Corrupt {
+        path: String,
+        offset: u64,
+        reason: String,
+    },
+    /// Occurs when the mcap writer fails.
+    #[error("writing {path}: {source}")]
+    Write {
+        path: String,
+        source: mcap::McapError,
+    },
+    /// Occurs when writing to a topic that was not added.
+    #[error("topic {0} was not added to the bag")]
+    UnknownTopic(String),
+    /// Occurs when a topic is used with a type other than its own.
+    #[error("topic {topic}: type is {found}, not {expected}")]
+    TypeMismatch {
+        topic: String,
+        expected: String,
+        found: String,
+    },
+    /// Occurs when a message is decoded whose schema is missing or of a type stitch4d does
+    /// not know.
+    #[error("topic {topic} message {index}: unknown schema {schema:?} (encoding {encoding:?})")]
+    UnknownSchema {
+        topic: String,
+        index: u64,
+        schema: String,
+        encoding: String,
+    },
+    /// Occurs when a message's CDR bytes do not decode.
+    #[error("topic {topic} message {index}: {source}")]
+    Decode {
+        topic: String,
+        index: u64,
+        source: DecodeError,
+    },
+    /// Occurs when an image message has an unusable encoding or sizes.
+    #[error("topic {topic} message {index}: {source}")]
+    Image {
+        topic: String,
+        index: u64,
+        source: ImageDecodeError,
+    },
+    /// Occurs when a pose is NaN or its quaternion is not unit length.
+    #[error("topic {topic} message {index}: bad pose: {source}")]
+    Pose {
+        topic: String,
+        index: u64,
+        source: GeometryError,
+    },
+    /// Occurs when a frame set lacks a camera's image or pose.
+    #[error(
+        "frame set at stamp {stamp_ns} ns (frame {frame_index}): camera cam{camera} has no {what}"
+    )]
+    MissingCamera {
+        camera: usize,
+        stamp_ns: u64,
+        frame_index: usize,
+        what: &'static str,
+    },
+    /// Occurs when a bag does not follow the scene-bag layout.
+    #[error("{0}")]
+    Layout(String),
+}
+
+/// ROS 2 reliability policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reliability {
+    Reliable,
+    BestEffort,
+}
+
+/// ROS 2 durability policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Durability {
+    Volatile,
+    /// Late joiners get the last `depth` messages (used for `/scene/info`, `/tf_static`).
+    TransientLocal,
+}
+
+/// The offered QoS recorded for a topic (history is always keep-last).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Qos {
+    pub reliability: Reliability,
+    pub durability: Durability,
+    pub depth: u32,
+}
+
+impl Qos {
+    /// rclcpp's default: reliable, volatile, keep last 10.
+    pub const DEFAULT: Qos = Qos {
+        reliability: Reliability::Reliable,
+        durability: Durability::Volatile,
+        depth: 10,
+    };
+    /// Latched topics: reliable, transient-local, keep last 1.
+    pub const LATCHED: Qos = Qos {
+        reliability: Reliability::Reliable,
+        durability: Durability::TransientLocal,
+        depth: 1,
+    };
+
+    /// The `offered_qos_profiles` YAML (a one-element list; integer enums, see module docs).
+    pub fn to_yaml(&self) -> String {
+        let rel = match self.reliability {
+            Reliability::Reliable => 1,
+            Reliability::BestEffort => 2,
+        };
+        let dur = match self.durability {
+            Durability::TransientLocal => 1,
+            Durability::Volatile => 2,
+        };
+        let inf = "\n    sec: 9223372036\n    nsec: 854775807";
+        format!(
+            "- history: 1\n  depth: {}\n  reliability: {rel}\n  durability: {dur}\n  \
+             deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n  liveliness_lease_duration:{inf}\n  \
+             avoid_ros_namespace_conventions: false",
+            self.depth
+        )
+    }
+}
+
+impl Default for Qos {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}

@@ -1,6 +1,8 @@
 //! Owns the `stitch4d` command line: argument parsing (clap) and dispatch to the
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
+pub mod bag;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -17,13 +19,18 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Inspect rosbag2 MCAP bags.
+    Bag(bag::Args),
+}
 
 /// Parses the command line, sets up logging and runs the subcommand.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Bag(a) => bag::run(a),
+    };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -1,0 +1,316 @@
+//! Owns [`BagReader`]: a streaming iterator over the messages of a rosbag2 MCAP file, and
+//! [`RawMessage`] with typed decoding.
+//!
+//! Streaming: the reader walks top-level records in file order; each chunk is read,
+//! decompressed and CRC-checked alone, and its messages (those passing the topic filter)
+//! are queued. Memory is one chunk (compressed + decompressed) plus its queued messages,
+//! whatever the bag's length; [`BagReader::buffered_high_water`] reports the peak.
+//! Messages come in file order, which is time order for bags written in time order (ours
+//! are; rosbag2 writes in receive order).
+//!
+//! Damage: a file cut short yields every complete message before the cut (including the
+//! complete messages of a cut chunk, decompressed as far as the bytes go), then stops
+//! with a warning (`tracing::warn` and [`BagReader::warnings`]). A chunk with a bad CRC or
+//! undecodable compression is an error naming its byte offset. A bag without a summary
+//! section reads the same way. Raw iteration never needs schemas; decoding a message whose
+//! schema is unknown is an error naming topic and message index.
+
+use super::mcap_io::{self, RecordStream, Step};
+use super::BagError;
+use crate::msgs::{RosMessage, KNOWN_TYPES};
+use mcap::records::{op, Record};
+use std::collections::{HashMap, VecDeque};
+use std::path::Path;
+use std::sync::Arc;
+
+/// One message as stored: CDR payload plus where it came from.
+#[derive(Clone, Debug)]
+pub struct RawMessage {
+    pub topic: Arc<str>,
+    /// Schema name (`sensor_msgs/msg/Image`), empty when the channel has no schema.
+    pub type_name: Arc<str>,
+    /// Schema encoding (`ros2msg`), empty when the channel has no schema.
+    pub schema_encoding: Arc<str>,
+    /// Log (receive) time in ns.
+    pub log_time: u64,
+    pub publish_time: u64,
+    /// The MCAP sequence number the writer stored.
+    pub sequence: u32,
+    /// 0-based index of this message within its topic, in file order (what errors name).
+    pub index: u64,
+    /// CDR payload including the encapsulation header.
+    pub data: Vec<u8>,
+}
+
+impl RawMessage {
+    /// Decodes as `T`, checking the stored type first.
+    pub fn decode<T: RosMessage>(&self) -> Result<T, BagError> {
+        if &*self.type_name != T::TYPE {
+            if !KNOWN_TYPES.contains(&&*self.type_name) || &*self.schema_encoding != "ros2msg" {
+                return Err(BagError::UnknownSchema {
+                    topic: self.topic.to_string(),
+                    index: self.index,
+                    schema: self.type_name.to_string(),
+                    encoding: self.schema_encoding.to_string(),
+                });
+            }
+            return Err(BagError::TypeMismatch {
+                topic: format!("{} message {}", self.topic, self.index),
+                expected: T::TYPE.into(),
+                found: self.type_name.to_string(),
+            });
+        }
+        T::decode(&self.data).map_err(|source| BagError::Decode {
+            topic: self.topic.to_string(),
+            index: self.index,
+            source,
+        })
+    }
+}
+
+struct ChannelInfo {
+    topic: Arc<str>,
+    type_name: Arc<str>,
+    schema_encoding: Arc<str>,
+    wanted: bool,
+    count: u64,
+}
+
+type Filter = Box<dyn Fn(&str) -> bool + Send>;
+
+/// Streaming reader over one bag file.
+pub struct BagReader {
+    stream: RecordStream,
+    schemas: HashMap<u16, (Arc<str>, Arc<str>)>,
+    channels: HashMap<u16, ChannelInfo>,
+    queue: VecDeque<RawMessage>,
+    filter: Option<Filter>,
+    warnings: Vec<String>,
+    done: bool,
+    high_water: usize,
+    profile: Option<String>,
+}
+
+impl BagReader {
+    /// Opens a bag reading every topic.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        Ok(Self {
+            stream: RecordStream::open(path.as_ref())?,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            queue: VecDeque::new(),
+            filter: None,
+            warnings: Vec::new(),
+            done: false,
+            high_water: 0,
+            profile: None,
+        })
+    }
+
+    /// Opens a bag yielding only topics for which `keep(topic)` is true; other messages are
+    /// dropped while their chunk is parsed, never queued.
+    pub fn open_filtered(
+        path: impl AsRef<Path>,
+        keep: impl Fn(&str) -> bool + Send + 'static,
+    ) -> Result<Self, BagError> {
+        let mut r = Self::open(path)?;
+        r.filter = Some(Box::new(keep));
+        Ok(r)
+    }
+
+    /// Warnings so far (truncation, missing footer, unexpected profile).
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// Peak bytes held: record buffer + decompressed chunk + queued message payloads.
+    pub fn buffered_high_water(&self) -> usize {
+        self.high_water
+    }
+
+    /// The header's profile (`ros2` for rosbag2), once the header was read.
+    pub fn profile(&self) -> Option<&str> {
+        self.profile.as_deref()
+    }
+
+    fn warn(&mut self, msg: String) {
+        tracing::warn!("{}: {msg}", self.stream.path());
+        self.warnings.push(msg);
+    }
+
+    fn corrupt(&self, offset: u64, reason: String) -> BagError {
+        BagError::Corrupt {
+            path: self.stream.path().to_string(),
+            offset,
+            reason,
+        }
+    }
+
+    /// Handles one parsed record (top level or inside a chunk).
+    fn on_record(&mut self, rec: Record<'_>) -> Result<(), String> {
+        match rec {
+            Record::Header(h) => {
+                if h.profile != "ros2" {
+                    let w = format!("MCAP profile is {:?}, not \"ros2\"", h.profile);
+                    self.warn(w);
+                }
+                self.profile = Some(h.profile);
+            }
+            Record::Schema { header, .. } => {
+                self.schemas
+                    .insert(header.id, (header.name.into(), header.encoding.into()));
+            }
+            Record::Channel(c) => {
+                if self.channels.contains_key(&c.id) {
+                    return Ok(());
+                }
+                let (type_name, enc) = match self.schemas.get(&c.schema_id) {
+                    Some((n, e)) => (n.clone(), e.clone()),
+                    None if c.schema_id == 0 => (Arc::from(""), Arc::from("")),
+                    None => {
+                        return Err(format!(
+                            "channel {} uses undefined schema {}",
+                            c.topic, c.schema_id
+                        ))
+                    }
+                };
+                let wanted = self.filter.as_ref().is_none_or(|f| f(&c.topic));
+                self.channels.insert(
+                    c.id,
+                    ChannelInfo {
+                        topic: c.topic.into(),
+                        type_name,
+                        schema_encoding: enc,
+                        wanted,
+                        count: 0,
+                    },
+                );
+            }
+            Record::Message { header, data } => {
+                let ch = self
+                    .channels
+                    .get_mut(&header.channel_id)
+                    .ok_or_else(|| format!("message on undefined channel {}", header.channel_id))?;
+                let index = ch.count;
+                ch.count += 1;
+                if ch.wanted {
+                    self.queue.push_back(RawMessage {
+                        topic: ch.topic.clone(),
+                        type_name: ch.type_name.clone(),
+                        schema_encoding: ch.schema_encoding.clone(),
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        sequence: header.sequence,
+                        index,
+                        data: data.into_owned(),
+                    });
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn queued_bytes(&self) -> usize {
+        self.queue.iter().map(|m| m.data.len()).sum()
+    }
+
+    fn note_memory(&mut self, extra: usize) {
+        let b = self.stream.buffered() + extra + self.queued_bytes();
+        self.high_water = self.high_water.max(b);
+    }
+
+    fn on_chunk(&mut self, offset: u64, records: &[u8], partial: bool) -> Result<(), BagError> {
+        let r = mcap_io::walk_records(records, partial, |rec| self.on_record(rec));
+        self.note_memory(records.len());
+        r.map_err(|(at, reason)| {
+            self.corrupt(offset, format!("inside chunk, record at +{at}: {reason}"))
+        })
+    }
+
+    /// Reads records until at least one message is queued or the file ends.
+    fn fill(&mut self) -> Result<(), BagError> {
+        while self.queue.is_empty() && !self.done {
+            match self.stream.next()? {
+                Step::End => self.done = true,
+                Step::Truncated {
+                    offset,
+                    opcode,
+                    declared,
+                } => {
+                    self.done = true;
+                    let len = self.stream.file_len();
+                    match opcode {
+                        None if offset == len => {
+                            self.warn(format!("bag ends at byte {len} without footer (truncated or still being recorded)"));
+                        }
+                        Some(op::CHUNK) => {
+                            let body = self.stream.read_partial(offset)?;
+                            let records = mcap_io::open_partial_chunk(&body);
+                            let before = self.queue.len();
+                            // A cut chunk is not an error: keep its complete records.
+                            let _ = self.on_chunk(offset, &records, true);
+                            let got = self.queue.len() - before;
+                            self.warn(format!(
+                                "bag truncated at byte {len} inside the chunk at byte {offset} \
+                                 ({declared} bytes declared); recovered {got} complete message(s) \
+                                 of that chunk, the rest is lost"
+                            ));
+                        }
+                        _ => {
+                            self.warn(format!(
+                                "bag truncated at byte {len} inside a record at byte {offset} \
+                                 (opcode {:#04x}, {declared} bytes declared)",
+                                opcode.unwrap_or(0)
+                            ));
+                        }
+                    }
+                }
+                Step::Record { opcode, offset } => match opcode {
+                    op::CHUNK => {
+                        let records = mcap_io::open_chunk(self.stream.body())
+                            .map_err(|r| self.corrupt(offset, r))?;
+                        self.on_chunk(offset, &records, false)?;
+                    }
+                    op::HEADER | op::SCHEMA | op::CHANNEL | op::MESSAGE => {
+                        // Small records (or one message of an unchunked bag): copy out of
+                        // the stream's buffer so the handler can borrow the reader.
+                        let body = self.stream.body().to_vec();
+                        let rec = mcap::parse_record(opcode, &body)
+                            .map_err(|e| self.corrupt(offset, e.to_string()))?;
+                        self.on_record(rec).map_err(|r| self.corrupt(offset, r))?;
+                        self.note_memory(0);
+                    }
+                    // Indexes, statistics, attachments, metadata, unknown opcodes: skipped.
+                    _ => {}
+                },
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads the rest of the bag and counts messages per topic (filter applies).
+    pub fn count_all(&mut self) -> Result<HashMap<String, (String, u64)>, BagError> {
+        let mut out: HashMap<String, (String, u64)> = HashMap::new();
+        for m in self.by_ref() {
+            let m = m?;
+            out.entry(m.topic.to_string())
+                .or_insert_with(|| (m.type_name.to_string(), 0))
+                .1 += 1;
+        }
+        Ok(out)
+    }
+}
+
+impl Iterator for BagReader {
+    type Item = Result<RawMessage, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if let Err(e) = self.fill() {
+            self.done = true;
+            self.queue.clear();
+            return Some(Err(e));
+        }
+        self.queue.pop_front().map(Ok)
+    }
+}

@@ -1,0 +1,482 @@
+//! Owns the stitch4d scene-bag topic layout: [`SceneBagWriter`] and the training-side
+//! reader [`TrainingReader`]. Ground truth and evaluation views are read only through
+//! [`ground_truth`](super::ground_truth) (re-exported here), so the training path cannot
+//! open them by accident: [`TrainingReader`]'s topic filter never admits `/gt/*` or
+//! `/eval/*`.
+//!
+//! Topics (`N` = `SceneInfo::num_cameras`, cameras `cam0` … `cam{N-1}`):
+//!
+//! | topic | type | contents |
+//! |---|---|---|
+//! | `/scene/info` | `stitch4d/msg/SceneInfo` | one message, first in the bag, transient-local QoS |
+//! | `/cam{i}/image_raw` | `sensor_msgs/msg/Image` | ERP panorama, `rgb8` (readers also accept `bgr8`, `mono8`, `rgba8`, `bgra8`), `frame_id` `cam{i}` |
+//! | `/cam{i}/image_raw/compressed` | `sensor_msgs/msg/CompressedImage` | alternative to `image_raw`: png or jpeg (read only) |
+//! | `/cam{i}/pose` | `geometry_msgs/msg/PoseStamped` | camera body pose, camera-to-world, `frame_id` `world`, same stamp as the image |
+//! | `/tf_static` | `tf2_msgs/msg/TFMessage` | alternative to `/cam{i}/pose` for fixed cameras: transform `world` → `cam{i}` (read only) |
+//! | `/gt/cam{i}/depth` | `sensor_msgs/msg/Image` | ground-truth ERP range along the ray, `32FC1`, metres (evaluation only) |
+//! | `/gt/cam{i}/dynamic_mask` | `sensor_msgs/msg/Image` | ground-truth dynamic-object mask, `mono8` 0 / 255 (evaluation only) |
+//! | `/eval/views` | `stitch4d/msg/EvalView` | held-out evaluation views with ground-truth images (evaluation only) |
+//!
+//! Timing: `log_time = publish_time = header.stamp` (ns). All topics of one frame share a
+//! stamp; messages are written in time order (the writer rejects a stamp older than the
+//! previous frame's). `/scene/info` is written at the first frame's stamp; eval views are
+//! logged at `max(view stamp, last log time)` so the file stays ordered.
+
+pub use super::ground_truth::{EvalViewReader, GroundTruthFrame, GroundTruthReader};
+
+use super::{BagError, BagReader, BagWriter, Qos, RawMessage, WriterOptions};
+use crate::geometry::Pose;
+use crate::img::ImageF32;
+use crate::msgs::convert::{compressed_to_rgb, float_image, image_to_rgb, mask_image, rgb8_image};
+use crate::msgs::geometry_msgs::{self, PoseStamped};
+use crate::msgs::sensor_msgs::{CompressedImage, Image};
+use crate::msgs::std_msgs::Header;
+use crate::msgs::stitch4d::{EvalView, SceneInfo};
+use crate::msgs::tf2_msgs::TFMessage;
+use std::collections::VecDeque;
+use std::path::Path;
+
+pub const SCENE_INFO_TOPIC: &str = "/scene/info";
+pub const TF_STATIC_TOPIC: &str = "/tf_static";
+pub const EVAL_VIEWS_TOPIC: &str = "/eval/views";
+/// Frame id of poses and of the scene's world frame.
+pub const WORLD_FRAME: &str = "world";
+
+/// `cam{i}`, the frame id and topic prefix of camera `i`.
+pub fn camera_name(i: usize) -> String {
+    format!("cam{i}")
+}
+pub fn image_topic(i: usize) -> String {
+    format!("/cam{i}/image_raw")
+}
+pub fn compressed_topic(i: usize) -> String {
+    format!("/cam{i}/image_raw/compressed")
+}
+pub fn pose_topic(i: usize) -> String {
+    format!("/cam{i}/pose")
+}
+pub fn depth_topic(i: usize) -> String {
+    format!("/gt/cam{i}/depth")
+}
+pub fn mask_topic(i: usize) -> String {
+    format!("/gt/cam{i}/dynamic_mask")
+}
+
+/// What a `/cam{i}/…` topic carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum CamTopic {
+    Image(usize),
+    Compressed(usize),
+    Pose(usize),
+}
+
+/// Parses `cam{i}` (no leading zeros beyond `cam0`).
+pub(crate) fn parse_cam(s: &str) -> Option<usize> {
+    let d = s.strip_prefix("cam")?;
+    if d.is_empty() || !d.bytes().all(|b| b.is_ascii_digit()) || (d.len() > 1 && d.starts_with('0'))
+    {
+        return None;
+    }
+    d.parse().ok()
+}
+
+pub(crate) fn parse_cam_topic(topic: &str) -> Option<CamTopic> {
+    let rest = topic.strip_prefix('/')?;
+    let (cam, tail) = rest.split_once('/')?;
+    let i = parse_cam(cam)?;
+    match tail {
+        "image_raw" => Some(CamTopic::Image(i)),
+        "image_raw/compressed" => Some(CamTopic::Compressed(i)),
+        "pose" => Some(CamTopic::Pose(i)),
+        _ => None,
+    }
+}
+
+/// The training side's topic filter: scene info, camera topics, static transforms.
+fn training_topic(topic: &str) -> bool {
+    topic == SCENE_INFO_TOPIC || topic == TF_STATIC_TOPIC || parse_cam_topic(topic).is_some()
+}
+
+/// Writes a scene bag in the layout above.
+pub struct SceneBagWriter {
+    bag: BagWriter,
+    info: SceneInfo,
+    info_written: bool,
+    last_ns: u64,
+}
+
+impl SceneBagWriter {
+    /// Creates the bag and registers every topic for `info.num_cameras` cameras.
+    pub fn create(path: impl AsRef<Path>, info: &SceneInfo) -> Result<Self, BagError> {
+        Self::create_with(path, info, &WriterOptions::default())
+    }
+
+    pub fn create_with(
+        path: impl AsRef<Path>,
+        info: &SceneInfo,
+        opts: &WriterOptions,
+    ) -> Result<Self, BagError> {
+        let mut bag = BagWriter::create_with(path, opts)?;
+        bag.add_topic::<SceneInfo>(SCENE_INFO_TOPIC, &Qos::LATCHED)?;
+        for i in 0..info.num_cameras as usize {
+            bag.add_topic::<Image>(&image_topic(i), &Qos::DEFAULT)?;
+            bag.add_topic::<PoseStamped>(&pose_topic(i), &Qos::DEFAULT)?;
+            bag.add_topic::<Image>(&depth_topic(i), &Qos::DEFAULT)?;
+            bag.add_topic::<Image>(&mask_topic(i), &Qos::DEFAULT)?;
+        }
+        bag.add_topic::<EvalView>(EVAL_VIEWS_TOPIC, &Qos::DEFAULT)?;
+        Ok(Self {
+            bag,
+            info: info.clone(),
+            info_written: false,
+            last_ns: 0,
+        })
+    }
+
+    fn advance(&mut self, stamp_ns: u64) -> Result<(), BagError> {
+        if stamp_ns < self.last_ns {
+            return Err(BagError::Layout(format!(
+                "scene bag messages must be written in time order: stamp {stamp_ns} ns after {} ns",
+                self.last_ns
+            )));
+        }
+        if !self.info_written {
+            self.bag.write(SCENE_INFO_TOPIC, stamp_ns, &self.info)?;
+            self.info_written = true;
+        }
+        self.last_ns = stamp_ns;
+        Ok(())
+    }
+
+    fn check_cam(&self, cam: usize) -> Result<(), BagError> {
+        if cam >= self.info.num_cameras as usize {
+            return Err(BagError::Layout(format!(
+                "camera {cam} out of range (scene has {} cameras)",
+                self.info.num_cameras
+            )));
+        }
+        Ok(())
+    }
+
+    /// Writes camera `cam`'s rgb panorama (3 channels, [0, 1]) and body pose at `stamp_ns`.
+    pub fn write_camera(
+        &mut self,
+        cam: usize,
+        stamp_ns: u64,
+        rgb: &ImageF32,
+        pose: &Pose,
+    ) -> Result<(), BagError> {
+        self.check_cam(cam)?;
+        let topic = image_topic(cam);
+        let img = rgb8_image(Header::new(stamp_ns, camera_name(cam)), rgb).map_err(|source| {
+            BagError::Image {
+                topic: topic.clone(),
+                index: 0,
+                source,
+            }
+        })?;
+        self.advance(stamp_ns)?;
+        self.bag.write(&topic, stamp_ns, &img)?;
+        let ps = PoseStamped {
+            header: Header::new(stamp_ns, WORLD_FRAME),
+            pose: geometry_msgs::Pose::from(pose),
+        };
+        self.bag.write(&pose_topic(cam), stamp_ns, &ps)
+    }
+
+    /// Writes camera `cam`'s ground truth: range (1 channel, m) and dynamic mask ({0, 1}).
+    pub fn write_ground_truth(
+        &mut self,
+        cam: usize,
+        stamp_ns: u64,
+        depth: &ImageF32,
+        mask: &ImageF32,
+    ) -> Result<(), BagError> {
+        self.check_cam(cam)?;
+        let h = Header::new(stamp_ns, camera_name(cam));
+        let d = float_image(h.clone(), depth).map_err(|source| BagError::Image {
+            topic: depth_topic(cam),
+            index: 0,
+            source,
+        })?;
+        let m = mask_image(h, mask).map_err(|source| BagError::Image {
+            topic: mask_topic(cam),
+            index: 0,
+            source,
+        })?;
+        self.advance(stamp_ns)?;
+        self.bag.write(&depth_topic(cam), stamp_ns, &d)?;
+        self.bag.write(&mask_topic(cam), stamp_ns, &m)
+    }
+
+    /// Writes one evaluation view, logged at `max(view stamp, last log time)`.
+    pub fn write_eval_view(&mut self, view: &EvalView) -> Result<(), BagError> {
+        let t = view.header.stamp.to_nanos().max(self.last_ns);
+        self.advance(t)?;
+        self.bag.write(EVAL_VIEWS_TOPIC, t, view)
+    }
+
+    /// Finishes the bag (writes `/scene/info` at 0 if nothing else was written).
+    pub fn finish(mut self) -> Result<std::path::PathBuf, BagError> {
+        if !self.info_written {
+            self.advance(0)?;
+        }
+        self.bag.finish()
+    }
+}
+
+/// One camera's data in a frame set.
+#[derive(Clone, Debug)]
+pub struct CameraFrame {
+    pub camera: usize,
+    /// ERP panorama, 3 channels in [0, 1].
+    pub rgb: ImageF32,
+    /// Camera body pose, camera-to-world (validated).
+    pub pose: Pose,
+}
+
+/// All cameras at one stamp.
+#[derive(Clone, Debug)]
+pub struct FrameSet {
+    pub stamp_ns: u64,
+    /// 0-based index of this set in the bag.
+    pub frame_index: usize,
+    /// One entry per camera, sorted by camera index.
+    pub cameras: Vec<CameraFrame>,
+}
+
+/// A decoded training-topic message.
+enum TrainMsg {
+    Rgb(usize, ImageF32),
+    Pose(usize, Pose),
+}
+
+/// Maps an image conversion error to one naming the message.
+pub(crate) fn img_err(
+    m: &RawMessage,
+) -> impl FnOnce(crate::msgs::ImageDecodeError) -> BagError + '_ {
+    move |source| BagError::Image {
+        topic: m.topic.to_string(),
+        index: m.index,
+        source,
+    }
+}
+
+/// Maps a pose validation error to one naming the message.
+pub(crate) fn pose_err(
+    m: &RawMessage,
+) -> impl FnOnce(crate::geometry::GeometryError) -> BagError + '_ {
+    move |source| BagError::Pose {
+        topic: m.topic.to_string(),
+        index: m.index,
+        source,
+    }
+}
+
+/// Streams [`FrameSet`]s of a scene bag; reads only `/scene/info`, `/cam*` and
+/// `/tf_static` (never ground truth).
+pub struct TrainingReader {
+    reader: BagReader,
+    info: SceneInfo,
+    /// tf_static poses per camera (fallback when a set has no `/cam{i}/pose`).
+    static_poses: Vec<Option<Pose>>,
+    pending: VecDeque<(u64, TrainMsg)>,
+    frame_index: usize,
+    failed: bool,
+}
+
+impl TrainingReader {
+    /// Opens the bag and reads up to `/scene/info` (which must come before any frame).
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        let mut reader = BagReader::open_filtered(path, training_topic)?;
+        let mut info = None;
+        let mut early = Vec::new();
+        for m in reader.by_ref() {
+            let m = m?;
+            if &*m.topic == SCENE_INFO_TOPIC {
+                info = Some(m.decode::<SceneInfo>()?);
+                break;
+            }
+            early.push(m);
+        }
+        let info = info.ok_or_else(|| {
+            BagError::Layout(format!(
+                "bag has no {SCENE_INFO_TOPIC} message (not a scene bag)"
+            ))
+        })?;
+        let n = info.num_cameras as usize;
+        let mut tr = Self {
+            reader,
+            info,
+            static_poses: vec![None; n],
+            pending: VecDeque::new(),
+            frame_index: 0,
+            failed: false,
+        };
+        for m in early {
+            tr.accept(&m)?;
+        }
+        Ok(tr)
+    }
+
+    pub fn info(&self) -> &SceneInfo {
+        &self.info
+    }
+
+    /// Reader warnings (e.g. truncation).
+    pub fn warnings(&self) -> &[String] {
+        self.reader.warnings()
+    }
+
+    /// Peak bytes the underlying reader buffered.
+    pub fn buffered_high_water(&self) -> usize {
+        self.reader.buffered_high_water()
+    }
+
+    fn cam_checked(&self, m: &RawMessage, cam: usize) -> Result<usize, BagError> {
+        if cam >= self.info.num_cameras as usize {
+            return Err(BagError::Layout(format!(
+                "topic {} message {}: camera {cam} but the scene has {} cameras",
+                m.topic, m.index, self.info.num_cameras
+            )));
+        }
+        Ok(cam)
+    }
+
+    /// Decodes one message into `pending` (or `static_poses`).
+    fn accept(&mut self, m: &RawMessage) -> Result<(), BagError> {
+        if &*m.topic == TF_STATIC_TOPIC {
+            let tf: TFMessage = m.decode()?;
+            for t in &tf.transforms {
+                if let Some(cam) = parse_cam(&t.child_frame_id) {
+                    let cam = self.cam_checked(m, cam)?;
+                    self.static_poses[cam] = Some(t.transform.to_pose().map_err(pose_err(m))?);
+                }
+            }
+            return Ok(());
+        }
+        let Some(ct) = parse_cam_topic(&m.topic) else {
+            return Ok(()); // a second /scene/info: ignored
+        };
+        let (stamp, msg) = match ct {
+            CamTopic::Image(c) => {
+                let cam = self.cam_checked(m, c)?;
+                let i: Image = m.decode()?;
+                let rgb = image_to_rgb(&i).map_err(img_err(m))?;
+                (i.header.stamp.to_nanos(), TrainMsg::Rgb(cam, rgb))
+            }
+            CamTopic::Compressed(c) => {
+                let cam = self.cam_checked(m, c)?;
+                let ci: CompressedImage = m.decode()?;
+                let rgb = compressed_to_rgb(&ci).map_err(img_err(m))?;
+                (ci.header.stamp.to_nanos(), TrainMsg::Rgb(cam, rgb))
+            }
+            CamTopic::Pose(c) => {
+                let cam = self.cam_checked(m, c)?;
+                let ps: PoseStamped = m.decode()?;
+                let pose = ps.pose.to_pose().map_err(pose_err(m))?;
+                (ps.header.stamp.to_nanos(), TrainMsg::Pose(cam, pose))
+            }
+        };
+        self.pending.push_back((stamp, msg));
+        Ok(())
+    }
+
+    /// Builds the set for the oldest pending stamp once a later stamp (or the end) shows it
+    /// is complete.
+    fn next_set(&mut self) -> Result<Option<FrameSet>, BagError> {
+        loop {
+            let first = self.pending.front().map(|p| p.0);
+            let last = self.pending.back().map(|p| p.0);
+            let complete = match (first, last) {
+                (Some(f), Some(l)) => f != l,
+                _ => false,
+            };
+            if !complete {
+                match self.reader.next() {
+                    Some(m) => {
+                        let m = m?;
+                        self.accept(&m)?;
+                        continue;
+                    }
+                    None if self.pending.is_empty() => return Ok(None),
+                    None => {}
+                }
+            }
+            let stamp = first.unwrap_or_default();
+            let n = self.info.num_cameras as usize;
+            let mut rgb: Vec<Option<ImageF32>> = vec![None; n];
+            let mut pose: Vec<Option<Pose>> = vec![None; n];
+            while self.pending.front().is_some_and(|p| p.0 == stamp) {
+                if let Some((_, msg)) = self.pending.pop_front() {
+                    match msg {
+                        TrainMsg::Rgb(c, i) => rgb[c] = Some(i),
+                        TrainMsg::Pose(c, p) => pose[c] = Some(p),
+                    }
+                }
+            }
+            let frame_index = self.frame_index;
+            self.frame_index += 1;
+            let mut cameras = Vec::with_capacity(n);
+            for (c, (r, p)) in rgb.into_iter().zip(pose).enumerate() {
+                let missing = |what| BagError::MissingCamera {
+                    camera: c,
+                    stamp_ns: stamp,
+                    frame_index,
+                    what,
+                };
+                let rgb = r.ok_or_else(|| missing("image"))?;
+                let pose = p.or(self.static_poses[c]).ok_or_else(|| missing("pose"))?;
+                cameras.push(CameraFrame {
+                    camera: c,
+                    rgb,
+                    pose,
+                });
+            }
+            return Ok(Some(FrameSet {
+                stamp_ns: stamp,
+                frame_index,
+                cameras,
+            }));
+        }
+    }
+}
+
+impl Iterator for TrainingReader {
+    type Item = Result<FrameSet, BagError>;
+
+    /// After an error the iterator ends (the stream position is no longer meaningful).
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        match self.next_set() {
+            Ok(s) => s.map(Ok),
+            Err(e) => {
+                self.failed = true;
+                Some(Err(e))
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topic_parsing() {
+        assert_eq!(parse_cam_topic("/cam3/image_raw"), Some(CamTopic::Image(3)));
+        assert_eq!(parse_cam_topic("/cam12/pose"), Some(CamTopic::Pose(12)));
+        assert_eq!(
+            parse_cam_topic("/cam0/image_raw/compressed"),
+            Some(CamTopic::Compressed(0))
+        );
+        assert_eq!(parse_cam_topic("/gt/cam0/depth"), None);
+        assert_eq!(parse_cam_topic("/cam01/pose"), None);
+        assert_eq!(parse_cam_topic("/camx/pose"), None);
+        assert!(!training_topic("/gt/cam0/depth"));
+        assert!(!training_topic("/eval/views"));
+        assert!(training_topic("/scene/info"));
+    }
+}

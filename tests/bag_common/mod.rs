@@ -1,0 +1,84 @@
+//! Shared fixtures for the bag integration tests: small deterministic scene bags.
+#![allow(dead_code, clippy::unwrap_used)]
+
+use glam::{DQuat, DVec3};
+use std::path::Path;
+use stitch4d::bag::scene_bag::SceneBagWriter;
+use stitch4d::bag::WriterOptions;
+use stitch4d::geometry::Pose;
+use stitch4d::img::ImageF32;
+use stitch4d::msgs::geometry_msgs;
+use stitch4d::msgs::stitch4d::SceneInfo;
+
+pub const W: usize = 16;
+pub const H: usize = 8;
+pub const T0: u64 = 1_700_000_000_000_000_000;
+pub const DT: u64 = 100_000_000;
+
+pub fn pose(cam: usize) -> Pose {
+    Pose::new(
+        DQuat::from_rotation_z(0.3 * cam as f64),
+        DVec3::new(10.0 * cam as f64, 1.5, 2.0),
+    )
+}
+
+pub fn scene_info(cams: usize, frames: usize) -> SceneInfo {
+    SceneInfo {
+        area: "intersection".into(),
+        seed: 7,
+        num_cameras: cams as u32,
+        camera_names: (0..cams).map(|i| format!("cam{i}")).collect(),
+        spacing_m: 10.0,
+        camera_height_m: 2.0,
+        fps: 10.0,
+        frames: frames as u32,
+        erp_width: W as u32,
+        erp_height: H as u32,
+        camera_poses: (0..cams)
+            .map(|i| geometry_msgs::Pose::from(&pose(i)))
+            .collect(),
+    }
+}
+
+/// Pixel values that are exact in 8 bits: (x + 3y + 7cam + 11f) mod 256 / 255.
+pub fn rgb(cam: usize, frame: usize) -> ImageF32 {
+    let mut img = ImageF32::new(W, H, 3);
+    for y in 0..H {
+        for x in 0..W {
+            for c in 0..3 {
+                let v = (x + 3 * y + 7 * cam + 11 * frame + 50 * c) % 256;
+                img.set(x, y, c, v as f32 / 255.0);
+            }
+        }
+    }
+    img
+}
+
+pub fn depth(cam: usize, frame: usize) -> ImageF32 {
+    let mut img = ImageF32::new(W, H, 1);
+    for (i, v) in img.data.iter_mut().enumerate() {
+        *v = 1.0 + i as f32 * 0.25 + cam as f32 + frame as f32 * 0.5;
+    }
+    img
+}
+
+pub fn mask(frame: usize) -> ImageF32 {
+    let mut img = ImageF32::new(W, H, 1);
+    for (i, v) in img.data.iter_mut().enumerate() {
+        *v = if (i + frame) % 3 == 0 { 1.0 } else { 0.0 };
+    }
+    img
+}
+
+/// Writes a scene bag with `cams` cameras and `frames` frames (+ ground truth).
+pub fn write_scene(path: &Path, cams: usize, frames: usize, opts: &WriterOptions) {
+    let mut w = SceneBagWriter::create_with(path, &scene_info(cams, frames), opts).unwrap();
+    for f in 0..frames {
+        let t = T0 + f as u64 * DT;
+        for c in 0..cams {
+            w.write_camera(c, t, &rgb(c, f), &pose(c)).unwrap();
+            w.write_ground_truth(c, t, &depth(c, f), &mask(f)).unwrap();
+        }
+    }
+    w.finish().unwrap();
+}

@@ -1,0 +1,223 @@
+//! Scene-bag round trips: writer → TrainingReader / GroundTruthReader / EvalViewReader,
+//! `bag info` with and without a summary, and the streaming memory bound.
+#![allow(clippy::unwrap_used)]
+
+mod bag_common;
+use bag_common::*;
+use stitch4d::bag::scene_bag::{EvalViewReader, GroundTruthReader, SceneBagWriter, TrainingReader};
+use stitch4d::bag::{info, BagReader, WriterOptions};
+use stitch4d::msgs::sensor_msgs::{CameraInfo, Image};
+use stitch4d::msgs::std_msgs::Header;
+use stitch4d::msgs::stitch4d::EvalView;
+
+#[test]
+fn training_reader_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("s.mcap");
+    write_scene(&p, 2, 4, &WriterOptions::default());
+    assert!(!dir.path().join("s.mcap.tmp").exists());
+    let mut r = TrainingReader::open(&p).unwrap();
+    assert_eq!(r.info(), &scene_info(2, 4));
+    let sets: Vec<_> = r.by_ref().map(|s| s.unwrap()).collect();
+    assert_eq!(sets.len(), 4);
+    for (f, s) in sets.iter().enumerate() {
+        assert_eq!(s.frame_index, f);
+        assert_eq!(s.stamp_ns, T0 + f as u64 * DT);
+        assert_eq!(s.cameras.len(), 2);
+        for c in &s.cameras {
+            assert_eq!(c.rgb, rgb(c.camera, f), "cam {} frame {f}", c.camera);
+            let want = pose(c.camera);
+            assert!((c.pose.translation - want.translation).length() < 1e-12);
+            assert!(c.pose.rotation.angle_between(want.rotation) < 1e-9);
+        }
+    }
+    assert!(r.warnings().is_empty());
+}
+
+#[test]
+fn ground_truth_and_eval_views_are_separate_readers() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("s.mcap");
+    let mut w = SceneBagWriter::create(&p, &scene_info(1, 2)).unwrap();
+    for f in 0..2 {
+        let t = T0 + f as u64 * DT;
+        w.write_camera(0, t, &rgb(0, f), &pose(0)).unwrap();
+        w.write_ground_truth(0, t, &depth(0, f), &mask(f)).unwrap();
+    }
+    let pin = stitch4d::geometry::Pinhole::from_fov(8, 6, 60.0);
+    let view = EvalView {
+        header: Header::new(T0, "world"),
+        condition: "trajectory".into(),
+        frame: 0,
+        viewpoint: 3,
+        segment: 0,
+        offset_m: 3.0,
+        heading: 5,
+        camera_info: CameraInfo::from_pinhole(Header::new(T0, "view"), &pin),
+        pose: (&pose(0)).into(),
+        image: Image {
+            header: Header::new(T0, "view"),
+            height: 6,
+            width: 8,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: 24,
+            data: (0..144).collect(),
+        },
+    };
+    w.write_eval_view(&view).unwrap();
+    w.finish().unwrap();
+
+    let gt: Vec<_> = GroundTruthReader::open(&p)
+        .unwrap()
+        .map(|g| g.unwrap())
+        .collect();
+    assert_eq!(gt.len(), 2);
+    for (f, g) in gt.iter().enumerate() {
+        assert_eq!(
+            (g.camera, g.frame_index, g.stamp_ns),
+            (0, f, T0 + f as u64 * DT)
+        );
+        assert_eq!(g.depth.as_ref().unwrap(), &depth(0, f));
+        assert_eq!(g.dynamic_mask.as_ref().unwrap(), &mask(f));
+    }
+    let views: Vec<_> = EvalViewReader::open(&p)
+        .unwrap()
+        .map(|v| v.unwrap())
+        .collect();
+    assert_eq!(views, vec![view]);
+    // The training reader still sees exactly the 2 frame sets, nothing of /gt or /eval.
+    assert_eq!(TrainingReader::open(&p).unwrap().count(), 2);
+}
+
+#[test]
+fn info_from_summary_and_from_scan_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a.mcap");
+    let b = dir.path().join("b.mcap");
+    write_scene(&a, 2, 3, &WriterOptions::default());
+    let no_summary = WriterOptions {
+        summary: false,
+        ..Default::default()
+    };
+    write_scene(&b, 2, 3, &no_summary);
+    let ia = info(&a).unwrap();
+    let ib = info(&b).unwrap();
+    assert!(ia.from_summary);
+    assert!(!ib.from_summary);
+    assert_eq!(ia.message_count, 1 + 3 * 2 * 4);
+    assert_eq!(ia.message_count, ib.message_count);
+    assert_eq!((ia.start_ns, ia.end_ns), (T0, T0 + 2 * DT));
+    assert_eq!((ib.start_ns, ib.end_ns), (T0, T0 + 2 * DT));
+    let counts = |i: &stitch4d::bag::BagInfo| {
+        i.topics
+            .iter()
+            .filter(|t| t.count > 0)
+            .map(|t| {
+                (
+                    t.name.clone(),
+                    t.type_name.clone(),
+                    t.count,
+                    t.encoding.clone(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(counts(&ia), counts(&ib));
+    let img = ia
+        .topics
+        .iter()
+        .find(|t| t.name == "/cam1/image_raw")
+        .unwrap();
+    assert_eq!(
+        (img.type_name.as_str(), img.count),
+        ("sensor_msgs/msg/Image", 3)
+    );
+    assert!(ia.to_table().contains("/gt/cam0/depth"));
+    // The summary-less bag still trains.
+    assert_eq!(TrainingReader::open(&b).unwrap().count(), 3);
+}
+
+#[test]
+fn cli_bag_info_json_and_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("a.mcap");
+    write_scene(&p, 1, 2, &WriterOptions::default());
+    let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let out = std::process::Command::new(exe)
+        .args(["bag", "info", p.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["message_count"], 1 + 2 * 4);
+    let t = v["topics"].as_array().unwrap();
+    assert!(t.iter().any(|t| t["name"] == "/scene/info"
+        && t["type"] == "stitch4d/msg/SceneInfo"
+        && t["count"] == 1));
+    let out = std::process::Command::new(exe)
+        .args(["bag", "info", p.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let s = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        s.contains("/cam0/pose") && s.contains("geometry_msgs/msg/PoseStamped"),
+        "{s}"
+    );
+    // Garbage input fails with a message, not a panic.
+    let g = dir.path().join("g.mcap");
+    std::fs::write(&g, b"definitely not a bag").unwrap();
+    let out = std::process::Command::new(exe)
+        .args(["bag", "info", g.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not an MCAP file"));
+}
+
+/// The reader's peak buffer must not grow with the bag: compare 10 and 80 frames at a
+/// 16 KiB chunk size.
+#[test]
+fn reader_memory_is_bounded_by_one_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let chunk = 16 * 1024u64;
+    let opts = WriterOptions {
+        chunk_size: chunk,
+        ..Default::default()
+    };
+    let mut peaks = Vec::new();
+    for frames in [10, 80] {
+        let p = dir.path().join(format!("m{frames}.mcap"));
+        write_scene(&p, 2, frames, &opts);
+        let mut r = BagReader::open(&p).unwrap();
+        let (mut n, mut payload) = (0, 0u64);
+        for m in r.by_ref() {
+            n += 1;
+            payload += m.unwrap().data.len() as u64;
+        }
+        assert_eq!(n, 1 + frames * 2 * 4);
+        let peak = r.buffered_high_water();
+        // One message here is at most W*H*4 + header bytes; a chunk holds ≤ chunk + 1 msg,
+        // buffered once compressed and once decompressed, plus its queued copies.
+        let one_msg = (W * H * 4 + 64) as u64;
+        let bound = 3 * (chunk + one_msg);
+        assert!(
+            peak as u64 <= bound,
+            "{frames} frames: peak {peak} > {bound}"
+        );
+        assert!(peak as u64 >= chunk / 2, "peak {peak} implausibly small");
+        peaks.push((frames, peak, payload));
+        // The training reader holds the same.
+        let mut tr = TrainingReader::open(&p).unwrap();
+        assert_eq!(tr.by_ref().count(), frames);
+        assert!(tr.buffered_high_water() as u64 <= bound);
+    }
+    let (small, large) = (peaks[0].1 as f64, peaks[1].1 as f64);
+    assert!(peaks[1].2 > 4 * peaks[0].2, "payloads differ: {peaks:?}");
+    assert!(large <= small * 1.5, "peak grew with bag length: {peaks:?}");
+    eprintln!("reader peak buffered bytes (frames, peak, payload bytes): {peaks:?}");
+}
