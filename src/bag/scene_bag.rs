@@ -283,6 +283,9 @@ pub struct TrainingReader {
     pending: VecDeque<(u64, TrainMsg)>,
     frame_index: usize,
     failed: bool,
+    /// Set once the underlying reader has no more messages.
+    exhausted: bool,
+    own_warnings: Vec<String>,
 }
 
 impl TrainingReader {
@@ -312,6 +315,8 @@ impl TrainingReader {
             pending: VecDeque::new(),
             frame_index: 0,
             failed: false,
+            exhausted: false,
+            own_warnings: Vec::new(),
         };
         for m in early {
             tr.accept(&m)?;
@@ -324,8 +329,11 @@ impl TrainingReader {
     }
 
     /// Reader warnings (e.g. truncation).
-    pub fn warnings(&self) -> &[String] {
-        self.reader.warnings()
+    /// Reader warnings (e.g. truncation) and the reader's own (a dropped partial last set).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = self.reader.warnings().to_vec();
+        w.extend(self.own_warnings.iter().cloned());
+        w
     }
 
     /// Peak bytes the underlying reader buffered.
@@ -400,7 +408,7 @@ impl TrainingReader {
                         continue;
                     }
                     None if self.pending.is_empty() => return Ok(None),
-                    None => {}
+                    None => self.exhausted = true,
                 }
             }
             let stamp = first.unwrap_or_default();
@@ -417,6 +425,20 @@ impl TrainingReader {
             }
             let frame_index = self.frame_index;
             self.frame_index += 1;
+            // The last set of a truncated bag is usually incomplete: drop it with a warning
+            // instead of failing (the bag's complete prefix stays usable).
+            let incomplete = (0..n)
+                .any(|c| rgb[c].is_none() || (pose[c].is_none() && self.static_poses[c].is_none()));
+            if incomplete
+                && self.exhausted
+                && self.pending.is_empty()
+                && !self.reader.warnings().is_empty()
+            {
+                let w = format!("dropped incomplete last frame set at stamp {stamp} ns (frame {frame_index}) of a damaged bag");
+                tracing::warn!("{w}");
+                self.own_warnings.push(w);
+                return Ok(None);
+            }
             let mut cameras = Vec::with_capacity(n);
             for (c, (r, p)) in rgb.into_iter().zip(pose).enumerate() {
                 let missing = |what| BagError::MissingCamera {
