@@ -13,5 +13,6 @@ pub mod img;
 pub mod msgs;
 pub mod scene;
 pub mod splat;
+pub mod synth;
 pub mod train;
 pub mod util;

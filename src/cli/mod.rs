@@ -2,6 +2,8 @@
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
 pub mod bag;
+pub mod inspect;
+pub mod synth;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -22,6 +24,10 @@ pub struct Cli {
 pub enum Command {
     /// Inspect rosbag2 MCAP bags.
     Bag(bag::Args),
+    /// Show a scene bag's topics and write a PNG contact sheet.
+    Inspect(inspect::Args),
+    /// Generate a procedural U-S4D-style scene bag.
+    Synth(synth::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -30,6 +36,8 @@ pub fn main() -> ExitCode {
     init_logging();
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Inspect(a) => inspect::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
