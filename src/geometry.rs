@@ -806,8 +806,8 @@ mod tests {
         for v in 0..erp.height {
             for u in 0..erp.width {
                 let c = smooth(erp.pixel_dir(u, v));
-                for k in 0..3 {
-                    img.set(u, v, k, c[k]);
+                for (k, ck) in c.iter().enumerate() {
+                    img.set(u, v, k, *ck);
                 }
             }
         }
@@ -830,8 +830,8 @@ mod tests {
                     let ray = v.intrinsics.ray(x as f64 + 0.5, y as f64 + 0.5);
                     let d = v.rotation * optical_to_body(ray);
                     let e = smooth(d.normalize());
-                    for k in 0..3 {
-                        max_err = max_err.max((out.get(x, y, k) - e[k]).abs());
+                    for (k, ek) in e.iter().enumerate() {
+                        max_err = max_err.max((out.get(x, y, k) - ek).abs());
                     }
                 }
             }
