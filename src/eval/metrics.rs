@@ -130,11 +130,11 @@ pub fn gaussian_filter(src: &[f64], w: usize, h: usize, g: &[f64]) -> Vec<f64> {
         for (x, o) in out.iter_mut().enumerate() {
             let k0 = r.saturating_sub(x);
             let k1 = (w + r - x).min(g.len());
-            let mut s = 0.0;
-            for k in k0..k1 {
-                s += g[k] * row[x + k - r];
-            }
-            *o = s;
+            *o = g[k0..k1]
+                .iter()
+                .zip(&row[x + k0 - r..x + k1 - r])
+                .map(|(a, b)| a * b)
+                .sum();
         }
     }
     // columns, row-at-a-time so the inner loop runs over contiguous memory
@@ -143,9 +143,8 @@ pub fn gaussian_filter(src: &[f64], w: usize, h: usize, g: &[f64]) -> Vec<f64> {
         let k0 = r.saturating_sub(y);
         let k1 = (h + r - y).min(g.len());
         let out = &mut dst[y * w..(y + 1) * w];
-        for k in k0..k1 {
+        for (k, &gk) in g.iter().enumerate().take(k1).skip(k0) {
             let yy = y + k - r;
-            let gk = g[k];
             let row = &tmp[yy * w..(yy + 1) * w];
             for (o, &v) in out.iter_mut().zip(row) {
                 *o += gk * v;
@@ -159,7 +158,11 @@ pub fn gaussian_filter(src: &[f64], w: usize, h: usize, g: &[f64]) -> Vec<f64> {
 fn planar(img: &ImageF32) -> Vec<Vec<f64>> {
     let n = img.width * img.height;
     (0..img.channels)
-        .map(|c| (0..n).map(|p| img.data[p * img.channels + c] as f64).collect())
+        .map(|c| {
+            (0..n)
+                .map(|p| img.data[p * img.channels + c] as f64)
+                .collect()
+        })
         .collect()
 }
 
@@ -324,13 +327,7 @@ pub fn ssim_backward(
 ) -> Result<ImageF32, MetricError> {
     check_pair(a, b)?;
     check_pair(a, upstream)?;
-    let g = ssim_backward_planar(
-        &planar(a),
-        &planar(b),
-        &planar(upstream),
-        a.width,
-        a.height,
-    )?;
+    let g = ssim_backward_planar(&planar(a), &planar(b), &planar(upstream), a.width, a.height)?;
     Ok(interleave(&g, a.width, a.height))
 }
 
@@ -425,7 +422,10 @@ mod tests {
             }
             let fast = ssim(&a, &b).unwrap();
             let brute = ssim_brute(&a, &b);
-            assert!((fast - brute).abs() < 1e-12, "{w}x{h}x{c}: {fast} vs {brute}");
+            assert!(
+                (fast - brute).abs() < 1e-12,
+                "{w}x{h}x{c}: {fast} vs {brute}"
+            );
             assert!(fast < 0.999 && fast > 0.0);
         }
     }
