@@ -1,1 +1,4 @@
 //! Owns optimisation: losses, Adam, densification, checkpoints, export, the trainer loop.
+
+pub mod adam;
+pub mod loss;
