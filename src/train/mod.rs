@@ -1,4 +1,5 @@
 //! Owns optimisation: losses, Adam, densification, checkpoints, export, the trainer loop.
 
 pub mod adam;
+pub mod checkpoint;
 pub mod loss;
