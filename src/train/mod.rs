@@ -2,5 +2,6 @@
 
 pub mod adam;
 pub mod checkpoint;
+pub mod densify;
 pub mod loss;
 pub mod ply;
