@@ -3,5 +3,6 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod densify;
+pub mod init;
 pub mod loss;
 pub mod ply;
