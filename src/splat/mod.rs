@@ -6,10 +6,72 @@
 //! The core is generic over the float type (`Real`: `f32` for speed, `f64` for the
 //! finite-difference gradient checks), so the test path runs the same code as training.
 
+pub mod backend;
 pub mod consts;
+pub mod decoder;
 pub mod model;
+pub mod project;
+mod raster_bwd;
+mod raster_fwd;
+#[cfg(test)]
+mod tests;
 
+pub use backend::{
+    render, Backend, CpuBackend, PixelGrads, RenderOptions, RenderOutput, RenderStats, ViewStats,
+};
 pub use model::{Appearance, Gaussian, Gaussians, Gradients, ParamGroup, MLP_HIDDEN};
+
+use crate::geometry::{cubemap_to_erp, CubeFace, Cubemap, Erp, PinholeCamera, Pose};
+use crate::img::ImageF32;
+
+/// An equirectangular render: colour (3 channels) and alpha (1 channel).
+#[derive(Clone, Debug)]
+pub struct ErpRender {
+    pub color: ImageF32,
+    pub alpha: ImageF32,
+}
+
+/// Renders a 360° panorama at `pano_pose` (body frame, as for cameras): the six cube faces
+/// (`CubeFace`, 90° pinholes of `face_size` px) are rasterized, then resampled to `erp`
+/// with `geometry::cubemap_to_erp` (bilinear within each face). Choose
+/// `face_size ≈ erp.width / 4` for about one face pixel per panorama pixel at the equator.
+pub fn render_erp<B: Backend<f32>>(
+    backend: &mut B,
+    model: &Gaussians<f32>,
+    pano_pose: &Pose,
+    erp: Erp,
+    face_size: usize,
+    t: f64,
+    opts: &RenderOptions<f32>,
+) -> Result<ErpRender, SplatError> {
+    let intr = CubeFace::intrinsics(face_size);
+    let mut colors = Vec::with_capacity(6);
+    let mut alphas = Vec::with_capacity(6);
+    for face in CubeFace::ALL {
+        let cam = PinholeCamera {
+            intrinsics: intr,
+            pose: Pose::new(pano_pose.rotation * face.rotation(), pano_pose.translation),
+        };
+        let out = backend.forward(model, &cam, t, opts)?;
+        colors.push(out.color_image());
+        alphas.push(out.alpha_image());
+    }
+    let color = cubemap_to_erp(
+        &Cubemap {
+            size: face_size,
+            faces: colors,
+        },
+        erp,
+    );
+    let alpha = cubemap_to_erp(
+        &Cubemap {
+            size: face_size,
+            faces: alphas,
+        },
+        erp,
+    );
+    Ok(ErpRender { color, alpha })
+}
 
 /// Errors from model validation and rendering.
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -1,0 +1,226 @@
+//! Owns the rasterizer interface every backend implements (`Backend`), its inputs and
+//! outputs (`RenderOptions`, `RenderOutput`, `PixelGrads`, `ViewStats`) and the CPU
+//! reference backend's workspace (`CpuBackend`), whose buffers are reused between calls.
+//!
+//! Output semantics (pinned; a GPU backend must match them):
+//! - `color`: 3 channels. Lite: `Σ_i c_i·α_i·T_i + T_final·bg`. Full: the 9 feature
+//!   channels are blended the same way (bg is a 9-vector in feature space, zero by
+//!   default, as SpacetimeGS passes its background to the feature rasterizer), then decoded
+//!   per pixel by the MLP, so an empty pixel shows the MLP's colour for its ray.
+//! - `alpha`: `1 − T_final`.
+//! - `depth`: expected optical z, **not** normalised: `Σ_i z_i·α_i·T_i` (divide by alpha
+//!   for the normalised version; background contributes 0).
+//!
+//! `backward` uses the state saved by the preceding `forward` (same model, camera, time).
+
+use super::model::{Appearance, Gaussians, Gradients};
+use super::project::{Cam, Splat2D, Splat2DGrad};
+use super::{Real, SplatError};
+use crate::geometry::PinholeCamera;
+use crate::img::ImageF32;
+
+/// Per-render settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderOptions<F> {
+    /// Background in the splatted feature space: RGB for Lite, 9 features for Full. Empty
+    /// means zeros.
+    pub background: Vec<F>,
+    /// SpacetimeGS's `Δt.detach()`: μ_t receives gradient only through the temporal
+    /// opacity. `false` gives the exact gradient of the rendered image.
+    pub detach_dt: bool,
+}
+
+impl<F: Real> Default for RenderOptions<F> {
+    fn default() -> Self {
+        Self {
+            background: Vec::new(),
+            detach_dt: true,
+        }
+    }
+}
+
+/// Timings and counts of one forward pass (for benches and logging).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RenderStats {
+    pub projection_ms: f64,
+    pub sort_ms: f64,
+    pub blend_ms: f64,
+    pub decode_ms: f64,
+    pub visible: usize,
+    pub intersections: usize,
+    /// (Gaussian, pixel) pairs whose alpha was evaluated while blending.
+    pub gaussian_pixel_evals: u64,
+}
+
+/// Images of one render (interleaved, row-major) plus per-Gaussian visibility.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RenderOutput<F> {
+    pub width: usize,
+    pub height: usize,
+    /// 3 channels per pixel.
+    pub color: Vec<F>,
+    pub alpha: Vec<F>,
+    /// Un-normalised expected depth `Σ w_i z_i`.
+    pub depth: Vec<F>,
+    /// Per Gaussian: max(r_x, r_y) of its screen-space extent in pixels; 0 = not visible.
+    pub radii: Vec<u32>,
+    pub stats: RenderStats,
+}
+
+impl<F: Real> RenderOutput<F> {
+    fn image(&self, data: &[F], ch: usize) -> ImageF32 {
+        ImageF32 {
+            width: self.width,
+            height: self.height,
+            channels: ch,
+            data: data.iter().map(|v| v.as_f64() as f32).collect(),
+        }
+    }
+    pub fn color_image(&self) -> ImageF32 {
+        self.image(&self.color, 3)
+    }
+    pub fn alpha_image(&self) -> ImageF32 {
+        self.image(&self.alpha, 1)
+    }
+    pub fn depth_image(&self) -> ImageF32 {
+        self.image(&self.depth, 1)
+    }
+}
+
+/// Upstream gradients of the three output images (same layouts as `RenderOutput`).
+#[derive(Clone, Copy, Debug)]
+pub struct PixelGrads<'a, F> {
+    /// ∂L/∂color, 3 per pixel.
+    pub color: &'a [F],
+    /// ∂L/∂alpha, 1 per pixel (None = 0).
+    pub alpha: Option<&'a [F]>,
+    /// ∂L/∂depth, 1 per pixel (None = 0).
+    pub depth: Option<&'a [F]>,
+}
+
+/// Per-view statistics of a backward pass that densification needs.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ViewStats<F> {
+    /// Per Gaussian: ‖∂L/∂mean2d‖ in pixel units (gsplat's `means2d` gradient norm before
+    /// its (W/2, H/2) scaling); 0 for Gaussians not visible in this view.
+    pub mean2d_grad_norm: Vec<F>,
+}
+
+/// A differentiable rasterizer. `forward` renders and keeps what `backward` needs;
+/// `backward` adds (accumulates) the gradients of every parameter group into `grads`.
+pub trait Backend<F: Real> {
+    fn forward(
+        &mut self,
+        model: &Gaussians<F>,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<F>,
+    ) -> Result<&RenderOutput<F>, SplatError>;
+
+    fn backward(
+        &mut self,
+        model: &Gaussians<F>,
+        upstream: &PixelGrads<F>,
+        grads: &mut Gradients<F>,
+    ) -> Result<ViewStats<F>, SplatError>;
+}
+
+/// The CPU reference backend: rayon over tile rows (forward) and tiles (backward).
+/// Every buffer lives here and is reused, so steady-state rendering does not allocate
+/// per pixel or per Gaussian.
+#[derive(Debug, Default)]
+pub struct CpuBackend<F> {
+    pub(crate) st: FwdState<F>,
+    pub(crate) out: RenderOutput<F>,
+    pub(crate) bw: BwdBuffers<F>,
+}
+
+/// Saved forward state (inputs and per-pixel results the backward pass replays).
+#[derive(Debug, Default)]
+pub(crate) struct FwdState<F> {
+    pub valid: bool,
+    pub cam: Option<Cam<F>>,
+    pub t: F,
+    pub n: usize,
+    pub appearance: Option<Appearance>,
+    pub ray_origin: bool,
+    pub detach_dt: bool,
+    pub background: Vec<F>,
+    /// Per Gaussian projected splat (meaningful where `visible`).
+    pub splats: Vec<Splat2D<F>>,
+    pub visible: Vec<bool>,
+    /// Per Gaussian inclusive pixel box (x0, y0, x1, y1).
+    pub bbox: Vec<[i32; 4]>,
+    /// Per Gaussian splatted features (feature_dim each).
+    pub feats: Vec<F>,
+    /// CSR tile → intersection range; `isect` holds Gaussian ids sorted by depth per tile.
+    pub tile_offsets: Vec<usize>,
+    pub isect: Vec<u32>,
+    pub keys: Vec<u64>,
+    /// Per pixel: blended features with background (C) then depth (1).
+    pub accum: Vec<F>,
+    pub t_final: Vec<F>,
+    /// Per pixel: 1 + the tile-list index of the last blended splat (0 = none).
+    pub n_contrib: Vec<u32>,
+}
+
+#[derive(Debug, Default)]
+pub(crate) struct BwdBuffers<F> {
+    pub v_feat_pix: Vec<F>,
+    pub v_alpha_pix: Vec<F>,
+    pub v_depth_pix: Vec<F>,
+    pub isect_grads: Vec<F>,
+    pub splat_grads: Vec<Splat2DGrad<F>>,
+    pub feat_grads: Vec<F>,
+    pub param_grads: Vec<super::project::GaussGrad<F>>,
+}
+
+impl<F: Real> CpuBackend<F> {
+    pub fn new() -> Self {
+        Self {
+            st: FwdState::default(),
+            out: RenderOutput::default(),
+            bw: BwdBuffers::default(),
+        }
+    }
+
+    /// The last forward's output.
+    pub fn output(&self) -> &RenderOutput<F> {
+        &self.out
+    }
+}
+
+impl<F: Real> Backend<F> for CpuBackend<F> {
+    fn forward(
+        &mut self,
+        model: &Gaussians<F>,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<F>,
+    ) -> Result<&RenderOutput<F>, SplatError> {
+        self.forward_impl(model, camera, t, opts)?;
+        Ok(&self.out)
+    }
+
+    fn backward(
+        &mut self,
+        model: &Gaussians<F>,
+        upstream: &PixelGrads<F>,
+        grads: &mut Gradients<F>,
+    ) -> Result<ViewStats<F>, SplatError> {
+        self.backward_impl(model, upstream, grads)
+    }
+}
+
+/// Convenience: renders one view with a fresh CPU backend (allocates; use a kept
+/// `CpuBackend` in loops).
+pub fn render<F: Real>(
+    model: &Gaussians<F>,
+    camera: &PinholeCamera,
+    t: f64,
+    opts: &RenderOptions<F>,
+) -> Result<RenderOutput<F>, SplatError> {
+    let mut b = CpuBackend::new();
+    b.forward(model, camera, t, opts)?;
+    Ok(b.out)
+}

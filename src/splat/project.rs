@@ -1,0 +1,610 @@
+//! Owns per-Gaussian work before and after the tile rasterizer: evaluating the SpacetimeGS
+//! time functions at time t, EWA projection to a 2D splat (mean, conic, opacity, depth,
+//! opacity-aware radius), and the exact reverse of both (projection backward and the time
+//! chain into every parameter group).
+//!
+//! Forward, for one Gaussian (gsplat `fully_fused_projection`, 3DGS `preprocessCUDA`):
+//! - Time: `Δt = t − μ_t`, `α(t) = sigmoid(o)·exp(−(Δt·e^{−s})²)`,
+//!   `p = μ + b1Δt + b2Δt² + b3Δt³`, `q = normalize(q0 + Δt·ω)`, `S = diag(exp(ls))`.
+//! - View: `p_c = R_cw·p + t_cw` (optical frame); culled unless `0.01 ≤ z ≤ 1e10`.
+//! - `Σ = (R(q)S)(R(q)S)ᵀ`, `Σ_c = R_cw Σ R_cwᵀ`, `J = [[fx/z, 0, −fx·u/z], [0, fy/z, −fy·v/z]]`
+//!   with `u = clamp(x/z, −cx/fx − 0.3·tanx, (W−cx)/fx + 0.3·tanx)` (v likewise, gsplat
+//!   `persp_proj`), `Σ2D = J Σ_c Jᵀ + 0.3·I`, conic `(a, b, c) = Σ2D⁻¹` (entries 00, 01, 11).
+//! - Mean: `(fx·x/z + cx, fy·y/z + cy)`; depth `z`.
+//! - Radius (gsplat, opacity-aware): `extend = min(3.33, sqrt(2·ln(255·α)))`,
+//!   `r_x = ceil(extend·sqrt(Σ2D₀₀))`, `r_y = ceil(extend·sqrt(Σ2D₁₁))`; culled when
+//!   `α < 1/255`, `det Σ2D ≤ 0`, both radii ≤ 0 or the box is off-screen.
+//!
+//! Backward: the chain rule through each of these steps; where u or v are clamped the
+//! clamped ratio is a constant (no gradient into x or y through J), as in gsplat.
+
+// Index loops mirror the matrix formulas in the docs; iterators would obscure them.
+#![allow(clippy::needless_range_loop)]
+
+use super::consts::*;
+use super::model::{Appearance, Gaussians};
+use super::Real;
+use crate::geometry::PinholeCamera;
+
+pub type M3<F> = [[F; 3]; 3];
+
+#[inline(always)]
+fn mat_mul<F: Real>(a: &M3<F>, b: &M3<F>) -> M3<F> {
+    let mut o = [[F::zero(); 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            o[i][j] = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
+        }
+    }
+    o
+}
+
+#[inline(always)]
+fn transpose<F: Real>(a: &M3<F>) -> M3<F> {
+    let mut o = [[F::zero(); 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            o[i][j] = a[j][i];
+        }
+    }
+    o
+}
+
+/// Rotation matrix of a unit quaternion (w, x, y, z).
+#[inline(always)]
+pub fn quat_to_mat<F: Real>(q: [F; 4]) -> M3<F> {
+    let [w, x, y, z] = q;
+    let one = F::one();
+    let two = F::lit(2.0);
+    [
+        [
+            one - two * (y * y + z * z),
+            two * (x * y - w * z),
+            two * (x * z + w * y),
+        ],
+        [
+            two * (x * y + w * z),
+            one - two * (x * x + z * z),
+            two * (y * z - w * x),
+        ],
+        [
+            two * (x * z - w * y),
+            two * (y * z + w * x),
+            one - two * (x * x + y * y),
+        ],
+    ]
+}
+
+/// ∂L/∂q from ∂L/∂R for `quat_to_mat` (q treated as free, no normalisation here).
+fn quat_to_mat_vjp<F: Real>(q: [F; 4], g: &M3<F>) -> [F; 4] {
+    let [w, x, y, z] = q;
+    let two = F::lit(2.0);
+    let gw =
+        two * (-z * g[0][1] + y * g[0][2] + z * g[1][0] - x * g[1][2] - y * g[2][0] + x * g[2][1]);
+    let gx = two
+        * (y * g[0][1] + z * g[0][2] + y * g[1][0] - two * x * g[1][1] - w * g[1][2]
+            + z * g[2][0]
+            + w * g[2][1]
+            - two * x * g[2][2]);
+    let gy = two
+        * (-two * y * g[0][0] + x * g[0][1] + w * g[0][2] + x * g[1][0] + z * g[1][2]
+            - w * g[2][0]
+            + z * g[2][1]
+            - two * y * g[2][2]);
+    let gz = two
+        * (-two * z * g[0][0] - w * g[0][1] + x * g[0][2] + w * g[1][0] - two * z * g[1][1]
+            + y * g[1][2]
+            + x * g[2][0]
+            + y * g[2][1]);
+    [gw, gx, gy, gz]
+}
+
+/// A pinhole camera in the rasterizer's float type: world→optical rotation and
+/// translation, intrinsics (pixel centres at i + 0.5), and the camera centre.
+#[derive(Clone, Copy, Debug)]
+pub struct Cam<F> {
+    pub r: M3<F>,
+    pub t: [F; 3],
+    pub fx: F,
+    pub fy: F,
+    pub cx: F,
+    pub cy: F,
+    pub width: usize,
+    pub height: usize,
+    pub centre: [F; 3],
+}
+
+impl<F: Real> Cam<F> {
+    pub fn from_pinhole(cam: &PinholeCamera) -> Self {
+        let w2o = cam.world_to_optical();
+        let m = glam::DMat3::from_quat(w2o.rotation);
+        let mut r = [[F::zero(); 3]; 3];
+        for (i, row) in r.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = F::lit(m.col(j)[i]);
+            }
+        }
+        let k = &cam.intrinsics;
+        let c = cam.centre();
+        Self {
+            r,
+            t: [
+                F::lit(w2o.translation.x),
+                F::lit(w2o.translation.y),
+                F::lit(w2o.translation.z),
+            ],
+            fx: F::lit(k.fx),
+            fy: F::lit(k.fy),
+            cx: F::lit(k.cx),
+            cy: F::lit(k.cy),
+            width: k.width,
+            height: k.height,
+            centre: [F::lit(c.x), F::lit(c.y), F::lit(c.z)],
+        }
+    }
+
+    /// Unit world-space ray direction through the centre of pixel (px, py).
+    #[inline]
+    pub fn ray_dir(&self, px: usize, py: usize) -> [F; 3] {
+        let half = F::lit(0.5);
+        let o = [
+            (F::lit(px as f64) + half - self.cx) / self.fx,
+            (F::lit(py as f64) + half - self.cy) / self.fy,
+            F::one(),
+        ];
+        // world = R_cwᵀ · optical
+        let mut d = [F::zero(); 3];
+        for (j, dj) in d.iter_mut().enumerate() {
+            *dj = self.r[0][j] * o[0] + self.r[1][j] * o[1] + self.r[2][j] * o[2];
+        }
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        [d[0] / n, d[1] / n, d[2] / n]
+    }
+}
+
+/// A projected, visible Gaussian: what the tile rasterizer reads.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Splat2D<F> {
+    /// Pixel coordinates of the centre (continuous; pixel centres at i + 0.5).
+    pub mean: [F; 2],
+    /// Inverse 2D covariance (a, b, c) = (Σ⁻¹₀₀, Σ⁻¹₀₁, Σ⁻¹₁₁).
+    pub conic: [F; 3],
+    /// Opacity at time t, α(t) = sigmoid(o)·exp(−(Δt/e^s)²).
+    pub opacity: F,
+    /// Optical z of the centre (sort key and depth output).
+    pub depth: F,
+    /// Opacity-aware half-extent in pixels (x, y).
+    pub radius: [i32; 2],
+}
+
+/// Upstream gradient of one projected splat (summed over its pixels).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Splat2DGrad<F> {
+    pub mean: [F; 2],
+    pub conic: [F; 3],
+    pub opacity: F,
+    pub depth: F,
+}
+
+#[inline(always)]
+fn sigmoid<F: Real>(x: F) -> F {
+    F::one() / (F::one() + (-x).exp())
+}
+
+/// Intermediate values of one Gaussian's forward, recomputed for the backward pass.
+struct Fwd<F> {
+    dt: F,
+    sig: F,
+    tfac: F,
+    opacity: F,
+    qraw: [F; 4],
+    qnorm: F,
+    qn: [F; 4],
+    rot: M3<F>,
+    scale: [F; 3],
+    pc: [F; 3],
+    cov_c: M3<F>,
+    j: [[F; 3]; 2],
+    clamped: [bool; 2],
+    cov2d: [F; 3],
+}
+
+/// Evaluates the time functions and the EWA projection of Gaussian `i` at time `t`;
+/// `None` when it is culled (behind the near plane, degenerate or transparent).
+fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Option<Fwd<F>> {
+    let dt = t - g.t_center[i];
+    let sig = sigmoid(g.opacity[i]);
+    let rr = dt * (-g.t_scale[i]).exp();
+    let tfac = (-(rr * rr)).exp();
+    let opacity = sig * tfac;
+    if opacity.as_f64() < MIN_ALPHA {
+        return None;
+    }
+    let m = &g.motion[9 * i..9 * i + 9];
+    let dt2 = dt * dt;
+    let dt3 = dt2 * dt;
+    let mut p = [F::zero(); 3];
+    for k in 0..3 {
+        p[k] = g.means[3 * i + k] + m[k] * dt + m[3 + k] * dt2 + m[6 + k] * dt3;
+    }
+    let mut pc = cam.t;
+    for (a, pca) in pc.iter_mut().enumerate() {
+        *pca += cam.r[a][0] * p[0] + cam.r[a][1] * p[1] + cam.r[a][2] * p[2];
+    }
+    let z = pc[2];
+    if z.as_f64() < NEAR_PLANE || z.as_f64() > FAR_PLANE {
+        return None;
+    }
+    let mut qraw = [F::zero(); 4];
+    for k in 0..4 {
+        qraw[k] = g.rotation[4 * i + k] + dt * g.omega[4 * i + k];
+    }
+    let qnorm = qraw.iter().map(|v| *v * *v).sum::<F>().sqrt();
+    if qnorm.as_f64() < MIN_QUAT_NORM {
+        return None;
+    }
+    let qn = [
+        qraw[0] / qnorm,
+        qraw[1] / qnorm,
+        qraw[2] / qnorm,
+        qraw[3] / qnorm,
+    ];
+    let rot = quat_to_mat(qn);
+    let scale = [
+        g.log_scale[3 * i].exp(),
+        g.log_scale[3 * i + 1].exp(),
+        g.log_scale[3 * i + 2].exp(),
+    ];
+    // M = R S; Σ = M Mᵀ; Σ_c = W Σ Wᵀ = (W M)(W M)ᵀ.
+    let mut mm = rot;
+    for row in mm.iter_mut() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v *= scale[c];
+        }
+    }
+    let wm = mat_mul(&cam.r, &mm);
+    let cov_c = mat_mul(&wm, &transpose(&wm));
+    // Jacobian with gsplat's clamp of x/z, y/z.
+    let margin = F::lit(JACOBIAN_CLAMP_MARGIN);
+    let tanx = F::lit(0.5 * cam.width as f64) / cam.fx;
+    let tany = F::lit(0.5 * cam.height as f64) / cam.fy;
+    let lim_x_neg = cam.cx / cam.fx + margin * tanx;
+    let lim_x_pos = (F::lit(cam.width as f64) - cam.cx) / cam.fx + margin * tanx;
+    let lim_y_neg = cam.cy / cam.fy + margin * tany;
+    let lim_y_pos = (F::lit(cam.height as f64) - cam.cy) / cam.fy + margin * tany;
+    let ux = pc[0] / z;
+    let uy = pc[1] / z;
+    let cux = ux.max(-lim_x_neg).min(lim_x_pos);
+    let cuy = uy.max(-lim_y_neg).min(lim_y_pos);
+    let clamped = [cux != ux, cuy != uy];
+    let j = [
+        [cam.fx / z, F::zero(), -cam.fx * cux / z],
+        [F::zero(), cam.fy / z, -cam.fy * cuy / z],
+    ];
+    // Σ2D = J Σ_c Jᵀ + blur·I.
+    let mut js = [[F::zero(); 3]; 2];
+    for a in 0..2 {
+        for b in 0..3 {
+            js[a][b] = j[a][0] * cov_c[0][b] + j[a][1] * cov_c[1][b] + j[a][2] * cov_c[2][b];
+        }
+    }
+    let dot = |a: &[F; 3], b: &[F; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let blur = F::lit(BLUR_2D);
+    let cov2d = [
+        dot(&js[0], &j[0]) + blur,
+        dot(&js[0], &j[1]),
+        dot(&js[1], &j[1]) + blur,
+    ];
+    Some(Fwd {
+        dt,
+        sig,
+        tfac,
+        opacity,
+        qraw,
+        qnorm,
+        qn,
+        rot,
+        scale,
+        pc,
+        cov_c,
+        j,
+        clamped,
+        cov2d,
+    })
+}
+
+/// Projects Gaussian `i` at normalised time `t`; `None` when culled.
+pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Option<Splat2D<F>> {
+    let f = forward_one(g, i, cam, t)?;
+    let [s00, s01, s11] = f.cov2d;
+    let det = s00 * s11 - s01 * s01;
+    if det.as_f64().is_nan() || det.as_f64() <= 0.0 {
+        return None;
+    }
+    let inv = F::one() / det;
+    let conic = [s11 * inv, -s01 * inv, s00 * inv];
+    let z = f.pc[2];
+    let mean = [cam.fx * f.pc[0] / z + cam.cx, cam.fy * f.pc[1] / z + cam.cy];
+    let ext = (2.0 * (f.opacity.as_f64() / MIN_ALPHA).ln())
+        .sqrt()
+        .min(GAUSSIAN_EXTEND);
+    let rx = (ext * s00.as_f64().sqrt()).ceil();
+    let ry = (ext * s11.as_f64().sqrt()).ceil();
+    if !(rx.is_finite() && ry.is_finite()) || (rx <= 0.0 && ry <= 0.0) {
+        return None;
+    }
+    let (mx, my) = (mean[0].as_f64(), mean[1].as_f64());
+    if mx + rx <= 0.0
+        || mx - rx >= cam.width as f64
+        || my + ry <= 0.0
+        || my - ry >= cam.height as f64
+    {
+        return None;
+    }
+    // Radii beyond a few image sizes add nothing but loop work; clamp for integer safety.
+    let lim = 4.0 * (cam.width + cam.height) as f64;
+    Some(Splat2D {
+        mean,
+        conic,
+        opacity: f.opacity,
+        depth: z,
+        radius: [rx.min(lim) as i32, ry.min(lim) as i32],
+    })
+}
+
+/// Splatted features of Gaussian `i` at time t (Lite: RGB; Full: `[albedo, spec, Δt·f_t]`).
+#[inline]
+pub fn features_at<F: Real>(g: &Gaussians<F>, i: usize, t: F, out: &mut [F]) {
+    let fd = g.appearance.feature_dim();
+    let src = &g.features[i * fd..(i + 1) * fd];
+    out[..fd].copy_from_slice(src);
+    if g.appearance == Appearance::Full {
+        let dt = t - g.t_center[i];
+        for v in &mut out[6..9] {
+            *v *= dt;
+        }
+    }
+}
+
+/// Gradient of one Gaussian's parameters (all groups except the shared MLP).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GaussGrad<F> {
+    pub means: [F; 3],
+    pub motion: [F; 9],
+    pub rotation: [F; 4],
+    pub omega: [F; 4],
+    pub log_scale: [F; 3],
+    pub opacity: F,
+    pub t_center: F,
+    pub t_scale: F,
+    pub features: [F; 9],
+}
+
+impl<F: Real> GaussGrad<F> {
+    /// Adds this row into Gaussian `i` of `grads`.
+    pub fn add_to(&self, grads: &mut Gaussians<F>, i: usize) {
+        let fd = grads.appearance.feature_dim();
+        let add = |dst: &mut [F], src: &[F]| {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += *s;
+            }
+        };
+        add(&mut grads.means[3 * i..3 * i + 3], &self.means);
+        add(&mut grads.motion[9 * i..9 * i + 9], &self.motion);
+        add(&mut grads.rotation[4 * i..4 * i + 4], &self.rotation);
+        add(&mut grads.omega[4 * i..4 * i + 4], &self.omega);
+        add(&mut grads.log_scale[3 * i..3 * i + 3], &self.log_scale);
+        grads.opacity[i] += self.opacity;
+        grads.t_center[i] += self.t_center;
+        grads.t_scale[i] += self.t_scale;
+        add(
+            &mut grads.features[fd * i..fd * (i + 1)],
+            &self.features[..fd],
+        );
+    }
+}
+
+/// Reverse of `project_one` and `features_at` for Gaussian `i`: writes ∂L/∂(every
+/// parameter of i) into `out` (overwriting it), given the splat's upstream gradient `v` and ∂L/∂(splatted features)
+/// `v_feat`. With `detach_dt` the motion, rotation and time-feature paths do not reach
+/// μ_t (SpacetimeGS's `Δt.detach()`).
+#[allow(clippy::too_many_arguments)]
+pub fn backward_one<F: Real>(
+    g: &Gaussians<F>,
+    i: usize,
+    cam: &Cam<F>,
+    t: F,
+    v: &Splat2DGrad<F>,
+    v_feat: &[F],
+    detach_dt: bool,
+    out: &mut GaussGrad<F>,
+) {
+    *out = GaussGrad::default();
+    let Some(f) = forward_one(g, i, cam, t) else {
+        return;
+    };
+    let zero = F::zero();
+    let two = F::lit(2.0);
+    let fd = g.appearance.feature_dim();
+    // Features.
+    let mut v_dt_other = zero;
+    for k in 0..fd {
+        let vf = v_feat[k];
+        if g.appearance == Appearance::Full && k >= 6 {
+            out.features[k] += f.dt * vf;
+            v_dt_other += g.features[i * fd + k] * vf;
+        } else {
+            out.features[k] += vf;
+        }
+    }
+    // Opacity α = sig·tfac.
+    out.opacity = v.opacity * f.opacity * (F::one() - f.sig);
+    let es = (-g.t_scale[i]).exp();
+    let rr = f.dt * es;
+    let v_dt_opa = v.opacity * f.opacity * (-two * rr * es);
+    out.t_scale = v.opacity * f.opacity * two * rr * rr;
+    let _ = f.tfac;
+
+    // Conic → Σ2D: v_Σ = −C G C with G the symmetric gradient (G01 = G10 = v_b / 2).
+    let [s00, s01, s11] = f.cov2d;
+    let inv = F::one() / (s00 * s11 - s01 * s01);
+    let c = [[s11 * inv, -s01 * inv], [-s01 * inv, s00 * inv]];
+    let half = F::lit(0.5);
+    let gm = [
+        [v.conic[0], half * v.conic[1]],
+        [half * v.conic[1], v.conic[2]],
+    ];
+    let mut cg = [[zero; 2]; 2];
+    for a in 0..2 {
+        for b in 0..2 {
+            cg[a][b] = c[a][0] * gm[0][b] + c[a][1] * gm[1][b];
+        }
+    }
+    let mut vs = [[zero; 2]; 2];
+    for a in 0..2 {
+        for b in 0..2 {
+            vs[a][b] = -(cg[a][0] * c[0][b] + cg[a][1] * c[1][b]);
+        }
+    }
+    // Σ2D = J Σc Jᵀ: v_Σc = Jᵀ vs J; v_J = 2 vs J Σc (vs, Σc symmetric).
+    let j = &f.j;
+    let mut v_cov_c = [[zero; 3]; 3];
+    for a in 0..3 {
+        for b in 0..3 {
+            let mut s = zero;
+            for p in 0..2 {
+                for q in 0..2 {
+                    s += j[p][a] * vs[p][q] * j[q][b];
+                }
+            }
+            v_cov_c[a][b] = s;
+        }
+    }
+    let mut jsc = [[zero; 3]; 2];
+    for p in 0..2 {
+        for b in 0..3 {
+            jsc[p][b] = j[p][0] * f.cov_c[0][b] + j[p][1] * f.cov_c[1][b] + j[p][2] * f.cov_c[2][b];
+        }
+    }
+    let mut v_j = [[zero; 3]; 2];
+    for a in 0..2 {
+        for b in 0..3 {
+            v_j[a][b] = two * (vs[a][0] * jsc[0][b] + vs[a][1] * jsc[1][b]);
+        }
+    }
+    // J and mean2d → p_c.
+    let [x, y, z] = f.pc;
+    let iz = F::one() / z;
+    let iz2 = iz * iz;
+    let mut v_pc = [zero; 3];
+    v_pc[0] += cam.fx * iz * v.mean[0];
+    v_pc[1] += cam.fy * iz * v.mean[1];
+    v_pc[2] += -cam.fx * x * iz2 * v.mean[0] - cam.fy * y * iz2 * v.mean[1] + v.depth;
+    // J00 = fx/z, J11 = fy/z, J02 = −fx·u/z, J12 = −fy·w/z with u = x/z (unless clamped).
+    v_pc[2] += -cam.fx * iz2 * v_j[0][0] - cam.fy * iz2 * v_j[1][1];
+    let u = -j[0][2] * z / cam.fx;
+    let w = -j[1][2] * z / cam.fy;
+    // ∂J02/∂z at fixed u = fx·u/z²; through u = x/z: ∂u/∂x = 1/z, ∂u/∂z = −x/z².
+    v_pc[2] += cam.fx * u * iz2 * v_j[0][2] + cam.fy * w * iz2 * v_j[1][2];
+    if !f.clamped[0] {
+        let dj_du = -cam.fx * iz * v_j[0][2];
+        v_pc[0] += dj_du * iz;
+        v_pc[2] += dj_du * (-x * iz2);
+    }
+    if !f.clamped[1] {
+        let dj_dw = -cam.fy * iz * v_j[1][2];
+        v_pc[1] += dj_dw * iz;
+        v_pc[2] += dj_dw * (-y * iz2);
+    }
+    // p_c = W p + t → v_p = Wᵀ v_pc.
+    let mut v_p = [zero; 3];
+    for (b, vpb) in v_p.iter_mut().enumerate() {
+        *vpb = cam.r[0][b] * v_pc[0] + cam.r[1][b] * v_pc[1] + cam.r[2][b] * v_pc[2];
+    }
+    // Σc = W Σ Wᵀ → v_Σ = Wᵀ v_Σc W; Σ = M Mᵀ → v_M = 2 v_Σ M (v_Σ symmetric).
+    let v_sigma = mat_mul(&transpose(&cam.r), &mat_mul(&v_cov_c, &cam.r));
+    let mut mm = f.rot;
+    for row in mm.iter_mut() {
+        for (cc, val) in row.iter_mut().enumerate() {
+            *val *= f.scale[cc];
+        }
+    }
+    let vsm = mat_mul(&v_sigma, &mm);
+    let mut v_rot = [[zero; 3]; 3];
+    let mut v_scale = [zero; 3];
+    for a in 0..3 {
+        for b in 0..3 {
+            let vm = two * vsm[a][b];
+            v_rot[a][b] = vm * f.scale[b];
+            v_scale[b] += vm * f.rot[a][b];
+        }
+    }
+    for k in 0..3 {
+        out.log_scale[k] = v_scale[k] * f.scale[k];
+    }
+    // R(qn), qn = qraw/|qraw|, qraw = q + Δt ω.
+    let v_qn = quat_to_mat_vjp(f.qn, &v_rot);
+    let d = f.qn.iter().zip(&v_qn).map(|(a, b)| *a * *b).sum::<F>();
+    let mut v_qraw = [zero; 4];
+    for k in 0..4 {
+        v_qraw[k] = (v_qn[k] - f.qn[k] * d) / f.qnorm;
+        out.rotation[k] = v_qraw[k];
+        out.omega[k] = f.dt * v_qraw[k];
+        v_dt_other += g.omega[4 * i + k] * v_qraw[k];
+    }
+    let _ = f.qraw;
+    // Motion: p = μ + b1Δt + b2Δt² + b3Δt³.
+    let dt = f.dt;
+    let m = &g.motion[9 * i..9 * i + 9];
+    for k in 0..3 {
+        out.means[k] = v_p[k];
+        out.motion[k] = dt * v_p[k];
+        out.motion[3 + k] = dt * dt * v_p[k];
+        out.motion[6 + k] = dt * dt * dt * v_p[k];
+        v_dt_other += v_p[k] * (m[k] + two * m[3 + k] * dt + F::lit(3.0) * m[6 + k] * dt * dt);
+    }
+    // μ_t: Δt = t − μ_t.
+    let v_dt = if detach_dt {
+        v_dt_opa
+    } else {
+        v_dt_opa + v_dt_other
+    };
+    out.t_center = -v_dt;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quat_matrix_is_rotation_and_vjp_matches_fd() {
+        let q = [0.8f64, 0.2, -0.3, 0.4];
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let qn = q.map(|v| v / n);
+        let r = quat_to_mat(qn);
+        let rrt = mat_mul(&r, &transpose(&r));
+        for a in 0..3 {
+            for b in 0..3 {
+                let e = if a == b { 1.0 } else { 0.0 };
+                assert!((rrt[a][b] - e).abs() < 1e-12);
+            }
+        }
+        // L = Σ G ⊙ R(q) for a fixed G: compare vjp with central differences.
+        let gm = [[0.3, -1.0, 0.5], [0.2, 0.7, -0.4], [1.1, -0.6, 0.9]];
+        let lf = |q: [f64; 4]| {
+            let r = quat_to_mat(q);
+            (0..9)
+                .map(|k| gm[k / 3][k % 3] * r[k / 3][k % 3])
+                .sum::<f64>()
+        };
+        let an = quat_to_mat_vjp(q, &gm);
+        for k in 0..4 {
+            let mut qp = q;
+            let mut qm = q;
+            qp[k] += 1e-6;
+            qm[k] -= 1e-6;
+            let fd = (lf(qp) - lf(qm)) / 2e-6;
+            assert!((fd - an[k]).abs() < 1e-7, "{k}: {fd} vs {}", an[k]);
+        }
+    }
+}

@@ -1,0 +1,356 @@
+//! Owns the CPU backward pass: per-pixel decoder backward (Full), per-tile rasterizer
+//! backward, the reduction of per-intersection gradients to per-Gaussian splat gradients,
+//! and the projection / time-chain backward into every parameter group.
+//!
+//! Rasterizer backward (gsplat `RasterizeToPixels3DGSBwd.cu`, replayed front to back as in
+//! brush): for splat i at a pixel with transmittance `T_i` before it and output `C`,
+//! - `∂C_c/∂c_i = α_i·T_i` (colour/feature channels and the depth channel `z_i`),
+//! - `∂C_c/∂α_i = c_i·T_i − R_c/(1 − α_i)`, where `R_c = C_c − Σ_{j≤i} c_j·α_j·T_j` is
+//!   everything behind i including `T_final·bg_c`,
+//! - `∂alpha/∂α_i = T_final/(1 − α_i)`,
+//! - unless α was clamped to 0.99: `∂α/∂o = e^{−σ}`, `∂α/∂σ = −α`,
+//!   `∂σ/∂conic = (½dx², dx·dy, ½dy²)`, `∂σ/∂mean = (a·dx + b·dy, b·dx + c·dy)`.
+//!
+//! Race freedom: every (tile, splat) intersection owns one gradient row; tiles run in
+//! parallel, then rows are summed per Gaussian in a fixed order, so results do not depend
+//! on the thread count.
+
+use super::backend::{CpuBackend, PixelGrads, ViewStats};
+use super::consts::*;
+use super::decoder;
+use super::model::{Appearance, Gaussians, Gradients};
+use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
+use super::raster_fwd::raw_alpha;
+use super::{Real, SplatError};
+use rayon::prelude::*;
+
+fn check_len(what: &str, got: usize, expected: usize) -> Result<(), SplatError> {
+    if got != expected {
+        return Err(SplatError::Shape {
+            what: what.into(),
+            expected,
+            got,
+        });
+    }
+    Ok(())
+}
+
+impl<F: Real> CpuBackend<F> {
+    pub(crate) fn backward_impl(
+        &mut self,
+        model: &Gaussians<F>,
+        up: &PixelGrads<F>,
+        grads: &mut Gradients<F>,
+    ) -> Result<ViewStats<F>, SplatError> {
+        let st = &self.st;
+        let Some(cam) = st.cam else {
+            return Err(SplatError::NoForward("no forward pass yet".into()));
+        };
+        if !st.valid
+            || st.n != model.len()
+            || st.appearance != Some(model.appearance)
+            || st.ray_origin != model.ray_origin_input
+        {
+            return Err(SplatError::NoForward(format!(
+                "last forward had {} Gaussians ({:?}), backward got {} ({:?})",
+                st.n,
+                st.appearance,
+                model.len(),
+                model.appearance
+            )));
+        }
+        if grads.appearance != model.appearance {
+            return Err(SplatError::Appearance);
+        }
+        grads.validate()?;
+        check_len("gradient model", grads.len(), model.len())?;
+        check_len("gradient MLP", grads.mlp.len(), model.mlp.len())?;
+        let (w, h) = (cam.width, cam.height);
+        let np = w * h;
+        check_len("dL/dcolor", up.color.len(), np * 3)?;
+        if let Some(a) = up.alpha {
+            check_len("dL/dalpha", a.len(), np)?;
+        }
+        if let Some(d) = up.depth {
+            check_len("dL/ddepth", d.len(), np)?;
+        }
+        let fd = model.appearance.feature_dim();
+        let ch = fd + 1;
+        let n = model.len();
+        let bw = &mut self.bw;
+
+        // 1. Per-pixel gradients of the blended channels (decoder backward for Full).
+        bw.v_feat_pix.clear();
+        bw.v_feat_pix.resize(np * fd, F::zero());
+        bw.v_alpha_pix.clear();
+        match up.alpha {
+            Some(a) => bw.v_alpha_pix.extend_from_slice(a),
+            None => bw.v_alpha_pix.resize(np, F::zero()),
+        }
+        bw.v_depth_pix.clear();
+        match up.depth {
+            Some(d) => bw.v_depth_pix.extend_from_slice(d),
+            None => bw.v_depth_pix.resize(np, F::zero()),
+        }
+        match model.appearance {
+            Appearance::Lite => bw.v_feat_pix.copy_from_slice(up.color),
+            Appearance::Full => {
+                let origin = model.ray_origin_input.then_some(cam.centre);
+                let acc = &st.accum;
+                let nw = model.mlp.len();
+                let v_mlp = bw
+                    .v_feat_pix
+                    .par_chunks_mut(w * fd)
+                    .enumerate()
+                    .map(|(y, vrow)| {
+                        let mut vw = vec![F::zero(); nw];
+                        for x in 0..w {
+                            let p = y * w + x;
+                            let dir = cam.ray_dir(x, y);
+                            decoder::decode_backward(
+                                &model.mlp,
+                                &acc[p * ch..p * ch + 9],
+                                &dir,
+                                origin.as_ref(),
+                                &up.color[3 * p..3 * p + 3],
+                                &mut vrow[x * 9..x * 9 + 9],
+                                &mut vw,
+                            );
+                        }
+                        vw
+                    })
+                    .reduce(
+                        || vec![F::zero(); nw],
+                        |mut a, b| {
+                            for (x, y) in a.iter_mut().zip(&b) {
+                                *x += *y;
+                            }
+                            a
+                        },
+                    );
+                for (g, v) in grads.mlp.iter_mut().zip(&v_mlp) {
+                    *g += *v;
+                }
+            }
+        }
+
+        // 2. Per-tile rasterizer backward into per-intersection rows.
+        let k_row = 7 + fd;
+        let tiles_x = w.div_ceil(TILE_SIZE);
+        let tiles_y = h.div_ceil(TILE_SIZE);
+        let n_tiles = tiles_x * tiles_y;
+        let n_isect = st.isect.len();
+        bw.isect_grads.clear();
+        bw.isect_grads.resize(n_isect * k_row, F::zero());
+        {
+            let mut slices: Vec<(usize, &mut [F])> = Vec::with_capacity(n_tiles);
+            let mut rest: &mut [F] = &mut bw.isect_grads;
+            for k in 0..n_tiles {
+                let len = (st.tile_offsets[k + 1] - st.tile_offsets[k]) * k_row;
+                let (a, b) = rest.split_at_mut(len);
+                slices.push((k, a));
+                rest = b;
+            }
+            let ctx = TileCtx {
+                splats: &st.splats,
+                bbox: &st.bbox,
+                feats: &st.feats,
+                fd,
+                w,
+                h,
+                accum: &st.accum,
+                t_final: &st.t_final,
+                n_contrib: &st.n_contrib,
+                v_feat: &bw.v_feat_pix,
+                v_alpha: &bw.v_alpha_pix,
+                v_depth: &bw.v_depth_pix,
+            };
+            let isect = &st.isect;
+            let offs = &st.tile_offsets;
+            slices.into_par_iter().for_each_init(
+                || vec![F::zero(); TILE_SIZE * TILE_SIZE * (ch + 1)],
+                |scratch, (tile, out)| {
+                    let list = &isect[offs[tile]..offs[tile + 1]];
+                    backward_tile(&ctx, list, tile % tiles_x, tile / tiles_x, scratch, out);
+                },
+            );
+        }
+
+        // 3. Sum intersection rows per Gaussian (fixed order: deterministic).
+        bw.splat_grads.clear();
+        bw.splat_grads.resize(n, Splat2DGrad::default());
+        bw.feat_grads.clear();
+        bw.feat_grads.resize(n * fd, F::zero());
+        for (row, &gid) in bw.isect_grads.chunks_exact(k_row).zip(&st.isect) {
+            let g = gid as usize;
+            let sg = &mut bw.splat_grads[g];
+            sg.mean[0] += row[0];
+            sg.mean[1] += row[1];
+            sg.conic[0] += row[2];
+            sg.conic[1] += row[3];
+            sg.conic[2] += row[4];
+            sg.opacity += row[5];
+            sg.depth += row[6];
+            for (d, s) in bw.feat_grads[g * fd..(g + 1) * fd]
+                .iter_mut()
+                .zip(&row[7..])
+            {
+                *d += *s;
+            }
+        }
+
+        // 4. Projection and time backward per Gaussian (parallel), then accumulate.
+        bw.param_grads.clear();
+        bw.param_grads.resize(n, GaussGrad::default());
+        let t = st.t;
+        let detach = st.detach_dt;
+        let visible = &st.visible;
+        let sg = &bw.splat_grads;
+        let fg = &bw.feat_grads;
+        bw.param_grads
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(i, out)| {
+                if visible[i] {
+                    backward_one(
+                        model,
+                        i,
+                        &cam,
+                        t,
+                        &sg[i],
+                        &fg[i * fd..(i + 1) * fd],
+                        detach,
+                        out,
+                    );
+                } else {
+                    *out = GaussGrad::default();
+                }
+            });
+        for (i, pg) in bw.param_grads.iter().enumerate() {
+            if visible[i] {
+                pg.add_to(grads, i);
+            }
+        }
+        let mean2d_grad_norm = sg
+            .iter()
+            .zip(visible)
+            .map(|(s, &v)| {
+                if v {
+                    (s.mean[0] * s.mean[0] + s.mean[1] * s.mean[1]).sqrt()
+                } else {
+                    F::zero()
+                }
+            })
+            .collect();
+        Ok(ViewStats { mean2d_grad_norm })
+    }
+}
+
+/// Read-only inputs shared by all tiles in the backward pass.
+struct TileCtx<'a, F> {
+    splats: &'a [Splat2D<F>],
+    bbox: &'a [[i32; 4]],
+    feats: &'a [F],
+    fd: usize,
+    w: usize,
+    h: usize,
+    accum: &'a [F],
+    t_final: &'a [F],
+    n_contrib: &'a [u32],
+    v_feat: &'a [F],
+    v_alpha: &'a [F],
+    v_depth: &'a [F],
+}
+
+/// Backward of one tile: replays the blend front to back, writing one gradient row
+/// `[mean(2), conic(3), opacity, depth, features(fd)]` per splat of the tile list.
+fn backward_tile<F: Real>(
+    c: &TileCtx<F>,
+    list: &[u32],
+    tx: usize,
+    ty: usize,
+    scratch: &mut [F],
+    out: &mut [F],
+) {
+    let fd = c.fd;
+    let ch = fd + 1;
+    let k_row = 7 + fd;
+    let px0 = tx * TILE_SIZE;
+    let py0 = ty * TILE_SIZE;
+    let px1 = (px0 + TILE_SIZE).min(c.w) - 1;
+    let py1 = (py0 + TILE_SIZE).min(c.h) - 1;
+    let n_loc = TILE_SIZE * TILE_SIZE;
+    // scratch: T per local pixel, then the running sum of blended channels per pixel.
+    let (t_loc, acc_loc) = scratch.split_at_mut(n_loc);
+    t_loc.fill(F::one());
+    acc_loc.fill(F::zero());
+    let mut max_nc = 0u32;
+    for py in py0..=py1 {
+        for px in px0..=px1 {
+            max_nc = max_nc.max(c.n_contrib[py * c.w + px]);
+        }
+    }
+    let max_alpha = F::lit(MAX_ALPHA);
+    let min_alpha = F::lit(MIN_ALPHA);
+    let half = F::lit(0.5);
+    let one = F::one();
+    for (k, &gid) in list.iter().enumerate().take(max_nc as usize) {
+        let g = gid as usize;
+        let s = &c.splats[g];
+        let f = &c.feats[g * fd..(g + 1) * fd];
+        let [bx0, by0, bx1, by1] = c.bbox[g];
+        let x0 = (bx0 as usize).max(px0);
+        let x1 = (bx1 as usize).min(px1);
+        let y0 = (by0 as usize).max(py0);
+        let y1 = (by1 as usize).min(py1);
+        let row = &mut out[k * k_row..(k + 1) * k_row];
+        let [ca, cb, cc] = s.conic;
+        for py in y0..=y1 {
+            for px in x0..=x1 {
+                let p = py * c.w + px;
+                if k as u32 >= c.n_contrib[p] {
+                    continue;
+                }
+                let Some((raw, dx, dy)) = raw_alpha(s, px, py) else {
+                    continue;
+                };
+                let alpha = raw.min(max_alpha);
+                if alpha < min_alpha {
+                    continue;
+                }
+                let li = (py - py0) * TILE_SIZE + (px - px0);
+                let t = t_loc[li];
+                let wgt = alpha * t;
+                let ra = one / (one - alpha);
+                let acc = &mut acc_loc[li * ch..(li + 1) * ch];
+                let out_p = &c.accum[p * ch..(p + 1) * ch];
+                let vf = &c.v_feat[p * fd..(p + 1) * fd];
+                let mut v_a = F::zero();
+                for ci in 0..fd {
+                    let contrib = f[ci] * wgt;
+                    let rest = out_p[ci] - acc[ci] - contrib;
+                    v_a += vf[ci] * (f[ci] * t - rest * ra);
+                    row[7 + ci] += wgt * vf[ci];
+                    acc[ci] += contrib;
+                }
+                let vd = c.v_depth[p];
+                let contrib = s.depth * wgt;
+                let rest = out_p[fd] - acc[fd] - contrib;
+                v_a += vd * (s.depth * t - rest * ra);
+                row[6] += wgt * vd;
+                acc[fd] += contrib;
+                v_a += c.v_alpha[p] * c.t_final[p] * ra;
+                t_loc[li] = t * (one - alpha);
+                if raw <= max_alpha {
+                    let v_sigma = -alpha * v_a;
+                    row[0] += v_sigma * (ca * dx + cb * dy);
+                    row[1] += v_sigma * (cb * dx + cc * dy);
+                    row[2] += half * dx * dx * v_sigma;
+                    row[3] += dx * dy * v_sigma;
+                    row[4] += half * dy * dy * v_sigma;
+                    row[5] += raw / s.opacity * v_a;
+                }
+            }
+        }
+    }
+}
