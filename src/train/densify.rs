@@ -175,6 +175,38 @@ impl DensifyStats {
         Ok(())
     }
 
+    /// Adds one rendered view from per-Gaussian gradient **norms** in pixel units (what
+    /// `splat::ViewStats::mean2d_grad_norm` holds) and integer radii (0 = not visible).
+    /// The norm is scaled by ½·√(W·H), which equals gsplat's per-axis (W/2, H/2) scaling
+    /// exactly for square views (the 120-view set) and approximately otherwise.
+    pub fn add_view_norms(
+        &mut self,
+        norms: &[f32],
+        radii: &[u32],
+        width: usize,
+        height: usize,
+    ) -> Result<(), DensifyError> {
+        let n = self.len();
+        for (what, got) in [("gradient norms", norms.len()), ("radii", radii.len())] {
+            if got != n {
+                return Err(DensifyError::Shape {
+                    what,
+                    expected: n,
+                    got,
+                });
+            }
+        }
+        let scale = 0.5 * ((width * height) as f32).sqrt();
+        for i in 0..n {
+            if radii[i] > 0 {
+                self.grad_accum[i] += norms[i] * scale;
+                self.count[i] += 1;
+                self.max_radius[i] = self.max_radius[i].max(radii[i] as f32);
+            }
+        }
+        Ok(())
+    }
+
     /// Mean statistic of Gaussian i (0 if never visible).
     pub fn mean_grad(&self, i: usize) -> f32 {
         if self.count[i] == 0 {
@@ -505,6 +537,11 @@ mod tests {
         assert_eq!(d.stats.mean_grad(3), 0.0);
         let mut s = DensifyStats::new(2);
         assert!(s.add_view(&[0.0; 3], &[1.0; 2], 10, 10).is_err());
+        // norms: a square 100×100 view scales by 50, radius 0 is skipped
+        s.add_view_norms(&[1e-5, 1.0], &[2, 0], 100, 100).unwrap();
+        assert!((s.mean_grad(0) - 5e-4).abs() < 1e-9);
+        assert_eq!(s.count, vec![1, 0]);
+        assert!(s.add_view_norms(&[0.0], &[1, 1], 10, 10).is_err());
     }
 
     #[test]

@@ -6,3 +6,4 @@ pub mod densify;
 pub mod init;
 pub mod loss;
 pub mod ply;
+pub mod trainer;
