@@ -22,6 +22,7 @@
 //! All accumulation is in f64.
 
 use crate::img::ImageF32;
+use rayon::prelude::*;
 
 /// Lower clamp on MSE in [`psnr`]; identical images report [`PSNR_CAP_DB`].
 pub const PSNR_MIN_MSE: f64 = 1e-10;
@@ -224,16 +225,12 @@ pub fn ssim_planar(
 ) -> Result<(f64, Vec<Vec<f64>>), MetricError> {
     check_planar(x, y, w, h)?;
     let g = ssim_taps();
-    let mut total = 0.0;
-    let mut maps = Vec::with_capacity(x.len());
-    for (xc, yc) in x.iter().zip(y) {
-        let st = channel_stats(xc, yc, w, h, &g);
-        let map: Vec<f64> = (0..w * h)
-            .map(|p| st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]))
-            .collect();
-        total += map.iter().sum::<f64>();
-        maps.push(map);
-    }
+    let maps: Vec<Vec<f64>> = x
+        .par_iter()
+        .zip(y)
+        .map(|(xc, yc)| channel_map(&channel_stats(xc, yc, w, h, &g)))
+        .collect();
+    let total: f64 = maps.iter().map(|m| m.iter().sum::<f64>()).sum();
     Ok((total / (w * h * x.len()) as f64, maps))
 }
 
@@ -276,33 +273,76 @@ pub fn ssim_backward_planar(
     check_planar(x, y, w, h)?;
     check_planar(x, upstream, w, h)?;
     let g = ssim_taps();
+    Ok(x.par_iter()
+        .zip(y)
+        .zip(upstream)
+        .map(|((xc, yc), uc)| channel_grad(&channel_stats(xc, yc, w, h, &g), xc, yc, uc, w, h, &g))
+        .collect())
+}
+
+/// ∂(Σ u·S)/∂x of one channel from its statistics (see [`ssim_backward_planar`]).
+fn channel_grad(
+    st: &ChannelStats,
+    xc: &[f64],
+    yc: &[f64],
+    uc: &[f64],
+    w: usize,
+    h: usize,
+    g: &[f64],
+) -> Vec<f64> {
     let n = w * h;
-    let mut out = Vec::with_capacity(x.len());
-    for ((xc, yc), uc) in x.iter().zip(y).zip(upstream) {
-        let st = channel_stats(xc, yc, w, h, &g);
-        let mut d_mu = vec![0.0; n];
-        let mut d_sxx = vec![0.0; n];
-        let mut d_sxy = vec![0.0; n];
-        for p in 0..n {
-            let s = st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]);
-            let (mx, my) = (st.mu_x[p], st.mu_y[p]);
-            let u = uc[p];
-            d_mu[p] = u
-                * s
-                * (2.0 * my / st.a1[p] - 2.0 * my / st.a2[p] - 2.0 * mx / st.b1[p]
-                    + 2.0 * mx / st.b2[p]);
-            d_sxx[p] = -u * s / st.b2[p];
-            d_sxy[p] = 2.0 * u * s / st.a2[p];
-        }
-        let f_mu = gaussian_filter(&d_mu, w, h, &g);
-        let f_sxx = gaussian_filter(&d_sxx, w, h, &g);
-        let f_sxy = gaussian_filter(&d_sxy, w, h, &g);
-        let grad: Vec<f64> = (0..n)
-            .map(|p| f_mu[p] + 2.0 * xc[p] * f_sxx[p] + yc[p] * f_sxy[p])
-            .collect();
-        out.push(grad);
+    let mut d_mu = vec![0.0; n];
+    let mut d_sxx = vec![0.0; n];
+    let mut d_sxy = vec![0.0; n];
+    for p in 0..n {
+        let s = st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]);
+        let (mx, my) = (st.mu_x[p], st.mu_y[p]);
+        let u = uc[p];
+        d_mu[p] = u
+            * s
+            * (2.0 * my / st.a1[p] - 2.0 * my / st.a2[p] - 2.0 * mx / st.b1[p]
+                + 2.0 * mx / st.b2[p]);
+        d_sxx[p] = -u * s / st.b2[p];
+        d_sxy[p] = 2.0 * u * s / st.a2[p];
     }
-    Ok(out)
+    let f_mu = gaussian_filter(&d_mu, w, h, g);
+    let f_sxx = gaussian_filter(&d_sxx, w, h, g);
+    let f_sxy = gaussian_filter(&d_sxy, w, h, g);
+    (0..n)
+        .map(|p| f_mu[p] + 2.0 * xc[p] * f_sxx[p] + yc[p] * f_sxy[p])
+        .collect()
+}
+
+fn channel_map(st: &ChannelStats) -> Vec<f64> {
+    (0..st.a1.len())
+        .map(|p| st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]))
+        .collect()
+}
+
+/// SSIM mean, map and the gradient of Σ upstream·S w.r.t. `a` in one pass (the local
+/// statistics are computed once). This is what the training loss calls.
+pub fn ssim_with_grad(
+    a: &ImageF32,
+    b: &ImageF32,
+    upstream: &ImageF32,
+) -> Result<(f64, ImageF32, ImageF32), MetricError> {
+    check_pair(a, b)?;
+    check_pair(a, upstream)?;
+    let (w, h) = (a.width, a.height);
+    let (x, y, u) = (planar(a), planar(b), planar(upstream));
+    let g = ssim_taps();
+    let per: Vec<(Vec<f64>, Vec<f64>)> = x
+        .par_iter()
+        .zip(&y)
+        .zip(&u)
+        .map(|((xc, yc), uc)| {
+            let st = channel_stats(xc, yc, w, h, &g);
+            (channel_map(&st), channel_grad(&st, xc, yc, uc, w, h, &g))
+        })
+        .collect();
+    let (maps, grads): (Vec<Vec<f64>>, Vec<Vec<f64>>) = per.into_iter().unzip();
+    let mean = maps.iter().map(|m| m.iter().sum::<f64>()).sum::<f64>() / (w * h * x.len()) as f64;
+    Ok((mean, interleave(&maps, w, h), interleave(&grads, w, h)))
 }
 
 /// Mean SSIM of `a` (rendered) against `b` (target), 3DGS definition.
@@ -452,6 +492,19 @@ mod tests {
         let (_, mz) = ssim_map(&z, &cb).unwrap();
         let want = SSIM_C1 / (d * d + SSIM_C1);
         assert!((mz.get(16, 16, 0) as f64 - want).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fused_value_and_gradient_agree_with_separate_calls() {
+        let mut rng = Rng::new(5);
+        let a = random_image(19, 13, 3, &mut rng);
+        let b = random_image(19, 13, 3, &mut rng);
+        let u = random_image(19, 13, 3, &mut rng);
+        let (mean, map, grad) = ssim_with_grad(&a, &b, &u).unwrap();
+        let (mean2, map2) = ssim_map(&a, &b).unwrap();
+        assert_eq!(mean, mean2);
+        assert_eq!(map, map2);
+        assert_eq!(grad, ssim_backward(&a, &b, &u).unwrap());
     }
 
     #[test]

@@ -103,25 +103,20 @@ pub fn view_loss(
         wm * view_weight as f64 / n
     };
 
-    let (ssim_mean, ssim_map) = metrics::ssim_map(render, target)?;
+    // ∂L/∂S = −λ·w·β/N per sample
+    let mut upstream = ImageF32::new(w, h, c);
+    for (i, u) in upstream.data.iter_mut().enumerate() {
+        *u = (-lambda * weight_at(i)) as f32;
+    }
+    let (ssim_mean, ssim_map, mut grad) = metrics::ssim_with_grad(render, target, &upstream)?;
     let mut value = 0.0f64;
     let mut l1 = 0.0f64;
-    let mut upstream = ImageF32::new(w, h, c);
-    let mut grad = ImageF32::new(w, h, c);
     for i in 0..render.data.len() {
         let d = render.data[i] as f64 - target.data[i] as f64;
         let wi = weight_at(i);
         l1 += d.abs();
         value += wi * ((1.0 - lambda) * d.abs() + lambda * (1.0 - ssim_map.data[i] as f64));
-        grad.data[i] = (wi * (1.0 - lambda) * sign(d)) as f32;
-        // ∂L/∂S = −λ·w·β/N
-        upstream.data[i] = (-lambda * wi) as f32;
-    }
-    if lambda > 0.0 {
-        let gs = metrics::ssim_backward(render, target, &upstream)?;
-        for (g, s) in grad.data.iter_mut().zip(&gs.data) {
-            *g += *s;
-        }
+        grad.data[i] += (wi * (1.0 - lambda) * sign(d)) as f32;
     }
     Ok(ViewLoss {
         value,
