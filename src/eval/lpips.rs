@@ -31,7 +31,7 @@
 //!
 //! # Implementation
 //! Activations are HWC f32. Each convolution is direct, parallel over output rows (rayon),
-//! and for a block of [`BLOCK`] neighbouring output pixels it streams each kernel row
+//! and for a block of `BLOCK` (8) neighbouring output pixels it streams each kernel row
 //! W[ky, kx, ci, :] once into the block's accumulators, so the inner loop is a contiguous
 //! axpy over output channels. Zero inputs (ReLU outputs) are skipped.
 
@@ -531,7 +531,8 @@ mod tests {
     }
 
     /// Compares with the independent numpy implementation in tests/py/lpips_ref.py on a
-    /// fixed image pair. Needs the Python venv (env STITCH4D_PYTHON, default
+    /// fixed image pair to 1e-5 (measured difference ~4e-8: f32 vs f64 accumulation).
+    /// Needs the Python venv (env STITCH4D_PYTHON, default
     /// `<repo>/.venv/bin/python`, packages in tests/py/requirements-metrics.txt);
     /// STITCH4D_SKIP_PYTHON=1 skips it where no venv exists.
     #[test]
@@ -585,8 +586,9 @@ mod tests {
             String::from_utf8_lossy(&out.stderr)
         );
         let theirs: f64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
+        eprintln!("LPIPS-Alex 67x53 pair: rust {ours:.8}, numpy {theirs:.8}");
         assert!(
-            (ours - theirs).abs() < 1e-4,
+            (ours - theirs).abs() < 1e-5,
             "rust {ours} vs numpy {theirs}"
         );
         assert!(ours > 0.01, "pair should differ: {ours}");

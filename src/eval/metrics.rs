@@ -8,7 +8,7 @@
 //!   [`PSNR_MIN_MSE`] = 1e-10, so the value is capped at [`PSNR_CAP_DB`] = 100 dB. Averages over
 //!   image sets stay finite that way; 100 dB is far above any real reconstruction.
 //! - **SSIM** (Wang et al. 2004 as implemented by 3DGS): 1-D Gaussian
-//!   g[k] = exp(−(k−5)²/(2·1.5²)), k = 0..10, normalised to sum 1; the 11×11 window is g gᵀ.
+//!   g\[k\] = exp(−(k−5)²/(2·1.5²)), k = 0..10, normalised to sum 1; the 11×11 window is g gᵀ.
 //!   Each channel is filtered separately with **zero padding 5** ("same" size), so border
 //!   windows see zeros. μ = G∗x, σ² = G∗x² − μ² (population variance), σxy = G∗(xy) − μxμy,
 //!   C1 = 0.01², C2 = 0.03², and
@@ -255,7 +255,7 @@ fn check_planar(x: &[Vec<f64>], y: &[Vec<f64>], w: usize, h: usize) -> Result<()
     Ok(())
 }
 
-/// Gradient of Σ_p,c u[c][p]·S[c][p] w.r.t. `x` (the first, rendered image), planar f64.
+/// Gradient of Σ_p,c u_cp·S_cp w.r.t. `x` (the first, rendered image), planar f64.
 /// `upstream` is ∂L/∂S per pixel and channel (e.g. −λ/N for a mean-SSIM loss term).
 ///
 /// Derivation: with Σxx = G∗x², Σxy = G∗(xy), and μy, Σyy held fixed (y is the target),

@@ -244,7 +244,7 @@ impl PlyTable {
 }
 
 /// Reads a binary little-endian PLY whose only element is `vertex` with float properties
-/// (what [`write`] produces).
+/// (what [`write()`] produces).
 pub fn read(path: &Path) -> Result<PlyTable, PlyError> {
     let bytes = std::fs::read(path).map_err(|source| PlyError::Io {
         path: path.to_path_buf(),
