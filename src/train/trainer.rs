@@ -449,9 +449,25 @@ mod tests {
     }
 
     fn setup(iterations: u64) -> (Trainer<CpuBackend<f32>>, Vec<TrainView>) {
+        setup_with(iterations, Appearance::Lite)
+    }
+
+    fn setup_with(
+        iterations: u64,
+        appearance: Appearance,
+    ) -> (Trainer<CpuBackend<f32>>, Vec<TrainView>) {
         let (gt, cams) = toy_scene();
         let mut backend = CpuBackend::<f32>::new();
-        let opts = RenderOptions::default();
+        // Full decodes empty pixels to sigmoid(MLP(ray)) ≈ 0.5, so its targets get a grey
+        // background (a black one would dominate the first hundreds of steps).
+        let bg = match appearance {
+            Appearance::Lite => 0.0,
+            Appearance::Full => 0.5,
+        };
+        let opts = RenderOptions {
+            background: vec![bg; 3],
+            ..Default::default()
+        };
         let mut views = Vec::new();
         let mut depths = Vec::new();
         for cam in &cams {
@@ -500,8 +516,7 @@ mod tests {
                 mask: None,
             })
             .collect();
-        let model =
-            init_from_depth(&frames, Appearance::Lite, &config.init, &mut Rng::new(1)).unwrap();
+        let model = init_from_depth(&frames, appearance, &config.init, &mut Rng::new(1)).unwrap();
         let extent = crate::train::init::camera_extent(cams.iter(), 1.0);
         let trainer = Trainer::new(config, model, extent, CpuBackend::new()).unwrap();
         (trainer, views)
@@ -521,6 +536,19 @@ mod tests {
         assert!(after > before + 3.0, "{before} → {after}");
         assert!(after > 32.0, "PSNR {after}");
         tr.adam.check(&tr.model).unwrap();
+    }
+
+    /// The Full appearance (9 features + MLP decoder) trains through the same loop.
+    #[test]
+    fn full_appearance_improves() {
+        let (mut tr, views) = setup_with(60, Appearance::Full);
+        let before = tr.evaluate_psnr(&views).unwrap();
+        let mlp0 = tr.model.mlp.clone();
+        tr.train(&views, None, false).unwrap();
+        let after = tr.evaluate_psnr(&views).unwrap();
+        eprintln!("toy fit (Full): PSNR {before:.2} → {after:.2} dB");
+        assert!(after > before + 2.0 && after > 30.0, "{before} → {after}");
+        assert_ne!(tr.model.mlp, mlp0);
     }
 
     #[test]
