@@ -145,6 +145,12 @@ fn row(model: &Gaussians, i: usize, opts: &PlyOptions, out: &mut Vec<f32>) -> bo
         PlyMode::Baked { t, min_opacity } => {
             let dt = t - model.t_center[i];
             let op = sigmoid(model.opacity[i]) * (-(dt / model.t_scale[i].exp()).powi(2)).exp();
+            // 0/0 when Δt = 0 and e^s underflows: the Gaussian is at its temporal peak
+            let op = if op.is_nan() {
+                sigmoid(model.opacity[i])
+            } else {
+                op
+            };
             if op < min_opacity {
                 return false;
             }

@@ -133,6 +133,17 @@ impl Default for TrainConfig {
     }
 }
 
+impl TrainConfig {
+    /// The scene extent: the `extent` override, else 3DGS's camera rule over the views
+    /// (`train::init::camera_extent`), falling back to `fallback` when all views share
+    /// one centre (a single panorama).
+    pub fn resolve_extent(&self, views: &[TrainView], fallback: f64) -> f64 {
+        self.extent.unwrap_or_else(|| {
+            super::init::camera_extent(views.iter().map(|v| &v.camera), fallback)
+        })
+    }
+}
+
 /// What one step measured.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StepReport {
@@ -517,7 +528,11 @@ mod tests {
             })
             .collect();
         let model = init_from_depth(&frames, appearance, &config.init, &mut Rng::new(1)).unwrap();
-        let extent = crate::train::init::camera_extent(cams.iter(), 1.0);
+        let extent = config.resolve_extent(&views, 1.0);
+        assert!(
+            (extent - 4.4).abs() < 1e-9,
+            "1.1 × camera radius 4, got {extent}"
+        );
         let trainer = Trainer::new(config, model, extent, CpuBackend::new()).unwrap();
         (trainer, views)
     }
