@@ -6,10 +6,13 @@
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 pub mod bag;
+pub mod bridge;
 pub mod cli;
+pub mod depth;
 pub mod eval;
 pub mod geometry;
 pub mod img;
+pub mod ingest;
 pub mod msgs;
 pub mod scene;
 pub mod splat;

@@ -17,8 +17,7 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {
-}
+pub enum Command {}
 
 /// Parses the command line, sets up logging and runs the subcommand.
 pub fn main() -> ExitCode {

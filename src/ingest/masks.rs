@@ -1,0 +1,344 @@
+//! Dynamic-object masks for a static 360° camera by temporal-median background subtraction
+//! (the classic approach, e.g. Cucchiara et al. 2003, "Detecting moving objects, ghosts and
+//! shadows in video streams"): background B(p) = per-pixel median over the frames, a pixel
+//! is dynamic in frame t when maxₖ |I_t,k(p) − B_k(p)| > τ, then a morphological opening
+//! removes speckle, a dilation makes the mask conservative, and connected blobs smaller than
+//! `min_blob_px` are dropped. All neighbourhood operations treat the ERP as horizontally
+//! periodic (column W−1 neighbours column 0); rows clamp at the poles.
+
+use super::{check_size, IngestError};
+use crate::img::ImageF32;
+use rayon::prelude::*;
+
+/// Parameters of `dynamic_masks`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DynamicMaskParams {
+    /// τ: threshold on the max-channel absolute difference to the background, in [0, 1]
+    /// units. 0.1 ≈ 25/255, the middle of the usual 20–30/255 range; lower catches more of
+    /// low-contrast objects but also noise and shadows.
+    pub tau: f32,
+    /// Radius (pixels, square element) of the opening that removes isolated detections.
+    pub open_radius: usize,
+    /// Radius (pixels) of the final dilation, which makes masks conservative: a missed
+    /// dynamic pixel corrupts the static reconstruction more than an extra masked one.
+    pub dilate_radius: usize,
+    /// Connected components (8-connectivity, wrap-around) smaller than this are dropped.
+    pub min_blob_px: usize,
+    /// Temporal window (frames) of the median; `None` uses all frames (best for short
+    /// clips such as U-S4D's 10 frames), `Some(k)` a centred sliding window of k frames.
+    pub window: Option<usize>,
+}
+
+impl Default for DynamicMaskParams {
+    fn default() -> Self {
+        Self {
+            tau: 0.1,
+            open_radius: 1,
+            dilate_radius: 1,
+            min_blob_px: 6,
+            window: None,
+        }
+    }
+}
+
+fn median_in_place(v: &mut [f32]) -> f32 {
+    v.sort_by(f32::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Per-pixel temporal median of `frames[lo..hi]`.
+fn median_background(frames: &[ImageF32], lo: usize, hi: usize) -> ImageF32 {
+    let f0 = &frames[lo];
+    let mut out = ImageF32::new(f0.width, f0.height, f0.channels);
+    out.data
+        .par_chunks_mut(f0.width * f0.channels)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let mut buf = Vec::with_capacity(hi - lo);
+            for (i, o) in row.iter_mut().enumerate() {
+                buf.clear();
+                buf.extend(
+                    frames[lo..hi]
+                        .iter()
+                        .map(|f| f.data[y * f0.width * f0.channels + i]),
+                );
+                *o = median_in_place(&mut buf);
+            }
+        });
+    out
+}
+
+/// Binary mask (as bools) of a W×H grid.
+#[derive(Clone, Debug, PartialEq)]
+struct Bits {
+    w: usize,
+    h: usize,
+    b: Vec<bool>,
+}
+
+/// Dilation (`grow`) or erosion with a (2r+1)² square, separable; x wraps, y clamps.
+fn morph(m: &Bits, r: usize, grow: bool) -> Bits {
+    if r == 0 {
+        return m.clone();
+    }
+    let (w, h) = (m.w, m.h);
+    let ri = r as i64;
+    let mut tmp = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = !grow;
+            for dx in -ri..=ri {
+                let xx = (x as i64 + dx).rem_euclid(w as i64) as usize;
+                let v = m.b[y * w + xx];
+                if grow {
+                    acc |= v
+                } else {
+                    acc &= v
+                }
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    let mut out = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = !grow;
+            for dy in -ri..=ri {
+                let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
+                let v = tmp[yy * w + x];
+                if grow {
+                    acc |= v
+                } else {
+                    acc &= v
+                }
+            }
+            out[y * w + x] = acc;
+        }
+    }
+    Bits { w, h, b: out }
+}
+
+/// Drops 8-connected components (x wraps) with fewer than `min_px` pixels.
+fn remove_small_blobs(m: &mut Bits, min_px: usize) {
+    if min_px <= 1 {
+        return;
+    }
+    let (w, h) = (m.w, m.h);
+    let mut seen = vec![false; w * h];
+    let mut stack = Vec::new();
+    let mut comp = Vec::new();
+    for start in 0..w * h {
+        if !m.b[start] || seen[start] {
+            continue;
+        }
+        comp.clear();
+        stack.push(start);
+        seen[start] = true;
+        while let Some(p) = stack.pop() {
+            comp.push(p);
+            let (x, y) = ((p % w) as i64, (p / w) as i64);
+            for dy in -1..=1i64 {
+                let yy = y + dy;
+                if yy < 0 || yy >= h as i64 {
+                    continue;
+                }
+                for dx in -1..=1i64 {
+                    let xx = (x + dx).rem_euclid(w as i64);
+                    let q = yy as usize * w + xx as usize;
+                    if m.b[q] && !seen[q] {
+                        seen[q] = true;
+                        stack.push(q);
+                    }
+                }
+            }
+        }
+        if comp.len() < min_px {
+            for &p in &comp {
+                m.b[p] = false;
+            }
+        }
+    }
+}
+
+/// Estimates one dynamic mask (1 = dynamic) per frame of a static camera's ERP video.
+/// Needs ≥ 3 frames (a median of fewer cannot reject a moving object); objects that stay
+/// on a pixel for more than half the window become background (a known limit of medians).
+pub fn dynamic_masks(
+    frames: &[ImageF32],
+    params: &DynamicMaskParams,
+) -> Result<Vec<ImageF32>, IngestError> {
+    if frames.len() < 3 {
+        return Err(IngestError::BadMaskInput(format!(
+            "need at least 3 frames for a temporal median, got {}",
+            frames.len()
+        )));
+    }
+    if !(params.tau.is_finite() && params.tau > 0.0) {
+        return Err(IngestError::BadMaskInput(format!(
+            "tau must be > 0, got {}",
+            params.tau
+        )));
+    }
+    let f0 = &frames[0];
+    if f0.width == 0 || f0.height == 0 || f0.channels == 0 {
+        return Err(IngestError::BadMaskInput("empty frame".into()));
+    }
+    for (i, f) in frames.iter().enumerate() {
+        check_size(&format!("frame {i}"), f, f0.width, f0.height, f0.channels)?;
+    }
+    let n = frames.len();
+    let global = match params.window {
+        None => Some(median_background(frames, 0, n)),
+        Some(k) if k >= n => Some(median_background(frames, 0, n)),
+        Some(k) if k < 3 => {
+            return Err(IngestError::BadMaskInput(format!("window {k} < 3 frames")));
+        }
+        Some(_) => None,
+    };
+    let (w, h, c) = (f0.width, f0.height, f0.channels);
+    let mut out = Vec::with_capacity(n);
+    for (t, f) in frames.iter().enumerate() {
+        let local;
+        let bg = if let Some(g) = &global {
+            g
+        } else {
+            let k = params.window.unwrap_or(n).min(n);
+            let lo = t.saturating_sub(k / 2).min(n - k);
+            local = median_background(frames, lo, lo + k);
+            &local
+        };
+        let mut bits = Bits {
+            w,
+            h,
+            b: (0..w * h)
+                .map(|p| {
+                    (0..c)
+                        .map(|k| (f.data[p * c + k] - bg.data[p * c + k]).abs())
+                        .fold(0.0f32, f32::max)
+                        > params.tau
+                })
+                .collect(),
+        };
+        bits = morph(
+            &morph(&bits, params.open_radius, false),
+            params.open_radius,
+            true,
+        );
+        bits = morph(&bits, params.dilate_radius, true);
+        remove_small_blobs(&mut bits, params.min_blob_px);
+        let data = bits.b.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+        out.push(ImageF32 {
+            width: w,
+            height: h,
+            channels: 1,
+            data,
+        });
+    }
+    Ok(out)
+}
+
+/// Intersection over union of two binary masks (values > 0.5 are "on"); 1 when both are
+/// empty. For reports and tests only.
+pub fn mask_iou(pred: &ImageF32, reference: &ImageF32) -> Result<f64, IngestError> {
+    check_size("mask", pred, reference.width, reference.height, 1)?;
+    check_size("reference mask", reference, pred.width, pred.height, 1)?;
+    let (mut inter, mut uni) = (0usize, 0usize);
+    for (a, b) in pred.data.iter().zip(&reference.data) {
+        let (a, b) = (*a > 0.5, *b > 0.5);
+        inter += usize::from(a && b);
+        uni += usize::from(a || b);
+    }
+    Ok(if uni == 0 {
+        1.0
+    } else {
+        inter as f64 / uni as f64
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_scene::TestScene;
+    use super::*;
+    use crate::geometry::{Erp, Pose};
+    use glam::DVec3;
+
+    #[test]
+    fn morphology_wraps_horizontally() {
+        let mut m = Bits {
+            w: 8,
+            h: 5,
+            b: vec![false; 40],
+        };
+        m.b[16] = true; // (0, 2)
+        let d = morph(&m, 1, true);
+        assert!(
+            d.b[16 + 7],
+            "dilation reaches the last column across the seam"
+        );
+        assert!(d.b[8 + 7] && d.b[24 + 7]);
+        assert!(!d.b[16 + 3] && !d.b[7]);
+        let e = morph(&d, 1, false);
+        assert_eq!(e.b.iter().filter(|b| **b).count(), 1, "erosion undoes it");
+        // A blob that crosses the seam is one component of 4 pixels.
+        let mut s = Bits {
+            w: 8,
+            h: 3,
+            b: vec![false; 24],
+        };
+        for p in [8, 9, 15, 14] {
+            s.b[p] = true;
+        }
+        remove_small_blobs(&mut s, 4);
+        assert_eq!(s.b.iter().filter(|b| **b).count(), 4);
+        remove_small_blobs(&mut s, 5);
+        assert_eq!(s.b.iter().filter(|b| **b).count(), 0);
+    }
+
+    #[test]
+    fn masks_find_the_car() {
+        let scene = TestScene::street(true);
+        let pose = Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X);
+        let erp = Erp::new(128, 64);
+        let renders: Vec<_> = (0..10)
+            .map(|f| scene.render_erp(&pose, f as f64 * 0.1, erp, 2))
+            .collect();
+        let frames: Vec<_> = renders.iter().map(|r| r.rgb.clone()).collect();
+        let masks = dynamic_masks(&frames, &DynamicMaskParams::default()).unwrap();
+        let mut ious = Vec::new();
+        for (m, r) in masks.iter().zip(&renders) {
+            ious.push(mask_iou(m, &r.mask).unwrap());
+        }
+        let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+        if std::env::var_os("STITCH4D_DUMP").is_some() {
+            for t in [0, 4, 8] {
+                let sheet = crate::img::contact_sheet(
+                    &[vec![&renders[t].rgb], vec![&masks[t], &renders[t].mask]],
+                    2,
+                );
+                sheet
+                    .save_png(std::path::Path::new(&format!("/tmp/mask_{t}.png")))
+                    .unwrap();
+            }
+        }
+        eprintln!("analytic street mask IoU per frame {ious:.3?}, mean {mean:.3}");
+        assert!(mean > 0.5, "mean IoU {mean}");
+        assert!(dynamic_masks(&frames[..2], &DynamicMaskParams::default()).is_err());
+    }
+
+    #[test]
+    fn iou_counts() {
+        let a = ImageF32::from_vec(4, 1, 1, vec![1.0, 1.0, 0.0, 0.0]).unwrap();
+        let b = ImageF32::from_vec(4, 1, 1, vec![0.0, 1.0, 1.0, 0.0]).unwrap();
+        assert!((mask_iou(&a, &b).unwrap() - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(
+            mask_iou(&ImageF32::new(4, 1, 1), &ImageF32::new(4, 1, 1)).unwrap(),
+            1.0
+        );
+        assert!(mask_iou(&a, &ImageF32::new(3, 1, 1)).is_err());
+    }
+}
