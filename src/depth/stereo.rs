@@ -1,0 +1,957 @@
+//! Cross-location spherical plane-sweep stereo with semi-global aggregation and a
+//! ground-plane prior: the default depth provider, which needs no model weights.
+//!
+//! For camera A and a neighbouring camera B (the nearest other locations):
+//! 1. **Sweep** (Collins 1996 plane sweep, here over concentric spheres, as in spherical
+//!    sweeps for omnidirectional stereo, e.g. Im et al. 2016): for each ERP pixel p of A and
+//!    each of D range hypotheses r_k, sampled uniformly in inverse range between
+//!    `min_range` and `max_range`, the point X = c_A + r_k·d_A(p) is projected into B's
+//!    ERP and B's grey value is sampled (bilinear, longitude wraps).
+//! 2. **Cost**: zero-mean normalised cross-correlation over a (2r+1)² window,
+//!    C = (1 − ZNCC)/2 ∈ [0, 1], computed with box sums over the warped image (longitude
+//!    wraps). Dynamic pixels (either side's mask) and textureless windows are excluded.
+//! 3. **Ground prior** (camera height h known): below the horizon, the plane range
+//!    g = h/(−d_z) is an upper bound of the true range (nothing lies under the ground), so
+//!    hypotheses beyond g(1 + 5 %) pay `beyond_ground_penalty`, and all pay a small
+//!    `ground_weight`·min(|ln(r_k/g)|/0.15, 1) pull toward the plane.
+//! 4. **SGM** (Hirschmüller 2008, "Stereo processing by semiglobal matching and mutual
+//!    information"): L_r(p,k) = C(p,k) + min(L_r(p−r,k), L_r(p−r,k±1) + P1,
+//!    minᵢ L_r(p−r,i) + P2) − minᵢ L_r(p−r,i), summed over 4 or 8 scanline directions;
+//!    horizontal and diagonal paths wrap around in longitude.
+//! 5. **WTA** with parabolic sub-hypothesis refinement (interpolated in inverse range).
+//! 6. **Confidence** = uniqueness (gap to the best cost more than one step away) × parallax
+//!    (B-pixel motion per hypothesis step, so pixels near the baseline's epipoles where
+//!    range is unobservable are rejected) × texture × not dynamic × left-right
+//!    consistency (A's point, re-projected into B, must agree with B's own estimate
+//!    within `lr_tolerance`).
+//! 7. **Fill** (where confidence < `confidence_threshold`): below the horizon the ground
+//!    range; above it, textured pixels take the horizontal distance of the nearest
+//!    confident pixel in their column (façades are vertical), textureless ones (sky)
+//!    `far_range`.
+//!
+//! With ~10 m baselines between cameras, overlap is partial: expect valid stereo on the
+//! street surfaces and façades seen by both cameras, and prior/propagated values elsewhere;
+//! the confidence map says which is which.
+
+use super::{DepthError, DepthInputs, DepthMap, DepthProvider};
+use crate::geometry::Erp;
+use crate::img::ImageF32;
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// Parameters of `SphericalSweepStereo`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StereoParams {
+    /// Width of the ERP on which matching runs (height keeps the aspect); results are
+    /// upsampled to the input size. Stereo at reduced resolution is both faster and more
+    /// robust to the large perspective change between far-apart cameras.
+    pub work_width: usize,
+    /// Number of range hypotheses D.
+    pub num_hypotheses: usize,
+    pub min_range: f64,
+    pub max_range: f64,
+    /// ZNCC window radius (window side 2r + 1).
+    pub window_radius: usize,
+    /// SGM penalty for a one-step change of hypothesis between neighbours.
+    pub p1: f32,
+    /// SGM penalty for larger jumps.
+    pub p2: f32,
+    /// 4 (horizontal + vertical) or 8 (plus diagonals) aggregation paths.
+    pub num_paths: usize,
+    /// How many nearest other cameras to match against (costs are averaged).
+    pub max_neighbours: usize,
+    pub ground_weight: f32,
+    pub beyond_ground_penalty: f32,
+    /// Relative range tolerance of the left-right check.
+    pub lr_tolerance: f64,
+    /// Minimum B-pixel motion (working-resolution pixels) per hypothesis step.
+    pub min_parallax_px: f64,
+    /// Also sweep planes of world-up and street-aligned normals (Gallup et al. 2007);
+    /// fronto-parallel (spherical) windows fail on the oblique road and façades at
+    /// ~10 m baselines.
+    pub slanted_planes: bool,
+    /// Minimum grey standard deviation of a matching window.
+    pub min_texture_std: f32,
+    /// Uniqueness margin: per-path cost gap that counts as fully unique.
+    pub uniqueness_margin: f32,
+    /// Pixels below this confidence are filled from the priors.
+    pub confidence_threshold: f32,
+    /// Range written for textureless pixels above the horizon (mostly sky).
+    pub far_range: f32,
+}
+
+impl Default for StereoParams {
+    fn default() -> Self {
+        Self {
+            work_width: 256,
+            num_hypotheses: 48,
+            min_range: 1.0,
+            max_range: 150.0,
+            window_radius: 2,
+            p1: 0.03,
+            p2: 0.25,
+            num_paths: 8,
+            max_neighbours: 2,
+            ground_weight: 0.05,
+            beyond_ground_penalty: 0.5,
+            lr_tolerance: 0.1,
+            min_parallax_px: 0.3,
+            slanted_planes: true,
+            min_texture_std: 0.01,
+            uniqueness_margin: 0.05,
+            confidence_threshold: 0.3,
+            far_range: 200.0,
+        }
+    }
+}
+
+/// Confidence written for filled pixels: ground plane, column propagation, far range.
+pub const FILL_CONFIDENCE_GROUND: f32 = 0.25;
+pub const FILL_CONFIDENCE_PROPAGATED: f32 = 0.1;
+pub const FILL_CONFIDENCE_FAR: f32 = 0.05;
+
+/// The default provider (see the module docs).
+#[derive(Clone, Debug, Default)]
+pub struct SphericalSweepStereo {
+    pub params: StereoParams,
+}
+
+/// One camera at working resolution.
+struct WorkCam {
+    centre: DVec3,
+    rot: glam::DQuat,
+    gray: Vec<f32>,
+    dynamic: Vec<bool>,
+    /// World-frame unit directions per pixel.
+    dirs: Vec<DVec3>,
+    height: Option<f64>,
+}
+
+/// Raw per-camera stereo result at working resolution.
+struct Raw {
+    range: Vec<f32>,
+    /// Confidence before the left-right check.
+    conf: Vec<f32>,
+    textured: Vec<bool>,
+}
+
+/// Area/bilinear resize of a (w×h×c) image to (tw×th): box average when the factor is an
+/// integer, otherwise bilinear with wrap-around in x.
+fn resize(img: &ImageF32, tw: usize, th: usize) -> ImageF32 {
+    if img.width == tw && img.height == th {
+        return img.clone();
+    }
+    let c = img.channels;
+    let mut out = ImageF32::new(tw, th, c);
+    if img.width % tw == 0 && img.height % th == 0 {
+        let (fx, fy) = (img.width / tw, img.height / th);
+        let n = (fx * fy) as f32;
+        for y in 0..th {
+            for x in 0..tw {
+                for k in 0..c {
+                    let mut s = 0.0;
+                    for yy in 0..fy {
+                        for xx in 0..fx {
+                            s += img.get(x * fx + xx, y * fy + yy, k);
+                        }
+                    }
+                    out.set(x, y, k, s / n);
+                }
+            }
+        }
+    } else {
+        let (sx, sy) = (img.width as f64 / tw as f64, img.height as f64 / th as f64);
+        let mut px = vec![0.0f32; c];
+        for y in 0..th {
+            for x in 0..tw {
+                img.sample_bilinear((x as f64 + 0.5) * sx, (y as f64 + 0.5) * sy, true, &mut px);
+                for (k, p) in px.iter().enumerate() {
+                    out.set(x, y, k, *p);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Box sum over a (2r+1)² window; x wraps, y clamps (edge rows repeat).
+fn box_sum(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let r = r.min(w / 2);
+    let mut tmp = vec![0.0f32; w * h];
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        let mut s: f32 = row[..=r].iter().sum::<f32>() + row[w - r..].iter().sum::<f32>();
+        // add index x + r + 1, remove x − r, both modulo w without divisions
+        let mut add = r + 1;
+        let mut sub = w - r;
+        if add >= w {
+            add -= w;
+        }
+        if sub >= w {
+            sub -= w;
+        }
+        for x in 0..w {
+            tmp[y * w + x] = s;
+            s += row[add] - row[sub];
+            add += 1;
+            sub += 1;
+            if add == w {
+                add = 0;
+            }
+            if sub == w {
+                sub = 0;
+            }
+        }
+    }
+    let mut out = vec![0.0f32; w * h];
+    let ri = r as i64;
+    let clamp = |y: i64| y.clamp(0, h as i64 - 1) as usize;
+    let mut s = vec![0.0f32; w];
+    for d in -ri..=ri {
+        let row = &tmp[clamp(d) * w..(clamp(d) + 1) * w];
+        for (a, b) in s.iter_mut().zip(row) {
+            *a += b;
+        }
+    }
+    for y in 0..h {
+        out[y * w..(y + 1) * w].copy_from_slice(&s);
+        let (ya, ys) = (clamp(y as i64 + ri + 1), clamp(y as i64 - ri));
+        for x in 0..w {
+            s[x] += tmp[ya * w + x] - tmp[ys * w + x];
+        }
+    }
+    out
+}
+
+/// One SGM recursion step for a pixel: `out = c + min(prev, prev±1 + p1, min(prev) + p2)
+/// − min(prev)`.
+#[inline]
+fn sgm_step(c: &[f32], prev: &[f32], out: &mut [f32], p1: f32, p2: f32) {
+    let d = c.len();
+    let mp = prev.iter().copied().fold(f32::INFINITY, f32::min);
+    for k in 0..d {
+        let mut v = prev[k];
+        if k > 0 {
+            v = v.min(prev[k - 1] + p1);
+        }
+        if k + 1 < d {
+            v = v.min(prev[k + 1] + p1);
+        }
+        v = v.min(mp + p2);
+        out[k] = c[k] + v - mp;
+    }
+}
+
+/// Semi-global aggregation of a W×H×D cost volume (pixel-major) over 4 or 8 paths.
+fn sgm(cost: &[f32], w: usize, h: usize, d: usize, p1: f32, p2: f32, paths: usize) -> Vec<f32> {
+    let mut total = vec![0.0f32; w * h * d];
+    // Horizontal paths, each row independent; run 1¼ laps so that the wrap-around seam is
+    // aggregated with history from the other side.
+    total
+        .par_chunks_mut(w * d)
+        .enumerate()
+        .for_each(|(y, trow)| {
+            let crow = &cost[y * w * d..(y + 1) * w * d];
+            let laps = w + w / 4;
+            for dir in [1i64, -1] {
+                let mut l = vec![0.0f32; w * d];
+                let mut prev = vec![0.0f32; d];
+                let mut cur = vec![0.0f32; d];
+                for i in 0..laps {
+                    let u = if dir > 0 { i % w } else { w - 1 - (i % w) };
+                    let c = &crow[u * d..(u + 1) * d];
+                    if i == 0 {
+                        cur.copy_from_slice(c);
+                    } else {
+                        sgm_step(c, &prev, &mut cur, p1, p2);
+                    }
+                    l[u * d..(u + 1) * d].copy_from_slice(&cur);
+                    std::mem::swap(&mut prev, &mut cur);
+                }
+                for (t, v) in trow.iter_mut().zip(&l) {
+                    *t += v;
+                }
+            }
+        });
+    // Row-sweep paths: down and up, with dx ∈ {0} (4 paths) or {−1, 0, 1} (8 paths).
+    let dxs: &[i64] = if paths >= 8 { &[-1, 0, 1] } else { &[0] };
+    for down in [true, false] {
+        for &dx in dxs {
+            let mut prev: Vec<f32> = vec![0.0; w * d];
+            let mut cur: Vec<f32> = vec![0.0; w * d];
+            for i in 0..h {
+                let y = if down { i } else { h - 1 - i };
+                let crow = &cost[y * w * d..(y + 1) * w * d];
+                if i == 0 {
+                    cur.copy_from_slice(crow);
+                } else {
+                    cur.par_chunks_mut(d).enumerate().for_each(|(u, out)| {
+                        let pu = (u as i64 - dx).rem_euclid(w as i64) as usize;
+                        sgm_step(
+                            &crow[u * d..(u + 1) * d],
+                            &prev[pu * d..(pu + 1) * d],
+                            out,
+                            p1,
+                            p2,
+                        );
+                    });
+                }
+                for (t, v) in total[y * w * d..(y + 1) * w * d].iter_mut().zip(&cur) {
+                    *t += v;
+                }
+                std::mem::swap(&mut prev, &mut cur);
+            }
+        }
+    }
+    total
+}
+
+/// Angle between two vectors (radians).
+fn angle(a: DVec3, b: DVec3) -> f64 {
+    a.cross(b).length().atan2(a.dot(b))
+}
+
+impl SphericalSweepStereo {
+    pub fn new(params: StereoParams) -> Self {
+        Self { params }
+    }
+
+    fn validate_params(&self) -> Result<(), DepthError> {
+        let p = &self.params;
+        let ok = p.work_width >= 8
+            && p.num_hypotheses >= 3
+            && p.min_range > 0.0
+            && p.max_range > p.min_range
+            && p.max_range.is_finite()
+            && (p.num_paths == 4 || p.num_paths == 8)
+            && p.far_range.is_finite()
+            && p.far_range > 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(DepthError::BadInput(format!(
+                "invalid stereo parameters {p:?}"
+            )))
+        }
+    }
+
+    /// Parameter s of hypothesis index k (fractional allowed), uniform in 1/s on
+    /// [s_min, s_max].
+    fn hyp_param(&self, k: f64, s_min: f64, s_max: f64) -> f64 {
+        let (i0, i1) = (1.0 / s_min, 1.0 / s_max);
+        let t = k / (self.params.num_hypotheses - 1) as f64;
+        1.0 / (i0 + (i1 - i0) * t)
+    }
+
+    /// Range of hypothesis index k for the plain spherical sweep.
+    fn hyp_range(&self, k: f64) -> f64 {
+        self.hyp_param(k, self.params.min_range, self.params.max_range)
+    }
+
+    /// Matches camera `a` against `nbrs` and returns raw range + pre-LR confidence.
+    fn match_camera(&self, a: &WorkCam, nbrs: &[&WorkCam], erp: Erp) -> Raw {
+        let p = &self.params;
+        let (w, h) = (erp.width, erp.height);
+        let n = w * h;
+        let r = p.window_radius;
+        let win = ((2 * r + 1) * (2 * r + 1)) as f32;
+        // A's texture: window standard deviation.
+        let sa = box_sum(&a.gray, w, h, r);
+        let a2: Vec<f32> = a.gray.iter().map(|v| v * v).collect();
+        let saa = box_sum(&a2, w, h, r);
+        let textured: Vec<bool> = (0..n)
+            .map(|i| {
+                let m = sa[i] / win;
+                (saa[i] / win - m * m).max(0.0).sqrt() >= p.min_texture_std
+            })
+            .collect();
+        // Parallax per hypothesis step of the spherical sweep, in B pixels.
+        let d = p.num_hypotheses;
+        let mut parallax = vec![0.0f64; n];
+        let px_per_rad = w as f64 / std::f64::consts::TAU;
+        let (r0, r1) = (p.min_range, p.max_range);
+        for b in nbrs {
+            for (i, pp) in parallax.iter_mut().enumerate() {
+                let x0 = a.centre + a.dirs[i] * r0 - b.centre;
+                let x1 = a.centre + a.dirs[i] * r1 - b.centre;
+                *pp = pp.max(angle(x0, x1) * px_per_rad / (d - 1) as f64);
+            }
+        }
+        // Sweep families (Gallup et al. 2007, multiple sweeping directions): spheres, and
+        // planes whose normals are world up (road, kerbs) and, for a street along the
+        // baseline, the two horizontal directions along and across it (façades).
+        let mut families = vec![Family::Sphere];
+        if p.slanted_planes {
+            if let Some(b) = nbrs.first() {
+                let base = b.centre - a.centre;
+                let bh = DVec3::new(base.x, base.y, 0.0);
+                let h_max = a.height.map_or(10.0, |hg| (1.2 * hg).max(3.0));
+                families.push(Family::Plane {
+                    normal: -DVec3::Z,
+                    s_min: 0.3,
+                    s_max: h_max,
+                    two_sided: false,
+                });
+                if bh.length() > 1e-6 {
+                    let along = bh.normalize();
+                    let side = DVec3::Z.cross(along);
+                    for nrm in [side, along] {
+                        families.push(Family::Plane {
+                            normal: nrm,
+                            s_min: p.min_range,
+                            s_max: 0.5 * p.max_range,
+                            two_sided: true,
+                        });
+                    }
+                }
+            }
+        }
+        let mut best_s = vec![f32::INFINITY; n];
+        let mut range = vec![p.far_range; n];
+        let mut uniq = vec![0.0f32; n];
+        for fam in &families {
+            let ranges_of = |i: usize, k: f64| -> Option<f64> { fam.range(self, a.dirs[i], k) };
+            let mut cost = vec![0.0f32; n * d];
+            if nbrs.is_empty() {
+                cost.fill(0.5);
+            }
+            for b in nbrs {
+                let slices: Vec<Vec<f32>> = (0..d)
+                    .into_par_iter()
+                    .map(|k| self.zncc_slice(a, b, &a2, erp, |i| ranges_of(i, k as f64)))
+                    .collect();
+                let inv = 1.0 / nbrs.len() as f32;
+                cost.par_chunks_mut(d).enumerate().for_each(|(i, c)| {
+                    for (k, ck) in c.iter_mut().enumerate() {
+                        *ck += slices[k][i] * inv;
+                    }
+                });
+            }
+            // Ground prior in the volume.
+            if let Some(hg) = a.height {
+                cost.par_chunks_mut(d).enumerate().for_each(|(i, c)| {
+                    if let Some(g) = super::ground_range(hg, 0.0, a.dirs[i].z, 0.02) {
+                        for (k, ck) in c.iter_mut().enumerate() {
+                            let Some(rk) = ranges_of(i, k as f64) else {
+                                continue;
+                            };
+                            if rk > g * 1.05 {
+                                *ck += p.beyond_ground_penalty;
+                            }
+                            *ck += p.ground_weight * ((rk / g).ln().abs() / 0.15).min(1.0) as f32;
+                        }
+                    }
+                });
+            }
+            let agg = sgm(&cost, w, h, d, p.p1, p.p2, p.num_paths);
+            let npaths = p.num_paths as f32;
+            for i in 0..n {
+                let s = &agg[i * d..(i + 1) * d];
+                let (mut kb, mut sb) = (0usize, f32::INFINITY);
+                for (k, &v) in s.iter().enumerate() {
+                    if v < sb {
+                        sb = v;
+                        kb = k;
+                    }
+                }
+                if sb >= best_s[i] {
+                    continue;
+                }
+                let Some(_) = ranges_of(i, kb as f64) else {
+                    continue;
+                };
+                let second = s
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| k.abs_diff(kb) > 1)
+                    .map(|(_, v)| *v)
+                    .fold(f32::INFINITY, f32::min);
+                let mut kf = kb as f64;
+                if kb > 0 && kb + 1 < d {
+                    let (l, c, r) = (s[kb - 1] as f64, s[kb] as f64, s[kb + 1] as f64);
+                    let den = l - 2.0 * c + r;
+                    if den > 1e-9 {
+                        kf += (0.5 * (l - r) / den).clamp(-0.5, 0.5);
+                    }
+                }
+                let rr = ranges_of(i, kf).or_else(|| ranges_of(i, kb as f64));
+                if let Some(rr) = rr {
+                    best_s[i] = sb;
+                    range[i] = rr as f32;
+                    uniq[i] = ((second - sb) / (npaths * p.uniqueness_margin)).clamp(0.0, 1.0);
+                }
+            }
+        }
+        let conf = (0..n)
+            .map(|i| {
+                let par = (parallax[i] / p.min_parallax_px).min(1.0) as f32;
+                let tex = if textured[i] { 1.0 } else { 0.0 };
+                let dynamic = if a.dynamic[i] { 0.0 } else { 1.0 };
+                if nbrs.is_empty() || !best_s[i].is_finite() {
+                    0.0
+                } else {
+                    uniq[i] * par * par * tex * dynamic
+                }
+            })
+            .collect();
+        Raw {
+            range,
+            conf,
+            textured,
+        }
+    }
+
+    /// ZNCC cost slice of A against B warped with the per-pixel range `range_of(i)`
+    /// (`None` = hypothesis not defined at that pixel → neutral cost 0.5).
+    fn zncc_slice(
+        &self,
+        a: &WorkCam,
+        b: &WorkCam,
+        a2: &[f32],
+        erp: Erp,
+        range_of: impl Fn(usize) -> Option<f64>,
+    ) -> Vec<f32> {
+        let p = &self.params;
+        let (w, h) = (erp.width, erp.height);
+        let n = w * h;
+        let r = p.window_radius;
+        let win = ((2 * r + 1) * (2 * r + 1)) as f32;
+        let inv_rot = b.rot.conjugate();
+        let mut bv = vec![0.0f32; n];
+        let mut valid = vec![0.0f32; n];
+        let mut px = [0.0f32];
+        for i in 0..n {
+            let Some(rk) = range_of(i) else { continue };
+            let x = inv_rot * (a.centre + a.dirs[i] * rk - b.centre);
+            let q = erp.project(x);
+            let (qu, qv) = (q.x.floor() as i64, q.y.floor() as i64);
+            let qi = qv.clamp(0, h as i64 - 1) as usize * w + qu.rem_euclid(w as i64) as usize;
+            if a.dynamic[i] || b.dynamic[qi] {
+                continue;
+            }
+            bilinear_gray(&b.gray, w, h, q.x, q.y, &mut px);
+            bv[i] = px[0];
+            valid[i] = 1.0;
+        }
+        let ma: Vec<f32> = valid.iter().zip(&a.gray).map(|(m, g)| m * g).collect();
+        let ma2: Vec<f32> = valid.iter().zip(a2).map(|(m, g)| m * g).collect();
+        let mb2: Vec<f32> = bv.iter().map(|v| v * v).collect();
+        let mab: Vec<f32> = bv.iter().zip(&a.gray).map(|(b, a)| a * b).collect();
+        let (s_m, s_a, s_aa) = (
+            box_sum(&valid, w, h, r),
+            box_sum(&ma, w, h, r),
+            box_sum(&ma2, w, h, r),
+        );
+        let (s_b, s_bb, s_ab) = (
+            box_sum(&bv, w, h, r),
+            box_sum(&mb2, w, h, r),
+            box_sum(&mab, w, h, r),
+        );
+        let min_var = p.min_texture_std * p.min_texture_std;
+        (0..n)
+            .map(|i| {
+                let m = s_m[i];
+                if m < 0.5 * win || valid[i] == 0.0 {
+                    return 0.5;
+                }
+                let va = s_aa[i] / m - (s_a[i] / m).powi(2);
+                let vb = s_bb[i] / m - (s_b[i] / m).powi(2);
+                if va < min_var || vb < min_var {
+                    return 0.5;
+                }
+                let cov = s_ab[i] / m - s_a[i] * s_b[i] / (m * m);
+                let z = (cov / (va * vb).sqrt()).clamp(-1.0, 1.0);
+                0.5 * (1.0 - z)
+            })
+            .collect()
+    }
+}
+
+/// A family of sweep surfaces: concentric spheres (range = s) or parallel planes
+/// n·(X − c_A) = s (range = s / (n·d), defined where n·d ≥ 0.05; two-sided planes take the
+/// side each ray points to).
+#[derive(Clone, Copy, Debug)]
+enum Family {
+    Sphere,
+    Plane {
+        normal: DVec3,
+        s_min: f64,
+        s_max: f64,
+        two_sided: bool,
+    },
+}
+
+impl Family {
+    fn range(&self, st: &SphericalSweepStereo, d: DVec3, k: f64) -> Option<f64> {
+        match *self {
+            Family::Sphere => Some(st.hyp_range(k)),
+            Family::Plane {
+                normal,
+                s_min,
+                s_max,
+                two_sided,
+            } => {
+                let c = normal.dot(d);
+                let c = if two_sided { c.abs() } else { c };
+                if c < 0.05 {
+                    return None;
+                }
+                let r = st.hyp_param(k, s_min, s_max) / c;
+                (r <= st.params.max_range).then_some(r)
+            }
+        }
+    }
+}
+
+/// Bilinear sample of a single-channel W×H buffer (x wraps, y clamps).
+fn bilinear_gray(g: &[f32], w: usize, h: usize, x: f64, y: f64, out: &mut [f32; 1]) {
+    let fx = x - 0.5;
+    let fy = y - 0.5;
+    let (x0, y0) = (fx.floor(), fy.floor());
+    let (tx, ty) = ((fx - x0) as f32, (fy - y0) as f32);
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    let c = |xi: i64| xi.rem_euclid(w as i64) as usize;
+    let rr = |yi: i64| yi.clamp(0, h as i64 - 1) as usize;
+    let (xa, xb, ya, yb) = (c(x0), c(x0 + 1), rr(y0), rr(y0 + 1));
+    let top = g[ya * w + xa] * (1.0 - tx) + g[ya * w + xb] * tx;
+    let bot = g[yb * w + xa] * (1.0 - tx) + g[yb * w + xb] * tx;
+    out[0] = top * (1.0 - ty) + bot * ty;
+}
+
+impl DepthProvider for SphericalSweepStereo {
+    fn name(&self) -> &str {
+        "spherical-sweep-stereo+ground"
+    }
+
+    fn estimate_with_confidence(&self, inputs: &DepthInputs) -> Result<Vec<DepthMap>, DepthError> {
+        self.validate_params()?;
+        let full = inputs.validate()?;
+        let p = &self.params;
+        let ww = p.work_width.min(full.width);
+        let wh = ((full.height * ww) as f64 / full.width as f64)
+            .round()
+            .max(2.0) as usize;
+        let erp = Erp::new(ww, wh);
+        let n = ww * wh;
+        let cams: Vec<WorkCam> = inputs
+            .cameras
+            .iter()
+            .map(|c| {
+                let small = resize(&c.image, ww, wh);
+                let gray = (0..n)
+                    .map(|i| {
+                        0.299 * small.data[3 * i]
+                            + 0.587 * small.data[3 * i + 1]
+                            + 0.114 * small.data[3 * i + 2]
+                    })
+                    .collect();
+                let dynamic = match &c.dynamic_mask {
+                    Some(m) => {
+                        // Any dynamic sample inside the working pixel marks it dynamic.
+                        let mut out = vec![false; n];
+                        let (sx, sy) = (m.width as f64 / ww as f64, m.height as f64 / wh as f64);
+                        for y in 0..m.height {
+                            for x in 0..m.width {
+                                if m.get(x, y, 0) > 0.5 {
+                                    let xs = ((x as f64 / sx) as usize).min(ww - 1);
+                                    let ys = ((y as f64 / sy) as usize).min(wh - 1);
+                                    out[ys * ww + xs] = true;
+                                }
+                            }
+                        }
+                        out
+                    }
+                    None => vec![false; n],
+                };
+                let dirs = (0..n)
+                    .map(|i| c.pose.transform_vector(erp.pixel_dir(i % ww, i / ww)))
+                    .collect();
+                WorkCam {
+                    centre: c.pose.translation,
+                    rot: c.pose.rotation,
+                    gray,
+                    dynamic,
+                    dirs,
+                    height: c.height_above_ground,
+                }
+            })
+            .collect();
+        // Neighbours: the nearest `max_neighbours` other cameras (distinct centres).
+        let nbr_idx: Vec<Vec<usize>> = (0..cams.len())
+            .map(|a| {
+                let mut o: Vec<(f64, usize)> = (0..cams.len())
+                    .filter(|&b| b != a)
+                    .map(|b| (cams[a].centre.distance(cams[b].centre), b))
+                    .filter(|(dist, _)| *dist > 1e-3)
+                    .collect();
+                o.sort_by(|x, y| x.0.total_cmp(&y.0));
+                o.into_iter()
+                    .take(p.max_neighbours)
+                    .map(|(_, b)| b)
+                    .collect()
+            })
+            .collect();
+        let raws: Vec<Raw> = (0..cams.len())
+            .map(|a| {
+                let nb: Vec<&WorkCam> = nbr_idx[a].iter().map(|&b| &cams[b]).collect();
+                self.match_camera(&cams[a], &nb, erp)
+            })
+            .collect();
+        let mut out = Vec::with_capacity(cams.len());
+        for (a, raw) in raws.iter().enumerate() {
+            let cam = &cams[a];
+            // Left-right consistency against the nearest neighbour's own estimate.
+            let mut conf = raw.conf.clone();
+            if let Some(&b) = nbr_idx[a].first() {
+                let (cb, rb) = (&cams[b], &raws[b]);
+                let inv_rot = cb.rot.conjugate();
+                for i in 0..n {
+                    if conf[i] <= 0.0 {
+                        continue;
+                    }
+                    let x = cam.centre + cam.dirs[i] * raw.range[i] as f64;
+                    let rel = x - cb.centre;
+                    let q = erp.project(inv_rot * rel);
+                    let qi = (q.y.floor() as i64).clamp(0, wh as i64 - 1) as usize * ww
+                        + (q.x.floor() as i64).rem_euclid(ww as i64) as usize;
+                    let expected = rel.length();
+                    if (rb.range[qi] as f64 - expected).abs() > p.lr_tolerance * expected {
+                        conf[i] = 0.0;
+                    }
+                }
+            }
+            let (range, conf) = self.fill(cam, raw, conf, erp);
+            // Upsample: nearest for range (no mixed surfaces), bilinear for confidence.
+            let range_img = ImageF32 {
+                width: ww,
+                height: wh,
+                channels: 1,
+                data: range,
+            };
+            let conf_img = ImageF32 {
+                width: ww,
+                height: wh,
+                channels: 1,
+                data: conf,
+            };
+            let (range_full, conf_full) = if ww == full.width && wh == full.height {
+                (range_img, conf_img)
+            } else {
+                (
+                    upsample(&range_img, full, true),
+                    upsample(&conf_img, full, false),
+                )
+            };
+            out.push(DepthMap {
+                range: range_full,
+                confidence: conf_full,
+            });
+        }
+        Ok(out)
+    }
+}
+
+impl SphericalSweepStereo {
+    /// Replaces unconfident pixels by the priors (module docs, step 7).
+    fn fill(&self, cam: &WorkCam, raw: &Raw, conf: Vec<f32>, erp: Erp) -> (Vec<f32>, Vec<f32>) {
+        let p = &self.params;
+        let (w, h) = (erp.width, erp.height);
+        let mut range = raw.range.clone();
+        let mut out_conf = conf.clone();
+        let ok: Vec<bool> = conf.iter().map(|c| *c >= p.confidence_threshold).collect();
+        for u in 0..w {
+            for v in 0..h {
+                let i = v * w + u;
+                if ok[i] {
+                    continue;
+                }
+                let dz = cam.dirs[i].z;
+                if let Some(g) = cam
+                    .height
+                    .and_then(|hg| super::ground_range(hg, 0.0, dz, 1e-3))
+                {
+                    range[i] = (g as f32).min(p.far_range);
+                    out_conf[i] = FILL_CONFIDENCE_GROUND;
+                    continue;
+                }
+                let cos_el = (1.0 - dz * dz).max(0.0).sqrt();
+                let propagated = if raw.textured[i] && cos_el > 0.05 {
+                    // nearest confident pixel in the column, downward first
+                    (v + 1..h)
+                        .chain((0..v).rev())
+                        .find(|&vv| ok[vv * w + u])
+                        .map(|vv| {
+                            let j = vv * w + u;
+                            let dzj = cam.dirs[j].z;
+                            let horiz = raw.range[j] as f64 * (1.0 - dzj * dzj).max(0.0).sqrt();
+                            (horiz / cos_el) as f32
+                        })
+                } else {
+                    None
+                };
+                match propagated {
+                    Some(r) => {
+                        range[i] = r.clamp(p.min_range as f32, p.far_range);
+                        out_conf[i] = FILL_CONFIDENCE_PROPAGATED;
+                    }
+                    None => {
+                        range[i] = p.far_range;
+                        out_conf[i] = FILL_CONFIDENCE_FAR;
+                    }
+                }
+            }
+        }
+        (range, out_conf)
+    }
+}
+
+fn upsample(img: &ImageF32, full: Erp, nearest: bool) -> ImageF32 {
+    let mut out = ImageF32::new(full.width, full.height, 1);
+    let (sx, sy) = (
+        img.width as f64 / full.width as f64,
+        img.height as f64 / full.height as f64,
+    );
+    let mut px = [0.0f32];
+    for y in 0..full.height {
+        for x in 0..full.width {
+            let (fx, fy) = ((x as f64 + 0.5) * sx, (y as f64 + 0.5) * sy);
+            if nearest {
+                img.sample_nearest(fx, fy, true, &mut px);
+            } else {
+                img.sample_bilinear(fx, fy, true, &mut px);
+            }
+            out.set(x, y, 0, px[0]);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{depth_errors, ground_prior_map, DepthCamera};
+    use super::*;
+    use crate::geometry::Pose;
+    use crate::ingest::test_scene::TestScene;
+
+    #[test]
+    fn box_sum_wraps_and_clamps() {
+        let w = 5;
+        let h = 3;
+        let src: Vec<f32> = (0..15).map(|i| i as f32).collect();
+        let s = box_sum(&src, w, h, 1);
+        // pixel (0, 1): columns 4, 0, 1 of rows 0..=2
+        let want: f32 = [0usize, 1, 2]
+            .iter()
+            .flat_map(|y| [4usize, 0, 1].map(|x| src[y * w + x]))
+            .sum();
+        assert_eq!(s[w], want);
+        // pixel (2, 0): row −1 clamps to row 0
+        let want0: f32 = [0usize, 0, 1]
+            .iter()
+            .flat_map(|y| [1usize, 2, 3].map(|x| src[y * w + x]))
+            .sum();
+        assert_eq!(s[2], want0);
+    }
+
+    #[test]
+    fn stereo_on_analytic_street() {
+        let scene = TestScene::street(false);
+        let erp = Erp::new(256, 128);
+        let poses = [
+            Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X),
+            Pose::look_along(DVec3::new(10.0, 0.0, 2.0), DVec3::X),
+        ];
+        let renders: Vec<_> = poses
+            .iter()
+            .map(|p| scene.render_erp(p, 0.0, erp, 2))
+            .collect();
+        let inputs = DepthInputs {
+            cameras: poses
+                .iter()
+                .zip(&renders)
+                .map(|(p, r)| DepthCamera {
+                    pose: *p,
+                    image: r.rgb.clone(),
+                    dynamic_mask: None,
+                    height_above_ground: Some(2.0),
+                })
+                .collect(),
+        };
+        let t0 = std::time::Instant::now();
+        let est = SphericalSweepStereo::default()
+            .estimate_with_confidence(&inputs)
+            .unwrap();
+        let secs = t0.elapsed().as_secs_f64();
+        let e0 = depth_errors(&est[0].range, &renders[0].range, None, 150.0).unwrap();
+        // Baseline: the ground plane below the horizon, far range above.
+        let mut ground_only = ground_prior_map(&poses[0], erp, 2.0);
+        for v in &mut ground_only.data {
+            if !v.is_finite() {
+                *v = 200.0;
+            }
+        }
+        let eg = depth_errors(&ground_only, &renders[0].range, None, 150.0).unwrap();
+        let below = ImageF32 {
+            width: 256,
+            height: 128,
+            channels: 1,
+            data: (0..256 * 128).map(|i| f32::from(i / 256 >= 64)).collect(),
+        };
+        let eb = depth_errors(&est[0].range, &renders[0].range, Some(&below), 150.0).unwrap();
+        let ebg = depth_errors(&ground_only, &renders[0].range, Some(&below), 150.0).unwrap();
+        // Confident stereo pixels alone.
+        let confident = ImageF32 {
+            width: 256,
+            height: 128,
+            channels: 1,
+            data: est[0]
+                .confidence
+                .data
+                .iter()
+                .map(|c| f32::from(*c >= 0.3))
+                .collect(),
+        };
+        let ec = depth_errors(&est[0].range, &renders[0].range, Some(&confident), 150.0).unwrap();
+        eprintln!(
+            "stereo 256x128 D=48: {secs:.2}s; overall AbsRel {:.3} δ1 {:.3} (n {}); \
+             confident AbsRel {:.3} δ1 {:.3} (n {}); below horizon AbsRel {:.3}; \
+             ground-prior-only baseline AbsRel {:.3} (below horizon {:.3})",
+            e0.abs_rel,
+            e0.delta1,
+            e0.count,
+            ec.abs_rel,
+            ec.delta1,
+            ec.count,
+            eb.abs_rel,
+            eg.abs_rel,
+            ebg.abs_rel
+        );
+        if std::env::var_os("STITCH4D_DUMP").is_some() {
+            let sheet = crate::img::contact_sheet(
+                &[
+                    vec![
+                        &renders[0].range.normalized_for_view(60.0),
+                        &est[0].range.normalized_for_view(60.0),
+                    ],
+                    vec![&est[0].confidence, &confident],
+                ],
+                2,
+            );
+            sheet
+                .save_png(std::path::Path::new("/tmp/stereo_street.png"))
+                .unwrap();
+        }
+        // Measured (analytic street, 256×128): overall 0.239 / δ1 0.881, confident 0.102 /
+        // 0.958 on 7217 px; bounds a little above.
+        assert!(e0.abs_rel < 0.28 && e0.delta1 > 0.85, "{e0:?}");
+        assert!(
+            ec.abs_rel < 0.13 && ec.delta1 > 0.93 && ec.count > 5000,
+            "{ec:?}"
+        );
+        assert!(
+            eb.abs_rel < ebg.abs_rel,
+            "stereo must beat the bare ground prior below the horizon"
+        );
+        assert!(e0.abs_rel < 0.7 * eg.abs_rel, "and overall");
+    }
+}
