@@ -1,0 +1,403 @@
+use super::*;
+use crate::depth::{DepthCamera, DepthInputs, DepthProvider, SphericalSweepStereo};
+use crate::ingest::test_scene::TestScene;
+
+fn psnr(a: &ImageF32, b: &ImageF32) -> f64 {
+    let mse: f64 = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .sum::<f64>()
+        / a.data.len() as f64;
+    -10.0 * mse.max(1e-12).log10()
+}
+
+fn street_cameras() -> [Pose; 2] {
+    [
+        Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X),
+        Pose::look_along(DVec3::new(10.0, 0.0, 2.0), DVec3::X),
+    ]
+}
+
+#[test]
+fn default_plan_is_disjoint_from_a_1m_eval_grid() {
+    let cams = street_cameras();
+    let plan = plan_bridges(&cams, &BridgePlanParams::default()).unwrap();
+    let xs: Vec<f64> = plan.iter().map(|b| b.pose.translation.x).collect();
+    for (x, want) in xs.iter().zip([2.5, 4.5, 6.5, 8.5]) {
+        assert!((x - want).abs() < 1e-9, "{xs:?}");
+    }
+    assert!(plan
+        .iter()
+        .all(|b| b.endpoints == [0, 1] && (b.pose.translation.z - 2.0).abs() < 1e-12));
+    let eval: Vec<DVec3> = (0..=10).map(|i| DVec3::new(i as f64, 0.0, 2.0)).collect();
+    check_disjoint(&plan, &eval, DEFAULT_EVAL_EPS).unwrap();
+    // Without the offset, K = 3 puts a bridge exactly on the 5 m viewpoint.
+    let bad = plan_bridges(
+        &cams,
+        &BridgePlanParams {
+            per_segment: 3,
+            offset_m: 0.0,
+        },
+    )
+    .unwrap();
+    let e = check_disjoint(&bad, &eval, DEFAULT_EVAL_EPS).unwrap_err();
+    assert!(
+        matches!(e, BridgeError::TooCloseToEval { eval: 5, .. }),
+        "{e}"
+    );
+    assert!(plan_bridges(&cams[..1], &BridgePlanParams::default()).is_err());
+    let off = BridgePlanParams {
+        per_segment: 4,
+        offset_m: 3.0,
+    };
+    assert!(
+        plan_bridges(&cams, &off).is_err(),
+        "a bridge past the segment end"
+    );
+}
+
+#[test]
+fn push_pull_fills_holes_smoothly_and_keeps_known_pixels() {
+    let (w, h) = (32, 16);
+    let mut img = ImageF32::new(w, h, 1);
+    let mut wt = vec![1.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            img.set(
+                x,
+                y,
+                0,
+                0.5 + 0.3 * ((x as f32) * std::f32::consts::TAU / w as f32).cos(),
+            );
+        }
+    }
+    let truth = img.clone();
+    // A hole that crosses the seam, and a big block.
+    for y in 5..9 {
+        for x in [30, 31, 0, 1, 2] {
+            wt[y * w + x] = 0.0;
+            img.set(x, y, 0, 0.0);
+        }
+        for x in 10..16 {
+            wt[y * w + x] = 0.0;
+            img.set(x, y, 0, 0.0);
+        }
+    }
+    let out = push_pull(&img, &wt);
+    let mut max_err: f32 = 0.0;
+    for i in 0..w * h {
+        if wt[i] >= 1.0 {
+            assert_eq!(out.data[i], truth.data[i]);
+        } else {
+            max_err = max_err.max((out.data[i] - truth.data[i]).abs());
+        }
+    }
+    assert!(max_err < 0.12, "hole error {max_err}");
+}
+
+struct Setup {
+    scene: TestScene,
+    cams: [Pose; 2],
+    erp: Erp,
+}
+
+impl Setup {
+    fn sources(&self, t: f64, ranges: Option<&[ImageF32]>) -> Vec<BridgeSource> {
+        self.cams
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let r = self.scene.render_erp(p, t, self.erp, 2);
+                BridgeSource {
+                    pose: *p,
+                    image: r.rgb,
+                    range: ranges.map_or(r.range, |rs| rs[i].clone()),
+                    dynamic_mask: Some(r.mask),
+                    depth_confidence: None,
+                }
+            })
+            .collect()
+    }
+}
+
+#[test]
+fn gt_depth_bridges_beat_the_nearest_endpoint() {
+    let s = Setup {
+        scene: TestScene::street(false),
+        cams: street_cameras(),
+        erp: Erp::new(256, 128),
+    };
+    let sources = s.sources(0.0, None);
+    let plan = plan_bridges(&s.cams, &BridgePlanParams::default()).unwrap();
+    let synth = DepthWarpSynthesizer::default();
+    let mut rows = Vec::new();
+    let (mut sum_w, mut sum_n) = (0.0, 0.0);
+    let mut sheet_imgs = Vec::new();
+    for b in &plan {
+        let req = BridgeRequest {
+            target: b.pose,
+            time: 0.0,
+            erp: s.erp,
+            sources: sources.clone(),
+        };
+        let t0 = std::time::Instant::now();
+        let view = synth.synthesize(&req).unwrap();
+        let secs = t0.elapsed().as_secs_f64();
+        let truth = s.scene.render_erp(&b.pose, 0.0, s.erp, 2).rgb;
+        let near = if b.fraction < 0.5 {
+            &sources[0].image
+        } else {
+            &sources[1].image
+        };
+        let (pw, pn) = (psnr(&view.image, &truth), psnr(near, &truth));
+        rows.push(format!(
+            "x={:.1}: warp {pw:.2} dB, nearest {pn:.2} dB, {secs:.3}s",
+            b.pose.translation.x
+        ));
+        sum_w += pw;
+        sum_n += pn;
+        assert!(secs < 2.0, "bridge synthesis took {secs}s");
+        // Confidence is informative: higher where the synthesis is right.
+        let (mut e_hi, mut n_hi, mut e_lo, mut n_lo) = (0.0, 0, 0.0, 0);
+        for i in 0..256 * 128 {
+            let e: f32 = (0..3)
+                .map(|k| (view.image.data[3 * i + k] - truth.data[3 * i + k]).abs())
+                .sum();
+            if view.confidence.data[i] > 0.5 {
+                e_hi += e;
+                n_hi += 1;
+            } else {
+                e_lo += e;
+                n_lo += 1;
+            }
+        }
+        assert!(n_hi > 0 && n_lo > 0);
+        assert!(
+            e_hi / n_hi as f32 <= e_lo / n_lo as f32,
+            "confident pixels are not better"
+        );
+        sheet_imgs.push((view, truth));
+    }
+    let (mw, mn) = (sum_w / plan.len() as f64, sum_n / plan.len() as f64);
+    eprintln!("GT-depth bridges (analytic street 256x128): {rows:?}; mean warp {mw:.2} dB vs nearest {mn:.2} dB");
+    if std::env::var_os("STITCH4D_DUMP").is_some() {
+        let (v, t) = &sheet_imgs[1];
+        let conf3 = {
+            let mut c = ImageF32::new(256, 128, 3);
+            for i in 0..256 * 128 {
+                for k in 0..3 {
+                    c.data[3 * i + k] = v.confidence.data[i];
+                }
+            }
+            c
+        };
+        crate::img::contact_sheet(&[vec![&v.image, t], vec![&conf3, &sources[0].image]], 2)
+            .save_png(std::path::Path::new("/tmp/bridge_gt.png"))
+            .unwrap();
+    }
+    assert!(mw > mn + 3.0, "warp {mw} vs nearest {mn}");
+    assert!(mw > 20.0, "{mw}");
+}
+
+#[test]
+fn estimated_depth_bridges_and_dynamic_objects() {
+    let s = Setup {
+        scene: TestScene::street(true),
+        cams: street_cameras(),
+        erp: Erp::new(256, 128),
+    };
+    let t = 0.5; // the car is at x ≈ −4..0 + 6 = 2 m, between the cameras
+    let raw = s.sources(t, None);
+    // Stereo depth from the images (with the true masks standing in for estimated ones).
+    let inputs = DepthInputs {
+        cameras: raw
+            .iter()
+            .map(|r| DepthCamera {
+                pose: r.pose,
+                image: r.image.clone(),
+                dynamic_mask: r.dynamic_mask.clone(),
+                height_above_ground: Some(2.0),
+            })
+            .collect(),
+    };
+    let est = SphericalSweepStereo::default()
+        .estimate_with_confidence(&inputs)
+        .unwrap();
+    let ranges: Vec<ImageF32> = est.iter().map(|d| d.range.clone()).collect();
+    let mut est_sources = s.sources(t, Some(&ranges));
+    for (src, d) in est_sources.iter_mut().zip(&est) {
+        src.depth_confidence = Some(d.confidence.clone());
+    }
+    let plan = plan_bridges(&s.cams, &BridgePlanParams::default()).unwrap();
+    let mut report = Vec::new();
+    let (mut gt_sum, mut est_sum, mut near_sum, mut both_sum, mut static_sum) =
+        (0.0, 0.0, 0.0, 0.0, 0.0);
+    for b in &plan {
+        let truth = s.scene.render_erp(&b.pose, t, s.erp, 2);
+        let mk = |srcs: &Vec<BridgeSource>, policy| {
+            DepthWarpSynthesizer::new(WarpParams {
+                dynamic_policy: policy,
+                ..Default::default()
+            })
+            .synthesize(&BridgeRequest {
+                target: b.pose,
+                time: t,
+                erp: s.erp,
+                sources: srcs.clone(),
+            })
+            .unwrap()
+        };
+        let gt_view = mk(&raw, DynamicPolicy::NearestSourceOnly);
+        let est_view = mk(&est_sources, DynamicPolicy::NearestSourceOnly);
+        let both_view = mk(&est_sources, DynamicPolicy::Both);
+        let near = if b.fraction < 0.5 {
+            &raw[0].image
+        } else {
+            &raw[1].image
+        };
+        // PSNR outside the car (its true bridge mask dilated by 3 px) must not suffer from
+        // smeared car pixels: compare against the same synthesis with the car removed.
+        let static_scene = TestScene::street(false);
+        let static_srcs: Vec<BridgeSource> = s
+            .cams
+            .iter()
+            .map(|p| {
+                let r = static_scene.render_erp(p, t, s.erp, 2);
+                BridgeSource {
+                    pose: *p,
+                    image: r.rgb,
+                    range: r.range,
+                    dynamic_mask: None,
+                    depth_confidence: None,
+                }
+            })
+            .collect();
+        let static_view = mk(&static_srcs, DynamicPolicy::NearestSourceOnly);
+        let static_truth = static_scene.render_erp(&b.pose, t, s.erp, 2).rgb;
+        let mut outside = vec![true; 256 * 128];
+        for y in 0..128usize {
+            for x in 0..256usize {
+                if truth.mask.get(x, y, 0) > 0.5 {
+                    for dy in -3i64..=3 {
+                        for dx in -3i64..=3 {
+                            let yy = (y as i64 + dy).clamp(0, 127) as usize;
+                            let xx = (x as i64 + dx).rem_euclid(256) as usize;
+                            outside[yy * 256 + xx] = false;
+                        }
+                    }
+                }
+            }
+        }
+        let masked_psnr = |a: &ImageF32, b: &ImageF32| {
+            let (mut se, mut n) = (0.0f64, 0usize);
+            for i in 0..256 * 128 {
+                if outside[i] {
+                    for k in 0..3 {
+                        se += ((a.data[3 * i + k] - b.data[3 * i + k]) as f64).powi(2);
+                    }
+                    n += 3;
+                }
+            }
+            -10.0 * (se / n as f64).max(1e-12).log10()
+        };
+        let with_car = masked_psnr(&gt_view.image, &truth.rgb);
+        let without_car = masked_psnr(&static_view.image, &static_truth);
+        assert!(
+            with_car > without_car - 1.0,
+            "car smears into the static scene at x={}: {with_car:.2} vs {without_car:.2} dB",
+            b.pose.translation.x
+        );
+        let (pg, pe, pn, pb) = (
+            psnr(&gt_view.image, &truth.rgb),
+            psnr(&est_view.image, &truth.rgb),
+            psnr(near, &truth.rgb),
+            psnr(&both_view.image, &truth.rgb),
+        );
+        gt_sum += pg;
+        est_sum += pe;
+        near_sum += pn;
+        both_sum += pb;
+        static_sum += with_car - without_car;
+        report.push(format!(
+            "x={:.1}: GT {pg:.2} est {pe:.2} est+both-dyn {pb:.2} nearest {pn:.2}; outside-car {with_car:.2} vs car-free {without_car:.2}",
+            b.pose.translation.x
+        ));
+        if std::env::var_os("STITCH4D_DUMP").is_some() && b.index == 0 {
+            crate::img::contact_sheet(
+                &[
+                    vec![&est_view.image, &truth.rgb],
+                    vec![&gt_view.image, &both_view.image],
+                ],
+                2,
+            )
+            .save_png(std::path::Path::new("/tmp/bridge_est.png"))
+            .unwrap();
+        }
+    }
+    let k = plan.len() as f64;
+    eprintln!(
+        "bridges with a car at t={t}: {report:#?}\nmean PSNR GT-depth {:.2}, stereo-depth {:.2}, stereo both-dynamic {:.2}, nearest endpoint {:.2}; mean outside-car delta {:.2} dB",
+        gt_sum / k, est_sum / k, both_sum / k, near_sum / k, static_sum / k
+    );
+    assert!(
+        est_sum / k > near_sum / k + 1.0,
+        "stereo-depth bridges must beat the nearest endpoint"
+    );
+}
+
+#[test]
+fn bridge_views_become_synthetic_observations() {
+    let s = Setup {
+        scene: TestScene::street(false),
+        cams: street_cameras(),
+        erp: Erp::new(64, 32),
+    };
+    let plan = plan_bridges(
+        &s.cams,
+        &BridgePlanParams {
+            per_segment: 1,
+            offset_m: 0.5,
+        },
+    )
+    .unwrap();
+    let times = [0.0, 0.1];
+    let synth = DepthWarpSynthesizer::default();
+    let src = |cam: usize, f: usize| -> Result<BridgeSource, BridgeError> {
+        Ok(s.sources(times[f], None).swap_remove(cam))
+    };
+    let obs = synthesize_bridges(&synth, &plan, &times, s.erp, 2, &src).unwrap();
+    assert_eq!(obs.len(), 2);
+    assert!(obs
+        .iter()
+        .all(|o| o.synthetic && o.location == 2 && o.confidence.is_some()));
+    assert_eq!((obs[1].frame, obs[1].time), (1, 0.1));
+    let views = bridge_perspective_views(
+        &obs[0],
+        &ViewSetParams {
+            size: 8,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(views.len(), 120);
+    assert!(views
+        .iter()
+        .all(|v| v.synthetic && v.confidence.as_ref().is_some_and(|c| c.width == 8)));
+    let mut real = obs[0].clone();
+    real.synthetic = false;
+    assert!(bridge_perspective_views(&real, &ViewSetParams::default()).is_err());
+    // Bad requests are errors, not panics.
+    let mut bad = s.sources(0.0, None);
+    bad[0].range = ImageF32::new(3, 3, 1);
+    let e = synth
+        .synthesize(&BridgeRequest {
+            target: plan[0].pose,
+            time: 0.0,
+            erp: s.erp,
+            sources: bad,
+        })
+        .unwrap_err();
+    assert!(matches!(e, BridgeError::BadRequest(_)));
+}

@@ -1,0 +1,393 @@
+//! Geometric bridge synthesis: bidirectional depth-based forward warping of the endpoint
+//! panoramas into the bridge ERP with softmax splatting, distance-weighted blending,
+//! push-pull hole filling and a confidence map.
+//!
+//! Per endpoint s and source pixel p with range r: X = c_s + r·R_s d(p) is projected into
+//! the target ERP (continuous position q, target range ρ = |X − c_t|) and splatted with a
+//! separable tent of radius f + ½ px, f the local footprint (half the projected spacing of
+//! the pixel's neighbours on the same surface, clamped to `max_footprint`).
+//! **Softmax splatting** (Niklaus & Liu, CVPR 2020, "Softmax splatting for video frame
+//! interpolation") weights each splat by exp(−α·(ρ/ρ_min − 1)), ρ_min the nearest splat
+//! range at that target pixel over both endpoints (a z-buffer pass first), i.e. the
+//! relative-depth form of their exp(Z) weights: occluded surfaces fade out smoothly
+//! instead of a hard z-test that cracks at sub-pixel gaps.
+//! **Blending**: endpoint weight b_s = 1 − d_s / Σ d (d_s its distance to the bridge), times
+//! its splat coverage min(Σw, 1): the nearer endpoint dominates, a surface only one
+//! endpoint sees comes from that one.
+//! **Holes**: push-pull (Gortler et al. 1996, "The Lumigraph", §3.3 pull-push), with
+//! wrap-around in longitude.
+//! **Confidence**: where both endpoints cover a pixel, exp(−‖c_A − c_B‖² / 2σ²) (their
+//! agreement); ½·coverage where one does; the coverage weight (→ 0) in filled holes; times
+//! the splatted depth confidence when given.
+//! **Dynamic objects** (`DynamicPolicy`, default `NearestSourceOnly`): both endpoints show
+//! the same timestamp, so a moving object stands at the same place in both, but its depth
+//! is the least reliable (stereo excludes dynamic pixels), so two copies warped with
+//! imperfect depth would land apart as a double image. Dynamic pixels are therefore warped
+//! (with their depth) only from the endpoint nearer the bridge — the one whose view of the
+//! object is temporally and geometrically most consistent with the bridge's — and dropped
+//! from the other; what they hid is filled by the other endpoint's static pixels or holes.
+
+use super::{BridgeError, BridgeRequest, BridgeView, ViewSynthesizer};
+use crate::geometry::Erp;
+use crate::img::ImageF32;
+use glam::DVec2;
+
+/// Which endpoints' dynamic pixels are splatted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DynamicPolicy {
+    /// Only the endpoint nearest the bridge (default; see the module docs).
+    NearestSourceOnly,
+    /// Both (ghosts when depth is imperfect; for comparison).
+    Both,
+    /// None (dynamic regions become holes filled from the static surroundings).
+    Drop,
+}
+
+/// Parameters of `DepthWarpSynthesizer`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WarpParams {
+    /// Softmax sharpness α on relative range: a surface 5 % behind the front one gets
+    /// weight e^(−α/20).
+    pub alpha: f32,
+    /// Largest splat footprint radius (pixels).
+    pub max_footprint: f32,
+    /// Range used for non-finite (sky) source pixels.
+    pub sky_range: f32,
+    /// Colour σ of the two-endpoint agreement in the confidence.
+    pub agreement_sigma: f32,
+    pub dynamic_policy: DynamicPolicy,
+}
+
+impl Default for WarpParams {
+    fn default() -> Self {
+        Self {
+            alpha: 30.0,
+            max_footprint: 2.5,
+            sky_range: 1000.0,
+            agreement_sigma: 0.1,
+            dynamic_policy: DynamicPolicy::NearestSourceOnly,
+        }
+    }
+}
+
+/// The default, geometric `ViewSynthesizer`.
+#[derive(Clone, Debug, Default)]
+pub struct DepthWarpSynthesizer {
+    pub params: WarpParams,
+}
+
+/// One source pixel's splat in the target.
+#[derive(Clone, Copy)]
+struct Splat {
+    q: DVec2,
+    range: f32,
+    radius: f32,
+    src: usize,
+}
+
+/// Wrapped horizontal difference in [−W/2, W/2).
+fn wrap_dx(dx: f64, w: f64) -> f64 {
+    (dx + 0.5 * w).rem_euclid(w) - 0.5 * w
+}
+
+/// Calls `f(target index, tent weight)` for the target pixels a splat touches.
+fn for_footprint(s: &Splat, w: usize, h: usize, mut f: impl FnMut(usize, f32)) {
+    let rad = s.radius as f64 + 0.5;
+    let x0 = (s.q.x - rad - 0.5).ceil() as i64;
+    let x1 = (s.q.x + rad - 0.5).floor() as i64;
+    let y0 = ((s.q.y - rad - 0.5).ceil() as i64).max(0);
+    let y1 = ((s.q.y + rad - 0.5).floor() as i64).min(h as i64 - 1);
+    for y in y0..=y1 {
+        let wy = 1.0 - ((y as f64 + 0.5 - s.q.y).abs() / rad);
+        if wy <= 0.0 {
+            continue;
+        }
+        for x in x0..=x1 {
+            let wx = 1.0 - ((x as f64 + 0.5 - s.q.x).abs() / rad);
+            if wx <= 0.0 {
+                continue;
+            }
+            let xi = x.rem_euclid(w as i64) as usize;
+            f(y as usize * w + xi, (wx * wy) as f32);
+        }
+    }
+}
+
+impl DepthWarpSynthesizer {
+    pub fn new(params: WarpParams) -> Self {
+        Self { params }
+    }
+
+    fn validate(&self, req: &BridgeRequest) -> Result<(), BridgeError> {
+        if req.sources.is_empty() {
+            return Err(BridgeError::BadRequest("no source frames".into()));
+        }
+        if req.erp.width < 2 || req.erp.height < 2 {
+            return Err(BridgeError::BadRequest(format!(
+                "output ERP too small: {:?}",
+                req.erp
+            )));
+        }
+        for (i, s) in req.sources.iter().enumerate() {
+            let (w, h) = (s.image.width, s.image.height);
+            let ok_img = s.image.channels == 3 && s.image.data.len() == w * h * 3 && w > 1 && h > 1;
+            let same = |m: &ImageF32| {
+                m.width == w && m.height == h && m.channels == 1 && m.data.len() == w * h
+            };
+            if !ok_img || !same(&s.range) {
+                return Err(BridgeError::BadRequest(format!(
+                    "source {i}: image {}x{}x{} and range {}x{}x{} must be RGB and 1-channel of one size",
+                    w, h, s.image.channels, s.range.width, s.range.height, s.range.channels
+                )));
+            }
+            if s.dynamic_mask.as_ref().is_some_and(|m| !same(m))
+                || s.depth_confidence.as_ref().is_some_and(|m| !same(m))
+            {
+                return Err(BridgeError::BadRequest(format!(
+                    "source {i}: mask/confidence size differs from the image"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl ViewSynthesizer for DepthWarpSynthesizer {
+    fn name(&self) -> &str {
+        "depth-warp softmax splatting + push-pull"
+    }
+
+    fn synthesize(&self, req: &BridgeRequest) -> Result<BridgeView, BridgeError> {
+        self.validate(req)?;
+        let p = &self.params;
+        let (w, h) = (req.erp.width, req.erp.height);
+        let n = w * h;
+        let ns = req.sources.len();
+        let ct = req.target.translation;
+        let inv_rot_t = req.target.rotation.conjugate();
+        // Blend weights: 1 − d_s / Σd (one source: 1; coincident: equal).
+        let dists: Vec<f64> = req
+            .sources
+            .iter()
+            .map(|s| s.pose.translation.distance(ct))
+            .collect();
+        let dsum: f64 = dists.iter().sum();
+        let blend: Vec<f32> = if ns == 1 || dsum < 1e-9 {
+            vec![1.0; ns]
+        } else {
+            dists.iter().map(|d| (1.0 - d / dsum) as f32).collect()
+        };
+        let nearest = blend
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(i, _)| i);
+        // Project every source pixel.
+        let mut splats: Vec<Splat> = Vec::new();
+        for (si, s) in req.sources.iter().enumerate() {
+            let (sw, sh) = (s.image.width, s.image.height);
+            let serp = Erp::new(sw, sh);
+            let proj: Vec<(DVec2, f32)> = (0..sw * sh)
+                .map(|i| {
+                    let r = s.range.data[i];
+                    let r = if r.is_finite() && r > 0.0 {
+                        r.min(p.sky_range)
+                    } else {
+                        p.sky_range
+                    };
+                    let d = s.pose.transform_vector(serp.pixel_dir(i % sw, i / sw));
+                    let x = s.pose.translation + d * r as f64 - ct;
+                    let y = inv_rot_t * x;
+                    (req.erp.project(y), y.length() as f32)
+                })
+                .collect();
+            let keep_dynamic = match p.dynamic_policy {
+                DynamicPolicy::Both => true,
+                DynamicPolicy::Drop => false,
+                DynamicPolicy::NearestSourceOnly => si == nearest,
+            };
+            for i in 0..sw * sh {
+                if !keep_dynamic && s.dynamic_mask.as_ref().is_some_and(|m| m.data[i] > 0.5) {
+                    continue;
+                }
+                let (u, v) = (i % sw, i / sw);
+                let r0 = s.range.data[i];
+                // Footprint from neighbours on the same surface (range within 10 %).
+                let mut ext: f64 = 0.0;
+                for j in [v * sw + (u + 1) % sw, (v + 1).min(sh - 1) * sw + u] {
+                    if j == i {
+                        continue;
+                    }
+                    let rj = s.range.data[j];
+                    if (rj - r0).abs() <= 0.1 * r0.abs().max(1e-3) {
+                        let dq = proj[j].0 - proj[i].0;
+                        let dx = wrap_dx(dq.x, w as f64);
+                        ext = ext.max(dx.abs()).max(dq.y.abs());
+                    }
+                }
+                splats.push(Splat {
+                    q: proj[i].0,
+                    range: proj[i].1,
+                    radius: (0.5 * ext as f32).clamp(0.5, p.max_footprint),
+                    src: si * sw * sh + i,
+                });
+            }
+        }
+        let src_of = |k: usize| -> (usize, usize) {
+            let mut k = k;
+            for (si, s) in req.sources.iter().enumerate() {
+                let m = s.image.width * s.image.height;
+                if k < m {
+                    return (si, k);
+                }
+                k -= m;
+            }
+            (0, 0)
+        };
+        // Pass 1: z-buffer of the nearest splat range.
+        let mut zmin = vec![f32::INFINITY; n];
+        for s in &splats {
+            for_footprint(s, w, h, |t, _| zmin[t] = zmin[t].min(s.range));
+        }
+        // Pass 2: softmax-weighted accumulation per source (colour, depth confidence).
+        let mut col = vec![0.0f32; ns * n * 3];
+        let mut wsum = vec![0.0f32; ns * n];
+        let mut dconf = vec![0.0f32; ns * n];
+        for s in &splats {
+            let (si, i) = src_of(s.src);
+            let src = &req.sources[si];
+            let c = &src.image.data[3 * i..3 * i + 3];
+            let dc = src.depth_confidence.as_ref().map_or(1.0, |m| m.data[i]);
+            for_footprint(s, w, h, |t, tw| {
+                let z = zmin[t];
+                let wt = tw * (-p.alpha * (s.range / z - 1.0)).exp();
+                let o = si * n + t;
+                wsum[o] += wt;
+                dconf[o] += wt * dc;
+                col[3 * o] += wt * c[0];
+                col[3 * o + 1] += wt * c[1];
+                col[3 * o + 2] += wt * c[2];
+            });
+        }
+        // Blend the endpoints.
+        let mut image = ImageF32::new(w, h, 3);
+        let mut cover = vec![0.0f32; n];
+        let mut confidence = ImageF32::new(w, h, 1);
+        let bsum: f32 = blend.iter().sum();
+        for t in 0..n {
+            let (mut acc, mut wacc, mut dacc) = ([0.0f32; 3], 0.0f32, 0.0f32);
+            let mut covered = Vec::with_capacity(ns);
+            for si in 0..ns {
+                let o = si * n + t;
+                if wsum[o] <= 1e-6 {
+                    continue;
+                }
+                let inv = 1.0 / wsum[o];
+                let cs = [col[3 * o] * inv, col[3 * o + 1] * inv, col[3 * o + 2] * inv];
+                let om = blend[si] * wsum[o].min(1.0);
+                for k in 0..3 {
+                    acc[k] += om * cs[k];
+                }
+                wacc += om;
+                dacc += om * dconf[o] * inv;
+                if wsum[o] >= 0.3 {
+                    covered.push(cs);
+                }
+            }
+            if wacc > 0.0 {
+                for (k, a) in acc.iter().enumerate() {
+                    image.set(t % w, t / w, k, a / wacc);
+                }
+            }
+            let cov = (wacc / bsum.max(1e-6)).min(1.0);
+            cover[t] = cov;
+            let depth_conf = if wacc > 0.0 { dacc / wacc } else { 0.0 };
+            let c = if covered.len() >= 2 {
+                let d2: f32 = (0..3)
+                    .map(|k| (covered[0][k] - covered[1][k]).powi(2))
+                    .sum();
+                (-d2 / (2.0 * p.agreement_sigma * p.agreement_sigma)).exp()
+            } else if covered.len() == 1 {
+                0.5 * cov
+            } else {
+                0.25 * cov
+            };
+            confidence.set(t % w, t / w, 0, (c * depth_conf).clamp(0.0, 1.0));
+        }
+        let image = push_pull(&image, &cover);
+        Ok(BridgeView { image, confidence })
+    }
+}
+
+/// Push-pull hole filling (Gortler et al. 1996): a weighted pyramid is pulled down by 2×2
+/// weighted averages (weights capped at 1), then pushed up, each level keeping its own
+/// value where its weight is 1 and blending toward the coarser level's bilinear estimate
+/// (longitude wraps) where it is less.
+pub fn push_pull(image: &ImageF32, weight: &[f32]) -> ImageF32 {
+    let c = image.channels;
+    let mut levels: Vec<(ImageF32, Vec<f32>)> = vec![(
+        image.clone(),
+        weight.iter().map(|w| w.clamp(0.0, 1.0)).collect(),
+    )];
+    loop {
+        let (img, wt) = match levels.last() {
+            Some(l) => l,
+            None => break,
+        };
+        if (img.width <= 2 && img.height <= 2) || wt.iter().all(|w| *w >= 1.0) {
+            break;
+        }
+        let (w2, h2) = (img.width.div_ceil(2), img.height.div_ceil(2));
+        let mut ci = ImageF32::new(w2, h2, c);
+        let mut cw = vec![0.0f32; w2 * h2];
+        for y in 0..h2 {
+            for x in 0..w2 {
+                let mut acc = vec![0.0f32; c];
+                let mut ws = 0.0f32;
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let xx = (2 * x + dx) % img.width;
+                    let yy = (2 * y + dy).min(img.height - 1);
+                    let wv = wt[yy * img.width + xx];
+                    ws += wv;
+                    for (k, a) in acc.iter_mut().enumerate() {
+                        *a += wv * img.get(xx, yy, k);
+                    }
+                }
+                if ws > 0.0 {
+                    for (k, a) in acc.iter().enumerate() {
+                        ci.set(x, y, k, a / ws);
+                    }
+                }
+                cw[y * w2 + x] = ws.min(1.0);
+            }
+        }
+        levels.push((ci, cw));
+    }
+    // Push: from the coarsest level up.
+    let mut filled = match levels.pop() {
+        Some((img, _)) => img,
+        None => return image.clone(),
+    };
+    let mut px = vec![0.0f32; c];
+    while let Some((mut img, wt)) = levels.pop() {
+        let (sx, sy) = (
+            filled.width as f64 / img.width as f64,
+            filled.height as f64 / img.height as f64,
+        );
+        for y in 0..img.height {
+            for x in 0..img.width {
+                let wv = wt[y * img.width + x];
+                if wv >= 1.0 {
+                    continue;
+                }
+                filled.sample_bilinear((x as f64 + 0.5) * sx, (y as f64 + 0.5) * sy, true, &mut px);
+                for (k, v) in px.iter().enumerate() {
+                    let cur = img.get(x, y, k);
+                    img.set(x, y, k, wv * cur + (1.0 - wv) * v);
+                }
+            }
+        }
+        filled = img;
+    }
+    filled
+}
