@@ -1,3 +1,5 @@
+#![allow(clippy::needless_range_loop)] // pixel-index loops over parallel buffers
+
 use super::*;
 use crate::depth::{DepthCamera, DepthInputs, DepthProvider, SphericalSweepStereo};
 use crate::ingest::test_scene::TestScene;

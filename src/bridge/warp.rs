@@ -157,6 +157,8 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
         "depth-warp softmax splatting + push-pull"
     }
 
+    // Index loops over parallel per-pixel buffers read clearer than zipped iterators here.
+    #[allow(clippy::needless_range_loop)]
     fn synthesize(&self, req: &BridgeRequest) -> Result<BridgeView, BridgeError> {
         self.validate(req)?;
         let p = &self.params;
@@ -329,11 +331,7 @@ pub fn push_pull(image: &ImageF32, weight: &[f32]) -> ImageF32 {
         image.clone(),
         weight.iter().map(|w| w.clamp(0.0, 1.0)).collect(),
     )];
-    loop {
-        let (img, wt) = match levels.last() {
-            Some(l) => l,
-            None => break,
-        };
+    while let Some((img, wt)) = levels.last() {
         if (img.width <= 2 && img.height <= 2) || wt.iter().all(|w| *w >= 1.0) {
             break;
         }

@@ -623,6 +623,7 @@ impl DepthProvider for SphericalSweepStereo {
         "spherical-sweep-stereo+ground"
     }
 
+    #[allow(clippy::needless_range_loop)] // per-pixel index over parallel buffers
     fn estimate_with_confidence(&self, inputs: &DepthInputs) -> Result<Vec<DepthMap>, DepthError> {
         self.validate_params()?;
         let full = inputs.validate()?;
