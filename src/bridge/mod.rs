@@ -257,3 +257,6 @@ pub fn synthesize_bridges(
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod scene_tests;

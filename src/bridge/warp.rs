@@ -12,8 +12,9 @@
 //! relative-depth form of their exp(Z) weights: occluded surfaces fade out smoothly
 //! instead of a hard z-test that cracks at sub-pixel gaps.
 //! **Blending**: endpoint weight b_s = 1 − d_s / Σ d (d_s its distance to the bridge), times
-//! its splat coverage min(Σw, 1): the nearer endpoint dominates, a surface only one
-//! endpoint sees comes from that one.
+//! its splat coverage min(Σw, 1), times (floor + its splatted depth confidence): the
+//! nearer endpoint and the trusted depth dominate, a surface only one endpoint sees comes
+//! from that one.
 //! **Holes**: push-pull (Gortler et al. 1996, "The Lumigraph", §3.3 pull-push), with
 //! wrap-around in longitude.
 //! **Confidence**: where both endpoints cover a pixel, exp(−‖c_A − c_B‖² / 2σ²) (their
@@ -56,6 +57,10 @@ pub struct WarpParams {
     /// Colour σ of the two-endpoint agreement in the confidence.
     pub agreement_sigma: f32,
     pub dynamic_policy: DynamicPolicy,
+    /// Endpoint weights are multiplied by (floor + splatted depth confidence), so that
+    /// where both endpoints land on a pixel the one with trusted depth dominates; the
+    /// floor keeps low-confidence surfaces from vanishing where only one source sees them.
+    pub depth_confidence_floor: f32,
 }
 
 impl Default for WarpParams {
@@ -66,6 +71,7 @@ impl Default for WarpParams {
             sky_range: 1000.0,
             agreement_sigma: 0.1,
             dynamic_policy: DynamicPolicy::NearestSourceOnly,
+            depth_confidence_floor: 0.1,
         }
     }
 }
@@ -286,12 +292,13 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
                 }
                 let inv = 1.0 / wsum[o];
                 let cs = [col[3 * o] * inv, col[3 * o + 1] * inv, col[3 * o + 2] * inv];
-                let om = blend[si] * wsum[o].min(1.0);
+                let dc = dconf[o] * inv;
+                let om = blend[si] * wsum[o].min(1.0) * (p.depth_confidence_floor + dc);
                 for k in 0..3 {
                     acc[k] += om * cs[k];
                 }
                 wacc += om;
-                dacc += om * dconf[o] * inv;
+                dacc += om * dc;
                 if wsum[o] >= 0.3 {
                     covered.push(cs);
                 }
@@ -301,7 +308,7 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
                     image.set(t % w, t / w, k, a / wacc);
                 }
             }
-            let cov = (wacc / bsum.max(1e-6)).min(1.0);
+            let cov = (wacc / (bsum * (p.depth_confidence_floor + 1.0)).max(1e-6)).min(1.0);
             cover[t] = cov;
             let depth_conf = if wacc > 0.0 { dacc / wacc } else { 0.0 };
             let c = if covered.len() >= 2 {

@@ -25,9 +25,9 @@
 //!    consistency (A's point, re-projected into B, must agree with B's own estimate
 //!    within `lr_tolerance`).
 //! 7. **Fill** (where confidence < `confidence_threshold`): below the horizon the ground
-//!    range; above it, textured pixels take the horizontal distance of the nearest
-//!    confident pixel in their column (façades are vertical), textureless ones (sky)
-//!    `far_range`.
+//!    range; above it, "sky" (textureless pixels connected to the zenith row through
+//!    textureless pixels) gets `far_range`, everything else the horizontal distance of the
+//!    nearest confident pixel in its column (façades are vertical).
 //!
 //! With ~10 m baselines between cameras, overlap is partial: expect valid stereo on the
 //! street surfaces and façades seen by both cameras, and prior/propagated values elsewhere;
@@ -72,6 +72,8 @@ pub struct StereoParams {
     pub slanted_planes: bool,
     /// Minimum grey standard deviation of a matching window.
     pub min_texture_std: f32,
+    /// Window std below which a pixel may belong to the sky region (fill step).
+    pub sky_texture_std: f32,
     /// Uniqueness margin: per-path cost gap that counts as fully unique.
     pub uniqueness_margin: f32,
     /// Pixels below this confidence are filled from the priors.
@@ -98,6 +100,7 @@ impl Default for StereoParams {
             min_parallax_px: 0.3,
             slanted_planes: true,
             min_texture_std: 0.01,
+            sky_texture_std: 0.03,
             uniqueness_margin: 0.05,
             confidence_threshold: 0.3,
             far_range: 200.0,
@@ -133,6 +136,8 @@ struct Raw {
     /// Confidence before the left-right check.
     conf: Vec<f32>,
     textured: Vec<bool>,
+    /// Grey standard deviation of each matching window.
+    window_std: Vec<f32>,
 }
 
 /// Area/bilinear resize of a (w×h×c) image to (tw×th): box average when the factor is an
@@ -359,12 +364,13 @@ impl SphericalSweepStereo {
         let sa = box_sum(&a.gray, w, h, r);
         let a2: Vec<f32> = a.gray.iter().map(|v| v * v).collect();
         let saa = box_sum(&a2, w, h, r);
-        let textured: Vec<bool> = (0..n)
+        let window_std: Vec<f32> = (0..n)
             .map(|i| {
                 let m = sa[i] / win;
-                (saa[i] / win - m * m).max(0.0).sqrt() >= p.min_texture_std
+                (saa[i] / win - m * m).max(0.0).sqrt()
             })
             .collect();
+        let textured: Vec<bool> = window_std.iter().map(|s| *s >= p.min_texture_std).collect();
         // Parallax per hypothesis step of the spherical sweep, in B pixels.
         let d = p.num_hypotheses;
         let mut parallax = vec![0.0f64; n];
@@ -498,6 +504,7 @@ impl SphericalSweepStereo {
             range,
             conf,
             textured,
+            window_std,
         }
     }
 
@@ -760,6 +767,32 @@ impl SphericalSweepStereo {
         let mut range = raw.range.clone();
         let mut out_conf = conf.clone();
         let ok: Vec<bool> = conf.iter().map(|c| *c >= p.confidence_threshold).collect();
+        // Sky: pixels above the horizon connected to the top row through smooth pixels
+        // (window std < `sky_texture_std`, which lets soft clouds through; 4-neighbours,
+        // longitude wraps). Plain walls are enclosed by contrasty edges (parapets,
+        // windows, silhouettes against the sky) and stay out of it.
+        let smooth = |i: usize| raw.window_std[i] < p.sky_texture_std;
+        let mut sky = vec![false; w * h];
+        let mut stack: Vec<usize> = (0..w).filter(|&u| smooth(u)).collect();
+        for &i in &stack {
+            sky[i] = true;
+        }
+        while let Some(i) = stack.pop() {
+            let (u, v) = (i % w, i / w);
+            let mut nb = vec![v * w + (u + 1) % w, v * w + (u + w - 1) % w];
+            if v > 0 {
+                nb.push(i - w);
+            }
+            if v + 1 < h {
+                nb.push(i + w);
+            }
+            for j in nb {
+                if !sky[j] && smooth(j) && cam.dirs[j].z > 0.0 {
+                    sky[j] = true;
+                    stack.push(j);
+                }
+            }
+        }
         for u in 0..w {
             for v in 0..h {
                 let i = v * w + u;
@@ -776,7 +809,7 @@ impl SphericalSweepStereo {
                     continue;
                 }
                 let cos_el = (1.0 - dz * dz).max(0.0).sqrt();
-                let propagated = if raw.textured[i] && cos_el > 0.05 {
+                let propagated = if !sky[i] && cos_el > 0.05 {
                     // nearest confident pixel in the column, downward first
                     (v + 1..h)
                         .chain((0..v).rev())

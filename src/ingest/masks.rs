@@ -14,8 +14,10 @@ use rayon::prelude::*;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DynamicMaskParams {
     /// τ: threshold on the max-channel absolute difference to the background, in [0, 1]
-    /// units. 0.1 ≈ 25/255, the middle of the usual 20–30/255 range; lower catches more of
-    /// low-contrast objects but also noise and shadows.
+    /// units. Default 0.06 ≈ 15/255: below the usual 20–30/255 for gamma-encoded video
+    /// because the generator's images are linear RGB, where street scenes are dark
+    /// (asphalt ≈ 0.13, dark cars ≈ 0.03); measured on the intersection scene, IoU peaks
+    /// around 0.05–0.07. Lower catches more low-contrast objects but also noise/shadows.
     pub tau: f32,
     /// Radius (pixels, square element) of the opening that removes isolated detections.
     pub open_radius: usize,
@@ -24,21 +26,50 @@ pub struct DynamicMaskParams {
     pub dilate_radius: usize,
     /// Connected components (8-connectivity, wrap-around) smaller than this are dropped.
     pub min_blob_px: usize,
+    /// How the per-pixel background is estimated from the window's samples.
+    pub background: Background,
     /// Temporal window (frames) of the median; `None` uses all frames (best for short
     /// clips such as U-S4D's 10 frames), `Some(k)` a centred sliding window of k frames.
     pub window: Option<usize>,
 }
 
 impl Default for DynamicMaskParams {
+    /// The settings for a 1024-pixel-wide panorama (`for_width(1024)`).
     fn default() -> Self {
+        Self::for_width(1024)
+    }
+}
+
+impl DynamicMaskParams {
+    /// Settings scaled to a panorama `width` pixels wide from the 1024-px reference
+    /// (opening radius 2, dilation 4, blobs under 32 px dropped): at 256 px a pedestrian
+    /// is 2–3 px wide and any opening would erase it.
+    pub fn for_width(width: usize) -> Self {
+        let s = width as f64 / 1024.0;
         Self {
-            tau: 0.1,
-            open_radius: 1,
-            dilate_radius: 1,
-            min_blob_px: 6,
+            tau: 0.06,
+            open_radius: (2.0 * s).floor() as usize,
+            dilate_radius: ((4.0 * s).floor() as usize).max(1),
+            min_blob_px: ((32.0 * s * s).round() as usize).max(1),
+            background: Background::Mode,
             window: None,
         }
     }
+}
+
+/// Per-pixel background estimator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Background {
+    /// Channel-wise temporal median: fails where an object covers a pixel in half or more
+    /// of the frames (slow vehicles near the camera in a 10-frame clip).
+    Median,
+    /// Temporal mode (the "most frequent value" background of the surveys, e.g. Piccardi
+    /// 2004, "Background subtraction techniques: a review"): the largest set of samples
+    /// within τ/2 of one sample (max-channel distance), averaged; ties go to the set
+    /// nearest the median. A static background repeats exactly up to noise, while a moving
+    /// object's texture slides past, so the background usually wins even when it is
+    /// visible in fewer than half the frames.
+    Mode,
 }
 
 fn median_in_place(v: &mut [f32]) -> f32 {
@@ -51,23 +82,63 @@ fn median_in_place(v: &mut [f32]) -> f32 {
     }
 }
 
-/// Per-pixel temporal median of `frames[lo..hi]`.
-fn median_background(frames: &[ImageF32], lo: usize, hi: usize) -> ImageF32 {
+/// Per-pixel background of `frames[lo..hi]` (see `Background`).
+fn background(frames: &[ImageF32], lo: usize, hi: usize, how: Background, tau: f32) -> ImageF32 {
     let f0 = &frames[lo];
-    let mut out = ImageF32::new(f0.width, f0.height, f0.channels);
+    let c = f0.channels;
+    let mut out = ImageF32::new(f0.width, f0.height, c);
     out.data
-        .par_chunks_mut(f0.width * f0.channels)
+        .par_chunks_mut(f0.width * c)
         .enumerate()
         .for_each(|(y, row)| {
-            let mut buf = Vec::with_capacity(hi - lo);
-            for (i, o) in row.iter_mut().enumerate() {
-                buf.clear();
-                buf.extend(
-                    frames[lo..hi]
-                        .iter()
-                        .map(|f| f.data[y * f0.width * f0.channels + i]),
-                );
-                *o = median_in_place(&mut buf);
+            let k = hi - lo;
+            let mut buf = Vec::with_capacity(k);
+            let mut samples = vec![0.0f32; k * c];
+            let mut med = vec![0.0f32; c];
+            for x in 0..f0.width {
+                let base = (y * f0.width + x) * c;
+                for (j, f) in frames[lo..hi].iter().enumerate() {
+                    samples[j * c..(j + 1) * c].copy_from_slice(&f.data[base..base + c]);
+                }
+                for ch in 0..c {
+                    buf.clear();
+                    buf.extend((0..k).map(|j| samples[j * c + ch]));
+                    med[ch] = median_in_place(&mut buf);
+                }
+                let px = &mut row[x * c..(x + 1) * c];
+                match how {
+                    Background::Median => px.copy_from_slice(&med),
+                    Background::Mode => {
+                        let dist = |a: usize, b: &[f32]| {
+                            (0..c)
+                                .map(|ch| (samples[a * c + ch] - b[ch]).abs())
+                                .fold(0.0f32, f32::max)
+                        };
+                        let mut best = (0usize, f32::INFINITY, 0usize);
+                        for i in 0..k {
+                            let si = &samples[i * c..(i + 1) * c];
+                            let count = (0..k).filter(|&j| dist(j, si) <= 0.5 * tau).count();
+                            let dm = dist(i, &med);
+                            if count > best.0 || (count == best.0 && dm < best.1) {
+                                best = (count, dm, i);
+                            }
+                        }
+                        let centre: Vec<f32> = samples[best.2 * c..(best.2 + 1) * c].to_vec();
+                        px.fill(0.0);
+                        let mut m = 0.0f32;
+                        for j in 0..k {
+                            if dist(j, &centre) <= 0.5 * tau {
+                                for ch in 0..c {
+                                    px[ch] += samples[j * c + ch];
+                                }
+                                m += 1.0;
+                            }
+                        }
+                        for v in px.iter_mut() {
+                            *v /= m.max(1.0);
+                        }
+                    }
+                }
             }
         });
     out
@@ -193,8 +264,8 @@ pub fn dynamic_masks(
     }
     let n = frames.len();
     let global = match params.window {
-        None => Some(median_background(frames, 0, n)),
-        Some(k) if k >= n => Some(median_background(frames, 0, n)),
+        None => Some(background(frames, 0, n, params.background, params.tau)),
+        Some(k) if k >= n => Some(background(frames, 0, n, params.background, params.tau)),
         Some(k) if k < 3 => {
             return Err(IngestError::BadMaskInput(format!("window {k} < 3 frames")));
         }
@@ -209,7 +280,7 @@ pub fn dynamic_masks(
         } else {
             let k = params.window.unwrap_or(n).min(n);
             let lo = t.saturating_sub(k / 2).min(n - k);
-            local = median_background(frames, lo, lo + k);
+            local = background(frames, lo, lo + k, params.background, params.tau);
             &local
         };
         let mut bits = Bits {
@@ -308,7 +379,7 @@ mod tests {
             .map(|f| scene.render_erp(&pose, f as f64 * 0.1, erp, 2))
             .collect();
         let frames: Vec<_> = renders.iter().map(|r| r.rgb.clone()).collect();
-        let masks = dynamic_masks(&frames, &DynamicMaskParams::default()).unwrap();
+        let masks = dynamic_masks(&frames, &DynamicMaskParams::for_width(128)).unwrap();
         let mut ious = Vec::new();
         for (m, r) in masks.iter().zip(&renders) {
             ious.push(mask_iou(m, &r.mask).unwrap());
@@ -326,7 +397,8 @@ mod tests {
             }
         }
         eprintln!("analytic street mask IoU per frame {ious:.3?}, mean {mean:.3}");
-        assert!(mean > 0.5, "mean IoU {mean}");
+        // Measured 0.638 (for_width(128)).
+        assert!(mean > 0.55, "mean IoU {mean}");
         assert!(dynamic_masks(&frames[..2], &DynamicMaskParams::default()).is_err());
     }
 

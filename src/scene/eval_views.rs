@@ -100,12 +100,22 @@ pub(crate) fn viewpoints(scene: &Scene, p: &EvalParams) -> Vec<EvalViewpoint> {
         let s0 = seg as f64 * sp.spacing_m;
         let mut k = 1usize;
         while (k as f64) < sp.spacing_m - 1e-9 {
-            out.extend(make(EvalCondition::Trajectory, seg, k as f64, s0 + k as f64));
+            out.extend(make(
+                EvalCondition::Trajectory,
+                seg,
+                k as f64,
+                s0 + k as f64,
+            ));
             k += 1;
         }
     }
     for cam in 0..sp.locations {
-        out.extend(make(EvalCondition::Seen, cam, 0.0, cam as f64 * sp.spacing_m));
+        out.extend(make(
+            EvalCondition::Seen,
+            cam,
+            0.0,
+            cam as f64 * sp.spacing_m,
+        ));
     }
     out
 }

@@ -7,7 +7,9 @@
 //! Traffic drives on the right: travel toward +s uses the lanes with c < 0.
 
 use super::agents::{Agent, AgentKind, Motion, Path};
-use super::materials::{self, cell_rand, fbm2, fract, ifloor, noise2, BuildingStyle, Material, WallKind};
+use super::materials::{
+    self, cell_rand, fbm2, fract, ifloor, noise2, BuildingStyle, Material, WallKind,
+};
 use super::trace::{Prim, Shape};
 use super::{Area, SceneParams};
 use crate::util::Rng;
@@ -318,12 +320,9 @@ impl Builder {
 
     /// Adds an item (several prims) unless it intrudes on the camera corridor.
     fn item(&mut self, prims: Vec<Prim>) -> bool {
-        let hit = prims.iter().any(|p| {
-            overlaps(
-                (p.lo.truncate(), p.hi.truncate()),
-                self.corridor,
-            )
-        });
+        let hit = prims
+            .iter()
+            .any(|p| overlaps((p.lo.truncate(), p.hi.truncate()), self.corridor));
         if hit {
             return false;
         }
@@ -333,20 +332,86 @@ impl Builder {
 
     fn building(&mut self, rng: &mut Rng, lo: DVec2, hi: DVec2, height: f64, area: Area) {
         let kind = match area {
-            Area::Residential => pick(rng, &[WallKind::Glass, WallKind::Concrete, WallKind::Plaster, WallKind::Brick, WallKind::Glass]),
-            Area::Intersection => pick(rng, &[WallKind::Brick, WallKind::Plaster, WallKind::Concrete, WallKind::Glass, WallKind::Plaster]),
-            Area::Arterial => pick(rng, &[WallKind::Plaster, WallKind::Concrete, WallKind::Brick, WallKind::Concrete]),
+            Area::Residential => pick(
+                rng,
+                &[
+                    WallKind::Glass,
+                    WallKind::Concrete,
+                    WallKind::Plaster,
+                    WallKind::Brick,
+                    WallKind::Glass,
+                ],
+            ),
+            Area::Intersection => pick(
+                rng,
+                &[
+                    WallKind::Brick,
+                    WallKind::Plaster,
+                    WallKind::Concrete,
+                    WallKind::Glass,
+                    WallKind::Plaster,
+                ],
+            ),
+            Area::Arterial => pick(
+                rng,
+                &[
+                    WallKind::Plaster,
+                    WallKind::Concrete,
+                    WallKind::Brick,
+                    WallKind::Concrete,
+                ],
+            ),
         };
         let base = match kind {
-            WallKind::Brick => pick(rng, &[[0.45, 0.20, 0.13], [0.55, 0.30, 0.20], [0.38, 0.18, 0.14], [0.60, 0.45, 0.30]]),
-            WallKind::Plaster => pick(rng, &[[0.85, 0.78, 0.62], [0.80, 0.65, 0.45], [0.62, 0.72, 0.78], [0.85, 0.70, 0.68], [0.90, 0.88, 0.84], [0.70, 0.80, 0.62]]),
-            WallKind::Concrete => pick(rng, &[[0.55, 0.55, 0.53], [0.65, 0.63, 0.58], [0.45, 0.46, 0.48]]),
+            WallKind::Brick => pick(
+                rng,
+                &[
+                    [0.45, 0.20, 0.13],
+                    [0.55, 0.30, 0.20],
+                    [0.38, 0.18, 0.14],
+                    [0.60, 0.45, 0.30],
+                ],
+            ),
+            WallKind::Plaster => pick(
+                rng,
+                &[
+                    [0.85, 0.78, 0.62],
+                    [0.80, 0.65, 0.45],
+                    [0.62, 0.72, 0.78],
+                    [0.85, 0.70, 0.68],
+                    [0.90, 0.88, 0.84],
+                    [0.70, 0.80, 0.62],
+                ],
+            ),
+            WallKind::Concrete => pick(
+                rng,
+                &[[0.55, 0.55, 0.53], [0.65, 0.63, 0.58], [0.45, 0.46, 0.48]],
+            ),
             WallKind::Glass => pick(rng, &[[0.30, 0.32, 0.35], [0.60, 0.62, 0.64]]),
         };
-        let trim = pick(rng, &[[0.85, 0.85, 0.82], [0.25, 0.25, 0.27], [0.55, 0.52, 0.48], [0.70, 0.68, 0.62]]);
+        let trim = pick(
+            rng,
+            &[
+                [0.85, 0.85, 0.82],
+                [0.25, 0.25, 0.27],
+                [0.55, 0.52, 0.48],
+                [0.70, 0.68, 0.62],
+            ],
+        );
         let glass = match kind {
-            WallKind::Glass => pick(rng, &[[0.18, 0.32, 0.38], [0.25, 0.33, 0.45], [0.30, 0.38, 0.34], [0.20, 0.22, 0.28]]),
-            _ => pick(rng, &[[0.12, 0.16, 0.20], [0.16, 0.20, 0.24], [0.10, 0.12, 0.13]]),
+            WallKind::Glass => pick(
+                rng,
+                &[
+                    [0.18, 0.32, 0.38],
+                    [0.25, 0.33, 0.45],
+                    [0.30, 0.38, 0.34],
+                    [0.20, 0.22, 0.28],
+                ],
+            ),
+            _ => pick(
+                rng,
+                &[[0.12, 0.16, 0.20], [0.16, 0.20, 0.24], [0.10, 0.12, 0.13]],
+            ),
         };
         let floor_h = rng.range(3.0, 3.6);
         let ground_h = if area == Area::Residential && rng.chance(0.5) {
@@ -364,7 +429,11 @@ impl Builder {
             roof: DVec3::splat(rng.range(0.25, 0.42)),
             ground_h: ground_h.min(height - 0.7).max(1.0),
             floor_h,
-            bay_w: if kind == WallKind::Glass { rng.range(1.5, 2.2) } else { rng.range(2.2, 3.6) },
+            bay_w: if kind == WallKind::Glass {
+                rng.range(1.5, 2.2)
+            } else {
+                rng.range(2.2, 3.6)
+            },
             win_w: rng.range(0.35, 0.65),
             win_h: rng.range(0.4, 0.58),
             door_every: 2 + rng.below(4) as i64,
@@ -383,7 +452,11 @@ impl Builder {
             let c = lo + (hi - lo) * DVec2::new(rng.range(0.3, 0.7), rng.range(0.3, 0.7));
             self.prims.push(Prim::cuboid(
                 DVec3::new(c.x - 0.5 * w.x, c.y - 0.5 * w.y, height),
-                DVec3::new(c.x + 0.5 * w.x, c.y + 0.5 * w.y, height + rng.range(1.5, 3.5)),
+                DVec3::new(
+                    c.x + 0.5 * w.x,
+                    c.y + 0.5 * w.y,
+                    height + rng.range(1.5, 3.5),
+                ),
                 Material::Plain {
                     rgb: [0.5, 0.5, 0.48],
                     grain: 0.3,
@@ -517,7 +590,15 @@ impl Builder {
         let trunk_h = rng.range(2.4, 3.6) * scale;
         let rx = rng.range(1.5, 2.5) * scale;
         let rz = rng.range(1.4, 2.4) * scale;
-        let leaf = pick(rng, &[[0.16, 0.30, 0.08], [0.12, 0.26, 0.10], [0.22, 0.32, 0.10], [0.15, 0.24, 0.12]]);
+        let leaf = pick(
+            rng,
+            &[
+                [0.16, 0.30, 0.08],
+                [0.12, 0.26, 0.10],
+                [0.22, 0.32, 0.10],
+                [0.15, 0.24, 0.12],
+            ],
+        );
         let trunk = Prim::new(
             Shape::CylZ {
                 c: at,
@@ -555,7 +636,11 @@ impl Builder {
         let end = at + toward * 1.6;
         let a = at.min(end) - DVec2::splat(0.05);
         let b = at.max(end) + DVec2::splat(0.05);
-        let arm = Prim::cuboid(DVec3::new(a.x, a.y, h - 0.12), DVec3::new(b.x, b.y, h), metal);
+        let arm = Prim::cuboid(
+            DVec3::new(a.x, a.y, h - 0.12),
+            DVec3::new(b.x, b.y, h),
+            metal,
+        );
         let hd = DVec2::new(0.3, 0.3) + toward.abs() * 0.1;
         let head = Prim::cuboid(
             DVec3::new(end.x - hd.x, end.y - hd.y, h - 0.3),
@@ -603,7 +688,10 @@ impl Builder {
     }
 
     fn bin(&mut self, rng: &mut Rng, at: DVec2) -> bool {
-        let c = pick(rng, &[[0.10, 0.25, 0.15], [0.25, 0.25, 0.27], [0.45, 0.30, 0.10]]);
+        let c = pick(
+            rng,
+            &[[0.10, 0.25, 0.15], [0.25, 0.25, 0.27], [0.45, 0.30, 0.10]],
+        );
         self.item(vec![Prim::new(
             Shape::CylZ {
                 c: at,
@@ -616,7 +704,15 @@ impl Builder {
     }
 
     fn sign(&mut self, rng: &mut Rng, at: DVec2, face_along_x: bool) -> bool {
-        let c = pick(rng, &[[0.10, 0.25, 0.65], [0.75, 0.10, 0.08], [0.85, 0.85, 0.85], [0.85, 0.65, 0.05]]);
+        let c = pick(
+            rng,
+            &[
+                [0.10, 0.25, 0.65],
+                [0.75, 0.10, 0.08],
+                [0.85, 0.85, 0.85],
+                [0.85, 0.65, 0.05],
+            ],
+        );
         let pole = Prim::new(
             Shape::CylZ {
                 c: at,
@@ -637,7 +733,10 @@ impl Builder {
         let plate = Prim::cuboid(
             DVec3::new(at.x - h.x, at.y - h.y, 2.2),
             DVec3::new(at.x + h.x, at.y + h.y, 2.85),
-            Material::Plain { rgb: c, grain: 0.05 },
+            Material::Plain {
+                rgb: c,
+                grain: 0.05,
+            },
         );
         self.item(vec![pole, plate])
     }
@@ -716,7 +815,11 @@ impl Builder {
         let mut s = road.lo + rng.range(0.0, lamp_every);
         while s < road.hi {
             if !near_cut(s, 1.0) {
-                self.lamp(road.world(s, side * (kerb_c + 0.35)), toward_road, rng.range(6.5, 8.0));
+                self.lamp(
+                    road.world(s, side * (kerb_c + 0.35)),
+                    toward_road,
+                    rng.range(6.5, 8.0),
+                );
             }
             s += lamp_every;
         }
@@ -770,7 +873,14 @@ fn lane_traffic(
         } else if rng.chance(0.2) {
             (rng.range(4.8, 5.4), 2.0, 1.1, 2.1, 0.62, 0.1)
         } else {
-            (rng.range(4.0, 4.8), 1.8, 0.95, 1.48, rng.range(0.42, 0.55), rng.range(0.02, 0.1))
+            (
+                rng.range(4.0, 4.8),
+                1.8,
+                0.95,
+                1.48,
+                rng.range(0.42, 0.55),
+                rng.range(0.02, 0.1),
+            )
         };
         let paint = pick(rng, &PAINTS);
         let paint = jitter(rng, paint, 0.15);
@@ -804,7 +914,15 @@ fn lane_traffic(
 }
 
 /// Vehicles waiting at a red signal: a queue behind the stop line on an inbound lane.
-fn queue(rng: &mut Rng, road: &Road, lane: usize, toward_plus: bool, stop_s: f64, n: usize, out: &mut Vec<Agent>) {
+fn queue(
+    rng: &mut Rng,
+    road: &Road,
+    lane: usize,
+    toward_plus: bool,
+    stop_s: f64,
+    n: usize,
+    out: &mut Vec<Agent>,
+) {
     // inbound toward +s: lane of +s travel, queue extends to lower s
     let c = road.lane_c(lane, toward_plus);
     let mut s = stop_s;
@@ -865,7 +983,14 @@ fn pedestrian(rng: &mut Rng, start: DVec2, dir: DVec2, length: f64) -> Agent {
 }
 
 /// Pedestrians pacing along a sidewalk between `c_lo` and `c_hi` (signed c).
-fn sidewalk_walkers(rng: &mut Rng, road: &Road, n: usize, c_range: (f64, f64), s_range: (f64, f64), out: &mut Vec<Agent>) {
+fn sidewalk_walkers(
+    rng: &mut Rng,
+    road: &Road,
+    n: usize,
+    c_range: (f64, f64),
+    s_range: (f64, f64),
+    out: &mut Vec<Agent>,
+) {
     for _ in 0..n {
         let len = rng.range(8.0, 30.0);
         let s = rng.range(s_range.0, (s_range.1 - len).max(s_range.0 + 0.1));
@@ -924,7 +1049,13 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
                 sidewalk: 3.0,
                 crosswalks: false,
             };
-            (vec![main, cross, back], main.hw() + 2.0, Base::Plaza, DVec3::new(0.52, 0.50, 0.47), (600.0, 6.0, 35.0))
+            (
+                vec![main, cross, back],
+                main.hw() + 2.0,
+                Base::Plaza,
+                DVec3::new(0.52, 0.50, 0.47),
+                (600.0, 6.0, 35.0),
+            )
         }
         Area::Residential => {
             let ext = 170.0f64.max(x_last + 90.0);
@@ -943,19 +1074,35 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
             let mut roads = vec![main];
             let mut x = x_last + rng.range(25.0, 40.0);
             while x < ext {
-                roads.push(Road { axis_x: false, centre: x, crosswalks: true, ..main });
+                roads.push(Road {
+                    axis_x: false,
+                    centre: x,
+                    crosswalks: true,
+                    ..main
+                });
                 x += rng.range(60.0, 90.0);
             }
             let mut x = x_first - rng.range(35.0, 55.0);
             while x > -ext {
-                roads.push(Road { axis_x: false, centre: x, crosswalks: true, ..main });
+                roads.push(Road {
+                    axis_x: false,
+                    centre: x,
+                    crosswalks: true,
+                    ..main
+                });
                 x -= rng.range(60.0, 90.0);
             }
             // parallel street behind the blocks on both sides
             for y in [rng.range(45.0, 60.0), -rng.range(45.0, 60.0)] {
                 roads.push(Road { centre: y, ..main });
             }
-            (roads, main.hw() + 1.0, Base::Courtyard, DVec3::new(0.50, 0.49, 0.48), (600.0, 20.0, 60.0))
+            (
+                roads,
+                main.hw() + 1.0,
+                Base::Courtyard,
+                DVec3::new(0.50, 0.49, 0.48),
+                (600.0, 20.0, 60.0),
+            )
         }
         Area::Arterial => {
             let ext = 260.0f64.max(x_last + 120.0);
@@ -983,7 +1130,13 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
                 sidewalk: 2.0,
                 crosswalks: false,
             };
-            (vec![main, side], main.hw() + 1.5, Base::Grass, DVec3::new(0.55, 0.54, 0.52), (900.0, 4.0, 30.0))
+            (
+                vec![main, side],
+                main.hw() + 1.5,
+                Base::Grass,
+                DVec3::new(0.55, 0.54, 0.52),
+                (900.0, 4.0, 30.0),
+            )
         }
     };
     let main = roads[0];
@@ -1006,27 +1159,91 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
         Area::Intersection => {
             for r in roads.iter() {
                 for side in [-1.0, 1.0] {
-                    b.frontage(&mut brng, *r, side, (0.0, 1.5), (10.0, 24.0), (12.0, 22.0), (0.0, 3.0), (10.0, 34.0), area);
-                    b.frontage(&mut brng, *r, side, (24.0, 30.0), (12.0, 26.0), (12.0, 22.0), (0.0, 5.0), (14.0, 45.0), area);
+                    b.frontage(
+                        &mut brng,
+                        *r,
+                        side,
+                        (0.0, 1.5),
+                        (10.0, 24.0),
+                        (12.0, 22.0),
+                        (0.0, 3.0),
+                        (10.0, 34.0),
+                        area,
+                    );
+                    b.frontage(
+                        &mut brng,
+                        *r,
+                        side,
+                        (24.0, 30.0),
+                        (12.0, 26.0),
+                        (12.0, 22.0),
+                        (0.0, 5.0),
+                        (14.0, 45.0),
+                        area,
+                    );
                 }
             }
-            b.filler(&mut brng, (DVec2::splat(-ext), DVec2::splat(ext)), 150, (12.0, 28.0), (12.0, 50.0), 2.0, area);
+            b.filler(
+                &mut brng,
+                (DVec2::splat(-ext), DVec2::splat(ext)),
+                150,
+                (12.0, 28.0),
+                (12.0, 50.0),
+                2.0,
+                area,
+            );
         }
         Area::Residential => {
             for r in roads.iter() {
                 for side in [-1.0, 1.0] {
-                    b.frontage(&mut brng, *r, side, (0.0, 0.3), (12.0, 30.0), (14.0, 20.0), (0.0, 1.5), (18.0, 80.0), area);
+                    b.frontage(
+                        &mut brng,
+                        *r,
+                        side,
+                        (0.0, 0.3),
+                        (12.0, 30.0),
+                        (14.0, 20.0),
+                        (0.0, 1.5),
+                        (18.0, 80.0),
+                        area,
+                    );
                 }
             }
-            b.filler(&mut brng, (DVec2::splat(-ext), DVec2::splat(ext)), 200, (14.0, 30.0), (20.0, 90.0), 1.0, area);
+            b.filler(
+                &mut brng,
+                (DVec2::splat(-ext), DVec2::splat(ext)),
+                200,
+                (14.0, 30.0),
+                (20.0, 90.0),
+                1.0,
+                area,
+            );
         }
         Area::Arterial => {
             for r in roads.iter() {
                 for side in [-1.0, 1.0] {
-                    b.frontage(&mut brng, *r, side, (14.0, 45.0), (14.0, 40.0), (12.0, 30.0), (12.0, 45.0), (4.0, 10.0), area);
+                    b.frontage(
+                        &mut brng,
+                        *r,
+                        side,
+                        (14.0, 45.0),
+                        (14.0, 40.0),
+                        (12.0, 30.0),
+                        (12.0, 45.0),
+                        (4.0, 10.0),
+                        area,
+                    );
                 }
             }
-            b.filler(&mut brng, (DVec2::splat(-ext), DVec2::splat(ext)), 60, (15.0, 40.0), (4.0, 12.0), 20.0, area);
+            b.filler(
+                &mut brng,
+                (DVec2::splat(-ext), DVec2::splat(ext)),
+                60,
+                (15.0, 40.0),
+                (4.0, 12.0),
+                20.0,
+                area,
+            );
         }
     }
     b.kerbs();
@@ -1051,7 +1268,11 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
                 let c = side * (main.hw() + main.sidewalk + frng.range(2.5, 5.0));
                 let p = main.world(s, c);
                 let fp = (p - DVec2::splat(2.5), p + DVec2::splat(2.5));
-                if !b.hits_building(fp) && !roads[1..].iter().any(|q| overlaps(fp, pad(q.rect(q.hw() + q.sidewalk), 0.5))) {
+                if !b.hits_building(fp)
+                    && !roads[1..]
+                        .iter()
+                        .any(|q| overlaps(fp, pad(q.rect(q.hw() + q.sidewalk), 0.5)))
+                {
                     let sc = frng.range(1.0, 1.5);
                     b.tree(&mut frng, p, sc);
                 }
@@ -1060,7 +1281,9 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
         }
         let mut s = main.lo + 10.0;
         while s < main.hi {
-            let near = roads[1..].iter().any(|q| (s - q.centre).abs() < q.hw() + 8.0);
+            let near = roads[1..]
+                .iter()
+                .any(|q| (s - q.centre).abs() < q.hw() + 8.0);
             if !near {
                 b.lamp(main.world(s, 0.0), DVec2::Y, 9.0);
                 b.lamp(main.world(s, 0.0), -DVec2::Y, 9.0);
@@ -1070,7 +1293,11 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
         let fps: Vec<(DVec2, DVec2)> = b.footprints.clone();
         for (lo, hi) in fps.iter().step_by(2) {
             let y = if lo.y > 0.0 { lo.y - 2.0 } else { hi.y + 1.2 };
-            b.hedge(DVec2::new(lo.x, y), DVec2::new(hi.x, y + 0.8), frng.range(0.8, 1.4));
+            b.hedge(
+                DVec2::new(lo.x, y),
+                DVec2::new(hi.x, y + 0.8),
+                frng.range(0.8, 1.4),
+            );
         }
     }
     if area == Area::Intersection {
@@ -1100,28 +1327,98 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
             for lane in 0..main.lanes {
                 for fwd in [true, false] {
                     let v = arng.range(7.0, 12.0);
-                    lane_traffic(&mut arng, &main, lane, fwd, (main.lo, main.hi), v, (5.0, 22.0), clip_s, 0.08, &mut agents);
+                    lane_traffic(
+                        &mut arng,
+                        &main,
+                        lane,
+                        fwd,
+                        (main.lo, main.hi),
+                        v,
+                        (5.0, 22.0),
+                        clip_s,
+                        0.08,
+                        &mut agents,
+                    );
                 }
             }
             // cross road: outbound traffic leaves the junction, inbound waits at red
             let mouth = main.hw() + 5.5;
             for lane in 0..cross.lanes {
                 let v = arng.range(5.0, 9.0);
-                lane_traffic(&mut arng, &cross, lane, true, (mouth, cross.hi), v, (6.0, 25.0), clip_s, 0.1, &mut agents);
+                lane_traffic(
+                    &mut arng,
+                    &cross,
+                    lane,
+                    true,
+                    (mouth, cross.hi),
+                    v,
+                    (6.0, 25.0),
+                    clip_s,
+                    0.1,
+                    &mut agents,
+                );
                 let v = arng.range(5.0, 9.0);
-                lane_traffic(&mut arng, &cross, lane, false, (cross.lo, -mouth), v, (6.0, 25.0), clip_s, 0.1, &mut agents);
+                lane_traffic(
+                    &mut arng,
+                    &cross,
+                    lane,
+                    false,
+                    (cross.lo, -mouth),
+                    v,
+                    (6.0, 25.0),
+                    clip_s,
+                    0.1,
+                    &mut agents,
+                );
                 let n = 2 + arng.below(3);
-                queue(&mut arng, &cross, lane, true, -(main.hw() + 5.0), n, &mut agents);
+                queue(
+                    &mut arng,
+                    &cross,
+                    lane,
+                    true,
+                    -(main.hw() + 5.0),
+                    n,
+                    &mut agents,
+                );
                 let n = 2 + arng.below(3);
-                queue(&mut arng, &cross, lane, false, main.hw() + 5.0, n, &mut agents);
+                queue(
+                    &mut arng,
+                    &cross,
+                    lane,
+                    false,
+                    main.hw() + 5.0,
+                    n,
+                    &mut agents,
+                );
             }
             // sidewalks
-            sidewalk_walkers(&mut arng, &main, 6, cam_side_walk, (main.lo * 0.6, main.hi * 0.6), &mut agents);
-            sidewalk_walkers(&mut arng, &main, 10, (-(main.hw() + main.sidewalk - 0.4), -(main.hw() + 0.6)), (main.lo * 0.6, main.hi * 0.6), &mut agents);
+            sidewalk_walkers(
+                &mut arng,
+                &main,
+                6,
+                cam_side_walk,
+                (main.lo * 0.6, main.hi * 0.6),
+                &mut agents,
+            );
+            sidewalk_walkers(
+                &mut arng,
+                &main,
+                10,
+                (-(main.hw() + main.sidewalk - 0.4), -(main.hw() + 0.6)),
+                (main.lo * 0.6, main.hi * 0.6),
+                &mut agents,
+            );
             for side in [-1.0, 1.0] {
                 let (a, bb) = (cross.hw() + 0.6, cross.hw() + cross.sidewalk - 0.4);
                 let cr = if side > 0.0 { (a, bb) } else { (-bb, -a) };
-                sidewalk_walkers(&mut arng, &cross, 5, cr, (cross.lo * 0.5, cross.hi * 0.5), &mut agents);
+                sidewalk_walkers(
+                    &mut arng,
+                    &cross,
+                    5,
+                    cr,
+                    (cross.lo * 0.5, cross.hi * 0.5),
+                    &mut agents,
+                );
             }
             // people on the crosswalks over the cross road (its walk signal is green)
             for side in [-1.0, 1.0] {
@@ -1136,28 +1433,100 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
         Area::Residential => {
             for fwd in [true, false] {
                 let v = arng.range(6.0, 9.0);
-                lane_traffic(&mut arng, &main, 0, fwd, (main.lo, main.hi), v, (15.0, 60.0), clip_s, 0.05, &mut agents);
+                lane_traffic(
+                    &mut arng,
+                    &main,
+                    0,
+                    fwd,
+                    (main.lo, main.hi),
+                    v,
+                    (15.0, 60.0),
+                    clip_s,
+                    0.05,
+                    &mut agents,
+                );
             }
             for r in roads.iter().skip(1).take(2) {
                 let v = arng.range(5.0, 8.0);
                 let fwd = arng.chance(0.5);
-                lane_traffic(&mut arng, r, 0, fwd, (main.hw() + 6.0, r.hi), v, (20.0, 60.0), clip_s, 0.0, &mut agents);
+                lane_traffic(
+                    &mut arng,
+                    r,
+                    0,
+                    fwd,
+                    (main.hw() + 6.0, r.hi),
+                    v,
+                    (20.0, 60.0),
+                    clip_s,
+                    0.0,
+                    &mut agents,
+                );
             }
-            sidewalk_walkers(&mut arng, &main, 3, (cam_c + 1.1, main.hw() + main.sidewalk - 0.3), (main.lo * 0.5, main.hi * 0.5), &mut agents);
-            sidewalk_walkers(&mut arng, &main, 7, (-(main.hw() + main.sidewalk - 0.4), -(main.hw() + 0.5)), (main.lo * 0.5, main.hi * 0.5), &mut agents);
+            sidewalk_walkers(
+                &mut arng,
+                &main,
+                3,
+                (cam_c + 1.1, main.hw() + main.sidewalk - 0.3),
+                (main.lo * 0.5, main.hi * 0.5),
+                &mut agents,
+            );
+            sidewalk_walkers(
+                &mut arng,
+                &main,
+                7,
+                (-(main.hw() + main.sidewalk - 0.4), -(main.hw() + 0.5)),
+                (main.lo * 0.5, main.hi * 0.5),
+                &mut agents,
+            );
         }
         Area::Arterial => {
             for lane in 0..main.lanes {
                 for fwd in [true, false] {
                     let v = arng.range(10.5, 12.0);
-                    lane_traffic(&mut arng, &main, lane, fwd, (main.lo, main.hi), v, (15.0, 50.0), clip_s, 0.2, &mut agents);
+                    lane_traffic(
+                        &mut arng,
+                        &main,
+                        lane,
+                        fwd,
+                        (main.lo, main.hi),
+                        v,
+                        (15.0, 50.0),
+                        clip_s,
+                        0.2,
+                        &mut agents,
+                    );
                 }
             }
             let side = roads[1];
             let v = arng.range(7.0, 10.0);
-            lane_traffic(&mut arng, &side, 0, true, (main.hw() + 6.0, side.hi), v, (25.0, 60.0), clip_s, 0.1, &mut agents);
-            sidewalk_walkers(&mut arng, &main, 2, cam_side_walk, (main.lo * 0.3, main.hi * 0.3), &mut agents);
-            sidewalk_walkers(&mut arng, &main, 2, (-(main.hw() + main.sidewalk - 0.4), -(main.hw() + 0.6)), (main.lo * 0.3, main.hi * 0.3), &mut agents);
+            lane_traffic(
+                &mut arng,
+                &side,
+                0,
+                true,
+                (main.hw() + 6.0, side.hi),
+                v,
+                (25.0, 60.0),
+                clip_s,
+                0.1,
+                &mut agents,
+            );
+            sidewalk_walkers(
+                &mut arng,
+                &main,
+                2,
+                cam_side_walk,
+                (main.lo * 0.3, main.hi * 0.3),
+                &mut agents,
+            );
+            sidewalk_walkers(
+                &mut arng,
+                &main,
+                2,
+                (-(main.hw() + main.sidewalk - 0.4), -(main.hw() + 0.6)),
+                (main.lo * 0.3, main.hi * 0.3),
+                &mut agents,
+            );
         }
     }
 

@@ -198,7 +198,11 @@ impl SceneParams {
             return bad("spacing_m", self.spacing_m.to_string(), "1..=60 metres");
         }
         if !(self.camera_height_m.is_finite() && (0.3..=20.0).contains(&self.camera_height_m)) {
-            return bad("camera_height_m", self.camera_height_m.to_string(), "0.3..=20 metres");
+            return bad(
+                "camera_height_m",
+                self.camera_height_m.to_string(),
+                "0.3..=20 metres",
+            );
         }
         if self.frames == 0 || self.frames > 100_000 {
             return bad("frames", self.frames.to_string(), "1..=100000");
@@ -206,7 +210,11 @@ impl SceneParams {
         if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 1000.0) {
             return bad("fps", self.fps.to_string(), "0 < fps <= 1000");
         }
-        if self.erp_width == 0 || self.erp_height == 0 || self.erp_width > 16384 || self.erp_height > 8192 {
+        if self.erp_width == 0
+            || self.erp_height == 0
+            || self.erp_width > 16384
+            || self.erp_height > 8192
+        {
             return bad(
                 "erp_width/erp_height",
                 format!("{}x{}", self.erp_width, self.erp_height),
@@ -295,14 +303,22 @@ impl Scene {
     pub fn new(params: &SceneParams) -> Scene {
         let mut p = params.clone();
         p.locations = p.locations.clamp(1, 64);
-        p.spacing_m = if p.spacing_m.is_finite() { p.spacing_m.clamp(1.0, 60.0) } else { 10.0 };
+        p.spacing_m = if p.spacing_m.is_finite() {
+            p.spacing_m.clamp(1.0, 60.0)
+        } else {
+            10.0
+        };
         p.camera_height_m = if p.camera_height_m.is_finite() {
             p.camera_height_m.clamp(0.3, 20.0)
         } else {
             2.5
         };
         p.frames = p.frames.clamp(1, 100_000);
-        p.fps = if p.fps.is_finite() && p.fps > 0.0 { p.fps.min(1000.0) } else { 10.0 };
+        p.fps = if p.fps.is_finite() && p.fps > 0.0 {
+            p.fps.min(1000.0)
+        } else {
+            10.0
+        };
         p.erp_width = p.erp_width.clamp(1, 16384);
         p.erp_height = p.erp_height.clamp(1, 8192);
         p.supersample = p.supersample.clamp(1, 64);
@@ -501,7 +517,11 @@ impl Scene {
                     let (dist, dynamic, colour) = if single {
                         let hit = frame.trace(o, d);
                         let c = hit.colour;
-                        (hit.distance, hit.dynamic, [c[0] as f64, c[1] as f64, c[2] as f64])
+                        (
+                            hit.distance,
+                            hit.dynamic,
+                            [c[0] as f64, c[1] as f64, c[2] as f64],
+                        )
                     } else {
                         let (dist, _, surf, _) = frame.first_surface(o, d);
                         let mut acc = [0.0f64; 3];
@@ -559,7 +579,10 @@ pub fn sample_offsets(n: usize) -> Vec<(f64, f64)> {
             let y = (j as f64 + 0.5) / k as f64 - 0.5;
             let rx = c * x - s * y;
             let ry = s * x + c * y;
-            v.push(((rx + 0.5).rem_euclid(1.0) - 0.5, (ry + 0.5).rem_euclid(1.0) - 0.5));
+            v.push((
+                (rx + 0.5).rem_euclid(1.0) - 0.5,
+                (ry + 0.5).rem_euclid(1.0) - 0.5,
+            ));
         }
     }
     v

@@ -24,15 +24,24 @@ fn preview_images() {
                 s.layout.agents.len()
             );
             r.rgb
-                .save_png(std::path::Path::new(&format!("/tmp/scene_{}_{seed}.png", area.name())))
+                .save_png(std::path::Path::new(&format!(
+                    "/tmp/scene_{}_{seed}.png",
+                    area.name()
+                )))
                 .unwrap();
             if seed == 0 {
                 r.depth
                     .normalized_for_view(60.0)
-                    .save_png(std::path::Path::new(&format!("/tmp/scene_{}_depth.png", area.name())))
+                    .save_png(std::path::Path::new(&format!(
+                        "/tmp/scene_{}_depth.png",
+                        area.name()
+                    )))
                     .unwrap();
                 r.dynamic_mask
-                    .save_png(std::path::Path::new(&format!("/tmp/scene_{}_mask.png", area.name())))
+                    .save_png(std::path::Path::new(&format!(
+                        "/tmp/scene_{}_mask.png",
+                        area.name()
+                    )))
                     .unwrap();
             }
         }
@@ -44,9 +53,19 @@ fn preview_images() {
 fn timing_breakdown() {
     for area in Area::ALL {
         for (ss, sh) in [(4, true), (4, false), (1, true), (1, false)] {
-            let p = SceneParams { area, supersample: ss, shadows: sh, ..Default::default() };
+            let p = SceneParams {
+                area,
+                supersample: ss,
+                shadows: sh,
+                ..Default::default()
+            };
             let r = bench::run_render_bench(&p, 3);
-            println!("{} ss {ss} shadows {sh}: median {:.3} min {:.3}", area.name(), r.median_s, r.min_s);
+            println!(
+                "{} ss {ss} shadows {sh}: median {:.3} min {:.3}",
+                area.name(),
+                r.median_s,
+                r.min_s
+            );
         }
     }
 }
@@ -54,8 +73,14 @@ fn timing_breakdown() {
 #[test]
 #[ignore]
 fn one_render() {
-    let area: Area = std::env::var("AREA").unwrap_or("intersection".into()).parse().unwrap();
-    let p = SceneParams { area, ..Default::default() };
+    let area: Area = std::env::var("AREA")
+        .unwrap_or("intersection".into())
+        .parse()
+        .unwrap();
+    let p = SceneParams {
+        area,
+        ..Default::default()
+    };
     let r = bench::run_render_bench(&p, 2);
     println!("{} median {:.3}", area.name(), r.median_s);
 }

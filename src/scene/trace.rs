@@ -16,11 +16,22 @@ const EPS: f64 = 1e-6;
 /// An analytic shape.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Shape {
-    Box { min: DVec3, max: DVec3 },
+    Box {
+        min: DVec3,
+        max: DVec3,
+    },
     /// Vertical cylinder with caps.
-    CylZ { c: DVec2, r: f64, z0: f64, z1: f64 },
+    CylZ {
+        c: DVec2,
+        r: f64,
+        z0: f64,
+        z1: f64,
+    },
     /// Axis-aligned ellipsoid with centre `c` and radii `r`.
-    Ellipsoid { c: DVec3, r: DVec3 },
+    Ellipsoid {
+        c: DVec3,
+        r: DVec3,
+    },
 }
 
 /// A shape with its material and bounding box.
@@ -264,8 +275,12 @@ impl Dda {
         let xr = (xr.0 as i64, xr.1 as i64);
         let yr = (yr.0 as i64, yr.1 as i64);
         let inv_cell = 1.0 / cell;
-        let ix = materials::ifloor((p.x - origin.x) * inv_cell).0.clamp(xr.0, xr.1 - 1);
-        let iy = materials::ifloor((p.y - origin.y) * inv_cell).0.clamp(yr.0, yr.1 - 1);
+        let ix = materials::ifloor((p.x - origin.x) * inv_cell)
+            .0
+            .clamp(xr.0, xr.1 - 1);
+        let iy = materials::ifloor((p.y - origin.y) * inv_cell)
+            .0
+            .clamp(yr.0, yr.1 - 1);
         let step_x: i64 = if d.x >= 0.0 { 1 } else { -1 };
         let step_y: i64 = if d.y >= 0.0 { 1 } else { -1 };
         let (tmx, dtx) = if d.x.abs() < 1e-15 {
@@ -547,9 +562,7 @@ impl<'a> Frame<'a> {
                 let mut direct = 0.0;
                 if ndl > 0.0 {
                     let lit = !sc.params.shadows
-                        || self
-                            .intersect(p + n * 1e-4, sun, SKY_DEPTH, true)
-                            .is_none();
+                        || self.intersect(p + n * 1e-4, sun, SKY_DEPTH, true).is_none();
                     if lit {
                         direct = ndl;
                     }
