@@ -135,7 +135,6 @@ struct Raw {
     range: Vec<f32>,
     /// Confidence before the left-right check.
     conf: Vec<f32>,
-    textured: Vec<bool>,
     /// Grey standard deviation of each matching window.
     window_std: Vec<f32>,
 }
@@ -503,7 +502,6 @@ impl SphericalSweepStereo {
         Raw {
             range,
             conf,
-            textured,
             window_std,
         }
     }
