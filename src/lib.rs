@@ -13,6 +13,7 @@ pub mod eval;
 pub mod geometry;
 pub mod img;
 pub mod ingest;
+pub mod method;
 pub mod msgs;
 pub mod scene;
 pub mod splat;

@@ -2,6 +2,7 @@
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
 pub mod bag;
+pub mod eval;
 pub mod inspect;
 pub mod synth;
 
@@ -28,6 +29,8 @@ pub enum Command {
     Inspect(inspect::Args),
     /// Generate a procedural U-S4D-style scene bag.
     Synth(synth::Args),
+    /// Train the compared methods on scene bags and evaluate them (U-S4D protocol).
+    Eval(eval::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -38,6 +41,7 @@ pub fn main() -> ExitCode {
         Command::Bag(a) => bag::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
+        Command::Eval(a) => eval::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,3 +7,5 @@
 
 pub mod lpips;
 pub mod metrics;
+pub mod protocol;
+pub mod report;

@@ -1,0 +1,173 @@
+//! `stitch4d eval`: train every compared method on scene bags and score them with the
+//! U-S4D protocol (settings full/temporal, conditions trajectory/seen, PSNR/SSIM/LPIPS);
+//! writes markdown tables, JSON and PNG contact sheets.
+
+use crate::eval::protocol::{
+    evaluate_scene, load_lpips, mean_over_scenes, DepthChoice, ProtocolConfig, Setting,
+    SuiteReport,
+};
+use crate::eval::report::write_reports;
+use crate::method::{AppearanceArg, MethodConfig, MethodKind, Profile, SeamConfig};
+use anyhow::Context;
+use clap::ValueEnum;
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Suite {
+    /// Every `*.mcap` in `--bags-dir` (default `bags/`).
+    Mini,
+}
+
+/// Reconstruct scene bags with each method and evaluate them.
+///
+/// Examples:
+///   stitch4d eval bags/intersection_s1.mcap --profile ci --json
+///   stitch4d eval --suite mini --out out/eval
+///   stitch4d eval --suite mini --method stitch4d --method per-location --pose-noise 0.05
+///
+/// Profiles: `ci` (tiny, seconds per scene: 24 px views, 12 steps), `mini` (default:
+/// 20 centre views of 64 px per panorama, 4 bridges per segment, 400 steps batch 2; the
+/// mini suite within 30 min on 2 cores), `paper` (120 views of 512 px, 60 000 steps,
+/// batch 4). A YAML/JSON `--config` file (a `MethodConfig`) replaces the profile preset;
+/// flags override both.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Scene bags to evaluate.
+    pub bags: Vec<PathBuf>,
+    /// Evaluate a suite instead of listed bags.
+    #[arg(long, value_enum)]
+    pub suite: Option<Suite>,
+    /// Directory of the suite's bags.
+    #[arg(long, default_value = "bags")]
+    pub bags_dir: PathBuf,
+    /// Output directory (report.md, <scene>.md, report.json, sheets/).
+    #[arg(long, default_value = "out/eval")]
+    pub out: PathBuf,
+    /// Also print the JSON report to stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Size preset.
+    #[arg(long, value_enum, default_value = "mini")]
+    pub profile: Profile,
+    /// A `MethodConfig` file (JSON or YAML-compatible JSON) replacing the preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Methods (repeatable; default all four).
+    #[arg(long = "method", value_enum)]
+    pub methods: Vec<MethodKind>,
+    /// Settings (repeatable; default full and temporal).
+    #[arg(long = "setting", value_enum)]
+    pub settings: Vec<Setting>,
+    /// Depth that feeds training: estimated (stereo) or the simulator's (upper bound).
+    #[arg(long, value_enum, default_value = "stereo")]
+    pub depth: DepthChoice,
+    /// LPIPS-Alex safetensors weights (else env STITCH4D_LPIPS_WEIGHTS; else LPIPS = null).
+    #[arg(long)]
+    pub lpips_weights: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    pub appearance: Option<AppearanceArg>,
+    /// Camera-position noise as a fraction of the inter-location distance (training only).
+    #[arg(long)]
+    pub pose_noise: Option<f64>,
+    #[arg(long)]
+    pub iterations: Option<u64>,
+    #[arg(long)]
+    pub view_size: Option<usize>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Full setting: score every n-th frame (default 1 = all).
+    #[arg(long, default_value_t = 1)]
+    pub full_eval_stride: usize,
+    /// Views per contact sheet (0: none).
+    #[arg(long, default_value_t = 6)]
+    pub sheet_views: usize,
+    /// Override the seam-aware weights (β, L_inter) of the preset.
+    #[arg(long)]
+    pub seam_override: bool,
+    #[command(flatten)]
+    pub seam: SeamConfig,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let mut cfg = match &a.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str::<MethodConfig>(&text)
+                .with_context(|| format!("parsing method config {}", p.display()))?
+        }
+        None => MethodConfig::profile(a.profile),
+    };
+    if let Some(x) = a.appearance {
+        cfg.appearance = x;
+    }
+    if let Some(x) = a.pose_noise {
+        cfg.pose_noise = x;
+    }
+    if let Some(x) = a.iterations {
+        cfg.iterations = x;
+        cfg.adam.lr_means_max_steps = x;
+    }
+    if let Some(x) = a.view_size {
+        cfg.view_size = x;
+    }
+    if let Some(x) = a.seed {
+        cfg.seed = x;
+    }
+    if a.seam_override {
+        cfg.seam = a.seam.clone();
+    }
+    cfg.validate()?;
+    let mut bags = a.bags.clone();
+    if a.suite.is_some() {
+        let mut found: Vec<PathBuf> = std::fs::read_dir(&a.bags_dir)
+            .with_context(|| format!("listing {}", a.bags_dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        found.sort();
+        bags.extend(found);
+    }
+    if bags.is_empty() {
+        anyhow::bail!("no bags: give BAG... or --suite mini (with --bags-dir)");
+    }
+    let (lpips, lpips_path) = load_lpips(a.lpips_weights.as_deref());
+    let pcfg = ProtocolConfig {
+        methods: if a.methods.is_empty() {
+            MethodKind::ALL.to_vec()
+        } else {
+            a.methods.clone()
+        },
+        settings: if a.settings.is_empty() {
+            Setting::ALL.to_vec()
+        } else {
+            a.settings.clone()
+        },
+        method: cfg,
+        depth: a.depth,
+        lpips_weights: lpips_path.clone(),
+        full_eval_stride: a.full_eval_stride.max(1),
+        sheet_views: a.sheet_views,
+        depth_eval_max_range: 150.0,
+        profile: format!("{:?}", a.profile).to_lowercase(),
+    };
+    if a.depth == DepthChoice::GtUpperBound {
+        tracing::warn!("--depth gt-upper-bound: training uses simulator depth (upper bound only)");
+    }
+    let mut scenes = Vec::new();
+    for b in &bags {
+        tracing::info!("evaluating {}", b.display());
+        scenes.push(
+            evaluate_scene(b, &pcfg, lpips.as_ref(), &a.out)
+                .with_context(|| format!("evaluating {}", b.display()))?,
+        );
+    }
+    let mean = mean_over_scenes(&scenes);
+    let suite = SuiteReport { scenes, mean };
+    let json = write_reports(&a.out, &suite, lpips_path.as_deref())?;
+    tracing::info!("reports in {}", a.out.display());
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&json)?);
+    }
+    Ok(())
+}

@@ -1,0 +1,579 @@
+//! Owns the U-S4D evaluation protocol run from scene bags: the settings (`full`: train on
+//! every frame; `temporal`: every 4th frame held out, frames with index % 4 == 3, so 3 and
+//! 7 of 10, evaluated on those), the conditions (`trajectory`: the `/eval/views` virtual
+//! viewpoints between cameras; `seen`: the views at the camera locations), training every
+//! compared method (`method`) per scene and setting, and scoring PSNR / SSIM / LPIPS.
+//!
+//! **Separation of ground truth.** Training input comes from `method::read_scene`
+//! (training topics only). This module is the only place that opens `/eval/views`
+//! (`EvalViewReader`) and `/gt/*` (`GroundTruthReader`): the former for scoring renders,
+//! the latter for the depth diagnostics (AbsRel, δ<1.25 of the provider's depth; IoU of the
+//! estimated dynamic masks) and — only with `--depth gt-upper-bound` — as the depth that
+//! feeds training, in which case every report says so.
+//!
+//! Evaluation frames: `temporal` scores the held-out frames; `full` scores every
+//! `full_eval_stride`-th frame (1 = all frames; profiles may thin it for CPU budgets, and
+//! the report records the stride).
+
+use super::lpips::Lpips;
+use super::metrics;
+use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
+use crate::bridge::{check_disjoint, DEFAULT_EVAL_EPS};
+use crate::depth::{depth_errors, DepthInputs, DepthMap, GroundTruthDepth, DepthProvider};
+use crate::geometry::{Pinhole, PinholeCamera};
+use crate::img::ImageF32;
+use crate::ingest::mask_iou;
+use crate::method::{
+    build_training_set, read_scene, train_method, FrameDepth, MethodConfig, MethodError,
+    MethodKind, StereoDepth, TrainStats, TrainedModel, TrainingSet,
+};
+use crate::msgs::convert::image_to_rgb;
+use crate::splat::CpuBackend;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Errors of the protocol.
+#[derive(Debug, thiserror::Error)]
+pub enum ProtocolError {
+    #[error(transparent)]
+    Method(#[from] MethodError),
+    #[error("bag {path}: {source}")]
+    Bag {
+        path: String,
+        #[source]
+        source: crate::bag::BagError,
+    },
+    #[error("bag {path}: evaluation view {index}: {detail}")]
+    BadView {
+        path: String,
+        index: usize,
+        detail: String,
+    },
+    #[error("bag {path}: {detail}")]
+    Missing { path: String, detail: String },
+    #[error(transparent)]
+    Metric(#[from] metrics::MetricError),
+    #[error(transparent)]
+    Lpips(#[from] super::lpips::LpipsError),
+    #[error("cannot write {path}: {detail}")]
+    Write { path: String, detail: String },
+}
+
+/// Train/test split of the protocol.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Setting {
+    /// Train on all frames ("full reconstruction").
+    Full,
+    /// Hold out every 4th frame (index % 4 == 3), evaluate on those.
+    Temporal,
+}
+
+impl Setting {
+    pub const ALL: [Setting; 2] = [Setting::Full, Setting::Temporal];
+    pub fn name(self) -> &'static str {
+        match self {
+            Setting::Full => "full",
+            Setting::Temporal => "temporal",
+        }
+    }
+}
+
+/// Evaluation condition.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Condition {
+    Trajectory,
+    Seen,
+}
+
+impl Condition {
+    pub const ALL: [Condition; 2] = [Condition::Trajectory, Condition::Seen];
+    pub fn name(self) -> &'static str {
+        match self {
+            Condition::Trajectory => "trajectory",
+            Condition::Seen => "seen",
+        }
+    }
+}
+
+/// Whether `frame` is held out by the temporal setting (U-S4D: every 4th frame, the test
+/// frames 3 and 7 of 10).
+pub fn held_out(frame: usize) -> bool {
+    frame % 4 == 3
+}
+
+/// (training frames, evaluation frames) of `setting` for a bag of `n` frames; `full`
+/// evaluates every `full_stride`-th frame.
+pub fn split(n: usize, setting: Setting, full_stride: usize) -> (Vec<usize>, Vec<usize>) {
+    match setting {
+        Setting::Full => (
+            (0..n).collect(),
+            (0..n).step_by(full_stride.max(1)).collect(),
+        ),
+        Setting::Temporal => (
+            (0..n).filter(|&f| !held_out(f)).collect(),
+            (0..n).filter(|&f| held_out(f)).collect(),
+        ),
+    }
+}
+
+/// Which depth feeds training.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthChoice {
+    /// Cross-location spherical sweep stereo (the default; the protocol's "estimated depth").
+    Stereo,
+    /// The bag's simulator depth: an upper bound, never a headline result.
+    GtUpperBound,
+}
+
+/// One evaluation view from `/eval/views`.
+#[derive(Clone, Debug)]
+pub struct EvalSample {
+    pub condition: Condition,
+    pub frame: usize,
+    pub viewpoint: usize,
+    pub segment: usize,
+    pub heading: usize,
+    pub offset_m: f64,
+    pub camera: PinholeCamera,
+    pub image: ImageF32,
+}
+
+/// Reads all evaluation views of a bag (evaluation only).
+pub fn read_eval_views(path: &Path) -> Result<Vec<EvalSample>, ProtocolError> {
+    let ps = path.display().to_string();
+    let reader = EvalViewReader::open(path).map_err(|source| ProtocolError::Bag {
+        path: ps.clone(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (index, m) in reader.enumerate() {
+        let ev = m.map_err(|source| ProtocolError::Bag {
+            path: ps.clone(),
+            source,
+        })?;
+        let bad = |detail: String| ProtocolError::BadView {
+            path: ps.clone(),
+            index,
+            detail,
+        };
+        let condition = match ev.condition.as_str() {
+            crate::msgs::stitch4d::CONDITION_TRAJECTORY => Condition::Trajectory,
+            crate::msgs::stitch4d::CONDITION_SEEN => Condition::Seen,
+            c => return Err(bad(format!("unknown condition {c:?}"))),
+        };
+        let image = image_to_rgb(&ev.image).map_err(|e| bad(e.to_string()))?;
+        let (w, h) = (ev.camera_info.width as usize, ev.camera_info.height as usize);
+        if image.width != w || image.height != h {
+            return Err(bad(format!(
+                "image {}x{} but camera_info {w}x{h}",
+                image.width, image.height
+            )));
+        }
+        let pose = ev.pose.to_pose().map_err(|e| bad(e.to_string()))?;
+        out.push(EvalSample {
+            condition,
+            frame: ev.frame as usize,
+            viewpoint: ev.viewpoint as usize,
+            segment: ev.segment as usize,
+            heading: ev.heading as usize,
+            offset_m: ev.offset_m,
+            camera: PinholeCamera {
+                intrinsics: Pinhole::from_k_ros(w, h, &ev.camera_info.k),
+                pose,
+            },
+            image,
+        });
+    }
+    Ok(out)
+}
+
+/// Ground truth of a bag keyed by (frame, camera): range maps and dynamic masks.
+struct GroundTruth {
+    depth: BTreeMap<(usize, usize), ImageF32>,
+    masks: BTreeMap<(usize, usize), ImageF32>,
+}
+
+fn read_ground_truth(path: &Path) -> Result<GroundTruth, ProtocolError> {
+    let ps = path.display().to_string();
+    let reader = GroundTruthReader::open(path).map_err(|source| ProtocolError::Bag {
+        path: ps.clone(),
+        source,
+    })?;
+    let mut gt = GroundTruth {
+        depth: BTreeMap::new(),
+        masks: BTreeMap::new(),
+    };
+    for f in reader {
+        let f = f.map_err(|source| ProtocolError::Bag {
+            path: ps.clone(),
+            source,
+        })?;
+        if let Some(d) = f.depth {
+            gt.depth.insert((f.frame_index, f.camera), d);
+        }
+        if let Some(m) = f.dynamic_mask {
+            gt.masks.insert((f.frame_index, f.camera), m);
+        }
+    }
+    Ok(gt)
+}
+
+/// The ground-truth depth upper bound as a per-frame provider (built here only).
+struct GtFrameDepth<'a> {
+    gt: &'a GroundTruth,
+}
+
+impl FrameDepth for GtFrameDepth<'_> {
+    fn name(&self) -> String {
+        "ground-truth depth (UPPER BOUND, not the protocol's estimated depth)".into()
+    }
+    fn depth(&self, f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
+        let maps: Option<Vec<ImageF32>> = (0..inputs.cameras.len())
+            .map(|c| self.gt.depth.get(&(f, c)).cloned())
+            .collect();
+        let maps = maps.ok_or_else(|| {
+            MethodError::BadInput(format!("bag has no /gt depth for frame {f}"))
+        })?;
+        Ok(GroundTruthDepth::new(maps, 1000.0).estimate_with_confidence(inputs)?)
+    }
+}
+
+/// Protocol settings.
+#[derive(Clone, Debug, Serialize)]
+pub struct ProtocolConfig {
+    pub methods: Vec<MethodKind>,
+    pub settings: Vec<Setting>,
+    pub method: MethodConfig,
+    pub depth: DepthChoice,
+    /// LPIPS-Alex weights; `None`: LPIPS is reported as null.
+    pub lpips_weights: Option<PathBuf>,
+    /// Full setting: score every n-th frame.
+    pub full_eval_stride: usize,
+    /// Evaluation views per contact sheet (0: no sheets).
+    pub sheet_views: usize,
+    /// Range cap of the depth diagnostics (metres).
+    pub depth_eval_max_range: f32,
+    /// Profile name, for the report.
+    pub profile: String,
+}
+
+/// Mean metrics of one (method, setting, condition) cell.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct CellMetrics {
+    pub psnr: f64,
+    pub ssim: f64,
+    /// `None` when no LPIPS weights were given.
+    pub lpips: Option<f64>,
+    /// Views scored.
+    pub views: usize,
+}
+
+/// Depth and mask diagnostics of one setting's training set against ground truth.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Diagnostics {
+    pub depth_abs_rel: f64,
+    pub depth_delta1: f64,
+    pub mask_iou: f64,
+    /// Bridges at least ε from every trajectory evaluation viewpoint.
+    pub bridges_disjoint_from_eval: bool,
+}
+
+/// Seconds per stage of one setting.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SettingTimings {
+    pub build: crate::method::dataset::BuildTimings,
+    pub build_s: f64,
+    /// Per method: training seconds.
+    pub train_s: BTreeMap<String, f64>,
+    /// Per method: evaluation (render + metrics) seconds.
+    pub eval_s: BTreeMap<String, f64>,
+}
+
+/// Everything measured for one scene.
+#[derive(Clone, Debug, Serialize)]
+pub struct SceneReport {
+    pub name: String,
+    pub area: String,
+    pub depth_provider: String,
+    pub depth_upper_bound: bool,
+    pub profile: String,
+    pub pose_noise: f64,
+    pub appearance: String,
+    pub full_eval_stride: usize,
+    /// `setting` → diagnostics.
+    pub diagnostics: BTreeMap<String, Diagnostics>,
+    /// `setting` → timings.
+    pub timings: BTreeMap<String, SettingTimings>,
+    pub total_s: f64,
+    /// `method` → `setting` → training statistics.
+    pub train: BTreeMap<String, BTreeMap<String, TrainStats>>,
+    /// `method` → `setting` → `condition` → metrics.
+    pub metrics: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>,
+    /// Paths of the contact sheets written.
+    pub sheets: Vec<String>,
+}
+
+/// Mean (over views) PSNR/SSIM/LPIPS of `model` on `samples`, plus the first
+/// `sheet_views` (render, ground truth) pairs for the contact sheet.
+fn score(
+    model: &TrainedModel,
+    samples: &[&EvalSample],
+    set: &TrainingSet,
+    lpips: Option<&Lpips>,
+    sheet_views: usize,
+) -> Result<(CellMetrics, Vec<(ImageF32, ImageF32)>), ProtocolError> {
+    let mut backend = CpuBackend::<f32>::new();
+    let (mut p, mut s, mut l) = (0.0, 0.0, 0.0);
+    let mut sheet = Vec::new();
+    for (i, ev) in samples.iter().enumerate() {
+        let t = set.frame_times.get(ev.frame).copied().unwrap_or(0.0);
+        let r = model.render(&mut backend, &ev.camera, t)?;
+        p += metrics::psnr(&r, &ev.image)?;
+        s += metrics::ssim(&r, &ev.image)?;
+        if let Some(lp) = lpips {
+            l += lp.distance(&r, &ev.image)?;
+        }
+        if i < sheet_views {
+            sheet.push((r, ev.image.clone()));
+        }
+    }
+    let n = samples.len().max(1) as f64;
+    Ok((
+        CellMetrics {
+            psnr: p / n,
+            ssim: s / n,
+            lpips: lpips.map(|_| l / n),
+            views: samples.len(),
+        },
+        sheet,
+    ))
+}
+
+fn diagnostics(
+    set: &TrainingSet,
+    gt: &GroundTruth,
+    evals: &[EvalSample],
+    max_range: f32,
+) -> Diagnostics {
+    let (mut ar, mut d1, mut n) = (0.0, 0.0, 0usize);
+    let (mut iou, mut ni) = (0.0, 0usize);
+    for (s, &f) in set.frames.iter().enumerate() {
+        for c in 0..set.num_cameras {
+            if let Some(g) = gt.depth.get(&(f, c)) {
+                if let Ok(e) = depth_errors(&set.depth[s][c], g, None, max_range) {
+                    ar += e.abs_rel;
+                    d1 += e.delta1;
+                    n += 1;
+                }
+            }
+            if let Some(m) = gt.masks.get(&(f, c)) {
+                if let Ok(v) = mask_iou(&set.masks[s][c], m) {
+                    iou += v;
+                    ni += 1;
+                }
+            }
+        }
+    }
+    let traj: Vec<_> = evals
+        .iter()
+        .filter(|e| e.condition == Condition::Trajectory)
+        .map(|e| e.camera.centre())
+        .collect();
+    Diagnostics {
+        depth_abs_rel: if n > 0 { ar / n as f64 } else { f64::NAN },
+        depth_delta1: if n > 0 { d1 / n as f64 } else { f64::NAN },
+        mask_iou: if ni > 0 { iou / ni as f64 } else { f64::NAN },
+        bridges_disjoint_from_eval: check_disjoint(&set.bridges, &traj, DEFAULT_EVAL_EPS).is_ok(),
+    }
+}
+
+/// Runs the protocol on one bag; contact sheets go to `out_dir`.
+pub fn evaluate_scene(
+    bag: &Path,
+    cfg: &ProtocolConfig,
+    lpips: Option<&Lpips>,
+    out_dir: &Path,
+) -> Result<SceneReport, ProtocolError> {
+    let start = Instant::now();
+    let scene = read_scene(bag)?;
+    let evals = read_eval_views(bag)?;
+    if evals.is_empty() {
+        return Err(ProtocolError::Missing {
+            path: bag.display().to_string(),
+            detail: "no /eval/views messages".into(),
+        });
+    }
+    let gt = read_ground_truth(bag)?;
+    let stereo = StereoDepth::default();
+    let gt_depth = GtFrameDepth { gt: &gt };
+    let depth: &dyn FrameDepth = match cfg.depth {
+        DepthChoice::Stereo => &stereo,
+        DepthChoice::GtUpperBound => &gt_depth,
+    };
+    let mut rep = SceneReport {
+        name: scene.name.clone(),
+        area: scene.info.area.clone(),
+        depth_provider: depth.name(),
+        depth_upper_bound: cfg.depth == DepthChoice::GtUpperBound,
+        profile: cfg.profile.clone(),
+        pose_noise: cfg.method.pose_noise,
+        appearance: format!("{:?}", cfg.method.appearance).to_lowercase(),
+        full_eval_stride: cfg.full_eval_stride,
+        diagnostics: BTreeMap::new(),
+        timings: BTreeMap::new(),
+        total_s: 0.0,
+        train: BTreeMap::new(),
+        metrics: BTreeMap::new(),
+        sheets: Vec::new(),
+    };
+    let with_bridges = cfg.methods.iter().any(|m| m.uses_bridges());
+    for &setting in &cfg.settings {
+        let (train_frames, test_frames) =
+            split(scene.frames.len(), setting, cfg.full_eval_stride);
+        let t0 = Instant::now();
+        let set = build_training_set(&scene, &train_frames, &cfg.method, depth, with_bridges)?;
+        let mut tim = SettingTimings {
+            build: set.timings,
+            build_s: t0.elapsed().as_secs_f64(),
+            ..Default::default()
+        };
+        tracing::info!(
+            "{} {}: training set {} real + {} bridge views in {:.1} s",
+            scene.name,
+            setting.name(),
+            set.real.len(),
+            set.bridge_views.len(),
+            tim.build_s
+        );
+        rep.diagnostics.insert(
+            setting.name().into(),
+            diagnostics(&set, &gt, &evals, cfg.depth_eval_max_range),
+        );
+        for &kind in &cfg.methods {
+            let (model, stats) = train_method(kind, &set, &cfg.method)?;
+            tim.train_s.insert(kind.name().into(), stats.seconds);
+            tracing::info!(
+                "{} {} {}: trained {} steps in {:.1} s ({} Gaussians)",
+                scene.name,
+                setting.name(),
+                kind.name(),
+                stats.iterations,
+                stats.seconds,
+                stats.gaussians
+            );
+            rep.train
+                .entry(kind.name().into())
+                .or_default()
+                .insert(setting.name().into(), stats);
+            let t1 = Instant::now();
+            let mut rows = Vec::new();
+            for cond in Condition::ALL {
+                let samples: Vec<&EvalSample> = evals
+                    .iter()
+                    .filter(|e| e.condition == cond && test_frames.contains(&e.frame))
+                    .collect();
+                if samples.is_empty() {
+                    continue;
+                }
+                let (m, sheet) = score(&model, &samples, &set, lpips, cfg.sheet_views)?;
+                rows.extend(sheet);
+                rep.metrics
+                    .entry(kind.name().into())
+                    .or_default()
+                    .entry(setting.name().into())
+                    .or_default()
+                    .insert(cond.name().into(), m);
+            }
+            tim.eval_s
+                .insert(kind.name().into(), t1.elapsed().as_secs_f64());
+            if cfg.sheet_views > 0 && !rows.is_empty() {
+                let p = out_dir.join("sheets").join(format!(
+                    "{}_{}_{}.png",
+                    scene.name,
+                    kind.name(),
+                    setting.name()
+                ));
+                super::report::write_contact_sheet(&p, &rows)?;
+                rep.sheets.push(p.display().to_string());
+            }
+        }
+        rep.timings.insert(setting.name().into(), tim);
+    }
+    rep.total_s = start.elapsed().as_secs_f64();
+    Ok(rep)
+}
+
+/// The suite: every scene's report and the per-cell means over scenes.
+#[derive(Clone, Debug, Serialize)]
+pub struct SuiteReport {
+    pub scenes: Vec<SceneReport>,
+    /// `method` → `setting` → `condition` → mean metrics over scenes.
+    pub mean: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>,
+}
+
+/// Means over scenes per cell (LPIPS null when any scene lacks it).
+pub fn mean_over_scenes(
+    scenes: &[SceneReport],
+) -> BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>> {
+    let mut acc: BTreeMap<(String, String, String), Vec<CellMetrics>> = BTreeMap::new();
+    for s in scenes {
+        for (m, st) in &s.metrics {
+            for (se, cs) in st {
+                for (c, v) in cs {
+                    acc.entry((m.clone(), se.clone(), c.clone()))
+                        .or_default()
+                        .push(*v);
+                }
+            }
+        }
+    }
+    let mut out: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>> =
+        BTreeMap::new();
+    for ((m, se, c), v) in acc {
+        let n = v.len() as f64;
+        let lp: Option<Vec<f64>> = v.iter().map(|x| x.lpips).collect();
+        out.entry(m).or_default().entry(se).or_default().insert(
+            c,
+            CellMetrics {
+                psnr: v.iter().map(|x| x.psnr).sum::<f64>() / n,
+                ssim: v.iter().map(|x| x.ssim).sum::<f64>() / n,
+                lpips: lp.map(|l| l.iter().sum::<f64>() / n),
+                views: v.iter().map(|x| x.views).sum(),
+            },
+        );
+    }
+    out
+}
+
+/// Loads LPIPS from `path` (flag/config) or env `STITCH4D_LPIPS_WEIGHTS`; `None` with a
+/// warning when neither names a readable file (LPIPS is then reported as null).
+pub fn load_lpips(path: Option<&Path>) -> (Option<Lpips>, Option<PathBuf>) {
+    let p = path
+        .map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("STITCH4D_LPIPS_WEIGHTS").map(PathBuf::from));
+    match p {
+        None => {
+            tracing::warn!(
+                "no LPIPS weights (--lpips-weights or STITCH4D_LPIPS_WEIGHTS): LPIPS is reported as null"
+            );
+            (None, None)
+        }
+        Some(p) => match Lpips::load(&p) {
+            Ok(l) => (Some(l), Some(p)),
+            Err(e) => {
+                tracing::warn!(
+                    "LPIPS weights {}: {e}; LPIPS is reported as null",
+                    p.display()
+                );
+                (None, None)
+            }
+        },
+    }
+}

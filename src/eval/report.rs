@@ -1,0 +1,221 @@
+//! Owns the evaluation reports: the markdown table in the layout of the Stitch4D paper's
+//! Table 1 (methods as rows; setting × condition × metric as columns) for the suite mean
+//! and per scene, the JSON document `{"scenes":[…],"mean":{…}}`, and the PNG contact
+//! sheets (render | ground truth | error) per scene, method and setting.
+//!
+//! Every markdown report states the depth provider used for training and the depth /
+//! mask diagnostics against ground truth; LPIPS is printed as "n/a" (JSON null) when no
+//! weights were given — never as 0.
+
+use super::protocol::{CellMetrics, Condition, ProtocolError, Setting, SuiteReport};
+use crate::img::{contact_sheet, ImageF32};
+use crate::method::MethodKind;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+type Cells = BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>;
+
+/// |render − gt| scaled ×4 (clamped) so small errors are visible.
+pub fn error_image(r: &ImageF32, g: &ImageF32) -> ImageF32 {
+    ImageF32 {
+        width: r.width,
+        height: r.height,
+        channels: r.channels,
+        data: r
+            .data
+            .iter()
+            .zip(&g.data)
+            .map(|(a, b)| ((a - b).abs() * 4.0).min(1.0))
+            .collect(),
+    }
+}
+
+/// Writes one sheet: a row per view, columns render | ground truth | error.
+pub fn write_contact_sheet(
+    path: &Path,
+    rows: &[(ImageF32, ImageF32)],
+) -> Result<(), ProtocolError> {
+    let errs: Vec<ImageF32> = rows.iter().map(|(r, g)| error_image(r, g)).collect();
+    let grid: Vec<Vec<&ImageF32>> = rows
+        .iter()
+        .zip(&errs)
+        .map(|((r, g), e)| vec![r, g, e])
+        .collect();
+    let sheet = contact_sheet(&grid, 2);
+    let werr = |detail: String| ProtocolError::Write {
+        path: path.display().to_string(),
+        detail,
+    };
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).map_err(|e| werr(e.to_string()))?;
+    }
+    sheet.save_png(path).map_err(|e| werr(e.to_string()))
+}
+
+fn fmt_cell(c: Option<&CellMetrics>) -> [String; 3] {
+    match c {
+        None => ["–".into(), "–".into(), "–".into()],
+        Some(c) => [
+            format!("{:.2}", c.psnr),
+            format!("{:.3}", c.ssim),
+            c.lpips
+                .map(|l| format!("{l:.3}"))
+                .unwrap_or_else(|| "n/a".into()),
+        ],
+    }
+}
+
+/// The Table-1-layout markdown table of `cells`.
+pub fn markdown_table(cells: &Cells) -> String {
+    let mut s = String::new();
+    let cols: Vec<(Setting, Condition)> = Setting::ALL
+        .iter()
+        .flat_map(|&se| Condition::ALL.iter().map(move |&c| (se, c)))
+        .collect();
+    s.push_str("| Method |");
+    for (se, c) in &cols {
+        let _ = write!(s, " {} / {} PSNR↑ | SSIM↑ | LPIPS↓ |", se.name(), c.name());
+    }
+    s.push('\n');
+    s.push_str("|---|");
+    for _ in &cols {
+        s.push_str("---:|---:|---:|");
+    }
+    s.push('\n');
+    for m in MethodKind::ALL {
+        let Some(row) = cells.get(m.name()) else {
+            continue;
+        };
+        let _ = write!(s, "| {} |", m.name());
+        for (se, c) in &cols {
+            let v = row.get(se.name()).and_then(|x| x.get(c.name()));
+            for f in fmt_cell(v) {
+                let _ = write!(s, " {f} |");
+            }
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// The whole markdown report: suite mean, then each scene with its depth provider,
+/// diagnostics and timings.
+pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String {
+    let mut s = String::from("# Stitch4D evaluation\n\n");
+    let providers: Vec<&str> = {
+        let mut v: Vec<&str> = suite
+            .scenes
+            .iter()
+            .map(|x| x.depth_provider.as_str())
+            .collect();
+        v.dedup();
+        v
+    };
+    let _ = writeln!(s, "Depth provider used for training: {}.", providers.join(", "));
+    if suite.scenes.iter().any(|x| x.depth_upper_bound) {
+        s.push_str(
+            "\n**UPPER BOUND: training used simulator ground-truth depth, not estimated depth; \
+             these numbers are not comparable to the protocol's results.**\n",
+        );
+    }
+    match lpips_path {
+        Some(p) => {
+            let _ = writeln!(s, "\nLPIPS: v0.1 AlexNet, weights `{}`.", p.display());
+        }
+        None => s.push_str("\nLPIPS: n/a (no weights given; JSON null).\n"),
+    }
+    if let Some(x) = suite.scenes.first() {
+        let _ = writeln!(
+            s,
+            "\nProfile `{}`, appearance {}, pose noise {:.0} % of the spacing, full-setting \
+             evaluation every {} frame(s); temporal setting evaluates frames with index % 4 == 3.",
+            x.profile,
+            x.appearance,
+            x.pose_noise * 100.0,
+            x.full_eval_stride
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\n## Mean over {} scene(s)\n\n{}",
+        suite.scenes.len(),
+        markdown_table(&suite.mean)
+    );
+    for sc in &suite.scenes {
+        let _ = writeln!(s, "## {} ({})\n", sc.name, sc.area);
+        let _ = writeln!(s, "Depth provider: {}.\n", sc.depth_provider);
+        for (se, d) in &sc.diagnostics {
+            let _ = writeln!(
+                s,
+                "- {se}: depth AbsRel {:.3}, δ<1.25 {:.3} (vs /gt depth); dynamic-mask IoU {:.3}; \
+                 bridges disjoint from eval viewpoints: {}",
+                d.depth_abs_rel, d.depth_delta1, d.mask_iou, d.bridges_disjoint_from_eval
+            );
+        }
+        for (se, t) in &sc.timings {
+            let tr: Vec<String> = t
+                .train_s
+                .iter()
+                .map(|(m, v)| format!("{m} {v:.1} s"))
+                .collect();
+            let _ = writeln!(
+                s,
+                "- {se} timings: build {:.1} s (masks {:.1}, depth {:.1}, bridges {:.1}, views {:.1}); train: {}",
+                t.build_s,
+                t.build.masks_s,
+                t.build.depth_s,
+                t.build.bridges_s,
+                t.build.views_s,
+                tr.join(", ")
+            );
+        }
+        let _ = writeln!(
+            s,
+            "- total {:.1} s\n\n{}",
+            sc.total_s,
+            markdown_table(&sc.metrics)
+        );
+    }
+    s
+}
+
+/// The JSON document `{"scenes":[…],"mean":{…}}`.
+pub fn json_report(suite: &SuiteReport) -> serde_json::Value {
+    serde_json::json!({
+        "scenes": suite.scenes,
+        "mean": suite.mean,
+    })
+}
+
+/// Writes `report.md`, per-scene `<scene>.md` and `report.json` into `out`.
+pub fn write_reports(
+    out: &Path,
+    suite: &SuiteReport,
+    lpips_path: Option<&Path>,
+) -> Result<serde_json::Value, ProtocolError> {
+    let werr = |p: &Path, e: std::io::Error| ProtocolError::Write {
+        path: p.display().to_string(),
+        detail: e.to_string(),
+    };
+    std::fs::create_dir_all(out).map_err(|e| werr(out, e))?;
+    let md = markdown_report(suite, lpips_path);
+    let p = out.join("report.md");
+    std::fs::write(&p, md).map_err(|e| werr(&p, e))?;
+    for sc in &suite.scenes {
+        let one = SuiteReport {
+            scenes: vec![sc.clone()],
+            mean: sc.metrics.clone(),
+        };
+        let p = out.join(format!("{}.md", sc.name));
+        std::fs::write(&p, markdown_report(&one, lpips_path)).map_err(|e| werr(&p, e))?;
+    }
+    let json = json_report(suite);
+    let p = out.join("report.json");
+    let text = serde_json::to_string_pretty(&json).map_err(|e| ProtocolError::Write {
+        path: p.display().to_string(),
+        detail: e.to_string(),
+    })?;
+    std::fs::write(&p, text).map_err(|e| werr(&p, e))?;
+    Ok(json)
+}

@@ -1,0 +1,358 @@
+//! Owns the Stitch4D method orchestration (MVJOM: multi-view joint optimisation): building
+//! each compared method's training set from a scene bag's *training topics only*
+//! (`dataset`), the seam-aware loss terms β(δ) and L_inter (`seam`), and the joint step loop
+//! over real and bridge views with per-location and ablation variants (`mvjom`).
+//! Does not own the rasterizer (`splat`), the optimiser building blocks (`train`), depth
+//! (`depth`), bridge synthesis (`bridge`) or evaluation (`eval`).
+//!
+//! Ground truth never enters here: the builder reads bags through
+//! `bag::scene_bag::TrainingReader` (topic filter: `/scene/info`, `/cam*`, `/tf_static`).
+//! The ground-truth depth upper bound is a [`FrameDepth`] implementation that only the
+//! evaluation module constructs, and every report names the provider used.
+//!
+//! Methods (`--method`, the paper's Table 1 rows):
+//! - `per-location`: each location optimised alone (its own Gaussians, its own real views),
+//!   the paper's "SpacetimeGS per location" / "w/o MVJOM, MVBM". For a render, the set of the
+//!   location nearest to the render camera is used (concatenating all sets would let each
+//!   set's floaters, unconstrained outside its own camera's views, occlude the other).
+//! - `no-bridge`: one shared set, joint over all real views, no bridge views ("w/o MVBM").
+//! - `no-inter`: joint with bridge views and β, without L_inter.
+//! - `stitch4d`: the full method (joint, bridges, β, L_inter).
+
+pub mod dataset;
+pub mod mvjom;
+pub mod seam;
+
+pub use dataset::{
+    build_training_set, read_scene, FrameDepth, SampleView, SceneFrames, StereoDepth,
+    TrainingSet, ViewSelection,
+};
+pub use mvjom::{train_method, TrainStats, TrainedModel};
+pub use seam::{beta, boundaries, boundary_distance, gamma, inter_loss, Boundary, InterLoss};
+
+use crate::splat::Appearance;
+use crate::train::adam::AdamConfig;
+use crate::train::densify::DensifyConfig;
+use serde::{Deserialize, Serialize};
+
+/// Errors of the method pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum MethodError {
+    #[error("bag {path}: {source}")]
+    Bag {
+        path: String,
+        #[source]
+        source: crate::bag::BagError,
+    },
+    /// Occurs when the bag's contents cannot support training (too few frames, …).
+    #[error("invalid scene input: {0}")]
+    BadInput(String),
+    /// Occurs when the configuration is unusable.
+    #[error("invalid method config: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Depth(#[from] crate::depth::DepthError),
+    #[error(transparent)]
+    Ingest(#[from] crate::ingest::IngestError),
+    #[error(transparent)]
+    Bridge(#[from] crate::bridge::BridgeError),
+    #[error(transparent)]
+    Splat(#[from] crate::splat::SplatError),
+    #[error(transparent)]
+    Loss(#[from] crate::train::loss::LossError),
+    #[error(transparent)]
+    Adam(#[from] crate::train::adam::AdamError),
+    #[error(transparent)]
+    Densify(#[from] crate::train::densify::DensifyError),
+    #[error(transparent)]
+    Seam(#[from] seam::SeamError),
+}
+
+/// Which compared method to train.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum MethodKind {
+    /// Full method: joint, bridges, β, L_inter.
+    Stitch4d,
+    /// Each location alone (SpacetimeGS per location).
+    PerLocation,
+    /// Joint without bridge views.
+    NoBridge,
+    /// Joint with bridges, without L_inter.
+    NoInter,
+}
+
+impl MethodKind {
+    pub const ALL: [MethodKind; 4] = [
+        MethodKind::Stitch4d,
+        MethodKind::PerLocation,
+        MethodKind::NoBridge,
+        MethodKind::NoInter,
+    ];
+
+    /// The name used in reports and JSON keys.
+    pub fn name(self) -> &'static str {
+        match self {
+            MethodKind::Stitch4d => "stitch4d",
+            MethodKind::PerLocation => "per-location",
+            MethodKind::NoBridge => "no-bridge",
+            MethodKind::NoInter => "no-inter",
+        }
+    }
+
+    pub fn uses_bridges(self) -> bool {
+        matches!(self, MethodKind::Stitch4d | MethodKind::NoInter)
+    }
+
+    pub fn uses_inter(self) -> bool {
+        self == MethodKind::Stitch4d
+    }
+
+    /// β(δ) belongs to the seam-aware joint objective; the per-location baseline and the
+    /// no-bridge ablation train plain SpacetimeGS losses.
+    pub fn uses_beta(self) -> bool {
+        self.uses_bridges()
+    }
+}
+
+/// Appearance model selection for the CLI (`--appearance lite|full`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum AppearanceArg {
+    /// RGB per Gaussian.
+    Lite,
+    /// 9 features per Gaussian decoded by the SpacetimeGS MLP.
+    Full,
+}
+
+impl From<AppearanceArg> for Appearance {
+    fn from(a: AppearanceArg) -> Self {
+        match a {
+            AppearanceArg::Lite => Appearance::Lite,
+            AppearanceArg::Full => Appearance::Full,
+        }
+    }
+}
+
+/// Seam-aware loss weights (DESIGN.md). Defaults are this project's choices (the paper
+/// gives none): τ = 2 m makes β fall to 1 + 0.04·λ at a real camera 5 m from the
+/// boundary of a 10 m segment while bridges within a metre of it get almost the full
+/// 1 + λ; L_inter pairs are sampled at δ ∈ [0, `inter_max_offset_m`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeamConfig {
+    /// λ_seam in β(δ) = 1 + λ_seam·exp(−δ²/2τ²).
+    #[arg(long, default_value_t = 1.0)]
+    pub lambda_seam: f64,
+    /// τ (metres) of β.
+    #[arg(long, default_value_t = 2.0)]
+    pub tau_seam: f64,
+    /// Weight λ_inter of L_inter in the step loss.
+    #[arg(long, default_value_t = 0.2)]
+    pub lambda_inter: f64,
+    /// τ_inter (metres) of γ(δ) = exp(−δ²/2τ_inter²).
+    #[arg(long, default_value_t = 2.0)]
+    pub tau_inter: f64,
+    /// Largest distance δ of an L_inter camera pair from its boundary (each camera of the
+    /// pair sits at δ on its side of the boundary plane).
+    #[arg(long, default_value_t = 1.5)]
+    pub inter_max_offset_m: f64,
+    /// One L_inter pair every n steps.
+    #[arg(long, default_value_t = 1)]
+    pub inter_every: u64,
+}
+
+impl Default for SeamConfig {
+    fn default() -> Self {
+        Self {
+            lambda_seam: 1.0,
+            tau_seam: 2.0,
+            lambda_inter: 0.2,
+            tau_inter: 2.0,
+            inter_max_offset_m: 1.5,
+            inter_every: 1,
+        }
+    }
+}
+
+/// Everything a method's training needs besides the bag (one serde struct, filled from a
+/// `--profile` preset and overridden by flags).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MethodConfig {
+    /// Perspective view side (pixels) of real and bridge training views.
+    pub view_size: usize,
+    /// Which of the 120 views per panorama are used.
+    pub views: ViewSelection,
+    /// Field of view of the regular views (degrees).
+    pub view_fov_deg: f64,
+    /// Bridges per segment (MVBM) and their shift along the segment (see
+    /// `bridge::BridgePlanParams`).
+    pub bridges_per_segment: usize,
+    pub bridge_offset_m: f64,
+    /// Probability that a batch slot draws a real view (the rest draw bridge views) when
+    /// the method has bridges.
+    pub real_fraction: f64,
+    /// Optimiser steps (per location for `per-location`).
+    pub iterations: u64,
+    /// Views per step.
+    pub batch_size: usize,
+    /// SSIM weight λ of the photometric loss.
+    pub lambda_ssim: f64,
+    pub appearance: AppearanceArg,
+    /// Camera-position noise as a fraction of the inter-location distance, applied to the
+    /// training poses only (a fixed offset per camera of exactly that length in a seeded
+    /// random direction).
+    pub pose_noise: f64,
+    pub seed: u64,
+    /// Initial points: every n-th ERP pixel of each real panorama's estimated depth.
+    pub init_stride: usize,
+    /// Initial points: upper bound.
+    pub init_max_points: usize,
+    /// Initial points farther than this (metres) are dropped.
+    pub init_max_depth: f32,
+    /// Fraction of the most isolated points kept per later frame (SpacetimeGS).
+    pub init_later_keep: f32,
+    /// Initial opacity.
+    pub init_opacity: f32,
+    pub seam: SeamConfig,
+    pub adam: AdamConfig,
+    pub densify: DensifyConfig,
+}
+
+impl Default for MethodConfig {
+    fn default() -> Self {
+        Self::profile(Profile::Mini)
+    }
+}
+
+/// Size presets (`--profile`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    /// Tiny: the whole pipeline on one small bag in seconds (tests).
+    Ci,
+    /// The CPU default for the mini suite (3 scenes × 4 methods × 2 settings ≤ 30 min on
+    /// 2 cores).
+    Mini,
+    /// The paper's protocol: 120 views at 512 px, 60 000 iterations, batch 4.
+    Paper,
+}
+
+impl MethodConfig {
+    /// The preset of `p` (see [`Profile`]); flags override single fields afterwards.
+    pub fn profile(p: Profile) -> Self {
+        let base = Self {
+            view_size: 64,
+            views: ViewSelection::Centres,
+            view_fov_deg: 90.0,
+            bridges_per_segment: 4,
+            bridge_offset_m: 0.5,
+            real_fraction: 0.5,
+            iterations: 400,
+            batch_size: 2,
+            lambda_ssim: crate::train::loss::DEFAULT_LAMBDA_SSIM,
+            appearance: AppearanceArg::Lite,
+            pose_noise: 0.0,
+            seed: 0,
+            init_stride: 2,
+            init_max_points: 40_000,
+            init_max_depth: 400.0,
+            init_later_keep: 0.1,
+            init_opacity: 0.5,
+            seam: SeamConfig::default(),
+            adam: AdamConfig {
+                // Short CPU runs: colours move 4× faster than SpacetimeGS's 2.5e-3
+                lr_features: 1e-2,
+                lr_means_max_steps: 400,
+                ..AdamConfig::default()
+            },
+            densify: DensifyConfig {
+                start_iter: 100,
+                stop_iter: 300,
+                every: 100,
+                prune_stop_iter: 300,
+                opacity_reset_every: 0,
+                max_gaussians: 80_000,
+                ..DensifyConfig::default()
+            },
+        };
+        match p {
+            Profile::Mini => base,
+            Profile::Ci => Self {
+                view_size: 24,
+                iterations: 12,
+                init_stride: 8,
+                init_max_points: 3000,
+                bridges_per_segment: 2,
+                adam: AdamConfig {
+                    lr_means_max_steps: 12,
+                    ..base.adam.clone()
+                },
+                densify: DensifyConfig {
+                    start_iter: 4,
+                    stop_iter: 8,
+                    every: 4,
+                    prune_stop_iter: 8,
+                    ..base.densify.clone()
+                },
+                ..base
+            },
+            Profile::Paper => Self {
+                view_size: 512,
+                views: ViewSelection::All,
+                iterations: 60_000,
+                batch_size: 4,
+                init_stride: 1,
+                init_max_points: 1_000_000,
+                init_later_keep: 0.25,
+                init_opacity: 0.1,
+                adam: AdamConfig {
+                    lr_means_max_steps: 60_000,
+                    ..AdamConfig::default()
+                },
+                densify: DensifyConfig {
+                    stop_iter: 18_000,
+                    prune_stop_iter: 18_000,
+                    ..DensifyConfig::default()
+                },
+                ..base
+            },
+        }
+    }
+
+    /// Checks ranges (typed error naming the field).
+    pub fn validate(&self) -> Result<(), MethodError> {
+        let bad = |s: String| Err(MethodError::Config(s));
+        if self.view_size < 4 {
+            return bad(format!("view_size {} < 4", self.view_size));
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size must be ≥ 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.real_fraction) {
+            return bad(format!("real_fraction {} not in [0, 1]", self.real_fraction));
+        }
+        if !(self.pose_noise.is_finite() && self.pose_noise >= 0.0) {
+            return bad(format!("pose_noise {} must be ≥ 0", self.pose_noise));
+        }
+        if self.init_stride == 0 {
+            return bad("init_stride must be ≥ 1".into());
+        }
+        let s = &self.seam;
+        for (n, v) in [
+            ("lambda_seam", s.lambda_seam),
+            ("tau_seam", s.tau_seam),
+            ("lambda_inter", s.lambda_inter),
+            ("tau_inter", s.tau_inter),
+            ("inter_max_offset_m", s.inter_max_offset_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("seam.{n} = {v} must be finite and ≥ 0"));
+            }
+        }
+        Ok(())
+    }
+}
