@@ -283,6 +283,8 @@ pub struct Diagnostics {
     pub mask_iou: f64,
     /// Bridges at least ε from every trajectory evaluation viewpoint.
     pub bridges_disjoint_from_eval: bool,
+    /// Smallest bridge-to-evaluation-viewpoint distance (metres; null without bridges).
+    pub bridge_min_eval_distance_m: f64,
 }
 
 /// Seconds per stage of one setting.
@@ -391,6 +393,11 @@ fn diagnostics(
         depth_delta1: if n > 0 { d1 / n as f64 } else { f64::NAN },
         mask_iou: if ni > 0 { iou / ni as f64 } else { f64::NAN },
         bridges_disjoint_from_eval: check_disjoint(&set.bridges, &traj, DEFAULT_EVAL_EPS).is_ok(),
+        bridge_min_eval_distance_m: set
+            .bridges
+            .iter()
+            .flat_map(|b| traj.iter().map(move |e| b.pose.translation.distance(*e)))
+            .fold(f64::NAN, f64::min),
     }
 }
 

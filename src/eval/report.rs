@@ -149,8 +149,12 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
             let _ = writeln!(
                 s,
                 "- {se}: depth AbsRel {:.3}, δ<1.25 {:.3} (vs /gt depth); dynamic-mask IoU {:.3}; \
-                 bridges disjoint from eval viewpoints: {}",
-                d.depth_abs_rel, d.depth_delta1, d.mask_iou, d.bridges_disjoint_from_eval
+                 bridges disjoint from eval viewpoints: {} (nearest {:.2} m)",
+                d.depth_abs_rel,
+                d.depth_delta1,
+                d.mask_iou,
+                d.bridges_disjoint_from_eval,
+                d.bridge_min_eval_distance_m
             );
         }
         for (se, t) in &sc.timings {

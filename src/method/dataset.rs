@@ -106,8 +106,12 @@ impl FrameDepth for StereoDepth {
     fn name(&self) -> String {
         format!("spherical-sweep-stereo ({})", self.0.name())
     }
+    /// Matching runs at most at the panorama's own width (no upsampling of small inputs).
     fn depth(&self, _f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
-        Ok(self.0.estimate_with_confidence(inputs)?)
+        let w = inputs.cameras.first().map_or(0, |c| c.image.width);
+        let mut s = self.0.clone();
+        s.params.work_width = s.params.work_width.min(w.max(4));
+        Ok(s.estimate_with_confidence(inputs)?)
     }
 }
 

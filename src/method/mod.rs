@@ -286,7 +286,6 @@ impl MethodConfig {
                 iterations: 12,
                 init_stride: 8,
                 init_max_points: 3000,
-                bridges_per_segment: 2,
                 adam: AdamConfig {
                     lr_means_max_steps: 12,
                     ..base.adam.clone()

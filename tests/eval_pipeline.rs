@@ -1,0 +1,152 @@
+//! End-to-end: the `ci` profile on a tiny generated scene bag produces the JSON report
+//! with every key and finite metrics; the training-set builder gives identical input on a
+//! copy of the bag without `/gt` and `/eval` (so it never reads them).
+
+use std::path::{Path, PathBuf};
+use stitch4d::eval::protocol::{
+    evaluate_scene, mean_over_scenes, DepthChoice, ProtocolConfig, Setting, SuiteReport,
+};
+use stitch4d::eval::report::write_reports;
+use stitch4d::method::{build_training_set, read_scene, MethodConfig, MethodKind, Profile, StereoDepth};
+use stitch4d::scene::{EvalParams, SceneParams};
+use stitch4d::synth::{write_scene_bag, SynthOptions};
+
+fn tiny_opts(gt: bool) -> SynthOptions {
+    SynthOptions {
+        scene: SceneParams {
+            seed: 4,
+            erp_width: 64,
+            erp_height: 32,
+            supersample: 1,
+            shadows: false,
+            ..SceneParams::default()
+        },
+        eval: EvalParams {
+            size: 16,
+            fov_deg: 90.0,
+            headings: 2,
+        },
+        ground_truth: gt,
+        eval_views: gt,
+        eval_supersample: Some(1),
+    }
+}
+
+fn tiny_bag(dir: &Path, name: &str, gt: bool) -> PathBuf {
+    let p = dir.join(name);
+    write_scene_bag(&tiny_opts(gt), &p, &|_| {}).unwrap();
+    p
+}
+
+fn ci_config() -> ProtocolConfig {
+    let mut method = MethodConfig::profile(Profile::Ci);
+    method.view_size = 16;
+    ProtocolConfig {
+        methods: MethodKind::ALL.to_vec(),
+        settings: Setting::ALL.to_vec(),
+        method,
+        depth: DepthChoice::Stereo,
+        lpips_weights: None,
+        full_eval_stride: 3,
+        sheet_views: 2,
+        depth_eval_max_range: 150.0,
+        profile: "ci".into(),
+    }
+}
+
+#[test]
+fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path(), "tiny.mcap", true);
+    let out = dir.path().join("out");
+    let cfg = ci_config();
+    let scene = evaluate_scene(&bag, &cfg, None, &out).unwrap();
+    let suite = SuiteReport {
+        mean: mean_over_scenes(std::slice::from_ref(&scene)),
+        scenes: vec![scene],
+    };
+    let json = write_reports(&out, &suite, None).unwrap();
+    let obj = json.as_object().unwrap();
+    let mut keys: Vec<&String> = obj.keys().collect();
+    keys.sort();
+    assert_eq!(keys, ["mean", "scenes"]);
+    let sc = &json["scenes"][0];
+    assert_eq!(sc["name"], "tiny");
+    assert!(sc["depth_provider"]
+        .as_str()
+        .unwrap()
+        .contains("spherical-sweep-stereo"));
+    assert_eq!(sc["depth_upper_bound"], false);
+    assert!(sc["timings"]["full"]["build_s"].as_f64().unwrap() > 0.0);
+    let d = &sc["diagnostics"]["full"];
+    for k in ["depth_abs_rel", "depth_delta1", "mask_iou"] {
+        assert!(d[k].as_f64().unwrap().is_finite(), "diagnostic {k}: {}", d[k]);
+    }
+    assert_eq!(d["bridges_disjoint_from_eval"], true);
+    for m in ["stitch4d", "per-location", "no-bridge", "no-inter"] {
+        for s in ["full", "temporal"] {
+            for c in ["trajectory", "seen"] {
+                for (root, label) in [(&json["mean"], "mean"), (&sc["metrics"], "scene")] {
+                    let cell = &root[m][s][c];
+                    let psnr = cell["psnr"].as_f64().unwrap_or(f64::NAN);
+                    let ssim = cell["ssim"].as_f64().unwrap_or(f64::NAN);
+                    assert!(psnr.is_finite() && psnr > 0.0, "{label} {m}/{s}/{c} psnr {psnr}");
+                    assert!(ssim.is_finite() && ssim.abs() <= 1.0, "{label} {m}/{s}/{c} ssim");
+                    // no weights given: LPIPS is null, never a silent 0
+                    assert!(cell["lpips"].is_null(), "{label} {m}/{s}/{c} lpips");
+                    assert!(cell["views"].as_u64().unwrap() > 0);
+                }
+            }
+        }
+        // temporal scores only the held-out frames 3 and 7: 2 frames × 2 cameras × 2 headings
+        assert_eq!(sc["metrics"][m]["temporal"]["seen"]["views"], 8);
+    }
+    // the inter term ran for stitch4d only
+    assert!(sc["train"]["stitch4d"]["full"]["inter_pairs"].as_u64().unwrap() > 0);
+    assert_eq!(sc["train"]["no-inter"]["full"]["inter_pairs"], 0);
+    assert_eq!(sc["train"]["no-bridge"]["full"]["bridge_views"], 0);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| stitch4d |") && md.contains("Depth provider"));
+    assert!(md.contains("LPIPS: n/a"));
+    assert!(out.join("tiny.md").exists());
+    assert!(out.join("sheets/tiny_stitch4d_full.png").exists());
+}
+
+#[test]
+fn training_set_is_identical_without_gt_and_eval_topics() {
+    let dir = tempfile::tempdir().unwrap();
+    let with = tiny_bag(dir.path(), "with.mcap", true);
+    let without = tiny_bag(dir.path(), "without.mcap", false);
+    let cfg = ci_config().method;
+    let frames: Vec<usize> = (0..10).filter(|f| f % 4 != 3).collect();
+    let a = build_training_set(
+        &read_scene(&with).unwrap(),
+        &frames,
+        &cfg,
+        &StereoDepth::default(),
+        true,
+    )
+    .unwrap();
+    let b = build_training_set(
+        &read_scene(&without).unwrap(),
+        &frames,
+        &cfg,
+        &StereoDepth::default(),
+        true,
+    )
+    .unwrap();
+    assert!(!a.real.is_empty() && !a.bridge_views.is_empty());
+    assert_eq!(a.real.len(), b.real.len());
+    assert_eq!(a.bridge_views.len(), b.bridge_views.len());
+    for (x, y) in a.real.iter().chain(&a.bridge_views).zip(b.real.iter().chain(&b.bridge_views)) {
+        assert_eq!(x.view.image.data, y.view.image.data);
+        assert_eq!(x.view.camera, y.view.camera);
+        assert_eq!(x.view.time, y.view.time);
+        assert_eq!(
+            x.view.weight_map.as_ref().map(|w| &w.data),
+            y.view.weight_map.as_ref().map(|w| &w.data)
+        );
+    }
+    assert_eq!(a.init_points, b.init_points);
+    assert_eq!(a.frames, vec![0, 1, 2, 4, 5, 6, 8, 9]);
+}
