@@ -1,6 +1,8 @@
 //! Owns the `stitch4d` command line: argument parsing (clap) and dispatch to the
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
+pub mod bench;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -17,13 +19,18 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Time the rasterizer (forward and backward) on synthetic scenes.
+    Bench(bench::Args),
+}
 
 /// Parses the command line, sets up logging and runs the subcommand.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Bench(a) => bench::run(a),
+    };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -7,6 +7,7 @@
 //! finite-difference gradient checks), so the test path runs the same code as training.
 
 pub mod backend;
+pub mod bench;
 pub mod consts;
 pub mod decoder;
 pub mod model;
@@ -118,6 +119,29 @@ pub trait Real:
     fn lit(x: f64) -> Self;
     /// Widens to f64.
     fn as_f64(self) -> f64;
+    /// `e^{−σ}` for the rasterizer's σ ∈ [0, ~6] (σ ≤ ln 255 + 1e-3 after the cut). f64:
+    /// the exact `exp`; f32: a branch-free polynomial (`fast_exp_neg_f32`).
+    fn exp_neg_sigma(self) -> Self;
+}
+
+/// `e^{−x}` for x ∈ [0, 87] in f32 without libm: `e^{−x} = 2^k·e^r` with
+/// `k = round(−x·log2 e)`, `r = −x − k·ln 2` (Cody–Waite split of ln 2, |r| ≤ 0.35) and a
+/// degree-6 Taylor polynomial for `e^r` (truncation ≤ r⁷/7! ≈ 1.3e-7 relative, i.e. about
+/// one f32 ulp). About 3× cheaper than glibc `expf` in the blend loops.
+#[inline(always)]
+pub fn fast_exp_neg_f32(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let y = -x.clamp(0.0, 87.0);
+    // Round to nearest via truncation of a non-positive value (no libm `roundf` call).
+    let k = (y * std::f32::consts::LOG2_E - 0.5) as i32 as f32;
+    let r = y - k * LN2_HI - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let scale = f32::from_bits(((k as i32 + 127).max(0) as u32) << 23);
+    p * scale
 }
 
 impl Real for f32 {
@@ -129,6 +153,10 @@ impl Real for f32 {
     fn as_f64(self) -> f64 {
         self as f64
     }
+    #[inline(always)]
+    fn exp_neg_sigma(self) -> Self {
+        fast_exp_neg_f32(self)
+    }
 }
 
 impl Real for f64 {
@@ -139,5 +167,25 @@ impl Real for f64 {
     #[inline(always)]
     fn as_f64(self) -> f64 {
         self
+    }
+    #[inline(always)]
+    fn exp_neg_sigma(self) -> Self {
+        (-self).exp()
+    }
+}
+
+#[cfg(test)]
+mod exp_tests {
+    #[test]
+    fn fast_exp_is_accurate_to_about_an_ulp() {
+        let mut worst = 0.0f64;
+        for i in 0..=20000 {
+            let x = i as f32 * 6.0 / 20000.0;
+            let e = (-(x as f64)).exp();
+            let rel = ((super::fast_exp_neg_f32(x) as f64) - e).abs() / e;
+            worst = worst.max(rel);
+        }
+        assert!(worst < 3e-7, "{worst}");
+        assert_eq!(super::fast_exp_neg_f32(0.0), 1.0);
     }
 }

@@ -175,6 +175,9 @@ pub struct Splat2D<F> {
     pub depth: F,
     /// Opacity-aware half-extent in pixels (x, y).
     pub radius: [i32; 2],
+    /// `ln(255·opacity) + 1e-3`: where σ exceeds it, α < 1/255 for certain, so the
+    /// rasterizer skips the exp (a conservative pre-test; the exact test follows).
+    pub sigma_cut: F,
 }
 
 /// Upstream gradient of one projected splat (summed over its pixels).
@@ -349,6 +352,7 @@ pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> O
         opacity: f.opacity,
         depth: z,
         radius: [rx.min(lim) as i32, ry.min(lim) as i32],
+        sigma_cut: F::lit((f.opacity.as_f64() / MIN_ALPHA).ln() + 1e-3),
     })
 }
 

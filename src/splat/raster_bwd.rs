@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::raw_alpha;
+use super::raster_fwd::{raw_alpha, row_span};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 
@@ -155,7 +155,6 @@ impl<F: Real> CpuBackend<F> {
                 splats: &st.splats,
                 bbox: &st.bbox,
                 feats: &st.feats,
-                fd,
                 w,
                 h,
                 accum: &st.accum,
@@ -167,13 +166,34 @@ impl<F: Real> CpuBackend<F> {
             };
             let isect = &st.isect;
             let offs = &st.tile_offsets;
-            slices.into_par_iter().for_each_init(
-                || vec![F::zero(); TILE_SIZE * TILE_SIZE * (ch + 1)],
-                |scratch, (tile, out)| {
-                    let list = &isect[offs[tile]..offs[tile + 1]];
-                    backward_tile(&ctx, list, tile % tiles_x, tile / tiles_x, scratch, out);
-                },
-            );
+            let run =
+                |tile: usize, out: &mut [F], f: &mut dyn FnMut(&[u32], usize, usize, &mut [F])| {
+                    f(
+                        &isect[offs[tile]..offs[tile + 1]],
+                        tile % tiles_x,
+                        tile / tiles_x,
+                        out,
+                    )
+                };
+            match fd {
+                3 => {
+                    slices
+                        .into_par_iter()
+                        .for_each_init(Scratch::<F, 4>::new, |sc, (tile, out)| {
+                            run(tile, out, &mut |l, tx, ty, o| {
+                                backward_tile::<F, 3, 4>(&ctx, l, tx, ty, sc, o)
+                            })
+                        })
+                }
+                _ => slices.into_par_iter().for_each_init(
+                    Scratch::<F, 10>::new,
+                    |sc, (tile, out)| {
+                        run(tile, out, &mut |l, tx, ty, o| {
+                            backward_tile::<F, 9, 10>(&ctx, l, tx, ty, sc, o)
+                        })
+                    },
+                ),
+            }
         }
 
         // 3. Sum intersection rows per Gaussian (fixed order: deterministic).
@@ -251,7 +271,6 @@ struct TileCtx<'a, F> {
     splats: &'a [Splat2D<F>],
     bbox: &'a [[i32; 4]],
     feats: &'a [F],
-    fd: usize,
     w: usize,
     h: usize,
     accum: &'a [F],
@@ -262,32 +281,58 @@ struct TileCtx<'a, F> {
     v_depth: &'a [F],
 }
 
+/// Per-thread tile-local copies of the per-pixel inputs (contiguous, small).
+struct Scratch<F, const CH: usize> {
+    t: Vec<F>,
+    acc: Vec<[F; CH]>,
+    out: Vec<[F; CH]>,
+    v_out: Vec<[F; CH]>,
+    v_at: Vec<F>,
+    nc: Vec<u32>,
+}
+
+impl<F: Real, const CH: usize> Scratch<F, CH> {
+    fn new() -> Self {
+        const N: usize = TILE_SIZE * TILE_SIZE;
+        Self {
+            t: vec![F::one(); N],
+            acc: vec![[F::zero(); CH]; N],
+            out: vec![[F::zero(); CH]; N],
+            v_out: vec![[F::zero(); CH]; N],
+            v_at: vec![F::zero(); N],
+            nc: vec![0; N],
+        }
+    }
+}
+
 /// Backward of one tile: replays the blend front to back, writing one gradient row
-/// `[mean(2), conic(3), opacity, depth, features(fd)]` per splat of the tile list.
-fn backward_tile<F: Real>(
+/// `[mean(2), conic(3), opacity, depth, features(FD)]` per splat of the tile list.
+fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     c: &TileCtx<F>,
     list: &[u32],
     tx: usize,
     ty: usize,
-    scratch: &mut [F],
+    sc: &mut Scratch<F, CH>,
     out: &mut [F],
 ) {
-    let fd = c.fd;
-    let ch = fd + 1;
-    let k_row = 7 + fd;
+    let k_row = 7 + FD;
     let px0 = tx * TILE_SIZE;
     let py0 = ty * TILE_SIZE;
     let px1 = (px0 + TILE_SIZE).min(c.w) - 1;
     let py1 = (py0 + TILE_SIZE).min(c.h) - 1;
-    let n_loc = TILE_SIZE * TILE_SIZE;
-    // scratch: T per local pixel, then the running sum of blended channels per pixel.
-    let (t_loc, acc_loc) = scratch.split_at_mut(n_loc);
-    t_loc.fill(F::one());
-    acc_loc.fill(F::zero());
     let mut max_nc = 0u32;
     for py in py0..=py1 {
         for px in px0..=px1 {
-            max_nc = max_nc.max(c.n_contrib[py * c.w + px]);
+            let p = py * c.w + px;
+            let li = (py - py0) * TILE_SIZE + (px - px0);
+            sc.t[li] = F::one();
+            sc.acc[li] = [F::zero(); CH];
+            sc.out[li].copy_from_slice(&c.accum[p * CH..(p + 1) * CH]);
+            sc.v_out[li][..FD].copy_from_slice(&c.v_feat[p * FD..(p + 1) * FD]);
+            sc.v_out[li][FD] = c.v_depth[p];
+            sc.v_at[li] = c.v_alpha[p] * c.t_final[p];
+            sc.nc[li] = c.n_contrib[p];
+            max_nc = max_nc.max(c.n_contrib[p]);
         }
     }
     let max_alpha = F::lit(MAX_ALPHA);
@@ -297,18 +342,26 @@ fn backward_tile<F: Real>(
     for (k, &gid) in list.iter().enumerate().take(max_nc as usize) {
         let g = gid as usize;
         let s = &c.splats[g];
-        let f = &c.feats[g * fd..(g + 1) * fd];
+        let mut f = [F::zero(); CH];
+        f[..FD].copy_from_slice(&c.feats[g * FD..(g + 1) * FD]);
+        f[FD] = s.depth;
         let [bx0, by0, bx1, by1] = c.bbox[g];
         let x0 = (bx0 as usize).max(px0);
         let x1 = (bx1 as usize).min(px1);
         let y0 = (by0 as usize).max(py0);
         let y1 = (by1 as usize).min(py1);
-        let row = &mut out[k * k_row..(k + 1) * k_row];
         let [ca, cb, cc] = s.conic;
+        // Register accumulators: mean(2), conic(3), opacity, channels (CH).
+        let mut g_geo = [F::zero(); 6];
+        let mut g_ch = [F::zero(); CH];
+        let kk = k as u32;
         for py in y0..=y1 {
-            for px in x0..=x1 {
-                let p = py * c.w + px;
-                if k as u32 >= c.n_contrib[p] {
+            let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
+                continue;
+            };
+            for px in sx0..=sx1 {
+                let li = (py - py0) * TILE_SIZE + (px - px0);
+                if kk >= sc.nc[li] {
                     continue;
                 }
                 let Some((raw, dx, dy)) = raw_alpha(s, px, py) else {
@@ -318,39 +371,35 @@ fn backward_tile<F: Real>(
                 if alpha < min_alpha {
                     continue;
                 }
-                let li = (py - py0) * TILE_SIZE + (px - px0);
-                let t = t_loc[li];
+                let t = sc.t[li];
                 let wgt = alpha * t;
                 let ra = one / (one - alpha);
-                let acc = &mut acc_loc[li * ch..(li + 1) * ch];
-                let out_p = &c.accum[p * ch..(p + 1) * ch];
-                let vf = &c.v_feat[p * fd..(p + 1) * fd];
-                let mut v_a = F::zero();
-                for ci in 0..fd {
+                let acc = &mut sc.acc[li];
+                let out_p = &sc.out[li];
+                let vo = &sc.v_out[li];
+                let mut v_a = sc.v_at[li] * ra;
+                for ci in 0..CH {
                     let contrib = f[ci] * wgt;
                     let rest = out_p[ci] - acc[ci] - contrib;
-                    v_a += vf[ci] * (f[ci] * t - rest * ra);
-                    row[7 + ci] += wgt * vf[ci];
+                    v_a += vo[ci] * (f[ci] * t - rest * ra);
+                    g_ch[ci] += wgt * vo[ci];
                     acc[ci] += contrib;
                 }
-                let vd = c.v_depth[p];
-                let contrib = s.depth * wgt;
-                let rest = out_p[fd] - acc[fd] - contrib;
-                v_a += vd * (s.depth * t - rest * ra);
-                row[6] += wgt * vd;
-                acc[fd] += contrib;
-                v_a += c.v_alpha[p] * c.t_final[p] * ra;
-                t_loc[li] = t * (one - alpha);
+                sc.t[li] = t * (one - alpha);
                 if raw <= max_alpha {
                     let v_sigma = -alpha * v_a;
-                    row[0] += v_sigma * (ca * dx + cb * dy);
-                    row[1] += v_sigma * (cb * dx + cc * dy);
-                    row[2] += half * dx * dx * v_sigma;
-                    row[3] += dx * dy * v_sigma;
-                    row[4] += half * dy * dy * v_sigma;
-                    row[5] += raw / s.opacity * v_a;
+                    g_geo[0] += v_sigma * (ca * dx + cb * dy);
+                    g_geo[1] += v_sigma * (cb * dx + cc * dy);
+                    g_geo[2] += half * dx * dx * v_sigma;
+                    g_geo[3] += dx * dy * v_sigma;
+                    g_geo[4] += half * dy * dy * v_sigma;
+                    g_geo[5] += raw / s.opacity * v_a;
                 }
             }
         }
+        let row = &mut out[k * k_row..(k + 1) * k_row];
+        row[..6].copy_from_slice(&g_geo);
+        row[6] = g_ch[FD];
+        row[7..7 + FD].copy_from_slice(&g_ch[..FD]);
     }
 }

@@ -45,10 +45,59 @@ pub(crate) fn raw_alpha<F: Real>(s: &Splat2D<F>, px: usize, py: usize) -> Option
     let dy = s.mean[1] - (F::lit(py as f64) + half);
     let [a, b, c] = s.conic;
     let sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy;
-    if sigma < F::zero() {
+    // `!(σ ≤ cut)` also rejects NaN.
+    if sigma < F::zero() || !(sigma <= s.sigma_cut) {
         return None;
     }
-    Some((s.opacity * (-sigma).exp(), dx, dy))
+    Some((s.opacity * sigma.exp_neg_sigma(), dx, dy))
+}
+
+/// The columns of row `py` (clipped to `[lo, hi]`) where a splat's σ can be ≤ its
+/// `sigma_cut`: the roots of `½a·dx² + b·dy·dx + ½c·dy² = cut` in `dx = mean_x − x`, rounded
+/// outward (floor/ceil) so rounding cannot drop a pixel. Only a loop bound: every pixel inside still gets the exact
+/// per-pixel test, and pixels outside have σ > cut, hence α < 1/255 and would be skipped.
+#[inline(always)]
+pub(crate) fn row_span<F: Real>(
+    s: &Splat2D<F>,
+    py: usize,
+    lo: usize,
+    hi: usize,
+) -> Option<(usize, usize)> {
+    let half = F::lit(0.5);
+    let dy = s.mean[1] - (F::lit(py as f64) + half);
+    let [a, b, c] = s.conic;
+    let qa = half * a;
+    let qb = b * dy;
+    let qc = half * c * dy * dy - s.sigma_cut;
+    if !(qa > F::zero()) {
+        return Some((lo, hi));
+    }
+    let disc = qb * qb - F::lit(4.0) * qa * qc;
+    if disc < F::zero() {
+        return None;
+    }
+    let sq = disc.sqrt();
+    let inv = half / qa;
+    let r1 = (-qb - sq) * inv;
+    let r2 = (-qb + sq) * inv;
+    // x + 0.5 = mean − dx, dx ∈ [r1, r2]; floor/ceil by casts (no libm calls).
+    let xmin = (s.mean[0] - r2 - half).as_f64();
+    let xmax = (s.mean[0] - r1 - half).as_f64();
+    if !(xmax >= lo as f64 && xmin <= hi as f64) {
+        return None;
+    }
+    let x0 = if xmin <= lo as f64 { lo } else { xmin as usize };
+    let x1 = if xmax >= hi as f64 {
+        hi
+    } else {
+        let t = xmax as usize;
+        if (t as f64) < xmax {
+            t + 1
+        } else {
+            t
+        }
+    };
+    Some((x0, x1.min(hi)))
 }
 
 impl<F: Real> CpuBackend<F> {
@@ -203,7 +252,11 @@ impl<F: Real> CpuBackend<F> {
                 for tx in 0..tiles_x {
                     let tile = ty * tiles_x + tx;
                     let list = &isect[offs[tile]..offs[tile + 1]];
-                    evals += blend_tile(list, splats, bbox, feats, fd, tx, ty, w, h, acc, tr, nc);
+                    let args = (list, &splats[..], &bbox[..], &feats[..], tx, ty, w, h);
+                    evals += match fd {
+                        3 => blend_tile::<F, 3, 4>(args, acc, tr, nc),
+                        _ => blend_tile::<F, 9, 10>(args, acc, tr, nc),
+                    };
                 }
                 // Background and final layout for this strip.
                 for (p, trp) in tr.iter().enumerate() {
@@ -275,30 +328,36 @@ impl<F: Real> CpuBackend<F> {
     }
 }
 
-/// Blends one tile's depth-sorted splats into its strip buffers; returns the number of
-/// (splat, pixel) evaluations. `acc`, `tr`, `nc` are the tile row's strip (full width).
-#[allow(clippy::too_many_arguments)]
-fn blend_tile<F: Real>(
-    list: &[u32],
-    splats: &[Splat2D<F>],
-    bbox: &[[i32; 4]],
-    feats: &[F],
-    fd: usize,
-    tx: usize,
-    ty: usize,
-    w: usize,
-    h: usize,
+type TileArgs<'a, F> = (
+    &'a [u32],
+    &'a [Splat2D<F>],
+    &'a [[i32; 4]],
+    &'a [F],
+    usize,
+    usize,
+    usize,
+    usize,
+);
+
+/// Blends one tile's depth-sorted splats (FD feature channels, CH = FD + 1 with depth)
+/// into tile-local state, then writes it to the tile row's strip buffers `acc`, `tr`,
+/// `nc` (full width). Returns the number of (splat, pixel) evaluations.
+fn blend_tile<F: Real, const FD: usize, const CH: usize>(
+    (list, splats, bbox, feats, tx, ty, w, h): TileArgs<F>,
     acc: &mut [F],
     tr: &mut [F],
     nc: &mut [u32],
 ) -> u64 {
-    let ch = fd + 1;
+    const N: usize = TILE_SIZE * TILE_SIZE;
     let px0 = tx * TILE_SIZE;
     let py0 = ty * TILE_SIZE;
     let px1 = (px0 + TILE_SIZE).min(w) - 1;
     let py1 = (py0 + TILE_SIZE).min(h) - 1;
     let n_pix = (px1 - px0 + 1) * (py1 - py0 + 1);
-    let mut done = [false; TILE_SIZE * TILE_SIZE];
+    let mut done = [false; N];
+    let mut t_loc = [F::one(); N];
+    let mut acc_loc = [[F::zero(); CH]; N];
+    let mut last = [0u32; N];
     let mut n_done = 0usize;
     let max_alpha = F::lit(MAX_ALPHA);
     let min_alpha = F::lit(MIN_ALPHA);
@@ -312,25 +371,28 @@ fn blend_tile<F: Real>(
         let x1 = (bx1 as usize).min(px1);
         let y0 = (by0 as usize).max(py0);
         let y1 = (by1 as usize).min(py1);
-        let f = &feats[g * fd..(g + 1) * fd];
+        let mut f = [F::zero(); CH];
+        f[..FD].copy_from_slice(&feats[g * FD..(g + 1) * FD]);
+        f[FD] = s.depth;
         for py in y0..=y1 {
-            let ly = py - py0;
-            let row = py - py0; // strip-local row
-            for px in x0..=x1 {
-                let li = ly * TILE_SIZE + (px - px0);
-                if done[li] {
-                    continue;
-                }
-                evals += 1;
+            let ly = (py - py0) * TILE_SIZE;
+            let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
+                continue;
+            };
+            evals += (sx1 + 1 - sx0) as u64;
+            for px in sx0..=sx1 {
+                let li = ly + (px - px0);
                 let Some((raw, _, _)) = raw_alpha(s, px, py) else {
                     continue;
                 };
+                if done[li] {
+                    continue;
+                }
                 let alpha = raw.min(max_alpha);
                 if alpha < min_alpha {
                     continue;
                 }
-                let p = row * w + px;
-                let t = tr[p];
+                let t = t_loc[li];
                 let t_next = t * (F::one() - alpha);
                 if t_next <= t_min {
                     done[li] = true;
@@ -338,17 +400,25 @@ fn blend_tile<F: Real>(
                     continue;
                 }
                 let wgt = alpha * t;
-                let a = &mut acc[p * ch..(p + 1) * ch];
-                for c in 0..fd {
+                let a = &mut acc_loc[li];
+                for c in 0..CH {
                     a[c] += f[c] * wgt;
                 }
-                a[fd] += s.depth * wgt;
-                tr[p] = t_next;
-                nc[p] = k as u32 + 1;
+                t_loc[li] = t_next;
+                last[li] = k as u32 + 1;
             }
         }
         if n_done == n_pix {
             break;
+        }
+    }
+    for py in py0..=py1 {
+        for px in px0..=px1 {
+            let li = (py - py0) * TILE_SIZE + (px - px0);
+            let p = (py - py0) * w + px;
+            acc[p * CH..(p + 1) * CH].copy_from_slice(&acc_loc[li]);
+            tr[p] = t_loc[li];
+            nc[p] = last[li];
         }
     }
     evals
