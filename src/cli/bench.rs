@@ -31,6 +31,12 @@ pub struct Args {
     /// Small subset: 10k at 256×256 and 100k at 512×512.
     #[arg(long)]
     pub quick: bool,
+    /// Run one custom case with this many Gaussians instead of the standard set.
+    #[arg(long)]
+    pub gaussians: Option<usize>,
+    /// Image side in pixels for the custom case (square).
+    #[arg(long, default_value_t = 512)]
+    pub size: usize,
     /// Timed runs per case (median reported; one extra warm-up run). Default 5 (3 for 1M).
     #[arg(long)]
     pub runs: Option<usize>,
@@ -46,7 +52,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         width: s,
         height: s,
     };
-    let cases: Vec<BenchCase> = if args.quick {
+    if args.size == 0 || args.gaussians == Some(0) {
+        anyhow::bail!("--size and --gaussians must be positive");
+    }
+    let cases: Vec<BenchCase> = if let Some(n) = args.gaussians {
+        vec![case(n, args.size)]
+    } else if args.quick {
         vec![case(10_000, 256), case(100_000, 512)]
     } else {
         let mut v = Vec::new();

@@ -119,6 +119,8 @@ pub trait Real:
     fn lit(x: f64) -> Self;
     /// Widens to f64.
     fn as_f64(self) -> f64;
+    /// Converts a pixel index (one instruction, unlike going through f64).
+    fn from_i32(x: i32) -> Self;
     /// `e^{−σ}` for the rasterizer's σ ∈ [0, ~6] (σ ≤ ln 255 + 1e-3 after the cut). f64:
     /// the exact `exp`; f32: a branch-free polynomial (`fast_exp_neg_f32`).
     fn exp_neg_sigma(self) -> Self;
@@ -157,6 +159,10 @@ impl Real for f32 {
     fn exp_neg_sigma(self) -> Self {
         fast_exp_neg_f32(self)
     }
+    #[inline(always)]
+    fn from_i32(x: i32) -> Self {
+        x as f32
+    }
 }
 
 impl Real for f64 {
@@ -171,6 +177,10 @@ impl Real for f64 {
     #[inline(always)]
     fn exp_neg_sigma(self) -> Self {
         (-self).exp()
+    }
+    #[inline(always)]
+    fn from_i32(x: i32) -> Self {
+        x as f64
     }
 }
 

@@ -328,9 +328,8 @@ pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> O
     let conic = [s11 * inv, -s01 * inv, s00 * inv];
     let z = f.pc[2];
     let mean = [cam.fx * f.pc[0] / z + cam.cx, cam.fy * f.pc[1] / z + cam.cy];
-    let ext = (2.0 * (f.opacity.as_f64() / MIN_ALPHA).ln())
-        .sqrt()
-        .min(GAUSSIAN_EXTEND);
+    let ln_op = (f.opacity.as_f64() / MIN_ALPHA).ln();
+    let ext = (2.0 * ln_op).sqrt().min(GAUSSIAN_EXTEND);
     let rx = (ext * s00.as_f64().sqrt()).ceil();
     let ry = (ext * s11.as_f64().sqrt()).ceil();
     if !(rx.is_finite() && ry.is_finite()) || (rx <= 0.0 && ry <= 0.0) {
@@ -352,7 +351,7 @@ pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> O
         opacity: f.opacity,
         depth: z,
         radius: [rx.min(lim) as i32, ry.min(lim) as i32],
-        sigma_cut: F::lit((f.opacity.as_f64() / MIN_ALPHA).ln() + 1e-3),
+        sigma_cut: F::lit(ln_op + 1e-3),
     })
 }
 

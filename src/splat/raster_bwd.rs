@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::{raw_alpha, row_span};
+use super::raster_fwd::{eval_px, row_consts, row_span};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 
@@ -282,10 +282,16 @@ struct TileCtx<'a, F> {
 }
 
 /// Per-thread tile-local copies of the per-pixel inputs (contiguous, small).
+///
+/// Instead of the per-channel "colour behind" of gsplat, each pixel keeps two scalars:
+/// `s_out = Σ_c v_c·C_c` (fixed) and the running `s_acc = Σ_c v_c·Σ_{j≤i} c_j α_j T_j`, so
+/// `Σ_c v_c·R_c = s_out − s_acc` and the α gradient costs one dot product per splat-pixel:
+/// `∂L/∂α_i = T_i·D − (s_out − s_acc)/(1 − α_i) + v_A·T_final/(1 − α_i)` with
+/// `D = Σ_c v_c c_i` and `s_acc` already including splat i.
 struct Scratch<F, const CH: usize> {
     t: Vec<F>,
-    acc: Vec<[F; CH]>,
-    out: Vec<[F; CH]>,
+    s_acc: Vec<F>,
+    s_out: Vec<F>,
     v_out: Vec<[F; CH]>,
     v_at: Vec<F>,
     nc: Vec<u32>,
@@ -296,8 +302,8 @@ impl<F: Real, const CH: usize> Scratch<F, CH> {
         const N: usize = TILE_SIZE * TILE_SIZE;
         Self {
             t: vec![F::one(); N],
-            acc: vec![[F::zero(); CH]; N],
-            out: vec![[F::zero(); CH]; N],
+            s_acc: vec![F::zero(); N],
+            s_out: vec![F::zero(); N],
             v_out: vec![[F::zero(); CH]; N],
             v_at: vec![F::zero(); N],
             nc: vec![0; N],
@@ -326,10 +332,12 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
             let p = py * c.w + px;
             let li = (py - py0) * TILE_SIZE + (px - px0);
             sc.t[li] = F::one();
-            sc.acc[li] = [F::zero(); CH];
-            sc.out[li].copy_from_slice(&c.accum[p * CH..(p + 1) * CH]);
-            sc.v_out[li][..FD].copy_from_slice(&c.v_feat[p * FD..(p + 1) * FD]);
-            sc.v_out[li][FD] = c.v_depth[p];
+            sc.s_acc[li] = F::zero();
+            let v = &mut sc.v_out[li];
+            v[..FD].copy_from_slice(&c.v_feat[p * FD..(p + 1) * FD]);
+            v[FD] = c.v_depth[p];
+            let o = &c.accum[p * CH..(p + 1) * CH];
+            sc.s_out[li] = (0..CH).map(|k| v[k] * o[k]).sum::<F>();
             sc.v_at[li] = c.v_alpha[p] * c.t_final[p];
             sc.nc[li] = c.n_contrib[p];
             max_nc = max_nc.max(c.n_contrib[p]);
@@ -355,36 +363,35 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
         let mut g_geo = [F::zero(); 6];
         let mut g_ch = [F::zero(); CH];
         let kk = k as u32;
+        let inv_o = one / s.opacity;
         for py in y0..=y1 {
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };
+            let rc = row_consts(s, py);
+            let dy = rc.0;
             for px in sx0..=sx1 {
                 let li = (py - py0) * TILE_SIZE + (px - px0);
                 if kk >= sc.nc[li] {
                     continue;
                 }
-                let Some((raw, dx, dy)) = raw_alpha(s, px, py) else {
-                    continue;
-                };
+                let (raw, dx, ok) = eval_px(s, rc, px);
                 let alpha = raw.min(max_alpha);
-                if alpha < min_alpha {
+                if !(ok && alpha >= min_alpha) {
                     continue;
                 }
                 let t = sc.t[li];
                 let wgt = alpha * t;
                 let ra = one / (one - alpha);
-                let acc = &mut sc.acc[li];
-                let out_p = &sc.out[li];
                 let vo = &sc.v_out[li];
-                let mut v_a = sc.v_at[li] * ra;
+                let mut d = F::zero();
                 for ci in 0..CH {
-                    let contrib = f[ci] * wgt;
-                    let rest = out_p[ci] - acc[ci] - contrib;
-                    v_a += vo[ci] * (f[ci] * t - rest * ra);
+                    d += vo[ci] * f[ci];
                     g_ch[ci] += wgt * vo[ci];
-                    acc[ci] += contrib;
                 }
+                let s_acc = sc.s_acc[li] + wgt * d;
+                sc.s_acc[li] = s_acc;
+                let v_a = t * d + (sc.v_at[li] - (sc.s_out[li] - s_acc)) * ra;
                 sc.t[li] = t * (one - alpha);
                 if raw <= max_alpha {
                     let v_sigma = -alpha * v_a;
@@ -393,7 +400,7 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
                     g_geo[2] += half * dx * dx * v_sigma;
                     g_geo[3] += dx * dy * v_sigma;
                     g_geo[4] += half * dy * dy * v_sigma;
-                    g_geo[5] += raw / s.opacity * v_a;
+                    g_geo[5] += raw * inv_o * v_a;
                 }
             }
         }

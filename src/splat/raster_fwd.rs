@@ -35,21 +35,29 @@ fn pixel_box(s: &Splat2D<impl Real>, w: usize, h: usize) -> Option<[i32; 4]> {
     Some([x0 as i32, y0 as i32, x1 as i32, y1 as i32])
 }
 
-/// α of a splat at a pixel centre before the 0.99 clamp (`o·e^{−σ}`), or `None` when
-/// σ < 0 (not PSD numerically). Shared by forward and backward so both make identical
-/// decisions.
+/// Per-row constants of a splat at pixel row `py`: (dy, b·dy, ½c·dy²) with
+/// `dy = mean_y − (py + 0.5)`.
 #[inline(always)]
-pub(crate) fn raw_alpha<F: Real>(s: &Splat2D<F>, px: usize, py: usize) -> Option<(F, F, F)> {
+pub(crate) fn row_consts<F: Real>(s: &Splat2D<F>, py: usize) -> (F, F, F) {
     let half = F::lit(0.5);
-    let dx = s.mean[0] - (F::lit(px as f64) + half);
-    let dy = s.mean[1] - (F::lit(py as f64) + half);
-    let [a, b, c] = s.conic;
-    let sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy;
-    // `!(σ ≤ cut)` also rejects NaN.
-    if sigma < F::zero() || !(sigma <= s.sigma_cut) {
-        return None;
-    }
-    Some((s.opacity * sigma.exp_neg_sigma(), dx, dy))
+    let dy = s.mean[1] - (F::from_i32(py as i32) + half);
+    (dy, s.conic[1] * dy, half * s.conic[2] * dy * dy)
+}
+
+/// Evaluates a splat at the centre of column `px` of the row described by `rc`:
+/// returns (raw α = o·e^{−σ} before the 0.99 clamp, dx, ok) where
+/// `σ = ½a·dx² + b·dx·dy + ½c·dy²` and `ok` says σ ∈ [0, sigma_cut] (σ < 0 is rejected as
+/// in gsplat; σ > cut means α < 1/255 for certain). Branch-free so row loops vectorise;
+/// the exp argument is clamped so rejected lanes stay finite. Forward and backward both
+/// call this, so they take identical decisions.
+#[inline(always)]
+pub(crate) fn eval_px<F: Real>(s: &Splat2D<F>, rc: (F, F, F), px: usize) -> (F, F, bool) {
+    let half = F::lit(0.5);
+    let dx = s.mean[0] - (F::from_i32(px as i32) + half);
+    let sigma = half * s.conic[0] * dx * dx + rc.1 * dx + rc.2;
+    let ok = sigma >= F::zero() && sigma <= s.sigma_cut;
+    let clamped = sigma.max(F::zero()).min(s.sigma_cut);
+    (s.opacity * clamped.exp_neg_sigma(), dx, ok)
 }
 
 /// The columns of row `py` (clipped to `[lo, hi]`) where a splat's σ can be ≤ its
@@ -64,7 +72,7 @@ pub(crate) fn row_span<F: Real>(
     hi: usize,
 ) -> Option<(usize, usize)> {
     let half = F::lit(0.5);
-    let dy = s.mean[1] - (F::lit(py as f64) + half);
+    let dy = s.mean[1] - (F::from_i32(py as i32) + half);
     let [a, b, c] = s.conic;
     let qa = half * a;
     let qb = b * dy;
@@ -340,8 +348,10 @@ type TileArgs<'a, F> = (
 );
 
 /// Blends one tile's depth-sorted splats (FD feature channels, CH = FD + 1 with depth)
-/// into tile-local state, then writes it to the tile row's strip buffers `acc`, `tr`,
-/// `nc` (full width). Returns the number of (splat, pixel) evaluations.
+/// into tile-local structure-of-arrays state, then writes it to the tile row's strip
+/// buffers `acc`, `tr`, `nc` (full width). Returns the number of (splat, pixel)
+/// evaluations. The per-pixel body uses selects instead of branches (see `eval_px`) so
+/// the row loop can vectorise; the decisions are exactly gsplat's.
 fn blend_tile<F: Real, const FD: usize, const CH: usize>(
     (list, splats, bbox, feats, tx, ty, w, h): TileArgs<F>,
     acc: &mut [F],
@@ -356,12 +366,14 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
     let n_pix = (px1 - px0 + 1) * (py1 - py0 + 1);
     let mut done = [false; N];
     let mut t_loc = [F::one(); N];
-    let mut acc_loc = [[F::zero(); CH]; N];
+    let mut acc_loc = [[F::zero(); N]; CH];
     let mut last = [0u32; N];
     let mut n_done = 0usize;
     let max_alpha = F::lit(MAX_ALPHA);
     let min_alpha = F::lit(MIN_ALPHA);
     let t_min = F::lit(TRANSMITTANCE_MIN);
+    let zero = F::zero();
+    let one = F::one();
     let mut evals = 0u64;
     for (k, &gid) in list.iter().enumerate() {
         let g = gid as usize;
@@ -371,41 +383,34 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
         let x1 = (bx1 as usize).min(px1);
         let y0 = (by0 as usize).max(py0);
         let y1 = (by1 as usize).min(py1);
-        let mut f = [F::zero(); CH];
+        let mut f = [zero; CH];
         f[..FD].copy_from_slice(&feats[g * FD..(g + 1) * FD]);
         f[FD] = s.depth;
+        let k1 = k as u32 + 1;
         for py in y0..=y1 {
-            let ly = (py - py0) * TILE_SIZE;
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };
             evals += (sx1 + 1 - sx0) as u64;
-            for px in sx0..=sx1 {
-                let li = ly + (px - px0);
-                let Some((raw, _, _)) = raw_alpha(s, px, py) else {
-                    continue;
-                };
-                if done[li] {
-                    continue;
-                }
+            let rc = row_consts(s, py);
+            let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
+            let l1 = l0 + (sx1 - sx0);
+            for (j, li) in (l0..=l1).enumerate() {
+                let (raw, _, ok) = eval_px(s, rc, sx0 + j);
                 let alpha = raw.min(max_alpha);
-                if alpha < min_alpha {
-                    continue;
-                }
+                let live = ok && alpha >= min_alpha && !done[li];
                 let t = t_loc[li];
-                let t_next = t * (F::one() - alpha);
-                if t_next <= t_min {
-                    done[li] = true;
-                    n_done += 1;
-                    continue;
-                }
-                let wgt = alpha * t;
-                let a = &mut acc_loc[li];
+                let t_next = t * (one - alpha);
+                let stop = live && t_next <= t_min;
+                let blend = live && !stop;
+                let wgt = if blend { alpha * t } else { zero };
                 for c in 0..CH {
-                    a[c] += f[c] * wgt;
+                    acc_loc[c][li] += f[c] * wgt;
                 }
-                t_loc[li] = t_next;
-                last[li] = k as u32 + 1;
+                t_loc[li] = if blend { t_next } else { t };
+                last[li] = if blend { k1 } else { last[li] };
+                done[li] |= stop;
+                n_done += stop as usize;
             }
         }
         if n_done == n_pix {
@@ -416,7 +421,9 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
         for px in px0..=px1 {
             let li = (py - py0) * TILE_SIZE + (px - px0);
             let p = (py - py0) * w + px;
-            acc[p * CH..(p + 1) * CH].copy_from_slice(&acc_loc[li]);
+            for c in 0..CH {
+                acc[p * CH + c] = acc_loc[c][li];
+            }
             tr[p] = t_loc[li];
             nc[p] = last[li];
         }
