@@ -166,31 +166,21 @@ impl<F: Real> CpuBackend<F> {
             };
             let isect = &st.isect;
             let offs = &st.tile_offsets;
-            let run =
-                |tile: usize, out: &mut [F], f: &mut dyn FnMut(&[u32], usize, usize, &mut [F])| {
-                    f(
-                        &isect[offs[tile]..offs[tile + 1]],
-                        tile % tiles_x,
-                        tile / tiles_x,
-                        out,
-                    )
-                };
+            let tile_list = |tile: usize| &isect[offs[tile]..offs[tile + 1]];
             match fd {
                 3 => {
                     slices
                         .into_par_iter()
                         .for_each_init(Scratch::<F, 4>::new, |sc, (tile, out)| {
-                            run(tile, out, &mut |l, tx, ty, o| {
-                                backward_tile::<F, 3, 4>(&ctx, l, tx, ty, sc, o)
-                            })
+                            let (tx, ty) = (tile % tiles_x, tile / tiles_x);
+                            backward_tile::<F, 3, 4>(&ctx, tile_list(tile), tx, ty, sc, out)
                         })
                 }
                 _ => slices.into_par_iter().for_each_init(
                     Scratch::<F, 10>::new,
                     |sc, (tile, out)| {
-                        run(tile, out, &mut |l, tx, ty, o| {
-                            backward_tile::<F, 9, 10>(&ctx, l, tx, ty, sc, o)
-                        })
+                        let (tx, ty) = (tile % tiles_x, tile / tiles_x);
+                        backward_tile::<F, 9, 10>(&ctx, tile_list(tile), tx, ty, sc, out)
                     },
                 ),
             }

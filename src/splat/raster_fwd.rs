@@ -77,7 +77,7 @@ pub(crate) fn row_span<F: Real>(
     let qa = half * a;
     let qb = b * dy;
     let qc = half * c * dy * dy - s.sigma_cut;
-    if !(qa > F::zero()) {
+    if qa.is_nan() || qa <= F::zero() {
         return Some((lo, hi));
     }
     let disc = qb * qb - F::lit(4.0) * qa * qc;
