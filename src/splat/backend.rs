@@ -157,6 +157,11 @@ pub(crate) struct FwdState<F> {
     pub tile_offsets: Vec<usize>,
     pub isect: Vec<u32>,
     pub keys: Vec<u64>,
+    /// Splat data gathered into intersection order (contiguous per tile), so the blend
+    /// and backward loops stream memory instead of chasing Gaussian ids.
+    pub p_splats: Vec<Splat2D<F>>,
+    pub p_bbox: Vec<[i32; 4]>,
+    pub p_feats: Vec<F>,
     /// Per pixel: blended features with background (C) then depth (1).
     pub accum: Vec<F>,
     pub t_final: Vec<F>,

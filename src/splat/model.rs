@@ -302,7 +302,29 @@ impl<F: Real> Gaussians<F> {
         }
     }
 
-    /// Checks the layout invariant and that every value is finite.
+    /// Checks only the layout invariant (O(1)); what the rasterizer runs per call.
+    pub fn validate_shape(&self) -> Result<(), SplatError> {
+        let n = self.len();
+        for g in ParamGroup::ALL {
+            let want = if g.per_gaussian() {
+                n * self.stride(g)
+            } else {
+                self.mlp_len()
+            };
+            let got = self.group(g).len();
+            if got != want {
+                return Err(SplatError::Shape {
+                    what: g.name().to_string(),
+                    expected: want,
+                    got,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks the layout invariant and that every value is finite (O(n); for loading and
+    /// debugging — the rasterizer itself culls Gaussians with non-finite values).
     pub fn validate(&self) -> Result<(), SplatError> {
         let n = self.len();
         for g in ParamGroup::ALL {

@@ -13,7 +13,8 @@
 //! - Mean: `(fx·x/z + cx, fy·y/z + cy)`; depth `z`.
 //! - Radius (gsplat, opacity-aware): `extend = min(3.33, sqrt(2·ln(255·α)))`,
 //!   `r_x = ceil(extend·sqrt(Σ2D₀₀))`, `r_y = ceil(extend·sqrt(Σ2D₁₁))`; culled when
-//!   `α < 1/255`, `det Σ2D ≤ 0`, both radii ≤ 0 or the box is off-screen.
+//!   `α < 1/255`, `det Σ2D ≤ 0`, any value non-finite, both radii ≤ 0 or the box is
+//!   off-screen.
 //!
 //! Backward: the chain rule through each of these steps; where u or v are clamped the
 //! clamped ratio is a constant (no gradient into x or y through J), as in gsplat.

@@ -62,7 +62,7 @@ impl<F: Real> CpuBackend<F> {
         if grads.appearance != model.appearance {
             return Err(SplatError::Appearance);
         }
-        grads.validate()?;
+        grads.validate_shape()?;
         check_len("gradient model", grads.len(), model.len())?;
         check_len("gradient MLP", grads.mlp.len(), model.mlp.len())?;
         let (w, h) = (cam.width, cam.height);
@@ -152,9 +152,9 @@ impl<F: Real> CpuBackend<F> {
                 rest = b;
             }
             let ctx = TileCtx {
-                splats: &st.splats,
-                bbox: &st.bbox,
-                feats: &st.feats,
+                splats: &st.p_splats,
+                bbox: &st.p_bbox,
+                feats: &st.p_feats,
                 w,
                 h,
                 accum: &st.accum,
@@ -166,7 +166,7 @@ impl<F: Real> CpuBackend<F> {
             };
             let isect = &st.isect;
             let offs = &st.tile_offsets;
-            let tile_list = |tile: usize| &isect[offs[tile]..offs[tile + 1]];
+            let tile_list = |tile: usize| (offs[tile], &isect[offs[tile]..offs[tile + 1]]);
             match fd {
                 3 => {
                     slices
@@ -305,7 +305,7 @@ impl<F: Real, const CH: usize> Scratch<F, CH> {
 /// `[mean(2), conic(3), opacity, depth, features(FD)]` per splat of the tile list.
 fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     c: &TileCtx<F>,
-    list: &[u32],
+    (off, list): (usize, &[u32]),
     tx: usize,
     ty: usize,
     sc: &mut Scratch<F, CH>,
@@ -337,8 +337,9 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     let min_alpha = F::lit(MIN_ALPHA);
     let half = F::lit(0.5);
     let one = F::one();
-    for (k, &gid) in list.iter().enumerate().take(max_nc as usize) {
-        let g = gid as usize;
+    // Packed per-intersection data: entry `off + k` is the k-th splat of this tile.
+    for k in 0..list.len().min(max_nc as usize) {
+        let g = off + k;
         let s = &c.splats[g];
         let mut f = [F::zero(); CH];
         f[..FD].copy_from_slice(&c.feats[g * FD..(g + 1) * FD]);

@@ -123,7 +123,13 @@ impl<F: Real> CpuBackend<F> {
         if !t.is_finite() {
             return Err(SplatError::Camera(format!("time {t} is not finite")));
         }
-        model.validate()?;
+        model.validate_shape()?;
+        if let Some(k) = model.mlp.iter().position(|v| !v.is_finite()) {
+            return Err(SplatError::NonFinite {
+                what: "mlp".into(),
+                index: k,
+            });
+        }
         let fd = model.appearance.feature_dim();
         if !opts.background.is_empty() && opts.background.len() != fd {
             return Err(SplatError::Shape {
@@ -164,10 +170,13 @@ impl<F: Real> CpuBackend<F> {
                 *vis = false;
                 if let Some(p) = project_one(model, i, &cam, tf) {
                     if let Some(b) = pixel_box(&p, w, h) {
-                        *s = p;
-                        *bb = b;
-                        *vis = true;
                         features_at(model, i, tf, f);
+                        // Non-finite features would poison every pixel they touch: cull.
+                        if f.iter().all(|v| v.is_finite()) {
+                            *s = p;
+                            *bb = b;
+                            *vis = true;
+                        }
                     }
                 }
             });
@@ -231,6 +240,24 @@ impl<F: Real> CpuBackend<F> {
         st.isect.clear();
         st.isect
             .extend(st.keys.iter().map(|k| (*k & 0xFFFF_FFFF) as u32));
+        // Gather per-intersection copies (independent loads, parallel).
+        st.p_splats.resize(n_isect, Splat2D::default());
+        st.p_bbox.resize(n_isect, [0; 4]);
+        st.p_feats.resize(n_isect * fd, F::zero());
+        {
+            let (splats, bbox, feats, isect) = (&st.splats, &st.bbox, &st.feats, &st.isect);
+            st.p_splats
+                .par_iter_mut()
+                .zip(st.p_bbox.par_iter_mut())
+                .zip(st.p_feats.par_chunks_mut(fd))
+                .zip(isect.par_iter())
+                .for_each(|(((ps, pb), pf), &gid)| {
+                    let g = gid as usize;
+                    *ps = splats[g];
+                    *pb = bbox[g];
+                    pf.copy_from_slice(&feats[g * fd..(g + 1) * fd]);
+                });
+        }
         let sort_ms = t1.elapsed().as_secs_f64() * 1e3;
 
         // 3. Blend, one tile row per task.
@@ -243,9 +270,9 @@ impl<F: Real> CpuBackend<F> {
         st.n_contrib.clear();
         st.n_contrib.resize(w * h, 0);
         let rows = TILE_SIZE * w;
-        let splats = &st.splats;
-        let bbox = &st.bbox;
-        let feats = &st.feats;
+        let splats = &st.p_splats;
+        let bbox = &st.p_bbox;
+        let feats = &st.p_feats;
         let isect = &st.isect;
         let offs = &st.tile_offsets;
         let bg = &st.background;
@@ -259,8 +286,18 @@ impl<F: Real> CpuBackend<F> {
                 let mut evals = 0u64;
                 for tx in 0..tiles_x {
                     let tile = ty * tiles_x + tx;
-                    let list = &isect[offs[tile]..offs[tile + 1]];
-                    let args = (list, &splats[..], &bbox[..], &feats[..], tx, ty, w, h);
+                    let (a, b) = (offs[tile], offs[tile + 1]);
+                    let list = &isect[a..b];
+                    let args = (
+                        list,
+                        &splats[a..b],
+                        &bbox[a..b],
+                        &feats[a * fd..b * fd],
+                        tx,
+                        ty,
+                        w,
+                        h,
+                    );
                     evals += match fd {
                         3 => blend_tile::<F, 3, 4>(args, acc, tr, nc),
                         _ => blend_tile::<F, 9, 10>(args, acc, tr, nc),
@@ -375,8 +412,9 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
     let zero = F::zero();
     let one = F::one();
     let mut evals = 0u64;
-    for (k, &gid) in list.iter().enumerate() {
-        let g = gid as usize;
+    // `splats`, `bbox`, `feats` are this tile's packed copies, in list order.
+    for k in 0..list.len() {
+        let g = k;
         let s = &splats[g];
         let [bx0, by0, bx1, by1] = bbox[g];
         let x0 = (bx0 as usize).max(px0);

@@ -605,10 +605,27 @@ fn errors_on_bad_input() {
         b.forward(&m, &cam, 0.5, &bad_bg),
         Err(SplatError::Shape { .. })
     ));
+    // A NaN Gaussian is culled, the rest still renders; a NaN MLP weight is an error.
     m2.means[0] = f32::NAN;
-    assert!(b
+    let out = b
         .forward(&m2, &cam, 0.5, &RenderOptions::default())
-        .is_err());
+        .unwrap();
+    assert_eq!(out.radii[0], 0);
+    assert!(out.radii[1] > 0);
+    assert!(out.color.iter().all(|v| v.is_finite()));
+    m2.means[0] = 3.0;
+    m2.features[4] = f32::INFINITY;
+    let out = b
+        .forward(&m2, &cam, 0.5, &RenderOptions::default())
+        .unwrap();
+    assert_eq!(out.radii[1], 0, "non-finite features are culled");
+    let mut full = Gaussians::<f32>::new(Appearance::Full, false);
+    full.push(&Gaussian::isotropic([3.0, 0.0, 0.0], 0.3, 1.0, &[0.5; 9]));
+    full.mlp[3] = f32::NAN;
+    assert!(matches!(
+        b.forward(&full, &cam, 0.5, &RenderOptions::default()),
+        Err(SplatError::NonFinite { .. })
+    ));
     let mut badcam = cam;
     badcam.intrinsics.fx = 0.0;
     assert!(matches!(
