@@ -135,14 +135,18 @@ pub fn fast_exp_neg_f32(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
     let y = -x.clamp(0.0, 87.0);
-    // Round to nearest via truncation of a non-positive value (no libm `roundf` call).
-    let k = (y * std::f32::consts::LOG2_E - 0.5) as i32 as f32;
+    // Round y·log2(e) to the nearest integer with the 1.5·2²³ trick (no saturating
+    // float→int conversion): adding it leaves k in the low mantissa bits.
+    const MAGIC: f32 = 12_582_912.0;
+    let tk = y * std::f32::consts::LOG2_E + MAGIC;
+    let k = tk - MAGIC;
+    let ki = tk.to_bits() as i32 - MAGIC.to_bits() as i32; // k ∈ [−126, 0]
     let r = y - k * LN2_HI - k * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let scale = f32::from_bits(((k as i32 + 127).max(0) as u32) << 23);
+    let scale = f32::from_bits(((ki + 127) as u32) << 23);
     p * scale
 }
 

@@ -278,26 +278,30 @@ struct TileCtx<'a, F> {
 /// `Σ_c v_c·R_c = s_out − s_acc` and the α gradient costs one dot product per splat-pixel:
 /// `∂L/∂α_i = T_i·D − (s_out − s_acc)/(1 − α_i) + v_A·T_final/(1 − α_i)` with
 /// `D = Σ_c v_c c_i` and `s_acc` already including splat i.
+/// Pixels per tile; tile-local indices are masked with `N − 1` so the compiler can drop
+/// bounds checks in the hot loops.
+const N: usize = TILE_SIZE * TILE_SIZE;
+const _: () = assert!(N.is_power_of_two());
+
 struct Scratch<F, const CH: usize> {
-    t: Vec<F>,
-    s_acc: Vec<F>,
-    s_out: Vec<F>,
-    v_out: Vec<[F; CH]>,
-    v_at: Vec<F>,
-    nc: Vec<u32>,
+    t: [F; N],
+    s_acc: [F; N],
+    s_out: [F; N],
+    v_out: [[F; CH]; N],
+    v_at: [F; N],
+    nc: [u32; N],
 }
 
 impl<F: Real, const CH: usize> Scratch<F, CH> {
-    fn new() -> Self {
-        const N: usize = TILE_SIZE * TILE_SIZE;
-        Self {
-            t: vec![F::one(); N],
-            s_acc: vec![F::zero(); N],
-            s_out: vec![F::zero(); N],
-            v_out: vec![[F::zero(); CH]; N],
-            v_at: vec![F::zero(); N],
-            nc: vec![0; N],
-        }
+    fn new() -> Box<Self> {
+        Box::new(Self {
+            t: [F::one(); N],
+            s_acc: [F::zero(); N],
+            s_out: [F::zero(); N],
+            v_out: [[F::zero(); CH]; N],
+            v_at: [F::zero(); N],
+            nc: [0; N],
+        })
     }
 }
 
@@ -308,7 +312,7 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     (off, list): (usize, &[u32]),
     tx: usize,
     ty: usize,
-    sc: &mut Scratch<F, CH>,
+    sc: &mut Box<Scratch<F, CH>>,
     out: &mut [F],
 ) {
     let k_row = 7 + FD;
@@ -320,7 +324,7 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     for py in py0..=py1 {
         for px in px0..=px1 {
             let p = py * c.w + px;
-            let li = (py - py0) * TILE_SIZE + (px - px0);
+            let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
             sc.t[li] = F::one();
             sc.s_acc[li] = F::zero();
             let v = &mut sc.v_out[li];
@@ -362,7 +366,7 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
             let rc = row_consts(s, py);
             let dy = rc.0;
             for px in sx0..=sx1 {
-                let li = (py - py0) * TILE_SIZE + (px - px0);
+                let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
                 if kk >= sc.nc[li] {
                     continue;
                 }

@@ -434,6 +434,7 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
             let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
             let l1 = l0 + (sx1 - sx0);
             for (j, li) in (l0..=l1).enumerate() {
+                let li = li & (N - 1); // in range already; the mask drops bounds checks
                 let (raw, _, ok) = eval_px(s, rc, sx0 + j);
                 let alpha = raw.min(max_alpha);
                 let live = ok && alpha >= min_alpha && !done[li];
