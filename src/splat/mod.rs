@@ -5,6 +5,34 @@
 //!
 //! The core is generic over the float type (`Real`: `f32` for speed, `f64` for the
 //! finite-difference gradient checks), so the test path runs the same code as training.
+//!
+//! Files: `model` (parameters, layout, formulas), `consts` (pinned constants with
+//! sources), `project` (time functions + EWA projection, forward and backward per
+//! Gaussian), `raster_fwd` / `raster_bwd` (tiles), `decoder` (Full MLP), `backend`
+//! (`Backend` trait, `CpuBackend` workspace, output semantics), `bench` (`stitch4d bench`).
+//!
+//! Typical use (one training step on one view):
+//! ```no_run
+//! # use stitch4d::splat::*;
+//! # fn step(model: &Gaussians, cam: &stitch4d::geometry::PinholeCamera, d_color: &[f32])
+//! # -> Result<(), SplatError> {
+//! let mut backend = CpuBackend::<f32>::new(); // keep it: buffers are reused
+//! let mut grads = model.zeros_like();
+//! let out = backend.forward(model, cam, 0.25, &RenderOptions::default())?;
+//! let _ = &out.color; // compute the loss and dL/dcolor from it
+//! let up = PixelGrads { color: d_color, alpha: None, depth: None };
+//! let stats = backend.backward(model, &up, &mut grads)?; // grads += dL/dθ
+//! let _ = stats.mean2d_grad_norm; // densification statistic
+//! # Ok(()) }
+//! ```
+//!
+//! CPU design: projection is parallel over Gaussians; binning is a counting sort into
+//! tiles followed by a parallel per-tile depth sort, and the splat data is then gathered
+//! into intersection order so tile loops stream memory; forward runs one rayon task per
+//! tile row, backward one per tile. Each tile walks its splats front to back and each
+//! splat visits only the pixels of its α ≥ 1/255 ellipse (exact, see `raster_fwd`).
+//! Backward writes one gradient row per (tile, splat) intersection and reduces them per
+//! Gaussian in a fixed order: no atomics, and results do not depend on the thread count.
 
 pub mod backend;
 pub mod bench;
