@@ -662,3 +662,52 @@ fn erp_render_places_splats_in_the_right_directions() {
     assert!(r.alpha.get(0, 16, 0) < 0.01);
     assert!(r.alpha.get(32, 16, 0) > 0.8);
 }
+
+#[test]
+fn empty_model_renders_background_and_has_zero_gradients() {
+    let cam = cam_x(20, 18, 60.0);
+    let m = Gaussians::<f32>::new(Appearance::Lite, false);
+    let mut b = CpuBackend::<f32>::new();
+    let opts = RenderOptions {
+        background: vec![0.25, 0.5, 0.75],
+        detach_dt: true,
+    };
+    let out = b.forward(&m, &cam, 0.0, &opts).unwrap();
+    assert!(out.color.chunks(3).all(|c| c == [0.25, 0.5, 0.75]));
+    assert!(out.alpha.iter().all(|&a| a == 0.0));
+    assert!(out.depth.iter().all(|&d| d == 0.0));
+    let dc = vec![1.0f32; 20 * 18 * 3];
+    let mut g = m.zeros_like();
+    let s = b
+        .backward(
+            &m,
+            &PixelGrads {
+                color: &dc,
+                alpha: None,
+                depth: None,
+            },
+            &mut g,
+        )
+        .unwrap();
+    assert!(s.mean2d_grad_norm.is_empty());
+    // Full with zero MLP weights and no splats: every pixel is sigmoid(bg albedo).
+    let mut f = Gaussians::<f32>::new(Appearance::Full, true);
+    f.mlp.fill(0.0);
+    let mut bg = vec![0.0f32; 9];
+    bg[1] = 2.0;
+    let out = render(
+        &f,
+        &cam,
+        0.5,
+        &RenderOptions {
+            background: bg,
+            detach_dt: true,
+        },
+    )
+    .unwrap();
+    let e = 1.0 / (1.0 + (-2.0f32).exp());
+    assert!(out
+        .color
+        .chunks(3)
+        .all(|c| (c[0] - 0.5).abs() < 1e-6 && (c[1] - e).abs() < 1e-6));
+}
