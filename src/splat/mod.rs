@@ -152,23 +152,32 @@ pub trait Real:
     /// `e^{−σ}` for the rasterizer's σ ∈ [0, ~6] (σ ≤ ln 255 + 1e-3 after the cut). f64:
     /// the exact `exp`; f32: a branch-free polynomial (`fast_exp_neg_f32`).
     fn exp_neg_sigma(self) -> Self;
+    /// `e^x` for |x| ≤ 87 (f64: exact `exp`; f32: `fast_exp_f32`).
+    fn exp_fast(self) -> Self;
 }
 
-/// `e^{−x}` for x ∈ [0, 87] in f32 without libm: `e^{−x} = 2^k·e^r` with
-/// `k = round(−x·log2 e)`, `r = −x − k·ln 2` (Cody–Waite split of ln 2, |r| ≤ 0.35) and a
-/// degree-6 Taylor polynomial for `e^r` (truncation ≤ r⁷/7! ≈ 1.3e-7 relative, i.e. about
-/// one f32 ulp). About 3× cheaper than glibc `expf` in the blend loops.
+/// `e^{−x}` for x ∈ [0, 87] in f32 without libm (x is clamped into that range); see
+/// `fast_exp_f32`.
 #[inline(always)]
 pub fn fast_exp_neg_f32(x: f32) -> f32 {
+    fast_exp_f32(-x.clamp(0.0, 87.0))
+}
+
+/// `e^y` for y ∈ [−87, 87] in f32 without libm (y is clamped into that range):
+/// `e^y = 2^k·e^r` with `k = round(y·log2 e)`, `r = y − k·ln 2` (Cody–Waite split of ln 2,
+/// |r| ≤ 0.35) and a degree-6 Taylor polynomial for `e^r` (truncation ≤ r⁷/7! ≈ 1.3e-7
+/// relative, about one f32 ulp). About 3× cheaper than glibc `expf` in the blend loops.
+#[inline(always)]
+pub fn fast_exp_f32(y: f32) -> f32 {
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
-    let y = -x.clamp(0.0, 87.0);
+    let y = y.clamp(-87.0, 87.0);
     // Round y·log2(e) to the nearest integer with the 1.5·2²³ trick (no saturating
     // float→int conversion): adding it leaves k in the low mantissa bits.
     const MAGIC: f32 = 12_582_912.0;
     let tk = y * std::f32::consts::LOG2_E + MAGIC;
     let k = tk - MAGIC;
-    let ki = tk.to_bits() as i32 - MAGIC.to_bits() as i32; // k ∈ [−126, 0]
+    let ki = tk.to_bits() as i32 - MAGIC.to_bits() as i32; // k ∈ [−126, 126]
     let r = y - k * LN2_HI - k * LN2_LO;
     let p = 1.0
         + r * (1.0
@@ -192,6 +201,10 @@ impl Real for f32 {
         fast_exp_neg_f32(self)
     }
     #[inline(always)]
+    fn exp_fast(self) -> Self {
+        fast_exp_f32(self)
+    }
+    #[inline(always)]
     fn from_i32(x: i32) -> Self {
         x as f32
     }
@@ -209,6 +222,10 @@ impl Real for f64 {
     #[inline(always)]
     fn exp_neg_sigma(self) -> Self {
         (-self).exp()
+    }
+    #[inline(always)]
+    fn exp_fast(self) -> Self {
+        self.exp()
     }
     #[inline(always)]
     fn from_i32(x: i32) -> Self {
@@ -229,5 +246,11 @@ mod exp_tests {
         }
         assert!(worst < 3e-7, "{worst}");
         assert_eq!(super::fast_exp_neg_f32(0.0), 1.0);
+        for i in -8000..=8000 {
+            let y = i as f32 * 0.01;
+            let e = (y as f64).exp();
+            let rel = ((super::fast_exp_f32(y) as f64) - e).abs() / e;
+            assert!(rel < 3e-7, "{y}: {rel}");
+        }
     }
 }

@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::{eval_px, row_consts, row_span};
+use super::raster_fwd::{row_consts, row_span, RowEval};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 
@@ -359,18 +359,21 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
         let mut g_ch = [F::zero(); CH];
         let kk = k as u32;
         let inv_o = one / s.opacity;
+        let q = (-s.conic[0]).exp_fast();
         for py in y0..=y1 {
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };
             let rc = row_consts(s, py);
             let dy = rc.0;
+            let mut re = RowEval::new(s, rc, sx0, q);
             for px in sx0..=sx1 {
                 let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
+                // Step before any `continue` so the row state stays in sync with forward.
+                let (raw, dx, ok) = re.step();
                 if kk >= sc.nc[li] {
                     continue;
                 }
-                let (raw, dx, ok) = eval_px(s, rc, px);
                 let alpha = raw.min(max_alpha);
                 if !(ok && alpha >= min_alpha) {
                     continue;

@@ -44,20 +44,60 @@ pub(crate) fn row_consts<F: Real>(s: &Splat2D<F>, py: usize) -> (F, F, F) {
     (dy, s.conic[1] * dy, half * s.conic[2] * dy * dy)
 }
 
-/// Evaluates a splat at the centre of column `px` of the row described by `rc`:
-/// returns (raw α = o·e^{−σ} before the 0.99 clamp, dx, ok) where
-/// `σ = ½a·dx² + b·dx·dy + ½c·dy²` and `ok` says σ ∈ [0, sigma_cut] (σ < 0 is rejected as
-/// in gsplat; σ > cut means α < 1/255 for certain). Branch-free so row loops vectorise;
-/// the exp argument is clamped so rejected lanes stay finite. Forward and backward both
-/// call this, so they take identical decisions.
-#[inline(always)]
-pub(crate) fn eval_px<F: Real>(s: &Splat2D<F>, rc: (F, F, F), px: usize) -> (F, F, bool) {
-    let half = F::lit(0.5);
-    let dx = s.mean[0] - (F::from_i32(px as i32) + half);
-    let sigma = half * s.conic[0] * dx * dx + rc.1 * dx + rc.2;
-    let ok = sigma >= F::zero() && sigma <= s.sigma_cut;
-    let clamped = sigma.max(F::zero()).min(s.sigma_cut);
-    (s.opacity * clamped.exp_neg_sigma(), dx, ok)
+/// Incremental evaluation of one splat along a row, column by column: `e^{−σ}` at the
+/// next column is `e^{−σ}·e^{−Δ}` with `Δ = σ(dx − 1) − σ(dx) = −a·dx + ½a − b·dy`, and Δ
+/// grows by `a` per column, so a row costs two exps instead of one per pixel (σ itself is
+/// still evaluated exactly for the accept test). Relative drift over a ≤ 16-pixel tile row
+/// is ~1e-6 in f32. Forward and backward step it identically, so they agree bit for bit.
+pub(crate) struct RowEval<F> {
+    dx: F,
+    e: F,
+    r: F,
+    q: F,
+    half_a: F,
+    bdy: F,
+    cdy: F,
+    o: F,
+    cut: F,
+}
+
+impl<F: Real> RowEval<F> {
+    /// Starts at column `sx0`; `q = e^{−a}` is per splat.
+    #[inline(always)]
+    pub(crate) fn new(s: &Splat2D<F>, rc: (F, F, F), sx0: usize, q: F) -> Self {
+        let half = F::lit(0.5);
+        let a = s.conic[0];
+        let dx = s.mean[0] - (F::from_i32(sx0 as i32) + half);
+        let half_a = half * a;
+        let sigma = half_a * dx * dx + rc.1 * dx + rc.2;
+        let lo = if sigma > F::zero() { sigma } else { F::zero() };
+        let e = lo.exp_neg_sigma();
+        let delta = half_a - a * dx - rc.1;
+        Self {
+            dx,
+            e,
+            r: (-delta).exp_fast(),
+            q,
+            half_a,
+            bdy: rc.1,
+            cdy: rc.2,
+            o: s.opacity,
+            cut: s.sigma_cut,
+        }
+    }
+
+    /// (raw α = o·e^{−σ}, dx, σ ∈ [0, cut]) at the current column, then steps right.
+    #[inline(always)]
+    pub(crate) fn step(&mut self) -> (F, F, bool) {
+        let dx = self.dx;
+        let sigma = self.half_a * dx * dx + self.bdy * dx + self.cdy;
+        let ok = sigma >= F::zero() && sigma <= self.cut;
+        let out = (self.o * self.e, dx, ok);
+        self.e *= self.r;
+        self.r *= self.q;
+        self.dx -= F::one();
+        out
+    }
 }
 
 /// The columns of row `py` (clipped to `[lo, hi]`) where a splat's σ can be ≤ its
@@ -425,17 +465,18 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
         f[..FD].copy_from_slice(&feats[g * FD..(g + 1) * FD]);
         f[FD] = s.depth;
         let k1 = k as u32 + 1;
+        let q = (-s.conic[0]).exp_fast();
         for py in y0..=y1 {
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };
             evals += (sx1 + 1 - sx0) as u64;
-            let rc = row_consts(s, py);
+            let mut re = RowEval::new(s, row_consts(s, py), sx0, q);
             let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
             let l1 = l0 + (sx1 - sx0);
-            for (j, li) in (l0..=l1).enumerate() {
+            for li in l0..=l1 {
                 let li = li & (N - 1); // in range already; the mask drops bounds checks
-                let (raw, _, ok) = eval_px(s, rc, sx0 + j);
+                let (raw, _, ok) = re.step();
                 let alpha = raw.min(max_alpha);
                 let live = ok && alpha >= min_alpha && !done[li];
                 let t = t_loc[li];
