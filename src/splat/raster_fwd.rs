@@ -9,6 +9,13 @@
 //! Speed: tiles are walked splat-outer, pixel-inner, and each splat only visits the pixels
 //! of its opacity-aware box inside the tile. That is exact, not an approximation: outside
 //! the box `σ ≥ extend²/2 = ln(255·o)`, so `α < 1/255` there and gsplat would skip it too.
+//! Within the box each row is further cut to the ellipse `σ ≤ ln(255·o) + 1e-3`
+//! (`row_span`), again only a loop bound.
+//!
+//! Numerics: `e^{−σ}` is evaluated incrementally along each row (`RowEval`) and, in f32,
+//! with a polynomial exp (`fast_exp_f32`); f32 alphas are within ~1e-5 relative of
+//! `o·exp(−σ)`, f64 alphas within rounding. Accept/reject decisions use σ itself, computed
+//! exactly. A GPU parity test should allow for that (e.g. rtol 1e-4 on colours).
 
 use super::backend::{CpuBackend, RenderOptions};
 use super::consts::*;
@@ -427,7 +434,7 @@ type TileArgs<'a, F> = (
 /// Blends one tile's depth-sorted splats (FD feature channels, CH = FD + 1 with depth)
 /// into tile-local structure-of-arrays state, then writes it to the tile row's strip
 /// buffers `acc`, `tr`, `nc` (full width). Returns the number of (splat, pixel)
-/// evaluations. The per-pixel body uses selects instead of branches (see `eval_px`) so
+/// evaluations. The per-pixel body uses selects instead of branches (see `RowEval`) so
 /// the row loop can vectorise; the decisions are exactly gsplat's.
 fn blend_tile<F: Real, const FD: usize, const CH: usize>(
     (list, splats, bbox, feats, tx, ty, w, h): TileArgs<F>,
