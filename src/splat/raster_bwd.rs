@@ -98,7 +98,7 @@ impl<F: Real> CpuBackend<F> {
                 let origin = model.ray_origin_input.then_some(cam.centre);
                 let acc = &st.accum;
                 let nw = model.mlp.len();
-                let v_mlp = bw
+                let per_row = bw
                     .v_feat_pix
                     .par_chunks_mut(w * fd)
                     .enumerate()
@@ -119,15 +119,14 @@ impl<F: Real> CpuBackend<F> {
                         }
                         vw
                     })
-                    .reduce(
-                        || vec![F::zero(); nw],
-                        |mut a, b| {
-                            for (x, y) in a.iter_mut().zip(&b) {
-                                *x += *y;
-                            }
-                            a
-                        },
-                    );
+                    .collect::<Vec<_>>();
+                // Sum the per-row partials in row order: bit-identical for any thread count.
+                let mut v_mlp = vec![F::zero(); nw];
+                for part in &per_row {
+                    for (x, y) in v_mlp.iter_mut().zip(part) {
+                        *x += *y;
+                    }
+                }
                 for (g, v) in grads.mlp.iter_mut().zip(&v_mlp) {
                     *g += *v;
                 }

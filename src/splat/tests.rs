@@ -527,7 +527,14 @@ fn detached_dt_changes_only_the_temporal_centre_gradient() {
 #[test]
 fn backward_is_deterministic_and_reports_mean2d_norms() {
     let cam = cam_x(40, 36, 70.0);
-    let m: Gaussians<f32> = random_scene(11, 30, &cam, Appearance::Lite, false, false).cast();
+    for appearance in [Appearance::Lite, Appearance::Full] {
+        determinism_case(&cam, appearance);
+    }
+}
+
+fn determinism_case(cam: &PinholeCamera, appearance: Appearance) {
+    let cam = *cam;
+    let m: Gaussians<f32> = random_scene(11, 30, &cam, appearance, true, false).cast();
     let np = 40 * 36;
     let dc: Vec<f32> = (0..3 * np)
         .map(|k| ((k * 7919) % 13) as f32 / 13.0 - 0.5)
@@ -552,6 +559,13 @@ fn backward_is_deterministic_and_reports_mean2d_norms() {
     };
     let (g1, s1, radii) = run();
     let (g2, s2, _) = run();
+    // Different thread counts give bit-identical gradients (fixed-order reductions).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let (g3, _, _) = pool.install(&mut run);
+    assert_eq!(g1, g3);
     assert_eq!(g1, g2);
     assert_eq!(s1, s2);
     for (r, n) in radii.iter().zip(&s1.mean2d_grad_norm) {
