@@ -113,6 +113,9 @@ pub struct Cam<F> {
     pub width: usize,
     pub height: usize,
     pub centre: [F; 3],
+    /// Jacobian clamp limits on x/z (−neg, +pos) and y/z (gsplat `persp_proj`).
+    pub lim_x: [F; 2],
+    pub lim_y: [F; 2],
 }
 
 impl<F: Real> Cam<F> {
@@ -127,7 +130,20 @@ impl<F: Real> Cam<F> {
         }
         let k = &cam.intrinsics;
         let c = cam.centre();
+        let tanx = 0.5 * k.width as f64 / k.fx;
+        let tany = 0.5 * k.height as f64 / k.fy;
+        let m = JACOBIAN_CLAMP_MARGIN;
+        let lim_x = [
+            F::lit(k.cx / k.fx + m * tanx),
+            F::lit((k.width as f64 - k.cx) / k.fx + m * tanx),
+        ];
+        let lim_y = [
+            F::lit(k.cy / k.fy + m * tany),
+            F::lit((k.height as f64 - k.cy) / k.fy + m * tany),
+        ];
         Self {
+            lim_x,
+            lim_y,
             r,
             t: [
                 F::lit(w2o.translation.x),
@@ -247,12 +263,8 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     if qnorm.as_f64() < MIN_QUAT_NORM {
         return None;
     }
-    let qn = [
-        qraw[0] / qnorm,
-        qraw[1] / qnorm,
-        qraw[2] / qnorm,
-        qraw[3] / qnorm,
-    ];
+    let iq = F::one() / qnorm;
+    let qn = [qraw[0] * iq, qraw[1] * iq, qraw[2] * iq, qraw[3] * iq];
     let rot = quat_to_mat(qn);
     let scale = [
         g.log_scale[3 * i].exp(),
@@ -269,21 +281,15 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     let wm = mat_mul(&cam.r, &mm);
     let cov_c = mat_mul(&wm, &transpose(&wm));
     // Jacobian with gsplat's clamp of x/z, y/z.
-    let margin = F::lit(JACOBIAN_CLAMP_MARGIN);
-    let tanx = F::lit(0.5 * cam.width as f64) / cam.fx;
-    let tany = F::lit(0.5 * cam.height as f64) / cam.fy;
-    let lim_x_neg = cam.cx / cam.fx + margin * tanx;
-    let lim_x_pos = (F::lit(cam.width as f64) - cam.cx) / cam.fx + margin * tanx;
-    let lim_y_neg = cam.cy / cam.fy + margin * tany;
-    let lim_y_pos = (F::lit(cam.height as f64) - cam.cy) / cam.fy + margin * tany;
-    let ux = pc[0] / z;
-    let uy = pc[1] / z;
-    let cux = ux.max(-lim_x_neg).min(lim_x_pos);
-    let cuy = uy.max(-lim_y_neg).min(lim_y_pos);
+    let iz = F::one() / z;
+    let ux = pc[0] * iz;
+    let uy = pc[1] * iz;
+    let cux = ux.max(-cam.lim_x[0]).min(cam.lim_x[1]);
+    let cuy = uy.max(-cam.lim_y[0]).min(cam.lim_y[1]);
     let clamped = [cux != ux, cuy != uy];
     let j = [
-        [cam.fx / z, F::zero(), -cam.fx * cux / z],
-        [F::zero(), cam.fy / z, -cam.fy * cuy / z],
+        [cam.fx * iz, F::zero(), -cam.fx * cux * iz],
+        [F::zero(), cam.fy * iz, -cam.fy * cuy * iz],
     ];
     // Σ2D = J Σ_c Jᵀ + blur·I.
     let mut js = [[F::zero(); 3]; 2];

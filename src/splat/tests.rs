@@ -725,3 +725,62 @@ fn empty_model_renders_background_and_has_zero_gradients() {
         .chunks(3)
         .all(|c| (c[0] - 0.5).abs() < 1e-6 && (c[1] - e).abs() < 1e-6));
 }
+
+/// Gradients through the clamped-Jacobian path: a large splat centred outside the image
+/// (x/z beyond gsplat's limit) that still covers the left image edge. The clamped ratio
+/// is locally constant, so finite differences of the true function must match.
+#[test]
+fn gradients_match_finite_differences_with_jacobian_clamp() {
+    let cam = cam_x(24, 20, 60.0);
+    let mut m = Gaussians::<f64>::new(Appearance::Lite, false);
+    let fx = cam.intrinsics.fx;
+    // Centre at pixel u = −6: x/z = −18/fx, beyond the limit −(cx/fx + 0.3·tan) = −15.6/fx.
+    let mean = point_at(&cam, -6.0, 10.0, 3.0);
+    let mut g = Gaussian::isotropic(mean, 6.0 * 3.0 / fx, logit(0.6), &[0.3, 0.6, 0.9]);
+    g.log_scale = [(2.0f64).ln(), (1.2f64).ln(), (0.9f64).ln()];
+    g.rotation = [0.9, 0.2, -0.3, 0.1];
+    m.push(&g);
+    let c = Cam::<f64>::from_pinhole(&cam);
+    let s = project_one(&m, 0, &c, 0.5).unwrap();
+    // x/z is clamped once the centre is more than 0.3·cx left of the image edge.
+    assert!(
+        s.mean[0] < -0.3 * 12.0,
+        "centre beyond the clamp: {:?}",
+        s.mean
+    );
+    let wts = Weights::new(3, 24 * 20);
+    let opts = RenderOptions {
+        background: vec![],
+        detach_dt: false,
+    };
+    let mut b = CpuBackend::<f64>::new();
+    b.forward(&m, &cam, 0.5, &opts).unwrap();
+    let mut grads = m.zeros_like();
+    let up = PixelGrads {
+        color: &wts.c,
+        alpha: Some(&wts.a),
+        depth: Some(&wts.d),
+    };
+    b.backward(&m, &up, &mut grads).unwrap();
+    for grp in [
+        ParamGroup::Means,
+        ParamGroup::LogScale,
+        ParamGroup::Rotation,
+    ] {
+        for k in 0..m.group(grp).len() {
+            let h = 1e-6;
+            let mut mp = m.clone();
+            mp.group_mut(grp)[k] += h;
+            let lp = wts.loss(b.forward(&mp, &cam, 0.5, &opts).unwrap());
+            mp.group_mut(grp)[k] -= 2.0 * h;
+            let lm = wts.loss(b.forward(&mp, &cam, 0.5, &opts).unwrap());
+            let fd = (lp - lm) / (2.0 * h);
+            let an = grads.group(grp)[k];
+            assert!(
+                (an - fd).abs() <= 1e-5 * fd.abs() + 1e-6,
+                "{grp:?}[{k}]: analytic {an} vs fd {fd}"
+            );
+        }
+    }
+    assert!(grads.means.iter().any(|v| v.abs() > 1e-3));
+}
