@@ -215,9 +215,7 @@ fn sigmoid<F: Real>(x: F) -> F {
 struct Fwd<F> {
     dt: F,
     sig: F,
-    tfac: F,
     opacity: F,
-    qraw: [F; 4],
     qnorm: F,
     qn: [F; 4],
     rot: M3<F>,
@@ -308,9 +306,7 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     Some(Fwd {
         dt,
         sig,
-        tfac,
         opacity,
-        qraw,
         qnorm,
         qn,
         rot,
@@ -453,7 +449,6 @@ pub fn backward_one<F: Real>(
     let rr = f.dt * es;
     let v_dt_opa = v.opacity * f.opacity * (-two * rr * es);
     out.t_scale = v.opacity * f.opacity * two * rr * rr;
-    let _ = f.tfac;
 
     // Conic → Σ2D: v_Σ = −C G C with G the symmetric gradient (G01 = G10 = v_b / 2).
     let [s00, s01, s11] = f.cov2d;
@@ -562,7 +557,6 @@ pub fn backward_one<F: Real>(
         out.omega[k] = f.dt * v_qraw[k];
         v_dt_other += g.omega[4 * i + k] * v_qraw[k];
     }
-    let _ = f.qraw;
     // Motion: p = μ + b1Δt + b2Δt² + b3Δt³.
     let dt = f.dt;
     let m = &g.motion[9 * i..9 * i + 9];
