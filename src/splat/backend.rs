@@ -12,6 +12,8 @@
 //!   for the normalised version; background contributes 0).
 //!
 //! `backward` uses the state saved by the preceding `forward` (same model, camera, time).
+//! For a batch of views, run forward → backward per view (gradients accumulate into the
+//! same `Gradients`), or keep one `CpuBackend` per view in flight.
 
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{Cam, Splat2D, Splat2DGrad};
