@@ -449,6 +449,9 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
     let py1 = (py0 + TILE_SIZE).min(h) - 1;
     let n_pix = (px1 - px0 + 1) * (py1 - py0 + 1);
     let mut done = [false; N];
+    // Per tile row, bit x set = pixel x is done: lets a splat skip whole row segments of
+    // saturated pixels without evaluating them (they would contribute nothing).
+    let mut done_bits = [0u32; TILE_SIZE];
     let mut t_loc = [F::one(); N];
     let mut acc_loc = [[F::zero(); N]; CH];
     let mut last = [0u32; N];
@@ -477,6 +480,11 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };
+            let ry = (py - py0) & (TILE_SIZE - 1);
+            let span_bits = (((1u64 << (sx1 - sx0 + 1)) - 1) << (sx0 - px0)) as u32;
+            if done_bits[ry] & span_bits == span_bits {
+                continue;
+            }
             evals += (sx1 + 1 - sx0) as u64;
             let mut re = RowEval::new(s, row_consts(s, py), sx0, q);
             let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
@@ -497,6 +505,7 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
                 t_loc[li] = if blend { t_next } else { t };
                 last[li] = if blend { k1 } else { last[li] };
                 done[li] |= stop;
+                done_bits[ry] |= (stop as u32) << (li & (TILE_SIZE - 1));
                 n_done += stop as usize;
             }
         }
