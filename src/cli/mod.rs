@@ -2,6 +2,7 @@
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
 pub mod bag;
+pub mod bench;
 pub mod eval;
 pub mod inspect;
 pub mod synth;
@@ -31,6 +32,8 @@ pub enum Command {
     Synth(synth::Args),
     /// Train the compared methods on scene bags and evaluate them (U-S4D protocol).
     Eval(eval::Args),
+    /// Time the rasterizer (forward and backward) on synthetic scenes.
+    Bench(bench::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -42,6 +45,7 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Bench(a) => bench::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

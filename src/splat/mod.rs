@@ -5,8 +5,37 @@
 //!
 //! The core is generic over the float type (`Real`: `f32` for speed, `f64` for the
 //! finite-difference gradient checks), so the test path runs the same code as training.
+//!
+//! Files: `model` (parameters, layout, formulas), `consts` (pinned constants with
+//! sources), `project` (time functions + EWA projection, forward and backward per
+//! Gaussian), `raster_fwd` / `raster_bwd` (tiles), `decoder` (Full MLP), `backend`
+//! (`Backend` trait, `CpuBackend` workspace, output semantics), `bench` (`stitch4d bench`).
+//!
+//! Typical use (one training step on one view):
+//! ```no_run
+//! # use stitch4d::splat::*;
+//! # fn step(model: &Gaussians, cam: &stitch4d::geometry::PinholeCamera, d_color: &[f32])
+//! # -> Result<(), SplatError> {
+//! let mut backend = CpuBackend::<f32>::new(); // keep it: buffers are reused
+//! let mut grads = model.zeros_like();
+//! let out = backend.forward(model, cam, 0.25, &RenderOptions::default())?;
+//! let _ = &out.color; // compute the loss and dL/dcolor from it
+//! let up = PixelGrads { color: d_color, alpha: None, depth: None };
+//! let stats = backend.backward(model, &up, &mut grads)?; // grads += dL/dθ
+//! let _ = stats.mean2d_grad_norm; // densification statistic
+//! # Ok(()) }
+//! ```
+//!
+//! CPU design: projection is parallel over Gaussians; binning is a counting sort into
+//! tiles followed by a parallel per-tile depth sort, and the splat data is then gathered
+//! into intersection order so tile loops stream memory; forward runs one rayon task per
+//! tile row, backward one per tile. Each tile walks its splats front to back and each
+//! splat visits only the pixels of its α ≥ 1/255 ellipse (exact, see `raster_fwd`).
+//! Backward writes one gradient row per (tile, splat) intersection and reduces them per
+//! Gaussian in a fixed order: no atomics, and results do not depend on the thread count.
 
 pub mod backend;
+pub mod bench;
 pub mod consts;
 pub mod decoder;
 pub mod model;
@@ -118,6 +147,44 @@ pub trait Real:
     fn lit(x: f64) -> Self;
     /// Widens to f64.
     fn as_f64(self) -> f64;
+    /// Converts a pixel index (one instruction, unlike going through f64).
+    fn from_i32(x: i32) -> Self;
+    /// `e^{−σ}` for the rasterizer's σ ∈ [0, ~6] (σ ≤ ln 255 + 1e-3 after the cut). f64:
+    /// the exact `exp`; f32: a branch-free polynomial (`fast_exp_neg_f32`).
+    fn exp_neg_sigma(self) -> Self;
+    /// `e^x` for |x| ≤ 87 (f64: exact `exp`; f32: `fast_exp_f32`).
+    fn exp_fast(self) -> Self;
+}
+
+/// `e^{−x}` for x ∈ [0, 87] in f32 without libm (x is clamped into that range); see
+/// `fast_exp_f32`.
+#[inline(always)]
+pub fn fast_exp_neg_f32(x: f32) -> f32 {
+    fast_exp_f32(-x.clamp(0.0, 87.0))
+}
+
+/// `e^y` for y ∈ [−87, 87] in f32 without libm (y is clamped into that range):
+/// `e^y = 2^k·e^r` with `k = round(y·log2 e)`, `r = y − k·ln 2` (Cody–Waite split of ln 2,
+/// |r| ≤ 0.35) and a degree-6 Taylor polynomial for `e^r` (truncation ≤ r⁷/7! ≈ 1.3e-7
+/// relative, about one f32 ulp). About 3× cheaper than glibc `expf` in the blend loops.
+#[inline(always)]
+pub fn fast_exp_f32(y: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let y = y.clamp(-87.0, 87.0);
+    // Round y·log2(e) to the nearest integer with the 1.5·2²³ trick (no saturating
+    // float→int conversion): adding it leaves k in the low mantissa bits.
+    const MAGIC: f32 = 12_582_912.0;
+    let tk = y * std::f32::consts::LOG2_E + MAGIC;
+    let k = tk - MAGIC;
+    let ki = tk.to_bits() as i32 - MAGIC.to_bits() as i32; // k ∈ [−126, 126]
+    let r = y - k * LN2_HI - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let scale = f32::from_bits(((ki + 127) as u32) << 23);
+    p * scale
 }
 
 impl Real for f32 {
@@ -129,6 +196,18 @@ impl Real for f32 {
     fn as_f64(self) -> f64 {
         self as f64
     }
+    #[inline(always)]
+    fn exp_neg_sigma(self) -> Self {
+        fast_exp_neg_f32(self)
+    }
+    #[inline(always)]
+    fn exp_fast(self) -> Self {
+        fast_exp_f32(self)
+    }
+    #[inline(always)]
+    fn from_i32(x: i32) -> Self {
+        x as f32
+    }
 }
 
 impl Real for f64 {
@@ -139,5 +218,39 @@ impl Real for f64 {
     #[inline(always)]
     fn as_f64(self) -> f64 {
         self
+    }
+    #[inline(always)]
+    fn exp_neg_sigma(self) -> Self {
+        (-self).exp()
+    }
+    #[inline(always)]
+    fn exp_fast(self) -> Self {
+        self.exp()
+    }
+    #[inline(always)]
+    fn from_i32(x: i32) -> Self {
+        x as f64
+    }
+}
+
+#[cfg(test)]
+mod exp_tests {
+    #[test]
+    fn fast_exp_is_accurate_to_about_an_ulp() {
+        let mut worst = 0.0f64;
+        for i in 0..=20000 {
+            let x = i as f32 * 6.0 / 20000.0;
+            let e = (-(x as f64)).exp();
+            let rel = ((super::fast_exp_neg_f32(x) as f64) - e).abs() / e;
+            worst = worst.max(rel);
+        }
+        assert!(worst < 3e-7, "{worst}");
+        assert_eq!(super::fast_exp_neg_f32(0.0), 1.0);
+        for i in -8000..=8000 {
+            let y = i as f32 * 0.01;
+            let e = (y as f64).exp();
+            let rel = ((super::fast_exp_f32(y) as f64) - e).abs() / e;
+            assert!(rel < 3e-7, "{y}: {rel}");
+        }
     }
 }

@@ -13,7 +13,8 @@
 //! - Mean: `(fx·x/z + cx, fy·y/z + cy)`; depth `z`.
 //! - Radius (gsplat, opacity-aware): `extend = min(3.33, sqrt(2·ln(255·α)))`,
 //!   `r_x = ceil(extend·sqrt(Σ2D₀₀))`, `r_y = ceil(extend·sqrt(Σ2D₁₁))`; culled when
-//!   `α < 1/255`, `det Σ2D ≤ 0`, both radii ≤ 0 or the box is off-screen.
+//!   `α < 1/255`, `det Σ2D ≤ 0`, any value non-finite, both radii ≤ 0 or the box is
+//!   off-screen.
 //!
 //! Backward: the chain rule through each of these steps; where u or v are clamped the
 //! clamped ratio is a constant (no gradient into x or y through J), as in gsplat.
@@ -112,6 +113,9 @@ pub struct Cam<F> {
     pub width: usize,
     pub height: usize,
     pub centre: [F; 3],
+    /// Jacobian clamp limits on x/z (−neg, +pos) and y/z (gsplat `persp_proj`).
+    pub lim_x: [F; 2],
+    pub lim_y: [F; 2],
 }
 
 impl<F: Real> Cam<F> {
@@ -126,7 +130,20 @@ impl<F: Real> Cam<F> {
         }
         let k = &cam.intrinsics;
         let c = cam.centre();
+        let tanx = 0.5 * k.width as f64 / k.fx;
+        let tany = 0.5 * k.height as f64 / k.fy;
+        let m = JACOBIAN_CLAMP_MARGIN;
+        let lim_x = [
+            F::lit(k.cx / k.fx + m * tanx),
+            F::lit((k.width as f64 - k.cx) / k.fx + m * tanx),
+        ];
+        let lim_y = [
+            F::lit(k.cy / k.fy + m * tany),
+            F::lit((k.height as f64 - k.cy) / k.fy + m * tany),
+        ];
         Self {
+            lim_x,
+            lim_y,
             r,
             t: [
                 F::lit(w2o.translation.x),
@@ -175,6 +192,9 @@ pub struct Splat2D<F> {
     pub depth: F,
     /// Opacity-aware half-extent in pixels (x, y).
     pub radius: [i32; 2],
+    /// `ln(255·opacity) + 1e-3`: where σ exceeds it, α < 1/255 for certain, so the
+    /// rasterizer skips the exp (a conservative pre-test; the exact test follows).
+    pub sigma_cut: F,
 }
 
 /// Upstream gradient of one projected splat (summed over its pixels).
@@ -195,9 +215,7 @@ fn sigmoid<F: Real>(x: F) -> F {
 struct Fwd<F> {
     dt: F,
     sig: F,
-    tfac: F,
     opacity: F,
-    qraw: [F; 4],
     qnorm: F,
     qn: [F; 4],
     rot: M3<F>,
@@ -243,12 +261,8 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     if qnorm.as_f64() < MIN_QUAT_NORM {
         return None;
     }
-    let qn = [
-        qraw[0] / qnorm,
-        qraw[1] / qnorm,
-        qraw[2] / qnorm,
-        qraw[3] / qnorm,
-    ];
+    let iq = F::one() / qnorm;
+    let qn = [qraw[0] * iq, qraw[1] * iq, qraw[2] * iq, qraw[3] * iq];
     let rot = quat_to_mat(qn);
     let scale = [
         g.log_scale[3 * i].exp(),
@@ -265,21 +279,15 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     let wm = mat_mul(&cam.r, &mm);
     let cov_c = mat_mul(&wm, &transpose(&wm));
     // Jacobian with gsplat's clamp of x/z, y/z.
-    let margin = F::lit(JACOBIAN_CLAMP_MARGIN);
-    let tanx = F::lit(0.5 * cam.width as f64) / cam.fx;
-    let tany = F::lit(0.5 * cam.height as f64) / cam.fy;
-    let lim_x_neg = cam.cx / cam.fx + margin * tanx;
-    let lim_x_pos = (F::lit(cam.width as f64) - cam.cx) / cam.fx + margin * tanx;
-    let lim_y_neg = cam.cy / cam.fy + margin * tany;
-    let lim_y_pos = (F::lit(cam.height as f64) - cam.cy) / cam.fy + margin * tany;
-    let ux = pc[0] / z;
-    let uy = pc[1] / z;
-    let cux = ux.max(-lim_x_neg).min(lim_x_pos);
-    let cuy = uy.max(-lim_y_neg).min(lim_y_pos);
+    let iz = F::one() / z;
+    let ux = pc[0] * iz;
+    let uy = pc[1] * iz;
+    let cux = ux.max(-cam.lim_x[0]).min(cam.lim_x[1]);
+    let cuy = uy.max(-cam.lim_y[0]).min(cam.lim_y[1]);
     let clamped = [cux != ux, cuy != uy];
     let j = [
-        [cam.fx / z, F::zero(), -cam.fx * cux / z],
-        [F::zero(), cam.fy / z, -cam.fy * cuy / z],
+        [cam.fx * iz, F::zero(), -cam.fx * cux * iz],
+        [F::zero(), cam.fy * iz, -cam.fy * cuy * iz],
     ];
     // Σ2D = J Σ_c Jᵀ + blur·I.
     let mut js = [[F::zero(); 3]; 2];
@@ -298,9 +306,7 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     Some(Fwd {
         dt,
         sig,
-        tfac,
         opacity,
-        qraw,
         qnorm,
         qn,
         rot,
@@ -325,9 +331,8 @@ pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> O
     let conic = [s11 * inv, -s01 * inv, s00 * inv];
     let z = f.pc[2];
     let mean = [cam.fx * f.pc[0] / z + cam.cx, cam.fy * f.pc[1] / z + cam.cy];
-    let ext = (2.0 * (f.opacity.as_f64() / MIN_ALPHA).ln())
-        .sqrt()
-        .min(GAUSSIAN_EXTEND);
+    let ln_op = (f.opacity.as_f64() / MIN_ALPHA).ln();
+    let ext = (2.0 * ln_op).sqrt().min(GAUSSIAN_EXTEND);
     let rx = (ext * s00.as_f64().sqrt()).ceil();
     let ry = (ext * s11.as_f64().sqrt()).ceil();
     if !(rx.is_finite() && ry.is_finite()) || (rx <= 0.0 && ry <= 0.0) {
@@ -349,6 +354,7 @@ pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> O
         opacity: f.opacity,
         depth: z,
         radius: [rx.min(lim) as i32, ry.min(lim) as i32],
+        sigma_cut: F::lit(ln_op + 1e-3),
     })
 }
 
@@ -443,7 +449,6 @@ pub fn backward_one<F: Real>(
     let rr = f.dt * es;
     let v_dt_opa = v.opacity * f.opacity * (-two * rr * es);
     out.t_scale = v.opacity * f.opacity * two * rr * rr;
-    let _ = f.tfac;
 
     // Conic → Σ2D: v_Σ = −C G C with G the symmetric gradient (G01 = G10 = v_b / 2).
     let [s00, s01, s11] = f.cov2d;
@@ -552,7 +557,6 @@ pub fn backward_one<F: Real>(
         out.omega[k] = f.dt * v_qraw[k];
         v_dt_other += g.omega[4 * i + k] * v_qraw[k];
     }
-    let _ = f.qraw;
     // Motion: p = μ + b1Δt + b2Δt² + b3Δt³.
     let dt = f.dt;
     let m = &g.motion[9 * i..9 * i + 9];

@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::raw_alpha;
+use super::raster_fwd::{row_consts, row_span, RowEval};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 
@@ -62,7 +62,7 @@ impl<F: Real> CpuBackend<F> {
         if grads.appearance != model.appearance {
             return Err(SplatError::Appearance);
         }
-        grads.validate()?;
+        grads.validate_shape()?;
         check_len("gradient model", grads.len(), model.len())?;
         check_len("gradient MLP", grads.mlp.len(), model.mlp.len())?;
         let (w, h) = (cam.width, cam.height);
@@ -98,7 +98,7 @@ impl<F: Real> CpuBackend<F> {
                 let origin = model.ray_origin_input.then_some(cam.centre);
                 let acc = &st.accum;
                 let nw = model.mlp.len();
-                let v_mlp = bw
+                let per_row = bw
                     .v_feat_pix
                     .par_chunks_mut(w * fd)
                     .enumerate()
@@ -119,15 +119,14 @@ impl<F: Real> CpuBackend<F> {
                         }
                         vw
                     })
-                    .reduce(
-                        || vec![F::zero(); nw],
-                        |mut a, b| {
-                            for (x, y) in a.iter_mut().zip(&b) {
-                                *x += *y;
-                            }
-                            a
-                        },
-                    );
+                    .collect::<Vec<_>>();
+                // Sum the per-row partials in row order: bit-identical for any thread count.
+                let mut v_mlp = vec![F::zero(); nw];
+                for part in &per_row {
+                    for (x, y) in v_mlp.iter_mut().zip(part) {
+                        *x += *y;
+                    }
+                }
                 for (g, v) in grads.mlp.iter_mut().zip(&v_mlp) {
                     *g += *v;
                 }
@@ -152,10 +151,9 @@ impl<F: Real> CpuBackend<F> {
                 rest = b;
             }
             let ctx = TileCtx {
-                splats: &st.splats,
-                bbox: &st.bbox,
-                feats: &st.feats,
-                fd,
+                splats: &st.p_splats,
+                bbox: &st.p_bbox,
+                feats: &st.p_feats,
                 w,
                 h,
                 accum: &st.accum,
@@ -167,13 +165,24 @@ impl<F: Real> CpuBackend<F> {
             };
             let isect = &st.isect;
             let offs = &st.tile_offsets;
-            slices.into_par_iter().for_each_init(
-                || vec![F::zero(); TILE_SIZE * TILE_SIZE * (ch + 1)],
-                |scratch, (tile, out)| {
-                    let list = &isect[offs[tile]..offs[tile + 1]];
-                    backward_tile(&ctx, list, tile % tiles_x, tile / tiles_x, scratch, out);
-                },
-            );
+            let tile_list = |tile: usize| (offs[tile], &isect[offs[tile]..offs[tile + 1]]);
+            match fd {
+                3 => {
+                    slices
+                        .into_par_iter()
+                        .for_each_init(Scratch::<F, 4>::new, |sc, (tile, out)| {
+                            let (tx, ty) = (tile % tiles_x, tile / tiles_x);
+                            backward_tile::<F, 3, 4>(&ctx, tile_list(tile), tx, ty, sc, out)
+                        })
+                }
+                _ => slices.into_par_iter().for_each_init(
+                    Scratch::<F, 10>::new,
+                    |sc, (tile, out)| {
+                        let (tx, ty) = (tile % tiles_x, tile / tiles_x);
+                        backward_tile::<F, 9, 10>(&ctx, tile_list(tile), tx, ty, sc, out)
+                    },
+                ),
+            }
         }
 
         // 3. Sum intersection rows per Gaussian (fixed order: deterministic).
@@ -251,7 +260,6 @@ struct TileCtx<'a, F> {
     splats: &'a [Splat2D<F>],
     bbox: &'a [[i32; 4]],
     feats: &'a [F],
-    fd: usize,
     w: usize,
     h: usize,
     accum: &'a [F],
@@ -262,95 +270,140 @@ struct TileCtx<'a, F> {
     v_depth: &'a [F],
 }
 
+/// Per-thread tile-local copies of the per-pixel inputs (contiguous, small).
+///
+/// Instead of the per-channel "colour behind" of gsplat, each pixel keeps two scalars:
+/// `s_out = Σ_c v_c·C_c` (fixed) and the running `s_acc = Σ_c v_c·Σ_{j≤i} c_j α_j T_j`, so
+/// `Σ_c v_c·R_c = s_out − s_acc` and the α gradient costs one dot product per splat-pixel:
+/// `∂L/∂α_i = T_i·D − (s_out − s_acc)/(1 − α_i) + v_A·T_final/(1 − α_i)` with
+/// `D = Σ_c v_c c_i` and `s_acc` already including splat i.
+/// Pixels per tile; tile-local indices are masked with `N − 1` so the compiler can drop
+/// bounds checks in the hot loops.
+const N: usize = TILE_SIZE * TILE_SIZE;
+const _: () = assert!(N.is_power_of_two());
+
+struct Scratch<F, const CH: usize> {
+    t: [F; N],
+    s_acc: [F; N],
+    s_out: [F; N],
+    v_out: [[F; CH]; N],
+    v_at: [F; N],
+    nc: [u32; N],
+}
+
+impl<F: Real, const CH: usize> Scratch<F, CH> {
+    fn new() -> Box<Self> {
+        Box::new(Self {
+            t: [F::one(); N],
+            s_acc: [F::zero(); N],
+            s_out: [F::zero(); N],
+            v_out: [[F::zero(); CH]; N],
+            v_at: [F::zero(); N],
+            nc: [0; N],
+        })
+    }
+}
+
 /// Backward of one tile: replays the blend front to back, writing one gradient row
-/// `[mean(2), conic(3), opacity, depth, features(fd)]` per splat of the tile list.
-fn backward_tile<F: Real>(
+/// `[mean(2), conic(3), opacity, depth, features(FD)]` per splat of the tile list.
+fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     c: &TileCtx<F>,
-    list: &[u32],
+    (off, list): (usize, &[u32]),
     tx: usize,
     ty: usize,
-    scratch: &mut [F],
+    sc: &mut Box<Scratch<F, CH>>,
     out: &mut [F],
 ) {
-    let fd = c.fd;
-    let ch = fd + 1;
-    let k_row = 7 + fd;
+    let k_row = 7 + FD;
     let px0 = tx * TILE_SIZE;
     let py0 = ty * TILE_SIZE;
     let px1 = (px0 + TILE_SIZE).min(c.w) - 1;
     let py1 = (py0 + TILE_SIZE).min(c.h) - 1;
-    let n_loc = TILE_SIZE * TILE_SIZE;
-    // scratch: T per local pixel, then the running sum of blended channels per pixel.
-    let (t_loc, acc_loc) = scratch.split_at_mut(n_loc);
-    t_loc.fill(F::one());
-    acc_loc.fill(F::zero());
     let mut max_nc = 0u32;
     for py in py0..=py1 {
         for px in px0..=px1 {
-            max_nc = max_nc.max(c.n_contrib[py * c.w + px]);
+            let p = py * c.w + px;
+            let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
+            sc.t[li] = F::one();
+            sc.s_acc[li] = F::zero();
+            let v = &mut sc.v_out[li];
+            v[..FD].copy_from_slice(&c.v_feat[p * FD..(p + 1) * FD]);
+            v[FD] = c.v_depth[p];
+            let o = &c.accum[p * CH..(p + 1) * CH];
+            sc.s_out[li] = (0..CH).map(|k| v[k] * o[k]).sum::<F>();
+            sc.v_at[li] = c.v_alpha[p] * c.t_final[p];
+            sc.nc[li] = c.n_contrib[p];
+            max_nc = max_nc.max(c.n_contrib[p]);
         }
     }
     let max_alpha = F::lit(MAX_ALPHA);
     let min_alpha = F::lit(MIN_ALPHA);
     let half = F::lit(0.5);
     let one = F::one();
-    for (k, &gid) in list.iter().enumerate().take(max_nc as usize) {
-        let g = gid as usize;
+    // Packed per-intersection data: entry `off + k` is the k-th splat of this tile.
+    for k in 0..list.len().min(max_nc as usize) {
+        let g = off + k;
         let s = &c.splats[g];
-        let f = &c.feats[g * fd..(g + 1) * fd];
+        let mut f = [F::zero(); CH];
+        f[..FD].copy_from_slice(&c.feats[g * FD..(g + 1) * FD]);
+        f[FD] = s.depth;
         let [bx0, by0, bx1, by1] = c.bbox[g];
         let x0 = (bx0 as usize).max(px0);
         let x1 = (bx1 as usize).min(px1);
         let y0 = (by0 as usize).max(py0);
         let y1 = (by1 as usize).min(py1);
-        let row = &mut out[k * k_row..(k + 1) * k_row];
         let [ca, cb, cc] = s.conic;
+        // Register accumulators: mean(2), conic(3), opacity, channels (CH).
+        let mut g_geo = [F::zero(); 6];
+        let mut g_ch = [F::zero(); CH];
+        let kk = k as u32;
+        let inv_o = one / s.opacity;
+        let q = (-s.conic[0]).exp_fast();
         for py in y0..=y1 {
-            for px in x0..=x1 {
-                let p = py * c.w + px;
-                if k as u32 >= c.n_contrib[p] {
+            let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
+                continue;
+            };
+            let rc = row_consts(s, py);
+            let dy = rc.0;
+            let mut re = RowEval::new(s, rc, sx0, q);
+            for px in sx0..=sx1 {
+                let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
+                // Step before any `continue` so the row state stays in sync with forward.
+                let (raw, dx, ok) = re.step();
+                if kk >= sc.nc[li] {
                     continue;
                 }
-                let Some((raw, dx, dy)) = raw_alpha(s, px, py) else {
-                    continue;
-                };
                 let alpha = raw.min(max_alpha);
-                if alpha < min_alpha {
+                if !(ok && alpha >= min_alpha) {
                     continue;
                 }
-                let li = (py - py0) * TILE_SIZE + (px - px0);
-                let t = t_loc[li];
+                let t = sc.t[li];
                 let wgt = alpha * t;
                 let ra = one / (one - alpha);
-                let acc = &mut acc_loc[li * ch..(li + 1) * ch];
-                let out_p = &c.accum[p * ch..(p + 1) * ch];
-                let vf = &c.v_feat[p * fd..(p + 1) * fd];
-                let mut v_a = F::zero();
-                for ci in 0..fd {
-                    let contrib = f[ci] * wgt;
-                    let rest = out_p[ci] - acc[ci] - contrib;
-                    v_a += vf[ci] * (f[ci] * t - rest * ra);
-                    row[7 + ci] += wgt * vf[ci];
-                    acc[ci] += contrib;
+                let vo = &sc.v_out[li];
+                let mut d = F::zero();
+                for ci in 0..CH {
+                    d += vo[ci] * f[ci];
+                    g_ch[ci] += wgt * vo[ci];
                 }
-                let vd = c.v_depth[p];
-                let contrib = s.depth * wgt;
-                let rest = out_p[fd] - acc[fd] - contrib;
-                v_a += vd * (s.depth * t - rest * ra);
-                row[6] += wgt * vd;
-                acc[fd] += contrib;
-                v_a += c.v_alpha[p] * c.t_final[p] * ra;
-                t_loc[li] = t * (one - alpha);
+                let s_acc = sc.s_acc[li] + wgt * d;
+                sc.s_acc[li] = s_acc;
+                let v_a = t * d + (sc.v_at[li] - (sc.s_out[li] - s_acc)) * ra;
+                sc.t[li] = t * (one - alpha);
                 if raw <= max_alpha {
                     let v_sigma = -alpha * v_a;
-                    row[0] += v_sigma * (ca * dx + cb * dy);
-                    row[1] += v_sigma * (cb * dx + cc * dy);
-                    row[2] += half * dx * dx * v_sigma;
-                    row[3] += dx * dy * v_sigma;
-                    row[4] += half * dy * dy * v_sigma;
-                    row[5] += raw / s.opacity * v_a;
+                    g_geo[0] += v_sigma * (ca * dx + cb * dy);
+                    g_geo[1] += v_sigma * (cb * dx + cc * dy);
+                    g_geo[2] += half * dx * dx * v_sigma;
+                    g_geo[3] += dx * dy * v_sigma;
+                    g_geo[4] += half * dy * dy * v_sigma;
+                    g_geo[5] += raw * inv_o * v_a;
                 }
             }
         }
+        let row = &mut out[k * k_row..(k + 1) * k_row];
+        row[..6].copy_from_slice(&g_geo);
+        row[6] = g_ch[FD];
+        row[7..7 + FD].copy_from_slice(&g_ch[..FD]);
     }
 }

@@ -9,6 +9,13 @@
 //! Speed: tiles are walked splat-outer, pixel-inner, and each splat only visits the pixels
 //! of its opacity-aware box inside the tile. That is exact, not an approximation: outside
 //! the box `σ ≥ extend²/2 = ln(255·o)`, so `α < 1/255` there and gsplat would skip it too.
+//! Within the box each row is further cut to the ellipse `σ ≤ ln(255·o) + 1e-3`
+//! (`row_span`), again only a loop bound.
+//!
+//! Numerics: `e^{−σ}` is evaluated incrementally along each row (`RowEval`) and, in f32,
+//! with a polynomial exp (`fast_exp_f32`); f32 alphas are within ~1e-5 relative of
+//! `o·exp(−σ)`, f64 alphas within rounding. Accept/reject decisions use σ itself, computed
+//! exactly. A GPU parity test should allow for that (e.g. rtol 1e-4 on colours).
 
 use super::backend::{CpuBackend, RenderOptions};
 use super::consts::*;
@@ -35,20 +42,117 @@ fn pixel_box(s: &Splat2D<impl Real>, w: usize, h: usize) -> Option<[i32; 4]> {
     Some([x0 as i32, y0 as i32, x1 as i32, y1 as i32])
 }
 
-/// α of a splat at a pixel centre before the 0.99 clamp (`o·e^{−σ}`), or `None` when
-/// σ < 0 (not PSD numerically). Shared by forward and backward so both make identical
-/// decisions.
+/// Per-row constants of a splat at pixel row `py`: (dy, b·dy, ½c·dy²) with
+/// `dy = mean_y − (py + 0.5)`.
 #[inline(always)]
-pub(crate) fn raw_alpha<F: Real>(s: &Splat2D<F>, px: usize, py: usize) -> Option<(F, F, F)> {
+pub(crate) fn row_consts<F: Real>(s: &Splat2D<F>, py: usize) -> (F, F, F) {
     let half = F::lit(0.5);
-    let dx = s.mean[0] - (F::lit(px as f64) + half);
-    let dy = s.mean[1] - (F::lit(py as f64) + half);
+    let dy = s.mean[1] - (F::from_i32(py as i32) + half);
+    (dy, s.conic[1] * dy, half * s.conic[2] * dy * dy)
+}
+
+/// Incremental evaluation of one splat along a row, column by column: `e^{−σ}` at the
+/// next column is `e^{−σ}·e^{−Δ}` with `Δ = σ(dx − 1) − σ(dx) = −a·dx + ½a − b·dy`, and Δ
+/// grows by `a` per column, so a row costs two exps instead of one per pixel (σ itself is
+/// still evaluated exactly for the accept test). Relative drift over a ≤ 16-pixel tile row
+/// is ~1e-6 in f32. Forward and backward step it identically, so they agree bit for bit.
+pub(crate) struct RowEval<F> {
+    dx: F,
+    e: F,
+    r: F,
+    q: F,
+    half_a: F,
+    bdy: F,
+    cdy: F,
+    o: F,
+    cut: F,
+}
+
+impl<F: Real> RowEval<F> {
+    /// Starts at column `sx0`; `q = e^{−a}` is per splat.
+    #[inline(always)]
+    pub(crate) fn new(s: &Splat2D<F>, rc: (F, F, F), sx0: usize, q: F) -> Self {
+        let half = F::lit(0.5);
+        let a = s.conic[0];
+        let dx = s.mean[0] - (F::from_i32(sx0 as i32) + half);
+        let half_a = half * a;
+        let sigma = half_a * dx * dx + rc.1 * dx + rc.2;
+        let lo = if sigma > F::zero() { sigma } else { F::zero() };
+        let e = lo.exp_neg_sigma();
+        let delta = half_a - a * dx - rc.1;
+        Self {
+            dx,
+            e,
+            r: (-delta).exp_fast(),
+            q,
+            half_a,
+            bdy: rc.1,
+            cdy: rc.2,
+            o: s.opacity,
+            cut: s.sigma_cut,
+        }
+    }
+
+    /// (raw α = o·e^{−σ}, dx, σ ∈ [0, cut]) at the current column, then steps right.
+    #[inline(always)]
+    pub(crate) fn step(&mut self) -> (F, F, bool) {
+        let dx = self.dx;
+        let sigma = self.half_a * dx * dx + self.bdy * dx + self.cdy;
+        let ok = sigma >= F::zero() && sigma <= self.cut;
+        let out = (self.o * self.e, dx, ok);
+        self.e *= self.r;
+        self.r *= self.q;
+        self.dx -= F::one();
+        out
+    }
+}
+
+/// The columns of row `py` (clipped to `[lo, hi]`) where a splat's σ can be ≤ its
+/// `sigma_cut`: the roots of `½a·dx² + b·dy·dx + ½c·dy² = cut` in `dx = mean_x − x`, rounded
+/// outward (floor/ceil) so rounding cannot drop a pixel. Only a loop bound: every pixel inside still gets the exact
+/// per-pixel test, and pixels outside have σ > cut, hence α < 1/255 and would be skipped.
+#[inline(always)]
+pub(crate) fn row_span<F: Real>(
+    s: &Splat2D<F>,
+    py: usize,
+    lo: usize,
+    hi: usize,
+) -> Option<(usize, usize)> {
+    let half = F::lit(0.5);
+    let dy = s.mean[1] - (F::from_i32(py as i32) + half);
     let [a, b, c] = s.conic;
-    let sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy;
-    if sigma < F::zero() {
+    let qa = half * a;
+    let qb = b * dy;
+    let qc = half * c * dy * dy - s.sigma_cut;
+    if qa.is_nan() || qa <= F::zero() {
+        return Some((lo, hi));
+    }
+    let disc = qb * qb - F::lit(4.0) * qa * qc;
+    if disc < F::zero() {
         return None;
     }
-    Some((s.opacity * (-sigma).exp(), dx, dy))
+    let sq = disc.sqrt();
+    let inv = half / qa;
+    let r1 = (-qb - sq) * inv;
+    let r2 = (-qb + sq) * inv;
+    // x + 0.5 = mean − dx, dx ∈ [r1, r2]; floor/ceil by casts (no libm calls).
+    let xmin = (s.mean[0] - r2 - half).as_f64();
+    let xmax = (s.mean[0] - r1 - half).as_f64();
+    if !(xmax >= lo as f64 && xmin <= hi as f64) {
+        return None;
+    }
+    let x0 = if xmin <= lo as f64 { lo } else { xmin as usize };
+    let x1 = if xmax >= hi as f64 {
+        hi
+    } else {
+        let t = xmax as usize;
+        if (t as f64) < xmax {
+            t + 1
+        } else {
+            t
+        }
+    };
+    Some((x0, x1.min(hi)))
 }
 
 impl<F: Real> CpuBackend<F> {
@@ -66,7 +170,13 @@ impl<F: Real> CpuBackend<F> {
         if !t.is_finite() {
             return Err(SplatError::Camera(format!("time {t} is not finite")));
         }
-        model.validate()?;
+        model.validate_shape()?;
+        if let Some(k) = model.mlp.iter().position(|v| !v.is_finite()) {
+            return Err(SplatError::NonFinite {
+                what: "mlp".into(),
+                index: k,
+            });
+        }
         let fd = model.appearance.feature_dim();
         if !opts.background.is_empty() && opts.background.len() != fd {
             return Err(SplatError::Shape {
@@ -107,10 +217,13 @@ impl<F: Real> CpuBackend<F> {
                 *vis = false;
                 if let Some(p) = project_one(model, i, &cam, tf) {
                     if let Some(b) = pixel_box(&p, w, h) {
-                        *s = p;
-                        *bb = b;
-                        *vis = true;
                         features_at(model, i, tf, f);
+                        // Non-finite features would poison every pixel they touch: cull.
+                        if f.iter().all(|v| v.is_finite()) {
+                            *s = p;
+                            *bb = b;
+                            *vis = true;
+                        }
                     }
                 }
             });
@@ -174,6 +287,24 @@ impl<F: Real> CpuBackend<F> {
         st.isect.clear();
         st.isect
             .extend(st.keys.iter().map(|k| (*k & 0xFFFF_FFFF) as u32));
+        // Gather per-intersection copies (independent loads, parallel).
+        st.p_splats.resize(n_isect, Splat2D::default());
+        st.p_bbox.resize(n_isect, [0; 4]);
+        st.p_feats.resize(n_isect * fd, F::zero());
+        {
+            let (splats, bbox, feats, isect) = (&st.splats, &st.bbox, &st.feats, &st.isect);
+            st.p_splats
+                .par_iter_mut()
+                .zip(st.p_bbox.par_iter_mut())
+                .zip(st.p_feats.par_chunks_mut(fd))
+                .zip(isect.par_iter())
+                .for_each(|(((ps, pb), pf), &gid)| {
+                    let g = gid as usize;
+                    *ps = splats[g];
+                    *pb = bbox[g];
+                    pf.copy_from_slice(&feats[g * fd..(g + 1) * fd]);
+                });
+        }
         let sort_ms = t1.elapsed().as_secs_f64() * 1e3;
 
         // 3. Blend, one tile row per task.
@@ -186,9 +317,9 @@ impl<F: Real> CpuBackend<F> {
         st.n_contrib.clear();
         st.n_contrib.resize(w * h, 0);
         let rows = TILE_SIZE * w;
-        let splats = &st.splats;
-        let bbox = &st.bbox;
-        let feats = &st.feats;
+        let splats = &st.p_splats;
+        let bbox = &st.p_bbox;
+        let feats = &st.p_feats;
         let isect = &st.isect;
         let offs = &st.tile_offsets;
         let bg = &st.background;
@@ -202,8 +333,22 @@ impl<F: Real> CpuBackend<F> {
                 let mut evals = 0u64;
                 for tx in 0..tiles_x {
                     let tile = ty * tiles_x + tx;
-                    let list = &isect[offs[tile]..offs[tile + 1]];
-                    evals += blend_tile(list, splats, bbox, feats, fd, tx, ty, w, h, acc, tr, nc);
+                    let (a, b) = (offs[tile], offs[tile + 1]);
+                    let list = &isect[a..b];
+                    let args = (
+                        list,
+                        &splats[a..b],
+                        &bbox[a..b],
+                        &feats[a * fd..b * fd],
+                        tx,
+                        ty,
+                        w,
+                        h,
+                    );
+                    evals += match fd {
+                        3 => blend_tile::<F, 3, 4>(args, acc, tr, nc),
+                        _ => blend_tile::<F, 9, 10>(args, acc, tr, nc),
+                    };
                 }
                 // Background and final layout for this strip.
                 for (p, trp) in tr.iter().enumerate() {
@@ -275,80 +420,108 @@ impl<F: Real> CpuBackend<F> {
     }
 }
 
-/// Blends one tile's depth-sorted splats into its strip buffers; returns the number of
-/// (splat, pixel) evaluations. `acc`, `tr`, `nc` are the tile row's strip (full width).
-#[allow(clippy::too_many_arguments)]
-fn blend_tile<F: Real>(
-    list: &[u32],
-    splats: &[Splat2D<F>],
-    bbox: &[[i32; 4]],
-    feats: &[F],
-    fd: usize,
-    tx: usize,
-    ty: usize,
-    w: usize,
-    h: usize,
+type TileArgs<'a, F> = (
+    &'a [u32],
+    &'a [Splat2D<F>],
+    &'a [[i32; 4]],
+    &'a [F],
+    usize,
+    usize,
+    usize,
+    usize,
+);
+
+/// Blends one tile's depth-sorted splats (FD feature channels, CH = FD + 1 with depth)
+/// into tile-local structure-of-arrays state, then writes it to the tile row's strip
+/// buffers `acc`, `tr`, `nc` (full width). Returns the number of (splat, pixel)
+/// evaluations. The per-pixel body uses selects instead of branches (see `RowEval`) so
+/// the row loop can vectorise; the decisions are exactly gsplat's.
+fn blend_tile<F: Real, const FD: usize, const CH: usize>(
+    (list, splats, bbox, feats, tx, ty, w, h): TileArgs<F>,
     acc: &mut [F],
     tr: &mut [F],
     nc: &mut [u32],
 ) -> u64 {
-    let ch = fd + 1;
+    const N: usize = TILE_SIZE * TILE_SIZE;
     let px0 = tx * TILE_SIZE;
     let py0 = ty * TILE_SIZE;
     let px1 = (px0 + TILE_SIZE).min(w) - 1;
     let py1 = (py0 + TILE_SIZE).min(h) - 1;
     let n_pix = (px1 - px0 + 1) * (py1 - py0 + 1);
-    let mut done = [false; TILE_SIZE * TILE_SIZE];
+    let mut done = [false; N];
+    // Per tile row, bit x set = pixel x is done: lets a splat skip whole row segments of
+    // saturated pixels without evaluating them (they would contribute nothing).
+    let mut done_bits = [0u32; TILE_SIZE];
+    let mut t_loc = [F::one(); N];
+    let mut acc_loc = [[F::zero(); N]; CH];
+    let mut last = [0u32; N];
     let mut n_done = 0usize;
     let max_alpha = F::lit(MAX_ALPHA);
     let min_alpha = F::lit(MIN_ALPHA);
     let t_min = F::lit(TRANSMITTANCE_MIN);
+    let zero = F::zero();
+    let one = F::one();
     let mut evals = 0u64;
-    for (k, &gid) in list.iter().enumerate() {
-        let g = gid as usize;
+    // `splats`, `bbox`, `feats` are this tile's packed copies, in list order.
+    for k in 0..list.len() {
+        let g = k;
         let s = &splats[g];
         let [bx0, by0, bx1, by1] = bbox[g];
         let x0 = (bx0 as usize).max(px0);
         let x1 = (bx1 as usize).min(px1);
         let y0 = (by0 as usize).max(py0);
         let y1 = (by1 as usize).min(py1);
-        let f = &feats[g * fd..(g + 1) * fd];
+        let mut f = [zero; CH];
+        f[..FD].copy_from_slice(&feats[g * FD..(g + 1) * FD]);
+        f[FD] = s.depth;
+        let k1 = k as u32 + 1;
+        let q = (-s.conic[0]).exp_fast();
         for py in y0..=y1 {
-            let ly = py - py0;
-            let row = py - py0; // strip-local row
-            for px in x0..=x1 {
-                let li = ly * TILE_SIZE + (px - px0);
-                if done[li] {
-                    continue;
-                }
-                evals += 1;
-                let Some((raw, _, _)) = raw_alpha(s, px, py) else {
-                    continue;
-                };
+            let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
+                continue;
+            };
+            let ry = (py - py0) & (TILE_SIZE - 1);
+            let span_bits = (((1u64 << (sx1 - sx0 + 1)) - 1) << (sx0 - px0)) as u32;
+            if done_bits[ry] & span_bits == span_bits {
+                continue;
+            }
+            evals += (sx1 + 1 - sx0) as u64;
+            let mut re = RowEval::new(s, row_consts(s, py), sx0, q);
+            let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
+            let l1 = l0 + (sx1 - sx0);
+            for li in l0..=l1 {
+                let li = li & (N - 1); // in range already; the mask drops bounds checks
+                let (raw, _, ok) = re.step();
                 let alpha = raw.min(max_alpha);
-                if alpha < min_alpha {
-                    continue;
+                let live = ok && alpha >= min_alpha && !done[li];
+                let t = t_loc[li];
+                let t_next = t * (one - alpha);
+                let stop = live && t_next <= t_min;
+                let blend = live && !stop;
+                let wgt = if blend { alpha * t } else { zero };
+                for c in 0..CH {
+                    acc_loc[c][li] += f[c] * wgt;
                 }
-                let p = row * w + px;
-                let t = tr[p];
-                let t_next = t * (F::one() - alpha);
-                if t_next <= t_min {
-                    done[li] = true;
-                    n_done += 1;
-                    continue;
-                }
-                let wgt = alpha * t;
-                let a = &mut acc[p * ch..(p + 1) * ch];
-                for c in 0..fd {
-                    a[c] += f[c] * wgt;
-                }
-                a[fd] += s.depth * wgt;
-                tr[p] = t_next;
-                nc[p] = k as u32 + 1;
+                t_loc[li] = if blend { t_next } else { t };
+                last[li] = if blend { k1 } else { last[li] };
+                done[li] |= stop;
+                done_bits[ry] |= (stop as u32) << (li & (TILE_SIZE - 1));
+                n_done += stop as usize;
             }
         }
         if n_done == n_pix {
             break;
+        }
+    }
+    for py in py0..=py1 {
+        for px in px0..=px1 {
+            let li = (py - py0) * TILE_SIZE + (px - px0);
+            let p = (py - py0) * w + px;
+            for c in 0..CH {
+                acc[p * CH + c] = acc_loc[c][li];
+            }
+            tr[p] = t_loc[li];
+            nc[p] = last[li];
         }
     }
     evals

@@ -527,7 +527,14 @@ fn detached_dt_changes_only_the_temporal_centre_gradient() {
 #[test]
 fn backward_is_deterministic_and_reports_mean2d_norms() {
     let cam = cam_x(40, 36, 70.0);
-    let m: Gaussians<f32> = random_scene(11, 30, &cam, Appearance::Lite, false, false).cast();
+    for appearance in [Appearance::Lite, Appearance::Full] {
+        determinism_case(&cam, appearance);
+    }
+}
+
+fn determinism_case(cam: &PinholeCamera, appearance: Appearance) {
+    let cam = *cam;
+    let m: Gaussians<f32> = random_scene(11, 30, &cam, appearance, true, false).cast();
     let np = 40 * 36;
     let dc: Vec<f32> = (0..3 * np)
         .map(|k| ((k * 7919) % 13) as f32 / 13.0 - 0.5)
@@ -552,6 +559,13 @@ fn backward_is_deterministic_and_reports_mean2d_norms() {
     };
     let (g1, s1, radii) = run();
     let (g2, s2, _) = run();
+    // Different thread counts give bit-identical gradients (fixed-order reductions).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let (g3, _, _) = pool.install(&mut run);
+    assert_eq!(g1, g3);
     assert_eq!(g1, g2);
     assert_eq!(s1, s2);
     for (r, n) in radii.iter().zip(&s1.mean2d_grad_norm) {
@@ -605,10 +619,27 @@ fn errors_on_bad_input() {
         b.forward(&m, &cam, 0.5, &bad_bg),
         Err(SplatError::Shape { .. })
     ));
+    // A NaN Gaussian is culled, the rest still renders; a NaN MLP weight is an error.
     m2.means[0] = f32::NAN;
-    assert!(b
+    let out = b
         .forward(&m2, &cam, 0.5, &RenderOptions::default())
-        .is_err());
+        .unwrap();
+    assert_eq!(out.radii[0], 0);
+    assert!(out.radii[1] > 0);
+    assert!(out.color.iter().all(|v| v.is_finite()));
+    m2.means[0] = 3.0;
+    m2.features[4] = f32::INFINITY;
+    let out = b
+        .forward(&m2, &cam, 0.5, &RenderOptions::default())
+        .unwrap();
+    assert_eq!(out.radii[1], 0, "non-finite features are culled");
+    let mut full = Gaussians::<f32>::new(Appearance::Full, false);
+    full.push(&Gaussian::isotropic([3.0, 0.0, 0.0], 0.3, 1.0, &[0.5; 9]));
+    full.mlp[3] = f32::NAN;
+    assert!(matches!(
+        b.forward(&full, &cam, 0.5, &RenderOptions::default()),
+        Err(SplatError::NonFinite { .. })
+    ));
     let mut badcam = cam;
     badcam.intrinsics.fx = 0.0;
     assert!(matches!(
@@ -644,4 +675,112 @@ fn erp_render_places_splats_in_the_right_directions() {
     // Behind (φ = ±π) is empty.
     assert!(r.alpha.get(0, 16, 0) < 0.01);
     assert!(r.alpha.get(32, 16, 0) > 0.8);
+}
+
+#[test]
+fn empty_model_renders_background_and_has_zero_gradients() {
+    let cam = cam_x(20, 18, 60.0);
+    let m = Gaussians::<f32>::new(Appearance::Lite, false);
+    let mut b = CpuBackend::<f32>::new();
+    let opts = RenderOptions {
+        background: vec![0.25, 0.5, 0.75],
+        detach_dt: true,
+    };
+    let out = b.forward(&m, &cam, 0.0, &opts).unwrap();
+    assert!(out.color.chunks(3).all(|c| c == [0.25, 0.5, 0.75]));
+    assert!(out.alpha.iter().all(|&a| a == 0.0));
+    assert!(out.depth.iter().all(|&d| d == 0.0));
+    let dc = vec![1.0f32; 20 * 18 * 3];
+    let mut g = m.zeros_like();
+    let s = b
+        .backward(
+            &m,
+            &PixelGrads {
+                color: &dc,
+                alpha: None,
+                depth: None,
+            },
+            &mut g,
+        )
+        .unwrap();
+    assert!(s.mean2d_grad_norm.is_empty());
+    // Full with zero MLP weights and no splats: every pixel is sigmoid(bg albedo).
+    let mut f = Gaussians::<f32>::new(Appearance::Full, true);
+    f.mlp.fill(0.0);
+    let mut bg = vec![0.0f32; 9];
+    bg[1] = 2.0;
+    let out = render(
+        &f,
+        &cam,
+        0.5,
+        &RenderOptions {
+            background: bg,
+            detach_dt: true,
+        },
+    )
+    .unwrap();
+    let e = 1.0 / (1.0 + (-2.0f32).exp());
+    assert!(out
+        .color
+        .chunks(3)
+        .all(|c| (c[0] - 0.5).abs() < 1e-6 && (c[1] - e).abs() < 1e-6));
+}
+
+/// Gradients through the clamped-Jacobian path: a large splat centred outside the image
+/// (x/z beyond gsplat's limit) that still covers the left image edge. The clamped ratio
+/// is locally constant, so finite differences of the true function must match.
+#[test]
+fn gradients_match_finite_differences_with_jacobian_clamp() {
+    let cam = cam_x(24, 20, 60.0);
+    let mut m = Gaussians::<f64>::new(Appearance::Lite, false);
+    let fx = cam.intrinsics.fx;
+    // Centre at pixel u = −6: x/z = −18/fx, beyond the limit −(cx/fx + 0.3·tan) = −15.6/fx.
+    let mean = point_at(&cam, -6.0, 10.0, 3.0);
+    let mut g = Gaussian::isotropic(mean, 6.0 * 3.0 / fx, logit(0.6), &[0.3, 0.6, 0.9]);
+    g.log_scale = [(2.0f64).ln(), (1.2f64).ln(), (0.9f64).ln()];
+    g.rotation = [0.9, 0.2, -0.3, 0.1];
+    m.push(&g);
+    let c = Cam::<f64>::from_pinhole(&cam);
+    let s = project_one(&m, 0, &c, 0.5).unwrap();
+    // x/z is clamped once the centre is more than 0.3·cx left of the image edge.
+    assert!(
+        s.mean[0] < -0.3 * 12.0,
+        "centre beyond the clamp: {:?}",
+        s.mean
+    );
+    let wts = Weights::new(3, 24 * 20);
+    let opts = RenderOptions {
+        background: vec![],
+        detach_dt: false,
+    };
+    let mut b = CpuBackend::<f64>::new();
+    b.forward(&m, &cam, 0.5, &opts).unwrap();
+    let mut grads = m.zeros_like();
+    let up = PixelGrads {
+        color: &wts.c,
+        alpha: Some(&wts.a),
+        depth: Some(&wts.d),
+    };
+    b.backward(&m, &up, &mut grads).unwrap();
+    for grp in [
+        ParamGroup::Means,
+        ParamGroup::LogScale,
+        ParamGroup::Rotation,
+    ] {
+        for k in 0..m.group(grp).len() {
+            let h = 1e-6;
+            let mut mp = m.clone();
+            mp.group_mut(grp)[k] += h;
+            let lp = wts.loss(b.forward(&mp, &cam, 0.5, &opts).unwrap());
+            mp.group_mut(grp)[k] -= 2.0 * h;
+            let lm = wts.loss(b.forward(&mp, &cam, 0.5, &opts).unwrap());
+            let fd = (lp - lm) / (2.0 * h);
+            let an = grads.group(grp)[k];
+            assert!(
+                (an - fd).abs() <= 1e-5 * fd.abs() + 1e-6,
+                "{grp:?}[{k}]: analytic {an} vs fd {fd}"
+            );
+        }
+    }
+    assert!(grads.means.iter().any(|v| v.abs() > 1e-3));
 }
