@@ -10,8 +10,8 @@
 //! **Boundary choice.** Between locations A and B (consecutive in the trajectory order)
 //! the boundary is the plane through the segment midpoint (A + B)/2 with normal (B − A):
 //! the plane that bisects the segment, i.e. the Voronoi face between the two cameras. δ of
-//! a camera centre c is |(c − m)·n̂|, the distance to that plane, minimised over all
-//! segments. (The paper names the boundary but not its geometry; this is the choice.)
+//! a camera centre c is |(c − m)·n̂|, the distance to that plane, for the segment nearest
+//! to c (see [`boundary_distance`]). (The paper names the boundary but not its geometry; this is the choice.)
 //!
 //! **Gradient operator.** ∇ is the forward finite difference per channel,
 //! (∂ₓI)(x, y) = I(x+1, y) − I(x, y) for x < W−1 and (∂ᵧI)(x, y) = I(x, y+1) − I(x, y) for
@@ -77,11 +77,28 @@ pub fn boundaries(locations: &[DVec3]) -> Vec<Boundary> {
         .collect()
 }
 
-/// δ: distance of `p` from the nearest boundary; `f64::INFINITY` when there is none (a
-/// single location), so that β = 1 and γ = 0 there.
+impl Boundary {
+    /// Distance of `p` from the segment itself (not its line).
+    pub fn segment_distance(&self, p: DVec3) -> f64 {
+        let a = self.midpoint - self.normal * (0.5 * self.length);
+        let t = (p - a).dot(self.normal).clamp(0.0, self.length);
+        p.distance(a + self.normal * t)
+    }
+}
+
+/// δ: distance of `p` from the boundary plane of the segment nearest to `p` (ties: the
+/// smaller plane distance). The planes are infinite, so for a bent trajectory a point must
+/// only be measured against its own segment's boundary, not a far segment's plane that
+/// happens to pass near it. `f64::INFINITY` when there is no boundary (one location), so
+/// that β = 1 and γ = 0 there.
 pub fn boundary_distance(p: DVec3, bounds: &[Boundary]) -> f64 {
+    let near = bounds
+        .iter()
+        .map(|b| b.segment_distance(p))
+        .fold(f64::INFINITY, f64::min);
     bounds
         .iter()
+        .filter(|b| b.segment_distance(p) <= near + 1e-9)
         .map(|b| b.signed_distance(p).abs())
         .fold(f64::INFINITY, f64::min)
 }
