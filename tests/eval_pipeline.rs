@@ -1,13 +1,16 @@
 //! End-to-end: the `ci` profile on a tiny generated scene bag produces the JSON report
 //! with every key and finite metrics; the training-set builder gives identical input on a
 //! copy of the bag without `/gt` and `/eval` (so it never reads them).
+#![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use stitch4d::eval::protocol::{
     evaluate_scene, mean_over_scenes, DepthChoice, ProtocolConfig, Setting, SuiteReport,
 };
 use stitch4d::eval::report::write_reports;
-use stitch4d::method::{build_training_set, read_scene, MethodConfig, MethodKind, Profile, StereoDepth};
+use stitch4d::method::{
+    build_training_set, read_scene, MethodConfig, MethodKind, Profile, StereoDepth,
+};
 use stitch4d::scene::{EvalParams, SceneParams};
 use stitch4d::synth::{write_scene_bag, SynthOptions};
 
@@ -80,7 +83,11 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
     assert!(sc["timings"]["full"]["build_s"].as_f64().unwrap() > 0.0);
     let d = &sc["diagnostics"]["full"];
     for k in ["depth_abs_rel", "depth_delta1", "mask_iou"] {
-        assert!(d[k].as_f64().unwrap().is_finite(), "diagnostic {k}: {}", d[k]);
+        assert!(
+            d[k].as_f64().unwrap().is_finite(),
+            "diagnostic {k}: {}",
+            d[k]
+        );
     }
     assert_eq!(d["bridges_disjoint_from_eval"], true);
     for m in ["stitch4d", "per-location", "no-bridge", "no-inter"] {
@@ -90,8 +97,14 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
                     let cell = &root[m][s][c];
                     let psnr = cell["psnr"].as_f64().unwrap_or(f64::NAN);
                     let ssim = cell["ssim"].as_f64().unwrap_or(f64::NAN);
-                    assert!(psnr.is_finite() && psnr > 0.0, "{label} {m}/{s}/{c} psnr {psnr}");
-                    assert!(ssim.is_finite() && ssim.abs() <= 1.0, "{label} {m}/{s}/{c} ssim");
+                    assert!(
+                        psnr.is_finite() && psnr > 0.0,
+                        "{label} {m}/{s}/{c} psnr {psnr}"
+                    );
+                    assert!(
+                        ssim.is_finite() && ssim.abs() <= 1.0,
+                        "{label} {m}/{s}/{c} ssim"
+                    );
                     // no weights given: LPIPS is null, never a silent 0
                     assert!(cell["lpips"].is_null(), "{label} {m}/{s}/{c} lpips");
                     assert!(cell["views"].as_u64().unwrap() > 0);
@@ -102,7 +115,12 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
         assert_eq!(sc["metrics"][m]["temporal"]["seen"]["views"], 8);
     }
     // the inter term ran for stitch4d only
-    assert!(sc["train"]["stitch4d"]["full"]["inter_pairs"].as_u64().unwrap() > 0);
+    assert!(
+        sc["train"]["stitch4d"]["full"]["inter_pairs"]
+            .as_u64()
+            .unwrap()
+            > 0
+    );
     assert_eq!(sc["train"]["no-inter"]["full"]["inter_pairs"], 0);
     assert_eq!(sc["train"]["no-bridge"]["full"]["bridge_views"], 0);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -138,7 +156,12 @@ fn training_set_is_identical_without_gt_and_eval_topics() {
     assert!(!a.real.is_empty() && !a.bridge_views.is_empty());
     assert_eq!(a.real.len(), b.real.len());
     assert_eq!(a.bridge_views.len(), b.bridge_views.len());
-    for (x, y) in a.real.iter().chain(&a.bridge_views).zip(b.real.iter().chain(&b.bridge_views)) {
+    for (x, y) in a
+        .real
+        .iter()
+        .chain(&a.bridge_views)
+        .zip(b.real.iter().chain(&b.bridge_views))
+    {
         assert_eq!(x.view.image.data, y.view.image.data);
         assert_eq!(x.view.camera, y.view.camera);
         assert_eq!(x.view.time, y.view.time);

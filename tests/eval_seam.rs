@@ -1,6 +1,7 @@
 //! Seam-aware terms of `method::seam`: β and γ at known δ, boundary distances, and the
 //! L_inter gradient against central finite differences (image level and through the
 //! rasterizer into Gaussian parameters); the temporal split of `eval::protocol`.
+#![allow(clippy::unwrap_used)]
 
 use glam::DVec3;
 use stitch4d::eval::protocol::{held_out, split, Setting};
@@ -43,7 +44,10 @@ fn boundary_is_the_bisecting_plane() {
     // the cameras: camera 1 is 4 m from the second boundary (y = 4), 5 m from the first
     assert!((boundary_distance(locs[0], &b) - 5.0).abs() < 1e-12);
     assert!((boundary_distance(locs[1], &b) - 4.0).abs() < 1e-12);
-    assert_eq!(boundary_distance(locs[0], &boundaries(&locs[..1])), f64::INFINITY);
+    assert_eq!(
+        boundary_distance(locs[0], &boundaries(&locs[..1])),
+        f64::INFINITY
+    );
 }
 
 fn random_image(w: usize, h: usize, rng: &mut Rng) -> ImageF32 {

@@ -3,8 +3,7 @@
 //! writes markdown tables, JSON and PNG contact sheets.
 
 use crate::eval::protocol::{
-    evaluate_scene, load_lpips, mean_over_scenes, DepthChoice, ProtocolConfig, Setting,
-    SuiteReport,
+    evaluate_scene, load_lpips, mean_over_scenes, DepthChoice, ProtocolConfig, Setting, SuiteReport,
 };
 use crate::eval::report::write_reports;
 use crate::method::{AppearanceArg, MethodConfig, MethodKind, Profile, SeamConfig};
@@ -25,10 +24,11 @@ pub enum Suite {
 ///   stitch4d eval --suite mini --out out/eval
 ///   stitch4d eval --suite mini --method stitch4d --method per-location --pose-noise 0.05
 ///
-/// Profiles: `ci` (tiny, seconds per scene: 24 px views, 12 steps), `mini` (default:
-/// 20 centre views of 64 px per panorama, 4 bridges per segment, 400 steps batch 2; the
-/// mini suite within 30 min on 2 cores), `paper` (120 views of 512 px, 60 000 steps,
-/// batch 4). A YAML/JSON `--config` file (a `MethodConfig`) replaces the profile preset;
+/// Profiles: `ci` (tiny: 24 px views, 12 steps, 3k initial Gaussians), `mini` (default:
+/// 20 centre views of 64 px per panorama, 4 bridges per segment, 300 steps of batch 2,
+/// 15k initial / 30k max Gaussians, full setting scored on every 2nd frame; sized for the
+/// mini suite in ≤ 30 min on 2 cores), `paper` (120 views of 512 px, 60 000 steps,
+/// batch 4, all frames scored). A YAML/JSON `--config` file (a `MethodConfig`) replaces the profile preset;
 /// flags override both.
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -75,9 +75,10 @@ pub struct Args {
     pub view_size: Option<usize>,
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Full setting: score every n-th frame (default 1 = all).
-    #[arg(long, default_value_t = 1)]
-    pub full_eval_stride: usize,
+    /// Full setting: score every n-th frame (default from the profile: ci 3, mini 2,
+    /// paper 1 = all).
+    #[arg(long)]
+    pub full_eval_stride: Option<usize>,
     /// Views per contact sheet (0: none).
     #[arg(long, default_value_t = 6)]
     pub sheet_views: usize,
@@ -146,7 +147,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         method: cfg,
         depth: a.depth,
         lpips_weights: lpips_path.clone(),
-        full_eval_stride: a.full_eval_stride.max(1),
+        full_eval_stride: a
+            .full_eval_stride
+            .unwrap_or_else(|| MethodConfig::full_eval_stride(a.profile))
+            .max(1),
         sheet_views: a.sheet_views,
         depth_eval_max_range: 150.0,
         profile: format!("{:?}", a.profile).to_lowercase(),

@@ -19,7 +19,7 @@ use super::lpips::Lpips;
 use super::metrics;
 use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
 use crate::bridge::{check_disjoint, DEFAULT_EVAL_EPS};
-use crate::depth::{depth_errors, DepthInputs, DepthMap, GroundTruthDepth, DepthProvider};
+use crate::depth::{depth_errors, DepthInputs, DepthMap, DepthProvider, GroundTruthDepth};
 use crate::geometry::{Pinhole, PinholeCamera};
 use crate::img::ImageF32;
 use crate::ingest::mask_iou;
@@ -34,16 +34,16 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Errors of the protocol.
+/// Errors of the protocol. Wrapped errors are boxed to keep `Result`s small.
 #[derive(Debug, thiserror::Error)]
 pub enum ProtocolError {
     #[error(transparent)]
-    Method(#[from] MethodError),
+    Method(Box<MethodError>),
     #[error("bag {path}: {source}")]
     Bag {
         path: String,
         #[source]
-        source: crate::bag::BagError,
+        source: Box<crate::bag::BagError>,
     },
     #[error("bag {path}: evaluation view {index}: {detail}")]
     BadView {
@@ -54,16 +54,44 @@ pub enum ProtocolError {
     #[error("bag {path}: {detail}")]
     Missing { path: String, detail: String },
     #[error(transparent)]
-    Metric(#[from] metrics::MetricError),
+    Metric(Box<metrics::MetricError>),
     #[error(transparent)]
-    Lpips(#[from] super::lpips::LpipsError),
+    Lpips(Box<super::lpips::LpipsError>),
     #[error("cannot write {path}: {detail}")]
     Write { path: String, detail: String },
 }
 
+impl From<MethodError> for ProtocolError {
+    fn from(e: MethodError) -> Self {
+        ProtocolError::Method(Box::new(e))
+    }
+}
+
+impl From<metrics::MetricError> for ProtocolError {
+    fn from(e: metrics::MetricError) -> Self {
+        ProtocolError::Metric(Box::new(e))
+    }
+}
+
+impl From<super::lpips::LpipsError> for ProtocolError {
+    fn from(e: super::lpips::LpipsError) -> Self {
+        ProtocolError::Lpips(Box::new(e))
+    }
+}
+
 /// Train/test split of the protocol.
 #[derive(
-    Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    Deserialize,
+    clap::ValueEnum,
 )]
 #[serde(rename_all = "lowercase")]
 pub enum Setting {
@@ -150,13 +178,13 @@ pub fn read_eval_views(path: &Path) -> Result<Vec<EvalSample>, ProtocolError> {
     let ps = path.display().to_string();
     let reader = EvalViewReader::open(path).map_err(|source| ProtocolError::Bag {
         path: ps.clone(),
-        source,
+        source: Box::new(source),
     })?;
     let mut out = Vec::new();
     for (index, m) in reader.enumerate() {
         let ev = m.map_err(|source| ProtocolError::Bag {
             path: ps.clone(),
-            source,
+            source: Box::new(source),
         })?;
         let bad = |detail: String| ProtocolError::BadView {
             path: ps.clone(),
@@ -169,7 +197,10 @@ pub fn read_eval_views(path: &Path) -> Result<Vec<EvalSample>, ProtocolError> {
             c => return Err(bad(format!("unknown condition {c:?}"))),
         };
         let image = image_to_rgb(&ev.image).map_err(|e| bad(e.to_string()))?;
-        let (w, h) = (ev.camera_info.width as usize, ev.camera_info.height as usize);
+        let (w, h) = (
+            ev.camera_info.width as usize,
+            ev.camera_info.height as usize,
+        );
         if image.width != w || image.height != h {
             return Err(bad(format!(
                 "image {}x{} but camera_info {w}x{h}",
@@ -204,7 +235,7 @@ fn read_ground_truth(path: &Path) -> Result<GroundTruth, ProtocolError> {
     let ps = path.display().to_string();
     let reader = GroundTruthReader::open(path).map_err(|source| ProtocolError::Bag {
         path: ps.clone(),
-        source,
+        source: Box::new(source),
     })?;
     let mut gt = GroundTruth {
         depth: BTreeMap::new(),
@@ -213,7 +244,7 @@ fn read_ground_truth(path: &Path) -> Result<GroundTruth, ProtocolError> {
     for f in reader {
         let f = f.map_err(|source| ProtocolError::Bag {
             path: ps.clone(),
-            source,
+            source: Box::new(source),
         })?;
         if let Some(d) = f.depth {
             gt.depth.insert((f.frame_index, f.camera), d);
@@ -238,9 +269,8 @@ impl FrameDepth for GtFrameDepth<'_> {
         let maps: Option<Vec<ImageF32>> = (0..inputs.cameras.len())
             .map(|c| self.gt.depth.get(&(f, c)).cloned())
             .collect();
-        let maps = maps.ok_or_else(|| {
-            MethodError::BadInput(format!("bag has no /gt depth for frame {f}"))
-        })?;
+        let maps = maps
+            .ok_or_else(|| MethodError::BadInput(format!("bag has no /gt depth for frame {f}")))?;
         Ok(GroundTruthDepth::new(maps, 1000.0).estimate_with_confidence(inputs)?)
     }
 }
@@ -442,8 +472,7 @@ pub fn evaluate_scene(
     };
     let with_bridges = cfg.methods.iter().any(|m| m.uses_bridges());
     for &setting in &cfg.settings {
-        let (train_frames, test_frames) =
-            split(scene.frames.len(), setting, cfg.full_eval_stride);
+        let (train_frames, test_frames) = split(scene.frames.len(), setting, cfg.full_eval_stride);
         let t0 = Instant::now();
         let set = build_training_set(&scene, &train_frames, &cfg.method, depth, with_bridges)?;
         let mut tim = SettingTimings {

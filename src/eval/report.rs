@@ -112,7 +112,11 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
         v.dedup();
         v
     };
-    let _ = writeln!(s, "Depth provider used for training: {}.", providers.join(", "));
+    let _ = writeln!(
+        s,
+        "Depth provider used for training: {}.",
+        providers.join(", ")
+    );
     if suite.scenes.iter().any(|x| x.depth_upper_bound) {
         s.push_str(
             "\n**UPPER BOUND: training used simulator ground-truth depth, not estimated depth; \

@@ -17,7 +17,9 @@ use crate::bridge::{
     ViewSynthesizer,
 };
 use crate::depth::{DepthCamera, DepthInputs, DepthMap, DepthProvider, SphericalSweepStereo};
-use crate::geometry::{erp_to_pinhole, view_set, Erp, PinholeCamera, Pose, ViewKind, ViewSetParams};
+use crate::geometry::{
+    erp_to_pinhole, view_set, Erp, PinholeCamera, Pose, ViewKind, ViewSetParams,
+};
 use crate::img::ImageF32;
 use crate::ingest::{dynamic_masks, DynamicMaskParams};
 use crate::msgs::stitch4d::SceneInfo;
@@ -65,7 +67,7 @@ pub struct SceneFrames {
 pub fn read_scene(path: &Path) -> Result<SceneFrames, MethodError> {
     let err = |source| MethodError::Bag {
         path: path.display().to_string(),
-        source,
+        source: Box::new(source),
     };
     let mut reader = TrainingReader::open(path).map_err(err)?;
     let mut frames = Vec::new();
@@ -282,7 +284,9 @@ pub fn build_training_set(
     let spacing = if scene.info.spacing_m > 0.0 {
         scene.info.spacing_m
     } else if ncam > 1 {
-        true_poses[0].translation.distance(true_poses[1].translation)
+        true_poses[0]
+            .translation
+            .distance(true_poses[1].translation)
     } else {
         1.0
     };
@@ -386,9 +390,9 @@ pub fn build_training_set(
     .collect();
     let mut real = Vec::new();
     for (s, &f) in frames.iter().enumerate() {
-        for c in 0..ncam {
+        for (c, pose) in poses.iter().enumerate() {
             let cam = &scene.frames[f].cameras[c];
-            for (camera, image, _) in views_of(&cam.rgb, None, &poses[c], &specs) {
+            for (camera, image, _) in views_of(&cam.rgb, None, pose, &specs) {
                 let delta = boundary_distance(camera.centre(), &bounds);
                 real.push(SampleView {
                     view: TrainView {
@@ -409,12 +413,9 @@ pub fn build_training_set(
     let mut bridge_views = Vec::new();
     for (bi, s, bv) in &bridge_panos {
         let f = frames[*s];
-        for (camera, image, conf) in views_of(
-            &bv.image,
-            Some(&bv.confidence),
-            &bridges[*bi].pose,
-            &specs,
-        ) {
+        for (camera, image, conf) in
+            views_of(&bv.image, Some(&bv.confidence), &bridges[*bi].pose, &specs)
+        {
             let delta = boundary_distance(camera.centre(), &bounds);
             bridge_views.push(SampleView {
                 view: TrainView {

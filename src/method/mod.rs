@@ -24,8 +24,8 @@ pub mod mvjom;
 pub mod seam;
 
 pub use dataset::{
-    build_training_set, read_scene, FrameDepth, SampleView, SceneFrames, StereoDepth,
-    TrainingSet, ViewSelection,
+    build_training_set, read_scene, FrameDepth, SampleView, SceneFrames, StereoDepth, TrainingSet,
+    ViewSelection,
 };
 pub use mvjom::{train_method, TrainStats, TrainedModel};
 pub use seam::{beta, boundaries, boundary_distance, gamma, inter_loss, Boundary, InterLoss};
@@ -35,14 +35,14 @@ use crate::train::adam::AdamConfig;
 use crate::train::densify::DensifyConfig;
 use serde::{Deserialize, Serialize};
 
-/// Errors of the method pipeline.
+/// Errors of the method pipeline. Wrapped errors are boxed to keep `Result`s small.
 #[derive(Debug, thiserror::Error)]
 pub enum MethodError {
     #[error("bag {path}: {source}")]
     Bag {
         path: String,
         #[source]
-        source: crate::bag::BagError,
+        source: Box<crate::bag::BagError>,
     },
     /// Occurs when the bag's contents cannot support training (too few frames, …).
     #[error("invalid scene input: {0}")]
@@ -51,26 +51,57 @@ pub enum MethodError {
     #[error("invalid method config: {0}")]
     Config(String),
     #[error(transparent)]
-    Depth(#[from] crate::depth::DepthError),
+    Depth(Box<crate::depth::DepthError>),
     #[error(transparent)]
-    Ingest(#[from] crate::ingest::IngestError),
+    Ingest(Box<crate::ingest::IngestError>),
     #[error(transparent)]
-    Bridge(#[from] crate::bridge::BridgeError),
+    Bridge(Box<crate::bridge::BridgeError>),
     #[error(transparent)]
-    Splat(#[from] crate::splat::SplatError),
+    Splat(Box<crate::splat::SplatError>),
     #[error(transparent)]
-    Loss(#[from] crate::train::loss::LossError),
+    Loss(Box<crate::train::loss::LossError>),
     #[error(transparent)]
-    Adam(#[from] crate::train::adam::AdamError),
+    Adam(Box<crate::train::adam::AdamError>),
     #[error(transparent)]
-    Densify(#[from] crate::train::densify::DensifyError),
+    Densify(Box<crate::train::densify::DensifyError>),
     #[error(transparent)]
-    Seam(#[from] seam::SeamError),
+    Seam(Box<seam::SeamError>),
 }
+
+macro_rules! boxed_from {
+    ($($v:ident: $t:ty),*) => {
+        $(impl From<$t> for MethodError {
+            fn from(e: $t) -> Self {
+                MethodError::$v(Box::new(e))
+            }
+        })*
+    };
+}
+
+boxed_from!(
+    Depth: crate::depth::DepthError,
+    Ingest: crate::ingest::IngestError,
+    Bridge: crate::bridge::BridgeError,
+    Splat: crate::splat::SplatError,
+    Loss: crate::train::loss::LossError,
+    Adam: crate::train::adam::AdamError,
+    Densify: crate::train::densify::DensifyError,
+    Seam: seam::SeamError
+);
 
 /// Which compared method to train.
 #[derive(
-    Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    Deserialize,
+    clap::ValueEnum,
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum MethodKind {
@@ -199,6 +230,9 @@ pub struct MethodConfig {
     pub iterations: u64,
     /// Views per step.
     pub batch_size: usize,
+    /// Side (pixels) of the two L_inter renders (they only need the boundary region's
+    /// structure, so they may be smaller than the training views).
+    pub inter_view_size: usize,
     /// SSIM weight λ of the photometric loss.
     pub lambda_ssim: f64,
     pub appearance: AppearanceArg,
@@ -209,7 +243,8 @@ pub struct MethodConfig {
     pub seed: u64,
     /// Initial points: every n-th ERP pixel of each real panorama's estimated depth.
     pub init_stride: usize,
-    /// Initial points: upper bound.
+    /// Initial points: upper bound per location (joint models get this × the number of
+    /// locations, as does `densify.max_gaussians`, so all methods share one total budget).
     pub init_max_points: usize,
     /// Initial points farther than this (metres) are dropped.
     pub init_max_depth: f32,
@@ -250,15 +285,16 @@ impl MethodConfig {
             view_fov_deg: 90.0,
             bridges_per_segment: 4,
             bridge_offset_m: 0.5,
-            real_fraction: 0.5,
-            iterations: 400,
+            real_fraction: 0.7,
+            iterations: 300,
             batch_size: 2,
+            inter_view_size: 48,
             lambda_ssim: crate::train::loss::DEFAULT_LAMBDA_SSIM,
             appearance: AppearanceArg::Lite,
             pose_noise: 0.0,
             seed: 0,
             init_stride: 2,
-            init_max_points: 40_000,
+            init_max_points: 15_000,
             init_max_depth: 400.0,
             init_later_keep: 0.1,
             init_opacity: 0.5,
@@ -266,16 +302,16 @@ impl MethodConfig {
             adam: AdamConfig {
                 // Short CPU runs: colours move 4× faster than SpacetimeGS's 2.5e-3
                 lr_features: 1e-2,
-                lr_means_max_steps: 400,
+                lr_means_max_steps: 300,
                 ..AdamConfig::default()
             },
             densify: DensifyConfig {
                 start_iter: 100,
-                stop_iter: 300,
+                stop_iter: 200,
                 every: 100,
-                prune_stop_iter: 300,
+                prune_stop_iter: 200,
                 opacity_reset_every: 0,
-                max_gaussians: 80_000,
+                max_gaussians: 30_000,
                 ..DensifyConfig::default()
             },
         };
@@ -283,6 +319,7 @@ impl MethodConfig {
             Profile::Mini => base,
             Profile::Ci => Self {
                 view_size: 24,
+                inter_view_size: 16,
                 iterations: 12,
                 init_stride: 8,
                 init_max_points: 3000,
@@ -301,6 +338,7 @@ impl MethodConfig {
             },
             Profile::Paper => Self {
                 view_size: 512,
+                inter_view_size: 512,
                 views: ViewSelection::All,
                 iterations: 60_000,
                 batch_size: 4,
@@ -322,17 +360,33 @@ impl MethodConfig {
         }
     }
 
+    /// Full setting: score every n-th frame (ci 3, mini 2: LPIPS dominates the CPU
+    /// evaluation time; paper 1).
+    pub fn full_eval_stride(p: Profile) -> usize {
+        match p {
+            Profile::Ci => 3,
+            Profile::Mini => 2,
+            Profile::Paper => 1,
+        }
+    }
+
     /// Checks ranges (typed error naming the field).
     pub fn validate(&self) -> Result<(), MethodError> {
         let bad = |s: String| Err(MethodError::Config(s));
         if self.view_size < 4 {
             return bad(format!("view_size {} < 4", self.view_size));
         }
+        if self.inter_view_size < 2 {
+            return bad(format!("inter_view_size {} < 2", self.inter_view_size));
+        }
         if self.batch_size == 0 {
             return bad("batch_size must be ≥ 1".into());
         }
         if !(0.0..=1.0).contains(&self.real_fraction) {
-            return bad(format!("real_fraction {} not in [0, 1]", self.real_fraction));
+            return bad(format!(
+                "real_fraction {} not in [0, 1]",
+                self.real_fraction
+            ));
         }
         if !(self.pose_noise.is_finite() && self.pose_noise >= 0.0) {
             return bad(format!("pose_noise {} must be ≥ 0", self.pose_noise));

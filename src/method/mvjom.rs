@@ -34,6 +34,7 @@ use std::time::Instant;
 
 /// A trained model of one method.
 #[derive(Clone, Debug)]
+#[allow(clippy::large_enum_variant)] // one value per trained method; never in bulk
 pub enum TrainedModel {
     /// One shared set.
     Joint(Gaussians),
@@ -50,19 +51,15 @@ impl TrainedModel {
         }
     }
 
-    /// The set that renders `camera`.
-    pub fn model_for(&self, camera: &PinholeCamera) -> &Gaussians {
+    /// The set that renders `camera` (`None` for an empty per-location list).
+    pub fn model_for(&self, camera: &PinholeCamera) -> Option<&Gaussians> {
         match self {
-            TrainedModel::Joint(g) => g,
+            TrainedModel::Joint(g) => Some(g),
             TrainedModel::PerLocation(v) => {
                 let c = camera.centre();
-                let mut best = &v[0];
-                for e in v {
-                    if e.0.distance(c) < best.0.distance(c) {
-                        best = e;
-                    }
-                }
-                &best.1
+                v.iter()
+                    .min_by(|a, b| a.0.distance(c).total_cmp(&b.0.distance(c)))
+                    .map(|e| &e.1)
             }
         }
     }
@@ -74,7 +71,9 @@ impl TrainedModel {
         camera: &PinholeCamera,
         t: f32,
     ) -> Result<ImageF32, MethodError> {
-        let m = self.model_for(camera);
+        let m = self
+            .model_for(camera)
+            .ok_or_else(|| MethodError::BadInput("per-location model without locations".into()))?;
         let opts = render_options(m.appearance);
         Ok(backend.forward(m, camera, t as f64, &opts)?.color_image())
     }
@@ -180,10 +179,7 @@ fn inter_pair(
         .filter(|v| v.kind == crate::geometry::ViewKind::Centre)
         .collect();
     let spec = centres[rng.below(centres.len())];
-    let (pa, pb) = (
-        set.camera_poses[b.segment],
-        set.camera_poses[b.segment + 1],
-    );
+    let (pa, pb) = (set.camera_poses[b.segment], set.camera_poses[b.segment + 1]);
     let rot: DQuat = pa.rotation.slerp(pb.rotation, 0.5).normalize() * spec.rotation;
     let intr = Pinhole::from_fov(size, size, fov_deg);
     Some((
@@ -224,7 +220,7 @@ fn optimise(
         return Err(MethodError::BadInput("no training views".into()));
     }
     let mut grads = model.zeros_like();
-    let inter_size = cfg.view_size;
+    let inter_size = cfg.inter_view_size;
     let mut last_loss = 0.0;
     for it in 0..cfg.iterations {
         if grads.len() != model.len() || grads.mlp.len() != model.mlp.len() {
@@ -365,7 +361,13 @@ pub fn train_method(
                 stats.bridge_views = set.bridge_views.len();
             }
             let points = set.init_points.iter().flatten().copied().collect();
-            let g = optimise(&views, points, set, cfg, kind, cfg.seed, &mut stats)?;
+            // The Gaussian budget is per location: a joint model of L locations gets L×
+            // the caps, so every method has the same total budget as `per-location`.
+            let l = set.num_cameras.max(1);
+            let mut jcfg = cfg.clone();
+            jcfg.init_max_points = cfg.init_max_points.saturating_mul(l);
+            jcfg.densify.max_gaussians = cfg.densify.max_gaussians.saturating_mul(l);
+            let g = optimise(&views, points, set, &jcfg, kind, cfg.seed, &mut stats)?;
             stats.iterations = cfg.iterations;
             TrainedModel::Joint(g)
         }
