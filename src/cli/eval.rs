@@ -28,8 +28,8 @@ pub enum Suite {
 /// 20 centre views of 64 px per panorama, 4 bridges per segment, 300 steps of batch 2,
 /// 15k initial / 30k max Gaussians, full setting scored on every 2nd frame; sized for the
 /// mini suite in ≤ 30 min on 2 cores), `paper` (120 views of 512 px, 60 000 steps,
-/// batch 4, all frames scored). A YAML/JSON `--config` file (a `MethodConfig`) replaces the profile preset;
-/// flags override both.
+/// batch 4, all frames scored). A JSON `--config` file (a serialized `MethodConfig`,
+/// missing fields take the mini defaults) replaces the preset; flags override both.
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Scene bags to evaluate.
@@ -49,7 +49,7 @@ pub struct Args {
     /// Size preset.
     #[arg(long, value_enum, default_value = "mini")]
     pub profile: Profile,
-    /// A `MethodConfig` file (JSON or YAML-compatible JSON) replacing the preset.
+    /// A `MethodConfig` JSON file replacing the preset.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Methods (repeatable; default all four).
