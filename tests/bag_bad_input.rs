@@ -21,8 +21,11 @@ fn small_chunks() -> WriterOptions {
     }
 }
 
-/// (topic, index, data) of every message, reading to the end; also returns warnings.
-fn read_all(p: &Path) -> (Vec<(String, u64, Vec<u8>)>, Vec<String>, Option<BagError>) {
+/// (topic, index, data) of one message.
+type Msg = (String, u64, Vec<u8>);
+
+/// Every message up to the end or the first error, the warnings, and that error.
+fn read_all(p: &Path) -> (Vec<Msg>, Vec<String>, Option<BagError>) {
     let mut r = match BagReader::open(p) {
         Ok(r) => r,
         Err(e) => return (vec![], vec![], Some(e)),
@@ -273,7 +276,12 @@ fn training_error(p: &Path) -> String {
 fn bad_images_and_poses_name_topic_and_index() {
     let dir = tempfile::tempdir().unwrap();
     let ok_pose = |t| pose_msg(t, [0.0, 0.0, 0.0, 1.0], [1.0, 2.0, 3.0]);
-    let cases: Vec<(&str, Box<dyn Fn(&mut BagWriter)>, Vec<&str>)> = vec![
+    type Case<'a> = (
+        &'static str,
+        Box<dyn Fn(&mut BagWriter) + 'a>,
+        Vec<&'static str>,
+    );
+    let cases: Vec<Case> = vec![
         (
             "yuv422",
             Box::new(|w| {

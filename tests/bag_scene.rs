@@ -221,3 +221,103 @@ fn reader_memory_is_bounded_by_one_chunk() {
     assert!(large <= small * 1.5, "peak grew with bag length: {peaks:?}");
     eprintln!("reader peak buffered bytes (frames, peak, payload bytes): {peaks:?}");
 }
+
+/// The training reader's alternatives: png CompressedImage, bgr8 and mono8 images, poses
+/// from `/tf_static` instead of `/cam{i}/pose`.
+#[test]
+fn training_reader_accepts_compressed_bgr_mono_and_tf_static() {
+    use stitch4d::bag::scene_bag::{
+        compressed_topic, image_topic, SCENE_INFO_TOPIC, TF_STATIC_TOPIC,
+    };
+    use stitch4d::bag::{BagWriter, Qos};
+    use stitch4d::msgs::convert::png_compressed;
+    use stitch4d::msgs::geometry_msgs::{Transform, TransformStamped};
+    use stitch4d::msgs::sensor_msgs::CompressedImage;
+    use stitch4d::msgs::stitch4d::SceneInfo;
+    use stitch4d::msgs::tf2_msgs::TFMessage;
+
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("alt.mcap");
+    let mut w = BagWriter::create(&p).unwrap();
+    w.add_topic::<SceneInfo>(SCENE_INFO_TOPIC, &Qos::LATCHED)
+        .unwrap();
+    w.add_topic::<TFMessage>(TF_STATIC_TOPIC, &Qos::LATCHED)
+        .unwrap();
+    w.add_topic::<CompressedImage>(&compressed_topic(0), &Qos::DEFAULT)
+        .unwrap();
+    w.add_topic::<Image>(&image_topic(1), &Qos::DEFAULT)
+        .unwrap();
+    w.add_topic::<Image>(&image_topic(2), &Qos::DEFAULT)
+        .unwrap();
+    w.write(SCENE_INFO_TOPIC, T0, &scene_info(3, 2)).unwrap();
+    let tf = TFMessage {
+        transforms: (0..3)
+            .map(|c| TransformStamped {
+                header: Header::new(T0, "world"),
+                child_frame_id: format!("cam{c}"),
+                transform: Transform::from(&pose(c)),
+            })
+            .collect(),
+    };
+    w.write(TF_STATIC_TOPIC, T0, &tf).unwrap();
+    for f in 0..2 {
+        let t = T0 + f as u64 * DT;
+        let png = png_compressed(Header::new(t, "cam0"), &rgb(0, f)).unwrap();
+        w.write(&compressed_topic(0), t, &png).unwrap();
+        // bgr8: swap channels of the reference image.
+        let src = rgb(1, f).to_u8();
+        let bgr: Vec<u8> = src.chunks(3).flat_map(|p| [p[2], p[1], p[0]]).collect();
+        let im = Image {
+            header: Header::new(t, "cam1"),
+            height: H as u32,
+            width: W as u32,
+            encoding: "bgr8".into(),
+            is_bigendian: 0,
+            step: (W * 3) as u32,
+            data: bgr,
+        };
+        w.write(&image_topic(1), t, &im).unwrap();
+        let mono = Image {
+            header: Header::new(t, "cam2"),
+            height: H as u32,
+            width: W as u32,
+            encoding: "mono8".into(),
+            is_bigendian: 0,
+            step: W as u32,
+            data: (0..W * H).map(|i| (i * 3 + f) as u8).collect(),
+        };
+        w.write(&image_topic(2), t, &mono).unwrap();
+    }
+    w.finish().unwrap();
+    let sets: Vec<_> = TrainingReader::open(&p)
+        .unwrap()
+        .map(|s| s.unwrap())
+        .collect();
+    assert_eq!(sets.len(), 2);
+    for (f, s) in sets.iter().enumerate() {
+        assert_eq!(s.cameras[0].rgb, rgb(0, f));
+        assert_eq!(s.cameras[1].rgb, rgb(1, f));
+        let g = &s.cameras[2].rgb;
+        assert_eq!(g.channels, 3);
+        assert_eq!(g.pixel(5, 1), [((W + 5) * 3 + f) as f32 / 255.0; 3]);
+        for c in &s.cameras {
+            assert!((c.pose.translation - pose(c.camera).translation).length() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn dropped_writer_leaves_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("never.mcap");
+    {
+        let mut w = stitch4d::bag::BagWriter::create(&p).unwrap();
+        w.add_topic::<Image>("/x", &stitch4d::bag::Qos::DEFAULT)
+            .unwrap();
+        w.write("/x", 5, &Image::default()).unwrap();
+        assert!(dir.path().join("never.mcap.tmp").exists());
+        assert!(!p.exists(), "the bag appears only on finish()");
+    }
+    assert!(!p.exists());
+    assert!(!dir.path().join("never.mcap.tmp").exists());
+}

@@ -97,6 +97,9 @@ fn training_topic(topic: &str) -> bool {
     topic == SCENE_INFO_TOPIC || topic == TF_STATIC_TOPIC || parse_cam_topic(topic).is_some()
 }
 
+/// Training messages allowed before `/scene/info` (e.g. a `/tf_static` written first).
+const MAX_BEFORE_INFO: usize = 64;
+
 /// Writes a scene bag in the layout above.
 pub struct SceneBagWriter {
     bag: BagWriter,
@@ -298,6 +301,10 @@ impl TrainingReader {
             let m = m?;
             if &*m.topic == SCENE_INFO_TOPIC {
                 info = Some(m.decode::<SceneInfo>()?);
+                break;
+            }
+            // Scene info must lead the bag; do not buffer a whole bag looking for it.
+            if early.len() >= MAX_BEFORE_INFO {
                 break;
             }
             early.push(m);
