@@ -34,7 +34,7 @@ fn read_all(p: &Path) -> (Vec<Msg>, Vec<String>, Option<BagError>) {
     let mut err = None;
     for m in r.by_ref() {
         match m {
-            Ok(m) => out.push((m.topic.to_string(), m.index, m.data)),
+            Ok(m) => out.push((m.topic.to_string(), m.index, m.data.to_vec())),
             Err(e) => {
                 err = Some(e);
                 break;

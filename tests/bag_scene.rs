@@ -108,6 +108,8 @@ fn info_from_summary_and_from_scan_agree() {
     assert_eq!(ia.message_count, 1 + 3 * 2 * 4);
     assert_eq!(ia.message_count, ib.message_count);
     assert_eq!((ia.start_ns, ia.end_ns), (T0, T0 + 2 * DT));
+    assert_eq!(ia.duration_ns, 2 * DT);
+    assert!((ia.duration - 0.2).abs() < 1e-12);
     assert_eq!((ib.start_ns, ib.end_ns), (T0, T0 + 2 * DT));
     let counts = |i: &stitch4d::bag::BagInfo| {
         i.topics
@@ -202,9 +204,9 @@ fn reader_memory_is_bounded_by_one_chunk() {
         assert_eq!(n, 1 + frames * 2 * 4);
         let peak = r.buffered_high_water();
         // One message here is at most W*H*4 + header bytes; a chunk holds ≤ chunk + 1 msg,
-        // buffered once compressed and once decompressed, plus its queued copies.
+        // buffered once compressed and once decompressed (messages are views into it).
         let one_msg = (W * H * 4 + 64) as u64;
-        let bound = 3 * (chunk + one_msg);
+        let bound = 2 * (chunk + one_msg);
         assert!(
             peak as u64 <= bound,
             "{frames} frames: peak {peak} > {bound}"

@@ -30,6 +30,8 @@ pub struct BagInfo {
     pub end_ns: u64,
     /// `end_ns − start_ns` in ns.
     pub duration_ns: u64,
+    /// The same in seconds.
+    pub duration: f64,
     pub message_count: u64,
     /// Whether the numbers came from the summary section (else from a full scan).
     pub from_summary: bool,
@@ -38,11 +40,6 @@ pub struct BagInfo {
 }
 
 impl BagInfo {
-    /// Duration in seconds.
-    pub fn duration(&self) -> f64 {
-        self.duration_ns as f64 * 1e-9
-    }
-
     /// A fixed-width table for terminals.
     pub fn to_table(&self) -> String {
         let mut s = format!(
@@ -51,7 +48,7 @@ impl BagInfo {
             self.message_count,
             self.start_ns as f64 * 1e-9,
             self.end_ns as f64 * 1e-9,
-            self.duration(),
+            self.duration,
             if self.from_summary { "summary section" } else { "full scan" }
         );
         let w = self
@@ -126,6 +123,7 @@ pub fn info(path: impl AsRef<Path>) -> Result<BagInfo, BagError> {
             start_ns: start,
             end_ns: end,
             duration_ns: end.saturating_sub(start),
+            duration: end.saturating_sub(start) as f64 * 1e-9,
             message_count: s.message_count,
             from_summary: true,
             warnings: Vec::new(),
@@ -158,6 +156,7 @@ pub fn info(path: impl AsRef<Path>) -> Result<BagInfo, BagError> {
         start_ns: start,
         end_ns: end,
         duration_ns: end.saturating_sub(start),
+        duration: end.saturating_sub(start) as f64 * 1e-9,
         message_count: n,
         from_summary: false,
         warnings: reader.warnings().to_vec(),

@@ -27,7 +27,7 @@ pub mod scene_bag;
 pub mod writer;
 
 pub use info::{info, BagInfo, TopicInfo};
-pub use reader::{BagReader, RawMessage};
+pub use reader::{BagReader, Payload, RawMessage};
 pub use writer::{BagWriter, WriterOptions};
 
 use crate::geometry::GeometryError;

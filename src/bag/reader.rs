@@ -3,8 +3,9 @@
 //!
 //! Streaming: the reader walks top-level records in file order; each chunk is read,
 //! decompressed and CRC-checked alone, and its messages (those passing the topic filter)
-//! are queued. Memory is one chunk (compressed + decompressed) plus its queued messages,
-//! whatever the bag's length; [`BagReader::buffered_high_water`] reports the peak.
+//! are queued as views into the shared decompressed chunk (no per-message copy). Memory is
+//! one chunk, compressed + decompressed, whatever the bag's length;
+//! [`BagReader::buffered_high_water`] reports the peak.
 //! Messages come in file order, which is time order for bags written in time order (ours
 //! are; rosbag2 writes in receive order).
 //!
@@ -38,8 +39,68 @@ pub struct RawMessage {
     pub sequence: u32,
     /// 0-based index of this message within its topic, in file order (what errors name).
     pub index: u64,
-    /// CDR payload including the encapsulation header.
-    pub data: Vec<u8>,
+    /// CDR payload including the encapsulation header (a view into the shared chunk).
+    pub data: Payload,
+}
+
+/// A message payload: a range of the decompressed chunk it came from, shared by all
+/// messages of that chunk, so reading copies no message bytes. Holding a payload keeps
+/// its chunk alive; `to_vec()` it to keep the bytes alone.
+#[derive(Clone)]
+pub struct Payload {
+    buf: Arc<Vec<u8>>,
+    start: usize,
+    end: usize,
+}
+
+impl Payload {
+    fn within(buf: &Arc<Vec<u8>>, part: &[u8]) -> Option<Self> {
+        // Address arithmetic only (no unsafe): is `part` a sub-slice of `buf`?
+        let base = buf.as_ptr() as usize;
+        let start = (part.as_ptr() as usize).checked_sub(base)?;
+        let end = start.checked_add(part.len())?;
+        (end <= buf.len()).then(|| Self {
+            buf: buf.clone(),
+            start,
+            end,
+        })
+    }
+}
+
+impl From<Vec<u8>> for Payload {
+    fn from(v: Vec<u8>) -> Self {
+        let end = v.len();
+        Self {
+            buf: Arc::new(v),
+            start: 0,
+            end,
+        }
+    }
+}
+
+impl std::ops::Deref for Payload {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        &self.buf[self.start..self.end]
+    }
+}
+
+impl AsRef<[u8]> for Payload {
+    fn as_ref(&self) -> &[u8] {
+        self
+    }
+}
+
+impl std::fmt::Debug for Payload {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Payload({} bytes)", self.len())
+    }
+}
+
+impl PartialEq for Payload {
+    fn eq(&self, other: &Self) -> bool {
+        **self == **other
+    }
 }
 
 impl RawMessage {
@@ -123,7 +184,8 @@ impl BagReader {
         &self.warnings
     }
 
-    /// Peak bytes held: record buffer + decompressed chunk + queued message payloads.
+    /// Peak bytes held: record buffer (compressed chunk) + decompressed chunk (+ payloads of
+    /// unchunked messages).
     pub fn buffered_high_water(&self) -> usize {
         self.high_water
     }
@@ -146,8 +208,8 @@ impl BagReader {
         }
     }
 
-    /// Handles one parsed record (top level or inside a chunk).
-    fn on_record(&mut self, rec: Record<'_>) -> Result<(), String> {
+    /// Handles one parsed record (top level, or inside the chunk `chunk`).
+    fn on_record(&mut self, rec: Record<'_>, chunk: Option<&Arc<Vec<u8>>>) -> Result<(), String> {
         match rec {
             Record::Header(h) => {
                 if h.profile != "ros2" {
@@ -202,7 +264,12 @@ impl BagReader {
                         publish_time: header.publish_time,
                         sequence: header.sequence,
                         index,
-                        data: data.into_owned(),
+                        data: match &data {
+                            std::borrow::Cow::Borrowed(b) => chunk
+                                .and_then(|c| Payload::within(c, b))
+                                .unwrap_or_else(|| Payload::from(b.to_vec())),
+                            std::borrow::Cow::Owned(v) => Payload::from(v.clone()),
+                        },
                     });
                 }
             }
@@ -211,18 +278,23 @@ impl BagReader {
         Ok(())
     }
 
-    fn queued_bytes(&self) -> usize {
-        self.queue.iter().map(|m| m.data.len()).sum()
-    }
-
-    fn note_memory(&mut self, extra: usize) {
-        let b = self.stream.buffered() + extra + self.queued_bytes();
+    /// Records the bytes held now: the record buffer, `chunk` (the decompressed chunk the
+    /// queued payloads share) and any queued payload not inside it.
+    fn note_memory(&mut self, chunk: Option<&Arc<Vec<u8>>>) {
+        let own: usize = self
+            .queue
+            .iter()
+            .filter(|m| chunk.is_none_or(|c| !Arc::ptr_eq(c, &m.data.buf)))
+            .map(|m| m.data.len())
+            .sum();
+        let b = self.stream.buffered() + chunk.map_or(0, |c| c.len()) + own;
         self.high_water = self.high_water.max(b);
     }
 
-    fn on_chunk(&mut self, offset: u64, records: &[u8], partial: bool) -> Result<(), BagError> {
-        let r = mcap_io::walk_records(records, partial, |rec| self.on_record(rec));
-        self.note_memory(records.len());
+    fn on_chunk(&mut self, offset: u64, records: Vec<u8>, partial: bool) -> Result<(), BagError> {
+        let records = Arc::new(records);
+        let r = mcap_io::walk_records(&records, partial, |rec| self.on_record(rec, Some(&records)));
+        self.note_memory(Some(&records));
         r.map_err(|(at, reason)| {
             self.corrupt(offset, format!("inside chunk, record at +{at}: {reason}"))
         })
@@ -249,7 +321,7 @@ impl BagReader {
                             let records = mcap_io::open_partial_chunk(&body);
                             let before = self.queue.len();
                             // A cut chunk is not an error: keep its complete records.
-                            let _ = self.on_chunk(offset, &records, true);
+                            let _ = self.on_chunk(offset, records, true);
                             let got = self.queue.len() - before;
                             self.warn(format!(
                                 "bag truncated at byte {len} inside the chunk at byte {offset} \
@@ -270,7 +342,7 @@ impl BagReader {
                     op::CHUNK => {
                         let records = mcap_io::open_chunk(self.stream.body())
                             .map_err(|r| self.corrupt(offset, r))?;
-                        self.on_chunk(offset, &records, false)?;
+                        self.on_chunk(offset, records, false)?;
                     }
                     op::HEADER | op::SCHEMA | op::CHANNEL | op::MESSAGE => {
                         // Small records (or one message of an unchunked bag): copy out of
@@ -278,8 +350,9 @@ impl BagReader {
                         let body = self.stream.body().to_vec();
                         let rec = mcap::parse_record(opcode, &body)
                             .map_err(|e| self.corrupt(offset, e.to_string()))?;
-                        self.on_record(rec).map_err(|r| self.corrupt(offset, r))?;
-                        self.note_memory(0);
+                        self.on_record(rec, None)
+                            .map_err(|r| self.corrupt(offset, r))?;
+                        self.note_memory(None);
                     }
                     // Indexes, statistics, attachments, metadata, unknown opcodes: skipped.
                     _ => {}
