@@ -456,7 +456,12 @@ fn random_byte_flips_never_panic() {
     let mut rng = Rng::new(0x5eed);
     let t = dir.path().join("flip.mcap");
     let (mut errors, mut oks) = (0, 0);
-    for _ in 0..150 {
+    // STITCH4D_FUZZ_ITERS raises the count for a longer local run.
+    let iters = std::env::var("STITCH4D_FUZZ_ITERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(150);
+    for _ in 0..iters {
         let mut b = clean.clone();
         for _ in 0..1 + rng.below(4) {
             let i = rng.below(b.len());
@@ -479,4 +484,39 @@ fn random_byte_flips_never_panic() {
         }
     }
     assert!(errors > 0, "flips were never detected ({oks} clean reads)");
+}
+
+/// CDR decoding of flipped and cut payloads returns errors, never panics, and never
+/// allocates for absurd counts (checked against the bytes left before allocating).
+#[test]
+fn cdr_decode_of_damaged_payloads_never_panics() {
+    use stitch4d::msgs::stitch4d::EvalView;
+    use stitch4d::msgs::tf2_msgs::TFMessage;
+    use stitch4d::msgs::RosMessage;
+    fn churn<T: RosMessage>(valid: Vec<u8>, rng: &mut Rng) -> usize {
+        let mut errors = 0;
+        for i in 0..400 {
+            let mut b = valid.clone();
+            if i % 2 == 0 {
+                b.truncate(rng.below(b.len() + 1));
+            }
+            for _ in 0..1 + rng.below(3) {
+                if !b.is_empty() {
+                    let j = rng.below(b.len());
+                    b[j] = (rng.next_u64() & 0xff) as u8;
+                }
+            }
+            errors += usize::from(T::decode(&b).is_err());
+        }
+        errors
+    }
+    let mut rng = Rng::new(11);
+    let info = scene_info(3, 4);
+    assert!(churn::<SceneInfo>(info.encode(), &mut rng) > 100);
+    assert!(churn::<Image>(image(T0, "rgb8", 4, 2, 12, 24).encode(), &mut rng) > 100);
+    let tf = TFMessage {
+        transforms: vec![Default::default(); 3],
+    };
+    assert!(churn::<TFMessage>(tf.encode(), &mut rng) > 100);
+    assert!(churn::<EvalView>(EvalView::default().encode(), &mut rng) > 100);
 }

@@ -323,3 +323,103 @@ fn dropped_writer_leaves_no_file() {
     assert!(!p.exists());
     assert!(!dir.path().join("never.mcap.tmp").exists());
 }
+
+/// Chunks compressed with lz4 or not compressed at all (other writers' choices) read the
+/// same; `read_topic` decodes one topic.
+#[test]
+fn lz4_and_uncompressed_chunks_read() {
+    use stitch4d::msgs::RosMessage;
+    let dir = tempfile::tempdir().unwrap();
+    for (name, comp) in [("lz4", Some(mcap::Compression::Lz4)), ("none", None)] {
+        let p = dir.path().join(format!("{name}.mcap"));
+        let f = std::io::BufWriter::new(std::fs::File::create(&p).unwrap());
+        let mut w = mcap::WriteOptions::new()
+            .profile("ros2")
+            .compression(comp)
+            .chunk_size(Some(300))
+            .create(f)
+            .unwrap();
+        let s = w
+            .add_schema(Image::TYPE, "ros2msg", Image::definition().as_bytes())
+            .unwrap();
+        let c = w
+            .add_channel(s, "/img", "cdr", &Default::default())
+            .unwrap();
+        for i in 0..5u32 {
+            let im = Image {
+                header: Header::new(u64::from(i), "c"),
+                height: 1,
+                width: 4,
+                encoding: "mono8".into(),
+                is_bigendian: 0,
+                step: 4,
+                data: vec![i as u8; 4],
+            };
+            let h = mcap::records::MessageHeader {
+                channel_id: c,
+                sequence: i,
+                log_time: u64::from(i) * 10,
+                publish_time: 0,
+            };
+            w.write_to_known_channel(&h, &im.encode()).unwrap();
+        }
+        w.finish().unwrap();
+        drop(w);
+        let got: Vec<(u64, Image)> = BagReader::read_topic::<Image>(&p, "/img")
+            .unwrap()
+            .map(|m| m.unwrap())
+            .collect();
+        assert_eq!(got.len(), 5, "{name}");
+        for (i, (t, im)) in got.iter().enumerate() {
+            assert_eq!(*t, i as u64 * 10);
+            assert_eq!(im.data, vec![i as u8; 4]);
+        }
+    }
+}
+
+/// Throughput and memory on full-size ERP frames (512×1024 rgb8, 2 cameras, 10 frames).
+/// Slow-ish: run with `cargo test --test bag_scene -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn full_size_frames_throughput() {
+    use stitch4d::bag::scene_bag::SceneBagWriter;
+    use stitch4d::img::ImageF32;
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("big.mcap");
+    let (w, h) = (1024, 512);
+    let mut info = scene_info(2, 10);
+    info.erp_width = w as u32;
+    info.erp_height = h as u32;
+    let mut img = ImageF32::new(w, h, 3);
+    // A gradient plus noise: compresses about like camera footage would (not to nothing).
+    let mut rng = stitch4d::util::Rng::new(3);
+    for (i, v) in img.data.iter_mut().enumerate() {
+        let x = (i / 3) % w;
+        *v = (x as f64 / w as f64 * 0.7 + rng.f64() * 0.3) as f32;
+    }
+    let t = std::time::Instant::now();
+    let mut bw = SceneBagWriter::create(&p, &info).unwrap();
+    for f in 0..10 {
+        for c in 0..2 {
+            bw.write_camera(c, T0 + f * DT, &img, &pose(c as usize))
+                .unwrap();
+        }
+    }
+    bw.finish().unwrap();
+    let tw = t.elapsed().as_secs_f64();
+    let size = std::fs::metadata(&p).unwrap().len();
+    let t = std::time::Instant::now();
+    let mut tr = TrainingReader::open(&p).unwrap();
+    let n = tr.by_ref().map(|s| s.unwrap()).count();
+    let trd = t.elapsed().as_secs_f64();
+    assert_eq!(n, 10);
+    let raw = 20.0 * (w * h * 3) as f64 / 1e6;
+    eprintln!(
+        "20 frames of {w}x{h} rgb8 ({raw:.1} MB raw): write {tw:.2} s ({:.0} MB/s), file {:.1} MB, \
+         TrainingReader {trd:.2} s ({:.0} MB/s), reader peak {:.1} MB",
+        raw / tw,
+        size as f64 / 1e6,
+        raw / trd,
+        tr.buffered_high_water() as f64 / 1e6
+    );
+}

@@ -179,6 +179,16 @@ impl BagReader {
         Ok(r)
     }
 
+    /// Streams the messages of one topic decoded as `T`, with their log times.
+    pub fn read_topic<T: RosMessage>(
+        path: impl AsRef<Path>,
+        topic: &str,
+    ) -> Result<impl Iterator<Item = Result<(u64, T), BagError>>, BagError> {
+        let want = topic.to_string();
+        let r = Self::open_filtered(path, move |t| t == want)?;
+        Ok(r.map(|m| m.and_then(|m| Ok((m.log_time, m.decode::<T>()?)))))
+    }
+
     /// Warnings so far (truncation, missing footer, unexpected profile).
     pub fn warnings(&self) -> &[String] {
         &self.warnings
