@@ -401,8 +401,7 @@ fn full_size_frames_throughput() {
     let mut bw = SceneBagWriter::create(&p, &info).unwrap();
     for f in 0..10 {
         for c in 0..2 {
-            bw.write_camera(c, T0 + f * DT, &img, &pose(c as usize))
-                .unwrap();
+            bw.write_camera(c, T0 + f * DT, &img, &pose(c)).unwrap();
         }
     }
     bw.finish().unwrap();
@@ -410,7 +409,11 @@ fn full_size_frames_throughput() {
     let size = std::fs::metadata(&p).unwrap().len();
     let t = std::time::Instant::now();
     let mut tr = TrainingReader::open(&p).unwrap();
-    let n = tr.by_ref().map(|s| s.unwrap()).count();
+    let mut n = 0;
+    for s in tr.by_ref() {
+        assert_eq!(s.unwrap().cameras.len(), 2);
+        n += 1;
+    }
     let trd = t.elapsed().as_secs_f64();
     assert_eq!(n, 10);
     let raw = 20.0 * (w * h * 3) as f64 / 1e6;
