@@ -192,6 +192,10 @@ fn our_bag_reads_in_rosbags_and_mcap_ros2() {
             }
         }
     }
+    // rosbags parses the QoS YAML: [history, depth, reliability, durability] rmw enums.
+    let rq = &got["rosbags"]["topics"];
+    assert_eq!(rq["/scene/info"]["qos"], json!([1, 1, 1, 1]));
+    assert_eq!(rq["/cam0/image_raw"]["qos"], json!([1, 10, 1, 2]));
     let m = &got["mcap_ros2"];
     assert_eq!(m["profile"], "ros2");
     let img = &m["topics"]["/cam0/image_raw"];

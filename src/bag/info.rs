@@ -43,11 +43,11 @@ impl BagInfo {
     /// A fixed-width table for terminals.
     pub fn to_table(&self) -> String {
         let mut s = format!(
-            "path:      {}\nmessages:  {}\nstart:     {:.9} s\nend:       {:.9} s\nduration:  {:.3} s\nsource:    {}\n",
+            "path:      {}\nmessages:  {}\nstart:     {} s\nend:       {} s\nduration:  {:.3} s\nsource:    {}\n",
             self.path,
             self.message_count,
-            self.start_ns as f64 * 1e-9,
-            self.end_ns as f64 * 1e-9,
+            secs(self.start_ns),
+            secs(self.end_ns),
             self.duration,
             if self.from_summary { "summary section" } else { "full scan" }
         );
@@ -80,6 +80,11 @@ impl BagInfo {
         }
         s
     }
+}
+
+/// `sec.nanosec` exactly (an f64 of epoch nanoseconds would round).
+fn secs(ns: u64) -> String {
+    format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
 }
 
 /// Reads the bag's topics, counts and time range.

@@ -92,7 +92,9 @@ def read(bag):
     with AnyReader([Path(bag)], default_typestore=ts) as reader:
         topics, msgs = {}, []
         for conn in reader.connections:
-            topics[conn.topic] = {"type": conn.msgtype, "count": conn.msgcount}
+            q = conn.ext.offered_qos_profiles
+            qos = [q[0].history.value, q[0].depth, q[0].reliability.value, q[0].durability.value] if q else []
+            topics[conn.topic] = {"type": conn.msgtype, "count": conn.msgcount, "qos": qos}
         for conn, t, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
             msgs.append({"topic": conn.topic, "log_time": t, **summarize(conn.msgtype, msg)})
