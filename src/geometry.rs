@@ -64,9 +64,7 @@ impl Pose {
     /// within `QUAT_NORM_TOL`; the quaternion is then renormalised.
     pub fn try_from_parts(q: [f64; 4], t: [f64; 3]) -> Result<Self, GeometryError> {
         if q.iter().chain(t.iter()).any(|v| !v.is_finite()) {
-            return Err(GeometryError::NonFinite(format!(
-                "q = {q:?}, t = {t:?}"
-            )));
+            return Err(GeometryError::NonFinite(format!("q = {q:?}, t = {t:?}")));
         }
         let quat = DQuat::from_xyzw(q[0], q[1], q[2], q[3]);
         let norm = quat.length();
@@ -481,10 +479,30 @@ pub fn view_set(params: &ViewSetParams) -> Vec<ViewSpec> {
         let id = DQuat::IDENTITY;
         let kinds = [
             (ViewKind::Centre, id, id, regular),
-            (ViewKind::YawLeft, DQuat::from_rotation_z(delta), id, regular),
-            (ViewKind::YawRight, DQuat::from_rotation_z(-delta), id, regular),
-            (ViewKind::PitchUp, id, DQuat::from_rotation_y(-delta), regular),
-            (ViewKind::PitchDown, id, DQuat::from_rotation_y(delta), regular),
+            (
+                ViewKind::YawLeft,
+                DQuat::from_rotation_z(delta),
+                id,
+                regular,
+            ),
+            (
+                ViewKind::YawRight,
+                DQuat::from_rotation_z(-delta),
+                id,
+                regular,
+            ),
+            (
+                ViewKind::PitchUp,
+                id,
+                DQuat::from_rotation_y(-delta),
+                regular,
+            ),
+            (
+                ViewKind::PitchDown,
+                id,
+                DQuat::from_rotation_y(delta),
+                regular,
+            ),
             (ViewKind::Wide, id, id, wide),
         ];
         for (kind, pre, post, intr) in kinds {
@@ -574,7 +592,9 @@ pub fn cubemap_to_erp(cube: &Cubemap, erp: Erp) -> ImageF32 {
             let face = CubeFace::of_dir(d);
             let fi = CubeFace::ALL.iter().position(|f| *f == face).unwrap_or(0);
             let p_opt = inv[fi] * d;
-            let uv = intr.project(p_opt).unwrap_or(DVec2::splat(0.5 * cube.size as f64));
+            let uv = intr
+                .project(p_opt)
+                .unwrap_or(DVec2::splat(0.5 * cube.size as f64));
             cube.faces[fi].sample_bilinear(uv.x, uv.y, false, &mut px);
             let i = out.idx(u, v, 0);
             out.data[i..i + ch].copy_from_slice(&px);
@@ -681,7 +701,11 @@ mod tests {
         ));
         let a = Pose::look_along(DVec3::new(1.0, 0.0, 2.0), DVec3::new(0.0, 1.0, 0.0));
         let p = DVec3::new(0.3, -0.7, 5.0);
-        assert!(close(a.inverse().transform_point(a.transform_point(p)), p, 1e-12));
+        assert!(close(
+            a.inverse().transform_point(a.transform_point(p)),
+            p,
+            1e-12
+        ));
         let c = a.compose(&a.inverse());
         assert!(close(c.transform_point(p), p, 1e-12));
         assert!(close(a.transform_vector(DVec3::X), DVec3::Y, 1e-12));
@@ -730,7 +754,11 @@ mod tests {
         let dirs = dodecahedron_directions();
         for v in &views {
             let fwd = v.rotation * DVec3::X;
-            let ang = fwd.dot(dirs[v.direction]).clamp(-1.0, 1.0).acos().to_degrees();
+            let ang = fwd
+                .dot(dirs[v.direction])
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
             let (lon, lat) = dir_to_lonlat(fwd);
             let (lon0, lat0) = dir_to_lonlat(dirs[v.direction]);
             let dlon = (lon - lon0 + 3.0 * PI).rem_euclid(TAU) - PI;

@@ -161,17 +161,12 @@ impl ImageF32 {
             4 => image::ExtendedColorType::Rgba8,
             _ => image::ExtendedColorType::Rgb8,
         };
-        image::save_buffer(
-            path,
-            &bytes,
-            self.width as u32,
-            self.height as u32,
-            color,
+        image::save_buffer(path, &bytes, self.width as u32, self.height as u32, color).map_err(
+            |source| ImageError::Write {
+                path: path.display().to_string(),
+                source,
+            },
         )
-        .map_err(|source| ImageError::Write {
-            path: path.display().to_string(),
-            source,
-        })
     }
 
     /// Depth or any scalar image mapped to grey by `v / max` for viewing.
