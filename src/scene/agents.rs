@@ -102,7 +102,10 @@ impl Agent {
                 out.push(Prim::cuboid(
                     DVec3::new(pos.x - half.x, pos.y - half.y, lift),
                     DVec3::new(pos.x + half.x, pos.y + half.y, body_h),
-                    Material::CarBody { rgb: paint },
+                    Material::CarBody {
+                        rgb: paint,
+                        heading: [heading.x as f32, heading.y as f32],
+                    },
                 ));
                 let cab_len = cabin_frac * length;
                 let cab_c = pos - heading * (cabin_shift * length);

@@ -110,6 +110,8 @@ pub(crate) enum Base {
 /// Everything static about a scene plus its agents.
 pub(crate) struct Layout {
     pub roads: Vec<Road>,
+    /// `Road::crossings` of each road, precomputed for ground shading.
+    crossings: Vec<Vec<(f64, f64)>>,
     pub base: Base,
     pub prims: Vec<Prim>,
     pub styles: Vec<BuildingStyle>,
@@ -152,7 +154,7 @@ impl Layout {
             return asphalt(x, y);
         }
         if count == 1 {
-            return self.road_albedo(&self.roads[on[0]], x, y);
+            return self.road_albedo(on[0], x, y);
         }
         for r in &self.roads {
             let (s, c) = r.local(x, y);
@@ -167,13 +169,15 @@ impl Layout {
         }
     }
 
-    fn road_albedo(&self, r: &Road, x: f64, y: f64) -> DVec3 {
+    fn road_albedo(&self, i: usize, x: f64, y: f64) -> DVec3 {
+        let r = &self.roads[i];
         let base = asphalt(x, y);
         let (s, c) = r.local(x, y);
-        let paint = DVec3::splat(0.82) * (0.8 + 0.2 * noise2(x * 3.0, y * 3.0, 71));
-        let yellow = DVec3::new(0.85, 0.65, 0.12) * (0.8 + 0.2 * noise2(x * 3.0, y * 3.0, 72));
+        let wear = 0.8 + 0.2 * noise2(x * 3.0, y * 3.0, 71);
+        let paint = DVec3::splat(0.82) * wear;
+        let yellow = DVec3::new(0.85, 0.65, 0.12) * wear;
         // near a crossing: crosswalk zebra and stop line, no lane lines
-        for (qc, qhw) in r.crossings(&self.roads) {
+        for &(qc, qhw) in &self.crossings[i] {
             let dist = s - qc;
             let ad = dist.abs();
             if ad < qhw + 5.3 {
@@ -218,7 +222,7 @@ impl Layout {
 
 /// Asphalt: grey with large patches, fine grain and sparse bright aggregate.
 fn asphalt(x: f64, y: f64) -> DVec3 {
-    let big = fbm2(x * 0.08, y * 0.08, 81, 3);
+    let big = fbm2(x * 0.08, y * 0.08, 81, 2);
     let fine = noise2(x * 9.0, y * 9.0, 82);
     let speck = if cell_rand(ifloor(x * 20.0).0, ifloor(y * 20.0).0, 83) > 0.97 {
         0.05
@@ -410,7 +414,7 @@ impl Builder {
             ),
             _ => pick(
                 rng,
-                &[[0.12, 0.16, 0.20], [0.16, 0.20, 0.24], [0.10, 0.12, 0.13]],
+                &[[0.20, 0.25, 0.30], [0.26, 0.30, 0.34], [0.16, 0.18, 0.20]],
             ),
         };
         let floor_h = rng.range(3.0, 3.6);
@@ -1544,6 +1548,7 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
     let sun = DVec3::new(h.x * ce, h.y * ce, se);
 
     Layout {
+        crossings: roads.iter().map(|r| r.crossings(&roads)).collect(),
         roads,
         base,
         prims: b.prims,

@@ -157,8 +157,9 @@ pub(crate) enum Material {
     Kerb,
     /// Grass top of raised medians.
     Grass,
-    /// Vehicle lower body: paint with a dark bumper band.
-    CarBody { rgb: [f32; 3] },
+    /// Vehicle lower body: paint with a dark bumper band and lamp strips on the front
+    /// (white) and rear (red) faces; `heading` is the unit travel direction (x, y).
+    CarBody { rgb: [f32; 3], heading: [f32; 2] },
     /// Vehicle cabin: window band between `z0` and `z1`, painted roof and pillars.
     CarCabin { rgb: [f32; 3], z0: f32, z1: f32 },
     /// Traffic-light head: dark housing with three lamps; `green` says which is lit.
@@ -181,8 +182,8 @@ pub(crate) fn albedo(mat: &Material, p: DVec3, n: DVec3, styles: &[BuildingStyle
         Material::Foliage { rgb: c } => {
             let big = noise3(p * 1.3, 21);
             let small = noise3(p * 7.0, 22);
-            let v = 0.55 + 0.5 * big + 0.35 * (small - 0.5);
-            rgb(c) * v.clamp(0.2, 1.4)
+            let v = 0.75 + 0.7 * big + 0.45 * (small - 0.5);
+            rgb(c) * v.clamp(0.3, 1.8)
         }
         Material::Bark => {
             let s = noise2(p.x * 9.0 + p.y * 9.0, p.z * 1.5, 31);
@@ -199,19 +200,31 @@ pub(crate) fn albedo(mat: &Material, p: DVec3, n: DVec3, styles: &[BuildingStyle
             }
         }
         Material::Grass => grass(p.x, p.y),
-        Material::CarBody { rgb: c } => {
+        Material::CarBody { rgb: c, heading } => {
             if p.z < 0.48 {
-                DVec3::splat(0.05)
-            } else {
-                rgb(c)
+                return DVec3::splat(0.05);
             }
+            let h = DVec3::new(heading[0] as f64, heading[1] as f64, 0.0);
+            let facing = n.dot(h);
+            if facing.abs() > 0.5 && p.z > 0.6 && p.z < 0.78 {
+                // lamp strip across the front (white) and rear (red) faces
+                let lamp = if facing > 0.0 {
+                    DVec3::new(0.95, 0.92, 0.8)
+                } else {
+                    DVec3::new(0.7, 0.05, 0.04)
+                };
+                return lamp;
+            }
+            rgb(c)
         }
         Material::CarCabin { rgb: c, z0, z1 } => {
             let (z0, z1) = (z0 as f64, z1 as f64);
             if n.z > 0.5 || p.z < z0 + 0.06 || p.z > z1 - 0.07 {
                 rgb(c)
             } else {
-                DVec3::new(0.05, 0.07, 0.09)
+                // tinted glass, brighter toward the top (view-independent sky sheen)
+                let k = ((p.z - z0) / (z1 - z0)).clamp(0.0, 1.0);
+                DVec3::new(0.07, 0.09, 0.11) + DVec3::new(0.08, 0.10, 0.13) * k
             }
         }
         Material::Signal { green, z0 } => {
@@ -238,7 +251,7 @@ pub(crate) fn albedo(mat: &Material, p: DVec3, n: DVec3, styles: &[BuildingStyle
 
 /// Grass with mown stripes and clumps.
 pub(crate) fn grass(x: f64, y: f64) -> DVec3 {
-    let clump = fbm2(x * 0.35, y * 0.35, 51, 3);
+    let clump = fbm2(x * 0.35, y * 0.35, 51, 2);
     let fine = noise2(x * 4.0, y * 4.0, 52);
     DVec3::new(0.16, 0.30, 0.09) * (0.7 + 0.5 * clump + 0.25 * (fine - 0.5))
         + DVec3::new(0.05, 0.03, 0.0) * (fbm2(x * 0.05, y * 0.05, 53, 2) - 0.3).max(0.0)
@@ -306,8 +319,10 @@ fn facade(st: &BuildingStyle, p: DVec3, n: DVec3) -> DVec3 {
             if frame {
                 return st.trim * 0.6;
             }
-            let shade = 0.6 + 0.5 * cell_rand(bi, -1, st.seed);
-            return st.glass * shade + DVec3::new(0.05, 0.04, 0.02);
+            // shop window: glass over a dim interior that varies per bay
+            let shade = 0.7 + 0.5 * cell_rand(bi, -1, st.seed);
+            let interior = 0.06 + 0.14 * noise2(u * 0.7, z * 0.9, st.seed ^ 8);
+            return st.glass * shade + DVec3::new(0.9, 0.75, 0.55) * interior;
         }
         return wall;
     }
@@ -348,7 +363,7 @@ fn facade(st: &BuildingStyle, p: DVec3, n: DVec3) -> DVec3 {
 }
 
 fn wall_colour(st: &BuildingStyle, u: f64, z: f64, _n: DVec3) -> DVec3 {
-    let g = fbm2(u * 0.4, z * 0.4, st.seed, 3);
+    let g = fbm2(u * 0.4, z * 0.4, st.seed, 2);
     let base = st.base * (0.88 + 0.24 * g);
     match st.kind {
         WallKind::Brick => {

@@ -433,6 +433,22 @@ fn preview_images() {
                 )))
                 .unwrap();
             if seed == 0 {
+                let vps = s.eval_viewpoints(&EvalParams {
+                    size: 256,
+                    ..Default::default()
+                });
+                let views: Vec<Render> = vps
+                    .iter()
+                    .filter(|v| v.condition == EvalCondition::Trajectory && v.offset_m == 5.0)
+                    .map(|v| s.render_pinhole(&v.camera, 0.0, 4))
+                    .collect();
+                let refs: Vec<&ImageF32> = views.iter().map(|r| &r.rgb).collect();
+                crate::img::contact_sheet(&[refs], 4)
+                    .save_png(std::path::Path::new(&format!(
+                        "/tmp/scene_{}_views.png",
+                        area.name()
+                    )))
+                    .unwrap();
                 r.depth
                     .normalized_for_view(60.0)
                     .save_png(std::path::Path::new(&format!(
@@ -486,4 +502,22 @@ fn one_render() {
     };
     let r = bench::run_render_bench(&p, 2);
     println!("{} median {:.3}", area.name(), r.median_s);
+}
+
+#[test]
+#[ignore]
+fn small_render_for_profiling() {
+    let area: Area = std::env::var("AREA")
+        .unwrap_or("intersection".into())
+        .parse()
+        .unwrap();
+    let p = SceneParams {
+        area,
+        erp_width: 256,
+        erp_height: 128,
+        ..Default::default()
+    };
+    let s = Scene::new(&p);
+    let r = s.render_erp(&s.camera_poses()[0], 0.0, p.erp(), 4);
+    println!("{}", hash_render(&r));
 }

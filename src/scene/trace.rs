@@ -185,9 +185,9 @@ pub(crate) struct GridDims {
 #[derive(Clone, Debug)]
 pub(crate) struct Grid {
     offsets: Vec<u32>,
-    items: Vec<u32>,
+    pub items: Vec<u32>,
     /// Highest top of any primitive in the cell (−∞ for empty cells).
-    zmax: Vec<f64>,
+    pub zmax: Vec<f64>,
     pub top: f64,
 }
 
@@ -343,11 +343,24 @@ pub(crate) struct ObjHit {
     pub prim: PrimRef,
 }
 
-/// Everything needed to trace rays at one time: static world plus agents at time t.
+/// Marks a dynamic primitive's index in the merged per-frame cell lists.
+const DYN_BIT: u32 = 1 << 31;
+
+/// One grid cell of a frame: its slice of `Frame::items` and the highest top in it.
+#[derive(Clone, Copy, Debug)]
+struct Cell {
+    start: u32,
+    end: u32,
+    zmax: f64,
+}
+
+/// Everything needed to trace rays at one time: static world plus agents at time t, in
+/// one merged cell table (static items, then dynamic items tagged with `DYN_BIT`).
 pub(crate) struct Frame<'a> {
     pub scene: &'a super::Scene,
     pub dyn_prims: Vec<Prim>,
-    pub dyn_grid: Grid,
+    cells: Vec<Cell>,
+    items: Vec<u32>,
     top: f64,
     /// Highest primitive top per block of `BLOCK`×`BLOCK` cells (static and dynamic).
     block_zmax: Vec<f64>,
@@ -362,24 +375,36 @@ impl<'a> Frame<'a> {
             a.prims_at(t, &mut dyn_prims);
         }
         let dyn_grid = Grid::build(&dyn_prims, &scene.dims);
-        let top = scene.static_grid.top.max(dyn_grid.top);
+        let sg = &scene.static_grid;
+        let top = sg.top.max(dyn_grid.top);
         let g = &scene.dims;
+        let ncell = g.nx * g.ny;
+        let mut cells = Vec::with_capacity(ncell);
+        let mut items = Vec::with_capacity(sg.items.len() + dyn_grid.items.len());
+        for c in 0..ncell {
+            let start = items.len() as u32;
+            items.extend_from_slice(sg.cell_items(c));
+            items.extend(dyn_grid.cell_items(c).iter().map(|k| k | DYN_BIT));
+            cells.push(Cell {
+                start,
+                end: items.len() as u32,
+                zmax: sg.zmax[c].max(dyn_grid.zmax[c]),
+            });
+        }
         let bnx = g.nx.div_ceil(BLOCK);
         let bny = g.ny.div_ceil(BLOCK);
         let mut block_zmax = vec![f64::NEG_INFINITY; bnx * bny];
         for iy in 0..g.ny {
             for ix in 0..g.nx {
-                let c = iy * g.nx + ix;
                 let b = (iy / BLOCK) * bnx + ix / BLOCK;
-                block_zmax[b] = block_zmax[b]
-                    .max(scene.static_grid.zmax[c])
-                    .max(dyn_grid.zmax[c]);
+                block_zmax[b] = block_zmax[b].max(cells[iy * g.nx + ix].zmax);
             }
         }
         Frame {
             scene,
             dyn_prims,
-            dyn_grid,
+            cells,
+            items,
             top,
             block_zmax,
             bnx,
@@ -397,8 +422,9 @@ impl<'a> Frame<'a> {
     /// Closest primitive hit with t < tmax (or, with `any`, the first one found).
     ///
     /// Two-level traversal: a DDA over blocks of `BLOCK`×`BLOCK` cells skips every block
-    /// the ray passes above (sky rays, rays over low areas); inside other blocks a fine DDA
-    /// visits the cells.
+    /// the ray passes above (sky rays, rays over low areas); a fine DDA visits the cells of
+    /// the other blocks, continuing across consecutive visited blocks and restarting only
+    /// after a skip. Cells may be visited twice at block seams; that only costs time.
     pub fn intersect(&self, o: DVec3, d: DVec3, tmax: f64, any: bool) -> Option<ObjHit> {
         let g = &self.scene.dims;
         let inv = safe_inv(d);
@@ -421,67 +447,65 @@ impl<'a> Frame<'a> {
         let bcell = g.cell * BLOCK as f64;
         let (bnx, bny) = (self.bnx, self.bny);
         let mut coarse = Dda::new(o, d, inv, t_start, g.origin, bcell, (0, bnx), (0, bny));
+        let mut fine: Option<(Dda, f64)> = None;
         let mut best: Option<ObjHit> = None;
         let mut best_t = tmax;
         let mut tb_enter = t_start;
         loop {
-            let tb_exit = coarse.t_exit().min(t_end).min(best_t);
+            let tb_exit = coarse.t_exit().min(t_end);
             let b = coarse.iy as usize * bnx + coarse.ix as usize;
             let zlow = (o.z + d.z * tb_enter).min(o.z + d.z * tb_exit);
             if zlow <= self.block_zmax[b] {
-                // fine walk inside this block
-                let x0 = coarse.ix as usize * BLOCK;
-                let y0 = coarse.iy as usize * BLOCK;
-                let xr = (x0, (x0 + BLOCK).min(g.nx));
-                let yr = (y0, (y0 + BLOCK).min(g.ny));
-                let mut fine = Dda::new(o, d, inv, tb_enter, g.origin, g.cell, xr, yr);
-                let mut t_enter = tb_enter;
-                loop {
-                    let t_exit = fine.t_exit().min(tb_exit);
-                    let c = fine.iy as usize * g.nx + fine.ix as usize;
+                let (mut f, mut t_enter) = match fine.take() {
+                    Some(state) => state,
+                    None => (
+                        Dda::new(o, d, inv, tb_enter, g.origin, g.cell, (0, g.nx), (0, g.ny)),
+                        tb_enter,
+                    ),
+                };
+                let mut alive = true;
+                while t_enter < tb_exit {
+                    let t_exit = f.t_exit().min(t_end);
+                    let cell = self.cells[f.iy as usize * g.nx + f.ix as usize];
                     let zl = (o.z + d.z * t_enter).min(o.z + d.z * t_exit);
-                    if zl <= self.scene.static_grid.zmax[c] {
-                        for &k in self.scene.static_grid.cell_items(c) {
-                            let pr = &self.scene.layout.prims[k as usize];
+                    if zl <= cell.zmax {
+                        for &k in &self.items[cell.start as usize..cell.end as usize] {
+                            let (pr, r) = if k & DYN_BIT == 0 {
+                                (&self.scene.layout.prims[k as usize], PrimRef::Static(k))
+                            } else {
+                                let i = k & !DYN_BIT;
+                                (&self.dyn_prims[i as usize], PrimRef::Dynamic(i))
+                            };
+                            // the ray stays above this primitive inside the cell
+                            if zl > pr.hi.z {
+                                continue;
+                            }
                             if let Some((t, n)) = pr.intersect(o, d, inv, best_t) {
                                 best_t = t;
-                                best = Some(ObjHit {
-                                    t,
-                                    n,
-                                    prim: PrimRef::Static(k),
-                                });
+                                best = Some(ObjHit { t, n, prim: r });
                                 if any {
                                     return best;
                                 }
                             }
                         }
                     }
-                    if zl <= self.dyn_grid.zmax[c] {
-                        for &k in self.dyn_grid.cell_items(c) {
-                            let pr = &self.dyn_prims[k as usize];
-                            if let Some((t, n)) = pr.intersect(o, d, inv, best_t) {
-                                best_t = t;
-                                best = Some(ObjHit {
-                                    t,
-                                    n,
-                                    prim: PrimRef::Dynamic(k),
-                                });
-                                if any {
-                                    return best;
-                                }
-                            }
-                        }
-                    }
-                    if best_t <= t_exit {
+                    if best_t <= t_exit || t_exit >= t_end {
                         return best;
                     }
-                    if t_exit >= tb_exit || !fine.advance() {
+                    t_enter = t_exit;
+                    if !f.advance() {
+                        alive = false;
                         break;
                     }
-                    t_enter = t_exit;
                 }
+                if !alive {
+                    return best;
+                }
+                fine = Some((f, t_enter));
+            } else {
+                fine = None;
             }
-            if best_t <= tb_exit || tb_exit >= t_end || !coarse.advance() {
+            if tb_exit >= t_end || !coarse.advance() {
                 return best;
             }
             tb_enter = tb_exit;
