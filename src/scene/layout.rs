@@ -562,8 +562,6 @@ impl Builder {
                 }
             }
             if r.raised_median {
-                let a = r.world(r.lo, -r.median);
-                let b = r.world(r.hi, r.median);
                 let mut s0 = r.lo;
                 let mut pieces = Vec::new();
                 let mut sorted = cuts.clone();
@@ -573,7 +571,6 @@ impl Builder {
                     s0 = qc + qhw + 6.0;
                 }
                 pieces.push((s0, r.hi));
-                let _ = (a, b);
                 for (p0, p1) in pieces {
                     if p1 - p0 < 1.0 {
                         continue;

@@ -1,5 +1,5 @@
 use super::*;
-use crate::geometry::{erp_range_to_pinhole_z, erp_to_pinhole};
+use crate::geometry::{erp_range_to_pinhole_z, erp_to_pinhole, PinholeCamera, Pose};
 
 fn params(area: Area, seed: u64) -> SceneParams {
     SceneParams {
@@ -433,6 +433,21 @@ fn preview_images() {
                 )))
                 .unwrap();
             if seed == 0 {
+                // top-down overview of the layout around the cameras
+                let top = PinholeCamera {
+                    intrinsics: crate::geometry::Pinhole::from_fov(512, 512, 90.0),
+                    pose: Pose::new(
+                        crate::geometry::look_rotation(-DVec3::Z, DVec3::X),
+                        DVec3::new(10.0, 0.0, 60.0),
+                    ),
+                };
+                s.render_pinhole(&top, 0.0, 1)
+                    .rgb
+                    .save_png(std::path::Path::new(&format!(
+                        "/tmp/scene_{}_top.png",
+                        area.name()
+                    )))
+                    .unwrap();
                 let vps = s.eval_viewpoints(&EvalParams {
                     size: 256,
                     ..Default::default()
@@ -468,56 +483,48 @@ fn preview_images() {
 }
 
 #[test]
-#[ignore]
-fn timing_breakdown() {
+fn bench_reports_consistent_numbers() {
+    let p = SceneParams {
+        erp_width: 32,
+        erp_height: 16,
+        ..params(Area::Arterial, 0)
+    };
+    let b = bench::run_render_bench(&p, 3);
+    assert_eq!(b.times_s.len(), 3);
+    assert_eq!((b.width, b.height, b.supersample), (32, 16, 1));
+    assert!(b.min_s <= b.median_s && b.median_s > 0.0);
+    assert!((b.samples_per_s - 512.0 / b.median_s).abs() < 1e-6 * b.samples_per_s);
+    assert_eq!(b.area, "arterial");
+}
+#[test]
+fn cameras_stand_in_a_clear_corridor() {
     for area in Area::ALL {
-        for (ss, sh) in [(4, true), (4, false), (1, true), (1, false)] {
-            let p = SceneParams {
-                area,
-                supersample: ss,
-                shadows: sh,
-                ..Default::default()
-            };
-            let r = bench::run_render_bench(&p, 3);
-            println!(
-                "{} ss {ss} shadows {sh}: median {:.3} min {:.3}",
-                area.name(),
-                r.median_s,
-                r.min_s
-            );
+        let p = SceneParams {
+            locations: 5,
+            ..params(area, 9)
+        };
+        let s = Scene::new(&p);
+        let snap = s.snapshot(0.5);
+        let poses = s.camera_poses();
+        assert_eq!(poses.len(), 5);
+        for pose in &poses {
+            let o = pose.translation;
+            assert!((o.z - 2.5).abs() < 1e-12);
+            let down = snap.trace(o, -DVec3::Z);
+            assert_eq!(down.surface, Surface::Ground, "{area:?} at {o}");
+            // nothing within a metre around the camera, in any horizontal direction
+            for k in 0..16 {
+                let a = k as f64 * std::f64::consts::TAU / 16.0;
+                let h = snap.trace(o, DVec3::new(a.cos(), a.sin(), 0.0));
+                assert!(
+                    h.distance > 1.0,
+                    "{area:?}: obstacle {} m from camera",
+                    h.distance
+                );
+            }
+            // looking along the street, the next metre is clear too
+            let fwd = pose.rotation * DVec3::X;
+            assert!(snap.trace(o, fwd).distance > 1.0);
         }
     }
-}
-
-#[test]
-#[ignore]
-fn one_render() {
-    let area: Area = std::env::var("AREA")
-        .unwrap_or("intersection".into())
-        .parse()
-        .unwrap();
-    let p = SceneParams {
-        area,
-        ..Default::default()
-    };
-    let r = bench::run_render_bench(&p, 2);
-    println!("{} median {:.3}", area.name(), r.median_s);
-}
-
-#[test]
-#[ignore]
-fn small_render_for_profiling() {
-    let area: Area = std::env::var("AREA")
-        .unwrap_or("intersection".into())
-        .parse()
-        .unwrap();
-    let p = SceneParams {
-        area,
-        erp_width: 256,
-        erp_height: 128,
-        ..Default::default()
-    };
-    let s = Scene::new(&p);
-    let r = s.render_erp(&s.camera_poses()[0], 0.0, p.erp(), 4);
-    println!("{}", hash_render(&r));
 }
