@@ -488,7 +488,7 @@ impl Builder {
         while s < road.hi {
             let w = rng.range(width.0, width.1);
             let d = rng.range(depth.0, depth.1);
-            let c0 = road.hw() + road.sidewalk + rng.range(setback.0, setback.1);
+            let c0 = road.hw() + road.sidewalk + 0.25 + rng.range(setback.0, setback.1);
             let a = road.world(s, side * c0);
             let b = road.world(s + w, side * (c0 + d));
             let r = (a.min(b), a.max(b));
@@ -750,6 +750,23 @@ impl Builder {
                 rgb: [0.12, 0.25, 0.08],
             },
         )])
+    }
+
+    /// Planted hedges just outside one sidewalk, between building frontages.
+    fn hedges_along(&mut self, rng: &mut Rng, road: Road, side: f64, every: (f64, f64)) {
+        let mut s = road.lo + rng.range(0.0, every.1);
+        while s < road.hi {
+            let len = rng.range(3.0, 8.0);
+            let c0 = road.hw() + road.sidewalk + rng.range(0.2, 0.6);
+            let a = road.world(s, side * c0);
+            let b = road.world(s + len, side * (c0 + rng.range(0.6, 1.0)));
+            let r = (a.min(b), a.max(b));
+            if !self.hits_road(r, 0.1) && !self.hits_building(pad(r, 0.3)) {
+                let h = rng.range(0.7, 1.3);
+                self.hedge(r.0, r.1, h);
+            }
+            s += len + rng.range(every.0, every.1);
+        }
     }
 
     /// Signal pole at a corner; the head shows green for roads along `green_axis_x`.
@@ -1258,6 +1275,13 @@ pub(crate) fn build(params: &SceneParams) -> Layout {
                     b.furnish(&mut frng, *r, side, trees, 28.0, 14.0)
                 }
                 Area::Arterial => b.furnish(&mut frng, *r, side, None, 35.0, 30.0),
+            }
+        }
+    }
+    if area != Area::Arterial {
+        for r in roads.iter() {
+            for side in [-1.0, 1.0] {
+                b.hedges_along(&mut frng, *r, side, (6.0, 25.0));
             }
         }
     }
