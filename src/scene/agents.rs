@@ -117,6 +117,10 @@ impl Agent {
                         rgb: paint,
                         z0: body_h as f32,
                         z1: height as f32,
+                        centre: [cab_c.x as f32, cab_c.y as f32],
+                        heading: [heading.x as f32, heading.y as f32],
+                        half_len: (0.5 * cab_len) as f32,
+                        half_wid: (0.5 * width - 0.08) as f32,
                     },
                 ));
                 let tyre = Material::Plain {

@@ -160,8 +160,17 @@ pub(crate) enum Material {
     /// Vehicle lower body: paint with a dark bumper band and lamp strips on the front
     /// (white) and rear (red) faces; `heading` is the unit travel direction (x, y).
     CarBody { rgb: [f32; 3], heading: [f32; 2] },
-    /// Vehicle cabin: window band between `z0` and `z1`, painted roof and pillars.
-    CarCabin { rgb: [f32; 3], z0: f32, z1: f32 },
+    /// Vehicle cabin: window band between `z0` and `z1`, painted roof and pillars; the
+    /// cabin's centre (x, y), unit heading and half length / width place the pillars.
+    CarCabin {
+        rgb: [f32; 3],
+        z0: f32,
+        z1: f32,
+        centre: [f32; 2],
+        heading: [f32; 2],
+        half_len: f32,
+        half_wid: f32,
+    },
     /// Traffic-light head: dark housing with three lamps; `green` says which is lit.
     Signal { green: bool, z0: f32 },
     /// Lamp head: bright diffuser underneath.
@@ -217,9 +226,29 @@ pub(crate) fn albedo(mat: &Material, p: DVec3, n: DVec3, styles: &[BuildingStyle
             }
             rgb(c)
         }
-        Material::CarCabin { rgb: c, z0, z1 } => {
+        Material::CarCabin {
+            rgb: c,
+            z0,
+            z1,
+            centre,
+            heading,
+            half_len,
+            half_wid,
+        } => {
             let (z0, z1) = (z0 as f64, z1 as f64);
-            if n.z > 0.5 || p.z < z0 + 0.06 || p.z > z1 - 0.07 {
+            let h = DVec3::new(heading[0] as f64, heading[1] as f64, 0.0);
+            let side = DVec3::new(-h.y, h.x, 0.0);
+            let rel = p - DVec3::new(centre[0] as f64, centre[1] as f64, 0.0);
+            let along = rel.dot(h);
+            let across = rel.dot(side);
+            let frame = if n.dot(h).abs() > 0.5 {
+                // windscreen / rear window: frame at the cabin's sides
+                across.abs() > half_wid as f64 - 0.1
+            } else {
+                // side windows: A/C pillars at the ends and a B pillar in the middle
+                along.abs() > half_len as f64 - 0.14 || along.abs() < 0.06
+            };
+            if n.z > 0.5 || p.z < z0 + 0.06 || p.z > z1 - 0.07 || frame {
                 rgb(c)
             } else {
                 // tinted glass, brighter toward the top (view-independent sky sheen)

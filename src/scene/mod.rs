@@ -9,14 +9,17 @@
 //! cameras stand on the +y sidewalk (or verge), `spacing_m` apart, centred on x = 0, at
 //! `camera_height_m`, body x looking along +x. Roads are axis-aligned with lanes, painted
 //! centre/lane/edge lines, crosswalk zebras and stop lines near junctions, kerb stones and
-//! paved sidewalks. Three presets mirror U-S4D's areas:
+//! paved sidewalks. Street furniture, trees and agents keep out of a 1.3 m corridor around
+//! the camera street, so cameras and evaluation viewpoints never start inside an object.
+//! Three presets mirror U-S4D's areas:
 //! - `Intersection`: a four-lane street meeting a four-lane cross street just ahead of the
 //!   cameras, 10–35 m mid-rise blocks in two rows plus background blocks, street trees,
-//!   lamps, benches, bins, signs and signals; dense traffic (7–12 m/s through traffic,
+//!   hedges, lamps, benches, bins, signs and signals; dense traffic (7–12 m/s through traffic,
 //!   outbound cross traffic, queues at the red signal) and ~35 pedestrians on sidewalks and
 //!   crosswalks.
-//! - `Residential`: a narrow two-lane street between contiguous 18–90 m towers, side
-//!   streets every 60–90 m; some cars (6–9 m/s) and ~10 pedestrians.
+//! - `Residential`: a narrow two-lane street (12 m façade to façade) between contiguous
+//!   18–90 m towers, side streets every 60–90 m, parallel streets behind the blocks; some
+//!   cars (5–9 m/s) and ~10 pedestrians.
 //! - `Arterial`: a divided four-lane road with a raised grass median, wide grass verges,
 //!   sparse low (4–12 m) buildings set far back, tree rows, hedges, a T junction, and a far
 //!   horizon of low hills 900 m away; fast traffic (10.5–12 m/s) with trucks, few walkers.
@@ -554,6 +557,8 @@ impl Scene {
 
     /// Evaluation viewpoints: trajectory-interpolation views every metre strictly between
     /// neighbouring cameras, and seen views at each camera, `p.headings` headings each.
+    /// Order: all trajectory views (by segment, offset, heading), then all seen views (by
+    /// camera, heading). Render them for every frame with `render_pinhole`.
     pub fn eval_viewpoints(&self, p: &EvalParams) -> Vec<EvalViewpoint> {
         eval_views::viewpoints(self, p)
     }

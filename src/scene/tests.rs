@@ -528,3 +528,19 @@ fn cameras_stand_in_a_clear_corridor() {
         }
     }
 }
+
+/// Full-size timing of every area (run with `--ignored --nocapture`; the CLI's
+/// `stitch4d bench scene` will report the same `BenchResult`).
+#[test]
+#[ignore]
+fn bench_full_size() {
+    for area in Area::ALL {
+        let p = SceneParams {
+            area,
+            ..Default::default()
+        };
+        let b = bench::run_render_bench(&p, 5);
+        assert_eq!((b.width, b.height, b.supersample), (1024, 512, 4));
+        println!("{}", serde_json::to_string(&b).unwrap());
+    }
+}
