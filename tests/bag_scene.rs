@@ -426,3 +426,51 @@ fn full_size_frames_throughput() {
         tr.buffered_high_water() as f64 / 1e6
     );
 }
+
+/// rosbag2 logs in receive order: cameras of neighbouring stamps may interleave. Sets are
+/// still assembled by stamp (within a reorder window of 3 stamps).
+#[test]
+fn training_reader_reassembles_interleaved_stamps() {
+    use stitch4d::bag::scene_bag::{image_topic, pose_topic, SCENE_INFO_TOPIC};
+    use stitch4d::bag::{BagWriter, Qos};
+    use stitch4d::msgs::convert::rgb8_image;
+    use stitch4d::msgs::geometry_msgs::PoseStamped;
+    use stitch4d::msgs::stitch4d::SceneInfo;
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("il.mcap");
+    let mut w = BagWriter::create(&p).unwrap();
+    w.add_topic::<SceneInfo>(SCENE_INFO_TOPIC, &Qos::LATCHED)
+        .unwrap();
+    for c in 0..2 {
+        w.add_topic::<Image>(&image_topic(c), &Qos::DEFAULT)
+            .unwrap();
+        w.add_topic::<PoseStamped>(&pose_topic(c), &Qos::DEFAULT)
+            .unwrap();
+    }
+    w.write(SCENE_INFO_TOPIC, T0, &scene_info(2, 3)).unwrap();
+    let put = |w: &mut BagWriter, c: usize, f: usize, log: u64| {
+        let t = T0 + f as u64 * DT;
+        let im = rgb8_image(Header::new(t, format!("cam{c}")), &rgb(c, f)).unwrap();
+        w.write(&image_topic(c), log, &im).unwrap();
+        let ps = PoseStamped {
+            header: Header::new(t, "world"),
+            pose: (&pose(c)).into(),
+        };
+        w.write(&pose_topic(c), log, &ps).unwrap();
+    };
+    // cam1 lags cam0 by two frames.
+    let order = [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)];
+    for (k, &(c, f)) in order.iter().enumerate() {
+        put(&mut w, c, f, T0 + k as u64);
+    }
+    w.finish().unwrap();
+    let sets: Vec<_> = TrainingReader::open(&p)
+        .unwrap()
+        .map(|s| s.unwrap())
+        .collect();
+    assert_eq!(sets.len(), 3);
+    for (f, s) in sets.iter().enumerate() {
+        assert_eq!(s.stamp_ns, T0 + f as u64 * DT);
+        assert_eq!(s.cameras[1].rgb, rgb(1, f));
+    }
+}

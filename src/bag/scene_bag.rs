@@ -19,7 +19,9 @@
 //!
 //! Timing: `log_time = publish_time = header.stamp` (ns). All topics of one frame share a
 //! stamp; messages are written in time order (the writer rejects a stamp older than the
-//! previous frame's). `/scene/info` is written at the first frame's stamp; eval views are
+//! previous frame's). The training reader groups by `header.stamp`, not file order, and
+//! tolerates cameras of up to 3 neighbouring stamps interleaving (recorded bags log in
+//! receive order); it holds at most 4 partial frame sets. `/scene/info` is written at the first frame's stamp; eval views are
 //! logged at `max(view stamp, last log time)` so the file stays ordered.
 
 pub use super::ground_truth::{EvalViewReader, GroundTruthFrame, GroundTruthReader};
@@ -33,7 +35,7 @@ use crate::msgs::sensor_msgs::{CompressedImage, Image};
 use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::{EvalView, SceneInfo};
 use crate::msgs::tf2_msgs::TFMessage;
-use std::collections::VecDeque;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 pub const SCENE_INFO_TOPIC: &str = "/scene/info";
@@ -248,6 +250,15 @@ pub struct FrameSet {
     pub cameras: Vec<CameraFrame>,
 }
 
+/// Newer stamps that may be pending before the oldest incomplete set is an error.
+const REORDER_WINDOW: usize = 3;
+
+/// A frame set being assembled.
+struct Partial {
+    rgb: Vec<Option<ImageF32>>,
+    pose: Vec<Option<Pose>>,
+}
+
 /// A decoded training-topic message.
 enum TrainMsg {
     Rgb(usize, ImageF32),
@@ -283,7 +294,11 @@ pub struct TrainingReader {
     info: SceneInfo,
     /// tf_static poses per camera (fallback when a set has no `/cam{i}/pose`).
     static_poses: Vec<Option<Pose>>,
-    pending: VecDeque<(u64, TrainMsg)>,
+    /// Partial frame sets by stamp (at most `REORDER_WINDOW + 1`).
+    pending: BTreeMap<u64, Partial>,
+    /// Whether camera i has had a `/cam{i}/pose` message (then every set needs one).
+    pose_topic: Vec<bool>,
+    last_emitted: Option<u64>,
     frame_index: usize,
     failed: bool,
     /// Set once the underlying reader has no more messages.
@@ -319,7 +334,9 @@ impl TrainingReader {
             reader,
             info,
             static_poses: vec![None; n],
-            pending: VecDeque::new(),
+            pending: BTreeMap::new(),
+            pose_topic: vec![false; n],
+            last_emitted: None,
             frame_index: 0,
             failed: false,
             exhausted: false,
@@ -393,61 +410,82 @@ impl TrainingReader {
                 (ps.header.stamp.to_nanos(), TrainMsg::Pose(cam, pose))
             }
         };
-        self.pending.push_back((stamp, msg));
+        if self.last_emitted.is_some_and(|l| stamp <= l) {
+            // Only a duplicate image or a pose that came after its set was completed (by a
+            // static pose) can land here; the set is already out, so the message is moot.
+            tracing::debug!(
+                "{} message {}: late for stamp {stamp} ns, ignored",
+                m.topic,
+                m.index
+            );
+            return Ok(());
+        }
+        let n = self.info.num_cameras as usize;
+        let set = self.pending.entry(stamp).or_insert_with(|| Partial {
+            rgb: vec![None; n],
+            pose: vec![None; n],
+        });
+        match msg {
+            TrainMsg::Rgb(c, i) => set.rgb[c] = Some(i),
+            TrainMsg::Pose(c, p) => {
+                self.pose_topic[c] = true;
+                set.pose[c] = Some(p);
+            }
+        }
         Ok(())
     }
 
-    /// Builds the set for the oldest pending stamp once a later stamp (or the end) shows it
-    /// is complete.
+    /// Whether the partial set holds everything: each camera's image, and its pose at this
+    /// stamp (or, for a camera that never had a `/cam{i}/pose` message, its static pose).
+    fn complete(&self, set: &Partial) -> bool {
+        (0..set.rgb.len()).all(|c| {
+            set.rgb[c].is_some()
+                && (set.pose[c].is_some()
+                    || (!self.pose_topic[c] && self.static_poses[c].is_some()))
+        })
+    }
+
+    /// Emits the oldest pending set once it is complete, or once `REORDER_WINDOW` newer
+    /// stamps are pending (rosbag2 logs in receive order, so cameras of neighbouring
+    /// stamps may interleave), or at the end of the bag.
     fn next_set(&mut self) -> Result<Option<FrameSet>, BagError> {
         loop {
-            let first = self.pending.front().map(|p| p.0);
-            let last = self.pending.back().map(|p| p.0);
-            let complete = match (first, last) {
-                (Some(f), Some(l)) => f != l,
-                _ => false,
+            let ready = match self.pending.first_key_value() {
+                Some((_, set)) => {
+                    self.complete(set) || self.pending.len() > REORDER_WINDOW || self.exhausted
+                }
+                None if self.exhausted => return Ok(None),
+                None => false,
             };
-            if !complete {
+            if !ready {
                 match self.reader.next() {
-                    Some(m) => {
-                        let m = m?;
-                        self.accept(&m)?;
-                        continue;
-                    }
-                    None if self.pending.is_empty() => return Ok(None),
+                    Some(m) => self.accept(&m?)?,
                     None => self.exhausted = true,
                 }
+                continue;
             }
-            let stamp = first.unwrap_or_default();
-            let n = self.info.num_cameras as usize;
-            let mut rgb: Vec<Option<ImageF32>> = vec![None; n];
-            let mut pose: Vec<Option<Pose>> = vec![None; n];
-            while self.pending.front().is_some_and(|p| p.0 == stamp) {
-                if let Some((_, msg)) = self.pending.pop_front() {
-                    match msg {
-                        TrainMsg::Rgb(c, i) => rgb[c] = Some(i),
-                        TrainMsg::Pose(c, p) => pose[c] = Some(p),
-                    }
-                }
-            }
+            let Some((stamp, set)) = self.pending.pop_first() else {
+                continue;
+            };
+            self.last_emitted = Some(stamp);
             let frame_index = self.frame_index;
             self.frame_index += 1;
             // The last set of a truncated bag is usually incomplete: drop it with a warning
             // instead of failing (the bag's complete prefix stays usable).
-            let incomplete = (0..n)
-                .any(|c| rgb[c].is_none() || (pose[c].is_none() && self.static_poses[c].is_none()));
-            if incomplete
+            if !self.complete(&set)
                 && self.exhausted
                 && self.pending.is_empty()
                 && !self.reader.warnings().is_empty()
             {
-                let w = format!("dropped incomplete last frame set at stamp {stamp} ns (frame {frame_index}) of a damaged bag");
+                let w = format!(
+                    "dropped incomplete last frame set at stamp {stamp} ns (frame {frame_index}) of a damaged bag"
+                );
                 tracing::warn!("{w}");
                 self.own_warnings.push(w);
                 return Ok(None);
             }
-            let mut cameras = Vec::with_capacity(n);
-            for (c, (r, p)) in rgb.into_iter().zip(pose).enumerate() {
+            let mut cameras = Vec::with_capacity(set.rgb.len());
+            for (c, (r, p)) in set.rgb.into_iter().zip(set.pose).enumerate() {
                 let missing = |what| BagError::MissingCamera {
                     camera: c,
                     stamp_ns: stamp,
@@ -455,7 +493,13 @@ impl TrainingReader {
                     what,
                 };
                 let rgb = r.ok_or_else(|| missing("image"))?;
-                let pose = p.or(self.static_poses[c]).ok_or_else(|| missing("pose"))?;
+                let pose = match p {
+                    Some(p) => p,
+                    None if !self.pose_topic[c] => {
+                        self.static_poses[c].ok_or_else(|| missing("pose"))?
+                    }
+                    None => return Err(missing("pose")),
+                };
                 cameras.push(CameraFrame {
                     camera: c,
                     rgb,
