@@ -339,11 +339,16 @@ impl BagReader {
                                  of that chunk, the rest is lost"
                             ));
                         }
-                        _ => {
+                        None => {
+                            self.warn(format!(
+                                "bag truncated at byte {len}: the record header or closing magic \
+                                 at byte {offset} is cut off"
+                            ));
+                        }
+                        Some(code) => {
                             self.warn(format!(
                                 "bag truncated at byte {len} inside a record at byte {offset} \
-                                 (opcode {:#04x}, {declared} bytes declared)",
-                                opcode.unwrap_or(0)
+                                 (opcode {code:#04x}, {declared} bytes declared)"
                             ));
                         }
                     }
@@ -370,18 +375,6 @@ impl BagReader {
             }
         }
         Ok(())
-    }
-
-    /// Reads the rest of the bag and counts messages per topic (filter applies).
-    pub fn count_all(&mut self) -> Result<HashMap<String, (String, u64)>, BagError> {
-        let mut out: HashMap<String, (String, u64)> = HashMap::new();
-        for m in self.by_ref() {
-            let m = m?;
-            out.entry(m.topic.to_string())
-                .or_insert_with(|| (m.type_name.to_string(), 0))
-                .1 += 1;
-        }
-        Ok(out)
     }
 }
 

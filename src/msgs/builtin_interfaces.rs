@@ -16,10 +16,11 @@ ros_message! {
 }
 
 impl Time {
-    /// Splits a nanosecond stamp (what bags use for log time) into sec/nanosec.
+    /// Splits a nanosecond stamp (what bags use for log time) into sec/nanosec. `sec` is
+    /// an int32 on the wire, so stamps past 2038-01-19 saturate.
     pub fn from_nanos(ns: u64) -> Self {
         Self {
-            sec: (ns / 1_000_000_000) as i32,
+            sec: (ns / 1_000_000_000).min(i32::MAX as u64) as i32,
             nanosec: (ns % 1_000_000_000) as u32,
         }
     }
