@@ -1,5 +1,5 @@
 //! Owns rosbag2 MCAP storage: writing ([`BagWriter`]) and streaming reading ([`BagReader`])
-//! of bags, `bag info` ([`info`]), and the topic layout of stitch4d scene bags
+//! of bags, `bag info` ([`info()`]), and the topic layout of stitch4d scene bags
 //! ([`scene_bag`], with ground truth kept apart in [`ground_truth`]). Does not own message
 //! layouts (`msgs`).
 //!
@@ -16,8 +16,12 @@
 //! durations as `sec: 9223372036, nsec: 854775807`. Humble can only read integers; Jazzy's
 //! reader accepts both integers and its own strings, so integers serve both.
 //!
-//! Reading is streaming (see [`reader`]): memory holds one chunk (compressed + decompressed)
-//! plus the messages of that chunk that pass the topic filter, whatever the bag's length.
+//! Reading is streaming (see [`reader`]): memory holds one chunk, compressed and
+//! decompressed, whatever the bag's length; messages are views into the decompressed chunk.
+//! Measured with 16 KiB chunks: peak 19.0 KB for a 10-frame bag and 19.1 KB for an
+//! 80-frame bag (`tests/bag_scene.rs`, `reader_memory_is_bounded_by_one_chunk`).
+//!
+//! Topic layout of scene bags: [`scene_bag`] (table of every topic and type there).
 
 pub mod ground_truth;
 pub mod info;

@@ -1,6 +1,6 @@
 //! Owns the mirror of ROS package `geometry_msgs`: `Point`, `Quaternion`, `Pose`,
 //! `PoseStamped`, `Vector3`, `Transform`, `TransformStamped`, plus conversion to and from
-//! [`geometry::Pose`](crate::geometry::Pose) with validation.
+//! [`crate::geometry::Pose`] with validation.
 
 use super::ros_message;
 use super::std_msgs::Header;
