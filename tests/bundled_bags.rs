@@ -1,6 +1,7 @@
 //! The bundled bags in bags/ are what `stitch4d synth --preset mini --out-dir bags`
 //! writes (issue #2: "reproducible by one documented command; a test regenerates one
 //! and compares"), they stay within the 25 MB budget, and they read back completely.
+#![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use stitch4d::bag::ground_truth::{EvalViewReader, GroundTruthReader};
