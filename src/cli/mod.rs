@@ -2,6 +2,7 @@
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
 pub mod bag;
+pub mod bench;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -22,6 +23,8 @@ pub struct Cli {
 pub enum Command {
     /// Inspect rosbag2 MCAP bags.
     Bag(bag::Args),
+    /// Time the rasterizer (forward and backward) on synthetic scenes.
+    Bench(bench::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -30,6 +33,7 @@ pub fn main() -> ExitCode {
     init_logging();
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
+        Command::Bench(a) => bench::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
