@@ -19,7 +19,8 @@
 //!
 //! The separable filter is exact for zero padding: padding the image with zeros and
 //! filtering rows then columns equals the 2-D zero-padded correlation with g gᵀ.
-//! All accumulation is in f64.
+//! The metric functions compute in f64; the core is generic ([`SsimFloat`]) so the training
+//! loss can run it in f32.
 
 use crate::img::ImageF32;
 use rayon::prelude::*;
@@ -119,27 +120,68 @@ pub fn ssim_taps() -> [f64; 2 * SSIM_RADIUS + 1] {
     g
 }
 
+/// Float types the SSIM core runs in: f64 for metrics and gradient checks, f32 for the
+/// training loss (half the memory traffic, twice the SIMD width).
+pub trait SsimFloat:
+    num_traits::Float + Send + Sync + std::iter::Sum + std::ops::AddAssign + 'static
+{
+    fn from_f64(x: f64) -> Self;
+    fn from_f32(x: f32) -> Self;
+    fn widen(self) -> f64;
+}
+
+impl SsimFloat for f32 {
+    fn from_f64(x: f64) -> Self {
+        x as f32
+    }
+    fn from_f32(x: f32) -> Self {
+        x
+    }
+    fn widen(self) -> f64 {
+        self as f64
+    }
+}
+
+impl SsimFloat for f64 {
+    fn from_f64(x: f64) -> Self {
+        x
+    }
+    fn from_f32(x: f32) -> Self {
+        x as f64
+    }
+    fn widen(self) -> f64 {
+        self
+    }
+}
+
+fn taps_as<T: SsimFloat>() -> Vec<T> {
+    ssim_taps().iter().map(|&v| T::from_f64(v)).collect()
+}
+
 /// Zero-padded separable Gaussian filter of one planar `w`×`h` channel ("same" output).
 /// The window is symmetric, so this is also its own adjoint (used by the backward pass).
-pub fn gaussian_filter(src: &[f64], w: usize, h: usize, g: &[f64]) -> Vec<f64> {
+pub fn gaussian_filter<T: SsimFloat>(src: &[T], w: usize, h: usize, g: &[T]) -> Vec<T> {
     let r = g.len() / 2;
-    let mut tmp = vec![0.0; w * h];
-    // rows
+    let mut tmp = vec![T::zero(); w * h];
+    // rows: one shifted axpy per tap (out[x] += g[k]·row[x + k − r] over the x range
+    // where the source index is inside the row), which vectorises
     for y in 0..h {
         let row = &src[y * w..(y + 1) * w];
         let out = &mut tmp[y * w..(y + 1) * w];
-        for (x, o) in out.iter_mut().enumerate() {
-            let k0 = r.saturating_sub(x);
-            let k1 = (w + r - x).min(g.len());
-            *o = g[k0..k1]
-                .iter()
-                .zip(&row[x + k0 - r..x + k1 - r])
-                .map(|(a, b)| a * b)
-                .sum();
+        for (k, &gk) in g.iter().enumerate() {
+            let x0 = r.saturating_sub(k);
+            let x1 = (w + r).saturating_sub(k).min(w);
+            if x0 >= x1 {
+                continue;
+            }
+            let src_row = &row[x0 + k - r..x1 + k - r];
+            for (o, &v) in out[x0..x1].iter_mut().zip(src_row) {
+                *o += gk * v;
+            }
         }
     }
     // columns, row-at-a-time so the inner loop runs over contiguous memory
-    let mut dst = vec![0.0; w * h];
+    let mut dst = vec![T::zero(); w * h];
     for y in 0..h {
         let k0 = r.saturating_sub(y);
         let k1 = (h + r - y).min(g.len());
@@ -155,38 +197,40 @@ pub fn gaussian_filter(src: &[f64], w: usize, h: usize, g: &[f64]) -> Vec<f64> {
     dst
 }
 
-/// Planar (channel-major) f64 copy of an interleaved image.
-fn planar(img: &ImageF32) -> Vec<Vec<f64>> {
+/// Planar (channel-major) copy of an interleaved image.
+fn planar<T: SsimFloat>(img: &ImageF32) -> Vec<Vec<T>> {
     let n = img.width * img.height;
     (0..img.channels)
         .map(|c| {
             (0..n)
-                .map(|p| img.data[p * img.channels + c] as f64)
+                .map(|p| T::from_f32(img.data[p * img.channels + c]))
                 .collect()
         })
         .collect()
 }
 
-/// Per-channel local statistics of one SSIM evaluation, kept for the backward pass.
-struct ChannelStats {
-    mu_x: Vec<f64>,
-    mu_y: Vec<f64>,
-    /// σx² + σy² + C2 and the other three factors of S, per pixel.
-    a1: Vec<f64>,
-    a2: Vec<f64>,
-    b1: Vec<f64>,
-    b2: Vec<f64>,
+/// Per-channel local statistics of one SSIM evaluation, kept for the backward pass:
+/// μx, μy and the four factors of S = A1·A2/(B1·B2) per pixel.
+struct ChannelStats<T> {
+    mu_x: Vec<T>,
+    mu_y: Vec<T>,
+    a1: Vec<T>,
+    a2: Vec<T>,
+    b1: Vec<T>,
+    b2: Vec<T>,
 }
 
-fn channel_stats(x: &[f64], y: &[f64], w: usize, h: usize, g: &[f64]) -> ChannelStats {
-    let xx: Vec<f64> = x.iter().map(|v| v * v).collect();
-    let yy: Vec<f64> = y.iter().map(|v| v * v).collect();
-    let xy: Vec<f64> = x.iter().zip(y).map(|(a, b)| a * b).collect();
+fn channel_stats<T: SsimFloat>(x: &[T], y: &[T], w: usize, h: usize, g: &[T]) -> ChannelStats<T> {
+    let xx: Vec<T> = x.iter().map(|&v| v * v).collect();
+    let yy: Vec<T> = y.iter().map(|&v| v * v).collect();
+    let xy: Vec<T> = x.iter().zip(y).map(|(&a, &b)| a * b).collect();
     let mu_x = gaussian_filter(x, w, h, g);
     let mu_y = gaussian_filter(y, w, h, g);
     let sxx = gaussian_filter(&xx, w, h, g);
     let syy = gaussian_filter(&yy, w, h, g);
     let sxy = gaussian_filter(&xy, w, h, g);
+    let (c1, c2) = (T::from_f64(SSIM_C1), T::from_f64(SSIM_C2));
+    let two = T::from_f64(2.0);
     let n = w * h;
     let (mut a1, mut a2, mut b1, mut b2) = (
         Vec::with_capacity(n),
@@ -199,10 +243,10 @@ fn channel_stats(x: &[f64], y: &[f64], w: usize, h: usize, g: &[f64]) -> Channel
         let var_x = sxx[p] - mx * mx;
         let var_y = syy[p] - my * my;
         let cov = sxy[p] - mx * my;
-        a1.push(2.0 * mx * my + SSIM_C1);
-        a2.push(2.0 * cov + SSIM_C2);
-        b1.push(mx * mx + my * my + SSIM_C1);
-        b2.push(var_x + var_y + SSIM_C2);
+        a1.push(two * mx * my + c1);
+        a2.push(two * cov + c2);
+        b1.push(mx * mx + my * my + c1);
+        b2.push(var_x + var_y + c2);
     }
     ChannelStats {
         mu_x,
@@ -214,27 +258,71 @@ fn channel_stats(x: &[f64], y: &[f64], w: usize, h: usize, g: &[f64]) -> Channel
     }
 }
 
-/// Planar f64 SSIM of `x` against `y` (`channels` planes of `w`×`h`); returns the mean
-/// and the SSIM map (same planar layout). The core that [`ssim`] and the gradient
-/// tests share.
-pub fn ssim_planar(
-    x: &[Vec<f64>],
-    y: &[Vec<f64>],
+fn channel_map<T: SsimFloat>(st: &ChannelStats<T>) -> Vec<T> {
+    (0..st.a1.len())
+        .map(|p| st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]))
+        .collect()
+}
+
+/// ∂(Σ u·S)/∂x of one channel from its statistics (see [`ssim_backward_planar`]).
+fn channel_grad<T: SsimFloat>(
+    st: &ChannelStats<T>,
+    xc: &[T],
+    yc: &[T],
+    uc: &[T],
     w: usize,
     h: usize,
-) -> Result<(f64, Vec<Vec<f64>>), MetricError> {
+    g: &[T],
+) -> Vec<T> {
+    let n = w * h;
+    let two = T::from_f64(2.0);
+    let mut d_mu = vec![T::zero(); n];
+    let mut d_sxx = vec![T::zero(); n];
+    let mut d_sxy = vec![T::zero(); n];
+    for p in 0..n {
+        let s = st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]);
+        let (mx, my) = (st.mu_x[p], st.mu_y[p]);
+        let us = uc[p] * s;
+        d_mu[p] = us * two * (my / st.a1[p] - my / st.a2[p] - mx / st.b1[p] + mx / st.b2[p]);
+        d_sxx[p] = -us / st.b2[p];
+        d_sxy[p] = two * us / st.a2[p];
+    }
+    let f_mu = gaussian_filter(&d_mu, w, h, g);
+    let f_sxx = gaussian_filter(&d_sxx, w, h, g);
+    let f_sxy = gaussian_filter(&d_sxy, w, h, g);
+    (0..n)
+        .map(|p| f_mu[p] + two * xc[p] * f_sxx[p] + yc[p] * f_sxy[p])
+        .collect()
+}
+
+/// Planar SSIM of `x` against `y` (`channels` planes of `w`×`h`); returns the mean
+/// (accumulated in f64) and the SSIM map (same planar layout). The core that [`ssim`]
+/// and the gradient tests share.
+pub fn ssim_planar<T: SsimFloat>(
+    x: &[Vec<T>],
+    y: &[Vec<T>],
+    w: usize,
+    h: usize,
+) -> Result<(f64, Vec<Vec<T>>), MetricError> {
     check_planar(x, y, w, h)?;
-    let g = ssim_taps();
-    let maps: Vec<Vec<f64>> = x
+    let g = taps_as::<T>();
+    let maps: Vec<Vec<T>> = x
         .par_iter()
         .zip(y)
         .map(|(xc, yc)| channel_map(&channel_stats(xc, yc, w, h, &g)))
         .collect();
-    let total: f64 = maps.iter().map(|m| m.iter().sum::<f64>()).sum();
-    Ok((total / (w * h * x.len()) as f64, maps))
+    Ok((mean_of(&maps, w * h), maps))
 }
 
-fn check_planar(x: &[Vec<f64>], y: &[Vec<f64>], w: usize, h: usize) -> Result<(), MetricError> {
+fn mean_of<T: SsimFloat>(maps: &[Vec<T>], n: usize) -> f64 {
+    let total: f64 = maps
+        .iter()
+        .map(|m| m.iter().map(|v| v.widen()).sum::<f64>())
+        .sum();
+    total / (n * maps.len()) as f64
+}
+
+fn check_planar<T>(x: &[Vec<T>], y: &[Vec<T>], w: usize, h: usize) -> Result<(), MetricError> {
     if x.len() != y.len() {
         return Err(MetricError::ShapeMismatch {
             a: (w, h, x.len()),
@@ -255,7 +343,7 @@ fn check_planar(x: &[Vec<f64>], y: &[Vec<f64>], w: usize, h: usize) -> Result<()
     Ok(())
 }
 
-/// Gradient of Σ_p,c u_cp·S_cp w.r.t. `x` (the first, rendered image), planar f64.
+/// Gradient of Σ_p,c u_cp·S_cp w.r.t. `x` (the first, rendered image), planar.
 /// `upstream` is ∂L/∂S per pixel and channel (e.g. −λ/N for a mean-SSIM loss term).
 ///
 /// Derivation: with Σxx = G∗x², Σxy = G∗(xy), and μy, Σyy held fixed (y is the target),
@@ -263,16 +351,16 @@ fn check_planar(x: &[Vec<f64>], y: &[Vec<f64>], w: usize, h: usize) -> Result<()
 /// where A1 = 2μxμy + C1, A2 = 2σxy + C2, B1 = μx² + μy² + C1, B2 = σx² + σy² + C2.
 /// The chain rule through the (self-adjoint) zero-padded Gaussian filter gives
 /// ∂L/∂x = G∗(u·∂S/∂μx) + 2x·G∗(u·∂S/∂Σxx) + y·G∗(u·∂S/∂Σxy).
-pub fn ssim_backward_planar(
-    x: &[Vec<f64>],
-    y: &[Vec<f64>],
-    upstream: &[Vec<f64>],
+pub fn ssim_backward_planar<T: SsimFloat>(
+    x: &[Vec<T>],
+    y: &[Vec<T>],
+    upstream: &[Vec<T>],
     w: usize,
     h: usize,
-) -> Result<Vec<Vec<f64>>, MetricError> {
+) -> Result<Vec<Vec<T>>, MetricError> {
     check_planar(x, y, w, h)?;
     check_planar(x, upstream, w, h)?;
-    let g = ssim_taps();
+    let g = taps_as::<T>();
     Ok(x.par_iter()
         .zip(y)
         .zip(upstream)
@@ -280,48 +368,10 @@ pub fn ssim_backward_planar(
         .collect())
 }
 
-/// ∂(Σ u·S)/∂x of one channel from its statistics (see [`ssim_backward_planar`]).
-fn channel_grad(
-    st: &ChannelStats,
-    xc: &[f64],
-    yc: &[f64],
-    uc: &[f64],
-    w: usize,
-    h: usize,
-    g: &[f64],
-) -> Vec<f64> {
-    let n = w * h;
-    let mut d_mu = vec![0.0; n];
-    let mut d_sxx = vec![0.0; n];
-    let mut d_sxy = vec![0.0; n];
-    for p in 0..n {
-        let s = st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]);
-        let (mx, my) = (st.mu_x[p], st.mu_y[p]);
-        let u = uc[p];
-        d_mu[p] = u
-            * s
-            * (2.0 * my / st.a1[p] - 2.0 * my / st.a2[p] - 2.0 * mx / st.b1[p]
-                + 2.0 * mx / st.b2[p]);
-        d_sxx[p] = -u * s / st.b2[p];
-        d_sxy[p] = 2.0 * u * s / st.a2[p];
-    }
-    let f_mu = gaussian_filter(&d_mu, w, h, g);
-    let f_sxx = gaussian_filter(&d_sxx, w, h, g);
-    let f_sxy = gaussian_filter(&d_sxy, w, h, g);
-    (0..n)
-        .map(|p| f_mu[p] + 2.0 * xc[p] * f_sxx[p] + yc[p] * f_sxy[p])
-        .collect()
-}
-
-fn channel_map(st: &ChannelStats) -> Vec<f64> {
-    (0..st.a1.len())
-        .map(|p| st.a1[p] * st.a2[p] / (st.b1[p] * st.b2[p]))
-        .collect()
-}
-
 /// SSIM mean, map and the gradient of Σ upstream·S w.r.t. `a` in one pass (the local
-/// statistics are computed once). This is what the training loss calls.
-pub fn ssim_with_grad(
+/// statistics are computed once), in float type `T`. The training loss calls it with
+/// f32; the metric functions use f64.
+pub fn ssim_with_grad<T: SsimFloat>(
     a: &ImageF32,
     b: &ImageF32,
     upstream: &ImageF32,
@@ -329,9 +379,9 @@ pub fn ssim_with_grad(
     check_pair(a, b)?;
     check_pair(a, upstream)?;
     let (w, h) = (a.width, a.height);
-    let (x, y, u) = (planar(a), planar(b), planar(upstream));
-    let g = ssim_taps();
-    let per: Vec<(Vec<f64>, Vec<f64>)> = x
+    let (x, y, u) = (planar::<T>(a), planar::<T>(b), planar::<T>(upstream));
+    let g = taps_as::<T>();
+    let per: Vec<(Vec<T>, Vec<T>)> = x
         .par_iter()
         .zip(&y)
         .zip(&u)
@@ -340,26 +390,29 @@ pub fn ssim_with_grad(
             (channel_map(&st), channel_grad(&st, xc, yc, uc, w, h, &g))
         })
         .collect();
-    let (maps, grads): (Vec<Vec<f64>>, Vec<Vec<f64>>) = per.into_iter().unzip();
-    let mean = maps.iter().map(|m| m.iter().sum::<f64>()).sum::<f64>() / (w * h * x.len()) as f64;
-    Ok((mean, interleave(&maps, w, h), interleave(&grads, w, h)))
+    let (maps, grads): (Vec<Vec<T>>, Vec<Vec<T>>) = per.into_iter().unzip();
+    Ok((
+        mean_of(&maps, w * h),
+        interleave(&maps, w, h),
+        interleave(&grads, w, h),
+    ))
 }
 
-/// Mean SSIM of `a` (rendered) against `b` (target), 3DGS definition.
+/// Mean SSIM of `a` (rendered) against `b` (target), 3DGS definition, in f64.
 pub fn ssim(a: &ImageF32, b: &ImageF32) -> Result<f64, MetricError> {
     check_pair(a, b)?;
-    Ok(ssim_planar(&planar(a), &planar(b), a.width, a.height)?.0)
+    Ok(ssim_planar::<f64>(&planar(a), &planar(b), a.width, a.height)?.0)
 }
 
-/// SSIM map (per pixel and channel, interleaved like the inputs) and its mean.
+/// SSIM map (per pixel and channel, interleaved like the inputs) and its mean, in f64.
 pub fn ssim_map(a: &ImageF32, b: &ImageF32) -> Result<(f64, ImageF32), MetricError> {
     check_pair(a, b)?;
-    let (mean, maps) = ssim_planar(&planar(a), &planar(b), a.width, a.height)?;
+    let (mean, maps) = ssim_planar::<f64>(&planar(a), &planar(b), a.width, a.height)?;
     Ok((mean, interleave(&maps, a.width, a.height)))
 }
 
-/// Gradient of Σ upstream·S_map w.r.t. `a` (interleaved like the inputs). `upstream`
-/// must have the image's shape; for the plain mean SSIM it is 1/(W·H·C) everywhere.
+/// Gradient of Σ upstream·S_map w.r.t. `a` (interleaved like the inputs), in f64.
+/// `upstream` must have the image's shape; for the plain mean SSIM it is 1/(W·H·C).
 pub fn ssim_backward(
     a: &ImageF32,
     b: &ImageF32,
@@ -367,16 +420,17 @@ pub fn ssim_backward(
 ) -> Result<ImageF32, MetricError> {
     check_pair(a, b)?;
     check_pair(a, upstream)?;
-    let g = ssim_backward_planar(&planar(a), &planar(b), &planar(upstream), a.width, a.height)?;
+    let g =
+        ssim_backward_planar::<f64>(&planar(a), &planar(b), &planar(upstream), a.width, a.height)?;
     Ok(interleave(&g, a.width, a.height))
 }
 
-fn interleave(planes: &[Vec<f64>], w: usize, h: usize) -> ImageF32 {
+fn interleave<T: SsimFloat>(planes: &[Vec<T>], w: usize, h: usize) -> ImageF32 {
     let c = planes.len();
     let mut out = ImageF32::new(w, h, c);
     for (ci, plane) in planes.iter().enumerate() {
         for (p, &v) in plane.iter().enumerate() {
-            out.data[p * c + ci] = v as f32;
+            out.data[p * c + ci] = v.widen() as f32;
         }
     }
     out
@@ -500,11 +554,22 @@ mod tests {
         let a = random_image(19, 13, 3, &mut rng);
         let b = random_image(19, 13, 3, &mut rng);
         let u = random_image(19, 13, 3, &mut rng);
-        let (mean, map, grad) = ssim_with_grad(&a, &b, &u).unwrap();
+        let (mean, map, grad) = ssim_with_grad::<f64>(&a, &b, &u).unwrap();
         let (mean2, map2) = ssim_map(&a, &b).unwrap();
         assert_eq!(mean, mean2);
         assert_eq!(map, map2);
         assert_eq!(grad, ssim_backward(&a, &b, &u).unwrap());
+        // the f32 path (training) agrees to f32 precision
+        let (m32, map32, g32) = ssim_with_grad::<f32>(&a, &b, &u).unwrap();
+        assert!((m32 - mean).abs() < 1e-5);
+        let close = |x: &ImageF32, y: &ImageF32, tol: f32| {
+            x.data
+                .iter()
+                .zip(&y.data)
+                .all(|(p, q)| (p - q).abs() <= tol * (1.0 + q.abs()))
+        };
+        assert!(close(&map32, &map, 1e-4));
+        assert!(close(&g32, &grad, 1e-3));
     }
 
     #[test]

@@ -57,7 +57,29 @@ fn shp(i: &ImageF32) -> (usize, usize, usize) {
 
 /// Evaluates the loss of `render` against `target` (both in [0, 1], same shape).
 /// `weight_map` has the render's width and height and 1 or `channels` channels.
+/// SSIM runs in f32 (the training path); sums are accumulated in f64.
 pub fn view_loss(
+    render: &ImageF32,
+    target: &ImageF32,
+    weight_map: Option<&ImageF32>,
+    view_weight: f32,
+    lambda: f64,
+) -> Result<ViewLoss, LossError> {
+    view_loss_in::<f32>(render, target, weight_map, view_weight, lambda)
+}
+
+/// [`view_loss`] with SSIM in f64 (reference for tests; about 2× slower).
+pub fn view_loss_f64(
+    render: &ImageF32,
+    target: &ImageF32,
+    weight_map: Option<&ImageF32>,
+    view_weight: f32,
+    lambda: f64,
+) -> Result<ViewLoss, LossError> {
+    view_loss_in::<f64>(render, target, weight_map, view_weight, lambda)
+}
+
+fn view_loss_in<T: metrics::SsimFloat>(
     render: &ImageF32,
     target: &ImageF32,
     weight_map: Option<&ImageF32>,
@@ -108,7 +130,7 @@ pub fn view_loss(
     for (i, u) in upstream.data.iter_mut().enumerate() {
         *u = (-lambda * weight_at(i)) as f32;
     }
-    let (ssim_mean, ssim_map, mut grad) = metrics::ssim_with_grad(render, target, &upstream)?;
+    let (ssim_mean, ssim_map, mut grad) = metrics::ssim_with_grad::<T>(render, target, &upstream)?;
     let mut value = 0.0f64;
     let mut l1 = 0.0f64;
     for i in 0..render.data.len() {
@@ -150,7 +172,9 @@ mod tests {
         let mut rng = Rng::new(1);
         let r = img(20, 14, 3, &mut rng);
         let t = img(20, 14, 3, &mut rng);
-        let l = view_loss(&r, &t, None, 1.0, 0.2).unwrap();
+        let l = view_loss_f64(&r, &t, None, 1.0, 0.2).unwrap();
+        let l32 = view_loss(&r, &t, None, 1.0, 0.2).unwrap();
+        assert!((l.value - l32.value).abs() < 1e-6);
         let l1 = r
             .data
             .iter()
@@ -166,7 +190,7 @@ mod tests {
         assert!(same.grad.data.iter().all(|g| g.abs() < 1e-9));
     }
 
-    /// Central differences on the full weighted loss (f32 images, f64 accumulation).
+    /// Central differences of the f64 loss against the f32 training gradient (f32 images).
     /// Render and target differ by ≥ 0.05 everywhere so the L1 kink is not crossed.
     #[test]
     fn gradient_matches_central_differences() {
@@ -189,8 +213,8 @@ mod tests {
                 rp.data[i] += eps;
                 let mut rm = r.clone();
                 rm.data[i] -= eps;
-                let fp = view_loss(&rp, &t, map, beta, 0.2).unwrap().value;
-                let fm = view_loss(&rm, &t, map, beta, 0.2).unwrap().value;
+                let fp = view_loss_f64(&rp, &t, map, beta, 0.2).unwrap().value;
+                let fm = view_loss_f64(&rm, &t, map, beta, 0.2).unwrap().value;
                 let fd = (fp - fm) / (rp.data[i] as f64 - rm.data[i] as f64);
                 let g = l.grad.data[i] as f64;
                 worst = worst.max((fd - g).abs() / (fd.abs() + 1e-7));
