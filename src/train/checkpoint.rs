@@ -120,7 +120,6 @@ pub fn to_bytes(ck: &Checkpoint) -> Result<Vec<u8>, CheckpointError> {
         .iter()
         .map(|g| (g.name(), ck.adam.state(*g).step))
         .collect();
-    let json = |v: &dyn erased::Ser| v.to_json();
     let mut meta = HashMap::new();
     meta.insert("format".to_string(), FORMAT.to_string());
     meta.insert("version".to_string(), VERSION.to_string());
@@ -139,17 +138,9 @@ pub fn to_bytes(ck: &Checkpoint) -> Result<Vec<u8>, CheckpointError> {
         .map_err(|e| CheckpointError::Invalid(format!("serialise: {e}")))
 }
 
-/// Small helper so metadata values of different types go through one error path.
-mod erased {
-    use super::CheckpointError;
-    pub trait Ser {
-        fn to_json(&self) -> Result<String, CheckpointError>;
-    }
-    impl<T: serde::Serialize> Ser for T {
-        fn to_json(&self) -> Result<String, CheckpointError> {
-            serde_json::to_string(self).map_err(|e| CheckpointError::Invalid(e.to_string()))
-        }
-    }
+/// A metadata value as JSON text.
+fn json<T: serde::Serialize + ?Sized>(v: &T) -> Result<String, CheckpointError> {
+    serde_json::to_string(v).map_err(|e| CheckpointError::Invalid(e.to_string()))
 }
 
 /// Writes `ck` to `path` atomically (temporary file, fsync, rename, directory fsync).
