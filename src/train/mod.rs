@@ -6,6 +6,7 @@
 //! - [`init`]: initial Gaussians from depth-unprojected points over time.
 //! - [`checkpoint`]: atomic safetensors checkpoints (model + optimiser + config).
 //! - [`ply`]: 3DGS-layout PLY export (4D parameters, or baked at one time).
+//! - [`seam`]: Stitch4D seam-aware view weight β(δ) and inter-location loss L_inter.
 //! - [`trainer`]: the loop over `TrainView`s (real and synthesized views).
 
 pub mod adam;
@@ -14,4 +15,5 @@ pub mod densify;
 pub mod init;
 pub mod loss;
 pub mod ply;
+pub mod seam;
 pub mod trainer;
