@@ -12,7 +12,8 @@
 //!    view's map and β (`train::loss`), backward with upstream ∂L/∂image / B (the batch
 //!    mean), densification statistics from the per-view gradient (the 1/B undone, as
 //!    gsplat's ×n_cameras).
-//! 3. Adam step on all groups; then the density-control schedule (`train::densify`).
+//! 3. Optionally the seam loss γ(δ)·L_inter of one [`SeamPair`] (`train::seam`).
+//! 4. Adam step on all groups; then the density-control schedule (`train::densify`).
 //!
 //! Resume restores model, Adam state, iteration and densification round count from the
 //! checkpoint. The gradient statistics restart empty and the random stream is re-seeded
@@ -24,6 +25,7 @@ use super::checkpoint::{self, Checkpoint, CheckpointError};
 use super::densify::{Densifier, DensifyConfig, DensifyError};
 use super::init::{InitConfig, InitError};
 use super::loss::{view_loss, LossError};
+use super::seam::{inter_loss, SeamConfig, SeamError};
 use crate::eval::metrics;
 use crate::geometry::PinholeCamera;
 use crate::img::ImageF32;
@@ -50,6 +52,19 @@ pub struct TrainView {
     pub synthetic: bool,
 }
 
+/// Two renders of the same boundary region from neighbouring viewpoints (one on each
+/// side of the boundary between two camera locations), for the seam loss L_inter.
+/// Both cameras must have the same image size.
+#[derive(Clone, Copy, Debug)]
+pub struct SeamPair {
+    pub a: PinholeCamera,
+    pub b: PinholeCamera,
+    /// Normalised time at which both are rendered.
+    pub time: f32,
+    /// Distance δ (metres) of the pair from the boundary; γ(δ) weights its loss.
+    pub delta: f32,
+}
+
 /// Errors from training.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -74,6 +89,8 @@ pub enum TrainError {
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
     Init(#[from] InitError),
+    #[error(transparent)]
+    Seam(#[from] SeamError),
 }
 
 /// Training settings (one serde struct for config files and checkpoints).
@@ -111,6 +128,8 @@ pub struct TrainConfig {
     pub adam: AdamConfig,
     pub densify: DensifyConfig,
     pub init: InitConfig,
+    /// Seam-aware terms (β for callers building views, γ and the L_inter weight here).
+    pub seam: SeamConfig,
 }
 
 impl Default for TrainConfig {
@@ -129,6 +148,7 @@ impl Default for TrainConfig {
             adam: AdamConfig::default(),
             densify: DensifyConfig::default(),
             init: InitConfig::default(),
+            seam: SeamConfig::default(),
         }
     }
 }
@@ -151,6 +171,8 @@ pub struct StepReport {
     pub loss: f64,
     /// Mean PSNR of the batch renders against their targets (dB).
     pub psnr: f64,
+    /// γ-weighted L_inter of the sampled seam pair (0 without pairs).
+    pub inter: f64,
     pub gaussians: usize,
 }
 
@@ -297,6 +319,17 @@ impl<B: Backend<f32>> Trainer<B> {
 
     /// One optimisation step over a sampled batch, then the density schedule.
     pub fn step(&mut self, views: &[TrainView]) -> Result<StepReport, TrainError> {
+        self.step_with_pairs(views, &[])
+    }
+
+    /// [`Self::step`] plus, when `pairs` is not empty and `seam.weight_inter` > 0, the
+    /// seam loss of one uniformly drawn pair: L = mean batch loss + γ(δ)·L_inter. The pair
+    /// renders do not feed the densification statistics.
+    pub fn step_with_pairs(
+        &mut self,
+        views: &[TrainView],
+        pairs: &[SeamPair],
+    ) -> Result<StepReport, TrainError> {
         let batch = self.sample_batch(views);
         let opts = self.render_options();
         if self.grads.len() != self.model.len() || self.grads.mlp.len() != self.model.mlp.len() {
@@ -345,6 +378,11 @@ impl<B: Backend<f32>> Trainer<B> {
                 v.camera.intrinsics.height,
             )?;
         }
+        let mut inter = 0.0;
+        if !pairs.is_empty() && self.config.seam.weight_inter > 0.0 {
+            let p = pairs[self.rng.below(pairs.len())];
+            inter = self.seam_backward(&p, &opts)?;
+        }
         self.adam.step(&mut self.model, &self.grads)?;
         self.iteration += 1;
         self.densifier.step(
@@ -358,8 +396,44 @@ impl<B: Backend<f32>> Trainer<B> {
         Ok(StepReport {
             loss: loss_sum / n,
             psnr: psnr_sum / n,
+            inter,
             gaussians: self.model.len(),
         })
+    }
+
+    /// Adds the gradients of γ·L_inter for one pair into `self.grads`; returns its value.
+    /// The backend keeps only the last forward's state, so `a` is rendered twice.
+    fn seam_backward(
+        &mut self,
+        p: &SeamPair,
+        opts: &RenderOptions<f32>,
+    ) -> Result<f64, TrainError> {
+        let t = p.time as f64;
+        let img_a = self
+            .backend
+            .forward(&self.model, &p.a, t, opts)?
+            .color_image();
+        let img_b = self
+            .backend
+            .forward(&self.model, &p.b, t, opts)?
+            .color_image();
+        let gamma = self.config.seam.inter_weight(p.delta);
+        let l = inter_loss(&img_a, &img_b, gamma)?;
+        for (img, cam, g) in [(1, &p.b, &l.grad_b), (0, &p.a, &l.grad_a)] {
+            if img == 0 {
+                self.backend.forward(&self.model, cam, t, opts)?;
+            }
+            self.backend.backward(
+                &self.model,
+                &PixelGrads {
+                    color: &g.data,
+                    alpha: None,
+                    depth: None,
+                },
+                &mut self.grads,
+            )?;
+        }
+        Ok(l.value)
     }
 
     /// Runs until `config.iterations`, with a progress bar when `progress` is set and
@@ -368,10 +442,20 @@ impl<B: Backend<f32>> Trainer<B> {
     pub fn train(
         &mut self,
         views: &[TrainView],
+        pairs: &[SeamPair],
         checkpoint_path: Option<&Path>,
         progress: bool,
     ) -> Result<StepReport, TrainError> {
         check_views(views)?;
+        for (index, p) in pairs.iter().enumerate() {
+            let (ia, ib) = (&p.a.intrinsics, &p.b.intrinsics);
+            if (ia.width, ia.height) != (ib.width, ib.height) || !p.time.is_finite() {
+                return Err(TrainError::Config(format!(
+                    "seam pair {index}: sizes {}x{} vs {}x{} must match, time finite",
+                    ia.width, ia.height, ib.width, ib.height
+                )));
+            }
+        }
         let total = self.config.iterations;
         let pb = if progress {
             crate::util::progress_bar(total, "train")
@@ -382,7 +466,7 @@ impl<B: Backend<f32>> Trainer<B> {
         let mut last = StepReport::default();
         let (mut ema_loss, mut ema_psnr) = (None::<f64>, None::<f64>);
         while self.iteration < total {
-            last = self.step(views)?;
+            last = self.step_with_pairs(views, pairs)?;
             let ema = |e: Option<f64>, x: f64| Some(e.map_or(x, |e| 0.9 * e + 0.1 * x));
             ema_loss = ema(ema_loss, last.loss);
             ema_psnr = ema(ema_psnr, last.psnr);
@@ -542,7 +626,7 @@ mod tests {
         let (mut tr, views) = setup(150);
         let before = tr.evaluate_psnr(&views).unwrap();
         let n0 = tr.model.len();
-        tr.train(&views, None, false).unwrap();
+        tr.train(&views, &[], None, false).unwrap();
         let after = tr.evaluate_psnr(&views).unwrap();
         eprintln!(
             "toy fit: PSNR {before:.2} → {after:.2} dB, {n0} → {} Gaussians",
@@ -559,7 +643,7 @@ mod tests {
         let (mut tr, views) = setup_with(60, Appearance::Full);
         let before = tr.evaluate_psnr(&views).unwrap();
         let mlp0 = tr.model.mlp.clone();
-        tr.train(&views, None, false).unwrap();
+        tr.train(&views, &[], None, false).unwrap();
         let after = tr.evaluate_psnr(&views).unwrap();
         eprintln!("toy fit (Full): PSNR {before:.2} → {after:.2} dB");
         assert!(after > before + 2.0 && after > 30.0, "{before} → {after}");
@@ -571,7 +655,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("ck.safetensors");
         let (mut tr, views) = setup(6);
-        tr.train(&views, Some(&path), false).unwrap();
+        tr.train(&views, &[], Some(&path), false).unwrap();
         let resumed = Trainer::resume(&path, CpuBackend::new()).unwrap();
         assert_eq!(resumed.iteration, 6);
         assert_eq!(resumed.model, tr.model);
@@ -579,9 +663,44 @@ mod tests {
         assert_eq!(resumed.config, tr.config);
         let mut resumed = resumed;
         resumed.config.iterations = 8;
-        resumed.train(&views, None, false).unwrap();
+        resumed.train(&views, &[], None, false).unwrap();
         assert_eq!(resumed.iteration, 8);
         assert_eq!(resumed.adam.state(crate::splat::ParamGroup::Means).step, 8);
+    }
+
+    /// Seam pairs add a γ-weighted L_inter term that training drives down. The view
+    /// weights are 0 so that only L_inter acts (the two true views differ in gradient).
+    #[test]
+    fn seam_pairs_train() {
+        let (mut tr, mut views) = setup(40);
+        for v in &mut views {
+            v.view_weight = 0.0;
+        }
+        tr.config.seam.weight_inter = 1.0;
+        let pairs = [SeamPair {
+            a: views[0].camera,
+            b: views[1].camera,
+            time: 0.5,
+            delta: 0.0,
+        }];
+        let first = tr.step_with_pairs(&views, &pairs).unwrap();
+        assert!(first.inter > 0.0);
+        tr.train(&views, &pairs, None, false).unwrap();
+        let last = tr.step_with_pairs(&views, &pairs).unwrap();
+        eprintln!("seam pair L_inter {:.5} → {:.5}", first.inter, last.inter);
+        assert!(
+            last.inter < 0.8 * first.inter,
+            "{} → {}",
+            first.inter,
+            last.inter
+        );
+        tr.adam.check(&tr.model).unwrap();
+        let mut bad = pairs[0];
+        bad.b.intrinsics.width = 30;
+        assert!(matches!(
+            tr.train(&views, &[bad], None, false),
+            Err(TrainError::Config(_))
+        ));
     }
 
     #[test]
@@ -589,11 +708,11 @@ mod tests {
         let (mut tr, mut views) = setup(1);
         views[1].image = ImageF32::new(39, 40, 3);
         assert!(matches!(
-            tr.train(&views, None, false),
+            tr.train(&views, &[], None, false),
             Err(TrainError::BadView { index: 1, .. })
         ));
         assert!(matches!(
-            tr.train(&[], None, false),
+            tr.train(&[], &[], None, false),
             Err(TrainError::NoViews)
         ));
     }
