@@ -30,6 +30,8 @@ pub struct BagInfo {
     pub end_ns: u64,
     /// `end_ns − start_ns` in ns.
     pub duration_ns: u64,
+    /// The same in seconds.
+    pub duration: f64,
     pub message_count: u64,
     /// Whether the numbers came from the summary section (else from a full scan).
     pub from_summary: bool,
@@ -38,20 +40,15 @@ pub struct BagInfo {
 }
 
 impl BagInfo {
-    /// Duration in seconds.
-    pub fn duration(&self) -> f64 {
-        self.duration_ns as f64 * 1e-9
-    }
-
     /// A fixed-width table for terminals.
     pub fn to_table(&self) -> String {
         let mut s = format!(
-            "path:      {}\nmessages:  {}\nstart:     {:.9} s\nend:       {:.9} s\nduration:  {:.3} s\nsource:    {}\n",
+            "path:      {}\nmessages:  {}\nstart:     {} s\nend:       {} s\nduration:  {:.3} s\nsource:    {}\n",
             self.path,
             self.message_count,
-            self.start_ns as f64 * 1e-9,
-            self.end_ns as f64 * 1e-9,
-            self.duration(),
+            secs(self.start_ns),
+            secs(self.end_ns),
+            self.duration,
             if self.from_summary { "summary section" } else { "full scan" }
         );
         let w = self
@@ -83,6 +80,11 @@ impl BagInfo {
         }
         s
     }
+}
+
+/// `sec.nanosec` exactly (an f64 of epoch nanoseconds would round).
+fn secs(ns: u64) -> String {
+    format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
 }
 
 /// Reads the bag's topics, counts and time range.
@@ -126,6 +128,7 @@ pub fn info(path: impl AsRef<Path>) -> Result<BagInfo, BagError> {
             start_ns: start,
             end_ns: end,
             duration_ns: end.saturating_sub(start),
+            duration: end.saturating_sub(start) as f64 * 1e-9,
             message_count: s.message_count,
             from_summary: true,
             warnings: Vec::new(),
@@ -158,6 +161,7 @@ pub fn info(path: impl AsRef<Path>) -> Result<BagInfo, BagError> {
         start_ns: start,
         end_ns: end,
         duration_ns: end.saturating_sub(start),
+        duration: end.saturating_sub(start) as f64 * 1e-9,
         message_count: n,
         from_summary: false,
         warnings: reader.warnings().to_vec(),

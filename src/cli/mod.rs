@@ -3,6 +3,8 @@
 
 pub mod bag;
 pub mod bench;
+pub mod inspect;
+pub mod synth;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -25,6 +27,10 @@ pub enum Command {
     Bag(bag::Args),
     /// Time the rasterizer (forward and backward) on synthetic scenes.
     Bench(bench::Args),
+    /// Show a scene bag's topics and write a PNG contact sheet.
+    Inspect(inspect::Args),
+    /// Generate a procedural U-S4D-style scene bag.
+    Synth(synth::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -34,6 +40,8 @@ pub fn main() -> ExitCode {
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Inspect(a) => inspect::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -102,7 +102,10 @@ impl Agent {
                 out.push(Prim::cuboid(
                     DVec3::new(pos.x - half.x, pos.y - half.y, lift),
                     DVec3::new(pos.x + half.x, pos.y + half.y, body_h),
-                    Material::CarBody { rgb: paint },
+                    Material::CarBody {
+                        rgb: paint,
+                        heading: [heading.x as f32, heading.y as f32],
+                    },
                 ));
                 let cab_len = cabin_frac * length;
                 let cab_c = pos - heading * (cabin_shift * length);
@@ -114,6 +117,10 @@ impl Agent {
                         rgb: paint,
                         z0: body_h as f32,
                         z1: height as f32,
+                        centre: [cab_c.x as f32, cab_c.y as f32],
+                        heading: [heading.x as f32, heading.y as f32],
+                        half_len: (0.5 * cab_len) as f32,
+                        half_wid: (0.5 * width - 0.08) as f32,
                     },
                 ));
                 let tyre = Material::Plain {
