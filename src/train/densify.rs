@@ -37,7 +37,7 @@ pub enum DensifyError {
         expected: usize,
         got: usize,
     },
-    /// Occurs when a model row operation fails.
+    /// Occurs when a model row operation fails (gather, append, remove).
     #[error(transparent)]
     Model(#[from] SplatError),
     /// Occurs when an optimiser row operation fails.

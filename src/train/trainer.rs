@@ -77,18 +77,25 @@ pub enum TrainError {
     /// Occurs when the configuration is unusable.
     #[error("invalid training config: {0}")]
     Config(String),
+    /// Occurs when rendering or the backward pass rejects the model or a camera.
     #[error(transparent)]
     Render(#[from] SplatError),
+    /// Occurs when the loss or a metric rejects a render/target pair.
     #[error(transparent)]
     Loss(#[from] LossError),
+    /// Occurs when optimiser state and model disagree in shape.
     #[error(transparent)]
     Adam(#[from] AdamError),
+    /// Occurs when density control fails to edit the model.
     #[error(transparent)]
     Densify(#[from] DensifyError),
+    /// Occurs when saving or loading a checkpoint fails.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// Occurs when initialisation input is unusable.
     #[error(transparent)]
     Init(#[from] InitError),
+    /// Occurs when a seam pair's renders cannot be compared.
     #[error(transparent)]
     Seam(#[from] SeamError),
 }
