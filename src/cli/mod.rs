@@ -2,6 +2,7 @@
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
 pub mod bag;
+pub mod bench;
 pub mod inspect;
 pub mod synth;
 
@@ -24,6 +25,8 @@ pub struct Cli {
 pub enum Command {
     /// Inspect rosbag2 MCAP bags.
     Bag(bag::Args),
+    /// Time the rasterizer (forward and backward) on synthetic scenes.
+    Bench(bench::Args),
     /// Show a scene bag's topics and write a PNG contact sheet.
     Inspect(inspect::Args),
     /// Generate a procedural U-S4D-style scene bag.
@@ -36,6 +39,7 @@ pub fn main() -> ExitCode {
     init_logging();
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
     };
