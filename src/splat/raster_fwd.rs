@@ -504,9 +504,12 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
                 }
                 t_loc[li] = if blend { t_next } else { t };
                 last[li] = if blend { k1 } else { last[li] };
-                done[li] |= stop;
-                done_bits[ry] |= (stop as u32) << (li & (TILE_SIZE - 1));
-                n_done += stop as usize;
+                if stop {
+                    // Rare (once per pixel), so a predictable branch.
+                    done[li] = true;
+                    done_bits[ry] |= 1 << (li & (TILE_SIZE - 1));
+                    n_done += 1;
+                }
             }
         }
         if n_done == n_pix {
