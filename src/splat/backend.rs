@@ -12,6 +12,8 @@
 //!   for the normalised version; background contributes 0).
 //!
 //! `backward` uses the state saved by the preceding `forward` (same model, camera, time).
+//! For a batch of views, run forward → backward per view (gradients accumulate into the
+//! same `Gradients`), or keep one `CpuBackend` per view in flight.
 
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{Cam, Splat2D, Splat2DGrad};
@@ -157,6 +159,11 @@ pub(crate) struct FwdState<F> {
     pub tile_offsets: Vec<usize>,
     pub isect: Vec<u32>,
     pub keys: Vec<u64>,
+    /// Splat data gathered into intersection order (contiguous per tile), so the blend
+    /// and backward loops stream memory instead of chasing Gaussian ids.
+    pub p_splats: Vec<Splat2D<F>>,
+    pub p_bbox: Vec<[i32; 4]>,
+    pub p_feats: Vec<F>,
     /// Per pixel: blended features with background (C) then depth (1).
     pub accum: Vec<F>,
     pub t_final: Vec<F>,

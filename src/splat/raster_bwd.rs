@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::{raw_alpha, row_span};
+use super::raster_fwd::{row_consts, row_span, RowEval};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 
@@ -62,7 +62,7 @@ impl<F: Real> CpuBackend<F> {
         if grads.appearance != model.appearance {
             return Err(SplatError::Appearance);
         }
-        grads.validate()?;
+        grads.validate_shape()?;
         check_len("gradient model", grads.len(), model.len())?;
         check_len("gradient MLP", grads.mlp.len(), model.mlp.len())?;
         let (w, h) = (cam.width, cam.height);
@@ -98,7 +98,7 @@ impl<F: Real> CpuBackend<F> {
                 let origin = model.ray_origin_input.then_some(cam.centre);
                 let acc = &st.accum;
                 let nw = model.mlp.len();
-                let v_mlp = bw
+                let per_row = bw
                     .v_feat_pix
                     .par_chunks_mut(w * fd)
                     .enumerate()
@@ -119,15 +119,14 @@ impl<F: Real> CpuBackend<F> {
                         }
                         vw
                     })
-                    .reduce(
-                        || vec![F::zero(); nw],
-                        |mut a, b| {
-                            for (x, y) in a.iter_mut().zip(&b) {
-                                *x += *y;
-                            }
-                            a
-                        },
-                    );
+                    .collect::<Vec<_>>();
+                // Sum the per-row partials in row order: bit-identical for any thread count.
+                let mut v_mlp = vec![F::zero(); nw];
+                for part in &per_row {
+                    for (x, y) in v_mlp.iter_mut().zip(part) {
+                        *x += *y;
+                    }
+                }
                 for (g, v) in grads.mlp.iter_mut().zip(&v_mlp) {
                     *g += *v;
                 }
@@ -152,9 +151,9 @@ impl<F: Real> CpuBackend<F> {
                 rest = b;
             }
             let ctx = TileCtx {
-                splats: &st.splats,
-                bbox: &st.bbox,
-                feats: &st.feats,
+                splats: &st.p_splats,
+                bbox: &st.p_bbox,
+                feats: &st.p_feats,
                 w,
                 h,
                 accum: &st.accum,
@@ -166,31 +165,21 @@ impl<F: Real> CpuBackend<F> {
             };
             let isect = &st.isect;
             let offs = &st.tile_offsets;
-            let run =
-                |tile: usize, out: &mut [F], f: &mut dyn FnMut(&[u32], usize, usize, &mut [F])| {
-                    f(
-                        &isect[offs[tile]..offs[tile + 1]],
-                        tile % tiles_x,
-                        tile / tiles_x,
-                        out,
-                    )
-                };
+            let tile_list = |tile: usize| (offs[tile], &isect[offs[tile]..offs[tile + 1]]);
             match fd {
                 3 => {
                     slices
                         .into_par_iter()
                         .for_each_init(Scratch::<F, 4>::new, |sc, (tile, out)| {
-                            run(tile, out, &mut |l, tx, ty, o| {
-                                backward_tile::<F, 3, 4>(&ctx, l, tx, ty, sc, o)
-                            })
+                            let (tx, ty) = (tile % tiles_x, tile / tiles_x);
+                            backward_tile::<F, 3, 4>(&ctx, tile_list(tile), tx, ty, sc, out)
                         })
                 }
                 _ => slices.into_par_iter().for_each_init(
                     Scratch::<F, 10>::new,
                     |sc, (tile, out)| {
-                        run(tile, out, &mut |l, tx, ty, o| {
-                            backward_tile::<F, 9, 10>(&ctx, l, tx, ty, sc, o)
-                        })
+                        let (tx, ty) = (tile % tiles_x, tile / tiles_x);
+                        backward_tile::<F, 9, 10>(&ctx, tile_list(tile), tx, ty, sc, out)
                     },
                 ),
             }
@@ -282,26 +271,36 @@ struct TileCtx<'a, F> {
 }
 
 /// Per-thread tile-local copies of the per-pixel inputs (contiguous, small).
+///
+/// Instead of the per-channel "colour behind" of gsplat, each pixel keeps two scalars:
+/// `s_out = Σ_c v_c·C_c` (fixed) and the running `s_acc = Σ_c v_c·Σ_{j≤i} c_j α_j T_j`, so
+/// `Σ_c v_c·R_c = s_out − s_acc` and the α gradient costs one dot product per splat-pixel:
+/// `∂L/∂α_i = T_i·D − (s_out − s_acc)/(1 − α_i) + v_A·T_final/(1 − α_i)` with
+/// `D = Σ_c v_c c_i` and `s_acc` already including splat i.
+/// Pixels per tile; tile-local indices are masked with `N − 1` so the compiler can drop
+/// bounds checks in the hot loops.
+const N: usize = TILE_SIZE * TILE_SIZE;
+const _: () = assert!(N.is_power_of_two());
+
 struct Scratch<F, const CH: usize> {
-    t: Vec<F>,
-    acc: Vec<[F; CH]>,
-    out: Vec<[F; CH]>,
-    v_out: Vec<[F; CH]>,
-    v_at: Vec<F>,
-    nc: Vec<u32>,
+    t: [F; N],
+    s_acc: [F; N],
+    s_out: [F; N],
+    v_out: [[F; CH]; N],
+    v_at: [F; N],
+    nc: [u32; N],
 }
 
 impl<F: Real, const CH: usize> Scratch<F, CH> {
-    fn new() -> Self {
-        const N: usize = TILE_SIZE * TILE_SIZE;
-        Self {
-            t: vec![F::one(); N],
-            acc: vec![[F::zero(); CH]; N],
-            out: vec![[F::zero(); CH]; N],
-            v_out: vec![[F::zero(); CH]; N],
-            v_at: vec![F::zero(); N],
-            nc: vec![0; N],
-        }
+    fn new() -> Box<Self> {
+        Box::new(Self {
+            t: [F::one(); N],
+            s_acc: [F::zero(); N],
+            s_out: [F::zero(); N],
+            v_out: [[F::zero(); CH]; N],
+            v_at: [F::zero(); N],
+            nc: [0; N],
+        })
     }
 }
 
@@ -309,10 +308,10 @@ impl<F: Real, const CH: usize> Scratch<F, CH> {
 /// `[mean(2), conic(3), opacity, depth, features(FD)]` per splat of the tile list.
 fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     c: &TileCtx<F>,
-    list: &[u32],
+    (off, list): (usize, &[u32]),
     tx: usize,
     ty: usize,
-    sc: &mut Scratch<F, CH>,
+    sc: &mut Box<Scratch<F, CH>>,
     out: &mut [F],
 ) {
     let k_row = 7 + FD;
@@ -324,12 +323,14 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     for py in py0..=py1 {
         for px in px0..=px1 {
             let p = py * c.w + px;
-            let li = (py - py0) * TILE_SIZE + (px - px0);
+            let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
             sc.t[li] = F::one();
-            sc.acc[li] = [F::zero(); CH];
-            sc.out[li].copy_from_slice(&c.accum[p * CH..(p + 1) * CH]);
-            sc.v_out[li][..FD].copy_from_slice(&c.v_feat[p * FD..(p + 1) * FD]);
-            sc.v_out[li][FD] = c.v_depth[p];
+            sc.s_acc[li] = F::zero();
+            let v = &mut sc.v_out[li];
+            v[..FD].copy_from_slice(&c.v_feat[p * FD..(p + 1) * FD]);
+            v[FD] = c.v_depth[p];
+            let o = &c.accum[p * CH..(p + 1) * CH];
+            sc.s_out[li] = (0..CH).map(|k| v[k] * o[k]).sum::<F>();
             sc.v_at[li] = c.v_alpha[p] * c.t_final[p];
             sc.nc[li] = c.n_contrib[p];
             max_nc = max_nc.max(c.n_contrib[p]);
@@ -339,8 +340,9 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     let min_alpha = F::lit(MIN_ALPHA);
     let half = F::lit(0.5);
     let one = F::one();
-    for (k, &gid) in list.iter().enumerate().take(max_nc as usize) {
-        let g = gid as usize;
+    // Packed per-intersection data: entry `off + k` is the k-th splat of this tile.
+    for k in 0..list.len().min(max_nc as usize) {
+        let g = off + k;
         let s = &c.splats[g];
         let mut f = [F::zero(); CH];
         f[..FD].copy_from_slice(&c.feats[g * FD..(g + 1) * FD]);
@@ -355,36 +357,38 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
         let mut g_geo = [F::zero(); 6];
         let mut g_ch = [F::zero(); CH];
         let kk = k as u32;
+        let inv_o = one / s.opacity;
+        let q = (-s.conic[0]).exp_fast();
         for py in y0..=y1 {
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };
+            let rc = row_consts(s, py);
+            let dy = rc.0;
+            let mut re = RowEval::new(s, rc, sx0, q);
             for px in sx0..=sx1 {
-                let li = (py - py0) * TILE_SIZE + (px - px0);
+                let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
+                // Step before any `continue` so the row state stays in sync with forward.
+                let (raw, dx, ok) = re.step();
                 if kk >= sc.nc[li] {
                     continue;
                 }
-                let Some((raw, dx, dy)) = raw_alpha(s, px, py) else {
-                    continue;
-                };
                 let alpha = raw.min(max_alpha);
-                if alpha < min_alpha {
+                if !(ok && alpha >= min_alpha) {
                     continue;
                 }
                 let t = sc.t[li];
                 let wgt = alpha * t;
                 let ra = one / (one - alpha);
-                let acc = &mut sc.acc[li];
-                let out_p = &sc.out[li];
                 let vo = &sc.v_out[li];
-                let mut v_a = sc.v_at[li] * ra;
+                let mut d = F::zero();
                 for ci in 0..CH {
-                    let contrib = f[ci] * wgt;
-                    let rest = out_p[ci] - acc[ci] - contrib;
-                    v_a += vo[ci] * (f[ci] * t - rest * ra);
+                    d += vo[ci] * f[ci];
                     g_ch[ci] += wgt * vo[ci];
-                    acc[ci] += contrib;
                 }
+                let s_acc = sc.s_acc[li] + wgt * d;
+                sc.s_acc[li] = s_acc;
+                let v_a = t * d + (sc.v_at[li] - (sc.s_out[li] - s_acc)) * ra;
                 sc.t[li] = t * (one - alpha);
                 if raw <= max_alpha {
                     let v_sigma = -alpha * v_a;
@@ -393,7 +397,7 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
                     g_geo[2] += half * dx * dx * v_sigma;
                     g_geo[3] += dx * dy * v_sigma;
                     g_geo[4] += half * dy * dy * v_sigma;
-                    g_geo[5] += raw / s.opacity * v_a;
+                    g_geo[5] += raw * inv_o * v_a;
                 }
             }
         }
