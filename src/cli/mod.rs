@@ -3,6 +3,7 @@
 
 pub mod bag;
 pub mod bench;
+pub mod bench_scene;
 pub mod inspect;
 pub mod synth;
 
@@ -27,6 +28,8 @@ pub enum Command {
     Bag(bag::Args),
     /// Time the rasterizer (forward and backward) on synthetic scenes.
     Bench(bench::Args),
+    /// Benchmark the scene generator's panorama rendering.
+    BenchScene(bench_scene::Args),
     /// Show a scene bag's topics and write a PNG contact sheet.
     Inspect(inspect::Args),
     /// Generate a procedural U-S4D-style scene bag.
@@ -40,6 +43,7 @@ pub fn main() -> ExitCode {
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::BenchScene(a) => bench_scene::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
     };
