@@ -169,7 +169,7 @@ fn intersection_stereo_depth() {
                 .collect(),
         };
         let cf = depth_errors(&d.range, gt, Some(&confident), max_r).unwrap();
-        // Measured: overall AbsRel 0.562 / 0.829, δ1 0.728 / 0.677; ground 0.022 / 0.020.
+        // Measured: overall AbsRel 0.554 / 0.797, δ1 0.706 / 0.676; ground 0.021 / 0.017.
         assert!(all.abs_rel < 0.95 && all.delta1 > 0.62, "cam {i}: {all:?}");
         assert!(gr.abs_rel < 0.04 && gr.delta1 > 0.97, "cam {i}: {gr:?}");
         assert!(
@@ -311,7 +311,7 @@ fn intersection_bridges() {
     eprintln!(
         "intersection bridges 256x128 frame {f}: {rows:#?}\nmean GT-depth {mg:.2} dB, stereo-depth {me:.2} dB, nearest endpoint {mn:.2} dB; slowest synthesis {worst_secs:.3}s"
     );
-    // Measured: GT depth 23.74, stereo 20.85, nearest endpoint 19.11 dB.
+    // Measured: GT depth 23.74, stereo 20.72, nearest endpoint 19.11 dB.
     assert!(
         mg > 22.5 && mg > mn + 3.0,
         "GT-depth bridges {mg} vs nearest {mn}"

@@ -72,6 +72,8 @@ pub struct StereoParams {
     pub slanted_planes: bool,
     /// Minimum grey standard deviation of a matching window.
     pub min_texture_std: f32,
+    /// Speckle rejection ratio (0 disables): see `reject_outliers`.
+    pub outlier_ratio: f32,
     /// Window std below which a pixel may belong to the sky region (fill step).
     pub sky_texture_std: f32,
     /// Uniqueness margin: per-path cost gap that counts as fully unique.
@@ -101,6 +103,7 @@ impl Default for StereoParams {
             slanted_planes: true,
             min_texture_std: 0.01,
             sky_texture_std: 0.03,
+            outlier_ratio: 0.15,
             uniqueness_margin: 0.05,
             confidence_threshold: 0.3,
             far_range: 200.0,
@@ -726,6 +729,7 @@ impl DepthProvider for SphericalSweepStereo {
                     }
                 }
             }
+            let conf = self.reject_outliers(&raw.range, conf, erp);
             let (range, conf) = self.fill(cam, raw, conf, erp);
             // Upsample: nearest for range (no mixed surfaces), bilinear for confidence.
             let range_img = ImageF32 {
@@ -758,6 +762,53 @@ impl DepthProvider for SphericalSweepStereo {
 }
 
 impl SphericalSweepStereo {
+    /// Speckle rejection: a confident pixel whose range differs by more than
+    /// `outlier_ratio` from the median of the confident ranges in its (2·3+1)² window
+    /// (longitude wraps), or that has fewer than 6 confident neighbours there, loses its
+    /// confidence (isolated matches on repetitive façades are the typical culprits).
+    fn reject_outliers(&self, range: &[f32], conf: Vec<f32>, erp: Erp) -> Vec<f32> {
+        let p = &self.params;
+        if p.outlier_ratio <= 0.0 {
+            return conf;
+        }
+        let (w, h) = (erp.width, erp.height);
+        let ok = |i: usize| conf[i] >= p.confidence_threshold;
+        let mut out = conf.clone();
+        let mut buf = Vec::with_capacity(49);
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                if !ok(i) {
+                    continue;
+                }
+                buf.clear();
+                for dv in -3i64..=3 {
+                    let vv = v as i64 + dv;
+                    if vv < 0 || vv >= h as i64 {
+                        continue;
+                    }
+                    for du in -3i64..=3 {
+                        let uu = (u as i64 + du).rem_euclid(w as i64) as usize;
+                        let j = vv as usize * w + uu;
+                        if j != i && ok(j) {
+                            buf.push(range[j]);
+                        }
+                    }
+                }
+                if buf.len() < 6 {
+                    out[i] = 0.0;
+                    continue;
+                }
+                buf.sort_by(f32::total_cmp);
+                let med = buf[buf.len() / 2];
+                if (range[i] / med).max(med / range[i]) > 1.0 + p.outlier_ratio {
+                    out[i] = 0.0;
+                }
+            }
+        }
+        out
+    }
+
     /// Replaces unconfident pixels by the priors (module docs, step 7).
     fn fill(&self, cam: &WorkCam, raw: &Raw, conf: Vec<f32>, erp: Erp) -> (Vec<f32>, Vec<f32>) {
         let p = &self.params;
