@@ -199,8 +199,9 @@ fn gt_depth_bridges_beat_the_nearest_endpoint() {
             .save_png(std::path::Path::new("/tmp/bridge_gt.png"))
             .unwrap();
     }
-    assert!(mw > mn + 3.0, "warp {mw} vs nearest {mn}");
-    assert!(mw > 20.0, "{mw}");
+    // Measured 30.36 dB vs 19.98 dB.
+    assert!(mw > mn + 8.0, "warp {mw} vs nearest {mn}");
+    assert!(mw > 29.0, "{mw}");
 }
 
 #[test]
@@ -343,8 +344,10 @@ fn estimated_depth_bridges_and_dynamic_objects() {
         "bridges with a car at t={t}: {report:#?}\nmean PSNR GT-depth {:.2}, stereo-depth {:.2}, stereo both-dynamic {:.2}, nearest endpoint {:.2}; mean outside-car delta {:.2} dB",
         gt_sum / k, est_sum / k, both_sum / k, near_sum / k, static_sum / k
     );
+    // Measured: GT depth 29.72, stereo 25.94, nearest endpoint 19.47 dB.
+    assert!(gt_sum / k > 28.5, "GT-depth bridges {}", gt_sum / k);
     assert!(
-        est_sum / k > near_sum / k + 1.0,
+        est_sum / k > near_sum / k + 5.0,
         "stereo-depth bridges must beat the nearest endpoint"
     );
 }
@@ -402,4 +405,68 @@ fn bridge_views_become_synthetic_observations() {
         })
         .unwrap_err();
     assert!(matches!(e, BridgeError::BadRequest(_)));
+}
+
+#[test]
+fn identity_warp_reproduces_the_source_across_the_seam() {
+    let scene = TestScene::street(false);
+    let erp = Erp::new(64, 32);
+    let pose = Pose::look_along(DVec3::new(1.0, 0.5, 2.0), DVec3::new(1.0, 1.0, 0.0));
+    let r = scene.render_erp(&pose, 0.0, erp, 1);
+    let src = BridgeSource {
+        pose,
+        image: r.rgb.clone(),
+        range: r.range,
+        dynamic_mask: None,
+        depth_confidence: None,
+    };
+    let view = DepthWarpSynthesizer::default()
+        .synthesize(&BridgeRequest {
+            target: pose,
+            time: 0.0,
+            erp,
+            sources: vec![src],
+        })
+        .unwrap();
+    let max_err = view
+        .image
+        .data
+        .iter()
+        .zip(&r.rgb.data)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(max_err < 1e-4, "identity warp error {max_err}");
+    // A single source gives at most ½ confidence (no second opinion).
+    assert!(view.confidence.data.iter().all(|c| *c <= 0.5 + 1e-6));
+    // Rotating the target by exactly one pixel of longitude shifts the panorama by one
+    // column, including across the seam.
+    let turned = Pose::new(
+        pose.rotation * glam::DQuat::from_rotation_z(-std::f64::consts::TAU / 64.0),
+        pose.translation,
+    );
+    let src2 = BridgeSource {
+        pose,
+        image: r.rgb.clone(),
+        range: scene.render_erp(&pose, 0.0, erp, 1).range,
+        dynamic_mask: None,
+        depth_confidence: None,
+    };
+    let v2 = DepthWarpSynthesizer::default()
+        .synthesize(&BridgeRequest {
+            target: turned,
+            time: 0.0,
+            erp,
+            sources: vec![src2],
+        })
+        .unwrap();
+    let mut max_err: f32 = 0.0;
+    for y in 0..32 {
+        for x in 0..64 {
+            for k in 0..3 {
+                let want = r.rgb.get((x + 1) % 64, y, k);
+                max_err = max_err.max((v2.image.get(x, y, k) - want).abs());
+            }
+        }
+    }
+    assert!(max_err < 1e-3, "one-column rotation error {max_err}");
 }
