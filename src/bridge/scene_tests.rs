@@ -100,7 +100,7 @@ fn intersection_masks_iou() {
         "intersection 256x128 mask IoU mean {mean:.3} over {} frames",
         ious.len()
     );
-    // Measured 0.527 (Mode background, τ 0.06, for_width(256)). Cars queued at the signal
+    // Measured 0.533 (scene 3a5e001; Mode background, τ 0.06, for_width(256)). Cars queued at the signal
     // are agents in the ground truth but never move, so no appearance-based mask finds them.
     assert!(mean > 0.48, "{mean}");
 }
@@ -169,7 +169,8 @@ fn intersection_stereo_depth() {
                 .collect(),
         };
         let cf = depth_errors(&d.range, gt, Some(&confident), max_r).unwrap();
-        // Measured: overall AbsRel 0.554 / 0.797, δ1 0.706 / 0.676; ground 0.021 / 0.017.
+        // Measured (scene 3a5e001): overall AbsRel 0.752 / 0.753, δ1 0.710 / 0.727; ground
+        // 0.022 / 0.018.
         assert!(all.abs_rel < 0.95 && all.delta1 > 0.62, "cam {i}: {all:?}");
         assert!(gr.abs_rel < 0.04 && gr.delta1 > 0.97, "cam {i}: {gr:?}");
         assert!(
