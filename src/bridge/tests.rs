@@ -229,6 +229,18 @@ fn estimated_depth_bridges_and_dynamic_objects() {
         .estimate_with_confidence(&inputs)
         .unwrap();
     let ranges: Vec<ImageF32> = est.iter().map(|d| d.range.clone()).collect();
+    for (i, r) in raw.iter().enumerate() {
+        let m = r.dynamic_mask.as_ref().unwrap();
+        let e = crate::depth::depth_errors(&ranges[i], &r.range, Some(m), 150.0).unwrap();
+        eprintln!(
+            "camera {i}: stereo+contact-prior depth on car pixels AbsRel {:.3} ({} px)",
+            e.abs_rel, e.count
+        );
+        // Measured 0.058 (940 px) for camera 0; 1.22 without the ground-contact prior.
+        if e.count > 500 {
+            assert!(e.abs_rel < 0.15, "car depth {e:?}");
+        }
+    }
     let mut est_sources = s.sources(t, Some(&ranges));
     for (src, d) in est_sources.iter_mut().zip(&est) {
         src.depth_confidence = Some(d.confidence.clone());

@@ -27,7 +27,9 @@
 //! 7. **Fill** (where confidence < `confidence_threshold`): below the horizon the ground
 //!    range; above it, "sky" (textureless pixels connected to the zenith row through
 //!    textureless pixels) gets `far_range`, everything else the horizontal distance of the
-//!    nearest confident pixel in its column (façades are vertical).
+//!    nearest confident pixel in its column (façades are vertical). Dynamic pixels
+//!    (excluded from matching) get the horizontal distance of the ground just below
+//!    their blob's bottom in that column, i.e. objects stand upright on the road.
 //!
 //! With ~10 m baselines between cameras, overlap is partial: expect valid stereo on the
 //! street surfaces and façades seen by both cameras, and prior/propagated values elsewhere;
@@ -849,6 +851,27 @@ impl SphericalSweepStereo {
                     continue;
                 }
                 let dz = cam.dirs[i].z;
+                // Dynamic objects stand on the ground: take the ground range just below
+                // the bottom of the pixel's dynamic run in its column (the contact line)
+                // and extend it up as a vertical surface (constant horizontal distance).
+                if cam.dynamic[i] {
+                    if let Some(hg) = cam.height {
+                        let vc = (v..h).find(|&vv| !cam.dynamic[vv * w + u]);
+                        let cos_el = (1.0 - dz * dz).max(0.0).sqrt();
+                        if let Some(vc) = vc {
+                            let dzc = cam.dirs[vc * w + u].z;
+                            if let Some(g) = super::ground_range(hg, 0.0, dzc, 1e-3) {
+                                let horiz = g * (1.0 - dzc * dzc).max(0.0).sqrt();
+                                if cos_el > 0.05 {
+                                    range[i] = ((horiz / cos_el) as f32)
+                                        .clamp(p.min_range as f32, p.far_range);
+                                    out_conf[i] = FILL_CONFIDENCE_PROPAGATED;
+                                    continue;
+                                }
+                            }
+                        }
+                    }
+                }
                 if let Some(g) = cam
                     .height
                     .and_then(|hg| super::ground_range(hg, 0.0, dz, 1e-3))
