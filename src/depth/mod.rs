@@ -332,6 +332,21 @@ mod tests {
             out[0].data.iter().all(|v| *v == 500.0),
             "zeros are replaced"
         );
+        let mut bad = inputs.clone();
+        bad.cameras[0].dynamic_mask = Some(ImageF32::new(4, 3, 1));
+        assert!(matches!(
+            bad.validate(),
+            Err(DepthError::SizeMismatch { .. })
+        ));
+        bad.cameras[0].dynamic_mask = None;
+        bad.cameras[0].height_above_ground = Some(-1.0);
+        assert!(matches!(bad.validate(), Err(DepthError::BadInput(_))));
+        assert!(DepthInputs { cameras: vec![] }.validate().is_err());
+        let bad_params = SphericalSweepStereo::new(StereoParams {
+            num_paths: 5,
+            ..Default::default()
+        });
+        assert!(bad_params.estimate(&inputs).is_err());
         let two = GroundTruthDepth::new(vec![], 500.0);
         assert!(matches!(
             two.estimate(&inputs),

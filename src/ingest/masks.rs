@@ -400,6 +400,34 @@ mod tests {
         // Measured 0.638 (for_width(128)).
         assert!(mean > 0.55, "mean IoU {mean}");
         assert!(dynamic_masks(&frames[..2], &DynamicMaskParams::default()).is_err());
+        // A 5-frame sliding window and the plain median work too, if less well.
+        for (window, background) in [(Some(5), Background::Mode), (None, Background::Median)] {
+            let p = DynamicMaskParams {
+                window,
+                background,
+                ..DynamicMaskParams::for_width(128)
+            };
+            let m = dynamic_masks(&frames, &p).unwrap();
+            let iou: f64 = m
+                .iter()
+                .zip(&renders)
+                .map(|(m, r)| mask_iou(m, &r.mask).unwrap())
+                .sum::<f64>()
+                / 10.0;
+            eprintln!("window {window:?} {background:?}: mean IoU {iou:.3}");
+            assert!(iou > 0.35, "{window:?} {background:?}: {iou}");
+        }
+        let bad = DynamicMaskParams {
+            window: Some(2),
+            ..Default::default()
+        };
+        assert!(dynamic_masks(&frames, &bad).is_err());
+        let mut odd = frames.clone();
+        odd[4] = ImageF32::new(64, 64, 3);
+        assert!(matches!(
+            dynamic_masks(&odd, &DynamicMaskParams::default()),
+            Err(IngestError::SizeMismatch { .. })
+        ));
     }
 
     #[test]
