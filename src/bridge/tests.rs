@@ -417,6 +417,24 @@ fn bridge_views_become_synthetic_observations() {
         })
         .unwrap_err();
     assert!(matches!(e, BridgeError::BadRequest(_)));
+    let ok = s.sources(0.0, None);
+    let bad_params = DepthWarpSynthesizer::new(WarpParams {
+        max_footprint: 0.1,
+        ..Default::default()
+    });
+    let req = BridgeRequest {
+        target: plan[0].pose,
+        time: 0.0,
+        erp: s.erp,
+        sources: ok,
+    };
+    assert!(matches!(
+        bad_params.synthesize(&req),
+        Err(BridgeError::BadRequest(_))
+    ));
+    let mut nan = req.clone();
+    nan.target.translation.x = f64::NAN;
+    assert!(synth.synthesize(&nan).is_err());
 }
 
 #[test]

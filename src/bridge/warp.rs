@@ -129,6 +129,27 @@ impl DepthWarpSynthesizer {
     }
 
     fn validate(&self, req: &BridgeRequest) -> Result<(), BridgeError> {
+        let p = &self.params;
+        if !(p.alpha.is_finite()
+            && p.alpha >= 0.0
+            && p.max_footprint.is_finite()
+            && p.max_footprint >= 0.5
+            && p.sky_range.is_finite()
+            && p.sky_range > 0.0
+            && p.agreement_sigma > 0.0
+            && p.depth_confidence_floor.is_finite()
+            && p.depth_confidence_floor >= 0.0)
+        {
+            return Err(BridgeError::BadRequest(format!(
+                "invalid warp parameters {p:?}"
+            )));
+        }
+        let finite = |pose: &crate::geometry::Pose| {
+            pose.translation.is_finite() && pose.rotation.is_finite()
+        };
+        if !finite(&req.target) || req.sources.iter().any(|s| !finite(&s.pose)) {
+            return Err(BridgeError::BadRequest("non-finite pose".into()));
+        }
         if req.sources.is_empty() {
             return Err(BridgeError::BadRequest("no source frames".into()));
         }

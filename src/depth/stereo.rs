@@ -334,7 +334,19 @@ impl SphericalSweepStereo {
             && p.max_range.is_finite()
             && (p.num_paths == 4 || p.num_paths == 8)
             && p.far_range.is_finite()
-            && p.far_range > 0.0;
+            && p.far_range as f64 >= p.min_range
+            && p.window_radius >= 1
+            && p.max_neighbours >= 1
+            && [
+                p.p1,
+                p.p2,
+                p.ground_weight,
+                p.beyond_ground_penalty,
+                p.uniqueness_margin,
+            ]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+            && p.uniqueness_margin > 0.0;
         if ok {
             Ok(())
         } else {
