@@ -323,3 +323,70 @@ fn intersection_bridges() {
     );
     assert!(worst_secs < 1.0, "bridge synthesis {worst_secs}s");
 }
+
+/// Timing at the U-S4D resolution (1024×512); run with
+/// `cargo test --lib full_resolution_timing -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn full_resolution_timing() {
+    let params = SceneParams {
+        erp_width: 1024,
+        erp_height: 512,
+        supersample: 1,
+        ..Default::default()
+    };
+    let scene = Scene::new(&params);
+    let poses = scene.camera_poses();
+    let t = scene.frame_time(0);
+    let renders: Vec<Render> = poses
+        .iter()
+        .map(|p| scene.render_erp(p, t, params.erp(), 1))
+        .collect();
+    let inputs = DepthInputs {
+        cameras: poses
+            .iter()
+            .zip(&renders)
+            .map(|(p, r)| DepthCamera {
+                pose: *p,
+                image: r.rgb.clone(),
+                dynamic_mask: Some(r.dynamic_mask.clone()),
+                height_above_ground: Some(params.camera_height_m),
+            })
+            .collect(),
+    };
+    let t0 = std::time::Instant::now();
+    let est = SphericalSweepStereo::default()
+        .estimate_with_confidence(&inputs)
+        .unwrap();
+    let t_stereo = t0.elapsed().as_secs_f64();
+    let plan = plan_bridges(&poses, &BridgePlanParams::default()).unwrap();
+    let sources: Vec<BridgeSource> = (0..2)
+        .map(|i| BridgeSource {
+            pose: poses[i],
+            image: renders[i].rgb.clone(),
+            range: est[i].range.clone(),
+            dynamic_mask: Some(renders[i].dynamic_mask.clone()),
+            depth_confidence: Some(est[i].confidence.clone()),
+        })
+        .collect();
+    let t1 = std::time::Instant::now();
+    let view = DepthWarpSynthesizer::default()
+        .synthesize(&BridgeRequest {
+            target: plan[1].pose,
+            time: t,
+            erp: params.erp(),
+            sources,
+        })
+        .unwrap();
+    let t_bridge = t1.elapsed().as_secs_f64();
+    let t2 = std::time::Instant::now();
+    let obs = bridge_observation(view, &plan[1], 2, 0, t);
+    let views = bridge_perspective_views(&obs, &Default::default()).unwrap();
+    let t_views = t2.elapsed().as_secs_f64();
+    let truth = scene.render_erp(&plan[1].pose, t, params.erp(), 1).rgb;
+    eprintln!(
+        "1024x512: stereo (2 cams, work 256) {t_stereo:.2}s, one bridge {t_bridge:.2}s, 120 views {t_views:.2}s; bridge PSNR {:.2} dB",
+        psnr(&obs.image, &truth)
+    );
+    assert_eq!(views.len(), 120);
+}
