@@ -745,7 +745,10 @@ impl DepthProvider for SphericalSweepStereo {
             }
             let conf = self.reject_outliers(&raw.range, conf, erp);
             let (range, conf) = self.fill(cam, raw, conf, erp);
-            // Upsample: nearest for range (no mixed surfaces), bilinear for confidence.
+            // Upsample bilinearly (longitude wraps). Measured on a 1024×512 intersection
+            // bridge: bilinear 22.11 dB, nearest 21.58 dB, grey-guided nearest-of-4 21.39 dB
+            // (softmax splatting tolerates the few mixed ranges at depth edges better than
+            // the 4-pixel blocks of nearest).
             let range_img = ImageF32 {
                 width: ww,
                 height: wh,
@@ -762,7 +765,7 @@ impl DepthProvider for SphericalSweepStereo {
                 (range_img, conf_img)
             } else {
                 (
-                    upsample(&range_img, full, true),
+                    upsample(&range_img, full, false),
                     upsample(&conf_img, full, false),
                 )
             };
