@@ -169,9 +169,9 @@ fn intersection_stereo_depth() {
                 .collect(),
         };
         let cf = depth_errors(&d.range, gt, Some(&confident), max_r).unwrap();
-        // Measured (scene 3a5e001): overall AbsRel 0.752 / 0.753, δ1 0.710 / 0.727; ground
-        // 0.022 / 0.018.
-        assert!(all.abs_rel < 0.95 && all.delta1 > 0.62, "cam {i}: {all:?}");
+        // Measured (scene 3a5e001): overall AbsRel 0.664 / 0.677, δ1 0.728 / 0.733; ground
+        // 0.029 / 0.022.
+        assert!(all.abs_rel < 0.8 && all.delta1 > 0.65, "cam {i}: {all:?}");
         assert!(gr.abs_rel < 0.04 && gr.delta1 > 0.97, "cam {i}: {gr:?}");
         assert!(
             all.abs_rel < 0.5 * eb.abs_rel,

@@ -52,7 +52,8 @@ pub struct StereoParams {
     pub num_hypotheses: usize,
     pub min_range: f64,
     pub max_range: f64,
-    /// ZNCC window radius (window side 2r + 1).
+    /// ZNCC window radius (window side 2r + 1). 3 (7×7) measured better than 2 on both test
+    /// scenes at 256×128 (intersection overall AbsRel 0.66 vs 0.75).
     pub window_radius: usize,
     /// SGM penalty for a one-step change of hypothesis between neighbours.
     pub p1: f32,
@@ -93,7 +94,7 @@ impl Default for StereoParams {
             num_hypotheses: 48,
             min_range: 1.0,
             max_range: 150.0,
-            window_radius: 2,
+            window_radius: 3,
             p1: 0.03,
             p2: 0.25,
             num_paths: 8,
