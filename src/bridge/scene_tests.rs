@@ -100,8 +100,9 @@ fn intersection_masks_iou() {
         "intersection 256x128 mask IoU mean {mean:.3} over {} frames",
         ious.len()
     );
-    // Measured 0.533 (scene 3a5e001; Mode background, τ 0.06, for_width(256)). Cars queued at the signal
-    // are agents in the ground truth but never move, so no appearance-based mask finds them.
+    // Measured 0.533 (scene 3a5e001; Mode background, τ 0.06, for_width(256)). Cars queued
+    // at the signal are agents in the ground truth but never move, so no appearance-based
+    // mask finds them.
     assert!(mean > 0.48, "{mean}");
 }
 
@@ -312,13 +313,13 @@ fn intersection_bridges() {
     eprintln!(
         "intersection bridges 256x128 frame {f}: {rows:#?}\nmean GT-depth {mg:.2} dB, stereo-depth {me:.2} dB, nearest endpoint {mn:.2} dB; slowest synthesis {worst_secs:.3}s"
     );
-    // Measured: GT depth 23.74, stereo 20.72, nearest endpoint 19.11 dB.
+    // Measured (scene 3a5e001): GT depth 26.10, stereo 22.58, nearest endpoint 20.51 dB.
     assert!(
-        mg > 22.5 && mg > mn + 3.0,
+        mg > 25.0 && mg > mn + 4.0,
         "GT-depth bridges {mg} vs nearest {mn}"
     );
     assert!(
-        me > 20.0 && me > mn + 1.0,
+        me > 21.8 && me > mn + 1.5,
         "stereo-depth bridges {me} vs nearest {mn}"
     );
     assert!(worst_secs < 1.0, "bridge synthesis {worst_secs}s");

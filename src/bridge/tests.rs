@@ -356,7 +356,7 @@ fn estimated_depth_bridges_and_dynamic_objects() {
         "bridges with a car at t={t}: {report:#?}\nmean PSNR GT-depth {:.2}, stereo-depth {:.2}, stereo both-dynamic {:.2}, nearest endpoint {:.2}; mean outside-car delta {:.2} dB",
         gt_sum / k, est_sum / k, both_sum / k, near_sum / k, static_sum / k
     );
-    // Measured: GT depth 29.72, stereo 25.94, nearest endpoint 19.47 dB.
+    // Measured: GT depth 29.72, stereo 25.64, nearest endpoint 19.47 dB.
     assert!(gt_sum / k > 28.5, "GT-depth bridges {}", gt_sum / k);
     assert!(
         est_sum / k > near_sum / k + 5.0,

@@ -1063,11 +1063,11 @@ mod tests {
                 .save_png(std::path::Path::new("/tmp/stereo_street.png"))
                 .unwrap();
         }
-        // Measured (analytic street, 256×128): overall 0.239 / δ1 0.881, confident 0.102 /
-        // 0.958 on 7217 px; bounds a little above.
-        assert!(e0.abs_rel < 0.28 && e0.delta1 > 0.85, "{e0:?}");
+        // Measured (analytic street, 256×128): overall AbsRel 0.214 / δ1 0.887, confident
+        // 0.058 / 0.989 on 9833 px; bounds a little looser.
+        assert!(e0.abs_rel < 0.26 && e0.delta1 > 0.85, "{e0:?}");
         assert!(
-            ec.abs_rel < 0.13 && ec.delta1 > 0.93 && ec.count > 5000,
+            ec.abs_rel < 0.09 && ec.delta1 > 0.96 && ec.count > 7000,
             "{ec:?}"
         );
         assert!(
