@@ -67,7 +67,10 @@ pub struct StereoParams {
     pub beyond_ground_penalty: f32,
     /// Relative range tolerance of the left-right check.
     pub lr_tolerance: f64,
-    /// Minimum B-pixel motion (working-resolution pixels) per hypothesis step.
+    /// Minimum distance (working-resolution pixels) that the pixel's ray sweeps across B's
+    /// panorama between `min_range` and `max_range`; below it (near the baseline's
+    /// epipoles) range is unobservable and confidence falls off quadratically. 14 px ≈
+    /// 0.3 px per step of the default 48 hypotheses, independent of the hypothesis count.
     pub min_parallax_px: f64,
     /// Also sweep planes of world-up and street-aligned normals (Gallup et al. 2007);
     /// fronto-parallel (spherical) windows fail on the oblique road and façades at
@@ -102,7 +105,7 @@ impl Default for StereoParams {
             ground_weight: 0.05,
             beyond_ground_penalty: 0.5,
             lr_tolerance: 0.1,
-            min_parallax_px: 0.3,
+            min_parallax_px: 14.0,
             slanted_planes: true,
             min_texture_std: 0.01,
             sky_texture_std: 0.03,
@@ -388,7 +391,7 @@ impl SphericalSweepStereo {
             })
             .collect();
         let textured: Vec<bool> = window_std.iter().map(|s| *s >= p.min_texture_std).collect();
-        // Parallax per hypothesis step of the spherical sweep, in B pixels.
+        // Parallax over the whole spherical sweep, in B pixels.
         let d = p.num_hypotheses;
         let mut parallax = vec![0.0f64; n];
         let px_per_rad = w as f64 / std::f64::consts::TAU;
@@ -397,7 +400,7 @@ impl SphericalSweepStereo {
             for (i, pp) in parallax.iter_mut().enumerate() {
                 let x0 = a.centre + a.dirs[i] * r0 - b.centre;
                 let x1 = a.centre + a.dirs[i] * r1 - b.centre;
-                *pp = pp.max(angle(x0, x1) * px_per_rad / (d - 1) as f64);
+                *pp = pp.max(angle(x0, x1) * px_per_rad);
             }
         }
         // Sweep families (Gallup et al. 2007, multiple sweeping directions): spheres, and
