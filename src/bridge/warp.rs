@@ -32,6 +32,7 @@ use super::{BridgeError, BridgeRequest, BridgeView, ViewSynthesizer};
 use crate::geometry::Erp;
 use crate::img::ImageF32;
 use glam::DVec2;
+use rayon::prelude::*;
 
 /// Tent weight from which a splat takes part in the z-buffer pass (measured on the test
 /// scenes: 0.1 → 0.8 moves GT-depth bridge PSNR by ~1 dB, best around 0.4–0.6).
@@ -221,6 +222,7 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
             let (sw, sh) = (s.image.width, s.image.height);
             let serp = Erp::new(sw, sh);
             let proj: Vec<(DVec2, f32)> = (0..sw * sh)
+                .into_par_iter()
                 .map(|i| {
                     let r = s.range.data[i];
                     let r = if r.is_finite() && r > 0.0 {
@@ -319,7 +321,9 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
         let bsum: f32 = blend.iter().sum();
         for t in 0..n {
             let (mut acc, mut wacc, mut dacc) = ([0.0f32; 3], 0.0f32, 0.0f32);
-            let mut covered = Vec::with_capacity(ns);
+            // the first two endpoints that cover this pixel well (no allocation per pixel)
+            let mut covered = [[0.0f32; 3]; 2];
+            let mut n_cov = 0usize;
             for si in 0..ns {
                 let o = si * n + t;
                 if wsum[o] <= 1e-6 {
@@ -335,7 +339,10 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
                 wacc += om;
                 dacc += om * dc;
                 if wsum[o] >= 0.3 {
-                    covered.push(cs);
+                    if n_cov < 2 {
+                        covered[n_cov] = cs;
+                    }
+                    n_cov += 1;
                 }
             }
             if wacc > 0.0 {
@@ -346,12 +353,12 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
             let cov = (wacc / (bsum * (p.depth_confidence_floor + 1.0)).max(1e-6)).min(1.0);
             cover[t] = cov;
             let depth_conf = if wacc > 0.0 { dacc / wacc } else { 0.0 };
-            let c = if covered.len() >= 2 {
+            let c = if n_cov >= 2 {
                 let d2: f32 = (0..3)
                     .map(|k| (covered[0][k] - covered[1][k]).powi(2))
                     .sum();
                 (-d2 / (2.0 * p.agreement_sigma * p.agreement_sigma)).exp()
-            } else if covered.len() == 1 {
+            } else if n_cov == 1 {
                 0.5 * cov
             } else {
                 0.25 * cov
