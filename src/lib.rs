@@ -16,5 +16,6 @@ pub mod ingest;
 pub mod msgs;
 pub mod scene;
 pub mod splat;
+pub mod synth;
 pub mod train;
 pub mod util;

@@ -1,6 +1,11 @@
 //! Owns the `stitch4d` command line: argument parsing (clap) and dispatch to the
 //! library. Each subcommand lives in its own file with an `Args` struct and `run`.
 
+pub mod bag;
+pub mod bench;
+pub mod inspect;
+pub mod synth;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -17,13 +22,27 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Inspect rosbag2 MCAP bags.
+    Bag(bag::Args),
+    /// Time the rasterizer (forward and backward) on synthetic scenes.
+    Bench(bench::Args),
+    /// Show a scene bag's topics and write a PNG contact sheet.
+    Inspect(inspect::Args),
+    /// Generate a procedural U-S4D-style scene bag.
+    Synth(synth::Args),
+}
 
 /// Parses the command line, sets up logging and runs the subcommand.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Bag(a) => bag::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Inspect(a) => inspect::run(a),
+    };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -1,2 +1,191 @@
-//! Owns the SpacetimeGS 4D Gaussian model and the CPU reference rasterizer (forward and
-//! backward).
+//! Owns the SpacetimeGS 4D Gaussian model (`model`) and the differentiable CPU reference
+//! rasterizer: EWA projection, 16×16 tile binning, per-tile depth sort, front-to-back
+//! blending, the Full-appearance MLP decoder, and the analytic backward pass. The CPU
+//! backend is the reference a GPU backend is tested against (same `Backend` trait).
+//!
+//! The core is generic over the float type (`Real`: `f32` for speed, `f64` for the
+//! finite-difference gradient checks), so the test path runs the same code as training.
+
+pub mod backend;
+pub mod bench;
+pub mod consts;
+pub mod decoder;
+pub mod model;
+pub mod project;
+mod raster_bwd;
+mod raster_fwd;
+#[cfg(test)]
+mod tests;
+
+pub use backend::{
+    render, Backend, CpuBackend, PixelGrads, RenderOptions, RenderOutput, RenderStats, ViewStats,
+};
+pub use model::{Appearance, Gaussian, Gaussians, Gradients, ParamGroup, MLP_HIDDEN};
+
+use crate::geometry::{cubemap_to_erp, CubeFace, Cubemap, Erp, PinholeCamera, Pose};
+use crate::img::ImageF32;
+
+/// An equirectangular render: colour (3 channels) and alpha (1 channel).
+#[derive(Clone, Debug)]
+pub struct ErpRender {
+    pub color: ImageF32,
+    pub alpha: ImageF32,
+}
+
+/// Renders a 360° panorama at `pano_pose` (body frame, as for cameras): the six cube faces
+/// (`CubeFace`, 90° pinholes of `face_size` px) are rasterized, then resampled to `erp`
+/// with `geometry::cubemap_to_erp` (bilinear within each face). Choose
+/// `face_size ≈ erp.width / 4` for about one face pixel per panorama pixel at the equator.
+pub fn render_erp<B: Backend<f32>>(
+    backend: &mut B,
+    model: &Gaussians<f32>,
+    pano_pose: &Pose,
+    erp: Erp,
+    face_size: usize,
+    t: f64,
+    opts: &RenderOptions<f32>,
+) -> Result<ErpRender, SplatError> {
+    let intr = CubeFace::intrinsics(face_size);
+    let mut colors = Vec::with_capacity(6);
+    let mut alphas = Vec::with_capacity(6);
+    for face in CubeFace::ALL {
+        let cam = PinholeCamera {
+            intrinsics: intr,
+            pose: Pose::new(pano_pose.rotation * face.rotation(), pano_pose.translation),
+        };
+        let out = backend.forward(model, &cam, t, opts)?;
+        colors.push(out.color_image());
+        alphas.push(out.alpha_image());
+    }
+    let color = cubemap_to_erp(
+        &Cubemap {
+            size: face_size,
+            faces: colors,
+        },
+        erp,
+    );
+    let alpha = cubemap_to_erp(
+        &Cubemap {
+            size: face_size,
+            faces: alphas,
+        },
+        erp,
+    );
+    Ok(ErpRender { color, alpha })
+}
+
+/// Errors from model validation and rendering.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SplatError {
+    /// Occurs when a buffer (parameter group, gradient image, mask) has the wrong length.
+    #[error("{what}: expected {expected} values, got {got}")]
+    Shape {
+        what: String,
+        expected: usize,
+        got: usize,
+    },
+    /// Occurs when a parameter is NaN or infinite.
+    #[error("{what}: non-finite value at flat index {index}")]
+    NonFinite { what: String, index: usize },
+    /// Occurs when an index (gather) is out of range.
+    #[error("index {index} out of range for {len} Gaussians")]
+    Index { index: usize, len: usize },
+    /// Occurs when two models with different appearance are combined.
+    #[error("appearance mismatch between models")]
+    Appearance,
+    /// Occurs when camera intrinsics are invalid.
+    #[error("bad camera: {0}")]
+    Camera(String),
+    /// Occurs when `backward` is called without a matching `forward` before it.
+    #[error("backward called without a matching forward pass: {0}")]
+    NoForward(String),
+}
+
+/// The float type the rasterizer is generic over (`f32` and `f64`).
+pub trait Real:
+    num_traits::Float
+    + Send
+    + Sync
+    + Copy
+    + Default
+    + std::fmt::Debug
+    + std::ops::AddAssign
+    + std::ops::SubAssign
+    + std::ops::MulAssign
+    + std::iter::Sum
+    + 'static
+{
+    /// Converts a literal / f64 value (rounds for f32).
+    fn lit(x: f64) -> Self;
+    /// Widens to f64.
+    fn as_f64(self) -> f64;
+    /// `e^{−σ}` for the rasterizer's σ ∈ [0, ~6] (σ ≤ ln 255 + 1e-3 after the cut). f64:
+    /// the exact `exp`; f32: a branch-free polynomial (`fast_exp_neg_f32`).
+    fn exp_neg_sigma(self) -> Self;
+}
+
+/// `e^{−x}` for x ∈ [0, 87] in f32 without libm: `e^{−x} = 2^k·e^r` with
+/// `k = round(−x·log2 e)`, `r = −x − k·ln 2` (Cody–Waite split of ln 2, |r| ≤ 0.35) and a
+/// degree-6 Taylor polynomial for `e^r` (truncation ≤ r⁷/7! ≈ 1.3e-7 relative, i.e. about
+/// one f32 ulp). About 3× cheaper than glibc `expf` in the blend loops.
+#[inline(always)]
+pub fn fast_exp_neg_f32(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let y = -x.clamp(0.0, 87.0);
+    // Round to nearest via truncation of a non-positive value (no libm `roundf` call).
+    let k = (y * std::f32::consts::LOG2_E - 0.5) as i32 as f32;
+    let r = y - k * LN2_HI - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let scale = f32::from_bits(((k as i32 + 127).max(0) as u32) << 23);
+    p * scale
+}
+
+impl Real for f32 {
+    #[inline(always)]
+    fn lit(x: f64) -> Self {
+        x as f32
+    }
+    #[inline(always)]
+    fn as_f64(self) -> f64 {
+        self as f64
+    }
+    #[inline(always)]
+    fn exp_neg_sigma(self) -> Self {
+        fast_exp_neg_f32(self)
+    }
+}
+
+impl Real for f64 {
+    #[inline(always)]
+    fn lit(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn as_f64(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn exp_neg_sigma(self) -> Self {
+        (-self).exp()
+    }
+}
+
+#[cfg(test)]
+mod exp_tests {
+    #[test]
+    fn fast_exp_is_accurate_to_about_an_ulp() {
+        let mut worst = 0.0f64;
+        for i in 0..=20000 {
+            let x = i as f32 * 6.0 / 20000.0;
+            let e = (-(x as f64)).exp();
+            let rel = ((super::fast_exp_neg_f32(x) as f64) - e).abs() / e;
+            worst = worst.max(rel);
+        }
+        assert!(worst < 3e-7, "{worst}");
+        assert_eq!(super::fast_exp_neg_f32(0.0), 1.0);
+    }
+}
