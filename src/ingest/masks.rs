@@ -1,10 +1,13 @@
-//! Dynamic-object masks for a static 360° camera by temporal-median background subtraction
-//! (the classic approach, e.g. Cucchiara et al. 2003, "Detecting moving objects, ghosts and
-//! shadows in video streams"): background B(p) = per-pixel median over the frames, a pixel
-//! is dynamic in frame t when maxₖ |I_t,k(p) − B_k(p)| > τ, then a morphological opening
-//! removes speckle, a dilation makes the mask conservative, and connected blobs smaller than
-//! `min_blob_px` are dropped. All neighbourhood operations treat the ERP as horizontally
-//! periodic (column W−1 neighbours column 0); rows clamp at the poles.
+//! Dynamic-object masks for a static 360° camera by temporal background subtraction (the
+//! classic approach, e.g. Cucchiara et al. 2003, "Detecting moving objects, ghosts and
+//! shadows in video streams"): a per-pixel background B(p) over the frames (temporal
+//! median, or by default the temporal mode, see `Background`), a pixel is dynamic in frame
+//! t when maxₖ |I_t,k(p) − B_k(p)| > τ (`DynamicMaskParams::tau`, default 0.06), then a
+//! morphological opening removes speckle, a dilation makes the mask conservative, and
+//! connected blobs smaller than `min_blob_px` are dropped. All neighbourhood operations
+//! treat the ERP as horizontally periodic (column W−1 neighbours column 0); rows clamp at
+//! the poles. Known limit: objects that never move during the window (vehicles queued at a
+//! signal) are background to any such method.
 
 use super::{check_size, IngestError};
 use crate::img::ImageF32;
