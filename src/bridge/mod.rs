@@ -170,6 +170,8 @@ pub struct BridgeSource {
 #[derive(Clone, Debug)]
 pub struct BridgeRequest {
     pub target: Pose,
+    /// Scene time of every source frame (they are synchronized); the geometric default
+    /// only carries it along, a temporal generative model may condition on it.
     pub time: f64,
     /// Output size.
     pub erp: Erp,

@@ -390,4 +390,22 @@ fn full_resolution_timing() {
         psnr(&obs.image, &truth)
     );
     assert_eq!(views.len(), 120);
+    // Masks at full resolution (camera 0, all frames).
+    let frames: Vec<Render> = (0..params.frames)
+        .map(|f| scene.render_erp(&poses[0], scene.frame_time(f), params.erp(), 1))
+        .collect();
+    let rgb: Vec<ImageF32> = frames.iter().map(|r| r.rgb.clone()).collect();
+    let t3 = std::time::Instant::now();
+    let masks = dynamic_masks(&rgb, &DynamicMaskParams::for_width(1024)).unwrap();
+    let t_masks = t3.elapsed().as_secs_f64();
+    let iou = masks
+        .iter()
+        .zip(&frames)
+        .map(|(m, r)| mask_iou(m, &r.dynamic_mask).unwrap())
+        .sum::<f64>()
+        / masks.len() as f64;
+    eprintln!(
+        "1024x512 masks: {t_masks:.2}s for {} frames, mean IoU {iou:.3}",
+        masks.len()
+    );
 }
