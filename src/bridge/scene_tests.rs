@@ -100,8 +100,9 @@ fn intersection_masks_iou() {
         "intersection 256x128 mask IoU mean {mean:.3} over {} frames",
         ious.len()
     );
-    // Measured 0.527 (Mode background, τ 0.06, for_width(256)). Cars queued at the signal
-    // are agents in the ground truth but never move, so no appearance-based mask finds them.
+    // Measured 0.533 (scene 3a5e001; Mode background, τ 0.06, for_width(256)). Cars queued
+    // at the signal are agents in the ground truth but never move, so no appearance-based
+    // mask finds them.
     assert!(mean > 0.48, "{mean}");
 }
 
@@ -169,8 +170,9 @@ fn intersection_stereo_depth() {
                 .collect(),
         };
         let cf = depth_errors(&d.range, gt, Some(&confident), max_r).unwrap();
-        // Measured: overall AbsRel 0.562 / 0.829, δ1 0.728 / 0.677; ground 0.022 / 0.020.
-        assert!(all.abs_rel < 0.95 && all.delta1 > 0.62, "cam {i}: {all:?}");
+        // Measured (scene 3a5e001): overall AbsRel 0.664 / 0.677, δ1 0.728 / 0.733; ground
+        // 0.029 / 0.022.
+        assert!(all.abs_rel < 0.8 && all.delta1 > 0.65, "cam {i}: {all:?}");
         assert!(gr.abs_rel < 0.04 && gr.delta1 > 0.97, "cam {i}: {gr:?}");
         assert!(
             all.abs_rel < 0.5 * eb.abs_rel,
@@ -311,14 +313,99 @@ fn intersection_bridges() {
     eprintln!(
         "intersection bridges 256x128 frame {f}: {rows:#?}\nmean GT-depth {mg:.2} dB, stereo-depth {me:.2} dB, nearest endpoint {mn:.2} dB; slowest synthesis {worst_secs:.3}s"
     );
-    // Measured: GT depth 23.74, stereo 20.85, nearest endpoint 19.11 dB.
+    // Measured (scene 3a5e001): GT depth 26.10, stereo 22.58, nearest endpoint 20.51 dB.
     assert!(
-        mg > 22.5 && mg > mn + 3.0,
+        mg > 25.0 && mg > mn + 4.0,
         "GT-depth bridges {mg} vs nearest {mn}"
     );
     assert!(
-        me > 20.0 && me > mn + 1.0,
+        me > 21.8 && me > mn + 1.5,
         "stereo-depth bridges {me} vs nearest {mn}"
     );
     assert!(worst_secs < 1.0, "bridge synthesis {worst_secs}s");
+}
+
+/// Timing at the U-S4D resolution (1024×512); run with
+/// `cargo test --lib full_resolution_timing -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn full_resolution_timing() {
+    let params = SceneParams {
+        erp_width: 1024,
+        erp_height: 512,
+        supersample: 1,
+        ..Default::default()
+    };
+    let scene = Scene::new(&params);
+    let poses = scene.camera_poses();
+    let t = scene.frame_time(0);
+    let renders: Vec<Render> = poses
+        .iter()
+        .map(|p| scene.render_erp(p, t, params.erp(), 1))
+        .collect();
+    let inputs = DepthInputs {
+        cameras: poses
+            .iter()
+            .zip(&renders)
+            .map(|(p, r)| DepthCamera {
+                pose: *p,
+                image: r.rgb.clone(),
+                dynamic_mask: Some(r.dynamic_mask.clone()),
+                height_above_ground: Some(params.camera_height_m),
+            })
+            .collect(),
+    };
+    let t0 = std::time::Instant::now();
+    let est = SphericalSweepStereo::default()
+        .estimate_with_confidence(&inputs)
+        .unwrap();
+    let t_stereo = t0.elapsed().as_secs_f64();
+    let plan = plan_bridges(&poses, &BridgePlanParams::default()).unwrap();
+    let sources: Vec<BridgeSource> = (0..2)
+        .map(|i| BridgeSource {
+            pose: poses[i],
+            image: renders[i].rgb.clone(),
+            range: est[i].range.clone(),
+            dynamic_mask: Some(renders[i].dynamic_mask.clone()),
+            depth_confidence: Some(est[i].confidence.clone()),
+        })
+        .collect();
+    let t1 = std::time::Instant::now();
+    let view = DepthWarpSynthesizer::default()
+        .synthesize(&BridgeRequest {
+            target: plan[1].pose,
+            time: t,
+            erp: params.erp(),
+            sources,
+        })
+        .unwrap();
+    let t_bridge = t1.elapsed().as_secs_f64();
+    let t2 = std::time::Instant::now();
+    let obs = bridge_observation(view, &plan[1], 2, 0, t);
+    let views = bridge_perspective_views(&obs, &Default::default()).unwrap();
+    let t_views = t2.elapsed().as_secs_f64();
+    let truth = scene.render_erp(&plan[1].pose, t, params.erp(), 1).rgb;
+    eprintln!(
+        "1024x512: stereo (2 cams, work 256) {t_stereo:.2}s, one bridge {t_bridge:.2}s, 120 views {t_views:.2}s; bridge PSNR {:.2} dB",
+        psnr(&obs.image, &truth)
+    );
+    assert_eq!(views.len(), 120);
+    // Masks at full resolution (camera 0, all frames).
+    let frames: Vec<Render> = (0..params.frames)
+        .map(|f| scene.render_erp(&poses[0], scene.frame_time(f), params.erp(), 1))
+        .collect();
+    let rgb: Vec<ImageF32> = frames.iter().map(|r| r.rgb.clone()).collect();
+    let t3 = std::time::Instant::now();
+    let masks = dynamic_masks(&rgb, &DynamicMaskParams::for_width(1024)).unwrap();
+    let t_masks = t3.elapsed().as_secs_f64();
+    let iou = masks
+        .iter()
+        .zip(&frames)
+        .map(|(m, r)| mask_iou(m, &r.dynamic_mask).unwrap())
+        .sum::<f64>()
+        / masks.len() as f64;
+    eprintln!(
+        "1024x512 masks: {t_masks:.2}s for {} frames, mean IoU {iou:.3}",
+        masks.len()
+    );
 }

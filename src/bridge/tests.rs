@@ -199,8 +199,9 @@ fn gt_depth_bridges_beat_the_nearest_endpoint() {
             .save_png(std::path::Path::new("/tmp/bridge_gt.png"))
             .unwrap();
     }
-    assert!(mw > mn + 3.0, "warp {mw} vs nearest {mn}");
-    assert!(mw > 20.0, "{mw}");
+    // Measured 30.36 dB vs 19.98 dB.
+    assert!(mw > mn + 8.0, "warp {mw} vs nearest {mn}");
+    assert!(mw > 29.0, "{mw}");
 }
 
 #[test]
@@ -228,6 +229,18 @@ fn estimated_depth_bridges_and_dynamic_objects() {
         .estimate_with_confidence(&inputs)
         .unwrap();
     let ranges: Vec<ImageF32> = est.iter().map(|d| d.range.clone()).collect();
+    for (i, r) in raw.iter().enumerate() {
+        let m = r.dynamic_mask.as_ref().unwrap();
+        let e = crate::depth::depth_errors(&ranges[i], &r.range, Some(m), 150.0).unwrap();
+        eprintln!(
+            "camera {i}: stereo+contact-prior depth on car pixels AbsRel {:.3} ({} px)",
+            e.abs_rel, e.count
+        );
+        // Measured 0.058 (940 px) for camera 0; 1.22 without the ground-contact prior.
+        if e.count > 500 {
+            assert!(e.abs_rel < 0.15, "car depth {e:?}");
+        }
+    }
     let mut est_sources = s.sources(t, Some(&ranges));
     for (src, d) in est_sources.iter_mut().zip(&est) {
         src.depth_confidence = Some(d.confidence.clone());
@@ -343,8 +356,10 @@ fn estimated_depth_bridges_and_dynamic_objects() {
         "bridges with a car at t={t}: {report:#?}\nmean PSNR GT-depth {:.2}, stereo-depth {:.2}, stereo both-dynamic {:.2}, nearest endpoint {:.2}; mean outside-car delta {:.2} dB",
         gt_sum / k, est_sum / k, both_sum / k, near_sum / k, static_sum / k
     );
+    // Measured: GT depth 29.72, stereo 25.64, nearest endpoint 19.47 dB.
+    assert!(gt_sum / k > 28.5, "GT-depth bridges {}", gt_sum / k);
     assert!(
-        est_sum / k > near_sum / k + 1.0,
+        est_sum / k > near_sum / k + 5.0,
         "stereo-depth bridges must beat the nearest endpoint"
     );
 }
@@ -402,4 +417,86 @@ fn bridge_views_become_synthetic_observations() {
         })
         .unwrap_err();
     assert!(matches!(e, BridgeError::BadRequest(_)));
+    let ok = s.sources(0.0, None);
+    let bad_params = DepthWarpSynthesizer::new(WarpParams {
+        max_footprint: 0.1,
+        ..Default::default()
+    });
+    let req = BridgeRequest {
+        target: plan[0].pose,
+        time: 0.0,
+        erp: s.erp,
+        sources: ok,
+    };
+    assert!(matches!(
+        bad_params.synthesize(&req),
+        Err(BridgeError::BadRequest(_))
+    ));
+    let mut nan = req.clone();
+    nan.target.translation.x = f64::NAN;
+    assert!(synth.synthesize(&nan).is_err());
+}
+
+#[test]
+fn identity_warp_reproduces_the_source_across_the_seam() {
+    let scene = TestScene::street(false);
+    let erp = Erp::new(64, 32);
+    let pose = Pose::look_along(DVec3::new(1.0, 0.5, 2.0), DVec3::new(1.0, 1.0, 0.0));
+    let r = scene.render_erp(&pose, 0.0, erp, 1);
+    let src = BridgeSource {
+        pose,
+        image: r.rgb.clone(),
+        range: r.range,
+        dynamic_mask: None,
+        depth_confidence: None,
+    };
+    let view = DepthWarpSynthesizer::default()
+        .synthesize(&BridgeRequest {
+            target: pose,
+            time: 0.0,
+            erp,
+            sources: vec![src],
+        })
+        .unwrap();
+    let max_err = view
+        .image
+        .data
+        .iter()
+        .zip(&r.rgb.data)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(max_err < 1e-4, "identity warp error {max_err}");
+    // A single source gives at most ½ confidence (no second opinion).
+    assert!(view.confidence.data.iter().all(|c| *c <= 0.5 + 1e-6));
+    // Rotating the target by exactly one pixel of longitude shifts the panorama by one
+    // column, including across the seam.
+    let turned = Pose::new(
+        pose.rotation * glam::DQuat::from_rotation_z(-std::f64::consts::TAU / 64.0),
+        pose.translation,
+    );
+    let src2 = BridgeSource {
+        pose,
+        image: r.rgb.clone(),
+        range: scene.render_erp(&pose, 0.0, erp, 1).range,
+        dynamic_mask: None,
+        depth_confidence: None,
+    };
+    let v2 = DepthWarpSynthesizer::default()
+        .synthesize(&BridgeRequest {
+            target: turned,
+            time: 0.0,
+            erp,
+            sources: vec![src2],
+        })
+        .unwrap();
+    let mut max_err: f32 = 0.0;
+    for y in 0..32 {
+        for x in 0..64 {
+            for k in 0..3 {
+                let want = r.rgb.get((x + 1) % 64, y, k);
+                max_err = max_err.max((v2.image.get(x, y, k) - want).abs());
+            }
+        }
+    }
+    assert!(max_err < 1e-3, "one-column rotation error {max_err}");
 }

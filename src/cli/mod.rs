@@ -3,6 +3,7 @@
 
 pub mod bag;
 pub mod bench;
+pub mod bench_scene;
 pub mod eval;
 pub mod inspect;
 pub mod synth;
@@ -26,14 +27,16 @@ pub struct Cli {
 pub enum Command {
     /// Inspect rosbag2 MCAP bags.
     Bag(bag::Args),
+    /// Time the rasterizer (forward and backward) on synthetic scenes.
+    Bench(bench::Args),
+    /// Benchmark the scene generator's panorama rendering.
+    BenchScene(bench_scene::Args),
     /// Show a scene bag's topics and write a PNG contact sheet.
     Inspect(inspect::Args),
     /// Generate a procedural U-S4D-style scene bag.
     Synth(synth::Args),
     /// Train the compared methods on scene bags and evaluate them (U-S4D protocol).
     Eval(eval::Args),
-    /// Time the rasterizer (forward and backward) on synthetic scenes.
-    Bench(bench::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -42,10 +45,11 @@ pub fn main() -> ExitCode {
     init_logging();
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::BenchScene(a) => bench_scene::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),
-        Command::Bench(a) => bench::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

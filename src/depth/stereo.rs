@@ -27,7 +27,9 @@
 //! 7. **Fill** (where confidence < `confidence_threshold`): below the horizon the ground
 //!    range; above it, "sky" (textureless pixels connected to the zenith row through
 //!    textureless pixels) gets `far_range`, everything else the horizontal distance of the
-//!    nearest confident pixel in its column (façades are vertical).
+//!    nearest confident pixel in its column (façades are vertical). Dynamic pixels
+//!    (excluded from matching) get the horizontal distance of the ground just below
+//!    their blob's bottom in that column, i.e. objects stand upright on the road.
 //!
 //! With ~10 m baselines between cameras, overlap is partial: expect valid stereo on the
 //! street surfaces and façades seen by both cameras, and prior/propagated values elsewhere;
@@ -50,7 +52,8 @@ pub struct StereoParams {
     pub num_hypotheses: usize,
     pub min_range: f64,
     pub max_range: f64,
-    /// ZNCC window radius (window side 2r + 1).
+    /// ZNCC window radius (window side 2r + 1). 3 (7×7) measured better than 2 on both test
+    /// scenes at 256×128 (intersection overall AbsRel 0.66 vs 0.75).
     pub window_radius: usize,
     /// SGM penalty for a one-step change of hypothesis between neighbours.
     pub p1: f32,
@@ -64,7 +67,10 @@ pub struct StereoParams {
     pub beyond_ground_penalty: f32,
     /// Relative range tolerance of the left-right check.
     pub lr_tolerance: f64,
-    /// Minimum B-pixel motion (working-resolution pixels) per hypothesis step.
+    /// Minimum distance (working-resolution pixels) that the pixel's ray sweeps across B's
+    /// panorama between `min_range` and `max_range`; below it (near the baseline's
+    /// epipoles) range is unobservable and confidence falls off quadratically. 14 px ≈
+    /// 0.3 px per step of the default 48 hypotheses, independent of the hypothesis count.
     pub min_parallax_px: f64,
     /// Also sweep planes of world-up and street-aligned normals (Gallup et al. 2007);
     /// fronto-parallel (spherical) windows fail on the oblique road and façades at
@@ -72,6 +78,8 @@ pub struct StereoParams {
     pub slanted_planes: bool,
     /// Minimum grey standard deviation of a matching window.
     pub min_texture_std: f32,
+    /// Speckle rejection ratio (0 disables): see `reject_outliers`.
+    pub outlier_ratio: f32,
     /// Window std below which a pixel may belong to the sky region (fill step).
     pub sky_texture_std: f32,
     /// Uniqueness margin: per-path cost gap that counts as fully unique.
@@ -89,7 +97,7 @@ impl Default for StereoParams {
             num_hypotheses: 48,
             min_range: 1.0,
             max_range: 150.0,
-            window_radius: 2,
+            window_radius: 3,
             p1: 0.03,
             p2: 0.25,
             num_paths: 8,
@@ -97,10 +105,11 @@ impl Default for StereoParams {
             ground_weight: 0.05,
             beyond_ground_penalty: 0.5,
             lr_tolerance: 0.1,
-            min_parallax_px: 0.3,
+            min_parallax_px: 14.0,
             slanted_planes: true,
             min_texture_std: 0.01,
             sky_texture_std: 0.03,
+            outlier_ratio: 0.15,
             uniqueness_margin: 0.05,
             confidence_threshold: 0.3,
             far_range: 200.0,
@@ -329,7 +338,19 @@ impl SphericalSweepStereo {
             && p.max_range.is_finite()
             && (p.num_paths == 4 || p.num_paths == 8)
             && p.far_range.is_finite()
-            && p.far_range > 0.0;
+            && p.far_range as f64 >= p.min_range
+            && p.window_radius >= 1
+            && p.max_neighbours >= 1
+            && [
+                p.p1,
+                p.p2,
+                p.ground_weight,
+                p.beyond_ground_penalty,
+                p.uniqueness_margin,
+            ]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+            && p.uniqueness_margin > 0.0;
         if ok {
             Ok(())
         } else {
@@ -370,7 +391,7 @@ impl SphericalSweepStereo {
             })
             .collect();
         let textured: Vec<bool> = window_std.iter().map(|s| *s >= p.min_texture_std).collect();
-        // Parallax per hypothesis step of the spherical sweep, in B pixels.
+        // Parallax over the whole spherical sweep, in B pixels.
         let d = p.num_hypotheses;
         let mut parallax = vec![0.0f64; n];
         let px_per_rad = w as f64 / std::f64::consts::TAU;
@@ -379,7 +400,7 @@ impl SphericalSweepStereo {
             for (i, pp) in parallax.iter_mut().enumerate() {
                 let x0 = a.centre + a.dirs[i] * r0 - b.centre;
                 let x1 = a.centre + a.dirs[i] * r1 - b.centre;
-                *pp = pp.max(angle(x0, x1) * px_per_rad / (d - 1) as f64);
+                *pp = pp.max(angle(x0, x1) * px_per_rad);
             }
         }
         // Sweep families (Gallup et al. 2007, multiple sweeping directions): spheres, and
@@ -726,8 +747,12 @@ impl DepthProvider for SphericalSweepStereo {
                     }
                 }
             }
+            let conf = self.reject_outliers(&raw.range, conf, erp);
             let (range, conf) = self.fill(cam, raw, conf, erp);
-            // Upsample: nearest for range (no mixed surfaces), bilinear for confidence.
+            // Upsample bilinearly (longitude wraps). Measured on a 1024×512 intersection
+            // bridge: bilinear 22.11 dB, nearest 21.58 dB, grey-guided nearest-of-4 21.39 dB
+            // (softmax splatting tolerates the few mixed ranges at depth edges better than
+            // the 4-pixel blocks of nearest).
             let range_img = ImageF32 {
                 width: ww,
                 height: wh,
@@ -744,7 +769,7 @@ impl DepthProvider for SphericalSweepStereo {
                 (range_img, conf_img)
             } else {
                 (
-                    upsample(&range_img, full, true),
+                    upsample(&range_img, full, false),
                     upsample(&conf_img, full, false),
                 )
             };
@@ -758,6 +783,53 @@ impl DepthProvider for SphericalSweepStereo {
 }
 
 impl SphericalSweepStereo {
+    /// Speckle rejection: a confident pixel whose range differs by more than
+    /// `outlier_ratio` from the median of the confident ranges in its (2·3+1)² window
+    /// (longitude wraps), or that has fewer than 6 confident neighbours there, loses its
+    /// confidence (isolated matches on repetitive façades are the typical culprits).
+    fn reject_outliers(&self, range: &[f32], conf: Vec<f32>, erp: Erp) -> Vec<f32> {
+        let p = &self.params;
+        if p.outlier_ratio <= 0.0 {
+            return conf;
+        }
+        let (w, h) = (erp.width, erp.height);
+        let ok = |i: usize| conf[i] >= p.confidence_threshold;
+        let mut out = conf.clone();
+        let mut buf = Vec::with_capacity(49);
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                if !ok(i) {
+                    continue;
+                }
+                buf.clear();
+                for dv in -3i64..=3 {
+                    let vv = v as i64 + dv;
+                    if vv < 0 || vv >= h as i64 {
+                        continue;
+                    }
+                    for du in -3i64..=3 {
+                        let uu = (u as i64 + du).rem_euclid(w as i64) as usize;
+                        let j = vv as usize * w + uu;
+                        if j != i && ok(j) {
+                            buf.push(range[j]);
+                        }
+                    }
+                }
+                if buf.len() < 6 {
+                    out[i] = 0.0;
+                    continue;
+                }
+                buf.sort_by(f32::total_cmp);
+                let med = buf[buf.len() / 2];
+                if (range[i] / med).max(med / range[i]) > 1.0 + p.outlier_ratio {
+                    out[i] = 0.0;
+                }
+            }
+        }
+        out
+    }
+
     /// Replaces unconfident pixels by the priors (module docs, step 7).
     fn fill(&self, cam: &WorkCam, raw: &Raw, conf: Vec<f32>, erp: Erp) -> (Vec<f32>, Vec<f32>) {
         let p = &self.params;
@@ -798,6 +870,27 @@ impl SphericalSweepStereo {
                     continue;
                 }
                 let dz = cam.dirs[i].z;
+                // Dynamic objects stand on the ground: take the ground range just below
+                // the bottom of the pixel's dynamic run in its column (the contact line)
+                // and extend it up as a vertical surface (constant horizontal distance).
+                if cam.dynamic[i] {
+                    if let Some(hg) = cam.height {
+                        let vc = (v..h).find(|&vv| !cam.dynamic[vv * w + u]);
+                        let cos_el = (1.0 - dz * dz).max(0.0).sqrt();
+                        if let Some(vc) = vc {
+                            let dzc = cam.dirs[vc * w + u].z;
+                            if let Some(g) = super::ground_range(hg, 0.0, dzc, 1e-3) {
+                                let horiz = g * (1.0 - dzc * dzc).max(0.0).sqrt();
+                                if cos_el > 0.05 {
+                                    range[i] = ((horiz / cos_el) as f32)
+                                        .clamp(p.min_range as f32, p.far_range);
+                                    out_conf[i] = FILL_CONFIDENCE_PROPAGATED;
+                                    continue;
+                                }
+                            }
+                        }
+                    }
+                }
                 if let Some(g) = cam
                     .height
                     .and_then(|hg| super::ground_range(hg, 0.0, dz, 1e-3))
@@ -973,11 +1066,11 @@ mod tests {
                 .save_png(std::path::Path::new("/tmp/stereo_street.png"))
                 .unwrap();
         }
-        // Measured (analytic street, 256×128): overall 0.239 / δ1 0.881, confident 0.102 /
-        // 0.958 on 7217 px; bounds a little above.
-        assert!(e0.abs_rel < 0.28 && e0.delta1 > 0.85, "{e0:?}");
+        // Measured (analytic street, 256×128): overall AbsRel 0.214 / δ1 0.887, confident
+        // 0.058 / 0.989 on 9833 px; bounds a little looser.
+        assert!(e0.abs_rel < 0.26 && e0.delta1 > 0.85, "{e0:?}");
         assert!(
-            ec.abs_rel < 0.13 && ec.delta1 > 0.93 && ec.count > 5000,
+            ec.abs_rel < 0.09 && ec.delta1 > 0.96 && ec.count > 7000,
             "{ec:?}"
         );
         assert!(

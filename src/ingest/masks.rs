@@ -1,10 +1,13 @@
-//! Dynamic-object masks for a static 360° camera by temporal-median background subtraction
-//! (the classic approach, e.g. Cucchiara et al. 2003, "Detecting moving objects, ghosts and
-//! shadows in video streams"): background B(p) = per-pixel median over the frames, a pixel
-//! is dynamic in frame t when maxₖ |I_t,k(p) − B_k(p)| > τ, then a morphological opening
-//! removes speckle, a dilation makes the mask conservative, and connected blobs smaller than
-//! `min_blob_px` are dropped. All neighbourhood operations treat the ERP as horizontally
-//! periodic (column W−1 neighbours column 0); rows clamp at the poles.
+//! Dynamic-object masks for a static 360° camera by temporal background subtraction (the
+//! classic approach, e.g. Cucchiara et al. 2003, "Detecting moving objects, ghosts and
+//! shadows in video streams"): a per-pixel background B(p) over the frames (temporal
+//! median, or by default the temporal mode, see `Background`), a pixel is dynamic in frame
+//! t when maxₖ |I_t,k(p) − B_k(p)| > τ (`DynamicMaskParams::tau`, default 0.06), then a
+//! morphological opening removes speckle, a dilation makes the mask conservative, and
+//! connected blobs smaller than `min_blob_px` are dropped. All neighbourhood operations
+//! treat the ERP as horizontally periodic (column W−1 neighbours column 0); rows clamp at
+//! the poles. Known limit: objects that never move during the window (vehicles queued at a
+//! signal) are background to any such method.
 
 use super::{check_size, IngestError};
 use crate::img::ImageF32;
@@ -400,6 +403,34 @@ mod tests {
         // Measured 0.638 (for_width(128)).
         assert!(mean > 0.55, "mean IoU {mean}");
         assert!(dynamic_masks(&frames[..2], &DynamicMaskParams::default()).is_err());
+        // A 5-frame sliding window and the plain median work too, if less well.
+        for (window, background) in [(Some(5), Background::Mode), (None, Background::Median)] {
+            let p = DynamicMaskParams {
+                window,
+                background,
+                ..DynamicMaskParams::for_width(128)
+            };
+            let m = dynamic_masks(&frames, &p).unwrap();
+            let iou: f64 = m
+                .iter()
+                .zip(&renders)
+                .map(|(m, r)| mask_iou(m, &r.mask).unwrap())
+                .sum::<f64>()
+                / 10.0;
+            eprintln!("window {window:?} {background:?}: mean IoU {iou:.3}");
+            assert!(iou > 0.35, "{window:?} {background:?}: {iou}");
+        }
+        let bad = DynamicMaskParams {
+            window: Some(2),
+            ..Default::default()
+        };
+        assert!(dynamic_masks(&frames, &bad).is_err());
+        let mut odd = frames.clone();
+        odd[4] = ImageF32::new(64, 64, 3);
+        assert!(matches!(
+            dynamic_masks(&odd, &DynamicMaskParams::default()),
+            Err(IngestError::SizeMismatch { .. })
+        ));
     }
 
     #[test]
