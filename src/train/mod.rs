@@ -3,6 +3,7 @@
 //! - [`loss`]: per-view (1−λ)·L1 + λ·(1−SSIM) with confidence map and view weight.
 //! - [`adam`]: Adam with SpacetimeGS learning rates per parameter group.
 //! - [`densify`]: clone / split / prune / opacity reset, Adam kept row-aligned.
+//! - [`fit_scene`]: fit real views of bag locations, learning curve, seen-view evaluation.
 //! - [`init`]: initial Gaussians from depth-unprojected points over time.
 //! - [`checkpoint`]: atomic safetensors checkpoints (model + optimiser + config).
 //! - [`ply`]: 3DGS-layout PLY export (4D parameters, or baked at one time).
@@ -12,6 +13,7 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod densify;
+pub mod fit_scene;
 pub mod init;
 pub mod loss;
 pub mod ply;

@@ -1,0 +1,863 @@
+//! Owns fitting the real views of scene-bag camera locations with the SpacetimeGS
+//! backbone and measuring that it learns: ERP → 120 perspective training views per frame
+//! (`geometry::view_set` + `erp_to_pinhole`), initial Gaussians from depth-unprojected
+//! points, the training loop with a PSNR-vs-iterations curve, and evaluation on the bag's
+//! "seen" evaluation views and on held-out training-style views.
+//!
+//! Depth for initialisation ([`DepthSource`]):
+//! - `ground-sphere` (default, training path): a geometric prior needing no ground truth.
+//!   Rays going down hit the flat ground plane z = z_cam − camera height (the height is
+//!   in `/scene/info`); every other ray, and ground hits beyond the sphere, end on a
+//!   sphere of radius `far_m` around the camera. Optical depth of a pixel whose optical ray
+//!   is r = ((x−cx)/fx, (y−cy)/fy, 1), world direction d = R·r: ground z = h / (−d_z),
+//!   sphere z = R / ‖d‖. (The stereo/ground-prior `DepthProvider` of the method branch is
+//!   the intended replacement once merged.)
+//! - `upper-bound`: the bag's `/gt` depth, read through `bag::ground_truth` — an upper
+//!   bound only; every report names the depth source it used.
+//!
+//! Ground-truth evaluation images are read only through `bag::ground_truth::EvalViewReader`
+//! into [`EvalTarget`], a type the trainer does not accept.
+
+use super::init::{init_from_depth, InitConfig, InitFrame};
+use super::trainer::{TrainConfig, TrainError, TrainView, Trainer};
+use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
+use crate::bag::scene_bag::TrainingReader;
+use crate::bag::BagError;
+use crate::eval::lpips::{Lpips, LpipsError};
+use crate::eval::metrics::{self, MetricError};
+use crate::geometry::{
+    erp_range_to_pinhole_z, erp_to_pinhole, view_set, Pinhole, PinholeCamera, Pose, ViewSetParams,
+    ViewSpec,
+};
+use crate::img::ImageF32;
+use crate::msgs::stitch4d::{SceneInfo, CONDITION_SEEN};
+use crate::splat::{Appearance, Backend, CpuBackend, Gaussians, RenderOptions, SplatError};
+use crate::util::Rng;
+use glam::{DQuat, DVec3};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::time::Instant;
+
+/// Environment variable naming an LPIPS-Alex safetensors file; LPIPS is reported when set.
+pub const LPIPS_ENV: &str = "STITCH4D_LPIPS_WEIGHTS";
+
+/// Errors from loading, fitting and evaluating a location.
+#[derive(Debug, thiserror::Error)]
+pub enum FitError {
+    /// Occurs when the bag cannot be read or is not a scene bag.
+    #[error(transparent)]
+    Bag(#[from] BagError),
+    /// Occurs when a requested location is not a camera of the bag.
+    #[error("location {location} out of range: the bag has {cameras} cameras")]
+    Location { location: usize, cameras: usize },
+    /// Occurs when the fit settings are unusable (sizes, counts).
+    #[error("invalid fit config: {0}")]
+    Config(String),
+    /// Occurs when the bag holds no frame of the requested locations.
+    #[error("the bag has no frames for locations {0:?}")]
+    NoFrames(Vec<usize>),
+    /// Occurs when the upper-bound depth lacks a ground-truth map for a frame.
+    #[error("upper-bound depth: no /gt depth for camera {camera} at frame {frame}")]
+    MissingGroundTruth { camera: usize, frame: usize },
+    /// Occurs when an evaluation view message is malformed.
+    #[error("evaluation view {index}: {detail}")]
+    EvalView { index: usize, detail: String },
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Render(#[from] SplatError),
+    #[error(transparent)]
+    Metric(#[from] MetricError),
+    #[error(transparent)]
+    Lpips(#[from] LpipsError),
+}
+
+/// Where initialisation depth comes from (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthSource {
+    /// Ground plane from the known camera height + far sphere (training path).
+    GroundSphere,
+    /// Ground-truth `/gt` depth: an upper bound, never the method.
+    UpperBound,
+}
+
+impl DepthSource {
+    /// The name used in reports and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthSource::GroundSphere => "ground-sphere",
+            DepthSource::UpperBound => "upper-bound",
+        }
+    }
+}
+
+/// What to fit and how.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FitConfig {
+    /// Camera locations whose real views are trained together (one trainer).
+    pub locations: Vec<usize>,
+    /// Side of the square training views (px).
+    pub view_size: usize,
+    /// How many of the 120 views per frame (evenly spaced indices; 120 = all).
+    pub views: usize,
+    /// Held-out training-style views per location: centre views of a view set turned by
+    /// `HELD_OUT_YAW_DEG` about the vertical, spread over the frames.
+    pub held_out: usize,
+    /// Radius of the far sphere of the ground-sphere prior (m).
+    pub far_m: f64,
+    pub depth: DepthSource,
+    pub appearance: Appearance,
+    /// Frames whose views are unprojected for the initial points (evenly spread).
+    pub init_frames: usize,
+    /// Curve sampling interval in iterations (0: only start and end).
+    pub eval_every: u64,
+    /// Training views whose PSNR forms the curve's `train_psnr` (a fixed subset).
+    pub curve_train_views: usize,
+    /// Side of the evaluation renders (px); 0 = `view_size`. Ground-truth views are
+    /// box-downsampled to it and their intrinsics scaled.
+    pub eval_size: usize,
+    pub train: TrainConfig,
+}
+
+/// Yaw of the held-out view set relative to the training one (half the 10° side offset
+/// plus a little, so no held-out view coincides with a training view).
+pub const HELD_OUT_YAW_DEG: f64 = 23.0;
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        let mut train = TrainConfig::default();
+        scale_schedule(&mut train, 3000);
+        Self {
+            locations: vec![0],
+            view_size: 64,
+            views: 120,
+            held_out: 20,
+            far_m: 30.0,
+            depth: DepthSource::GroundSphere,
+            appearance: Appearance::Lite,
+            init_frames: 3,
+            eval_every: 500,
+            curve_train_views: 16,
+            eval_size: 0,
+            train,
+        }
+    }
+}
+
+/// Adapts the 30 000-step schedules of `TrainConfig` to `iterations` steps: densification
+/// from 1/6 to 1/2 of the run every 1/15 (SpacetimeGS's 500 / 9000 / 100 out of 30 000,
+/// coarsened so a short run gets several rounds), opacity resets off below 3000 steps
+/// (a reset needs hundreds of steps to recover), pruning until 3/4, position-lr decay over
+/// the run. Also sets `iterations`.
+pub fn scale_schedule(cfg: &mut TrainConfig, iterations: u64) {
+    let it = iterations.max(1);
+    cfg.iterations = iterations;
+    cfg.adam.lr_means_max_steps = it;
+    let d = &mut cfg.densify;
+    d.start_iter = (it / 6).max(1);
+    d.stop_iter = (it / 2).max(1);
+    d.every = (it / 15).max(1);
+    d.prune_stop_iter = (3 * it / 4).max(1);
+    d.opacity_reset_every = if it >= 3000 { it / 10 } else { 0 };
+    cfg.log_every = (it / 100).max(1);
+    cfg.checkpoint_every = (it / 10).max(1);
+}
+
+/// One location's panorama at one frame (ERP in [0, 1]).
+#[derive(Clone, Debug)]
+pub struct LocationFrame {
+    pub location: usize,
+    pub frame_index: usize,
+    /// Normalised time frame / (frames − 1) (0.5 for a single frame).
+    pub time: f32,
+    pub pose: Pose,
+    pub rgb: ImageF32,
+}
+
+/// The training-side data of the fitted locations.
+#[derive(Clone, Debug)]
+pub struct SceneViews {
+    pub info: SceneInfo,
+    pub frames: Vec<LocationFrame>,
+    /// The view specs in use (a subset of the 120).
+    pub specs: Vec<ViewSpec>,
+    /// Training views, frame-major then spec order.
+    pub views: Vec<TrainView>,
+    /// Held-out training-style views (same panoramas, turned view set; never trained on).
+    pub held_out: Vec<TrainView>,
+}
+
+/// A ground-truth evaluation view (from `/eval/views`). Deliberately not a `TrainView`.
+#[derive(Clone, Debug)]
+pub struct EvalTarget {
+    pub camera: PinholeCamera,
+    pub time: f32,
+    pub image: ImageF32,
+    pub frame: usize,
+    pub heading: usize,
+}
+
+/// Mean image metrics over a set of views.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    pub views: usize,
+    pub psnr: f64,
+    pub ssim: f64,
+    /// LPIPS-Alex when weights were given (`STITCH4D_LPIPS_WEIGHTS`).
+    pub lpips: Option<f64>,
+}
+
+/// One sample of the learning curve.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub iteration: u64,
+    /// Training wall time so far (evaluation excluded), seconds.
+    pub seconds: f64,
+    /// Mean PSNR over a fixed subset of training views (dB).
+    pub train_psnr: f64,
+    /// Mean PSNR over the seen evaluation views (dB).
+    pub seen_psnr: f64,
+}
+
+/// The outcome of [`fit`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    pub bag: String,
+    pub locations: Vec<usize>,
+    /// The depth source of the initialisation (`upper-bound` means ground truth was used).
+    pub depth_source: String,
+    pub appearance: Appearance,
+    pub view_size: usize,
+    pub train_views: usize,
+    pub initial_gaussians: usize,
+    pub final_gaussians: usize,
+    pub iterations: u64,
+    /// Training wall time (s), evaluation excluded.
+    pub train_seconds: f64,
+    pub curve: Vec<CurvePoint>,
+    /// Seen evaluation views before training (the initialisation).
+    pub seen_initial: Metrics,
+    pub seen: Metrics,
+    pub held_out: Metrics,
+    pub train: Metrics,
+}
+
+/// Evenly spaced indices into the 120-view set: `k·120/n` (n = 20 gives the 20 centre
+/// views, one per dodecahedron direction).
+pub fn view_indices(n: usize) -> Vec<usize> {
+    let n = n.clamp(1, 120);
+    (0..n).map(|k| k * 120 / n).collect()
+}
+
+fn frame_time(frame: usize, frames: usize) -> f32 {
+    if frames <= 1 {
+        0.5
+    } else {
+        frame as f32 / (frames - 1) as f32
+    }
+}
+
+fn check_locations(info: &SceneInfo, locations: &[usize]) -> Result<(), FitError> {
+    if locations.is_empty() {
+        return Err(FitError::Config("no locations given".into()));
+    }
+    let cameras = info.num_cameras as usize;
+    for &location in locations {
+        if location >= cameras {
+            return Err(FitError::Location { location, cameras });
+        }
+    }
+    Ok(())
+}
+
+/// Reads the bag's training topics and cuts the views of `cfg.locations`.
+pub fn load_views(bag: &Path, cfg: &FitConfig) -> Result<SceneViews, FitError> {
+    if cfg.view_size < 8 || cfg.view_size > 1024 {
+        return Err(FitError::Config(format!(
+            "view_size {} must be in 8..=1024",
+            cfg.view_size
+        )));
+    }
+    let reader = TrainingReader::open(bag)?;
+    let info = reader.info().clone();
+    check_locations(&info, &cfg.locations)?;
+    let mut raw = Vec::new();
+    for set in reader {
+        let set = set?;
+        for cf in set.cameras {
+            if cfg.locations.contains(&cf.camera) {
+                raw.push((cf.camera, set.frame_index, cf.pose, cf.rgb));
+            }
+        }
+    }
+    if raw.is_empty() {
+        return Err(FitError::NoFrames(cfg.locations.clone()));
+    }
+    let n_frames = raw.iter().map(|r| r.1 + 1).max().unwrap_or(1);
+    let frames: Vec<LocationFrame> = raw
+        .into_iter()
+        .map(|(location, frame_index, pose, rgb)| LocationFrame {
+            location,
+            frame_index,
+            time: frame_time(frame_index, n_frames),
+            pose,
+            rgb,
+        })
+        .collect();
+    let params = ViewSetParams {
+        size: cfg.view_size,
+        ..Default::default()
+    };
+    let all = view_set(&params);
+    let specs: Vec<ViewSpec> = view_indices(cfg.views).iter().map(|&i| all[i]).collect();
+    let cut = |f: &LocationFrame, rot: DQuat, spec: &ViewSpec| TrainView {
+        camera: PinholeCamera {
+            intrinsics: spec.intrinsics,
+            pose: Pose::new(f.pose.rotation * rot, f.pose.translation),
+        },
+        time: f.time,
+        image: erp_to_pinhole(&f.rgb, rot, &spec.intrinsics, false),
+        weight_map: None,
+        view_weight: 1.0,
+        synthetic: false,
+    };
+    let views: Vec<TrainView> = frames
+        .iter()
+        .flat_map(|f| specs.iter().map(move |s| (f, s)))
+        .map(|(f, s)| cut(f, s.rotation, s))
+        .collect();
+    // held-out: centre views of the turned set, spread over directions and frames
+    let yaw = DQuat::from_rotation_z(HELD_OUT_YAW_DEG.to_radians());
+    let centres: Vec<&ViewSpec> = all
+        .iter()
+        .filter(|s| s.kind == crate::geometry::ViewKind::Centre)
+        .collect();
+    let mut held_out = Vec::new();
+    for &loc in &cfg.locations {
+        let lf: Vec<&LocationFrame> = frames.iter().filter(|f| f.location == loc).collect();
+        for k in 0..cfg.held_out {
+            let s = centres[(k * 7) % centres.len()];
+            let f = lf[(k * 3) % lf.len()];
+            held_out.push(cut(f, yaw * s.rotation, s));
+        }
+    }
+    Ok(SceneViews {
+        info,
+        frames,
+        specs,
+        views,
+        held_out,
+    })
+}
+
+/// Optical-z depth of the ground-sphere prior for a pinhole camera (module docs).
+pub fn ground_sphere_depth(camera: &PinholeCamera, height: f64, far_m: f64) -> ImageF32 {
+    let intr = &camera.intrinsics;
+    let rot = camera.rot_world_optical();
+    let mut out = ImageF32::new(intr.width, intr.height, 1);
+    for y in 0..intr.height {
+        for x in 0..intr.width {
+            let r = intr.ray(x as f64 + 0.5, y as f64 + 0.5);
+            let d: DVec3 = rot * r;
+            let sphere = far_m / d.length();
+            let z = if d.z < -1e-6 && height > 0.0 {
+                (height / -d.z).min(sphere)
+            } else {
+                sphere
+            };
+            out.data[y * intr.width + x] = z as f32;
+        }
+    }
+    out
+}
+
+/// The initial model: points unprojected from `cfg.init_frames` frames of every location
+/// (all selected views), with depth from `cfg.depth`. Returns the model and the scene
+/// extent (camera rule, or `far_m / 3` for a single panorama position).
+pub fn initial_model(
+    bag: &Path,
+    scene: &SceneViews,
+    cfg: &FitConfig,
+) -> Result<(Gaussians, f64), FitError> {
+    let n_frames = scene
+        .frames
+        .iter()
+        .map(|f| f.frame_index + 1)
+        .max()
+        .unwrap_or(1);
+    let k = cfg.init_frames.clamp(1, n_frames);
+    let chosen: Vec<usize> = (0..k)
+        .map(|i| {
+            if k == 1 {
+                0
+            } else {
+                i * (n_frames - 1) / (k - 1)
+            }
+        })
+        .collect();
+    let gt = match cfg.depth {
+        DepthSource::UpperBound => {
+            let mut maps = Vec::new();
+            for g in GroundTruthReader::open(bag)? {
+                let g = g?;
+                if chosen.contains(&g.frame_index) && cfg.locations.contains(&g.camera) {
+                    if let Some(d) = g.depth {
+                        maps.push((g.camera, g.frame_index, d));
+                    }
+                }
+            }
+            maps
+        }
+        DepthSource::GroundSphere => Vec::new(),
+    };
+    let height = scene.info.camera_height_m;
+    let mut depths = Vec::new();
+    let mut picks = Vec::new();
+    let per_frame = scene.specs.len();
+    for (fi, f) in scene.frames.iter().enumerate() {
+        if !chosen.contains(&f.frame_index) {
+            continue;
+        }
+        let range = match cfg.depth {
+            DepthSource::UpperBound => Some(
+                gt.iter()
+                    .find(|g| g.0 == f.location && g.1 == f.frame_index)
+                    .map(|g| &g.2)
+                    .ok_or(FitError::MissingGroundTruth {
+                        camera: f.location,
+                        frame: f.frame_index,
+                    })?,
+            ),
+            DepthSource::GroundSphere => None,
+        };
+        for (si, spec) in scene.specs.iter().enumerate() {
+            let vi = fi * per_frame + si;
+            let cam = &scene.views[vi].camera;
+            let depth = match range {
+                Some(r) => {
+                    let mut z = erp_range_to_pinhole_z(r, spec.rotation, &spec.intrinsics);
+                    // sky (no range) and anything past the far sphere end on the sphere
+                    let prior = ground_sphere_depth(cam, height, cfg.far_m);
+                    for (d, p) in z.data.iter_mut().zip(&prior.data) {
+                        if !d.is_finite() || *d <= 0.0 || *d > *p {
+                            *d = *p;
+                        }
+                    }
+                    z
+                }
+                None => ground_sphere_depth(cam, height, cfg.far_m),
+            };
+            depths.push(depth);
+            picks.push(vi);
+        }
+    }
+    let frames: Vec<InitFrame> = picks
+        .iter()
+        .zip(&depths)
+        .map(|(&vi, d)| InitFrame {
+            camera: &scene.views[vi].camera,
+            time: scene.views[vi].time,
+            image: &scene.views[vi].image,
+            depth: d,
+            mask: None,
+        })
+        .collect();
+    let mut init: InitConfig = cfg.train.init.clone();
+    init.max_depth = init.max_depth.max(cfg.far_m as f32 * 2.0);
+    let model = init_from_depth(
+        &frames,
+        cfg.appearance,
+        &init,
+        &mut Rng::new(cfg.train.seed ^ 0x1217),
+    )
+    .map_err(TrainError::from)?;
+    let extent = cfg
+        .train
+        .resolve_extent(&scene.views, (cfg.far_m / 3.0).max(1.0));
+    Ok((model, extent))
+}
+
+/// Box-filter resample of an image to `w`×`h` (each output pixel averages the input area
+/// it covers, with fractional edge weights).
+pub fn resample_box(img: &ImageF32, w: usize, h: usize) -> ImageF32 {
+    if img.width == w && img.height == h {
+        return img.clone();
+    }
+    let (sx, sy) = (img.width as f64 / w as f64, img.height as f64 / h as f64);
+    let c = img.channels;
+    let mut out = ImageF32::new(w, h, c);
+    let span = |i: usize, s: f64, n: usize| {
+        let (a, b) = (i as f64 * s, (i + 1) as f64 * s);
+        let lo = a.floor() as usize;
+        let hi = (b.ceil() as usize).min(n);
+        (a, b, lo, hi)
+    };
+    for oy in 0..h {
+        let (ya, yb, y0, y1) = span(oy, sy, img.height);
+        for ox in 0..w {
+            let (xa, xb, x0, x1) = span(ox, sx, img.width);
+            let mut acc = vec![0.0f64; c];
+            let mut wsum = 0.0;
+            for y in y0..y1 {
+                let wy = (yb.min(y as f64 + 1.0) - ya.max(y as f64)).max(0.0);
+                for x in x0..x1 {
+                    let wx = (xb.min(x as f64 + 1.0) - xa.max(x as f64)).max(0.0);
+                    let wgt = wx * wy;
+                    for (k, a) in acc.iter_mut().enumerate() {
+                        *a += wgt * img.get(x, y, k) as f64;
+                    }
+                    wsum += wgt;
+                }
+            }
+            for (k, a) in acc.iter().enumerate() {
+                out.set(ox, oy, k, (a / wsum.max(1e-12)) as f32);
+            }
+        }
+    }
+    out
+}
+
+/// Pinhole intrinsics for the image resized to `w`×`h` (continuous coordinates scale;
+/// pixel centres stay at i + 0.5).
+pub fn scale_intrinsics(p: &Pinhole, w: usize, h: usize) -> Pinhole {
+    let (sx, sy) = (w as f64 / p.width as f64, h as f64 / p.height as f64);
+    Pinhole {
+        width: w,
+        height: h,
+        fx: p.fx * sx,
+        fy: p.fy * sy,
+        cx: p.cx * sx,
+        cy: p.cy * sy,
+    }
+}
+
+/// The "seen" `/eval/views` of `locations` (views at the camera positions with other
+/// headings), resized to `size`. Evaluation only.
+pub fn seen_targets(
+    bag: &Path,
+    info: &SceneInfo,
+    locations: &[usize],
+    size: usize,
+) -> Result<Vec<EvalTarget>, FitError> {
+    let frames = info.frames.max(1) as usize;
+    let mut out = Vec::new();
+    for (index, v) in EvalViewReader::open(bag)?.enumerate() {
+        let v = v?;
+        if v.condition != CONDITION_SEEN || !locations.contains(&(v.viewpoint as usize)) {
+            continue;
+        }
+        let bad = |detail: String| FitError::EvalView { index, detail };
+        let image = crate::msgs::convert::image_to_rgb(&v.image).map_err(|e| bad(e.to_string()))?;
+        let ci = &v.camera_info;
+        if ci.width as usize != image.width || ci.height as usize != image.height {
+            return Err(bad(format!(
+                "camera_info {}x{} vs image {}x{}",
+                ci.width, ci.height, image.width, image.height
+            )));
+        }
+        let intr = Pinhole::from_k_ros(image.width, image.height, &ci.k);
+        intr.validate().map_err(|e| bad(e.to_string()))?;
+        let pose = v.pose.to_pose().map_err(|e| bad(e.to_string()))?;
+        let h = (size as f64 * image.height as f64 / image.width as f64).round() as usize;
+        let h = h.max(1);
+        out.push(EvalTarget {
+            camera: PinholeCamera {
+                intrinsics: scale_intrinsics(&intr, size, h),
+                pose,
+            },
+            time: frame_time(v.frame as usize, frames),
+            image: resample_box(&image, size, h),
+            frame: v.frame as usize,
+            heading: v.heading as usize,
+        });
+    }
+    Ok(out)
+}
+
+/// Render options matching the trainer's (Lite: configured background; Full: none).
+pub fn render_options(model: &Gaussians, cfg: &TrainConfig) -> RenderOptions<f32> {
+    RenderOptions {
+        background: match model.appearance {
+            Appearance::Lite => cfg.background.to_vec(),
+            Appearance::Full => Vec::new(),
+        },
+        detach_dt: cfg.detach_dt,
+    }
+}
+
+/// The LPIPS network from `STITCH4D_LPIPS_WEIGHTS`, if set.
+pub fn lpips_from_env() -> Result<Option<Lpips>, FitError> {
+    match std::env::var_os(LPIPS_ENV) {
+        Some(p) if !p.is_empty() => Ok(Some(Lpips::load(Path::new(&p))?)),
+        _ => Ok(None),
+    }
+}
+
+/// Mean PSNR / SSIM (/ LPIPS) of `model` over (camera, time, image) targets.
+pub fn evaluate<'a, B: Backend<f32>>(
+    backend: &mut B,
+    model: &Gaussians,
+    opts: &RenderOptions<f32>,
+    targets: impl Iterator<Item = (&'a PinholeCamera, f32, &'a ImageF32)>,
+    lpips: Option<&Lpips>,
+    with_ssim: bool,
+) -> Result<Metrics, FitError> {
+    let mut m = Metrics::default();
+    let mut lp = 0.0;
+    for (cam, t, img) in targets {
+        let r = backend.forward(model, cam, t as f64, opts)?.color_image();
+        m.psnr += metrics::psnr(&r, img)?;
+        if with_ssim {
+            m.ssim += metrics::ssim(&r, img)?;
+        }
+        if let Some(l) = lpips {
+            lp += l.distance(&r, img)?;
+        }
+        m.views += 1;
+    }
+    if m.views > 0 {
+        let n = m.views as f64;
+        m.psnr /= n;
+        m.ssim /= n;
+        m.lpips = lpips.map(|_| lp / n);
+    }
+    Ok(m)
+}
+
+fn eval_targets(t: &[EvalTarget]) -> impl Iterator<Item = (&PinholeCamera, f32, &ImageF32)> {
+    t.iter().map(|e| (&e.camera, e.time, &e.image))
+}
+
+fn view_targets(v: &[TrainView]) -> impl Iterator<Item = (&PinholeCamera, f32, &ImageF32)> {
+    v.iter().map(|e| (&e.camera, e.time, &e.image))
+}
+
+/// Fits `cfg.locations` of `bag` for `cfg.train.iterations` steps and measures the
+/// learning curve and the final metrics. `progress` shows a progress bar.
+pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, FitError> {
+    let scene = load_views(bag, cfg)?;
+    let eval_size = if cfg.eval_size == 0 {
+        cfg.view_size
+    } else {
+        cfg.eval_size
+    };
+    let seen = seen_targets(bag, &scene.info, &cfg.locations, eval_size)?;
+    let lpips = lpips_from_env()?;
+    let (model, extent) = initial_model(bag, &scene, cfg)?;
+    let initial_gaussians = model.len();
+    let mut trainer = Trainer::new(cfg.train.clone(), model, extent, CpuBackend::new())?;
+    let mut eval_backend = CpuBackend::<f32>::new();
+    // fixed training subset for the curve: evenly spread over all views
+    let nc = cfg.curve_train_views.clamp(1, scene.views.len());
+    let curve_views: Vec<TrainView> = (0..nc)
+        .map(|k| scene.views[k * scene.views.len() / nc].clone())
+        .collect();
+    let opts = render_options(&trainer.model, &cfg.train);
+    let seen_initial = evaluate(
+        &mut eval_backend,
+        &trainer.model,
+        &opts,
+        eval_targets(&seen),
+        lpips.as_ref(),
+        true,
+    )?;
+    let mut curve = Vec::new();
+    let mut seconds = 0.0;
+    let mut sample =
+        |tr: &Trainer<CpuBackend<f32>>, seconds: f64| -> Result<CurvePoint, FitError> {
+            let tp = evaluate(
+                &mut eval_backend,
+                &tr.model,
+                &opts,
+                view_targets(&curve_views),
+                None,
+                false,
+            )?;
+            let sp = evaluate(
+                &mut eval_backend,
+                &tr.model,
+                &opts,
+                eval_targets(&seen),
+                None,
+                false,
+            )?;
+            Ok(CurvePoint {
+                iteration: tr.iteration,
+                seconds,
+                train_psnr: tp.psnr,
+                seen_psnr: sp.psnr,
+            })
+        };
+    curve.push(sample(&trainer, 0.0)?);
+    let total = cfg.train.iterations;
+    let pb = if progress {
+        crate::util::progress_bar(total, "fit")
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    while trainer.iteration < total {
+        let t0 = Instant::now();
+        let rep = trainer.step(&scene.views)?;
+        seconds += t0.elapsed().as_secs_f64();
+        pb.inc(1);
+        if trainer.iteration % cfg.train.log_every.max(1) == 0 {
+            pb.set_message(format!(
+                "loss {:.4} psnr {:.2} dB {} gaussians",
+                rep.loss, rep.psnr, rep.gaussians
+            ));
+        }
+        let at_sample = cfg.eval_every > 0 && trainer.iteration % cfg.eval_every == 0;
+        if at_sample || trainer.iteration == total {
+            curve.push(sample(&trainer, seconds)?);
+        }
+    }
+    pb.finish_and_clear();
+    let model = &trainer.model;
+    let seen_m = evaluate(
+        &mut eval_backend,
+        model,
+        &opts,
+        eval_targets(&seen),
+        lpips.as_ref(),
+        true,
+    )?;
+    let held = evaluate(
+        &mut eval_backend,
+        model,
+        &opts,
+        view_targets(&scene.held_out),
+        lpips.as_ref(),
+        true,
+    )?;
+    let train_m = evaluate(
+        &mut eval_backend,
+        model,
+        &opts,
+        view_targets(&curve_views),
+        lpips.as_ref(),
+        true,
+    )?;
+    Ok(FitReport {
+        bag: bag.display().to_string(),
+        locations: cfg.locations.clone(),
+        depth_source: cfg.depth.name().to_string(),
+        appearance: cfg.appearance,
+        view_size: cfg.view_size,
+        train_views: scene.views.len(),
+        initial_gaussians,
+        final_gaussians: model.len(),
+        iterations: trainer.iteration,
+        train_seconds: seconds,
+        curve,
+        seen_initial,
+        seen: seen_m,
+        held_out: held,
+        train: train_m,
+    })
+}
+
+impl FitReport {
+    /// A plain-text table of the curve and the final metrics.
+    pub fn to_table(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "bag {}  locations {:?}  depth {}  appearance {:?}  {} views at {} px",
+            self.bag,
+            self.locations,
+            self.depth_source,
+            self.appearance,
+            self.train_views,
+            self.view_size
+        );
+        let _ = writeln!(
+            s,
+            "gaussians {} -> {}  iterations {}  train time {:.1} s",
+            self.initial_gaussians, self.final_gaussians, self.iterations, self.train_seconds
+        );
+        let _ = writeln!(
+            s,
+            "\n{:>9} {:>9} {:>11} {:>10}",
+            "iteration", "seconds", "train PSNR", "seen PSNR"
+        );
+        for c in &self.curve {
+            let _ = writeln!(
+                s,
+                "{:>9} {:>9.1} {:>11.2} {:>10.2}",
+                c.iteration, c.seconds, c.train_psnr, c.seen_psnr
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\n{:<14} {:>5} {:>8} {:>7} {:>7}",
+            "set", "views", "PSNR", "SSIM", "LPIPS"
+        );
+        for (name, m) in [
+            ("seen (init)", &self.seen_initial),
+            ("seen", &self.seen),
+            ("held-out", &self.held_out),
+            ("train subset", &self.train),
+        ] {
+            let lp = m.lpips.map_or("-".to_string(), |v| format!("{v:.4}"));
+            let _ = writeln!(
+                s,
+                "{:<14} {:>5} {:>8.2} {:>7.4} {:>7}",
+                name, m.views, m.psnr, m.ssim, lp
+            );
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose;
+
+    #[test]
+    fn ground_sphere_depth_hits_the_ground_and_the_sphere() {
+        // camera 2 m up looking straight down: centre pixel hits the ground at z = 2
+        let down = PinholeCamera {
+            intrinsics: Pinhole::from_fov(9, 9, 60.0),
+            pose: Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::new(0.0, 0.0, -1.0)),
+        };
+        let d = ground_sphere_depth(&down, 2.0, 30.0);
+        assert!((d.get(4, 4, 0) - 2.0).abs() < 1e-4, "{}", d.get(4, 4, 0));
+        // looking up: every pixel on the far sphere, optical z = R·cos(angle) ≤ R
+        let up = PinholeCamera {
+            pose: Pose::look_along(DVec3::ZERO, DVec3::Z),
+            ..down
+        };
+        let d = ground_sphere_depth(&up, 2.0, 30.0);
+        assert!((d.get(4, 4, 0) - 30.0).abs() < 1e-3);
+        assert!(d.get(0, 0, 0) < 30.0 && d.get(0, 0, 0) > 20.0);
+    }
+
+    #[test]
+    fn box_resample_preserves_constant_and_mean() {
+        let mut img = ImageF32::new(10, 6, 1);
+        for (i, v) in img.data.iter_mut().enumerate() {
+            *v = (i % 7) as f32;
+        }
+        let small = resample_box(&img, 4, 3);
+        let mean = |i: &ImageF32| i.data.iter().sum::<f32>() / i.data.len() as f32;
+        assert!((mean(&small) - mean(&img)).abs() < 1e-4);
+        let flat = ImageF32::from_vec(5, 5, 1, vec![0.25; 25]).unwrap_or_else(|_| unreachable!());
+        assert!(resample_box(&flat, 3, 3)
+            .data
+            .iter()
+            .all(|v| (v - 0.25).abs() < 1e-6));
+        let p = Pinhole::from_fov(128, 128, 90.0);
+        let q = scale_intrinsics(&p, 48, 48);
+        assert!((q.hfov_deg() - 90.0).abs() < 1e-9 && (q.cx - 24.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn view_indices_are_even() {
+        assert_eq!(view_indices(20), (0..20).map(|k| 6 * k).collect::<Vec<_>>());
+        assert_eq!(view_indices(500).len(), 120);
+    }
+}

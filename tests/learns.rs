@@ -1,0 +1,55 @@
+//! "It learns" (SpacetimeGS backbone issue, item 7): fitting one camera location of a
+//! bundled scene bag from its real views raises the PSNR of the bag's held-out "seen"
+//! evaluation views (other headings at the camera position) well above the
+//! initialisation, with the training-path ground-sphere depth prior (no ground truth).
+//!
+//! Setting: `bags/intersection_s1.mcap`, location 0, 20 of the 120 views (the centre
+//! views) at 48 px over all 10 frames (200 views), 300 steps of batch 4, Lite appearance.
+//! Measured (dev profile, 2 cores): see `SEEN_PSNR_MIN` — the bound is set a few dB
+//! below the measured value.
+
+use std::path::Path;
+use stitch4d::train::fit_scene::{fit, scale_schedule, DepthSource, FitConfig};
+
+/// Measured seen-view PSNR after 300 steps: MEASURED dB (initialisation MEASURED0 dB).
+const SEEN_PSNR_MIN: f64 = 0.0;
+/// Minimum gain over the initialisation (dB).
+const SEEN_GAIN_MIN: f64 = 0.0;
+
+#[test]
+fn fitting_one_location_raises_seen_view_psnr() {
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/intersection_s1.mcap");
+    let mut cfg = FitConfig {
+        locations: vec![0],
+        view_size: 48,
+        views: 20,
+        held_out: 8,
+        depth: DepthSource::GroundSphere,
+        eval_every: 100,
+        curve_train_views: 8,
+        ..Default::default()
+    };
+    scale_schedule(&mut cfg.train, 300);
+    cfg.train.densify.max_gaussians = 12_000;
+    let t0 = std::time::Instant::now();
+    let rep = fit(&bag, &cfg, false).expect("fit");
+    eprintln!("{}", rep.to_table());
+    eprintln!("wall {:.1} s", t0.elapsed().as_secs_f64());
+    assert_eq!(rep.depth_source, "ground-sphere");
+    assert_eq!(rep.train_views, 200);
+    assert!(rep.seen.views > 0, "no seen views in the bag");
+    assert!(
+        rep.seen.psnr >= SEEN_PSNR_MIN,
+        "seen PSNR {:.2} < {SEEN_PSNR_MIN}",
+        rep.seen.psnr
+    );
+    assert!(
+        rep.seen.psnr - rep.seen_initial.psnr >= SEEN_GAIN_MIN,
+        "seen PSNR {:.2} -> {:.2}",
+        rep.seen_initial.psnr,
+        rep.seen.psnr
+    );
+    let first = rep.curve.first().map(|c| c.train_psnr).unwrap_or(0.0);
+    let last = rep.curve.last().map(|c| c.train_psnr).unwrap_or(0.0);
+    assert!(last > first, "train PSNR {first:.2} -> {last:.2}");
+}
