@@ -5,16 +5,18 @@
 //!
 //! Setting: `bags/intersection_s1.mcap`, location 0, 20 of the 120 views (the centre
 //! views) at 48 px over all 10 frames (200 views), 300 steps of batch 4, Lite appearance.
-//! Measured (dev profile, 2 cores): see `SEEN_PSNR_MIN` — the bound is set a few dB
-//! below the measured value.
+//! Densification is capped at 12 000 Gaussians to keep the test at ~15 s.
+//! Measured (dev profile, 2 shared cores, 14 s wall): seen-view PSNR 12.73 dB at the
+//! initialisation → 31.19 dB after 300 steps (SSIM 0.915), held-out training-style views
+//! 31.25 dB. The bounds below are 3 dB under the measurement.
 
 use std::path::Path;
 use stitch4d::train::fit_scene::{fit, scale_schedule, DepthSource, FitConfig};
 
-/// Measured seen-view PSNR after 300 steps: MEASURED dB (initialisation MEASURED0 dB).
-const SEEN_PSNR_MIN: f64 = 0.0;
-/// Minimum gain over the initialisation (dB).
-const SEEN_GAIN_MIN: f64 = 0.0;
+/// Measured seen-view PSNR after 300 steps: 31.19 dB; bound 3 dB below.
+const SEEN_PSNR_MIN: f64 = 28.0;
+/// Minimum gain over the initialisation (measured 18.5 dB).
+const SEEN_GAIN_MIN: f64 = 15.0;
 
 #[test]
 fn fitting_one_location_raises_seen_view_psnr() {
@@ -51,5 +53,10 @@ fn fitting_one_location_raises_seen_view_psnr() {
     );
     let first = rep.curve.first().map(|c| c.train_psnr).unwrap_or(0.0);
     let last = rep.curve.last().map(|c| c.train_psnr).unwrap_or(0.0);
-    assert!(last > first, "train PSNR {first:.2} -> {last:.2}");
+    assert!(last > first + 10.0, "train PSNR {first:.2} -> {last:.2}");
+    assert!(
+        rep.held_out.psnr >= SEEN_PSNR_MIN,
+        "held-out PSNR {:.2}",
+        rep.held_out.psnr
+    );
 }

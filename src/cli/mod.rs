@@ -3,8 +3,10 @@
 
 pub mod bag;
 pub mod bench;
+pub mod bench_learn;
 pub mod inspect;
 pub mod synth;
+pub mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -27,10 +29,14 @@ pub enum Command {
     Bag(bag::Args),
     /// Time the rasterizer (forward and backward) on synthetic scenes.
     Bench(bench::Args),
+    /// Benchmark learning: fit one location's 120 views, PSNR vs iterations and time.
+    BenchLearn(bench_learn::Args),
     /// Show a scene bag's topics and write a PNG contact sheet.
     Inspect(inspect::Args),
     /// Generate a procedural U-S4D-style scene bag.
     Synth(synth::Args),
+    /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
+    Train(train::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -40,8 +46,10 @@ pub fn main() -> ExitCode {
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::BenchLearn(a) => bench_learn::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
+        Command::Train(a) => train::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,82 @@
+//! Owns `stitch4d bench-learn`: the larger "it learns" benchmark — one camera location of
+//! a scene bag fitted from its 120 views per frame, with a table (or JSON) of PSNR vs
+//! iterations and wall time and the final seen / held-out metrics (`train::fit_scene`).
+
+use crate::splat::Appearance;
+use crate::train::fit_scene::{fit, scale_schedule, DepthSource, FitConfig};
+use anyhow::Context;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Scene bag (e.g. bags/intersection_s1.mcap).
+    pub bag: PathBuf,
+    /// Print the report as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Optimiser steps.
+    #[arg(long, default_value_t = 1500)]
+    pub iterations: u64,
+    /// Views per frame out of the 120-view set (evenly spaced indices).
+    #[arg(long, default_value_t = 120)]
+    pub views: usize,
+    /// Side of the square training views (px).
+    #[arg(long, default_value_t = 64)]
+    pub size: usize,
+    /// Camera location to fit.
+    #[arg(long, default_value_t = 0)]
+    pub location: usize,
+    /// Curve sampling interval (steps); default iterations / 10.
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Initialisation depth: ground-sphere (training path) or upper-bound (ground truth,
+    /// for comparison only; the report names it).
+    #[arg(long, default_value = "ground-sphere", value_parser = parse_depth)]
+    pub depth: DepthSource,
+    /// Appearance model.
+    #[arg(long, default_value = "lite", value_parser = parse_appearance)]
+    pub appearance: Appearance,
+    /// Upper bound on the number of Gaussians.
+    #[arg(long, default_value_t = 60_000)]
+    pub max_gaussians: usize,
+}
+
+pub(crate) fn parse_depth(s: &str) -> Result<DepthSource, String> {
+    match s {
+        "ground-sphere" => Ok(DepthSource::GroundSphere),
+        "upper-bound" => Ok(DepthSource::UpperBound),
+        _ => Err(format!(
+            "unknown depth source {s:?} (ground-sphere | upper-bound)"
+        )),
+    }
+}
+
+pub(crate) fn parse_appearance(s: &str) -> Result<Appearance, String> {
+    match s {
+        "lite" => Ok(Appearance::Lite),
+        "full" => Ok(Appearance::Full),
+        _ => Err(format!("unknown appearance {s:?} (lite | full)")),
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg = FitConfig {
+        locations: vec![args.location],
+        view_size: args.size,
+        views: args.views,
+        depth: args.depth,
+        appearance: args.appearance,
+        eval_every: args.eval_every.unwrap_or((args.iterations / 10).max(1)),
+        ..Default::default()
+    };
+    scale_schedule(&mut cfg.train, args.iterations);
+    cfg.train.densify.max_gaussians = args.max_gaussians;
+    let rep = fit(&args.bag, &cfg, !args.json)
+        .with_context(|| format!("fitting {}", args.bag.display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        print!("{}", rep.to_table());
+    }
+    Ok(())
+}

@@ -1,0 +1,224 @@
+//! Owns `stitch4d train`: trains the SpacetimeGS backbone on the real views of one camera
+//! location (or of all locations in one trainer — plain joint fitting, not the Stitch4D
+//! method) with a progress bar, atomic resumable checkpoints, PLY export (SpacetimeGS
+//! layout and a plain 3DGS PLY baked at one time) and a PNG contact sheet of renders vs
+//! training images.
+//!
+//! Output directory layout:
+//! - `checkpoint.safetensors` — model + Adam + config; `--resume` continues from it.
+//! - `model_spacetime.ply` — all 4D parameters (`train::ply`, SpacetimeGS layout).
+//! - `model_baked_t<T>.ply` — positions/scales/opacities evaluated at time T (`--bake-t`).
+//! - `contact_sheet.png` — top row training images, bottom row renders.
+//! - `report.json` — settings, depth source, wall time, train / seen / held-out metrics.
+
+use crate::img::{contact_sheet, ImageF32};
+use crate::splat::{Appearance, Backend, CpuBackend};
+use crate::train::fit_scene::{
+    evaluate, initial_model, load_views, lpips_from_env, render_options, scale_schedule,
+    seen_targets, DepthSource, FitConfig,
+};
+use crate::train::ply::{self, PlyOptions};
+use crate::train::trainer::Trainer;
+use anyhow::{bail, Context};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Scene bag to train on (only its camera topics are read for training).
+    pub bag: PathBuf,
+    /// Output directory (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Camera location to train.
+    #[arg(long, conflicts_with = "all_locations")]
+    pub location: Option<usize>,
+    /// Put the real views of every location into one trainer.
+    #[arg(long)]
+    pub all_locations: bool,
+    /// Optimiser steps (schedules are scaled to it); default from the config, else 3000.
+    #[arg(long)]
+    pub iterations: Option<u64>,
+    /// Appearance model (overrides the config file).
+    #[arg(long, value_parser = super::bench_learn::parse_appearance)]
+    pub appearance: Option<Appearance>,
+    /// JSON file with a `train::fit_scene::FitConfig` (its `train` member is the
+    /// `TrainConfig`); command-line flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Continue from `OUT/checkpoint.safetensors`.
+    #[arg(long)]
+    pub resume: bool,
+    /// Side of the square training views (px; overrides the config).
+    #[arg(long)]
+    pub size: Option<usize>,
+    /// Views per frame out of 120 (overrides the config).
+    #[arg(long)]
+    pub views: Option<usize>,
+    /// Initialisation depth: ground-sphere (training path) or upper-bound (ground truth,
+    /// for comparison only; recorded in report.json).
+    #[arg(long, value_parser = super::bench_learn::parse_depth)]
+    pub depth: Option<DepthSource>,
+    /// Normalised time of the baked PLY.
+    #[arg(long, default_value_t = 0.5)]
+    pub bake_t: f32,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg: FitConfig = match &args.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+        }
+        None => FitConfig::default(),
+    };
+    if let Some(a) = args.appearance {
+        cfg.appearance = a;
+    }
+    if let Some(s) = args.size {
+        cfg.view_size = s;
+    }
+    if let Some(v) = args.views {
+        cfg.views = v;
+    }
+    if let Some(d) = args.depth {
+        cfg.depth = d;
+    }
+    if let Some(n) = args.iterations {
+        scale_schedule(&mut cfg.train, n);
+    }
+    if !(0.0..=1.0).contains(&args.bake_t) {
+        bail!("--bake-t {} must be in [0, 1]", args.bake_t);
+    }
+    let info = crate::bag::scene_bag::TrainingReader::open(&args.bag)
+        .with_context(|| format!("opening {}", args.bag.display()))?
+        .info()
+        .clone();
+    cfg.locations = if args.all_locations {
+        (0..info.num_cameras as usize).collect()
+    } else {
+        vec![args.location.unwrap_or(0)]
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let ckpt = args.out.join("checkpoint.safetensors");
+
+    tracing::info!(
+        "loading {} views/frame at {} px of locations {:?}",
+        cfg.views.min(120),
+        cfg.view_size,
+        cfg.locations
+    );
+    let scene = load_views(&args.bag, &cfg)?;
+    let mut trainer = if args.resume {
+        if !ckpt.exists() {
+            bail!("--resume: no checkpoint at {}", ckpt.display());
+        }
+        let mut t = Trainer::resume(&ckpt, CpuBackend::new())
+            .with_context(|| format!("resuming {}", ckpt.display()))?;
+        if let Some(n) = args.iterations {
+            t.config.iterations = n;
+        }
+        tracing::info!("resumed at step {} of {}", t.iteration, t.config.iterations);
+        t
+    } else {
+        let (model, extent) = initial_model(&args.bag, &scene, &cfg)?;
+        tracing::info!(
+            "initial model: {} Gaussians from {} depth, extent {extent:.2} m",
+            model.len(),
+            cfg.depth.name()
+        );
+        Trainer::new(cfg.train.clone(), model, extent, CpuBackend::new())?
+    };
+    let t0 = Instant::now();
+    let last = trainer.train(&scene.views, &[], Some(&ckpt), true)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    tracing::info!(
+        "trained to step {} in {seconds:.1} s: loss {:.4}, batch PSNR {:.2} dB, {} Gaussians",
+        trainer.iteration,
+        last.loss,
+        last.psnr,
+        trainer.model.len()
+    );
+
+    let spacetime = args.out.join("model_spacetime.ply");
+    ply::write(&spacetime, &trainer.model, &PlyOptions::default())?;
+    let baked = args
+        .out
+        .join(format!("model_baked_t{:.2}.ply", args.bake_t));
+    ply::write(&baked, &trainer.model, &PlyOptions::baked(args.bake_t))?;
+
+    // contact sheet: 8 views spread over the training set, targets above renders
+    let opts = render_options(&trainer.model, &trainer.config);
+    let mut backend = CpuBackend::<f32>::new();
+    let n = scene.views.len().min(8);
+    let picks: Vec<usize> = (0..n).map(|k| k * scene.views.len() / n).collect();
+    let mut renders: Vec<ImageF32> = Vec::new();
+    for &i in &picks {
+        let v = &scene.views[i];
+        renders.push(
+            backend
+                .forward(&trainer.model, &v.camera, v.time as f64, &opts)?
+                .color_image(),
+        );
+    }
+    let targets: Vec<&ImageF32> = picks.iter().map(|&i| &scene.views[i].image).collect();
+    let sheet = contact_sheet(&[targets, renders.iter().collect()], 2);
+    let sheet_path = args.out.join("contact_sheet.png");
+    sheet.save_png(&sheet_path)?;
+
+    // metrics: training views (all), seen evaluation views and held-out views
+    let lpips = lpips_from_env()?;
+    let views = scene.views.iter().map(|v| (&v.camera, v.time, &v.image));
+    let train_m = evaluate(&mut backend, &trainer.model, &opts, views, None, true)?;
+    let seen = seen_targets(&args.bag, &scene.info, &cfg.locations, cfg.view_size)?;
+    let seen_m = evaluate(
+        &mut backend,
+        &trainer.model,
+        &opts,
+        seen.iter().map(|e| (&e.camera, e.time, &e.image)),
+        lpips.as_ref(),
+        true,
+    )?;
+    let held = scene.held_out.iter().map(|v| (&v.camera, v.time, &v.image));
+    let held_m = evaluate(
+        &mut backend,
+        &trainer.model,
+        &opts,
+        held,
+        lpips.as_ref(),
+        true,
+    )?;
+    let report = serde_json::json!({
+        "bag": args.bag.display().to_string(),
+        "locations": cfg.locations,
+        "depth_source": if args.resume { "from checkpoint".to_string() } else { cfg.depth.name().to_string() },
+        "appearance": trainer.model.appearance,
+        "view_size": cfg.view_size,
+        "train_views": scene.views.len(),
+        "iterations": trainer.iteration,
+        "seconds_this_run": seconds,
+        "gaussians": trainer.model.len(),
+        "train": train_m,
+        "seen": seen_m,
+        "held_out": held_m,
+        "config": trainer.config,
+    });
+    std::fs::write(
+        args.out.join("report.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
+    println!(
+        "train PSNR {:.2} dB | seen PSNR {:.2} dB SSIM {:.4} ({} views) | held-out PSNR {:.2} dB",
+        train_m.psnr, seen_m.psnr, seen_m.ssim, seen_m.views, held_m.psnr
+    );
+    println!(
+        "wrote {}, {}, {}, {}",
+        ckpt.display(),
+        spacetime.display(),
+        baked.display(),
+        sheet_path.display()
+    );
+    Ok(())
+}
