@@ -11,7 +11,9 @@
 //! 31.25 dB. The bounds below are 3 dB under the measurement.
 
 use std::path::Path;
-use stitch4d::train::fit_scene::{fit, scale_schedule, DepthSource, FitConfig};
+use stitch4d::train::fit_scene::{
+    fit, load_views, scale_schedule, DepthSource, FitConfig, FitError,
+};
 
 /// Measured seen-view PSNR after 300 steps: 31.19 dB; bound 3 dB below.
 const SEEN_PSNR_MIN: f64 = 28.0;
@@ -59,4 +61,31 @@ fn fitting_one_location_raises_seen_view_psnr() {
         "held-out PSNR {:.2}",
         rep.held_out.psnr
     );
+}
+
+/// Bad input is a typed error naming what was wrong, not a panic.
+#[test]
+fn bad_locations_and_sizes_are_rejected() {
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/intersection_s1.mcap");
+    let cfg = FitConfig {
+        locations: vec![5],
+        ..Default::default()
+    };
+    assert!(matches!(
+        load_views(&bag, &cfg),
+        Err(FitError::Location {
+            location: 5,
+            cameras: 2
+        })
+    ));
+    let cfg = FitConfig {
+        view_size: 2,
+        ..Default::default()
+    };
+    assert!(matches!(load_views(&bag, &cfg), Err(FitError::Config(_))));
+    let missing = FitConfig::default();
+    assert!(matches!(
+        load_views(Path::new("/nonexistent/x.mcap"), &missing),
+        Err(FitError::Bag(_))
+    ));
 }

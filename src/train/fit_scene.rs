@@ -337,6 +337,9 @@ pub fn load_views(bag: &Path, cfg: &FitConfig) -> Result<SceneViews, FitError> {
     let mut held_out = Vec::new();
     for &loc in &cfg.locations {
         let lf: Vec<&LocationFrame> = frames.iter().filter(|f| f.location == loc).collect();
+        if lf.is_empty() {
+            return Err(FitError::NoFrames(vec![loc]));
+        }
         for k in 0..cfg.held_out {
             let s = centres[(k * 7) % centres.len()];
             let f = lf[(k * 3) % lf.len()];
@@ -845,7 +848,7 @@ mod tests {
         let small = resample_box(&img, 4, 3);
         let mean = |i: &ImageF32| i.data.iter().sum::<f32>() / i.data.len() as f32;
         assert!((mean(&small) - mean(&img)).abs() < 1e-4);
-        let flat = ImageF32::from_vec(5, 5, 1, vec![0.25; 25]).unwrap_or_else(|_| unreachable!());
+        let flat = ImageF32::from_vec(5, 5, 1, vec![0.25; 25]).unwrap();
         assert!(resample_box(&flat, 3, 3)
             .data
             .iter()
