@@ -1,6 +1,14 @@
 //! Owns `stitch4d bench-learn`: the larger "it learns" benchmark — one camera location of
 //! a scene bag fitted from its 120 views per frame, with a table (or JSON) of PSNR vs
 //! iterations and wall time and the final seen / held-out metrics (`train::fit_scene`).
+//!
+//! Measured (dev profile, 2 shared cores under load ≈ 8, Lite, ground-sphere depth,
+//! `stitch4d bench-learn bags/intersection_s1.mcap --iterations 1000 --size 64`):
+//! 1200 views, 46 080 → 59 993 Gaussians, 409 s of training; seen-view PSNR
+//! 14.1 → 29.2 (100 steps, 18 s) → 32.9 (500, 186 s) → 33.7 dB (1000; SSIM 0.940);
+//! held-out training-style views 38.1 dB; training subset 39.4 dB. The seen views are
+//! rendered from the scene at 128 px and box-downsampled, the training ERP has 64 px per
+//! 90°, which bounds the seen PSNR below the held-out one.
 
 use crate::splat::Appearance;
 use crate::train::fit_scene::{fit, scale_schedule, DepthSource, FitConfig};

@@ -15,6 +15,10 @@
 //! - `upper-bound`: the bag's `/gt` depth, read through `bag::ground_truth` — an upper
 //!   bound only; every report names the depth source it used.
 //!
+//! With several locations (`FitConfig::locations`) all their real views go into one
+//! trainer; each location's prior uses its own far sphere, which disagree away from the
+//! cameras (plain joint fitting, not the Stitch4D method).
+//!
 //! Ground-truth evaluation images are read only through `bag::ground_truth::EvalViewReader`
 //! into [`EvalTarget`], a type the trainer does not accept.
 
@@ -129,6 +133,8 @@ impl Default for FitConfig {
     fn default() -> Self {
         let mut train = TrainConfig::default();
         scale_schedule(&mut train, 3000);
+        // the CPU rasterizer's practical size; 120 views at 64 px fill ~60 000 in 1000 steps
+        train.densify.max_gaussians = 200_000;
         Self {
             locations: vec![0],
             view_size: 64,
