@@ -864,6 +864,55 @@ mod tests {
         assert!((q.hfov_deg() - 90.0).abs() < 1e-9 && (q.cx - 24.0).abs() < 1e-12);
     }
 
+    /// `evaluate` renders each target once and averages PSNR / SSIM / LPIPS; a target that
+    /// is the model's own render scores perfectly.
+    #[test]
+    fn evaluate_scores_own_render_perfectly() {
+        use crate::splat::Gaussian;
+        let mut model = Gaussians::new(Appearance::Lite, false);
+        model.push(&Gaussian::isotropic(
+            [3.0, 0.0, 0.0],
+            0.5,
+            2.0,
+            &[0.8, 0.3, 0.2],
+        ));
+        let cam = PinholeCamera {
+            intrinsics: Pinhole::from_fov(32, 32, 60.0),
+            pose: Pose::default(),
+        };
+        let opts = RenderOptions::default();
+        let mut b = CpuBackend::<f32>::new();
+        let own = b.forward(&model, &cam, 0.5, &opts).unwrap().color_image();
+        let grey = ImageF32::from_vec(32, 32, 3, vec![0.5; 32 * 32 * 3]).unwrap();
+        let lp = Lpips::from_bytes(&crate::eval::lpips::random_weights_safetensors(
+            &mut Rng::new(3),
+        ))
+        .unwrap();
+        let targets = [(&cam, 0.5f32, &own), (&cam, 0.5f32, &grey)];
+        let m = evaluate(
+            &mut b,
+            &model,
+            &opts,
+            targets.iter().map(|(c, t, i)| (*c, *t, *i)),
+            Some(&lp),
+            true,
+        )
+        .unwrap();
+        assert_eq!(m.views, 2);
+        let grey_psnr = metrics::psnr(&own, &grey).unwrap();
+        // the own render's PSNR is capped by the metric; the mean must exceed the grey one
+        assert!(m.psnr > grey_psnr + 10.0, "{} vs {grey_psnr}", m.psnr);
+        let own_ssim = 1.0;
+        let grey_ssim = metrics::ssim(&own, &grey).unwrap();
+        assert!((m.ssim - 0.5 * (own_ssim + grey_ssim)).abs() < 1e-5);
+        let grey_lp = lp.distance(&own, &grey).unwrap();
+        let mean_lp = m.lpips.unwrap();
+        assert!(
+            (mean_lp - 0.5 * grey_lp).abs() < 1e-6,
+            "{mean_lp} vs {grey_lp}"
+        );
+    }
+
     #[test]
     fn view_indices_are_even() {
         assert_eq!(view_indices(20), (0..20).map(|k| 6 * k).collect::<Vec<_>>());
