@@ -89,3 +89,49 @@ fn bad_locations_and_sizes_are_rejected() {
         Err(FitError::Bag(_))
     ));
 }
+
+/// `stitch4d train` end to end at a tiny size: checkpoint, both PLYs, contact sheet and
+/// report are written; `--resume` continues the step count from the checkpoint.
+#[test]
+fn train_cli_writes_outputs_and_resumes() {
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/intersection_s1.mcap");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let run = |extra: &[&str]| {
+        let st = std::process::Command::new(env!("CARGO_BIN_EXE_stitch4d"))
+            .arg("train")
+            .arg(&bag)
+            .arg("--out")
+            .arg(&out)
+            .args(["--size", "16", "--views", "6"])
+            .args(extra)
+            .output()
+            .expect("run stitch4d");
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+    };
+    let report = || -> serde_json::Value {
+        let text = std::fs::read_to_string(out.join("report.json")).expect("report.json");
+        serde_json::from_str(&text).expect("report json")
+    };
+    run(&["--iterations", "20"]);
+    let r = report();
+    assert_eq!(r["iterations"], 20);
+    assert_eq!(r["depth_source"], "ground-sphere");
+    assert_eq!(r["train_views"], 60);
+    for f in [
+        "checkpoint.safetensors",
+        "model_spacetime.ply",
+        "model_baked_t0.50.ply",
+        "contact_sheet.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let ply = stitch4d::train::ply::read(&out.join("model_spacetime.ply")).expect("ply");
+    assert_eq!(Some(ply.rows), r["gaussians"].as_u64().map(|n| n as usize));
+    run(&["--iterations", "30", "--resume"]);
+    assert_eq!(report()["iterations"], 30);
+}
