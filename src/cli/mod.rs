@@ -4,6 +4,7 @@
 pub mod bag;
 pub mod bench;
 pub mod bench_learn;
+pub mod bench_scene;
 pub mod inspect;
 pub mod synth;
 pub mod train;
@@ -31,6 +32,8 @@ pub enum Command {
     Bench(bench::Args),
     /// Benchmark learning: fit one location's 120 views, PSNR vs iterations and time.
     BenchLearn(bench_learn::Args),
+    /// Benchmark the scene generator's panorama rendering.
+    BenchScene(bench_scene::Args),
     /// Show a scene bag's topics and write a PNG contact sheet.
     Inspect(inspect::Args),
     /// Generate a procedural U-S4D-style scene bag.
@@ -47,6 +50,7 @@ pub fn main() -> ExitCode {
         Command::Bag(a) => bag::run(a),
         Command::Bench(a) => bench::run(a),
         Command::BenchLearn(a) => bench_learn::run(a),
+        Command::BenchScene(a) => bench_scene::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Train(a) => train::run(a),

@@ -1,0 +1,447 @@
+//! Dynamic-object masks for a static 360° camera by temporal background subtraction (the
+//! classic approach, e.g. Cucchiara et al. 2003, "Detecting moving objects, ghosts and
+//! shadows in video streams"): a per-pixel background B(p) over the frames (temporal
+//! median, or by default the temporal mode, see `Background`), a pixel is dynamic in frame
+//! t when maxₖ |I_t,k(p) − B_k(p)| > τ (`DynamicMaskParams::tau`, default 0.06), then a
+//! morphological opening removes speckle, a dilation makes the mask conservative, and
+//! connected blobs smaller than `min_blob_px` are dropped. All neighbourhood operations
+//! treat the ERP as horizontally periodic (column W−1 neighbours column 0); rows clamp at
+//! the poles. Known limit: objects that never move during the window (vehicles queued at a
+//! signal) are background to any such method.
+
+use super::{check_size, IngestError};
+use crate::img::ImageF32;
+use rayon::prelude::*;
+
+/// Parameters of `dynamic_masks`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DynamicMaskParams {
+    /// τ: threshold on the max-channel absolute difference to the background, in [0, 1]
+    /// units. Default 0.06 ≈ 15/255: below the usual 20–30/255 for gamma-encoded video
+    /// because the generator's images are linear RGB, where street scenes are dark
+    /// (asphalt ≈ 0.13, dark cars ≈ 0.03); measured on the intersection scene, IoU peaks
+    /// around 0.05–0.07. Lower catches more low-contrast objects but also noise/shadows.
+    pub tau: f32,
+    /// Radius (pixels, square element) of the opening that removes isolated detections.
+    pub open_radius: usize,
+    /// Radius (pixels) of the final dilation, which makes masks conservative: a missed
+    /// dynamic pixel corrupts the static reconstruction more than an extra masked one.
+    pub dilate_radius: usize,
+    /// Connected components (8-connectivity, wrap-around) smaller than this are dropped.
+    pub min_blob_px: usize,
+    /// How the per-pixel background is estimated from the window's samples.
+    pub background: Background,
+    /// Temporal window (frames) of the median; `None` uses all frames (best for short
+    /// clips such as U-S4D's 10 frames), `Some(k)` a centred sliding window of k frames.
+    pub window: Option<usize>,
+}
+
+impl Default for DynamicMaskParams {
+    /// The settings for a 1024-pixel-wide panorama (`for_width(1024)`).
+    fn default() -> Self {
+        Self::for_width(1024)
+    }
+}
+
+impl DynamicMaskParams {
+    /// Settings scaled to a panorama `width` pixels wide from the 1024-px reference
+    /// (opening radius 2, dilation 4, blobs under 32 px dropped): at 256 px a pedestrian
+    /// is 2–3 px wide and any opening would erase it.
+    pub fn for_width(width: usize) -> Self {
+        let s = width as f64 / 1024.0;
+        Self {
+            tau: 0.06,
+            open_radius: (2.0 * s).floor() as usize,
+            dilate_radius: ((4.0 * s).floor() as usize).max(1),
+            min_blob_px: ((32.0 * s * s).round() as usize).max(1),
+            background: Background::Mode,
+            window: None,
+        }
+    }
+}
+
+/// Per-pixel background estimator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Background {
+    /// Channel-wise temporal median: fails where an object covers a pixel in half or more
+    /// of the frames (slow vehicles near the camera in a 10-frame clip).
+    Median,
+    /// Temporal mode (the "most frequent value" background of the surveys, e.g. Piccardi
+    /// 2004, "Background subtraction techniques: a review"): the largest set of samples
+    /// within τ/2 of one sample (max-channel distance), averaged; ties go to the set
+    /// nearest the median. A static background repeats exactly up to noise, while a moving
+    /// object's texture slides past, so the background usually wins even when it is
+    /// visible in fewer than half the frames.
+    Mode,
+}
+
+fn median_in_place(v: &mut [f32]) -> f32 {
+    v.sort_by(f32::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Per-pixel background of `frames[lo..hi]` (see `Background`).
+fn background(frames: &[ImageF32], lo: usize, hi: usize, how: Background, tau: f32) -> ImageF32 {
+    let f0 = &frames[lo];
+    let c = f0.channels;
+    let mut out = ImageF32::new(f0.width, f0.height, c);
+    out.data
+        .par_chunks_mut(f0.width * c)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let k = hi - lo;
+            let mut buf = Vec::with_capacity(k);
+            let mut samples = vec![0.0f32; k * c];
+            let mut med = vec![0.0f32; c];
+            for x in 0..f0.width {
+                let base = (y * f0.width + x) * c;
+                for (j, f) in frames[lo..hi].iter().enumerate() {
+                    samples[j * c..(j + 1) * c].copy_from_slice(&f.data[base..base + c]);
+                }
+                for ch in 0..c {
+                    buf.clear();
+                    buf.extend((0..k).map(|j| samples[j * c + ch]));
+                    med[ch] = median_in_place(&mut buf);
+                }
+                let px = &mut row[x * c..(x + 1) * c];
+                match how {
+                    Background::Median => px.copy_from_slice(&med),
+                    Background::Mode => {
+                        let dist = |a: usize, b: &[f32]| {
+                            (0..c)
+                                .map(|ch| (samples[a * c + ch] - b[ch]).abs())
+                                .fold(0.0f32, f32::max)
+                        };
+                        let mut best = (0usize, f32::INFINITY, 0usize);
+                        for i in 0..k {
+                            let si = &samples[i * c..(i + 1) * c];
+                            let count = (0..k).filter(|&j| dist(j, si) <= 0.5 * tau).count();
+                            let dm = dist(i, &med);
+                            if count > best.0 || (count == best.0 && dm < best.1) {
+                                best = (count, dm, i);
+                            }
+                        }
+                        let centre: Vec<f32> = samples[best.2 * c..(best.2 + 1) * c].to_vec();
+                        px.fill(0.0);
+                        let mut m = 0.0f32;
+                        for j in 0..k {
+                            if dist(j, &centre) <= 0.5 * tau {
+                                for ch in 0..c {
+                                    px[ch] += samples[j * c + ch];
+                                }
+                                m += 1.0;
+                            }
+                        }
+                        for v in px.iter_mut() {
+                            *v /= m.max(1.0);
+                        }
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// Binary mask (as bools) of a W×H grid.
+#[derive(Clone, Debug, PartialEq)]
+struct Bits {
+    w: usize,
+    h: usize,
+    b: Vec<bool>,
+}
+
+/// Dilation (`grow`) or erosion with a (2r+1)² square, separable; x wraps, y clamps.
+fn morph(m: &Bits, r: usize, grow: bool) -> Bits {
+    if r == 0 {
+        return m.clone();
+    }
+    let (w, h) = (m.w, m.h);
+    let ri = r as i64;
+    let mut tmp = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = !grow;
+            for dx in -ri..=ri {
+                let xx = (x as i64 + dx).rem_euclid(w as i64) as usize;
+                let v = m.b[y * w + xx];
+                if grow {
+                    acc |= v
+                } else {
+                    acc &= v
+                }
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    let mut out = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = !grow;
+            for dy in -ri..=ri {
+                let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
+                let v = tmp[yy * w + x];
+                if grow {
+                    acc |= v
+                } else {
+                    acc &= v
+                }
+            }
+            out[y * w + x] = acc;
+        }
+    }
+    Bits { w, h, b: out }
+}
+
+/// Drops 8-connected components (x wraps) with fewer than `min_px` pixels.
+fn remove_small_blobs(m: &mut Bits, min_px: usize) {
+    if min_px <= 1 {
+        return;
+    }
+    let (w, h) = (m.w, m.h);
+    let mut seen = vec![false; w * h];
+    let mut stack = Vec::new();
+    let mut comp = Vec::new();
+    for start in 0..w * h {
+        if !m.b[start] || seen[start] {
+            continue;
+        }
+        comp.clear();
+        stack.push(start);
+        seen[start] = true;
+        while let Some(p) = stack.pop() {
+            comp.push(p);
+            let (x, y) = ((p % w) as i64, (p / w) as i64);
+            for dy in -1..=1i64 {
+                let yy = y + dy;
+                if yy < 0 || yy >= h as i64 {
+                    continue;
+                }
+                for dx in -1..=1i64 {
+                    let xx = (x + dx).rem_euclid(w as i64);
+                    let q = yy as usize * w + xx as usize;
+                    if m.b[q] && !seen[q] {
+                        seen[q] = true;
+                        stack.push(q);
+                    }
+                }
+            }
+        }
+        if comp.len() < min_px {
+            for &p in &comp {
+                m.b[p] = false;
+            }
+        }
+    }
+}
+
+/// Estimates one dynamic mask (1 = dynamic) per frame of a static camera's ERP video.
+/// Needs ≥ 3 frames (a median of fewer cannot reject a moving object); objects that stay
+/// on a pixel for more than half the window become background (a known limit of medians).
+pub fn dynamic_masks(
+    frames: &[ImageF32],
+    params: &DynamicMaskParams,
+) -> Result<Vec<ImageF32>, IngestError> {
+    if frames.len() < 3 {
+        return Err(IngestError::BadMaskInput(format!(
+            "need at least 3 frames for a temporal median, got {}",
+            frames.len()
+        )));
+    }
+    if !(params.tau.is_finite() && params.tau > 0.0) {
+        return Err(IngestError::BadMaskInput(format!(
+            "tau must be > 0, got {}",
+            params.tau
+        )));
+    }
+    let f0 = &frames[0];
+    if f0.width == 0 || f0.height == 0 || f0.channels == 0 {
+        return Err(IngestError::BadMaskInput("empty frame".into()));
+    }
+    for (i, f) in frames.iter().enumerate() {
+        check_size(&format!("frame {i}"), f, f0.width, f0.height, f0.channels)?;
+    }
+    let n = frames.len();
+    let global = match params.window {
+        None => Some(background(frames, 0, n, params.background, params.tau)),
+        Some(k) if k >= n => Some(background(frames, 0, n, params.background, params.tau)),
+        Some(k) if k < 3 => {
+            return Err(IngestError::BadMaskInput(format!("window {k} < 3 frames")));
+        }
+        Some(_) => None,
+    };
+    let (w, h, c) = (f0.width, f0.height, f0.channels);
+    let mut out = Vec::with_capacity(n);
+    for (t, f) in frames.iter().enumerate() {
+        let local;
+        let bg = if let Some(g) = &global {
+            g
+        } else {
+            let k = params.window.unwrap_or(n).min(n);
+            let lo = t.saturating_sub(k / 2).min(n - k);
+            local = background(frames, lo, lo + k, params.background, params.tau);
+            &local
+        };
+        let mut bits = Bits {
+            w,
+            h,
+            b: (0..w * h)
+                .map(|p| {
+                    (0..c)
+                        .map(|k| (f.data[p * c + k] - bg.data[p * c + k]).abs())
+                        .fold(0.0f32, f32::max)
+                        > params.tau
+                })
+                .collect(),
+        };
+        bits = morph(
+            &morph(&bits, params.open_radius, false),
+            params.open_radius,
+            true,
+        );
+        bits = morph(&bits, params.dilate_radius, true);
+        remove_small_blobs(&mut bits, params.min_blob_px);
+        let data = bits.b.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+        out.push(ImageF32 {
+            width: w,
+            height: h,
+            channels: 1,
+            data,
+        });
+    }
+    Ok(out)
+}
+
+/// Intersection over union of two binary masks (values > 0.5 are "on"); 1 when both are
+/// empty. For reports and tests only.
+pub fn mask_iou(pred: &ImageF32, reference: &ImageF32) -> Result<f64, IngestError> {
+    check_size("mask", pred, reference.width, reference.height, 1)?;
+    check_size("reference mask", reference, pred.width, pred.height, 1)?;
+    let (mut inter, mut uni) = (0usize, 0usize);
+    for (a, b) in pred.data.iter().zip(&reference.data) {
+        let (a, b) = (*a > 0.5, *b > 0.5);
+        inter += usize::from(a && b);
+        uni += usize::from(a || b);
+    }
+    Ok(if uni == 0 {
+        1.0
+    } else {
+        inter as f64 / uni as f64
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_scene::TestScene;
+    use super::*;
+    use crate::geometry::{Erp, Pose};
+    use glam::DVec3;
+
+    #[test]
+    fn morphology_wraps_horizontally() {
+        let mut m = Bits {
+            w: 8,
+            h: 5,
+            b: vec![false; 40],
+        };
+        m.b[16] = true; // (0, 2)
+        let d = morph(&m, 1, true);
+        assert!(
+            d.b[16 + 7],
+            "dilation reaches the last column across the seam"
+        );
+        assert!(d.b[8 + 7] && d.b[24 + 7]);
+        assert!(!d.b[16 + 3] && !d.b[7]);
+        let e = morph(&d, 1, false);
+        assert_eq!(e.b.iter().filter(|b| **b).count(), 1, "erosion undoes it");
+        // A blob that crosses the seam is one component of 4 pixels.
+        let mut s = Bits {
+            w: 8,
+            h: 3,
+            b: vec![false; 24],
+        };
+        for p in [8, 9, 15, 14] {
+            s.b[p] = true;
+        }
+        remove_small_blobs(&mut s, 4);
+        assert_eq!(s.b.iter().filter(|b| **b).count(), 4);
+        remove_small_blobs(&mut s, 5);
+        assert_eq!(s.b.iter().filter(|b| **b).count(), 0);
+    }
+
+    #[test]
+    fn masks_find_the_car() {
+        let scene = TestScene::street(true);
+        let pose = Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X);
+        let erp = Erp::new(128, 64);
+        let renders: Vec<_> = (0..10)
+            .map(|f| scene.render_erp(&pose, f as f64 * 0.1, erp, 2))
+            .collect();
+        let frames: Vec<_> = renders.iter().map(|r| r.rgb.clone()).collect();
+        let masks = dynamic_masks(&frames, &DynamicMaskParams::for_width(128)).unwrap();
+        let mut ious = Vec::new();
+        for (m, r) in masks.iter().zip(&renders) {
+            ious.push(mask_iou(m, &r.mask).unwrap());
+        }
+        let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+        if std::env::var_os("STITCH4D_DUMP").is_some() {
+            for t in [0, 4, 8] {
+                let sheet = crate::img::contact_sheet(
+                    &[vec![&renders[t].rgb], vec![&masks[t], &renders[t].mask]],
+                    2,
+                );
+                sheet
+                    .save_png(std::path::Path::new(&format!("/tmp/mask_{t}.png")))
+                    .unwrap();
+            }
+        }
+        eprintln!("analytic street mask IoU per frame {ious:.3?}, mean {mean:.3}");
+        // Measured 0.638 (for_width(128)).
+        assert!(mean > 0.55, "mean IoU {mean}");
+        assert!(dynamic_masks(&frames[..2], &DynamicMaskParams::default()).is_err());
+        // A 5-frame sliding window and the plain median work too, if less well.
+        for (window, background) in [(Some(5), Background::Mode), (None, Background::Median)] {
+            let p = DynamicMaskParams {
+                window,
+                background,
+                ..DynamicMaskParams::for_width(128)
+            };
+            let m = dynamic_masks(&frames, &p).unwrap();
+            let iou: f64 = m
+                .iter()
+                .zip(&renders)
+                .map(|(m, r)| mask_iou(m, &r.mask).unwrap())
+                .sum::<f64>()
+                / 10.0;
+            eprintln!("window {window:?} {background:?}: mean IoU {iou:.3}");
+            assert!(iou > 0.35, "{window:?} {background:?}: {iou}");
+        }
+        let bad = DynamicMaskParams {
+            window: Some(2),
+            ..Default::default()
+        };
+        assert!(dynamic_masks(&frames, &bad).is_err());
+        let mut odd = frames.clone();
+        odd[4] = ImageF32::new(64, 64, 3);
+        assert!(matches!(
+            dynamic_masks(&odd, &DynamicMaskParams::default()),
+            Err(IngestError::SizeMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn iou_counts() {
+        let a = ImageF32::from_vec(4, 1, 1, vec![1.0, 1.0, 0.0, 0.0]).unwrap();
+        let b = ImageF32::from_vec(4, 1, 1, vec![0.0, 1.0, 1.0, 0.0]).unwrap();
+        assert!((mask_iou(&a, &b).unwrap() - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(
+            mask_iou(&ImageF32::new(4, 1, 1), &ImageF32::new(4, 1, 1)).unwrap(),
+            1.0
+        );
+        assert!(mask_iou(&a, &ImageF32::new(3, 1, 1)).is_err());
+    }
+}
