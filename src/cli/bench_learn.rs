@@ -37,7 +37,7 @@ pub struct Args {
     /// Curve sampling interval (steps); default iterations / 10.
     #[arg(long)]
     pub eval_every: Option<u64>,
-    /// Initialisation depth: ground-sphere (training path) or upper-bound (ground truth,
+    /// Initialisation depth: ground-sphere or stereo (training path) or upper-bound (ground truth,
     /// for comparison only; the report names it).
     #[arg(long, default_value = "ground-sphere", value_parser = parse_depth)]
     pub depth: DepthSource,

@@ -55,7 +55,7 @@ pub struct Args {
     /// Views per frame out of 120 (overrides the config).
     #[arg(long)]
     pub views: Option<usize>,
-    /// Initialisation depth: ground-sphere (training path) or upper-bound (ground truth,
+    /// Initialisation depth: ground-sphere or stereo (training path) or upper-bound (ground truth,
     /// for comparison only; recorded in report.json).
     #[arg(long, value_parser = super::bench_learn::parse_depth)]
     pub depth: Option<DepthSource>,

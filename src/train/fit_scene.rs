@@ -12,6 +12,10 @@
 //!   is r = ((x−cx)/fx, (y−cy)/fy, 1), world direction d = R·r: ground z = h / (−d_z),
 //!   sphere z = R / ‖d‖. (The stereo/ground-prior `DepthProvider` of the method branch is
 //!   the intended replacement once merged.)
+//! - `stereo`: the cross-location spherical plane-sweep stereo with ground prior
+//!   (`depth::SphericalSweepStereo`, default parameters) on every camera of the frame set,
+//!   keeping the fitted locations' range maps; unmatched pixels and ranges past the far
+//!   sphere fall back to the ground-sphere prior.
 //! - `upper-bound`: the bag's `/gt` depth, read through `bag::ground_truth` — an upper
 //!   bound only; every report names the depth source it used.
 //!
@@ -60,9 +64,16 @@ pub enum FitError {
     /// Occurs when the bag holds no frame of the requested locations.
     #[error("the bag has no frames for locations {0:?}")]
     NoFrames(Vec<usize>),
-    /// Occurs when the upper-bound depth lacks a ground-truth map for a frame.
-    #[error("upper-bound depth: no /gt depth for camera {camera} at frame {frame}")]
-    MissingGroundTruth { camera: usize, frame: usize },
+    /// Occurs when the upper-bound (/gt) or stereo depth lacks a map for a frame.
+    #[error("{source_name} depth: no range map for camera {camera} at frame {frame}")]
+    MissingDepth {
+        source_name: &'static str,
+        camera: usize,
+        frame: usize,
+    },
+    /// Occurs when the stereo depth provider rejects its input.
+    #[error(transparent)]
+    Depth(#[from] crate::depth::DepthError),
     /// Occurs when an evaluation view message is malformed.
     #[error("evaluation view {index}: {detail}")]
     EvalView { index: usize, detail: String },
@@ -82,6 +93,8 @@ pub enum FitError {
 pub enum DepthSource {
     /// Ground plane from the known camera height + far sphere (training path).
     GroundSphere,
+    /// Cross-location spherical sweep stereo + ground prior (training path).
+    Stereo,
     /// Ground-truth `/gt` depth: an upper bound, never the method.
     UpperBound,
 }
@@ -91,6 +104,7 @@ impl DepthSource {
     pub fn name(self) -> &'static str {
         match self {
             DepthSource::GroundSphere => "ground-sphere",
+            DepthSource::Stereo => "stereo",
             DepthSource::UpperBound => "upper-bound",
         }
     }
@@ -419,6 +433,7 @@ pub fn initial_model(
             }
             maps
         }
+        DepthSource::Stereo => stereo_ranges(bag, &scene.info, &chosen, &cfg.locations)?,
         DepthSource::GroundSphere => Vec::new(),
     };
     let height = scene.info.camera_height_m;
@@ -430,11 +445,12 @@ pub fn initial_model(
             continue;
         }
         let range = match cfg.depth {
-            DepthSource::UpperBound => Some(
+            DepthSource::UpperBound | DepthSource::Stereo => Some(
                 gt.iter()
                     .find(|g| g.0 == f.location && g.1 == f.frame_index)
                     .map(|g| &g.2)
-                    .ok_or(FitError::MissingGroundTruth {
+                    .ok_or(FitError::MissingDepth {
+                        source_name: cfg.depth.name(),
                         camera: f.location,
                         frame: f.frame_index,
                     })?,
@@ -486,6 +502,45 @@ pub fn initial_model(
         .train
         .resolve_extent(&scene.views, (cfg.far_m / 3.0).max(1.0));
     Ok((model, extent))
+}
+
+/// ERP range maps `(camera, frame, range)` of `locations` at `frames` from
+/// `SphericalSweepStereo` run on all cameras of each frame set (training topics only).
+fn stereo_ranges(
+    bag: &Path,
+    info: &SceneInfo,
+    frames: &[usize],
+    locations: &[usize],
+) -> Result<Vec<(usize, usize, ImageF32)>, FitError> {
+    use crate::depth::{DepthCamera, DepthInputs, DepthProvider, SphericalSweepStereo};
+    let provider = SphericalSweepStereo::new(Default::default());
+    let mut out = Vec::new();
+    for set in TrainingReader::open(bag)? {
+        let set = set?;
+        if !frames.contains(&set.frame_index) {
+            continue;
+        }
+        let inputs = DepthInputs {
+            cameras: set
+                .cameras
+                .iter()
+                .map(|c| DepthCamera {
+                    pose: c.pose,
+                    image: c.rgb.clone(),
+                    dynamic_mask: None,
+                    height_above_ground: (info.camera_height_m > 0.0)
+                        .then_some(info.camera_height_m),
+                })
+                .collect(),
+        };
+        let maps = provider.estimate(&inputs)?;
+        for (c, m) in set.cameras.iter().zip(maps) {
+            if locations.contains(&c.camera) {
+                out.push((c.camera, set.frame_index, m));
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Box-filter resample of an image to `w`×`h` (each output pixel averages the input area
