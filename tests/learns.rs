@@ -120,7 +120,7 @@ fn train_cli_writes_outputs_and_resumes() {
     run(&["--iterations", "20"]);
     let r = report();
     assert_eq!(r["iterations"], 20);
-    assert_eq!(r["depth_source"], "ground-sphere");
+    assert_eq!(r["depth_source"], "stereo");
     assert_eq!(r["train_views"], 60);
     for f in [
         "checkpoint.safetensors",

@@ -39,7 +39,7 @@ pub struct Args {
     pub eval_every: Option<u64>,
     /// Initialisation depth: ground-sphere or stereo (training path) or upper-bound (ground truth,
     /// for comparison only; the report names it).
-    #[arg(long, default_value = "ground-sphere", value_parser = parse_depth)]
+    #[arg(long, default_value = "stereo", value_parser = parse_depth)]
     pub depth: DepthSource,
     /// Appearance model.
     #[arg(long, default_value = "lite", value_parser = parse_appearance)]
@@ -52,9 +52,10 @@ pub struct Args {
 pub(crate) fn parse_depth(s: &str) -> Result<DepthSource, String> {
     match s {
         "ground-sphere" => Ok(DepthSource::GroundSphere),
+        "stereo" => Ok(DepthSource::Stereo),
         "upper-bound" => Ok(DepthSource::UpperBound),
         _ => Err(format!(
-            "unknown depth source {s:?} (ground-sphere | upper-bound)"
+            "unknown depth source {s:?} (ground-sphere | stereo | upper-bound)"
         )),
     }
 }

@@ -5,17 +5,20 @@
 //! "seen" evaluation views and on held-out training-style views.
 //!
 //! Depth for initialisation ([`DepthSource`]):
-//! - `ground-sphere` (default, training path): a geometric prior needing no ground truth.
+//! - `ground-sphere` (training path): a geometric prior needing no ground truth.
 //!   Rays going down hit the flat ground plane z = z_cam − camera height (the height is
 //!   in `/scene/info`); every other ray, and ground hits beyond the sphere, end on a
 //!   sphere of radius `far_m` around the camera. Optical depth of a pixel whose optical ray
 //!   is r = ((x−cx)/fx, (y−cy)/fy, 1), world direction d = R·r: ground z = h / (−d_z),
 //!   sphere z = R / ‖d‖. (The stereo/ground-prior `DepthProvider` of the method branch is
 //!   the intended replacement once merged.)
-//! - `stereo`: the cross-location spherical plane-sweep stereo with ground prior
+//! - `stereo` (default, training path): the cross-location spherical plane-sweep stereo with ground prior
 //!   (`depth::SphericalSweepStereo`, default parameters) on every camera of the frame set,
 //!   keeping the fitted locations' range maps; unmatched pixels and ranges past the far
-//!   sphere fall back to the ground-sphere prior.
+//!   sphere fall back to the ground-sphere prior. Measured (intersection, location 0, 20
+//!   views at 48 px, 300 steps): seen-view PSNR at initialisation 17.8 dB (ground-sphere
+//!   12.7, upper-bound 13.1), after training 31.53 dB (ground-sphere 31.19, upper-bound
+//!   31.50) — seen views share the camera centre, so depth matters little there.
 //! - `upper-bound`: the bag's `/gt` depth, read through `bag::ground_truth` — an upper
 //!   bound only; every report names the depth source it used.
 //!
@@ -91,7 +94,7 @@ pub enum FitError {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DepthSource {
-    /// Ground plane from the known camera height + far sphere (training path).
+    /// Ground plane from the known camera height + far sphere (training path, no matching).
     GroundSphere,
     /// Cross-location spherical sweep stereo + ground prior (training path).
     Stereo,
@@ -155,7 +158,7 @@ impl Default for FitConfig {
             views: 120,
             held_out: 20,
             far_m: 30.0,
-            depth: DepthSource::GroundSphere,
+            depth: DepthSource::Stereo,
             appearance: Appearance::Lite,
             init_frames: 3,
             eval_every: 500,
