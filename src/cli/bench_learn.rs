@@ -3,12 +3,16 @@
 //! iterations and wall time and the final seen / held-out metrics (`train::fit_scene`).
 //!
 //! Measured (dev profile, 2 shared cores under load ≈ 8, Lite, ground-sphere depth,
-//! `stitch4d bench-learn bags/intersection_s1.mcap --iterations 1000 --size 64`):
+//! `stitch4d bench-learn bags/intersection_s1.mcap --iterations 1000 --size 64
+//! --depth ground-sphere`):
 //! 1200 views, 46 080 → 59 993 Gaussians, 409 s of training; seen-view PSNR
 //! 14.1 → 29.2 (100 steps, 18 s) → 32.9 (500, 186 s) → 33.7 dB (1000; SSIM 0.940);
 //! held-out training-style views 38.1 dB; training subset 39.4 dB. The seen views are
 //! rendered from the scene at 128 px and box-downsampled, the training ERP has 64 px per
-//! 90°, which bounds the seen PSNR below the held-out one.
+//! 90°, which bounds the seen PSNR below the held-out one. At `--size 96` (103 680
+//! initial Gaussians, above the 60 000 cap, so no growth): 756 s, seen 13.9 → 28.1 (100
+//! steps) → 30.0 (500) → 30.35 dB (1000), held-out 38.3 dB — the 256 × 128 panoramas
+//! hold only ~64 px per 90°, so larger views do not add detail.
 
 use crate::splat::Appearance;
 use crate::train::fit_scene::{fit, scale_schedule, DepthSource, FitConfig};
