@@ -3,10 +3,12 @@
 
 pub mod bag;
 pub mod bench;
+pub mod bench_learn;
 pub mod bench_scene;
 pub mod eval;
 pub mod inspect;
 pub mod synth;
+pub mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -29,6 +31,8 @@ pub enum Command {
     Bag(bag::Args),
     /// Time the rasterizer (forward and backward) on synthetic scenes.
     Bench(bench::Args),
+    /// Benchmark learning: fit one location's 120 views, PSNR vs iterations and time.
+    BenchLearn(bench_learn::Args),
     /// Benchmark the scene generator's panorama rendering.
     BenchScene(bench_scene::Args),
     /// Show a scene bag's topics and write a PNG contact sheet.
@@ -37,6 +41,8 @@ pub enum Command {
     Synth(synth::Args),
     /// Train the compared methods on scene bags and evaluate them (U-S4D protocol).
     Eval(eval::Args),
+    /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
+    Train(train::Args),
 }
 
 /// Parses the command line, sets up logging and runs the subcommand.
@@ -46,10 +52,12 @@ pub fn main() -> ExitCode {
     let result: anyhow::Result<()> = match cli.command {
         Command::Bag(a) => bag::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::BenchLearn(a) => bench_learn::run(a),
         Command::BenchScene(a) => bench_scene::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Train(a) => train::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
