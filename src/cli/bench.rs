@@ -90,7 +90,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::json!({ "cases": results }));
     } else {
         println!(
-            "{:<7} {:>9} {:>9} {:>8} {:>10} {:>11} {:>8} {:>8} {:>8} {:>9} {:>11}",
+            "{:<7} {:>9} {:>9} {:>8} {:>10} {:>11} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>11} {:>8}",
             "backend",
             "gaussians",
             "size",
@@ -100,12 +100,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "proj",
             "sort",
             "blend",
+            "b.rast",
+            "b.proj",
             "isects",
-            "Mevals/s"
+            "Mevals/s",
+            "cpu ms"
         );
         for r in &results {
             println!(
-                "{:<7} {:>9} {:>9} {:>8} {:>10.2} {:>11.2} {:>8.2} {:>8.2} {:>8.2} {:>9} {:>11.1}",
+                "{:<7} {:>9} {:>9} {:>8} {:>10.2} {:>11.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>9} {:>11.1} {:>8.0}",
                 r.backend,
                 r.gaussians,
                 format!("{}x{}", r.width, r.height),
@@ -115,8 +118,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 r.projection_ms,
                 r.sort_ms,
                 r.blend_ms,
+                r.bwd_raster_ms,
+                r.bwd_project_ms,
                 r.intersections,
-                r.gaussian_pixel_evals_per_s / 1e6
+                r.gaussian_pixel_evals_per_s / 1e6,
+                r.cpu_ms_per_iteration.unwrap_or(f64::NAN)
             );
         }
     }

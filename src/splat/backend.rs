@@ -125,6 +125,25 @@ pub trait Backend<F: Real> {
         upstream: &PixelGrads<F>,
         grads: &mut Gradients<F>,
     ) -> Result<ViewStats<F>, SplatError>;
+
+    /// Stage timings of the last `backward`, where the backend measures them (for
+    /// `stitch4d bench`; the default is `None`).
+    fn backward_timings(&self) -> Option<BackwardTimings> {
+        None
+    }
+}
+
+/// Wall time of the stages of one backward pass, ms.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct BackwardTimings {
+    /// Per-pixel upstream gradients (copy, or the Full decoder backward).
+    pub pixel_ms: f64,
+    /// Per-tile replay of the blend writing per-intersection gradient rows.
+    pub raster_ms: f64,
+    /// Summing intersection rows per Gaussian (serial, fixed order).
+    pub reduce_ms: f64,
+    /// Projection and time backward per Gaussian, and accumulation into the gradients.
+    pub project_ms: f64,
 }
 
 /// The CPU reference backend: rayon over tile rows (forward) and tiles (backward).
@@ -135,6 +154,7 @@ pub struct CpuBackend<F> {
     pub(crate) st: FwdState<F>,
     pub(crate) out: RenderOutput<F>,
     pub(crate) bw: BwdBuffers<F>,
+    pub(crate) bw_timings: BackwardTimings,
 }
 
 /// Saved forward state (inputs and per-pixel results the backward pass replays).
@@ -188,6 +208,7 @@ impl<F: Real> CpuBackend<F> {
             st: FwdState::default(),
             out: RenderOutput::default(),
             bw: BwdBuffers::default(),
+            bw_timings: BackwardTimings::default(),
         }
     }
 
@@ -216,6 +237,10 @@ impl<F: Real> Backend<F> for CpuBackend<F> {
         grads: &mut Gradients<F>,
     ) -> Result<ViewStats<F>, SplatError> {
         self.backward_impl(model, upstream, grads)
+    }
+
+    fn backward_timings(&self) -> Option<BackwardTimings> {
+        Some(self.bw_timings)
     }
 }
 

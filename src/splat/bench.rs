@@ -47,6 +47,12 @@ pub struct BenchResult {
     pub gaussian_pixel_evals: u64,
     /// Blend-stage evaluations per second (evals / blend time).
     pub gaussian_pixel_evals_per_s: f64,
+    /// Backward stages (medians, ms): per-pixel upstream, tile raster, per-Gaussian
+    /// reduction, projection backward (zero where the backend does not report them).
+    pub bwd_pixel_ms: f64,
+    pub bwd_raster_ms: f64,
+    pub bwd_reduce_ms: f64,
+    pub bwd_project_ms: f64,
     /// Mean process CPU time (all threads) per forward + backward pair, ms (Linux only).
     pub cpu_ms_per_iteration: Option<f64>,
 }
@@ -153,6 +159,7 @@ pub fn run_case<B: Backend<f32>>(
     let runs = runs.max(1);
     let (mut fwd, mut bwd, mut proj, mut sort, mut blend, mut dec) =
         (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let mut bstages: [Vec<f64>; 4] = Default::default();
     let mut last = None;
     let mut cpu_start = None;
     for r in 0..=runs {
@@ -176,6 +183,14 @@ pub fn run_case<B: Backend<f32>>(
         sort.push(stats.sort_ms);
         blend.push(stats.blend_ms);
         dec.push(stats.decode_ms);
+        let bt = backend.backward_timings().unwrap_or_default();
+        for (v, x) in
+            bstages
+                .iter_mut()
+                .zip([bt.pixel_ms, bt.raster_ms, bt.reduce_ms, bt.project_ms])
+        {
+            v.push(x);
+        }
         last = Some(stats);
     }
     let cpu_ms_per_iteration = match (cpu_start, process_cpu_ms()) {
@@ -206,6 +221,10 @@ pub fn run_case<B: Backend<f32>>(
         } else {
             0.0
         },
+        bwd_pixel_ms: median(&mut bstages[0]),
+        bwd_raster_ms: median(&mut bstages[1]),
+        bwd_reduce_ms: median(&mut bstages[2]),
+        bwd_project_ms: median(&mut bstages[3]),
         cpu_ms_per_iteration,
     })
 }

@@ -46,7 +46,8 @@ mod raster_fwd;
 mod tests;
 
 pub use backend::{
-    render, Backend, CpuBackend, PixelGrads, RenderOptions, RenderOutput, RenderStats, ViewStats,
+    render, Backend, BackwardTimings, CpuBackend, PixelGrads, RenderOptions, RenderOutput,
+    RenderStats, ViewStats,
 };
 pub use model::{Appearance, Gaussian, Gaussians, Gradients, ParamGroup, MLP_HIDDEN};
 

@@ -15,7 +15,7 @@
 //! parallel, then rows are summed per Gaussian in a fixed order, so results do not depend
 //! on the thread count.
 
-use super::backend::{CpuBackend, PixelGrads, ViewStats};
+use super::backend::{BackwardTimings, CpuBackend, PixelGrads, ViewStats};
 use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
@@ -23,6 +23,7 @@ use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
 use super::raster_fwd::{row_consts, row_span, RowEval};
 use super::{Real, SplatError};
 use rayon::prelude::*;
+use std::time::Instant;
 
 fn check_len(what: &str, got: usize, expected: usize) -> Result<(), SplatError> {
     if got != expected {
@@ -78,6 +79,9 @@ impl<F: Real> CpuBackend<F> {
         let ch = fd + 1;
         let n = model.len();
         let bw = &mut self.bw;
+        let clock = Instant::now();
+        let lap = || clock.elapsed().as_secs_f64() * 1e3;
+        let mut timings = BackwardTimings::default();
 
         // 1. Per-pixel gradients of the blended channels (decoder backward for Full).
         bw.v_feat_pix.clear();
@@ -133,6 +137,8 @@ impl<F: Real> CpuBackend<F> {
             }
         }
 
+        timings.pixel_ms = lap();
+
         // 2. Per-tile rasterizer backward into per-intersection rows.
         let k_row = 7 + fd;
         let tiles_x = w.div_ceil(TILE_SIZE);
@@ -185,6 +191,8 @@ impl<F: Real> CpuBackend<F> {
             }
         }
 
+        timings.raster_ms = lap() - timings.pixel_ms;
+
         // 3. Sum intersection rows per Gaussian (fixed order: deterministic).
         bw.splat_grads.clear();
         bw.splat_grads.resize(n, Splat2DGrad::default());
@@ -207,6 +215,9 @@ impl<F: Real> CpuBackend<F> {
                 *d += *s;
             }
         }
+
+        let t3 = lap();
+        timings.reduce_ms = t3 - timings.raster_ms - timings.pixel_ms;
 
         // 4. Projection and time backward per Gaussian (parallel), then accumulate.
         bw.param_grads.clear();
@@ -251,6 +262,8 @@ impl<F: Real> CpuBackend<F> {
                 }
             })
             .collect();
+        timings.project_ms = lap() - t3;
+        self.bw_timings = timings;
         Ok(ViewStats { mean2d_grad_norm })
     }
 }
@@ -320,6 +333,9 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     let px1 = (px0 + TILE_SIZE).min(c.w) - 1;
     let py1 = (py0 + TILE_SIZE).min(c.h) - 1;
     let mut max_nc = 0u32;
+    // Per tile row: the largest n_contrib, so splats past it skip the row (exact: every
+    // pixel there would `continue` on `k >= nc`).
+    let mut row_nc = [0u32; TILE_SIZE];
     for py in py0..=py1 {
         for px in px0..=px1 {
             let p = py * c.w + px;
@@ -334,6 +350,8 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
             sc.v_at[li] = c.v_alpha[p] * c.t_final[p];
             sc.nc[li] = c.n_contrib[p];
             max_nc = max_nc.max(c.n_contrib[p]);
+            let r = &mut row_nc[(py - py0) & (TILE_SIZE - 1)];
+            *r = (*r).max(c.n_contrib[p]);
         }
     }
     let max_alpha = F::lit(MAX_ALPHA);
@@ -360,6 +378,9 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
         let inv_o = one / s.opacity;
         let q = (-s.conic[0]).exp_fast();
         for py in y0..=y1 {
+            if kk >= row_nc[(py - py0) & (TILE_SIZE - 1)] {
+                continue;
+            }
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };

@@ -236,57 +236,21 @@ impl<F: Real> CpuBackend<F> {
         let n_tiles = tiles_x * tiles_y;
         st.tile_offsets.clear();
         st.tile_offsets.resize(n_tiles + 1, 0);
-        let mut visible = 0usize;
-        for i in 0..n {
-            if !st.visible[i] {
-                continue;
-            }
-            visible += 1;
-            let [x0, y0, x1, y1] = st.bbox[i];
-            for ty in (y0 as usize / TILE_SIZE)..=(y1 as usize / TILE_SIZE) {
-                for tx in (x0 as usize / TILE_SIZE)..=(x1 as usize / TILE_SIZE) {
-                    st.tile_offsets[ty * tiles_x + tx + 1] += 1;
-                }
-            }
-        }
-        for k in 0..n_tiles {
-            st.tile_offsets[k + 1] += st.tile_offsets[k];
-        }
+        let visible = bin_intersections(
+            &st.visible,
+            &st.bbox,
+            &st.splats,
+            tiles_x,
+            n_tiles,
+            &mut st.tile_offsets,
+            &mut st.keys,
+        );
         let n_isect = st.tile_offsets[n_tiles];
-        st.keys.clear();
-        st.keys.resize(n_isect, 0);
-        {
-            let mut cursor: Vec<usize> = st.tile_offsets[..n_tiles].to_vec();
-            for i in 0..n {
-                if !st.visible[i] {
-                    continue;
-                }
-                // Depth > 0, so its f32 bit pattern sorts like the value; the id breaks ties.
-                let key = ((st.splats[i].depth.as_f64() as f32).to_bits() as u64) << 32 | i as u64;
-                let [x0, y0, x1, y1] = st.bbox[i];
-                for ty in (y0 as usize / TILE_SIZE)..=(y1 as usize / TILE_SIZE) {
-                    for tx in (x0 as usize / TILE_SIZE)..=(x1 as usize / TILE_SIZE) {
-                        let c = &mut cursor[ty * tiles_x + tx];
-                        st.keys[*c] = key;
-                        *c += 1;
-                    }
-                }
-            }
-        }
-        {
-            let mut slices: Vec<&mut [u64]> = Vec::with_capacity(n_tiles);
-            let mut rest: &mut [u64] = &mut st.keys;
-            for k in 0..n_tiles {
-                let len = st.tile_offsets[k + 1] - st.tile_offsets[k];
-                let (a, b) = rest.split_at_mut(len);
-                slices.push(a);
-                rest = b;
-            }
-            slices.into_par_iter().for_each(|s| s.sort_unstable());
-        }
-        st.isect.clear();
+        st.isect.resize(n_isect, 0);
         st.isect
-            .extend(st.keys.iter().map(|k| (*k & 0xFFFF_FFFF) as u32));
+            .par_iter_mut()
+            .zip(st.keys.par_iter())
+            .for_each(|(d, k)| *d = (*k & 0xFFFF_FFFF) as u32);
         // Gather per-intersection copies (independent loads, parallel).
         st.p_splats.resize(n_isect, Splat2D::default());
         st.p_bbox.resize(n_isect, [0; 4]);
@@ -418,6 +382,104 @@ impl<F: Real> CpuBackend<F> {
         st.valid = true;
         Ok(())
     }
+}
+
+/// Gaussians per binning chunk: each chunk counts and scatters its own Gaussians, so the
+/// two passes run in parallel while each tile still receives its keys in Gaussian order.
+const BIN_CHUNK: usize = 8192;
+
+/// Tile binning: the CSR `tile_offsets` (n_tiles + 1) and, per tile, the sorted keys
+/// `depth_bits << 32 | gaussian id` of every visible Gaussian whose pixel box touches it.
+/// Returns the number of visible Gaussians.
+///
+/// Parallel counting sort: chunks of `BIN_CHUNK` Gaussians histogram their tiles in
+/// parallel; a serial prefix sum over (tile, chunk) gives every chunk a private write range
+/// inside each tile; the chunks scatter in parallel (relaxed atomic stores into disjoint
+/// slots — safe code, no contention, plain moves on x86); each tile is then copied out and
+/// sorted in parallel. Keys are unique per tile (the id), so the result is independent of
+/// the thread count and equal to a serial counting sort.
+fn bin_intersections<F: Real>(
+    visible: &[bool],
+    bbox: &[[i32; 4]],
+    splats: &[Splat2D<F>],
+    tiles_x: usize,
+    n_tiles: usize,
+    tile_offsets: &mut Vec<usize>,
+    keys: &mut Vec<u64>,
+) -> usize {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let n = visible.len();
+    let n_chunks = n.div_ceil(BIN_CHUNK).max(1);
+    let tiles_of = |i: usize| {
+        let [x0, y0, x1, y1] = bbox[i];
+        let (tx0, tx1) = (x0 as usize / TILE_SIZE, x1 as usize / TILE_SIZE);
+        let (ty0, ty1) = (y0 as usize / TILE_SIZE, y1 as usize / TILE_SIZE);
+        (ty0..=ty1).flat_map(move |ty| (tx0..=tx1).map(move |tx| ty * tiles_x + tx))
+    };
+    // 1. Per-chunk tile histograms (parallel) and visible counts.
+    let hists: Vec<(Vec<u32>, usize)> = (0..n_chunks)
+        .into_par_iter()
+        .map(|c| {
+            let mut h = vec![0u32; n_tiles];
+            let mut vis = 0usize;
+            for i in c * BIN_CHUNK..((c + 1) * BIN_CHUNK).min(n) {
+                if visible[i] {
+                    vis += 1;
+                    for tile in tiles_of(i) {
+                        h[tile] += 1;
+                    }
+                }
+            }
+            (h, vis)
+        })
+        .collect();
+    // 2. Prefix sum over (tile, chunk): chunk c's slots in tile k start at cursor[c][k].
+    tile_offsets.clear();
+    tile_offsets.resize(n_tiles + 1, 0);
+    let mut cursors: Vec<Vec<usize>> = vec![vec![0; n_tiles]; n_chunks];
+    let mut total = 0usize;
+    for k in 0..n_tiles {
+        tile_offsets[k] = total;
+        for (c, (h, _)) in hists.iter().enumerate() {
+            cursors[c][k] = total;
+            total += h[k] as usize;
+        }
+    }
+    tile_offsets[n_tiles] = total;
+    // 3. Parallel scatter into disjoint slots.
+    let slots: Vec<AtomicU64> = (0..total)
+        .into_par_iter()
+        .map(|_| AtomicU64::new(0))
+        .collect();
+    cursors.par_iter_mut().enumerate().for_each(|(c, cur)| {
+        for i in c * BIN_CHUNK..((c + 1) * BIN_CHUNK).min(n) {
+            if visible[i] {
+                // Depth > 0, so its f32 bit pattern sorts like the value; the id breaks ties.
+                let key = ((splats[i].depth.as_f64() as f32).to_bits() as u64) << 32 | i as u64;
+                for tile in tiles_of(i) {
+                    slots[cur[tile]].store(key, Ordering::Relaxed);
+                    cur[tile] += 1;
+                }
+            }
+        }
+    });
+    // 4. Copy out and sort each tile (parallel over tiles).
+    keys.clear();
+    keys.resize(total, 0);
+    let mut parts: Vec<(usize, &mut [u64])> = Vec::with_capacity(n_tiles);
+    let mut rest: &mut [u64] = keys;
+    for k in 0..n_tiles {
+        let (a, b) = rest.split_at_mut(tile_offsets[k + 1] - tile_offsets[k]);
+        parts.push((tile_offsets[k], a));
+        rest = b;
+    }
+    parts.into_par_iter().for_each(|(off, s)| {
+        for (j, d) in s.iter_mut().enumerate() {
+            *d = slots[off + j].load(Ordering::Relaxed);
+        }
+        s.sort_unstable();
+    });
+    hists.iter().map(|(_, v)| v).sum()
 }
 
 type TileArgs<'a, F> = (
