@@ -178,13 +178,15 @@ pub fn fast_exp_f32(y: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0;
     let tk = y * std::f32::consts::LOG2_E + MAGIC;
     let k = tk - MAGIC;
-    let ki = tk.to_bits() as i32 - MAGIC.to_bits() as i32; // k ∈ [−126, 126]
+    // Wrapping integer ops: no overflow-check branches in the dev profile, so LLVM can
+    // vectorise callers that evaluate several lanes (k ∈ [−126, 126], nothing wraps).
+    let ki = (tk.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
     let r = y - k * LN2_HI - k * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let scale = f32::from_bits(((ki + 127) as u32) << 23);
+    let scale = f32::from_bits((ki.wrapping_add(127) as u32) << 23);
     p * scale
 }
 

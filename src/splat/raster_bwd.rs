@@ -333,9 +333,6 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
     let px1 = (px0 + TILE_SIZE).min(c.w) - 1;
     let py1 = (py0 + TILE_SIZE).min(c.h) - 1;
     let mut max_nc = 0u32;
-    // Per tile row: the largest n_contrib, so splats past it skip the row (exact: every
-    // pixel there would `continue` on `k >= nc`).
-    let mut row_nc = [0u32; TILE_SIZE];
     for py in py0..=py1 {
         for px in px0..=px1 {
             let p = py * c.w + px;
@@ -350,8 +347,6 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
             sc.v_at[li] = c.v_alpha[p] * c.t_final[p];
             sc.nc[li] = c.n_contrib[p];
             max_nc = max_nc.max(c.n_contrib[p]);
-            let r = &mut row_nc[(py - py0) & (TILE_SIZE - 1)];
-            *r = (*r).max(c.n_contrib[p]);
         }
     }
     let max_alpha = F::lit(MAX_ALPHA);
@@ -378,18 +373,18 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
         let inv_o = one / s.opacity;
         let q = (-s.conic[0]).exp_fast();
         for py in y0..=y1 {
-            if kk >= row_nc[(py - py0) & (TILE_SIZE - 1)] {
-                continue;
-            }
             let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
                 continue;
             };
             let rc = row_consts(s, py);
             let dy = rc.0;
             let mut re = RowEval::new(s, rc, sx0, q);
-            for px in sx0..=sx1 {
-                let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
-                // Step before any `continue` so the row state stays in sync with forward.
+            // Tile-local indices of the span, stepped directly (no per-pixel index
+            // arithmetic: the dev profile keeps overflow checks on every `*` and `+`).
+            let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
+            for li in l0..=l0 + (sx1 - sx0) {
+                let li = li & (N - 1); // in range already; the mask drops bounds checks
+                                       // Step before any `continue` so the row state stays in sync with forward.
                 let (raw, dx, ok) = re.step();
                 if kk >= sc.nc[li] {
                     continue;

@@ -410,11 +410,18 @@ fn bin_intersections<F: Real>(
     use std::sync::atomic::{AtomicU64, Ordering};
     let n = visible.len();
     let n_chunks = n.div_ceil(BIN_CHUNK).max(1);
-    let tiles_of = |i: usize| {
+    // Calls `visit(tile)` for every tile Gaussian i's pixel box touches (plain nested
+    // loops: an iterator adapter here cost ~2× the instructions).
+    let for_tiles = |i: usize, visit: &mut dyn FnMut(usize)| {
         let [x0, y0, x1, y1] = bbox[i];
         let (tx0, tx1) = (x0 as usize / TILE_SIZE, x1 as usize / TILE_SIZE);
         let (ty0, ty1) = (y0 as usize / TILE_SIZE, y1 as usize / TILE_SIZE);
-        (ty0..=ty1).flat_map(move |ty| (tx0..=tx1).map(move |tx| ty * tiles_x + tx))
+        for ty in ty0..=ty1 {
+            let row = ty * tiles_x;
+            for tx in tx0..=tx1 {
+                visit(row + tx);
+            }
+        }
     };
     // 1. Per-chunk tile histograms (parallel) and visible counts.
     let hists: Vec<(Vec<u32>, usize)> = (0..n_chunks)
@@ -425,9 +432,7 @@ fn bin_intersections<F: Real>(
             for i in c * BIN_CHUNK..((c + 1) * BIN_CHUNK).min(n) {
                 if visible[i] {
                     vis += 1;
-                    for tile in tiles_of(i) {
-                        h[tile] += 1;
-                    }
+                    for_tiles(i, &mut |tile| h[tile] += 1);
                 }
             }
             (h, vis)
@@ -456,10 +461,10 @@ fn bin_intersections<F: Real>(
             if visible[i] {
                 // Depth > 0, so its f32 bit pattern sorts like the value; the id breaks ties.
                 let key = ((splats[i].depth.as_f64() as f32).to_bits() as u64) << 32 | i as u64;
-                for tile in tiles_of(i) {
+                for_tiles(i, &mut |tile| {
                     slots[cur[tile]].store(key, Ordering::Relaxed);
                     cur[tile] += 1;
-                }
+                });
             }
         }
     });
