@@ -135,23 +135,25 @@ pub(crate) fn row_span<F: Real>(
     let inv = half / qa;
     let r1 = (-qb - sq) * inv;
     let r2 = (-qb + sq) * inv;
-    // x + 0.5 = mean − dx, dx ∈ [r1, r2]; floor/ceil by casts (no libm calls).
+    // x + 0.5 = mean − dx, dx ∈ [r1, r2]; floor/ceil by casts (no libm calls). Clamping to
+    // [lo, hi] first (integers, so floor/ceil commute with it) keeps the casts in i32 range:
+    // a 32-bit truncation is cheaper than the saturating f64 → usize cast.
+    let (lo_f, hi_f) = (lo as f64, hi as f64);
     let xmin = (s.mean[0] - r2 - half).as_f64();
     let xmax = (s.mean[0] - r1 - half).as_f64();
-    if !(xmax >= lo as f64 && xmin <= hi as f64) {
+    if !(xmax >= lo_f && xmin <= hi_f) {
         return None;
     }
-    let x0 = if xmin <= lo as f64 { lo } else { xmin as usize };
-    let x1 = if xmax >= hi as f64 {
-        hi
+    // floor(max(xmin, lo)): non-negative, so truncation is floor.
+    let x0 = xmin.max(lo_f) as i32 as usize;
+    // ceil(min(xmax, hi)).
+    let xm = xmax.min(hi_f);
+    let t = xm as i32;
+    let x1 = if (t as f64) < xm {
+        t.wrapping_add(1)
     } else {
-        let t = xmax as usize;
-        if (t as f64) < xmax {
-            t + 1
-        } else {
-            t
-        }
-    };
+        t
+    } as usize;
     Some((x0, x1.min(hi)))
 }
 
@@ -548,7 +550,11 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
                 continue;
             };
             let ry = (py - py0) & (TILE_SIZE - 1);
-            let span_bits = (((1u64 << (sx1 - sx0 + 1)) - 1) << (sx0 - px0)) as u32;
+            // Wrapping shifts: the span is ≤ 16 bits, and the dev profile would otherwise
+            // add overflow-check branches per row.
+            let len = (sx1 - sx0 + 1) as u32;
+            let span_bits =
+                (1u64.wrapping_shl(len).wrapping_sub(1)).wrapping_shl((sx0 - px0) as u32) as u32;
             if done_bits[ry] & span_bits == span_bits {
                 continue;
             }
