@@ -10,6 +10,14 @@
 //! anisotropy e^{N(0, 0.4)}, random rotations; opacities skewed to both ends (45% in
 //! [0.01, 0.2], 35% in [0.8, 0.99], 20% uniform), as after 3DGS training; small random
 //! motion and a temporal RBF centred near the render time.
+//!
+//! Measured on the 100k / 512² case (seed 42): 71.8k visible, 175k tile intersections,
+//! 6.5M splat-pixel evaluations (~25 per pixel, ~3.5 pixels per splat row), and only ~500
+//! of the 262k pixels reach the early-stop transmittance (T ≤ 1e-4). So the benchmark is
+//! dominated by per-row and per-pixel blend cost and exercises no early termination; a
+//! trained scene with opaque surfaces saturates more pixels, which would make the
+//! per-tile early exit (`n_done == n_pix`) matter. The scene is kept as is so figures stay
+//! comparable across versions.
 
 use super::backend::{Backend, PixelGrads, RenderOptions};
 use super::model::{Appearance, Gaussian, Gaussians};

@@ -27,7 +27,8 @@
 //! ```
 //!
 //! CPU design: projection is parallel over Gaussians; binning is a counting sort into
-//! tiles followed by a parallel per-tile depth sort, and the splat data is then gathered
+//! tiles (parallel per chunk of Gaussians, see `raster_fwd::bin_intersections`) followed
+//! by a parallel per-tile depth sort, and the splat data is then gathered
 //! into intersection order so tile loops stream memory; forward runs one rayon task per
 //! tile row, backward one per tile. Each tile walks its splats front to back and each
 //! splat visits only the pixels of its α ≥ 1/255 ellipse (exact, see `raster_fwd`).

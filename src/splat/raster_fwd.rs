@@ -431,10 +431,12 @@ fn bin_intersections<F: Real>(
         .map(|c| {
             let mut h = vec![0u32; n_tiles];
             let mut vis = 0usize;
-            for i in c * BIN_CHUNK..((c + 1) * BIN_CHUNK).min(n) {
-                if visible[i] {
+            let start = c * BIN_CHUNK;
+            let end = (start + BIN_CHUNK).min(n);
+            for (i, &v) in visible[start..end].iter().enumerate() {
+                if v {
                     vis += 1;
-                    for_tiles(i, &mut |tile| h[tile] += 1);
+                    for_tiles(start + i, &mut |tile| h[tile] += 1);
                 }
             }
             (h, vis)
