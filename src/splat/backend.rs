@@ -179,6 +179,8 @@ pub(crate) struct FwdState<F> {
     pub tile_offsets: Vec<usize>,
     pub isect: Vec<u32>,
     pub keys: Vec<u64>,
+    /// Binning scatter target (kept so steady-state frames do not allocate it).
+    pub bin_slots: Vec<std::sync::atomic::AtomicU64>,
     /// Splat data gathered into intersection order (contiguous per tile), so the blend
     /// and backward loops stream memory instead of chasing Gaussian ids.
     pub p_splats: Vec<Splat2D<F>>,

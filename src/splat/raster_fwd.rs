@@ -17,7 +17,7 @@
 //! `o·exp(−σ)`, f64 alphas within rounding. Accept/reject decisions use σ itself, computed
 //! exactly. A GPU parity test should allow for that (e.g. rtol 1e-4 on colours).
 
-use super::backend::{CpuBackend, RenderOptions};
+use super::backend::{CpuBackend, FwdState, RenderOptions};
 use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians};
@@ -238,15 +238,7 @@ impl<F: Real> CpuBackend<F> {
         let n_tiles = tiles_x * tiles_y;
         st.tile_offsets.clear();
         st.tile_offsets.resize(n_tiles + 1, 0);
-        let visible = bin_intersections(
-            &st.visible,
-            &st.bbox,
-            &st.splats,
-            tiles_x,
-            n_tiles,
-            &mut st.tile_offsets,
-            &mut st.keys,
-        );
+        let visible = bin_intersections(st, tiles_x, n_tiles);
         let n_isect = st.tile_offsets[n_tiles];
         st.isect.resize(n_isect, 0);
         st.isect
@@ -400,15 +392,17 @@ const BIN_CHUNK: usize = 8192;
 /// slots — safe code, no contention, plain moves on x86); each tile is then copied out and
 /// sorted in parallel. Keys are unique per tile (the id), so the result is independent of
 /// the thread count and equal to a serial counting sort.
-fn bin_intersections<F: Real>(
-    visible: &[bool],
-    bbox: &[[i32; 4]],
-    splats: &[Splat2D<F>],
-    tiles_x: usize,
-    n_tiles: usize,
-    tile_offsets: &mut Vec<usize>,
-    keys: &mut Vec<u64>,
-) -> usize {
+fn bin_intersections<F: Real>(st: &mut FwdState<F>, tiles_x: usize, n_tiles: usize) -> usize {
+    let FwdState {
+        visible,
+        bbox,
+        splats,
+        tile_offsets,
+        keys,
+        bin_slots: slots,
+        ..
+    } = st;
+    let (visible, bbox, splats) = (&visible[..], &bbox[..], &splats[..]);
     use std::sync::atomic::{AtomicU64, Ordering};
     let n = visible.len();
     let n_chunks = n.div_ceil(BIN_CHUNK).max(1);
@@ -456,10 +450,10 @@ fn bin_intersections<F: Real>(
     }
     tile_offsets[n_tiles] = total;
     // 3. Parallel scatter into disjoint slots.
-    let slots: Vec<AtomicU64> = (0..total)
-        .into_par_iter()
-        .map(|_| AtomicU64::new(0))
-        .collect();
+    // Every slot below `total` is written before it is read, so stale values are fine.
+    slots.truncate(total);
+    slots.resize_with(total, || AtomicU64::new(0));
+    let slots = &*slots;
     cursors.par_iter_mut().enumerate().for_each(|(c, cur)| {
         for i in c * BIN_CHUNK..((c + 1) * BIN_CHUNK).min(n) {
             if visible[i] {
