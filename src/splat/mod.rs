@@ -27,7 +27,8 @@
 //! ```
 //!
 //! CPU design: projection is parallel over Gaussians; binning is a counting sort into
-//! tiles followed by a parallel per-tile depth sort, and the splat data is then gathered
+//! tiles (parallel per chunk of Gaussians, see `raster_fwd::bin_intersections`) followed
+//! by a parallel per-tile depth sort, and the splat data is then gathered
 //! into intersection order so tile loops stream memory; forward runs one rayon task per
 //! tile row, backward one per tile. Each tile walks its splats front to back and each
 //! splat visits only the pixels of its α ≥ 1/255 ellipse (exact, see `raster_fwd`).
@@ -46,7 +47,8 @@ mod raster_fwd;
 mod tests;
 
 pub use backend::{
-    render, Backend, CpuBackend, PixelGrads, RenderOptions, RenderOutput, RenderStats, ViewStats,
+    render, Backend, BackwardTimings, CpuBackend, PixelGrads, RenderOptions, RenderOutput,
+    RenderStats, ViewStats,
 };
 pub use model::{Appearance, Gaussian, Gaussians, Gradients, ParamGroup, MLP_HIDDEN};
 
@@ -177,13 +179,15 @@ pub fn fast_exp_f32(y: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0;
     let tk = y * std::f32::consts::LOG2_E + MAGIC;
     let k = tk - MAGIC;
-    let ki = tk.to_bits() as i32 - MAGIC.to_bits() as i32; // k ∈ [−126, 126]
+    // Wrapping integer ops: no overflow-check branches in the dev profile, so LLVM can
+    // vectorise callers that evaluate several lanes (k ∈ [−126, 126], nothing wraps).
+    let ki = (tk.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
     let r = y - k * LN2_HI - k * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let scale = f32::from_bits(((ki + 127) as u32) << 23);
+    let scale = f32::from_bits((ki.wrapping_add(127) as u32) << 23);
     p * scale
 }
 

@@ -15,7 +15,7 @@
 //! parallel, then rows are summed per Gaussian in a fixed order, so results do not depend
 //! on the thread count.
 
-use super::backend::{CpuBackend, PixelGrads, ViewStats};
+use super::backend::{BackwardTimings, CpuBackend, PixelGrads, ViewStats};
 use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
@@ -23,6 +23,7 @@ use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
 use super::raster_fwd::{row_consts, row_span, RowEval};
 use super::{Real, SplatError};
 use rayon::prelude::*;
+use std::time::Instant;
 
 fn check_len(what: &str, got: usize, expected: usize) -> Result<(), SplatError> {
     if got != expected {
@@ -78,6 +79,9 @@ impl<F: Real> CpuBackend<F> {
         let ch = fd + 1;
         let n = model.len();
         let bw = &mut self.bw;
+        let clock = Instant::now();
+        let lap = || clock.elapsed().as_secs_f64() * 1e3;
+        let mut timings = BackwardTimings::default();
 
         // 1. Per-pixel gradients of the blended channels (decoder backward for Full).
         bw.v_feat_pix.clear();
@@ -133,6 +137,8 @@ impl<F: Real> CpuBackend<F> {
             }
         }
 
+        timings.pixel_ms = lap();
+
         // 2. Per-tile rasterizer backward into per-intersection rows.
         let k_row = 7 + fd;
         let tiles_x = w.div_ceil(TILE_SIZE);
@@ -185,6 +191,8 @@ impl<F: Real> CpuBackend<F> {
             }
         }
 
+        timings.raster_ms = lap() - timings.pixel_ms;
+
         // 3. Sum intersection rows per Gaussian (fixed order: deterministic).
         bw.splat_grads.clear();
         bw.splat_grads.resize(n, Splat2DGrad::default());
@@ -207,6 +215,9 @@ impl<F: Real> CpuBackend<F> {
                 *d += *s;
             }
         }
+
+        let t3 = lap();
+        timings.reduce_ms = t3 - timings.raster_ms - timings.pixel_ms;
 
         // 4. Projection and time backward per Gaussian (parallel), then accumulate.
         bw.param_grads.clear();
@@ -251,6 +262,8 @@ impl<F: Real> CpuBackend<F> {
                 }
             })
             .collect();
+        timings.project_ms = lap() - t3;
+        self.bw_timings = timings;
         Ok(ViewStats { mean2d_grad_norm })
     }
 }
@@ -366,9 +379,12 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
             let rc = row_consts(s, py);
             let dy = rc.0;
             let mut re = RowEval::new(s, rc, sx0, q);
-            for px in sx0..=sx1 {
-                let li = ((py - py0) * TILE_SIZE + (px - px0)) & (N - 1);
-                // Step before any `continue` so the row state stays in sync with forward.
+            // Tile-local indices of the span, stepped directly (no per-pixel index
+            // arithmetic: the dev profile keeps overflow checks on every `*` and `+`).
+            let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
+            for li in l0..=l0 + (sx1 - sx0) {
+                let li = li & (N - 1); // in range already; the mask drops bounds checks
+                                       // Step before any `continue` so the row state stays in sync with forward.
                 let (raw, dx, ok) = re.step();
                 if kk >= sc.nc[li] {
                     continue;
