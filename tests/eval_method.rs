@@ -57,3 +57,26 @@ fn profiles_validate_and_scale() {
     assert!(!MethodKind::NoBridge.uses_bridges() && MethodKind::NoInter.uses_bridges());
     assert_eq!(MethodKind::PerLocation.name(), "per-location");
 }
+
+#[test]
+fn with_steps_scales_the_schedules_for_the_per_location_split() {
+    let mini = MethodConfig::profile(Profile::Mini);
+    assert_eq!(mini.iterations, 300);
+    let half = mini.with_steps(150);
+    assert_eq!(half.iterations, 150);
+    assert_eq!(half.adam.lr_means_max_steps, 150);
+    assert_eq!(half.densify.start_iter, 50);
+    assert_eq!(half.densify.stop_iter, 100);
+    assert_eq!(half.densify.every, 50);
+    assert_eq!(half.densify.prune_stop_iter, 100);
+    // a disabled period stays disabled
+    assert_eq!(half.densify.opacity_reset_every, 0);
+    // unrelated fields untouched, and the scaled config still validates
+    assert_eq!(half.densify.max_gaussians, mini.densify.max_gaussians);
+    assert_eq!(half.real_fraction, mini.real_fraction);
+    half.validate().unwrap();
+    // tiny budgets keep every enabled period ≥ 1 step
+    let one = mini.with_steps(1);
+    assert_eq!(one.iterations, 1);
+    assert!(one.densify.every >= 1 && one.densify.start_iter >= 1);
+}

@@ -123,7 +123,16 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
     );
     assert_eq!(sc["train"]["no-inter"]["full"]["inter_pairs"], 0);
     assert_eq!(sc["train"]["no-bridge"]["full"]["bridge_views"], 0);
+    // fair budget: every method spends the same total steps per scene
+    let steps = cfg.method.iterations;
+    assert_eq!(sc["steps_per_scene"], steps);
+    for m in ["stitch4d", "per-location", "no-bridge", "no-inter"] {
+        for s in ["full", "temporal"] {
+            assert_eq!(sc["train"][m][s]["iterations"], steps, "{m}/{s} steps");
+        }
+    }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Fair budget"));
     assert!(md.contains("| stitch4d |") && md.contains("Depth provider"));
     assert!(md.contains("LPIPS: n/a"));
     assert!(out.join("tiny.md").exists());

@@ -339,6 +339,13 @@ pub struct SceneReport {
     pub pose_noise: f64,
     pub appearance: String,
     pub full_eval_stride: usize,
+    /// The per-scene optimisation budget every method shares: optimiser steps (split
+    /// evenly over the locations by `per-location`), views per step, and the Gaussian caps
+    /// per location (joint models get L× them).
+    pub steps_per_scene: u64,
+    pub batch_size: usize,
+    pub init_points_per_location: usize,
+    pub max_gaussians_per_location: usize,
     /// `setting` → diagnostics.
     pub diagnostics: BTreeMap<String, Diagnostics>,
     /// `setting` → timings.
@@ -463,6 +470,10 @@ pub fn evaluate_scene(
         pose_noise: cfg.method.pose_noise,
         appearance: format!("{:?}", cfg.method.appearance).to_lowercase(),
         full_eval_stride: cfg.full_eval_stride,
+        steps_per_scene: cfg.method.iterations,
+        batch_size: cfg.method.batch_size,
+        init_points_per_location: cfg.method.init_max_points,
+        max_gaussians_per_location: cfg.method.densify.max_gaussians,
         diagnostics: BTreeMap::new(),
         timings: BTreeMap::new(),
         total_s: 0.0,

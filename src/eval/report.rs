@@ -139,6 +139,18 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
             x.pose_noise * 100.0,
             x.full_eval_stride
         );
+        let _ = writeln!(
+            s,
+            "\nFair budget: every method gets {} optimiser steps × {} views per scene \
+             (`per-location`: {} steps / number of locations each, schedules scaled) and \
+             the same Gaussian caps in total ({} initial points and {} Gaussians per \
+             location; joint models get the number of locations × these).",
+            x.steps_per_scene,
+            x.batch_size,
+            x.steps_per_scene,
+            x.init_points_per_location,
+            x.max_gaussians_per_location
+        );
     }
     let _ = writeln!(
         s,

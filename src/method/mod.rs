@@ -12,7 +12,10 @@
 //!
 //! Methods (`--method`, the paper's Table 1 rows):
 //! - `per-location`: each location optimised alone (its own Gaussians, its own real views),
-//!   the paper's "SpacetimeGS per location" / "w/o MVJOM, MVBM". For a render, the set of the
+//!   the paper's "SpacetimeGS per location" / "w/o MVJOM, MVBM". Fair budget: it splits the
+//!   scene's `iterations` steps evenly over the locations (`iterations / L` each, schedules
+//!   scaled), and every joint model runs `iterations` steps on one set with L× the
+//!   per-location Gaussian caps. For a render, the set of the
 //!   location nearest to the render camera is used (concatenating all sets would let each
 //!   set's floaters, unconstrained outside its own camera's views, occlude the other).
 //! - `no-bridge`: one shared set, joint over all real views, no bridge views ("w/o MVBM").
@@ -170,7 +173,8 @@ impl From<AppearanceArg> for Appearance {
 /// Seam-aware loss weights (DESIGN.md). Defaults are this project's choices (the paper
 /// gives none): τ = 2 m makes β fall to 1 + 0.04·λ at a real camera 5 m from the
 /// boundary of a 10 m segment while bridges within a metre of it get almost the full
-/// 1 + λ; L_inter pairs are sampled at δ ∈ [0, `inter_max_offset_m`].
+/// 1 + λ; L_inter pairs are sampled at δ ∈ [0, `inter_max_offset_m`]. λ_inter = 0.05
+/// (was 0.2): see "Mini-profile choices" on [`Profile`] for the measurement.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 #[serde(default, deny_unknown_fields)]
 pub struct SeamConfig {
@@ -181,7 +185,7 @@ pub struct SeamConfig {
     #[arg(long, default_value_t = 2.0)]
     pub tau_seam: f64,
     /// Weight λ_inter of L_inter in the step loss.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = 0.05)]
     pub lambda_inter: f64,
     /// τ_inter (metres) of γ(δ) = exp(−δ²/2τ_inter²).
     #[arg(long, default_value_t = 2.0)]
@@ -200,7 +204,7 @@ impl Default for SeamConfig {
         Self {
             lambda_seam: 1.0,
             tau_seam: 2.0,
-            lambda_inter: 0.2,
+            lambda_inter: 0.05,
             tau_inter: 2.0,
             inter_max_offset_m: 1.5,
             inter_every: 1,
@@ -226,7 +230,11 @@ pub struct MethodConfig {
     /// Probability that a batch slot draws a real view (the rest draw bridge views) when
     /// the method has bridges.
     pub real_fraction: f64,
-    /// Optimiser steps (per location for `per-location`).
+    /// Optimiser steps per scene, the same total for every method (fair budget):
+    /// `per-location` splits them evenly over its L locations (each location's run gets
+    /// `iterations / L` steps with its densification and learning-rate schedule scaled by
+    /// 1/L, see [`MethodConfig::with_steps`]); joint models run all of them on one set.
+    /// With batch B both spend `iterations × B` view renders per scene in total.
     pub iterations: u64,
     /// Views per step.
     pub batch_size: usize,
@@ -264,6 +272,25 @@ impl Default for MethodConfig {
 }
 
 /// Size presets (`--profile`).
+///
+/// Fair budget (all profiles): every method gets `iterations` optimiser steps × `batch_size`
+/// views per scene; `per-location` splits the steps evenly over its locations (schedules
+/// scaled, [`MethodConfig::with_steps`]); the Gaussian caps `init_max_points` and
+/// `densify.max_gaussians` are per location, joint models get L× them. (Before this, the
+/// per-location baseline ran `iterations` steps *per location*, i.e. 2× the joint models'
+/// budget on the two-location mini scenes.)
+///
+/// Mini-profile choices, measured on ONE scene (`intersection_s1`, full setting, stitch4d
+/// only, old budget rule; `stitch4d eval bags/intersection_s1.mcap --profile mini --method
+/// stitch4d --setting full --config X.json`), trajectory PSNR/LPIPS, seen PSNR/LPIPS:
+/// - real_fraction 0.7, λ_inter 0.2 (previous defaults): 19.02/0.505, 23.97/0.366
+/// - real_fraction 0.85 (fewer, blurrier softmax-splat bridge views): 19.23/0.497, 25.86/0.333
+/// - λ_inter 0.05 (weaker gradient-matching term): 20.11/0.442, 25.34/0.344
+///
+/// Both helped on their own, so the mini (and every) profile now uses real_fraction 0.85
+/// and λ_inter 0.05 together; the combination was measured only by the suite run that
+/// followed (see the lead's report). Not tried for lack of time: stronger bridge
+/// confidence weighting, the L_inter render size, λ_seam/τ.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
@@ -285,7 +312,7 @@ impl MethodConfig {
             view_fov_deg: 90.0,
             bridges_per_segment: 4,
             bridge_offset_m: 0.5,
-            real_fraction: 0.7,
+            real_fraction: 0.85,
             iterations: 300,
             batch_size: 2,
             inter_view_size: 48,
@@ -368,6 +395,32 @@ impl MethodConfig {
             Profile::Mini => 2,
             Profile::Paper => 1,
         }
+    }
+
+    /// This config with `steps` optimiser steps and the step-indexed schedules (the
+    /// densification window and period, the prune window, the opacity-reset period and the
+    /// means' learning-rate decay length) scaled by `steps / iterations`, so a shortened run
+    /// keeps the same schedule shape (used to split the per-scene step budget over
+    /// per-location runs). Scaled values are rounded and kept ≥ 1 where they were ≥ 1.
+    pub fn with_steps(&self, steps: u64) -> Self {
+        let mut c = self.clone();
+        let steps = steps.max(1);
+        let from = self.iterations.max(1);
+        let scale = |v: u64| -> u64 {
+            if v == 0 {
+                0
+            } else {
+                ((v as u128 * steps as u128 + from as u128 / 2) / from as u128).max(1) as u64
+            }
+        };
+        c.iterations = steps;
+        c.adam.lr_means_max_steps = scale(self.adam.lr_means_max_steps);
+        c.densify.start_iter = scale(self.densify.start_iter);
+        c.densify.stop_iter = scale(self.densify.stop_iter);
+        c.densify.every = scale(self.densify.every);
+        c.densify.prune_stop_iter = scale(self.densify.prune_stop_iter);
+        c.densify.opacity_reset_every = scale(self.densify.opacity_reset_every);
+        c
     }
 
     /// Checks ranges (typed error naming the field).

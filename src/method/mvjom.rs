@@ -328,6 +328,11 @@ pub fn train_method(
     let mut stats = TrainStats::default();
     let model = match kind {
         MethodKind::PerLocation => {
+            // Fair budget: the scene's `iterations` steps are split evenly over the
+            // locations (a joint model spends them all on one set), with the schedules
+            // scaled to the shorter runs.
+            let l = set.num_cameras.max(1) as u64;
+            let lcfg = cfg.with_steps((cfg.iterations / l).max(1));
             let mut sets = Vec::new();
             for loc in 0..set.num_cameras {
                 let views: Vec<&SampleView> =
@@ -337,12 +342,12 @@ pub fn train_method(
                     &views,
                     set.init_points[loc].clone(),
                     set,
-                    cfg,
+                    &lcfg,
                     kind,
                     cfg.seed.wrapping_add(loc as u64 + 1),
                     &mut stats,
                 )?;
-                stats.iterations += cfg.iterations;
+                stats.iterations += lcfg.iterations;
                 sets.push((set.locations[loc], g));
             }
             TrainedModel::PerLocation(sets)
