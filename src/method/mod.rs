@@ -288,9 +288,13 @@ impl Default for MethodConfig {
 /// - λ_inter 0.05 (weaker gradient-matching term): 20.11/0.442, 25.34/0.344
 ///
 /// Both helped on their own, so the mini (and every) profile now uses real_fraction 0.85
-/// and λ_inter 0.05 together; the combination was measured only by the suite run that
-/// followed (see the lead's report). Not tried for lack of time: stronger bridge
-/// confidence weighting, the L_inter render size, λ_seam/τ.
+/// and λ_inter 0.05 together. The combination on the same scene in the fair-budget suite
+/// run: 19.74/0.443, 25.99/0.323 (a little below λ_inter 0.05 alone on trajectory PSNR).
+/// Fair-budget mini suite, mean over 3 scenes, full setting (trajectory, seen):
+/// stitch4d 20.06/0.361, 25.25/0.259; per-location 19.11/0.434, 25.36/0.284; no-bridge
+/// 18.65/0.367, 25.51/0.240; no-inter 19.61/0.356, 25.30/0.257 (880 s in all).
+/// Not tried for lack of time: stronger bridge confidence weighting, the L_inter render
+/// size, λ_seam/τ.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
