@@ -673,6 +673,8 @@ pub fn evaluate<'a, B: Backend<f32>>(
 ) -> Result<Metrics, FitError> {
     let mut m = Metrics::default();
     let mut lp = 0.0;
+    // LPIPS-Alex needs ≥ 31 px a side; smaller views report LPIPS as absent, not an error.
+    let mut lpips_too_small = false;
     for (cam, t, img) in targets {
         let r = backend.forward(model, cam, t as f64, opts)?.color_image();
         m.psnr += metrics::psnr(&r, img)?;
@@ -680,15 +682,26 @@ pub fn evaluate<'a, B: Backend<f32>>(
             m.ssim += metrics::ssim(&r, img)?;
         }
         if let Some(l) = lpips {
-            lp += l.distance(&r, img)?;
+            let min_side = crate::eval::lpips::MIN_SIDE;
+            if img.width < min_side || img.height < min_side {
+                lpips_too_small = true;
+            } else if !lpips_too_small {
+                lp += l.distance(&r, img)?;
+            }
         }
         m.views += 1;
+    }
+    if lpips_too_small {
+        tracing::warn!(
+            "LPIPS not reported: views are smaller than {} px a side",
+            crate::eval::lpips::MIN_SIDE
+        );
     }
     if m.views > 0 {
         let n = m.views as f64;
         m.psnr /= n;
         m.ssim /= n;
-        m.lpips = lpips.map(|_| lp / n);
+        m.lpips = lpips.filter(|_| !lpips_too_small).map(|_| lp / n);
     }
     Ok(m)
 }
