@@ -80,3 +80,61 @@ fn with_steps_scales_the_schedules_for_the_per_location_split() {
     assert_eq!(one.iterations, 1);
     assert!(one.densify.every >= 1 && one.densify.start_iter >= 1);
 }
+
+/// A one-Gaussian lite set: an opaque isotropic splat of colour `rgb` at `mean`.
+fn one_splat(mean: [f32; 3], rgb: [f32; 3]) -> stitch4d::splat::Gaussians {
+    use stitch4d::splat::{Appearance, Gaussian, Gaussians};
+    let mut g = Gaussians::new(Appearance::Lite, false);
+    g.push(&Gaussian::isotropic(mean, 0.5, 4.0, &rgb));
+    g
+}
+
+#[test]
+fn per_location_renders_the_union_of_sets_and_nearest_only_as_reference() {
+    use stitch4d::geometry::{Pinhole, PinholeCamera};
+    use stitch4d::method::{PerLocationModel, PerLocationRender, TrainedModel};
+    use stitch4d::splat::CpuBackend;
+    // Camera at location A (origin) looking along +x; location B 10 m ahead.
+    let cam = PinholeCamera {
+        intrinsics: Pinhole::from_fov(16, 16, 60.0),
+        pose: Pose::IDENTITY,
+    };
+    let (a, b) = (DVec3::ZERO, DVec3::new(10.0, 0.0, 0.0));
+    let red = one_splat([5.0, 0.0, 0.0], [1.0, 0.0, 0.0]);
+    // B's set holds a blue splat between A and A's red one: invisible to B's own cameras'
+    // supervision of A's views, it occludes A's surface once the sets are placed together.
+    let blue_front = one_splat([2.0, 0.0, 0.0], [0.0, 0.0, 1.0]);
+    let blue_behind = one_splat([-3.0, 0.0, 0.0], [0.0, 0.0, 1.0]);
+    let centre = |m: &TrainedModel, mode| {
+        let mut backend = CpuBackend::<f32>::new();
+        let img = m.render_as(&mut backend, &cam, 0.5, mode).unwrap();
+        img.pixel(8, 8).to_vec()
+    };
+    let front = TrainedModel::PerLocation(
+        PerLocationModel::new(vec![(a, red.clone()), (b, blue_front)]).unwrap(),
+    );
+    assert_eq!(front.num_gaussians(), 2);
+    let near = centre(&front, PerLocationRender::Nearest);
+    let uni = centre(&front, PerLocationRender::Union);
+    assert!(
+        near[0] > 0.8 && near[2] < 0.05,
+        "nearest sees A's red: {near:?}"
+    );
+    assert!(
+        uni[2] > 0.8 && uni[0] < 0.1,
+        "union: B's splat occludes: {uni:?}"
+    );
+    // `render` is the union (the baseline's definition).
+    let img = front
+        .render(&mut CpuBackend::<f32>::new(), &cam, 0.5)
+        .unwrap();
+    assert_eq!(img.pixel(8, 8), uni.as_slice());
+    // A set entirely behind the camera changes nothing: union == nearest.
+    let behind =
+        TrainedModel::PerLocation(PerLocationModel::new(vec![(a, red), (b, blue_behind)]).unwrap());
+    let n2 = centre(&behind, PerLocationRender::Nearest);
+    let u2 = centre(&behind, PerLocationRender::Union);
+    for (x, y) in n2.iter().zip(&u2) {
+        assert!((x - y).abs() < 1e-6, "{n2:?} vs {u2:?}");
+    }
+}

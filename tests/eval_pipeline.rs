@@ -90,7 +90,14 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
         );
     }
     assert_eq!(d["bridges_disjoint_from_eval"], true);
-    for m in ["stitch4d", "per-location", "no-bridge", "no-inter"] {
+    // per-location-nearest: the reference rendering of the per-location sets
+    for m in [
+        "stitch4d",
+        "per-location",
+        "no-bridge",
+        "no-inter",
+        "per-location-nearest",
+    ] {
         for s in ["full", "temporal"] {
             for c in ["trajectory", "seen"] {
                 for (root, label) in [(&json["mean"], "mean"), (&sc["metrics"], "scene")] {
@@ -134,6 +141,7 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Fair budget"));
     assert!(md.contains("| stitch4d |") && md.contains("Depth provider"));
+    assert!(md.contains("| per-location |") && md.contains("per-location-nearest (reference)"));
     assert!(md.contains("LPIPS: n/a"));
     assert!(out.join("tiny.md").exists());
     assert!(out.join("sheets/tiny_stitch4d_full.png").exists());

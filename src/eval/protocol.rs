@@ -25,8 +25,12 @@ use crate::img::ImageF32;
 use crate::ingest::mask_iou;
 use crate::method::{
     build_training_set, read_scene, train_method, FrameDepth, MethodConfig, MethodError,
-    MethodKind, StereoDepth, TrainStats, TrainedModel, TrainingSet,
+    MethodKind, PerLocationRender, StereoDepth, TrainStats, TrainedModel, TrainingSet,
 };
+
+/// Report name of the per-location sets rendered nearest-set-only (a reference row next to
+/// the `per-location` baseline, which renders their union).
+pub const PER_LOCATION_NEAREST: &str = "per-location-nearest";
 use crate::msgs::convert::image_to_rgb;
 use crate::splat::CpuBackend;
 use serde::{Deserialize, Serialize};
@@ -363,6 +367,7 @@ pub struct SceneReport {
 /// `sheet_views` (render, ground truth) pairs for the contact sheet.
 fn score(
     model: &TrainedModel,
+    mode: PerLocationRender,
     samples: &[&EvalSample],
     set: &TrainingSet,
     lpips: Option<&Lpips>,
@@ -373,7 +378,7 @@ fn score(
     let mut sheet = Vec::new();
     for (i, ev) in samples.iter().enumerate() {
         let t = set.frame_times.get(ev.frame).copied().unwrap_or(0.0);
-        let r = model.render(&mut backend, &ev.camera, t)?;
+        let r = model.render_as(&mut backend, &ev.camera, t, mode)?;
         p += metrics::psnr(&r, &ev.image)?;
         s += metrics::ssim(&r, &ev.image)?;
         if let Some(lp) = lpips {
@@ -519,36 +524,45 @@ pub fn evaluate_scene(
                 .entry(kind.name().into())
                 .or_default()
                 .insert(setting.name().into(), stats);
-            let t1 = Instant::now();
-            let mut rows = Vec::new();
-            for cond in Condition::ALL {
-                let samples: Vec<&EvalSample> = evals
-                    .iter()
-                    .filter(|e| e.condition == cond && test_frames.contains(&e.frame))
-                    .collect();
-                if samples.is_empty() {
-                    continue;
+            // The per-location sets are also scored rendered nearest-set-only, as a
+            // reference row (see `method::PerLocationRender`).
+            let mut variants = vec![(kind.name().to_string(), PerLocationRender::Union)];
+            if let TrainedModel::PerLocation(p) = &model {
+                if p.has_union() {
+                    variants.push((PER_LOCATION_NEAREST.into(), PerLocationRender::Nearest));
                 }
-                let (m, sheet) = score(&model, &samples, &set, lpips, cfg.sheet_views)?;
-                rows.extend(sheet);
-                rep.metrics
-                    .entry(kind.name().into())
-                    .or_default()
-                    .entry(setting.name().into())
-                    .or_default()
-                    .insert(cond.name().into(), m);
             }
-            tim.eval_s
-                .insert(kind.name().into(), t1.elapsed().as_secs_f64());
-            if cfg.sheet_views > 0 && !rows.is_empty() {
-                let p = out_dir.join("sheets").join(format!(
-                    "{}_{}_{}.png",
-                    scene.name,
-                    kind.name(),
-                    setting.name()
-                ));
-                super::report::write_contact_sheet(&p, &rows)?;
-                rep.sheets.push(p.display().to_string());
+            for (name, mode) in variants {
+                let t1 = Instant::now();
+                let mut rows = Vec::new();
+                for cond in Condition::ALL {
+                    let samples: Vec<&EvalSample> = evals
+                        .iter()
+                        .filter(|e| e.condition == cond && test_frames.contains(&e.frame))
+                        .collect();
+                    if samples.is_empty() {
+                        continue;
+                    }
+                    let (m, sheet) = score(&model, mode, &samples, &set, lpips, cfg.sheet_views)?;
+                    rows.extend(sheet);
+                    rep.metrics
+                        .entry(name.clone())
+                        .or_default()
+                        .entry(setting.name().into())
+                        .or_default()
+                        .insert(cond.name().into(), m);
+                }
+                tim.eval_s.insert(name.clone(), t1.elapsed().as_secs_f64());
+                if cfg.sheet_views > 0 && !rows.is_empty() {
+                    let p = out_dir.join("sheets").join(format!(
+                        "{}_{}_{}.png",
+                        scene.name,
+                        name,
+                        setting.name()
+                    ));
+                    super::report::write_contact_sheet(&p, &rows)?;
+                    rep.sheets.push(p.display().to_string());
+                }
             }
         }
         rep.timings.insert(setting.name().into(), tim);

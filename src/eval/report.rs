@@ -7,7 +7,9 @@
 //! mask diagnostics against ground truth; LPIPS is printed as "n/a" (JSON null) when no
 //! weights were given — never as 0.
 
-use super::protocol::{CellMetrics, Condition, ProtocolError, Setting, SuiteReport};
+use super::protocol::{
+    CellMetrics, Condition, ProtocolError, Setting, SuiteReport, PER_LOCATION_NEAREST,
+};
 use crate::img::{contact_sheet, ImageF32};
 use crate::method::MethodKind;
 use std::collections::BTreeMap;
@@ -83,11 +85,20 @@ pub fn markdown_table(cells: &Cells) -> String {
         s.push_str("---:|---:|---:|");
     }
     s.push('\n');
-    for m in MethodKind::ALL {
-        let Some(row) = cells.get(m.name()) else {
+    let names = MethodKind::ALL
+        .iter()
+        .map(|m| m.name())
+        .chain([PER_LOCATION_NEAREST]);
+    for name in names {
+        let Some(row) = cells.get(name) else {
             continue;
         };
-        let _ = write!(s, "| {} |", m.name());
+        let label = if name == PER_LOCATION_NEAREST {
+            format!("*{name} (reference)*")
+        } else {
+            name.to_string()
+        };
+        let _ = write!(s, "| {label} |");
         for (se, c) in &cols {
             let v = row.get(se.name()).and_then(|x| x.get(c.name()));
             for f in fmt_cell(v) {
@@ -150,6 +161,17 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
             x.steps_per_scene,
             x.init_points_per_location,
             x.max_gaussians_per_location
+        );
+    }
+    if suite
+        .mean
+        .contains_key(crate::method::MethodKind::PerLocation.name())
+    {
+        s.push_str(
+            "\n`per-location` renders all per-location sets placed together in the world \
+             frame (the paper's \"w/o MVJOM, MVBM\"). `per-location-nearest` (reference, \
+             not a baseline) scores the same trained sets with each render using only the \
+             set of the nearest location.\n",
         );
     }
     let _ = writeln!(

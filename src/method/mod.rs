@@ -15,9 +15,11 @@
 //!   the paper's "SpacetimeGS per location" / "w/o MVJOM, MVBM". Fair budget: it splits the
 //!   scene's `iterations` steps evenly over the locations (`iterations / L` each, schedules
 //!   scaled), and every joint model runs `iterations` steps on one set with L× the
-//!   per-location Gaussian caps. For a render, the set of the
-//!   location nearest to the render camera is used (concatenating all sets would let each
-//!   set's floaters, unconstrained outside its own camera's views, occlude the other).
+//!   per-location Gaussian caps. Renders rasterise all sets placed together in the world
+//!   frame (the paper's and the definition; each set's Gaussians are unconstrained
+//!   outside its own camera's views and may occlude the other's surfaces). The evaluation
+//!   also reports `per-location-nearest` — the same trained sets, each render using only
+//!   the nearest location's set — as a stronger reference, never as the baseline.
 //! - `no-bridge`: one shared set, joint over all real views, no bridge views ("w/o MVBM").
 //! - `no-inter`: joint with bridge views and β, without L_inter.
 //! - `stitch4d`: the full method (joint, bridges, β, L_inter).
@@ -30,7 +32,7 @@ pub use dataset::{
     build_training_set, read_scene, FrameDepth, SampleView, SceneFrames, StereoDepth, TrainingSet,
     ViewSelection,
 };
-pub use mvjom::{train_method, TrainStats, TrainedModel};
+pub use mvjom::{train_method, PerLocationModel, PerLocationRender, TrainStats, TrainedModel};
 pub use seam::{beta, boundaries, boundary_distance, gamma, inter_loss, Boundary, InterLoss};
 
 use crate::splat::Appearance;

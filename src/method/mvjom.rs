@@ -32,47 +32,119 @@ use glam::{DQuat, DVec3};
 use serde::Serialize;
 use std::time::Instant;
 
+/// How a per-location model renders a camera.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PerLocationRender {
+    /// All per-location sets placed together in the world frame and rasterised as one (the
+    /// paper's "w/o MVJOM, MVBM" baseline and the issue's definition): each set's Gaussians
+    /// are unconstrained outside its own camera's views, so they may occlude the other
+    /// location's surfaces. The default and the reported `per-location` row.
+    Union,
+    /// Only the set of the location nearest to the render camera: a stronger reference
+    /// that needs a choice per render and cannot show seams; reported as
+    /// `per-location-nearest`, never as the baseline.
+    Nearest,
+}
+
+/// One set per location, with each location's camera centre and their union.
+#[derive(Clone, Debug)]
+pub struct PerLocationModel {
+    pub sets: Vec<(DVec3, Gaussians)>,
+    /// The sets appended in location order (`None` when the appearance is `full`: each set
+    /// has its own feature decoder, so one rasterisation of the union is undefined and the
+    /// union falls back to the nearest set, with a warning at construction).
+    union: Option<Gaussians>,
+}
+
+impl PerLocationModel {
+    /// Builds the union once (renders reuse it).
+    pub fn new(sets: Vec<(DVec3, Gaussians)>) -> Result<Self, MethodError> {
+        let union = match sets.first() {
+            Some((_, first)) if first.appearance == Appearance::Lite => {
+                let mut u = first.clone();
+                for (_, g) in &sets[1..] {
+                    u.append(g)?;
+                }
+                Some(u)
+            }
+            Some(_) => {
+                tracing::warn!(
+                    "per-location with full appearance: the union of sets with separate \
+                     decoders is undefined; renders use the nearest location's set"
+                );
+                None
+            }
+            None => None,
+        };
+        Ok(Self { sets, union })
+    }
+
+    /// Whether `Union` renders really use the union (see the `union` field).
+    pub fn has_union(&self) -> bool {
+        self.union.is_some()
+    }
+
+    fn nearest(&self, camera: &PinholeCamera) -> Option<&Gaussians> {
+        let c = camera.centre();
+        self.sets
+            .iter()
+            .min_by(|a, b| a.0.distance(c).total_cmp(&b.0.distance(c)))
+            .map(|e| &e.1)
+    }
+}
+
 /// A trained model of one method.
 #[derive(Clone, Debug)]
 #[allow(clippy::large_enum_variant)] // one value per trained method; never in bulk
 pub enum TrainedModel {
     /// One shared set.
     Joint(Gaussians),
-    /// One set per location with that location's camera centre; renders use the set of
-    /// the nearest location (see the module docs of `method`).
-    PerLocation(Vec<(DVec3, Gaussians)>),
+    /// One set per location (see [`PerLocationRender`] for how it renders).
+    PerLocation(PerLocationModel),
 }
 
 impl TrainedModel {
     pub fn num_gaussians(&self) -> usize {
         match self {
             TrainedModel::Joint(g) => g.len(),
-            TrainedModel::PerLocation(v) => v.iter().map(|(_, g)| g.len()).sum(),
+            TrainedModel::PerLocation(p) => p.sets.iter().map(|(_, g)| g.len()).sum(),
         }
     }
 
-    /// The set that renders `camera` (`None` for an empty per-location list).
-    pub fn model_for(&self, camera: &PinholeCamera) -> Option<&Gaussians> {
+    /// The set that renders `camera` under `mode` (`None` for an empty per-location
+    /// list); joint models ignore `mode`.
+    pub fn model_for(&self, camera: &PinholeCamera, mode: PerLocationRender) -> Option<&Gaussians> {
         match self {
             TrainedModel::Joint(g) => Some(g),
-            TrainedModel::PerLocation(v) => {
-                let c = camera.centre();
-                v.iter()
-                    .min_by(|a, b| a.0.distance(c).total_cmp(&b.0.distance(c)))
-                    .map(|e| &e.1)
-            }
+            TrainedModel::PerLocation(p) => match (mode, &p.union) {
+                (PerLocationRender::Union, Some(u)) => Some(u),
+                _ => p.nearest(camera),
+            },
         }
     }
 
-    /// Renders `camera` at model time `t`.
+    /// Renders `camera` at model time `t` (per-location models: the union, the baseline's
+    /// definition).
     pub fn render<B: Backend<f32>>(
         &self,
         backend: &mut B,
         camera: &PinholeCamera,
         t: f32,
     ) -> Result<ImageF32, MethodError> {
+        self.render_as(backend, camera, t, PerLocationRender::Union)
+    }
+
+    /// Renders `camera` at model time `t`, per-location models as `mode` says.
+    pub fn render_as<B: Backend<f32>>(
+        &self,
+        backend: &mut B,
+        camera: &PinholeCamera,
+        t: f32,
+        mode: PerLocationRender,
+    ) -> Result<ImageF32, MethodError> {
         let m = self
-            .model_for(camera)
+            .model_for(camera, mode)
             .ok_or_else(|| MethodError::BadInput("per-location model without locations".into()))?;
         let opts = render_options(m.appearance);
         Ok(backend.forward(m, camera, t as f64, &opts)?.color_image())
@@ -350,7 +422,7 @@ pub fn train_method(
                 stats.iterations += lcfg.iterations;
                 sets.push((set.locations[loc], g));
             }
-            TrainedModel::PerLocation(sets)
+            TrainedModel::PerLocation(PerLocationModel::new(sets)?)
         }
         _ => {
             let mut views: Vec<&SampleView> = set.real.iter().collect();
