@@ -190,3 +190,47 @@ fn training_set_is_identical_without_gt_and_eval_topics() {
     assert_eq!(a.init_points, b.init_points);
     assert_eq!(a.frames, vec![0, 1, 2, 4, 5, 6, 8, 9]);
 }
+
+#[test]
+fn eval_depth_scores_the_stereo_against_ground_truth_and_draws_a_sheet() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path(), "depth", true);
+    let out = dir.path().join("ed");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_stitch4d"))
+        .args(["eval-depth", bag.to_str().unwrap(), "--frame", "1", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("depth_depth.json")).unwrap())
+            .unwrap();
+    for cam in ["1/0", "1/1"] {
+        let all = &j["scores"][cam]["all"];
+        let ar = all["abs_rel"].as_f64().unwrap();
+        let d1 = all["delta1"].as_f64().unwrap();
+        assert!(ar.is_finite() && ar > 0.0 && ar < 2.0, "{cam}: AbsRel {ar}");
+        assert!((0.3..=1.0).contains(&d1), "{cam}: δ1 {d1}");
+        assert!(all["pixels"].as_u64().unwrap() > 100);
+    }
+    assert!(j["provider"].as_str().unwrap().contains("sweep"));
+    assert!(out.join("depth_depth.png").exists());
+    // a frame the bag does not have is an error naming it
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_stitch4d"))
+        .args([
+            "eval-depth",
+            bag.to_str().unwrap(),
+            "--frame",
+            "99",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    assert!(String::from_utf8_lossy(&st.stderr).contains("frame 99"));
+}

@@ -69,6 +69,8 @@ pub struct Args {
     /// Camera-position noise as a fraction of the inter-location distance (training only).
     #[arg(long)]
     pub pose_noise: Option<f64>,
+    /// Optimiser steps per scene (every method; the profile's schedules — densification,
+    /// pruning, means' learning-rate decay — are scaled to keep their shape).
     #[arg(long)]
     pub iterations: Option<u64>,
     #[arg(long)]
@@ -106,8 +108,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         cfg.pose_noise = x;
     }
     if let Some(x) = a.iterations {
-        cfg.iterations = x;
-        cfg.adam.lr_means_max_steps = x;
+        // keep the schedule shape: densification window, prune window and the means'
+        // learning-rate decay scale with the step count
+        cfg = cfg.with_steps(x);
     }
     if let Some(x) = a.view_size {
         cfg.view_size = x;

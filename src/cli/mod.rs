@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_learn;
 pub mod bench_scene;
 pub mod eval;
+pub mod eval_depth;
 pub mod inspect;
 pub mod synth;
 pub mod train;
@@ -41,6 +42,8 @@ pub enum Command {
     Synth(synth::Args),
     /// Train the compared methods on scene bags and evaluate them (U-S4D protocol).
     Eval(eval::Args),
+    /// Score the stereo depth provider against a bag's ground-truth range (evaluation only).
+    EvalDepth(eval_depth::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
 }
@@ -57,6 +60,7 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::EvalDepth(a) => eval_depth::run(a),
         Command::Train(a) => train::run(a),
     };
     match result {
