@@ -90,6 +90,7 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
         );
     }
     assert_eq!(d["bridges_disjoint_from_eval"], true);
+    assert_eq!(sc["per_location_render"], "union");
     // per-location-nearest: the reference rendering of the per-location sets
     for m in [
         "stitch4d",

@@ -361,6 +361,10 @@ pub struct SceneReport {
     pub metrics: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>,
     /// Paths of the contact sheets written.
     pub sheets: Vec<String>,
+    /// How `per-location` rendered: "union" (the sets placed together; the baseline's
+    /// definition) or "nearest" (full appearance, where a union of sets with separate
+    /// decoders is undefined); null when it did not run.
+    pub per_location_render: Option<String>,
 }
 
 /// Mean (over views) PSNR/SSIM/LPIPS of `model` on `samples`, plus the first
@@ -485,6 +489,7 @@ pub fn evaluate_scene(
         train: BTreeMap::new(),
         metrics: BTreeMap::new(),
         sheets: Vec::new(),
+        per_location_render: None,
     };
     let with_bridges = cfg.methods.iter().any(|m| m.uses_bridges());
     for &setting in &cfg.settings {
@@ -528,6 +533,8 @@ pub fn evaluate_scene(
             // reference row (see `method::PerLocationRender`).
             let mut variants = vec![(kind.name().to_string(), PerLocationRender::Union)];
             if let TrainedModel::PerLocation(p) = &model {
+                rep.per_location_render =
+                    Some(if p.has_union() { "union" } else { "nearest" }.into());
                 if p.has_union() {
                     variants.push((PER_LOCATION_NEAREST.into(), PerLocationRender::Nearest));
                 }

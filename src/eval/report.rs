@@ -163,15 +163,28 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
             x.max_gaussians_per_location
         );
     }
-    if suite
-        .mean
-        .contains_key(crate::method::MethodKind::PerLocation.name())
-    {
+    let renders: Vec<&str> = {
+        let mut v: Vec<&str> = suite
+            .scenes
+            .iter()
+            .filter_map(|x| x.per_location_render.as_deref())
+            .collect();
+        v.dedup();
+        v
+    };
+    if renders.contains(&"union") {
         s.push_str(
             "\n`per-location` renders all per-location sets placed together in the world \
              frame (the paper's \"w/o MVJOM, MVBM\"). `per-location-nearest` (reference, \
              not a baseline) scores the same trained sets with each render using only the \
              set of the nearest location.\n",
+        );
+    }
+    if renders.contains(&"nearest") {
+        s.push_str(
+            "\n**`per-location` rendered each view with the nearest location's set only**: \
+             with full appearance each set has its own feature decoder, so their union \
+             cannot be rasterised as one; this is a stronger baseline than the paper's.\n",
         );
     }
     let _ = writeln!(
