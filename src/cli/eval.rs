@@ -2,10 +2,13 @@
 //! U-S4D protocol (settings full/temporal, conditions trajectory/seen, PSNR/SSIM/LPIPS);
 //! writes markdown tables, JSON and PNG contact sheets.
 
+use crate::depth::{MonoParams, OnnxMonoDepth};
 use crate::eval::protocol::{
-    evaluate_scene, load_lpips, mean_over_scenes, DepthChoice, ProtocolConfig, Setting, SuiteReport,
+    evaluate_scene_with_depth, load_lpips, mean_over_scenes, DepthChoice, ProtocolConfig, Setting,
+    SuiteReport,
 };
 use crate::eval::report::write_reports;
+use crate::method::dataset::{FrameDepth, MonoDepth};
 use crate::method::{AppearanceArg, MethodConfig, MethodKind, Profile, SeamConfig};
 use anyhow::Context;
 use clap::ValueEnum;
@@ -58,9 +61,14 @@ pub struct Args {
     /// Settings (repeatable; default full and temporal).
     #[arg(long = "setting", value_enum)]
     pub settings: Vec<Setting>,
-    /// Depth that feeds training: estimated (stereo) or the simulator's (upper bound).
+    /// Depth that feeds training: estimated (stereo), a monocular ONNX model aligned by
+    /// stereo (mono, needs --mono-model) or the simulator's (upper bound).
     #[arg(long, value_enum, default_value = "stereo")]
     pub depth: DepthChoice,
+    /// ONNX model for `--depth mono`: input [1,3,H,W] f32 RGB (ImageNet-normalised), output
+    /// relative inverse depth [1,H,W] or [1,1,H,W], e.g. Depth Anything V2 Small.
+    #[arg(long)]
+    pub mono_model: Option<PathBuf>,
     /// LPIPS-Alex safetensors weights (else env STITCH4D_LPIPS_WEIGHTS; else LPIPS = null).
     #[arg(long)]
     pub lpips_weights: Option<PathBuf>,
@@ -132,6 +140,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if bags.is_empty() {
         anyhow::bail!("no bags: give BAG... or --suite mini (with --bags-dir)");
     }
+    let mono = match (a.depth, &a.mono_model) {
+        (DepthChoice::Mono, Some(p)) => Some(MonoDepth::new(
+            OnnxMonoDepth::load(p, MonoParams::default())
+                .with_context(|| format!("loading mono-depth model {}", p.display()))?,
+        )),
+        (DepthChoice::Mono, None) => anyhow::bail!("--depth mono needs --mono-model PATH"),
+        (_, Some(_)) => {
+            tracing::warn!("--mono-model is ignored without --depth mono");
+            None
+        }
+        _ => None,
+    };
     let (lpips, lpips_path) = load_lpips(a.lpips_weights.as_deref());
     let pcfg = ProtocolConfig {
         methods: if a.methods.is_empty() {
@@ -162,8 +182,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     for b in &bags {
         tracing::info!("evaluating {}", b.display());
         scenes.push(
-            evaluate_scene(b, &pcfg, lpips.as_ref(), &a.out)
-                .with_context(|| format!("evaluating {}", b.display()))?,
+            evaluate_scene_with_depth(
+                b,
+                &pcfg,
+                lpips.as_ref(),
+                &a.out,
+                mono.as_ref().map(|m| m as &dyn FrameDepth),
+            )
+            .with_context(|| format!("evaluating {}", b.display()))?,
         );
     }
     let mean = mean_over_scenes(&scenes);

@@ -7,8 +7,10 @@
 //! All depth maps are ERP *range* maps (metres along the ray), the panorama's size, one
 //! channel; confidence maps are in [0, 1].
 
+pub mod mono;
 pub mod stereo;
 
+pub use mono::{MonoError, MonoParams, OnnxMonoDepth};
 pub use stereo::{SphericalSweepStereo, StereoParams};
 
 use crate::geometry::{Erp, Pose};
@@ -34,6 +36,9 @@ pub enum DepthError {
     /// Occurs when the ground-truth provider holds a different number of maps than cameras.
     #[error("ground-truth provider has {have} maps for {want} cameras")]
     CountMismatch { have: usize, want: usize },
+    /// Occurs when the monocular ONNX provider fails (model contract, inference, alignment).
+    #[error(transparent)]
+    Mono(Box<mono::MonoError>),
 }
 
 pub(crate) fn check_size(

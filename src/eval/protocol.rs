@@ -158,6 +158,8 @@ pub enum DepthChoice {
     Stereo,
     /// The bag's simulator depth: an upper bound, never a headline result.
     GtUpperBound,
+    /// A monocular ONNX model (`--mono-model`), each cube face aligned by the stereo depth.
+    Mono,
 }
 
 /// One evaluation view from `/eval/views`.
@@ -445,6 +447,18 @@ pub fn evaluate_scene(
     lpips: Option<&Lpips>,
     out_dir: &Path,
 ) -> Result<SceneReport, ProtocolError> {
+    evaluate_scene_with_depth(bag, cfg, lpips, out_dir, None)
+}
+
+/// `evaluate_scene` with the provider for `DepthChoice::Mono` (loaded once per suite by
+/// the caller, e.g. `method::dataset::MonoDepth`); `None` makes `Mono` an error.
+pub fn evaluate_scene_with_depth(
+    bag: &Path,
+    cfg: &ProtocolConfig,
+    lpips: Option<&Lpips>,
+    out_dir: &Path,
+    mono: Option<&dyn FrameDepth>,
+) -> Result<SceneReport, ProtocolError> {
     let start = Instant::now();
     let scene = read_scene(bag)?;
     let evals = read_eval_views(bag)?;
@@ -460,6 +474,9 @@ pub fn evaluate_scene(
     let depth: &dyn FrameDepth = match cfg.depth {
         DepthChoice::Stereo => &stereo,
         DepthChoice::GtUpperBound => &gt_depth,
+        DepthChoice::Mono => mono.ok_or_else(|| {
+            MethodError::Config("--depth mono needs a mono-depth model (--mono-model)".into())
+        })?,
     };
     let mut rep = SceneReport {
         name: scene.name.clone(),

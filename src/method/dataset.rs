@@ -16,7 +16,9 @@ use crate::bridge::{
     plan_bridges, BridgePlanParams, BridgePose, BridgeRequest, BridgeSource, DepthWarpSynthesizer,
     ViewSynthesizer,
 };
-use crate::depth::{DepthCamera, DepthInputs, DepthMap, DepthProvider, SphericalSweepStereo};
+use crate::depth::{
+    DepthCamera, DepthInputs, DepthMap, DepthProvider, OnnxMonoDepth, SphericalSweepStereo,
+};
 use crate::geometry::{
     erp_to_pinhole, view_set, Erp, PinholeCamera, Pose, ViewKind, ViewSetParams,
 };
@@ -30,6 +32,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Which of the 120 views of each panorama become training views.
@@ -114,6 +117,37 @@ impl FrameDepth for StereoDepth {
         let mut s = self.0.clone();
         s.params.work_width = s.params.work_width.min(w.max(4));
         Ok(s.estimate_with_confidence(inputs)?)
+    }
+}
+
+/// A monocular ONNX model (`depth::mono`) whose faces are aligned to metric scale by the
+/// default stereo (`StereoDepth`, ground prior included), frame by frame.
+#[derive(Clone, Debug)]
+pub struct MonoDepth {
+    pub mono: Arc<OnnxMonoDepth>,
+    pub stereo: StereoDepth,
+}
+
+impl MonoDepth {
+    pub fn new(mono: OnnxMonoDepth) -> Self {
+        Self {
+            mono: Arc::new(mono),
+            stereo: StereoDepth::default(),
+        }
+    }
+}
+
+impl FrameDepth for MonoDepth {
+    fn name(&self) -> String {
+        format!(
+            "onnx-mono ({}) aligned per cube face by {}",
+            self.mono.model_path().display(),
+            self.stereo.name()
+        )
+    }
+    fn depth(&self, f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
+        let reference = self.stereo.depth(f, inputs)?;
+        Ok(self.mono.estimate_aligned(inputs, &reference)?.0)
     }
 }
 
