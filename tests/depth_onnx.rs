@@ -158,6 +158,8 @@ enum Kind {
     OneChannel,
     /// Fixed input, a NaN weight.
     NanOut,
+    /// Fixed input, stride-2 convolution: output [1,1,28,28] (resampled by the provider).
+    HalfRes,
 }
 
 const N: i64 = 56;
@@ -204,6 +206,25 @@ fn build(kind: Kind) -> Vec<u8> {
             vec![value_info("image", &fixed)],
             vec![value_info("disp", &[Dim::Fixed(1), Dim::Fixed(N * N)])],
         ),
+        Kind::HalfRes => model(
+            vec![node(
+                "Conv",
+                &["image", "w", "b"],
+                &["disp"],
+                vec![attr_ints("strides", &[2, 2])],
+            )],
+            inits,
+            vec![value_info("image", &fixed)],
+            vec![value_info(
+                "disp",
+                &[
+                    Dim::Fixed(1),
+                    Dim::Fixed(1),
+                    Dim::Fixed(N / 2),
+                    Dim::Fixed(N / 2),
+                ],
+            )],
+        ),
         _ => model(
             vec![node("Conv", &["image", "w", "b"], &["disp"], vec![])],
             inits,
@@ -223,6 +244,7 @@ fn write_model(dir: &Path, kind: Kind) -> PathBuf {
         Kind::Rank2 => "rank2.onnx",
         Kind::OneChannel => "one_channel.onnx",
         Kind::NanOut => "nan.onnx",
+        Kind::HalfRes => "half_res.onnx",
     };
     let p = dir.join(name);
     std::fs::write(&p, build(kind)).unwrap();
@@ -446,6 +468,26 @@ fn dynamic_model_uses_rounded_input_size_and_reports_fits() {
 }
 
 #[test]
+fn lower_resolution_output_is_resampled_to_the_face() {
+    let dir = tempfile::tempdir().unwrap();
+    let (truth, img) = scene();
+    let m = load(
+        &write_model(dir.path(), Kind::HalfRes),
+        MonoParams::default(),
+        SparseReference {
+            truth: truth.clone(),
+            stride: 3,
+            noise: 0.0,
+            outliers: 0.0,
+        },
+    );
+    let out = m.estimate(&inputs(&img, None)).unwrap();
+    let e = depth_errors(&out[0], &truth, None, 1e3).unwrap();
+    eprintln!("half-resolution output: {e:?}");
+    assert!(e.abs_rel < 0.02 && e.delta1 > 0.99, "{e:?}");
+}
+
+#[test]
 fn ground_prior_aligns_the_down_face_and_the_rest_falls_back() {
     let dir = tempfile::tempdir().unwrap();
     let (truth, img) = scene();
@@ -632,6 +674,17 @@ fn cli_eval_with_mono_depth_names_the_provider() {
     );
     assert!(provider.contains("spherical-sweep-stereo"), "{provider}");
     assert_eq!(sc["depth_upper_bound"], false);
+    // The report scores the depth that was used against the bag's ground truth.
+    let d = &sc["diagnostics"]["full"];
+    let (ar, d1) = (
+        d["depth_abs_rel"].as_f64().unwrap(),
+        d["depth_delta1"].as_f64().unwrap(),
+    );
+    eprintln!("tiny bag, mono depth from the 1×1-conv model: AbsRel {ar}, δ1 {d1}");
+    assert!(
+        ar.is_finite() && ar >= 0.0 && (0.0..=1.0).contains(&d1),
+        "{d}"
+    );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("onnx-mono"), "report.md names the depth");
 }

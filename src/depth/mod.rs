@@ -1,6 +1,7 @@
 //! Owns per-camera depth for one synchronized frame set: the `DepthProvider` trait, the
 //! default cross-location spherical plane-sweep stereo with a ground-plane prior
-//! (`SphericalSweepStereo`, needs no weights), the ground-truth provider used only as an
+//! (`SphericalSweepStereo`, needs no weights), a user-supplied monocular ONNX model aligned
+//! per cube face to that stereo (`OnnxMonoDepth`), the ground-truth provider used only as an
 //! upper bound in evaluations (`GroundTruthDepth`), and depth error metrics (AbsRel, δ<1.25).
 //! Does not own images, masks (`ingest`) or view synthesis (`bridge`).
 //!

@@ -36,9 +36,13 @@
 //! objects on the road are outliers the robust fit discards).
 //!
 //! A face with too few reference pixels, no disparity contrast or a fit with s ≤ 0 is
-//! *degenerate*: with [`FitFallback::Reference`] (default) its pixels take the reference
-//! range and confidence unchanged, with [`FitFallback::Error`] estimation fails with
-//! [`MonoError::Degenerate`]. [`FaceFit`] records what happened per face.
+//! *degenerate* (so is a face whose disparity has no contrast, e.g. a level camera's Down
+//! face over flat road: one fronto-parallel plane has constant d and no identifiable
+//! scale): with [`FitFallback::Reference`] (default) its pixels take the combined
+//! reference (stereo where confident, else the ground plane, else the stereo fill, with
+//! their confidences), with [`FitFallback::Error`] estimation fails with
+//! [`MonoError::Degenerate`]. [`FaceFit`] records what happened per face
+//! ([`OnnxMonoDepth::estimate_aligned`]).
 //!
 //! Confidence per pixel = face quality q × reference agreement, q = inlier fraction ×
 //! exp(−σ / 0.1), agreement = exp(−(e/0.15)²) where a confident reference exists, else 1;
@@ -776,7 +780,7 @@ fn output_rank(shape: &[usize]) -> Result<OutputRank, String> {
             shape[1]
         ));
     }
-    if shape.iter().any(|d| *d == 0) {
+    if shape.contains(&0) {
         return Err(format!("is empty (shape {shape:?})"));
     }
     Ok(rank)
@@ -827,7 +831,7 @@ fn weighted_ls(samples: &[Sample], weights: &[f64]) -> Option<(f64, f64)> {
     }
     let (md, my) = (sd / sw, sy / sw);
     let var = sdd / sw - md * md;
-    if !(var > 1e-12 * (md * md).max(1e-12)) {
+    if var.is_nan() || var <= 1e-12 * (md * md).max(1e-12) {
         return None;
     }
     let s = (sdy / sw - md * my) / var;
@@ -878,7 +882,7 @@ fn robust_affine_fit(
         samples[order[order.len() / 4]].d,
         samples[order[(3 * order.len()) / 4]].d,
     );
-    if !(q3 - q1 > 1e-6 * q1.abs().max(q3.abs()).max(1e-12)) {
+    if q3 - q1 <= 1e-6 * q1.abs().max(q3.abs()).max(1e-12) {
         return Err(DegenerateFit::NoContrast);
     }
     const BINS: usize = 8;
