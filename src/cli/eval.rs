@@ -65,10 +65,14 @@ pub struct Args {
     /// stereo (mono, needs --mono-model) or the simulator's (upper bound).
     #[arg(long, value_enum, default_value = "stereo")]
     pub depth: DepthChoice,
-    /// ONNX model for `--depth mono`: input [1,3,H,W] f32 RGB (ImageNet-normalised), output
-    /// relative inverse depth [1,H,W] or [1,1,H,W], e.g. Depth Anything V2 Small.
+    /// ONNX model for `--depth mono`: input `[1,3,H,W]` f32 RGB (ImageNet-normalised), output
+    /// relative inverse depth `[1,H,W]` or `[1,1,H,W]`, e.g. Depth Anything V2 Small.
     #[arg(long)]
     pub mono_model: Option<PathBuf>,
+    /// Cube-face size for a mono model without fixed input size (rounded to a multiple
+    /// of 14; smaller is faster on CPU).
+    #[arg(long, default_value_t = 518)]
+    pub mono_input_size: usize,
     /// LPIPS-Alex safetensors weights (else env STITCH4D_LPIPS_WEIGHTS; else LPIPS = null).
     #[arg(long)]
     pub lpips_weights: Option<PathBuf>,
@@ -142,8 +146,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let mono = match (a.depth, &a.mono_model) {
         (DepthChoice::Mono, Some(p)) => Some(MonoDepth::new(
-            OnnxMonoDepth::load(p, MonoParams::default())
-                .with_context(|| format!("loading mono-depth model {}", p.display()))?,
+            OnnxMonoDepth::load(
+                p,
+                MonoParams {
+                    input_size: a.mono_input_size,
+                    ..Default::default()
+                },
+            )
+            .with_context(|| format!("loading mono-depth model {}", p.display()))?,
         )),
         (DepthChoice::Mono, None) => anyhow::bail!("--depth mono needs --mono-model PATH"),
         (_, Some(_)) => {
