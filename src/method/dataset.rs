@@ -147,7 +147,17 @@ impl FrameDepth for MonoDepth {
     }
     fn depth(&self, f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
         let reference = self.stereo.depth(f, inputs)?;
-        Ok(self.mono.estimate_aligned(inputs, &reference)?.0)
+        let (maps, fits) = self.mono.estimate_aligned(inputs, &reference)?;
+        let faces = fits.iter().map(Vec::len).sum::<usize>();
+        let fell_back = fits
+            .iter()
+            .flatten()
+            .filter(|x| x.degenerate.is_some())
+            .count();
+        if fell_back > 0 {
+            tracing::debug!("frame {f}: {fell_back} of {faces} cube faces use the reference depth");
+        }
+        Ok(maps)
     }
 }
 
