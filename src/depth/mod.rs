@@ -1,14 +1,17 @@
 //! Owns per-camera depth for one synchronized frame set: the `DepthProvider` trait, the
 //! default cross-location spherical plane-sweep stereo with a ground-plane prior
-//! (`SphericalSweepStereo`, needs no weights), the ground-truth provider used only as an
+//! (`SphericalSweepStereo`, needs no weights), a user-supplied monocular ONNX model aligned
+//! per cube face to that stereo (`OnnxMonoDepth`), the ground-truth provider used only as an
 //! upper bound in evaluations (`GroundTruthDepth`), and depth error metrics (AbsRel, δ<1.25).
 //! Does not own images, masks (`ingest`) or view synthesis (`bridge`).
 //!
 //! All depth maps are ERP *range* maps (metres along the ray), the panorama's size, one
 //! channel; confidence maps are in [0, 1].
 
+pub mod mono;
 pub mod stereo;
 
+pub use mono::{MonoError, MonoParams, OnnxMonoDepth};
 pub use stereo::{SphericalSweepStereo, StereoParams};
 
 use crate::geometry::{Erp, Pose};
@@ -34,6 +37,9 @@ pub enum DepthError {
     /// Occurs when the ground-truth provider holds a different number of maps than cameras.
     #[error("ground-truth provider has {have} maps for {want} cameras")]
     CountMismatch { have: usize, want: usize },
+    /// Occurs when the monocular ONNX provider fails (model contract, inference, alignment).
+    #[error(transparent)]
+    Mono(Box<mono::MonoError>),
 }
 
 pub(crate) fn check_size(
