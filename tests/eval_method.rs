@@ -61,14 +61,18 @@ fn profiles_validate_and_scale() {
 #[test]
 fn with_steps_scales_the_schedules_for_the_per_location_split() {
     let mini = MethodConfig::profile(Profile::Mini);
-    assert_eq!(mini.iterations, 300);
-    let half = mini.with_steps(150);
-    assert_eq!(half.iterations, 150);
-    assert_eq!(half.adam.lr_means_max_steps, 150);
-    assert_eq!(half.densify.start_iter, 50);
-    assert_eq!(half.densify.stop_iter, 100);
-    assert_eq!(half.densify.every, 50);
-    assert_eq!(half.densify.prune_stop_iter, 100);
+    assert_eq!(mini.iterations, 600);
+    assert_eq!(
+        (mini.densify.start_iter, mini.densify.stop_iter),
+        (200, 400)
+    );
+    let half = mini.with_steps(300);
+    assert_eq!(half.iterations, 300);
+    assert_eq!(half.adam.lr_means_max_steps, 300);
+    assert_eq!(half.densify.start_iter, 100);
+    assert_eq!(half.densify.stop_iter, 200);
+    assert_eq!(half.densify.every, 100);
+    assert_eq!(half.densify.prune_stop_iter, 200);
     // a disabled period stays disabled
     assert_eq!(half.densify.opacity_reset_every, 0);
     // unrelated fields untouched, and the scaled config still validates

@@ -28,7 +28,7 @@ pub enum Suite {
 ///   stitch4d eval --suite mini --method stitch4d --method per-location --pose-noise 0.05
 ///
 /// Profiles: `ci` (tiny: 24 px views, 12 steps, 3k initial Gaussians), `mini` (default:
-/// 20 centre views of 64 px per panorama, 4 bridges per segment, 300 steps of batch 2,
+/// 20 centre views of 64 px per panorama, 9 bridges per segment, 600 steps of batch 2,
 /// 15k initial / 30k max Gaussians, full setting scored on every 2nd frame; sized for the
 /// mini suite in ≤ 30 min on 2 cores), `paper` (120 views of 512 px, 60 000 steps,
 /// batch 4, all frames scored). A JSON `--config` file (a serialized `MethodConfig`,

@@ -295,6 +295,21 @@ impl Default for MethodConfig {
 /// Fair-budget mini suite, mean over 3 scenes, full setting (trajectory, seen):
 /// stitch4d 20.06/0.361, 25.25/0.259; per-location 19.11/0.434, 25.36/0.284; no-bridge
 /// 18.65/0.367, 25.51/0.240; no-inter 19.61/0.356, 25.30/0.257 (880 s in all).
+///
+/// 2026-12-14, stitch4d only, full setting, trajectory / seen PSNR per scene
+/// (intersection, residential, arterial):
+/// - 300 → 600 steps (schedules scaled): intersection 19.74/25.99 → 19.74/27.22 (seen
+///   LPIPS 0.323 → 0.216); more steps sharpen seen views, not trajectory ones.
+/// - 96 px instead of 64 px views at 300 steps: intersection 19.18/25.56 (worse).
+/// - at 600 steps, K = 9 bridges (1.5 … 9.5 m, 0.5 m from every trajectory viewpoint):
+///   intersection 20.15/27.16, residential 21.39/26.21 (K = 4: 21.38/26.20).
+/// - at 600 steps, real_fraction 0.7 (K = 4): intersection 20.49/26.48.
+/// - at 600 steps, K = 9 and real_fraction 0.75 (now the default): 20.67/26.35,
+///   21.30/25.96, 20.52/25.48 vs K = 4, 0.85: 19.74/27.22, 21.38/26.20, 19.77/25.57
+///   (mean +0.53 dB trajectory, −0.40 dB seen).
+/// - simulator depth instead of stereo (upper bound, 300 steps): intersection 22.67/23.37:
+///   depth quality is the main limit on trajectory views (see `stitch4d eval-depth`).
+///
 /// Not tried for lack of time: stronger bridge confidence weighting, the L_inter render
 /// size, λ_seam/τ.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -316,10 +331,10 @@ impl MethodConfig {
             view_size: 64,
             views: ViewSelection::Centres,
             view_fov_deg: 90.0,
-            bridges_per_segment: 4,
+            bridges_per_segment: 9,
             bridge_offset_m: 0.5,
-            real_fraction: 0.85,
-            iterations: 300,
+            real_fraction: 0.75,
+            iterations: 600,
             batch_size: 2,
             inter_view_size: 48,
             lambda_ssim: crate::train::loss::DEFAULT_LAMBDA_SSIM,
@@ -335,14 +350,14 @@ impl MethodConfig {
             adam: AdamConfig {
                 // Short CPU runs: colours move 4× faster than SpacetimeGS's 2.5e-3
                 lr_features: 1e-2,
-                lr_means_max_steps: 300,
+                lr_means_max_steps: 600,
                 ..AdamConfig::default()
             },
             densify: DensifyConfig {
-                start_iter: 100,
-                stop_iter: 200,
-                every: 100,
-                prune_stop_iter: 200,
+                start_iter: 200,
+                stop_iter: 400,
+                every: 200,
+                prune_stop_iter: 400,
                 opacity_reset_every: 0,
                 max_gaussians: 30_000,
                 ..DensifyConfig::default()
