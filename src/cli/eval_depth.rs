@@ -16,7 +16,10 @@
 //! not kept: a wrong near wall occludes more than a wrong far ground hurts.
 
 use crate::bag::ground_truth::GroundTruthReader;
-use crate::depth::{depth_errors, DepthCamera, DepthInputs, DepthProvider, SphericalSweepStereo};
+use crate::depth::{
+    depth_errors, DepthCamera, DepthInputs, DepthProvider, MonoParams, OnnxMonoDepth,
+    SphericalSweepStereo,
+};
 use crate::geometry::Erp;
 use crate::img::{contact_sheet, ImageF32};
 use crate::ingest::{dynamic_masks, DynamicMaskParams};
@@ -26,11 +29,11 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-/// Score the stereo depth of a scene bag against its ground truth.
+/// Score the stereo (or a monocular ONNX model's) depth of a scene bag against its ground
+/// truth.
 ///
 /// Prints AbsRel and δ<1.25 per camera, split by region (below / above the horizon) and
-/// by whether stereo matched the pixel (confidence ≥ the fill threshold) or a prior filled
-/// it; writes `<bag>_depth.png` and `<bag>_depth.json` to `--out`.
+/// by confidence (≥ the stereo's fill threshold: "matched", else "filled" by a prior); writes `<bag>_depth.png` and `<bag>_depth.json` to `--out`.
 ///
 /// Example:
 ///   stitch4d eval-depth bags/residential_s1.mcap --frame 0 --frame 5
@@ -51,6 +54,13 @@ pub struct Args {
     /// Range (metres) drawn white in the range images (log scale from 1 m).
     #[arg(long, default_value_t = 100.0)]
     pub view_range: f32,
+    /// Score a monocular ONNX depth model (aligned per cube face by the stereo and the
+    /// ground prior, as `eval --depth mono` trains with) instead of the stereo itself.
+    #[arg(long)]
+    pub mono_model: Option<PathBuf>,
+    /// Cube-face size for a mono model without a fixed input size.
+    #[arg(long, default_value_t = 518)]
+    pub mono_input_size: usize,
 }
 
 /// Errors of one region.
@@ -124,6 +134,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let stereo = SphericalSweepStereo::default();
     let thr = stereo.params.confidence_threshold;
+    let provider: Box<dyn DepthProvider> = match &args.mono_model {
+        None => Box::new(stereo.clone()),
+        Some(p) => Box::new(
+            OnnxMonoDepth::load(
+                p,
+                MonoParams {
+                    input_size: args.mono_input_size,
+                    ..Default::default()
+                },
+            )
+            .with_context(|| format!("loading mono-depth model {}", p.display()))?,
+        ),
+    };
     let erp = Erp::new(w, h);
     let mut rows: Vec<Vec<ImageF32>> = Vec::new();
     let mut table: BTreeMap<String, BTreeMap<String, RegionScore>> = BTreeMap::new();
@@ -143,7 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 })
                 .collect(),
         };
-        let maps = stereo.estimate_with_confidence(&inputs)?;
+        let maps = provider.estimate_with_confidence(&inputs)?;
         for (c, m) in maps.iter().enumerate() {
             let Some(g) = gt.get(&(f, c)) else {
                 anyhow::bail!("bag has no /gt/cam{c}/depth for frame {f}");
@@ -212,11 +235,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let stem = args
-        .bag
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_else(|| "bag".into());
+    let stem = super::bag_stem(&args.bag);
     let refs: Vec<Vec<&ImageF32>> = rows.iter().map(|r| r.iter().collect()).collect();
     let png = args.out.join(format!("{stem}_depth.png"));
     contact_sheet(&refs, 4).save_png(&png)?;
@@ -224,7 +243,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::write(
         &json,
         serde_json::to_string_pretty(&serde_json::json!({
-            "provider": stereo.name(),
+            "provider": provider.name(),
             "frames": frames,
             "max_range_m": args.max_range,
             "scores": table,

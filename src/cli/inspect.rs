@@ -32,11 +32,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{}", info.to_table());
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let stem = args
-        .bag
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_else(|| "bag".into());
+    let stem = super::bag_stem(&args.bag);
 
     let training = TrainingReader::open(&args.bag)?;
     let scene = training.info().clone();

@@ -82,3 +82,10 @@ pub fn init_logging() {
         .with_target(false)
         .try_init();
 }
+
+/// A bag's file stem for output names ("bag" when the path has none).
+pub fn bag_stem(path: &std::path::Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "bag".into())
+}

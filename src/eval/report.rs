@@ -110,19 +110,22 @@ pub fn markdown_table(cells: &Cells) -> String {
     s
 }
 
+/// The distinct values of `it`, in first-seen order.
+fn distinct<'a>(it: impl Iterator<Item = &'a str>) -> Vec<&'a str> {
+    let mut v: Vec<&str> = Vec::new();
+    for x in it {
+        if !v.contains(&x) {
+            v.push(x);
+        }
+    }
+    v
+}
+
 /// The whole markdown report: suite mean, then each scene with its depth provider,
 /// diagnostics and timings.
 pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String {
     let mut s = String::from("# Stitch4D evaluation\n\n");
-    let providers: Vec<&str> = {
-        let mut v: Vec<&str> = suite
-            .scenes
-            .iter()
-            .map(|x| x.depth_provider.as_str())
-            .collect();
-        v.dedup();
-        v
-    };
+    let providers = distinct(suite.scenes.iter().map(|x| x.depth_provider.as_str()));
     let _ = writeln!(
         s,
         "Depth provider used for training: {}.",
@@ -163,15 +166,12 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
             x.max_gaussians_per_location
         );
     }
-    let renders: Vec<&str> = {
-        let mut v: Vec<&str> = suite
+    let renders = distinct(
+        suite
             .scenes
             .iter()
-            .filter_map(|x| x.per_location_render.as_deref())
-            .collect();
-        v.dedup();
-        v
-    };
+            .filter_map(|x| x.per_location_render.as_deref()),
+    );
     if renders.contains(&"union") {
         s.push_str(
             "\n`per-location` renders all per-location sets placed together in the world \
