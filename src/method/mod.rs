@@ -307,6 +307,12 @@ impl Default for MethodConfig {
 /// - at 600 steps, K = 9 and real_fraction 0.75 (now the default): 20.67/26.35,
 ///   21.30/25.96, 20.52/25.48 vs K = 4, 0.85: 19.74/27.22, 21.38/26.20, 19.77/25.57
 ///   (mean +0.53 dB trajectory, −0.40 dB seen).
+/// - more densification on top of that (every 50 steps from 100 to 450, up to the 30k
+///   per-location cap): intersection 19.40/27.42 (gradient threshold 2e-4) and
+///   19.98/27.63 (1e-4), seen LPIPS 0.16–0.17 vs 0.24: sharper seen views, worse
+///   trajectory views, ~1.5× the training time; not taken.
+/// - the suite with the defaults (fair budget, 17 min 46 s): stitch4d 20.83/25.93,
+///   per-location (union) 18.59/18.15, per-location-nearest 19.20/26.58 (README table).
 /// - simulator depth instead of stereo (upper bound, 300 steps): intersection 22.67/23.37:
 ///   depth quality is the main limit on trajectory views (see `stitch4d eval-depth`).
 ///
