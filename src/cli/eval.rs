@@ -27,6 +27,11 @@ pub enum Suite {
 ///   stitch4d eval --suite mini --out out/eval
 ///   stitch4d eval --suite mini --method stitch4d --method per-location --pose-noise 0.05
 ///
+/// Methods: `stitch4d` (bridges + joint + β/L_inter), `per-location` (each location alone,
+/// the sets rendered together as one union in the world frame, as in the paper; the report
+/// adds `per-location-nearest`, the same sets rendering only the nearest one, as a
+/// reference), `no-bridge`, `no-inter`.
+///
 /// Profiles: `ci` (tiny: 24 px views, 12 steps, 3k initial Gaussians), `mini` (default:
 /// 20 centre views of 64 px per panorama, 9 bridges per segment, 600 steps of batch 2,
 /// 15k initial / 30k max Gaussians, full setting scored on every 2nd frame; sized for the
