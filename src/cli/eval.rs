@@ -39,6 +39,7 @@ pub enum Suite {
 /// batch 4, all frames scored). A JSON `--config` file (a serialized `MethodConfig`,
 /// missing fields take the mini defaults) replaces the preset; flags override both.
 #[derive(clap::Args, Debug)]
+#[command(verbatim_doc_comment)]
 pub struct Args {
     /// Scene bags to evaluate.
     pub bags: Vec<PathBuf>,

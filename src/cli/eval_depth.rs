@@ -29,11 +29,11 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-/// Score the stereo (or a monocular ONNX model's) depth of a scene bag against its ground
-/// truth.
+/// Score a bag's stereo (or mono ONNX) depth against its ground-truth range.
 ///
 /// Prints AbsRel and δ<1.25 per camera, split by region (below / above the horizon) and
-/// by confidence (≥ the stereo's fill threshold: "matched", else "filled" by a prior); writes `<bag>_depth.png` and `<bag>_depth.json` to `--out`.
+/// by confidence (≥ the stereo's fill threshold: "matched", else "filled" by a prior);
+/// writes `<bag>_depth.png` and `<bag>_depth.json` to `--out`.
 ///
 /// Example:
 ///   stitch4d eval-depth bags/residential_s1.mcap --frame 0 --frame 5

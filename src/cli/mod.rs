@@ -28,21 +28,18 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    // Variants without a doc comment take their help from the Args struct's doc comment
+    // (examples, details); a variant doc comment would replace it.
     /// Inspect rosbag2 MCAP bags.
     Bag(bag::Args),
     /// Time the rasterizer (forward and backward) on synthetic scenes.
     Bench(bench::Args),
     /// Benchmark learning: fit one location's 120 views, PSNR vs iterations and time.
     BenchLearn(bench_learn::Args),
-    /// Benchmark the scene generator's panorama rendering.
     BenchScene(bench_scene::Args),
-    /// Show a scene bag's topics and write a PNG contact sheet.
     Inspect(inspect::Args),
-    /// Generate a procedural U-S4D-style scene bag.
     Synth(synth::Args),
-    /// Train the compared methods on scene bags and evaluate them (U-S4D protocol).
     Eval(eval::Args),
-    /// Score the stereo depth provider against a bag's ground-truth range (evaluation only).
     EvalDepth(eval_depth::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
