@@ -19,7 +19,6 @@
 //! difference terms (a mean, like the L1 term of the photometric loss, so the weight does
 //! not depend on the image size).
 
-use crate::img::ImageF32;
 use glam::DVec3;
 
 /// β(δ) = 1 + λ_seam·exp(−δ²/2τ²). `tau` ≤ 0 gives β = 1 (term disabled).
@@ -103,103 +102,6 @@ pub fn boundary_distance(p: DVec3, bounds: &[Boundary]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// Forward-difference image gradients (∂ₓI, ∂ᵧI), see the module docs; ∂ₓ has (W−1)·H·C
-/// entries, ∂ᵧ W·(H−1)·C, row-major interleaved like the image.
-pub fn image_gradients(img: &ImageF32) -> (Vec<f32>, Vec<f32>) {
-    let (w, h, c) = (img.width, img.height, img.channels);
-    let mut gx = Vec::with_capacity(w.saturating_sub(1) * h * c);
-    for y in 0..h {
-        for x in 0..w.saturating_sub(1) {
-            for k in 0..c {
-                gx.push(img.data[(y * w + x + 1) * c + k] - img.data[(y * w + x) * c + k]);
-            }
-        }
-    }
-    let mut gy = Vec::with_capacity(w * h.saturating_sub(1) * c);
-    for y in 0..h.saturating_sub(1) {
-        for x in 0..w {
-            for k in 0..c {
-                gy.push(img.data[((y + 1) * w + x) * c + k] - img.data[(y * w + x) * c + k]);
-            }
-        }
-    }
-    (gx, gy)
-}
-
-/// Value and gradients of one L_inter pair.
-#[derive(Clone, Debug)]
-pub struct InterLoss {
-    /// weight·‖∇Î₁ − ∇Î₂‖₁ (mean form).
-    pub value: f64,
-    /// ∂L/∂Î₁, Î₁'s layout.
-    pub grad1: Vec<f32>,
-    /// ∂L/∂Î₂ (= −∂L/∂Î₁, since L depends on Î₁ − Î₂ only).
-    pub grad2: Vec<f32>,
-}
-
-/// Errors of the seam terms.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum SeamError {
-    #[error("L_inter renders differ in shape: {a:?} vs {b:?} (width, height, channels)")]
-    Shape {
-        a: (usize, usize, usize),
-        b: (usize, usize, usize),
-    },
-    #[error("L_inter needs images of at least 2×2 pixels, got {0}×{1}")]
-    TooSmall(usize, usize),
-}
-
-/// L = weight·(1/M)·Σ|∇Î₁ − ∇Î₂| and its gradients (weight = λ_inter·γ(δ)). The
-/// subgradient of |·| at 0 is 0. The backward of a forward difference D is Dᵀ: a term
-/// (x+1) − x sends +s to pixel x+1 and −s to pixel x.
-pub fn inter_loss(i1: &ImageF32, i2: &ImageF32, weight: f64) -> Result<InterLoss, SeamError> {
-    let sh = |i: &ImageF32| (i.width, i.height, i.channels);
-    if sh(i1) != sh(i2) || i1.data.len() != i2.data.len() {
-        return Err(SeamError::Shape {
-            a: sh(i1),
-            b: sh(i2),
-        });
-    }
-    let (w, h, c) = sh(i1);
-    if w < 2 || h < 2 {
-        return Err(SeamError::TooSmall(w, h));
-    }
-    let m = (c * ((w - 1) * h + w * (h - 1))) as f64;
-    let scale = (weight / m) as f32;
-    let mut g = vec![0.0f32; i1.data.len()];
-    let mut sum = 0.0f64;
-    let mut term = |a: usize, b: usize, g: &mut Vec<f32>| {
-        // difference of forward differences: (I1[b]−I1[a]) − (I2[b]−I2[a])
-        let d = (i1.data[b] - i1.data[a]) - (i2.data[b] - i2.data[a]);
-        sum += d.abs() as f64;
-        let s = if d > 0.0 {
-            scale
-        } else if d < 0.0 {
-            -scale
-        } else {
-            0.0
-        };
-        g[b] += s;
-        g[a] -= s;
-    };
-    for y in 0..h {
-        for x in 0..w - 1 {
-            for k in 0..c {
-                term((y * w + x) * c + k, (y * w + x + 1) * c + k, &mut g);
-            }
-        }
-    }
-    for y in 0..h - 1 {
-        for x in 0..w {
-            for k in 0..c {
-                term((y * w + x) * c + k, ((y + 1) * w + x) * c + k, &mut g);
-            }
-        }
-    }
-    let grad2 = g.iter().map(|v| -v).collect();
-    Ok(InterLoss {
-        value: weight * sum / m,
-        grad1: g,
-        grad2,
-    })
-}
+// L_inter itself (value and gradients) is `train::seam::inter_loss`, shared with the
+// plain trainer; re-exported here with its types.
+pub use crate::train::seam::{inter_loss, InterLoss, SeamError};

@@ -82,64 +82,70 @@ fn gaussian_falloff(delta: f32, tau: f32) -> f32 {
     (-(delta * delta) / (2.0 * tau * tau)).exp()
 }
 
-/// Value of L_inter and its gradients with respect to both renders.
+/// Value and gradients of one L_inter pair.
 #[derive(Clone, Debug)]
 pub struct InterLoss {
+    /// weight·‖∇Î₁ − ∇Î₂‖₁ (mean form).
     pub value: f64,
-    pub grad_a: ImageF32,
-    pub grad_b: ImageF32,
+    /// ∂L/∂Î₁, Î₁'s layout.
+    pub grad1: Vec<f32>,
+    /// ∂L/∂Î₂ (= −∂L/∂Î₁, since L depends on Î₁ − Î₂ only).
+    pub grad2: Vec<f32>,
 }
 
-/// L_inter = γ·mean |∇a − ∇b| over forward differences in x and y (module docs).
-pub fn inter_loss(a: &ImageF32, b: &ImageF32, gamma: f32) -> Result<InterLoss, SeamError> {
-    let sa = (a.width, a.height, a.channels);
-    let sb = (b.width, b.height, b.channels);
-    if sa != sb {
-        return Err(SeamError::Shape { a: sa, b: sb });
+/// L = weight·(1/M)·Σ|∇Î₁ − ∇Î₂| over the M = C·[(W−1)·H + W·(H−1)] forward differences in
+/// x and y (module docs), and its gradients. The subgradient of |·| at 0 is 0. The backward
+/// of a forward difference D is Dᵀ: a term (x+1) − x sends +s to pixel x+1 and −s to
+/// pixel x. Used by the trainer (weight γ(δ)·weight_inter) and by MVJOM (λ_inter·γ(δ)).
+pub fn inter_loss(i1: &ImageF32, i2: &ImageF32, weight: f64) -> Result<InterLoss, SeamError> {
+    let sh = |i: &ImageF32| (i.width, i.height, i.channels);
+    if sh(i1) != sh(i2) || i1.data.len() != i2.data.len() {
+        return Err(SeamError::Shape {
+            a: sh(i1),
+            b: sh(i2),
+        });
     }
-    let (w, h, c) = sa;
+    let (w, h, c) = sh(i1);
     if w < 2 || h < 2 {
         return Err(SeamError::TooSmall { w, h });
     }
-    let terms = ((w - 1) * h + w * (h - 1)) * c;
-    let scale = gamma as f64 / terms as f64;
-    let mut value = 0.0f64;
-    let mut grad = ImageF32::new(w, h, c);
-    let idx = |x: usize, y: usize, ch: usize| (y * w + x) * c + ch;
-    // one difference term: d = (a[i1] − a[i0]) − (b[i1] − b[i0])
-    let term = |i0: usize, i1: usize, value: &mut f64, grad: &mut ImageF32| {
-        let d = (a.data[i1] as f64 - a.data[i0] as f64) - (b.data[i1] as f64 - b.data[i0] as f64);
-        *value += d.abs();
+    let m = (c * ((w - 1) * h + w * (h - 1))) as f64;
+    let scale = (weight / m) as f32;
+    let mut g = vec![0.0f32; i1.data.len()];
+    let mut sum = 0.0f64;
+    let mut term = |a: usize, b: usize, g: &mut Vec<f32>| {
+        // difference of forward differences: (I1[b]−I1[a]) − (I2[b]−I2[a])
+        let d = (i1.data[b] - i1.data[a]) - (i2.data[b] - i2.data[a]);
+        sum += d.abs() as f64;
         let s = if d > 0.0 {
             scale
         } else if d < 0.0 {
             -scale
         } else {
             0.0
-        } as f32;
-        grad.data[i1] += s;
-        grad.data[i0] -= s;
+        };
+        g[b] += s;
+        g[a] -= s;
     };
     for y in 0..h {
-        for x in 0..w {
-            for ch in 0..c {
-                if x + 1 < w {
-                    term(idx(x, y, ch), idx(x + 1, y, ch), &mut value, &mut grad);
-                }
-                if y + 1 < h {
-                    term(idx(x, y, ch), idx(x, y + 1, ch), &mut value, &mut grad);
-                }
+        for x in 0..w - 1 {
+            for k in 0..c {
+                term((y * w + x) * c + k, (y * w + x + 1) * c + k, &mut g);
             }
         }
     }
-    let mut grad_b = grad.clone();
-    for g in &mut grad_b.data {
-        *g = -*g;
+    for y in 0..h - 1 {
+        for x in 0..w {
+            for k in 0..c {
+                term((y * w + x) * c + k, ((y + 1) * w + x) * c + k, &mut g);
+            }
+        }
     }
+    let grad2 = g.iter().map(|v| -v).collect();
     Ok(InterLoss {
-        value: value * scale,
-        grad_a: grad,
-        grad_b,
+        value: weight * sum / m,
+        grad1: g,
+        grad2,
     })
 }
 
@@ -196,7 +202,7 @@ mod tests {
         let l = inter_loss(&a, &b, 0.7).unwrap();
         let eps = 1e-3f32;
         for i in (0..a.data.len()).step_by(7) {
-            for (which, g) in [(0, &l.grad_a), (1, &l.grad_b)] {
+            for (which, g) in [(0, &l.grad1), (1, &l.grad2)] {
                 let f = |delta: f32| {
                     let (mut aa, mut bb) = (a.clone(), b.clone());
                     if which == 0 {
@@ -207,11 +213,7 @@ mod tests {
                     inter_loss(&aa, &bb, 0.7).unwrap().value
                 };
                 let fd = (f(eps) - f(-eps)) / (2.0 * eps as f64);
-                assert!(
-                    (fd - g.data[i] as f64).abs() < 1e-4,
-                    "{i}: {fd} vs {}",
-                    g.data[i]
-                );
+                assert!((fd - g[i] as f64).abs() < 1e-4, "{i}: {fd} vs {}", g[i]);
             }
         }
         assert!(matches!(

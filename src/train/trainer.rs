@@ -425,15 +425,15 @@ impl<B: Backend<f32>> Trainer<B> {
             .forward(&self.model, &p.b, t, opts)?
             .color_image();
         let gamma = self.config.seam.inter_weight(p.delta);
-        let l = inter_loss(&img_a, &img_b, gamma)?;
-        for (img, cam, g) in [(1, &p.b, &l.grad_b), (0, &p.a, &l.grad_a)] {
+        let l = inter_loss(&img_a, &img_b, gamma as f64)?;
+        for (img, cam, g) in [(1, &p.b, &l.grad2), (0, &p.a, &l.grad1)] {
             if img == 0 {
                 self.backend.forward(&self.model, cam, t, opts)?;
             }
             self.backend.backward(
                 &self.model,
                 &PixelGrads {
-                    color: &g.data,
+                    color: g,
                     alpha: None,
                     depth: None,
                 },
