@@ -5,7 +5,8 @@
 //! (c) our CDR bytes and schema texts equal rosbags' for the same .msg text and values.
 //!
 //! The interpreter is `$STITCH4D_PYTHON`, default `<repo>/.venv/bin/python` (create it with
-//! `bash tests/py/setup_venv.sh`). Missing → the tests fail, unless `STITCH4D_SKIP_PYTHON=1`.
+//! `bash tests/py/setup_venv.sh`). Missing → the tests fail with a hint; there is no silent
+//! skip (`cargo test -- --skip peer_` filters every Python-peer test out, visibly).
 #![allow(clippy::unwrap_used)]
 
 mod bag_common;
@@ -24,21 +25,18 @@ use stitch4d::msgs::std_msgs::Header;
 use stitch4d::msgs::stitch4d::{EvalView, SceneInfo};
 use stitch4d::msgs::{msgdef, RosMessage, KNOWN_TYPES};
 
-fn python() -> Option<PathBuf> {
-    if std::env::var("STITCH4D_SKIP_PYTHON").as_deref() == Ok("1") {
-        eprintln!("\n*** SKIPPING Python interop checks (STITCH4D_SKIP_PYTHON=1) ***\n");
-        return None;
-    }
+fn python() -> PathBuf {
     let p = std::env::var_os("STITCH4D_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
     assert!(
         p.exists(),
         "Python interpreter {} not found: run `bash tests/py/setup_venv.sh` (or set \
-         STITCH4D_PYTHON, or STITCH4D_SKIP_PYTHON=1 to skip these checks)",
+         STITCH4D_PYTHON; `cargo test -- --skip peer_` opts out of every Python-peer test \
+         visibly)",
         p.display()
     );
-    Some(p)
+    p
 }
 
 fn run_py(py: &PathBuf, args: &[&str], stdin: Option<&str>) -> Value {
@@ -101,8 +99,8 @@ fn eval_view() -> EvalView {
 }
 
 #[test]
-fn our_bag_reads_in_rosbags_and_mcap_ros2() {
-    let Some(py) = python() else { return };
+fn peer_our_bag_reads_in_rosbags_and_mcap_ros2() {
+    let py = python();
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("ours.mcap");
     {
@@ -208,8 +206,8 @@ fn our_bag_reads_in_rosbags_and_mcap_ros2() {
 }
 
 #[test]
-fn rosbags_bag_reads_here_with_exact_values() {
-    let Some(py) = python() else { return };
+fn peer_rosbags_bag_reads_here_with_exact_values() {
+    let py = python();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("rb");
     let got = run_py(&py, &["write", out.to_str().unwrap()], None);
@@ -268,8 +266,8 @@ fn rosbags_bag_reads_here_with_exact_values() {
 }
 
 #[test]
-fn cdr_bytes_and_definitions_match_rosbags() {
-    let Some(py) = python() else { return };
+fn peer_cdr_bytes_and_definitions_match_rosbags() {
+    let py = python();
     let s = scene_info(3, 10);
     let e = eval_view();
     let hdr = |h: &Header| json!({"sec": h.stamp.sec, "nanosec": h.stamp.nanosec, "frame_id": h.frame_id});

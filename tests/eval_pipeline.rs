@@ -1,64 +1,21 @@
 //! End-to-end: the `ci` profile on a tiny generated scene bag produces the JSON report
-//! with every key and finite metrics; the training-set builder gives identical input on a
+//! with every key and metrics inside measured two-sided bands; the same seed gives a
+//! byte-identical report; the training-set builder gives identical input on a
 //! copy of the bag without `/gt` and `/eval` (so it never reads them).
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use stitch4d::eval::protocol::{
-    evaluate_scene, mean_over_scenes, DepthChoice, ProtocolConfig, Setting, SuiteReport,
-};
+mod eval_common;
+use eval_common::{ci_config, tiny_bag};
+use stitch4d::eval::protocol::{evaluate_scene, mean_over_scenes, SuiteReport};
 use stitch4d::eval::report::write_reports;
-use stitch4d::method::{
-    build_training_set, read_scene, MethodConfig, MethodKind, Profile, StereoDepth,
-};
-use stitch4d::scene::{EvalParams, SceneParams};
-use stitch4d::synth::{write_scene_bag, SynthOptions};
+use stitch4d::method::{build_training_set, read_scene, StereoDepth};
 
-fn tiny_opts(gt: bool) -> SynthOptions {
-    SynthOptions {
-        scene: SceneParams {
-            seed: 4,
-            erp_width: 64,
-            erp_height: 32,
-            supersample: 1,
-            shadows: false,
-            ..SceneParams::default()
-        },
-        eval: EvalParams {
-            size: 16,
-            fov_deg: 90.0,
-            headings: 2,
-        },
-        ground_truth: gt,
-        eval_views: gt,
-        eval_supersample: Some(1),
-    }
-}
-
-fn tiny_bag(dir: &Path, name: &str, gt: bool) -> PathBuf {
-    let p = dir.join(name);
-    write_scene_bag(&tiny_opts(gt), &p, &|_| {}).unwrap();
-    p
-}
-
-fn ci_config() -> ProtocolConfig {
-    let mut method = MethodConfig::profile(Profile::Ci);
-    method.view_size = 16;
-    ProtocolConfig {
-        methods: MethodKind::ALL.to_vec(),
-        settings: Setting::ALL.to_vec(),
-        method,
-        depth: DepthChoice::Stereo,
-        lpips_weights: None,
-        full_eval_stride: 3,
-        sheet_views: 2,
-        depth_eval_max_range: 150.0,
-        profile: "ci".into(),
-    }
-}
+/// Bands of every cell of the `ci` profile on the tiny bag (see the test).
+const CI_PSNR: (f64, f64) = (10.0, 15.0);
+const CI_SSIM: (f64, f64) = (0.25, 0.5);
 
 #[test]
-fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
+fn ci_profile_end_to_end_json_has_all_keys_and_bounded_metrics() {
     let dir = tempfile::tempdir().unwrap();
     let bag = tiny_bag(dir.path(), "tiny.mcap", true);
     let out = dir.path().join("out");
@@ -69,6 +26,7 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
         scenes: vec![scene],
     };
     let json = write_reports(&out, &suite, None).unwrap();
+    eprintln!("{}", stitch4d::eval::report::markdown_table(&suite.mean));
     let obj = json.as_object().unwrap();
     let mut keys: Vec<&String> = obj.keys().collect();
     keys.sort();
@@ -80,7 +38,21 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
         .unwrap()
         .contains("spherical-sweep-stereo"));
     assert_eq!(sc["depth_upper_bound"], false);
-    assert!(sc["timings"]["full"]["build_s"].as_f64().unwrap() > 0.0);
+    // wall clock lives in timings.json, never in report.json (which must be reproducible)
+    assert!(sc.get("timings").is_none() && sc.get("total_s").is_none());
+    assert!(sc["train"]["stitch4d"]["full"].get("seconds").is_none());
+    let timings: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timings.json")).unwrap()).unwrap();
+    let ts = &timings["scenes"][0];
+    assert_eq!(ts["name"], "tiny");
+    assert!(ts["settings"]["full"]["build_s"].as_f64().unwrap() > 0.0);
+    assert!(
+        ts["settings"]["full"]["train_s"]["stitch4d"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
+    assert!(ts["total_s"].as_f64().unwrap() > 0.0);
     let d = &sc["diagnostics"]["full"];
     for k in ["depth_abs_rel", "depth_delta1", "mask_iou"] {
         assert!(
@@ -105,13 +77,17 @@ fn ci_profile_end_to_end_json_has_all_keys_and_finite_metrics() {
                     let cell = &root[m][s][c];
                     let psnr = cell["psnr"].as_f64().unwrap_or(f64::NAN);
                     let ssim = cell["ssim"].as_f64().unwrap_or(f64::NAN);
+                    // Two-sided: the ci profile's 12 steps barely move the
+                    // initialisation; measured 11.8–12.9 dB and SSIM 0.34–0.40 in every
+                    // cell. A summed instead of averaged PSNR, or a wrong SSIM constant,
+                    // leaves these bands.
                     assert!(
-                        psnr.is_finite() && psnr > 0.0,
-                        "{label} {m}/{s}/{c} psnr {psnr}"
+                        (CI_PSNR.0..=CI_PSNR.1).contains(&psnr),
+                        "{label} {m}/{s}/{c} psnr {psnr} outside {CI_PSNR:?}"
                     );
                     assert!(
-                        ssim.is_finite() && ssim.abs() <= 1.0,
-                        "{label} {m}/{s}/{c} ssim"
+                        (CI_SSIM.0..=CI_SSIM.1).contains(&ssim),
+                        "{label} {m}/{s}/{c} ssim {ssim} outside {CI_SSIM:?}"
                     );
                     // no weights given: LPIPS is null, never a silent 0
                     assert!(cell["lpips"].is_null(), "{label} {m}/{s}/{c} lpips");
@@ -234,4 +210,38 @@ fn eval_depth_scores_the_stereo_against_ground_truth_and_draws_a_sheet() {
         .unwrap();
     assert!(!st.status.success());
     assert!(String::from_utf8_lossy(&st.stderr).contains("frame 99"));
+}
+
+/// Same bag, seed and profile → byte-identical `report.json`, whatever the thread count
+/// (the rasterizer sums per-tile and per-row partials in a fixed order); another seed
+/// changes it. Wall clock goes to `timings.json`, which is not compared.
+#[test]
+fn same_seed_and_profile_give_a_byte_identical_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path(), "tiny.mcap", true);
+    let run = |out: &str, seed: &str, threads: &str| -> Vec<u8> {
+        let out = dir.path().join(out);
+        let st = std::process::Command::new(env!("CARGO_BIN_EXE_stitch4d"))
+            .arg("eval")
+            .arg(&bag)
+            .args(["--profile", "ci", "--view-size", "16", "--seed", seed])
+            .arg("--out")
+            .arg(&out)
+            .env("RAYON_NUM_THREADS", threads)
+            .env_remove("STITCH4D_LPIPS_WEIGHTS")
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        assert!(out.join("timings.json").is_file());
+        std::fs::read(out.join("report.json")).unwrap()
+    };
+    let a = run("a", "7", "1");
+    let b = run("b", "7", "2");
+    assert!(a == b, "report.json differs between two runs of seed 7");
+    let c = run("c", "8", "2");
+    assert!(a != c, "seed 8 gave the same report as seed 7");
 }

@@ -15,8 +15,10 @@ use stitch4d::train::fit_scene::{
     fit, load_views, scale_schedule, DepthSource, FitConfig, FitError,
 };
 
-/// Measured seen-view PSNR after 300 steps: 31.19 dB; bound 3 dB below.
+/// Measured seen-view PSNR after 300 steps: 31.19 dB; bounds 3 dB either side (above:
+/// a result too good to be true, e.g. scoring the training views themselves).
 const SEEN_PSNR_MIN: f64 = 28.0;
+const SEEN_PSNR_MAX: f64 = 34.2;
 /// Minimum gain over the initialisation (measured 18.5 dB).
 const SEEN_GAIN_MIN: f64 = 15.0;
 
@@ -43,8 +45,8 @@ fn fitting_one_location_raises_seen_view_psnr() {
     assert_eq!(rep.train_views, 200);
     assert!(rep.seen.views > 0, "no seen views in the bag");
     assert!(
-        rep.seen.psnr >= SEEN_PSNR_MIN,
-        "seen PSNR {:.2} < {SEEN_PSNR_MIN}",
+        (SEEN_PSNR_MIN..=SEEN_PSNR_MAX).contains(&rep.seen.psnr),
+        "seen PSNR {:.2} outside [{SEEN_PSNR_MIN}, {SEEN_PSNR_MAX}]",
         rep.seen.psnr
     );
     assert!(
@@ -57,7 +59,7 @@ fn fitting_one_location_raises_seen_view_psnr() {
     let last = rep.curve.last().map(|c| c.train_psnr).unwrap_or(0.0);
     assert!(last > first + 10.0, "train PSNR {first:.2} -> {last:.2}");
     assert!(
-        rep.held_out.psnr >= SEEN_PSNR_MIN,
+        (SEEN_PSNR_MIN..=SEEN_PSNR_MAX).contains(&rep.held_out.psnr),
         "held-out PSNR {:.2}",
         rep.held_out.psnr
     );
@@ -135,3 +137,78 @@ fn train_cli_writes_outputs_and_resumes() {
     run(&["--iterations", "30", "--resume"]);
     assert_eq!(report()["iterations"], 30);
 }
+
+/// The loop the evaluation runs (`method::train_method`, MVJOM) learns: on the bundled
+/// intersection bag in the temporal setting, stitch4d's step loss falls and the PSNR of the
+/// held-out frames' seen views (frames 3 and 7, never trained on) rises over its own
+/// initialisation (the same config with 0 steps). Config: mini profile at 32 px views and
+/// 150 steps (schedules scaled). Measured values and the two-sided bounds are in the
+/// constants; an optimiser that does nothing, or a result too good to be true (e.g.
+/// trained on the held-out frames), fails.
+#[test]
+fn mvjom_loop_raises_held_out_psnr() {
+    use stitch4d::eval::protocol::{
+        cell_samples, read_eval_views, score_cells, split, Condition, Setting,
+    };
+    use stitch4d::method::{
+        build_training_set, read_scene, train_method, MethodConfig, MethodKind, PerLocationRender,
+        Profile, StereoDepth,
+    };
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).expect("scene");
+    let (train, test) = split(scene.frames.len(), Setting::Temporal, 1);
+    assert_eq!(test, vec![3, 7]);
+    let mut cfg = MethodConfig::profile(Profile::Mini).with_steps(MVJOM_STEPS);
+    cfg.view_size = 32;
+    let set = build_training_set(&scene, &train, &cfg, &StereoDepth::default(), true)
+        .expect("training set");
+    let evals = read_eval_views(&bag).expect("eval views");
+    assert_eq!(cell_samples(&evals, Condition::Seen, &test).len(), 16);
+    let seen_psnr = |model| {
+        let (cells, _) = score_cells(
+            &model,
+            PerLocationRender::Union,
+            &evals,
+            &test,
+            &set.frame_times,
+            None,
+            0,
+        )
+        .expect("score");
+        cells["seen"].psnr
+    };
+    let mut init_cfg = cfg.clone();
+    init_cfg.iterations = 0;
+    let (init, _) = train_method(MethodKind::Stitch4d, &set, &init_cfg).expect("init");
+    let (model, stats) = train_method(MethodKind::Stitch4d, &set, &cfg).expect("train");
+    let (p0, p1) = (seen_psnr(init), seen_psnr(model));
+    let s = &stats.sets[0];
+    eprintln!(
+        "stitch4d {MVJOM_STEPS} steps: held-out seen PSNR {p0:.2} -> {p1:.2} dB, \
+         loss {:.4} -> {:.4}, {} Gaussians, {:.1} s",
+        s.loss_start, s.loss_end, stats.gaussians, stats.seconds
+    );
+    assert_eq!(s.steps, MVJOM_STEPS);
+    let ratio = s.loss_end / s.loss_start;
+    assert!(
+        (MVJOM_LOSS_RATIO.0..=MVJOM_LOSS_RATIO.1).contains(&ratio),
+        "loss end/start {ratio:.3} outside {MVJOM_LOSS_RATIO:?}"
+    );
+    assert!(
+        (MVJOM_PSNR.0..=MVJOM_PSNR.1).contains(&p1),
+        "held-out seen PSNR {p1:.2} outside {MVJOM_PSNR:?}"
+    );
+    assert!(
+        p1 - p0 >= MVJOM_GAIN_MIN,
+        "held-out seen PSNR {p0:.2} -> {p1:.2}: gain below {MVJOM_GAIN_MIN} dB"
+    );
+}
+
+const MVJOM_STEPS: u64 = 150;
+/// Measured (dev profile, 2 cores, 51 s wall of which 21 s training): mean step loss over
+/// the first / last 15 steps 0.1570 → 0.0544, ratio 0.346.
+const MVJOM_LOSS_RATIO: (f64, f64) = (0.25, 0.5);
+/// Measured held-out seen PSNR 23.51 dB (initialisation 18.10 dB); bounds ±1.5 dB.
+const MVJOM_PSNR: (f64, f64) = (22.0, 25.0);
+/// Measured gain over the initialisation 5.41 dB.
+const MVJOM_GAIN_MIN: f64 = 4.0;

@@ -271,7 +271,6 @@ fn intersection_bridges() {
     let est_src = sources(&est_ranges, Some(&est_conf), &masks);
     let (mut sg, mut se, mut sn) = (0.0, 0.0, 0.0);
     let mut rows = Vec::new();
-    let mut worst_secs: f64 = 0.0;
     for b in &plan {
         let truth = c.scene.render_erp(&b.pose, t, erp, 1).rgb;
         let req = |s: &Vec<BridgeSource>| BridgeRequest {
@@ -280,9 +279,7 @@ fn intersection_bridges() {
             erp,
             sources: s.clone(),
         };
-        let t0 = std::time::Instant::now();
         let vg = synth.synthesize(&req(&gt_src)).unwrap();
-        worst_secs = worst_secs.max(t0.elapsed().as_secs_f64());
         let ve = synth.synthesize(&req(&est_src)).unwrap();
         let near = if b.fraction < 0.5 {
             &gt_src[0].image
@@ -311,7 +308,7 @@ fn intersection_bridges() {
     let k = plan.len() as f64;
     let (mg, me, mn) = (sg / k, se / k, sn / k);
     eprintln!(
-        "intersection bridges 256x128 frame {f}: {rows:#?}\nmean GT-depth {mg:.2} dB, stereo-depth {me:.2} dB, nearest endpoint {mn:.2} dB; slowest synthesis {worst_secs:.3}s"
+        "intersection bridges 256x128 frame {f}: {rows:#?}\nmean GT-depth {mg:.2} dB, stereo-depth {me:.2} dB, nearest endpoint {mn:.2} dB"
     );
     // Measured (scene 3a5e001): GT depth 26.10, stereo 22.58, nearest endpoint 20.51 dB.
     assert!(
@@ -321,91 +318,5 @@ fn intersection_bridges() {
     assert!(
         me > 21.8 && me > mn + 1.5,
         "stereo-depth bridges {me} vs nearest {mn}"
-    );
-    assert!(worst_secs < 1.0, "bridge synthesis {worst_secs}s");
-}
-
-/// Timing at the U-S4D resolution (1024×512); run with
-/// `cargo test --lib full_resolution_timing -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn full_resolution_timing() {
-    let params = SceneParams {
-        erp_width: 1024,
-        erp_height: 512,
-        supersample: 1,
-        ..Default::default()
-    };
-    let scene = Scene::new(&params);
-    let poses = scene.camera_poses();
-    let t = scene.frame_time(0);
-    let renders: Vec<Render> = poses
-        .iter()
-        .map(|p| scene.render_erp(p, t, params.erp(), 1))
-        .collect();
-    let inputs = DepthInputs {
-        cameras: poses
-            .iter()
-            .zip(&renders)
-            .map(|(p, r)| DepthCamera {
-                pose: *p,
-                image: r.rgb.clone(),
-                dynamic_mask: Some(r.dynamic_mask.clone()),
-                height_above_ground: Some(params.camera_height_m),
-            })
-            .collect(),
-    };
-    let t0 = std::time::Instant::now();
-    let est = SphericalSweepStereo::default()
-        .estimate_with_confidence(&inputs)
-        .unwrap();
-    let t_stereo = t0.elapsed().as_secs_f64();
-    let plan = plan_bridges(&poses, &BridgePlanParams::default()).unwrap();
-    let sources: Vec<BridgeSource> = (0..2)
-        .map(|i| BridgeSource {
-            pose: poses[i],
-            image: renders[i].rgb.clone(),
-            range: est[i].range.clone(),
-            dynamic_mask: Some(renders[i].dynamic_mask.clone()),
-            depth_confidence: Some(est[i].confidence.clone()),
-        })
-        .collect();
-    let t1 = std::time::Instant::now();
-    let view = DepthWarpSynthesizer::default()
-        .synthesize(&BridgeRequest {
-            target: plan[1].pose,
-            time: t,
-            erp: params.erp(),
-            sources,
-        })
-        .unwrap();
-    let t_bridge = t1.elapsed().as_secs_f64();
-    let t2 = std::time::Instant::now();
-    let obs = bridge_observation(view, &plan[1], 2, 0, t);
-    let views = bridge_perspective_views(&obs, &Default::default()).unwrap();
-    let t_views = t2.elapsed().as_secs_f64();
-    let truth = scene.render_erp(&plan[1].pose, t, params.erp(), 1).rgb;
-    eprintln!(
-        "1024x512: stereo (2 cams, work 256) {t_stereo:.2}s, one bridge {t_bridge:.2}s, 120 views {t_views:.2}s; bridge PSNR {:.2} dB",
-        psnr(&obs.image, &truth)
-    );
-    assert_eq!(views.len(), 120);
-    // Masks at full resolution (camera 0, all frames).
-    let frames: Vec<Render> = (0..params.frames)
-        .map(|f| scene.render_erp(&poses[0], scene.frame_time(f), params.erp(), 1))
-        .collect();
-    let rgb: Vec<ImageF32> = frames.iter().map(|r| r.rgb.clone()).collect();
-    let t3 = std::time::Instant::now();
-    let masks = dynamic_masks(&rgb, &DynamicMaskParams::for_width(1024)).unwrap();
-    let t_masks = t3.elapsed().as_secs_f64();
-    let iou = masks
-        .iter()
-        .zip(&frames)
-        .map(|(m, r)| mask_iou(m, &r.dynamic_mask).unwrap())
-        .sum::<f64>()
-        / masks.len() as f64;
-    eprintln!(
-        "1024x512 masks: {t_masks:.2}s for {} frames, mean IoU {iou:.3}",
-        masks.len()
     );
 }

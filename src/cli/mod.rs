@@ -3,6 +3,7 @@
 
 pub mod bag;
 pub mod bench;
+pub mod bench_bridge;
 pub mod bench_learn;
 pub mod bench_scene;
 pub mod eval;
@@ -37,6 +38,7 @@ pub enum Command {
     /// Benchmark learning: fit one location's 120 views, PSNR vs iterations and time.
     BenchLearn(bench_learn::Args),
     BenchScene(bench_scene::Args),
+    BenchBridge(bench_bridge::Args),
     Inspect(inspect::Args),
     Synth(synth::Args),
     Eval(eval::Args),
@@ -54,6 +56,7 @@ pub fn main() -> ExitCode {
         Command::Bench(a) => bench::run(a),
         Command::BenchLearn(a) => bench_learn::run(a),
         Command::BenchScene(a) => bench_scene::run(a),
+        Command::BenchBridge(a) => bench_bridge::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),

@@ -534,25 +534,20 @@ mod tests {
     /// fixed image pair to 1e-5 (measured difference ~4e-8: f32 vs f64 accumulation).
     /// Needs the Python venv (env STITCH4D_PYTHON, default
     /// `<repo>/.venv/bin/python`, packages in tests/py/requirements-metrics.txt);
-    /// STITCH4D_SKIP_PYTHON=1 skips it where no venv exists.
+    /// No silent skip: without the venv it fails (`--skip peer_` opts out visibly).
     #[test]
-    fn real_weights_match_numpy_reference() {
+    fn peer_real_weights_match_numpy_reference() {
         let python = match std::env::var_os("STITCH4D_PYTHON") {
             Some(p) => PathBuf::from(p),
             None => repo_root().join(".venv/bin/python"),
         };
-        if !python.exists() {
-            if std::env::var("STITCH4D_SKIP_PYTHON").as_deref() == Ok("1") {
-                eprintln!("skipping: no Python at {}", python.display());
-                return;
-            }
-            panic!(
-                "no Python at {} (create it: python3 -m venv .venv && .venv/bin/pip install \
-                 -r tests/py/requirements-metrics.txt; or set STITCH4D_PYTHON; or \
-                 STITCH4D_SKIP_PYTHON=1 to skip)",
-                python.display()
-            );
-        }
+        assert!(
+            python.exists(),
+            "no Python at {} (create it: python3 -m venv .venv && .venv/bin/pip install \
+             -r tests/py/requirements-metrics.txt; or set STITCH4D_PYTHON; \
+             `cargo test -- --skip peer_` opts out visibly)",
+            python.display()
+        );
         let m = real_model();
         let a = textured(67, 53, 31);
         let b = noisy(&textured(67, 53, 32), 0.05, 4);

@@ -57,6 +57,17 @@ pub enum ProtocolError {
     },
     #[error("bag {path}: {detail}")]
     Missing { path: String, detail: String },
+    /// Occurs when a planned bridge lies within ε of a trajectory evaluation viewpoint
+    /// (the protocol's trajectory views must be disjoint from input and bridge poses).
+    #[error(
+        "bag {path}: {source}; the protocol needs bridges disjoint from the evaluation \
+         viewpoints: change bridges_per_segment or bridge_offset_m"
+    )]
+    BridgeNearEval {
+        path: String,
+        #[source]
+        source: Box<crate::bridge::BridgeError>,
+    },
     #[error(transparent)]
     Metric(Box<metrics::MetricError>),
     #[error(transparent)]
@@ -335,7 +346,7 @@ pub struct SettingTimings {
 }
 
 /// Everything measured for one scene.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct SceneReport {
     pub name: String,
     pub area: String,
@@ -354,14 +365,17 @@ pub struct SceneReport {
     pub max_gaussians_per_location: usize,
     /// `setting` → diagnostics.
     pub diagnostics: BTreeMap<String, Diagnostics>,
-    /// `setting` → timings.
+    /// `setting` → timings. Wall-clock measurements go to `timings.json`, not into
+    /// `report.json`, so the same seed and profile give a byte-identical report.
+    #[serde(skip)]
     pub timings: BTreeMap<String, SettingTimings>,
+    #[serde(skip)]
     pub total_s: f64,
     /// `method` → `setting` → training statistics.
     pub train: BTreeMap<String, BTreeMap<String, TrainStats>>,
     /// `method` → `setting` → `condition` → metrics.
     pub metrics: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>,
-    /// Paths of the contact sheets written.
+    /// Paths of the contact sheets written, relative to the output directory.
     pub sheets: Vec<String>,
     /// How `per-location` rendered: "union" (the sets placed together; the baseline's
     /// definition) or "nearest" (full appearance, where a union of sets with separate
@@ -369,41 +383,130 @@ pub struct SceneReport {
     pub per_location_render: Option<String>,
 }
 
-/// Mean (over views) PSNR/SSIM/LPIPS of `model` on `samples`, plus the first
-/// `sheet_views` (render, ground truth) pairs for the contact sheet.
-fn score(
+/// Contact-sheet rows: (render, ground truth) pairs.
+pub type SheetRows = Vec<(ImageF32, ImageF32)>;
+
+/// Metrics of one rendered evaluation view.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ViewMetrics {
+    pub psnr: f64,
+    pub ssim: f64,
+    /// `None` when no LPIPS model was given.
+    pub lpips: Option<f64>,
+}
+
+/// PSNR, SSIM and (with a model) LPIPS of `render` against `gt`.
+pub fn view_metrics(
+    render: &ImageF32,
+    gt: &ImageF32,
+    lpips: Option<&Lpips>,
+) -> Result<ViewMetrics, ProtocolError> {
+    Ok(ViewMetrics {
+        psnr: metrics::psnr(render, gt)?,
+        ssim: metrics::ssim(render, gt)?,
+        lpips: match lpips {
+            Some(l) => Some(l.distance(render, gt)?),
+            None => None,
+        },
+    })
+}
+
+impl CellMetrics {
+    /// The cell of `views`: the arithmetic mean of each metric over the views (every view
+    /// weighs the same, as in the U-S4D tables); LPIPS only when every view has it.
+    /// `None` for no views (the cell is then absent from the report, never a 0).
+    pub fn mean_of(views: &[ViewMetrics]) -> Option<CellMetrics> {
+        if views.is_empty() {
+            return None;
+        }
+        let n = views.len() as f64;
+        let lp: Option<Vec<f64>> = views.iter().map(|v| v.lpips).collect();
+        Some(CellMetrics {
+            psnr: views.iter().map(|v| v.psnr).sum::<f64>() / n,
+            ssim: views.iter().map(|v| v.ssim).sum::<f64>() / n,
+            lpips: lp.map(|l| l.iter().sum::<f64>() / n),
+            views: views.len(),
+        })
+    }
+}
+
+/// The evaluation views of one cell: condition `cond`, frame in `test_frames`.
+pub fn cell_samples<'a>(
+    evals: &'a [EvalSample],
+    cond: Condition,
+    test_frames: &[usize],
+) -> Vec<&'a EvalSample> {
+    evals
+        .iter()
+        .filter(|e| e.condition == cond && test_frames.contains(&e.frame))
+        .collect()
+}
+
+/// Renders `model` at every sample (per-location models as `mode` says) at the sample's
+/// model time `frame_times[frame]`, and scores it: one [`ViewMetrics`] per sample, plus
+/// the first `sheet_views` (render, ground truth) pairs for the contact sheet.
+pub fn score_views(
     model: &TrainedModel,
     mode: PerLocationRender,
     samples: &[&EvalSample],
-    set: &TrainingSet,
+    frame_times: &[f32],
     lpips: Option<&Lpips>,
     sheet_views: usize,
-) -> Result<(CellMetrics, Vec<(ImageF32, ImageF32)>), ProtocolError> {
+) -> Result<(Vec<ViewMetrics>, SheetRows), ProtocolError> {
     let mut backend = CpuBackend::<f32>::new();
-    let (mut p, mut s, mut l) = (0.0, 0.0, 0.0);
+    let mut out = Vec::with_capacity(samples.len());
     let mut sheet = Vec::new();
     for (i, ev) in samples.iter().enumerate() {
-        let t = set.frame_times.get(ev.frame).copied().unwrap_or(0.0);
+        let t = *frame_times
+            .get(ev.frame)
+            .ok_or_else(|| ProtocolError::Missing {
+                path: String::new(),
+                detail: format!(
+                    "evaluation view of frame {} but the scene has {} frames",
+                    ev.frame,
+                    frame_times.len()
+                ),
+            })?;
         let r = model.render_as(&mut backend, &ev.camera, t, mode)?;
-        p += metrics::psnr(&r, &ev.image)?;
-        s += metrics::ssim(&r, &ev.image)?;
-        if let Some(lp) = lpips {
-            l += lp.distance(&r, &ev.image)?;
-        }
+        out.push(view_metrics(&r, &ev.image, lpips)?);
         if i < sheet_views {
             sheet.push((r, ev.image.clone()));
         }
     }
-    let n = samples.len().max(1) as f64;
-    Ok((
-        CellMetrics {
-            psnr: p / n,
-            ssim: s / n,
-            lpips: lpips.map(|_| l / n),
-            views: samples.len(),
-        },
-        sheet,
-    ))
+    Ok((out, sheet))
+}
+
+/// Condition name → cell metrics of `model` on the evaluation frames `test_frames`
+/// (conditions without views are absent), plus the contact-sheet rows of every condition.
+pub fn score_cells(
+    model: &TrainedModel,
+    mode: PerLocationRender,
+    evals: &[EvalSample],
+    test_frames: &[usize],
+    frame_times: &[f32],
+    lpips: Option<&Lpips>,
+    sheet_views: usize,
+) -> Result<(BTreeMap<String, CellMetrics>, SheetRows), ProtocolError> {
+    let mut cells = BTreeMap::new();
+    let mut rows = Vec::new();
+    for cond in Condition::ALL {
+        let samples = cell_samples(evals, cond, test_frames);
+        let (views, sheet) = score_views(model, mode, &samples, frame_times, lpips, sheet_views)?;
+        rows.extend(sheet);
+        if let Some(m) = CellMetrics::mean_of(&views) {
+            cells.insert(cond.name().to_string(), m);
+        }
+    }
+    Ok((cells, rows))
+}
+
+/// Camera centres of the trajectory evaluation views.
+fn trajectory_positions(evals: &[EvalSample]) -> Vec<glam::DVec3> {
+    evals
+        .iter()
+        .filter(|e| e.condition == Condition::Trajectory)
+        .map(|e| e.camera.centre())
+        .collect()
 }
 
 fn diagnostics(
@@ -431,11 +534,7 @@ fn diagnostics(
             }
         }
     }
-    let traj: Vec<_> = evals
-        .iter()
-        .filter(|e| e.condition == Condition::Trajectory)
-        .map(|e| e.camera.centre())
-        .collect();
+    let traj = trajectory_positions(evals);
     Diagnostics {
         depth_abs_rel: if n > 0 { ar / n as f64 } else { f64::NAN },
         depth_delta1: if n > 0 { d1 / n as f64 } else { f64::NAN },
@@ -526,6 +625,17 @@ pub fn evaluate_scene_with_depth(
             set.bridge_views.len(),
             tim.build_s
         );
+        // The protocol's trajectory views must be novel: no bridge view may be
+        // synthesised at (or within ε of) one of their positions.
+        check_disjoint(
+            &set.bridges,
+            &trajectory_positions(&evals),
+            DEFAULT_EVAL_EPS,
+        )
+        .map_err(|source| ProtocolError::BridgeNearEval {
+            path: bag.display().to_string(),
+            source: Box::new(source),
+        })?;
         rep.diagnostics.insert(
             setting.name().into(),
             diagnostics(&set, &gt, &evals, cfg.depth_eval_max_range),
@@ -558,34 +668,31 @@ pub fn evaluate_scene_with_depth(
             }
             for (name, mode) in variants {
                 let t1 = Instant::now();
-                let mut rows = Vec::new();
-                for cond in Condition::ALL {
-                    let samples: Vec<&EvalSample> = evals
-                        .iter()
-                        .filter(|e| e.condition == cond && test_frames.contains(&e.frame))
-                        .collect();
-                    if samples.is_empty() {
-                        continue;
-                    }
-                    let (m, sheet) = score(&model, mode, &samples, &set, lpips, cfg.sheet_views)?;
-                    rows.extend(sheet);
+                let (cells, rows) = score_cells(
+                    &model,
+                    mode,
+                    &evals,
+                    &test_frames,
+                    &set.frame_times,
+                    lpips,
+                    cfg.sheet_views,
+                )?;
+                if !cells.is_empty() {
                     rep.metrics
                         .entry(name.clone())
                         .or_default()
-                        .entry(setting.name().into())
-                        .or_default()
-                        .insert(cond.name().into(), m);
+                        .insert(setting.name().into(), cells);
                 }
                 tim.eval_s.insert(name.clone(), t1.elapsed().as_secs_f64());
                 if cfg.sheet_views > 0 && !rows.is_empty() {
-                    let p = out_dir.join("sheets").join(format!(
+                    let rel = PathBuf::from("sheets").join(format!(
                         "{}_{}_{}.png",
                         scene.name,
                         name,
                         setting.name()
                     ));
-                    super::report::write_contact_sheet(&p, &rows)?;
-                    rep.sheets.push(p.display().to_string());
+                    super::report::write_contact_sheet(&out_dir.join(&rel), &rows)?;
+                    rep.sheets.push(rel.display().to_string());
                 }
             }
         }
@@ -603,7 +710,11 @@ pub struct SuiteReport {
     pub mean: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>,
 }
 
-/// Means over scenes per cell (LPIPS null when any scene lacks it).
+/// Means over scenes per cell: every scene weighs the same whatever its view count (the
+/// U-S4D tables average per-scene means), `views` is the total over scenes, and LPIPS is
+/// null when any scene lacks it. A cell missing from some scene (a method or setting not
+/// run there) is left out of the mean, with a warning, rather than averaged over the
+/// scenes that have it.
 pub fn mean_over_scenes(
     scenes: &[SceneReport],
 ) -> BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>> {
@@ -622,6 +733,14 @@ pub fn mean_over_scenes(
     let mut out: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>> =
         BTreeMap::new();
     for ((m, se, c), v) in acc {
+        if v.len() != scenes.len() {
+            tracing::warn!(
+                "{m}/{se}/{c} was scored in {} of {} scenes: left out of the mean",
+                v.len(),
+                scenes.len()
+            );
+            continue;
+        }
         let n = v.len() as f64;
         let lp: Option<Vec<f64>> = v.iter().map(|x| x.lpips).collect();
         out.entry(m).or_default().entry(se).or_default().insert(

@@ -243,7 +243,8 @@ pub fn json_report(suite: &SuiteReport) -> serde_json::Value {
     })
 }
 
-/// Writes `report.md`, per-scene `<scene>.md` and `report.json` into `out`.
+/// Writes `report.md`, per-scene `<scene>.md`, `report.json` (results only: byte-identical
+/// for the same inputs, seed and profile) and `timings.json` (wall clock) into `out`.
 pub fn write_reports(
     out: &Path,
     suite: &SuiteReport,
@@ -272,5 +273,30 @@ pub fn write_reports(
         detail: e.to_string(),
     })?;
     std::fs::write(&p, text).map_err(|e| werr(&p, e))?;
+    let p = out.join("timings.json");
+    let text =
+        serde_json::to_string_pretty(&timings_report(suite)).map_err(|e| ProtocolError::Write {
+            path: p.display().to_string(),
+            detail: e.to_string(),
+        })?;
+    std::fs::write(&p, text).map_err(|e| werr(&p, e))?;
     Ok(json)
+}
+
+/// The wall-clock document `{"scenes":[{"name", "total_s", "settings": {setting →
+/// timings}}]}` (`timings.json`): kept apart from `report.json`, whose bytes depend only on
+/// the inputs, seed and profile.
+pub fn timings_report(suite: &SuiteReport) -> serde_json::Value {
+    let scenes: Vec<serde_json::Value> = suite
+        .scenes
+        .iter()
+        .map(|sc| {
+            serde_json::json!({
+                "name": sc.name,
+                "total_s": sc.total_s,
+                "settings": sc.timings,
+            })
+        })
+        .collect();
+    serde_json::json!({ "scenes": scenes })
 }

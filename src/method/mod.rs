@@ -32,7 +32,10 @@ pub use dataset::{
     build_training_set, read_scene, FrameDepth, SampleView, SceneFrames, StereoDepth, TrainingSet,
     ViewSelection,
 };
-pub use mvjom::{train_method, PerLocationModel, PerLocationRender, TrainStats, TrainedModel};
+pub use mvjom::{
+    loss_window, train_method, DrawnViews, PerLocationModel, PerLocationRender, SetStats,
+    TrainStats, TrainedModel,
+};
 pub use seam::{beta, boundaries, boundary_distance, gamma, inter_loss, Boundary, InterLoss};
 
 use crate::splat::Appearance;

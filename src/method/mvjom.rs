@@ -155,12 +155,77 @@ impl TrainedModel {
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct TrainStats {
     pub iterations: u64,
+    /// Wall-clock training time (reported in `timings.json`, not in `report.json`).
+    #[serde(skip)]
     pub seconds: f64,
     pub gaussians: usize,
-    pub final_loss: f64,
     pub inter_pairs: u64,
+    /// Views in the pool(s) the method trained on.
     pub real_views: usize,
     pub bridge_views: usize,
+    /// One entry per optimised set (one for joint methods, one per location for
+    /// `per-location`): what it was trained on, so a test or a reader of the report can
+    /// check each method's definition.
+    pub sets: Vec<SetStats>,
+}
+
+/// What one optimised Gaussian set was trained on.
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct SetStats {
+    /// The location whose set this is (`None`: the one joint set).
+    pub location: Option<usize>,
+    pub steps: u64,
+    /// Views drawn into batches, grouped by the view's `SampleView::location` (a real
+    /// camera index, or `num_cameras + bridge index`) and kind, ascending.
+    pub drawn: Vec<DrawnViews>,
+    /// L_inter pairs rendered.
+    pub inter_pairs: u64,
+    /// Mean step loss over the first and over the last [`loss_window`] steps.
+    pub loss_start: f64,
+    pub loss_end: f64,
+}
+
+/// Batch draws of one (location, kind) group, with the range of the β weight applied to
+/// their reconstruction loss.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct DrawnViews {
+    pub location: usize,
+    pub bridge: bool,
+    pub count: u64,
+    pub beta_min: f64,
+    pub beta_max: f64,
+}
+
+/// Steps averaged for [`SetStats::loss_start`] / `loss_end`: a tenth of the run, 1 to 50.
+pub fn loss_window(steps: u64) -> u64 {
+    (steps / 10).clamp(1, 50)
+}
+
+impl SetStats {
+    fn record_draw(&mut self, location: usize, bridge: bool, beta: f64) {
+        let key = (location, bridge);
+        match self
+            .drawn
+            .binary_search_by(|d| (d.location, d.bridge).cmp(&key))
+        {
+            Ok(i) => {
+                let d = &mut self.drawn[i];
+                d.count += 1;
+                d.beta_min = d.beta_min.min(beta);
+                d.beta_max = d.beta_max.max(beta);
+            }
+            Err(i) => self.drawn.insert(
+                i,
+                DrawnViews {
+                    location,
+                    bridge,
+                    count: 1,
+                    beta_min: beta,
+                    beta_max: beta,
+                },
+            ),
+        }
+    }
 }
 
 fn render_options(a: Appearance) -> RenderOptions<f32> {
@@ -267,7 +332,7 @@ fn inter_pair(
     ))
 }
 
-/// Joint (or single-location) optimisation over `views`.
+/// Joint (or single-location) optimisation over `views`; what it drew goes to `stats`.
 fn optimise(
     views: &[&SampleView],
     points: Vec<crate::train::init::TimedPoint>,
@@ -275,7 +340,7 @@ fn optimise(
     cfg: &MethodConfig,
     kind: MethodKind,
     seed: u64,
-    stats: &mut TrainStats,
+    stats: &mut SetStats,
 ) -> Result<Gaussians, MethodError> {
     let mut rng = Rng::new(seed);
     let mut model = init_model(points, cfg, &mut rng)?;
@@ -293,7 +358,8 @@ fn optimise(
     }
     let mut grads = model.zeros_like();
     let inter_size = cfg.inter_view_size;
-    let mut last_loss = 0.0;
+    let window = loss_window(cfg.iterations);
+    let (mut loss_start, mut loss_end) = (0.0, 0.0);
     for it in 0..cfg.iterations {
         if grads.len() != model.len() || grads.mlp.len() != model.mlp.len() {
             grads = model.zeros_like();
@@ -315,6 +381,7 @@ fn optimise(
             } else {
                 1.0
             };
+            stats.record_draw(v.location, v.view.synthetic, w as f64);
             let out = backend.forward(&model, &v.view.camera, v.view.time as f64, &opts)?;
             let render = out.color_image();
             let radii = out.radii.clone();
@@ -383,9 +450,16 @@ fn optimise(
         }
         adam.step(&mut model, &grads)?;
         densifier.step(it + 1, &mut model, &mut adam, extent, &mut rng)?;
-        last_loss = loss;
+        if it < window {
+            loss_start += loss / window as f64;
+        }
+        if it >= cfg.iterations.saturating_sub(window) {
+            loss_end += loss / window as f64;
+        }
+        stats.steps += 1;
     }
-    stats.final_loss = last_loss;
+    stats.loss_start = loss_start;
+    stats.loss_end = loss_end;
     Ok(model)
 }
 
@@ -410,6 +484,10 @@ pub fn train_method(
                 let views: Vec<&SampleView> =
                     set.real.iter().filter(|v| v.location == loc).collect();
                 stats.real_views += views.len();
+                let mut st = SetStats {
+                    location: Some(loc),
+                    ..SetStats::default()
+                };
                 let g = optimise(
                     &views,
                     set.init_points[loc].clone(),
@@ -417,9 +495,10 @@ pub fn train_method(
                     &lcfg,
                     kind,
                     cfg.seed.wrapping_add(loc as u64 + 1),
-                    &mut stats,
+                    &mut st,
                 )?;
-                stats.iterations += lcfg.iterations;
+                stats.iterations += st.steps;
+                stats.sets.push(st);
                 sets.push((set.locations[loc], g));
             }
             TrainedModel::PerLocation(PerLocationModel::new(sets)?)
@@ -444,12 +523,15 @@ pub fn train_method(
             let mut jcfg = cfg.clone();
             jcfg.init_max_points = cfg.init_max_points.saturating_mul(l);
             jcfg.densify.max_gaussians = cfg.densify.max_gaussians.saturating_mul(l);
-            let g = optimise(&views, points, set, &jcfg, kind, cfg.seed, &mut stats)?;
-            stats.iterations = cfg.iterations;
+            let mut st = SetStats::default();
+            let g = optimise(&views, points, set, &jcfg, kind, cfg.seed, &mut st)?;
+            stats.iterations = st.steps;
+            stats.sets.push(st);
             TrainedModel::Joint(g)
         }
     };
     stats.seconds = start.elapsed().as_secs_f64();
     stats.gaussians = model.num_gaussians();
+    stats.inter_pairs = stats.sets.iter().map(|s| s.inter_pairs).sum();
     Ok((model, stats))
 }

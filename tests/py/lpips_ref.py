@@ -1,5 +1,5 @@
 """Independent numpy reference of LPIPS v0.1 AlexNet (normalize=True), for the Rust test
-`eval::lpips::tests::real_weights_match_numpy_reference`.
+`eval::lpips::tests::peer_real_weights_match_numpy_reference`.
 
 Usage: lpips_ref.py WEIGHTS.safetensors PAIR.safetensors
 PAIR holds two f32 tensors "a" and "b" of shape (H, W, 3), RGB in [0, 1].
