@@ -5,6 +5,8 @@
 //! end-to-end `stitch4d eval --depth mono` run that names the provider in its report.
 #![allow(clippy::unwrap_used)]
 
+mod eval_common;
+
 use glam::{DQuat, DVec3};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -604,36 +606,10 @@ fn bad_models_give_typed_errors() {
 // ---------------------------------------------------------------------------------------
 // End to end through the CLI on a tiny generated scene bag.
 
-fn tiny_bag(dir: &Path) -> PathBuf {
-    use stitch4d::scene::{EvalParams, SceneParams};
-    use stitch4d::synth::{write_scene_bag, SynthOptions};
-    let opts = SynthOptions {
-        scene: SceneParams {
-            seed: 4,
-            erp_width: 64,
-            erp_height: 32,
-            supersample: 1,
-            shadows: false,
-            ..SceneParams::default()
-        },
-        eval: EvalParams {
-            size: 16,
-            fov_deg: 90.0,
-            headings: 2,
-        },
-        ground_truth: true,
-        eval_views: true,
-        eval_supersample: Some(1),
-    };
-    let p = dir.join("tiny.mcap");
-    write_scene_bag(&opts, &p, &|_| {}).unwrap();
-    p
-}
-
 #[test]
 fn cli_eval_with_mono_depth_names_the_provider() {
     let dir = tempfile::tempdir().unwrap();
-    let bag = tiny_bag(dir.path());
+    let bag = eval_common::tiny_bag(dir.path(), "tiny.mcap", true);
     let model = write_model(dir.path(), Kind::Fixed4);
     let out = dir.path().join("out");
     let exe = env!("CARGO_BIN_EXE_stitch4d");

@@ -46,6 +46,7 @@ fn ci_profile_end_to_end_json_has_all_keys_and_bounded_metrics() {
     let ts = &timings["scenes"][0];
     assert_eq!(ts["name"], "tiny");
     assert!(ts["settings"]["full"]["build_s"].as_f64().unwrap() > 0.0);
+    assert!(ts["settings"]["full"]["build"]["depth_s"].as_f64().unwrap() > 0.0);
     assert!(
         ts["settings"]["full"]["train_s"]["stitch4d"]
             .as_f64()

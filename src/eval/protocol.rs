@@ -684,7 +684,8 @@ pub fn evaluate_scene_with_depth(
                         .insert(setting.name().into(), cells);
                 }
                 tim.eval_s.insert(name.clone(), t1.elapsed().as_secs_f64());
-                if cfg.sheet_views > 0 && !rows.is_empty() {
+                // rows is empty unless sheet_views > 0
+                if !rows.is_empty() {
                     let rel = PathBuf::from("sheets").join(format!(
                         "{}_{}_{}.png",
                         scene.name,
