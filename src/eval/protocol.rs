@@ -57,6 +57,9 @@ pub enum ProtocolError {
     },
     #[error("bag {path}: {detail}")]
     Missing { path: String, detail: String },
+    /// Occurs when an evaluation view names a frame the scene does not have.
+    #[error("evaluation view of frame {frame} but the scene has {frames} frames")]
+    UnknownFrame { frame: usize, frames: usize },
     /// Occurs when a planned bridge lies within ε of a trajectory evaluation viewpoint
     /// (the protocol's trajectory views must be disjoint from input and bridge poses).
     #[error(
@@ -512,7 +515,7 @@ fn trajectory_positions(evals: &[EvalSample]) -> Vec<glam::DVec3> {
 fn diagnostics(
     set: &TrainingSet,
     gt: &GroundTruth,
-    evals: &[EvalSample],
+    traj: &[glam::DVec3],
     max_range: f32,
 ) -> Diagnostics {
     let (mut ar, mut d1, mut n) = (0.0, 0.0, 0usize);
@@ -534,12 +537,11 @@ fn diagnostics(
             }
         }
     }
-    let traj = trajectory_positions(evals);
     Diagnostics {
         depth_abs_rel: if n > 0 { ar / n as f64 } else { f64::NAN },
         depth_delta1: if n > 0 { d1 / n as f64 } else { f64::NAN },
         mask_iou: if ni > 0 { iou / ni as f64 } else { f64::NAN },
-        bridges_disjoint_from_eval: check_disjoint(&set.bridges, &traj, DEFAULT_EVAL_EPS).is_ok(),
+        bridges_disjoint_from_eval: check_disjoint(&set.bridges, traj, DEFAULT_EVAL_EPS).is_ok(),
         bridge_min_eval_distance_m: set
             .bridges
             .iter()
@@ -608,6 +610,7 @@ pub fn evaluate_scene_with_depth(
         per_location_render: None,
     };
     let with_bridges = cfg.methods.iter().any(|m| m.uses_bridges());
+    let traj = trajectory_positions(&evals);
     for &setting in &cfg.settings {
         let (train_frames, test_frames) = split(scene.frames.len(), setting, cfg.full_eval_stride);
         let t0 = Instant::now();
@@ -638,7 +641,7 @@ pub fn evaluate_scene_with_depth(
         })?;
         rep.diagnostics.insert(
             setting.name().into(),
-            diagnostics(&set, &gt, &evals, cfg.depth_eval_max_range),
+            diagnostics(&set, &gt, &traj, cfg.depth_eval_max_range),
         );
         for &kind in &cfg.methods {
             let (model, stats) = train_method(kind, &set, &cfg.method)?;
