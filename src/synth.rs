@@ -46,6 +46,9 @@ pub struct SynthOptions {
     pub eval_views: bool,
     /// Supersampling of the evaluation views (default: the scene's).
     pub eval_supersample: Option<usize>,
+    /// Evaluation views only on every n-th frame (default 1: all; a long stream for
+    /// online evaluation stays small with e.g. 10).
+    pub eval_every: usize,
 }
 
 impl Default for SynthOptions {
@@ -56,6 +59,7 @@ impl Default for SynthOptions {
             ground_truth: true,
             eval_views: true,
             eval_supersample: None,
+            eval_every: 1,
         }
     }
 }
@@ -207,6 +211,9 @@ pub fn write_scene_bag(
             }
             progress(1);
         }
+        if f % opts.eval_every.max(1) != 0 {
+            continue;
+        }
         for (vp, &vi) in vps.iter().zip(&vp_index) {
             let msg = eval_view_message(&scene, vp, vi, f, eval_ss)?;
             writer.write_eval_view(&msg)?;
@@ -234,7 +241,8 @@ pub fn image_count(opts: &SynthOptions) -> Result<u64, SynthError> {
     } else {
         0
     };
-    Ok((opts.scene.frames * (scene.camera_poses().len() + vps)) as u64)
+    let eval_frames = opts.scene.frames.div_ceil(opts.eval_every.max(1));
+    Ok((opts.scene.frames * scene.camera_poses().len() + eval_frames * vps) as u64)
 }
 
 #[cfg(test)]
@@ -274,6 +282,23 @@ mod tests {
         // 2 positions strictly between cameras 3 m apart, 2 headings; 2 cameras × 2 headings seen
         assert_eq!(ra.eval_views, 2 * (2 * 2 + 2 * 2));
         assert_eq!(image_count(&opts).unwrap(), 2 * (2 + 8));
+        // evaluation views on every 2nd frame: frame 0 only
+        let sparse = SynthOptions {
+            eval_every: 2,
+            ..tiny()
+        };
+        let c = dir.path().join("c.mcap");
+        let rc = write_scene_bag(&sparse, &c, &|_| {}).unwrap();
+        assert_eq!(rc.eval_views, 2 * 2 + 2 * 2);
+        assert_eq!(image_count(&sparse).unwrap(), 2 * 2 + 8);
+        let frames: Vec<u32> = EvalViewReader::open(&c)
+            .unwrap()
+            .map(|v| v.unwrap().frame)
+            .collect();
+        assert!(
+            !frames.is_empty() && frames.iter().all(|&f| f == 0),
+            "{frames:?}"
+        );
         let reader = TrainingReader::open(&a).unwrap();
         assert_eq!(reader.info().num_cameras, 2);
         let sets: Vec<_> = reader.collect::<Result<Vec<_>, _>>().unwrap();

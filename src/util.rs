@@ -15,6 +15,16 @@ impl Rng {
         }
     }
 
+    /// The generator's state (for checkpoints; [`Rng::from_state`] continues the stream).
+    pub fn state(&self) -> u64 {
+        self.state
+    }
+
+    /// Continues a stream from [`Rng::state`].
+    pub fn from_state(state: u64) -> Self {
+        Self { state }
+    }
+
     /// An independent stream derived from this seed and a label (e.g. an object index).
     pub fn fork(&self, label: u64) -> Self {
         let mut r = Self::new(self.state ^ label.wrapping_mul(0xD6E8_FEB8_6659_FD93));

@@ -10,7 +10,7 @@
 //!   is the window mass inside the image (1 in the interior). Per pixel
 //!   SSIM = C1·C2 / ((c²S² + C1)·(c²S(1 − S) + C2)); the view's SSIM is its mean.
 //!   `closed_form_ssim` below evaluates that formula from its own taps, so a wrong
-//!   constant, window or padding in `eval::metrics` fails here.
+//!   constant, window or padding in `stitch4d::metrics` fails here.
 #![allow(clippy::unwrap_used)]
 
 use glam::DVec3;
@@ -114,7 +114,7 @@ fn the_empty_model_renders_black() {
 fn closed_form_ssim_agrees_with_the_metric_on_one_view() {
     let black = ImageF32::new(W, H, 3);
     for k in 1..5 {
-        let ours = stitch4d::eval::metrics::ssim(&black, &grey(k)).unwrap();
+        let ours = stitch4d::metrics::ssim(&black, &grey(k)).unwrap();
         close(
             ours,
             closed_form_ssim(W, H, 2f64.powi(-k)),

@@ -11,9 +11,7 @@
 //! 31.25 dB. The bounds below are 3 dB under the measurement.
 
 use std::path::Path;
-use stitch4d::train::fit_scene::{
-    fit, load_views, scale_schedule, DepthSource, FitConfig, FitError,
-};
+use stitch4d::eval::fit::{fit, load_views, scale_schedule, DepthSource, FitConfig, FitError};
 
 /// Measured seen-view PSNR after 300 steps: 31.19 dB; bounds 3 dB either side (above:
 /// a result too good to be true, e.g. scoring the training views themselves).
@@ -35,8 +33,8 @@ fn fitting_one_location_raises_seen_view_psnr() {
         curve_train_views: 8,
         ..Default::default()
     };
-    scale_schedule(&mut cfg.train, 300);
-    cfg.train.densify.max_gaussians = 12_000;
+    scale_schedule(&mut cfg, 300);
+    cfg.engine.densify.max_gaussians = 12_000;
     let t0 = std::time::Instant::now();
     let rep = fit(&bag, &cfg, false).expect("fit");
     eprintln!("{}", rep.to_table());

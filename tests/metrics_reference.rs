@@ -19,8 +19,8 @@
 use safetensors::Dtype;
 use std::path::PathBuf;
 use stitch4d::eval::lpips::Lpips;
-use stitch4d::eval::metrics::{ssim_map, SSIM_RADIUS};
 use stitch4d::img::ImageF32;
+use stitch4d::metrics::{ssim_map, SSIM_RADIUS};
 use stitch4d::util::Rng;
 
 fn repo() -> PathBuf {

@@ -1,6 +1,6 @@
 //! Owns `stitch4d bench-learn`: the larger "it learns" benchmark — one camera location of
 //! a scene bag fitted from its 120 views per frame, with a table (or JSON) of PSNR vs
-//! iterations and wall time and the final seen / held-out metrics (`train::fit_scene`).
+//! iterations and wall time and the final seen / held-out metrics (`eval::fit`).
 //!
 //! Measured (dev profile, 2 shared cores under load ≈ 8, Lite, ground-sphere depth,
 //! `stitch4d bench-learn bags/intersection_s1.mcap --iterations 1000 --size 64
@@ -14,8 +14,8 @@
 //! steps) → 30.0 (500) → 30.35 dB (1000), held-out 38.3 dB — the 256 × 128 panoramas
 //! hold only ~64 px per 90°, so larger views do not add detail.
 
+use crate::eval::fit::{fit, scale_schedule, DepthSource, FitConfig};
 use crate::splat::Appearance;
-use crate::train::fit_scene::{fit, scale_schedule, DepthSource, FitConfig};
 use anyhow::Context;
 use std::path::PathBuf;
 
@@ -82,8 +82,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eval_every: args.eval_every.unwrap_or((args.iterations / 10).max(1)),
         ..Default::default()
     };
-    scale_schedule(&mut cfg.train, args.iterations);
-    cfg.train.densify.max_gaussians = args.max_gaussians;
+    scale_schedule(&mut cfg, args.iterations);
+    cfg.engine.densify.max_gaussians = args.max_gaussians;
     let rep = fit(&args.bag, &cfg, !args.json)
         .with_context(|| format!("fitting {}", args.bag.display()))?;
     if args.json {

@@ -3,6 +3,7 @@
 //! writes markdown tables, JSON and PNG contact sheets.
 
 use crate::depth::{MonoParams, OnnxMonoDepth};
+use crate::eval::online::{evaluate_online, OnlineConfig, OnlineSuite, DEFAULT_CHECKPOINTS_S};
 use crate::eval::protocol::{
     evaluate_scene_with_depth, load_lpips, mean_over_scenes, DepthChoice, ProtocolConfig, Setting,
     SuiteReport,
@@ -12,7 +13,7 @@ use crate::method::dataset::{FrameDepth, MonoDepth};
 use crate::method::{AppearanceArg, MethodConfig, MethodKind, Profile, SeamConfig};
 use anyhow::Context;
 use clap::ValueEnum;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum Suite {
@@ -38,6 +39,15 @@ pub enum Suite {
 /// mini suite in ≤ 30 min on 2 cores), `paper` (120 views of 512 px, 60 000 steps,
 /// batch 4, all frames scored). A JSON `--config` file (a serialized `MethodConfig`,
 /// missing fields take the mini defaults) replaces the preset; flags override both.
+///
+/// Online (`--online`): each bag's frames are replayed into the engine at `--rate` fps
+/// (default the bag's own) on a replay clock that advances with the engine's own work;
+/// at each `--checkpoints` second the trajectory and seen views of the newest frame
+/// ("now") and of all frames in the pool ("window") are scored. Writes online.json and
+/// anytime.png to --out; --json prints {"anytime": [...], "scenes": [...]}. The training
+/// set (depth, masks, bridges) is built before the replay, off the clock.
+///   stitch4d eval bags/intersection_s1.mcap --online --checkpoints 15,30,60,120
+///   stitch4d eval bags/intersection_s1.mcap --online --profile ci --checkpoints 1,2,4 --json
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -107,6 +117,19 @@ pub struct Args {
     pub seam_override: bool,
     #[command(flatten)]
     pub seam: SeamConfig,
+    /// Online evaluation: replay frames at `--rate` and score at `--checkpoints`.
+    #[arg(long)]
+    pub online: bool,
+    /// Online: replay rate in frames per second (default: the bag's fps).
+    #[arg(long, requires = "online")]
+    pub rate: Option<f64>,
+    /// Online: clock checkpoints in seconds after the first frame (comma-separated;
+    /// default 15,30,60,120,300).
+    #[arg(long, value_delimiter = ',', requires = "online")]
+    pub checkpoints: Vec<f64>,
+    /// Online: sliding window in seconds (default: keep every frame).
+    #[arg(long, requires = "online")]
+    pub window: Option<f64>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -172,12 +195,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         _ => None,
     };
     let (lpips, lpips_path) = load_lpips(a.lpips_weights.as_deref());
+    let methods = if a.methods.is_empty() {
+        MethodKind::ALL.to_vec()
+    } else {
+        a.methods.clone()
+    };
+    if a.online {
+        return run_online(&a, &bags, cfg, methods, lpips.as_ref());
+    }
     let pcfg = ProtocolConfig {
-        methods: if a.methods.is_empty() {
-            MethodKind::ALL.to_vec()
-        } else {
-            a.methods.clone()
-        },
+        methods,
         settings: if a.settings.is_empty() {
             Setting::ALL.to_vec()
         } else {
@@ -217,6 +244,64 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     tracing::info!("reports in {}", a.out.display());
     if a.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
+    }
+    Ok(())
+}
+
+/// `--online`: the anytime curves of every bag (see `eval::online`).
+fn run_online(
+    a: &Args,
+    bags: &[PathBuf],
+    method: MethodConfig,
+    methods: Vec<MethodKind>,
+    lpips: Option<&crate::eval::lpips::Lpips>,
+) -> anyhow::Result<()> {
+    if a.depth != DepthChoice::Stereo {
+        anyhow::bail!("--online supports --depth stereo only");
+    }
+    if !a.settings.is_empty() && a.settings != [Setting::Full] {
+        anyhow::bail!("--online evaluates the full setting only (every frame arrives)");
+    }
+    let ocfg = OnlineConfig {
+        methods,
+        method,
+        rate_fps: a.rate,
+        checkpoints_s: if a.checkpoints.is_empty() {
+            DEFAULT_CHECKPOINTS_S.to_vec()
+        } else {
+            a.checkpoints.clone()
+        },
+        window_s: a.window,
+        profile: format!("{:?}", a.profile).to_lowercase(),
+    };
+    let mut reports = Vec::new();
+    for b in bags {
+        tracing::info!("online replay of {}", b.display());
+        let r = evaluate_online(b, &ocfg, lpips)
+            .with_context(|| format!("online evaluation of {}", b.display()))?;
+        print!("{}", r.to_table());
+        reports.push(r);
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let plot_path = a.out.join("anytime.png");
+    if let [one] = reports.as_slice() {
+        one.plot().render().save_png(&plot_path)?;
+    } else {
+        for r in &reports {
+            let stem = Path::new(&r.bag)
+                .file_stem()
+                .map_or("scene".into(), |s| s.to_string_lossy().into_owned());
+            r.plot()
+                .render()
+                .save_png(&a.out.join(format!("anytime_{stem}.png")))?;
+        }
+    }
+    let suite = OnlineSuite::new(reports);
+    let text = serde_json::to_string_pretty(&suite)?;
+    std::fs::write(a.out.join("online.json"), &text)?;
+    tracing::info!("online.json and anytime plots in {}", a.out.display());
+    if a.json {
+        println!("{text}");
     }
     Ok(())
 }

@@ -27,6 +27,9 @@ pub struct Cli {
     pub command: Command,
 }
 
+// One value per process, parsed once: the size difference between subcommands' argument
+// structs costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 pub enum Command {
     // Variants without a doc comment take their help from the Args struct's doc comment

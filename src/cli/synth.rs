@@ -93,6 +93,9 @@ pub struct Args {
     /// Skip the /eval/views topic.
     #[arg(long)]
     pub no_eval: bool,
+    /// Evaluation views only on every n-th frame (keeps a long stream's bag small).
+    #[arg(long, default_value_t = 1)]
+    pub eval_every: usize,
 }
 
 impl Args {
@@ -119,6 +122,7 @@ impl Args {
             ground_truth: !self.no_ground_truth,
             eval_views: !self.no_eval,
             eval_supersample: None,
+            eval_every: self.eval_every,
         }
     }
 }

@@ -1,6 +1,6 @@
-//! Owns `stitch4d train`: trains the SpacetimeGS backbone on the real views of one camera
-//! location (or of all locations in one trainer — plain joint fitting, not the Stitch4D
-//! method) with a progress bar, atomic resumable checkpoints, PLY export (SpacetimeGS
+//! Owns `stitch4d train`: trains the SpacetimeGS backbone (the reconstruction engine,
+//! joint layout, real views only) on the real views of one camera location (or of all
+//! locations in one set — plain joint fitting, not the Stitch4D method) with a progress bar, atomic resumable checkpoints, PLY export (SpacetimeGS
 //! layout and a plain 3DGS PLY baked at one time) and a PNG contact sheet of renders vs
 //! training images.
 //!
@@ -11,14 +11,14 @@
 //! - `contact_sheet.png` — top row training images, bottom row renders.
 //! - `report.json` — settings, depth source, wall time, train / seen / held-out metrics.
 
-use crate::img::{contact_sheet, ImageF32};
-use crate::splat::{Appearance, Backend, CpuBackend};
-use crate::train::fit_scene::{
-    evaluate, initial_model, load_views, lpips_from_env, render_options, scale_schedule,
-    seen_targets, DepthSource, FitConfig,
+use crate::eval::fit::{
+    engine_config, evaluate, feed_scene, initial_points, load_views, lpips_from_env,
+    scale_schedule, seen_targets, DepthSource, FitConfig,
 };
+use crate::img::{contact_sheet, ImageF32};
+use crate::recon::{Engine, TrainedModel};
+use crate::splat::{Appearance, Backend, CpuBackend};
 use crate::train::ply::{self, PlyOptions};
-use crate::train::trainer::Trainer;
 use anyhow::{bail, Context};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -42,8 +42,8 @@ pub struct Args {
     /// Appearance model (overrides the config file).
     #[arg(long, value_parser = super::bench_learn::parse_appearance)]
     pub appearance: Option<Appearance>,
-    /// JSON file with a `train::fit_scene::FitConfig` (its `train` member is the
-    /// `TrainConfig`); command-line flags override it.
+    /// JSON file with an `eval::fit::FitConfig` (its `engine` member is the
+    /// `recon::EngineConfig`; missing fields take the defaults); flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Continue from `OUT/checkpoint.safetensors`.
@@ -86,7 +86,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.depth = d;
     }
     if let Some(n) = args.iterations {
-        scale_schedule(&mut cfg.train, n);
+        scale_schedule(&mut cfg, n);
     }
     if !(0.0..=1.0).contains(&args.bake_t) {
         bail!("--bake-t {} must be in [0, 1]", args.bake_t);
@@ -111,46 +111,76 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.locations
     );
     let scene = load_views(&args.bag, &cfg)?;
-    let mut trainer = if args.resume {
+    let total = cfg.iterations;
+    let mut engine = if args.resume {
         if !ckpt.exists() {
             bail!("--resume: no checkpoint at {}", ckpt.display());
         }
-        let mut t = Trainer::resume(&ckpt, CpuBackend::new())
+        let e = Engine::resume(&ckpt, CpuBackend::new())
             .with_context(|| format!("resuming {}", ckpt.display()))?;
-        if let Some(n) = args.iterations {
-            t.config.iterations = n;
-        }
-        tracing::info!("resumed at step {} of {}", t.iteration, t.config.iterations);
-        t
+        tracing::info!("resumed at step {} of {total}", e.steps());
+        e
     } else {
-        let (model, extent) = initial_model(&args.bag, &scene, &cfg)?;
+        Engine::new(engine_config(&cfg), CpuBackend::new())?
+    };
+    let points = if engine.is_initialised() {
+        Vec::new()
+    } else {
+        initial_points(&args.bag, &scene, &cfg)?
+    };
+    feed_scene(&mut engine, &scene, points)?;
+    if !engine.is_initialised() {
+        engine.initialise()?;
         tracing::info!(
-            "initial model: {} Gaussians from {} depth, extent {extent:.2} m",
-            model.len(),
+            "initial model: {} Gaussians from {} depth",
+            engine.num_gaussians(),
             cfg.depth.name()
         );
-        Trainer::new(cfg.train.clone(), model, extent, CpuBackend::new())?
-    };
+    }
     let t0 = Instant::now();
-    let last = trainer.train(&scene.views, &[], Some(&ckpt), true)?;
+    let pb = crate::util::progress_bar(total, "train");
+    pb.set_position(engine.steps().min(total));
+    let mut last = None;
+    while engine.steps() < total {
+        let rep = engine.step()?;
+        pb.inc(1);
+        if rep.step % cfg.log_every.max(1) == 0 {
+            let msg = format!("loss {:.4}  {} gaussians", rep.loss, rep.gaussians);
+            tracing::debug!(iteration = rep.step, "{msg}");
+            pb.set_message(msg);
+        }
+        let ce = cfg.checkpoint_every;
+        if (ce > 0 && rep.step % ce == 0) || rep.step == total {
+            engine.save(&ckpt)?;
+        }
+        last = Some(rep);
+    }
+    pb.finish();
+    if last.is_none() && !ckpt.exists() {
+        engine.save(&ckpt)?;
+    }
     let seconds = t0.elapsed().as_secs_f64();
+    let steps = engine.steps();
+    let engine_cfg = engine.config().clone();
+    let opts = engine_cfg.render_options();
+    let model = match engine.into_model()? {
+        TrainedModel::Joint(g) => g,
+        TrainedModel::PerLocation(_) => bail!("train: the engine must hold one joint set"),
+    };
     tracing::info!(
-        "trained to step {} in {seconds:.1} s: loss {:.4}, batch PSNR {:.2} dB, {} Gaussians",
-        trainer.iteration,
-        last.loss,
-        last.psnr,
-        trainer.model.len()
+        "trained to step {steps} in {seconds:.1} s: last loss {:.4}, {} Gaussians",
+        last.map_or(f64::NAN, |r| r.loss),
+        model.len()
     );
 
     let spacetime = args.out.join("model_spacetime.ply");
-    ply::write(&spacetime, &trainer.model, &PlyOptions::default())?;
+    ply::write(&spacetime, &model, &PlyOptions::default())?;
     let baked = args
         .out
         .join(format!("model_baked_t{:.2}.ply", args.bake_t));
-    ply::write(&baked, &trainer.model, &PlyOptions::baked(args.bake_t))?;
+    ply::write(&baked, &model, &PlyOptions::baked(args.bake_t))?;
 
     // contact sheet: 8 views spread over the training set, targets above renders
-    let opts = render_options(&trainer.model, &trainer.config);
     let mut backend = CpuBackend::<f32>::new();
     let n = scene.views.len().min(8);
     let picks: Vec<usize> = (0..n).map(|k| k * scene.views.len() / n).collect();
@@ -159,7 +189,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let v = &scene.views[i];
         renders.push(
             backend
-                .forward(&trainer.model, &v.camera, v.time as f64, &opts)?
+                .forward(&model, &v.camera, v.time as f64, &opts)?
                 .color_image(),
         );
     }
@@ -171,39 +201,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // metrics: training views (all), seen evaluation views and held-out views
     let lpips = lpips_from_env()?;
     let views = scene.views.iter().map(|v| (&v.camera, v.time, &v.image));
-    let train_m = evaluate(&mut backend, &trainer.model, &opts, views, None, true)?;
+    let train_m = evaluate(&mut backend, &model, &opts, views, None, true)?;
     let seen = seen_targets(&args.bag, &scene.info, &cfg.locations, cfg.view_size)?;
     let seen_m = evaluate(
         &mut backend,
-        &trainer.model,
+        &model,
         &opts,
         seen.iter().map(|e| (&e.camera, e.time, &e.image)),
         lpips.as_ref(),
         true,
     )?;
     let held = scene.held_out.iter().map(|v| (&v.camera, v.time, &v.image));
-    let held_m = evaluate(
-        &mut backend,
-        &trainer.model,
-        &opts,
-        held,
-        lpips.as_ref(),
-        true,
-    )?;
+    let held_m = evaluate(&mut backend, &model, &opts, held, lpips.as_ref(), true)?;
     let report = serde_json::json!({
         "bag": args.bag.display().to_string(),
         "locations": cfg.locations,
         "depth_source": if args.resume { "from checkpoint".to_string() } else { cfg.depth.name().to_string() },
-        "appearance": trainer.model.appearance,
+        "appearance": model.appearance,
         "view_size": cfg.view_size,
         "train_views": scene.views.len(),
-        "iterations": trainer.iteration,
+        "iterations": steps,
         "seconds_this_run": seconds,
-        "gaussians": trainer.model.len(),
+        "gaussians": model.len(),
         "train": train_m,
         "seen": seen_m,
         "held_out": held_m,
-        "config": trainer.config,
+        "config": engine_cfg,
     });
     std::fs::write(
         args.out.join("report.json"),

@@ -1,11 +1,15 @@
-//! Owns image metrics (PSNR, SSIM, LPIPS) and the U-S4D evaluation protocol and reports.
+//! Owns the U-S4D evaluation protocol, LPIPS, the fitting benchmark and reports (PSNR and
+//! SSIM are `crate::metrics`, below `train`, whose loss needs the SSIM gradient).
 //!
-//! - [`metrics`]: PSNR and SSIM exactly as 3D Gaussian Splatting defines them, plus the
-//!   analytic SSIM gradient used by `train::loss`.
+//! - [`fit`]: fitting the real views of bag locations with the engine, learning curve and
+//!   seen / held-out metrics (`stitch4d train`, `bench-learn`).
+//! - [`online`]: a bag replayed into the engine at a frame rate, scored at clock
+//!   checkpoints (anytime curves; `stitch4d eval --online`).
 //! - [`lpips`]: LPIPS v0.1 AlexNet loaded from a safetensors weights file whose path the
 //!   caller supplies (see that module for how to obtain the file).
 
+pub mod fit;
 pub mod lpips;
-pub mod metrics;
+pub mod online;
 pub mod protocol;
 pub mod report;

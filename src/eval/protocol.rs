@@ -16,7 +16,6 @@
 //! the report records the stride).
 
 use super::lpips::Lpips;
-use super::metrics;
 use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
 use crate::bridge::{check_disjoint, DEFAULT_EVAL_EPS};
 use crate::depth::{depth_errors, DepthInputs, DepthMap, DepthProvider, GroundTruthDepth};
@@ -27,6 +26,7 @@ use crate::method::{
     build_training_set, read_scene, train_method, FrameDepth, MethodConfig, MethodError,
     MethodKind, PerLocationRender, StereoDepth, TrainStats, TrainedModel, TrainingSet,
 };
+use crate::metrics;
 
 /// Report name of the per-location sets rendered nearest-set-only (a reference row next to
 /// the `per-location` baseline, which renders their union).
@@ -77,6 +77,12 @@ pub enum ProtocolError {
     Lpips(Box<super::lpips::LpipsError>),
     #[error("cannot write {path}: {detail}")]
     Write { path: String, detail: String },
+}
+
+impl From<crate::recon::ReconError> for ProtocolError {
+    fn from(e: crate::recon::ReconError) -> Self {
+        ProtocolError::Method(Box::new(MethodError::from(e)))
+    }
 }
 
 impl From<MethodError> for ProtocolError {

@@ -9,7 +9,6 @@
 //! Size profile: the paper cuts 120 views of 512 px per panorama; on CPU a profile picks a
 //! subset ([`ViewSelection`]) and a size (`MethodConfig::view_size`).
 
-use super::seam::{boundaries, boundary_distance, Boundary};
 use super::{MethodConfig, MethodError};
 use crate::bag::scene_bag::{FrameSet, TrainingReader};
 use crate::bridge::{
@@ -26,7 +25,7 @@ use crate::img::ImageF32;
 use crate::ingest::{dynamic_masks, DynamicMaskParams};
 use crate::msgs::stitch4d::SceneInfo;
 use crate::train::init::TimedPoint;
-use crate::train::trainer::TrainView;
+use crate::train::seam::{boundaries, boundary_distance, Boundary};
 use crate::util::Rng;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -159,6 +158,23 @@ impl FrameDepth for MonoDepth {
         }
         Ok(maps)
     }
+}
+
+/// One perspective training view cut from a panorama (real) or a bridge panorama
+/// (synthesized), before a method turns it into a `recon::Observation`.
+#[derive(Clone, Debug)]
+pub struct TrainView {
+    pub camera: PinholeCamera,
+    /// Model time of its frame.
+    pub time: f32,
+    /// Target RGB in [0, 1], the camera's size.
+    pub image: ImageF32,
+    /// Optional per-pixel confidence (1 channel or 3), e.g. for synthesized views.
+    pub weight_map: Option<ImageF32>,
+    /// Scalar loss weight (1 here; methods with β set it from δ).
+    pub view_weight: f32,
+    /// Whether the view is synthesized (bridge view) rather than captured.
+    pub synthetic: bool,
 }
 
 /// One training view with the bookkeeping the sampler and the reports need.

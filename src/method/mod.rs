@@ -1,8 +1,9 @@
 //! Owns the Stitch4D method orchestration (MVJOM: multi-view joint optimisation): building
 //! each compared method's training set from a scene bag's *training topics only*
-//! (`dataset`), the seam-aware loss terms β(δ) and L_inter (`seam`), and the joint step loop
-//! over real and bridge views with per-location and ablation variants (`mvjom`).
-//! Does not own the rasterizer (`splat`), the optimiser building blocks (`train`), depth
+//! (`dataset`), and each method as a configuration of the one reconstruction engine
+//! (`recon::Engine`) with the offline run that feeds it (`mvjom`). The seam-aware terms
+//! β(δ) and L_inter are `train::seam` (re-exported here). Does not own the optimisation
+//! loop (`recon`), the rasterizer (`splat`), the optimiser building blocks (`train`), depth
 //! (`depth`), bridge synthesis (`bridge`) or evaluation (`eval`).
 //!
 //! Ground truth never enters here: the builder reads bags through
@@ -26,17 +27,19 @@
 
 pub mod dataset;
 pub mod mvjom;
-pub mod seam;
 
+pub use crate::recon::{
+    loss_window, DrawnViews, PerLocationModel, PerLocationRender, SetStats, TrainStats,
+    TrainedModel,
+};
+pub use crate::train::seam::{
+    beta, boundaries, boundary_distance, gamma, inter_loss, Boundary, InterLoss,
+};
 pub use dataset::{
-    build_training_set, read_scene, FrameDepth, SampleView, SceneFrames, StereoDepth, TrainingSet,
-    ViewSelection,
+    build_training_set, read_scene, FrameDepth, SampleView, SceneFrames, StereoDepth, TrainView,
+    TrainingSet, ViewSelection,
 };
-pub use mvjom::{
-    loss_window, train_method, DrawnViews, PerLocationModel, PerLocationRender, SetStats,
-    TrainStats, TrainedModel,
-};
-pub use seam::{beta, boundaries, boundary_distance, gamma, inter_loss, Boundary, InterLoss};
+pub use mvjom::{engine_config, feed_training_set, frame_input, rig_of, run_config, train_method};
 
 use crate::splat::Appearance;
 use crate::train::adam::AdamConfig;
@@ -73,7 +76,9 @@ pub enum MethodError {
     #[error(transparent)]
     Densify(Box<crate::train::densify::DensifyError>),
     #[error(transparent)]
-    Seam(Box<seam::SeamError>),
+    Seam(Box<crate::train::seam::SeamError>),
+    #[error(transparent)]
+    Recon(Box<crate::recon::ReconError>),
 }
 
 macro_rules! boxed_from {
@@ -94,7 +99,7 @@ boxed_from!(
     Loss: crate::train::loss::LossError,
     Adam: crate::train::adam::AdamError,
     Densify: crate::train::densify::DensifyError,
-    Seam: seam::SeamError
+    Seam: crate::train::seam::SeamError
 );
 
 /// Which compared method to train.

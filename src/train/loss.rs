@@ -1,6 +1,6 @@
 //! Owns the per-view photometric training loss and its gradient with respect to the
 //! rendered image: `(1−λ)·L1 + λ·(1−SSIM)` with λ = 0.2 (3DGS `train.py`, SpacetimeGS,
-//! gsplat `simple_trainer.py`), SSIM as in `eval::metrics` (3DGS definition).
+//! gsplat `simple_trainer.py`), SSIM as in `crate::metrics` (3DGS definition).
 //!
 //! Two weights extend the plain loss for the Stitch4D method:
 //! - a per-pixel **weight map** w (confidence of synthesized bridge views; 1 channel, or
@@ -14,8 +14,8 @@
 //! β = 1 this is exactly (1−λ)·L1 + λ·(1−SSIM). The L1 subgradient at r = t is 0 (as
 //! PyTorch's `abs` backward).
 
-use crate::eval::metrics::{self, MetricError};
 use crate::img::ImageF32;
+use crate::metrics::{self, MetricError};
 
 /// SSIM weight λ of the 3DGS / SpacetimeGS loss.
 pub const DEFAULT_LAMBDA_SSIM: f64 = 0.2;

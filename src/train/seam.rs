@@ -1,22 +1,111 @@
-//! Owns the Stitch4D seam-aware loss terms (DESIGN.md, "Seam-aware loss"): the view
-//! weight β(δ) that scales a view's reconstruction loss near the boundary between two
-//! camera locations, and the inter-location gradient-consistency loss L_inter with its
-//! weight γ(δ).
+//! Owns Stitch4D's seam-aware loss terms (DESIGN.md, "Seam-aware loss"):
 //!
-//! - β(δ) = 1 + λ_seam·exp(−δ²/2τ²), δ the distance (metres) from the view's camera to the
-//!   nearest boundary between adjacent camera locations. It is passed as
-//!   `TrainView::view_weight` (see `train::loss`).
-//! - L_inter = γ(δ)·‖∇Î₁ − ∇Î₂‖₁, γ(δ) = exp(−δ²/2τ_inter²), for two renders Î₁, Î₂ of the
-//!   same boundary region from neighbouring viewpoints. ∇ is the forward finite
-//!   difference in x and y per channel; the ℓ1 norm is averaged over all difference
-//!   terms, (W−1)·H·C + W·(H−1)·C, so its scale matches the per-pixel L1 term. Being a
-//!   gradient, it ignores a constant brightness offset between the two renders.
+//! - the view weight β(δ) = 1 + λ_seam·exp(−δ²/2τ²), which scales the reconstruction loss
+//!   of a view whose camera is δ metres from the nearest boundary between adjacent camera
+//!   locations;
+//! - the inter-location consistency loss L_inter = γ(δ)·‖∇Î₁ − ∇Î₂‖₁ with
+//!   γ(δ) = exp(−δ²/2τ_inter²), between two renders of the same boundary region from
+//!   neighbouring viewpoints, and its gradient with respect to both renders.
 //!
-//! The paper's constants are not in our sources; the defaults of [`SeamConfig`] are our
-//! choice (boundary influence over a few metres) and are meant to be tuned.
+//! **Boundary choice.** Between locations A and B (consecutive in the trajectory order)
+//! the boundary is the plane through the segment midpoint (A + B)/2 with normal (B − A):
+//! the plane that bisects the segment, i.e. the Voronoi face between the two cameras. δ of
+//! a camera centre c is |(c − m)·n̂|, the distance to that plane, for the segment nearest
+//! to c (see [`boundary_distance`]). (The paper names the boundary but not its geometry; this is the choice.)
+//!
+//! **Gradient operator.** ∇ is the forward finite difference per channel,
+//! (∂ₓI)(x, y) = I(x+1, y) − I(x, y) for x < W−1 and (∂ᵧI)(x, y) = I(x, y+1) − I(x, y) for
+//! y < H−1. The norm is the mean absolute value over all M = C·[(W−1)·H + W·(H−1)]
+//! difference terms (a mean, like the L1 term of the photometric loss, so the weight does
+//! not depend on the image size).
+//!
+//! The constants (λ_seam, τ, λ_inter, τ_inter) are the method's settings
+//! (`method::SeamConfig`), the terms' weights in training are the engine's loss list
+//! (`recon::LossTerm`).
 
 use crate::img::ImageF32;
-use serde::{Deserialize, Serialize};
+use glam::DVec3;
+
+/// β(δ) = 1 + λ_seam·exp(−δ²/2τ²). `tau` ≤ 0 gives β = 1 (term disabled).
+pub fn beta(delta: f64, lambda_seam: f64, tau: f64) -> f64 {
+    if tau <= 0.0 || lambda_seam == 0.0 {
+        return 1.0;
+    }
+    1.0 + lambda_seam * (-delta * delta / (2.0 * tau * tau)).exp()
+}
+
+/// γ(δ) = exp(−δ²/2τ_inter²). `tau_inter` ≤ 0 gives 0 (term disabled).
+pub fn gamma(delta: f64, tau_inter: f64) -> f64 {
+    if tau_inter <= 0.0 {
+        return 0.0;
+    }
+    (-delta * delta / (2.0 * tau_inter * tau_inter)).exp()
+}
+
+/// A boundary between two adjacent locations: the plane bisecting their segment.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Boundary {
+    /// Segment index s (between locations s and s + 1).
+    pub segment: usize,
+    /// Segment midpoint (a point of the plane).
+    pub midpoint: DVec3,
+    /// Unit segment direction (the plane normal), from location s to s + 1.
+    pub normal: DVec3,
+    /// Segment length (metres).
+    pub length: f64,
+}
+
+impl Boundary {
+    /// Signed distance of `p` from the plane (positive on the side of location s + 1).
+    pub fn signed_distance(&self, p: DVec3) -> f64 {
+        (p - self.midpoint).dot(self.normal)
+    }
+}
+
+/// The boundaries between consecutive `locations` (trajectory order). Coincident
+/// neighbours (zero-length segments) have no defined boundary and are skipped.
+pub fn boundaries(locations: &[DVec3]) -> Vec<Boundary> {
+    locations
+        .windows(2)
+        .enumerate()
+        .filter_map(|(s, w)| {
+            let d = w[1] - w[0];
+            let len = d.length();
+            (len > 1e-9).then(|| Boundary {
+                segment: s,
+                midpoint: 0.5 * (w[0] + w[1]),
+                normal: d / len,
+                length: len,
+            })
+        })
+        .collect()
+}
+
+impl Boundary {
+    /// Distance of `p` from the segment itself (not its line).
+    pub fn segment_distance(&self, p: DVec3) -> f64 {
+        let a = self.midpoint - self.normal * (0.5 * self.length);
+        let t = (p - a).dot(self.normal).clamp(0.0, self.length);
+        p.distance(a + self.normal * t)
+    }
+}
+
+/// δ: distance of `p` from the boundary plane of the segment nearest to `p` (ties: the
+/// smaller plane distance). The planes are infinite, so for a bent trajectory a point must
+/// only be measured against its own segment's boundary, not a far segment's plane that
+/// happens to pass near it. `f64::INFINITY` when there is no boundary (one location), so
+/// that β = 1 and γ = 0 there.
+pub fn boundary_distance(p: DVec3, bounds: &[Boundary]) -> f64 {
+    let near = bounds
+        .iter()
+        .map(|b| b.segment_distance(p))
+        .fold(f64::INFINITY, f64::min);
+    bounds
+        .iter()
+        .filter(|b| b.segment_distance(p) <= near + 1e-9)
+        .map(|b| b.signed_distance(p).abs())
+        .fold(f64::INFINITY, f64::min)
+}
 
 /// Errors from seam-loss inputs.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -30,56 +119,6 @@ pub enum SeamError {
     /// Occurs when a render is smaller than 2×2 (no differences in one direction).
     #[error("render {w}x{h} is too small for image gradients (need at least 2x2)")]
     TooSmall { w: usize, h: usize },
-}
-
-/// Seam-aware weighting constants.
-///
-/// YAML example:
-/// ```yaml
-/// lambda_seam: 1.0
-/// tau: 2.0
-/// ```
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SeamConfig {
-    /// Extra weight at the boundary: β(0) = 1 + λ_seam.
-    pub lambda_seam: f32,
-    /// Width τ (metres) of the β falloff.
-    pub tau: f32,
-    /// Width τ_inter (metres) of the γ falloff.
-    pub tau_inter: f32,
-    /// Multiplier of L_inter in the total loss.
-    pub weight_inter: f32,
-}
-
-impl Default for SeamConfig {
-    fn default() -> Self {
-        Self {
-            lambda_seam: 1.0,
-            tau: 2.0,
-            tau_inter: 2.0,
-            weight_inter: 0.1,
-        }
-    }
-}
-
-impl SeamConfig {
-    /// β(δ) = 1 + λ_seam·exp(−δ²/2τ²).
-    pub fn view_weight(&self, delta: f32) -> f32 {
-        1.0 + self.lambda_seam * gaussian_falloff(delta, self.tau)
-    }
-
-    /// γ(δ) = exp(−δ²/2τ_inter²), times `weight_inter`.
-    pub fn inter_weight(&self, delta: f32) -> f32 {
-        self.weight_inter * gaussian_falloff(delta, self.tau_inter)
-    }
-}
-
-fn gaussian_falloff(delta: f32, tau: f32) -> f32 {
-    if tau <= 0.0 {
-        return if delta == 0.0 { 1.0 } else { 0.0 };
-    }
-    (-(delta * delta) / (2.0 * tau * tau)).exp()
 }
 
 /// Value and gradients of one L_inter pair.
@@ -96,7 +135,7 @@ pub struct InterLoss {
 /// L = weight·(1/M)·Σ|∇Î₁ − ∇Î₂| over the M = C·[(W−1)·H + W·(H−1)] forward differences in
 /// x and y (module docs), and its gradients. The subgradient of |·| at 0 is 0. The backward
 /// of a forward difference D is Dᵀ: a term (x+1) − x sends +s to pixel x+1 and −s to
-/// pixel x. Used by the trainer (weight γ(δ)·weight_inter) and by MVJOM (λ_inter·γ(δ)).
+/// pixel x. Used by the engine's L_inter term (weight λ_inter·γ(δ)).
 pub fn inter_loss(i1: &ImageF32, i2: &ImageF32, weight: f64) -> Result<InterLoss, SeamError> {
     let sh = |i: &ImageF32| (i.width, i.height, i.channels);
     if sh(i1) != sh(i2) || i1.data.len() != i2.data.len() {
@@ -156,19 +195,6 @@ mod tests {
 
     fn img(w: usize, h: usize, rng: &mut Rng) -> ImageF32 {
         ImageF32::from_vec(w, h, 3, (0..w * h * 3).map(|_| rng.f64() as f32).collect()).unwrap()
-    }
-
-    #[test]
-    fn weights_follow_the_formulas() {
-        let c = SeamConfig::default();
-        assert_eq!(c.view_weight(0.0), 2.0);
-        let d = 2.0f32;
-        assert!((c.view_weight(d) - (1.0 + (-0.5f32).exp())).abs() < 1e-6);
-        assert!(c.view_weight(100.0) - 1.0 < 1e-6);
-        assert!((c.inter_weight(0.0) - 0.1).abs() < 1e-7);
-        let parsed: SeamConfig = serde_json::from_str(r#"{"tau": 5.0}"#).unwrap();
-        assert_eq!(parsed.tau, 5.0);
-        assert_eq!(parsed.lambda_seam, 1.0);
     }
 
     #[test]

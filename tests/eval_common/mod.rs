@@ -27,6 +27,7 @@ pub fn tiny_opts(gt: bool) -> SynthOptions {
         ground_truth: gt,
         eval_views: gt,
         eval_supersample: Some(1),
+        eval_every: 1,
     }
 }
 

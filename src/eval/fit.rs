@@ -1,5 +1,6 @@
 //! Owns fitting the real views of scene-bag camera locations with the SpacetimeGS
-//! backbone and measuring that it learns: ERP → 120 perspective training views per frame
+//! backbone (the reconstruction engine, `recon`, in its joint layout on real views only)
+//! and measuring that it learns: ERP → 120 perspective training views per frame
 //! (`geometry::view_set` + `erp_to_pinhole`), initial Gaussians from depth-unprojected
 //! points, the training loop with a PSNR-vs-iterations curve, and evaluation on the bag's
 //! "seen" evaluation views and on held-out training-style views.
@@ -23,27 +24,27 @@
 //!   bound only; every report names the depth source it used.
 //!
 //! With several locations (`FitConfig::locations`) all their real views go into one
-//! trainer; each location's prior uses its own far sphere, which disagree away from the
+//! engine; each location's prior uses its own far sphere, which disagree away from the
 //! cameras (plain joint fitting, not the Stitch4D method).
 //!
 //! Ground-truth evaluation images are read only through `bag::ground_truth::EvalViewReader`
 //! into [`EvalTarget`], a type the trainer does not accept.
 
-use super::init::{init_from_depth, InitConfig, InitFrame};
-use super::trainer::{TrainConfig, TrainError, TrainView, Trainer};
 use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
 use crate::bag::scene_bag::TrainingReader;
 use crate::bag::BagError;
 use crate::eval::lpips::{Lpips, LpipsError};
-use crate::eval::metrics::{self, MetricError};
 use crate::geometry::{
     erp_range_to_pinhole_z, erp_to_pinhole, view_set, Pinhole, PinholeCamera, Pose, ViewSetParams,
     ViewSpec,
 };
 use crate::img::ImageF32;
+use crate::method::TrainView;
+use crate::metrics::{self, MetricError};
 use crate::msgs::stitch4d::{SceneInfo, CONDITION_SEEN};
+use crate::recon::{Engine, EngineConfig, FrameInput, LocatedPoints, Observation, ReconError};
 use crate::splat::{Appearance, Backend, CpuBackend, Gaussians, RenderOptions, SplatError};
-use crate::util::Rng;
+use crate::train::init::{unproject, InitError, InitFrame, TimedPoint};
 use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -81,7 +82,9 @@ pub enum FitError {
     #[error("evaluation view {index}: {detail}")]
     EvalView { index: usize, detail: String },
     #[error(transparent)]
-    Train(#[from] TrainError),
+    Recon(#[from] ReconError),
+    #[error(transparent)]
+    Init(#[from] InitError),
     #[error(transparent)]
     Render(#[from] SplatError),
     #[error(transparent)]
@@ -139,7 +142,17 @@ pub struct FitConfig {
     /// Side of the evaluation renders (px); 0 = `view_size`. Ground-truth views are
     /// box-downsampled to it and their intrinsics scaled.
     pub eval_size: usize,
-    pub train: TrainConfig,
+    /// Engine steps.
+    pub iterations: u64,
+    /// Checkpoint interval in steps (`stitch4d train`; 0: only at the end).
+    pub checkpoint_every: u64,
+    /// Progress-message interval in steps.
+    pub log_every: u64,
+    /// Pixel stride of the initial points' unprojection (the engine's `init.max_points`,
+    /// `later_frames_keep`, `init_opacity` select and build them).
+    pub init_stride: usize,
+    /// The engine (joint layout; its `extent_fallback_m` is replaced by `far_m / 3`).
+    pub engine: EngineConfig,
 }
 
 /// Yaw of the held-out view set relative to the training one (half the 10° side offset
@@ -148,11 +161,13 @@ pub const HELD_OUT_YAW_DEG: f64 = 23.0;
 
 impl Default for FitConfig {
     fn default() -> Self {
-        let mut train = TrainConfig::default();
-        scale_schedule(&mut train, 3000);
+        let mut engine = EngineConfig {
+            batch_size: 4,
+            ..EngineConfig::default()
+        };
         // the CPU rasterizer's practical size; 120 views at 64 px fill ~60 000 in 1000 steps
-        train.densify.max_gaussians = 200_000;
-        Self {
+        engine.densify.max_gaussians = 200_000;
+        let mut cfg = Self {
             locations: vec![0],
             view_size: 64,
             views: 120,
@@ -164,21 +179,28 @@ impl Default for FitConfig {
             eval_every: 500,
             curve_train_views: 16,
             eval_size: 0,
-            train,
-        }
+            iterations: 3000,
+            checkpoint_every: 300,
+            log_every: 30,
+            init_stride: crate::train::init::InitConfig::default().pixel_stride,
+            engine,
+        };
+        scale_schedule(&mut cfg, 3000);
+        cfg
     }
 }
 
-/// Adapts the 30 000-step schedules of `TrainConfig` to `iterations` steps: densification
+/// Adapts SpacetimeGS's 30 000-step schedules to `iterations` steps: densification
 /// from 1/6 to 1/2 of the run every 1/15 (SpacetimeGS's 500 / 9000 / 100 out of 30 000,
 /// coarsened so a short run gets several rounds), opacity resets off below 3000 steps
 /// (a reset needs hundreds of steps to recover), pruning until 3/4, position-lr decay over
-/// the run. Also sets `iterations`.
-pub fn scale_schedule(cfg: &mut TrainConfig, iterations: u64) {
+/// the run. Also sets `iterations` and the log / checkpoint intervals.
+pub fn scale_schedule(cfg: &mut FitConfig, iterations: u64) {
     let it = iterations.max(1);
     cfg.iterations = iterations;
-    cfg.adam.lr_means_max_steps = it;
-    let d = &mut cfg.densify;
+    cfg.engine.adam.lr_means_max_steps = it;
+    cfg.engine.stats_window = crate::recon::loss_window(iterations);
+    let d = &mut cfg.engine.densify;
     d.start_iter = (it / 6).max(1);
     d.stop_iter = (it / 2).max(1);
     d.every = (it / 15).max(1);
@@ -399,14 +421,13 @@ pub fn ground_sphere_depth(camera: &PinholeCamera, height: f64, far_m: f64) -> I
     out
 }
 
-/// The initial model: points unprojected from `cfg.init_frames` frames of every location
-/// (all selected views), with depth from `cfg.depth`. Returns the model and the scene
-/// extent (camera rule, or `far_m / 3` for a single panorama position).
-pub fn initial_model(
+/// The initial points: unprojected from `cfg.init_frames` frames of every location (all
+/// selected views), with depth from `cfg.depth`, as (location, frame index, points).
+pub fn initial_points(
     bag: &Path,
     scene: &SceneViews,
     cfg: &FitConfig,
-) -> Result<(Gaussians, f64), FitError> {
+) -> Result<Vec<(usize, usize, Vec<TimedPoint>)>, FitError> {
     let n_frames = scene
         .frames
         .iter()
@@ -478,33 +499,85 @@ pub fn initial_model(
                 None => ground_sphere_depth(cam, height, cfg.far_m),
             };
             depths.push(depth);
-            picks.push(vi);
+            picks.push((fi, vi));
         }
     }
-    let frames: Vec<InitFrame> = picks
-        .iter()
-        .zip(&depths)
-        .map(|(&vi, d)| InitFrame {
+    let mut init = cfg.engine.init.clone();
+    init.pixel_stride = cfg.init_stride;
+    init.max_depth = init.max_depth.max(cfg.far_m as f32 * 2.0);
+    let mut out: Vec<(usize, usize, Vec<TimedPoint>)> = Vec::new();
+    for (&(fi, vi), d) in picks.iter().zip(&depths) {
+        let f = &scene.frames[fi];
+        let frame = InitFrame {
             camera: &scene.views[vi].camera,
             time: scene.views[vi].time,
             image: &scene.views[vi].image,
             depth: d,
             mask: None,
-        })
-        .collect();
-    let mut init: InitConfig = cfg.train.init.clone();
-    init.max_depth = init.max_depth.max(cfg.far_m as f32 * 2.0);
-    let model = init_from_depth(
-        &frames,
-        cfg.appearance,
-        &init,
-        &mut Rng::new(cfg.train.seed ^ 0x1217),
-    )
-    .map_err(TrainError::from)?;
-    let extent = cfg
-        .train
-        .resolve_extent(&scene.views, (cfg.far_m / 3.0).max(1.0));
-    Ok((model, extent))
+        };
+        let pts = unproject(std::slice::from_ref(&frame), &init)?;
+        match out.last_mut() {
+            Some(last) if last.0 == f.location && last.1 == f.frame_index => last.2.extend(pts),
+            _ => out.push((f.location, f.frame_index, pts)),
+        }
+    }
+    Ok(out)
+}
+
+/// The engine configuration of a fit (joint layout on real views; extent fallback
+/// `far_m / 3` for a single panorama position).
+pub fn engine_config(cfg: &FitConfig) -> EngineConfig {
+    let mut e = cfg.engine.clone();
+    e.appearance = cfg.appearance;
+    e.layout = crate::recon::SetLayout::Joint;
+    e.extent_fallback_m = (cfg.far_m / 3.0).max(1.0);
+    e
+}
+
+/// Feeds the scene's views and initial points to `engine`, frame by frame (each frame
+/// with the views of all fitted locations).
+pub fn feed_scene<B: Backend<f32>>(
+    engine: &mut Engine<B>,
+    scene: &SceneViews,
+    points: Vec<(usize, usize, Vec<TimedPoint>)>,
+) -> Result<(), FitError> {
+    let per_frame = scene.specs.len();
+    let mut ids: Vec<usize> = scene.frames.iter().map(|f| f.frame_index).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    let mut points = points;
+    for id in ids {
+        let mut observations = Vec::new();
+        let mut time = 0.5;
+        for (fi, f) in scene.frames.iter().enumerate() {
+            if f.frame_index != id {
+                continue;
+            }
+            time = f.time;
+            for v in &scene.views[fi * per_frame..(fi + 1) * per_frame] {
+                observations.push(Observation {
+                    camera: v.camera,
+                    image: v.image.clone(),
+                    confidence: v.weight_map.clone(),
+                    beta: v.view_weight,
+                    location: f.location,
+                    synthetic: v.synthetic,
+                });
+            }
+        }
+        let (mine, rest): (Vec<_>, Vec<_>) = points.into_iter().partition(|p| p.1 == id);
+        points = rest;
+        engine.add_frame(FrameInput {
+            id: id as u64,
+            time,
+            observations,
+            points: mine
+                .into_iter()
+                .map(|(location, _, points)| LocatedPoints { location, points })
+                .collect(),
+        })?;
+    }
+    Ok(())
 }
 
 /// ERP range maps `(camera, frame, range)` of `locations` at `frames` from
@@ -643,17 +716,6 @@ pub fn seen_targets(
     Ok(out)
 }
 
-/// Render options matching the trainer's (Lite: configured background; Full: none).
-pub fn render_options(model: &Gaussians, cfg: &TrainConfig) -> RenderOptions<f32> {
-    RenderOptions {
-        background: match model.appearance {
-            Appearance::Lite => cfg.background.to_vec(),
-            Appearance::Full => Vec::new(),
-        },
-        detach_dt: cfg.detach_dt,
-    }
-}
-
 /// The LPIPS network from `STITCH4D_LPIPS_WEIGHTS`, if set.
 pub fn lpips_from_env() -> Result<Option<Lpips>, FitError> {
     match std::env::var_os(LPIPS_ENV) {
@@ -714,7 +776,7 @@ fn view_targets(v: &[TrainView]) -> impl Iterator<Item = (&PinholeCamera, f32, &
     v.iter().map(|e| (&e.camera, e.time, &e.image))
 }
 
-/// Fits `cfg.locations` of `bag` for `cfg.train.iterations` steps and measures the
+/// Fits `cfg.locations` of `bag` for `cfg.iterations` engine steps and measures the
 /// learning curve and the final metrics. `progress` shows a progress bar.
 pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, FitError> {
     let scene = load_views(bag, cfg)?;
@@ -725,19 +787,31 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
     };
     let seen = seen_targets(bag, &scene.info, &cfg.locations, eval_size)?;
     let lpips = lpips_from_env()?;
-    let (model, extent) = initial_model(bag, &scene, cfg)?;
-    let initial_gaussians = model.len();
-    let mut trainer = Trainer::new(cfg.train.clone(), model, extent, CpuBackend::new())?;
+    let points = initial_points(bag, &scene, cfg)?;
+    let ecfg = engine_config(cfg);
+    let opts = ecfg.render_options();
+    let mut engine = Engine::new(ecfg, CpuBackend::new())?;
+    feed_scene(&mut engine, &scene, points)?;
+    engine.initialise()?;
+    let model_now = |e: &Engine<CpuBackend<f32>>| -> Result<Gaussians, FitError> {
+        match e.model()? {
+            Some(crate::recon::TrainedModel::Joint(g)) => Ok(g),
+            _ => Err(FitError::Config(
+                "the fit engine must hold one joint set".into(),
+            )),
+        }
+    };
+    let initial_gaussians = engine.num_gaussians();
     let mut eval_backend = CpuBackend::<f32>::new();
     // fixed training subset for the curve: evenly spread over all views
     let nc = cfg.curve_train_views.clamp(1, scene.views.len());
     let curve_views: Vec<TrainView> = (0..nc)
         .map(|k| scene.views[k * scene.views.len() / nc].clone())
         .collect();
-    let opts = render_options(&trainer.model, &cfg.train);
+    let model0 = model_now(&engine)?;
     let seen_initial = evaluate(
         &mut eval_backend,
-        &trainer.model,
+        &model0,
         &opts,
         eval_targets(&seen),
         lpips.as_ref(),
@@ -746,10 +820,10 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
     let mut curve = Vec::new();
     let mut seconds = 0.0;
     let mut sample =
-        |tr: &Trainer<CpuBackend<f32>>, seconds: f64| -> Result<CurvePoint, FitError> {
+        |model: &Gaussians, iteration: u64, seconds: f64| -> Result<CurvePoint, FitError> {
             let tp = evaluate(
                 &mut eval_backend,
-                &tr.model,
+                model,
                 &opts,
                 view_targets(&curve_views),
                 None,
@@ -757,44 +831,41 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
             )?;
             let sp = evaluate(
                 &mut eval_backend,
-                &tr.model,
+                model,
                 &opts,
                 eval_targets(&seen),
                 None,
                 false,
             )?;
             Ok(CurvePoint {
-                iteration: tr.iteration,
+                iteration,
                 seconds,
                 train_psnr: tp.psnr,
                 seen_psnr: sp.psnr,
             })
         };
-    curve.push(sample(&trainer, 0.0)?);
-    let total = cfg.train.iterations;
+    curve.push(sample(&model0, 0, 0.0)?);
+    let total = cfg.iterations;
     let pb = if progress {
         crate::util::progress_bar(total, "fit")
     } else {
         indicatif::ProgressBar::hidden()
     };
-    while trainer.iteration < total {
+    while engine.steps() < total {
         let t0 = Instant::now();
-        let rep = trainer.step(&scene.views)?;
+        let rep = engine.step()?;
         seconds += t0.elapsed().as_secs_f64();
         pb.inc(1);
-        if trainer.iteration % cfg.train.log_every.max(1) == 0 {
-            pb.set_message(format!(
-                "loss {:.4} psnr {:.2} dB {} gaussians",
-                rep.loss, rep.psnr, rep.gaussians
-            ));
+        if rep.step % cfg.log_every.max(1) == 0 {
+            pb.set_message(format!("loss {:.4} {} gaussians", rep.loss, rep.gaussians));
         }
-        let at_sample = cfg.eval_every > 0 && trainer.iteration % cfg.eval_every == 0;
-        if at_sample || trainer.iteration == total {
-            curve.push(sample(&trainer, seconds)?);
+        let at_sample = cfg.eval_every > 0 && rep.step % cfg.eval_every == 0;
+        if at_sample || rep.step == total {
+            curve.push(sample(&model_now(&engine)?, rep.step, seconds)?);
         }
     }
     pb.finish_and_clear();
-    let model = &trainer.model;
+    let model = &model_now(&engine)?;
     let seen_m = evaluate(
         &mut eval_backend,
         model,
@@ -828,7 +899,7 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
         train_views: scene.views.len(),
         initial_gaussians,
         final_gaussians: model.len(),
-        iterations: trainer.iteration,
+        iterations: engine.steps(),
         train_seconds: seconds,
         curve,
         seen_initial,
@@ -896,6 +967,7 @@ impl FitReport {
 mod tests {
     use super::*;
     use crate::geometry::Pose;
+    use crate::util::Rng;
 
     #[test]
     fn ground_sphere_depth_hits_the_ground_and_the_sphere() {

@@ -1,0 +1,923 @@
+//! Owns the engine: the optimised sets, their pools, one step, frames in while running,
+//! the sliding window, snapshots and checkpoints.
+//!
+//! One step of one set (batch B; MVJOM's sampler, the Stitch4D paper's Sec. 3.3 made
+//! concrete):
+//! 1. Draw a frame of the pool uniformly; for each batch slot draw real (probability
+//!    `real_fraction`, always when the frame has no bridge views) or bridge, then a
+//!    location uniformly among those with views of that kind at that frame, then one of
+//!    its views uniformly.
+//! 2. Per view: render, L = β·[(1−λ)·L1 + λ·(1−SSIM)] with the view's confidence as the
+//!    per-pixel weight (`train::loss::view_loss`), backward of ∂L/∂Î / B; densification
+//!    statistics from the per-view gradient (the 1/B undone, as gsplat's ×n_cameras).
+//! 3. With an [`super::LossTerm::Inter`] term, every `every` steps one L_inter pair: a
+//!    boundary of the [`Rig`], δ ~ U(0, δ_max), a viewing direction from the 20 view-set
+//!    centre directions rotated by the segment's interpolated camera orientation; cameras
+//!    at m − δ·n̂ and m + δ·n̂ with that orientation, both at the frame's time,
+//!    L = λ_inter·γ(δ)·‖∇Î₁ − ∇Î₂‖₁; its gradient flows into both renders (render 1 is
+//!    re-rendered before its backward: the backend keeps only the last forward's state).
+//! 4. Adam on all groups, then the densification schedule (`train::densify`).
+//!
+//! Resume restores the model, Adam state, step count, densification round count, the
+//! random stream and the window; the pool is refilled by the feeder (frames already seen
+//! add no Gaussians again) and the densification statistics restart empty, so a resumed
+//! run is deterministic but not bit-identical to an uninterrupted one unless the
+//! checkpoint fell on a densification boundary.
+
+use super::config::{EngineConfig, InterTerm, SetLayout};
+use super::model::{PerLocationModel, Snapshot, SnapshotCell, TrainedModel};
+use super::pool::{FrameInput, Observation, PoolFrame};
+use super::stats::{SetStats, TrainStats};
+use super::ReconError;
+use crate::geometry::{view_set, Pinhole, PinholeCamera, Pose, ViewKind, ViewSetParams};
+use crate::splat::{Appearance, Backend, Gaussians, Gradients, PixelGrads, RenderOptions};
+use crate::train::adam::Adam;
+use crate::train::checkpoint::{self, Checkpoint};
+use crate::train::densify::{Densifier, DensifyStats};
+use crate::train::init::TimedPoint;
+use crate::train::init::{camera_extent, gaussians_from_points, select_isolated, PointGrid};
+use crate::train::loss::view_loss;
+use crate::train::seam::{gamma, inter_loss, Boundary};
+use crate::util::Rng;
+use glam::DQuat;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::path::Path;
+use std::sync::Arc;
+
+/// The camera rig: training camera poses in trajectory order and the boundaries between
+/// consecutive locations (for the L_inter term).
+#[derive(Clone, Debug, Default)]
+pub struct Rig {
+    pub camera_poses: Vec<Pose>,
+    pub bounds: Vec<Boundary>,
+}
+
+/// What [`Engine::add_frame`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FrameAdded {
+    pub observations: usize,
+    /// Gaussians added from the frame's points (0 before the first step: those points
+    /// go into the initial sets).
+    pub gaussians_added: usize,
+    /// Frames that left the window.
+    pub frames_evicted: usize,
+    /// Gaussians pruned because their temporal support ended before the window.
+    pub gaussians_pruned: usize,
+}
+
+/// What one engine step measured (summed over the sets).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepReport {
+    /// Engine steps done after this one.
+    pub step: u64,
+    /// Step loss (mean batch reconstruction loss + L_inter), mean over the sets.
+    pub loss: f64,
+    /// L_inter of this step (0 without a pair).
+    pub inter: f64,
+    pub gaussians: usize,
+}
+
+/// An optimised set after initialisation.
+struct Optimised {
+    model: Gaussians,
+    adam: Adam,
+    densifier: Densifier,
+    extent: f64,
+    grads: Gradients,
+}
+
+/// One Gaussian set with its own pool, random stream and statistics.
+struct OptimSet {
+    /// `None`: the joint set; `Some(l)`: the per-location set of location l.
+    location: Option<usize>,
+    rng: Rng,
+    pool: Vec<PoolFrame>,
+    /// Points waiting for initialisation.
+    pending: Vec<TimedPoint>,
+    opt: Option<Optimised>,
+    stats: SetStats,
+    first_losses: Vec<f64>,
+    last_losses: VecDeque<f64>,
+}
+
+impl OptimSet {
+    fn accepts(&self, o: &Observation) -> bool {
+        match self.location {
+            None => true,
+            Some(l) => !o.synthetic && o.location == l,
+        }
+    }
+
+    fn views(&self) -> impl Iterator<Item = &Arc<Observation>> {
+        // real views of every frame first, then bridge views (the order 3DGS's camera
+        // extent and the reports see)
+        (0..2).flat_map(move |k| {
+            self.pool
+                .iter()
+                .flat_map(move |f| f.kinds[k].iter().flat_map(|l| l.views.iter()))
+        })
+    }
+}
+
+/// Checkpoint metadata of the engine (stored as the checkpoint's `config` JSON).
+#[derive(Serialize, Deserialize)]
+struct EngineState {
+    engine: EngineConfig,
+    steps: u64,
+    densify_rounds: u32,
+    rng_state: u64,
+    newest_time: Option<f32>,
+    last_point_frame: Option<u64>,
+    stats: SetStatsState,
+}
+
+#[derive(Serialize, Deserialize)]
+struct SetStatsState {
+    first_losses: Vec<f64>,
+    last_losses: Vec<f64>,
+    inter_pairs: u64,
+}
+
+/// The reconstruction engine over backend `B` (see the module docs).
+pub struct Engine<B: Backend<f32>> {
+    config: EngineConfig,
+    backend: B,
+    sets: Vec<OptimSet>,
+    rig: Rig,
+    steps: u64,
+    newest_time: Option<f32>,
+    /// Frames up to this id have contributed their points (to the initial set or as
+    /// added Gaussians); their points are not used again (resume re-feeds them).
+    last_point_frame: Option<u64>,
+    snapshots: SnapshotCell,
+}
+
+fn empty_snapshot() -> Snapshot {
+    Snapshot {
+        step: 0,
+        time_range: None,
+        frames: 0,
+        model: None,
+    }
+}
+
+impl<B: Backend<f32>> Engine<B> {
+    pub fn new(config: EngineConfig, backend: B) -> Result<Self, ReconError> {
+        config.validate()?;
+        let sets = match &config.layout {
+            SetLayout::Joint => vec![(None, config.seed)],
+            SetLayout::PerLocation(locs) => locs
+                .iter()
+                .map(|&l| (Some(l), config.seed.wrapping_add(l as u64 + 1)))
+                .collect(),
+        }
+        .into_iter()
+        .map(|(location, seed)| OptimSet {
+            location,
+            rng: Rng::new(seed),
+            pool: Vec::new(),
+            pending: Vec::new(),
+            opt: None,
+            stats: SetStats {
+                location,
+                ..SetStats::default()
+            },
+            first_losses: Vec::new(),
+            last_losses: VecDeque::new(),
+        })
+        .collect();
+        Ok(Self {
+            config,
+            backend,
+            sets,
+            rig: Rig::default(),
+            steps: 0,
+            newest_time: None,
+            last_point_frame: None,
+            snapshots: SnapshotCell::new(empty_snapshot()),
+        })
+    }
+
+    pub fn config(&self) -> &EngineConfig {
+        &self.config
+    }
+
+    /// Sets the camera rig (poses and boundaries; needed by the L_inter term).
+    pub fn set_rig(&mut self, rig: Rig) {
+        self.rig = rig;
+    }
+
+    /// Engine steps done.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Whether the sets have been initialised (the first step, or [`Self::initialise`]).
+    pub fn is_initialised(&self) -> bool {
+        self.sets.iter().all(|s| s.opt.is_some())
+    }
+
+    /// Frames in the pool (the largest over the sets).
+    pub fn frames(&self) -> usize {
+        self.sets.iter().map(|s| s.pool.len()).max().unwrap_or(0)
+    }
+
+    /// Ids of the frames in the pool (ascending).
+    pub fn frame_ids(&self) -> Vec<u64> {
+        let mut ids: Vec<u64> = self
+            .sets
+            .iter()
+            .flat_map(|s| s.pool.iter().map(|f| f.id))
+            .collect();
+        ids.sort_unstable();
+        ids.dedup();
+        ids
+    }
+
+    /// Model time range of the pool's frames.
+    pub fn time_range(&self) -> Option<(f32, f32)> {
+        let times = self.sets.iter().flat_map(|s| s.pool.iter().map(|f| f.time));
+        times.fold(None, |acc, t| match acc {
+            None => Some((t, t)),
+            Some((a, b)) => Some((a.min(t), b.max(t))),
+        })
+    }
+
+    pub fn num_gaussians(&self) -> usize {
+        self.sets
+            .iter()
+            .filter_map(|s| s.opt.as_ref())
+            .map(|o| o.model.len())
+            .sum()
+    }
+
+    /// Bytes the engine holds: every set's parameters, Adam moments and gradient buffer
+    /// (4 × the parameters) plus the pool's images and confidence maps (an observation in
+    /// several sets' pools is counted once per set, an upper bound).
+    pub fn memory_bytes(&self) -> usize {
+        let params: usize = self
+            .sets
+            .iter()
+            .filter_map(|s| s.opt.as_ref())
+            .map(|o| {
+                crate::splat::ParamGroup::ALL
+                    .iter()
+                    .map(|g| o.model.group(*g).len())
+                    .sum::<usize>()
+            })
+            .sum();
+        let images: usize = self
+            .sets
+            .iter()
+            .flat_map(|s| s.views())
+            .map(|v| v.image.data.len() + v.confidence.as_ref().map_or(0, |c| c.data.len()))
+            .sum();
+        4 * (4 * params + images)
+    }
+
+    /// Observations in the pools.
+    pub fn num_observations(&self) -> usize {
+        self.sets.iter().map(|s| s.views().count()).sum()
+    }
+
+    /// Adds a frame set between steps: its observations join the pool of every set that
+    /// accepts them, its points the pending initial points (before the first step) or new
+    /// Gaussians (after it). Then the window is applied. Nothing changes on error.
+    pub fn add_frame(&mut self, frame: FrameInput) -> Result<FrameAdded, ReconError> {
+        frame.validate()?;
+        if self
+            .sets
+            .iter()
+            .any(|s| s.pool.iter().any(|f| f.id == frame.id))
+        {
+            return Err(ReconError::BadFrame {
+                frame: frame.id,
+                detail: "a frame with this id is already in the pool".into(),
+            });
+        }
+        if let (Some(span), Some(newest)) = (self.config.window.span, self.newest_time) {
+            if frame.time < newest - span {
+                return Err(ReconError::BadFrame {
+                    frame: frame.id,
+                    detail: format!(
+                        "time {} is before the window start {} (newest {newest}, span {span})",
+                        frame.time,
+                        newest - span
+                    ),
+                });
+            }
+        }
+        let mut added = FrameAdded {
+            observations: frame.observations.len(),
+            ..FrameAdded::default()
+        };
+        let use_points = self.last_point_frame.is_none_or(|l| frame.id > l);
+        let obs: Vec<Arc<Observation>> = frame.observations.into_iter().map(Arc::new).collect();
+        for set in &mut self.sets {
+            let mut pf = PoolFrame::new(frame.id, frame.time);
+            for o in obs.iter().filter(|o| set.accepts(o)) {
+                pf.push(Arc::clone(o));
+            }
+            if !pf.is_empty() {
+                // keep the pool in time order (a late frame within the window slots in)
+                let at = set.pool.partition_point(|f| f.time <= frame.time);
+                set.pool.insert(at, pf);
+            }
+            if !use_points {
+                continue;
+            }
+            let only = set.location;
+            let pts = frame
+                .points
+                .iter()
+                .filter(|lp| only.is_none_or(|l| l == lp.location))
+                .flat_map(|lp| lp.points.iter().copied());
+            match &mut set.opt {
+                None => set.pending.extend(pts),
+                Some(opt) => {
+                    let pts: Vec<TimedPoint> = pts.collect();
+                    added.gaussians_added +=
+                        grow_from_points(opt, &pts, &self.config, &mut set.rng);
+                }
+            }
+        }
+        if use_points {
+            self.last_point_frame = Some(frame.id);
+        }
+        self.newest_time = Some(self.newest_time.map_or(frame.time, |t| t.max(frame.time)));
+        let (ev, pr) = self.apply_window()?;
+        added.frames_evicted = ev;
+        added.gaussians_pruned = pr;
+        Ok(added)
+    }
+
+    /// Evicts frames before the window and prunes Gaussians whose temporal support ended
+    /// before it; returns (frames evicted, Gaussians pruned).
+    fn apply_window(&mut self) -> Result<(usize, usize), ReconError> {
+        let (Some(span), Some(newest)) = (self.config.window.span, self.newest_time) else {
+            return Ok((0, 0));
+        };
+        let start = newest - span;
+        let mut evicted = 0;
+        for set in &mut self.sets {
+            let before = set.pool.len();
+            set.pool.retain(|f| f.time >= start);
+            evicted = evicted.max(before - set.pool.len());
+        }
+        Ok((evicted, self.prune_expired()?))
+    }
+
+    /// Prunes the Gaussians whose temporal support (`window.support_opacity`) ends before
+    /// the window start (after frames arrive, and after every step, since steps move
+    /// temporal centres and scales); returns how many.
+    fn prune_expired(&mut self) -> Result<usize, ReconError> {
+        let (Some(span), Some(newest)) = (self.config.window.span, self.newest_time) else {
+            return Ok(0);
+        };
+        let start = newest - span;
+        let reach = (1.0 / self.config.window.support_opacity).ln().sqrt();
+        let mut pruned = 0;
+        for set in &mut self.sets {
+            let Some(opt) = &mut set.opt else { continue };
+            let m = &opt.model;
+            let mask: Vec<bool> = (0..m.len())
+                .map(|i| m.t_center[i] + m.t_scale[i].exp() * reach < start)
+                .collect();
+            let n = mask.iter().filter(|&&x| x).count();
+            // keep at least one Gaussian so the set stays renderable
+            if n == 0 || n == mask.len() {
+                continue;
+            }
+            opt.model.remove(&mask)?;
+            opt.adam.remove(&mask, opt.model.appearance)?;
+            retain_stats(&mut opt.densifier.stats, &mask);
+            pruned += n;
+        }
+        Ok(pruned)
+    }
+
+    /// Initialises every set not yet initialised from its pending points and pool (done
+    /// by the first step; call it to get the initial model without training).
+    pub fn initialise(&mut self) -> Result<(), ReconError> {
+        for set in &mut self.sets {
+            if set.opt.is_some() {
+                continue;
+            }
+            let pts = select_isolated(
+                std::mem::take(&mut set.pending),
+                self.config.init.later_frames_keep,
+            );
+            if pts.is_empty() {
+                return Err(ReconError::NoData(match set.location {
+                    None => "no initial points (depth empty everywhere?)".into(),
+                    Some(l) => format!("location {l}: no initial points (depth empty everywhere?)"),
+                }));
+            }
+            let pts = subsample(pts, self.config.init.max_points, &mut set.rng);
+            let appearance = self.config.appearance;
+            let mut model =
+                gaussians_from_points(&pts, appearance, &self.config.init_for_new_gaussians());
+            if appearance == Appearance::Full {
+                model.init_mlp(&mut set.rng);
+            }
+            let extent = self.config.extent.unwrap_or_else(|| {
+                camera_extent(
+                    set.views().map(|v| &v.camera),
+                    self.config.extent_fallback_m,
+                )
+            });
+            let adam = Adam::new(self.config.adam.clone(), extent, &model);
+            let densifier = Densifier::new(self.config.densify.clone(), model.len());
+            let grads = model.zeros_like();
+            set.opt = Some(Optimised {
+                model,
+                adam,
+                densifier,
+                extent,
+                grads,
+            });
+        }
+        if self.last_point_frame.is_none() {
+            self.last_point_frame = self
+                .sets
+                .iter()
+                .flat_map(|s| s.pool.iter().map(|f| f.id))
+                .max();
+        }
+        Ok(())
+    }
+
+    /// One optimisation step of every set (see the module docs); initialises first when
+    /// needed. Publishes a snapshot every `snapshot_every` steps.
+    pub fn step(&mut self) -> Result<StepReport, ReconError> {
+        if !self.is_initialised() {
+            self.initialise()?;
+        }
+        if let Some(set) = self.sets.iter().find(|s| s.pool.is_empty()) {
+            return Err(ReconError::NoData(match set.location {
+                None => "no training views".into(),
+                Some(l) => format!("location {l}: no training views"),
+            }));
+        }
+        let opts = self.config.render_options();
+        let n_sets = self.sets.len() as f64;
+        let mut report = StepReport::default();
+        for set in &mut self.sets {
+            let (loss, inter) = step_set(
+                set,
+                &self.config,
+                &self.rig,
+                &mut self.backend,
+                &opts,
+                self.steps,
+            )?;
+            report.loss += loss / n_sets;
+            report.inter += inter;
+        }
+        self.steps += 1;
+        self.prune_expired()?;
+        report.step = self.steps;
+        report.gaussians = self.num_gaussians();
+        let every = self.config.snapshot_every;
+        if every > 0 && self.steps % every == 0 {
+            self.publish();
+        }
+        Ok(report)
+    }
+
+    /// The current model (a copy; `None` before initialisation).
+    pub fn model(&self) -> Result<Option<TrainedModel>, ReconError> {
+        if !self.is_initialised() {
+            return Ok(None);
+        }
+        let mut sets = Vec::new();
+        for s in &self.sets {
+            let Some(o) = &s.opt else { continue };
+            sets.push((s.location, o.model.clone()));
+        }
+        self.assemble(sets).map(Some)
+    }
+
+    /// The model, consuming the engine (no copy).
+    pub fn into_model(self) -> Result<TrainedModel, ReconError> {
+        if !self.is_initialised() {
+            return Err(ReconError::NoData(
+                "the engine has not been initialised".into(),
+            ));
+        }
+        let rig_locations = self.location_centres();
+        let sets: Vec<(Option<usize>, Gaussians)> = self
+            .sets
+            .into_iter()
+            .filter_map(|s| s.opt.map(|o| (s.location, o.model)))
+            .collect();
+        assemble_with(sets, &rig_locations)
+    }
+
+    fn location_centres(&self) -> Vec<glam::DVec3> {
+        self.rig
+            .camera_poses
+            .iter()
+            .map(|p| p.translation)
+            .collect()
+    }
+
+    fn assemble(&self, sets: Vec<(Option<usize>, Gaussians)>) -> Result<TrainedModel, ReconError> {
+        assemble_with(sets, &self.location_centres())
+    }
+
+    /// Publishes the current state as the latest snapshot.
+    pub fn publish(&mut self) {
+        let model = match self.model() {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::warn!("snapshot not published: {e}");
+                return;
+            }
+        };
+        self.snapshots.store(Snapshot {
+            step: self.steps,
+            time_range: self.time_range(),
+            frames: self.frames(),
+            model,
+        });
+    }
+
+    /// A handle that always reads the latest published snapshot (for render threads).
+    pub fn snapshots(&self) -> SnapshotCell {
+        self.snapshots.clone()
+    }
+
+    /// What each set was trained on so far.
+    pub fn stats(&self) -> TrainStats {
+        let mut t = TrainStats::default();
+        for s in &self.sets {
+            let mut st = s.stats.clone();
+            st.loss_start = mean_of(s.first_losses.iter());
+            st.loss_end = mean_of(s.last_losses.iter());
+            t.iterations += st.steps;
+            t.inter_pairs += st.inter_pairs;
+            for f in &s.pool {
+                t.real_views += f.count(0);
+                t.bridge_views += f.count(1);
+            }
+            t.sets.push(st);
+        }
+        t.gaussians = self.num_gaussians();
+        t
+    }
+
+    /// Mean PSNR of the current model over `views` (no training; a progress figure).
+    pub fn psnr_over<'a>(
+        &mut self,
+        views: impl Iterator<Item = (&'a PinholeCamera, f32, &'a crate::img::ImageF32)>,
+    ) -> Result<f64, ReconError> {
+        let model = self
+            .model()?
+            .ok_or_else(|| ReconError::NoData("the engine has not been initialised".into()))?;
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (cam, t, img) in views {
+            let r = model.render(&mut self.backend, cam, t)?;
+            sum += crate::metrics::psnr(&r, img).map_err(crate::train::loss::LossError::from)?;
+            n += 1;
+        }
+        Ok(if n == 0 { 0.0 } else { sum / n as f64 })
+    }
+
+    /// Writes the resumable state atomically to `path` (joint layout only).
+    pub fn save(&self, path: &Path) -> Result<(), ReconError> {
+        let [set] = self.sets.as_slice() else {
+            return Err(ReconError::Checkpoint(
+                "checkpoints hold one set; the per-location layout is not checkpointed".into(),
+            ));
+        };
+        let Some(opt) = &set.opt else {
+            return Err(ReconError::Checkpoint(
+                "nothing to save before the first step".into(),
+            ));
+        };
+        let state = EngineState {
+            engine: self.config.clone(),
+            steps: self.steps,
+            densify_rounds: opt.densifier.rounds,
+            rng_state: set.rng.state(),
+            newest_time: self.newest_time,
+            last_point_frame: self.last_point_frame,
+            stats: SetStatsState {
+                first_losses: set.first_losses.clone(),
+                last_losses: set.last_losses.iter().copied().collect(),
+                inter_pairs: set.stats.inter_pairs,
+            },
+        };
+        let config = serde_json::to_value(&state)
+            .map_err(|e| ReconError::Checkpoint(format!("state: {e}")))?;
+        checkpoint::save(
+            path,
+            &Checkpoint {
+                iteration: self.steps,
+                model: opt.model.clone(),
+                adam: opt.adam.clone(),
+                config,
+            },
+        )?;
+        Ok(())
+    }
+
+    /// Restores an engine written by [`Self::save`]; feed the frames again (those already
+    /// seen add no Gaussians) and go on stepping.
+    pub fn resume(path: &Path, backend: B) -> Result<Self, ReconError> {
+        let ck = checkpoint::load(path)?;
+        let state: EngineState = serde_json::from_value(ck.config.clone()).map_err(|e| {
+            ReconError::Checkpoint(format!(
+                "{}: not an engine checkpoint ({e})",
+                path.display()
+            ))
+        })?;
+        let mut engine = Self::new(state.engine, backend)?;
+        let [set] = engine.sets.as_mut_slice() else {
+            return Err(ReconError::Checkpoint(
+                "checkpoint config is not a joint layout".into(),
+            ));
+        };
+        let mut densifier = Densifier::new(engine.config.densify.clone(), ck.model.len());
+        densifier.rounds = state.densify_rounds;
+        set.rng = Rng::from_state(state.rng_state);
+        set.stats.steps = state.steps;
+        set.stats.inter_pairs = state.stats.inter_pairs;
+        set.first_losses = state.stats.first_losses;
+        set.last_losses = state.stats.last_losses.into();
+        set.opt = Some(Optimised {
+            grads: ck.model.zeros_like(),
+            extent: ck.adam.extent,
+            model: ck.model,
+            adam: ck.adam,
+            densifier,
+        });
+        engine.steps = state.steps;
+        engine.newest_time = state.newest_time;
+        engine.last_point_frame = state.last_point_frame;
+        Ok(engine)
+    }
+}
+
+fn assemble_with(
+    sets: Vec<(Option<usize>, Gaussians)>,
+    centres: &[glam::DVec3],
+) -> Result<TrainedModel, ReconError> {
+    match sets.as_slice() {
+        [(None, _)] => {
+            let mut sets = sets;
+            let Some((_, g)) = sets.pop() else {
+                unreachable!("one set checked above")
+            };
+            Ok(TrainedModel::Joint(g))
+        }
+        _ => {
+            let placed = sets
+                .into_iter()
+                .map(|(l, g)| {
+                    let l = l.unwrap_or(0);
+                    let c = centres.get(l).copied().ok_or_else(|| {
+                        ReconError::NoData(format!(
+                            "location {l} has no camera pose in the rig (set_rig)"
+                        ))
+                    })?;
+                    Ok((c, g))
+                })
+                .collect::<Result<Vec<_>, ReconError>>()?;
+            PerLocationModel::new(placed).map(TrainedModel::PerLocation)
+        }
+    }
+}
+
+/// Mean in insertion order as Σ xᵢ/n (the order the reports were computed in before the
+/// engine, kept so report.json stays byte-identical).
+fn mean_of<'a>(xs: impl ExactSizeIterator<Item = &'a f64>) -> f64 {
+    let n = xs.len();
+    if n == 0 {
+        return 0.0;
+    }
+    xs.fold(0.0, |acc, x| acc + x / n as f64)
+}
+
+/// Partial Fisher–Yates: a uniform subsample of `max` without replacement.
+fn subsample(mut pts: Vec<TimedPoint>, max: usize, rng: &mut Rng) -> Vec<TimedPoint> {
+    if pts.len() > max {
+        for i in 0..max {
+            let j = i + rng.below(pts.len() - i);
+            pts.swap(i, j);
+        }
+        pts.truncate(max);
+    }
+    pts
+}
+
+/// Drops the rows of the densification statistics whose mask entry is true.
+fn retain_stats(stats: &mut DensifyStats, remove: &[bool]) {
+    let keep = |i: &usize| !remove.get(*i).copied().unwrap_or(false);
+    let n = stats.len();
+    stats.grad_accum = (0..n).filter(keep).map(|i| stats.grad_accum[i]).collect();
+    stats.count = (0..n).filter(keep).map(|i| stats.count[i]).collect();
+    stats.max_radius = (0..n).filter(keep).map(|i| stats.max_radius[i]).collect();
+}
+
+/// Adds Gaussians for a frame that arrives after initialisation: of its points, the
+/// `later_frames_keep` fraction farthest from the current means (SpacetimeGS's rule for
+/// later frames), subsampled to the room left under `densify.max_gaussians`. Returns how
+/// many were added.
+fn grow_from_points(
+    opt: &mut Optimised,
+    points: &[TimedPoint],
+    cfg: &EngineConfig,
+    rng: &mut Rng,
+) -> usize {
+    let room = cfg.densify.max_gaussians.saturating_sub(opt.model.len());
+    if points.is_empty() || room == 0 {
+        return 0;
+    }
+    let m = &opt.model;
+    let means: Vec<glam::DVec3> = (0..m.len())
+        .map(|i| {
+            glam::DVec3::new(
+                m.means[3 * i] as f64,
+                m.means[3 * i + 1] as f64,
+                m.means[3 * i + 2] as f64,
+            )
+        })
+        .collect();
+    let grid = PointGrid::new(means.clone(), PointGrid::auto_cell(&means, 4.0));
+    let mut scored: Vec<(f64, TimedPoint)> = points
+        .iter()
+        .map(|p| {
+            let d = grid
+                .knn_sq(p.pos, 1, None)
+                .first()
+                .copied()
+                .unwrap_or(f64::MAX);
+            (d, *p)
+        })
+        .collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let keep = cfg.init.later_frames_keep.clamp(0.0, 1.0);
+    let n = ((scored.len() as f32 * keep).round() as usize).min(scored.len());
+    let chosen: Vec<TimedPoint> = scored.into_iter().take(n).map(|s| s.1).collect();
+    let chosen = subsample(chosen, room, rng);
+    if chosen.is_empty() {
+        return 0;
+    }
+    let mut extra = gaussians_from_points(&chosen, m.appearance, &cfg.init_for_new_gaussians());
+    // a Full model's features feed the one shared decoder; the new rows take no MLP
+    extra.mlp = opt.model.mlp.clone();
+    let k = extra.len();
+    if opt.model.append(&extra).is_err() {
+        return 0;
+    }
+    opt.adam.append_zeros(k, opt.model.appearance);
+    let s = &mut opt.densifier.stats;
+    s.grad_accum.resize(s.grad_accum.len() + k, 0.0);
+    s.count.resize(s.count.len() + k, 0);
+    s.max_radius.resize(s.max_radius.len() + k, 0.0);
+    k
+}
+
+/// The L_inter camera pair of one step (module docs).
+fn inter_pair(
+    rig: &Rig,
+    term: &InterTerm,
+    rng: &mut Rng,
+) -> Option<(PinholeCamera, PinholeCamera, f64)> {
+    let b = *rig.bounds.get(rng.below(rig.bounds.len().max(1)))?;
+    let delta = rng.range(0.0, term.max_offset_m);
+    let dirs = view_set(&ViewSetParams {
+        size: term.view_size,
+        ..ViewSetParams::default()
+    });
+    let centres: Vec<_> = dirs.iter().filter(|v| v.kind == ViewKind::Centre).collect();
+    let spec = centres[rng.below(centres.len())];
+    let (pa, pb) = (
+        rig.camera_poses.get(b.segment)?,
+        rig.camera_poses.get(b.segment + 1)?,
+    );
+    let rot: DQuat = pa.rotation.slerp(pb.rotation, 0.5).normalize() * spec.rotation;
+    let intr = Pinhole::from_fov(term.view_size, term.view_size, term.fov_deg);
+    Some((
+        PinholeCamera {
+            intrinsics: intr,
+            pose: Pose::new(rot, b.midpoint - b.normal * delta),
+        },
+        PinholeCamera {
+            intrinsics: intr,
+            pose: Pose::new(rot, b.midpoint + b.normal * delta),
+        },
+        delta,
+    ))
+}
+
+/// One step of one set; returns (step loss, L_inter value).
+fn step_set<B: Backend<f32>>(
+    set: &mut OptimSet,
+    cfg: &EngineConfig,
+    rig: &Rig,
+    backend: &mut B,
+    opts: &RenderOptions<f32>,
+    it: u64,
+) -> Result<(f64, f64), ReconError> {
+    let lambda_ssim = cfg.lambda_ssim();
+    let Some(opt) = set.opt.as_mut() else {
+        return Err(ReconError::NoData("set not initialised".into()));
+    };
+    let (model, grads) = (&mut opt.model, &mut opt.grads);
+    if grads.len() != model.len() || grads.mlp.len() != model.mlp.len() {
+        *grads = model.zeros_like();
+    } else {
+        grads.fill_zero();
+    }
+    let rng = &mut set.rng;
+    let frame = &set.pool[rng.below(set.pool.len())];
+    let b = cfg.batch_size;
+    let inv_b = 1.0 / b as f32;
+    let mut loss = 0.0;
+    for _ in 0..b {
+        let want_bridge = !frame.kinds[1].is_empty()
+            && (frame.kinds[0].is_empty() || rng.f64() >= cfg.real_fraction);
+        let locs = &frame.kinds[usize::from(want_bridge)];
+        let list = &locs[rng.below(locs.len())].views;
+        let v = &list[rng.below(list.len())];
+        let w = v.beta;
+        set.stats.record_draw(v.location, v.synthetic, w as f64);
+        let out = backend.forward(model, &v.camera, frame.time as f64, opts)?;
+        let render = out.color_image();
+        let radii = out.radii.clone();
+        let l = view_loss(&render, &v.image, v.confidence.as_ref(), w, lambda_ssim)?;
+        loss += l.value / b as f64;
+        let up: Vec<f32> = l.grad.data.iter().map(|g| g * inv_b).collect();
+        let vs = backend.backward(
+            model,
+            &PixelGrads {
+                color: &up,
+                alpha: None,
+                depth: None,
+            },
+            grads,
+        )?;
+        let norms: Vec<f32> = vs.mean2d_grad_norm.iter().map(|g| g * b as f32).collect();
+        opt.densifier.stats.add_view_norms(
+            &norms,
+            &radii,
+            v.camera.intrinsics.width,
+            v.camera.intrinsics.height,
+        )?;
+    }
+    let mut inter = 0.0;
+    if let Some(term) = cfg.inter() {
+        if term.weight > 0.0 && it % term.every.max(1) == 0 {
+            if let Some((c1, c2, delta)) = inter_pair(rig, term, rng) {
+                let t = frame.time as f64;
+                let weight = term.weight * gamma(delta, term.tau_m);
+                let i1 = backend.forward(model, &c1, t, opts)?.color_image();
+                let i2 = backend.forward(model, &c2, t, opts)?.color_image();
+                let il = inter_loss(&i1, &i2, weight)?;
+                loss += il.value;
+                inter = il.value;
+                backend.backward(
+                    model,
+                    &PixelGrads {
+                        color: &il.grad2,
+                        alpha: None,
+                        depth: None,
+                    },
+                    grads,
+                )?;
+                backend.forward(model, &c1, t, opts)?;
+                backend.backward(
+                    model,
+                    &PixelGrads {
+                        color: &il.grad1,
+                        alpha: None,
+                        depth: None,
+                    },
+                    grads,
+                )?;
+                set.stats.inter_pairs += 1;
+            }
+        }
+    }
+    opt.adam.step(model, grads)?;
+    opt.densifier
+        .step(it + 1, model, &mut opt.adam, opt.extent, rng)?;
+    let w = cfg.stats_window.max(1) as usize;
+    if set.first_losses.len() < w {
+        set.first_losses.push(loss);
+    }
+    set.last_losses.push_back(loss);
+    if set.last_losses.len() > w {
+        set.last_losses.pop_front();
+    }
+    set.stats.steps += 1;
+    Ok((loss, inter))
+}
+
+#[cfg(test)]
+#[path = "engine_tests.rs"]
+mod tests;

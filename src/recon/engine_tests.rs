@@ -1,0 +1,439 @@
+//! Engine tests: it learns a toy scene (Lite and Full), resumes bit-identically between
+//! densification rounds, applies the L_inter term on schedule, rejects bad frames without
+//! changing anything, takes frames while running, keeps memory bounded on a stream 12×
+//! its window, and publishes only consistent snapshots.
+
+use super::*;
+use crate::geometry::Pinhole;
+use crate::img::ImageF32;
+use crate::recon::{LocatedPoints, LossTerm};
+use crate::splat::{CpuBackend, Gaussian};
+use crate::train::densify::DensifyConfig;
+use crate::train::init::{unproject, InitConfig, InitFrame};
+use glam::DVec3;
+
+/// Ground truth: five coloured Gaussians around the origin; six 40×40 cameras on a circle
+/// of radius 4 looking at the origin.
+fn toy_scene() -> (Gaussians, Vec<PinholeCamera>) {
+    let mut gt = Gaussians::new(Appearance::Lite, false);
+    let blobs = [
+        ([0.0, 0.0, 0.0], [0.9, 0.2, 0.2]),
+        ([0.6, 0.3, 0.2], [0.2, 0.9, 0.2]),
+        ([-0.5, 0.4, -0.3], [0.2, 0.3, 0.9]),
+        ([0.2, -0.6, 0.4], [0.9, 0.9, 0.2]),
+        ([-0.3, -0.3, 0.5], [0.8, 0.4, 0.9]),
+    ];
+    for (p, c) in blobs {
+        gt.push(&Gaussian::isotropic(p, 0.35, 3.0, &c));
+    }
+    let cams = (0..6)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / 6.0;
+            let pos = DVec3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.8);
+            PinholeCamera {
+                intrinsics: Pinhole::from_fov(40, 40, 50.0),
+                pose: Pose::look_along(pos, -pos),
+            }
+        })
+        .collect();
+    (gt, cams)
+}
+
+/// The toy scene's frame at time `t` (views of all six cameras, points from three of
+/// them, depth = the ground truth's expected depth where opaque) and an engine config.
+fn toy_frame(id: u64, t: f32, appearance: Appearance) -> FrameInput {
+    let (gt, cams) = toy_scene();
+    let mut backend = CpuBackend::<f32>::new();
+    // Full decodes empty pixels to sigmoid(MLP(ray)) ≈ 0.5, so its targets get a grey
+    // background (a black one would dominate the first hundreds of steps).
+    let bg = match appearance {
+        Appearance::Lite => 0.0,
+        Appearance::Full => 0.5,
+    };
+    let opts = RenderOptions {
+        background: vec![bg; 3],
+        ..Default::default()
+    };
+    let mut observations = Vec::new();
+    let mut points = Vec::new();
+    for (k, cam) in cams.iter().enumerate() {
+        let out = backend.forward(&gt, cam, 0.5, &opts).unwrap();
+        let d: Vec<f32> = out
+            .depth
+            .iter()
+            .zip(&out.alpha)
+            .map(|(z, a)| if *a > 0.5 { z / a } else { f32::NAN })
+            .collect();
+        let depth = ImageF32::from_vec(40, 40, 1, d).unwrap();
+        let image = out.color_image();
+        if k % 2 == 0 {
+            let init = InitConfig {
+                pixel_stride: 3,
+                ..Default::default()
+            };
+            let f = InitFrame {
+                camera: cam,
+                time: t,
+                image: &image,
+                depth: &depth,
+                mask: None,
+            };
+            points.extend(unproject(std::slice::from_ref(&f), &init).unwrap());
+        }
+        observations.push(Observation {
+            camera: *cam,
+            image,
+            confidence: None,
+            beta: 1.0,
+            location: 0,
+            synthetic: false,
+        });
+    }
+    FrameInput {
+        id,
+        time: t,
+        observations,
+        points: vec![LocatedPoints {
+            location: 0,
+            points,
+        }],
+    }
+}
+
+fn toy_config(appearance: Appearance) -> EngineConfig {
+    EngineConfig {
+        appearance,
+        batch_size: 2,
+        densify: DensifyConfig {
+            start_iter: 40,
+            stop_iter: 120,
+            every: 40,
+            opacity_reset_every: 0,
+            ..Default::default()
+        },
+        stats_window: 10,
+        ..Default::default()
+    }
+}
+
+fn toy_engine(appearance: Appearance) -> (Engine<CpuBackend<f32>>, FrameInput) {
+    let frame = toy_frame(0, 0.5, appearance);
+    let mut e = Engine::new(toy_config(appearance), CpuBackend::new()).unwrap();
+    e.add_frame(frame.clone()).unwrap();
+    e.initialise().unwrap();
+    (e, frame)
+}
+
+fn psnr(e: &mut Engine<CpuBackend<f32>>, f: &FrameInput) -> f64 {
+    e.psnr_over(f.observations.iter().map(|o| (&o.camera, f.time, &o.image)))
+        .unwrap()
+}
+
+fn joint(e: &Engine<CpuBackend<f32>>) -> Gaussians {
+    match e.model().unwrap() {
+        Some(TrainedModel::Joint(g)) => g,
+        other => panic!("expected a joint model, got {other:?}"),
+    }
+}
+
+#[test]
+fn fits_a_toy_scene() {
+    let (mut e, f) = toy_engine(Appearance::Lite);
+    let before = psnr(&mut e, &f);
+    let n0 = e.num_gaussians();
+    for _ in 0..150 {
+        e.step().unwrap();
+    }
+    let after = psnr(&mut e, &f);
+    eprintln!(
+        "toy fit: PSNR {before:.2} → {after:.2} dB, {n0} → {} Gaussians",
+        e.num_gaussians()
+    );
+    assert!(after > before + 3.0, "{before} → {after}");
+    assert!(after > 32.0 && after < 60.0, "PSNR {after}");
+    let opt = e.sets[0].opt.as_ref().unwrap();
+    opt.adam.check(&opt.model).unwrap();
+    let st = e.stats();
+    assert_eq!(st.iterations, 150);
+    assert!(st.sets[0].loss_end < 0.5 * st.sets[0].loss_start, "{st:?}");
+    assert_eq!(st.real_views, 6);
+}
+
+/// The Full appearance (9 features + MLP decoder) trains through the same engine.
+#[test]
+fn full_appearance_improves() {
+    let (mut e, f) = toy_engine(Appearance::Full);
+    let before = psnr(&mut e, &f);
+    let mlp0 = joint(&e).mlp;
+    for _ in 0..60 {
+        e.step().unwrap();
+    }
+    let after = psnr(&mut e, &f);
+    eprintln!("toy fit (Full): PSNR {before:.2} → {after:.2} dB");
+    assert!(after > before + 2.0 && after > 28.0, "{before} → {after}");
+    assert_ne!(joint(&e).mlp, mlp0);
+}
+
+/// Between densification rounds a resumed run is bit-identical to an uninterrupted one
+/// (model, Adam state, random stream and step count are in the checkpoint).
+#[test]
+fn resume_continues_the_run_bit_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ck.safetensors");
+    let (mut a, frame) = toy_engine(Appearance::Lite);
+    for _ in 0..6 {
+        a.step().unwrap();
+    }
+    a.save(&path).unwrap();
+    let mut b = Engine::resume(&path, CpuBackend::new()).unwrap();
+    assert_eq!(b.steps(), 6);
+    assert_eq!(
+        b.model().unwrap().map(|m| m.num_gaussians()),
+        Some(a.num_gaussians())
+    );
+    // the feeder re-adds the frame: its points are not used again
+    let added = b.add_frame(frame).unwrap();
+    assert_eq!(added.gaussians_added, 0);
+    for _ in 0..4 {
+        a.step().unwrap();
+        b.step().unwrap();
+    }
+    assert_eq!(joint(&a), joint(&b));
+    let (oa, ob) = (
+        a.sets[0].opt.as_ref().unwrap(),
+        b.sets[0].opt.as_ref().unwrap(),
+    );
+    assert_eq!(oa.adam, ob.adam);
+    assert_eq!(b.steps(), 10);
+    assert_eq!(ob.adam.state(crate::splat::ParamGroup::Means).step, 10);
+    // a truncated checkpoint is an error naming the file, not a panic
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(matches!(
+        Engine::<CpuBackend<f32>>::resume(&path, CpuBackend::new()),
+        Err(ReconError::CheckpointFile(_))
+    ));
+}
+
+/// The L_inter term draws one pair every `every` steps, and with all view weights 0 it
+/// is the only thing that moves the model.
+#[test]
+fn inter_term_runs_on_schedule_and_moves_the_model() {
+    let rig = Rig {
+        camera_poses: vec![
+            Pose::look_along(DVec3::new(-2.0, 0.0, 0.0), DVec3::X),
+            Pose::look_along(DVec3::new(2.0, 0.0, 0.0), DVec3::X),
+        ],
+        bounds: crate::train::seam::boundaries(&[
+            DVec3::new(-2.0, 0.0, 0.0),
+            DVec3::new(2.0, 0.0, 0.0),
+        ]),
+    };
+    let run = |weight: f64| {
+        let mut cfg = toy_config(Appearance::Lite);
+        cfg.losses.push(LossTerm::Inter(InterTerm {
+            weight,
+            tau_m: 2.0,
+            max_offset_m: 1.0,
+            every: 3,
+            view_size: 16,
+            fov_deg: 90.0,
+        }));
+        let mut f = toy_frame(0, 0.5, Appearance::Lite);
+        for o in &mut f.observations {
+            o.beta = 0.0;
+        }
+        let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+        e.set_rig(rig.clone());
+        e.add_frame(f).unwrap();
+        e.initialise().unwrap();
+        let g0 = joint(&e);
+        for _ in 0..10 {
+            e.step().unwrap();
+        }
+        (g0, joint(&e), e.stats())
+    };
+    let (g0, g1, st) = run(1.0);
+    assert_eq!(st.inter_pairs, 4, "steps 0, 3, 6, 9");
+    assert_ne!(g0.means, g1.means, "L_inter alone must move the means");
+    let (h0, h1, st0) = run(0.0);
+    assert_eq!(st0.inter_pairs, 0);
+    assert_eq!(h0.means, h1.means, "β = 0 and no L_inter: nothing moves");
+}
+
+#[test]
+fn bad_frames_are_rejected_and_change_nothing() {
+    let (mut e, good) = toy_engine(Appearance::Lite);
+    let n_obs = e.num_observations();
+    let mut bad = toy_frame(1, 0.7, Appearance::Lite);
+    bad.observations[2].image = ImageF32::new(39, 40, 3);
+    let err = e.add_frame(bad).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ReconError::BadObservation {
+                frame: 1,
+                index: 2,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let mut nan = toy_frame(2, f32::NAN, Appearance::Lite);
+    nan.time = f32::NAN;
+    assert!(matches!(
+        e.add_frame(nan),
+        Err(ReconError::BadFrame { frame: 2, .. })
+    ));
+    let mut neg = toy_frame(3, 0.7, Appearance::Lite);
+    neg.observations[0].beta = -1.0;
+    assert!(e.add_frame(neg).is_err());
+    let mut conf = toy_frame(4, 0.7, Appearance::Lite);
+    conf.observations[1].confidence = Some(ImageF32::new(40, 40, 2));
+    assert!(e.add_frame(conf).is_err());
+    assert!(matches!(
+        e.add_frame(good),
+        Err(ReconError::BadFrame { frame: 0, .. })
+    ));
+    assert_eq!(e.num_observations(), n_obs);
+    let mut empty = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
+    assert!(matches!(empty.step(), Err(ReconError::NoData(_))));
+}
+
+/// A frame added after the start extends the time range and adds Gaussians from its own
+/// points (under the cap); the steps go on.
+#[test]
+fn frames_join_while_running() {
+    let (mut e, _) = toy_engine(Appearance::Lite);
+    for _ in 0..5 {
+        e.step().unwrap();
+    }
+    let n = e.num_gaussians();
+    let mut late = toy_frame(1, 1.0, Appearance::Lite);
+    // points of the late frame moved away from the set: all far from existing means
+    for lp in &mut late.points {
+        for p in &mut lp.points {
+            p.pos += DVec3::new(0.0, 0.0, 5.0);
+        }
+    }
+    let added = e.add_frame(late).unwrap();
+    let expected = {
+        let k = toy_frame(1, 1.0, Appearance::Lite).points[0].points.len();
+        ((k as f32 * 0.25).round() as usize)
+            .min(toy_config(Appearance::Lite).densify.max_gaussians - n)
+    };
+    assert_eq!(added.gaussians_added, expected);
+    assert_eq!(e.num_gaussians(), n + expected);
+    assert_eq!(e.time_range(), Some((0.5, 1.0)));
+    for _ in 0..5 {
+        e.step().unwrap();
+    }
+    let opt = e.sets[0].opt.as_ref().unwrap();
+    opt.adam.check(&opt.model).unwrap();
+    assert_eq!(opt.densifier.stats.len(), opt.model.len());
+}
+
+/// A stream of 120 frames through a window of 10: the pool never holds more than the
+/// window's frames, the Gaussians stay under the cap, and Gaussians whose support ended
+/// before the window are gone.
+#[test]
+fn window_bounds_memory_on_a_long_stream() {
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.window.span = Some(0.475);
+    cfg.densify.max_gaussians = 20_000;
+    cfg.init.max_points = 600;
+    let mut e = Engine::new(cfg.clone(), CpuBackend::new()).unwrap();
+    let base = toy_frame(0, 0.0, Appearance::Lite);
+    let (mut max_frames, mut max_obs, mut max_g, mut pruned) = (0, 0, 0, 0);
+    let mut counts = Vec::new();
+    for k in 0..120u64 {
+        let t = k as f32 * 0.05;
+        let mut f = base.clone();
+        f.id = k;
+        f.time = t;
+        f.observations.truncate(2);
+        for lp in &mut f.points {
+            for p in &mut lp.points {
+                p.time = t;
+                // the scene drifts, so every frame has new regions
+                p.pos += DVec3::new(0.0, 0.0, 0.3 * k as f64);
+            }
+        }
+        let a = e.add_frame(f).unwrap();
+        pruned += a.gaussians_pruned;
+        e.step().unwrap();
+        max_frames = max_frames.max(e.frames());
+        max_obs = max_obs.max(e.num_observations());
+        max_g = max_g.max(e.num_gaussians());
+        counts.push(e.num_gaussians());
+    }
+    eprintln!(
+        "stream: ≤ {max_frames} frames, ≤ {max_obs} views, ≤ {max_g} Gaussians, {pruned} pruned"
+    );
+    assert_eq!(
+        max_frames, 10,
+        "span 0.475 at 0.05 per frame keeps 10 frames"
+    );
+    assert_eq!(max_obs, 20);
+    // steady state: the last 40 frames hold no more Gaussians than frames 40–80 (+10 %),
+    // far below the cap
+    let peak = |r: std::ops::Range<usize>| counts[r].iter().copied().max().unwrap_or(0);
+    let (mid, late) = (peak(40..80), peak(80..120));
+    eprintln!("Gaussians: peak {mid} in frames 40–80, {late} in 80–120");
+    assert!(
+        late as f64 <= 1.1 * mid as f64,
+        "{mid} → {late}: {counts:?}"
+    );
+    assert!(max_g < 20_000, "{max_g}");
+    assert!(pruned > 0);
+    let start = 119.0 * 0.05 - 0.475;
+    let reach = (1.0f32 / cfg.window.support_opacity).ln().sqrt();
+    let g = joint(&e);
+    assert!((0..g.len()).all(|i| g.t_center[i] + g.t_scale[i].exp() * reach >= start));
+    assert!(e.time_range().unwrap().0 >= start - 1e-6);
+    // a frame older than the window start is refused
+    let mut old = base.clone();
+    old.id = 500;
+    old.time = 0.0;
+    assert!(matches!(
+        e.add_frame(old),
+        Err(ReconError::BadFrame { frame: 500, .. })
+    ));
+}
+
+/// A reader thread sees only snapshots equal to the model the engine had right after some
+/// step (never a half-updated set), while the engine keeps stepping.
+#[test]
+fn snapshots_are_consistent_while_training() {
+    let (mut e, _) = toy_engine(Appearance::Lite);
+    e.config.snapshot_every = 1;
+    let cell = e.snapshots();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let reader = {
+        let (cell, stop) = (cell.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut seen = Vec::new();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let s = cell.load();
+                if let Some(TrainedModel::Joint(g)) = &s.model {
+                    g.validate().unwrap();
+                    seen.push((s.step, g.means.clone()));
+                }
+                std::thread::yield_now();
+            }
+            seen
+        })
+    };
+    let mut truth = std::collections::BTreeMap::new();
+    for _ in 0..30 {
+        let r = e.step().unwrap();
+        truth.insert(r.step, joint(&e).means);
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let seen = reader.join().unwrap();
+    assert!(!seen.is_empty());
+    for (step, means) in &seen {
+        assert_eq!(Some(means), truth.get(step), "snapshot of step {step}");
+    }
+    assert_eq!(cell.load().step, 30);
+}
