@@ -33,7 +33,7 @@ pub struct Args {
     /// Camera location to train.
     #[arg(long, conflicts_with = "all_locations")]
     pub location: Option<usize>,
-    /// Put the real views of every location into one trainer.
+    /// Put the real views of every location into one Gaussian set.
     #[arg(long)]
     pub all_locations: bool,
     /// Optimiser steps (schedules are scaled to it); default from the config, else 3000.
@@ -193,14 +193,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .color_image(),
         );
     }
-    let targets: Vec<&ImageF32> = picks.iter().map(|&i| &scene.views[i].image).collect();
+    let targets: Vec<&ImageF32> = picks.iter().map(|&i| &*scene.views[i].image).collect();
     let sheet = contact_sheet(&[targets, renders.iter().collect()], 2);
     let sheet_path = args.out.join("contact_sheet.png");
     sheet.save_png(&sheet_path)?;
 
     // metrics: training views (all), seen evaluation views and held-out views
     let lpips = lpips_from_env()?;
-    let views = scene.views.iter().map(|v| (&v.camera, v.time, &v.image));
+    let views = scene.views.iter().map(|v| (&v.camera, v.time, &*v.image));
     let train_m = evaluate(&mut backend, &model, &opts, views, None, true)?;
     let seen = seen_targets(&args.bag, &scene.info, &cfg.locations, cfg.view_size)?;
     let seen_m = evaluate(
@@ -211,7 +211,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         lpips.as_ref(),
         true,
     )?;
-    let held = scene.held_out.iter().map(|v| (&v.camera, v.time, &v.image));
+    let held = scene
+        .held_out
+        .iter()
+        .map(|v| (&v.camera, v.time, &*v.image));
     let held_m = evaluate(&mut backend, &model, &opts, held, lpips.as_ref(), true)?;
     let report = serde_json::json!({
         "bag": args.bag.display().to_string(),

@@ -28,7 +28,7 @@
 //! cameras (plain joint fitting, not the Stitch4D method).
 //!
 //! Ground-truth evaluation images are read only through `bag::ground_truth::EvalViewReader`
-//! into [`EvalTarget`], a type the trainer does not accept.
+//! into [`EvalTarget`], a type the engine does not accept.
 
 use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
 use crate::bag::scene_bag::TrainingReader;
@@ -120,7 +120,7 @@ impl DepthSource {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FitConfig {
-    /// Camera locations whose real views are trained together (one trainer).
+    /// Camera locations whose real views are trained together (one Gaussian set).
     pub locations: Vec<usize>,
     /// Side of the square training views (px).
     pub view_size: usize,
@@ -363,7 +363,7 @@ pub fn load_views(bag: &Path, cfg: &FitConfig) -> Result<SceneViews, FitError> {
             pose: Pose::new(f.pose.rotation * rot, f.pose.translation),
         },
         time: f.time,
-        image: erp_to_pinhole(&f.rgb, rot, &spec.intrinsics, false),
+        image: std::sync::Arc::new(erp_to_pinhole(&f.rgb, rot, &spec.intrinsics, false)),
         weight_map: None,
         view_weight: 1.0,
         synthetic: false,
@@ -773,7 +773,7 @@ fn eval_targets(t: &[EvalTarget]) -> impl Iterator<Item = (&PinholeCamera, f32, 
 }
 
 fn view_targets(v: &[TrainView]) -> impl Iterator<Item = (&PinholeCamera, f32, &ImageF32)> {
-    v.iter().map(|e| (&e.camera, e.time, &e.image))
+    v.iter().map(|e| (&e.camera, e.time, &*e.image))
 }
 
 /// Fits `cfg.locations` of `bag` for `cfg.iterations` engine steps and measures the

@@ -80,7 +80,7 @@ pub struct ErpObservation {
     pub confidence: Option<ImageF32>,
 }
 
-/// One perspective training view cut from a panorama (the trainer's input unit).
+/// One perspective training view cut from a panorama (an engine observation's source).
 #[derive(Clone, Debug)]
 pub struct PerspectiveObservation {
     pub camera: PinholeCamera,

@@ -167,10 +167,11 @@ pub struct TrainView {
     pub camera: PinholeCamera,
     /// Model time of its frame.
     pub time: f32,
-    /// Target RGB in [0, 1], the camera's size.
-    pub image: ImageF32,
+    /// Target RGB in [0, 1], the camera's size (shared with the engine's observations,
+    /// so every method's engine holds no copy).
+    pub image: Arc<ImageF32>,
     /// Optional per-pixel confidence (1 channel or 3), e.g. for synthesized views.
-    pub weight_map: Option<ImageF32>,
+    pub weight_map: Option<Arc<ImageF32>>,
     /// Scalar loss weight (1 here; methods with β set it from δ).
     pub view_weight: f32,
     /// Whether the view is synthesized (bridge view) rather than captured.
@@ -458,7 +459,7 @@ pub fn build_training_set(
                     view: TrainView {
                         camera,
                         time: frame_times[f],
-                        image,
+                        image: Arc::new(image),
                         weight_map: None,
                         view_weight: 1.0,
                         synthetic: false,
@@ -481,8 +482,8 @@ pub fn build_training_set(
                 view: TrainView {
                     camera,
                     time: frame_times[f],
-                    image,
-                    weight_map: conf,
+                    image: Arc::new(image),
+                    weight_map: conf.map(Arc::new),
                     view_weight: 1.0,
                     synthetic: true,
                 },
@@ -492,7 +493,7 @@ pub fn build_training_set(
             });
         }
     }
-    // β(δ) is a property of the method (seam-aware ones only): the trainer applies it from
+    // β(δ) is a property of the method (seam-aware ones only): `method::mvjom` sets it from
     // δ, so view_weight stays 1 here.
     timings.views_s = t0.elapsed().as_secs_f64();
 

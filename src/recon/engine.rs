@@ -35,7 +35,10 @@ use crate::train::adam::Adam;
 use crate::train::checkpoint::{self, Checkpoint};
 use crate::train::densify::{Densifier, DensifyStats};
 use crate::train::init::TimedPoint;
-use crate::train::init::{camera_extent, gaussians_from_points, select_isolated, PointGrid};
+use crate::train::init::{
+    camera_extent, gaussians_from_points, gaussians_from_points_among, most_isolated,
+    select_isolated, PointGrid,
+};
 use crate::train::loss::view_loss;
 use crate::train::seam::{gamma, inter_loss, Boundary};
 use crate::util::Rng;
@@ -747,26 +750,14 @@ fn grow_from_points(
         })
         .collect();
     let grid = PointGrid::new(means.clone(), PointGrid::auto_cell(&means, 4.0));
-    let mut scored: Vec<(f64, TimedPoint)> = points
-        .iter()
-        .map(|p| {
-            let d = grid
-                .knn_sq(p.pos, 1, None)
-                .first()
-                .copied()
-                .unwrap_or(f64::MAX);
-            (d, *p)
-        })
-        .collect();
-    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let keep = cfg.init.later_frames_keep.clamp(0.0, 1.0);
-    let n = ((scored.len() as f32 * keep).round() as usize).min(scored.len());
-    let chosen: Vec<TimedPoint> = scored.into_iter().take(n).map(|s| s.1).collect();
+    // the new Gaussians' scales come from their neighbours among the set and each other
+    let chosen = most_isolated(&grid, points.iter(), cfg.init.later_frames_keep);
     let chosen = subsample(chosen, room, rng);
     if chosen.is_empty() {
         return 0;
     }
-    let mut extra = gaussians_from_points(&chosen, m.appearance, &cfg.init_for_new_gaussians());
+    let mut extra =
+        gaussians_from_points_among(&chosen, &means, m.appearance, &cfg.init_for_new_gaussians());
     // a Full model's features feed the one shared decoder; the new rows take no MLP
     extra.mlp = opt.model.mlp.clone();
     let k = extra.len();
@@ -849,7 +840,7 @@ fn step_set<B: Backend<f32>>(
         let out = backend.forward(model, &v.camera, frame.time as f64, opts)?;
         let render = out.color_image();
         let radii = out.radii.clone();
-        let l = view_loss(&render, &v.image, v.confidence.as_ref(), w, lambda_ssim)?;
+        let l = view_loss(&render, &v.image, v.confidence.as_deref(), w, lambda_ssim)?;
         loss += l.value / b as f64;
         let up: Vec<f32> = l.grad.data.iter().map(|g| g * inv_b).collect();
         let vs = backend.backward(

@@ -82,7 +82,7 @@ fn toy_frame(id: u64, t: f32, appearance: Appearance) -> FrameInput {
         }
         observations.push(Observation {
             camera: *cam,
-            image,
+            image: Arc::new(image),
             confidence: None,
             beta: 1.0,
             location: 0,
@@ -125,8 +125,12 @@ fn toy_engine(appearance: Appearance) -> (Engine<CpuBackend<f32>>, FrameInput) {
 }
 
 fn psnr(e: &mut Engine<CpuBackend<f32>>, f: &FrameInput) -> f64 {
-    e.psnr_over(f.observations.iter().map(|o| (&o.camera, f.time, &o.image)))
-        .unwrap()
+    e.psnr_over(
+        f.observations
+            .iter()
+            .map(|o| (&o.camera, f.time, &*o.image)),
+    )
+    .unwrap()
 }
 
 fn joint(e: &Engine<CpuBackend<f32>>) -> Gaussians {
@@ -266,7 +270,7 @@ fn bad_frames_are_rejected_and_change_nothing() {
     let (mut e, good) = toy_engine(Appearance::Lite);
     let n_obs = e.num_observations();
     let mut bad = toy_frame(1, 0.7, Appearance::Lite);
-    bad.observations[2].image = ImageF32::new(39, 40, 3);
+    bad.observations[2].image = Arc::new(ImageF32::new(39, 40, 3));
     let err = e.add_frame(bad).unwrap_err();
     assert!(
         matches!(
@@ -289,7 +293,7 @@ fn bad_frames_are_rejected_and_change_nothing() {
     neg.observations[0].beta = -1.0;
     assert!(e.add_frame(neg).is_err());
     let mut conf = toy_frame(4, 0.7, Appearance::Lite);
-    conf.observations[1].confidence = Some(ImageF32::new(40, 40, 2));
+    conf.observations[1].confidence = Some(Arc::new(ImageF32::new(40, 40, 2)));
     assert!(e.add_frame(conf).is_err());
     assert!(matches!(
         e.add_frame(good),

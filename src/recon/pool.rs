@@ -12,10 +12,10 @@ use std::sync::Arc;
 #[derive(Clone, Debug)]
 pub struct Observation {
     pub camera: PinholeCamera,
-    /// Target RGB in [0, 1], the camera's size.
-    pub image: ImageF32,
+    /// Target RGB in [0, 1], the camera's size (shared: feeders keep no second copy).
+    pub image: Arc<ImageF32>,
     /// Per-pixel confidence (1 or 3 channels, the camera's size), e.g. of a bridge view.
-    pub confidence: Option<ImageF32>,
+    pub confidence: Option<Arc<ImageF32>>,
     /// Scalar weight of its reconstruction loss (Stitch4D's β(δ); 1 for plain views).
     pub beta: f32,
     /// Real camera index, or for bridge views `num_cameras + bridge index`.

@@ -70,7 +70,7 @@ pub struct Checkpoint {
     pub iteration: u64,
     pub model: Gaussians,
     pub adam: Adam,
-    /// The trainer's configuration (serialised by the caller).
+    /// The engine's state and configuration (serialised by the caller).
     pub config: serde_json::Value,
 }
 

@@ -246,6 +246,29 @@ pub fn unproject(frames: &[InitFrame], cfg: &InitConfig) -> Result<Vec<TimedPoin
     Ok(out)
 }
 
+/// The `keep` fraction (rounded) of `points` farthest from their nearest point in `grid`,
+/// farthest first (ties keep the input order). SpacetimeGS's rule for later frames, also
+/// used by the engine for frames that arrive after the start.
+pub fn most_isolated<'a>(
+    grid: &PointGrid,
+    points: impl Iterator<Item = &'a TimedPoint>,
+    keep: f32,
+) -> Vec<TimedPoint> {
+    let mut scored: Vec<(f64, TimedPoint)> = points
+        .map(|p| {
+            let d = grid
+                .knn_sq(p.pos, 1, None)
+                .first()
+                .copied()
+                .unwrap_or(f64::MAX);
+            (d, *p)
+        })
+        .collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let n = ((scored.len() as f32 * keep.clamp(0.0, 1.0)).round() as usize).min(scored.len());
+    scored.into_iter().take(n).map(|s| s.1).collect()
+}
+
 /// SpacetimeGS point selection: all points of the earliest time, then per later time the
 /// `keep` fraction with the largest distance to the points kept so far.
 pub fn select_isolated(points: Vec<TimedPoint>, keep: f32) -> Vec<TimedPoint> {
@@ -262,21 +285,8 @@ pub fn select_isolated(points: Vec<TimedPoint>, keep: f32) -> Vec<TimedPoint> {
     let cell = PointGrid::auto_cell(&all, 4.0);
     let mut grid = PointGrid::new(all, cell);
     for &t in &times[1..] {
-        let mut frame: Vec<(f64, TimedPoint)> = rest
-            .iter()
-            .filter(|p| p.time == t)
-            .map(|p| {
-                let d = grid
-                    .knn_sq(p.pos, 1, None)
-                    .first()
-                    .copied()
-                    .unwrap_or(f64::MAX);
-                (d, *p)
-            })
-            .collect();
-        frame.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let n = ((frame.len() as f32 * keep.clamp(0.0, 1.0)).round() as usize).min(frame.len());
-        for (_, p) in frame.into_iter().take(n) {
+        let frame = most_isolated(&grid, rest.iter().filter(|p| p.time == t), keep);
+        for p in frame {
             grid.insert(p.pos);
             kept.push(p);
         }
@@ -295,12 +305,26 @@ pub fn gaussians_from_points(
     appearance: Appearance,
     cfg: &InitConfig,
 ) -> Gaussians {
+    gaussians_from_points_among(points, &[], appearance, cfg)
+}
+
+/// [`gaussians_from_points`] with the kNN scales measured among `context` (e.g. the means
+/// of a set the new Gaussians join) and the points together: a sparse selection of new
+/// points next to an existing set then gets the set's local spacing, not the selection's
+/// much wider one (which makes large, blurry, slow-to-render splats).
+pub fn gaussians_from_points_among(
+    points: &[TimedPoint],
+    context: &[DVec3],
+    appearance: Appearance,
+    cfg: &InitConfig,
+) -> Gaussians {
     let mut model = Gaussians::new(appearance, false);
-    let pos: Vec<DVec3> = points.iter().map(|p| p.pos).collect();
+    let mut pos: Vec<DVec3> = context.to_vec();
+    pos.extend(points.iter().map(|p| p.pos));
     let grid = PointGrid::new(pos.clone(), PointGrid::auto_cell(&pos, 4.0));
     let op = logit(cfg.init_opacity);
     for (i, p) in points.iter().enumerate() {
-        let d = grid.knn_sq(p.pos, 3, Some(i));
+        let d = grid.knn_sq(p.pos, 3, Some(context.len() + i));
         let mean_sq = if d.is_empty() {
             1.0
         } else {
