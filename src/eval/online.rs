@@ -237,6 +237,15 @@ pub fn evaluate_online(
                 next += 1;
             }
             if engine.frames() == 0 {
+                if next >= n {
+                    return Err(ProtocolError::from(crate::method::MethodError::BadInput(
+                        format!(
+                            "no frame of {} has training views for {}",
+                            bag.display(),
+                            kind.name()
+                        ),
+                    )));
+                }
                 clock = arrival(next);
                 continue;
             }
