@@ -780,10 +780,8 @@ fn inter_pair(
 ) -> Option<(PinholeCamera, PinholeCamera, f64)> {
     let b = *rig.bounds.get(rng.below(rig.bounds.len().max(1)))?;
     let delta = rng.range(0.0, term.max_offset_m);
-    let dirs = view_set(&ViewSetParams {
-        size: term.view_size,
-        ..ViewSetParams::default()
-    });
+    // only the 20 centre directions are used (the pair has its own intrinsics)
+    let dirs = view_set(&ViewSetParams::default());
     let centres: Vec<_> = dirs.iter().filter(|v| v.kind == ViewKind::Centre).collect();
     let spec = centres[rng.below(centres.len())];
     let (pa, pb) = (

@@ -163,6 +163,20 @@ fn fits_a_toy_scene() {
     assert_eq!(st.real_views, 6);
 }
 
+/// `memory_bytes` counts parameters, two Adam moments and the gradient buffer (4 × the
+/// parameters) plus the pool's images, in f32 bytes.
+#[test]
+fn memory_bytes_counts_parameters_and_images() {
+    let (mut e, _) = toy_engine(Appearance::Lite);
+    e.step().unwrap();
+    let g = joint(&e);
+    // Lite: means 3, motion 9, rotation 4, omega 4, log_scale 3, opacity 1, t_center 1,
+    // t_scale 1, RGB 3 floats per Gaussian, no MLP
+    let params = g.len() * (3 + 9 + 4 + 4 + 3 + 1 + 1 + 1 + 3);
+    let images = 6 * 40 * 40 * 3;
+    assert_eq!(e.memory_bytes(), 4 * (4 * params + images));
+}
+
 /// The Full appearance (9 features + MLP decoder) trains through the same engine.
 #[test]
 fn full_appearance_improves() {
@@ -219,20 +233,47 @@ fn resume_continues_the_run_bit_identically() {
     ));
 }
 
+/// Two cameras 4 m apart on the x axis, the boundary at x = 0.
+fn two_camera_rig() -> Rig {
+    let (a, b) = (DVec3::new(-2.0, 0.0, 0.0), DVec3::new(2.0, 0.0, 0.0));
+    Rig {
+        camera_poses: vec![Pose::look_along(a, DVec3::X), Pose::look_along(b, DVec3::X)],
+        bounds: crate::train::seam::boundaries(&[a, b]),
+    }
+}
+
+/// An L_inter pair straddles the boundary symmetrically: centres at m ∓ δ·n̂ with
+/// δ < max_offset, one orientation, the term's size; no boundary, no pair.
+#[test]
+fn inter_pairs_straddle_the_boundary_symmetrically() {
+    let rig = two_camera_rig();
+    let bound = rig.bounds[0];
+    let term = InterTerm {
+        weight: 1.0,
+        tau_m: 2.0,
+        max_offset_m: 1.0,
+        every: 1,
+        view_size: 16,
+        fov_deg: 90.0,
+    };
+    let mut rng = crate::util::Rng::new(5);
+    for _ in 0..20 {
+        let (c1, c2, d) = inter_pair(&rig, &term, &mut rng).unwrap();
+        assert!((0.0..1.0).contains(&d), "δ {d}");
+        let (p1, p2) = (c1.centre(), c2.centre());
+        assert!(((p1 + p2) * 0.5 - bound.midpoint).length() < 1e-9);
+        assert!(((p2 - p1) - bound.normal * (2.0 * d)).length() < 1e-9);
+        assert_eq!(c1.pose.rotation, c2.pose.rotation);
+        assert_eq!((c1.intrinsics.width, c2.intrinsics.height), (16, 16));
+    }
+    assert!(inter_pair(&Rig::default(), &term, &mut rng).is_none());
+}
+
 /// The L_inter term draws one pair every `every` steps, and with all view weights 0 it
 /// is the only thing that moves the model.
 #[test]
 fn inter_term_runs_on_schedule_and_moves_the_model() {
-    let rig = Rig {
-        camera_poses: vec![
-            Pose::look_along(DVec3::new(-2.0, 0.0, 0.0), DVec3::X),
-            Pose::look_along(DVec3::new(2.0, 0.0, 0.0), DVec3::X),
-        ],
-        bounds: crate::train::seam::boundaries(&[
-            DVec3::new(-2.0, 0.0, 0.0),
-            DVec3::new(2.0, 0.0, 0.0),
-        ]),
-    };
+    let rig = two_camera_rig();
     let run = |weight: f64| {
         let mut cfg = toy_config(Appearance::Lite);
         cfg.losses.push(LossTerm::Inter(InterTerm {
@@ -327,6 +368,7 @@ fn frames_join_while_running() {
             .min(toy_config(Appearance::Lite).densify.max_gaussians - n)
     };
     assert_eq!(added.gaussians_added, expected);
+    assert_eq!(added.observations, 6);
     assert_eq!(e.num_gaussians(), n + expected);
     assert_eq!(e.time_range(), Some((0.5, 1.0)));
     for _ in 0..5 {
@@ -348,7 +390,7 @@ fn window_bounds_memory_on_a_long_stream() {
     cfg.init.max_points = 600;
     let mut e = Engine::new(cfg.clone(), CpuBackend::new()).unwrap();
     let base = toy_frame(0, 0.0, Appearance::Lite);
-    let (mut max_frames, mut max_obs, mut max_g, mut pruned) = (0, 0, 0, 0);
+    let (mut max_frames, mut max_obs, mut max_g, mut pruned, mut evicted) = (0, 0, 0, 0, 0);
     let mut counts = Vec::new();
     for k in 0..120u64 {
         let t = k as f32 * 0.05;
@@ -365,6 +407,7 @@ fn window_bounds_memory_on_a_long_stream() {
         }
         let a = e.add_frame(f).unwrap();
         pruned += a.gaussians_pruned;
+        evicted += a.frames_evicted;
         e.step().unwrap();
         max_frames = max_frames.max(e.frames());
         max_obs = max_obs.max(e.num_observations());
@@ -379,6 +422,10 @@ fn window_bounds_memory_on_a_long_stream() {
         "span 0.475 at 0.05 per frame keeps 10 frames"
     );
     assert_eq!(max_obs, 20);
+    assert_eq!(
+        evicted, 110,
+        "every frame but the last 10 left the pool, one at a time"
+    );
     // steady state: the last 40 frames hold no more Gaussians than frames 40–80 (+10 %),
     // far below the cap
     let peak = |r: std::ops::Range<usize>| counts[r].iter().copied().max().unwrap_or(0);
