@@ -218,7 +218,8 @@ pub struct TrainingSet {
     /// Real views, then bridge views.
     pub real: Vec<SampleView>,
     pub bridge_views: Vec<SampleView>,
-    /// Depth-unprojected initial points per real location.
+    /// Depth-unprojected initial points per real location, frame-major in ascending frame
+    /// (and so time) order.
     pub init_points: Vec<Vec<TimedPoint>>,
     /// Estimated ERP range maps `[slot][camera]` (for the evaluation's depth error).
     pub depth: Vec<Vec<ImageF32>>,

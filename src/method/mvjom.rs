@@ -130,9 +130,14 @@ pub fn frame_input(
         .init_points
         .iter()
         .enumerate()
-        .map(|(location, pts)| LocatedPoints {
-            location,
-            points: pts.iter().filter(|p| p.time == time).copied().collect(),
+        .map(|(location, pts)| {
+            // a location's points are frame-major in ascending frame (= time) order
+            let lo = pts.partition_point(|p| p.time < time);
+            let hi = pts.partition_point(|p| p.time <= time);
+            LocatedPoints {
+                location,
+                points: pts[lo..hi].to_vec(),
+            }
         })
         .collect();
     FrameInput {

@@ -92,8 +92,6 @@ struct Optimised {
 
 /// One Gaussian set with its own pool, random stream and statistics.
 struct OptimSet {
-    /// `None`: the joint set; `Some(l)`: the per-location set of location l.
-    location: Option<usize>,
     rng: Rng,
     pool: Vec<PoolFrame>,
     /// Points waiting for initialisation.
@@ -105,8 +103,13 @@ struct OptimSet {
 }
 
 impl OptimSet {
+    /// `None`: the joint set; `Some(l)`: the per-location set of location l.
+    fn location(&self) -> Option<usize> {
+        self.stats.location
+    }
+
     fn accepts(&self, o: &Observation) -> bool {
-        match self.location {
+        match self.location() {
             None => true,
             Some(l) => !o.synthetic && o.location == l,
         }
@@ -177,7 +180,6 @@ impl<B: Backend<f32>> Engine<B> {
         }
         .into_iter()
         .map(|(location, seed)| OptimSet {
-            location,
             rng: Rng::new(seed),
             pool: Vec::new(),
             pending: Vec::new(),
@@ -330,7 +332,7 @@ impl<B: Backend<f32>> Engine<B> {
             if !use_points {
                 continue;
             }
-            let only = set.location;
+            let only = set.location();
             let pts = frame
                 .points
                 .iter()
@@ -412,7 +414,7 @@ impl<B: Backend<f32>> Engine<B> {
                 self.config.init.later_frames_keep,
             );
             if pts.is_empty() {
-                return Err(ReconError::NoData(match set.location {
+                return Err(ReconError::NoData(match set.location() {
                     None => "no initial points (depth empty everywhere?)".into(),
                     Some(l) => format!("location {l}: no initial points (depth empty everywhere?)"),
                 }));
@@ -458,7 +460,7 @@ impl<B: Backend<f32>> Engine<B> {
             self.initialise()?;
         }
         if let Some(set) = self.sets.iter().find(|s| s.pool.is_empty()) {
-            return Err(ReconError::NoData(match set.location {
+            return Err(ReconError::NoData(match set.location() {
                 None => "no training views".into(),
                 Some(l) => format!("location {l}: no training views"),
             }));
@@ -497,9 +499,9 @@ impl<B: Backend<f32>> Engine<B> {
         let mut sets = Vec::new();
         for s in &self.sets {
             let Some(o) = &s.opt else { continue };
-            sets.push((s.location, o.model.clone()));
+            sets.push((s.location(), o.model.clone()));
         }
-        self.assemble(sets).map(Some)
+        assemble_with(sets, &self.location_centres()).map(Some)
     }
 
     /// The model, consuming the engine (no copy).
@@ -513,7 +515,7 @@ impl<B: Backend<f32>> Engine<B> {
         let sets: Vec<(Option<usize>, Gaussians)> = self
             .sets
             .into_iter()
-            .filter_map(|s| s.opt.map(|o| (s.location, o.model)))
+            .filter_map(|s| s.opt.map(|o| (s.stats.location, o.model)))
             .collect();
         assemble_with(sets, &rig_locations)
     }
@@ -524,10 +526,6 @@ impl<B: Backend<f32>> Engine<B> {
             .iter()
             .map(|p| p.translation)
             .collect()
-    }
-
-    fn assemble(&self, sets: Vec<(Option<usize>, Gaussians)>) -> Result<TrainedModel, ReconError> {
-        assemble_with(sets, &self.location_centres())
     }
 
     /// Publishes the current state as the latest snapshot.
@@ -569,23 +567,6 @@ impl<B: Backend<f32>> Engine<B> {
         }
         t.gaussians = self.num_gaussians();
         t
-    }
-
-    /// Mean PSNR of the current model over `views` (no training; a progress figure).
-    pub fn psnr_over<'a>(
-        &mut self,
-        views: impl Iterator<Item = (&'a PinholeCamera, f32, &'a crate::img::ImageF32)>,
-    ) -> Result<f64, ReconError> {
-        let model = self
-            .model()?
-            .ok_or_else(|| ReconError::NoData("the engine has not been initialised".into()))?;
-        let (mut sum, mut n) = (0.0, 0usize);
-        for (cam, t, img) in views {
-            let r = model.render(&mut self.backend, cam, t)?;
-            sum += crate::metrics::psnr(&r, img).map_err(crate::train::loss::LossError::from)?;
-            n += 1;
-        }
-        Ok(if n == 0 { 0.0 } else { sum / n as f64 })
     }
 
     /// Writes the resumable state atomically to `path` (joint layout only).

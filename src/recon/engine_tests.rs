@@ -124,13 +124,18 @@ fn toy_engine(appearance: Appearance) -> (Engine<CpuBackend<f32>>, FrameInput) {
     (e, frame)
 }
 
+/// Mean PSNR of the engine's current model over the frame's views.
 fn psnr(e: &mut Engine<CpuBackend<f32>>, f: &FrameInput) -> f64 {
-    e.psnr_over(
-        f.observations
-            .iter()
-            .map(|o| (&o.camera, f.time, &*o.image)),
-    )
-    .unwrap()
+    let model = e.model().unwrap().expect("initialised");
+    let sum: f64 = f
+        .observations
+        .iter()
+        .map(|o| {
+            let r = model.render(&mut e.backend, &o.camera, f.time).unwrap();
+            crate::metrics::psnr(&r, &o.image).unwrap()
+        })
+        .sum();
+    sum / f.observations.len() as f64
 }
 
 fn joint(e: &Engine<CpuBackend<f32>>) -> Gaussians {
