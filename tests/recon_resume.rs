@@ -67,7 +67,10 @@ fn sigkill_mid_run_then_resume_completes() {
     );
 
     let at_kill = steps_in(&ck).expect("the checkpoint left by the killed process loads");
-    assert!(at_kill >= 15 && at_kill % 5 == 0, "steps {at_kill}");
+    assert!(
+        at_kill >= 15 && at_kill.is_multiple_of(5),
+        "steps {at_kill}"
+    );
     let target = at_kill + 7;
     let short = dir.path().join("short.json");
     std::fs::write(

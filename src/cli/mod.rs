@@ -9,6 +9,7 @@ pub mod bench_scene;
 pub mod eval;
 pub mod eval_depth;
 pub mod inspect;
+pub mod recon;
 pub mod synth;
 pub mod train;
 
@@ -46,6 +47,7 @@ pub enum Command {
     Synth(synth::Args),
     Eval(eval::Args),
     EvalDepth(eval_depth::Args),
+    Recon(recon::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
 }
@@ -54,7 +56,24 @@ pub enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    let result: anyhow::Result<()> = match cli.command {
+    dispatch(cli.command)
+}
+
+/// The `stitch4d-recon` executable: `stitch4d recon` under its node name.
+pub fn recon_main() -> ExitCode {
+    #[derive(Parser, Debug)]
+    #[command(name = "stitch4d-recon", version)]
+    struct ReconCli {
+        #[command(flatten)]
+        args: recon::Args,
+    }
+    let cli = ReconCli::parse();
+    init_logging();
+    dispatch(Command::Recon(cli.args))
+}
+
+fn dispatch(command: Command) -> ExitCode {
+    let result: anyhow::Result<()> = match command {
         Command::Bag(a) => bag::run(a),
         Command::Bench(a) => bench::run(a),
         Command::BenchLearn(a) => bench_learn::run(a),
@@ -65,6 +84,7 @@ pub fn main() -> ExitCode {
         Command::Eval(a) => eval::run(a),
         Command::EvalDepth(a) => eval_depth::run(a),
         Command::Train(a) => train::run(a),
+        Command::Recon(a) => recon::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -77,8 +97,9 @@ pub fn main() -> ExitCode {
 
 /// `tracing` to stderr, level from RUST_LOG (default info).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,rustdds=warn,ros2_client=warn")
+    });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

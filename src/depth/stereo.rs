@@ -156,7 +156,7 @@ fn resize(img: &ImageF32, tw: usize, th: usize) -> ImageF32 {
     }
     let c = img.channels;
     let mut out = ImageF32::new(tw, th, c);
-    if img.width % tw == 0 && img.height % th == 0 {
+    if img.width.is_multiple_of(tw) && img.height.is_multiple_of(th) {
         let (fx, fy) = (img.width / tw, img.height / th);
         let n = (fx * fy) as f32;
         for y in 0..th {

@@ -10,7 +10,7 @@
 //! | [`sensor_msgs`] | `Image`, `CompressedImage`, `CameraInfo`, `RegionOfInterest` |
 //! | [`geometry_msgs`] | `Point`, `Quaternion`, `Pose`, `PoseStamped`, `Vector3`, `Transform`, `TransformStamped` |
 //! | [`tf2_msgs`] | `TFMessage` |
-//! | [`stitch4d`] | `SceneInfo`, `EvalView` (from `msgs/msg/*.msg`, the single source of truth) |
+//! | [`stitch4d`] | `SceneInfo`, `EvalView`, `RenderRequest`, `RenderResult`, `ReconStatus`, `Render` service halves (from `msgs/`, the single source of truth) |
 //!
 //! Every type implements [`RosMessage`]: its full type name (`sensor_msgs/msg/Image`), its
 //! rosbag2 `ros2msg` schema text ([`msgdef`]), and CDR encode/decode ([`cdr`]). Decoding is
@@ -155,6 +155,9 @@ pub fn msg_text(ty: &str) -> Option<&'static str> {
         "tf2_msgs/msg/TFMessage" => tf2_msgs::TF_MESSAGE_MSG,
         "stitch4d/msg/SceneInfo" => stitch4d::SCENE_INFO_MSG,
         "stitch4d/msg/EvalView" => stitch4d::EVAL_VIEW_MSG,
+        "stitch4d/msg/RenderRequest" => stitch4d::RENDER_REQUEST_MSG,
+        "stitch4d/msg/RenderResult" => stitch4d::RENDER_RESULT_MSG,
+        "stitch4d/msg/ReconStatus" => stitch4d::RECON_STATUS_MSG,
         _ => return None,
     })
 }
@@ -177,6 +180,9 @@ pub const KNOWN_TYPES: &[&str] = &[
     "tf2_msgs/msg/TFMessage",
     "stitch4d/msg/SceneInfo",
     "stitch4d/msg/EvalView",
+    "stitch4d/msg/RenderRequest",
+    "stitch4d/msg/RenderResult",
+    "stitch4d/msg/ReconStatus",
 ];
 
 #[cfg(test)]

@@ -1,6 +1,9 @@
 //! Owns the mirrors of the project package `stitch4d` (`msgs/msg/*.msg`, included verbatim
-//! here so the `.msg` files stay the single source of truth): `SceneInfo`, `EvalView`.
+//! here so the `.msg` files stay the single source of truth): `SceneInfo`, `EvalView`,
+//! `RenderRequest`, `RenderResult`, `ReconStatus`; and the service `Render`
+//! (`msgs/srv/Render.srv`: a `RenderRequest` in, a `RenderResult` out).
 
+use super::builtin_interfaces::Time;
 use super::geometry_msgs::Pose;
 use super::ros_message;
 use super::sensor_msgs::{CameraInfo, Image};
@@ -10,6 +13,14 @@ use super::std_msgs::Header;
 pub const SCENE_INFO_MSG: &str = include_str!("../../msgs/msg/SceneInfo.msg");
 /// `msgs/msg/EvalView.msg`.
 pub const EVAL_VIEW_MSG: &str = include_str!("../../msgs/msg/EvalView.msg");
+/// `msgs/msg/RenderRequest.msg`.
+pub const RENDER_REQUEST_MSG: &str = include_str!("../../msgs/msg/RenderRequest.msg");
+/// `msgs/msg/RenderResult.msg`.
+pub const RENDER_RESULT_MSG: &str = include_str!("../../msgs/msg/RenderResult.msg");
+/// `msgs/msg/ReconStatus.msg`.
+pub const RECON_STATUS_MSG: &str = include_str!("../../msgs/msg/ReconStatus.msg");
+/// `msgs/srv/Render.srv`.
+pub const RENDER_SRV: &str = include_str!("../../msgs/srv/Render.srv");
 
 ros_message! {
     /// Describes one scene bag (topic `/scene/info`, published once, transient-local).
@@ -66,6 +77,101 @@ ros_message! {
     }
 }
 
+ros_message! {
+    /// A render request (topic `/stitch4d/render_request`; `msgs/msg/RenderRequest.msg`).
+    pub struct RenderRequest = "stitch4d/msg/RenderRequest" {
+        /// Client-chosen id, echoed in the result.
+        pub id: u64,
+        /// Scene time to render (the cameras' clock).
+        pub scene_time: Time,
+        /// Camera-to-world pose, body convention (x forward, y left, z up).
+        pub pose: Pose,
+        /// [`RenderRequest::PROJECTION_PINHOLE`] or [`RenderRequest::PROJECTION_EQUIRECTANGULAR`].
+        pub projection: u8,
+        pub width: u32,
+        pub height: u32,
+        /// Pinhole intrinsics, ROS/OpenCV convention (pixel centres at integers).
+        pub fx: f64,
+        pub fy: f64,
+        pub cx: f64,
+        pub cy: f64,
+        /// Also return depth (32FC1).
+        pub want_depth: bool,
+        /// Deadline from arrival to the start of the render (ms; 0 = node default).
+        pub deadline_ms: u32,
+    }
+}
+
+impl RenderRequest {
+    pub const PROJECTION_PINHOLE: u8 = 0;
+    pub const PROJECTION_EQUIRECTANGULAR: u8 = 1;
+}
+
+ros_message! {
+    /// The answer to a [`RenderRequest`] (topic `/stitch4d/render_result`).
+    pub struct RenderResult = "stitch4d/msg/RenderResult" {
+        /// The request's id.
+        pub id: u64,
+        /// One of the `STATUS_` constants.
+        pub status: u8,
+        /// Empty on success; otherwise what was wrong.
+        pub message: String,
+        /// `stamp`: the requested scene time; `frame_id`: `world`.
+        pub header: Header,
+        /// Optimisation step of the snapshot rendered.
+        pub model_step: u64,
+        /// Arrival to end of render (ms).
+        pub latency_ms: f64,
+        /// rgb8 render (empty unless OK).
+        pub image: Image,
+        /// 32FC1 depth in metres (empty unless requested and OK).
+        pub depth: Image,
+    }
+}
+
+impl RenderResult {
+    pub const STATUS_OK: u8 = 0;
+    pub const STATUS_INVALID_REQUEST: u8 = 1;
+    pub const STATUS_NO_MODEL: u8 = 2;
+    pub const STATUS_TIME_OUT_OF_RANGE: u8 = 3;
+    pub const STATUS_DEADLINE_EXCEEDED: u8 = 4;
+    pub const STATUS_BUSY: u8 = 5;
+}
+
+ros_message! {
+    /// State of the reconstruction node (topic `/stitch4d/status`).
+    pub struct ReconStatus = "stitch4d/msg/ReconStatus" {
+        /// `stamp`: wall time of the report; `frame_id`: `world`.
+        pub header: Header,
+        pub step: u64,
+        pub gaussians: u32,
+        pub loss: f64,
+        pub frames_in_window: u32,
+        pub window_start: Time,
+        pub window_end: Time,
+        pub step_ms: f64,
+        pub latency_ms: f64,
+        pub frames_received: u64,
+        pub frames_dropped: u64,
+        pub renders_ok: u64,
+        pub renders_failed: u64,
+    }
+}
+
+ros_message! {
+    /// Request half of `stitch4d/srv/Render` (DDS `stitch4d::srv::dds_::Render_Request_`).
+    pub struct RenderServiceRequest = "stitch4d/srv/Render_Request" {
+        pub request: RenderRequest,
+    }
+}
+
+ros_message! {
+    /// Response half of `stitch4d/srv/Render` (DDS `stitch4d::srv::dds_::Render_Response_`).
+    pub struct RenderServiceResponse = "stitch4d/srv/Render_Response" {
+        pub result: RenderResult,
+    }
+}
+
 /// Value of [`EvalView::condition`] for trajectory-interpolation views.
 pub const CONDITION_TRAJECTORY: &str = "trajectory";
 /// Value of [`EvalView::condition`] for seen-camera held-out views.
@@ -117,6 +223,123 @@ mod tests {
                 "image"
             ]
         );
+    }
+
+    #[test]
+    fn render_types_follow_the_msg_files_and_round_trip() {
+        let names = |ty, text| -> Vec<String> {
+            parse_msg(ty, text)
+                .unwrap()
+                .iter()
+                .filter(|l| !l.text.contains('='))
+                .map(|l| l.text.split(' ').nth(1).unwrap().to_string())
+                .collect()
+        };
+        assert_eq!(
+            names(RenderRequest::TYPE, RENDER_REQUEST_MSG),
+            [
+                "id",
+                "scene_time",
+                "pose",
+                "projection",
+                "width",
+                "height",
+                "fx",
+                "fy",
+                "cx",
+                "cy",
+                "want_depth",
+                "deadline_ms"
+            ]
+        );
+        assert_eq!(
+            names(RenderResult::TYPE, RENDER_RESULT_MSG),
+            [
+                "id",
+                "status",
+                "message",
+                "header",
+                "model_step",
+                "latency_ms",
+                "image",
+                "depth"
+            ]
+        );
+        assert_eq!(
+            names(ReconStatus::TYPE, RECON_STATUS_MSG),
+            [
+                "header",
+                "step",
+                "gaussians",
+                "loss",
+                "frames_in_window",
+                "window_start",
+                "window_end",
+                "step_ms",
+                "latency_ms",
+                "frames_received",
+                "frames_dropped",
+                "renders_ok",
+                "renders_failed"
+            ]
+        );
+        // The constants in the .msg files are the ones the code uses.
+        let consts = |text: &str| -> Vec<(String, u8)> {
+            text.lines()
+                .filter_map(|l| l.strip_prefix("uint8 "))
+                .filter_map(|l| l.split_once('='))
+                .map(|(n, v)| (n.to_string(), v.trim().parse().unwrap()))
+                .collect()
+        };
+        assert_eq!(
+            consts(RENDER_REQUEST_MSG),
+            [
+                (
+                    "PROJECTION_PINHOLE".to_string(),
+                    RenderRequest::PROJECTION_PINHOLE
+                ),
+                (
+                    "PROJECTION_EQUIRECTANGULAR".to_string(),
+                    RenderRequest::PROJECTION_EQUIRECTANGULAR
+                )
+            ]
+        );
+        let statuses: Vec<u8> = consts(RENDER_RESULT_MSG).iter().map(|c| c.1).collect();
+        assert_eq!(
+            statuses,
+            [
+                RenderResult::STATUS_OK,
+                RenderResult::STATUS_INVALID_REQUEST,
+                RenderResult::STATUS_NO_MODEL,
+                RenderResult::STATUS_TIME_OUT_OF_RANGE,
+                RenderResult::STATUS_DEADLINE_EXCEEDED,
+                RenderResult::STATUS_BUSY
+            ]
+        );
+        assert!(RENDER_SRV.contains("RenderRequest request\n---\nRenderResult result"));
+        let req = RenderRequest {
+            id: 7,
+            scene_time: Time { sec: 3, nanosec: 5 },
+            projection: RenderRequest::PROJECTION_EQUIRECTANGULAR,
+            width: 64,
+            height: 32,
+            want_depth: true,
+            ..Default::default()
+        };
+        assert_eq!(RenderRequest::decode(&req.encode()).unwrap(), req);
+        let res = RenderResult {
+            id: 7,
+            status: RenderResult::STATUS_BUSY,
+            message: "queue full".into(),
+            latency_ms: 1.5,
+            ..Default::default()
+        };
+        assert_eq!(RenderResult::decode(&res.encode()).unwrap(), res);
+        // A one-field service struct has exactly its field's bytes.
+        let wrapped = RenderServiceResponse {
+            result: res.clone(),
+        };
+        assert_eq!(wrapped.encode(), res.encode());
     }
 
     #[test]

@@ -485,7 +485,7 @@ impl<B: Backend<f32>> Engine<B> {
         report.step = self.steps;
         report.gaussians = self.num_gaussians();
         let every = self.config.snapshot_every;
-        if every > 0 && self.steps % every == 0 {
+        if every > 0 && self.steps.is_multiple_of(every) {
             self.publish();
         }
         Ok(report)
@@ -841,7 +841,7 @@ fn step_set<B: Backend<f32>>(
     }
     let mut inter = 0.0;
     if let Some(term) = cfg.inter() {
-        if term.weight > 0.0 && it % term.every.max(1) == 0 {
+        if term.weight > 0.0 && it.is_multiple_of(term.every.max(1)) {
             if let Some((c1, c2, delta)) = inter_pair(rig, term, rng) {
                 let t = frame.time as f64;
                 let weight = term.weight * gamma(delta, term.tau_m);

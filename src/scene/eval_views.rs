@@ -56,7 +56,7 @@ pub struct EvalViewpoint {
 /// `forward` turned counter-clockwise by `k / n` of a full turn; quarter turns are exact.
 fn yawed(forward: DVec2, k: usize, n: usize) -> DVec2 {
     let left = DVec2::new(-forward.y, forward.x);
-    if (4 * k) % n == 0 {
+    if (4 * k).is_multiple_of(n) {
         return match (4 * k / n) % 4 {
             0 => forward,
             1 => left,

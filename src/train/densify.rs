@@ -295,8 +295,8 @@ impl Densifier {
     ) -> Result<Option<RefineReport>, DensifyError> {
         let c = &self.config;
         let in_window = iter > c.start_iter && iter <= c.stop_iter.max(c.prune_stop_iter);
-        let refine_due = c.every > 0 && iter % c.every == 0 && in_window;
-        let reset_due = c.opacity_reset_every > 0 && iter % c.opacity_reset_every == 0;
+        let refine_due = c.every > 0 && iter.is_multiple_of(c.every) && in_window;
+        let reset_due = c.opacity_reset_every > 0 && iter.is_multiple_of(c.opacity_reset_every);
         if !refine_due && !reset_due {
             return Ok(None);
         }

@@ -65,7 +65,11 @@ pub fn depth(cam: usize, frame: usize) -> ImageF32 {
 pub fn mask(frame: usize) -> ImageF32 {
     let mut img = ImageF32::new(W, H, 1);
     for (i, v) in img.data.iter_mut().enumerate() {
-        *v = if (i + frame) % 3 == 0 { 1.0 } else { 0.0 };
+        *v = if (i + frame).is_multiple_of(3) {
+            1.0
+        } else {
+            0.0
+        };
     }
     img
 }

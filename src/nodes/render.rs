@@ -1,0 +1,449 @@
+//! Render serving: turns `stitch4d/msg/RenderRequest`s into `RenderResult`s from the
+//! engine's latest [`Snapshot`], never waiting for a training step.
+//!
+//! Requests are validated first (size, intrinsics, pose, projection, time), so a bad one
+//! gets `STATUS_INVALID_REQUEST` with the offending field named instead of an error deep
+//! in the rasterizer. The queue is bounded (`STATUS_BUSY` when full: a request flood
+//! costs at most `queue` requests of memory) and every request has a deadline from its
+//! arrival (`STATUS_DEADLINE_EXCEEDED` when it could not start in time). Transport-free:
+//! the ROS node, the service and the tests drive the same [`RenderServer`].
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use glam::{DQuat, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{cubemap_to_erp, CubeFace, Cubemap, Erp, Pinhole, PinholeCamera, Pose};
+use crate::img::ImageF32;
+use crate::msgs::builtin_interfaces::Time;
+use crate::msgs::convert::{float_image, rgb8_image};
+use crate::msgs::std_msgs::Header;
+use crate::msgs::stitch4d::{RenderRequest, RenderResult};
+use crate::recon::model::render_options;
+use crate::recon::{PerLocationRender, Snapshot, SnapshotCell, TimeMap};
+use crate::splat::Backend;
+
+/// Accumulated opacity from which a pixel's depth is reported (below: NaN).
+pub const MIN_SURFACE_ALPHA: f32 = 0.5;
+
+/// Limits of the render service (config section `render`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RenderLimits {
+    /// Largest width or height, px. Default 4096.
+    pub max_side: u32,
+    /// Largest `width × height`, px. Default 4,194,304 (2048²): an rgb8 reply ≤ 12 MB.
+    pub max_pixels: u64,
+    /// Requests waiting at most; more are answered `STATUS_BUSY`. Default 16.
+    pub queue: usize,
+    /// Deadline of a request that gives none (`deadline_ms = 0`), ms. Default 2000.
+    pub default_deadline_ms: u32,
+    /// How far outside the model's time range a request may ask, as a fraction of that
+    /// range (the motion model extrapolates poorly). Default 0.05.
+    pub time_margin: f64,
+}
+
+impl Default for RenderLimits {
+    fn default() -> Self {
+        Self {
+            max_side: 4096,
+            max_pixels: 2048 * 2048,
+            queue: 16,
+            default_deadline_ms: 2000,
+            time_margin: 0.05,
+        }
+    }
+}
+
+impl RenderLimits {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.max_side == 0 || self.max_pixels == 0 || self.queue == 0 {
+            return Err("render limits max_side, max_pixels and queue must be > 0".into());
+        }
+        if !(self.time_margin.is_finite() && self.time_margin >= 0.0) {
+            return Err(format!(
+                "render time_margin must be finite and ≥ 0, got {}",
+                self.time_margin
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Counts of answered requests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct RenderCounts {
+    pub ok: u64,
+    pub invalid: u64,
+    pub no_model: u64,
+    pub time_out_of_range: u64,
+    pub deadline_exceeded: u64,
+    pub busy: u64,
+}
+
+impl RenderCounts {
+    pub fn failed(&self) -> u64 {
+        self.invalid + self.no_model + self.time_out_of_range + self.deadline_exceeded + self.busy
+    }
+
+    fn count(&mut self, status: u8) {
+        match status {
+            RenderResult::STATUS_OK => self.ok += 1,
+            RenderResult::STATUS_INVALID_REQUEST => self.invalid += 1,
+            RenderResult::STATUS_NO_MODEL => self.no_model += 1,
+            RenderResult::STATUS_TIME_OUT_OF_RANGE => self.time_out_of_range += 1,
+            RenderResult::STATUS_DEADLINE_EXCEEDED => self.deadline_exceeded += 1,
+            _ => self.busy += 1,
+        }
+    }
+}
+
+/// What a valid request asks for, in the crate's own conventions.
+#[derive(Debug, Clone)]
+pub enum RenderView {
+    /// A pinhole camera (internal pixel-centre convention: centres at i + 0.5).
+    Pinhole(PinholeCamera),
+    /// An equirectangular panorama at a body pose.
+    Erp { erp: Erp, pose: Pose },
+}
+
+struct Pending {
+    req: RenderRequest,
+    arrived: Instant,
+}
+
+/// Validates, queues and renders requests against the latest snapshot.
+pub struct RenderServer<B: Backend<f32>> {
+    snapshots: SnapshotCell,
+    time_map: TimeMap,
+    backend: B,
+    limits: RenderLimits,
+    queue: VecDeque<Pending>,
+    counts: RenderCounts,
+}
+
+fn invalid(msg: impl Into<String>) -> (u8, String) {
+    (RenderResult::STATUS_INVALID_REQUEST, msg.into())
+}
+
+/// Checks a request and converts it to a [`RenderView`] (ROS/OpenCV intrinsics → pixel
+/// centres at i + 0.5; pose quaternion must be unit within 1e-3).
+pub fn parse_request(
+    req: &RenderRequest,
+    limits: &RenderLimits,
+) -> Result<RenderView, (u8, String)> {
+    let (w, h) = (req.width, req.height);
+    if w == 0 || h == 0 {
+        return Err(invalid(format!(
+            "size {w}x{h}: width and height must be > 0"
+        )));
+    }
+    if w > limits.max_side || h > limits.max_side || w as u64 * h as u64 > limits.max_pixels {
+        return Err(invalid(format!(
+            "size {w}x{h} exceeds the limits (side ≤ {}, pixels ≤ {})",
+            limits.max_side, limits.max_pixels
+        )));
+    }
+    let p = &req.pose.position;
+    let o = &req.pose.orientation;
+    let t = DVec3::new(p.x, p.y, p.z);
+    if !t.is_finite() {
+        return Err(invalid(format!(
+            "pose.position ({}, {}, {}) is not finite",
+            p.x, p.y, p.z
+        )));
+    }
+    let q = DQuat::from_xyzw(o.x, o.y, o.z, o.w);
+    if !q.is_finite() || (q.length() - 1.0).abs() > 1e-3 {
+        return Err(invalid(format!(
+            "pose.orientation ({}, {}, {}, {}) is not a unit quaternion (norm {})",
+            o.x,
+            o.y,
+            o.z,
+            o.w,
+            q.length()
+        )));
+    }
+    let pose = Pose::new(q.normalize(), t);
+    match req.projection {
+        RenderRequest::PROJECTION_PINHOLE => {
+            let (fx, fy, cx, cy) = (req.fx, req.fy, req.cx, req.cy);
+            if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
+                return Err(invalid(format!(
+                    "focal lengths fx = {fx}, fy = {fy} must be finite and > 0"
+                )));
+            }
+            let inside = |c: f64, n: u32| c.is_finite() && c.abs() <= 4.0 * n as f64;
+            if !(inside(cx, w) && inside(cy, h)) {
+                return Err(invalid(format!(
+                    "principal point ({cx}, {cy}) is not finite or lies far outside the {w}x{h} image"
+                )));
+            }
+            Ok(RenderView::Pinhole(PinholeCamera {
+                intrinsics: Pinhole {
+                    width: w as usize,
+                    height: h as usize,
+                    fx,
+                    fy,
+                    cx: cx + 0.5,
+                    cy: cy + 0.5,
+                },
+                pose,
+            }))
+        }
+        RenderRequest::PROJECTION_EQUIRECTANGULAR => {
+            if w != 2 * h {
+                return Err(invalid(format!(
+                    "equirectangular size {w}x{h}: width must be twice the height"
+                )));
+            }
+            Ok(RenderView::Erp {
+                erp: Erp::new(w as usize, h as usize),
+                pose,
+            })
+        }
+        other => Err(invalid(format!(
+            "projection {other} is unknown (0 = pinhole, 1 = equirectangular)"
+        ))),
+    }
+}
+
+impl<B: Backend<f32>> RenderServer<B> {
+    pub fn new(
+        snapshots: SnapshotCell,
+        time_map: TimeMap,
+        backend: B,
+        limits: RenderLimits,
+    ) -> Result<Self, String> {
+        limits.validate()?;
+        Ok(Self {
+            snapshots,
+            time_map,
+            backend,
+            limits,
+            queue: VecDeque::new(),
+            counts: RenderCounts::default(),
+        })
+    }
+
+    pub fn counts(&self) -> RenderCounts {
+        self.counts
+    }
+
+    pub fn queued(&self) -> usize {
+        self.queue.len()
+    }
+
+    /// Queues a request; answers at once (`Some`) when it is refused (queue full or
+    /// invalid: a bad request never takes a queue slot).
+    pub fn submit(&mut self, req: RenderRequest, now: Instant) -> Option<RenderResult> {
+        if let Err((status, msg)) = parse_request(&req, &self.limits) {
+            return Some(self.answer_error(&req, status, msg, now, now));
+        }
+        if self.queue.len() >= self.limits.queue {
+            let msg = format!("render queue full ({} requests waiting)", self.queue.len());
+            return Some(self.answer_error(&req, RenderResult::STATUS_BUSY, msg, now, now));
+        }
+        self.queue.push_back(Pending { req, arrived: now });
+        None
+    }
+
+    /// Serves the oldest queued request (`None` when the queue is empty).
+    pub fn serve_next(&mut self) -> Option<RenderResult> {
+        let p = self.queue.pop_front()?;
+        Some(self.serve(p.req, p.arrived))
+    }
+
+    /// Validates and renders one request now (the service path and the queue's worker).
+    pub fn serve(&mut self, req: RenderRequest, arrived: Instant) -> RenderResult {
+        let start = Instant::now();
+        let deadline_ms = if req.deadline_ms == 0 {
+            self.limits.default_deadline_ms
+        } else {
+            req.deadline_ms
+        };
+        let waited = start.saturating_duration_since(arrived);
+        if waited > Duration::from_millis(deadline_ms as u64) {
+            let msg = format!(
+                "waited {:.0} ms, past its deadline of {deadline_ms} ms",
+                waited.as_secs_f64() * 1e3
+            );
+            return self.answer_error(
+                &req,
+                RenderResult::STATUS_DEADLINE_EXCEEDED,
+                msg,
+                arrived,
+                start,
+            );
+        }
+        let view = match parse_request(&req, &self.limits) {
+            Ok(v) => v,
+            Err((status, msg)) => return self.answer_error(&req, status, msg, arrived, start),
+        };
+        let snap = self.snapshots.load();
+        match self.render(&snap, &req, &view) {
+            Ok((color, depth)) => {
+                let header = Header {
+                    stamp: req.scene_time.clone(),
+                    frame_id: "world".into(),
+                };
+                let image = rgb8_image(header.clone(), &color);
+                let depth = depth.map(|d| float_image(header.clone(), &d)).transpose();
+                match (image, depth) {
+                    (Ok(image), Ok(depth)) => {
+                        let r = RenderResult {
+                            id: req.id,
+                            status: RenderResult::STATUS_OK,
+                            message: String::new(),
+                            header,
+                            model_step: snap.step,
+                            latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
+                            image,
+                            depth: depth.unwrap_or_default(),
+                        };
+                        self.counts.count(r.status);
+                        r
+                    }
+                    (Err(e), _) | (_, Err(e)) => self.answer_error(
+                        &req,
+                        RenderResult::STATUS_INVALID_REQUEST,
+                        format!("render could not be encoded: {e}"),
+                        arrived,
+                        start,
+                    ),
+                }
+            }
+            Err((status, msg)) => self.answer_error(&req, status, msg, arrived, start),
+        }
+    }
+
+    fn answer_error(
+        &mut self,
+        req: &RenderRequest,
+        status: u8,
+        message: String,
+        arrived: Instant,
+        _start: Instant,
+    ) -> RenderResult {
+        tracing::debug!("render request {}: {message}", req.id);
+        self.counts.count(status);
+        RenderResult {
+            id: req.id,
+            status,
+            message,
+            header: Header {
+                stamp: req.scene_time.clone(),
+                frame_id: "world".into(),
+            },
+            model_step: 0,
+            latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
+            ..Default::default()
+        }
+    }
+
+    /// Model time of a request, checked against the snapshot's range.
+    fn model_time(&self, snap: &Snapshot, stamp: &Time) -> Result<f64, (u8, String)> {
+        let t = self.time_map.model_time(stamp.to_nanos() as i64);
+        let Some((lo, hi)) = snap.time_range else {
+            return Err((
+                RenderResult::STATUS_NO_MODEL,
+                "no frames in the model yet".into(),
+            ));
+        };
+        let margin = self.limits.time_margin * ((hi - lo) as f64).max(1e-6);
+        if !(t >= lo as f64 - margin && t <= hi as f64 + margin) {
+            let s =
+                |m: f64| (self.time_map.origin_ns as f64 + m * self.time_map.unit_ns as f64) * 1e-9;
+            return Err((
+                RenderResult::STATUS_TIME_OUT_OF_RANGE,
+                format!(
+                    "scene_time {:.3} s is outside the model's time range [{:.3}, {:.3}] s",
+                    stamp.to_nanos() as f64 * 1e-9,
+                    s(lo as f64),
+                    s(hi as f64)
+                ),
+            ));
+        }
+        Ok(t)
+    }
+
+    fn render(
+        &mut self,
+        snap: &Arc<Snapshot>,
+        req: &RenderRequest,
+        view: &RenderView,
+    ) -> Result<(ImageF32, Option<ImageF32>), (u8, String)> {
+        let Some(model) = &snap.model else {
+            return Err((
+                RenderResult::STATUS_NO_MODEL,
+                "the reconstruction has not taken its first step yet".into(),
+            ));
+        };
+        let t = self.model_time(snap, &req.scene_time)?;
+        let no_model = |e: String| (RenderResult::STATUS_NO_MODEL, e);
+        let mut one = |cam: &PinholeCamera| -> Result<(ImageF32, ImageF32), (u8, String)> {
+            let g = model
+                .model_for(cam, PerLocationRender::Union)
+                .ok_or_else(|| no_model("model without locations".into()))?;
+            let out = self
+                .backend
+                .forward(g, cam, t, &render_options(g.appearance))
+                .map_err(|e| no_model(format!("render failed: {e}")))?;
+            // Σ w·z / α where the accumulated opacity shows a surface; NaN elsewhere
+            // (REP 118: non-finite depth is "no measurement").
+            let mut depth = out.depth_image();
+            for (d, a) in depth.data.iter_mut().zip(&out.alpha) {
+                *d = if *a >= MIN_SURFACE_ALPHA { *d / *a } else { f32::NAN };
+            }
+            Ok((out.color_image(), depth))
+        };
+        match view {
+            RenderView::Pinhole(cam) => {
+                let (c, d) = one(cam)?;
+                Ok((c, req.want_depth.then_some(d)))
+            }
+            RenderView::Erp { erp, pose } => {
+                let size = (erp.height / 2).max(8);
+                let intr = CubeFace::intrinsics(size);
+                let mut colors = Vec::with_capacity(6);
+                let mut ranges = Vec::with_capacity(6);
+                for f in CubeFace::ALL {
+                    let cam = PinholeCamera {
+                        intrinsics: intr,
+                        pose: Pose::new(pose.rotation * f.rotation(), pose.translation),
+                    };
+                    let (c, mut d) = one(&cam)?;
+                    // z along the face's axis → distance along the ray.
+                    for y in 0..size {
+                        for x in 0..size {
+                            let k = intr.ray(x as f64 + 0.5, y as f64 + 0.5).length();
+                            let v = d.get(x, y, 0);
+                            d.set(x, y, 0, (v as f64 * k) as f32);
+                        }
+                    }
+                    colors.push(c);
+                    ranges.push(d);
+                }
+                let color = cubemap_to_erp(
+                    &Cubemap {
+                        size,
+                        faces: colors,
+                    },
+                    *erp,
+                );
+                let depth = req.want_depth.then(|| {
+                    cubemap_to_erp(
+                        &Cubemap {
+                            size,
+                            faces: ranges,
+                        },
+                        *erp,
+                    )
+                });
+                Ok((color, depth))
+            }
+        }
+    }
+}

@@ -1,0 +1,287 @@
+//! Render serving against a hand-made model: what it renders (a red Gaussian ahead of the
+//! camera appears where projection puts it, in pinhole and equirectangular renders, with
+//! depth), and how it refuses (every invalid field named, no model, time out of range,
+//! queue full, deadline passed).
+
+use super::render::*;
+use crate::msgs::builtin_interfaces::Time;
+use crate::msgs::convert::image_to_f32;
+use crate::msgs::geometry_msgs::{Point, Pose as PoseMsg, Quaternion};
+use crate::msgs::stitch4d::{RenderRequest, RenderResult};
+use crate::recon::{Snapshot, SnapshotCell, TimeMap, TrainedModel};
+use crate::splat::{Appearance, CpuBackend, Gaussian, Gaussians};
+use std::time::{Duration, Instant};
+
+const S: i64 = 1_000_000_000;
+
+/// One opaque red Gaussian 5 m ahead of the origin (body +x), scale 0.3 m, on a model
+/// covering scene time [100 s, 110 s] (model time [0, 1]).
+fn snapshot(model: bool) -> SnapshotCell {
+    let mut g = Gaussians::<f32>::new(Appearance::Lite, false);
+    g.push(&Gaussian::isotropic(
+        [5.0, 0.0, 0.0],
+        0.3,
+        6.0,
+        &[1.0, 0.0, 0.0],
+    ));
+    SnapshotCell::new(Snapshot {
+        step: 42,
+        time_range: Some((0.0, 1.0)),
+        frames: 10,
+        model: model.then_some(TrainedModel::Joint(g)),
+    })
+}
+
+fn server(model: bool, limits: RenderLimits) -> RenderServer<CpuBackend<f32>> {
+    let tm = TimeMap::clip(100 * S, 110 * S);
+    RenderServer::new(snapshot(model), tm, CpuBackend::new(), limits).unwrap()
+}
+
+/// A pinhole request at the origin looking along +x (identity pose), 32×24, f = 20,
+/// centred principal point in the ROS convention, scene time 105 s.
+fn pinhole() -> RenderRequest {
+    RenderRequest {
+        id: 1,
+        scene_time: Time::from_nanos(105 * S as u64),
+        pose: PoseMsg {
+            position: Point::default(),
+            orientation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            },
+        },
+        projection: RenderRequest::PROJECTION_PINHOLE,
+        width: 32,
+        height: 24,
+        fx: 20.0,
+        fy: 20.0,
+        cx: 15.5,
+        cy: 11.5,
+        want_depth: true,
+        deadline_ms: 0,
+    }
+}
+
+fn ok(r: &RenderResult) {
+    assert_eq!(r.status, RenderResult::STATUS_OK, "{}", r.message);
+}
+
+#[test]
+fn a_gaussian_ahead_renders_red_at_the_principal_point_with_its_depth() {
+    let mut s = server(true, RenderLimits::default());
+    let r = s.serve(pinhole(), Instant::now());
+    ok(&r);
+    assert_eq!(
+        (r.image.width, r.image.height, r.image.encoding.as_str()),
+        (32, 24, "rgb8")
+    );
+    assert_eq!(r.model_step, 42);
+    assert_eq!(r.id, 1);
+    let img = image_to_f32(&r.image).unwrap();
+    // Pixel (15, 11)/(16, 12) straddle the centre: red; a corner: black background.
+    let c = img.get(16, 12, 0);
+    // (σ ≈ 1.2 px at 5 m, pixel centres 0.5 px off the principal point in x and y)
+    assert!(c > 0.7 && img.get(16, 12, 1) < 0.05, "centre {c}");
+    assert!(img.get(0, 0, 0) < 0.05, "corner must be background");
+    let d = image_to_f32(&r.depth).unwrap();
+    let z = d.get(16, 12, 0);
+    assert!(
+        (z - 5.0).abs() < 0.35,
+        "depth at centre {z}, the Gaussian is 5 m ahead"
+    );
+    // Turned around (yaw 180°) it sees nothing.
+    let mut back = pinhole();
+    back.pose.orientation = Quaternion {
+        x: 0.0,
+        y: 0.0,
+        z: 1.0,
+        w: 0.0,
+    };
+    let r = s.serve(back, Instant::now());
+    ok(&r);
+    let img = image_to_f32(&r.image).unwrap();
+    assert!(
+        img.data.iter().all(|&v| v < 0.05),
+        "behind the camera nothing may show"
+    );
+}
+
+#[test]
+fn the_principal_point_convention_is_ros() {
+    // Shift cx by +4 px: the red blob moves 4 px right (ROS cx = centre − 0.5).
+    let mut s = server(true, RenderLimits::default());
+    let mut req = pinhole();
+    req.cx += 4.0;
+    let img = image_to_f32(&s.serve(req, Instant::now()).image).unwrap();
+    let row: Vec<f32> = (0..32)
+        .map(|x| img.get(x, 12, 0) - img.get(x, 12, 1))
+        .collect();
+    let (mut m, mut w) = (0.0f64, 0.0f64);
+    for (x, v) in row.iter().enumerate() {
+        m += (x as f64 + 0.5) * *v as f64;
+        w += *v as f64;
+    }
+    let centroid = m / w;
+    assert!(
+        (centroid - 20.0).abs() < 0.5,
+        "blob centroid x {centroid}, expected 20 (16 + 4)"
+    );
+}
+
+#[test]
+fn an_equirectangular_render_puts_the_gaussian_at_the_centre_column() {
+    let mut s = server(true, RenderLimits::default());
+    let mut req = pinhole();
+    req.projection = RenderRequest::PROJECTION_EQUIRECTANGULAR;
+    req.width = 64;
+    req.height = 32;
+    let r = s.serve(req, Instant::now());
+    ok(&r);
+    let img = image_to_f32(&r.image).unwrap();
+    // Body +x is the centre column (φ = 0 at u = W/2), the horizon the middle row.
+    assert!(
+        img.get(32, 16, 0) > 0.5 || img.get(31, 15, 0) > 0.5,
+        "centre must be red"
+    );
+    assert!(
+        img.get(0, 16, 0) < 0.05,
+        "the back (u = 0) must be background"
+    );
+    let d = image_to_f32(&r.depth).unwrap();
+    let range = d.get(32, 16, 0).max(d.get(31, 15, 0));
+    assert!((range - 5.0).abs() < 0.5, "range {range}");
+}
+
+#[test]
+fn invalid_requests_are_refused_naming_the_field() {
+    let mut s = server(true, RenderLimits::default());
+    type Mutation = Box<dyn Fn(&mut RenderRequest)>;
+    let cases: Vec<(&str, Mutation)> = vec![
+        ("width and height", Box::new(|r| r.width = 0)),
+        ("exceeds the limits", Box::new(|r| r.width = 100_000)),
+        ("pose.position", Box::new(|r| r.pose.position.x = f64::NAN)),
+        ("unit quaternion", Box::new(|r| r.pose.orientation.w = 2.0)),
+        (
+            "unit quaternion",
+            Box::new(|r| r.pose.orientation.x = f64::INFINITY),
+        ),
+        ("focal lengths", Box::new(|r| r.fx = 0.0)),
+        ("focal lengths", Box::new(|r| r.fy = f64::NAN)),
+        ("principal point", Box::new(|r| r.cx = 1e9)),
+        ("projection 7", Box::new(|r| r.projection = 7)),
+        (
+            "twice the height",
+            Box::new(|r| {
+                r.projection = RenderRequest::PROJECTION_EQUIRECTANGULAR;
+                r.width = 50;
+                r.height = 32;
+            }),
+        ),
+    ];
+    for (what, mutate) in cases {
+        let mut req = pinhole();
+        mutate(&mut req);
+        let r = s
+            .submit(req, Instant::now())
+            .expect("invalid requests are answered at once");
+        assert_eq!(
+            r.status,
+            RenderResult::STATUS_INVALID_REQUEST,
+            "{what}: {}",
+            r.message
+        );
+        assert!(r.message.contains(what), "{what}: {}", r.message);
+        assert!(r.image.data.is_empty());
+    }
+    assert_eq!(s.queued(), 0, "invalid requests take no queue slot");
+    assert_eq!(s.counts().invalid, 10);
+}
+
+#[test]
+fn no_model_and_times_outside_the_model_are_refused() {
+    let mut s = server(false, RenderLimits::default());
+    let r = s.serve(pinhole(), Instant::now());
+    assert_eq!(r.status, RenderResult::STATUS_NO_MODEL, "{}", r.message);
+    let mut s = server(true, RenderLimits::default());
+    for sec in [50u64, 111, 10_000] {
+        let mut req = pinhole();
+        req.scene_time = Time::from_nanos(sec * S as u64);
+        let r = s.serve(req, Instant::now());
+        assert_eq!(
+            r.status,
+            RenderResult::STATUS_TIME_OUT_OF_RANGE,
+            "{sec} s: {}",
+            r.message
+        );
+        assert!(r.message.contains("[100.000, 110.000]"), "{}", r.message);
+    }
+    // Within the 5 % margin (110.4 s) is served.
+    let mut req = pinhole();
+    req.scene_time = Time::from_nanos(110_400_000_000);
+    ok(&s.serve(req, Instant::now()));
+}
+
+#[test]
+fn a_flood_is_bounded_by_the_queue_and_old_requests_miss_their_deadline() {
+    let limits = RenderLimits {
+        queue: 3,
+        ..Default::default()
+    };
+    let mut s = server(true, limits);
+    let now = Instant::now();
+    let mut busy = 0;
+    for id in 0..100 {
+        let mut req = pinhole();
+        req.id = id;
+        if let Some(r) = s.submit(req, now) {
+            assert_eq!(r.status, RenderResult::STATUS_BUSY);
+            assert_eq!(r.id, id);
+            busy += 1;
+        }
+    }
+    assert_eq!((s.queued(), busy), (3, 97));
+    let ids: Vec<u64> = std::iter::from_fn(|| s.serve_next())
+        .map(|r| {
+            ok(&r);
+            r.id
+        })
+        .collect();
+    assert_eq!(ids, [0, 1, 2], "served oldest first");
+    // A request that arrived 3 s ago with a 1 s deadline is not rendered.
+    let mut late = pinhole();
+    late.deadline_ms = 1000;
+    let arrived = Instant::now()
+        .checked_sub(Duration::from_secs(3))
+        .unwrap_or_else(Instant::now);
+    let r = s.serve(late, arrived);
+    if arrived + Duration::from_secs(1) < Instant::now() {
+        assert_eq!(
+            r.status,
+            RenderResult::STATUS_DEADLINE_EXCEEDED,
+            "{}",
+            r.message
+        );
+        assert!(r.message.contains("deadline of 1000 ms"), "{}", r.message);
+    }
+    let c = s.counts();
+    assert_eq!((c.ok, c.busy), (3, 97));
+}
+
+#[test]
+fn bad_limits_are_refused() {
+    let tm = TimeMap::clip(0, S);
+    for l in [
+        RenderLimits {
+            queue: 0,
+            ..Default::default()
+        },
+        RenderLimits {
+            time_margin: f64::NAN,
+            ..Default::default()
+        },
+    ] {
+        assert!(RenderServer::new(snapshot(true), tm, CpuBackend::<f32>::new(), l).is_err());
+    }
+}

@@ -1,0 +1,182 @@
+//! Owns the ROS 2 graph glue (ros2-client over RustDDS): DDS participants bound to the
+//! interfaces the config names, the topic names and QoS of the suite, the codec adapter
+//! ([`wire`]), and the loops that connect transport-free node logic ([`crate::nodes`]) to
+//! topics ([`render_topics`]).
+//!
+//! QoS (as rclcpp users expect): camera streams best effort, depth 2; render requests and
+//! results reliable, depth 16; status and diagnostics reliable, depth 4; static info
+//! transient-local.
+//!
+//! Network: a participant only uses the addresses in [`DdsConfig::interfaces`] (default
+//! loopback only, so a first run never sends discovery into the user's network).
+
+pub mod render_topics;
+pub mod wire;
+
+use std::net::IpAddr;
+
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile};
+use serde::{Deserialize, Serialize};
+
+/// Render requests (stitch4d/msg/RenderRequest).
+pub const RENDER_REQUEST_TOPIC: &str = "/stitch4d/render_request";
+/// Render results (stitch4d/msg/RenderResult).
+pub const RENDER_RESULT_TOPIC: &str = "/stitch4d/render_result";
+/// The colour of every successful render again, as sensor_msgs/Image (for rviz/Foxglove).
+pub const RENDER_IMAGE_TOPIC: &str = "/stitch4d/render/image";
+/// Node status (stitch4d/msg/ReconStatus).
+pub const STATUS_TOPIC: &str = "/stitch4d/status";
+
+/// Errors of the ROS glue.
+#[derive(Debug, thiserror::Error)]
+pub enum RosError {
+    #[error("invalid DDS setting: {0}")]
+    Config(String),
+    #[error("cannot create {what}: {detail}")]
+    Create { what: String, detail: String },
+}
+
+/// DDS settings of a node (config section `dds`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DdsConfig {
+    /// DDS domain (ROS_DOMAIN_ID), 0–232. Default 0.
+    pub domain_id: u16,
+    /// IP addresses of the interfaces DDS may use. Default `["127.0.0.1"]`: loopback
+    /// only. List a host's LAN address to reach other hosts.
+    pub interfaces: Vec<String>,
+}
+
+impl Default for DdsConfig {
+    fn default() -> Self {
+        Self {
+            domain_id: 0,
+            interfaces: vec!["127.0.0.1".into()],
+        }
+    }
+}
+
+impl DdsConfig {
+    pub fn addresses(&self) -> Result<Vec<IpAddr>, RosError> {
+        if self.domain_id > 232 {
+            return Err(RosError::Config(format!(
+                "domain_id {} is out of range (0–232)",
+                self.domain_id
+            )));
+        }
+        if self.interfaces.is_empty() {
+            return Err(RosError::Config(
+                "dds.interfaces is empty: name at least one address (127.0.0.1 for loopback)"
+                    .into(),
+            ));
+        }
+        self.interfaces
+            .iter()
+            .map(|s| {
+                s.parse::<IpAddr>().map_err(|e| {
+                    RosError::Config(format!(
+                        "dds.interfaces entry {s:?} is not an IP address: {e}"
+                    ))
+                })
+            })
+            .collect()
+    }
+}
+
+fn create_err(what: impl Into<String>) -> impl FnOnce(String) -> RosError {
+    let what = what.into();
+    move |detail| RosError::Create { what, detail }
+}
+
+/// A ROS 2 context whose participant uses only the configured interfaces.
+pub fn context(cfg: &DdsConfig) -> Result<Context, RosError> {
+    let addrs = cfg.addresses()?;
+    let dp = ros2_client::dds::rustdds::DomainParticipantBuilder::new(cfg.domain_id)
+        .with_only_networks(addrs)
+        .build()
+        .map_err(|e| create_err("DDS participant")(format!("{e:?}")))?;
+    Context::from_domain_participant(dp).map_err(|e| create_err("ROS context")(format!("{e:?}")))
+}
+
+/// A node `/stitch4d/<name>` with rosout enabled.
+pub fn node(ctx: &Context, name: &str) -> Result<Node, RosError> {
+    let nn = NodeName::new("/stitch4d", name)
+        .map_err(|e| create_err(format!("node name {name}"))(format!("{e:?}")))?;
+    ctx.new_node(nn, NodeOptions::new().enable_rosout(true))
+        .map_err(|e| create_err(format!("node {name}"))(format!("{e:?}")))
+}
+
+/// Splits a full topic name `/a/b/c` into ros2-client's namespace and base name.
+pub fn topic_name(full: &str) -> Result<Name, RosError> {
+    let (ns, base) = match full.rsplit_once('/') {
+        Some(("", b)) => ("/", b),
+        Some((n, b)) => (n, b),
+        None => ("/", full),
+    };
+    Name::new(ns, base).map_err(|e| RosError::Config(format!("topic name {full:?}: {e:?}")))
+}
+
+/// The DDS type name parts of a full ROS type `pkg/msg/Type`.
+pub fn type_name(full: &str) -> Result<MessageTypeName, RosError> {
+    let mut it = full.split('/');
+    match (it.next(), it.next(), it.next(), it.next()) {
+        (Some(pkg), Some("msg"), Some(ty), None) => Ok(MessageTypeName::new(pkg, ty)),
+        _ => Err(RosError::Config(format!(
+            "{full:?} is not a pkg/msg/Type name"
+        ))),
+    }
+}
+
+/// Reliable, volatile, keep last `depth` (requests, results, status).
+pub fn reliable_qos(depth: usize) -> QosProfile {
+    QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth })
+}
+
+/// Best effort, volatile, keep last `depth` (camera streams).
+pub fn best_effort_qos(depth: usize) -> QosProfile {
+    QosProfile::subscription_default().history(ros2_client::qos::History::KeepLast { depth })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dds_settings_are_checked() {
+        assert_eq!(
+            DdsConfig::default().addresses().unwrap(),
+            vec!["127.0.0.1".parse::<IpAddr>().unwrap()]
+        );
+        let bad = DdsConfig {
+            interfaces: vec!["eth0".into()],
+            ..Default::default()
+        };
+        assert!(bad
+            .addresses()
+            .unwrap_err()
+            .to_string()
+            .contains("\"eth0\""));
+        let empty = DdsConfig {
+            interfaces: vec![],
+            ..Default::default()
+        };
+        assert!(empty.addresses().is_err());
+        let dom = DdsConfig {
+            domain_id: 300,
+            ..Default::default()
+        };
+        assert!(dom.addresses().unwrap_err().to_string().contains("300"));
+    }
+
+    #[test]
+    fn names_split_like_ros() {
+        let n = topic_name("/stitch4d/render_request").unwrap();
+        assert_eq!(
+            n.to_dds_name("rt", &NodeName::new("/", "x").unwrap(), ""),
+            "rt/stitch4d/render_request"
+        );
+        let t = type_name("stitch4d/msg/RenderRequest").unwrap();
+        assert_eq!(t.dds_msg_type(), "stitch4d::msg::dds_::RenderRequest_");
+        assert!(type_name("stitch4d/RenderRequest").is_err());
+    }
+}

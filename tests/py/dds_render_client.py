@@ -1,0 +1,219 @@
+"""A ROS 2 render client that is not ours: Eclipse Cyclone DDS (PyPI `cyclonedds`) with the
+stitch4d message types declared from msgs/ by hand, standing in for `ros2 topic pub`.
+
+Waits until the reconstruction node's /stitch4d/status reports at least --min-step steps,
+sends every request of --requests (JSON list) on /stitch4d/render_request, collects the
+RenderResults from /stitch4d/render_result, and writes <out>/results.json (id, status,
+message, width, height, encoding, latency_ms, model_step) plus <out>/<id>.rgb (raw rgb8).
+Run inside a network namespace with only loopback (CYCLONEDDS_URI: cyclonedds-loopback.xml).
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+from cyclonedds.core import Policy, Qos
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.idl import IdlStruct
+import cyclonedds.idl.types as types
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+
+
+@dataclass
+class Time(IdlStruct, typename="builtin_interfaces.msg.dds_.Time_"):
+    sec: types.int32
+    nanosec: types.uint32
+
+
+@dataclass
+class Header(IdlStruct, typename="std_msgs.msg.dds_.Header_"):
+    stamp: Time
+    frame_id: str
+
+
+@dataclass
+class Point(IdlStruct, typename="geometry_msgs.msg.dds_.Point_"):
+    x: types.float64
+    y: types.float64
+    z: types.float64
+
+
+@dataclass
+class Quaternion(IdlStruct, typename="geometry_msgs.msg.dds_.Quaternion_"):
+    x: types.float64
+    y: types.float64
+    z: types.float64
+    w: types.float64
+
+
+@dataclass
+class Pose(IdlStruct, typename="geometry_msgs.msg.dds_.Pose_"):
+    position: Point
+    orientation: Quaternion
+
+
+@dataclass
+class Image(IdlStruct, typename="sensor_msgs.msg.dds_.Image_"):
+    header: Header
+    height: types.uint32
+    width: types.uint32
+    encoding: str
+    is_bigendian: types.uint8
+    step: types.uint32
+    data: types.sequence[types.uint8]
+
+
+# msgs/msg/RenderRequest.msg, field for field.
+@dataclass
+class RenderRequest(IdlStruct, typename="stitch4d.msg.dds_.RenderRequest_"):
+    id: types.uint64
+    scene_time: Time
+    pose: Pose
+    projection: types.uint8
+    width: types.uint32
+    height: types.uint32
+    fx: types.float64
+    fy: types.float64
+    cx: types.float64
+    cy: types.float64
+    want_depth: bool
+    deadline_ms: types.uint32
+
+
+# msgs/msg/RenderResult.msg.
+@dataclass
+class RenderResult(IdlStruct, typename="stitch4d.msg.dds_.RenderResult_"):
+    id: types.uint64
+    status: types.uint8
+    message: str
+    header: Header
+    model_step: types.uint64
+    latency_ms: types.float64
+    image: Image
+    depth: Image
+
+
+# msgs/msg/ReconStatus.msg.
+@dataclass
+class ReconStatus(IdlStruct, typename="stitch4d.msg.dds_.ReconStatus_"):
+    header: Header
+    step: types.uint64
+    gaussians: types.uint32
+    loss: types.float64
+    frames_in_window: types.uint32
+    window_start: Time
+    window_end: Time
+    step_ms: types.float64
+    latency_ms: types.float64
+    frames_received: types.uint64
+    frames_dropped: types.uint64
+    renders_ok: types.uint64
+    renders_failed: types.uint64
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--requests", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--min-step", type=int, default=1)
+    ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--in-flight", type=int, default=4)
+    a = ap.parse_args()
+    reqs = json.load(open(a.requests))
+    os.makedirs(a.out, exist_ok=True)
+
+    qos = Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)),
+        Policy.History.KeepLast(64),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+    dp = DomainParticipant(0)
+    req_w = DataWriter(dp, Topic(dp, "rt/stitch4d/render_request", RenderRequest, qos=qos), qos=qos)
+    res_r = DataReader(dp, Topic(dp, "rt/stitch4d/render_result", RenderResult, qos=qos), qos=qos)
+    sqos = Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)),
+        Policy.History.KeepLast(4),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+    st_r = DataReader(dp, Topic(dp, "rt/stitch4d/status", ReconStatus, qos=sqos), qos=sqos)
+
+    deadline = time.time() + a.timeout
+    step = -1
+    while step < a.min_step:
+        if time.time() > deadline:
+            print(f"timed out waiting for status step >= {a.min_step} (last {step})", file=sys.stderr)
+            return 2
+        for s in st_r.take(16):
+            step = max(step, s.step)
+        time.sleep(0.05)
+    print(f"node at step {step}", file=sys.stderr)
+    # The request reader must be matched too before the first write.
+    while not req_w.get_matched_subscriptions():
+        if time.time() > deadline:
+            print("no subscriber on rt/stitch4d/render_request", file=sys.stderr)
+            return 2
+        time.sleep(0.05)
+    time.sleep(0.5)
+
+    # At most --in-flight requests outstanding, like a well-behaved client; a STATUS_BUSY
+    # answer (5) is counted and the request sent again.
+    todo = list(reqs)
+    sent = {}
+    results = {}
+    busy = 0
+    while (todo or len(results) < len(sent)) and time.time() < deadline:
+        while todo and len(sent) - len(results) < a.in_flight:
+            r = todo.pop(0)
+            msg = RenderRequest(
+                id=r["id"],
+                scene_time=Time(sec=r["sec"], nanosec=r["nanosec"]),
+                pose=Pose(Point(*r["position"]), Quaternion(*r["orientation"])),
+                projection=r.get("projection", 0),
+                width=r["width"],
+                height=r["height"],
+                fx=r["fx"],
+                fy=r["fy"],
+                cx=r["cx"],
+                cy=r["cy"],
+                want_depth=r.get("want_depth", False),
+                deadline_ms=r.get("deadline_ms", 0),
+            )
+            sent[r["id"]] = (time.time(), r)
+            req_w.write(msg)
+        for s in res_r.take(64):
+            if s.id not in sent or s.id in results:
+                continue
+            t_sent, r = sent[s.id]
+            if s.status == 5:
+                busy += 1
+                del sent[s.id]
+                todo.append(r)
+                continue
+            results[s.id] = dict(
+                id=s.id,
+                status=s.status,
+                message=s.message,
+                width=s.image.width,
+                height=s.image.height,
+                encoding=s.image.encoding,
+                latency_ms=s.latency_ms,
+                round_trip_ms=(time.time() - t_sent) * 1e3,
+                model_step=s.model_step,
+            )
+            if s.image.data:
+                with open(os.path.join(a.out, f"{s.id}.rgb"), "wb") as f:
+                    f.write(bytes(s.image.data))
+        time.sleep(0.002)
+    print(f"{len(results)} of {len(reqs)} results, {busy} busy answers", file=sys.stderr)
+    json.dump(sorted(results.values(), key=lambda x: x["id"]), open(os.path.join(a.out, "results.json"), "w"), indent=1)
+    return 0 if len(results) == len(reqs) else 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

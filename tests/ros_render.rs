@@ -1,0 +1,203 @@
+//! The reconstruction node on a real DDS graph, asked for renders by a peer that is not ours.
+//!
+//! In a network namespace of its own with only loopback (DESIGN.md's network rule:
+//! `unshare -n`, then `ip link set lo up`), `stitch4d-recon` replays the bundled
+//! intersection bag into the engine and serves renders; the Python peer
+//! (tests/py/dds_render_client.py, Eclipse Cyclone DDS with the types declared from msgs/)
+//! waits for the node's status to pass a step count, then requests every seen-camera
+//! evaluation view of the bag (pose, intrinsics and time from /eval/views, in the ROS
+//! conventions of msgs/msg/RenderRequest.msg) plus two bad requests. The renders are
+//! scored against the bag's ground truth.
+//!
+//! Needs root for `unshare -n` and the venv with tests/py/requirements-dds.txt
+//! (`STITCH4D_PYTHON`); missing either fails. `cargo test -- --skip peer_` opts out.
+#![allow(clippy::unwrap_used)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use stitch4d::eval::protocol::{read_eval_views, Condition};
+use stitch4d::img::ImageF32;
+use stitch4d::method::read_scene;
+use stitch4d::metrics::psnr;
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn python() -> PathBuf {
+    let p = std::env::var_os("STITCH4D_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join(".venv/bin/python"));
+    assert!(
+        p.exists(),
+        "no Python at {} (run `bash tests/setup_and_test.sh`, or create the venv with \
+         tests/py/requirements-dds.txt and set STITCH4D_PYTHON); `cargo test -- --skip peer_` \
+         opts out of every Python-peer test",
+        p.display()
+    );
+    p
+}
+
+struct Req {
+    id: u64,
+    json: String,
+    truth: Option<ImageF32>,
+}
+
+fn request_json(
+    id: u64,
+    stamp_ns: u64,
+    cam: &stitch4d::geometry::PinholeCamera,
+    position_x: f64,
+) -> String {
+    let q = cam.pose.rotation;
+    let t = cam.pose.translation;
+    let i = cam.intrinsics;
+    let x = if position_x.is_nan() {
+        "NaN".to_string()
+    } else {
+        format!("{}", t.x + position_x)
+    };
+    format!(
+        "{{\"id\": {id}, \"sec\": {}, \"nanosec\": {}, \"position\": [{x}, {}, {}], \
+         \"orientation\": [{}, {}, {}, {}], \"width\": {}, \"height\": {}, \"fx\": {}, \
+         \"fy\": {}, \"cx\": {}, \"cy\": {}}}",
+        stamp_ns / 1_000_000_000,
+        stamp_ns % 1_000_000_000,
+        t.y,
+        t.z,
+        q.x,
+        q.y,
+        q.z,
+        q.w,
+        i.width,
+        i.height,
+        i.fx,
+        i.fy,
+        // internal pixel centres at i + 0.5 → ROS/OpenCV at integers
+        i.cx - 0.5,
+        i.cy - 0.5
+    )
+}
+
+#[test]
+fn peer_render_requests_over_dds_return_the_scene() {
+    let py = python();
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let stamps: Vec<u64> = scene.frames.iter().map(|f| f.stamp_ns).collect();
+    let mut reqs = Vec::new();
+    for (k, e) in evals
+        .iter()
+        .filter(|e| e.condition == Condition::Seen)
+        .enumerate()
+    {
+        reqs.push(Req {
+            id: k as u64,
+            json: request_json(k as u64, stamps[e.frame], &e.camera, 0.0),
+            truth: Some(e.image.clone()),
+        });
+    }
+    assert!(reqs.len() >= 4, "the bag has {} seen views", reqs.len());
+    let e0 = &evals[0];
+    // Bad requests: a NaN position, and a time 1000 s after the clip.
+    reqs.push(Req {
+        id: 1000,
+        json: request_json(1000, stamps[0], &e0.camera, f64::NAN),
+        truth: None,
+    });
+    reqs.push(Req {
+        id: 1001,
+        json: request_json(1001, stamps[0] + 1_000_000_000_000, &e0.camera, 0.0),
+        truth: None,
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let req_file = dir.path().join("requests.json");
+    let body: Vec<&str> = reqs.iter().map(|r| r.json.as_str()).collect();
+    std::fs::write(&req_file, format!("[{}]", body.join(",\n"))).unwrap();
+    let out = dir.path().join("out");
+    let log = dir.path().join("recon.log");
+
+    let recon = env!("CARGO_BIN_EXE_stitch4d-recon");
+    let script = format!(
+        "set -e; ip link set lo up; \
+         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+         CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
+           --min-step 60 --timeout 300; rc=$?; \
+         kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
+        bag = bag.display(),
+        log = log.display(),
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        py = py.display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        req = req_file.display(),
+        out = out.display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(
+        st.success(),
+        "the peer did not get every result ({st}); node log:\n{node_log}"
+    );
+    let results: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(results.len(), reqs.len());
+    let by_id = |id: u64| {
+        results
+            .iter()
+            .find(|r| r["id"].as_u64() == Some(id))
+            .unwrap_or_else(|| panic!("no result for request {id}"))
+    };
+    let bad = by_id(1000);
+    assert_eq!(bad["status"].as_u64(), Some(1), "{bad}");
+    assert!(
+        bad["message"].as_str().unwrap().contains("pose.position"),
+        "{bad}"
+    );
+    let late = by_id(1001);
+    assert_eq!(late["status"].as_u64(), Some(3), "{late}");
+
+    let mut psnrs = Vec::new();
+    let mut black = Vec::new();
+    for r in reqs.iter().filter(|r| r.truth.is_some()) {
+        let res = by_id(r.id);
+        assert_eq!(res["status"].as_u64(), Some(0), "{res}");
+        let truth = r.truth.as_ref().unwrap();
+        assert_eq!(res["width"].as_u64(), Some(truth.width as u64));
+        assert_eq!(res["height"].as_u64(), Some(truth.height as u64));
+        assert_eq!(res["encoding"].as_str(), Some("rgb8"));
+        let bytes = std::fs::read(out.join(format!("{}.rgb", r.id))).unwrap();
+        let img = ImageF32::from_rgb8(truth.width, truth.height, &bytes).unwrap();
+        psnrs.push(psnr(&img, truth).unwrap());
+        black.push(psnr(&ImageF32::new(truth.width, truth.height, 3), truth).unwrap());
+    }
+    let mut rtt: Vec<f64> = results
+        .iter()
+        .filter_map(|r| r["round_trip_ms"].as_f64())
+        .collect();
+    rtt.sort_by(f64::total_cmp);
+    let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
+    let mean_black = black.iter().sum::<f64>() / black.len() as f64;
+    eprintln!(
+        "seen views over DDS: mean PSNR {mean:.2} dB over {} views (black image {mean_black:.2} dB); \
+         round trip p50 {:.1} ms, max {:.1} ms (4 in flight, 96 px views, training running)",
+        psnrs.len(),
+        rtt[rtt.len() / 2],
+        rtt[rtt.len() - 1]
+    );
+    assert!(
+        mean > mean_black + 5.0 && mean > 15.0,
+        "renders must show the scene: {mean:.2} dB (black {mean_black:.2} dB); node log:\n{node_log}"
+    );
+    // SIGINT is a clean stop: the node reports what it served.
+    assert!(node_log.contains("stopped after"), "node log:\n{node_log}");
+    assert!(
+        node_log.contains("is outside the model's time range"),
+        "the refusal is logged:\n{node_log}"
+    );
+}
