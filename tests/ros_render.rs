@@ -117,6 +117,30 @@ fn peer_render_requests_over_dds_return_the_scene() {
     let req_file = dir.path().join("requests.json");
     let body: Vec<&str> = reqs.iter().map(|r| r.json.as_str()).collect();
     std::fs::write(&req_file, format!("[{}]", body.join(",\n"))).unwrap();
+    // Through the service: a 512×256 equirectangular panorama at camera 0 (a 393 KB reply,
+    // many datagrams: the case RustDDS 0.15.1's service replies lose, see ros::render_topics).
+    let c0 = &evals
+        .iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap()
+        .camera;
+    let (q, t) = (c0.pose.rotation, c0.pose.translation);
+    let erp = format!(
+        "{{\"id\": 2000, \"sec\": {}, \"nanosec\": {}, \"position\": [{}, {}, {}], \
+         \"orientation\": [{}, {}, {}, {}], \"projection\": 1, \"width\": 512, \"height\": 256, \
+         \"fx\": 0, \"fy\": 0, \"cx\": 0, \"cy\": 0}}",
+        stamps[0] / 1_000_000_000,
+        stamps[0] % 1_000_000_000,
+        t.x,
+        t.y,
+        t.z,
+        q.x,
+        q.y,
+        q.z,
+        q.w
+    );
+    let service_file = dir.path().join("service.json");
+    std::fs::write(&service_file, format!("[{erp}]")).unwrap();
     let out = dir.path().join("out");
     let log = dir.path().join("recon.log");
 
@@ -125,7 +149,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         "set -e; ip link set lo up; \
          '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
          CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
-           --min-step 60 --timeout 300; rc=$?; \
+           --min-step 60 --timeout 300 --service-requests '{svc}'; rc=$?; \
          kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
         bag = bag.display(),
         log = log.display(),
@@ -134,6 +158,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         client = repo().join("tests/py/dds_render_client.py").display(),
         req = req_file.display(),
         out = out.display(),
+        svc = service_file.display(),
     );
     let st = Command::new("unshare")
         .args(["-n", "sh", "-c", &script])
@@ -193,6 +218,24 @@ fn peer_render_requests_over_dds_return_the_scene() {
     assert!(
         mean > mean_black + 5.0 && mean > 15.0,
         "renders must show the scene: {mean:.2} dB (black {mean_black:.2} dB); node log:\n{node_log}"
+    );
+    let service: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("service.json")).unwrap()).unwrap();
+    assert_eq!(service.len(), 1);
+    let s0 = &service[0];
+    assert_eq!(s0["status"].as_u64(), Some(0), "{s0}");
+    assert_eq!(
+        (s0["width"].as_u64(), s0["height"].as_u64()),
+        (Some(512), Some(256))
+    );
+    assert_eq!(
+        s0["bytes"].as_u64(),
+        Some(512 * 256 * 3),
+        "the whole image must arrive"
+    );
+    eprintln!(
+        "service reply of 393 KB: round trip {:.1} ms",
+        s0["round_trip_ms"].as_f64().unwrap_or(f64::NAN)
     );
     // SIGINT is a clean stop: the node reports what it served.
     assert!(node_log.contains("stopped after"), "node log:\n{node_log}");

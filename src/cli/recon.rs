@@ -117,7 +117,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
     let counts = Arc::new(RenderLoopCounts::default());
-    let render = spawn_render_loop(&mut node, server, stop.clone(), counts.clone())?;
+    let render = spawn_render_loop(&ctx, &mut node, server, stop.clone(), counts.clone())?;
     let status_topic = node
         .create_topic(
             &ros::topic_name(ros::STATUS_TOPIC)?,

@@ -395,7 +395,11 @@ impl<B: Backend<f32>> RenderServer<B> {
             // (REP 118: non-finite depth is "no measurement").
             let mut depth = out.depth_image();
             for (d, a) in depth.data.iter_mut().zip(&out.alpha) {
-                *d = if *a >= MIN_SURFACE_ALPHA { *d / *a } else { f32::NAN };
+                *d = if *a >= MIN_SURFACE_ALPHA {
+                    *d / *a
+                } else {
+                    f32::NAN
+                };
             }
             Ok((out.color_image(), depth))
         };

@@ -117,6 +117,72 @@ class ReconStatus(IdlStruct, typename="stitch4d.msg.dds_.ReconStatus_"):
     renders_failed: types.uint64
 
 
+# The /stitch4d/render service in the Cyclone DDS request mapping (rmw_cyclonedds_cpp):
+# a {guid, seq} request id before the fields, echoed in the reply.
+@dataclass
+class RenderServiceRequest(IdlStruct, typename="stitch4d.srv.dds_.Render_Request_"):
+    guid: types.uint64
+    seq: types.int64
+    request: RenderRequest
+
+
+@dataclass
+class RenderServiceResponse(IdlStruct, typename="stitch4d.srv.dds_.Render_Response_"):
+    guid: types.uint64
+    seq: types.int64
+    result: RenderResult
+
+
+def to_msg(r):
+    return RenderRequest(
+        id=r["id"],
+        scene_time=Time(sec=r["sec"], nanosec=r["nanosec"]),
+        pose=Pose(Point(*r["position"]), Quaternion(*r["orientation"])),
+        projection=r.get("projection", 0),
+        width=r["width"],
+        height=r["height"],
+        fx=r["fx"],
+        fy=r["fy"],
+        cx=r["cx"],
+        cy=r["cy"],
+        want_depth=r.get("want_depth", False),
+        deadline_ms=r.get("deadline_ms", 0),
+    )
+
+
+def call_service(dp, qos, reqs, out, deadline):
+    """Calls /stitch4d/render once per request, one at a time; returns result dicts."""
+    w = DataWriter(dp, Topic(dp, "rq/stitch4d/renderRequest", RenderServiceRequest, qos=qos), qos=qos)
+    rd = DataReader(dp, Topic(dp, "rr/stitch4d/renderReply", RenderServiceResponse, qos=qos), qos=qos)
+    while not (w.get_matched_subscriptions() and rd.get_matched_publications()):
+        if time.time() > deadline:
+            print("service endpoints not matched", file=sys.stderr)
+            return []
+        time.sleep(0.05)
+    time.sleep(0.5)
+    done = []
+    for seq, r in enumerate(reqs, start=1):
+        t0 = time.time()
+        w.write(RenderServiceRequest(guid=0x5EED, seq=seq, request=to_msg(r)))
+        got = None
+        while got is None and time.time() < deadline:
+            for s in rd.take(4):
+                if s.guid == 0x5EED and s.seq == seq:
+                    got = s
+            time.sleep(0.002)
+        if got is None:
+            print(f"no service reply for request {r['id']}", file=sys.stderr)
+            return done
+        res = got.result
+        done.append(dict(id=res.id, status=res.status, message=res.message, width=res.image.width,
+                         height=res.image.height, encoding=res.image.encoding,
+                         bytes=len(res.image.data), round_trip_ms=(time.time() - t0) * 1e3))
+        if res.image.data:
+            with open(os.path.join(out, f"service_{res.id}.rgb"), "wb") as f:
+                f.write(bytes(res.image.data))
+    return done
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--requests", required=True)
@@ -124,6 +190,7 @@ def main():
     ap.add_argument("--min-step", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--in-flight", type=int, default=4)
+    ap.add_argument("--service-requests", help="JSON list sent through the /stitch4d/render service")
     a = ap.parse_args()
     reqs = json.load(open(a.requests))
     os.makedirs(a.out, exist_ok=True)
@@ -212,6 +279,13 @@ def main():
         time.sleep(0.002)
     print(f"{len(results)} of {len(reqs)} results, {busy} busy answers", file=sys.stderr)
     json.dump(sorted(results.values(), key=lambda x: x["id"]), open(os.path.join(a.out, "results.json"), "w"), indent=1)
+    if a.service_requests:
+        sreqs = json.load(open(a.service_requests))
+        sres = call_service(dp, qos, sreqs, a.out, deadline)
+        json.dump(sres, open(os.path.join(a.out, "service.json"), "w"), indent=1)
+        print(f"{len(sres)} of {len(sreqs)} service replies", file=sys.stderr)
+        if len(sres) < len(sreqs):
+            return 4
     return 0 if len(results) == len(reqs) else 3
 
 
