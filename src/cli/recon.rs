@@ -31,7 +31,7 @@ use crate::splat::CpuBackend;
 /// (stitch4d/msg/RenderRequest on /stitch4d/render_request) are answered on
 /// /stitch4d/render_result from the latest snapshot, never waiting for a step; the colour
 /// also goes to /stitch4d/render/image. Status (stitch4d/msg/ReconStatus) is published at
-/// 1 Hz on /stitch4d/status.
+/// 1 Hz on /stitch4d/status. With --checkpoint the node resumes after a crash or restart.
 ///
 /// DDS uses only the addresses given with --interface (default 127.0.0.1: nothing leaves
 /// the machine). Example, then a request from another shell (see README):
@@ -66,6 +66,14 @@ pub struct Args {
     /// IP address of an interface DDS may use (repeatable; default 127.0.0.1).
     #[arg(long = "interface")]
     pub interfaces: Vec<IpAddr>,
+    /// Checkpoint file: resumed from when it exists (its engine settings win), written
+    /// every --checkpoint-every seconds and on stop. A file that does not load is an
+    /// error, never overwritten.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value_t = 30.0)]
+    pub checkpoint_every: f64,
     /// Render requests waiting at most (more are answered STATUS_BUSY).
     #[arg(long, default_value_t = 16)]
     pub render_queue: usize,
@@ -80,12 +88,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             anyhow::bail!("--duration {d} must be > 0");
         }
     }
+    if !(a.checkpoint_every.is_finite() && a.checkpoint_every > 0.0) {
+        anyhow::bail!("--checkpoint-every {} must be > 0", a.checkpoint_every);
+    }
     let cfg = ReconNodeConfig {
         method: MethodConfig::profile(a.profile),
         kind: a.method,
         rate_fps: a.rate,
         window_s: a.window,
         snapshot_every: a.snapshot_every.max(1),
+        checkpoint: a.checkpoint.clone(),
+        checkpoint_every_s: a.checkpoint_every,
     };
     let dds = DdsConfig {
         domain_id: a.domain_id,

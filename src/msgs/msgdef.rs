@@ -3,7 +3,8 @@
 //!
 //! Format (rosbag2_storage_mcap; identical to `rosbags.typesys` `generate_msgdef`): the root
 //! type's normalised field lines, then each nested type once, depth-first in order of first
-//! use, each introduced by a line of 80 `=` and `MSG: pkg/Type`. Normalised lines drop
+//! use, each introduced by a line of 80 `=` and `MSG: pkg/Type`. Each type lists its
+//! constants first, then its fields. Normalised lines drop
 //! comments, blank lines and default values, write constants as `type NAME=value`, and
 //! spell nested types `pkg/Type`.
 
@@ -93,9 +94,16 @@ pub fn parse_msg(ty: &str, text: &str) -> Result<Vec<FieldLine>, MsgDefError> {
     Ok(out)
 }
 
+/// A type's normalised lines: constants first, then fields, each in file order (as
+/// rosbags' `generate_msgdef` writes them).
 fn lines_text(lines: &[FieldLine]) -> String {
+    let is_constant = |l: &&FieldLine| l.nested.is_none() && l.text.contains('=');
     let mut s = String::new();
-    for l in lines {
+    for l in lines
+        .iter()
+        .filter(is_constant)
+        .chain(lines.iter().filter(|l| !is_constant(l)))
+    {
         s.push_str(&l.text);
         s.push('\n');
     }

@@ -7,7 +7,7 @@
 //! `stitch4d eval` trains on), replayed at `rate_fps` on the wall clock. The loop itself
 //! only sees [`FrameInput`]s, which is what the graph-fed node will hand it.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -29,6 +29,10 @@ pub struct ReconNodeConfig {
     pub window_s: Option<f64>,
     /// Publish a snapshot after this many steps (≥ 1).
     pub snapshot_every: u64,
+    /// Checkpoint file: resumed from when it exists, written every `checkpoint_every_s`
+    /// seconds and on stop (atomically: a crash never leaves a torn file).
+    pub checkpoint: Option<PathBuf>,
+    pub checkpoint_every_s: f64,
 }
 
 /// Live figures of the training side (read by the status publisher).
@@ -89,8 +93,22 @@ pub fn prepare_bag_feed(bag: &Path, cfg: &ReconNodeConfig) -> Result<BagFeed, Me
         .window_s
         .filter(|_| clip_s > 0.0)
         .map(|w| (w / clip_s) as f32);
-    let mut engine = Engine::new(ecfg, CpuBackend::<f32>::new())
-        .map_err(|e| MethodError::Config(e.to_string()))?;
+    let mut engine = match cfg.checkpoint.as_deref().filter(|p| p.exists()) {
+        // The checkpoint's own engine settings win over the profile's: the run goes on
+        // as it started. A checkpoint that does not load is an error, never overwritten.
+        Some(p) => {
+            let e = Engine::resume(p, CpuBackend::<f32>::new()).map_err(|e| {
+                MethodError::Config(format!(
+                    "cannot resume from {}: {e} (move it away to start afresh)",
+                    p.display()
+                ))
+            })?;
+            tracing::info!("resumed from {} at step {}", p.display(), e.steps());
+            e
+        }
+        None => Engine::new(ecfg, CpuBackend::<f32>::new())
+            .map_err(|e| MethodError::Config(e.to_string()))?,
+    };
     engine.set_rig(rig_of(&set));
     Ok(BagFeed {
         set,
@@ -113,6 +131,19 @@ pub fn run_bag_feed(
     let mut next = 0usize;
     let mut step_ms = 0.0f64;
     let every = cfg.snapshot_every.max(1);
+    let mut last_save = Instant::now();
+    let save = |engine: &Engine<CpuBackend<f32>>| {
+        if let Some(p) = &cfg.checkpoint {
+            match engine.save(p) {
+                Ok(()) => tracing::info!(
+                    "checkpoint saved: step {} to {}",
+                    engine.steps(),
+                    p.display()
+                ),
+                Err(e) => tracing::warn!("checkpoint not saved to {}: {e}", p.display()),
+            }
+        }
+    };
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| t0.elapsed() < d) {
         let now_s = t0.elapsed().as_secs_f64();
         while next < feed.frames && next as f64 / cfg.rate_fps <= now_s {
@@ -145,8 +176,15 @@ pub fn run_bag_feed(
         live.loss_bits.store(rep.loss.to_bits(), Ordering::Relaxed);
         live.step_ms_bits
             .store(step_ms.to_bits(), Ordering::Relaxed);
+        if last_save.elapsed().as_secs_f64() >= cfg.checkpoint_every_s {
+            save(&feed.engine);
+            last_save = Instant::now();
+        }
     }
     feed.engine.publish();
+    if feed.engine.steps() > 0 {
+        save(&feed.engine);
+    }
     Ok(feed.engine)
 }
 

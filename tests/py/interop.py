@@ -22,7 +22,7 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 REPO = Path(__file__).resolve().parents[2]
-PROJECT_TYPES = ["SceneInfo", "EvalView"]
+PROJECT_TYPES = ["SceneInfo", "EvalView", "RenderRequest", "RenderResult", "ReconStatus"]
 KNOWN = [
     "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "sensor_msgs/msg/Image",
     "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
@@ -30,7 +30,8 @@ KNOWN = [
     "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Pose", "geometry_msgs/msg/PoseStamped",
     "geometry_msgs/msg/Vector3", "geometry_msgs/msg/Transform",
     "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage",
-    "stitch4d/msg/SceneInfo", "stitch4d/msg/EvalView",
+    "stitch4d/msg/SceneInfo", "stitch4d/msg/EvalView", "stitch4d/msg/RenderRequest",
+    "stitch4d/msg/RenderResult", "stitch4d/msg/ReconStatus",
 ]
 
 
