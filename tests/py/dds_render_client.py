@@ -237,20 +237,7 @@ def main():
     while (todo or len(results) < len(sent)) and time.time() < deadline:
         while todo and len(sent) - len(results) < a.in_flight:
             r = todo.pop(0)
-            msg = RenderRequest(
-                id=r["id"],
-                scene_time=Time(sec=r["sec"], nanosec=r["nanosec"]),
-                pose=Pose(Point(*r["position"]), Quaternion(*r["orientation"])),
-                projection=r.get("projection", 0),
-                width=r["width"],
-                height=r["height"],
-                fx=r["fx"],
-                fy=r["fy"],
-                cx=r["cx"],
-                cy=r["cy"],
-                want_depth=r.get("want_depth", False),
-                deadline_ms=r.get("deadline_ms", 0),
-            )
+            msg = to_msg(r)
             sent[r["id"]] = (time.time(), r)
             req_w.write(msg)
         for s in res_r.take(64):
