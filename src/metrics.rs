@@ -497,6 +497,14 @@ mod tests {
         // MSE = 0.01 → 20 dB
         assert!((psnr(&a, &b).unwrap() - 20.0).abs() < 1e-5);
         assert_eq!(psnr(&a, &a).unwrap(), PSNR_CAP_DB);
+        // Neither image black (a sum in place of the difference would pass the case
+        // above; found by cargo-mutants): 0.25 vs 0.75 → MSE 0.25 → 10·log10 4 dB, and
+        // a non-black image against itself is capped too.
+        let g = ImageF32::from_vec(2, 1, 1, vec![0.25, 0.25]).unwrap();
+        let h = ImageF32::from_vec(2, 1, 1, vec![0.75, 0.75]).unwrap();
+        assert!((psnr(&g, &h).unwrap() - 10.0 * 4f64.log10()).abs() < 1e-9);
+        assert_eq!(psnr(&h, &h).unwrap(), PSNR_CAP_DB);
+        assert!((mse(&h, &g).unwrap() - 0.25).abs() < 1e-12);
         let c = ImageF32::new(3, 1, 1);
         assert!(matches!(
             psnr(&a, &c),

@@ -237,6 +237,17 @@ fn peer_render_requests_over_dds_return_the_scene() {
         "service reply of 393 KB: round trip {:.1} ms",
         s0["round_trip_ms"].as_f64().unwrap_or(f64::NAN)
     );
+    // /diagnostics as a standard DiagnosticArray, decoded by the peer.
+    let diags: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("diagnostics.json")).unwrap())
+            .unwrap();
+    let d = diags
+        .iter()
+        .rev()
+        .find(|d| d["name"] == "stitch4d/recon: engine")
+        .expect("no /diagnostics status from the node");
+    let step: u64 = d["values"]["step"].as_str().unwrap().parse().unwrap();
+    assert!(step >= 60 && d["level"].as_u64() == Some(0), "{d}");
     // SIGINT is a clean stop: the node reports what it served.
     assert!(node_log.contains("stopped after"), "node log:\n{node_log}");
     assert!(

@@ -10,6 +10,7 @@ use anyhow::Context as _;
 
 use crate::method::{MethodConfig, MethodKind, Profile};
 use crate::msgs::builtin_interfaces::Time;
+use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::ReconStatus;
 use crate::msgs::RosMessage;
@@ -31,7 +32,7 @@ use crate::splat::CpuBackend;
 /// (stitch4d/msg/RenderRequest on /stitch4d/render_request) are answered on
 /// /stitch4d/render_result from the latest snapshot, never waiting for a step; the colour
 /// also goes to /stitch4d/render/image. Status (stitch4d/msg/ReconStatus) is published at
-/// 1 Hz on /stitch4d/status. With --checkpoint the node resumes after a crash or restart.
+/// 1 Hz on /stitch4d/status and as diagnostic_msgs/DiagnosticArray on /diagnostics. With --checkpoint the node resumes after a crash or restart.
 ///
 /// DDS uses only the addresses given with --interface (default 127.0.0.1: nothing leaves
 /// the machine). Example, then a request from another shell (see README):
@@ -141,6 +142,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let status_pub = node
         .create_publisher::<Wire<ReconStatus>>(&status_topic, None)
         .map_err(|e| anyhow::anyhow!("creating {}: {e:?}", ros::STATUS_TOPIC))?;
+    let diag_topic = node
+        .create_topic(
+            &ros::topic_name(ros::DIAGNOSTICS_TOPIC)?,
+            ros::type_name(DiagnosticArray::TYPE)?,
+            &ros::reliable_qos(4),
+        )
+        .map_err(|e| anyhow::anyhow!("creating {}: {e:?}", ros::DIAGNOSTICS_TOPIC))?;
+    let diag_pub = node
+        .create_publisher::<Wire<DiagnosticArray>>(&diag_topic, None)
+        .map_err(|e| anyhow::anyhow!("creating {}: {e:?}", ros::DIAGNOSTICS_TOPIC))?;
     tracing::info!(
         "serving renders on {} (domain {}, interfaces {:?})",
         ros::RENDER_REQUEST_TOPIC,
@@ -193,8 +204,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 status.renders_ok,
                 status.renders_failed
             );
+            let diag = diagnostics(&status, counts.malformed.load(Ordering::Relaxed));
             if let Err(e) = status_pub.publish(Wire(status)) {
                 tracing::debug!("status not published: {e}");
+            }
+            if let Err(e) = diag_pub.publish(Wire(diag)) {
+                tracing::debug!("diagnostics not published: {e}");
             }
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -213,6 +228,40 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         counts.malformed.load(Ordering::Relaxed)
     );
     Ok(())
+}
+
+/// The status as one `diagnostic_msgs/DiagnosticStatus` (`stitch4d/recon`): OK while
+/// training, WARN before the first step.
+fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
+    let kv = |k: &str, v: String| KeyValue {
+        key: k.into(),
+        value: v,
+    };
+    let (level, message) = if s.step == 0 {
+        (DiagnosticStatus::WARN, "waiting for the first frames")
+    } else {
+        (DiagnosticStatus::OK, "training")
+    };
+    DiagnosticArray {
+        header: s.header.clone(),
+        status: vec![DiagnosticStatus {
+            level,
+            name: "stitch4d/recon: engine".into(),
+            message: message.into(),
+            hardware_id: "stitch4d".into(),
+            values: vec![
+                kv("step", s.step.to_string()),
+                kv("gaussians", s.gaussians.to_string()),
+                kv("loss", format!("{:.5}", s.loss)),
+                kv("frames received", s.frames_received.to_string()),
+                kv("frames in window", s.frames_in_window.to_string()),
+                kv("step ms", format!("{:.1}", s.step_ms)),
+                kv("renders ok", s.renders_ok.to_string()),
+                kv("renders refused", s.renders_failed.to_string()),
+                kv("malformed requests", malformed.to_string()),
+            ],
+        }],
+    }
 }
 
 /// SIGINT/SIGTERM set `stop` (a clean shutdown: threads finish, counts are logged).

@@ -10,6 +10,7 @@
 //! | [`sensor_msgs`] | `Image`, `CompressedImage`, `CameraInfo`, `RegionOfInterest` |
 //! | [`geometry_msgs`] | `Point`, `Quaternion`, `Pose`, `PoseStamped`, `Vector3`, `Transform`, `TransformStamped` |
 //! | [`tf2_msgs`] | `TFMessage` |
+//! | [`diagnostic_msgs`] | `DiagnosticArray`, `DiagnosticStatus`, `KeyValue` |
 //! | [`stitch4d`] | `SceneInfo`, `EvalView`, `RenderRequest`, `RenderResult`, `ReconStatus`, `Render` service halves (from `msgs/`, the single source of truth) |
 //!
 //! Every type implements [`RosMessage`]: its full type name (`sensor_msgs/msg/Image`), its
@@ -20,6 +21,7 @@
 pub mod builtin_interfaces;
 pub mod cdr;
 pub mod convert;
+pub mod diagnostic_msgs;
 pub mod geometry_msgs;
 pub mod msgdef;
 pub mod sensor_msgs;
@@ -153,6 +155,9 @@ pub fn msg_text(ty: &str) -> Option<&'static str> {
         "geometry_msgs/msg/Transform" => geometry_msgs::TRANSFORM_MSG,
         "geometry_msgs/msg/TransformStamped" => geometry_msgs::TRANSFORM_STAMPED_MSG,
         "tf2_msgs/msg/TFMessage" => tf2_msgs::TF_MESSAGE_MSG,
+        "diagnostic_msgs/msg/KeyValue" => diagnostic_msgs::KEY_VALUE_MSG,
+        "diagnostic_msgs/msg/DiagnosticStatus" => diagnostic_msgs::DIAGNOSTIC_STATUS_MSG,
+        "diagnostic_msgs/msg/DiagnosticArray" => diagnostic_msgs::DIAGNOSTIC_ARRAY_MSG,
         "stitch4d/msg/SceneInfo" => stitch4d::SCENE_INFO_MSG,
         "stitch4d/msg/EvalView" => stitch4d::EVAL_VIEW_MSG,
         "stitch4d/msg/RenderRequest" => stitch4d::RENDER_REQUEST_MSG,
@@ -178,6 +183,9 @@ pub const KNOWN_TYPES: &[&str] = &[
     "geometry_msgs/msg/Transform",
     "geometry_msgs/msg/TransformStamped",
     "tf2_msgs/msg/TFMessage",
+    "diagnostic_msgs/msg/KeyValue",
+    "diagnostic_msgs/msg/DiagnosticStatus",
+    "diagnostic_msgs/msg/DiagnosticArray",
     "stitch4d/msg/SceneInfo",
     "stitch4d/msg/EvalView",
     "stitch4d/msg/RenderRequest",

@@ -24,6 +24,8 @@ pub const RENDER_REQUEST_TOPIC: &str = "/stitch4d/render_request";
 pub const RENDER_RESULT_TOPIC: &str = "/stitch4d/render_result";
 /// The colour of every successful render again, as sensor_msgs/Image (for rviz/Foxglove).
 pub const RENDER_IMAGE_TOPIC: &str = "/stitch4d/render/image";
+/// Standard diagnostics (diagnostic_msgs/msg/DiagnosticArray).
+pub const DIAGNOSTICS_TOPIC: &str = "/diagnostics";
 /// Node status (stitch4d/msg/ReconStatus).
 pub const STATUS_TOPIC: &str = "/stitch4d/status";
 

@@ -117,6 +117,27 @@ class ReconStatus(IdlStruct, typename="stitch4d.msg.dds_.ReconStatus_"):
     renders_failed: types.uint64
 
 
+@dataclass
+class KeyValue(IdlStruct, typename="diagnostic_msgs.msg.dds_.KeyValue_"):
+    key: str
+    value: str
+
+
+@dataclass
+class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs.msg.dds_.DiagnosticStatus_"):
+    level: types.uint8
+    name: str
+    message: str
+    hardware_id: str
+    values: types.sequence[KeyValue]
+
+
+@dataclass
+class DiagnosticArray(IdlStruct, typename="diagnostic_msgs.msg.dds_.DiagnosticArray_"):
+    header: Header
+    status: types.sequence[DiagnosticStatus]
+
+
 # The /stitch4d/render service in the Cyclone DDS request mapping (rmw_cyclonedds_cpp):
 # a {guid, seq} request id before the fields, echoed in the reply.
 @dataclass
@@ -209,6 +230,7 @@ def main():
         Policy.DataRepresentation(use_cdrv0_representation=True),
     )
     st_r = DataReader(dp, Topic(dp, "rt/stitch4d/status", ReconStatus, qos=sqos), qos=sqos)
+    diag_r = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray, qos=sqos), qos=sqos)
 
     deadline = time.time() + a.timeout
     step = -1
@@ -266,6 +288,12 @@ def main():
         time.sleep(0.002)
     print(f"{len(results)} of {len(reqs)} results, {busy} busy answers", file=sys.stderr)
     json.dump(sorted(results.values(), key=lambda x: x["id"]), open(os.path.join(a.out, "results.json"), "w"), indent=1)
+    diags = [
+        dict(level=st.level, name=st.name, message=st.message, values={kv.key: kv.value for kv in st.values})
+        for d in diag_r.take(16)
+        for st in d.status
+    ]
+    json.dump(diags, open(os.path.join(a.out, "diagnostics.json"), "w"), indent=1)
     if a.service_requests:
         sreqs = json.load(open(a.service_requests))
         sres = call_service(dp, qos, sreqs, a.out, deadline)

@@ -30,6 +30,8 @@ KNOWN = [
     "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Pose", "geometry_msgs/msg/PoseStamped",
     "geometry_msgs/msg/Vector3", "geometry_msgs/msg/Transform",
     "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage",
+    "diagnostic_msgs/msg/KeyValue", "diagnostic_msgs/msg/DiagnosticStatus",
+    "diagnostic_msgs/msg/DiagnosticArray",
     "stitch4d/msg/SceneInfo", "stitch4d/msg/EvalView", "stitch4d/msg/RenderRequest",
     "stitch4d/msg/RenderResult", "stitch4d/msg/ReconStatus",
 ]
