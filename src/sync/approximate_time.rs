@@ -321,9 +321,10 @@ impl<T> ApproximateTime<T> {
         }
     }
 
-    /// `(a − b)·(1 + age_penalty)`, the penalised extension of a set's end.
+    /// `(a − b)·(1 + age_penalty)`, the penalised extension of a set's end (differences
+    /// saturate: stamps are untrusted input and must not overflow).
     fn penalised(&self, a: i64, b: i64) -> f64 {
-        (a - b) as f64 * (1.0 + self.cfg.age_penalty)
+        a.saturating_sub(b) as f64 * (1.0 + self.cfg.age_penalty)
     }
 
     /// Makes the current heads the candidate; what was provisionally used is dropped.
@@ -372,7 +373,7 @@ impl<T> ApproximateTime<T> {
                     let too_wide = self
                         .cfg
                         .max_interval_ns
-                        .is_some_and(|m| end_time - start_time > m);
+                        .is_some_and(|m| end_time.saturating_sub(start_time) > m);
                     if too_wide || self.has_dropped[end_index] {
                         if let Some(e) = self.deques[start_index].pop_front() {
                             self.drop_entry(start_index, e, DropReason::NoMatch);
@@ -391,7 +392,7 @@ impl<T> ApproximateTime<T> {
                     c
                 }
                 Some(mut c) => {
-                    if self.penalised(end_time, c.end) < (start_time - c.start) as f64 {
+                    if self.penalised(end_time, c.end) < start_time.saturating_sub(c.start) as f64 {
                         // A better candidate; the pivot stays.
                         self.make_candidate();
                         c.start = start_time;
@@ -405,7 +406,9 @@ impl<T> ApproximateTime<T> {
             if start_index == cand.pivot {
                 // Every candidate for this pivot has been seen.
                 self.publish();
-            } else if self.penalised(end_time, cand.end) >= (cand.pivot_time - cand.start) as f64 {
+            } else if self.penalised(end_time, cand.end)
+                >= cand.pivot_time.saturating_sub(cand.start) as f64
+            {
                 // Any later candidate contains [pivot_time, end_time]: already too wide.
                 self.publish();
             } else if !self.all_non_empty() {
@@ -415,11 +418,13 @@ impl<T> ApproximateTime<T> {
                     let times: Vec<i64> = (0..n).map(|i| self.virtual_time(i, &cand)).collect();
                     let (_, v_end) = Self::boundary(times.iter().copied(), true);
                     let (v_start_index, v_start) = Self::boundary(times.iter().copied(), false);
-                    if self.penalised(v_end, cand.end) >= (cand.pivot_time - cand.start) as f64 {
+                    if self.penalised(v_end, cand.end)
+                        >= cand.pivot_time.saturating_sub(cand.start) as f64
+                    {
                         self.publish();
                         break;
                     }
-                    if self.penalised(v_end, cand.end) < (v_start - cand.start) as f64
+                    if self.penalised(v_end, cand.end) < v_start.saturating_sub(cand.start) as f64
                         || self.deques[v_start_index].is_empty()
                     {
                         // An optimistic future set could beat the candidate: undo, wait.

@@ -90,7 +90,10 @@ impl<T> FrameSet<T> {
     /// Largest minus smallest member stamp (ns).
     pub fn spread_ns(&self) -> i64 {
         let s = self.members.iter().flatten().map(|m| m.0);
-        s.clone().max().unwrap_or(0) - s.min().unwrap_or(0)
+        s.clone()
+            .max()
+            .unwrap_or(0)
+            .saturating_sub(s.min().unwrap_or(0))
     }
 }
 

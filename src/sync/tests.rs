@@ -237,6 +237,38 @@ fn duplicate_and_out_of_order_stamps_are_refused_by_name() {
 }
 
 #[test]
+fn extreme_stamps_do_not_overflow() {
+    // Stamps are untrusted: the far ends of i64 on two topics must neither panic nor
+    // pair (with a max interval), and the stream goes on afterwards.
+    let cfg = ApproxTimeConfig {
+        queue_size: 2,
+        max_interval_ns: Some(S),
+        ..Default::default()
+    };
+    let mut p = ApproximateTime::new(2, cfg).unwrap();
+    let mut sets = 0;
+    for (t, topic) in [
+        (i64::MIN, 0),
+        (i64::MAX - 1, 1),
+        (i64::MAX, 0),
+        (0, 1),
+        (5, 0),
+    ] {
+        for e in p.add(topic, t, ()).unwrap() {
+            if let SyncEvent::Set { stamps, .. } = e {
+                assert!(stamps[0].abs_diff(stamps[1]) <= S as u64, "{stamps:?}");
+                sets += 1;
+            }
+        }
+    }
+    assert!(sets <= 1);
+    let mut c = CameraSync::new(cams(2), SyncConfig::default()).unwrap();
+    for (t, cam) in [(i64::MIN, 0), (i64::MAX, 1), (i64::MAX - 5, 0)] {
+        c.add(cam, t, ()).unwrap();
+    }
+}
+
+#[test]
 fn bad_settings_are_refused() {
     assert!(ApproximateTime::<u8>::new(0, q(2)).is_err());
     assert!(ApproximateTime::<u8>::new(2, q(0)).is_err());
