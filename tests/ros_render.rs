@@ -248,6 +248,12 @@ fn peer_render_requests_over_dds_return_the_scene() {
         .expect("no /diagnostics status from the node");
     let step: u64 = d["values"]["step"].as_str().unwrap().parse().unwrap();
     assert!(step >= 60 && d["level"].as_u64() == Some(0), "{d}");
+    // All 10 frames of the bag (stamps 0 to 0.9 s) are in the window.
+    assert_eq!(
+        d["values"]["window (s)"].as_str(),
+        Some("0.000 to 0.900"),
+        "{d}"
+    );
     // SIGINT is a clean stop: the node reports what it served.
     assert!(node_log.contains("stopped after"), "node log:\n{node_log}");
     assert!(

@@ -188,6 +188,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 gaussians: live.gaussians.load(Ordering::Relaxed) as u32,
                 loss: live.loss(),
                 frames_in_window: live.frames_in_window.load(Ordering::Relaxed) as u32,
+                window_start: Time::from_nanos(live.window_start_ns.load(Ordering::Relaxed)),
+                window_end: Time::from_nanos(live.window_end_ns.load(Ordering::Relaxed)),
                 step_ms: live.step_ms(),
                 frames_received: live.frames_received.load(Ordering::Relaxed),
                 renders_ok: counts.ok.load(Ordering::Relaxed),
@@ -255,6 +257,14 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
                 kv("loss", format!("{:.5}", s.loss)),
                 kv("frames received", s.frames_received.to_string()),
                 kv("frames in window", s.frames_in_window.to_string()),
+                kv(
+                    "window (s)",
+                    format!(
+                        "{:.3} to {:.3}",
+                        s.window_start.to_nanos() as f64 * 1e-9,
+                        s.window_end.to_nanos() as f64 * 1e-9
+                    ),
+                ),
                 kv("step ms", format!("{:.1}", s.step_ms)),
                 kv("renders ok", s.renders_ok.to_string()),
                 kv("renders refused", s.renders_failed.to_string()),

@@ -42,6 +42,9 @@ pub struct ReconLive {
     pub frames_received: AtomicU64,
     pub gaussians: AtomicU64,
     pub frames_in_window: AtomicU64,
+    /// Scene-time bounds of the frames in the window (ROS ns; 0 before the first frame).
+    pub window_start_ns: AtomicU64,
+    pub window_end_ns: AtomicU64,
     /// Last loss and mean step time (ms), as f64 bits.
     pub loss_bits: AtomicU64,
     pub step_ms_bits: AtomicU64,
@@ -171,6 +174,14 @@ pub fn run_bag_feed(
         live.steps.store(steps, Ordering::Relaxed);
         live.gaussians
             .store(feed.engine.num_gaussians() as u64, Ordering::Relaxed);
+        if let Some((lo, hi)) = feed.engine.time_range() {
+            let ns = |t: f32| {
+                (feed.time_map.origin_ns as f64 + t as f64 * feed.time_map.unit_ns as f64).max(0.0)
+                    as u64
+            };
+            live.window_start_ns.store(ns(lo), Ordering::Relaxed);
+            live.window_end_ns.store(ns(hi), Ordering::Relaxed);
+        }
         live.frames_in_window
             .store(feed.engine.frames() as u64, Ordering::Relaxed);
         live.loss_bits.store(rep.loss.to_bits(), Ordering::Relaxed);
