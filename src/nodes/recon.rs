@@ -175,10 +175,7 @@ pub fn run_bag_feed(
         live.gaussians
             .store(feed.engine.num_gaussians() as u64, Ordering::Relaxed);
         if let Some((lo, hi)) = feed.engine.time_range() {
-            let ns = |t: f32| {
-                (feed.time_map.origin_ns as f64 + t as f64 * feed.time_map.unit_ns as f64).max(0.0)
-                    as u64
-            };
+            let ns = |t: f32| feed.time_map.stamp_ns(t as f64).max(0.0) as u64;
             live.window_start_ns.store(ns(lo), Ordering::Relaxed);
             live.window_end_ns.store(ns(hi), Ordering::Relaxed);
         }

@@ -240,11 +240,11 @@ impl<B: Backend<f32>> RenderServer<B> {
     /// invalid: a bad request never takes a queue slot).
     pub fn submit(&mut self, req: RenderRequest, now: Instant) -> Option<RenderResult> {
         if let Err((status, msg)) = parse_request(&req, &self.limits) {
-            return Some(self.answer_error(&req, status, msg, now, now));
+            return Some(self.answer_error(&req, status, msg, now));
         }
         if self.queue.len() >= self.limits.queue {
             let msg = format!("render queue full ({} requests waiting)", self.queue.len());
-            return Some(self.answer_error(&req, RenderResult::STATUS_BUSY, msg, now, now));
+            return Some(self.answer_error(&req, RenderResult::STATUS_BUSY, msg, now));
         }
         self.queue.push_back(Pending { req, arrived: now });
         None
@@ -270,17 +270,11 @@ impl<B: Backend<f32>> RenderServer<B> {
                 "waited {:.0} ms, past its deadline of {deadline_ms} ms",
                 waited.as_secs_f64() * 1e3
             );
-            return self.answer_error(
-                &req,
-                RenderResult::STATUS_DEADLINE_EXCEEDED,
-                msg,
-                arrived,
-                start,
-            );
+            return self.answer_error(&req, RenderResult::STATUS_DEADLINE_EXCEEDED, msg, arrived);
         }
         let view = match parse_request(&req, &self.limits) {
             Ok(v) => v,
-            Err((status, msg)) => return self.answer_error(&req, status, msg, arrived, start),
+            Err((status, msg)) => return self.answer_error(&req, status, msg, arrived),
         };
         let snap = self.snapshots.load();
         match self.render(&snap, &req, &view) {
@@ -311,11 +305,10 @@ impl<B: Backend<f32>> RenderServer<B> {
                         RenderResult::STATUS_INVALID_REQUEST,
                         format!("render could not be encoded: {e}"),
                         arrived,
-                        start,
                     ),
                 }
             }
-            Err((status, msg)) => self.answer_error(&req, status, msg, arrived, start),
+            Err((status, msg)) => self.answer_error(&req, status, msg, arrived),
         }
     }
 
@@ -325,7 +318,6 @@ impl<B: Backend<f32>> RenderServer<B> {
         status: u8,
         message: String,
         arrived: Instant,
-        _start: Instant,
     ) -> RenderResult {
         tracing::debug!("render request {}: {message}", req.id);
         self.counts.count(status);
@@ -354,8 +346,7 @@ impl<B: Backend<f32>> RenderServer<B> {
         };
         let margin = self.limits.time_margin * ((hi - lo) as f64).max(1e-6);
         if !(t >= lo as f64 - margin && t <= hi as f64 + margin) {
-            let s =
-                |m: f64| (self.time_map.origin_ns as f64 + m * self.time_map.unit_ns as f64) * 1e-9;
+            let s = |m: f64| self.time_map.stamp_ns(m) * 1e-9;
             return Err((
                 RenderResult::STATUS_TIME_OUT_OF_RANGE,
                 format!(

@@ -305,6 +305,11 @@ impl TimeMap {
         (stamp_ns as i128 - self.origin_ns as i128) as f64 / self.unit_ns as f64
     }
 
+    /// The stamp (ns, as f64) of model time `t`: the inverse of [`Self::model_time`].
+    pub fn stamp_ns(&self, t: f64) -> f64 {
+        self.origin_ns as f64 + t * self.unit_ns as f64
+    }
+
     /// Seconds per model unit.
     pub fn unit_s(&self) -> f64 {
         self.unit_ns as f64 * 1e-9
