@@ -149,7 +149,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         "set -e; ip link set lo up; \
          '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
          CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
-           --min-step 60 --timeout 300 --service-requests '{svc}'; rc=$?; \
+           --min-step 60 --min-frames {frames} --timeout 400 --service-requests '{svc}'; rc=$?; \
          kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
         bag = bag.display(),
         log = log.display(),
@@ -159,6 +159,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         req = req_file.display(),
         out = out.display(),
         svc = service_file.display(),
+        frames = scene.frames.len(),
     );
     let st = Command::new("unshare")
         .args(["-n", "sh", "-c", &script])
@@ -169,6 +170,16 @@ fn peer_render_requests_over_dds_return_the_scene() {
         st.success(),
         "the peer did not get every result ({st}); node log:\n{node_log}"
     );
+    // the whole bag went through ingest, sync, depth and bridges into the engine
+    let status: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("status.json")).unwrap()).unwrap();
+    eprintln!("status when requests started: {status}");
+    assert_eq!(
+        status["frames_received"].as_u64(),
+        Some(scene.frames.len() as u64),
+        "{status}"
+    );
+    assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
     let results: Vec<serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(results.len(), reqs.len());

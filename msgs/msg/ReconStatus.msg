@@ -15,11 +15,11 @@ builtin_interfaces/Time window_start
 builtin_interfaces/Time window_end
 # Mean wall time of one optimisation step over the last steps, milliseconds.
 float64 step_ms
-# Age of the newest frame set in the model relative to the newest received, milliseconds
-# (0 while frames come from a bag replay: every frame received is in the model).
+# Wall time from the newest frame set's capture (its replay time when a bag is replayed)
+# to its arrival in the model, milliseconds: ingest, sync, depth and bridges in between.
 float64 latency_ms
-# Frame sets received and dropped (invalid or over the queue bound) since start (no drops
-# while frames come from a bag replay).
+# Frame sets in the model, and camera frames or sets lost on the way (refused by ingest,
+# not synchronised, not prepared, refused by the engine) since start.
 uint64 frames_received
 uint64 frames_dropped
 # Render requests answered and refused since start.

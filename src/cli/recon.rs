@@ -26,9 +26,12 @@ use crate::splat::CpuBackend;
 /// The reconstruction node: trains the shared 4D scene online and serves renders on the
 /// ROS 2 graph.
 ///
-/// Frames come from a scene bag replayed at --rate (until the ingest node exists on the
-/// graph: see README, "ROS 2 node suite"); the engine trains between arrivals and
-/// publishes a snapshot after every --snapshot-every steps. Render requests
+/// Frames come from a scene bag replayed at --rate through the live chain, wired with
+/// channels: one ingest per camera (validation, causal dynamic masks), the frame-set
+/// stage (ApproximateTime sync, cross-location depth, bridge views), then the engine,
+/// which trains between arrivals and publishes a snapshot after every --snapshot-every
+/// steps. (Ingest and bridge as separate nodes on the graph: see README, "ROS 2 node
+/// suite".) Render requests
 /// (stitch4d/msg/RenderRequest on /stitch4d/render_request) are answered on
 /// /stitch4d/render_result from the latest snapshot, never waiting for a step; the colour
 /// also goes to /stitch4d/render/image. Status (stitch4d/msg/ReconStatus) is published at
@@ -49,7 +52,7 @@ pub struct Args {
     /// Method (its engine configuration).
     #[arg(long, value_enum, default_value = "stitch4d")]
     pub method: MethodKind,
-    /// Replay rate, frames per second (default: 10).
+    /// Replay rate, frame sets per second (default: 10).
     #[arg(long, default_value_t = 10.0)]
     pub rate: f64,
     /// Sliding window in seconds of scene time (default: keep every frame).
@@ -191,10 +194,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 window_start: Time::from_nanos(live.window_start_ns.load(Ordering::Relaxed)),
                 window_end: Time::from_nanos(live.window_end_ns.load(Ordering::Relaxed)),
                 step_ms: live.step_ms(),
+                latency_ms: live.latency_ms(),
                 frames_received: live.frames_received.load(Ordering::Relaxed),
+                frames_dropped: live.frames_dropped.load(Ordering::Relaxed),
                 renders_ok: counts.ok.load(Ordering::Relaxed),
                 renders_failed: counts.failed.load(Ordering::Relaxed),
-                ..Default::default()
             };
             tracing::info!(
                 "step {}, {} Gaussians, loss {:.4}, {} frames, {:.0} ms/step, renders {} ok / {} refused",
@@ -266,6 +270,8 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
                     ),
                 ),
                 kv("step ms", format!("{:.1}", s.step_ms)),
+                kv("frame latency ms", format!("{:.0}", s.latency_ms)),
+                kv("frames dropped", s.frames_dropped.to_string()),
                 kv("renders ok", s.renders_ok.to_string()),
                 kv("renders refused", s.renders_failed.to_string()),
                 kv("malformed requests", malformed.to_string()),

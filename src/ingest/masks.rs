@@ -274,7 +274,6 @@ pub fn dynamic_masks(
         }
         Some(_) => None,
     };
-    let (w, h, c) = (f0.width, f0.height, f0.channels);
     let mut out = Vec::with_capacity(n);
     for (t, f) in frames.iter().enumerate() {
         let local;
@@ -286,34 +285,114 @@ pub fn dynamic_masks(
             local = background(frames, lo, lo + k, params.background, params.tau);
             &local
         };
-        let mut bits = Bits {
-            w,
-            h,
-            b: (0..w * h)
-                .map(|p| {
-                    (0..c)
-                        .map(|k| (f.data[p * c + k] - bg.data[p * c + k]).abs())
-                        .fold(0.0f32, f32::max)
-                        > params.tau
-                })
-                .collect(),
-        };
-        bits = morph(
-            &morph(&bits, params.open_radius, false),
-            params.open_radius,
-            true,
-        );
-        bits = morph(&bits, params.dilate_radius, true);
-        remove_small_blobs(&mut bits, params.min_blob_px);
-        let data = bits.b.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
-        out.push(ImageF32 {
-            width: w,
-            height: h,
-            channels: 1,
-            data,
-        });
+        out.push(mask_against(f, bg, params));
     }
     Ok(out)
+}
+
+/// The mask of frame `f` against background `bg`: threshold, opening, dilation, small
+/// blobs dropped (the one thresholding rule of [`dynamic_masks`] and [`CausalMasks`]).
+fn mask_against(f: &ImageF32, bg: &ImageF32, params: &DynamicMaskParams) -> ImageF32 {
+    let (w, h, c) = (f.width, f.height, f.channels);
+    let mut bits = Bits {
+        w,
+        h,
+        b: (0..w * h)
+            .map(|p| {
+                (0..c)
+                    .map(|k| (f.data[p * c + k] - bg.data[p * c + k]).abs())
+                    .fold(0.0f32, f32::max)
+                    > params.tau
+            })
+            .collect(),
+    };
+    bits = morph(
+        &morph(&bits, params.open_radius, false),
+        params.open_radius,
+        true,
+    );
+    bits = morph(&bits, params.dilate_radius, true);
+    remove_small_blobs(&mut bits, params.min_blob_px);
+    let data = bits.b.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+    ImageF32 {
+        width: w,
+        height: h,
+        channels: 1,
+        data,
+    }
+}
+
+/// Dynamic masks of a live stream, causally: frame t's background is taken over the
+/// newest `window` frames up to and including t (a live camera has no future frames).
+/// The first two frames wait until a third arrives (a background of fewer cannot reject
+/// a moving object) and are then masked against those three; from then on every frame is
+/// masked as it arrives. The same background estimator and thresholding as
+/// [`dynamic_masks`], which sees the whole clip at once.
+#[derive(Clone, Debug)]
+pub struct CausalMasks {
+    params: DynamicMaskParams,
+    window: usize,
+    history: std::collections::VecDeque<ImageF32>,
+    /// Frames received but not yet masked (only at the start).
+    waiting: usize,
+}
+
+impl CausalMasks {
+    /// `params.window` is the history length (`None`: 9 frames, ~1 s at 10 fps; ≥ 3).
+    pub fn new(params: DynamicMaskParams) -> Result<Self, IngestError> {
+        let window = params.window.unwrap_or(9);
+        if window < 3 {
+            return Err(IngestError::BadMaskInput(format!(
+                "window {window} < 3 frames"
+            )));
+        }
+        if !(params.tau.is_finite() && params.tau > 0.0) {
+            return Err(IngestError::BadMaskInput(format!(
+                "tau must be > 0, got {}",
+                params.tau
+            )));
+        }
+        Ok(Self {
+            params,
+            window,
+            history: std::collections::VecDeque::with_capacity(window),
+            waiting: 0,
+        })
+    }
+
+    /// Adds the next frame; returns the masks now ready, oldest first (two or three at the
+    /// start, then one per frame). A frame of another size than the stream's is refused
+    /// and changes nothing.
+    pub fn push(&mut self, frame: ImageF32) -> Result<Vec<ImageF32>, IngestError> {
+        if frame.width == 0 || frame.height == 0 || frame.channels == 0 {
+            return Err(IngestError::BadMaskInput("empty frame".into()));
+        }
+        if let Some(f0) = self.history.front() {
+            check_size("frame", &frame, f0.width, f0.height, f0.channels)?;
+        }
+        if self.history.len() == self.window {
+            self.history.pop_front();
+        }
+        self.history.push_back(frame);
+        self.waiting += 1;
+        if self.history.len() < 3 {
+            return Ok(Vec::new());
+        }
+        let frames = self.history.make_contiguous();
+        let n = frames.len();
+        let bg = background(frames, 0, n, self.params.background, self.params.tau);
+        let out = frames[n - self.waiting..]
+            .iter()
+            .map(|f| mask_against(f, &bg, &self.params))
+            .collect();
+        self.waiting = 0;
+        Ok(out)
+    }
+
+    /// Frames waiting for their mask (before the third frame).
+    pub fn waiting(&self) -> usize {
+        self.waiting
+    }
 }
 
 /// Intersection over union of two binary masks (values > 0.5 are "on"); 1 when both are
@@ -431,6 +510,57 @@ mod tests {
             dynamic_masks(&odd, &DynamicMaskParams::default()),
             Err(IngestError::SizeMismatch { .. })
         ));
+    }
+
+    /// The live estimator: the first two frames wait for the third and then equal the
+    /// clip estimator's masks over those three frames; every later frame comes out as it
+    /// arrives and finds the car about as well as the whole-clip masks; a frame of another
+    /// size is refused without disturbing the stream.
+    #[test]
+    fn causal_masks_stream_and_agree_at_the_start() {
+        let scene = TestScene::street(true);
+        let pose = Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X);
+        let erp = Erp::new(128, 64);
+        let renders: Vec<_> = (0..10)
+            .map(|f| scene.render_erp(&pose, f as f64 * 0.1, erp, 2))
+            .collect();
+        let params = DynamicMaskParams {
+            window: Some(5),
+            ..DynamicMaskParams::for_width(128)
+        };
+        let mut live = CausalMasks::new(params).unwrap();
+        let mut got = Vec::new();
+        for (t, r) in renders.iter().enumerate() {
+            let ready = live.push(r.rgb.clone()).unwrap();
+            match t {
+                0 | 1 => assert!(ready.is_empty() && live.waiting() == t + 1),
+                2 => assert_eq!(ready.len(), 3),
+                _ => assert_eq!(ready.len(), 1),
+            }
+            if t == 4 {
+                assert!(live.push(ImageF32::new(64, 32, 3)).is_err());
+            }
+            got.extend(ready);
+        }
+        assert_eq!(got.len(), 10);
+        let first3: Vec<_> = renders[..3].iter().map(|r| r.rgb.clone()).collect();
+        let clip = dynamic_masks(&first3, &DynamicMaskParams::for_width(128)).unwrap();
+        for t in 0..3 {
+            assert_eq!(got[t].data, clip[t].data, "frame {t}");
+        }
+        let mean = got
+            .iter()
+            .zip(&renders)
+            .map(|(m, r)| mask_iou(m, &r.mask).unwrap())
+            .sum::<f64>()
+            / 10.0;
+        eprintln!("causal window 5: mean IoU {mean:.3}");
+        assert!(mean > 0.35, "causal mean IoU {mean}");
+        let short = DynamicMaskParams {
+            window: Some(2),
+            ..params
+        };
+        assert!(CausalMasks::new(short).is_err());
     }
 
     #[test]

@@ -10,7 +10,7 @@ pub mod masks;
 #[cfg(test)]
 pub(crate) mod test_scene;
 
-pub use masks::{dynamic_masks, mask_iou, Background, DynamicMaskParams};
+pub use masks::{dynamic_masks, mask_iou, Background, CausalMasks, DynamicMaskParams};
 
 use crate::geometry::{erp_to_pinhole, view_set, PinholeCamera, Pose, ViewSetParams};
 use crate::img::ImageF32;

@@ -12,14 +12,14 @@
 use super::{MethodConfig, MethodError};
 use crate::bag::scene_bag::{FrameSet, TrainingReader};
 use crate::bridge::{
-    plan_bridges, BridgePlanParams, BridgePose, BridgeRequest, BridgeSource, DepthWarpSynthesizer,
-    ViewSynthesizer,
+    plan_bridges, BridgePlanParams, BridgePose, BridgeRequest, BridgeSource, BridgeView,
+    DepthWarpSynthesizer, ViewSynthesizer,
 };
 use crate::depth::{
     DepthCamera, DepthInputs, DepthMap, DepthProvider, OnnxMonoDepth, SphericalSweepStereo,
 };
 use crate::geometry::{
-    erp_to_pinhole, view_set, Erp, PinholeCamera, Pose, ViewKind, ViewSetParams,
+    erp_to_pinhole, view_set, Erp, PinholeCamera, Pose, ViewKind, ViewSetParams, ViewSpec,
 };
 use crate::img::ImageF32;
 use crate::ingest::{dynamic_masks, DynamicMaskParams};
@@ -255,7 +255,7 @@ fn views_of(
     pano: &ImageF32,
     conf: Option<&ImageF32>,
     pose: &Pose,
-    specs: &[crate::geometry::ViewSpec],
+    specs: &[ViewSpec],
 ) -> Vec<(PinholeCamera, ImageF32, Option<ImageF32>)> {
     specs
         .par_iter()
@@ -299,8 +299,334 @@ fn unproject_erp(
     out
 }
 
+/// What is fixed for a rig once its camera poses are known: the seam boundaries, the
+/// bridge poses (the MVBM plan), the perspective view specs and the panorama size. The
+/// offline builder and the live nodes (`nodes::bridge`, `nodes::recon`) prepare every
+/// frame set through it, so both paths cut the same views from the same depth.
+#[derive(Clone, Debug)]
+pub struct RigPlan {
+    /// Training camera poses (noised when `pose_noise > 0`), trajectory order.
+    pub poses: Vec<Pose>,
+    pub bounds: Vec<Boundary>,
+    pub bridges: Vec<BridgePose>,
+    pub specs: Vec<ViewSpec>,
+    /// Size of every panorama of the rig.
+    pub erp: Erp,
+    /// Camera height above the ground (metres), for the depth's ground prior.
+    pub camera_height_m: Option<f64>,
+    pub init_stride: usize,
+    pub init_max_depth: f32,
+}
+
+impl RigPlan {
+    /// Plans the rig of `poses` (panoramas of `erp`'s size). Bridges are planned only when
+    /// `with_bridges` (and there are ≥ 2 cameras and `bridges_per_segment > 0`).
+    pub fn new(
+        poses: Vec<Pose>,
+        erp: Erp,
+        camera_height_m: Option<f64>,
+        cfg: &MethodConfig,
+        with_bridges: bool,
+    ) -> Result<Self, MethodError> {
+        if poses.is_empty() {
+            return Err(MethodError::BadInput("rig has no cameras".into()));
+        }
+        if let Some(c) = poses
+            .iter()
+            .position(|p| !(p.translation.is_finite() && p.rotation.is_finite()))
+        {
+            return Err(MethodError::BadInput(format!(
+                "camera {c}: pose is not finite"
+            )));
+        }
+        let locations: Vec<DVec3> = poses.iter().map(|p| p.translation).collect();
+        let bounds = boundaries(&locations);
+        let bridges = if with_bridges && poses.len() >= 2 && cfg.bridges_per_segment > 0 {
+            plan_bridges(
+                &poses,
+                &BridgePlanParams {
+                    per_segment: cfg.bridges_per_segment,
+                    offset_m: cfg.bridge_offset_m,
+                },
+            )?
+        } else {
+            Vec::new()
+        };
+        let specs = view_set(&ViewSetParams {
+            size: cfg.view_size,
+            fov_deg: cfg.view_fov_deg,
+            ..ViewSetParams::default()
+        })
+        .into_iter()
+        .filter(|v| cfg.views.keeps(v.kind))
+        .collect();
+        Ok(Self {
+            poses,
+            bounds,
+            bridges,
+            specs,
+            erp,
+            camera_height_m: camera_height_m.filter(|h| h.is_finite() && *h > 0.0),
+            init_stride: cfg.init_stride,
+            init_max_depth: cfg.init_max_depth,
+        })
+    }
+
+    pub fn num_cameras(&self) -> usize {
+        self.poses.len()
+    }
+}
+
+/// One synchronized frame set's panoramas and dynamic masks, for the cameras present in
+/// it (a silent camera is simply absent: `cameras` holds the rig indices, ascending).
+#[derive(Clone, Debug)]
+pub struct SetImages {
+    pub cameras: Vec<usize>,
+    pub rgb: Vec<ImageF32>,
+    pub masks: Vec<ImageF32>,
+    /// Model time of the set.
+    pub time: f32,
+}
+
+impl SetImages {
+    /// Checks the set against its rig: known, ascending cameras, one mask per panorama,
+    /// every image the rig's size.
+    pub fn validate(&self, plan: &RigPlan) -> Result<(), MethodError> {
+        let bad = |m: String| Err(MethodError::BadInput(m));
+        if self.cameras.is_empty() {
+            return bad("frame set has no cameras".into());
+        }
+        if self.rgb.len() != self.cameras.len() || self.masks.len() != self.cameras.len() {
+            return bad(format!(
+                "frame set lists {} cameras but has {} panoramas and {} masks",
+                self.cameras.len(),
+                self.rgb.len(),
+                self.masks.len()
+            ));
+        }
+        if !self.cameras.windows(2).all(|w| w[0] < w[1]) {
+            return bad(format!(
+                "frame set cameras {:?} not ascending",
+                self.cameras
+            ));
+        }
+        if let Some(&c) = self.cameras.iter().find(|&&c| c >= plan.num_cameras()) {
+            return bad(format!(
+                "camera {c} not in the rig ({} cameras)",
+                plan.num_cameras()
+            ));
+        }
+        if !self.time.is_finite() {
+            return bad(format!("frame set time {} is not finite", self.time));
+        }
+        let (w, h) = (plan.erp.width, plan.erp.height);
+        for (i, &c) in self.cameras.iter().enumerate() {
+            let (p, m) = (&self.rgb[i], &self.masks[i]);
+            if p.width != w || p.height != h || p.channels != 3 {
+                return bad(format!(
+                    "camera {c}: panorama {}x{}x{}, the rig's are {w}x{h}x3",
+                    p.width, p.height, p.channels
+                ));
+            }
+            if m.width != w || m.height != h || m.channels != 1 {
+                return bad(format!(
+                    "camera {c}: mask {}x{}x{}, expected {w}x{h}x1",
+                    m.width, m.height, m.channels
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn slot_of(&self, camera: usize) -> Option<usize> {
+        self.cameras.iter().position(|&c| c == camera)
+    }
+}
+
+/// Depth of one frame set (stage 1 of a set's preparation): one map per present camera.
+pub fn set_depth(
+    plan: &RigPlan,
+    set: &SetImages,
+    frame_index: usize,
+    depth: &dyn FrameDepth,
+) -> Result<Vec<DepthMap>, MethodError> {
+    set.validate(plan)?;
+    let inputs = DepthInputs {
+        cameras: set
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| DepthCamera {
+                pose: plan.poses[c],
+                image: set.rgb[i].clone(),
+                dynamic_mask: Some(set.masks[i].clone()),
+                height_above_ground: plan.camera_height_m,
+            })
+            .collect(),
+    };
+    let d = depth.depth(frame_index, &inputs)?;
+    if d.len() != set.cameras.len() {
+        return Err(MethodError::BadInput(format!(
+            "depth provider returned {} maps for {} cameras",
+            d.len(),
+            set.cameras.len()
+        )));
+    }
+    Ok(d)
+}
+
+/// Bridge panoramas of one frame set (stage 2, MVBM): every planned bridge whose two
+/// endpoint cameras are present, as (bridge index, view), in bridge order.
+pub fn set_bridges(
+    plan: &RigPlan,
+    set: &SetImages,
+    depth: &[DepthMap],
+    synth: &dyn ViewSynthesizer,
+) -> Result<Vec<(usize, BridgeView)>, MethodError> {
+    if depth.len() != set.cameras.len() {
+        return Err(MethodError::BadInput(format!(
+            "{} depth maps for {} cameras",
+            depth.len(),
+            set.cameras.len()
+        )));
+    }
+    let src = |i: usize| BridgeSource {
+        pose: plan.poses[set.cameras[i]],
+        image: set.rgb[i].clone(),
+        range: depth[i].range.clone(),
+        dynamic_mask: Some(set.masks[i].clone()),
+        depth_confidence: Some(depth[i].confidence.clone()),
+    };
+    plan.bridges
+        .par_iter()
+        .enumerate()
+        .filter_map(|(bi, b)| {
+            let a = set.slot_of(b.endpoints[0])?;
+            let z = set.slot_of(b.endpoints[1])?;
+            Some((bi, b, a, z))
+        })
+        .map(|(bi, b, a, z)| {
+            let req = BridgeRequest {
+                target: b.pose,
+                time: set.time as f64,
+                erp: plan.erp,
+                sources: vec![src(a), src(z)],
+            };
+            Ok((bi, synth.synthesize(&req)?))
+        })
+        .collect()
+}
+
+/// The training views and initial points of one prepared frame set.
+#[derive(Clone, Debug, Default)]
+pub struct SetViews {
+    /// Real views, camera-major in `SetImages::cameras` order.
+    pub real: Vec<SampleView>,
+    /// Bridge views, in bridge order.
+    pub bridge_views: Vec<SampleView>,
+    /// (rig camera, its depth-unprojected points at this set's time).
+    pub points: Vec<(usize, Vec<TimedPoint>)>,
+}
+
+/// Views and points of one frame set (stage 3): perspective views cut from every present
+/// camera's panorama and every bridge panorama, with δ from the rig's boundaries, and the
+/// cameras' depth unprojected to coloured points. `slot` becomes the views' `frame_slot`.
+pub fn set_views(
+    plan: &RigPlan,
+    set: &SetImages,
+    depth: &[DepthMap],
+    bridges: &[(usize, BridgeView)],
+    slot: usize,
+) -> Result<SetViews, MethodError> {
+    set.validate(plan)?;
+    if depth.len() != set.cameras.len() {
+        return Err(MethodError::BadInput(format!(
+            "{} depth maps for {} cameras",
+            depth.len(),
+            set.cameras.len()
+        )));
+    }
+    let ncam = plan.num_cameras();
+    let mut out = SetViews::default();
+    for (i, &c) in set.cameras.iter().enumerate() {
+        for (camera, image, _) in views_of(&set.rgb[i], None, &plan.poses[c], &plan.specs) {
+            let delta = boundary_distance(camera.centre(), &plan.bounds);
+            out.real.push(SampleView {
+                view: TrainView {
+                    camera,
+                    time: set.time,
+                    image: Arc::new(image),
+                    weight_map: None,
+                    view_weight: 1.0,
+                    synthetic: false,
+                },
+                location: c,
+                frame_slot: slot,
+                delta,
+            });
+        }
+    }
+    for (bi, bv) in bridges {
+        let Some(b) = plan.bridges.get(*bi) else {
+            return Err(MethodError::BadInput(format!(
+                "bridge {bi} not in the plan ({} bridges)",
+                plan.bridges.len()
+            )));
+        };
+        check_bridge_size(plan, *bi, bv)?;
+        for (camera, image, conf) in views_of(&bv.image, Some(&bv.confidence), &b.pose, &plan.specs)
+        {
+            let delta = boundary_distance(camera.centre(), &plan.bounds);
+            out.bridge_views.push(SampleView {
+                view: TrainView {
+                    camera,
+                    time: set.time,
+                    image: Arc::new(image),
+                    weight_map: conf.map(Arc::new),
+                    view_weight: 1.0,
+                    synthetic: true,
+                },
+                location: ncam + bi,
+                frame_slot: slot,
+                delta,
+            });
+        }
+    }
+    // β(δ) is a property of the method (seam-aware ones only): `method::mvjom` sets it from
+    // δ, so view_weight stays 1 here.
+    for (i, &c) in set.cameras.iter().enumerate() {
+        out.points.push((
+            c,
+            unproject_erp(
+                &set.rgb[i],
+                &depth[i],
+                &plan.poses[c],
+                set.time,
+                plan.init_stride,
+                plan.init_max_depth,
+            ),
+        ));
+    }
+    Ok(out)
+}
+
+fn check_bridge_size(plan: &RigPlan, bi: usize, bv: &BridgeView) -> Result<(), MethodError> {
+    let (w, h) = (plan.erp.width, plan.erp.height);
+    let (i, c) = (&bv.image, &bv.confidence);
+    if i.width != w || i.height != h || i.channels != 3 || c.width != w || c.height != h {
+        return Err(MethodError::BadInput(format!(
+            "bridge {bi}: panorama {}x{}x{} with confidence {}x{}, the rig's are {w}x{h}",
+            i.width, i.height, i.channels, c.width, c.height
+        )));
+    }
+    Ok(())
+}
+
 /// Builds the training set of `scene` from the frames in `frames` (bag frame indices).
-/// Bridges are synthesized only when `with_bridges`.
+/// Bridges are synthesized only when `with_bridges`. Every frame set goes through the
+/// same three stages as on the live graph ([`set_depth`], [`set_bridges`],
+/// [`set_views`]); only the dynamic masks differ: here each camera's background is the
+/// mode over all training frames, live it is causal (`ingest::CausalMasks`).
 pub fn build_training_set(
     scene: &SceneFrames,
     frames: &[usize],
@@ -353,12 +679,17 @@ pub fn build_training_set(
         1.0
     };
     let poses = noised_poses(&true_poses, spacing, cfg.pose_noise, cfg.seed);
-    let locations: Vec<DVec3> = poses.iter().map(|p| p.translation).collect();
-    let bounds = boundaries(&locations);
+    let first = &scene.frames[frames[0]].cameras[0].rgb;
+    let plan = RigPlan::new(
+        poses,
+        Erp::new(first.width, first.height),
+        Some(scene.info.camera_height_m),
+        cfg,
+        with_bridges,
+    )?;
 
     // dynamic masks per camera over the training frames only
     let t0 = Instant::now();
-    let first = &scene.frames[frames[0]].cameras[0].rgb;
     let mask_params = DynamicMaskParams::for_width(first.width);
     let mut masks_by_cam = Vec::with_capacity(ncam);
     for c in 0..ncam {
@@ -373,149 +704,45 @@ pub fn build_training_set(
         .collect();
     timings.masks_s = t0.elapsed().as_secs_f64();
 
-    // depth per training frame set
-    let t0 = Instant::now();
+    let synth = DepthWarpSynthesizer::default();
     let mut depth_maps: Vec<Vec<DepthMap>> = Vec::with_capacity(frames.len());
+    let mut real = Vec::new();
+    let mut bridge_views = Vec::new();
+    let mut init_points: Vec<Vec<TimedPoint>> = vec![Vec::new(); ncam];
     for (s, &f) in frames.iter().enumerate() {
-        let inputs = DepthInputs {
-            cameras: (0..ncam)
-                .map(|c| DepthCamera {
-                    pose: poses[c],
-                    image: scene.frames[f].cameras[c].rgb.clone(),
-                    dynamic_mask: Some(masks[s][c].clone()),
-                    height_above_ground: (scene.info.camera_height_m > 0.0)
-                        .then_some(scene.info.camera_height_m),
-                })
+        let images = SetImages {
+            cameras: (0..ncam).collect(),
+            rgb: scene.frames[f]
+                .cameras
+                .iter()
+                .map(|c| c.rgb.clone())
                 .collect(),
+            masks: masks[s].clone(),
+            time: frame_times[f],
         };
-        let d = depth.depth(f, &inputs)?;
-        if d.len() != ncam {
-            return Err(MethodError::BadInput(format!(
-                "depth provider returned {} maps for {ncam} cameras",
-                d.len()
-            )));
+        let t0 = Instant::now();
+        let d = set_depth(&plan, &images, f, depth)?;
+        timings.depth_s += t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let b = set_bridges(&plan, &images, &d, &synth)?;
+        timings.bridges_s += t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let v = set_views(&plan, &images, &d, &b, s)?;
+        timings.views_s += t0.elapsed().as_secs_f64();
+        real.extend(v.real);
+        bridge_views.extend(v.bridge_views);
+        for (c, pts) in v.points {
+            init_points[c].extend(pts);
         }
         depth_maps.push(d);
     }
-    timings.depth_s = t0.elapsed().as_secs_f64();
-
-    // bridges (MVBM)
-    let t0 = Instant::now();
-    let bridges = if with_bridges && ncam >= 2 && cfg.bridges_per_segment > 0 {
-        plan_bridges(
-            &poses,
-            &BridgePlanParams {
-                per_segment: cfg.bridges_per_segment,
-                offset_m: cfg.bridge_offset_m,
-            },
-        )?
-    } else {
-        Vec::new()
-    };
-    let synth = DepthWarpSynthesizer::default();
-    let erp = Erp::new(first.width, first.height);
-    let mut bridge_panos = Vec::new(); // (bridge index, slot, view)
-    for (s, &f) in frames.iter().enumerate() {
-        let src = |c: usize| BridgeSource {
-            pose: poses[c],
-            image: scene.frames[f].cameras[c].rgb.clone(),
-            range: depth_maps[s][c].range.clone(),
-            dynamic_mask: Some(masks[s][c].clone()),
-            depth_confidence: Some(depth_maps[s][c].confidence.clone()),
-        };
-        let made: Result<Vec<_>, MethodError> = bridges
-            .par_iter()
-            .enumerate()
-            .map(|(bi, b)| {
-                let req = BridgeRequest {
-                    target: b.pose,
-                    time: frame_times[f] as f64,
-                    erp,
-                    sources: vec![src(b.endpoints[0]), src(b.endpoints[1])],
-                };
-                Ok((bi, s, synth.synthesize(&req)?))
-            })
-            .collect();
-        bridge_panos.extend(made?);
-    }
-    timings.bridges_s = t0.elapsed().as_secs_f64();
-
-    // perspective views
-    let t0 = Instant::now();
-    let specs: Vec<_> = view_set(&ViewSetParams {
-        size: cfg.view_size,
-        fov_deg: cfg.view_fov_deg,
-        ..ViewSetParams::default()
-    })
-    .into_iter()
-    .filter(|v| cfg.views.keeps(v.kind))
-    .collect();
-    let mut real = Vec::new();
-    for (s, &f) in frames.iter().enumerate() {
-        for (c, pose) in poses.iter().enumerate() {
-            let cam = &scene.frames[f].cameras[c];
-            for (camera, image, _) in views_of(&cam.rgb, None, pose, &specs) {
-                let delta = boundary_distance(camera.centre(), &bounds);
-                real.push(SampleView {
-                    view: TrainView {
-                        camera,
-                        time: frame_times[f],
-                        image: Arc::new(image),
-                        weight_map: None,
-                        view_weight: 1.0,
-                        synthetic: false,
-                    },
-                    location: c,
-                    frame_slot: s,
-                    delta,
-                });
-            }
-        }
-    }
-    let mut bridge_views = Vec::new();
-    for (bi, s, bv) in &bridge_panos {
-        let f = frames[*s];
-        for (camera, image, conf) in
-            views_of(&bv.image, Some(&bv.confidence), &bridges[*bi].pose, &specs)
-        {
-            let delta = boundary_distance(camera.centre(), &bounds);
-            bridge_views.push(SampleView {
-                view: TrainView {
-                    camera,
-                    time: frame_times[f],
-                    image: Arc::new(image),
-                    weight_map: conf.map(Arc::new),
-                    view_weight: 1.0,
-                    synthetic: true,
-                },
-                location: ncam + bi,
-                frame_slot: *s,
-                delta,
-            });
-        }
-    }
-    // β(δ) is a property of the method (seam-aware ones only): `method::mvjom` sets it from
-    // δ, so view_weight stays 1 here.
-    timings.views_s = t0.elapsed().as_secs_f64();
-
-    let init_points: Vec<Vec<TimedPoint>> = (0..ncam)
-        .map(|c| {
-            frames
-                .iter()
-                .enumerate()
-                .flat_map(|(s, &f)| {
-                    unproject_erp(
-                        &scene.frames[f].cameras[c].rgb,
-                        &depth_maps[s][c],
-                        &poses[c],
-                        frame_times[f],
-                        cfg.init_stride,
-                        cfg.init_max_depth,
-                    )
-                })
-                .collect()
-        })
-        .collect();
+    let RigPlan {
+        poses,
+        bounds,
+        bridges,
+        ..
+    } = plan;
+    let locations: Vec<DVec3> = poses.iter().map(|p| p.translation).collect();
 
     Ok(TrainingSet {
         frames: frames.to_vec(),

@@ -14,7 +14,7 @@
 //! L× the per-location Gaussian caps; `per-location` runs `iterations / L` steps per set
 //! with the schedules scaled ([`MethodConfig::with_steps`]).
 
-use super::dataset::{SampleView, TrainingSet};
+use super::dataset::{RigPlan, SampleView, SetViews, TrainingSet};
 use super::{MethodConfig, MethodError, MethodKind};
 use crate::recon::{
     loss_window, Engine, EngineConfig, FrameInput, InterTerm, LocatedPoints, LossTerm, Observation,
@@ -117,34 +117,72 @@ pub fn frame_input(
     cfg: &MethodConfig,
 ) -> FrameInput {
     let f = set.frames[slot];
-    let bridges = set.bridge_views.iter().filter(|_| kind.uses_bridges());
-    let observations = set
+    let time = set.frame_times[f];
+    let views = set
         .real
         .iter()
-        .chain(bridges)
-        .filter(|v| v.frame_slot == slot)
-        .map(|v| observation(v, kind, cfg))
-        .collect();
-    let time = set.frame_times[f];
-    let points = set
-        .init_points
-        .iter()
-        .enumerate()
-        .map(|(location, pts)| {
-            // a location's points are frame-major in ascending frame (= time) order
-            let lo = pts.partition_point(|p| p.time < time);
-            let hi = pts.partition_point(|p| p.time <= time);
-            LocatedPoints {
-                location,
-                points: pts[lo..hi].to_vec(),
-            }
-        })
-        .collect();
-    FrameInput {
-        id: f as u64,
+        .chain(&set.bridge_views)
+        .filter(|v| v.frame_slot == slot);
+    let points = set.init_points.iter().enumerate().map(|(location, pts)| {
+        // a location's points are frame-major in ascending frame (= time) order
+        let lo = pts.partition_point(|p| p.time < time);
+        let hi = pts.partition_point(|p| p.time <= time);
+        LocatedPoints {
+            location,
+            points: pts[lo..hi].to_vec(),
+        }
+    });
+    input_of(f as u64, time, views, points, kind, cfg)
+}
+
+/// A live frame set ([`SetViews`] of `plan`'s rig) as the engine takes it: the same
+/// selection as [`frame_input`] (bridge views only for methods that use them), points for
+/// every rig camera in location order (empty for a camera absent from the set).
+pub fn set_frame_input(
+    plan: &RigPlan,
+    views: &SetViews,
+    id: u64,
+    time: f32,
+    kind: MethodKind,
+    cfg: &MethodConfig,
+) -> FrameInput {
+    let points = (0..plan.num_cameras()).map(|location| LocatedPoints {
+        location,
+        points: views
+            .points
+            .iter()
+            .find(|(c, _)| *c == location)
+            .map(|(_, p)| p.clone())
+            .unwrap_or_default(),
+    });
+    input_of(
+        id,
         time,
-        observations,
+        views.real.iter().chain(&views.bridge_views),
         points,
+        kind,
+        cfg,
+    )
+}
+
+/// The one place a method turns views into observations: bridge views dropped for
+/// methods without bridges, β(δ) for the seam-aware ones.
+fn input_of<'a>(
+    id: u64,
+    time: f32,
+    views: impl Iterator<Item = &'a SampleView>,
+    points: impl Iterator<Item = LocatedPoints>,
+    kind: MethodKind,
+    cfg: &MethodConfig,
+) -> FrameInput {
+    FrameInput {
+        id,
+        time,
+        observations: views
+            .filter(|v| !v.view.synthetic || kind.uses_bridges())
+            .map(|v| observation(v, kind, cfg))
+            .collect(),
+        points: points.collect(),
     }
 }
 

@@ -3,12 +3,18 @@
 //!
 //! | module | node logic |
 //! |---|---|
+//! | [`ingest`] | one camera's frames: decoding, validation, order, causal dynamic masks |
+//! | [`bridge`] | camera frames → synchronised frame sets → depth and bridge panoramas (MVBM) |
+//! | [`recon`] | the reconstruction node's training side: prepared sets in, engine steps, snapshots out |
 //! | [`render`] | validating, queueing and rendering `RenderRequest`s from engine snapshots |
-//! | [`recon`] | the reconstruction node's training side: frames in, engine steps, snapshots out |
 //!
 //! Synchronisation of camera streams is [`crate::sync`]; the reconstruction loop is
 //! [`crate::recon::Engine`].
 
+pub mod bridge;
+#[cfg(test)]
+mod chain_tests;
+pub mod ingest;
 pub mod recon;
 pub mod render;
 #[cfg(test)]

@@ -1,29 +1,35 @@
-//! The reconstruction node's training side: frames arrive at a rate, the engine trains
+//! The reconstruction node's training side: prepared frame sets arrive, the engine trains
 //! between arrivals, and a snapshot is published after every `snapshot_every` steps for
 //! the render side ([`super::RenderServer`]) to read without waiting.
 //!
-//! Until the ingest and bridge nodes exist on the graph, frames come from a scene bag
-//! through the offline training-set builder (the same views, depth and bridge panoramas
-//! `stitch4d eval` trains on), replayed at `rate_fps` on the wall clock. The loop itself
-//! only sees [`FrameInput`]s, which is what the graph-fed node will hand it.
+//! [`SetFeeder`] turns a [`PreparedSet`] into the engine's [`FrameInput`] (views cut from
+//! the panoramas, β(δ) by method, initial points). A bag is replayed through the same
+//! chain the graph runs, wired with channels: replay thread → one [`CameraIngest`] per
+//! camera → [`BridgeStage`] thread (sync, depth, MVBM) → this loop.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
+use super::ingest::{CameraIngest, IngestConfig};
+use crate::geometry::{Erp, Pose};
 use crate::method::{
-    build_training_set, engine_config, frame_input, read_scene, rig_of, run_config, MethodConfig,
-    MethodError, MethodKind, StereoDepth, TrainingSet,
+    engine_config, read_scene, run_config, set_frame_input, set_views, MethodConfig, MethodError,
+    MethodKind, RigPlan, SceneFrames, SetImages,
 };
-use crate::recon::{Engine, ReconError, SnapshotCell, TimeMap};
+use crate::recon::{Engine, FrameInput, ReconError, Rig, SnapshotCell, TimeMap};
 use crate::splat::CpuBackend;
+use crate::sync::SyncConfig;
 
 /// Settings of the training side.
 #[derive(Debug, Clone)]
 pub struct ReconNodeConfig {
     pub method: MethodConfig,
     pub kind: MethodKind,
-    /// Frames per second of the replay.
+    /// Frame sets per second of the replay.
     pub rate_fps: f64,
     /// Sliding window, seconds of scene time (`None`: keep every frame).
     pub window_s: Option<f64>,
@@ -48,6 +54,11 @@ pub struct ReconLive {
     /// Last loss and mean step time (ms), as f64 bits.
     pub loss_bits: AtomicU64,
     pub step_ms_bits: AtomicU64,
+    /// Latest frame latency (ms, f64 bits): replay time of a set's frame to its arrival
+    /// in the engine.
+    pub latency_ms_bits: AtomicU64,
+    /// Frames and sets lost on the way (refused by ingest, not synchronised, not prepared).
+    pub frames_dropped: AtomicU64,
 }
 
 impl ReconLive {
@@ -57,41 +68,139 @@ impl ReconLive {
     pub fn step_ms(&self) -> f64 {
         f64::from_bits(self.step_ms_bits.load(Ordering::Relaxed))
     }
+    pub fn latency_ms(&self) -> f64 {
+        f64::from_bits(self.latency_ms_bits.load(Ordering::Relaxed))
+    }
 }
 
-/// A bag prepared for replay: the training set, the engine, and the clip's time mapping.
+/// Prepared sets → engine frames for one rig and method.
+pub struct SetFeeder {
+    plan: RigPlan,
+    kind: MethodKind,
+    method: MethodConfig,
+    time_map: TimeMap,
+}
+
+impl SetFeeder {
+    /// The rig of `poses` (panoramas of `erp`'s size) planned as the bridge stage plans it
+    /// (same method settings, so bridge indices agree).
+    pub fn new(
+        poses: Vec<Pose>,
+        erp: Erp,
+        kind: MethodKind,
+        method: &MethodConfig,
+        time_map: TimeMap,
+    ) -> Result<Self, MethodError> {
+        let plan = RigPlan::new(poses, erp, None, method, kind.uses_bridges())?;
+        Ok(Self {
+            plan,
+            kind,
+            method: method.clone(),
+            time_map,
+        })
+    }
+
+    pub fn plan(&self) -> &RigPlan {
+        &self.plan
+    }
+
+    pub fn time_map(&self) -> TimeMap {
+        self.time_map
+    }
+
+    /// The engine's rig (poses and boundaries, for L_inter and per-location centres).
+    pub fn rig(&self) -> Rig {
+        Rig {
+            camera_poses: self.plan.poses.clone(),
+            bounds: self.plan.bounds.clone(),
+        }
+    }
+
+    /// One prepared set as the engine takes it (a set whose rig differs from the
+    /// feeder's, or whose parts disagree, is refused by name).
+    pub fn input(&self, set: &PreparedSet) -> Result<FrameInput, MethodError> {
+        if set.rig_poses.len() != self.plan.num_cameras() {
+            return Err(MethodError::BadInput(format!(
+                "set {}: rig of {} cameras, this node's has {}",
+                set.index,
+                set.rig_poses.len(),
+                self.plan.num_cameras()
+            )));
+        }
+        let time = self.time_map.model_time(set.stamp_ns) as f32;
+        let images = SetImages {
+            cameras: set.cameras.clone(),
+            rgb: set.rgb.clone(),
+            masks: set.masks.clone(),
+            time,
+        };
+        let bridges: &[_] = if self.kind.uses_bridges() {
+            &set.bridges
+        } else {
+            &[]
+        };
+        let views = set_views(&self.plan, &images, &set.depth, bridges, set.index as usize)?;
+        Ok(set_frame_input(
+            &self.plan,
+            &views,
+            set.index,
+            time,
+            self.kind,
+            &self.method,
+        ))
+    }
+}
+
+/// A bag ready for replay: its frames (training topics only), the feeder, the engine.
 pub struct BagFeed {
-    pub set: TrainingSet,
+    pub scene: SceneFrames,
+    pub feeder: SetFeeder,
     pub engine: Engine<CpuBackend<f32>>,
-    pub time_map: TimeMap,
     pub frames: usize,
 }
 
-/// Reads `bag`, builds its training set (every frame) and an engine for `cfg.kind`.
+/// Reads `bag` and makes the engine for `cfg.kind` (or resumes it from the checkpoint).
+/// Nothing is prepared here: frames go through ingest and the bridge stage as they are
+/// replayed ([`run_bag_feed`]).
 pub fn prepare_bag_feed(bag: &Path, cfg: &ReconNodeConfig) -> Result<BagFeed, MethodError> {
+    cfg.method.validate()?;
     let scene = read_scene(bag)?;
     let n = scene.frames.len();
-    let (first, last) = match (scene.frames.first(), scene.frames.last()) {
-        (Some(a), Some(b)) => (a.stamp_ns as i64, b.stamp_ns as i64),
-        _ => {
-            return Err(MethodError::BadInput(format!(
-                "{} has no frames",
-                bag.display()
-            )))
-        }
+    let (Some(first), Some(last)) = (scene.frames.first(), scene.frames.last()) else {
+        return Err(MethodError::BadInput(format!(
+            "{} has no frames",
+            bag.display()
+        )));
     };
-    let all: Vec<usize> = (0..n).collect();
-    let set = build_training_set(
-        &scene,
-        &all,
+    let (first_ns, last_ns) = (first.stamp_ns as i64, last.stamp_ns as i64);
+    let Some(pano) = first.cameras.first().map(|c| &c.rgb) else {
+        return Err(MethodError::BadInput(format!(
+            "{}: frame 0 has no cameras",
+            bag.display()
+        )));
+    };
+    let erp = Erp::new(pano.width, pano.height);
+    let poses: Vec<Pose> = first.cameras.iter().map(|c| c.pose).collect();
+    let feeder = SetFeeder::new(
+        poses,
+        erp,
+        cfg.kind,
         &cfg.method,
-        &StereoDepth::default(),
-        cfg.kind.uses_bridges(),
+        TimeMap::clip(first_ns, last_ns),
     )?;
-    let (run_cfg, _) = run_config(cfg.kind, &cfg.method, set.num_cameras);
-    let mut ecfg = engine_config(cfg.kind, &run_cfg, set.num_cameras);
-    ecfg.extent_fallback_m = set.spacing_m.max(1.0);
-    let clip_s = (last - first) as f64 * 1e-9;
+    let ncam = feeder.plan().num_cameras();
+    let (run_cfg, _) = run_config(cfg.kind, &cfg.method, ncam);
+    let mut ecfg = engine_config(cfg.kind, &run_cfg, ncam);
+    let spacing = if scene.info.spacing_m > 0.0 {
+        scene.info.spacing_m
+    } else {
+        let p = &feeder.plan().poses;
+        p.windows(2)
+            .map(|w| w[0].translation.distance(w[1].translation))
+            .fold(0.0, f64::max)
+    };
+    ecfg.extent_fallback_m = spacing.max(1.0);
+    let clip_s = (last_ns - first_ns) as f64 * 1e-9;
     ecfg.window.span = cfg
         .window_s
         .filter(|_| clip_s > 0.0)
@@ -112,13 +221,120 @@ pub fn prepare_bag_feed(bag: &Path, cfg: &ReconNodeConfig) -> Result<BagFeed, Me
         None => Engine::new(ecfg, CpuBackend::<f32>::new())
             .map_err(|e| MethodError::Config(e.to_string()))?,
     };
-    engine.set_rig(rig_of(&set));
+    engine.set_rig(feeder.rig());
     Ok(BagFeed {
-        set,
+        scene,
+        feeder,
         engine,
-        time_map: TimeMap::clip(first, last),
         frames: n,
     })
+}
+
+/// The replay and bridge-stage threads of a bag feed, wired with channels: frame `f` is
+/// handed to its cameras' ingest at `f / rate_fps` seconds; prepared sets come out of the
+/// returned receiver. Both threads end when `stop` is set or the bag is done.
+fn spawn_replay_chain(
+    scene: &SceneFrames,
+    cfg: &ReconNodeConfig,
+    stop: Arc<AtomicBool>,
+    dropped: Arc<AtomicU64>,
+) -> std::io::Result<mpsc::Receiver<PreparedSet>> {
+    let frames: Vec<_> = scene.frames.clone();
+    let ncam = frames.first().map_or(0, |f| f.cameras.len());
+    let names: Vec<String> = (0..ncam).map(|c| format!("cam{c}")).collect();
+    // Bag stamps are exact and evenly spaced: the smallest gap tells the policy when a
+    // set is complete without waiting for the next frame (message_filters'
+    // inter_message_lower_bound), so the last frame set is not held back.
+    let min_gap_ns = frames
+        .windows(2)
+        .map(|w| w[1].stamp_ns.saturating_sub(w[0].stamp_ns))
+        .min()
+        .unwrap_or(0);
+    let sync = SyncConfig {
+        inter_message_lower_bound_ms: min_gap_ns as f64 * 0.9e-6,
+        max_interval_ms: Some((min_gap_ns as f64 * 0.45e-6).max(1.0)),
+        silence_timeout_ms: (min_gap_ns as f64 * 5e-6).max(2000.0),
+        ..SyncConfig::default()
+    };
+    let stage_cfg = BridgeStageConfig {
+        cameras: names.clone(),
+        sync,
+        method: cfg.method.clone(),
+        with_bridges: cfg.kind.uses_bridges(),
+        camera_height_m: (scene.info.camera_height_m > 0.0).then_some(scene.info.camera_height_m),
+    };
+    let mut stage = BridgeStage::new(stage_cfg)
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
+    let (frame_tx, frame_rx) = mpsc::sync_channel(4 * ncam.max(1));
+    let (set_tx, set_rx) = mpsc::sync_channel::<PreparedSet>(4);
+    let rate = cfg.rate_fps;
+    {
+        let (stop, dropped) = (stop.clone(), dropped.clone());
+        std::thread::Builder::new()
+            .name("replay".into())
+            .spawn(move || {
+                let mut ingest: Vec<CameraIngest> = names
+                    .iter()
+                    .enumerate()
+                    .map(|(index, name)| {
+                        CameraIngest::new(IngestConfig {
+                            name: name.clone(),
+                            index,
+                            fixed_pose: None,
+                            masks: None,
+                        })
+                    })
+                    .collect();
+                let t0 = Instant::now();
+                for (f, fs) in frames.into_iter().enumerate() {
+                    let due = Duration::from_secs_f64(f as f64 / rate);
+                    while t0.elapsed() < due {
+                        if stop.load(Ordering::Relaxed) {
+                            return;
+                        }
+                        std::thread::sleep((due - t0.elapsed()).min(Duration::from_millis(20)));
+                    }
+                    for cam in fs.cameras {
+                        let Some(ing) = ingest.get_mut(cam.camera) else {
+                            dropped.fetch_add(1, Ordering::Relaxed);
+                            continue;
+                        };
+                        match ing.push(fs.stamp_ns as i64, cam.rgb, Some(cam.pose)) {
+                            Ok(ready) => {
+                                for fr in ready {
+                                    if frame_tx.send(fr).is_err() {
+                                        return;
+                                    }
+                                }
+                            }
+                            Err(e) => {
+                                dropped.fetch_add(1, Ordering::Relaxed);
+                                tracing::warn!("frame {f}: {e}");
+                            }
+                        }
+                    }
+                }
+            })?;
+    }
+    std::thread::Builder::new()
+        .name("bridge".into())
+        .spawn(move || {
+            for fr in frame_rx {
+                for ev in stage.push(fr) {
+                    match ev {
+                        StageEvent::Set(set) => {
+                            if set_tx.send(*set).is_err() || stop.load(Ordering::Relaxed) {
+                                return;
+                            }
+                        }
+                        StageEvent::Lost(_) => {
+                            dropped.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                }
+            }
+        })?;
+    Ok(set_rx)
 }
 
 /// Replays the feed's frames at `cfg.rate_fps` and trains until `stop` is set or
@@ -131,7 +347,17 @@ pub fn run_bag_feed(
     live: &ReconLive,
 ) -> Result<Engine<CpuBackend<f32>>, ReconError> {
     let t0 = Instant::now();
-    let mut next = 0usize;
+    let chain_stop = Arc::new(AtomicBool::new(false));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let sets = spawn_replay_chain(&feed.scene, cfg, chain_stop.clone(), dropped.clone())
+        .map_err(|e| ReconError::Config(format!("starting the replay: {e}")))?;
+    let stamps: Vec<i64> = feed
+        .scene
+        .frames
+        .iter()
+        .map(|f| f.stamp_ns as i64)
+        .collect();
+    let mut received = 0u64;
     let mut step_ms = 0.0f64;
     let every = cfg.snapshot_every.max(1);
     let mut last_save = Instant::now();
@@ -148,13 +374,30 @@ pub fn run_bag_feed(
         }
     };
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| t0.elapsed() < d) {
-        let now_s = t0.elapsed().as_secs_f64();
-        while next < feed.frames && next as f64 / cfg.rate_fps <= now_s {
-            let input = frame_input(&feed.set, next, cfg.kind, &cfg.method);
-            feed.engine.add_frame(input)?;
-            next += 1;
-            live.frames_received.store(next as u64, Ordering::Relaxed);
+        while let Ok(set) = sets.try_recv() {
+            // latency: from the frame's replay time to its arrival here (ingest, sync,
+            // depth and bridges in between)
+            let f = stamps.partition_point(|&s| s < set.stamp_ns);
+            let due_s = f as f64 / cfg.rate_fps;
+            let latency_ms = (t0.elapsed().as_secs_f64() - due_s).max(0.0) * 1e3;
+            // a set the engine refuses is lost on its own; the node goes on
+            let added = feed
+                .feeder
+                .input(&set)
+                .map_err(|e| e.to_string())
+                .and_then(|input| feed.engine.add_frame(input).map_err(|e| e.to_string()));
+            if let Err(e) = added {
+                tracing::warn!("set {} not used: {e}", set.index);
+                dropped.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+            received += 1;
+            live.frames_received.store(received, Ordering::Relaxed);
+            live.latency_ms_bits
+                .store(latency_ms.to_bits(), Ordering::Relaxed);
         }
+        live.frames_dropped
+            .store(dropped.load(Ordering::Relaxed), Ordering::Relaxed);
         if feed.engine.frames() == 0 {
             std::thread::sleep(Duration::from_millis(5));
             continue;
@@ -175,7 +418,8 @@ pub fn run_bag_feed(
         live.gaussians
             .store(feed.engine.num_gaussians() as u64, Ordering::Relaxed);
         if let Some((lo, hi)) = feed.engine.time_range() {
-            let ns = |t: f32| feed.time_map.stamp_ns(t as f64).max(0.0) as u64;
+            let map = feed.feeder.time_map();
+            let ns = |t: f32| map.stamp_ns(t as f64).max(0.0) as u64;
             live.window_start_ns.store(ns(lo), Ordering::Relaxed);
             live.window_end_ns.store(ns(hi), Ordering::Relaxed);
         }
@@ -189,6 +433,8 @@ pub fn run_bag_feed(
             last_save = Instant::now();
         }
     }
+    chain_stop.store(true, Ordering::Relaxed);
+    drop(sets);
     feed.engine.publish();
     if feed.engine.steps() > 0 {
         save(&feed.engine);
@@ -198,5 +444,5 @@ pub fn run_bag_feed(
 
 /// The snapshot handle and time mapping the render side needs from a feed.
 pub fn render_side(feed: &BagFeed) -> (SnapshotCell, TimeMap) {
-    (feed.engine.snapshots(), feed.time_map)
+    (feed.engine.snapshots(), feed.feeder.time_map())
 }

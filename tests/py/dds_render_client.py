@@ -209,6 +209,8 @@ def main():
     ap.add_argument("--requests", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--min-step", type=int, default=1)
+    ap.add_argument("--min-frames", type=int, default=0,
+                    help="also wait until the status reports this many frame sets received")
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--in-flight", type=int, default=4)
     ap.add_argument("--service-requests", help="JSON list sent through the /stitch4d/render service")
@@ -233,15 +235,21 @@ def main():
     diag_r = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray, qos=sqos), qos=sqos)
 
     deadline = time.time() + a.timeout
-    step = -1
-    while step < a.min_step:
+    step, frames, last = -1, -1, None
+    while step < a.min_step or frames < a.min_frames:
         if time.time() > deadline:
-            print(f"timed out waiting for status step >= {a.min_step} (last {step})", file=sys.stderr)
+            print(f"timed out waiting for status step >= {a.min_step} and frames >= "
+                  f"{a.min_frames} (last step {step}, frames {frames})", file=sys.stderr)
             return 2
         for s in st_r.take(16):
             step = max(step, s.step)
+            frames = max(frames, s.frames_received)
+            last = s
         time.sleep(0.05)
-    print(f"node at step {step}", file=sys.stderr)
+    print(f"node at step {step}, {frames} frame sets in", file=sys.stderr)
+    with open(os.path.join(a.out, "status.json"), "w") as f:
+        json.dump({"step": last.step, "frames_received": last.frames_received,
+                   "frames_dropped": last.frames_dropped, "latency_ms": last.latency_ms}, f)
     # The request reader must be matched too before the first write.
     while not req_w.get_matched_subscriptions():
         if time.time() > deadline:

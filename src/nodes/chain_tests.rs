@@ -1,0 +1,221 @@
+//! The live chain on a tiny generated bag: ingest per camera → bridge stage → feeder →
+//! engine, as the reconstruction node runs it (by hand, then with its replay threads).
+#![allow(clippy::unwrap_used)]
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
+use super::ingest::{CameraIngest, IngestConfig};
+use super::recon::{prepare_bag_feed, run_bag_feed, ReconLive, ReconNodeConfig, SetFeeder};
+use crate::geometry::Erp;
+use crate::method::{read_scene, MethodConfig, MethodKind, Profile, SceneFrames};
+use crate::recon::TimeMap;
+use crate::scene::{EvalParams, SceneParams};
+use crate::sync::SyncConfig;
+use crate::synth::{write_scene_bag, SynthOptions};
+
+/// Seed 4, 2 cameras 10 m apart, 10 frames of 64×32, no ground truth.
+fn tiny_scene(dir: &std::path::Path) -> (std::path::PathBuf, SceneFrames) {
+    let opts = SynthOptions {
+        scene: SceneParams {
+            seed: 4,
+            erp_width: 64,
+            erp_height: 32,
+            supersample: 1,
+            shadows: false,
+            ..SceneParams::default()
+        },
+        eval: EvalParams {
+            size: 16,
+            fov_deg: 90.0,
+            headings: 2,
+        },
+        ground_truth: false,
+        eval_views: false,
+        eval_supersample: Some(1),
+        eval_every: 1,
+    };
+    let p = dir.join("tiny.mcap");
+    write_scene_bag(&opts, &p, &|_| {}).unwrap();
+    let scene = read_scene(&p).unwrap();
+    (p, scene)
+}
+
+fn method() -> MethodConfig {
+    let mut m = MethodConfig::profile(Profile::Ci);
+    m.view_size = 16;
+    m
+}
+
+/// Frames are 100 ms apart; a camera is silent after `silence_ms`.
+fn stage(scene: &SceneFrames, silence_ms: f64) -> BridgeStage {
+    BridgeStage::new(BridgeStageConfig {
+        cameras: vec!["cam0".into(), "cam1".into()],
+        sync: SyncConfig {
+            inter_message_lower_bound_ms: 50.0,
+            silence_timeout_ms: silence_ms,
+            ..SyncConfig::default()
+        },
+        method: method(),
+        with_bridges: true,
+        camera_height_m: Some(scene.info.camera_height_m),
+    })
+    .unwrap()
+}
+
+/// Runs every frame (camera `skip` absent from frames 4..7) through ingest and the stage.
+fn run_chain(
+    scene: &SceneFrames,
+    stage: &mut BridgeStage,
+    skip: Option<usize>,
+) -> Vec<PreparedSet> {
+    let mut ingest: Vec<CameraIngest> = (0..2)
+        .map(|index| {
+            CameraIngest::new(IngestConfig {
+                name: format!("cam{index}"),
+                index,
+                fixed_pose: None,
+                masks: None,
+            })
+        })
+        .collect();
+    let mut sets = Vec::new();
+    for (f, fs) in scene.frames.iter().enumerate() {
+        for cam in &fs.cameras {
+            if skip == Some(cam.camera) && (4..7).contains(&f) {
+                continue;
+            }
+            let ready = ingest[cam.camera]
+                .push(fs.stamp_ns as i64, cam.rgb.clone(), Some(cam.pose))
+                .unwrap();
+            for fr in ready {
+                for ev in stage.push(fr) {
+                    if let StageEvent::Set(s) = ev {
+                        sets.push(*s);
+                    }
+                }
+            }
+        }
+    }
+    sets
+}
+
+#[test]
+fn every_frame_becomes_a_prepared_set_and_an_engine_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, scene) = tiny_scene(dir.path());
+    let n = scene.frames.len();
+    let mut st = stage(&scene, 2000.0);
+    let sets = run_chain(&scene, &mut st, None);
+    assert_eq!(
+        sets.len(),
+        n,
+        "one set per bag frame (the lower bound releases the last)"
+    );
+    let plan = st.plan().unwrap().clone();
+    assert_eq!(plan.num_cameras(), 2);
+    let nb = plan.bridges.len();
+    assert_eq!(nb, method().bridges_per_segment, "one segment");
+    for (i, s) in sets.iter().enumerate() {
+        assert_eq!(s.index, i as u64);
+        assert_eq!(s.stamp_ns, scene.frames[i].stamp_ns as i64);
+        assert_eq!(s.cameras, [0, 1]);
+        assert_eq!(s.depth.len(), 2);
+        assert_eq!(s.bridges.len(), nb);
+        assert!(s.depth[0]
+            .range
+            .data
+            .iter()
+            .any(|r| r.is_finite() && *r > 0.0));
+    }
+    let first = &scene.frames[0];
+    let last = &scene.frames[n - 1];
+    let erp = Erp::new(64, 32);
+    let map = TimeMap::clip(first.stamp_ns as i64, last.stamp_ns as i64);
+    let views_per_pano = plan.specs.len();
+    for (kind, bridged) in [(MethodKind::Stitch4d, true), (MethodKind::NoBridge, false)] {
+        let feeder = SetFeeder::new(plan.poses.clone(), erp, kind, &method(), map).unwrap();
+        let input = feeder.input(&sets[n - 1]).unwrap();
+        assert!(
+            (input.time - 1.0).abs() < 1e-6,
+            "last frame at model time 1"
+        );
+        let real = input.observations.iter().filter(|o| !o.synthetic).count();
+        let synth = input.observations.len() - real;
+        assert_eq!(real, 2 * views_per_pano);
+        assert_eq!(synth, if bridged { nb * views_per_pano } else { 0 });
+        // β(δ) ≠ 1 only for the seam-aware method
+        let weighted = input.observations.iter().any(|o| o.beta != 1.0);
+        assert_eq!(weighted, bridged, "{kind:?}");
+        assert_eq!(input.points.len(), 2);
+        assert!(input.points.iter().all(|p| !p.points.is_empty()));
+        input.validate().unwrap();
+    }
+}
+
+#[test]
+fn a_silent_camera_leaves_sets_of_the_other_without_bridges() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, scene) = tiny_scene(dir.path());
+    let mut st = stage(&scene, 150.0);
+    let sets = run_chain(&scene, &mut st, Some(1));
+    let partial: Vec<_> = sets.iter().filter(|s| s.cameras.len() == 1).collect();
+    assert!(
+        sets.iter()
+            .all(|s| s.cameras.len() == 2 || s.cameras == [0]),
+        "{:?}",
+        sets.iter().map(|s| s.cameras.clone()).collect::<Vec<_>>()
+    );
+    // cam1 missing from 3 frames and declared silent after 150 ms: sets go on with cam0
+    assert!(
+        !partial.is_empty(),
+        "sets {}, lost {}",
+        sets.len(),
+        st.sets_lost()
+    );
+    assert!(partial
+        .iter()
+        .all(|s| s.bridges.is_empty() && s.depth.len() == 1));
+    assert!(sets.len() >= scene.frames.len() - 3);
+    // cam1 is back: the last set is complete again
+    assert_eq!(sets.last().unwrap().cameras, [0, 1]);
+}
+
+#[test]
+fn the_node_replay_trains_on_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let (bag, scene) = tiny_scene(dir.path());
+    let cfg = ReconNodeConfig {
+        method: method(),
+        kind: MethodKind::Stitch4d,
+        rate_fps: 50.0,
+        window_s: None,
+        snapshot_every: 1,
+        checkpoint: None,
+        checkpoint_every_s: 30.0,
+    };
+    let feed = prepare_bag_feed(&bag, &cfg).unwrap();
+    let stop = AtomicBool::new(false);
+    let live = ReconLive::default();
+    let n = scene.frames.len() as u64;
+    // stops once every frame is in and 20 steps ran on them (at most 300 s)
+    let engine = std::thread::scope(|sc| {
+        sc.spawn(|| {
+            let t0 = std::time::Instant::now();
+            while !(live.frames_received.load(Ordering::Relaxed) == n
+                && live.steps.load(Ordering::Relaxed) >= 20)
+                && t0.elapsed() < Duration::from_secs(300)
+            {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            stop.store(true, Ordering::Relaxed);
+        });
+        run_bag_feed(feed, &cfg, &stop, None, &live).unwrap()
+    });
+    assert_eq!(live.frames_received.load(Ordering::Relaxed), n);
+    assert_eq!(live.frames_dropped.load(Ordering::Relaxed), 0);
+    assert_eq!(engine.frames() as u64, n);
+    assert!(engine.steps() > 0 && engine.num_gaussians() > 0);
+    assert!(live.latency_ms() >= 0.0);
+}
