@@ -13,73 +13,13 @@
 //! (`STITCH4D_PYTHON`); missing either fails. `cargo test -- --skip peer_` opts out.
 #![allow(clippy::unwrap_used)]
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use stitch4d::eval::protocol::{read_eval_views, Condition};
-use stitch4d::img::ImageF32;
 use stitch4d::method::read_scene;
-use stitch4d::metrics::psnr;
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn python() -> PathBuf {
-    let p = std::env::var_os("STITCH4D_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo().join(".venv/bin/python"));
-    assert!(
-        p.exists(),
-        "no Python at {} (run `bash tests/setup_and_test.sh`, or create the venv with \
-         tests/py/requirements-dds.txt and set STITCH4D_PYTHON); `cargo test -- --skip peer_` \
-         opts out of every Python-peer test",
-        p.display()
-    );
-    p
-}
-
-struct Req {
-    id: u64,
-    json: String,
-    truth: Option<ImageF32>,
-}
-
-fn request_json(
-    id: u64,
-    stamp_ns: u64,
-    cam: &stitch4d::geometry::PinholeCamera,
-    position_x: f64,
-) -> String {
-    let q = cam.pose.rotation;
-    let t = cam.pose.translation;
-    let i = cam.intrinsics;
-    let x = if position_x.is_nan() {
-        "NaN".to_string()
-    } else {
-        format!("{}", t.x + position_x)
-    };
-    format!(
-        "{{\"id\": {id}, \"sec\": {}, \"nanosec\": {}, \"position\": [{x}, {}, {}], \
-         \"orientation\": [{}, {}, {}, {}], \"width\": {}, \"height\": {}, \"fx\": {}, \
-         \"fy\": {}, \"cx\": {}, \"cy\": {}}}",
-        stamp_ns / 1_000_000_000,
-        stamp_ns % 1_000_000_000,
-        t.y,
-        t.z,
-        q.x,
-        q.y,
-        q.z,
-        q.w,
-        i.width,
-        i.height,
-        i.fx,
-        i.fy,
-        // internal pixel centres at i + 0.5 → ROS/OpenCV at integers
-        i.cx - 0.5,
-        i.cy - 0.5
-    )
-}
+mod ros_common;
+use ros_common::{python, repo, request_json, score_renders, Req};
 
 #[test]
 fn peer_render_requests_over_dds_return_the_scene() {
@@ -198,31 +138,17 @@ fn peer_render_requests_over_dds_return_the_scene() {
     let late = by_id(1001);
     assert_eq!(late["status"].as_u64(), Some(3), "{late}");
 
-    let mut psnrs = Vec::new();
-    let mut black = Vec::new();
-    for r in reqs.iter().filter(|r| r.truth.is_some()) {
-        let res = by_id(r.id);
-        assert_eq!(res["status"].as_u64(), Some(0), "{res}");
-        let truth = r.truth.as_ref().unwrap();
-        assert_eq!(res["width"].as_u64(), Some(truth.width as u64));
-        assert_eq!(res["height"].as_u64(), Some(truth.height as u64));
-        assert_eq!(res["encoding"].as_str(), Some("rgb8"));
-        let bytes = std::fs::read(out.join(format!("{}.rgb", r.id))).unwrap();
-        let img = ImageF32::from_rgb8(truth.width, truth.height, &bytes).unwrap();
-        psnrs.push(psnr(&img, truth).unwrap());
-        black.push(psnr(&ImageF32::new(truth.width, truth.height, 3), truth).unwrap());
-    }
+    let (mean, mean_black) = score_renders(&reqs, &by_id, &out);
     let mut rtt: Vec<f64> = results
         .iter()
         .filter_map(|r| r["round_trip_ms"].as_f64())
         .collect();
     rtt.sort_by(f64::total_cmp);
-    let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
-    let mean_black = black.iter().sum::<f64>() / black.len() as f64;
+    let n_views = reqs.iter().filter(|r| r.truth.is_some()).count();
     eprintln!(
         "seen views over DDS: mean PSNR {mean:.2} dB over {} views (black image {mean_black:.2} dB); \
          round trip p50 {:.1} ms, max {:.1} ms (4 in flight, 96 px views, training running)",
-        psnrs.len(),
+        n_views,
         rtt[rtt.len() / 2],
         rtt[rtt.len() - 1]
     );

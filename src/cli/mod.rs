@@ -6,8 +6,10 @@ pub mod bench;
 pub mod bench_bridge;
 pub mod bench_learn;
 pub mod bench_scene;
+pub mod bridge;
 pub mod eval;
 pub mod eval_depth;
+pub mod ingest;
 pub mod inspect;
 pub mod recon;
 pub mod synth;
@@ -48,6 +50,8 @@ pub enum Command {
     Eval(eval::Args),
     EvalDepth(eval_depth::Args),
     Recon(recon::Args),
+    Ingest(ingest::Args),
+    Bridge(bridge::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
 }
@@ -60,16 +64,31 @@ pub fn main() -> ExitCode {
 }
 
 /// The `stitch4d-recon` executable: `stitch4d recon` under its node name.
+/// `stitch4d-recon`, `stitch4d-ingest`, `stitch4d-bridge`: one node per executable, the
+/// same arguments as the subcommand.
 pub fn recon_main() -> ExitCode {
-    #[derive(Parser, Debug)]
-    #[command(name = "stitch4d-recon", version)]
-    struct ReconCli {
-        #[command(flatten)]
-        args: recon::Args,
-    }
-    let cli = ReconCli::parse();
+    node_main::<recon::Args>("stitch4d-recon", Command::Recon)
+}
+
+pub fn ingest_main() -> ExitCode {
+    node_main::<ingest::Args>("stitch4d-ingest", Command::Ingest)
+}
+
+pub fn bridge_main() -> ExitCode {
+    node_main::<bridge::Args>("stitch4d-bridge", Command::Bridge)
+}
+
+fn node_main<A: clap::Args + clap::FromArgMatches>(
+    name: &'static str,
+    wrap: fn(A) -> Command,
+) -> ExitCode {
+    let cmd = A::augment_args(clap::Command::new(name).version(env!("CARGO_PKG_VERSION")));
+    let args = match A::from_arg_matches(&cmd.get_matches()) {
+        Ok(a) => a,
+        Err(e) => e.exit(),
+    };
     init_logging();
-    dispatch(Command::Recon(cli.args))
+    dispatch(wrap(args))
 }
 
 fn dispatch(command: Command) -> ExitCode {
@@ -85,6 +104,8 @@ fn dispatch(command: Command) -> ExitCode {
         Command::EvalDepth(a) => eval_depth::run(a),
         Command::Train(a) => train::run(a),
         Command::Recon(a) => recon::run(a),
+        Command::Ingest(a) => ingest::run(a),
+        Command::Bridge(a) => bridge::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

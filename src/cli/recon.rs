@@ -2,7 +2,7 @@
 
 use std::net::IpAddr;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -12,12 +12,15 @@ use crate::method::{MethodConfig, MethodKind, Profile};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msgs::std_msgs::Header;
+use crate::msgs::stitch4d::FrameSet as FrameSetMsg;
 use crate::msgs::stitch4d::ReconStatus;
-use crate::msgs::RosMessage;
+use crate::nodes::bridge::PreparedSet;
+use crate::nodes::frame_msgs::frame_set_from_msg;
 use crate::nodes::recon::{
-    prepare_bag_feed, render_side, run_bag_feed, ReconLive, ReconNodeConfig,
+    prepare_bag_feed, render_side, run_bag_feed, run_sets, BagFeed, ReconLive, ReconNodeConfig,
+    Trainer,
 };
-use crate::nodes::{RenderLimits, RenderServer};
+use crate::nodes::{RenderLimits, RenderServer, TimeMapCell};
 use crate::ros::render_topics::{spawn_render_loop, RenderLoopCounts};
 use crate::ros::wire::Wire;
 use crate::ros::{self, DdsConfig};
@@ -26,12 +29,13 @@ use crate::splat::CpuBackend;
 /// The reconstruction node: trains the shared 4D scene online and serves renders on the
 /// ROS 2 graph.
 ///
-/// Frames come from a scene bag replayed at --rate through the live chain, wired with
-/// channels: one ingest per camera (validation, causal dynamic masks), the frame-set
-/// stage (ApproximateTime sync, cross-location depth, bridge views), then the engine,
-/// which trains between arrivals and publishes a snapshot after every --snapshot-every
-/// steps. (Ingest and bridge as separate nodes on the graph: see README, "ROS 2 node
-/// suite".) Render requests
+/// Frames come either from the graph (no BAG: stitch4d/msg/FrameSet on
+/// /stitch4d/frame_sets, published by `stitch4d bridge`, fed by one `stitch4d ingest`
+/// per camera; give --cameras), or from a scene bag replayed at --rate through the same
+/// chain wired with channels: one ingest per camera (validation, causal dynamic masks),
+/// the frame-set stage (ApproximateTime sync, cross-location depth, bridge views), then
+/// the engine, which trains between arrivals and publishes a snapshot after every
+/// --snapshot-every steps. Render requests
 /// (stitch4d/msg/RenderRequest on /stitch4d/render_request) are answered on
 /// /stitch4d/render_result from the latest snapshot, never waiting for a step; the colour
 /// also goes to /stitch4d/render/image. Status (stitch4d/msg/ReconStatus) is published at
@@ -41,11 +45,20 @@ use crate::splat::CpuBackend;
 /// the machine). Example, then a request from another shell (see README):
 ///
 ///   stitch4d recon bags/intersection_s1.mcap --profile ci --duration 60
+///   stitch4d recon --cameras 2 --profile ci        # frame sets from the graph
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
-    /// Scene bag whose frames are replayed into the engine.
-    pub bag: PathBuf,
+    /// Scene bag whose frames are replayed into the engine (none: frame sets from the
+    /// graph).
+    pub bag: Option<PathBuf>,
+    /// Number of cameras of the rig (needed without BAG; the first frame set must agree).
+    #[arg(long)]
+    pub cameras: Option<usize>,
+    /// Seconds of stream per model time unit, from the first frame set's stamp (graph
+    /// input only; a bag maps its clip to [0, 1]).
+    #[arg(long, default_value_t = 1.0)]
+    pub time_unit: f64,
     /// Size preset of the method's settings.
     #[arg(long, value_enum, default_value = "ci")]
     pub profile: Profile,
@@ -64,12 +77,8 @@ pub struct Args {
     /// Publish a snapshot for rendering after this many steps.
     #[arg(long, default_value_t = 1)]
     pub snapshot_every: u64,
-    /// DDS domain id.
-    #[arg(long, default_value_t = 0)]
-    pub domain_id: u16,
-    /// IP address of an interface DDS may use (repeatable; default 127.0.0.1).
-    #[arg(long = "interface")]
-    pub interfaces: Vec<IpAddr>,
+    #[command(flatten)]
+    pub dds: DdsArgs,
     /// Checkpoint file: resumed from when it exists (its engine settings win), written
     /// every --checkpoint-every seconds and on stop. A file that does not load is an
     /// error, never overwritten.
@@ -104,78 +113,120 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         checkpoint: a.checkpoint.clone(),
         checkpoint_every_s: a.checkpoint_every,
     };
-    let dds = DdsConfig {
-        domain_id: a.domain_id,
-        interfaces: if a.interfaces.is_empty() {
-            DdsConfig::default().interfaces
-        } else {
-            a.interfaces.iter().map(|i| i.to_string()).collect()
-        },
+    let dds = a.dds.config();
+    let stop = Arc::new(AtomicBool::new(false));
+    install_stop_signals(&stop);
+    let ctx = ros::context(&dds)?;
+    let mut node = ros::node(&ctx, "recon")?;
+    let live = Arc::new(ReconLive::default());
+    let duration = a.duration.map(Duration::from_secs_f64);
+    // the training side: a bag replay, or frame sets from the graph
+    let (render_src, source) = match &a.bag {
+        Some(bag) => {
+            let t0 = Instant::now();
+            let feed = prepare_bag_feed(bag, &cfg)
+                .with_context(|| format!("preparing {}", bag.display()))?;
+            tracing::info!(
+                "{}: {} frames read in {:.1} s; replaying at {} sets/s",
+                bag.display(),
+                feed.frames,
+                t0.elapsed().as_secs_f64(),
+                cfg.rate_fps
+            );
+            (render_side(&feed.trainer), Source::Bag(feed))
+        }
+        None => {
+            let n = a
+                .cameras
+                .context("without BAG, --cameras N says how many cameras the rig has")?;
+            let trainer = Trainer::new(n, None, 10.0, &cfg, TimeMapCell::default(), a.time_unit)?;
+            let sub = ros::subscription::<FrameSetMsg>(
+                &mut node,
+                ros::FRAME_SETS_TOPIC,
+                &ros::reliable_qos(16),
+            )?;
+            tracing::info!("waiting for frame sets on {}", ros::FRAME_SETS_TOPIC);
+            (render_side(&trainer), Source::Graph(trainer, sub))
+        }
     };
-    let t0 = Instant::now();
-    let feed =
-        prepare_bag_feed(&a.bag, &cfg).with_context(|| format!("preparing {}", a.bag.display()))?;
-    tracing::info!(
-        "{}: {} frames prepared in {:.1} s",
-        a.bag.display(),
-        feed.frames,
-        t0.elapsed().as_secs_f64()
-    );
-    let (snapshots, time_map) = render_side(&feed);
+    let (snapshots, time_map) = render_src;
     let limits = RenderLimits {
         queue: a.render_queue.max(1),
         ..Default::default()
     };
     let server = RenderServer::new(snapshots, time_map, CpuBackend::<f32>::new(), limits)
         .map_err(anyhow::Error::msg)?;
-
-    let ctx = ros::context(&dds)?;
-    let mut node = ros::node(&ctx, "recon")?;
-    let stop = Arc::new(AtomicBool::new(false));
-    install_stop_signals(&stop);
     let counts = Arc::new(RenderLoopCounts::default());
     let render = spawn_render_loop(&ctx, &mut node, server, stop.clone(), counts.clone())?;
-    let status_topic = node
-        .create_topic(
-            &ros::topic_name(ros::STATUS_TOPIC)?,
-            ros::type_name(ReconStatus::TYPE)?,
-            &ros::reliable_qos(4),
-        )
-        .map_err(|e| anyhow::anyhow!("creating {}: {e:?}", ros::STATUS_TOPIC))?;
-    let status_pub = node
-        .create_publisher::<Wire<ReconStatus>>(&status_topic, None)
-        .map_err(|e| anyhow::anyhow!("creating {}: {e:?}", ros::STATUS_TOPIC))?;
-    let diag_topic = node
-        .create_topic(
-            &ros::topic_name(ros::DIAGNOSTICS_TOPIC)?,
-            ros::type_name(DiagnosticArray::TYPE)?,
-            &ros::reliable_qos(4),
-        )
-        .map_err(|e| anyhow::anyhow!("creating {}: {e:?}", ros::DIAGNOSTICS_TOPIC))?;
-    let diag_pub = node
-        .create_publisher::<Wire<DiagnosticArray>>(&diag_topic, None)
-        .map_err(|e| anyhow::anyhow!("creating {}: {e:?}", ros::DIAGNOSTICS_TOPIC))?;
+    let status_pub =
+        ros::publisher::<ReconStatus>(&mut node, ros::STATUS_TOPIC, &ros::reliable_qos(4))?;
+    let diag_pub = ros::publisher::<DiagnosticArray>(
+        &mut node,
+        ros::DIAGNOSTICS_TOPIC,
+        &ros::reliable_qos(4),
+    )?;
     tracing::info!(
         "serving renders on {} (domain {}, interfaces {:?})",
         ros::RENDER_REQUEST_TOPIC,
         dds.domain_id,
         dds.interfaces
     );
-
-    let live = Arc::new(ReconLive::default());
-    let train = {
-        let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
-        let duration = a.duration.map(Duration::from_secs_f64);
-        std::thread::Builder::new()
-            .name("train".into())
-            .spawn(move || {
-                let r = run_bag_feed(feed, &cfg, &stop, duration, &live);
-                stop.store(true, Ordering::Relaxed);
-                r
-            })?
+    let malformed_sets = Arc::new(AtomicU64::new(0));
+    let (graph_sub, graph_tx, train) = match source {
+        Source::Bag(feed) => {
+            let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
+            let h = std::thread::Builder::new()
+                .name("train".into())
+                .spawn(move || {
+                    let r = run_bag_feed(feed, &cfg, &stop, duration, &live);
+                    stop.store(true, Ordering::Relaxed);
+                    r
+                })?;
+            (None, None, h)
+        }
+        Source::Graph(trainer, sub) => {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<PreparedSet>(16);
+            let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
+            let dropped = malformed_sets.clone();
+            let h = std::thread::Builder::new()
+                .name("train".into())
+                .spawn(move || {
+                    // latency: wall clock minus the set's stamp (cameras stamp with the
+                    // system clock, as ROS drivers do)
+                    let latency = |s: &PreparedSet| {
+                        let now = std::time::SystemTime::now()
+                            .duration_since(std::time::UNIX_EPOCH)
+                            .map(|d| d.as_nanos() as i64)
+                            .unwrap_or(0);
+                        (now.saturating_sub(s.stamp_ns) as f64 * 1e-6).max(0.0)
+                    };
+                    let r = run_sets(
+                        trainer, &rx, &latency, &dropped, &cfg, &stop, duration, &live,
+                    );
+                    stop.store(true, Ordering::Relaxed);
+                    r
+                })?;
+            (Some(sub), Some(tx), h)
+        }
     };
     let mut last_status = Instant::now() - Duration::from_secs(2);
     while !stop.load(Ordering::Relaxed) {
+        if let (Some(sub), Some(tx)) = (&graph_sub, &graph_tx) {
+            for msg in ros::take_all::<FrameSetMsg>(sub, ros::FRAME_SETS_TOPIC, &malformed_sets) {
+                match frame_set_from_msg(&msg) {
+                    Ok(set) => {
+                        if tx.try_send(set).is_err() {
+                            malformed_sets.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!("frame set {} dropped: training is behind", msg.index);
+                        }
+                    }
+                    Err(e) => {
+                        malformed_sets.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!("frame set {} refused: {e}", msg.index);
+                    }
+                }
+            }
+        }
         if last_status.elapsed() >= Duration::from_secs(1) {
             last_status = Instant::now();
             let now_ns = std::time::SystemTime::now()
@@ -236,6 +287,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Where the training side's frame sets come from (one value per process: the size
+/// difference of the variants costs nothing).
+#[allow(clippy::large_enum_variant)]
+enum Source {
+    Bag(BagFeed),
+    Graph(
+        Trainer,
+        ros2_client::Subscription<crate::ros::wire::RawBody>,
+    ),
+}
+
 /// The status as one `diagnostic_msgs/DiagnosticStatus` (`stitch4d/recon`): OK while
 /// training, WARN before the first step.
 fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
@@ -280,8 +342,33 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
     }
 }
 
+/// The DDS settings every node takes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DdsArgs {
+    /// DDS domain id.
+    #[arg(long, default_value_t = 0)]
+    pub domain_id: u16,
+    /// IP address of an interface DDS may use (repeatable; default 127.0.0.1: nothing
+    /// leaves the machine).
+    #[arg(long = "interface")]
+    pub interfaces: Vec<IpAddr>,
+}
+
+impl DdsArgs {
+    pub fn config(&self) -> DdsConfig {
+        DdsConfig {
+            domain_id: self.domain_id,
+            interfaces: if self.interfaces.is_empty() {
+                DdsConfig::default().interfaces
+            } else {
+                self.interfaces.iter().map(|i| i.to_string()).collect()
+            },
+        }
+    }
+}
+
 /// SIGINT/SIGTERM set `stop` (a clean shutdown: threads finish, counts are logged).
-fn install_stop_signals(stop: &Arc<AtomicBool>) {
+pub fn install_stop_signals(stop: &Arc<AtomicBool>) {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
             tracing::warn!("cannot handle signal {sig}: {e}");

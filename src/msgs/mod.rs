@@ -163,6 +163,9 @@ pub fn msg_text(ty: &str) -> Option<&'static str> {
         "stitch4d/msg/RenderRequest" => stitch4d::RENDER_REQUEST_MSG,
         "stitch4d/msg/RenderResult" => stitch4d::RENDER_RESULT_MSG,
         "stitch4d/msg/ReconStatus" => stitch4d::RECON_STATUS_MSG,
+        "stitch4d/msg/CameraFrame" => stitch4d::CAMERA_FRAME_MSG,
+        "stitch4d/msg/BridgeView" => stitch4d::BRIDGE_VIEW_MSG,
+        "stitch4d/msg/FrameSet" => stitch4d::FRAME_SET_MSG,
         _ => return None,
     })
 }
@@ -191,6 +194,9 @@ pub const KNOWN_TYPES: &[&str] = &[
     "stitch4d/msg/RenderRequest",
     "stitch4d/msg/RenderResult",
     "stitch4d/msg/ReconStatus",
+    "stitch4d/msg/CameraFrame",
+    "stitch4d/msg/BridgeView",
+    "stitch4d/msg/FrameSet",
 ];
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! Owns the mirrors of the project package `stitch4d` (`msgs/msg/*.msg`, included verbatim
 //! here so the `.msg` files stay the single source of truth): `SceneInfo`, `EvalView`,
-//! `RenderRequest`, `RenderResult`, `ReconStatus`; and the service `Render`
+//! `RenderRequest`, `RenderResult`, `ReconStatus`, the node-to-node frames `CameraFrame`,
+//! `BridgeView`, `FrameSet`; and the service `Render`
 //! (`msgs/srv/Render.srv`: a `RenderRequest` in, a `RenderResult` out).
 
 use super::builtin_interfaces::Time;
@@ -19,6 +20,12 @@ pub const RENDER_REQUEST_MSG: &str = include_str!("../../msgs/msg/RenderRequest.
 pub const RENDER_RESULT_MSG: &str = include_str!("../../msgs/msg/RenderResult.msg");
 /// `msgs/msg/ReconStatus.msg`.
 pub const RECON_STATUS_MSG: &str = include_str!("../../msgs/msg/ReconStatus.msg");
+/// `msgs/msg/CameraFrame.msg`.
+pub const CAMERA_FRAME_MSG: &str = include_str!("../../msgs/msg/CameraFrame.msg");
+/// `msgs/msg/BridgeView.msg`.
+pub const BRIDGE_VIEW_MSG: &str = include_str!("../../msgs/msg/BridgeView.msg");
+/// `msgs/msg/FrameSet.msg`.
+pub const FRAME_SET_MSG: &str = include_str!("../../msgs/msg/FrameSet.msg");
 /// `msgs/srv/Render.srv`.
 pub const RENDER_SRV: &str = include_str!("../../msgs/srv/Render.srv");
 
@@ -136,6 +143,51 @@ impl RenderResult {
     pub const STATUS_TIME_OUT_OF_RANGE: u8 = 3;
     pub const STATUS_DEADLINE_EXCEEDED: u8 = 4;
     pub const STATUS_BUSY: u8 = 5;
+}
+
+ros_message! {
+    /// One camera's validated panorama and dynamic mask (ingest → bridge node).
+    pub struct CameraFrame = "stitch4d/msg/CameraFrame" {
+        /// `stamp`: capture time; `frame_id`: the camera's name.
+        pub header: Header,
+        pub camera: u32,
+        pub pose: Pose,
+        /// rgb8 equirectangular panorama.
+        pub image: Image,
+        /// mono8 mask, 255 = dynamic.
+        pub mask: Image,
+    }
+}
+
+ros_message! {
+    /// One bridge panorama (MVBM) of a frame set.
+    pub struct BridgeView = "stitch4d/msg/BridgeView" {
+        pub header: Header,
+        pub bridge: u32,
+        pub camera_a: u32,
+        pub camera_b: u32,
+        pub fraction: f64,
+        pub pose: Pose,
+        /// rgb8 equirectangular panorama.
+        pub image: Image,
+        /// 32FC1 confidence in [0, 1].
+        pub confidence: Image,
+    }
+}
+
+ros_message! {
+    /// One synchronised, prepared frame set (bridge → reconstruction node).
+    pub struct FrameSet = "stitch4d/msg/FrameSet" {
+        pub header: Header,
+        pub index: u64,
+        pub rig_poses: Vec<Pose>,
+        pub frames: Vec<CameraFrame>,
+        /// 32FC1 range maps (m), in `frames` order.
+        pub depth: Vec<Image>,
+        /// 32FC1 depth confidences, in `frames` order.
+        pub depth_confidence: Vec<Image>,
+        pub bridges: Vec<BridgeView>,
+    }
 }
 
 ros_message! {

@@ -213,16 +213,10 @@ impl CameraIngest {
         let pose = pose.or(self.cfg.fixed_pose).ok_or_else(|| {
             "no pose: the frame brings none and the config gives no fixed pose".to_string()
         })?;
-        if !(pose.translation.is_finite() && pose.rotation.is_finite()) {
-            return Err("pose is not finite".into());
-        }
-        let norm = pose.rotation.length();
-        if (norm - 1.0).abs() > 1e-3 {
-            return Err(format!(
-                "pose rotation is not a unit quaternion (|q| = {norm})"
-            ));
-        }
-        Ok(Pose::new(pose.rotation.normalize(), pose.translation))
+        // the one validation of poses from outside (finite, unit quaternion, renormalised)
+        let q = pose.rotation;
+        Pose::try_from_parts([q.x, q.y, q.z, q.w], pose.translation.to_array())
+            .map_err(|e| format!("pose refused: {e}"))
     }
 }
 
@@ -290,12 +284,12 @@ mod tests {
             rotation: DQuat::from_xyzw(0.0, 0.0, 0.0, 2.0),
             translation: DVec3::ZERO,
         };
-        assert!(err(ing.push(40, frame(0.5), Some(bad_q))).contains("unit quaternion"));
+        assert!(err(ing.push(40, frame(0.5), Some(bad_q))).contains("not unit length"));
         let nan_pose = Pose {
             rotation: DQuat::IDENTITY,
             translation: DVec3::new(f64::NAN, 0.0, 0.0),
         };
-        assert!(err(ing.push(40, frame(0.5), Some(nan_pose))).contains("not finite"));
+        assert!(err(ing.push(40, frame(0.5), Some(nan_pose))).contains("non-finite"));
         let mut grey = Image {
             encoding: "yuv422".into(),
             ..rgb8_image(Header::default(), &frame(0.5)).unwrap()

@@ -5,6 +5,7 @@
 //! |---|---|
 //! | [`ingest`] | one camera's frames: decoding, validation, order, causal dynamic masks |
 //! | [`bridge`] | camera frames → synchronised frame sets → depth and bridge panoramas (MVBM) |
+//! | [`frame_msgs`] | node frames ↔ `stitch4d/msg/CameraFrame`, `FrameSet`, `BridgeView` |
 //! | [`recon`] | the reconstruction node's training side: prepared sets in, engine steps, snapshots out |
 //! | [`render`] | validating, queueing and rendering `RenderRequest`s from engine snapshots |
 //!
@@ -14,10 +15,14 @@
 pub mod bridge;
 #[cfg(test)]
 mod chain_tests;
+pub mod frame_msgs;
 pub mod ingest;
 pub mod recon;
 pub mod render;
 #[cfg(test)]
 mod render_tests;
 
-pub use render::{parse_request, RenderCounts, RenderLimits, RenderServer, RenderView};
+pub use render::{
+    fixed_time_map, parse_request, RenderCounts, RenderLimits, RenderServer, RenderView,
+    TimeMapCell,
+};

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
 use super::ingest::{CameraIngest, IngestConfig};
+use super::render::{fixed_time_map, TimeMapCell};
 use crate::geometry::{Erp, Pose};
 use crate::method::{
     engine_config, read_scene, run_config, set_frame_input, set_views, MethodConfig, MethodError,
@@ -151,19 +152,156 @@ impl SetFeeder {
     }
 }
 
-/// A bag ready for replay: its frames (training topics only), the feeder, the engine.
+/// The training side's state: the engine, and the feeder once the first set has fixed
+/// the rig.
+pub struct Trainer {
+    pub engine: Engine<CpuBackend<f32>>,
+    feeder: Option<SetFeeder>,
+    num_cameras: usize,
+    time_map: TimeMapCell,
+    /// Seconds per model unit when the first set fixes the time origin (live streams).
+    live_unit_s: f64,
+    /// Where the live time map is kept beside the checkpoint (so a resumed node maps
+    /// stamps as before).
+    time_file: Option<PathBuf>,
+}
+
+impl Trainer {
+    /// An engine for `num_cameras` cameras and `cfg.kind` (or the checkpoint's, resumed).
+    /// `time_map` may be set already (a bag replay: the clip's map) or be filled by the
+    /// first set (a live stream: origin at its stamp, `live_unit_s` per model unit).
+    pub fn new(
+        num_cameras: usize,
+        clip_s: Option<f64>,
+        spacing_m: f64,
+        cfg: &ReconNodeConfig,
+        time_map: TimeMapCell,
+        live_unit_s: f64,
+    ) -> Result<Self, MethodError> {
+        cfg.method.validate()?;
+        if num_cameras == 0 {
+            return Err(MethodError::BadInput("no cameras".into()));
+        }
+        if !(live_unit_s.is_finite() && live_unit_s > 0.0) {
+            return Err(MethodError::Config(format!(
+                "time unit {live_unit_s} s must be > 0"
+            )));
+        }
+        let (run_cfg, _) = run_config(cfg.kind, &cfg.method, num_cameras);
+        let mut ecfg = engine_config(cfg.kind, &run_cfg, num_cameras);
+        ecfg.extent_fallback_m = spacing_m.max(1.0);
+        let span_s = clip_s.filter(|c| *c > 0.0).unwrap_or(live_unit_s);
+        ecfg.window.span = cfg.window_s.map(|w| (w / span_s) as f32);
+        let engine = match cfg.checkpoint.as_deref().filter(|p| p.exists()) {
+            // The checkpoint's own engine settings win over the profile's: the run goes
+            // on as it started. A checkpoint that does not load is an error, never
+            // overwritten.
+            Some(p) => {
+                let e = Engine::resume(p, CpuBackend::<f32>::new()).map_err(|e| {
+                    MethodError::Config(format!(
+                        "cannot resume from {}: {e} (move it away to start afresh)",
+                        p.display()
+                    ))
+                })?;
+                tracing::info!("resumed from {} at step {}", p.display(), e.steps());
+                e
+            }
+            None => Engine::new(ecfg, CpuBackend::<f32>::new())
+                .map_err(|e| MethodError::Config(e.to_string()))?,
+        };
+        let time_file = cfg.checkpoint.as_ref().map(|p| {
+            let mut f = p.clone().into_os_string();
+            f.push(".time.json");
+            PathBuf::from(f)
+        });
+        if time_map.get().is_none() {
+            if let Some(tf) = time_file.as_deref().filter(|f| f.exists()) {
+                let text = std::fs::read_to_string(tf)
+                    .map_err(|e| MethodError::Config(format!("{}: {e}", tf.display())))?;
+                let map: TimeMap = serde_json::from_str(&text)
+                    .map_err(|e| MethodError::Config(format!("{}: {e}", tf.display())))?;
+                let _ = time_map.set(map);
+            }
+        }
+        Ok(Self {
+            engine,
+            feeder: None,
+            num_cameras,
+            time_map,
+            live_unit_s,
+            time_file,
+        })
+    }
+
+    /// Adds one prepared set to the engine (the first fixes the rig and, live, the time
+    /// origin).
+    pub fn add(&mut self, set: &PreparedSet, cfg: &ReconNodeConfig) -> Result<(), String> {
+        if self.feeder.is_none() {
+            if set.rig_poses.len() != self.num_cameras {
+                return Err(format!(
+                    "set {}: rig of {} cameras, this node was started for {}",
+                    set.index,
+                    set.rig_poses.len(),
+                    self.num_cameras
+                ));
+            }
+            let Some(first) = set.rgb.first() else {
+                return Err(format!("set {} has no cameras", set.index));
+            };
+            let map = *self.time_map.get_or_init(|| {
+                let m = TimeMap::live(set.stamp_ns, self.live_unit_s);
+                if let Some(tf) = &self.time_file {
+                    let saved = serde_json::to_string(&m)
+                        .map_err(|e| e.to_string())
+                        .and_then(|t| std::fs::write(tf, t).map_err(|e| e.to_string()));
+                    if let Err(e) = saved {
+                        tracing::warn!("time map not saved to {}: {e}", tf.display());
+                    }
+                }
+                tracing::info!(
+                    "time origin fixed at {} ns ({} s per model unit)",
+                    m.origin_ns,
+                    m.unit_s()
+                );
+                m
+            });
+            let feeder = SetFeeder::new(
+                set.rig_poses.clone(),
+                Erp::new(first.width, first.height),
+                cfg.kind,
+                &cfg.method,
+                map,
+            )
+            .map_err(|e| e.to_string())?;
+            self.engine.set_rig(feeder.rig());
+            self.feeder = Some(feeder);
+        }
+        let Some(feeder) = &self.feeder else {
+            return Err("no rig".into());
+        };
+        let input = feeder.input(set).map_err(|e| e.to_string())?;
+        self.engine
+            .add_frame(input)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    }
+
+    pub fn time_map(&self) -> Option<TimeMap> {
+        self.time_map.get().copied()
+    }
+}
+
+/// A bag ready for replay: its frames (training topics only) and the trainer.
 pub struct BagFeed {
     pub scene: SceneFrames,
-    pub feeder: SetFeeder,
-    pub engine: Engine<CpuBackend<f32>>,
+    pub trainer: Trainer,
     pub frames: usize,
 }
 
-/// Reads `bag` and makes the engine for `cfg.kind` (or resumes it from the checkpoint).
+/// Reads `bag` and makes the trainer for `cfg.kind` (or resumes it from the checkpoint).
 /// Nothing is prepared here: frames go through ingest and the bridge stage as they are
 /// replayed ([`run_bag_feed`]).
 pub fn prepare_bag_feed(bag: &Path, cfg: &ReconNodeConfig) -> Result<BagFeed, MethodError> {
-    cfg.method.validate()?;
     let scene = read_scene(bag)?;
     let n = scene.frames.len();
     let (Some(first), Some(last)) = (scene.frames.first(), scene.frames.last()) else {
@@ -173,59 +311,26 @@ pub fn prepare_bag_feed(bag: &Path, cfg: &ReconNodeConfig) -> Result<BagFeed, Me
         )));
     };
     let (first_ns, last_ns) = (first.stamp_ns as i64, last.stamp_ns as i64);
-    let Some(pano) = first.cameras.first().map(|c| &c.rgb) else {
-        return Err(MethodError::BadInput(format!(
-            "{}: frame 0 has no cameras",
-            bag.display()
-        )));
-    };
-    let erp = Erp::new(pano.width, pano.height);
     let poses: Vec<Pose> = first.cameras.iter().map(|c| c.pose).collect();
-    let feeder = SetFeeder::new(
-        poses,
-        erp,
-        cfg.kind,
-        &cfg.method,
-        TimeMap::clip(first_ns, last_ns),
-    )?;
-    let ncam = feeder.plan().num_cameras();
-    let (run_cfg, _) = run_config(cfg.kind, &cfg.method, ncam);
-    let mut ecfg = engine_config(cfg.kind, &run_cfg, ncam);
     let spacing = if scene.info.spacing_m > 0.0 {
         scene.info.spacing_m
     } else {
-        let p = &feeder.plan().poses;
-        p.windows(2)
+        poses
+            .windows(2)
             .map(|w| w[0].translation.distance(w[1].translation))
             .fold(0.0, f64::max)
     };
-    ecfg.extent_fallback_m = spacing.max(1.0);
-    let clip_s = (last_ns - first_ns) as f64 * 1e-9;
-    ecfg.window.span = cfg
-        .window_s
-        .filter(|_| clip_s > 0.0)
-        .map(|w| (w / clip_s) as f32);
-    let mut engine = match cfg.checkpoint.as_deref().filter(|p| p.exists()) {
-        // The checkpoint's own engine settings win over the profile's: the run goes on
-        // as it started. A checkpoint that does not load is an error, never overwritten.
-        Some(p) => {
-            let e = Engine::resume(p, CpuBackend::<f32>::new()).map_err(|e| {
-                MethodError::Config(format!(
-                    "cannot resume from {}: {e} (move it away to start afresh)",
-                    p.display()
-                ))
-            })?;
-            tracing::info!("resumed from {} at step {}", p.display(), e.steps());
-            e
-        }
-        None => Engine::new(ecfg, CpuBackend::<f32>::new())
-            .map_err(|e| MethodError::Config(e.to_string()))?,
-    };
-    engine.set_rig(feeder.rig());
+    let trainer = Trainer::new(
+        poses.len(),
+        Some((last_ns - first_ns) as f64 * 1e-9),
+        spacing,
+        cfg,
+        fixed_time_map(TimeMap::clip(first_ns, last_ns)),
+        1.0,
+    )?;
     Ok(BagFeed {
         scene,
-        feeder,
-        engine,
+        trainer,
         frames: n,
     })
 }
@@ -337,16 +442,15 @@ fn spawn_replay_chain(
     Ok(set_rx)
 }
 
-/// Replays the feed's frames at `cfg.rate_fps` and trains until `stop` is set or
-/// `duration` has passed; publishes snapshots to `feed.engine.snapshots()`.
+/// Replays the feed's frames at `cfg.rate_fps` through ingest and the bridge stage and
+/// trains until `stop` is set or `duration` has passed.
 pub fn run_bag_feed(
-    mut feed: BagFeed,
+    feed: BagFeed,
     cfg: &ReconNodeConfig,
     stop: &AtomicBool,
     duration: Option<Duration>,
     live: &ReconLive,
 ) -> Result<Engine<CpuBackend<f32>>, ReconError> {
-    let t0 = Instant::now();
     let chain_stop = Arc::new(AtomicBool::new(false));
     let dropped = Arc::new(AtomicU64::new(0));
     let sets = spawn_replay_chain(&feed.scene, cfg, chain_stop.clone(), dropped.clone())
@@ -357,6 +461,43 @@ pub fn run_bag_feed(
         .iter()
         .map(|f| f.stamp_ns as i64)
         .collect();
+    let t0 = Instant::now();
+    let rate = cfg.rate_fps;
+    // latency: from the frame's replay time to its arrival here (ingest, sync, depth and
+    // bridges in between)
+    let latency = move |set: &PreparedSet| {
+        let f = stamps.partition_point(|&s| s < set.stamp_ns);
+        (t0.elapsed().as_secs_f64() - f as f64 / rate).max(0.0) * 1e3
+    };
+    let r = run_sets(
+        feed.trainer,
+        &sets,
+        &latency,
+        &dropped,
+        cfg,
+        stop,
+        duration,
+        live,
+    );
+    chain_stop.store(true, Ordering::Relaxed);
+    r
+}
+
+/// The one training loop: takes every prepared set waiting in `sets` between steps, trains,
+/// publishes snapshots, checkpoints; until `stop` or `duration`. `latency_ms` says how
+/// old a set is on arrival; `dropped` counts what the chain before lost.
+#[allow(clippy::too_many_arguments)]
+pub fn run_sets(
+    mut trainer: Trainer,
+    sets: &mpsc::Receiver<PreparedSet>,
+    latency_ms: &dyn Fn(&PreparedSet) -> f64,
+    dropped: &AtomicU64,
+    cfg: &ReconNodeConfig,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+    live: &ReconLive,
+) -> Result<Engine<CpuBackend<f32>>, ReconError> {
+    let t0 = Instant::now();
     let mut received = 0u64;
     let mut step_ms = 0.0f64;
     let every = cfg.snapshot_every.max(1);
@@ -375,74 +516,63 @@ pub fn run_bag_feed(
     };
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| t0.elapsed() < d) {
         while let Ok(set) = sets.try_recv() {
-            // latency: from the frame's replay time to its arrival here (ingest, sync,
-            // depth and bridges in between)
-            let f = stamps.partition_point(|&s| s < set.stamp_ns);
-            let due_s = f as f64 / cfg.rate_fps;
-            let latency_ms = (t0.elapsed().as_secs_f64() - due_s).max(0.0) * 1e3;
+            let lat = latency_ms(&set);
             // a set the engine refuses is lost on its own; the node goes on
-            let added = feed
-                .feeder
-                .input(&set)
-                .map_err(|e| e.to_string())
-                .and_then(|input| feed.engine.add_frame(input).map_err(|e| e.to_string()));
-            if let Err(e) = added {
+            if let Err(e) = trainer.add(&set, cfg) {
                 tracing::warn!("set {} not used: {e}", set.index);
                 dropped.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
             received += 1;
             live.frames_received.store(received, Ordering::Relaxed);
-            live.latency_ms_bits
-                .store(latency_ms.to_bits(), Ordering::Relaxed);
+            live.latency_ms_bits.store(lat.to_bits(), Ordering::Relaxed);
         }
         live.frames_dropped
             .store(dropped.load(Ordering::Relaxed), Ordering::Relaxed);
-        if feed.engine.frames() == 0 {
+        let engine = &mut trainer.engine;
+        if engine.frames() == 0 {
             std::thread::sleep(Duration::from_millis(5));
             continue;
         }
         let t = Instant::now();
-        let rep = feed.engine.step()?;
+        let rep = engine.step()?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         step_ms = if step_ms == 0.0 {
             ms
         } else {
             0.9 * step_ms + 0.1 * ms
         };
-        let steps = feed.engine.steps();
+        let steps = engine.steps();
         if steps.is_multiple_of(every) || steps == 1 {
-            feed.engine.publish();
+            engine.publish();
         }
         live.steps.store(steps, Ordering::Relaxed);
         live.gaussians
-            .store(feed.engine.num_gaussians() as u64, Ordering::Relaxed);
-        if let Some((lo, hi)) = feed.engine.time_range() {
-            let map = feed.feeder.time_map();
+            .store(engine.num_gaussians() as u64, Ordering::Relaxed);
+        if let (Some((lo, hi)), Some(map)) = (engine.time_range(), trainer.time_map.get()) {
             let ns = |t: f32| map.stamp_ns(t as f64).max(0.0) as u64;
             live.window_start_ns.store(ns(lo), Ordering::Relaxed);
             live.window_end_ns.store(ns(hi), Ordering::Relaxed);
         }
         live.frames_in_window
-            .store(feed.engine.frames() as u64, Ordering::Relaxed);
+            .store(engine.frames() as u64, Ordering::Relaxed);
         live.loss_bits.store(rep.loss.to_bits(), Ordering::Relaxed);
         live.step_ms_bits
             .store(step_ms.to_bits(), Ordering::Relaxed);
         if last_save.elapsed().as_secs_f64() >= cfg.checkpoint_every_s {
-            save(&feed.engine);
+            save(engine);
             last_save = Instant::now();
         }
     }
-    chain_stop.store(true, Ordering::Relaxed);
-    drop(sets);
-    feed.engine.publish();
-    if feed.engine.steps() > 0 {
-        save(&feed.engine);
+    let mut engine = trainer.engine;
+    engine.publish();
+    if engine.steps() > 0 {
+        save(&engine);
     }
-    Ok(feed.engine)
+    Ok(engine)
 }
 
 /// The snapshot handle and time mapping the render side needs from a feed.
-pub fn render_side(feed: &BagFeed) -> (SnapshotCell, TimeMap) {
-    (feed.engine.snapshots(), feed.feeder.time_map())
+pub fn render_side(trainer: &Trainer) -> (SnapshotCell, TimeMapCell) {
+    (trainer.engine.snapshots(), trainer.time_map.clone())
 }

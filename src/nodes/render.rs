@@ -117,7 +117,7 @@ struct Pending {
 /// Validates, queues and renders requests against the latest snapshot.
 pub struct RenderServer<B: Backend<f32>> {
     snapshots: SnapshotCell,
-    time_map: TimeMap,
+    time_map: TimeMapCell,
     backend: B,
     limits: RenderLimits,
     queue: VecDeque<Pending>,
@@ -210,10 +210,21 @@ pub fn parse_request(
     }
 }
 
+/// The stamp → model time mapping, shared with the training side: set once, when the
+/// first frame fixes the stream's origin (a bag replay sets it before serving starts).
+pub type TimeMapCell = std::sync::Arc<std::sync::OnceLock<TimeMap>>;
+
+/// A cell already holding `map`.
+pub fn fixed_time_map(map: TimeMap) -> TimeMapCell {
+    let cell = TimeMapCell::default();
+    let _ = cell.set(map);
+    cell
+}
+
 impl<B: Backend<f32>> RenderServer<B> {
     pub fn new(
         snapshots: SnapshotCell,
-        time_map: TimeMap,
+        time_map: TimeMapCell,
         backend: B,
         limits: RenderLimits,
     ) -> Result<Self, String> {
@@ -337,16 +348,16 @@ impl<B: Backend<f32>> RenderServer<B> {
 
     /// Model time of a request, checked against the snapshot's range.
     fn model_time(&self, snap: &Snapshot, stamp: &Time) -> Result<f64, (u8, String)> {
-        let t = self.time_map.model_time(stamp.to_nanos() as i64);
-        let Some((lo, hi)) = snap.time_range else {
+        let (Some(map), Some((lo, hi))) = (self.time_map.get(), snap.time_range) else {
             return Err((
                 RenderResult::STATUS_NO_MODEL,
                 "no frames in the model yet".into(),
             ));
         };
+        let t = map.model_time(stamp.to_nanos() as i64);
         let margin = self.limits.time_margin * ((hi - lo) as f64).max(1e-6);
         if !(t >= lo as f64 - margin && t <= hi as f64 + margin) {
-            let s = |m: f64| self.time_map.stamp_ns(m) * 1e-9;
+            let s = |m: f64| map.stamp_ns(m) * 1e-9;
             return Err((
                 RenderResult::STATUS_TIME_OUT_OF_RANGE,
                 format!(

@@ -34,7 +34,13 @@ fn snapshot(model: bool) -> SnapshotCell {
 
 fn server(model: bool, limits: RenderLimits) -> RenderServer<CpuBackend<f32>> {
     let tm = TimeMap::clip(100 * S, 110 * S);
-    RenderServer::new(snapshot(model), tm, CpuBackend::new(), limits).unwrap()
+    RenderServer::new(
+        snapshot(model),
+        fixed_time_map(tm),
+        CpuBackend::new(),
+        limits,
+    )
+    .unwrap()
 }
 
 /// A pinhole request at the origin looking along +x (identity pose), 32×24, f = 20,
@@ -282,6 +288,12 @@ fn bad_limits_are_refused() {
             ..Default::default()
         },
     ] {
-        assert!(RenderServer::new(snapshot(true), tm, CpuBackend::<f32>::new(), l).is_err());
+        assert!(RenderServer::new(
+            snapshot(true),
+            fixed_time_map(tm),
+            CpuBackend::<f32>::new(),
+            l
+        )
+        .is_err());
     }
 }

@@ -28,6 +28,10 @@ pub const RENDER_IMAGE_TOPIC: &str = "/stitch4d/render/image";
 pub const DIAGNOSTICS_TOPIC: &str = "/diagnostics";
 /// Node status (stitch4d/msg/ReconStatus).
 pub const STATUS_TOPIC: &str = "/stitch4d/status";
+/// Ingest nodes → bridge node (`stitch4d/msg/CameraFrame`, reliable).
+pub const CAMERA_FRAMES_TOPIC: &str = "/stitch4d/camera_frames";
+/// Bridge node → reconstruction node (`stitch4d/msg/FrameSet`, reliable).
+pub const FRAME_SETS_TOPIC: &str = "/stitch4d/frame_sets";
 
 /// Errors of the ROS glue.
 #[derive(Debug, thiserror::Error)]
@@ -137,6 +141,59 @@ pub fn reliable_qos(depth: usize) -> QosProfile {
 /// Best effort, volatile, keep last `depth` (camera streams).
 pub fn best_effort_qos(depth: usize) -> QosProfile {
     QosProfile::subscription_default().history(ros2_client::qos::History::KeepLast { depth })
+}
+
+/// A publisher of `M` on `topic` through the project's codec.
+pub fn publisher<M: crate::msgs::RosMessage>(
+    node: &mut Node,
+    topic: &str,
+    qos: &QosProfile,
+) -> Result<ros2_client::Publisher<wire::Wire<M>>, RosError> {
+    let t = node
+        .create_topic(&topic_name(topic)?, type_name(M::TYPE)?, qos)
+        .map_err(|e| create_err(topic)(format!("{e:?}")))?;
+    node.create_publisher::<wire::Wire<M>>(&t, None)
+        .map_err(|e| create_err(topic)(format!("{e:?}")))
+}
+
+/// A subscription to `topic` (type `M`) that hands over raw CDR bodies, decoded by
+/// [`take_all`] so a malformed sample is reported, not fatal.
+pub fn subscription<M: crate::msgs::RosMessage>(
+    node: &mut Node,
+    topic: &str,
+    qos: &QosProfile,
+) -> Result<ros2_client::Subscription<wire::RawBody>, RosError> {
+    let t = node
+        .create_topic(&topic_name(topic)?, type_name(M::TYPE)?, qos)
+        .map_err(|e| create_err(topic)(format!("{e:?}")))?;
+    node.create_subscription::<wire::RawBody>(&t, None)
+        .map_err(|e| create_err(topic)(format!("{e:?}")))
+}
+
+/// Every sample waiting on `sub`, decoded as `M`; undecodable ones are logged (naming
+/// the topic) and counted in `malformed`.
+pub fn take_all<M: crate::msgs::RosMessage>(
+    sub: &ros2_client::Subscription<wire::RawBody>,
+    topic: &str,
+    malformed: &std::sync::atomic::AtomicU64,
+) -> Vec<M> {
+    let mut out = Vec::new();
+    loop {
+        match sub.take_seed(wire::RawSeed) {
+            Ok(Some((raw, _))) => match wire::decode_body::<M>(&raw.0) {
+                Ok(m) => out.push(m),
+                Err(e) => {
+                    malformed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    tracing::warn!("malformed {topic} sample ignored: {e}");
+                }
+            },
+            Ok(None) => return out,
+            Err(e) => {
+                malformed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                tracing::warn!("unreadable {topic} sample ignored: {e:?}");
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -22,7 +22,8 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 REPO = Path(__file__).resolve().parents[2]
-PROJECT_TYPES = ["SceneInfo", "EvalView", "RenderRequest", "RenderResult", "ReconStatus"]
+PROJECT_TYPES = ["SceneInfo", "EvalView", "RenderRequest", "RenderResult", "ReconStatus",
+                 "CameraFrame", "BridgeView", "FrameSet"]
 KNOWN = [
     "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "sensor_msgs/msg/Image",
     "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
@@ -33,7 +34,8 @@ KNOWN = [
     "diagnostic_msgs/msg/KeyValue", "diagnostic_msgs/msg/DiagnosticStatus",
     "diagnostic_msgs/msg/DiagnosticArray",
     "stitch4d/msg/SceneInfo", "stitch4d/msg/EvalView", "stitch4d/msg/RenderRequest",
-    "stitch4d/msg/RenderResult", "stitch4d/msg/ReconStatus",
+    "stitch4d/msg/RenderResult", "stitch4d/msg/ReconStatus", "stitch4d/msg/CameraFrame",
+    "stitch4d/msg/BridgeView", "stitch4d/msg/FrameSet",
 ]
 
 

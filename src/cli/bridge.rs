@@ -1,0 +1,145 @@
+//! `stitch4d bridge` (also `stitch4d-bridge`): the bridge node.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use super::recon::{install_stop_signals, DdsArgs};
+use crate::method::{MethodConfig, MethodKind, Profile};
+use crate::msgs::stitch4d::{CameraFrame as CameraFrameMsg, FrameSet as FrameSetMsg};
+use crate::nodes::bridge::{BridgeStage, BridgeStageConfig, StageEvent};
+use crate::nodes::frame_msgs::{camera_frame_from_msg, frame_set_msg};
+use crate::ros::{self, wire::Wire};
+use crate::sync::SyncConfig;
+
+/// The bridge node: synchronises the ingest nodes' frames (stitch4d/msg/CameraFrame on
+/// /stitch4d/camera_frames) into frame sets with message_filters' ApproximateTime policy,
+/// estimates each set's cross-location depth, synthesizes the bridge panoramas between
+/// neighbouring cameras (MVBM), and publishes stitch4d/msg/FrameSet on
+/// /stitch4d/frame_sets for `stitch4d recon`. A camera silent for --silence-timeout-ms
+/// is named in a warning and the sets go on without it.
+///
+///   stitch4d bridge --cameras cam0,cam1 --profile ci
+#[derive(clap::Args, Debug)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    /// Camera names in rig order (comma-separated; each ingest node's --name / --index).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub cameras: Vec<String>,
+    /// Size preset of the method's settings (bridges per segment, offsets).
+    #[arg(long, value_enum, default_value = "ci")]
+    pub profile: Profile,
+    /// Method: bridges are synthesized only for methods that train on them.
+    #[arg(long, value_enum, default_value = "stitch4d")]
+    pub method: MethodKind,
+    /// Camera height above the ground (m), for the depth's ground prior.
+    #[arg(long)]
+    pub camera_height: Option<f64>,
+    /// Largest spread of stamps within one set (ms).
+    #[arg(long, default_value_t = 50.0)]
+    pub max_interval_ms: f64,
+    /// Smallest gap between two frames of one camera (ms; 0: unknown): lets a set go out
+    /// without waiting for the next frame.
+    #[arg(long, default_value_t = 0.0)]
+    pub lower_bound_ms: f64,
+    /// A camera this far behind the newest frame (ms) is taken out of the sets.
+    #[arg(long, default_value_t = 2000.0)]
+    pub silence_timeout_ms: f64,
+    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub dds: DdsArgs,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let method = MethodConfig::profile(a.profile);
+    let mut stage = BridgeStage::new(BridgeStageConfig {
+        cameras: a.cameras.clone(),
+        sync: SyncConfig {
+            max_interval_ms: Some(a.max_interval_ms),
+            inter_message_lower_bound_ms: a.lower_bound_ms,
+            silence_timeout_ms: a.silence_timeout_ms,
+            ..SyncConfig::default()
+        },
+        method,
+        with_bridges: a.method.uses_bridges(),
+        camera_height_m: a.camera_height,
+    })?;
+    let ctx = ros::context(&a.dds.config())?;
+    let mut node = ros::node(&ctx, "bridge")?;
+    let stop = Arc::new(AtomicBool::new(false));
+    install_stop_signals(&stop);
+    let frames = ros::subscription::<CameraFrameMsg>(
+        &mut node,
+        ros::CAMERA_FRAMES_TOPIC,
+        &ros::reliable_qos(64),
+    )?;
+    let out =
+        ros::publisher::<FrameSetMsg>(&mut node, ros::FRAME_SETS_TOPIC, &ros::reliable_qos(16))?;
+    tracing::info!(
+        "synchronising {:?} from {} → {}",
+        a.cameras,
+        ros::CAMERA_FRAMES_TOPIC,
+        ros::FRAME_SETS_TOPIC
+    );
+    let malformed = AtomicU64::new(0);
+    let (mut published, mut refused, t0) = (0u64, 0u64, Instant::now());
+    let mut last_log = Instant::now();
+    while !stop.load(Ordering::Relaxed) && a.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
+    {
+        // Frames that waited while a set was prepared come in a burst, camera by camera;
+        // handed to the policy in stamp order, as they were captured, so no camera's
+        // queue overflows with frames the others have too.
+        let mut batch =
+            ros::take_all::<CameraFrameMsg>(&frames, ros::CAMERA_FRAMES_TOPIC, &malformed);
+        batch.sort_by_key(|m| (m.header.stamp.to_nanos(), m.camera));
+        for msg in batch {
+            let frame = match camera_frame_from_msg(&msg) {
+                Ok(f) => f,
+                Err(e) => {
+                    refused += 1;
+                    tracing::warn!("camera frame refused: {e}");
+                    continue;
+                }
+            };
+            match a.cameras.get(frame.camera) {
+                Some(n) if *n == msg.header.frame_id => {}
+                other => {
+                    refused += 1;
+                    tracing::warn!(
+                        "camera frame from {:?} with rig index {} refused: the rig's camera {} is {:?}",
+                        msg.header.frame_id,
+                        frame.camera,
+                        frame.camera,
+                        other
+                    );
+                    continue;
+                }
+            }
+            for ev in stage.push(frame) {
+                let StageEvent::Set(set) = ev else { continue };
+                let plan = stage.plan().map(|p| p.bridges.clone()).unwrap_or_default();
+                match frame_set_msg(&set, &a.cameras, &plan) {
+                    Ok(m) => match out.publish(Wire(m)) {
+                        Ok(()) => published += 1,
+                        Err(e) => tracing::warn!("frame set {} not published: {e}", set.index),
+                    },
+                    Err(e) => tracing::warn!("frame set {} not encoded: {e}", set.index),
+                }
+            }
+        }
+        if last_log.elapsed() >= Duration::from_secs(5) {
+            last_log = Instant::now();
+            let lost: u64 = stage.counts().iter().map(|c| c.dropped()).sum();
+            tracing::info!(
+                "{published} frame sets published; {refused} frames refused, {lost} not synchronised, {} sets not prepared, {} malformed samples",
+                stage.sets_lost(),
+                malformed.load(Ordering::Relaxed)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    tracing::info!("bridge stopped: {published} frame sets published");
+    Ok(())
+}

@@ -1,0 +1,184 @@
+//! `stitch4d ingest` (also `stitch4d-ingest`): one camera's ingest node.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+
+use super::recon::{install_stop_signals, DdsArgs};
+use crate::geometry::Pose;
+use crate::msgs::geometry_msgs::PoseStamped;
+use crate::msgs::sensor_msgs::{CompressedImage, Image};
+use crate::msgs::stitch4d::CameraFrame as CameraFrameMsg;
+use crate::nodes::frame_msgs::camera_frame_msg;
+use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig};
+use crate::ros::{self, wire::Wire};
+
+/// One camera's ingest node: subscribes to the camera's image stream (best effort, as
+/// camera drivers publish), validates each panorama (equirectangular 2:1, fixed size,
+/// finite, stamps increasing, a finite unit-quaternion pose), masks dynamic objects
+/// causally (temporal mode over the newest 9 frames), and publishes
+/// stitch4d/msg/CameraFrame on /stitch4d/camera_frames (reliable) for `stitch4d bridge`.
+/// A refused frame is logged with the reason and counted; the node goes on.
+///
+/// The pose comes from --pose-topic (geometry_msgs/msg/PoseStamped, the newest one
+/// received is used) or is fixed with --pose; a frame_id other than the rig's world
+/// frame is not transformed (tf lookups are not implemented yet).
+///
+///   stitch4d ingest --name cam0 --index 0 --image-topic /cam0/image_raw \
+///     --pose-topic /cam0/pose
+///   stitch4d ingest --name cam1 --index 1 --image-topic /cam1/image/compressed \
+///     --compressed --pose 10,0,2.5,0,0,0,1
+#[derive(clap::Args, Debug)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    /// Camera name (the frames' frame_id; `stitch4d bridge --cameras` lists the names in
+    /// rig order).
+    #[arg(long)]
+    pub name: String,
+    /// Index of the camera in the rig (its position in the bridge node's --cameras).
+    #[arg(long)]
+    pub index: usize,
+    /// Image topic: sensor_msgs/msg/Image (rgb8, bgr8, rgba8, bgra8, mono8), or with
+    /// --compressed sensor_msgs/msg/CompressedImage (png, jpeg).
+    #[arg(long)]
+    pub image_topic: String,
+    /// The image topic carries CompressedImage.
+    #[arg(long)]
+    pub compressed: bool,
+    /// geometry_msgs/msg/PoseStamped topic with the camera body's pose, camera-to-world.
+    #[arg(long)]
+    pub pose_topic: Option<String>,
+    /// Fixed camera-to-world pose `x,y,z,qx,qy,qz,qw` (used while no pose message has
+    /// arrived).
+    #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
+    pub pose: Option<Pose>,
+    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub dds: DdsArgs,
+}
+
+/// `x,y,z,qx,qy,qz,qw` → a validated pose.
+pub fn parse_pose(s: &str) -> Result<Pose, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    let [x, y, z, qx, qy, qz, qw] = v[..] else {
+        return Err(format!("{} numbers, expected x,y,z,qx,qy,qz,qw", v.len()));
+    };
+    Pose::try_from_parts([qx, qy, qz, qw], [x, y, z]).map_err(|e| e.to_string())
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    if a.pose_topic.is_none() && a.pose.is_none() {
+        anyhow::bail!("give --pose-topic or --pose: a camera without a pose cannot be used");
+    }
+    let dds = a.dds.config();
+    let ctx = ros::context(&dds)?;
+    let mut node = ros::node(&ctx, &format!("ingest_{}", a.name))
+        .with_context(|| format!("camera name {:?} must be a valid ROS name", a.name))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    install_stop_signals(&stop);
+    let cam_qos = ros::best_effort_qos(8);
+    let images = if a.compressed {
+        ros::subscription::<CompressedImage>(&mut node, &a.image_topic, &cam_qos)?
+    } else {
+        ros::subscription::<Image>(&mut node, &a.image_topic, &cam_qos)?
+    };
+    let poses = match &a.pose_topic {
+        Some(t) => Some(ros::subscription::<PoseStamped>(
+            &mut node,
+            t,
+            &ros::reliable_qos(4),
+        )?),
+        None => None,
+    };
+    let out = ros::publisher::<CameraFrameMsg>(
+        &mut node,
+        ros::CAMERA_FRAMES_TOPIC,
+        &ros::reliable_qos(16),
+    )?;
+    let mut ingest = CameraIngest::new(IngestConfig {
+        name: a.name.clone(),
+        index: a.index,
+        fixed_pose: a.pose,
+        masks: None,
+    });
+    tracing::info!(
+        "camera {} (rig index {}): {} → {}",
+        a.name,
+        a.index,
+        a.image_topic,
+        ros::CAMERA_FRAMES_TOPIC
+    );
+    let malformed = AtomicU64::new(0);
+    let (mut published, t0) = (0u64, Instant::now());
+    let mut last_log = Instant::now();
+    let mut pose: Option<Pose> = None;
+    let publish = |frames: Vec<CameraFrame>, published: &mut u64| {
+        for f in frames {
+            match camera_frame_msg(&f, &a.name) {
+                Ok(m) => match out.publish(Wire(m)) {
+                    Ok(()) => *published += 1,
+                    Err(e) => tracing::warn!("frame at {} ns not published: {e}", f.stamp_ns),
+                },
+                Err(e) => tracing::warn!("frame at {} ns not encoded: {e}", f.stamp_ns),
+            }
+        }
+    };
+    while !stop.load(Ordering::Relaxed) && a.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
+    {
+        if let Some(sub) = &poses {
+            for p in ros::take_all::<PoseStamped>(sub, "pose topic", &malformed) {
+                match p.pose.to_pose() {
+                    Ok(q) => pose = Some(q),
+                    Err(e) => tracing::warn!("camera {}: pose refused: {e}", a.name),
+                }
+            }
+        }
+        let results: Vec<_> = if a.compressed {
+            ros::take_all::<CompressedImage>(&images, &a.image_topic, &malformed)
+                .into_iter()
+                .map(|m| {
+                    let stamp = m.header.stamp.to_nanos() as i64;
+                    ingest.push_compressed(stamp, &m, pose)
+                })
+                .collect()
+        } else {
+            ros::take_all::<Image>(&images, &a.image_topic, &malformed)
+                .into_iter()
+                .map(|m| {
+                    let stamp = m.header.stamp.to_nanos() as i64;
+                    ingest.push_image(stamp, &m, pose)
+                })
+                .collect()
+        };
+        for r in results {
+            match r {
+                Ok(frames) => publish(frames, &mut published),
+                Err(e) => tracing::warn!("{e}"),
+            }
+        }
+        if last_log.elapsed() >= Duration::from_secs(5) {
+            last_log = Instant::now();
+            tracing::info!(
+                "camera {}: {published} frames published, {} refused, {} malformed samples",
+                a.name,
+                ingest.refused(),
+                malformed.load(Ordering::Relaxed)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    tracing::info!(
+        "camera {} stopped: {published} frames published, {} refused, {} malformed samples",
+        a.name,
+        ingest.refused(),
+        malformed.load(Ordering::Relaxed)
+    );
+    Ok(())
+}

@@ -1,0 +1,93 @@
+"""Plays two (or more) 360° cameras onto a DDS graph with standard ROS 2 types only.
+
+Eclipse Cyclone DDS, not our code: each camera publishes sensor_msgs/msg/Image (rgb8) on
+/<cam>/image_raw and its body pose as geometry_msgs/msg/PoseStamped on /<cam>/pose, as a
+camera driver and a localisation node would. There is no /scene/info and no project type.
+
+Input: --frames DIR with frames.json ({"width", "height", "cameras": [names],
+"offsets_ns": [per frame], "poses": [[x,y,z,qx,qy,qz,qw] per camera]}) and
+<frame>_<camera>.rgb (raw rgb8). Frame f is stamped and sent at --base-ns + offsets_ns[f]
+on the wall clock (poses are published at 10 Hz from --base-ns − 1 s on, so every ingest
+node knows its pose before its first image).
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from dds_render_client import Header, Image, Point, Pose, Quaternion, Time  # noqa: E402
+
+from dataclasses import dataclass  # noqa: E402
+from cyclonedds.core import Policy, Qos  # noqa: E402
+from cyclonedds.domain import DomainParticipant  # noqa: E402
+from cyclonedds.idl import IdlStruct  # noqa: E402
+from cyclonedds.pub import DataWriter  # noqa: E402
+from cyclonedds.topic import Topic  # noqa: E402
+from cyclonedds.util import duration  # noqa: E402
+
+
+@dataclass
+class PoseStamped(IdlStruct, typename="geometry_msgs.msg.dds_.PoseStamped_"):
+    header: Header
+    pose: Pose
+
+
+def stamp(ns):
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def sleep_until(ns):
+    while True:
+        d = ns - time.time_ns()
+        if d <= 0:
+            return
+        time.sleep(min(d * 1e-9, 0.02))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", required=True)
+    ap.add_argument("--base-ns", type=int, required=True)
+    a = ap.parse_args()
+    spec = json.load(open(os.path.join(a.frames, "frames.json")))
+    w, h, names = spec["width"], spec["height"], spec["cameras"]
+    qos = Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)),
+        Policy.History.KeepLast(8),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+    dp = DomainParticipant(0)
+    img_w = [DataWriter(dp, Topic(dp, f"rt/{n}/image_raw", Image, qos=qos), qos=qos) for n in names]
+    pose_w = [DataWriter(dp, Topic(dp, f"rt/{n}/pose", PoseStamped, qos=qos), qos=qos) for n in names]
+
+    def pose_msg(c, ns):
+        x, y, z, qx, qy, qz, qw = spec["poses"][c]
+        return PoseStamped(header=Header(stamp=stamp(ns), frame_id="world"),
+                           pose=Pose(position=Point(x=x, y=y, z=z),
+                                     orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)))
+
+    t = a.base_ns - 1_000_000_000
+    while t < a.base_ns:
+        sleep_until(t)
+        for c in range(len(names)):
+            pose_w[c].write(pose_msg(c, t))
+        t += 100_000_000
+    for f, off in enumerate(spec["offsets_ns"]):
+        ns = a.base_ns + off
+        sleep_until(ns)
+        for c, n in enumerate(names):
+            data = open(os.path.join(a.frames, f"{f}_{c}.rgb"), "rb").read()
+            pose_w[c].write(pose_msg(c, ns))
+            img_w[c].write(Image(header=Header(stamp=stamp(ns), frame_id=n), height=h, width=w,
+                                 encoding="rgb8", is_bigendian=0, step=3 * w, data=list(data)))
+    print(f"published {len(spec['offsets_ns'])} frames of {len(names)} cameras", file=sys.stderr)
+    # keep the writers alive until reliable delivery is done
+    time.sleep(3.0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
