@@ -13,6 +13,7 @@ pub mod eval;
 pub mod geometry;
 pub mod img;
 pub mod ingest;
+pub mod launch;
 pub mod method;
 pub mod metrics;
 pub mod msgs;

@@ -4,8 +4,9 @@
 //! Python peer (tests/py/dds_camera_publisher.py, Eclipse Cyclone DDS) plays the bundled
 //! intersection bag's two cameras as live cameras would: sensor_msgs/msg/Image (rgb8) and
 //! geometry_msgs/msg/PoseStamped per camera, stamped with the wall clock, at 10 fps; no
-//! /scene/info, no project type. Two `stitch4d-ingest` nodes, one `stitch4d-bridge` and
-//! one `stitch4d-recon --cameras 2` run as separate processes; the render peer
+//! /scene/info, no project type. `stitch4d launch launch_configs/two_cameras.yaml` starts
+//! two ingest nodes, one bridge and one reconstruction node as separate processes; the
+//! render peer
 //! (tests/py/dds_render_client.py) waits until the status reports all 10 frame sets in
 //! the model and 60 steps, then asks for every seen-camera evaluation view of the bag at
 //! its live time. The renders are scored against the bag's ground truth.
@@ -83,24 +84,21 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
     let out = dir.path().join("out");
     let log = |n: &str| dir.path().join(format!("{n}.log"));
     let xml = repo().join("tests/py/cyclonedds-loopback.xml");
+    assert_eq!(
+        scene.info.camera_height_m, 2.5,
+        "the launch config's camera height"
+    );
     let script = format!(
         "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
-         '{ingest}' --name cam0 --index 0 --image-topic /cam0/image_raw --pose-topic /cam0/pose > '{li0}' 2>&1 & p1=$!; \
-         '{ingest}' --name cam1 --index 1 --image-topic /cam1/image_raw --pose-topic /cam1/pose > '{li1}' 2>&1 & p2=$!; \
-         '{bridge}' --cameras cam0,cam1 --profile ci --camera-height {h} --lower-bound-ms 90 > '{lb}' 2>&1 & p3=$!; \
-         '{recon}' --cameras 2 --profile ci > '{lr}' 2>&1 & p4=$!; \
-         '{py}' '{publisher}' --frames '{frames}' --base-ns {base_ns} > '{lp}' 2>&1 & p5=$!; \
+         '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
+         '{py}' '{publisher}' --frames '{frames}' --base-ns {base_ns} > '{lp}' 2>&1 & pp=$!; \
          set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
-         kill -INT $p1 $p2 $p3 $p4 $p5 2>/dev/null; wait; exit $rc",
+         kill -INT $pl $pp 2>/dev/null; wait $pl; echo $? > '{lrc}'; wait; exit $rc",
         xml = xml.display(),
-        ingest = env!("CARGO_BIN_EXE_stitch4d-ingest"),
-        bridge = env!("CARGO_BIN_EXE_stitch4d-bridge"),
-        recon = env!("CARGO_BIN_EXE_stitch4d-recon"),
-        h = scene.info.camera_height_m,
-        li0 = log("ingest0").display(),
-        li1 = log("ingest1").display(),
-        lb = log("bridge").display(),
-        lr = log("recon").display(),
+        exe = env!("CARGO_BIN_EXE_stitch4d"),
+        cfg = repo().join("launch_configs/two_cameras.yaml").display(),
+        ll = log("launch").display(),
+        lrc = log("launch_rc").display(),
         lp = log("publisher").display(),
         py = py.display(),
         publisher = repo().join("tests/py/dds_camera_publisher.py").display(),
@@ -114,7 +112,7 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
         .args(["-n", "sh", "-c", &script])
         .status()
         .expect("unshare (util-linux) must exist");
-    let logs = ["publisher", "ingest0", "ingest1", "bridge", "recon"]
+    let logs = ["publisher", "launch"]
         .iter()
         .map(|n| {
             let text = std::fs::read_to_string(log(n)).unwrap_or_default();
@@ -149,16 +147,18 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
         "{status}"
     );
     assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
-    for cam in ["ingest0", "ingest1"] {
-        let text = std::fs::read_to_string(log(cam)).unwrap();
-        assert!(
-            text.contains(&format!(
-                "{} frames published, 0 refused",
-                scene.frames.len()
-            )),
-            "{cam} log:\n{text}"
+    let launch_log = std::fs::read_to_string(log("launch")).unwrap();
+    for cam in ["cam0", "cam1"] {
+        let want = format!(
+            "camera {cam} stopped: {} frames published, 0 refused",
+            scene.frames.len()
         );
+        assert!(launch_log.contains(&want), "no {want:?} in:\n{logs}");
     }
+    // SIGINT to the launcher stopped every node cleanly
+    let rc = std::fs::read_to_string(log("launch_rc")).unwrap();
+    assert_eq!(rc.trim(), "0", "launch exit status; logs:\n{logs}");
+    assert!(launch_log.contains("suite stopped"), "{logs}");
     let results: Vec<serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(results.len(), reqs.len());
@@ -178,5 +178,48 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
     assert!(
         mean > black + 5.0 && mean > 15.0,
         "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
+    );
+}
+
+/// A node that dies is reported by name and the launch exits non-zero: the reconstruction
+/// node refuses a damaged checkpoint at start (and leaves it as it was).
+#[test]
+fn launch_reports_a_node_that_dies_and_exits_non_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("damaged.ckpt");
+    std::fs::write(&ckpt, b"not a checkpoint").unwrap();
+    let cfg = dir.path().join("suite.yaml");
+    let text = std::fs::read_to_string(repo().join("launch_configs/two_cameras.yaml"))
+        .unwrap()
+        .replace(
+            "  time_unit_s: 1.0",
+            &format!("  time_unit_s: 1.0\n  checkpoint: {}", ckpt.display()),
+        );
+    std::fs::write(&cfg, text).unwrap();
+    let out = Command::new("unshare")
+        .args(["-n", "sh", "-c"])
+        .arg(format!(
+            "ip link set lo up; timeout 120 '{}' launch '{}'",
+            env!("CARGO_BIN_EXE_stitch4d"),
+            cfg.display()
+        ))
+        .output()
+        .expect("unshare (util-linux) must exist");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "launch must fail:\n{err}");
+    assert_ne!(
+        out.status.code(),
+        Some(124),
+        "launch did not notice the dead node:\n{err}"
+    );
+    assert!(err.contains("node recon failed"), "{err}");
+    assert!(
+        err.contains("cannot resume from"),
+        "the node's own reason: {err}"
+    );
+    assert_eq!(
+        std::fs::read(&ckpt).unwrap(),
+        b"not a checkpoint",
+        "checkpoint kept"
     );
 }

@@ -11,6 +11,7 @@ pub mod eval;
 pub mod eval_depth;
 pub mod ingest;
 pub mod inspect;
+pub mod launch;
 pub mod recon;
 pub mod synth;
 pub mod train;
@@ -52,6 +53,7 @@ pub enum Command {
     Recon(recon::Args),
     Ingest(ingest::Args),
     Bridge(bridge::Args),
+    Launch(launch::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
 }
@@ -106,6 +108,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Recon(a) => recon::run(a),
         Command::Ingest(a) => ingest::run(a),
         Command::Bridge(a) => bridge::run(a),
+        Command::Launch(a) => launch::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,74 @@
+//! `stitch4d launch CONFIG`: a whole node suite from a launch config.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context as _;
+
+use super::recon::install_stop_signals;
+use crate::launch::{supervise, LaunchConfig, LaunchOutcome};
+
+/// Starts a node suite from a launch config (YAML; see launch_configs/ for examples and
+/// src/launch/mod.rs for every field and its default): one `stitch4d ingest` per camera,
+/// one `stitch4d bridge`, one `stitch4d recon`, each its own process with its output on
+/// this terminal. SIGINT/SIGTERM stop every node cleanly. A node that exits on its own is
+/// reported by name, the others are stopped, and the launch exits non-zero.
+///
+///   stitch4d launch launch_configs/two_cameras.yaml
+#[derive(clap::Args, Debug)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    /// The launch config.
+    pub config: PathBuf,
+    /// Stop the suite after this many seconds (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Print the node command lines and exit.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = LaunchConfig::load(&a.config).map_err(anyhow::Error::msg)?;
+    let nodes = cfg.nodes();
+    let exe = std::env::current_exe().context("locating the stitch4d executable")?;
+    if a.dry_run {
+        for n in &nodes {
+            println!("{} {}", exe.display(), n.args.join(" "));
+        }
+        return Ok(());
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            anyhow::bail!("--duration {d} must be > 0");
+        }
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    install_stop_signals(&stop);
+    tracing::info!(
+        "launching {} nodes from {} (DDS domain {}, interfaces {:?})",
+        nodes.len(),
+        a.config.display(),
+        cfg.dds.domain_id,
+        cfg.dds.interfaces
+    );
+    let outcome = supervise(
+        &exe,
+        &nodes,
+        &stop,
+        a.duration.map(Duration::from_secs_f64),
+        Duration::from_secs(15),
+    )
+    .map_err(anyhow::Error::msg)?;
+    match outcome {
+        LaunchOutcome::Stopped => {
+            tracing::info!("suite stopped");
+            Ok(())
+        }
+        LaunchOutcome::NodeFailed { node, status } => {
+            anyhow::bail!("node {node} failed ({status}); the suite was stopped")
+        }
+    }
+}

@@ -1,0 +1,508 @@
+//! Owns `stitch4d launch`: the launch config (YAML, every field documented with its
+//! default, unknown fields refused), its translation into one process per node, and the
+//! supervision of those processes: SIGINT/SIGTERM to the launcher reach every node (a clean
+//! stop); a node that exits on its own is reported by name and the others are stopped, and
+//! the launch exits non-zero, so a dead node is never silently lost.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use crate::method::{MethodKind, Profile};
+use crate::ros::DdsConfig;
+
+/// A whole suite: the cameras (one ingest node each), the bridge node, the
+/// reconstruction node.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaunchConfig {
+    /// DDS domain and interfaces for every node (default: domain 0, 127.0.0.1 only).
+    #[serde(default)]
+    pub dds: DdsConfig,
+    /// Size preset of the method's settings (default `ci`).
+    #[serde(default = "default_profile")]
+    pub profile: Profile,
+    /// Method (default `stitch4d`).
+    #[serde(default = "default_method")]
+    pub method: MethodKind,
+    /// The cameras in rig order (at least one).
+    pub cameras: Vec<CameraConfig>,
+    #[serde(default)]
+    pub bridge: BridgeConfig,
+    #[serde(default)]
+    pub recon: ReconConfig,
+}
+
+fn default_profile() -> Profile {
+    Profile::Ci
+}
+fn default_method() -> MethodKind {
+    MethodKind::Stitch4d
+}
+
+/// One camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Name (a ROS name: letters, digits, `_`).
+    pub name: String,
+    /// Its image topic (`sensor_msgs/msg/Image`, or `CompressedImage` when `compressed`).
+    pub image_topic: String,
+    #[serde(default)]
+    pub compressed: bool,
+    /// `geometry_msgs/msg/PoseStamped` topic with its body pose, camera-to-world.
+    #[serde(default)]
+    pub pose_topic: Option<String>,
+    /// A fixed pose `[x, y, z, qx, qy, qz, qw]` (camera-to-world) instead of, or until, a
+    /// pose topic.
+    #[serde(default)]
+    pub pose: Option<[f64; 7]>,
+}
+
+/// The bridge node's sync settings (`stitch4d bridge --help`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeConfig {
+    /// Camera height above the ground (m) for the depth's ground prior (default: none).
+    pub camera_height_m: Option<f64>,
+    /// Largest spread of stamps within one set, ms (default 50).
+    pub max_interval_ms: f64,
+    /// Smallest gap between two frames of one camera, ms (default 0: unknown).
+    pub lower_bound_ms: f64,
+    /// A camera this far behind (ms) is taken out of the sets (default 2000).
+    pub silence_timeout_ms: f64,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            camera_height_m: None,
+            max_interval_ms: 50.0,
+            lower_bound_ms: 0.0,
+            silence_timeout_ms: 2000.0,
+        }
+    }
+}
+
+/// The reconstruction node's settings (`stitch4d recon --help`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReconConfig {
+    /// Seconds of stream per model time unit (default 1).
+    pub time_unit_s: f64,
+    /// Sliding window, seconds (default: keep every frame).
+    pub window_s: Option<f64>,
+    /// Checkpoint file (default: none).
+    pub checkpoint: Option<PathBuf>,
+    /// Seconds between checkpoints (default 30).
+    pub checkpoint_every_s: f64,
+    /// Render requests waiting at most (default 16).
+    pub render_queue: usize,
+}
+
+impl Default for ReconConfig {
+    fn default() -> Self {
+        Self {
+            time_unit_s: 1.0,
+            window_s: None,
+            checkpoint: None,
+            checkpoint_every_s: 30.0,
+            render_queue: 16,
+        }
+    }
+}
+
+/// One process of the suite.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeSpec {
+    /// For messages (`ingest cam0`, `bridge`, `recon`).
+    pub name: String,
+    /// Arguments after the `stitch4d` executable (`ingest --name cam0 …`).
+    pub args: Vec<String>,
+}
+
+impl LaunchConfig {
+    /// Reads and checks a config file.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let cfg: Self =
+            serde_yaml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        cfg.validate()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(cfg)
+    }
+
+    /// Everything the nodes would refuse at start, named before anything starts.
+    pub fn validate(&self) -> Result<(), String> {
+        self.dds.addresses().map_err(|e| e.to_string())?;
+        if self.cameras.is_empty() {
+            return Err("cameras: at least one camera is needed".into());
+        }
+        for (i, c) in self.cameras.iter().enumerate() {
+            let ok = !c.name.is_empty()
+                && c.name
+                    .chars()
+                    .all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
+                && !c.name.starts_with(|ch: char| ch.is_ascii_digit());
+            if !ok {
+                return Err(format!(
+                    "cameras[{i}].name {:?}: letters, digits and _ only, not starting with a digit",
+                    c.name
+                ));
+            }
+            if self.cameras[..i].iter().any(|o| o.name == c.name) {
+                return Err(format!("cameras[{i}].name {:?} appears twice", c.name));
+            }
+            if !c.image_topic.starts_with('/') {
+                return Err(format!(
+                    "cameras[{i}].image_topic {:?} must be absolute (start with /)",
+                    c.image_topic
+                ));
+            }
+            if c.pose_topic.is_none() && c.pose.is_none() {
+                return Err(format!(
+                    "cameras[{i}] ({}): give pose_topic or pose",
+                    c.name
+                ));
+            }
+            if let Some(p) = c.pose {
+                crate::geometry::Pose::try_from_parts([p[3], p[4], p[5], p[6]], [p[0], p[1], p[2]])
+                    .map_err(|e| format!("cameras[{i}].pose: {e}"))?;
+            }
+        }
+        let pos = |what: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{what} must be > 0, got {v}"))
+            }
+        };
+        pos("bridge.max_interval_ms", self.bridge.max_interval_ms)?;
+        pos("bridge.silence_timeout_ms", self.bridge.silence_timeout_ms)?;
+        if !(self.bridge.lower_bound_ms.is_finite() && self.bridge.lower_bound_ms >= 0.0) {
+            return Err(format!(
+                "bridge.lower_bound_ms must be ≥ 0, got {}",
+                self.bridge.lower_bound_ms
+            ));
+        }
+        if let Some(h) = self.bridge.camera_height_m {
+            pos("bridge.camera_height_m", h)?;
+        }
+        pos("recon.time_unit_s", self.recon.time_unit_s)?;
+        pos("recon.checkpoint_every_s", self.recon.checkpoint_every_s)?;
+        if let Some(w) = self.recon.window_s {
+            pos("recon.window_s", w)?;
+        }
+        if self.recon.render_queue == 0 {
+            return Err("recon.render_queue must be ≥ 1".into());
+        }
+        Ok(())
+    }
+
+    /// One process per node, in start order: ingest per camera, bridge, recon.
+    pub fn nodes(&self) -> Vec<NodeSpec> {
+        let mut dds = vec!["--domain-id".to_string(), self.dds.domain_id.to_string()];
+        for i in &self.dds.interfaces {
+            dds.extend(["--interface".to_string(), i.clone()]);
+        }
+        let mut out = Vec::new();
+        for (i, c) in self.cameras.iter().enumerate() {
+            let mut args = vec![
+                "ingest".to_string(),
+                "--name".into(),
+                c.name.clone(),
+                "--index".into(),
+                i.to_string(),
+                "--image-topic".into(),
+                c.image_topic.clone(),
+            ];
+            if c.compressed {
+                args.push("--compressed".into());
+            }
+            if let Some(t) = &c.pose_topic {
+                args.extend(["--pose-topic".to_string(), t.clone()]);
+            }
+            if let Some(p) = c.pose {
+                let s: Vec<String> = p.iter().map(|v| v.to_string()).collect();
+                args.extend(["--pose".to_string(), s.join(",")]);
+            }
+            args.extend(dds.iter().cloned());
+            out.push(NodeSpec {
+                name: format!("ingest {}", c.name),
+                args,
+            });
+        }
+        let names: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
+        let b = &self.bridge;
+        let mut args = vec![
+            "bridge".to_string(),
+            "--cameras".into(),
+            names.join(","),
+            "--profile".into(),
+            value(&self.profile),
+            "--method".into(),
+            value(&self.method),
+            "--max-interval-ms".into(),
+            b.max_interval_ms.to_string(),
+            "--lower-bound-ms".into(),
+            b.lower_bound_ms.to_string(),
+            "--silence-timeout-ms".into(),
+            b.silence_timeout_ms.to_string(),
+        ];
+        if let Some(h) = b.camera_height_m {
+            args.extend(["--camera-height".to_string(), h.to_string()]);
+        }
+        args.extend(dds.iter().cloned());
+        out.push(NodeSpec {
+            name: "bridge".into(),
+            args,
+        });
+        let r = &self.recon;
+        let mut args = vec![
+            "recon".to_string(),
+            "--cameras".into(),
+            self.cameras.len().to_string(),
+            "--profile".into(),
+            value(&self.profile),
+            "--method".into(),
+            value(&self.method),
+            "--time-unit".into(),
+            r.time_unit_s.to_string(),
+            "--checkpoint-every".into(),
+            r.checkpoint_every_s.to_string(),
+            "--render-queue".into(),
+            r.render_queue.to_string(),
+        ];
+        if let Some(w) = r.window_s {
+            args.extend(["--window".to_string(), w.to_string()]);
+        }
+        if let Some(c) = &r.checkpoint {
+            args.extend(["--checkpoint".to_string(), c.display().to_string()]);
+        }
+        args.extend(dds);
+        out.push(NodeSpec {
+            name: "recon".into(),
+            args,
+        });
+        out
+    }
+}
+
+/// The command-line spelling of a value enum (`ci`, `no-bridge`).
+fn value<V: clap::ValueEnum>(v: &V) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
+}
+
+/// How a supervised suite ended.
+#[derive(Debug, PartialEq, Eq)]
+pub enum LaunchOutcome {
+    /// Stopped on request; every node exited cleanly.
+    Stopped,
+    /// A node exited on its own (or failed to stop cleanly): its name and status.
+    NodeFailed { node: String, status: String },
+}
+
+/// Starts every node (`exe` + its args) and supervises them until `stop` is set, a node
+/// exits, or `duration` passes; then stops the rest with SIGINT (SIGKILL after
+/// `grace`) and reports.
+pub fn supervise(
+    exe: &Path,
+    nodes: &[NodeSpec],
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+    grace: Duration,
+) -> Result<LaunchOutcome, String> {
+    let mut running: Vec<(String, Child)> = Vec::new();
+    for n in nodes {
+        match Command::new(exe).args(&n.args).spawn() {
+            Ok(c) => {
+                tracing::info!("started {} (pid {})", n.name, c.id());
+                running.push((n.name.clone(), c));
+            }
+            Err(e) => {
+                stop_all(&mut running, grace);
+                return Err(format!("cannot start {}: {e}", n.name));
+            }
+        }
+    }
+    let t0 = Instant::now();
+    let mut outcome = LaunchOutcome::Stopped;
+    'watch: while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| t0.elapsed() < d) {
+        for (name, child) in running.iter_mut() {
+            if let Ok(Some(st)) = child.try_wait() {
+                tracing::error!("{name} exited on its own ({st}); stopping the suite");
+                outcome = LaunchOutcome::NodeFailed {
+                    node: name.clone(),
+                    status: st.to_string(),
+                };
+                break 'watch;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let failed = stop_all(&mut running, grace);
+    if outcome == LaunchOutcome::Stopped {
+        if let Some((node, status)) = failed.into_iter().next() {
+            outcome = LaunchOutcome::NodeFailed { node, status };
+        }
+    }
+    Ok(outcome)
+}
+
+/// SIGINT to every node still running, then waits up to `grace` (SIGKILL after);
+/// returns the nodes that did not exit cleanly.
+fn stop_all(running: &mut [(String, Child)], grace: Duration) -> Vec<(String, String)> {
+    for (_, child) in running.iter_mut() {
+        if let Ok(None) = child.try_wait() {
+            // a child we spawned and have not reaped: its pid cannot have been reused
+            let sent = Command::new("kill")
+                .args(["-INT", &child.id().to_string()])
+                .status();
+            if !sent.is_ok_and(|s| s.success()) {
+                let _ = child.kill();
+            }
+        }
+    }
+    let t0 = Instant::now();
+    let mut failed = Vec::new();
+    for (name, child) in running.iter_mut() {
+        let status = loop {
+            match child.try_wait() {
+                Ok(Some(st)) => break Some(st),
+                Ok(None) if t0.elapsed() < grace => std::thread::sleep(Duration::from_millis(50)),
+                Ok(None) => {
+                    tracing::warn!("{name} did not stop within {grace:?}; killing it");
+                    let _ = child.kill();
+                    break child.wait().ok();
+                }
+                Err(_) => break None,
+            }
+        };
+        match status {
+            Some(st) if st.success() => tracing::info!("{name} stopped"),
+            Some(st) => failed.push((name.clone(), st.to_string())),
+            None => failed.push((name.clone(), "unknown".into())),
+        }
+    }
+    failed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO: &str = "\
+cameras:
+  - name: cam0
+    image_topic: /cam0/image_raw
+    pose_topic: /cam0/pose
+  - name: cam1
+    image_topic: /cam1/image/compressed
+    compressed: true
+    pose: [10, 0, 2.5, 0, 0, 0, 1]
+bridge:
+  camera_height_m: 2.5
+";
+
+    #[test]
+    fn a_config_becomes_one_process_per_node_with_documented_defaults() {
+        let cfg: LaunchConfig = serde_yaml::from_str(TWO).unwrap();
+        cfg.validate().unwrap();
+        assert_eq!(cfg.dds.interfaces, ["127.0.0.1"], "loopback unless told");
+        let nodes = cfg.nodes();
+        let names: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
+        assert_eq!(names, ["ingest cam0", "ingest cam1", "bridge", "recon"]);
+        let a = |i: usize| nodes[i].args.join(" ");
+        assert!(a(0).starts_with("ingest --name cam0 --index 0 --image-topic /cam0/image_raw --pose-topic /cam0/pose"), "{}", a(0));
+        assert!(
+            a(1).contains("--compressed --pose 10,0,2.5,0,0,0,1"),
+            "{}",
+            a(1)
+        );
+        assert!(
+            a(2).starts_with("bridge --cameras cam0,cam1 --profile ci --method stitch4d"),
+            "{}",
+            a(2)
+        );
+        assert!(a(2).contains("--camera-height 2.5"));
+        assert!(
+            a(3).starts_with("recon --cameras 2 --profile ci"),
+            "{}",
+            a(3)
+        );
+        for n in &nodes {
+            assert!(n
+                .args
+                .join(" ")
+                .ends_with("--domain-id 0 --interface 127.0.0.1"));
+        }
+        // every args list parses with the subcommand's own parser
+        for n in &nodes {
+            let mut argv = vec!["stitch4d".to_string()];
+            argv.extend(n.args.iter().cloned());
+            <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
+                .unwrap_or_else(|e| panic!("{}: {e}", n.name));
+        }
+    }
+
+    #[test]
+    fn bad_configs_are_refused_naming_the_field() {
+        let bad = |yaml: &str, want: &str| {
+            let e = match serde_yaml::from_str::<LaunchConfig>(yaml) {
+                Err(e) => e.to_string(),
+                Ok(c) => c.validate().unwrap_err(),
+            };
+            assert!(e.contains(want), "{e} (wanted {want})");
+        };
+        bad(&format!("{TWO}extra: 1\n"), "unknown field `extra`");
+        bad("cameras: []\n", "at least one camera");
+        bad(&TWO.replace("name: cam1", "name: cam0"), "appears twice");
+        bad(&TWO.replace("name: cam1", "name: 1cam"), "cameras[1].name");
+        bad(
+            &TWO.replace("/cam0/image_raw", "cam0/image_raw"),
+            "must be absolute",
+        );
+        bad(
+            &TWO.replace("    pose_topic: /cam0/pose\n", ""),
+            "give pose_topic or pose",
+        );
+        bad(
+            &TWO.replace("[10, 0, 2.5, 0, 0, 0, 1]", "[10, 0, 2.5, 0, 0, 0, 3]"),
+            "cameras[1].pose",
+        );
+        bad(
+            &format!("{TWO}recon:\n  time_unit_s: -1\n"),
+            "recon.time_unit_s",
+        );
+        bad(&format!("{TWO}dds:\n  interfaces: [eth0]\n"), "eth0");
+        bad(
+            &TWO.replace("camera_height_m: 2.5", "camera_height_m: .nan"),
+            "bridge.camera_height_m",
+        );
+    }
+
+    #[test]
+    fn the_bundled_configs_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch_configs");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "yaml") {
+                let cfg = LaunchConfig::load(&p).unwrap();
+                assert_eq!(
+                    cfg.dds.interfaces,
+                    ["127.0.0.1"],
+                    "{}: loopback only",
+                    p.display()
+                );
+                n += 1;
+            }
+        }
+        assert!(n >= 1);
+    }
+}
