@@ -9,7 +9,9 @@
 //! render peer
 //! (tests/py/dds_render_client.py) waits until the status reports all 10 frame sets in
 //! the model and 60 steps, then asks for every seen-camera evaluation view of the bag at
-//! its live time. The renders are scored against the bag's ground truth.
+//! its live time. cam1's peer also sends four broken frames (an unsupported encoding, data
+//! cut short, a square image, a duplicate stamp), which its ingest node must refuse, by
+//! reason, without losing a good one. The renders are scored against the bag's ground truth.
 //!
 //! Needs root for `unshare -n` and the venv with tests/py/requirements-dds.txt
 //! (`STITCH4D_PYTHON`); missing either fails. `cargo test -- --skip peer_` opts out.
@@ -91,7 +93,7 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
     let script = format!(
         "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
          '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
-         '{py}' '{publisher}' --frames '{frames}' --base-ns {base_ns} > '{lp}' 2>&1 & pp=$!; \
+         '{py}' '{publisher}' --frames '{frames}' --base-ns {base_ns} --bad-camera 1 > '{lp}' 2>&1 & pp=$!; \
          set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
          kill -INT $pl $pp 2>/dev/null; wait $pl; echo $? > '{lrc}'; wait; exit $rc",
         xml = xml.display(),
@@ -148,12 +150,22 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
     );
     assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
     let launch_log = std::fs::read_to_string(log("launch")).unwrap();
-    for cam in ["cam0", "cam1"] {
+    // cam1's peer also sent 4 broken frames (encoding, short data, not 2:1, a duplicate
+    // stamp): refused with the reason, nothing else lost
+    for (cam, refused) in [("cam0", 0), ("cam1", 4)] {
         let want = format!(
-            "camera {cam} stopped: {} frames published, 0 refused",
+            "camera {cam} stopped: {} frames published, {refused} refused",
             scene.frames.len()
         );
         assert!(launch_log.contains(&want), "no {want:?} in:\n{logs}");
+    }
+    for reason in [
+        "camera cam1: unsupported image encoding \"yuv422\"",
+        "camera cam1: image size mismatch",
+        "camera cam1: panorama 128x128 is not equirectangular",
+        "camera cam1: stamp",
+    ] {
+        assert!(launch_log.contains(reason), "no {reason:?} in:\n{logs}");
     }
     // SIGINT to the launcher stopped every node cleanly
     let rc = std::fs::read_to_string(log("launch_rc")).unwrap();

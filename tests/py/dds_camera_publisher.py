@@ -9,6 +9,11 @@ Input: --frames DIR with frames.json ({"width", "height", "cameras": [names],
 <frame>_<camera>.rgb (raw rgb8). Frame f is stamped and sent at --base-ns + offsets_ns[f]
 on the wall clock (poses are published at 10 Hz from --base-ns − 1 s on, so every ingest
 node knows its pose before its first image).
+
+With --bad-camera C, camera C also sends what a broken driver might: before the stream an
+image in an unsupported encoding (yuv422), one whose data is cut short, one that is not
+equirectangular (square); after frame 0, frame 0 again (a duplicate stamp). The ingest
+node must refuse those four and lose nothing else.
 """
 
 import argparse
@@ -51,6 +56,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", required=True)
     ap.add_argument("--base-ns", type=int, required=True)
+    ap.add_argument("--bad-camera", type=int, default=None)
     a = ap.parse_args()
     spec = json.load(open(os.path.join(a.frames, "frames.json")))
     w, h, names = spec["width"], spec["height"], spec["cameras"]
@@ -69,20 +75,32 @@ def main():
                            pose=Pose(position=Point(x=x, y=y, z=z),
                                      orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)))
 
+    def image(c, ns, data, width=w, height=h, encoding="rgb8"):
+        return Image(header=Header(stamp=stamp(ns), frame_id=names[c]), height=height, width=width,
+                     encoding=encoding, is_bigendian=0, step=3 * width, data=list(data))
+
+    def frame_bytes(f, c):
+        return open(os.path.join(a.frames, f"{f}_{c}.rgb"), "rb").read()
+
     t = a.base_ns - 1_000_000_000
     while t < a.base_ns:
         sleep_until(t)
         for c in range(len(names)):
             pose_w[c].write(pose_msg(c, t))
+        if a.bad_camera is not None and t == a.base_ns - 500_000_000:
+            b, d = a.bad_camera, frame_bytes(0, a.bad_camera)
+            img_w[b].write(image(b, t, d, encoding="yuv422"))
+            img_w[b].write(image(b, t + 1, d[: len(d) // 2]))
+            img_w[b].write(image(b, t + 2, d[: 3 * h * h], width=h))
         t += 100_000_000
     for f, off in enumerate(spec["offsets_ns"]):
         ns = a.base_ns + off
         sleep_until(ns)
-        for c, n in enumerate(names):
-            data = open(os.path.join(a.frames, f"{f}_{c}.rgb"), "rb").read()
+        for c in range(len(names)):
             pose_w[c].write(pose_msg(c, ns))
-            img_w[c].write(Image(header=Header(stamp=stamp(ns), frame_id=n), height=h, width=w,
-                                 encoding="rgb8", is_bigendian=0, step=3 * w, data=list(data)))
+            img_w[c].write(image(c, ns, frame_bytes(f, c)))
+        if f == 0 and a.bad_camera is not None:
+            img_w[a.bad_camera].write(image(a.bad_camera, ns, frame_bytes(0, a.bad_camera)))
     print(f"published {len(spec['offsets_ns'])} frames of {len(names)} cameras", file=sys.stderr)
     # keep the writers alive until reliable delivery is done
     time.sleep(3.0)
