@@ -235,3 +235,99 @@ fn launch_reports_a_node_that_dies_and_exits_non_zero() {
         "checkpoint kept"
     );
 }
+
+/// `stitch4d replay` plays the bundled bag's camera topics (original bytes and stamps,
+/// images before poses as recorded) into a suite started by `stitch4d launch`; the render
+/// peer asks for the bag's seen views at the bag's own stamps.
+#[test]
+fn peer_renders_a_bag_replayed_into_a_launched_suite() {
+    let py = python();
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let reqs: Vec<Req> = evals
+        .iter()
+        .filter(|e| e.condition == Condition::Seen)
+        .enumerate()
+        .map(|(k, e)| Req {
+            id: k as u64,
+            json: request_json(k as u64, scene.frames[e.frame].stamp_ns, &e.camera, 0.0),
+            truth: Some(e.image.clone()),
+        })
+        .collect();
+    let req_file = dir.path().join("requests.json");
+    let body: Vec<&str> = reqs.iter().map(|r| r.json.as_str()).collect();
+    std::fs::write(&req_file, format!("[{}]", body.join(",\n"))).unwrap();
+    let out = dir.path().join("out");
+    let log = |n: &str| dir.path().join(format!("{n}.log"));
+    let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let script = format!(
+        "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
+         '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
+         '{exe}' replay '{bag}' --delay 3 --topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose > '{lr}' 2>&1 & pr=$!; \
+         set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
+         kill -INT $pl $pr 2>/dev/null; wait; exit $rc",
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        cfg = repo().join("launch_configs/two_cameras.yaml").display(),
+        ll = log("launch").display(),
+        lr = log("replay").display(),
+        bag = bag.display(),
+        py = py.display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        req = req_file.display(),
+        out = out.display(),
+        n = scene.frames.len(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    let ours = |n: &str| {
+        let text = std::fs::read_to_string(log(n)).unwrap_or_default();
+        text.lines()
+            .filter(|l| {
+                !l.contains("rustdds") && !l.contains("RtpsReaderProxy") && !l.contains("multicast")
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let logs = format!(
+        "--- replay ---\n{}\n--- launch ---\n{}",
+        ours("replay"),
+        ours("launch")
+    );
+    assert!(
+        st.success(),
+        "the render peer did not get every result ({st}); logs:\n{logs}"
+    );
+    assert!(
+        logs.contains("replay done: 40 messages published"),
+        "{logs}"
+    );
+    let status: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("status.json")).unwrap()).unwrap();
+    assert_eq!(
+        status["frames_received"].as_u64(),
+        Some(scene.frames.len() as u64),
+        "{status}"
+    );
+    assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
+    let results: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let by_id = |id: u64| {
+        results
+            .iter()
+            .find(|r| r["id"].as_u64() == Some(id))
+            .unwrap_or_else(|| panic!("no result for request {id}"))
+    };
+    let (mean, black) = score_renders(&reqs, &by_id, &out);
+    eprintln!(
+        "bag replayed into the launched suite: mean PSNR {mean:.2} dB over {} seen views (black {black:.2} dB)",
+        reqs.len()
+    );
+    assert!(
+        mean > black + 5.0 && mean > 15.0,
+        "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
+    );
+}

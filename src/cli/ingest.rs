@@ -61,6 +61,15 @@ pub struct Args {
     pub dds: DdsArgs,
 }
 
+/// Frames held while no pose is known, at most.
+const PENDING_MAX: usize = 16;
+
+/// A received image of either kind.
+enum Frame {
+    Raw(Image),
+    Compressed(CompressedImage),
+}
+
 /// `x,y,z,qx,qy,qz,qw` → a validated pose.
 pub fn parse_pose(s: &str) -> Result<Pose, String> {
     let v: Vec<f64> = s
@@ -119,6 +128,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (mut published, t0) = (0u64, Instant::now());
     let mut last_log = Instant::now();
     let mut pose: Option<Pose> = None;
+    let mut pending: Vec<Frame> = Vec::new();
+    let mut lost_waiting = 0u64;
     let publish = |frames: Vec<CameraFrame>, published: &mut u64| {
         for f in frames {
             match camera_frame_msg(&f, &a.name) {
@@ -140,23 +151,45 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        let results: Vec<_> = if a.compressed {
+        let mut incoming: Vec<Frame> = if a.compressed {
             ros::take_all::<CompressedImage>(&images, &a.image_topic, &malformed)
                 .into_iter()
-                .map(|m| {
-                    let stamp = m.header.stamp.to_nanos() as i64;
-                    ingest.push_compressed(stamp, &m, pose)
-                })
+                .map(Frame::Compressed)
                 .collect()
         } else {
             ros::take_all::<Image>(&images, &a.image_topic, &malformed)
                 .into_iter()
-                .map(|m| {
-                    let stamp = m.header.stamp.to_nanos() as i64;
-                    ingest.push_image(stamp, &m, pose)
-                })
+                .map(Frame::Raw)
                 .collect()
         };
+        // Frames before the first pose message wait for it (a recorder or a driver may
+        // send the image first), at most PENDING_MAX of them; then they go in order.
+        if pose.is_none() && a.pose.is_none() {
+            pending.append(&mut incoming);
+            while pending.len() > PENDING_MAX {
+                pending.remove(0);
+                lost_waiting += 1;
+                tracing::warn!(
+                    "camera {}: no pose yet; the oldest waiting frame is dropped",
+                    a.name
+                );
+            }
+            std::thread::sleep(Duration::from_millis(5));
+            continue;
+        }
+        if !pending.is_empty() {
+            pending.append(&mut incoming);
+            incoming = std::mem::take(&mut pending);
+        }
+        let results: Vec<_> = incoming
+            .into_iter()
+            .map(|f| match f {
+                Frame::Raw(m) => ingest.push_image(m.header.stamp.to_nanos() as i64, &m, pose),
+                Frame::Compressed(m) => {
+                    ingest.push_compressed(m.header.stamp.to_nanos() as i64, &m, pose)
+                }
+            })
+            .collect();
         for r in results {
             match r {
                 Ok(frames) => publish(frames, &mut published),
@@ -175,7 +208,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(5));
     }
     tracing::info!(
-        "camera {} stopped: {published} frames published, {} refused, {} malformed samples",
+        "camera {} stopped: {published} frames published, {} refused, {} malformed samples, {lost_waiting} dropped waiting for a pose",
         a.name,
         ingest.refused(),
         malformed.load(Ordering::Relaxed)

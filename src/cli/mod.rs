@@ -13,6 +13,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod launch;
 pub mod recon;
+pub mod replay;
 pub mod synth;
 pub mod train;
 
@@ -54,6 +55,7 @@ pub enum Command {
     Ingest(ingest::Args),
     Bridge(bridge::Args),
     Launch(launch::Args),
+    Replay(replay::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
 }
@@ -109,6 +111,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Ingest(a) => ingest::run(a),
         Command::Bridge(a) => bridge::run(a),
         Command::Launch(a) => launch::run(a),
+        Command::Replay(a) => replay::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
