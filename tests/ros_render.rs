@@ -174,6 +174,35 @@ fn peer_render_requests_over_dds_return_the_scene() {
         "service reply of 393 KB: round trip {:.1} ms",
         s0["round_trip_ms"].as_f64().unwrap_or(f64::NAN)
     );
+    // the Gaussians as a standard PointCloud2, decoded by the peer
+    let cloud: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("cloud.json")).unwrap()).unwrap();
+    eprintln!("point cloud: {cloud}");
+    assert_eq!(cloud["frame_id"], "world");
+    assert_eq!(cloud["point_step"].as_u64(), Some(20));
+    assert_eq!(
+        cloud["fields"],
+        serde_json::json!([
+            ["x", 0, 7, 1],
+            ["y", 4, 7, 1],
+            ["z", 8, 7, 1],
+            ["rgb", 12, 7, 1],
+            ["opacity", 16, 7, 1]
+        ])
+    );
+    assert!(cloud["width"].as_u64().unwrap() > 100, "{cloud}");
+    for k in 0..3 {
+        let (lo, hi) = (
+            cloud["xyz_min"][k].as_f64().unwrap(),
+            cloud["xyz_max"][k].as_f64().unwrap(),
+        );
+        assert!(lo > -500.0 && hi < 500.0 && lo < hi, "axis {k}: {lo}..{hi}");
+    }
+    let (omin, omax) = (
+        cloud["opacity_min"].as_f64().unwrap(),
+        cloud["opacity_max"].as_f64().unwrap(),
+    );
+    assert!(omin >= 1.0 / 255.0 - 1e-6 && omax <= 1.0, "{cloud}");
     // /diagnostics as a standard DiagnosticArray, decoded by the peer.
     let diags: Vec<serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(out.join("diagnostics.json")).unwrap())

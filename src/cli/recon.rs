@@ -11,10 +11,12 @@ use anyhow::Context as _;
 use crate::method::{MethodConfig, MethodKind, Profile};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use crate::msgs::sensor_msgs::PointCloud2;
 use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::FrameSet as FrameSetMsg;
 use crate::msgs::stitch4d::ReconStatus;
 use crate::nodes::bridge::PreparedSet;
+use crate::nodes::cloud::gaussian_cloud;
 use crate::nodes::frame_msgs::frame_set_from_msg;
 use crate::nodes::recon::{
     prepare_bag_feed, render_side, run_bag_feed, run_sets, BagFeed, ReconLive, ReconNodeConfig,
@@ -39,7 +41,9 @@ use crate::splat::CpuBackend;
 /// (stitch4d/msg/RenderRequest on /stitch4d/render_request) are answered on
 /// /stitch4d/render_result from the latest snapshot, never waiting for a step; the colour
 /// also goes to /stitch4d/render/image. Status (stitch4d/msg/ReconStatus) is published at
-/// 1 Hz on /stitch4d/status and as diagnostic_msgs/DiagnosticArray on /diagnostics. With --checkpoint the node resumes after a crash or restart.
+/// 1 Hz on /stitch4d/status and as diagnostic_msgs/DiagnosticArray on /diagnostics; the
+/// Gaussian centres with their colours every 2 s as sensor_msgs/PointCloud2 on
+/// /stitch4d/gaussians (frame world), for rviz and Foxglove. With --checkpoint the node resumes after a crash or restart.
 ///
 /// DDS uses only the addresses given with --interface (default 127.0.0.1: nothing leaves
 /// the machine). Example, then a request from another shell (see README):
@@ -150,6 +154,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     };
     let (snapshots, time_map) = render_src;
+    let cloud_snapshots = snapshots.clone();
     let limits = RenderLimits {
         queue: a.render_queue.max(1),
         ..Default::default()
@@ -160,6 +165,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let render = spawn_render_loop(&ctx, &mut node, server, stop.clone(), counts.clone())?;
     let status_pub =
         ros::publisher::<ReconStatus>(&mut node, ros::STATUS_TOPIC, &ros::reliable_qos(4))?;
+    let cloud_pub =
+        ros::publisher::<PointCloud2>(&mut node, ros::GAUSSIANS_TOPIC, &ros::reliable_qos(1))?;
+    let mut last_cloud = Instant::now();
     let diag_pub = ros::publisher::<DiagnosticArray>(
         &mut node,
         ros::DIAGNOSTICS_TOPIC,
@@ -224,6 +232,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                         malformed_sets.fetch_add(1, Ordering::Relaxed);
                         tracing::warn!("frame set {} refused: {e}", msg.index);
                     }
+                }
+            }
+        }
+        // the Gaussian centres for rviz / Foxglove, every 2 s (a render-side read of the
+        // latest snapshot: training never waits for it)
+        if last_cloud.elapsed() >= Duration::from_secs(2) {
+            last_cloud = Instant::now();
+            let snap = cloud_snapshots.load();
+            let now_ns = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos() as u64)
+                .unwrap_or(0);
+            if let Some(cloud) = gaussian_cloud(&snap, Header::new(now_ns, "world")) {
+                if let Err(e) = cloud_pub.publish(Wire(cloud)) {
+                    tracing::debug!("point cloud not published: {e}");
                 }
             }
         }

@@ -1,5 +1,5 @@
 //! Owns the mirror of ROS package `sensor_msgs`: `Image`, `CompressedImage`, `CameraInfo`,
-//! `RegionOfInterest`. Pixel conversion to [`ImageF32`](crate::img::ImageF32) lives in
+//! `RegionOfInterest`, `PointField`, `PointCloud2`. Pixel conversion to [`ImageF32`](crate::img::ImageF32) lives in
 //! [`convert`](super::convert).
 
 use super::ros_message;
@@ -13,6 +13,45 @@ pub const REGION_OF_INTEREST_MSG: &str =
 pub const CAMERA_INFO_MSG: &str = "std_msgs/Header header\nuint32 height\nuint32 width\n\
 string distortion_model\nfloat64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\n\
 uint32 binning_x\nuint32 binning_y\nRegionOfInterest roi\n";
+
+pub const POINT_FIELD_MSG: &str = "uint8 INT8    = 1\nuint8 UINT8   = 2\nuint8 INT16   = 3\n\
+uint8 UINT16  = 4\nuint8 INT32   = 5\nuint8 UINT32  = 6\nuint8 FLOAT32 = 7\nuint8 FLOAT64 = 8\n\
+string name\nuint32 offset\nuint8 datatype\nuint32 count\n";
+pub const POINT_CLOUD2_MSG: &str = "std_msgs/Header header\nuint32 height\nuint32 width\n\
+PointField[] fields\nbool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\n\
+bool is_dense\n";
+
+ros_message! {
+    /// One field of a `PointCloud2` point.
+    pub struct PointField = "sensor_msgs/msg/PointField" {
+        pub name: String,
+        /// Byte offset within a point.
+        pub offset: u32,
+        /// [`PointField::FLOAT32`] etc.
+        pub datatype: u8,
+        /// Elements in the field.
+        pub count: u32,
+    }
+}
+
+impl PointField {
+    pub const FLOAT32: u8 = 7;
+}
+
+ros_message! {
+    /// A point cloud (here: the model's Gaussian centres for rviz / Foxglove).
+    pub struct PointCloud2 = "sensor_msgs/msg/PointCloud2" {
+        pub header: Header,
+        pub height: u32,
+        pub width: u32,
+        pub fields: Vec<PointField>,
+        pub is_bigendian: bool,
+        pub point_step: u32,
+        pub row_step: u32,
+        pub data: Vec<u8>,
+        pub is_dense: bool,
+    }
+}
 
 ros_message! {
     /// An uncompressed image; pixel (0, 0) is the top-left corner.

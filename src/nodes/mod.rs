@@ -5,6 +5,7 @@
 //! |---|---|
 //! | [`ingest`] | one camera's frames: decoding, validation, order, causal dynamic masks |
 //! | [`bridge`] | camera frames → synchronised frame sets → depth and bridge panoramas (MVBM) |
+//! | [`cloud`] | the model's Gaussians at the newest time as a `sensor_msgs/PointCloud2` |
 //! | [`frame_msgs`] | node frames ↔ `stitch4d/msg/CameraFrame`, `FrameSet`, `BridgeView` |
 //! | [`recon`] | the reconstruction node's training side: prepared sets in, engine steps, snapshots out |
 //! | [`render`] | validating, queueing and rendering `RenderRequest`s from engine snapshots |
@@ -15,6 +16,7 @@
 pub mod bridge;
 #[cfg(test)]
 mod chain_tests;
+pub mod cloud;
 pub mod frame_msgs;
 pub mod ingest;
 pub mod recon;

@@ -28,6 +28,8 @@ pub const RENDER_IMAGE_TOPIC: &str = "/stitch4d/render/image";
 pub const DIAGNOSTICS_TOPIC: &str = "/diagnostics";
 /// Node status (stitch4d/msg/ReconStatus).
 pub const STATUS_TOPIC: &str = "/stitch4d/status";
+/// The model's Gaussian centres (`sensor_msgs/msg/PointCloud2`, frame `world`).
+pub const GAUSSIANS_TOPIC: &str = "/stitch4d/gaussians";
 /// Ingest nodes → bridge node (`stitch4d/msg/CameraFrame`, reliable).
 pub const CAMERA_FRAMES_TOPIC: &str = "/stitch4d/camera_frames";
 /// Bridge node → reconstruction node (`stitch4d/msg/FrameSet`, reliable).

@@ -123,15 +123,59 @@ pub fn property_names(appearance: Appearance, opts: &PlyOptions) -> Vec<String> 
     n
 }
 
+/// The view-independent base colour of Gaussian `i` in [0, 1].
+pub fn base_rgb(model: &Gaussians, i: usize) -> [f32; 3] {
+    let fd = model.appearance.feature_dim();
+    let feat = &model.features[i * fd..(i + 1) * fd];
+    match model.appearance {
+        Appearance::Lite => [feat[0], feat[1], feat[2]],
+        Appearance::Full => [sigmoid(feat[0]), sigmoid(feat[1]), sigmoid(feat[2])],
+    }
+}
+
+/// Gaussian `i` as a static Gaussian at model time `t` (SpacetimeGS: polynomial motion,
+/// linear rotation change, temporal RBF opacity): position, unit rotation and opacity in
+/// [0, 1]; `None` when that opacity is below `min_opacity`. The one evaluation behind
+/// baked PLY files and the node's point cloud.
+pub fn baked_at(
+    model: &Gaussians,
+    i: usize,
+    t: f32,
+    min_opacity: f32,
+) -> Option<([f32; 3], [f32; 4], f32)> {
+    let mu = &model.means[3 * i..3 * i + 3];
+    let b = &model.motion[9 * i..9 * i + 9];
+    let q = &model.rotation[4 * i..4 * i + 4];
+    let w = &model.omega[4 * i..4 * i + 4];
+    let dt = t - model.t_center[i];
+    let op = sigmoid(model.opacity[i]) * (-(dt / model.t_scale[i].exp()).powi(2)).exp();
+    // 0/0 when Δt = 0 and e^s underflows: the Gaussian is at its temporal peak
+    let op = if op.is_nan() {
+        sigmoid(model.opacity[i])
+    } else {
+        op
+    };
+    if op < min_opacity {
+        return None;
+    }
+    let pos: [f32; 3] =
+        std::array::from_fn(|k| mu[k] + b[k] * dt + b[3 + k] * dt * dt + b[6 + k] * dt * dt * dt);
+    let mut r: [f32; 4] = std::array::from_fn(|k| q[k] + dt * w[k]);
+    let norm = r.iter().map(|v| v * v).sum::<f32>().sqrt();
+    if norm > 1e-12 {
+        for v in &mut r {
+            *v /= norm;
+        }
+    }
+    Some((pos, r, op))
+}
+
 /// Appends one Gaussian's row for `opts`; false (nothing appended) when the baked
 /// opacity is below the threshold.
 fn row(model: &Gaussians, i: usize, opts: &PlyOptions, out: &mut Vec<f32>) -> bool {
     let fd = model.appearance.feature_dim();
     let feat = &model.features[i * fd..(i + 1) * fd];
-    let rgb: [f32; 3] = match model.appearance {
-        Appearance::Lite => [feat[0], feat[1], feat[2]],
-        Appearance::Full => [sigmoid(feat[0]), sigmoid(feat[1]), sigmoid(feat[2])],
-    };
+    let rgb = base_rgb(model, i);
     let mu = &model.means[3 * i..3 * i + 3];
     let b = &model.motion[9 * i..9 * i + 9];
     let q = &model.rotation[4 * i..4 * i + 4];
@@ -142,30 +186,10 @@ fn row(model: &Gaussians, i: usize, opts: &PlyOptions, out: &mut Vec<f32>) -> bo
             [q[0], q[1], q[2], q[3]],
             model.opacity[i],
         ),
-        PlyMode::Baked { t, min_opacity } => {
-            let dt = t - model.t_center[i];
-            let op = sigmoid(model.opacity[i]) * (-(dt / model.t_scale[i].exp()).powi(2)).exp();
-            // 0/0 when Δt = 0 and e^s underflows: the Gaussian is at its temporal peak
-            let op = if op.is_nan() {
-                sigmoid(model.opacity[i])
-            } else {
-                op
-            };
-            if op < min_opacity {
-                return false;
-            }
-            let pos: [f32; 3] = std::array::from_fn(|k| {
-                mu[k] + b[k] * dt + b[3 + k] * dt * dt + b[6 + k] * dt * dt * dt
-            });
-            let mut r: [f32; 4] = std::array::from_fn(|k| q[k] + dt * w[k]);
-            let norm = r.iter().map(|v| v * v).sum::<f32>().sqrt();
-            if norm > 1e-12 {
-                for v in &mut r {
-                    *v /= norm;
-                }
-            }
-            (pos, r, logit(op))
-        }
+        PlyMode::Baked { t, min_opacity } => match baked_at(model, i, t, min_opacity) {
+            Some((pos, r, op)) => (pos, r, logit(op)),
+            None => return false,
+        },
     };
     out.extend_from_slice(&pos);
     out.extend_from_slice(&[0.0; 3]);

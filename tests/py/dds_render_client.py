@@ -13,6 +13,8 @@ import json
 import os
 import sys
 import time
+
+import numpy as np
 from dataclasses import dataclass
 
 from cyclonedds.core import Policy, Qos
@@ -138,6 +140,28 @@ class DiagnosticArray(IdlStruct, typename="diagnostic_msgs.msg.dds_.DiagnosticAr
     status: types.sequence[DiagnosticStatus]
 
 
+# sensor_msgs/msg/PointField and PointCloud2 (the node's /stitch4d/gaussians).
+@dataclass
+class PointField(IdlStruct, typename="sensor_msgs.msg.dds_.PointField_"):
+    name: str
+    offset: types.uint32
+    datatype: types.uint8
+    count: types.uint32
+
+
+@dataclass
+class PointCloud2(IdlStruct, typename="sensor_msgs.msg.dds_.PointCloud2_"):
+    header: Header
+    height: types.uint32
+    width: types.uint32
+    fields: types.sequence[PointField]
+    is_bigendian: bool
+    point_step: types.uint32
+    row_step: types.uint32
+    data: types.sequence[types.uint8]
+    is_dense: bool
+
+
 # The /stitch4d/render service in the Cyclone DDS request mapping (rmw_cyclonedds_cpp):
 # a {guid, seq} request id before the fields, echoed in the reply.
 @dataclass
@@ -233,6 +257,7 @@ def main():
     )
     st_r = DataReader(dp, Topic(dp, "rt/stitch4d/status", ReconStatus, qos=sqos), qos=sqos)
     diag_r = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray, qos=sqos), qos=sqos)
+    cloud_r = DataReader(dp, Topic(dp, "rt/stitch4d/gaussians", PointCloud2, qos=sqos), qos=sqos)
 
     deadline = time.time() + a.timeout
     step, frames, last = -1, -1, None
@@ -302,6 +327,19 @@ def main():
         for st in d.status
     ]
     json.dump(diags, open(os.path.join(a.out, "diagnostics.json"), "w"), indent=1)
+    # the newest point cloud (published every 2 s): wait for one if none came yet
+    clouds, t_cloud = [], time.time() + 10.0
+    while not clouds and time.time() < t_cloud:
+        clouds = cloud_r.take(4)
+        time.sleep(0.05)
+    if clouds:
+        c = clouds[-1]
+        pts = np.frombuffer(bytes(c.data), dtype="<f4").reshape(-1, c.point_step // 4)
+        json.dump({"width": c.width, "point_step": c.point_step, "frame_id": c.header.frame_id,
+                   "fields": [[f.name, f.offset, f.datatype, f.count] for f in c.fields],
+                   "xyz_min": pts[:, :3].min(axis=0).tolist(), "xyz_max": pts[:, :3].max(axis=0).tolist(),
+                   "opacity_min": float(pts[:, 4].min()), "opacity_max": float(pts[:, 4].max())},
+                  open(os.path.join(a.out, "cloud.json"), "w"))
     if a.service_requests:
         sreqs = json.load(open(a.service_requests))
         sres = call_service(dp, qos, sreqs, a.out, deadline)

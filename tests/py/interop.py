@@ -27,7 +27,8 @@ PROJECT_TYPES = ["SceneInfo", "EvalView", "RenderRequest", "RenderResult", "Reco
 KNOWN = [
     "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "sensor_msgs/msg/Image",
     "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
-    "sensor_msgs/msg/RegionOfInterest", "geometry_msgs/msg/Point",
+    "sensor_msgs/msg/RegionOfInterest", "sensor_msgs/msg/PointField",
+    "sensor_msgs/msg/PointCloud2", "geometry_msgs/msg/Point",
     "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Pose", "geometry_msgs/msg/PoseStamped",
     "geometry_msgs/msg/Vector3", "geometry_msgs/msg/Transform",
     "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage",
