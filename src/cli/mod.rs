@@ -4,6 +4,7 @@
 pub mod bag;
 pub mod bench;
 pub mod bench_bridge;
+pub mod bench_ingest;
 pub mod bench_learn;
 pub mod bench_scene;
 pub mod bridge;
@@ -47,6 +48,7 @@ pub enum Command {
     BenchLearn(bench_learn::Args),
     BenchScene(bench_scene::Args),
     BenchBridge(bench_bridge::Args),
+    BenchIngest(bench_ingest::Args),
     Inspect(inspect::Args),
     Synth(synth::Args),
     Eval(eval::Args),
@@ -102,6 +104,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::BenchLearn(a) => bench_learn::run(a),
         Command::BenchScene(a) => bench_scene::run(a),
         Command::BenchBridge(a) => bench_bridge::run(a),
+        Command::BenchIngest(a) => bench_ingest::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),
