@@ -446,6 +446,90 @@ mod tests {
         ImageF32::from_vec(w, h, c, data).unwrap()
     }
 
+    /// The planar entry points (SSIM loss and its gradient) refuse every bad shape with
+    /// the right error: channel counts that differ, no channels, a zero width or height,
+    /// planes of the wrong length (the cases cargo-mutants found untested).
+    #[test]
+    fn planar_shapes_are_checked() {
+        let planes = |c: usize, n: usize| vec![vec![0.5f32; n]; c];
+        let ok = planes(3, 8);
+        assert!(ssim_planar(&ok, &ok, 4, 2).is_ok());
+        assert!(matches!(
+            ssim_planar(&ok, &planes(2, 8), 4, 2),
+            Err(MetricError::ShapeMismatch {
+                a: (4, 2, 3),
+                b: (4, 2, 2)
+            })
+        ));
+        let none: Vec<Vec<f32>> = Vec::new();
+        assert!(matches!(
+            ssim_planar(&none, &none, 4, 2),
+            Err(MetricError::Empty((4, 2, 0)))
+        ));
+        for (w, h) in [(0, 4), (4, 0)] {
+            let e = planes(3, 0);
+            assert!(
+                matches!(ssim_planar(&e, &e, w, h), Err(MetricError::Empty(_))),
+                "{w}x{h}"
+            );
+        }
+        // 6 = 4 + 2 and 2 = 4 / 2 samples: both wrong for 4×2
+        for n in [6, 2] {
+            let bad = planes(3, n);
+            assert!(
+                matches!(
+                    ssim_planar(&bad, &bad, 4, 2),
+                    Err(MetricError::BadLength { expected: 8, got }) if got == n
+                ),
+                "{n} samples"
+            );
+        }
+        let up = planes(3, 8);
+        assert!(ssim_backward_planar(&ok, &ok, &up, 4, 2).is_ok());
+        assert!(matches!(
+            ssim_backward_planar(&ok, &ok, &planes(3, 6), 4, 2),
+            Err(MetricError::BadLength {
+                expected: 8,
+                got: 6
+            })
+        ));
+        assert!(matches!(
+            ssim_backward_planar(&ok, &ok, &planes(1, 8), 4, 2),
+            Err(MetricError::ShapeMismatch { .. })
+        ));
+    }
+
+    /// The interleaved map and gradient of a 3-channel image are the planar results put
+    /// back pixel by pixel (with one channel any index mix-up would be invisible).
+    #[test]
+    fn interleaved_results_match_the_planar_core_channel_by_channel() {
+        let mut rng = Rng::new(41);
+        let (a, b, u) = (
+            random_image(13, 7, 3, &mut rng),
+            random_image(13, 7, 3, &mut rng),
+            random_image(13, 7, 3, &mut rng),
+        );
+        let (pa, pb, pu) = (planar::<f64>(&a), planar::<f64>(&b), planar::<f64>(&u));
+        let (_, map) = ssim_map(&a, &b).unwrap();
+        let (_, pmap) = ssim_planar(&pa, &pb, 13, 7).unwrap();
+        let grad = ssim_backward(&a, &b, &u).unwrap();
+        let pgrad = ssim_backward_planar(&pa, &pb, &pu, 13, 7).unwrap();
+        for p in 0..13 * 7 {
+            for c in 0..3 {
+                assert_eq!(
+                    map.data[p * 3 + c],
+                    pmap[c][p] as f32,
+                    "map pixel {p} channel {c}"
+                );
+                assert_eq!(
+                    grad.data[p * 3 + c],
+                    pgrad[c][p] as f32,
+                    "grad pixel {p} channel {c}"
+                );
+            }
+        }
+    }
+
     /// Direct 11×11 window sums with zero padding: the definition, O(n·121).
     fn ssim_brute(a: &ImageF32, b: &ImageF32) -> f64 {
         let g = ssim_taps();
