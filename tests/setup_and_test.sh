@@ -15,6 +15,8 @@ command -v cc >/dev/null 2>&1 || need_apt+=(build-essential)
 python3 -c "import ensurepip" >/dev/null 2>&1 || need_apt+=(python3-venv)
 # the DDS tests run in network namespaces of their own (unshare -n, then `ip link set lo up`)
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
+# `stitch4d launch` stops its nodes with kill(1) -INT
+type -P kill >/dev/null 2>&1 || need_apt+=(procps)  # the executable, not the shell builtin
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "== apt-get install ${need_apt[*]}"
   if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
