@@ -19,7 +19,10 @@ use stitch4d::eval::protocol::{read_eval_views, Condition};
 use stitch4d::method::read_scene;
 
 mod ros_common;
-use ros_common::{python, repo, request_json, score_renders, Req};
+use ros_common::{
+    assert_every_set_in, python, read_results, repo, request_json, result_by_id, score_renders,
+    write_requests, Req,
+};
 
 #[test]
 fn peer_render_requests_over_dds_return_the_scene() {
@@ -54,9 +57,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         truth: None,
     });
     let dir = tempfile::tempdir().unwrap();
-    let req_file = dir.path().join("requests.json");
-    let body: Vec<&str> = reqs.iter().map(|r| r.json.as_str()).collect();
-    std::fs::write(&req_file, format!("[{}]", body.join(",\n"))).unwrap();
+    let req_file = write_requests(dir.path(), &reqs);
     // Through the service: a 512×256 equirectangular panorama at camera 0 (a 393 KB reply,
     // many datagrams: the case RustDDS 0.15.1's service replies lose, see ros::render_topics).
     let c0 = &evals
@@ -111,24 +112,10 @@ fn peer_render_requests_over_dds_return_the_scene() {
         "the peer did not get every result ({st}); node log:\n{node_log}"
     );
     // the whole bag went through ingest, sync, depth and bridges into the engine
-    let status: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("status.json")).unwrap()).unwrap();
-    eprintln!("status when requests started: {status}");
-    assert_eq!(
-        status["frames_received"].as_u64(),
-        Some(scene.frames.len() as u64),
-        "{status}"
-    );
-    assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
-    let results: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_every_set_in(&out, scene.frames.len());
+    let results = read_results(&out);
     assert_eq!(results.len(), reqs.len());
-    let by_id = |id: u64| {
-        results
-            .iter()
-            .find(|r| r["id"].as_u64() == Some(id))
-            .unwrap_or_else(|| panic!("no result for request {id}"))
-    };
+    let by_id = |id: u64| result_by_id(&results, id);
     let bad = by_id(1000);
     assert_eq!(bad["status"].as_u64(), Some(1), "{bad}");
     assert!(

@@ -25,7 +25,10 @@ use stitch4d::msgs::convert::rgb8_image;
 use stitch4d::msgs::std_msgs::Header;
 
 mod ros_common;
-use ros_common::{python, repo, request_json, score_renders, Req};
+use ros_common::{
+    assert_every_set_in, our_log_lines, python, read_results, repo, request_json, result_by_id,
+    score_renders, write_requests, Req,
+};
 
 #[test]
 fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
@@ -80,9 +83,7 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
             truth: Some(e.image.clone()),
         });
     }
-    let req_file = dir.path().join("requests.json");
-    let body: Vec<&str> = reqs.iter().map(|r| r.json.as_str()).collect();
-    std::fs::write(&req_file, format!("[{}]", body.join(",\n"))).unwrap();
+    let req_file = write_requests(dir.path(), &reqs);
     let out = dir.path().join("out");
     let log = |n: &str| dir.path().join(format!("{n}.log"));
     let xml = repo().join("tests/py/cyclonedds-loopback.xml");
@@ -117,18 +118,8 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
     let logs = ["publisher", "launch"]
         .iter()
         .map(|n| {
-            let text = std::fs::read_to_string(log(n)).unwrap_or_default();
-            // our lines only (RustDDS warns about unreachable locators in a namespace)
-            let tail: Vec<&str> = text
-                .lines()
-                .filter(|l| {
-                    !l.contains("rustdds")
-                        && !l.contains("RtpsReaderProxy")
-                        && !l.contains("multicast")
-                })
-                .rev()
-                .take(15)
-                .collect();
+            let lines = our_log_lines(&log(n));
+            let tail: Vec<&str> = lines.iter().map(String::as_str).rev().take(15).collect();
             format!(
                 "--- {n} ---\n{}",
                 tail.into_iter().rev().collect::<Vec<_>>().join("\n")
@@ -140,15 +131,7 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
         st.success(),
         "the render peer did not get every result ({st}); logs:\n{logs}"
     );
-    let status: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("status.json")).unwrap()).unwrap();
-    eprintln!("status when requests started: {status}");
-    assert_eq!(
-        status["frames_received"].as_u64(),
-        Some(scene.frames.len() as u64),
-        "{status}"
-    );
-    assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
+    let status = assert_every_set_in(&out, scene.frames.len());
     let launch_log = std::fs::read_to_string(log("launch")).unwrap();
     // cam1's peer also sent 4 broken frames (encoding, short data, not 2:1, a duplicate
     // stamp): refused with the reason, nothing else lost
@@ -171,15 +154,9 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
     let rc = std::fs::read_to_string(log("launch_rc")).unwrap();
     assert_eq!(rc.trim(), "0", "launch exit status; logs:\n{logs}");
     assert!(launch_log.contains("suite stopped"), "{logs}");
-    let results: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let results = read_results(&out);
     assert_eq!(results.len(), reqs.len());
-    let by_id = |id: u64| {
-        results
-            .iter()
-            .find(|r| r["id"].as_u64() == Some(id))
-            .unwrap_or_else(|| panic!("no result for request {id}"))
-    };
+    let by_id = |id: u64| result_by_id(&results, id);
     let (mean, black) = score_renders(&reqs, &by_id, &out);
     let lat = status["latency_ms"].as_f64().unwrap_or(f64::NAN);
     eprintln!(
@@ -256,9 +233,7 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
             truth: Some(e.image.clone()),
         })
         .collect();
-    let req_file = dir.path().join("requests.json");
-    let body: Vec<&str> = reqs.iter().map(|r| r.json.as_str()).collect();
-    std::fs::write(&req_file, format!("[{}]", body.join(",\n"))).unwrap();
+    let req_file = write_requests(dir.path(), &reqs);
     let out = dir.path().join("out");
     let log = |n: &str| dir.path().join(format!("{n}.log"));
     let exe = env!("CARGO_BIN_EXE_stitch4d");
@@ -283,15 +258,7 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
         .args(["-n", "sh", "-c", &script])
         .status()
         .expect("unshare (util-linux) must exist");
-    let ours = |n: &str| {
-        let text = std::fs::read_to_string(log(n)).unwrap_or_default();
-        text.lines()
-            .filter(|l| {
-                !l.contains("rustdds") && !l.contains("RtpsReaderProxy") && !l.contains("multicast")
-            })
-            .collect::<Vec<_>>()
-            .join("\n")
-    };
+    let ours = |n: &str| our_log_lines(&log(n)).join("\n");
     let logs = format!(
         "--- replay ---\n{}\n--- launch ---\n{}",
         ours("replay"),
@@ -305,22 +272,9 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
         logs.contains("replay done: 40 messages published"),
         "{logs}"
     );
-    let status: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("status.json")).unwrap()).unwrap();
-    assert_eq!(
-        status["frames_received"].as_u64(),
-        Some(scene.frames.len() as u64),
-        "{status}"
-    );
-    assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
-    let results: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
-    let by_id = |id: u64| {
-        results
-            .iter()
-            .find(|r| r["id"].as_u64() == Some(id))
-            .unwrap_or_else(|| panic!("no result for request {id}"))
-    };
+    assert_every_set_in(&out, scene.frames.len());
+    let results = read_results(&out);
+    let by_id = |id: u64| result_by_id(&results, id);
     let (mean, black) = score_renders(&reqs, &by_id, &out);
     eprintln!(
         "bag replayed into the launched suite: mean PSNR {mean:.2} dB over {} seen views (black {black:.2} dB)",

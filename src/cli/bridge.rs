@@ -119,8 +119,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             for ev in stage.push(frame) {
                 let StageEvent::Set(set) = ev else { continue };
-                let plan = stage.plan().map(|p| p.bridges.clone()).unwrap_or_default();
-                match frame_set_msg(&set, &a.cameras, &plan) {
+                let plan = stage.plan().map_or(&[][..], |p| &p.bridges);
+                match frame_set_msg(&set, &a.cameras, plan) {
                     Ok(m) => match out.publish(Wire(m)) {
                         Ok(()) => published += 1,
                         Err(e) => tracing::warn!("frame set {} not published: {e}", set.index),

@@ -222,14 +222,19 @@ impl BridgeStage {
         }
         let first = *self.first_stamp.get_or_insert(stamp);
         let index = self.next_index;
-        let images = SetImages {
-            cameras: members.iter().map(|m| m.camera).collect(),
+        let mut images = SetImages {
+            cameras: Vec::with_capacity(members.len()),
             // seconds since the first set: carried to a temporal synthesizer only; the
             // reconstruction node maps stamps to model time itself
             time: (stamp.saturating_sub(first)) as f32 * 1e-9,
-            rgb: members.iter().map(|m| m.rgb.clone()).collect(),
-            masks: members.iter().map(|m| m.mask.clone()).collect(),
+            rgb: Vec::with_capacity(members.len()),
+            masks: Vec::with_capacity(members.len()),
         };
+        for m in members {
+            images.cameras.push(m.camera);
+            images.rgb.push(m.rgb);
+            images.masks.push(m.mask);
+        }
         let err = |e: MethodError| format!("set {index} at {stamp} ns: {e}");
         let depth = set_depth(plan, &images, index as usize, self.depth.as_ref()).map_err(err)?;
         let bridges = set_bridges(plan, &images, &depth, self.synth.as_ref()).map_err(err)?;

@@ -339,12 +339,12 @@ pub fn prepare_bag_feed(bag: &Path, cfg: &ReconNodeConfig) -> Result<BagFeed, Me
 /// handed to its cameras' ingest at `f / rate_fps` seconds; prepared sets come out of the
 /// returned receiver. Both threads end when `stop` is set or the bag is done.
 fn spawn_replay_chain(
-    scene: &SceneFrames,
+    scene: SceneFrames,
     cfg: &ReconNodeConfig,
     stop: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
 ) -> std::io::Result<mpsc::Receiver<PreparedSet>> {
-    let frames: Vec<_> = scene.frames.clone();
+    let frames = scene.frames;
     let ncam = frames.first().map_or(0, |f| f.cameras.len());
     let names: Vec<String> = (0..ncam).map(|c| format!("cam{c}")).collect();
     // Bag stamps are exact and evenly spaced: the smallest gap tells the policy when a
@@ -453,14 +453,14 @@ pub fn run_bag_feed(
 ) -> Result<Engine<CpuBackend<f32>>, ReconError> {
     let chain_stop = Arc::new(AtomicBool::new(false));
     let dropped = Arc::new(AtomicU64::new(0));
-    let sets = spawn_replay_chain(&feed.scene, cfg, chain_stop.clone(), dropped.clone())
-        .map_err(|e| ReconError::Config(format!("starting the replay: {e}")))?;
     let stamps: Vec<i64> = feed
         .scene
         .frames
         .iter()
         .map(|f| f.stamp_ns as i64)
         .collect();
+    let sets = spawn_replay_chain(feed.scene, cfg, chain_stop.clone(), dropped.clone())
+        .map_err(|e| ReconError::Config(format!("starting the replay: {e}")))?;
     let t0 = Instant::now();
     let rate = cfg.rate_fps;
     // latency: from the frame's replay time to its arrival here (ingest, sync, depth and

@@ -92,3 +92,51 @@ pub fn score_renders<'a>(
     let n = psnrs.len() as f64;
     (psnrs.iter().sum::<f64>() / n, black.iter().sum::<f64>() / n)
 }
+
+/// Writes the requests as the JSON list the render peer reads; returns its path.
+pub fn write_requests(dir: &Path, reqs: &[Req]) -> PathBuf {
+    let file = dir.join("requests.json");
+    let body: Vec<&str> = reqs.iter().map(|r| r.json.as_str()).collect();
+    std::fs::write(&file, format!("[{}]", body.join(",\n"))).unwrap();
+    file
+}
+
+/// A node log's own lines (RustDDS warns about unreachable locators in a namespace).
+pub fn our_log_lines(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| {
+            !l.contains("rustdds") && !l.contains("RtpsReaderProxy") && !l.contains("multicast")
+        })
+        .map(str::to_string)
+        .collect()
+}
+
+/// The status the peer saw when it started its requests: every one of `frames` sets in
+/// the model and none dropped.
+pub fn assert_every_set_in(out: &Path, frames: usize) -> serde_json::Value {
+    let status: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("status.json")).unwrap()).unwrap();
+    eprintln!("status when requests started: {status}");
+    assert_eq!(
+        status["frames_received"].as_u64(),
+        Some(frames as u64),
+        "{status}"
+    );
+    assert_eq!(status["frames_dropped"].as_u64(), Some(0), "{status}");
+    status
+}
+
+/// The peer's results (results.json).
+pub fn read_results(out: &Path) -> Vec<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap()
+}
+
+/// The result of request `id`.
+pub fn result_by_id(results: &[serde_json::Value], id: u64) -> &serde_json::Value {
+    results
+        .iter()
+        .find(|r| r["id"].as_u64() == Some(id))
+        .unwrap_or_else(|| panic!("no result for request {id}"))
+}
