@@ -13,9 +13,6 @@ mod bag_common;
 use bag_common::*;
 use serde_json::{json, Value};
 use std::collections::HashMap;
-use std::io::Write;
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
 use stitch4d::bag::scene_bag::SceneBagWriter;
 use stitch4d::bag::{info, BagReader, Qos, WriterOptions};
 use stitch4d::msgs::convert::{compressed_to_rgb, image_to_rgb};
@@ -24,45 +21,6 @@ use stitch4d::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use stitch4d::msgs::std_msgs::Header;
 use stitch4d::msgs::stitch4d::{EvalView, SceneInfo};
 use stitch4d::msgs::{msgdef, RosMessage, KNOWN_TYPES};
-
-fn python() -> PathBuf {
-    let p = std::env::var_os("STITCH4D_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
-    assert!(
-        p.exists(),
-        "Python interpreter {} not found: run `bash tests/py/setup_venv.sh` (or set \
-         STITCH4D_PYTHON; `cargo test -- --skip peer_` opts out of every Python-peer test \
-         visibly)",
-        p.display()
-    );
-    p
-}
-
-fn run_py(py: &PathBuf, args: &[&str], stdin: Option<&str>) -> Value {
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/py/interop.py");
-    let mut child = Command::new(py)
-        .arg(script)
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    {
-        let mut si = child.stdin.take().unwrap();
-        if let Some(s) = stdin {
-            si.write_all(s.as_bytes()).unwrap();
-        }
-    }
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "interop.py {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
 
 fn pose_vec(p: &stitch4d::msgs::geometry_msgs::Pose) -> Value {
     let (a, q) = (&p.position, &p.orientation);

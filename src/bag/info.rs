@@ -93,7 +93,13 @@ pub fn info(path: impl AsRef<Path>) -> Result<BagInfo, BagError> {
     let shown = path.display().to_string();
     // Validate the magic first so garbage gets the same error as from the reader.
     drop(BagReader::open(path)?);
-    if let Some(sum) = mcap_io::read_summary(path) {
+    // A rosbag2 directory of one file reads that file's summary; split bags are scanned.
+    let files = super::rosbag2::storage_files(path)?;
+    let summary = match files.as_slice() {
+        [one] => mcap_io::read_summary(one),
+        _ => None,
+    };
+    if let Some(sum) = summary {
         let schema: BTreeMap<u16, String> = sum
             .schemas
             .iter()

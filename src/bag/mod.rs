@@ -27,6 +27,7 @@ pub mod ground_truth;
 pub mod info;
 pub(crate) mod mcap_io;
 pub mod reader;
+pub mod rosbag2;
 pub mod scene_bag;
 pub mod writer;
 
@@ -36,6 +37,7 @@ pub use writer::{BagWriter, WriterOptions};
 
 use crate::geometry::GeometryError;
 use crate::msgs::{DecodeError, ImageDecodeError};
+use std::path::Path;
 
 /// Errors of bag I/O. Message-level variants name the topic and the message's 0-based index
 /// within that topic.
@@ -117,6 +119,12 @@ pub enum BagError {
     /// Occurs when a bag does not follow the scene-bag layout.
     #[error("{0}")]
     Layout(String),
+}
+
+/// Whether a bag path names a rosbag2 directory to write (anything not ending in `.mcap`)
+/// rather than a bare MCAP file.
+pub fn writes_directory(path: &Path) -> bool {
+    path.extension().is_none_or(|e| e != "mcap")
 }
 
 /// ROS 2 reliability policy.

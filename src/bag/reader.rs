@@ -134,14 +134,18 @@ struct ChannelInfo {
     type_name: Arc<str>,
     schema_encoding: Arc<str>,
     wanted: bool,
-    count: u64,
 }
 
 type Filter = Box<dyn Fn(&str) -> bool + Send>;
 
-/// Streaming reader over one bag file.
+/// Streaming reader over one bag: an MCAP file, or the MCAP files of a rosbag2 directory
+/// one after the other (`super::rosbag2::storage_files`).
 pub struct BagReader {
     stream: RecordStream,
+    /// Storage files still to read (split bags), in order.
+    rest: VecDeque<std::path::PathBuf>,
+    /// Messages per topic so far, over all files (what `RawMessage::index` counts).
+    topic_counts: HashMap<Arc<str>, u64>,
     schemas: HashMap<u16, (Arc<str>, Arc<str>)>,
     channels: HashMap<u16, ChannelInfo>,
     queue: VecDeque<RawMessage>,
@@ -153,10 +157,16 @@ pub struct BagReader {
 }
 
 impl BagReader {
-    /// Opens a bag reading every topic.
+    /// Opens a bag (an MCAP file or a rosbag2 directory) reading every topic.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        let mut rest: VecDeque<_> = super::rosbag2::storage_files(path.as_ref())?.into();
+        let first = rest.pop_front().ok_or_else(|| {
+            BagError::Layout(format!("{}: no storage files", path.as_ref().display()))
+        })?;
         Ok(Self {
-            stream: RecordStream::open(path.as_ref())?,
+            stream: RecordStream::open(&first)?,
+            rest,
+            topic_counts: HashMap::new(),
             schemas: HashMap::new(),
             channels: HashMap::new(),
             queue: VecDeque::new(),
@@ -254,17 +264,17 @@ impl BagReader {
                         type_name,
                         schema_encoding: enc,
                         wanted,
-                        count: 0,
                     },
                 );
             }
             Record::Message { header, data } => {
                 let ch = self
                     .channels
-                    .get_mut(&header.channel_id)
+                    .get(&header.channel_id)
                     .ok_or_else(|| format!("message on undefined channel {}", header.channel_id))?;
-                let index = ch.count;
-                ch.count += 1;
+                let count = self.topic_counts.entry(ch.topic.clone()).or_insert(0);
+                let index = *count;
+                *count += 1;
                 if ch.wanted {
                     self.queue.push_back(RawMessage {
                         topic: ch.topic.clone(),
@@ -314,13 +324,12 @@ impl BagReader {
     fn fill(&mut self) -> Result<(), BagError> {
         while self.queue.is_empty() && !self.done {
             match self.stream.next()? {
-                Step::End => self.done = true,
+                Step::End => self.next_file()?,
                 Step::Truncated {
                     offset,
                     opcode,
                     declared,
                 } => {
-                    self.done = true;
                     let len = self.stream.file_len();
                     match opcode {
                         None if offset == len => {
@@ -352,6 +361,8 @@ impl BagReader {
                             ));
                         }
                     }
+                    // a damaged file of a split bag: the next one is still read
+                    self.next_file()?;
                 }
                 Step::Record { opcode, offset } => match opcode {
                     op::CHUNK => {
@@ -373,6 +384,22 @@ impl BagReader {
                     _ => {}
                 },
             }
+        }
+        Ok(())
+    }
+}
+
+impl BagReader {
+    /// Moves on to the next storage file of a split bag, or marks the bag done. Channel
+    /// and schema ids are per file; per-topic message indexes go on counting.
+    fn next_file(&mut self) -> Result<(), BagError> {
+        match self.rest.pop_front() {
+            Some(p) => {
+                self.stream = RecordStream::open(&p)?;
+                self.schemas.clear();
+                self.channels.clear();
+            }
+            None => self.done = true,
         }
         Ok(())
     }

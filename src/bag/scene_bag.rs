@@ -121,7 +121,11 @@ impl SceneBagWriter {
         info: &SceneInfo,
         opts: &WriterOptions,
     ) -> Result<Self, BagError> {
-        let mut bag = BagWriter::create_with(path, opts)?;
+        let mut bag = if crate::bag::writes_directory(path.as_ref()) {
+            BagWriter::create_rosbag2_dir(path, opts)?
+        } else {
+            BagWriter::create_with(path, opts)?
+        };
         bag.add_topic::<SceneInfo>(SCENE_INFO_TOPIC, &Qos::LATCHED)?;
         for i in 0..info.num_cameras as usize {
             bag.add_topic::<Image>(&image_topic(i), &Qos::DEFAULT)?;
@@ -172,16 +176,29 @@ impl SceneBagWriter {
         pose: &Pose,
     ) -> Result<(), BagError> {
         self.check_cam(cam)?;
-        let topic = image_topic(cam);
         let img = rgb8_image(Header::new(stamp_ns, camera_name(cam)), rgb).map_err(|source| {
             BagError::Image {
-                topic: topic.clone(),
+                topic: image_topic(cam),
                 index: 0,
                 source,
             }
         })?;
+        self.write_camera_image(cam, stamp_ns, img, pose)
+    }
+
+    /// [`Self::write_camera`] with an encoded image (its header is set to the camera's
+    /// frame and `stamp_ns`).
+    pub fn write_camera_image(
+        &mut self,
+        cam: usize,
+        stamp_ns: u64,
+        mut img: Image,
+        pose: &Pose,
+    ) -> Result<(), BagError> {
+        self.check_cam(cam)?;
+        img.header = Header::new(stamp_ns, camera_name(cam));
         self.advance(stamp_ns)?;
-        self.bag.write(&topic, stamp_ns, &img)?;
+        self.bag.write(&image_topic(cam), stamp_ns, &img)?;
         let ps = PoseStamped {
             header: Header::new(stamp_ns, WORLD_FRAME),
             pose: geometry_msgs::Pose::from(pose),

@@ -35,6 +35,9 @@ struct Topic {
     channel: u16,
     type_name: &'static str,
     count: u32,
+    qos_yaml: String,
+    /// Messages written (not wrapping, unlike the MCAP sequence).
+    total: u64,
 }
 
 /// A rosbag2 MCAP writer with typed topics.
@@ -44,6 +47,10 @@ pub struct BagWriter {
     tmp: PathBuf,
     schemas: HashMap<&'static str, u16>,
     topics: HashMap<String, Topic>,
+    /// Set when writing a rosbag2 directory: `metadata.yaml` goes there on `finish`.
+    rosbag2_dir: Option<PathBuf>,
+    /// First and last log time written (ns).
+    span: Option<(u64, u64)>,
 }
 
 fn tmp_path(path: &Path) -> PathBuf {
@@ -88,7 +95,37 @@ impl BagWriter {
             tmp,
             schemas: HashMap::new(),
             topics: HashMap::new(),
+            rosbag2_dir: None,
+            span: None,
         })
+    }
+
+    /// Creates a rosbag2 directory `dir` (it must not exist, or be empty) holding
+    /// `DIR_NAME_0.mcap` and, on `finish()`, the `metadata.yaml` that `ros2 bag play`
+    /// (Humble included) needs. `finish()` returns the directory.
+    pub fn create_rosbag2_dir(
+        dir: impl AsRef<Path>,
+        opts: &WriterOptions,
+    ) -> Result<Self, BagError> {
+        let dir = dir.as_ref().to_path_buf();
+        let io = |source| BagError::Io {
+            path: dir.display().to_string(),
+            source,
+        };
+        if dir.exists() {
+            let mut entries = std::fs::read_dir(&dir).map_err(io)?;
+            if entries.next().is_some() {
+                return Err(BagError::Layout(format!(
+                    "{} exists and is not empty: a rosbag2 directory is written into a new folder",
+                    dir.display()
+                )));
+            }
+        } else {
+            std::fs::create_dir_all(&dir).map_err(io)?;
+        }
+        let mut w = Self::create_with(super::rosbag2::storage_path(&dir), opts)?;
+        w.rosbag2_dir = Some(dir);
+        Ok(w)
     }
 
     fn err(&self, source: mcap::McapError) -> BagError {
@@ -140,6 +177,8 @@ impl BagWriter {
                 channel,
                 type_name: T::TYPE,
                 count: 0,
+                qos_yaml: qos.to_yaml(),
+                total: 0,
             },
         );
         Ok(())
@@ -179,6 +218,11 @@ impl BagWriter {
             publish_time: log_time_ns,
         };
         t.count = t.count.wrapping_add(1);
+        t.total += 1;
+        self.span = Some(match self.span {
+            None => (log_time_ns, log_time_ns),
+            Some((a, b)) => (a.min(log_time_ns), b.max(log_time_ns)),
+        });
         let r = self.writer()?.write_to_known_channel(&header, cdr);
         r.map_err(|e| self.err(e))
     }
@@ -203,7 +247,34 @@ impl BagWriter {
             path: self.path.display().to_string(),
             source,
         })?;
-        Ok(self.path.clone())
+        let Some(dir) = self.rosbag2_dir.clone() else {
+            return Ok(self.path.clone());
+        };
+        let mut topics: Vec<super::rosbag2::TopicEntry> = self
+            .topics
+            .iter()
+            .map(|(name, t)| super::rosbag2::TopicEntry {
+                name: name.clone(),
+                type_name: t.type_name.to_string(),
+                qos_yaml: t.qos_yaml.clone(),
+                count: t.total,
+            })
+            .collect();
+        topics.sort_by(|a, b| a.name.cmp(&b.name));
+        let (start_ns, end_ns) = self.span.unwrap_or((0, 0));
+        let entry = super::rosbag2::FileEntry {
+            name: self
+                .path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            start_ns,
+            end_ns,
+            count: topics.iter().map(|t| t.count).sum(),
+            topics,
+        };
+        super::rosbag2::write_metadata(&dir, &entry)?;
+        Ok(dir)
     }
 }
 

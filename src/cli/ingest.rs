@@ -11,9 +11,11 @@ use crate::geometry::Pose;
 use crate::msgs::geometry_msgs::PoseStamped;
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 use crate::msgs::stitch4d::CameraFrame as CameraFrameMsg;
+use crate::msgs::tf2_msgs::TFMessage;
 use crate::nodes::frame_msgs::camera_frame_msg;
 use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig};
 use crate::ros::{self, wire::Wire};
+use crate::tf::StaticTree;
 
 /// One camera's ingest node: subscribes to the camera's image stream (best effort, as
 /// camera drivers publish), validates each panorama (equirectangular 2:1, fixed size,
@@ -23,8 +25,8 @@ use crate::ros::{self, wire::Wire};
 /// A refused frame is logged with the reason and counted; the node goes on.
 ///
 /// The pose comes from --pose-topic (geometry_msgs/msg/PoseStamped, the newest one
-/// received is used) or is fixed with --pose; a frame_id other than the rig's world
-/// frame is not transformed (tf lookups are not implemented yet).
+/// received is used; its frame_id is not transformed), else from --tf-frame (the chain of
+/// /tf_static transforms from --world-frame to that frame), else from --pose (fixed).
 ///
 ///   stitch4d ingest --name cam0 --index 0 --image-topic /cam0/image_raw \
 ///     --pose-topic /cam0/pose
@@ -54,6 +56,13 @@ pub struct Args {
     /// arrived).
     #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
     pub pose: Option<Pose>,
+    /// A /tf_static frame (tf2_msgs/msg/TFMessage, transient-local) whose pose in
+    /// --world-frame is the camera's.
+    #[arg(long)]
+    pub tf_frame: Option<String>,
+    /// The world frame of --tf-frame lookups.
+    #[arg(long, default_value = "world")]
+    pub world_frame: String,
     /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -83,8 +92,10 @@ pub fn parse_pose(s: &str) -> Result<Pose, String> {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    if a.pose_topic.is_none() && a.pose.is_none() {
-        anyhow::bail!("give --pose-topic or --pose: a camera without a pose cannot be used");
+    if a.pose_topic.is_none() && a.pose.is_none() && a.tf_frame.is_none() {
+        anyhow::bail!(
+            "give --pose-topic, --tf-frame or --pose: a camera without a pose cannot be used"
+        );
     }
     let dds = a.dds.config();
     let ctx = ros::context(&dds)?;
@@ -106,6 +117,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         )?),
         None => None,
     };
+    let tf_sub = match &a.tf_frame {
+        Some(_) => Some(ros::subscription::<TFMessage>(
+            &mut node,
+            "/tf_static",
+            &ros::reliable_qos(16).durability(ros2_client::qos::Durability::TransientLocal),
+        )?),
+        None => None,
+    };
+    let mut tree = StaticTree::default();
     let out = ros::publisher::<CameraFrameMsg>(
         &mut node,
         ros::CAMERA_FRAMES_TOPIC,
@@ -128,6 +148,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (mut published, t0) = (0u64, Instant::now());
     let mut last_log = Instant::now();
     let mut pose: Option<Pose> = None;
+    let mut topic_pose = false;
     let mut pending: Vec<Frame> = Vec::new();
     let mut lost_waiting = 0u64;
     let publish = |frames: Vec<CameraFrame>, published: &mut u64| {
@@ -146,8 +167,34 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         if let Some(sub) = &poses {
             for p in ros::take_all::<PoseStamped>(sub, "pose topic", &malformed) {
                 match p.pose.to_pose() {
-                    Ok(q) => pose = Some(q),
+                    Ok(q) => {
+                        pose = Some(q);
+                        topic_pose = true;
+                    }
                     Err(e) => tracing::warn!("camera {}: pose refused: {e}", a.name),
+                }
+            }
+        }
+        if let (Some(sub), Some(frame)) = (&tf_sub, &a.tf_frame) {
+            let msgs = ros::take_all::<TFMessage>(sub, "/tf_static", &malformed);
+            for m in &msgs {
+                for r in tree.insert(m) {
+                    tracing::warn!("camera {}: /tf_static {r}", a.name);
+                }
+            }
+            // a pose topic, once heard, wins over the static tree
+            if !msgs.is_empty() && !topic_pose {
+                match tree.lookup(&a.world_frame, frame) {
+                    Ok(p) => {
+                        if pose.is_none() {
+                            tracing::info!(
+                                "camera {}: pose from /tf_static frame {frame:?}",
+                                a.name
+                            );
+                        }
+                        pose = Some(p);
+                    }
+                    Err(e) => tracing::debug!("camera {}: {e}", a.name),
                 }
             }
         }

@@ -28,6 +28,10 @@ pub struct LaunchConfig {
     /// Method (default `stitch4d`).
     #[serde(default = "default_method")]
     pub method: MethodKind,
+    /// The world frame of the rig: `/tf_static` chains of cameras with a `tf_frame` must
+    /// end here (default `world`).
+    #[serde(default = "default_world_frame")]
+    pub world_frame: String,
     /// The cameras in rig order (at least one).
     pub cameras: Vec<CameraConfig>,
     #[serde(default)]
@@ -41,6 +45,9 @@ fn default_profile() -> Profile {
 }
 fn default_method() -> MethodKind {
     MethodKind::Stitch4d
+}
+fn default_world_frame() -> String {
+    "world".into()
 }
 
 /// One camera.
@@ -56,6 +63,10 @@ pub struct CameraConfig {
     /// `geometry_msgs/msg/PoseStamped` topic with its body pose, camera-to-world.
     #[serde(default)]
     pub pose_topic: Option<String>,
+    /// A `/tf_static` frame whose transform chain up to `world_frame` is the camera's
+    /// pose (used when there is no pose topic, or until its first message).
+    #[serde(default)]
+    pub tf_frame: Option<String>,
     /// A fixed pose `[x, y, z, qx, qy, qz, qw]` (camera-to-world) instead of, or until, a
     /// pose topic.
     #[serde(default)]
@@ -162,11 +173,24 @@ impl LaunchConfig {
                     c.image_topic
                 ));
             }
-            if c.pose_topic.is_none() && c.pose.is_none() {
+            if c.pose_topic.is_none() && c.pose.is_none() && c.tf_frame.is_none() {
                 return Err(format!(
-                    "cameras[{i}] ({}): give pose_topic or pose",
+                    "cameras[{i}] ({}): give pose_topic, tf_frame or pose",
                     c.name
                 ));
+            }
+            if let Some(t) = &c.pose_topic {
+                if !t.starts_with('/') {
+                    return Err(format!(
+                        "cameras[{i}].pose_topic {t:?} must be absolute (start with /)"
+                    ));
+                }
+            }
+            if c.tf_frame
+                .as_deref()
+                .is_some_and(|f| f.trim_start_matches('/').is_empty())
+            {
+                return Err(format!("cameras[{i}].tf_frame must name a frame"));
             }
             if let Some(p) = c.pose {
                 crate::geometry::Pose::try_from_parts([p[3], p[4], p[5], p[6]], [p[0], p[1], p[2]])
@@ -224,6 +248,14 @@ impl LaunchConfig {
             }
             if let Some(t) = &c.pose_topic {
                 args.extend(["--pose-topic".to_string(), t.clone()]);
+            }
+            if let Some(f) = &c.tf_frame {
+                args.extend([
+                    "--tf-frame".to_string(),
+                    f.clone(),
+                    "--world-frame".into(),
+                    self.world_frame.clone(),
+                ]);
             }
             if let Some(p) = c.pose {
                 let s: Vec<String> = p.iter().map(|v| v.to_string()).collect();
@@ -469,7 +501,15 @@ bridge:
         );
         bad(
             &TWO.replace("    pose_topic: /cam0/pose\n", ""),
-            "give pose_topic or pose",
+            "give pose_topic, tf_frame or pose",
+        );
+        bad(
+            &TWO.replace("pose_topic: /cam0/pose", "pose_topic: cam0/pose"),
+            "cameras[0].pose_topic",
+        );
+        bad(
+            &TWO.replace("pose_topic: /cam0/pose", "tf_frame: /"),
+            "cameras[0].tf_frame",
         );
         bad(
             &TWO.replace("[10, 0, 2.5, 0, 0, 0, 1]", "[10, 0, 2.5, 0, 0, 0, 3]"),
@@ -500,9 +540,16 @@ bridge:
                     "{}: loopback only",
                     p.display()
                 );
+                // every node's arguments parse with its subcommand's own parser
+                for node in cfg.nodes() {
+                    let mut argv = vec!["stitch4d".to_string()];
+                    argv.extend(node.args.iter().cloned());
+                    <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
+                        .unwrap_or_else(|e| panic!("{}: {}: {e}", p.display(), node.name));
+                }
                 n += 1;
             }
         }
-        assert!(n >= 1);
+        assert!(n >= 2);
     }
 }

@@ -57,9 +57,7 @@ pub struct IngestConfig {
 pub struct CameraIngest {
     cfg: IngestConfig,
     masks: Option<CausalMasks>,
-    /// (width, height) of the stream, fixed by its first frame.
-    size: Option<(usize, usize)>,
-    last_stamp: Option<i64>,
+    check: FrameCheck,
     /// Frames waiting for their mask (the first two), oldest first.
     waiting: VecDeque<(i64, Pose, ImageF32)>,
     refused: u64,
@@ -68,10 +66,9 @@ pub struct CameraIngest {
 impl CameraIngest {
     pub fn new(cfg: IngestConfig) -> Self {
         Self {
+            check: FrameCheck::new(cfg.fixed_pose),
             cfg,
             masks: None,
-            size: None,
-            last_stamp: None,
             waiting: VecDeque::new(),
             refused: 0,
         }
@@ -116,7 +113,7 @@ impl CameraIngest {
         rgb: ImageF32,
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
-        let checked = self.validate(stamp_ns, &rgb, pose);
+        let checked = self.check.accept(stamp_ns, &rgb, pose);
         let pose = self.check(checked)?;
         let masks = match &mut self.masks {
             Some(m) => m,
@@ -138,8 +135,6 @@ impl CameraIngest {
                 camera: self.cfg.name.clone(),
                 source,
             })?;
-        self.size = Some((rgb.width, rgb.height));
-        self.last_stamp = Some(stamp_ns);
         self.waiting.push_back((stamp_ns, pose, rgb));
         let n = ready.len().min(self.waiting.len());
         Ok(ready
@@ -166,6 +161,43 @@ impl CameraIngest {
                 detail,
             }
         })
+    }
+}
+
+/// The checks every camera frame passes before use, live and offline (the recording
+/// import runs the same ones): stamps strictly increasing per camera, a 2:1
+/// equirectangular RGB panorama of a fixed size, finite pixels, a finite unit-quaternion
+/// pose (or the configured fixed pose).
+#[derive(Clone, Debug, Default)]
+pub struct FrameCheck {
+    /// The pose used when a frame brings none.
+    pub fixed_pose: Option<Pose>,
+    /// (width, height) of the stream, fixed by its first accepted frame.
+    size: Option<(usize, usize)>,
+    last_stamp: Option<i64>,
+}
+
+impl FrameCheck {
+    pub fn new(fixed_pose: Option<Pose>) -> Self {
+        Self {
+            fixed_pose,
+            size: None,
+            last_stamp: None,
+        }
+    }
+
+    /// Checks a frame; an accepted frame becomes the stream's newest (its stamp and size
+    /// are what the next frame is held to). Returns the pose to use.
+    pub fn accept(
+        &mut self,
+        stamp_ns: i64,
+        rgb: &ImageF32,
+        pose: Option<Pose>,
+    ) -> Result<Pose, String> {
+        let pose = self.validate(stamp_ns, rgb, pose)?;
+        self.size = Some((rgb.width, rgb.height));
+        self.last_stamp = Some(stamp_ns);
+        Ok(pose)
     }
 
     /// The frame's pose, or why the frame is refused.
@@ -210,7 +242,7 @@ impl CameraIngest {
         if rgb.data.iter().any(|v| !v.is_finite()) {
             return Err("panorama has non-finite pixel values".into());
         }
-        let pose = pose.or(self.cfg.fixed_pose).ok_or_else(|| {
+        let pose = pose.or(self.fixed_pose).ok_or_else(|| {
             "no pose: the frame brings none and the config gives no fixed pose".to_string()
         })?;
         // the one validation of poses from outside (finite, unit quaternion, renormalised)

@@ -2,7 +2,11 @@
 #![allow(dead_code, clippy::unwrap_used)]
 
 use glam::{DQuat, DVec3};
+use serde_json::Value;
+use std::io::Write;
 use std::path::Path;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
 use stitch4d::bag::scene_bag::SceneBagWriter;
 use stitch4d::bag::WriterOptions;
 use stitch4d::geometry::Pose;
@@ -85,4 +89,45 @@ pub fn write_scene(path: &Path, cams: usize, frames: usize, opts: &WriterOptions
         }
     }
     w.finish().unwrap();
+}
+
+/// The Python interpreter of the peers: `$STITCH4D_PYTHON`, default `<repo>/.venv/bin/python`.
+/// Missing → the test fails with a hint (no silent skip).
+pub fn python() -> PathBuf {
+    let p = std::env::var_os("STITCH4D_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
+    assert!(
+        p.exists(),
+        "Python interpreter {} not found: run `bash tests/py/setup_venv.sh` (or set \
+         STITCH4D_PYTHON; `cargo test -- --skip peer_` opts out of every Python-peer test \
+         visibly)",
+        p.display()
+    );
+    p
+}
+
+pub fn run_py(py: &PathBuf, args: &[&str], stdin: Option<&str>) -> Value {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/py/interop.py");
+    let mut child = Command::new(py)
+        .arg(script)
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        let mut si = child.stdin.take().unwrap();
+        if let Some(s) = stdin {
+            si.write_all(s.as_bytes()).unwrap();
+        }
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "interop.py {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
 }

@@ -8,6 +8,11 @@ Subcommands (all print one JSON document on stdout):
   serialize        read field values (JSON) on stdin, print rosbags' CDR bytes (hex) of
                    SceneInfo and EvalView
   msgdefs          print rosbags' generate_msgdef text of every type stitch4d mirrors
+  record SCENE OUTDIR
+                   write, as `ros2 bag record` of two real cameras would, a rosbag2 MCAP
+                   directory from a scene bag's camera images (standard types only, no
+                   /scene/info; see record() for what is in it)
+  readdir DIR      read a rosbag2 directory with rosbags' Reader (its metadata.yaml)
 
 stitch4d types are registered from msgs/msg/*.msg, the same files the Rust code includes.
 """
@@ -171,6 +176,140 @@ def write(outdir):
     json.dump({"files": mcaps, "frames": written}, sys.stdout)
 
 
+def quat_mul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def record(scene, outdir):
+    """A recording of the scene bag's two cameras as real drivers and `ros2 bag record`
+    would leave it:
+    - camera "front" (scene cam0): sensor_msgs/Image bgr8 on /front/image_raw, stamps
+      jittered by -4..+4 ms; its pose on /front/pose (PoseStamped, 1 Hz), the first one
+      received only after the camera's second image;
+    - camera "back" (scene cam1): sensor_msgs/CompressedImage png on
+      /back/image_raw/compressed, stamps 3.3 ms late plus jitter; its pose only in
+      /tf_static as world -> back_mast (translation) -> back_cam (1 m up, the rotation);
+    - one bad frame (half size) of front between frames 4 and 5, and frame 6 of back
+      delivered twice (same stamp);
+    - every message logged 20 ms after its stamp (receive time), in log-time order;
+    - stamps moved to wall-clock time (the scene's start at 1.7e9 s).
+    Prints the stamps and poses used (JSON)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = typestore()
+    T = ts.types
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    frames = {}
+    with AnyReader([Path(scene)], default_typestore=ts) as reader:
+        conns = [c for c in reader.connections
+                 if c.topic in ("/cam0/image_raw", "/cam1/image_raw", "/cam0/pose", "/cam1/pose")]
+        for conn, t, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            cam = int(conn.topic[4])
+            ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            f = frames.setdefault(ns, {})
+            if conn.topic.endswith("image_raw"):
+                f[cam] = (m.width, m.height, bytes(m.data))
+            else:
+                p = m.pose
+                f[f"pose{cam}"] = ((p.position.x, p.position.y, p.position.z),
+                                   (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w))
+    # wall-clock stamps as a live recording has (the scene bag's start at 2023-11-14)
+    base = 1_700_000_000 * 1_000_000_000
+    frames = {ns + base: f for ns, f in frames.items()}
+    stamps = sorted(frames)
+
+    def stamp(ns):
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    jitter = [0, 3, -4, 2, -1, 4, -3, 1, -2, 0, 3, -4]
+    events = []  # (log time, order, topic, type, message)
+    t0 = frames[stamps[0]]
+    (bt, bq) = t0["pose1"]
+    mast = T["geometry_msgs/msg/TransformStamped"](
+        header=Header(stamp=stamp(stamps[0]), frame_id="world"), child_frame_id="back_mast",
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=bt[0], y=bt[1], z=bt[2] - 1.0),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+    cam = T["geometry_msgs/msg/TransformStamped"](
+        header=Header(stamp=stamp(stamps[0]), frame_id="back_mast"), child_frame_id="back_cam",
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=1.0),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=bq[0], y=bq[1], z=bq[2], w=bq[3])))
+    events.append((stamps[0] - 1_000_000_000, 0, "/tf_static", "tf2_msgs/msg/TFMessage",
+                   T["tf2_msgs/msg/TFMessage"](transforms=[mast, cam])))
+    used = []
+    for i, ns in enumerate(stamps):
+        f = frames[ns]
+        s0 = ns + jitter[i % len(jitter)] * 1_000_000
+        s1 = ns + 3_300_000 + jitter[(i + 5) % len(jitter)] * 1_000_000
+        w, h, rgb = f[0]
+        px = np.frombuffer(rgb, dtype=np.uint8).reshape(h, w, 3)
+        bgr = px[:, :, ::-1].tobytes()
+        img = T["sensor_msgs/msg/Image"](header=Header(stamp=stamp(s0), frame_id="front"),
+                                         height=h, width=w, encoding="bgr8", is_bigendian=0,
+                                         step=w * 3, data=np.frombuffer(bgr, dtype=np.uint8))
+        events.append((s0 + 20_000_000, 1, "/front/image_raw", "sensor_msgs/msg/Image", img))
+        w1, h1, rgb1 = f[1]
+        c = T["sensor_msgs/msg/CompressedImage"](
+            header=Header(stamp=stamp(s1), frame_id="back"), format="png",
+            data=np.frombuffer(png_rgb8(w1, h1, rgb1), dtype=np.uint8))
+        events.append((s1 + 20_000_000, 2, "/back/image_raw/compressed",
+                       "sensor_msgs/msg/CompressedImage", c))
+        if i == 6:
+            events.append((s1 + 25_000_000, 3, "/back/image_raw/compressed",
+                           "sensor_msgs/msg/CompressedImage", c))
+        if i == 4:
+            hw, hh = w // 2, h // 2
+            small = px[::2, ::2, ::-1][:hh, :hw].tobytes()
+            bad = T["sensor_msgs/msg/Image"](
+                header=Header(stamp=stamp((ns + stamps[i + 1]) // 2), frame_id="front"),
+                height=hh, width=hw, encoding="bgr8", is_bigendian=0, step=hw * 3,
+                data=np.frombuffer(small, dtype=np.uint8))
+            events.append(((ns + stamps[i + 1]) // 2 + 20_000_000, 1, "/front/image_raw",
+                           "sensor_msgs/msg/Image", bad))
+        used.append({"stamp": ns, "front": s0, "back": s1})
+    # front's pose at 1 Hz, the first after its second image
+    (ft, fq) = t0["pose0"]
+    period = 1_000_000_000
+    t = stamps[1] + 30_000_000
+    while t <= stamps[-1] + period:
+        p = T["geometry_msgs/msg/PoseStamped"](
+            header=Header(stamp=stamp(t), frame_id="world"),
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=ft[0], y=ft[1], z=ft[2]),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=fq[0], y=fq[1], z=fq[2], w=fq[3])))
+        events.append((t, 4, "/front/pose", "geometry_msgs/msg/PoseStamped", p))
+        t += period
+    events.sort(key=lambda e: (e[0], e[1]))
+    with Writer(Path(outdir), version=8, storage_plugin=StoragePlugin.MCAP) as wr:
+        conns = {}
+        for topic, typ in [("/tf_static", "tf2_msgs/msg/TFMessage"),
+                           ("/front/image_raw", "sensor_msgs/msg/Image"),
+                           ("/front/pose", "geometry_msgs/msg/PoseStamped"),
+                           ("/back/image_raw/compressed", "sensor_msgs/msg/CompressedImage")]:
+            conns[topic] = wr.add_connection(topic, typ, typestore=ts)
+        for logt, _, topic, typ, msg in events:
+            wr.write(conns[topic], logt, ts.serialize_cdr(msg, typ))
+    json.dump({"sets": used, "front_pose": [*ft, *fq], "back_pose": [*bt, *bq]}, sys.stdout)
+
+
+def readdir(d):
+    from rosbags.rosbag2 import Reader
+
+    with Reader(Path(d)) as r:
+        topics = {c.topic: {"type": c.msgtype, "count": c.msgcount} for c in r.connections}
+        n = sum(1 for _ in r.messages())
+        json.dump({"topics": topics, "messages": n, "duration": r.duration,
+                   "start": r.start_time, "end": r.end_time, "count": r.message_count}, sys.stdout)
+
+
 def unbits(b):
     return struct.unpack("<d", struct.pack("<Q", b))[0]
 
@@ -225,5 +364,9 @@ if __name__ == "__main__":
         serialize()
     elif cmd == "msgdefs":
         msgdefs()
+    elif cmd == "record":
+        record(sys.argv[2], sys.argv[3])
+    elif cmd == "readdir":
+        readdir(sys.argv[2])
     else:
         sys.exit(__doc__)

@@ -1,0 +1,186 @@
+//! Recordings of real cameras (standard types only, no `/scene/info`), written by an
+//! independent rosbag2 writer (Python `rosbags`, `tests/py/interop.py record`) from the
+//! bundled intersection bag's frames: one camera raw bgr8 with a 1 Hz PoseStamped topic
+//! whose first message comes after two images, one PNG CompressedImage with its pose in a
+//! two-level `/tf_static` chain, stamps jittered by ±4 ms and 3.3 ms apart between the
+//! cameras, a half-size frame and a duplicated frame. `stitch4d bag import` with
+//! `launch_configs/recorded_street.yaml` must recover exactly the bundled frames and
+//! poses and count the two bad messages; our rosbag2 directories must read in rosbags.
+#![allow(clippy::unwrap_used)]
+
+mod bag_common;
+use bag_common::{python, run_py};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use stitch4d::bag::scene_bag::TrainingReader;
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn stitch4d(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_stitch4d"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn record(dir: &Path) -> (PathBuf, Value) {
+    let py = python();
+    let rec = dir.join("street_rec");
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let v = run_py(
+        &py,
+        &["record", bag.to_str().unwrap(), rec.to_str().unwrap()],
+        None,
+    );
+    (rec, v)
+}
+
+fn import(rec: &Path, out: &Path) -> Value {
+    let rig = repo().join("launch_configs/recorded_street.yaml");
+    let o = stitch4d(&[
+        "bag",
+        "import",
+        rec.to_str().unwrap(),
+        "--rig",
+        rig.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        o.status.success(),
+        "import failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+#[test]
+fn peer_recording_imports_to_the_bundled_frames_and_counts_the_bad_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, written) = record(dir.path());
+    let out = dir.path().join("street.mcap");
+    let rep = import(&rec, &out);
+    assert_eq!(rep["sets"], 10, "{rep:#}");
+    assert_eq!(rep["incomplete_sets"], 0);
+    let cams = rep["cameras"].as_array().unwrap();
+    let (front, back) = (&cams[0], &cams[1]);
+    assert_eq!(front["name"], "front");
+    // 10 frames + the half-size one; the half-size one refused, nothing else lost
+    assert_eq!(front["images"], 11);
+    assert_eq!(front["refused"], 1);
+    assert_eq!(front["written"], 10);
+    assert_eq!(front["dropped_waiting_for_pose"], 0, "{front:#}");
+    // 10 frames + the repeated one; the repeat refused as a duplicate stamp
+    assert_eq!(back["images"], 11);
+    assert_eq!(back["refused"], 1);
+    assert_eq!(back["written"], 10);
+    for c in cams {
+        assert_eq!(c["undecodable"], 0);
+        assert_eq!(c["in_incomplete_sets"], 0);
+        assert_eq!(c["held_at_end"], 0, "{c:#}");
+        assert!(
+            c["not_synchronised"].as_object().unwrap().is_empty(),
+            "{c:#}"
+        );
+    }
+    assert!(back["pose_source"].as_str().unwrap().contains("tf_static"));
+    // largest spread: 3.3 ms + up to 8 ms of opposite jitter
+    let spread = rep["max_spread_ms"].as_f64().unwrap();
+    assert!((3.0..=11.4).contains(&spread), "{spread}");
+    assert!((9.0..11.0).contains(&rep["fps"].as_f64().unwrap()));
+
+    // the imported scene bag holds exactly the bundled frames and poses
+    let bundled: Vec<_> = TrainingReader::open(repo().join("bags/intersection_s1.mcap"))
+        .unwrap()
+        .map(|s| s.unwrap())
+        .collect();
+    let imported = TrainingReader::open(&out).unwrap();
+    let info = imported.info().clone();
+    assert_eq!(info.camera_names, ["front", "back"]);
+    assert_eq!(info.frames, 10);
+    assert_eq!((info.erp_width, info.erp_height), (256, 128));
+    assert_eq!(info.camera_height_m, 2.5);
+    let imported: Vec<_> = imported.map(|s| s.unwrap()).collect();
+    assert_eq!(imported.len(), bundled.len());
+    let sets = written["sets"].as_array().unwrap();
+    for ((a, b), w) in imported.iter().zip(&bundled).zip(sets) {
+        // the set's stamp is the mean of its members' (ApproximateTime, as live)
+        let mean = (w["front"].as_u64().unwrap() + w["back"].as_u64().unwrap()) / 2;
+        assert!(a.stamp_ns.abs_diff(mean) <= 1, "{} vs {mean}", a.stamp_ns);
+        for (ca, cb) in a.cameras.iter().zip(&b.cameras) {
+            assert_eq!(
+                ca.rgb.data, cb.rgb.data,
+                "set {} camera {}",
+                a.frame_index, ca.camera
+            );
+            let dt = ca.pose.translation.distance(cb.pose.translation);
+            let dq = ca.pose.rotation.dot(cb.pose.rotation).abs();
+            assert!(
+                dt < 1e-9 && (1.0 - dq) < 1e-12,
+                "pose of camera {}: {dt} {dq}",
+                ca.camera
+            );
+        }
+    }
+}
+
+#[test]
+fn peer_our_rosbag2_directories_read_in_rosbags() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, _) = record(dir.path());
+    let out = dir.path().join("street_scene");
+    let rep = import(&rec, &out);
+    assert_eq!(rep["scene_bag"], out.to_str().unwrap());
+    assert!(out.join("metadata.yaml").is_file());
+    assert!(out.join("street_scene_0.mcap").is_file());
+    let v = run_py(&python(), &["readdir", out.to_str().unwrap()], None);
+    let topics = v["topics"].as_object().unwrap();
+    assert_eq!(topics["/cam0/image_raw"]["count"], 10, "{v:#}");
+    assert_eq!(
+        topics["/cam1/pose"]["type"],
+        "geometry_msgs/msg/PoseStamped"
+    );
+    assert_eq!(topics["/scene/info"]["count"], 1);
+    // metadata.yaml's count and the messages rosbags iterates agree
+    assert_eq!(v["messages"], v["count"]);
+    assert_eq!(v["messages"], 41, "{v:#}");
+    // and the directory reads here as a bag like the file
+    let o = stitch4d(&["bag", "info", out.to_str().unwrap(), "--json"]);
+    assert!(o.status.success());
+    let info: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(info["message_count"], 41);
+    assert_eq!(TrainingReader::open(&out).unwrap().count(), 10);
+}
+
+#[test]
+fn peer_a_rig_that_does_not_match_the_recording_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, _) = record(dir.path());
+    let rig = dir.path().join("rig.yaml");
+    let text = std::fs::read_to_string(repo().join("launch_configs/recorded_street.yaml"))
+        .unwrap()
+        .replace("/front/image_raw", "/left/image_raw");
+    std::fs::write(&rig, text).unwrap();
+    let o = stitch4d(&[
+        "bag",
+        "import",
+        rec.to_str().unwrap(),
+        "--rig",
+        rig.to_str().unwrap(),
+        "-o",
+        dir.path().join("x.mcap").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    // names the missing topic and lists what the recording has
+    assert!(
+        err.contains("/left/image_raw")
+            && err.contains("/front/image_raw (sensor_msgs/msg/Image, 11)"),
+        "{err}"
+    );
+    assert!(!dir.path().join("x.mcap").exists());
+}
