@@ -184,3 +184,136 @@ fn peer_a_rig_that_does_not_match_the_recording_is_named() {
     );
     assert!(!dir.path().join("x.mcap").exists());
 }
+
+/// The seen views a recording is scored on are resampled from its panoramas: on the
+/// bundled bag they must match the generator's own seen views (rendered by ray tracing at
+/// the same poses) up to resampling blur.
+#[test]
+fn panorama_seen_views_match_the_generators_seen_views() {
+    use stitch4d::eval::protocol::{panorama_seen_views, read_eval_views, Condition};
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = stitch4d::method::read_scene(&bag).unwrap();
+    let gt: Vec<_> = read_eval_views(&bag)
+        .unwrap()
+        .into_iter()
+        .filter(|e| e.condition == Condition::Seen && e.frame == 3)
+        .collect();
+    let ours = panorama_seen_views(&scene, &[3]);
+    assert_eq!(ours.len(), 2 * 4);
+    let mut matched = 0;
+    for g in &gt {
+        // the same viewpoint and look direction (the cameras face along the street)
+        let Some(o) = ours.iter().find(|o| {
+            o.camera
+                .pose
+                .translation
+                .distance(g.camera.pose.translation)
+                < 1e-6
+                && (o.camera.pose.rotation * glam::DVec3::X)
+                    .dot(g.camera.pose.rotation * glam::DVec3::X)
+                    > 0.999
+        }) else {
+            continue;
+        };
+        matched += 1;
+        // resample at the ground truth's own intrinsics to compare pixel by pixel
+        let set = &scene.frames[3].cameras[o.viewpoint];
+        let rot = (set.pose.rotation.conjugate() * g.camera.pose.rotation).normalize();
+        let img = stitch4d::geometry::erp_to_pinhole(&set.rgb, rot, &g.camera.intrinsics, false);
+        let psnr = stitch4d::metrics::psnr(&img, &g.image).unwrap();
+        assert!(
+            psnr > 25.0,
+            "viewpoint {} heading {}: {psnr:.2} dB",
+            o.viewpoint,
+            o.heading
+        );
+        // and a view turned by 90° does not match (the check can fail)
+        let turned = glam::DQuat::from_rotation_z(std::f64::consts::FRAC_PI_2);
+        let wrong = stitch4d::geometry::erp_to_pinhole(
+            &set.rgb,
+            (rot * turned).normalize(),
+            &g.camera.intrinsics,
+            false,
+        );
+        let bad = stitch4d::metrics::psnr(&wrong, &g.image).unwrap();
+        eprintln!(
+            "viewpoint {} heading {}: {psnr:.2} dB (turned 90°: {bad:.2} dB)",
+            o.viewpoint, o.heading
+        );
+        assert!(bad < psnr - 3.0, "{bad:.2} vs {psnr:.2}");
+    }
+    assert_eq!(
+        matched,
+        gt.len(),
+        "every seen view of the generator has a twin"
+    );
+    assert!(matched >= 8, "{matched}");
+}
+
+/// `eval --rig` and `train --rig` take the recording itself: imported first, then scored
+/// on the temporal split's held-out frames (seen views from their own panoramas).
+#[test]
+fn peer_eval_and_train_take_a_recording_with_its_rig() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, _) = record(dir.path());
+    let rig = repo().join("launch_configs/recorded_street.yaml");
+    let out = dir.path().join("eval");
+    let o = stitch4d(&[
+        "eval",
+        rec.to_str().unwrap(),
+        "--rig",
+        rig.to_str().unwrap(),
+        "--profile",
+        "ci",
+        "--method",
+        "stitch4d",
+        "--sheet-views",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.join("imported/street_rec.import.json").is_file());
+    let rep: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let scene = &rep["scenes"][0];
+    assert!(scene["evaluation_views"]
+        .as_str()
+        .unwrap()
+        .contains("trajectory views and the full setting need ground truth"));
+    let m = &scene["metrics"]["stitch4d"];
+    // the temporal split only, seen views only: 2 held-out frames × 2 cameras × 4 headings
+    assert_eq!(m.as_object().unwrap().len(), 1, "{m:#}");
+    let seen = &m["temporal"]["seen"];
+    assert!(m["temporal"]["trajectory"].is_null());
+    assert_eq!(seen["views"], 16);
+    let psnr = seen["psnr"].as_f64().unwrap();
+    // ci profile (12 steps): far above a blank render, far below a fit
+    assert!((12.0..30.0).contains(&psnr), "{psnr}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("recording without /eval/views"), "{md}");
+
+    let tout = dir.path().join("train");
+    let o = stitch4d(&[
+        "train",
+        rec.to_str().unwrap(),
+        "--rig",
+        rig.to_str().unwrap(),
+        "--iterations",
+        "4",
+        "--size",
+        "16",
+        "--views",
+        "4",
+        "--out",
+        tout.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let imp: Value =
+        serde_json::from_str(&std::fs::read_to_string(tout.join("import.json")).unwrap()).unwrap();
+    assert_eq!(imp["sets"], 10);
+    let rep: Value =
+        serde_json::from_str(&std::fs::read_to_string(tout.join("report.json")).unwrap()).unwrap();
+    assert_eq!(rep["iterations"], 4);
+    assert!(rep["train"]["psnr"].as_f64().unwrap().is_finite());
+}

@@ -117,6 +117,12 @@ pub struct Args {
     pub seam_override: bool,
     #[command(flatten)]
     pub seam: SeamConfig,
+    /// The bags are recordings of real cameras (standard types, no /scene/info) described
+    /// by this launch config: each is imported first (`stitch4d bag import`) into
+    /// OUT/imported/NAME.mcap, with its import report beside it. Without /eval/views only
+    /// the temporal split is scored, on seen views resampled from the held-out panoramas.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
     /// Online evaluation: replay frames at `--rate` and score at `--checkpoints`.
     #[arg(long)]
     pub online: bool,
@@ -175,6 +181,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     if bags.is_empty() {
         anyhow::bail!("no bags: give BAG... or --suite mini (with --bags-dir)");
+    }
+    if let Some(rig) = &a.rig {
+        bags = import_recordings(&bags, rig, &a.out.join("imported"))?;
     }
     let mono = match (a.depth, &a.mono_model) {
         (DepthChoice::Mono, Some(p)) => Some(MonoDepth::new(
@@ -246,6 +255,27 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&json)?);
     }
     Ok(())
+}
+
+/// `--rig`: imports each recording into `dir/NAME.mcap` (report in `dir/NAME.import.json`)
+/// and returns the scene bags.
+pub fn import_recordings(bags: &[PathBuf], rig: &Path, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut out = Vec::with_capacity(bags.len());
+    for b in bags {
+        let stem = b
+            .file_stem()
+            .map_or("recording".into(), |s| s.to_string_lossy().into_owned());
+        let scene = dir.join(format!("{stem}.mcap"));
+        let rep = super::bag::import_with_rig(b, rig, &scene)?;
+        print!("{}", rep.to_table());
+        std::fs::write(
+            dir.join(format!("{stem}.import.json")),
+            serde_json::to_string_pretty(&rep)?,
+        )?;
+        out.push(scene);
+    }
+    Ok(out)
 }
 
 /// `--online`: the anytime curves of every bag (see `eval::online`).

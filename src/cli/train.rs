@@ -59,12 +59,29 @@ pub struct Args {
     /// for comparison only; recorded in report.json).
     #[arg(long, value_parser = super::bench_learn::parse_depth)]
     pub depth: Option<DepthSource>,
+    /// BAG is a recording of real cameras (standard types, no /scene/info) described by
+    /// this launch config: it is imported first (`stitch4d bag import`) into
+    /// OUT/recording.mcap, with its import report in OUT/import.json.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
     /// Normalised time of the baked PLY.
     #[arg(long, default_value_t = 0.5)]
     pub bake_t: f32,
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(mut args: Args) -> anyhow::Result<()> {
+    if let Some(rig) = &args.rig {
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        let scene = args.out.join("recording.mcap");
+        let rep = super::bag::import_with_rig(&args.bag, rig, &scene)?;
+        print!("{}", rep.to_table());
+        std::fs::write(
+            args.out.join("import.json"),
+            serde_json::to_string_pretty(&rep)?,
+        )?;
+        args.bag = scene;
+    }
     let mut cfg: FitConfig = match &args.config {
         Some(p) => {
             let text =

@@ -390,6 +390,71 @@ pub struct SceneReport {
     /// definition) or "nearest" (full appearance, where a union of sets with separate
     /// decoders is undefined); null when it did not run.
     pub per_location_render: Option<String>,
+    /// Set for a recording without `/eval/views` (a real camera network): what was scored
+    /// instead ([`RECORDING_EVAL`]). Absent for scene bags with ground-truth views.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub evaluation_views: Option<String>,
+}
+
+/// What a recording without ground-truth views is scored on (the paper's real-world
+/// evaluation does the same).
+pub const RECORDING_EVAL: &str = concat!(
+    "recording without /eval/views: temporal split only, seen views resampled from the ",
+    "held-out frames' own panoramas at each camera (4 headings, 90° field of view, a quarter ",
+    "of the panorama's width in pixels); trajectory views and the full setting need ground ",
+    "truth and are not scored"
+);
+
+/// Seen views of a recording: for every frame in `frames` and every camera, 4 level
+/// headings (the camera's own forward direction first, then counter-clockwise) resampled
+/// from that frame's panorama, at a size matching the panorama's resolution (a 90° view
+/// of a quarter of its width).
+pub fn panorama_seen_views(
+    scene: &crate::method::SceneFrames,
+    frames: &[usize],
+) -> Vec<EvalSample> {
+    let mut out = Vec::new();
+    for &f in frames {
+        let Some(set) = scene.frames.get(f) else {
+            continue;
+        };
+        for cam in &set.cameras {
+            let size = (cam.rgb.width / 4).clamp(8, 256);
+            let intr = Pinhole::from_fov(size, size, 90.0);
+            let fwd = cam.pose.rotation * glam::DVec3::X;
+            let flat = glam::DVec2::new(fwd.x, fwd.y);
+            let flat = if flat.length() > 1e-6 {
+                flat.normalize()
+            } else {
+                glam::DVec2::X
+            };
+            for heading in 0..4 {
+                let a = std::f64::consts::FRAC_PI_2 * heading as f64;
+                let d = flat * a.cos() + glam::DVec2::new(-flat.y, flat.x) * a.sin();
+                let pose = crate::geometry::Pose::look_along(
+                    cam.pose.translation,
+                    glam::DVec3::new(d.x, d.y, 0.0),
+                );
+                // view body → panorama body
+                let rot = (cam.pose.rotation.conjugate() * pose.rotation).normalize();
+                let image = crate::geometry::erp_to_pinhole(&cam.rgb, rot, &intr, false);
+                out.push(EvalSample {
+                    condition: Condition::Seen,
+                    frame: f,
+                    viewpoint: cam.camera,
+                    segment: cam.camera,
+                    heading,
+                    offset_m: 0.0,
+                    camera: PinholeCamera {
+                        intrinsics: intr,
+                        pose,
+                    },
+                    image,
+                });
+            }
+        }
+    }
+    out
 }
 
 /// Contact-sheet rows: (render, ground truth) pairs.
@@ -577,14 +642,44 @@ pub fn evaluate_scene_with_depth(
 ) -> Result<SceneReport, ProtocolError> {
     let start = Instant::now();
     let scene = read_scene(bag)?;
-    let evals = read_eval_views(bag)?;
-    if evals.is_empty() {
-        return Err(ProtocolError::Missing {
-            path: bag.display().to_string(),
-            detail: "no /eval/views messages".into(),
-        });
-    }
+    let mut evals = read_eval_views(bag)?;
     let gt = read_ground_truth(bag)?;
+    // A recording of real cameras has no ground truth: score what it allows.
+    let recording = evals.is_empty();
+    let mut settings = cfg.settings.clone();
+    if recording {
+        if !gt.depth.is_empty() || !gt.masks.is_empty() {
+            return Err(ProtocolError::Missing {
+                path: bag.display().to_string(),
+                detail: "no /eval/views messages, but ground truth (/gt/*): a damaged scene bag?"
+                    .into(),
+            });
+        }
+        if settings.contains(&Setting::Full) {
+            tracing::warn!(
+                "{}: a recording without /eval/views: the full setting trains on every frame and leaves nothing to score; only the temporal split is evaluated",
+                bag.display()
+            );
+        }
+        settings = vec![Setting::Temporal];
+        let (_, held) = split(scene.frames.len(), Setting::Temporal, 1);
+        if held.is_empty() {
+            return Err(ProtocolError::Missing {
+                path: bag.display().to_string(),
+                detail: format!(
+                    "a recording of {} frame sets has no held-out frame (the temporal split holds out every 4th, index % 4 == 3): record at least 4",
+                    scene.frames.len()
+                ),
+            });
+        }
+        evals = panorama_seen_views(&scene, &held);
+        tracing::info!(
+            "{}: no /eval/views (a recording): scoring {} seen views resampled from the {} held-out frames' panoramas",
+            bag.display(),
+            evals.len(),
+            held.len()
+        );
+    }
     let stereo = StereoDepth::default();
     let gt_depth = GtFrameDepth { gt: &gt };
     let depth: &dyn FrameDepth = match cfg.depth {
@@ -614,10 +709,11 @@ pub fn evaluate_scene_with_depth(
         metrics: BTreeMap::new(),
         sheets: Vec::new(),
         per_location_render: None,
+        evaluation_views: recording.then(|| RECORDING_EVAL.to_string()),
     };
     let with_bridges = cfg.methods.iter().any(|m| m.uses_bridges());
     let traj = trajectory_positions(&evals);
-    for &setting in &cfg.settings {
+    for &setting in &settings {
         let (train_frames, test_frames) = split(scene.frames.len(), setting, cfg.full_eval_stride);
         let t0 = Instant::now();
         let set = build_training_set(&scene, &train_frames, &cfg.method, depth, with_bridges)?;

@@ -137,6 +137,11 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
              these numbers are not comparable to the protocol's results.**\n",
         );
     }
+    for x in &suite.scenes {
+        if let Some(e) = &x.evaluation_views {
+            let _ = writeln!(s, "\n**{}**: {e}.", x.name);
+        }
+    }
     match lpips_path {
         Some(p) => {
             let _ = writeln!(s, "\nLPIPS: v0.1 AlexNet, weights `{}`.", p.display());
