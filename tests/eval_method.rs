@@ -142,3 +142,44 @@ fn per_location_renders_the_union_of_sets_and_nearest_only_as_reference() {
         assert!((x - y).abs() < 1e-6, "{n2:?} vs {u2:?}");
     }
 }
+
+/// Every field of the three presets is pinned to `tests/profiles/<profile>.json`: the
+/// README's results are measured with these values, so a change must be deliberate
+/// (rewrite the files with `STITCH4D_BLESS_PROFILES=1 cargo test --test eval_method`, and
+/// re-measure what the README reports). The documented headline values are asserted
+/// here by hand as well, so blessing a wrong preset still fails.
+#[test]
+fn profiles_are_pinned_to_their_published_values() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/profiles");
+    for (p, name) in [
+        (Profile::Ci, "ci"),
+        (Profile::Mini, "mini"),
+        (Profile::Paper, "paper"),
+    ] {
+        let mut v = serde_json::to_value(MethodConfig::profile(p)).unwrap();
+        v["full_eval_stride"] = MethodConfig::full_eval_stride(p).into();
+        let path = dir.join(format!("{name}.json"));
+        if std::env::var_os("STITCH4D_BLESS_PROFILES").is_some() {
+            std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap() + "\n").unwrap();
+        }
+        let want: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(v, want, "profile {name} differs from {}", path.display());
+    }
+    // the values the README and `eval --help` state
+    let mini = MethodConfig::profile(Profile::Mini);
+    assert_eq!(
+        (mini.view_size, mini.iterations, mini.batch_size),
+        (64, 600, 2)
+    );
+    assert_eq!(mini.init_max_points, 15_000);
+    assert_eq!(mini.densify.max_gaussians, 30_000);
+    assert_eq!(mini.bridges_per_segment, 9);
+    assert_eq!(
+        [Profile::Ci, Profile::Mini, Profile::Paper].map(MethodConfig::full_eval_stride),
+        [3, 2, 1]
+    );
+    let ci = MethodConfig::profile(Profile::Ci);
+    assert_eq!((ci.view_size, ci.iterations), (24, 12));
+    assert_eq!(ci.init_max_points, 3_000);
+}
