@@ -145,25 +145,36 @@ impl BagWriter {
 
     /// Adds a topic of type `T`. Adding the same topic again with the same type is a no-op.
     pub fn add_topic<T: RosMessage>(&mut self, name: &str, qos: &Qos) -> Result<(), BagError> {
+        self.add_topic_of(name, T::TYPE, qos)
+    }
+
+    /// Adds a topic of the type named `type_name` (one of `msgs::KNOWN_TYPES`, whose
+    /// definition goes into the schema), for writers of raw CDR (`write_raw`).
+    pub fn add_topic_of(&mut self, name: &str, type_name: &str, qos: &Qos) -> Result<(), BagError> {
+        let Some(&ty) = crate::msgs::KNOWN_TYPES.iter().find(|t| **t == type_name) else {
+            return Err(BagError::Layout(format!(
+                "topic {name}: type {type_name} has no definition here (known: {})",
+                crate::msgs::KNOWN_TYPES.join(", ")
+            )));
+        };
         if let Some(t) = self.topics.get(name) {
-            if t.type_name == T::TYPE {
+            if t.type_name == ty {
                 return Ok(());
             }
             return Err(BagError::TypeMismatch {
                 topic: name.into(),
                 expected: t.type_name.into(),
-                found: T::TYPE.into(),
+                found: ty.into(),
             });
         }
-        let schema = match self.schemas.get(T::TYPE) {
+        let schema = match self.schemas.get(ty) {
             Some(&id) => id,
             None => {
-                let def = T::definition();
-                let r = self
-                    .writer()?
-                    .add_schema(T::TYPE, "ros2msg", def.as_bytes());
+                let def = crate::msgs::msgdef::generate(ty)
+                    .map_err(|e| BagError::Layout(format!("topic {name}: {e}")))?;
+                let r = self.writer()?.add_schema(ty, "ros2msg", def.as_bytes());
                 let id = r.map_err(|e| self.err(e))?;
-                self.schemas.insert(T::TYPE, id);
+                self.schemas.insert(ty, id);
                 id
             }
         };
@@ -175,7 +186,7 @@ impl BagWriter {
             name.to_string(),
             Topic {
                 channel,
-                type_name: T::TYPE,
+                type_name: ty,
                 count: 0,
                 qos_yaml: qos.to_yaml(),
                 total: 0,

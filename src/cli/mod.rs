@@ -14,6 +14,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod launch;
 pub mod recon;
+pub mod record;
 pub mod replay;
 pub mod synth;
 pub mod train;
@@ -58,6 +59,7 @@ pub enum Command {
     Bridge(bridge::Args),
     Launch(launch::Args),
     Replay(replay::Args),
+    Record(record::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
 }
@@ -115,6 +117,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Bridge(a) => bridge::run(a),
         Command::Launch(a) => launch::run(a),
         Command::Replay(a) => replay::run(a),
+        Command::Record(a) => record::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

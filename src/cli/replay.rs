@@ -23,7 +23,7 @@ use crate::ros::{self, wire::WireBytes, wire::CDR_LE_HEADER};
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
-    /// rosbag2 MCAP file.
+    /// The bag: an .mcap file or a rosbag2 directory.
     pub bag: PathBuf,
     /// Playback speed factor (2 = twice as fast).
     #[arg(long, default_value_t = 1.0)]

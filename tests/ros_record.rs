@@ -1,0 +1,113 @@
+//! `stitch4d record` against `stitch4d replay` over DDS, in a network namespace with only
+//! loopback (DESIGN.md's network rule; needs root for `unshare -n`): a recording of two
+//! real cameras (written by Python `rosbags`, `tests/py/interop.py record`: raw bgr8 +
+//! PoseStamped, PNG CompressedImage + a /tf_static chain) is replayed onto the graph and
+//! recorded again; the new rosbag2 directory must read in rosbags (its metadata.yaml),
+//! hold every message, and import to exactly the bundled frames.
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+
+use stitch4d::bag::scene_bag::TrainingReader;
+
+mod ros_common;
+use ros_common::{our_log_lines, python, repo};
+
+fn py_json(args: &[&str]) -> serde_json::Value {
+    let out = Command::new(python())
+        .arg(repo().join("tests/py/interop.py"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "interop.py {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn peer_record_of_a_replayed_recording_keeps_every_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("street_rec");
+    let bag = repo().join("bags/intersection_s1.mcap");
+    py_json(&["record", bag.to_str().unwrap(), rec.to_str().unwrap()]);
+    let again = dir.path().join("again");
+    let log = |n: &str| dir.path().join(format!("{n}.log"));
+    let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let script = format!(
+        "set -e; ip link set lo up; \
+         '{exe}' replay '{rec}' --delay 6 > '{lp}' 2>&1 & rp=$!; \
+         '{exe}' record -o '{again}' --duration 10 /front/image_raw /front/pose \
+           /back/image_raw/compressed /tf_static > '{lr}' 2>&1; \
+         wait $rp",
+        rec = rec.display(),
+        again = again.display(),
+        lp = log("replay").display(),
+        lr = log("record").display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    let logs = ["replay", "record"]
+        .iter()
+        .map(|n| format!("--- {n} ---\n{}", our_log_lines(&log(n)).join("\n")))
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(st.success(), "replay/record failed ({st}):\n{logs}");
+    let rec_out = std::fs::read_to_string(log("record")).unwrap();
+    // type and QoS learnt from the replay's publishers
+    assert!(
+        rec_out.contains("recording /tf_static (tf2_msgs/msg/TFMessage; 1 publisher(s), reliable, transient-local)"),
+        "{logs}"
+    );
+    // every message of the recording arrived once (reliable publishers, reliable reader)
+    let v = py_json(&["readdir", again.to_str().unwrap()]);
+    let topics = v["topics"].as_object().unwrap();
+    let count = |t: &str| topics[t]["count"].as_u64().unwrap();
+    assert_eq!(count("/front/image_raw"), 11, "{v:#}\n{logs}");
+    assert_eq!(count("/back/image_raw/compressed"), 11);
+    assert_eq!(count("/tf_static"), 1);
+    assert_eq!(count("/front/pose"), 2);
+    let src = py_json(&["readdir", rec.to_str().unwrap()]);
+    assert_eq!(
+        src["count"], v["count"],
+        "as many messages as the source recording"
+    );
+    assert_eq!(
+        topics["/back/image_raw/compressed"]["type"],
+        "sensor_msgs/msg/CompressedImage"
+    );
+    assert_eq!(v["messages"], v["count"]);
+    // and it imports to exactly the bundled frames
+    let scene = dir.path().join("scene.mcap");
+    let o = Command::new(exe)
+        .args(["bag", "import", again.to_str().unwrap(), "--rig"])
+        .arg(repo().join("launch_configs/recorded_street.yaml"))
+        .arg("-o")
+        .arg(&scene)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bundled: Vec<_> = TrainingReader::open(&bag)
+        .unwrap()
+        .map(|s| s.unwrap())
+        .collect();
+    let got: Vec<_> = TrainingReader::open(&scene)
+        .unwrap()
+        .map(|s| s.unwrap())
+        .collect();
+    assert_eq!(got.len(), bundled.len());
+    for (a, b) in got.iter().zip(&bundled) {
+        for (ca, cb) in a.cameras.iter().zip(&b.cameras) {
+            assert_eq!(
+                ca.rgb.data, cb.rgb.data,
+                "set {} camera {}",
+                a.frame_index, ca.camera
+            );
+            assert!(ca.pose.translation.distance(cb.pose.translation) < 1e-9);
+        }
+    }
+}
