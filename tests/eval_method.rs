@@ -50,6 +50,13 @@ fn profiles_validate_and_scale() {
     let mut bad = mini.clone();
     bad.pose_noise = -0.1;
     assert!(bad.validate().is_err());
+    // the smallest sizes accepted, and one below them refused
+    for (view, inter, ok) in [(4, 2, true), (3, 2, false), (4, 1, false), (64, 16, true)] {
+        let mut c = mini.clone();
+        c.view_size = view;
+        c.inter_view_size = inter;
+        assert_eq!(c.validate().is_ok(), ok, "view_size {view}, inter_view_size {inter}");
+    }
     let mut bad = mini;
     bad.seam.tau_inter = f64::NAN;
     assert!(bad.validate().is_err());
@@ -79,6 +86,12 @@ fn with_steps_scales_the_schedules_for_the_per_location_split() {
     assert_eq!(half.densify.max_gaussians, mini.densify.max_gaussians);
     assert_eq!(half.real_fraction, mini.real_fraction);
     half.validate().unwrap();
+    // scaled values are rounded to the nearest step (7/600 of 400 is 4.67 → 5, of 200
+    // is 2.33 → 2), not truncated
+    let seven = mini.with_steps(7);
+    assert_eq!(seven.densify.stop_iter, 5);
+    assert_eq!(seven.densify.start_iter, 2);
+    assert_eq!(seven.adam.lr_means_max_steps, 7);
     // tiny budgets keep every enabled period ≥ 1 step
     let one = mini.with_steps(1);
     assert_eq!(one.iterations, 1);
