@@ -55,7 +55,11 @@ fn profiles_validate_and_scale() {
         let mut c = mini.clone();
         c.view_size = view;
         c.inter_view_size = inter;
-        assert_eq!(c.validate().is_ok(), ok, "view_size {view}, inter_view_size {inter}");
+        assert_eq!(
+            c.validate().is_ok(),
+            ok,
+            "view_size {view}, inter_view_size {inter}"
+        );
     }
     let mut bad = mini;
     bad.seam.tau_inter = f64::NAN;

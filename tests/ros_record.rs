@@ -38,9 +38,9 @@ fn peer_record_of_a_replayed_recording_keeps_every_message() {
     let exe = env!("CARGO_BIN_EXE_stitch4d");
     let script = format!(
         "set -e; ip link set lo up; \
-         '{exe}' replay '{rec}' --delay 6 > '{lp}' 2>&1 & rp=$!; \
+         '{exe}' replay '{rec}' --delay 6 --clock 50 > '{lp}' 2>&1 & rp=$!; \
          '{exe}' record -o '{again}' --duration 10 /front/image_raw /front/pose \
-           /back/image_raw/compressed /tf_static > '{lr}' 2>&1; \
+           /back/image_raw/compressed /tf_static /clock > '{lr}' 2>&1; \
          wait $rp",
         rec = rec.display(),
         again = again.display(),
@@ -72,10 +72,28 @@ fn peer_record_of_a_replayed_recording_keeps_every_message() {
     assert_eq!(count("/tf_static"), 1);
     assert_eq!(count("/front/pose"), 2);
     let src = py_json(&["readdir", rec.to_str().unwrap()]);
+    let clocks = count("/clock");
     assert_eq!(
-        src["count"], v["count"],
-        "as many messages as the source recording"
+        src["count"].as_u64().unwrap() + clocks,
+        v["count"].as_u64().unwrap(),
+        "as many messages as the source recording, plus /clock"
     );
+    // /clock: the bag's time at 50 Hz over its 2.1 s, never backwards, within the bag
+    assert!((60..=130).contains(&clocks), "{clocks} /clock messages");
+    let (start, end) = (src["start"].as_u64().unwrap(), src["end"].as_u64().unwrap());
+    let mut last = 0u64;
+    for m in stitch4d::bag::BagReader::read_topic::<stitch4d::msgs::rosgraph_msgs::Clock>(
+        &again, "/clock",
+    )
+    .unwrap()
+    {
+        let t = m.unwrap().1.clock.to_nanos();
+        assert!(
+            t >= last && (start..=end).contains(&t),
+            "{t} after {last}, bag {start}..{end}"
+        );
+        last = t;
+    }
     assert_eq!(
         topics["/back/image_raw/compressed"]["type"],
         "sensor_msgs/msg/CompressedImage"

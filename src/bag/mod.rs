@@ -184,8 +184,76 @@ impl Qos {
     }
 }
 
+impl Qos {
+    /// The first profile of an `offered_qos_profiles` YAML as rosbag2 writes it (rmw
+    /// integers up to Iron, strings from Jazzy on). `None` when the text is empty or names
+    /// no reliability (rosbags and mcap_ros2 writers leave it empty); history depth 0
+    /// (rosbag2's "unknown") becomes 10.
+    pub fn from_yaml(text: &str) -> Option<Qos> {
+        let v: serde_yaml::Value = serde_yaml::from_str(text).ok()?;
+        let p = v.as_sequence()?.first()?;
+        let enum_of = |key: &str| -> Option<String> {
+            match &p[key] {
+                serde_yaml::Value::Number(n) => n.as_u64().map(|n| n.to_string()),
+                serde_yaml::Value::String(s) => Some(s.to_lowercase()),
+                _ => None,
+            }
+        };
+        let reliability = match enum_of("reliability")?.as_str() {
+            "1" | "reliable" => Reliability::Reliable,
+            "2" | "best_effort" => Reliability::BestEffort,
+            _ => return None,
+        };
+        let durability = match enum_of("durability").as_deref() {
+            Some("1" | "transient_local") => Durability::TransientLocal,
+            _ => Durability::Volatile,
+        };
+        let depth = p["depth"]
+            .as_u64()
+            .filter(|&d| d > 0)
+            .unwrap_or(10)
+            .min(10_000) as u32;
+        Some(Qos {
+            reliability,
+            durability,
+            depth,
+        })
+    }
+}
+
 impl Default for Qos {
     fn default() -> Self {
         Self::DEFAULT
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn qos_yaml_round_trips_and_reads_jazzy_strings() {
+        for reliability in [Reliability::Reliable, Reliability::BestEffort] {
+            for durability in [Durability::Volatile, Durability::TransientLocal] {
+                let q = Qos {
+                    reliability,
+                    durability,
+                    depth: 7,
+                };
+                assert_eq!(Qos::from_yaml(&q.to_yaml()), Some(q));
+            }
+        }
+        let jazzy = "- history: keep_last\n  depth: 0\n  reliability: best_effort\n  durability: transient_local\n";
+        assert_eq!(
+            Qos::from_yaml(jazzy),
+            Some(Qos {
+                reliability: Reliability::BestEffort,
+                durability: Durability::TransientLocal,
+                depth: 10,
+            })
+        );
+        assert_eq!(Qos::from_yaml(""), None);
+        assert_eq!(Qos::from_yaml("- depth: 3\n"), None);
+        assert_eq!(Qos::from_yaml("- reliability: 9\n"), None);
     }
 }

@@ -32,6 +32,8 @@ pub struct RawMessage {
     pub type_name: Arc<str>,
     /// Schema encoding (`ros2msg`), empty when the channel has no schema.
     pub schema_encoding: Arc<str>,
+    /// The channel's `offered_qos_profiles` metadata (rosbag2's YAML), empty when absent.
+    pub offered_qos: Arc<str>,
     /// Log (receive) time in ns.
     pub log_time: u64,
     pub publish_time: u64,
@@ -133,6 +135,7 @@ struct ChannelInfo {
     topic: Arc<str>,
     type_name: Arc<str>,
     schema_encoding: Arc<str>,
+    offered_qos: Arc<str>,
     wanted: bool,
 }
 
@@ -263,6 +266,10 @@ impl BagReader {
                         topic: c.topic.into(),
                         type_name,
                         schema_encoding: enc,
+                        offered_qos: c
+                            .metadata
+                            .get("offered_qos_profiles")
+                            .map_or_else(|| Arc::from(""), |q| Arc::from(q.as_str())),
                         wanted,
                     },
                 );
@@ -280,6 +287,7 @@ impl BagReader {
                         topic: ch.topic.clone(),
                         type_name: ch.type_name.clone(),
                         schema_encoding: ch.schema_encoding.clone(),
+                        offered_qos: ch.offered_qos.clone(),
                         log_time: header.log_time,
                         publish_time: header.publish_time,
                         sequence: header.sequence,

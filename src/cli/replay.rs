@@ -10,13 +10,45 @@ use anyhow::Context as _;
 
 use super::recon::{install_stop_signals, DdsArgs};
 use crate::bag::reader::BagReader;
-use crate::ros::{self, wire::WireBytes, wire::CDR_LE_HEADER};
+use crate::bag::{Durability, Qos, Reliability};
+use crate::msgs::builtin_interfaces::Time;
+use crate::msgs::rosgraph_msgs::Clock;
+use crate::msgs::RosMessage;
+use crate::ros::{self, wire::Wire, wire::WireBytes, wire::CDR_LE_HEADER};
+
+/// The simulated-time topic.
+pub const CLOCK_TOPIC: &str = "/clock";
+
+/// The QoS a topic is offered with: the bag's recorded profile, else reliable keep-last
+/// 16 (transient-local for the latched topics).
+fn offered_qos(topic: &str, recorded: &str) -> ros2_client::QosProfile {
+    let q = Qos::from_yaml(recorded).unwrap_or(Qos {
+        reliability: Reliability::Reliable,
+        durability: if topic == "/tf_static" || topic == "/scene/info" {
+            Durability::TransientLocal
+        } else {
+            Durability::Volatile
+        },
+        depth: 16,
+    });
+    let depth = q.depth.max(1) as usize;
+    let p = match q.reliability {
+        Reliability::Reliable => ros::reliable_qos(depth),
+        Reliability::BestEffort => ros::best_effort_qos(depth),
+    };
+    match q.durability {
+        Durability::TransientLocal => p.durability(ros2_client::qos::Durability::TransientLocal),
+        Durability::Volatile => p,
+    }
+}
 
 /// Publishes a bag's messages with their original timing (log times, scaled by --rate)
 /// and their original bytes (stamps included), like `ros2 bag play`, e.g. to replay a
-/// recording into a running suite (`stitch4d launch …`). Every topic is published reliable
-/// (keep last 16); `/tf_static` and `/scene/info` transient-local, as recorders store
-/// them. Not yet: the recorded QoS profiles are not read, and no /clock is published.
+/// recording into a running suite (`stitch4d launch …`). Each topic is offered with the
+/// QoS recorded in the bag (`offered_qos_profiles`: reliability, durability, depth); a
+/// topic recorded without one is reliable (keep last 16), `/tf_static` and `/scene/info`
+/// transient-local. `--clock HZ` also publishes the bag's time on /clock
+/// (rosgraph_msgs/msg/Clock) for nodes on sim time, as `ros2 bag play --clock` does.
 ///
 ///   stitch4d replay bags/intersection_s1.mcap \
 ///     --topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose
@@ -37,6 +69,9 @@ pub struct Args {
     /// Seconds to wait before the first message (lets subscribers discover the topics).
     #[arg(long, default_value_t = 2.0)]
     pub delay: f64,
+    /// Publish the bag's time on /clock at this rate (Hz; e.g. 100).
+    #[arg(long)]
+    pub clock: Option<f64>,
     #[command(flatten)]
     pub dds: DdsArgs,
 }
@@ -48,12 +83,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if !(a.delay.is_finite() && a.delay >= 0.0) {
         anyhow::bail!("--delay {} must be ≥ 0", a.delay);
     }
+    if let Some(hz) = a.clock {
+        if !(hz.is_finite() && hz > 0.0 && hz <= 10_000.0) {
+            anyhow::bail!("--clock {hz} must be in (0, 10000] Hz");
+        }
+    }
     let ctx = ros::context(&a.dds.config())?;
     let mut node = ros::node(&ctx, "replay")?;
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
     let mut publishers: HashMap<String, ros2_client::Publisher<WireBytes>> = HashMap::new();
     let mut first_pass = true;
+    let mut clock: Option<ros2_client::Publisher<Wire<Clock>>> = None;
+    let clock_period = a.clock.map(|hz| Duration::from_secs_f64(1.0 / hz));
+    let mut clock_sent = 0u64;
     let mut sent = 0u64;
     loop {
         let reader =
@@ -68,12 +111,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 {
                     continue;
                 }
-                let transient = topic == "/tf_static" || topic == "/scene/info";
-                let qos = if transient {
-                    ros::reliable_qos(16).durability(ros2_client::qos::Durability::TransientLocal)
-                } else {
-                    ros::reliable_qos(16)
-                };
+                let qos = offered_qos(&topic, &m.offered_qos);
                 let t = node
                     .create_topic(
                         &ros::topic_name(&topic)?,
@@ -91,6 +129,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 if !publishers.contains_key(t) {
                     tracing::warn!("topic {t} is not in {}", a.bag.display());
                 }
+            }
+            if a.clock.is_some() {
+                let t = node
+                    .create_topic(
+                        &ros::topic_name(CLOCK_TOPIC)?,
+                        ros::type_name(Clock::TYPE)?,
+                        &ros::reliable_qos(1),
+                    )
+                    .map_err(|e| anyhow::anyhow!("creating {CLOCK_TOPIC}: {e:?}"))?;
+                clock = Some(
+                    node.create_publisher::<Wire<Clock>>(&t, None)
+                        .map_err(|e| anyhow::anyhow!("creating {CLOCK_TOPIC}: {e:?}"))?,
+                );
             }
             std::thread::sleep(Duration::from_secs_f64(a.delay));
             first_pass = false;
@@ -113,8 +164,28 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             };
             let l0 = *first_log.get_or_insert(m.log_time);
             let due = Duration::from_secs_f64(m.log_time.saturating_sub(l0) as f64 * 1e-9 / a.rate);
-            while t0.elapsed() < due && !stop.load(Ordering::Relaxed) {
-                std::thread::sleep((due - t0.elapsed()).min(Duration::from_millis(20)));
+            loop {
+                // /clock: the bag time of the playback position, at the requested rate
+                if let (Some(p), Some(period)) = (&clock, clock_period) {
+                    if t0.elapsed() >= period.mul_f64(clock_sent as f64) {
+                        let bag_ns = l0 + (t0.elapsed().as_secs_f64() * a.rate * 1e9) as u64;
+                        let msg = Clock {
+                            clock: Time::from_nanos(bag_ns.min(m.log_time)),
+                        };
+                        if let Err(e) = p.publish(Wire(msg)) {
+                            tracing::debug!("/clock not published: {e}");
+                        }
+                        clock_sent += 1;
+                    }
+                }
+                if t0.elapsed() >= due || stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let mut nap = (due - t0.elapsed()).min(Duration::from_millis(20));
+                if let Some(period) = clock_period {
+                    nap = nap.min(period);
+                }
+                std::thread::sleep(nap);
             }
             let Some(body) = m.data.strip_prefix(&CDR_LE_HEADER[..]) else {
                 tracing::warn!(
@@ -134,7 +205,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             break;
         }
     }
-    tracing::info!("replay done: {sent} messages published");
+    tracing::info!("replay done: {sent} messages published, {clock_sent} /clock messages");
     // let reliable delivery finish before the participant goes away
     std::thread::sleep(Duration::from_secs(2));
     Ok(())

@@ -24,6 +24,7 @@ pub mod convert;
 pub mod diagnostic_msgs;
 pub mod geometry_msgs;
 pub mod msgdef;
+pub mod rosgraph_msgs;
 pub mod sensor_msgs;
 pub mod std_msgs;
 pub mod stitch4d;
@@ -143,6 +144,7 @@ pub fn msg_text(ty: &str) -> Option<&'static str> {
     Some(match ty {
         "builtin_interfaces/msg/Time" => builtin_interfaces::TIME_MSG,
         "std_msgs/msg/Header" => std_msgs::HEADER_MSG,
+        "rosgraph_msgs/msg/Clock" => rosgraph_msgs::CLOCK_MSG,
         "sensor_msgs/msg/Image" => sensor_msgs::IMAGE_MSG,
         "sensor_msgs/msg/CompressedImage" => sensor_msgs::COMPRESSED_IMAGE_MSG,
         "sensor_msgs/msg/CameraInfo" => sensor_msgs::CAMERA_INFO_MSG,
@@ -176,6 +178,7 @@ pub fn msg_text(ty: &str) -> Option<&'static str> {
 pub const KNOWN_TYPES: &[&str] = &[
     "builtin_interfaces/msg/Time",
     "std_msgs/msg/Header",
+    "rosgraph_msgs/msg/Clock",
     "sensor_msgs/msg/Image",
     "sensor_msgs/msg/CompressedImage",
     "sensor_msgs/msg/CameraInfo",

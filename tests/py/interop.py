@@ -30,7 +30,8 @@ REPO = Path(__file__).resolve().parents[2]
 PROJECT_TYPES = ["SceneInfo", "EvalView", "RenderRequest", "RenderResult", "ReconStatus",
                  "CameraFrame", "BridgeView", "FrameSet"]
 KNOWN = [
-    "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "sensor_msgs/msg/Image",
+    "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "rosgraph_msgs/msg/Clock",
+    "sensor_msgs/msg/Image",
     "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
     "sensor_msgs/msg/RegionOfInterest", "sensor_msgs/msg/PointField",
     "sensor_msgs/msg/PointCloud2", "geometry_msgs/msg/Point",
