@@ -200,3 +200,34 @@ fn profiles_are_pinned_to_their_published_values() {
     assert_eq!((ci.view_size, ci.iterations), (24, 12));
     assert_eq!(ci.init_max_points, 3_000);
 }
+
+#[test]
+fn view_selections_keep_their_views_and_the_depth_names_itself() {
+    use stitch4d::geometry::{Erp, ViewKind};
+    use stitch4d::method::dataset::{FrameDepth, StereoDepth, ViewSelection};
+    use stitch4d::method::RigPlan;
+    let poses = vec![
+        Pose::look_along(DVec3::new(0.0, 0.0, 2.5), DVec3::X),
+        Pose::look_along(DVec3::new(10.0, 0.0, 2.5), DVec3::X),
+    ];
+    let mut cfg = MethodConfig::profile(Profile::Ci);
+    for (sel, n) in [
+        (ViewSelection::All, 120),
+        (ViewSelection::Centres, 20),
+        (ViewSelection::CentresWide, 40),
+    ] {
+        cfg.views = sel;
+        let plan = RigPlan::new(poses.clone(), Erp::new(64, 32), Some(2.5), &cfg, false).unwrap();
+        assert_eq!(plan.specs.len(), n, "{sel:?}");
+        if sel == ViewSelection::Centres {
+            assert!(plan.specs.iter().all(|v| v.kind == ViewKind::Centre));
+        }
+    }
+    // the report names the depth that fed training
+    let name = StereoDepth::default().name();
+    assert!(name.starts_with("spherical-sweep-stereo ("), "{name}");
+    // seam weights must be finite and ≥ 0 (a negative finite one is refused too)
+    let mut bad = MethodConfig::profile(Profile::Mini);
+    bad.seam.lambda_seam = -1.0;
+    assert!(bad.validate().is_err());
+}
