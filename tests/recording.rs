@@ -26,6 +26,20 @@ fn stitch4d(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+fn read_json(p: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+/// Runs stitch4d and requires success (stderr in the failure message).
+fn stitch4d_ok(args: &[&str]) {
+    let o = stitch4d(args);
+    assert!(
+        o.status.success(),
+        "stitch4d {args:?}:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 fn record(dir: &Path) -> (PathBuf, Value) {
     let py = python();
     let rec = dir.join("street_rec");
@@ -258,7 +272,7 @@ fn peer_eval_and_train_take_a_recording_with_its_rig() {
     let (rec, _) = record(dir.path());
     let rig = repo().join("launch_configs/recorded_street.yaml");
     let out = dir.path().join("eval");
-    let o = stitch4d(&[
+    stitch4d_ok(&[
         "eval",
         rec.to_str().unwrap(),
         "--rig",
@@ -272,10 +286,8 @@ fn peer_eval_and_train_take_a_recording_with_its_rig() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(out.join("imported/street_rec.import.json").is_file());
-    let rep: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let rep: Value = read_json(&out.join("report.json"));
     let scene = &rep["scenes"][0];
     assert!(scene["evaluation_views"]
         .as_str()
@@ -294,7 +306,7 @@ fn peer_eval_and_train_take_a_recording_with_its_rig() {
     assert!(md.contains("recording without /eval/views"), "{md}");
 
     let tout = dir.path().join("train");
-    let o = stitch4d(&[
+    stitch4d_ok(&[
         "train",
         rec.to_str().unwrap(),
         "--rig",
@@ -308,12 +320,9 @@ fn peer_eval_and_train_take_a_recording_with_its_rig() {
         "--out",
         tout.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let imp: Value =
-        serde_json::from_str(&std::fs::read_to_string(tout.join("import.json")).unwrap()).unwrap();
+    let imp: Value = read_json(&tout.join("import.json"));
     assert_eq!(imp["sets"], 10);
-    let rep: Value =
-        serde_json::from_str(&std::fs::read_to_string(tout.join("report.json")).unwrap()).unwrap();
+    let rep: Value = read_json(&tout.join("report.json"));
     assert_eq!(rep["iterations"], 4);
     assert!(rep["train"]["psnr"].as_f64().unwrap().is_finite());
 }
