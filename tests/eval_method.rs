@@ -231,3 +231,21 @@ fn view_selections_keep_their_views_and_the_depth_names_itself() {
     bad.seam.lambda_seam = -1.0;
     assert!(bad.validate().is_err());
 }
+
+/// The method's initialisation settings reach the engine (the joint budget is per
+/// location: L× the cap).
+#[test]
+fn engine_config_carries_the_initialisation_settings() {
+    use stitch4d::method::engine_config;
+    let mini = MethodConfig::profile(Profile::Mini);
+    let e = engine_config(MethodKind::Stitch4d, &mini, 2);
+    assert_eq!(e.init.init_opacity, mini.init_opacity);
+    assert_ne!(
+        e.init.init_opacity, 0.1,
+        "mini's 0.5, not the engine default"
+    );
+    assert_eq!(e.init.later_frames_keep, mini.init_later_keep);
+    assert_eq!(e.init.max_points, 2 * mini.init_max_points);
+    let p = engine_config(MethodKind::PerLocation, &mini, 2);
+    assert_eq!(p.init.max_points, mini.init_max_points);
+}
