@@ -9,7 +9,7 @@
 //! (`nodes::ingest::FrameCheck`: 2:1 panorama of a fixed size, increasing stamps,
 //! finite unit-quaternion pose), the pose rule of the ingest node (the newest pose
 //! *received* before the image, in the bag's receive order; frames before a camera's first
-//! pose wait for it, at most [`MAX_WAITING`]), and the bridge node's ApproximateTime sync
+//! pose wait for it, at most `nodes::ingest::MAX_WAITING_FOR_POSE`), and the bridge node's ApproximateTime sync
 //! (`sync::CameraSync`, settings from the config's `bridge` section). Each frame set is
 //! written at its sync stamp (the mean of its members'), so the scene bag's sets share one
 //! stamp as the training reader needs.
@@ -41,12 +41,9 @@ use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::SceneInfo;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::msgs::RosMessage;
-use crate::nodes::ingest::FrameCheck;
+use crate::nodes::ingest::{FrameCheck, MAX_WAITING_FOR_POSE};
 use crate::sync::{CameraEvent, CameraSync, SyncConfig};
 use crate::tf::StaticTree;
-
-/// Frames of one camera held while its pose is not yet known (as the ingest node).
-pub const MAX_WAITING: usize = 16;
 
 /// Refusals of one kind logged per camera; the rest are only counted.
 const LOGGED_PER_KIND: u64 = 3;
@@ -330,7 +327,8 @@ pub fn import(
     };
     let mut tree = StaticTree::default();
     let mut state = Pass {
-        sets: Vec::new(),
+        stamps: Vec::new(),
+        first_poses: None,
         incomplete: 0,
         partial: vec![0; cams.len()],
         size: None,
@@ -405,7 +403,7 @@ pub fn import(
             match decoded {
                 Ok((stamp, rgb)) => {
                     cam.waiting.push_back((stamp, rgb, m.index));
-                    while cam.waiting.len() > MAX_WAITING {
+                    while cam.waiting.len() > MAX_WAITING_FOR_POSE {
                         cam.waiting.pop_front();
                         cam.report.dropped_waiting_for_pose += 1;
                         let name = cam.report.name.clone();
@@ -480,8 +478,10 @@ pub fn import(
 
 /// What pass 1 leaves for pass 2.
 struct Pass {
-    /// Stamp and poses of every written set.
-    sets: Vec<(i64, Vec<Pose>)>,
+    /// Stamp of every written set.
+    stamps: Vec<i64>,
+    /// The poses of the first written set (the rig's, for `/scene/info`).
+    first_poses: Option<Vec<Pose>>,
     incomplete: usize,
     /// Per camera: its frames in sets that lacked another camera.
     partial: Vec<u64>,
@@ -568,7 +568,8 @@ fn on_event(
                 return Ok(());
             }
             let stamp = set.stamp.max(0) as u64;
-            let mut poses = Vec::with_capacity(set.members.len());
+            let first = state.first_poses.is_none();
+            let mut poses = Vec::with_capacity(if first { set.members.len() } else { 0 });
             for (c, m) in set.members.into_iter().enumerate() {
                 let Some((_, s)) = m else { continue };
                 if let Some((w, h)) = state.size {
@@ -599,10 +600,15 @@ fn on_event(
                         pose: (&s.pose).into(),
                     },
                 )?;
-                poses.push(s.pose);
+                if first {
+                    poses.push(s.pose);
+                }
             }
             state.max_spread_ns = state.max_spread_ns.max(spread);
-            state.sets.push((set.stamp, poses));
+            state.stamps.push(set.stamp);
+            if first {
+                state.first_poses = Some(poses);
+            }
         }
         CameraEvent::Dropped {
             camera,
@@ -638,7 +644,7 @@ fn write_scene(
         path: out.display().to_string(),
         detail,
     };
-    let (Some((w, h)), Some((_, first_poses))) = (state.size, state.sets.first()) else {
+    let (Some((w, h)), Some(first_poses)) = (state.size, state.first_poses.as_ref()) else {
         let why: Vec<String> = cams
             .iter()
             .map(|c| {
@@ -658,7 +664,7 @@ fn write_scene(
             state.incomplete
         )));
     };
-    let mut gaps: Vec<i64> = state.sets.windows(2).map(|s| s[1].0 - s[0].0).collect();
+    let mut gaps: Vec<i64> = state.stamps.windows(2).map(|s| s[1] - s[0]).collect();
     gaps.sort_unstable();
     let fps = match gaps.get(gaps.len() / 2) {
         Some(&g) if g > 0 => 1e9 / g as f64,
@@ -676,7 +682,7 @@ fn write_scene(
         spacing_m: spacing,
         camera_height_m: cfg.bridge.camera_height_m.unwrap_or(0.0),
         fps,
-        frames: state.sets.len() as u32,
+        frames: state.stamps.len() as u32,
         erp_width: w as u32,
         erp_height: h as u32,
         camera_poses: first_poses.iter().map(Into::into).collect(),

@@ -13,7 +13,7 @@ use crate::msgs::sensor_msgs::{CompressedImage, Image};
 use crate::msgs::stitch4d::CameraFrame as CameraFrameMsg;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::nodes::frame_msgs::camera_frame_msg;
-use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig};
+use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig, MAX_WAITING_FOR_POSE};
 use crate::ros::{self, wire::Wire};
 use crate::tf::StaticTree;
 
@@ -69,9 +69,6 @@ pub struct Args {
     #[command(flatten)]
     pub dds: DdsArgs,
 }
-
-/// Frames held while no pose is known, at most.
-const PENDING_MAX: usize = 16;
 
 /// A received image of either kind.
 enum Frame {
@@ -210,10 +207,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 .collect()
         };
         // Frames before the first pose message wait for it (a recorder or a driver may
-        // send the image first), at most PENDING_MAX of them; then they go in order.
+        // send the image first), at most MAX_WAITING_FOR_POSE of them; then they go in order.
         if pose.is_none() && a.pose.is_none() {
             pending.append(&mut incoming);
-            while pending.len() > PENDING_MAX {
+            while pending.len() > MAX_WAITING_FOR_POSE {
                 pending.remove(0);
                 lost_waiting += 1;
                 tracing::warn!(

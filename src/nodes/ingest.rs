@@ -14,6 +14,10 @@ use crate::ingest::{CausalMasks, DynamicMaskParams, IngestError};
 use crate::msgs::convert::{compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 
+/// Frames of one camera held while its pose is not yet known, at most (the ingest node and
+/// the recording import share this rule).
+pub const MAX_WAITING_FOR_POSE: usize = 16;
+
 /// Largest panorama accepted (pixels): 8192 × 4096, above any 360° camera stream here.
 pub const MAX_PIXELS: usize = 8192 * 4096;
 
