@@ -14,6 +14,7 @@ pub mod geometry;
 pub mod img;
 pub mod ingest;
 pub mod launch;
+pub mod limits;
 pub mod method;
 pub mod metrics;
 pub mod msgs;

@@ -6,7 +6,7 @@
 //! one training reader.
 //!
 //! The frames go through what the live suite does with them: the ingest node's checks
-//! (`nodes::ingest::FrameCheck`: 2:1 panorama of a fixed size, increasing stamps,
+//! (`ingest::FrameCheck`: 2:1 panorama of a fixed size, increasing stamps,
 //! finite unit-quaternion pose), the pose rule of the ingest node (the newest pose
 //! *received* before the image, in the bag's receive order; frames before a camera's first
 //! pose wait for it, at most `nodes::ingest::MAX_WAITING_FOR_POSE`), and the bridge node's ApproximateTime sync
@@ -33,6 +33,7 @@ use crate::bag::scene_bag::{camera_name, SceneBagWriter};
 use crate::bag::{BagError, BagReader, BagWriter, RawMessage, WriterOptions};
 use crate::geometry::Pose;
 use crate::img::ImageF32;
+use crate::ingest::FrameCheck;
 use crate::launch::LaunchConfig;
 use crate::msgs::convert::{compressed_to_rgb, image_to_rgb, rgb8_image};
 use crate::msgs::geometry_msgs::PoseStamped;
@@ -41,7 +42,7 @@ use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::SceneInfo;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::msgs::RosMessage;
-use crate::nodes::ingest::{FrameCheck, MAX_WAITING_FOR_POSE};
+use crate::nodes::ingest::MAX_WAITING_FOR_POSE;
 use crate::sync::{CameraEvent, CameraSync, SyncConfig};
 use crate::tf::StaticTree;
 

@@ -243,6 +243,11 @@ fn image(t: u64, enc: &str, w: u32, h: u32, step: u32, len: usize) -> Image {
     }
 }
 
+/// An rgb8 image of the size `scene_info` declares.
+fn full_image(t: u64) -> Image {
+    image(t, "rgb8", W as u32, H as u32, 3 * W as u32, 3 * W * H)
+}
+
 fn pose_msg(t: u64, q: [f64; 4], p: [f64; 3]) -> PoseStamped {
     PoseStamped {
         header: Header::new(t, "world"),
@@ -361,45 +366,49 @@ fn bad_images_and_poses_name_topic_and_index() {
 }
 
 #[test]
-fn missing_camera_names_camera_and_stamp() {
+fn missing_frames_are_counted_and_named_not_silent() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("m.mcap");
     let ok = |t| pose_msg(t, [0.0, 0.0, 0.0, 1.0], [0.0; 3]);
     custom_scene(&p, 2, |w| {
         for c in 0..2 {
-            w.write(&image_topic(c), T0, &image(T0, "rgb8", 4, 2, 12, 24))
-                .unwrap();
+            w.write(&image_topic(c), T0, &full_image(T0)).unwrap();
             w.write(&pose_topic(c), T0, &ok(T0)).unwrap();
         }
+        // frame 1: cam1 has a pose but no image
         let t = T0 + DT;
-        w.write(&image_topic(0), t, &image(t, "rgb8", 4, 2, 12, 24))
-            .unwrap();
+        w.write(&image_topic(0), t, &full_image(t)).unwrap();
         w.write(&pose_topic(0), t, &ok(t)).unwrap();
         w.write(&pose_topic(1), t, &ok(t)).unwrap();
+        // frame 2: cam0's image without its pose
         let t = T0 + 2 * DT;
-        w.write(&image_topic(0), t, &image(t, "rgb8", 4, 2, 12, 24))
-            .unwrap();
+        w.write(&image_topic(0), t, &full_image(t)).unwrap();
     });
     let mut r = TrainingReader::open(&p).unwrap();
-    assert!(r.next().unwrap().is_ok());
-    let e = r.next().unwrap().unwrap_err();
-    let s = e.to_string();
-    assert!(
-        matches!(
-            e,
-            BagError::MissingCamera {
-                camera: 1,
-                frame_index: 1,
-                ..
-            }
+    let sets: Vec<_> = r.by_ref().map(|s| s.unwrap()).collect();
+    assert_eq!(sets.len(), 1);
+    assert_eq!(sets[0].stamp_ns, T0);
+    let w = r.warnings().join("\n");
+    for want in [
+        // cam1's lone pose, named with its stamp
+        format!(
+            "1 message(s) not used: pose without image (first: cam1 pose at stamp {} ns",
+            T0 + DT
         ),
-        "{s}"
-    );
-    assert!(
-        s.contains("cam1") && s.contains(&format!("{}", T0 + DT)) && s.contains("image"),
-        "{s}"
-    );
-    assert!(r.next().is_none(), "iteration stops after an error");
+        // cam0's frame 1 had no partner in cam1
+        format!(
+            "not synchronised (first: cam0 frame at stamp {} ns",
+            T0 + DT
+        ),
+        // cam0's frame 2 had no pose
+        format!(
+            "image without pose (first: topic /cam0/image_raw message 2 (stamp {} ns)",
+            T0 + 2 * DT
+        ),
+        "1 of the 2 frame sets /scene/info declares were read".to_string(),
+    ] {
+        assert!(w.contains(&want), "{w}\nlacks {want}");
+    }
 }
 
 #[test]

@@ -49,7 +49,11 @@ impl BagInfo {
             secs(self.start_ns),
             secs(self.end_ns),
             self.duration,
-            if self.from_summary { "summary section" } else { "full scan" }
+            if self.from_summary {
+                "summary section (chunks not read; `stitch4d bag check` verifies them)"
+            } else {
+                "full scan"
+            }
         );
         let w = self
             .topics

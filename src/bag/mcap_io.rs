@@ -22,6 +22,9 @@ pub(crate) enum Step {
     Record { opcode: u8, offset: u64 },
     /// The footer and closing magic were read: a complete file.
     End,
+    /// A record the reader does not use (index, statistics, attachment, metadata, unknown
+    /// opcode): seeked over, never read into memory.
+    Skipped,
     /// The file ends early: inside the record at `offset` (or exactly at a record boundary
     /// with no footer when `opcode` is None).
     Truncated {
@@ -119,6 +122,28 @@ impl RecordStream {
                 offset,
                 opcode: Some(opcode),
                 declared,
+            });
+        }
+        if !matches!(
+            opcode,
+            op::CHUNK | op::HEADER | op::SCHEMA | op::CHANNEL | op::MESSAGE | op::FOOTER
+        ) {
+            self.file
+                .seek_relative(declared as i64)
+                .map_err(|e| self.io(e))?;
+            self.pos += 9 + declared;
+            return Ok(Step::Skipped);
+        }
+        let max = crate::limits::get().max_record_bytes;
+        if declared > max {
+            return Err(BagError::Corrupt {
+                path: self.path.clone(),
+                offset,
+                reason: format!(
+                    "record (opcode {opcode:#04x}) declares {declared} bytes, over the limit of \
+                     {max} ({})",
+                    crate::limits::RAISE_HINT
+                ),
             });
         }
         let n = declared as usize;
@@ -229,8 +254,10 @@ pub(crate) fn decompress(
 
 /// Opens a complete chunk: decompress, check size and CRC. Errors are reasons for
 /// [`BagError::Corrupt`].
-pub(crate) fn open_chunk(body: &[u8]) -> Result<Vec<u8>, String> {
+pub(crate) fn open_chunk(body: &[u8], file_len: u64) -> Result<Vec<u8>, String> {
     let head = parse_chunk_head(body).ok_or("chunk header does not parse")?;
+    // the declared size is checked before anything is inflated (decompression bombs)
+    crate::limits::get().check_chunk(head.uncompressed_size, file_len)?;
     let end = (head.data_start as u64)
         .checked_add(head.compressed_size)
         .filter(|&e| e <= body.len() as u64)
@@ -262,11 +289,18 @@ pub(crate) fn open_chunk(body: &[u8]) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
-/// Opens a truncated chunk: decompresses what is there, no size or CRC check.
-pub(crate) fn open_partial_chunk(body: &[u8]) -> Vec<u8> {
+/// Opens a truncated chunk: decompresses what is there, no size or CRC check (a chunk
+/// whose declared size is over the limits yields nothing).
+pub(crate) fn open_partial_chunk(body: &[u8], file_len: u64) -> Vec<u8> {
     let Some(head) = parse_chunk_head(body) else {
         return Vec::new();
     };
+    if crate::limits::get()
+        .check_chunk(head.uncompressed_size, file_len)
+        .is_err()
+    {
+        return Vec::new();
+    }
     let data = body.get(head.data_start..).unwrap_or_default();
     let data = &data[..data.len().min(head.compressed_size as usize)];
     decompress(&head.compression, data, head.uncompressed_size, true).unwrap_or_default()

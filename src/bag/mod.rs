@@ -23,6 +23,7 @@
 //!
 //! Topic layout of scene bags: [`scene_bag`] (table of every topic and type there).
 
+pub mod check;
 pub mod ground_truth;
 pub mod info;
 pub(crate) mod mcap_io;
@@ -31,6 +32,7 @@ pub mod rosbag2;
 pub mod scene_bag;
 pub mod writer;
 
+pub use check::{check, CheckReport};
 pub use info::{info, BagInfo, TopicInfo};
 pub use reader::{BagReader, Payload, RawMessage};
 pub use writer::{BagWriter, WriterOptions};
@@ -105,16 +107,6 @@ pub enum BagError {
         topic: String,
         index: u64,
         source: GeometryError,
-    },
-    /// Occurs when a frame set lacks a camera's image or pose.
-    #[error(
-        "frame set at stamp {stamp_ns} ns (frame {frame_index}): camera cam{camera} has no {what}"
-    )]
-    MissingCamera {
-        camera: usize,
-        stamp_ns: u64,
-        frame_index: usize,
-        what: &'static str,
     },
     /// Occurs when a bag does not follow the scene-bag layout.
     #[error("{0}")]

@@ -157,6 +157,11 @@ pub struct BagReader {
     done: bool,
     high_water: usize,
     profile: Option<String>,
+    /// Go on after a damaged chunk or record (`bag check`), collecting the errors.
+    tolerant: bool,
+    damage: Vec<BagError>,
+    truncated: bool,
+    chunks: u64,
 }
 
 impl BagReader {
@@ -178,7 +183,44 @@ impl BagReader {
             done: false,
             high_water: 0,
             profile: None,
+            tolerant: false,
+            damage: Vec::new(),
+            truncated: false,
+            chunks: 0,
         })
+    }
+
+    /// Makes a damaged chunk or record (bad CRC, bad compression, a record that does not
+    /// parse) not end the iteration: it is kept in [`damage`](Self::damage) and reading
+    /// goes on with the next record. For `bag check`; training and evaluation stop.
+    pub fn continue_past_damage(mut self) -> Self {
+        self.tolerant = true;
+        self
+    }
+
+    /// Damage passed over by a [`continue_past_damage`](Self::continue_past_damage) reader.
+    pub fn damage(&self) -> &[BagError] {
+        &self.damage
+    }
+
+    /// Whether a storage file ended early (the warnings say where).
+    pub fn truncated(&self) -> bool {
+        self.truncated
+    }
+
+    /// Chunks read so far (complete or recovered from a cut).
+    pub fn chunks(&self) -> u64 {
+        self.chunks
+    }
+
+    /// An error, or with `continue_past_damage` a note of it.
+    fn damaged(&mut self, e: BagError) -> Result<(), BagError> {
+        if self.tolerant {
+            self.damage.push(e);
+            Ok(())
+        } else {
+            Err(e)
+        }
     }
 
     /// Opens a bag yielding only topics for which `keep(topic)` is true; other messages are
@@ -333,19 +375,22 @@ impl BagReader {
         while self.queue.is_empty() && !self.done {
             match self.stream.next()? {
                 Step::End => self.next_file()?,
+                Step::Skipped => {}
                 Step::Truncated {
                     offset,
                     opcode,
                     declared,
                 } => {
                     let len = self.stream.file_len();
+                    self.truncated = true;
                     match opcode {
                         None if offset == len => {
                             self.warn(format!("bag ends at byte {len} without footer (truncated or still being recorded)"));
                         }
                         Some(op::CHUNK) => {
+                            self.chunks += 1;
                             let body = self.stream.read_partial(offset)?;
-                            let records = mcap_io::open_partial_chunk(&body);
+                            let records = mcap_io::open_partial_chunk(&body, len);
                             let before = self.queue.len();
                             // A cut chunk is not an error: keep its complete records.
                             let _ = self.on_chunk(offset, records, true);
@@ -374,18 +419,27 @@ impl BagReader {
                 }
                 Step::Record { opcode, offset } => match opcode {
                     op::CHUNK => {
-                        let records = mcap_io::open_chunk(self.stream.body())
-                            .map_err(|r| self.corrupt(offset, r))?;
-                        self.on_chunk(offset, records, false)?;
+                        self.chunks += 1;
+                        let opened =
+                            mcap_io::open_chunk(self.stream.body(), self.stream.file_len())
+                                .map_err(|r| self.corrupt(offset, r))
+                                .and_then(|records| self.on_chunk(offset, records, false));
+                        if let Err(e) = opened {
+                            self.damaged(e)?;
+                        }
                     }
                     op::HEADER | op::SCHEMA | op::CHANNEL | op::MESSAGE => {
                         // Small records (or one message of an unchunked bag): copy out of
                         // the stream's buffer so the handler can borrow the reader.
                         let body = self.stream.body().to_vec();
-                        let rec = mcap::parse_record(opcode, &body)
-                            .map_err(|e| self.corrupt(offset, e.to_string()))?;
-                        self.on_record(rec, None)
-                            .map_err(|r| self.corrupt(offset, r))?;
+                        let handled = match mcap::parse_record(opcode, &body) {
+                            Ok(rec) => self.on_record(rec, None),
+                            Err(e) => Err(e.to_string()),
+                        };
+                        if let Err(r) = handled {
+                            let e = self.corrupt(offset, r);
+                            self.damaged(e)?;
+                        }
                         self.note_memory(None);
                     }
                     // Indexes, statistics, attachments, metadata, unknown opcodes: skipped.

@@ -19,9 +19,10 @@
 //!
 //! Timing: `log_time = publish_time = header.stamp` (ns). All topics of one frame share a
 //! stamp; messages are written in time order (the writer rejects a stamp older than the
-//! previous frame's). The training reader groups by `header.stamp`, not file order, and
-//! tolerates cameras of up to 3 neighbouring stamps interleaving (recorded bags log in
-//! receive order); it holds at most 4 partial frame sets. `/scene/info` is written at the first frame's stamp; eval views are
+//! previous frame's). The training reader pairs each camera's image and pose by stamp,
+//! reorders each camera's frames within [`REORDER_WINDOW`] frames (recorded bags log in
+//! receive order) and groups cameras by the approximate-time policy (`sync::CameraSync`),
+//! so cameras need not be stamped identically. `/scene/info` is written at the first frame's stamp; eval views are
 //! logged at `max(view stamp, last log time)` so the file stays ordered.
 
 pub use super::ground_truth::{EvalViewReader, GroundTruthFrame, GroundTruthReader};
@@ -29,12 +30,14 @@ pub use super::ground_truth::{EvalViewReader, GroundTruthFrame, GroundTruthReade
 use super::{BagError, BagReader, BagWriter, Qos, RawMessage, WriterOptions};
 use crate::geometry::Pose;
 use crate::img::ImageF32;
+use crate::ingest::FrameCheck;
 use crate::msgs::convert::{compressed_to_rgb, float_image, image_to_rgb, mask_image, rgb8_image};
 use crate::msgs::geometry_msgs::{self, PoseStamped};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::{EvalView, SceneInfo};
 use crate::msgs::tf2_msgs::TFMessage;
+use crate::sync::{CameraEvent, CameraSync, SyncConfig};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -267,19 +270,52 @@ pub struct FrameSet {
     pub cameras: Vec<CameraFrame>,
 }
 
-/// Newer stamps that may be pending before the oldest incomplete set is an error.
-const REORDER_WINDOW: usize = 3;
+/// Frames of one camera held to put it in stamp order before synchronisation: a frame may
+/// arrive up to this many frames of its camera late (rosbag2 logs in receive order).
+pub const REORDER_WINDOW: usize = 3;
 
-/// A frame set being assembled.
-struct Partial {
-    rgb: Vec<Option<ImageF32>>,
-    pose: Vec<Option<Pose>>,
+/// Examples of one kind of dropped message that are logged; the rest are only counted.
+const LOGGED_PER_KIND: u64 = 3;
+
+/// One camera's frame being assembled from its image and pose messages.
+#[derive(Default)]
+struct PendingFrame {
+    /// The image and the index of its message on its topic.
+    rgb: Option<(ImageF32, String, u64)>,
+    pose: Option<Pose>,
 }
 
 /// A decoded training-topic message.
 enum TrainMsg {
-    Rgb(usize, ImageF32),
-    Pose(usize, Pose),
+    Rgb(ImageF32),
+    Pose(Pose),
+}
+
+/// Counts of messages not used, by reason, with the first few named (topic, index, stamp).
+#[derive(Default)]
+struct DropLog {
+    kinds: BTreeMap<&'static str, (u64, Vec<String>)>,
+}
+
+impl DropLog {
+    fn note(&mut self, kind: &'static str, detail: String) {
+        let e = self.kinds.entry(kind).or_default();
+        e.0 += 1;
+        if e.0 <= LOGGED_PER_KIND {
+            tracing::warn!("{detail}");
+            e.1.push(detail);
+        }
+    }
+
+    /// One line per kind: the count and the first examples.
+    fn summary(&self) -> Vec<String> {
+        self.kinds
+            .iter()
+            .map(|(kind, (n, ex))| {
+                format!("{n} message(s) not used: {kind} (first: {})", ex.join("; "))
+            })
+            .collect()
+    }
 }
 
 /// Maps an image conversion error to one naming the message.
@@ -306,21 +342,85 @@ pub(crate) fn pose_err(
 
 /// Streams [`FrameSet`]s of a scene bag; reads only `/scene/info`, `/cam*` and
 /// `/tf_static` (never ground truth).
+///
+/// Each camera's image and pose messages are paired by stamp, put in stamp order within
+/// [`REORDER_WINDOW`] frames, checked ([`FrameCheck`]: the size `/scene/info` declares,
+/// increasing stamps, finite pixels and poses) and synchronised across cameras by the
+/// approximate-time policy ([`CameraSync`], default [`SyncConfig`]: cameras of one set
+/// may be stamped up to 50 ms apart; a set's stamp is its members' mean). Nothing is lost
+/// silently: a message that is not used (a duplicate, an image without a pose, a frame the
+/// sync could not match, a set missing a camera) is counted with its reason and named in
+/// [`warnings`](Self::warnings) (so a bag whose stamps are all equal yields one set and
+/// says why); a frame out of order by more than the window, a bad image or pose, or more sets than `/scene/info` declares is an error
+/// naming topic, message index and stamp.
 pub struct TrainingReader {
     reader: BagReader,
     info: SceneInfo,
-    /// tf_static poses per camera (fallback when a set has no `/cam{i}/pose`).
+    /// tf_static poses per camera (fallback when a camera has no `/cam{i}/pose`).
     static_poses: Vec<Option<Pose>>,
-    /// Partial frame sets by stamp (at most `REORDER_WINDOW + 1`).
-    pending: BTreeMap<u64, Partial>,
-    /// Whether camera i has had a `/cam{i}/pose` message (then every set needs one).
+    /// Whether camera i has had a `/cam{i}/pose` message (then every frame needs one).
     pose_topic: Vec<bool>,
-    last_emitted: Option<u64>,
+    /// Per camera: frames by stamp not yet handed to the sync (≤ `REORDER_WINDOW + 1`).
+    pending: Vec<BTreeMap<u64, PendingFrame>>,
+    /// Per camera: the newest stamp handed to the sync.
+    released: Vec<Option<u64>>,
+    checks: Vec<FrameCheck>,
+    sync: CameraSync<CameraFrame>,
+    ready: std::collections::VecDeque<FrameSet>,
     frame_index: usize,
     failed: bool,
-    /// Set once the underlying reader has no more messages.
+    /// Set once the underlying reader has no more messages (and the sync is finished).
     exhausted: bool,
+    drops: DropLog,
     own_warnings: Vec<String>,
+}
+
+/// Checks `/scene/info` for range and consistency before anything is sized by it.
+pub fn check_scene_info(info: &SceneInfo) -> Result<(), String> {
+    let l = crate::limits::get();
+    let n = info.num_cameras;
+    if n == 0 || n > l.max_cameras {
+        return Err(format!(
+            "num_cameras is {n}; must be 1..={} ({})",
+            l.max_cameras,
+            crate::limits::RAISE_HINT
+        ));
+    }
+    if info.camera_names.len() != n as usize || info.camera_poses.len() != n as usize {
+        return Err(format!(
+            "num_cameras is {n} but there are {} camera names and {} camera poses",
+            info.camera_names.len(),
+            info.camera_poses.len()
+        ));
+    }
+    let (w, h) = (info.erp_width, info.erp_height);
+    l.check_image(u64::from(w), u64::from(h))
+        .map_err(|e| format!("panorama size: {e}"))?;
+    if u64::from(w) != 2 * u64::from(h) {
+        return Err(format!(
+            "panorama {w}x{h} is not equirectangular (width must be twice the height)"
+        ));
+    }
+    if !(info.fps.is_finite() && info.fps > 0.0) {
+        return Err(format!("fps is {}; must be a finite number > 0", info.fps));
+    }
+    if info.frames == 0 || info.frames > l.max_frames {
+        return Err(format!(
+            "frames is {}; must be 1..={} ({})",
+            info.frames,
+            l.max_frames,
+            crate::limits::RAISE_HINT
+        ));
+    }
+    for (what, v) in [
+        ("spacing_m", info.spacing_m),
+        ("camera_height_m", info.camera_height_m),
+    ] {
+        if !v.is_finite() {
+            return Err(format!("{what} is {v}; must be finite"));
+        }
+    }
+    Ok(())
 }
 
 impl TrainingReader {
@@ -332,7 +432,11 @@ impl TrainingReader {
         for m in reader.by_ref() {
             let m = m?;
             if &*m.topic == SCENE_INFO_TOPIC {
-                info = Some(m.decode::<SceneInfo>()?);
+                let i = m.decode::<SceneInfo>()?;
+                check_scene_info(&i).map_err(|e| {
+                    BagError::Layout(format!("{SCENE_INFO_TOPIC} message {}: {e}", m.index))
+                })?;
+                info = Some(i);
                 break;
             }
             // Scene info must lead the bag; do not buffer a whole bag looking for it.
@@ -347,17 +451,27 @@ impl TrainingReader {
             ))
         })?;
         let n = info.num_cameras as usize;
+        let names: Vec<String> = (0..n).map(camera_name).collect();
+        let sync = CameraSync::new(names, SyncConfig::default())
+            .map_err(|e| BagError::Layout(format!("frame-set sync: {e}")))?;
+        let size = (info.erp_width as usize, info.erp_height as usize);
         let mut tr = Self {
             reader,
-            info,
             static_poses: vec![None; n],
-            pending: BTreeMap::new(),
             pose_topic: vec![false; n],
-            last_emitted: None,
+            pending: (0..n).map(|_| BTreeMap::new()).collect(),
+            released: vec![None; n],
+            checks: (0..n)
+                .map(|_| FrameCheck::new(None).declared_size(size.0, size.1, SCENE_INFO_TOPIC))
+                .collect(),
+            sync,
+            ready: Default::default(),
             frame_index: 0,
             failed: false,
             exhausted: false,
+            drops: DropLog::default(),
             own_warnings: Vec::new(),
+            info,
         };
         for m in early {
             tr.accept(&m)?;
@@ -369,10 +483,11 @@ impl TrainingReader {
         &self.info
     }
 
-    /// Reader warnings (e.g. truncation).
-    /// Reader warnings (e.g. truncation) and the reader's own (a dropped partial last set).
+    /// Reader warnings (truncation, damage), then one line per kind of message not used
+    /// (count and first examples), then the reader's own (a short bag, silent cameras).
     pub fn warnings(&self) -> Vec<String> {
         let mut w = self.reader.warnings().to_vec();
+        w.extend(self.drops.summary());
         w.extend(self.own_warnings.iter().cloned());
         w
     }
@@ -392,7 +507,7 @@ impl TrainingReader {
         Ok(cam)
     }
 
-    /// Decodes one message into `pending` (or `static_poses`).
+    /// Decodes one message into its camera's pending frames (or `static_poses`).
     fn accept(&mut self, m: &RawMessage) -> Result<(), BagError> {
         if &*m.topic == TF_STATIC_TOPIC {
             let tf: TFMessage = m.decode()?;
@@ -407,127 +522,245 @@ impl TrainingReader {
         let Some(ct) = parse_cam_topic(&m.topic) else {
             return Ok(()); // a second /scene/info: ignored
         };
-        let (stamp, msg) = match ct {
+        let (cam, stamp, msg) = match ct {
             CamTopic::Image(c) => {
                 let cam = self.cam_checked(m, c)?;
                 let i: Image = m.decode()?;
                 let rgb = image_to_rgb(&i).map_err(img_err(m))?;
-                (i.header.stamp.to_nanos(), TrainMsg::Rgb(cam, rgb))
+                (cam, i.header.stamp.to_nanos(), TrainMsg::Rgb(rgb))
             }
             CamTopic::Compressed(c) => {
                 let cam = self.cam_checked(m, c)?;
                 let ci: CompressedImage = m.decode()?;
                 let rgb = compressed_to_rgb(&ci).map_err(img_err(m))?;
-                (ci.header.stamp.to_nanos(), TrainMsg::Rgb(cam, rgb))
+                (cam, ci.header.stamp.to_nanos(), TrainMsg::Rgb(rgb))
             }
             CamTopic::Pose(c) => {
                 let cam = self.cam_checked(m, c)?;
                 let ps: PoseStamped = m.decode()?;
                 let pose = ps.pose.to_pose().map_err(pose_err(m))?;
-                (ps.header.stamp.to_nanos(), TrainMsg::Pose(cam, pose))
+                (cam, ps.header.stamp.to_nanos(), TrainMsg::Pose(pose))
             }
         };
-        if self.last_emitted.is_some_and(|l| stamp <= l) {
-            // Only a duplicate image or a pose that came after its set was completed (by a
-            // static pose) can land here; the set is already out, so the message is moot.
-            tracing::debug!(
-                "{} message {}: late for stamp {stamp} ns, ignored",
-                m.topic,
-                m.index
+        let at = || format!("topic {} message {} (stamp {stamp} ns)", m.topic, m.index);
+        if let Some(last) = self.released[cam] {
+            if stamp == last {
+                self.drops.note(
+                    "duplicate stamp",
+                    format!("{}: its camera already had a frame at this stamp", at()),
+                );
+                return Ok(());
+            }
+            if stamp < last {
+                return Err(BagError::Layout(format!(
+                    "{}: out of order: camera {} already had frames up to stamp {last} ns; a \
+                     frame may be at most {REORDER_WINDOW} frames late",
+                    at(),
+                    camera_name(cam)
+                )));
+            }
+        }
+        let frame = self.pending[cam].entry(stamp).or_default();
+        match msg {
+            TrainMsg::Rgb(rgb) => {
+                if frame.rgb.is_some() {
+                    self.drops.note(
+                        "duplicate stamp",
+                        format!(
+                            "{}: a second image of its camera at this stamp (the first is kept)",
+                            at()
+                        ),
+                    );
+                } else {
+                    frame.rgb = Some((rgb, m.topic.to_string(), m.index));
+                }
+            }
+            TrainMsg::Pose(p) => {
+                self.pose_topic[cam] = true;
+                if frame.pose.is_some() {
+                    self.drops.note(
+                        "duplicate stamp",
+                        format!(
+                            "{}: a second pose of its camera at this stamp (the first is kept)",
+                            at()
+                        ),
+                    );
+                } else {
+                    frame.pose = Some(p);
+                }
+            }
+        }
+        while self.pending[cam].len() > REORDER_WINDOW {
+            self.release_oldest(cam, false)?;
+        }
+        Ok(())
+    }
+
+    /// Hands camera `cam`'s oldest pending frame to the checks and the sync. At the end of
+    /// the bag (`at_end`) a frame whose pose never came is dropped and counted (a cut
+    /// bag); before, a camera with no pose source at all is an error.
+    fn release_oldest(&mut self, cam: usize, at_end: bool) -> Result<(), BagError> {
+        let Some((stamp, frame)) = self.pending[cam].pop_first() else {
+            return Ok(());
+        };
+        self.released[cam] = Some(stamp);
+        let Some((rgb, topic, index)) = frame.rgb else {
+            self.drops.note(
+                "pose without image",
+                format!(
+                    "{} pose at stamp {stamp} ns: no image of that camera at that stamp",
+                    camera_name(cam)
+                ),
             );
             return Ok(());
-        }
-        let n = self.info.num_cameras as usize;
-        let set = self.pending.entry(stamp).or_insert_with(|| Partial {
-            rgb: vec![None; n],
-            pose: vec![None; n],
-        });
-        match msg {
-            TrainMsg::Rgb(c, i) => set.rgb[c] = Some(i),
-            TrainMsg::Pose(c, p) => {
-                self.pose_topic[c] = true;
-                set.pose[c] = Some(p);
+        };
+        let at = format!("topic {topic} message {index} (stamp {stamp} ns)");
+        let pose = match frame.pose {
+            Some(p) => p,
+            None if !self.pose_topic[cam] => match self.static_poses[cam] {
+                Some(p) => p,
+                None if at_end => {
+                    self.drops.note(
+                        "image without pose",
+                        format!("{at}: no pose of its camera before the bag ends"),
+                    );
+                    return Ok(());
+                }
+                None => {
+                    return Err(BagError::Layout(format!(
+                        "{at}: camera {} has neither a pose topic nor a /tf_static pose",
+                        camera_name(cam)
+                    )))
+                }
+            },
+            None => {
+                self.drops.note(
+                    "image without pose",
+                    format!("{at}: no pose of its camera at this stamp"),
+                );
+                return Ok(());
+            }
+        };
+        let pose = self.checks[cam]
+            .accept(stamp as i64, &rgb, Some(pose))
+            .map_err(|e| BagError::Layout(format!("{at}: {e}")))?;
+        let item = CameraFrame {
+            camera: cam,
+            rgb,
+            pose,
+        };
+        let events = self
+            .sync
+            .add(cam, stamp as i64, item)
+            .map_err(|e| BagError::Layout(format!("{at}: frame-set sync: {e}")))?;
+        self.on_sync(events)
+    }
+
+    /// Turns sync events into frame sets and counted drops.
+    fn on_sync(&mut self, events: Vec<CameraEvent<CameraFrame>>) -> Result<(), BagError> {
+        for e in events {
+            match e {
+                CameraEvent::Set(set) => {
+                    if set.members.iter().any(Option::is_none) {
+                        let missing: Vec<String> = set
+                            .members
+                            .iter()
+                            .enumerate()
+                            .filter(|(_, m)| m.is_none())
+                            .map(|(c, _)| camera_name(c))
+                            .collect();
+                        let n = set.members.iter().flatten().count() as u64;
+                        for _ in 0..n {
+                            self.drops.note(
+                                "frame set missing a camera",
+                                format!(
+                                    "frame set at stamp {} ns has no frame of {}",
+                                    set.stamp,
+                                    missing.join(", ")
+                                ),
+                            );
+                        }
+                        continue;
+                    }
+                    if self.frame_index >= self.info.frames as usize {
+                        return Err(BagError::Layout(format!(
+                            "frame set at stamp {} ns is frame {}, but {SCENE_INFO_TOPIC} declares {} frames",
+                            set.stamp,
+                            self.frame_index + 1,
+                            self.info.frames
+                        )));
+                    }
+                    let cameras = set.members.into_iter().flatten().map(|(_, f)| f).collect();
+                    self.ready.push_back(FrameSet {
+                        stamp_ns: set.stamp.max(0) as u64,
+                        frame_index: self.frame_index,
+                        cameras,
+                    });
+                    self.frame_index += 1;
+                }
+                CameraEvent::Dropped {
+                    camera,
+                    stamp,
+                    reason,
+                    ..
+                } => self.drops.note(
+                    "not synchronised",
+                    format!(
+                        "{} frame at stamp {stamp} ns: {} (no frame set of every camera within {} ms)",
+                        camera_name(camera),
+                        reason.as_str(),
+                        SyncConfig::default().max_interval_ms.unwrap_or(f64::INFINITY)
+                    ),
+                ),
+                CameraEvent::Silent { camera, last_stamp } => self.own_warnings.push(format!(
+                    "camera {} went silent after stamp {} ns; frame sets without it are not used",
+                    camera_name(camera),
+                    last_stamp.map_or("none".into(), |s| s.to_string())
+                )),
+                CameraEvent::Resumed { camera } => {
+                    tracing::info!("camera {} sends again", camera_name(camera))
+                }
             }
         }
         Ok(())
     }
 
-    /// Whether the partial set holds everything: each camera's image, and its pose at this
-    /// stamp (or, for a camera that never had a `/cam{i}/pose` message, its static pose).
-    fn complete(&self, set: &Partial) -> bool {
-        (0..set.rgb.len()).all(|c| {
-            set.rgb[c].is_some()
-                && (set.pose[c].is_some()
-                    || (!self.pose_topic[c] && self.static_poses[c].is_some()))
-        })
+    /// At the end of the bag: every pending frame to the sync, then the sync's last sets.
+    fn finish(&mut self) -> Result<(), BagError> {
+        for cam in 0..self.pending.len() {
+            while !self.pending[cam].is_empty() {
+                self.release_oldest(cam, true)?;
+            }
+        }
+        let events = self.sync.finish();
+        self.on_sync(events)?;
+        let declared = self.info.frames as usize;
+        if self.frame_index < declared {
+            let w = format!(
+                "{} of the {declared} frame sets {SCENE_INFO_TOPIC} declares were read",
+                self.frame_index
+            );
+            tracing::warn!("{w}");
+            self.own_warnings.push(w);
+        }
+        Ok(())
     }
 
-    /// Emits the oldest pending set once it is complete, or once `REORDER_WINDOW` newer
-    /// stamps are pending (rosbag2 logs in receive order, so cameras of neighbouring
-    /// stamps may interleave), or at the end of the bag.
     fn next_set(&mut self) -> Result<Option<FrameSet>, BagError> {
         loop {
-            let ready = match self.pending.first_key_value() {
-                Some((_, set)) => {
-                    self.complete(set) || self.pending.len() > REORDER_WINDOW || self.exhausted
-                }
-                None if self.exhausted => return Ok(None),
-                None => false,
-            };
-            if !ready {
-                match self.reader.next() {
-                    Some(m) => self.accept(&m?)?,
-                    None => self.exhausted = true,
-                }
-                continue;
+            if let Some(s) = self.ready.pop_front() {
+                return Ok(Some(s));
             }
-            let Some((stamp, set)) = self.pending.pop_first() else {
-                continue;
-            };
-            self.last_emitted = Some(stamp);
-            let frame_index = self.frame_index;
-            self.frame_index += 1;
-            // The last set of a truncated bag is usually incomplete: drop it with a warning
-            // instead of failing (the bag's complete prefix stays usable).
-            if !self.complete(&set)
-                && self.exhausted
-                && self.pending.is_empty()
-                && !self.reader.warnings().is_empty()
-            {
-                let w = format!(
-                    "dropped incomplete last frame set at stamp {stamp} ns (frame {frame_index}) of a damaged bag"
-                );
-                tracing::warn!("{w}");
-                self.own_warnings.push(w);
+            if self.exhausted {
                 return Ok(None);
             }
-            let mut cameras = Vec::with_capacity(set.rgb.len());
-            for (c, (r, p)) in set.rgb.into_iter().zip(set.pose).enumerate() {
-                let missing = |what| BagError::MissingCamera {
-                    camera: c,
-                    stamp_ns: stamp,
-                    frame_index,
-                    what,
-                };
-                let rgb = r.ok_or_else(|| missing("image"))?;
-                let pose = match p {
-                    Some(p) => p,
-                    None if !self.pose_topic[c] => {
-                        self.static_poses[c].ok_or_else(|| missing("pose"))?
-                    }
-                    None => return Err(missing("pose")),
-                };
-                cameras.push(CameraFrame {
-                    camera: c,
-                    rgb,
-                    pose,
-                });
+            match self.reader.next() {
+                Some(m) => self.accept(&m?)?,
+                None => {
+                    self.exhausted = true;
+                    self.finish()?;
+                }
             }
-            return Ok(Some(FrameSet {
-                stamp_ns: stamp,
-                frame_index,
-                cameras,
-            }));
         }
     }
 }

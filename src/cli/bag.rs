@@ -22,6 +22,18 @@ pub enum BagCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Read the whole bag and verify it: every chunk's size and CRC, every record inside,
+    /// every message of a known type decoded (images to pixels, within the input limits).
+    /// `bag info` reads only the summary and cannot see damage; this can. Exit status 1
+    /// when anything is damaged, truncated or undecodable, with byte offsets (chunks) and
+    /// topic + message index (messages).
+    Check {
+        /// The .mcap file or rosbag2 directory.
+        file: PathBuf,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Turn a recording of real cameras (`ros2 bag record` of sensor_msgs/Image or
     /// CompressedImage streams, poses from PoseStamped topics, /tf_static or the config;
     /// no /scene/info needed) into a scene bag that `train`, `eval`, `inspect` and
@@ -58,6 +70,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 print!("{}", info.to_table());
             }
             Ok(())
+        }
+        BagCommand::Check { file, json } => {
+            let rep =
+                crate::bag::check(&file).with_context(|| format!("checking {}", file.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                print!("{}", rep.to_table());
+            }
+            if rep.ok() {
+                Ok(())
+            } else {
+                anyhow::bail!(
+                    "{} is damaged: {} damaged chunk(s)/record(s), {} undecodable message(s){}",
+                    file.display(),
+                    rep.damage.len(),
+                    rep.undecodable,
+                    if rep.truncated { ", truncated" } else { "" }
+                )
+            }
         }
         BagCommand::Import {
             recording,

@@ -30,6 +30,12 @@ use std::process::ExitCode;
 #[derive(Parser, Debug)]
 #[command(name = "stitch4d", version, about, long_about)]
 pub struct Cli {
+    /// Input limits (JSON: any of max_image_width, max_image_height, max_image_pixels,
+    /// max_record_bytes, max_chunk_bytes, max_chunk_expansion, max_cameras, max_frames,
+    /// max_eval_views; the rest keep their defaults, see `stitch4d::limits`). Input over a
+    /// limit is refused before it is allocated.
+    #[arg(long, global = true, value_name = "FILE")]
+    pub limits: Option<std::path::PathBuf>,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -68,7 +74,31 @@ pub enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    dispatch(cli.command)
+    if let Some(p) = &cli.limits {
+        let installed = std::fs::read_to_string(p)
+            .map_err(|e| format!("{}: {e}", p.display()))
+            .and_then(|t| crate::limits::InputLimits::from_json(&t))
+            .and_then(crate::limits::install);
+        if let Err(e) = installed {
+            tracing::error!("--limits {}: {e}", p.display());
+            return ExitCode::FAILURE;
+        }
+    }
+    let code = dispatch(cli.command);
+    report_peak_memory();
+    code
+}
+
+/// With `STITCH4D_REPORT_PEAK_RSS` set, logs the process's peak resident memory (Linux
+/// `VmHWM`): how the memory bound of `crate::limits` is checked from outside.
+fn report_peak_memory() {
+    if std::env::var_os("STITCH4D_REPORT_PEAK_RSS").is_none() {
+        return;
+    }
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    if let Some(line) = status.lines().find(|l| l.starts_with("VmHWM:")) {
+        eprintln!("peak RSS {}", line.trim_start_matches("VmHWM:").trim());
+    }
 }
 
 /// The `stitch4d-recon` executable: `stitch4d recon` under its node name.
@@ -122,10 +152,28 @@ fn dispatch(command: Command) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e:#}");
+            tracing::error!("{}", error_text(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// An error and its causes, each once, joined by ": ". A cause whose text is already in
+/// the message is skipped: error types that print their `source` in their own message
+/// (and also return it from `source()`) would otherwise show it twice.
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let t = cause.to_string();
+        if out.contains(&t) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&t);
+    }
+    out
 }
 
 /// `tracing` to stderr, level from RUST_LOG (default info).
@@ -145,4 +193,28 @@ pub fn bag_stem(path: &std::path::Path) -> String {
     path.file_stem()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_else(|| "bag".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("topic /a message 3: {source}")]
+    struct Outer {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn error_text_prints_each_cause_once() {
+        let inner = std::io::Error::other("truncated at byte 9");
+        let e = anyhow::Error::new(Outer { source: inner }).context("reading x.mcap");
+        assert_eq!(
+            error_text(&e),
+            "reading x.mcap: topic /a message 3: truncated at byte 9"
+        );
+        // a cause not in the message is still printed
+        let e = anyhow::Error::new(std::io::Error::other("disk full")).context("writing y");
+        assert_eq!(error_text(&e), "writing y: disk full");
+    }
 }

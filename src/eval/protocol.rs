@@ -207,7 +207,18 @@ pub fn read_eval_views(path: &Path) -> Result<Vec<EvalSample>, ProtocolError> {
         source: Box::new(source),
     })?;
     let mut out = Vec::new();
+    let max_views = crate::limits::get().max_eval_views;
     for (index, m) in reader.enumerate() {
+        if index as u64 >= max_views {
+            return Err(ProtocolError::BadView {
+                path: ps.clone(),
+                index,
+                detail: format!(
+                    "more than {max_views} evaluation views ({})",
+                    crate::limits::RAISE_HINT
+                ),
+            });
+        }
         let ev = m.map_err(|source| ProtocolError::Bag {
             path: ps.clone(),
             source: Box::new(source),
@@ -394,6 +405,10 @@ pub struct SceneReport {
     /// instead ([`RECORDING_EVAL`]). Absent for scene bags with ground-truth views.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub evaluation_views: Option<String>,
+    /// What the bag reader could not use or found damaged (a truncated or corrupt file,
+    /// messages not used, by reason and count). Absent for a clean bag.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub input_warnings: Vec<String>,
 }
 
 /// What a recording without ground-truth views is scored on (the paper's real-world
@@ -680,6 +695,30 @@ pub fn evaluate_scene_with_depth(
             held.len()
         );
     }
+    let mut input_warnings = scene.warnings.clone();
+    if !recording {
+        // Views of frames the bag does not have (a cut bag, or views of another scene)
+        // are not scored, and the report says so; none left is an error.
+        let frames = scene.frames.len();
+        let before = evals.len();
+        evals.retain(|v| v.frame < frames);
+        let gone = before - evals.len();
+        if evals.is_empty() {
+            return Err(ProtocolError::Missing {
+                path: bag.display().to_string(),
+                detail: format!(
+                    "none of the {before} evaluation views names one of the bag's {frames} frames"
+                ),
+            });
+        }
+        if gone > 0 {
+            let w = format!(
+                "{gone} of {before} evaluation views name frames the bag does not have (frame ≥ {frames}); they are not scored"
+            );
+            tracing::warn!("{}: {w}", bag.display());
+            input_warnings.push(w);
+        }
+    }
     let stereo = StereoDepth::default();
     let gt_depth = GtFrameDepth { gt: &gt };
     let depth: &dyn FrameDepth = match cfg.depth {
@@ -710,6 +749,7 @@ pub fn evaluate_scene_with_depth(
         sheets: Vec::new(),
         per_location_render: None,
         evaluation_views: recording.then(|| RECORDING_EVAL.to_string()),
+        input_warnings,
     };
     let with_bridges = cfg.methods.iter().any(|m| m.uses_bridges());
     let traj = trajectory_positions(&evals);

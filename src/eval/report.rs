@@ -141,6 +141,16 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
         if let Some(e) = &x.evaluation_views {
             let _ = writeln!(s, "\n**{}**: {e}.", x.name);
         }
+        if !x.input_warnings.is_empty() {
+            let _ = writeln!(
+                s,
+                "\n**{}: damaged or incomplete input**; the numbers below are of what could be read:",
+                x.name
+            );
+            for w in &x.input_warnings {
+                let _ = writeln!(s, "- {w}");
+            }
+        }
     }
     match lpips_path {
         Some(p) => {

@@ -6,10 +6,12 @@
 //! Nothing here reads ground truth: masks are estimated from the images alone; `mask_iou`
 //! only scores a prediction against a reference someone else supplies (tests, reports).
 
+pub mod frame_check;
 pub mod masks;
 #[cfg(test)]
 pub(crate) mod test_scene;
 
+pub use frame_check::FrameCheck;
 pub use masks::{dynamic_masks, mask_iou, Background, CausalMasks, DynamicMaskParams};
 
 use crate::geometry::{erp_to_pinhole, view_set, PinholeCamera, Pose, ViewSetParams};

@@ -63,6 +63,9 @@ pub struct SceneFrames {
     pub name: String,
     pub info: SceneInfo,
     pub frames: Vec<FrameSet>,
+    /// What the reader could not use or found damaged (truncation, messages not used by
+    /// reason); reports carry it, so nothing is lost silently.
+    pub warnings: Vec<String>,
 }
 
 /// Reads every frame set of a scene bag through `TrainingReader`.
@@ -76,7 +79,8 @@ pub fn read_scene(path: &Path) -> Result<SceneFrames, MethodError> {
     for f in reader.by_ref() {
         frames.push(f.map_err(err)?);
     }
-    for w in reader.warnings() {
+    let warnings = reader.warnings();
+    for w in &warnings {
         tracing::warn!("{}: {w}", path.display());
     }
     let info = reader.info().clone();
@@ -90,7 +94,12 @@ pub fn read_scene(path: &Path) -> Result<SceneFrames, MethodError> {
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "scene".into());
-    Ok(SceneFrames { name, info, frames })
+    Ok(SceneFrames {
+        name,
+        info,
+        frames,
+        warnings,
+    })
 }
 
 /// Depth for one frame set, by frame index (so a per-frame reference can be plugged in
@@ -650,6 +659,12 @@ pub fn build_training_set(
     }
     if ncam < 1 {
         return Err(MethodError::BadInput("scene has no cameras".into()));
+    }
+    if with_bridges && ncam < 2 {
+        return Err(MethodError::BadInput(format!(
+            "the scene has {ncam} camera: bridge views (stitch4d, no-inter) need ≥ 2 cameras; \
+             evaluate without them (`--method per-location --method no-bridge`) or add a camera"
+        )));
     }
     for fs in &scene.frames {
         if fs.cameras.len() != ncam {

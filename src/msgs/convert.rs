@@ -30,6 +30,10 @@ pub enum ImageDecodeError {
         format: String,
         source: image::ImageError,
     },
+    /// Occurs when an image is empty or larger than the input limits (`crate::limits`);
+    /// checked before any pixel buffer is allocated.
+    #[error("{0}")]
+    Size(String),
     /// Occurs when an image has a channel count the requested conversion cannot use.
     #[error("expected a {expected}-channel image, got {got} channels")]
     Channels { expected: usize, got: usize },
@@ -51,6 +55,9 @@ fn layout(encoding: &str) -> Option<(usize, usize)> {
 pub fn image_to_f32(msg: &Image) -> Result<ImageF32, ImageDecodeError> {
     let (bpp, ch) = layout(&msg.encoding)
         .ok_or_else(|| ImageDecodeError::UnsupportedEncoding(msg.encoding.clone()))?;
+    crate::limits::get()
+        .check_image(u64::from(msg.width), u64::from(msg.height))
+        .map_err(ImageDecodeError::Size)?;
     let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
     let row = w
         .checked_mul(bpp)
@@ -158,12 +165,25 @@ fn codec_of(format: &str) -> Option<image::ImageFormat> {
 pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<ImageF32, ImageDecodeError> {
     let fmt = codec_of(&msg.format)
         .ok_or_else(|| ImageDecodeError::UnsupportedFormat(msg.format.clone()))?;
-    let img = image::load_from_memory_with_format(&msg.data, fmt).map_err(|source| {
-        ImageDecodeError::Codec {
-            format: msg.format.clone(),
-            source,
-        }
-    })?;
+    let codec = |source| ImageDecodeError::Codec {
+        format: msg.format.clone(),
+        source,
+    };
+    // The header's size is checked before decoding: a few bytes of PNG can declare
+    // gigapixels. The decoder's own limits back this up (allocation capped).
+    let limits = crate::limits::get();
+    let reader = || image::ImageReader::with_format(std::io::Cursor::new(&msg.data), fmt);
+    let (w, h) = reader().into_dimensions().map_err(codec)?;
+    limits
+        .check_image(u64::from(w), u64::from(h))
+        .map_err(ImageDecodeError::Size)?;
+    let mut decoder_limits = image::Limits::default();
+    decoder_limits.max_image_width = Some(limits.max_image_width);
+    decoder_limits.max_image_height = Some(limits.max_image_height);
+    decoder_limits.max_alloc = Some(limits.max_image_pixels.saturating_mul(4));
+    let mut decoder = reader();
+    decoder.limits(decoder_limits);
+    let img = decoder.decode().map_err(codec)?;
     let rgb = img.to_rgb8();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
     Ok(ImageF32 {
@@ -316,8 +336,11 @@ mod tests {
         assert!(e.to_string().contains("step 5 < width 2"), "{e}");
         let e = image_to_f32(&img("rgb8", 2, 2, 6, vec![0; 11])).unwrap_err();
         assert!(e.to_string().contains("data has 11 bytes"), "{e}");
+        // sizes are checked against the input limits before any arithmetic on them
         let e = image_to_f32(&img("rgb8", u32::MAX, u32::MAX, u32::MAX, vec![])).unwrap_err();
-        assert!(matches!(e, ImageDecodeError::SizeMismatch(_)));
+        assert!(matches!(e, ImageDecodeError::Size(_)), "{e}");
+        let e = image_to_f32(&img("rgb8", 0, 0, 0, vec![])).unwrap_err();
+        assert!(e.to_string().contains("image is 0x0"), "{e}");
     }
 
     #[test]

@@ -206,9 +206,63 @@ pub const KNOWN_TYPES: &[&str] = &[
     "stitch4d/msg/FrameSet",
 ];
 
+/// Decodes `data` as the known type `type_name` and drops the value: `None` for a type
+/// not in [`KNOWN_TYPES`] (what `bag check` uses to verify every message it can).
+pub fn decode_known(type_name: &str, data: &[u8]) -> Option<Result<(), DecodeError>> {
+    fn d<T: RosMessage>(data: &[u8]) -> Result<(), DecodeError> {
+        T::decode(data).map(|_| ())
+    }
+    Some(match type_name {
+        "builtin_interfaces/msg/Time" => d::<builtin_interfaces::Time>(data),
+        "std_msgs/msg/Header" => d::<std_msgs::Header>(data),
+        "rosgraph_msgs/msg/Clock" => d::<rosgraph_msgs::Clock>(data),
+        "sensor_msgs/msg/Image" => d::<sensor_msgs::Image>(data),
+        "sensor_msgs/msg/CompressedImage" => d::<sensor_msgs::CompressedImage>(data),
+        "sensor_msgs/msg/CameraInfo" => d::<sensor_msgs::CameraInfo>(data),
+        "sensor_msgs/msg/RegionOfInterest" => d::<sensor_msgs::RegionOfInterest>(data),
+        "sensor_msgs/msg/PointField" => d::<sensor_msgs::PointField>(data),
+        "sensor_msgs/msg/PointCloud2" => d::<sensor_msgs::PointCloud2>(data),
+        "geometry_msgs/msg/Point" => d::<geometry_msgs::Point>(data),
+        "geometry_msgs/msg/Quaternion" => d::<geometry_msgs::Quaternion>(data),
+        "geometry_msgs/msg/Pose" => d::<geometry_msgs::Pose>(data),
+        "geometry_msgs/msg/PoseStamped" => d::<geometry_msgs::PoseStamped>(data),
+        "geometry_msgs/msg/Vector3" => d::<geometry_msgs::Vector3>(data),
+        "geometry_msgs/msg/Transform" => d::<geometry_msgs::Transform>(data),
+        "geometry_msgs/msg/TransformStamped" => d::<geometry_msgs::TransformStamped>(data),
+        "tf2_msgs/msg/TFMessage" => d::<tf2_msgs::TFMessage>(data),
+        "diagnostic_msgs/msg/KeyValue" => d::<diagnostic_msgs::KeyValue>(data),
+        "diagnostic_msgs/msg/DiagnosticStatus" => d::<diagnostic_msgs::DiagnosticStatus>(data),
+        "diagnostic_msgs/msg/DiagnosticArray" => d::<diagnostic_msgs::DiagnosticArray>(data),
+        "stitch4d/msg/SceneInfo" => d::<stitch4d::SceneInfo>(data),
+        "stitch4d/msg/EvalView" => d::<stitch4d::EvalView>(data),
+        "stitch4d/msg/RenderRequest" => d::<stitch4d::RenderRequest>(data),
+        "stitch4d/msg/RenderResult" => d::<stitch4d::RenderResult>(data),
+        "stitch4d/msg/ReconStatus" => d::<stitch4d::ReconStatus>(data),
+        "stitch4d/msg/CameraFrame" => d::<stitch4d::CameraFrame>(data),
+        "stitch4d/msg/BridgeView" => d::<stitch4d::BridgeView>(data),
+        "stitch4d/msg/FrameSet" => d::<stitch4d::FrameSet>(data),
+        _ => return None,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_known_type_decodes_by_name() {
+        for ty in KNOWN_TYPES {
+            // an empty payload is refused by every decoder, by name
+            let r = decode_known(ty, &[]);
+            assert!(matches!(r, Some(Err(_))), "{ty}: {r:?}");
+        }
+        assert!(decode_known("pkg/msg/Unknown", &[]).is_none());
+        let h = std_msgs::Header::new(5, "cam0");
+        assert!(matches!(
+            decode_known("std_msgs/msg/Header", &h.encode()),
+            Some(Ok(()))
+        ));
+    }
 
     #[test]
     fn every_known_type_generates_a_definition() {

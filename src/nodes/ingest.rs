@@ -10,16 +10,13 @@ use std::collections::VecDeque;
 
 use crate::geometry::Pose;
 use crate::img::ImageF32;
-use crate::ingest::{CausalMasks, DynamicMaskParams, IngestError};
+use crate::ingest::{CausalMasks, DynamicMaskParams, FrameCheck, IngestError};
 use crate::msgs::convert::{compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 
 /// Frames of one camera held while its pose is not yet known, at most (the ingest node and
 /// the recording import share this rule).
 pub const MAX_WAITING_FOR_POSE: usize = 16;
-
-/// Largest panorama accepted (pixels): 8192 × 4096, above any 360° camera stream here.
-pub const MAX_PIXELS: usize = 8192 * 4096;
 
 /// One camera's validated frame with its dynamic mask (1 = dynamic).
 #[derive(Clone, Debug)]
@@ -165,94 +162,6 @@ impl CameraIngest {
                 detail,
             }
         })
-    }
-}
-
-/// The checks every camera frame passes before use, live and offline (the recording
-/// import runs the same ones): stamps strictly increasing per camera, a 2:1
-/// equirectangular RGB panorama of a fixed size, finite pixels, a finite unit-quaternion
-/// pose (or the configured fixed pose).
-#[derive(Clone, Debug, Default)]
-pub struct FrameCheck {
-    /// The pose used when a frame brings none.
-    pub fixed_pose: Option<Pose>,
-    /// (width, height) of the stream, fixed by its first accepted frame.
-    size: Option<(usize, usize)>,
-    last_stamp: Option<i64>,
-}
-
-impl FrameCheck {
-    pub fn new(fixed_pose: Option<Pose>) -> Self {
-        Self {
-            fixed_pose,
-            size: None,
-            last_stamp: None,
-        }
-    }
-
-    /// Checks a frame; an accepted frame becomes the stream's newest (its stamp and size
-    /// are what the next frame is held to). Returns the pose to use.
-    pub fn accept(
-        &mut self,
-        stamp_ns: i64,
-        rgb: &ImageF32,
-        pose: Option<Pose>,
-    ) -> Result<Pose, String> {
-        let pose = self.validate(stamp_ns, rgb, pose)?;
-        self.size = Some((rgb.width, rgb.height));
-        self.last_stamp = Some(stamp_ns);
-        Ok(pose)
-    }
-
-    /// The frame's pose, or why the frame is refused.
-    fn validate(&self, stamp_ns: i64, rgb: &ImageF32, pose: Option<Pose>) -> Result<Pose, String> {
-        if let Some(last) = self.last_stamp {
-            if stamp_ns <= last {
-                return Err(format!(
-                    "stamp {stamp_ns} ns is not after the previous frame's {last} ns ({})",
-                    if stamp_ns == last {
-                        "duplicate"
-                    } else {
-                        "out of order"
-                    }
-                ));
-            }
-        }
-        let (w, h) = (rgb.width, rgb.height);
-        if w == 0 || h == 0 || w.saturating_mul(h) > MAX_PIXELS {
-            return Err(format!(
-                "panorama {w}x{h}: size must be 1..={MAX_PIXELS} pixels"
-            ));
-        }
-        if w != 2 * h {
-            return Err(format!(
-                "panorama {w}x{h} is not equirectangular (width must be twice the height)"
-            ));
-        }
-        if rgb.channels != 3 || rgb.data.len() != w * h * 3 {
-            return Err(format!(
-                "panorama {w}x{h} has {} channels / {} values (RGB expected)",
-                rgb.channels,
-                rgb.data.len()
-            ));
-        }
-        if let Some((sw, sh)) = self.size {
-            if (w, h) != (sw, sh) {
-                return Err(format!(
-                    "panorama {w}x{h}, the stream's first was {sw}x{sh} (a camera's size is fixed)"
-                ));
-            }
-        }
-        if rgb.data.iter().any(|v| !v.is_finite()) {
-            return Err("panorama has non-finite pixel values".into());
-        }
-        let pose = pose.or(self.fixed_pose).ok_or_else(|| {
-            "no pose: the frame brings none and the config gives no fixed pose".to_string()
-        })?;
-        // the one validation of poses from outside (finite, unit quaternion, renormalised)
-        let q = pose.rotation;
-        Pose::try_from_parts([q.x, q.y, q.z, q.w], pose.translation.to_array())
-            .map_err(|e| format!("pose refused: {e}"))
     }
 }
 

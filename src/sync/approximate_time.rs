@@ -233,6 +233,43 @@ impl<T> ApproximateTime<T> {
         Ok(std::mem::take(&mut self.events))
     }
 
+    /// Ends the stream (not in `message_filters`, which has no end): no message can follow,
+    /// so a candidate waiting for proof of optimality is optimal and is published, the
+    /// search runs on over what is held as if every topic's next message were infinitely
+    /// late, and what can then join no set is dropped as `NoMatch`. Without it the last
+    /// set of a recording whose cameras are not stamped identically would be lost.
+    pub fn finish(&mut self) -> Vec<SyncEvent<T>> {
+        let n = self.topics();
+        let bounds = std::mem::replace(
+            &mut self.cfg.inter_message_lower_bound_ns,
+            vec![i64::MAX / 4; n],
+        );
+        loop {
+            if self.candidate.is_some() {
+                self.publish();
+            }
+            if !self.all_non_empty() {
+                break;
+            }
+            self.process();
+            if self.candidate.is_none() && !self.all_non_empty() {
+                break;
+            }
+        }
+        self.cfg.inter_message_lower_bound_ns = bounds;
+        for (i, msgs) in self.drain().into_iter().enumerate() {
+            for (stamp, item) in msgs {
+                self.events.push(SyncEvent::Dropped {
+                    topic: i,
+                    stamp,
+                    item,
+                    reason: DropReason::NoMatch,
+                });
+            }
+        }
+        std::mem::take(&mut self.events)
+    }
+
     /// Hands back every held message, by topic, oldest first, and resets the search (used
     /// to rebuild the policy over a different set of topics).
     pub fn drain(&mut self) -> Vec<Vec<(i64, T)>> {

@@ -263,6 +263,15 @@ impl<T> CameraSync<T> {
         Ok(out)
     }
 
+    /// Ends the stream: the policy publishes what it still can
+    /// ([`ApproximateTime::finish`]); every other held message is dropped as `NoMatch`.
+    pub fn finish(&mut self) -> Vec<CameraEvent<T>> {
+        let mut out = Vec::new();
+        let ev = self.policy.finish();
+        self.map_events(ev, &mut out);
+        out
+    }
+
     fn check_silence(&mut self, out: &mut Vec<CameraEvent<T>>) -> Result<(), SyncError> {
         let (Some(newest), Some(first)) = (self.newest, self.first_stamp) else {
             return Ok(());
