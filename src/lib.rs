@@ -10,6 +10,7 @@ pub mod bridge;
 pub mod cli;
 pub mod depth;
 pub mod eval;
+pub mod fuzz;
 pub mod geometry;
 pub mod img;
 pub mod ingest;

@@ -33,6 +33,13 @@ fn pose_noise_moves_each_camera_by_exactly_the_fraction_of_the_spacing() {
         );
     }
     assert_eq!(noised_poses(&poses, 10.0, 0.0, 1), poses);
+    // every seed bit matters: seeds differing in any one low bit give other noise (an OR
+    // instead of an XOR in the seed mix would merge seeds whose bits the constant has set)
+    let base = noised_poses(&poses, 10.0, 0.1, 0);
+    for bit in 0..8 {
+        let other = noised_poses(&poses, 10.0, 0.1, 1 << bit);
+        assert_ne!(base[0].translation, other[0].translation, "seed bit {bit}");
+    }
 }
 
 #[test]

@@ -648,3 +648,53 @@ fn evaluation_views_of_frames_the_bag_lacks_are_refused_or_reported() {
         "{e}"
     );
 }
+
+#[test]
+fn a_truncated_bag_is_marked_in_report_md_and_report_json() {
+    use stitch4d::eval::protocol::{mean_over_scenes, SceneReport, SuiteReport};
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("full.mcap");
+    write_scene(
+        &p,
+        2,
+        6,
+        &WriterOptions {
+            chunk_size: 4096,
+            ..Default::default()
+        },
+    );
+    let bytes = std::fs::read(&p).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let scene = stitch4d::method::dataset::read_scene(&cut).unwrap();
+    assert!(scene.frames.len() < 6);
+    let w = scene.warnings.join("\n");
+    assert!(w.contains("truncated"), "{w}");
+    assert!(
+        w.contains("of the 6 frame sets /scene/info declares were read"),
+        "{w}"
+    );
+    // what the protocol copies into the scene's report
+    let rep = SceneReport {
+        name: "cut".into(),
+        input_warnings: scene.warnings.clone(),
+        ..SceneReport::default()
+    };
+    let json = serde_json::to_value(&rep).unwrap();
+    assert_eq!(
+        json["input_warnings"].as_array().unwrap().len(),
+        scene.warnings.len()
+    );
+    let md = stitch4d::eval::report::markdown_report(
+        &SuiteReport {
+            mean: mean_over_scenes(std::slice::from_ref(&rep)),
+            scenes: vec![rep],
+        },
+        None,
+    );
+    assert!(md.contains("**cut: damaged or incomplete input**"), "{md}");
+    assert!(md.contains("- bag truncated at byte"), "{md}");
+    // a clean scene has no such key (clean reports stay byte-identical)
+    let clean = serde_json::to_value(SceneReport::default()).unwrap();
+    assert!(clean.get("input_warnings").is_none());
+}

@@ -74,15 +74,9 @@ pub enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging();
-    if let Some(p) = &cli.limits {
-        let installed = std::fs::read_to_string(p)
-            .map_err(|e| format!("{}: {e}", p.display()))
-            .and_then(|t| crate::limits::InputLimits::from_json(&t))
-            .and_then(crate::limits::install);
-        if let Err(e) = installed {
-            tracing::error!("--limits {}: {e}", p.display());
-            return ExitCode::FAILURE;
-        }
+    if let Err(e) = install_limits(cli.limits.as_deref()) {
+        tracing::error!("{e}");
+        return ExitCode::FAILURE;
     }
     let code = dispatch(cli.command);
     report_peak_memory();
@@ -120,13 +114,37 @@ fn node_main<A: clap::Args + clap::FromArgMatches>(
     name: &'static str,
     wrap: fn(A) -> Command,
 ) -> ExitCode {
-    let cmd = A::augment_args(clap::Command::new(name).version(env!("CARGO_PKG_VERSION")));
-    let args = match A::from_arg_matches(&cmd.get_matches()) {
+    let cmd = A::augment_args(clap::Command::new(name).version(env!("CARGO_PKG_VERSION"))).arg(
+        clap::Arg::new("limits")
+            .long("limits")
+            .value_name("FILE")
+            .value_parser(clap::value_parser!(std::path::PathBuf))
+            .help("Input limits (JSON; see `stitch4d --help`)"),
+    );
+    let matches = cmd.get_matches();
+    let args = match A::from_arg_matches(&matches) {
         Ok(a) => a,
         Err(e) => e.exit(),
     };
     init_logging();
+    let limits = matches.get_one::<std::path::PathBuf>("limits");
+    if let Err(e) = install_limits(limits.map(|p| p.as_path())) {
+        tracing::error!("{e}");
+        return ExitCode::FAILURE;
+    }
     dispatch(wrap(args))
+}
+
+/// Installs the input limits of a `--limits FILE` (none: the defaults stay).
+fn install_limits(path: Option<&std::path::Path>) -> Result<(), String> {
+    let Some(p) = path else {
+        return Ok(());
+    };
+    std::fs::read_to_string(p)
+        .map_err(|e| e.to_string())
+        .and_then(|t| crate::limits::InputLimits::from_json(&t))
+        .and_then(crate::limits::install)
+        .map_err(|e| format!("--limits {}: {e}", p.display()))
 }
 
 fn dispatch(command: Command) -> ExitCode {
