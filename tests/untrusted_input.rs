@@ -698,3 +698,71 @@ fn a_truncated_bag_is_marked_in_report_md_and_report_json() {
     let clean = serde_json::to_value(SceneReport::default()).unwrap();
     assert!(clean.get("input_warnings").is_none());
 }
+
+/// Found by cargo-fuzz (`fuzz/` mcap target, first 10-minute run): an attachment record
+/// inside a chunk whose body is shorter than its own header made `mcap::parse_record`
+/// panic (a slice index out of range). Chunks hold only schemas, channels and messages,
+/// so other records there are stepped over unparsed.
+#[test]
+fn fuzz_crash_attachment_inside_a_chunk_is_stepped_over() {
+    let crash = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fuzz_regressions/mcap/attachment_inside_chunk_short_body");
+    let dir = tempfile::tempdir().unwrap();
+    stitch4d::fuzz::mcap(&std::fs::read(&crash).unwrap(), &dir.path().join("f.mcap"));
+    // the same record built on purpose: a 10-byte "attachment" between two messages of a
+    // chunk; both messages are read
+    let p = dir.path().join("att.mcap");
+    write_scene(
+        &p,
+        1,
+        1,
+        &WriterOptions {
+            compress: false,
+            ..Default::default()
+        },
+    );
+    let bag = std::fs::read(&p).unwrap();
+    let mut pos = 8;
+    let mut chunk = None;
+    while pos + 9 <= bag.len() {
+        let len = u64::from_le_bytes(bag[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        if bag[pos] == 0x06 {
+            chunk = Some((pos, len));
+        }
+        pos += 9 + len;
+        if bag[pos - 9 - len] == 0x0f {
+            break;
+        }
+    }
+    let (at, len) = chunk.unwrap();
+    let body = &bag[at + 9..at + 9 + len];
+    // chunk header: start, end, size, crc, compression "" (u32 0), compressed size
+    let records = &body[40..];
+    let mut att = vec![0x09u8];
+    att.extend(10u64.to_le_bytes());
+    att.extend([0u8; 10]);
+    let mut new_records = att.clone();
+    new_records.extend(records);
+    let mut nb = body[..16].to_vec();
+    nb.extend((new_records.len() as u64).to_le_bytes());
+    nb.extend(0u32.to_le_bytes()); // no CRC
+    nb.extend(0u32.to_le_bytes()); // compression ""
+    nb.extend((new_records.len() as u64).to_le_bytes());
+    nb.extend(&new_records);
+    let mut out = bag[..at].to_vec();
+    out.push(0x06);
+    out.extend((nb.len() as u64).to_le_bytes());
+    out.extend(&nb);
+    out.extend(&bag[at + 9 + len..]);
+    let q = dir.path().join("att_in_chunk.mcap");
+    std::fs::write(&q, &out).unwrap();
+    let want = BagReader::open(&p)
+        .unwrap()
+        .map(|m| m.unwrap().topic.to_string())
+        .collect::<Vec<_>>();
+    let got = BagReader::open(&q)
+        .unwrap()
+        .map(|m| m.unwrap().topic.to_string())
+        .collect::<Vec<_>>();
+    assert_eq!(got, want);
+}

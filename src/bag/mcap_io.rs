@@ -306,12 +306,22 @@ pub(crate) fn open_partial_chunk(body: &[u8], file_len: u64) -> Vec<u8> {
     decompress(&head.compression, data, head.uncompressed_size, true).unwrap_or_default()
 }
 
-/// Walks the records inside decompressed chunk data. Returns `Err((offset, reason))` at
-/// the first record that does not fit or parse; with `partial`, an incomplete last record
-/// just ends the walk.
+/// Records a chunk may hold (MCAP specification: schemas, channels, messages).
+pub(crate) const CHUNK_RECORDS: &[u8] = &[op::SCHEMA, op::CHANNEL, op::MESSAGE];
+/// Records of the summary section the reader uses.
+pub(crate) const SUMMARY_RECORDS: &[u8] = &[op::SCHEMA, op::CHANNEL, op::STATISTICS];
+
+/// Walks the records inside decompressed chunk data (or a summary section), handing `f`
+/// those whose opcode is in `parse`; the others are stepped over unparsed. Only parsing
+/// what is needed is also a defence: `mcap::parse_record` 0.26 panics on a short
+/// attachment body (found by fuzzing: an attachment record inside a chunk), so no
+/// opcode outside `parse` ever reaches it. Returns `Err((offset, reason))` at the first
+/// record that does not fit or parse; with `partial`, an incomplete last record just ends
+/// the walk.
 pub(crate) fn walk_records<'a>(
     data: &'a [u8],
     partial: bool,
+    parse: &[u8],
     mut f: impl FnMut(Record<'a>) -> Result<(), String>,
 ) -> Result<(), (usize, String)> {
     let mut pos = 0usize;
@@ -333,8 +343,10 @@ pub(crate) fn walk_records<'a>(
             return Err((pos, format!("record of {len} bytes overruns the chunk")));
         }
         let body = &data[pos + 9..pos + 9 + len as usize];
-        let rec = mcap::parse_record(opcode, body).map_err(|e| (pos, e.to_string()))?;
-        f(rec).map_err(|e| (pos, e))?;
+        if parse.contains(&opcode) {
+            let rec = mcap::parse_record(opcode, body).map_err(|e| (pos, e.to_string()))?;
+            f(rec).map_err(|e| (pos, e))?;
+        }
         pos += 9 + len as usize;
     }
     Ok(())
@@ -378,7 +390,7 @@ pub(crate) fn read_summary(path: &Path) -> Option<SummaryData> {
         stats: mcap::records::Statistics::default(),
     };
     let mut have_stats = false;
-    walk_records(&buf, false, |r| {
+    walk_records(&buf, false, SUMMARY_RECORDS, |r| {
         match r {
             Record::Schema { header, .. } => {
                 out.schemas.push((header.id, header.name, header.encoding))

@@ -363,7 +363,9 @@ impl BagReader {
 
     fn on_chunk(&mut self, offset: u64, records: Vec<u8>, partial: bool) -> Result<(), BagError> {
         let records = Arc::new(records);
-        let r = mcap_io::walk_records(&records, partial, |rec| self.on_record(rec, Some(&records)));
+        let r = mcap_io::walk_records(&records, partial, mcap_io::CHUNK_RECORDS, |rec| {
+            self.on_record(rec, Some(&records))
+        });
         self.note_memory(Some(&records));
         r.map_err(|(at, reason)| {
             self.corrupt(offset, format!("inside chunk, record at +{at}: {reason}"))
