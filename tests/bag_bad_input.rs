@@ -44,22 +44,6 @@ fn read_all(p: &Path) -> (Vec<Msg>, Vec<String>, Option<BagError>) {
     (out, r.warnings().to_vec(), err)
 }
 
-/// Top-level records as (offset, opcode, body length).
-fn records(bytes: &[u8]) -> Vec<(usize, u8, usize)> {
-    let mut pos = 8;
-    let mut out = vec![];
-    while pos + 9 <= bytes.len() {
-        let op = bytes[pos];
-        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
-        out.push((pos, op, len));
-        if op == 0x02 {
-            break;
-        }
-        pos += 9 + len;
-    }
-    out
-}
-
 #[test]
 fn truncated_bag_yields_the_prefix_and_a_warning() {
     let dir = tempfile::tempdir().unwrap();

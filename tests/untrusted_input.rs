@@ -286,18 +286,10 @@ fn compressed_images_are_sized_from_their_header_before_decoding() {
 /// Replaces the first message-bearing chunk of `bag` by one whose records are
 /// `records` (zstd-compressed) and whose header declares `declared` decompressed bytes.
 fn with_chunk(bag: &[u8], records_zstd: &[u8], declared: u64) -> Vec<u8> {
-    // top-level records: (offset, opcode, length)
-    let mut pos = 8;
-    let mut chunk = None;
-    while pos + 9 <= bag.len() {
-        let op = bag[pos];
-        let len = u64::from_le_bytes(bag[pos + 1..pos + 9].try_into().unwrap()) as usize;
-        if op == 0x06 {
-            chunk = Some((pos, len));
-            break;
-        }
-        pos += 9 + len;
-    }
+    let chunk = records(bag)
+        .into_iter()
+        .find(|r| r.1 == 0x06)
+        .map(|r| (r.0, r.2));
     let (at, len) = chunk.unwrap();
     let mut body = Vec::new();
     body.extend(0u64.to_le_bytes()); // message_start_time
@@ -544,15 +536,11 @@ fn bag_check_reads_every_chunk_where_bag_info_reads_the_summary() {
     );
     // flip a byte in the middle of the second chunk's body (its compressed records)
     let mut bytes = std::fs::read(&p).unwrap();
-    let mut pos = 8;
-    let mut chunks = vec![];
-    while pos + 9 <= bytes.len() && bytes[pos] != 0x0f {
-        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
-        if bytes[pos] == 0x06 {
-            chunks.push((pos, len));
-        }
-        pos += 9 + len;
-    }
+    let chunks: Vec<(usize, usize)> = records(&bytes)
+        .into_iter()
+        .filter(|r| r.1 == 0x06)
+        .map(|r| (r.0, r.2))
+        .collect();
     assert!(chunks.len() > 3, "{chunks:?}");
     let (at, len) = chunks[1];
     bytes[at + 9 + len * 3 / 4] ^= 0x5a;
@@ -722,18 +710,11 @@ fn fuzz_crash_attachment_inside_a_chunk_is_stepped_over() {
         },
     );
     let bag = std::fs::read(&p).unwrap();
-    let mut pos = 8;
-    let mut chunk = None;
-    while pos + 9 <= bag.len() {
-        let len = u64::from_le_bytes(bag[pos + 1..pos + 9].try_into().unwrap()) as usize;
-        if bag[pos] == 0x06 {
-            chunk = Some((pos, len));
-        }
-        pos += 9 + len;
-        if bag[pos - 9 - len] == 0x0f {
-            break;
-        }
-    }
+    let chunk = records(&bag)
+        .into_iter()
+        .rev()
+        .find(|r| r.1 == 0x06)
+        .map(|r| (r.0, r.2));
     let (at, len) = chunk.unwrap();
     let body = &bag[at + 9..at + 9 + len];
     // chunk header: start, end, size, crc, compression "" (u32 0), compressed size

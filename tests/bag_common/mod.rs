@@ -131,3 +131,19 @@ pub fn run_py(py: &PathBuf, args: &[&str], stdin: Option<&str>) -> Value {
     );
     serde_json::from_slice(&out.stdout).unwrap()
 }
+
+/// Top-level records as (offset, opcode, body length).
+pub fn records(bytes: &[u8]) -> Vec<(usize, u8, usize)> {
+    let mut pos = 8;
+    let mut out = vec![];
+    while pos + 9 <= bytes.len() {
+        let op = bytes[pos];
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((pos, op, len));
+        if op == 0x02 {
+            break;
+        }
+        pos += 9 + len;
+    }
+    out
+}
