@@ -780,3 +780,58 @@ pub fn build_training_set(
         timings,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::{DQuat, DVec3};
+
+    /// Every `stride`-th pixel from the centre of the first cell, placed at its range along
+    /// its own ray with its own colour; unconfident and non-finite pixels are left out.
+    #[test]
+    fn unproject_erp_places_cell_centres_at_their_range_with_their_colour() {
+        let (w, h, stride) = (16, 8, 4);
+        let mut rgb = ImageF32::new(w, h, 3);
+        let mut range = ImageF32::new(w, h, 1);
+        let mut confidence = ImageF32::new(w, h, 1);
+        for v in 0..h {
+            for u in 0..w {
+                rgb.set(u, v, 0, u as f32 / 100.0);
+                rgb.set(u, v, 1, v as f32 / 100.0);
+                rgb.set(u, v, 2, 0.5);
+                range.set(u, v, 0, 1.0 + (u + w * v) as f32);
+                confidence.set(u, v, 0, 1.0);
+            }
+        }
+        confidence.set(6, 2, 0, 0.04);
+        range.set(10, 6, 0, f32::NAN);
+        let pose = Pose::new(DQuat::from_rotation_z(0.3), DVec3::new(1.0, 2.0, 3.0));
+        let d = DepthMap { range, confidence };
+        let pts = unproject_erp(&rgb, &d, &pose, 0.25, stride, 1e9);
+        let want: Vec<(usize, usize)> = [2usize, 6]
+            .iter()
+            .flat_map(|&v| [2usize, 6, 10, 14].map(|u| (u, v)))
+            .filter(|&p| p != (6, 2) && p != (10, 6))
+            .collect();
+        assert_eq!(pts.len(), want.len());
+        let erp = Erp::new(w, h);
+        for (p, &(u, v)) in pts.iter().zip(&want) {
+            assert_eq!(
+                p.rgb,
+                [u as f32 / 100.0, v as f32 / 100.0, 0.5],
+                "pixel ({u}, {v})"
+            );
+            let r = 1.0 + (u + w * v) as f64;
+            let expect = pose.translation + pose.rotation * erp.pixel_dir(u, v) * r;
+            assert!(
+                (p.pos - expect).length() < 1e-4,
+                "pixel ({u}, {v}): {:?}",
+                p.pos
+            );
+            assert_eq!(p.time, 0.25);
+        }
+        // a range cap drops what is farther
+        let near = unproject_erp(&rgb, &d, &pose, 0.25, stride, 50.0);
+        assert_eq!(near.len(), 3, "ranges 35, 43, 47 of row 2 are ≤ 50");
+    }
+}
