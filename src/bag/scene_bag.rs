@@ -299,9 +299,15 @@ struct DropLog {
 
 impl DropLog {
     fn note(&mut self, kind: &'static str, detail: String) {
+        self.note_n(kind, 1, detail);
+    }
+
+    /// `n` messages of one kind that share `detail` (logged once at most).
+    fn note_n(&mut self, kind: &'static str, n: u64, detail: String) {
         let e = self.kinds.entry(kind).or_default();
-        e.0 += 1;
-        if e.0 <= LOGGED_PER_KIND {
+        let logged = e.0 < LOGGED_PER_KIND;
+        e.0 += n;
+        if logged && n > 0 {
             tracing::warn!("{detail}");
             e.1.push(detail);
         }
@@ -670,16 +676,15 @@ impl TrainingReader {
                             .map(|(c, _)| camera_name(c))
                             .collect();
                         let n = set.members.iter().flatten().count() as u64;
-                        for _ in 0..n {
-                            self.drops.note(
-                                "frame set missing a camera",
-                                format!(
-                                    "frame set at stamp {} ns has no frame of {}",
-                                    set.stamp,
-                                    missing.join(", ")
-                                ),
-                            );
-                        }
+                        self.drops.note_n(
+                            "frame set missing a camera",
+                            n,
+                            format!(
+                                "frame set at stamp {} ns has no frame of {}",
+                                set.stamp,
+                                missing.join(", ")
+                            ),
+                        );
                         continue;
                     }
                     if self.frame_index >= self.info.frames as usize {
