@@ -428,6 +428,11 @@ pub fn import(
         }
     }
     let warnings = reader.warnings().to_vec();
+    // the recording has ended: the sync publishes the set it still holds instead of
+    // waiting for a later frame that will never come
+    for ev in sync.finish() {
+        on_event(ev, &names, &mut tmp, &mut state)?;
+    }
     for (c, cam) in cams.iter_mut().enumerate() {
         if !cam.waiting.is_empty() {
             cam.report.dropped_waiting_for_pose += cam.waiting.len() as u64;

@@ -117,17 +117,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     continue;
                 }
             }
-            for ev in stage.push(frame) {
-                let StageEvent::Set(set) = ev else { continue };
-                let plan = stage.plan().map_or(&[][..], |p| &p.bridges);
-                match frame_set_msg(&set, &a.cameras, plan) {
-                    Ok(m) => match out.publish(Wire(m)) {
-                        Ok(()) => published += 1,
-                        Err(e) => tracing::warn!("frame set {} not published: {e}", set.index),
-                    },
-                    Err(e) => tracing::warn!("frame set {} not encoded: {e}", set.index),
-                }
-            }
+            let events = stage.push(frame);
+            published += publish_sets(events, &stage, &a.cameras, &out);
         }
         if last_log.elapsed() >= Duration::from_secs(5) {
             last_log = Instant::now();
@@ -140,6 +131,31 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    // stopping ends this node's stream: the set the sync still holds goes out now
+    let events = stage.finish();
+    published += publish_sets(events, &stage, &a.cameras, &out);
     tracing::info!("bridge stopped: {published} frame sets published");
     Ok(())
+}
+
+/// Publishes the prepared sets among `events`; returns how many went out.
+fn publish_sets(
+    events: Vec<StageEvent>,
+    stage: &BridgeStage,
+    cameras: &[String],
+    out: &ros2_client::Publisher<Wire<FrameSetMsg>>,
+) -> u64 {
+    let mut published = 0;
+    for ev in events {
+        let StageEvent::Set(set) = ev else { continue };
+        let plan = stage.plan().map_or(&[][..], |p| &p.bridges);
+        match frame_set_msg(&set, cameras, plan) {
+            Ok(m) => match out.publish(Wire(m)) {
+                Ok(()) => published += 1,
+                Err(e) => tracing::warn!("frame set {} not published: {e}", set.index),
+            },
+            Err(e) => tracing::warn!("frame set {} not encoded: {e}", set.index),
+        }
+    }
+    published
 }

@@ -28,10 +28,17 @@ pub struct Args {
     /// Print the node command lines and exit.
     #[arg(long)]
     pub dry_run: bool,
+    /// The launcher's own `--limits` file, passed on to the nodes when the config names
+    /// none (set by `cli::main`, not a flag of its own).
+    #[arg(skip)]
+    pub inherited_limits: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = LaunchConfig::load(&a.config).map_err(anyhow::Error::msg)?;
+    let mut cfg = LaunchConfig::load(&a.config).map_err(anyhow::Error::msg)?;
+    if cfg.limits.is_none() {
+        cfg.limits = a.inherited_limits.clone();
+    }
     let nodes = cfg.nodes();
     let exe = std::env::current_exe().context("locating the stitch4d executable")?;
     if a.dry_run {

@@ -13,6 +13,7 @@ pub mod eval_depth;
 pub mod ingest;
 pub mod inspect;
 pub mod launch;
+pub mod param;
 pub mod recon;
 pub mod record;
 pub mod replay;
@@ -64,23 +65,125 @@ pub enum Command {
     Ingest(ingest::Args),
     Bridge(bridge::Args),
     Launch(launch::Args),
+    Param(param::Args),
     Replay(replay::Args),
     Record(record::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
 }
 
-/// Parses the command line, sets up logging and runs the subcommand.
+/// Parses the command line (with its `--ros-args`), sets up logging and runs the
+/// subcommand.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    use clap::{CommandFactory, FromArgMatches};
+    let mut top = Cli::command();
+    top.build();
+    let (argv, ros) = match resolve_ros_args(&top, std::env::args_os().collect(), None) {
+        Ok(x) => x,
+        Err(e) => e.exit(),
+    };
+    let matches = top.clone().get_matches_from(argv);
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
     init_logging();
+    if let Some((name, sub)) = matches.subcommand() {
+        if let Some(cmd) = top.find_subcommand(name) {
+            install_node_params(cmd, sub, ros);
+        }
+    }
     if let Err(e) = install_limits(cli.limits.as_deref()) {
         tracing::error!("{e}");
         return ExitCode::FAILURE;
     }
-    let code = dispatch(cli.command);
+    let mut command = cli.command;
+    if let Command::Launch(a) = &mut command {
+        a.inherited_limits = cli.limits.clone();
+    }
+    let code = dispatch(command);
     report_peak_memory();
     code
+}
+
+/// The name a node of subcommand `sub` gets (`ros::node` is called with it): the
+/// subcommand's name, `ingest_<camera>` for an ingest node.
+fn node_base(sub: &str, plain: &[std::ffi::OsString], ros: &crate::ros::params::RosArgs) -> String {
+    if sub != "ingest" {
+        return sub.to_string();
+    }
+    let mut it = plain.iter().filter_map(|a| a.to_str());
+    let mut camera = None;
+    while let Some(a) = it.next() {
+        if a == "--name" {
+            camera = it.next().map(str::to_string);
+        } else if let Some(v) = a.strip_prefix("--name=") {
+            camera = Some(v.to_string());
+        }
+    }
+    let camera = ros.param_text("name").or(camera).unwrap_or_default();
+    format!("ingest_{camera}")
+}
+
+/// Splits off the `--ros-args` of `argv` and turns their parameters into flags of the
+/// command they set: the subcommand named on the command line (`top` has subcommands),
+/// or `top` itself for a node executable (`node`: its subcommand's name).
+fn resolve_ros_args(
+    top: &clap::Command,
+    argv: Vec<std::ffi::OsString>,
+    node: Option<&str>,
+) -> Result<(Vec<std::ffi::OsString>, crate::ros::params::RosArgs), clap::Error> {
+    use crate::ros::params;
+    let bad = |e: String| top.clone().error(clap::error::ErrorKind::InvalidValue, e);
+    let (mut plain, ros) = params::split_ros_args(argv).map_err(bad)?;
+    if ros.sets_no_parameters() {
+        return Ok((plain, ros));
+    }
+    let (cmd, sub) = match node {
+        Some(sub) => (top, sub.to_string()),
+        None => {
+            // the first word that is not an option (or the value of --limits)
+            let mut words = plain.iter().skip(1).filter_map(|a| a.to_str());
+            let mut sub = None;
+            while let Some(w) = words.next() {
+                if w == "--limits" {
+                    words.next();
+                } else if !w.starts_with('-') {
+                    sub = Some(w.to_string());
+                    break;
+                }
+            }
+            let sub = sub.ok_or_else(|| {
+                bad(
+                    "--ros-args parameters need a subcommand (e.g. stitch4d recon --ros-args -p …)"
+                        .into(),
+                )
+            })?;
+            let cmd = top
+                .find_subcommand(&sub)
+                .ok_or_else(|| bad(format!("unknown subcommand {sub:?}")))?;
+            (cmd, sub)
+        }
+    };
+    let fqn = params::fqn(&node_base(&sub, &plain, &ros), &ros);
+    let extra = params::to_cli_args(cmd, &fqn, &ros).map_err(bad)?;
+    plain.extend(extra);
+    Ok((plain, ros))
+}
+
+/// Declares the node's settings (the values in effect) for `ros::node`.
+fn install_node_params(
+    cmd: &clap::Command,
+    matches: &clap::ArgMatches,
+    ros: crate::ros::params::RosArgs,
+) {
+    for opt in &ros.ignored {
+        tracing::info!("--ros-args {opt}: accepted, not used by stitch4d (logging is RUST_LOG)");
+    }
+    crate::ros::params::install(crate::ros::params::NodeParams {
+        declared: crate::ros::params::declared(cmd, matches),
+        ros,
+    });
 }
 
 /// With `STITCH4D_REPORT_PEAK_RSS` set, logs the process's peak resident memory (Linux
@@ -110,23 +213,37 @@ pub fn bridge_main() -> ExitCode {
     node_main::<bridge::Args>("stitch4d-bridge", Command::Bridge)
 }
 
-fn node_main<A: clap::Args + clap::FromArgMatches>(
-    name: &'static str,
-    wrap: fn(A) -> Command,
-) -> ExitCode {
-    let cmd = A::augment_args(clap::Command::new(name).version(env!("CARGO_PKG_VERSION"))).arg(
+/// The command line of node executable `name` (its subcommand's arguments and
+/// `--limits`), built.
+fn node_command<A: clap::Args>(name: &'static str) -> clap::Command {
+    let mut cmd = A::augment_args(clap::Command::new(name).version(env!("CARGO_PKG_VERSION"))).arg(
         clap::Arg::new("limits")
             .long("limits")
             .value_name("FILE")
             .value_parser(clap::value_parser!(std::path::PathBuf))
             .help("Input limits (JSON; see `stitch4d --help`)"),
     );
-    let matches = cmd.get_matches();
+    cmd.build();
+    cmd
+}
+
+fn node_main<A: clap::Args + clap::FromArgMatches>(
+    name: &'static str,
+    wrap: fn(A) -> Command,
+) -> ExitCode {
+    let cmd = node_command::<A>(name);
+    let sub = name.trim_start_matches("stitch4d-");
+    let (argv, ros) = match resolve_ros_args(&cmd, std::env::args_os().collect(), Some(sub)) {
+        Ok(x) => x,
+        Err(e) => e.exit(),
+    };
+    let matches = cmd.clone().get_matches_from(argv);
     let args = match A::from_arg_matches(&matches) {
         Ok(a) => a,
         Err(e) => e.exit(),
     };
     init_logging();
+    install_node_params(&cmd, &matches, ros);
     let limits = matches.get_one::<std::path::PathBuf>("limits");
     if let Err(e) = install_limits(limits.map(|p| p.as_path())) {
         tracing::error!("{e}");
@@ -164,6 +281,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Ingest(a) => ingest::run(a),
         Command::Bridge(a) => bridge::run(a),
         Command::Launch(a) => launch::run(a),
+        Command::Param(a) => param::run(a),
         Command::Replay(a) => replay::run(a),
         Command::Record(a) => record::run(a),
     };
@@ -221,6 +339,90 @@ mod tests {
     #[error("topic /a message 3: {source}")]
     struct Outer {
         source: std::io::Error,
+    }
+
+    fn os(v: &[&str]) -> Vec<std::ffi::OsString> {
+        v.iter().map(std::ffi::OsString::from).collect()
+    }
+
+    #[test]
+    fn the_bundled_parameter_file_sets_every_node_of_its_suite() {
+        use clap::FromArgMatches;
+        let file = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/launch_configs/two_cameras.params.yaml"
+        );
+        let parse = |cmd: &clap::Command, sub: &str, extra: &[&str]| {
+            let mut argv = vec![sub, "--ros-args"];
+            argv.extend_from_slice(extra);
+            argv.extend(["--params-file", file]);
+            let (argv, _) = resolve_ros_args(cmd, os(&argv), Some(sub)).unwrap();
+            cmd.clone().try_get_matches_from(argv).unwrap()
+        };
+        let cmd = node_command::<ingest::Args>("stitch4d-ingest");
+        let m = parse(&cmd, "ingest", &["-p", "name:=cam1"]);
+        let a = ingest::Args::from_arg_matches(&m).unwrap();
+        assert_eq!((a.name.as_str(), a.index), ("cam1", 1));
+        assert_eq!(a.image_topic, "/cam1/image_raw");
+        assert_eq!(a.pose_topic.as_deref(), Some("/cam1/pose"));
+        assert_eq!(a.dds.config().interfaces, ["127.0.0.1"]);
+        let cmd = node_command::<bridge::Args>("stitch4d-bridge");
+        let a = bridge::Args::from_arg_matches(&parse(&cmd, "bridge", &[])).unwrap();
+        assert_eq!(a.cameras, ["cam0", "cam1"]);
+        assert_eq!((a.camera_height, a.lower_bound_ms), (Some(2.5), 90.0));
+        let cmd = node_command::<recon::Args>("stitch4d-recon");
+        let m = parse(&cmd, "recon", &[]);
+        let a = recon::Args::from_arg_matches(&m).unwrap();
+        assert_eq!(a.cameras, Some(2));
+        // the node declares what it runs with, defaults included
+        let p = crate::ros::params::declared(&cmd, &m);
+        let get = |n: &str| p.iter().find(|x| x.name == n).map(|x| x.value.clone());
+        assert_eq!(
+            get("cameras"),
+            Some(ros2_client::ParameterValue::Integer(2))
+        );
+        assert_eq!(
+            get("render_queue"),
+            Some(ros2_client::ParameterValue::Integer(16))
+        );
+        assert_eq!(
+            get("profile"),
+            Some(ros2_client::ParameterValue::String("ci".into()))
+        );
+    }
+
+    #[test]
+    fn subcommands_take_ros_args_too() {
+        use clap::{CommandFactory, FromArgMatches};
+        let mut top = Cli::command();
+        top.build();
+        let argv = os(&[
+            "stitch4d",
+            "--limits",
+            "l.json",
+            "recon",
+            "--ros-args",
+            "-p",
+            "render_queue:=3",
+            "-p",
+            "limits:=m.json",
+        ]);
+        let (argv, _) = resolve_ros_args(&top, argv, None).unwrap();
+        let cli = Cli::from_arg_matches(&top.clone().try_get_matches_from(argv).unwrap()).unwrap();
+        let Command::Recon(a) = cli.command else {
+            panic!("not recon")
+        };
+        assert_eq!(a.render_queue, 3);
+        // an unknown parameter names the node and lists its parameters
+        let argv = os(&["stitch4d", "recon", "--ros-args", "-p", "queue:=3"]);
+        let e = resolve_ros_args(&top, argv, None).unwrap_err().to_string();
+        assert!(
+            e.contains("/stitch4d/recon has no parameter \"queue\"") && e.contains("render_queue"),
+            "{e}"
+        );
+        let argv = os(&["stitch4d", "--ros-args", "-p", "queue:=3"]);
+        let e = resolve_ros_args(&top, argv, None).unwrap_err().to_string();
+        assert!(e.contains("need a subcommand"), "{e}");
     }
 
     #[test]

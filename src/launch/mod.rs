@@ -38,6 +38,11 @@ pub struct LaunchConfig {
     pub bridge: BridgeConfig,
     #[serde(default)]
     pub recon: ReconConfig,
+    /// Input limits (a JSON file as for `stitch4d --limits`) given to every node (default:
+    /// none, the built-in limits; `stitch4d --limits FILE launch …` passes its file on
+    /// when the config names none).
+    #[serde(default)]
+    pub limits: Option<PathBuf>,
 }
 
 fn default_profile() -> Profile {
@@ -223,14 +228,24 @@ impl LaunchConfig {
         if self.recon.render_queue == 0 {
             return Err("recon.render_queue must be ≥ 1".into());
         }
+        if let Some(p) = &self.limits {
+            std::fs::read_to_string(p)
+                .map_err(|e| e.to_string())
+                .and_then(|t| crate::limits::InputLimits::from_json(&t))
+                .map_err(|e| format!("limits {}: {e}", p.display()))?;
+        }
         Ok(())
     }
 
     /// One process per node, in start order: ingest per camera, bridge, recon.
     pub fn nodes(&self) -> Vec<NodeSpec> {
+        // settings every node takes: DDS and the input limits
         let mut dds = vec!["--domain-id".to_string(), self.dds.domain_id.to_string()];
         for i in &self.dds.interfaces {
             dds.extend(["--interface".to_string(), i.clone()]);
+        }
+        if let Some(p) = &self.limits {
+            dds.extend(["--limits".to_string(), p.display().to_string()]);
         }
         let mut out = Vec::new();
         for (i, c) in self.cameras.iter().enumerate() {
@@ -480,6 +495,36 @@ bridge:
             <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
                 .unwrap_or_else(|e| panic!("{}: {e}", n.name));
         }
+    }
+
+    #[test]
+    fn the_input_limits_reach_every_node() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("limits.json");
+        std::fs::write(&file, r#"{"max_image_width": 4096}"#).unwrap();
+        let yaml = format!("{TWO}limits: {}\n", file.display());
+        let cfg: LaunchConfig = serde_yaml::from_str(&yaml).unwrap();
+        cfg.validate().unwrap();
+        for n in cfg.nodes() {
+            let mut argv = vec!["stitch4d".to_string()];
+            argv.extend(n.args.iter().cloned());
+            let cli = <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
+                .unwrap_or_else(|e| panic!("{}: {e}", n.name));
+            assert_eq!(cli.limits.as_deref(), Some(file.as_path()), "{}", n.name);
+        }
+        // a limits file that does not load is named before any node starts
+        std::fs::write(&file, r#"{"max_image_widht": 4096}"#).unwrap();
+        let e = cfg.validate().unwrap_err();
+        assert!(
+            e.contains("limits.json") && e.contains("max_image_widht"),
+            "{e}"
+        );
+        let missing: LaunchConfig =
+            serde_yaml::from_str(&format!("{TWO}limits: /nonexistent/limits.json\n")).unwrap();
+        assert!(missing
+            .validate()
+            .unwrap_err()
+            .contains("/nonexistent/limits.json"));
     }
 
     #[test]

@@ -834,4 +834,197 @@ mod tests {
         let near = unproject_erp(&rgb, &d, &pose, 0.25, stride, 50.0);
         assert_eq!(near.len(), 3, "ranges 35, 43, 47 of row 2 are ≤ 50");
     }
+
+    fn plan(with_bridges: bool) -> RigPlan {
+        let mut cfg = MethodConfig::profile(crate::method::Profile::Ci);
+        cfg.view_size = 8;
+        let poses = vec![
+            Pose::new(DQuat::IDENTITY, DVec3::ZERO),
+            Pose::new(DQuat::IDENTITY, DVec3::new(10.0, 0.0, 0.0)),
+        ];
+        RigPlan::new(poses, Erp::new(16, 8), Some(2.5), &cfg, with_bridges).unwrap()
+    }
+
+    fn images(cameras: &[usize]) -> SetImages {
+        SetImages {
+            cameras: cameras.to_vec(),
+            rgb: cameras.iter().map(|_| ImageF32::new(16, 8, 3)).collect(),
+            masks: cameras.iter().map(|_| ImageF32::new(16, 8, 1)).collect(),
+            time: 0.5,
+        }
+    }
+
+    fn refused(r: Result<(), MethodError>, want: &str) {
+        match r {
+            Err(MethodError::BadInput(m)) => assert!(m.contains(want), "{m} (wanted {want})"),
+            other => panic!("wanted BadInput({want}), got {other:?}"),
+        }
+    }
+
+    /// Each rule of a frame set, broken alone, is named; a partial set is fine.
+    #[test]
+    fn a_frame_set_is_checked_against_its_rig_rule_by_rule() {
+        let p = plan(true);
+        images(&[0, 1]).validate(&p).unwrap();
+        images(&[1]).validate(&p).unwrap();
+        refused(images(&[]).validate(&p), "no cameras");
+        let mut s = images(&[0, 1]);
+        s.rgb.pop();
+        refused(s.validate(&p), "2 cameras but has 1 panoramas and 2 masks");
+        let mut s = images(&[0, 1]);
+        s.masks.pop();
+        refused(s.validate(&p), "2 cameras but has 2 panoramas and 1 masks");
+        refused(images(&[1, 1]).validate(&p), "not ascending");
+        refused(images(&[1, 0]).validate(&p), "not ascending");
+        refused(
+            images(&[0, 2]).validate(&p),
+            "camera 2 not in the rig (2 cameras)",
+        );
+        let mut s = images(&[0]);
+        s.time = f32::NAN;
+        refused(s.validate(&p), "not finite");
+        for (w, h, c, want) in [
+            (15, 8, 3, "panorama 15x8x3"),
+            (16, 9, 3, "panorama 16x9x3"),
+            (16, 8, 1, "panorama 16x8x1"),
+        ] {
+            let mut s = images(&[0, 1]);
+            s.rgb[1] = ImageF32::new(w, h, c);
+            refused(s.validate(&p), &format!("camera 1: {want}"));
+        }
+        for (w, h, c, want) in [
+            (15, 8, 1, "mask 15x8x1"),
+            (16, 9, 1, "mask 16x9x1"),
+            (16, 8, 3, "mask 16x8x3"),
+        ] {
+            let mut s = images(&[0, 1]);
+            s.masks[0] = ImageF32::new(w, h, c);
+            refused(s.validate(&p), &format!("camera 0: {want}"));
+        }
+        // a camera's slot is its place among the present cameras
+        assert_eq!(images(&[1]).slot_of(1), Some(0));
+        assert_eq!(images(&[1]).slot_of(0), None);
+        assert_eq!(images(&[0, 1]).slot_of(1), Some(1));
+    }
+
+    #[test]
+    fn bridge_panoramas_are_checked_and_located_after_the_cameras() {
+        let p = plan(true);
+        let nb = p.bridges.len();
+        assert!(nb >= 2, "{nb} bridges");
+        let bv = |w, h, c, cw, ch| BridgeView {
+            image: ImageF32::new(w, h, c),
+            confidence: ImageF32::new(cw, ch, 1),
+        };
+        check_bridge_size(&p, 0, &bv(16, 8, 3, 16, 8)).unwrap();
+        for (v, want) in [
+            (bv(15, 8, 3, 16, 8), "panorama 15x8x3 with confidence 16x8"),
+            (bv(16, 9, 3, 16, 8), "panorama 16x9x3"),
+            (bv(16, 8, 1, 16, 8), "panorama 16x8x1"),
+            (bv(16, 8, 3, 15, 8), "panorama 16x8x3 with confidence 15x8"),
+            (bv(16, 8, 3, 16, 9), "panorama 16x8x3 with confidence 16x9"),
+        ] {
+            refused(check_bridge_size(&p, 3, &v), &format!("bridge 3: {want}"));
+        }
+        let set = images(&[0, 1]);
+        let depth: Vec<DepthMap> = (0..2)
+            .map(|_| {
+                let mut range = ImageF32::new(16, 8, 1);
+                range.data.fill(5.0);
+                DepthMap {
+                    range,
+                    confidence: ImageF32::new(16, 8, 1),
+                }
+            })
+            .collect();
+        let bridges: Vec<(usize, BridgeView)> =
+            (0..nb).map(|bi| (bi, bv(16, 8, 3, 16, 8))).collect();
+        let out = set_views(&p, &set, &depth, &bridges, 7).unwrap();
+        let per = p.specs.len();
+        assert_eq!(out.real.len(), 2 * per);
+        assert_eq!(out.bridge_views.len(), nb * per);
+        for (k, v) in out.real.iter().enumerate() {
+            assert_eq!((v.location, v.frame_slot), (k / per, 7));
+            assert!(!v.view.synthetic);
+        }
+        for (k, v) in out.bridge_views.iter().enumerate() {
+            assert_eq!(
+                v.location,
+                2 + k / per,
+                "bridge {} after the 2 cameras",
+                k / per
+            );
+            assert!(v.view.synthetic && v.view.weight_map.is_some());
+        }
+        let mut bad = bridges.clone();
+        bad[0].0 = nb;
+        refused(
+            set_views(&p, &set, &depth, &bad, 7).map(|_| ()),
+            &format!("bridge {nb} not in the plan ({nb} bridges)"),
+        );
+    }
+
+    /// Seed 4, 2 cameras, 64×32, no ground truth.
+    fn tiny_scene(dir: &std::path::Path) -> SceneFrames {
+        use crate::scene::{EvalParams, SceneParams};
+        use crate::synth::{write_scene_bag, SynthOptions};
+        let opts = SynthOptions {
+            scene: SceneParams {
+                seed: 4,
+                erp_width: 64,
+                erp_height: 32,
+                supersample: 1,
+                shadows: false,
+                frames: 4,
+                ..SceneParams::default()
+            },
+            eval: EvalParams {
+                size: 16,
+                fov_deg: 90.0,
+                headings: 2,
+            },
+            ground_truth: false,
+            eval_views: false,
+            eval_supersample: Some(1),
+            eval_every: 1,
+        };
+        let p = dir.join("tiny.mcap");
+        write_scene_bag(&opts, &p, &|_| {}).unwrap();
+        read_scene(&p).unwrap()
+    }
+
+    /// The bounds of a training set's inputs, each at its edge.
+    #[test]
+    fn a_training_set_needs_three_frames_of_the_bag_and_enough_cameras() {
+        let dir = tempfile::tempdir().unwrap();
+        let scene = tiny_scene(dir.path());
+        let n = scene.frames.len();
+        let mut cfg = MethodConfig::profile(crate::method::Profile::Ci);
+        cfg.view_size = 8;
+        let depth = StereoDepth::default();
+        let build = |s: &SceneFrames, f: &[usize], bridges: bool| {
+            build_training_set(s, f, &cfg, &depth, bridges).map(|_| ())
+        };
+        refused(
+            build(&scene, &[0, 1], true),
+            "2 training frames: dynamic masks need ≥ 3",
+        );
+        build(&scene, &[0, 1, 2], true).unwrap();
+        build(&scene, &[0, 1, n - 1], false).unwrap();
+        refused(
+            build(&scene, &[0, 1, n], true),
+            &format!("training frame {n} not in the bag ({n} frames)"),
+        );
+        // one camera: fine alone, not with bridges
+        let mut one = scene.clone();
+        one.info.num_cameras = 1;
+        for fs in &mut one.frames {
+            fs.cameras.truncate(1);
+        }
+        build(&one, &[0, 1, 2], false).unwrap();
+        refused(build(&one, &[0, 1, 2], true), "the scene has 1 camera");
+        let mut none = scene.clone();
+        none.info.num_cameras = 0;
+        refused(build(&none, &[0, 1, 2], false), "scene has no cameras");
+    }
 }

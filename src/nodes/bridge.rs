@@ -132,6 +132,17 @@ impl BridgeStage {
                 return vec![StageEvent::Lost(m)];
             }
         };
+        self.handle(events)
+    }
+
+    /// The input has ended: the sync publishes the set it still holds (a live stream
+    /// would have completed it with the next frame), then nothing more comes.
+    pub fn finish(&mut self) -> Vec<StageEvent> {
+        let events = self.sync.finish();
+        self.handle(events)
+    }
+
+    fn handle(&mut self, events: Vec<CameraEvent<CameraFrame>>) -> Vec<StageEvent> {
         let mut out = Vec::new();
         for ev in events {
             match ev {

@@ -50,10 +50,14 @@ fn method() -> MethodConfig {
 
 /// Frames are 100 ms apart; a camera is silent after `silence_ms`.
 fn stage(scene: &SceneFrames, silence_ms: f64) -> BridgeStage {
+    stage_with(scene, silence_ms, 50.0)
+}
+
+fn stage_with(scene: &SceneFrames, silence_ms: f64, lower_bound_ms: f64) -> BridgeStage {
     BridgeStage::new(BridgeStageConfig {
         cameras: vec!["cam0".into(), "cam1".into()],
         sync: SyncConfig {
-            inter_message_lower_bound_ms: 50.0,
+            inter_message_lower_bound_ms: lower_bound_ms,
             silence_timeout_ms: silence_ms,
             ..SyncConfig::default()
         },
@@ -152,6 +156,57 @@ fn every_frame_becomes_a_prepared_set_and_an_engine_frame() {
         assert!(input.points.iter().all(|p| !p.points.is_empty()));
         input.validate().unwrap();
     }
+}
+
+#[test]
+fn the_end_of_the_input_releases_the_set_the_sync_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, scene) = tiny_scene(dir.path());
+    let n = scene.frames.len();
+    // cameras 3 ms apart and no inter-message lower bound: the policy cannot know the
+    // newest set is optimal until a later frame arrives, so it holds it
+    let mut st = stage_with(&scene, 2000.0, 0.0);
+    let mut ingest: Vec<CameraIngest> = (0..2)
+        .map(|index| {
+            CameraIngest::new(IngestConfig {
+                name: format!("cam{index}"),
+                index,
+                fixed_pose: None,
+                masks: None,
+            })
+        })
+        .collect();
+    let mut sets = Vec::new();
+    for fs in &scene.frames {
+        for cam in &fs.cameras {
+            let stamp = fs.stamp_ns as i64 + 3_000_000 * cam.camera as i64;
+            let ready = ingest[cam.camera]
+                .push(stamp, cam.rgb.clone(), Some(cam.pose))
+                .unwrap();
+            for fr in ready {
+                for ev in st.push(fr) {
+                    if let StageEvent::Set(s) = ev {
+                        sets.push(*s);
+                    }
+                }
+            }
+        }
+    }
+    assert_eq!(sets.len(), n - 1, "the newest set is held");
+    let rest: Vec<PreparedSet> = st
+        .finish()
+        .into_iter()
+        .filter_map(|ev| match ev {
+            StageEvent::Set(s) => Some(*s),
+            StageEvent::Lost(_) => None,
+        })
+        .collect();
+    assert_eq!(rest.len(), 1, "finish publishes it");
+    assert_eq!(
+        rest[0].stamp_ns,
+        scene.frames[n - 1].stamp_ns as i64 + 1_500_000
+    );
+    assert!(st.finish().is_empty(), "and nothing twice");
 }
 
 #[test]

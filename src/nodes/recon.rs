@@ -424,12 +424,13 @@ fn spawn_replay_chain(
     std::thread::Builder::new()
         .name("bridge".into())
         .spawn(move || {
-            for fr in frame_rx {
-                for ev in stage.push(fr) {
+            // forwards prepared sets; false once the trainer is gone or stopping
+            let forward = |events: Vec<StageEvent>| {
+                for ev in events {
                     match ev {
                         StageEvent::Set(set) => {
                             if set_tx.send(*set).is_err() || stop.load(Ordering::Relaxed) {
-                                return;
+                                return false;
                             }
                         }
                         StageEvent::Lost(_) => {
@@ -437,7 +438,15 @@ fn spawn_replay_chain(
                         }
                     }
                 }
+                true
+            };
+            for fr in frame_rx {
+                if !forward(stage.push(fr)) {
+                    return;
+                }
             }
+            // the replay's end closed the channel: the sync publishes what it still holds
+            forward(stage.finish());
         })?;
     Ok(set_rx)
 }

@@ -10,6 +10,7 @@
 //! Network: a participant only uses the addresses in [`DdsConfig::interfaces`] (default
 //! loopback only, so a first run never sends discovery into the user's network).
 
+pub mod params;
 pub mod render_topics;
 pub mod wire;
 
@@ -106,16 +107,46 @@ pub fn context(cfg: &DdsConfig) -> Result<Context, RosError> {
     Context::from_domain_participant(dp).map_err(|e| create_err("ROS context")(format!("{e:?}")))
 }
 
-/// A node `/stitch4d/<name>` with rosout enabled.
+/// A node `/stitch4d/<name>` (or what `--ros-args -r __node:=… -r __ns:=…` say) with
+/// rosout enabled, the process's settings declared as its ROS parameters (read-only while
+/// it runs; [`params`]) and the parameter services (`ros2 param list|get|describe|set`)
+/// served by the node's spinner on a thread of its own, which ends with the node.
 pub fn node(ctx: &Context, name: &str) -> Result<Node, RosError> {
-    let nn = NodeName::new("/stitch4d", name)
-        .map_err(|e| create_err(format!("node name {name}"))(format!("{e:?}")))?;
-    ctx.new_node(nn, NodeOptions::new().enable_rosout(true))
-        .map_err(|e| create_err(format!("node {name}"))(format!("{e:?}")))
+    let p = params::get();
+    let ns = p.ros.namespace.as_deref().unwrap_or("/stitch4d");
+    let base = p.ros.node_name.as_deref().unwrap_or(name);
+    let nn = NodeName::new(ns, base)
+        .map_err(|e| create_err(format!("node name {ns}/{base}"))(format!("{e:?}")))?;
+    let started = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut opts = NodeOptions::new()
+        .enable_rosout(true)
+        .parameter_validator(params::read_only_validator(started.clone()));
+    for d in p.declared {
+        opts = opts.declare_parameter(&d.name, d.value);
+    }
+    let mut node = ctx
+        .new_node(nn, opts)
+        .map_err(|e| create_err(format!("node {base}"))(format!("{e:?}")))?;
+    started.store(true, std::sync::atomic::Ordering::SeqCst);
+    let spinner = node
+        .spinner()
+        .map_err(|e| create_err(format!("node {base} spinner"))(format!("{e:?}")))?;
+    std::thread::Builder::new()
+        .name("ros-spinner".into())
+        .spawn(move || {
+            if let Err(e) = futures::executor::block_on(spinner.spin()) {
+                tracing::warn!("parameter services stopped: {e:?}");
+            }
+        })
+        .map_err(|e| create_err("spinner thread")(e.to_string()))?;
+    Ok(node)
 }
 
-/// Splits a full topic name `/a/b/c` into ros2-client's namespace and base name.
+/// Splits a full topic name `/a/b/c` (after the command line's `-r /from:=/to` remaps)
+/// into ros2-client's namespace and base name.
 pub fn topic_name(full: &str) -> Result<Name, RosError> {
+    let full = params::remapped(full);
+    let full = full.as_str();
     let (ns, base) = match full.rsplit_once('/') {
         Some(("", b)) => ("/", b),
         Some((n, b)) => (n, b),

@@ -1,0 +1,130 @@
+//! Node settings are ROS 2 parameters, live: a reconstruction node and an ingest node
+//! started with `--ros-args` (`-p`, the bundled parameter file, `-r __node:=…`) declare
+//! every setting with the value in effect, serve them over the `rcl_interfaces` parameter
+//! services, and refuse changes while they run, with the reason; `stitch4d param` is the
+//! client (ros2-client's `Client`, the Enhanced service mapping that rclcpp peers use).
+//!
+//! Every run is inside a network namespace of its own with only loopback (DESIGN.md's
+//! network rule); needs root for `unshare -n`.
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+
+fn exe(name: &str) -> String {
+    match name {
+        "stitch4d" => env!("CARGO_BIN_EXE_stitch4d").into(),
+        "recon" => env!("CARGO_BIN_EXE_stitch4d-recon").into(),
+        _ => env!("CARGO_BIN_EXE_stitch4d-ingest").into(),
+    }
+}
+
+#[test]
+fn running_nodes_serve_their_settings_as_read_only_parameters() {
+    let dir = tempfile::tempdir().unwrap();
+    let params = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/launch_configs/two_cameras.params.yaml"
+    );
+    let out = dir.path().join("out.txt");
+    let log = dir.path().join("nodes.log");
+    // the recon node renamed (so the file's /stitch4d/recon section is not its own: the rig
+    // size by -p), a setting by -p; an ingest node named by -p, the rest from the file
+    let script = format!(
+        "ip link set lo up; \
+         '{recon}' --ros-args --params-file '{params}' -p render_queue:=4 -p cameras:=2 -r __node:=recon_a >> '{log}' 2>&1 & r=$!; \
+         '{ingest}' --ros-args -p name:=cam1 --params-file '{params}' >> '{log}' 2>&1 & i=$!; \
+         p='{st}'; o='{out}'; \
+         $p param list /stitch4d/recon_a > $o; echo \"list rc=$?\" >> $o; \
+         $p param get /stitch4d/recon_a render_queue cameras profile checkpoint_every window >> $o; echo \"get rc=$?\" >> $o; \
+         $p param get /stitch4d/ingest_cam1 index image_topic pose_topic >> $o; echo \"get rc=$?\" >> $o; \
+         $p param set /stitch4d/recon_a render_queue 8 >> $o 2>> '{log}'; echo \"set rc=$?\" >> $o; \
+         $p param get /stitch4d/recon_a render_queue >> $o; \
+         $p param --timeout 2 list /stitch4d/nobody >> $o 2>> '{log}'; echo \"absent rc=$?\" >> $o; \
+         kill -INT $r $i; wait $r; echo \"recon rc=$?\" >> $o; wait $i; echo \"ingest rc=$?\" >> $o",
+        recon = exe("recon"),
+        ingest = exe("ingest"),
+        st = exe("stitch4d"),
+        out = out.display(),
+        log = log.display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    assert!(st.success());
+    let text = std::fs::read_to_string(&out).unwrap();
+    let logs = std::fs::read_to_string(&log).unwrap_or_default();
+    let tail: String = logs.lines().rev().take(20).collect::<Vec<_>>().join("\n");
+    let lines: Vec<&str> = text.lines().collect();
+    // every setting of `stitch4d recon --help` is listed (plus use_sim_time)
+    for name in [
+        "bag",
+        "cameras",
+        "checkpoint",
+        "checkpoint_every",
+        "domain_id",
+        "interface",
+        "limits",
+        "method",
+        "profile",
+        "rate",
+        "render_queue",
+        "snapshot_every",
+        "time_unit",
+        "use_sim_time",
+        "window",
+    ] {
+        assert!(lines.contains(&name), "{name} not listed:\n{text}\n{tail}");
+    }
+    let want = [
+        "list rc=0",
+        "render_queue: 4",
+        "cameras: 2",
+        "profile: ci",
+        "checkpoint_every: 30.0",
+        "window: not set",
+        "index: 1",
+        "image_topic: /cam1/image_raw",
+        "pose_topic: /cam1/pose",
+        "set rc=1",
+        "absent rc=1",
+        "recon rc=0",
+        "ingest rc=0",
+    ];
+    for w in want {
+        assert!(lines.contains(&w), "{w:?} missing:\n{text}\n{tail}");
+    }
+    // the refusal names the reason; the value is unchanged
+    assert!(
+        logs.contains("refused render_queue") && logs.contains("read-only while the node runs"),
+        "{tail}"
+    );
+    assert_eq!(
+        lines.iter().filter(|l| **l == "render_queue: 4").count(),
+        2,
+        "{text}"
+    );
+    assert!(logs.contains("no reply within"), "{tail}");
+}
+
+#[test]
+fn an_unknown_or_invalid_parameter_stops_the_node_before_it_joins_the_graph() {
+    // refused while parsing the command line: no DDS participant is created
+    for (args, want) in [
+        (
+            &["--ros-args", "-p", "rendr_queue:=4"][..],
+            "has no parameter \"rendr_queue\"",
+        ),
+        (&["--ros-args", "-p", "render_queue:=-4"][..], "-4"),
+        (
+            &["--ros-args", "--params-file", "/nonexistent/p.yaml"][..],
+            "/nonexistent/p.yaml",
+        ),
+        (&["--ros-args", "-r", "__ns:=city"][..], "must start with /"),
+    ] {
+        let o = Command::new(exe("recon")).args(args).output().unwrap();
+        assert!(!o.status.success(), "{args:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(want), "{args:?}: {e}");
+    }
+}
