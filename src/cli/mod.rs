@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_bridge;
 pub mod bench_ingest;
 pub mod bench_learn;
+pub mod bench_ros;
 pub mod bench_scene;
 pub mod bridge;
 pub mod eval;
@@ -57,6 +58,7 @@ pub enum Command {
     BenchScene(bench_scene::Args),
     BenchBridge(bench_bridge::Args),
     BenchIngest(bench_ingest::Args),
+    BenchRos(bench_ros::Args),
     Inspect(inspect::Args),
     Synth(synth::Args),
     Eval(eval::Args),
@@ -281,6 +283,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Ingest(a) => ingest::run(a),
         Command::Bridge(a) => bridge::run(a),
         Command::Launch(a) => launch::run(a),
+        Command::BenchRos(a) => bench_ros::run(a),
         Command::Param(a) => param::run(a),
         Command::Replay(a) => replay::run(a),
         Command::Record(a) => record::run(a),
@@ -322,6 +325,13 @@ pub fn init_logging() {
         .with_writer(std::io::stderr)
         .with_target(false)
         .try_init();
+}
+
+/// The command-line spelling of a value enum (`ci`, `no-bridge`).
+pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
 }
 
 /// A bag's file stem for output names ("bag" when the path has none).

@@ -956,6 +956,10 @@ mod tests {
             );
             assert!(v.view.synthetic && v.view.weight_map.is_some());
         }
+        refused(
+            set_views(&p, &set, &depth[..1], &bridges, 7).map(|_| ()),
+            "1 depth maps for 2 cameras",
+        );
         let mut bad = bridges.clone();
         bad[0].0 = nb;
         refused(
@@ -1009,7 +1013,39 @@ mod tests {
             build(&scene, &[0, 1], true),
             "2 training frames: dynamic masks need ≥ 3",
         );
-        build(&scene, &[0, 1, 2], true).unwrap();
+        let ts = build_training_set(&scene, &[0, 1, 3], &cfg, &depth, true).unwrap();
+        // model time of a frame: its index over the clip; each stage's time is counted
+        assert_eq!(ts.frame_times, [0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0]);
+        let times: Vec<f32> = ts.real.iter().map(|v| v.view.time).collect();
+        assert!(times.contains(&0.0) && times.contains(&(1.0 / 3.0)) && times.contains(&1.0));
+        assert!(!times.contains(&(2.0 / 3.0)), "frame 2 is not trained on");
+        let t = &ts.timings;
+        assert!(
+            t.depth_s > 0.0 && t.bridges_s > 0.0 && t.views_s > 0.0,
+            "{t:?}"
+        );
+        // the spacing scales the pose noise: the scene's, else the first two cameras'
+        // distance, else 1 m
+        let dist = ts.locations[0].distance(ts.locations[1]);
+        assert_eq!(ts.spacing_m, scene.info.spacing_m);
+        let mut unspaced = scene.clone();
+        unspaced.info.spacing_m = 0.0;
+        let ts0 = build_training_set(&unspaced, &[0, 1, 2], &cfg, &depth, false).unwrap();
+        assert!(
+            (ts0.spacing_m - dist).abs() < 1e-9 && dist > 1.0,
+            "{} vs {dist}",
+            ts0.spacing_m
+        );
+        let mut wide = scene.clone();
+        wide.info.spacing_m = 3.0 * dist;
+        let ts3 = build_training_set(&wide, &[0, 1, 2], &cfg, &depth, false).unwrap();
+        assert_eq!(ts3.spacing_m, 3.0 * dist);
+        let mut short = scene.clone();
+        short.frames[1].cameras.pop();
+        refused(
+            build(&short, &[0, 1, 2], false),
+            "frame 1 has 1 cameras, scene info says 2",
+        );
         build(&scene, &[0, 1, n - 1], false).unwrap();
         refused(
             build(&scene, &[0, 1, n], true),
@@ -1021,7 +1057,9 @@ mod tests {
         for fs in &mut one.frames {
             fs.cameras.truncate(1);
         }
-        build(&one, &[0, 1, 2], false).unwrap();
+        one.info.spacing_m = 0.0;
+        let ts1 = build_training_set(&one, &[0, 1, 2], &cfg, &depth, false).unwrap();
+        assert_eq!(ts1.spacing_m, 1.0, "one camera, no spacing given: 1 m");
         refused(build(&one, &[0, 1, 2], true), "the scene has 1 camera");
         let mut none = scene.clone();
         none.info.num_cameras = 0;
