@@ -577,7 +577,9 @@ bridge:
         let mut n = 0;
         for e in std::fs::read_dir(&dir).unwrap() {
             let p = e.unwrap().path();
-            if p.extension().is_some_and(|x| x == "yaml") {
+            // `*.params.yaml` are ROS 2 parameter files (tested in `cli`), not launch configs
+            let params = p.to_string_lossy().ends_with(".params.yaml");
+            if p.extension().is_some_and(|x| x == "yaml") && !params {
                 let cfg = LaunchConfig::load(&p).unwrap();
                 assert_eq!(
                     cfg.dds.interfaces,

@@ -968,40 +968,11 @@ mod tests {
         );
     }
 
-    /// Seed 4, 2 cameras, 64×32, no ground truth.
-    fn tiny_scene(dir: &std::path::Path) -> SceneFrames {
-        use crate::scene::{EvalParams, SceneParams};
-        use crate::synth::{write_scene_bag, SynthOptions};
-        let opts = SynthOptions {
-            scene: SceneParams {
-                seed: 4,
-                erp_width: 64,
-                erp_height: 32,
-                supersample: 1,
-                shadows: false,
-                frames: 4,
-                ..SceneParams::default()
-            },
-            eval: EvalParams {
-                size: 16,
-                fov_deg: 90.0,
-                headings: 2,
-            },
-            ground_truth: false,
-            eval_views: false,
-            eval_supersample: Some(1),
-            eval_every: 1,
-        };
-        let p = dir.join("tiny.mcap");
-        write_scene_bag(&opts, &p, &|_| {}).unwrap();
-        read_scene(&p).unwrap()
-    }
-
     /// The bounds of a training set's inputs, each at its edge.
     #[test]
     fn a_training_set_needs_three_frames_of_the_bag_and_enough_cameras() {
         let dir = tempfile::tempdir().unwrap();
-        let scene = tiny_scene(dir.path());
+        let (_, scene) = crate::method::test_scene::tiny_scene(dir.path(), 4);
         let n = scene.frames.len();
         let mut cfg = MethodConfig::profile(crate::method::Profile::Ci);
         cfg.view_size = 8;

@@ -27,6 +27,8 @@
 
 pub mod dataset;
 pub mod mvjom;
+#[cfg(test)]
+pub(crate) mod test_scene;
 
 pub use crate::recon::{
     loss_window, DrawnViews, PerLocationModel, PerLocationRender, SetStats, TrainStats,

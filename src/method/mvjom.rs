@@ -248,3 +248,158 @@ pub fn train_method(
     stats.gaussians = model.num_gaussians();
     Ok((model, stats))
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::method::dataset::{build_training_set, StereoDepth};
+    use crate::method::test_scene::tiny_scene;
+    use crate::method::Profile;
+
+    fn cfg() -> MethodConfig {
+        let mut c = MethodConfig::profile(Profile::Ci);
+        c.view_size = 8;
+        c
+    }
+
+    /// Frames 0, 1 and 3 of a 4-frame tiny scene, with bridges.
+    fn training_set() -> TrainingSet {
+        let dir = tempfile::tempdir().unwrap();
+        let (_, scene) = tiny_scene(dir.path(), 4);
+        build_training_set(&scene, &[0, 1, 3], &cfg(), &StereoDepth::default(), true).unwrap()
+    }
+
+    /// A frame's input holds that frame's views (bridge views only for methods with
+    /// bridges) and each location's points of that frame's time, nothing else.
+    #[test]
+    fn a_frame_input_holds_its_own_views_and_points() {
+        let ts = training_set();
+        let c = cfg();
+        for slot in 0..3 {
+            let f = ts.frames[slot];
+            let time = ts.frame_times[f];
+            let real = ts.real.iter().filter(|v| v.frame_slot == slot).count();
+            let bridges = ts
+                .bridge_views
+                .iter()
+                .filter(|v| v.frame_slot == slot)
+                .count();
+            assert!(
+                real > 0 && bridges > 0,
+                "slot {slot}: {real} real, {bridges} bridge views"
+            );
+            for kind in [MethodKind::Stitch4d, MethodKind::NoBridge] {
+                let fi = frame_input(&ts, slot, kind, &c);
+                assert_eq!((fi.id, fi.time), (f as u64, time));
+                let want = real + if kind.uses_bridges() { bridges } else { 0 };
+                assert_eq!(fi.observations.len(), want, "{kind:?} slot {slot}");
+                let synthetic = fi.observations.iter().filter(|o| o.synthetic).count();
+                assert_eq!(synthetic, want - real);
+                assert_eq!(fi.points.len(), ts.init_points.len());
+                for (loc, lp) in fi.points.iter().enumerate() {
+                    assert_eq!(lp.location, loc);
+                    let n = ts.init_points[loc]
+                        .iter()
+                        .filter(|p| p.time == time)
+                        .count();
+                    assert!(n > 0, "location {loc} has points at {time}");
+                    assert_eq!(lp.points.len(), n, "location {loc}, slot {slot}");
+                    assert!(lp.points.iter().all(|p| p.time == time));
+                }
+            }
+        }
+        // the offline run feeds every frame, and the rig is the set's
+        let rig = rig_of(&ts);
+        assert_eq!(rig.camera_poses, ts.camera_poses);
+        assert_eq!(rig.bounds.len(), ts.bounds.len());
+        let mut engine = Engine::new(
+            engine_config(MethodKind::Stitch4d, &c, 2),
+            CpuBackend::<f32>::new(),
+        )
+        .unwrap();
+        feed_training_set(&mut engine, &ts, MethodKind::Stitch4d, &c).unwrap();
+        assert_eq!(engine.frames(), 3);
+    }
+
+    /// A live set's points go to their own camera's location; an absent camera has none.
+    #[test]
+    fn a_live_set_input_puts_points_at_their_cameras() {
+        let ts = training_set();
+        let c = cfg();
+        let plan = RigPlan::new(
+            ts.camera_poses.clone(),
+            crate::geometry::Erp::new(64, 32),
+            None,
+            &c,
+            true,
+        )
+        .unwrap();
+        let p0: Vec<_> = ts.init_points[0].iter().take(2).cloned().collect();
+        let p1: Vec<_> = ts.init_points[1].iter().take(1).cloned().collect();
+        let views = SetViews {
+            real: ts.real.iter().take(3).cloned().collect(),
+            bridge_views: ts.bridge_views.iter().take(2).cloned().collect(),
+            points: vec![(1, p1), (0, p0)],
+        };
+        let fi = set_frame_input(&plan, &views, 9, 0.5, MethodKind::NoBridge, &c);
+        assert_eq!((fi.id, fi.time), (9, 0.5));
+        assert_eq!(fi.observations.len(), 3, "no bridge views without bridges");
+        let counts: Vec<(usize, usize)> = fi
+            .points
+            .iter()
+            .map(|lp| (lp.location, lp.points.len()))
+            .collect();
+        assert_eq!(counts, [(0, 2), (1, 1)]);
+        let only1 = SetViews {
+            points: vec![(1, ts.init_points[1][..1].to_vec())],
+            ..views
+        };
+        let fi = set_frame_input(&plan, &only1, 9, 0.5, MethodKind::Stitch4d, &c);
+        assert_eq!(fi.observations.len(), 5);
+        let counts: Vec<(usize, usize)> = fi
+            .points
+            .iter()
+            .map(|lp| (lp.location, lp.points.len()))
+            .collect();
+        assert_eq!(counts, [(0, 0), (1, 1)]);
+    }
+
+    /// Fair budget: per-location splits the steps over its sets; joint methods get L× the
+    /// Gaussian caps; the initialisation settings are the config's.
+    #[test]
+    fn methods_are_engine_configurations_with_a_fair_budget() {
+        let mut c = cfg();
+        c.init_opacity = 0.123;
+        c.init_later_keep = 0.456;
+        c.init_max_points = 777;
+        let (pc, pn) = run_config(MethodKind::PerLocation, &c, 2);
+        assert_eq!(pn, (c.iterations / 2).max(1));
+        assert_eq!(pc.iterations, pn);
+        assert!(pn < c.iterations);
+        for kind in [
+            MethodKind::Stitch4d,
+            MethodKind::NoBridge,
+            MethodKind::NoInter,
+        ] {
+            let (jc, jn) = run_config(kind, &c, 2);
+            assert_eq!(
+                (jn, jc.iterations),
+                (c.iterations, c.iterations),
+                "{kind:?}"
+            );
+        }
+        let j = engine_config(MethodKind::Stitch4d, &c, 2);
+        assert!(matches!(j.layout, SetLayout::Joint));
+        assert_eq!(j.init.init_opacity, 0.123);
+        assert_eq!(j.init.later_frames_keep, 0.456);
+        assert_eq!(j.init.max_points, 2 * 777);
+        assert_eq!(j.densify.max_gaussians, 2 * c.densify.max_gaussians);
+        assert_eq!(j.seed, c.seed);
+        assert_eq!(j.batch_size, c.batch_size);
+        let p = engine_config(MethodKind::PerLocation, &c, 2);
+        assert!(matches!(&p.layout, SetLayout::PerLocation(v) if v == &vec![0, 1]));
+        assert_eq!(p.init.max_points, 777);
+        assert_eq!(p.densify.max_gaussians, c.densify.max_gaussians);
+    }
+}

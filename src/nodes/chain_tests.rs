@@ -9,37 +9,13 @@ use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
 use super::ingest::{CameraIngest, IngestConfig};
 use super::recon::{prepare_bag_feed, run_bag_feed, ReconLive, ReconNodeConfig, SetFeeder};
 use crate::geometry::Erp;
-use crate::method::{read_scene, MethodConfig, MethodKind, Profile, SceneFrames};
+use crate::method::{MethodConfig, MethodKind, Profile, SceneFrames};
 use crate::recon::TimeMap;
-use crate::scene::{EvalParams, SceneParams};
 use crate::sync::SyncConfig;
-use crate::synth::{write_scene_bag, SynthOptions};
 
 /// Seed 4, 2 cameras 10 m apart, 10 frames of 64×32, no ground truth.
 fn tiny_scene(dir: &std::path::Path) -> (std::path::PathBuf, SceneFrames) {
-    let opts = SynthOptions {
-        scene: SceneParams {
-            seed: 4,
-            erp_width: 64,
-            erp_height: 32,
-            supersample: 1,
-            shadows: false,
-            ..SceneParams::default()
-        },
-        eval: EvalParams {
-            size: 16,
-            fov_deg: 90.0,
-            headings: 2,
-        },
-        ground_truth: false,
-        eval_views: false,
-        eval_supersample: Some(1),
-        eval_every: 1,
-    };
-    let p = dir.join("tiny.mcap");
-    write_scene_bag(&opts, &p, &|_| {}).unwrap();
-    let scene = read_scene(&p).unwrap();
-    (p, scene)
+    crate::method::test_scene::tiny_scene(dir, 10)
 }
 
 fn method() -> MethodConfig {
