@@ -365,6 +365,28 @@ mod tests {
         assert_eq!(counts, [(0, 0), (1, 1)]);
     }
 
+    /// A method with bridges refuses a training set without them; the others train on
+    /// one.
+    #[test]
+    fn only_methods_with_bridges_need_bridge_views() {
+        let dir = tempfile::tempdir().unwrap();
+        let (_, scene) = tiny_scene(dir.path(), 4);
+        let c = cfg().with_steps(2);
+        let ts =
+            build_training_set(&scene, &[0, 1, 3], &c, &StereoDepth::default(), false).unwrap();
+        assert!(ts.bridge_views.is_empty());
+        for kind in [MethodKind::NoBridge, MethodKind::PerLocation] {
+            let (_, stats) = train_method(kind, &ts, &c).unwrap();
+            assert!(stats.gaussians > 0, "{kind:?}");
+        }
+        for kind in [MethodKind::Stitch4d, MethodKind::NoInter] {
+            match train_method(kind, &ts, &c) {
+                Err(MethodError::BadInput(m)) => assert!(m.contains("needs bridge views"), "{m}"),
+                other => panic!("{kind:?}: {:?}", other.map(|_| ())),
+            }
+        }
+    }
+
     /// Fair budget: per-location splits the steps over its sets; joint methods get L× the
     /// Gaussian caps; the initialisation settings are the config's.
     #[test]

@@ -44,11 +44,13 @@ fn stage_with(scene: &SceneFrames, silence_ms: f64, lower_bound_ms: f64) -> Brid
     .unwrap()
 }
 
-/// Runs every frame (camera `skip` absent from frames 4..7) through ingest and the stage.
+/// Runs every frame (camera `skip` absent from frames 4..7; camera c stamped
+/// `c × offset_ns` after the frame) through ingest and the stage.
 fn run_chain(
     scene: &SceneFrames,
     stage: &mut BridgeStage,
     skip: Option<usize>,
+    offset_ns: i64,
 ) -> Vec<PreparedSet> {
     let mut ingest: Vec<CameraIngest> = (0..2)
         .map(|index| {
@@ -66,8 +68,9 @@ fn run_chain(
             if skip == Some(cam.camera) && (4..7).contains(&f) {
                 continue;
             }
+            let stamp = fs.stamp_ns as i64 + offset_ns * cam.camera as i64;
             let ready = ingest[cam.camera]
-                .push(fs.stamp_ns as i64, cam.rgb.clone(), Some(cam.pose))
+                .push(stamp, cam.rgb.clone(), Some(cam.pose))
                 .unwrap();
             for fr in ready {
                 for ev in stage.push(fr) {
@@ -87,7 +90,7 @@ fn every_frame_becomes_a_prepared_set_and_an_engine_frame() {
     let (_, scene) = tiny_scene(dir.path());
     let n = scene.frames.len();
     let mut st = stage(&scene, 2000.0);
-    let sets = run_chain(&scene, &mut st, None);
+    let sets = run_chain(&scene, &mut st, None, 0);
     assert_eq!(
         sets.len(),
         n,
@@ -142,32 +145,7 @@ fn the_end_of_the_input_releases_the_set_the_sync_holds() {
     // cameras 3 ms apart and no inter-message lower bound: the policy cannot know the
     // newest set is optimal until a later frame arrives, so it holds it
     let mut st = stage_with(&scene, 2000.0, 0.0);
-    let mut ingest: Vec<CameraIngest> = (0..2)
-        .map(|index| {
-            CameraIngest::new(IngestConfig {
-                name: format!("cam{index}"),
-                index,
-                fixed_pose: None,
-                masks: None,
-            })
-        })
-        .collect();
-    let mut sets = Vec::new();
-    for fs in &scene.frames {
-        for cam in &fs.cameras {
-            let stamp = fs.stamp_ns as i64 + 3_000_000 * cam.camera as i64;
-            let ready = ingest[cam.camera]
-                .push(stamp, cam.rgb.clone(), Some(cam.pose))
-                .unwrap();
-            for fr in ready {
-                for ev in st.push(fr) {
-                    if let StageEvent::Set(s) = ev {
-                        sets.push(*s);
-                    }
-                }
-            }
-        }
-    }
+    let sets = run_chain(&scene, &mut st, None, 3_000_000);
     assert_eq!(sets.len(), n - 1, "the newest set is held");
     let rest: Vec<PreparedSet> = st
         .finish()
@@ -190,7 +168,7 @@ fn a_silent_camera_leaves_sets_of_the_other_without_bridges() {
     let dir = tempfile::tempdir().unwrap();
     let (_, scene) = tiny_scene(dir.path());
     let mut st = stage(&scene, 150.0);
-    let sets = run_chain(&scene, &mut st, Some(1));
+    let sets = run_chain(&scene, &mut st, Some(1), 0);
     let partial: Vec<_> = sets.iter().filter(|s| s.cameras.len() == 1).collect();
     assert!(
         sets.iter()
