@@ -835,6 +835,40 @@ mod tests {
         assert_eq!(near.len(), 3, "ranges 35, 43, 47 of row 2 are ≤ 50");
     }
 
+    /// Pose noise: none at 0; otherwise each camera moves exactly noise × spacing in a
+    /// seeded direction (the same seed, the same offsets; any other seed bit, others),
+    /// its rotation kept.
+    #[test]
+    fn pose_noise_moves_each_camera_by_noise_times_spacing() {
+        let poses = vec![
+            Pose::new(DQuat::from_rotation_z(0.2), DVec3::ZERO),
+            Pose::new(DQuat::IDENTITY, DVec3::new(10.0, 0.0, 0.0)),
+            Pose::new(DQuat::IDENTITY, DVec3::new(20.0, 1.0, 0.0)),
+        ];
+        assert_eq!(noised_poses(&poses, 10.0, 0.0, 7), poses);
+        assert_eq!(noised_poses(&poses, 10.0, -0.1, 7), poses);
+        let a = noised_poses(&poses, 10.0, 0.05, 7);
+        assert_eq!(a, noised_poses(&poses, 10.0, 0.05, 7));
+        for (p, q) in poses.iter().zip(&a) {
+            let d = (q.translation - p.translation).length();
+            assert!((d - 0.5).abs() < 1e-9, "offset {d}, want 0.05 × 10");
+            assert_eq!(q.rotation, p.rotation);
+        }
+        let dirs = |v: &[Pose]| -> Vec<DVec3> {
+            v.iter()
+                .zip(&poses)
+                .map(|(q, p)| (q.translation - p.translation).normalize())
+                .collect()
+        };
+        assert_ne!(dirs(&a)[0], dirs(&a)[1], "cameras get their own directions");
+        for bit in 0..64 {
+            let b = noised_poses(&poses, 10.0, 0.05, 7 ^ (1 << bit));
+            assert_ne!(dirs(&a), dirs(&b), "seed bit {bit}");
+        }
+        let twice = noised_poses(&poses, 20.0, 0.05, 7);
+        assert!(((twice[1].translation - poses[1].translation).length() - 1.0).abs() < 1e-9);
+    }
+
     fn plan(with_bridges: bool) -> RigPlan {
         let mut cfg = MethodConfig::profile(crate::method::Profile::Ci);
         cfg.view_size = 8;
