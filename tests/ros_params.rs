@@ -109,7 +109,8 @@ fn running_nodes_serve_their_settings_as_read_only_parameters() {
 
 #[test]
 fn an_unknown_or_invalid_parameter_stops_the_node_before_it_joins_the_graph() {
-    // refused while parsing the command line: no DDS participant is created
+    // refused while parsing the command line, before any DDS participant; still in a
+    // loopback-only namespace, so a regression that got further could not reach a network
     for (args, want) in [
         (
             &["--ros-args", "-p", "rendr_queue:=4"][..],
@@ -122,7 +123,17 @@ fn an_unknown_or_invalid_parameter_stops_the_node_before_it_joins_the_graph() {
         ),
         (&["--ros-args", "-r", "__ns:=city"][..], "must start with /"),
     ] {
-        let o = Command::new(exe("recon")).args(args).output().unwrap();
+        let o = Command::new("unshare")
+            .args([
+                "-n",
+                "sh",
+                "-c",
+                "ip link set lo up; exec \"$0\" \"$@\"",
+                &exe("recon"),
+            ])
+            .args(args)
+            .output()
+            .expect("unshare (util-linux) must exist");
         assert!(!o.status.success(), "{args:?}");
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains(want), "{args:?}: {e}");

@@ -134,43 +134,35 @@ struct RosBench {
     iceoryx2: Option<()>,
 }
 
-/// The reconstruction node child, stopped (SIGINT, then SIGKILL) when dropped.
+/// The reconstruction node child, stopped like a launched suite's nodes
+/// ([`crate::launch::stop_all`]: SIGINT, SIGKILL after 15 s) when dropped.
 struct NodeChild {
-    child: Child,
+    running: Vec<(String, Child)>,
     log: PathBuf,
 }
 
 impl NodeChild {
+    fn child(&mut self) -> &mut Child {
+        &mut self.running[0].1
+    }
+
     fn tail(&self) -> String {
         let text = std::fs::read_to_string(&self.log).unwrap_or_default();
         let lines: Vec<&str> = text.lines().collect();
         lines[lines.len().saturating_sub(15)..].join("\n")
     }
-}
 
-impl Drop for NodeChild {
-    fn drop(&mut self) {
-        let _ = Command::new("kill")
-            .args(["-INT", &self.child.id().to_string()])
-            .status();
-        let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_secs(15) {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl NodeChild {
     /// Stops the node; its log is kept only when something went wrong.
     fn finish(self) {
         let log = self.log.clone();
         drop(self);
         let _ = std::fs::remove_file(log);
+    }
+}
+
+impl Drop for NodeChild {
+    fn drop(&mut self) {
+        crate::launch::stop_all(&mut self.running, Duration::from_secs(15));
     }
 }
 
@@ -225,7 +217,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut cmd = Command::new(exe);
     cmd.arg("recon")
         .arg(&a.bag)
-        .args(["--profile", &super::value_name(&a.profile)])
+        .args(["--profile", &crate::launch::value_name(&a.profile)])
         .args(["--rate", &a.replay_rate.to_string()])
         .args(["--domain-id", &a.dds.domain_id.to_string()]);
     for i in &a.dds.interfaces {
@@ -238,7 +230,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .stderr(logf)
         .spawn()
         .context("starting the reconstruction node")?;
-    let mut node_child = NodeChild { child, log };
+    let mut node_child = NodeChild {
+        running: vec![("recon".into(), child)],
+        log,
+    };
 
     let ctx = ros::context(&a.dds.config())?;
     let mut node = ros::node(&ctx, "bench_ros")?;
@@ -260,7 +255,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 node_child.tail()
             );
         }
-        if let Ok(Some(st)) = node_child.child.try_wait() {
+        if let Ok(Some(st)) = node_child.child().try_wait() {
             anyhow::bail!(
                 "the reconstruction node exited ({st}); its log:\n{}",
                 node_child.tail()
@@ -367,7 +362,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let b = RosBench {
         bag: a.bag.display().to_string(),
-        profile: super::value_name(&a.profile),
+        profile: crate::launch::value_name(&a.profile),
         threads: rayon::current_num_threads(),
         render,
         transfer,

@@ -327,13 +327,6 @@ pub fn init_logging() {
         .try_init();
 }
 
-/// The command-line spelling of a value enum (`ci`, `no-bridge`).
-pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
-    v.to_possible_value()
-        .map(|p| p.get_name().to_string())
-        .unwrap_or_default()
-}
-
 /// A bag's file stem for output names ("bag" when the path has none).
 pub fn bag_stem(path: &std::path::Path) -> String {
     path.file_stem()

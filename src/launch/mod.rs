@@ -289,9 +289,9 @@ impl LaunchConfig {
             "--cameras".into(),
             names.join(","),
             "--profile".into(),
-            value(&self.profile),
+            value_name(&self.profile),
             "--method".into(),
-            value(&self.method),
+            value_name(&self.method),
             "--max-interval-ms".into(),
             b.max_interval_ms.to_string(),
             "--lower-bound-ms".into(),
@@ -313,9 +313,9 @@ impl LaunchConfig {
             "--cameras".into(),
             self.cameras.len().to_string(),
             "--profile".into(),
-            value(&self.profile),
+            value_name(&self.profile),
             "--method".into(),
-            value(&self.method),
+            value_name(&self.method),
             "--time-unit".into(),
             r.time_unit_s.to_string(),
             "--checkpoint-every".into(),
@@ -339,7 +339,7 @@ impl LaunchConfig {
 }
 
 /// The command-line spelling of a value enum (`ci`, `no-bridge`).
-fn value<V: clap::ValueEnum>(v: &V) -> String {
+pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
     v.to_possible_value()
         .map(|p| p.get_name().to_string())
         .unwrap_or_default()
@@ -403,7 +403,7 @@ pub fn supervise(
 
 /// SIGINT to every node still running, then waits up to `grace` (SIGKILL after);
 /// returns the nodes that did not exit cleanly.
-fn stop_all(running: &mut [(String, Child)], grace: Duration) -> Vec<(String, String)> {
+pub fn stop_all(running: &mut [(String, Child)], grace: Duration) -> Vec<(String, String)> {
     for (_, child) in running.iter_mut() {
         if let Ok(None) = child.try_wait() {
             // a child we spawned and have not reaped: its pid cannot have been reused
