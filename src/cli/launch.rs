@@ -16,7 +16,13 @@ use crate::launch::{supervise, LaunchConfig, LaunchOutcome};
 /// this terminal. SIGINT/SIGTERM stop every node cleanly. A node that exits on its own is
 /// reported by name, the others are stopped, and the launch exits non-zero.
 ///
+/// A config with a `demo:` section (launch_configs/demo.yaml) also replays a bag into the
+/// cameras' topics and starts `stitch4d live-eval`, which scores the reconstruction node
+/// at clock checkpoints against the bag's ground truth; when it has written its report
+/// (live.md, live.json, anytime.png, sheets/) the suite is stopped and the launch exits 0.
+///
 ///   stitch4d launch launch_configs/two_cameras.yaml
+///   stitch4d launch launch_configs/demo.yaml
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -72,6 +78,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     match outcome {
         LaunchOutcome::Stopped => {
             tracing::info!("suite stopped");
+            Ok(())
+        }
+        LaunchOutcome::Finished { node } => {
+            match &cfg.demo {
+                Some(d) => tracing::info!(
+                    "{node} finished: the live report is {}",
+                    d.out.join("live.md").display()
+                ),
+                None => tracing::info!("{node} finished; suite stopped"),
+            }
             Ok(())
         }
         LaunchOutcome::NodeFailed { node, status } => {

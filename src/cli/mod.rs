@@ -14,6 +14,7 @@ pub mod eval_depth;
 pub mod ingest;
 pub mod inspect;
 pub mod launch;
+pub mod live_eval;
 pub mod param;
 pub mod recon;
 pub mod record;
@@ -67,6 +68,7 @@ pub enum Command {
     Ingest(ingest::Args),
     Bridge(bridge::Args),
     Launch(launch::Args),
+    LiveEval(live_eval::Args),
     Param(param::Args),
     Replay(replay::Args),
     Record(record::Args),
@@ -283,6 +285,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Ingest(a) => ingest::run(a),
         Command::Bridge(a) => bridge::run(a),
         Command::Launch(a) => launch::run(a),
+        Command::LiveEval(a) => live_eval::run(a),
         Command::BenchRos(a) => bench_ros::run(a),
         Command::Param(a) => param::run(a),
         Command::Replay(a) => replay::run(a),
@@ -317,8 +320,19 @@ pub fn error_text(e: &anyhow::Error) -> String {
 
 /// `tracing` to stderr, level from RUST_LOG (default info).
 pub fn init_logging() {
+    // Warnings of RustDDS 0.15.1 / ros2-client 0.12.1 that every participant prints on
+    // a loopback-only graph and that say nothing wrong, shown as errors only (RUST_LOG
+    // replaces the whole filter): the writer's "No locators for RtpsReaderProxy …" (a page
+    // each, for proxies created before their locators are known), the sender's "Message
+    // size = N" for every datagram over 1500 bytes, the listener's "No multicast joins
+    // succeeded" (loopback has no multicast route; discovery goes over unicast), and
+    // "ROS_DISTRO is not set"
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,rustdds=warn,ros2_client=warn")
+        tracing_subscriber::EnvFilter::new(
+            "info,rustdds=warn,ros2_client=warn,rustdds::rtps::writer=error,\
+             rustdds::network::udp_sender=error,rustdds::network::udp_listener=error,\
+             ros2_client::distributions=error",
+        )
     });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

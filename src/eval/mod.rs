@@ -5,10 +5,13 @@
 //!   seen / held-out metrics (`stitch4d train`, `bench-learn`).
 //! - [`online`]: a bag replayed into the engine at a frame rate, scored at clock
 //!   checkpoints (anytime curves; `stitch4d eval --online`).
+//! - [`live`]: a running reconstruction node scored from outside over its render
+//!   requests at clock checkpoints (the demo's client, `stitch4d live-eval`).
 //! - [`lpips`]: LPIPS v0.1 AlexNet loaded from a safetensors weights file whose path the
 //!   caller supplies (see that module for how to obtain the file).
 
 pub mod fit;
+pub mod live;
 pub mod lpips;
 pub mod online;
 pub mod protocol;

@@ -64,8 +64,9 @@ pub struct AnytimePoint {
     pub frames_seen: usize,
     pub frames_in_pool: usize,
     pub gaussians: usize,
-    /// Engine-held memory (`recon::Engine::memory_bytes`), MiB.
-    pub engine_mib: f64,
+    /// Engine-held memory (`recon::Engine::memory_bytes`), MiB (`None` when scored from
+    /// outside the node, `eval::live`).
+    pub engine_mib: Option<f64>,
     /// Resident set size of the process (Linux `VmRSS`), MiB; includes the prebuilt
     /// training set, which is constant during the replay.
     pub rss_mib: Option<f64>,
@@ -106,8 +107,9 @@ pub struct OnlineReport {
     pub rate_fps: f64,
     pub window_s: Option<f64>,
     pub checkpoints_s: Vec<f64>,
-    /// Training-set build time (views, depth, masks, bridges), not on the replay clock.
-    pub preprocessing_s: f64,
+    /// Training-set build time (views, depth, masks, bridges), not on the replay clock
+    /// (`None` live, `eval::live`: the ingest and bridge nodes' work is on the clock).
+    pub preprocessing_s: Option<f64>,
     /// Empty inside [`OnlineSuite::scenes`] (the points are in `OnlineSuite::anytime`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub anytime: Vec<AnytimePoint>,
@@ -272,7 +274,7 @@ pub fn evaluate_online(
                         frames_seen: next,
                         frames_in_pool: frames.len(),
                         gaussians: engine.num_gaussians(),
-                        engine_mib: engine.memory_bytes() as f64 / (1 << 20) as f64,
+                        engine_mib: Some(engine.memory_bytes() as f64 / (1 << 20) as f64),
                         rss_mib: rss_mib(),
                         trajectory,
                         seen,
@@ -300,7 +302,7 @@ pub fn evaluate_online(
         rate_fps: rate,
         window_s: cfg.window_s,
         checkpoints_s: checkpoints,
-        preprocessing_s,
+        preprocessing_s: Some(preprocessing_s),
         anytime,
     })
 }
@@ -312,11 +314,14 @@ impl OnlineReport {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "{}: replay at {} fps, window {}, preprocessing {:.1} s (not on the clock)",
+            "{}: replay at {} fps, window {}, {}",
             self.bag,
             self.rate_fps,
             self.window_s.map_or("none".into(), |w| format!("{w} s")),
-            self.preprocessing_s
+            self.preprocessing_s.map_or(
+                "live (ingest, depth and bridges on the clock)".into(),
+                |p| format!("preprocessing {p:.1} s (not on the clock)")
+            )
         );
         let _ = writeln!(
             s,
@@ -342,13 +347,13 @@ impl OnlineReport {
         for p in &self.anytime {
             let _ = writeln!(
                 s,
-                "{:<13} {:<6} {:>7.1} {:>6} {:>6} {:>10.1} {:>9} {:>10} {:>9} {:>9} {:>10}",
+                "{:<13} {:<6} {:>7.1} {:>6} {:>6} {:>10} {:>9} {:>10} {:>9} {:>9} {:>10}",
                 p.method,
                 p.scope,
                 p.seconds,
                 p.steps,
                 p.frames_seen,
-                p.engine_mib,
+                p.engine_mib.map_or("-".into(), |m| format!("{m:.1}")),
                 f(&p.trajectory, 0),
                 f(&p.trajectory, 2),
                 f(&p.seen, 0),
@@ -390,7 +395,12 @@ impl OnlineReport {
         }
         LinePlot {
             title: format!("anytime PSNR, replay at {} fps", self.rate_fps),
-            x_label: "seconds after the first frame".into(),
+            x_label: if self.preprocessing_s.is_some() {
+                "seconds after the first frame"
+            } else {
+                "seconds after the client started"
+            }
+            .into(),
             y_label: "PSNR (dB)".into(),
             series,
             width: 800,

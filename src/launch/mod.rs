@@ -2,7 +2,10 @@
 //! default, unknown fields refused), its translation into one process per node, and the
 //! supervision of those processes: SIGINT/SIGTERM to the launcher reach every node (a clean
 //! stop); a node that exits on its own is reported by name and the others are stopped, and
-//! the launch exits non-zero, so a dead node is never silently lost.
+//! the launch exits non-zero, so a dead node is never silently lost. A config with a
+//! `demo:` section also starts a replay of a bag into the cameras' topics (which may end
+//! on its own) and the render client `stitch4d live-eval`, whose successful end (report
+//! written) ends the launch with success.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
@@ -43,6 +46,51 @@ pub struct LaunchConfig {
     /// when the config names none).
     #[serde(default)]
     pub limits: Option<PathBuf>,
+    /// The live demo (default: none): a bag replayed into the suite and scored while the
+    /// node trains.
+    #[serde(default)]
+    pub demo: Option<DemoConfig>,
+}
+
+/// The live demo: `stitch4d replay` publishes the bag's camera topics (the cameras'
+/// `image_topic` / `pose_topic`, and `/tf_static` when a camera has a `tf_frame`) and
+/// `stitch4d live-eval` scores the reconstruction node against the bag's ground truth at
+/// `checkpoints_s`, writes its report to `out` and ends the launch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemoConfig {
+    /// The scene bag (relative paths from the working directory).
+    pub bag: PathBuf,
+    /// Replay speed factor (default 1).
+    #[serde(default = "default_rate")]
+    pub rate: f64,
+    /// Seconds the replay waits before its first message, so the nodes have discovered
+    /// each other (default 3).
+    #[serde(default = "default_delay")]
+    pub delay_s: f64,
+    /// Seconds after the start at which the node is scored (default 20, 40, 80, 120, 160).
+    #[serde(default = "default_checkpoints")]
+    pub checkpoints_s: Vec<f64>,
+    /// Report directory (default `out/demo`).
+    #[serde(default = "default_demo_out")]
+    pub out: PathBuf,
+    /// LPIPS weights (default: none; `$STITCH4D_LPIPS_WEIGHTS` when set; a missing file is
+    /// a warning and LPIPS is reported as absent).
+    #[serde(default)]
+    pub lpips_weights: Option<PathBuf>,
+}
+
+fn default_rate() -> f64 {
+    1.0
+}
+fn default_delay() -> f64 {
+    3.0
+}
+fn default_checkpoints() -> Vec<f64> {
+    vec![20.0, 40.0, 80.0, 120.0, 160.0]
+}
+fn default_demo_out() -> PathBuf {
+    PathBuf::from("out/demo")
 }
 
 fn default_profile() -> Profile {
@@ -138,6 +186,20 @@ pub struct NodeSpec {
     pub name: String,
     /// Arguments after the `stitch4d` executable (`ingest --name cam0 …`).
     pub args: Vec<String>,
+    /// What its exit means.
+    pub exit: ExitRule,
+}
+
+/// What a node's exit means to the launch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExitRule {
+    /// Nodes run until stopped: any exit is a failure.
+    #[default]
+    MustRun,
+    /// A successful exit is the end of its work (a replay); the others go on.
+    MayFinish,
+    /// A successful exit ends the launch with success (the demo's client).
+    EndsLaunch,
 }
 
 impl LaunchConfig {
@@ -228,6 +290,28 @@ impl LaunchConfig {
         if self.recon.render_queue == 0 {
             return Err("recon.render_queue must be ≥ 1".into());
         }
+        if let Some(d) = &self.demo {
+            if !d.bag.exists() {
+                return Err(format!(
+                    "demo.bag {}: no such file or directory",
+                    d.bag.display()
+                ));
+            }
+            pos("demo.rate", d.rate)?;
+            if !(d.delay_s.is_finite() && d.delay_s >= 0.0) {
+                return Err(format!("demo.delay_s must be ≥ 0, got {}", d.delay_s));
+            }
+            if d.checkpoints_s.is_empty()
+                || d.checkpoints_s
+                    .iter()
+                    .any(|c| !(c.is_finite() && *c >= 0.0))
+            {
+                return Err(format!(
+                    "demo.checkpoints_s must be at least one time ≥ 0 s, got {:?}",
+                    d.checkpoints_s
+                ));
+            }
+        }
         if let Some(p) = &self.limits {
             std::fs::read_to_string(p)
                 .map_err(|e| e.to_string())
@@ -280,6 +364,7 @@ impl LaunchConfig {
             out.push(NodeSpec {
                 name: format!("ingest {}", c.name),
                 args,
+                exit: ExitRule::MustRun,
             });
         }
         let names: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
@@ -306,6 +391,7 @@ impl LaunchConfig {
         out.push(NodeSpec {
             name: "bridge".into(),
             args,
+            exit: ExitRule::MustRun,
         });
         let r = &self.recon;
         let mut args = vec![
@@ -329,11 +415,68 @@ impl LaunchConfig {
         if let Some(c) = &r.checkpoint {
             args.extend(["--checkpoint".to_string(), c.display().to_string()]);
         }
-        args.extend(dds);
+        args.extend(dds.iter().cloned());
         out.push(NodeSpec {
             name: "recon".into(),
             args,
+            exit: ExitRule::MustRun,
         });
+        if let Some(d) = &self.demo {
+            // the client first: its clock starts before the replay's first message
+            let mut args = vec![
+                "live-eval".to_string(),
+                d.bag.display().to_string(),
+                "--out".into(),
+                d.out.display().to_string(),
+                "--checkpoints".into(),
+                d.checkpoints_s
+                    .iter()
+                    .map(|c| c.to_string())
+                    .collect::<Vec<_>>()
+                    .join(","),
+                "--method".into(),
+                value_name(&self.method),
+                "--profile".into(),
+                value_name(&self.profile),
+                "--rate".into(),
+                d.rate.to_string(),
+                "--in-flight".into(),
+                (r.render_queue / 2).max(1).to_string(),
+            ];
+            if let Some(w) = &d.lpips_weights {
+                args.extend(["--lpips-weights".to_string(), w.display().to_string()]);
+            }
+            args.extend(dds.iter().cloned());
+            out.push(NodeSpec {
+                name: "live-eval".into(),
+                args,
+                exit: ExitRule::EndsLaunch,
+            });
+            let mut topics: Vec<String> = Vec::new();
+            for c in &self.cameras {
+                topics.push(c.image_topic.clone());
+                topics.extend(c.pose_topic.clone());
+            }
+            if self.cameras.iter().any(|c| c.tf_frame.is_some()) {
+                topics.push("/tf_static".into());
+            }
+            let mut args = vec![
+                "replay".to_string(),
+                d.bag.display().to_string(),
+                "--rate".into(),
+                d.rate.to_string(),
+                "--delay".into(),
+                d.delay_s.to_string(),
+                "--topics".into(),
+                topics.join(","),
+            ];
+            args.extend(dds);
+            out.push(NodeSpec {
+                name: "replay".into(),
+                args,
+                exit: ExitRule::MayFinish,
+            });
+        }
         out
     }
 }
@@ -352,11 +495,14 @@ pub enum LaunchOutcome {
     Stopped,
     /// A node exited on its own (or failed to stop cleanly): its name and status.
     NodeFailed { node: String, status: String },
+    /// The node whose exit ends the launch ([`ExitRule::EndsLaunch`]) finished, and every
+    /// other node stopped cleanly.
+    Finished { node: String },
 }
 
 /// Starts every node (`exe` + its args) and supervises them until `stop` is set, a node
-/// exits, or `duration` passes; then stops the rest with SIGINT (SIGKILL after
-/// `grace`) and reports.
+/// exits (other than a [`ExitRule::MayFinish`] node succeeding), or `duration` passes;
+/// then stops the rest with SIGINT (SIGKILL after `grace`) and reports.
 pub fn supervise(
     exe: &Path,
     nodes: &[NodeSpec],
@@ -365,11 +511,13 @@ pub fn supervise(
     grace: Duration,
 ) -> Result<LaunchOutcome, String> {
     let mut running: Vec<(String, Child)> = Vec::new();
+    let mut rules: Vec<ExitRule> = Vec::new();
     for n in nodes {
         match Command::new(exe).args(&n.args).spawn() {
             Ok(c) => {
                 tracing::info!("started {} (pid {})", n.name, c.id());
                 running.push((n.name.clone(), c));
+                rules.push(n.exit);
             }
             Err(e) => {
                 stop_all(&mut running, grace);
@@ -380,20 +528,41 @@ pub fn supervise(
     let t0 = Instant::now();
     let mut outcome = LaunchOutcome::Stopped;
     'watch: while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| t0.elapsed() < d) {
-        for (name, child) in running.iter_mut() {
-            if let Ok(Some(st)) = child.try_wait() {
-                tracing::error!("{name} exited on its own ({st}); stopping the suite");
-                outcome = LaunchOutcome::NodeFailed {
-                    node: name.clone(),
-                    status: st.to_string(),
-                };
-                break 'watch;
+        for i in 0..running.len() {
+            let (name, child) = &mut running[i];
+            let Ok(Some(st)) = child.try_wait() else {
+                continue;
+            };
+            match (rules[i], st.success()) {
+                (ExitRule::MayFinish, true) => {
+                    tracing::info!("{name} finished");
+                    running.remove(i);
+                    rules.remove(i);
+                    continue 'watch;
+                }
+                (ExitRule::EndsLaunch, true) => {
+                    tracing::info!("{name} finished; stopping the suite");
+                    outcome = LaunchOutcome::Finished { node: name.clone() };
+                    running.remove(i);
+                    break 'watch;
+                }
+                _ => {
+                    tracing::error!("{name} exited on its own ({st}); stopping the suite");
+                    outcome = LaunchOutcome::NodeFailed {
+                        node: name.clone(),
+                        status: st.to_string(),
+                    };
+                    break 'watch;
+                }
             }
         }
         std::thread::sleep(Duration::from_millis(100));
     }
     let failed = stop_all(&mut running, grace);
-    if outcome == LaunchOutcome::Stopped {
+    if matches!(
+        outcome,
+        LaunchOutcome::Stopped | LaunchOutcome::Finished { .. }
+    ) {
         if let Some((node, status)) = failed.into_iter().next() {
             outcome = LaunchOutcome::NodeFailed { node, status };
         }
@@ -495,6 +664,136 @@ bridge:
             <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
                 .unwrap_or_else(|e| panic!("{}: {e}", n.name));
         }
+    }
+
+    #[test]
+    fn a_demo_adds_the_client_and_the_replay_of_the_cameras_topics() {
+        let bag = concat!(env!("CARGO_MANIFEST_DIR"), "/bags/intersection_s1.mcap");
+        let text = format!("{TWO}demo:\n  bag: {bag}\n  checkpoints_s: [5, 10]\n  out: /tmp/d\n");
+        let cfg: LaunchConfig = serde_yaml::from_str(&text).unwrap();
+        cfg.validate().unwrap();
+        let nodes = cfg.nodes();
+        let names: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "ingest cam0",
+                "ingest cam1",
+                "bridge",
+                "recon",
+                "live-eval",
+                "replay"
+            ]
+        );
+        let rules: Vec<ExitRule> = nodes.iter().map(|n| n.exit).collect();
+        use ExitRule::*;
+        assert_eq!(
+            rules,
+            [MustRun, MustRun, MustRun, MustRun, EndsLaunch, MayFinish]
+        );
+        let a = |i: usize| nodes[i].args.join(" ");
+        assert!(
+            a(4).starts_with(&format!(
+                "live-eval {bag} --out /tmp/d --checkpoints 5,10 --method stitch4d --profile ci --rate 1 --in-flight 8"
+            )),
+            "{}",
+            a(4)
+        );
+        // cam1 has a fixed pose: only its image topic is replayed
+        assert!(
+            a(5).starts_with(&format!(
+                "replay {bag} --rate 1 --delay 3 --topics /cam0/image_raw,/cam0/pose,/cam1/image/compressed --domain-id 0"
+            )),
+            "{}",
+            a(5)
+        );
+        let bad = |t: &str, field: &str| {
+            let cfg: LaunchConfig = serde_yaml::from_str(t).unwrap();
+            let e = cfg.validate().unwrap_err();
+            assert!(e.contains(field), "{e} should name {field}");
+        };
+        bad(&text.replace(bag, "/nonexistent.mcap"), "demo.bag");
+        bad(&text.replace("[5, 10]", "[]"), "demo.checkpoints_s");
+        bad(&text.replace("[5, 10]", "[5, .nan]"), "demo.checkpoints_s");
+        bad(&format!("{text}  rate: 0\n"), "demo.rate");
+        bad(&format!("{text}  delay_s: -1\n"), "demo.delay_s");
+    }
+
+    fn sh(name: &str, script: &str, exit: ExitRule) -> NodeSpec {
+        NodeSpec {
+            name: name.into(),
+            args: vec!["-c".into(), script.into()],
+            exit,
+        }
+    }
+
+    #[test]
+    fn a_finishing_replay_goes_on_and_the_client_ends_the_launch_with_success() {
+        let stop = AtomicBool::new(false);
+        // a node that stops cleanly on SIGINT
+        let node = "trap 'exit 0' INT; while :; do sleep 0.05; done";
+        let nodes = [
+            sh("node", node, ExitRule::MustRun),
+            sh("replay", "exit 0", ExitRule::MayFinish),
+            sh("client", "sleep 1; exit 0", ExitRule::EndsLaunch),
+        ];
+        let out = supervise(
+            Path::new("/bin/sh"),
+            &nodes,
+            &stop,
+            Some(Duration::from_secs(20)),
+            Duration::from_secs(5),
+        )
+        .unwrap();
+        assert_eq!(
+            out,
+            LaunchOutcome::Finished {
+                node: "client".into()
+            }
+        );
+        // a replay that fails is a failure, and so is a client that fails
+        for (failing, rule) in [
+            ("replay", ExitRule::MayFinish),
+            ("client", ExitRule::EndsLaunch),
+        ] {
+            let nodes = [
+                sh("node", node, ExitRule::MustRun),
+                sh(failing, "exit 3", rule),
+            ];
+            let out = supervise(
+                Path::new("/bin/sh"),
+                &nodes,
+                &stop,
+                Some(Duration::from_secs(20)),
+                Duration::from_secs(5),
+            )
+            .unwrap();
+            assert!(
+                matches!(&out, LaunchOutcome::NodeFailed { node, status } if node == failing && status.contains('3')),
+                "{out:?}"
+            );
+        }
+        // the client finishing while another node cannot stop cleanly is not a success
+        let nodes = [
+            sh(
+                "stubborn",
+                "trap 'exit 4' INT; while :; do sleep 0.05; done",
+                ExitRule::MustRun,
+            ),
+            sh("client", "exit 0", ExitRule::EndsLaunch),
+        ];
+        let out = supervise(
+            Path::new("/bin/sh"),
+            &nodes,
+            &stop,
+            Some(Duration::from_secs(20)),
+            Duration::from_secs(5),
+        )
+        .unwrap();
+        assert!(
+            matches!(&out, LaunchOutcome::NodeFailed { node, .. } if node == "stubborn"),
+            "{out:?}"
+        );
     }
 
     #[test]

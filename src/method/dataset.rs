@@ -833,6 +833,18 @@ mod tests {
         // a range cap drops what is farther
         let near = unproject_erp(&rgb, &d, &pose, 0.25, stride, 50.0);
         assert_eq!(near.len(), 3, "ranges 35, 43, 47 of row 2 are ≤ 50");
+        // the bounds themselves: a range of 0 is no surface, a range at the cap and a
+        // confidence of exactly 0.05 are kept
+        let mut edge = d.clone();
+        edge.range.set(2, 2, 0, 0.0);
+        edge.confidence.set(14, 2, 0, 0.05);
+        let at_cap = unproject_erp(&rgb, &edge, &pose, 0.25, stride, 47.0);
+        let cells: Vec<[f32; 3]> = at_cap.iter().map(|p| p.rgb).collect();
+        assert_eq!(
+            cells,
+            [[0.10, 0.02, 0.5], [0.14, 0.02, 0.5]],
+            "(2, 2) dropped for range 0; (10, 2) at range 43 and (14, 2) at the cap 47 with confidence 0.05 kept"
+        );
     }
 
     /// Pose noise: none at 0; otherwise each camera moves exactly noise × spacing in a

@@ -271,13 +271,18 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                     } else {
                         counts.failed.fetch_add(1, Ordering::Relaxed);
                     }
-                    tracing::info!(
-                        "render {} answered: status {}, {:.1} ms {}",
-                        r.id,
-                        r.status,
-                        r.latency_ms,
-                        r.message
-                    );
+                    // one line per refusal; successes are counted in the 1 Hz status line
+                    if r.status == RenderResult::STATUS_OK {
+                        tracing::debug!("render {} answered in {:.1} ms", r.id, r.latency_ms);
+                    } else {
+                        tracing::info!(
+                            "render {} refused (status {}, {:.1} ms): {}",
+                            r.id,
+                            r.status,
+                            r.latency_ms,
+                            r.message
+                        );
+                    }
                     answer(&origin, r);
                 }
                 if !busy {
