@@ -65,6 +65,10 @@ pub struct Args {
     /// Seconds to wait for one answer before counting it lost.
     #[arg(long, default_value_t = 10.0)]
     pub request_timeout: f64,
+    /// Seconds a checkpoint waits for the node's first status when none was heard yet
+    /// (the node publishes it at 1 Hz).
+    #[arg(long, default_value_t = 10.0)]
+    pub status_timeout: f64,
     /// Contact-sheet rows per condition.
     #[arg(long, default_value_t = 6)]
     pub sheet_views: usize,
@@ -201,8 +205,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     checkpoints.sort_by(f64::total_cmp);
     checkpoints.dedup();
-    if !(a.request_timeout.is_finite() && a.request_timeout > 0.0) {
-        anyhow::bail!("--request-timeout {} must be > 0", a.request_timeout);
+    for (name, v) in [
+        ("--request-timeout", a.request_timeout),
+        ("--status-timeout", a.status_timeout),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            anyhow::bail!("{name} {v} must be > 0");
+        }
     }
     let t0 = Instant::now();
     let views = LiveViews::read(&a.bag)
@@ -252,6 +261,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             std::thread::sleep(Duration::from_millis(50));
         }
         client.poll_status();
+        let waited = Instant::now();
+        while client.last_status.is_none()
+            && waited.elapsed().as_secs_f64() < a.status_timeout
+            && !stop.load(Ordering::Relaxed)
+        {
+            std::thread::sleep(Duration::from_millis(20));
+            client.poll_status();
+        }
+        if client.last_status.is_none() {
+            tracing::warn!(
+                "{c} s: no status from the reconstruction node ({} on this domain) within {} s",
+                ros::STATUS_TOPIC,
+                a.status_timeout
+            );
+        }
         let node = client.last_status;
         let frames = match node {
             Some(s) if s.frames_in_window > 0 => {

@@ -326,12 +326,16 @@ pub fn init_logging() {
     // each, for proxies created before their locators are known), the sender's "Message
     // size = N" for every datagram over 1500 bytes, the listener's "No multicast joins
     // succeeded" (loopback has no multicast route; discovery goes over unicast), and
-    // "ROS_DISTRO is not set"
+    // "ROS_DISTRO is not set"; and, off entirely, the sequence-number set's "max size (256)
+    // exceeded … Truncating" error, logged for every NACK_FRAG of a large sample with more
+    // than 256 fragments missing (a lossy link; the set is truncated to the RTPS bitmap's
+    // 256 entries as the spec requires and repaired in later rounds): tens of MB of log per
+    // minute, nothing lost
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new(
             "info,rustdds=warn,ros2_client=warn,rustdds::rtps::writer=error,\
              rustdds::network::udp_sender=error,rustdds::network::udp_listener=error,\
-             ros2_client::distributions=error",
+             ros2_client::distributions=error,rustdds::structure::sequence_number=off",
         )
     });
     let _ = tracing_subscriber::fmt()

@@ -493,3 +493,93 @@ fn snapshots_are_consistent_while_training() {
     }
     assert_eq!(cell.load().step, 30);
 }
+
+/// The toy frame with its six views spread over locations 0 and 1 (cameras 0–2 and 3–5),
+/// camera 5's view marked as a bridge view of location 0, and points for both locations.
+fn two_location_frame() -> FrameInput {
+    let mut f = toy_frame(0, 0.5, Appearance::Lite);
+    for (k, o) in f.observations.iter_mut().enumerate() {
+        o.location = usize::from(k >= 3);
+    }
+    f.observations[5].synthetic = true;
+    f.observations[5].location = 0;
+    let pts = f.points[0].points.clone();
+    let half = pts.len() / 2;
+    f.points = vec![
+        LocatedPoints {
+            location: 0,
+            points: pts[..half].to_vec(),
+        },
+        LocatedPoints {
+            location: 1,
+            points: pts[half..].to_vec(),
+        },
+    ];
+    f
+}
+
+/// (location, synthetic) of every view in each set's pool, and each set's pending points.
+fn pools(e: &Engine<CpuBackend<f32>>) -> Vec<(Vec<(usize, bool)>, usize)> {
+    e.sets
+        .iter()
+        .map(|s| {
+            let views = s.views().map(|v| (v.location, v.synthetic)).collect();
+            (views, s.pending.len())
+        })
+        .collect()
+}
+
+/// A per-location set takes only its own location's real views and points; the joint
+/// set takes every view (bridge views too) and every point.
+#[test]
+fn per_location_sets_take_only_their_own_real_views_and_points() {
+    let f = two_location_frame();
+    let (n0, n1) = (f.points[0].points.len(), f.points[1].points.len());
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.layout = SetLayout::PerLocation(vec![0, 1]);
+    let mut e = Engine::new(cfg.clone(), CpuBackend::new()).unwrap();
+    assert_eq!(e.config(), &cfg, "the engine reports the config it runs");
+    e.add_frame(f.clone()).unwrap();
+    let p = pools(&e);
+    assert_eq!(
+        p,
+        [(vec![(0, false); 3], n0), (vec![(1, false); 2], n1),],
+        "set 0: cameras 0–2, set 1: cameras 3–4 (camera 5 is a bridge view)"
+    );
+    let mut joint = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
+    joint.add_frame(f).unwrap();
+    let p = pools(&joint);
+    assert_eq!(p.len(), 1);
+    assert_eq!(
+        p[0].0,
+        [
+            (0, false),
+            (0, false),
+            (0, false),
+            (1, false),
+            (1, false),
+            (0, true)
+        ],
+        "real views first, then bridge views"
+    );
+    assert_eq!(p[0].1, n0 + n1);
+}
+
+/// Steps are counted, and the first step initialises the sets by itself.
+#[test]
+fn the_first_step_initialises_and_steps_are_counted() {
+    let mut e = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
+    e.add_frame(toy_frame(0, 0.5, Appearance::Lite)).unwrap();
+    assert!(!e.is_initialised());
+    assert_eq!((e.steps(), e.num_gaussians()), (0, 0));
+    assert!(
+        e.model().unwrap().is_none(),
+        "no model before the first step"
+    );
+    for k in 1..=3 {
+        let r = e.step().unwrap();
+        assert_eq!((r.step, e.steps()), (k, k));
+    }
+    assert!(e.is_initialised());
+    assert!(e.num_gaussians() > 0);
+}
