@@ -75,6 +75,130 @@ pub enum Background {
     Mode,
 }
 
+/// Largest window the allocation-free per-pixel path of [`background`] handles (its
+/// pairwise-closeness masks are `u32`s); longer windows take the reference path.
+const FAST_MAX_FRAMES: usize = 32;
+/// Largest channel count of that path.
+const FAST_MAX_CHANNELS: usize = 4;
+
+/// Per-pixel background of `frames[lo..hi]` (see `Background`). Rows run in parallel;
+/// each pixel works on fixed-size arrays: the channel medians by insertion sort, and for
+/// the mode one bit mask per sample of the samples within τ/2 of it (each pair's distance
+/// computed once). The result is bit for bit that of the plain per-pixel definition
+/// ([`background_plain`], which the tests compare it with): the same medians, the same
+/// winner and tie-break, the same summation order. τ > 0 (checked by the callers), so
+/// every sample is near itself.
+fn background(frames: &[ImageF32], lo: usize, hi: usize, how: Background, tau: f32) -> ImageF32 {
+    let f0 = &frames[lo];
+    let (w, c, k) = (f0.width, f0.channels, hi - lo);
+    if k > FAST_MAX_FRAMES || c > FAST_MAX_CHANNELS {
+        return background_plain(frames, lo, hi, how, tau);
+    }
+    let window = &frames[lo..hi];
+    let half_tau = 0.5 * tau;
+    let mut out = ImageF32::new(w, f0.height, c);
+    out.data
+        .par_chunks_mut(w * c)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let mut samples = [[0.0f32; FAST_MAX_CHANNELS]; FAST_MAX_FRAMES];
+            let mut sorted = [0.0f32; FAST_MAX_FRAMES];
+            let mut med = [0.0f32; FAST_MAX_CHANNELS];
+            let mut near = [0u32; FAST_MAX_FRAMES];
+            for x in 0..w {
+                let base = (y * w + x) * c;
+                for (j, f) in window.iter().enumerate() {
+                    samples[j][..c].copy_from_slice(&f.data[base..base + c]);
+                }
+                // channel medians (insertion sort under the total order: the order
+                // `sort_by(total_cmp)` gives, so the same middle elements)
+                let medians = |med: &mut [f32; FAST_MAX_CHANNELS],
+                               sorted: &mut [f32; FAST_MAX_FRAMES]| {
+                    for ch in 0..c {
+                        for j in 0..k {
+                            let v = samples[j][ch];
+                            let mut i = j;
+                            while i > 0 && sorted[i - 1].total_cmp(&v).is_gt() {
+                                sorted[i] = sorted[i - 1];
+                                i -= 1;
+                            }
+                            sorted[i] = v;
+                        }
+                        med[ch] = if k % 2 == 1 {
+                            sorted[k / 2]
+                        } else {
+                            0.5 * (sorted[k / 2 - 1] + sorted[k / 2])
+                        };
+                    }
+                };
+                let px = &mut row[x * c..(x + 1) * c];
+                match how {
+                    Background::Median => {
+                        medians(&mut med, &mut sorted);
+                        px.copy_from_slice(&med[..c]);
+                    }
+                    Background::Mode => {
+                        let dist = |a: &[f32; FAST_MAX_CHANNELS], b: &[f32]| {
+                            (0..c)
+                                .map(|ch| (a[ch] - b[ch]).abs())
+                                .fold(0.0f32, f32::max)
+                        };
+                        // |a − b| = |b − a| exactly, so one distance per pair
+                        for (i, n) in near[..k].iter_mut().enumerate() {
+                            *n = 1 << i;
+                        }
+                        for i in 0..k {
+                            for j in i + 1..k {
+                                if dist(&samples[i], &samples[j][..c]) <= half_tau {
+                                    near[i] |= 1 << j;
+                                    near[j] |= 1 << i;
+                                }
+                            }
+                        }
+                        // the definition's winner: the largest count, then the smallest
+                        // distance to the median, then the first index. The median is
+                        // needed only to break a tie; and when the winner is near every
+                        // sample, the average is over all samples whoever wins.
+                        let top = near[..k].iter().map(|n| n.count_ones()).max().unwrap_or(0);
+                        let tied = near[..k].iter().filter(|n| n.count_ones() == top).count();
+                        let winner = if top as usize == k || tied == 1 {
+                            near[..k]
+                                .iter()
+                                .position(|n| n.count_ones() == top)
+                                .unwrap_or(0)
+                        } else {
+                            medians(&mut med, &mut sorted);
+                            let mut best = (f32::INFINITY, 0usize);
+                            for i in 0..k {
+                                if near[i].count_ones() == top {
+                                    let dm = dist(&samples[i], &med[..c]);
+                                    if dm < best.0 {
+                                        best = (dm, i);
+                                    }
+                                }
+                            }
+                            best.1
+                        };
+                        px.fill(0.0);
+                        let mut m = 0.0f32;
+                        for j in 0..k {
+                            if near[winner] & (1 << j) != 0 {
+                                for ch in 0..c {
+                                    px[ch] += samples[j][ch];
+                                }
+                                m += 1.0;
+                            }
+                        }
+                        for v in px.iter_mut() {
+                            *v /= m.max(1.0);
+                        }
+                    }
+                }
+            }
+        });
+    out
+}
+
 fn median_in_place(v: &mut [f32]) -> f32 {
     v.sort_by(f32::total_cmp);
     let n = v.len();
@@ -85,8 +209,15 @@ fn median_in_place(v: &mut [f32]) -> f32 {
     }
 }
 
-/// Per-pixel background of `frames[lo..hi]` (see `Background`).
-fn background(frames: &[ImageF32], lo: usize, hi: usize, how: Background, tau: f32) -> ImageF32 {
+/// The per-pixel definition of [`background`], for windows longer than its fast path
+/// (and the reference its tests compare with).
+fn background_plain(
+    frames: &[ImageF32],
+    lo: usize,
+    hi: usize,
+    how: Background,
+    tau: f32,
+) -> ImageF32 {
     let f0 = &frames[lo];
     let c = f0.channels;
     let mut out = ImageF32::new(f0.width, f0.height, c);
@@ -156,44 +287,53 @@ struct Bits {
 }
 
 /// Dilation (`grow`) or erosion with a (2r+1)² square, separable; x wraps, y clamps.
+/// Each pass counts the set pixels of a sliding window (prefix sums over the wrapped row
+/// or the clamped column), so its cost does not grow with r; rows in parallel. Equal to
+/// the tap-by-tap definition (`tests::morph_reference`).
 fn morph(m: &Bits, r: usize, grow: bool) -> Bits {
     if r == 0 {
         return m.clone();
     }
     let (w, h) = (m.w, m.h);
-    let ri = r as i64;
+    // a window holds its pixel set if any (dilation) / all (erosion) of its distinct
+    // pixels are set; `need` of `len` distinct pixels
+    let decide = |set: usize, len: usize| if grow { set > 0 } else { set == len };
     let mut tmp = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let mut acc = !grow;
-            for dx in -ri..=ri {
-                let xx = (x as i64 + dx).rem_euclid(w as i64) as usize;
-                let v = m.b[y * w + xx];
-                if grow {
-                    acc |= v
-                } else {
-                    acc &= v
-                }
-            }
-            tmp[y * w + x] = acc;
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+        let row = &m.b[y * w..(y + 1) * w];
+        if 2 * r + 1 >= w {
+            // the window covers the whole row
+            let set = row.iter().filter(|&&b| b).count();
+            out.fill(decide(set, w));
+            return;
         }
-    }
+        // prefix[i] = set pixels among row[(i − r − 1) mod w] … wrapped, over 0..w + 2r
+        let mut prefix = vec![0usize; w + 2 * r + 1];
+        for i in 0..w + 2 * r {
+            let xx = (i + w - r) % w;
+            prefix[i + 1] = prefix[i] + usize::from(row[xx]);
+        }
+        let len = 2 * r + 1;
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = decide(prefix[x + len] - prefix[x], len);
+        }
+    });
     let mut out = vec![false; w * h];
+    // columns: prefix counts per column, built row by row
+    let mut prefix = vec![0u32; (h + 1) * w];
     for y in 0..h {
         for x in 0..w {
-            let mut acc = !grow;
-            for dy in -ri..=ri {
-                let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
-                let v = tmp[yy * w + x];
-                if grow {
-                    acc |= v
-                } else {
-                    acc &= v
-                }
-            }
-            out[y * w + x] = acc;
+            prefix[(y + 1) * w + x] = prefix[y * w + x] + u32::from(tmp[y * w + x]);
         }
     }
+    out.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
+        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
+        let len = y1 - y0 + 1;
+        for (x, v) in o.iter_mut().enumerate() {
+            let set = (prefix[(y1 + 1) * w + x] - prefix[y0 * w + x]) as usize;
+            *v = decide(set, len);
+        }
+    });
     Bits { w, h, b: out }
 }
 
@@ -419,6 +559,184 @@ mod tests {
     use super::*;
     use crate::geometry::{Erp, Pose};
     use glam::DVec3;
+
+    /// The tap-by-tap definition of `morph`.
+    fn morph_reference(m: &Bits, r: usize, grow: bool) -> Bits {
+        if r == 0 {
+            return m.clone();
+        }
+        let (w, h) = (m.w, m.h);
+        let ri = r as i64;
+        let mut tmp = vec![false; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = !grow;
+                for dx in -ri..=ri {
+                    let xx = (x as i64 + dx).rem_euclid(w as i64) as usize;
+                    let v = m.b[y * w + xx];
+                    if grow {
+                        acc |= v
+                    } else {
+                        acc &= v
+                    }
+                }
+                tmp[y * w + x] = acc;
+            }
+        }
+        let mut out = vec![false; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = !grow;
+                for dy in -ri..=ri {
+                    let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
+                    let v = tmp[yy * w + x];
+                    if grow {
+                        acc |= v
+                    } else {
+                        acc &= v
+                    }
+                }
+                out[y * w + x] = acc;
+            }
+        }
+        Bits { w, h, b: out }
+    }
+
+    /// Frames of a static background with noise, a moving block and exact repeats (ties).
+    fn random_frames(
+        rng: &mut crate::util::Rng,
+        n: usize,
+        w: usize,
+        h: usize,
+        c: usize,
+    ) -> Vec<ImageF32> {
+        let bg: Vec<f32> = (0..w * h * c).map(|_| rng.f64() as f32).collect();
+        (0..n)
+            .map(|t| {
+                let mut f = ImageF32::new(w, h, c);
+                for y in 0..h {
+                    for x in 0..w {
+                        for ch in 0..c {
+                            let i = (y * w + x) * c + ch;
+                            let moving = (x + w - (3 * t) % w) % w < 4 && y < h / 2;
+                            f.data[i] = if moving {
+                                rng.f64() as f32
+                            } else if x % 5 == 0 {
+                                bg[i] // exactly repeated: ties between samples
+                            } else {
+                                bg[i] + 0.02 * (rng.f64() as f32 - 0.5)
+                            };
+                        }
+                    }
+                }
+                f
+            })
+            .collect()
+    }
+
+    /// The fast background equals the per-pixel definition bit for bit (both estimators,
+    /// 1 and 3 channels, odd and even windows, sub-windows).
+    #[test]
+    fn the_fast_background_equals_the_definition() {
+        let mut rng = crate::util::Rng::new(11);
+        for c in [1, 3] {
+            let frames = random_frames(&mut rng, 10, 23, 7, c);
+            for how in [Background::Mode, Background::Median] {
+                for (lo, hi) in [(0, 10), (0, 3), (2, 9), (1, 5), (3, 7)] {
+                    for tau in [0.06, 0.3] {
+                        let fast = background(&frames, lo, hi, how, tau);
+                        let plain = background_plain(&frames, lo, hi, how, tau);
+                        let same = fast
+                            .data
+                            .iter()
+                            .zip(&plain.data)
+                            .all(|(a, b)| a.to_bits() == b.to_bits());
+                        assert!(same, "{how:?} c={c} [{lo}, {hi}) τ={tau}");
+                    }
+                }
+            }
+        }
+        // windows beyond the fast path's arrays take the definition itself
+        let long = random_frames(&mut rng, FAST_MAX_FRAMES + 2, 5, 3, 3);
+        let a = background(&long, 0, long.len(), Background::Mode, 0.06);
+        let b = background_plain(&long, 0, long.len(), Background::Mode, 0.06);
+        assert_eq!(a.data, b.data);
+    }
+
+    /// The sliding-count morphology equals the tap-by-tap one, narrow windows and windows
+    /// wider than the row or taller than the image included.
+    #[test]
+    fn the_fast_morphology_equals_the_definition() {
+        let mut rng = crate::util::Rng::new(5);
+        for (w, h) in [(17, 9), (6, 4), (1, 3), (40, 1)] {
+            for density in [0.1, 0.5, 0.9] {
+                let m = Bits {
+                    w,
+                    h,
+                    b: (0..w * h).map(|_| rng.f64() < density).collect(),
+                };
+                for r in 0..=7 {
+                    for grow in [false, true] {
+                        assert_eq!(
+                            morph(&m, r, grow),
+                            morph_reference(&m, r, grow),
+                            "{w}×{h}, density {density}, r {r}, grow {grow}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Side by side in one run (`cargo test --lib ingest::masks::tests::bench_mask_stages
+    /// -- --ignored --nocapture`): the fast background and morphology against their
+    /// definitions at 1024×512, 9 frames (the ingest node's window). Prints median ms.
+    #[test]
+    #[ignore]
+    fn bench_mask_stages() {
+        let mut rng = crate::util::Rng::new(3);
+        let frames = random_frames(&mut rng, 9, 1024, 512, 3);
+        let time = |f: &mut dyn FnMut()| {
+            let mut v: Vec<f64> = (0..5)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            v.sort_by(f64::total_cmp);
+            v[2]
+        };
+        let bits = Bits {
+            w: 1024,
+            h: 512,
+            b: (0..1024 * 512).map(|_| rng.f64() < 0.2).collect(),
+        };
+        let rows: [(&str, f64, f64); 3] = [
+            (
+                "mode background, 9 frames",
+                time(&mut || drop(background_plain(&frames, 0, 9, Background::Mode, 0.06))),
+                time(&mut || drop(background(&frames, 0, 9, Background::Mode, 0.06))),
+            ),
+            (
+                "opening r=2 (erode + dilate)",
+                time(&mut || drop(morph_reference(&morph_reference(&bits, 2, false), 2, true))),
+                time(&mut || drop(morph(&morph(&bits, 2, false), 2, true))),
+            ),
+            (
+                "dilation r=4",
+                time(&mut || drop(morph_reference(&bits, 4, true))),
+                time(&mut || drop(morph(&bits, 4, true))),
+            ),
+        ];
+        println!(
+            "{:<30} {:>12} {:>9} {:>7}",
+            "stage (1024×512)", "definition", "fast", "ratio"
+        );
+        for (name, a, b) in rows {
+            println!("{name:<30} {a:>9.1} ms {b:>6.1} ms {:>6.1}×", a / b);
+        }
+    }
 
     #[test]
     fn morphology_wraps_horizontally() {

@@ -180,6 +180,16 @@ fn memory_bytes_counts_parameters_and_images() {
     let params = g.len() * (3 + 9 + 4 + 4 + 3 + 1 + 1 + 1 + 3);
     let images = 6 * 40 * 40 * 3;
     assert_eq!(e.memory_bytes(), 4 * (4 * params + images));
+    // a confidence map counts too
+    let mut f = toy_frame(1, 0.7, Appearance::Lite);
+    f.points.clear();
+    f.observations.truncate(1);
+    f.observations[0].confidence = Some(Arc::new(ImageF32::new(40, 40, 1)));
+    e.add_frame(f).unwrap();
+    assert_eq!(
+        e.memory_bytes(),
+        4 * (4 * params + images + 40 * 40 * 3 + 40 * 40)
+    );
 }
 
 /// The Full appearance (9 features + MLP decoder) trains through the same engine.
@@ -582,4 +592,30 @@ fn the_first_step_initialises_and_steps_are_counted() {
     }
     assert!(e.is_initialised());
     assert!(e.num_gaussians() > 0);
+}
+
+/// The pool's frame ids, ascending, and the window's start: a frame exactly at the start
+/// joins, one before it is refused, and frames before the start leave.
+#[test]
+fn frame_ids_follow_the_pool_and_the_window_start_is_inclusive() {
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.window.span = Some(0.5);
+    let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+    assert_eq!(e.frame_ids(), [] as [u64; 0]);
+    e.add_frame(toy_frame(7, 1.0, Appearance::Lite)).unwrap();
+    e.add_frame(toy_frame(3, 0.75, Appearance::Lite)).unwrap();
+    assert_eq!(e.frame_ids(), [3, 7]);
+    // newest 1.0, span 0.5: 0.5 is the window's first instant
+    e.add_frame(toy_frame(2, 0.5, Appearance::Lite)).unwrap();
+    assert_eq!(e.frame_ids(), [2, 3, 7]);
+    let late = e.add_frame(toy_frame(1, 0.49, Appearance::Lite));
+    assert!(
+        matches!(late, Err(ReconError::BadFrame { frame: 1, .. })),
+        "{late:?}"
+    );
+    // a newer frame moves the start past frames 2 and 3
+    let added = e.add_frame(toy_frame(9, 1.3, Appearance::Lite)).unwrap();
+    assert_eq!(added.frames_evicted, 2);
+    assert_eq!(e.frame_ids(), [7, 9]);
+    assert_eq!(e.time_range(), Some((1.0, 1.3)));
 }
