@@ -115,8 +115,8 @@ fn background(frames: &[ImageF32], lo: usize, hi: usize, how: Background, tau: f
                 let medians = |med: &mut [f32; FAST_MAX_CHANNELS],
                                sorted: &mut [f32; FAST_MAX_FRAMES]| {
                     for ch in 0..c {
-                        for j in 0..k {
-                            let v = samples[j][ch];
+                        for (j, sample) in samples[..k].iter().enumerate() {
+                            let v = sample[ch];
                             let mut i = j;
                             while i > 0 && sorted[i - 1].total_cmp(&v).is_gt() {
                                 sorted[i] = sorted[i - 1];
@@ -181,10 +181,10 @@ fn background(frames: &[ImageF32], lo: usize, hi: usize, how: Background, tau: f
                         };
                         px.fill(0.0);
                         let mut m = 0.0f32;
-                        for j in 0..k {
+                        for (j, sample) in samples[..k].iter().enumerate() {
                             if near[winner] & (1 << j) != 0 {
-                                for ch in 0..c {
-                                    px[ch] += samples[j][ch];
+                                for (p, v) in px.iter_mut().zip(sample) {
+                                    *p += v;
                                 }
                                 m += 1.0;
                             }
