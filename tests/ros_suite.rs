@@ -285,3 +285,108 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
         "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
     );
 }
+
+/// A recording of real cameras (written by `rosbags`, `tests/py/interop.py record`: one
+/// raw bgr8 camera with a 1 Hz PoseStamped topic whose first message comes after two
+/// images, one PNG CompressedImage camera whose pose is only a two-level `/tf_static`
+/// chain, wall-clock stamps jittered by ±4 ms, a half-size and a duplicated frame) replayed
+/// by `stitch4d replay` into the suite of `launch_configs/recorded_street.yaml`: the
+/// `/tf_static` pose source of the ingest node works live, all 10 sets reach the model,
+/// and the seen views render the scene at the recording's stamps.
+#[test]
+fn peer_a_recording_with_a_tf_static_camera_replays_into_a_launched_suite() {
+    let py = python();
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("street_rec");
+    let o = Command::new(&py)
+        .arg(repo().join("tests/py/interop.py"))
+        .args(["record", bag.to_str().unwrap(), rec.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "interop.py record failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // the recording's stamps: the bag's moved to wall-clock time (interop.py's base)
+    const BASE_NS: u64 = 1_700_000_000 * 1_000_000_000;
+    let reqs: Vec<Req> = evals
+        .iter()
+        .filter(|e| e.condition == Condition::Seen)
+        .enumerate()
+        .map(|(k, e)| Req {
+            id: k as u64,
+            json: request_json(
+                k as u64,
+                scene.frames[e.frame].stamp_ns + BASE_NS,
+                &e.camera,
+                0.0,
+            ),
+            truth: Some(e.image.clone()),
+        })
+        .collect();
+    let req_file = write_requests(dir.path(), &reqs);
+    let out = dir.path().join("out");
+    let log = |n: &str| dir.path().join(format!("{n}.log"));
+    let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let script = format!(
+        "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
+         '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
+         '{exe}' replay '{rec}' --delay 3 > '{lr}' 2>&1 & pr=$!; \
+         set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
+         kill -INT $pl $pr 2>/dev/null; wait; exit $rc",
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        cfg = repo().join("launch_configs/recorded_street.yaml").display(),
+        ll = log("launch").display(),
+        lr = log("replay").display(),
+        rec = rec.display(),
+        py = py.display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        req = req_file.display(),
+        out = out.display(),
+        n = scene.frames.len(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    let ours = |n: &str| our_log_lines(&log(n)).join("\n");
+    let logs = format!(
+        "--- replay ---\n{}\n--- launch ---\n{}",
+        ours("replay"),
+        ours("launch")
+    );
+    assert!(
+        st.success(),
+        "the render peer did not get every result ({st}); logs:\n{logs}"
+    );
+    // the back camera's pose came from the /tf_static chain; each camera's bad frame was
+    // refused and the ten good ones published
+    assert!(
+        logs.contains("camera back: pose from /tf_static frame \"back_cam\""),
+        "{logs}"
+    );
+    for cam in ["front", "back"] {
+        assert!(
+            logs.contains(&format!(
+                "camera {cam} stopped: 10 frames published, 1 refused"
+            )),
+            "{cam}: {logs}"
+        );
+    }
+    assert_every_set_in(&out, scene.frames.len());
+    let results = read_results(&out);
+    let by_id = |id: u64| result_by_id(&results, id);
+    let (mean, black) = score_renders(&reqs, &by_id, &out);
+    eprintln!(
+        "recording replayed into the launched suite: mean PSNR {mean:.2} dB over {} seen views (black {black:.2} dB)",
+        reqs.len()
+    );
+    assert!(
+        mean > black + 5.0 && mean > 15.0,
+        "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
+    );
+}

@@ -6,7 +6,7 @@
 use super::*;
 use crate::geometry::Pinhole;
 use crate::img::ImageF32;
-use crate::recon::{LocatedPoints, LossTerm};
+use crate::recon::{DrawnViews, LocatedPoints, LossTerm};
 use crate::splat::{CpuBackend, Gaussian};
 use crate::train::densify::DensifyConfig;
 use crate::train::init::{unproject, InitConfig, InitFrame};
@@ -605,9 +605,14 @@ fn frame_ids_follow_the_pool_and_the_window_start_is_inclusive() {
     e.add_frame(toy_frame(7, 1.0, Appearance::Lite)).unwrap();
     e.add_frame(toy_frame(3, 0.75, Appearance::Lite)).unwrap();
     assert_eq!(e.frame_ids(), [3, 7]);
+    e.add_frame(toy_frame(5, 0.9, Appearance::Lite)).unwrap();
+    // the pool stays in time order: a late frame slots in
+    let times: Vec<f32> = e.sets[0].pool.iter().map(|f| f.time).collect();
+    assert_eq!(times, [0.75, 0.9, 1.0]);
+    assert_eq!(e.frame_ids(), [3, 5, 7]);
     // newest 1.0, span 0.5: 0.5 is the window's first instant
     e.add_frame(toy_frame(2, 0.5, Appearance::Lite)).unwrap();
-    assert_eq!(e.frame_ids(), [2, 3, 7]);
+    assert_eq!(e.frame_ids(), [2, 3, 5, 7]);
     let late = e.add_frame(toy_frame(1, 0.49, Appearance::Lite));
     assert!(
         matches!(late, Err(ReconError::BadFrame { frame: 1, .. })),
@@ -616,6 +621,100 @@ fn frame_ids_follow_the_pool_and_the_window_start_is_inclusive() {
     // a newer frame moves the start past frames 2 and 3
     let added = e.add_frame(toy_frame(9, 1.3, Appearance::Lite)).unwrap();
     assert_eq!(added.frames_evicted, 2);
-    assert_eq!(e.frame_ids(), [7, 9]);
-    assert_eq!(e.time_range(), Some((1.0, 1.3)));
+    assert_eq!(e.frame_ids(), [5, 7, 9]);
+    assert_eq!(e.time_range(), Some((0.9, 1.3)));
+}
+
+/// A batch slot draws a bridge view with probability 1 − `real_fraction` when the frame
+/// has both kinds; the draws are recorded per (location, kind) with their β range, and the
+/// loss at the start and end of the run are the means over `stats_window` steps.
+#[test]
+fn draws_follow_the_real_fraction_and_are_recorded_with_their_beta() {
+    let mut f = toy_frame(0, 0.5, Appearance::Lite);
+    for (k, beta) in [(4, 0.25), (5, 0.5)] {
+        f.observations[k].synthetic = true;
+        f.observations[k].location = 2;
+        f.observations[k].beta = beta;
+    }
+    let run = |real_fraction: f64| {
+        let mut cfg = toy_config(Appearance::Lite);
+        cfg.real_fraction = real_fraction;
+        cfg.stats_window = 1;
+        let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+        e.add_frame(f.clone()).unwrap();
+        let losses: Vec<f64> = (0..6).map(|_| e.step().unwrap().loss).collect();
+        (e.stats(), losses)
+    };
+    let (bridges, losses) = run(0.0);
+    let set = &bridges.sets[0];
+    assert_eq!(
+        set.drawn,
+        [DrawnViews {
+            location: 2,
+            bridge: true,
+            count: 12,
+            beta_min: 0.25,
+            beta_max: 0.5
+        }],
+        "6 steps × batch 2, all bridge views"
+    );
+    assert_eq!((bridges.iterations, set.steps), (6, 6));
+    assert_eq!((bridges.real_views, bridges.bridge_views), (4, 2));
+    assert_eq!((set.loss_start, set.loss_end), (losses[0], losses[5]));
+    let (real, _) = run(1.0);
+    let d = &real.sets[0].drawn;
+    assert_eq!(d.len(), 1);
+    assert_eq!((d[0].location, d[0].bridge, d[0].count), (0, false, 12));
+    assert_eq!((d[0].beta_min, d[0].beta_max), (1.0, 1.0));
+    // half and half: both kinds drawn
+    let (mixed, _) = run(0.5);
+    assert_eq!(mixed.sets[0].drawn.len(), 2, "{:?}", mixed.sets[0].drawn);
+}
+
+/// Checkpoints hold the joint set only and need an initialised engine; the model needs
+/// one too, and a per-location model needs every location's camera pose.
+#[test]
+fn saving_and_assembling_refuse_what_they_cannot_hold() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("e.ckpt");
+    let mut e = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
+    e.add_frame(toy_frame(0, 0.5, Appearance::Lite)).unwrap();
+    let err = e.save(&path).unwrap_err();
+    assert!(err.to_string().contains("before the first step"), "{err}");
+    assert!(!path.exists());
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.layout = SetLayout::PerLocation(vec![0, 1]);
+    let mut p = Engine::new(cfg, CpuBackend::new()).unwrap();
+    p.add_frame(two_location_frame()).unwrap();
+    p.step().unwrap();
+    let err = p.save(&path).unwrap_err();
+    assert!(err.to_string().contains("per-location layout"), "{err}");
+    // no rig: the per-location sets cannot be placed
+    let err = p.model().unwrap_err();
+    assert!(
+        err.to_string().contains("location 0 has no camera pose"),
+        "{err}"
+    );
+    p.set_rig(Rig {
+        camera_poses: vec![Pose::default(), Pose::new(glam::DQuat::IDENTITY, DVec3::X)],
+        bounds: Vec::new(),
+    });
+    assert!(matches!(
+        p.model().unwrap(),
+        Some(TrainedModel::PerLocation(_))
+    ));
+    let unstarted = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
+    assert!(matches!(unstarted.into_model(), Err(ReconError::NoData(_))));
+    // a checkpoint that is not an engine's is refused by name
+    std::fs::write(&path, b"not a checkpoint").unwrap();
+    let err = Engine::resume(&path, CpuBackend::<f32>::new())
+        .err()
+        .unwrap();
+    assert!(
+        matches!(
+            err,
+            ReconError::CheckpointFile(_) | ReconError::Checkpoint(_)
+        ),
+        "{err}"
+    );
 }
