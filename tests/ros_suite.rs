@@ -213,11 +213,18 @@ fn launch_reports_a_node_that_dies_and_exits_non_zero() {
     );
 }
 
-/// `stitch4d replay` plays the bundled bag's camera topics (original bytes and stamps,
-/// images before poses as recorded) into a suite started by `stitch4d launch`; the render
-/// peer asks for the bag's seen views at the bag's own stamps.
-#[test]
-fn peer_renders_a_bag_replayed_into_a_launched_suite() {
+/// Plays `replayed` (a bag or a recording; `replay_args` e.g. `--topics …`) into the suite
+/// of `launch_config`, has the render peer ask for the bundled bag's seen views at their
+/// stamps + `stamp_offset_ns` once all sets are in and 60 steps ran, and checks the renders
+/// against the bag's ground truth (mean PSNR > 15 dB and > black + 5 dB). Returns the
+/// replay's and the launch's log lines of ours.
+fn replay_into_suite_and_score(
+    launch_config: &str,
+    replayed: &std::path::Path,
+    replay_args: &str,
+    stamp_offset_ns: u64,
+    what: &str,
+) -> String {
     let py = python();
     let bag = repo().join("bags/intersection_s1.mcap");
     let scene = read_scene(&bag).unwrap();
@@ -229,7 +236,12 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
         .enumerate()
         .map(|(k, e)| Req {
             id: k as u64,
-            json: request_json(k as u64, scene.frames[e.frame].stamp_ns, &e.camera, 0.0),
+            json: request_json(
+                k as u64,
+                scene.frames[e.frame].stamp_ns + stamp_offset_ns,
+                &e.camera,
+                0.0,
+            ),
             truth: Some(e.image.clone()),
         })
         .collect();
@@ -240,14 +252,14 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
     let script = format!(
         "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
          '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
-         '{exe}' replay '{bag}' --delay 3 --topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose > '{lr}' 2>&1 & pr=$!; \
+         '{exe}' replay '{rec}' --delay 3 {replay_args} > '{lr}' 2>&1 & pr=$!; \
          set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
          kill -INT $pl $pr 2>/dev/null; wait; exit $rc",
         xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
-        cfg = repo().join("launch_configs/two_cameras.yaml").display(),
+        cfg = repo().join(launch_config).display(),
         ll = log("launch").display(),
         lr = log("replay").display(),
-        bag = bag.display(),
+        rec = replayed.display(),
         py = py.display(),
         client = repo().join("tests/py/dds_render_client.py").display(),
         req = req_file.display(),
@@ -268,21 +280,37 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
         st.success(),
         "the render peer did not get every result ({st}); logs:\n{logs}"
     );
-    assert!(
-        logs.contains("replay done: 40 messages published"),
-        "{logs}"
-    );
     assert_every_set_in(&out, scene.frames.len());
     let results = read_results(&out);
     let by_id = |id: u64| result_by_id(&results, id);
     let (mean, black) = score_renders(&reqs, &by_id, &out);
     eprintln!(
-        "bag replayed into the launched suite: mean PSNR {mean:.2} dB over {} seen views (black {black:.2} dB)",
+        "{what} replayed into the launched suite: mean PSNR {mean:.2} dB over {} seen views (black {black:.2} dB)",
         reqs.len()
     );
     assert!(
         mean > black + 5.0 && mean > 15.0,
         "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
+    );
+    logs
+}
+
+/// `stitch4d replay` plays the bundled bag's camera topics (original bytes and stamps,
+/// images before poses as recorded) into a suite started by `stitch4d launch`; the render
+/// peer asks for the bag's seen views at the bag's own stamps.
+#[test]
+fn peer_renders_a_bag_replayed_into_a_launched_suite() {
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let logs = replay_into_suite_and_score(
+        "launch_configs/two_cameras.yaml",
+        &bag,
+        "--topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose",
+        0,
+        "bag",
+    );
+    assert!(
+        logs.contains("replay done: 40 messages published"),
+        "{logs}"
     );
 }
 
@@ -297,8 +325,6 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
 fn peer_a_recording_with_a_tf_static_camera_replays_into_a_launched_suite() {
     let py = python();
     let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = read_scene(&bag).unwrap();
-    let evals = read_eval_views(&bag).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("street_rec");
     let o = Command::new(&py)
@@ -311,57 +337,14 @@ fn peer_a_recording_with_a_tf_static_camera_replays_into_a_launched_suite() {
         "interop.py record failed:\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    // the recording's stamps: the bag's moved to wall-clock time (interop.py's base)
+    // the recording's stamps are the bag's moved to wall-clock time (interop.py's base)
     const BASE_NS: u64 = 1_700_000_000 * 1_000_000_000;
-    let reqs: Vec<Req> = evals
-        .iter()
-        .filter(|e| e.condition == Condition::Seen)
-        .enumerate()
-        .map(|(k, e)| Req {
-            id: k as u64,
-            json: request_json(
-                k as u64,
-                scene.frames[e.frame].stamp_ns + BASE_NS,
-                &e.camera,
-                0.0,
-            ),
-            truth: Some(e.image.clone()),
-        })
-        .collect();
-    let req_file = write_requests(dir.path(), &reqs);
-    let out = dir.path().join("out");
-    let log = |n: &str| dir.path().join(format!("{n}.log"));
-    let exe = env!("CARGO_BIN_EXE_stitch4d");
-    let script = format!(
-        "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
-         '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
-         '{exe}' replay '{rec}' --delay 3 > '{lr}' 2>&1 & pr=$!; \
-         set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
-         kill -INT $pl $pr 2>/dev/null; wait; exit $rc",
-        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
-        cfg = repo().join("launch_configs/recorded_street.yaml").display(),
-        ll = log("launch").display(),
-        lr = log("replay").display(),
-        rec = rec.display(),
-        py = py.display(),
-        client = repo().join("tests/py/dds_render_client.py").display(),
-        req = req_file.display(),
-        out = out.display(),
-        n = scene.frames.len(),
-    );
-    let st = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .status()
-        .expect("unshare (util-linux) must exist");
-    let ours = |n: &str| our_log_lines(&log(n)).join("\n");
-    let logs = format!(
-        "--- replay ---\n{}\n--- launch ---\n{}",
-        ours("replay"),
-        ours("launch")
-    );
-    assert!(
-        st.success(),
-        "the render peer did not get every result ({st}); logs:\n{logs}"
+    let logs = replay_into_suite_and_score(
+        "launch_configs/recorded_street.yaml",
+        &rec,
+        "",
+        BASE_NS,
+        "recording",
     );
     // the back camera's pose came from the /tf_static chain; each camera's bad frame was
     // refused and the ten good ones published
@@ -377,16 +360,4 @@ fn peer_a_recording_with_a_tf_static_camera_replays_into_a_launched_suite() {
             "{cam}: {logs}"
         );
     }
-    assert_every_set_in(&out, scene.frames.len());
-    let results = read_results(&out);
-    let by_id = |id: u64| result_by_id(&results, id);
-    let (mean, black) = score_renders(&reqs, &by_id, &out);
-    eprintln!(
-        "recording replayed into the launched suite: mean PSNR {mean:.2} dB over {} seen views (black {black:.2} dB)",
-        reqs.len()
-    );
-    assert!(
-        mean > black + 5.0 && mean > 15.0,
-        "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
-    );
 }

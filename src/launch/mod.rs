@@ -727,9 +727,21 @@ bridge:
         }
     }
 
+    /// Supervises `sh -c` nodes (20 s at most, 5 s grace).
+    fn supervise_sh(nodes: &[NodeSpec]) -> LaunchOutcome {
+        let stop = AtomicBool::new(false);
+        supervise(
+            Path::new("/bin/sh"),
+            nodes,
+            &stop,
+            Some(Duration::from_secs(20)),
+            Duration::from_secs(5),
+        )
+        .unwrap()
+    }
+
     #[test]
     fn a_finishing_replay_goes_on_and_the_client_ends_the_launch_with_success() {
-        let stop = AtomicBool::new(false);
         // a node that stops cleanly on SIGINT
         let node = "trap 'exit 0' INT; while :; do sleep 0.05; done";
         let nodes = [
@@ -737,14 +749,7 @@ bridge:
             sh("replay", "exit 0", ExitRule::MayFinish),
             sh("client", "sleep 1; exit 0", ExitRule::EndsLaunch),
         ];
-        let out = supervise(
-            Path::new("/bin/sh"),
-            &nodes,
-            &stop,
-            Some(Duration::from_secs(20)),
-            Duration::from_secs(5),
-        )
-        .unwrap();
+        let out = supervise_sh(&nodes);
         assert_eq!(
             out,
             LaunchOutcome::Finished {
@@ -760,14 +765,7 @@ bridge:
                 sh("node", node, ExitRule::MustRun),
                 sh(failing, "exit 3", rule),
             ];
-            let out = supervise(
-                Path::new("/bin/sh"),
-                &nodes,
-                &stop,
-                Some(Duration::from_secs(20)),
-                Duration::from_secs(5),
-            )
-            .unwrap();
+            let out = supervise_sh(&nodes);
             assert!(
                 matches!(&out, LaunchOutcome::NodeFailed { node, status } if node == failing && status.contains('3')),
                 "{out:?}"
@@ -782,14 +780,7 @@ bridge:
             ),
             sh("client", "exit 0", ExitRule::EndsLaunch),
         ];
-        let out = supervise(
-            Path::new("/bin/sh"),
-            &nodes,
-            &stop,
-            Some(Duration::from_secs(20)),
-            Duration::from_secs(5),
-        )
-        .unwrap();
+        let out = supervise_sh(&nodes);
         assert!(
             matches!(&out, LaunchOutcome::NodeFailed { node, .. } if node == "stubborn"),
             "{out:?}"

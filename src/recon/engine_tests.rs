@@ -718,3 +718,48 @@ fn saving_and_assembling_refuse_what_they_cannot_hold() {
         "{err}"
     );
 }
+
+/// The prune rule exactly: a Gaussian goes when its support's end μ_t + e^{s_t}·√ln(1/o)
+/// lies before the window start; one ending exactly at the start stays, and so do the
+/// Gaussians whose support reaches into the window.
+#[test]
+fn gaussians_are_pruned_when_their_support_ends_before_the_window() {
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.window.span = Some(0.5);
+    let mut e = Engine::new(cfg.clone(), CpuBackend::new()).unwrap();
+    e.add_frame(toy_frame(0, 1.0, Appearance::Lite)).unwrap();
+    e.initialise().unwrap();
+    let start = 1.0f32 - 0.5;
+    let reach = (1.0f32 / cfg.window.support_opacity).ln().sqrt();
+    // a centre whose support (σ = 1) ends exactly at the start, in f32 as the engine adds
+    let mut at = start - reach;
+    while at + reach < start {
+        at = at.next_up();
+    }
+    while at + reach > start {
+        at = at.next_down();
+    }
+    assert_eq!(at + reach, start);
+    let ln_tenth = 0.1f32.ln();
+    let opt = e.sets[0].opt.as_mut().unwrap();
+    let m = &mut opt.model;
+    let n = m.len();
+    assert!(n > 4);
+    for i in 0..n {
+        m.t_center[i] = 1.0;
+        m.t_scale[i] = 0.0;
+    }
+    m.t_center[0] = at - 0.001; // ends before the start: pruned
+    m.t_center[1] = at; // ends at the start: kept
+    m.t_scale[2] = ln_tenth; // σ = 0.1, ends 0.01 before the start: pruned
+    m.t_center[2] = start - m.t_scale[2].exp() * reach - 0.01;
+    m.t_scale[3] = ln_tenth; // σ = 0.1, centre 0.1 before the start: reaches into it
+    m.t_center[3] = start - 0.1;
+    let (c1, c3) = (m.t_center[1], m.t_center[3]);
+    assert_eq!(e.prune_expired().unwrap(), 2);
+    let opt = e.sets[0].opt.as_ref().unwrap();
+    assert_eq!(opt.model.len(), n - 2);
+    assert_eq!(&opt.model.t_center[..2], &[c1, c3]);
+    opt.adam.check(&opt.model).unwrap();
+    assert_eq!(opt.densifier.stats.len(), n - 2);
+}
