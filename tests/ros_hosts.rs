@@ -7,8 +7,11 @@
 //! must degrade gracefully (every node stays up, the client's checkpoint during the loss
 //! gets its answers or counts them lost) and recover: once the loss stops, every frame set
 //! reaches the model (reliable QoS repairs what was dropped) and a checkpoint gets every
-//! evaluation view of all 10 frames answered, with the scene's quality. Needs root
-//! (`unshare -n`), `ip`, `tc` and `iptables` (the test script installs them).
+//! evaluation view of all 10 frames answered, with the scene's quality. Last, a Cyclone
+//! DDS Python peer on the cameras' host asks the reconstruction node across the link for
+//! a full-size 1024×512 panorama through the service `/stitch4d/render` (a 1.5 MB reply
+//! over the 1500-byte-MTU link). Needs root (`unshare -n`), `ip`, `tc` and `iptables`
+//! (the test script installs them) and the venv with `cyclonedds`.
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;
@@ -17,9 +20,8 @@ use std::process::Command;
 use stitch4d::eval::protocol::{read_eval_views, Condition};
 use stitch4d::img::ImageF32;
 
-fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
+mod ros_common;
+use ros_common::{python, repo, request_json, write_requests, Req};
 
 fn our_lines(path: &Path, skip: &[&str]) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
@@ -31,7 +33,7 @@ fn our_lines(path: &Path, skip: &[&str]) -> String {
 }
 
 #[test]
-fn the_suite_across_a_lossy_capped_link_degrades_and_recovers() {
+fn peer_the_suite_across_a_lossy_capped_link_degrades_and_recovers() {
     if Command::new("iptables").arg("--version").output().is_err() {
         panic!("iptables is missing: run tests/setup_and_test.sh, which installs it");
     }
@@ -53,6 +55,46 @@ fn the_suite_across_a_lossy_capped_link_degrades_and_recovers() {
     );
     std::fs::write(d.join("host_b.sh"), &host_b).unwrap();
     let topics = "/cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose";
+    // the peer's requests: one seen view by topic, a full-size panorama by the service
+    let py = python();
+    let scene = stitch4d::method::read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let e0 = evals
+        .iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap();
+    let stamp = scene.frames[e0.frame].stamp_ns;
+    let req = Req {
+        id: 1,
+        json: request_json(1, stamp, &e0.camera, 0.0),
+        truth: None,
+    };
+    let req_file = write_requests(d, &[req]);
+    let (q, t) = (e0.camera.pose.rotation, e0.camera.pose.translation);
+    let erp = format!(
+        "[{{\"id\": 2000, \"sec\": {}, \"nanosec\": {}, \"position\": [{}, {}, {}], \
+         \"orientation\": [{}, {}, {}, {}], \"projection\": 1, \"width\": 1024, \"height\": 512, \
+         \"fx\": 0, \"fy\": 0, \"cx\": 0, \"cy\": 0}}]",
+        stamp / 1_000_000_000,
+        stamp % 1_000_000_000,
+        t.x,
+        t.y,
+        t.z,
+        q.x,
+        q.y,
+        q.z,
+        q.w
+    );
+    std::fs::write(d.join("service.json"), erp).unwrap();
+    // Cyclone DDS on the cameras' end of the link, the node's address as its peer
+    std::fs::write(
+        d.join("cyclonedds.xml"),
+        "<CycloneDDS><Domain id=\"any\"><General><Interfaces>\
+         <NetworkInterface address=\"10.77.0.1\" multicast=\"false\"/></Interfaces></General>\
+         <Discovery><ParticipantIndex>auto</ParticipantIndex><Peers><Peer Address=\"10.77.0.2\"/>\
+         <Peer Address=\"10.77.0.1\"/></Peers></Discovery></Domain></CycloneDDS>",
+    )
+    .unwrap();
     // the cameras' host: this script's namespace
     let script = format!(
         r#"set -u
@@ -74,14 +116,19 @@ wait $pl; rc1=$?
 t=0; until grep -q ', 10 frames,' $D/recon.log || [ $t -ge 300 ]; do sleep 1; t=$((t+1)); done
 echo "all sets after $t s more" > $D/wait.txt
 $S live-eval "$BAG" --checkpoints 0 --out $D/after $I > $D/live_after.log 2>&1; rc2=$?
+CYCLONEDDS_URI="file://$D/cyclonedds.xml" '{py}' '{client}' --requests {req} --out $D/peer \
+  --min-frames 10 --timeout 120 --service-requests $D/service.json > $D/peer.log 2>&1; rc3=$?
 alive=""; for p in $pb $p0 $p1 $p2; do kill -0 $p 2>/dev/null && alive="$alive $p"; done
 echo "$alive" > $D/alive.txt
 kill -INT $pb $p0 $p1 $p2 2>/dev/null
 wait $pb $p0 $p1 $p2
-echo "$rc1 $rc2" > $D/rc.txt
+echo "$rc1 $rc2 $rc3" > $D/rc.txt
 "#,
         d = d.display(),
         bag = bag.display(),
+        py = py.display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        req = req_file.display(),
     );
     let st = Command::new("timeout")
         .args(["-s", "KILL", "600", "unshare", "-n", "sh", "-c", &script])
@@ -95,6 +142,7 @@ echo "$rc1 $rc2" > $D/rc.txt
             "ingest0",
             "live_lossy",
             "live_after",
+            "peer",
             "replay",
         ]
         .iter()
@@ -132,7 +180,12 @@ echo "$rc1 $rc2" > $D/rc.txt
         "nodes alive: {alive:?}\n{}",
         logs()
     );
-    assert_eq!(rc.trim(), "0 0", "both clients finished:\n{}", logs());
+    assert_eq!(
+        rc.trim(),
+        "0 0 0",
+        "all three clients finished:\n{}",
+        logs()
+    );
     // the loss was real: iptables dropped datagrams before it was removed
     let dropped: u64 = recon
         .lines()
@@ -193,5 +246,19 @@ echo "$rc1 $rc2" > $D/rc.txt
     assert!(
         psnr > 15.0 && psnr > black + 5.0,
         "{psnr:.2} dB (black {black:.2})"
+    );
+    // the service reply of a full-size panorama crossed the 1500-byte-MTU link whole
+    let service: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(d.join("peer/service.json")).unwrap()).unwrap();
+    let s0 = &service[0];
+    assert_eq!(s0["status"].as_u64(), Some(0), "{s0}");
+    assert_eq!(
+        s0["bytes"].as_u64(),
+        Some(1024 * 512 * 3),
+        "the whole image: {s0}"
+    );
+    eprintln!(
+        "service reply of 1.5 MB over the link: round trip {:.1} ms",
+        s0["round_trip_ms"].as_f64().unwrap_or(f64::NAN)
     );
 }

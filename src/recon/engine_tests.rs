@@ -762,4 +762,9 @@ fn gaussians_are_pruned_when_their_support_ends_before_the_window() {
     assert_eq!(&opt.model.t_center[..2], &[c1, c3]);
     opt.adam.check(&opt.model).unwrap();
     assert_eq!(opt.densifier.stats.len(), n - 2);
+    // when every Gaussian has expired, none is pruned: the set stays renderable
+    let opt = e.sets[0].opt.as_mut().unwrap();
+    opt.model.t_center.iter_mut().for_each(|t| *t = -10.0);
+    assert_eq!(e.prune_expired().unwrap(), 0);
+    assert_eq!(e.num_gaussians(), n - 2);
 }
