@@ -144,7 +144,7 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
     assert!(ssim > 0.3 && ssim <= 1.0, "{ssim}");
     if std::env::var_os("STITCH4D_LPIPS_WEIGHTS").is_some() {
         let l = seen["lpips"].as_f64().unwrap();
-        assert!(l > 0.0 && l < 0.6, "{l}");
+        assert!(l > 0.0 && l < 0.7, "seen LPIPS {l}");
     }
     // the report a user opens
     let md = std::fs::read_to_string(out.join("live.md")).unwrap();

@@ -514,7 +514,8 @@ fn two_location_frame() -> FrameInput {
     f.observations[5].synthetic = true;
     f.observations[5].location = 0;
     let pts = f.points[0].points.clone();
-    let half = pts.len() / 2;
+    // an uneven split, so the two locations' points differ in number too
+    let half = pts.len() / 3;
     f.points = vec![
         LocatedPoints {
             location: 0,
@@ -556,6 +557,13 @@ fn per_location_sets_take_only_their_own_real_views_and_points() {
         [(vec![(0, false); 3], n0), (vec![(1, false); 2], n1),],
         "set 0: cameras 0–2, set 1: cameras 3–4 (camera 5 is a bridge view)"
     );
+    assert_ne!(n0, n1);
+    for (set, lp) in e.sets.iter().zip(&f.points) {
+        assert_eq!(
+            set.pending[0].pos, lp.points[0].pos,
+            "its own location's points"
+        );
+    }
     let mut joint = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
     joint.add_frame(f).unwrap();
     let p = pools(&joint);
@@ -767,4 +775,49 @@ fn gaussians_are_pruned_when_their_support_ends_before_the_window() {
     opt.model.t_center.iter_mut().for_each(|t| *t = -10.0);
     assert_eq!(e.prune_expired().unwrap(), 0);
     assert_eq!(e.num_gaussians(), n - 2);
+}
+
+/// A step reports the mean loss over the sets and the L_inter value of its pair (which
+/// is part of the step loss).
+#[test]
+fn a_step_reports_the_mean_loss_over_sets_and_its_inter_value() {
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.layout = SetLayout::PerLocation(vec![0, 1]);
+    cfg.stats_window = 1;
+    let mut p = Engine::new(cfg, CpuBackend::new()).unwrap();
+    p.add_frame(two_location_frame()).unwrap();
+    for _ in 0..3 {
+        let r = p.step().unwrap();
+        let st = p.stats();
+        let mean = (st.sets[0].loss_end + st.sets[1].loss_end) / 2.0;
+        assert!(st.sets[0].loss_end != st.sets[1].loss_end);
+        assert!(
+            (r.loss - mean).abs() <= 1e-12 * mean,
+            "{} vs {mean}",
+            r.loss
+        );
+        assert_eq!(r.inter, 0.0, "no L_inter term");
+    }
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.stats_window = 1;
+    cfg.losses.push(LossTerm::Inter(InterTerm {
+        weight: 1.0,
+        tau_m: 2.0,
+        max_offset_m: 1.0,
+        every: 2,
+        view_size: 16,
+        fov_deg: 90.0,
+    }));
+    let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+    e.set_rig(two_camera_rig());
+    e.add_frame(toy_frame(0, 0.5, Appearance::Lite)).unwrap();
+    for k in 0..4 {
+        let r = e.step().unwrap();
+        if k % 2 == 0 {
+            assert!(r.inter > 0.0 && r.inter < r.loss, "step {k}: {r:?}");
+        } else {
+            assert_eq!(r.inter, 0.0, "step {k}: no pair");
+        }
+        assert_eq!(r.loss, e.stats().sets[0].loss_end);
+    }
 }
