@@ -821,3 +821,25 @@ fn a_step_reports_the_mean_loss_over_sets_and_its_inter_value() {
         assert_eq!(r.loss, e.stats().sets[0].loss_end);
     }
 }
+
+/// Snapshots are published every `snapshot_every` steps, not in between (0: never).
+#[test]
+fn snapshots_are_published_on_their_cadence() {
+    let (mut e, _) = toy_engine(Appearance::Lite);
+    e.config.snapshot_every = 3;
+    let cell = e.snapshots();
+    let mut seen = Vec::new();
+    for _ in 0..7 {
+        e.step().unwrap();
+        seen.push(cell.load().step);
+    }
+    assert_eq!(seen, [0, 0, 3, 3, 3, 6, 6]);
+    let (mut never, _) = toy_engine(Appearance::Lite);
+    never.config.snapshot_every = 0;
+    let cell = never.snapshots();
+    for _ in 0..3 {
+        never.step().unwrap();
+    }
+    assert_eq!(cell.load().step, 0);
+    assert!(cell.load().model.is_none());
+}
