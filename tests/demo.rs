@@ -6,15 +6,12 @@
 //! for `unshare -n`.
 #![allow(clippy::unwrap_used)]
 
-use std::path::Path;
 use std::process::Command;
 
 use stitch4d::eval::protocol::{read_eval_views, Condition};
-use stitch4d::img::ImageF32;
 
-fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
+mod ros_common;
+use ros_common::{mean_black_psnr, repo};
 
 #[test]
 fn the_demo_replays_scores_reports_and_ends_by_itself() {
@@ -116,15 +113,12 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
     let window_last = points.iter().rfind(|p| p["scope"] == "window").unwrap();
     assert_eq!(window_last["seconds"], 50.0);
     // a black image over the same seen views, for the bound
-    let black: Vec<f64> = evals
-        .iter()
-        .filter(|e| e.condition == Condition::Seen && frames.contains(&e.frame))
-        .map(|e| {
-            let b = ImageF32::new(e.image.width, e.image.height, e.image.channels);
-            stitch4d::metrics::psnr(&b, &e.image).unwrap()
-        })
-        .collect();
-    let black = black.iter().sum::<f64>() / black.len() as f64;
+    let black = mean_black_psnr(
+        evals
+            .iter()
+            .filter(|e| e.condition == Condition::Seen && frames.contains(&e.frame))
+            .map(|e| &e.image),
+    );
     let seen = &window_last["seen"];
     assert_eq!(
         seen["views"].as_u64().unwrap() as usize,

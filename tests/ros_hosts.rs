@@ -18,17 +18,16 @@ use std::path::Path;
 use std::process::Command;
 
 use stitch4d::eval::protocol::{read_eval_views, Condition};
-use stitch4d::img::ImageF32;
 
 mod ros_common;
-use ros_common::{python, repo, request_json, write_requests, Req};
+use ros_common::{
+    assert_service_image, mean_black_psnr, our_log_lines, python, repo, request_json,
+    write_requests, Req,
+};
 
-fn our_lines(path: &Path, skip: &[&str]) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let lines: Vec<&str> = text
-        .lines()
-        .filter(|l| !skip.iter().any(|s| l.contains(s)))
-        .collect();
+/// The last 25 of a log's own lines.
+fn log_tail(path: &Path) -> String {
+    let lines = our_log_lines(path);
     lines[lines.len().saturating_sub(25)..].join("\n")
 }
 
@@ -134,7 +133,6 @@ echo "$rc1 $rc2 $rc3" > $D/rc.txt
         .args(["-s", "KILL", "600", "unshare", "-n", "sh", "-c", &script])
         .status()
         .expect("unshare (util-linux) must exist");
-    let noise = ["No locators", "Message size"];
     let logs = || {
         [
             "recon",
@@ -146,12 +144,7 @@ echo "$rc1 $rc2 $rc3" > $D/rc.txt
             "replay",
         ]
         .iter()
-        .map(|n| {
-            format!(
-                "--- {n} ---\n{}",
-                our_lines(&d.join(format!("{n}.log")), &noise)
-            )
-        })
+        .map(|n| format!("--- {n} ---\n{}", log_tail(&d.join(format!("{n}.log")))))
         .collect::<Vec<_>>()
         .join("\n")
     };
@@ -233,32 +226,18 @@ echo "$rc1 $rc2 $rc3" > $D/rc.txt
     assert_eq!(r["node"]["frames_dropped"], 0, "{r:#}");
     let seen = &after["anytime"][0]["seen"];
     let psnr = seen["psnr"].as_f64().unwrap();
-    let black: Vec<f64> = evals
-        .iter()
-        .filter(|e| e.condition == Condition::Seen)
-        .map(|e| {
-            let b = ImageF32::new(e.image.width, e.image.height, e.image.channels);
-            stitch4d::metrics::psnr(&b, &e.image).unwrap()
-        })
-        .collect();
-    let black = black.iter().sum::<f64>() / black.len() as f64;
+    let black = mean_black_psnr(
+        evals
+            .iter()
+            .filter(|e| e.condition == Condition::Seen)
+            .map(|e| &e.image),
+    );
     eprintln!("after the loss: seen PSNR {psnr:.2} dB over all 10 frames (black {black:.2} dB)");
     assert!(
         psnr > 15.0 && psnr > black + 5.0,
         "{psnr:.2} dB (black {black:.2})"
     );
     // the service reply of a full-size panorama crossed the 1500-byte-MTU link whole
-    let service: Vec<serde_json::Value> =
-        serde_json::from_slice(&std::fs::read(d.join("peer/service.json")).unwrap()).unwrap();
-    let s0 = &service[0];
-    assert_eq!(s0["status"].as_u64(), Some(0), "{s0}");
-    assert_eq!(
-        s0["bytes"].as_u64(),
-        Some(1024 * 512 * 3),
-        "the whole image: {s0}"
-    );
-    eprintln!(
-        "service reply of 1.5 MB over the link: round trip {:.1} ms",
-        s0["round_trip_ms"].as_f64().unwrap_or(f64::NAN)
-    );
+    let rtt = assert_service_image(&d.join("peer"), 1024, 512);
+    eprintln!("service reply of 1.5 MB over the link: round trip {rtt:.1} ms");
 }

@@ -20,8 +20,8 @@ use stitch4d::method::read_scene;
 
 mod ros_common;
 use ros_common::{
-    assert_every_set_in, python, read_results, repo, request_json, result_by_id, score_renders,
-    write_requests, Req,
+    assert_every_set_in, assert_service_image, python, read_results, repo, request_json,
+    result_by_id, score_renders, write_requests, Req,
 };
 
 #[test]
@@ -143,24 +143,8 @@ fn peer_render_requests_over_dds_return_the_scene() {
         mean > mean_black + 5.0 && mean > 15.0,
         "renders must show the scene: {mean:.2} dB (black {mean_black:.2} dB); node log:\n{node_log}"
     );
-    let service: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("service.json")).unwrap()).unwrap();
-    assert_eq!(service.len(), 1);
-    let s0 = &service[0];
-    assert_eq!(s0["status"].as_u64(), Some(0), "{s0}");
-    assert_eq!(
-        (s0["width"].as_u64(), s0["height"].as_u64()),
-        (Some(512), Some(256))
-    );
-    assert_eq!(
-        s0["bytes"].as_u64(),
-        Some(512 * 256 * 3),
-        "the whole image must arrive"
-    );
-    eprintln!(
-        "service reply of 393 KB: round trip {:.1} ms",
-        s0["round_trip_ms"].as_f64().unwrap_or(f64::NAN)
-    );
+    let rtt = assert_service_image(&out, 512, 256);
+    eprintln!("service reply of 393 KB: round trip {rtt:.1} ms");
     // the Gaussians as a standard PointCloud2, decoded by the peer
     let cloud: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("cloud.json")).unwrap()).unwrap();

@@ -158,10 +158,7 @@ impl Client {
                     continue; // an earlier checkpoint's late answer
                 };
                 if r.status != RenderResult::STATUS_OK {
-                    req.refused_count += 1;
-                    if req.refused.len() < 5 {
-                        req.refused.push((r.status, r.message.clone()));
-                    }
+                    req.refuse(r.status, r.message.clone());
                     continue;
                 }
                 match image_to_rgb(&r.image) {

@@ -197,6 +197,16 @@ pub struct CheckpointRequests {
     pub model_steps: (u64, u64),
 }
 
+impl CheckpointRequests {
+    /// Counts a refused (or unusable) answer, keeping the first 5 reasons.
+    pub fn refuse(&mut self, status: u8, message: String) {
+        self.refused_count += 1;
+        if self.refused.len() < 5 {
+            self.refused.push((status, message));
+        }
+    }
+}
+
 /// The two anytime points (`window`, `now`) of a checkpoint.
 pub fn anytime_points(
     views: &LiveViews,

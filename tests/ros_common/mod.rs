@@ -86,11 +86,41 @@ pub fn score_renders<'a>(
         let bytes = std::fs::read(out.join(format!("{}.rgb", r.id))).unwrap();
         let img = ImageF32::from_rgb8(truth.width, truth.height, &bytes).unwrap();
         psnrs.push(psnr(&img, truth).unwrap());
-        black.push(psnr(&ImageF32::new(truth.width, truth.height, 3), truth).unwrap());
+        black.push(truth);
     }
     assert!(!psnrs.is_empty());
     let n = psnrs.len() as f64;
-    (psnrs.iter().sum::<f64>() / n, black.iter().sum::<f64>() / n)
+    (psnrs.iter().sum::<f64>() / n, mean_black_psnr(black))
+}
+
+/// Mean PSNR of a black image against each of `truths`: the floor a render must clear.
+pub fn mean_black_psnr<'a>(truths: impl IntoIterator<Item = &'a ImageF32>) -> f64 {
+    let v: Vec<f64> = truths
+        .into_iter()
+        .map(|t| psnr(&ImageF32::new(t.width, t.height, t.channels), t).unwrap())
+        .collect();
+    assert!(!v.is_empty());
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// The peer's one service reply (`service.json` in its output directory): status OK and
+/// the whole `width`×`height` rgb8 image; returns its round trip (ms).
+pub fn assert_service_image(out: &Path, width: u64, height: u64) -> f64 {
+    let service: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("service.json")).unwrap()).unwrap();
+    assert_eq!(service.len(), 1);
+    let s0 = &service[0];
+    assert_eq!(s0["status"].as_u64(), Some(0), "{s0}");
+    assert_eq!(
+        (s0["width"].as_u64(), s0["height"].as_u64()),
+        (Some(width), Some(height))
+    );
+    assert_eq!(
+        s0["bytes"].as_u64(),
+        Some(width * height * 3),
+        "the whole image must arrive: {s0}"
+    );
+    s0["round_trip_ms"].as_f64().unwrap_or(f64::NAN)
 }
 
 /// Writes the requests as the JSON list the render peer reads; returns its path.
