@@ -13,7 +13,12 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RenderRequest.msg"
   "msg/RenderResult.msg"
   "msg/ReconStatus.msg"
+  "msg/CameraFrame.msg"
+  "msg/BridgeView.msg"
+  "msg/FrameSet.msg"
+  "msg/SynthesisSource.msg"
   "srv/Render.srv"
+  "srv/SynthesizeView.srv"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs sensor_msgs
 )
 ament_package()

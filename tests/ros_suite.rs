@@ -216,7 +216,8 @@ fn launch_reports_a_node_that_dies_and_exits_non_zero() {
 /// Plays `replayed` (a bag or a recording; `replay_args` e.g. `--topics …`) into the suite
 /// of `launch_config`, has the render peer ask for the bundled bag's seen views at their
 /// stamps + `stamp_offset_ns` once all sets are in and 60 steps ran, and checks the renders
-/// against the bag's ground truth (mean PSNR > 15 dB and > black + 5 dB). Returns the
+/// against the bag's ground truth (mean PSNR > 15 dB and > black + 5 dB). `sidecars` are
+/// shell commands started before the suite and stopped with it by SIGINT. Returns the
 /// replay's and the launch's log lines of ours.
 fn replay_into_suite_and_score(
     launch_config: &str,
@@ -224,6 +225,7 @@ fn replay_into_suite_and_score(
     replay_args: &str,
     stamp_offset_ns: u64,
     what: &str,
+    sidecars: &[String],
 ) -> String {
     let py = python();
     let bag = repo().join("bags/intersection_s1.mcap");
@@ -249,12 +251,16 @@ fn replay_into_suite_and_score(
     let out = dir.path().join("out");
     let log = |n: &str| dir.path().join(format!("{n}.log"));
     let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let side: String = sidecars
+        .iter()
+        .map(|c| format!("{c} & side=\"$side $!\"; "))
+        .collect();
     let script = format!(
-        "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
+        "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; side=''; {side}\
          '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
          '{exe}' replay '{rec}' --delay 3 {replay_args} > '{lr}' 2>&1 & pr=$!; \
          set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
-         kill -INT $pl $pr 2>/dev/null; wait; exit $rc",
+         kill -INT $pl $pr $side 2>/dev/null; wait; exit $rc",
         xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
         cfg = repo().join(launch_config).display(),
         ll = log("launch").display(),
@@ -307,6 +313,7 @@ fn peer_renders_a_bag_replayed_into_a_launched_suite() {
         "--topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose",
         0,
         "bag",
+        &[],
     );
     assert!(
         logs.contains("replay done: 40 messages published"),
@@ -345,6 +352,7 @@ fn peer_a_recording_with_a_tf_static_camera_replays_into_a_launched_suite() {
         "",
         BASE_NS,
         "recording",
+        &[],
     );
     // the back camera's pose came from the /tf_static chain; each camera's bad frame was
     // refused and the ten good ones published
@@ -360,4 +368,128 @@ fn peer_a_recording_with_a_tf_static_camera_replays_into_a_launched_suite() {
             "{cam}: {logs}"
         );
     }
+}
+
+/// Bridges from a remote view model: the suite of `launch_configs/remote_synthesis.yaml`
+/// (bridge node with `synthesizer: remote`) asks a Cyclone DDS Python peer serving
+/// `stitch4d/srv/SynthesizeView` (tests/py/dds_synth_server.py: the endpoints blended by
+/// the bridge's position, confidence 0.75; its first request refused with "model warming
+/// up") for every bridge of the replayed bag. `stitch4d record` keeps the bridge node's
+/// frame sets: every bridge but the refused one is the peer's blend (±1 level), the
+/// refused one came from the depth warp, nothing is lost, and the renders still show the
+/// scene.
+#[test]
+fn peer_bridges_come_from_a_remote_synthesis_service() {
+    use stitch4d::bag::BagReader;
+    use stitch4d::msgs::stitch4d::FrameSet;
+    let py = python();
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let dir = tempfile::tempdir().unwrap();
+    let stats = dir.path().join("synth_stats.json");
+    let rec = dir.path().join("frame_sets");
+    let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let sidecars = [
+        format!(
+            "'{py}' '{server}' --refuse-first 1 --stats '{stats}' > '{log}' 2>&1",
+            py = py.display(),
+            server = repo().join("tests/py/dds_synth_server.py").display(),
+            stats = stats.display(),
+            log = dir.path().join("synth.log").display(),
+        ),
+        format!(
+            "'{exe}' record -o '{rec}' /stitch4d/frame_sets > '{log}' 2>&1",
+            rec = rec.display(),
+            log = dir.path().join("record.log").display(),
+        ),
+    ];
+    let logs = replay_into_suite_and_score(
+        "launch_configs/remote_synthesis.yaml",
+        &bag,
+        "--topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose",
+        0,
+        "bag with remote bridges",
+        &sidecars,
+    );
+    // the recorder and the peer stop on SIGINT after the suite; wait for their files
+    let t = std::time::Instant::now();
+    while !(stats.exists() && rec.join("metadata.yaml").exists()) && t.elapsed().as_secs() < 30 {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let peer = || std::fs::read_to_string(dir.path().join("synth.log")).unwrap_or_default();
+    let stats: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&stats)
+            .unwrap_or_else(|e| panic!("no peer stats ({e}); peer:\n{}", peer())),
+    )
+    .unwrap();
+    let sets: Vec<FrameSet> = BagReader::read_topic::<FrameSet>(&rec, "/stitch4d/frame_sets")
+        .unwrap()
+        .map(|m| m.unwrap().1)
+        .collect();
+    assert_eq!(sets.len(), 10, "every set recorded; logs:\n{logs}");
+    let (mut blends, mut other, mut worst) = (0, 0, 0i32);
+    for set in &sets {
+        assert!(!set.bridges.is_empty(), "set {} has no bridges", set.index);
+        let pos = |p: &stitch4d::msgs::geometry_msgs::Pose| {
+            glam::DVec3::new(p.position.x, p.position.y, p.position.z)
+        };
+        let frame = |cam: u32| {
+            set.frames
+                .iter()
+                .find(|f| f.camera == cam)
+                .unwrap_or_else(|| panic!("set {}: camera {cam} absent", set.index))
+        };
+        for b in &set.bridges {
+            let (fa, fb) = (frame(b.camera_a), frame(b.camera_b));
+            let c = pos(&b.pose);
+            let da = c.distance(pos(&set.rig_poses[b.camera_a as usize]));
+            let db = c.distance(pos(&set.rig_poses[b.camera_b as usize]));
+            let t = da / (da + db);
+            let diff = fa
+                .image
+                .data
+                .iter()
+                .zip(&fb.image.data)
+                .zip(&b.image.data)
+                .map(|((&x, &y), &got)| {
+                    let want = ((1.0 - t) * x as f64 + t * y as f64).round() as i32;
+                    (want - got as i32).abs()
+                })
+                .max()
+                .unwrap();
+            let conf: Vec<f32> = b
+                .confidence
+                .data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            if diff <= 1 && conf.iter().all(|&v| v == 0.75) {
+                blends += 1;
+                worst = worst.max(diff);
+            } else {
+                other += 1;
+            }
+        }
+    }
+    let total = blends + other;
+    eprintln!(
+        "remote bridges: {blends} of {total} from the peer (worst level error {worst}), {other} from the depth warp; peer stats {stats}"
+    );
+    assert_eq!(stats["requests"], total as u64, "one request per bridge");
+    assert_eq!(stats["refused"], 1);
+    assert_eq!(
+        other, 1,
+        "exactly the refused bridge came from the fallback"
+    );
+    assert!(
+        logs.contains(
+            "/stitch4d/synthesize_view gave no bridge: refused (status 2): model warming up"
+        ),
+        "{logs}"
+    );
+    assert!(
+        logs.contains(&format!(
+            "bridges: {blends} from /stitch4d/synthesize_view, 1 from the depth warp"
+        )),
+        "{logs}"
+    );
 }

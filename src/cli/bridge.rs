@@ -19,7 +19,13 @@ use crate::sync::SyncConfig;
 /// /stitch4d/frame_sets for `stitch4d recon`. A camera silent for --silence-timeout-ms
 /// is named in a warning and the sets go on without it.
 ///
+/// Bridges come from the depth warp on this host (--synthesizer warp) or from a view
+/// model serving stitch4d/srv/SynthesizeView on another host (--synthesizer remote, e.g.
+/// a generative model on a GPU server); a bridge the service does not deliver in time is
+/// synthesized by the depth warp, with a warning naming the service and the reason.
+///
 ///   stitch4d bridge --cameras cam0,cam1 --profile ci
+///   stitch4d bridge --cameras cam0,cam1 --synthesizer remote --synth-timeout-s 20
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -45,6 +51,20 @@ pub struct Args {
     /// A camera this far behind the newest frame (ms) is taken out of the sets.
     #[arg(long, default_value_t = 2000.0)]
     pub silence_timeout_ms: f64,
+    /// Where bridge panoramas come from: `warp` (the depth warp, here) or `remote` (the
+    /// service --synth-service, with the depth warp as fallback).
+    #[arg(long, value_enum, default_value = "warp")]
+    pub synthesizer: SynthesizerKind,
+    /// The SynthesizeView service asked by `--synthesizer remote`.
+    #[arg(long, default_value = ros::synth_client::SYNTHESIZE_VIEW_SERVICE)]
+    pub synth_service: String,
+    /// Longest wait for one bridge from the service (s).
+    #[arg(long, default_value_t = 30.0)]
+    pub synth_timeout_s: f64,
+    /// After a bridge timed out, how long the depth warp makes every bridge before the
+    /// service is asked again (s).
+    #[arg(long, default_value_t = 10.0)]
+    pub synth_retry_s: f64,
     /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -52,22 +72,80 @@ pub struct Args {
     pub dds: DdsArgs,
 }
 
+/// Where a bridge node's bridge panoramas come from.
+#[derive(
+    clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum SynthesizerKind {
+    /// The depth warp (`bridge::DepthWarpSynthesizer`) on this host.
+    Warp,
+    /// A `stitch4d/srv/SynthesizeView` service, with the depth warp as fallback.
+    Remote,
+}
+
+fn seconds(what: &str, v: f64) -> anyhow::Result<Duration> {
+    if v.is_finite() && v > 0.0 && v < 1e6 {
+        Ok(Duration::from_secs_f64(v))
+    } else {
+        anyhow::bail!("--{what} must be a positive number of seconds, got {v}")
+    }
+}
+
 pub fn run(a: Args) -> anyhow::Result<()> {
     let method = MethodConfig::profile(a.profile);
-    let mut stage = BridgeStage::new(BridgeStageConfig {
-        cameras: a.cameras.clone(),
-        sync: SyncConfig {
-            max_interval_ms: Some(a.max_interval_ms),
-            inter_message_lower_bound_ms: a.lower_bound_ms,
-            silence_timeout_ms: a.silence_timeout_ms,
-            ..SyncConfig::default()
-        },
-        method,
-        with_bridges: a.method.uses_bridges(),
-        camera_height_m: a.camera_height,
-    })?;
     let ctx = ros::context(&a.dds.config())?;
     let mut node = ros::node(&ctx, "bridge")?;
+    let mut remote_counts = None;
+    let synth: Box<dyn crate::bridge::ViewSynthesizer> = match a.synthesizer {
+        SynthesizerKind::Warp => Box::new(crate::bridge::DepthWarpSynthesizer::default()),
+        SynthesizerKind::Remote => {
+            let remote = ros::synth_client::RemoteSynthesizer::new(
+                &ctx,
+                &mut node,
+                ros::synth_client::RemoteSettings {
+                    service: a.synth_service.clone(),
+                    timeout: seconds("synth-timeout-s", a.synth_timeout_s)?,
+                    retry_after: seconds("synth-retry-s", a.synth_retry_s)?,
+                },
+            )?;
+            // Discovery takes a moment; a set that comes first falls back, not lost.
+            let t = Instant::now();
+            while !remote.server_matched(&node) && t.elapsed() < Duration::from_secs(5) {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            if remote.server_matched(&node) {
+                tracing::info!(
+                    "bridges from {} (matched after {:.1} s)",
+                    a.synth_service,
+                    t.elapsed().as_secs_f64()
+                );
+            } else {
+                tracing::warn!(
+                    "no server of {} found yet; bridges fall back to the depth warp until it answers",
+                    a.synth_service
+                );
+            }
+            remote_counts = Some(remote.counts());
+            Box::new(remote)
+        }
+    };
+    let mut stage = BridgeStage::with(
+        BridgeStageConfig {
+            cameras: a.cameras.clone(),
+            sync: SyncConfig {
+                max_interval_ms: Some(a.max_interval_ms),
+                inter_message_lower_bound_ms: a.lower_bound_ms,
+                silence_timeout_ms: a.silence_timeout_ms,
+                ..SyncConfig::default()
+            },
+            method,
+            with_bridges: a.method.uses_bridges(),
+            camera_height_m: a.camera_height,
+        },
+        Box::new(crate::method::StereoDepth::default()),
+        synth,
+    )?;
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
     let frames = ros::subscription::<CameraFrameMsg>(
@@ -128,13 +206,30 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 stage.sets_lost(),
                 malformed.load(Ordering::Relaxed)
             );
+            if let Some(c) = &remote_counts {
+                tracing::info!(
+                    "bridges: {} from {}, {} from the depth warp, {} unreadable replies",
+                    c.remote.load(Ordering::Relaxed),
+                    a.synth_service,
+                    c.fallback.load(Ordering::Relaxed),
+                    c.malformed.load(Ordering::Relaxed)
+                );
+            }
         }
         std::thread::sleep(Duration::from_millis(5));
     }
     // stopping ends this node's stream: the set the sync still holds goes out now
     let events = stage.finish();
     published += publish_sets(events, &stage, &a.cameras, &out);
-    tracing::info!("bridge stopped: {published} frame sets published");
+    match &remote_counts {
+        Some(c) => tracing::info!(
+            "bridge stopped: {published} frame sets published; bridges: {} from {}, {} from the depth warp",
+            c.remote.load(Ordering::Relaxed),
+            a.synth_service,
+            c.fallback.load(Ordering::Relaxed)
+        ),
+        None => tracing::info!("bridge stopped: {published} frame sets published"),
+    }
     Ok(())
 }
 

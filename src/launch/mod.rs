@@ -138,6 +138,16 @@ pub struct BridgeConfig {
     pub lower_bound_ms: f64,
     /// A camera this far behind (ms) is taken out of the sets (default 2000).
     pub silence_timeout_ms: f64,
+    /// Where bridges come from: `warp` (default, the depth warp in the bridge node) or
+    /// `remote` (a `stitch4d/srv/SynthesizeView` service, e.g. a generative model on a
+    /// GPU host; the depth warp makes what it does not deliver).
+    pub synthesizer: crate::cli::bridge::SynthesizerKind,
+    /// The service of `remote` (default `/stitch4d/synthesize_view`).
+    pub synth_service: String,
+    /// Longest wait for one remote bridge, s (default 30).
+    pub synth_timeout_s: f64,
+    /// After a remote timeout, seconds of depth-warp bridges before asking again (default 10).
+    pub synth_retry_s: f64,
 }
 
 impl Default for BridgeConfig {
@@ -147,6 +157,10 @@ impl Default for BridgeConfig {
             max_interval_ms: 50.0,
             lower_bound_ms: 0.0,
             silence_timeout_ms: 2000.0,
+            synthesizer: crate::cli::bridge::SynthesizerKind::Warp,
+            synth_service: crate::ros::synth_client::SYNTHESIZE_VIEW_SERVICE.into(),
+            synth_timeout_s: 30.0,
+            synth_retry_s: 10.0,
         }
     }
 }
@@ -273,6 +287,13 @@ impl LaunchConfig {
         };
         pos("bridge.max_interval_ms", self.bridge.max_interval_ms)?;
         pos("bridge.silence_timeout_ms", self.bridge.silence_timeout_ms)?;
+        pos("bridge.synth_timeout_s", self.bridge.synth_timeout_s)?;
+        pos("bridge.synth_retry_s", self.bridge.synth_retry_s)?;
+        crate::ros::cyclone_service::ServiceTopics::new(
+            &self.bridge.synth_service,
+            crate::ros::synth_client::SYNTHESIZE_VIEW_TYPE,
+        )
+        .map_err(|e| format!("bridge.synth_service: {e}"))?;
         if !(self.bridge.lower_bound_ms.is_finite() && self.bridge.lower_bound_ms >= 0.0) {
             return Err(format!(
                 "bridge.lower_bound_ms must be ≥ 0, got {}",
@@ -383,6 +404,14 @@ impl LaunchConfig {
             b.lower_bound_ms.to_string(),
             "--silence-timeout-ms".into(),
             b.silence_timeout_ms.to_string(),
+            "--synthesizer".into(),
+            value_name(&b.synthesizer),
+            "--synth-service".into(),
+            b.synth_service.clone(),
+            "--synth-timeout-s".into(),
+            b.synth_timeout_s.to_string(),
+            "--synth-retry-s".into(),
+            b.synth_retry_s.to_string(),
         ];
         if let Some(h) = b.camera_height_m {
             args.extend(["--camera-height".to_string(), h.to_string()]);
@@ -859,6 +888,35 @@ bridge:
             &TWO.replace("camera_height_m: 2.5", "camera_height_m: .nan"),
             "bridge.camera_height_m",
         );
+        let synth = |field: &str| {
+            TWO.replace(
+                "camera_height_m: 2.5",
+                &format!("camera_height_m: 2.5\n  synthesizer: remote\n  {field}"),
+            )
+        };
+        bad(&synth("synth_timeout_s: 0"), "bridge.synth_timeout_s");
+        bad(&synth("synth_retry_s: -3"), "bridge.synth_retry_s");
+        bad(&synth("synth_service: /a//b"), "bridge.synth_service");
+        bad(
+            &TWO.replace(
+                "camera_height_m: 2.5",
+                "camera_height_m: 2.5\n  synthesizer: seva",
+            ),
+            "unknown variant `seva`",
+        );
+        // a good remote section reaches the bridge node's command line
+        let cfg: LaunchConfig =
+            serde_yaml::from_str(&synth("synth_service: /gpu1/synthesize_view")).unwrap();
+        cfg.validate().unwrap();
+        let nodes = cfg.nodes();
+        let bridge = &nodes.iter().find(|n| n.name == "bridge").unwrap().args;
+        let after = |flag: &str| {
+            let i = bridge.iter().position(|a| a == flag).unwrap();
+            bridge[i + 1].clone()
+        };
+        assert_eq!(after("--synthesizer"), "remote");
+        assert_eq!(after("--synth-service"), "/gpu1/synthesize_view");
+        assert_eq!(after("--synth-timeout-s"), "30");
     }
 
     #[test]

@@ -1,8 +1,9 @@
 //! Owns the mirrors of the project package `stitch4d` (`msgs/msg/*.msg`, included verbatim
 //! here so the `.msg` files stay the single source of truth): `SceneInfo`, `EvalView`,
 //! `RenderRequest`, `RenderResult`, `ReconStatus`, the node-to-node frames `CameraFrame`,
-//! `BridgeView`, `FrameSet`; and the service `Render`
-//! (`msgs/srv/Render.srv`: a `RenderRequest` in, a `RenderResult` out).
+//! `BridgeView`, `FrameSet`, `SynthesisSource`; the service `Render`
+//! (`msgs/srv/Render.srv`: a `RenderRequest` in, a `RenderResult` out) and the service
+//! `SynthesizeView` (`msgs/srv/SynthesizeView.srv`: endpoint frames in, a bridge out).
 
 use super::builtin_interfaces::Time;
 use super::geometry_msgs::Pose;
@@ -28,6 +29,10 @@ pub const BRIDGE_VIEW_MSG: &str = include_str!("../../msgs/msg/BridgeView.msg");
 pub const FRAME_SET_MSG: &str = include_str!("../../msgs/msg/FrameSet.msg");
 /// `msgs/srv/Render.srv`.
 pub const RENDER_SRV: &str = include_str!("../../msgs/srv/Render.srv");
+/// `msgs/msg/SynthesisSource.msg`.
+pub const SYNTHESIS_SOURCE_MSG: &str = include_str!("../../msgs/msg/SynthesisSource.msg");
+/// `msgs/srv/SynthesizeView.srv`.
+pub const SYNTHESIZE_VIEW_SRV: &str = include_str!("../../msgs/srv/SynthesizeView.srv");
 
 ros_message! {
     /// Describes one scene bag (topic `/scene/info`, published once, transient-local).
@@ -224,6 +229,56 @@ ros_message! {
     }
 }
 
+ros_message! {
+    /// One endpoint frame of a [`SynthesizeViewRequest`].
+    pub struct SynthesisSource = "stitch4d/msg/SynthesisSource" {
+        /// Camera-to-world body pose.
+        pub pose: Pose,
+        /// rgb8 panorama.
+        pub image: Image,
+        /// 32FC1 range (m), NaN = sky.
+        pub range: Image,
+        /// mono8, 255 = dynamic; 0 x 0 when none.
+        pub dynamic_mask: Image,
+        /// 32FC1 in [0, 1]; 0 x 0 when none.
+        pub depth_confidence: Image,
+    }
+}
+
+ros_message! {
+    /// Request half of `stitch4d/srv/SynthesizeView` (DDS
+    /// `stitch4d::srv::dds_::SynthesizeView_Request_`).
+    pub struct SynthesizeViewRequest = "stitch4d/srv/SynthesizeView_Request" {
+        /// Seconds since the bridge node's first set.
+        pub time: f64,
+        /// Camera-to-world pose of the bridge.
+        pub target: Pose,
+        pub width: u32,
+        pub height: u32,
+        pub sources: Vec<SynthesisSource>,
+    }
+}
+
+ros_message! {
+    /// Response half of `stitch4d/srv/SynthesizeView`.
+    pub struct SynthesizeViewResponse = "stitch4d/srv/SynthesizeView_Response" {
+        /// One of the `STATUS_` constants.
+        pub status: u8,
+        /// Empty on success; otherwise what was wrong.
+        pub message: String,
+        /// rgb8 panorama (empty unless OK).
+        pub image: Image,
+        /// 32FC1 confidence in [0, 1].
+        pub confidence: Image,
+    }
+}
+
+impl SynthesizeViewResponse {
+    pub const STATUS_OK: u8 = 0;
+    pub const STATUS_INVALID_REQUEST: u8 = 1;
+    pub const STATUS_FAILED: u8 = 2;
+}
+
 /// Value of [`EvalView::condition`] for trajectory-interpolation views.
 pub const CONDITION_TRAJECTORY: &str = "trajectory";
 /// Value of [`EvalView::condition`] for seen-camera held-out views.
@@ -392,6 +447,54 @@ mod tests {
             result: res.clone(),
         };
         assert_eq!(wrapped.encode(), res.encode());
+    }
+
+    #[test]
+    fn synthesis_types_follow_their_files_and_round_trip() {
+        let fields = |text: &str| -> Vec<String> {
+            text.lines()
+                .map(|l| l.trim())
+                .filter(|l| !l.is_empty() && !l.starts_with('#') && !l.contains('='))
+                .map(|l| l.split(' ').nth(1).unwrap_or(l).to_string())
+                .collect()
+        };
+        assert_eq!(
+            fields(SYNTHESIS_SOURCE_MSG),
+            ["pose", "image", "range", "dynamic_mask", "depth_confidence"]
+        );
+        let (req, res) = SYNTHESIZE_VIEW_SRV.split_once("\n---\n").unwrap();
+        assert_eq!(
+            fields(req),
+            ["time", "target", "width", "height", "sources"]
+        );
+        assert_eq!(fields(res), ["status", "message", "image", "confidence"]);
+        let consts: Vec<u8> = res
+            .lines()
+            .filter_map(|l| l.strip_prefix("uint8 STATUS_"))
+            .map(|l| l.split_once('=').unwrap().1.trim().parse().unwrap())
+            .collect();
+        assert_eq!(
+            consts,
+            [
+                SynthesizeViewResponse::STATUS_OK,
+                SynthesizeViewResponse::STATUS_INVALID_REQUEST,
+                SynthesizeViewResponse::STATUS_FAILED
+            ]
+        );
+        let r = SynthesizeViewRequest {
+            time: 1.5,
+            width: 8,
+            height: 4,
+            sources: vec![SynthesisSource::default(); 2],
+            ..Default::default()
+        };
+        assert_eq!(SynthesizeViewRequest::decode(&r.encode()).unwrap(), r);
+        let a = SynthesizeViewResponse {
+            status: SynthesizeViewResponse::STATUS_FAILED,
+            message: "out of memory".into(),
+            ..Default::default()
+        };
+        assert_eq!(SynthesizeViewResponse::decode(&a.encode()).unwrap(), a);
     }
 
     #[test]

@@ -23,6 +23,7 @@ pub mod recon;
 pub mod render;
 #[cfg(test)]
 mod render_tests;
+pub mod synth_msgs;
 
 pub use render::{
     fixed_time_map, parse_request, RenderCounts, RenderLimits, RenderServer, RenderView,

@@ -843,3 +843,40 @@ fn snapshots_are_published_on_their_cadence() {
     assert_eq!(cell.load().step, 0);
     assert!(cell.load().model.is_none());
 }
+
+/// A later frame adds the `later_frames_keep` fraction of its points farthest from the
+/// current means (SpacetimeGS's rule): of points lying exactly on existing means and the
+/// same points moved 5 cm along x, only moved ones become Gaussians.
+#[test]
+fn later_frames_add_their_points_farthest_from_the_means() {
+    let (mut e, _) = toy_engine(Appearance::Lite);
+    let opt = e.sets[0].opt.as_ref().unwrap();
+    let n = opt.model.len();
+    let means: Vec<DVec3> = opt
+        .model
+        .means
+        .chunks_exact(3)
+        .map(|m| DVec3::new(m[0] as f64, m[1] as f64, m[2] as f64))
+        .collect();
+    let point = |pos: DVec3| crate::train::init::TimedPoint {
+        pos,
+        rgb: [0.5; 3],
+        time: 1.0,
+    };
+    let shift = DVec3::new(0.05, 0.0, 0.0);
+    let on: Vec<_> = means.iter().map(|&m| point(m)).collect();
+    let moved: Vec<_> = means.iter().map(|&m| point(m + shift)).collect();
+    let mut late = toy_frame(1, 1.0, Appearance::Lite);
+    late.points[0].points = on.iter().chain(&moved).copied().collect();
+    let added = e.add_frame(late).unwrap().gaussians_added;
+    let keep = toy_config(Appearance::Lite).init.later_frames_keep;
+    assert_eq!(added, ((2 * n) as f32 * keep).round() as usize);
+    assert!(added > 0 && added <= n);
+    let opt = e.sets[0].opt.as_ref().unwrap();
+    for g in n..n + added {
+        let m = &opt.model.means[3 * g..3 * g + 3];
+        let p = DVec3::new(m[0] as f64, m[1] as f64, m[2] as f64);
+        let from_moved = moved.iter().any(|q| q.pos.distance(p) < 1e-6);
+        assert!(from_moved, "Gaussian {g} at {p} is not a moved point");
+    }
+}

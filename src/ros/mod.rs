@@ -10,8 +10,10 @@
 //! Network: a participant only uses the addresses in [`DdsConfig::interfaces`] (default
 //! loopback only, so a first run never sends discovery into the user's network).
 
+pub mod cyclone_service;
 pub mod params;
 pub mod render_topics;
+pub mod synth_client;
 pub mod wire;
 
 use std::net::IpAddr;

@@ -8,10 +8,10 @@
 //! inline QoS, so a reply larger than one datagram (≈ 65 KB on loopback, ≈ 1.4 KB on a
 //! 1500-MTU link: any rendered image) never arrives (notes/ros2.md, "Services measured
 //! here"). We serve the service's DDS topics ourselves instead, in the Cyclone DDS request
-//! mapping (`rmw_cyclonedds_cpp`): `rq/stitch4d/renderRequest` carries a 16-byte
-//! `{u64 writer guid, i64 sequence}` prefix before the request, echoed unchanged before
-//! the reply on `rr/stitch4d/renderReply`. No inline QoS, so large replies fragment like
-//! any topic sample. Peers on the Fast DDS default RMW (request id in inline QoS only)
+//! mapping (`rmw_cyclonedds_cpp`, [`cyclone_service`]): `rq/stitch4d/renderRequest`
+//! carries a 16-byte `{u64 writer guid, i64 sequence}` prefix before the request, echoed
+//! unchanged before the reply on `rr/stitch4d/renderReply`. No inline QoS, so large
+//! replies fragment like any topic sample. Peers on the Fast DDS default RMW (request id in inline QoS only)
 //! cannot be answered this way; that needs the RustDDS fix (not vendored yet).
 //!
 //! A malformed request (bytes our codec cannot decode) is logged with the decoder's field
@@ -24,13 +24,18 @@ use std::time::{Duration, Instant};
 
 use ros2_client::{Context, Node, Publisher, Subscription};
 
-use super::wire::{decode_body, RawBody, RawSeed, Wire, WireBytes};
+use super::cyclone_service::{
+    self, split_request, with_request_id, RequestId, ServiceEndpoints, ServiceTopics,
+};
+use super::wire::{decode_body, RawBody, RawSeed, Wire};
 use super::{
     reliable_qos, topic_name, type_name, RosError, RENDER_IMAGE_TOPIC, RENDER_REQUEST_TOPIC,
     RENDER_RESULT_TOPIC,
 };
 use crate::msgs::sensor_msgs::Image;
-use crate::msgs::stitch4d::{RenderRequest, RenderResult};
+use crate::msgs::stitch4d::{
+    RenderRequest, RenderResult, RenderServiceRequest, RenderServiceResponse,
+};
 use crate::msgs::RosMessage;
 use crate::nodes::{RenderCounts, RenderServer};
 use crate::splat::Backend;
@@ -43,28 +48,22 @@ pub struct RenderLoopCounts {
     pub malformed: AtomicU64,
 }
 
-/// DDS topics of the `/stitch4d/render` service (Cyclone mapping, see the module docs).
-pub const RENDER_SERVICE_REQUEST_DDS: &str = "rq/stitch4d/renderRequest";
-pub const RENDER_SERVICE_REPLY_DDS: &str = "rr/stitch4d/renderReply";
-/// DDS type names of the service halves.
-pub const RENDER_SERVICE_REQUEST_TYPE: &str = "stitch4d::srv::dds_::Render_Request_";
-pub const RENDER_SERVICE_RESPONSE_TYPE: &str = "stitch4d::srv::dds_::Render_Response_";
-/// Length of the Cyclone request-id prefix `{u64 guid, i64 seq}`.
-pub const CYCLONE_REQUEST_ID_LEN: usize = 16;
+/// The `/stitch4d/render` service (Cyclone mapping, see the module docs).
+pub const RENDER_SERVICE: &str = "/stitch4d/render";
+pub const RENDER_SERVICE_TYPE: &str = "stitch4d/srv/Render";
 
 struct Endpoints {
     requests: Subscription<RawBody>,
     results: Publisher<Wire<RenderResult>>,
     images: Publisher<Wire<Image>>,
-    service_requests: Subscription<RawBody>,
-    service_replies: Publisher<WireBytes>,
+    service: ServiceEndpoints,
 }
 
 /// Where a queued request's answer goes.
 enum Origin {
     Topic,
     /// The service: the request-id prefix to echo.
-    Service([u8; CYCLONE_REQUEST_ID_LEN]),
+    Service(RequestId),
 }
 
 fn endpoints(ctx: &Context, node: &mut Node) -> Result<Endpoints, RosError> {
@@ -97,22 +96,11 @@ fn endpoints(ctx: &Context, node: &mut Node) -> Result<Endpoints, RosError> {
             &qos,
         )
         .map_err(err(RENDER_IMAGE_TOPIC))?;
-    let dp = ctx.domain_participant();
-    let dds_qos: ros2_client::dds::rustdds::QosPolicies = (&qos).into();
-    let raw_topic = |name: &str, ty: &str| {
-        dp.create_topic(
-            name.to_string(),
-            ty.to_string(),
-            &dds_qos,
-            ros2_client::dds::rustdds::TopicKind::NoKey,
-        )
-        .map_err(|e| RosError::Create {
-            what: name.to_string(),
-            detail: format!("{e:?}"),
-        })
-    };
-    let srq_t = raw_topic(RENDER_SERVICE_REQUEST_DDS, RENDER_SERVICE_REQUEST_TYPE)?;
-    let srr_t = raw_topic(RENDER_SERVICE_REPLY_DDS, RENDER_SERVICE_RESPONSE_TYPE)?;
+    let service = cyclone_service::server(
+        ctx,
+        node,
+        &ServiceTopics::new(RENDER_SERVICE, RENDER_SERVICE_TYPE)?,
+    )?;
     Ok(Endpoints {
         requests: node
             .create_subscription(&req_t, None)
@@ -123,39 +111,8 @@ fn endpoints(ctx: &Context, node: &mut Node) -> Result<Endpoints, RosError> {
         images: node
             .create_publisher(&img_t, None)
             .map_err(err(RENDER_IMAGE_TOPIC))?,
-        service_requests: node
-            .create_subscription(&srq_t, None)
-            .map_err(err(RENDER_SERVICE_REQUEST_DDS))?,
-        service_replies: node
-            .create_publisher(&srr_t, None)
-            .map_err(err(RENDER_SERVICE_REPLY_DDS))?,
+        service,
     })
-}
-
-/// Splits a Cyclone-mapping service request into its id prefix and the request.
-pub fn parse_service_request(
-    body: &[u8],
-) -> Result<([u8; CYCLONE_REQUEST_ID_LEN], RenderRequest), String> {
-    let Some((id, rest)) = body.split_first_chunk::<CYCLONE_REQUEST_ID_LEN>() else {
-        return Err(format!(
-            "service request of {} bytes is shorter than its {CYCLONE_REQUEST_ID_LEN}-byte request id",
-            body.len()
-        ));
-    };
-    // The prefix is 16 bytes, a multiple of every CDR alignment, so the request decodes
-    // as if it started the body.
-    decode_body::<RenderRequest>(rest)
-        .map(|r| (*id, r))
-        .map_err(|e| e.to_string())
-}
-
-/// A Cyclone-mapping service reply: the echoed id prefix, then the result.
-pub fn service_reply(id: &[u8; CYCLONE_REQUEST_ID_LEN], result: &RenderResult) -> WireBytes {
-    let enc = result.encode();
-    let mut body = Vec::with_capacity(CYCLONE_REQUEST_ID_LEN + enc.len());
-    body.extend_from_slice(id);
-    body.extend_from_slice(enc.get(4..).unwrap_or_default());
-    WireBytes(body)
 }
 
 /// Publishes, retrying while the reliable writer's window is full (bounded: ~1 s).
@@ -196,9 +153,11 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
             let mut origins: std::collections::VecDeque<Origin> = Default::default();
             let answer = |origin: &Origin, r: RenderResult| match origin {
                 Origin::Topic => publish(&ep.results, r, RENDER_RESULT_TOPIC),
-                Origin::Service(id) => {
-                    publish_raw(&ep.service_replies, service_reply(id, &r), RENDER_SERVICE_REPLY_DDS)
-                }
+                Origin::Service(id) => publish_raw(
+                    &ep.service.writer,
+                    with_request_id(id, &RenderServiceResponse { result: r }),
+                    RENDER_SERVICE,
+                ),
             };
             while !stop.load(Ordering::Relaxed) {
                 let mut busy = false;
@@ -237,28 +196,34 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                     }
                 }
                 loop {
-                    match ep.service_requests.take_seed(RawSeed) {
+                    match ep.service.reader.take_seed(RawSeed) {
                         Ok(Some((raw, _info))) => {
                             busy = true;
-                            match parse_service_request(&raw.0) {
-                                Ok((id, req)) => match server.submit(req, Instant::now()) {
+                            match split_request::<RenderServiceRequest>(&raw.0) {
+                                Ok((id, req)) => match server.submit(req.request, Instant::now()) {
                                     Some(r) => {
                                         counts.failed.fetch_add(1, Ordering::Relaxed);
-                                        tracing::info!("service request {} refused: {}", r.id, r.message);
+                                        tracing::info!(
+                                            "service request {} refused: {}",
+                                            r.id,
+                                            r.message
+                                        );
                                         answer(&Origin::Service(id), r);
                                     }
                                     None => origins.push_back(Origin::Service(id)),
                                 },
                                 Err(e) => {
                                     counts.malformed.fetch_add(1, Ordering::Relaxed);
-                                    tracing::warn!("malformed {RENDER_SERVICE_REQUEST_DDS} sample ignored: {e}");
+                                    tracing::warn!(
+                                        "malformed {RENDER_SERVICE} request ignored: {e}"
+                                    );
                                 }
                             }
                         }
                         Ok(None) => break,
                         Err(e) => {
                             counts.malformed.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("unreadable {RENDER_SERVICE_REQUEST_DDS} sample ignored: {e:?}");
+                            tracing::warn!("unreadable {RENDER_SERVICE} request ignored: {e:?}");
                         }
                     }
                 }
@@ -301,12 +266,17 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msgs::stitch4d::{RenderServiceRequest, RenderServiceResponse};
+    use crate::msgs::RosMessage;
 
-    /// The Cyclone mapping's bytes: prefix + the service struct's body, which for these
-    /// one-field structs is the request's (result's) body.
+    /// The render service's halves are one-field structs: on the wire, after the request
+    /// id, exactly the request's (result's) body, as the Cyclone mapping sends them.
     #[test]
     fn service_request_and_reply_layout() {
+        let t = ServiceTopics::new(RENDER_SERVICE, RENDER_SERVICE_TYPE).unwrap();
+        assert_eq!(
+            (t.request_topic.as_str(), t.reply_topic.as_str()),
+            ("rq/stitch4d/renderRequest", "rr/stitch4d/renderReply")
+        );
         let req = RenderRequest {
             id: 3,
             width: 8,
@@ -314,30 +284,23 @@ mod tests {
             projection: RenderRequest::PROJECTION_EQUIRECTANGULAR,
             ..Default::default()
         };
-        let mut body = vec![7u8; CYCLONE_REQUEST_ID_LEN];
-        body.extend_from_slice(
-            &RenderServiceRequest {
-                request: req.clone(),
-            }
-            .encode()[4..],
-        );
-        let (id, got) = parse_service_request(&body).unwrap();
-        assert_eq!((id, got), ([7u8; CYCLONE_REQUEST_ID_LEN], req));
-        assert!(parse_service_request(&body[..10])
-            .unwrap_err()
-            .contains("shorter"));
-        assert!(parse_service_request(&body[..20]).is_err());
+        let mut body = vec![7u8; cyclone_service::REQUEST_ID_LEN];
+        body.extend_from_slice(&req.encode()[4..]);
+        let (id, got) = split_request::<RenderServiceRequest>(&body).unwrap();
+        assert_eq!((id, got.request), ([7u8; 16], req));
+        assert!(split_request::<RenderServiceRequest>(&body[..20]).is_err());
         let res = RenderResult {
             id: 3,
             message: "m".into(),
             ..Default::default()
         };
-        let reply = service_reply(&[9u8; CYCLONE_REQUEST_ID_LEN], &res);
-        assert_eq!(
-            &reply.0[..CYCLONE_REQUEST_ID_LEN],
-            &[9u8; CYCLONE_REQUEST_ID_LEN]
+        let reply = with_request_id(
+            &[9u8; 16],
+            &RenderServiceResponse {
+                result: res.clone(),
+            },
         );
-        let wrapped = RenderServiceResponse { result: res };
-        assert_eq!(&reply.0[CYCLONE_REQUEST_ID_LEN..], &wrapped.encode()[4..]);
+        assert_eq!(&reply.0[..16], &[9u8; 16]);
+        assert_eq!(&reply.0[16..], &res.encode()[4..]);
     }
 }
