@@ -9,6 +9,7 @@
 dds:
   domain_id: 0
   interfaces: ["127.0.0.1"]
+frames: dds                           # node frames over DDS; iceoryx2: shared memory (one host)
 profile: ci
 method: stitch4d
 cameras:

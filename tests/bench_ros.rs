@@ -63,13 +63,23 @@ fn bench_ros_times_renders_of_a_training_node_and_an_image_hop() {
         "{j:#}"
     );
     assert!(r["model_steps"][1].as_u64().unwrap() >= r["model_steps"][0].as_u64().unwrap());
-    let t = &j["transfer"];
-    assert_eq!(
-        (t["width"].as_u64(), t["height"].as_u64()),
-        (Some(64), Some(32))
+    let t = j["transfer"].as_array().unwrap();
+    let names: Vec<&str> = t.iter().map(|t| t["transport"].as_str().unwrap()).collect();
+    assert_eq!(names, ["dds", "iceoryx2"], "both hops, side by side");
+    for t in t {
+        assert_eq!(
+            (t["width"].as_u64(), t["height"].as_u64()),
+            (Some(64), Some(32))
+        );
+        assert_eq!(t["bytes"], 64 * 32 * 3);
+        assert_eq!(t["frames"], 3);
+        assert_eq!(t["lost"], 0, "{j:#}");
+        assert!(t["per_frame"]["p50_ms"].as_f64().unwrap() > 0.0);
+    }
+    let ratio = j["dds_over_iceoryx2_p50"].as_f64().unwrap();
+    let p50 = |i: usize| t[i]["per_frame"]["p50_ms"].as_f64().unwrap();
+    assert!(
+        (ratio - p50(0) / p50(1)).abs() < 1e-9 * ratio.max(1.0),
+        "{j:#}"
     );
-    assert_eq!(t["bytes"], 64 * 32 * 3);
-    assert_eq!(t["lost"], 0, "{j:#}");
-    assert!(t["per_frame"]["p50_ms"].as_f64().unwrap() > 0.0);
-    assert!(j["iceoryx2"].is_null(), "not implemented, and says so");
 }

@@ -493,3 +493,40 @@ fn peer_bridges_come_from_a_remote_synthesis_service() {
         "{logs}"
     );
 }
+
+/// Node frames through shared memory: the suite of `launch_configs/two_cameras.yaml` with
+/// `frames: iceoryx2` (a prefix of this test's own) passes camera frames and frame sets
+/// over iceoryx2 instead of DDS; the replayed bag's 10 sets all reach the model and the
+/// renders show the scene.
+#[test]
+fn peer_frames_travel_over_iceoryx2_between_the_suites_nodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = format!("stitch4d_test_{}", std::process::id());
+    let cfg = dir.path().join("shm.yaml");
+    let two = std::fs::read_to_string(repo().join("launch_configs/two_cameras.yaml")).unwrap();
+    let shm = two.replace(
+        "frames: dds ",
+        &format!("shm_prefix: {prefix}\nframes: iceoryx2 "),
+    );
+    assert_ne!(shm, two, "two_cameras.yaml names its frame transport");
+    std::fs::write(&cfg, shm).unwrap();
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let logs = replay_into_suite_and_score(
+        cfg.to_str().unwrap(),
+        &bag,
+        "--topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose",
+        0,
+        "bag over iceoryx2",
+        &[],
+    );
+    for what in ["camera_frames", "frame_sets"] {
+        assert!(
+            logs.contains(&format!("iceoryx2 {prefix}/stitch4d/{what}")),
+            "{what}: {logs}"
+        );
+    }
+    assert!(
+        logs.contains("bridge stopped: 10 frame sets published"),
+        "{logs}"
+    );
+}

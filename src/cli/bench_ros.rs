@@ -1,6 +1,7 @@
 //! `stitch4d bench-ros`: what the ROS graph costs a user of the suite: the render round
 //! trip over DDS while the reconstruction node trains, and the per-frame cost of moving a
-//! camera-sized image between two DDS participants; checked here, not by a timed test.
+//! camera-sized image between two nodes over DDS and over iceoryx2 shared memory, side by
+//! side; checked here, not by a timed test.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -17,6 +18,7 @@ use crate::msgs::geometry_msgs::Pose as PoseMsg;
 use crate::msgs::sensor_msgs::Image;
 use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::{RenderRequest, RenderResult};
+use crate::ros::shm::{FramePublisher, FrameSubscription, FramesArgs, FramesTransport};
 use crate::ros::{self, wire::Wire};
 
 /// Time the render service over DDS with training running, and DDS image transfer.
@@ -28,9 +30,10 @@ use crate::ros::{self, wire::Wire};
 /// /stitch4d/render_request and times each until its /stitch4d/render_result arrives
 /// (round trip), next to the node's own arrival-to-rendered time. Then, in this process,
 /// sends --transfer-frames sensor_msgs/Image of --transfer-width × width/2 rgb8 from one
-/// DDS participant to another, reliable, one at a time (the per-frame cost of an image
-/// hop between nodes). Prints a table or JSON. The target is a round-trip p50 ≤ 50 ms.
-/// iceoryx2 is not implemented (DDS only).
+/// node to another, one at a time, first over DDS (two participants, reliable), then over
+/// iceoryx2 shared memory (`frames: iceoryx2`): the per-frame cost of an image hop between
+/// nodes, encoding and decoding included, both measured in the same run. Prints a table
+/// or JSON. The target is a round-trip p50 ≤ 50 ms.
 ///
 /// DDS stays on 127.0.0.1 unless --interface says otherwise; run it in a network
 /// namespace of its own to keep it apart from other DDS traffic:
@@ -115,6 +118,8 @@ struct RenderBench {
 
 #[derive(Serialize, Debug)]
 struct TransferBench {
+    /// `dds` or `iceoryx2`.
+    transport: String,
     width: u32,
     height: u32,
     bytes: usize,
@@ -130,8 +135,10 @@ struct RosBench {
     profile: String,
     threads: usize,
     render: RenderBench,
-    transfer: Option<TransferBench>,
-    iceoryx2: Option<()>,
+    /// The image hop over DDS, then over iceoryx2 (empty with --transfer-frames 0).
+    transfer: Vec<TransferBench>,
+    /// p50 per-frame cost over DDS ÷ over iceoryx2 (how much cheaper shared memory is).
+    dds_over_iceoryx2_p50: Option<f64>,
 }
 
 /// The reconstruction node child, stopped like a launched suite's nodes
@@ -356,9 +363,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         target_met: !ok.is_empty() && round.p50_ms <= 50.0,
     };
     let transfer = if a.transfer_frames > 0 {
-        Some(transfer_bench(&a)?)
+        vec![
+            transfer_bench(&a, FramesTransport::Dds)?,
+            transfer_bench(&a, FramesTransport::Iceoryx2)?,
+        ]
     } else {
-        None
+        vec![]
+    };
+    let dds_over_iceoryx2_p50 = match transfer.as_slice() {
+        [d, i] if i.per_frame.p50_ms > 0.0 => Some(d.per_frame.p50_ms / i.per_frame.p50_ms),
+        _ => None,
     };
     let b = RosBench {
         bag: a.bag.display().to_string(),
@@ -366,7 +380,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         threads: rayon::current_num_threads(),
         render,
         transfer,
-        iceoryx2: None,
+        dds_over_iceoryx2_p50,
     };
     if a.json {
         println!("{}", serde_json::to_string(&b)?);
@@ -405,34 +419,50 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         r.model_steps.1,
         if r.target_met { "met" } else { "MISSED" }
     );
-    if let Some(t) = &b.transfer {
+    if let Some(t) = b.transfer.first() {
         println!(
-            "DDS transfer, sensor_msgs/Image {}×{} rgb8 ({} KB), reliable, one at a time: p50 {:.1} ms, p99 {:.1} ms, {:.0} MB/s, {} of {} lost",
+            "image hop between two nodes, sensor_msgs/Image {}×{} rgb8 ({} KB), one at a time, encode + send + receive + decode:",
             t.width,
             t.height,
-            t.bytes / 1024,
-            t.per_frame.p50_ms,
-            t.per_frame.p99_ms,
-            t.mb_per_s,
-            t.lost,
-            t.frames
+            t.bytes / 1024
+        );
+        println!(
+            "{:<34} {:>8} {:>8} {:>8} {:>8} {:>7}",
+            "", "p50 ms", "p99 ms", "max ms", "MB/s", "lost"
         );
     }
-    println!("iceoryx2: not implemented (DDS only)");
+    for t in &b.transfer {
+        println!(
+            "{:<34} {:>8.2} {:>8.2} {:>8.2} {:>8.0} {:>7}",
+            t.transport,
+            t.per_frame.p50_ms,
+            t.per_frame.p99_ms,
+            t.per_frame.max_ms,
+            t.mb_per_s,
+            t.lost
+        );
+    }
+    if let Some(r) = b.dds_over_iceoryx2_p50 {
+        println!("per-frame p50: DDS / iceoryx2 = {r:.1}×");
+    }
     Ok(())
 }
 
-/// One image at a time from one participant to another (both in this process, so the
-/// bytes still go through RustDDS and the loopback UDP path, as between two nodes).
-fn transfer_bench(a: &Args) -> anyhow::Result<TransferBench> {
+/// One image at a time from one node to another, both in this process: over DDS the
+/// bytes still go through RustDDS and the loopback UDP path, over iceoryx2 through a
+/// shared-memory segment, as between two processes.
+fn transfer_bench(a: &Args, transport: FramesTransport) -> anyhow::Result<TransferBench> {
     let cfg = a.dds.config();
     let (ctx_a, ctx_b) = (ros::context(&cfg)?, ros::context(&cfg)?);
     let mut na = ros::node(&ctx_a, "bench_ros_tx")?;
     let mut nb = ros::node(&ctx_b, "bench_ros_rx")?;
     let topic = "/stitch4d/bench/image";
-    let qos = ros::reliable_qos(4);
-    let tx = ros::publisher::<Image>(&mut na, topic, &qos)?;
-    let rx = ros::subscription::<Image>(&mut nb, topic, &qos)?;
+    let frames = FramesArgs {
+        frames: transport,
+        shm_prefix: format!("stitch4d_bench_{}", std::process::id()),
+    };
+    let tx = FramePublisher::<Image>::new(&mut na, &frames, topic, 4)?;
+    let rx = FrameSubscription::new::<Image>(&mut nb, &frames, topic, 4)?;
     let (w, h) = (a.transfer_width, a.transfer_width / 2);
     let img = |k: u32| Image {
         header: Header {
@@ -451,30 +481,31 @@ fn transfer_bench(a: &Args) -> anyhow::Result<TransferBench> {
     let t0 = Instant::now();
     'matched: loop {
         if t0.elapsed() > Duration::from_secs(30) {
-            anyhow::bail!("the transfer case's participants did not match within 30 s");
+            anyhow::bail!("the transfer case's nodes did not match within 30 s");
         }
-        tx.publish(Wire(img(u32::MAX)))
+        tx.publish(img(u32::MAX))
             .map_err(|e| anyhow::anyhow!("publishing: {e}"))?;
         let t = Instant::now();
         while t.elapsed() < Duration::from_millis(500) {
-            if !ros::take_all::<Image>(&rx, topic, &malformed).is_empty() {
+            if !rx.take_all::<Image>(topic, &malformed).is_empty() {
                 break 'matched;
             }
             std::thread::sleep(Duration::from_millis(2));
         }
     }
     std::thread::sleep(Duration::from_millis(200));
-    let _ = ros::take_all::<Image>(&rx, topic, &malformed);
+    let _ = rx.take_all::<Image>(topic, &malformed);
     let mut times = Vec::new();
     let mut lost = 0;
     for k in 0..a.transfer_frames as u32 {
         let m = img(k);
         let t = Instant::now();
-        tx.publish(Wire(m))
+        tx.publish(m)
             .map_err(|e| anyhow::anyhow!("publishing: {e}"))?;
         let mut arrived = false;
         while t.elapsed() < Duration::from_secs(5) && !arrived {
-            arrived = ros::take_all::<Image>(&rx, topic, &malformed)
+            arrived = rx
+                .take_all::<Image>(topic, &malformed)
                 .iter()
                 .any(|i| i.header.stamp == Time::from_nanos(k as u64));
             if !arrived {
@@ -490,6 +521,7 @@ fn transfer_bench(a: &Args) -> anyhow::Result<TransferBench> {
     let bytes = (3 * w * h) as usize;
     let per_frame = spread(times);
     Ok(TransferBench {
+        transport: crate::launch::value_name(&transport),
         width: w,
         height: h,
         bytes,

@@ -9,7 +9,7 @@ use crate::method::{MethodConfig, MethodKind, Profile};
 use crate::msgs::stitch4d::{CameraFrame as CameraFrameMsg, FrameSet as FrameSetMsg};
 use crate::nodes::bridge::{BridgeStage, BridgeStageConfig, StageEvent};
 use crate::nodes::frame_msgs::{camera_frame_from_msg, frame_set_msg};
-use crate::ros::{self, wire::Wire};
+use crate::ros;
 use crate::sync::SyncConfig;
 
 /// The bridge node: synchronises the ingest nodes' frames (stitch4d/msg/CameraFrame on
@@ -70,6 +70,8 @@ pub struct Args {
     pub duration: Option<f64>,
     #[command(flatten)]
     pub dds: DdsArgs,
+    #[command(flatten)]
+    pub frames: ros::shm::FramesArgs,
 }
 
 /// Where a bridge node's bridge panoramas come from.
@@ -148,18 +150,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     )?;
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
-    let frames = ros::subscription::<CameraFrameMsg>(
+    let frames = ros::shm::FrameSubscription::new::<CameraFrameMsg>(
         &mut node,
+        &a.frames,
         ros::CAMERA_FRAMES_TOPIC,
-        &ros::reliable_qos(64),
+        64,
     )?;
-    let out =
-        ros::publisher::<FrameSetMsg>(&mut node, ros::FRAME_SETS_TOPIC, &ros::reliable_qos(16))?;
+    let out = ros::shm::FramePublisher::<FrameSetMsg>::new(
+        &mut node,
+        &a.frames,
+        ros::FRAME_SETS_TOPIC,
+        16,
+    )?;
     tracing::info!(
         "synchronising {:?} from {} → {}",
         a.cameras,
-        ros::CAMERA_FRAMES_TOPIC,
-        ros::FRAME_SETS_TOPIC
+        ros::shm::describe(&a.frames, ros::CAMERA_FRAMES_TOPIC),
+        ros::shm::describe(&a.frames, ros::FRAME_SETS_TOPIC)
     );
     let malformed = AtomicU64::new(0);
     let (mut published, mut refused, t0) = (0u64, 0u64, Instant::now());
@@ -169,8 +176,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         // Frames that waited while a set was prepared come in a burst, camera by camera;
         // handed to the policy in stamp order, as they were captured, so no camera's
         // queue overflows with frames the others have too.
-        let mut batch =
-            ros::take_all::<CameraFrameMsg>(&frames, ros::CAMERA_FRAMES_TOPIC, &malformed);
+        let mut batch = frames.take_all::<CameraFrameMsg>(ros::CAMERA_FRAMES_TOPIC, &malformed);
         batch.sort_by_key(|m| (m.header.stamp.to_nanos(), m.camera));
         for msg in batch {
             let frame = match camera_frame_from_msg(&msg) {
@@ -238,14 +244,14 @@ fn publish_sets(
     events: Vec<StageEvent>,
     stage: &BridgeStage,
     cameras: &[String],
-    out: &ros2_client::Publisher<Wire<FrameSetMsg>>,
+    out: &ros::shm::FramePublisher<FrameSetMsg>,
 ) -> u64 {
     let mut published = 0;
     for ev in events {
         let StageEvent::Set(set) = ev else { continue };
         let plan = stage.plan().map_or(&[][..], |p| &p.bridges);
         match frame_set_msg(&set, cameras, plan) {
-            Ok(m) => match out.publish(Wire(m)) {
+            Ok(m) => match out.publish(m) {
                 Ok(()) => published += 1,
                 Err(e) => tracing::warn!("frame set {} not published: {e}", set.index),
             },

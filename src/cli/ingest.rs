@@ -14,7 +14,7 @@ use crate::msgs::stitch4d::CameraFrame as CameraFrameMsg;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::nodes::frame_msgs::camera_frame_msg;
 use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig, MAX_WAITING_FOR_POSE};
-use crate::ros::{self, wire::Wire};
+use crate::ros;
 use crate::tf::StaticTree;
 
 /// One camera's ingest node: subscribes to the camera's image stream (best effort, as
@@ -68,6 +68,8 @@ pub struct Args {
     pub duration: Option<f64>,
     #[command(flatten)]
     pub dds: DdsArgs,
+    #[command(flatten)]
+    pub frames: ros::shm::FramesArgs,
 }
 
 /// A received image of either kind.
@@ -123,10 +125,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         None => None,
     };
     let mut tree = StaticTree::default();
-    let out = ros::publisher::<CameraFrameMsg>(
+    let out = ros::shm::FramePublisher::<CameraFrameMsg>::new(
         &mut node,
+        &a.frames,
         ros::CAMERA_FRAMES_TOPIC,
-        &ros::reliable_qos(16),
+        16,
     )?;
     let mut ingest = CameraIngest::new(IngestConfig {
         name: a.name.clone(),
@@ -139,7 +142,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.name,
         a.index,
         a.image_topic,
-        ros::CAMERA_FRAMES_TOPIC
+        ros::shm::describe(&a.frames, ros::CAMERA_FRAMES_TOPIC)
     );
     let malformed = AtomicU64::new(0);
     let (mut published, t0) = (0u64, Instant::now());
@@ -151,7 +154,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let publish = |frames: Vec<CameraFrame>, published: &mut u64| {
         for f in frames {
             match camera_frame_msg(&f, &a.name) {
-                Ok(m) => match out.publish(Wire(m)) {
+                Ok(m) => match out.publish(m) {
                     Ok(()) => *published += 1,
                     Err(e) => tracing::warn!("frame at {} ns not published: {e}", f.stamp_ns),
                 },

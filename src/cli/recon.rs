@@ -83,6 +83,8 @@ pub struct Args {
     pub snapshot_every: u64,
     #[command(flatten)]
     pub dds: DdsArgs,
+    #[command(flatten)]
+    pub frames: ros::shm::FramesArgs,
     /// Checkpoint file: resumed from when it exists (its engine settings win), written
     /// every --checkpoint-every seconds and on stop. A file that does not load is an
     /// error, never overwritten.
@@ -144,12 +146,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 .cameras
                 .context("without BAG, --cameras N says how many cameras the rig has")?;
             let trainer = Trainer::new(n, None, 10.0, &cfg, TimeMapCell::default(), a.time_unit)?;
-            let sub = ros::subscription::<FrameSetMsg>(
+            let sub = ros::shm::FrameSubscription::new::<FrameSetMsg>(
                 &mut node,
+                &a.frames,
                 ros::FRAME_SETS_TOPIC,
-                &ros::reliable_qos(16),
+                16,
             )?;
-            tracing::info!("waiting for frame sets on {}", ros::FRAME_SETS_TOPIC);
+            tracing::info!(
+                "waiting for frame sets on {}",
+                ros::shm::describe(&a.frames, ros::FRAME_SETS_TOPIC)
+            );
             (render_side(&trainer), Source::Graph(trainer, sub))
         }
     };
@@ -220,7 +226,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut last_status = Instant::now() - Duration::from_secs(2);
     while !stop.load(Ordering::Relaxed) {
         if let (Some(sub), Some(tx)) = (&graph_sub, &graph_tx) {
-            for msg in ros::take_all::<FrameSetMsg>(sub, ros::FRAME_SETS_TOPIC, &malformed_sets) {
+            for msg in sub.take_all::<FrameSetMsg>(ros::FRAME_SETS_TOPIC, &malformed_sets) {
                 match frame_set_from_msg(&msg) {
                     Ok(set) => {
                         if tx.try_send(set).is_err() {
@@ -315,10 +321,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
 #[allow(clippy::large_enum_variant)]
 enum Source {
     Bag(BagFeed),
-    Graph(
-        Trainer,
-        ros2_client::Subscription<crate::ros::wire::RawBody>,
-    ),
+    Graph(Trainer, crate::ros::shm::FrameSubscription),
 }
 
 /// The status as one `diagnostic_msgs/DiagnosticStatus` (`stitch4d/recon`): OK while

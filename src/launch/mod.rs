@@ -25,6 +25,14 @@ pub struct LaunchConfig {
     /// DDS domain and interfaces for every node (default: domain 0, 127.0.0.1 only).
     #[serde(default)]
     pub dds: DdsConfig,
+    /// How node frames travel between ingest, bridge and reconstruction nodes (default
+    /// `dds`; `iceoryx2`: shared memory, every node on this host).
+    #[serde(default)]
+    pub frames: crate::ros::shm::FramesTransport,
+    /// iceoryx2 service-name prefix (default `stitch4d`): suites on one host with
+    /// different prefixes keep their frames apart.
+    #[serde(default = "default_shm_prefix")]
+    pub shm_prefix: String,
     /// Size preset of the method's settings (default `ci`).
     #[serde(default = "default_profile")]
     pub profile: Profile,
@@ -91,6 +99,10 @@ fn default_checkpoints() -> Vec<f64> {
 }
 fn default_demo_out() -> PathBuf {
     PathBuf::from("out/demo")
+}
+
+fn default_shm_prefix() -> String {
+    "stitch4d".into()
 }
 
 fn default_profile() -> Profile {
@@ -287,6 +299,17 @@ impl LaunchConfig {
         };
         pos("bridge.max_interval_ms", self.bridge.max_interval_ms)?;
         pos("bridge.silence_timeout_ms", self.bridge.silence_timeout_ms)?;
+        if self.shm_prefix.is_empty()
+            || !self
+                .shm_prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return Err(format!(
+                "shm_prefix {:?}: use letters, digits, '_' and '-'",
+                self.shm_prefix
+            ));
+        }
         pos("bridge.synth_timeout_s", self.bridge.synth_timeout_s)?;
         pos("bridge.synth_retry_s", self.bridge.synth_retry_s)?;
         crate::ros::cyclone_service::ServiceTopics::new(
@@ -352,6 +375,13 @@ impl LaunchConfig {
         if let Some(p) = &self.limits {
             dds.extend(["--limits".to_string(), p.display().to_string()]);
         }
+        // settings of the nodes that pass frames
+        let frames = [
+            "--frames".to_string(),
+            value_name(&self.frames),
+            "--shm-prefix".into(),
+            self.shm_prefix.clone(),
+        ];
         let mut out = Vec::new();
         for (i, c) in self.cameras.iter().enumerate() {
             let mut args = vec![
@@ -382,6 +412,7 @@ impl LaunchConfig {
                 args.extend(["--pose".to_string(), s.join(",")]);
             }
             args.extend(dds.iter().cloned());
+            args.extend(frames.iter().cloned());
             out.push(NodeSpec {
                 name: format!("ingest {}", c.name),
                 args,
@@ -417,6 +448,7 @@ impl LaunchConfig {
             args.extend(["--camera-height".to_string(), h.to_string()]);
         }
         args.extend(dds.iter().cloned());
+        args.extend(frames.iter().cloned());
         out.push(NodeSpec {
             name: "bridge".into(),
             args,
@@ -445,6 +477,7 @@ impl LaunchConfig {
             args.extend(["--checkpoint".to_string(), c.display().to_string()]);
         }
         args.extend(dds.iter().cloned());
+        args.extend(frames.iter().cloned());
         out.push(NodeSpec {
             name: "recon".into(),
             args,
@@ -681,10 +714,9 @@ bridge:
             a(3)
         );
         for n in &nodes {
-            assert!(n
-                .args
-                .join(" ")
-                .ends_with("--domain-id 0 --interface 127.0.0.1"));
+            assert!(n.args.join(" ").ends_with(
+                "--domain-id 0 --interface 127.0.0.1 --frames dds --shm-prefix stitch4d"
+            ));
         }
         // every args list parses with the subcommand's own parser
         for n in &nodes {
@@ -904,6 +936,25 @@ bridge:
             ),
             "unknown variant `seva`",
         );
+        bad(&format!("{TWO}frames: udp\n"), "unknown variant `udp`");
+        bad(
+            &format!("{TWO}frames: iceoryx2\nshm_prefix: 'a b'\n"),
+            "shm_prefix",
+        );
+        // the frame transport reaches exactly the nodes that pass frames
+        let cfg: LaunchConfig =
+            serde_yaml::from_str(&format!("{TWO}frames: iceoryx2\nshm_prefix: suite_b\n")).unwrap();
+        cfg.validate().unwrap();
+        for n in cfg.nodes() {
+            assert!(
+                n.args
+                    .join(" ")
+                    .contains("--frames iceoryx2 --shm-prefix suite_b"),
+                "{}: {:?}",
+                n.name,
+                n.args
+            );
+        }
         // a good remote section reaches the bridge node's command line
         let cfg: LaunchConfig =
             serde_yaml::from_str(&synth("synth_service: /gpu1/synthesize_view")).unwrap();

@@ -261,7 +261,10 @@ fn two_camera_rig() -> Rig {
 /// δ < max_offset, one orientation, the term's size; no boundary, no pair.
 #[test]
 fn inter_pairs_straddle_the_boundary_symmetrically() {
-    let rig = two_camera_rig();
+    let mut rig = two_camera_rig();
+    // the second camera turned: the pair's orientation is between the two
+    let p1 = rig.camera_poses[1].translation;
+    rig.camera_poses[1] = Pose::look_along(p1, DVec3::new(1.0, 1.0, 0.0));
     let bound = rig.bounds[0];
     let term = InterTerm {
         weight: 1.0,
@@ -272,8 +275,27 @@ fn inter_pairs_straddle_the_boundary_symmetrically() {
         fov_deg: 90.0,
     };
     let mut rng = crate::util::Rng::new(5);
+    // the pair looks along one of the 20 centre directions of the view set, turned by the
+    // two cameras' mean orientation
+    let mid = rig.camera_poses[0]
+        .rotation
+        .slerp(rig.camera_poses[1].rotation, 0.5)
+        .normalize();
+    let centres: Vec<glam::DQuat> = view_set(&ViewSetParams::default())
+        .iter()
+        .filter(|v| v.kind == ViewKind::Centre)
+        .map(|v| mid * v.rotation)
+        .collect();
+    assert_eq!(centres.len(), 20);
     for _ in 0..20 {
         let (c1, c2, d) = inter_pair(&rig, &term, &mut rng).unwrap();
+        assert!(
+            centres
+                .iter()
+                .any(|r| r.dot(c1.pose.rotation).abs() > 1.0 - 1e-12),
+            "not a centre direction: {:?}",
+            c1.pose.rotation
+        );
         assert!((0.0..1.0).contains(&d), "δ {d}");
         let (p1, p2) = (c1.centre(), c2.centre());
         assert!(((p1 + p2) * 0.5 - bound.midpoint).length() < 1e-9);
