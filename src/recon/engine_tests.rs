@@ -902,3 +902,126 @@ fn later_frames_add_their_points_farthest_from_the_means() {
         assert!(from_moved, "Gaussian {g} at {p} is not a moved point");
     }
 }
+
+/// A batch is a mean over its draws: with one view in the pool every draw is that view,
+/// so the step loss is the same for batches of 1, 2 and 4, and the densification
+/// statistics see b views with the same per-view gradient norm (the batch's 1/b on the
+/// upstream gradient undone for the norms).
+#[test]
+fn a_batch_is_a_mean_over_its_draws() {
+    let mut frame = toy_frame(0, 0.5, Appearance::Lite);
+    frame.observations.truncate(1);
+    let run = |b: usize| {
+        let mut cfg = toy_config(Appearance::Lite);
+        cfg.batch_size = b;
+        let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+        e.add_frame(frame.clone()).unwrap();
+        let r = e.step().unwrap();
+        let s = &e.sets[0].opt.as_ref().unwrap().densifier.stats;
+        (r.loss, s.grad_accum.clone(), s.count.clone())
+    };
+    let (l1, g1, c1) = run(1);
+    assert!(l1 > 0.0 && c1.contains(&1));
+    for b in [2usize, 4] {
+        let (l, g, c) = run(b);
+        assert!((l - l1).abs() <= 1e-12 * l1, "batch {b}: loss {l} vs {l1}");
+        for i in 0..g1.len() {
+            assert_eq!(c[i], b as u32 * c1[i], "batch {b}, Gaussian {i}");
+            let want = b as f32 * g1[i];
+            assert!(
+                (g[i] - want).abs() <= 1e-5 * want.abs().max(1e-12),
+                "batch {b}, Gaussian {i}: {} vs {want}",
+                g[i]
+            );
+        }
+    }
+}
+
+/// The L_inter term enters the step with weight w·γ(δ) and adds to the step loss: halving
+/// w halves it exactly, τ → 0 (γ = 0 at any δ > 0) silences it, and the step loss is the
+/// reconstruction loss plus it (the same first draw without the term).
+#[test]
+fn the_inter_term_is_weighted_by_gamma_and_added_to_the_loss() {
+    let first_step = |weight: f64, tau_m: f64| {
+        let mut cfg = toy_config(Appearance::Lite);
+        cfg.losses.push(LossTerm::Inter(InterTerm {
+            weight,
+            tau_m,
+            max_offset_m: 1.0,
+            every: 1,
+            view_size: 16,
+            fov_deg: 90.0,
+        }));
+        let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+        e.set_rig(two_camera_rig());
+        e.add_frame(toy_frame(0, 0.5, Appearance::Lite)).unwrap();
+        e.step().unwrap()
+    };
+    let full = first_step(1.0, 1.0);
+    let half = first_step(0.5, 1.0);
+    let none = first_step(0.0, 1.0);
+    let silent = first_step(1.0, 1e-6);
+    assert!(full.inter > 0.0, "{full:?}");
+    assert!(
+        (half.inter - 0.5 * full.inter).abs() <= 1e-12 * full.inter,
+        "{} vs {}",
+        half.inter,
+        full.inter
+    );
+    assert_eq!(silent.inter, 0.0, "γ(δ, τ → 0) = 0: {silent:?}");
+    assert_eq!(none.inter, 0.0);
+    assert!(
+        (full.loss - (none.loss + full.inter)).abs() <= 1e-12 * full.loss,
+        "{} vs {} + {}",
+        full.loss,
+        none.loss,
+        full.inter
+    );
+}
+
+/// The densifier is stepped with the engine's step count after the step: the first
+/// refinement (every 40 after start 40) happens in step 80, which resets the statistics,
+/// not in step 79 or 81.
+#[test]
+fn densification_runs_on_the_engines_step_count() {
+    let (mut e, _) = toy_engine(Appearance::Lite);
+    let counted = |e: &Engine<CpuBackend<f32>>| {
+        let s = &e.sets[0].opt.as_ref().unwrap().densifier.stats;
+        s.count.iter().map(|&c| c as u64).sum::<u64>()
+    };
+    for _ in 0..79 {
+        e.step().unwrap();
+    }
+    assert!(counted(&e) > 0, "statistics accumulate before the round");
+    e.step().unwrap();
+    assert_eq!(e.steps(), 80);
+    assert_eq!(counted(&e), 0, "the round in step 80 reset them");
+    e.step().unwrap();
+    assert!(counted(&e) > 0);
+}
+
+/// A per-location model of Lite sets renders their union and can render the nearest set
+/// alone; Full sets (one decoder each) have no union.
+#[test]
+fn per_location_models_have_a_union_only_for_lite_sets() {
+    use crate::recon::{PerLocationModel, PerLocationRender, TrainedModel};
+    let (gt, cams) = toy_scene();
+    let far = DVec3::new(50.0, 0.0, 0.0);
+    let lite = PerLocationModel::new(vec![(DVec3::ZERO, gt.clone()), (far, gt.clone())]).unwrap();
+    assert!(lite.has_union());
+    let m = TrainedModel::PerLocation(lite);
+    let mut backend = CpuBackend::<f32>::new();
+    let near = m
+        .render_as(&mut backend, &cams[0], 0.5, PerLocationRender::Nearest)
+        .unwrap();
+    let mut alone = CpuBackend::<f32>::new();
+    let opts = RenderOptions::default();
+    let want = alone
+        .forward(&gt, &cams[0], 0.5, &opts)
+        .unwrap()
+        .color_image();
+    assert_eq!(near.data, want.data, "the nearest set alone");
+    let full = |_| Gaussians::new(Appearance::Full, false);
+    let f = PerLocationModel::new(vec![(DVec3::ZERO, full(0)), (far, full(1))]).unwrap();
+    assert!(!f.has_union());
+}

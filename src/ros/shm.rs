@@ -19,7 +19,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use iceoryx2::prelude::{ipc, AllocationStrategy, NodeBuilder, ServiceName};
+use iceoryx2::prelude::{ipc, AllocationStrategy, NodeBuilder, ServiceName, SignalHandlingMode};
 use ros2_client::{Node, Publisher, Subscription};
 
 use super::wire::{RawBody, Wire};
@@ -110,8 +110,12 @@ fn open_service(
         .map_err(|e| shm_err(topic)(format!("{e:?}")))
 }
 
+/// An iceoryx2 node that leaves signals alone: the nodes stop on SIGINT/SIGTERM through
+/// their own handlers (`cli::recon::install_stop_signals`), which iceoryx2's default
+/// termination handler would replace.
 fn shm_node() -> Result<iceoryx2::node::Node<ipc::Service>, RosError> {
     NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| shm_err("node")(format!("{e:?} (iceoryx2 needs a writable /dev/shm)")))
 }
