@@ -19,7 +19,8 @@ fn header(stamp_ns: i64, frame_id: &str) -> Header {
     Header::new(stamp_ns.max(0) as u64, frame_id)
 }
 
-fn enc(
+/// Names what failed to encode.
+pub(super) fn enc(
     what: &str,
     r: Result<Image, crate::msgs::convert::ImageDecodeError>,
 ) -> Result<Image, String> {
@@ -27,7 +28,7 @@ fn enc(
 }
 
 /// Decodes `img` and checks its encoding family and channel count.
-fn dec(what: &str, img: &Image, encodings: &[&str]) -> Result<ImageF32, String> {
+pub(super) fn dec(what: &str, img: &Image, encodings: &[&str]) -> Result<ImageF32, String> {
     if !encodings.contains(&img.encoding.as_str()) {
         return Err(format!(
             "{what}: encoding {:?}, expected {}",

@@ -3,10 +3,11 @@
 //! remote view model and what it accepts back. Decoding checks what a peer could get wrong
 //! (status, encodings, sizes, confidences outside [0, 1], poses) and names it.
 
+use super::frame_msgs::enc;
 use crate::bridge::{BridgeRequest, BridgeSource, BridgeView};
 use crate::geometry::Erp;
 use crate::img::ImageF32;
-use crate::msgs::convert::{float_image, image_to_f32, mask_image, rgb8_image};
+use crate::msgs::convert::{float_image, mask_image, rgb8_image};
 use crate::msgs::geometry_msgs::Pose as PoseMsg;
 use crate::msgs::sensor_msgs::Image;
 use crate::msgs::std_msgs::Header;
@@ -16,14 +17,7 @@ fn world() -> Header {
     Header::new(0, "world")
 }
 
-fn enc(
-    what: &str,
-    r: Result<Image, crate::msgs::convert::ImageDecodeError>,
-) -> Result<Image, String> {
-    r.map_err(|e| format!("{what}: {e}"))
-}
-
-/// Decodes `img` with one of `encodings`, of exactly `w`×`h`.
+/// Decodes `img` with one of `encodings` ([`super::frame_msgs`]'s rule), of exactly `w`×`h`.
 fn dec(
     what: &str,
     img: &Image,
@@ -31,14 +25,7 @@ fn dec(
     w: usize,
     h: usize,
 ) -> Result<ImageF32, String> {
-    if !encodings.contains(&img.encoding.as_str()) {
-        return Err(format!(
-            "{what}: encoding {:?}, expected {}",
-            img.encoding,
-            encodings.join(" or ")
-        ));
-    }
-    let out = image_to_f32(img).map_err(|e| format!("{what}: {e}"))?;
+    let out = super::frame_msgs::dec(what, img, encodings)?;
     if (out.width, out.height) != (w, h) {
         return Err(format!(
             "{what}: {}x{}, expected {w}x{h}",
