@@ -9,6 +9,7 @@
 //! the poles. Known limit: objects that never move during the window (vehicles queued at a
 //! signal) are background to any such method.
 
+use super::sliding_mode::{SlidingMode, SLIDING_MAX_FRAMES};
 use super::{check_size, IngestError};
 use crate::img::ImageF32;
 use rayon::prelude::*;
@@ -79,7 +80,7 @@ pub enum Background {
 /// pairwise-closeness masks are `u32`s); longer windows take the reference path.
 const FAST_MAX_FRAMES: usize = 32;
 /// Largest channel count of that path.
-const FAST_MAX_CHANNELS: usize = 4;
+pub(super) const FAST_MAX_CHANNELS: usize = 4;
 
 /// Per-pixel background of `frames[lo..hi]` (see `Background`). Rows run in parallel;
 /// each pixel works on fixed-size arrays: the channel medians by insertion sort, and for
@@ -88,7 +89,13 @@ const FAST_MAX_CHANNELS: usize = 4;
 /// ([`background_plain`], which the tests compare it with): the same medians, the same
 /// winner and tie-break, the same summation order. τ > 0 (checked by the callers), so
 /// every sample is near itself.
-fn background(frames: &[ImageF32], lo: usize, hi: usize, how: Background, tau: f32) -> ImageF32 {
+pub(super) fn background(
+    frames: &[ImageF32],
+    lo: usize,
+    hi: usize,
+    how: Background,
+    tau: f32,
+) -> ImageF32 {
     let f0 = &frames[lo];
     let (w, c, k) = (f0.width, f0.channels, hi - lo);
     if k > FAST_MAX_FRAMES || c > FAST_MAX_CHANNELS {
@@ -473,6 +480,9 @@ pub struct CausalMasks {
     params: DynamicMaskParams,
     window: usize,
     history: std::collections::VecDeque<ImageF32>,
+    /// The mode background kept up to date frame by frame (`None`: the median, or a
+    /// window longer than its masks, recomputed in full each frame).
+    sliding: Option<SlidingMode>,
     /// Frames received but not yet masked (only at the start).
     waiting: usize,
 }
@@ -496,6 +506,8 @@ impl CausalMasks {
             params,
             window,
             history: std::collections::VecDeque::with_capacity(window),
+            sliding: (params.background == Background::Mode && window <= SLIDING_MAX_FRAMES)
+                .then(|| SlidingMode::new(window, params.tau)),
             waiting: 0,
         })
     }
@@ -515,12 +527,17 @@ impl CausalMasks {
         }
         self.history.push_back(frame);
         self.waiting += 1;
-        if self.history.len() < 3 {
-            return Ok(Vec::new());
-        }
         let frames = self.history.make_contiguous();
         let n = frames.len();
-        let bg = background(frames, 0, n, self.params.background, self.params.tau);
+        let bg = match &mut self.sliding {
+            Some(s) => s.push(frames),
+            None => {
+                (n >= 3).then(|| background(frames, 0, n, self.params.background, self.params.tau))
+            }
+        };
+        let Some(bg) = bg else {
+            return Ok(Vec::new());
+        };
         let out = frames[n - self.waiting..]
             .iter()
             .map(|f| mask_against(f, &bg, &self.params))
@@ -712,11 +729,36 @@ mod tests {
             h: 512,
             b: (0..1024 * 512).map(|_| rng.f64() < 0.2).collect(),
         };
-        let rows: [(&str, f64, f64); 3] = [
+        // the ingest node's steady state: a full window, one new frame a call
+        let mut sliding = SlidingMode::new(9, 0.06);
+        let mut history: std::collections::VecDeque<ImageF32> = frames.iter().cloned().collect();
+        for n in 1..=9 {
+            sliding.push(&frames[..n]);
+        }
+        let mut next = 0;
+        let mut slide = || {
+            history.pop_front();
+            history.push_back(frames[next % 9].clone());
+            next += 1;
+            drop(sliding.push(history.make_contiguous()));
+        };
+        let bg = background(&frames, 0, 9, Background::Mode, 0.06);
+        let params = DynamicMaskParams::for_width(1024);
+        let rows: [(&str, f64, f64); 5] = [
             (
                 "mode background, 9 frames",
                 time(&mut || drop(background_plain(&frames, 0, 9, Background::Mode, 0.06))),
                 time(&mut || drop(background(&frames, 0, 9, Background::Mode, 0.06))),
+            ),
+            (
+                "its next frame: full / sliding",
+                time(&mut || drop(background(&frames, 0, 9, Background::Mode, 0.06))),
+                time(&mut slide),
+            ),
+            (
+                "threshold+open+dilate+blobs",
+                f64::NAN,
+                time(&mut || drop(mask_against(&frames[0], &bg, &params))),
             ),
             (
                 "opening r=2 (erode + dilate)",

@@ -8,6 +8,7 @@
 
 pub mod frame_check;
 pub mod masks;
+mod sliding_mode;
 #[cfg(test)]
 pub(crate) mod test_scene;
 
