@@ -441,18 +441,20 @@ pub fn dynamic_masks(
 /// blobs dropped (the one thresholding rule of [`dynamic_masks`] and [`CausalMasks`]).
 fn mask_against(f: &ImageF32, bg: &ImageF32, params: &DynamicMaskParams) -> ImageF32 {
     let (w, h, c) = (f.width, f.height, f.channels);
-    let mut bits = Bits {
-        w,
-        h,
-        b: (0..w * h)
-            .map(|p| {
-                (0..c)
-                    .map(|k| (f.data[p * c + k] - bg.data[p * c + k]).abs())
+    let mut b = vec![false; w * h];
+    b.par_chunks_mut(w)
+        .zip(f.data.par_chunks(w * c).zip(bg.data.par_chunks(w * c)))
+        .for_each(|(out, (fr, br))| {
+            for ((o, fp), bp) in out.iter_mut().zip(fr.chunks(c)).zip(br.chunks(c)) {
+                *o = fp
+                    .iter()
+                    .zip(bp)
+                    .map(|(a, b)| (a - b).abs())
                     .fold(0.0f32, f32::max)
-                    > params.tau
-            })
-            .collect(),
-    };
+                    > params.tau;
+            }
+        });
+    let mut bits = Bits { w, h, b };
     bits = morph(
         &morph(&bits, params.open_radius, false),
         params.open_radius,
@@ -460,7 +462,11 @@ fn mask_against(f: &ImageF32, bg: &ImageF32, params: &DynamicMaskParams) -> Imag
     );
     bits = morph(&bits, params.dilate_radius, true);
     remove_small_blobs(&mut bits, params.min_blob_px);
-    let data = bits.b.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+    let data = bits
+        .b
+        .par_iter()
+        .map(|&b| if b { 1.0 } else { 0.0 })
+        .collect();
     ImageF32 {
         width: w,
         height: h,

@@ -198,7 +198,9 @@ impl<const C: usize> Kernel<C> {
             let mut d = [0.0f32; LANES];
             for ch in 0..C {
                 for l in 0..LANES {
-                    d[l] = d[l].max((smp[j][ch][l] - a[ch][l]).abs());
+                    // = d.max(x): d is never NaN, and a NaN x leaves d as f32::max does
+                    let x = (smp[j][ch][l] - a[ch][l]).abs();
+                    d[l] = if x > d[l] { x } else { d[l] };
                 }
             }
             for l in 0..LANES {

@@ -353,4 +353,190 @@ mod tests {
         };
         assert!(c.validate().is_err());
     }
+
+    /// Each range check names its field; the values at the edges of every range pass.
+    #[test]
+    fn every_range_check_names_its_field_and_its_edges_pass() {
+        type Edit = fn(&mut EngineConfig);
+        fn inter(c: &mut EngineConfig) -> &mut InterTerm {
+            if c.inter().is_none() {
+                c.losses.push(LossTerm::Inter(InterTerm {
+                    weight: 0.1,
+                    tau_m: 2.0,
+                    max_offset_m: 1.0,
+                    every: 1,
+                    view_size: 16,
+                    fov_deg: 60.0,
+                }));
+            }
+            c.losses
+                .iter_mut()
+                .find_map(|l| match l {
+                    LossTerm::Inter(t) => Some(t),
+                    _ => None,
+                })
+                .expect("just added")
+        }
+        fn lambda(c: &mut EngineConfig, v: f64) {
+            c.losses[0] = LossTerm::Photometric { lambda_ssim: v };
+        }
+        let bad: Vec<(Edit, &str)> = vec![
+            (|c| c.batch_size = 0, "batch_size must be ≥ 1"),
+            (
+                |c| c.real_fraction = -0.01,
+                "real_fraction -0.01 not in [0, 1]",
+            ),
+            (
+                |c| c.real_fraction = 1.01,
+                "real_fraction 1.01 not in [0, 1]",
+            ),
+            (|c| c.real_fraction = f64::NAN, "real_fraction NaN"),
+            (|c| c.losses.clear(), "exactly one photometric term, got 0"),
+            (
+                |c| c.losses.push(c.losses[0].clone()),
+                "exactly one photometric term, got 2",
+            ),
+            (|c| lambda(c, -0.1), "lambda_ssim -0.1 not in [0, 1]"),
+            (|c| lambda(c, 1.1), "lambda_ssim 1.1 not in [0, 1]"),
+            (|c| inter(c).weight = f64::NAN, "inter.weight = NaN"),
+            (|c| inter(c).weight = -1.0, "inter.weight = -1"),
+            (|c| inter(c).tau_m = f64::INFINITY, "inter.tau_m = inf"),
+            (|c| inter(c).tau_m = -0.5, "inter.tau_m = -0.5"),
+            (|c| inter(c).max_offset_m = -2.0, "inter.max_offset_m = -2"),
+            (|c| inter(c).view_size = 1, "inter.view_size 1 < 2"),
+            (
+                |c| inter(c).fov_deg = 0.0,
+                "inter.fov_deg 0 not in (0, 180)",
+            ),
+            (
+                |c| inter(c).fov_deg = 180.0,
+                "inter.fov_deg 180 not in (0, 180)",
+            ),
+            (
+                |c| c.layout = SetLayout::PerLocation(vec![]),
+                "per-location layout without locations",
+            ),
+            (|c| c.extent = Some(0.0), "extent 0 must be > 0"),
+            (|c| c.extent = Some(f64::NAN), "extent NaN must be > 0"),
+            (
+                |c| c.extent_fallback_m = 0.0,
+                "extent_fallback_m 0 must be > 0",
+            ),
+            (
+                |c| c.extent_fallback_m = f64::INFINITY,
+                "extent_fallback_m inf must be > 0",
+            ),
+            (|c| c.window.span = Some(0.0), "window.span 0 must be > 0"),
+            (|c| c.window.span = Some(f32::INFINITY), "window.span inf"),
+            (
+                |c| c.window.t_scale_fraction = 0.0,
+                "window.t_scale_fraction 0",
+            ),
+            (
+                |c| c.window.t_scale_fraction = f32::NAN,
+                "window.t_scale_fraction NaN",
+            ),
+            (
+                |c| c.window.support_opacity = 0.0,
+                "window.support_opacity 0 not in (0, 1)",
+            ),
+            (
+                |c| c.window.support_opacity = 1.0,
+                "window.support_opacity 1 not in (0, 1)",
+            ),
+        ];
+        for (edit, needle) in bad {
+            let mut c = EngineConfig::default();
+            edit(&mut c);
+            let e = c.validate().expect_err(needle).to_string();
+            assert!(e.contains(needle), "want {needle:?}, got {e:?}");
+        }
+        let edges: Vec<Edit> = vec![
+            |c| c.batch_size = 1,
+            |c| c.real_fraction = 0.0,
+            |c| c.real_fraction = 1.0,
+            |c| lambda(c, 0.0),
+            |c| lambda(c, 1.0),
+            |c| {
+                let t = inter(c);
+                (t.weight, t.tau_m, t.max_offset_m) = (0.0, 0.0, 0.0);
+                t.view_size = 2;
+                t.fov_deg = 179.9;
+            },
+            |c| c.layout = SetLayout::PerLocation(vec![0]),
+            |c| c.extent = Some(1e-3),
+            |c| c.extent_fallback_m = 1e-3,
+            |c| c.window.span = Some(1e-3),
+            |c| c.window.t_scale_fraction = 1e-3,
+            |c| c.window.support_opacity = 0.999,
+        ];
+        for (i, edit) in edges.into_iter().enumerate() {
+            let mut c = EngineConfig::default();
+            edit(&mut c);
+            c.validate().unwrap_or_else(|e| panic!("edge {i}: {e}"));
+        }
+    }
+
+    /// The derived settings: the photometric λ (wherever it sits in the list), the render
+    /// background by appearance, the windowed temporal scale, the L_inter term.
+    #[test]
+    fn derived_settings_follow_the_config() {
+        let term = InterTerm {
+            weight: 0.2,
+            tau_m: 3.0,
+            max_offset_m: 1.5,
+            every: 2,
+            view_size: 8,
+            fov_deg: 70.0,
+        };
+        let mut c = EngineConfig {
+            losses: vec![
+                LossTerm::Inter(term.clone()),
+                LossTerm::Photometric { lambda_ssim: 0.35 },
+            ],
+            background: [0.1, 0.2, 0.3],
+            detach_dt: false,
+            ..EngineConfig::default()
+        };
+        assert_eq!(c.lambda_ssim(), 0.35);
+        assert_eq!(c.inter(), Some(&term));
+        let lite = c.render_options();
+        assert_eq!(lite.background, [0.1, 0.2, 0.3]);
+        assert!(!lite.detach_dt);
+        c.appearance = Appearance::Full;
+        assert!(c.render_options().background.is_empty());
+        assert!(EngineConfig::default().render_options().detach_dt);
+        c.losses.clear();
+        assert_eq!(c.lambda_ssim(), crate::train::loss::DEFAULT_LAMBDA_SSIM);
+        assert_eq!(c.inter(), None);
+        c.init.t_scale_init = -0.7;
+        assert_eq!(c.init_for_new_gaussians().t_scale_init, -0.7, "no window");
+        c.window.span = Some(3.0);
+        c.window.t_scale_fraction = 0.5;
+        let got = c.init_for_new_gaussians();
+        assert_eq!(got.t_scale_init, 1.5f32.ln());
+        assert_eq!(
+            got.max_points, c.init.max_points,
+            "the rest is the config's"
+        );
+    }
+
+    /// Stamps and model times are inverse maps; a unit of model time is `unit_s` seconds.
+    #[test]
+    fn stamps_and_model_times_invert() {
+        let base = 1_765_000_000_000_000_000i64;
+        let l = TimeMap::live(base, 10.0);
+        assert_eq!(l.unit_s(), 10.0);
+        assert_eq!(l.stamp_ns(2.5), base as f64 + 25e9);
+        assert_eq!(l.stamp_ns(0.0), base as f64);
+        let m = TimeMap::clip(base, base + 900_000_000);
+        assert!((m.unit_s() - 0.9).abs() < 1e-15);
+        for t in [0.0, 0.25, 1.0, -3.0] {
+            let s = m.stamp_ns(t);
+            // an f64 stamp near 1.8e18 ns resolves 256 ns: 3e-7 of this 0.9 s unit
+            assert!((m.model_time(s as i64) - t).abs() < 1e-6, "t {t}");
+        }
+        assert_eq!(TimeMap::live(base, 0.0).unit_ns, 1, "never a zero unit");
+        assert_eq!(TimeMap::clip(base, base - 5).unit_ns, 1_000_000_000);
+    }
 }

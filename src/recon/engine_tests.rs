@@ -586,6 +586,14 @@ fn per_location_sets_take_only_their_own_real_views_and_points() {
             "its own location's points"
         );
     }
+    // a frame with views of location 0 only adds no (empty) frame to set 1's pool
+    let mut only0 = two_location_frame();
+    only0.id = 1;
+    only0.observations.truncate(3);
+    only0.points.truncate(1);
+    e.add_frame(only0).unwrap();
+    let frames: Vec<usize> = e.sets.iter().map(|s| s.pool.len()).collect();
+    assert_eq!(frames, [2, 1]);
     let mut joint = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
     joint.add_frame(f).unwrap();
     let p = pools(&joint);
@@ -1021,7 +1029,168 @@ fn per_location_models_have_a_union_only_for_lite_sets() {
         .unwrap()
         .color_image();
     assert_eq!(near.data, want.data, "the nearest set alone");
-    let full = |_| Gaussians::new(Appearance::Full, false);
-    let f = PerLocationModel::new(vec![(DVec3::ZERO, full(0)), (far, full(1))]).unwrap();
+    let size = |mode| m.model_for(&cams[0], mode).map(|g| g.len());
+    assert_eq!(size(PerLocationRender::Union), Some(2 * gt.len()));
+    assert_eq!(size(PerLocationRender::Nearest), Some(gt.len()));
+    let full = |n: usize| {
+        let mut g = Gaussians::new(Appearance::Full, false);
+        for _ in 0..n {
+            g.push(&Gaussian::isotropic([0.0; 3], 0.3, 1.0, &[0.5; 3]));
+        }
+        g
+    };
+    let f = PerLocationModel::new(vec![(DVec3::ZERO, full(2)), (far, full(3))]).unwrap();
     assert!(!f.has_union());
+    let f = TrainedModel::PerLocation(f);
+    assert_eq!(
+        f.model_for(&cams[0], PerLocationRender::Union)
+            .map(|g| g.len()),
+        Some(2),
+        "without a union: the nearest set"
+    );
+}
+
+/// `loss_start` / `loss_end` average a tenth of the run, at least 1 and at most 50 steps.
+#[test]
+fn the_loss_window_is_a_tenth_of_the_run_within_1_to_50() {
+    use crate::recon::stats::loss_window;
+    let got: Vec<u64> = [0, 9, 10, 25, 100, 499, 500, 501, 10_000]
+        .iter()
+        .map(|&s| loss_window(s))
+        .collect();
+    assert_eq!(got, [1, 1, 1, 2, 10, 49, 50, 50, 50]);
+}
+
+/// Every check of `FrameInput::validate`, one corruption at a time, fails with a message
+/// naming what is wrong, and the values at the edge of each range pass.
+#[test]
+fn every_check_of_a_frame_names_what_is_wrong() {
+    type Corrupt = fn(&mut FrameInput);
+    let bad: Vec<(&str, Corrupt, &str)> = vec![
+        ("time NaN", |f| f.time = f32::NAN, "time NaN is not finite"),
+        (
+            "time ∞",
+            |f| f.time = f32::INFINITY,
+            "time inf is not finite",
+        ),
+        (
+            "fx 0",
+            |f| f.observations[1].camera.intrinsics.fx = 0.0,
+            "camera: ",
+        ),
+        (
+            "translation NaN",
+            |f| f.observations[1].camera.pose.translation.y = f64::NAN,
+            "camera pose is not finite",
+        ),
+        (
+            "rotation NaN",
+            |f| f.observations[1].camera.pose.rotation.w = f64::NAN,
+            "camera pose is not finite",
+        ),
+        (
+            "image too wide",
+            |f| f.observations[1].image = Arc::new(ImageF32::new(41, 40, 3)),
+            "image 41x40x3 for a 40x40 camera",
+        ),
+        (
+            "image too tall",
+            |f| f.observations[1].image = Arc::new(ImageF32::new(40, 39, 3)),
+            "image 40x39x3 for a 40x40 camera",
+        ),
+        (
+            "image grey",
+            |f| f.observations[1].image = Arc::new(ImageF32::new(40, 40, 1)),
+            "image 40x40x1 for a 40x40 camera",
+        ),
+        (
+            "image NaN",
+            |f| {
+                let mut i = (*f.observations[1].image).clone();
+                i.data[7] = f32::NAN;
+                f.observations[1].image = Arc::new(i);
+            },
+            "image has non-finite values",
+        ),
+        (
+            "confidence too wide",
+            |f| f.observations[1].confidence = Some(Arc::new(ImageF32::new(41, 40, 1))),
+            "confidence 41x40x1",
+        ),
+        (
+            "confidence too tall",
+            |f| f.observations[1].confidence = Some(Arc::new(ImageF32::new(40, 41, 1))),
+            "confidence 40x41x1",
+        ),
+        (
+            "confidence of 2 channels",
+            |f| f.observations[1].confidence = Some(Arc::new(ImageF32::new(40, 40, 2))),
+            "confidence 40x40x2",
+        ),
+        (
+            "confidence negative",
+            |f| {
+                let mut c = ImageF32::new(40, 40, 1);
+                c.data[3] = -0.01;
+                f.observations[1].confidence = Some(Arc::new(c));
+            },
+            "confidence has negative or non-finite values",
+        ),
+        (
+            "confidence ∞",
+            |f| {
+                let mut c = ImageF32::new(40, 40, 3);
+                c.data[3] = f32::INFINITY;
+                f.observations[1].confidence = Some(Arc::new(c));
+            },
+            "confidence has negative or non-finite values",
+        ),
+        (
+            "beta NaN",
+            |f| f.observations[1].beta = f32::NAN,
+            "beta NaN must be finite and ≥ 0",
+        ),
+        (
+            "beta negative",
+            |f| f.observations[1].beta = -0.5,
+            "beta -0.5 must be finite and ≥ 0",
+        ),
+        (
+            "point position NaN",
+            |f| f.points[0].points[0].pos.x = f64::NAN,
+            "location 0: non-finite initial point",
+        ),
+        (
+            "point time NaN",
+            |f| f.points[0].points[0].time = f32::NAN,
+            "location 0: non-finite initial point",
+        ),
+    ];
+    let good = toy_frame(5, 0.25, Appearance::Lite);
+    good.validate().unwrap();
+    assert!(!good.points[0].points.is_empty());
+    for (what, corrupt, needle) in bad {
+        let mut f = good.clone();
+        corrupt(&mut f);
+        let err = f.validate().expect_err(what).to_string();
+        assert!(err.contains(needle), "{what}: {err}");
+        let whose = if what.starts_with("time") || what.starts_with("point") {
+            "frame 5: "
+        } else {
+            "frame 5, observation 1: "
+        };
+        assert!(err.contains(whose), "{what}: {err}");
+    }
+    // the edges of the ranges pass: zero confidence and β, 1 and 3 confidence channels
+    let edges: Vec<Corrupt> = vec![
+        |f| f.observations[1].beta = 0.0,
+        |f| f.observations[1].confidence = None,
+        |f| f.observations[1].confidence = Some(Arc::new(ImageF32::new(40, 40, 1))),
+        |f| f.observations[1].confidence = Some(Arc::new(ImageF32::new(40, 40, 3))),
+    ];
+    for (i, edge) in edges.into_iter().enumerate() {
+        let mut f = good.clone();
+        edge(&mut f);
+        f.validate().unwrap_or_else(|e| panic!("edge {i}: {e}"));
+    }
 }
