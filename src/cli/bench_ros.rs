@@ -142,7 +142,7 @@ struct RosBench {
 }
 
 /// The reconstruction node child, stopped like a launched suite's nodes
-/// ([`crate::launch::stop_all`]: SIGINT, SIGKILL after 15 s) when dropped.
+/// ([`crate::launch::stop_all`]: SIGINT, SIGTERM after 15 s, SIGKILL after 15 more) when dropped.
 struct NodeChild {
     running: Vec<(String, Child)>,
     log: PathBuf,

@@ -13,8 +13,9 @@ use crate::launch::{supervise, LaunchConfig, LaunchOutcome};
 /// Starts a node suite from a launch config (YAML; see launch_configs/ for examples and
 /// src/launch/mod.rs for every field and its default): one `stitch4d ingest` per camera,
 /// one `stitch4d bridge`, one `stitch4d recon`, each its own process with its output on
-/// this terminal. SIGINT/SIGTERM stop every node cleanly. A node that exits on its own is
-/// reported by name, the others are stopped, and the launch exits non-zero.
+/// this terminal. SIGINT/SIGTERM stop every node cleanly (each gets SIGINT, then SIGTERM
+/// if still running after the grace period, then SIGKILL). A node that exits on its own
+/// is reported by name, the others are stopped, and the launch exits non-zero.
 ///
 /// A config with a `demo:` section (launch_configs/demo.yaml) also replays a bag into the
 /// cameras' topics and starts `stitch4d live-eval`, which scores the reconstruction node

@@ -564,7 +564,8 @@ pub enum LaunchOutcome {
 
 /// Starts every node (`exe` + its args) and supervises them until `stop` is set, a node
 /// exits (other than a [`ExitRule::MayFinish`] node succeeding), or `duration` passes;
-/// then stops the rest with SIGINT (SIGKILL after `grace`) and reports.
+/// then stops the rest ([`stop_all`]: SIGINT, SIGTERM after `grace`, SIGKILL after another)
+/// and reports.
 pub fn supervise(
     exe: &Path,
     nodes: &[NodeSpec],
@@ -632,34 +633,52 @@ pub fn supervise(
     Ok(outcome)
 }
 
-/// SIGINT to every node still running, then waits up to `grace` (SIGKILL after);
-/// returns the nodes that did not exit cleanly.
+/// SIGINT to every node still running, then waits up to `grace`; those still running get
+/// SIGTERM and another `grace`, then SIGKILL (the escalation of `ros2 launch`: a process
+/// that inherited an ignored SIGINT, which a shell cannot even trap, still stops
+/// cleanly on SIGTERM). Returns the nodes that did not exit cleanly.
 pub fn stop_all(running: &mut [(String, Child)], grace: Duration) -> Vec<(String, String)> {
-    for (_, child) in running.iter_mut() {
-        if let Ok(None) = child.try_wait() {
-            // a child we spawned and have not reaped: its pid cannot have been reused
-            let sent = Command::new("kill")
-                .args(["-INT", &child.id().to_string()])
-                .status();
-            if !sent.is_ok_and(|s| s.success()) {
-                let _ = child.kill();
+    for sig in ["-INT", "-TERM"] {
+        let mut waiting = false;
+        for (name, child) in running.iter_mut() {
+            if let Ok(None) = child.try_wait() {
+                if sig == "-TERM" {
+                    tracing::warn!(
+                        "{name} did not stop within {grace:?} of SIGINT; sending SIGTERM"
+                    );
+                }
+                waiting = true;
+                // a child we spawned and have not reaped: its pid cannot have been reused
+                let sent = Command::new("kill")
+                    .args([sig, &child.id().to_string()])
+                    .status();
+                if !sent.is_ok_and(|s| s.success()) {
+                    let _ = child.kill();
+                }
             }
         }
+        if !waiting {
+            break;
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < grace
+            && running
+                .iter_mut()
+                .any(|(_, c)| matches!(c.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
-    let t0 = Instant::now();
     let mut failed = Vec::new();
     for (name, child) in running.iter_mut() {
-        let status = loop {
-            match child.try_wait() {
-                Ok(Some(st)) => break Some(st),
-                Ok(None) if t0.elapsed() < grace => std::thread::sleep(Duration::from_millis(50)),
-                Ok(None) => {
-                    tracing::warn!("{name} did not stop within {grace:?}; killing it");
-                    let _ = child.kill();
-                    break child.wait().ok();
-                }
-                Err(_) => break None,
+        let status = match child.try_wait() {
+            Ok(Some(st)) => Some(st),
+            Ok(None) => {
+                tracing::warn!("{name} did not stop on SIGTERM within {grace:?}; killing it");
+                let _ = child.kill();
+                child.wait().ok()
             }
+            Err(_) => None,
         };
         match status {
             Some(st) if st.success() => tracing::info!("{name} stopped"),
@@ -804,7 +823,7 @@ bridge:
     #[test]
     fn a_finishing_replay_goes_on_and_the_client_ends_the_launch_with_success() {
         // a node that stops cleanly on SIGINT
-        let node = "trap 'exit 0' INT; while :; do sleep 0.05; done";
+        let node = "trap 'exit 0' INT TERM; while :; do sleep 0.05; done";
         let nodes = [
             sh("node", node, ExitRule::MustRun),
             sh("replay", "exit 0", ExitRule::MayFinish),
@@ -844,6 +863,39 @@ bridge:
         let out = supervise_sh(&nodes);
         assert!(
             matches!(&out, LaunchOutcome::NodeFailed { node, .. } if node == "stubborn"),
+            "{out:?}"
+        );
+    }
+
+    /// A node deaf to SIGINT (as a shell that inherited an ignored SIGINT is) stops
+    /// cleanly on the SIGTERM that follows; one deaf to both is killed and reported.
+    #[test]
+    fn nodes_deaf_to_sigint_get_sigterm_then_sigkill() {
+        let stop = AtomicBool::new(false);
+        let run = |script: &str| {
+            let nodes = [
+                sh("deaf", script, ExitRule::MustRun),
+                sh("client", "sleep 0.5; exit 0", ExitRule::EndsLaunch),
+            ];
+            supervise(
+                Path::new("/bin/sh"),
+                &nodes,
+                &stop,
+                Some(Duration::from_secs(20)),
+                Duration::from_secs(1),
+            )
+            .unwrap()
+        };
+        let out = run("trap '' INT; trap 'exit 0' TERM; while :; do sleep 0.05; done");
+        assert_eq!(
+            out,
+            LaunchOutcome::Finished {
+                node: "client".into()
+            }
+        );
+        let out = run("trap '' INT TERM; while :; do sleep 0.05; done");
+        assert!(
+            matches!(&out, LaunchOutcome::NodeFailed { node, status } if node == "deaf" && status.contains("SIGKILL")),
             "{out:?}"
         );
     }
