@@ -122,20 +122,7 @@ pub(super) fn background(
                 let medians = |med: &mut [f32; FAST_MAX_CHANNELS],
                                sorted: &mut [f32; FAST_MAX_FRAMES]| {
                     for ch in 0..c {
-                        for (j, sample) in samples[..k].iter().enumerate() {
-                            let v = sample[ch];
-                            let mut i = j;
-                            while i > 0 && sorted[i - 1].total_cmp(&v).is_gt() {
-                                sorted[i] = sorted[i - 1];
-                                i -= 1;
-                            }
-                            sorted[i] = v;
-                        }
-                        med[ch] = if k % 2 == 1 {
-                            sorted[k / 2]
-                        } else {
-                            0.5 * (sorted[k / 2 - 1] + sorted[k / 2])
-                        };
+                        med[ch] = insertion_median(samples[..k].iter().map(|s| s[ch]), sorted);
                     }
                 };
                 let px = &mut row[x * c..(x + 1) * c];
@@ -204,6 +191,27 @@ pub(super) fn background(
             }
         });
     out
+}
+
+/// The median of `values` (at most `sorted.len()` of them) by insertion sort into
+/// `sorted` under the total order: the order `sort_by(total_cmp)` gives, so the same middle
+/// elements as [`median_in_place`], without allocating (the per-pixel fast paths).
+pub(super) fn insertion_median(values: impl Iterator<Item = f32>, sorted: &mut [f32]) -> f32 {
+    let mut n = 0;
+    for v in values {
+        let mut i = n;
+        while i > 0 && sorted[i - 1].total_cmp(&v).is_gt() {
+            sorted[i] = sorted[i - 1];
+            i -= 1;
+        }
+        sorted[i] = v;
+        n += 1;
+    }
+    if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+    }
 }
 
 fn median_in_place(v: &mut [f32]) -> f32 {

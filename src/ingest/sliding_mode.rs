@@ -10,7 +10,7 @@
 //! nearest the channel medians, then the oldest frame; samples summed oldest first), so the
 //! result equals `background(window, Mode)` bit for bit (tested below).
 
-use super::masks::{background, Background};
+use super::masks::{background, insertion_median, Background};
 use crate::img::ImageF32;
 use rayon::prelude::*;
 
@@ -292,24 +292,10 @@ impl<const C: usize> Kernel<C> {
         top: u8,
         count: impl Fn(usize) -> u8,
     ) -> usize {
-        let n = smp.len();
         let mut sorted = [0.0f32; SLIDING_MAX_FRAMES];
         let mut med = [0.0f32; C];
         for (ch, md) in med.iter_mut().enumerate() {
-            for (j, sj) in smp.iter().enumerate() {
-                let v = sj[ch][l];
-                let mut i = j;
-                while i > 0 && sorted[i - 1].total_cmp(&v).is_gt() {
-                    sorted[i] = sorted[i - 1];
-                    i -= 1;
-                }
-                sorted[i] = v;
-            }
-            *md = if n % 2 == 1 {
-                sorted[n / 2]
-            } else {
-                0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
-            };
+            *md = insertion_median(smp.iter().map(|sj| sj[ch][l]), &mut sorted);
         }
         let mut best = (f32::INFINITY, 0usize);
         for (j, sj) in smp.iter().enumerate() {
