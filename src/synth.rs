@@ -4,11 +4,13 @@
 //!
 //! Per frame (stamp = frame time in ns): every camera's ERP and pose on the training
 //! topics, its range and dynamic mask on `/gt/...`, then every evaluation view of that
-//! frame on `/eval/views`. Deterministic: the same options write byte-identical bags.
+//! frame on `/eval/views`, each followed by its dynamic mask on `/gt/eval/dynamic_mask`
+//! (with the ground truth). Deterministic: the same options write byte-identical bags.
 
 use crate::bag::scene_bag::SceneBagWriter;
 use crate::bag::BagError;
 use crate::geometry::Pose;
+use crate::img::ImageF32;
 use crate::msgs::convert::rgb8_image;
 use crate::msgs::geometry_msgs;
 use crate::msgs::sensor_msgs::CameraInfo;
@@ -68,13 +70,20 @@ impl Default for SynthOptions {
 /// 10 frames at 10 fps, 256×128 panoramas, 96 px evaluation views with 4 headings.
 /// Regenerate with `stitch4d synth --preset mini --out-dir bags`.
 pub fn mini_preset() -> Vec<(String, SynthOptions)> {
+    mini_scenes(1)
+}
+
+/// The mini suite's capture of every area with scene seed `seed`, named
+/// `<area>_s<seed>.mcap`: seed 1 is the bundled set ([`mini_preset`]), seed 2 the
+/// untuned twins `stitch4d eval --suite mini` generates (U-S4D's second scene per area).
+pub fn mini_scenes(seed: u64) -> Vec<(String, SynthOptions)> {
     [Area::Intersection, Area::Residential, Area::Arterial]
         .into_iter()
         .map(|area| {
             let opts = SynthOptions {
                 scene: SceneParams {
                     area,
-                    seed: 1,
+                    seed,
                     erp_width: 256,
                     erp_height: 128,
                     ..SceneParams::default()
@@ -85,7 +94,7 @@ pub fn mini_preset() -> Vec<(String, SynthOptions)> {
                 },
                 ..SynthOptions::default()
             };
-            (format!("{}_s1.mcap", area.name()), opts)
+            (format!("{}_s{seed}.mcap", area.name()), opts)
         })
         .collect()
 }
@@ -116,14 +125,15 @@ pub fn frame_stamp_ns(scene: &Scene, frame: usize) -> u64 {
     (scene.frame_time(frame) * 1e9).round() as u64
 }
 
-/// Renders one evaluation view and wraps it as an `EvalView` message.
+/// Renders one evaluation view and wraps it as an `EvalView` message; also returns the
+/// view's ground-truth dynamic mask (for `/gt/eval/dynamic_mask`).
 pub fn eval_view_message(
     scene: &Scene,
     vp: &EvalViewpoint,
     viewpoint_index: usize,
     frame: usize,
     supersample: usize,
-) -> Result<EvalView, SynthError> {
+) -> Result<(EvalView, ImageF32), SynthError> {
     let t = scene.frame_time(frame);
     let stamp = frame_stamp_ns(scene, frame);
     let render = scene.render_pinhole(&vp.camera, t, supersample);
@@ -132,7 +142,7 @@ pub fn eval_view_message(
         what: "evaluation view".into(),
         msg: e.to_string(),
     })?;
-    Ok(EvalView {
+    let view = EvalView {
         header: header.clone(),
         condition: match vp.condition {
             EvalCondition::Trajectory => CONDITION_TRAJECTORY,
@@ -147,7 +157,8 @@ pub fn eval_view_message(
         camera_info: CameraInfo::from_pinhole(header, &vp.camera.intrinsics),
         pose: geometry_msgs::Pose::from(&vp.camera.pose),
         image,
-    })
+    };
+    Ok((view, render.dynamic_mask))
 }
 
 /// Numbers each distinct (condition, segment, offset) position once, in order.
@@ -215,8 +226,11 @@ pub fn write_scene_bag(
             continue;
         }
         for (vp, &vi) in vps.iter().zip(&vp_index) {
-            let msg = eval_view_message(&scene, vp, vi, f, eval_ss)?;
+            let (msg, mask) = eval_view_message(&scene, vp, vi, f, eval_ss)?;
             writer.write_eval_view(&msg)?;
+            if opts.ground_truth {
+                writer.write_eval_mask(eval_count, stamp, &mask)?;
+            }
             eval_count += 1;
             progress(1);
         }
@@ -316,5 +330,83 @@ mod tests {
         let max_vp = traj.iter().map(|v| v.viewpoint).max().unwrap();
         assert_eq!(max_vp, 1);
         assert!(traj.iter().all(|v| v.offset_m > 0.0 && v.offset_m < 3.0));
+    }
+
+    /// Each evaluation view's dynamic mask is written after it, names its view and is the
+    /// generator's own mask of that view; the protocol's reader attaches it; without
+    /// ground truth none is written.
+    #[test]
+    fn evaluation_views_carry_their_dynamic_masks() {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = SynthOptions {
+            eval: EvalParams {
+                size: 24,
+                headings: 4,
+                ..EvalParams::default()
+            },
+            ..tiny()
+        };
+        let a = dir.path().join("a.mcap");
+        write_scene_bag(&opts, &a, &|_| {}).unwrap();
+        let views = crate::eval::protocol::read_eval_views(&a).unwrap();
+        let scene = Scene::try_new(&opts.scene).unwrap();
+        let vps = scene.eval_viewpoints(&opts.eval);
+        let mut set = 0;
+        for (i, v) in views.iter().enumerate() {
+            let vp = &vps[i % vps.len()];
+            let r = scene.render_pinhole(&vp.camera, scene.frame_time(v.frame), 1);
+            let m = v.dynamic_mask.as_ref().expect("every view has its mask");
+            assert_eq!(m.data, r.dynamic_mask.data, "view {i}");
+            set += m.data.iter().filter(|&&x| x == 1.0).count();
+        }
+        assert!(set > 0, "some agent is in view");
+        let b = dir.path().join("b.mcap");
+        let no_gt = SynthOptions {
+            ground_truth: false,
+            ..opts
+        };
+        write_scene_bag(&no_gt, &b, &|_| {}).unwrap();
+        let views = crate::eval::protocol::read_eval_views(&b).unwrap();
+        assert!(!views.is_empty() && views.iter().all(|v| v.dynamic_mask.is_none()));
+    }
+
+    /// A mask naming no view, of the wrong size, or a second one for a view: the reader
+    /// refuses the bag naming the view and the fault.
+    #[test]
+    fn bad_evaluation_masks_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = tiny();
+        let scene = Scene::try_new(&opts.scene).unwrap();
+        let vp = scene.eval_viewpoints(&opts.eval).remove(0);
+        let (view, mask) = eval_view_message(&scene, &vp, 0, 0, 1).unwrap();
+        let cases: [(&str, usize, ImageF32); 3] = [
+            ("a dynamic mask for view 7 of 1", 7, mask.clone()),
+            (
+                "dynamic mask 5x5 but the view is 8x8",
+                0,
+                ImageF32::new(5, 5, 1),
+            ),
+            ("a second dynamic mask", 0, mask.clone()),
+        ];
+        for (k, (want, index, m)) in cases.into_iter().enumerate() {
+            let path = dir.path().join(format!("bad{k}.mcap"));
+            let mut w = SceneBagWriter::create(&path, &scene_info(&scene)).unwrap();
+            for (cam, pose) in scene.camera_poses().iter().enumerate() {
+                let r = scene.render_erp(pose, 0.0, scene.params().erp(), 1);
+                w.write_camera(cam, 0, &r.rgb, pose).unwrap();
+            }
+            w.write_eval_view(&view).unwrap();
+            if k == 2 {
+                w.write_eval_mask(0, 0, &mask).unwrap();
+            }
+            w.write_eval_mask(index, 0, &m).unwrap();
+            w.finish().unwrap();
+            let err = crate::eval::protocol::read_eval_views(&path).unwrap_err();
+            let text = err.to_string();
+            assert!(
+                text.contains(want) && text.contains("evaluation view"),
+                "{text}"
+            );
+        }
     }
 }

@@ -107,6 +107,23 @@ fn with_steps_scales_the_schedules_for_the_per_location_split() {
     let one = mini.with_steps(1);
     assert_eq!(one.iterations, 1);
     assert!(one.densify.every >= 1 && one.densify.start_iter >= 1);
+    // the real-fraction ramp's steps scale too, and stay a valid ramp
+    let ramp = |start, stop| stitch4d::recon::RealFractionRamp {
+        start,
+        stop,
+        end: 1.0,
+    };
+    let ramped = MethodConfig {
+        real_fraction_ramp: Some(ramp(300, 500)),
+        ..mini.clone()
+    };
+    assert_eq!(
+        ramped.with_steps(300).real_fraction_ramp,
+        Some(ramp(150, 250))
+    );
+    assert_eq!(ramped.with_steps(1).real_fraction_ramp, Some(ramp(1, 2)));
+    ramped.with_steps(1).validate().unwrap();
+    assert_eq!(mini.with_steps(300).real_fraction_ramp, None);
 }
 
 /// A one-Gaussian lite set: an opaque isotropic splat of colour `rgb` at `mean`.

@@ -6,7 +6,7 @@
 
 mod eval_common;
 use eval_common::{ci_config, tiny_bag};
-use stitch4d::eval::protocol::{evaluate_scene, mean_over_scenes, SuiteReport};
+use stitch4d::eval::protocol::{evaluate_scene, SuiteReport};
 use stitch4d::eval::report::write_reports;
 use stitch4d::method::{build_training_set, read_scene, StereoDepth};
 
@@ -21,10 +21,7 @@ fn ci_profile_end_to_end_json_has_all_keys_and_bounded_metrics() {
     let out = dir.path().join("out");
     let cfg = ci_config();
     let scene = evaluate_scene(&bag, &cfg, None, &out).unwrap();
-    let suite = SuiteReport {
-        mean: mean_over_scenes(std::slice::from_ref(&scene)),
-        scenes: vec![scene],
-    };
+    let suite = SuiteReport::new(vec![scene]);
     let json = write_reports(&out, &suite, None).unwrap();
     eprintln!("{}", stitch4d::eval::report::markdown_table(&suite.mean));
     let obj = json.as_object().unwrap();

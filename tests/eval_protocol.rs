@@ -125,10 +125,7 @@ fn ground_truth_depth_upper_bound_is_named_and_is_the_simulator_depth() {
     assert_eq!(m_gt, m_st);
     assert!(m_gt > 0.05 && m_gt <= 1.0, "mask IoU {m_gt}");
     let md = stitch4d::eval::report::markdown_report(
-        &stitch4d::eval::protocol::SuiteReport {
-            mean: stitch4d::eval::protocol::mean_over_scenes(std::slice::from_ref(&gt)),
-            scenes: vec![gt],
-        },
+        &stitch4d::eval::protocol::SuiteReport::new(vec![gt]),
         None,
     );
     assert!(md.contains("UPPER BOUND"), "{md}");
@@ -155,6 +152,7 @@ fn contact_sheet_rows_are_the_first_views_of_each_condition() {
             pose: Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X),
         },
         image: ImageF32::from_vec(8, 8, 3, vec![grey; 192]).unwrap(),
+        dynamic_mask: None,
     };
     let evals = vec![
         sample(Condition::Trajectory, 0.1),

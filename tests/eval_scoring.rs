@@ -85,6 +85,7 @@ fn sample(condition: Condition, frame: usize, k: i32) -> EvalSample {
             pose: Pose::look_along(DVec3::new(1.0, 2.0, 2.5), DVec3::X),
         },
         image: grey(k),
+        dynamic_mask: None,
     }
 }
 
@@ -232,6 +233,60 @@ fn cells_are_exact_means_over_their_views() {
     assert!(err.to_string().contains("frame 3"), "{err}");
 }
 
+/// A view of `condition` at frame 1: grey 2^−k_bg, with an n-pixel dynamic region of
+/// grey 2^−k_dyn marked in its mask.
+fn with_region(condition: Condition, k_bg: i32, k_dyn: i32, n: usize) -> EvalSample {
+    let mut s = sample(condition, 1, k_bg);
+    let mut mask = ImageF32::new(W, H, 1);
+    for p in 0..n {
+        let (x, y) = (3 + p % 5, 2 + p / 5);
+        mask.data[y * W + x] = 1.0;
+        for ch in 0..3 {
+            s.image.set(x, y, ch, 2f32.powi(-k_dyn));
+        }
+    }
+    s.dynamic_mask = Some(mask);
+    s
+}
+
+/// The dynamic-region cells score only the masked pixels (PSNR = the region's grey level
+/// against black, whatever the rest of the view), only views with ≥ 16 of them, and are
+/// absent where no view has a region; the whole-view cells still count every view.
+#[test]
+fn dynamic_cells_score_only_the_masked_pixels_of_views_with_a_region() {
+    let d = db_per_halving();
+    let evals = vec![
+        with_region(Condition::Trajectory, 1, 3, 20),
+        with_region(Condition::Trajectory, 1, 5, 16),
+        with_region(Condition::Trajectory, 1, 7, 15),
+        sample(Condition::Trajectory, 1, 2),
+        sample(Condition::Seen, 1, 2),
+    ];
+    let (cells, _) = score_cells(
+        &black_model(),
+        PerLocationRender::Union,
+        &evals,
+        &[1],
+        &[0.0, 0.25],
+        None,
+        0,
+    )
+    .unwrap();
+    assert_eq!(cells["trajectory"].views, 4);
+    let dynamic = cells["trajectory-dynamic"];
+    assert_eq!(
+        dynamic.views, 2,
+        "the 15-pixel region and the maskless view are not scored"
+    );
+    close(dynamic.psnr, d * (3.0 + 5.0) / 2.0, 1e-5, "dynamic PSNR");
+    assert!(dynamic.ssim > 0.0 && dynamic.ssim < 1.0, "{}", dynamic.ssim);
+    assert_eq!(dynamic.lpips, None);
+    assert!(!cells.contains_key("seen-dynamic"), "{:?}", cells.keys());
+    // whole-view PSNR of the first view mixes both levels; the region's does not
+    let whole = stitch4d::metrics::psnr(&ImageF32::new(W, H, 3), &evals[0].image).unwrap();
+    assert!(whole < d * 1.1, "{whole}");
+}
+
 #[test]
 fn mean_of_views_weighs_views_equally_and_keeps_lpips_null_unless_all_have_it() {
     let v = |psnr, ssim, lpips| ViewMetrics { psnr, ssim, lpips };
@@ -350,4 +405,54 @@ fn suite_lpips_is_the_mean_over_scenes_or_null() {
     let m = mean_over_scenes(&[a, b, c]);
     assert_eq!(m["stitch4d"]["full"]["seen"].lpips, None);
     assert!(mean_over_scenes(&[]).is_empty());
+}
+
+/// The suite reports each scene group (`<area>_s<k>` → `s<k>`) on its own and all scenes
+/// together; a suite of one group has no group sections.
+#[test]
+fn scene_groups_are_reported_apart_and_together() {
+    use stitch4d::eval::protocol::{scene_group, SuiteReport};
+    assert_eq!(scene_group("intersection_s1"), "s1");
+    assert_eq!(scene_group("arterial_s12"), "s12");
+    assert_eq!(scene_group("my_street"), "other");
+    assert_eq!(scene_group("street_s"), "other");
+    let cell = |psnr: f64| CellMetrics {
+        psnr,
+        ssim: 0.5,
+        lpips: None,
+        views: 2,
+    };
+    let one = |c: CellMetrics| BTreeMap::from([("seen".to_string(), c)]);
+    let scenes = vec![
+        report("intersection_s1", one(cell(20.0)), None),
+        report("arterial_s1", one(cell(22.0)), None),
+        report("intersection_s2", one(cell(17.0)), None),
+    ];
+    let suite = SuiteReport::new(scenes.clone());
+    close(
+        suite.mean["stitch4d"]["full"]["seen"].psnr,
+        59.0 / 3.0,
+        1e-12,
+        "all",
+    );
+    assert_eq!(suite.groups.len(), 2);
+    let s1 = &suite.groups["s1"];
+    assert_eq!(s1.scenes, ["intersection_s1", "arterial_s1"]);
+    close(s1.mean["stitch4d"]["full"]["seen"].psnr, 21.0, 1e-12, "s1");
+    close(
+        suite.groups["s2"].mean["stitch4d"]["full"]["seen"].psnr,
+        17.0,
+        1e-12,
+        "s2",
+    );
+    let md = stitch4d::eval::report::markdown_report(&suite, None);
+    assert!(md.contains("## Mean over the s1 scenes (intersection_s1, arterial_s1)"));
+    assert!(md.contains("## Mean over the s2 scenes (intersection_s2)"));
+    let json = stitch4d::eval::report::json_report(&suite);
+    assert_eq!(json["groups"]["s2"]["scenes"][0], "intersection_s2");
+    let single = SuiteReport::new(scenes[..2].to_vec());
+    assert!(single.groups.is_empty());
+    assert!(stitch4d::eval::report::json_report(&single)
+        .get("groups")
+        .is_none());
 }

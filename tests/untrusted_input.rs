@@ -639,7 +639,7 @@ fn evaluation_views_of_frames_the_bag_lacks_are_refused_or_reported() {
 
 #[test]
 fn a_truncated_bag_is_marked_in_report_md_and_report_json() {
-    use stitch4d::eval::protocol::{mean_over_scenes, SceneReport, SuiteReport};
+    use stitch4d::eval::protocol::{SceneReport, SuiteReport};
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("full.mcap");
     write_scene(
@@ -673,13 +673,7 @@ fn a_truncated_bag_is_marked_in_report_md_and_report_json() {
         json["input_warnings"].as_array().unwrap().len(),
         scene.warnings.len()
     );
-    let md = stitch4d::eval::report::markdown_report(
-        &SuiteReport {
-            mean: mean_over_scenes(std::slice::from_ref(&rep)),
-            scenes: vec![rep],
-        },
-        None,
-    );
+    let md = stitch4d::eval::report::markdown_report(&SuiteReport::new(vec![rep]), None);
     assert!(md.contains("**cut: damaged or incomplete input**"), "{md}");
     assert!(md.contains("- bag truncated at byte"), "{md}");
     // a clean scene has no such key (clean reports stay byte-identical)

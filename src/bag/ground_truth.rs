@@ -1,9 +1,10 @@
 //! Owns the evaluation-only readers of scene bags: [`GroundTruthReader`] (`/gt/cam{i}/depth`
-//! and `/gt/cam{i}/dynamic_mask`) and [`EvalViewReader`] (`/eval/views`). They are separate
+//! and `/gt/cam{i}/dynamic_mask`), [`EvalViewReader`] (`/eval/views`) and
+//! [`EvalMaskReader`] (`/gt/eval/dynamic_mask`). They are separate
 //! types from the training reader so ground truth never reaches training by accident; each
 //! opens the bag with a topic filter admitting only its own topics.
 
-use super::scene_bag::{img_err, EVAL_VIEWS_TOPIC};
+use super::scene_bag::{img_err, EVAL_MASK_FRAME_PREFIX, EVAL_MASK_TOPIC, EVAL_VIEWS_TOPIC};
 use super::{BagError, BagReader, RawMessage};
 use crate::img::ImageF32;
 use crate::msgs::convert::image_to_f32;
@@ -170,5 +171,66 @@ impl Iterator for EvalViewReader {
     fn next(&mut self) -> Option<Self::Item> {
         let m = self.reader.next()?;
         Some(m.and_then(|m| m.decode::<EvalView>()))
+    }
+}
+
+/// One evaluation view's ground-truth dynamic mask.
+#[derive(Clone, Debug)]
+pub struct EvalMask {
+    /// Index of the view among the bag's `/eval/views` messages (from `frame_id`).
+    pub view: usize,
+    /// 1 channel in {0, 1} (mono8 ≥ 128 → 1).
+    pub mask: ImageF32,
+}
+
+/// Streams the dynamic masks of the evaluation views.
+pub struct EvalMaskReader {
+    reader: BagReader,
+}
+
+impl EvalMaskReader {
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        Ok(Self {
+            reader: BagReader::open_filtered(path, |t| t == EVAL_MASK_TOPIC)?,
+        })
+    }
+
+    fn accept(m: &RawMessage) -> Result<EvalMask, BagError> {
+        let img: Image = m.decode()?;
+        let view = img
+            .header
+            .frame_id
+            .strip_prefix(EVAL_MASK_FRAME_PREFIX)
+            .and_then(|d| d.parse::<usize>().ok())
+            .ok_or_else(|| {
+                BagError::Layout(format!(
+                    "{} message {}: frame_id {:?} is not {EVAL_MASK_FRAME_PREFIX}<view index>",
+                    m.topic, m.index, img.header.frame_id
+                ))
+            })?;
+        let mut f = image_to_f32(&img).map_err(img_err(m))?;
+        if f.channels != 1 {
+            return Err(BagError::Image {
+                topic: m.topic.to_string(),
+                index: m.index,
+                source: crate::msgs::ImageDecodeError::Channels {
+                    expected: 1,
+                    got: f.channels,
+                },
+            });
+        }
+        for v in f.data.iter_mut() {
+            *v = if *v >= 0.5 { 1.0 } else { 0.0 };
+        }
+        Ok(EvalMask { view, mask: f })
+    }
+}
+
+impl Iterator for EvalMaskReader {
+    type Item = Result<EvalMask, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let m = self.reader.next()?;
+        Some(m.and_then(|m| Self::accept(&m)))
     }
 }

@@ -16,6 +16,7 @@
 //! | `/gt/cam{i}/depth` | `sensor_msgs/msg/Image` | ground-truth ERP range along the ray, `32FC1`, metres (evaluation only) |
 //! | `/gt/cam{i}/dynamic_mask` | `sensor_msgs/msg/Image` | ground-truth dynamic-object mask, `mono8` 0 / 255 (evaluation only) |
 //! | `/eval/views` | `stitch4d/msg/EvalView` | held-out evaluation views with ground-truth images (evaluation only) |
+//! | `/gt/eval/dynamic_mask` | `sensor_msgs/msg/Image` | ground-truth dynamic mask of each evaluation view, `mono8` 0 / 255, `frame_id` `eval_view/{n}` for the n-th (0-based) message of `/eval/views`, logged right after it (evaluation only; optional) |
 //!
 //! Timing: `log_time = publish_time = header.stamp` (ns). All topics of one frame share a
 //! stamp; messages are written in time order (the writer rejects a stamp older than the
@@ -44,6 +45,10 @@ use std::path::Path;
 pub const SCENE_INFO_TOPIC: &str = "/scene/info";
 pub const TF_STATIC_TOPIC: &str = "/tf_static";
 pub const EVAL_VIEWS_TOPIC: &str = "/eval/views";
+/// Dynamic masks of the evaluation views (see the table above).
+pub const EVAL_MASK_TOPIC: &str = "/gt/eval/dynamic_mask";
+/// Prefix of an evaluation mask's `frame_id`, followed by the view's index.
+pub const EVAL_MASK_FRAME_PREFIX: &str = "eval_view/";
 /// Frame id of poses and of the scene's world frame.
 pub const WORLD_FRAME: &str = "world";
 
@@ -137,6 +142,7 @@ impl SceneBagWriter {
             bag.add_topic::<Image>(&mask_topic(i), &Qos::DEFAULT)?;
         }
         bag.add_topic::<EvalView>(EVAL_VIEWS_TOPIC, &Qos::DEFAULT)?;
+        bag.add_topic::<Image>(EVAL_MASK_TOPIC, &Qos::DEFAULT)?;
         Ok(Self {
             bag,
             info: info.clone(),
@@ -239,6 +245,25 @@ impl SceneBagWriter {
         let t = view.header.stamp.to_nanos().max(self.last_ns);
         self.advance(t)?;
         self.bag.write(EVAL_VIEWS_TOPIC, t, view)
+    }
+
+    /// Writes the dynamic mask ({0, 1}, 1 channel) of evaluation view number `index` (its
+    /// position among the `/eval/views` messages written), right after that view.
+    pub fn write_eval_mask(
+        &mut self,
+        index: usize,
+        stamp_ns: u64,
+        mask: &ImageF32,
+    ) -> Result<(), BagError> {
+        let h = Header::new(stamp_ns, format!("{EVAL_MASK_FRAME_PREFIX}{index}"));
+        let m = mask_image(h, mask).map_err(|source| BagError::Image {
+            topic: EVAL_MASK_TOPIC.into(),
+            index: index as u64,
+            source,
+        })?;
+        let t = stamp_ns.max(self.last_ns);
+        self.advance(t)?;
+        self.bag.write(EVAL_MASK_TOPIC, t, &m)
     }
 
     /// Finishes the bag (writes `/scene/info` at 0 if nothing else was written).

@@ -5,8 +5,7 @@
 use crate::depth::{MonoParams, OnnxMonoDepth};
 use crate::eval::online::{evaluate_online, OnlineConfig, OnlineSuite, DEFAULT_CHECKPOINTS_S};
 use crate::eval::protocol::{
-    evaluate_scene_with_depth, load_lpips, mean_over_scenes, DepthChoice, ProtocolConfig, Setting,
-    SuiteReport,
+    evaluate_scene_with_depth, load_lpips, DepthChoice, ProtocolConfig, Setting, SuiteReport,
 };
 use crate::eval::report::write_reports;
 use crate::method::dataset::{FrameDepth, MonoDepth};
@@ -15,17 +14,45 @@ use anyhow::Context;
 use clap::ValueEnum;
 use std::path::{Path, PathBuf};
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Suite {
-    /// Every `*.mcap` in `--bags-dir` (default `bags/`).
+    /// Every `*.mcap` in `--bags-dir` (default `bags/`: the s1 scene of each area, the
+    /// scenes the method was tuned on) and the s2 scene of each area (seed 2, never tuned
+    /// on), generated into OUT/scenes/ by `stitch4d synth` first; reported per group and
+    /// together.
     Mini,
+    /// Only the `*.mcap` in `--bags-dir` (the tuned s1 scenes by default).
+    MiniS1,
+    /// Only the generated s2 scenes (into OUT/scenes/).
+    MiniS2,
+}
+
+/// Writes the mini suite's s2 scenes into `dir` (deterministic: the same bytes every
+/// time, about 5 s each on 2 cores) and returns their paths.
+fn generate_s2(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut out = Vec::new();
+    for (name, opts) in crate::synth::mini_scenes(2) {
+        let path = dir.join(&name);
+        let r = crate::synth::write_scene_bag(&opts, &path, &|_| {})
+            .with_context(|| format!("generating {}", path.display()))?;
+        tracing::info!(
+            "generated {} ({} eval views) in {:.1} s",
+            path.display(),
+            r.eval_views,
+            r.seconds
+        );
+        out.push(path);
+    }
+    Ok(out)
 }
 
 /// Reconstruct scene bags with each method and evaluate them.
 ///
 /// Examples:
 ///   stitch4d eval bags/intersection_s1.mcap --profile ci --json
-///   stitch4d eval --suite mini --out out/eval
+///   stitch4d eval --suite mini --out out/eval       (s1 bundled + s2 generated)
+///   stitch4d eval --suite mini-s1 --out out/eval    (the bundled s1 scenes only)
 ///   stitch4d eval --suite mini --method stitch4d --method per-location --pose-noise 0.05
 ///
 /// Methods: `stitch4d` (bridges + joint + β/L_inter), `per-location` (each location alone,
@@ -170,7 +197,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     cfg.validate()?;
     let mut bags = a.bags.clone();
-    if a.suite.is_some() {
+    if matches!(a.suite, Some(Suite::Mini | Suite::MiniS1)) {
         let mut found: Vec<PathBuf> = std::fs::read_dir(&a.bags_dir)
             .with_context(|| format!("listing {}", a.bags_dir.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -178,6 +205,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .collect();
         found.sort();
         bags.extend(found);
+    }
+    if matches!(a.suite, Some(Suite::Mini | Suite::MiniS2)) {
+        bags.extend(generate_s2(&a.out.join("scenes"))?);
     }
     if bags.is_empty() {
         anyhow::bail!("no bags: give BAG... or --suite mini (with --bags-dir)");
@@ -247,8 +277,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .with_context(|| format!("evaluating {}", b.display()))?,
         );
     }
-    let mean = mean_over_scenes(&scenes);
-    let suite = SuiteReport { scenes, mean };
+    let suite = SuiteReport::new(scenes);
     let json = write_reports(&a.out, &suite, lpips_path.as_deref())?;
     tracing::info!("reports in {}", a.out.display());
     if a.json {

@@ -261,6 +261,7 @@ mod tests {
                 pose: Pose::new(glam::DQuat::IDENTITY, glam::DVec3::new(1.0, 2.0, 3.0)),
             },
             image: ImageF32::from_vec(8, 4, 3, vec![value; 96]).unwrap(),
+            dynamic_mask: None,
         }
     }
 

@@ -7,6 +7,7 @@
 //!   checkpoints (anytime curves; `stitch4d eval --online`).
 //! - [`live`]: a running reconstruction node scored from outside over its render
 //!   requests at clock checkpoints (the demo's client, `stitch4d live-eval`).
+//! - [`regions`]: metrics restricted to the ground-truth dynamic pixels of a view.
 //! - [`lpips`]: LPIPS v0.1 AlexNet loaded from a safetensors weights file whose path the
 //!   caller supplies (see that module for how to obtain the file).
 
@@ -15,4 +16,5 @@ pub mod live;
 pub mod lpips;
 pub mod online;
 pub mod protocol;
+pub mod regions;
 pub mod report;

@@ -136,7 +136,7 @@ fn scope_cells(
             frames.to_vec()
         };
         let samples = cell_samples(evals, cond, &frames);
-        let (views, _) = score_views(
+        let scored = score_views(
             model,
             PerLocationRender::Union,
             &samples,
@@ -144,7 +144,7 @@ fn scope_cells(
             lpips,
             0,
         )?;
-        out[k] = CellMetrics::mean_of(&views);
+        out[k] = CellMetrics::mean_of(&scored.views);
     }
     Ok(out)
 }

@@ -151,6 +151,15 @@ impl Condition {
             Condition::Seen => "seen",
         }
     }
+
+    /// Key of the cell scoring only the ground-truth dynamic pixels of this condition's
+    /// views (`eval::regions`), next to [`Self::name`]'s cell in a report's cells.
+    pub fn dynamic_name(self) -> &'static str {
+        match self {
+            Condition::Trajectory => "trajectory-dynamic",
+            Condition::Seen => "seen-dynamic",
+        }
+    }
 }
 
 /// Whether `frame` is held out by the temporal setting (U-S4D: every 4th frame, the test
@@ -197,9 +206,13 @@ pub struct EvalSample {
     pub offset_m: f64,
     pub camera: PinholeCamera,
     pub image: ImageF32,
+    /// Ground-truth dynamic mask of the view (1 channel in {0, 1}) when the bag has
+    /// `/gt/eval/dynamic_mask`; scores the dynamic regions.
+    pub dynamic_mask: Option<ImageF32>,
 }
 
-/// Reads all evaluation views of a bag (evaluation only).
+/// Reads all evaluation views of a bag (evaluation only), with their dynamic masks where
+/// the bag has them.
 pub fn read_eval_views(path: &Path) -> Result<Vec<EvalSample>, ProtocolError> {
     let ps = path.display().to_string();
     let reader = EvalViewReader::open(path).map_err(|source| ProtocolError::Bag {
@@ -257,9 +270,45 @@ pub fn read_eval_views(path: &Path) -> Result<Vec<EvalSample>, ProtocolError> {
                 pose,
             },
             image,
+            dynamic_mask: None,
         });
     }
+    attach_eval_masks(path, &mut out)?;
     Ok(out)
+}
+
+/// Gives each view of `views` (in `/eval/views` order) its mask from
+/// `/gt/eval/dynamic_mask`; a mask naming no view, of another size, or a second mask for
+/// one view is an error naming it.
+fn attach_eval_masks(path: &Path, views: &mut [EvalSample]) -> Result<(), ProtocolError> {
+    let ps = path.display().to_string();
+    let bag_err = |source| ProtocolError::Bag {
+        path: ps.clone(),
+        source: Box::new(source),
+    };
+    for m in crate::bag::ground_truth::EvalMaskReader::open(path).map_err(bag_err)? {
+        let m = m.map_err(bag_err)?;
+        let bad = |detail: String| ProtocolError::BadView {
+            path: ps.clone(),
+            index: m.view,
+            detail,
+        };
+        let n = views.len();
+        let v = views
+            .get_mut(m.view)
+            .ok_or_else(|| bad(format!("a dynamic mask for view {} of {n}", m.view)))?;
+        if (m.mask.width, m.mask.height) != (v.image.width, v.image.height) {
+            return Err(bad(format!(
+                "dynamic mask {}x{} but the view is {}x{}",
+                m.mask.width, m.mask.height, v.image.width, v.image.height
+            )));
+        }
+        if v.dynamic_mask.is_some() {
+            return Err(bad("a second dynamic mask for the view".into()));
+        }
+        v.dynamic_mask = Some(m.mask);
+    }
+    Ok(())
 }
 
 /// Ground truth of a bag keyed by (frame, camera): range maps and dynamic masks.
@@ -465,6 +514,7 @@ pub fn panorama_seen_views(
                         pose,
                     },
                     image,
+                    dynamic_mask: None,
                 });
             }
         }
@@ -531,9 +581,21 @@ pub fn cell_samples<'a>(
         .collect()
 }
 
+/// What [`score_views`] measured.
+#[derive(Debug, Default)]
+pub struct ScoredViews {
+    /// One per sample, in order.
+    pub views: Vec<ViewMetrics>,
+    /// The dynamic-region metrics of the samples with a mask of ≥
+    /// [`super::regions::MIN_DYNAMIC_PIXELS`] dynamic pixels.
+    pub dynamic: Vec<ViewMetrics>,
+    /// The first `sheet_views` (render, ground truth) pairs for the contact sheet.
+    pub sheet: SheetRows,
+}
+
 /// Renders `model` at every sample (per-location models as `mode` says) at the sample's
-/// model time `frame_times[frame]`, and scores it: one [`ViewMetrics`] per sample, plus
-/// the first `sheet_views` (render, ground truth) pairs for the contact sheet.
+/// model time `frame_times[frame]`, and scores it: whole views, and the dynamic region of
+/// samples with a ground-truth mask.
 pub fn score_views(
     model: &TrainedModel,
     mode: PerLocationRender,
@@ -541,10 +603,12 @@ pub fn score_views(
     frame_times: &[f32],
     lpips: Option<&Lpips>,
     sheet_views: usize,
-) -> Result<(Vec<ViewMetrics>, SheetRows), ProtocolError> {
+) -> Result<ScoredViews, ProtocolError> {
     let mut backend = CpuBackend::<f32>::new();
-    let mut out = Vec::with_capacity(samples.len());
-    let mut sheet = Vec::new();
+    let mut out = ScoredViews {
+        views: Vec::with_capacity(samples.len()),
+        ..Default::default()
+    };
     for (i, ev) in samples.iter().enumerate() {
         let t = *frame_times
             .get(ev.frame)
@@ -557,16 +621,23 @@ pub fn score_views(
                 ),
             })?;
         let r = model.render_as(&mut backend, &ev.camera, t, mode)?;
-        out.push(view_metrics(&r, &ev.image, lpips)?);
+        out.views.push(view_metrics(&r, &ev.image, lpips)?);
+        if let Some(mask) = &ev.dynamic_mask {
+            if let Some(d) = super::regions::dynamic_region_metrics(&r, &ev.image, mask, lpips)? {
+                out.dynamic.push(d);
+            }
+        }
         if i < sheet_views {
-            sheet.push((r, ev.image.clone()));
+            out.sheet.push((r, ev.image.clone()));
         }
     }
-    Ok((out, sheet))
+    Ok(out)
 }
 
 /// Condition name → cell metrics of `model` on the evaluation frames `test_frames`
 /// (conditions without views are absent), plus the contact-sheet rows of every condition.
+/// Views with ground-truth dynamic masks add the cells [`Condition::dynamic_name`] (only
+/// the dynamic pixels; absent when no view has a scored region).
 pub fn score_cells(
     model: &TrainedModel,
     mode: PerLocationRender,
@@ -580,10 +651,13 @@ pub fn score_cells(
     let mut rows = Vec::new();
     for cond in Condition::ALL {
         let samples = cell_samples(evals, cond, test_frames);
-        let (views, sheet) = score_views(model, mode, &samples, frame_times, lpips, sheet_views)?;
-        rows.extend(sheet);
-        if let Some(m) = CellMetrics::mean_of(&views) {
+        let scored = score_views(model, mode, &samples, frame_times, lpips, sheet_views)?;
+        rows.extend(scored.sheet);
+        if let Some(m) = CellMetrics::mean_of(&scored.views) {
             cells.insert(cond.name().to_string(), m);
+        }
+        if let Some(m) = CellMetrics::mean_of(&scored.dynamic) {
+            cells.insert(cond.dynamic_name().to_string(), m);
         }
     }
     Ok((cells, rows))
@@ -848,12 +922,71 @@ pub fn evaluate_scene_with_depth(
     Ok(rep)
 }
 
-/// The suite: every scene's report and the per-cell means over scenes.
+/// `method` → `setting` → `condition` → metrics.
+pub type Cells = BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>;
+
+/// The suite: every scene's report and the per-cell means over scenes, over all of them
+/// and per scene group.
 #[derive(Clone, Debug, Serialize)]
 pub struct SuiteReport {
     pub scenes: Vec<SceneReport>,
     /// `method` → `setting` → `condition` → mean metrics over scenes.
-    pub mean: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>>,
+    pub mean: Cells,
+    /// Group ([`scene_group`], e.g. "s1") → its scenes' names and means; present only
+    /// when the suite has scenes of more than one group.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub groups: BTreeMap<String, SceneGroup>,
+}
+
+/// The scenes of one group and their means.
+#[derive(Clone, Debug, Serialize)]
+pub struct SceneGroup {
+    pub scenes: Vec<String>,
+    pub mean: Cells,
+}
+
+/// The group of a scene named like the suite's bags, `<area>_s<k>` → `s<k>` (U-S4D's two
+/// scenes per area; the method was tuned on the bundled s1 scenes only); any other name
+/// is its own group "other".
+pub fn scene_group(name: &str) -> String {
+    match name.rsplit_once("_s") {
+        Some((_, k)) if !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()) => {
+            format!("s{k}")
+        }
+        _ => "other".into(),
+    }
+}
+
+impl SuiteReport {
+    /// The report of `scenes`: means over all of them, and per group when there are
+    /// several groups.
+    pub fn new(scenes: Vec<SceneReport>) -> Self {
+        let mean = mean_over_scenes(&scenes);
+        let mut by: BTreeMap<String, Vec<SceneReport>> = BTreeMap::new();
+        for sc in &scenes {
+            by.entry(scene_group(&sc.name))
+                .or_default()
+                .push(sc.clone());
+        }
+        let groups = if by.len() > 1 {
+            by.into_iter()
+                .map(|(g, v)| {
+                    let group = SceneGroup {
+                        scenes: v.iter().map(|x| x.name.clone()).collect(),
+                        mean: mean_over_scenes(&v),
+                    };
+                    (g, group)
+                })
+                .collect()
+        } else {
+            BTreeMap::new()
+        };
+        Self {
+            scenes,
+            mean,
+            groups,
+        }
+    }
 }
 
 /// Means over scenes per cell: every scene weighs the same whatever its view count (the
@@ -861,9 +994,7 @@ pub struct SuiteReport {
 /// null when any scene lacks it. A cell missing from some scene (a method or setting not
 /// run there) is left out of the mean, with a warning, rather than averaged over the
 /// scenes that have it.
-pub fn mean_over_scenes(
-    scenes: &[SceneReport],
-) -> BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>> {
+pub fn mean_over_scenes(scenes: &[SceneReport]) -> Cells {
     let mut acc: BTreeMap<(String, String, String), Vec<CellMetrics>> = BTreeMap::new();
     for s in scenes {
         for (m, st) in &s.metrics {
@@ -876,8 +1007,7 @@ pub fn mean_over_scenes(
             }
         }
     }
-    let mut out: BTreeMap<String, BTreeMap<String, BTreeMap<String, CellMetrics>>> =
-        BTreeMap::new();
+    let mut out = Cells::new();
     for ((m, se, c), v) in acc {
         if v.len() != scenes.len() {
             tracing::warn!(

@@ -246,6 +246,9 @@ pub struct MethodConfig {
     /// Probability that a batch slot draws a real view (the rest draw bridge views) when
     /// the method has bridges.
     pub real_fraction: f64,
+    /// A schedule of `real_fraction` over the steps (`None`: constant); its steps scale
+    /// with [`MethodConfig::with_steps`].
+    pub real_fraction_ramp: Option<crate::recon::RealFractionRamp>,
     /// Optimiser steps per scene, the same total for every method (fair budget):
     /// `per-location` splits them evenly over its L locations (each location's run gets
     /// `iterations / L` steps with its densification and learning-rate schedule scaled by
@@ -354,6 +357,7 @@ impl MethodConfig {
             bridges_per_segment: 9,
             bridge_offset_m: 0.5,
             real_fraction: 0.75,
+            real_fraction_ramp: None,
             iterations: 600,
             batch_size: 2,
             inter_view_size: 48,
@@ -461,6 +465,13 @@ impl MethodConfig {
         c.densify.every = scale(self.densify.every);
         c.densify.prune_stop_iter = scale(self.densify.prune_stop_iter);
         c.densify.opacity_reset_every = scale(self.densify.opacity_reset_every);
+        c.real_fraction_ramp = self
+            .real_fraction_ramp
+            .map(|r| crate::recon::RealFractionRamp {
+                start: scale(r.start),
+                stop: scale(r.stop).max(scale(r.start) + 1),
+                end: r.end,
+            });
         c
     }
 
@@ -481,6 +492,17 @@ impl MethodConfig {
                 "real_fraction {} not in [0, 1]",
                 self.real_fraction
             ));
+        }
+        if let Some(r) = self.real_fraction_ramp {
+            if !(0.0..=1.0).contains(&r.end) {
+                return bad(format!("real_fraction_ramp.end {} not in [0, 1]", r.end));
+            }
+            if r.start >= r.stop {
+                return bad(format!(
+                    "real_fraction_ramp.start {} must be < stop {}",
+                    r.start, r.stop
+                ));
+            }
         }
         if !(self.pose_noise.is_finite() && self.pose_noise >= 0.0) {
             return bad(format!("pose_noise {} must be ≥ 0", self.pose_noise));

@@ -63,6 +63,7 @@ pub fn engine_config(kind: MethodKind, cfg: &MethodConfig, num_locations: usize)
         appearance: cfg.appearance.into(),
         batch_size: cfg.batch_size,
         real_fraction: cfg.real_fraction,
+        real_fraction_ramp: cfg.real_fraction_ramp,
         losses,
         background: [0.0; 3],
         detach_dt: true,

@@ -99,6 +99,8 @@ pub struct EngineConfig {
     pub batch_size: usize,
     /// Probability that a batch slot draws a real view when the frame has both kinds.
     pub real_fraction: f64,
+    /// A step schedule of that probability (`None`: `real_fraction` throughout).
+    pub real_fraction_ramp: Option<RealFractionRamp>,
     pub losses: Vec<LossTerm>,
     /// Lite background RGB (Full renders use a zero feature background).
     pub background: [f32; 3],
@@ -129,6 +131,7 @@ impl Default for EngineConfig {
             appearance: Appearance::Lite,
             batch_size: 2,
             real_fraction: 1.0,
+            real_fraction_ramp: None,
             losses: vec![LossTerm::Photometric {
                 lambda_ssim: crate::train::loss::DEFAULT_LAMBDA_SSIM,
             }],
@@ -147,7 +150,31 @@ impl Default for EngineConfig {
     }
 }
 
+/// The real-view probability moves linearly from `real_fraction` at step `start` to `end`
+/// at step `stop` and stays there: bridge views shape the geometry early, the real
+/// views get the late, detail-sharpening steps (issue 11's "bridge weight annealed over
+/// training").
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RealFractionRamp {
+    pub start: u64,
+    pub stop: u64,
+    pub end: f64,
+}
+
 impl EngineConfig {
+    /// The probability that a batch slot of step `it` (0-based) draws a real view.
+    pub fn real_fraction_at(&self, it: u64) -> f64 {
+        match self.real_fraction_ramp {
+            None => self.real_fraction,
+            Some(r) if it <= r.start => self.real_fraction,
+            Some(r) if it >= r.stop => r.end,
+            Some(r) => {
+                let t = (it - r.start) as f64 / (r.stop - r.start) as f64;
+                self.real_fraction + (r.end - self.real_fraction) * t
+            }
+        }
+    }
+
     /// Checks ranges and the loss list (typed error naming the field).
     pub fn validate(&self) -> Result<(), ReconError> {
         let bad = |s: String| Err(ReconError::Config(s));
@@ -159,6 +186,17 @@ impl EngineConfig {
                 "real_fraction {} not in [0, 1]",
                 self.real_fraction
             ));
+        }
+        if let Some(r) = self.real_fraction_ramp {
+            if !(0.0..=1.0).contains(&r.end) {
+                return bad(format!("real_fraction_ramp.end {} not in [0, 1]", r.end));
+            }
+            if r.start >= r.stop {
+                return bad(format!(
+                    "real_fraction_ramp.start {} must be < stop {}",
+                    r.start, r.stop
+                ));
+            }
         }
         let photometric = self
             .losses
@@ -319,6 +357,50 @@ impl TimeMap {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The ramp holds `real_fraction` up to `start`, moves linearly to `end` at `stop`
+    /// and holds it; without a ramp the value is constant; bad ramps are named.
+    #[test]
+    fn the_real_fraction_ramp_is_linear_between_its_steps() {
+        let mut c = EngineConfig {
+            real_fraction: 0.6,
+            ..EngineConfig::default()
+        };
+        assert_eq!(c.real_fraction_at(0), 0.6);
+        assert_eq!(c.real_fraction_at(10_000), 0.6);
+        c.real_fraction_ramp = Some(RealFractionRamp {
+            start: 100,
+            stop: 300,
+            end: 1.0,
+        });
+        for (it, want) in [
+            (0, 0.6),
+            (100, 0.6),
+            (150, 0.7),
+            (200, 0.8),
+            (300, 1.0),
+            (999, 1.0),
+        ] {
+            assert!((c.real_fraction_at(it) - want).abs() < 1e-12, "step {it}");
+        }
+        assert!(c.validate().is_ok());
+        for (ramp, want) in [
+            ((100, 300, 1.5), "real_fraction_ramp.end 1.5 not in [0, 1]"),
+            ((100, 300, f64::NAN), "real_fraction_ramp.end NaN"),
+            (
+                (300, 300, 1.0),
+                "real_fraction_ramp.start 300 must be < stop 300",
+            ),
+        ] {
+            c.real_fraction_ramp = Some(RealFractionRamp {
+                start: ramp.0,
+                stop: ramp.1,
+                end: ramp.2,
+            });
+            let e = c.validate().expect_err(want).to_string();
+            assert!(e.contains(want), "{e}");
+        }
+    }
 
     #[test]
     fn clip_maps_to_unit_interval_and_live_keeps_the_unit() {

@@ -4,7 +4,8 @@
 //! One step of one set (batch B; MVJOM's sampler, the Stitch4D paper's Sec. 3.3 made
 //! concrete):
 //! 1. Draw a frame of the pool uniformly; for each batch slot draw real (probability
-//!    `real_fraction`, always when the frame has no bridge views) or bridge, then a
+//!    `real_fraction`, or its ramp's value at the step; always when the frame has no
+//!    bridge views) or bridge, then a
 //!    location uniformly among those with views of that kind at that frame, then one of
 //!    its views uniformly.
 //! 2. Per view: render, L = β·[(1−λ)·L1 + λ·(1−SSIM)] with the view's confidence as the
@@ -808,9 +809,10 @@ fn step_set<B: Backend<f32>>(
     let b = cfg.batch_size;
     let inv_b = 1.0 / b as f32;
     let mut loss = 0.0;
+    let real_fraction = cfg.real_fraction_at(it);
     for _ in 0..b {
-        let want_bridge = !frame.kinds[1].is_empty()
-            && (frame.kinds[0].is_empty() || rng.f64() >= cfg.real_fraction);
+        let want_bridge =
+            !frame.kinds[1].is_empty() && (frame.kinds[0].is_empty() || rng.f64() >= real_fraction);
         let locs = &frame.kinds[usize::from(want_bridge)];
         let list = &locs[rng.below(locs.len())].views;
         let v = &list[rng.below(list.len())];

@@ -707,6 +707,39 @@ fn draws_follow_the_real_fraction_and_are_recorded_with_their_beta() {
     // half and half: both kinds drawn
     let (mixed, _) = run(0.5);
     assert_eq!(mixed.sets[0].drawn.len(), 2, "{:?}", mixed.sets[0].drawn);
+    // a ramp from all bridges to all real views over steps 2 → 4: steps 0–2 draw bridge
+    // views only, step 3 either, steps 4 and 5 real views only
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.real_fraction = 0.0;
+    cfg.real_fraction_ramp = Some(crate::recon::RealFractionRamp {
+        start: 2,
+        stop: 4,
+        end: 1.0,
+    });
+    let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+    e.add_frame(f.clone()).unwrap();
+    let bridge_draws = |e: &Engine<CpuBackend<f32>>| -> u64 {
+        e.stats().sets[0]
+            .drawn
+            .iter()
+            .filter(|d| d.bridge)
+            .map(|d| d.count)
+            .sum()
+    };
+    for _ in 0..3 {
+        e.step().unwrap();
+    }
+    assert_eq!(bridge_draws(&e), 6);
+    e.step().unwrap();
+    let after_ramp = bridge_draws(&e);
+    assert!((6..=8).contains(&after_ramp), "{after_ramp}");
+    e.step().unwrap();
+    e.step().unwrap();
+    assert_eq!(
+        bridge_draws(&e),
+        after_ramp,
+        "no bridge draws after the ramp"
+    );
 }
 
 /// Checkpoints hold the joint set only and need an initialised engine; the model needs

@@ -41,7 +41,9 @@ pub mod model;
 pub mod pool;
 pub mod stats;
 
-pub use config::{EngineConfig, InterTerm, LossTerm, SetLayout, TimeMap, WindowConfig};
+pub use config::{
+    EngineConfig, InterTerm, LossTerm, RealFractionRamp, SetLayout, TimeMap, WindowConfig,
+};
 pub use engine::{Engine, FrameAdded, Rig, StepReport};
 pub use model::{PerLocationModel, PerLocationRender, Snapshot, SnapshotCell, TrainedModel};
 pub use pool::{FrameInput, LocatedPoints, Observation};
