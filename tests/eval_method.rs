@@ -68,6 +68,68 @@ fn profiles_validate_and_scale() {
             "view_size {view}, inter_view_size {inter}"
         );
     }
+    // bridge weighting: a weight ≥ 0 (0 allowed), a confidence power > 0, a valid ramp
+    type Edit = fn(&mut MethodConfig);
+    let cases: [(Edit, Option<&str>); 8] = [
+        (|c| c.bridge_weight = 0.0, None),
+        (
+            |c| c.bridge_weight = -0.1,
+            Some("bridge_weight -0.1 must be ≥ 0"),
+        ),
+        (
+            |c| c.bridge_weight = f64::INFINITY,
+            Some("bridge_weight inf"),
+        ),
+        (
+            |c| c.bridge_confidence_power = 0.0,
+            Some("bridge_confidence_power 0 must be > 0"),
+        ),
+        (
+            |c| c.bridge_confidence_power = f64::NAN,
+            Some("bridge_confidence_power NaN"),
+        ),
+        (
+            |c| {
+                c.real_fraction_ramp = Some(stitch4d::recon::RealFractionRamp {
+                    start: 0,
+                    stop: 1,
+                    end: 1.0,
+                })
+            },
+            None,
+        ),
+        (
+            |c| {
+                c.real_fraction_ramp = Some(stitch4d::recon::RealFractionRamp {
+                    start: 5,
+                    stop: 5,
+                    end: 1.0,
+                })
+            },
+            Some("real_fraction_ramp.start 5 must be < stop 5"),
+        ),
+        (
+            |c| {
+                c.real_fraction_ramp = Some(stitch4d::recon::RealFractionRamp {
+                    start: 0,
+                    stop: 5,
+                    end: -0.5,
+                })
+            },
+            Some("real_fraction_ramp.end -0.5 not in [0, 1]"),
+        ),
+    ];
+    for (edit, want) in cases {
+        let mut c = mini.clone();
+        edit(&mut c);
+        match want {
+            None => c.validate().unwrap(),
+            Some(w) => {
+                let e = c.validate().unwrap_err().to_string();
+                assert!(e.contains(w), "{e} (want {w})");
+            }
+        }
+    }
     let mut bad = mini;
     bad.seam.tau_inter = f64::NAN;
     assert!(bad.validate().is_err());

@@ -456,3 +456,55 @@ fn scene_groups_are_reported_apart_and_together() {
         .get("groups")
         .is_none());
 }
+
+/// Trajectory views on two segments (three cameras) get a cell per segment besides the
+/// whole trajectory cell; one segment gets none.
+#[test]
+fn trajectories_of_several_segments_are_scored_per_segment() {
+    let d = db_per_halving();
+    let on = |segment: usize, k: i32| EvalSample {
+        segment,
+        ..sample(Condition::Trajectory, 1, k)
+    };
+    let evals = vec![on(0, 1), on(0, 3), on(1, 5)];
+    let score = |evals: &[EvalSample]| {
+        score_cells(
+            &black_model(),
+            PerLocationRender::Union,
+            evals,
+            &[1],
+            &[0.0, 0.25],
+            None,
+            0,
+        )
+        .unwrap()
+        .0
+    };
+    let cells = score(&evals);
+    close(cells["trajectory"].psnr, d * 3.0, 1e-5, "all segments");
+    close(
+        cells["trajectory-segment0"].psnr,
+        d * 2.0,
+        1e-5,
+        "segment 0",
+    );
+    assert_eq!(cells["trajectory-segment0"].views, 2);
+    close(
+        cells["trajectory-segment1"].psnr,
+        d * 5.0,
+        1e-5,
+        "segment 1",
+    );
+    let one = score(&evals[..2]);
+    assert!(
+        !one.keys().any(|k| k.contains("segment")),
+        "{:?}",
+        one.keys()
+    );
+    let rep = report("three", cells, None);
+    let md = stitch4d::eval::report::markdown_report(
+        &stitch4d::eval::protocol::SuiteReport::new(vec![rep]),
+        None,
+    );
+    assert!(md.contains("full / segment 1 PSNR"), "{md}");
+}

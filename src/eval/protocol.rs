@@ -637,7 +637,8 @@ pub fn score_views(
 /// Condition name → cell metrics of `model` on the evaluation frames `test_frames`
 /// (conditions without views are absent), plus the contact-sheet rows of every condition.
 /// Views with ground-truth dynamic masks add the cells [`Condition::dynamic_name`] (only
-/// the dynamic pixels; absent when no view has a scored region).
+/// the dynamic pixels; absent when no view has a scored region); trajectory views on
+/// several segments add one cell per segment ([`segment_key`]).
 pub fn score_cells(
     model: &TrainedModel,
     mode: PerLocationRender,
@@ -659,8 +660,31 @@ pub fn score_cells(
         if let Some(m) = CellMetrics::mean_of(&scored.dynamic) {
             cells.insert(cond.dynamic_name().to_string(), m);
         }
+        if cond == Condition::Trajectory {
+            cells.extend(segment_cells(&samples, &scored.views));
+        }
     }
     Ok((cells, rows))
+}
+
+/// Key of the trajectory cell of camera-to-camera segment `k` ([`segment_cells`]).
+pub fn segment_key(k: usize) -> String {
+    format!("trajectory-segment{k}")
+}
+
+/// A camera network of more than two cameras has a trajectory per segment: the cell of
+/// each segment's views on its own ([`segment_key`]); none for a single segment.
+fn segment_cells(samples: &[&EvalSample], views: &[ViewMetrics]) -> BTreeMap<String, CellMetrics> {
+    let mut by: BTreeMap<usize, Vec<ViewMetrics>> = BTreeMap::new();
+    for (s, v) in samples.iter().zip(views) {
+        by.entry(s.segment).or_default().push(*v);
+    }
+    if by.len() < 2 {
+        return BTreeMap::new();
+    }
+    by.into_iter()
+        .filter_map(|(k, v)| Some((segment_key(k), CellMetrics::mean_of(&v)?)))
+        .collect()
 }
 
 /// Camera centres of the trajectory evaluation views.

@@ -134,11 +134,66 @@ fn table(cells: &Cells, key: fn(Condition) -> &'static str, label: &str) -> Stri
     s
 }
 
-/// A results section: the whole-view table, then the dynamic-region one when there is one.
+/// Trajectory PSNR / SSIM / LPIPS per camera-to-camera segment (networks of more than
+/// two cameras), or `None` when no cell has segments.
+pub fn markdown_segment_table(cells: &Cells) -> Option<String> {
+    let mut segments: Vec<usize> = Vec::new();
+    for cs in cells.values().flat_map(|st| st.values()) {
+        for k in cs.keys() {
+            if let Some(n) = k
+                .strip_prefix("trajectory-segment")
+                .and_then(|d| d.parse().ok())
+            {
+                if !segments.contains(&n) {
+                    segments.push(n);
+                }
+            }
+        }
+    }
+    if segments.is_empty() {
+        return None;
+    }
+    segments.sort_unstable();
+    let mut s = String::from("| Method |");
+    for se in Setting::ALL {
+        for k in &segments {
+            let _ = write!(s, " {} / segment {k} PSNR↑ | SSIM↑ | LPIPS↓ |", se.name());
+        }
+    }
+    s.push_str("\n|---|");
+    for _ in 0..Setting::ALL.len() * segments.len() {
+        s.push_str("---:|---:|---:|");
+    }
+    s.push('\n');
+    for (name, row) in cells {
+        let _ = write!(s, "| {name} |");
+        for se in Setting::ALL {
+            for k in &segments {
+                let v = row
+                    .get(se.name())
+                    .and_then(|x| x.get(&super::protocol::segment_key(*k)));
+                for f in fmt_cell(v) {
+                    let _ = write!(s, " {f} |");
+                }
+            }
+        }
+        s.push('\n');
+    }
+    Some(s)
+}
+
+/// A results section: the whole-view table, then the dynamic-region and per-segment ones
+/// when there are any.
 fn tables(cells: &Cells) -> String {
     let mut s = markdown_table(cells);
     if let Some(d) = markdown_dynamic_table(cells) {
         let _ = write!(s, "\n{DYNAMIC_NOTE}\n\n{d}");
+    }
+    if let Some(t) = markdown_segment_table(cells) {
+        let _ = write!(
+            s,
+            "\nTrajectory views per camera-to-camera segment (segment k joins cameras k and k + 1):\n\n{t}"
+        );
     }
     s
 }

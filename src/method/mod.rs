@@ -249,6 +249,11 @@ pub struct MethodConfig {
     /// A schedule of `real_fraction` over the steps (`None`: constant); its steps scale
     /// with [`MethodConfig::with_steps`].
     pub real_fraction_ramp: Option<crate::recon::RealFractionRamp>,
+    /// Loss weight of every bridge view relative to a real view (× β(δ); 1: equal).
+    pub bridge_weight: f64,
+    /// Exponent applied to a bridge view's per-pixel confidence before it weighs the loss
+    /// (1: as the warp gives it; > 1 suppresses the uncertain pixels more).
+    pub bridge_confidence_power: f64,
     /// Optimiser steps per scene, the same total for every method (fair budget):
     /// `per-location` splits them evenly over its L locations (each location's run gets
     /// `iterations / L` steps with its densification and learning-rate schedule scaled by
@@ -358,6 +363,8 @@ impl MethodConfig {
             bridge_offset_m: 0.5,
             real_fraction: 0.75,
             real_fraction_ramp: None,
+            bridge_weight: 1.0,
+            bridge_confidence_power: 1.0,
             iterations: 600,
             batch_size: 2,
             inter_view_size: 48,
@@ -491,6 +498,15 @@ impl MethodConfig {
             return bad(format!(
                 "real_fraction {} not in [0, 1]",
                 self.real_fraction
+            ));
+        }
+        if !(self.bridge_weight.is_finite() && self.bridge_weight >= 0.0) {
+            return bad(format!("bridge_weight {} must be ≥ 0", self.bridge_weight));
+        }
+        if !(self.bridge_confidence_power.is_finite() && self.bridge_confidence_power > 0.0) {
+            return bad(format!(
+                "bridge_confidence_power {} must be > 0",
+                self.bridge_confidence_power
             ));
         }
         if let Some(r) = self.real_fraction_ramp {

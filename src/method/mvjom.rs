@@ -86,15 +86,27 @@ pub fn engine_config(kind: MethodKind, cfg: &MethodConfig, num_locations: usize)
 
 /// The observation of a built training view under `kind` (β only for seam-aware methods).
 fn observation(v: &SampleView, kind: MethodKind, cfg: &MethodConfig) -> Observation {
-    let w = if kind.uses_beta() {
+    let mut w = if kind.uses_beta() {
         beta(v.delta, cfg.seam.lambda_seam, cfg.seam.tau_seam) as f32
     } else {
         1.0
     };
+    let mut confidence = v.view.weight_map.clone();
+    if v.view.synthetic {
+        w *= cfg.bridge_weight as f32;
+        let p = cfg.bridge_confidence_power as f32;
+        if p != 1.0 {
+            confidence = confidence.map(|c| {
+                let mut c = (*c).clone();
+                c.data.iter_mut().for_each(|x| *x = x.max(0.0).powf(p));
+                std::sync::Arc::new(c)
+            });
+        }
+    }
     Observation {
         camera: v.view.camera,
         image: v.view.image.clone(),
-        confidence: v.view.weight_map.clone(),
+        confidence,
         beta: w,
         location: v.location,
         synthetic: v.view.synthetic,
@@ -321,6 +333,39 @@ mod tests {
         .unwrap();
         feed_training_set(&mut engine, &ts, MethodKind::Stitch4d, &c).unwrap();
         assert_eq!(engine.frames(), 3);
+    }
+
+    /// `bridge_weight` scales a bridge view's loss weight and `bridge_confidence_power`
+    /// its confidence map; real views keep theirs.
+    #[test]
+    fn bridge_weight_and_confidence_power_touch_bridge_views_only() {
+        let ts = training_set();
+        let base = cfg();
+        let tuned = MethodConfig {
+            bridge_weight: 0.5,
+            bridge_confidence_power: 2.0,
+            ..cfg()
+        };
+        let real = &ts.real[0];
+        let bridge = &ts.bridge_views[0];
+        for kind in [MethodKind::Stitch4d, MethodKind::NoInter] {
+            let (a, b) = (
+                observation(real, kind, &base),
+                observation(real, kind, &tuned),
+            );
+            assert_eq!(a.beta, b.beta);
+            assert_eq!(a.confidence, b.confidence);
+            let (a, b) = (
+                observation(bridge, kind, &base),
+                observation(bridge, kind, &tuned),
+            );
+            assert_eq!(b.beta, 0.5 * a.beta);
+            let (ca, cb) = (a.confidence.unwrap(), b.confidence.unwrap());
+            assert!(ca.data.iter().any(|&c| c > 0.0 && c < 1.0), "a graded map");
+            for (x, y) in ca.data.iter().zip(&cb.data) {
+                assert!((x * x - y).abs() < 1e-6, "{x}² vs {y}");
+            }
+        }
     }
 
     /// A live set's points go to their own camera's location; an absent camera has none.
