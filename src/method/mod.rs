@@ -338,8 +338,24 @@ impl Default for MethodConfig {
 /// - simulator depth instead of stereo (upper bound, 300 steps): intersection 22.67/23.37:
 ///   depth quality is the main limit on trajectory views (see `stitch4d eval-depth`).
 ///
-/// Not tried for lack of time: stronger bridge confidence weighting, the L_inter render
-/// size, λ_seam/τ.
+/// 2026-12-17, issue 11's "bridges that don't cost seen views", tuned on the s1 scenes
+/// only (`stitch4d eval bags/X_s1.mcap --setting full --method stitch4d --config C.json`),
+/// stitch4d trajectory / seen PSNR, intersection (seed 0; seed 1 in brackets) and
+/// residential; no-bridge 17.76/27.04 and 19.77/26.38:
+/// - defaults: 20.67/26.35 (20.32/26.79), 21.30/25.96 — the seed alone moves intersection
+///   by 0.35 / 0.44 dB;
+/// - `real_fraction_ramp` 0.75 → 1.0 over steps 300–500 (real views only at the end):
+///   19.49/27.25 (19.29/27.03), 21.26/26.50: seen views pass no-bridge on both scenes,
+///   trajectory views lose 1.0–1.2 dB on intersection;
+/// - the ramp over all 600 steps: 19.41/26.97, 21.20/26.19; real_fraction 0.6 ramped to
+///   1.0 over 200–500: 19.21/27.30, 21.14/26.62;
+/// - `bridge_weight` 0.5: 20.09/26.71, 21.36/26.15; with real_fraction 0.6: 20.13/26.50,
+///   21.54/25.80; `bridge_confidence_power` 3: 19.73/26.82, 21.28/26.18.
+///
+/// Every way of giving bridges less of the budget or the loss moves PSNR from trajectory
+/// to seen views on intersection; none keeps both, so the defaults stay (all knobs off).
+///
+/// Not tried for lack of time: the L_inter render size, λ_seam/τ.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
