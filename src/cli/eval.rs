@@ -62,9 +62,9 @@ fn generate_s2(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 ///
 /// Profiles: `ci` (tiny: 24 px views, 12 steps, 3k initial Gaussians), `mini` (default:
 /// 20 centre views of 64 px per panorama, 9 bridges per segment, 600 steps of batch 2,
-/// 15k initial / 30k max Gaussians, full setting scored on every 2nd frame; sized for the
-/// mini suite in ≤ 30 min on 2 cores), `paper` (120 views of 512 px, 60 000 steps,
-/// batch 4, all frames scored). A JSON `--config` file (a serialized `MethodConfig`,
+/// 15k initial / 30k max Gaussians, full setting scored on every 2nd frame; the 3 s1
+/// scenes take 18 min on 2 cores, 36 min with their s2 twins), `paper` (120 views of
+/// 512 px, 60 000 steps, batch 4, all frames scored). A JSON `--config` file (a serialized `MethodConfig`,
 /// missing fields take the mini defaults) replaces the preset; flags override both.
 ///
 /// Online (`--online`): each bag's frames are replayed into the engine at `--rate` fps
