@@ -13,6 +13,23 @@ use crate::msgs::stitch4d::EvalView;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// `img` (message `m`) as a 1-channel image; another channel count is an error naming
+/// the message.
+fn one_channel(m: &RawMessage, img: &Image) -> Result<ImageF32, BagError> {
+    let f = image_to_f32(img).map_err(img_err(m))?;
+    if f.channels != 1 {
+        return Err(BagError::Image {
+            topic: m.topic.to_string(),
+            index: m.index,
+            source: crate::msgs::ImageDecodeError::Channels {
+                expected: 1,
+                got: f.channels,
+            },
+        });
+    }
+    Ok(f)
+}
+
 /// Ground truth of one camera at one stamp. A field is `None` when the bag has no message
 /// of that kind for the camera at this stamp.
 #[derive(Clone, Debug)]
@@ -86,17 +103,7 @@ impl GroundTruthReader {
         };
         let img: Image = m.decode()?;
         let stamp = img.header.stamp.to_nanos();
-        let mut f = image_to_f32(&img).map_err(img_err(m))?;
-        if f.channels != 1 {
-            return Err(BagError::Image {
-                topic: m.topic.to_string(),
-                index: m.index,
-                source: crate::msgs::ImageDecodeError::Channels {
-                    expected: 1,
-                    got: f.channels,
-                },
-            });
-        }
+        let mut f = one_channel(m, &img)?;
         if self.current_stamp != Some(stamp) {
             self.flush();
             self.current_stamp = Some(stamp);
@@ -208,17 +215,7 @@ impl EvalMaskReader {
                     m.topic, m.index, img.header.frame_id
                 ))
             })?;
-        let mut f = image_to_f32(&img).map_err(img_err(m))?;
-        if f.channels != 1 {
-            return Err(BagError::Image {
-                topic: m.topic.to_string(),
-                index: m.index,
-                source: crate::msgs::ImageDecodeError::Channels {
-                    expected: 1,
-                    got: f.channels,
-                },
-            });
-        }
+        let mut f = one_channel(m, &img)?;
         for v in f.data.iter_mut() {
             *v = if *v >= 0.5 { 1.0 } else { 0.0 };
         }

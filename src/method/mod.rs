@@ -525,16 +525,8 @@ impl MethodConfig {
                 self.bridge_confidence_power
             ));
         }
-        if let Some(r) = self.real_fraction_ramp {
-            if !(0.0..=1.0).contains(&r.end) {
-                return bad(format!("real_fraction_ramp.end {} not in [0, 1]", r.end));
-            }
-            if r.start >= r.stop {
-                return bad(format!(
-                    "real_fraction_ramp.start {} must be < stop {}",
-                    r.start, r.stop
-                ));
-            }
+        if let Some(e) = self.real_fraction_ramp.and_then(|r| r.problem()) {
+            return bad(e);
         }
         if !(self.pose_noise.is_finite() && self.pose_noise >= 0.0) {
             return bad(format!("pose_noise {} must be ≥ 0", self.pose_noise));

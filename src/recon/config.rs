@@ -161,6 +161,22 @@ pub struct RealFractionRamp {
     pub end: f64,
 }
 
+impl RealFractionRamp {
+    /// What is wrong with the ramp (an end outside [0, 1], start not before stop), if
+    /// anything.
+    pub fn problem(&self) -> Option<String> {
+        if !(0.0..=1.0).contains(&self.end) {
+            return Some(format!("real_fraction_ramp.end {} not in [0, 1]", self.end));
+        }
+        (self.start >= self.stop).then(|| {
+            format!(
+                "real_fraction_ramp.start {} must be < stop {}",
+                self.start, self.stop
+            )
+        })
+    }
+}
+
 impl EngineConfig {
     /// The probability that a batch slot of step `it` (0-based) draws a real view.
     pub fn real_fraction_at(&self, it: u64) -> f64 {
@@ -187,16 +203,8 @@ impl EngineConfig {
                 self.real_fraction
             ));
         }
-        if let Some(r) = self.real_fraction_ramp {
-            if !(0.0..=1.0).contains(&r.end) {
-                return bad(format!("real_fraction_ramp.end {} not in [0, 1]", r.end));
-            }
-            if r.start >= r.stop {
-                return bad(format!(
-                    "real_fraction_ramp.start {} must be < stop {}",
-                    r.start, r.stop
-                ));
-            }
+        if let Some(e) = self.real_fraction_ramp.and_then(|r| r.problem()) {
+            return bad(e);
         }
         let photometric = self
             .losses
