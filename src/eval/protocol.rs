@@ -540,9 +540,19 @@ pub fn view_metrics(
     gt: &ImageF32,
     lpips: Option<&Lpips>,
 ) -> Result<ViewMetrics, ProtocolError> {
+    view_metrics_given_ssim(render, gt, metrics::ssim(render, gt)?, lpips)
+}
+
+/// [`view_metrics`] with the view's SSIM already computed (e.g. with its map).
+fn view_metrics_given_ssim(
+    render: &ImageF32,
+    gt: &ImageF32,
+    ssim: f64,
+    lpips: Option<&Lpips>,
+) -> Result<ViewMetrics, ProtocolError> {
     Ok(ViewMetrics {
         psnr: metrics::psnr(render, gt)?,
-        ssim: metrics::ssim(render, gt)?,
+        ssim,
         lpips: match lpips {
             Some(l) => Some(l.distance(render, gt)?),
             None => None,
@@ -621,10 +631,18 @@ pub fn score_views(
                 ),
             })?;
         let r = model.render_as(&mut backend, &ev.camera, t, mode)?;
-        out.views.push(view_metrics(&r, &ev.image, lpips)?);
-        if let Some(mask) = &ev.dynamic_mask {
-            if let Some(d) = super::regions::dynamic_region_metrics(&r, &ev.image, mask, lpips)? {
-                out.dynamic.push(d);
+        match &ev.dynamic_mask {
+            None => out.views.push(view_metrics(&r, &ev.image, lpips)?),
+            Some(mask) => {
+                // one SSIM map for the whole view's SSIM and the region's
+                let (ssim, map) = metrics::ssim_map(&r, &ev.image)?;
+                out.views
+                    .push(view_metrics_given_ssim(&r, &ev.image, ssim, lpips)?);
+                if let Some(d) = super::regions::dynamic_region_metrics_with_map(
+                    &r, &ev.image, mask, &map, lpips,
+                )? {
+                    out.dynamic.push(d);
+                }
             }
         }
         if i < sheet_views {

@@ -80,6 +80,19 @@ pub fn dynamic_region_metrics(
     mask: &ImageF32,
     lpips: Option<&Lpips>,
 ) -> Result<Option<ViewMetrics>, ProtocolError> {
+    let (_, map) = metrics::ssim_map(render, gt)?;
+    dynamic_region_metrics_with_map(render, gt, mask, &map, lpips)
+}
+
+/// [`dynamic_region_metrics`] given the view's SSIM map (`metrics::ssim_map`), which
+/// the whole-view SSIM of the same render already computed.
+pub fn dynamic_region_metrics_with_map(
+    render: &ImageF32,
+    gt: &ImageF32,
+    mask: &ImageF32,
+    map: &ImageF32,
+    lpips: Option<&Lpips>,
+) -> Result<Option<ViewMetrics>, ProtocolError> {
     if (mask.width, mask.height, mask.channels) != (gt.width, gt.height, 1) {
         return Err(ProtocolError::Metric(Box::new(
             metrics::MetricError::ShapeMismatch {
@@ -92,7 +105,6 @@ pub fn dynamic_region_metrics(
     if n < MIN_DYNAMIC_PIXELS {
         return Ok(None);
     }
-    let (_, map) = metrics::ssim_map(render, gt)?;
     let c = gt.channels;
     let (mut se, mut ss) = (0.0f64, 0.0f64);
     for (p, &m) in mask.data.iter().enumerate() {
