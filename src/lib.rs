@@ -12,6 +12,7 @@ pub mod depth;
 pub mod eval;
 pub mod fuzz;
 pub mod geometry;
+pub mod gpu;
 pub mod img;
 pub mod ingest;
 pub mod launch;

@@ -104,6 +104,40 @@ pub fn render_erp<B: Backend<f32>>(
     Ok(ErpRender { color, alpha })
 }
 
+/// The input checks every backend makes before rendering: valid intrinsics, a finite
+/// time, consistent parameter shapes, finite MLP weights, a background of the model's
+/// feature dimension (or none).
+pub fn check_render_inputs<F: Real>(
+    model: &Gaussians<F>,
+    camera: &PinholeCamera,
+    t: f64,
+    opts: &RenderOptions<F>,
+) -> Result<(), SplatError> {
+    camera
+        .intrinsics
+        .validate()
+        .map_err(|e| SplatError::Camera(e.to_string()))?;
+    if !t.is_finite() {
+        return Err(SplatError::Camera(format!("time {t} is not finite")));
+    }
+    model.validate_shape()?;
+    if let Some(k) = model.mlp.iter().position(|v| !v.is_finite()) {
+        return Err(SplatError::NonFinite {
+            what: "mlp".into(),
+            index: k,
+        });
+    }
+    let fd = model.appearance.feature_dim();
+    if !opts.background.is_empty() && opts.background.len() != fd {
+        return Err(SplatError::Shape {
+            what: "background".into(),
+            expected: fd,
+            got: opts.background.len(),
+        });
+    }
+    Ok(())
+}
+
 /// Errors from model validation and rendering.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SplatError {
@@ -129,6 +163,9 @@ pub enum SplatError {
     /// Occurs when `backward` is called without a matching `forward` before it.
     #[error("backward called without a matching forward pass: {0}")]
     NoForward(String),
+    /// Occurs when a backend cannot run the request (GPU errors, missing features).
+    #[error("render backend: {0}")]
+    Backend(String),
 }
 
 /// The float type the rasterizer is generic over (`f32` and `f64`).

@@ -165,28 +165,8 @@ impl<F: Real> CpuBackend<F> {
         t: f64,
         opts: &RenderOptions<F>,
     ) -> Result<(), SplatError> {
-        camera
-            .intrinsics
-            .validate()
-            .map_err(|e| SplatError::Camera(e.to_string()))?;
-        if !t.is_finite() {
-            return Err(SplatError::Camera(format!("time {t} is not finite")));
-        }
-        model.validate_shape()?;
-        if let Some(k) = model.mlp.iter().position(|v| !v.is_finite()) {
-            return Err(SplatError::NonFinite {
-                what: "mlp".into(),
-                index: k,
-            });
-        }
+        super::check_render_inputs(model, camera, t, opts)?;
         let fd = model.appearance.feature_dim();
-        if !opts.background.is_empty() && opts.background.len() != fd {
-            return Err(SplatError::Shape {
-                what: "background".into(),
-                expected: fd,
-                got: opts.background.len(),
-            });
-        }
         let cam = Cam::<F>::from_pinhole(camera);
         let (w, h) = (cam.width, cam.height);
         let n = model.len();

@@ -1,0 +1,125 @@
+//! Owns the wgpu backend: the same `splat::Backend<f32>` interface as the CPU reference,
+//! running the WGSL kernels of `shaders/` on any Vulkan/Metal/DX12 adapter, and on Mesa's
+//! lavapipe (a Vulkan CPU device) in CI.
+//!
+//! Files: `context` (adapter choice, device, error capture, readback), `kernels` (pipelines
+//! and bind group layouts), `sort` (prefix sum and stable radix sort), `raster`
+//! (`GpuBackend`: projection → tile keys → sort → ranges → blend → output).
+//!
+//! Portability: only WebGPU default limits (8 storage buffers per kernel, 16 KiB of
+//! workgroup memory, ≤ 65,535 workgroups per grid dimension: large jobs use 2D grids) and
+//! no float atomics (integer atomics in workgroup memory only), so the kernels run on
+//! devices without them. Status: forward pass (Lite and Full) only; `backward` returns
+//! `SplatError::Backend`, so training stays on the CPU backend.
+//!
+//! `SplatBackend` wraps the choice between the CPU and GPU backends (`--backend
+//! cpu|gpu|auto`) behind one `Backend` implementation for the commands.
+
+mod context;
+mod kernels;
+mod raster;
+pub mod sort;
+#[cfg(test)]
+mod tests;
+
+pub use context::{AdapterPreference, AdapterSummary, GpuContext, GpuError};
+pub use raster::GpuBackend;
+
+use crate::geometry::PinholeCamera;
+use crate::splat::{
+    Backend, BackwardTimings, CpuBackend, Gaussians, Gradients, PixelGrads, RenderOptions,
+    RenderOutput, SplatError, ViewStats,
+};
+
+/// `--backend` of the commands that render.
+#[derive(
+    clap::ValueEnum,
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendChoice {
+    /// The CPU reference rasterizer (rayon over tiles).
+    #[default]
+    Cpu,
+    /// The wgpu backend on the best adapter, a CPU adapter such as lavapipe included;
+    /// an error when there is none.
+    Gpu,
+    /// A hardware GPU when one is present, else the CPU reference (never lavapipe).
+    Auto,
+}
+
+/// The backend a command renders with: the CPU reference or the GPU.
+#[derive(Debug)]
+pub enum SplatBackend {
+    Cpu(Box<CpuBackend<f32>>),
+    Gpu(Box<GpuBackend>),
+}
+
+impl SplatBackend {
+    /// Opens the backend `choice` names; logs which one (and which adapter) it is.
+    pub fn open(choice: BackendChoice) -> Result<Self, GpuError> {
+        match choice {
+            BackendChoice::Cpu => Ok(Self::Cpu(Box::new(CpuBackend::new()))),
+            BackendChoice::Gpu => {
+                let ctx = GpuContext::new(AdapterPreference::AllowCpu)?;
+                Ok(Self::Gpu(Box::new(GpuBackend::new(ctx))))
+            }
+            BackendChoice::Auto => match GpuContext::new(AdapterPreference::HardwareOnly) {
+                Ok(ctx) => Ok(Self::Gpu(Box::new(GpuBackend::new(ctx)))),
+                Err(e) => {
+                    tracing::info!("backend auto: CPU reference ({e})");
+                    Ok(Self::Cpu(Box::new(CpuBackend::new())))
+                }
+            },
+        }
+    }
+
+    /// Short name for tables: "cpu" or "gpu (<adapter>)".
+    pub fn name(&self) -> String {
+        match self {
+            Self::Cpu(_) => "cpu".into(),
+            Self::Gpu(g) => format!("gpu ({})", g.context().adapter().name),
+        }
+    }
+}
+
+impl Backend<f32> for SplatBackend {
+    fn forward(
+        &mut self,
+        model: &Gaussians<f32>,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+    ) -> Result<&RenderOutput<f32>, SplatError> {
+        match self {
+            Self::Cpu(b) => b.forward(model, camera, t, opts),
+            Self::Gpu(b) => b.forward(model, camera, t, opts),
+        }
+    }
+
+    fn backward(
+        &mut self,
+        model: &Gaussians<f32>,
+        upstream: &PixelGrads<f32>,
+        grads: &mut Gradients<f32>,
+    ) -> Result<ViewStats<f32>, SplatError> {
+        match self {
+            Self::Cpu(b) => b.backward(model, upstream, grads),
+            Self::Gpu(b) => b.backward(model, upstream, grads),
+        }
+    }
+
+    fn backward_timings(&self) -> Option<BackwardTimings> {
+        match self {
+            Self::Cpu(b) => b.backward_timings(),
+            Self::Gpu(b) => b.backward_timings(),
+        }
+    }
+}

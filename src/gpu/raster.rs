@@ -1,0 +1,432 @@
+//! Owns `GpuBackend`, the wgpu implementation of `splat::Backend<f32>` (forward pass):
+//! upload of the model, then two submissions per render —
+//! 1. `project` (time functions, EWA projection, tile counts) and the exclusive scan of
+//!    the counts; the one unavoidable readback is the intersection total (4 bytes), which
+//!    sizes the key buffers (gsplat reads it back too);
+//! 2. `emit` (tile/depth keys), the radix sort, per-tile `ranges`, `raster` (one workgroup
+//!    per 16×16 tile) and `finish` (Lite colour or the Full MLP decode, alpha, depth), then
+//!    one copy of the images and radii into a staging buffer.
+//!
+//! Semantics are the CPU reference's (`splat::backend` docs); `gpu::tests` compares them.
+//! Buffers live here and only grow, so steady-state renders allocate nothing on the GPU.
+//! The per-pixel state a backward pass needs (blended features, final transmittance,
+//! last contributor) stays on the device. Backward is not implemented yet: `backward`
+//! returns `SplatError::Backend` and training keeps the CPU backend.
+
+use super::context::{GpuContext, GpuError};
+use super::sort::{bits_for, uniform, RadixSort, ScanPlan};
+use crate::geometry::PinholeCamera;
+use crate::splat::consts::TILE_SIZE;
+use crate::splat::project::Cam;
+use crate::splat::{
+    Backend, Gaussians, Gradients, PixelGrads, RenderOptions, RenderOutput, RenderStats,
+    SplatError, ViewStats,
+};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The per-render uniform (`Frame` in shaders/frame.wgsl): 12 × vec4.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct FrameUniform {
+    rot: [[f32; 4]; 3],
+    trans: [f32; 4],
+    centre: [f32; 4],
+    intr: [f32; 4],
+    lim: [f32; 4],
+    size: [u32; 4],
+    model: [u32; 4],
+    bg: [[f32; 4]; 3],
+}
+
+/// A device buffer that is reallocated only when a request exceeds its size.
+struct Grow {
+    label: &'static str,
+    usage: wgpu::BufferUsages,
+    buf: Option<wgpu::Buffer>,
+}
+
+impl Grow {
+    fn storage(label: &'static str) -> Self {
+        Self {
+            label,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            buf: None,
+        }
+    }
+
+    fn staging(label: &'static str) -> Self {
+        Self {
+            label,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            buf: None,
+        }
+    }
+
+    /// A buffer of at least `bytes` bytes (grown by 1/4 when too small), and never less
+    /// than one 48-byte `Splat` (an empty array binding must still hold one element).
+    fn get(&mut self, ctx: &GpuContext, bytes: u64) -> wgpu::Buffer {
+        let need = bytes.max(64).next_multiple_of(16);
+        match &self.buf {
+            Some(b) if b.size() >= need => b.clone(),
+            _ => {
+                let size = (need + need / 4)
+                    .next_multiple_of(16)
+                    .min(ctx.limits.max_buffer_size.max(need));
+                let b = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(self.label),
+                    size,
+                    usage: self.usage,
+                    mapped_at_creation: false,
+                });
+                self.buf = Some(b.clone());
+                b
+            }
+        }
+    }
+}
+
+/// The GPU rasterizer (forward). Create with `GpuBackend::new` on a shared `GpuContext`.
+pub struct GpuBackend {
+    ctx: Arc<GpuContext>,
+    frame: wgpu::Buffer,
+    finish_params: wgpu::Buffer,
+    ranges_params: wgpu::Buffer,
+    total_staging: wgpu::Buffer,
+    geom: Grow,
+    gpar: Grow,
+    feat_in: Grow,
+    splats: Grow,
+    feat_out: Grow,
+    counts: Grow,
+    radii: Grow,
+    keys: [Grow; 3],
+    ranges: Grow,
+    accum: Grow,
+    t_final: Grow,
+    n_contrib: Grow,
+    images: Grow,
+    staging: Grow,
+    count_scan: Option<ScanPlan>,
+    sorter: Option<RadixSort>,
+    out: RenderOutput<f32>,
+}
+
+impl std::fmt::Debug for GpuBackend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuBackend")
+            .field("ctx", &self.ctx)
+            .finish_non_exhaustive()
+    }
+}
+
+fn bytes_of(words: usize) -> u64 {
+    words as u64 * 4
+}
+
+impl GpuBackend {
+    pub fn new(ctx: Arc<GpuContext>) -> Self {
+        let frame = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("frame"),
+            size: std::mem::size_of::<FrameUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let total_staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("intersection total"),
+            size: 16,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Self {
+            finish_params: uniform(&ctx, "finish params", [0; 4]),
+            ranges_params: uniform(&ctx, "ranges params", [0; 4]),
+            frame,
+            total_staging,
+            geom: Grow::storage("geometry"),
+            gpar: Grow::storage("scale/opacity/time"),
+            feat_in: Grow::storage("features + mlp"),
+            splats: Grow::storage("splats"),
+            feat_out: Grow::storage("splatted features"),
+            counts: Grow::storage("tile counts / offsets"),
+            radii: Grow::storage("radii"),
+            keys: [
+                Grow::storage("key hi"),
+                Grow::storage("key lo"),
+                Grow::storage("key value"),
+            ],
+            ranges: Grow::storage("tile ranges"),
+            accum: Grow::storage("accum"),
+            t_final: Grow::storage("t_final"),
+            n_contrib: Grow::storage("n_contrib"),
+            images: Grow::storage("images"),
+            staging: Grow::staging("readback"),
+            count_scan: None,
+            sorter: None,
+            out: RenderOutput::default(),
+            ctx,
+        }
+    }
+
+    /// The context (adapter) this backend renders on.
+    pub fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    /// The last forward's output.
+    pub fn output(&self) -> &RenderOutput<f32> {
+        &self.out
+    }
+
+    fn check_size(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
+        let limit = self.ctx.max_binding();
+        if bytes > limit {
+            return Err(GpuError::TooLarge {
+                what: what.into(),
+                bytes,
+                limit,
+            });
+        }
+        Ok(())
+    }
+
+    fn forward_gpu(
+        &mut self,
+        model: &Gaussians<f32>,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+    ) -> Result<(), GpuError> {
+        let ctx = self.ctx.clone();
+        let n = model.len();
+        let fd = model.appearance.feature_dim();
+        let cam = Cam::<f32>::from_pinhole(camera);
+        let (w, h) = (cam.width, cam.height);
+        let np = w * h;
+        let tiles_x = w.div_ceil(TILE_SIZE);
+        let tiles_y = h.div_ceil(TILE_SIZE);
+        let n_tiles = tiles_x * tiles_y;
+        let too_many = |what: &str, count: usize| GpuError::TooLarge {
+            what: what.into(),
+            bytes: bytes_of(count),
+            limit: bytes_of(u32::MAX as usize),
+        };
+        let n32 = u32::try_from(n + 1).map_err(|_| too_many("Gaussian count", n))?;
+        u32::try_from(5 * np).map_err(|_| too_many("image", 5 * np))?;
+        for (what, words) in [
+            ("geometry parameters (20 per Gaussian)", 20 * n),
+            ("splatted features", fd * n + model.mlp.len()),
+            ("projected splats (12 words per Gaussian)", 12 * n),
+            ("blended features", (fd + 1) * np),
+            ("output images", 5 * np),
+        ] {
+            self.check_size(what, bytes_of(words))?;
+        }
+
+        // Upload (structure of arrays, group after group; see shaders/project.wgsl).
+        let t0 = Instant::now();
+        let geom = self.geom.get(&ctx, bytes_of(20 * n));
+        let gpar = self.gpar.get(&ctx, bytes_of(6 * n));
+        let feat_in = self.feat_in.get(&ctx, bytes_of(fd * n + model.mlp.len()));
+        let q = &ctx.queue;
+        let put = |buf: &wgpu::Buffer, word: usize, data: &[f32]| {
+            if !data.is_empty() {
+                q.write_buffer(buf, bytes_of(word), bytemuck::cast_slice(data));
+            }
+        };
+        put(&geom, 0, &model.means);
+        put(&geom, 3 * n, &model.motion);
+        put(&geom, 12 * n, &model.rotation);
+        put(&geom, 16 * n, &model.omega);
+        put(&gpar, 0, &model.log_scale);
+        put(&gpar, 3 * n, &model.opacity);
+        put(&gpar, 4 * n, &model.t_center);
+        put(&gpar, 5 * n, &model.t_scale);
+        put(&feat_in, 0, &model.features);
+        put(&feat_in, fd * n, &model.mlp);
+        let mut bg = [[0f32; 4]; 3];
+        for (c, v) in opts.background.iter().enumerate().take(9) {
+            bg[c / 4][c % 4] = *v;
+        }
+        let mut fu = FrameUniform {
+            rot: [0; 3].map(|_| [0.0; 4]),
+            trans: [cam.t[0], cam.t[1], cam.t[2], t as f32],
+            centre: [cam.centre[0], cam.centre[1], cam.centre[2], 0.0],
+            intr: [cam.fx, cam.fy, cam.cx, cam.cy],
+            lim: [cam.lim_x[0], cam.lim_x[1], cam.lim_y[0], cam.lim_y[1]],
+            size: [w as u32, h as u32, tiles_x as u32, tiles_y as u32],
+            model: [n as u32, fd as u32, model.ray_origin_input as u32, 0],
+            bg,
+        };
+        for (r, row) in fu.rot.iter_mut().zip(cam.r) {
+            *r = [row[0], row[1], row[2], 0.0];
+        }
+        q.write_buffer(&self.frame, 0, bytemuck::bytes_of(&fu));
+
+        // Submission 1: projection, tile counts, their exclusive scan, the total.
+        let splats = self.splats.get(&ctx, 48 * n as u64);
+        let feat_out = self.feat_out.get(&ctx, bytes_of(fd * n));
+        let counts = self.counts.get(&ctx, bytes_of(n + 1));
+        let radii = self.radii.get(&ctx, bytes_of(n));
+        if self.count_scan.as_ref().is_some_and(|s| s.capacity() < n32) {
+            self.count_scan = None;
+        }
+        let scan = self
+            .count_scan
+            .get_or_insert_with(|| ScanPlan::with_capacity(&ctx, n32 + n32 / 4));
+        scan.set_len(&ctx, n32);
+        let k = &ctx.kernels;
+        let total_staging = &self.total_staging;
+        let frame = &self.frame;
+        ctx.scoped("projection", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.clear_buffer(&counts, 0, None);
+            let b = k.project.bind(
+                &ctx.device,
+                &[
+                    frame, &geom, &gpar, &feat_in, &splats, &feat_out, &counts, &radii,
+                ],
+            );
+            k.project
+                .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
+            scan.encode(&ctx, &mut enc, &counts);
+            enc.copy_buffer_to_buffer(&counts, bytes_of(n), total_staging, 0, 4);
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        let raw = ctx.read_back(&self.total_staging, 4, "intersection count readback")?;
+        let n_isect = raw
+            .get(..4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .unwrap_or(0);
+        let projection_ms = t0.elapsed().as_secs_f64() * 1e3;
+
+        // Submission 2: keys, sort, ranges, raster, finish, one copy out.
+        let t1 = Instant::now();
+        self.check_size("intersection keys", bytes_of(n_isect as usize))?;
+        let keys = [
+            self.keys[0].get(&ctx, bytes_of(n_isect as usize)),
+            self.keys[1].get(&ctx, bytes_of(n_isect as usize)),
+            self.keys[2].get(&ctx, bytes_of(n_isect as usize)),
+        ];
+        if self.sorter.as_ref().is_some_and(|s| s.capacity() < n_isect) {
+            self.sorter = None;
+        }
+        let sorter = self
+            .sorter
+            .get_or_insert_with(|| RadixSort::with_capacity(&ctx, n_isect + n_isect / 4));
+        sorter.prepare(&ctx, n_isect, bits_for(n_tiles as u32));
+        ctx.queue.write_buffer(
+            &self.ranges_params,
+            0,
+            bytemuck::cast_slice(&[n_isect, 0u32, 0, 0]),
+        );
+        ctx.queue.write_buffer(
+            &self.finish_params,
+            0,
+            bytemuck::cast_slice(&[(fd * n) as u32, 0u32, 0, 0]),
+        );
+        let ranges = self.ranges.get(&ctx, bytes_of(2 * n_tiles));
+        let accum = self.accum.get(&ctx, bytes_of((fd + 1) * np));
+        let t_final = self.t_final.get(&ctx, bytes_of(np));
+        let n_contrib = self.n_contrib.get(&ctx, bytes_of(np));
+        let images = self.images.get(&ctx, bytes_of(5 * np));
+        let radii_at = bytes_of(5 * np).next_multiple_of(256);
+        let staging_bytes = radii_at + bytes_of(n);
+        let staging = self.staging.get(&ctx, staging_bytes);
+        let (ranges_params, finish_params) = (&self.ranges_params, &self.finish_params);
+        ctx.scoped("sort and rasterization", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.clear_buffer(&ranges, 0, None);
+            let mut sorted = [&keys[0], &keys[1], &keys[2]];
+            if n_isect > 0 {
+                let b = k.emit.bind(
+                    &ctx.device,
+                    &[frame, &splats, &counts, &keys[0], &keys[1], &keys[2]],
+                );
+                k.emit
+                    .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
+                if !sorter.encode(&ctx, &mut enc, sorted) {
+                    sorted = [&sorter.alt[0], &sorter.alt[1], &sorter.alt[2]];
+                }
+                let b = k
+                    .ranges
+                    .bind(&ctx.device, &[ranges_params, sorted[0], &ranges]);
+                k.ranges
+                    .dispatch(&mut enc, &b, ctx.grid(n_isect.div_ceil(256)));
+            }
+            let b = k.raster.bind(
+                &ctx.device,
+                &[
+                    frame, &ranges, sorted[2], &splats, &feat_out, &accum, &t_final, &n_contrib,
+                ],
+            );
+            k.raster
+                .dispatch(&mut enc, &b, (tiles_x as u32, tiles_y as u32));
+            let b = k.finish.bind(
+                &ctx.device,
+                &[frame, &accum, &t_final, &feat_in, &images, finish_params],
+            );
+            k.finish
+                .dispatch(&mut enc, &b, ctx.grid((np as u32).div_ceil(256)));
+            enc.copy_buffer_to_buffer(&images, 0, &staging, 0, bytes_of(5 * np));
+            if n > 0 {
+                enc.copy_buffer_to_buffer(&radii, 0, &staging, radii_at, bytes_of(n));
+            }
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        let raw = ctx.read_back(&staging, staging_bytes, "image readback")?;
+        let blend_ms = t1.elapsed().as_secs_f64() * 1e3;
+        let t2 = Instant::now();
+        let floats: Vec<f32> = bytemuck::pod_collect_to_vec(&raw[..bytes_of(5 * np) as usize]);
+        let out = &mut self.out;
+        out.width = w;
+        out.height = h;
+        out.color.clear();
+        out.color.extend_from_slice(&floats[..3 * np]);
+        out.alpha.clear();
+        out.alpha.extend_from_slice(&floats[3 * np..4 * np]);
+        out.depth.clear();
+        out.depth.extend_from_slice(&floats[4 * np..5 * np]);
+        out.radii = bytemuck::pod_collect_to_vec(&raw[radii_at as usize..]);
+        out.stats = RenderStats {
+            projection_ms,
+            sort_ms: 0.0,
+            blend_ms,
+            decode_ms: t2.elapsed().as_secs_f64() * 1e3,
+            visible: out.radii.iter().filter(|r| **r > 0).count(),
+            intersections: n_isect as usize,
+            gaussian_pixel_evals: 0,
+        };
+        Ok(())
+    }
+}
+
+impl Backend<f32> for GpuBackend {
+    fn forward(
+        &mut self,
+        model: &Gaussians<f32>,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+    ) -> Result<&RenderOutput<f32>, SplatError> {
+        crate::splat::check_render_inputs(model, camera, t, opts)?;
+        self.forward_gpu(model, camera, t, opts)
+            .map_err(|e| SplatError::Backend(e.to_string()))?;
+        Ok(&self.out)
+    }
+
+    fn backward(
+        &mut self,
+        _model: &Gaussians<f32>,
+        _upstream: &PixelGrads<f32>,
+        _grads: &mut Gradients<f32>,
+    ) -> Result<ViewStats<f32>, SplatError> {
+        Err(SplatError::Backend(
+            "the GPU backend has no backward pass yet (forward only: rendering, evaluation, \
+             bench); train with --backend cpu"
+                .into(),
+        ))
+    }
+}

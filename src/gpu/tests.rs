@@ -1,0 +1,298 @@
+//! GPU parity tests against the CPU reference. They need a wgpu adapter (lavapipe in CI:
+//! Debian `mesa-vulkan-drivers`, installed by tests/setup_and_test.sh); without one they
+//! print a loud SKIP line, or fail when `STITCH4D_REQUIRE_GPU=1` (set by the CI script).
+
+use super::sort::sort_triples;
+use super::*;
+use crate::geometry::{Pinhole, PinholeCamera, Pose};
+use crate::splat::bench::{bench_camera, bench_scene};
+use crate::splat::{Appearance, Backend, CpuBackend, Gaussians, RenderOptions, RenderOutput};
+use crate::util::Rng;
+use std::sync::{Arc, OnceLock};
+
+/// The shared test device (`group_limit` 65,535) or, with `small_grid`, one whose jobs
+/// go 2D beyond 3 workgroups. None (after a loud SKIP line) when no adapter exists.
+fn gpu(small_grid: bool) -> Option<Arc<GpuContext>> {
+    static FULL: OnceLock<Result<Arc<GpuContext>, GpuError>> = OnceLock::new();
+    static SMALL: OnceLock<Result<Arc<GpuContext>, GpuError>> = OnceLock::new();
+    let cell = if small_grid { &SMALL } else { &FULL };
+    let limit = if small_grid {
+        3
+    } else {
+        kernels::MAX_GROUPS_PER_DIM
+    };
+    match cell.get_or_init(|| GpuContext::with_group_limit(AdapterPreference::AllowCpu, limit)) {
+        Ok(c) => Some(c.clone()),
+        Err(e) => {
+            if std::env::var("STITCH4D_REQUIRE_GPU").as_deref() == Ok("1") {
+                panic!("STITCH4D_REQUIRE_GPU=1 but no GPU adapter: {e}");
+            }
+            eprintln!("SKIP GPU test: {e}");
+            None
+        }
+    }
+}
+
+#[test]
+fn radix_sort_is_stable_and_equals_a_cpu_stable_sort() {
+    for small in [false, true] {
+        let Some(ctx) = gpu(small) else { return };
+        for (seed, n) in [
+            (1u64, 0usize),
+            (2, 1),
+            (3, 255),
+            (4, 257),
+            (5, 5000),
+            (6, 70_000),
+        ] {
+            let mut rng = Rng::new(seed);
+            let hi: Vec<u32> = (0..n).map(|_| rng.below(37) as u32).collect();
+            // Many duplicates (stability matters) and some full-range words.
+            let lo: Vec<u32> = (0..n)
+                .map(|_| {
+                    if rng.chance(0.5) {
+                        rng.below(50) as u32
+                    } else {
+                        rng.next_u64() as u32
+                    }
+                })
+                .collect();
+            let val: Vec<u32> = (0..n as u32).collect();
+            let got = sort_triples(&ctx, &hi, &lo, &val, 6).expect("gpu sort");
+            let mut want: Vec<(u32, u32, u32)> = (0..n).map(|i| (hi[i], lo[i], val[i])).collect();
+            want.sort_by_key(|&(h, l, _)| (h, l)); // stable
+            assert_eq!(got, want, "n = {n}, small grid = {small}");
+        }
+    }
+}
+
+/// Differences between a GPU and a CPU render.
+#[derive(Debug)]
+struct Diff {
+    color_max: f32,
+    color_mean: f32,
+    alpha_max: f32,
+    depth_max_rel: f32,
+    depth_mean_rel: f32,
+    /// Colour values differing by more than 1e-3.
+    color_over_1e3: usize,
+    radii_mismatch: usize,
+}
+
+fn diff(g: &RenderOutput<f32>, c: &RenderOutput<f32>) -> Diff {
+    assert_eq!((g.width, g.height), (c.width, c.height));
+    assert_eq!(g.color.len(), c.color.len());
+    assert_eq!(g.radii.len(), c.radii.len());
+    let d: Vec<f32> = g
+        .color
+        .iter()
+        .zip(&c.color)
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    Diff {
+        color_max: d.iter().cloned().fold(0.0, f32::max),
+        color_mean: d.iter().sum::<f32>() / d.len().max(1) as f32,
+        alpha_max: g
+            .alpha
+            .iter()
+            .zip(&c.alpha)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max),
+        depth_max_rel: g
+            .depth
+            .iter()
+            .zip(&c.depth)
+            .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+            .fold(0.0, f32::max),
+        depth_mean_rel: g
+            .depth
+            .iter()
+            .zip(&c.depth)
+            .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+            .sum::<f32>()
+            / g.depth.len().max(1) as f32,
+        color_over_1e3: d.iter().filter(|v| **v > 1e-3).count(),
+        radii_mismatch: g
+            .radii
+            .iter()
+            .zip(&c.radii)
+            .filter(|(a, b)| a.abs_diff(**b) > 1)
+            .count(),
+    }
+}
+
+/// Adds Gaussians the projection must cull or handle: behind the camera, beside it,
+/// far off-screen, degenerate (tiny, huge, flat) scales, a zero quaternion, NaN and
+/// infinite parameters, and a few large splats covering many tiles.
+fn add_hostile(m: &mut Gaussians<f32>, seed: u64) {
+    let mut rng = Rng::new(seed);
+    let fd = m.appearance.feature_dim();
+    let base = m.len();
+    for k in 0..400 {
+        let mut g = m.get(rng.below(base));
+        match k % 10 {
+            0 => g.mean = [-(rng.range(0.5, 5.0) as f32), g.mean[1], g.mean[2]], // behind (camera looks +x)
+            1 => g.mean = [0.005, g.mean[1] * 0.001, g.mean[2] * 0.001], // inside the near plane
+            2 => g.mean = [g.mean[0], g.mean[1] + 1e4, g.mean[2]],       // far off-screen
+            3 => g.log_scale = [-30.0, -30.0, -30.0],                    // vanishing
+            4 => g.log_scale = [3.0, -12.0, 1.0],                        // flat, large
+            5 => g.rotation = [0.0; 4],
+            6 => g.omega = [0.0; 4],
+            7 => g.opacity = f32::NAN,
+            8 => g.features[rng.below(fd)] = f32::INFINITY,
+            _ => g.log_scale = [-0.5, -0.7, -0.6], // big splats: dozens of tiles
+        }
+        if k % 10 == 6 {
+            g.rotation = [0.0; 4]; // zero quaternion and zero ω: |q(t)| = 0
+        }
+        m.push(&g);
+    }
+}
+
+fn compare(
+    ctx: &Arc<GpuContext>,
+    m: &Gaussians<f32>,
+    cam: &PinholeCamera,
+    t: f64,
+    opts: &RenderOptions<f32>,
+) -> Diff {
+    let mut gpu = GpuBackend::new(ctx.clone());
+    let mut cpu = CpuBackend::<f32>::new();
+    let c = cpu.forward(m, cam, t, opts).expect("cpu forward").clone();
+    let g = gpu.forward(m, cam, t, opts).expect("gpu forward").clone();
+    assert_eq!(g.stats.visible, c.stats.visible, "visible Gaussians");
+    assert_eq!(
+        g.stats.intersections, c.stats.intersections,
+        "tile intersections"
+    );
+    let d = diff(&g, &c);
+    eprintln!(
+        "GPU vs CPU ({}x{}, {} Gaussians): {d:?}",
+        g.width,
+        g.height,
+        m.len()
+    );
+    d
+}
+
+/// Stated tolerances (f32 both sides; the CPU evaluates e^{−σ} incrementally with a
+/// polynomial exp, the GPU with the device's exp): every colour within 2e-3 and the mean
+/// within 1e-5 (none beyond 1e-3); alpha within 1e-3; depth within 3e-3 relative (max; 1e-5 mean); radii
+/// within 1 px. The maxima come from rare threshold decisions (α within rounding of
+/// 1/255 or T of 1e-4) that the two exps settle differently: one splat more or less on a
+/// pixel, worth at most ~α/255·z in depth.
+fn assert_parity(d: &Diff) {
+    assert!(d.color_max <= 2e-3, "{d:?}");
+    assert!(d.color_mean <= 1e-5, "{d:?}");
+    assert!(d.alpha_max <= 1e-3, "{d:?}");
+    assert!(d.depth_max_rel <= 3e-3, "{d:?}");
+    assert!(d.depth_mean_rel <= 1e-5, "{d:?}");
+    assert_eq!(d.radii_mismatch, 0, "{d:?}");
+    assert_eq!(d.color_over_1e3, 0, "{d:?}");
+}
+
+#[test]
+fn forward_matches_the_cpu_reference_lite() {
+    let Some(ctx) = gpu(false) else { return };
+    let mut m = bench_scene(20_000, Appearance::Lite, 7);
+    add_hostile(&mut m, 8);
+    // Not a multiple of the tile size; non-square.
+    let cam = bench_camera(200, 136);
+    for t in [0.5, 0.1] {
+        assert_parity(&compare(&ctx, &m, &cam, t, &RenderOptions::default()));
+    }
+    let opts = RenderOptions {
+        background: vec![0.2, 0.5, 0.9],
+        ..Default::default()
+    };
+    assert_parity(&compare(&ctx, &m, &cam, 0.5, &opts));
+}
+
+#[test]
+fn forward_matches_the_cpu_reference_full() {
+    let Some(ctx) = gpu(false) else { return };
+    for origin in [false, true] {
+        let lite = bench_scene(10_000, Appearance::Full, 11);
+        let mut m = lite.clone();
+        m.ray_origin_input = origin;
+        if origin {
+            // 12 MLP inputs instead of 9.
+            let mut rng = Rng::new(12);
+            m.mlp = vec![0.0; m.mlp_len()];
+            m.init_mlp(&mut rng);
+        }
+        add_hostile(&mut m, 13);
+        let cam = PinholeCamera {
+            intrinsics: Pinhole::from_fov(96, 80, 75.0),
+            pose: Pose::new(
+                glam::DQuat::from_rotation_z(0.3),
+                glam::DVec3::new(0.5, -0.2, 0.1),
+            ),
+        };
+        let opts = RenderOptions {
+            background: (0..9).map(|c| 0.1 * c as f32 - 0.3).collect(),
+            ..Default::default()
+        };
+        assert_parity(&compare(&ctx, &m, &cam, 0.45, &opts));
+    }
+}
+
+#[test]
+fn forward_with_multi_row_dispatch_grids_matches() {
+    // Every job of more than 3 workgroups runs as a 2D grid here (as jobs beyond 65,535
+    // workgroups do on a real device), and the scans need several levels.
+    let Some(ctx) = gpu(true) else { return };
+    let mut m = bench_scene(30_000, Appearance::Lite, 21);
+    add_hostile(&mut m, 22);
+    let cam = bench_camera(160, 160);
+    assert_parity(&compare(&ctx, &m, &cam, 0.5, &RenderOptions::default()));
+}
+
+#[test]
+fn empty_model_renders_the_background_and_bad_input_is_an_error() {
+    let Some(ctx) = gpu(false) else { return };
+    let m = Gaussians::<f32>::new(Appearance::Lite, false);
+    let cam = bench_camera(40, 24);
+    let opts = RenderOptions {
+        background: vec![0.25, 0.5, 0.75],
+        ..Default::default()
+    };
+    let mut b = GpuBackend::new(ctx.clone());
+    let out = b
+        .forward(&m, &cam, 0.5, &opts)
+        .expect("empty forward")
+        .clone();
+    assert_eq!(out.stats.intersections, 0);
+    for p in 0..40 * 24 {
+        assert_eq!(&out.color[3 * p..3 * p + 3], &[0.25, 0.5, 0.75]);
+        assert_eq!(out.alpha[p], 0.0);
+        assert_eq!(out.depth[p], 0.0);
+    }
+    let scene = bench_scene(100, Appearance::Lite, 1);
+    let err = b
+        .forward(&scene, &cam, f64::NAN, &opts)
+        .expect_err("NaN time");
+    assert!(err.to_string().contains("not finite"), "{err}");
+    let bad_bg = RenderOptions {
+        background: vec![0.0; 5],
+        ..Default::default()
+    };
+    assert!(b.forward(&scene, &cam, 0.5, &bad_bg).is_err());
+    // The backend still renders after refusing bad input, and says backward is missing.
+    b.forward(&scene, &cam, 0.5, &opts)
+        .expect("forward after errors");
+    let mut grads = scene.zeros_like();
+    let up = vec![0.0f32; 40 * 24 * 3];
+    let err = b
+        .backward(
+            &scene,
+            &crate::splat::PixelGrads {
+                color: &up,
+                alpha: None,
+                depth: None,
+            },
+            &mut grads,
+        )
+        .expect_err("no GPU backward yet");
+    assert!(err.to_string().contains("no backward pass"), "{err}");
+}
