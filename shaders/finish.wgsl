@@ -3,10 +3,9 @@
 // alpha = 1 − T, and the un-normalised depth, into one buffer laid out for a single
 // readback: colour (3P, interleaved) | alpha (P) | depth (P).
 
-@group(0) @binding(1) var<storage, read> accum: array<f32>;
-@group(0) @binding(2) var<storage, read> t_final: array<f32>;
-@group(0) @binding(3) var<storage, read> mlp: array<f32>; // feat_in; weights at `mlp_off`
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(1) var<storage, read> accum: array<f32>; // raster.wgsl `state` planes
+@group(0) @binding(2) var<storage, read> mlp: array<f32>;   // feat_in; weights at `mlp_off`
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
 
 struct FinishParams {
     mlp_off: u32,
@@ -14,7 +13,7 @@ struct FinishParams {
     pad1: u32,
     pad2: u32,
 }
-@group(0) @binding(5) var<uniform> fp: FinishParams;
+@group(0) @binding(4) var<uniform> fp: FinishParams;
 
 fn sigmoid(x: f32) -> f32 {
     return 1.0 / (1.0 + exp(-x));
@@ -72,6 +71,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             out[3u * p + c] = sigmoid(accum[c * np + p] + s);
         }
     }
-    out[3u * np + p] = 1.0 - t_final[p];
+    out[3u * np + p] = 1.0 - accum[(fd + 1u) * np + p];
     out[4u * np + p] = accum[fd * np + p];
 }

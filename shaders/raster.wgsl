@@ -5,17 +5,16 @@
 // box, skips σ < 0, σ > sigma_cut and α < 1/255, clamps α to 0.99, and stops before the
 // splat that would take T to ≤ 1e-4. The workgroup stops when every pixel has.
 //
-// Outputs per pixel p of P: accum[c·P + p] (fd blended features with background, then the
-// un-normalised depth), t_final[p], n_contrib[p] = 1 + the list index of the last splat
-// blended (0: none), as the CPU backward expects.
+// Output: planes of P pixels in `state`: fd blended features with background, the
+// un-normalised depth, the final transmittance T, and (as bits) n_contrib = 1 + the list
+// index of the last splat blended (0: none) — what the backward pass replays.
 
 @group(0) @binding(1) var<storage, read> ranges: array<u32>;
-@group(0) @binding(2) var<storage, read> vals: array<u32>;
-@group(0) @binding(3) var<storage, read> splats: array<Splat>;
-@group(0) @binding(4) var<storage, read> feats: array<f32>;
-@group(0) @binding(5) var<storage, read_write> accum: array<f32>;
-@group(0) @binding(6) var<storage, read_write> t_final: array<f32>;
-@group(0) @binding(7) var<storage, read_write> n_contrib: array<u32>;
+@group(0) @binding(2) var<storage, read> vals: array<u32>;      // sorted emission indices
+@group(0) @binding(3) var<storage, read> isect_gid: array<u32>; // emission index → Gaussian
+@group(0) @binding(4) var<storage, read> splats: array<Splat>;
+@group(0) @binding(5) var<storage, read> feats: array<f32>;
+@group(0) @binding(6) var<storage, read_write> state: array<f32>;
 
 const BATCH: u32 = 128u;
 var<workgroup> sh_s: array<Splat, 128>;
@@ -61,7 +60,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
         }
         let j = b + li;
         if (li < BATCH && j < end) {
-            let g = vals[j];
+            let g = isect_gid[vals[j]];
             sh_s[li] = splats[g];
             for (var c = 0u; c < fd; c++) {
                 sh_f[li * 9u + c] = feats[g * fd + c];
@@ -106,10 +105,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
         let np = w * h;
         let p = py * w + px;
         for (var c = 0u; c < fd; c++) {
-            accum[c * np + p] = acc[c] + t * bg_feature(c);
+            state[c * np + p] = acc[c] + t * bg_feature(c);
         }
-        accum[fd * np + p] = acc[fd];
-        t_final[p] = t;
-        n_contrib[p] = last;
+        state[fd * np + p] = acc[fd];
+        state[(fd + 1u) * np + p] = t;
+        state[(fd + 2u) * np + p] = bitcast<f32>(last);
     }
 }

@@ -1,10 +1,10 @@
 // Stable LSD radix sort of (key_hi, key_lo, value) triples, 4 bits per pass, sorting by
 // key_lo first and key_hi last (so the result is ordered by (hi, lo), stable in the input
-// order). One pass = `histogram` (per 256-element block, digit counts stored digit-major:
+// order). One pass = `histogram` (per 1024-element block, digit counts stored digit-major:
 // hist[digit · n_blocks + block]), an exclusive scan of hist (scan.wgsl), then `scatter`.
 // The scatter ranks each element among the equal digits before it in its block with one
 // workgroup scan of packed counters (16 digits × 16-bit fields in 8 words; a block has
-// 256 elements, so no field overflows): stable and exact, integer atomics only in
+// 1024 elements, so no field overflows): stable and exact, integer atomics only in
 // workgroup memory. (Satish, Harris & Garland, "Designing efficient sorting algorithms
 // for manycore GPUs", IPDPS 2009: per-block histogram, global scan, stable scatter.)
 
@@ -35,6 +35,10 @@ fn digit_of(i: u32) -> u32 {
     return (k >> sp.shift) & 15u;
 }
 
+// Elements per thread; a block is 256 × ELEMS consecutive elements, each thread owning
+// ELEMS consecutive ones (so the workgroup scan is amortised over ELEMS elements).
+const ELEMS: u32 = 4u;
+
 @compute @workgroup_size(256)
 fn histogram(@builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>,
              @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -46,14 +50,27 @@ fn histogram(@builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wi
         atomicStore(&wh[li], 0u);
     }
     workgroupBarrier();
-    let i = block * 256u + li;
-    if (i < sp.n) {
-        atomicAdd(&wh[digit_of(i)], 1u);
+    let base = block * 256u * ELEMS + li * ELEMS;
+    for (var e = 0u; e < ELEMS; e++) {
+        if (base + e < sp.n) {
+            atomicAdd(&wh[digit_of(base + e)], 1u);
+        }
     }
     workgroupBarrier();
     if (li < 16u) {
         hist[li * sp.n_blocks + block] = atomicLoad(&wh[li]);
     }
+}
+
+// Adds `inc` to the 16-bit field of digit d in the packed pair (f0, f1).
+fn bump(f: ptr<function, array<vec4<u32>, 2>>, d: u32, inc: u32) {
+    let w = d >> 1u;
+    (*f)[w >> 2u][w & 3u] += inc << (16u * (d & 1u));
+}
+
+fn field(f: array<vec4<u32>, 2>, d: u32) -> u32 {
+    let w = d >> 1u;
+    return (f[w >> 2u][w & 3u] >> (16u * (d & 1u))) & 0xffffu;
 }
 
 @compute @workgroup_size(256)
@@ -63,25 +80,19 @@ fn scatter(@builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid:
     if (block >= sp.n_blocks) {
         return;
     }
-    let i = block * 256u + li;
-    let valid = i < sp.n;
-    var d = 0u;
-    var f0 = vec4<u32>(0u);
-    var f1 = vec4<u32>(0u);
-    if (valid) {
-        d = digit_of(i);
-        let bit = 1u << (16u * (d & 1u));
-        let w = d >> 1u;
-        if (w < 4u) {
-            f0[w] = bit;
-        } else {
-            f1[w - 4u] = bit;
+    let base = block * 256u * ELEMS + li * ELEMS;
+    var d: array<u32, 4>;
+    var own: array<vec4<u32>, 2>;
+    for (var e = 0u; e < ELEMS; e++) {
+        if (base + e < sp.n) {
+            d[e] = digit_of(base + e);
+            bump(&own, d[e], 1u);
         }
     }
-    sc[2u * li] = f0;
-    sc[2u * li + 1u] = f1;
+    sc[2u * li] = own[0];
+    sc[2u * li + 1u] = own[1];
     workgroupBarrier();
-    // Inclusive Hillis–Steele scan of the packed counters.
+    // Inclusive Hillis–Steele scan of the packed per-thread counts.
     for (var off = 1u; off < 256u; off <<= 1u) {
         var a0 = vec4<u32>(0u);
         var a1 = vec4<u32>(0u);
@@ -94,21 +105,18 @@ fn scatter(@builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid:
         sc[2u * li + 1u] += a1;
         workgroupBarrier();
     }
-    if (valid) {
-        let w = d >> 1u;
-        var packed: vec4<u32>;
-        var word: u32;
-        if (w < 4u) {
-            packed = sc[2u * li];
-            word = packed[w];
-        } else {
-            packed = sc[2u * li + 1u];
-            word = packed[w - 4u];
+    // Exclusive prefix of this thread, then the thread's own elements in order.
+    var run: array<vec4<u32>, 2>;
+    run[0] = sc[2u * li] - own[0];
+    run[1] = sc[2u * li + 1u] - own[1];
+    for (var e = 0u; e < ELEMS; e++) {
+        let i = base + e;
+        if (i < sp.n) {
+            let pos = hist[d[e] * sp.n_blocks + block] + field(run, d[e]);
+            bump(&run, d[e], 1u);
+            hi_out[pos] = hi_in[i];
+            lo_out[pos] = lo_in[i];
+            val_out[pos] = val_in[i];
         }
-        let rank = ((word >> (16u * (d & 1u))) & 0xffffu) - 1u;
-        let pos = hist[d * sp.n_blocks + block] + rank;
-        hi_out[pos] = hi_in[i];
-        lo_out[pos] = lo_in[i];
-        val_out[pos] = val_in[i];
     }
 }

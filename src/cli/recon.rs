@@ -26,7 +26,6 @@ use crate::nodes::{RenderLimits, RenderServer, TimeMapCell};
 use crate::ros::render_topics::{spawn_render_loop, RenderLoopCounts};
 use crate::ros::wire::Wire;
 use crate::ros::{self, DdsConfig};
-use crate::splat::CpuBackend;
 
 /// The reconstruction node: trains the shared 4D scene online and serves renders on the
 /// ROS 2 graph.
@@ -96,6 +95,12 @@ pub struct Args {
     /// Render requests waiting at most (more are answered STATUS_BUSY).
     #[arg(long, default_value_t = 16)]
     pub render_queue: usize,
+    /// Rasterizer for render requests: cpu (the reference), gpu (wgpu on the best adapter,
+    /// a CPU adapter such as lavapipe included) or auto (a hardware GPU if present, else
+    /// cpu). The chosen adapter is logged. Training runs on the CPU backend either way
+    /// (the GPU backend has no backward pass yet).
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub render_backend: crate::gpu::BackendChoice,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -165,8 +170,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         queue: a.render_queue.max(1),
         ..Default::default()
     };
-    let server = RenderServer::new(snapshots, time_map, CpuBackend::<f32>::new(), limits)
-        .map_err(anyhow::Error::msg)?;
+    let backend = crate::gpu::SplatBackend::open(a.render_backend)?;
+    tracing::info!("render requests on the {} backend", backend.name());
+    let server =
+        RenderServer::new(snapshots, time_map, backend, limits).map_err(anyhow::Error::msg)?;
     let counts = Arc::new(RenderLoopCounts::default());
     let render = spawn_render_loop(&ctx, &mut node, server, stop.clone(), counts.clone())?;
     let status_pub =

@@ -126,6 +126,7 @@ pub(crate) fn grid(groups: u32, per_dim: u32) -> (u32, u32) {
 
 const COMMON: &str = include_str!("../../shaders/common.wgsl");
 const FRAME: &str = include_str!("../../shaders/frame.wgsl");
+const GAUSS: &str = include_str!("../../shaders/gauss.wgsl");
 
 /// Every kernel of the backend.
 #[derive(Debug)]
@@ -139,6 +140,8 @@ pub(crate) struct Kernels {
     pub ranges: Kernel,
     pub raster: Kernel,
     pub finish: Kernel,
+    pub raster_bwd: Kernel,
+    pub project_bwd: Kernel,
 }
 
 impl Kernels {
@@ -146,7 +149,8 @@ impl Kernels {
         use Use::*;
         let framed = |body: &str| format!("{COMMON}\n{FRAME}\n{body}");
         let plain = |body: &str| format!("{COMMON}\n{body}");
-        let project = framed(include_str!("../../shaders/project.wgsl"));
+        let gaussian = |body: &str| format!("{COMMON}\n{FRAME}\n{GAUSS}\n{body}");
+        let project = gaussian(include_str!("../../shaders/project.wgsl"));
         let emit = framed(include_str!("../../shaders/emit.wgsl"));
         let scan = plain(include_str!("../../shaders/scan.wgsl"));
         let sort = plain(include_str!("../../shaders/sort.wgsl"));
@@ -171,7 +175,9 @@ impl Kernels {
                 "emit",
                 &emit,
                 "main",
-                &[Uniform, Read, Read, ReadWrite, ReadWrite, ReadWrite],
+                &[
+                    Uniform, Read, Read, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
+                ],
             ),
             scan_blocks: Kernel::new(
                 device,
@@ -201,16 +207,28 @@ impl Kernels {
                 "raster",
                 &raster,
                 "main",
-                &[
-                    Uniform, Read, Read, Read, Read, ReadWrite, ReadWrite, ReadWrite,
-                ],
+                &[Uniform, Read, Read, Read, Read, Read, ReadWrite],
             ),
             finish: Kernel::new(
                 device,
                 "finish",
                 &finish,
                 "main",
-                &[Uniform, Read, Read, Read, ReadWrite, Uniform],
+                &[Uniform, Read, Read, ReadWrite, Uniform],
+            ),
+            raster_bwd: Kernel::new(
+                device,
+                "raster_bwd",
+                &framed(include_str!("../../shaders/raster_bwd.wgsl")),
+                "main",
+                &[Uniform, Read, Read, Read, Read, Read, Read, Read, ReadWrite],
+            ),
+            project_bwd: Kernel::new(
+                device,
+                "project_bwd",
+                &gaussian(include_str!("../../shaders/project_bwd.wgsl")),
+                "main",
+                &[Uniform, Read, Read, Read, Read, Read, ReadWrite],
             ),
         }
     }

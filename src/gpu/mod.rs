@@ -31,6 +31,13 @@ use crate::splat::{
     RenderOutput, SplatError, ViewStats,
 };
 
+/// The GPU context shared by tests elsewhere in the crate; `None` after a loud SKIP line
+/// when no adapter exists (a failure instead when `STITCH4D_REQUIRE_GPU=1`).
+#[cfg(test)]
+pub(crate) fn shared_test_context() -> Option<std::sync::Arc<GpuContext>> {
+    tests::gpu(false)
+}
+
 /// `--backend` of the commands that render.
 #[derive(
     clap::ValueEnum,
@@ -120,6 +127,13 @@ impl Backend<f32> for SplatBackend {
         match self {
             Self::Cpu(b) => b.backward_timings(),
             Self::Gpu(b) => b.backward_timings(),
+        }
+    }
+
+    fn has_backward(&self) -> bool {
+        match self {
+            Self::Cpu(b) => b.has_backward(),
+            Self::Gpu(b) => b.has_backward(),
         }
     }
 }

@@ -103,15 +103,35 @@ pub struct GpuBackend {
     counts: Grow,
     radii: Grow,
     keys: [Grow; 3],
+    isect_gid: Grow,
     ranges: Grow,
-    accum: Grow,
-    t_final: Grow,
-    n_contrib: Grow,
+    state: Grow,
     images: Grow,
     staging: Grow,
+    v_pix: Grow,
+    isect_grads: Grow,
+    grads_out: Grow,
+    grads_staging: Grow,
     count_scan: Option<ScanPlan>,
     sorter: Option<RadixSort>,
     out: RenderOutput<f32>,
+    /// What the last successful forward left on the device for `backward`.
+    last: Option<FwdInfo>,
+}
+
+/// The shape of the last forward (the device keeps its splats, sorted intersections and
+/// per-pixel state until the next forward).
+#[derive(Clone, Copy, Debug)]
+struct FwdInfo {
+    n: usize,
+    appearance: crate::splat::Appearance,
+    ray_origin: bool,
+    width: usize,
+    height: usize,
+    n_isect: u32,
+    tiles: (u32, u32),
+    /// The sorted values live in `keys[2]` (true) or in the sorter's second set.
+    sorted_in_keys: bool,
 }
 
 impl std::fmt::Debug for GpuBackend {
@@ -157,15 +177,19 @@ impl GpuBackend {
                 Grow::storage("key lo"),
                 Grow::storage("key value"),
             ],
+            isect_gid: Grow::storage("intersection gaussian"),
             ranges: Grow::storage("tile ranges"),
-            accum: Grow::storage("accum"),
-            t_final: Grow::storage("t_final"),
-            n_contrib: Grow::storage("n_contrib"),
+            state: Grow::storage("pixel state"),
             images: Grow::storage("images"),
             staging: Grow::staging("readback"),
+            v_pix: Grow::storage("pixel gradients"),
+            isect_grads: Grow::storage("intersection gradients"),
+            grads_out: Grow::storage("parameter gradients"),
+            grads_staging: Grow::staging("gradient readback"),
             count_scan: None,
             sorter: None,
             out: RenderOutput::default(),
+            last: None,
             ctx,
         }
     }
@@ -219,7 +243,7 @@ impl GpuBackend {
             ("geometry parameters (20 per Gaussian)", 20 * n),
             ("splatted features", fd * n + model.mlp.len()),
             ("projected splats (12 words per Gaussian)", 12 * n),
-            ("blended features", (fd + 1) * np),
+            ("per-pixel state", (fd + 3) * np),
             ("output images", 5 * np),
         ] {
             self.check_size(what, bytes_of(words))?;
@@ -257,7 +281,12 @@ impl GpuBackend {
             intr: [cam.fx, cam.fy, cam.cx, cam.cy],
             lim: [cam.lim_x[0], cam.lim_x[1], cam.lim_y[0], cam.lim_y[1]],
             size: [w as u32, h as u32, tiles_x as u32, tiles_y as u32],
-            model: [n as u32, fd as u32, model.ray_origin_input as u32, 0],
+            model: [
+                n as u32,
+                fd as u32,
+                model.ray_origin_input as u32,
+                opts.detach_dt as u32,
+            ],
             bg,
         };
         for (r, row) in fu.rot.iter_mut().zip(cam.r) {
@@ -304,6 +333,7 @@ impl GpuBackend {
 
         // Submission 2: keys, sort, ranges, raster, finish, one copy out.
         let t1 = Instant::now();
+        self.last = None;
         self.check_size("intersection keys", bytes_of(n_isect as usize))?;
         let keys = [
             self.keys[0].get(&ctx, bytes_of(n_isect as usize)),
@@ -327,27 +357,30 @@ impl GpuBackend {
             0,
             bytemuck::cast_slice(&[(fd * n) as u32, 0u32, 0, 0]),
         );
+        let isect_gid = self.isect_gid.get(&ctx, bytes_of(n_isect as usize));
         let ranges = self.ranges.get(&ctx, bytes_of(2 * n_tiles));
-        let accum = self.accum.get(&ctx, bytes_of((fd + 1) * np));
-        let t_final = self.t_final.get(&ctx, bytes_of(np));
-        let n_contrib = self.n_contrib.get(&ctx, bytes_of(np));
+        let state = self.state.get(&ctx, bytes_of((fd + 3) * np));
         let images = self.images.get(&ctx, bytes_of(5 * np));
         let radii_at = bytes_of(5 * np).next_multiple_of(256);
         let staging_bytes = radii_at + bytes_of(n);
         let staging = self.staging.get(&ctx, staging_bytes);
         let (ranges_params, finish_params) = (&self.ranges_params, &self.finish_params);
-        ctx.scoped("sort and rasterization", || {
+        let sorted_in_keys = ctx.scoped("sort and rasterization", || {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             enc.clear_buffer(&ranges, 0, None);
             let mut sorted = [&keys[0], &keys[1], &keys[2]];
+            let mut in_keys = true;
             if n_isect > 0 {
                 let b = k.emit.bind(
                     &ctx.device,
-                    &[frame, &splats, &counts, &keys[0], &keys[1], &keys[2]],
+                    &[
+                        frame, &splats, &counts, &keys[0], &keys[1], &keys[2], &isect_gid,
+                    ],
                 );
                 k.emit
                     .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
-                if !sorter.encode(&ctx, &mut enc, sorted) {
+                in_keys = sorter.encode(&ctx, &mut enc, sorted);
+                if !in_keys {
                     sorted = [&sorter.alt[0], &sorter.alt[1], &sorter.alt[2]];
                 }
                 let b = k
@@ -359,14 +392,14 @@ impl GpuBackend {
             let b = k.raster.bind(
                 &ctx.device,
                 &[
-                    frame, &ranges, sorted[2], &splats, &feat_out, &accum, &t_final, &n_contrib,
+                    frame, &ranges, sorted[2], &isect_gid, &splats, &feat_out, &state,
                 ],
             );
             k.raster
                 .dispatch(&mut enc, &b, (tiles_x as u32, tiles_y as u32));
             let b = k.finish.bind(
                 &ctx.device,
-                &[frame, &accum, &t_final, &feat_in, &images, finish_params],
+                &[frame, &state, &feat_in, &images, finish_params],
             );
             k.finish
                 .dispatch(&mut enc, &b, ctx.grid((np as u32).div_ceil(256)));
@@ -375,6 +408,7 @@ impl GpuBackend {
                 enc.copy_buffer_to_buffer(&radii, 0, &staging, radii_at, bytes_of(n));
             }
             ctx.queue.submit([enc.finish()]);
+            in_keys
         })?;
         let raw = ctx.read_back(&staging, staging_bytes, "image readback")?;
         let blend_ms = t1.elapsed().as_secs_f64() * 1e3;
@@ -399,7 +433,186 @@ impl GpuBackend {
             intersections: n_isect as usize,
             gaussian_pixel_evals: 0,
         };
+        self.last = Some(FwdInfo {
+            n,
+            appearance: model.appearance,
+            ray_origin: model.ray_origin_input,
+            width: w,
+            height: h,
+            n_isect,
+            tiles: (tiles_x as u32, tiles_y as u32),
+            sorted_in_keys,
+        });
         Ok(())
+    }
+
+    /// Backward of the last forward on the device: the rasterizer backward per tile, the
+    /// per-Gaussian sum of intersection rows and the projection backward, then one
+    /// readback of every parameter gradient. Lite only so far.
+    fn backward_gpu(
+        &mut self,
+        model: &Gaussians<f32>,
+        up: &PixelGrads<f32>,
+        grads: &mut Gradients<f32>,
+    ) -> Result<ViewStats<f32>, SplatError> {
+        let Some(last) = self.last else {
+            return Err(SplatError::NoForward("no forward pass yet".into()));
+        };
+        if last.n != model.len()
+            || last.appearance != model.appearance
+            || last.ray_origin != model.ray_origin_input
+        {
+            return Err(SplatError::NoForward(format!(
+                "last forward had {} Gaussians ({:?}), backward got {} ({:?})",
+                last.n,
+                last.appearance,
+                model.len(),
+                model.appearance
+            )));
+        }
+        if grads.appearance != model.appearance {
+            return Err(SplatError::Appearance);
+        }
+        if model.appearance != crate::splat::Appearance::Lite {
+            return Err(SplatError::Backend(
+                "the GPU backward supports the Lite appearance only so far (Full: --backend cpu)"
+                    .into(),
+            ));
+        }
+        grads.validate_shape()?;
+        let shape = |what: &str, got: usize, expected: usize| {
+            if got == expected {
+                Ok(())
+            } else {
+                Err(SplatError::Shape {
+                    what: what.into(),
+                    expected,
+                    got,
+                })
+            }
+        };
+        shape("gradient model", grads.len(), model.len())?;
+        let np = last.width * last.height;
+        shape("dL/dcolor", up.color.len(), 3 * np)?;
+        if let Some(a) = up.alpha {
+            shape("dL/dalpha", a.len(), np)?;
+        }
+        if let Some(d) = up.depth {
+            shape("dL/ddepth", d.len(), np)?;
+        }
+        let n = last.n;
+        let fd = model.appearance.feature_dim();
+        let krow = 7 + fd;
+        // Upstream planes: ∂L/∂features (fd), ∂L/∂depth, ∂L/∂alpha.
+        let mut planes = vec![0f32; (fd + 2) * np];
+        for p in 0..np {
+            for c in 0..fd {
+                planes[c * np + p] = up.color[3 * p + c];
+            }
+        }
+        if let Some(d) = up.depth {
+            planes[fd * np..(fd + 1) * np].copy_from_slice(d);
+        }
+        if let Some(a) = up.alpha {
+            planes[(fd + 1) * np..].copy_from_slice(a);
+        }
+        let ctx = self.ctx.clone();
+        let err = |e: GpuError| SplatError::Backend(e.to_string());
+        self.check_size(
+            "intersection gradients",
+            bytes_of(last.n_isect as usize * krow),
+        )
+        .map_err(err)?;
+        let v_pix = self.v_pix.get(&ctx, bytes_of(planes.len()));
+        ctx.queue
+            .write_buffer(&v_pix, 0, bytemuck::cast_slice(&planes));
+        let isect_grads = self
+            .isect_grads
+            .get(&ctx, bytes_of(last.n_isect as usize * krow));
+        let out_words = (27 + fd) * n;
+        let grads_out = self.grads_out.get(&ctx, bytes_of(out_words));
+        let staging = self.grads_staging.get(&ctx, bytes_of(out_words));
+        let bufs = (
+            self.ranges.get(&ctx, 0),
+            if last.sorted_in_keys {
+                self.keys[2].get(&ctx, 0)
+            } else {
+                match &self.sorter {
+                    Some(s) => s.alt[2].clone(),
+                    None => return Err(SplatError::NoForward("no sorted intersections".into())),
+                }
+            },
+            self.isect_gid.get(&ctx, 0),
+            self.splats.get(&ctx, 0),
+            self.feat_out.get(&ctx, 0),
+            self.state.get(&ctx, 0),
+        );
+        let (geom, gpar, feat_in, counts) = (
+            self.geom.get(&ctx, 0),
+            self.gpar.get(&ctx, 0),
+            self.feat_in.get(&ctx, 0),
+            self.counts.get(&ctx, 0),
+        );
+        let k = &ctx.kernels;
+        let frame = &self.frame;
+        ctx.scoped("backward", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.clear_buffer(&isect_grads, 0, None);
+            let (ranges, vals, gid, splats, feats, state) = &bufs;
+            let b = k.raster_bwd.bind(
+                &ctx.device,
+                &[
+                    frame,
+                    ranges,
+                    vals,
+                    gid,
+                    splats,
+                    feats,
+                    state,
+                    &v_pix,
+                    &isect_grads,
+                ],
+            );
+            k.raster_bwd.dispatch(&mut enc, &b, last.tiles);
+            let b = k.project_bwd.bind(
+                &ctx.device,
+                &[
+                    frame,
+                    &geom,
+                    &gpar,
+                    &feat_in,
+                    &counts,
+                    &isect_grads,
+                    &grads_out,
+                ],
+            );
+            k.project_bwd
+                .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
+            enc.copy_buffer_to_buffer(&grads_out, 0, &staging, 0, bytes_of(out_words));
+            ctx.queue.submit([enc.finish()]);
+        })
+        .map_err(err)?;
+        let raw = ctx
+            .read_back(&staging, bytes_of(out_words), "gradient readback")
+            .map_err(err)?;
+        let g: Vec<f32> = bytemuck::pod_collect_to_vec(&raw);
+        let add = |dst: &mut [f32], src: &[f32]| {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += *s;
+            }
+        };
+        add(&mut grads.means, &g[..3 * n]);
+        add(&mut grads.motion, &g[3 * n..12 * n]);
+        add(&mut grads.rotation, &g[12 * n..16 * n]);
+        add(&mut grads.omega, &g[16 * n..20 * n]);
+        add(&mut grads.log_scale, &g[20 * n..23 * n]);
+        add(&mut grads.opacity, &g[23 * n..24 * n]);
+        add(&mut grads.t_center, &g[24 * n..25 * n]);
+        add(&mut grads.t_scale, &g[25 * n..26 * n]);
+        add(&mut grads.features, &g[26 * n..(26 + fd) * n]);
+        Ok(ViewStats {
+            mean2d_grad_norm: g[(26 + fd) * n..(27 + fd) * n].to_vec(),
+        })
     }
 }
 
@@ -419,14 +632,10 @@ impl Backend<f32> for GpuBackend {
 
     fn backward(
         &mut self,
-        _model: &Gaussians<f32>,
-        _upstream: &PixelGrads<f32>,
-        _grads: &mut Gradients<f32>,
+        model: &Gaussians<f32>,
+        upstream: &PixelGrads<f32>,
+        grads: &mut Gradients<f32>,
     ) -> Result<ViewStats<f32>, SplatError> {
-        Err(SplatError::Backend(
-            "the GPU backend has no backward pass yet (forward only: rendering, evaluation, \
-             bench); train with --backend cpu"
-                .into(),
-        ))
+        self.backward_gpu(model, upstream, grads)
     }
 }

@@ -8,8 +8,8 @@ use wgpu::util::DeviceExt;
 
 /// Elements per scan workgroup (256 threads × 4).
 const SCAN_BLOCK: u32 = 1024;
-/// Elements per sort workgroup (one per thread).
-const SORT_BLOCK: u32 = 256;
+/// Elements per sort workgroup (256 threads × 4, `ELEMS` in sort.wgsl).
+const SORT_BLOCK: u32 = 1024;
 
 pub(crate) fn storage(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
     ctx.device.create_buffer(&wgpu::BufferDescriptor {

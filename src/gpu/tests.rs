@@ -12,7 +12,7 @@ use std::sync::{Arc, OnceLock};
 
 /// The shared test device (`group_limit` 65,535) or, with `small_grid`, one whose jobs
 /// go 2D beyond 3 workgroups. None (after a loud SKIP line) when no adapter exists.
-fn gpu(small_grid: bool) -> Option<Arc<GpuContext>> {
+pub(crate) fn gpu(small_grid: bool) -> Option<Arc<GpuContext>> {
     static FULL: OnceLock<Result<Arc<GpuContext>, GpuError>> = OnceLock::new();
     static SMALL: OnceLock<Result<Arc<GpuContext>, GpuError>> = OnceLock::new();
     let cell = if small_grid { &SMALL } else { &FULL };
@@ -249,7 +249,7 @@ fn forward_with_multi_row_dispatch_grids_matches() {
 }
 
 #[test]
-fn empty_model_renders_the_background_and_bad_input_is_an_error() {
+fn empty_model_renders_the_background_and_bad_input_is_refused() {
     let Some(ctx) = gpu(false) else { return };
     let m = Gaussians::<f32>::new(Appearance::Lite, false);
     let cam = bench_camera(40, 24);
@@ -278,21 +278,109 @@ fn empty_model_renders_the_background_and_bad_input_is_an_error() {
         ..Default::default()
     };
     assert!(b.forward(&scene, &cam, 0.5, &bad_bg).is_err());
-    // The backend still renders after refusing bad input, and says backward is missing.
+    // The backend still renders after refusing bad input; backward needs a matching
+    // forward and (so far) the Lite appearance.
     b.forward(&scene, &cam, 0.5, &opts)
         .expect("forward after errors");
     let mut grads = scene.zeros_like();
     let up = vec![0.0f32; 40 * 24 * 3];
+    let pg = crate::splat::PixelGrads {
+        color: &up,
+        alpha: None,
+        depth: None,
+    };
+    b.backward(&scene, &pg, &mut grads).expect("Lite backward");
+    let other = bench_scene(99, Appearance::Lite, 1);
     let err = b
-        .backward(
-            &scene,
-            &crate::splat::PixelGrads {
-                color: &up,
-                alpha: None,
-                depth: None,
-            },
-            &mut grads,
-        )
-        .expect_err("no GPU backward yet");
-    assert!(err.to_string().contains("no backward pass"), "{err}");
+        .backward(&other, &pg, &mut other.zeros_like())
+        .expect_err("wrong model");
+    assert!(err.to_string().contains("matching forward"), "{err}");
+    let full = bench_scene(100, Appearance::Full, 1);
+    b.forward(&full, &cam, 0.5, &RenderOptions::default())
+        .expect("Full forward");
+    let err = b
+        .backward(&full, &pg, &mut full.zeros_like())
+        .expect_err("no Full backward yet");
+    assert!(err.to_string().contains("Lite appearance only"), "{err}");
+}
+
+/// Per parameter group: ‖g_gpu − g_cpu‖ / ‖g_cpu‖ and max |Δ| / max |g_cpu|.
+fn grad_diffs(g: &Gaussians<f32>, c: &Gaussians<f32>) -> Vec<(crate::splat::ParamGroup, f64, f64)> {
+    use crate::splat::ParamGroup;
+    ParamGroup::ALL
+        .into_iter()
+        .filter(|p| p.per_gaussian())
+        .map(|p| {
+            let (a, b) = (g.group(p), c.group(p));
+            let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+            let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+            let mx = b.iter().fold(0f64, |m, y| m.max(y.abs() as f64));
+            let md = a
+                .iter()
+                .zip(b)
+                .fold(0f64, |m, (x, y)| m.max((x - y).abs() as f64));
+            (p, (num / den.max(1e-30)).sqrt(), md / mx.max(1e-30))
+        })
+        .collect()
+}
+
+#[test]
+fn backward_matches_the_cpu_reference_lite() {
+    let Some(ctx) = gpu(false) else { return };
+    for (detach, small) in [(true, false), (false, true)] {
+        let ctx = if small {
+            gpu(true).unwrap_or(ctx.clone())
+        } else {
+            ctx.clone()
+        };
+        let mut m = bench_scene(8_000, Appearance::Lite, 31);
+        add_hostile(&mut m, 32);
+        let cam = bench_camera(120, 88);
+        let np = 120 * 88;
+        let mut rng = Rng::new(33);
+        let dc: Vec<f32> = (0..3 * np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+        let da: Vec<f32> = (0..np).map(|_| rng.range(-0.2, 0.2) as f32).collect();
+        let dd: Vec<f32> = (0..np).map(|_| rng.range(-0.05, 0.05) as f32).collect();
+        let up = crate::splat::PixelGrads {
+            color: &dc,
+            alpha: Some(&da),
+            depth: Some(&dd),
+        };
+        let opts = RenderOptions {
+            background: vec![0.1, 0.2, 0.3],
+            detach_dt: detach,
+        };
+        let mut cpu = CpuBackend::<f32>::new();
+        let mut gpub = GpuBackend::new(ctx.clone());
+        let mut gc = m.zeros_like();
+        let mut gg = m.zeros_like();
+        cpu.forward(&m, &cam, 0.45, &opts).expect("cpu forward");
+        let sc = cpu.backward(&m, &up, &mut gc).expect("cpu backward");
+        gpub.forward(&m, &cam, 0.45, &opts).expect("gpu forward");
+        let sg = gpub.backward(&m, &up, &mut gg).expect("gpu backward");
+        for (name, gr) in [("cpu", &gc), ("gpu", &gg)] {
+            for p in crate::splat::ParamGroup::ALL {
+                assert!(
+                    gr.group(p).iter().all(|v| v.is_finite()),
+                    "{name} {p:?}: non-finite gradient"
+                );
+            }
+        }
+        for (p, rel, max) in grad_diffs(&gg, &gc) {
+            eprintln!("{p:?}: relative L2 {rel:.2e}, max {max:.2e} (detach {detach})");
+            // Measured ≤ 4e-5 for every group (f32 both sides, different exps and
+            // summation orders).
+            assert!(
+                rel <= 3e-4 && max <= 1e-3,
+                "{p:?}: relative L2 {rel:.2e}, max {max:.2e}"
+            );
+        }
+        let nd = sg
+            .mean2d_grad_norm
+            .iter()
+            .zip(&sc.mean2d_grad_norm)
+            .filter(|(a, b)| (*a - *b).abs() > 1e-3 * b.abs().max(1e-3))
+            .count();
+        assert!(nd * 1000 <= m.len(), "{nd} mean2d norms differ");
+    }
 }

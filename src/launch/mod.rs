@@ -191,6 +191,9 @@ pub struct ReconConfig {
     pub checkpoint_every_s: f64,
     /// Render requests waiting at most (default 16).
     pub render_queue: usize,
+    /// Rasterizer for render requests: cpu (default), gpu or auto (`stitch4d recon
+    /// --render-backend`).
+    pub render_backend: crate::gpu::BackendChoice,
 }
 
 impl Default for ReconConfig {
@@ -201,6 +204,7 @@ impl Default for ReconConfig {
             checkpoint: None,
             checkpoint_every_s: 30.0,
             render_queue: 16,
+            render_backend: crate::gpu::BackendChoice::Cpu,
         }
     }
 }
@@ -469,6 +473,8 @@ impl LaunchConfig {
             r.checkpoint_every_s.to_string(),
             "--render-queue".into(),
             r.render_queue.to_string(),
+            "--render-backend".into(),
+            value_name(&r.render_backend),
         ];
         if let Some(w) = r.window_s {
             args.extend(["--window".to_string(), w.to_string()]);

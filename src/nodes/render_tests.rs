@@ -297,3 +297,46 @@ fn bad_limits_are_refused() {
         .is_err());
     }
 }
+
+#[test]
+fn the_gpu_backend_serves_the_same_renders_as_the_cpu_reference() {
+    let Some(ctx) = crate::gpu::shared_test_context() else {
+        return;
+    };
+    let tm = TimeMap::clip(100 * S, 110 * S);
+    let mut gpu = RenderServer::new(
+        snapshot(true),
+        fixed_time_map(tm),
+        crate::gpu::GpuBackend::new(ctx),
+        RenderLimits::default(),
+    )
+    .unwrap();
+    let mut cpu = server(true, RenderLimits::default());
+    let mut erp = pinhole();
+    erp.projection = RenderRequest::PROJECTION_EQUIRECTANGULAR;
+    erp.width = 64;
+    erp.height = 32;
+    for req in [pinhole(), erp] {
+        let (g, c) = (
+            gpu.serve(req.clone(), Instant::now()),
+            cpu.serve(req, Instant::now()),
+        );
+        ok(&g);
+        ok(&c);
+        // rgb8 colour: equal up to one code value; depth (metres, float) within 1 mm.
+        for (a, b, tol) in [
+            (&g.image, &c.image, 1.5 / 255.0),
+            (&g.depth, &c.depth, 1e-3),
+        ] {
+            let (a, b) = (image_to_f32(a).unwrap(), image_to_f32(b).unwrap());
+            assert_eq!((a.width, a.height), (b.width, b.height));
+            let worst = a
+                .data
+                .iter()
+                .zip(&b.data)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst <= tol, "max difference {worst} (tolerance {tol})");
+        }
+    }
+}

@@ -38,6 +38,8 @@ pub struct BenchCase {
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct BenchResult {
     pub backend: String,
+    /// "synthetic" (`bench_scene`) or the checkpoint a trained scene came from.
+    pub scene: String,
     pub appearance: String,
     pub gaussians: usize,
     pub width: usize,
@@ -45,6 +47,8 @@ pub struct BenchResult {
     pub threads: usize,
     pub runs: usize,
     pub forward_ms: f64,
+    /// Whether the backend has a backward pass (if not, the backward fields are 0).
+    pub has_backward: bool,
     pub backward_ms: f64,
     pub projection_ms: f64,
     pub sort_ms: f64,
@@ -141,7 +145,8 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// Times `runs` forward + backward passes (after one warm-up) of `case` on `backend`.
+/// Times `runs` forward + backward passes (after one warm-up) of `case` on `backend`
+/// (forward only where the backend has no backward).
 /// Scene generation, upstream-gradient images and gradient zeroing are outside the timed
 /// regions.
 pub fn run_case<B: Backend<f32>>(
@@ -153,6 +158,25 @@ pub fn run_case<B: Backend<f32>>(
 ) -> Result<BenchResult, SplatError> {
     let model = bench_scene(case.gaussians, appearance, 42);
     let cam = bench_camera(case.width, case.height);
+    run_scene(backend, backend_name, "synthetic", &model, &cam, runs)
+}
+
+/// As `run_case`, for a given model and camera (e.g. a trained checkpoint); `scene`
+/// names it in the result.
+pub fn run_scene<B: Backend<f32>>(
+    backend: &mut B,
+    backend_name: &str,
+    scene: &str,
+    model: &Gaussians<f32>,
+    cam: &PinholeCamera,
+    runs: usize,
+) -> Result<BenchResult, SplatError> {
+    let appearance = model.appearance;
+    let case = BenchCase {
+        gaussians: model.len(),
+        width: cam.intrinsics.width,
+        height: cam.intrinsics.height,
+    };
     let np = case.width * case.height;
     let mut rng = Rng::new(7);
     let d_color: Vec<f32> = (0..3 * np).map(|_| rng.range(-1.0, 1.0) as f32).collect();
@@ -176,11 +200,13 @@ pub fn run_case<B: Backend<f32>>(
         }
         grads.fill_zero();
         let t0 = Instant::now();
-        let out = backend.forward(&model, &cam, 0.5, &opts)?;
+        let out = backend.forward(model, cam, 0.5, &opts)?;
         let f_ms = t0.elapsed().as_secs_f64() * 1e3;
         let stats = out.stats;
         let t1 = Instant::now();
-        backend.backward(&model, &up, &mut grads)?;
+        if backend.has_backward() {
+            backend.backward(model, &up, &mut grads)?;
+        }
         let b_ms = t1.elapsed().as_secs_f64() * 1e3;
         if r == 0 {
             continue; // warm-up: first-touch allocation of the workspace
@@ -209,6 +235,7 @@ pub fn run_case<B: Backend<f32>>(
     let blend_ms = median(&mut blend);
     Ok(BenchResult {
         backend: backend_name.to_string(),
+        scene: scene.to_string(),
         appearance: format!("{appearance:?}").to_lowercase(),
         gaussians: case.gaussians,
         width: case.width,
@@ -216,7 +243,12 @@ pub fn run_case<B: Backend<f32>>(
         threads: rayon::current_num_threads(),
         runs,
         forward_ms: median(&mut fwd),
-        backward_ms: median(&mut bwd),
+        has_backward: backend.has_backward(),
+        backward_ms: if backend.has_backward() {
+            median(&mut bwd)
+        } else {
+            0.0
+        },
         projection_ms: median(&mut proj),
         sort_ms: median(&mut sort),
         blend_ms,

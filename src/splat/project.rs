@@ -235,7 +235,9 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     let rr = dt * (-g.t_scale[i]).exp();
     let tfac = (-(rr * rr)).exp();
     let opacity = sig * tfac;
-    if opacity.as_f64() < MIN_ALPHA {
+    // NaN opacity (a NaN logit, μ_t or s) must cull: `min` ignores NaN, so the radius and
+    // the 0.99 clamp would otherwise make such a splat opaque.
+    if !opacity.as_f64().is_finite() || opacity.as_f64() < MIN_ALPHA {
         return None;
     }
     let m = &g.motion[9 * i..9 * i + 9];
