@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::{row_consts, row_span, RowEval};
+use super::raster_fwd::{row_consts, RowEval, SpanConsts};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -372,11 +372,12 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
         let kk = k as u32;
         let inv_o = one / s.opacity;
         let q = (-s.conic[0]).exp_fast();
+        let spc = SpanConsts::new(s);
         for py in y0..=y1 {
-            let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
+            let rc = row_consts(s, py);
+            let Some((sx0, sx1)) = spc.span(rc.0, x0, x1) else {
                 continue;
             };
-            let rc = row_consts(s, py);
             let dy = rc.0;
             let mut re = RowEval::new(s, rc, sx0, q);
             // Tile-local indices of the span, stepped directly (no per-pixel index

@@ -10,7 +10,7 @@
 //! of its opacity-aware box inside the tile. That is exact, not an approximation: outside
 //! the box `σ ≥ extend²/2 = ln(255·o)`, so `α < 1/255` there and gsplat would skip it too.
 //! Within the box each row is further cut to the ellipse `σ ≤ ln(255·o) + 1e-3`
-//! (`row_span`), again only a loop bound.
+//! (`SpanConsts::span`), again only a loop bound.
 //!
 //! Numerics: `e^{−σ}` is evaluated incrementally along each row (`RowEval`) and, in f32,
 //! with a polynomial exp (`fast_exp_f32`); f32 alphas are within ~1e-5 relative of
@@ -107,54 +107,81 @@ impl<F: Real> RowEval<F> {
     }
 }
 
-/// The columns of row `py` (clipped to `[lo, hi]`) where a splat's σ can be ≤ its
-/// `sigma_cut`: the roots of `½a·dx² + b·dy·dx + ½c·dy² = cut` in `dx = mean_x − x`, rounded
-/// outward (floor/ceil) so rounding cannot drop a pixel. Only a loop bound: every pixel inside still gets the exact
-/// per-pixel test, and pixels outside have σ > cut, hence α < 1/255 and would be skipped.
-#[inline(always)]
-pub(crate) fn row_span<F: Real>(
-    s: &Splat2D<F>,
-    py: usize,
-    lo: usize,
-    hi: usize,
-) -> Option<(usize, usize)> {
-    let half = F::lit(0.5);
-    let dy = s.mean[1] - (F::from_i32(py as i32) + half);
-    let [a, b, c] = s.conic;
-    let qa = half * a;
-    let qb = b * dy;
-    let qc = half * c * dy * dy - s.sigma_cut;
-    if qa.is_nan() || qa <= F::zero() {
-        return Some((lo, hi));
+/// Per-splat constants of `SpanConsts::span` (hoisted out of the row loop: the division
+/// and the degenerate-conic test are per splat, not per row).
+#[derive(Clone, Copy)]
+pub(crate) struct SpanConsts<F> {
+    /// ½a (the dx² coefficient).
+    qa: F,
+    /// ½/qa = 1/a.
+    inv: F,
+    /// qa is NaN or ≤ 0: no bound, the whole box row is visited.
+    unbounded: bool,
+    mean_x: F,
+    half_c: F,
+    b: F,
+    cut: F,
+}
+
+impl<F: Real> SpanConsts<F> {
+    #[inline(always)]
+    pub(crate) fn new(s: &Splat2D<F>) -> Self {
+        let half = F::lit(0.5);
+        let qa = half * s.conic[0];
+        Self {
+            qa,
+            inv: half / qa,
+            unbounded: qa.is_nan() || qa <= F::zero(),
+            mean_x: s.mean[0],
+            half_c: half * s.conic[2],
+            b: s.conic[1],
+            cut: s.sigma_cut,
+        }
     }
-    let disc = qb * qb - F::lit(4.0) * qa * qc;
-    if disc < F::zero() {
-        return None;
+
+    /// The columns of a row with `dy = mean_y − (py + 0.5)` (clipped to `[lo, hi]`)
+    /// where the splat's σ can be ≤ its `sigma_cut`: the roots of
+    /// `½a·dx² + b·dy·dx + ½c·dy² = cut` in `dx = mean_x − x`, rounded outward
+    /// (floor/ceil) so rounding cannot drop a pixel. Only a loop bound: every pixel inside
+    /// still gets the exact per-pixel test, and pixels outside have σ > cut, hence
+    /// α < 1/255 and would be skipped. Forward and backward call it with the same inputs,
+    /// so they visit the same pixels.
+    #[inline(always)]
+    pub(crate) fn span(&self, dy: F, lo: usize, hi: usize) -> Option<(usize, usize)> {
+        let half = F::lit(0.5);
+        if self.unbounded {
+            return Some((lo, hi));
+        }
+        let qb = self.b * dy;
+        let qc = self.half_c * dy * dy - self.cut;
+        let disc = qb * qb - F::lit(4.0) * self.qa * qc;
+        if disc < F::zero() {
+            return None;
+        }
+        let sq = disc.sqrt();
+        let r1 = (-qb - sq) * self.inv;
+        let r2 = (-qb + sq) * self.inv;
+        // x + 0.5 = mean − dx, dx ∈ [r1, r2]; floor/ceil by casts (no libm calls). Clamping
+        // to [lo, hi] first (integers, so floor/ceil commute with it) keeps the casts in i32
+        // range: a 32-bit truncation is cheaper than the saturating f64 → usize cast.
+        let (lo_f, hi_f) = (lo as f64, hi as f64);
+        let xmin = (self.mean_x - r2 - half).as_f64();
+        let xmax = (self.mean_x - r1 - half).as_f64();
+        if !(xmax >= lo_f && xmin <= hi_f) {
+            return None;
+        }
+        // floor(max(xmin, lo)): non-negative, so truncation is floor.
+        let x0 = xmin.max(lo_f) as i32 as usize;
+        // ceil(min(xmax, hi)).
+        let xm = xmax.min(hi_f);
+        let t = xm as i32;
+        let x1 = if (t as f64) < xm {
+            t.wrapping_add(1)
+        } else {
+            t
+        } as usize;
+        Some((x0, x1.min(hi)))
     }
-    let sq = disc.sqrt();
-    let inv = half / qa;
-    let r1 = (-qb - sq) * inv;
-    let r2 = (-qb + sq) * inv;
-    // x + 0.5 = mean − dx, dx ∈ [r1, r2]; floor/ceil by casts (no libm calls). Clamping to
-    // [lo, hi] first (integers, so floor/ceil commute with it) keeps the casts in i32 range:
-    // a 32-bit truncation is cheaper than the saturating f64 → usize cast.
-    let (lo_f, hi_f) = (lo as f64, hi as f64);
-    let xmin = (s.mean[0] - r2 - half).as_f64();
-    let xmax = (s.mean[0] - r1 - half).as_f64();
-    if !(xmax >= lo_f && xmin <= hi_f) {
-        return None;
-    }
-    // floor(max(xmin, lo)): non-negative, so truncation is floor.
-    let x0 = xmin.max(lo_f) as i32 as usize;
-    // ceil(min(xmax, hi)).
-    let xm = xmax.min(hi_f);
-    let t = xm as i32;
-    let x1 = if (t as f64) < xm {
-        t.wrapping_add(1)
-    } else {
-        t
-    } as usize;
-    Some((x0, x1.min(hi)))
 }
 
 impl<F: Real> CpuBackend<F> {
@@ -521,8 +548,10 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
         f[FD] = s.depth;
         let k1 = k as u32 + 1;
         let q = (-s.conic[0]).exp_fast();
+        let spc = SpanConsts::new(s);
         for py in y0..=y1 {
-            let Some((sx0, sx1)) = row_span(s, py, x0, x1) else {
+            let rc = row_consts(s, py);
+            let Some((sx0, sx1)) = spc.span(rc.0, x0, x1) else {
                 continue;
             };
             let ry = (py - py0) & (TILE_SIZE - 1);
@@ -535,7 +564,7 @@ fn blend_tile<F: Real, const FD: usize, const CH: usize>(
                 continue;
             }
             evals += (sx1 + 1 - sx0) as u64;
-            let mut re = RowEval::new(s, row_consts(s, py), sx0, q);
+            let mut re = RowEval::new(s, rc, sx0, q);
             let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
             let l1 = l0 + (sx1 - sx0);
             for li in l0..=l1 {
