@@ -15,9 +15,10 @@ use crate::eval::fit::{
     engine_config, evaluate, feed_scene, initial_points, load_views, lpips_from_env,
     scale_schedule, seen_targets, DepthSource, FitConfig,
 };
+use crate::gpu::SplatBackend;
 use crate::img::{contact_sheet, ImageF32};
 use crate::recon::{Engine, TrainedModel};
-use crate::splat::{Appearance, Backend, CpuBackend};
+use crate::splat::{Appearance, Backend};
 use crate::train::ply::{self, PlyOptions};
 use anyhow::{bail, Context};
 use std::path::PathBuf;
@@ -49,6 +50,12 @@ pub struct Args {
     /// Continue from `OUT/checkpoint.safetensors`.
     #[arg(long)]
     pub resume: bool,
+    /// Rasterizer for training and the evaluation renders: cpu (the reference), gpu (wgpu
+    /// on the best adapter, lavapipe included; Lite appearance only so far) or auto (a
+    /// hardware GPU if present, else cpu). The chosen adapter is logged and recorded in
+    /// report.json.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: crate::gpu::BackendChoice,
     /// Side of the square training views (px; overrides the config).
     #[arg(long)]
     pub size: Option<usize>,
@@ -129,16 +136,19 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     );
     let scene = load_views(&args.bag, &cfg)?;
     let total = cfg.iterations;
+    let train_backend = SplatBackend::open(args.backend)?;
+    let backend_name = train_backend.name();
+    tracing::info!("training on the {backend_name} backend");
     let mut engine = if args.resume {
         if !ckpt.exists() {
             bail!("--resume: no checkpoint at {}", ckpt.display());
         }
-        let e = Engine::resume(&ckpt, CpuBackend::new())
+        let e = Engine::resume(&ckpt, train_backend)
             .with_context(|| format!("resuming {}", ckpt.display()))?;
         tracing::info!("resumed at step {} of {total}", e.steps());
         e
     } else {
-        Engine::new(engine_config(&cfg), CpuBackend::new())?
+        Engine::new(engine_config(&cfg), train_backend)?
     };
     let points = if engine.is_initialised() {
         Vec::new()
@@ -198,7 +208,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     ply::write(&baked, &model, &PlyOptions::baked(args.bake_t))?;
 
     // contact sheet: 8 views spread over the training set, targets above renders
-    let mut backend = CpuBackend::<f32>::new();
+    let mut backend = SplatBackend::open(args.backend)?;
     let n = scene.views.len().min(8);
     let picks: Vec<usize> = (0..n).map(|k| k * scene.views.len() / n).collect();
     let mut renders: Vec<ImageF32> = Vec::new();
@@ -242,6 +252,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         "train_views": scene.views.len(),
         "iterations": steps,
         "seconds_this_run": seconds,
+        "backend": backend_name,
         "gaussians": model.len(),
         "train": train_m,
         "seen": seen_m,

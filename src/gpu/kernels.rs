@@ -141,6 +141,7 @@ pub(crate) struct Kernels {
     pub raster: Kernel,
     pub finish: Kernel,
     pub raster_bwd: Kernel,
+    pub decode_bwd: Kernel,
     pub project_bwd: Kernel,
 }
 
@@ -222,6 +223,13 @@ impl Kernels {
                 &framed(include_str!("../../shaders/raster_bwd.wgsl")),
                 "main",
                 &[Uniform, Read, Read, Read, Read, Read, Read, Read, ReadWrite],
+            ),
+            decode_bwd: Kernel::new(
+                device,
+                "decode_bwd",
+                &framed(include_str!("../../shaders/decode_bwd.wgsl")),
+                "main",
+                &[Uniform, Read, Read, ReadWrite, ReadWrite, Uniform],
             ),
             project_bwd: Kernel::new(
                 device,

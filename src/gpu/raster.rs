@@ -448,7 +448,8 @@ impl GpuBackend {
 
     /// Backward of the last forward on the device: the rasterizer backward per tile, the
     /// per-Gaussian sum of intersection rows and the projection backward, then one
-    /// readback of every parameter gradient. Lite only so far.
+    /// readback of every parameter gradient (Full: the decoder backward first, its MLP
+    /// gradients summed per workgroup on the device and over workgroups here).
     fn backward_gpu(
         &mut self,
         model: &Gaussians<f32>,
@@ -473,12 +474,6 @@ impl GpuBackend {
         if grads.appearance != model.appearance {
             return Err(SplatError::Appearance);
         }
-        if model.appearance != crate::splat::Appearance::Lite {
-            return Err(SplatError::Backend(
-                "the GPU backward supports the Lite appearance only so far (Full: --backend cpu)"
-                    .into(),
-            ));
-        }
         grads.validate_shape()?;
         let shape = |what: &str, got: usize, expected: usize| {
             if got == expected {
@@ -492,6 +487,7 @@ impl GpuBackend {
             }
         };
         shape("gradient model", grads.len(), model.len())?;
+        shape("gradient MLP", grads.mlp.len(), model.mlp.len())?;
         let np = last.width * last.height;
         shape("dL/dcolor", up.color.len(), 3 * np)?;
         if let Some(a) = up.alpha {
@@ -503,10 +499,12 @@ impl GpuBackend {
         let n = last.n;
         let fd = model.appearance.feature_dim();
         let krow = 7 + fd;
-        // Upstream planes: ∂L/∂features (fd), ∂L/∂depth, ∂L/∂alpha.
+        // Upstream planes: ∂L/∂features (fd; Full: ∂L/∂rgb in the first 3, which the
+        // decoder backward turns into the 9 feature gradients in place), ∂L/∂depth, ∂L/∂alpha.
+        let full = model.appearance == crate::splat::Appearance::Full;
         let mut planes = vec![0f32; (fd + 2) * np];
         for p in 0..np {
-            for c in 0..fd {
+            for c in 0..3 {
                 planes[c * np + p] = up.color[3 * p + c];
             }
         }
@@ -530,8 +528,20 @@ impl GpuBackend {
             .isect_grads
             .get(&ctx, bytes_of(last.n_isect as usize * krow));
         let out_words = (27 + fd) * n;
-        let grads_out = self.grads_out.get(&ctx, bytes_of(out_words));
-        let staging = self.grads_staging.get(&ctx, bytes_of(out_words));
+        let nw = model.mlp.len();
+        // Full: the decoder backward's workgroups (each sums its pixels' MLP gradients).
+        let dec_groups = if full {
+            np.div_ceil(256).clamp(1, 64)
+        } else {
+            0
+        };
+        let partial_words = dec_groups * nw;
+        let grads_out = self
+            .grads_out
+            .get(&ctx, bytes_of(out_words + partial_words));
+        let staging = self
+            .grads_staging
+            .get(&ctx, bytes_of(out_words + partial_words));
         let bufs = (
             self.ranges.get(&ctx, 0),
             if last.sorted_in_keys {
@@ -559,6 +569,34 @@ impl GpuBackend {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             enc.clear_buffer(&isect_grads, 0, None);
             let (ranges, vals, gid, splats, feats, state) = &bufs;
+            if full {
+                // The partial sums go after the parameter gradients in `grads_out`.
+                let partials = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("mlp gradient partials"),
+                    size: bytes_of(partial_words).max(16),
+                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                });
+                let b = k.decode_bwd.bind(
+                    &ctx.device,
+                    &[
+                        frame,
+                        state,
+                        &feat_in,
+                        &v_pix,
+                        &partials,
+                        &self.finish_params,
+                    ],
+                );
+                k.decode_bwd.dispatch(&mut enc, &b, (dec_groups as u32, 1));
+                enc.copy_buffer_to_buffer(
+                    &partials,
+                    0,
+                    &grads_out,
+                    bytes_of(out_words),
+                    bytes_of(partial_words),
+                );
+            }
             let b = k.raster_bwd.bind(
                 &ctx.device,
                 &[
@@ -588,12 +626,22 @@ impl GpuBackend {
             );
             k.project_bwd
                 .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
-            enc.copy_buffer_to_buffer(&grads_out, 0, &staging, 0, bytes_of(out_words));
+            enc.copy_buffer_to_buffer(
+                &grads_out,
+                0,
+                &staging,
+                0,
+                bytes_of(out_words + partial_words),
+            );
             ctx.queue.submit([enc.finish()]);
         })
         .map_err(err)?;
         let raw = ctx
-            .read_back(&staging, bytes_of(out_words), "gradient readback")
+            .read_back(
+                &staging,
+                bytes_of(out_words + partial_words),
+                "gradient readback",
+            )
             .map_err(err)?;
         let g: Vec<f32> = bytemuck::pod_collect_to_vec(&raw);
         let add = |dst: &mut [f32], src: &[f32]| {
@@ -610,6 +658,10 @@ impl GpuBackend {
         add(&mut grads.t_center, &g[24 * n..25 * n]);
         add(&mut grads.t_scale, &g[25 * n..26 * n]);
         add(&mut grads.features, &g[26 * n..(26 + fd) * n]);
+        // MLP: the workgroups' partial sums, added in workgroup order.
+        for part in g[out_words..].chunks_exact(nw.max(1)) {
+            add(&mut grads.mlp, part);
+        }
         Ok(ViewStats {
             mean2d_grad_norm: g[(26 + fd) * n..(27 + fd) * n].to_vec(),
         })

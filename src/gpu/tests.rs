@@ -279,7 +279,7 @@ fn empty_model_renders_the_background_and_bad_input_is_refused() {
     };
     assert!(b.forward(&scene, &cam, 0.5, &bad_bg).is_err());
     // The backend still renders after refusing bad input; backward needs a matching
-    // forward and (so far) the Lite appearance.
+    // forward.
     b.forward(&scene, &cam, 0.5, &opts)
         .expect("forward after errors");
     let mut grads = scene.zeros_like();
@@ -309,7 +309,7 @@ fn grad_diffs(g: &Gaussians<f32>, c: &Gaussians<f32>) -> Vec<(crate::splat::Para
     use crate::splat::ParamGroup;
     ParamGroup::ALL
         .into_iter()
-        .filter(|p| p.per_gaussian())
+        .filter(|p| p.per_gaussian() || g.appearance == Appearance::Full)
         .map(|p| {
             let (a, b) = (g.group(p), c.group(p));
             let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
@@ -325,15 +325,26 @@ fn grad_diffs(g: &Gaussians<f32>, c: &Gaussians<f32>) -> Vec<(crate::splat::Para
 }
 
 #[test]
-fn backward_matches_the_cpu_reference_lite() {
+fn backward_matches_the_cpu_reference() {
     let Some(ctx) = gpu(false) else { return };
-    for (detach, small) in [(true, false), (false, true)] {
+    let cases = [
+        (Appearance::Lite, false, true, false),
+        (Appearance::Lite, false, false, true),
+        (Appearance::Full, false, true, false),
+        (Appearance::Full, true, false, true),
+    ];
+    for (appearance, origin, detach, small) in cases {
         let ctx = if small {
             gpu(true).unwrap_or(ctx.clone())
         } else {
             ctx.clone()
         };
-        let mut m = bench_scene(8_000, Appearance::Lite, 31);
+        let mut m = bench_scene(8_000, appearance, 31);
+        if origin {
+            m.ray_origin_input = true;
+            m.mlp = vec![0.0; m.mlp_len()];
+            m.init_mlp(&mut Rng::new(34));
+        }
         add_hostile(&mut m, 32);
         let cam = bench_camera(120, 88);
         let np = 120 * 88;
@@ -346,8 +357,9 @@ fn backward_matches_the_cpu_reference_lite() {
             alpha: Some(&da),
             depth: Some(&dd),
         };
+        let fd = appearance.feature_dim();
         let opts = RenderOptions {
-            background: vec![0.1, 0.2, 0.3],
+            background: (0..fd).map(|c| 0.1 * (c + 1) as f32).collect(),
             detach_dt: detach,
         };
         let mut cpu = CpuBackend::<f32>::new();
@@ -366,13 +378,14 @@ fn backward_matches_the_cpu_reference_lite() {
                 );
             }
         }
+        let case = format!("{appearance:?}, origin {origin}, detach {detach}, small grid {small}");
         for (p, rel, max) in grad_diffs(&gg, &gc) {
-            eprintln!("{p:?}: relative L2 {rel:.2e}, max {max:.2e} (detach {detach})");
-            // Measured ≤ 4e-5 for every group (f32 both sides, different exps and
+            eprintln!("{case} {p:?}: relative L2 {rel:.2e}, max {max:.2e}");
+            // Measured ≤ 1e-4 for every group (f32 both sides, different exps and
             // summation orders).
             assert!(
                 rel <= 3e-4 && max <= 1e-3,
-                "{p:?}: relative L2 {rel:.2e}, max {max:.2e}"
+                "{case} {p:?}: relative L2 {rel:.2e}, max {max:.2e}"
             );
         }
         let nd = sg
@@ -381,6 +394,6 @@ fn backward_matches_the_cpu_reference_lite() {
             .zip(&sc.mean2d_grad_norm)
             .filter(|(a, b)| (*a - *b).abs() > 1e-3 * b.abs().max(1e-3))
             .count();
-        assert!(nd * 1000 <= m.len(), "{nd} mean2d norms differ");
+        assert!(nd * 1000 <= m.len(), "{case}: {nd} mean2d norms differ");
     }
 }
