@@ -172,6 +172,7 @@ fn contact_sheet_rows_are_the_first_views_of_each_condition() {
             &[0.0],
             None,
             n,
+            &stitch4d::gpu::BackendFactory::cpu(),
         )
         .unwrap()
         .1

@@ -176,6 +176,7 @@ fn cells_are_exact_means_over_their_views() {
         &times,
         None,
         1,
+        &stitch4d::gpu::BackendFactory::cpu(),
     )
     .unwrap();
     // one sheet row per condition (sheet_views = 1)
@@ -215,6 +216,7 @@ fn cells_are_exact_means_over_their_views() {
         &times,
         None,
         2,
+        &stitch4d::gpu::BackendFactory::cpu(),
     )
     .unwrap();
     assert!(cells.is_empty() && rows.is_empty());
@@ -228,6 +230,7 @@ fn cells_are_exact_means_over_their_views() {
         &times[..2],
         None,
         0,
+        &stitch4d::gpu::BackendFactory::cpu(),
     )
     .unwrap_err();
     assert!(err.to_string().contains("frame 3"), "{err}");
@@ -270,6 +273,7 @@ fn dynamic_cells_score_only_the_masked_pixels_of_views_with_a_region() {
         &[0.0, 0.25],
         None,
         0,
+        &stitch4d::gpu::BackendFactory::cpu(),
     )
     .unwrap();
     assert_eq!(cells["trajectory"].views, 4);
@@ -340,6 +344,7 @@ fn suite_means_weigh_scenes_equally_over_unequal_view_counts() {
             &times,
             None,
             0,
+            &stitch4d::gpu::BackendFactory::cpu(),
         )
         .unwrap()
         .0
@@ -476,6 +481,7 @@ fn trajectories_of_several_segments_are_scored_per_segment() {
             &[0.0, 0.25],
             None,
             0,
+            &stitch4d::gpu::BackendFactory::cpu(),
         )
         .unwrap()
         .0

@@ -171,6 +171,7 @@ fn mvjom_loop_raises_held_out_psnr() {
             &set.frame_times,
             None,
             0,
+            &stitch4d::gpu::BackendFactory::cpu(),
         )
         .expect("score");
         cells["seen"].psnr

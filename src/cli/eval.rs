@@ -139,6 +139,12 @@ pub struct Args {
     /// Views per contact sheet (0: none).
     #[arg(long, default_value_t = 6)]
     pub sheet_views: usize,
+    /// Rasterizer for training every method and for the evaluation renders: cpu (the
+    /// reference), gpu (wgpu on the best adapter, lavapipe included) or auto (a hardware
+    /// GPU if present, else cpu). The adapter is logged (not in report.json, which holds
+    /// results only). `--online` runs on cpu only.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: crate::gpu::BackendChoice,
     /// Override the seam-aware weights (β, L_inter) of the preset.
     #[arg(long)]
     pub seam_override: bool,
@@ -240,8 +246,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.methods.clone()
     };
     if a.online {
+        if a.backend != crate::gpu::BackendChoice::Cpu {
+            anyhow::bail!("--online runs on the CPU backend only (drop --backend)");
+        }
         return run_online(&a, &bags, cfg, methods, lpips.as_ref());
     }
+    let backends = crate::gpu::BackendFactory::open(a.backend)?;
+    tracing::info!("training and rendering on the {} backend", backends.name());
     let pcfg = ProtocolConfig {
         methods,
         settings: if a.settings.is_empty() {
@@ -259,6 +270,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         sheet_views: a.sheet_views,
         depth_eval_max_range: 150.0,
         profile: format!("{:?}", a.profile).to_lowercase(),
+        backends,
     };
     if a.depth == DepthChoice::GtUpperBound {
         tracing::warn!("--depth gt-upper-bound: training uses simulator depth (upper bound only)");

@@ -143,6 +143,7 @@ fn scope_cells(
             frame_times,
             lpips,
             0,
+            &crate::gpu::BackendFactory::cpu(),
         )?;
         out[k] = CellMetrics::mean_of(&scored.views);
     }

@@ -32,7 +32,6 @@ use crate::metrics;
 /// the `per-location` baseline, which renders their union).
 pub const PER_LOCATION_NEAREST: &str = "per-location-nearest";
 use crate::msgs::convert::image_to_rgb;
-use crate::splat::CpuBackend;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -378,6 +377,10 @@ pub struct ProtocolConfig {
     pub depth_eval_max_range: f32,
     /// Profile name, for the report.
     pub profile: String,
+    /// Rasterizer backends for training and evaluation renders (`--backend`; not part of
+    /// report.json, which holds results only).
+    #[serde(skip)]
+    pub backends: crate::gpu::BackendFactory,
 }
 
 /// Mean metrics of one (method, setting, condition) cell.
@@ -613,8 +616,9 @@ pub fn score_views(
     frame_times: &[f32],
     lpips: Option<&Lpips>,
     sheet_views: usize,
+    backends: &crate::gpu::BackendFactory,
 ) -> Result<ScoredViews, ProtocolError> {
-    let mut backend = CpuBackend::<f32>::new();
+    let mut backend = backends.make();
     let mut out = ScoredViews {
         views: Vec::with_capacity(samples.len()),
         ..Default::default()
@@ -665,12 +669,21 @@ pub fn score_cells(
     frame_times: &[f32],
     lpips: Option<&Lpips>,
     sheet_views: usize,
+    backends: &crate::gpu::BackendFactory,
 ) -> Result<(BTreeMap<String, CellMetrics>, SheetRows), ProtocolError> {
     let mut cells = BTreeMap::new();
     let mut rows = Vec::new();
     for cond in Condition::ALL {
         let samples = cell_samples(evals, cond, test_frames);
-        let scored = score_views(model, mode, &samples, frame_times, lpips, sheet_views)?;
+        let scored = score_views(
+            model,
+            mode,
+            &samples,
+            frame_times,
+            lpips,
+            sheet_views,
+            backends,
+        )?;
         rows.extend(scored.sheet);
         if let Some(m) = CellMetrics::mean_of(&scored.views) {
             cells.insert(cond.name().to_string(), m);
@@ -902,7 +915,7 @@ pub fn evaluate_scene_with_depth(
             diagnostics(&set, &gt, &traj, cfg.depth_eval_max_range),
         );
         for &kind in &cfg.methods {
-            let (model, stats) = train_method(kind, &set, &cfg.method)?;
+            let (model, stats) = train_method(kind, &set, &cfg.method, &cfg.backends)?;
             tim.train_s.insert(kind.name().into(), stats.seconds);
             tracing::info!(
                 "{} {} {}: trained {} steps in {:.1} s ({} Gaussians)",
@@ -937,6 +950,7 @@ pub fn evaluate_scene_with_depth(
                     &set.frame_times,
                     lpips,
                     cfg.sheet_views,
+                    &cfg.backends,
                 )?;
                 if !cells.is_empty() {
                     rep.metrics

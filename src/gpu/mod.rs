@@ -69,23 +69,58 @@ pub enum SplatBackend {
     Gpu(Box<GpuBackend>),
 }
 
-impl SplatBackend {
-    /// Opens the backend `choice` names; logs which one (and which adapter) it is.
+/// Makes backends of one `BackendChoice`, all sharing one GPU context (device and
+/// compiled kernels, opened once): what a command that renders or trains in many places
+/// (the protocol: every method, every evaluation) passes down.
+#[derive(Clone, Debug, Default)]
+pub struct BackendFactory {
+    ctx: Option<std::sync::Arc<GpuContext>>,
+}
+
+impl BackendFactory {
+    /// The CPU reference.
+    pub fn cpu() -> Self {
+        Self { ctx: None }
+    }
+
+    /// Opens the backend `choice` names (auto: a hardware GPU, else the CPU reference);
+    /// logs which one and which adapter.
     pub fn open(choice: BackendChoice) -> Result<Self, GpuError> {
-        match choice {
-            BackendChoice::Cpu => Ok(Self::Cpu(Box::new(CpuBackend::new()))),
-            BackendChoice::Gpu => {
-                let ctx = GpuContext::new(AdapterPreference::AllowCpu)?;
-                Ok(Self::Gpu(Box::new(GpuBackend::new(ctx))))
-            }
+        let ctx = match choice {
+            BackendChoice::Cpu => None,
+            BackendChoice::Gpu => Some(GpuContext::new(AdapterPreference::AllowCpu)?),
             BackendChoice::Auto => match GpuContext::new(AdapterPreference::HardwareOnly) {
-                Ok(ctx) => Ok(Self::Gpu(Box::new(GpuBackend::new(ctx)))),
+                Ok(ctx) => Some(ctx),
                 Err(e) => {
                     tracing::info!("backend auto: CPU reference ({e})");
-                    Ok(Self::Cpu(Box::new(CpuBackend::new())))
+                    None
                 }
             },
+        };
+        Ok(Self { ctx })
+    }
+
+    /// A new backend (its own buffers; the GPU context is shared).
+    pub fn make(&self) -> SplatBackend {
+        match &self.ctx {
+            None => SplatBackend::Cpu(Box::new(CpuBackend::new())),
+            Some(c) => SplatBackend::Gpu(Box::new(GpuBackend::new(c.clone()))),
         }
+    }
+
+    /// "cpu" or "gpu (<adapter>)".
+    pub fn name(&self) -> String {
+        match &self.ctx {
+            None => "cpu".into(),
+            Some(c) => format!("gpu ({})", c.adapter().name),
+        }
+    }
+}
+
+impl SplatBackend {
+    /// Opens the backend `choice` names (see `BackendFactory::open`).
+    pub fn open(choice: BackendChoice) -> Result<Self, GpuError> {
+        Ok(BackendFactory::open(choice)?.make())
     }
 
     /// Short name for tables: "cpu" or "gpu (<adapter>)".

@@ -20,7 +20,7 @@ use crate::recon::{
     loss_window, Engine, EngineConfig, FrameInput, InterTerm, LocatedPoints, LossTerm, Observation,
     ReconError, Rig, SetLayout, TrainStats, TrainedModel,
 };
-use crate::splat::{Backend, CpuBackend};
+use crate::splat::Backend;
 use crate::train::init::InitConfig;
 use crate::train::seam::beta;
 use std::time::Instant;
@@ -231,12 +231,14 @@ pub fn run_config(
     }
 }
 
-/// Trains `kind` on `set` offline: the engine configured for the method, fed the whole
-/// training set, stepped for the method's budget (0 steps: the initial model).
+/// Trains `kind` on `set` offline: the engine configured for the method (rasterizing on a
+/// backend from `backends`), fed the whole training set, stepped for the method's budget
+/// (0 steps: the initial model).
 pub fn train_method(
     kind: MethodKind,
     set: &TrainingSet,
     cfg: &MethodConfig,
+    backends: &crate::gpu::BackendFactory,
 ) -> Result<(TrainedModel, TrainStats), MethodError> {
     cfg.validate()?;
     if kind.uses_bridges() && set.bridge_views.is_empty() {
@@ -249,7 +251,7 @@ pub fn train_method(
     let (run_cfg, steps) = run_config(kind, cfg, set.num_cameras);
     let mut ecfg = engine_config(kind, &run_cfg, set.num_cameras);
     ecfg.extent_fallback_m = set.spacing_m.max(1.0);
-    let mut engine = Engine::new(ecfg, CpuBackend::<f32>::new())?;
+    let mut engine = Engine::new(ecfg, backends.make())?;
     feed_training_set(&mut engine, set, kind, cfg)?;
     engine.initialise()?;
     for _ in 0..steps {
@@ -328,7 +330,7 @@ mod tests {
         assert_eq!(rig.bounds.len(), ts.bounds.len());
         let mut engine = Engine::new(
             engine_config(MethodKind::Stitch4d, &c, 2),
-            CpuBackend::<f32>::new(),
+            crate::splat::CpuBackend::<f32>::new(),
         )
         .unwrap();
         feed_training_set(&mut engine, &ts, MethodKind::Stitch4d, &c).unwrap();
@@ -422,11 +424,12 @@ mod tests {
             build_training_set(&scene, &[0, 1, 3], &c, &StereoDepth::default(), false).unwrap();
         assert!(ts.bridge_views.is_empty());
         for kind in [MethodKind::NoBridge, MethodKind::PerLocation] {
-            let (_, stats) = train_method(kind, &ts, &c).unwrap();
+            let (_, stats) =
+                train_method(kind, &ts, &c, &crate::gpu::BackendFactory::cpu()).unwrap();
             assert!(stats.gaussians > 0, "{kind:?}");
         }
         for kind in [MethodKind::Stitch4d, MethodKind::NoInter] {
-            match train_method(kind, &ts, &c) {
+            match train_method(kind, &ts, &c, &crate::gpu::BackendFactory::cpu()) {
                 Err(MethodError::BadInput(m)) => assert!(m.contains("needs bridge views"), "{m}"),
                 other => panic!("{kind:?}: {:?}", other.map(|_| ())),
             }

@@ -1227,3 +1227,59 @@ fn every_check_of_a_frame_names_what_is_wrong() {
         f.validate().unwrap_or_else(|e| panic!("edge {i}: {e}"));
     }
 }
+
+/// Training on the GPU backend ends where the CPU reference does: the same toy fit,
+/// stepped on each, scored by the same CPU renderer, within 0.2 dB (the runs differ only
+/// by f32 rounding: the GPU's exp and summation orders).
+#[test]
+fn training_on_the_gpu_backend_reaches_the_cpu_psnr() {
+    let Some(ctx) = crate::gpu::shared_test_context() else {
+        return;
+    };
+    for (appearance, steps) in [(Appearance::Lite, 150), (Appearance::Full, 150)] {
+        let frame = toy_frame(0, 0.5, appearance);
+        let mut cpu = Engine::new(toy_config(appearance), CpuBackend::new()).unwrap();
+        let mut gpu = Engine::new(
+            toy_config(appearance),
+            crate::gpu::GpuBackend::new(ctx.clone()),
+        )
+        .unwrap();
+        cpu.add_frame(frame.clone()).unwrap();
+        gpu.add_frame(frame.clone()).unwrap();
+        cpu.initialise().unwrap();
+        gpu.initialise().unwrap();
+        for _ in 0..steps {
+            cpu.step().unwrap();
+            gpu.step().unwrap();
+        }
+        let mut judge = CpuBackend::<f32>::new();
+        let mut score = |m: TrainedModel| {
+            frame
+                .observations
+                .iter()
+                .map(|o| {
+                    let r = m.render(&mut judge, &o.camera, frame.time).unwrap();
+                    crate::metrics::psnr(&r, &o.image).unwrap()
+                })
+                .sum::<f64>()
+                / frame.observations.len() as f64
+        };
+        let (pc, pg) = (
+            score(cpu.model().unwrap().unwrap()),
+            score(gpu.model().unwrap().unwrap()),
+        );
+        eprintln!(
+            "{appearance:?}: CPU {pc:.3} dB ({} Gaussians), GPU {pg:.3} dB ({} Gaussians)",
+            cpu.num_gaussians(),
+            gpu.num_gaussians()
+        );
+        assert!(
+            (pg - pc).abs() <= 0.2,
+            "{appearance:?}: GPU {pg:.3} vs CPU {pc:.3} dB"
+        );
+        assert!(
+            pc > 25.0,
+            "{appearance:?}: the CPU fit itself failed ({pc:.2} dB)"
+        );
+    }
+}

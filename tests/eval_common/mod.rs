@@ -51,5 +51,6 @@ pub fn ci_config() -> ProtocolConfig {
         sheet_views: 2,
         depth_eval_max_range: 150.0,
         profile: "ci".into(),
+        backends: Default::default(),
     }
 }
