@@ -661,6 +661,9 @@ pub fn score_views(
 /// Views with ground-truth dynamic masks add the cells [`Condition::dynamic_name`] (only
 /// the dynamic pixels; absent when no view has a scored region); trajectory views on
 /// several segments add one cell per segment ([`segment_key`]).
+// The inputs are the cell's data (model, views, frames, times) and the scoring resources
+// (LPIPS, sheet size, backends), all used directly: a parameter struct would only rename them.
+#[allow(clippy::too_many_arguments)]
 pub fn score_cells(
     model: &TrainedModel,
     mode: PerLocationRender,
