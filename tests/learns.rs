@@ -178,8 +178,20 @@ fn mvjom_loop_raises_held_out_psnr() {
     };
     let mut init_cfg = cfg.clone();
     init_cfg.iterations = 0;
-    let (init, _) = train_method(MethodKind::Stitch4d, &set, &init_cfg).expect("init");
-    let (model, stats) = train_method(MethodKind::Stitch4d, &set, &cfg).expect("train");
+    let (init, _) = train_method(
+        MethodKind::Stitch4d,
+        &set,
+        &init_cfg,
+        &stitch4d::gpu::BackendFactory::cpu(),
+    )
+    .expect("init");
+    let (model, stats) = train_method(
+        MethodKind::Stitch4d,
+        &set,
+        &cfg,
+        &stitch4d::gpu::BackendFactory::cpu(),
+    )
+    .expect("train");
     let (p0, p1) = (seen_psnr(init), seen_psnr(model));
     let s = &stats.sets[0];
     eprintln!(

@@ -39,7 +39,14 @@ fn train_all() -> (
     .unwrap();
     let runs = MethodKind::ALL
         .iter()
-        .map(|&k| (k, train_method(k, &set, &cfg).unwrap().1))
+        .map(|&k| {
+            (
+                k,
+                train_method(k, &set, &cfg, &stitch4d::gpu::BackendFactory::cpu())
+                    .unwrap()
+                    .1,
+            )
+        })
         .collect();
     (set, runs, cfg)
 }
