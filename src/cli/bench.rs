@@ -19,8 +19,7 @@ pub enum AppearanceArg {
 pub struct Args {
     /// Backends to time, comma-separated (e.g. `cpu,gpu`: each case runs on each, side by
     /// side). gpu = the wgpu backend on the best adapter (lavapipe included); auto = a
-    /// hardware GPU if present, else cpu. The GPU backend is forward only for now, so its
-    /// backward columns are empty.
+    /// hardware GPU if present, else cpu.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "cpu")]
     pub backend: Vec<BackendChoice>,
     /// Also time a trained scene: a checkpoint written by `stitch4d train`
@@ -154,20 +153,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "cpu ms"
         );
         for r in &results {
-            let bwd = if r.has_backward {
-                format!("{:.2}", r.backward_ms)
-            } else {
-                "-".into()
-            };
             let name: String = r.backend.chars().take(24).collect();
             println!(
-                "{:<24} {:>9} {:>9} {:>8} {:>10.2} {:>11} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>9} {:>11.1} {:>8.0}",
+                "{:<24} {:>9} {:>9} {:>8} {:>10.2} {:>11.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>9} {:>11.1} {:>8.0}",
                 name,
                 r.gaussians,
                 format!("{}x{}", r.width, r.height),
                 r.threads,
                 r.forward_ms,
-                bwd,
+                r.backward_ms,
                 r.projection_ms,
                 r.sort_ms,
                 r.blend_ms,

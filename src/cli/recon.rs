@@ -97,8 +97,7 @@ pub struct Args {
     pub render_queue: usize,
     /// Rasterizer for render requests: cpu (the reference), gpu (wgpu on the best adapter,
     /// a CPU adapter such as lavapipe included) or auto (a hardware GPU if present, else
-    /// cpu). The chosen adapter is logged. Training runs on the CPU backend either way
-    /// (the GPU backend has no backward pass yet).
+    /// cpu). The chosen adapter is logged. The node's training runs on the CPU backend.
     #[arg(long, value_enum, default_value = "cpu")]
     pub render_backend: crate::gpu::BackendChoice,
 }

@@ -9,8 +9,9 @@
 //! Portability: only WebGPU default limits (8 storage buffers per kernel, 16 KiB of
 //! workgroup memory, ≤ 65,535 workgroups per grid dimension: large jobs use 2D grids) and
 //! no float atomics (integer atomics in workgroup memory only), so the kernels run on
-//! devices without them. Status: forward pass (Lite and Full) only; `backward` returns
-//! `SplatError::Backend`, so training stays on the CPU backend.
+//! devices without them. Status: forward and backward (Lite and Full) match the CPU
+//! reference; the training iteration is not GPU-resident yet (model upload and gradient
+//! readback per view, Adam on the host).
 //!
 //! `SplatBackend` wraps the choice between the CPU and GPU backends (`--backend
 //! cpu|gpu|auto`) behind one `Backend` implementation for the commands.
@@ -162,13 +163,6 @@ impl Backend<f32> for SplatBackend {
         match self {
             Self::Cpu(b) => b.backward_timings(),
             Self::Gpu(b) => b.backward_timings(),
-        }
-    }
-
-    fn has_backward(&self) -> bool {
-        match self {
-            Self::Cpu(b) => b.has_backward(),
-            Self::Gpu(b) => b.has_backward(),
         }
     }
 }

@@ -1,4 +1,4 @@
-//! Owns `GpuBackend`, the wgpu implementation of `splat::Backend<f32>` (forward pass):
+//! Owns `GpuBackend`, the wgpu implementation of `splat::Backend<f32>`. Forward:
 //! upload of the model, then two submissions per render —
 //! 1. `project` (time functions, EWA projection, tile counts) and the exclusive scan of
 //!    the counts; the one unavoidable readback is the intersection total (4 bytes), which
@@ -9,9 +9,11 @@
 //!
 //! Semantics are the CPU reference's (`splat::backend` docs); `gpu::tests` compares them.
 //! Buffers live here and only grow, so steady-state renders allocate nothing on the GPU.
-//! The per-pixel state a backward pass needs (blended features, final transmittance,
-//! last contributor) stays on the device. Backward is not implemented yet: `backward`
-//! returns `SplatError::Backend` and training keeps the CPU backend.
+//! The per-pixel state the backward pass needs (blended features, final transmittance,
+//! last contributor) and the sorted intersections stay on the device; `backward` uploads
+//! the pixel gradients, runs the decoder (Full), rasterizer and projection backward, and
+//! reads every parameter gradient back once. The model is uploaded per forward and Adam
+//! runs on the host: correct, but not the GPU-resident iteration a fast trainer needs.
 
 use super::context::{GpuContext, GpuError};
 use super::sort::{bits_for, uniform, RadixSort, ScanPlan};

@@ -299,9 +299,9 @@ fn empty_model_renders_the_background_and_bad_input_is_refused() {
     b.forward(&full, &cam, 0.5, &RenderOptions::default())
         .expect("Full forward");
     let err = b
-        .backward(&full, &pg, &mut full.zeros_like())
-        .expect_err("no Full backward yet");
-    assert!(err.to_string().contains("Lite appearance only"), "{err}");
+        .backward(&scene, &pg, &mut grads)
+        .expect_err("a Lite model after a Full forward");
+    assert!(err.to_string().contains("matching forward"), "{err}");
 }
 
 /// Per parameter group: ‖g_gpu − g_cpu‖ / ‖g_cpu‖ and max |Δ| / max |g_cpu|.

@@ -131,12 +131,6 @@ pub trait Backend<F: Real> {
     fn backward_timings(&self) -> Option<BackwardTimings> {
         None
     }
-
-    /// Whether `backward` is implemented (a forward-only backend can render and evaluate
-    /// but not train).
-    fn has_backward(&self) -> bool {
-        true
-    }
 }
 
 /// Wall time of the stages of one backward pass, ms.

@@ -47,8 +47,6 @@ pub struct BenchResult {
     pub threads: usize,
     pub runs: usize,
     pub forward_ms: f64,
-    /// Whether the backend has a backward pass (if not, the backward fields are 0).
-    pub has_backward: bool,
     pub backward_ms: f64,
     pub projection_ms: f64,
     pub sort_ms: f64,
@@ -145,8 +143,7 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// Times `runs` forward + backward passes (after one warm-up) of `case` on `backend`
-/// (forward only where the backend has no backward).
+/// Times `runs` forward + backward passes (after one warm-up) of `case` on `backend`.
 /// Scene generation, upstream-gradient images and gradient zeroing are outside the timed
 /// regions.
 pub fn run_case<B: Backend<f32>>(
@@ -204,9 +201,7 @@ pub fn run_scene<B: Backend<f32>>(
         let f_ms = t0.elapsed().as_secs_f64() * 1e3;
         let stats = out.stats;
         let t1 = Instant::now();
-        if backend.has_backward() {
-            backend.backward(model, &up, &mut grads)?;
-        }
+        backend.backward(model, &up, &mut grads)?;
         let b_ms = t1.elapsed().as_secs_f64() * 1e3;
         if r == 0 {
             continue; // warm-up: first-touch allocation of the workspace
@@ -243,12 +238,7 @@ pub fn run_scene<B: Backend<f32>>(
         threads: rayon::current_num_threads(),
         runs,
         forward_ms: median(&mut fwd),
-        has_backward: backend.has_backward(),
-        backward_ms: if backend.has_backward() {
-            median(&mut bwd)
-        } else {
-            0.0
-        },
+        backward_ms: median(&mut bwd),
         projection_ms: median(&mut proj),
         sort_ms: median(&mut sort),
         blend_ms,
