@@ -38,12 +38,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         for (var c = 0u; c < 6u; c++) {
             x[c] = accum[(3u + c) * np + p];
         }
-        let px = p % w;
-        let py = p / w;
-        let o = vec3<f32>((f32(px) + 0.5 - fr.intr.z) / fr.intr.x, (f32(py) + 0.5 - fr.intr.w) / fr.intr.y, 1.0);
-        // world = R_cwᵀ · optical
-        let d = fr.rot0.xyz * o.x + fr.rot1.xyz * o.y + fr.rot2.xyz * o.z;
-        let dn = d / sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+        let dn = ray_dir(p % w, p / w);
         x[6] = dn.x;
         x[7] = dn.y;
         x[8] = dn.z;

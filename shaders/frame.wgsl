@@ -36,3 +36,44 @@ fn bg_feature(c: u32) -> f32 {
     if (c < 8u) { return fr.bg1[c - 4u]; }
     return fr.bg2[c - 8u];
 }
+
+// One splat at the centre of pixel (px, py), with the CPU reference's decisions
+// (src/splat/raster_fwd.rs): inside its pixel box, 0 ≤ σ ≤ sigma_cut and α ≥ 1/255.
+// `raw` = o·e^{−σ} before the 0.99 clamp; `dx`, `dy` = mean − pixel centre. Shared by the
+// forward and backward rasterizers so they decide alike.
+struct SplatHit {
+    hit: bool,
+    raw: f32,
+    alpha: f32,
+    dx: f32,
+    dy: f32,
+}
+
+fn splat_at(s: Splat, px: u32, py: u32) -> SplatHit {
+    var r: SplatHit;
+    r.hit = false;
+    let ipx = i32(px);
+    let ipy = i32(py);
+    if (ipx < s.bbox.x || ipx > s.bbox.z || ipy < s.bbox.y || ipy > s.bbox.w) {
+        return r;
+    }
+    r.dx = s.mean.x - (f32(px) + 0.5);
+    r.dy = s.mean.y - (f32(py) + 0.5);
+    let half_a = 0.5 * s.conic_a;
+    let sigma = half_a * r.dx * r.dx + (s.conic_b * r.dy) * r.dx + 0.5 * s.conic_c * r.dy * r.dy;
+    if (!(sigma >= 0.0 && sigma <= s.sigma_cut)) {
+        return r;
+    }
+    r.raw = s.opacity * exp(-sigma);
+    r.alpha = min(r.raw, MAX_ALPHA);
+    r.hit = r.alpha >= MIN_ALPHA;
+    return r;
+}
+
+// Unit world-space ray through the centre of pixel (px, py) (`Cam::ray_dir`).
+fn ray_dir(px: u32, py: u32) -> vec3<f32> {
+    let o = vec3<f32>((f32(px) + 0.5 - fr.intr.z) / fr.intr.x, (f32(py) + 0.5 - fr.intr.w) / fr.intr.y, 1.0);
+    // world = R_cwᵀ · optical
+    let d = fr.rot0.xyz * o.x + fr.rot1.xyz * o.y + fr.rot2.xyz * o.z;
+    return d / sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+}

@@ -34,10 +34,6 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
     let fd = fr.model.y;
     let start = ranges[2u * tile];
     let end = ranges[2u * tile + 1u];
-    let cx = f32(px) + 0.5;
-    let cy = f32(py) + 0.5;
-    let ipx = i32(px);
-    let ipy = i32(py);
 
     var t = 1.0;
     var acc: array<f32, 10>;
@@ -71,20 +67,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
         if (!done) {
             for (var k = 0u; k < cnt; k++) {
                 let s = sh_s[k];
-                if (ipx < s.bbox.x || ipx > s.bbox.z || ipy < s.bbox.y || ipy > s.bbox.w) {
+                let e = splat_at(s, px, py);
+                if (!e.hit) {
                     continue;
                 }
-                let dx = s.mean.x - cx;
-                let dy = s.mean.y - cy;
-                let half_a = 0.5 * s.conic_a;
-                let sigma = half_a * dx * dx + (s.conic_b * dy) * dx + 0.5 * s.conic_c * dy * dy;
-                if (!(sigma >= 0.0 && sigma <= s.sigma_cut)) {
-                    continue;
-                }
-                let alpha = min(s.opacity * exp(-sigma), MAX_ALPHA);
-                if (alpha < MIN_ALPHA) {
-                    continue;
-                }
+                let alpha = e.alpha;
                 let t_next = t * (1.0 - alpha);
                 if (t_next <= T_MIN) {
                     done = true;

@@ -55,10 +55,6 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
     let fd = fr.model.y;
     let start = ranges[2u * tile];
     let end = ranges[2u * tile + 1u];
-    let cx = f32(px) + 0.5;
-    let cy = f32(py) + 0.5;
-    let ipx = i32(px);
-    let ipy = i32(py);
 
     var t = 1.0;
     var s_acc = 0.0;
@@ -107,21 +103,14 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
                     break; // past this pixel's last contributor
                 }
                 let s = sh_s[k];
-                if (ipx < s.bbox.x || ipx > s.bbox.z || ipy < s.bbox.y || ipy > s.bbox.w) {
+                let e = splat_at(s, px, py);
+                if (!e.hit) {
                     continue;
                 }
-                let dx = s.mean.x - cx;
-                let dy = s.mean.y - cy;
-                let half_a = 0.5 * s.conic_a;
-                let sigma = half_a * dx * dx + (s.conic_b * dy) * dx + 0.5 * s.conic_c * dy * dy;
-                if (!(sigma >= 0.0 && sigma <= s.sigma_cut)) {
-                    continue;
-                }
-                let raw = s.opacity * exp(-sigma);
-                let alpha = min(raw, MAX_ALPHA);
-                if (alpha < MIN_ALPHA) {
-                    continue;
-                }
+                let raw = e.raw;
+                let alpha = e.alpha;
+                let dx = e.dx;
+                let dy = e.dy;
                 let wgt = alpha * t;
                 let ra = 1.0 / (1.0 - alpha);
                 var d = 0.0;
