@@ -97,9 +97,12 @@ pub struct Args {
     pub render_queue: usize,
     /// Rasterizer for render requests: cpu (the reference), gpu (wgpu on the best adapter,
     /// a CPU adapter such as lavapipe included) or auto (a hardware GPU if present, else
-    /// cpu). The chosen adapter is logged. The node's training runs on the CPU backend.
+    /// cpu). The chosen adapter is logged.
     #[arg(long, value_enum, default_value = "cpu")]
     pub render_backend: crate::gpu::BackendChoice,
+    /// Rasterizer for training (same choices as --render-backend).
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: crate::gpu::BackendChoice,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -122,7 +125,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         snapshot_every: a.snapshot_every.max(1),
         checkpoint: a.checkpoint.clone(),
         checkpoint_every_s: a.checkpoint_every,
+        backends: crate::gpu::BackendFactory::open(a.backend)?,
     };
+    tracing::info!("training on the {} backend", cfg.backends.name());
     let dds = a.dds.config();
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);

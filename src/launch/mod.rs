@@ -194,6 +194,8 @@ pub struct ReconConfig {
     /// Rasterizer for render requests: cpu (default), gpu or auto (`stitch4d recon
     /// --render-backend`).
     pub render_backend: crate::gpu::BackendChoice,
+    /// Rasterizer for training: cpu (default), gpu or auto (`stitch4d recon --backend`).
+    pub backend: crate::gpu::BackendChoice,
 }
 
 impl Default for ReconConfig {
@@ -205,6 +207,7 @@ impl Default for ReconConfig {
             checkpoint_every_s: 30.0,
             render_queue: 16,
             render_backend: crate::gpu::BackendChoice::Cpu,
+            backend: crate::gpu::BackendChoice::Cpu,
         }
     }
 }
@@ -475,6 +478,8 @@ impl LaunchConfig {
             r.render_queue.to_string(),
             "--render-backend".into(),
             value_name(&r.render_backend),
+            "--backend".into(),
+            value_name(&r.backend),
         ];
         if let Some(w) = r.window_s {
             args.extend(["--window".to_string(), w.to_string()]);

@@ -203,6 +203,7 @@ fn the_node_replay_trains_on_every_frame() {
         snapshot_every: 1,
         checkpoint: None,
         checkpoint_every_s: 30.0,
+        backends: Default::default(),
     };
     let feed = prepare_bag_feed(&bag, &cfg).unwrap();
     let stop = AtomicBool::new(false);

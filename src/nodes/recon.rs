@@ -17,12 +17,12 @@ use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
 use super::ingest::{CameraIngest, IngestConfig};
 use super::render::{fixed_time_map, TimeMapCell};
 use crate::geometry::{Erp, Pose};
+use crate::gpu::SplatBackend;
 use crate::method::{
     engine_config, read_scene, run_config, set_frame_input, set_views, MethodConfig, MethodError,
     MethodKind, RigPlan, SceneFrames, SetImages,
 };
 use crate::recon::{Engine, FrameInput, ReconError, Rig, SnapshotCell, TimeMap};
-use crate::splat::CpuBackend;
 use crate::sync::SyncConfig;
 
 /// Settings of the training side.
@@ -40,6 +40,8 @@ pub struct ReconNodeConfig {
     /// seconds and on stop (atomically: a crash never leaves a torn file).
     pub checkpoint: Option<PathBuf>,
     pub checkpoint_every_s: f64,
+    /// Rasterizer backends of the engine (the CPU reference by default).
+    pub backends: crate::gpu::BackendFactory,
 }
 
 /// Live figures of the training side (read by the status publisher).
@@ -155,7 +157,7 @@ impl SetFeeder {
 /// The training side's state: the engine, and the feeder once the first set has fixed
 /// the rig.
 pub struct Trainer {
-    pub engine: Engine<CpuBackend<f32>>,
+    pub engine: Engine<SplatBackend>,
     feeder: Option<SetFeeder>,
     num_cameras: usize,
     time_map: TimeMapCell,
@@ -197,7 +199,7 @@ impl Trainer {
             // on as it started. A checkpoint that does not load is an error, never
             // overwritten.
             Some(p) => {
-                let e = Engine::resume(p, CpuBackend::<f32>::new()).map_err(|e| {
+                let e = Engine::resume(p, cfg.backends.make()).map_err(|e| {
                     MethodError::Config(format!(
                         "cannot resume from {}: {e} (move it away to start afresh)",
                         p.display()
@@ -206,7 +208,7 @@ impl Trainer {
                 tracing::info!("resumed from {} at step {}", p.display(), e.steps());
                 e
             }
-            None => Engine::new(ecfg, CpuBackend::<f32>::new())
+            None => Engine::new(ecfg, cfg.backends.make())
                 .map_err(|e| MethodError::Config(e.to_string()))?,
         };
         let time_file = cfg.checkpoint.as_ref().map(|p| {
@@ -459,7 +461,7 @@ pub fn run_bag_feed(
     stop: &AtomicBool,
     duration: Option<Duration>,
     live: &ReconLive,
-) -> Result<Engine<CpuBackend<f32>>, ReconError> {
+) -> Result<Engine<SplatBackend>, ReconError> {
     let chain_stop = Arc::new(AtomicBool::new(false));
     let dropped = Arc::new(AtomicU64::new(0));
     let stamps: Vec<i64> = feed
@@ -505,13 +507,13 @@ pub fn run_sets(
     stop: &AtomicBool,
     duration: Option<Duration>,
     live: &ReconLive,
-) -> Result<Engine<CpuBackend<f32>>, ReconError> {
+) -> Result<Engine<SplatBackend>, ReconError> {
     let t0 = Instant::now();
     let mut received = 0u64;
     let mut step_ms = 0.0f64;
     let every = cfg.snapshot_every.max(1);
     let mut last_save = Instant::now();
-    let save = |engine: &Engine<CpuBackend<f32>>| {
+    let save = |engine: &Engine<SplatBackend>| {
         if let Some(p) = &cfg.checkpoint {
             match engine.save(p) {
                 Ok(()) => tracing::info!(
