@@ -6,82 +6,41 @@
 // weight at a time) into `partials[workgroup · n_w + w]`; the host adds the workgroups
 // in order, so the result is deterministic.
 
-@group(0) @binding(1) var<storage, read> state: array<f32>;
-@group(0) @binding(2) var<storage, read> mlp: array<f32>; // feat_in; weights at fp.mlp_off
+// Bindings 1 (state) and 2 (mlp) and the MLP forward are in decoder.wgsl.
 @group(0) @binding(3) var<storage, read_write> v_pix: array<f32>;
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
-
-struct FinishParams {
-    mlp_off: u32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
-}
 @group(0) @binding(5) var<uniform> fp: FinishParams;
 
 var<workgroup> red: array<f32, 256>;
-
-fn sigmoid(x: f32) -> f32 {
-    return 1.0 / (1.0 + exp(-x));
-}
 
 @compute @workgroup_size(256)
 fn main(@builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>,
         @builtin(num_workgroups) nwg: vec3<u32>) {
     let w = fr.size.x;
     let np = w * fr.size.y;
-    var n_in = 9u;
-    if (fr.model.z == 1u) {
-        n_in = 12u;
-    }
+    let n_in = mlp_inputs();
     let nw1 = 6u * n_in;
     let nw = nw1 + 18u;
     let m0 = fp.mlp_off;
     var vw: array<f32, 90>;
     for (var p = wid.x * 256u + li; p < np; p += nwg.x * 256u) {
-        var x: array<f32, 12>;
-        for (var c = 0u; c < 6u; c++) {
-            x[c] = state[(3u + c) * np + p];
-        }
-        let dn = ray_dir(p % w, p / w);
-        x[6] = dn.x;
-        x[7] = dn.y;
-        x[8] = dn.z;
-        if (n_in == 12u) {
-            x[9] = fr.centre.x;
-            x[10] = fr.centre.y;
-            x[11] = fr.centre.z;
-        }
-        var hpre: array<f32, 6>;
-        var a: array<f32, 6>;
-        for (var h = 0u; h < 6u; h++) {
-            var s = 0.0;
-            for (var k = 0u; k < n_in; k++) {
-                s += mlp[m0 + h * n_in + k] * x[k];
-            }
-            hpre[h] = s;
-            a[h] = max(s, 0.0);
-        }
+        let e = mlp_eval(p, np, m0);
         var v_a: array<f32, 6>;
         var v_feat: array<f32, 9>;
         for (var c = 0u; c < 3u; c++) {
-            var s = 0.0;
-            for (var h = 0u; h < 6u; h++) {
-                s += mlp[m0 + nw1 + c * 6u + h] * a[h];
-            }
-            let r = sigmoid(state[c * np + p] + s);
+            let r = sigmoid(e.z[c]);
             let vz = v_pix[c * np + p] * r * (1.0 - r);
             v_feat[c] = vz;
             for (var h = 0u; h < 6u; h++) {
-                vw[nw1 + c * 6u + h] += vz * a[h];
+                vw[nw1 + c * 6u + h] += vz * e.a[h];
                 v_a[h] += vz * mlp[m0 + nw1 + c * 6u + h];
             }
         }
         for (var h = 0u; h < 6u; h++) {
-            if (hpre[h] > 0.0) {
+            if (e.hpre[h] > 0.0) {
                 let vh = v_a[h];
                 for (var k = 0u; k < n_in; k++) {
-                    vw[h * n_in + k] += vh * x[k];
+                    vw[h * n_in + k] += vh * e.x[k];
                     if (k < 6u) {
                         v_feat[3u + k] += vh * mlp[m0 + h * n_in + k];
                     }

@@ -15,7 +15,7 @@ use crate::eval::fit::{
     engine_config, evaluate, feed_scene, initial_points, load_views, lpips_from_env,
     scale_schedule, seen_targets, DepthSource, FitConfig,
 };
-use crate::gpu::SplatBackend;
+use crate::gpu::BackendFactory;
 use crate::img::{contact_sheet, ImageF32};
 use crate::recon::{Engine, TrainedModel};
 use crate::splat::{Appearance, Backend};
@@ -136,7 +136,9 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     );
     let scene = load_views(&args.bag, &cfg)?;
     let total = cfg.iterations;
-    let train_backend = SplatBackend::open(args.backend)?;
+    // One device for training and the contact sheet / evaluation renders.
+    let backends = BackendFactory::open(args.backend)?;
+    let train_backend = backends.make();
     let backend_name = train_backend.name();
     tracing::info!("training on the {backend_name} backend");
     let mut engine = if args.resume {
@@ -208,7 +210,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     ply::write(&baked, &model, &PlyOptions::baked(args.bake_t))?;
 
     // contact sheet: 8 views spread over the training set, targets above renders
-    let mut backend = SplatBackend::open(args.backend)?;
+    let mut backend = backends.make();
     let n = scene.views.len().min(8);
     let picks: Vec<usize> = (0..n).map(|k| k * scene.views.len() / n).collect();
     let mut renders: Vec<ImageF32> = Vec::new();

@@ -197,11 +197,6 @@ impl GpuContext {
         &self.summary
     }
 
-    /// Whether the adapter is a CPU implementation (lavapipe, WARP, SwiftShader).
-    pub fn is_cpu_adapter(&self) -> bool {
-        self.summary.device_type == format!("{:?}", wgpu::DeviceType::Cpu)
-    }
-
     /// The dispatch grid for `groups` workgroups (see `kernels::grid`).
     pub(crate) fn grid(&self, groups: u32) -> (u32, u32) {
         super::kernels::grid(groups, self.group_limit)

@@ -127,6 +127,7 @@ pub(crate) fn grid(groups: u32, per_dim: u32) -> (u32, u32) {
 const COMMON: &str = include_str!("../../shaders/common.wgsl");
 const FRAME: &str = include_str!("../../shaders/frame.wgsl");
 const GAUSS: &str = include_str!("../../shaders/gauss.wgsl");
+const DECODER: &str = include_str!("../../shaders/decoder.wgsl");
 
 /// Every kernel of the backend.
 #[derive(Debug)]
@@ -157,7 +158,8 @@ impl Kernels {
         let sort = plain(include_str!("../../shaders/sort.wgsl"));
         let ranges = plain(include_str!("../../shaders/ranges.wgsl"));
         let raster = framed(include_str!("../../shaders/raster.wgsl"));
-        let finish = framed(include_str!("../../shaders/finish.wgsl"));
+        let decoding = |body: &str| format!("{COMMON}\n{FRAME}\n{DECODER}\n{body}");
+        let finish = decoding(include_str!("../../shaders/finish.wgsl"));
         let sort_uses = [
             Uniform, Read, Read, Read, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
         ];
@@ -227,7 +229,7 @@ impl Kernels {
             decode_bwd: Kernel::new(
                 device,
                 "decode_bwd",
-                &framed(include_str!("../../shaders/decode_bwd.wgsl")),
+                &decoding(include_str!("../../shaders/decode_bwd.wgsl")),
                 "main",
                 &[Uniform, Read, Read, ReadWrite, ReadWrite, Uniform],
             ),

@@ -113,6 +113,7 @@ pub struct GpuBackend {
     v_pix: Grow,
     isect_grads: Grow,
     grads_out: Grow,
+    mlp_partials: Grow,
     grads_staging: Grow,
     count_scan: Option<ScanPlan>,
     sorter: Option<RadixSort>,
@@ -187,6 +188,7 @@ impl GpuBackend {
             v_pix: Grow::storage("pixel gradients"),
             isect_grads: Grow::storage("intersection gradients"),
             grads_out: Grow::storage("parameter gradients"),
+            mlp_partials: Grow::storage("mlp gradient partials"),
             grads_staging: Grow::staging("gradient readback"),
             count_scan: None,
             sorter: None,
@@ -199,11 +201,6 @@ impl GpuBackend {
     /// The context (adapter) this backend renders on.
     pub fn context(&self) -> &Arc<GpuContext> {
         &self.ctx
-    }
-
-    /// The last forward's output.
-    pub fn output(&self) -> &RenderOutput<f32> {
-        &self.out
     }
 
     fn check_size(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
@@ -225,6 +222,8 @@ impl GpuBackend {
         t: f64,
         opts: &RenderOptions<f32>,
     ) -> Result<(), GpuError> {
+        // Whatever happens below overwrites the device state the last forward left.
+        self.last = None;
         let ctx = self.ctx.clone();
         let n = model.len();
         let fd = model.appearance.feature_dim();
@@ -335,7 +334,6 @@ impl GpuBackend {
 
         // Submission 2: keys, sort, ranges, raster, finish, one copy out.
         let t1 = Instant::now();
-        self.last = None;
         self.check_size("intersection keys", bytes_of(n_isect as usize))?;
         let keys = [
             self.keys[0].get(&ctx, bytes_of(n_isect as usize)),
@@ -473,31 +471,8 @@ impl GpuBackend {
                 model.appearance
             )));
         }
-        if grads.appearance != model.appearance {
-            return Err(SplatError::Appearance);
-        }
-        grads.validate_shape()?;
-        let shape = |what: &str, got: usize, expected: usize| {
-            if got == expected {
-                Ok(())
-            } else {
-                Err(SplatError::Shape {
-                    what: what.into(),
-                    expected,
-                    got,
-                })
-            }
-        };
-        shape("gradient model", grads.len(), model.len())?;
-        shape("gradient MLP", grads.mlp.len(), model.mlp.len())?;
         let np = last.width * last.height;
-        shape("dL/dcolor", up.color.len(), 3 * np)?;
-        if let Some(a) = up.alpha {
-            shape("dL/dalpha", a.len(), np)?;
-        }
-        if let Some(d) = up.depth {
-            shape("dL/ddepth", d.len(), np)?;
-        }
+        crate::splat::check_backward_inputs(model, up, grads, np)?;
         let n = last.n;
         let fd = model.appearance.feature_dim();
         let krow = 7 + fd;
@@ -538,9 +513,8 @@ impl GpuBackend {
             0
         };
         let partial_words = dec_groups * nw;
-        let grads_out = self
-            .grads_out
-            .get(&ctx, bytes_of(out_words + partial_words));
+        let grads_out = self.grads_out.get(&ctx, bytes_of(out_words));
+        let partials = self.mlp_partials.get(&ctx, bytes_of(partial_words));
         let staging = self
             .grads_staging
             .get(&ctx, bytes_of(out_words + partial_words));
@@ -572,13 +546,7 @@ impl GpuBackend {
             enc.clear_buffer(&isect_grads, 0, None);
             let (ranges, vals, gid, splats, feats, state) = &bufs;
             if full {
-                // The partial sums go after the parameter gradients in `grads_out`.
-                let partials = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("mlp gradient partials"),
-                    size: bytes_of(partial_words).max(16),
-                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-                    mapped_at_creation: false,
-                });
+                // The partial sums are read back after the parameter gradients.
                 let b = k.decode_bwd.bind(
                     &ctx.device,
                     &[
@@ -594,7 +562,7 @@ impl GpuBackend {
                 enc.copy_buffer_to_buffer(
                     &partials,
                     0,
-                    &grads_out,
+                    &staging,
                     bytes_of(out_words),
                     bytes_of(partial_words),
                 );
@@ -628,13 +596,7 @@ impl GpuBackend {
             );
             k.project_bwd
                 .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
-            enc.copy_buffer_to_buffer(
-                &grads_out,
-                0,
-                &staging,
-                0,
-                bytes_of(out_words + partial_words),
-            );
+            enc.copy_buffer_to_buffer(&grads_out, 0, &staging, 0, bytes_of(out_words));
             ctx.queue.submit([enc.finish()]);
         })
         .map_err(err)?;

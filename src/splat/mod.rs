@@ -138,6 +138,42 @@ pub fn check_render_inputs<F: Real>(
     Ok(())
 }
 
+/// The input checks every backend makes in `backward` once its saved forward matches the
+/// model: gradients of the model's appearance and shape, upstream images of the rendered
+/// `np` pixels.
+pub fn check_backward_inputs<F: Real>(
+    model: &Gaussians<F>,
+    up: &PixelGrads<F>,
+    grads: &Gradients<F>,
+    np: usize,
+) -> Result<(), SplatError> {
+    let check_len = |what: &str, got: usize, expected: usize| {
+        if got == expected {
+            Ok(())
+        } else {
+            Err(SplatError::Shape {
+                what: what.into(),
+                expected,
+                got,
+            })
+        }
+    };
+    if grads.appearance != model.appearance {
+        return Err(SplatError::Appearance);
+    }
+    grads.validate_shape()?;
+    check_len("gradient model", grads.len(), model.len())?;
+    check_len("gradient MLP", grads.mlp.len(), model.mlp.len())?;
+    check_len("dL/dcolor", up.color.len(), np * 3)?;
+    if let Some(a) = up.alpha {
+        check_len("dL/dalpha", a.len(), np)?;
+    }
+    if let Some(d) = up.depth {
+        check_len("dL/ddepth", d.len(), np)?;
+    }
+    Ok(())
+}
+
 /// Errors from model validation and rendering.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SplatError {

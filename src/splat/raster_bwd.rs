@@ -25,17 +25,6 @@ use super::{Real, SplatError};
 use rayon::prelude::*;
 use std::time::Instant;
 
-fn check_len(what: &str, got: usize, expected: usize) -> Result<(), SplatError> {
-    if got != expected {
-        return Err(SplatError::Shape {
-            what: what.into(),
-            expected,
-            got,
-        });
-    }
-    Ok(())
-}
-
 impl<F: Real> CpuBackend<F> {
     pub(crate) fn backward_impl(
         &mut self,
@@ -60,21 +49,9 @@ impl<F: Real> CpuBackend<F> {
                 model.appearance
             )));
         }
-        if grads.appearance != model.appearance {
-            return Err(SplatError::Appearance);
-        }
-        grads.validate_shape()?;
-        check_len("gradient model", grads.len(), model.len())?;
-        check_len("gradient MLP", grads.mlp.len(), model.mlp.len())?;
         let (w, h) = (cam.width, cam.height);
         let np = w * h;
-        check_len("dL/dcolor", up.color.len(), np * 3)?;
-        if let Some(a) = up.alpha {
-            check_len("dL/dalpha", a.len(), np)?;
-        }
-        if let Some(d) = up.depth {
-            check_len("dL/ddepth", d.len(), np)?;
-        }
+        super::check_backward_inputs(model, up, grads, np)?;
         let fd = model.appearance.feature_dim();
         let ch = fd + 1;
         let n = model.len();
