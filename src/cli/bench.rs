@@ -48,6 +48,102 @@ pub struct Args {
     /// Timed runs per case (median reported; one extra warm-up run). Default 5 (3 for 1M).
     #[arg(long)]
     pub runs: Option<usize>,
+    /// Also time whole training steps (this many views forward + backward, then Adam) on
+    /// the custom or 100k × 512² case: the CPU reference, and on a GPU both the host step
+    /// (model uploaded per view, gradients read back, Adam on the CPU) and the resident
+    /// step (model, gradient sum and Adam on the device), with the bytes each moves.
+    #[arg(long)]
+    pub train_batch: Option<usize>,
+}
+
+/// One row of the training-step table.
+#[derive(serde::Serialize)]
+struct StepResult {
+    backend: String,
+    /// "host" (gradients to the host, `Adam::step`) or "resident" (`train::resident`).
+    step: &'static str,
+    gaussians: usize,
+    width: usize,
+    height: usize,
+    batch: usize,
+    runs: usize,
+    step_ms: f64,
+    uploaded_mb_per_step: f64,
+    read_back_mb_per_step: f64,
+}
+
+/// Median of `runs` training steps of `batch` views (after one warm-up step) on `b`;
+/// `resident` uses the backend's resident step (it must have one).
+fn time_steps(
+    b: &mut SplatBackend,
+    model: &crate::splat::Gaussians,
+    cam: &PinholeCamera,
+    batch: usize,
+    runs: usize,
+    resident: bool,
+) -> anyhow::Result<StepResult> {
+    use crate::splat::{Backend, PixelGrads, RenderOptions};
+    use crate::train::adam::{Adam, AdamConfig};
+    use crate::train::resident::ResidentStep;
+    let mut model = model.clone();
+    let mut adam = Adam::new(AdamConfig::default(), 5.0, &model);
+    let mut grads = model.zeros_like();
+    let np = cam.intrinsics.width * cam.intrinsics.height;
+    let mut rng = crate::util::Rng::new(11);
+    let up: Vec<f32> = (0..3 * np).map(|_| rng.range(-1e-3, 1e-3) as f32).collect();
+    let opts = RenderOptions::default();
+    let mut times = Vec::new();
+    let mut moved = (0u64, 0u64);
+    for r in 0..=runs.max(1) {
+        let before = b.traffic().unwrap_or_default();
+        let t = std::time::Instant::now();
+        let on_device = resident && b.begin_step(&model, &adam)?;
+        if resident && !on_device {
+            anyhow::bail!("{} has no resident step", b.name());
+        }
+        if !on_device {
+            grads.fill_zero();
+        }
+        for _ in 0..batch {
+            b.forward(&model, cam, 0.5, &opts)?;
+            let pg = PixelGrads {
+                color: &up,
+                alpha: None,
+                depth: None,
+            };
+            b.backward(&model, &pg, &mut grads)?;
+        }
+        if on_device {
+            b.finish_step(&model, &mut adam)?;
+        } else {
+            adam.step(&mut model, &grads)?;
+        }
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let after = b.traffic().unwrap_or_default();
+        if r > 0 {
+            times.push(ms);
+            moved.0 += after.uploaded - before.uploaded;
+            moved.1 += after.read_back - before.read_back;
+        }
+    }
+    if resident {
+        b.pull(&mut model, &mut adam)?;
+        b.release();
+    }
+    let n = times.len().max(1) as f64;
+    times.sort_by(f64::total_cmp);
+    Ok(StepResult {
+        backend: b.name(),
+        step: if resident { "resident" } else { "host" },
+        gaussians: model.len(),
+        width: cam.intrinsics.width,
+        height: cam.intrinsics.height,
+        batch,
+        runs: times.len(),
+        step_ms: times[times.len() / 2],
+        uploaded_mb_per_step: moved.0 as f64 / n / 1e6,
+        read_back_mb_per_step: moved.1 as f64 / n / 1e6,
+    })
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -132,8 +228,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )?);
         }
     }
+    let mut steps: Vec<StepResult> = Vec::new();
+    if let Some(batch) = args.train_batch {
+        if batch == 0 {
+            anyhow::bail!("--train-batch must be positive");
+        }
+        let (n, size) = (args.gaussians.unwrap_or(100_000), args.size);
+        let model = crate::splat::bench::bench_scene(n, appearance, 42);
+        let cam = crate::splat::bench::bench_camera(size, size);
+        let runs = args.runs.unwrap_or(5);
+        for b in backends.iter_mut() {
+            tracing::info!(
+                "bench training steps: {n} Gaussians at {size}² on {}",
+                b.name()
+            );
+            steps.push(time_steps(b, &model, &cam, batch, runs, false)?);
+            if b.traffic().is_some() {
+                steps.push(time_steps(b, &model, &cam, batch, runs, true)?);
+            }
+        }
+    }
     if args.json {
-        println!("{}", serde_json::json!({ "cases": results }));
+        println!(
+            "{}",
+            serde_json::json!({ "cases": results, "train_steps": steps })
+        );
     } else {
         println!(
             "{:<24} {:>9} {:>9} {:>8} {:>10} {:>11} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>11} {:>8}",
@@ -171,6 +290,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 r.gaussian_pixel_evals_per_s / 1e6,
                 r.cpu_ms_per_iteration.unwrap_or(f64::NAN)
             );
+        }
+        if !steps.is_empty() {
+            println!(
+                "\n{:<24} {:>9} {:>9} {:>9} {:>6} {:>10} {:>12} {:>12}",
+                "training step",
+                "mode",
+                "gaussians",
+                "size",
+                "batch",
+                "step ms",
+                "MB up/step",
+                "MB down/step"
+            );
+            for r in &steps {
+                let name: String = r.backend.chars().take(24).collect();
+                println!(
+                    "{:<24} {:>9} {:>9} {:>9} {:>6} {:>10.2} {:>12.2} {:>12.2}",
+                    name,
+                    r.step,
+                    r.gaussians,
+                    format!("{}x{}", r.width, r.height),
+                    r.batch,
+                    r.step_ms,
+                    r.uploaded_mb_per_step,
+                    r.read_back_mb_per_step
+                );
+            }
         }
     }
     Ok(())

@@ -45,6 +45,7 @@ use crate::msgs::stitch4d::{SceneInfo, CONDITION_SEEN};
 use crate::recon::{Engine, EngineConfig, FrameInput, LocatedPoints, Observation, ReconError};
 use crate::splat::{Appearance, Backend, CpuBackend, Gaussians, RenderOptions, SplatError};
 use crate::train::init::{unproject, InitError, InitFrame, TimedPoint};
+use crate::train::resident::ResidentStep;
 use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -536,7 +537,7 @@ pub fn engine_config(cfg: &FitConfig) -> EngineConfig {
 
 /// Feeds the scene's views and initial points to `engine`, frame by frame (each frame
 /// with the views of all fitted locations).
-pub fn feed_scene<B: Backend<f32>>(
+pub fn feed_scene<B: Backend<f32> + ResidentStep>(
     engine: &mut Engine<B>,
     scene: &SceneViews,
     points: Vec<(usize, usize, Vec<TimedPoint>)>,
@@ -793,7 +794,7 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
     let mut engine = Engine::new(ecfg, CpuBackend::new())?;
     feed_scene(&mut engine, &scene, points)?;
     engine.initialise()?;
-    let model_now = |e: &Engine<CpuBackend<f32>>| -> Result<Gaussians, FitError> {
+    let model_now = |e: &mut Engine<CpuBackend<f32>>| -> Result<Gaussians, FitError> {
         match e.model()? {
             Some(crate::recon::TrainedModel::Joint(g)) => Ok(g),
             _ => Err(FitError::Config(
@@ -808,7 +809,7 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
     let curve_views: Vec<TrainView> = (0..nc)
         .map(|k| scene.views[k * scene.views.len() / nc].clone())
         .collect();
-    let model0 = model_now(&engine)?;
+    let model0 = model_now(&mut engine)?;
     let seen_initial = evaluate(
         &mut eval_backend,
         &model0,
@@ -861,11 +862,11 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
         }
         let at_sample = cfg.eval_every > 0 && rep.step % cfg.eval_every == 0;
         if at_sample || rep.step == total {
-            curve.push(sample(&model_now(&engine)?, rep.step, seconds)?);
+            curve.push(sample(&model_now(&mut engine)?, rep.step, seconds)?);
         }
     }
     pb.finish_and_clear();
-    let model = &model_now(&engine)?;
+    let model = &model_now(&mut engine)?;
     let seen_m = evaluate(
         &mut eval_backend,
         model,

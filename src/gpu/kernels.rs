@@ -144,6 +144,8 @@ pub(crate) struct Kernels {
     pub raster_bwd: Kernel,
     pub decode_bwd: Kernel,
     pub project_bwd: Kernel,
+    pub grad_acc: Kernel,
+    pub adam: Kernel,
 }
 
 impl Kernels {
@@ -239,6 +241,20 @@ impl Kernels {
                 &gaussian(include_str!("../../shaders/project_bwd.wgsl")),
                 "main",
                 &[Uniform, Read, Read, Read, Read, Read, ReadWrite],
+            ),
+            grad_acc: Kernel::new(
+                device,
+                "grad_acc",
+                &plain(include_str!("../../shaders/grad_acc.wgsl")),
+                "main",
+                &[Uniform, Read, Read, ReadWrite],
+            ),
+            adam: Kernel::new(
+                device,
+                "adam",
+                &plain(include_str!("../../shaders/adam.wgsl")),
+                "main",
+                &[Read, ReadWrite, Read, ReadWrite, ReadWrite],
             ),
         }
     }

@@ -19,18 +19,21 @@
 mod context;
 mod kernels;
 mod raster;
+mod resident;
 pub mod sort;
 #[cfg(test)]
 mod tests;
 
 pub use context::{AdapterPreference, AdapterSummary, GpuContext, GpuError};
-pub use raster::GpuBackend;
+pub use raster::{GpuBackend, Traffic};
 
 use crate::geometry::PinholeCamera;
 use crate::splat::{
     Backend, BackwardTimings, CpuBackend, Gaussians, Gradients, PixelGrads, RenderOptions,
     RenderOutput, SplatError, ViewStats,
 };
+use crate::train::adam::Adam;
+use crate::train::resident::ResidentStep;
 
 /// The GPU context shared by tests elsewhere in the crate; `None` after a loud SKIP line
 /// when no adapter exists (a failure instead when `STITCH4D_REQUIRE_GPU=1`).
@@ -131,6 +134,14 @@ impl SplatBackend {
             Self::Gpu(g) => format!("gpu ({})", g.context().adapter().name),
         }
     }
+
+    /// Host ↔ device bytes moved so far (`None` on the CPU, which moves none).
+    pub fn traffic(&self) -> Option<Traffic> {
+        match self {
+            Self::Cpu(_) => None,
+            Self::Gpu(g) => Some(g.traffic()),
+        }
+    }
 }
 
 impl Backend<f32> for SplatBackend {
@@ -163,6 +174,43 @@ impl Backend<f32> for SplatBackend {
         match self {
             Self::Cpu(b) => b.backward_timings(),
             Self::Gpu(b) => b.backward_timings(),
+        }
+    }
+}
+
+impl ResidentStep for SplatBackend {
+    fn begin_step(&mut self, model: &Gaussians<f32>, adam: &Adam) -> Result<bool, SplatError> {
+        match self {
+            Self::Cpu(b) => b.begin_step(model, adam),
+            Self::Gpu(b) => b.begin_step(model, adam),
+        }
+    }
+
+    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+        match self {
+            Self::Cpu(b) => b.finish_step(model, adam),
+            Self::Gpu(b) => b.finish_step(model, adam),
+        }
+    }
+
+    fn abort_step(&mut self) {
+        match self {
+            Self::Cpu(b) => b.abort_step(),
+            Self::Gpu(b) => b.abort_step(),
+        }
+    }
+
+    fn pull(&mut self, model: &mut Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+        match self {
+            Self::Cpu(b) => b.pull(model, adam),
+            Self::Gpu(b) => b.pull(model, adam),
+        }
+    }
+
+    fn release(&mut self) {
+        match self {
+            Self::Cpu(b) => b.release(),
+            Self::Gpu(b) => b.release(),
         }
     }
 }

@@ -12,10 +12,18 @@
 //! The per-pixel state the backward pass needs (blended features, final transmittance,
 //! last contributor) and the sorted intersections stay on the device; `backward` uploads
 //! the pixel gradients, runs the decoder (Full), rasterizer and projection backward, and
-//! reads every parameter gradient back once. The model is uploaded per forward and Adam
-//! runs on the host: correct, but not the GPU-resident iteration a fast trainer needs.
+//! reads every parameter gradient back once.
+//!
+//! Training steps are resident (`train::resident`, `gpu::resident`): the model and its
+//! Adam moments are uploaded once and stay on the device; inside a step, forwards render
+//! the device copy (no upload), backwards add into a device gradient sum (no gradient
+//! readback; only the n mean2d norms densification needs come back), and Adam runs on
+//! the device. What still crosses per view: the rendered image up to the host, where the
+//! loss is computed, and its pixel gradients back down (the loss is not a kernel yet),
+//! plus the 4-byte intersection count.
 
 use super::context::{GpuContext, GpuError};
+use super::resident::Resident;
 use super::sort::{bits_for, uniform, RadixSort, ScanPlan};
 use crate::geometry::PinholeCamera;
 use crate::splat::consts::TILE_SIZE;
@@ -24,6 +32,8 @@ use crate::splat::{
     Backend, Gaussians, Gradients, PixelGrads, RenderOptions, RenderOutput, RenderStats,
     SplatError, ViewStats,
 };
+use crate::train::adam::Adam;
+use crate::train::resident::ResidentStep;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -120,6 +130,18 @@ pub struct GpuBackend {
     out: RenderOutput<f32>,
     /// What the last successful forward left on the device for `backward`.
     last: Option<FwdInfo>,
+    /// The model and Adam state kept on the device between training steps.
+    resident: Option<Resident>,
+    traffic: Traffic,
+}
+
+/// Bytes this backend moved between host and device (model, moments, pixel gradients,
+/// images, parameter gradients, counts; not the few-word uniforms), for benches and the
+/// tests that check a resident step moves no model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Traffic {
+    pub uploaded: u64,
+    pub read_back: u64,
 }
 
 /// The shape of the last forward (the device keeps its splats, sorted intersections and
@@ -135,6 +157,8 @@ struct FwdInfo {
     tiles: (u32, u32),
     /// The sorted values live in `keys[2]` (true) or in the sorter's second set.
     sorted_in_keys: bool,
+    /// Rendered from the resident parameters inside a resident step.
+    resident: bool,
 }
 
 impl std::fmt::Debug for GpuBackend {
@@ -194,8 +218,15 @@ impl GpuBackend {
             sorter: None,
             out: RenderOutput::default(),
             last: None,
+            resident: None,
+            traffic: Traffic::default(),
             ctx,
         }
+    }
+
+    /// Host ↔ device bytes moved so far (see `Traffic`).
+    pub fn traffic(&self) -> Traffic {
+        self.traffic
     }
 
     /// The context (adapter) this backend renders on.
@@ -250,27 +281,52 @@ impl GpuBackend {
             self.check_size(what, bytes_of(words))?;
         }
 
-        // Upload (structure of arrays, group after group; see shaders/project.wgsl).
+        // Upload (structure of arrays, group after group; see shaders/project.wgsl), or,
+        // inside a resident step, the device's own copy (see `gpu::resident`).
         let t0 = Instant::now();
-        let geom = self.geom.get(&ctx, bytes_of(20 * n));
-        let gpar = self.gpar.get(&ctx, bytes_of(6 * n));
-        let feat_in = self.feat_in.get(&ctx, bytes_of(fd * n + model.mlp.len()));
         let q = &ctx.queue;
-        let put = |buf: &wgpu::Buffer, word: usize, data: &[f32]| {
-            if !data.is_empty() {
-                q.write_buffer(buf, bytes_of(word), bytemuck::cast_slice(data));
+        let in_step = self.resident.as_ref().is_some_and(|r| r.in_step);
+        let mut uploaded = 0u64;
+        let (geom, gpar, feat_in) = match self.resident.as_ref().filter(|r| r.in_step) {
+            Some(r) => {
+                if !r.fits(model) {
+                    return Err(GpuError::Submit {
+                        stage: "resident forward".into(),
+                        reason: format!(
+                            "the step's model has {} Gaussians ({:?}), this one {} ({:?})",
+                            r.n, r.appearance, n, model.appearance
+                        ),
+                    });
+                }
+                (
+                    r.params[0].clone(),
+                    r.params[1].clone(),
+                    r.params[2].clone(),
+                )
+            }
+            None => {
+                let geom = self.geom.get(&ctx, bytes_of(20 * n));
+                let gpar = self.gpar.get(&ctx, bytes_of(6 * n));
+                let feat_in = self.feat_in.get(&ctx, bytes_of(fd * n + model.mlp.len()));
+                let mut put = |buf: &wgpu::Buffer, word: usize, data: &[f32]| {
+                    if !data.is_empty() {
+                        q.write_buffer(buf, bytes_of(word), bytemuck::cast_slice(data));
+                        uploaded += bytes_of(data.len());
+                    }
+                };
+                put(&geom, 0, &model.means);
+                put(&geom, 3 * n, &model.motion);
+                put(&geom, 12 * n, &model.rotation);
+                put(&geom, 16 * n, &model.omega);
+                put(&gpar, 0, &model.log_scale);
+                put(&gpar, 3 * n, &model.opacity);
+                put(&gpar, 4 * n, &model.t_center);
+                put(&gpar, 5 * n, &model.t_scale);
+                put(&feat_in, 0, &model.features);
+                put(&feat_in, fd * n, &model.mlp);
+                (geom, gpar, feat_in)
             }
         };
-        put(&geom, 0, &model.means);
-        put(&geom, 3 * n, &model.motion);
-        put(&geom, 12 * n, &model.rotation);
-        put(&geom, 16 * n, &model.omega);
-        put(&gpar, 0, &model.log_scale);
-        put(&gpar, 3 * n, &model.opacity);
-        put(&gpar, 4 * n, &model.t_center);
-        put(&gpar, 5 * n, &model.t_scale);
-        put(&feat_in, 0, &model.features);
-        put(&feat_in, fd * n, &model.mlp);
         let mut bg = [[0f32; 4]; 3];
         for (c, v) in opts.background.iter().enumerate().take(9) {
             bg[c / 4][c % 4] = *v;
@@ -325,7 +381,9 @@ impl GpuBackend {
             enc.copy_buffer_to_buffer(&counts, bytes_of(n), total_staging, 0, 4);
             ctx.queue.submit([enc.finish()]);
         })?;
+        self.traffic.uploaded += uploaded;
         let raw = ctx.read_back(&self.total_staging, 4, "intersection count readback")?;
+        self.traffic.read_back += 4;
         let n_isect = raw
             .get(..4)
             .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
@@ -411,6 +469,7 @@ impl GpuBackend {
             in_keys
         })?;
         let raw = ctx.read_back(&staging, staging_bytes, "image readback")?;
+        self.traffic.read_back += staging_bytes;
         let blend_ms = t1.elapsed().as_secs_f64() * 1e3;
         let t2 = Instant::now();
         let floats: Vec<f32> = bytemuck::pod_collect_to_vec(&raw[..bytes_of(5 * np) as usize]);
@@ -442,6 +501,7 @@ impl GpuBackend {
             n_isect,
             tiles: (tiles_x as u32, tiles_y as u32),
             sorted_in_keys,
+            resident: in_step,
         });
         Ok(())
     }
@@ -473,6 +533,23 @@ impl GpuBackend {
         }
         let np = last.width * last.height;
         crate::splat::check_backward_inputs(model, up, grads, np)?;
+        // A resident forward's gradients go into the step's device accumulator.
+        let resident = match (&self.resident, last.resident) {
+            (Some(r), true) if r.in_step => Some((
+                [
+                    r.params[0].clone(),
+                    r.params[1].clone(),
+                    r.params[2].clone(),
+                ],
+                r.acc.clone(),
+            )),
+            (_, true) => {
+                return Err(SplatError::NoForward(
+                    "the last forward belonged to a resident step that has ended".into(),
+                ))
+            }
+            _ => None,
+        };
         let n = last.n;
         let fd = model.appearance.feature_dim();
         let krow = 7 + fd;
@@ -501,6 +578,7 @@ impl GpuBackend {
         let v_pix = self.v_pix.get(&ctx, bytes_of(planes.len()));
         ctx.queue
             .write_buffer(&v_pix, 0, bytemuck::cast_slice(&planes));
+        self.traffic.uploaded += bytes_of(planes.len());
         let isect_grads = self
             .isect_grads
             .get(&ctx, bytes_of(last.n_isect as usize * krow));
@@ -533,12 +611,23 @@ impl GpuBackend {
             self.feat_out.get(&ctx, 0),
             self.state.get(&ctx, 0),
         );
-        let (geom, gpar, feat_in, counts) = (
-            self.geom.get(&ctx, 0),
-            self.gpar.get(&ctx, 0),
-            self.feat_in.get(&ctx, 0),
-            self.counts.get(&ctx, 0),
-        );
+        let [geom, gpar, feat_in] = match &resident {
+            Some((p, _)) => p.clone(),
+            None => [
+                self.geom.get(&ctx, 0),
+                self.gpar.get(&ctx, 0),
+                self.feat_in.get(&ctx, 0),
+            ],
+        };
+        let counts = self.counts.get(&ctx, 0);
+        let main_words = (26 + fd) * n;
+        let acc_params = resident.as_ref().map(|_| {
+            uniform(
+                &ctx,
+                "gradient sum params",
+                [main_words as u32, nw as u32, dec_groups as u32, 0],
+            )
+        });
         let k = &ctx.kernels;
         let frame = &self.frame;
         ctx.scoped("backward", || {
@@ -559,13 +648,15 @@ impl GpuBackend {
                     ],
                 );
                 k.decode_bwd.dispatch(&mut enc, &b, (dec_groups as u32, 1));
-                enc.copy_buffer_to_buffer(
-                    &partials,
-                    0,
-                    &staging,
-                    bytes_of(out_words),
-                    bytes_of(partial_words),
-                );
+                if resident.is_none() {
+                    enc.copy_buffer_to_buffer(
+                        &partials,
+                        0,
+                        &staging,
+                        bytes_of(out_words),
+                        bytes_of(partial_words),
+                    );
+                }
             }
             let b = k.raster_bwd.bind(
                 &ctx.device,
@@ -596,10 +687,37 @@ impl GpuBackend {
             );
             k.project_bwd
                 .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
-            enc.copy_buffer_to_buffer(&grads_out, 0, &staging, 0, bytes_of(out_words));
+            match (&resident, &acc_params) {
+                (Some((_, acc)), Some(params)) => {
+                    // Resident: add into the step's sum; only the mean2d norms come back.
+                    let b = k
+                        .grad_acc
+                        .bind(&ctx.device, &[params, &grads_out, &partials, acc]);
+                    let words = (main_words + nw) as u32;
+                    k.grad_acc
+                        .dispatch(&mut enc, &b, ctx.grid(words.div_ceil(256)));
+                    enc.copy_buffer_to_buffer(
+                        &grads_out,
+                        bytes_of(main_words),
+                        &staging,
+                        0,
+                        bytes_of(n),
+                    );
+                }
+                _ => enc.copy_buffer_to_buffer(&grads_out, 0, &staging, 0, bytes_of(out_words)),
+            }
             ctx.queue.submit([enc.finish()]);
         })
         .map_err(err)?;
+        if resident.is_some() {
+            let raw = ctx
+                .read_back(&staging, bytes_of(n), "mean2d norm readback")
+                .map_err(err)?;
+            self.traffic.read_back += bytes_of(n);
+            return Ok(ViewStats {
+                mean2d_grad_norm: bytemuck::pod_collect_to_vec(&raw),
+            });
+        }
         let raw = ctx
             .read_back(
                 &staging,
@@ -607,6 +725,7 @@ impl GpuBackend {
                 "gradient readback",
             )
             .map_err(err)?;
+        self.traffic.read_back += bytes_of(out_words + partial_words);
         let g: Vec<f32> = bytemuck::pod_collect_to_vec(&raw);
         let add = |dst: &mut [f32], src: &[f32]| {
             for (d, s) in dst.iter_mut().zip(src) {
@@ -653,5 +772,83 @@ impl Backend<f32> for GpuBackend {
         grads: &mut Gradients<f32>,
     ) -> Result<ViewStats<f32>, SplatError> {
         self.backward_gpu(model, upstream, grads)
+    }
+}
+
+impl ResidentStep for GpuBackend {
+    fn begin_step(&mut self, model: &Gaussians<f32>, adam: &Adam) -> Result<bool, SplatError> {
+        let err = |e: GpuError| SplatError::Backend(e.to_string());
+        adam.check(model)
+            .map_err(|e| SplatError::Backend(format!("resident step: {e}")))?;
+        if let Some(r) = &self.resident {
+            if r.in_step {
+                return Err(SplatError::Backend(
+                    "resident step started twice (the last one never finished)".into(),
+                ));
+            }
+            if !r.fits(model) {
+                return Err(SplatError::Backend(format!(
+                    "resident step: the device holds {} Gaussians ({:?}), the model has {} \
+                     ({:?}); pull and release after changing the model",
+                    r.n,
+                    r.appearance,
+                    model.len(),
+                    model.appearance
+                )));
+            }
+        } else {
+            let r = Resident::upload(&self.ctx, model, adam).map_err(err)?;
+            self.traffic.uploaded += r.bytes() * 3;
+            self.resident = Some(r);
+        }
+        let ctx = self.ctx.clone();
+        if let Some(r) = self.resident.as_mut() {
+            r.begin(&ctx).map_err(err)?;
+        }
+        Ok(true)
+    }
+
+    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+        let ctx = self.ctx.clone();
+        match self.resident.as_mut() {
+            Some(r) if r.in_step && r.fits(model) => r
+                .adam(&ctx, adam)
+                .map_err(|e| SplatError::Backend(e.to_string())),
+            _ => Err(SplatError::Backend(
+                "finish_step without a matching resident step".into(),
+            )),
+        }
+    }
+
+    fn abort_step(&mut self) {
+        if let Some(r) = self.resident.as_mut() {
+            r.in_step = false;
+        }
+    }
+
+    fn pull(&mut self, model: &mut Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+        let ctx = self.ctx.clone();
+        let Some(r) = self.resident.as_mut() else {
+            return Ok(());
+        };
+        if r.in_step || !r.fits(model) {
+            return Err(SplatError::Backend(
+                "pull: the host model does not match the resident one, or a step is open".into(),
+            ));
+        }
+        adam.check(model)
+            .map_err(|e| SplatError::Backend(format!("pull: {e}")))?;
+        let moved = r
+            .pull(&ctx, model, adam)
+            .map_err(|e| SplatError::Backend(e.to_string()))?;
+        self.traffic.read_back += moved;
+        Ok(())
+    }
+
+    fn release(&mut self) {
+        if self.resident.as_ref().is_some_and(|r| r.host_stale) {
+            tracing::warn!("resident model released without a pull: its last steps are lost");
+        }
+        self.resident = None;
     }
 }

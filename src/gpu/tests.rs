@@ -397,3 +397,152 @@ fn backward_matches_the_cpu_reference() {
         assert!(nd * 1000 <= m.len(), "{case}: {nd} mean2d norms differ");
     }
 }
+
+/// A resident training step (`train::resident`) equals the host step on the same device:
+/// the batch's gradients summed on the device, Adam there, then pulled back — parameters
+/// and moments within a few f32 ulps of `Adam::step` (f64 inside) on the host; the host
+/// gradients untouched; the model uploaded once, not per view or per step; misuse refused.
+#[test]
+fn a_resident_step_equals_the_host_step() {
+    use crate::splat::{ParamGroup, PixelGrads};
+    use crate::train::adam::{Adam, AdamConfig};
+    use crate::train::resident::ResidentStep;
+    let Some(ctx) = gpu(false) else { return };
+    for appearance in [Appearance::Lite, Appearance::Full] {
+        let m0 = bench_scene(3_000, appearance, 51);
+        let mut adam0 = Adam::new(AdamConfig::default(), 4.0, &m0);
+        let mut rng = Rng::new(52);
+        // warm moments and step counts, so bias corrections and rates are not trivial
+        for st in adam0.groups.iter_mut() {
+            for x in st.m.iter_mut() {
+                *x = rng.range(-1e-3, 1e-3) as f32;
+            }
+            for x in st.v.iter_mut() {
+                *x = rng.range(1e-8, 1e-6) as f32;
+            }
+            st.step = 7;
+        }
+        let cam = bench_camera(96, 64);
+        let np = 96 * 64;
+        let ups: Vec<Vec<f32>> = (0..2)
+            .map(|_| (0..3 * np).map(|_| rng.range(-1.0, 1.0) as f32).collect())
+            .collect();
+        let opts = RenderOptions::default();
+        fn pg(up: &[f32]) -> PixelGrads<'_, f32> {
+            PixelGrads {
+                color: up,
+                alpha: None,
+                depth: None,
+            }
+        }
+        // host: two views' gradients read back and summed, Adam on the host
+        let mut hb = GpuBackend::new(ctx.clone());
+        let mut g = m0.zeros_like();
+        let mut norms_host = Vec::new();
+        for up in &ups {
+            hb.forward(&m0, &cam, 0.4, &opts).expect("host forward");
+            norms_host.push(hb.backward(&m0, &pg(up), &mut g).expect("host backward"));
+        }
+        let (mut mh, mut ah) = (m0.clone(), adam0.clone());
+        ah.step(&mut mh, &g).expect("host adam");
+        // resident
+        let mut rb = GpuBackend::new(ctx.clone());
+        assert!(
+            rb.finish_step(&m0, &mut adam0.clone()).is_err(),
+            "finish before begin"
+        );
+        let (mut mr, mut ar) = (m0.clone(), adam0.clone());
+        let mut untouched = m0.zeros_like();
+        assert!(rb.begin_step(&mr, &ar).expect("begin"));
+        assert!(
+            rb.begin_step(&mr, &ar).is_err(),
+            "a second begin in one step"
+        );
+        let model_bytes = rb.traffic().uploaded;
+        for (up, nh) in ups.iter().zip(&norms_host) {
+            rb.forward(&mr, &cam, 0.4, &opts).expect("resident forward");
+            let nr = rb
+                .backward(&mr, &pg(up), &mut untouched)
+                .expect("resident backward");
+            assert_eq!(nr, *nh, "{appearance:?}: mean2d norms");
+        }
+        let pixel_bytes = (rb.traffic().uploaded - model_bytes) as usize;
+        let fd = appearance.feature_dim();
+        assert_eq!(
+            pixel_bytes,
+            2 * (fd + 2) * np * 4,
+            "only pixel gradients go up"
+        );
+        for p in ParamGroup::ALL {
+            assert!(
+                untouched.group(p).iter().all(|v| *v == 0.0),
+                "{p:?} touched"
+            );
+        }
+        rb.finish_step(&mr, &mut ar).expect("resident adam");
+        assert!(
+            rb.backward(&mr, &pg(&ups[0]), &mut untouched).is_err(),
+            "a backward after its step ended"
+        );
+        let before_pull = rb.traffic().read_back;
+        rb.pull(&mut mr, &mut ar).expect("pull");
+        assert_eq!(
+            rb.traffic().read_back - before_pull,
+            model_bytes,
+            "one pull reads parameters and moments once"
+        );
+        // f32 on the device vs f64 inside the host update: a few ulps of the value plus
+        // 1e-4 of the group's largest step (where m's two terms cancel, the f32 rounding
+        // is large relative to that element's own step). Measured on lavapipe: parameters
+        // within 1–2 ulps of their values (motion, starting at 0: 4e-6 of its largest step).
+        let close = |a: &[f32], b: &[f32], start: &[f32], what: &str| {
+            let largest = b
+                .iter()
+                .zip(start)
+                .fold(0f32, |m, (y, s)| m.max((y - s).abs()));
+            let worst = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+            eprintln!("{appearance:?} {what}: max |resident − host| = {worst:.2e}, largest step {largest:.2e}");
+            for (i, ((x, y), s)) in a.iter().zip(b).zip(start).enumerate() {
+                let tol = 4.0 * f32::EPSILON * y.abs() + 1e-4 * largest + 1e-30;
+                assert!(
+                    (x - y).abs() <= tol,
+                    "{appearance:?} {what}[{i}]: resident {x}, host {y} (from {s})"
+                );
+            }
+        };
+        for p in ParamGroup::ALL {
+            close(mr.group(p), mh.group(p), m0.group(p), &format!("{p:?}"));
+            let (sr, sh, s0) = (ar.state(p), ah.state(p), adam0.state(p));
+            close(&sr.m, &sh.m, &s0.m, &format!("{p:?} m"));
+            close(&sr.v, &sh.v, &s0.v, &format!("{p:?} v"));
+            assert_eq!(sr.step, sh.step, "{p:?} step count");
+        }
+        // a second step: nothing is uploaded again but the pixel gradients
+        let up_before = rb.traffic().uploaded;
+        assert!(rb.begin_step(&mr, &ar).expect("second begin"));
+        rb.forward(&mr, &cam, 0.4, &opts).expect("forward");
+        rb.backward(&mr, &pg(&ups[1]), &mut untouched)
+            .expect("backward");
+        rb.abort_step();
+        assert_eq!(
+            (rb.traffic().uploaded - up_before) as usize,
+            (fd + 2) * np * 4,
+            "the resident model is not uploaded again"
+        );
+        // after an abort the next step starts cleanly, and a changed model is refused
+        let mut grown = mr.clone();
+        grown
+            .append(&mr.gather(&[0]).expect("one row"))
+            .expect("append");
+        assert!(
+            rb.begin_step(&grown, &ar).is_err(),
+            "a model of another size"
+        );
+        rb.release();
+        let mut ag = ar.clone();
+        ag.append_zeros(1, appearance);
+        assert!(rb
+            .begin_step(&grown, &ag)
+            .expect("after release, uploads again"));
+    }
+}

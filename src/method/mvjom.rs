@@ -22,6 +22,7 @@ use crate::recon::{
 };
 use crate::splat::Backend;
 use crate::train::init::InitConfig;
+use crate::train::resident::ResidentStep;
 use crate::train::seam::beta;
 use std::time::Instant;
 
@@ -200,7 +201,7 @@ fn input_of<'a>(
 }
 
 /// Feeds every frame of `set` to `engine`, in frame order (the offline run).
-pub fn feed_training_set<B: Backend<f32>>(
+pub fn feed_training_set<B: Backend<f32> + ResidentStep>(
     engine: &mut Engine<B>,
     set: &TrainingSet,
     kind: MethodKind,

@@ -513,7 +513,7 @@ pub fn run_sets(
     let mut step_ms = 0.0f64;
     let every = cfg.snapshot_every.max(1);
     let mut last_save = Instant::now();
-    let save = |engine: &Engine<SplatBackend>| {
+    let save = |engine: &mut Engine<SplatBackend>| {
         if let Some(p) = &cfg.checkpoint {
             match engine.save(p) {
                 Ok(()) => tracing::info!(
@@ -578,7 +578,7 @@ pub fn run_sets(
     let mut engine = trainer.engine;
     engine.publish();
     if engine.steps() > 0 {
-        save(&engine);
+        save(&mut engine);
     }
     Ok(engine)
 }

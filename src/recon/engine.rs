@@ -41,6 +41,7 @@ use crate::train::init::{
     select_isolated, PointGrid,
 };
 use crate::train::loss::view_loss;
+use crate::train::resident::ResidentStep;
 use crate::train::seam::{gamma, inter_loss, Boundary};
 use crate::util::Rng;
 use glam::DQuat;
@@ -147,7 +148,7 @@ struct SetStatsState {
 }
 
 /// The reconstruction engine over backend `B` (see the module docs).
-pub struct Engine<B: Backend<f32>> {
+pub struct Engine<B: Backend<f32> + ResidentStep> {
     config: EngineConfig,
     backend: B,
     sets: Vec<OptimSet>,
@@ -158,6 +159,9 @@ pub struct Engine<B: Backend<f32>> {
     /// added Gaussians); their points are not used again (resume re-feeds them).
     last_point_frame: Option<u64>,
     snapshots: SnapshotCell,
+    /// The set whose model and Adam state the backend holds on its device between steps
+    /// (`train::resident`; always `None` on the CPU reference).
+    resident: Option<usize>,
 }
 
 fn empty_snapshot() -> Snapshot {
@@ -169,7 +173,7 @@ fn empty_snapshot() -> Snapshot {
     }
 }
 
-impl<B: Backend<f32>> Engine<B> {
+impl<B: Backend<f32> + ResidentStep> Engine<B> {
     pub fn new(config: EngineConfig, backend: B) -> Result<Self, ReconError> {
         config.validate()?;
         let sets = match &config.layout {
@@ -202,7 +206,31 @@ impl<B: Backend<f32>> Engine<B> {
             newest_time: None,
             last_point_frame: None,
             snapshots: SnapshotCell::new(empty_snapshot()),
+            resident: None,
         })
+    }
+
+    /// Brings the resident set's parameters and Adam moments to the host (a no-op on
+    /// the CPU reference, and when the host is current).
+    fn sync_host(&mut self) -> Result<(), ReconError> {
+        if let Some(opt) = self
+            .resident
+            .and_then(|i| self.sets.get_mut(i))
+            .and_then(|s| s.opt.as_mut())
+        {
+            self.backend.pull(&mut opt.model, &mut opt.adam)?;
+        }
+        Ok(())
+    }
+
+    /// `sync_host`, then the backend forgets its copy: before the host edits a model or
+    /// its optimiser state, or another set takes the device.
+    fn release_resident(&mut self) -> Result<(), ReconError> {
+        self.sync_host()?;
+        if self.resident.take().is_some() {
+            self.backend.release();
+        }
+        Ok(())
     }
 
     pub fn config(&self) -> &EngineConfig {
@@ -319,6 +347,10 @@ impl<B: Backend<f32>> Engine<B> {
             ..FrameAdded::default()
         };
         let use_points = self.last_point_frame.is_none_or(|l| frame.id > l);
+        if use_points && self.is_initialised() {
+            // new Gaussians are appended on the host
+            self.release_resident()?;
+        }
         let obs: Vec<Arc<Observation>> = frame.observations.into_iter().map(Arc::new).collect();
         for set in &mut self.sets {
             let mut pf = PoolFrame::new(frame.id, frame.time);
@@ -383,18 +415,33 @@ impl<B: Backend<f32>> Engine<B> {
         };
         let start = newest - span;
         let reach = (1.0 / self.config.window.support_opacity).ln().sqrt();
+        // The temporal centres and scales move every step: read the current ones.
+        self.sync_host()?;
+        let masks: Vec<Option<Vec<bool>>> = self
+            .sets
+            .iter()
+            .map(|set| {
+                let m = &set.opt.as_ref()?.model;
+                let mask: Vec<bool> = (0..m.len())
+                    .map(|i| m.t_center[i] + m.t_scale[i].exp() * reach < start)
+                    .collect();
+                let n = mask.iter().filter(|&&x| x).count();
+                // keep at least one Gaussian so the set stays renderable
+                (n > 0 && n < mask.len()).then_some(mask)
+            })
+            .collect();
+        if self
+            .resident
+            .is_some_and(|i| masks.get(i).is_some_and(Option::is_some))
+        {
+            self.release_resident()?;
+        }
         let mut pruned = 0;
-        for set in &mut self.sets {
-            let Some(opt) = &mut set.opt else { continue };
-            let m = &opt.model;
-            let mask: Vec<bool> = (0..m.len())
-                .map(|i| m.t_center[i] + m.t_scale[i].exp() * reach < start)
-                .collect();
-            let n = mask.iter().filter(|&&x| x).count();
-            // keep at least one Gaussian so the set stays renderable
-            if n == 0 || n == mask.len() {
+        for (set, mask) in self.sets.iter_mut().zip(masks) {
+            let (Some(opt), Some(mask)) = (&mut set.opt, mask) else {
                 continue;
-            }
+            };
+            let n = mask.iter().filter(|&&x| x).count();
             opt.model.remove(&mask)?;
             opt.adam.remove(&mask, opt.model.appearance)?;
             retain_stats(&mut opt.densifier.stats, &mask);
@@ -469,15 +516,19 @@ impl<B: Backend<f32>> Engine<B> {
         let opts = self.config.render_options();
         let n_sets = self.sets.len() as f64;
         let mut report = StepReport::default();
-        for set in &mut self.sets {
-            let (loss, inter) = step_set(
-                set,
+        for j in 0..self.sets.len() {
+            if self.resident.is_some_and(|i| i != j) {
+                self.release_resident()?;
+            }
+            let (loss, inter, resident) = step_set(
+                &mut self.sets[j],
                 &self.config,
                 &self.rig,
                 &mut self.backend,
                 &opts,
                 self.steps,
             )?;
+            self.resident = resident.then_some(j);
             report.loss += loss / n_sets;
             report.inter += inter;
         }
@@ -493,10 +544,11 @@ impl<B: Backend<f32>> Engine<B> {
     }
 
     /// The current model (a copy; `None` before initialisation).
-    pub fn model(&self) -> Result<Option<TrainedModel>, ReconError> {
+    pub fn model(&mut self) -> Result<Option<TrainedModel>, ReconError> {
         if !self.is_initialised() {
             return Ok(None);
         }
+        self.sync_host()?;
         let mut sets = Vec::new();
         for s in &self.sets {
             let Some(o) = &s.opt else { continue };
@@ -506,12 +558,13 @@ impl<B: Backend<f32>> Engine<B> {
     }
 
     /// The model, consuming the engine (no copy).
-    pub fn into_model(self) -> Result<TrainedModel, ReconError> {
+    pub fn into_model(mut self) -> Result<TrainedModel, ReconError> {
         if !self.is_initialised() {
             return Err(ReconError::NoData(
                 "the engine has not been initialised".into(),
             ));
         }
+        self.sync_host()?;
         let rig_locations = self.location_centres();
         let sets: Vec<(Option<usize>, Gaussians)> = self
             .sets
@@ -571,7 +624,8 @@ impl<B: Backend<f32>> Engine<B> {
     }
 
     /// Writes the resumable state atomically to `path` (joint layout only).
-    pub fn save(&self, path: &Path) -> Result<(), ReconError> {
+    pub fn save(&mut self, path: &Path) -> Result<(), ReconError> {
+        self.sync_host()?;
         let [set] = self.sets.as_slice() else {
             return Err(ReconError::Checkpoint(
                 "checkpoints hold one set; the per-location layout is not checkpointed".into(),
@@ -785,99 +839,130 @@ fn inter_pair(
     ))
 }
 
-/// One step of one set; returns (step loss, L_inter value).
-fn step_set<B: Backend<f32>>(
+/// One step of one set; returns (step loss, L_inter value, whether the backend holds
+/// the set resident afterwards). The step is resident when the backend keeps the model
+/// on its device (`train::resident`): gradients then accumulate there and Adam runs
+/// there; otherwise host gradients and `Adam::step`. Same draws, same losses either way.
+fn step_set<B: Backend<f32> + ResidentStep>(
     set: &mut OptimSet,
     cfg: &EngineConfig,
     rig: &Rig,
     backend: &mut B,
     opts: &RenderOptions<f32>,
     it: u64,
-) -> Result<(f64, f64), ReconError> {
+) -> Result<(f64, f64, bool), ReconError> {
     let lambda_ssim = cfg.lambda_ssim();
     let Some(opt) = set.opt.as_mut() else {
         return Err(ReconError::NoData("set not initialised".into()));
     };
+    let resident = backend.begin_step(&opt.model, &opt.adam)?;
     let (model, grads) = (&mut opt.model, &mut opt.grads);
     if grads.len() != model.len() || grads.mlp.len() != model.mlp.len() {
         *grads = model.zeros_like();
-    } else {
+    } else if !resident {
         grads.fill_zero();
     }
-    let rng = &mut set.rng;
-    let frame = &set.pool[rng.below(set.pool.len())];
-    let b = cfg.batch_size;
-    let inv_b = 1.0 / b as f32;
-    let mut loss = 0.0;
-    let real_fraction = cfg.real_fraction_at(it);
-    for _ in 0..b {
-        let want_bridge =
-            !frame.kinds[1].is_empty() && (frame.kinds[0].is_empty() || rng.f64() >= real_fraction);
-        let locs = &frame.kinds[usize::from(want_bridge)];
-        let list = &locs[rng.below(locs.len())].views;
-        let v = &list[rng.below(list.len())];
-        let w = v.beta;
-        set.stats.record_draw(v.location, v.synthetic, w as f64);
-        let out = backend.forward(model, &v.camera, frame.time as f64, opts)?;
-        let render = out.color_image();
-        let radii = out.radii.clone();
-        let l = view_loss(&render, &v.image, v.confidence.as_deref(), w, lambda_ssim)?;
-        loss += l.value / b as f64;
-        let up: Vec<f32> = l.grad.data.iter().map(|g| g * inv_b).collect();
-        let vs = backend.backward(
-            model,
-            &PixelGrads {
-                color: &up,
-                alpha: None,
-                depth: None,
-            },
-            grads,
-        )?;
-        let norms: Vec<f32> = vs.mean2d_grad_norm.iter().map(|g| g * b as f32).collect();
-        opt.densifier.stats.add_view_norms(
-            &norms,
-            &radii,
-            v.camera.intrinsics.width,
-            v.camera.intrinsics.height,
-        )?;
-    }
-    let mut inter = 0.0;
-    if let Some(term) = cfg.inter() {
-        if term.weight > 0.0 && it.is_multiple_of(term.every.max(1)) {
-            if let Some((c1, c2, delta)) = inter_pair(rig, term, rng) {
-                let t = frame.time as f64;
-                let weight = term.weight * gamma(delta, term.tau_m);
-                let i1 = backend.forward(model, &c1, t, opts)?.color_image();
-                let i2 = backend.forward(model, &c2, t, opts)?.color_image();
-                let il = inter_loss(&i1, &i2, weight)?;
-                loss += il.value;
-                inter = il.value;
-                backend.backward(
-                    model,
-                    &PixelGrads {
-                        color: &il.grad2,
-                        alpha: None,
-                        depth: None,
-                    },
-                    grads,
-                )?;
-                backend.forward(model, &c1, t, opts)?;
-                backend.backward(
-                    model,
-                    &PixelGrads {
-                        color: &il.grad1,
-                        alpha: None,
-                        depth: None,
-                    },
-                    grads,
-                )?;
-                set.stats.inter_pairs += 1;
+    let densify_stats = &mut opt.densifier.stats;
+    let batch = (|| -> Result<(f64, f64), ReconError> {
+        let rng = &mut set.rng;
+        let frame = &set.pool[rng.below(set.pool.len())];
+        let b = cfg.batch_size;
+        let inv_b = 1.0 / b as f32;
+        let mut loss = 0.0;
+        let real_fraction = cfg.real_fraction_at(it);
+        for _ in 0..b {
+            let want_bridge = !frame.kinds[1].is_empty()
+                && (frame.kinds[0].is_empty() || rng.f64() >= real_fraction);
+            let locs = &frame.kinds[usize::from(want_bridge)];
+            let list = &locs[rng.below(locs.len())].views;
+            let v = &list[rng.below(list.len())];
+            let w = v.beta;
+            set.stats.record_draw(v.location, v.synthetic, w as f64);
+            let out = backend.forward(model, &v.camera, frame.time as f64, opts)?;
+            let render = out.color_image();
+            let radii = out.radii.clone();
+            let l = view_loss(&render, &v.image, v.confidence.as_deref(), w, lambda_ssim)?;
+            loss += l.value / b as f64;
+            let up: Vec<f32> = l.grad.data.iter().map(|g| g * inv_b).collect();
+            let vs = backend.backward(
+                model,
+                &PixelGrads {
+                    color: &up,
+                    alpha: None,
+                    depth: None,
+                },
+                grads,
+            )?;
+            let norms: Vec<f32> = vs.mean2d_grad_norm.iter().map(|g| g * b as f32).collect();
+            densify_stats.add_view_norms(
+                &norms,
+                &radii,
+                v.camera.intrinsics.width,
+                v.camera.intrinsics.height,
+            )?;
+        }
+        let mut inter = 0.0;
+        if let Some(term) = cfg.inter() {
+            if term.weight > 0.0 && it.is_multiple_of(term.every.max(1)) {
+                if let Some((c1, c2, delta)) = inter_pair(rig, term, rng) {
+                    let t = frame.time as f64;
+                    let weight = term.weight * gamma(delta, term.tau_m);
+                    let i1 = backend.forward(model, &c1, t, opts)?.color_image();
+                    let i2 = backend.forward(model, &c2, t, opts)?.color_image();
+                    let il = inter_loss(&i1, &i2, weight)?;
+                    loss += il.value;
+                    inter = il.value;
+                    backend.backward(
+                        model,
+                        &PixelGrads {
+                            color: &il.grad2,
+                            alpha: None,
+                            depth: None,
+                        },
+                        grads,
+                    )?;
+                    backend.forward(model, &c1, t, opts)?;
+                    backend.backward(
+                        model,
+                        &PixelGrads {
+                            color: &il.grad1,
+                            alpha: None,
+                            depth: None,
+                        },
+                        grads,
+                    )?;
+                    set.stats.inter_pairs += 1;
+                }
             }
         }
+        Ok((loss, inter))
+    })();
+    let updated = batch.and_then(|li| {
+        if resident {
+            backend.finish_step(model, &mut opt.adam)?;
+        } else {
+            opt.adam.step(model, grads)?;
+        }
+        Ok(li)
+    });
+    let (loss, inter) = match updated {
+        Ok(li) => li,
+        Err(e) => {
+            if resident {
+                backend.abort_step();
+            }
+            return Err(e);
+        }
+    };
+    let mut still_resident = resident;
+    if resident && opt.densifier.due(it + 1) {
+        // densification reads and edits the model and the optimiser on the host
+        backend.pull(model, &mut opt.adam)?;
+        backend.release();
+        still_resident = false;
     }
-    opt.adam.step(model, grads)?;
     opt.densifier
-        .step(it + 1, model, &mut opt.adam, opt.extent, rng)?;
+        .step(it + 1, model, &mut opt.adam, opt.extent, &mut set.rng)?;
     let w = cfg.stats_window.max(1) as usize;
     if set.first_losses.len() < w {
         set.first_losses.push(loss);
@@ -887,7 +972,7 @@ fn step_set<B: Backend<f32>>(
         set.last_losses.pop_front();
     }
     set.stats.steps += 1;
-    Ok((loss, inter))
+    Ok((loss, inter, still_resident))
 }
 
 #[cfg(test)]

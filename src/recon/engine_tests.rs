@@ -138,7 +138,7 @@ fn psnr(e: &mut Engine<CpuBackend<f32>>, f: &FrameInput) -> f64 {
     sum / f.observations.len() as f64
 }
 
-fn joint(e: &Engine<CpuBackend<f32>>) -> Gaussians {
+fn joint(e: &mut Engine<CpuBackend<f32>>) -> Gaussians {
     match e.model().unwrap() {
         Some(TrainedModel::Joint(g)) => g,
         other => panic!("expected a joint model, got {other:?}"),
@@ -174,7 +174,7 @@ fn fits_a_toy_scene() {
 fn memory_bytes_counts_parameters_and_images() {
     let (mut e, _) = toy_engine(Appearance::Lite);
     e.step().unwrap();
-    let g = joint(&e);
+    let g = joint(&mut e);
     // Lite: means 3, motion 9, rotation 4, omega 4, log_scale 3, opacity 1, t_center 1,
     // t_scale 1, RGB 3 floats per Gaussian, no MLP
     let params = g.len() * (3 + 9 + 4 + 4 + 3 + 1 + 1 + 1 + 3);
@@ -197,14 +197,14 @@ fn memory_bytes_counts_parameters_and_images() {
 fn full_appearance_improves() {
     let (mut e, f) = toy_engine(Appearance::Full);
     let before = psnr(&mut e, &f);
-    let mlp0 = joint(&e).mlp;
+    let mlp0 = joint(&mut e).mlp;
     for _ in 0..60 {
         e.step().unwrap();
     }
     let after = psnr(&mut e, &f);
     eprintln!("toy fit (Full): PSNR {before:.2} → {after:.2} dB");
     assert!(after > before + 2.0 && after > 28.0, "{before} → {after}");
-    assert_ne!(joint(&e).mlp, mlp0);
+    assert_ne!(joint(&mut e).mlp, mlp0);
 }
 
 /// Between densification rounds a resumed run is bit-identical to an uninterrupted one
@@ -231,7 +231,7 @@ fn resume_continues_the_run_bit_identically() {
         a.step().unwrap();
         b.step().unwrap();
     }
-    assert_eq!(joint(&a), joint(&b));
+    assert_eq!(joint(&mut a), joint(&mut b));
     let (oa, ob) = (
         a.sets[0].opt.as_ref().unwrap(),
         b.sets[0].opt.as_ref().unwrap(),
@@ -329,11 +329,11 @@ fn inter_term_runs_on_schedule_and_moves_the_model() {
         e.set_rig(rig.clone());
         e.add_frame(f).unwrap();
         e.initialise().unwrap();
-        let g0 = joint(&e);
+        let g0 = joint(&mut e);
         for _ in 0..10 {
             e.step().unwrap();
         }
-        (g0, joint(&e), e.stats())
+        (g0, joint(&mut e), e.stats())
     };
     let (g0, g1, st) = run(1.0);
     assert_eq!(st.inter_pairs, 4, "steps 0, 3, 6, 9");
@@ -476,7 +476,7 @@ fn window_bounds_memory_on_a_long_stream() {
     assert!(pruned > 0);
     let start = 119.0 * 0.05 - 0.475;
     let reach = (1.0f32 / cfg.window.support_opacity).ln().sqrt();
-    let g = joint(&e);
+    let g = joint(&mut e);
     assert!((0..g.len()).all(|i| g.t_center[i] + g.t_scale[i].exp() * reach >= start));
     assert!(e.time_range().unwrap().0 >= start - 1e-6);
     // a frame older than the window start is refused
@@ -515,7 +515,7 @@ fn snapshots_are_consistent_while_training() {
     let mut truth = std::collections::BTreeMap::new();
     for _ in 0..30 {
         let r = e.step().unwrap();
-        truth.insert(r.step, joint(&e).means);
+        truth.insert(r.step, joint(&mut e).means);
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let seen = reader.join().unwrap();

@@ -283,6 +283,22 @@ impl Densifier {
         s[0].max(s[1]).max(s[2]).exp()
     }
 
+    /// (refine, opacity reset) due at `iter`: what `step(iter, …)` will do.
+    fn due_at(&self, iter: u64) -> (bool, bool) {
+        let c = &self.config;
+        let in_window = iter > c.start_iter && iter <= c.stop_iter.max(c.prune_stop_iter);
+        let refine_due = c.every > 0 && iter.is_multiple_of(c.every) && in_window;
+        let reset_due = c.opacity_reset_every > 0 && iter.is_multiple_of(c.opacity_reset_every);
+        (refine_due, reset_due)
+    }
+
+    /// Whether `step(iter, …)` reads and edits the model and the optimiser at `iter`
+    /// (a resident training step must bring them to the host first).
+    pub fn due(&self, iter: u64) -> bool {
+        let (refine, reset) = self.due_at(iter);
+        refine || reset
+    }
+
     /// Runs whatever the schedule asks for at step `iter` (1-based, after the optimiser
     /// step of that iteration). Returns `None` when nothing was due.
     pub fn step(
@@ -293,15 +309,13 @@ impl Densifier {
         extent: f64,
         rng: &mut Rng,
     ) -> Result<Option<RefineReport>, DensifyError> {
-        let c = &self.config;
-        let in_window = iter > c.start_iter && iter <= c.stop_iter.max(c.prune_stop_iter);
-        let refine_due = c.every > 0 && iter.is_multiple_of(c.every) && in_window;
-        let reset_due = c.opacity_reset_every > 0 && iter.is_multiple_of(c.opacity_reset_every);
+        let (refine_due, reset_due) = self.due_at(iter);
         if !refine_due && !reset_due {
             return Ok(None);
         }
         let mut report = RefineReport::default();
         if refine_due {
+            let c = &self.config;
             let grow = iter <= c.stop_iter && (c.max_rounds == 0 || self.rounds < c.max_rounds);
             if grow {
                 let (cl, sp) = self.grow(model, adam, extent, rng)?;

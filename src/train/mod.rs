@@ -8,6 +8,7 @@
 //! - [`checkpoint`]: atomic safetensors checkpoints (model + optimiser + config).
 //! - [`ply`]: 3DGS-layout PLY export (4D parameters, or baked at one time).
 //! - [`seam`]: Stitch4D seam-aware view weight β(δ) and inter-location loss L_inter.
+//! - [`resident`]: the contract of a step whose model and optimiser stay on a device.
 
 pub mod adam;
 pub mod checkpoint;
@@ -15,4 +16,5 @@ pub mod densify;
 pub mod init;
 pub mod loss;
 pub mod ply;
+pub mod resident;
 pub mod seam;

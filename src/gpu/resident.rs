@@ -1,0 +1,292 @@
+//! Owns the device side of a resident training step (`train::resident` has the
+//! contract): the model's parameters and Adam moments kept on the GPU between steps, the
+//! gradient accumulator the batch's backward passes add into (`shaders/grad_acc.wgsl`),
+//! the Adam update (`shaders/adam.wgsl`), and the copy back to the host.
+//!
+//! Layout: three parameter buffers as the forward pass binds them — geometry (means 3n,
+//! motion 9n, rotation 4n, ω 4n), scale/opacity/time (log-scale 3n, opacity n, μ_t n,
+//! s_t n), features + MLP (features fd·n, MLP weights) — and, per buffer, first and second
+//! moments of the same layout. The accumulator is the three concatenated, which is also
+//! the layout of the backward pass's gradient output, so accumulation is one add per word.
+
+use super::context::{GpuContext, GpuError};
+use crate::splat::{Appearance, Gaussians, ParamGroup};
+use crate::train::adam::Adam;
+
+/// Where one parameter group lives: (buffer 0..3, first word, words).
+fn placement(g: ParamGroup, n: usize, fd: usize, nw: usize) -> (usize, usize, usize) {
+    match g {
+        ParamGroup::Means => (0, 0, 3 * n),
+        ParamGroup::Motion => (0, 3 * n, 9 * n),
+        ParamGroup::Rotation => (0, 12 * n, 4 * n),
+        ParamGroup::Omega => (0, 16 * n, 4 * n),
+        ParamGroup::LogScale => (1, 0, 3 * n),
+        ParamGroup::Opacity => (1, 3 * n, n),
+        ParamGroup::TCenter => (1, 4 * n, n),
+        ParamGroup::TScale => (1, 5 * n, n),
+        ParamGroup::Features => (2, 0, fd * n),
+        ParamGroup::Mlp => (2, fd * n, nw),
+    }
+}
+
+/// Most column multipliers a group's rate may have (Full features use 9).
+const MAX_COLUMNS: usize = 12;
+/// Most groups in one parameter buffer.
+const MAX_SEGMENTS: usize = 4;
+
+/// The resident model, moments and accumulator of one model shape.
+pub(super) struct Resident {
+    pub n: usize,
+    pub fd: usize,
+    pub nw: usize,
+    pub appearance: Appearance,
+    /// geometry, scale/opacity/time, features + MLP.
+    pub params: [wgpu::Buffer; 3],
+    m1: [wgpu::Buffer; 3],
+    m2: [wgpu::Buffer; 3],
+    /// Gradient accumulator: the three buffers' words, concatenated.
+    pub acc: wgpu::Buffer,
+    tables: [wgpu::Buffer; 3],
+    /// Between `begin` and `adam`: forwards render `params`, backwards add into `acc`.
+    pub in_step: bool,
+    /// The device holds newer parameters and moments than the host.
+    pub host_stale: bool,
+}
+
+fn words(n: usize, fd: usize, nw: usize) -> [usize; 3] {
+    [20 * n, 6 * n, fd * n + nw]
+}
+
+fn buffer(ctx: &GpuContext, label: &str, words: usize, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+    ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: (words as u64 * 4).max(64).next_multiple_of(16),
+        usage,
+        mapped_at_creation: false,
+    })
+}
+
+impl Resident {
+    /// Uploads `model` and `adam`'s moments (sizes checked by the caller: `Adam::check`).
+    pub fn upload(ctx: &GpuContext, model: &Gaussians, adam: &Adam) -> Result<Self, GpuError> {
+        let (n, fd, nw) = (model.len(), model.appearance.feature_dim(), model.mlp.len());
+        let w = words(n, fd, nw);
+        let total: usize = w.iter().sum();
+        for (what, words) in [
+            ("resident parameters", w[0].max(w[2])),
+            ("gradient sum", total),
+        ] {
+            let bytes = words as u64 * 4;
+            if bytes > ctx.max_binding() {
+                return Err(GpuError::TooLarge {
+                    what: what.into(),
+                    bytes,
+                    limit: ctx.max_binding(),
+                });
+            }
+        }
+        use wgpu::BufferUsages as U;
+        let rw = U::STORAGE | U::COPY_SRC | U::COPY_DST;
+        let names = ["geometry", "scale/opacity/time", "features + mlp"];
+        let make = |kind: &str| -> [wgpu::Buffer; 3] {
+            [0, 1, 2].map(|b| buffer(ctx, &format!("resident {kind} {}", names[b]), w[b], rw))
+        };
+        let r = Self {
+            n,
+            fd,
+            nw,
+            appearance: model.appearance,
+            params: make("parameters"),
+            m1: make("first moments"),
+            m2: make("second moments"),
+            acc: buffer(ctx, "resident gradient sum", total, rw),
+            tables: [0, 1, 2].map(|_| {
+                buffer(
+                    ctx,
+                    "adam segments",
+                    4 * (1 + 5 * MAX_SEGMENTS),
+                    U::STORAGE | U::COPY_DST,
+                )
+            }),
+            in_step: false,
+            host_stale: false,
+        };
+        ctx.scoped("resident upload", || {
+            for g in ParamGroup::ALL {
+                let (b, at, len) = placement(g, n, fd, nw);
+                if len == 0 {
+                    continue;
+                }
+                let st = adam.state(g);
+                for (buf, data) in [
+                    (&r.params[b], model.group(g)),
+                    (&r.m1[b], &st.m[..]),
+                    (&r.m2[b], &st.v[..]),
+                ] {
+                    ctx.queue
+                        .write_buffer(buf, at as u64 * 4, bytemuck::cast_slice(data));
+                }
+            }
+            ctx.queue.submit([]);
+        })?;
+        Ok(r)
+    }
+
+    /// Bytes of one copy of the parameters (the moments are two more such copies).
+    pub fn bytes(&self) -> u64 {
+        words(self.n, self.fd, self.nw).iter().sum::<usize>() as u64 * 4
+    }
+
+    /// Whether `model` has this copy's shape.
+    pub fn fits(&self, model: &Gaussians) -> bool {
+        model.len() == self.n && model.appearance == self.appearance && model.mlp.len() == self.nw
+    }
+
+    /// Zeroes the accumulator and opens a step.
+    pub fn begin(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
+        ctx.scoped("resident step start", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.clear_buffer(&self.acc, 0, None);
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        self.in_step = true;
+        Ok(())
+    }
+
+    /// One Adam update of every group with a positive rate (`Adam::step` on the host:
+    /// same rates, bias corrections and per-group step counts, which advance here).
+    pub fn adam(&mut self, ctx: &GpuContext, adam: &mut Adam) -> Result<(), GpuError> {
+        let (n, fd, nw) = (self.n, self.fd, self.nw);
+        let base = {
+            let w = words(n, fd, nw);
+            [0, w[0], w[0] + w[1]]
+        };
+        let (b1, b2, eps) = (adam.config.beta1, adam.config.beta2, adam.config.eps);
+        let mut rows: [Vec<[u32; 4]>; 3] = Default::default();
+        let mut updates = Vec::new();
+        for g in ParamGroup::ALL {
+            let (b, at, len) = placement(g, n, fd, nw);
+            let step = adam.state(g).step;
+            let lr = adam.config.lr(g, step, adam.extent);
+            if lr <= 0.0 || len == 0 {
+                continue;
+            }
+            let cols = adam.config.column_lr(g, self.appearance);
+            let stride = cols.as_ref().map_or(1, |c| c.len().max(1));
+            if stride > MAX_COLUMNS {
+                return Err(GpuError::TooLarge {
+                    what: format!("{}: {stride} learning-rate columns", g.name()),
+                    bytes: stride as u64,
+                    limit: MAX_COLUMNS as u64,
+                });
+            }
+            let k = step + 1;
+            let bc1 = 1.0 - b1.powi(k as i32);
+            let bc2_sqrt = (1.0 - b2.powi(k as i32)).sqrt();
+            let u = |x: usize| x as u32;
+            let f = |x: f64| (x as f32).to_bits();
+            let r = &mut rows[b];
+            r.push([
+                u(at),
+                u(at + len),
+                u(base[b] + at),
+                u(if cols.is_some() { stride } else { 1 }),
+            ]);
+            r.push([f(lr / bc1), f(bc2_sqrt), 0, 0]);
+            let mut mult = [1f32; MAX_COLUMNS];
+            for (m, c) in mult.iter_mut().zip(cols.iter().flatten()) {
+                *m = *c as f32;
+            }
+            for q in mult.chunks_exact(4) {
+                r.push([q[0], q[1], q[2], q[3]].map(f32::to_bits));
+            }
+            updates.push(g);
+        }
+        let w = words(n, fd, nw);
+        ctx.scoped("resident adam", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            for b in 0..3 {
+                let segs = rows[b].len() / 5;
+                if segs == 0 {
+                    continue;
+                }
+                let mut table = vec![[
+                    segs as u32,
+                    (b1 as f32).to_bits(),
+                    (b2 as f32).to_bits(),
+                    (eps as f32).to_bits(),
+                ]];
+                table.extend_from_slice(&rows[b]);
+                ctx.queue
+                    .write_buffer(&self.tables[b], 0, bytemuck::cast_slice(&table));
+                let bind = ctx.kernels.adam.bind(
+                    &ctx.device,
+                    &[
+                        &self.tables[b],
+                        &self.params[b],
+                        &self.acc,
+                        &self.m1[b],
+                        &self.m2[b],
+                    ],
+                );
+                let groups = (w[b] as u32).div_ceil(256);
+                ctx.kernels.adam.dispatch(&mut enc, &bind, ctx.grid(groups));
+            }
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        for g in updates {
+            adam.state_mut(g).step += 1;
+        }
+        self.in_step = false;
+        self.host_stale = true;
+        Ok(())
+    }
+
+    /// Copies parameters and moments to the host when they are stale (one readback);
+    /// returns the bytes read back.
+    pub fn pull(
+        &mut self,
+        ctx: &GpuContext,
+        model: &mut Gaussians,
+        adam: &mut Adam,
+    ) -> Result<u64, GpuError> {
+        if !self.host_stale {
+            return Ok(0);
+        }
+        let w = words(self.n, self.fd, self.nw);
+        let total: usize = w.iter().sum();
+        let staging = buffer(
+            ctx,
+            "resident readback",
+            3 * total,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        );
+        ctx.scoped("resident readback", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            let mut at = 0u64;
+            for set in [&self.params, &self.m1, &self.m2] {
+                for b in 0..3 {
+                    let bytes = w[b] as u64 * 4;
+                    if bytes > 0 {
+                        enc.copy_buffer_to_buffer(&set[b], 0, &staging, at, bytes);
+                    }
+                    at += bytes;
+                }
+            }
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        let raw = ctx.read_back(&staging, 3 * total as u64 * 4, "resident readback")?;
+        let all: Vec<f32> = bytemuck::pod_collect_to_vec(&raw);
+        let start = [0, w[0], w[0] + w[1]];
+        for g in ParamGroup::ALL {
+            let (b, at, len) = placement(g, self.n, self.fd, self.nw);
+            let from = |k: usize| &all[k * total + start[b] + at..][..len];
+            model.group_mut(g).copy_from_slice(from(0));
+            let st = adam.state_mut(g);
+            st.m.copy_from_slice(from(1));
+            st.v.copy_from_slice(from(2));
+        }
+        self.host_stale = false;
+        Ok(3 * total as u64 * 4)
+    }
+}
