@@ -138,7 +138,7 @@ fn psnr(e: &mut Engine<CpuBackend<f32>>, f: &FrameInput) -> f64 {
     sum / f.observations.len() as f64
 }
 
-fn joint(e: &mut Engine<CpuBackend<f32>>) -> Gaussians {
+fn joint<B: Backend<f32> + crate::train::resident::ResidentStep>(e: &mut Engine<B>) -> Gaussians {
     match e.model().unwrap() {
         Some(TrainedModel::Joint(g)) => g,
         other => panic!("expected a joint model, got {other:?}"),
@@ -1282,4 +1282,50 @@ fn training_on_the_gpu_backend_reaches_the_cpu_psnr() {
             "{appearance:?}: the CPU fit itself failed ({pc:.2} dB)"
         );
     }
+}
+
+/// The sliding window on the GPU backend's resident steps: every frame appends Gaussians
+/// (host edit → pull and release), every step prunes by temporal support (host read →
+/// pull), densification pulls and releases; the stream runs through and ends where the
+/// CPU reference does (same pool, Gaussian counts within 5 %, close loss).
+#[test]
+fn a_windowed_stream_runs_resident_on_the_gpu() {
+    let Some(ctx) = crate::gpu::shared_test_context() else {
+        return;
+    };
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.window.span = Some(0.475);
+    cfg.init.max_points = 300;
+    let mut cpu = Engine::new(cfg.clone(), CpuBackend::new()).unwrap();
+    let mut gpu = Engine::new(cfg, crate::gpu::GpuBackend::new(ctx)).unwrap();
+    let base = toy_frame(0, 0.0, Appearance::Lite);
+    let (mut lc, mut lg) = (0.0, 0.0);
+    for k in 0..30u64 {
+        let t = k as f32 * 0.05;
+        let mut f = base.clone();
+        f.id = k;
+        f.time = t;
+        f.observations.truncate(2);
+        for lp in &mut f.points {
+            for p in &mut lp.points {
+                p.time = t;
+                p.pos += DVec3::new(0.0, 0.0, 0.3 * k as f64);
+            }
+        }
+        let (ac, ag) = (cpu.add_frame(f.clone()).unwrap(), gpu.add_frame(f).unwrap());
+        assert_eq!(ac.frames_evicted, ag.frames_evicted, "frame {k}");
+        lc = cpu.step().unwrap().loss;
+        lg = gpu.step().unwrap().loss;
+        assert_eq!(cpu.frames(), gpu.frames(), "frame {k}");
+    }
+    let (nc, ng) = (cpu.num_gaussians(), gpu.num_gaussians());
+    eprintln!("window stream: CPU {nc} Gaussians, loss {lc:.4}; GPU {ng}, loss {lg:.4}");
+    assert!(
+        (nc as f64 - ng as f64).abs() <= 0.05 * nc as f64,
+        "{nc} vs {ng}"
+    );
+    assert!((lc - lg).abs() <= 0.1 * lc.abs().max(1e-3), "{lc} vs {lg}");
+    let m = joint(&mut gpu);
+    assert!(m.means.iter().all(|v| v.is_finite()));
+    m.validate().unwrap();
 }
