@@ -22,8 +22,8 @@ if [ -z "${STITCH4D_BIN:-}" ]; then
 else
   bin=$STITCH4D_BIN
 fi
-"$bin" bench --backend cpu,auto --quick --runs 5 --json > "$out/bench.json"
-"$bin" bench --backend cpu,auto --quick --runs 5 | tee "$out/bench.txt"
+"$bin" bench --backend cpu,auto --quick --runs 5 --train-batch 4 --json > "$out/bench.json"
+"$bin" bench --backend cpu,auto --quick --runs 5 --train-batch 4 | tee "$out/bench.txt"
 for b in cpu auto; do
   t0=$(date +%s)
   "$bin" train bags/intersection_s1.mcap --out "$out/train_$b" --iterations 300 \
