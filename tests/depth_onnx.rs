@@ -312,6 +312,7 @@ fn scene() -> (ImageF32, ImageF32) {
 
 fn inputs(img: &ImageF32, height: Option<f64>) -> DepthInputs {
     DepthInputs {
+        earlier: Vec::new(),
         cameras: vec![DepthCamera {
             pose: pose(),
             image: img.clone(),

@@ -60,6 +60,7 @@ pub fn run_bridge_bench(
         .map(|pose| scene.render_erp(pose, t, p.erp(), 1))
         .collect();
     let inputs = DepthInputs {
+        earlier: Vec::new(),
         cameras: poses
             .iter()
             .zip(&renders)

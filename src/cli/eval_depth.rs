@@ -14,10 +14,24 @@
 //! intersection cam 1 0.57 → 0.49) but lowered stitch4d's trajectory PSNR (mini profile,
 //! full setting: residential 20.91 → 20.63, intersection 19.74 → 19.15 dB), so it was
 //! not kept: a wrong near wall occludes more than a wrong far ground hurts.
+//!
+//! Issue 11 item 1 (2026-12-18), `--frame 0 --frame 5`, overall AbsRel before → after:
+//! `StereoParams::facade_bound` (the ground fill no farther than the vertical surface
+//! through the nearest *matched* façade pixel above, instead of a wall at the contact
+//! line) intersection_s1 0.564 → 0.279, residential_s1 0.924 → 0.692, arterial_s1
+//! 0.150 → 0.145, untuned intersection_s2 0.564 → 0.351, residential_s2 2.655 → 2.369.
+//! Stitch4d, full setting, mini profile, trajectory / seen PSNR: intersection_s1
+//! 20.67/26.35 → 20.56/26.40, residential_s1 21.30/25.96 → 21.83/26.23, arterial_s1
+//! 20.52/25.48 → 19.99/25.08 (AbsRel only 0.147 → 0.144: below-horizon filled δ<1.25
+//! falls 0.84 → 0.79; probably matched tree canopies bound the ground seen past their
+//! thin trunks),
+//! intersection_s2 18.91/25.57 → 18.96/25.58, residential_s2 25.36/29.63 → 25.33/29.74.
+//! The s1 mean falls (20.83/25.93 → 20.79/25.90), so it stays off, like the peak-ratio
+//! test and the multi-frame cost (`peak_ratio`, `history_frames`; numbers in their docs).
 
 use crate::bag::ground_truth::GroundTruthReader;
 use crate::depth::{
-    depth_errors, DepthCamera, DepthInputs, DepthProvider, MonoParams, OnnxMonoDepth,
+    depth_errors, DepthCamera, DepthInputs, DepthProvider, EarlierFrame, MonoParams, OnnxMonoDepth,
     SphericalSweepStereo,
 };
 use crate::geometry::Erp;
@@ -133,6 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let stereo = SphericalSweepStereo::default();
+    let history = stereo.params.history_frames;
     let thr = stereo.params.confidence_threshold;
     let provider: Box<dyn DepthProvider> = match &args.mono_model {
         None => Box::new(stereo.clone()),
@@ -163,6 +178,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     dynamic_mask: Some(masks[c][f].clone()),
                     height_above_ground: (scene.info.camera_height_m > 0.0)
                         .then_some(scene.info.camera_height_m),
+                })
+                .collect(),
+            // the training path's causal history: the preceding frames, newest first
+            earlier: (1..=history.min(f))
+                .map(|t| EarlierFrame {
+                    images: (0..ncam)
+                        .map(|c| scene.frames[f - t].cameras[c].rgb.clone())
+                        .collect(),
+                    dynamic_masks: (0..ncam).map(|c| Some(masks[c][f - t].clone())).collect(),
                 })
                 .collect(),
         };

@@ -79,10 +79,22 @@ pub struct DepthCamera {
     pub height_above_ground: Option<f64>,
 }
 
+/// An earlier synchronized frame set of the same cameras at the same poses (the rig is
+/// static): one image and optional dynamic mask per camera, in `DepthInputs::cameras`
+/// order. Lets a provider aggregate matching cost over time on static pixels.
+#[derive(Clone, Debug)]
+pub struct EarlierFrame {
+    pub images: Vec<ImageF32>,
+    pub dynamic_masks: Vec<Option<ImageF32>>,
+}
+
 /// The inputs of one frame set: every camera's panorama at the same time.
 #[derive(Clone, Debug)]
 pub struct DepthInputs {
     pub cameras: Vec<DepthCamera>,
+    /// Earlier frame sets of the same cameras, newest first (may be empty; providers
+    /// that do not aggregate over time ignore them).
+    pub earlier: Vec<EarlierFrame>,
 }
 
 impl DepthInputs {
@@ -106,6 +118,24 @@ impl DepthInputs {
                     return Err(DepthError::BadInput(format!(
                         "camera {i}: height above ground must be > 0, got {hg}"
                     )));
+                }
+            }
+        }
+        let ncam = self.cameras.len();
+        for (t, e) in self.earlier.iter().enumerate() {
+            if e.images.len() != ncam || e.dynamic_masks.len() != ncam {
+                return Err(DepthError::BadInput(format!(
+                    "earlier frame {t}: {} images and {} masks for {ncam} cameras",
+                    e.images.len(),
+                    e.dynamic_masks.len()
+                )));
+            }
+            for (i, img) in e.images.iter().enumerate() {
+                check_size(&format!("earlier frame {t} camera {i} image"), img, w, h, 3)?;
+            }
+            for (i, m) in e.dynamic_masks.iter().enumerate() {
+                if let Some(m) = m {
+                    check_size(&format!("earlier frame {t} camera {i} mask"), m, w, h, 1)?;
                 }
             }
         }
@@ -325,6 +355,7 @@ mod tests {
         assert!((e.abs_rel - 0.5 / 3.0).abs() < 1e-9);
         assert!((e.delta1 - 2.0 / 3.0).abs() < 1e-9);
         let inputs = DepthInputs {
+            earlier: Vec::new(),
             cameras: vec![DepthCamera {
                 pose: Pose::IDENTITY,
                 image: ImageF32::new(4, 2, 3),
@@ -347,7 +378,25 @@ mod tests {
         bad.cameras[0].dynamic_mask = None;
         bad.cameras[0].height_above_ground = Some(-1.0);
         assert!(matches!(bad.validate(), Err(DepthError::BadInput(_))));
-        assert!(DepthInputs { cameras: vec![] }.validate().is_err());
+        assert!(DepthInputs {
+            cameras: vec![],
+            earlier: vec![]
+        }
+        .validate()
+        .is_err());
+        let mut bad = inputs.clone();
+        bad.earlier.push(EarlierFrame {
+            images: vec![ImageF32::new(4, 2, 3)],
+            dynamic_masks: vec![],
+        });
+        assert!(matches!(bad.validate(), Err(DepthError::BadInput(_))));
+        bad.earlier[0]
+            .dynamic_masks
+            .push(Some(ImageF32::new(2, 2, 1)));
+        assert!(matches!(
+            bad.validate(),
+            Err(DepthError::SizeMismatch { .. })
+        ));
         let bad_params = SphericalSweepStereo::new(StereoParams {
             num_paths: 5,
             ..Default::default()

@@ -10,6 +10,9 @@
 //! 2. **Cost**: zero-mean normalised cross-correlation over a (2r+1)² window,
 //!    C = (1 − ZNCC)/2 ∈ [0, 1], computed with box sums over the warped image (longitude
 //!    wraps). Dynamic pixels (either side's mask) and textureless windows are excluded.
+//!    With `history_frames` > 0 the cost of a pixel static in the current frame is the
+//!    mean over the current and earlier frame sets (`DepthInputs::earlier`) in which the
+//!    pixel and its partner sample are static (the cameras do not move).
 //! 3. **Ground prior** (camera height h known): below the horizon, the plane range
 //!    g = h/(−d_z) is an upper bound of the true range (nothing lies under the ground), so
 //!    hypotheses beyond g(1 + 5 %) pay `beyond_ground_penalty`, and all pay a small
@@ -19,15 +22,19 @@
 //!    minᵢ L_r(p−r,i) + P2) − minᵢ L_r(p−r,i), summed over 4 or 8 scanline directions;
 //!    horizontal and diagonal paths wrap around in longitude.
 //! 5. **WTA** with parabolic sub-hypothesis refinement (interpolated in inverse range).
-//! 6. **Confidence** = uniqueness (gap to the best cost more than one step away) × parallax
+//! 6. **Confidence** = uniqueness (gap to the best cost more than one step away; with
+//!    `peak_ratio` > 0 also the peak-ratio test against the best distinct minimum of any
+//!    family, Hirschmüller 2008 / OpenCV StereoSGBM's uniquenessRatio) × parallax
 //!    (B-pixel motion per hypothesis step, so pixels near the baseline's epipoles where
 //!    range is unobservable are rejected) × texture × not dynamic × left-right
 //!    consistency (A's point, re-projected into B, must agree with B's own estimate
 //!    within `lr_tolerance`).
 //! 7. **Fill** (where confidence < `confidence_threshold`): below the horizon the ground
-//!    range; above it, "sky" (textureless pixels connected to the zenith row through
-//!    textureless pixels) gets `far_range`, everything else the horizontal distance of the
-//!    nearest confident pixel in its column (façades are vertical). Dynamic pixels
+//!    range (with `facade_bound`, no farther than the vertical surface through the nearest
+//!    confident non-ground pixel above in the column); above it, "sky" (textureless
+//!    pixels connected to the zenith row through textureless pixels) gets `far_range`,
+//!    everything else the horizontal distance of the nearest confident pixel in its
+//!    column (façades are vertical). Dynamic pixels
 //!    (excluded from matching) get the horizontal distance of the ground just below
 //!    their blob's bottom in that column, i.e. objects stand upright on the road.
 //!
@@ -84,6 +91,40 @@ pub struct StereoParams {
     pub sky_texture_std: f32,
     /// Uniqueness margin: per-path cost gap that counts as fully unique.
     pub uniqueness_margin: f32,
+    /// Peak-ratio test on the aggregated cost (0 disables): a pixel whose best cost S₁ is
+    /// not below (1 − `peak_ratio`) × the best *distinct* minimum S₂ (a local minimum of any
+    /// sweep family whose inverse range is more than 1.5 sphere steps away) is ambiguous
+    /// and loses its confidence, as `uniquenessRatio` in OpenCV's StereoSGBM after
+    /// Hirschmüller 2008. Repeating window grids give two near-equal minima one period
+    /// apart; the gap term above does not see them when both are deep.
+    /// Off: on the bundled scenes the façade false matches are not ambiguous in the
+    /// aggregated cost (SGM locks whole façades onto one wrong range), so 0.1 rejects
+    /// mostly good ground matches (eval-depth frames 0 + 5, overall AbsRel s1:
+    /// intersection 0.564 → 0.566, residential 0.924 → 0.852, arterial 0.150 → 0.156;
+    /// above-horizon matched residential 0.659 → 0.608; 0.05 alike).
+    pub peak_ratio: f32,
+    /// At most this many earlier frame sets (`DepthInputs::earlier`) are matched too and
+    /// their costs averaged with the current one on pixels static in both frames (the rig
+    /// does not move, so a static pixel's cost curve is the same surface's; a partner
+    /// pixel hidden by a passing agent now may be visible then). Pixels dynamic in the
+    /// current frame keep its cost alone. 0 = the current frame only.
+    /// Off: 2 frames barely move depth on the bundled scenes (their static pixels look
+    /// the same in every frame; overall AbsRel intersection_s1 0.279 → 0.272, residential
+    /// unchanged, with `facade_bound`) for +50–80 % depth time, and the reconstruction
+    /// moved both ways (stitch4d, full, mini: trajectory / seen PSNR vs `facade_bound`
+    /// alone: intersection_s1 20.56/26.40 → 20.99/26.97, residential_s1 21.83/26.23 →
+    /// 21.75/25.98, intersection_s2 18.96/25.58 → 18.94/25.24, residential_s2
+    /// 25.33/29.74 → 25.35/29.29).
+    pub history_frames: usize,
+    /// Fill below the horizon with min(ground, vertical surface through the nearest
+    /// confident non-ground pixel above in the column): ground farther than a matched
+    /// façade cannot be seen through it, so unmatched lower façade pixels stop turning
+    /// into far ground. Below-horizon filled AbsRel 0.842 → 0.191 (intersection_s1),
+    /// 1.484 → 0.716 (residential_s1), 0.862 → 0.247 (intersection_s2), but off: it
+    /// costs arterial_s1 0.5 dB (probably matched tree canopies bounding the ground seen
+    /// past their trunks);
+    /// PSNR in `cli::eval_depth`'s module docs.
+    pub facade_bound: bool,
     /// Pixels below this confidence are filled from the priors.
     pub confidence_threshold: f32,
     /// Range written for textureless pixels above the horizon (mostly sky).
@@ -111,6 +152,9 @@ impl Default for StereoParams {
             sky_texture_std: 0.03,
             outlier_ratio: 0.15,
             uniqueness_margin: 0.05,
+            peak_ratio: 0.0,
+            history_frames: 0,
+            facade_bound: false,
             confidence_threshold: 0.3,
             far_range: 200.0,
         }
@@ -128,12 +172,20 @@ pub struct SphericalSweepStereo {
     pub params: StereoParams,
 }
 
+/// One frame of a camera at working resolution.
+struct WorkFrame {
+    gray: Vec<f32>,
+    dynamic: Vec<bool>,
+}
+
 /// One camera at working resolution.
 struct WorkCam {
     centre: DVec3,
     rot: glam::DQuat,
     gray: Vec<f32>,
     dynamic: Vec<bool>,
+    /// Earlier frames (newest first) for temporal cost aggregation.
+    earlier: Vec<WorkFrame>,
     /// World-frame unit directions per pixel.
     dirs: Vec<DVec3>,
     height: Option<f64>,
@@ -347,9 +399,11 @@ impl SphericalSweepStereo {
                 p.ground_weight,
                 p.beyond_ground_penalty,
                 p.uniqueness_margin,
+                p.peak_ratio,
             ]
             .iter()
             .all(|v| v.is_finite() && *v >= 0.0)
+            && p.peak_ratio < 1.0
             && p.uniqueness_margin > 0.0;
         if ok {
             Ok(())
@@ -435,6 +489,11 @@ impl SphericalSweepStereo {
         let mut best_s = vec![f32::INFINITY; n];
         let mut range = vec![p.far_range; n];
         let mut uniq = vec![0.0f32; n];
+        // Lowest local minima of every family's aggregated curve, as (cost, inverse range),
+        // for the peak-ratio test across families.
+        let mut minima: Vec<Vec<(f32, f32)>> = vec![Vec::new(); n];
+        // Inverse range of the winner's (unrefined) hypothesis.
+        let mut best_inv = vec![0.0f32; n];
         for fam in &families {
             let ranges_of = |i: usize, k: f64| -> Option<f64> { fam.range(self, a.dirs[i], k) };
             let mut cost = vec![0.0f32; n * d];
@@ -444,7 +503,7 @@ impl SphericalSweepStereo {
             for b in nbrs {
                 let slices: Vec<Vec<f32>> = (0..d)
                     .into_par_iter()
-                    .map(|k| self.zncc_slice(a, b, &a2, erp, |i| ranges_of(i, k as f64)))
+                    .map(|k| self.temporal_slice(a, b, erp, |i| ranges_of(i, k as f64)))
                     .collect();
                 let inv = 1.0 / nbrs.len() as f32;
                 cost.par_chunks_mut(d).enumerate().for_each(|(i, c)| {
@@ -473,6 +532,9 @@ impl SphericalSweepStereo {
             let npaths = p.num_paths as f32;
             for i in 0..n {
                 let s = &agg[i * d..(i + 1) * d];
+                if p.peak_ratio > 0.0 {
+                    push_local_minima(s, |k| ranges_of(i, k as f64), &mut minima[i]);
+                }
                 let (mut kb, mut sb) = (0usize, f32::INFINITY);
                 for (k, &v) in s.iter().enumerate() {
                     if v < sb {
@@ -503,8 +565,19 @@ impl SphericalSweepStereo {
                 let rr = ranges_of(i, kf).or_else(|| ranges_of(i, kb as f64));
                 if let Some(rr) = rr {
                     best_s[i] = sb;
+                    best_inv[i] = ranges_of(i, kb as f64).map_or(0.0, |r| (1.0 / r) as f32);
                     range[i] = rr as f32;
                     uniq[i] = ((second - sb) / (npaths * p.uniqueness_margin)).clamp(0.0, 1.0);
+                }
+            }
+        }
+        if p.peak_ratio > 0.0 {
+            let sep = 1.5 * (1.0 / p.min_range - 1.0 / p.max_range) / (d - 1) as f64;
+            for i in 0..n {
+                if best_s[i].is_finite()
+                    && !passes_peak_ratio(best_s[i], best_inv[i], &minima[i], sep, p.peak_ratio)
+                {
+                    uniq[i] = 0.0;
                 }
             }
         }
@@ -527,16 +600,84 @@ impl SphericalSweepStereo {
         }
     }
 
-    /// ZNCC cost slice of A against B warped with the per-pixel range `range_of(i)`
-    /// (`None` = hypothesis not defined at that pixel → neutral cost 0.5).
-    fn zncc_slice(
+    /// Cost slice of A against B for one hypothesis: the ZNCC cost of the current frame,
+    /// averaged on pixels static in the current frame with that of each earlier frame
+    /// (up to `history_frames`) where that frame's cost is defined; neutral 0.5 where no
+    /// frame defines it.
+    fn temporal_slice(
         &self,
         a: &WorkCam,
         b: &WorkCam,
-        a2: &[f32],
+        erp: Erp,
+        range_of: impl Fn(usize) -> Option<f64> + Copy,
+    ) -> Vec<f32> {
+        let mut sum = self.zncc_slice(
+            a,
+            (&a.gray, &a.dynamic),
+            b,
+            (&b.gray, &b.dynamic),
+            erp,
+            range_of,
+        );
+        let nt = self
+            .params
+            .history_frames
+            .min(a.earlier.len())
+            .min(b.earlier.len());
+        if nt > 0 {
+            let mut count: Vec<f32> = sum
+                .iter()
+                .map(|c| f32::from(u8::from(c.is_finite())))
+                .collect();
+            for v in &mut sum {
+                if !v.is_finite() {
+                    *v = 0.0;
+                }
+            }
+            for t in 0..nt {
+                let (fa, fb) = (&a.earlier[t], &b.earlier[t]);
+                let s = self.zncc_slice(
+                    a,
+                    (&fa.gray, &fa.dynamic),
+                    b,
+                    (&fb.gray, &fb.dynamic),
+                    erp,
+                    range_of,
+                );
+                for (i, c) in s.iter().enumerate() {
+                    if c.is_finite() && !a.dynamic[i] {
+                        sum[i] += c;
+                        count[i] += 1.0;
+                    }
+                }
+            }
+            for (v, c) in sum.iter_mut().zip(&count) {
+                *v = if *c > 0.0 { *v / c } else { f32::NAN };
+            }
+        }
+        for v in &mut sum {
+            if !v.is_finite() {
+                *v = 0.5;
+            }
+        }
+        sum
+    }
+
+    /// ZNCC cost slice of A's frame `fa` (grey, dynamic mask) against B's frame `fb`
+    /// warped with the per-pixel range `range_of(i)`; NaN where the hypothesis is not
+    /// defined, a pixel is dynamic, or a window lacks valid samples or texture.
+    fn zncc_slice(
+        &self,
+        a: &WorkCam,
+        fa: (&[f32], &[bool]),
+        b: &WorkCam,
+        fb: (&[f32], &[bool]),
         erp: Erp,
         range_of: impl Fn(usize) -> Option<f64>,
     ) -> Vec<f32> {
+        let (a_gray, a_dyn) = fa;
+        let (b_gray, b_dyn) = fb;
+        let a2: Vec<f32> = a_gray.iter().map(|v| v * v).collect();
         let p = &self.params;
         let (w, h) = (erp.width, erp.height);
         let n = w * h;
@@ -552,17 +693,17 @@ impl SphericalSweepStereo {
             let q = erp.project(x);
             let (qu, qv) = (q.x.floor() as i64, q.y.floor() as i64);
             let qi = qv.clamp(0, h as i64 - 1) as usize * w + qu.rem_euclid(w as i64) as usize;
-            if a.dynamic[i] || b.dynamic[qi] {
+            if a_dyn[i] || b_dyn[qi] {
                 continue;
             }
-            bilinear_gray(&b.gray, w, h, q.x, q.y, &mut px);
+            bilinear_gray(b_gray, w, h, q.x, q.y, &mut px);
             bv[i] = px[0];
             valid[i] = 1.0;
         }
-        let ma: Vec<f32> = valid.iter().zip(&a.gray).map(|(m, g)| m * g).collect();
-        let ma2: Vec<f32> = valid.iter().zip(a2).map(|(m, g)| m * g).collect();
+        let ma: Vec<f32> = valid.iter().zip(a_gray).map(|(m, g)| m * g).collect();
+        let ma2: Vec<f32> = valid.iter().zip(&a2).map(|(m, g)| m * g).collect();
         let mb2: Vec<f32> = bv.iter().map(|v| v * v).collect();
-        let mab: Vec<f32> = bv.iter().zip(&a.gray).map(|(b, a)| a * b).collect();
+        let mab: Vec<f32> = bv.iter().zip(a_gray).map(|(b, a)| a * b).collect();
         let (s_m, s_a, s_aa) = (
             box_sum(&valid, w, h, r),
             box_sum(&ma, w, h, r),
@@ -578,12 +719,12 @@ impl SphericalSweepStereo {
             .map(|i| {
                 let m = s_m[i];
                 if m < 0.5 * win || valid[i] == 0.0 {
-                    return 0.5;
+                    return f32::NAN;
                 }
                 let va = s_aa[i] / m - (s_a[i] / m).powi(2);
                 let vb = s_bb[i] / m - (s_b[i] / m).powi(2);
                 if va < min_var || vb < min_var {
-                    return 0.5;
+                    return f32::NAN;
                 }
                 let cov = s_ab[i] / m - s_a[i] * s_b[i] / (m * m);
                 let z = (cov / (va * vb).sqrt()).clamp(-1.0, 1.0);
@@ -591,6 +732,55 @@ impl SphericalSweepStereo {
             })
             .collect()
     }
+}
+
+/// How many of the lowest local minima of one family's cost curve a pixel keeps.
+const MINIMA_PER_FAMILY: usize = 3;
+
+/// Appends the `MINIMA_PER_FAMILY` lowest local minima of the aggregated curve `s`
+/// (plateaus count once, at their first index) as (cost, inverse range); hypotheses
+/// without a range are skipped.
+fn push_local_minima(
+    s: &[f32],
+    range_of: impl Fn(usize) -> Option<f64>,
+    out: &mut Vec<(f32, f32)>,
+) {
+    let d = s.len();
+    let mut found: Vec<(f32, usize)> = Vec::with_capacity(8);
+    for k in 0..d {
+        let left_ok = k == 0 || s[k] < s[k - 1];
+        let right_ok = k + 1 == d || s[k] <= s[k + 1];
+        if left_ok && right_ok && s[k].is_finite() {
+            found.push((s[k], k));
+        }
+    }
+    found.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for &(c, k) in found.iter().take(MINIMA_PER_FAMILY) {
+        if let Some(r) = range_of(k) {
+            if r > 0.0 {
+                out.push((c, (1.0 / r) as f32));
+            }
+        }
+    }
+}
+
+/// Peak-ratio test (`StereoParams::peak_ratio`): true when the best cost `best` at inverse
+/// range `best_inv` is below (1 − `ratio`) × every local minimum in `minima` whose inverse
+/// range differs by more than `sep` (a distinct surface, not the same valley).
+fn passes_peak_ratio(
+    best: f32,
+    best_inv: f32,
+    minima: &[(f32, f32)],
+    sep: f64,
+    ratio: f32,
+) -> bool {
+    let inv = best_inv as f64;
+    let second = minima
+        .iter()
+        .filter(|(_, iv)| (*iv as f64 - inv).abs() > sep)
+        .map(|(c, _)| *c)
+        .fold(f32::INFINITY, f32::min);
+    !second.is_finite() || best <= (1.0 - ratio) * second
 }
 
 /// A family of sweep surfaces: concentric spheres (range = s) or parallel planes
@@ -660,36 +850,18 @@ impl DepthProvider for SphericalSweepStereo {
             .max(2.0) as usize;
         let erp = Erp::new(ww, wh);
         let n = ww * wh;
+        let nt = p.history_frames.min(inputs.earlier.len());
         let cams: Vec<WorkCam> = inputs
             .cameras
             .iter()
-            .map(|c| {
-                let small = resize(&c.image, ww, wh);
-                let gray = (0..n)
-                    .map(|i| {
-                        0.299 * small.data[3 * i]
-                            + 0.587 * small.data[3 * i + 1]
-                            + 0.114 * small.data[3 * i + 2]
-                    })
+            .enumerate()
+            .map(|(ci, c)| {
+                let WorkFrame { gray, dynamic } =
+                    work_frame(&c.image, c.dynamic_mask.as_ref(), ww, wh);
+                let earlier = inputs.earlier[..nt]
+                    .iter()
+                    .map(|e| work_frame(&e.images[ci], e.dynamic_masks[ci].as_ref(), ww, wh))
                     .collect();
-                let dynamic = match &c.dynamic_mask {
-                    Some(m) => {
-                        // Any dynamic sample inside the working pixel marks it dynamic.
-                        let mut out = vec![false; n];
-                        let (sx, sy) = (m.width as f64 / ww as f64, m.height as f64 / wh as f64);
-                        for y in 0..m.height {
-                            for x in 0..m.width {
-                                if m.get(x, y, 0) > 0.5 {
-                                    let xs = ((x as f64 / sx) as usize).min(ww - 1);
-                                    let ys = ((y as f64 / sy) as usize).min(wh - 1);
-                                    out[ys * ww + xs] = true;
-                                }
-                            }
-                        }
-                        out
-                    }
-                    None => vec![false; n],
-                };
                 let dirs = (0..n)
                     .map(|i| c.pose.transform_vector(erp.pixel_dir(i % ww, i / ww)))
                     .collect();
@@ -698,6 +870,7 @@ impl DepthProvider for SphericalSweepStereo {
                     rot: c.pose.rotation,
                     gray,
                     dynamic,
+                    earlier,
                     dirs,
                     height: c.height_above_ground,
                 }
@@ -891,15 +1064,21 @@ impl SphericalSweepStereo {
                         }
                     }
                 }
+                let cos_el = (1.0 - dz * dz).max(0.0).sqrt();
                 if let Some(g) = cam
                     .height
                     .and_then(|hg| super::ground_range(hg, 0.0, dz, 1e-3))
                 {
-                    range[i] = (g as f32).min(p.far_range);
+                    let mut r = g;
+                    if p.facade_bound && cos_el > 0.05 {
+                        if let Some(wall) = self.facade_above(cam, &raw.range, &ok, u, v, erp) {
+                            r = r.min((wall / cos_el).max(p.min_range));
+                        }
+                    }
+                    range[i] = (r as f32).min(p.far_range);
                     out_conf[i] = FILL_CONFIDENCE_GROUND;
                     continue;
                 }
-                let cos_el = (1.0 - dz * dz).max(0.0).sqrt();
                 let propagated = if !sky[i] && cos_el > 0.05 {
                     // nearest confident pixel in the column, downward first
                     (v + 1..h)
@@ -930,6 +1109,64 @@ impl SphericalSweepStereo {
     }
 }
 
+/// Grey image and dynamic flags of one panorama at working resolution (`ww`×`wh`).
+fn work_frame(image: &ImageF32, mask: Option<&ImageF32>, ww: usize, wh: usize) -> WorkFrame {
+    let n = ww * wh;
+    let small = resize(image, ww, wh);
+    let gray = (0..n)
+        .map(|i| {
+            0.299 * small.data[3 * i]
+                + 0.587 * small.data[3 * i + 1]
+                + 0.114 * small.data[3 * i + 2]
+        })
+        .collect();
+    let dynamic = match mask {
+        Some(m) => {
+            // Any dynamic sample inside the working pixel marks it dynamic.
+            let mut out = vec![false; n];
+            let (sx, sy) = (m.width as f64 / ww as f64, m.height as f64 / wh as f64);
+            for y in 0..m.height {
+                for x in 0..m.width {
+                    if m.get(x, y, 0) > 0.5 {
+                        let xs = ((x as f64 / sx) as usize).min(ww - 1);
+                        let ys = ((y as f64 / sy) as usize).min(wh - 1);
+                        out[ys * ww + xs] = true;
+                    }
+                }
+            }
+            out
+        }
+        None => vec![false; n],
+    };
+    WorkFrame { gray, dynamic }
+}
+
+impl SphericalSweepStereo {
+    /// Horizontal distance of the nearest confident pixel above (u, v) in its column if
+    /// it is not ground (above the horizon, or nearer than the ground plane by > 10 %).
+    fn facade_above(
+        &self,
+        cam: &WorkCam,
+        range: &[f32],
+        ok: &[bool],
+        u: usize,
+        v: usize,
+        erp: Erp,
+    ) -> Option<f64> {
+        let w = erp.width;
+        let j = (0..v).rev().map(|vv| vv * w + u).find(|&j| ok[j])?;
+        let dz = cam.dirs[j].z;
+        let g = cam
+            .height
+            .and_then(|hg| super::ground_range(hg, 0.0, dz, 1e-3));
+        let r = range[j] as f64;
+        if g.is_some_and(|g| r > 0.9 * g) {
+            return None;
+        }
+        Some(r * (1.0 - dz * dz).max(0.0).sqrt())
+    }
+}
+
 fn upsample(img: &ImageF32, full: Erp, nearest: bool) -> ImageF32 {
     let mut out = ImageF32::new(full.width, full.height, 1);
     let (sx, sy) = (
@@ -953,7 +1190,7 @@ fn upsample(img: &ImageF32, full: Erp, nearest: bool) -> ImageF32 {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{depth_errors, ground_prior_map, DepthCamera};
+    use super::super::{depth_errors, ground_prior_map, DepthCamera, EarlierFrame};
     use super::*;
     use crate::geometry::Pose;
     use crate::ingest::test_scene::TestScene;
@@ -991,6 +1228,7 @@ mod tests {
             .map(|p| scene.render_erp(p, 0.0, erp, 2))
             .collect();
         let inputs = DepthInputs {
+            earlier: Vec::new(),
             cameras: poses
                 .iter()
                 .zip(&renders)
@@ -1078,5 +1316,297 @@ mod tests {
             "stereo must beat the bare ground prior below the horizon"
         );
         assert!(e0.abs_rel < 0.7 * eg.abs_rel, "and overall");
+    }
+
+    #[test]
+    fn peak_ratio_needs_a_distinct_second_minimum() {
+        // Two equally deep valleys 20 hypotheses apart (a repeating pattern): ambiguous.
+        let d = 48;
+        let range_of = |k: usize| Some(1.0 / (1.0 - k as f64 * 0.99 / 47.0));
+        let mut twin = vec![4.0f32; d];
+        twin[10] = 1.0;
+        twin[9] = 1.5;
+        twin[30] = 1.02;
+        let mut m = Vec::new();
+        push_local_minima(&twin, range_of, &mut m);
+        let sep = 1.5 * 0.99 / 47.0;
+        let inv = |k: usize| (1.0 / range_of(k).unwrap_or(1.0)) as f32;
+        assert!(!passes_peak_ratio(1.0, inv(10), &m, sep, 0.1));
+        // One valley, its shoulder and a shallow far dip: unique.
+        let mut single = vec![4.0f32; d];
+        single[10] = 1.0;
+        single[11] = 1.05; // same valley (no local minimum)
+        single[12] = 1.6;
+        single[30] = 3.0;
+        let mut m = Vec::new();
+        push_local_minima(&single, range_of, &mut m);
+        assert!(passes_peak_ratio(1.0, inv(10), &m, sep, 0.1));
+        // A minimum of another family at the same surface is not a competitor.
+        m.push((1.01, inv(10) + 0.5 * sep as f32));
+        assert!(passes_peak_ratio(1.0, inv(10), &m, sep, 0.1));
+        m.push((1.05, inv(30)));
+        assert!(!passes_peak_ratio(1.0, inv(10), &m, sep, 0.1));
+        assert!(passes_peak_ratio(1.0, inv(10), &m, sep, 0.04));
+    }
+
+    /// Ground (textured noise) plus two long walls at y = ±8 whose albedo is `wall(x, z)`;
+    /// returns (rgb, range, wall-hit mask).
+    fn render_walls(
+        pose: &Pose,
+        erp: Erp,
+        wall: &dyn Fn(f64, f64) -> f32,
+    ) -> (ImageF32, ImageF32, Vec<bool>) {
+        use crate::ingest::test_scene::{sky, texture};
+        let mut rgb = ImageF32::new(erp.width, erp.height, 3);
+        let mut range = ImageF32::new(erp.width, erp.height, 1);
+        let mut is_wall = vec![false; erp.width * erp.height];
+        let o = pose.translation;
+        let hit = |d: DVec3| -> Option<(f64, [f32; 3], bool)> {
+            let mut best: Option<(f64, [f32; 3], bool)> = None;
+            if d.z < -1e-9 {
+                let t = -o.z / d.z;
+                best = Some((t, texture(o + d * t, 5), false));
+            }
+            if d.y.abs() > 1e-9 {
+                let t = (8.0 * d.y.signum() - o.y) / d.y;
+                let p = o + d * t;
+                if t > 0.0 && p.z >= 0.0 && p.z <= 12.0 && best.is_none_or(|b| t < b.0) {
+                    let g = wall(p.x, p.z);
+                    best = Some((t, [g, 0.9 * g, 0.8 * g], d.y > 0.0));
+                }
+            }
+            best
+        };
+        let ss = 3;
+        for v in 0..erp.height {
+            for u in 0..erp.width {
+                let mut acc = [0.0f32; 3];
+                for sy in 0..ss {
+                    for sx in 0..ss {
+                        let x = u as f64 + (sx as f64 + 0.5) / ss as f64;
+                        let y = v as f64 + (sy as f64 + 0.5) / ss as f64;
+                        let d = pose.transform_vector(erp.dir_at(x, y));
+                        let c = hit(d).map_or(sky(d), |h| h.1);
+                        for k in 0..3 {
+                            acc[k] += c[k] / (ss * ss) as f32;
+                        }
+                    }
+                }
+                for (k, a) in acc.iter().enumerate() {
+                    rgb.set(u, v, k, *a);
+                }
+                let d = pose.transform_vector(erp.pixel_dir(u, v));
+                let h = hit(d);
+                range.set(u, v, 0, h.map_or(f32::INFINITY, |h| h.0 as f32));
+                is_wall[v * erp.width + u] = h.is_some_and(|h| h.2);
+            }
+        }
+        (rgb, range, is_wall)
+    }
+
+    /// Confident wall pixels of camera 0: (count, count with relative error > 25 %).
+    fn confident_wall_matches(wall: &dyn Fn(f64, f64) -> f32, peak_ratio: f32) -> (usize, usize) {
+        let erp = Erp::new(256, 128);
+        let poses = [
+            Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X),
+            Pose::look_along(DVec3::new(10.0, 0.0, 2.0), DVec3::X),
+        ];
+        let renders: Vec<_> = poses.iter().map(|p| render_walls(p, erp, wall)).collect();
+        let inputs = DepthInputs {
+            cameras: poses
+                .iter()
+                .zip(&renders)
+                .map(|(p, r)| DepthCamera {
+                    pose: *p,
+                    image: r.0.clone(),
+                    dynamic_mask: None,
+                    height_above_ground: Some(2.0),
+                })
+                .collect(),
+            earlier: Vec::new(),
+        };
+        let st = SphericalSweepStereo::new(StereoParams {
+            peak_ratio,
+            ..Default::default()
+        });
+        let est = st.estimate_with_confidence(&inputs).unwrap();
+        let (mut n, mut bad) = (0, 0);
+        for i in 0..erp.width * erp.height {
+            if renders[0].2[i] && est[0].confidence.data[i] >= st.params.confidence_threshold {
+                let (p, g) = (est[0].range.data[i], renders[0].1.data[i]);
+                n += 1;
+                bad += usize::from((p - g).abs() / g > 0.25);
+            }
+        }
+        (n, bad)
+    }
+
+    /// The failure of issue 11 item 1 in miniature, and why `peak_ratio` stays off: on a
+    /// window grid repeating along the baseline SGM settles whole façades on one wrong
+    /// period, so the aggregated cost shows no second minimum to test. Measured (256×128):
+    /// grid 1385 confident wall pixels, 1117 wrong (> 25 %), with peak_ratio 0.1 1349 /
+    /// 1102; value-noise wall 1524 / 32 → 1446 / 22.
+    #[test]
+    fn window_grid_fools_sgm_and_peak_ratio_keeps_unique_texture() {
+        // Window grid: 2 m period along the street (the baseline), 3 m floors.
+        let grid = |x: f64, z: f64| {
+            let (fx, fz) = (x / 2.0 - (x / 2.0).floor(), z / 3.0 - (z / 3.0).floor());
+            if (0.25..0.75).contains(&fx) && (0.3..0.8).contains(&fz) {
+                0.15
+            } else {
+                0.7
+            }
+        };
+        let noise =
+            |x: f64, z: f64| crate::ingest::test_scene::texture(DVec3::new(x, 8.0, z), 11)[0];
+        let ratio = 0.1;
+        let (g_off, g_bad_off) = confident_wall_matches(&grid, 0.0);
+        let (g_on, g_bad_on) = confident_wall_matches(&grid, ratio);
+        let (u_off, u_bad_off) = confident_wall_matches(&noise, 0.0);
+        let (u_on, u_bad_on) = confident_wall_matches(&noise, ratio);
+        eprintln!(
+            "grid: off {g_off} confident ({g_bad_off} wrong), on {g_on} ({g_bad_on}); \
+             noise: off {u_off} ({u_bad_off}), on {u_on} ({u_bad_on})"
+        );
+        assert!(
+            2 * g_bad_off > g_off,
+            "the grid fools the matcher: {g_bad_off} of {g_off}"
+        );
+        assert!(
+            10 * u_bad_off < u_off,
+            "unique texture matches: {u_bad_off} of {u_off}"
+        );
+        assert!(
+            g_bad_on <= g_bad_off && g_on <= g_off,
+            "the test only removes matches"
+        );
+        assert!(
+            10 * u_on > 8 * u_off,
+            "unique texture kept: {u_on} of {u_off}"
+        );
+        assert!(u_bad_on <= u_bad_off);
+    }
+
+    /// Street with a moving car, two cameras, frames at `times` (first = current): inputs
+    /// with the earlier frames as history, and the current renders.
+    fn car_street_inputs(
+        times: &[f64],
+    ) -> (DepthInputs, Vec<crate::ingest::test_scene::TestRender>) {
+        let scene = TestScene::street(true);
+        let erp = Erp::new(256, 128);
+        let poses = [
+            Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::X),
+            Pose::look_along(DVec3::new(10.0, 0.0, 2.0), DVec3::X),
+        ];
+        let frames: Vec<Vec<_>> = times
+            .iter()
+            .map(|&t| {
+                poses
+                    .iter()
+                    .map(|p| scene.render_erp(p, t, erp, 2))
+                    .collect()
+            })
+            .collect();
+        let mut it = frames.into_iter();
+        let current = it.next().unwrap_or_default();
+        let earlier = it
+            .map(
+                |f: Vec<crate::ingest::test_scene::TestRender>| EarlierFrame {
+                    images: f.iter().map(|r| r.rgb.clone()).collect(),
+                    dynamic_masks: f.iter().map(|r| Some(r.mask.clone())).collect(),
+                },
+            )
+            .collect();
+        let inputs = DepthInputs {
+            cameras: poses
+                .iter()
+                .zip(&current)
+                .map(|(p, r)| DepthCamera {
+                    pose: *p,
+                    image: r.rgb.clone(),
+                    dynamic_mask: Some(r.mask.clone()),
+                    height_above_ground: Some(2.0),
+                })
+                .collect(),
+            earlier,
+        };
+        (inputs, current)
+    }
+
+    #[test]
+    fn history_frames_aggregate_static_pixels_only() {
+        let (inputs, renders) = car_street_inputs(&[0.3, 0.2, 0.1]);
+        let plain = SphericalSweepStereo::default();
+        let hist = SphericalSweepStereo::new(StereoParams {
+            history_frames: 2,
+            ..Default::default()
+        });
+        let e0 = plain.estimate_with_confidence(&inputs).unwrap();
+        let e1 = hist.estimate_with_confidence(&inputs).unwrap();
+        // An earlier frame that is all dynamic contributes nothing: bit-identical.
+        let mut masked = inputs.clone();
+        for e in &mut masked.earlier {
+            for (img, m) in e.images.iter_mut().zip(&mut e.dynamic_masks) {
+                img.data.iter_mut().for_each(|v| *v = 1.0 - *v);
+                *m = Some(ImageF32 {
+                    width: img.width,
+                    height: img.height,
+                    channels: 1,
+                    data: vec![1.0; img.width * img.height],
+                });
+            }
+        }
+        let e2 = hist.estimate_with_confidence(&masked).unwrap();
+        assert_eq!(e2[0].range.data, e0[0].range.data);
+        // A static earlier frame whose image is wrong (inverted) does change the result:
+        // its costs are used.
+        let mut wrong = masked.clone();
+        for e in &mut wrong.earlier {
+            e.dynamic_masks.iter_mut().for_each(|m| *m = None);
+        }
+        let e3 = hist.estimate_with_confidence(&wrong).unwrap();
+        assert_ne!(e3[0].range.data, e0[0].range.data);
+        let thr = plain.params.confidence_threshold;
+        let region = |f: &dyn Fn(usize) -> bool| ImageF32 {
+            width: 256,
+            height: 128,
+            channels: 1,
+            data: (0..256 * 128).map(|i| f32::from(u8::from(f(i)))).collect(),
+        };
+        let gt = &renders[0].range;
+        let car_now = region(&|i| renders[0].mask.data[i] > 0.5);
+        let static_confident =
+            region(&|i| renders[0].mask.data[i] < 0.5 && e0[0].confidence.data[i] >= thr);
+        let s0 = depth_errors(&e0[0].range, gt, Some(&static_confident), 150.0).unwrap();
+        let s1 = depth_errors(&e1[0].range, gt, Some(&static_confident), 150.0).unwrap();
+        let c0 = depth_errors(&e0[0].range, gt, Some(&car_now), 150.0).unwrap();
+        let c1 = depth_errors(&e1[0].range, gt, Some(&car_now), 150.0).unwrap();
+        // Background revealed since the earlier frames: their car must not leak in.
+        let was_car = region(&|i| {
+            renders[0].mask.data[i] < 0.5
+                && inputs
+                    .earlier
+                    .iter()
+                    .any(|e| e.dynamic_masks[0].as_ref().is_some_and(|m| m.data[i] > 0.5))
+        });
+        let r0 = depth_errors(&e0[0].range, gt, Some(&was_car), 150.0).unwrap();
+        let r1 = depth_errors(&e1[0].range, gt, Some(&was_car), 150.0).unwrap();
+        assert!(
+            r1.abs_rel <= r0.abs_rel + 0.02,
+            "revealed background: {r0:?} → {r1:?}"
+        );
+        let n = |e: &[DepthMap]| e[0].confidence.data.iter().filter(|c| **c >= thr).count();
+        eprintln!(
+            "static confident AbsRel {:.4} → {:.4}; car AbsRel {:.4} → {:.4}; \
+             confident {} → {}",
+            s0.abs_rel,
+            s1.abs_rel,
+            c0.abs_rel,
+            c1.abs_rel,
+            n(&e0),
+            n(&e1)
+        );
+        assert!(s1.abs_rel <= s0.abs_rel + 0.005, "static depth kept");
+        assert!(c1.abs_rel <= c0.abs_rel + 0.02, "the car is not smeared");
     }
 }

@@ -597,6 +597,7 @@ fn stereo_ranges(
             continue;
         }
         let inputs = DepthInputs {
+            earlier: Vec::new(),
             cameras: set
                 .cameras
                 .iter()

@@ -16,7 +16,8 @@ use crate::bridge::{
     DepthWarpSynthesizer, ViewSynthesizer,
 };
 use crate::depth::{
-    DepthCamera, DepthInputs, DepthMap, DepthProvider, OnnxMonoDepth, SphericalSweepStereo,
+    DepthCamera, DepthInputs, DepthMap, DepthProvider, EarlierFrame, OnnxMonoDepth,
+    SphericalSweepStereo,
 };
 use crate::geometry::{
     erp_to_pinhole, view_set, Erp, PinholeCamera, Pose, ViewKind, ViewSetParams, ViewSpec,
@@ -109,6 +110,11 @@ pub trait FrameDepth: Send + Sync {
     fn name(&self) -> String;
     fn depth(&self, frame_index: usize, inputs: &DepthInputs)
         -> Result<Vec<DepthMap>, MethodError>;
+    /// How many earlier frame sets `depth` can use (`DepthInputs::earlier`); callers keep
+    /// at most this many.
+    fn history_frames(&self) -> usize {
+        0
+    }
 }
 
 /// The default: `depth::SphericalSweepStereo` across locations.
@@ -125,6 +131,9 @@ impl FrameDepth for StereoDepth {
         let mut s = self.0.clone();
         s.params.work_width = s.params.work_width.min(w.max(4));
         Ok(s.estimate_with_confidence(inputs)?)
+    }
+    fn history_frames(&self) -> usize {
+        self.0.params.history_frames
     }
 }
 
@@ -166,6 +175,9 @@ impl FrameDepth for MonoDepth {
             tracing::debug!("frame {f}: {fell_back} of {faces} cube faces use the reference depth");
         }
         Ok(maps)
+    }
+    fn history_frames(&self) -> usize {
+        self.stereo.history_frames()
     }
 }
 
@@ -459,8 +471,36 @@ pub fn set_depth(
     frame_index: usize,
     depth: &dyn FrameDepth,
 ) -> Result<Vec<DepthMap>, MethodError> {
+    set_depth_with_history(plan, set, &[], frame_index, depth)
+}
+
+/// `set_depth` with earlier sets of the same rig (newest first) for providers that
+/// aggregate over time (`FrameDepth::history_frames`); sets with another camera list are
+/// skipped, and at most `history_frames` are passed.
+pub fn set_depth_with_history(
+    plan: &RigPlan,
+    set: &SetImages,
+    earlier: &[&SetImages],
+    frame_index: usize,
+    depth: &dyn FrameDepth,
+) -> Result<Vec<DepthMap>, MethodError> {
     set.validate(plan)?;
+    let mut history = Vec::new();
+    for e in earlier {
+        if history.len() >= depth.history_frames() {
+            break;
+        }
+        if e.cameras != set.cameras {
+            continue;
+        }
+        e.validate(plan)?;
+        history.push(EarlierFrame {
+            images: e.rgb.clone(),
+            dynamic_masks: e.masks.iter().cloned().map(Some).collect(),
+        });
+    }
     let inputs = DepthInputs {
+        earlier: history,
         cameras: set
             .cameras
             .iter()
@@ -724,6 +764,8 @@ pub fn build_training_set(
     let mut real = Vec::new();
     let mut bridge_views = Vec::new();
     let mut init_points: Vec<Vec<TimedPoint>> = vec![Vec::new(); ncam];
+    // the preceding sets, newest first, as the live bridge node keeps them
+    let mut history: std::collections::VecDeque<SetImages> = std::collections::VecDeque::new();
     for (s, &f) in frames.iter().enumerate() {
         let images = SetImages {
             cameras: (0..ncam).collect(),
@@ -736,7 +778,8 @@ pub fn build_training_set(
             time: frame_times[f],
         };
         let t0 = Instant::now();
-        let d = set_depth(&plan, &images, f, depth)?;
+        let earlier: Vec<&SetImages> = history.iter().collect();
+        let d = set_depth_with_history(&plan, &images, &earlier, f, depth)?;
         timings.depth_s += t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let b = set_bridges(&plan, &images, &d, &synth)?;
@@ -750,6 +793,10 @@ pub fn build_training_set(
             init_points[c].extend(pts);
         }
         depth_maps.push(d);
+        if depth.history_frames() > 0 {
+            history.push_front(images);
+            history.truncate(depth.history_frames());
+        }
     }
     let RigPlan {
         poses,

@@ -14,7 +14,8 @@ use crate::depth::DepthMap;
 use crate::geometry::{Erp, Pose};
 use crate::img::ImageF32;
 use crate::method::{
-    set_bridges, set_depth, FrameDepth, MethodConfig, MethodError, RigPlan, SetImages, StereoDepth,
+    set_bridges, set_depth_with_history, FrameDepth, MethodConfig, MethodError, RigPlan, SetImages,
+    StereoDepth,
 };
 use crate::sync::{CameraCounts, CameraEvent, CameraSync, SyncConfig, SyncError};
 
@@ -75,6 +76,8 @@ pub struct BridgeStage {
     first_stamp: Option<i64>,
     next_index: u64,
     sets_lost: u64,
+    /// The last prepared sets, newest first, bounded by `FrameDepth::history_frames`.
+    history: std::collections::VecDeque<SetImages>,
 }
 
 impl BridgeStage {
@@ -103,6 +106,7 @@ impl BridgeStage {
             first_stamp: None,
             next_index: 0,
             sets_lost: 0,
+            history: std::collections::VecDeque::new(),
         })
     }
 
@@ -247,9 +251,17 @@ impl BridgeStage {
             images.masks.push(m.mask);
         }
         let err = |e: MethodError| format!("set {index} at {stamp} ns: {e}");
-        let depth = set_depth(plan, &images, index as usize, self.depth.as_ref()).map_err(err)?;
+        let earlier: Vec<&SetImages> = self.history.iter().collect();
+        let depth =
+            set_depth_with_history(plan, &images, &earlier, index as usize, self.depth.as_ref())
+                .map_err(err)?;
         let bridges = set_bridges(plan, &images, &depth, self.synth.as_ref()).map_err(err)?;
         self.next_index += 1;
+        let keep = self.depth.history_frames();
+        if keep > 0 {
+            self.history.push_front(images.clone());
+            self.history.truncate(keep);
+        }
         Ok(Some(PreparedSet {
             index,
             stamp_ns: stamp,
