@@ -229,6 +229,10 @@ pub trait Real:
     fn exp_neg_sigma(self) -> Self;
     /// `e^x` for |x| ≤ 87 (f64: exact `exp`; f32: `fast_exp_f32`).
     fn exp_fast(self) -> Self;
+    /// Rows the blend's `RowWalker` steps between exact starts: f32 8 (its drift stays
+    /// below the polynomial exp's error), f64 2 (the finite-difference checks resolve
+    /// ~1e-14 of the loss; the walk's code path is still exercised).
+    const WALK_RESYNC_ROWS: u8;
 }
 
 /// `e^{−x}` for x ∈ [0, 87] in f32 without libm (x is clamped into that range); see
@@ -265,6 +269,7 @@ pub fn fast_exp_f32(y: f32) -> f32 {
 }
 
 impl Real for f32 {
+    const WALK_RESYNC_ROWS: u8 = 8;
     #[inline(always)]
     fn lit(x: f64) -> Self {
         x as f32
@@ -288,6 +293,7 @@ impl Real for f32 {
 }
 
 impl Real for f64 {
+    const WALK_RESYNC_ROWS: u8 = 2;
     #[inline(always)]
     fn lit(x: f64) -> Self {
         x

@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::{row_consts, RowEval, SpanConsts};
+use super::raster_fwd::{row_consts, RowWalker, SpanConsts};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -348,15 +348,18 @@ fn backward_tile<F: Real, const FD: usize, const CH: usize>(
         let mut g_ch = [F::zero(); CH];
         let kk = k as u32;
         let inv_o = one / s.opacity;
-        let q = (-s.conic[0]).exp_fast();
+        // The forward's walk over the same rows (skipped rows included), so the alphas
+        // are bit for bit the forward's.
+        let mut walk = RowWalker::new(s, x0);
         let spc = SpanConsts::new(s);
         for py in y0..=y1 {
             let rc = row_consts(s, py);
             let Some((sx0, sx1)) = spc.span(rc.0, x0, x1) else {
+                walk.skip_row(s, rc);
                 continue;
             };
             let dy = rc.0;
-            let mut re = RowEval::new(s, rc, sx0, q);
+            let mut re = walk.row(s, rc, sx0);
             // Tile-local indices of the span, stepped directly (no per-pixel index
             // arithmetic: the dev profile keeps overflow checks on every `*` and `+`).
             let l0 = (py - py0) * TILE_SIZE + (sx0 - px0);
