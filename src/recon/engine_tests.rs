@@ -416,6 +416,23 @@ fn frames_join_while_running() {
     assert_eq!(opt.densifier.stats.len(), opt.model.len());
 }
 
+/// Frame `k` of a stream at 20 fps made from `base`: two views, and points that drift, so
+/// every frame has new regions.
+fn stream_frame(base: &FrameInput, k: u64) -> FrameInput {
+    let t = k as f32 * 0.05;
+    let mut f = base.clone();
+    f.id = k;
+    f.time = t;
+    f.observations.truncate(2);
+    for lp in &mut f.points {
+        for p in &mut lp.points {
+            p.time = t;
+            p.pos += DVec3::new(0.0, 0.0, 0.3 * k as f64);
+        }
+    }
+    f
+}
+
 /// A stream of 120 frames through a window of 10: the pool never holds more than the
 /// window's frames, the Gaussians stay under the cap, and Gaussians whose support ended
 /// before the window are gone.
@@ -430,19 +447,7 @@ fn window_bounds_memory_on_a_long_stream() {
     let (mut max_frames, mut max_obs, mut max_g, mut pruned, mut evicted) = (0, 0, 0, 0, 0);
     let mut counts = Vec::new();
     for k in 0..120u64 {
-        let t = k as f32 * 0.05;
-        let mut f = base.clone();
-        f.id = k;
-        f.time = t;
-        f.observations.truncate(2);
-        for lp in &mut f.points {
-            for p in &mut lp.points {
-                p.time = t;
-                // the scene drifts, so every frame has new regions
-                p.pos += DVec3::new(0.0, 0.0, 0.3 * k as f64);
-            }
-        }
-        let a = e.add_frame(f).unwrap();
+        let a = e.add_frame(stream_frame(&base, k)).unwrap();
         pruned += a.gaussians_pruned;
         evicted += a.frames_evicted;
         e.step().unwrap();
@@ -1301,17 +1306,7 @@ fn a_windowed_stream_runs_resident_on_the_gpu() {
     let base = toy_frame(0, 0.0, Appearance::Lite);
     let (mut lc, mut lg) = (0.0, 0.0);
     for k in 0..30u64 {
-        let t = k as f32 * 0.05;
-        let mut f = base.clone();
-        f.id = k;
-        f.time = t;
-        f.observations.truncate(2);
-        for lp in &mut f.points {
-            for p in &mut lp.points {
-                p.time = t;
-                p.pos += DVec3::new(0.0, 0.0, 0.3 * k as f64);
-            }
-        }
+        let f = stream_frame(&base, k);
         let (ac, ag) = (cpu.add_frame(f.clone()).unwrap(), gpu.add_frame(f).unwrap());
         assert_eq!(ac.frames_evicted, ag.frames_evicted, "frame {k}");
         lc = cpu.step().unwrap().loss;
