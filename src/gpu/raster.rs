@@ -106,6 +106,8 @@ pub struct GpuBackend {
     frame: wgpu::Buffer,
     finish_params: wgpu::Buffer,
     ranges_params: wgpu::Buffer,
+    /// `shaders/grad_acc.wgsl`'s params (written per resident backward).
+    acc_params: wgpu::Buffer,
     total_staging: wgpu::Buffer,
     geom: Grow,
     gpar: Grow,
@@ -190,6 +192,7 @@ impl GpuBackend {
         Self {
             finish_params: uniform(&ctx, "finish params", [0; 4]),
             ranges_params: uniform(&ctx, "ranges params", [0; 4]),
+            acc_params: uniform(&ctx, "gradient sum params", [0; 4]),
             frame,
             total_staging,
             geom: Grow::storage("geometry"),
@@ -622,11 +625,12 @@ impl GpuBackend {
         let counts = self.counts.get(&ctx, 0);
         let main_words = (26 + fd) * n;
         let acc_params = resident.as_ref().map(|_| {
-            uniform(
-                &ctx,
-                "gradient sum params",
-                [main_words as u32, nw as u32, dec_groups as u32, 0],
-            )
+            ctx.queue.write_buffer(
+                &self.acc_params,
+                0,
+                bytemuck::cast_slice(&[main_words as u32, nw as u32, dec_groups as u32, 0]),
+            );
+            &self.acc_params
         });
         let k = &ctx.kernels;
         let frame = &self.frame;
