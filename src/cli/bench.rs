@@ -82,22 +82,32 @@ fn time_steps(
     runs: usize,
     resident: bool,
 ) -> anyhow::Result<StepResult> {
-    use crate::splat::{Backend, PixelGrads, RenderOptions};
+    use crate::splat::RenderOptions;
     use crate::train::adam::{Adam, AdamConfig};
-    use crate::train::resident::ResidentStep;
+    use crate::train::densify::DensifyStats;
+    use crate::train::resident::{ResidentStep, ViewTarget};
     let mut model = model.clone();
     let mut adam = Adam::new(AdamConfig::default(), 5.0, &model);
     let mut grads = model.zeros_like();
-    let np = cam.intrinsics.width * cam.intrinsics.height;
+    let mut stats = DensifyStats::new(model.len());
+    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let mut rng = crate::util::Rng::new(11);
-    let up: Vec<f32> = (0..3 * np).map(|_| rng.range(-1e-3, 1e-3) as f32).collect();
+    // a random target: the step's loss is the training loss (L1 + D-SSIM)
+    let data: Vec<f32> = (0..3 * w * h).map(|_| rng.f64() as f32).collect();
+    let image = std::sync::Arc::new(crate::img::ImageF32::from_vec(w, h, 3, data)?);
+    let target = ViewTarget {
+        image: &image,
+        weight_map: None,
+        view_weight: 1.0,
+        lambda: crate::train::loss::DEFAULT_LAMBDA_SSIM,
+    };
     let opts = RenderOptions::default();
     let mut times = Vec::new();
     let mut moved = (0u64, 0u64);
     for r in 0..=runs.max(1) {
         let before = b.traffic().unwrap_or_default();
         let t = std::time::Instant::now();
-        let on_device = resident && b.begin_step(&model, &adam)?;
+        let on_device = resident && b.begin_step(&model, &adam, &stats)?;
         if resident && !on_device {
             anyhow::bail!("{} has no resident step", b.name());
         }
@@ -105,13 +115,9 @@ fn time_steps(
             grads.fill_zero();
         }
         for _ in 0..batch {
-            b.forward(&model, cam, 0.5, &opts)?;
-            let pg = PixelGrads {
-                color: &up,
-                alpha: None,
-                depth: None,
-            };
-            b.backward(&model, &pg, &mut grads)?;
+            b.view_step(
+                &model, &mut grads, &mut stats, cam, 0.5, &opts, &target, batch,
+            )?;
         }
         if on_device {
             b.finish_step(&model, &mut adam)?;
@@ -127,7 +133,7 @@ fn time_steps(
         }
     }
     if resident {
-        b.pull(&mut model, &mut adam)?;
+        b.pull(&mut model, &mut adam, &mut stats)?;
         b.release();
     }
     let n = times.len().max(1) as f64;
@@ -300,21 +306,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "size",
                 "batch",
                 "step ms",
-                "MB up/step",
-                "MB down/step"
+                "kB up/step",
+                "kB down/step"
             );
             for r in &steps {
                 let name: String = r.backend.chars().take(24).collect();
                 println!(
-                    "{:<24} {:>9} {:>9} {:>9} {:>6} {:>10.2} {:>12.2} {:>12.2}",
+                    "{:<24} {:>9} {:>9} {:>9} {:>6} {:>10.2} {:>12.3} {:>12.3}",
                     name,
                     r.step,
                     r.gaussians,
                     format!("{}x{}", r.width, r.height),
                     r.batch,
                     r.step_ms,
-                    r.uploaded_mb_per_step,
-                    r.read_back_mb_per_step
+                    r.uploaded_mb_per_step * 1e3,
+                    r.read_back_mb_per_step * 1e3
                 );
             }
         }

@@ -146,6 +146,26 @@ pub(crate) struct Kernels {
     pub project_bwd: Kernel,
     pub grad_acc: Kernel,
     pub adam: Kernel,
+    /// The passes of `shaders/loss.wgsl` (one bind group layout): stats_h, stats_v,
+    /// grad_h, grad_v, reduce.
+    pub loss: [Kernel; 5],
+    pub densify_acc: Kernel,
+}
+
+/// `shaders/loss.wgsl` with the SSIM window of `metrics::ssim_taps` prepended (one
+/// source for the taps of both backends).
+fn loss_source() -> String {
+    let taps: Vec<String> = crate::metrics::ssim_taps()
+        .iter()
+        .map(|t| format!("{:.9e}", *t as f32))
+        .collect();
+    format!(
+        "{COMMON}\nvar<private> TAPS: array<f32, {}> = array<f32, {}>({});\n{}",
+        taps.len(),
+        taps.len(),
+        taps.join(", "),
+        include_str!("../../shaders/loss.wgsl")
+    )
 }
 
 impl Kernels {
@@ -255,6 +275,21 @@ impl Kernels {
                 &plain(include_str!("../../shaders/adam.wgsl")),
                 "main",
                 &[Read, ReadWrite, Read, ReadWrite, ReadWrite],
+            ),
+            loss: {
+                let src = loss_source();
+                let uses = [
+                    Uniform, Read, Read, Read, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
+                ];
+                ["stats_h", "stats_v", "grad_h", "grad_v", "reduce"]
+                    .map(|entry| Kernel::new(device, entry, &src, entry, &uses))
+            },
+            densify_acc: Kernel::new(
+                device,
+                "densify_acc",
+                &plain(include_str!("../../shaders/densify_acc.wgsl")),
+                "main",
+                &[Uniform, Read, Read, ReadWrite, ReadWrite, ReadWrite],
             ),
         }
     }

@@ -21,6 +21,7 @@ mod kernels;
 mod raster;
 mod resident;
 pub mod sort;
+mod targets;
 #[cfg(test)]
 mod tests;
 
@@ -33,7 +34,8 @@ use crate::splat::{
     RenderOutput, SplatError, ViewStats,
 };
 use crate::train::adam::Adam;
-use crate::train::resident::ResidentStep;
+use crate::train::densify::DensifyStats;
+use crate::train::resident::{ResidentStep, ViewStepError, ViewTarget};
 
 /// The GPU context shared by tests elsewhere in the crate; `None` after a loud SKIP line
 /// when no adapter exists (a failure instead when `STITCH4D_REQUIRE_GPU=1`).
@@ -179,14 +181,36 @@ impl Backend<f32> for SplatBackend {
 }
 
 impl ResidentStep for SplatBackend {
-    fn begin_step(&mut self, model: &Gaussians<f32>, adam: &Adam) -> Result<bool, SplatError> {
+    fn begin_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        adam: &Adam,
+        stats: &DensifyStats,
+    ) -> Result<bool, SplatError> {
         match self {
-            Self::Cpu(b) => b.begin_step(model, adam),
-            Self::Gpu(b) => b.begin_step(model, adam),
+            Self::Cpu(b) => b.begin_step(model, adam, stats),
+            Self::Gpu(b) => b.begin_step(model, adam, stats),
         }
     }
 
-    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+    fn view_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        grads: &mut Gradients<f32>,
+        stats: &mut DensifyStats,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+        target: &ViewTarget,
+        batch: usize,
+    ) -> Result<Option<f64>, ViewStepError> {
+        match self {
+            Self::Cpu(b) => b.view_step(model, grads, stats, camera, t, opts, target, batch),
+            Self::Gpu(b) => b.view_step(model, grads, stats, camera, t, opts, target, batch),
+        }
+    }
+
+    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<f64, SplatError> {
         match self {
             Self::Cpu(b) => b.finish_step(model, adam),
             Self::Gpu(b) => b.finish_step(model, adam),
@@ -200,10 +224,15 @@ impl ResidentStep for SplatBackend {
         }
     }
 
-    fn pull(&mut self, model: &mut Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+    fn pull(
+        &mut self,
+        model: &mut Gaussians<f32>,
+        adam: &mut Adam,
+        stats: &mut DensifyStats,
+    ) -> Result<(), SplatError> {
         match self {
-            Self::Cpu(b) => b.pull(model, adam),
-            Self::Gpu(b) => b.pull(model, adam),
+            Self::Cpu(b) => b.pull(model, adam, stats),
+            Self::Gpu(b) => b.pull(model, adam, stats),
         }
     }
 

@@ -18,13 +18,17 @@
 //! Adam moments are uploaded once and stay on the device; inside a step, forwards render
 //! the device copy (no upload), backwards add into a device gradient sum (no gradient
 //! readback; only the n mean2d norms densification needs come back), and Adam runs on
-//! the device. What still crosses per view: the rendered image up to the host, where the
-//! loss is computed, and its pixel gradients back down (the loss is not a kernel yet),
-//! plus the 4-byte intersection count.
+//! the device. A batch view of a resident step (`ResidentStep::view_step`) also computes
+//! its loss on the device (`shaders/loss.wgsl`, against targets cached there by
+//! `gpu::targets`) straight into the backward pass's pixel-gradient planes, and adds the
+//! view to densification statistics kept there (`shaders/densify_acc.wgsl`): per view
+//! only the 4-byte intersection count comes back (it sizes the sort), per step the 4-byte
+//! loss sum.
 
 use super::context::{GpuContext, GpuError};
 use super::resident::Resident;
 use super::sort::{bits_for, uniform, RadixSort, ScanPlan};
+use super::targets::{TargetCache, DEFAULT_TARGET_BUDGET};
 use crate::geometry::PinholeCamera;
 use crate::splat::consts::TILE_SIZE;
 use crate::splat::project::Cam;
@@ -33,7 +37,9 @@ use crate::splat::{
     SplatError, ViewStats,
 };
 use crate::train::adam::Adam;
-use crate::train::resident::ResidentStep;
+use crate::train::densify::DensifyStats;
+use crate::train::loss::LossError;
+use crate::train::resident::{host_view_step, ResidentStep, ViewStepError, ViewTarget};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -108,6 +114,9 @@ pub struct GpuBackend {
     ranges_params: wgpu::Buffer,
     /// `shaders/grad_acc.wgsl`'s params (written per resident backward).
     acc_params: wgpu::Buffer,
+    /// `shaders/loss.wgsl`'s and `shaders/densify_acc.wgsl`'s params.
+    loss_params: wgpu::Buffer,
+    densify_params: wgpu::Buffer,
     total_staging: wgpu::Buffer,
     geom: Grow,
     gpar: Grow,
@@ -127,6 +136,9 @@ pub struct GpuBackend {
     grads_out: Grow,
     mlp_partials: Grow,
     grads_staging: Grow,
+    loss_tmp: Grow,
+    loss_tmp2: Grow,
+    targets: TargetCache,
     count_scan: Option<ScanPlan>,
     sorter: Option<RadixSort>,
     out: RenderOutput<f32>,
@@ -193,6 +205,8 @@ impl GpuBackend {
             finish_params: uniform(&ctx, "finish params", [0; 4]),
             ranges_params: uniform(&ctx, "ranges params", [0; 4]),
             acc_params: uniform(&ctx, "gradient sum params", [0; 4]),
+            loss_params: uniform(&ctx, "loss params", [0; 8]),
+            densify_params: uniform(&ctx, "densify params", [0; 8]),
             frame,
             total_staging,
             geom: Grow::storage("geometry"),
@@ -217,6 +231,9 @@ impl GpuBackend {
             grads_out: Grow::storage("parameter gradients"),
             mlp_partials: Grow::storage("mlp gradient partials"),
             grads_staging: Grow::staging("gradient readback"),
+            loss_tmp: Grow::storage("loss window sums"),
+            loss_tmp2: Grow::storage("loss gradient maps"),
+            targets: TargetCache::new(DEFAULT_TARGET_BUDGET),
             count_scan: None,
             sorter: None,
             out: RenderOutput::default(),
@@ -230,6 +247,13 @@ impl GpuBackend {
     /// Host ↔ device bytes moved so far (see `Traffic`).
     pub fn traffic(&self) -> Traffic {
         self.traffic
+    }
+
+    /// The open resident step's gradient sum (tests of the on-device loss).
+    #[cfg(test)]
+    pub(super) fn resident_gradient_sum(&self, like: &Gaussians<f32>) -> Option<Gradients<f32>> {
+        let r = self.resident.as_ref().filter(|r| r.in_step)?;
+        r.gradient_sum(&self.ctx, like).ok()
     }
 
     /// The context (adapter) this backend renders on.
@@ -255,6 +279,7 @@ impl GpuBackend {
         camera: &PinholeCamera,
         t: f64,
         opts: &RenderOptions<f32>,
+        read_back: bool,
     ) -> Result<(), GpuError> {
         // Whatever happens below overwrites the device state the last forward left.
         self.last = None;
@@ -464,13 +489,31 @@ impl GpuBackend {
             );
             k.finish
                 .dispatch(&mut enc, &b, ctx.grid((np as u32).div_ceil(256)));
-            enc.copy_buffer_to_buffer(&images, 0, &staging, 0, bytes_of(5 * np));
-            if n > 0 {
-                enc.copy_buffer_to_buffer(&radii, 0, &staging, radii_at, bytes_of(n));
+            if read_back {
+                enc.copy_buffer_to_buffer(&images, 0, &staging, 0, bytes_of(5 * np));
+                if n > 0 {
+                    enc.copy_buffer_to_buffer(&radii, 0, &staging, radii_at, bytes_of(n));
+                }
             }
             ctx.queue.submit([enc.finish()]);
             in_keys
         })?;
+        let info = FwdInfo {
+            n,
+            appearance: model.appearance,
+            ray_origin: model.ray_origin_input,
+            width: w,
+            height: h,
+            n_isect,
+            tiles: (tiles_x as u32, tiles_y as u32),
+            sorted_in_keys,
+            resident: in_step,
+        };
+        if !read_back {
+            // The images stay on the device for the on-device loss; `self.out` is stale.
+            self.last = Some(info);
+            return Ok(());
+        }
         let raw = ctx.read_back(&staging, staging_bytes, "image readback")?;
         self.traffic.read_back += staging_bytes;
         let blend_ms = t1.elapsed().as_secs_f64() * 1e3;
@@ -495,17 +538,7 @@ impl GpuBackend {
             intersections: n_isect as usize,
             gaussian_pixel_evals: 0,
         };
-        self.last = Some(FwdInfo {
-            n,
-            appearance: model.appearance,
-            ray_origin: model.ray_origin_input,
-            width: w,
-            height: h,
-            n_isect,
-            tiles: (tiles_x as u32, tiles_y as u32),
-            sorted_in_keys,
-            resident: in_step,
-        });
+        self.last = Some(info);
         Ok(())
     }
 
@@ -513,11 +546,15 @@ impl GpuBackend {
     /// per-Gaussian sum of intersection rows and the projection backward, then one
     /// readback of every parameter gradient (Full: the decoder backward first, its MLP
     /// gradients summed per workgroup on the device and over workgroups here).
+    /// `up: None`: the pixel gradients are on the device already (the on-device loss
+    /// wrote them). `device_stats: Some([batch, scale])` (resident steps only): the view
+    /// goes into the device's densification statistics and no norms come back.
     fn backward_gpu(
         &mut self,
         model: &Gaussians<f32>,
-        up: &PixelGrads<f32>,
+        up: Option<&PixelGrads<f32>>,
         grads: &mut Gradients<f32>,
+        device_stats: Option<[f32; 2]>,
     ) -> Result<ViewStats<f32>, SplatError> {
         let Some(last) = self.last else {
             return Err(SplatError::NoForward("no forward pass yet".into()));
@@ -535,7 +572,9 @@ impl GpuBackend {
             )));
         }
         let np = last.width * last.height;
-        crate::splat::check_backward_inputs(model, up, grads, np)?;
+        if let Some(up) = up {
+            crate::splat::check_backward_inputs(model, up, grads, np)?;
+        }
         // A resident forward's gradients go into the step's device accumulator.
         let resident = match (&self.resident, last.resident) {
             (Some(r), true) if r.in_step => Some((
@@ -545,6 +584,7 @@ impl GpuBackend {
                     r.params[2].clone(),
                 ],
                 r.acc.clone(),
+                r.stats.clone(),
             )),
             (_, true) => {
                 return Err(SplatError::NoForward(
@@ -559,29 +599,36 @@ impl GpuBackend {
         // Upstream planes: ∂L/∂features (fd; Full: ∂L/∂rgb in the first 3, which the
         // decoder backward turns into the 9 feature gradients in place), ∂L/∂depth, ∂L/∂alpha.
         let full = model.appearance == crate::splat::Appearance::Full;
-        let mut planes = vec![0f32; (fd + 2) * np];
-        for p in 0..np {
-            for c in 0..3 {
-                planes[c * np + p] = up.color[3 * p + c];
-            }
-        }
-        if let Some(d) = up.depth {
-            planes[fd * np..(fd + 1) * np].copy_from_slice(d);
-        }
-        if let Some(a) = up.alpha {
-            planes[(fd + 1) * np..].copy_from_slice(a);
-        }
         let ctx = self.ctx.clone();
         let err = |e: GpuError| SplatError::Backend(e.to_string());
+        if device_stats.is_some() && resident.is_none() {
+            return Err(SplatError::Backend(
+                "device densification statistics outside a resident step".into(),
+            ));
+        }
         self.check_size(
             "intersection gradients",
             bytes_of(last.n_isect as usize * krow),
         )
         .map_err(err)?;
-        let v_pix = self.v_pix.get(&ctx, bytes_of(planes.len()));
-        ctx.queue
-            .write_buffer(&v_pix, 0, bytemuck::cast_slice(&planes));
-        self.traffic.uploaded += bytes_of(planes.len());
+        let v_pix = self.v_pix.get(&ctx, bytes_of((fd + 2) * np));
+        if let Some(up) = up {
+            let mut planes = vec![0f32; (fd + 2) * np];
+            for p in 0..np {
+                for c in 0..3 {
+                    planes[c * np + p] = up.color[3 * p + c];
+                }
+            }
+            if let Some(d) = up.depth {
+                planes[fd * np..(fd + 1) * np].copy_from_slice(d);
+            }
+            if let Some(a) = up.alpha {
+                planes[(fd + 1) * np..].copy_from_slice(a);
+            }
+            ctx.queue
+                .write_buffer(&v_pix, 0, bytemuck::cast_slice(&planes));
+            self.traffic.uploaded += bytes_of(planes.len());
+        }
         let isect_grads = self
             .isect_grads
             .get(&ctx, bytes_of(last.n_isect as usize * krow));
@@ -615,7 +662,7 @@ impl GpuBackend {
             self.state.get(&ctx, 0),
         );
         let [geom, gpar, feat_in] = match &resident {
-            Some((p, _)) => p.clone(),
+            Some((p, _, _)) => p.clone(),
             None => [
                 self.geom.get(&ctx, 0),
                 self.gpar.get(&ctx, 0),
@@ -632,6 +679,22 @@ impl GpuBackend {
             );
             &self.acc_params
         });
+        if let Some([batch, scale]) = device_stats {
+            let words: [u32; 8] = [
+                n as u32,
+                main_words as u32,
+                0,
+                0,
+                batch.to_bits(),
+                scale.to_bits(),
+                0,
+                0,
+            ];
+            ctx.queue
+                .write_buffer(&self.densify_params, 0, bytemuck::cast_slice(&words));
+        }
+        let radii = self.radii.get(&ctx, 0);
+        let densify_params = &self.densify_params;
         let k = &ctx.kernels;
         let frame = &self.frame;
         ctx.scoped("backward", || {
@@ -692,27 +755,49 @@ impl GpuBackend {
             k.project_bwd
                 .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
             match (&resident, &acc_params) {
-                (Some((_, acc)), Some(params)) => {
-                    // Resident: add into the step's sum; only the mean2d norms come back.
+                (Some((_, acc, stats)), Some(params)) => {
+                    // Resident: add into the step's sum; the mean2d norms go into the
+                    // device's statistics or come back.
                     let b = k
                         .grad_acc
                         .bind(&ctx.device, &[params, &grads_out, &partials, acc]);
                     let words = (main_words + nw) as u32;
                     k.grad_acc
                         .dispatch(&mut enc, &b, ctx.grid(words.div_ceil(256)));
-                    enc.copy_buffer_to_buffer(
-                        &grads_out,
-                        bytes_of(main_words),
-                        &staging,
-                        0,
-                        bytes_of(n),
-                    );
+                    if device_stats.is_some() {
+                        let b = k.densify_acc.bind(
+                            &ctx.device,
+                            &[
+                                densify_params,
+                                &radii,
+                                &grads_out,
+                                &stats[0],
+                                &stats[1],
+                                &stats[2],
+                            ],
+                        );
+                        k.densify_acc
+                            .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
+                    } else {
+                        enc.copy_buffer_to_buffer(
+                            &grads_out,
+                            bytes_of(main_words),
+                            &staging,
+                            0,
+                            bytes_of(n),
+                        );
+                    }
                 }
                 _ => enc.copy_buffer_to_buffer(&grads_out, 0, &staging, 0, bytes_of(out_words)),
             }
             ctx.queue.submit([enc.finish()]);
         })
         .map_err(err)?;
+        if device_stats.is_some() {
+            return Ok(ViewStats {
+                mean2d_grad_norm: Vec::new(),
+            });
+        }
         if resident.is_some() {
             let raw = ctx
                 .read_back(&staging, bytes_of(n), "mean2d norm readback")
@@ -755,6 +840,135 @@ impl GpuBackend {
     }
 }
 
+/// The checks `train::loss::view_loss` makes, for the on-device loss: the target has the
+/// camera's size and 3 channels, λ in [0, 1], β finite and ≥ 0, a weight map of the
+/// camera's size with 1 or 3 channels. Returns the weight mode of `shaders/loss.wgsl`
+/// (weight values are checked when the map is first uploaded).
+fn check_target(target: &ViewTarget, camera: &PinholeCamera) -> Result<u32, LossError> {
+    let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+    let img = target.image;
+    if (img.width, img.height, img.channels) != (w, h, 3) {
+        return Err(LossError::Shape {
+            what: "render vs target",
+            a: (w, h, 3),
+            b: (img.width, img.height, img.channels),
+        });
+    }
+    if !(0.0..=1.0).contains(&target.lambda) {
+        return Err(LossError::BadWeight(format!(
+            "lambda {} not in [0, 1]",
+            target.lambda
+        )));
+    }
+    if !target.view_weight.is_finite() || target.view_weight < 0.0 {
+        return Err(LossError::BadWeight(format!(
+            "view weight {}",
+            target.view_weight
+        )));
+    }
+    match target.weight_map {
+        None => Ok(0),
+        Some(m) if m.width == w && m.height == h && (m.channels == 1 || m.channels == 3) => {
+            Ok(m.channels as u32)
+        }
+        Some(m) => Err(LossError::Shape {
+            what: "weight map vs render",
+            a: (m.width, m.height, m.channels),
+            b: (w, h, 3),
+        }),
+    }
+}
+
+impl GpuBackend {
+    /// One batch view of a resident step with the loss on the device: the forward (no
+    /// readback), `shaders/loss.wgsl` into the pixel-gradient planes and the step's loss
+    /// sum, the backward into the accumulator and the device's densification statistics.
+    #[allow(clippy::too_many_arguments)]
+    fn device_loss(
+        &mut self,
+        model: &Gaussians<f32>,
+        grads: &mut Gradients<f32>,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+        target: &ViewTarget,
+        weight_mode: u32,
+        batch: usize,
+    ) -> Result<(), ViewStepError> {
+        let ctx = self.ctx.clone();
+        let err = |e: GpuError| SplatError::Backend(e.to_string());
+        if let Some(m) = target.weight_map {
+            if !self.targets.contains(m) {
+                if let Some(bad) = m.data.iter().find(|v| !v.is_finite() || **v < 0.0) {
+                    return Err(LossError::BadWeight(format!("weight map value {bad}")).into());
+                }
+            }
+        }
+        self.forward_gpu(model, camera, t, opts, false)
+            .map_err(err)?;
+        let (tbuf, up_t) = self.targets.get(&ctx, target.image).map_err(err)?;
+        let wbuf = match target.weight_map {
+            Some(m) => {
+                let (b, up_w) = self.targets.get(&ctx, m).map_err(err)?;
+                self.traffic.uploaded += up_w;
+                b
+            }
+            None => tbuf.clone(),
+        };
+        self.traffic.uploaded += up_t;
+        let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+        let np = w * h;
+        let ns = 3 * np;
+        let fd = model.appearance.feature_dim();
+        let groups = ctx.grid((ns as u32).div_ceil(256));
+        let partials = (groups.0 * groups.1) as usize;
+        let b = batch.max(1);
+        // c = β/(N·batch): the loss of `view_loss` divided by the batch, N = W·H·3
+        let coef = target.view_weight as f64 / (ns as f64 * b as f64);
+        let words: [u32; 8] = [
+            w as u32,
+            h as u32,
+            weight_mode,
+            partials as u32,
+            (target.lambda as f32).to_bits(),
+            (coef as f32).to_bits(),
+            (crate::metrics::SSIM_C1 as f32).to_bits(),
+            (crate::metrics::SSIM_C2 as f32).to_bits(),
+        ];
+        ctx.queue
+            .write_buffer(&self.loss_params, 0, bytemuck::cast_slice(&words));
+        let tmp = self.loss_tmp.get(&ctx, bytes_of(5 * ns));
+        let tmp2 = self.loss_tmp2.get(&ctx, bytes_of(3 * ns));
+        let v_pix = self.v_pix.get(&ctx, bytes_of((fd + 2) * np));
+        let images = self.images.get(&ctx, 0);
+        let Some(r) = self.resident.as_mut() else {
+            return Err(
+                SplatError::Backend("on-device loss outside a resident step".into()).into(),
+            );
+        };
+        let loss = r.loss_buffer(&ctx, partials).map_err(err)?;
+        r.device_views += 1;
+        // the device statistics change with this view
+        r.host_stale = true;
+        let k = &ctx.kernels;
+        let params = &self.loss_params;
+        ctx.scoped("on-device loss", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.clear_buffer(&v_pix, 0, Some(bytes_of((fd + 2) * np)));
+            let bufs = [params, &images, &tbuf, &wbuf, &tmp, &tmp2, &v_pix, &loss];
+            for (i, kernel) in k.loss.iter().enumerate() {
+                let g = if i == 4 { (1, 1) } else { groups };
+                kernel.dispatch(&mut enc, &kernel.bind(&ctx.device, &bufs), g);
+            }
+            ctx.queue.submit([enc.finish()]);
+        })
+        .map_err(err)?;
+        let scale = 0.5 * (np as f32).sqrt();
+        self.backward_gpu(model, None, grads, Some([b as f32, scale]))?;
+        Ok(())
+    }
+}
+
 impl Backend<f32> for GpuBackend {
     fn forward(
         &mut self,
@@ -764,7 +978,7 @@ impl Backend<f32> for GpuBackend {
         opts: &RenderOptions<f32>,
     ) -> Result<&RenderOutput<f32>, SplatError> {
         crate::splat::check_render_inputs(model, camera, t, opts)?;
-        self.forward_gpu(model, camera, t, opts)
+        self.forward_gpu(model, camera, t, opts, true)
             .map_err(|e| SplatError::Backend(e.to_string()))?;
         Ok(&self.out)
     }
@@ -775,12 +989,17 @@ impl Backend<f32> for GpuBackend {
         upstream: &PixelGrads<f32>,
         grads: &mut Gradients<f32>,
     ) -> Result<ViewStats<f32>, SplatError> {
-        self.backward_gpu(model, upstream, grads)
+        self.backward_gpu(model, Some(upstream), grads, None)
     }
 }
 
 impl ResidentStep for GpuBackend {
-    fn begin_step(&mut self, model: &Gaussians<f32>, adam: &Adam) -> Result<bool, SplatError> {
+    fn begin_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        adam: &Adam,
+        stats: &DensifyStats,
+    ) -> Result<bool, SplatError> {
         let err = |e: GpuError| SplatError::Backend(e.to_string());
         adam.check(model)
             .map_err(|e| SplatError::Backend(format!("resident step: {e}")))?;
@@ -801,8 +1020,8 @@ impl ResidentStep for GpuBackend {
                 )));
             }
         } else {
-            let r = Resident::upload(&self.ctx, model, adam).map_err(err)?;
-            self.traffic.uploaded += r.bytes() * 3;
+            let r = Resident::upload(&self.ctx, model, adam, stats).map_err(err)?;
+            self.traffic.uploaded += r.bytes() * 3 + r.stats_bytes();
             self.resident = Some(r);
         }
         let ctx = self.ctx.clone();
@@ -812,12 +1031,41 @@ impl ResidentStep for GpuBackend {
         Ok(true)
     }
 
-    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+    fn view_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        grads: &mut Gradients<f32>,
+        stats: &mut DensifyStats,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+        target: &ViewTarget,
+        batch: usize,
+    ) -> Result<Option<f64>, ViewStepError> {
+        if !self.resident.as_ref().is_some_and(|r| r.in_step) {
+            return host_view_step(self, model, grads, stats, camera, t, opts, target, batch)
+                .map(Some);
+        }
+        crate::splat::check_render_inputs(model, camera, t, opts)?;
+        let weight_mode = check_target(target, camera)?;
+        self.device_loss(model, grads, camera, t, opts, target, weight_mode, batch)?;
+        Ok(None)
+    }
+
+    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<f64, SplatError> {
         let ctx = self.ctx.clone();
+        let err = |e: GpuError| SplatError::Backend(e.to_string());
         match self.resident.as_mut() {
-            Some(r) if r.in_step && r.fits(model) => r
-                .adam(&ctx, adam)
-                .map_err(|e| SplatError::Backend(e.to_string())),
+            Some(r) if r.in_step && r.fits(model) => {
+                let device_views = r.device_views;
+                r.adam(&ctx, adam).map_err(err)?;
+                if device_views == 0 {
+                    return Ok(0.0);
+                }
+                let sum = r.loss_sum(&ctx).map_err(err)?;
+                self.traffic.read_back += 4;
+                Ok(sum)
+            }
             _ => Err(SplatError::Backend(
                 "finish_step without a matching resident step".into(),
             )),
@@ -830,7 +1078,12 @@ impl ResidentStep for GpuBackend {
         }
     }
 
-    fn pull(&mut self, model: &mut Gaussians<f32>, adam: &mut Adam) -> Result<(), SplatError> {
+    fn pull(
+        &mut self,
+        model: &mut Gaussians<f32>,
+        adam: &mut Adam,
+        stats: &mut DensifyStats,
+    ) -> Result<(), SplatError> {
         let ctx = self.ctx.clone();
         let Some(r) = self.resident.as_mut() else {
             return Ok(());
@@ -843,7 +1096,7 @@ impl ResidentStep for GpuBackend {
         adam.check(model)
             .map_err(|e| SplatError::Backend(format!("pull: {e}")))?;
         let moved = r
-            .pull(&ctx, model, adam)
+            .pull(&ctx, model, adam, stats)
             .map_err(|e| SplatError::Backend(e.to_string()))?;
         self.traffic.read_back += moved;
         Ok(())

@@ -8,10 +8,14 @@
 //! s_t n), features + MLP (features fd·n, MLP weights) — and, per buffer, first and second
 //! moments of the same layout. The accumulator is the three concatenated, which is also
 //! the layout of the backward pass's gradient output, so accumulation is one add per word.
+//! Beside them: the densification statistics (Σ norm, count, largest radius; n words
+//! each, `shaders/densify_acc.wgsl` adds each view) and the step's loss sum (word 0 of
+//! `loss`, the views' workgroup partials after it; `shaders/loss.wgsl`).
 
 use super::context::{GpuContext, GpuError};
 use crate::splat::{Appearance, Gaussians, ParamGroup};
 use crate::train::adam::Adam;
+use crate::train::densify::DensifyStats;
 
 /// Where one parameter group lives: (buffer 0..3, first word, words).
 fn placement(g: ParamGroup, n: usize, fd: usize, nw: usize) -> (usize, usize, usize) {
@@ -47,6 +51,12 @@ pub(super) struct Resident {
     /// Gradient accumulator: the three buffers' words, concatenated.
     pub acc: wgpu::Buffer,
     tables: [wgpu::Buffer; 3],
+    /// Densification statistics: Σ gradient norm (f32), views seen (u32), largest radius (f32).
+    pub stats: [wgpu::Buffer; 3],
+    /// Word 0: the step's loss sum; then one view's per-workgroup partial sums.
+    pub loss: wgpu::Buffer,
+    /// Views of the open step whose loss ran on the device (their sum is in `loss`).
+    pub device_views: u32,
     /// Between `begin` and `adam`: forwards render `params`, backwards add into `acc`.
     pub in_step: bool,
     /// The device holds newer parameters and moments than the host.
@@ -67,8 +77,24 @@ fn buffer(ctx: &GpuContext, label: &str, words: usize, usage: wgpu::BufferUsages
 }
 
 impl Resident {
-    /// Uploads `model` and `adam`'s moments (sizes checked by the caller: `Adam::check`).
-    pub fn upload(ctx: &GpuContext, model: &Gaussians, adam: &Adam) -> Result<Self, GpuError> {
+    /// Uploads `model`, `adam`'s moments (sizes checked by the caller: `Adam::check`) and
+    /// the densification statistics (their length must be the model's).
+    pub fn upload(
+        ctx: &GpuContext,
+        model: &Gaussians,
+        adam: &Adam,
+        stats: &DensifyStats,
+    ) -> Result<Self, GpuError> {
+        if stats.len() != model.len() {
+            return Err(GpuError::Submit {
+                stage: "resident upload".into(),
+                reason: format!(
+                    "densification statistics of {} Gaussians for a model of {}",
+                    stats.len(),
+                    model.len()
+                ),
+            });
+        }
         let (n, fd, nw) = (model.len(), model.appearance.feature_dim(), model.mlp.len());
         let w = words(n, fd, nw);
         let total: usize = w.iter().sum();
@@ -108,6 +134,10 @@ impl Resident {
                     U::STORAGE | U::COPY_DST,
                 )
             }),
+            stats: ["densify grad sum", "densify counts", "densify radii"]
+                .map(|label| buffer(ctx, label, n, rw)),
+            loss: buffer(ctx, "resident loss", 1 + 1024, rw),
+            device_views: 0,
             in_step: false,
             host_stale: false,
         };
@@ -127,9 +157,45 @@ impl Resident {
                         .write_buffer(buf, at as u64 * 4, bytemuck::cast_slice(data));
                 }
             }
+            let q = &ctx.queue;
+            q.write_buffer(&r.stats[0], 0, bytemuck::cast_slice(&stats.grad_accum));
+            q.write_buffer(&r.stats[1], 0, bytemuck::cast_slice(&stats.count));
+            q.write_buffer(&r.stats[2], 0, bytemuck::cast_slice(&stats.max_radius));
             ctx.queue.submit([]);
         })?;
         Ok(r)
+    }
+
+    /// The loss buffer with room for `partials` workgroup sums after the step's sum
+    /// (grown, keeping the sum, when too small).
+    pub fn loss_buffer(
+        &mut self,
+        ctx: &GpuContext,
+        partials: usize,
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let need = (1 + partials) as u64 * 4;
+        if self.loss.size() < need {
+            let bigger = buffer(
+                ctx,
+                "resident loss",
+                1 + partials + partials / 4,
+                wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+            );
+            ctx.scoped("resident loss buffer", || {
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                enc.copy_buffer_to_buffer(&self.loss, 0, &bigger, 0, 16);
+                ctx.queue.submit([enc.finish()]);
+            })?;
+            self.loss = bigger;
+        }
+        Ok(self.loss.clone())
+    }
+
+    /// Bytes of the densification statistics.
+    pub fn stats_bytes(&self) -> u64 {
+        3 * self.n as u64 * 4
     }
 
     /// Bytes of one copy of the parameters (the moments are two more such copies).
@@ -147,9 +213,11 @@ impl Resident {
         ctx.scoped("resident step start", || {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             enc.clear_buffer(&self.acc, 0, None);
+            enc.clear_buffer(&self.loss, 0, Some(16));
             ctx.queue.submit([enc.finish()]);
         })?;
         self.in_step = true;
+        self.device_views = 0;
         Ok(())
     }
 
@@ -242,6 +310,59 @@ impl Resident {
         Ok(())
     }
 
+    /// The gradient sum as host `Gradients` (tests: the on-device loss's gradients).
+    #[cfg(test)]
+    pub fn gradient_sum(
+        &self,
+        ctx: &GpuContext,
+        like: &Gaussians,
+    ) -> Result<crate::splat::Gradients, GpuError> {
+        let w = words(self.n, self.fd, self.nw);
+        let total: usize = w.iter().sum();
+        let staging = buffer(
+            ctx,
+            "gradient sum readback",
+            total,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        );
+        ctx.scoped("gradient sum readback", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.copy_buffer_to_buffer(&self.acc, 0, &staging, 0, total as u64 * 4);
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        let all: Vec<f32> = bytemuck::pod_collect_to_vec(&ctx.read_back(
+            &staging,
+            total as u64 * 4,
+            "gradient sum",
+        )?);
+        let start = [0, w[0], w[0] + w[1]];
+        let mut g = like.zeros_like();
+        for p in ParamGroup::ALL {
+            let (b, at, len) = placement(p, self.n, self.fd, self.nw);
+            g.group_mut(p).copy_from_slice(&all[start[b] + at..][..len]);
+        }
+        Ok(g)
+    }
+
+    /// The step's loss sum that on-device view losses left (4 bytes read back).
+    pub fn loss_sum(&self, ctx: &GpuContext) -> Result<f64, GpuError> {
+        let staging = buffer(
+            ctx,
+            "resident loss readback",
+            4,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        );
+        ctx.scoped("resident loss readback", || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.copy_buffer_to_buffer(&self.loss, 0, &staging, 0, 16);
+            ctx.queue.submit([enc.finish()]);
+        })?;
+        let raw = ctx.read_back(&staging, 4, "resident loss readback")?;
+        Ok(raw
+            .get(..4)
+            .map_or(0.0, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64))
+    }
+
     /// Copies parameters and moments to the host when they are stale (one readback);
     /// returns the bytes read back.
     pub fn pull(
@@ -249,16 +370,18 @@ impl Resident {
         ctx: &GpuContext,
         model: &mut Gaussians,
         adam: &mut Adam,
+        stats: &mut DensifyStats,
     ) -> Result<u64, GpuError> {
         if !self.host_stale {
             return Ok(0);
         }
-        let w = words(self.n, self.fd, self.nw);
+        let n = self.n;
+        let w = words(n, self.fd, self.nw);
         let total: usize = w.iter().sum();
         let staging = buffer(
             ctx,
             "resident readback",
-            3 * total,
+            3 * total + 3 * n,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         );
         ctx.scoped("resident readback", || {
@@ -273,10 +396,24 @@ impl Resident {
                     at += bytes;
                 }
             }
+            for s in &self.stats {
+                if n > 0 {
+                    enc.copy_buffer_to_buffer(s, 0, &staging, at, n as u64 * 4);
+                }
+                at += n as u64 * 4;
+            }
             ctx.queue.submit([enc.finish()]);
         })?;
-        let raw = ctx.read_back(&staging, 3 * total as u64 * 4, "resident readback")?;
-        let all: Vec<f32> = bytemuck::pod_collect_to_vec(&raw);
+        let moved = (3 * total + 3 * n) as u64 * 4;
+        let raw = ctx.read_back(&staging, moved, "resident readback")?;
+        let all: Vec<f32> = bytemuck::pod_collect_to_vec(&raw[..3 * total * 4]);
+        let tail = &raw[3 * total * 4..];
+        let part = |k: usize| &tail[k * n * 4..(k + 1) * n * 4];
+        *stats = DensifyStats {
+            grad_accum: bytemuck::pod_collect_to_vec(part(0)),
+            count: bytemuck::pod_collect_to_vec(part(1)),
+            max_radius: bytemuck::pod_collect_to_vec(part(2)),
+        };
         let start = [0, w[0], w[0] + w[1]];
         for g in ParamGroup::ALL {
             let (b, at, len) = placement(g, self.n, self.fd, self.nw);
@@ -287,6 +424,6 @@ impl Resident {
             st.v.copy_from_slice(from(2));
         }
         self.host_stale = false;
-        Ok(3 * total as u64 * 4)
+        Ok(moved)
     }
 }

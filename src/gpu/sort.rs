@@ -22,7 +22,11 @@ pub(crate) fn storage(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer
     })
 }
 
-pub(crate) fn uniform(ctx: &GpuContext, label: &str, words: [u32; 4]) -> wgpu::Buffer {
+pub(crate) fn uniform<const N: usize>(
+    ctx: &GpuContext,
+    label: &str,
+    words: [u32; N],
+) -> wgpu::Buffer {
     ctx.device
         .create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(label),

@@ -453,9 +453,10 @@ fn a_resident_step_equals_the_host_step() {
         );
         let (mut mr, mut ar) = (m0.clone(), adam0.clone());
         let mut untouched = m0.zeros_like();
-        assert!(rb.begin_step(&mr, &ar).expect("begin"));
+        let mut stats = crate::train::densify::DensifyStats::new(m0.len());
+        assert!(rb.begin_step(&mr, &ar, &stats).expect("begin"));
         assert!(
-            rb.begin_step(&mr, &ar).is_err(),
+            rb.begin_step(&mr, &ar, &stats).is_err(),
             "a second begin in one step"
         );
         let model_bytes = rb.traffic().uploaded;
@@ -485,11 +486,11 @@ fn a_resident_step_equals_the_host_step() {
             "a backward after its step ended"
         );
         let before_pull = rb.traffic().read_back;
-        rb.pull(&mut mr, &mut ar).expect("pull");
+        rb.pull(&mut mr, &mut ar, &mut stats).expect("pull");
         assert_eq!(
             rb.traffic().read_back - before_pull,
             model_bytes,
-            "one pull reads parameters and moments once"
+            "one pull reads parameters, moments and statistics once"
         );
         // f32 on the device vs f64 inside the host update: a few ulps of the value plus
         // 1e-4 of the group's largest step (where m's two terms cancel, the f32 rounding
@@ -519,7 +520,7 @@ fn a_resident_step_equals_the_host_step() {
         }
         // a second step: nothing is uploaded again but the pixel gradients
         let up_before = rb.traffic().uploaded;
-        assert!(rb.begin_step(&mr, &ar).expect("second begin"));
+        assert!(rb.begin_step(&mr, &ar, &stats).expect("second begin"));
         rb.forward(&mr, &cam, 0.4, &opts).expect("forward");
         rb.backward(&mr, &pg(&ups[1]), &mut untouched)
             .expect("backward");
@@ -535,14 +536,208 @@ fn a_resident_step_equals_the_host_step() {
             .append(&mr.gather(&[0]).expect("one row"))
             .expect("append");
         assert!(
-            rb.begin_step(&grown, &ar).is_err(),
+            rb.begin_step(&grown, &ar, &stats).is_err(),
             "a model of another size"
         );
         rb.release();
         let mut ag = ar.clone();
         ag.append_zeros(1, appearance);
+        assert!(
+            rb.begin_step(&grown, &ag, &stats).is_err(),
+            "statistics of another size"
+        );
+        let grown_stats = crate::train::densify::DensifyStats::new(grown.len());
         assert!(rb
-            .begin_step(&grown, &ag)
+            .begin_step(&grown, &ag, &grown_stats)
             .expect("after release, uploads again"));
+    }
+}
+
+/// The loss on the device (`ResidentStep::view_step` inside a resident step:
+/// `shaders/loss.wgsl`, targets cached on the device, densification statistics there)
+/// equals the host loss (`train::loss::view_loss` on the read-back render, its pixel
+/// gradients uploaded) on the same device: the batch's summed parameter gradients, the
+/// loss value and the statistics — with no weights, a 1-channel and a 3-channel weight
+/// map, β ≠ 1, odd image sizes and 2D workgroup grids. Per view only the 4-byte
+/// intersection count comes back, per step the 4-byte loss; targets go up once. Bad
+/// targets are refused with the host's errors and the backend steps on after.
+#[test]
+fn the_on_device_loss_equals_the_host_loss() {
+    use crate::img::ImageF32;
+    use crate::splat::ParamGroup;
+    use crate::train::adam::{Adam, AdamConfig};
+    use crate::train::densify::DensifyStats;
+    use crate::train::loss::LossError;
+    use crate::train::resident::{ResidentStep, ViewStepError, ViewTarget};
+    for small in [false, true] {
+        let Some(ctx) = gpu(small) else { return };
+        for appearance in [Appearance::Lite, Appearance::Full] {
+            let m0 = bench_scene(2_000, appearance, 61);
+            let adam0 = Adam::new(AdamConfig::default(), 4.0, &m0);
+            let (w, h) = (77, 53);
+            let cam = bench_camera(w, h);
+            let mut rng = Rng::new(62);
+            let mut image = |c: usize, lo: f64| {
+                let data = (0..w * h * c).map(|_| rng.range(lo, 1.0) as f32).collect();
+                Arc::new(ImageF32::from_vec(w, h, c, data).expect("image"))
+            };
+            let targets = [image(3, 0.0), image(3, 0.0), image(3, 0.0)];
+            let (w1, w3) = (image(1, 0.0), image(3, 0.0));
+            let weights = [None, Some(&w1), Some(&w3)];
+            let betas = [1.0f32, 0.7, 1.3];
+            let view = |i: usize| ViewTarget {
+                image: &targets[i],
+                weight_map: weights[i],
+                view_weight: betas[i],
+                lambda: 0.2,
+            };
+            let opts = RenderOptions::default();
+            let times = [0.3, 0.5, 0.7];
+            let batch = 3;
+            // host loss on the GPU backend (outside a resident step view_step is the host path)
+            let mut hb = GpuBackend::new(ctx.clone());
+            let mut gh = m0.zeros_like();
+            let mut sh = DensifyStats::new(m0.len());
+            let mut loss_h = 0.0;
+            for (i, t) in times.iter().enumerate() {
+                loss_h += hb
+                    .view_step(&m0, &mut gh, &mut sh, &cam, *t, &opts, &view(i), batch)
+                    .expect("host view step")
+                    .expect("host loss value");
+            }
+            // device loss
+            let mut rb = GpuBackend::new(ctx.clone());
+            let (mut mr, mut ar) = (m0.clone(), adam0.clone());
+            let mut sr = DensifyStats::new(m0.len());
+            let mut untouched = m0.zeros_like();
+            assert!(rb.begin_step(&mr, &ar, &sr).expect("begin"));
+            let t0 = rb.traffic();
+            for (i, t) in times.iter().enumerate() {
+                let l = rb
+                    .view_step(
+                        &mr,
+                        &mut untouched,
+                        &mut sr,
+                        &cam,
+                        *t,
+                        &opts,
+                        &view(i),
+                        batch,
+                    )
+                    .expect("device view step");
+                assert!(l.is_none(), "the loss stays on the device");
+            }
+            let t1 = rb.traffic();
+            let gd = rb.resident_gradient_sum(&mr).expect("gradient sum");
+            let case = format!("{appearance:?}, small grid {small}");
+            let target_bytes = (3 * 3 + 1 + 3) * w * h * 4;
+            assert_eq!(
+                (t1.uploaded - t0.uploaded) as usize,
+                target_bytes,
+                "{case}: only targets go up"
+            );
+            assert_eq!(
+                t1.read_back - t0.read_back,
+                3 * 4,
+                "{case}: per view the count only"
+            );
+            for (p, rel, max) in grad_diffs(&gd, &gh) {
+                eprintln!("{case} {p:?}: relative L2 {rel:.2e}, max {max:.2e}");
+                // measured ≤ 7e-7 relative L2 and ≤ 1e-6 max (f32 on both sides)
+                assert!(
+                    rel <= 1e-5 && max <= 1e-5,
+                    "{case} {p:?}: relative L2 {rel:.2e}, max {max:.2e}"
+                );
+            }
+            for p in ParamGroup::ALL {
+                assert!(
+                    untouched.group(p).iter().all(|v| *v == 0.0),
+                    "{case}: host {p:?} touched"
+                );
+            }
+            let loss_d = rb.finish_step(&mr, &mut ar).expect("finish");
+            eprintln!("{case}: loss device {loss_d:.7} host {loss_h:.7}");
+            assert!(
+                (loss_d - loss_h).abs() <= 1e-5 * loss_h.abs(),
+                "{case}: loss {loss_d} vs {loss_h}"
+            );
+            assert_eq!(
+                rb.traffic().read_back - t1.read_back,
+                4,
+                "{case}: the loss sum only"
+            );
+            rb.pull(&mut mr, &mut ar, &mut sr).expect("pull");
+            assert_eq!(sr.count, sh.count, "{case}: views seen");
+            assert_eq!(sr.max_radius, sh.max_radius, "{case}: radii");
+            for (i, (a, b)) in sr.grad_accum.iter().zip(&sh.grad_accum).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-3 * b.abs() + 1e-9,
+                    "{case}: norm sum {i}: {a} vs {b}"
+                );
+            }
+            // a second step uploads nothing: the model and the targets are resident
+            assert!(rb.begin_step(&mr, &ar, &sr).expect("second begin"));
+            let t2 = rb.traffic();
+            for (i, t) in times.iter().enumerate() {
+                rb.view_step(
+                    &mr,
+                    &mut untouched,
+                    &mut sr,
+                    &cam,
+                    *t,
+                    &opts,
+                    &view(i),
+                    batch,
+                )
+                .expect("second step view");
+            }
+            assert_eq!(
+                rb.traffic().uploaded,
+                t2.uploaded,
+                "{case}: nothing goes up again"
+            );
+            // bad targets: the host's errors, and the step goes on
+            let small_img = Arc::new(ImageF32::new(w - 1, h, 3));
+            let mut negative = ImageF32::new(w, h, 1);
+            negative.data[5] = -0.5;
+            let negative = Arc::new(negative);
+            let two = Arc::new(ImageF32::new(w, h, 2));
+            let bad = [
+                ViewTarget {
+                    image: &small_img,
+                    ..view(0)
+                },
+                ViewTarget {
+                    weight_map: Some(&negative),
+                    ..view(0)
+                },
+                ViewTarget {
+                    weight_map: Some(&two),
+                    ..view(0)
+                },
+                ViewTarget {
+                    view_weight: f32::NAN,
+                    ..view(0)
+                },
+                ViewTarget {
+                    lambda: 1.5,
+                    ..view(0)
+                },
+            ];
+            for b in &bad {
+                let e = rb
+                    .view_step(&mr, &mut untouched, &mut sr, &cam, 0.5, &opts, b, batch)
+                    .expect_err("bad target");
+                assert!(
+                    matches!(
+                        e,
+                        ViewStepError::Loss(LossError::Shape { .. } | LossError::BadWeight(_))
+                    ),
+                    "{case}: {e}"
+                );
+            }
+            rb.finish_step(&mr, &mut ar)
+                .expect("the step finishes after refused views");
+        }
     }
 }

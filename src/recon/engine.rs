@@ -40,8 +40,7 @@ use crate::train::init::{
     camera_extent, gaussians_from_points, gaussians_from_points_among, most_isolated,
     select_isolated, PointGrid,
 };
-use crate::train::loss::view_loss;
-use crate::train::resident::ResidentStep;
+use crate::train::resident::{ResidentStep, ViewTarget};
 use crate::train::seam::{gamma, inter_loss, Boundary};
 use crate::util::Rng;
 use glam::DQuat;
@@ -218,7 +217,8 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
             .and_then(|i| self.sets.get_mut(i))
             .and_then(|s| s.opt.as_mut())
         {
-            self.backend.pull(&mut opt.model, &mut opt.adam)?;
+            self.backend
+                .pull(&mut opt.model, &mut opt.adam, &mut opt.densifier.stats)?;
         }
         Ok(())
     }
@@ -855,7 +855,7 @@ fn step_set<B: Backend<f32> + ResidentStep>(
     let Some(opt) = set.opt.as_mut() else {
         return Err(ReconError::NoData("set not initialised".into()));
     };
-    let resident = backend.begin_step(&opt.model, &opt.adam)?;
+    let resident = backend.begin_step(&opt.model, &opt.adam, &opt.densifier.stats)?;
     let (model, grads) = (&mut opt.model, &mut opt.grads);
     if grads.len() != model.len() || grads.mlp.len() != model.mlp.len() {
         *grads = model.zeros_like();
@@ -867,7 +867,6 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         let rng = &mut set.rng;
         let frame = &set.pool[rng.below(set.pool.len())];
         let b = cfg.batch_size;
-        let inv_b = 1.0 / b as f32;
         let mut loss = 0.0;
         let real_fraction = cfg.real_fraction_at(it);
         for _ in 0..b {
@@ -876,30 +875,27 @@ fn step_set<B: Backend<f32> + ResidentStep>(
             let locs = &frame.kinds[usize::from(want_bridge)];
             let list = &locs[rng.below(locs.len())].views;
             let v = &list[rng.below(list.len())];
-            let w = v.beta;
-            set.stats.record_draw(v.location, v.synthetic, w as f64);
-            let out = backend.forward(model, &v.camera, frame.time as f64, opts)?;
-            let render = out.color_image();
-            let radii = out.radii.clone();
-            let l = view_loss(&render, &v.image, v.confidence.as_deref(), w, lambda_ssim)?;
-            loss += l.value / b as f64;
-            let up: Vec<f32> = l.grad.data.iter().map(|g| g * inv_b).collect();
-            let vs = backend.backward(
+            set.stats
+                .record_draw(v.location, v.synthetic, v.beta as f64);
+            let target = ViewTarget {
+                image: &v.image,
+                weight_map: v.confidence.as_ref(),
+                view_weight: v.beta,
+                lambda: lambda_ssim,
+            };
+            // Some: the loss ran on the host; None: on the device, summed by finish_step
+            if let Some(l) = backend.view_step(
                 model,
-                &PixelGrads {
-                    color: &up,
-                    alpha: None,
-                    depth: None,
-                },
                 grads,
-            )?;
-            let norms: Vec<f32> = vs.mean2d_grad_norm.iter().map(|g| g * b as f32).collect();
-            densify_stats.add_view_norms(
-                &norms,
-                &radii,
-                v.camera.intrinsics.width,
-                v.camera.intrinsics.height,
-            )?;
+                densify_stats,
+                &v.camera,
+                frame.time as f64,
+                opts,
+                &target,
+                b,
+            )? {
+                loss += l;
+            }
         }
         let mut inter = 0.0;
         if let Some(term) = cfg.inter() {
@@ -938,12 +934,13 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         Ok((loss, inter))
     })();
     let updated = batch.and_then(|li| {
+        let (mut loss, inter) = li;
         if resident {
-            backend.finish_step(model, &mut opt.adam)?;
+            loss += backend.finish_step(model, &mut opt.adam)?;
         } else {
             opt.adam.step(model, grads)?;
         }
-        Ok(li)
+        Ok((loss, inter))
     });
     let (loss, inter) = match updated {
         Ok(li) => li,
@@ -957,7 +954,7 @@ fn step_set<B: Backend<f32> + ResidentStep>(
     let mut still_resident = resident;
     if resident && opt.densifier.due(it + 1) {
         // densification reads and edits the model and the optimiser on the host
-        backend.pull(model, &mut opt.adam)?;
+        backend.pull(model, &mut opt.adam, &mut opt.densifier.stats)?;
         backend.release();
         still_resident = false;
     }

@@ -85,3 +85,14 @@ pub enum ReconError {
     #[error(transparent)]
     CheckpointFile(#[from] crate::train::checkpoint::CheckpointError),
 }
+
+impl From<crate::train::resident::ViewStepError> for ReconError {
+    fn from(e: crate::train::resident::ViewStepError) -> Self {
+        use crate::train::resident::ViewStepError as E;
+        match e {
+            E::Splat(e) => e.into(),
+            E::Loss(e) => e.into(),
+            E::Densify(e) => e.into(),
+        }
+    }
+}
