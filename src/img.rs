@@ -185,6 +185,59 @@ impl ImageF32 {
     }
 }
 
+impl ImageF32 {
+    /// The mean of every `f`×`f` block (width and height must be multiples of `f`; `None`
+    /// otherwise or for `f` = 0).
+    pub fn box_downsample(&self, f: usize) -> Option<ImageF32> {
+        if f == 0 || !self.width.is_multiple_of(f) || !self.height.is_multiple_of(f) {
+            return None;
+        }
+        let (w, h, c) = (self.width / f, self.height / f, self.channels);
+        let inv = 1.0 / (f * f) as f32;
+        let mut out = ImageF32::new(w, h, c);
+        use rayon::prelude::*;
+        out.data
+            .par_chunks_mut(w * c)
+            .enumerate()
+            .for_each(|(y, row)| {
+                for dy in 0..f {
+                    let src = &self.data[(y * f + dy) * self.width * c..][..self.width * c];
+                    for (x, px) in row.chunks_mut(c).enumerate() {
+                        for dx in 0..f {
+                            let s = &src[(x * f + dx) * c..][..c];
+                            for (o, v) in px.iter_mut().zip(s) {
+                                *o += v;
+                            }
+                        }
+                    }
+                }
+                for v in row.iter_mut() {
+                    *v *= inv;
+                }
+            });
+        Some(out)
+    }
+
+    /// Every pixel repeated as an `f`×`f` block (the inverse of a box downsample's
+    /// grid, for masks: values stay what they were).
+    pub fn block_upsample(&self, f: usize) -> ImageF32 {
+        let f = f.max(1);
+        let (w, c) = (self.width * f, self.channels);
+        let mut out = ImageF32::new(w, self.height * f, c);
+        use rayon::prelude::*;
+        out.data
+            .par_chunks_mut(w * c)
+            .enumerate()
+            .for_each(|(y, row)| {
+                let src = &self.data[(y / f) * self.width * c..][..self.width * c];
+                for (x, px) in row.chunks_mut(c).enumerate() {
+                    px.copy_from_slice(&src[(x / f) * c..][..c]);
+                }
+            });
+        out
+    }
+}
+
 /// Places images side by side in rows (all must share channel count); gaps are black.
 /// Used for the PNG contact sheets that people look at.
 pub fn contact_sheet(rows: &[Vec<&ImageF32>], gap: usize) -> ImageF32 {
@@ -227,6 +280,25 @@ pub fn contact_sheet(rows: &[Vec<&ImageF32>], gap: usize) -> ImageF32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Box means by hand on a 4×2 two-channel image; sizes that do not divide are
+    /// refused; the block upsample repeats pixels and undoes the grid of the downsample.
+    #[test]
+    fn box_downsample_and_block_upsample() {
+        let data: Vec<f32> = (0..16).map(|v| v as f32).collect();
+        let img = ImageF32::from_vec(4, 2, 2, data).unwrap();
+        let d = img.box_downsample(2).unwrap();
+        assert_eq!((d.width, d.height, d.channels), (2, 1, 2));
+        // block (0,0): pixels 0, 1, 4, 5 → channel 0 values 0, 2, 8, 10
+        assert_eq!(d.data, vec![5.0, 6.0, 9.0, 10.0]);
+        assert!(img.box_downsample(3).is_none() && img.box_downsample(0).is_none());
+        assert_eq!(img.box_downsample(1).unwrap().data, img.data);
+        let u = d.block_upsample(2);
+        assert_eq!((u.width, u.height), (4, 2));
+        assert_eq!(u.pixel(1, 1), &[5.0, 6.0]);
+        assert_eq!(u.pixel(2, 0), &[9.0, 10.0]);
+        assert_eq!(u.box_downsample(2).unwrap().data, d.data);
+    }
 
     #[test]
     fn bilinear_hits_pixel_centres_and_wraps() {

@@ -39,6 +39,10 @@ pub struct Args {
     /// Frame rate of each camera.
     #[arg(long, default_value_t = 10.0)]
     pub fps: f64,
+    /// Widest panorama the masks are estimated at (`stitch4d ingest --mask-max-width`;
+    /// 0: full resolution).
+    #[arg(long, default_value_t = crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH)]
+    pub mask_max_width: usize,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -55,6 +59,8 @@ struct Stage {
 struct IngestBench {
     width: usize,
     height: usize,
+    /// Width the masks were estimated at.
+    mask_width: usize,
     threads: usize,
     frames_timed: usize,
     stages: Vec<Stage>,
@@ -99,6 +105,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         index: 0,
         fixed_pose: Some(pose),
         masks: None,
+        mask_max_width: a.mask_max_width,
     });
     let (mut t_ingest, mut t_enc, mut t_dec) = (vec![], vec![], vec![]);
     let mut bytes = 0;
@@ -139,6 +146,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let b = IngestBench {
         width: params.erp_width,
         height: params.erp_height,
+        mask_width: params.erp_width
+            / crate::nodes::ingest::mask_factor(
+                params.erp_width,
+                params.erp_height,
+                a.mask_max_width,
+            ),
         threads: rayon::current_num_threads(),
         frames_timed: a.frames - 3,
         stages,
@@ -153,9 +166,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "ingest, {}x{} rgb8, {} threads, {} timed frames; CameraFrame {} KB",
+        "ingest, {}x{} rgb8 (masks at {} wide), {} threads, {} timed frames; CameraFrame {} KB",
         b.width,
         b.height,
+        b.mask_width,
         b.threads,
         b.frames_timed,
         b.camera_frame_bytes / 1024

@@ -63,6 +63,12 @@ pub struct Args {
     /// The world frame of --tf-frame lookups.
     #[arg(long, default_value = "world")]
     pub world_frame: String,
+    /// Widest panorama the dynamic masks are estimated at: wider frames are box averaged
+    /// by an integer factor for the mask, which is repeated back to full size (0: full
+    /// resolution). 256 makes a 1024×512 camera's mask ~10× cheaper, at a higher IoU
+    /// on the generated scenes (`nodes::ingest::DEFAULT_MASK_MAX_WIDTH`).
+    #[arg(long, default_value_t = crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH)]
+    pub mask_max_width: usize,
     /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -136,6 +142,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         index: a.index,
         fixed_pose: a.pose,
         masks: None,
+        mask_max_width: a.mask_max_width,
     });
     tracing::info!(
         "camera {} (rig index {}): {} → {}",

@@ -136,6 +136,14 @@ pub struct CameraConfig {
     /// pose topic.
     #[serde(default)]
     pub pose: Option<[f64; 7]>,
+    /// Widest panorama its dynamic masks are estimated at (default 256; 0: full
+    /// resolution; `stitch4d ingest --mask-max-width`).
+    #[serde(default = "default_mask_max_width")]
+    pub mask_max_width: usize,
+}
+
+fn default_mask_max_width() -> usize {
+    crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH
 }
 
 /// The bridge node's sync settings (`stitch4d bridge --help`).
@@ -402,6 +410,9 @@ impl LaunchConfig {
             ];
             if c.compressed {
                 args.push("--compressed".into());
+            }
+            if c.mask_max_width != default_mask_max_width() {
+                args.extend(["--mask-max-width".to_string(), c.mask_max_width.to_string()]);
             }
             if let Some(t) = &c.pose_topic {
                 args.extend(["--pose-topic".to_string(), t.clone()]);

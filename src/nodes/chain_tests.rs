@@ -59,6 +59,7 @@ fn run_chain(
                 index,
                 fixed_pose: None,
                 masks: None,
+                mask_max_width: crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH,
             })
         })
         .collect();

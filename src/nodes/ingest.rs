@@ -18,6 +18,31 @@ use crate::msgs::sensor_msgs::{CompressedImage, Image};
 /// the recording import share this rule).
 pub const MAX_WAITING_FOR_POSE: usize = 16;
 
+/// Default widest panorama the dynamic masks are estimated at: wider frames are box
+/// averaged by an integer factor first and the mask is repeated back to full size. At
+/// 1024×512 (factor 4) the mask is ~10× cheaper (`stitch4d bench-ingest`) and its IoU with
+/// the generator's dynamic masks is higher, not lower, than at full width — the 2×2…4×4
+/// means suppress the sensor noise the τ test reacts to, and the mask settings
+/// (`DynamicMaskParams::for_width`) were tuned at 256. Measured at 1024×512, camera 0, 12
+/// frames, full width → 256: intersection seed 0 0.354 → 0.426, residential seed 0 0.163 →
+/// 0.302 (chosen on these two), then checked on arterial seed 1 0.307 → 0.311, intersection
+/// seed 2 0.336 → 0.443, residential seed 2 0.358 → 0.416, arterial seed 2 0.326 → 0.379
+/// (512 wide: within ±0.03 of full; 128: worse than 256 on all four).
+pub const DEFAULT_MASK_MAX_WIDTH: usize = 256;
+
+/// The integer factor that brings `w`×`h` to at most `max_width` wide, lowered until it
+/// divides both sides (1: full resolution; `max_width` 0 means no limit).
+pub fn mask_factor(w: usize, h: usize, max_width: usize) -> usize {
+    if max_width == 0 || w <= max_width {
+        return 1;
+    }
+    let mut f = w.div_ceil(max_width);
+    while f > 1 && !(w.is_multiple_of(f) && h.is_multiple_of(f)) {
+        f -= 1;
+    }
+    f
+}
+
 /// One camera's validated frame with its dynamic mask (1 = dynamic).
 #[derive(Clone, Debug)]
 pub struct CameraFrame {
@@ -49,15 +74,19 @@ pub struct IngestConfig {
     pub index: usize,
     /// The camera's pose when frames bring none (a fixed pose from the launch config).
     pub fixed_pose: Option<Pose>,
-    /// Dynamic-mask settings (`None`: `DynamicMaskParams::for_width` of the first frame,
-    /// with a causal window of 9 frames).
+    /// Dynamic-mask settings at the mask resolution (`None`: `DynamicMaskParams::for_width`
+    /// of that resolution, with a causal window of 9 frames).
     pub masks: Option<DynamicMaskParams>,
+    /// Widest panorama the masks are estimated at ([`DEFAULT_MASK_MAX_WIDTH`]; 0: the
+    /// camera's full resolution).
+    pub mask_max_width: usize,
 }
 
 /// One camera's ingest: validation, order, masks.
 pub struct CameraIngest {
     cfg: IngestConfig,
-    masks: Option<CausalMasks>,
+    /// The stream's masks and the factor its frames are reduced by for them.
+    masks: Option<(CausalMasks, usize)>,
     check: FrameCheck,
     /// Frames waiting for their mask (the first two), oldest first.
     waiting: VecDeque<(i64, Pose, ImageF32)>,
@@ -116,26 +145,42 @@ impl CameraIngest {
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
         let checked = self.check.accept(stamp_ns, &rgb, pose);
         let pose = self.check(checked)?;
-        let masks = match &mut self.masks {
+        let (masks, f) = match &mut self.masks {
             Some(m) => m,
             None => {
+                let f = mask_factor(rgb.width, rgb.height, self.cfg.mask_max_width);
                 let params = self.cfg.masks.unwrap_or(DynamicMaskParams {
                     window: Some(9),
-                    ..DynamicMaskParams::for_width(rgb.width)
+                    ..DynamicMaskParams::for_width(rgb.width / f)
                 });
                 let m = CausalMasks::new(params).map_err(|source| IngestNodeError::Mask {
                     camera: self.cfg.name.clone(),
                     source,
                 })?;
-                self.masks.insert(m)
+                if f > 1 {
+                    tracing::info!(
+                        "camera {}: dynamic masks at {}x{} (1/{f} of {}x{})",
+                        self.cfg.name,
+                        rgb.width / f,
+                        rgb.height / f,
+                        rgb.width,
+                        rgb.height
+                    );
+                }
+                self.masks.insert((m, f))
             }
         };
-        let ready = masks
-            .push(rgb.clone())
-            .map_err(|source| IngestNodeError::Mask {
-                camera: self.cfg.name.clone(),
-                source,
-            })?;
+        let f = *f;
+        // the frame check has fixed the stream's size, so the factor divides it
+        let small = if f > 1 {
+            rgb.box_downsample(f).unwrap_or_else(|| rgb.clone())
+        } else {
+            rgb.clone()
+        };
+        let ready = masks.push(small).map_err(|source| IngestNodeError::Mask {
+            camera: self.cfg.name.clone(),
+            source,
+        })?;
         self.waiting.push_back((stamp_ns, pose, rgb));
         let n = ready.len().min(self.waiting.len());
         Ok(ready
@@ -143,6 +188,7 @@ impl CameraIngest {
             .take(n)
             .filter_map(|mask| {
                 let (stamp_ns, pose, rgb) = self.waiting.pop_front()?;
+                let mask = if f > 1 { mask.block_upsample(f) } else { mask };
                 Some(CameraFrame {
                     camera: self.cfg.index,
                     stamp_ns,
@@ -178,6 +224,7 @@ mod tests {
             index: 0,
             fixed_pose: Some(Pose::new(DQuat::IDENTITY, DVec3::new(1.0, 2.0, 3.0))),
             masks: None,
+            mask_max_width: DEFAULT_MASK_MAX_WIDTH,
         }
     }
 
@@ -258,5 +305,70 @@ mod tests {
             ..cfg()
         });
         assert!(err(no_pose.push(1, frame(0.5), None)).contains("no pose"));
+    }
+
+    /// Masks estimated at the default mask width (`DEFAULT_MASK_MAX_WIDTH`, for cameras
+    /// wider than it) find the generator's moving objects at least as well as masks at
+    /// full width: IoU with the ground-truth dynamic masks (evaluation only) over a camera's
+    /// causal stream, intersection and residential scenes. `STITCH4D_MASK_IOU_WIDTH=1024`
+    /// measures at a real camera's width (the default 512 keeps the test short).
+    #[test]
+    fn reduced_resolution_masks_find_moving_objects_as_well_as_full_resolution() {
+        use crate::ingest::mask_iou;
+        use crate::scene::{Area, Scene, SceneParams};
+        let width: usize = std::env::var("STITCH4D_MASK_IOU_WIDTH")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(512);
+        for area in [Area::Intersection, Area::Residential] {
+            let params = SceneParams {
+                area,
+                erp_width: width,
+                erp_height: width / 2,
+                supersample: 1,
+                frames: 12,
+                ..SceneParams::default()
+            };
+            let scene = Scene::new(&params);
+            let pose = scene.camera_poses()[0];
+            let renders: Vec<_> = (0..params.frames)
+                .map(|f| scene.render_erp(&pose, scene.frame_time(f), params.erp(), 1))
+                .collect();
+            let mut means = Vec::new();
+            for max_width in [0, DEFAULT_MASK_MAX_WIDTH] {
+                let mut ingest = CameraIngest::new(IngestConfig {
+                    mask_max_width: max_width,
+                    fixed_pose: Some(pose),
+                    ..cfg()
+                });
+                let mut ious = Vec::new();
+                let mut at = 0;
+                for (f, r) in renders.iter().enumerate() {
+                    let out = ingest
+                        .push(f as i64 * 100_000_000, r.rgb.clone(), None)
+                        .unwrap();
+                    for fr in out {
+                        assert_eq!((fr.mask.width, fr.mask.height), (width, width / 2));
+                        ious.push(mask_iou(&fr.mask, &renders[at].dynamic_mask).unwrap());
+                        at += 1;
+                    }
+                }
+                let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+                eprintln!("{area:?} {width}x{}: masks at max width {max_width}: mean IoU {mean:.3} over {} frames", width / 2, ious.len());
+                means.push(mean);
+            }
+            // measured at 512: intersection 0.353 full, 0.431 half; residential 0.165, 0.307
+            assert!(
+                means[0] > 0.1,
+                "{area:?}: full-resolution IoU {:.3}",
+                means[0]
+            );
+            assert!(
+                means[1] >= means[0] - 0.03,
+                "{area:?}: at the mask width {:.3} vs full {:.3}",
+                means[1],
+                means[0]
+            );
+        }
     }
 }

@@ -389,6 +389,7 @@ fn spawn_replay_chain(
                             index,
                             fixed_pose: None,
                             masks: None,
+                            mask_max_width: crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH,
                         })
                     })
                     .collect();
