@@ -35,6 +35,10 @@ use crate::ros::{self, wire::Wire};
 /// nodes, encoding and decoding included, both measured in the same run. Prints a table
 /// or JSON. The target is a round-trip p50 ≤ 50 ms.
 ///
+/// The node's log is deleted after a clean run; STITCH4D_KEEP_LOG=1 keeps it (its path is
+/// $TMPDIR/stitch4d-bench-ros-PID.log; RUST_LOG=stitch4d::nodes::render=debug adds each
+/// render's counts and stage times).
+///
 /// DDS stays on 127.0.0.1 unless --interface says otherwise; run it in a network
 /// namespace of its own to keep it apart from other DDS traffic:
 ///
@@ -163,7 +167,9 @@ impl NodeChild {
     fn finish(self) {
         let log = self.log.clone();
         drop(self);
-        let _ = std::fs::remove_file(log);
+        if std::env::var_os("STITCH4D_KEEP_LOG").is_none() {
+            let _ = std::fs::remove_file(log);
+        }
     }
 }
 

@@ -103,9 +103,41 @@ pub struct Args {
     /// Rasterizer for training (same choices as --render-backend).
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: crate::gpu::BackendChoice,
+    /// Niceness added to the training threads (0–19; 0: same priority as renders).
+    /// Renders run on threads of their own at normal priority, so a render request takes
+    /// the cores from training instead of sharing them; training keeps every idle cycle.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u8).range(0..=19))]
+    pub train_nice: u8,
+}
+
+/// Lowers the calling thread's scheduling priority by `nice` (Linux: per thread). A
+/// refusal is logged, never fatal.
+fn lower_thread_priority(nice: u8) {
+    if nice == 0 {
+        return;
+    }
+    let tid = rustix::thread::gettid();
+    if let Err(e) = rustix::process::setpriority_process(Some(tid), i32::from(nice)) {
+        tracing::warn!("training priority not lowered (nice {nice}): {e}");
+    }
+}
+
+/// Makes the shared rayon pool (which only training uses here: renders have their own)
+/// run at the training's priority.
+fn lower_training_pool_priority(nice: u8) {
+    if nice == 0 {
+        return;
+    }
+    if let Err(e) = rayon::ThreadPoolBuilder::new()
+        .start_handler(move |_| lower_thread_priority(nice))
+        .build_global()
+    {
+        tracing::warn!("training pool priority not lowered: {e}");
+    }
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    lower_training_pool_priority(a.train_nice);
     if !(a.rate.is_finite() && a.rate > 0.0) {
         anyhow::bail!("--rate {} must be > 0", a.rate);
     }
@@ -200,9 +232,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (graph_sub, graph_tx, train) = match source {
         Source::Bag(feed) => {
             let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
+            let nice = a.train_nice;
             let h = std::thread::Builder::new()
                 .name("train".into())
                 .spawn(move || {
+                    lower_thread_priority(nice);
                     let r = run_bag_feed(feed, &cfg, &stop, duration, &live);
                     stop.store(true, Ordering::Relaxed);
                     r
@@ -213,9 +247,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let (tx, rx) = std::sync::mpsc::sync_channel::<PreparedSet>(16);
             let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
             let dropped = malformed_sets.clone();
+            let nice = a.train_nice;
             let h = std::thread::Builder::new()
                 .name("train".into())
                 .spawn(move || {
+                    lower_thread_priority(nice);
                     // latency: wall clock minus the set's stamp (cameras stamp with the
                     // system clock, as ROS drivers do)
                     let latency = |s: &PreparedSet| {

@@ -393,6 +393,18 @@ impl<B: Backend<f32>> RenderServer<B> {
                 .backend
                 .forward(g, cam, t, &render_options(g.appearance))
                 .map_err(|e| no_model(format!("render failed: {e}")))?;
+            let st = &out.stats;
+            tracing::debug!(
+                "render {}×{}: {} Gaussians, {} visible, {} intersections; projection {:.1} ms, sort {:.1}, blend {:.1}",
+                cam.intrinsics.width,
+                cam.intrinsics.height,
+                g.len(),
+                st.visible,
+                st.intersections,
+                st.projection_ms,
+                st.sort_ms,
+                st.blend_ms
+            );
             // Σ w·z / α where the accumulated opacity shows a surface; NaN elsewhere
             // (REP 118: non-finite depth is "no measurement").
             let mut depth = out.depth_image();

@@ -150,6 +150,20 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
     let handle = std::thread::Builder::new()
         .name("render".into())
         .spawn(move || {
+            // Renders run on a rayon pool of their own: on the global pool a render's
+            // tasks queue behind whatever parallel pass training has in flight (rayon
+            // workers drain their own deques before the injector), so a render waited
+            // for a whole training forward/backward; here the OS shares the cores.
+            let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("render-{i}"))
+                .build();
+            if let Err(e) = &pool {
+                tracing::warn!(
+                    "render thread pool not created ({e}); rendering on the shared pool"
+                );
+            }
             let mut origins: std::collections::VecDeque<Origin> = Default::default();
             let answer = |origin: &Origin, r: RenderResult| match origin {
                 Origin::Topic => publish(&ep.results, r, RENDER_RESULT_TOPIC),
@@ -167,8 +181,8 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                         Ok(Some((raw, _info))) => {
                             busy = true;
                             match decode_body::<RenderRequest>(&raw.0) {
-                                Ok(req) => {
-                                    if let Some(r) = server.submit(req, Instant::now()) {
+                                Ok(req) => match server.submit(req, Instant::now()) {
+                                    Some(r) => {
                                         counts.failed.fetch_add(1, Ordering::Relaxed);
                                         tracing::info!(
                                             "render request {} refused: {}",
@@ -177,7 +191,10 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                                         );
                                         publish(&ep.results, r, RENDER_RESULT_TOPIC);
                                     }
-                                }
+                                    // queued: its answer goes back the way it came, in
+                                    // queue order with the service's requests
+                                    None => origins.push_back(Origin::Topic),
+                                },
                                 Err(e) => {
                                     counts.malformed.fetch_add(1, Ordering::Relaxed);
                                     tracing::warn!(
@@ -227,7 +244,11 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                         }
                     }
                 }
-                if let Some(r) = server.serve_next() {
+                let next = match &pool {
+                    Ok(p) => p.install(|| server.serve_next()),
+                    Err(_) => server.serve_next(),
+                };
+                if let Some(r) = next {
                     busy = true;
                     let origin = origins.pop_front().unwrap_or(Origin::Topic);
                     if r.status == RenderResult::STATUS_OK {
