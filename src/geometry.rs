@@ -518,6 +518,60 @@ pub fn view_set(params: &ViewSetParams) -> Vec<ViewSpec> {
     out
 }
 
+/// Where every pixel of a perspective view falls in an ERP panorama of one size: the
+/// continuous source coordinates, computed once (ray, rotation, longitude/latitude) and
+/// reused for every panorama cut with the same view — the 120-view set is the same for
+/// every camera and frame of a rig, so a rig computes its trigonometry once instead of
+/// once per pixel per panorama. Sampling through it equals [`erp_to_pinhole`] exactly
+/// (which is built on it).
+#[derive(Clone, Debug)]
+pub struct PinholeSampling {
+    erp: (usize, usize),
+    width: usize,
+    height: usize,
+    coords: Vec<DVec2>,
+}
+
+impl PinholeSampling {
+    /// The source coordinates of view `intr` at `rot_pano_view` in a `erp_w`×`erp_h`
+    /// panorama.
+    pub fn new(erp_w: usize, erp_h: usize, rot_pano_view: DQuat, intr: &Pinhole) -> Self {
+        let erp = Erp::new(erp_w, erp_h);
+        let rot = rot_pano_view * optical_to_body_rotation();
+        let mut coords = Vec::with_capacity(intr.width * intr.height);
+        for y in 0..intr.height {
+            for x in 0..intr.width {
+                let ray = intr.ray(x as f64 + 0.5, y as f64 + 0.5);
+                coords.push(erp.project(rot * ray));
+            }
+        }
+        Self {
+            erp: (erp_w, erp_h),
+            width: intr.width,
+            height: intr.height,
+            coords,
+        }
+    }
+
+    /// The view cut from `erp_img` (bilinear, or nearest for masks); `None` when the
+    /// panorama is not the size this sampling was made for.
+    pub fn sample(&self, erp_img: &ImageF32, nearest: bool) -> Option<ImageF32> {
+        if (erp_img.width, erp_img.height) != self.erp {
+            return None;
+        }
+        let ch = erp_img.channels;
+        let mut out = ImageF32::new(self.width, self.height, ch);
+        for (px, p) in out.data.chunks_mut(ch.max(1)).zip(&self.coords) {
+            if nearest {
+                erp_img.sample_nearest(p.x, p.y, true, px);
+            } else {
+                erp_img.sample_bilinear(p.x, p.y, true, px);
+            }
+        }
+        Some(out)
+    }
+}
+
 /// Resamples an ERP image into a perspective view rotated by `rot_pano_view` (view body →
 /// panorama body). Bilinear for colour; nearest for depth/masks (no mixed surfaces).
 pub fn erp_to_pinhole(
@@ -526,26 +580,10 @@ pub fn erp_to_pinhole(
     intr: &Pinhole,
     nearest: bool,
 ) -> ImageF32 {
-    let erp = Erp::new(erp_img.width, erp_img.height);
-    let mut out = ImageF32::new(intr.width, intr.height, erp_img.channels);
-    let rot = rot_pano_view * optical_to_body_rotation();
-    let ch = erp_img.channels;
-    let mut px = vec![0.0f32; ch];
-    for y in 0..intr.height {
-        for x in 0..intr.width {
-            let ray = intr.ray(x as f64 + 0.5, y as f64 + 0.5);
-            let d = rot * ray;
-            let p = erp.project(d);
-            if nearest {
-                erp_img.sample_nearest(p.x, p.y, true, &mut px);
-            } else {
-                erp_img.sample_bilinear(p.x, p.y, true, &mut px);
-            }
-            let i = out.idx(x, y, 0);
-            out.data[i..i + ch].copy_from_slice(&px);
-        }
-    }
-    out
+    let sampling = PinholeSampling::new(erp_img.width, erp_img.height, rot_pano_view, intr);
+    sampling
+        .sample(erp_img, nearest)
+        .unwrap_or_else(|| ImageF32::new(intr.width, intr.height, erp_img.channels))
 }
 
 /// Converts an ERP depth (range) view into a perspective view's optical z depth.
@@ -606,6 +644,47 @@ pub fn cubemap_to_erp(cube: &Cubemap, erp: Erp) -> ImageF32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A sampling cuts the same view from every panorama of its size (the colour of a
+    /// pixel is the panorama's at that pixel's direction), refuses other sizes, and the
+    /// nearest cut of a {0, 1} mask stays in {0, 1}.
+    #[test]
+    fn a_pinhole_sampling_is_reused_across_panoramas() {
+        let intr = Pinhole::from_fov(16, 16, 90.0);
+        let rot = DQuat::from_rotation_z(0.7) * DQuat::from_rotation_x(0.2);
+        let s = PinholeSampling::new(64, 32, rot, &intr);
+        let erp = Erp::new(64, 32);
+        for k in 0..3 {
+            // a smooth panorama: colour = a function of the direction
+            let mut img = ImageF32::new(64, 32, 3);
+            for y in 0..32 {
+                for x in 0..64 {
+                    let d = erp.dir_at(x as f64 + 0.5, y as f64 + 0.5);
+                    for c in 0..3 {
+                        img.set(x, y, c, (0.5 + 0.4 * d[c] * (k + 1) as f64 / 3.0) as f32);
+                    }
+                }
+            }
+            let cut = s.sample(&img, false).expect("same size");
+            let (x, y) = (5usize, 11usize);
+            let d = rot * optical_to_body_rotation() * intr.ray(x as f64 + 0.5, y as f64 + 0.5);
+            let d = d.normalize();
+            for c in 0..3 {
+                let want = 0.5 + 0.4 * d[c] * (k + 1) as f64 / 3.0;
+                assert!(
+                    (cut.get(x, y, c) as f64 - want).abs() < 0.02,
+                    "panorama {k} channel {c}"
+                );
+            }
+        }
+        assert!(s.sample(&ImageF32::new(32, 16, 3), false).is_none());
+        let mut mask = ImageF32::new(64, 32, 1);
+        for (i, v) in mask.data.iter_mut().enumerate() {
+            *v = (i % 3 == 0) as u8 as f32;
+        }
+        let m = s.sample(&mask, true).expect("mask");
+        assert!(m.data.iter().all(|v| *v == 0.0 || *v == 1.0));
+    }
 
     fn close(a: DVec3, b: DVec3, tol: f64) -> bool {
         (a - b).length() < tol

@@ -20,7 +20,8 @@ use crate::depth::{
     SphericalSweepStereo,
 };
 use crate::geometry::{
-    erp_to_pinhole, view_set, Erp, PinholeCamera, Pose, ViewKind, ViewSetParams, ViewSpec,
+    erp_to_pinhole, view_set, Erp, PinholeCamera, PinholeSampling, Pose, ViewKind, ViewSetParams,
+    ViewSpec,
 };
 use crate::img::ImageF32;
 use crate::ingest::{dynamic_masks, DynamicMaskParams};
@@ -272,20 +273,23 @@ pub fn noised_poses(poses: &[Pose], spacing: f64, noise: f64, seed: u64) -> Vec<
         .collect()
 }
 
+/// The plan's perspective views of one panorama (and of its confidence map), through the
+/// plan's precomputed samplings (panoramas of another size fall back to the direct cut).
 fn views_of(
     pano: &ImageF32,
     conf: Option<&ImageF32>,
     pose: &Pose,
-    specs: &[ViewSpec],
+    plan: &RigPlan,
 ) -> Vec<(PinholeCamera, ImageF32, Option<ImageF32>)> {
-    specs
+    plan.specs
         .par_iter()
-        .map(|v| {
-            (
-                v.camera(pose),
-                erp_to_pinhole(pano, v.rotation, &v.intrinsics, false),
-                conf.map(|c| erp_to_pinhole(c, v.rotation, &v.intrinsics, false)),
-            )
+        .zip(&plan.samplings)
+        .map(|(v, s)| {
+            let cut = |img: &ImageF32| {
+                s.sample(img, false)
+                    .unwrap_or_else(|| erp_to_pinhole(img, v.rotation, &v.intrinsics, false))
+            };
+            (v.camera(pose), cut(pano), conf.map(cut))
         })
         .collect()
 }
@@ -331,6 +335,8 @@ pub struct RigPlan {
     pub bounds: Vec<Boundary>,
     pub bridges: Vec<BridgePose>,
     pub specs: Vec<ViewSpec>,
+    /// Where each spec's pixels fall in the rig's panoramas (`specs` order).
+    pub samplings: Vec<PinholeSampling>,
     /// Size of every panorama of the rig.
     pub erp: Erp,
     /// Camera height above the ground (metres), for the depth's ground prior.
@@ -380,12 +386,17 @@ impl RigPlan {
         })
         .into_iter()
         .filter(|v| cfg.views.keeps(v.kind))
-        .collect();
+        .collect::<Vec<ViewSpec>>();
+        let samplings = specs
+            .par_iter()
+            .map(|v| PinholeSampling::new(erp.width, erp.height, v.rotation, &v.intrinsics))
+            .collect();
         Ok(Self {
             poses,
             bounds,
             bridges,
             specs,
+            samplings,
             erp,
             camera_height_m: camera_height_m.filter(|h| h.is_finite() && *h > 0.0),
             init_stride: cfg.init_stride,
@@ -598,7 +609,7 @@ pub fn set_views(
     let ncam = plan.num_cameras();
     let mut out = SetViews::default();
     for (i, &c) in set.cameras.iter().enumerate() {
-        for (camera, image, _) in views_of(&set.rgb[i], None, &plan.poses[c], &plan.specs) {
+        for (camera, image, _) in views_of(&set.rgb[i], None, &plan.poses[c], plan) {
             let delta = boundary_distance(camera.centre(), &plan.bounds);
             out.real.push(SampleView {
                 view: TrainView {
@@ -623,8 +634,7 @@ pub fn set_views(
             )));
         };
         check_bridge_size(plan, *bi, bv)?;
-        for (camera, image, conf) in views_of(&bv.image, Some(&bv.confidence), &b.pose, &plan.specs)
-        {
+        for (camera, image, conf) in views_of(&bv.image, Some(&bv.confidence), &b.pose, plan) {
             let delta = boundary_distance(camera.centre(), &plan.bounds);
             out.bridge_views.push(SampleView {
                 view: TrainView {
