@@ -11,14 +11,24 @@
 //   grad_v:  vertical sums; ∂L/∂r = G∗a + 2r·G∗b + t·G∗d + c·w·(1−λ)·sign(r − t) → v_pix
 // The window is symmetric, so the filter is its own adjoint (see ssim_backward_planar).
 //   reduce:  one workgroup adds the view's partial sums to the step's loss (word 0 of
-//            `partials`; the partials follow it) — no float atomics anywhere.
+//            `partials` for views, word 1 for the inter term; the partials follow from
+//            word 2) — no float atomics anywhere.
+// And the inter-location term (src/train/seam.rs inter_loss is the reference):
+//   inter_grad: L = w/M·Σ|∇A − ∇B| over the forward differences in x and y of two
+//            renders A (`target_rgb`) and B (`render`); each sample gathers ±w/M·sign of
+//            the (up to four) differences it takes part in (the transpose of the forward
+//            difference, no scatter), times k.y (+1: ∂L/∂A, −1: ∂L/∂B), into v_pix;
+//            with k.z = 1 also the value's partial sums (each sample's right and down
+//            differences).
 
 struct LossParams {
     // width, height, weight mode (0 none, 1 one weight per pixel, 3 one per sample),
     // workgroups of the sample passes (= partial sums)
     dims: vec4<u32>,
-    // λ, c, C1, C2
+    // λ, c, C1, C2 (inter_grad: scale weight/M, sign of the gradient, write the value)
     k: vec4<f32>,
+    // the loss word `reduce` adds this view's partial sums to (0 views, 1 inter)
+    slot: vec4<u32>,
 };
 
 @group(0) @binding(0) var<uniform> lp: LossParams;
@@ -161,7 +171,7 @@ fn stats_v(@builtin(global_invocation_id) gid: vec3<u32>,
         workgroupBarrier();
     }
     if (li == 0u) {
-        partials[1u + wid.x + wid.y * nwg.x] = part[0];
+        partials[2u + wid.x + wid.y * nwg.x] = part[0];
     }
 }
 
@@ -217,7 +227,7 @@ fn grad_v(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 fn reduce(@builtin(local_invocation_index) li: u32) {
     var s = 0.0;
     for (var j = li; j < lp.dims.w; j += 256u) {
-        s += partials[1u + j];
+        s += partials[2u + j];
     }
     part[li] = s;
     workgroupBarrier();
@@ -228,6 +238,63 @@ fn reduce(@builtin(local_invocation_index) li: u32) {
         workgroupBarrier();
     }
     if (li == 0u) {
-        partials[0] = partials[0] + part[0];
+        let at = lp.slot.x;
+        partials[at] = partials[at] + part[0];
+    }
+}
+
+// The difference of forward differences of A and B between interleaved samples a → b.
+fn inter_d(a: u32, b: u32) -> f32 {
+    return (target_rgb[b] - target_rgb[a]) - (render[b] - render[a]);
+}
+
+@compute @workgroup_size(256)
+fn inter_grad(@builtin(global_invocation_id) gid: vec3<u32>,
+              @builtin(local_invocation_index) li: u32,
+              @builtin(workgroup_id) wid: vec3<u32>,
+              @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat_id(gid, nwg);
+    let ns = samples();
+    let w = lp.dims.x;
+    let h = lp.dims.y;
+    let np = w * h;
+    var term = 0.0;
+    if (i < ns) {
+        let c = i / np;
+        let p = i - c * np;
+        let x = p % w;
+        let y = p / w;
+        let s = lp.k.x;
+        let me = 3u * p + c;
+        var g = 0.0;
+        if (x > 0u) {
+            g += s * sign(inter_d(me - 3u, me));
+        }
+        if (x + 1u < w) {
+            let d = inter_d(me, me + 3u);
+            g -= s * sign(d);
+            term += abs(d);
+        }
+        if (y > 0u) {
+            g += s * sign(inter_d(me - 3u * w, me));
+        }
+        if (y + 1u < h) {
+            let d = inter_d(me, me + 3u * w);
+            g -= s * sign(d);
+            term += abs(d);
+        }
+        v_pix[i] = lp.k.y * g;
+        term = term * s * lp.k.z;
+    }
+    part[li] = term;
+    workgroupBarrier();
+    for (var step = 128u; step > 0u; step = step / 2u) {
+        if (li < step) {
+            part[li] = part[li] + part[li + step];
+        }
+        workgroupBarrier();
+    }
+    if (li == 0u) {
+        partials[2u + wid.x + wid.y * nwg.x] = part[0];
     }
 }

@@ -147,8 +147,8 @@ pub(crate) struct Kernels {
     pub grad_acc: Kernel,
     pub adam: Kernel,
     /// The passes of `shaders/loss.wgsl` (one bind group layout): stats_h, stats_v,
-    /// grad_h, grad_v, reduce.
-    pub loss: [Kernel; 5],
+    /// grad_h, grad_v, reduce, and the inter-location term's inter_grad.
+    pub loss: [Kernel; 6],
     pub densify_acc: Kernel,
 }
 
@@ -281,8 +281,15 @@ impl Kernels {
                 let uses = [
                     Uniform, Read, Read, Read, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
                 ];
-                ["stats_h", "stats_v", "grad_h", "grad_v", "reduce"]
-                    .map(|entry| Kernel::new(device, entry, &src, entry, &uses))
+                [
+                    "stats_h",
+                    "stats_v",
+                    "grad_h",
+                    "grad_v",
+                    "reduce",
+                    "inter_grad",
+                ]
+                .map(|entry| Kernel::new(device, entry, &src, entry, &uses))
             },
             densify_acc: Kernel::new(
                 device,

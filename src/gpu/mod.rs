@@ -35,7 +35,7 @@ use crate::splat::{
 };
 use crate::train::adam::Adam;
 use crate::train::densify::DensifyStats;
-use crate::train::resident::{ResidentStep, ViewStepError, ViewTarget};
+use crate::train::resident::{DeviceLosses, ResidentStep, ViewStepError, ViewTarget};
 
 /// The GPU context shared by tests elsewhere in the crate; `None` after a loud SKIP line
 /// when no adapter exists (a failure instead when `STITCH4D_REQUIRE_GPU=1`).
@@ -210,7 +210,27 @@ impl ResidentStep for SplatBackend {
         }
     }
 
-    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<f64, SplatError> {
+    fn inter_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        grads: &mut Gradients<f32>,
+        c1: &PinholeCamera,
+        c2: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+        weight: f64,
+    ) -> Result<Option<f64>, ViewStepError> {
+        match self {
+            Self::Cpu(b) => b.inter_step(model, grads, c1, c2, t, opts, weight),
+            Self::Gpu(b) => b.inter_step(model, grads, c1, c2, t, opts, weight),
+        }
+    }
+
+    fn finish_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        adam: &mut Adam,
+    ) -> Result<DeviceLosses, SplatError> {
         match self {
             Self::Cpu(b) => b.finish_step(model, adam),
             Self::Gpu(b) => b.finish_step(model, adam),

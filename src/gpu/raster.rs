@@ -39,7 +39,10 @@ use crate::splat::{
 use crate::train::adam::Adam;
 use crate::train::densify::DensifyStats;
 use crate::train::loss::LossError;
-use crate::train::resident::{host_view_step, ResidentStep, ViewStepError, ViewTarget};
+use crate::train::resident::{
+    host_inter_step, host_view_step, DeviceLosses, ResidentStep, ViewStepError, ViewTarget,
+};
+use crate::train::seam::SeamError;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -138,6 +141,8 @@ pub struct GpuBackend {
     grads_staging: Grow,
     loss_tmp: Grow,
     loss_tmp2: Grow,
+    /// The inter-location term's two renders (colour, interleaved).
+    inter_imgs: [Grow; 2],
     targets: TargetCache,
     count_scan: Option<ScanPlan>,
     sorter: Option<RadixSort>,
@@ -205,7 +210,7 @@ impl GpuBackend {
             finish_params: uniform(&ctx, "finish params", [0; 4]),
             ranges_params: uniform(&ctx, "ranges params", [0; 4]),
             acc_params: uniform(&ctx, "gradient sum params", [0; 4]),
-            loss_params: uniform(&ctx, "loss params", [0; 8]),
+            loss_params: uniform(&ctx, "loss params", [0; 12]),
             densify_params: uniform(&ctx, "densify params", [0; 8]),
             frame,
             total_staging,
@@ -233,6 +238,10 @@ impl GpuBackend {
             grads_staging: Grow::staging("gradient readback"),
             loss_tmp: Grow::storage("loss window sums"),
             loss_tmp2: Grow::storage("loss gradient maps"),
+            inter_imgs: [
+                Grow::storage("inter render 1"),
+                Grow::storage("inter render 2"),
+            ],
             targets: TargetCache::new(DEFAULT_TARGET_BUDGET),
             count_scan: None,
             sorter: None,
@@ -546,16 +555,21 @@ impl GpuBackend {
     /// per-Gaussian sum of intersection rows and the projection backward, then one
     /// readback of every parameter gradient (Full: the decoder backward first, its MLP
     /// gradients summed per workgroup on the device and over workgroups here).
-    /// `up: None`: the pixel gradients are on the device already (the on-device loss
-    /// wrote them). `device_stats: Some([batch, scale])` (resident steps only): the view
-    /// goes into the device's densification statistics and no norms come back.
+    /// `up: None`: the pixel gradients are on the device already (an on-device loss
+    /// wrote them). `norms` (resident steps only for the last two): where the mean2d
+    /// norms go — see `NormSink`.
     fn backward_gpu(
         &mut self,
         model: &Gaussians<f32>,
         up: Option<&PixelGrads<f32>>,
         grads: &mut Gradients<f32>,
-        device_stats: Option<[f32; 2]>,
+        norms: NormSink,
     ) -> Result<ViewStats<f32>, SplatError> {
+        let device_stats = match norms {
+            NormSink::Stats(f) => Some(f),
+            _ => None,
+        };
+        let discard = matches!(norms, NormSink::Discard);
         let Some(last) = self.last else {
             return Err(SplatError::NoForward("no forward pass yet".into()));
         };
@@ -601,9 +615,9 @@ impl GpuBackend {
         let full = model.appearance == crate::splat::Appearance::Full;
         let ctx = self.ctx.clone();
         let err = |e: GpuError| SplatError::Backend(e.to_string());
-        if device_stats.is_some() && resident.is_none() {
+        if !matches!(norms, NormSink::ReadBack) && resident.is_none() {
             return Err(SplatError::Backend(
-                "device densification statistics outside a resident step".into(),
+                "device-side gradient norms outside a resident step".into(),
             ));
         }
         self.check_size(
@@ -778,7 +792,7 @@ impl GpuBackend {
                         );
                         k.densify_acc
                             .dispatch(&mut enc, &b, ctx.grid((n as u32).div_ceil(256)));
-                    } else {
+                    } else if !discard {
                         enc.copy_buffer_to_buffer(
                             &grads_out,
                             bytes_of(main_words),
@@ -793,7 +807,7 @@ impl GpuBackend {
             ctx.queue.submit([enc.finish()]);
         })
         .map_err(err)?;
-        if device_stats.is_some() {
+        if device_stats.is_some() || discard {
             return Ok(ViewStats {
                 mean2d_grad_norm: Vec::new(),
             });
@@ -925,7 +939,7 @@ impl GpuBackend {
         let b = batch.max(1);
         // c = β/(N·batch): the loss of `view_loss` divided by the batch, N = W·H·3
         let coef = target.view_weight as f64 / (ns as f64 * b as f64);
-        let words: [u32; 8] = [
+        let words: [u32; 12] = [
             w as u32,
             h as u32,
             weight_mode,
@@ -934,6 +948,10 @@ impl GpuBackend {
             (coef as f32).to_bits(),
             (crate::metrics::SSIM_C1 as f32).to_bits(),
             (crate::metrics::SSIM_C2 as f32).to_bits(),
+            0,
+            0,
+            0,
+            0,
         ];
         ctx.queue
             .write_buffer(&self.loss_params, 0, bytemuck::cast_slice(&words));
@@ -947,7 +965,7 @@ impl GpuBackend {
             );
         };
         let loss = r.loss_buffer(&ctx, partials).map_err(err)?;
-        r.device_views += 1;
+        r.device_terms += 1;
         // the device statistics change with this view
         r.host_stale = true;
         let k = &ctx.kernels;
@@ -956,7 +974,7 @@ impl GpuBackend {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             enc.clear_buffer(&v_pix, 0, Some(bytes_of((fd + 2) * np)));
             let bufs = [params, &images, &tbuf, &wbuf, &tmp, &tmp2, &v_pix, &loss];
-            for (i, kernel) in k.loss.iter().enumerate() {
+            for (i, kernel) in k.loss[..5].iter().enumerate() {
                 let g = if i == 4 { (1, 1) } else { groups };
                 kernel.dispatch(&mut enc, &kernel.bind(&ctx.device, &bufs), g);
             }
@@ -964,9 +982,123 @@ impl GpuBackend {
         })
         .map_err(err)?;
         let scale = 0.5 * (np as f32).sqrt();
-        self.backward_gpu(model, None, grads, Some([b as f32, scale]))?;
+        self.backward_gpu(model, None, grads, NormSink::Stats([b as f32, scale]))?;
         Ok(())
     }
+
+    /// The inter-location term inside a resident step on the device
+    /// (`shaders/loss.wgsl` inter_grad): c1 and c2 rendered (no readback) and their
+    /// colours kept, ∂L/∂Î₂ into the pixel gradients with the value added to the step's
+    /// inter sum, c2's backward, c1 rendered again, ∂L/∂Î₁, c1's backward (the host
+    /// order of `host_inter_step`); the norms stay on the device, unused.
+    #[allow(clippy::too_many_arguments)]
+    fn device_inter(
+        &mut self,
+        model: &Gaussians<f32>,
+        grads: &mut Gradients<f32>,
+        c1: &PinholeCamera,
+        c2: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+        weight: f64,
+    ) -> Result<(), ViewStepError> {
+        let (w, h) = (c1.intrinsics.width, c1.intrinsics.height);
+        if (w, h) != (c2.intrinsics.width, c2.intrinsics.height) {
+            return Err(SeamError::Shape {
+                a: (w, h, 3),
+                b: (c2.intrinsics.width, c2.intrinsics.height, 3),
+            }
+            .into());
+        }
+        if w < 2 || h < 2 {
+            return Err(SeamError::TooSmall { w, h }.into());
+        }
+        crate::splat::check_render_inputs(model, c1, t, opts)?;
+        crate::splat::check_render_inputs(model, c2, t, opts)?;
+        let ctx = self.ctx.clone();
+        let err = |e: GpuError| SplatError::Backend(e.to_string());
+        let np = w * h;
+        let ns = 3 * np;
+        let fd = model.appearance.feature_dim();
+        let imgs = [
+            self.inter_imgs[0].get(&ctx, bytes_of(ns)),
+            self.inter_imgs[1].get(&ctx, bytes_of(ns)),
+        ];
+        for (cam, dst) in [(c1, &imgs[0]), (c2, &imgs[1])] {
+            self.forward_gpu(model, cam, t, opts, false).map_err(err)?;
+            let images = self.images.get(&ctx, 0);
+            ctx.scoped("inter render copy", || {
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                enc.copy_buffer_to_buffer(&images, 0, dst, 0, bytes_of(ns));
+                ctx.queue.submit([enc.finish()]);
+            })
+            .map_err(err)?;
+        }
+        let m = (3 * ((w - 1) * h + w * (h - 1))) as f64;
+        let groups = ctx.grid((ns as u32).div_ceil(256));
+        let partials = (groups.0 * groups.1) as usize;
+        let v_pix = self.v_pix.get(&ctx, bytes_of((fd + 2) * np));
+        let Some(r) = self.resident.as_mut() else {
+            return Err(
+                SplatError::Backend("on-device inter term outside a resident step".into()).into(),
+            );
+        };
+        let loss = r.loss_buffer(&ctx, partials).map_err(err)?;
+        r.device_terms += 1;
+        // (sign of the gradient, whether this pass adds the value)
+        for (k, (sign, value)) in [(-1.0f32, 1.0f32), (1.0, 0.0)].into_iter().enumerate() {
+            if k == 1 {
+                self.forward_gpu(model, c1, t, opts, false).map_err(err)?;
+            }
+            let words: [u32; 12] = [
+                w as u32,
+                h as u32,
+                0,
+                partials as u32,
+                ((weight / m) as f32).to_bits(),
+                sign.to_bits(),
+                value.to_bits(),
+                0,
+                1,
+                0,
+                0,
+                0,
+            ];
+            ctx.queue
+                .write_buffer(&self.loss_params, 0, bytemuck::cast_slice(&words));
+            let tmp = self.loss_tmp.get(&ctx, 64);
+            let tmp2 = self.loss_tmp2.get(&ctx, 64);
+            let kern = &ctx.kernels.loss;
+            let params = &self.loss_params;
+            // A = c1's render, B = c2's (binding 2 and 1, as L depends on A − B)
+            let bufs = [
+                params, &imgs[1], &imgs[0], &imgs[0], &tmp, &tmp2, &v_pix, &loss,
+            ];
+            ctx.scoped("on-device inter term", || {
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                enc.clear_buffer(&v_pix, 0, Some(bytes_of((fd + 2) * np)));
+                kern[5].dispatch(&mut enc, &kern[5].bind(&ctx.device, &bufs), groups);
+                if value > 0.0 {
+                    kern[4].dispatch(&mut enc, &kern[4].bind(&ctx.device, &bufs), (1, 1));
+                }
+                ctx.queue.submit([enc.finish()]);
+            })
+            .map_err(err)?;
+            self.backward_gpu(model, None, grads, NormSink::Discard)?;
+        }
+        Ok(())
+    }
+}
+
+/// Where a resident backward's mean2d gradient norms go.
+#[derive(Clone, Copy, Debug)]
+enum NormSink {
+    /// Back to the host (`ViewStats`).
+    ReadBack,
+    /// Into the device's densification statistics, with (batch, ½·√(W·H)).
+    Stats([f32; 2]),
+    /// Nowhere (the inter-location term: the host path ignores them too).
+    Discard,
 }
 
 impl Backend<f32> for GpuBackend {
@@ -989,7 +1121,7 @@ impl Backend<f32> for GpuBackend {
         upstream: &PixelGrads<f32>,
         grads: &mut Gradients<f32>,
     ) -> Result<ViewStats<f32>, SplatError> {
-        self.backward_gpu(model, Some(upstream), grads, None)
+        self.backward_gpu(model, Some(upstream), grads, NormSink::ReadBack)
     }
 }
 
@@ -1052,19 +1184,40 @@ impl ResidentStep for GpuBackend {
         Ok(None)
     }
 
-    fn finish_step(&mut self, model: &Gaussians<f32>, adam: &mut Adam) -> Result<f64, SplatError> {
+    fn inter_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        grads: &mut Gradients<f32>,
+        c1: &PinholeCamera,
+        c2: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+        weight: f64,
+    ) -> Result<Option<f64>, ViewStepError> {
+        if !self.resident.as_ref().is_some_and(|r| r.in_step) {
+            return host_inter_step(self, model, grads, c1, c2, t, opts, weight).map(Some);
+        }
+        self.device_inter(model, grads, c1, c2, t, opts, weight)?;
+        Ok(None)
+    }
+
+    fn finish_step(
+        &mut self,
+        model: &Gaussians<f32>,
+        adam: &mut Adam,
+    ) -> Result<DeviceLosses, SplatError> {
         let ctx = self.ctx.clone();
         let err = |e: GpuError| SplatError::Backend(e.to_string());
         match self.resident.as_mut() {
             Some(r) if r.in_step && r.fits(model) => {
-                let device_views = r.device_views;
+                let terms = r.device_terms;
                 r.adam(&ctx, adam).map_err(err)?;
-                if device_views == 0 {
-                    return Ok(0.0);
+                if terms == 0 {
+                    return Ok(DeviceLosses::default());
                 }
-                let sum = r.loss_sum(&ctx).map_err(err)?;
-                self.traffic.read_back += 4;
-                Ok(sum)
+                let (views, inter) = r.loss_sum(&ctx).map_err(err)?;
+                self.traffic.read_back += 8;
+                Ok(DeviceLosses { views, inter })
             }
             _ => Err(SplatError::Backend(
                 "finish_step without a matching resident step".into(),

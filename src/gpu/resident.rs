@@ -53,10 +53,11 @@ pub(super) struct Resident {
     tables: [wgpu::Buffer; 3],
     /// Densification statistics: Σ gradient norm (f32), views seen (u32), largest radius (f32).
     pub stats: [wgpu::Buffer; 3],
-    /// Word 0: the step's loss sum; then one view's per-workgroup partial sums.
+    /// Word 0: the step's view losses, word 1 its inter term; then one pass's
+    /// per-workgroup partial sums.
     pub loss: wgpu::Buffer,
-    /// Views of the open step whose loss ran on the device (their sum is in `loss`).
-    pub device_views: u32,
+    /// Loss terms of the open step that ran on the device (their sums are in `loss`).
+    pub device_terms: u32,
     /// Between `begin` and `adam`: forwards render `params`, backwards add into `acc`.
     pub in_step: bool,
     /// The device holds newer parameters and moments than the host.
@@ -137,7 +138,7 @@ impl Resident {
             stats: ["densify grad sum", "densify counts", "densify radii"]
                 .map(|label| buffer(ctx, label, n, rw)),
             loss: buffer(ctx, "resident loss", 1 + 1024, rw),
-            device_views: 0,
+            device_terms: 0,
             in_step: false,
             host_stale: false,
         };
@@ -178,7 +179,7 @@ impl Resident {
             let bigger = buffer(
                 ctx,
                 "resident loss",
-                1 + partials + partials / 4,
+                2 + partials + partials / 4,
                 wgpu::BufferUsages::STORAGE
                     | wgpu::BufferUsages::COPY_SRC
                     | wgpu::BufferUsages::COPY_DST,
@@ -217,7 +218,7 @@ impl Resident {
             ctx.queue.submit([enc.finish()]);
         })?;
         self.in_step = true;
-        self.device_views = 0;
+        self.device_terms = 0;
         Ok(())
     }
 
@@ -344,12 +345,12 @@ impl Resident {
         Ok(g)
     }
 
-    /// The step's loss sum that on-device view losses left (4 bytes read back).
-    pub fn loss_sum(&self, ctx: &GpuContext) -> Result<f64, GpuError> {
+    /// The step's view-loss and inter sums that on-device terms left (8 bytes read back).
+    pub fn loss_sum(&self, ctx: &GpuContext) -> Result<(f64, f64), GpuError> {
         let staging = buffer(
             ctx,
             "resident loss readback",
-            4,
+            2,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         );
         ctx.scoped("resident loss readback", || {
@@ -357,10 +358,12 @@ impl Resident {
             enc.copy_buffer_to_buffer(&self.loss, 0, &staging, 0, 16);
             ctx.queue.submit([enc.finish()]);
         })?;
-        let raw = ctx.read_back(&staging, 4, "resident loss readback")?;
-        Ok(raw
-            .get(..4)
-            .map_or(0.0, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64))
+        let raw = ctx.read_back(&staging, 8, "resident loss readback")?;
+        let word = |k: usize| {
+            raw.get(4 * k..4 * k + 4)
+                .map_or(0.0, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64)
+        };
+        Ok((word(0), word(1)))
     }
 
     /// Copies parameters and moments to the host when they are stale (one readback);

@@ -655,7 +655,7 @@ fn the_on_device_loss_equals_the_host_loss() {
                     "{case}: host {p:?} touched"
                 );
             }
-            let loss_d = rb.finish_step(&mr, &mut ar).expect("finish");
+            let loss_d = rb.finish_step(&mr, &mut ar).expect("finish").views;
             eprintln!("{case}: loss device {loss_d:.7} host {loss_h:.7}");
             assert!(
                 (loss_d - loss_h).abs() <= 1e-5 * loss_h.abs(),
@@ -663,8 +663,8 @@ fn the_on_device_loss_equals_the_host_loss() {
             );
             assert_eq!(
                 rb.traffic().read_back - t1.read_back,
-                4,
-                "{case}: the loss sum only"
+                8,
+                "{case}: the two loss sums only"
             );
             rb.pull(&mut mr, &mut ar, &mut sr).expect("pull");
             assert_eq!(sr.count, sh.count, "{case}: views seen");
@@ -738,6 +738,84 @@ fn the_on_device_loss_equals_the_host_loss() {
             }
             rb.finish_step(&mr, &mut ar)
                 .expect("the step finishes after refused views");
+        }
+    }
+}
+
+/// The inter-location term on the device (`ResidentStep::inter_step` in a resident step:
+/// `shaders/loss.wgsl` inter_grad on the two renders kept on the device) equals the host
+/// term (`train::seam::inter_loss` on read-back renders, gradients uploaded) on the same
+/// device: summed parameter gradients and the value, Lite and Full, normal and 2D grids;
+/// only the three forwards' 4-byte counts come back, nothing goes up; two cameras of
+/// different sizes are refused with the host's error.
+#[test]
+fn the_on_device_inter_term_equals_the_host_one() {
+    use crate::geometry::Pose;
+    use crate::train::adam::{Adam, AdamConfig};
+    use crate::train::densify::DensifyStats;
+    use crate::train::resident::{ResidentStep, ViewStepError};
+    use crate::train::seam::SeamError;
+    for small in [false, true] {
+        let Some(ctx) = gpu(small) else { return };
+        for appearance in [Appearance::Lite, Appearance::Full] {
+            let m0 = bench_scene(2_000, appearance, 71);
+            let adam0 = Adam::new(AdamConfig::default(), 4.0, &m0);
+            let c1 = bench_camera(61, 47);
+            let mut c2 = bench_camera(61, 47);
+            c2.pose = Pose::new(
+                glam::DQuat::from_rotation_y(0.05),
+                glam::DVec3::new(0.3, 0.0, 0.1),
+            );
+            let opts = RenderOptions::default();
+            let (t, weight) = (0.45, 0.3);
+            let mut hb = GpuBackend::new(ctx.clone());
+            let mut gh = m0.zeros_like();
+            let vh = hb
+                .inter_step(&m0, &mut gh, &c1, &c2, t, &opts, weight)
+                .expect("host inter")
+                .expect("host value");
+            let mut rb = GpuBackend::new(ctx.clone());
+            let (mr, mut ar) = (m0.clone(), adam0.clone());
+            let stats = DensifyStats::new(m0.len());
+            let mut untouched = m0.zeros_like();
+            assert!(rb.begin_step(&mr, &ar, &stats).expect("begin"));
+            let t0 = rb.traffic();
+            let v = rb
+                .inter_step(&mr, &mut untouched, &c1, &c2, t, &opts, weight)
+                .expect("device inter");
+            assert!(v.is_none(), "the value stays on the device");
+            let t1 = rb.traffic();
+            let case = format!("{appearance:?}, small grid {small}");
+            assert_eq!(t1.uploaded, t0.uploaded, "{case}: nothing goes up");
+            assert_eq!(
+                t1.read_back - t0.read_back,
+                3 * 4,
+                "{case}: three counts come back"
+            );
+            let gd = rb.resident_gradient_sum(&mr).expect("gradient sum");
+            for (p, rel, max) in grad_diffs(&gd, &gh) {
+                eprintln!("{case} inter {p:?}: relative L2 {rel:.2e}, max {max:.2e}");
+                assert!(
+                    rel <= 1e-5 && max <= 1e-5,
+                    "{case} {p:?}: relative L2 {rel:.2e}, max {max:.2e}"
+                );
+            }
+            let bad = bench_camera(60, 47);
+            let e = rb
+                .inter_step(&mr, &mut untouched, &c1, &bad, t, &opts, weight)
+                .expect_err("sizes differ");
+            assert!(
+                matches!(e, ViewStepError::Seam(SeamError::Shape { .. })),
+                "{case}: {e}"
+            );
+            let losses = rb.finish_step(&mr, &mut ar).expect("finish");
+            eprintln!("{case}: inter device {:.7} host {vh:.7}", losses.inter);
+            assert!(
+                (losses.inter - vh).abs() <= 1e-5 * vh.abs(),
+                "{case}: inter {} vs {vh}",
+                losses.inter
+            );
+            assert_eq!(losses.views, 0.0, "{case}: no view losses");
         }
     }
 }

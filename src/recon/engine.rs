@@ -31,7 +31,7 @@ use super::pool::{FrameInput, Observation, PoolFrame};
 use super::stats::{SetStats, TrainStats};
 use super::ReconError;
 use crate::geometry::{view_set, Pinhole, PinholeCamera, Pose, ViewKind, ViewSetParams};
-use crate::splat::{Appearance, Backend, Gaussians, Gradients, PixelGrads, RenderOptions};
+use crate::splat::{Appearance, Backend, Gaussians, Gradients, RenderOptions};
 use crate::train::adam::Adam;
 use crate::train::checkpoint::{self, Checkpoint};
 use crate::train::densify::{Densifier, DensifyStats};
@@ -41,7 +41,7 @@ use crate::train::init::{
     select_isolated, PointGrid,
 };
 use crate::train::resident::{ResidentStep, ViewTarget};
-use crate::train::seam::{gamma, inter_loss, Boundary};
+use crate::train::seam::{gamma, Boundary};
 use crate::util::Rng;
 use glam::DQuat;
 use serde::{Deserialize, Serialize};
@@ -903,30 +903,11 @@ fn step_set<B: Backend<f32> + ResidentStep>(
                 if let Some((c1, c2, delta)) = inter_pair(rig, term, rng) {
                     let t = frame.time as f64;
                     let weight = term.weight * gamma(delta, term.tau_m);
-                    let i1 = backend.forward(model, &c1, t, opts)?.color_image();
-                    let i2 = backend.forward(model, &c2, t, opts)?.color_image();
-                    let il = inter_loss(&i1, &i2, weight)?;
-                    loss += il.value;
-                    inter = il.value;
-                    backend.backward(
-                        model,
-                        &PixelGrads {
-                            color: &il.grad2,
-                            alpha: None,
-                            depth: None,
-                        },
-                        grads,
-                    )?;
-                    backend.forward(model, &c1, t, opts)?;
-                    backend.backward(
-                        model,
-                        &PixelGrads {
-                            color: &il.grad1,
-                            alpha: None,
-                            depth: None,
-                        },
-                        grads,
-                    )?;
+                    // Some: on the host; None: on the device, summed by finish_step
+                    if let Some(v) = backend.inter_step(model, grads, &c1, &c2, t, opts, weight)? {
+                        loss += v;
+                        inter = v;
+                    }
                     set.stats.inter_pairs += 1;
                 }
             }
@@ -934,9 +915,11 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         Ok((loss, inter))
     })();
     let updated = batch.and_then(|li| {
-        let (mut loss, inter) = li;
+        let (mut loss, mut inter) = li;
         if resident {
-            loss += backend.finish_step(model, &mut opt.adam)?;
+            let on_device = backend.finish_step(model, &mut opt.adam)?;
+            loss += on_device.views + on_device.inter;
+            inter += on_device.inter;
         } else {
             opt.adam.step(model, grads)?;
         }

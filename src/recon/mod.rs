@@ -93,6 +93,7 @@ impl From<crate::train::resident::ViewStepError> for ReconError {
             E::Splat(e) => e.into(),
             E::Loss(e) => e.into(),
             E::Densify(e) => e.into(),
+            E::Seam(e) => e.into(),
         }
     }
 }

@@ -26,6 +26,7 @@
 use super::adam::Adam;
 use super::densify::{DensifyError, DensifyStats};
 use super::loss::{view_loss, LossError};
+use super::seam::{inter_loss, SeamError};
 use crate::geometry::PinholeCamera;
 use crate::img::ImageF32;
 use crate::splat::{
@@ -54,6 +55,46 @@ pub enum ViewStepError {
     Loss(#[from] LossError),
     #[error(transparent)]
     Densify(#[from] DensifyError),
+    #[error(transparent)]
+    Seam(#[from] SeamError),
+}
+
+/// The losses a resident step left on the device (`finish_step`): the batch views' sum
+/// (each already divided by the batch) and the inter-location term.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DeviceLosses {
+    pub views: f64,
+    pub inter: f64,
+}
+
+/// The host inter-location step (`train::seam::inter_loss` of the renders at `c1` and
+/// `c2`, weight `weight`): both rendered and read back, the loss's gradients backward
+/// into `grads` (c2's first, then c1 rendered again for its own). Returns the value.
+#[allow(clippy::too_many_arguments)]
+pub fn host_inter_step<B: Backend<f32> + ?Sized>(
+    backend: &mut B,
+    model: &Gaussians,
+    grads: &mut Gradients,
+    c1: &PinholeCamera,
+    c2: &PinholeCamera,
+    t: f64,
+    opts: &RenderOptions<f32>,
+    weight: f64,
+) -> Result<f64, ViewStepError> {
+    let i1 = backend.forward(model, c1, t, opts)?.color_image();
+    let i2 = backend.forward(model, c2, t, opts)?.color_image();
+    let il = inter_loss(&i1, &i2, weight)?;
+    fn pg(g: &[f32]) -> PixelGrads<'_, f32> {
+        PixelGrads {
+            color: g,
+            alpha: None,
+            depth: None,
+        }
+    }
+    backend.backward(model, &pg(&il.grad2), grads)?;
+    backend.forward(model, c1, t, opts)?;
+    backend.backward(model, &pg(&il.grad1), grads)?;
+    Ok(il.value)
 }
 
 /// The host view step (what the CPU reference runs, and a device backend outside a
@@ -136,9 +177,30 @@ pub trait ResidentStep: Backend<f32> {
         host_view_step(self, model, grads, stats, camera, t, opts, target, batch).map(Some)
     }
 
-    /// Ends a resident step with one Adam update on the device; returns the sum of the
-    /// losses its `view_step`s left on the device (0 when there were none).
-    fn finish_step(&mut self, _model: &Gaussians, _adam: &mut Adam) -> Result<f64, SplatError> {
+    /// The inter-location term of a step (`host_inter_step`): `Some(value)` when it ran
+    /// on the host, `None` when the device keeps the value for `finish_step` (inside a
+    /// resident step on a device backend: renders and gradients stay there).
+    #[allow(clippy::too_many_arguments)]
+    fn inter_step(
+        &mut self,
+        model: &Gaussians,
+        grads: &mut Gradients,
+        c1: &PinholeCamera,
+        c2: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+        weight: f64,
+    ) -> Result<Option<f64>, ViewStepError> {
+        host_inter_step(self, model, grads, c1, c2, t, opts, weight).map(Some)
+    }
+
+    /// Ends a resident step with one Adam update on the device; returns the losses its
+    /// `view_step`s and `inter_step`s left on the device (zero when there were none).
+    fn finish_step(
+        &mut self,
+        _model: &Gaussians,
+        _adam: &mut Adam,
+    ) -> Result<DeviceLosses, SplatError> {
         Err(SplatError::Backend(
             "finish_step without a resident step (this backend steps on the host)".into(),
         ))
