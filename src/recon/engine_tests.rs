@@ -1335,3 +1335,55 @@ fn a_windowed_stream_runs_resident_on_the_gpu() {
     assert!(m.means.iter().all(|v| v.is_finite()));
     m.validate().unwrap();
 }
+
+/// With L_inter every step, training on the GPU's resident steps (the term on the device:
+/// its renders and gradients stay there, its value comes back with the step's losses)
+/// reports what the CPU reference does: the same pairs, the first step's L_inter and loss
+/// within 1e-4 relative, the next ones within 1e-3 (measured ≤ 2e-5). The pair cameras sit inside the toy's
+/// cloud, where splats right at the near plane project far off-screen yet cover the view:
+/// this test found the CPU culling them (its pixel box used the clamped radius; L_inter
+/// was 3–14 % apart), fixed in `splat::project` (`Splat2D::extent`).
+#[test]
+fn the_inter_term_on_the_gpu_matches_the_cpu() {
+    let Some(ctx) = crate::gpu::shared_test_context() else {
+        return;
+    };
+    let rig = two_camera_rig();
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.losses.push(LossTerm::Inter(InterTerm {
+        weight: 1.0,
+        tau_m: 2.0,
+        max_offset_m: 1.0,
+        every: 1,
+        view_size: 16,
+        fov_deg: 90.0,
+    }));
+    let frame = toy_frame(0, 0.5, Appearance::Lite);
+    let mut cpu = Engine::new(cfg.clone(), CpuBackend::new()).unwrap();
+    let mut gpu = Engine::new(cfg, crate::gpu::GpuBackend::new(ctx)).unwrap();
+    cpu.set_rig(rig.clone());
+    gpu.set_rig(rig);
+    cpu.add_frame(frame.clone()).unwrap();
+    gpu.add_frame(frame).unwrap();
+    cpu.initialise().unwrap();
+    gpu.initialise().unwrap();
+    for k in 0..6 {
+        let (rc, rg) = (cpu.step().unwrap(), gpu.step().unwrap());
+        eprintln!(
+            "step {k}: L_inter CPU {:.6} GPU {:.6}, loss CPU {:.6} GPU {:.6}",
+            rc.inter, rg.inter, rc.loss, rg.loss
+        );
+        assert!(
+            rc.inter > 0.0 && rg.inter > 0.0,
+            "step {k}: a pair every step"
+        );
+        let tol = if k == 0 { 1e-4 } else { 1e-3 };
+        for (what, c, g) in [("L_inter", rc.inter, rg.inter), ("loss", rc.loss, rg.loss)] {
+            assert!(
+                (c - g).abs() <= tol * c.abs(),
+                "step {k} {what}: CPU {c} GPU {g}"
+            );
+        }
+    }
+    assert_eq!(cpu.stats().inter_pairs, gpu.stats().inter_pairs);
+}

@@ -190,8 +190,12 @@ pub struct Splat2D<F> {
     pub opacity: F,
     /// Optical z of the centre (sort key and depth output).
     pub depth: F,
-    /// Opacity-aware half-extent in pixels (x, y).
+    /// Opacity-aware half-extent in pixels (x, y), clamped to a few image sizes (the
+    /// reported radius).
     pub radius: [i32; 2],
+    /// The same half-extent unclamped: the pixel box comes from it, so a huge splat whose
+    /// centre projects far off-screen still covers the pixels it reaches.
+    pub extent: [f64; 2],
     /// `ln(255·opacity) + 1e-3`: where σ exceeds it, α < 1/255 for certain, so the
     /// rasterizer skips the exp (a conservative pre-test; the exact test follows).
     pub sigma_cut: F,
@@ -348,7 +352,9 @@ pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> O
     {
         return None;
     }
-    // Radii beyond a few image sizes add nothing but loop work; clamp for integer safety.
+    // The reported radius is clamped for integer safety; the pixel box uses the exact
+    // extent (clamping it culled near-camera splats whose centres project far outside the
+    // image though their footprint covers it — the GPU kernels never clamped it).
     let lim = 4.0 * (cam.width + cam.height) as f64;
     Some(Splat2D {
         mean,
@@ -356,6 +362,7 @@ pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> O
         opacity: f.opacity,
         depth: z,
         radius: [rx.min(lim) as i32, ry.min(lim) as i32],
+        extent: [rx, ry],
         sigma_cut: F::lit(ln_op + 1e-3),
     })
 }

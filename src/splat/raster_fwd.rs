@@ -34,7 +34,7 @@ use std::time::Instant;
 /// Pixel index range of one splat's box clipped to the image, or `None` when empty.
 fn pixel_box(s: &Splat2D<impl Real>, w: usize, h: usize) -> Option<[i32; 4]> {
     let (mx, my) = (s.mean[0].as_f64(), s.mean[1].as_f64());
-    let (rx, ry) = (s.radius[0] as f64, s.radius[1] as f64);
+    let [rx, ry] = s.extent;
     // Pixel centre px + 0.5 inside [m − r, m + r].
     let x0 = ((mx - rx - 0.5).ceil()).max(0.0);
     let x1 = ((mx + rx - 0.5).floor()).min(w as f64 - 1.0);

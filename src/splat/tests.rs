@@ -63,6 +63,33 @@ fn single_isotropic_gaussian_centre_pixel_is_opacity_times_colour() {
     assert_eq!(out.radii[0], s.radius[0].max(s.radius[1]) as u32);
 }
 
+/// A splat right at the near plane whose centre projects hundreds of pixels outside a
+/// small image, though its footprint covers it (the pair views of the inter-location term
+/// sit inside the scene): it is rendered, over the whole image, with its radius reported
+/// clamped. The pixel box used to come from the clamped radius, which culled it.
+#[test]
+fn a_near_splat_centred_far_off_screen_still_covers_the_image() {
+    let cam = cam_x(16, 16, 90.0);
+    let mut m = Gaussians::<f64>::new(Appearance::Lite, false);
+    // optical (0.38, −0.74, 0.011): the centre projects to pixel ≈ (284, −530)
+    let ray = glam::DVec3::new(0.38, -0.74, 0.011);
+    let p = cam.rot_world_optical() * ray + cam.centre();
+    m.push(&Gaussian::isotropic(
+        [p.x, p.y, p.z],
+        0.23,
+        logit(0.1),
+        &[1.0, 0.5, 0.2],
+    ));
+    let s = project_one(&m, 0, &Cam::from_pinhole(&cam), 0.5).expect("projected");
+    assert!(s.mean[0] > 200.0 && s.mean[1] < -400.0, "{:?}", s.mean);
+    assert!(s.extent[0] > 128.0, "{:?}", s.extent);
+    assert_eq!(s.radius, [128, 128], "reported radius clamped to 4·(w + h)");
+    let out = render(&m, &cam, 0.5, &RenderOptions::default()).unwrap();
+    assert_eq!(out.radii[0], 128);
+    let covered = out.alpha.iter().filter(|a| **a > 1.0 / 255.0).count();
+    assert!(covered > 0, "the splat reaches the image");
+}
+
 #[test]
 fn projection_of_isotropic_gaussian_at_principal_point() {
     let cam = cam_x(33, 33, 90.0);
