@@ -49,6 +49,20 @@ const RADIUS: i32 = 5;
 
 var<workgroup> part: array<f32, 256>;
 
+// The sum of `v` over the 256 invocations of a workgroup (tree reduction in workgroup
+// memory; call from uniform control flow: it has barriers). Every invocation gets it.
+fn workgroup_sum(li: u32, v: f32) -> f32 {
+    part[li] = v;
+    workgroupBarrier();
+    for (var step = 128u; step > 0u; step = step / 2u) {
+        if (li < step) {
+            part[li] = part[li] + part[li + step];
+        }
+        workgroupBarrier();
+    }
+    return part[0];
+}
+
 fn rv(i: u32) -> f32 {
     let np = lp.dims.x * lp.dims.y;
     let c = i / np;
@@ -162,16 +176,9 @@ fn stats_v(@builtin(global_invocation_id) gid: vec3<u32>,
         tmp2[2u * ns + i] = 2.0 * us / a2;
     }
     // One partial sum per workgroup (tree reduction in workgroup memory).
-    part[li] = term;
-    workgroupBarrier();
-    for (var step = 128u; step > 0u; step = step / 2u) {
-        if (li < step) {
-            part[li] = part[li] + part[li + step];
-        }
-        workgroupBarrier();
-    }
+    let total = workgroup_sum(li, term);
     if (li == 0u) {
-        partials[2u + wid.x + wid.y * nwg.x] = part[0];
+        partials[2u + wid.x + wid.y * nwg.x] = total;
     }
 }
 
@@ -229,17 +236,10 @@ fn reduce(@builtin(local_invocation_index) li: u32) {
     for (var j = li; j < lp.dims.w; j += 256u) {
         s += partials[2u + j];
     }
-    part[li] = s;
-    workgroupBarrier();
-    for (var step = 128u; step > 0u; step = step / 2u) {
-        if (li < step) {
-            part[li] = part[li] + part[li + step];
-        }
-        workgroupBarrier();
-    }
+    let total = workgroup_sum(li, s);
     if (li == 0u) {
         let at = lp.slot.x;
-        partials[at] = partials[at] + part[0];
+        partials[at] = partials[at] + total;
     }
 }
 
@@ -286,15 +286,8 @@ fn inter_grad(@builtin(global_invocation_id) gid: vec3<u32>,
         v_pix[i] = lp.k.y * g;
         term = term * s * lp.k.z;
     }
-    part[li] = term;
-    workgroupBarrier();
-    for (var step = 128u; step > 0u; step = step / 2u) {
-        if (li < step) {
-            part[li] = part[li] + part[li + step];
-        }
-        workgroupBarrier();
-    }
+    let total = workgroup_sum(li, term);
     if (li == 0u) {
-        partials[2u + wid.x + wid.y * nwg.x] = part[0];
+        partials[2u + wid.x + wid.y * nwg.x] = total;
     }
 }
