@@ -428,20 +428,16 @@ fn a_resident_step_equals_the_host_step() {
             .map(|_| (0..3 * np).map(|_| rng.range(-1.0, 1.0) as f32).collect())
             .collect();
         let opts = RenderOptions::default();
-        fn pg(up: &[f32]) -> PixelGrads<'_, f32> {
-            PixelGrads {
-                color: up,
-                alpha: None,
-                depth: None,
-            }
-        }
         // host: two views' gradients read back and summed, Adam on the host
         let mut hb = GpuBackend::new(ctx.clone());
         let mut g = m0.zeros_like();
         let mut norms_host = Vec::new();
         for up in &ups {
             hb.forward(&m0, &cam, 0.4, &opts).expect("host forward");
-            norms_host.push(hb.backward(&m0, &pg(up), &mut g).expect("host backward"));
+            norms_host.push(
+                hb.backward(&m0, &PixelGrads::color_only(up), &mut g)
+                    .expect("host backward"),
+            );
         }
         let (mut mh, mut ah) = (m0.clone(), adam0.clone());
         ah.step(&mut mh, &g).expect("host adam");
@@ -463,7 +459,7 @@ fn a_resident_step_equals_the_host_step() {
         for (up, nh) in ups.iter().zip(&norms_host) {
             rb.forward(&mr, &cam, 0.4, &opts).expect("resident forward");
             let nr = rb
-                .backward(&mr, &pg(up), &mut untouched)
+                .backward(&mr, &PixelGrads::color_only(up), &mut untouched)
                 .expect("resident backward");
             assert_eq!(nr, *nh, "{appearance:?}: mean2d norms");
         }
@@ -482,7 +478,8 @@ fn a_resident_step_equals_the_host_step() {
         }
         rb.finish_step(&mr, &mut ar).expect("resident adam");
         assert!(
-            rb.backward(&mr, &pg(&ups[0]), &mut untouched).is_err(),
+            rb.backward(&mr, &PixelGrads::color_only(&ups[0]), &mut untouched)
+                .is_err(),
             "a backward after its step ended"
         );
         let before_pull = rb.traffic().read_back;
@@ -522,7 +519,7 @@ fn a_resident_step_equals_the_host_step() {
         let up_before = rb.traffic().uploaded;
         assert!(rb.begin_step(&mr, &ar, &stats).expect("second begin"));
         rb.forward(&mr, &cam, 0.4, &opts).expect("forward");
-        rb.backward(&mr, &pg(&ups[1]), &mut untouched)
+        rb.backward(&mr, &PixelGrads::color_only(&ups[1]), &mut untouched)
             .expect("backward");
         rb.abort_step();
         assert_eq!(

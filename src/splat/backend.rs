@@ -100,6 +100,17 @@ pub struct PixelGrads<'a, F> {
     pub depth: Option<&'a [F]>,
 }
 
+impl<'a, F> PixelGrads<'a, F> {
+    /// Gradients of the colour image only (alpha and depth contribute nothing).
+    pub fn color_only(color: &'a [F]) -> Self {
+        Self {
+            color,
+            alpha: None,
+            depth: None,
+        }
+    }
+}
+
 /// Per-view statistics of a backward pass that densification needs.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ViewStats<F> {

@@ -84,16 +84,9 @@ pub fn host_inter_step<B: Backend<f32> + ?Sized>(
     let i1 = backend.forward(model, c1, t, opts)?.color_image();
     let i2 = backend.forward(model, c2, t, opts)?.color_image();
     let il = inter_loss(&i1, &i2, weight)?;
-    fn pg(g: &[f32]) -> PixelGrads<'_, f32> {
-        PixelGrads {
-            color: g,
-            alpha: None,
-            depth: None,
-        }
-    }
-    backend.backward(model, &pg(&il.grad2), grads)?;
+    backend.backward(model, &PixelGrads::color_only(&il.grad2), grads)?;
     backend.forward(model, c1, t, opts)?;
-    backend.backward(model, &pg(&il.grad1), grads)?;
+    backend.backward(model, &PixelGrads::color_only(&il.grad1), grads)?;
     Ok(il.value)
 }
 
@@ -126,15 +119,7 @@ pub fn host_view_step<B: Backend<f32> + ?Sized>(
         target.lambda,
     )?;
     let up: Vec<f32> = l.grad.data.iter().map(|g| g * inv_b).collect();
-    let vs = backend.backward(
-        model,
-        &PixelGrads {
-            color: &up,
-            alpha: None,
-            depth: None,
-        },
-        grads,
-    )?;
+    let vs = backend.backward(model, &PixelGrads::color_only(&up), grads)?;
     let norms: Vec<f32> = vs.mean2d_grad_norm.iter().map(|g| g * b as f32).collect();
     stats.add_view_norms(
         &norms,
