@@ -498,3 +498,43 @@ fn identity_warp_reproduces_the_source_across_the_seam() {
     }
     assert!(max_err < 1e-3, "one-column rotation error {max_err}");
 }
+
+/// `min_parallax_deg` only scales the confidence, by min(1, θ / θ₀): the ground ahead of
+/// the bridge (seen from the nearer camera ~21° apart) keeps it, the street ahead along the
+/// camera baseline (θ ≈ 0) loses it; the image is unchanged.
+#[test]
+fn low_parallax_pixels_lose_confidence() {
+    let s = Setup {
+        scene: TestScene::street(false),
+        cams: street_cameras(),
+        erp: Erp::new(128, 64),
+    };
+    let sources = s.sources(0.0, None);
+    let plan = plan_bridges(&s.cams, &BridgePlanParams::default()).unwrap();
+    let req = BridgeRequest {
+        target: plan[0].pose,
+        time: 0.0,
+        erp: s.erp,
+        sources,
+    };
+    let plain = DepthWarpSynthesizer::default().synthesize(&req).unwrap();
+    let mut synth = DepthWarpSynthesizer::default();
+    synth.params.min_parallax_deg = 5.0;
+    let low = synth.synthesize(&req).unwrap();
+    assert_eq!(low.image.data, plain.image.data);
+    let ratio = |u: usize, v: usize| {
+        let (a, b) = (low.confidence.get(u, v, 0), plain.confidence.get(u, v, 0));
+        assert!(b > 0.05, "pixel ({u}, {v}) has confidence {b}");
+        a / b
+    };
+    for (a, b) in low.confidence.data.iter().zip(&plain.confidence.data) {
+        assert!(a <= b, "{a} > {b}");
+    }
+    // 45° down ahead: the ground 2 m ahead of a bridge 2.5 m from camera 0, which sees it
+    // at atan(2 / 4.5) ≈ 24° below the horizon → θ ≈ 21°
+    assert!((ratio(64, 48) - 1.0).abs() < 1e-6, "{}", ratio(64, 48));
+    // straight ahead on the horizon, along the baseline: θ ≈ 0
+    assert!(ratio(64, 31) < 0.2, "{}", ratio(64, 31));
+    synth.params.min_parallax_deg = f32::NAN;
+    assert!(synth.synthesize(&req).is_err());
+}

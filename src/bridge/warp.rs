@@ -66,6 +66,12 @@ pub struct WarpParams {
     /// where both endpoints land on a pixel the one with trusted depth dominates; the
     /// floor keeps low-confidence surfaces from vanishing where only one source sees them.
     pub depth_confidence_floor: f32,
+    /// Parallax below which a bridge pixel's confidence is scaled down (degrees; 0: off):
+    /// the angle at the surface point between the bridge's ray and the nearest endpoint's
+    /// ray to it, θ; the confidence is multiplied by min(1, θ / this). A pixel the nearest
+    /// real camera sees from almost the same direction adds only a blurred copy of what
+    /// that camera's real views already supervise sharply.
+    pub min_parallax_deg: f32,
 }
 
 impl Default for WarpParams {
@@ -77,6 +83,7 @@ impl Default for WarpParams {
             agreement_sigma: 0.1,
             dynamic_policy: DynamicPolicy::NearestSourceOnly,
             depth_confidence_floor: 0.1,
+            min_parallax_deg: 0.0,
         }
     }
 }
@@ -139,7 +146,9 @@ impl DepthWarpSynthesizer {
             && p.sky_range > 0.0
             && p.agreement_sigma > 0.0
             && p.depth_confidence_floor.is_finite()
-            && p.depth_confidence_floor >= 0.0)
+            && p.depth_confidence_floor >= 0.0
+            && p.min_parallax_deg.is_finite()
+            && p.min_parallax_deg >= 0.0)
         {
             return Err(BridgeError::BadRequest(format!(
                 "invalid warp parameters {p:?}"
@@ -363,7 +372,16 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
             } else {
                 0.25 * cov
             };
-            confidence.set(t % w, t / w, 0, (c * depth_conf).clamp(0.0, 1.0));
+            let parallax = if p.min_parallax_deg > 0.0 && zmin[t].is_finite() {
+                let d = req.target.transform_vector(req.erp.pixel_dir(t % w, t / w));
+                let x = ct + d * zmin[t] as f64;
+                let to_nearest = x - req.sources[nearest].pose.translation;
+                let theta = d.angle_between(to_nearest).to_degrees() as f32;
+                (theta / p.min_parallax_deg).min(1.0)
+            } else {
+                1.0
+            };
+            confidence.set(t % w, t / w, 0, (c * depth_conf * parallax).clamp(0.0, 1.0));
         }
         let image = push_pull(&image, &cover);
         Ok(BridgeView { image, confidence })

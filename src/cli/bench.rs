@@ -100,6 +100,7 @@ fn time_steps(
         weight_map: None,
         view_weight: 1.0,
         lambda: crate::train::loss::DEFAULT_LAMBDA_SSIM,
+        densify: true,
     };
     let opts = RenderOptions::default();
     let mut times = Vec::new();

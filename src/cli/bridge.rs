@@ -100,7 +100,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut node = ros::node(&ctx, "bridge")?;
     let mut remote_counts = None;
     let synth: Box<dyn crate::bridge::ViewSynthesizer> = match a.synthesizer {
-        SynthesizerKind::Warp => Box::new(crate::bridge::DepthWarpSynthesizer::default()),
+        SynthesizerKind::Warp => Box::new(method.synthesizer()),
         SynthesizerKind::Remote => {
             let remote = ros::synth_client::RemoteSynthesizer::new(
                 &ctx,

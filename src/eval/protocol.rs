@@ -23,7 +23,7 @@ use crate::geometry::{Pinhole, PinholeCamera};
 use crate::img::ImageF32;
 use crate::ingest::mask_iou;
 use crate::method::{
-    build_training_set, read_scene, train_method, FrameDepth, MethodConfig, MethodError,
+    build_training_set, read_scene, train_method_with, FrameDepth, MethodConfig, MethodError,
     MethodKind, PerLocationRender, StereoDepth, TrainStats, TrainedModel, TrainingSet,
 };
 use crate::metrics;
@@ -395,15 +395,77 @@ pub struct CellMetrics {
 }
 
 /// Depth and mask diagnostics of one setting's training set against ground truth.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct Diagnostics {
     pub depth_abs_rel: f64,
     pub depth_delta1: f64,
+    /// The same over the stereo's filled pixels only (confidence below the fill threshold
+    /// of depth refinement, `MethodConfig::depth_refine`; absent when refinement is off).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth_filled: Option<DepthScore>,
+    /// Per depth-refinement round (`method::refine`) of each method with bridges: the fused
+    /// depth's errors, overall and on the same filled pixels.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub refined_depth: Vec<RefinedDepthScore>,
     pub mask_iou: f64,
     /// Bridges at least ε from every trajectory evaluation viewpoint.
     pub bridges_disjoint_from_eval: bool,
     /// Smallest bridge-to-evaluation-viewpoint distance (metres; null without bridges).
     pub bridge_min_eval_distance_m: f64,
+}
+
+/// Mean AbsRel and δ<1.25 of a depth over the slots and cameras of a training set.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct DepthScore {
+    pub abs_rel: f64,
+    pub delta1: f64,
+}
+
+/// The depth of one refinement round, scored.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RefinedDepthScore {
+    pub method: String,
+    pub round: usize,
+    pub after_steps: u64,
+    pub all: DepthScore,
+    pub filled: DepthScore,
+}
+
+/// Mean errors of `depth` (`[slot][camera]`) against the ground truth, on every pixel or on
+/// the pixels whose confidence in `region_of` (same layout) is below `filled_below`.
+fn depth_score(
+    depth: &[Vec<DepthMap>],
+    region_of: &[Vec<DepthMap>],
+    frames: &[usize],
+    gt: &GroundTruth,
+    max_range: f32,
+    filled_below: Option<f32>,
+) -> DepthScore {
+    let (mut ar, mut d1, mut n) = (0.0, 0.0, 0usize);
+    for (s, &f) in frames.iter().enumerate() {
+        for (c, d) in depth.get(s).into_iter().flatten().enumerate() {
+            let Some(g) = gt.depth.get(&(f, c)) else {
+                continue;
+            };
+            let region = filled_below.map(|thr| {
+                let mut r = region_of[s][c].confidence.clone();
+                r.data
+                    .iter_mut()
+                    .for_each(|v| *v = f32::from(u8::from(*v < thr)));
+                r
+            });
+            if let Ok(e) = depth_errors(&d.range, g, region.as_ref(), max_range) {
+                ar += e.abs_rel;
+                d1 += e.delta1;
+                n += 1;
+            }
+        }
+    }
+    let mean = |v: f64| if n > 0 { v / n as f64 } else { f64::NAN };
+    DepthScore {
+        abs_rel: mean(ar),
+        delta1: mean(d1),
+    }
 }
 
 /// Seconds per stage of one setting.
@@ -735,18 +797,12 @@ fn diagnostics(
     gt: &GroundTruth,
     traj: &[glam::DVec3],
     max_range: f32,
+    filled_below: Option<f32>,
 ) -> Diagnostics {
-    let (mut ar, mut d1, mut n) = (0.0, 0.0, 0usize);
+    let all = depth_score(&set.depth, &set.depth, &set.frames, gt, max_range, None);
     let (mut iou, mut ni) = (0.0, 0usize);
     for (s, &f) in set.frames.iter().enumerate() {
         for c in 0..set.num_cameras {
-            if let Some(g) = gt.depth.get(&(f, c)) {
-                if let Ok(e) = depth_errors(&set.depth[s][c], g, None, max_range) {
-                    ar += e.abs_rel;
-                    d1 += e.delta1;
-                    n += 1;
-                }
-            }
             if let Some(m) = gt.masks.get(&(f, c)) {
                 if let Ok(v) = mask_iou(&set.masks[s][c], m) {
                     iou += v;
@@ -756,8 +812,11 @@ fn diagnostics(
         }
     }
     Diagnostics {
-        depth_abs_rel: if n > 0 { ar / n as f64 } else { f64::NAN },
-        depth_delta1: if n > 0 { d1 / n as f64 } else { f64::NAN },
+        depth_abs_rel: all.abs_rel,
+        depth_delta1: all.delta1,
+        depth_filled: filled_below
+            .map(|t| depth_score(&set.depth, &set.depth, &set.frames, gt, max_range, Some(t))),
+        refined_depth: Vec::new(),
         mask_iou: if ni > 0 { iou / ni as f64 } else { f64::NAN },
         bridges_disjoint_from_eval: check_disjoint(&set.bridges, traj, DEFAULT_EVAL_EPS).is_ok(),
         bridge_min_eval_distance_m: set
@@ -915,10 +974,47 @@ pub fn evaluate_scene_with_depth(
         })?;
         rep.diagnostics.insert(
             setting.name().into(),
-            diagnostics(&set, &gt, &traj, cfg.depth_eval_max_range),
+            diagnostics(
+                &set,
+                &gt,
+                &traj,
+                cfg.depth_eval_max_range,
+                cfg.method.depth_refine.as_ref().map(|r| r.fill_below),
+            ),
         );
         for &kind in &cfg.methods {
-            let (model, stats) = train_method(kind, &set, &cfg.method, &cfg.backends)?;
+            let mut refined = Vec::new();
+            let fill_below = cfg
+                .method
+                .depth_refine
+                .as_ref()
+                .map_or(0.0, |r| r.fill_below);
+            let (model, stats) = train_method_with(
+                kind,
+                &set,
+                &cfg.method,
+                &cfg.backends,
+                &mut |round, after_steps, depth| {
+                    let max = cfg.depth_eval_max_range;
+                    refined.push(RefinedDepthScore {
+                        method: kind.name().into(),
+                        round,
+                        after_steps,
+                        all: depth_score(depth, &set.depth, &set.frames, &gt, max, None),
+                        filled: depth_score(
+                            depth,
+                            &set.depth,
+                            &set.frames,
+                            &gt,
+                            max,
+                            Some(fill_below),
+                        ),
+                    });
+                },
+            )?;
+            if let Some(d) = rep.diagnostics.get_mut(setting.name()) {
+                d.refined_depth.extend(refined);
+            }
             tim.train_s.insert(kind.name().into(), stats.seconds);
             tracing::info!(
                 "{} {} {}: trained {} steps in {:.1} s ({} Gaussians)",

@@ -323,6 +323,27 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
                 d.bridges_disjoint_from_eval,
                 d.bridge_min_eval_distance_m
             );
+            if let Some(f) = d.depth_filled {
+                let _ = writeln!(
+                    s,
+                    "  - stereo's filled pixels: AbsRel {:.3}, δ<1.25 {:.3}",
+                    f.abs_rel, f.delta1
+                );
+            }
+            for r in &d.refined_depth {
+                let _ = writeln!(
+                    s,
+                    "  - {} depth refinement round {} (after {} steps): AbsRel {:.3}, δ<1.25 {:.3}; \
+                     on the stereo's filled pixels {:.3}, {:.3}",
+                    r.method,
+                    r.round,
+                    r.after_steps,
+                    r.all.abs_rel,
+                    r.all.delta1,
+                    r.filled.abs_rel,
+                    r.filled.delta1
+                );
+            }
         }
         for (se, t) in &sc.timings {
             let tr: Vec<String> = t

@@ -982,7 +982,12 @@ impl GpuBackend {
         })
         .map_err(err)?;
         let scale = 0.5 * (np as f32).sqrt();
-        self.backward_gpu(model, None, grads, NormSink::Stats([b as f32, scale]))?;
+        let sink = if target.densify {
+            NormSink::Stats([b as f32, scale])
+        } else {
+            NormSink::Discard
+        };
+        self.backward_gpu(model, None, grads, sink)?;
         Ok(())
     }
 

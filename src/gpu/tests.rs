@@ -587,6 +587,8 @@ fn the_on_device_loss_equals_the_host_loss() {
                 weight_map: weights[i],
                 view_weight: betas[i],
                 lambda: 0.2,
+                // the third view stays out of the densification statistics on both paths
+                densify: i != 2,
             };
             let opts = RenderOptions::default();
             let times = [0.3, 0.5, 0.7];

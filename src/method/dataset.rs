@@ -13,7 +13,7 @@ use super::{MethodConfig, MethodError};
 use crate::bag::scene_bag::{FrameSet, TrainingReader};
 use crate::bridge::{
     plan_bridges, BridgePlanParams, BridgePose, BridgeRequest, BridgeSource, BridgeView,
-    DepthWarpSynthesizer, ViewSynthesizer,
+    ViewSynthesizer,
 };
 use crate::depth::{
     DepthCamera, DepthInputs, DepthMap, DepthProvider, EarlierFrame, OnnxMonoDepth,
@@ -243,8 +243,12 @@ pub struct TrainingSet {
     /// Depth-unprojected initial points per real location, frame-major in ascending frame
     /// (and so time) order.
     pub init_points: Vec<Vec<TimedPoint>>,
-    /// Estimated ERP range maps `[slot][camera]` (for the evaluation's depth error).
-    pub depth: Vec<Vec<ImageF32>>,
+    /// Estimated ERP range maps with their confidence `[slot][camera]` (the bridges'
+    /// depth; the evaluation scores its error).
+    pub depth: Vec<Vec<DepthMap>>,
+    /// The training panoramas `[slot][camera]` (bridges are re-synthesized from them when
+    /// the depth is refined, `method::refine`).
+    pub panoramas: Vec<Vec<ImageF32>>,
     /// Estimated dynamic masks `[slot][camera]` (for the evaluation's mask IoU).
     pub masks: Vec<Vec<ImageF32>>,
     pub depth_provider: String,
@@ -279,11 +283,11 @@ fn views_of(
     pano: &ImageF32,
     conf: Option<&ImageF32>,
     pose: &Pose,
-    plan: &RigPlan,
+    (specs, samplings): (&[ViewSpec], &[PinholeSampling]),
 ) -> Vec<(PinholeCamera, ImageF32, Option<ImageF32>)> {
-    plan.specs
+    specs
         .par_iter()
-        .zip(&plan.samplings)
+        .zip(samplings)
         .map(|(v, s)| {
             let cut = |img: &ImageF32| {
                 s.sample(img, false)
@@ -337,6 +341,10 @@ pub struct RigPlan {
     pub specs: Vec<ViewSpec>,
     /// Where each spec's pixels fall in the rig's panoramas (`specs` order).
     pub samplings: Vec<PinholeSampling>,
+    /// The bridge panoramas' views and samplings: the same directions as `specs`, at
+    /// `MethodConfig::bridge_view_size` pixels.
+    pub bridge_specs: Vec<ViewSpec>,
+    pub bridge_samplings: Vec<PinholeSampling>,
     /// Size of every panorama of the rig.
     pub erp: Erp,
     /// Camera height above the ground (metres), for the depth's ground prior.
@@ -379,24 +387,34 @@ impl RigPlan {
         } else {
             Vec::new()
         };
-        let specs = view_set(&ViewSetParams {
-            size: cfg.view_size,
-            fov_deg: cfg.view_fov_deg,
-            ..ViewSetParams::default()
-        })
-        .into_iter()
-        .filter(|v| cfg.views.keeps(v.kind))
-        .collect::<Vec<ViewSpec>>();
-        let samplings = specs
-            .par_iter()
-            .map(|v| PinholeSampling::new(erp.width, erp.height, v.rotation, &v.intrinsics))
-            .collect();
+        let specs_of = |size: usize| {
+            let specs = view_set(&ViewSetParams {
+                size,
+                fov_deg: cfg.view_fov_deg,
+                ..ViewSetParams::default()
+            })
+            .into_iter()
+            .filter(|v| cfg.views.keeps(v.kind))
+            .collect::<Vec<ViewSpec>>();
+            let samplings = specs
+                .par_iter()
+                .map(|v| PinholeSampling::new(erp.width, erp.height, v.rotation, &v.intrinsics))
+                .collect::<Vec<_>>();
+            (specs, samplings)
+        };
+        let (specs, samplings) = specs_of(cfg.view_size);
+        let (bridge_specs, bridge_samplings) = match cfg.bridge_view_size {
+            Some(b) if b != cfg.view_size && !bridges.is_empty() => specs_of(b),
+            _ => (specs.clone(), samplings.clone()),
+        };
         Ok(Self {
             poses,
             bounds,
             bridges,
             specs,
             samplings,
+            bridge_specs,
+            bridge_samplings,
             erp,
             camera_height_m: camera_height_m.filter(|h| h.is_finite() && *h > 0.0),
             init_stride: cfg.init_stride,
@@ -609,7 +627,12 @@ pub fn set_views(
     let ncam = plan.num_cameras();
     let mut out = SetViews::default();
     for (i, &c) in set.cameras.iter().enumerate() {
-        for (camera, image, _) in views_of(&set.rgb[i], None, &plan.poses[c], plan) {
+        for (camera, image, _) in views_of(
+            &set.rgb[i],
+            None,
+            &plan.poses[c],
+            (&plan.specs, &plan.samplings),
+        ) {
             let delta = boundary_distance(camera.centre(), &plan.bounds);
             out.real.push(SampleView {
                 view: TrainView {
@@ -634,7 +657,12 @@ pub fn set_views(
             )));
         };
         check_bridge_size(plan, *bi, bv)?;
-        for (camera, image, conf) in views_of(&bv.image, Some(&bv.confidence), &b.pose, plan) {
+        for (camera, image, conf) in views_of(
+            &bv.image,
+            Some(&bv.confidence),
+            &b.pose,
+            (&plan.bridge_specs, &plan.bridge_samplings),
+        ) {
             let delta = boundary_distance(camera.centre(), &plan.bounds);
             out.bridge_views.push(SampleView {
                 view: TrainView {
@@ -769,13 +797,14 @@ pub fn build_training_set(
         .collect();
     timings.masks_s = t0.elapsed().as_secs_f64();
 
-    let synth = DepthWarpSynthesizer::default();
+    let synth = cfg.synthesizer();
     let mut depth_maps: Vec<Vec<DepthMap>> = Vec::with_capacity(frames.len());
     let mut real = Vec::new();
     let mut bridge_views = Vec::new();
     let mut init_points: Vec<Vec<TimedPoint>> = vec![Vec::new(); ncam];
     // the preceding sets, newest first, as the live bridge node keeps them
     let mut history: std::collections::VecDeque<SetImages> = std::collections::VecDeque::new();
+    let mut panoramas = Vec::with_capacity(frames.len());
     for (s, &f) in frames.iter().enumerate() {
         let images = SetImages {
             cameras: (0..ncam).collect(),
@@ -803,6 +832,7 @@ pub fn build_training_set(
             init_points[c].extend(pts);
         }
         depth_maps.push(d);
+        panoramas.push(images.rgb.clone());
         if depth.history_frames() > 0 {
             history.push_front(images);
             history.truncate(depth.history_frames());
@@ -828,10 +858,8 @@ pub fn build_training_set(
         real,
         bridge_views,
         init_points,
-        depth: depth_maps
-            .into_iter()
-            .map(|v| v.into_iter().map(|d| d.range).collect())
-            .collect(),
+        depth: depth_maps,
+        panoramas,
         masks,
         depth_provider: depth.name(),
         timings,

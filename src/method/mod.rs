@@ -27,6 +27,7 @@
 
 pub mod dataset;
 pub mod mvjom;
+pub mod refine;
 #[cfg(test)]
 pub(crate) mod test_scene;
 
@@ -44,7 +45,7 @@ pub use dataset::{
 };
 pub use mvjom::{
     engine_config, feed_training_set, frame_input, rig_of, run_config, set_frame_input,
-    train_method,
+    train_method, train_method_with,
 };
 
 use crate::splat::Appearance;
@@ -235,6 +236,9 @@ impl Default for SeamConfig {
 pub struct MethodConfig {
     /// Perspective view side (pixels) of real and bridge training views.
     pub view_size: usize,
+    /// Side (pixels) of the bridge views when it differs from `view_size` (`None`: the
+    /// same): smaller bridge views supervise the coarse structure only.
+    pub bridge_view_size: Option<usize>,
     /// Which of the 120 views per panorama are used.
     pub views: ViewSelection,
     /// Field of view of the regular views (degrees).
@@ -254,6 +258,13 @@ pub struct MethodConfig {
     /// Exponent applied to a bridge view's per-pixel confidence before it weighs the loss
     /// (1: as the warp gives it; > 1 suppresses the uncertain pixels more).
     pub bridge_confidence_power: f64,
+    /// Whether bridge views' gradients count towards densification (`recon::EngineConfig`).
+    pub densify_from_bridges: bool,
+    /// The depth warp's `WarpParams::min_parallax_deg` for bridge synthesis (0: off).
+    pub bridge_min_parallax_deg: f64,
+    /// Depth refinement from the reconstruction (`None`: off, the default; see
+    /// [`refine::DepthRefine`] for what was measured).
+    pub depth_refine: Option<refine::DepthRefine>,
     /// Optimiser steps per scene, the same total for every method (fair budget):
     /// `per-location` splits them evenly over its L locations (each location's run gets
     /// `iterations / L` steps with its densification and learning-rate schedule scaled by
@@ -355,6 +366,23 @@ impl Default for MethodConfig {
 /// Every way of giving bridges less of the budget or the loss moves PSNR from trajectory
 /// to seen views on intersection; none keeps both, so the defaults stay (all knobs off).
 ///
+/// 2026-12-18 (after the CPU reference's near-plane cull fix, so the defaults moved a
+/// little), same command, stitch4d trajectory / seen PSNR on intersection_s1,
+/// residential_s1, arterial_s1 (no-bridge in brackets: 17.79/27.20, 19.73/26.45):
+/// - defaults: 20.43/26.62, 21.43/26.37, 20.25/25.11;
+/// - `bridge_view_size` 32 (bridge views at half the side, coarse structure only):
+///   20.46/26.61, 21.36/26.22; 48: 20.07/26.49, 21.60/26.03 — no effect beyond the seed
+///   noise;
+/// - `bridge_min_parallax_deg` 3 (bridge pixels that the nearer camera sees from almost the
+///   same direction lose confidence): 20.65/26.85, 21.48/26.36, 20.25/25.28 — a small gain
+///   on all three tuned scenes, but on the untuned s2 scenes (`--suite mini-s2`) it loses:
+///   intersection_s2 18.72/25.60 → 18.69/25.59, residential_s2 25.08/29.92 → 25.01/29.82,
+///   arterial_s2 19.64/25.84 → 19.38/25.48; 8°: 20.34/26.95, 21.36/26.25. Not kept.
+/// - `densify_from_bridges` false (only real views decide where Gaussians are cloned and
+///   split): 20.26/26.88, 21.55/26.23, 20.39/25.17 — mean +0.03/+0.06 dB, inside the
+///   0.35–0.44 dB a seed alone moves intersection; not kept, not run on s2.
+/// - depth refinement from the reconstruction: see [`refine::DepthRefine`] (not kept).
+///
 /// Not tried for lack of time: the L_inter render size, λ_seam/τ.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -373,6 +401,7 @@ impl MethodConfig {
     pub fn profile(p: Profile) -> Self {
         let base = Self {
             view_size: 64,
+            bridge_view_size: None,
             views: ViewSelection::Centres,
             view_fov_deg: 90.0,
             bridges_per_segment: 9,
@@ -381,6 +410,9 @@ impl MethodConfig {
             real_fraction_ramp: None,
             bridge_weight: 1.0,
             bridge_confidence_power: 1.0,
+            depth_refine: None,
+            bridge_min_parallax_deg: 0.0,
+            densify_from_bridges: true,
             iterations: 600,
             batch_size: 2,
             inter_view_size: 48,
@@ -495,7 +527,18 @@ impl MethodConfig {
                 stop: scale(r.stop).max(scale(r.start) + 1),
                 end: r.end,
             });
+        if let Some(r) = &mut c.depth_refine {
+            r.at_steps = r.at_steps.iter().map(|&s| scale(s)).collect();
+            r.at_steps.dedup();
+        }
         c
+    }
+
+    /// The bridge synthesizer of this config (the depth warp with the method's settings).
+    pub fn synthesizer(&self) -> crate::bridge::DepthWarpSynthesizer {
+        let mut s = crate::bridge::DepthWarpSynthesizer::default();
+        s.params.min_parallax_deg = self.bridge_min_parallax_deg as f32;
+        s
     }
 
     /// Checks ranges (typed error naming the field).
@@ -503,6 +546,9 @@ impl MethodConfig {
         let bad = |s: String| Err(MethodError::Config(s));
         if self.view_size < 4 {
             return bad(format!("view_size {} < 4", self.view_size));
+        }
+        if let Some(b) = self.bridge_view_size.filter(|&b| b < 4) {
+            return bad(format!("bridge_view_size {b} < 4"));
         }
         if self.inter_view_size < 2 {
             return bad(format!("inter_view_size {} < 2", self.inter_view_size));
@@ -526,6 +572,15 @@ impl MethodConfig {
             ));
         }
         if let Some(e) = self.real_fraction_ramp.and_then(|r| r.problem()) {
+            return bad(e);
+        }
+        if !(self.bridge_min_parallax_deg.is_finite() && self.bridge_min_parallax_deg >= 0.0) {
+            return bad(format!(
+                "bridge_min_parallax_deg {} must be ≥ 0",
+                self.bridge_min_parallax_deg
+            ));
+        }
+        if let Some(e) = self.depth_refine.as_ref().and_then(|r| r.problem()) {
             return bad(e);
         }
         if !(self.pose_noise.is_finite() && self.pose_noise >= 0.0) {

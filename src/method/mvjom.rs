@@ -82,6 +82,7 @@ pub fn engine_config(kind: MethodKind, cfg: &MethodConfig, num_locations: usize)
         stats_window: loss_window(cfg.iterations),
         window: Default::default(),
         snapshot_every: 0,
+        densify_from_bridges: cfg.densify_from_bridges,
     }
 }
 
@@ -241,6 +242,21 @@ pub fn train_method(
     cfg: &MethodConfig,
     backends: &crate::gpu::BackendFactory,
 ) -> Result<(TrainedModel, TrainStats), MethodError> {
+    train_method_with(kind, set, cfg, backends, &mut |_, _, _| {})
+}
+
+/// [`train_method`], calling `on_refine(round, step, depth)` with the fused depth
+/// `[slot][camera]` of every depth-refinement round (`MethodConfig::depth_refine`; methods
+/// with bridges only): after `step` steps the joint model's rendered range fills the
+/// stereo's unmatched pixels, the bridge views are synthesized again from that depth and
+/// replace the old ones in the engine, and training goes on.
+pub fn train_method_with(
+    kind: MethodKind,
+    set: &TrainingSet,
+    cfg: &MethodConfig,
+    backends: &crate::gpu::BackendFactory,
+    on_refine: &mut super::refine::OnRefine<'_>,
+) -> Result<(TrainedModel, TrainStats), MethodError> {
     cfg.validate()?;
     if kind.uses_bridges() && set.bridge_views.is_empty() {
         return Err(MethodError::BadInput(format!(
@@ -255,7 +271,30 @@ pub fn train_method(
     let mut engine = Engine::new(ecfg, backends.make())?;
     feed_training_set(&mut engine, set, kind, cfg)?;
     engine.initialise()?;
-    for _ in 0..steps {
+    let rounds: Vec<u64> = match (&cfg.depth_refine, kind.uses_bridges()) {
+        (Some(r), true) => r.at_steps.clone(),
+        _ => Vec::new(),
+    };
+    for step in 0..steps {
+        if let Some(round) = rounds.iter().position(|&s| s == step) {
+            if let (Some(r), Some(TrainedModel::Joint(model))) =
+                (&cfg.depth_refine, engine.model()?)
+            {
+                let t0 = Instant::now();
+                let depth = super::refine::fused_depth(&mut backends.make(), &model, set, r)?;
+                let views = super::refine::rebuilt_bridges(set, &depth, cfg)?;
+                for (slot, bridges) in views.iter().enumerate() {
+                    let obs = bridges.iter().map(|v| observation(v, kind, cfg)).collect();
+                    engine.replace_bridges(set.frames[slot] as u64, obs)?;
+                }
+                tracing::info!(
+                    "{}: depth refinement round {round} after {step} steps ({:.1} s)",
+                    kind.name(),
+                    t0.elapsed().as_secs_f64()
+                );
+                on_refine(round, step, &depth);
+            }
+        }
         engine.step()?;
     }
     let mut stats = engine.stats();
@@ -435,6 +474,49 @@ mod tests {
                 other => panic!("{kind:?}: {:?}", other.map(|_| ())),
             }
         }
+    }
+
+    /// Depth refinement runs its rounds at the configured steps, for methods with bridges
+    /// only, and hands over one fused map per slot and camera.
+    #[test]
+    fn depth_refinement_rounds_run_on_schedule_for_methods_with_bridges() {
+        let ts = training_set();
+        let refine = |at_steps: Vec<u64>| crate::method::refine::DepthRefine {
+            at_steps,
+            fill_below: 0.3,
+            rendered_confidence: 0.3,
+            only_nearer: false,
+        };
+        let mut c = cfg().with_steps(4);
+        c.depth_refine = Some(refine(vec![1, 3]));
+        for kind in [MethodKind::Stitch4d, MethodKind::NoBridge] {
+            let mut rounds = Vec::new();
+            let (_, stats) = train_method_with(
+                kind,
+                &ts,
+                &c,
+                &crate::gpu::BackendFactory::cpu(),
+                &mut |round, step, depth| {
+                    assert_eq!(depth.len(), ts.frames.len());
+                    assert!(depth.iter().all(|d| d.len() == ts.num_cameras));
+                    rounds.push((round, step));
+                },
+            )
+            .unwrap();
+            assert_eq!(stats.iterations, 4);
+            let want: &[(usize, u64)] = if kind.uses_bridges() {
+                &[(0, 1), (1, 3)]
+            } else {
+                &[]
+            };
+            assert_eq!(rounds, want, "{kind:?}");
+        }
+        c.depth_refine = Some(refine(vec![3, 1]));
+        let cpu = crate::gpu::BackendFactory::cpu();
+        assert!(matches!(
+            train_method(MethodKind::Stitch4d, &ts, &c, &cpu),
+            Err(MethodError::Config(_))
+        ));
     }
 
     /// Fair budget: per-location splits the steps over its sets; joint methods get L× the

@@ -9,7 +9,7 @@
 //! A set with a silent camera goes on with the cameras present: depth over those, only
 //! the bridges whose two endpoints are present.
 
-use crate::bridge::{BridgeView, DepthWarpSynthesizer, ViewSynthesizer};
+use crate::bridge::{BridgeView, ViewSynthesizer};
 use crate::depth::DepthMap;
 use crate::geometry::{Erp, Pose};
 use crate::img::ImageF32;
@@ -81,13 +81,11 @@ pub struct BridgeStage {
 }
 
 impl BridgeStage {
-    /// With the default depth (cross-location stereo) and synthesizer (depth warp).
+    /// With the default depth (cross-location stereo) and synthesizer (the depth warp
+    /// with the method's settings).
     pub fn new(cfg: BridgeStageConfig) -> Result<Self, SyncError> {
-        Self::with(
-            cfg,
-            Box::new(StereoDepth::default()),
-            Box::new(DepthWarpSynthesizer::default()),
-        )
+        let synth = cfg.method.synthesizer();
+        Self::with(cfg, Box::new(StereoDepth::default()), Box::new(synth))
     }
 
     pub fn with(

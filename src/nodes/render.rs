@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{cubemap_to_erp, CubeFace, Cubemap, Erp, Pinhole, PinholeCamera, Pose};
+use crate::geometry::{CubeFace, Erp, Pinhole, PinholeCamera, Pose};
 use crate::img::ImageF32;
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::convert::{float_image, rgb8_image};
@@ -23,10 +23,7 @@ use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::{RenderRequest, RenderResult};
 use crate::recon::model::render_options;
 use crate::recon::{PerLocationRender, Snapshot, SnapshotCell, TimeMap};
-use crate::splat::Backend;
-
-/// Accumulated opacity from which a pixel's depth is reported (below: NaN).
-pub const MIN_SURFACE_ALPHA: f32 = 0.5;
+use crate::splat::{render_erp, Backend, MIN_SURFACE_ALPHA};
 
 /// Limits of the render service (config section `render`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -424,43 +421,24 @@ impl<B: Backend<f32>> RenderServer<B> {
             }
             RenderView::Erp { erp, pose } => {
                 let size = (erp.height / 2).max(8);
-                let intr = CubeFace::intrinsics(size);
-                let mut colors = Vec::with_capacity(6);
-                let mut ranges = Vec::with_capacity(6);
-                for f in CubeFace::ALL {
-                    let cam = PinholeCamera {
-                        intrinsics: intr,
-                        pose: Pose::new(pose.rotation * f.rotation(), pose.translation),
-                    };
-                    let (c, mut d) = one(&cam)?;
-                    // z along the face's axis → distance along the ray.
-                    for y in 0..size {
-                        for x in 0..size {
-                            let k = intr.ray(x as f64 + 0.5, y as f64 + 0.5).length();
-                            let v = d.get(x, y, 0);
-                            d.set(x, y, 0, (v as f64 * k) as f32);
-                        }
-                    }
-                    colors.push(c);
-                    ranges.push(d);
-                }
-                let color = cubemap_to_erp(
-                    &Cubemap {
-                        size,
-                        faces: colors,
-                    },
+                let centre = PinholeCamera {
+                    intrinsics: CubeFace::intrinsics(size),
+                    pose: *pose,
+                };
+                let g = model
+                    .model_for(&centre, PerLocationRender::Union)
+                    .ok_or_else(|| no_model("model without locations".into()))?;
+                let r = render_erp(
+                    &mut self.backend,
+                    g,
+                    pose,
                     *erp,
-                );
-                let depth = req.want_depth.then(|| {
-                    cubemap_to_erp(
-                        &Cubemap {
-                            size,
-                            faces: ranges,
-                        },
-                        *erp,
-                    )
-                });
-                Ok((color, depth))
+                    size,
+                    t,
+                    &render_options(g.appearance),
+                )
+                .map_err(|e| no_model(format!("render failed: {e}")))?;
+                Ok((r.color, req.want_depth.then_some(r.range)))
             }
         }
     }

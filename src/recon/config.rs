@@ -122,6 +122,9 @@ pub struct EngineConfig {
     pub window: WindowConfig,
     /// Publish a snapshot every n steps (0: only on `Engine::publish`).
     pub snapshot_every: u64,
+    /// Whether bridge (synthesized) views' gradients count towards the densification
+    /// statistics (`false`: only real views decide where Gaussians are cloned and split).
+    pub densify_from_bridges: bool,
 }
 
 impl Default for EngineConfig {
@@ -146,6 +149,7 @@ impl Default for EngineConfig {
             stats_window: 50,
             window: WindowConfig::default(),
             snapshot_every: 0,
+            densify_from_bridges: true,
         }
     }
 }

@@ -390,6 +390,56 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
         Ok(added)
     }
 
+    /// Replaces the synthesized (bridge) observations of frame `id` in every set with
+    /// `bridges` (each joins the sets that accept it, as in [`Engine::add_frame`]): used when
+    /// bridges are re-synthesized from refined depth. Real views, Gaussians and optimiser
+    /// state are untouched; returns how many observations were replaced. Nothing changes on
+    /// error (an unknown frame, a real observation among `bridges`, invalid images).
+    pub fn replace_bridges(
+        &mut self,
+        id: u64,
+        bridges: Vec<Observation>,
+    ) -> Result<usize, ReconError> {
+        let bad = |detail: String| Err(ReconError::BadFrame { frame: id, detail });
+        if !self.sets.iter().any(|s| s.pool.iter().any(|f| f.id == id)) {
+            return bad("no frame with this id in the pool".into());
+        }
+        if bridges.iter().any(|o| !o.synthetic) {
+            return bad("replace_bridges takes synthesized observations only".into());
+        }
+        let time = self
+            .sets
+            .iter()
+            .flat_map(|s| s.pool.iter())
+            .find(|f| f.id == id)
+            .map_or(0.0, |f| f.time);
+        FrameInput {
+            id,
+            time,
+            observations: bridges.clone(),
+            points: Vec::new(),
+        }
+        .validate()?;
+        let obs: Vec<Arc<Observation>> = bridges.into_iter().map(Arc::new).collect();
+        let mut replaced = 0;
+        for set in &mut self.sets {
+            let accepted: Vec<Arc<Observation>> = obs
+                .iter()
+                .filter(|o| set.accepts(o))
+                .map(Arc::clone)
+                .collect();
+            let Some(frame) = set.pool.iter_mut().find(|f| f.id == id) else {
+                continue;
+            };
+            replaced += frame.count(1);
+            frame.kinds[1].clear();
+            for o in accepted {
+                frame.push(o);
+            }
+        }
+        Ok(replaced)
+    }
+
     /// Evicts frames before the window and prunes Gaussians whose temporal support ended
     /// before it; returns (frames evicted, Gaussians pruned).
     fn apply_window(&mut self) -> Result<(usize, usize), ReconError> {
@@ -882,6 +932,7 @@ fn step_set<B: Backend<f32> + ResidentStep>(
                 weight_map: v.confidence.as_ref(),
                 view_weight: v.beta,
                 lambda: lambda_ssim,
+                densify: cfg.densify_from_bridges || !v.synthetic,
             };
             // Some: the loss ran on the host; None: on the device, summed by finish_step
             if let Some(l) = backend.view_step(

@@ -618,6 +618,58 @@ fn per_location_sets_take_only_their_own_real_views_and_points() {
     assert_eq!(p[0].1, n0 + n1);
 }
 
+/// `replace_bridges` swaps a frame's bridge views in the sets that take bridge views and
+/// nothing else; unknown frames and real views are refused without a change.
+#[test]
+fn replacing_bridges_swaps_only_the_bridge_views_of_that_frame() {
+    let mut joint = Engine::new(toy_config(Appearance::Lite), CpuBackend::new()).unwrap();
+    joint.add_frame(two_location_frame()).unwrap();
+    let mut second = two_location_frame();
+    second.id = 1;
+    joint.add_frame(second).unwrap();
+    joint.step().unwrap();
+    let before = pools(&joint);
+    let g0 = joint.num_gaussians();
+    let f = two_location_frame();
+    let mut new_bridge = f.observations[5].clone();
+    new_bridge.location = 7;
+    let mut another = new_bridge.clone();
+    another.location = 8;
+    let n = joint
+        .replace_bridges(1, vec![new_bridge.clone(), another])
+        .unwrap();
+    assert_eq!(n, 1, "frame 1 had one bridge view");
+    let after = pools(&joint);
+    let mut want = before[0].0.clone();
+    // frame 0's views, then frame 1's real views; bridge views come last, frame by frame
+    want.pop();
+    want.extend([(7, true), (8, true)]);
+    assert_eq!(after[0].0, want);
+    assert_eq!(joint.num_gaussians(), g0, "Gaussians untouched");
+    joint.step().unwrap();
+    // refused: an unknown frame, a real view, an invalid image
+    let snapshot = pools(&joint);
+    assert!(joint.replace_bridges(9, vec![new_bridge.clone()]).is_err());
+    let real = f.observations[0].clone();
+    assert!(joint.replace_bridges(0, vec![real]).is_err());
+    let mut broken = new_bridge;
+    broken.image = std::sync::Arc::new(ImageF32::new(3, 3, 3));
+    assert!(joint.replace_bridges(0, vec![broken]).is_err());
+    assert_eq!(pools(&joint), snapshot, "nothing changed on error");
+    // per-location sets take no bridge views: nothing to replace there
+    let mut cfg = toy_config(Appearance::Lite);
+    cfg.layout = SetLayout::PerLocation(vec![0, 1]);
+    let mut per = Engine::new(cfg, CpuBackend::new()).unwrap();
+    per.add_frame(two_location_frame()).unwrap();
+    let before = pools(&per);
+    assert_eq!(
+        per.replace_bridges(0, vec![f.observations[5].clone()])
+            .unwrap(),
+        0
+    );
+    assert_eq!(pools(&per), before);
+}
+
 /// Steps are counted, and the first step initialises the sets by itself.
 #[test]
 fn the_first_step_initialises_and_steps_are_counted() {
@@ -1386,4 +1438,39 @@ fn the_inter_term_on_the_gpu_matches_the_cpu() {
         }
     }
     assert_eq!(cpu.stats().inter_pairs, gpu.stats().inter_pairs);
+}
+
+/// With `densify_from_bridges` off only real views feed the densification statistics:
+/// an engine that draws nothing but bridge views counts nothing, one that may draw real
+/// views does.
+#[test]
+fn bridge_views_can_be_kept_out_of_the_densification_statistics() {
+    let counted = |e: &Engine<CpuBackend<f32>>| {
+        let s = &e.sets[0].opt.as_ref().unwrap().densifier.stats;
+        s.count.iter().map(|&c| c as u64).sum::<u64>()
+    };
+    let run = |real_fraction: f64, densify_from_bridges: bool| {
+        let mut cfg = toy_config(Appearance::Lite);
+        cfg.real_fraction = real_fraction;
+        cfg.densify_from_bridges = densify_from_bridges;
+        let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
+        e.add_frame(two_location_frame()).unwrap();
+        for _ in 0..5 {
+            e.step().unwrap();
+        }
+        let bridges: u64 = e.sets[0]
+            .stats
+            .drawn
+            .iter()
+            .filter(|d| d.bridge)
+            .map(|d| d.count)
+            .sum();
+        (counted(&e), bridges)
+    };
+    let (n, bridges) = run(0.0, false);
+    assert_eq!((n, bridges), (0, 5 * 2), "bridge views only, none counted");
+    let (n, _) = run(0.0, true);
+    assert!(n > 0, "the same draws counted when bridges densify");
+    let (n, _) = run(1.0, false);
+    assert!(n > 0, "real views always count");
 }

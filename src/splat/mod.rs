@@ -55,17 +55,26 @@ pub use model::{Appearance, Gaussian, Gaussians, Gradients, ParamGroup, MLP_HIDD
 use crate::geometry::{cubemap_to_erp, CubeFace, Cubemap, Erp, PinholeCamera, Pose};
 use crate::img::ImageF32;
 
-/// An equirectangular render: colour (3 channels) and alpha (1 channel).
+/// Accumulated opacity from which a rendered pixel counts as showing a surface: its depth
+/// is reported there and NaN ("no measurement", REP 118) below it.
+pub const MIN_SURFACE_ALPHA: f32 = 0.5;
+
+/// An equirectangular render: colour (3 channels), alpha (1 channel) and range (1 channel:
+/// metres along each pixel's ray from the panorama centre, NaN where alpha is below
+/// [`MIN_SURFACE_ALPHA`]).
 #[derive(Clone, Debug)]
 pub struct ErpRender {
     pub color: ImageF32,
     pub alpha: ImageF32,
+    pub range: ImageF32,
 }
 
 /// Renders a 360° panorama at `pano_pose` (body frame, as for cameras): the six cube faces
 /// (`CubeFace`, 90° pinholes of `face_size` px) are rasterized, then resampled to `erp`
 /// with `geometry::cubemap_to_erp` (bilinear within each face). Choose
 /// `face_size ≈ erp.width / 4` for about one face pixel per panorama pixel at the equator.
+/// The range is the blended `Σ w·z` times each face pixel's ray length, resampled, then
+/// divided by the resampled alpha (so partly covered pixels are not pulled towards 0).
 pub fn render_erp<B: Backend<f32>>(
     backend: &mut B,
     model: &Gaussians<f32>,
@@ -76,8 +85,15 @@ pub fn render_erp<B: Backend<f32>>(
     opts: &RenderOptions<f32>,
 ) -> Result<ErpRender, SplatError> {
     let intr = CubeFace::intrinsics(face_size);
+    let ray_len: Vec<f32> = (0..face_size * face_size)
+        .map(|i| {
+            let (x, y) = (i % face_size, i / face_size);
+            intr.ray(x as f64 + 0.5, y as f64 + 0.5).length() as f32
+        })
+        .collect();
     let mut colors = Vec::with_capacity(6);
     let mut alphas = Vec::with_capacity(6);
+    let mut ranges = Vec::with_capacity(6);
     for face in CubeFace::ALL {
         let cam = PinholeCamera {
             intrinsics: intr,
@@ -86,22 +102,34 @@ pub fn render_erp<B: Backend<f32>>(
         let out = backend.forward(model, &cam, t, opts)?;
         colors.push(out.color_image());
         alphas.push(out.alpha_image());
+        let mut r = out.depth_image();
+        r.data.iter_mut().zip(&ray_len).for_each(|(d, k)| *d *= k);
+        ranges.push(r);
     }
-    let color = cubemap_to_erp(
-        &Cubemap {
-            size: face_size,
-            faces: colors,
-        },
-        erp,
-    );
-    let alpha = cubemap_to_erp(
-        &Cubemap {
-            size: face_size,
-            faces: alphas,
-        },
-        erp,
-    );
-    Ok(ErpRender { color, alpha })
+    let resample = |faces: Vec<ImageF32>| {
+        cubemap_to_erp(
+            &Cubemap {
+                size: face_size,
+                faces,
+            },
+            erp,
+        )
+    };
+    let color = resample(colors);
+    let alpha = resample(alphas);
+    let mut range = resample(ranges);
+    for (r, a) in range.data.iter_mut().zip(&alpha.data) {
+        *r = if *a >= MIN_SURFACE_ALPHA {
+            *r / *a
+        } else {
+            f32::NAN
+        };
+    }
+    Ok(ErpRender {
+        color,
+        alpha,
+        range,
+    })
 }
 
 /// The input checks every backend makes before rendering: valid intrinsics, a finite

@@ -702,6 +702,21 @@ fn erp_render_places_splats_in_the_right_directions() {
     // Behind (φ = ±π) is empty.
     assert!(r.alpha.get(0, 16, 0) < 0.01);
     assert!(r.alpha.get(32, 16, 0) > 0.8);
+    // Range along the ray: both blobs' centres are 5 m away on a face axis, so the
+    // pixels towards them read 5 m; nothing behind reads NaN (no surface).
+    for (u, v) in [(32, 16), (10, 0)] {
+        let d = r.range.get(u, v, 0);
+        assert!((d - 5.0).abs() < 0.05, "range at ({u}, {v}): {d}");
+    }
+    // off the face axis the blob's depth (its centre's z) is stretched by the ray length
+    let (u, v) = (32, 16);
+    let dir = erp.pixel_dir(u, v);
+    let want = 5.0 / dir.x;
+    let d = r.range.get(u, v, 0) as f64;
+    assert!(r.alpha.get(u, v, 0) >= MIN_SURFACE_ALPHA);
+    assert!((d - want).abs() < 0.001 * want, "range {d} vs {want}");
+    assert!(want - 5.0 > 0.01, "the stretch is measurable at this pixel");
+    assert!(r.range.get(0, 16, 0).is_nan());
 }
 
 #[test]

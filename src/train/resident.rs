@@ -44,6 +44,8 @@ pub struct ViewTarget<'a> {
     pub view_weight: f32,
     /// SSIM weight λ.
     pub lambda: f64,
+    /// Whether the view's gradient norms count towards the densification statistics.
+    pub densify: bool,
 }
 
 /// Errors of one view step.
@@ -120,13 +122,15 @@ pub fn host_view_step<B: Backend<f32> + ?Sized>(
     )?;
     let up: Vec<f32> = l.grad.data.iter().map(|g| g * inv_b).collect();
     let vs = backend.backward(model, &PixelGrads::color_only(&up), grads)?;
-    let norms: Vec<f32> = vs.mean2d_grad_norm.iter().map(|g| g * b as f32).collect();
-    stats.add_view_norms(
-        &norms,
-        &radii,
-        camera.intrinsics.width,
-        camera.intrinsics.height,
-    )?;
+    if target.densify {
+        let norms: Vec<f32> = vs.mean2d_grad_norm.iter().map(|g| g * b as f32).collect();
+        stats.add_view_norms(
+            &norms,
+            &radii,
+            camera.intrinsics.width,
+            camera.intrinsics.height,
+        )?;
+    }
     Ok(l.value / b as f64)
 }
 
