@@ -310,20 +310,8 @@ mod tests {
     use super::*;
     use crate::method::dataset::{build_training_set, StereoDepth};
     use crate::method::test_scene::tiny_scene;
-    use crate::method::Profile;
 
-    fn cfg() -> MethodConfig {
-        let mut c = MethodConfig::profile(Profile::Ci);
-        c.view_size = 8;
-        c
-    }
-
-    /// Frames 0, 1 and 3 of a 4-frame tiny scene, with bridges.
-    fn training_set() -> TrainingSet {
-        let dir = tempfile::tempdir().unwrap();
-        let (_, scene) = tiny_scene(dir.path(), 4);
-        build_training_set(&scene, &[0, 1, 3], &cfg(), &StereoDepth::default(), true).unwrap()
-    }
+    use crate::method::test_scene::{tiny_config as cfg, tiny_training_set as training_set};
 
     /// A frame's input holds that frame's views (bridge views only for methods with
     /// bridges) and each location's points of that frame's time, nothing else.

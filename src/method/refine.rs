@@ -185,25 +185,14 @@ pub fn rebuilt_bridges(
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::method::dataset::{build_training_set, StereoDepth};
-    use crate::method::test_scene::tiny_scene;
-    use crate::method::Profile;
+    use crate::method::test_scene::{tiny_config as cfg, tiny_training_set};
     use crate::splat::{Appearance, CpuBackend, Gaussian};
-
-    fn cfg() -> MethodConfig {
-        let mut c = MethodConfig::profile(Profile::Ci);
-        c.view_size = 8;
-        c
-    }
 
     /// Rebuilding from the builder's own depth gives the builder's bridge views bit for
     /// bit (same plan, same synthesizer, same cuts).
     #[test]
     fn bridges_rebuilt_from_the_same_depth_are_the_same() {
-        let dir = tempfile::tempdir().unwrap();
-        let (_, scene) = tiny_scene(dir.path(), 4);
-        let set =
-            build_training_set(&scene, &[0, 1, 3], &cfg(), &StereoDepth::default(), true).unwrap();
+        let set = tiny_training_set();
         let rebuilt = rebuilt_bridges(&set, &set.depth, &cfg()).unwrap();
         let flat: Vec<_> = rebuilt.iter().flatten().collect();
         assert_eq!(flat.len(), set.bridge_views.len());
@@ -220,10 +209,7 @@ mod tests {
     /// surface), with the configured confidence; matched pixels keep the stereo's.
     #[test]
     fn fusion_fills_only_unmatched_pixels_that_the_model_covers() {
-        let dir = tempfile::tempdir().unwrap();
-        let (_, scene) = tiny_scene(dir.path(), 4);
-        let set =
-            build_training_set(&scene, &[0, 1, 3], &cfg(), &StereoDepth::default(), true).unwrap();
+        let set = tiny_training_set();
         // one large opaque blob 3 m ahead of camera 0: covers part of its panorama
         let p =
             set.camera_poses[0].translation + set.camera_poses[0].rotation * glam::DVec3::X * 3.0;

@@ -2,7 +2,8 @@
 //! cameras 10 m apart, 64×32 panoramas, no ground truth): seconds to build a training set.
 #![allow(clippy::unwrap_used)]
 
-use super::{read_scene, SceneFrames};
+use super::TrainingSet;
+use super::{build_training_set, read_scene, MethodConfig, Profile, SceneFrames, StereoDepth};
 use crate::scene::{EvalParams, SceneParams};
 use crate::synth::{write_scene_bag, SynthOptions};
 
@@ -32,4 +33,25 @@ pub fn tiny_scene(dir: &std::path::Path, frames: usize) -> (std::path::PathBuf, 
     write_scene_bag(&opts, &p, &|_| {}).unwrap();
     let scene = read_scene(&p).unwrap();
     (p, scene)
+}
+
+/// The ci profile with 8 px views: what the method's unit tests train with.
+pub fn tiny_config() -> MethodConfig {
+    let mut c = MethodConfig::profile(Profile::Ci);
+    c.view_size = 8;
+    c
+}
+
+/// Frames 0, 1 and 3 of a 4-frame tiny scene, with bridges, under [`tiny_config`].
+pub fn tiny_training_set() -> TrainingSet {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, scene) = tiny_scene(dir.path(), 4);
+    build_training_set(
+        &scene,
+        &[0, 1, 3],
+        &tiny_config(),
+        &StereoDepth::default(),
+        true,
+    )
+    .unwrap()
 }
