@@ -48,9 +48,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "{} {}x{}, {} threads, {} runs",
         b.area, b.width, b.height, b.threads, b.runs
     );
-    println!("{:<28} {:>10} {:>10}", "stage", "median s", "min s");
+    let col = b.stages.iter().map(|s| s.stage.len()).max().unwrap_or(5).max(5);
+    println!("{:<col$} {:>10} {:>10}", "stage", "median s", "min s");
     for s in &b.stages {
-        println!("{:<28} {:>10.3} {:>10.3}", s.stage, s.median_s, s.min_s);
+        println!("{:<col$} {:>10.3} {:>10.3}", s.stage, s.median_s, s.min_s);
     }
     if let (Some(budget), Some(s)) = (b.bridge_budget_s, b.stages.get(1)) {
         println!(

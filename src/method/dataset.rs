@@ -624,7 +624,6 @@ pub fn set_views(
             set.cameras.len()
         )));
     }
-    let ncam = plan.num_cameras();
     let mut out = SetViews::default();
     for (i, &c) in set.cameras.iter().enumerate() {
         for (camera, image, _) in views_of(
@@ -650,34 +649,8 @@ pub fn set_views(
         }
     }
     for (bi, bv) in bridges {
-        let Some(b) = plan.bridges.get(*bi) else {
-            return Err(MethodError::BadInput(format!(
-                "bridge {bi} not in the plan ({} bridges)",
-                plan.bridges.len()
-            )));
-        };
-        check_bridge_size(plan, *bi, bv)?;
-        for (camera, image, conf) in views_of(
-            &bv.image,
-            Some(&bv.confidence),
-            &b.pose,
-            (&plan.bridge_specs, &plan.bridge_samplings),
-        ) {
-            let delta = boundary_distance(camera.centre(), &plan.bounds);
-            out.bridge_views.push(SampleView {
-                view: TrainView {
-                    camera,
-                    time: set.time,
-                    image: Arc::new(image),
-                    weight_map: conf.map(Arc::new),
-                    view_weight: 1.0,
-                    synthetic: true,
-                },
-                location: ncam + bi,
-                frame_slot: slot,
-                delta,
-            });
-        }
+        out.bridge_views
+            .extend(bridge_views(plan, *bi, bv, set.time, slot)?);
     }
     // β(δ) is a property of the method (seam-aware ones only): `method::mvjom` sets it from
     // δ, so view_weight stays 1 here.
@@ -695,6 +668,41 @@ pub fn set_views(
         ));
     }
     Ok(out)
+}
+
+/// The training views of bridge `bi`'s panorama `bv` (the rig's bridge view specs, cut
+/// through the plan's precomputed samplings), at model time `time` in frame slot `slot`.
+pub fn bridge_views(
+    plan: &RigPlan,
+    bi: usize,
+    bv: &BridgeView,
+    time: f32,
+    slot: usize,
+) -> Result<Vec<SampleView>, MethodError> {
+    let Some(b) = plan.bridges.get(bi) else {
+        return Err(MethodError::BadInput(format!(
+            "bridge {bi} not in the plan ({} bridges)",
+            plan.bridges.len()
+        )));
+    };
+    check_bridge_size(plan, bi, bv)?;
+    let specs = (&plan.bridge_specs[..], &plan.bridge_samplings[..]);
+    Ok(views_of(&bv.image, Some(&bv.confidence), &b.pose, specs)
+        .into_iter()
+        .map(|(camera, image, conf)| SampleView {
+            delta: boundary_distance(camera.centre(), &plan.bounds),
+            view: TrainView {
+                camera,
+                time,
+                image: Arc::new(image),
+                weight_map: conf.map(Arc::new),
+                view_weight: 1.0,
+                synthetic: true,
+            },
+            location: plan.num_cameras() + bi,
+            frame_slot: slot,
+        })
+        .collect())
 }
 
 fn check_bridge_size(plan: &RigPlan, bi: usize, bv: &BridgeView) -> Result<(), MethodError> {
