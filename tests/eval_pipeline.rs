@@ -243,3 +243,61 @@ fn same_seed_and_profile_give_a_byte_identical_report() {
     let c = run("c", "8", "2");
     assert!(a != c, "seed 8 gave the same report as seed 7");
 }
+
+/// A street of three cameras runs through the whole protocol: bridges on both segments,
+/// L_inter on its boundaries, a trajectory cell per segment, metrics in the ci bands.
+#[test]
+fn a_three_camera_street_runs_end_to_end_with_cells_on_every_segment() {
+    use stitch4d::eval::protocol::Setting;
+    use stitch4d::method::MethodKind;
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = eval_common::tiny_opts(true);
+    opts.scene.locations = 3;
+    let bag = dir.path().join("three.mcap");
+    stitch4d::synth::write_scene_bag(&opts, &bag, &|_| {}).unwrap();
+    let out = dir.path().join("out");
+    let mut cfg = ci_config();
+    cfg.methods = vec![MethodKind::Stitch4d, MethodKind::PerLocation];
+    cfg.settings = vec![Setting::Full];
+    let scene = evaluate_scene(&bag, &cfg, None, &out).unwrap();
+    let json = write_reports(&out, &SuiteReport::new(vec![scene]), None).unwrap();
+    let sc = &json["scenes"][0];
+    for m in ["stitch4d", "per-location"] {
+        let cells = &sc["metrics"][m]["full"];
+        for c in [
+            "trajectory",
+            "trajectory-segment0",
+            "trajectory-segment1",
+            "seen",
+        ] {
+            let psnr = cells[c]["psnr"].as_f64().unwrap_or(f64::NAN);
+            assert!(
+                (CI_PSNR.0..=CI_PSNR.1).contains(&psnr),
+                "{m}/{c} psnr {psnr} outside {CI_PSNR:?}"
+            );
+            assert!(cells[c]["views"].as_u64().unwrap() > 0, "{m}/{c}");
+        }
+        assert!(cells.get("trajectory-segment2").is_none());
+    }
+    // bridges on both segments: per frame, k bridges per segment × the views of a
+    // panorama, as many views per panorama as each camera gives; some were drawn
+    let k = cfg.method.bridges_per_segment as u64;
+    let train = &sc["train"]["stitch4d"]["full"];
+    let (real, bridge) = (
+        train["real_views"].as_u64().unwrap(),
+        train["bridge_views"].as_u64().unwrap(),
+    );
+    assert!(real > 0 && k > 0);
+    assert_eq!(bridge, real / 3 * 2 * k, "{real} real views of 3 cameras");
+    let drawn = train["sets"][0]["drawn"].as_array().unwrap();
+    assert!(drawn.iter().any(|d| d["bridge"] == true));
+    assert!(train["inter_pairs"].as_u64().unwrap() > 0);
+    // per-location trained one set per camera
+    assert_eq!(
+        sc["train"]["per-location"]["full"]["sets"]
+            .as_array()
+            .unwrap()
+            .len(),
+        3
+    );
+}

@@ -48,7 +48,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "{} {}x{}, {} threads, {} runs",
         b.area, b.width, b.height, b.threads, b.runs
     );
-    let col = b.stages.iter().map(|s| s.stage.len()).max().unwrap_or(5).max(5);
+    let col = b
+        .stages
+        .iter()
+        .map(|s| s.stage.len())
+        .max()
+        .unwrap_or(5)
+        .max(5);
     println!("{:<col$} {:>10} {:>10}", "stage", "median s", "min s");
     for s in &b.stages {
         println!("{:<col$} {:>10.3} {:>10.3}", s.stage, s.median_s, s.min_s);
