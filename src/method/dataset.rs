@@ -341,10 +341,10 @@ pub struct RigPlan {
     pub specs: Vec<ViewSpec>,
     /// Where each spec's pixels fall in the rig's panoramas (`specs` order).
     pub samplings: Vec<PinholeSampling>,
-    /// The bridge panoramas' views and samplings: the same directions as `specs`, at
-    /// `MethodConfig::bridge_view_size` pixels.
-    pub bridge_specs: Vec<ViewSpec>,
-    pub bridge_samplings: Vec<PinholeSampling>,
+    /// The bridge panoramas' views and samplings when `MethodConfig::bridge_view_size`
+    /// differs from the real views' size (the same directions); `None`: `specs` and
+    /// `samplings` serve bridges too ([`RigPlan::bridge_cut`]).
+    pub bridge_cut_own: Option<(Vec<ViewSpec>, Vec<PinholeSampling>)>,
     /// Size of every panorama of the rig.
     pub erp: Erp,
     /// Camera height above the ground (metres), for the depth's ground prior.
@@ -403,9 +403,9 @@ impl RigPlan {
             (specs, samplings)
         };
         let (specs, samplings) = specs_of(cfg.view_size);
-        let (bridge_specs, bridge_samplings) = match cfg.bridge_view_size {
-            Some(b) if b != cfg.view_size && !bridges.is_empty() => specs_of(b),
-            _ => (specs.clone(), samplings.clone()),
+        let bridge_cut_own = match cfg.bridge_view_size {
+            Some(b) if b != cfg.view_size && !bridges.is_empty() => Some(specs_of(b)),
+            _ => None,
         };
         Ok(Self {
             poses,
@@ -413,8 +413,7 @@ impl RigPlan {
             bridges,
             specs,
             samplings,
-            bridge_specs,
-            bridge_samplings,
+            bridge_cut_own,
             erp,
             camera_height_m: camera_height_m.filter(|h| h.is_finite() && *h > 0.0),
             init_stride: cfg.init_stride,
@@ -424,6 +423,14 @@ impl RigPlan {
 
     pub fn num_cameras(&self) -> usize {
         self.poses.len()
+    }
+
+    /// The view specs and samplings that cut bridge panoramas.
+    pub fn bridge_cut(&self) -> (&[ViewSpec], &[PinholeSampling]) {
+        match &self.bridge_cut_own {
+            Some((s, p)) => (s, p),
+            None => (&self.specs, &self.samplings),
+        }
     }
 }
 
@@ -686,23 +693,24 @@ pub fn bridge_views(
         )));
     };
     check_bridge_size(plan, bi, bv)?;
-    let specs = (&plan.bridge_specs[..], &plan.bridge_samplings[..]);
-    Ok(views_of(&bv.image, Some(&bv.confidence), &b.pose, specs)
-        .into_iter()
-        .map(|(camera, image, conf)| SampleView {
-            delta: boundary_distance(camera.centre(), &plan.bounds),
-            view: TrainView {
-                camera,
-                time,
-                image: Arc::new(image),
-                weight_map: conf.map(Arc::new),
-                view_weight: 1.0,
-                synthetic: true,
-            },
-            location: plan.num_cameras() + bi,
-            frame_slot: slot,
-        })
-        .collect())
+    Ok(
+        views_of(&bv.image, Some(&bv.confidence), &b.pose, plan.bridge_cut())
+            .into_iter()
+            .map(|(camera, image, conf)| SampleView {
+                delta: boundary_distance(camera.centre(), &plan.bounds),
+                view: TrainView {
+                    camera,
+                    time,
+                    image: Arc::new(image),
+                    weight_map: conf.map(Arc::new),
+                    view_weight: 1.0,
+                    synthetic: true,
+                },
+                location: plan.num_cameras() + bi,
+                frame_slot: slot,
+            })
+            .collect(),
+    )
 }
 
 fn check_bridge_size(plan: &RigPlan, bi: usize, bv: &BridgeView) -> Result<(), MethodError> {

@@ -8,7 +8,7 @@
 //! scoring it against the generator's range is the evaluation's business (it receives the
 //! fused maps through `train_method_with`'s callback).
 
-use super::dataset::{set_bridges, set_views, RigPlan, SetImages, TrainingSet};
+use super::dataset::{bridge_views, set_bridges, RigPlan, SetImages, TrainingSet};
 use super::{MethodConfig, MethodError};
 use crate::depth::DepthMap;
 use crate::geometry::Erp;
@@ -175,8 +175,11 @@ pub fn rebuilt_bridges(
             masks: set.masks[slot].clone(),
             time: set.frame_times[set.frames[slot]],
         };
-        let b = set_bridges(&plan, &images, d, &synth)?;
-        out.push(set_views(&plan, &images, d, &b, slot)?.bridge_views);
+        let mut views = Vec::new();
+        for (bi, bv) in set_bridges(&plan, &images, d, &synth)? {
+            views.extend(bridge_views(&plan, bi, &bv, images.time, slot)?);
+        }
+        out.push(views);
     }
     Ok(out)
 }

@@ -401,26 +401,26 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
         bridges: Vec<Observation>,
     ) -> Result<usize, ReconError> {
         let bad = |detail: String| Err(ReconError::BadFrame { frame: id, detail });
-        if !self.sets.iter().any(|s| s.pool.iter().any(|f| f.id == id)) {
-            return bad("no frame with this id in the pool".into());
-        }
-        if bridges.iter().any(|o| !o.synthetic) {
-            return bad("replace_bridges takes synthesized observations only".into());
-        }
-        let time = self
+        let Some(time) = self
             .sets
             .iter()
             .flat_map(|s| s.pool.iter())
             .find(|f| f.id == id)
-            .map_or(0.0, |f| f.time);
-        FrameInput {
+            .map(|f| f.time)
+        else {
+            return bad("no frame with this id in the pool".into());
+        };
+        if bridges.iter().any(|o| !o.synthetic) {
+            return bad("replace_bridges takes synthesized observations only".into());
+        }
+        let frame = FrameInput {
             id,
             time,
-            observations: bridges.clone(),
+            observations: bridges,
             points: Vec::new(),
-        }
-        .validate()?;
-        let obs: Vec<Arc<Observation>> = bridges.into_iter().map(Arc::new).collect();
+        };
+        frame.validate()?;
+        let obs: Vec<Arc<Observation>> = frame.observations.into_iter().map(Arc::new).collect();
         let mut replaced = 0;
         for set in &mut self.sets {
             let accepted: Vec<Arc<Observation>> = obs

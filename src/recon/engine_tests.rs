@@ -249,6 +249,25 @@ fn resume_continues_the_run_bit_identically() {
 }
 
 /// Two cameras 4 m apart on the x axis, the boundary at x = 0.
+/// The L_inter term of the toy tests: unit weight, τ 2 m, pairs up to 1 m from the
+/// boundary every step, 16 px 90° renders.
+fn toy_inter_term() -> InterTerm {
+    InterTerm {
+        weight: 1.0,
+        tau_m: 2.0,
+        max_offset_m: 1.0,
+        every: 1,
+        view_size: 16,
+        fov_deg: 90.0,
+    }
+}
+
+/// Views counted in the joint set's densification statistics.
+fn densify_count(e: &Engine<CpuBackend<f32>>) -> u64 {
+    let s = &e.sets[0].opt.as_ref().unwrap().densifier.stats;
+    s.count.iter().map(|&c| c as u64).sum::<u64>()
+}
+
 fn two_camera_rig() -> Rig {
     let (a, b) = (DVec3::new(-2.0, 0.0, 0.0), DVec3::new(2.0, 0.0, 0.0));
     Rig {
@@ -266,14 +285,7 @@ fn inter_pairs_straddle_the_boundary_symmetrically() {
     let p1 = rig.camera_poses[1].translation;
     rig.camera_poses[1] = Pose::look_along(p1, DVec3::new(1.0, 1.0, 0.0));
     let bound = rig.bounds[0];
-    let term = InterTerm {
-        weight: 1.0,
-        tau_m: 2.0,
-        max_offset_m: 1.0,
-        every: 1,
-        view_size: 16,
-        fov_deg: 90.0,
-    };
+    let term = toy_inter_term();
     let mut rng = crate::util::Rng::new(5);
     // the pair looks along one of the 20 centre directions of the view set, turned by the
     // two cameras' mean orientation
@@ -315,11 +327,8 @@ fn inter_term_runs_on_schedule_and_moves_the_model() {
         let mut cfg = toy_config(Appearance::Lite);
         cfg.losses.push(LossTerm::Inter(InterTerm {
             weight,
-            tau_m: 2.0,
-            max_offset_m: 1.0,
             every: 3,
-            view_size: 16,
-            fov_deg: 90.0,
+            ..toy_inter_term()
         }));
         let mut f = toy_frame(0, 0.5, Appearance::Lite);
         for o in &mut f.observations {
@@ -921,12 +930,8 @@ fn a_step_reports_the_mean_loss_over_sets_and_its_inter_value() {
     let mut cfg = toy_config(Appearance::Lite);
     cfg.stats_window = 1;
     cfg.losses.push(LossTerm::Inter(InterTerm {
-        weight: 1.0,
-        tau_m: 2.0,
-        max_offset_m: 1.0,
         every: 2,
-        view_size: 16,
-        fov_deg: 90.0,
+        ..toy_inter_term()
     }));
     let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
     e.set_rig(two_camera_rig());
@@ -1045,10 +1050,7 @@ fn the_inter_term_is_weighted_by_gamma_and_added_to_the_loss() {
         cfg.losses.push(LossTerm::Inter(InterTerm {
             weight,
             tau_m,
-            max_offset_m: 1.0,
-            every: 1,
-            view_size: 16,
-            fov_deg: 90.0,
+            ..toy_inter_term()
         }));
         let mut e = Engine::new(cfg, CpuBackend::new()).unwrap();
         e.set_rig(two_camera_rig());
@@ -1083,19 +1085,18 @@ fn the_inter_term_is_weighted_by_gamma_and_added_to_the_loss() {
 #[test]
 fn densification_runs_on_the_engines_step_count() {
     let (mut e, _) = toy_engine(Appearance::Lite);
-    let counted = |e: &Engine<CpuBackend<f32>>| {
-        let s = &e.sets[0].opt.as_ref().unwrap().densifier.stats;
-        s.count.iter().map(|&c| c as u64).sum::<u64>()
-    };
     for _ in 0..79 {
         e.step().unwrap();
     }
-    assert!(counted(&e) > 0, "statistics accumulate before the round");
+    assert!(
+        densify_count(&e) > 0,
+        "statistics accumulate before the round"
+    );
     e.step().unwrap();
     assert_eq!(e.steps(), 80);
-    assert_eq!(counted(&e), 0, "the round in step 80 reset them");
+    assert_eq!(densify_count(&e), 0, "the round in step 80 reset them");
     e.step().unwrap();
-    assert!(counted(&e) > 0);
+    assert!(densify_count(&e) > 0);
 }
 
 /// A per-location model of Lite sets renders their union and can render the nearest set
@@ -1402,14 +1403,7 @@ fn the_inter_term_on_the_gpu_matches_the_cpu() {
     };
     let rig = two_camera_rig();
     let mut cfg = toy_config(Appearance::Lite);
-    cfg.losses.push(LossTerm::Inter(InterTerm {
-        weight: 1.0,
-        tau_m: 2.0,
-        max_offset_m: 1.0,
-        every: 1,
-        view_size: 16,
-        fov_deg: 90.0,
-    }));
+    cfg.losses.push(LossTerm::Inter(toy_inter_term()));
     let frame = toy_frame(0, 0.5, Appearance::Lite);
     let mut cpu = Engine::new(cfg.clone(), CpuBackend::new()).unwrap();
     let mut gpu = Engine::new(cfg, crate::gpu::GpuBackend::new(ctx)).unwrap();
@@ -1445,10 +1439,6 @@ fn the_inter_term_on_the_gpu_matches_the_cpu() {
 /// views does.
 #[test]
 fn bridge_views_can_be_kept_out_of_the_densification_statistics() {
-    let counted = |e: &Engine<CpuBackend<f32>>| {
-        let s = &e.sets[0].opt.as_ref().unwrap().densifier.stats;
-        s.count.iter().map(|&c| c as u64).sum::<u64>()
-    };
     let run = |real_fraction: f64, densify_from_bridges: bool| {
         let mut cfg = toy_config(Appearance::Lite);
         cfg.real_fraction = real_fraction;
@@ -1465,7 +1455,7 @@ fn bridge_views_can_be_kept_out_of_the_densification_statistics() {
             .filter(|d| d.bridge)
             .map(|d| d.count)
             .sum();
-        (counted(&e), bridges)
+        (densify_count(&e), bridges)
     };
     let (n, bridges) = run(0.0, false);
     assert_eq!((n, bridges), (0, 5 * 2), "bridge views only, none counted");
