@@ -1,5 +1,6 @@
 //! Owns small shared helpers: a deterministic seeded RNG (so generated scenes, benches
-//! and tests are reproducible bit for bit across machines) and the progress-bar style.
+//! and tests are reproducible bit for bit across machines), the progress-bar style and
+//! lowering a thread's scheduling priority.
 
 /// SplitMix64 (Steele, Lea & Flood 2014, "Fast splittable pseudorandom number
 /// generators"): tiny, fast, and good enough for procedural content and initialisation.
@@ -99,5 +100,18 @@ mod tests {
         assert_ne!(c.f64(), xs[0]);
         let n: Vec<usize> = (0..100).map(|_| a.below(3)).collect();
         assert!(n.iter().all(|&k| k < 3) && n.contains(&0) && n.contains(&2));
+    }
+}
+
+/// Lowers the calling thread's scheduling priority by `nice` (Linux: per thread), so
+/// background work (training, static-scene refreshes) yields the cores to the work a
+/// client waits for. A refusal is logged, never fatal.
+pub fn lower_thread_priority(nice: u8) {
+    if nice == 0 {
+        return;
+    }
+    let tid = rustix::thread::gettid();
+    if let Err(e) = rustix::process::setpriority_process(Some(tid), i32::from(nice)) {
+        tracing::warn!("thread priority not lowered (nice {nice}): {e}");
     }
 }

@@ -10,3 +10,8 @@ geometry_msgs/Pose pose
 sensor_msgs/Image image
 # Dynamic-object mask, mono8 (255 = dynamic), the image's size.
 sensor_msgs/Image mask
+# Wall clock of the ingest node's host (ns since the Unix epoch; 0 = unknown) when it
+# received the camera's image and when it published this frame: where the suite's
+# latency figures start (/stitch4d/status).
+builtin_interfaces/Time received
+builtin_interfaces/Time published

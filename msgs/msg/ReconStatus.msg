@@ -15,8 +15,9 @@ builtin_interfaces/Time window_start
 builtin_interfaces/Time window_end
 # Mean wall time of one optimisation step over the last steps, milliseconds.
 float64 step_ms
-# Wall time from the newest frame set's capture (its replay time when a bag is replayed)
-# to its arrival in the model, milliseconds: ingest, sync, depth and bridges in between.
+# Latency of the newest frame set in the model, ms: from the ingest node's receipt of its
+# newest image (this host's wall clock, so replayed recordings measure as live ones) to
+# the end of the first training step that used it.
 float64 latency_ms
 # Frame sets in the model, and camera frames or sets lost on the way (refused by ingest,
 # not synchronised, not prepared, refused by the engine) since start.
@@ -25,3 +26,26 @@ uint64 frames_dropped
 # Render requests answered and refused since start.
 uint64 renders_ok
 uint64 renders_failed
+# Latency of the frame sets, ms, p50 and p99 over the last 1000 sets, each from the
+# ingest node's receipt of the set's newest image to: ingest publishing it, the bridge
+# node publishing the set, the end of the first training step that used it ("model"),
+# and the first render answered from a snapshot that holds it ("render"; 0 until one).
+float64 ingest_p50_ms
+float64 ingest_p99_ms
+float64 bridge_p50_ms
+float64 bridge_p99_ms
+float64 model_p50_ms
+float64 model_p99_ms
+float64 render_p50_ms
+float64 render_p99_ms
+# Frame sets skipped on purpose, by reason, since start: taken over by a newer set while
+# the bridge node was busy (latest wins), pushed out of the bridge's warm-up buffer, not
+# admitted by this node's admission policy (--admit-hz), and pushed out of this node's
+# set queue by newer sets while training was busy (--set-queue).
+uint64 skipped_bridge_busy
+uint64 skipped_bridge_warmup
+uint64 skipped_admission
+uint64 skipped_recon_busy
+# The static scene the newest set's depth came from (0: the set's own stereo) and its age (s).
+uint64 static_scene
+float64 static_age_s

@@ -13,7 +13,7 @@
 pub mod bench;
 pub mod warp;
 
-pub use warp::{push_pull, DepthWarpSynthesizer, DynamicPolicy, WarpParams};
+pub use warp::{push_pull, DepthWarpSynthesizer, DynamicPolicy, StaticBridge, WarpParams};
 
 use crate::geometry::{Erp, Pose, ViewSetParams};
 use crate::img::ImageF32;

@@ -538,3 +538,100 @@ fn low_parallax_pixels_lose_confidence() {
     synth.params.min_parallax_deg = f32::NAN;
     assert!(synth.synthesize(&req).is_err());
 }
+
+/// The static scene's path (`nodes::static_scene`): the warp of the car-free background,
+/// with the frame's car composited over it (`overlay_dynamic`), against the full warp of
+/// the frame, both from ground-truth ranges and the true car mask.
+#[test]
+fn a_static_bridge_with_its_moving_car_overlaid_matches_the_full_warp() {
+    let s = Setup {
+        scene: TestScene::street(true),
+        cams: street_cameras(),
+        erp: Erp::new(256, 128),
+    };
+    let t = 0.5; // the car stands between the cameras
+    let frame = s.sources(t, None);
+    let background = Setup {
+        scene: TestScene::street(false),
+        cams: street_cameras(),
+        erp: Erp::new(256, 128),
+    }
+    .sources(t, None)
+    .into_iter()
+    .map(|mut b| {
+        b.dynamic_mask = None;
+        b
+    })
+    .collect::<Vec<_>>();
+    let plan = plan_bridges(&s.cams, &BridgePlanParams::default()).unwrap();
+    let synth = DepthWarpSynthesizer::default();
+    let (mut full_sum, mut over_sum, mut bg_sum) = (0.0, 0.0, 0.0);
+    for b in &plan {
+        let req = |sources: &Vec<BridgeSource>| BridgeRequest {
+            target: b.pose,
+            time: t,
+            erp: s.erp,
+            sources: sources.clone(),
+        };
+        let truth = s.scene.render_erp(&b.pose, t, s.erp, 2);
+        let full = synth.synthesize(&req(&frame)).unwrap();
+        let base = synth.warp(&req(&background)).unwrap();
+        let over = synth.overlay_dynamic(&base, &req(&frame)).unwrap();
+        // where the car is in the bridge, the overlay shows it; the background alone not
+        let car: Vec<usize> = (0..256 * 128)
+            .filter(|&i| truth.mask.data[i] > 0.5)
+            .collect();
+        assert!(car.len() > 50, "the car is in view of bridge {}", b.index);
+        let car_err = |img: &ImageF32| {
+            car.iter()
+                .map(|&i| {
+                    (0..3)
+                        .map(|k| (img.data[3 * i + k] - truth.rgb.data[3 * i + k]).abs())
+                        .sum::<f32>()
+                })
+                .sum::<f32>()
+                / car.len() as f32
+        };
+        assert!(
+            car_err(&over.image) < 0.6 * car_err(&base.view.image),
+            "bridge {}: car error {} (overlay) vs {} (background)",
+            b.index,
+            car_err(&over.image),
+            car_err(&base.view.image)
+        );
+        full_sum += psnr(&full.image, &truth.rgb);
+        over_sum += psnr(&over.image, &truth.rgb);
+        bg_sum += psnr(&base.view.image, &truth.rgb);
+        assert!(over.confidence.data.iter().all(|c| (0.0..=1.0).contains(c)));
+    }
+    let k = plan.len() as f64;
+    eprintln!(
+        "bridges with a car, mean PSNR: full warp {:.2}, static + overlay {:.2}, static alone {:.2} dB",
+        full_sum / k,
+        over_sum / k,
+        bg_sum / k
+    );
+    assert!(
+        over_sum / k > full_sum / k - 1.0,
+        "{over_sum} vs {full_sum}"
+    );
+    assert!(over_sum > bg_sum, "the overlay adds the car");
+    // no dynamic pixel: the static bridge unchanged, bit for bit
+    let b = &plan[0];
+    let r = BridgeRequest {
+        target: b.pose,
+        time: t,
+        erp: s.erp,
+        sources: background.clone(),
+    };
+    let base = synth.warp(&r).unwrap();
+    let same = synth.overlay_dynamic(&base, &r).unwrap();
+    assert_eq!(same.image.data, base.view.image.data);
+    assert_eq!(same.confidence.data, base.view.confidence.data);
+    // a static bridge of another size is refused
+    let small = BridgeRequest {
+        erp: Erp::new(64, 32),
+        ..r.clone()
+    };
+    assert!(synth.overlay_dynamic(&base, &small).is_err());
+}

@@ -198,9 +198,25 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
         "depth-warp softmax splatting + push-pull"
     }
 
+    fn synthesize(&self, req: &BridgeRequest) -> Result<BridgeView, BridgeError> {
+        Ok(self.warp(req)?.view)
+    }
+}
+
+/// A bridge panorama of the static scene with its front range per pixel (the z-buffer of
+/// the warp; ∞ where no splat landed): what `DepthWarpSynthesizer::overlay_dynamic`
+/// composites each frame's moving things over.
+#[derive(Clone, Debug)]
+pub struct StaticBridge {
+    pub view: BridgeView,
+    pub front_range: Vec<f32>,
+}
+
+impl DepthWarpSynthesizer {
+    /// The warp of `req` (the `ViewSynthesizer` output) with its front ranges.
     // Index loops over parallel per-pixel buffers read clearer than zipped iterators here.
     #[allow(clippy::needless_range_loop)]
-    fn synthesize(&self, req: &BridgeRequest) -> Result<BridgeView, BridgeError> {
+    pub fn warp(&self, req: &BridgeRequest) -> Result<StaticBridge, BridgeError> {
         self.validate(req)?;
         let p = &self.params;
         let (w, h) = (req.erp.width, req.erp.height);
@@ -384,7 +400,167 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
             confidence.set(t % w, t / w, 0, (c * depth_conf * parallax).clamp(0.0, 1.0));
         }
         let image = push_pull(&image, &cover);
-        Ok(BridgeView { image, confidence })
+        Ok(StaticBridge {
+            view: BridgeView { image, confidence },
+            front_range: zmin,
+        })
+    }
+
+    /// One frame's bridge from the static bridge `base` (the warp of the background) and
+    /// the frame's endpoints `req`: only the sources' dynamic pixels (`dynamic_mask`, by
+    /// `dynamic_policy`: the endpoint nearest the bridge by default) are warped, with
+    /// their ranges, softmax-splatted among themselves as in [`Self::warp`], kept only
+    /// where they lie in front of the static surface (`base.front_range` + 5 %), and
+    /// composited over `base` by their coverage c = min(Σw, 1):
+    /// colour c·dynamic + (1 − c)·static; confidence (1 − c)·static + c·(½·c·depth
+    /// confidence), the warp's rule for a pixel one endpoint covers. Static pixels are not
+    /// touched, so a frame costs what its moving things cost (`nodes::static_scene`).
+    #[allow(clippy::needless_range_loop)]
+    pub fn overlay_dynamic(
+        &self,
+        base: &StaticBridge,
+        req: &BridgeRequest,
+    ) -> Result<BridgeView, BridgeError> {
+        self.validate(req)?;
+        let p = &self.params;
+        let (w, h) = (req.erp.width, req.erp.height);
+        let n = w * h;
+        let (bi, bc) = (&base.view.image, &base.view.confidence);
+        if bi.width != w || bi.height != h || bi.channels != 3 || bc.data.len() != n {
+            return Err(BridgeError::BadRequest(format!(
+                "static bridge {}x{}x{} for an output of {w}x{h}",
+                bi.width, bi.height, bi.channels
+            )));
+        }
+        if base.front_range.len() != n {
+            return Err(BridgeError::BadRequest(format!(
+                "static bridge front range of {} pixels for {n}",
+                base.front_range.len()
+            )));
+        }
+        let ct = req.target.translation;
+        let inv_rot_t = req.target.rotation.conjugate();
+        let nearest = req
+            .sources
+            .iter()
+            .enumerate()
+            .min_by(|a, b| {
+                let da = a.1.pose.translation.distance(ct);
+                let db = b.1.pose.translation.distance(ct);
+                da.total_cmp(&db)
+            })
+            .map_or(0, |(i, _)| i);
+        let mut splats: Vec<(Splat, f32, [f32; 3])> = Vec::new();
+        for (si, s) in req.sources.iter().enumerate() {
+            let keep = match p.dynamic_policy {
+                DynamicPolicy::Both => true,
+                DynamicPolicy::Drop => false,
+                DynamicPolicy::NearestSourceOnly => si == nearest,
+            };
+            let Some(mask) = s.dynamic_mask.as_ref().filter(|_| keep) else {
+                continue;
+            };
+            let (sw, sh) = (s.image.width, s.image.height);
+            let serp = Erp::new(sw, sh);
+            let range_at = |i: usize| {
+                let r = s.range.data[i];
+                if r.is_finite() && r > 0.0 {
+                    r.min(p.sky_range)
+                } else {
+                    p.sky_range
+                }
+            };
+            let project = |i: usize| {
+                let d = s.pose.transform_vector(serp.pixel_dir(i % sw, i / sw));
+                let x = s.pose.translation + d * range_at(i) as f64 - ct;
+                let y = inv_rot_t * x;
+                (req.erp.project(y), y.length() as f32)
+            };
+            for i in (0..sw * sh).filter(|&i| mask.data[i] > 0.5) {
+                let (u, v) = (i % sw, i / sw);
+                let (q, range) = project(i);
+                let r0 = s.range.data[i];
+                let mut ext: f64 = 0.0;
+                for j in [v * sw + (u + 1) % sw, (v + 1).min(sh - 1) * sw + u] {
+                    if j == i {
+                        continue;
+                    }
+                    let rj = s.range.data[j];
+                    if (rj - r0).abs() <= 0.1 * r0.abs().max(1e-3) {
+                        let dq = project(j).0 - q;
+                        ext = ext.max(wrap_dx(dq.x, w as f64).abs()).max(dq.y.abs());
+                    }
+                }
+                let dc = s.depth_confidence.as_ref().map_or(1.0, |m| m.data[i]);
+                let c = [
+                    s.image.data[3 * i],
+                    s.image.data[3 * i + 1],
+                    s.image.data[3 * i + 2],
+                ];
+                splats.push((
+                    Splat {
+                        q,
+                        range,
+                        radius: (0.5 * ext as f32).clamp(0.5, p.max_footprint),
+                        src: i,
+                    },
+                    dc,
+                    c,
+                ));
+            }
+        }
+        let mut view = base.view.clone();
+        if splats.is_empty() {
+            return Ok(view);
+        }
+        let in_front = |t: usize, range: f32| {
+            let f = base.front_range[t];
+            !f.is_finite() || range <= f * 1.05
+        };
+        let mut zmin = vec![f32::INFINITY; n];
+        for (s, _, _) in &splats {
+            for_footprint(s, w, h, |t, tw| {
+                if tw >= Z_TEST_MIN_WEIGHT && in_front(t, s.range) {
+                    zmin[t] = zmin[t].min(s.range)
+                }
+            });
+        }
+        let mut col = vec![0.0f32; n * 3];
+        let mut wsum = vec![0.0f32; n];
+        let mut dconf = vec![0.0f32; n];
+        for (s, dc, c) in &splats {
+            for_footprint(s, w, h, |t, tw| {
+                if !in_front(t, s.range) {
+                    return;
+                }
+                let z = if zmin[t].is_finite() {
+                    zmin[t]
+                } else {
+                    s.range
+                };
+                let wt = tw * (-p.alpha * (s.range / z - 1.0).max(0.0)).exp();
+                wsum[t] += wt;
+                dconf[t] += wt * dc;
+                for k in 0..3 {
+                    col[3 * t + k] += wt * c[k];
+                }
+            });
+        }
+        for t in 0..n {
+            if wsum[t] <= 1e-6 {
+                continue;
+            }
+            let cov = wsum[t].min(1.0);
+            let inv = 1.0 / wsum[t];
+            for k in 0..3 {
+                let o = 3 * t + k;
+                view.image.data[o] = cov * col[o] * inv + (1.0 - cov) * view.image.data[o];
+            }
+            let dyn_conf = 0.5 * cov * dconf[t] * inv;
+            let c = &mut view.confidence.data[t];
+            *c = ((1.0 - cov) * *c + cov * dyn_conf).clamp(0.0, 1.0);
+        }
+        Ok(view)
     }
 }
 

@@ -7,8 +7,12 @@ use std::time::{Duration, Instant};
 use super::recon::{install_stop_signals, DdsArgs};
 use crate::method::{MethodConfig, MethodKind, Profile};
 use crate::msgs::stitch4d::{CameraFrame as CameraFrameMsg, FrameSet as FrameSetMsg};
-use crate::nodes::bridge::{BridgeStage, BridgeStageConfig, StageEvent};
+use crate::nodes::bridge::{
+    wall_ns, BridgeStageConfig, SetPreparer, SetSync, StageEvent, SyncEvent, SyncedSet, Synthesizer,
+};
 use crate::nodes::frame_msgs::{camera_frame_from_msg, frame_set_msg};
+use crate::nodes::latest::LatestQueue;
+use crate::nodes::static_scene::StaticSceneConfig;
 use crate::ros;
 use crate::sync::SyncConfig;
 
@@ -18,6 +22,16 @@ use crate::sync::SyncConfig;
 /// neighbouring cameras (MVBM), and publishes stitch4d/msg/FrameSet on
 /// /stitch4d/frame_sets for `stitch4d recon`. A camera silent for --silence-timeout-ms
 /// is named in a warning and the sets go on without it.
+///
+/// Live at camera rate: the cameras are fixed, so each camera's background depth (stereo
+/// over a median of its first --static-frames frames) and each bridge's warp of the
+/// backgrounds are computed once, on a thread of their own at a lowered priority, and
+/// refreshed every --static-refresh-s seconds of stream and when a camera's frames
+/// differ from its background for a while (bumped camera, light); each set then costs
+/// only its moving things. Frames are read while a set is prepared; a set that
+/// completes while the preparation is busy takes the place of the one waiting (latest
+/// wins), and every skipped set is counted (log, and the FrameSet's counters, which the
+/// reconstruction node reports on /stitch4d/status).
 ///
 /// Bridges come from the depth warp on this host (--synthesizer warp) or from a view
 /// model serving stitch4d/srv/SynthesizeView on another host (--synthesizer remote, e.g.
@@ -65,6 +79,21 @@ pub struct Args {
     /// service is asked again (s).
     #[arg(long, default_value_t = 10.0)]
     pub synth_retry_s: f64,
+    /// Compute each set's depth and bridges from the set alone (the stereo of every set,
+    /// 3–6 s per 256×128 set on two cores) instead of the rig's static scene.
+    #[arg(long)]
+    pub no_static_scene: bool,
+    /// Frames per camera whose per-pixel median is its background.
+    #[arg(long, default_value_t = 5)]
+    pub static_frames: usize,
+    /// Seconds of stream between scheduled refreshes of the static scene (0: only when
+    /// the background changes).
+    #[arg(long, default_value_t = 60.0)]
+    pub static_refresh_s: f64,
+    /// Sets held while the first static scene is computed, in MiB of images (oldest out,
+    /// counted).
+    #[arg(long, default_value_t = 128)]
+    pub warmup_mb: usize,
     /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -99,8 +128,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let ctx = ros::context(&a.dds.config())?;
     let mut node = ros::node(&ctx, "bridge")?;
     let mut remote_counts = None;
-    let synth: Box<dyn crate::bridge::ViewSynthesizer> = match a.synthesizer {
-        SynthesizerKind::Warp => Box::new(method.synthesizer()),
+    let synth: Option<Box<dyn crate::bridge::ViewSynthesizer>> = match a.synthesizer {
+        SynthesizerKind::Warp => None,
         SynthesizerKind::Remote => {
             let remote = ros::synth_client::RemoteSynthesizer::new(
                 &ctx,
@@ -129,25 +158,44 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 );
             }
             remote_counts = Some(remote.counts());
-            Box::new(remote)
+            Some(Box::new(remote))
         }
     };
-    let mut stage = BridgeStage::with(
-        BridgeStageConfig {
-            cameras: a.cameras.clone(),
-            sync: SyncConfig {
-                max_interval_ms: Some(a.max_interval_ms),
-                inter_message_lower_bound_ms: a.lower_bound_ms,
-                silence_timeout_ms: a.silence_timeout_ms,
-                ..SyncConfig::default()
-            },
-            method,
-            with_bridges: a.method.uses_bridges(),
-            camera_height_m: a.camera_height,
+    if a.static_frames == 0 {
+        anyhow::bail!("--static-frames must be at least 1");
+    }
+    if !(a.static_refresh_s.is_finite() && a.static_refresh_s >= 0.0) {
+        anyhow::bail!("--static-refresh-s must be ≥ 0, got {}", a.static_refresh_s);
+    }
+    let stage_cfg = BridgeStageConfig {
+        cameras: a.cameras.clone(),
+        sync: SyncConfig {
+            max_interval_ms: Some(a.max_interval_ms),
+            inter_message_lower_bound_ms: a.lower_bound_ms,
+            silence_timeout_ms: a.silence_timeout_ms,
+            ..SyncConfig::default()
         },
-        Box::new(crate::method::StereoDepth::default()),
+        method,
+        with_bridges: a.method.uses_bridges(),
+        camera_height_m: a.camera_height,
+        static_scene: StaticSceneConfig {
+            enabled: !a.no_static_scene,
+            frames: a.static_frames,
+            refresh_s: a.static_refresh_s,
+            ..StaticSceneConfig::default()
+        },
+        warmup_bytes: a.warmup_mb << 20,
+    };
+    let mut sync = SetSync::new(a.cameras.clone(), stage_cfg.sync.clone())?;
+    let synth = match synth {
+        Some(remote) => Synthesizer::Other(remote),
+        None => Synthesizer::Warp(stage_cfg.method.synthesizer()),
+    };
+    let mut prep = SetPreparer::new(
+        stage_cfg,
+        Arc::new(crate::method::StereoDepth::default()),
         synth,
-    )?;
+    );
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
     let frames = ros::shm::FrameSubscription::new::<CameraFrameMsg>(
@@ -168,15 +216,64 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ros::shm::describe(&a.frames, ros::CAMERA_FRAMES_TOPIC),
         ros::shm::describe(&a.frames, ros::FRAME_SETS_TOPIC)
     );
+    // The preparation runs on a thread of its own (at the training's lowered priority:
+    // ingest and rendering come first), so that this loop keeps reading frames; sets
+    // reach it through a newest-wins slot and come back here to be published (the
+    // publishers stay on this thread).
+    let pending = Arc::new(LatestQueue::<SyncedSet>::new(1));
+    let (done_tx, done_rx) =
+        std::sync::mpsc::channel::<(Vec<StageEvent>, Option<Vec<crate::bridge::BridgePose>>)>();
+    let worker = {
+        let (pending, stop) = (pending.clone(), stop.clone());
+        std::thread::Builder::new()
+            .name("prepare".into())
+            .spawn(move || {
+                crate::util::lower_thread_priority(10);
+                let send = |prep: &SetPreparer, ev: Vec<StageEvent>| {
+                    if ev.is_empty() {
+                        return true;
+                    }
+                    let plan = prep.plan().map(|p| p.bridges.clone());
+                    done_tx.send((ev, plan)).is_ok()
+                };
+                loop {
+                    prep.skipped_busy = pending.replaced();
+                    let ev = match pending.pop_timeout(Duration::from_millis(20)) {
+                        Some(set) => prep.push(set),
+                        None if pending.is_closed() => break,
+                        None => prep.poll(),
+                    };
+                    if !send(&prep, ev) {
+                        return;
+                    }
+                    if stop.load(Ordering::Relaxed) && !pending.is_closed() {
+                        // stopping: only what is already prepared goes out
+                        return;
+                    }
+                }
+                let ev = prep.poll();
+                send(&prep, ev);
+            })?
+    };
     let malformed = AtomicU64::new(0);
     let (mut published, mut refused, t0) = (0u64, 0u64, Instant::now());
     let mut last_log = Instant::now();
+    let sets_lost = std::cell::Cell::new(0u64);
+    let handle = |events: Vec<StageEvent>,
+                  plan: Option<Vec<crate::bridge::BridgePose>>,
+                  published: &mut u64| {
+        for ev in &events {
+            if matches!(ev, StageEvent::Lost(_)) {
+                sets_lost.set(sets_lost.get() + 1);
+            }
+        }
+        *published += publish_sets(events, plan.as_deref().unwrap_or(&[]), &a.cameras, &out);
+    };
     while !stop.load(Ordering::Relaxed) && a.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
     {
-        // Frames that waited while a set was prepared come in a burst, camera by camera;
-        // handed to the policy in stamp order, as they were captured, so no camera's
-        // queue overflows with frames the others have too.
         let mut batch = frames.take_all::<CameraFrameMsg>(ros::CAMERA_FRAMES_TOPIC, &malformed);
+        // in stamp order, as they were captured, so no camera's queue overflows with
+        // frames the others have too
         batch.sort_by_key(|m| (m.header.stamp.to_nanos(), m.camera));
         for msg in batch {
             let frame = match camera_frame_from_msg(&msg) {
@@ -201,15 +298,27 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     continue;
                 }
             }
-            let events = stage.push(frame);
-            published += publish_sets(events, &stage, &a.cameras, &out);
+            for ev in sync.push(frame) {
+                if let SyncEvent::Set(set) = ev {
+                    if let Some(old) = pending.push(set) {
+                        tracing::debug!(
+                            "set at {} ns skipped: a newer set took its place while the preparation was busy",
+                            old.stamp_ns
+                        );
+                    }
+                }
+            }
+        }
+        while let Ok((ev, plan)) = done_rx.try_recv() {
+            handle(ev, plan, &mut published);
         }
         if last_log.elapsed() >= Duration::from_secs(5) {
             last_log = Instant::now();
-            let lost: u64 = stage.counts().iter().map(|c| c.dropped()).sum();
+            let lost: u64 = sync.counts().iter().map(|c| c.dropped()).sum();
             tracing::info!(
-                "{published} frame sets published; {refused} frames refused, {lost} not synchronised, {} sets not prepared, {} malformed samples",
-                stage.sets_lost(),
+                "{published} frame sets published; {refused} frames refused, {lost} not synchronised, {} sets not prepared, {} skipped while busy (latest wins), {} malformed samples",
+                sets_lost.get(),
+                pending.replaced(),
                 malformed.load(Ordering::Relaxed)
             );
             if let Some(c) = &remote_counts {
@@ -224,32 +333,61 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    // stopping ends this node's stream: the set the sync still holds goes out now
-    let events = stage.finish();
-    published += publish_sets(events, &stage, &a.cameras, &out);
+    // Stopping ends this node's stream: the set the sync still holds goes out if the
+    // preparation can make it at once (the static scene is ready); the preparation gets
+    // at most STOP_GRACE to finish, so that the node stops promptly in any phase.
+    for ev in sync.finish() {
+        if let SyncEvent::Set(set) = ev {
+            pending.push(set);
+        }
+    }
+    pending.close();
+    let deadline = Instant::now() + STOP_GRACE;
+    while Instant::now() < deadline && !worker.is_finished() {
+        while let Ok((ev, plan)) = done_rx.try_recv() {
+            handle(ev, plan, &mut published);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    while let Ok((ev, plan)) = done_rx.try_recv() {
+        handle(ev, plan, &mut published);
+    }
+    if !worker.is_finished() {
+        tracing::info!("a set in preparation is left unfinished: stopping");
+    }
     match &remote_counts {
         Some(c) => tracing::info!(
-            "bridge stopped: {published} frame sets published; bridges: {} from {}, {} from the depth warp",
+            "bridge stopped: {published} frame sets published, {} skipped while busy; bridges: {} from {}, {} from the depth warp",
+            pending.replaced(),
             c.remote.load(Ordering::Relaxed),
             a.synth_service,
             c.fallback.load(Ordering::Relaxed)
         ),
-        None => tracing::info!("bridge stopped: {published} frame sets published"),
+        None => tracing::info!(
+            "bridge stopped: {published} frame sets published, {} skipped while busy",
+            pending.replaced()
+        ),
     }
     Ok(())
 }
 
-/// Publishes the prepared sets among `events`; returns how many went out.
+/// How long a stopping bridge node waits for the set in preparation.
+const STOP_GRACE: Duration = Duration::from_millis(1000);
+
+/// Publishes the prepared sets among `events` (stamping their publication time);
+/// returns how many went out. `plan` is the rig plan's bridges.
 fn publish_sets(
     events: Vec<StageEvent>,
-    stage: &BridgeStage,
+    plan: &[crate::bridge::BridgePose],
     cameras: &[String],
     out: &ros::shm::FramePublisher<FrameSetMsg>,
 ) -> u64 {
     let mut published = 0;
     for ev in events {
-        let StageEvent::Set(set) = ev else { continue };
-        let plan = stage.plan().map_or(&[][..], |p| &p.bridges);
+        let StageEvent::Set(mut set) = ev else {
+            continue;
+        };
+        set.timing.bridge_published_ns = wall_ns();
         match frame_set_msg(&set, cameras, plan) {
             Ok(m) => match out.publish(m) {
                 Ok(()) => published += 1,

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_bridge;
 pub mod bench_ingest;
 pub mod bench_learn;
+pub mod bench_prepare;
 pub mod bench_ros;
 pub mod bench_scene;
 pub mod bridge;
@@ -59,6 +60,7 @@ pub enum Command {
     BenchScene(bench_scene::Args),
     BenchBridge(bench_bridge::Args),
     BenchIngest(bench_ingest::Args),
+    BenchPrepare(bench_prepare::Args),
     BenchRos(bench_ros::Args),
     Inspect(inspect::Args),
     Synth(synth::Args),
@@ -276,6 +278,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::BenchScene(a) => bench_scene::run(a),
         Command::BenchBridge(a) => bench_bridge::run(a),
         Command::BenchIngest(a) => bench_ingest::run(a),
+        Command::BenchPrepare(a) => bench_prepare::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),

@@ -18,6 +18,7 @@ use crate::msgs::stitch4d::ReconStatus;
 use crate::nodes::bridge::PreparedSet;
 use crate::nodes::cloud::gaussian_cloud;
 use crate::nodes::frame_msgs::frame_set_from_msg;
+use crate::nodes::latest::LatestQueue;
 use crate::nodes::recon::{
     prepare_bag_feed, render_side, run_bag_feed, run_sets, BagFeed, ReconLive, ReconNodeConfig,
     Trainer,
@@ -108,19 +109,27 @@ pub struct Args {
     /// the cores from training instead of sharing them; training keeps every idle cycle.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u8).range(0..=19))]
     pub train_nice: u8,
+    /// Admission policy for frame sets from the graph: at most this many sets per second
+    /// of stream enter the model (a keyframe rate), the others are skipped and counted
+    /// (/stitch4d/status `skipped_admission`); 0: every set.
+    #[arg(long, default_value_t = 0.0)]
+    pub admit_hz: f64,
+    /// Sets from the graph waiting for the training loop at most; a newer set pushes the
+    /// oldest out (counted as `skipped_recon_busy` in the log), so the model never falls
+    /// behind its cameras.
+    #[arg(long, default_value_t = 8)]
+    pub set_queue: usize,
+    /// Fraction of the steps that train one of the newest --recent-frames frames (the
+    /// rest any frame of the window), so a long stream's newest frames are trained as
+    /// well as a short stream's (graph input; a bag replay trains uniformly, as offline).
+    #[arg(long, default_value_t = 0.5)]
+    pub recent_fraction: f64,
+    /// How many of the newest frames --recent-fraction draws from.
+    #[arg(long, default_value_t = 10)]
+    pub recent_frames: usize,
 }
 
-/// Lowers the calling thread's scheduling priority by `nice` (Linux: per thread). A
-/// refusal is logged, never fatal.
-fn lower_thread_priority(nice: u8) {
-    if nice == 0 {
-        return;
-    }
-    let tid = rustix::thread::gettid();
-    if let Err(e) = rustix::process::setpriority_process(Some(tid), i32::from(nice)) {
-        tracing::warn!("training priority not lowered (nice {nice}): {e}");
-    }
-}
+use crate::util::lower_thread_priority;
 
 /// Makes the shared rayon pool (which only training uses here: renders have their own)
 /// run at the training's priority.
@@ -149,6 +158,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if !(a.checkpoint_every.is_finite() && a.checkpoint_every > 0.0) {
         anyhow::bail!("--checkpoint-every {} must be > 0", a.checkpoint_every);
     }
+    if !(a.admit_hz.is_finite() && a.admit_hz >= 0.0) {
+        anyhow::bail!("--admit-hz {} must be ≥ 0", a.admit_hz);
+    }
+    if !(a.recent_fraction.is_finite() && (0.0..=1.0).contains(&a.recent_fraction)) {
+        anyhow::bail!("--recent-fraction {} must be in [0, 1]", a.recent_fraction);
+    }
     let cfg = ReconNodeConfig {
         method: MethodConfig::profile(a.profile),
         kind: a.method,
@@ -158,6 +173,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         checkpoint: a.checkpoint.clone(),
         checkpoint_every_s: a.checkpoint_every,
         backends: crate::gpu::BackendFactory::open(a.backend)?,
+        admit_hz: a.admit_hz,
+        recent: crate::recon::RecentSampling {
+            // a bag replay trains as the offline evaluation does (uniformly)
+            fraction: if a.bag.is_some() {
+                0.0
+            } else {
+                a.recent_fraction
+            },
+            frames: a.recent_frames.max(1),
+        },
     };
     tracing::info!("training on the {} backend", cfg.backends.name());
     let dds = a.dds.config();
@@ -244,30 +269,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             (None, None, h)
         }
         Source::Graph(trainer, sub) => {
-            let (tx, rx) = std::sync::mpsc::sync_channel::<PreparedSet>(16);
+            let queue = Arc::new(LatestQueue::<PreparedSet>::new(a.set_queue.max(1)));
             let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
             let dropped = malformed_sets.clone();
             let nice = a.train_nice;
+            let (q, counts) = (queue.clone(), counts.clone());
             let h = std::thread::Builder::new()
                 .name("train".into())
                 .spawn(move || {
                     lower_thread_priority(nice);
-                    // latency: wall clock minus the set's stamp (cameras stamp with the
-                    // system clock, as ROS drivers do)
-                    let latency = |s: &PreparedSet| {
-                        let now = std::time::SystemTime::now()
-                            .duration_since(std::time::UNIX_EPOCH)
-                            .map(|d| d.as_nanos() as i64)
-                            .unwrap_or(0);
-                        (now.saturating_sub(s.stamp_ns) as f64 * 1e-6).max(0.0)
-                    };
+                    let rendered = || counts.take_rendered();
                     let r = run_sets(
-                        trainer, &rx, &latency, &dropped, &cfg, &stop, duration, &live,
+                        trainer, &*q, &rendered, &dropped, &cfg, &stop, duration, &live,
                     );
                     stop.store(true, Ordering::Relaxed);
                     r
                 })?;
-            (Some(sub), Some(tx), h)
+            (Some(sub), Some(queue), h)
         }
     };
     let mut last_status = Instant::now() - Duration::from_secs(2);
@@ -275,10 +293,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         if let (Some(sub), Some(tx)) = (&graph_sub, &graph_tx) {
             for msg in sub.take_all::<FrameSetMsg>(ros::FRAME_SETS_TOPIC, &malformed_sets) {
                 match frame_set_from_msg(&msg) {
-                    Ok(set) => {
-                        if tx.try_send(set).is_err() {
-                            malformed_sets.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("frame set {} dropped: training is behind", msg.index);
+                    Ok(mut set) => {
+                        if set.timing.bridge_published_ns == 0 {
+                            // a bridge node that does not stamp its sets: from here on
+                            set.timing.bridge_published_ns = crate::nodes::bridge::wall_ns();
+                        }
+                        if let Some(old) = tx.push(set) {
+                            tracing::debug!(
+                                "frame set {} skipped: a newer one took its place while training was busy",
+                                old.index
+                            );
                         }
                     }
                     Err(e) => {
@@ -309,6 +333,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_nanos() as u64)
                 .unwrap_or(0);
+            let lat = live.latency();
             let status = ReconStatus {
                 header: Header {
                     stamp: Time::from_nanos(now_ns),
@@ -326,14 +351,35 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 frames_dropped: live.frames_dropped.load(Ordering::Relaxed),
                 renders_ok: counts.ok.load(Ordering::Relaxed),
                 renders_failed: counts.failed.load(Ordering::Relaxed),
+                ingest_p50_ms: lat.ingest[0],
+                ingest_p99_ms: lat.ingest[1],
+                bridge_p50_ms: lat.bridge[0],
+                bridge_p99_ms: lat.bridge[1],
+                model_p50_ms: lat.model[0],
+                model_p99_ms: lat.model[1],
+                render_p50_ms: lat.render[0],
+                render_p99_ms: lat.render[1],
+                skipped_bridge_busy: live.skipped_bridge_busy.load(Ordering::Relaxed),
+                skipped_bridge_warmup: live.skipped_bridge_warmup.load(Ordering::Relaxed),
+                skipped_admission: live.skipped_admission.load(Ordering::Relaxed),
+                skipped_recon_busy: live.skipped_recon_busy.load(Ordering::Relaxed),
+                static_scene: live.static_scene.load(Ordering::Relaxed),
+                static_age_s: live.static_age_s(),
             };
             tracing::info!(
-                "step {}, {} Gaussians, loss {:.4}, {} frames, {:.0} ms/step, renders {} ok / {} refused",
+                "step {}, {} Gaussians, loss {:.4}, {} sets in the model ({} in the window), {:.0} ms/step, latency to the model p50/p99 {:.0}/{:.0} ms, skipped {} (bridge busy) {} (warm-up) {} (admission) {} (training busy), renders {} ok / {} refused",
                 status.step,
                 status.gaussians,
                 status.loss,
                 status.frames_received,
+                status.frames_in_window,
                 status.step_ms,
+                status.model_p50_ms,
+                status.model_p99_ms,
+                status.skipped_bridge_busy,
+                status.skipped_bridge_warmup,
+                status.skipped_admission,
+                status.skipped_recon_busy,
                 status.renders_ok,
                 status.renders_failed
             );
@@ -406,6 +452,41 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
                 ),
                 kv("step ms", format!("{:.1}", s.step_ms)),
                 kv("frame latency ms", format!("{:.0}", s.latency_ms)),
+                kv(
+                    "latency p50/p99 ms: ingest, bridge, model, render",
+                    format!(
+                        "{:.0}/{:.0}, {:.0}/{:.0}, {:.0}/{:.0}, {:.0}/{:.0}",
+                        s.ingest_p50_ms,
+                        s.ingest_p99_ms,
+                        s.bridge_p50_ms,
+                        s.bridge_p99_ms,
+                        s.model_p50_ms,
+                        s.model_p99_ms,
+                        s.render_p50_ms,
+                        s.render_p99_ms
+                    ),
+                ),
+                kv(
+                    "sets skipped: bridge busy, bridge warm-up, admission, training busy",
+                    format!(
+                        "{}, {}, {}, {}",
+                        s.skipped_bridge_busy,
+                        s.skipped_bridge_warmup,
+                        s.skipped_admission,
+                        s.skipped_recon_busy
+                    ),
+                ),
+                kv(
+                    "depth",
+                    if s.static_scene == 0 {
+                        "per set".to_string()
+                    } else {
+                        format!(
+                            "static scene {}, {:.1} s old",
+                            s.static_scene, s.static_age_s
+                        )
+                    },
+                ),
                 kv("frames dropped", s.frames_dropped.to_string()),
                 kv("renders ok", s.renders_ok.to_string()),
                 kv("renders refused", s.renders_failed.to_string()),

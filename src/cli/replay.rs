@@ -63,9 +63,18 @@ pub struct Args {
     /// Only these topics (comma-separated; default: every topic).
     #[arg(long, value_delimiter = ',')]
     pub topics: Vec<String>,
-    /// Start over at the end, until SIGINT/SIGTERM.
+    /// Start over at the end, until SIGINT/SIGTERM (or --passes).
     #[arg(long = "loop")]
     pub repeat: bool,
+    /// With --loop: shift the header stamps of every pass after the first by the bag's
+    /// span plus one frame period (pass k: + k × period), so a short bag becomes one long
+    /// stream whose stamps keep increasing, as cameras' do (sensor_msgs/Image,
+    /// CompressedImage and geometry_msgs/PoseStamped; other topics keep their bytes).
+    #[arg(long)]
+    pub restamp: bool,
+    /// With --loop: stop after this many passes.
+    #[arg(long)]
+    pub passes: Option<u64>,
     /// Seconds to wait before the first message (lets subscribers discover the topics).
     #[arg(long, default_value_t = 2.0)]
     pub delay: f64,
@@ -98,6 +107,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let clock_period = a.clock.map(|hz| Duration::from_secs_f64(1.0 / hz));
     let mut clock_sent = 0u64;
     let mut sent = 0u64;
+    let restamp = a.repeat && a.restamp;
+    let period_ns = if restamp {
+        let p = restamp_period_ns(&a.bag, &a.topics)?;
+        tracing::info!(
+            "looping with restamped headers: pass k is shifted by k × {:.3} s",
+            p as f64 * 1e-9
+        );
+        p
+    } else {
+        0
+    };
+    let mut pass = 0u64;
+    let mut stream_start: Option<Instant> = None;
     loop {
         let reader =
             BagReader::open(&a.bag).with_context(|| format!("opening {}", a.bag.display()))?;
@@ -146,7 +168,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             std::thread::sleep(Duration::from_secs_f64(a.delay));
             first_pass = false;
         }
-        let t0 = Instant::now();
+        // restamped passes follow each other at the stream's own rate
+        let origin = *stream_start.get_or_insert_with(Instant::now);
+        let t0 = if restamp {
+            let start =
+                origin + Duration::from_secs_f64(pass as f64 * period_ns as f64 * 1e-9 / a.rate);
+            while Instant::now() < start && !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            start
+        } else {
+            Instant::now()
+        };
         let mut first_log: Option<u64> = None;
         for m in reader {
             if stop.load(Ordering::Relaxed) {
@@ -196,12 +229,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 );
                 continue;
             };
-            match p.publish(WireBytes(body.to_vec())) {
+            let mut body = body.to_vec();
+            if restamp && pass > 0 && has_leading_header(&m.type_name) {
+                if let Err(e) = shift_header_stamp(&mut body, pass * period_ns) {
+                    tracing::warn!("{} message {}: {e}; skipped", m.topic, m.index);
+                    continue;
+                }
+            }
+            match p.publish(WireBytes(body)) {
                 Ok(()) => sent += 1,
                 Err(e) => tracing::warn!("{} message {} not published: {e}", m.topic, m.index),
             }
         }
-        if !a.repeat || stop.load(Ordering::Relaxed) {
+        pass += 1;
+        if !a.repeat || stop.load(Ordering::Relaxed) || a.passes.is_some_and(|n| pass >= n) {
             break;
         }
     }
@@ -209,4 +250,96 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // let reliable delivery finish before the participant goes away
     std::thread::sleep(Duration::from_secs(2));
     Ok(())
+}
+
+/// Types whose CDR body starts with a `std_msgs/Header` (its stamp: i32 sec, u32 nanosec).
+fn has_leading_header(type_name: &str) -> bool {
+    matches!(
+        type_name,
+        "sensor_msgs/msg/Image"
+            | "sensor_msgs/msg/CompressedImage"
+            | "geometry_msgs/msg/PoseStamped"
+    )
+}
+
+/// Adds `shift_ns` to the header stamp at the start of a CDR body (little-endian).
+fn shift_header_stamp(body: &mut [u8], shift_ns: u64) -> anyhow::Result<()> {
+    let (Some(sec), Some(nsec)) = (body.get(0..4), body.get(4..8)) else {
+        anyhow::bail!("body too short for a header stamp");
+    };
+    let sec = i32::from_le_bytes([sec[0], sec[1], sec[2], sec[3]]);
+    let nsec = u32::from_le_bytes([nsec[0], nsec[1], nsec[2], nsec[3]]);
+    if sec < 0 || nsec >= 1_000_000_000 {
+        anyhow::bail!("header stamp {sec} s {nsec} ns is not a valid time");
+    }
+    let ns = (sec as u64 * 1_000_000_000 + nsec as u64)
+        .checked_add(shift_ns)
+        .ok_or_else(|| anyhow::anyhow!("shifted stamp overflows"))?;
+    let new_sec = i32::try_from(ns / 1_000_000_000)
+        .map_err(|_| anyhow::anyhow!("shifted stamp beyond 2038"))?;
+    body[0..4].copy_from_slice(&new_sec.to_le_bytes());
+    body[4..8].copy_from_slice(&((ns % 1_000_000_000) as u32).to_le_bytes());
+    Ok(())
+}
+
+/// The restamp period of a bag: the span of its header stamps (restamped types, chosen
+/// topics) plus the smallest gap between two stamps of one topic (one frame period).
+fn restamp_period_ns(bag: &std::path::Path, topics: &[String]) -> anyhow::Result<u64> {
+    let mut per_topic: HashMap<String, Vec<u64>> = HashMap::new();
+    for m in BagReader::open(bag)?.flatten() {
+        if !(topics.is_empty() || topics.iter().any(|t| *t == *m.topic))
+            || !has_leading_header(&m.type_name)
+        {
+            continue;
+        }
+        let Some(body) = m.data.strip_prefix(&CDR_LE_HEADER[..]) else {
+            continue;
+        };
+        if let (Some(s), Some(n)) = (body.get(0..4), body.get(4..8)) {
+            let sec = i32::from_le_bytes([s[0], s[1], s[2], s[3]]);
+            let nsec = u32::from_le_bytes([n[0], n[1], n[2], n[3]]);
+            if sec >= 0 && nsec < 1_000_000_000 {
+                per_topic
+                    .entry(m.topic.to_string())
+                    .or_default()
+                    .push(sec as u64 * 1_000_000_000 + nsec as u64);
+            }
+        }
+    }
+    let all: Vec<u64> = per_topic.values().flatten().copied().collect();
+    let (Some(lo), Some(hi)) = (all.iter().min(), all.iter().max()) else {
+        anyhow::bail!("{}: no stamped camera messages to restamp", bag.display());
+    };
+    let gap = per_topic
+        .values_mut()
+        .filter_map(|v| {
+            v.sort_unstable();
+            v.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0).min()
+        })
+        .min()
+        .unwrap_or(100_000_000);
+    Ok(hi - lo + gap)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_header_stamp_is_shifted_with_its_carry() {
+        let mut body = Vec::new();
+        body.extend_from_slice(&5i32.to_le_bytes());
+        body.extend_from_slice(&900_000_000u32.to_le_bytes());
+        body.extend_from_slice(b"rest");
+        shift_header_stamp(&mut body, 1_200_000_000).unwrap();
+        assert_eq!(&body[0..4], &7i32.to_le_bytes());
+        assert_eq!(&body[4..8], &100_000_000u32.to_le_bytes());
+        assert_eq!(&body[8..], b"rest");
+        let mut bad = 3i32.to_le_bytes().to_vec();
+        bad.extend_from_slice(&1_000_000_000u32.to_le_bytes());
+        assert!(shift_header_stamp(&mut bad, 1).is_err());
+        assert!(shift_header_stamp(&mut [0u8; 6], 1).is_err());
+        assert!(has_leading_header("sensor_msgs/msg/Image"));
+        assert!(!has_leading_header("tf2_msgs/msg/TFMessage"));
+    }
 }

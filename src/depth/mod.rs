@@ -8,6 +8,7 @@
 //! All depth maps are ERP *range* maps (metres along the ray), the panorama's size, one
 //! channel; confidence maps are in [0, 1].
 
+pub mod background;
 pub mod mono;
 pub mod stereo;
 

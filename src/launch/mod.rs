@@ -86,6 +86,20 @@ pub struct DemoConfig {
     /// a warning and LPIPS is reported as absent).
     #[serde(default)]
     pub lpips_weights: Option<PathBuf>,
+    /// Replay the bag this many times as one stream, each pass restamped after the
+    /// previous (`stitch4d replay --loop --restamp --passes N`; default: once). For
+    /// long-stream runs and soaks from a short bag.
+    #[serde(default)]
+    pub loop_passes: Option<u64>,
+    /// Start the scoring client `stitch4d live-eval` (default true). Off: the suite runs
+    /// on the replay until stopped (soak runs, `stitch4d bench-live --soak`); a looped
+    /// bag's later passes have no ground truth at their stamps.
+    #[serde(default = "default_true")]
+    pub score: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_rate() -> f64 {
@@ -168,6 +182,14 @@ pub struct BridgeConfig {
     pub synth_timeout_s: f64,
     /// After a remote timeout, seconds of depth-warp bridges before asking again (default 10).
     pub synth_retry_s: f64,
+    /// Reuse the rig's static scene (background depth and bridge warps, computed once and
+    /// refreshed; default true); false: the stereo and warp of every set, 3–6 s per
+    /// 256×128 set on two cores.
+    pub static_scene: bool,
+    /// Frames per camera whose median is its background (default 5).
+    pub static_frames: usize,
+    /// Seconds of stream between scheduled refreshes of the static scene (default 60).
+    pub static_refresh_s: f64,
 }
 
 impl Default for BridgeConfig {
@@ -181,6 +203,9 @@ impl Default for BridgeConfig {
             synth_service: crate::ros::synth_client::SYNTHESIZE_VIEW_SERVICE.into(),
             synth_timeout_s: 30.0,
             synth_retry_s: 10.0,
+            static_scene: true,
+            static_frames: 5,
+            static_refresh_s: 60.0,
         }
     }
 }
@@ -204,6 +229,15 @@ pub struct ReconConfig {
     pub render_backend: crate::gpu::BackendChoice,
     /// Rasterizer for training: cpu (default), gpu or auto (`stitch4d recon --backend`).
     pub backend: crate::gpu::BackendChoice,
+    /// At most this many frame sets per second of stream enter the model (default 0:
+    /// every set).
+    pub admit_hz: f64,
+    /// Sets waiting for the training loop at most (default 8; newer push older out).
+    pub set_queue: usize,
+    /// Fraction of steps on the newest `recent_frames` frames (default 0.5).
+    pub recent_fraction: f64,
+    /// How many of the newest frames `recent_fraction` draws from (default 10).
+    pub recent_frames: usize,
 }
 
 impl Default for ReconConfig {
@@ -216,6 +250,10 @@ impl Default for ReconConfig {
             render_queue: 16,
             render_backend: crate::gpu::BackendChoice::Cpu,
             backend: crate::gpu::BackendChoice::Cpu,
+            admit_hz: 0.0,
+            set_queue: 8,
+            recent_fraction: 0.5,
+            recent_frames: 10,
         }
     }
 }
@@ -360,7 +398,10 @@ impl LaunchConfig {
             if !(d.delay_s.is_finite() && d.delay_s >= 0.0) {
                 return Err(format!("demo.delay_s must be ≥ 0, got {}", d.delay_s));
             }
-            if d.checkpoints_s.is_empty()
+            if d.loop_passes == Some(0) {
+                return Err("demo.loop_passes must be ≥ 1".into());
+            }
+            if d.score && d.checkpoints_s.is_empty()
                 || d.checkpoints_s
                     .iter()
                     .any(|c| !(c.is_finite() && *c >= 0.0))
@@ -461,7 +502,14 @@ impl LaunchConfig {
             b.synth_timeout_s.to_string(),
             "--synth-retry-s".into(),
             b.synth_retry_s.to_string(),
+            "--static-frames".into(),
+            b.static_frames.to_string(),
+            "--static-refresh-s".into(),
+            b.static_refresh_s.to_string(),
         ];
+        if !b.static_scene {
+            args.push("--no-static-scene".into());
+        }
         if let Some(h) = b.camera_height_m {
             args.extend(["--camera-height".to_string(), h.to_string()]);
         }
@@ -491,6 +539,14 @@ impl LaunchConfig {
             value_name(&r.render_backend),
             "--backend".into(),
             value_name(&r.backend),
+            "--admit-hz".into(),
+            r.admit_hz.to_string(),
+            "--set-queue".into(),
+            r.set_queue.to_string(),
+            "--recent-fraction".into(),
+            r.recent_fraction.to_string(),
+            "--recent-frames".into(),
+            r.recent_frames.to_string(),
         ];
         if let Some(w) = r.window_s {
             args.extend(["--window".to_string(), w.to_string()]);
@@ -505,7 +561,7 @@ impl LaunchConfig {
             args,
             exit: ExitRule::MustRun,
         });
-        if let Some(d) = &self.demo {
+        if let Some(d) = self.demo.as_ref().filter(|d| d.score) {
             // the client first: its clock starts before the replay's first message
             let mut args = vec![
                 "live-eval".to_string(),
@@ -536,6 +592,8 @@ impl LaunchConfig {
                 args,
                 exit: ExitRule::EndsLaunch,
             });
+        }
+        if let Some(d) = &self.demo {
             let mut topics: Vec<String> = Vec::new();
             for c in &self.cameras {
                 topics.push(c.image_topic.clone());
@@ -554,6 +612,14 @@ impl LaunchConfig {
                 "--topics".into(),
                 topics.join(","),
             ];
+            if let Some(n) = d.loop_passes {
+                args.extend([
+                    "--loop".to_string(),
+                    "--restamp".into(),
+                    "--passes".into(),
+                    n.to_string(),
+                ]);
+            }
             args.extend(dds);
             out.push(NodeSpec {
                 name: "replay".into(),

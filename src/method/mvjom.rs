@@ -83,6 +83,7 @@ pub fn engine_config(kind: MethodKind, cfg: &MethodConfig, num_locations: usize)
         window: Default::default(),
         snapshot_every: 0,
         densify_from_bridges: cfg.densify_from_bridges,
+        recent: Default::default(),
     }
 }
 

@@ -161,6 +161,9 @@ ros_message! {
         pub image: Image,
         /// mono8 mask, 255 = dynamic.
         pub mask: Image,
+        /// Wall clock when ingest received the image / published the frame.
+        pub received: Time,
+        pub published: Time,
     }
 }
 
@@ -192,6 +195,12 @@ ros_message! {
         /// 32FC1 depth confidences, in `frames` order.
         pub depth_confidence: Vec<Image>,
         pub bridges: Vec<BridgeView>,
+        /// Wall clock when the bridge node published the set.
+        pub published: Time,
+        pub static_scene: u64,
+        pub static_age_s: f64,
+        pub skipped_busy: u64,
+        pub skipped_warmup: u64,
     }
 }
 
@@ -212,6 +221,20 @@ ros_message! {
         pub frames_dropped: u64,
         pub renders_ok: u64,
         pub renders_failed: u64,
+        pub ingest_p50_ms: f64,
+        pub ingest_p99_ms: f64,
+        pub bridge_p50_ms: f64,
+        pub bridge_p99_ms: f64,
+        pub model_p50_ms: f64,
+        pub model_p99_ms: f64,
+        pub render_p50_ms: f64,
+        pub render_p99_ms: f64,
+        pub skipped_bridge_busy: u64,
+        pub skipped_bridge_warmup: u64,
+        pub skipped_admission: u64,
+        pub skipped_recon_busy: u64,
+        pub static_scene: u64,
+        pub static_age_s: f64,
     }
 }
 

@@ -40,6 +40,13 @@ fn stage_with(scene: &SceneFrames, silence_ms: f64, lower_bound_ms: f64) -> Brid
         method: method(),
         with_bridges: true,
         camera_height_m: Some(scene.info.camera_height_m),
+        // 3 background frames: the bag has 10, and ingest holds each camera's newest two
+        // until their masks are out
+        static_scene: crate::nodes::static_scene::StaticSceneConfig {
+            frames: 3,
+            ..Default::default()
+        },
+        warmup_bytes: super::bridge::DEFAULT_WARMUP_BYTES,
     })
     .unwrap()
 }
@@ -205,6 +212,8 @@ fn the_node_replay_trains_on_every_frame() {
         checkpoint: None,
         checkpoint_every_s: 30.0,
         backends: Default::default(),
+        admit_hz: 0.0,
+        recent: Default::default(),
     };
     let feed = prepare_bag_feed(&bag, &cfg).unwrap();
     let stop = AtomicBool::new(false);

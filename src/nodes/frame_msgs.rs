@@ -19,6 +19,14 @@ fn header(stamp_ns: i64, frame_id: &str) -> Header {
     Header::new(stamp_ns.max(0) as u64, frame_id)
 }
 
+fn wall_time(ns: i64) -> crate::msgs::builtin_interfaces::Time {
+    crate::msgs::builtin_interfaces::Time::from_nanos(ns.max(0) as u64)
+}
+
+fn wall_ns_of(t: &crate::msgs::builtin_interfaces::Time) -> i64 {
+    i64::try_from(t.to_nanos()).unwrap_or(0)
+}
+
 /// Names what failed to encode.
 pub(super) fn enc(
     what: &str,
@@ -52,6 +60,8 @@ pub fn camera_frame_msg(f: &CameraFrame, name: &str) -> Result<m::CameraFrame, S
         pose: PoseMsg::from(&f.pose),
         image: enc("image", rgb8_image(h.clone(), &f.rgb))?,
         mask: enc("mask", mask_image(h, &f.mask))?,
+        received: wall_time(f.received_ns),
+        published: wall_time(f.published_ns),
     })
 }
 
@@ -73,6 +83,8 @@ pub fn camera_frame_from_msg(msg: &m::CameraFrame) -> Result<CameraFrame, String
         pose: pose_of(&format!("{name} pose"), &msg.pose)?,
         rgb,
         mask,
+        received_ns: wall_ns_of(&msg.received),
+        published_ns: wall_ns_of(&msg.published),
     })
 }
 
@@ -94,6 +106,8 @@ pub fn frame_set_msg(
                 pose: s.rig_poses.get(c).copied().ok_or("camera not in the rig")?,
                 rgb: s.rgb[i].clone(),
                 mask: s.masks[i].clone(),
+                received_ns: s.timing.received_ns,
+                published_ns: s.timing.ingest_published_ns,
             },
             &name(c),
         )?);
@@ -130,6 +144,11 @@ pub fn frame_set_msg(
             .map(|d| enc("depth confidence", float_image(h.clone(), &d.confidence)))
             .collect::<Result<_, _>>()?,
         bridges,
+        published: wall_time(s.timing.bridge_published_ns),
+        static_scene: s.timing.static_scene,
+        static_age_s: s.timing.static_age_s,
+        skipped_busy: s.timing.skipped_busy,
+        skipped_warmup: s.timing.skipped_warmup,
     })
 }
 
@@ -154,8 +173,11 @@ pub fn frame_set_from_msg(msg: &m::FrameSet) -> Result<PreparedSet, String> {
     let mut rgb = Vec::with_capacity(n);
     let mut masks = Vec::with_capacity(n);
     let mut depth = Vec::with_capacity(n);
+    let (mut received_ns, mut ingest_published_ns) = (0i64, 0i64);
     for (i, f) in msg.frames.iter().enumerate() {
         let cf = camera_frame_from_msg(f)?;
+        received_ns = received_ns.max(cf.received_ns);
+        ingest_published_ns = ingest_published_ns.max(cf.published_ns);
         if cf.camera >= rig_poses.len() {
             return Err(format!(
                 "frame {i}: camera {} not in the rig of {}",
@@ -197,6 +219,19 @@ pub fn frame_set_from_msg(msg: &m::FrameSet) -> Result<PreparedSet, String> {
         masks,
         depth,
         bridges,
+        timing: super::bridge::SetTiming {
+            received_ns,
+            ingest_published_ns,
+            bridge_published_ns: wall_ns_of(&msg.published),
+            static_scene: msg.static_scene,
+            static_age_s: if msg.static_age_s.is_finite() {
+                msg.static_age_s
+            } else {
+                0.0
+            },
+            skipped_busy: msg.skipped_busy,
+            skipped_warmup: msg.skipped_warmup,
+        },
     })
 }
 
@@ -238,6 +273,15 @@ mod tests {
                     confidence: img(8, 4, 1, |k| 1.0 - k as f32 / 32.0),
                 },
             )],
+            timing: crate::nodes::bridge::SetTiming {
+                received_ns: 1_765_000_000_200_000_000,
+                ingest_published_ns: 1_765_000_000_210_000_000,
+                bridge_published_ns: 1_765_000_000_250_000_000,
+                static_scene: 2,
+                static_age_s: 12.5,
+                skipped_busy: 7,
+                skipped_warmup: 1,
+            },
         }
     }
 
@@ -276,6 +320,10 @@ mod tests {
         );
         let p = back.rig_poses[1];
         assert!((p.translation - s.rig_poses[1].translation).length() < 1e-12);
+        assert_eq!(
+            back.timing, s.timing,
+            "times and the static scene travel with the set"
+        );
     }
 
     #[test]

@@ -54,6 +54,10 @@ pub struct CameraFrame {
     pub rgb: ImageF32,
     /// Dynamic mask, 1 channel, the panorama's size.
     pub mask: ImageF32,
+    /// Wall clock (ns since the Unix epoch) when ingest received the image, and when it
+    /// published the frame (0: not yet / unknown): the start of the suite's latency.
+    pub received_ns: i64,
+    pub published_ns: i64,
 }
 
 /// What ingest refused, naming the camera.
@@ -89,7 +93,8 @@ pub struct CameraIngest {
     masks: Option<(CausalMasks, usize)>,
     check: FrameCheck,
     /// Frames waiting for their mask (the first two), oldest first.
-    waiting: VecDeque<(i64, Pose, ImageF32)>,
+    /// (stamp, pose, panorama, wall clock of receipt) of frames whose mask is not out yet.
+    waiting: VecDeque<(i64, Pose, ImageF32, i64)>,
     refused: u64,
 }
 
@@ -143,6 +148,7 @@ impl CameraIngest {
         rgb: ImageF32,
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+        let received_ns = super::bridge::wall_ns();
         let checked = self.check.accept(stamp_ns, &rgb, pose);
         let pose = self.check(checked)?;
         let (masks, f) = match &mut self.masks {
@@ -181,13 +187,13 @@ impl CameraIngest {
             camera: self.cfg.name.clone(),
             source,
         })?;
-        self.waiting.push_back((stamp_ns, pose, rgb));
+        self.waiting.push_back((stamp_ns, pose, rgb, received_ns));
         let n = ready.len().min(self.waiting.len());
         Ok(ready
             .into_iter()
             .take(n)
             .filter_map(|mask| {
-                let (stamp_ns, pose, rgb) = self.waiting.pop_front()?;
+                let (stamp_ns, pose, rgb, received_ns) = self.waiting.pop_front()?;
                 let mask = if f > 1 { mask.block_upsample(f) } else { mask };
                 Some(CameraFrame {
                     camera: self.cfg.index,
@@ -195,6 +201,8 @@ impl CameraIngest {
                     pose,
                     rgb,
                     mask,
+                    received_ns,
+                    published_ns: 0,
                 })
             })
             .collect())

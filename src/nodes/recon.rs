@@ -42,6 +42,11 @@ pub struct ReconNodeConfig {
     pub checkpoint_every_s: f64,
     /// Rasterizer backends of the engine (the CPU reference by default).
     pub backends: crate::gpu::BackendFactory,
+    /// Admission policy: at most this many frame sets per second of stream time enter
+    /// the model (a keyframe rate; the others are skipped and counted); 0: every set.
+    pub admit_hz: f64,
+    /// How steps share between new and old frames on a stream (see `RecentSampling`).
+    pub recent: crate::recon::RecentSampling,
 }
 
 /// Live figures of the training side (read by the status publisher).
@@ -57,11 +62,45 @@ pub struct ReconLive {
     /// Last loss and mean step time (ms), as f64 bits.
     pub loss_bits: AtomicU64,
     pub step_ms_bits: AtomicU64,
-    /// Latest frame latency (ms, f64 bits): replay time of a set's frame to its arrival
-    /// in the engine.
+    /// Latest frame latency (ms, f64 bits): ingest's receipt of the newest set's image to
+    /// the end of the first step that trained it.
     pub latency_ms_bits: AtomicU64,
     /// Frames and sets lost on the way (refused by ingest, not synchronised, not prepared).
     pub frames_dropped: AtomicU64,
+    /// Sets skipped on purpose, by reason (see `ReconStatus`).
+    pub skipped_bridge_busy: AtomicU64,
+    pub skipped_bridge_warmup: AtomicU64,
+    pub skipped_admission: AtomicU64,
+    pub skipped_recon_busy: AtomicU64,
+    /// The newest set's static scene (0: its own stereo) and its age (s, f64 bits).
+    pub static_scene: AtomicU64,
+    pub static_age_bits: AtomicU64,
+    /// p50/p99 of each latency (ms), refreshed after every step.
+    pub latency: std::sync::Mutex<LatencyFigures>,
+}
+
+/// p50 / p99 (ms) of the suite's latencies (`nodes::latency`), and how many sets each
+/// is taken over.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LatencyFigures {
+    pub ingest: [f64; 2],
+    pub bridge: [f64; 2],
+    pub model: [f64; 2],
+    pub render: [f64; 2],
+    pub samples: usize,
+}
+
+impl LatencyFigures {
+    pub fn of(l: &super::latency::SuiteLatency) -> Self {
+        let q = |w: &super::latency::LatencyWindow| [w.p50(), w.p99()];
+        Self {
+            ingest: q(&l.ingest),
+            bridge: q(&l.bridge),
+            model: q(&l.model),
+            render: q(&l.render),
+            samples: l.model.len(),
+        }
+    }
 }
 
 impl ReconLive {
@@ -73,6 +112,39 @@ impl ReconLive {
     }
     pub fn latency_ms(&self) -> f64 {
         f64::from_bits(self.latency_ms_bits.load(Ordering::Relaxed))
+    }
+    pub fn static_age_s(&self) -> f64 {
+        f64::from_bits(self.static_age_bits.load(Ordering::Relaxed))
+    }
+    pub fn latency(&self) -> LatencyFigures {
+        *self.latency.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// Where the training loop's frame sets come from: a channel (the in-process chain of a
+/// bag replay, which holds the replay back rather than lose a set) or a newest-wins queue
+/// (the graph, where the node must never fall behind its cameras).
+pub trait SetSource {
+    /// Every set waiting now, oldest first (never blocks).
+    fn take_ready(&self) -> Vec<PreparedSet>;
+    /// Sets the source itself pushed out so far (newest wins).
+    fn replaced(&self) -> u64 {
+        0
+    }
+}
+
+impl SetSource for mpsc::Receiver<PreparedSet> {
+    fn take_ready(&self) -> Vec<PreparedSet> {
+        self.try_iter().collect()
+    }
+}
+
+impl SetSource for super::latest::LatestQueue<PreparedSet> {
+    fn take_ready(&self) -> Vec<PreparedSet> {
+        self.drain()
+    }
+    fn replaced(&self) -> u64 {
+        super::latest::LatestQueue::replaced(self)
     }
 }
 
@@ -192,6 +264,7 @@ impl Trainer {
         let (run_cfg, _) = run_config(cfg.kind, &cfg.method, num_cameras);
         let mut ecfg = engine_config(cfg.kind, &run_cfg, num_cameras);
         ecfg.extent_fallback_m = spacing_m.max(1.0);
+        ecfg.recent = cfg.recent;
         let span_s = clip_s.filter(|c| *c > 0.0).unwrap_or(live_unit_s);
         ecfg.window.span = cfg.window_s.map(|w| (w / span_s) as f32);
         let engine = match cfg.checkpoint.as_deref().filter(|p| p.exists()) {
@@ -369,6 +442,8 @@ fn spawn_replay_chain(
         method: cfg.method.clone(),
         with_bridges: cfg.kind.uses_bridges(),
         camera_height_m: (scene.info.camera_height_m > 0.0).then_some(scene.info.camera_height_m),
+        static_scene: Default::default(),
+        warmup_bytes: super::bridge::DEFAULT_WARMUP_BYTES,
     };
     let mut stage = BridgeStage::new(stage_cfg)
         .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
@@ -465,26 +540,12 @@ pub fn run_bag_feed(
 ) -> Result<Engine<SplatBackend>, ReconError> {
     let chain_stop = Arc::new(AtomicBool::new(false));
     let dropped = Arc::new(AtomicU64::new(0));
-    let stamps: Vec<i64> = feed
-        .scene
-        .frames
-        .iter()
-        .map(|f| f.stamp_ns as i64)
-        .collect();
     let sets = spawn_replay_chain(feed.scene, cfg, chain_stop.clone(), dropped.clone())
         .map_err(|e| ReconError::Config(format!("starting the replay: {e}")))?;
-    let t0 = Instant::now();
-    let rate = cfg.rate_fps;
-    // latency: from the frame's replay time to its arrival here (ingest, sync, depth and
-    // bridges in between)
-    let latency = move |set: &PreparedSet| {
-        let f = stamps.partition_point(|&s| s < set.stamp_ns);
-        (t0.elapsed().as_secs_f64() - f as f64 / rate).max(0.0) * 1e3
-    };
     let r = run_sets(
         feed.trainer,
         &sets,
-        &latency,
+        &|| Vec::new(),
         &dropped,
         cfg,
         stop,
@@ -495,14 +556,15 @@ pub fn run_bag_feed(
     r
 }
 
-/// The one training loop: takes every prepared set waiting in `sets` between steps, trains,
-/// publishes snapshots, checkpoints; until `stop` or `duration`. `latency_ms` says how
-/// old a set is on arrival; `dropped` counts what the chain before lost.
+/// The one training loop: takes the prepared sets waiting in `sets` between steps
+/// (admitted by `cfg.admit_hz`), trains, publishes snapshots, checkpoints; until `stop` or
+/// `duration`. `rendered` hands over the renders answered since its last call (snapshot
+/// step, wall clock) for the latency figures; `dropped` counts what the chain before lost.
 #[allow(clippy::too_many_arguments)]
 pub fn run_sets(
     mut trainer: Trainer,
-    sets: &mpsc::Receiver<PreparedSet>,
-    latency_ms: &dyn Fn(&PreparedSet) -> f64,
+    sets: &dyn SetSource,
+    rendered: &dyn Fn() -> Vec<(u64, i64)>,
     dropped: &AtomicU64,
     cfg: &ReconNodeConfig,
     stop: &AtomicBool,
@@ -514,6 +576,15 @@ pub fn run_sets(
     let mut step_ms = 0.0f64;
     let every = cfg.snapshot_every.max(1);
     let mut last_save = Instant::now();
+    let mut latency = super::latency::LatencyTracker::default();
+    let mut last_admitted: Option<i64> = None;
+    let min_gap_ns = if cfg.admit_hz > 0.0 && cfg.admit_hz.is_finite() {
+        // a little slack, so that a camera at exactly the admission rate is not halved by
+        // stamp jitter
+        (0.9e9 / cfg.admit_hz) as i64
+    } else {
+        0
+    };
     let save = |engine: &mut Engine<SplatBackend>| {
         if let Some(p) = &cfg.checkpoint {
             match engine.save(p) {
@@ -527,20 +598,45 @@ pub fn run_sets(
         }
     };
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| t0.elapsed() < d) {
-        while let Ok(set) = sets.try_recv() {
-            let lat = latency_ms(&set);
+        for set in sets.take_ready() {
+            let t = &set.timing;
+            live.skipped_bridge_busy
+                .fetch_max(t.skipped_busy, Ordering::Relaxed);
+            live.skipped_bridge_warmup
+                .fetch_max(t.skipped_warmup, Ordering::Relaxed);
+            if min_gap_ns > 0
+                && last_admitted.is_some_and(|l| set.stamp_ns.saturating_sub(l) < min_gap_ns)
+            {
+                live.skipped_admission.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(
+                    "set {} not admitted: {} sets/s at most (--admit-hz)",
+                    set.index,
+                    cfg.admit_hz
+                );
+                continue;
+            }
             // a set the engine refuses is lost on its own; the node goes on
             if let Err(e) = trainer.add(&set, cfg) {
                 tracing::warn!("set {} not used: {e}", set.index);
                 dropped.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
+            last_admitted = Some(set.stamp_ns);
+            latency.added(set.index, &set.timing);
+            live.static_scene
+                .store(set.timing.static_scene, Ordering::Relaxed);
+            live.static_age_bits
+                .store(set.timing.static_age_s.to_bits(), Ordering::Relaxed);
             received += 1;
             live.frames_received.store(received, Ordering::Relaxed);
-            live.latency_ms_bits.store(lat.to_bits(), Ordering::Relaxed);
         }
+        live.skipped_recon_busy
+            .store(sets.replaced(), Ordering::Relaxed);
         live.frames_dropped
             .store(dropped.load(Ordering::Relaxed), Ordering::Relaxed);
+        for (step, at) in rendered() {
+            latency.rendered(step, at);
+        }
         let engine = &mut trainer.engine;
         if engine.frames() == 0 {
             std::thread::sleep(Duration::from_millis(5));
@@ -558,6 +654,11 @@ pub fn run_sets(
         if steps.is_multiple_of(every) || steps == 1 {
             engine.publish();
         }
+        latency.stepped(steps, &rep.frames_drawn, super::bridge::wall_ns());
+        *live.latency.lock().unwrap_or_else(|e| e.into_inner()) =
+            LatencyFigures::of(&latency.windows);
+        live.latency_ms_bits
+            .store(latency.newest_model_ms.to_bits(), Ordering::Relaxed);
         live.steps.store(steps, Ordering::Relaxed);
         live.gaussians
             .store(engine.num_gaussians() as u64, Ordering::Relaxed);

@@ -125,6 +125,30 @@ pub struct EngineConfig {
     /// Whether bridge (synthesized) views' gradients count towards the densification
     /// statistics (`false`: only real views decide where Gaussians are cloned and split).
     pub densify_from_bridges: bool,
+    /// How a step picks its frame on a stream (off by default: uniform over the pool).
+    pub recent: RecentSampling,
+}
+
+/// Steps shared between new and old frames on a stream: with probability `fraction` a
+/// step trains one of the newest `frames` frames of the pool, otherwise any frame. With
+/// uniform sampling alone, the k-th frame of a long stream gets 1/k of the steps on its
+/// arrival, so the newest frames — the ones a live viewer looks at — are the least
+/// trained (issue 30). `fraction` 0 (the default, every offline run) draws exactly as
+/// before: one `below(pool)` per step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecentSampling {
+    pub fraction: f64,
+    pub frames: usize,
+}
+
+impl Default for RecentSampling {
+    fn default() -> Self {
+        Self {
+            fraction: 0.0,
+            frames: 10,
+        }
+    }
 }
 
 impl Default for EngineConfig {
@@ -150,6 +174,7 @@ impl Default for EngineConfig {
             window: WindowConfig::default(),
             snapshot_every: 0,
             densify_from_bridges: true,
+            recent: RecentSampling::default(),
         }
     }
 }

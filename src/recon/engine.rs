@@ -71,7 +71,7 @@ pub struct FrameAdded {
 }
 
 /// What one engine step measured (summed over the sets).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepReport {
     /// Engine steps done after this one.
     pub step: u64,
@@ -80,6 +80,8 @@ pub struct StepReport {
     /// L_inter of this step (0 without a pair).
     pub inter: f64,
     pub gaussians: usize,
+    /// Ids of the frames this step trained (one per Gaussian set).
+    pub frames_drawn: Vec<u64>,
 }
 
 /// An optimised set after initialisation.
@@ -570,7 +572,7 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
             if self.resident.is_some_and(|i| i != j) {
                 self.release_resident()?;
             }
-            let (loss, inter, resident) = step_set(
+            let (loss, inter, resident, frame) = step_set(
                 &mut self.sets[j],
                 &self.config,
                 &self.rig,
@@ -581,6 +583,7 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
             self.resident = resident.then_some(j);
             report.loss += loss / n_sets;
             report.inter += inter;
+            report.frames_drawn.push(frame);
         }
         self.steps += 1;
         self.prune_expired()?;
@@ -900,7 +903,7 @@ fn step_set<B: Backend<f32> + ResidentStep>(
     backend: &mut B,
     opts: &RenderOptions<f32>,
     it: u64,
-) -> Result<(f64, f64, bool), ReconError> {
+) -> Result<(f64, f64, bool, u64), ReconError> {
     let lambda_ssim = cfg.lambda_ssim();
     let Some(opt) = set.opt.as_mut() else {
         return Err(ReconError::NoData("set not initialised".into()));
@@ -913,9 +916,11 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         grads.fill_zero();
     }
     let densify_stats = &mut opt.densifier.stats;
+    let mut drawn = 0;
     let batch = (|| -> Result<(f64, f64), ReconError> {
         let rng = &mut set.rng;
-        let frame = &set.pool[rng.below(set.pool.len())];
+        let frame = &set.pool[pick_frame(set.pool.len(), &cfg.recent, rng)];
+        drawn = frame.id;
         let b = cfg.batch_size;
         let mut loss = 0.0;
         let real_fraction = cfg.real_fraction_at(it);
@@ -1003,7 +1008,20 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         set.last_losses.pop_front();
     }
     set.stats.steps += 1;
-    Ok((loss, inter, still_resident))
+    Ok((loss, inter, still_resident, drawn))
+}
+
+/// The pool index a step trains (`RecentSampling`): frames are in arrival order, so the
+/// newest are at the end. With `fraction` 0 exactly one `below(n)` draw, as always.
+fn pick_frame(n: usize, recent: &crate::recon::config::RecentSampling, rng: &mut Rng) -> usize {
+    if recent.fraction > 0.0
+        && recent.frames > 0
+        && n > recent.frames
+        && rng.f64() < recent.fraction
+    {
+        return n - recent.frames + rng.below(recent.frames);
+    }
+    rng.below(n)
 }
 
 #[cfg(test)]

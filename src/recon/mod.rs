@@ -42,7 +42,8 @@ pub mod pool;
 pub mod stats;
 
 pub use config::{
-    EngineConfig, InterTerm, LossTerm, RealFractionRamp, SetLayout, TimeMap, WindowConfig,
+    EngineConfig, InterTerm, LossTerm, RealFractionRamp, RecentSampling, SetLayout, TimeMap,
+    WindowConfig,
 };
 pub use engine::{Engine, FrameAdded, Rig, StepReport};
 pub use model::{PerLocationModel, PerLocationRender, Snapshot, SnapshotCell, TrainedModel};

@@ -46,6 +46,25 @@ pub struct RenderLoopCounts {
     pub ok: AtomicU64,
     pub failed: AtomicU64,
     pub malformed: AtomicU64,
+    /// (snapshot step, wall clock ns) of answered renders not yet read by the node's
+    /// latency tracker (`RenderLoopCounts::take_rendered`), the newest 1024.
+    pub rendered: std::sync::Mutex<std::collections::VecDeque<(u64, i64)>>,
+}
+
+impl RenderLoopCounts {
+    fn record_render(&self, step: u64) {
+        let mut q = self.rendered.lock().unwrap_or_else(|e| e.into_inner());
+        q.push_back((step, crate::nodes::bridge::wall_ns()));
+        while q.len() > 1024 {
+            q.pop_front();
+        }
+    }
+
+    /// The answered renders since the last call, oldest first.
+    pub fn take_rendered(&self) -> Vec<(u64, i64)> {
+        let mut q = self.rendered.lock().unwrap_or_else(|e| e.into_inner());
+        q.drain(..).collect()
+    }
 }
 
 /// The `/stitch4d/render` service (Cyclone mapping, see the module docs).
@@ -253,6 +272,7 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                     let origin = origins.pop_front().unwrap_or(Origin::Topic);
                     if r.status == RenderResult::STATUS_OK {
                         counts.ok.fetch_add(1, Ordering::Relaxed);
+                        counts.record_render(r.model_step);
                         publish(&ep.images, r.image.clone(), RENDER_IMAGE_TOPIC);
                     } else {
                         counts.failed.fetch_add(1, Ordering::Relaxed);

@@ -117,6 +117,20 @@ class ReconStatus(IdlStruct, typename="stitch4d.msg.dds_.ReconStatus_"):
     frames_dropped: types.uint64
     renders_ok: types.uint64
     renders_failed: types.uint64
+    ingest_p50_ms: types.float64
+    ingest_p99_ms: types.float64
+    bridge_p50_ms: types.float64
+    bridge_p99_ms: types.float64
+    model_p50_ms: types.float64
+    model_p99_ms: types.float64
+    render_p50_ms: types.float64
+    render_p99_ms: types.float64
+    skipped_bridge_busy: types.uint64
+    skipped_bridge_warmup: types.uint64
+    skipped_admission: types.uint64
+    skipped_recon_busy: types.uint64
+    static_scene: types.uint64
+    static_age_s: types.float64
 
 
 @dataclass
