@@ -82,6 +82,19 @@ pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
     pb
 }
 
+/// Lowers the calling thread's scheduling priority by `nice` (Linux: per thread), so
+/// background work (training, static-scene refreshes) yields the cores to the work a
+/// client waits for. A refusal is logged, never fatal.
+pub fn lower_thread_priority(nice: u8) {
+    if nice == 0 {
+        return;
+    }
+    let tid = rustix::thread::gettid();
+    if let Err(e) = rustix::process::setpriority_process(Some(tid), i32::from(nice)) {
+        tracing::warn!("thread priority not lowered (nice {nice}): {e}");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -100,18 +113,5 @@ mod tests {
         assert_ne!(c.f64(), xs[0]);
         let n: Vec<usize> = (0..100).map(|_| a.below(3)).collect();
         assert!(n.iter().all(|&k| k < 3) && n.contains(&0) && n.contains(&2));
-    }
-}
-
-/// Lowers the calling thread's scheduling priority by `nice` (Linux: per thread), so
-/// background work (training, static-scene refreshes) yields the cores to the work a
-/// client waits for. A refusal is logged, never fatal.
-pub fn lower_thread_priority(nice: u8) {
-    if nice == 0 {
-        return;
-    }
-    let tid = rustix::thread::gettid();
-    if let Err(e) = rustix::process::setpriority_process(Some(tid), i32::from(nice)) {
-        tracing::warn!("thread priority not lowered (nice {nice}): {e}");
     }
 }

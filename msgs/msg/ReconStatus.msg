@@ -26,7 +26,7 @@ uint64 frames_dropped
 # Render requests answered and refused since start.
 uint64 renders_ok
 uint64 renders_failed
-# Latency of the frame sets, ms, p50 and p99 over the last 1000 sets, each from the
+# Latency of the frame sets, ms, p50 and p99 over the last 200 sets (20 s at 10 fps), each from the
 # ingest node's receipt of the set's newest image to: ingest publishing it, the bridge
 # node publishing the set, the end of the first training step that used it ("model"),
 # and the first render answered from a snapshot that holds it ("render"; 0 until one).
@@ -49,3 +49,6 @@ uint64 skipped_recon_busy
 # The static scene the newest set's depth came from (0: the set's own stereo) and its age (s).
 uint64 static_scene
 float64 static_age_s
+# Frame sets that at least one training step has trained ("in the model"); the window's
+# span is frames_in_window / window_start..window_end.
+uint64 frames_trained

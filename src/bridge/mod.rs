@@ -13,7 +13,9 @@
 pub mod bench;
 pub mod warp;
 
-pub use warp::{push_pull, DepthWarpSynthesizer, DynamicPolicy, StaticBridge, WarpParams};
+pub use warp::{
+    push_pull, DepthWarpSynthesizer, DynamicPolicy, DynamicSource, StaticBridge, WarpParams,
+};
 
 use crate::geometry::{Erp, Pose, ViewSetParams};
 use crate::img::ImageF32;

@@ -203,6 +203,16 @@ impl ViewSynthesizer for DepthWarpSynthesizer {
     }
 }
 
+/// One endpoint of a frame, borrowed ([`DepthWarpSynthesizer::overlay_sources`]).
+#[derive(Clone, Copy, Debug)]
+pub struct DynamicSource<'a> {
+    pub pose: crate::geometry::Pose,
+    pub image: &'a ImageF32,
+    pub range: &'a ImageF32,
+    pub dynamic_mask: Option<&'a ImageF32>,
+    pub depth_confidence: Option<&'a ImageF32>,
+}
+
 /// A bridge panorama of the static scene with its front range per pixel (the z-buffer of
 /// the warp; ∞ where no splat landed): what `DepthWarpSynthesizer::overlay_dynamic`
 /// composites each frame's moving things over.
@@ -415,15 +425,39 @@ impl DepthWarpSynthesizer {
     /// colour c·dynamic + (1 − c)·static; confidence (1 − c)·static + c·(½·c·depth
     /// confidence), the warp's rule for a pixel one endpoint covers. Static pixels are not
     /// touched, so a frame costs what its moving things cost (`nodes::static_scene`).
-    #[allow(clippy::needless_range_loop)]
     pub fn overlay_dynamic(
         &self,
         base: &StaticBridge,
         req: &BridgeRequest,
     ) -> Result<BridgeView, BridgeError> {
         self.validate(req)?;
+        let sources: Vec<DynamicSource<'_>> = req
+            .sources
+            .iter()
+            .map(|s| DynamicSource {
+                pose: s.pose,
+                image: &s.image,
+                range: &s.range,
+                dynamic_mask: s.dynamic_mask.as_ref(),
+                depth_confidence: s.depth_confidence.as_ref(),
+            })
+            .collect();
+        self.overlay_sources(base, &req.target, req.erp, &sources)
+    }
+
+    /// [`Self::overlay_dynamic`] on borrowed endpoints (no copy of the frame's images per
+    /// bridge); the endpoints must have passed the checks of `overlay_dynamic`'s request
+    /// (one size per endpoint, finite poses) — `nodes::static_scene` checks them once per set.
+    #[allow(clippy::needless_range_loop)]
+    pub fn overlay_sources(
+        &self,
+        base: &StaticBridge,
+        target: &crate::geometry::Pose,
+        erp: Erp,
+        sources: &[DynamicSource<'_>],
+    ) -> Result<BridgeView, BridgeError> {
         let p = &self.params;
-        let (w, h) = (req.erp.width, req.erp.height);
+        let (w, h) = (erp.width, erp.height);
         let n = w * h;
         let (bi, bc) = (&base.view.image, &base.view.confidence);
         if bi.width != w || bi.height != h || bi.channels != 3 || bc.data.len() != n {
@@ -438,10 +472,21 @@ impl DepthWarpSynthesizer {
                 base.front_range.len()
             )));
         }
-        let ct = req.target.translation;
-        let inv_rot_t = req.target.rotation.conjugate();
-        let nearest = req
-            .sources
+        for (i, s) in sources.iter().enumerate() {
+            let m = s.image.width * s.image.height;
+            let ok = s.image.data.len() == 3 * m
+                && s.range.data.len() == m
+                && s.dynamic_mask.is_none_or(|x| x.data.len() == m)
+                && s.depth_confidence.is_none_or(|x| x.data.len() == m);
+            if !ok {
+                return Err(BridgeError::BadRequest(format!(
+                    "source {i}: image, range, mask and confidence sizes differ"
+                )));
+            }
+        }
+        let ct = target.translation;
+        let inv_rot_t = target.rotation.conjugate();
+        let nearest = sources
             .iter()
             .enumerate()
             .min_by(|a, b| {
@@ -450,14 +495,15 @@ impl DepthWarpSynthesizer {
                 da.total_cmp(&db)
             })
             .map_or(0, |(i, _)| i);
+        let req_erp = erp;
         let mut splats: Vec<(Splat, f32, [f32; 3])> = Vec::new();
-        for (si, s) in req.sources.iter().enumerate() {
+        for (si, s) in sources.iter().enumerate() {
             let keep = match p.dynamic_policy {
                 DynamicPolicy::Both => true,
                 DynamicPolicy::Drop => false,
                 DynamicPolicy::NearestSourceOnly => si == nearest,
             };
-            let Some(mask) = s.dynamic_mask.as_ref().filter(|_| keep) else {
+            let Some(mask) = s.dynamic_mask.filter(|_| keep) else {
                 continue;
             };
             let (sw, sh) = (s.image.width, s.image.height);
@@ -474,7 +520,7 @@ impl DepthWarpSynthesizer {
                 let d = s.pose.transform_vector(serp.pixel_dir(i % sw, i / sw));
                 let x = s.pose.translation + d * range_at(i) as f64 - ct;
                 let y = inv_rot_t * x;
-                (req.erp.project(y), y.length() as f32)
+                (req_erp.project(y), y.length() as f32)
             };
             for i in (0..sw * sh).filter(|&i| mask.data[i] > 0.5) {
                 let (u, v) = (i % sw, i / sw);
@@ -491,7 +537,7 @@ impl DepthWarpSynthesizer {
                         ext = ext.max(wrap_dx(dq.x, w as f64).abs()).max(dq.y.abs());
                     }
                 }
-                let dc = s.depth_confidence.as_ref().map_or(1.0, |m| m.data[i]);
+                let dc = s.depth_confidence.map_or(1.0, |m| m.data[i]);
                 let c = [
                     s.image.data[3 * i],
                     s.image.data[3 * i + 1],

@@ -94,6 +94,7 @@ fn node_state(s: &ReconStatus) -> NodeState {
         step: s.step,
         gaussians: s.gaussians,
         frames_received: s.frames_received,
+        frames_trained: s.frames_trained,
         frames_dropped: s.frames_dropped,
         frames_in_window: s.frames_in_window,
         window_start_ns: s.window_start.to_nanos(),
@@ -292,8 +293,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 .map_or("-".into(), |m| format!("{:.2} dB", m.psnr))
         };
         tracing::info!(
-            "{c:.0} s: {} frames in the model, step {}, {}/{} views answered ({} refused, {} lost); trajectory {}, seen {}",
+            "{c:.0} s: {} frames in the window's span asked for ({} trained), step {}, {}/{} views answered ({} refused, {} lost); trajectory {}, seen {}",
             frames.len(),
+            node.map_or(0, |n| n.frames_trained),
             req.model_steps.1,
             req.answered_ok,
             req.asked,
@@ -391,14 +393,15 @@ fn markdown(r: &LiveReport, table: &str, sheets: &[String]) -> String {
     let _ = writeln!(s, "```\n{table}```\n");
     let _ = writeln!(
         s,
-        "| seconds | frames in the model | node step | asked | answered | refused | lost | request time (s) |\n|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "| seconds | frames in the window's span | frames trained | node step | asked | answered | refused | lost | request time (s) |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     for q in &r.requests {
         let _ = writeln!(
             s,
-            "| {:.0} | {} | {} | {} | {} | {} | {} | {:.1} |",
+            "| {:.0} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             q.seconds,
             q.frames.len(),
+            q.node.map_or(0, |n| n.frames_trained),
             q.node.map_or(0, |n| n.step),
             q.asked,
             q.answered_ok,

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_bridge;
 pub mod bench_ingest;
 pub mod bench_learn;
+pub mod bench_live;
 pub mod bench_prepare;
 pub mod bench_ros;
 pub mod bench_scene;
@@ -61,6 +62,7 @@ pub enum Command {
     BenchBridge(bench_bridge::Args),
     BenchIngest(bench_ingest::Args),
     BenchPrepare(bench_prepare::Args),
+    BenchLive(bench_live::Args),
     BenchRos(bench_ros::Args),
     Inspect(inspect::Args),
     Synth(synth::Args),
@@ -279,6 +281,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::BenchBridge(a) => bench_bridge::run(a),
         Command::BenchIngest(a) => bench_ingest::run(a),
         Command::BenchPrepare(a) => bench_prepare::run(a),
+        Command::BenchLive(a) => bench_live::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Eval(a) => eval::run(a),
@@ -341,10 +344,13 @@ pub fn init_logging() {
              ros2_client::distributions=error,rustdds::structure::sequence_number=off",
         )
     });
+    // colour codes only on a terminal: logs piped to a file or another program stay plain
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .with_target(false)
+        .with_ansi(ansi)
         .try_init();
 }
 

@@ -365,12 +365,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 skipped_recon_busy: live.skipped_recon_busy.load(Ordering::Relaxed),
                 static_scene: live.static_scene.load(Ordering::Relaxed),
                 static_age_s: live.static_age_s(),
+                frames_trained: live.frames_trained.load(Ordering::Relaxed),
             };
             tracing::info!(
-                "step {}, {} Gaussians, loss {:.4}, {} sets in the model ({} in the window), {:.0} ms/step, latency to the model p50/p99 {:.0}/{:.0} ms, skipped {} (bridge busy) {} (warm-up) {} (admission) {} (training busy), renders {} ok / {} refused",
+                "step {}, {} Gaussians, loss {:.4}, {} sets trained of {} received ({} in the window), {:.0} ms/step, latency to the model p50/p99 {:.0}/{:.0} ms, skipped {} (bridge busy) {} (warm-up) {} (admission) {} (training busy), renders {} ok / {} refused",
                 status.step,
                 status.gaussians,
                 status.loss,
+                status.frames_trained,
                 status.frames_received,
                 status.frames_in_window,
                 status.step_ms,
@@ -441,6 +443,7 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
                 kv("gaussians", s.gaussians.to_string()),
                 kv("loss", format!("{:.5}", s.loss)),
                 kv("frames received", s.frames_received.to_string()),
+                kv("frames trained", s.frames_trained.to_string()),
                 kv("frames in window", s.frames_in_window.to_string()),
                 kv(
                     "window (s)",

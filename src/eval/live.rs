@@ -168,6 +168,8 @@ pub struct NodeState {
     pub step: u64,
     pub gaussians: u32,
     pub frames_received: u64,
+    /// Sets at least one step trained ("in the model").
+    pub frames_trained: u64,
     pub frames_dropped: u64,
     pub frames_in_window: u32,
     pub window_start_ns: u64,
@@ -225,7 +227,7 @@ pub fn anytime_points(
             scope: scope.into(),
             seconds: req.seconds,
             steps: req.model_steps.1,
-            frames_seen: node.frames_received as usize,
+            frames_seen: node.frames_trained as usize,
             frames_in_pool: node.frames_in_window as usize,
             gaussians: node.gaussians as usize,
             engine_mib: None,

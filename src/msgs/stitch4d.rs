@@ -235,6 +235,7 @@ ros_message! {
         pub skipped_recon_busy: u64,
         pub static_scene: u64,
         pub static_age_s: f64,
+        pub frames_trained: u64,
     }
 }
 

@@ -13,7 +13,7 @@ use std::collections::{HashMap, VecDeque};
 use super::bridge::SetTiming;
 
 /// Sets each percentile is taken over.
-pub const WINDOW: usize = 1000;
+pub const WINDOW: usize = 200;
 
 /// Sets waiting for their first step or render at most (older ones are forgotten: a
 /// window that never trains a frame must not grow this).
@@ -83,6 +83,8 @@ pub struct LatencyTracker {
     awaiting_render: VecDeque<(u64, i64)>,
     /// Newest "model" latency (ms).
     pub newest_model_ms: f64,
+    /// Sets trained by at least one step.
+    pub trained: u64,
 }
 
 fn ms_between(from_ns: i64, to_ns: i64) -> Option<f64> {
@@ -117,6 +119,7 @@ impl LatencyTracker {
     pub fn stepped(&mut self, step: u64, frames: &[u64], now_ns: i64) {
         for id in frames {
             if let Some(received) = self.awaiting_step.remove(id) {
+                self.trained += 1;
                 if let Some(ms) = ms_between(received, now_ns) {
                     self.windows.model.push(ms);
                     self.newest_model_ms = ms;

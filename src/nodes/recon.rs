@@ -75,6 +75,8 @@ pub struct ReconLive {
     /// The newest set's static scene (0: its own stereo) and its age (s, f64 bits).
     pub static_scene: AtomicU64,
     pub static_age_bits: AtomicU64,
+    /// Sets trained by at least one step.
+    pub frames_trained: AtomicU64,
     /// p50/p99 of each latency (ms), refreshed after every step.
     pub latency: std::sync::Mutex<LatencyFigures>,
 }
@@ -655,6 +657,8 @@ pub fn run_sets(
             engine.publish();
         }
         latency.stepped(steps, &rep.frames_drawn, super::bridge::wall_ns());
+        live.frames_trained
+            .store(latency.trained, Ordering::Relaxed);
         *live.latency.lock().unwrap_or_else(|e| e.into_inner()) =
             LatencyFigures::of(&latency.windows);
         live.latency_ms_bits

@@ -21,7 +21,9 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::bridge::{BridgeRequest, BridgeSource, BridgeView, DepthWarpSynthesizer, StaticBridge};
+use crate::bridge::{
+    BridgeRequest, BridgeSource, BridgeView, DepthWarpSynthesizer, DynamicSource, StaticBridge,
+};
 use crate::depth::background::{background_difference, median_background, with_dynamic_ranges};
 use crate::depth::DepthMap;
 use crate::img::ImageF32;
@@ -407,20 +409,14 @@ pub fn set_bridges_from_static(
                 .get(bi)
                 .and_then(|x| x.as_ref())
                 .ok_or_else(|| format!("bridge {bi}: no static warp"))?;
-            let src = |i: usize| BridgeSource {
+            let src = |i: usize| DynamicSource {
                 pose: plan.poses[set.cameras[i]],
-                image: set.rgb[i].clone(),
-                range: depth[i].range.clone(),
-                dynamic_mask: Some(set.masks[i].clone()),
-                depth_confidence: Some(depth[i].confidence.clone()),
+                image: &set.rgb[i],
+                range: &depth[i].range,
+                dynamic_mask: Some(&set.masks[i]),
+                depth_confidence: Some(&depth[i].confidence),
             };
-            let req = BridgeRequest {
-                target: b.pose,
-                time: set.time as f64,
-                erp: plan.erp,
-                sources: vec![src(a), src(z)],
-            };
-            warp.overlay_dynamic(base, &req)
+            warp.overlay_sources(base, &b.pose, plan.erp, &[src(a), src(z)])
                 .map(|v| (bi, v))
                 .map_err(|e| format!("bridge {bi}: {e}"))
         })

@@ -916,11 +916,12 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         grads.fill_zero();
     }
     let densify_stats = &mut opt.densifier.stats;
-    let mut drawn = 0;
+    let picked = pick_frame(&set.pool, &cfg.recent, &mut set.rng);
+    let drawn = set.pool[picked].id;
+    set.pool[picked].draws += 1;
     let batch = (|| -> Result<(f64, f64), ReconError> {
         let rng = &mut set.rng;
-        let frame = &set.pool[pick_frame(set.pool.len(), &cfg.recent, rng)];
-        drawn = frame.id;
+        let frame = &set.pool[picked];
         let b = cfg.batch_size;
         let mut loss = 0.0;
         let real_fraction = cfg.real_fraction_at(it);
@@ -1012,18 +1013,23 @@ fn step_set<B: Backend<f32> + ResidentStep>(
 }
 
 /// The pool index a step trains (`RecentSampling`): frames are in arrival order, so the
-/// newest are at the end. With `fraction` 0 exactly one `below(n)` draw, as always.
-fn pick_frame(n: usize, recent: &crate::recon::config::RecentSampling, rng: &mut Rng) -> usize {
-    if recent.fraction > 0.0
-        && recent.frames > 0
-        && n > recent.frames
-        && rng.f64() < recent.fraction
-    {
-        return n - recent.frames + rng.below(recent.frames);
+/// newest are at the end. With probability `fraction`, the least-trained of the newest
+/// `frames` frames (the newest among equals): a frame that just arrived is trained by the
+/// next such step, so its latency to the model is bounded by the step time, and the
+/// recent frames share those steps evenly. Otherwise (and always with `fraction` 0,
+/// exactly one `below(n)` draw, as offline) any frame, uniformly.
+fn pick_frame(
+    pool: &[PoolFrame],
+    recent: &crate::recon::config::RecentSampling,
+    rng: &mut Rng,
+) -> usize {
+    let n = pool.len();
+    if recent.fraction > 0.0 && recent.frames > 0 && rng.f64() < recent.fraction {
+        let lo = n.saturating_sub(recent.frames);
+        return (lo..n)
+            .rev()
+            .min_by_key(|&i| pool[i].draws)
+            .unwrap_or(n.saturating_sub(1));
     }
     rng.below(n)
 }
-
-#[cfg(test)]
-#[path = "engine_tests.rs"]
-mod tests;

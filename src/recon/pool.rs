@@ -121,6 +121,9 @@ pub(crate) struct LocationViews {
 pub(crate) struct PoolFrame {
     pub id: u64,
     pub time: f32,
+    /// Steps that trained this frame (`RecentSampling` trains the least-trained recent
+    /// frame first).
+    pub draws: u64,
     pub kinds: [Vec<LocationViews>; 2],
 }
 
@@ -129,6 +132,7 @@ impl PoolFrame {
         Self {
             id,
             time,
+            draws: 0,
             kinds: [Vec::new(), Vec::new()],
         }
     }

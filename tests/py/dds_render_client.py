@@ -131,6 +131,7 @@ class ReconStatus(IdlStruct, typename="stitch4d.msg.dds_.ReconStatus_"):
     skipped_recon_busy: types.uint64
     static_scene: types.uint64
     static_age_s: types.float64
+    frames_trained: types.uint64
 
 
 @dataclass

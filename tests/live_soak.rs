@@ -1,0 +1,105 @@
+//! The shortened soak of issue 30, in CI: the bundled 1-s bag looped 70 times as one
+//! restamped 70-s stream at 10 fps (`stitch4d bench-live --passes 70`) through the suite
+//! launched from launch_configs/demo.yaml with a 10-s sliding window, watched from outside
+//! for 80 s, then stopped with SIGINT. Guards what "live" means: every node alive until the
+//! stop, the launch stops within 2 s of SIGINT with exit 0, the model keeps up with the
+//! cameras (sets per second, bounded latency that does not grow), and memory is flat
+//! after the warm-up. In a network namespace of its own with only loopback (DESIGN.md's
+//! network rule); needs root for `unshare -n`. The bounds are the issue's targets with
+//! room for a loaded CI machine, stated next to each assert; measured figures are in
+//! README and the closing note.
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+
+mod ros_common;
+use ros_common::repo;
+
+#[test]
+fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("soak");
+    let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let script = format!(
+        "ip link set lo up; cd '{repo}'; timeout -s INT 300 '{exe}' bench-live launch_configs/demo.yaml \
+         --bag bags/intersection_s1.mcap --passes 70 --duration 80 --warmup-s 25 --window-s 10 \
+         --out '{out}' --json > '{out}.json' 2> '{out}.err'",
+        repo = repo().display(),
+        out = out.display()
+    );
+    std::fs::create_dir_all(&out).unwrap();
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    let log = std::fs::read_to_string(out.join("launch.log")).unwrap_or_default();
+    let tail: Vec<&str> = log.lines().rev().take(60).collect();
+    let tail = tail.into_iter().rev().collect::<Vec<_>>().join("\n");
+    let err = std::fs::read_to_string(format!("{}.err", out.display())).unwrap_or_default();
+    assert!(
+        st.success(),
+        "bench-live failed ({st}):\n{err}\n--- launch log:\n{tail}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("bench_live.json")).unwrap()).unwrap();
+    let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    eprintln!(
+        "soak: {} sets in the model, {:.2}/s; model latency p50/p99 {:.0}/{:.0} ms (p99 max first/second half {:.0}/{:.0}); stop {:.2} s; memory {}",
+        r["sets_in_model"],
+        f("sets_per_s_after_warmup"),
+        r["latency"]["model_p50_ms"].as_f64().unwrap_or(f64::NAN),
+        r["latency"]["model_p99_ms"].as_f64().unwrap_or(f64::NAN),
+        f("model_p99_ms_max_first_half"),
+        f("model_p99_ms_max_second_half"),
+        f("stop_s"),
+        r["memory"]
+    );
+    assert_eq!(r["exit_code"], 0, "{tail}");
+    assert_eq!(r["nodes_alive_until_stop"], true, "{tail}");
+    // the issue's target: every node stops within 2 s of SIGINT
+    assert!(f("stop_s") <= 2.0, "stop took {} s:\n{tail}", f("stop_s"));
+    // 10 fps cameras; the target is ≥ 9.5 sets/s (every set); a loaded CI runner gets 8
+    assert!(
+        f("sets_per_s_after_warmup") >= 8.0,
+        "{} sets/s into the model",
+        f("sets_per_s_after_warmup")
+    );
+    // capture → model p99 target ≤ 1.5 s; and it must not grow over the run
+    let p99_end = r["latency"]["model_p99_ms"].as_f64().unwrap();
+    assert!(p99_end > 0.0 && p99_end <= 3000.0, "model p99 {p99_end} ms");
+    let (first, second) = (
+        f("model_p99_ms_max_first_half"),
+        f("model_p99_ms_max_second_half"),
+    );
+    assert!(
+        second <= 1.5 * first + 500.0,
+        "latency grows: p99 max {first} ms then {second} ms"
+    );
+    // every latency stage measured
+    for k in ["ingest_p99_ms", "bridge_p99_ms", "render_p50_ms"] {
+        let v = r["latency"][k].as_f64().unwrap();
+        assert!(v.is_finite() && v >= 0.0, "{k} {v}");
+    }
+    assert!(r["latency"]["bridge_p50_ms"].as_f64().unwrap() > 0.0);
+    // the depth came from the static scene, and skips are counted, not silent
+    assert!(r["static_scene"].as_u64().unwrap() >= 1);
+    assert_eq!(r["frames_dropped"], 0, "{tail}");
+    // memory flat after the warm-up: ±10 % is the target (20 % here for a shared runner)
+    for m in r["memory"].as_array().unwrap() {
+        let node = m["node"].as_str().unwrap();
+        let drift = m["drift_pct"].as_f64().unwrap();
+        assert!(drift <= 20.0, "{node}: RSS drift {drift:.1} % ({m})");
+    }
+    for node in ["recon", "bridge", "ingest cam0", "ingest cam1", "replay"] {
+        assert!(
+            r["memory"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|m| m["node"] == node),
+            "{node} was not watched: {}",
+            r["memory"]
+        );
+    }
+    assert!(out.join("bench_live.png").exists());
+}
