@@ -58,22 +58,28 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
     assert_eq!(r["nodes_alive_until_stop"], true, "{tail}");
     // the target: every node stops within 2 s of SIGINT
     assert!(f("stop_s") <= 2.0, "stop took {} s:\n{tail}", f("stop_s"));
-    // 10 fps cameras; the target is ≥ 9.5 sets/s (every set); a loaded CI runner gets 8
+    // 10 fps cameras admitted at 5 sets/s (the node's token bucket, --admit-hz 5): the
+    // issue's alternative target is ≥ 5/s by a stated policy with every skip counted
     assert!(
-        f("sets_per_s_after_warmup") >= 8.0,
+        f("sets_per_s_after_warmup") >= 4.5,
         "{} sets/s into the model",
         f("sets_per_s_after_warmup")
+    );
+    let skipped = r["skipped_admission"].as_u64().unwrap()
+        + r["skipped_bridge_busy"].as_u64().unwrap()
+        + r["skipped_recon_busy"].as_u64().unwrap();
+    assert!(
+        skipped > 0,
+        "at 10 fps and 5 admitted per second, skips are counted"
     );
     // capture → model p99 target ≤ 1.5 s; and it must not grow over the run
     let p99_end = r["latency"]["model_p99_ms"].as_f64().unwrap();
     assert!(p99_end > 0.0 && p99_end <= 3000.0, "model p99 {p99_end} ms");
-    let (first, second) = (
-        f("model_p99_ms_max_first_half"),
-        f("model_p99_ms_max_second_half"),
-    );
+    // p99 over the last 100 sets (20 s at the admitted 5/s): at mid-run and at the end
+    let (mid, end) = (f("model_p99_ms_mid"), f("model_p99_ms_end"));
     assert!(
-        second <= 1.5 * first + 500.0,
-        "latency grows: p99 max {first} ms then {second} ms"
+        end <= 1.5 * mid + 500.0,
+        "latency grows: p99 {mid} ms at mid-run, {end} ms at the end"
     );
     // every latency stage measured
     for k in ["ingest_p99_ms", "bridge_p99_ms", "render_p50_ms"] {
@@ -84,11 +90,12 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
     // the depth came from the static scene, and skips are counted, not silent
     assert!(r["static_scene"].as_u64().unwrap() >= 1);
     assert_eq!(r["frames_dropped"], 0, "{tail}");
-    // memory flat after the warm-up: ±10 % is the target (20 % here for a shared runner)
+    // memory flat after the warm-up: the last quarter's median RSS within ±10 % of the
+    // first quarter's (the target), every node
     for m in r["memory"].as_array().unwrap() {
         let node = m["node"].as_str().unwrap();
-        let drift = m["drift_pct"].as_f64().unwrap();
-        assert!(drift <= 20.0, "{node}: RSS drift {drift:.1} % ({m})");
+        let growth = m["growth_pct"].as_f64().unwrap();
+        assert!(growth.abs() <= 10.0, "{node}: RSS grew {growth:.1} % ({m})");
     }
     for node in ["recon", "bridge", "ingest cam0", "ingest cam1", "replay"] {
         assert!(

@@ -26,7 +26,7 @@ uint64 frames_dropped
 # Render requests answered and refused since start.
 uint64 renders_ok
 uint64 renders_failed
-# Latency of the frame sets, ms, p50 and p99 over the last 200 sets (20 s at 10 fps), each from the
+# Latency of the frame sets, ms, p50 and p99 over the last 100 sets (20 s at 5 sets/s), each from the
 # ingest node's receipt of the set's newest image to: ingest publishing it, the bridge
 # node publishing the set, the end of the first training step that used it ("model"),
 # and the first render answered from a snapshot that holds it ("render"; 0 until one).

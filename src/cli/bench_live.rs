@@ -70,6 +70,9 @@ pub struct Args {
     /// stream needs one: without it every frame stays in the model.
     #[arg(long)]
     pub window_s: Option<f64>,
+    /// The method's size preset (default: the config's).
+    #[arg(long, value_enum)]
+    pub profile: Option<crate::method::Profile>,
     /// Output directory.
     #[arg(long, default_value = "out/bench_live")]
     pub out: PathBuf,
@@ -109,12 +112,15 @@ struct Latencies {
 #[derive(Debug, Serialize)]
 struct NodeMemory {
     node: String,
-    /// RSS at the end of the warm-up, and the lowest and highest after it (MiB).
-    after_warmup_mib: f64,
+    /// RSS while the stream runs after the warm-up (MiB): median, lowest, highest.
+    median_mib: f64,
     min_mib: f64,
     max_mib: f64,
-    /// Largest deviation from the after-warm-up level, in percent of it.
-    drift_pct: f64,
+    /// Drift: the median of the last quarter of that window against the median of its
+    /// first quarter, percent (a leak grows it; the soak's ±10 % target).
+    growth_pct: f64,
+    /// (highest − lowest) / median, percent: how much memory swings while flat.
+    spread_pct: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -137,8 +143,10 @@ struct LiveBench {
     sets_received: u64,
     sets_per_s_after_warmup: f64,
     latency: Latencies,
-    /// At the end, and the highest model p99 over the second half of the run.
+    /// At the end, at the middle of the run (the status p99 is over the last 100 sets),
+    /// and the highest model p99 over each half of the run after the warm-up.
     model_p99_ms_end: f64,
+    model_p99_ms_mid: f64,
     model_p99_ms_max_second_half: f64,
     model_p99_ms_max_first_half: f64,
     skipped_bridge_busy: u64,
@@ -154,6 +162,8 @@ struct LiveBench {
     stop_s: Option<f64>,
     exit_code: Option<i32>,
     nodes_alive_until_stop: bool,
+    /// Nodes seen running that were gone at the stop (the replay may finish).
+    nodes_gone_at_stop: Vec<String>,
     psnr: Vec<PsnrPoint>,
     samples: Vec<Sample>,
 }
@@ -187,6 +197,10 @@ fn node_processes(launch_pid: u32) -> Vec<(String, u32)> {
             .map(|a| String::from_utf8_lossy(a).into_owned())
             .collect();
         let sub = args.get(1).cloned().unwrap_or_default();
+        if !["ingest", "bridge", "recon", "replay", "live-eval"].contains(&sub.as_str()) {
+            // a child between fork and exec still shows the launch's own command line
+            continue;
+        }
         let name = match sub.as_str() {
             "ingest" => {
                 let cam = args
@@ -273,6 +287,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(w) = a.window_s {
         cfg.recon.window_s = Some(w);
     }
+    if let Some(p) = a.profile {
+        cfg.profile = p;
+    }
     cfg.validate().map_err(anyhow::Error::msg)?;
     let cfg_path = a.out.join("launch.yaml");
     std::fs::write(&cfg_path, serde_yaml::to_string(&cfg)?)?;
@@ -306,6 +323,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut next_sample = Instant::now();
     let mut nodes_seen: Vec<String> = Vec::new();
     let mut alive = true;
+    let mut gone: Vec<String> = Vec::new();
     let mut stop_s = None;
     let exit_code;
     loop {
@@ -320,7 +338,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         if due || stop.load(Ordering::Relaxed) {
             // every node still up at the stop?
             let procs = node_processes(child.id());
-            alive = nodes_seen.iter().all(|n| procs.iter().any(|(p, _)| p == n));
+            // the replay may have finished its stream; every other node must be up
+            gone = nodes_seen
+                .iter()
+                .filter(|n| !procs.iter().any(|(p, _)| p == *n))
+                .cloned()
+                .collect();
+            alive = gone.iter().all(|n| n == "replay");
             let ts = Instant::now();
             interrupt(&child);
             let st = child.wait()?;
@@ -356,9 +380,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(50));
     }
     let ran_s = t0.elapsed().as_secs_f64();
-    let report = summarise(
+    let mut report = summarise(
         &a, &cfg, fps, stream_s, ran_s, last, samples, stop_s, exit_code, alive,
     );
+    report.nodes_gone_at_stop = gone;
     std::fs::write(
         a.out.join("bench_live.json"),
         serde_json::to_string_pretty(&report)?,
@@ -410,24 +435,43 @@ fn summarise(
         }
         _ => 0.0,
     };
-    // memory after the warm-up, per node
+    // memory while the stream runs, after the warm-up, per node: the stream's end (the
+    // last sample whose count still rose) closes the window, since a suite with no input
+    // gives memory back
     let mut memory = Vec::new();
-    if let Some(w) = warm {
-        for (node, at) in &w.rss_mib {
-            let later: Vec<f64> = samples
+    let stream_end = end.map_or(f64::INFINITY, |e| e.t_s);
+    let window: Vec<&Sample> = samples
+        .iter()
+        .filter(|s| s.t_s >= a.warmup_s && s.t_s <= stream_end)
+        .collect();
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    if let Some(first) = window.first() {
+        for (node, _) in &first.rss_mib {
+            let series: Vec<f64> = window
                 .iter()
-                .filter(|s| s.t_s >= w.t_s)
                 .filter_map(|s| s.rss_mib.iter().find(|(n, _)| n == node).map(|x| x.1))
                 .collect();
-            let (lo, hi) = later
+            if series.len() < 4 {
+                continue;
+            }
+            let q = series.len() / 4;
+            let mut head: Vec<f64> = series[..q.max(1)].to_vec();
+            let mut tail: Vec<f64> = series[series.len() - q.max(1)..].to_vec();
+            let mut all = series.clone();
+            let (h, t, m) = (median(&mut head), median(&mut tail), median(&mut all));
+            let (lo, hi) = series
                 .iter()
-                .fold((f64::INFINITY, 0.0f64), |(l, h), v| (l.min(*v), h.max(*v)));
+                .fold((f64::INFINITY, 0.0f64), |(l, x), v| (l.min(*v), x.max(*v)));
             memory.push(NodeMemory {
                 node: node.clone(),
-                after_warmup_mib: *at,
+                median_mib: m,
                 min_mib: lo,
                 max_mib: hi,
-                drift_pct: 100.0 * ((hi - at).abs().max((at - lo).abs())) / at.max(1e-9),
+                growth_pct: 100.0 * (t - h) / h.max(1e-9),
+                spread_pct: 100.0 * (hi - lo) / m.max(1e-9),
             });
         }
     }
@@ -474,6 +518,10 @@ fn summarise(
             render_p99_ms: s.render_p99_ms,
         },
         model_p99_ms_end: s.model_p99_ms,
+        model_p99_ms_mid: samples
+            .iter()
+            .find(|x| x.t_s >= half)
+            .map_or(0.0, |x| x.model_p99_ms),
         model_p99_ms_max_first_half: max_p99(&|t| t < half),
         model_p99_ms_max_second_half: max_p99(&|t| t >= half),
         skipped_bridge_busy: s.skipped_bridge_busy,
@@ -488,6 +536,7 @@ fn summarise(
         stop_s,
         exit_code,
         nodes_alive_until_stop: alive,
+        nodes_gone_at_stop: Vec::new(),
         psnr,
         samples,
     }
@@ -516,8 +565,8 @@ fn print_table(r: &LiveBench) {
         println!("{n:<28} {p50:>9.0} {p99:>9.0}");
     }
     println!(
-        "model p99: max {:.0} ms in the first half, {:.0} ms in the second",
-        r.model_p99_ms_max_first_half, r.model_p99_ms_max_second_half
+        "model p99 (last 100 sets): {:.0} ms at mid-run, {:.0} ms at the end; max {:.0} ms in the first half, {:.0} ms in the second",
+        r.model_p99_ms_mid, r.model_p99_ms_end, r.model_p99_ms_max_first_half, r.model_p99_ms_max_second_half
     );
     println!(
         "skipped: {} bridge busy, {} bridge warm-up, {} admission, {} training busy; {} lost",
@@ -532,13 +581,13 @@ fn print_table(r: &LiveBench) {
         r.step_ms, r.static_scene, r.static_age_s
     );
     println!(
-        "{:<14} {:>10} {:>8} {:>8} {:>8}",
-        "node", "RSS MiB", "min", "max", "drift %"
+        "{:<14} {:>10} {:>8} {:>8} {:>9} {:>9}",
+        "node", "RSS MiB", "min", "max", "growth %", "spread %"
     );
     for m in &r.memory {
         println!(
-            "{:<14} {:>10.0} {:>8.0} {:>8.0} {:>8.1}",
-            m.node, m.after_warmup_mib, m.min_mib, m.max_mib, m.drift_pct
+            "{:<14} {:>10.0} {:>8.0} {:>8.0} {:>9.1} {:>9.1}",
+            m.node, m.median_mib, m.min_mib, m.max_mib, m.growth_pct, m.spread_pct
         );
     }
     for p in &r.psnr {

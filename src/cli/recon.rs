@@ -109,11 +109,17 @@ pub struct Args {
     /// the cores from training instead of sharing them; training keeps every idle cycle.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u8).range(0..=19))]
     pub train_nice: u8,
-    /// Admission policy for frame sets from the graph: at most this many sets per second
-    /// of stream enter the model (a keyframe rate), the others are skipped and counted
-    /// (/stitch4d/status `skipped_admission`); 0: every set.
-    #[arg(long, default_value_t = 0.0)]
+    /// Admission policy (a token bucket over stream time): frame sets enter the model at
+    /// this many per second of stream on average, in bursts of at most --admit-burst (a
+    /// short clip enters whole); the others are skipped and counted (/stitch4d/status
+    /// `skipped_admission`). 0: every set. Adding a set costs the training loop its views
+    /// and new Gaussians (≈ 73 ms at the ci profile on 2 cores), so a 10 fps network
+    /// admitted whole leaves little time to train.
+    #[arg(long, default_value_t = 5.0)]
     pub admit_hz: f64,
+    /// Largest burst of sets admitted at once (see --admit-hz).
+    #[arg(long, default_value_t = 20.0)]
+    pub admit_burst: f64,
     /// Sets from the graph waiting for the training loop at most; a newer set pushes the
     /// oldest out (counted as `skipped_recon_busy` in the log), so the model never falls
     /// behind its cameras.
@@ -161,6 +167,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if !(a.admit_hz.is_finite() && a.admit_hz >= 0.0) {
         anyhow::bail!("--admit-hz {} must be ≥ 0", a.admit_hz);
     }
+    if !(a.admit_burst.is_finite() && a.admit_burst >= 1.0) {
+        anyhow::bail!("--admit-burst {} must be ≥ 1", a.admit_burst);
+    }
     if !(a.recent_fraction.is_finite() && (0.0..=1.0).contains(&a.recent_fraction)) {
         anyhow::bail!("--recent-fraction {} must be in [0, 1]", a.recent_fraction);
     }
@@ -174,6 +183,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         checkpoint_every_s: a.checkpoint_every,
         backends: crate::gpu::BackendFactory::open(a.backend)?,
         admit_hz: a.admit_hz,
+        admit_burst: a.admit_burst,
         recent: crate::recon::RecentSampling {
             // a bag replay trains as the offline evaluation does (uniformly)
             fraction: if a.bag.is_some() {
@@ -368,7 +378,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 frames_trained: live.frames_trained.load(Ordering::Relaxed),
             };
             tracing::info!(
-                "step {}, {} Gaussians, loss {:.4}, {} sets trained of {} received ({} in the window), {:.0} ms/step, latency to the model p50/p99 {:.0}/{:.0} ms, skipped {} (bridge busy) {} (warm-up) {} (admission) {} (training busy), renders {} ok / {} refused",
+                "step {}, {} Gaussians, loss {:.4}, {} sets trained of {} received ({} in the window), {:.0} ms/step, {:.0} ms/set added, latency to the model p50/p99 {:.0}/{:.0} ms, skipped {} (bridge busy) {} (warm-up) {} (admission) {} (training busy), renders {} ok / {} refused",
                 status.step,
                 status.gaussians,
                 status.loss,
@@ -376,6 +386,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 status.frames_received,
                 status.frames_in_window,
                 status.step_ms,
+                live.add_ms(),
                 status.model_p50_ms,
                 status.model_p99_ms,
                 status.skipped_bridge_busy,

@@ -214,7 +214,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 if t0.elapsed() >= due || stop.load(Ordering::Relaxed) {
                     break;
                 }
-                let mut nap = (due - t0.elapsed()).min(Duration::from_millis(20));
+                let mut nap = due
+                    .saturating_sub(t0.elapsed())
+                    .min(Duration::from_millis(20));
                 if let Some(period) = clock_period {
                     nap = nap.min(period);
                 }

@@ -229,9 +229,10 @@ pub struct ReconConfig {
     pub render_backend: crate::gpu::BackendChoice,
     /// Rasterizer for training: cpu (default), gpu or auto (`stitch4d recon --backend`).
     pub backend: crate::gpu::BackendChoice,
-    /// At most this many frame sets per second of stream enter the model (default 0:
-    /// every set).
+    /// Frame sets per second of stream admitted to the model on average (a token bucket,
+    /// default 5; 0: every set), in bursts of at most `admit_burst` (default 20).
     pub admit_hz: f64,
+    pub admit_burst: f64,
     /// Sets waiting for the training loop at most (default 8; newer push older out).
     pub set_queue: usize,
     /// Fraction of steps on the newest `recent_frames` frames (default 0.5).
@@ -250,7 +251,8 @@ impl Default for ReconConfig {
             render_queue: 16,
             render_backend: crate::gpu::BackendChoice::Cpu,
             backend: crate::gpu::BackendChoice::Cpu,
-            admit_hz: 0.0,
+            admit_hz: 5.0,
+            admit_burst: 20.0,
             set_queue: 8,
             recent_fraction: 0.5,
             recent_frames: 10,
@@ -541,6 +543,8 @@ impl LaunchConfig {
             value_name(&r.backend),
             "--admit-hz".into(),
             r.admit_hz.to_string(),
+            "--admit-burst".into(),
+            r.admit_burst.to_string(),
             "--set-queue".into(),
             r.set_queue.to_string(),
             "--recent-fraction".into(),
@@ -638,6 +642,9 @@ pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
         .unwrap_or_default()
 }
 
+/// The glibc malloc settings the launch gives its nodes (see [`supervise`]).
+pub const NODE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=33554432";
+
 /// How a supervised suite ended.
 #[derive(Debug, PartialEq, Eq)]
 pub enum LaunchOutcome {
@@ -664,7 +671,18 @@ pub fn supervise(
     let mut running: Vec<(String, Child)> = Vec::new();
     let mut rules: Vec<ExitRule> = Vec::new();
     for n in nodes {
-        match Command::new(exe).args(&n.args).spawn() {
+        let mut cmd = Command::new(exe);
+        cmd.args(&n.args);
+        // glibc raises its mmap threshold (up to 32 MiB) after a large block is freed, so
+        // the same buffers are mmapped in a node's first static-scene build and come from
+        // the heap in its second, where they stay resident: memory jumps once, long after
+        // the start. The threshold fixed at that maximum from the start gives the steady
+        // state at once (a documented glibc tunable; a GLIBC_TUNABLES of the user's own is
+        // left as it is)
+        if std::env::var_os("GLIBC_TUNABLES").is_none() {
+            cmd.env("GLIBC_TUNABLES", NODE_GLIBC_TUNABLES);
+        }
+        match cmd.spawn() {
             Ok(c) => {
                 tracing::info!("started {} (pid {})", n.name, c.id());
                 running.push((n.name.clone(), c));

@@ -213,6 +213,7 @@ fn the_node_replay_trains_on_every_frame() {
         checkpoint_every_s: 30.0,
         backends: Default::default(),
         admit_hz: 0.0,
+        admit_burst: 1.0,
         recent: Default::default(),
     };
     let feed = prepare_bag_feed(&bag, &cfg).unwrap();

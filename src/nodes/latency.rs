@@ -13,7 +13,7 @@ use std::collections::{HashMap, VecDeque};
 use super::bridge::SetTiming;
 
 /// Sets each percentile is taken over.
-pub const WINDOW: usize = 200;
+pub const WINDOW: usize = 100;
 
 /// Sets waiting for their first step or render at most (older ones are forgotten: a
 /// window that never trains a frame must not grow this).

@@ -42,9 +42,14 @@ pub struct ReconNodeConfig {
     pub checkpoint_every_s: f64,
     /// Rasterizer backends of the engine (the CPU reference by default).
     pub backends: crate::gpu::BackendFactory,
-    /// Admission policy: at most this many frame sets per second of stream time enter
-    /// the model (a keyframe rate; the others are skipped and counted); 0: every set.
+    /// Admission policy, a token bucket over stream time: sets enter the model at
+    /// `admit_hz` per second of stream on average, bursts of up to `admit_burst` at once
+    /// (a short clip enters whole); the others are skipped and counted
+    /// (`skipped_admission`). 0: every set. Why: adding a set costs the training loop
+    /// its views and new Gaussians (73 ms at the ci profile on 2 cores, most of it the
+    /// views), so at 10 sets/s the loop would do little but add.
     pub admit_hz: f64,
+    pub admit_burst: f64,
     /// How steps share between new and old frames on a stream (see `RecentSampling`).
     pub recent: crate::recon::RecentSampling,
 }
@@ -77,6 +82,9 @@ pub struct ReconLive {
     pub static_age_bits: AtomicU64,
     /// Sets trained by at least one step.
     pub frames_trained: AtomicU64,
+    /// Mean wall time of adding one set to the engine (views cut, new Gaussians, window),
+    /// ms (f64 bits).
+    pub add_ms_bits: AtomicU64,
     /// p50/p99 of each latency (ms), refreshed after every step.
     pub latency: std::sync::Mutex<LatencyFigures>,
 }
@@ -114,6 +122,9 @@ impl ReconLive {
     }
     pub fn latency_ms(&self) -> f64 {
         f64::from_bits(self.latency_ms_bits.load(Ordering::Relaxed))
+    }
+    pub fn add_ms(&self) -> f64 {
+        f64::from_bits(self.add_ms_bits.load(Ordering::Relaxed))
     }
     pub fn static_age_s(&self) -> f64 {
         f64::from_bits(self.static_age_bits.load(Ordering::Relaxed))
@@ -356,11 +367,20 @@ impl Trainer {
         let Some(feeder) = &self.feeder else {
             return Err("no rig".into());
         };
+        let t = Instant::now();
         let input = feeder.input(set).map_err(|e| e.to_string())?;
-        self.engine
-            .add_frame(input)
-            .map(|_| ())
-            .map_err(|e| e.to_string())
+        let views_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let added = self.engine.add_frame(input).map_err(|e| e.to_string())?;
+        tracing::debug!(
+            "set {}: views and points {views_ms:.1} ms, engine {:.1} ms ({} observations, {} Gaussians added, {} pruned)",
+            set.index,
+            t.elapsed().as_secs_f64() * 1e3,
+            added.observations,
+            added.gaussians_added,
+            added.gaussians_pruned
+        );
+        Ok(())
     }
 
     pub fn time_map(&self) -> Option<TimeMap> {
@@ -477,7 +497,10 @@ fn spawn_replay_chain(
                         if stop.load(Ordering::Relaxed) {
                             return;
                         }
-                        std::thread::sleep((due - t0.elapsed()).min(Duration::from_millis(20)));
+                        std::thread::sleep(
+                            due.saturating_sub(t0.elapsed())
+                                .min(Duration::from_millis(20)),
+                        );
                     }
                     for cam in fs.cameras {
                         let Some(ing) = ingest.get_mut(cam.camera) else {
@@ -579,14 +602,8 @@ pub fn run_sets(
     let every = cfg.snapshot_every.max(1);
     let mut last_save = Instant::now();
     let mut latency = super::latency::LatencyTracker::default();
-    let mut last_admitted: Option<i64> = None;
-    let min_gap_ns = if cfg.admit_hz > 0.0 && cfg.admit_hz.is_finite() {
-        // a little slack, so that a camera at exactly the admission rate is not halved by
-        // stamp jitter
-        (0.9e9 / cfg.admit_hz) as i64
-    } else {
-        0
-    };
+    let mut add_ms = 0.0f64;
+    let mut admission = Admission::new(cfg.admit_hz, cfg.admit_burst);
     let save = |engine: &mut Engine<SplatBackend>| {
         if let Some(p) = &cfg.checkpoint {
             match engine.save(p) {
@@ -606,24 +623,31 @@ pub fn run_sets(
                 .fetch_max(t.skipped_busy, Ordering::Relaxed);
             live.skipped_bridge_warmup
                 .fetch_max(t.skipped_warmup, Ordering::Relaxed);
-            if min_gap_ns > 0
-                && last_admitted.is_some_and(|l| set.stamp_ns.saturating_sub(l) < min_gap_ns)
-            {
+            if !admission.admit(set.stamp_ns) {
                 live.skipped_admission.fetch_add(1, Ordering::Relaxed);
                 tracing::debug!(
-                    "set {} not admitted: {} sets/s at most (--admit-hz)",
+                    "set {} not admitted: {} sets/s on average, bursts of {} (--admit-hz, --admit-burst)",
                     set.index,
-                    cfg.admit_hz
+                    cfg.admit_hz,
+                    cfg.admit_burst
                 );
                 continue;
             }
             // a set the engine refuses is lost on its own; the node goes on
-            if let Err(e) = trainer.add(&set, cfg) {
+            let t_add = Instant::now();
+            let added = trainer.add(&set, cfg);
+            let ms = t_add.elapsed().as_secs_f64() * 1e3;
+            add_ms = if add_ms == 0.0 {
+                ms
+            } else {
+                0.9 * add_ms + 0.1 * ms
+            };
+            live.add_ms_bits.store(add_ms.to_bits(), Ordering::Relaxed);
+            if let Err(e) = added {
                 tracing::warn!("set {} not used: {e}", set.index);
                 dropped.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
-            last_admitted = Some(set.stamp_ns);
             latency.added(set.index, &set.timing);
             live.static_scene
                 .store(set.timing.static_scene, Ordering::Relaxed);
@@ -689,7 +713,83 @@ pub fn run_sets(
     Ok(engine)
 }
 
+/// The admission policy of [`ReconNodeConfig::admit_hz`]: a token bucket refilled by
+/// stream time (stamps), so a replay at any speed admits the same sets.
+#[derive(Clone, Debug)]
+pub struct Admission {
+    rate_hz: f64,
+    burst: f64,
+    tokens: f64,
+    last_ns: Option<i64>,
+}
+
+impl Admission {
+    /// `rate_hz` ≤ 0 or non-finite: every set.
+    pub fn new(rate_hz: f64, burst: f64) -> Self {
+        let burst = if burst.is_finite() {
+            burst.max(1.0)
+        } else {
+            1.0
+        };
+        Self {
+            rate_hz: if rate_hz.is_finite() { rate_hz } else { 0.0 },
+            burst,
+            tokens: burst,
+            last_ns: None,
+        }
+    }
+
+    /// Whether the set stamped `stamp_ns` enters the model.
+    pub fn admit(&mut self, stamp_ns: i64) -> bool {
+        if self.rate_hz <= 0.0 {
+            return true;
+        }
+        if let Some(l) = self.last_ns {
+            let dt = stamp_ns.saturating_sub(l).max(0) as f64 * 1e-9;
+            self.tokens = (self.tokens + dt * self.rate_hz).min(self.burst);
+        }
+        self.last_ns = Some(self.last_ns.map_or(stamp_ns, |l| l.max(stamp_ns)));
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
 /// The snapshot handle and time mapping the render side needs from a feed.
 pub fn render_side(trainer: &Trainer) -> (SnapshotCell, TimeMapCell) {
     (trainer.engine.snapshots(), trainer.time_map.clone())
+}
+
+#[cfg(test)]
+mod admission_tests {
+    use super::Admission;
+
+    #[test]
+    fn the_bucket_admits_a_burst_then_the_rate_by_stream_time() {
+        let ms = 1_000_000i64;
+        // 10 fps for 10 s, 5 per second on average, bursts of 4
+        let mut a = Admission::new(5.0, 4.0);
+        let admitted: Vec<bool> = (0..100).map(|k| a.admit(k * 100 * ms)).collect();
+        assert!(admitted[..4].iter().all(|x| *x), "the burst enters whole");
+        let n = admitted.iter().filter(|x| **x).count();
+        // 4 at once, then 5/s over the remaining 9.9 s: 4 + 49 (±1 for the phase)
+        assert!((52..=54).contains(&n), "{n} of 100 admitted");
+        // the second half admits every other set exactly
+        let late: Vec<bool> = admitted[60..70].to_vec();
+        assert_eq!(late.iter().filter(|x| **x).count(), 5, "{late:?}");
+        // a short clip within the burst enters whole; rate 0 admits everything
+        let mut a = Admission::new(5.0, 20.0);
+        assert!((0..10).all(|k| a.admit(k * 100 * ms)));
+        let mut all = Admission::new(0.0, 1.0);
+        assert!((0..50).all(|k| all.admit(k * ms)));
+        // stamps that go back do not refill the bucket
+        let mut a = Admission::new(1.0, 1.0);
+        assert!(a.admit(10_000 * ms));
+        assert!(!a.admit(0));
+        assert!(!a.admit(10_500 * ms));
+        assert!(a.admit(11_000 * ms));
+    }
 }

@@ -48,7 +48,8 @@ pub struct StaticSceneConfig {
     pub change_sets: usize,
     /// Build on a thread of its own (nodes: true) or in the caller (tests, offline: false).
     pub background_thread: bool,
-    /// Niceness added to the build thread (default 10, like training).
+    /// Niceness added to the build thread (default 19: below training's 10, so a refresh
+    /// takes the cores only when training leaves them).
     pub nice: u8,
 }
 
@@ -61,7 +62,7 @@ impl Default for StaticSceneConfig {
             change_threshold: 0.08,
             change_sets: 10,
             background_thread: true,
-            nice: 10,
+            nice: 19,
         }
     }
 }

@@ -93,10 +93,35 @@ pub struct TimedPoint {
     pub time: f32,
 }
 
+/// A multiply-rotate hash for the grid's integer cell keys: the default SipHash (built
+/// against hostile keys) cost most of a query, and cell keys come from our own points.
+/// The constant is the 64-bit golden ratio (Fibonacci hashing, Knuth TAOCP 6.4).
+#[derive(Default, Clone, Copy)]
+struct CellHasher(u64);
+
+impl std::hash::Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.write_u64(*b as u64);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(21) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+    fn write_i64(&mut self, v: i64) {
+        self.write_u64(v as u64);
+    }
+}
+
+type CellMap = HashMap<(i64, i64, i64), Vec<usize>, std::hash::BuildHasherDefault<CellHasher>>;
+
 /// Uniform-grid spatial hash for nearest-neighbour queries.
 pub struct PointGrid {
     cell: f64,
-    cells: HashMap<(i64, i64, i64), Vec<usize>>,
+    cells: CellMap,
     points: Vec<DVec3>,
 }
 
@@ -105,7 +130,7 @@ impl PointGrid {
     pub fn new(points: Vec<DVec3>, cell: f64) -> Self {
         let mut g = Self {
             cell: cell.max(1e-9),
-            cells: HashMap::new(),
+            cells: CellMap::default(),
             points: Vec::new(),
         };
         for p in points {
@@ -120,11 +145,18 @@ impl PointGrid {
         if points.is_empty() {
             return 1.0;
         }
-        let (mut lo, mut hi) = (points[0], points[0]);
-        for p in points {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
+        // The extent of the central 90 % per axis: a few far points (sky, distant
+        // façades at the range cap) must not make every cell hold half the street, which
+        // made each query scan thousands of points (knn results do not depend on the cell
+        // size, only their cost does).
+        let quantiles = |axis: usize| {
+            let mut v: Vec<f64> = points.iter().map(|p| p.to_array()[axis]).collect();
+            v.sort_by(f64::total_cmp);
+            let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+            (at(0.05), at(0.95))
+        };
+        let (x, y, z) = (quantiles(0), quantiles(1), quantiles(2));
+        let (lo, hi) = (DVec3::new(x.0, y.0, z.0), DVec3::new(x.1, y.1, z.1));
         let ext = (hi - lo).max(DVec3::splat(1e-6));
         // points lie mostly on surfaces: n ≈ area/cell², area ≈ 2·(xy + yz + zx)
         let area = 2.0 * (ext.x * ext.y + ext.y * ext.z + ext.z * ext.x);
@@ -158,6 +190,13 @@ impl PointGrid {
         let mut best: Vec<f64> = Vec::with_capacity(k + 1);
         let max_ring = 64i64;
         for r in 0..=max_ring {
+            // A point far from every other (the isolated ones `most_isolated` looks for)
+            // needs many rings of mostly empty cells; once a shell has more cells than the
+            // grid has occupied cells, one pass over every point is cheaper, and exact.
+            let shell = (2 * r + 1).pow(3) - (2 * r - 1).max(0).pow(3);
+            if r > 1 && shell as usize > self.cells.len() {
+                return self.knn_sq_scan(p, k, skip);
+            }
             for dx in -r..=r {
                 for dy in -r..=r {
                     for dz in -r..=r {
@@ -188,6 +227,23 @@ impl PointGrid {
             }
             if best.len() + skip.map_or(0, |_| 1) >= self.points.len() && r > 0 {
                 break;
+            }
+        }
+        best
+    }
+
+    /// `knn_sq` by one pass over every point (the same distances).
+    fn knn_sq_scan(&self, p: DVec3, k: usize, skip: Option<usize>) -> Vec<f64> {
+        let mut best: Vec<f64> = Vec::with_capacity(k + 1);
+        for (i, q) in self.points.iter().enumerate() {
+            if Some(i) == skip {
+                continue;
+            }
+            let d = (*q - p).length_squared();
+            if best.len() < k || d < best[best.len() - 1] {
+                let pos = best.partition_point(|&b| b <= d);
+                best.insert(pos, d);
+                best.truncate(k);
             }
         }
         best
