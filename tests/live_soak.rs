@@ -81,12 +81,24 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
         end <= 1.5 * mid + 500.0,
         "latency grows: p99 {mid} ms at mid-run, {end} ms at the end"
     );
-    // every latency stage measured
-    for k in ["ingest_p99_ms", "bridge_p99_ms", "render_p50_ms"] {
+    // every latency stage measured: the watcher renders at 2 Hz, so sets are shown
+    for k in ["bridge_p50_ms", "model_p50_ms", "render_p50_ms"] {
         let v = r["latency"][k].as_f64().unwrap();
-        assert!(v.is_finite() && v >= 0.0, "{k} {v}");
+        assert!(v.is_finite() && v > 0.0, "{k} {v}");
     }
-    assert!(r["latency"]["bridge_p50_ms"].as_f64().unwrap() > 0.0);
+    let renders = &r["renders"];
+    let (asked, ok) = (
+        renders["asked"].as_u64().unwrap(),
+        renders["ok"].as_u64().unwrap(),
+    );
+    assert!(
+        asked > 100 && ok * 10 >= asked * 9,
+        "renders while streaming: {renders}"
+    );
+    // the render target while streaming is p50 ≤ 50 ms at 256² (here 100 ms of
+    // room for a shared runner)
+    let p50 = renders["round_trip_p50_ms"].as_f64().unwrap();
+    assert!(p50 > 0.0 && p50 <= 150.0, "render round trip p50 {p50} ms");
     // the depth came from the static scene, and skips are counted, not silent
     assert!(r["static_scene"].as_u64().unwrap() >= 1);
     assert_eq!(r["frames_dropped"], 0, "{tail}");

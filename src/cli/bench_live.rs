@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use super::recon::install_stop_signals;
 use crate::launch::LaunchConfig;
-use crate::msgs::stitch4d::ReconStatus;
+use crate::msgs::stitch4d::{ReconStatus, RenderRequest, RenderResult};
 use crate::plot::{palette, LinePlot, Series};
 use crate::ros;
 
@@ -109,6 +109,17 @@ struct Latencies {
     render_p99_ms: f64,
 }
 
+/// The watcher's own render requests (256² pinhole at 2 Hz at the newest time in the
+/// model), round trip over DDS.
+#[derive(Debug, Default, Serialize)]
+struct Renders {
+    asked: u64,
+    ok: u64,
+    refused: u64,
+    round_trip_p50_ms: f64,
+    round_trip_p99_ms: f64,
+}
+
 #[derive(Debug, Serialize)]
 struct NodeMemory {
     node: String,
@@ -164,6 +175,7 @@ struct LiveBench {
     nodes_alive_until_stop: bool,
     /// Nodes seen running that were gone at the stop (the replay may finish).
     nodes_gone_at_stop: Vec<String>,
+    renders: Renders,
     psnr: Vec<PsnrPoint>,
     samples: Vec<Sample>,
 }
@@ -258,10 +270,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     let mut cfg = LaunchConfig::load(&a.config).map_err(anyhow::Error::msg)?;
     let fps = bag_fps(&a.bag);
-    let frames = crate::method::read_scene(&a.bag)
-        .with_context(|| format!("reading {}", a.bag.display()))?
-        .frames
-        .len();
+    let scene = crate::method::read_scene(&a.bag)
+        .with_context(|| format!("reading {}", a.bag.display()))?;
+    let frames = scene.frames.len();
+    // the client's view: 256² pinhole, 90° field of view, midway between the first two
+    // cameras looking along the street (the first camera's pose with one camera)
+    let view_pose = match scene.frames.first().map(|f| &f.cameras[..]) {
+        Some([a, b, ..]) => crate::geometry::Pose::new(
+            a.pose.rotation,
+            (a.pose.translation + b.pose.translation) * 0.5,
+        ),
+        Some([a]) => a.pose,
+        _ => crate::geometry::Pose::IDENTITY,
+    };
+    drop(scene);
     let stream_s = a.passes as f64 * frames as f64 / fps / a.rate;
     std::fs::create_dir_all(&a.out)?;
     {
@@ -299,6 +321,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut node = ros::node(&ctx, "bench_live")?;
     let status =
         ros::subscription::<ReconStatus>(&mut node, ros::STATUS_TOPIC, &ros::reliable_qos(4))?;
+    let qos = ros::reliable_qos(16);
+    let requests = ros::publisher::<RenderRequest>(&mut node, ros::RENDER_REQUEST_TOPIC, &qos)?;
+    let results = ros::subscription::<RenderResult>(&mut node, ros::RENDER_RESULT_TOPIC, &qos)?;
+    let mut sent: std::collections::HashMap<u64, Instant> = Default::default();
+    let mut round_trips = crate::nodes::latency::LatencyWindow::default();
+    let (mut renders_ok, mut renders_refused, mut next_id) = (0u64, 0u64, 1u64);
+    let mut next_render = Instant::now() + Duration::from_secs(5);
     let malformed = AtomicU64::new(0);
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
@@ -329,6 +358,42 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     loop {
         for s in ros::take_all::<ReconStatus>(&status, ros::STATUS_TOPIC, &malformed) {
             last = Some(s);
+        }
+        // a render client at 2 Hz: the newest time in the model, one fixed view
+        for r in ros::take_all::<RenderResult>(&results, ros::RENDER_RESULT_TOPIC, &malformed) {
+            if let Some(t) = sent.remove(&r.id) {
+                if r.status == RenderResult::STATUS_OK {
+                    renders_ok += 1;
+                    round_trips.push(t.elapsed().as_secs_f64() * 1e3);
+                } else {
+                    renders_refused += 1;
+                }
+            }
+        }
+        if Instant::now() >= next_render {
+            next_render += Duration::from_millis(500);
+            if let Some(s) = last.as_ref().filter(|s| s.frames_in_window > 0) {
+                let req = RenderRequest {
+                    id: next_id,
+                    scene_time: s.window_end.clone(),
+                    pose: crate::msgs::geometry_msgs::Pose::from(&view_pose),
+                    projection: RenderRequest::PROJECTION_PINHOLE,
+                    width: 256,
+                    height: 256,
+                    fx: 128.0,
+                    fy: 128.0,
+                    cx: 127.5,
+                    cy: 127.5,
+                    want_depth: false,
+                    deadline_ms: 0,
+                };
+                if requests.publish(crate::ros::wire::Wire(req)).is_ok() {
+                    sent.insert(next_id, Instant::now());
+                }
+                next_id += 1;
+                // answers older than 30 s are not waited for
+                sent.retain(|_, t| t.elapsed() < Duration::from_secs(30));
+            }
         }
         if let Some(st) = child.try_wait()? {
             exit_code = st.code();
@@ -384,6 +449,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         &a, &cfg, fps, stream_s, ran_s, last, samples, stop_s, exit_code, alive,
     );
     report.nodes_gone_at_stop = gone;
+    report.renders = Renders {
+        asked: next_id - 1,
+        ok: renders_ok,
+        refused: renders_refused,
+        round_trip_p50_ms: round_trips.p50(),
+        round_trip_p99_ms: round_trips.p99(),
+    };
     std::fs::write(
         a.out.join("bench_live.json"),
         serde_json::to_string_pretty(&report)?,
@@ -537,6 +609,7 @@ fn summarise(
         exit_code,
         nodes_alive_until_stop: alive,
         nodes_gone_at_stop: Vec::new(),
+        renders: Renders::default(),
         psnr,
         samples,
     }
@@ -590,6 +663,14 @@ fn print_table(r: &LiveBench) {
             m.node, m.median_mib, m.min_mib, m.max_mib, m.growth_pct, m.spread_pct
         );
     }
+    println!(
+        "renders while streaming (256² pinhole, 2 Hz): {} asked, {} ok, {} refused; round trip p50 {:.0} ms, p99 {:.0} ms",
+        r.renders.asked,
+        r.renders.ok,
+        r.renders.refused,
+        r.renders.round_trip_p50_ms,
+        r.renders.round_trip_p99_ms
+    );
     for p in &r.psnr {
         println!(
             "PSNR at {:>5.0} s ({}): trajectory {} seen {}",
