@@ -22,7 +22,7 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
     let exe = env!("CARGO_BIN_EXE_stitch4d");
     let script = format!(
         "ip link set lo up; cd '{repo}'; timeout -s INT 300 '{exe}' bench-live launch_configs/demo.yaml \
-         --bag bags/intersection_s1.mcap --passes 70 --duration 80 --warmup-s 25 --window-s 10 \
+         --bag bags/intersection_s1.mcap --passes 70 --duration 80 --warmup-s 25 --window-s 10 --static-refresh-s 25 \
          --out '{out}' --json > '{out}.json' 2> '{out}.err'",
         repo = repo().display(),
         out = out.display()
@@ -75,7 +75,9 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
     // capture → model p99 target ≤ 1.5 s; and it must not grow over the run
     let p99_end = r["latency"]["model_p99_ms"].as_f64().unwrap();
     assert!(p99_end > 0.0 && p99_end <= 3000.0, "model p99 {p99_end} ms");
-    // p99 over the last 100 sets (20 s at the admitted 5/s): at mid-run and at the end
+    // p99 over the last 100 sets (20 s at the admitted 5/s): at mid-run and at the end;
+    // the static scene is refreshed every 25 s of stream, so both windows hold a refresh
+    // (a refresh is measured to raise the p99: it is work beside the hot path, not none)
     let (mid, end) = (f("model_p99_ms_mid"), f("model_p99_ms_end"));
     assert!(
         end <= 1.5 * mid + 500.0,

@@ -112,7 +112,7 @@ $S bridge --cameras cam0,cam1 --profile ci --camera-height 2.5 --lower-bound-ms 
 $S live-eval "$BAG" --checkpoints 40 --out $D/lossy $I > $D/live_lossy.log 2>&1 & pl=$!
 $S replay "$BAG" --delay 3 --topics {topics} $I > $D/replay.log 2>&1
 wait $pl; rc1=$?
-t=0; until grep -q ', 10 frames,' $D/recon.log || [ $t -ge 300 ]; do sleep 1; t=$((t+1)); done
+t=0; until grep -q ' of 10 received' $D/recon.log || [ $t -ge 300 ]; do sleep 1; t=$((t+1)); done
 echo "all sets after $t s more" > $D/wait.txt
 $S live-eval "$BAG" --checkpoints 0 --out $D/after $I > $D/live_after.log 2>&1; rc2=$?
 CYCLONEDDS_URI="file://$D/cyclonedds.xml" '{py}' '{client}' --requests {req} --out $D/peer \
@@ -189,7 +189,7 @@ echo "$rc1 $rc2 $rc3" > $D/rc.txt
     assert!(dropped > 100, "datagrams dropped: {dropped}\n{}", logs());
     assert!(recon.contains("loss stopped"));
     assert!(
-        recon.contains(", 10 frames,"),
+        recon.contains(" of 10 received"),
         "all sets reached the model:\n{}",
         logs()
     );

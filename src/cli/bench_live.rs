@@ -70,6 +70,10 @@ pub struct Args {
     /// stream needs one: without it every frame stays in the model.
     #[arg(long)]
     pub window_s: Option<f64>,
+    /// Seconds of stream between the bridge's scheduled static-scene refreshes (default:
+    /// the config's, 60).
+    #[arg(long)]
+    pub static_refresh_s: Option<f64>,
     /// The method's size preset (default: the config's).
     #[arg(long, value_enum)]
     pub profile: Option<crate::method::Profile>,
@@ -311,6 +315,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     if let Some(p) = a.profile {
         cfg.profile = p;
+    }
+    if let Some(r) = a.static_refresh_s {
+        cfg.bridge.static_refresh_s = r;
     }
     cfg.validate().map_err(anyhow::Error::msg)?;
     let cfg_path = a.out.join("launch.yaml");

@@ -218,9 +218,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     // The preparation runs on a thread of its own (at the training's lowered priority:
     // ingest and rendering come first), so that this loop keeps reading frames; sets
-    // reach it through a newest-wins slot and come back here to be published (the
+    // reach it through a queue bounded by age (MAX_LAG: a set older than that behind the
+    // newest is skipped, counted) and by PENDING_SETS, so a burst gets through whole and a
+    // preparation that cannot keep up (a remote view model) loses the oldest, never
+    // falling further behind; prepared sets come back here to be published (the
     // publishers stay on this thread).
-    let pending = Arc::new(LatestQueue::<SyncedSet>::new(1));
+    let pending = Arc::new(LatestQueue::<SyncedSet>::new(PENDING_SETS));
     let (done_tx, done_rx) =
         std::sync::mpsc::channel::<(Vec<StageEvent>, Option<Vec<crate::bridge::BridgePose>>)>();
     let worker = {
@@ -300,9 +303,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             for ev in sync.push(frame) {
                 if let SyncEvent::Set(set) = ev {
-                    if let Some(old) = pending.push(set) {
+                    let newest = set.stamp_ns;
+                    let lag = MAX_LAG.as_nanos() as i64;
+                    let mut skipped =
+                        pending.drop_older(|s| newest.saturating_sub(s.stamp_ns) <= lag);
+                    skipped.extend(pending.push(set));
+                    for old in skipped {
                         tracing::debug!(
-                            "set at {} ns skipped: a newer set took its place while the preparation was busy",
+                            "set at {} ns skipped: newer sets took its place while the preparation was busy",
                             old.stamp_ns
                         );
                     }
@@ -370,6 +378,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// Synchronised sets waiting for the preparation at most, and the most their stamps may
+/// lag behind the newest (older ones are skipped, counted): at 10 fps and ≤ 50 ms a set
+/// (256×128) the queue is empty but for bursts; a slower preparation (1024×512, a remote
+/// view model) stays within MAX_LAG of the cameras.
+const PENDING_SETS: usize = 32;
+const MAX_LAG: Duration = Duration::from_secs(2);
 
 /// How long a stopping bridge node waits for the set in preparation.
 const STOP_GRACE: Duration = Duration::from_millis(1000);

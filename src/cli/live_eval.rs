@@ -100,6 +100,8 @@ fn node_state(s: &ReconStatus) -> NodeState {
         window_start_ns: s.window_start.to_nanos(),
         window_end_ns: s.window_end.to_nanos(),
         latency_ms: s.latency_ms,
+        model_latency_ms: [s.model_p50_ms, s.model_p99_ms],
+        render_latency_ms: [s.render_p50_ms, s.render_p99_ms],
         step_ms: s.step_ms,
     }
 }
@@ -393,16 +395,24 @@ fn markdown(r: &LiveReport, table: &str, sheets: &[String]) -> String {
     let _ = writeln!(s, "```\n{table}```\n");
     let _ = writeln!(
         s,
-        "| seconds | frames in the window's span | frames trained | node step | asked | answered | refused | lost | request time (s) |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "| seconds | frames in the window's span | frames trained | node step | receipt → model p50 / p99 (ms) | receipt → render p50 / p99 (ms) | asked | answered | refused | lost | request time (s) |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     for q in &r.requests {
         let _ = writeln!(
             s,
-            "| {:.0} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
+            "| {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             q.seconds,
             q.frames.len(),
             q.node.map_or(0, |n| n.frames_trained),
             q.node.map_or(0, |n| n.step),
+            q.node.map_or("-".into(), |n| format!(
+                "{:.0} / {:.0}",
+                n.model_latency_ms[0], n.model_latency_ms[1]
+            )),
+            q.node.map_or("-".into(), |n| format!(
+                "{:.0} / {:.0}",
+                n.render_latency_ms[0], n.render_latency_ms[1]
+            )),
             q.asked,
             q.answered_ok,
             q.refused_count,

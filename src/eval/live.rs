@@ -176,6 +176,10 @@ pub struct NodeState {
     pub window_end_ns: u64,
     pub latency_ms: f64,
     pub step_ms: f64,
+    /// The node's latency from ingest's receipt of a set to its first training step and
+    /// to its first render, p50 / p99 (ms; `nodes::latency`).
+    pub model_latency_ms: [f64; 2],
+    pub render_latency_ms: [f64; 2],
 }
 
 /// The requests of one checkpoint and what came of them.

@@ -411,7 +411,22 @@ mod tests {
                 "frames_received",
                 "frames_dropped",
                 "renders_ok",
-                "renders_failed"
+                "renders_failed",
+                "ingest_p50_ms",
+                "ingest_p99_ms",
+                "bridge_p50_ms",
+                "bridge_p99_ms",
+                "model_p50_ms",
+                "model_p99_ms",
+                "render_p50_ms",
+                "render_p99_ms",
+                "skipped_bridge_busy",
+                "skipped_bridge_warmup",
+                "skipped_admission",
+                "skipped_recon_busy",
+                "static_scene",
+                "static_age_s",
+                "frames_trained"
             ]
         );
         // The constants in the .msg files are the ones the code uses.

@@ -61,6 +61,21 @@ impl<T> LatestQueue<T> {
         out
     }
 
+    /// Pushes out, oldest first, the waiting inputs that `keep` refuses (counted as
+    /// replaced), stopping at the first it keeps; returns them. A queue bounded by age:
+    /// `keep` = "no more than N seconds older than the newest".
+    pub fn drop_older(&self, keep: impl Fn(&T) -> bool) -> Vec<T> {
+        let mut g = self.lock();
+        let mut out = Vec::new();
+        while g.items.front().is_some_and(|x| !keep(x)) {
+            if let Some(x) = g.items.pop_front() {
+                out.push(x);
+                g.replaced += 1;
+            }
+        }
+        out
+    }
+
     /// The oldest input waiting, waiting at most `timeout` for one; `None` on timeout or
     /// when closed and empty.
     pub fn pop_timeout(&self, timeout: Duration) -> Option<T> {
@@ -127,6 +142,14 @@ mod tests {
         assert_eq!(one.push('b'), Some('a'));
         assert_eq!(one.pop_timeout(Duration::ZERO), Some('b'));
         assert_eq!(one.replaced(), 1);
+        // bounded by age: what is more than 2 older than the newest goes, oldest first
+        let aged = LatestQueue::new(10);
+        for t in [1, 2, 3, 5, 6] {
+            aged.push(t);
+        }
+        assert_eq!(aged.drop_older(|t| *t >= 6 - 2), vec![1, 2, 3]);
+        assert_eq!(aged.replaced(), 3);
+        assert_eq!(aged.drain(), vec![5, 6]);
     }
 
     #[test]
