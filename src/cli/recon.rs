@@ -121,9 +121,9 @@ pub struct Args {
     #[arg(long, default_value_t = 20.0)]
     pub admit_burst: f64,
     /// Sets from the graph waiting for the training loop at most; a newer set pushes the
-    /// oldest out (counted as `skipped_recon_busy` in the log), so the model never falls
-    /// behind its cameras.
-    #[arg(long, default_value_t = 8)]
+    /// oldest out, and so does one more than 2 s newer (counted, `skipped_recon_busy`), so
+    /// the model never falls behind its cameras while a burst gets through whole.
+    #[arg(long, default_value_t = 32)]
     pub set_queue: usize,
     /// Fraction of the steps that train one of the newest --recent-frames frames (the
     /// rest any frame of the window), so a long stream's newest frames are trained as
@@ -308,9 +308,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                             // a bridge node that does not stamp its sets: from here on
                             set.timing.bridge_published_ns = crate::nodes::bridge::wall_ns();
                         }
-                        if let Some(old) = tx.push(set) {
+                        // waiting sets more than SET_MAX_LAG behind the newest go first
+                        // (a burst gets through whole, a busy loop never falls behind)
+                        let newest = set.stamp_ns;
+                        let lag = SET_MAX_LAG.as_nanos() as i64;
+                        let mut skipped =
+                            tx.drop_older(|s| newest.saturating_sub(s.stamp_ns) <= lag);
+                        skipped.extend(tx.push(set));
+                        for old in skipped {
                             tracing::debug!(
-                                "frame set {} skipped: a newer one took its place while training was busy",
+                                "frame set {} skipped: newer ones took its place while training was busy",
                                 old.index
                             );
                         }
@@ -421,6 +428,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// How far a waiting frame set may lag behind the newest before it is skipped.
+const SET_MAX_LAG: Duration = Duration::from_secs(2);
 
 /// Where the training side's frame sets come from (one value per process: the size
 /// difference of the variants costs nothing).

@@ -233,7 +233,8 @@ pub struct ReconConfig {
     /// default 5; 0: every set), in bursts of at most `admit_burst` (default 20).
     pub admit_hz: f64,
     pub admit_burst: f64,
-    /// Sets waiting for the training loop at most (default 8; newer push older out).
+    /// Sets waiting for the training loop at most (default 32; newer push older out, and
+    /// so does one more than 2 s newer).
     pub set_queue: usize,
     /// Fraction of steps on the newest `recent_frames` frames (default 0.5).
     pub recent_fraction: f64,
@@ -253,7 +254,7 @@ impl Default for ReconConfig {
             backend: crate::gpu::BackendChoice::Cpu,
             admit_hz: 5.0,
             admit_burst: 20.0,
-            set_queue: 8,
+            set_queue: 32,
             recent_fraction: 0.5,
             recent_frames: 10,
         }
