@@ -453,7 +453,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let ran_s = t0.elapsed().as_secs_f64();
     let mut report = summarise(
-        &a, &cfg, fps, stream_s, ran_s, last, samples, stop_s, exit_code, alive,
+        &a, fps, stream_s, ran_s, last, samples, stop_s, exit_code, alive,
     );
     report.nodes_gone_at_stop = gone;
     report.renders = Renders {
@@ -485,7 +485,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
 #[allow(clippy::too_many_arguments)]
 fn summarise(
     a: &Args,
-    cfg: &LaunchConfig,
     fps: f64,
     stream_s: f64,
     ran_s: f64,
@@ -576,7 +575,6 @@ fn summarise(
         })
         .collect();
     let s = last.unwrap_or_default();
-    let _ = cfg;
     LiveBench {
         bag: a.bag.display().to_string(),
         passes: a.passes,

@@ -303,11 +303,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             for ev in sync.push(frame) {
                 if let SyncEvent::Set(set) = ev {
-                    let newest = set.stamp_ns;
-                    let lag = MAX_LAG.as_nanos() as i64;
-                    let mut skipped =
-                        pending.drop_older(|s| newest.saturating_sub(s.stamp_ns) <= lag);
-                    skipped.extend(pending.push(set));
+                    let skipped =
+                        pending.push_within(set, MAX_LAG.as_nanos() as i64, |s| s.stamp_ns);
                     for old in skipped {
                         tracing::debug!(
                             "set at {} ns skipped: newer sets took its place while the preparation was busy",

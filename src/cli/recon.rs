@@ -310,11 +310,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                         }
                         // waiting sets more than SET_MAX_LAG behind the newest go first
                         // (a burst gets through whole, a busy loop never falls behind)
-                        let newest = set.stamp_ns;
-                        let lag = SET_MAX_LAG.as_nanos() as i64;
-                        let mut skipped =
-                            tx.drop_older(|s| newest.saturating_sub(s.stamp_ns) <= lag);
-                        skipped.extend(tx.push(set));
+                        let skipped =
+                            tx.push_within(set, SET_MAX_LAG.as_nanos() as i64, |s| s.stamp_ns);
                         for old in skipped {
                             tracing::debug!(
                                 "frame set {} skipped: newer ones took its place while training was busy",

@@ -76,6 +76,16 @@ impl<T> LatestQueue<T> {
         out
     }
 
+    /// Adds `item` stamped `stamp_of(item)` after pushing out every waiting input more than
+    /// `max_lag_ns` older (and, at capacity, the oldest); returns what it pushed out, all
+    /// counted. The hand-over of the bridge and reconstruction nodes.
+    pub fn push_within(&self, item: T, max_lag_ns: i64, stamp_of: impl Fn(&T) -> i64) -> Vec<T> {
+        let newest = stamp_of(&item);
+        let mut out = self.drop_older(|x| newest.saturating_sub(stamp_of(x)) <= max_lag_ns);
+        out.extend(self.push(item));
+        out
+    }
+
     /// The oldest input waiting, waiting at most `timeout` for one; `None` on timeout or
     /// when closed and empty.
     pub fn pop_timeout(&self, timeout: Duration) -> Option<T> {

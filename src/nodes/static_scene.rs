@@ -100,7 +100,6 @@ pub struct StaticCache {
     changed: Vec<usize>,
     generation: u64,
     failures: u64,
-    last_error: Option<String>,
     /// Sets observed.
     observed: u64,
 }
@@ -115,7 +114,6 @@ impl StaticCache {
             building: None,
             generation: 0,
             failures: 0,
-            last_error: None,
             observed: 0,
         }
     }
@@ -262,7 +260,6 @@ impl StaticCache {
                 Ok(Err(e)) => {
                     self.failures += 1;
                     tracing::warn!("static scene not built: {e}");
-                    self.last_error = Some(e);
                     self.building = None;
                 }
                 Err(mpsc::TryRecvError::Empty) => {}
