@@ -33,4 +33,4 @@ demo:
   delay_s: 3
   checkpoints_s: [20, 40, 80, 120, 160]
   out: out/demo
-  lpips_weights: ../shared/weights/lpips_alex_v0.1.safetensors
+  lpips_weights: weights/lpips_alex_v0.1.safetensors  # shipped, BSD (weights/README.md)

@@ -28,12 +28,11 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
             format!("  out: {}", out.display())
         } else if t.starts_with("bag:") {
             format!("  bag: {}", bag.display())
-        } else if t.starts_with("lpips_weights:") {
-            // LPIPS when the test script provides the weights (it does), else absent
-            match std::env::var("STITCH4D_LPIPS_WEIGHTS") {
-                Ok(w) => format!("  lpips_weights: {w}"),
-                Err(_) => continue,
-            }
+        } else if let Some(w) = t.strip_prefix("lpips_weights:") {
+            // the config's own weights (shipped in weights/), made absolute: the main job
+            // reports LPIPS from a clean clone with nothing beside it
+            let w = w.split('#').next().unwrap_or("").trim();
+            format!("  lpips_weights: {}", repo().join(w).display())
         } else {
             line.to_string()
         };
@@ -136,10 +135,11 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
     );
     let ssim = seen["ssim"].as_f64().unwrap();
     assert!(ssim > 0.3 && ssim <= 1.0, "{ssim}");
-    if std::env::var_os("STITCH4D_LPIPS_WEIGHTS").is_some() {
-        let l = seen["lpips"].as_f64().unwrap();
-        assert!(l > 0.0 && l < 0.7, "seen LPIPS {l}");
-    }
+    let l = seen["lpips"].as_f64().unwrap_or(f64::NAN);
+    assert!(
+        l > 0.0 && l < 0.7,
+        "seen LPIPS {l} (null: the weights were not found)"
+    );
     // the report a user opens
     let md = std::fs::read_to_string(out.join("live.md")).unwrap();
     assert!(md.contains("anytime.png") && md.contains("| 50 |"), "{md}");

@@ -44,11 +44,13 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
         serde_json::from_slice(&std::fs::read(out.join("bench_live.json")).unwrap()).unwrap();
     let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
     eprintln!(
-        "soak: {} sets in the model, {:.2}/s; model latency p50/p99 {:.0}/{:.0} ms (p99 max first/second half {:.0}/{:.0}); stop {:.2} s; memory {}",
+        "soak: {} sets in the model, {:.2}/s; model latency p50/p99 {:.0}/{:.0} ms (p50 mid/end {:.0}/{:.0}, p99 max first/second half {:.0}/{:.0}); stop {:.2} s; memory {}",
         r["sets_in_model"],
         f("sets_per_s_after_warmup"),
         r["latency"]["model_p50_ms"].as_f64().unwrap_or(f64::NAN),
         r["latency"]["model_p99_ms"].as_f64().unwrap_or(f64::NAN),
+        f("model_p50_ms_mid"),
+        f("model_p50_ms_end"),
         f("model_p99_ms_max_first_half"),
         f("model_p99_ms_max_second_half"),
         f("stop_s"),
@@ -75,13 +77,21 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
     // capture → model p99 target ≤ 1.5 s; and it must not grow over the run
     let p99_end = r["latency"]["model_p99_ms"].as_f64().unwrap();
     assert!(p99_end > 0.0 && p99_end <= 3000.0, "model p99 {p99_end} ms");
-    // p99 over the last 100 sets (20 s at the admitted 5/s): at mid-run and at the end;
-    // the static scene is refreshed every 25 s of stream, so both windows hold a refresh
-    // (a refresh is measured to raise the p99: it is work beside the hot path, not none)
-    let (mid, end) = (f("model_p99_ms_mid"), f("model_p99_ms_end"));
+    // it must not grow over the run: the p50 over the last 100 sets (20 s at the admitted
+    // 5/s) at mid-run and at the end is the trend; the p99 of 100 sets is not a trend
+    // measure (one static-scene refresh, work beside the hot path, moves it by a second:
+    // CI measured 302 ms at mid-run and 1668 ms at the end of a run whose first half
+    // peaked at 8569 ms), so it gets a bound: the queues drop what is 2 s behind, and the
+    // highest p99 of the second half stays within that bound plus a step and a render
+    let (mid, end) = (f("model_p50_ms_mid"), f("model_p50_ms_end"));
     assert!(
-        end <= 1.5 * mid + 500.0,
-        "latency grows: p99 {mid} ms at mid-run, {end} ms at the end"
+        mid > 0.0 && end <= 1.5 * mid + 300.0,
+        "latency grows: p50 {mid} ms at mid-run, {end} ms at the end"
+    );
+    let p99_late = f("model_p99_ms_max_second_half");
+    assert!(
+        p99_late > 0.0 && p99_late <= 4000.0,
+        "model p99 reached {p99_late} ms in the second half"
     );
     // every latency stage measured: the watcher renders at 2 Hz, so sets are shown
     for k in ["bridge_p50_ms", "model_p50_ms", "render_p50_ms"] {

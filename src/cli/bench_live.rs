@@ -162,6 +162,10 @@ struct LiveBench {
     /// and the highest model p99 over each half of the run after the warm-up.
     model_p99_ms_end: f64,
     model_p99_ms_mid: f64,
+    /// The model p50 (over the same last 100 sets) at the middle and at the end: the
+    /// trend measure, where one slow refresh moves the p99 of 100 sets by seconds.
+    model_p50_ms_end: f64,
+    model_p50_ms_mid: f64,
     model_p99_ms_max_second_half: f64,
     model_p99_ms_max_first_half: f64,
     skipped_bridge_busy: u64,
@@ -599,6 +603,11 @@ fn summarise(
             .iter()
             .find(|x| x.t_s >= half)
             .map_or(0.0, |x| x.model_p99_ms),
+        model_p50_ms_end: s.model_p50_ms,
+        model_p50_ms_mid: samples
+            .iter()
+            .find(|x| x.t_s >= half)
+            .map_or(0.0, |x| x.model_p50_ms),
         model_p99_ms_max_first_half: max_p99(&|t| t < half),
         model_p99_ms_max_second_half: max_p99(&|t| t >= half),
         skipped_bridge_busy: s.skipped_bridge_busy,
@@ -645,6 +654,10 @@ fn print_table(r: &LiveBench) {
     println!(
         "model p99 (last 100 sets): {:.0} ms at mid-run, {:.0} ms at the end; max {:.0} ms in the first half, {:.0} ms in the second",
         r.model_p99_ms_mid, r.model_p99_ms_end, r.model_p99_ms_max_first_half, r.model_p99_ms_max_second_half
+    );
+    println!(
+        "model p50 (last 100 sets): {:.0} ms at mid-run, {:.0} ms at the end",
+        r.model_p50_ms_mid, r.model_p50_ms_end
     );
     println!(
         "skipped: {} bridge busy, {} bridge warm-up, {} admission, {} training busy; {} lost",

@@ -502,12 +502,12 @@ mod tests {
         PathBuf::from(env!("CARGO_MANIFEST_DIR"))
     }
 
-    /// The real weights: env `STITCH4D_LPIPS_WEIGHTS`, default `../shared/weights/...`
-    /// beside the repository (present in CI).
+    /// The real weights: env `STITCH4D_LPIPS_WEIGHTS`, default the copy shipped in the
+    /// repository (`weights/`).
     fn real_weights_path() -> PathBuf {
         match std::env::var_os("STITCH4D_LPIPS_WEIGHTS") {
             Some(p) => PathBuf::from(p),
-            None => repo_root().join("../shared/weights/lpips_alex_v0.1.safetensors"),
+            None => repo_root().join(crate::eval::protocol::BUNDLED_LPIPS_WEIGHTS),
         }
     }
 

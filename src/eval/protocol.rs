@@ -1189,14 +1189,31 @@ pub fn mean_over_scenes(scenes: &[SceneReport]) -> Cells {
 
 /// Loads LPIPS from `path` (flag/config) or env `STITCH4D_LPIPS_WEIGHTS`; `None` with a
 /// warning when neither names a readable file (LPIPS is then reported as null).
+/// The LPIPS v0.1 AlexNet weights shipped in the repository (BSD-2/BSD-3, see
+/// `weights/README.md`), relative to the repository root.
+pub const BUNDLED_LPIPS_WEIGHTS: &str = "weights/lpips_alex_v0.1.safetensors";
+
+/// The shipped weights, looked up under the working directory (a user runs from the
+/// clone) and then under the source tree the binary was built from.
+pub fn bundled_lpips_weights() -> Option<PathBuf> {
+    [
+        PathBuf::from(BUNDLED_LPIPS_WEIGHTS),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(BUNDLED_LPIPS_WEIGHTS),
+    ]
+    .into_iter()
+    .find(|p| p.is_file())
+}
+
 pub fn load_lpips(path: Option<&Path>) -> (Option<Lpips>, Option<PathBuf>) {
     let p = path
         .map(Path::to_path_buf)
-        .or_else(|| std::env::var_os("STITCH4D_LPIPS_WEIGHTS").map(PathBuf::from));
+        .or_else(|| std::env::var_os("STITCH4D_LPIPS_WEIGHTS").map(PathBuf::from))
+        .or_else(bundled_lpips_weights);
     match p {
         None => {
             tracing::warn!(
-                "no LPIPS weights (--lpips-weights or STITCH4D_LPIPS_WEIGHTS): LPIPS is reported as null"
+                "no LPIPS weights (--lpips-weights, STITCH4D_LPIPS_WEIGHTS, or {BUNDLED_LPIPS_WEIGHTS} \
+                 of the repository): LPIPS is reported as null"
             );
             (None, None)
         }
