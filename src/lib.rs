@@ -5,23 +5,22 @@
 //! set of time-varying Gaussians) → render responses. See README.md, "Architecture".
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
+// The lower layers, split into crates of their own (ARCHITECTURE.md, "Crates"), under the
+// paths they always had here (`stitch4d::geometry`, `crate::msgs`, ...).
+pub use stitch4d_core::{geometry, img, limits, metrics, plot, util};
+pub use stitch4d_msgs::{msgs, tf};
+
 pub mod bag;
 pub mod bridge;
 pub mod cli;
 pub mod depth;
 pub mod eval;
 pub mod fuzz;
-pub mod geometry;
 pub mod gpu;
-pub mod img;
 pub mod ingest;
 pub mod launch;
-pub mod limits;
 pub mod method;
-pub mod metrics;
-pub mod msgs;
 pub mod nodes;
-pub mod plot;
 pub mod recon;
 pub mod recording;
 pub mod ros;
@@ -29,6 +28,4 @@ pub mod scene;
 pub mod splat;
 pub mod sync;
 pub mod synth;
-pub mod tf;
 pub mod train;
-pub mod util;

@@ -67,11 +67,11 @@ fn no_command_or_test_reads_beside_the_checkout() {
     let mut checked = 0;
     for f in files.iter().filter(|f| **f != this) {
         let ext = f.extension().and_then(|e| e.to_str()).unwrap_or("");
-        if !matches!(
+        let runs = matches!(
             ext,
             "rs" | "py" | "sh" | "yaml" | "yml" | "toml" | "txt" | "xml" | "wgsl" | "msg" | "srv"
-        ) && !(ext.is_empty() && f.starts_with(root.join(".ci")))
-        {
+        ) || ext.is_empty() && f.starts_with(root.join(".ci"));
+        if !runs {
             continue;
         }
         // the recorded mutation lists quote source lines; they are data, not run

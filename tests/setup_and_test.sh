@@ -51,6 +51,6 @@ export STITCH4D_LPIPS_WEIGHTS="$weights"
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"
-cargo clippy --all-targets -q -- -D warnings
+cargo clippy --workspace --all-targets -q -- -D warnings
 echo "== cargo test"
-cargo test --no-fail-fast 2>&1 | tee target/test.log
+cargo test --workspace --no-fail-fast 2>&1 | tee target/test.log

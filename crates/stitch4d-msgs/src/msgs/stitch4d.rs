@@ -12,27 +12,27 @@ use super::sensor_msgs::{CameraInfo, Image};
 use super::std_msgs::Header;
 
 /// `msgs/msg/SceneInfo.msg`.
-pub const SCENE_INFO_MSG: &str = include_str!("../../msgs/msg/SceneInfo.msg");
+pub const SCENE_INFO_MSG: &str = include_str!("../../../../msgs/msg/SceneInfo.msg");
 /// `msgs/msg/EvalView.msg`.
-pub const EVAL_VIEW_MSG: &str = include_str!("../../msgs/msg/EvalView.msg");
+pub const EVAL_VIEW_MSG: &str = include_str!("../../../../msgs/msg/EvalView.msg");
 /// `msgs/msg/RenderRequest.msg`.
-pub const RENDER_REQUEST_MSG: &str = include_str!("../../msgs/msg/RenderRequest.msg");
+pub const RENDER_REQUEST_MSG: &str = include_str!("../../../../msgs/msg/RenderRequest.msg");
 /// `msgs/msg/RenderResult.msg`.
-pub const RENDER_RESULT_MSG: &str = include_str!("../../msgs/msg/RenderResult.msg");
+pub const RENDER_RESULT_MSG: &str = include_str!("../../../../msgs/msg/RenderResult.msg");
 /// `msgs/msg/ReconStatus.msg`.
-pub const RECON_STATUS_MSG: &str = include_str!("../../msgs/msg/ReconStatus.msg");
+pub const RECON_STATUS_MSG: &str = include_str!("../../../../msgs/msg/ReconStatus.msg");
 /// `msgs/msg/CameraFrame.msg`.
-pub const CAMERA_FRAME_MSG: &str = include_str!("../../msgs/msg/CameraFrame.msg");
+pub const CAMERA_FRAME_MSG: &str = include_str!("../../../../msgs/msg/CameraFrame.msg");
 /// `msgs/msg/BridgeView.msg`.
-pub const BRIDGE_VIEW_MSG: &str = include_str!("../../msgs/msg/BridgeView.msg");
+pub const BRIDGE_VIEW_MSG: &str = include_str!("../../../../msgs/msg/BridgeView.msg");
 /// `msgs/msg/FrameSet.msg`.
-pub const FRAME_SET_MSG: &str = include_str!("../../msgs/msg/FrameSet.msg");
+pub const FRAME_SET_MSG: &str = include_str!("../../../../msgs/msg/FrameSet.msg");
 /// `msgs/srv/Render.srv`.
-pub const RENDER_SRV: &str = include_str!("../../msgs/srv/Render.srv");
+pub const RENDER_SRV: &str = include_str!("../../../../msgs/srv/Render.srv");
 /// `msgs/msg/SynthesisSource.msg`.
-pub const SYNTHESIS_SOURCE_MSG: &str = include_str!("../../msgs/msg/SynthesisSource.msg");
+pub const SYNTHESIS_SOURCE_MSG: &str = include_str!("../../../../msgs/msg/SynthesisSource.msg");
 /// `msgs/srv/SynthesizeView.srv`.
-pub const SYNTHESIZE_VIEW_SRV: &str = include_str!("../../msgs/srv/SynthesizeView.srv");
+pub const SYNTHESIZE_VIEW_SRV: &str = include_str!("../../../../msgs/srv/SynthesizeView.srv");
 
 ros_message! {
     /// Describes one scene bag (topic `/scene/info`, published once, transient-local).
