@@ -8,6 +8,7 @@
 // The lower layers, split into crates of their own (ARCHITECTURE.md, "Crates"), under the
 // paths they always had here (`stitch4d::geometry`, `crate::msgs`, ...).
 pub use stitch4d_core::{geometry, img, limits, metrics, plot, util};
+pub use stitch4d_engine::{gpu, recon, splat, train};
 pub use stitch4d_msgs::{msgs, tf};
 
 pub mod bag;
@@ -16,16 +17,12 @@ pub mod cli;
 pub mod depth;
 pub mod eval;
 pub mod fuzz;
-pub mod gpu;
 pub mod ingest;
 pub mod launch;
 pub mod method;
 pub mod nodes;
-pub mod recon;
 pub mod recording;
 pub mod ros;
 pub mod scene;
-pub mod splat;
 pub mod sync;
 pub mod synth;
-pub mod train;

@@ -37,25 +37,39 @@ use crate::train::adam::Adam;
 use crate::train::densify::DensifyStats;
 use crate::train::resident::{DeviceLosses, ResidentStep, ViewStepError, ViewTarget};
 
-/// The GPU context shared by tests elsewhere in the crate; `None` after a loud SKIP line
-/// when no adapter exists (a failure instead when `STITCH4D_REQUIRE_GPU=1`).
-#[cfg(test)]
-pub(crate) fn shared_test_context() -> Option<std::sync::Arc<GpuContext>> {
-    tests::gpu(false)
+/// The GPU context shared by the GPU tests of every crate (one device per test
+/// process); `None` after a loud SKIP line when no adapter exists (a failure instead when
+/// `STITCH4D_REQUIRE_GPU=1`, which CI sets). Public for the tests of the crates above.
+#[doc(hidden)]
+pub fn shared_test_context() -> Option<std::sync::Arc<GpuContext>> {
+    static FULL: std::sync::OnceLock<Result<std::sync::Arc<GpuContext>, GpuError>> =
+        std::sync::OnceLock::new();
+    let made = FULL.get_or_init(|| {
+        GpuContext::with_group_limit(AdapterPreference::AllowCpu, kernels::MAX_GROUPS_PER_DIM)
+    });
+    test_context_or_skip(made)
+}
+
+/// `Some` context, or the SKIP line (or the panic under `STITCH4D_REQUIRE_GPU=1`).
+#[doc(hidden)]
+pub fn test_context_or_skip(
+    made: &Result<std::sync::Arc<GpuContext>, GpuError>,
+) -> Option<std::sync::Arc<GpuContext>> {
+    match made {
+        Ok(c) => Some(c.clone()),
+        Err(e) => {
+            if std::env::var("STITCH4D_REQUIRE_GPU").as_deref() == Ok("1") {
+                panic!("STITCH4D_REQUIRE_GPU=1 but no GPU adapter: {e}");
+            }
+            eprintln!("SKIP GPU test: {e}");
+            None
+        }
+    }
 }
 
 /// `--backend` of the commands that render.
-#[derive(
-    clap::ValueEnum,
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    Default,
-    serde::Serialize,
-    serde::Deserialize,
-)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendChoice {
     /// The CPU reference rasterizer (rayon over tiles).

@@ -13,8 +13,8 @@
 //!
 //! Typical use (one training step on one view):
 //! ```no_run
-//! # use stitch4d::splat::*;
-//! # fn step(model: &Gaussians, cam: &stitch4d::geometry::PinholeCamera, d_color: &[f32])
+//! # use stitch4d_engine::splat::*;
+//! # fn step(model: &Gaussians, cam: &stitch4d_core::geometry::PinholeCamera, d_color: &[f32])
 //! # -> Result<(), SplatError> {
 //! let mut backend = CpuBackend::<f32>::new(); // keep it: buffers are reused
 //! let mut grads = model.zeros_like();

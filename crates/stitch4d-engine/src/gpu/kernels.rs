@@ -124,10 +124,10 @@ pub(crate) fn grid(groups: u32, per_dim: u32) -> (u32, u32) {
     }
 }
 
-const COMMON: &str = include_str!("../../shaders/common.wgsl");
-const FRAME: &str = include_str!("../../shaders/frame.wgsl");
-const GAUSS: &str = include_str!("../../shaders/gauss.wgsl");
-const DECODER: &str = include_str!("../../shaders/decoder.wgsl");
+const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
+const FRAME: &str = include_str!("../../../../shaders/frame.wgsl");
+const GAUSS: &str = include_str!("../../../../shaders/gauss.wgsl");
+const DECODER: &str = include_str!("../../../../shaders/decoder.wgsl");
 
 /// Every kernel of the backend.
 #[derive(Debug)]
@@ -164,7 +164,7 @@ fn loss_source() -> String {
         taps.len(),
         taps.len(),
         taps.join(", "),
-        include_str!("../../shaders/loss.wgsl")
+        include_str!("../../../../shaders/loss.wgsl")
     )
 }
 
@@ -174,14 +174,14 @@ impl Kernels {
         let framed = |body: &str| format!("{COMMON}\n{FRAME}\n{body}");
         let plain = |body: &str| format!("{COMMON}\n{body}");
         let gaussian = |body: &str| format!("{COMMON}\n{FRAME}\n{GAUSS}\n{body}");
-        let project = gaussian(include_str!("../../shaders/project.wgsl"));
-        let emit = framed(include_str!("../../shaders/emit.wgsl"));
-        let scan = plain(include_str!("../../shaders/scan.wgsl"));
-        let sort = plain(include_str!("../../shaders/sort.wgsl"));
-        let ranges = plain(include_str!("../../shaders/ranges.wgsl"));
-        let raster = framed(include_str!("../../shaders/raster.wgsl"));
+        let project = gaussian(include_str!("../../../../shaders/project.wgsl"));
+        let emit = framed(include_str!("../../../../shaders/emit.wgsl"));
+        let scan = plain(include_str!("../../../../shaders/scan.wgsl"));
+        let sort = plain(include_str!("../../../../shaders/sort.wgsl"));
+        let ranges = plain(include_str!("../../../../shaders/ranges.wgsl"));
+        let raster = framed(include_str!("../../../../shaders/raster.wgsl"));
         let decoding = |body: &str| format!("{COMMON}\n{FRAME}\n{DECODER}\n{body}");
-        let finish = decoding(include_str!("../../shaders/finish.wgsl"));
+        let finish = decoding(include_str!("../../../../shaders/finish.wgsl"));
         let sort_uses = [
             Uniform, Read, Read, Read, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
         ];
@@ -244,35 +244,35 @@ impl Kernels {
             raster_bwd: Kernel::new(
                 device,
                 "raster_bwd",
-                &framed(include_str!("../../shaders/raster_bwd.wgsl")),
+                &framed(include_str!("../../../../shaders/raster_bwd.wgsl")),
                 "main",
                 &[Uniform, Read, Read, Read, Read, Read, Read, Read, ReadWrite],
             ),
             decode_bwd: Kernel::new(
                 device,
                 "decode_bwd",
-                &decoding(include_str!("../../shaders/decode_bwd.wgsl")),
+                &decoding(include_str!("../../../../shaders/decode_bwd.wgsl")),
                 "main",
                 &[Uniform, Read, Read, ReadWrite, ReadWrite, Uniform],
             ),
             project_bwd: Kernel::new(
                 device,
                 "project_bwd",
-                &gaussian(include_str!("../../shaders/project_bwd.wgsl")),
+                &gaussian(include_str!("../../../../shaders/project_bwd.wgsl")),
                 "main",
                 &[Uniform, Read, Read, Read, Read, Read, ReadWrite],
             ),
             grad_acc: Kernel::new(
                 device,
                 "grad_acc",
-                &plain(include_str!("../../shaders/grad_acc.wgsl")),
+                &plain(include_str!("../../../../shaders/grad_acc.wgsl")),
                 "main",
                 &[Uniform, Read, Read, ReadWrite],
             ),
             adam: Kernel::new(
                 device,
                 "adam",
-                &plain(include_str!("../../shaders/adam.wgsl")),
+                &plain(include_str!("../../../../shaders/adam.wgsl")),
                 "main",
                 &[Read, ReadWrite, Read, ReadWrite, ReadWrite],
             ),
@@ -294,7 +294,7 @@ impl Kernels {
             densify_acc: Kernel::new(
                 device,
                 "densify_acc",
-                &plain(include_str!("../../shaders/densify_acc.wgsl")),
+                &plain(include_str!("../../../../shaders/densify_acc.wgsl")),
                 "main",
                 &[Uniform, Read, Read, ReadWrite, ReadWrite, ReadWrite],
             ),

@@ -13,24 +13,13 @@ use std::sync::{Arc, OnceLock};
 /// The shared test device (`group_limit` 65,535) or, with `small_grid`, one whose jobs
 /// go 2D beyond 3 workgroups. None (after a loud SKIP line) when no adapter exists.
 pub(crate) fn gpu(small_grid: bool) -> Option<Arc<GpuContext>> {
-    static FULL: OnceLock<Result<Arc<GpuContext>, GpuError>> = OnceLock::new();
-    static SMALL: OnceLock<Result<Arc<GpuContext>, GpuError>> = OnceLock::new();
-    let cell = if small_grid { &SMALL } else { &FULL };
-    let limit = if small_grid {
-        3
-    } else {
-        kernels::MAX_GROUPS_PER_DIM
-    };
-    match cell.get_or_init(|| GpuContext::with_group_limit(AdapterPreference::AllowCpu, limit)) {
-        Ok(c) => Some(c.clone()),
-        Err(e) => {
-            if std::env::var("STITCH4D_REQUIRE_GPU").as_deref() == Ok("1") {
-                panic!("STITCH4D_REQUIRE_GPU=1 but no GPU adapter: {e}");
-            }
-            eprintln!("SKIP GPU test: {e}");
-            None
-        }
+    if !small_grid {
+        return shared_test_context();
     }
+    static SMALL: OnceLock<Result<Arc<GpuContext>, GpuError>> = OnceLock::new();
+    test_context_or_skip(
+        SMALL.get_or_init(|| GpuContext::with_group_limit(AdapterPreference::AllowCpu, 3)),
+    )
 }
 
 #[test]
