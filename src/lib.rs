@@ -10,19 +10,17 @@
 pub use stitch4d_core::{geometry, img, limits, metrics, plot, util};
 pub use stitch4d_engine::{gpu, recon, splat, train};
 pub use stitch4d_msgs::{msgs, tf};
+pub use stitch4d_pipeline::{bridge, depth, ingest, sync};
+pub use stitch4d_scene::scene;
 
 pub mod bag;
-pub mod bridge;
+pub mod bridge_bench;
 pub mod cli;
-pub mod depth;
 pub mod eval;
 pub mod fuzz;
-pub mod ingest;
 pub mod launch;
 pub mod method;
 pub mod nodes;
 pub mod recording;
 pub mod ros;
-pub mod scene;
-pub mod sync;
 pub mod synth;

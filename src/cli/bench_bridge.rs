@@ -2,7 +2,7 @@
 //! views, dynamic masks) on a generated intersection scene; the bridge budget (≤ 1 s at
 //! 256×128 on 2 cores) is checked here, not by a timed unit test.
 
-use crate::bridge::bench::run_bridge_bench;
+use crate::bridge_bench::run_bridge_bench;
 use crate::scene::SceneParams;
 
 /// Benchmark the bridge-view pipeline on frame 0 of a generated scene.

@@ -10,7 +10,6 @@
 //! notes/synthesis.md §1), so the trait lets one be plugged in later while the default is
 //! bidirectional depth-based forward splatting with hole filling.
 
-pub mod bench;
 pub mod warp;
 
 pub use warp::{

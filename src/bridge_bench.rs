@@ -5,7 +5,7 @@
 //! renders are outside the timed regions. Budget (former timed unit test): one bridge at
 //! 256×128 in ≤ 1 s on these 2 cores.
 
-use super::{
+use crate::bridge::{
     plan_bridges, BridgePlanParams, BridgeRequest, BridgeSource, DepthWarpSynthesizer,
     ViewSynthesizer,
 };
