@@ -2,7 +2,7 @@
 //!
 //! Data flows one way: camera streams → ingest (decode, validate, sync, views, depth, masks)
 //! → bridge (synthesized panoramas between neighbouring cameras) → reconstruction (one shared
-//! set of time-varying Gaussians) → render responses. See README.md, "Architecture".
+//! set of time-varying Gaussians) → render responses. See ARCHITECTURE.md.
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 // The lower layers, split into crates of their own (ARCHITECTURE.md, "Crates"), under the

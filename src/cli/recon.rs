@@ -46,7 +46,7 @@ use crate::ros::{self, DdsConfig};
 /// /stitch4d/gaussians (frame world), for rviz and Foxglove. With --checkpoint the node resumes after a crash or restart.
 ///
 /// DDS uses only the addresses given with --interface (default 127.0.0.1: nothing leaves
-/// the machine). Example, then a request from another shell (see README):
+/// the machine). Example, then a request from another shell (see docs/USAGE.md, "Render requests over ROS 2"):
 ///
 ///   stitch4d recon bags/intersection_s1.mcap --profile ci --duration 60
 ///   stitch4d recon --cameras 2 --profile ci        # frame sets from the graph

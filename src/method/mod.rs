@@ -345,7 +345,7 @@ impl Default for MethodConfig {
 ///   19.98/27.63 (1e-4), seen LPIPS 0.16–0.17 vs 0.24: sharper seen views, worse
 ///   trajectory views, ~1.5× the training time; not taken.
 /// - the suite with the defaults (fair budget, 17 min 46 s): stitch4d 20.83/25.93,
-///   per-location (union) 18.59/18.15, per-location-nearest 19.20/26.58 (README table).
+///   per-location (union) 18.59/18.15, per-location-nearest 19.20/26.58 (docs/RESULTS.md).
 /// - simulator depth instead of stereo (upper bound, 300 steps): intersection 22.67/23.37:
 ///   depth quality is the main limit on trajectory views (see `stitch4d eval-depth`).
 ///
