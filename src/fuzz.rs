@@ -5,12 +5,12 @@
 //! run by hand) and the bounded byte-mutation pass in CI (`tests/fuzz_bounded.rs`) call these
 //! same functions, so a crash found by either is reproduced by both.
 
-use crate::bag::scene_bag::TrainingReader;
 use crate::bag::BagReader;
 use crate::msgs::convert::{compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 use crate::msgs::std_msgs::Header;
 use crate::msgs::{decode_known, KNOWN_TYPES};
+use crate::training_reader::TrainingReader;
 use std::path::Path;
 
 /// `data` as a bag file at `scratch`: every reader of bags over it (raw messages, `bag

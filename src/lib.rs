@@ -7,13 +7,13 @@
 
 // The lower layers, split into crates of their own (ARCHITECTURE.md, "Crates"), under the
 // paths they always had here (`stitch4d::geometry`, `crate::msgs`, ...).
+pub use stitch4d_bag::bag;
 pub use stitch4d_core::{geometry, img, limits, metrics, plot, util};
 pub use stitch4d_engine::{gpu, recon, splat, train};
 pub use stitch4d_msgs::{msgs, tf};
 pub use stitch4d_pipeline::{bridge, depth, ingest, sync};
 pub use stitch4d_scene::scene;
 
-pub mod bag;
 pub mod bridge_bench;
 pub mod cli;
 pub mod eval;
@@ -24,3 +24,4 @@ pub mod nodes;
 pub mod recording;
 pub mod ros;
 pub mod synth;
+pub mod training_reader;

@@ -263,7 +263,7 @@ pub fn image_count(opts: &SynthOptions) -> Result<u64, SynthError> {
 mod tests {
     use super::*;
     use crate::bag::ground_truth::EvalViewReader;
-    use crate::bag::scene_bag::TrainingReader;
+    use crate::training_reader::TrainingReader;
 
     fn tiny() -> SynthOptions {
         SynthOptions {

@@ -6,12 +6,13 @@ mod bag_common;
 use bag_common::*;
 use std::collections::BTreeMap;
 use std::path::Path;
-use stitch4d::bag::scene_bag::{image_topic, pose_topic, TrainingReader, SCENE_INFO_TOPIC};
+use stitch4d::bag::scene_bag::{image_topic, pose_topic, SCENE_INFO_TOPIC};
 use stitch4d::bag::{info, BagError, BagReader, BagWriter, Qos, WriterOptions};
 use stitch4d::msgs::geometry_msgs::{self, PoseStamped};
 use stitch4d::msgs::sensor_msgs::Image;
 use stitch4d::msgs::std_msgs::Header;
 use stitch4d::msgs::stitch4d::SceneInfo;
+use stitch4d::training_reader::TrainingReader;
 use stitch4d::util::Rng;
 
 fn small_chunks() -> WriterOptions {

@@ -4,11 +4,12 @@
 
 mod bag_common;
 use bag_common::*;
-use stitch4d::bag::scene_bag::{EvalViewReader, GroundTruthReader, SceneBagWriter, TrainingReader};
+use stitch4d::bag::scene_bag::{EvalViewReader, GroundTruthReader, SceneBagWriter};
 use stitch4d::bag::{info, BagReader, WriterOptions};
 use stitch4d::msgs::sensor_msgs::{CameraInfo, Image};
 use stitch4d::msgs::std_msgs::Header;
 use stitch4d::msgs::stitch4d::EvalView;
+use stitch4d::training_reader::TrainingReader;
 
 #[test]
 fn training_reader_round_trip() {

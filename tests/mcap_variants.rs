@@ -10,7 +10,7 @@ mod bag_common;
 use bag_common::*;
 use std::collections::BTreeMap;
 use std::path::Path;
-use stitch4d::bag::scene_bag::{image_topic, pose_topic, TrainingReader, SCENE_INFO_TOPIC};
+use stitch4d::bag::scene_bag::{image_topic, pose_topic, SCENE_INFO_TOPIC};
 use stitch4d::bag::{BagReader, WriterOptions};
 use stitch4d::msgs::convert::rgb8_image;
 use stitch4d::msgs::geometry_msgs::PoseStamped;
@@ -18,6 +18,7 @@ use stitch4d::msgs::sensor_msgs::Image;
 use stitch4d::msgs::std_msgs::Header;
 use stitch4d::msgs::stitch4d::SceneInfo;
 use stitch4d::msgs::RosMessage;
+use stitch4d::training_reader::TrainingReader;
 
 const CAMS: usize = 2;
 const FRAMES: usize = 3;

@@ -13,7 +13,7 @@ use bag_common::{python, run_py};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use stitch4d::bag::scene_bag::TrainingReader;
+use stitch4d::training_reader::TrainingReader;
 
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -8,7 +8,7 @@
 
 use std::process::Command;
 
-use stitch4d::bag::scene_bag::TrainingReader;
+use stitch4d::training_reader::TrainingReader;
 
 mod ros_common;
 use ros_common::{our_log_lines, python, repo};

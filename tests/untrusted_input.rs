@@ -8,13 +8,14 @@ mod eval_common;
 use bag_common::*;
 use std::io::Write;
 use std::path::Path;
-use stitch4d::bag::scene_bag::{image_topic, pose_topic, TrainingReader, SCENE_INFO_TOPIC};
+use stitch4d::bag::scene_bag::{image_topic, pose_topic, SCENE_INFO_TOPIC};
 use stitch4d::bag::{BagReader, BagWriter, Qos, WriterOptions};
 use stitch4d::msgs::geometry_msgs::PoseStamped;
 use stitch4d::msgs::sensor_msgs::{CompressedImage, Image};
 use stitch4d::msgs::std_msgs::Header;
 use stitch4d::msgs::stitch4d::{EvalView, SceneInfo};
 use stitch4d::msgs::RosMessage;
+use stitch4d::training_reader::TrainingReader;
 
 fn stitch4d(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_stitch4d"))

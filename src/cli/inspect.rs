@@ -2,9 +2,9 @@
 //! contact sheet of the panoramas, ground-truth depth and masks, and evaluation views.
 
 use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
-use crate::bag::scene_bag::TrainingReader;
 use crate::img::{contact_sheet, ImageF32};
 use crate::msgs::convert::image_to_rgb;
+use crate::training_reader::TrainingReader;
 use anyhow::Context;
 use std::path::PathBuf;
 

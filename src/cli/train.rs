@@ -115,7 +115,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     if !(0.0..=1.0).contains(&args.bake_t) {
         bail!("--bake-t {} must be in [0, 1]", args.bake_t);
     }
-    let info = crate::bag::scene_bag::TrainingReader::open(&args.bag)
+    let info = crate::training_reader::TrainingReader::open(&args.bag)
         .with_context(|| format!("opening {}", args.bag.display()))?
         .info()
         .clone();

@@ -31,7 +31,6 @@
 //! into [`EvalTarget`], a type the engine does not accept.
 
 use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
-use crate::bag::scene_bag::TrainingReader;
 use crate::bag::BagError;
 use crate::eval::lpips::{Lpips, LpipsError};
 use crate::geometry::{
@@ -46,6 +45,7 @@ use crate::recon::{Engine, EngineConfig, FrameInput, LocatedPoints, Observation,
 use crate::splat::{Appearance, Backend, CpuBackend, Gaussians, RenderOptions, SplatError};
 use crate::train::init::{unproject, InitError, InitFrame, TimedPoint};
 use crate::train::resident::ResidentStep;
+use crate::training_reader::TrainingReader;
 use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -3,14 +3,13 @@
 //! cross-location stereo) → bridge panoramas (`bridge`, MVBM) → perspective training views
 //! with seam weights β(δ) and bridge confidences, plus the depth-unprojected initial points.
 //!
-//! The reader is `bag::scene_bag::TrainingReader`, whose topic filter admits only
+//! The reader is `training_reader::TrainingReader`, whose topic filter admits only
 //! `/scene/info`, `/cam*` and `/tf_static`: `/gt/*` and `/eval/*` are never opened here.
 //!
 //! Size profile: the paper cuts 120 views of 512 px per panorama; on CPU a profile picks a
 //! subset ([`ViewSelection`]) and a size (`MethodConfig::view_size`).
 
 use super::{MethodConfig, MethodError};
-use crate::bag::scene_bag::{FrameSet, TrainingReader};
 use crate::bridge::{
     plan_bridges, BridgePlanParams, BridgePose, BridgeRequest, BridgeSource, BridgeView,
     ViewSynthesizer,
@@ -28,6 +27,7 @@ use crate::ingest::{dynamic_masks, DynamicMaskParams};
 use crate::msgs::stitch4d::SceneInfo;
 use crate::train::init::TimedPoint;
 use crate::train::seam::{boundaries, boundary_distance, Boundary};
+use crate::training_reader::{FrameSet, TrainingReader};
 use crate::util::Rng;
 use glam::DVec3;
 use rayon::prelude::*;

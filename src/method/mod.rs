@@ -7,7 +7,7 @@
 //! (`depth`), bridge synthesis (`bridge`) or evaluation (`eval`).
 //!
 //! Ground truth never enters here: the builder reads bags through
-//! `bag::scene_bag::TrainingReader` (topic filter: `/scene/info`, `/cam*`, `/tf_static`).
+//! `training_reader::TrainingReader` (topic filter: `/scene/info`, `/cam*`, `/tf_static`).
 //! The ground-truth depth upper bound is a [`FrameDepth`] implementation that only the
 //! evaluation module constructs, and every report names the provider used.
 //!
