@@ -315,79 +315,16 @@ impl Default for MethodConfig {
 /// per-location baseline ran `iterations` steps *per location*, i.e. 2× the joint models'
 /// budget on the two-location mini scenes.)
 ///
-/// Mini-profile choices, measured on ONE scene (`intersection_s1`, full setting, stitch4d
-/// only, old budget rule; `stitch4d eval bags/intersection_s1.mcap --profile mini --method
-/// stitch4d --setting full --config X.json`), trajectory PSNR/LPIPS, seen PSNR/LPIPS:
-/// - real_fraction 0.7, λ_inter 0.2 (previous defaults): 19.02/0.505, 23.97/0.366
-/// - real_fraction 0.85 (fewer, blurrier softmax-splat bridge views): 19.23/0.497, 25.86/0.333
-/// - λ_inter 0.05 (weaker gradient-matching term): 20.11/0.442, 25.34/0.344
-///
-/// Both helped on their own, so the mini (and every) profile now uses real_fraction 0.85
-/// and λ_inter 0.05 together. The combination on the same scene in the fair-budget suite
-/// run: 19.74/0.443, 25.99/0.323 (a little below λ_inter 0.05 alone on trajectory PSNR).
-/// Fair-budget mini suite, mean over 3 scenes, full setting (trajectory, seen):
-/// stitch4d 20.06/0.361, 25.25/0.259; per-location 19.11/0.434, 25.36/0.284; no-bridge
-/// 18.65/0.367, 25.51/0.240; no-inter 19.61/0.356, 25.30/0.257 (880 s in all).
-///
-/// 2026-12-14, stitch4d only, full setting, trajectory / seen PSNR per scene
-/// (intersection, residential, arterial):
-/// - 300 → 600 steps (schedules scaled): intersection 19.74/25.99 → 19.74/27.22 (seen
-///   LPIPS 0.323 → 0.216); more steps sharpen seen views, not trajectory ones.
-/// - 96 px instead of 64 px views at 300 steps: intersection 19.18/25.56 (worse).
-/// - at 600 steps, K = 9 bridges (1.5 … 9.5 m, 0.5 m from every trajectory viewpoint):
-///   intersection 20.15/27.16, residential 21.39/26.21 (K = 4: 21.38/26.20).
-/// - at 600 steps, real_fraction 0.7 (K = 4): intersection 20.49/26.48.
-/// - at 600 steps, K = 9 and real_fraction 0.75 (now the default): 20.67/26.35,
-///   21.30/25.96, 20.52/25.48 vs K = 4, 0.85: 19.74/27.22, 21.38/26.20, 19.77/25.57
-///   (mean +0.53 dB trajectory, −0.40 dB seen).
-/// - more densification on top of that (every 50 steps from 100 to 450, up to the 30k
-///   per-location cap): intersection 19.40/27.42 (gradient threshold 2e-4) and
-///   19.98/27.63 (1e-4), seen LPIPS 0.16–0.17 vs 0.24: sharper seen views, worse
-///   trajectory views, ~1.5× the training time; not taken.
-/// - the suite with the defaults (fair budget, 17 min 46 s): stitch4d 20.83/25.93,
-///   per-location (union) 18.59/18.15, per-location-nearest 19.20/26.58 (docs/RESULTS.md).
-/// - simulator depth instead of stereo (upper bound, 300 steps): intersection 22.67/23.37:
-///   depth quality is the main limit on trajectory views (see `stitch4d eval-depth`).
-///
-/// 2026-12-17, issue 11's "bridges that don't cost seen views", tuned on the s1 scenes
-/// only (`stitch4d eval bags/X_s1.mcap --setting full --method stitch4d --config C.json`),
-/// stitch4d trajectory / seen PSNR, intersection (seed 0; seed 1 in brackets) and
-/// residential; no-bridge 17.76/27.04 and 19.77/26.38:
-/// - defaults: 20.67/26.35 (20.32/26.79), 21.30/25.96 — the seed alone moves intersection
-///   by 0.35 / 0.44 dB;
-/// - `real_fraction_ramp` 0.75 → 1.0 over steps 300–500 (real views only at the end):
-///   19.49/27.25 (19.29/27.03), 21.26/26.50: seen views pass no-bridge on both scenes,
-///   trajectory views lose 1.0–1.2 dB on intersection;
-/// - the ramp over all 600 steps: 19.41/26.97, 21.20/26.19; real_fraction 0.6 ramped to
-///   1.0 over 200–500: 19.21/27.30, 21.14/26.62;
-/// - `bridge_weight` 0.5: 20.09/26.71, 21.36/26.15; with real_fraction 0.6: 20.13/26.50,
-///   21.54/25.80; `bridge_confidence_power` 3: 19.73/26.82, 21.28/26.18.
-///
-/// Every way of giving bridges less of the budget or the loss moves PSNR from trajectory
-/// to seen views on intersection; none keeps both, so the defaults stay (all knobs off).
-///
-/// 2026-12-18 (after the CPU reference's near-plane cull fix, so the defaults moved a
-/// little), same command, stitch4d trajectory / seen PSNR on intersection_s1,
-/// residential_s1, arterial_s1 (no-bridge in brackets: 17.79/27.20, 19.73/26.45):
-/// - defaults: 20.43/26.62, 21.43/26.37, 20.25/25.11;
-/// - `bridge_view_size` 32 (bridge views at half the side, coarse structure only):
-///   20.46/26.61, 21.36/26.22; 48: 20.07/26.49, 21.60/26.03 — no effect beyond the seed
-///   noise;
-/// - `bridge_min_parallax_deg` 3 (bridge pixels that the nearer camera sees from almost the
-///   same direction lose confidence): 20.65/26.85, 21.48/26.36, 20.25/25.28 — a small gain
-///   on all three tuned scenes, but on the untuned s2 scenes (`--suite mini-s2`) it loses:
-///   intersection_s2 18.72/25.60 → 18.69/25.59, residential_s2 25.08/29.92 → 25.01/29.82,
-///   arterial_s2 19.64/25.84 → 19.38/25.48; 8°: 20.34/26.95, 21.36/26.25. Not kept.
-/// - `densify_from_bridges` false (only real views decide where Gaussians are cloned and
-///   split): 20.26/26.88, 21.55/26.23, 20.39/25.17 — mean +0.03/+0.06 dB, inside the
-///   0.35–0.44 dB a seed alone moves intersection; not kept, not run on s2.
-/// - depth refinement from the reconstruction: see [`refine::DepthRefine`] (not kept).
-///
-/// Not tried for lack of time: the L_inter render size, λ_seam/τ.
+/// How the mini profile's values were chosen (every experiment, its scenes and command)
+/// is the experiment log in docs/RESULTS.md, "How the mini profile was chosen".
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
-    /// Tiny: the whole pipeline on one small bag in seconds (tests).
+    /// The test preset (`ci`, also spelled `test`): the whole pipeline on one small bag
+    /// in seconds — 24-px training views, ~2,300 Gaussians. For tests and smoke runs, not
+    /// for real cameras (use `mini`).
+    #[value(alias = "test")]
+    #[serde(alias = "test")]
     Ci,
     /// The CPU default for the mini suite (3 scenes × 4 methods × 2 settings ≤ 30 min on
     /// 2 cores).

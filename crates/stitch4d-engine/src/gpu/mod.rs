@@ -10,8 +10,9 @@
 //! workgroup memory, ≤ 65,535 workgroups per grid dimension: large jobs use 2D grids) and
 //! no float atomics (integer atomics in workgroup memory only), so the kernels run on
 //! devices without them. Status: forward and backward (Lite and Full) match the CPU
-//! reference; the training iteration is not GPU-resident yet (model upload and gradient
-//! readback per view, Adam on the host).
+//! reference, and a training iteration is GPU-resident (`resident`: model, Adam moments,
+//! gradient sum, losses and densification statistics stay on the device; per render only
+//! the intersection count comes back, per step the losses).
 //!
 //! `SplatBackend` wraps the choice between the CPU and GPU backends (`--backend
 //! cpu|gpu|auto`) behind one `Backend` implementation for the commands.
