@@ -624,7 +624,7 @@ fn cli_eval_with_mono_depth_names_the_provider() {
             .arg("--out")
             .arg(&out)
             .args(extra)
-            .env_remove("STITCH4D_LPIPS_WEIGHTS");
+            .arg("--no-lpips"); // 16-px views are below LPIPS-Alex's 31 px
         c
     };
     let missing = base(&[]).output().unwrap();

@@ -226,7 +226,8 @@ fn same_seed_and_profile_give_a_byte_identical_report() {
             .arg("--out")
             .arg(&out)
             .env("RAYON_NUM_THREADS", threads)
-            .env_remove("STITCH4D_LPIPS_WEIGHTS")
+            // 16-px views are below LPIPS-Alex's 31 px
+            .arg("--no-lpips")
             .output()
             .unwrap();
         assert!(

@@ -116,9 +116,14 @@ pub struct Args {
     /// of 14; smaller is faster on CPU).
     #[arg(long, default_value_t = 518)]
     pub mono_input_size: usize,
-    /// LPIPS-Alex safetensors weights (else env STITCH4D_LPIPS_WEIGHTS; else LPIPS = null).
+    /// LPIPS-Alex safetensors weights (else env STITCH4D_LPIPS_WEIGHTS; else the copy
+    /// shipped in the repository, weights/lpips_alex_v0.1.safetensors).
     #[arg(long)]
     pub lpips_weights: Option<PathBuf>,
+    /// Report LPIPS as null instead of loading weights (for views smaller than the 31 px
+    /// each side LPIPS-Alex needs, or to save its time).
+    #[arg(long, conflicts_with = "lpips_weights")]
+    pub no_lpips: bool,
     #[arg(long, value_enum)]
     pub appearance: Option<AppearanceArg>,
     /// Camera-position noise as a fraction of the inter-location distance (training only).
@@ -239,7 +244,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         _ => None,
     };
-    let (lpips, lpips_path) = load_lpips(a.lpips_weights.as_deref());
+    let (lpips, lpips_path) = if a.no_lpips {
+        tracing::info!("--no-lpips: LPIPS is reported as null");
+        (None, None)
+    } else {
+        load_lpips(a.lpips_weights.as_deref())
+    };
     let methods = if a.methods.is_empty() {
         MethodKind::ALL.to_vec()
     } else {

@@ -48,7 +48,8 @@ pub struct Args {
     /// Report directory.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
-    /// LPIPS weights (safetensors; default: $STITCH4D_LPIPS_WEIGHTS, else no LPIPS).
+    /// LPIPS weights (safetensors; default: $STITCH4D_LPIPS_WEIGHTS, else the copy shipped
+    /// in the repository, weights/lpips_alex_v0.1.safetensors).
     #[arg(long)]
     pub lpips_weights: Option<PathBuf>,
     /// The node's method and settings preset (for the report's labels only).
