@@ -10,18 +10,18 @@
 pub use stitch4d_bag::bag;
 pub use stitch4d_core::{geometry, img, limits, metrics, plot, util};
 pub use stitch4d_engine::{gpu, recon, splat, train};
+pub use stitch4d_eval::eval;
+pub use stitch4d_method::{method, training_reader};
 pub use stitch4d_msgs::{msgs, tf};
 pub use stitch4d_pipeline::{bridge, depth, ingest, sync};
-pub use stitch4d_scene::scene;
+pub use stitch4d_scene::{scene, synth};
 
 pub mod bridge_bench;
 pub mod cli;
-pub mod eval;
 pub mod fuzz;
 pub mod launch;
-pub mod method;
 pub mod nodes;
 pub mod recording;
 pub mod ros;
-pub mod synth;
-pub mod training_reader;
+#[cfg(test)]
+mod synth_tests;

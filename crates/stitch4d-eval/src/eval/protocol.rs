@@ -103,19 +103,8 @@ impl From<super::lpips::LpipsError> for ProtocolError {
 }
 
 /// Train/test split of the protocol.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    Hash,
-    PartialOrd,
-    Ord,
-    Serialize,
-    Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Setting {
     /// Train on all frames ("full reconstruction").
@@ -183,7 +172,8 @@ pub fn split(n: usize, setting: Setting, full_stride: usize) -> (Vec<usize>, Vec
 }
 
 /// Which depth feeds training.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum DepthChoice {
     /// Cross-location spherical sweep stereo (the default; the protocol's "estimated depth").
@@ -1198,7 +1188,9 @@ pub const BUNDLED_LPIPS_WEIGHTS: &str = "weights/lpips_alex_v0.1.safetensors";
 pub fn bundled_lpips_weights() -> Option<PathBuf> {
     [
         PathBuf::from(BUNDLED_LPIPS_WEIGHTS),
-        Path::new(env!("CARGO_MANIFEST_DIR")).join(BUNDLED_LPIPS_WEIGHTS),
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(BUNDLED_LPIPS_WEIGHTS),
     ]
     .into_iter()
     .find(|p| p.is_file())

@@ -499,7 +499,7 @@ mod tests {
     }
 
     fn repo_root() -> PathBuf {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
     }
 
     /// The real weights: env `STITCH4D_LPIPS_WEIGHTS`, default the copy shipped in the

@@ -28,8 +28,11 @@
 pub mod dataset;
 pub mod mvjom;
 pub mod refine;
-#[cfg(test)]
-pub(crate) mod test_scene;
+/// Tiny generated scenes for the tests of this crate and of the nodes above it (feature
+/// `test-support`; never in a build that serves).
+#[cfg(any(test, feature = "test-support"))]
+#[doc(hidden)]
+pub mod test_scene;
 
 pub use crate::recon::{
     loss_window, DrawnViews, PerLocationModel, PerLocationRender, SetStats, TrainStats,
@@ -110,19 +113,8 @@ boxed_from!(
 );
 
 /// Which compared method to train.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    Hash,
-    PartialOrd,
-    Ord,
-    Serialize,
-    Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum MethodKind {
     /// Full method: joint, bridges, β, L_inter.
@@ -169,7 +161,8 @@ impl MethodKind {
 }
 
 /// Appearance model selection for the CLI (`--appearance lite|full`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum AppearanceArg {
     /// RGB per Gaussian.
@@ -192,27 +185,28 @@ impl From<AppearanceArg> for Appearance {
 /// boundary of a 10 m segment while bridges within a metre of it get almost the full
 /// 1 + λ; L_inter pairs are sampled at δ ∈ [0, `inter_max_offset_m`]. λ_inter = 0.05
 /// (was 0.2): see "Mini-profile choices" on [`Profile`] for the measurement.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
 #[serde(default, deny_unknown_fields)]
 pub struct SeamConfig {
     /// λ_seam in β(δ) = 1 + λ_seam·exp(−δ²/2τ²).
-    #[arg(long, default_value_t = 1.0)]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 1.0))]
     pub lambda_seam: f64,
     /// τ (metres) of β.
-    #[arg(long, default_value_t = 2.0)]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 2.0))]
     pub tau_seam: f64,
     /// Weight λ_inter of L_inter in the step loss.
-    #[arg(long, default_value_t = 0.05)]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0.05))]
     pub lambda_inter: f64,
     /// τ_inter (metres) of γ(δ) = exp(−δ²/2τ_inter²).
-    #[arg(long, default_value_t = 2.0)]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 2.0))]
     pub tau_inter: f64,
     /// Largest distance δ of an L_inter camera pair from its boundary (each camera of the
     /// pair sits at δ on its side of the boundary plane).
-    #[arg(long, default_value_t = 1.5)]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 1.5))]
     pub inter_max_offset_m: f64,
     /// One L_inter pair every n steps.
-    #[arg(long, default_value_t = 1)]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 1))]
     pub inter_every: u64,
 }
 
@@ -317,13 +311,14 @@ impl Default for MethodConfig {
 ///
 /// How the mini profile's values were chosen (every experiment, its scenes and command)
 /// is the experiment log in docs/RESULTS.md, "How the mini profile was chosen".
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
     /// The test preset (`ci`, also spelled `test`): the whole pipeline on one small bag
     /// in seconds — 24-px training views, ~2,300 Gaussians. For tests and smoke runs, not
     /// for real cameras (use `mini`).
-    #[value(alias = "test")]
+    #[cfg_attr(feature = "clap", value(alias = "test"))]
     #[serde(alias = "test")]
     Ci,
     /// The CPU default for the mini suite (3 scenes × 4 methods × 2 settings ≤ 30 min on

@@ -37,7 +37,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 /// Which of the 120 views of each panorama become training views.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum ViewSelection {
     /// All 120 (the paper).
