@@ -1,11 +1,10 @@
 //! Nothing a user runs reads beside the checkout. CI has `../shared` next to its clone, a
 //! user does not, so a path into it works in CI and fails for everyone else (the LPIPS
 //! weights once did: `launch_configs/demo.yaml` read `../shared/weights/`, and the test
-//! script fell back to a converter that had never run). This guard reads every file a
-//! command or test executes — sources, launch configs, scripts, the README's command
-//! blocks — and refuses a path that leaves the repository for `shared/`; comments may
-//! cite the design notes. It also checks that every file the shipped launch configs name
-//! is in the repository.
+//! script fell back to a converter that had never run). This guard reads every text file
+//! of the repository — sources and their comments, launch configs, scripts, docs, results
+//! — and refuses a path that leaves the repository for `shared/`. It also checks that
+//! every file the shipped launch configs name is in the repository.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -21,7 +20,8 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
     for e in rd.flatten() {
         let p = e.path();
         let name = e.file_name().to_string_lossy().to_string();
-        if name == "target" || name.starts_with('.') && name != ".ci" {
+        // build output, the test venv, git's own files, a user's demo output
+        if matches!(name.as_str(), "target" | ".venv" | ".git" | "out") {
             continue;
         }
         if p.is_dir() {
@@ -32,58 +32,27 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// A line that is a comment in the file's language (cites, not reads).
-fn is_comment(path: &Path, line: &str) -> bool {
-    let t = line.trim_start();
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("rs" | "wgsl") => t.starts_with("//"),
-        Some("py" | "sh" | "yaml" | "yml" | "toml" | "txt") | None => t.starts_with('#'),
-        _ => false,
-    }
-}
-
+/// A path out of the repository into CI's `shared/` folder.
 fn reads_shared(line: &str) -> bool {
     line.contains("../shared") || line.contains("/work/shared")
 }
 
 #[test]
-fn no_command_or_test_reads_beside_the_checkout() {
+fn no_file_of_the_repository_points_beside_the_checkout() {
     let root = repo();
     let mut files = Vec::new();
-    for d in [
-        "src",
-        "tests",
-        "launch_configs",
-        ".ci",
-        "msgs",
-        "shaders",
-        "fuzz",
-    ] {
-        walk(&root.join(d), &mut files);
-    }
-    files.push(root.join("Cargo.toml"));
+    walk(&root, &mut files);
     let this = root.join("tests/clean_clone.rs");
     let mut bad = Vec::new();
     let mut checked = 0;
     for f in files.iter().filter(|f| **f != this) {
-        let ext = f.extension().and_then(|e| e.to_str()).unwrap_or("");
-        let runs = matches!(
-            ext,
-            "rs" | "py" | "sh" | "yaml" | "yml" | "toml" | "txt" | "xml" | "wgsl" | "msg" | "srv"
-        ) || ext.is_empty() && f.starts_with(root.join(".ci"));
-        if !runs {
-            continue;
-        }
-        // the recorded mutation lists quote source lines; they are data, not run
-        if f.starts_with(root.join("tests/mutants")) {
-            continue;
-        }
+        // binary files (bags, weights, PNGs) are not text and are skipped here
         let Ok(text) = std::fs::read_to_string(f) else {
             continue;
         };
         checked += 1;
         for (i, line) in text.lines().enumerate() {
-            if reads_shared(line) && !is_comment(f, line) {
+            if reads_shared(line) {
                 bad.push(format!("{}:{}: {}", f.display(), i + 1, line.trim()));
             }
         }
@@ -92,16 +61,6 @@ fn no_command_or_test_reads_beside_the_checkout() {
         checked > 100,
         "only {checked} files read: the walk is broken"
     );
-    // the README's commands: every line inside a fenced block
-    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
-    let mut fenced = false;
-    for (i, line) in readme.lines().enumerate() {
-        if line.trim_start().starts_with("```") {
-            fenced = !fenced;
-        } else if fenced && reads_shared(line) {
-            bad.push(format!("README.md:{}: {}", i + 1, line.trim()));
-        }
-    }
     assert!(
         bad.is_empty(),
         "paths beside the checkout:\n{}",

@@ -558,6 +558,8 @@ fn summarise(
         }
     }
     let half = ran_s / 2.0;
+    // the first status sample of the second half
+    let mid = samples.iter().find(|x| x.t_s >= half);
     let max_p99 = |f: &dyn Fn(f64) -> bool| {
         samples
             .iter()
@@ -599,15 +601,9 @@ fn summarise(
             render_p99_ms: s.render_p99_ms,
         },
         model_p99_ms_end: s.model_p99_ms,
-        model_p99_ms_mid: samples
-            .iter()
-            .find(|x| x.t_s >= half)
-            .map_or(0.0, |x| x.model_p99_ms),
+        model_p99_ms_mid: mid.map_or(0.0, |x| x.model_p99_ms),
         model_p50_ms_end: s.model_p50_ms,
-        model_p50_ms_mid: samples
-            .iter()
-            .find(|x| x.t_s >= half)
-            .map_or(0.0, |x| x.model_p50_ms),
+        model_p50_ms_mid: mid.map_or(0.0, |x| x.model_p50_ms),
         model_p99_ms_max_first_half: max_p99(&|t| t < half),
         model_p99_ms_max_second_half: max_p99(&|t| t >= half),
         skipped_bridge_busy: s.skipped_bridge_busy,

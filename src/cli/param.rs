@@ -158,7 +158,8 @@ where
         )
         .map_err(|e| anyhow::anyhow!("client of {target}/{service}: {e:?}"))?;
     // Requests sent before the node's service reader has matched ours are lost, and so
-    // can be the first reply right after matching (../shared/notes/ros2.md): send again
+    // can be the first reply right after matching (DDS discovery: a late-matched reader
+    // misses what was written before it matched): send again
     // every 2 s until a reply comes or the deadline passes. Each call waits on a thread
     // of its own, so a node that never answers cannot hang the command.
     let client = std::sync::Arc::new(client);

@@ -2,7 +2,7 @@
 //! (`utils/image_utils.py::psnr`, `utils/loss_utils.py::ssim`), plus the analytic SSIM
 //! gradient that the training loss (`train::loss`) back-propagates.
 //!
-//! Definitions (see `../shared/notes/synthesis.md` §4):
+//! Definitions (those of the 3DGS code named above):
 //! - **PSNR**: images in [0, 1]; MSE over all pixels and channels;
 //!   PSNR = 20·log10(1/√MSE). MSE = 0 (identical images) would give +∞; we clamp MSE at
 //!   [`PSNR_MIN_MSE`] = 1e-10, so the value is capped at [`PSNR_CAP_DB`] = 100 dB. Averages over

@@ -3,7 +3,7 @@
 //! ([`scene_bag`], with ground truth kept apart in [`ground_truth`]). Does not own message
 //! layouts (`msgs`).
 //!
-//! Bags follow rosbag2_storage_mcap (see `shared/notes/ros2.md` §3): header profile `ros2`;
+//! Bags follow the rosbag2_storage_mcap plugin's layout: header profile `ros2`;
 //! one schema per type, name `pkg/msg/Type`, encoding `ros2msg`, data the definition text of
 //! [`RosMessage::definition`](crate::msgs::RosMessage::definition); one channel per topic with
 //! message encoding `cdr` and metadata `offered_qos_profiles`; message data is the CDR payload

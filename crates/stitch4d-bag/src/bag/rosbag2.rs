@@ -4,8 +4,8 @@
 //! `metadata.yaml` that `ros2 bag play` on Humble needs next to an MCAP file
 //! ([`write_metadata`]).
 //!
-//! Written from the rosbag2 documentation and the layout recorded in
-//! `shared/notes/ros2.md` §3. We write metadata version 5 (Humble's): newer readers
+//! Written from the rosbag2 documentation and the `metadata.yaml` files rosbag2 writes. We
+//! write metadata version 5 (Humble's): newer readers
 //! accept older versions, Humble refuses newer ones. Version 5 has no `custom_data`,
 //! `ros_distro` or `type_description_hash`; QoS profiles use the integer enums of
 //! [`super::Qos::to_yaml`].
