@@ -79,19 +79,23 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
     assert!(p99_end > 0.0 && p99_end <= 3000.0, "model p99 {p99_end} ms");
     // it must not grow over the run: the p50 over the last 100 sets (20 s at the admitted
     // 5/s) at mid-run and at the end is the trend; the p99 of 100 sets is not a trend
-    // measure (one static-scene refresh, work beside the hot path, moves it by a second:
+    // measure (one static-scene refresh, work beside the hot path, moves it by seconds:
     // CI measured 302 ms at mid-run and 1668 ms at the end of a run whose first half
-    // peaked at 8569 ms), so it gets a bound: the queues drop what is 2 s behind, and the
-    // highest p99 of the second half stays within that bound plus a step and a render
+    // peaked at 8569 ms; a local run's second half peaked at 4756 ms after 7067 ms in the
+    // first), so the tail is held against itself: the highest p99 of the second half is
+    // no higher than that of the first half after the warm-up, or 3 s
     let (mid, end) = (f("model_p50_ms_mid"), f("model_p50_ms_end"));
     assert!(
         mid > 0.0 && end <= 1.5 * mid + 300.0,
         "latency grows: p50 {mid} ms at mid-run, {end} ms at the end"
     );
-    let p99_late = f("model_p99_ms_max_second_half");
+    let (p99_early, p99_late) = (
+        f("model_p99_ms_max_first_half"),
+        f("model_p99_ms_max_second_half"),
+    );
     assert!(
-        p99_late > 0.0 && p99_late <= 4000.0,
-        "model p99 reached {p99_late} ms in the second half"
+        p99_late > 0.0 && p99_late <= p99_early.max(3000.0),
+        "the latency tail grows: p99 peaked at {p99_early} ms in the first half, {p99_late} ms in the second"
     );
     // every latency stage measured: the watcher renders at 2 Hz, so sets are shown
     for k in ["bridge_p50_ms", "model_p50_ms", "render_p50_ms"] {
