@@ -4,7 +4,7 @@
      node's command-line flag with _ for -); `ros2 param list /stitch4d/recon` shows them.
      Not tried here: these machines have no ROS 2 install (the same command lines are
      tested with `stitch4d param`, tests/ros_params.rs). DDS binds to loopback like the
-     YAML config; change `interface` in the parameter file to reach other hosts. -->
+     YAML config; change `interfaces` in the parameter file to reach other hosts. -->
 <launch>
   <executable cmd="stitch4d-ingest --ros-args -p name:=cam0 --params-file $(dirname)/two_cameras.params.yaml" name="ingest_cam0" output="screen"/>
   <executable cmd="stitch4d-ingest --ros-args -p name:=cam1 --params-file $(dirname)/two_cameras.params.yaml" name="ingest_cam1" output="screen"/>

@@ -4,14 +4,15 @@
 #   stitch4d-recon --ros-args --params-file launch_configs/two_cameras.params.yaml
 #   stitch4d-ingest --ros-args -p name:=cam0 --params-file launch_configs/two_cameras.params.yaml
 #
-# Every parameter is the node's command-line flag with _ for - (`stitch4d recon --help`
-# documents each one and its default); unknown names are refused at start. An ingest
+# Every parameter is the node's command-line flag with _ for - and the key of its launch
+# config (one settings type per node, src/settings.rs; `stitch4d recon --help` documents
+# each one and its default); unknown names are refused at start. An ingest
 # node's name comes from its `name` parameter, so give that one with -p (or --name).
 # Running nodes list their parameters with `stitch4d param list /stitch4d/recon` or
 # `ros2 param list`; they are read-only while a node runs.
 /**:
   ros__parameters:
-    interface: [127.0.0.1]          # DDS on loopback only; add this host's address to reach others
+    interfaces: [127.0.0.1]         # DDS on loopback only; add this host's address to reach others
     domain_id: 0
 /stitch4d/ingest_cam0:
   ros__parameters:
@@ -27,10 +28,10 @@
   ros__parameters:
     cameras: [cam0, cam1]
     profile: ci
-    camera_height: 2.5              # ground prior of the depth (m)
+    camera_height_m: 2.5            # ground prior of the depth (m)
     lower_bound_ms: 90.0            # 10 fps cameras: a set is complete without waiting
 /stitch4d/recon:
   ros__parameters:
     cameras: 2
     profile: ci
-    time_unit: 1.0
+    time_unit_s: 1.0

@@ -23,5 +23,6 @@ pub mod launch;
 pub mod nodes;
 pub mod recording;
 pub mod ros;
+pub mod settings;
 #[cfg(test)]
 mod synth_tests;

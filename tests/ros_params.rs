@@ -35,7 +35,7 @@ fn running_nodes_serve_their_settings_as_read_only_parameters() {
          '{ingest}' --ros-args -p name:=cam1 --params-file '{params}' >> '{log}' 2>&1 & i=$!; \
          p='{st}'; o='{out}'; \
          $p param list /stitch4d/recon_a > $o; echo \"list rc=$?\" >> $o; \
-         $p param get /stitch4d/recon_a render_queue cameras profile checkpoint_every window >> $o; echo \"get rc=$?\" >> $o; \
+         $p param get /stitch4d/recon_a render_queue cameras profile checkpoint_every_s window_s >> $o; echo \"get rc=$?\" >> $o; \
          $p param get /stitch4d/ingest_cam1 index image_topic pose_topic >> $o; echo \"get rc=$?\" >> $o; \
          $p param set /stitch4d/recon_a render_queue 8 >> $o 2>> '{log}'; echo \"set rc=$?\" >> $o; \
          $p param get /stitch4d/recon_a render_queue >> $o; \
@@ -61,18 +61,19 @@ fn running_nodes_serve_their_settings_as_read_only_parameters() {
         "bag",
         "cameras",
         "checkpoint",
-        "checkpoint_every",
+        "checkpoint_every_s",
+        "config",
         "domain_id",
-        "interface",
+        "interfaces",
         "limits",
         "method",
         "profile",
         "rate",
         "render_queue",
         "snapshot_every",
-        "time_unit",
+        "time_unit_s",
         "use_sim_time",
-        "window",
+        "window_s",
     ] {
         assert!(lines.contains(&name), "{name} not listed:\n{text}\n{tail}");
     }
@@ -81,8 +82,8 @@ fn running_nodes_serve_their_settings_as_read_only_parameters() {
         "render_queue: 4",
         "cameras: 2",
         "profile: ci",
-        "checkpoint_every: 30.0",
-        "window: not set",
+        "checkpoint_every_s: 30.0",
+        "window_s: not set",
         "index: 1",
         "image_topic: /cam1/image_raw",
         "pose_topic: /cam1/pose",

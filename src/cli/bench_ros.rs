@@ -11,7 +11,6 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use serde::Serialize;
 
-use super::recon::DdsArgs;
 use crate::method::{read_scene, Profile};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::geometry_msgs::Pose as PoseMsg;
@@ -77,7 +76,7 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub dds: DdsArgs,
+    pub dds: crate::ros::DdsConfig,
 }
 
 #[derive(Serialize, Debug, Clone, Copy, Default)]
@@ -248,7 +247,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         log,
     };
 
-    let ctx = ros::context(&a.dds.config())?;
+    let ctx = ros::context(&a.dds)?;
     let mut node = ros::node(&ctx, "bench_ros")?;
     let qos = ros::reliable_qos(16);
     let requests = ros::publisher::<RenderRequest>(&mut node, ros::RENDER_REQUEST_TOPIC, &qos)?;
@@ -458,7 +457,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
 /// bytes still go through RustDDS and the loopback UDP path, over iceoryx2 through a
 /// shared-memory segment, as between two processes.
 fn transfer_bench(a: &Args, transport: FramesTransport) -> anyhow::Result<TransferBench> {
-    let cfg = a.dds.config();
+    let cfg = a.dds.clone();
     let (ctx_a, ctx_b) = (ros::context(&cfg)?, ros::context(&cfg)?);
     let mut na = ros::node(&ctx_a, "bench_ros_tx")?;
     let mut nb = ros::node(&ctx_b, "bench_ros_rx")?;

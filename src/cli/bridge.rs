@@ -4,8 +4,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use super::recon::{install_stop_signals, DdsArgs};
-use crate::method::{MethodConfig, MethodKind, Profile};
+use super::recon::install_stop_signals;
+use crate::method::MethodConfig;
 use crate::msgs::stitch4d::{CameraFrame as CameraFrameMsg, FrameSet as FrameSetMsg};
 use crate::nodes::bridge::{
     wall_ns, BridgeStageConfig, SetPreparer, SetSync, StageEvent, SyncEvent, SyncedSet, Synthesizer,
@@ -14,6 +14,7 @@ use crate::nodes::frame_msgs::{camera_frame_from_msg, frame_set_msg};
 use crate::nodes::latest::LatestQueue;
 use crate::nodes::static_scene::StaticSceneConfig;
 use crate::ros;
+use crate::settings::{BridgeNodeSettings, SynthesizerKind};
 use crate::sync::SyncConfig;
 
 /// The bridge node: synchronises the ingest nodes' frames (stitch4d/msg/CameraFrame on
@@ -43,76 +44,12 @@ use crate::sync::SyncConfig;
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
-    /// Camera names in rig order (comma-separated; each ingest node's --name / --index).
-    #[arg(long, value_delimiter = ',', required = true)]
-    pub cameras: Vec<String>,
-    /// Size preset of the method's settings (bridges per segment, offsets).
-    #[arg(long, value_enum, default_value = "ci")]
-    pub profile: Profile,
-    /// Method: bridges are synthesized only for methods that train on them.
-    #[arg(long, value_enum, default_value = "stitch4d")]
-    pub method: MethodKind,
-    /// Camera height above the ground (m), for the depth's ground prior.
-    #[arg(long)]
-    pub camera_height: Option<f64>,
-    /// Largest spread of stamps within one set (ms).
-    #[arg(long, default_value_t = 50.0)]
-    pub max_interval_ms: f64,
-    /// Smallest gap between two frames of one camera (ms; 0: unknown): lets a set go out
-    /// without waiting for the next frame.
-    #[arg(long, default_value_t = 0.0)]
-    pub lower_bound_ms: f64,
-    /// A camera this far behind the newest frame (ms) is taken out of the sets.
-    #[arg(long, default_value_t = 2000.0)]
-    pub silence_timeout_ms: f64,
-    /// Where bridge panoramas come from: `warp` (the depth warp, here) or `remote` (the
-    /// service --synth-service, with the depth warp as fallback).
-    #[arg(long, value_enum, default_value = "warp")]
-    pub synthesizer: SynthesizerKind,
-    /// The SynthesizeView service asked by `--synthesizer remote`.
-    #[arg(long, default_value = ros::synth_client::SYNTHESIZE_VIEW_SERVICE)]
-    pub synth_service: String,
-    /// Longest wait for one bridge from the service (s).
-    #[arg(long, default_value_t = 30.0)]
-    pub synth_timeout_s: f64,
-    /// After a bridge timed out, how long the depth warp makes every bridge before the
-    /// service is asked again (s).
-    #[arg(long, default_value_t = 10.0)]
-    pub synth_retry_s: f64,
-    /// Compute each set's depth and bridges from the set alone (the stereo of every set,
-    /// 3–6 s per 256×128 set on two cores) instead of the rig's static scene.
-    #[arg(long)]
-    pub no_static_scene: bool,
-    /// Frames per camera whose per-pixel median is its background.
-    #[arg(long, default_value_t = 5)]
-    pub static_frames: usize,
-    /// Seconds of stream between scheduled refreshes of the static scene (0: only when
-    /// the background changes).
-    #[arg(long, default_value_t = 60.0)]
-    pub static_refresh_s: f64,
-    /// Sets held while the first static scene is computed, in MiB of images (oldest out,
-    /// counted).
-    #[arg(long, default_value_t = 128)]
-    pub warmup_mb: usize,
-    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
-    #[arg(long)]
-    pub duration: Option<f64>,
+    /// Settings file (YAML with the keys of the flags below, nested as `bridge:`, `dds:`,
+    /// `frames:`; `stitch4d launch` writes one per node); flags given as well win.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
     #[command(flatten)]
-    pub dds: DdsArgs,
-    #[command(flatten)]
-    pub frames: ros::shm::FramesArgs,
-}
-
-/// Where a bridge node's bridge panoramas come from.
-#[derive(
-    clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum SynthesizerKind {
-    /// The depth warp (`bridge::DepthWarpSynthesizer`) on this host.
-    Warp,
-    /// A `stitch4d/srv/SynthesizeView` service, with the depth warp as fallback.
-    Remote,
+    pub node: BridgeNodeSettings,
 }
 
 fn seconds(what: &str, v: f64) -> anyhow::Result<Duration> {
@@ -124,20 +61,23 @@ fn seconds(what: &str, v: f64) -> anyhow::Result<Duration> {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let method = MethodConfig::profile(a.profile);
-    let ctx = ros::context(&a.dds.config())?;
+    let n = a.node;
+    n.validate()?;
+    let b = &n.bridge;
+    let method = MethodConfig::profile(n.profile);
+    let ctx = ros::context(&n.dds)?;
     let mut node = ros::node(&ctx, "bridge")?;
     let mut remote_counts = None;
-    let synth: Option<Box<dyn crate::bridge::ViewSynthesizer>> = match a.synthesizer {
+    let synth: Option<Box<dyn crate::bridge::ViewSynthesizer>> = match b.synthesizer {
         SynthesizerKind::Warp => None,
         SynthesizerKind::Remote => {
             let remote = ros::synth_client::RemoteSynthesizer::new(
                 &ctx,
                 &mut node,
                 ros::synth_client::RemoteSettings {
-                    service: a.synth_service.clone(),
-                    timeout: seconds("synth-timeout-s", a.synth_timeout_s)?,
-                    retry_after: seconds("synth-retry-s", a.synth_retry_s)?,
+                    service: b.synth_service.clone(),
+                    timeout: seconds("synth-timeout-s", b.synth_timeout_s)?,
+                    retry_after: seconds("synth-retry-s", b.synth_retry_s)?,
                 },
             )?;
             // Discovery takes a moment; a set that comes first falls back, not lost.
@@ -148,45 +88,39 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             if remote.server_matched(&node) {
                 tracing::info!(
                     "bridges from {} (matched after {:.1} s)",
-                    a.synth_service,
+                    b.synth_service,
                     t.elapsed().as_secs_f64()
                 );
             } else {
                 tracing::warn!(
                     "no server of {} found yet; bridges fall back to the depth warp until it answers",
-                    a.synth_service
+                    b.synth_service
                 );
             }
             remote_counts = Some(remote.counts());
             Some(Box::new(remote))
         }
     };
-    if a.static_frames == 0 {
-        anyhow::bail!("--static-frames must be at least 1");
-    }
-    if !(a.static_refresh_s.is_finite() && a.static_refresh_s >= 0.0) {
-        anyhow::bail!("--static-refresh-s must be ≥ 0, got {}", a.static_refresh_s);
-    }
     let stage_cfg = BridgeStageConfig {
-        cameras: a.cameras.clone(),
+        cameras: n.cameras.clone(),
         sync: SyncConfig {
-            max_interval_ms: Some(a.max_interval_ms),
-            inter_message_lower_bound_ms: a.lower_bound_ms,
-            silence_timeout_ms: a.silence_timeout_ms,
+            max_interval_ms: Some(b.max_interval_ms),
+            inter_message_lower_bound_ms: b.lower_bound_ms,
+            silence_timeout_ms: b.silence_timeout_ms,
             ..SyncConfig::default()
         },
         method,
-        with_bridges: a.method.uses_bridges(),
-        camera_height_m: a.camera_height,
+        with_bridges: n.method.uses_bridges(),
+        camera_height_m: b.camera_height_m,
         static_scene: StaticSceneConfig {
-            enabled: !a.no_static_scene,
-            frames: a.static_frames,
-            refresh_s: a.static_refresh_s,
+            enabled: b.static_scene,
+            frames: b.static_frames,
+            refresh_s: b.static_refresh_s,
             ..StaticSceneConfig::default()
         },
-        warmup_bytes: a.warmup_mb << 20,
+        warmup_bytes: b.warmup_mb << 20,
     };
-    let mut sync = SetSync::new(a.cameras.clone(), stage_cfg.sync.clone())?;
+    let mut sync = SetSync::new(n.cameras.clone(), stage_cfg.sync.clone())?;
     let synth = match synth {
         Some(remote) => Synthesizer::Other(remote),
         None => Synthesizer::Warp(stage_cfg.method.synthesizer()),
@@ -200,21 +134,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     install_stop_signals(&stop);
     let frames = ros::shm::FrameSubscription::new::<CameraFrameMsg>(
         &mut node,
-        &a.frames,
+        &n.frames,
         ros::CAMERA_FRAMES_TOPIC,
         64,
     )?;
     let out = ros::shm::FramePublisher::<FrameSetMsg>::new(
         &mut node,
-        &a.frames,
+        &n.frames,
         ros::FRAME_SETS_TOPIC,
         16,
     )?;
     tracing::info!(
         "synchronising {:?} from {} → {}",
-        a.cameras,
-        ros::shm::describe(&a.frames, ros::CAMERA_FRAMES_TOPIC),
-        ros::shm::describe(&a.frames, ros::FRAME_SETS_TOPIC)
+        n.cameras,
+        ros::shm::describe(&n.frames, ros::CAMERA_FRAMES_TOPIC),
+        ros::shm::describe(&n.frames, ros::FRAME_SETS_TOPIC)
     );
     // The preparation runs on a thread of its own (at the training's lowered priority:
     // ingest and rendering come first), so that this loop keeps reading frames; sets
@@ -270,9 +204,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 sets_lost.set(sets_lost.get() + 1);
             }
         }
-        *published += publish_sets(events, plan.as_deref().unwrap_or(&[]), &a.cameras, &out);
+        *published += publish_sets(events, plan.as_deref().unwrap_or(&[]), &n.cameras, &out);
     };
-    while !stop.load(Ordering::Relaxed) && a.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
+    while !stop.load(Ordering::Relaxed) && n.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
     {
         let mut batch = frames.take_all::<CameraFrameMsg>(ros::CAMERA_FRAMES_TOPIC, &malformed);
         // in stamp order, as they were captured, so no camera's queue overflows with
@@ -287,7 +221,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     continue;
                 }
             };
-            match a.cameras.get(frame.camera) {
+            match n.cameras.get(frame.camera) {
                 Some(n) if *n == msg.header.frame_id => {}
                 other => {
                     refused += 1;
@@ -330,7 +264,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 tracing::info!(
                     "bridges: {} from {}, {} from the depth warp, {} unreadable replies",
                     c.remote.load(Ordering::Relaxed),
-                    a.synth_service,
+                    b.synth_service,
                     c.fallback.load(Ordering::Relaxed),
                     c.malformed.load(Ordering::Relaxed)
                 );
@@ -365,7 +299,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "bridge stopped: {published} frame sets published, {} skipped while busy; bridges: {} from {}, {} from the depth warp",
             pending.replaced(),
             c.remote.load(Ordering::Relaxed),
-            a.synth_service,
+            b.synth_service,
             c.fallback.load(Ordering::Relaxed)
         ),
         None => tracing::info!(

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 
-use super::recon::{install_stop_signals, DdsArgs};
+use super::recon::install_stop_signals;
 use crate::geometry::Pose;
 use crate::msgs::geometry_msgs::PoseStamped;
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
@@ -15,6 +15,7 @@ use crate::msgs::tf2_msgs::TFMessage;
 use crate::nodes::frame_msgs::camera_frame_msg;
 use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig, MAX_WAITING_FOR_POSE};
 use crate::ros;
+use crate::settings::{pose_of, IngestNodeSettings};
 use crate::tf::StaticTree;
 
 /// One camera's ingest node: subscribes to the camera's image stream (best effort, as
@@ -35,47 +36,12 @@ use crate::tf::StaticTree;
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
-    /// Camera name (the frames' frame_id; `stitch4d bridge --cameras` lists the names in
-    /// rig order).
-    #[arg(long)]
-    pub name: String,
-    /// Index of the camera in the rig (its position in the bridge node's --cameras).
-    #[arg(long)]
-    pub index: usize,
-    /// Image topic: sensor_msgs/msg/Image (rgb8, bgr8, rgba8, bgra8, mono8), or with
-    /// --compressed sensor_msgs/msg/CompressedImage (png, jpeg).
-    #[arg(long)]
-    pub image_topic: String,
-    /// The image topic carries CompressedImage.
-    #[arg(long)]
-    pub compressed: bool,
-    /// geometry_msgs/msg/PoseStamped topic with the camera body's pose, camera-to-world.
-    #[arg(long)]
-    pub pose_topic: Option<String>,
-    /// Fixed camera-to-world pose `x,y,z,qx,qy,qz,qw` (used while no pose message has
-    /// arrived).
-    #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
-    pub pose: Option<Pose>,
-    /// A /tf_static frame (tf2_msgs/msg/TFMessage, transient-local) whose pose in
-    /// --world-frame is the camera's.
-    #[arg(long)]
-    pub tf_frame: Option<String>,
-    /// The world frame of --tf-frame lookups.
-    #[arg(long, default_value = "world")]
-    pub world_frame: String,
-    /// Widest panorama the dynamic masks are estimated at: wider frames are box averaged
-    /// by an integer factor for the mask, which is repeated back to full size (0: full
-    /// resolution). 256 makes a 1024×512 camera's mask ~10× cheaper, at a higher IoU
-    /// on the generated scenes (`nodes::ingest::DEFAULT_MASK_MAX_WIDTH`).
-    #[arg(long, default_value_t = crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH)]
-    pub mask_max_width: usize,
-    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
-    #[arg(long)]
-    pub duration: Option<f64>,
+    /// Settings file (YAML with the keys of the flags below, nested as `camera:`, `dds:`,
+    /// `frames:`; `stitch4d launch` writes one per node); flags given as well win.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
     #[command(flatten)]
-    pub dds: DdsArgs,
-    #[command(flatten)]
-    pub frames: ros::shm::FramesArgs,
+    pub node: IngestNodeSettings,
 }
 
 /// A received image of either kind.
@@ -84,26 +50,18 @@ enum Frame {
     Compressed(CompressedImage),
 }
 
-/// `x,y,z,qx,qy,qz,qw` → a validated pose.
-pub fn parse_pose(s: &str) -> Result<Pose, String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    let [x, y, z, qx, qy, qz, qw] = v[..] else {
-        return Err(format!("{} numbers, expected x,y,z,qx,qy,qz,qw", v.len()));
-    };
-    Pose::try_from_parts([qx, qy, qz, qw], [x, y, z]).map_err(|e| e.to_string())
-}
-
 pub fn run(a: Args) -> anyhow::Result<()> {
-    if a.pose_topic.is_none() && a.pose.is_none() && a.tf_frame.is_none() {
-        anyhow::bail!(
-            "give --pose-topic, --tf-frame or --pose: a camera without a pose cannot be used"
-        );
-    }
-    let dds = a.dds.config();
-    let ctx = ros::context(&dds)?;
+    let n = a.node;
+    let index = n.validate()?;
+    let fixed_pose = n
+        .camera
+        .pose
+        .as_ref()
+        .map(pose_of)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    let a = &n.camera;
+    let ctx = ros::context(&n.dds)?;
     let mut node = ros::node(&ctx, &format!("ingest_{}", a.name))
         .with_context(|| format!("camera name {:?} must be a valid ROS name", a.name))?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -133,23 +91,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut tree = StaticTree::default();
     let out = ros::shm::FramePublisher::<CameraFrameMsg>::new(
         &mut node,
-        &a.frames,
+        &n.frames,
         ros::CAMERA_FRAMES_TOPIC,
         16,
     )?;
     let mut ingest = CameraIngest::new(IngestConfig {
         name: a.name.clone(),
-        index: a.index,
-        fixed_pose: a.pose,
+        index,
+        fixed_pose,
         masks: None,
         mask_max_width: a.mask_max_width,
     });
     tracing::info!(
         "camera {} (rig index {}): {} → {}",
         a.name,
-        a.index,
+        index,
         a.image_topic,
-        ros::shm::describe(&a.frames, ros::CAMERA_FRAMES_TOPIC)
+        ros::shm::describe(&n.frames, ros::CAMERA_FRAMES_TOPIC)
     );
     let malformed = AtomicU64::new(0);
     let (mut published, t0) = (0u64, Instant::now());
@@ -169,7 +127,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
         }
     };
-    while !stop.load(Ordering::Relaxed) && a.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
+    while !stop.load(Ordering::Relaxed) && n.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
     {
         if let Some(sub) = &poses {
             for p in ros::take_all::<PoseStamped>(sub, "pose topic", &malformed) {
@@ -191,7 +149,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             // a pose topic, once heard, wins over the static tree
             if !msgs.is_empty() && !topic_pose {
-                match tree.lookup(&a.world_frame, frame) {
+                match tree.lookup(&n.world_frame, frame) {
                     Ok(p) => {
                         if pose.is_none() {
                             tracing::info!(
@@ -218,7 +176,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         };
         // Frames before the first pose message wait for it (a recorder or a driver may
         // send the image first), at most MAX_WAITING_FOR_POSE of them; then they go in order.
-        if pose.is_none() && a.pose.is_none() {
+        if pose.is_none() && fixed_pose.is_none() {
             pending.append(&mut incoming);
             while pending.len() > MAX_WAITING_FOR_POSE {
                 pending.remove(0);

@@ -46,14 +46,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if cfg.limits.is_none() {
         cfg.limits = a.inherited_limits.clone();
     }
-    let nodes = cfg.nodes();
+    // each node's settings file, for the run (kept after it: what each node ran with)
+    let dir = std::env::temp_dir().join(format!("stitch4d-launch-{}", std::process::id()));
+    let nodes = cfg.nodes(&dir).map_err(anyhow::Error::msg)?;
     let exe = std::env::current_exe().context("locating the stitch4d executable")?;
     if a.dry_run {
         for n in &nodes {
             println!("{} {}", exe.display(), n.args.join(" "));
+            if let Some((path, yaml)) = &n.settings {
+                println!("# {}\n{yaml}", path.display());
+            }
         }
         return Ok(());
     }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     if let Some(d) = a.duration {
         if !(d.is_finite() && d > 0.0) {
             anyhow::bail!("--duration {d} must be > 0");
@@ -62,11 +68,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
     tracing::info!(
-        "launching {} nodes from {} (DDS domain {}, interfaces {:?})",
+        "launching {} nodes from {} (DDS domain {}, interfaces {:?}; node settings in {})",
         nodes.len(),
         a.config.display(),
         cfg.dds.domain_id,
-        cfg.dds.interfaces
+        cfg.dds.interfaces,
+        dir.display()
     );
     let outcome = supervise(
         &exe,

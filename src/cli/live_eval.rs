@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use serde::Serialize;
 
-use super::recon::{install_stop_signals, DdsArgs};
+use super::recon::install_stop_signals;
 use crate::eval::live::{
     anytime_points, score_checkpoint, CheckpointRequests, LiveViews, NodeState,
 };
@@ -74,7 +74,7 @@ pub struct Args {
     #[arg(long, default_value_t = 6)]
     pub sheet_views: usize,
     #[command(flatten)]
-    pub dds: DdsArgs,
+    pub dds: crate::ros::DdsConfig,
 }
 
 /// live.json.
@@ -220,7 +220,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (lpips, _) = load_lpips(a.lpips_weights.as_deref());
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
-    let ctx = ros::context(&a.dds.config())?;
+    let ctx = ros::context(&a.dds)?;
     let mut node = ros::node(&ctx, "live_eval")?;
     let qos = ros::reliable_qos(16);
     let mut client = Client {

@@ -96,16 +96,23 @@ pub fn main() -> ExitCode {
         Err(e) => e.exit(),
     };
     init_logging();
+    let mut command = cli.command;
     if let Some((name, sub)) = matches.subcommand() {
+        let settings = match resolve_node_settings(&mut command, sub) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::error!("{e}");
+                return ExitCode::FAILURE;
+            }
+        };
         if let Some(cmd) = top.find_subcommand(name) {
-            install_node_params(cmd, sub, ros);
+            install_node_params(cmd, sub, ros, settings.as_ref());
         }
     }
     if let Err(e) = install_limits(cli.limits.as_deref()) {
         tracing::error!("{e}");
         return ExitCode::FAILURE;
     }
-    let mut command = cli.command;
     if let Command::Launch(a) = &mut command {
         a.inherited_limits = cli.limits.clone();
     }
@@ -179,17 +186,42 @@ fn resolve_ros_args(
     Ok((plain, ros))
 }
 
-/// Declares the node's settings (the values in effect) for `ros::node`.
+/// A node command's settings (`crate::settings`): those of its `--config` file with the
+/// flags given on top, put back into the command; returns them as JSON for the declared
+/// parameters. Other commands: `None` (their flags are their settings).
+fn resolve_node_settings(
+    command: &mut Command,
+    matches: &clap::ArgMatches,
+) -> Result<Option<serde_json::Value>, crate::settings::SettingsError> {
+    fn one<T: serde::Serialize + serde::de::DeserializeOwned + Clone>(
+        file: Option<&std::path::Path>,
+        settings: &mut T,
+        matches: &clap::ArgMatches,
+    ) -> Result<Option<serde_json::Value>, crate::settings::SettingsError> {
+        *settings = crate::settings::resolve(settings, matches, file)?;
+        Ok(serde_json::to_value(&*settings).ok())
+    }
+    match command {
+        Command::Ingest(a) => one(a.config.as_deref(), &mut a.node, matches),
+        Command::Bridge(a) => one(a.config.as_deref(), &mut a.node, matches),
+        Command::Recon(a) => one(a.config.as_deref(), &mut a.node, matches),
+        _ => Ok(None),
+    }
+}
+
+/// Declares the node's settings (the values in effect: `settings`, a node's resolved
+/// settings, where given) for `ros::node`.
 fn install_node_params(
     cmd: &clap::Command,
     matches: &clap::ArgMatches,
     ros: crate::ros::params::RosArgs,
+    settings: Option<&serde_json::Value>,
 ) {
     for opt in &ros.ignored {
         tracing::info!("--ros-args {opt}: accepted, not used by stitch4d (logging is RUST_LOG)");
     }
     crate::ros::params::install(crate::ros::params::NodeParams {
-        declared: crate::ros::params::declared(cmd, matches),
+        declared: crate::ros::params::declared(cmd, matches, settings),
         ros,
     });
 }
@@ -251,13 +283,21 @@ fn node_main<A: clap::Args + clap::FromArgMatches>(
         Err(e) => e.exit(),
     };
     init_logging();
-    install_node_params(&cmd, &matches, ros);
+    let mut command = wrap(args);
+    let settings = match resolve_node_settings(&mut command, &matches) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    install_node_params(&cmd, &matches, ros, settings.as_ref());
     let limits = matches.get_one::<std::path::PathBuf>("limits");
     if let Err(e) = install_limits(limits.map(|p| p.as_path())) {
         tracing::error!("{e}");
         return ExitCode::FAILURE;
     }
-    dispatch(wrap(args))
+    dispatch(command)
 }
 
 /// Installs the input limits of a `--limits FILE` (none: the defaults stay).
@@ -391,21 +431,27 @@ mod tests {
         };
         let cmd = node_command::<ingest::Args>("stitch4d-ingest");
         let m = parse(&cmd, "ingest", &["-p", "name:=cam1"]);
-        let a = ingest::Args::from_arg_matches(&m).unwrap();
-        assert_eq!((a.name.as_str(), a.index), ("cam1", 1));
-        assert_eq!(a.image_topic, "/cam1/image_raw");
-        assert_eq!(a.pose_topic.as_deref(), Some("/cam1/pose"));
-        assert_eq!(a.dds.config().interfaces, ["127.0.0.1"]);
+        let a = ingest::Args::from_arg_matches(&m).unwrap().node;
+        assert_eq!((a.camera.name.as_str(), a.index), ("cam1", Some(1)));
+        assert_eq!(a.camera.image_topic, "/cam1/image_raw");
+        assert_eq!(a.camera.pose_topic.as_deref(), Some("/cam1/pose"));
+        assert_eq!(a.dds.interfaces, ["127.0.0.1"]);
         let cmd = node_command::<bridge::Args>("stitch4d-bridge");
-        let a = bridge::Args::from_arg_matches(&parse(&cmd, "bridge", &[])).unwrap();
+        let a = bridge::Args::from_arg_matches(&parse(&cmd, "bridge", &[]))
+            .unwrap()
+            .node;
         assert_eq!(a.cameras, ["cam0", "cam1"]);
-        assert_eq!((a.camera_height, a.lower_bound_ms), (Some(2.5), 90.0));
+        assert_eq!(
+            (a.bridge.camera_height_m, a.bridge.lower_bound_ms),
+            (Some(2.5), 90.0)
+        );
         let cmd = node_command::<recon::Args>("stitch4d-recon");
         let m = parse(&cmd, "recon", &[]);
         let a = recon::Args::from_arg_matches(&m).unwrap();
-        assert_eq!(a.cameras, Some(2));
+        assert_eq!(a.node.cameras, Some(2));
         // the node declares what it runs with, defaults included
-        let p = crate::ros::params::declared(&cmd, &m);
+        let json = serde_json::to_value(&a.node).unwrap();
+        let p = crate::ros::params::declared(&cmd, &m, Some(&json));
         let get = |n: &str| p.iter().find(|x| x.name == n).map(|x| x.value.clone());
         assert_eq!(
             get("cameras"),
@@ -442,7 +488,7 @@ mod tests {
         let Command::Recon(a) = cli.command else {
             panic!("not recon")
         };
-        assert_eq!(a.render_queue, 3);
+        assert_eq!(a.node.recon.render_queue, 3);
         // an unknown parameter names the node and lists its parameters
         let argv = os(&["stitch4d", "recon", "--ros-args", "-p", "queue:=3"]);
         let e = resolve_ros_args(&top, argv, None).unwrap_err().to_string();

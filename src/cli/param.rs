@@ -12,7 +12,6 @@ use ros2_client::{
     Message, Name, Node, Parameter, ParameterValue, ServiceMapping, ServiceTypeName,
 };
 
-use super::recon::DdsArgs;
 use crate::ros;
 
 /// Lists, reads or sets a running node's ROS 2 parameters (its settings).
@@ -31,7 +30,7 @@ pub struct Args {
     #[command(subcommand)]
     pub action: Action,
     #[command(flatten)]
-    pub dds: DdsArgs,
+    pub dds: crate::ros::DdsConfig,
     /// Seconds to wait for the node's services and for each reply.
     #[arg(long, default_value_t = 10.0)]
     pub timeout: f64,
@@ -193,7 +192,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         anyhow::bail!("--timeout {} must be > 0", a.timeout);
     }
     let timeout = Duration::from_secs_f64(a.timeout);
-    let ctx = ros::context(&a.dds.config())?;
+    let ctx = ros::context(&a.dds)?;
     let mut node = ros::node(&ctx, "param")?;
     match a.action {
         Action::List { node: target } => {

@@ -1,6 +1,5 @@
 //! `stitch4d recon` (also the `stitch4d-recon` executable): the reconstruction node.
 
-use std::net::IpAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -8,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 
-use crate::method::{MethodConfig, MethodKind, Profile};
+use crate::method::MethodConfig;
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msgs::sensor_msgs::PointCloud2;
@@ -24,9 +23,10 @@ use crate::nodes::recon::{
     Trainer,
 };
 use crate::nodes::{RenderLimits, RenderServer, TimeMapCell};
+use crate::ros;
 use crate::ros::render_topics::{spawn_render_loop, RenderLoopCounts};
 use crate::ros::wire::Wire;
-use crate::ros::{self, DdsConfig};
+use crate::settings::ReconNodeSettings;
 
 /// The reconstruction node: trains the shared 4D scene online and serves renders on the
 /// ROS 2 graph.
@@ -53,86 +53,12 @@ use crate::ros::{self, DdsConfig};
 #[derive(clap::Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
-    /// Scene bag whose frames are replayed into the engine (none: frame sets from the
-    /// graph).
-    pub bag: Option<PathBuf>,
-    /// Number of cameras of the rig (needed without BAG; the first frame set must agree).
-    #[arg(long)]
-    pub cameras: Option<usize>,
-    /// Seconds of stream per model time unit, from the first frame set's stamp (graph
-    /// input only; a bag maps its clip to [0, 1]).
-    #[arg(long, default_value_t = 1.0)]
-    pub time_unit: f64,
-    /// Size preset of the method's settings.
-    #[arg(long, value_enum, default_value = "ci")]
-    pub profile: Profile,
-    /// Method (its engine configuration).
-    #[arg(long, value_enum, default_value = "stitch4d")]
-    pub method: MethodKind,
-    /// Replay rate, frame sets per second (default: 10).
-    #[arg(long, default_value_t = 10.0)]
-    pub rate: f64,
-    /// Sliding window in seconds of scene time (default: keep every frame).
-    #[arg(long)]
-    pub window: Option<f64>,
-    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Publish a snapshot for rendering after this many steps.
-    #[arg(long, default_value_t = 1)]
-    pub snapshot_every: u64,
+    /// Settings file (YAML with the keys of the flags below, nested as `recon:`, `dds:`,
+    /// `frames:`; `stitch4d launch` writes one per node); flags given as well win.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
-    pub dds: DdsArgs,
-    #[command(flatten)]
-    pub frames: ros::shm::FramesArgs,
-    /// Checkpoint file: resumed from when it exists (its engine settings win), written
-    /// every --checkpoint-every seconds and on stop. A file that does not load is an
-    /// error, never overwritten.
-    #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
-    /// Seconds between checkpoints.
-    #[arg(long, default_value_t = 30.0)]
-    pub checkpoint_every: f64,
-    /// Render requests waiting at most (more are answered STATUS_BUSY).
-    #[arg(long, default_value_t = 16)]
-    pub render_queue: usize,
-    /// Rasterizer for render requests: cpu (the reference), gpu (wgpu on the best adapter,
-    /// a CPU adapter such as lavapipe included) or auto (a hardware GPU if present, else
-    /// cpu). The chosen adapter is logged.
-    #[arg(long, value_enum, default_value = "cpu")]
-    pub render_backend: crate::gpu::BackendChoice,
-    /// Rasterizer for training (same choices as --render-backend).
-    #[arg(long, value_enum, default_value = "cpu")]
-    pub backend: crate::gpu::BackendChoice,
-    /// Niceness added to the training threads (0–19; 0: same priority as renders).
-    /// Renders run on threads of their own at normal priority, so a render request takes
-    /// the cores from training instead of sharing them; training keeps every idle cycle.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u8).range(0..=19))]
-    pub train_nice: u8,
-    /// Admission policy (a token bucket over stream time): frame sets enter the model at
-    /// this many per second of stream on average, in bursts of at most --admit-burst (a
-    /// short clip enters whole); the others are skipped and counted (/stitch4d/status
-    /// `skipped_admission`). 0: every set. Adding a set costs the training loop its views
-    /// and new Gaussians (≈ 73 ms at the ci profile on 2 cores), so a 10 fps network
-    /// admitted whole leaves little time to train.
-    #[arg(long, default_value_t = 5.0)]
-    pub admit_hz: f64,
-    /// Largest burst of sets admitted at once (see --admit-hz).
-    #[arg(long, default_value_t = 20.0)]
-    pub admit_burst: f64,
-    /// Sets from the graph waiting for the training loop at most; a newer set pushes the
-    /// oldest out, and so does one more than 2 s newer (counted, `skipped_recon_busy`), so
-    /// the model never falls behind its cameras while a burst gets through whole.
-    #[arg(long, default_value_t = 32)]
-    pub set_queue: usize,
-    /// Fraction of the steps that train one of the newest --recent-frames frames (the
-    /// rest any frame of the window), so a long stream's newest frames are trained as
-    /// well as a short stream's (graph input; a bag replay trains uniformly, as offline).
-    #[arg(long, default_value_t = 0.5)]
-    pub recent_fraction: f64,
-    /// How many of the newest frames --recent-fraction draws from.
-    #[arg(long, default_value_t = 10)]
-    pub recent_frames: usize,
+    pub node: ReconNodeSettings,
 }
 
 use crate::util::lower_thread_priority;
@@ -152,58 +78,41 @@ fn lower_training_pool_priority(nice: u8) {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    lower_training_pool_priority(a.train_nice);
-    if !(a.rate.is_finite() && a.rate > 0.0) {
-        anyhow::bail!("--rate {} must be > 0", a.rate);
-    }
-    if let Some(d) = a.duration {
-        if !(d.is_finite() && d > 0.0) {
-            anyhow::bail!("--duration {d} must be > 0");
-        }
-    }
-    if !(a.checkpoint_every.is_finite() && a.checkpoint_every > 0.0) {
-        anyhow::bail!("--checkpoint-every {} must be > 0", a.checkpoint_every);
-    }
-    if !(a.admit_hz.is_finite() && a.admit_hz >= 0.0) {
-        anyhow::bail!("--admit-hz {} must be ≥ 0", a.admit_hz);
-    }
-    if !(a.admit_burst.is_finite() && a.admit_burst >= 1.0) {
-        anyhow::bail!("--admit-burst {} must be ≥ 1", a.admit_burst);
-    }
-    if !(a.recent_fraction.is_finite() && (0.0..=1.0).contains(&a.recent_fraction)) {
-        anyhow::bail!("--recent-fraction {} must be in [0, 1]", a.recent_fraction);
-    }
+    let n = a.node;
+    n.validate()?;
+    let r = &n.recon;
+    lower_training_pool_priority(r.train_nice);
     let cfg = ReconNodeConfig {
-        method: MethodConfig::profile(a.profile),
-        kind: a.method,
-        rate_fps: a.rate,
-        window_s: a.window,
-        snapshot_every: a.snapshot_every.max(1),
-        checkpoint: a.checkpoint.clone(),
-        checkpoint_every_s: a.checkpoint_every,
-        backends: crate::gpu::BackendFactory::open(a.backend)?,
-        admit_hz: a.admit_hz,
-        admit_burst: a.admit_burst,
+        method: MethodConfig::profile(n.profile),
+        kind: n.method,
+        rate_fps: n.rate,
+        window_s: r.window_s,
+        snapshot_every: r.snapshot_every.max(1),
+        checkpoint: r.checkpoint.clone(),
+        checkpoint_every_s: r.checkpoint_every_s,
+        backends: crate::gpu::BackendFactory::open(r.backend)?,
+        admit_hz: r.admit_hz,
+        admit_burst: r.admit_burst,
         recent: crate::recon::RecentSampling {
             // a bag replay trains as the offline evaluation does (uniformly)
-            fraction: if a.bag.is_some() {
+            fraction: if n.bag.is_some() {
                 0.0
             } else {
-                a.recent_fraction
+                r.recent_fraction
             },
-            frames: a.recent_frames.max(1),
+            frames: r.recent_frames.max(1),
         },
     };
     tracing::info!("training on the {} backend", cfg.backends.name());
-    let dds = a.dds.config();
+    let dds = &n.dds;
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
-    let ctx = ros::context(&dds)?;
+    let ctx = ros::context(dds)?;
     let mut node = ros::node(&ctx, "recon")?;
     let live = Arc::new(ReconLive::default());
-    let duration = a.duration.map(Duration::from_secs_f64);
+    let duration = n.duration.map(Duration::from_secs_f64);
     // the training side: a bag replay, or frame sets from the graph
-    let (render_src, source) = match &a.bag {
+    let (render_src, source) = match &n.bag {
         Some(bag) => {
             let t0 = Instant::now();
             let feed = prepare_bag_feed(bag, &cfg)
@@ -218,19 +127,26 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             (render_side(&feed.trainer), Source::Bag(feed))
         }
         None => {
-            let n = a
+            let cameras = n
                 .cameras
                 .context("without BAG, --cameras N says how many cameras the rig has")?;
-            let trainer = Trainer::new(n, None, 10.0, &cfg, TimeMapCell::default(), a.time_unit)?;
+            let trainer = Trainer::new(
+                cameras,
+                None,
+                10.0,
+                &cfg,
+                TimeMapCell::default(),
+                r.time_unit_s,
+            )?;
             let sub = ros::shm::FrameSubscription::new::<FrameSetMsg>(
                 &mut node,
-                &a.frames,
+                &n.frames,
                 ros::FRAME_SETS_TOPIC,
                 16,
             )?;
             tracing::info!(
                 "waiting for frame sets on {}",
-                ros::shm::describe(&a.frames, ros::FRAME_SETS_TOPIC)
+                ros::shm::describe(&n.frames, ros::FRAME_SETS_TOPIC)
             );
             (render_side(&trainer), Source::Graph(trainer, sub))
         }
@@ -238,10 +154,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (snapshots, time_map) = render_src;
     let cloud_snapshots = snapshots.clone();
     let limits = RenderLimits {
-        queue: a.render_queue.max(1),
+        queue: r.render_queue.max(1),
         ..Default::default()
     };
-    let backend = crate::gpu::SplatBackend::open(a.render_backend)?;
+    let backend = crate::gpu::SplatBackend::open(r.render_backend)?;
     tracing::info!("render requests on the {} backend", backend.name());
     let server =
         RenderServer::new(snapshots, time_map, backend, limits).map_err(anyhow::Error::msg)?;
@@ -267,7 +183,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (graph_sub, graph_tx, train) = match source {
         Source::Bag(feed) => {
             let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
-            let nice = a.train_nice;
+            let nice = r.train_nice;
             let h = std::thread::Builder::new()
                 .name("train".into())
                 .spawn(move || {
@@ -279,10 +195,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             (None, None, h)
         }
         Source::Graph(trainer, sub) => {
-            let queue = Arc::new(LatestQueue::<PreparedSet>::new(a.set_queue.max(1)));
+            let queue = Arc::new(LatestQueue::<PreparedSet>::new(r.set_queue.max(1)));
             let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
             let dropped = malformed_sets.clone();
-            let nice = a.train_nice;
+            let nice = r.train_nice;
             let (q, counts) = (queue.clone(), counts.clone());
             let h = std::thread::Builder::new()
                 .name("train".into())
@@ -514,31 +430,6 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
                 kv("malformed requests", malformed.to_string()),
             ],
         }],
-    }
-}
-
-/// The DDS settings every node takes.
-#[derive(clap::Args, Debug, Clone)]
-pub struct DdsArgs {
-    /// DDS domain id.
-    #[arg(long, default_value_t = 0)]
-    pub domain_id: u16,
-    /// IP address of an interface DDS may use (repeatable; default 127.0.0.1: nothing
-    /// leaves the machine).
-    #[arg(long = "interface")]
-    pub interfaces: Vec<IpAddr>,
-}
-
-impl DdsArgs {
-    pub fn config(&self) -> DdsConfig {
-        DdsConfig {
-            domain_id: self.domain_id,
-            interfaces: if self.interfaces.is_empty() {
-                DdsConfig::default().interfaces
-            } else {
-                self.interfaces.iter().map(|i| i.to_string()).collect()
-            },
-        }
     }
 }
 

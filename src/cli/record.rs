@@ -11,7 +11,7 @@ use anyhow::Context as _;
 use ros2_client::qos::Durability;
 use ros2_client::ros2::policy as dds_policy;
 
-use super::recon::{install_stop_signals, DdsArgs};
+use super::recon::install_stop_signals;
 use crate::bag::{BagWriter, Durability as BagDurability, Qos, Reliability as BagReliability};
 use crate::ros::{self, wire::RawSeed, wire::CDR_LE_HEADER};
 
@@ -48,7 +48,7 @@ pub struct Args {
     #[arg(long, default_value_t = 10.0)]
     pub discovery_timeout: f64,
     #[command(flatten)]
-    pub dds: DdsArgs,
+    pub dds: crate::ros::DdsConfig,
 }
 
 /// `pkg::msg::dds_::Type_` (the DDS type name of a ROS type) → `pkg/msg/Type`.
@@ -88,7 +88,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         wanted.push((name, ty));
     }
-    let ctx = ros::context(&a.dds.config())?;
+    let ctx = ros::context(&a.dds)?;
     let mut node = ros::node(&ctx, "record")?;
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 
-use super::recon::{install_stop_signals, DdsArgs};
+use super::recon::install_stop_signals;
 use crate::bag::reader::BagReader;
 use crate::bag::{Durability, Qos, Reliability};
 use crate::msgs::builtin_interfaces::Time;
@@ -82,7 +82,7 @@ pub struct Args {
     #[arg(long)]
     pub clock: Option<f64>,
     #[command(flatten)]
-    pub dds: DdsArgs,
+    pub dds: crate::ros::DdsConfig,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -97,7 +97,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             anyhow::bail!("--clock {hz} must be in (0, 10000] Hz");
         }
     }
-    let ctx = ros::context(&a.dds.config())?;
+    let ctx = ros::context(&a.dds)?;
     let mut node = ros::node(&ctx, "replay")?;
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);

@@ -15,7 +15,12 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::method::{MethodKind, Profile};
+use crate::ros::shm::FramesArgs;
 use crate::ros::DdsConfig;
+use crate::settings::{
+    BridgeNodeSettings, BridgeSettings, CameraSettings, IngestNodeSettings, ReconNodeSettings,
+    ReconSettings,
+};
 
 /// A whole suite: the cameras (one ingest node each), the bridge node, the
 /// reconstruction node.
@@ -43,12 +48,17 @@ pub struct LaunchConfig {
     /// end here (default `world`).
     #[serde(default = "default_world_frame")]
     pub world_frame: String,
-    /// The cameras in rig order (at least one).
-    pub cameras: Vec<CameraConfig>,
+    /// The cameras in rig order (at least one; each entry: the keys of
+    /// `stitch4d ingest --help`'s camera settings, `settings::CameraSettings`).
+    pub cameras: Vec<CameraSettings>,
+    /// The bridge node's settings (the keys of `stitch4d bridge --help`,
+    /// `settings::BridgeSettings`; every one optional).
     #[serde(default)]
-    pub bridge: BridgeConfig,
+    pub bridge: BridgeSettings,
+    /// The reconstruction node's settings (the keys of `stitch4d recon --help`,
+    /// `settings::ReconSettings`; every one optional).
     #[serde(default)]
-    pub recon: ReconConfig,
+    pub recon: ReconSettings,
     /// Input limits (a JSON file as for `stitch4d --limits`) given to every node (default:
     /// none, the built-in limits; `stitch4d --limits FILE launch …` passes its file on
     /// when the config names none).
@@ -129,145 +139,17 @@ fn default_world_frame() -> String {
     "world".into()
 }
 
-/// One camera.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraConfig {
-    /// Name (a ROS name: letters, digits, `_`).
-    pub name: String,
-    /// Its image topic (`sensor_msgs/msg/Image`, or `CompressedImage` when `compressed`).
-    pub image_topic: String,
-    #[serde(default)]
-    pub compressed: bool,
-    /// `geometry_msgs/msg/PoseStamped` topic with its body pose, camera-to-world.
-    #[serde(default)]
-    pub pose_topic: Option<String>,
-    /// A `/tf_static` frame whose transform chain up to `world_frame` is the camera's
-    /// pose (used when there is no pose topic, or until its first message).
-    #[serde(default)]
-    pub tf_frame: Option<String>,
-    /// A fixed pose `[x, y, z, qx, qy, qz, qw]` (camera-to-world) instead of, or until, a
-    /// pose topic.
-    #[serde(default)]
-    pub pose: Option<[f64; 7]>,
-    /// Widest panorama its dynamic masks are estimated at (default 256; 0: full
-    /// resolution; `stitch4d ingest --mask-max-width`).
-    #[serde(default = "default_mask_max_width")]
-    pub mask_max_width: usize,
-}
-
-fn default_mask_max_width() -> usize {
-    crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH
-}
-
-/// The bridge node's sync settings (`stitch4d bridge --help`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BridgeConfig {
-    /// Camera height above the ground (m) for the depth's ground prior (default: none).
-    pub camera_height_m: Option<f64>,
-    /// Largest spread of stamps within one set, ms (default 50).
-    pub max_interval_ms: f64,
-    /// Smallest gap between two frames of one camera, ms (default 0: unknown).
-    pub lower_bound_ms: f64,
-    /// A camera this far behind (ms) is taken out of the sets (default 2000).
-    pub silence_timeout_ms: f64,
-    /// Where bridges come from: `warp` (default, the depth warp in the bridge node) or
-    /// `remote` (a `stitch4d/srv/SynthesizeView` service, e.g. a generative model on a
-    /// GPU host; the depth warp makes what it does not deliver).
-    pub synthesizer: crate::cli::bridge::SynthesizerKind,
-    /// The service of `remote` (default `/stitch4d/synthesize_view`).
-    pub synth_service: String,
-    /// Longest wait for one remote bridge, s (default 30).
-    pub synth_timeout_s: f64,
-    /// After a remote timeout, seconds of depth-warp bridges before asking again (default 10).
-    pub synth_retry_s: f64,
-    /// Reuse the rig's static scene (background depth and bridge warps, computed once and
-    /// refreshed; default true); false: the stereo and warp of every set, 3–6 s per
-    /// 256×128 set on two cores.
-    pub static_scene: bool,
-    /// Frames per camera whose median is its background (default 5).
-    pub static_frames: usize,
-    /// Seconds of stream between scheduled refreshes of the static scene (default 60).
-    pub static_refresh_s: f64,
-}
-
-impl Default for BridgeConfig {
-    fn default() -> Self {
-        Self {
-            camera_height_m: None,
-            max_interval_ms: 50.0,
-            lower_bound_ms: 0.0,
-            silence_timeout_ms: 2000.0,
-            synthesizer: crate::cli::bridge::SynthesizerKind::Warp,
-            synth_service: crate::ros::synth_client::SYNTHESIZE_VIEW_SERVICE.into(),
-            synth_timeout_s: 30.0,
-            synth_retry_s: 10.0,
-            static_scene: true,
-            static_frames: 5,
-            static_refresh_s: 60.0,
-        }
-    }
-}
-
-/// The reconstruction node's settings (`stitch4d recon --help`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ReconConfig {
-    /// Seconds of stream per model time unit (default 1).
-    pub time_unit_s: f64,
-    /// Sliding window, seconds (default: keep every frame).
-    pub window_s: Option<f64>,
-    /// Checkpoint file (default: none).
-    pub checkpoint: Option<PathBuf>,
-    /// Seconds between checkpoints (default 30).
-    pub checkpoint_every_s: f64,
-    /// Render requests waiting at most (default 16).
-    pub render_queue: usize,
-    /// Rasterizer for render requests: cpu (default), gpu or auto (`stitch4d recon
-    /// --render-backend`).
-    pub render_backend: crate::gpu::BackendChoice,
-    /// Rasterizer for training: cpu (default), gpu or auto (`stitch4d recon --backend`).
-    pub backend: crate::gpu::BackendChoice,
-    /// Frame sets per second of stream admitted to the model on average (a token bucket,
-    /// default 5; 0: every set), in bursts of at most `admit_burst` (default 20).
-    pub admit_hz: f64,
-    pub admit_burst: f64,
-    /// Sets waiting for the training loop at most (default 32; newer push older out, and
-    /// so does one more than 2 s newer).
-    pub set_queue: usize,
-    /// Fraction of steps on the newest `recent_frames` frames (default 0.5).
-    pub recent_fraction: f64,
-    /// How many of the newest frames `recent_fraction` draws from (default 10).
-    pub recent_frames: usize,
-}
-
-impl Default for ReconConfig {
-    fn default() -> Self {
-        Self {
-            time_unit_s: 1.0,
-            window_s: None,
-            checkpoint: None,
-            checkpoint_every_s: 30.0,
-            render_queue: 16,
-            render_backend: crate::gpu::BackendChoice::Cpu,
-            backend: crate::gpu::BackendChoice::Cpu,
-            admit_hz: 5.0,
-            admit_burst: 20.0,
-            set_queue: 32,
-            recent_fraction: 0.5,
-            recent_frames: 10,
-        }
-    }
-}
-
 /// One process of the suite.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NodeSpec {
     /// For messages (`ingest cam0`, `bridge`, `recon`).
     pub name: String,
-    /// Arguments after the `stitch4d` executable (`ingest --name cam0 …`).
+    /// Arguments after the `stitch4d` executable (`bridge --config DIR/bridge.yaml`).
     pub args: Vec<String>,
+    /// The node's settings file (`--config` in `args`) and its YAML, written by
+    /// [`supervise`] before the node starts: a node's settings travel as its settings
+    /// type, serialised, never as flags.
+    pub settings: Option<(PathBuf, String)>,
     /// What its exit means.
     pub exit: ExitRule,
 }
@@ -302,59 +184,12 @@ impl LaunchConfig {
             return Err("cameras: at least one camera is needed".into());
         }
         for (i, c) in self.cameras.iter().enumerate() {
-            let ok = !c.name.is_empty()
-                && c.name
-                    .chars()
-                    .all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
-                && !c.name.starts_with(|ch: char| ch.is_ascii_digit());
-            if !ok {
-                return Err(format!(
-                    "cameras[{i}].name {:?}: letters, digits and _ only, not starting with a digit",
-                    c.name
-                ));
-            }
+            c.validate(&format!("cameras[{i}]."))
+                .map_err(|e| e.to_string())?;
             if self.cameras[..i].iter().any(|o| o.name == c.name) {
                 return Err(format!("cameras[{i}].name {:?} appears twice", c.name));
             }
-            if !c.image_topic.starts_with('/') {
-                return Err(format!(
-                    "cameras[{i}].image_topic {:?} must be absolute (start with /)",
-                    c.image_topic
-                ));
-            }
-            if c.pose_topic.is_none() && c.pose.is_none() && c.tf_frame.is_none() {
-                return Err(format!(
-                    "cameras[{i}] ({}): give pose_topic, tf_frame or pose",
-                    c.name
-                ));
-            }
-            if let Some(t) = &c.pose_topic {
-                if !t.starts_with('/') {
-                    return Err(format!(
-                        "cameras[{i}].pose_topic {t:?} must be absolute (start with /)"
-                    ));
-                }
-            }
-            if c.tf_frame
-                .as_deref()
-                .is_some_and(|f| f.trim_start_matches('/').is_empty())
-            {
-                return Err(format!("cameras[{i}].tf_frame must name a frame"));
-            }
-            if let Some(p) = c.pose {
-                crate::geometry::Pose::try_from_parts([p[3], p[4], p[5], p[6]], [p[0], p[1], p[2]])
-                    .map_err(|e| format!("cameras[{i}].pose: {e}"))?;
-            }
         }
-        let pos = |what: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("{what} must be > 0, got {v}"))
-            }
-        };
-        pos("bridge.max_interval_ms", self.bridge.max_interval_ms)?;
-        pos("bridge.silence_timeout_ms", self.bridge.silence_timeout_ms)?;
         if self.shm_prefix.is_empty()
             || !self
                 .shm_prefix
@@ -366,30 +201,15 @@ impl LaunchConfig {
                 self.shm_prefix
             ));
         }
-        pos("bridge.synth_timeout_s", self.bridge.synth_timeout_s)?;
-        pos("bridge.synth_retry_s", self.bridge.synth_retry_s)?;
-        crate::ros::cyclone_service::ServiceTopics::new(
-            &self.bridge.synth_service,
-            crate::ros::synth_client::SYNTHESIZE_VIEW_TYPE,
-        )
-        .map_err(|e| format!("bridge.synth_service: {e}"))?;
-        if !(self.bridge.lower_bound_ms.is_finite() && self.bridge.lower_bound_ms >= 0.0) {
-            return Err(format!(
-                "bridge.lower_bound_ms must be ≥ 0, got {}",
-                self.bridge.lower_bound_ms
-            ));
-        }
-        if let Some(h) = self.bridge.camera_height_m {
-            pos("bridge.camera_height_m", h)?;
-        }
-        pos("recon.time_unit_s", self.recon.time_unit_s)?;
-        pos("recon.checkpoint_every_s", self.recon.checkpoint_every_s)?;
-        if let Some(w) = self.recon.window_s {
-            pos("recon.window_s", w)?;
-        }
-        if self.recon.render_queue == 0 {
-            return Err("recon.render_queue must be ≥ 1".into());
-        }
+        self.bridge.validate("bridge.").map_err(|e| e.to_string())?;
+        self.recon.validate("recon.").map_err(|e| e.to_string())?;
+        let pos = |what: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{what} must be > 0, got {v}"))
+            }
+        };
         if let Some(d) = &self.demo {
             if !d.bag.exists() {
                 return Err(format!(
@@ -424,148 +244,110 @@ impl LaunchConfig {
         Ok(())
     }
 
-    /// One process per node, in start order: ingest per camera, bridge, recon.
-    pub fn nodes(&self) -> Vec<NodeSpec> {
-        // settings every node takes: DDS and the input limits
+    /// The settings of each node of the suite, in start order: ingest per camera, bridge,
+    /// recon (what [`LaunchConfig::nodes`] writes to their `--config` files).
+    pub fn node_settings(
+        &self,
+    ) -> (
+        Vec<IngestNodeSettings>,
+        BridgeNodeSettings,
+        ReconNodeSettings,
+    ) {
+        let frames = FramesArgs {
+            frames: self.frames,
+            shm_prefix: self.shm_prefix.clone(),
+        };
+        let ingest = self
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(i, c)| IngestNodeSettings {
+                camera: c.clone(),
+                index: Some(i),
+                world_frame: self.world_frame.clone(),
+                duration: None,
+                dds: self.dds.clone(),
+                frames: frames.clone(),
+            })
+            .collect();
+        let bridge = BridgeNodeSettings {
+            cameras: self.cameras.iter().map(|c| c.name.clone()).collect(),
+            profile: self.profile,
+            method: self.method,
+            bridge: self.bridge.clone(),
+            duration: None,
+            dds: self.dds.clone(),
+            frames: frames.clone(),
+        };
+        let recon = ReconNodeSettings {
+            bag: None,
+            cameras: Some(self.cameras.len()),
+            profile: self.profile,
+            method: self.method,
+            recon: self.recon.clone(),
+            duration: None,
+            dds: self.dds.clone(),
+            frames,
+            ..ReconNodeSettings::default()
+        };
+        (ingest, bridge, recon)
+    }
+
+    /// One process per node, in start order: ingest per camera, bridge, recon (each with
+    /// its settings file in `settings_dir`), then the demo's client and replay.
+    pub fn nodes(&self, settings_dir: &Path) -> Result<Vec<NodeSpec>, String> {
+        // the process-wide input limits every node takes
+        let limits: Vec<String> = match &self.limits {
+            Some(p) => vec!["--limits".into(), p.display().to_string()],
+            None => Vec::new(),
+        };
+        let node =
+            |name: String, sub: &str, file: &str, yaml: Result<String, serde_yaml::Error>| {
+                let path = settings_dir.join(file);
+                let yaml = yaml.map_err(|e| format!("{name}: settings not serialised: {e}"))?;
+                let mut args = vec![
+                    sub.to_string(),
+                    "--config".into(),
+                    path.display().to_string(),
+                ];
+                args.extend(limits.iter().cloned());
+                Ok::<_, String>(NodeSpec {
+                    name,
+                    args,
+                    settings: Some((path, yaml)),
+                    exit: ExitRule::MustRun,
+                })
+            };
+        let (ingest, bridge, recon) = self.node_settings();
+        let mut out = Vec::new();
+        for s in &ingest {
+            let n = &s.camera.name;
+            out.push(node(
+                format!("ingest {n}"),
+                "ingest",
+                &format!("ingest_{n}.yaml"),
+                serde_yaml::to_string(s),
+            )?);
+        }
+        out.push(node(
+            "bridge".into(),
+            "bridge",
+            "bridge.yaml",
+            serde_yaml::to_string(&bridge),
+        )?);
+        out.push(node(
+            "recon".into(),
+            "recon",
+            "recon.yaml",
+            serde_yaml::to_string(&recon),
+        )?);
+        let r = &self.recon;
+        // settings every client takes: DDS (the clients are tools with flags of their own)
         let mut dds = vec!["--domain-id".to_string(), self.dds.domain_id.to_string()];
         for i in &self.dds.interfaces {
             dds.extend(["--interface".to_string(), i.clone()]);
         }
-        if let Some(p) = &self.limits {
-            dds.extend(["--limits".to_string(), p.display().to_string()]);
-        }
-        // settings of the nodes that pass frames
-        let frames = [
-            "--frames".to_string(),
-            value_name(&self.frames),
-            "--shm-prefix".into(),
-            self.shm_prefix.clone(),
-        ];
-        let mut out = Vec::new();
-        for (i, c) in self.cameras.iter().enumerate() {
-            let mut args = vec![
-                "ingest".to_string(),
-                "--name".into(),
-                c.name.clone(),
-                "--index".into(),
-                i.to_string(),
-                "--image-topic".into(),
-                c.image_topic.clone(),
-            ];
-            if c.compressed {
-                args.push("--compressed".into());
-            }
-            if c.mask_max_width != default_mask_max_width() {
-                args.extend(["--mask-max-width".to_string(), c.mask_max_width.to_string()]);
-            }
-            if let Some(t) = &c.pose_topic {
-                args.extend(["--pose-topic".to_string(), t.clone()]);
-            }
-            if let Some(f) = &c.tf_frame {
-                args.extend([
-                    "--tf-frame".to_string(),
-                    f.clone(),
-                    "--world-frame".into(),
-                    self.world_frame.clone(),
-                ]);
-            }
-            if let Some(p) = c.pose {
-                let s: Vec<String> = p.iter().map(|v| v.to_string()).collect();
-                args.extend(["--pose".to_string(), s.join(",")]);
-            }
-            args.extend(dds.iter().cloned());
-            args.extend(frames.iter().cloned());
-            out.push(NodeSpec {
-                name: format!("ingest {}", c.name),
-                args,
-                exit: ExitRule::MustRun,
-            });
-        }
-        let names: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
-        let b = &self.bridge;
-        let mut args = vec![
-            "bridge".to_string(),
-            "--cameras".into(),
-            names.join(","),
-            "--profile".into(),
-            value_name(&self.profile),
-            "--method".into(),
-            value_name(&self.method),
-            "--max-interval-ms".into(),
-            b.max_interval_ms.to_string(),
-            "--lower-bound-ms".into(),
-            b.lower_bound_ms.to_string(),
-            "--silence-timeout-ms".into(),
-            b.silence_timeout_ms.to_string(),
-            "--synthesizer".into(),
-            value_name(&b.synthesizer),
-            "--synth-service".into(),
-            b.synth_service.clone(),
-            "--synth-timeout-s".into(),
-            b.synth_timeout_s.to_string(),
-            "--synth-retry-s".into(),
-            b.synth_retry_s.to_string(),
-            "--static-frames".into(),
-            b.static_frames.to_string(),
-            "--static-refresh-s".into(),
-            b.static_refresh_s.to_string(),
-        ];
-        if !b.static_scene {
-            args.push("--no-static-scene".into());
-        }
-        if let Some(h) = b.camera_height_m {
-            args.extend(["--camera-height".to_string(), h.to_string()]);
-        }
-        args.extend(dds.iter().cloned());
-        args.extend(frames.iter().cloned());
-        out.push(NodeSpec {
-            name: "bridge".into(),
-            args,
-            exit: ExitRule::MustRun,
-        });
-        let r = &self.recon;
-        let mut args = vec![
-            "recon".to_string(),
-            "--cameras".into(),
-            self.cameras.len().to_string(),
-            "--profile".into(),
-            value_name(&self.profile),
-            "--method".into(),
-            value_name(&self.method),
-            "--time-unit".into(),
-            r.time_unit_s.to_string(),
-            "--checkpoint-every".into(),
-            r.checkpoint_every_s.to_string(),
-            "--render-queue".into(),
-            r.render_queue.to_string(),
-            "--render-backend".into(),
-            value_name(&r.render_backend),
-            "--backend".into(),
-            value_name(&r.backend),
-            "--admit-hz".into(),
-            r.admit_hz.to_string(),
-            "--admit-burst".into(),
-            r.admit_burst.to_string(),
-            "--set-queue".into(),
-            r.set_queue.to_string(),
-            "--recent-fraction".into(),
-            r.recent_fraction.to_string(),
-            "--recent-frames".into(),
-            r.recent_frames.to_string(),
-        ];
-        if let Some(w) = r.window_s {
-            args.extend(["--window".to_string(), w.to_string()]);
-        }
-        if let Some(c) = &r.checkpoint {
-            args.extend(["--checkpoint".to_string(), c.display().to_string()]);
-        }
-        args.extend(dds.iter().cloned());
-        args.extend(frames.iter().cloned());
-        out.push(NodeSpec {
-            name: "recon".into(),
-            args,
-            exit: ExitRule::MustRun,
-        });
+        dds.extend(limits.iter().cloned());
         if let Some(d) = self.demo.as_ref().filter(|d| d.score) {
             // the client first: its clock starts before the replay's first message
             let mut args = vec![
@@ -595,6 +377,7 @@ impl LaunchConfig {
             out.push(NodeSpec {
                 name: "live-eval".into(),
                 args,
+                settings: None,
                 exit: ExitRule::EndsLaunch,
             });
         }
@@ -629,10 +412,11 @@ impl LaunchConfig {
             out.push(NodeSpec {
                 name: "replay".into(),
                 args,
+                settings: None,
                 exit: ExitRule::MayFinish,
             });
         }
-        out
+        Ok(out)
     }
 }
 
@@ -672,6 +456,16 @@ pub fn supervise(
     let mut running: Vec<(String, Child)> = Vec::new();
     let mut rules: Vec<ExitRule> = Vec::new();
     for n in nodes {
+        if let Some((path, yaml)) = &n.settings {
+            if let Err(e) = std::fs::write(path, yaml) {
+                stop_all(&mut running, grace);
+                return Err(format!(
+                    "cannot write the settings of {} to {}: {e}",
+                    n.name,
+                    path.display()
+                ));
+            }
+        }
         let mut cmd = Command::new(exe);
         cmd.args(&n.args);
         // glibc raises its mmap threshold (up to 32 MiB) after a large block is freed, so
@@ -813,44 +607,83 @@ bridge:
   camera_height_m: 2.5
 ";
 
+    /// The settings a node started with `args` (one of [`LaunchConfig::nodes`], its
+    /// file written) runs with: the command line parsed and resolved as `cli::main` does.
+    fn node_settings_of(n: &NodeSpec) -> serde_json::Value {
+        use clap::{CommandFactory, FromArgMatches};
+        if let Some((path, yaml)) = &n.settings {
+            std::fs::write(path, yaml).unwrap();
+        }
+        let mut argv = vec!["stitch4d".to_string()];
+        argv.extend(n.args.iter().cloned());
+        let m = crate::cli::Cli::command()
+            .try_get_matches_from(&argv)
+            .unwrap_or_else(|e| panic!("{}: {e}", n.name));
+        let cli = crate::cli::Cli::from_arg_matches(&m).unwrap();
+        let (_, sub) = m.subcommand().unwrap();
+        use crate::cli::Command as C;
+        use crate::settings::resolve;
+        match cli.command {
+            C::Ingest(a) => {
+                serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap())
+            }
+            C::Bridge(a) => {
+                serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap())
+            }
+            C::Recon(a) => {
+                serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap())
+            }
+            _ => panic!("{} is not a node", n.name),
+        }
+        .unwrap()
+    }
+
     #[test]
     fn a_config_becomes_one_process_per_node_with_documented_defaults() {
+        let dir = tempfile::tempdir().unwrap();
         let cfg: LaunchConfig = serde_yaml::from_str(TWO).unwrap();
         cfg.validate().unwrap();
         assert_eq!(cfg.dds.interfaces, ["127.0.0.1"], "loopback unless told");
-        let nodes = cfg.nodes();
+        let nodes = cfg.nodes(dir.path()).unwrap();
         let names: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
         assert_eq!(names, ["ingest cam0", "ingest cam1", "bridge", "recon"]);
-        let a = |i: usize| nodes[i].args.join(" ");
-        assert!(a(0).starts_with("ingest --name cam0 --index 0 --image-topic /cam0/image_raw --pose-topic /cam0/pose"), "{}", a(0));
-        assert!(
-            a(1).contains("--compressed --pose 10,0,2.5,0,0,0,1"),
-            "{}",
-            a(1)
+        assert_eq!(
+            nodes[2].args,
+            [
+                "bridge".to_string(),
+                "--config".into(),
+                dir.path().join("bridge.yaml").display().to_string()
+            ]
         );
-        assert!(
-            a(2).starts_with("bridge --cameras cam0,cam1 --profile ci --method stitch4d"),
-            "{}",
-            a(2)
+        // what each node runs with, read back through its own command line
+        let s: Vec<serde_json::Value> = nodes.iter().map(node_settings_of).collect();
+        assert_eq!(s[0]["camera"]["name"], "cam0");
+        assert_eq!(s[0]["index"], 0);
+        assert_eq!(s[0]["camera"]["pose_topic"], "/cam0/pose");
+        assert_eq!(s[1]["index"], 1);
+        assert_eq!(s[1]["camera"]["compressed"], true);
+        assert_eq!(
+            s[1]["camera"]["pose"],
+            serde_json::json!([10.0, 0.0, 2.5, 0.0, 0.0, 0.0, 1.0])
         );
-        assert!(a(2).contains("--camera-height 2.5"));
-        assert!(
-            a(3).starts_with("recon --cameras 2 --profile ci"),
-            "{}",
-            a(3)
+        assert_eq!(s[2]["cameras"], serde_json::json!(["cam0", "cam1"]));
+        assert_eq!(
+            (&s[2]["profile"], &s[2]["method"]),
+            (&"ci".into(), &"stitch4d".into())
         );
-        for n in &nodes {
-            assert!(n.args.join(" ").ends_with(
-                "--domain-id 0 --interface 127.0.0.1 --frames dds --shm-prefix stitch4d"
-            ));
+        assert_eq!(s[2]["bridge"]["camera_height_m"], 2.5);
+        // a setting the config leaves out is the node's own default
+        assert_eq!(s[2]["bridge"]["max_interval_ms"], 50.0);
+        assert_eq!(s[3]["cameras"], 2);
+        assert_eq!(s[3]["recon"]["render_queue"], 16);
+        for v in &s {
+            assert_eq!(v["dds"]["interfaces"], serde_json::json!(["127.0.0.1"]));
+            assert_eq!(v["frames"]["frames"], "dds");
         }
-        // every args list parses with the subcommand's own parser
-        for n in &nodes {
-            let mut argv = vec!["stitch4d".to_string()];
-            argv.extend(n.args.iter().cloned());
-            <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
-                .unwrap_or_else(|e| panic!("{}: {e}", n.name));
-        }
+        // the launch's types are the nodes' own: the section is the bridge node's
+        // settings, unchanged
+        let b: crate::settings::BridgeNodeSettings = serde_json::from_value(s[2].clone()).unwrap();
+        assert_eq!(b.bridge, cfg.bridge);
     }
 
     #[test]
@@ -859,7 +692,7 @@ bridge:
         let text = format!("{TWO}demo:\n  bag: {bag}\n  checkpoints_s: [5, 10]\n  out: /tmp/d\n");
         let cfg: LaunchConfig = serde_yaml::from_str(&text).unwrap();
         cfg.validate().unwrap();
-        let nodes = cfg.nodes();
+        let nodes = cfg.nodes(Path::new("/tmp")).unwrap();
         let names: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
         assert_eq!(
             names,
@@ -910,6 +743,7 @@ bridge:
         NodeSpec {
             name: name.into(),
             args: vec!["-c".into(), script.into()],
+            settings: None,
             exit,
         }
     }
@@ -1015,7 +849,7 @@ bridge:
         let yaml = format!("{TWO}limits: {}\n", file.display());
         let cfg: LaunchConfig = serde_yaml::from_str(&yaml).unwrap();
         cfg.validate().unwrap();
-        for n in cfg.nodes() {
+        for n in cfg.nodes(dir.path()).unwrap() {
             let mut argv = vec!["stitch4d".to_string()];
             argv.extend(n.args.iter().cloned());
             let cli = <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
@@ -1101,32 +935,28 @@ bridge:
             "shm_prefix",
         );
         // the frame transport reaches exactly the nodes that pass frames
+        let dir = tempfile::tempdir().unwrap();
         let cfg: LaunchConfig =
             serde_yaml::from_str(&format!("{TWO}frames: iceoryx2\nshm_prefix: suite_b\n")).unwrap();
         cfg.validate().unwrap();
-        for n in cfg.nodes() {
-            assert!(
-                n.args
-                    .join(" ")
-                    .contains("--frames iceoryx2 --shm-prefix suite_b"),
-                "{}: {:?}",
-                n.name,
-                n.args
+        for n in cfg.nodes(dir.path()).unwrap() {
+            let s = node_settings_of(&n);
+            assert_eq!(
+                s["frames"],
+                serde_json::json!({"frames": "iceoryx2", "shm_prefix": "suite_b"}),
+                "{}",
+                n.name
             );
         }
-        // a good remote section reaches the bridge node's command line
+        // a good remote section reaches the bridge node
         let cfg: LaunchConfig =
             serde_yaml::from_str(&synth("synth_service: /gpu1/synthesize_view")).unwrap();
         cfg.validate().unwrap();
-        let nodes = cfg.nodes();
-        let bridge = &nodes.iter().find(|n| n.name == "bridge").unwrap().args;
-        let after = |flag: &str| {
-            let i = bridge.iter().position(|a| a == flag).unwrap();
-            bridge[i + 1].clone()
-        };
-        assert_eq!(after("--synthesizer"), "remote");
-        assert_eq!(after("--synth-service"), "/gpu1/synthesize_view");
-        assert_eq!(after("--synth-timeout-s"), "30");
+        let nodes = cfg.nodes(dir.path()).unwrap();
+        let bridge = node_settings_of(nodes.iter().find(|n| n.name == "bridge").unwrap());
+        assert_eq!(bridge["bridge"]["synthesizer"], "remote");
+        assert_eq!(bridge["bridge"]["synth_service"], "/gpu1/synthesize_view");
+        assert_eq!(bridge["bridge"]["synth_timeout_s"], 30.0);
     }
 
     #[test]
@@ -1145,12 +975,17 @@ bridge:
                     "{}: loopback only",
                     p.display()
                 );
-                // every node's arguments parse with its subcommand's own parser
-                for node in cfg.nodes() {
-                    let mut argv = vec!["stitch4d".to_string()];
-                    argv.extend(node.args.iter().cloned());
-                    <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
-                        .unwrap_or_else(|e| panic!("{}: {}: {e}", p.display(), node.name));
+                // every node reads its settings back through its own command line
+                let tmp = tempfile::tempdir().unwrap();
+                for node in cfg.nodes(tmp.path()).unwrap() {
+                    if node.settings.is_some() {
+                        node_settings_of(&node);
+                    } else {
+                        let mut argv = vec!["stitch4d".to_string()];
+                        argv.extend(node.args.iter().cloned());
+                        <crate::cli::Cli as clap::Parser>::try_parse_from(&argv)
+                            .unwrap_or_else(|e| panic!("{}: {}: {e}", p.display(), node.name));
+                    }
                 }
                 n += 1;
             }

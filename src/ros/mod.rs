@@ -48,25 +48,20 @@ pub enum RosError {
     Create { what: String, detail: String },
 }
 
-/// DDS settings of a node (config section `dds`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// DDS settings of a node (the flags every node takes; config section `dds`).
+#[derive(clap::Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DdsConfig {
-    /// DDS domain (ROS_DOMAIN_ID), 0–232. Default 0.
+    /// DDS domain id (ROS_DOMAIN_ID), 0–232.
+    #[arg(long, default_value_t = 0)]
     pub domain_id: u16,
-    /// IP addresses of the interfaces DDS may use. Default `["127.0.0.1"]`: loopback
-    /// only. List a host's LAN address to reach other hosts.
+    /// IP address of an interface DDS may use (repeatable; default 127.0.0.1: loopback
+    /// only, nothing leaves the machine). Give a host's LAN address to reach other hosts.
+    #[arg(long = "interface", default_value = "127.0.0.1")]
     pub interfaces: Vec<String>,
 }
 
-impl Default for DdsConfig {
-    fn default() -> Self {
-        Self {
-            domain_id: 0,
-            interfaces: vec!["127.0.0.1".into()],
-        }
-    }
-}
+crate::settings::defaults_from_clap!(DdsConfig);
 
 impl DdsConfig {
     pub fn addresses(&self) -> Result<Vec<IpAddr>, RosError> {

@@ -151,12 +151,23 @@ pub fn split_ros_args(argv: Vec<OsString>) -> Result<(Vec<OsString>, RosArgs), S
     Ok((plain, ros))
 }
 
-/// The parameter name of a command-line argument.
+/// The parameter name of a command-line argument: its id, which for a node's settings is
+/// the field name, the YAML key and the flag with `_` for `-` (`crate::settings`).
 fn param_name(arg: &clap::Arg) -> String {
-    match arg.get_long() {
-        Some(l) => l.replace('-', "_"),
-        None => arg.get_id().as_str().replace('-', "_"),
-    }
+    arg.get_id().as_str().replace('-', "_")
+}
+
+/// The names a parameter of `arg` is also known by: its flag and the flag's old spellings
+/// (`--time-unit` of `time_unit_s`, `--interface` of `interfaces`), with `_` for `-`.
+fn param_aliases(arg: &clap::Arg) -> Vec<String> {
+    let mut out: Vec<String> = arg.get_long().into_iter().map(str::to_string).collect();
+    out.extend(
+        arg.get_all_aliases()
+            .unwrap_or_default()
+            .into_iter()
+            .map(str::to_string),
+    );
+    out.into_iter().map(|l| l.replace('-', "_")).collect()
 }
 
 /// Arguments of `cmd` that are settings (not `--help`/`--version`).
@@ -292,7 +303,10 @@ pub fn to_cli_args(cmd: &clap::Command, fqn: &str, ros: &RosArgs) -> Result<Vec<
             // ros2-client's own parameter (declared on every node)
             continue;
         }
-        let Some(arg) = settings(&cmd).find(|a| param_name(a) == name) else {
+        let Some(arg) = settings(&cmd)
+            .find(|a| param_name(a) == name)
+            .or_else(|| settings(&cmd).find(|a| param_aliases(a).contains(&name)))
+        else {
             let known: Vec<String> = settings(&cmd).map(param_name).collect();
             return Err(format!(
                 "{fqn} has no parameter {name:?} (its parameters: {})",
@@ -380,14 +394,28 @@ fn value_kind(arg: &clap::Arg) -> fn(&str) -> ParameterValue {
     }
 }
 
-/// Every setting of `cmd` with the value `matches` holds, as ROS parameters.
-pub fn declared(cmd: &clap::Command, matches: &clap::ArgMatches) -> Vec<Parameter> {
+/// Every setting of `cmd` as a ROS parameter, with its value in effect: a node's resolved
+/// settings (`resolved`, `crate::settings`: a `--config` file with the flags on top), else
+/// the value `matches` holds.
+pub fn declared(
+    cmd: &clap::Command,
+    matches: &clap::ArgMatches,
+    resolved: Option<&serde_json::Value>,
+) -> Vec<Parameter> {
     let mut cmd = cmd.clone();
     cmd.build();
+    let resolved = resolved.map(crate::settings::leaves).unwrap_or_default();
     let mut out = Vec::new();
     for arg in settings(&cmd) {
         let name = param_name(arg);
         let id = arg.get_id().as_str();
+        if let Some((_, v)) = resolved.iter().find(|(k, _)| k == id) {
+            out.push(Parameter {
+                name,
+                value: json_value(v),
+            });
+            continue;
+        }
         let value = match arg.get_action() {
             clap::ArgAction::SetTrue | clap::ArgAction::SetFalse => matches
                 .try_get_one::<bool>(id)
@@ -416,6 +444,22 @@ pub fn declared(cmd: &clap::Command, matches: &clap::ArgMatches) -> Vec<Paramete
         out.push(Parameter { name, value });
     }
     out
+}
+
+/// A settings value as a ROS parameter value (null: not set).
+fn json_value(v: &serde_json::Value) -> ParameterValue {
+    use serde_json::Value;
+    match v {
+        Value::Null => ParameterValue::NotSet,
+        Value::Bool(b) => ParameterValue::Boolean(*b),
+        Value::Number(n) => match n.as_i64() {
+            Some(i) => ParameterValue::Integer(i),
+            None => ParameterValue::Double(n.as_f64().unwrap_or(f64::NAN)),
+        },
+        Value::String(s) => ParameterValue::String(s.clone()),
+        Value::Array(a) => array(a.iter().map(json_value).collect()),
+        Value::Object(_) => ParameterValue::String(v.to_string()),
+    }
 }
 
 /// An array parameter of one element type (strings when the types differ).
@@ -674,7 +718,7 @@ mod tests {
                 "127.0.0.1",
             ])
             .unwrap();
-        let p = declared(&cmd, &m);
+        let p = declared(&cmd, &m, None);
         let get = |n: &str| p.iter().find(|x| x.name == n).map(|x| x.value.clone());
         assert_eq!(get("rate"), Some(ParameterValue::Double(2.0)));
         assert_eq!(

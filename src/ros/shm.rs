@@ -47,8 +47,9 @@ pub enum FramesTransport {
     Iceoryx2,
 }
 
-/// Command-line settings of the frame transport (every node that sends or takes frames).
-#[derive(clap::Args, Debug, Clone)]
+/// Settings of the frame transport (every node that sends or takes frames).
+#[derive(clap::Args, Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct FramesArgs {
     /// How node frames travel between ingest, bridge and reconstruction nodes: `dds`
     /// (topics, any host) or `iceoryx2` (shared memory; all three on this host).
@@ -59,6 +60,8 @@ pub struct FramesArgs {
     #[arg(long, default_value = "stitch4d")]
     pub shm_prefix: String,
 }
+
+crate::settings::defaults_from_clap!(FramesArgs);
 
 /// The iceoryx2 service of `topic`.
 pub fn service_name(prefix: &str, topic: &str) -> Result<ServiceName, RosError> {
