@@ -13,7 +13,7 @@
 dds:
   domain_id: 0
   interfaces: ["127.0.0.1"]
-profile: ci
+profile: ci                             # the test preset: the demo in ~3 min on 2 cores; `mini` renders sharper (README, "profiles")
 method: stitch4d
 cameras:
   - name: cam0

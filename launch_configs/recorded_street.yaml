@@ -13,7 +13,7 @@
 dds:
   domain_id: 0
   interfaces: ["127.0.0.1"]
-profile: ci
+profile: mini                           # real cameras: 64-px views, 9 bridges (README, "profiles"); `ci` is the test preset
 method: stitch4d
 world_frame: world
 cameras:

@@ -27,11 +27,11 @@
 /stitch4d/bridge:
   ros__parameters:
     cameras: [cam0, cam1]
-    profile: ci
+    profile: mini                   # real cameras; ci is the test preset
     camera_height_m: 2.5            # ground prior of the depth (m)
     lower_bound_ms: 90.0            # 10 fps cameras: a set is complete without waiting
 /stitch4d/recon:
   ros__parameters:
     cameras: 2
-    profile: ci
+    profile: mini                   # real cameras; ci is the test preset
     time_unit_s: 1.0

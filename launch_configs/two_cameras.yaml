@@ -10,7 +10,7 @@ dds:
   domain_id: 0
   interfaces: ["127.0.0.1"]
 frames: dds                           # node frames over DDS; iceoryx2: shared memory (one host)
-profile: ci
+profile: mini                           # real cameras: 64-px views, 9 bridges (README, "profiles"); `ci` is the test preset
 method: stitch4d
 cameras:
   - name: cam0

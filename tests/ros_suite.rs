@@ -27,7 +27,7 @@ use stitch4d::msgs::std_msgs::Header;
 mod ros_common;
 use ros_common::{
     assert_every_set_in, our_log_lines, python, read_results, repo, request_json, result_by_id,
-    score_renders, write_requests, Req,
+    score_renders, shipped_config_as_test, shipped_config_with_test_preset, write_requests, Req,
 };
 
 #[test]
@@ -99,7 +99,7 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
          kill -INT $pl $pp 2>/dev/null; wait $pl; echo $? > '{lrc}'; wait; exit $rc",
         xml = xml.display(),
         exe = env!("CARGO_BIN_EXE_stitch4d"),
-        cfg = repo().join("launch_configs/two_cameras.yaml").display(),
+        cfg = shipped_config_as_test("two_cameras.yaml", dir.path()).display(),
         ll = log("launch").display(),
         lrc = log("launch_rc").display(),
         lp = log("publisher").display(),
@@ -178,12 +178,10 @@ fn launch_reports_a_node_that_dies_and_exits_non_zero() {
     let ckpt = dir.path().join("damaged.ckpt");
     std::fs::write(&ckpt, b"not a checkpoint").unwrap();
     let cfg = dir.path().join("suite.yaml");
-    let text = std::fs::read_to_string(repo().join("launch_configs/two_cameras.yaml"))
-        .unwrap()
-        .replace(
-            "  time_unit_s: 1.0",
-            &format!("  time_unit_s: 1.0\n  checkpoint: {}", ckpt.display()),
-        );
+    let text = shipped_config_with_test_preset("two_cameras.yaml").replace(
+        "  time_unit_s: 1.0",
+        &format!("  time_unit_s: 1.0\n  checkpoint: {}", ckpt.display()),
+    );
     std::fs::write(&cfg, text).unwrap();
     let out = Command::new("unshare")
         .args(["-n", "sh", "-c"])
@@ -214,7 +212,7 @@ fn launch_reports_a_node_that_dies_and_exits_non_zero() {
 }
 
 /// Plays `replayed` (a bag or a recording; `replay_args` e.g. `--topics …`) into the suite
-/// of `launch_config`, has the render peer ask for the bundled bag's seen views at their
+/// of `launch_config` (a shipped config's name, or a path), has the render peer ask for the bundled bag's seen views at their
 /// stamps + `stamp_offset_ns` once all sets are in and 60 steps ran, and checks the renders
 /// against the bag's ground truth (mean PSNR > 15 dB and > black + 5 dB). `sidecars` are
 /// shell commands started before the suite and stopped with it by SIGINT. Returns the
@@ -262,7 +260,13 @@ fn replay_into_suite_and_score(
          set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
          kill -INT $pl $pr $side 2>/dev/null; wait; exit $rc",
         xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
-        cfg = repo().join(launch_config).display(),
+        // a shipped config by name (with the test preset), or a file of the test's own
+        cfg = if launch_config.contains('/') {
+            std::path::PathBuf::from(launch_config)
+        } else {
+            shipped_config_as_test(launch_config, dir.path())
+        }
+        .display(),
         ll = log("launch").display(),
         lr = log("replay").display(),
         rec = replayed.display(),
@@ -308,7 +312,7 @@ fn replay_into_suite_and_score(
 fn peer_renders_a_bag_replayed_into_a_launched_suite() {
     let bag = repo().join("bags/intersection_s1.mcap");
     let logs = replay_into_suite_and_score(
-        "launch_configs/two_cameras.yaml",
+        "two_cameras.yaml",
         &bag,
         "--topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose",
         0,
@@ -346,14 +350,8 @@ fn peer_a_recording_with_a_tf_static_camera_replays_into_a_launched_suite() {
     );
     // the recording's stamps are the bag's moved to wall-clock time (interop.py's base)
     const BASE_NS: u64 = 1_700_000_000 * 1_000_000_000;
-    let logs = replay_into_suite_and_score(
-        "launch_configs/recorded_street.yaml",
-        &rec,
-        "",
-        BASE_NS,
-        "recording",
-        &[],
-    );
+    let logs =
+        replay_into_suite_and_score("recorded_street.yaml", &rec, "", BASE_NS, "recording", &[]);
     // the back camera's pose came from the /tf_static chain; each camera's bad frame was
     // refused and the ten good ones published
     assert!(
@@ -403,7 +401,7 @@ fn peer_bridges_come_from_a_remote_synthesis_service() {
         ),
     ];
     let logs = replay_into_suite_and_score(
-        "launch_configs/remote_synthesis.yaml",
+        "remote_synthesis.yaml",
         &bag,
         "--topics /cam0/image_raw,/cam0/pose,/cam1/image_raw,/cam1/pose",
         0,
@@ -503,7 +501,7 @@ fn peer_frames_travel_over_iceoryx2_between_the_suites_nodes() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = format!("stitch4d_test_{}", std::process::id());
     let cfg = dir.path().join("shm.yaml");
-    let two = std::fs::read_to_string(repo().join("launch_configs/two_cameras.yaml")).unwrap();
+    let two = shipped_config_with_test_preset("two_cameras.yaml");
     let shm = two.replace(
         "frames: dds ",
         &format!("shm_prefix: {prefix}\nframes: iceoryx2 "),

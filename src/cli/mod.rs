@@ -463,7 +463,7 @@ mod tests {
         );
         assert_eq!(
             get("profile"),
-            Some(ros2_client::ParameterValue::String("ci".into()))
+            Some(ros2_client::ParameterValue::String("mini".into()))
         );
     }
 

@@ -38,7 +38,8 @@ pub struct LaunchConfig {
     /// different prefixes keep their frames apart.
     #[serde(default = "default_shm_prefix")]
     pub shm_prefix: String,
-    /// Size preset of the method's settings (default `ci`).
+    /// Size preset of the method's settings (default: the nodes' default, `ci`, the test
+    /// preset; the shipped configs for real cameras say `mini`).
     #[serde(default = "default_profile")]
     pub profile: Profile,
     /// Method (default `stitch4d`).
@@ -129,11 +130,12 @@ fn default_shm_prefix() -> String {
     "stitch4d".into()
 }
 
+// the nodes' own defaults (one source: their settings types)
 fn default_profile() -> Profile {
-    Profile::Ci
+    ReconNodeSettings::default().profile
 }
 fn default_method() -> MethodKind {
-    MethodKind::Stitch4d
+    ReconNodeSettings::default().method
 }
 fn default_world_frame() -> String {
     "world".into()

@@ -11,6 +11,33 @@ pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The text of shipped launch config `name` (`launch_configs/NAME`) with the test preset
+/// (`profile: ci`) in place of the profile it ships with (`mini`, for real cameras): the
+/// tests check what travels between the nodes, and the test preset trains in seconds.
+pub fn shipped_config_with_test_preset(name: &str) -> String {
+    let text = std::fs::read_to_string(repo().join("launch_configs").join(name)).unwrap();
+    let mut found = false;
+    let lines: Vec<String> = text
+        .lines()
+        .map(|l| match l.strip_prefix("profile: mini") {
+            Some(rest) => {
+                found = true;
+                format!("profile: ci{rest}")
+            }
+            None => l.to_string(),
+        })
+        .collect();
+    assert!(found, "{name} ships with `profile: mini`");
+    lines.join("\n") + "\n"
+}
+
+/// [`shipped_config_with_test_preset`] written to `dir`; returns its path.
+pub fn shipped_config_as_test(name: &str, dir: &std::path::Path) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, shipped_config_with_test_preset(name)).unwrap();
+    p
+}
+
 pub fn python() -> PathBuf {
     let p = std::env::var_os("STITCH4D_PYTHON")
         .map(PathBuf::from)
