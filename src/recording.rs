@@ -9,7 +9,7 @@
 //! (`ingest::FrameCheck`: 2:1 panorama of a fixed size, increasing stamps,
 //! finite unit-quaternion pose), the pose rule of the ingest node (the newest pose
 //! *received* before the image, in the bag's receive order; frames before a camera's first
-//! pose wait for it, at most `nodes::ingest::MAX_WAITING_FOR_POSE`), and the bridge node's ApproximateTime sync
+//! pose wait for it, `nodes::ingest::PoseWait`), and the bridge node's ApproximateTime sync
 //! (`sync::CameraSync`, settings from the config's `bridge` section). Each frame set is
 //! written at its sync stamp (the mean of its members'), so the scene bag's sets share one
 //! stamp as the training reader needs.
@@ -24,7 +24,7 @@
 //! end) in a second streaming pass, so memory is a few frames per camera whatever the
 //! recording's length.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -42,7 +42,7 @@ use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::SceneInfo;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::msgs::RosMessage;
-use crate::nodes::ingest::MAX_WAITING_FOR_POSE;
+use crate::nodes::ingest::PoseWait;
 use crate::sync::{CameraEvent, CameraSync, SyncConfig};
 use crate::tf::StaticTree;
 
@@ -168,7 +168,8 @@ struct Cam {
     check: FrameCheck,
     /// The newest pose received (topic or tf), if any.
     pose: Option<Pose>,
-    waiting: VecDeque<(i64, ImageF32, u64)>,
+    /// Frames before the first pose (the ingest node's rule).
+    waiting: PoseWait<(i64, ImageF32, u64)>,
     report: CameraImport,
     logged: BTreeMap<&'static str, u64>,
 }
@@ -280,7 +281,7 @@ pub fn import(
             source,
             check: FrameCheck::new(fixed),
             pose: None,
-            waiting: VecDeque::new(),
+            waiting: PoseWait::default(),
             report: CameraImport {
                 name: c.name.clone(),
                 image_topic: c.image_topic.clone(),
@@ -403,10 +404,8 @@ pub fn import(
             };
             match decoded {
                 Ok((stamp, rgb)) => {
-                    cam.waiting.push_back((stamp, rgb, m.index));
-                    while cam.waiting.len() > MAX_WAITING_FOR_POSE {
-                        cam.waiting.pop_front();
-                        cam.report.dropped_waiting_for_pose += 1;
+                    if cam.waiting.hold((stamp, rgb, m.index)).is_some() {
+                        cam.report.dropped_waiting_for_pose = cam.waiting.dropped();
                         let name = cam.report.name.clone();
                         cam.log(
                             "no pose yet",
@@ -435,14 +434,13 @@ pub fn import(
     }
     for (c, cam) in cams.iter_mut().enumerate() {
         if !cam.waiting.is_empty() {
-            cam.report.dropped_waiting_for_pose += cam.waiting.len() as u64;
+            let n = cam.waiting.give_up();
+            cam.report.dropped_waiting_for_pose = cam.waiting.dropped();
             tracing::warn!(
-                "camera {}: {} frame(s) never got a pose ({})",
+                "camera {}: {n} frame(s) never got a pose ({})",
                 cam.report.name,
-                cam.waiting.len(),
                 cam.report.pose_source
             );
-            cam.waiting.clear();
         }
         let counts = &sync.counts()[c];
         let r = &mut cam.report;
@@ -517,7 +515,8 @@ fn flush_waiting(
     if cam.pose.is_none() && cam.check.fixed_pose.is_none() {
         return Ok(());
     }
-    while let Some((stamp, rgb, index)) = cam.waiting.pop_front() {
+    let frames: Vec<_> = cam.waiting.release().collect();
+    for (stamp, rgb, index) in frames {
         let pose = match cam.check.accept(stamp, &rgb, cam.pose) {
             Ok(p) => p,
             Err(e) => {

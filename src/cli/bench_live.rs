@@ -14,9 +14,9 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use serde::Serialize;
 
-use super::recon::install_stop_signals;
 use crate::launch::LaunchConfig;
 use crate::msgs::stitch4d::{ReconStatus, RenderRequest, RenderResult};
+use crate::nodes::runtime::install_stop_signals;
 use crate::plot::{palette, LinePlot, Series};
 use crate::ros;
 

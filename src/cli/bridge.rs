@@ -1,10 +1,9 @@
 //! `stitch4d bridge` (also `stitch4d-bridge`): the bridge node.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use super::recon::install_stop_signals;
 use crate::method::MethodConfig;
 use crate::msgs::stitch4d::{CameraFrame as CameraFrameMsg, FrameSet as FrameSetMsg};
 use crate::nodes::bridge::{
@@ -12,6 +11,7 @@ use crate::nodes::bridge::{
 };
 use crate::nodes::frame_msgs::{camera_frame_from_msg, frame_set_msg};
 use crate::nodes::latest::LatestQueue;
+use crate::nodes::runtime::{Every, Flow, Runtime};
 use crate::nodes::static_scene::StaticSceneConfig;
 use crate::ros;
 use crate::settings::{BridgeNodeSettings, SynthesizerKind};
@@ -130,8 +130,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Arc::new(crate::method::StereoDepth::default()),
         synth,
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    install_stop_signals(&stop);
+    let rt = Runtime::new(IDLE, n.duration).with_signals();
+    let stop = rt.stop_flag();
     let frames = ros::shm::FrameSubscription::new::<CameraFrameMsg>(
         &mut node,
         &n.frames,
@@ -193,8 +193,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             })?
     };
     let malformed = AtomicU64::new(0);
-    let (mut published, mut refused, t0) = (0u64, 0u64, Instant::now());
-    let mut last_log = Instant::now();
+    let (mut published, mut refused) = (0u64, 0u64);
+    let mut log = Every::after(LOG_EVERY, Instant::now());
     let sets_lost = std::cell::Cell::new(0u64);
     let handle = |events: Vec<StageEvent>,
                   plan: Option<Vec<crate::bridge::BridgePose>>,
@@ -206,9 +206,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         *published += publish_sets(events, plan.as_deref().unwrap_or(&[]), &n.cameras, &out);
     };
-    while !stop.load(Ordering::Relaxed) && n.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
-    {
+    rt.run(|turn| {
         let mut batch = frames.take_all::<CameraFrameMsg>(ros::CAMERA_FRAMES_TOPIC, &malformed);
+        let mut work = if batch.is_empty() {
+            Flow::Idle
+        } else {
+            Flow::Busy
+        };
         // in stamp order, as they were captured, so no camera's queue overflows with
         // frames the others have too
         batch.sort_by_key(|m| (m.header.stamp.to_nanos(), m.camera));
@@ -250,9 +254,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         while let Ok((ev, plan)) = done_rx.try_recv() {
             handle(ev, plan, &mut published);
+            work = Flow::Busy;
         }
-        if last_log.elapsed() >= Duration::from_secs(5) {
-            last_log = Instant::now();
+        if log.due(turn.now) {
             let lost: u64 = sync.counts().iter().map(|c| c.dropped()).sum();
             tracing::info!(
                 "{published} frame sets published; {refused} frames refused, {lost} not synchronised, {} sets not prepared, {} skipped while busy (latest wins), {} malformed samples",
@@ -270,8 +274,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 );
             }
         }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+        Ok::<_, anyhow::Error>(work)
+    })?;
     // Stopping ends this node's stream: the set the sync still holds goes out if the
     // preparation can make it at once (the static scene is ready); the preparation gets
     // at most STOP_GRACE to finish, so that the node stops promptly in any phase.
@@ -316,6 +320,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
 /// view model) stays within MAX_LAG of the cameras.
 const PENDING_SETS: usize = 32;
 const MAX_LAG: Duration = Duration::from_secs(2);
+
+/// The node loop's idle sleep and its log period.
+const IDLE: Duration = Duration::from_millis(5);
+const LOG_EVERY: Duration = Duration::from_secs(5);
 
 /// How long a stopping bridge node waits for the set in preparation.
 const STOP_GRACE: Duration = Duration::from_millis(1000);

@@ -1,19 +1,18 @@
 //! `stitch4d ingest` (also `stitch4d-ingest`): one camera's ingest node.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 
-use super::recon::install_stop_signals;
 use crate::geometry::Pose;
 use crate::msgs::geometry_msgs::PoseStamped;
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 use crate::msgs::stitch4d::CameraFrame as CameraFrameMsg;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::nodes::frame_msgs::camera_frame_msg;
-use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig, MAX_WAITING_FOR_POSE};
+use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig, PoseWait};
+use crate::nodes::runtime::{Every, Flow, Runtime};
 use crate::ros;
 use crate::settings::{pose_of, IngestNodeSettings};
 use crate::tf::StaticTree;
@@ -64,8 +63,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let ctx = ros::context(&n.dds)?;
     let mut node = ros::node(&ctx, &format!("ingest_{}", a.name))
         .with_context(|| format!("camera name {:?} must be a valid ROS name", a.name))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    install_stop_signals(&stop);
+    let rt = Runtime::new(IDLE, n.duration).with_signals();
     let cam_qos = ros::best_effort_qos(8);
     let images = if a.compressed {
         ros::subscription::<CompressedImage>(&mut node, &a.image_topic, &cam_qos)?
@@ -110,12 +108,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ros::shm::describe(&n.frames, ros::CAMERA_FRAMES_TOPIC)
     );
     let malformed = AtomicU64::new(0);
-    let (mut published, t0) = (0u64, Instant::now());
-    let mut last_log = Instant::now();
+    let mut published = 0u64;
+    let mut log = Every::after(LOG_EVERY, Instant::now());
     let mut pose: Option<Pose> = None;
     let mut topic_pose = false;
-    let mut pending: Vec<Frame> = Vec::new();
-    let mut lost_waiting = 0u64;
+    let mut waiting: PoseWait<Frame> = PoseWait::default();
     let publish = |frames: Vec<CameraFrame>, published: &mut u64| {
         for f in frames {
             match camera_frame_msg(&f, &a.name) {
@@ -127,8 +124,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
         }
     };
-    while !stop.load(Ordering::Relaxed) && n.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
-    {
+    rt.run(|turn| {
         if let Some(sub) = &poses {
             for p in ros::take_all::<PoseStamped>(sub, "pose topic", &malformed) {
                 match p.pose.to_pose() {
@@ -174,24 +170,27 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 .map(Frame::Raw)
                 .collect()
         };
-        // Frames before the first pose message wait for it (a recorder or a driver may
-        // send the image first), at most MAX_WAITING_FOR_POSE of them; then they go in order.
+        let work = if incoming.is_empty() {
+            Flow::Idle
+        } else {
+            Flow::Busy
+        };
+        // frames before the first pose wait for it (the pose-wait rule, `PoseWait`)
         if pose.is_none() && fixed_pose.is_none() {
-            pending.append(&mut incoming);
-            while pending.len() > MAX_WAITING_FOR_POSE {
-                pending.remove(0);
-                lost_waiting += 1;
-                tracing::warn!(
-                    "camera {}: no pose yet; the oldest waiting frame is dropped",
-                    a.name
-                );
+            for f in incoming {
+                if waiting.hold(f).is_some() {
+                    tracing::warn!(
+                        "camera {}: no pose yet; the oldest waiting frame is dropped",
+                        a.name
+                    );
+                }
             }
-            std::thread::sleep(Duration::from_millis(5));
-            continue;
+            return Ok::<_, anyhow::Error>(work);
         }
-        if !pending.is_empty() {
-            pending.append(&mut incoming);
-            incoming = std::mem::take(&mut pending);
+        if !waiting.is_empty() {
+            let mut all: Vec<Frame> = waiting.release().collect();
+            all.append(&mut incoming);
+            incoming = all;
         }
         let results: Vec<_> = incoming
             .into_iter()
@@ -208,8 +207,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 Err(e) => tracing::warn!("{e}"),
             }
         }
-        if last_log.elapsed() >= Duration::from_secs(5) {
-            last_log = Instant::now();
+        if log.due(turn.now) {
             tracing::info!(
                 "camera {}: {published} frames published, {} refused, {} malformed samples",
                 a.name,
@@ -217,13 +215,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 malformed.load(Ordering::Relaxed)
             );
         }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+        Ok(work)
+    })?;
     tracing::info!(
-        "camera {} stopped: {published} frames published, {} refused, {} malformed samples, {lost_waiting} dropped waiting for a pose",
+        "camera {} stopped: {published} frames published, {} refused, {} malformed samples, {} dropped waiting for a pose",
         a.name,
         ingest.refused(),
-        malformed.load(Ordering::Relaxed)
+        malformed.load(Ordering::Relaxed),
+        waiting.dropped()
     );
     Ok(())
 }
+
+/// How long the loop sleeps after a turn without frames, and how often it logs.
+const IDLE: Duration = Duration::from_millis(5);
+const LOG_EVERY: Duration = Duration::from_secs(5);

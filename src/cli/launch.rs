@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use anyhow::Context as _;
 
-use super::recon::install_stop_signals;
 use crate::launch::{supervise, LaunchConfig, LaunchOutcome};
+use crate::nodes::runtime::install_stop_signals;
 
 /// Starts a node suite from a launch config (YAML; see launch_configs/ for examples and
 /// src/launch/mod.rs for every field and its default): one `stitch4d ingest` per camera,

@@ -11,7 +11,6 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use serde::Serialize;
 
-use super::recon::install_stop_signals;
 use crate::eval::live::{
     anytime_points, score_checkpoint, CheckpointRequests, LiveViews, NodeState,
 };
@@ -21,6 +20,7 @@ use crate::img::ImageF32;
 use crate::method::{MethodKind, Profile};
 use crate::msgs::convert::image_to_rgb;
 use crate::msgs::stitch4d::{ReconStatus, RenderRequest, RenderResult};
+use crate::nodes::runtime::install_stop_signals;
 use crate::ros::{self, wire::Wire};
 
 /// Scores a running reconstruction node from outside, as a user on the ROS graph sees

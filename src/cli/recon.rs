@@ -1,7 +1,7 @@
 //! `stitch4d recon` (also the `stitch4d-recon` executable): the reconstruction node.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -22,6 +22,7 @@ use crate::nodes::recon::{
     prepare_bag_feed, render_side, run_bag_feed, run_sets, BagFeed, ReconLive, ReconNodeConfig,
     Trainer,
 };
+use crate::nodes::runtime::{Every, Flow, Runtime};
 use crate::nodes::{RenderLimits, RenderServer, TimeMapCell};
 use crate::ros;
 use crate::ros::render_topics::{spawn_render_loop, RenderLoopCounts};
@@ -105,8 +106,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     tracing::info!("training on the {} backend", cfg.backends.name());
     let dds = &n.dds;
-    let stop = Arc::new(AtomicBool::new(false));
-    install_stop_signals(&stop);
+    // the node's loop (below); the training thread sets its stop flag when it is done
+    let rt = Runtime::new(IDLE, None).with_signals();
+    let stop = rt.stop_flag();
     let ctx = ros::context(dds)?;
     let mut node = ros::node(&ctx, "recon")?;
     let live = Arc::new(ReconLive::default());
@@ -167,7 +169,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ros::publisher::<ReconStatus>(&mut node, ros::STATUS_TOPIC, &ros::reliable_qos(4))?;
     let cloud_pub =
         ros::publisher::<PointCloud2>(&mut node, ros::GAUSSIANS_TOPIC, &ros::reliable_qos(1))?;
-    let mut last_cloud = Instant::now();
+    let mut cloud_tick = Every::after(CLOUD_EVERY, Instant::now());
     let diag_pub = ros::publisher::<DiagnosticArray>(
         &mut node,
         ros::DIAGNOSTICS_TOPIC,
@@ -214,15 +216,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             (Some(sub), Some(queue), h)
         }
     };
-    let mut last_status = Instant::now() - Duration::from_secs(2);
-    while !stop.load(Ordering::Relaxed) {
+    let mut status_tick = Every::new(STATUS_EVERY);
+    rt.run(|turn| {
+        let mut work = Flow::Idle;
         if let (Some(sub), Some(tx)) = (&graph_sub, &graph_tx) {
             for msg in sub.take_all::<FrameSetMsg>(ros::FRAME_SETS_TOPIC, &malformed_sets) {
+                work = Flow::Busy;
                 match frame_set_from_msg(&msg) {
                     Ok(mut set) => {
                         if set.timing.bridge_published_ns == 0 {
                             // a bridge node that does not stamp its sets: from here on
-                            set.timing.bridge_published_ns = crate::nodes::bridge::wall_ns();
+                            set.timing.bridge_published_ns = turn.wall_ns;
                         }
                         // waiting sets more than SET_MAX_LAG behind the newest go first
                         // (a burst gets through whole, a busy loop never falls behind)
@@ -244,25 +248,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         // the Gaussian centres for rviz / Foxglove, every 2 s (a render-side read of the
         // latest snapshot: training never waits for it)
-        if last_cloud.elapsed() >= Duration::from_secs(2) {
-            last_cloud = Instant::now();
+        let now_ns = turn.wall_ns.max(0) as u64;
+        if cloud_tick.due(turn.now) {
             let snap = cloud_snapshots.load();
-            let now_ns = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos() as u64)
-                .unwrap_or(0);
             if let Some(cloud) = gaussian_cloud(&snap, Header::new(now_ns, "world")) {
                 if let Err(e) = cloud_pub.publish(Wire(cloud)) {
                     tracing::debug!("point cloud not published: {e}");
                 }
             }
         }
-        if last_status.elapsed() >= Duration::from_secs(1) {
-            last_status = Instant::now();
-            let now_ns = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos() as u64)
-                .unwrap_or(0);
+        if status_tick.due(turn.now) {
             let lat = live.latency();
             let status = ReconStatus {
                 header: Header {
@@ -324,8 +319,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 tracing::debug!("diagnostics not published: {e}");
             }
         }
-        std::thread::sleep(Duration::from_millis(50));
-    }
+        Ok::<_, anyhow::Error>(work)
+    })?;
     let engine = train
         .join()
         .map_err(|_| anyhow::anyhow!("the training thread panicked"))??;
@@ -341,6 +336,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// The node loop's idle sleep, and its ticks: status (and diagnostics), point cloud.
+const IDLE: Duration = Duration::from_millis(50);
+const STATUS_EVERY: Duration = Duration::from_secs(1);
+const CLOUD_EVERY: Duration = Duration::from_secs(2);
 
 /// How far a waiting frame set may lag behind the newest before it is skipped.
 const SET_MAX_LAG: Duration = Duration::from_secs(2);
@@ -430,14 +430,5 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
                 kv("malformed requests", malformed.to_string()),
             ],
         }],
-    }
-}
-
-/// SIGINT/SIGTERM set `stop` (a clean shutdown: threads finish, counts are logged).
-pub fn install_stop_signals(stop: &Arc<AtomicBool>) {
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
-            tracing::warn!("cannot handle signal {sig}: {e}");
-        }
     }
 }

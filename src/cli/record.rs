@@ -11,8 +11,8 @@ use anyhow::Context as _;
 use ros2_client::qos::Durability;
 use ros2_client::ros2::policy as dds_policy;
 
-use super::recon::install_stop_signals;
 use crate::bag::{BagWriter, Durability as BagDurability, Qos, Reliability as BagReliability};
+use crate::nodes::runtime::install_stop_signals;
 use crate::ros::{self, wire::RawSeed, wire::CDR_LE_HEADER};
 
 /// Records topics of the graph into a rosbag2 directory OUT (OUT/OUT_0.mcap plus the

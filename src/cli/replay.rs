@@ -8,12 +8,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 
-use super::recon::install_stop_signals;
 use crate::bag::reader::BagReader;
 use crate::bag::{Durability, Qos, Reliability};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::rosgraph_msgs::Clock;
 use crate::msgs::RosMessage;
+use crate::nodes::runtime::install_stop_signals;
 use crate::ros::{self, wire::Wire, wire::WireBytes, wire::CDR_LE_HEADER};
 
 /// The simulated-time topic.

@@ -82,13 +82,7 @@ pub struct SetTiming {
     pub skipped_warmup: u64,
 }
 
-/// The wall clock in ns since the Unix epoch (0 if the clock is before it).
-pub fn wall_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as i64)
-        .unwrap_or(0)
-}
+pub use super::runtime::wall_ns;
 
 /// Settings of the frame-set stage.
 #[derive(Clone, Debug)]

@@ -14,9 +14,67 @@ use crate::ingest::{CausalMasks, DynamicMaskParams, FrameCheck, IngestError};
 use crate::msgs::convert::{compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 
-/// Frames of one camera held while its pose is not yet known, at most (the ingest node and
-/// the recording import share this rule).
+/// Frames of one camera held while its pose is not yet known, at most ([`PoseWait`]).
 pub const MAX_WAITING_FOR_POSE: usize = 16;
+
+/// The pose-wait rule of a camera whose pose comes in messages of its own: frames before
+/// the first pose wait for it (a recorder or a driver may send the image first), at most
+/// [`MAX_WAITING_FOR_POSE`] of them, the oldest dropped and counted; once the pose is
+/// known they go on in order, before the newer ones. One rule for the ingest node and the
+/// recording import.
+#[derive(Debug)]
+pub struct PoseWait<T> {
+    waiting: std::collections::VecDeque<T>,
+    dropped: u64,
+}
+
+impl<T> Default for PoseWait<T> {
+    fn default() -> Self {
+        Self {
+            waiting: std::collections::VecDeque::new(),
+            dropped: 0,
+        }
+    }
+}
+
+impl<T> PoseWait<T> {
+    /// Holds `frame`; returns the oldest waiting frame if it had to make room (counted).
+    pub fn hold(&mut self, frame: T) -> Option<T> {
+        self.waiting.push_back(frame);
+        if self.waiting.len() > MAX_WAITING_FOR_POSE {
+            self.dropped += 1;
+            return self.waiting.pop_front();
+        }
+        None
+    }
+
+    /// The waiting frames, oldest first (the pose is known now).
+    pub fn release(&mut self) -> std::collections::vec_deque::Drain<'_, T> {
+        self.waiting.drain(..)
+    }
+
+    /// Gives up the waiting frames (the stream ended without a pose): they are counted as
+    /// dropped; returns how many.
+    pub fn give_up(&mut self) -> usize {
+        let n = self.waiting.len();
+        self.dropped += n as u64;
+        self.waiting.clear();
+        n
+    }
+
+    pub fn len(&self) -> usize {
+        self.waiting.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.waiting.is_empty()
+    }
+
+    /// Frames dropped waiting, so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
 
 /// Default widest panorama the dynamic masks are estimated at: wider frames are box
 /// averaged by an integer factor first and the mask is repeated back to full size. At
@@ -378,5 +436,23 @@ mod tests {
                 means[0]
             );
         }
+    }
+
+    #[test]
+    fn frames_wait_for_the_first_pose_at_most_so_many_oldest_out() {
+        let mut w = PoseWait::default();
+        for k in 0..MAX_WAITING_FOR_POSE {
+            assert_eq!(w.hold(k), None);
+        }
+        assert_eq!(w.hold(100), Some(0), "the oldest makes room");
+        assert_eq!(w.hold(101), Some(1));
+        assert_eq!((w.len(), w.dropped()), (MAX_WAITING_FOR_POSE, 2));
+        let out: Vec<usize> = w.release().collect();
+        assert_eq!(out.first(), Some(&2));
+        assert_eq!(out.last(), Some(&101), "in order");
+        assert!(w.is_empty());
+        w.hold(7);
+        assert_eq!(w.give_up(), 1);
+        assert_eq!(w.dropped(), 3);
     }
 }

@@ -12,6 +12,7 @@
 //! | [`frame_msgs`] | node frames ↔ `stitch4d/msg/CameraFrame`, `FrameSet`, `BridgeView` |
 //! | [`recon`] | the reconstruction node's training side: prepared sets in, engine steps, snapshots out |
 //! | [`render`] | validating, queueing and rendering `RenderRequest`s from engine snapshots |
+//! | [`runtime`] | the one event loop of every node process: inputs, ticks, outputs, stop |
 //!
 //! Synchronisation of camera streams is [`crate::sync`]; the reconstruction loop is
 //! [`crate::recon::Engine`].
@@ -28,6 +29,7 @@ pub mod recon;
 pub mod render;
 #[cfg(test)]
 mod render_tests;
+pub mod runtime;
 pub mod static_scene;
 pub mod synth_msgs;
 

@@ -114,7 +114,7 @@ fn open_service(
 }
 
 /// An iceoryx2 node that leaves signals alone: the nodes stop on SIGINT/SIGTERM through
-/// their own handlers (`cli::recon::install_stop_signals`), which iceoryx2's default
+/// their own handlers (`nodes::runtime::install_stop_signals`), which iceoryx2's default
 /// termination handler would replace.
 fn shm_node() -> Result<iceoryx2::node::Node<ipc::Service>, RosError> {
     NodeBuilder::new()
