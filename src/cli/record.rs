@@ -3,16 +3,15 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use ros2_client::qos::Durability;
 use ros2_client::ros2::policy as dds_policy;
 
 use crate::bag::{BagWriter, Durability as BagDurability, Qos, Reliability as BagReliability};
-use crate::nodes::runtime::install_stop_signals;
+use crate::nodes::runtime::{Every, Flow, Runtime};
 use crate::ros::{self, wire::RawSeed, wire::CDR_LE_HEADER};
 
 /// Records topics of the graph into a rosbag2 directory OUT (OUT/OUT_0.mcap plus the
@@ -90,8 +89,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let ctx = ros::context(&a.dds)?;
     let mut node = ros::node(&ctx, "record")?;
-    let stop = Arc::new(AtomicBool::new(false));
-    install_stop_signals(&stop);
+    // the loop's duration counts from the first turn, after the topics are discovered
+    let rt = Runtime::new(Duration::from_millis(2), a.duration).with_signals();
+    let stop = rt.stop_flag();
     let mut writer = BagWriter::create_rosbag2_dir(&a.out, &Default::default())
         .with_context(|| format!("creating {}", a.out.display()))?;
     let dp = ctx.domain_participant();
@@ -188,20 +188,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             count: 0,
         });
     }
-    let t0 = Instant::now();
-    let mut last_log = Instant::now();
+    let mut log = Every::after(Duration::from_secs(5), Instant::now());
     let mut failed = BTreeMap::<String, u64>::new();
-    while !stop.load(Ordering::Relaxed) && a.duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d)
-    {
+    rt.run(|turn| {
         let mut any = false;
         for r in &mut recorded {
             loop {
                 match r.sub.take_seed(RawSeed) {
                     Ok(Some((raw, _))) => {
                         any = true;
-                        let now = SystemTime::now()
-                            .duration_since(UNIX_EPOCH)
-                            .map_or(0, |d| d.as_nanos() as u64);
+                        // the receipt time, as rosbag2 records it
+                        let now = crate::nodes::runtime::wall_ns().max(0) as u64;
                         let mut cdr = Vec::with_capacity(raw.0.len() + 4);
                         cdr.extend_from_slice(&CDR_LE_HEADER);
                         cdr.extend_from_slice(&raw.0);
@@ -217,18 +214,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        if last_log.elapsed() >= Duration::from_secs(5) {
-            last_log = Instant::now();
+        if log.due(turn.now) {
             let counts: Vec<String> = recorded
                 .iter()
                 .map(|r| format!("{} {}", r.name, r.count))
                 .collect();
             tracing::info!("recorded: {}", counts.join(", "));
         }
-        if !any {
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    }
+        Ok::<_, anyhow::Error>(if any { Flow::Busy } else { Flow::Idle })
+    })?;
     let dir = writer.finish()?;
     for r in &recorded {
         println!("{:<40} {:>8} messages", r.name, r.count);

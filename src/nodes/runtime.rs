@@ -118,6 +118,16 @@ impl Runtime {
         }
     }
 
+    /// A runtime for a loop on a thread of a node, stopped with the node: `stop` is the
+    /// node's stop flag (no duration of its own).
+    pub fn sharing(stop: Arc<AtomicBool>, idle: Duration) -> Self {
+        Self {
+            stop,
+            duration: None,
+            idle,
+        }
+    }
+
     /// SIGINT and SIGTERM stop the loop (a clean stop).
     pub fn with_signals(self) -> Self {
         install_stop_signals(&self.stop);

@@ -192,7 +192,9 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                     RENDER_SERVICE,
                 ),
             };
-            while !stop.load(Ordering::Relaxed) {
+            // the node runtime's loop, on this thread, ending with the node's stop
+            let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(2));
+            let ran = rt.run(|_| {
                 let mut busy = false;
                 // Take every waiting request first (refusals are answered at once).
                 loop {
@@ -291,9 +293,14 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                     }
                     answer(&origin, r);
                 }
-                if !busy {
-                    std::thread::sleep(Duration::from_millis(2));
-                }
+                Ok::<_, std::convert::Infallible>(if busy {
+                    crate::nodes::runtime::Flow::Busy
+                } else {
+                    crate::nodes::runtime::Flow::Idle
+                })
+            });
+            if let Err(e) = ran {
+                match e {}
             }
             server.counts()
         })
