@@ -3,6 +3,7 @@
 //! handling, per-face metric alignment against a sparse, noisy, outlier-ridden reference,
 //! the ground-plane prior, degenerate-fit fallback, typed errors for bad models, and one
 //! end-to-end `stitch4d eval --depth mono` run that names the provider in its report.
+#![cfg(feature = "onnx")]
 #![allow(clippy::unwrap_used)]
 
 mod eval_common;

@@ -109,7 +109,8 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "stereo")]
     pub depth: DepthChoice,
     /// ONNX model for `--depth mono`: input `[1,3,H,W]` f32 RGB (ImageNet-normalised), output
-    /// relative inverse depth `[1,H,W]` or `[1,1,H,W]`, e.g. Depth Anything V2 Small.
+    /// relative inverse depth `[1,H,W]` or `[1,1,H,W]`, e.g. Depth Anything V2 Small. Needs
+    /// a build with the ONNX runtime (`cargo build --features onnx`).
     #[arg(long)]
     pub mono_model: Option<PathBuf>,
     /// Cube-face size for a mono model without fixed input size (rounded to a multiple

@@ -55,12 +55,10 @@ use glam::{DQuat, DVec2};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use tract_onnx::prelude::{
-    tvec, Datum, DatumType, Framework, InferenceFact, InferenceModelExt, IntoRunnable, TDim,
-    Tensor, TypedRunnableModel,
-};
-use tract_onnx::tract_hir::infer::{Factoid, GenericFactoid};
-use tract_onnx::tract_hir::internal::DimLike;
+
+/// The ONNX runtime (tract-onnx), behind the `onnx` feature: without it, loading a model
+/// is an error that says how to build with one.
+mod onnx;
 
 /// Confidence cap of pixels set to the sky range.
 pub const SKY_CONFIDENCE: f32 = 0.05;
@@ -246,7 +244,7 @@ enum OutputRank {
 
 /// The monocular provider: see the module docs.
 pub struct OnnxMonoDepth {
-    plan: Arc<TypedRunnableModel>,
+    model: onnx::Model,
     model_path: PathBuf,
     name: String,
     /// Model input (H, W).
@@ -266,29 +264,12 @@ impl std::fmt::Debug for OnnxMonoDepth {
     }
 }
 
-fn tract_reason(e: &tract_onnx::prelude::TractError) -> String {
-    format!("{e:#}")
-}
-
-/// A known dimension of an input fact (`None`: symbolic or unknown).
-fn fixed_dim(d: &GenericFactoid<TDim>) -> Option<usize> {
-    d.concretize().and_then(|t| t.to_usize().ok())
-}
-
 impl OnnxMonoDepth {
     /// Loads and optimises the model, checking the contract; the reference provider is
     /// `SphericalSweepStereo::default()` until replaced by `with_reference`.
     pub fn load(path: &Path, params: MonoParams) -> Result<Self, DepthError> {
         params.validate()?;
         let p = path.display().to_string();
-        let input_err = |detail: String| MonoError::Input {
-            path: p.clone(),
-            detail,
-        };
-        let output_err = |detail: String| MonoError::Output {
-            path: p.clone(),
-            detail,
-        };
         if !path.is_file() {
             return Err(MonoError::Load {
                 path: p.clone(),
@@ -296,88 +277,13 @@ impl OnnxMonoDepth {
             }
             .into());
         }
-        let model = tract_onnx::onnx()
-            .model_for_path(path)
-            .map_err(|e| MonoError::Load {
-                path: p.clone(),
-                reason: tract_reason(&e),
-            })?;
-        if model.inputs.len() != 1 {
-            return Err(input_err(format!("count is {}, expected 1", model.inputs.len())).into());
-        }
-        if model.outputs.is_empty() {
-            return Err(output_err("missing".into()).into());
-        }
-        let fact = model
-            .input_fact(0)
-            .map_err(|e| input_err(tract_reason(&e)))?
-            .clone();
-        if let Some(dt) = fact.datum_type.concretize() {
-            if dt != f32::datum_type() {
-                return Err(input_err(format!("type is {dt:?}, expected f32")).into());
-            }
-        }
-        let n = params.rounded_input_size();
-        let mut hw = (n, n);
-        if let Some(rank) = fact.shape.rank().concretize() {
-            if rank != 4 {
-                return Err(input_err(format!("rank is {rank}, expected 4 (NCHW)")).into());
-            }
-            let dims: Vec<Option<usize>> = fact.shape.dims().map(fixed_dim).collect();
-            if let Some(b) = dims[0] {
-                if b != 1 {
-                    return Err(input_err(format!("batch is fixed to {b}, expected 1")).into());
-                }
-            }
-            if let Some(c) = dims[1] {
-                if c != 3 {
-                    return Err(input_err(format!("has {c} channels, expected 3 (RGB)")).into());
-                }
-            }
-            match (dims[2], dims[3]) {
-                (Some(h), Some(w)) if h > 0 && w > 0 => hw = (h, w),
-                (None, None) => {}
-                (h, w) => {
-                    return Err(input_err(format!(
-                        "H, W must both be fixed or both free, got {h:?}, {w:?}"
-                    ))
-                    .into())
-                }
-            }
-        }
-        let typed = model
-            .with_input_fact(
-                0,
-                InferenceFact::dt_shape(f32::datum_type(), tvec!(1, 3, hw.0, hw.1)),
-            )
-            .and_then(|m| m.into_optimized())
-            .map_err(|e| MonoError::Load {
-                path: p.clone(),
-                reason: tract_reason(&e),
-            })?;
-        let out = typed
-            .output_fact(0)
-            .map_err(|e| output_err(tract_reason(&e)))?;
-        if out.datum_type != f32::datum_type() {
-            return Err(output_err(format!("type is {:?}, expected f32", out.datum_type)).into());
-        }
-        if let Some(shape) = out.shape.as_concrete() {
-            output_rank(shape).map_err(output_err)?;
-        } else if !matches!(out.shape.rank(), 3 | 4) {
-            return Err(
-                output_err(format!("rank is {}, expected 3 or 4", out.shape.rank())).into(),
-            );
-        }
-        let plan = typed.into_runnable().map_err(|e| MonoError::Load {
-            path: p.clone(),
-            reason: tract_reason(&e),
-        })?;
+        let (model, hw) = onnx::Model::load(path, params.rounded_input_size())?;
         let file = path
             .file_name()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| p.clone());
         Ok(Self {
-            plan,
+            model,
             model_path: path.to_path_buf(),
             name: format!("onnx-mono ({file})"),
             input_hw: hw,
@@ -447,32 +353,18 @@ impl OnnxMonoDepth {
             face,
             reason,
         };
-        let input =
-            Tensor::from_shape(&[1, 3, h, w], &data).map_err(|e| run_err(tract_reason(&e)))?;
-        let outputs = self
-            .plan
-            .run(tvec!(input.into()))
-            .map_err(|e| run_err(tract_reason(&e)))?;
-        let out = outputs.first().ok_or_else(|| run_err("no output".into()))?;
         let output_err = |detail: String| MonoError::Output {
             path: p.clone(),
             detail,
         };
-        if out.datum_type() != DatumType::F32 {
-            return Err(output_err(format!(
-                "type is {:?}, expected f32",
-                out.datum_type()
-            )));
-        }
-        let shape = out.shape().to_vec();
+        let (vals, shape) = self.model.run(&data, h, w).map_err(|e| match e {
+            onnx::Failure::Run(reason) => run_err(reason),
+            onnx::Failure::Output(detail) => output_err(detail),
+        })?;
         let (oh, ow) = match output_rank(&shape).map_err(output_err)? {
             OutputRank::Three => (shape[1], shape[2]),
             OutputRank::Four => (shape[2], shape[3]),
         };
-        let view = out
-            .to_plain_array_view::<f32>()
-            .map_err(|e| run_err(tract_reason(&e)))?;
-        let vals: Vec<f32> = view.iter().copied().collect();
         let bad = vals.iter().filter(|v| !v.is_finite()).count();
         if bad > 0 {
             return Err(MonoError::NonFiniteOutput {
