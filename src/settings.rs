@@ -5,7 +5,7 @@
 //! every field).
 //!
 //! Defaults are written once, as the flags' clap defaults; `Default` of every type is
-//! "the command line with no flags" ([`clap_defaults`]), and serde fills a field a file
+//! "the command line with no flags" (`ros::params::clap_defaults`), and serde fills a field a file
 //! leaves out from that `Default`. Field names are the flag names (`_` for `-`), the YAML
 //! keys and the parameter names; a few flags keep their old spelling as an alias.
 //!
@@ -21,35 +21,9 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::method::{MethodKind, Profile};
+use crate::ros::params::defaults_from_clap;
 use crate::ros::shm::FramesArgs;
 use crate::ros::DdsConfig;
-
-/// The value of a settings type when no flag is given: clap's defaults, the one place
-/// they are written.
-pub fn clap_defaults<T: clap::Args + clap::FromArgMatches>() -> T {
-    let cmd = T::augment_args(clap::Command::new("defaults").no_binary_name(true));
-    let parsed = cmd
-        .try_get_matches_from(Vec::<String>::new())
-        .and_then(|m| T::from_arg_matches(&m));
-    match parsed {
-        Ok(t) => t,
-        // a settings type whose fields all have defaults cannot fail here; the unit test
-        // `every_settings_type_has_defaults` parses each one
-        Err(e) => panic!("a settings type has a field without a default: {e}"),
-    }
-}
-
-/// Implements `Default` as [`clap_defaults`].
-macro_rules! defaults_from_clap {
-    ($($t:ty),* $(,)?) => {$(
-        impl Default for $t {
-            fn default() -> Self {
-                $crate::settings::clap_defaults::<$t>()
-            }
-        }
-    )*};
-}
-pub(crate) use defaults_from_clap;
 
 /// What went wrong reading a node's settings.
 #[derive(Debug, thiserror::Error)]
@@ -101,22 +75,6 @@ fn overlay(base: &mut serde_json::Value, over: &serde_json::Value, m: &clap::Arg
             b.insert(k.clone(), v.clone());
         }
     }
-}
-
-/// The leaves of a settings value as (name, value), nested settings flattened: what a
-/// node declares as its ROS parameters.
-pub fn leaves(v: &serde_json::Value) -> Vec<(String, serde_json::Value)> {
-    let mut out = Vec::new();
-    if let serde_json::Value::Object(map) = v {
-        for (k, v) in map {
-            if v.is_object() {
-                out.extend(leaves(v));
-            } else {
-                out.push((k.clone(), v.clone()));
-            }
-        }
-    }
-    out
 }
 
 /// `x,y,z,qx,qy,qz,qw` → the seven numbers of a valid camera-to-world pose.
@@ -584,7 +542,7 @@ mod tests {
             .get_arguments()
             .map(|a| a.get_id().to_string())
             .collect();
-        for (k, _) in leaves(&serde_json::to_value(T::default()).unwrap()) {
+        for (k, _) in crate::ros::params::leaves(&serde_json::to_value(T::default()).unwrap()) {
             assert!(ids.contains(&k), "{k} is not a flag of {ids:?}");
         }
     }

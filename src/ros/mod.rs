@@ -61,7 +61,7 @@ pub struct DdsConfig {
     pub interfaces: Vec<String>,
 }
 
-crate::settings::defaults_from_clap!(DdsConfig);
+crate::ros::params::defaults_from_clap!(DdsConfig);
 
 impl DdsConfig {
     pub fn addresses(&self) -> Result<Vec<IpAddr>, RosError> {

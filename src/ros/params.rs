@@ -25,6 +25,49 @@ use std::sync::{Arc, OnceLock};
 
 use ros2_client::{Parameter, ParameterValue};
 
+/// The value of a settings type when no flag is given: clap's defaults, the one place
+/// they are written.
+pub fn clap_defaults<T: clap::Args + clap::FromArgMatches>() -> T {
+    let cmd = T::augment_args(clap::Command::new("defaults").no_binary_name(true));
+    let parsed = cmd
+        .try_get_matches_from(Vec::<String>::new())
+        .and_then(|m| T::from_arg_matches(&m));
+    match parsed {
+        Ok(t) => t,
+        // a settings type whose fields all have defaults cannot fail here; the unit test
+        // `every_settings_type_has_defaults` parses each one
+        Err(e) => panic!("a settings type has a field without a default: {e}"),
+    }
+}
+
+/// Implements `Default` as [`clap_defaults`].
+macro_rules! defaults_from_clap {
+    ($($t:ty),* $(,)?) => {$(
+        impl Default for $t {
+            fn default() -> Self {
+                $crate::ros::params::clap_defaults::<$t>()
+            }
+        }
+    )*};
+}
+pub(crate) use defaults_from_clap;
+
+/// The leaves of a settings value as (name, value), nested settings flattened: what a
+/// node declares as its ROS parameters.
+pub fn leaves(v: &serde_json::Value) -> Vec<(String, serde_json::Value)> {
+    let mut out = Vec::new();
+    if let serde_json::Value::Object(map) = v {
+        for (k, v) in map {
+            if v.is_object() {
+                out.extend(leaves(v));
+            } else {
+                out.push((k.clone(), v.clone()));
+            }
+        }
+    }
+    out
+}
+
 /// One item of `--ros-args` that sets parameters, in command-line order.
 #[derive(Debug, Clone, PartialEq)]
 enum ParamItem {
@@ -404,7 +447,7 @@ pub fn declared(
 ) -> Vec<Parameter> {
     let mut cmd = cmd.clone();
     cmd.build();
-    let resolved = resolved.map(crate::settings::leaves).unwrap_or_default();
+    let resolved = resolved.map(leaves).unwrap_or_default();
     let mut out = Vec::new();
     for arg in settings(&cmd) {
         let name = param_name(arg);

@@ -61,7 +61,7 @@ pub struct FramesArgs {
     pub shm_prefix: String,
 }
 
-crate::settings::defaults_from_clap!(FramesArgs);
+crate::ros::params::defaults_from_clap!(FramesArgs);
 
 /// The iceoryx2 service of `topic`.
 pub fn service_name(prefix: &str, topic: &str) -> Result<ServiceName, RosError> {
