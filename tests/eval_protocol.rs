@@ -88,7 +88,7 @@ fn ground_truth_depth_upper_bound_is_named_and_is_the_simulator_depth() {
         c.depth = depth;
         evaluate_scene(&bag, &c, None, &dir.path().join("out")).unwrap()
     };
-    let gt = run(DepthChoice::GtUpperBound);
+    let gt = run(DepthChoice::UpperBound);
     assert!(gt.depth_upper_bound);
     assert!(
         gt.depth_provider.contains("UPPER BOUND"),

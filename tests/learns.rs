@@ -11,7 +11,7 @@
 //! 31.25 dB. The bounds below are 3 dB under the measurement.
 
 use std::path::Path;
-use stitch4d::eval::fit::{fit, load_views, scale_schedule, DepthSource, FitConfig, FitError};
+use stitch4d::eval::fit::{fit, load_views, scale_schedule, DepthChoice, FitConfig, FitError};
 
 /// Measured seen-view PSNR after 300 steps: 31.19 dB; bounds 3 dB either side (above:
 /// a result too good to be true, e.g. scoring the training views themselves).
@@ -28,7 +28,7 @@ fn fitting_one_location_raises_seen_view_psnr() {
         view_size: 48,
         views: 20,
         held_out: 8,
-        depth: DepthSource::GroundSphere,
+        depth: DepthChoice::GroundSphere,
         eval_every: 100,
         curve_train_views: 8,
         ..Default::default()

@@ -14,7 +14,7 @@
 //! steps) → 30.0 (500) → 30.35 dB (1000), held-out 38.3 dB — the 256 × 128 panoramas
 //! hold only ~64 px per 90°, so larger views do not add detail.
 
-use crate::eval::fit::{fit, scale_schedule, DepthSource, FitConfig};
+use crate::eval::fit::{fit, scale_schedule, DepthChoice, FitConfig};
 use crate::splat::Appearance;
 use anyhow::Context;
 use std::path::PathBuf;
@@ -44,7 +44,7 @@ pub struct Args {
     /// Initialisation depth: ground-sphere or stereo (training path) or upper-bound (ground truth,
     /// for comparison only; the report names it).
     #[arg(long, default_value = "stereo", value_parser = parse_depth)]
-    pub depth: DepthSource,
+    pub depth: DepthChoice,
     /// Appearance model.
     #[arg(long, default_value = "lite", value_parser = parse_appearance)]
     pub appearance: Appearance,
@@ -53,13 +53,15 @@ pub struct Args {
     pub max_gaussians: usize,
 }
 
-pub(crate) fn parse_depth(s: &str) -> Result<DepthSource, String> {
+/// The fitting benchmark's depth choices (`DepthChoice` is the protocol's one choice;
+/// `mono` is not one of them).
+pub(crate) fn parse_depth(s: &str) -> Result<DepthChoice, String> {
     match s {
-        "ground-sphere" => Ok(DepthSource::GroundSphere),
-        "stereo" => Ok(DepthSource::Stereo),
-        "upper-bound" => Ok(DepthSource::UpperBound),
+        "ground-sphere" => Ok(DepthChoice::GroundSphere),
+        "stereo" => Ok(DepthChoice::Stereo),
+        "upper-bound" | "gt-upper-bound" => Ok(DepthChoice::UpperBound),
         _ => Err(format!(
-            "unknown depth source {s:?} (ground-sphere | stereo | upper-bound)"
+            "unknown depth {s:?} (ground-sphere | stereo | upper-bound)"
         )),
     }
 }

@@ -283,8 +283,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         profile: format!("{:?}", a.profile).to_lowercase(),
         backends,
     };
-    if a.depth == DepthChoice::GtUpperBound {
-        tracing::warn!("--depth gt-upper-bound: training uses simulator depth (upper bound only)");
+    if a.depth == DepthChoice::UpperBound {
+        tracing::warn!("--depth upper-bound: training uses simulator depth (upper bound only)");
     }
     let mut scenes = Vec::new();
     for b in &bags {

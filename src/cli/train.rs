@@ -13,7 +13,7 @@
 
 use crate::eval::fit::{
     engine_config, evaluate, feed_scene, initial_points, load_views, lpips_from_env,
-    scale_schedule, seen_targets, DepthSource, FitConfig,
+    scale_schedule, seen_targets, DepthChoice, FitConfig,
 };
 use crate::gpu::BackendFactory;
 use crate::img::{contact_sheet, ImageF32};
@@ -65,7 +65,7 @@ pub struct Args {
     /// Initialisation depth: ground-sphere or stereo (training path) or upper-bound (ground truth,
     /// for comparison only; recorded in report.json).
     #[arg(long, value_parser = super::bench_learn::parse_depth)]
-    pub depth: Option<DepthSource>,
+    pub depth: Option<DepthChoice>,
     /// BAG is a recording of real cameras (standard types, no /scene/info) described by
     /// this launch config: it is imported first (`stitch4d bag import`) into
     /// OUT/recording.mcap, with its import report in OUT/import.json.

@@ -5,7 +5,7 @@
 //! points, the training loop with a PSNR-vs-iterations curve, and evaluation on the bag's
 //! "seen" evaluation views and on held-out training-style views.
 //!
-//! Depth for initialisation ([`DepthSource`]):
+//! Depth for initialisation ([`DepthChoice`], the protocol's one choice):
 //! - `ground-sphere` (training path): a geometric prior needing no ground truth.
 //!   Rays going down hit the flat ground plane z = z_cam − camera height (the height is
 //!   in `/scene/info`); every other ray, and ground hits beyond the sphere, end on a
@@ -94,28 +94,9 @@ pub enum FitError {
     Lpips(#[from] LpipsError),
 }
 
-/// Where initialisation depth comes from (see the module docs).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DepthSource {
-    /// Ground plane from the known camera height + far sphere (training path, no matching).
-    GroundSphere,
-    /// Cross-location spherical sweep stereo + ground prior (training path).
-    Stereo,
-    /// Ground-truth `/gt` depth: an upper bound, never the method.
-    UpperBound,
-}
-
-impl DepthSource {
-    /// The name used in reports and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            DepthSource::GroundSphere => "ground-sphere",
-            DepthSource::Stereo => "stereo",
-            DepthSource::UpperBound => "upper-bound",
-        }
-    }
-}
+/// Where initialisation depth comes from (see the module docs): the protocol's one depth
+/// choice; the fitting benchmark takes `ground-sphere`, `stereo` and `upper-bound`.
+pub use super::protocol::DepthChoice;
 
 /// What to fit and how.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,7 +113,7 @@ pub struct FitConfig {
     pub held_out: usize,
     /// Radius of the far sphere of the ground-sphere prior (m).
     pub far_m: f64,
-    pub depth: DepthSource,
+    pub depth: DepthChoice,
     pub appearance: Appearance,
     /// Frames whose views are unprojected for the initial points (evenly spread).
     pub init_frames: usize,
@@ -174,7 +155,7 @@ impl Default for FitConfig {
             views: 120,
             held_out: 20,
             far_m: 30.0,
-            depth: DepthSource::Stereo,
+            depth: DepthChoice::Stereo,
             appearance: Appearance::Lite,
             init_frames: 3,
             eval_every: 500,
@@ -446,7 +427,7 @@ pub fn initial_points(
         })
         .collect();
     let gt = match cfg.depth {
-        DepthSource::UpperBound => {
+        DepthChoice::UpperBound => {
             let mut maps = Vec::new();
             for g in GroundTruthReader::open(bag)? {
                 let g = g?;
@@ -458,8 +439,15 @@ pub fn initial_points(
             }
             maps
         }
-        DepthSource::Stereo => stereo_ranges(bag, &scene.info, &chosen, &cfg.locations)?,
-        DepthSource::GroundSphere => Vec::new(),
+        DepthChoice::Stereo => stereo_ranges(bag, &scene.info, &chosen, &cfg.locations)?,
+        DepthChoice::GroundSphere => Vec::new(),
+        DepthChoice::Mono => {
+            return Err(FitError::Config(
+                "depth mono is the protocol's (stitch4d eval --depth mono); the fitting \
+                 benchmark takes ground-sphere, stereo or upper-bound"
+                    .into(),
+            ))
+        }
     };
     let height = scene.info.camera_height_m;
     let mut depths = Vec::new();
@@ -470,7 +458,7 @@ pub fn initial_points(
             continue;
         }
         let range = match cfg.depth {
-            DepthSource::UpperBound | DepthSource::Stereo => Some(
+            DepthChoice::UpperBound | DepthChoice::Stereo | DepthChoice::Mono => Some(
                 gt.iter()
                     .find(|g| g.0 == f.location && g.1 == f.frame_index)
                     .map(|g| &g.2)
@@ -480,7 +468,7 @@ pub fn initial_points(
                         frame: f.frame_index,
                     })?,
             ),
-            DepthSource::GroundSphere => None,
+            DepthChoice::GroundSphere => None,
         };
         for (si, spec) in scene.specs.iter().enumerate() {
             let vi = fi * per_frame + si;

@@ -8,7 +8,7 @@
 //! (training topics only). This module is the only place that opens `/eval/views`
 //! (`EvalViewReader`) and `/gt/*` (`GroundTruthReader`): the former for scoring renders,
 //! the latter for the depth diagnostics (AbsRel, δ<1.25 of the provider's depth; IoU of the
-//! estimated dynamic masks) and — only with `--depth gt-upper-bound` — as the depth that
+//! estimated dynamic masks) and — only with `--depth upper-bound` — as the depth that
 //! feeds training, in which case every report says so.
 //!
 //! Evaluation frames: `temporal` scores the held-out frames; `full` scores every
@@ -171,17 +171,38 @@ pub fn split(n: usize, setting: Setting, full_stride: usize) -> (Vec<usize>, Vec
     }
 }
 
-/// Which depth feeds training.
+/// Which depth feeds training: one choice for every command that trains (`eval`,
+/// `train`, `bench-learn`); a command that cannot use one says so by name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum DepthChoice {
-    /// Cross-location spherical sweep stereo (the default; the protocol's "estimated depth").
+    /// Cross-location spherical sweep stereo + ground prior (the default; the protocol's
+    /// "estimated depth").
     Stereo,
-    /// The bag's simulator depth: an upper bound, never a headline result.
-    GtUpperBound,
-    /// A monocular ONNX model (`--mono-model`), each cube face aligned by the stereo depth.
+    /// The bag's simulator depth (`/gt`): an upper bound, never a headline result (also
+    /// spelled `gt-upper-bound`).
+    #[serde(alias = "gt-upper-bound")]
+    #[cfg_attr(feature = "clap", value(alias = "gt-upper-bound"))]
+    UpperBound,
+    /// A monocular ONNX model (`--mono-model`), each cube face aligned by the stereo depth
+    /// (`eval` only).
     Mono,
+    /// Ground plane from the known camera height + far sphere, no matching (`train` and
+    /// `bench-learn` only: the fitting benchmark's initialisation).
+    GroundSphere,
+}
+
+impl DepthChoice {
+    /// The name used in reports and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthChoice::Stereo => "stereo",
+            DepthChoice::UpperBound => "upper-bound",
+            DepthChoice::Mono => "mono",
+            DepthChoice::GroundSphere => "ground-sphere",
+        }
+    }
 }
 
 /// One evaluation view from `/eval/views`.
@@ -904,7 +925,15 @@ pub fn evaluate_scene_with_depth(
     let gt_depth = GtFrameDepth { gt: &gt };
     let depth: &dyn FrameDepth = match cfg.depth {
         DepthChoice::Stereo => &stereo,
-        DepthChoice::GtUpperBound => &gt_depth,
+        DepthChoice::UpperBound => &gt_depth,
+        DepthChoice::GroundSphere => {
+            return Err(MethodError::Config(
+                "--depth ground-sphere is the fitting benchmark's initialisation (train, \
+                 bench-learn); the protocol takes stereo, mono or upper-bound"
+                    .into(),
+            )
+            .into())
+        }
         DepthChoice::Mono => mono.ok_or_else(|| {
             MethodError::Config("--depth mono needs a mono-depth model (--mono-model)".into())
         })?,
@@ -913,7 +942,7 @@ pub fn evaluate_scene_with_depth(
         name: scene.name.clone(),
         area: scene.info.area.clone(),
         depth_provider: depth.name(),
-        depth_upper_bound: cfg.depth == DepthChoice::GtUpperBound,
+        depth_upper_bound: cfg.depth == DepthChoice::UpperBound,
         profile: cfg.profile.clone(),
         pose_noise: cfg.method.pose_noise,
         appearance: format!("{:?}", cfg.method.appearance).to_lowercase(),
