@@ -11,7 +11,7 @@ use std::collections::VecDeque;
 use crate::geometry::Pose;
 use crate::img::ImageF32;
 use crate::ingest::{CausalMasks, DynamicMaskParams, FrameCheck, IngestError};
-use crate::msgs::convert::{compressed_to_rgb, image_to_rgb};
+use crate::msgs::convert::{compressed_dimensions, compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 
 /// Frames of one camera held while its pose is not yet known, at most ([`PoseWait`]).
@@ -183,6 +183,11 @@ impl CameraIngest {
         msg: &Image,
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+        // the size the message declares, against the stream's, before any conversion
+        let size = self
+            .check
+            .check_size(msg.width as usize, msg.height as usize);
+        self.check(size)?;
         let rgb = self.check(image_to_rgb(msg).map_err(|e| e.to_string()))?;
         self.push(stamp_ns, rgb, pose)
     }
@@ -194,6 +199,11 @@ impl CameraIngest {
         msg: &CompressedImage,
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+        // a cut file and the header's size are refused before any pixel is decoded
+        let dims = compressed_dimensions(msg).map_err(|e| e.to_string());
+        let (w, h) = self.check(dims)?;
+        let size = self.check.check_size(w, h);
+        self.check(size)?;
         let rgb = self.check(compressed_to_rgb(msg).map_err(|e| e.to_string()))?;
         self.push(stamp_ns, rgb, pose)
     }
@@ -298,6 +308,34 @@ mod tests {
         let mut f = ImageF32::new(16, 8, 3);
         f.data.fill(v);
         f
+    }
+
+    /// A compressed frame of another size than the stream's is refused from its header,
+    /// before its pixels are decoded: a frame whose header is valid and whose pixel data
+    /// is not gets the size refusal, not the decoder's error.
+    #[test]
+    fn a_compressed_frame_of_the_wrong_size_is_refused_from_its_header() {
+        use crate::msgs::convert::png_compressed;
+        let mut ing = CameraIngest::new(cfg());
+        ing.push(10, frame(0.5), None).unwrap();
+        let mut big = ImageF32::new(64, 32, 3);
+        big.data.fill(0.25);
+        let mut msg = png_compressed(Header::default(), &big).unwrap();
+        // damage the pixel data (IDAT), keep the header (IHDR) and the IEND chunk whole
+        let idat = msg.data.windows(4).position(|w| w == b"IDAT").unwrap();
+        msg.data[idat + 8] ^= 0xFF;
+        let e = ing.push_compressed(20, &msg, None).unwrap_err().to_string();
+        assert!(e.contains("64x32, the stream's first was 16x8"), "{e}");
+        // of the stream's size, the same damage is the decoder's error
+        let mut small = png_compressed(Header::default(), &frame(0.5)).unwrap();
+        let idat = small.data.windows(4).position(|w| w == b"IDAT").unwrap();
+        small.data[idat + 8] ^= 0xFF;
+        let e = ing
+            .push_compressed(30, &small, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("decode"), "{e}");
+        assert_eq!(ing.refused(), 2);
     }
 
     #[test]

@@ -34,6 +34,10 @@ pub enum ImageDecodeError {
     /// checked before any pixel buffer is allocated.
     #[error("{0}")]
     Size(String),
+    /// Occurs when compressed data ends before its format's end marker (a cut file: the
+    /// decoders would fill the missing part silently).
+    #[error("{format} image is truncated: {detail}")]
+    Truncated { format: String, detail: String },
     /// Occurs when an image has a channel count the requested conversion cannot use.
     #[error("expected a {expected}-channel image, got {got} channels")]
     Channels { expected: usize, got: usize },
@@ -163,8 +167,7 @@ fn codec_of(format: &str) -> Option<image::ImageFormat> {
 
 /// Decodes a png/jpeg CompressedImage to 3-channel RGB in [0, 1].
 pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<ImageF32, ImageDecodeError> {
-    let fmt = codec_of(&msg.format)
-        .ok_or_else(|| ImageDecodeError::UnsupportedFormat(msg.format.clone()))?;
+    let (fmt, (w, h)) = compressed_header(msg)?;
     let codec = |source| ImageDecodeError::Codec {
         format: msg.format.clone(),
         source,
@@ -173,7 +176,6 @@ pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<ImageF32, ImageDecodeE
     // gigapixels. The decoder's own limits back this up (allocation capped).
     let limits = crate::limits::get();
     let reader = || image::ImageReader::with_format(std::io::Cursor::new(&msg.data), fmt);
-    let (w, h) = reader().into_dimensions().map_err(codec)?;
     limits
         .check_image(u64::from(w), u64::from(h))
         .map_err(ImageDecodeError::Size)?;
@@ -192,6 +194,54 @@ pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<ImageF32, ImageDecodeE
         channels: 3,
         data: rgb.as_raw().iter().map(|&v| v as f32 / 255.0).collect(),
     })
+}
+
+/// A compressed image's (width, height) from its header alone, without decoding any
+/// pixel: the cheap checks (the stream's size, the limits) come before the decode.
+pub fn compressed_dimensions(msg: &CompressedImage) -> Result<(usize, usize), ImageDecodeError> {
+    compressed_header(msg).map(|(_, (w, h))| (w as usize, h as usize))
+}
+
+/// The format and header size of `msg`, after checking that its data is whole: a PNG ends
+/// with its IEND chunk, a JPEG with its end-of-image marker (`FF D9`, padding after it
+/// allowed). The decoders accept a cut file and fill the rest, so the check is ours.
+fn compressed_header(
+    msg: &CompressedImage,
+) -> Result<(image::ImageFormat, (u32, u32)), ImageDecodeError> {
+    let fmt = codec_of(&msg.format)
+        .ok_or_else(|| ImageDecodeError::UnsupportedFormat(msg.format.clone()))?;
+    let truncated = |detail: &str| ImageDecodeError::Truncated {
+        format: msg.format.clone(),
+        detail: format!("{detail} ({} bytes)", msg.data.len()),
+    };
+    let d = &msg.data;
+    match fmt {
+        image::ImageFormat::Png => {
+            // the IEND chunk: length 0, type, CRC of the type
+            const IEND: [u8; 12] = [0, 0, 0, 0, b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60, 0x82];
+            if !d.ends_with(&IEND) {
+                return Err(truncated("no IEND chunk at the end"));
+            }
+        }
+        _ => {
+            let end = d.iter().rposition(|&b| b != 0x00 && b != 0xFF);
+            let whole = match end {
+                // the last non-padding byte is the marker's D9, preceded by FF
+                Some(i) => i >= 1 && d[i] == 0xD9 && d[i - 1] == 0xFF,
+                None => false,
+            };
+            if !whole {
+                return Err(truncated("no end-of-image marker (FF D9) at the end"));
+            }
+        }
+    }
+    let dims = image::ImageReader::with_format(std::io::Cursor::new(d), fmt)
+        .into_dimensions()
+        .map_err(|source| ImageDecodeError::Codec {
+            format: msg.format.clone(),
+            source,
+        })?;
+    Ok((fmt, dims))
 }
 
 /// An rgb8 `Image` from a 3-channel image (values clamped to [0, 1], rounded).
@@ -343,6 +393,49 @@ mod tests {
         assert!(e.to_string().contains("image is 0x0"), "{e}");
     }
 
+    fn encoded(format: image::ImageFormat, w: u32, h: u32) -> Vec<u8> {
+        let mut out = Vec::new();
+        image::RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 9) as u8, (y * 5) as u8, 7]))
+            .write_to(&mut std::io::Cursor::new(&mut out), format)
+            .unwrap();
+        out
+    }
+
+    #[test]
+    fn cut_files_are_refused_before_decoding_and_whole_ones_pass() {
+        for (fmt, name) in [
+            (image::ImageFormat::Jpeg, "jpeg"),
+            (image::ImageFormat::Png, "png"),
+        ] {
+            let data = encoded(fmt, 64, 32);
+            let msg = |data: Vec<u8>| CompressedImage {
+                header: Header::default(),
+                format: name.into(),
+                data,
+            };
+            assert_eq!(compressed_dimensions(&msg(data.clone())).unwrap(), (64, 32));
+            assert_eq!(compressed_to_rgb(&msg(data.clone())).unwrap().width, 64);
+            // the first half of a valid file (its header intact): refused by name
+            let half = data[..data.len() / 2].to_vec();
+            let e = compressed_to_rgb(&msg(half.clone())).unwrap_err();
+            assert!(
+                matches!(e, ImageDecodeError::Truncated { .. })
+                    && e.to_string().contains("truncated"),
+                "{name}: {e}"
+            );
+            assert!(compressed_dimensions(&msg(half)).is_err());
+        }
+        // padding after a JPEG's end-of-image marker is allowed
+        let mut padded = encoded(image::ImageFormat::Jpeg, 16, 8);
+        padded.extend_from_slice(&[0, 0, 0xFF]);
+        let msg = CompressedImage {
+            header: Header::default(),
+            format: "jpeg".into(),
+            data: padded,
+        };
+        assert!(compressed_to_rgb(&msg).is_ok());
+    }
+
     #[test]
     fn png_round_trip_and_format_strings() {
         let mut src = ImageF32::new(3, 2, 3);
@@ -365,8 +458,20 @@ mod tests {
             compressed_to_rgb(&bad),
             Err(ImageDecodeError::UnsupportedFormat(_))
         ));
+        // bytes that are no PNG: refused (they do not even end like one)
         let junk = CompressedImage {
             data: vec![1, 2, 3],
+            ..c.clone()
+        };
+        assert!(matches!(
+            compressed_to_rgb(&junk),
+            Err(ImageDecodeError::Truncated { .. })
+        ));
+        // a whole file's end on a broken header: the decoder's error
+        let mut bad_header = c.data.clone();
+        bad_header[1] = b'X';
+        let junk = CompressedImage {
+            data: bad_header,
             ..c
         };
         assert!(matches!(

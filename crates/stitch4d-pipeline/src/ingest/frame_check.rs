@@ -50,6 +50,31 @@ impl FrameCheck {
         Ok(pose)
     }
 
+    /// Would a frame of `w` × `h` fit the stream (the limits, 2:1, the declared size, the
+    /// stream's size)? The check of [`FrameCheck::accept`] that needs no pixels, for a
+    /// caller that can read the size before decoding (a compressed image's header).
+    pub fn check_size(&self, w: usize, h: usize) -> Result<(), String> {
+        crate::limits::get().check_image(w as u64, h as u64)?;
+        if w != 2 * h {
+            return Err(format!(
+                "panorama {w}x{h} is not equirectangular (width must be twice the height)"
+            ));
+        }
+        if let Some((dw, dh, source)) = &self.declared {
+            if (w, h) != (*dw, *dh) {
+                return Err(format!("panorama {w}x{h}, {source} declares {dw}x{dh}"));
+            }
+        }
+        if let Some((sw, sh)) = self.size {
+            if (w, h) != (sw, sh) {
+                return Err(format!(
+                    "panorama {w}x{h}, the stream's first was {sw}x{sh} (a camera's size is fixed)"
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The frame's pose, or why the frame is refused.
     fn validate(&self, stamp_ns: i64, rgb: &ImageF32, pose: Option<Pose>) -> Result<Pose, String> {
         if let Some(last) = self.last_stamp {
@@ -65,30 +90,13 @@ impl FrameCheck {
             }
         }
         let (w, h) = (rgb.width, rgb.height);
-        crate::limits::get().check_image(w as u64, h as u64)?;
-        if w != 2 * h {
-            return Err(format!(
-                "panorama {w}x{h} is not equirectangular (width must be twice the height)"
-            ));
-        }
+        self.check_size(w, h)?;
         if rgb.channels != 3 || rgb.data.len() != w * h * 3 {
             return Err(format!(
                 "panorama {w}x{h} has {} channels / {} values (RGB expected)",
                 rgb.channels,
                 rgb.data.len()
             ));
-        }
-        if let Some((dw, dh, source)) = &self.declared {
-            if (w, h) != (*dw, *dh) {
-                return Err(format!("panorama {w}x{h}, {source} declares {dw}x{dh}"));
-            }
-        }
-        if let Some((sw, sh)) = self.size {
-            if (w, h) != (sw, sh) {
-                return Err(format!(
-                    "panorama {w}x{h}, the stream's first was {sw}x{sh} (a camera's size is fixed)"
-                ));
-            }
         }
         if rgb.data.iter().any(|v| !v.is_finite()) {
             return Err("panorama has non-finite pixel values".into());
