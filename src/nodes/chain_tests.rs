@@ -127,7 +127,7 @@ fn every_frame_becomes_a_prepared_set_and_an_engine_frame() {
     let views_per_pano = plan.specs.len();
     for (kind, bridged) in [(MethodKind::Stitch4d, true), (MethodKind::NoBridge, false)] {
         let feeder = SetFeeder::new(plan.poses.clone(), erp, kind, &method(), map).unwrap();
-        let input = feeder.input(&sets[n - 1]).unwrap();
+        let input = feeder.input(sets[n - 1].clone()).unwrap();
         assert!(
             (input.time - 1.0).abs() < 1e-6,
             "last frame at model time 1"

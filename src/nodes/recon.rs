@@ -205,33 +205,44 @@ impl SetFeeder {
     }
 
     /// One prepared set as the engine takes it (a set whose rig differs from the
-    /// feeder's, or whose parts disagree, is refused by name).
-    pub fn input(&self, set: &PreparedSet) -> Result<FrameInput, MethodError> {
-        if set.rig_poses.len() != self.plan.num_cameras() {
+    /// feeder's, or whose parts disagree, is refused by name). The set is moved in: its
+    /// images become the views' sources without a copy.
+    pub fn input(&self, set: PreparedSet) -> Result<FrameInput, MethodError> {
+        let PreparedSet {
+            index,
+            stamp_ns,
+            rig_poses,
+            cameras,
+            rgb,
+            masks,
+            depth,
+            bridges,
+            ..
+        } = set;
+        if rig_poses.len() != self.plan.num_cameras() {
             return Err(MethodError::BadInput(format!(
-                "set {}: rig of {} cameras, this node's has {}",
-                set.index,
-                set.rig_poses.len(),
+                "set {index}: rig of {} cameras, this node's has {}",
+                rig_poses.len(),
                 self.plan.num_cameras()
             )));
         }
-        let time = self.time_map.model_time(set.stamp_ns) as f32;
+        let time = self.time_map.model_time(stamp_ns) as f32;
         let images = SetImages {
-            cameras: set.cameras.clone(),
-            rgb: set.rgb.clone(),
-            masks: set.masks.clone(),
+            cameras,
+            rgb,
+            masks,
             time,
         };
         let bridges: &[_] = if self.kind.uses_bridges() {
-            &set.bridges
+            &bridges
         } else {
             &[]
         };
-        let views = set_views(&self.plan, &images, &set.depth, bridges, set.index as usize)?;
+        let views = set_views(&self.plan, &images, &depth, bridges, index as usize)?;
         Ok(set_frame_input(
             &self.plan,
             &views,
-            set.index,
+            index,
             time,
             self.kind,
             &self.method,
@@ -323,7 +334,7 @@ impl Trainer {
 
     /// Adds one prepared set to the engine (the first fixes the rig and, live, the time
     /// origin).
-    pub fn add(&mut self, set: &PreparedSet, cfg: &ReconNodeConfig) -> Result<(), String> {
+    pub fn add(&mut self, set: PreparedSet, cfg: &ReconNodeConfig) -> Result<(), String> {
         if self.feeder.is_none() {
             if set.rig_poses.len() != self.num_cameras {
                 return Err(format!(
@@ -368,13 +379,14 @@ impl Trainer {
             return Err("no rig".into());
         };
         let t = Instant::now();
+        let index = set.index;
         let input = feeder.input(set).map_err(|e| e.to_string())?;
         let views_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         let added = self.engine.add_frame(input).map_err(|e| e.to_string())?;
         tracing::debug!(
             "set {}: views and points {views_ms:.1} ms, engine {:.1} ms ({} observations, {} Gaussians added, {} pruned)",
-            set.index,
+            index,
             t.elapsed().as_secs_f64() * 1e3,
             added.observations,
             added.gaussians_added,
@@ -635,7 +647,8 @@ pub fn run_sets(
             }
             // a set the engine refuses is lost on its own; the node goes on
             let t_add = Instant::now();
-            let added = trainer.add(&set, cfg);
+            let (index, timing) = (set.index, set.timing.clone());
+            let added = trainer.add(set, cfg);
             let ms = t_add.elapsed().as_secs_f64() * 1e3;
             add_ms = if add_ms == 0.0 {
                 ms
@@ -644,15 +657,15 @@ pub fn run_sets(
             };
             live.add_ms_bits.store(add_ms.to_bits(), Ordering::Relaxed);
             if let Err(e) = added {
-                tracing::warn!("set {} not used: {e}", set.index);
+                tracing::warn!("set {index} not used: {e}");
                 dropped.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
-            latency.added(set.index, &set.timing);
+            latency.added(index, &timing);
             live.static_scene
-                .store(set.timing.static_scene, Ordering::Relaxed);
+                .store(timing.static_scene, Ordering::Relaxed);
             live.static_age_bits
-                .store(set.timing.static_age_s.to_bits(), Ordering::Relaxed);
+                .store(timing.static_age_s.to_bits(), Ordering::Relaxed);
             received += 1;
             live.frames_received.store(received, Ordering::Relaxed);
         }
