@@ -223,11 +223,20 @@ fn node_processes(launch_pid: u32) -> Vec<(String, u32)> {
         }
         let name = match sub.as_str() {
             "ingest" => {
-                let cam = args
-                    .iter()
-                    .position(|a| a == "--name")
-                    .and_then(|i| args.get(i + 1))
-                    .cloned()
+                let after = |flag: &str| {
+                    args.iter()
+                        .position(|a| a == flag)
+                        .and_then(|i| args.get(i + 1))
+                        .cloned()
+                };
+                // the camera: its flag, else its settings file (how the launch starts it)
+                let cam = after("--name")
+                    .or_else(|| {
+                        let text = std::fs::read_to_string(after("--config")?).ok()?;
+                        serde_yaml::from_str::<crate::settings::IngestNodeSettings>(&text)
+                            .ok()
+                            .map(|s| s.camera.name)
+                    })
                     .unwrap_or_default();
                 format!("ingest {cam}")
             }
