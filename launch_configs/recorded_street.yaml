@@ -6,7 +6,8 @@
 #
 #   stitch4d bag import REC_DIR --rig launch_configs/recorded_street.yaml -o street.mcap
 #   stitch4d train REC_DIR --rig launch_configs/recorded_street.yaml --out out/
-#   stitch4d launch launch_configs/recorded_street.yaml    (then: stitch4d replay REC_DIR)
+#   stitch4d launch launch_configs/recorded_street.yaml    (then: stitch4d replay REC_DIR, on the
+#                                                          same DDS domain: --domain-id as dds.domain_id)
 #
 # DDS stays on loopback: add this host's address to dds.interfaces to reach cameras on
 # other hosts.

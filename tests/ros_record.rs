@@ -58,6 +58,9 @@ fn peer_record_of_a_replayed_recording_keeps_every_message() {
         .join("\n");
     assert!(st.success(), "replay/record failed ({st}):\n{logs}");
     let rec_out = std::fs::read_to_string(log("record")).unwrap();
+    // the recorder heard every topic: the replay does not warn that nobody did
+    let replay_out = std::fs::read_to_string(log("replay")).unwrap();
+    assert!(!replay_out.contains("no subscriber ever matched"), "{logs}");
     // type and QoS learnt from the replay's publishers
     assert!(
         rec_out.contains("recording /tf_static (tf2_msgs/msg/TFMessage; 1 publisher(s), reliable, transient-local)"),
@@ -128,4 +131,31 @@ fn peer_record_of_a_replayed_recording_keeps_every_message() {
             assert!(ca.pose.translation.distance(cb.pose.translation) < 1e-9);
         }
     }
+}
+
+/// A replay that nobody hears (here: the only listener would be on another DDS domain)
+/// says so, naming the topics and its domain, before and after playing.
+#[test]
+fn a_replay_nobody_hears_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("replay.log");
+    let exe = env!("CARGO_BIN_EXE_stitch4d");
+    let script = format!(
+        "ip link set lo up; '{exe}' replay '{bag}' --delay 1 --domain-id 7 \
+         --topics /cam0/image_raw,/cam0/pose > '{log}' 2>&1",
+        bag = repo().join("bags/intersection_s1.mcap").display(),
+        log = log.display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(st.success(), "{text}");
+    assert!(
+        text.contains("no subscriber of /cam0/image_raw, /cam0/pose matched")
+            && text.contains("DDS domain 7")
+            && text.contains("no subscriber ever matched /cam0/image_raw, /cam0/pose"),
+        "{text}"
+    );
 }

@@ -167,6 +167,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             std::thread::sleep(Duration::from_secs_f64(a.delay));
             first_pass = false;
+            // a suite on another domain or interface hears nothing: say so before playing
+            let unheard = unmatched(&publishers, &node);
+            if !unheard.is_empty() {
+                tracing::warn!(
+                    "no subscriber of {} matched after {:.1} s on DDS domain {} (interfaces \
+                     {:?}): nothing receives these messages; is the suite on the same \
+                     --domain-id and interfaces?",
+                    unheard.join(", "),
+                    a.delay,
+                    a.dds.domain_id,
+                    a.dds.interfaces
+                );
+            }
         }
         // restamped passes follow each other at the stream's own rate
         let origin = *stream_start.get_or_insert_with(Instant::now);
@@ -248,7 +261,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             break;
         }
     }
-    tracing::info!("replay done: {sent} messages published, {clock_sent} /clock messages");
+    let unheard = unmatched(&publishers, &node);
+    if unheard.is_empty() {
+        tracing::info!("replay done: {sent} messages published, {clock_sent} /clock messages");
+    } else {
+        tracing::warn!(
+            "replay done: {sent} messages published, {clock_sent} /clock messages; no \
+             subscriber ever matched {}",
+            unheard.join(", ")
+        );
+    }
     // let reliable delivery finish before the participant goes away
     std::thread::sleep(Duration::from_secs(2));
     Ok(())
@@ -321,6 +343,20 @@ fn restamp_period_ns(bag: &std::path::Path, topics: &[String]) -> anyhow::Result
         .min()
         .unwrap_or(100_000_000);
     Ok(hi - lo + gap)
+}
+
+/// The topics whose publisher has no matched subscriber now (sorted).
+fn unmatched(
+    publishers: &HashMap<String, ros2_client::Publisher<WireBytes>>,
+    node: &ros2_client::Node,
+) -> Vec<String> {
+    let mut out: Vec<String> = publishers
+        .iter()
+        .filter(|(_, p)| p.get_subscription_count(node) == 0)
+        .map(|(t, _)| t.clone())
+        .collect();
+    out.sort();
+    out
 }
 
 #[cfg(test)]
