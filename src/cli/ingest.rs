@@ -195,10 +195,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let results: Vec<_> = incoming
             .into_iter()
             .map(|f| match f {
-                Frame::Raw(m) => ingest.push_image(m.header.stamp.to_nanos() as i64, &m, pose),
-                Frame::Compressed(m) => {
-                    ingest.push_compressed(m.header.stamp.to_nanos() as i64, &m, pose)
-                }
+                Frame::Raw(m) => ingest
+                    .stamp_of(&m.header.stamp)
+                    .and_then(|t| ingest.push_image(t, &m, pose)),
+                Frame::Compressed(m) => ingest
+                    .stamp_of(&m.header.stamp)
+                    .and_then(|t| ingest.push_compressed(t, &m, pose)),
             })
             .collect();
         for r in results {

@@ -176,6 +176,16 @@ impl CameraIngest {
         self.refused
     }
 
+    /// A message's stamp in ns, checked (`Time::checked_nanos`: nanosec below 1e9, not
+    /// before the epoch); a broken stamp refuses the frame, counted.
+    pub fn stamp_of(
+        &mut self,
+        stamp: &crate::msgs::builtin_interfaces::Time,
+    ) -> Result<i64, IngestNodeError> {
+        let checked = stamp.checked_nanos();
+        self.check(checked)
+    }
+
     /// A raw `sensor_msgs/Image` (rgb8, bgr8, rgba8, bgra8, mono8).
     pub fn push_image(
         &mut self,
@@ -336,6 +346,25 @@ mod tests {
             .to_string();
         assert!(e.contains("decode"), "{e}");
         assert_eq!(ing.refused(), 2);
+    }
+
+    #[test]
+    fn a_broken_stamp_refuses_its_frame_counted() {
+        use crate::msgs::builtin_interfaces::Time;
+        let mut ing = CameraIngest::new(cfg());
+        assert_eq!(
+            ing.stamp_of(&Time { sec: 2, nanosec: 5 }).unwrap(),
+            2_000_000_005
+        );
+        let e = ing
+            .stamp_of(&Time {
+                sec: 2,
+                nanosec: 1_500_000_000,
+            })
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cam0") && e.contains("not below 1e9"), "{e}");
+        assert_eq!(ing.refused(), 1);
     }
 
     #[test]

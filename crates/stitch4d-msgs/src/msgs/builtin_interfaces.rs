@@ -25,6 +25,22 @@ impl Time {
         }
     }
 
+    /// Nanoseconds since the epoch of a stamp from outside, checked: `nanosec` must be
+    /// below 1e9 (a larger one is not "extra seconds", it is a broken stamp) and the time
+    /// not before the epoch.
+    pub fn checked_nanos(&self) -> Result<i64, String> {
+        if self.nanosec >= 1_000_000_000 {
+            return Err(format!(
+                "stamp {}.{} s: nanosec {} is not below 1e9",
+                self.sec, self.nanosec, self.nanosec
+            ));
+        }
+        if self.sec < 0 {
+            return Err(format!("stamp {} s is before the Unix epoch", self.sec));
+        }
+        Ok(i64::from(self.sec) * 1_000_000_000 + i64::from(self.nanosec))
+    }
+
     /// Nanoseconds since the epoch; negative times clamp to 0.
     pub fn to_nanos(&self) -> u64 {
         let ns = i64::from(self.sec) * 1_000_000_000 + i64::from(self.nanosec);
@@ -36,6 +52,17 @@ impl Time {
 mod tests {
     use super::*;
     use crate::msgs::RosMessage;
+
+    #[test]
+    fn stamps_from_outside_are_checked() {
+        let t = |sec, nanosec| Time { sec, nanosec };
+        assert_eq!(t(3, 5).checked_nanos(), Ok(3_000_000_005));
+        assert!(t(3, 1_000_000_000)
+            .checked_nanos()
+            .unwrap_err()
+            .contains("nanosec 1000000000 is not below 1e9"));
+        assert!(t(-1, 0).checked_nanos().unwrap_err().contains("before"));
+    }
 
     #[test]
     fn nanos_round_trip_and_layout() {
