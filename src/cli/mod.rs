@@ -37,7 +37,7 @@ use std::process::ExitCode;
 pub struct Cli {
     /// Input limits (JSON: any of max_image_width, max_image_height, max_image_pixels,
     /// max_record_bytes, max_chunk_bytes, max_chunk_expansion, max_cameras, max_frames,
-    /// max_eval_views; the rest keep their defaults, see `stitch4d::limits`). Input over a
+    /// max_eval_views, max_scene_radius_m; the rest keep their defaults, see `stitch4d::limits`). Input over a
     /// limit is refused before it is allocated.
     #[arg(long, global = true, value_name = "FILE")]
     pub limits: Option<std::path::PathBuf>,

@@ -40,6 +40,9 @@ pub struct InputLimits {
     pub max_frames: u32,
     /// Most evaluation views read from one bag. Default 100,000.
     pub max_eval_views: u64,
+    /// Farthest a camera may be from the world origin (m): a city-scale rig fits, a
+    /// position of 1e12 m (a broken pose source) is refused. Default 100,000 (100 km).
+    pub max_scene_radius_m: u64,
 }
 
 impl Default for InputLimits {
@@ -54,6 +57,7 @@ impl Default for InputLimits {
             max_cameras: 64,
             max_frames: 1_000_000,
             max_eval_views: 100_000,
+            max_scene_radius_m: 100_000,
         }
     }
 }
@@ -82,6 +86,7 @@ impl InputLimits {
             ("max_cameras", u64::from(self.max_cameras)),
             ("max_frames", u64::from(self.max_frames)),
             ("max_eval_views", self.max_eval_views),
+            ("max_scene_radius_m", self.max_scene_radius_m),
         ];
         match fields.iter().find(|(_, v)| *v == 0) {
             Some((name, _)) => Err(format!("limits file: {name} must be at least 1")),
@@ -108,6 +113,19 @@ impl InputLimits {
             ));
         }
         Ok(())
+    }
+
+    /// Checks a camera position (m, world frame) against the scene radius.
+    pub fn check_position(&self, p: [f64; 3]) -> Result<(), String> {
+        let d = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        if d.is_finite() && d <= self.max_scene_radius_m as f64 {
+            return Ok(());
+        }
+        Err(format!(
+            "camera position ({:.1}, {:.1}, {:.1}) is {d:.0} m from the world origin, beyond \
+             the scene radius of {} m ({RAISE_HINT})",
+            p[0], p[1], p[2], self.max_scene_radius_m
+        ))
     }
 
     /// Checks a chunk's declared decompressed size against the absolute cap and the file.

@@ -106,7 +106,49 @@ impl FrameCheck {
         })?;
         // the one validation of poses from outside (finite, unit quaternion, renormalised)
         let q = pose.rotation;
-        Pose::try_from_parts([q.x, q.y, q.z, q.w], pose.translation.to_array())
-            .map_err(|e| format!("pose refused: {e}"))
+        let pose = Pose::try_from_parts([q.x, q.y, q.z, q.w], pose.translation.to_array())
+            .map_err(|e| format!("pose refused: {e}"))?;
+        crate::limits::get()
+            .check_position(pose.translation.to_array())
+            .map_err(|e| format!("pose refused: {e}"))?;
+        Ok(pose)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::{DQuat, DVec3};
+
+    fn frame() -> ImageF32 {
+        let mut f = ImageF32::new(16, 8, 3);
+        f.data.fill(0.5);
+        f
+    }
+
+    #[test]
+    fn a_camera_beyond_the_scene_radius_is_refused_and_the_stream_goes_on() {
+        let mut c = FrameCheck::new(None);
+        let far = Pose::new(DQuat::IDENTITY, DVec3::new(1e12, 0.0, 0.0));
+        let e = c.accept(10, &frame(), Some(far)).unwrap_err();
+        assert!(e.contains("beyond the scene radius of 100000 m"), "{e}");
+        // the refused frame did not move the stream: the next good one is taken
+        let near = Pose::new(DQuat::IDENTITY, DVec3::new(50.0, 2.0, 2.5));
+        assert!(c.accept(10, &frame(), Some(near)).is_ok());
+    }
+
+    #[test]
+    fn the_size_check_needs_no_pixels() {
+        let mut c = FrameCheck::new(Some(Pose::new(DQuat::IDENTITY, DVec3::ZERO)));
+        assert!(c.check_size(16, 8).is_ok());
+        assert!(c
+            .check_size(16, 16)
+            .unwrap_err()
+            .contains("equirectangular"));
+        c.accept(1, &frame(), None).unwrap();
+        assert!(c
+            .check_size(32, 16)
+            .unwrap_err()
+            .contains("the stream's first was 16x8"));
     }
 }
