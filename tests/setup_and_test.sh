@@ -56,6 +56,8 @@ echo "== cargo clippy"
 cargo clippy --workspace --all-targets --all-features -q -- -D warnings
 echo "== cargo test"
 cargo test --workspace --all-features --no-fail-fast 2>&1 | tee target/test.log
-# and the monocular provider in a build without the runtime: a clear error, no panic
-echo "== cargo test -p stitch4d-pipeline (without the onnx feature)"
+# and the monocular provider in a build without the runtime (the main job's build): no
+# warnings, and a clear error instead of a model
+echo "== cargo clippy + test -p stitch4d-pipeline (without the onnx feature)"
+cargo clippy -p stitch4d-pipeline --lib -q -- -D warnings
 cargo test -p stitch4d-pipeline --lib --no-fail-fast -q depth::mono 2>&1 | tee -a target/test.log
