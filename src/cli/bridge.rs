@@ -52,14 +52,6 @@ pub struct Args {
     pub node: BridgeNodeSettings,
 }
 
-fn seconds(what: &str, v: f64) -> anyhow::Result<Duration> {
-    if v.is_finite() && v > 0.0 && v < 1e6 {
-        Ok(Duration::from_secs_f64(v))
-    } else {
-        anyhow::bail!("--{what} must be a positive number of seconds, got {v}")
-    }
-}
-
 pub fn run(a: Args) -> anyhow::Result<()> {
     let n = a.node;
     n.validate()?;
@@ -76,8 +68,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 &mut node,
                 ros::synth_client::RemoteSettings {
                     service: b.synth_service.clone(),
-                    timeout: seconds("synth-timeout-s", b.synth_timeout_s)?,
-                    retry_after: seconds("synth-retry-s", b.synth_retry_s)?,
+                    // both checked positive and finite by `BridgeSettings::validate`
+                    timeout: Duration::from_secs_f64(b.synth_timeout_s),
+                    retry_after: Duration::from_secs_f64(b.synth_retry_s),
                 },
             )?;
             // Discovery takes a moment; a set that comes first falls back, not lost.

@@ -92,8 +92,6 @@ pub struct Turn {
     pub now: Instant,
     /// Wall-clock time of the turn, ns since the Unix epoch (for stamps).
     pub wall_ns: i64,
-    /// Seconds since the loop started.
-    pub elapsed_s: f64,
 }
 
 /// The node runtime (module doc).
@@ -161,7 +159,6 @@ impl Runtime {
             let t = Turn {
                 now,
                 wall_ns: wall_ns(),
-                elapsed_s: elapsed.as_secs_f64(),
             };
             match turn(t) {
                 Ok(Flow::Busy) => {}
@@ -225,11 +222,11 @@ mod tests {
         // by its duration: not before it
         let rt = Runtime::new(Duration::from_millis(1), Some(0.05));
         let t0 = Instant::now();
-        let mut last = 0.0;
+        let mut last = t0;
         let why = rt
             .run(|t| {
-                assert!(t.elapsed_s >= last && t.wall_ns > 0);
-                last = t.elapsed_s;
+                assert!(t.now >= last && t.wall_ns > 0);
+                last = t.now;
                 Ok::<_, ()>(Flow::Idle)
             })
             .unwrap();

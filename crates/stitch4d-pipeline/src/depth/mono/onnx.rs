@@ -3,7 +3,7 @@
 //! feature (tract is about a third of a clean build's compile time and only this
 //! provider needs it); without it, [`Model::load`] says how to build with it.
 
-use super::{output_rank, MonoError};
+use super::MonoError;
 use std::path::Path;
 
 /// Why a run failed: the runtime, or an output that breaks the contract (never made in a
@@ -21,6 +21,7 @@ pub(super) use without_tract::Model;
 
 #[cfg(feature = "onnx")]
 mod with_tract {
+    use super::super::output_rank;
     use super::*;
     use std::sync::Arc;
     use tract_onnx::prelude::{
@@ -178,8 +179,6 @@ mod without_tract {
             path: &Path,
             _free_size: usize,
         ) -> Result<(Self, (usize, usize)), MonoError> {
-            // the contract checks need the runtime; the shape helper is still compiled
-            let _ = output_rank;
             Err(MonoError::Load {
                 path: path.display().to_string(),
                 reason: "this build has no ONNX runtime: build stitch4d with the `onnx` \
