@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CameraFrame.msg"
   "msg/BridgeView.msg"
   "msg/FrameSet.msg"
+  "msg/RigPlan.msg"
   "msg/SynthesisSource.msg"
   "srv/Render.srv"
   "srv/SynthesizeView.srv"

@@ -160,6 +160,12 @@ pub struct CameraSettings {
     /// on the generated scenes (`nodes::ingest::DEFAULT_MASK_MAX_WIDTH`).
     #[arg(long, default_value_t = crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH)]
     pub mask_max_width: usize,
+    /// Largest step (s) a frame's stamp may take ahead of the camera's newest frame or
+    /// of this host's clock: a frame stamped years ahead is refused, counted, and does not
+    /// move the stream; a camera that really resumed later is followed after 3 frames in
+    /// a row from the new time.
+    #[arg(long, default_value_t = crate::ingest::DEFAULT_MAX_STAMP_JUMP_S)]
+    pub max_stamp_jump_s: f64,
 }
 
 impl CameraSettings {
@@ -199,6 +205,12 @@ impl CameraSettings {
         }
         if let Some(p) = &self.pose {
             pose_of(p).map_err(|e| SettingsError::Invalid(format!("{at}pose: {e}")))?;
+        }
+        if !(self.max_stamp_jump_s.is_finite() && self.max_stamp_jump_s > 0.0) {
+            return bad(format!(
+                "max_stamp_jump_s {} must be a positive number of seconds",
+                self.max_stamp_jump_s
+            ));
         }
         Ok(())
     }

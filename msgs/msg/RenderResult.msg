@@ -30,3 +30,6 @@ sensor_msgs/Image image
 # the distance along the ray; NaN where the accumulated opacity is below 0.5 (no surface).
 # Empty unless requested and status is STATUS_OK.
 sensor_msgs/Image depth
+# Milliseconds the request waited, from its arrival to the start of its render (part of
+# latency_ms; what a deadline refusal measured).
+float64 waited_ms

@@ -106,6 +106,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         fixed_pose: Some(pose),
         masks: None,
         mask_max_width: a.mask_max_width,
+        max_stamp_jump_s: crate::ingest::DEFAULT_MAX_STAMP_JUMP_S,
     });
     let (mut t_ingest, mut t_enc, mut t_dec) = (vec![], vec![], vec![]);
     let mut bytes = 0;

@@ -111,6 +111,7 @@ fn synced_sets(
                 fixed_pose: None,
                 masks: None,
                 mask_max_width: crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH,
+                max_stamp_jump_s: crate::ingest::DEFAULT_MAX_STAMP_JUMP_S,
             })
         })
         .collect();

@@ -4,16 +4,19 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::method::MethodConfig;
-use crate::msgs::stitch4d::{CameraFrame as CameraFrameMsg, FrameSet as FrameSetMsg};
+use crate::method::{MethodConfig, RigGeometry};
+use crate::msgs::stitch4d::{
+    CameraFrame as CameraFrameMsg, FrameSet as FrameSetMsg, RigPlan as RigPlanMsg,
+};
 use crate::nodes::bridge::{
     wall_ns, BridgeStageConfig, SetPreparer, SetSync, StageEvent, SyncEvent, SyncedSet, Synthesizer,
 };
-use crate::nodes::frame_msgs::{camera_frame_from_msg, frame_set_msg};
+use crate::nodes::frame_msgs::{camera_frame_from_msg, frame_set_msg, rig_plan_msg};
 use crate::nodes::latest::LatestQueue;
 use crate::nodes::runtime::{Every, Flow, Runtime};
 use crate::nodes::static_scene::StaticSceneConfig;
 use crate::ros;
+use crate::ros::wire::Wire;
 use crate::settings::{BridgeNodeSettings, SynthesizerKind};
 use crate::sync::SyncConfig;
 
@@ -151,21 +154,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // falling further behind; prepared sets come back here to be published (the
     // publishers stay on this thread).
     let pending = Arc::new(LatestQueue::<SyncedSet>::new(PENDING_SETS));
-    let (done_tx, done_rx) =
-        std::sync::mpsc::channel::<(Vec<StageEvent>, Option<Vec<crate::bridge::BridgePose>>)>();
+    let (done_tx, done_rx) = std::sync::mpsc::channel::<Vec<StageEvent>>();
     let worker = {
         let (pending, stop) = (pending.clone(), stop.clone());
         std::thread::Builder::new()
             .name("prepare".into())
             .spawn(move || {
                 crate::util::lower_thread_priority(10);
-                let send = |prep: &SetPreparer, ev: Vec<StageEvent>| {
-                    if ev.is_empty() {
-                        return true;
-                    }
-                    let plan = prep.plan().map(|p| p.bridges.clone());
-                    done_tx.send((ev, plan)).is_ok()
-                };
+                let send = |ev: Vec<StageEvent>| ev.is_empty() || done_tx.send(ev).is_ok();
                 loop {
                     prep.skipped_busy = pending.replaced();
                     let ev = match pending.pop_timeout(Duration::from_millis(20)) {
@@ -173,7 +169,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                         None if pending.is_closed() => break,
                         None => prep.poll(),
                     };
-                    if !send(&prep, ev) {
+                    if !send(ev) {
                         return;
                     }
                     if stop.load(Ordering::Relaxed) && !pending.is_closed() {
@@ -181,23 +177,34 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                         return;
                     }
                 }
-                let ev = prep.poll();
-                send(&prep, ev);
+                send(prep.poll());
             })?
     };
     let malformed = AtomicU64::new(0);
     let (mut published, mut refused) = (0u64, 0u64);
     let mut log = Every::after(LOG_EVERY, Instant::now());
     let sets_lost = std::cell::Cell::new(0u64);
-    let handle = |events: Vec<StageEvent>,
-                  plan: Option<Vec<crate::bridge::BridgePose>>,
-                  published: &mut u64| {
+    // the rig plan goes out once (latched), before the first set made in it
+    let plan_pub =
+        ros::publisher::<RigPlanMsg>(&mut node, ros::RIG_PLAN_TOPIC, &ros::latched_qos())?;
+    let mut plan_sent: Option<Arc<RigGeometry>> = None;
+    let mut handle = |events: Vec<StageEvent>, published: &mut u64| {
         for ev in &events {
-            if matches!(ev, StageEvent::Lost(_)) {
-                sets_lost.set(sets_lost.get() + 1);
+            match ev {
+                StageEvent::Lost(_) => sets_lost.set(sets_lost.get() + 1),
+                StageEvent::Set(s) if plan_sent.as_ref() != Some(&s.rig) => {
+                    match plan_pub.publish(Wire(rig_plan_msg(&s.rig, s.stamp_ns))) {
+                        Ok(()) => {
+                            tracing::info!("rig plan published on {}", ros::RIG_PLAN_TOPIC);
+                            plan_sent = Some(s.rig.clone());
+                        }
+                        Err(e) => tracing::warn!("rig plan not published: {e}"),
+                    }
+                }
+                StageEvent::Set(_) => {}
             }
         }
-        *published += publish_sets(events, plan.as_deref().unwrap_or(&[]), &n.cameras, &out);
+        *published += publish_sets(events, &n.cameras, &out);
     };
     rt.run(|turn| {
         let mut batch = frames.take_all::<CameraFrameMsg>(ros::CAMERA_FRAMES_TOPIC, &malformed);
@@ -245,8 +252,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        while let Ok((ev, plan)) = done_rx.try_recv() {
-            handle(ev, plan, &mut published);
+        while let Ok(ev) = done_rx.try_recv() {
+            handle(ev, &mut published);
             work = Flow::Busy;
         }
         if log.due(turn.now) {
@@ -280,13 +287,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     pending.close();
     let deadline = Instant::now() + STOP_GRACE;
     while Instant::now() < deadline && !worker.is_finished() {
-        while let Ok((ev, plan)) = done_rx.try_recv() {
-            handle(ev, plan, &mut published);
+        while let Ok(ev) = done_rx.try_recv() {
+            handle(ev, &mut published);
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    while let Ok((ev, plan)) = done_rx.try_recv() {
-        handle(ev, plan, &mut published);
+    while let Ok(ev) = done_rx.try_recv() {
+        handle(ev, &mut published);
     }
     if !worker.is_finished() {
         tracing::info!("a set in preparation is left unfinished: stopping");
@@ -322,10 +329,9 @@ const LOG_EVERY: Duration = Duration::from_secs(5);
 const STOP_GRACE: Duration = Duration::from_millis(1000);
 
 /// Publishes the prepared sets among `events` (stamping their publication time);
-/// returns how many went out. `plan` is the rig plan's bridges.
+/// returns how many went out.
 fn publish_sets(
     events: Vec<StageEvent>,
-    plan: &[crate::bridge::BridgePose],
     cameras: &[String],
     out: &ros::shm::FramePublisher<FrameSetMsg>,
 ) -> u64 {
@@ -335,7 +341,7 @@ fn publish_sets(
             continue;
         };
         set.timing.bridge_published_ns = wall_ns();
-        match frame_set_msg(&set, cameras, plan) {
+        match frame_set_msg(&set, cameras) {
             Ok(m) => match out.publish(m) {
                 Ok(()) => published += 1,
                 Err(e) => tracing::warn!("frame set {} not published: {e}", set.index),

@@ -99,6 +99,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         fixed_pose,
         masks: None,
         mask_max_width: a.mask_max_width,
+        max_stamp_jump_s: a.max_stamp_jump_s,
     });
     tracing::info!(
         "camera {} (rig index {}): {} → {}",

@@ -8,15 +8,16 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 
 use crate::method::MethodConfig;
+use crate::method::RigGeometry;
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msgs::sensor_msgs::PointCloud2;
 use crate::msgs::std_msgs::Header;
-use crate::msgs::stitch4d::FrameSet as FrameSetMsg;
 use crate::msgs::stitch4d::ReconStatus;
+use crate::msgs::stitch4d::{FrameSet as FrameSetMsg, RigPlan as RigPlanMsg};
 use crate::nodes::bridge::PreparedSet;
 use crate::nodes::cloud::gaussian_cloud;
-use crate::nodes::frame_msgs::frame_set_from_msg;
+use crate::nodes::frame_msgs::{frame_set_from_msg, rig_plan_from_msg};
 use crate::nodes::latest::LatestQueue;
 use crate::nodes::recon::{
     prepare_bag_feed, render_side, run_bag_feed, run_sets, BagFeed, ReconLive, ReconNodeConfig,
@@ -150,7 +151,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 "waiting for frame sets on {}",
                 ros::shm::describe(&n.frames, ros::FRAME_SETS_TOPIC)
             );
-            (render_side(&trainer), Source::Graph(trainer, sub))
+            let plan_sub = ros::subscription::<RigPlanMsg>(
+                &mut node,
+                ros::RIG_PLAN_TOPIC,
+                &ros::latched_qos(),
+            )?;
+            (render_side(&trainer), Source::Graph(trainer, sub, plan_sub))
         }
     };
     let (snapshots, time_map) = render_src;
@@ -196,7 +202,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 })?;
             (None, None, h)
         }
-        Source::Graph(trainer, sub) => {
+        Source::Graph(trainer, sub, plan_sub) => {
             let queue = Arc::new(LatestQueue::<PreparedSet>::new(r.set_queue.max(1)));
             let (stop, live, cfg) = (stop.clone(), live.clone(), cfg.clone());
             let dropped = malformed_sets.clone();
@@ -213,16 +219,50 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     stop.store(true, Ordering::Relaxed);
                     r
                 })?;
-            (Some(sub), Some(queue), h)
+            (Some((sub, plan_sub)), Some(queue), h)
         }
     };
+    // the rig the bridge node planned (latched): sets are taken once it is known
+    let mut plan: Option<Arc<RigGeometry>> = None;
     let mut status_tick = Every::new(STATUS_EVERY);
     rt.run(|turn| {
         let mut work = Flow::Idle;
-        if let (Some(sub), Some(tx)) = (&graph_sub, &graph_tx) {
-            for msg in sub.take_all::<FrameSetMsg>(ros::FRAME_SETS_TOPIC, &malformed_sets) {
+        if let (Some((sub, plan_sub)), Some(tx)) = (&graph_sub, &graph_tx) {
+            for msg in ros::take_all::<RigPlanMsg>(plan_sub, ros::RIG_PLAN_TOPIC, &malformed_sets) {
+                match rig_plan_from_msg(&msg) {
+                    Ok(g) if plan.as_deref().is_some_and(|p| *p != g) => tracing::warn!(
+                        "a new rig plan ({} cameras, {} bridges) refused: this node trains in the first one ({} cameras, {} bridges); restart it to train in another rig",
+                        g.poses.len(),
+                        g.bridges.len(),
+                        plan.as_ref().map_or(0, |p| p.poses.len()),
+                        plan.as_ref().map_or(0, |p| p.bridges.len())
+                    ),
+                    Ok(g) if plan.is_none() => {
+                        tracing::info!(
+                            "rig plan received: {} cameras, {} bridges, panoramas {}x{}",
+                            g.poses.len(),
+                            g.bridges.len(),
+                            g.erp.width,
+                            g.erp.height
+                        );
+                        plan = Some(Arc::new(g));
+                    }
+                    Ok(_) => {}
+                    Err(e) => {
+                        malformed_sets.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!("rig plan refused: {e}");
+                    }
+                }
+            }
+            // until the plan is known, sets wait in the subscription (keep-last)
+            let sets = match &plan {
+                Some(_) => sub.take_all::<FrameSetMsg>(ros::FRAME_SETS_TOPIC, &malformed_sets),
+                None => Vec::new(),
+            };
+            for msg in sets {
                 work = Flow::Busy;
-                match frame_set_from_msg(&msg) {
+                let Some(plan) = &plan else { break };
+                match frame_set_from_msg(&msg, plan) {
                     Ok(mut set) => {
                         if set.timing.bridge_published_ns == 0 {
                             // a bridge node that does not stamp its sets: from here on
@@ -311,7 +351,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 status.renders_ok,
                 status.renders_failed
             );
-            let diag = diagnostics(&status, counts.malformed.load(Ordering::Relaxed));
+            let diag = diagnostics(
+                &status,
+                counts.malformed.load(Ordering::Relaxed),
+                counts.lost.load(Ordering::Relaxed),
+            );
             if let Err(e) = status_pub.publish(Wire(status)) {
                 tracing::debug!("status not published: {e}");
             }
@@ -328,11 +372,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .join()
         .map_err(|_| anyhow::anyhow!("the render thread panicked"))?;
     tracing::info!(
-        "stopped after {} steps; renders: {} ok, {} refused, {} malformed requests",
+        "stopped after {} steps; renders: {} ok, {} refused, {} malformed requests, {} requests lost by the transport",
         engine.steps(),
         served.ok,
         served.failed(),
-        counts.malformed.load(Ordering::Relaxed)
+        counts.malformed.load(Ordering::Relaxed),
+        counts.lost.load(Ordering::Relaxed)
     );
     Ok(())
 }
@@ -350,12 +395,17 @@ const SET_MAX_LAG: Duration = Duration::from_secs(2);
 #[allow(clippy::large_enum_variant)]
 enum Source {
     Bag(BagFeed),
-    Graph(Trainer, crate::ros::shm::FrameSubscription),
+    /// Frame sets from the graph, and the rig plan they were made in (latched).
+    Graph(
+        Trainer,
+        crate::ros::shm::FrameSubscription,
+        ros2_client::Subscription<crate::ros::wire::RawBody>,
+    ),
 }
 
 /// The status as one `diagnostic_msgs/DiagnosticStatus` (`stitch4d/recon`): OK while
 /// training, WARN before the first step.
-fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
+fn diagnostics(s: &ReconStatus, malformed: u64, lost: u64) -> DiagnosticArray {
     let kv = |k: &str, v: String| KeyValue {
         key: k.into(),
         value: v,
@@ -428,6 +478,7 @@ fn diagnostics(s: &ReconStatus, malformed: u64) -> DiagnosticArray {
                 kv("renders ok", s.renders_ok.to_string()),
                 kv("renders refused", s.renders_failed.to_string()),
                 kv("malformed requests", malformed.to_string()),
+                kv("requests lost by the transport", lost.to_string()),
             ],
         }],
     }

@@ -28,8 +28,8 @@ use crate::depth::DepthMap;
 use crate::geometry::{Erp, Pose};
 use crate::img::ImageF32;
 use crate::method::{
-    set_bridges, set_depth_with_history, FrameDepth, MethodConfig, MethodError, RigPlan, SetImages,
-    StereoDepth,
+    set_bridges, set_depth_with_history, FrameDepth, MethodConfig, MethodError, RigGeometry,
+    RigPlan, SetImages, StereoDepth,
 };
 use crate::sync::{CameraCounts, CameraEvent, CameraSync, SyncConfig, SyncError};
 
@@ -45,8 +45,10 @@ pub struct PreparedSet {
     pub index: u64,
     /// Set time (mean of its members' stamps, ns).
     pub stamp_ns: i64,
-    /// The rig's poses (every camera, also absent ones), as planned from the first set.
-    pub rig_poses: Vec<Pose>,
+    /// The rig the set was made in (every camera's pose, also absent ones, and the
+    /// bridges that `bridges` index), as planned from the first complete set: shared by
+    /// every set of the plan, and sent once between nodes (`/stitch4d/rig_plan`).
+    pub rig: Arc<RigGeometry>,
     /// Rig indices of the cameras present, ascending, and their panoramas and masks.
     pub cameras: Vec<usize>,
     pub rgb: Vec<ImageF32>,
@@ -219,6 +221,8 @@ impl SetSync {
 pub struct SetPreparer {
     cfg: BridgeStageConfig,
     plan: Option<Arc<RigPlan>>,
+    /// The plan's geometry, what every prepared set carries.
+    rig: Option<Arc<RigGeometry>>,
     moved_reported: Vec<bool>,
     depth: Arc<dyn FrameDepth>,
     synth: Box<dyn ViewSynthesizer>,
@@ -257,6 +261,7 @@ impl SetPreparer {
             statics: StaticCache::new(cfg.static_scene.clone(), cfg.cameras.len()),
             cfg,
             plan: None,
+            rig: None,
             depth,
             synth,
             warp,
@@ -416,6 +421,7 @@ impl SetPreparer {
                 erp.width,
                 erp.height
             );
+            self.rig = Some(Arc::new(plan.geometry()));
             self.plan = Some(Arc::new(plan));
         }
         let Some(plan) = self.plan.as_ref() else {
@@ -445,7 +451,7 @@ impl SetPreparer {
         scene: Option<Arc<super::static_scene::StaticScene>>,
     ) -> Result<PreparedSet, String> {
         let stamp = set.stamp_ns;
-        let Some(plan) = self.plan.clone() else {
+        let (Some(plan), Some(rig)) = (self.plan.clone(), self.rig.clone()) else {
             return Err(format!("set at {stamp} ns: no rig plan"));
         };
         let first = *self.first_stamp.get_or_insert(stamp);
@@ -511,7 +517,7 @@ impl SetPreparer {
         Ok(PreparedSet {
             index,
             stamp_ns: stamp,
-            rig_poses: plan.poses.clone(),
+            rig,
             cameras: images.cameras,
             rgb: images.rgb,
             masks: images.masks,

@@ -3,6 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
@@ -67,6 +68,7 @@ fn run_chain(
                 fixed_pose: None,
                 masks: None,
                 mask_max_width: crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH,
+                max_stamp_jump_s: crate::ingest::DEFAULT_MAX_STAMP_JUMP_S,
             })
         })
         .collect();
@@ -122,11 +124,16 @@ fn every_frame_becomes_a_prepared_set_and_an_engine_frame() {
     }
     let first = &scene.frames[0];
     let last = &scene.frames[n - 1];
-    let erp = Erp::new(64, 32);
     let map = TimeMap::clip(first.stamp_ns as i64, last.stamp_ns as i64);
     let views_per_pano = plan.specs.len();
+    let rig = sets[n - 1].rig.clone();
+    assert_eq!(rig.erp, Erp::new(64, 32));
+    assert!(
+        sets.iter().all(|s| Arc::ptr_eq(&s.rig, &rig)),
+        "one plan, shared"
+    );
     for (kind, bridged) in [(MethodKind::Stitch4d, true), (MethodKind::NoBridge, false)] {
-        let feeder = SetFeeder::new(plan.poses.clone(), erp, kind, &method(), map).unwrap();
+        let feeder = SetFeeder::new(rig.clone(), kind, &method(), map).unwrap();
         let input = feeder.input(sets[n - 1].clone()).unwrap();
         assert!(
             (input.time - 1.0).abs() < 1e-6,
@@ -143,6 +150,24 @@ fn every_frame_becomes_a_prepared_set_and_an_engine_frame() {
         assert!(input.points.iter().all(|p| !p.points.is_empty()));
         input.validate().unwrap();
     }
+    // The trainer's own method settings do not re-plan the rig: with another bridge count
+    // it still cuts exactly the bridges the stage made, in the stage's plan.
+    let other = MethodConfig {
+        bridges_per_segment: nb + 2,
+        ..method()
+    };
+    let feeder = SetFeeder::new(rig.clone(), MethodKind::Stitch4d, &other, map).unwrap();
+    assert_eq!(feeder.plan().bridges.len(), nb);
+    let input = feeder.input(sets[n - 1].clone()).unwrap();
+    let synth = input.observations.iter().filter(|o| o.synthetic).count();
+    assert_eq!(synth, nb * views_per_pano);
+    // a set made in another plan (the stage planned again) is refused by name
+    let mut moved = sets[n - 1].clone();
+    let mut g = (*moved.rig).clone();
+    g.bridges.pop();
+    moved.rig = Arc::new(g);
+    let e = feeder.input(moved).unwrap_err().to_string();
+    assert!(e.contains("made in another rig plan"), "{e}");
 }
 
 #[test]

@@ -1,11 +1,16 @@
-//! Owns the conversion between the node logic's frames ([`CameraFrame`], [`PreparedSet`])
-//! and their messages (`stitch4d/msg/CameraFrame`, `FrameSet`, `BridgeView`), both ways.
+//! Owns the conversion between the node logic's frames ([`CameraFrame`], [`PreparedSet`],
+//! [`RigGeometry`]) and their messages (`stitch4d/msg/CameraFrame`, `FrameSet`,
+//! `BridgeView`, `RigPlan`), both ways.
 //! Decoding checks everything a peer could get wrong (encodings, sizes, counts, poses)
 //! and names it; the logic behind it validates again what it depends on.
 
+use crate::bridge::BridgePose;
 use crate::bridge::BridgeView;
 use crate::depth::DepthMap;
+use crate::geometry::Erp;
 use crate::img::ImageF32;
+use crate::limits::InputLimits;
+use crate::method::RigGeometry;
 use crate::msgs::convert::{float_image, image_to_f32, mask_image, rgb8_image};
 use crate::msgs::geometry_msgs::Pose as PoseMsg;
 use crate::msgs::sensor_msgs::Image;
@@ -88,13 +93,139 @@ pub fn camera_frame_from_msg(msg: &m::CameraFrame) -> Result<CameraFrame, String
     })
 }
 
-/// A prepared set as its message; `plan_bridges` gives each bridge's endpoints, fraction
-/// and pose (the rig plan of the stage that made the set).
-pub fn frame_set_msg(
-    s: &PreparedSet,
-    names: &[String],
-    plan_bridges: &[crate::bridge::BridgePose],
-) -> Result<m::FrameSet, String> {
+/// The rig plan's geometry as its message (`stitch4d/msg/RigPlan`, stamped `stamp_ns`).
+pub fn rig_plan_msg(g: &RigGeometry, stamp_ns: i64) -> m::RigPlan {
+    let b = &g.bridges;
+    m::RigPlan {
+        header: header(stamp_ns, "world"),
+        poses: g.poses.iter().map(PoseMsg::from).collect(),
+        erp_width: g.erp.width as u32,
+        erp_height: g.erp.height as u32,
+        camera_height_m: g.camera_height_m.unwrap_or(0.0),
+        bridge_segment: b.iter().map(|b| b.segment as u32).collect(),
+        bridge_index: b.iter().map(|b| b.index as u32).collect(),
+        bridge_camera_a: b.iter().map(|b| b.endpoints[0] as u32).collect(),
+        bridge_camera_b: b.iter().map(|b| b.endpoints[1] as u32).collect(),
+        bridge_fraction: b.iter().map(|b| b.fraction).collect(),
+        bridge_poses: b.iter().map(|b| PoseMsg::from(&b.pose)).collect(),
+    }
+}
+
+/// A rig plan from its message: the bridge arrays agree in length, the panorama size and
+/// the camera count are within the input limits, every pose is finite and within the
+/// scene radius, every bridge joins two cameras of the rig ([`RigGeometry::validate`]).
+pub fn rig_plan_from_msg(msg: &m::RigPlan) -> Result<RigGeometry, String> {
+    let limits = InputLimits::default();
+    let n = msg.bridge_poses.len();
+    let lens = [
+        msg.bridge_segment.len(),
+        msg.bridge_index.len(),
+        msg.bridge_camera_a.len(),
+        msg.bridge_camera_b.len(),
+        msg.bridge_fraction.len(),
+    ];
+    if lens.iter().any(|&l| l != n) {
+        return Err(format!(
+            "bridge arrays of different lengths (segment, index, camera_a, camera_b, fraction, poses: {lens:?}, {n})"
+        ));
+    }
+    if msg.poses.len() > limits.max_cameras as usize {
+        return Err(format!(
+            "{} cameras, more than the limit of {}",
+            msg.poses.len(),
+            limits.max_cameras
+        ));
+    }
+    limits
+        .check_image(msg.erp_width.into(), msg.erp_height.into())
+        .map_err(|e| format!("panorama size: {e}"))?;
+    let located = |what: String, p: &PoseMsg| {
+        let pose = pose_of(&what, p)?;
+        limits
+            .check_position(pose.translation.to_array())
+            .map_err(|e| format!("{what}: {e}"))?;
+        Ok::<_, String>(pose)
+    };
+    let poses = msg
+        .poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| located(format!("camera {i}"), p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let bridges = (0..n)
+        .map(|i| {
+            Ok(BridgePose {
+                segment: msg.bridge_segment[i] as usize,
+                index: msg.bridge_index[i] as usize,
+                fraction: msg.bridge_fraction[i],
+                pose: located(format!("bridge {i}"), &msg.bridge_poses[i])?,
+                endpoints: [
+                    msg.bridge_camera_a[i] as usize,
+                    msg.bridge_camera_b[i] as usize,
+                ],
+            })
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    let h = msg.camera_height_m;
+    let g = RigGeometry {
+        poses,
+        erp: Erp::new(msg.erp_width as usize, msg.erp_height as usize),
+        camera_height_m: (h != 0.0).then_some(h),
+        bridges,
+    };
+    g.validate().map_err(|e| e.to_string())?;
+    Ok(g)
+}
+
+/// Checks that a frame set was made in `plan`'s rig: as many rig poses, and every bridge
+/// one of the plan's (same endpoints and fraction). A bridge node that planned another
+/// rig (restarted with other cameras or settings) is refused by name, not trained on.
+pub fn check_set_in_plan(msg: &m::FrameSet, plan: &RigGeometry) -> Result<(), String> {
+    if msg.rig_poses.len() != plan.poses.len() {
+        return Err(format!(
+            "a rig of {} cameras, the rig plan has {}",
+            msg.rig_poses.len(),
+            plan.poses.len()
+        ));
+    }
+    for (i, (p, planned)) in msg.rig_poses.iter().zip(&plan.poses).enumerate() {
+        let p = pose_of(&format!("rig pose {i}"), p)?;
+        if p.translation.distance(planned.translation) > 1e-6 {
+            return Err(format!(
+                "rig pose {i} is {:.3} m from the rig plan's camera {i}",
+                p.translation.distance(planned.translation)
+            ));
+        }
+    }
+    for b in &msg.bridges {
+        let Some(p) = plan.bridges.get(b.bridge as usize) else {
+            return Err(format!(
+                "bridge {}, the rig plan has {}",
+                b.bridge,
+                plan.bridges.len()
+            ));
+        };
+        let same = p.endpoints == [b.camera_a as usize, b.camera_b as usize]
+            && (p.fraction - b.fraction).abs() < 1e-9;
+        if !same {
+            return Err(format!(
+                "bridge {} joins cameras {}–{} at {:.3}, the rig plan's joins {}–{} at {:.3}",
+                b.bridge,
+                b.camera_a,
+                b.camera_b,
+                b.fraction,
+                p.endpoints[0],
+                p.endpoints[1],
+                p.fraction
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A prepared set as its message; its rig gives each bridge's endpoints, fraction and pose.
+pub fn frame_set_msg(s: &PreparedSet, names: &[String]) -> Result<m::FrameSet, String> {
+    let plan_bridges = &s.rig.bridges;
     let h = header(s.stamp_ns, "world");
     let name = |c: usize| names.get(c).cloned().unwrap_or_else(|| format!("cam{c}"));
     let mut frames = Vec::with_capacity(s.cameras.len());
@@ -103,7 +234,7 @@ pub fn frame_set_msg(
             &CameraFrame {
                 camera: c,
                 stamp_ns: s.stamp_ns,
-                pose: s.rig_poses.get(c).copied().ok_or("camera not in the rig")?,
+                pose: s.rig.poses.get(c).copied().ok_or("camera not in the rig")?,
                 rgb: s.rgb[i].clone(),
                 mask: s.masks[i].clone(),
                 received_ns: s.timing.received_ns,
@@ -131,7 +262,7 @@ pub fn frame_set_msg(
     Ok(m::FrameSet {
         header: h.clone(),
         index: s.index,
-        rig_poses: s.rig_poses.iter().map(PoseMsg::from).collect(),
+        rig_poses: s.rig.poses.iter().map(PoseMsg::from).collect(),
         frames,
         depth: s
             .depth
@@ -152,9 +283,14 @@ pub fn frame_set_msg(
     })
 }
 
-/// A prepared set from its message: counts agree, cameras ascending and in the rig,
-/// every image decodes with the encoding it must have.
-pub fn frame_set_from_msg(msg: &m::FrameSet) -> Result<PreparedSet, String> {
+/// A prepared set from its message, made in the rig `plan` (the latched rig plan): counts
+/// agree, the set's rig and bridges are the plan's ([`check_set_in_plan`]), cameras
+/// ascending and in the rig, every image decodes with the encoding it must have.
+pub fn frame_set_from_msg(
+    msg: &m::FrameSet,
+    plan: &std::sync::Arc<RigGeometry>,
+) -> Result<PreparedSet, String> {
+    check_set_in_plan(msg, plan)?;
     let n = msg.frames.len();
     if msg.depth.len() != n || msg.depth_confidence.len() != n {
         return Err(format!(
@@ -163,12 +299,6 @@ pub fn frame_set_from_msg(msg: &m::FrameSet) -> Result<PreparedSet, String> {
             msg.depth_confidence.len()
         ));
     }
-    let rig_poses = msg
-        .rig_poses
-        .iter()
-        .enumerate()
-        .map(|(i, p)| pose_of(&format!("rig pose {i}"), p))
-        .collect::<Result<Vec<_>, _>>()?;
     let mut cameras = Vec::with_capacity(n);
     let mut rgb = Vec::with_capacity(n);
     let mut masks = Vec::with_capacity(n);
@@ -178,11 +308,11 @@ pub fn frame_set_from_msg(msg: &m::FrameSet) -> Result<PreparedSet, String> {
         let cf = camera_frame_from_msg(f)?;
         received_ns = received_ns.max(cf.received_ns);
         ingest_published_ns = ingest_published_ns.max(cf.published_ns);
-        if cf.camera >= rig_poses.len() {
+        if cf.camera >= plan.poses.len() {
             return Err(format!(
                 "frame {i}: camera {} not in the rig of {}",
                 cf.camera,
-                rig_poses.len()
+                plan.poses.len()
             ));
         }
         let range = dec(&format!("depth {i}"), &msg.depth[i], &["32FC1"])?;
@@ -213,7 +343,7 @@ pub fn frame_set_from_msg(msg: &m::FrameSet) -> Result<PreparedSet, String> {
     Ok(PreparedSet {
         index: msg.index,
         stamp_ns: i64::try_from(msg.header.stamp.to_nanos()).map_err(|_| "stamp out of range")?,
-        rig_poses,
+        rig: plan.clone(),
         cameras,
         rgb,
         masks,
@@ -241,6 +371,7 @@ mod tests {
     use crate::geometry::Pose;
     use crate::msgs::RosMessage;
     use glam::{DQuat, DVec3};
+    use std::sync::Arc;
 
     fn img(w: usize, h: usize, c: usize, f: impl Fn(usize) -> f32) -> ImageF32 {
         let mut i = ImageF32::new(w, h, c);
@@ -250,15 +381,33 @@ mod tests {
         i
     }
 
+    fn rig() -> RigGeometry {
+        let poses = vec![
+            Pose::new(DQuat::IDENTITY, DVec3::ZERO),
+            Pose::new(DQuat::from_rotation_z(0.3), DVec3::new(10.0, 0.0, 0.0)),
+        ];
+        let bridges = crate::bridge::plan_bridges(
+            &poses,
+            &crate::bridge::BridgePlanParams {
+                per_segment: 1,
+                offset_m: 0.0,
+            },
+        )
+        .unwrap();
+        RigGeometry {
+            poses,
+            erp: Erp::new(8, 4),
+            camera_height_m: Some(2.5),
+            bridges,
+        }
+    }
+
     fn set() -> PreparedSet {
         let q = |v: f32| (v * 255.0).round() / 255.0;
         PreparedSet {
             index: 3,
             stamp_ns: 1_765_000_000_123_456_789,
-            rig_poses: vec![
-                Pose::new(DQuat::IDENTITY, DVec3::ZERO),
-                Pose::new(DQuat::from_rotation_z(0.3), DVec3::new(10.0, 0.0, 0.0)),
-            ],
+            rig: Arc::new(rig()),
             cameras: vec![1],
             rgb: vec![img(8, 4, 3, |k| q((k % 7) as f32 / 7.0))],
             masks: vec![img(8, 4, 1, |k| (k % 3 == 0) as u8 as f32)],
@@ -288,20 +437,15 @@ mod tests {
     #[test]
     fn a_frame_set_survives_its_message_exactly() {
         let s = set();
-        let plan = crate::bridge::plan_bridges(
-            &s.rig_poses,
-            &crate::bridge::BridgePlanParams {
-                per_segment: 1,
-                offset_m: 0.0,
-            },
-        )
-        .unwrap();
         let names = vec!["left".to_string(), "right".to_string()];
-        let msg = frame_set_msg(&s, &names, &plan).unwrap();
+        let msg = frame_set_msg(&s, &names).unwrap();
         assert_eq!(msg.frames[0].header.frame_id, "right");
         assert_eq!(msg.bridges[0].camera_b, 1);
         let wire = m::FrameSet::decode(&msg.encode()).unwrap();
-        let back = frame_set_from_msg(&wire).unwrap();
+        // the plan as the receiving node has it: from its own message
+        let plan = m::RigPlan::decode(&rig_plan_msg(&s.rig, s.stamp_ns).encode()).unwrap();
+        let plan = Arc::new(rig_plan_from_msg(&plan).unwrap());
+        let back = frame_set_from_msg(&wire, &plan).unwrap();
         assert_eq!(back.index, 3);
         assert_eq!(back.stamp_ns, s.stamp_ns);
         assert_eq!(back.cameras, [1]);
@@ -318,8 +462,10 @@ mod tests {
             back.bridges[0].1.confidence.data,
             s.bridges[0].1.confidence.data
         );
-        let p = back.rig_poses[1];
-        assert!((p.translation - s.rig_poses[1].translation).length() < 1e-12);
+        assert!(
+            Arc::ptr_eq(&back.rig, &plan),
+            "the set carries the plan it was made in"
+        );
         assert_eq!(
             back.timing, s.timing,
             "times and the static scene travel with the set"
@@ -328,18 +474,44 @@ mod tests {
 
     #[test]
     fn malformed_sets_are_refused_by_name() {
-        let s = set();
-        let msg = frame_set_msg(&s, &[], &[]);
+        let mut s = set();
+        s.rig = Arc::new(RigGeometry {
+            bridges: Vec::new(),
+            ..rig()
+        });
+        let msg = frame_set_msg(&s, &[]);
         assert!(msg.unwrap_err().contains("bridge 0 not in the plan"));
+        let with_bridge = frame_set_msg(&set(), &[]).unwrap();
         let mut no_bridges = set();
         no_bridges.bridges.clear();
-        let good = frame_set_msg(&no_bridges, &[], &[]).unwrap();
-        let check = |f: &dyn Fn(&mut m::FrameSet), want: &str| {
+        let good = frame_set_msg(&no_bridges, &[]).unwrap();
+        let plan = Arc::new(rig());
+        let check_with = |good: &m::FrameSet, f: &dyn Fn(&mut m::FrameSet), want: &str| {
             let mut bad = good.clone();
             f(&mut bad);
-            let e = frame_set_from_msg(&bad).unwrap_err();
+            let e = frame_set_from_msg(&bad, &plan).unwrap_err();
             assert!(e.contains(want), "{e} (wanted {want})");
         };
+        let check = |f: &dyn Fn(&mut m::FrameSet), want: &str| check_with(&good, f, want);
+        // made in another rig than the plan's: by name, not trained on
+        check(
+            &|b| b.rig_poses.truncate(1),
+            "rig of 1 cameras, the rig plan has 2",
+        );
+        check(
+            &|b| b.rig_poses[1].position.x = 12.0,
+            "rig pose 1 is 2.000 m",
+        );
+        check_with(
+            &with_bridge,
+            &|b| b.bridges[0].bridge = 4,
+            "bridge 4, the rig plan has 1",
+        );
+        check_with(
+            &with_bridge,
+            &|b| b.bridges[0].fraction = 0.25,
+            "bridge 0 joins cameras 0–1 at 0.250, the rig plan's joins 0–1 at 0.500",
+        );
         check(&|b| b.depth.clear(), "depth maps");
         check(&|b| b.frames[0].image.encoding = "bgr8".into(), "encoding");
         check(&|b| b.frames[0].camera = 5, "not in the rig");
@@ -354,5 +526,56 @@ mod tests {
             },
             "mask 4x4",
         );
+    }
+
+    #[test]
+    fn a_rig_plan_survives_its_message_and_bad_ones_are_refused_by_name() {
+        let g = rig();
+        let msg = rig_plan_msg(&g, 5);
+        let back = rig_plan_from_msg(&m::RigPlan::decode(&msg.encode()).unwrap()).unwrap();
+        assert_eq!(back.erp, g.erp);
+        assert_eq!(back.camera_height_m, Some(2.5));
+        assert_eq!(back.bridges.len(), 1);
+        assert_eq!(back.bridges[0].endpoints, [0, 1]);
+        assert_eq!(back.bridges[0].fraction, g.bridges[0].fraction);
+        for (a, b) in back.poses.iter().zip(&g.poses) {
+            assert!(a.translation.distance(b.translation) < 1e-12);
+        }
+        let unknown = RigGeometry {
+            camera_height_m: None,
+            ..rig()
+        };
+        let m0 = rig_plan_msg(&unknown, 5);
+        assert_eq!(rig_plan_from_msg(&m0).unwrap().camera_height_m, None);
+        let check = |f: &dyn Fn(&mut m::RigPlan), want: &str| {
+            let mut bad = msg.clone();
+            f(&mut bad);
+            let e = rig_plan_from_msg(&bad).unwrap_err();
+            assert!(e.contains(want), "{e} (wanted {want})");
+        };
+        check(
+            &|b| b.bridge_fraction.clear(),
+            "bridge arrays of different lengths",
+        );
+        check(&|b| b.poses.clear(), "rig has no cameras");
+        check(&|b| b.poses[1].orientation.w = f64::NAN, "camera 1");
+        check(&|b| b.poses[0].position.x = 1e12, "camera 0");
+        check(
+            &|b| b.bridge_poses[0].position.y = f64::INFINITY,
+            "bridge 0",
+        );
+        check(&|b| b.erp_width = 0, "panorama size");
+        check(&|b| b.erp_width = 1 << 20, "panorama size");
+        check(
+            &|b| b.bridge_camera_b[0] = 9,
+            "not two cameras of the rig of 2",
+        );
+        check(
+            &|b| b.bridge_camera_b[0] = 0,
+            "not two cameras of the rig of 2",
+        );
+        check(&|b| b.bridge_fraction[0] = 1.5, "fraction 1.5");
+        check(&|b| b.camera_height_m = -2.0, "camera height -2");
+        check(&|b| b.camera_height_m = f64::NAN, "camera height NaN");
     }
 }

@@ -10,7 +10,9 @@ use std::collections::VecDeque;
 
 use crate::geometry::Pose;
 use crate::img::ImageF32;
-use crate::ingest::{CausalMasks, DynamicMaskParams, FrameCheck, IngestError};
+use crate::ingest::{
+    CausalMasks, DynamicMaskParams, FrameCheck, IngestError, SizeVerdict, CONFIRM_FRAMES,
+};
 use crate::msgs::convert::{compressed_dimensions, compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 
@@ -142,6 +144,16 @@ pub struct IngestConfig {
     /// Widest panorama the masks are estimated at ([`DEFAULT_MASK_MAX_WIDTH`]; 0: the
     /// camera's full resolution).
     pub mask_max_width: usize,
+    /// Largest step (s) a stamp may take ahead of the stream's newest frame or of this
+    /// node's clock (`FrameCheck::max_stamp_jump_s`).
+    pub max_stamp_jump_s: f64,
+}
+
+/// A frame held, undecoded where it can be, while its stream's size is not yet confirmed.
+enum Pending {
+    Decoded(ImageF32),
+    Raw(Image),
+    Compressed(CompressedImage),
 }
 
 /// One camera's ingest: validation, order, masks.
@@ -150,6 +162,10 @@ pub struct CameraIngest {
     /// The stream's masks and the factor its frames are reduced by for them.
     masks: Option<(CausalMasks, usize)>,
     check: FrameCheck,
+    /// Frames of a size not yet confirmed as the stream's (its first frames), oldest first:
+    /// released in order once [`CONFIRM_FRAMES`] in a row agree, refused if another size
+    /// comes first.
+    unconfirmed: Vec<(i64, Pending, Option<Pose>)>,
     /// Frames waiting for their mask (the first two), oldest first.
     /// (stamp, pose, panorama, wall clock of receipt) of frames whose mask is not out yet.
     waiting: VecDeque<(i64, Pose, ImageF32, i64)>,
@@ -158,10 +174,13 @@ pub struct CameraIngest {
 
 impl CameraIngest {
     pub fn new(cfg: IngestConfig) -> Self {
+        let mut check = FrameCheck::new(cfg.fixed_pose);
+        check.max_stamp_jump_s = cfg.max_stamp_jump_s;
         Self {
-            check: FrameCheck::new(cfg.fixed_pose),
+            check,
             cfg,
             masks: None,
+            unconfirmed: Vec::new(),
             waiting: VecDeque::new(),
             refused: 0,
         }
@@ -194,12 +213,12 @@ impl CameraIngest {
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
         // the size the message declares, against the stream's, before any conversion
-        let size = self
-            .check
-            .check_size(msg.width as usize, msg.height as usize);
-        self.check(size)?;
-        let rgb = self.check(image_to_rgb(msg).map_err(|e| e.to_string()))?;
-        self.push(stamp_ns, rgb, pose)
+        self.take(
+            stamp_ns,
+            (msg.width as usize, msg.height as usize),
+            || Pending::Raw(msg.clone()),
+            pose,
+        )
     }
 
     /// A `sensor_msgs/CompressedImage` (png or jpeg).
@@ -211,23 +230,119 @@ impl CameraIngest {
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
         // a cut file and the header's size are refused before any pixel is decoded
         let dims = compressed_dimensions(msg).map_err(|e| e.to_string());
-        let (w, h) = self.check(dims)?;
-        let size = self.check.check_size(w, h);
-        self.check(size)?;
-        let rgb = self.check(compressed_to_rgb(msg).map_err(|e| e.to_string()))?;
-        self.push(stamp_ns, rgb, pose)
+        let size = self.check(dims)?;
+        self.take(stamp_ns, size, || Pending::Compressed(msg.clone()), pose)
     }
 
-    /// A decoded panorama. Returns the frames now ready (none for the first two, which
-    /// wait for a third to mask against; then one per frame).
+    /// A decoded panorama. Returns the frames now ready: none for the first two, which
+    /// wait for a third (to confirm the stream's size and to mask against); then one per
+    /// frame.
     pub fn push(
         &mut self,
         stamp_ns: i64,
         rgb: ImageF32,
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+        let size = (rgb.width, rgb.height);
+        self.take(stamp_ns, size, || Pending::Decoded(rgb), pose)
+    }
+
+    /// The size rules ([`FrameCheck::observe_size`]) before anything is decoded: a frame
+    /// of the stream's size goes on; a stream's first frames are held until their size is
+    /// confirmed; a frame of another size is refused until a sustained change is adopted
+    /// (then resampled to the stream's size, reported once).
+    fn take(
+        &mut self,
+        stamp_ns: i64,
+        (w, h): (usize, usize),
+        pending: impl FnOnce() -> Pending,
+        pose: Option<Pose>,
+    ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+        let verdict = self.check.observe_size(w, h);
+        match self.check(verdict)? {
+            SizeVerdict::Stream => {
+                let rgb = self.decode(pending())?;
+                self.push_decoded(stamp_ns, rgb, pose)
+            }
+            SizeVerdict::Unconfirmed { n, stream: None } => {
+                if n == 1 {
+                    // another size than the held frames': theirs was not the stream's
+                    for (stamp, _, _) in std::mem::take(&mut self.unconfirmed) {
+                        self.refused += 1;
+                        tracing::warn!(
+                            "camera {}: frame at {stamp} ns refused: its size was not confirmed by the next frame ({w}x{h})",
+                            self.cfg.name
+                        );
+                    }
+                }
+                self.unconfirmed.push((stamp_ns, pending(), pose));
+                Ok(Vec::new())
+            }
+            SizeVerdict::Unconfirmed {
+                n,
+                stream: Some((sw, sh)),
+            } => self.check(Err(format!(
+                "panorama {w}x{h}, the stream's is {sw}x{sh} (this is {n} of the {CONFIRM_FRAMES} frames in a row that adopt a new size)"
+            ))),
+            SizeVerdict::Adopted { from } => {
+                if let Some((fw, fh)) = from {
+                    let (sw, sh) = self.check.stream_size().unwrap_or((fw, fh));
+                    tracing::warn!(
+                        "camera {}: its panoramas changed size from {fw}x{fh} to {w}x{h} ({CONFIRM_FRAMES} frames in a row); adopted, and resampled to the stream's {sw}x{sh}",
+                        self.cfg.name
+                    );
+                }
+                let held = std::mem::take(&mut self.unconfirmed);
+                let mut out = Vec::new();
+                let last = held.len();
+                for (i, (stamp, p, pose)) in held
+                    .into_iter()
+                    .chain(std::iter::once((stamp_ns, pending(), pose)))
+                    .enumerate()
+                {
+                    match self
+                        .decode(p)
+                        .and_then(|rgb| self.push_decoded(stamp, rgb, pose))
+                    {
+                        Ok(frames) => out.extend(frames),
+                        // this frame's refusal is the caller's to report
+                        Err(e) if i == last && out.is_empty() => return Err(e),
+                        Err(e) => tracing::warn!("{e}"),
+                    }
+                }
+                Ok(out)
+            }
+        }
+    }
+
+    /// Decodes a held or arriving frame and brings it to the stream's size (a camera that
+    /// changed resolution).
+    fn decode(&mut self, p: Pending) -> Result<ImageF32, IngestNodeError> {
+        let rgb = match p {
+            Pending::Decoded(rgb) => rgb,
+            Pending::Raw(msg) => self.check(image_to_rgb(&msg).map_err(|e| e.to_string()))?,
+            Pending::Compressed(msg) => {
+                self.check(compressed_to_rgb(&msg).map_err(|e| e.to_string()))?
+            }
+        };
+        Ok(match self.check.stream_size() {
+            Some((sw, sh)) if (rgb.width, rgb.height) != (sw, sh) => rgb.resample_box(sw, sh),
+            _ => rgb,
+        })
+    }
+
+    /// A decoded panorama of the stream's size: the frame check (stamps also against this
+    /// node's clock), then the masks.
+    fn push_decoded(
+        &mut self,
+        stamp_ns: i64,
+        rgb: ImageF32,
+        pose: Option<Pose>,
+    ) -> Result<Vec<CameraFrame>, IngestNodeError> {
         let received_ns = super::bridge::wall_ns();
-        let checked = self.check.accept(stamp_ns, &rgb, pose);
+        let checked = self
+            .check
+            .accept_at(stamp_ns, &rgb, pose, Some(received_ns));
         let pose = self.check(checked)?;
         let (masks, f) = match &mut self.masks {
             Some(m) => m,
@@ -311,6 +426,7 @@ mod tests {
             fixed_pose: Some(Pose::new(DQuat::IDENTITY, DVec3::new(1.0, 2.0, 3.0))),
             masks: None,
             mask_max_width: DEFAULT_MASK_MAX_WIDTH,
+            max_stamp_jump_s: crate::ingest::DEFAULT_MAX_STAMP_JUMP_S,
         }
     }
 
@@ -327,7 +443,9 @@ mod tests {
     fn a_compressed_frame_of_the_wrong_size_is_refused_from_its_header() {
         use crate::msgs::convert::png_compressed;
         let mut ing = CameraIngest::new(cfg());
-        ing.push(10, frame(0.5), None).unwrap();
+        for t in [10, 11, 12] {
+            ing.push(t, frame(0.5), None).unwrap();
+        }
         let mut big = ImageF32::new(64, 32, 3);
         big.data.fill(0.25);
         let mut msg = png_compressed(Header::default(), &big).unwrap();
@@ -335,7 +453,7 @@ mod tests {
         let idat = msg.data.windows(4).position(|w| w == b"IDAT").unwrap();
         msg.data[idat + 8] ^= 0xFF;
         let e = ing.push_compressed(20, &msg, None).unwrap_err().to_string();
-        assert!(e.contains("64x32, the stream's first was 16x8"), "{e}");
+        assert!(e.contains("64x32, the stream's is 16x8"), "{e}");
         // of the stream's size, the same damage is the decoder's error
         let mut small = png_compressed(Header::default(), &frame(0.5)).unwrap();
         let idat = small.data.windows(4).position(|w| w == b"IDAT").unwrap();
@@ -401,7 +519,7 @@ mod tests {
         assert!(e.contains("cam0") && e.contains("duplicate"), "{e}");
         assert!(err(ing.push(25, frame(0.5), None)).contains("out of order"));
         assert!(err(ing.push(40, ImageF32::new(16, 16, 3), None)).contains("equirectangular"));
-        assert!(err(ing.push(40, ImageF32::new(32, 16, 3), None)).contains("first was 16x8"));
+        assert!(err(ing.push(40, ImageF32::new(32, 16, 3), None)).contains("the stream's is 16x8"));
         let mut nan = frame(0.5);
         nan.data[7] = f32::NAN;
         assert!(err(ing.push(40, nan, None)).contains("non-finite"));
@@ -437,7 +555,71 @@ mod tests {
             fixed_pose: None,
             ..cfg()
         });
-        assert!(err(no_pose.push(1, frame(0.5), None)).contains("no pose"));
+        // the first two wait for the size to be confirmed, the third is refused by name
+        assert!(no_pose.push(1, frame(0.5), None).unwrap().is_empty());
+        assert!(no_pose.push(2, frame(0.5), None).unwrap().is_empty());
+        assert!(err(no_pose.push(3, frame(0.5), None)).contains("no pose"));
+        assert_eq!(no_pose.refused(), 3, "the held ones are counted too");
+    }
+
+    /// One bad frame cannot disable a camera (issue 32, item 6): a first frame of 2×1 does
+    /// not fix the stream's size, a frame stamped 2038 does not move the stream, and a
+    /// camera that really changed resolution is followed (resampled to its first size).
+    #[test]
+    fn one_bad_frame_cannot_poison_a_camera() {
+        let s = 1_000_000_000i64;
+        let t0 = super::super::bridge::wall_ns() - 60 * s;
+        let mut ing = CameraIngest::new(cfg());
+        let mut out = Vec::new();
+        assert!(ing
+            .push(t0, ImageF32::new(2, 1, 3), None)
+            .unwrap()
+            .is_empty());
+        for k in 1..=6 {
+            out.extend(ing.push(t0 + k * s / 10, frame(0.5), None).unwrap());
+        }
+        assert_eq!(
+            out.len(),
+            6,
+            "all six good frames after the 2x1 one come out"
+        );
+        assert!(out.iter().all(|f| (f.rgb.width, f.rgb.height) == (16, 8)));
+        assert_eq!(
+            ing.refused(),
+            1,
+            "the 2x1 frame, once its size was not confirmed"
+        );
+        // 2038: refused, counted, and the stream goes on at its own time
+        let e = ing
+            .push(2_153_000_000 * s, frame(0.5), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ahead of this node's clock"), "{e}");
+        assert_eq!(
+            ing.push(t0 + 7 * s / 10, frame(0.5), None).unwrap().len(),
+            1
+        );
+        // a sustained change of resolution: refused until confirmed, then resampled
+        let mut big = ImageF32::new(32, 16, 3);
+        big.data.fill(0.25);
+        for k in 8..8 + CONFIRM_FRAMES as i64 - 1 {
+            let e = ing
+                .push(t0 + k * s / 10, big.clone(), None)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("the stream's is 16x8"), "{e}");
+        }
+        let k = 8 + CONFIRM_FRAMES as i64 - 1;
+        let f = ing.push(t0 + k * s / 10, big.clone(), None).unwrap();
+        assert_eq!(f.len(), 1);
+        assert_eq!(
+            (f[0].rgb.width, f[0].rgb.height),
+            (16, 8),
+            "the stream's size"
+        );
+        assert!((f[0].rgb.data[0] - 0.25).abs() < 1e-6);
+        let f = ing.push(t0 + (k + 1) * s / 10, big, None).unwrap();
+        assert_eq!((f[0].rgb.width, f[0].rgb.height), (16, 8));
     }
 
     /// Masks estimated at the default mask width (`DEFAULT_MASK_MAX_WIDTH`, for cameras

@@ -16,11 +16,11 @@ use std::time::{Duration, Instant};
 use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
 use super::ingest::{CameraIngest, IngestConfig};
 use super::render::{fixed_time_map, TimeMapCell};
-use crate::geometry::{Erp, Pose};
+use crate::geometry::Pose;
 use crate::gpu::SplatBackend;
 use crate::method::{
     engine_config, read_scene, run_config, set_frame_input, set_views, MethodConfig, MethodError,
-    MethodKind, RigPlan, SceneFrames, SetImages,
+    MethodKind, RigGeometry, RigPlan, SceneFrames, SetImages,
 };
 use crate::recon::{Engine, FrameInput, ReconError, Rig, SnapshotCell, TimeMap};
 use crate::sync::SyncConfig;
@@ -164,24 +164,31 @@ impl SetSource for super::latest::LatestQueue<PreparedSet> {
 /// Prepared sets → engine frames for one rig and method.
 pub struct SetFeeder {
     plan: RigPlan,
+    /// The geometry the plan was made from (the bridge stage's, as sent).
+    rig: Arc<RigGeometry>,
     kind: MethodKind,
     method: MethodConfig,
     time_map: TimeMap,
 }
 
 impl SetFeeder {
-    /// The rig of `poses` (panoramas of `erp`'s size) planned as the bridge stage plans it
-    /// (same method settings, so bridge indices agree).
+    /// Cuts views from the rig the bridge stage planned and sent (`rig`): this side's
+    /// method settings choose only the views, so bridge indices agree whatever they are.
     pub fn new(
-        poses: Vec<Pose>,
-        erp: Erp,
+        rig: Arc<RigGeometry>,
         kind: MethodKind,
         method: &MethodConfig,
         time_map: TimeMap,
     ) -> Result<Self, MethodError> {
-        let plan = RigPlan::new(poses, erp, None, method, kind.uses_bridges())?;
+        let mut cut = (*rig).clone();
+        if !kind.uses_bridges() {
+            // a method without bridges trains on the real views only
+            cut.bridges.clear();
+        }
+        let plan = RigPlan::with_geometry(cut, method)?;
         Ok(Self {
             plan,
+            rig,
             kind,
             method: method.clone(),
             time_map,
@@ -211,7 +218,7 @@ impl SetFeeder {
         let PreparedSet {
             index,
             stamp_ns,
-            rig_poses,
+            rig,
             cameras,
             rgb,
             masks,
@@ -219,11 +226,13 @@ impl SetFeeder {
             bridges,
             ..
         } = set;
-        if rig_poses.len() != self.plan.num_cameras() {
+        if !Arc::ptr_eq(&rig, &self.rig) && *rig != *self.rig {
             return Err(MethodError::BadInput(format!(
-                "set {index}: rig of {} cameras, this node's has {}",
-                rig_poses.len(),
-                self.plan.num_cameras()
+                "set {index} was made in another rig plan ({} cameras, {} bridges) than the one this node trains in ({} cameras, {} bridges): the bridge stage planned again",
+                rig.poses.len(),
+                rig.bridges.len(),
+                self.rig.poses.len(),
+                self.rig.bridges.len()
             )));
         }
         let time = self.time_map.model_time(stamp_ns) as f32;
@@ -336,17 +345,14 @@ impl Trainer {
     /// origin).
     pub fn add(&mut self, set: PreparedSet, cfg: &ReconNodeConfig) -> Result<(), String> {
         if self.feeder.is_none() {
-            if set.rig_poses.len() != self.num_cameras {
+            if set.rig.poses.len() != self.num_cameras {
                 return Err(format!(
                     "set {}: rig of {} cameras, this node was started for {}",
                     set.index,
-                    set.rig_poses.len(),
+                    set.rig.poses.len(),
                     self.num_cameras
                 ));
             }
-            let Some(first) = set.rgb.first() else {
-                return Err(format!("set {} has no cameras", set.index));
-            };
             let map = *self.time_map.get_or_init(|| {
                 let m = TimeMap::live(set.stamp_ns, self.live_unit_s);
                 if let Some(tf) = &self.time_file {
@@ -364,14 +370,8 @@ impl Trainer {
                 );
                 m
             });
-            let feeder = SetFeeder::new(
-                set.rig_poses.clone(),
-                Erp::new(first.width, first.height),
-                cfg.kind,
-                &cfg.method,
-                map,
-            )
-            .map_err(|e| e.to_string())?;
+            let feeder = SetFeeder::new(set.rig.clone(), cfg.kind, &cfg.method, map)
+                .map_err(|e| e.to_string())?;
             self.engine.set_rig(feeder.rig());
             self.feeder = Some(feeder);
         }
@@ -499,6 +499,7 @@ fn spawn_replay_chain(
                             fixed_pose: None,
                             masks: None,
                             mask_max_width: crate::nodes::ingest::DEFAULT_MASK_MAX_WIDTH,
+                            max_stamp_jump_s: crate::ingest::DEFAULT_MAX_STAMP_JUMP_S,
                         })
                     })
                     .collect();

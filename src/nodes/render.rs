@@ -304,6 +304,7 @@ impl<B: Backend<f32>> RenderServer<B> {
                             latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
                             image,
                             depth: depth.unwrap_or_default(),
+                            waited_ms: waited.as_secs_f64() * 1e3,
                         };
                         self.counts.count(r.status);
                         r
@@ -339,6 +340,8 @@ impl<B: Backend<f32>> RenderServer<B> {
             },
             model_step: 0,
             latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
+            // a refusal is answered when it is decided: it waited all that time
+            waited_ms: arrived.elapsed().as_secs_f64() * 1e3,
             ..Default::default()
         }
     }

@@ -38,6 +38,9 @@ pub const GAUSSIANS_TOPIC: &str = "/stitch4d/gaussians";
 pub const CAMERA_FRAMES_TOPIC: &str = "/stitch4d/camera_frames";
 /// Bridge node → reconstruction node (`stitch4d/msg/FrameSet`, reliable).
 pub const FRAME_SETS_TOPIC: &str = "/stitch4d/frame_sets";
+/// Bridge node → reconstruction node (`stitch4d/msg/RigPlan`, reliable, latched): the rig
+/// the frame sets' bridges were planned in.
+pub const RIG_PLAN_TOPIC: &str = "/stitch4d/rig_plan";
 
 /// Errors of the ROS glue.
 #[derive(Debug, thiserror::Error)]
@@ -167,6 +170,12 @@ pub fn type_name(full: &str) -> Result<MessageTypeName, RosError> {
 /// Reliable, volatile, keep last `depth` (requests, results, status).
 pub fn reliable_qos(depth: usize) -> QosProfile {
     QosProfile::publisher_default().history(ros2_client::qos::History::KeepLast { depth })
+}
+
+/// Reliable, transient-local, keep last 1: a latched topic (`/tf_static`'s QoS), whose
+/// last sample a subscriber that joins later still gets.
+pub fn latched_qos() -> QosProfile {
+    reliable_qos(1).durability(ros2_client::qos::Durability::TransientLocal)
 }
 
 /// Best effort, volatile, keep last `depth` (camera streams).

@@ -24,9 +24,7 @@ use std::time::{Duration, Instant};
 
 use ros2_client::{Context, Node, Publisher, Subscription};
 
-use super::cyclone_service::{
-    self, split_request, with_request_id, RequestId, ServiceEndpoints, ServiceTopics,
-};
+use super::cyclone_service::{self, split_request, with_request_id, RequestId, ServiceTopics};
 use super::wire::{decode_body, RawBody, RawSeed, Wire};
 use super::{
     reliable_qos, topic_name, type_name, RosError, RENDER_IMAGE_TOPIC, RENDER_REQUEST_TOPIC,
@@ -46,6 +44,9 @@ pub struct RenderLoopCounts {
     pub ok: AtomicU64,
     pub failed: AtomicU64,
     pub malformed: AtomicU64,
+    /// Requests the transport lost before this node read them (gaps in a client's
+    /// sequence numbers: a reader history that overflowed, a sample given up on).
+    pub lost: AtomicU64,
     /// (snapshot step, wall clock ns) of answered renders not yet read by the node's
     /// latency tracker (`RenderLoopCounts::take_rendered`), the newest 1024.
     pub rendered: std::sync::Mutex<std::collections::VecDeque<(u64, i64)>>,
@@ -71,11 +72,31 @@ impl RenderLoopCounts {
 pub const RENDER_SERVICE: &str = "/stitch4d/render";
 pub const RENDER_SERVICE_TYPE: &str = "stitch4d/srv/Render";
 
-struct Endpoints {
+/// What the reader thread takes requests from.
+struct Inputs {
     requests: Subscription<RawBody>,
+    service: Subscription<RawBody>,
+}
+
+/// What answers go out on (shared by the reader thread, which answers a full inbox at
+/// once, and the render thread).
+struct Outputs {
     results: Publisher<Wire<RenderResult>>,
     images: Publisher<Wire<Image>>,
-    service: ServiceEndpoints,
+    service: Publisher<super::wire::WireBytes>,
+}
+
+impl Outputs {
+    fn answer(&self, origin: &Origin, r: RenderResult) {
+        match origin {
+            Origin::Topic => publish(&self.results, r, RENDER_RESULT_TOPIC),
+            Origin::Service(id) => publish_raw(
+                &self.service,
+                with_request_id(id, &RenderServiceResponse { result: r }),
+                RENDER_SERVICE,
+            ),
+        }
+    }
 }
 
 /// Where a queued request's answer goes.
@@ -85,8 +106,25 @@ enum Origin {
     Service(RequestId),
 }
 
-fn endpoints(ctx: &Context, node: &mut Node) -> Result<Endpoints, RosError> {
+/// A request read off the graph: where its answer goes and when it arrived (the
+/// transport's reception time), so that deadlines count from arrival.
+struct Incoming {
+    req: RenderRequest,
+    origin: Origin,
+    arrived: Instant,
+}
+
+/// Requests read but not yet taken by the render thread, at most: the reader thread reads
+/// every sample as it comes (the DDS reader's history never overflows while a render
+/// runs) and answers BUSY at once past this.
+const INBOX: usize = 256;
+
+/// History depth of the request readers (the reader thread empties them every ms).
+const REQUEST_DEPTH: usize = 128;
+
+fn endpoints(ctx: &Context, node: &mut Node) -> Result<(Inputs, Outputs), RosError> {
     let qos = reliable_qos(16);
+    let in_qos = reliable_qos(REQUEST_DEPTH);
     let err = |what: &str| {
         let what = what.to_string();
         move |e: ros2_client::CreateError| RosError::Create {
@@ -98,7 +136,7 @@ fn endpoints(ctx: &Context, node: &mut Node) -> Result<Endpoints, RosError> {
         .create_topic(
             &topic_name(RENDER_REQUEST_TOPIC)?,
             type_name(RenderRequest::TYPE)?,
-            &qos,
+            &in_qos,
         )
         .map_err(err(RENDER_REQUEST_TOPIC))?;
     let res_t = node
@@ -120,18 +158,22 @@ fn endpoints(ctx: &Context, node: &mut Node) -> Result<Endpoints, RosError> {
         node,
         &ServiceTopics::new(RENDER_SERVICE, RENDER_SERVICE_TYPE)?,
     )?;
-    Ok(Endpoints {
+    let inputs = Inputs {
         requests: node
             .create_subscription(&req_t, None)
             .map_err(err(RENDER_REQUEST_TOPIC))?,
+        service: service.reader,
+    };
+    let outputs = Outputs {
         results: node
             .create_publisher(&res_t, None)
             .map_err(err(RENDER_RESULT_TOPIC))?,
         images: node
             .create_publisher(&img_t, None)
             .map_err(err(RENDER_IMAGE_TOPIC))?,
-        service,
-    })
+        service: service.writer,
+    };
+    Ok((inputs, outputs))
 }
 
 /// Publishes, retrying while the reliable writer's window is full (bounded: ~1 s).
@@ -157,7 +199,150 @@ fn publish_raw<T: serde::Serialize>(p: &Publisher<T>, msg: T, what: &str) {
     tracing::warn!("publishing {what} gave up: the reliable writer stayed full for 1 s");
 }
 
-/// Starts the render loop on its own thread; it ends when `stop` is set.
+/// Follows each client's sequence numbers: a gap is requests the transport lost before
+/// this node read them (counted and logged: nothing is lost silently).
+#[derive(Default)]
+struct Gaps {
+    last: std::collections::HashMap<ros2_client::Gid, i64>,
+}
+
+impl Gaps {
+    /// How many samples of `info`'s writer were skipped before this one.
+    fn skipped(&mut self, info: &ros2_client::MessageInfo) -> u64 {
+        let seq = info.sequence_number();
+        let prev = self.last.insert(info.publisher_gid(), seq);
+        match prev {
+            Some(p) if seq > p + 1 => (seq - p - 1) as u64,
+            _ => 0,
+        }
+    }
+}
+
+/// When the transport received a sample, as an `Instant` (now when it does not say).
+fn arrival(info: &ros2_client::MessageInfo, now: Instant) -> Instant {
+    let Some(t) = info.received_timestamp() else {
+        return now;
+    };
+    let ago_ns = crate::nodes::bridge::wall_ns().saturating_sub(t.to_nanos());
+    if ago_ns <= 0 {
+        return now;
+    }
+    now.checked_sub(Duration::from_nanos(ago_ns as u64))
+        .unwrap_or(now)
+}
+
+/// The reader thread: every request sample is taken as soon as it arrives, decoded, and
+/// handed to the render thread through the bounded inbox; a full inbox is answered BUSY
+/// here and now, a malformed sample and a transport gap are counted and logged.
+fn read_requests(
+    inputs: Inputs,
+    outputs: Arc<Outputs>,
+    inbox: std::sync::mpsc::SyncSender<Incoming>,
+    stop: Arc<AtomicBool>,
+    counts: Arc<RenderLoopCounts>,
+) {
+    let mut gaps = Gaps::default();
+    let mut service_gaps = Gaps::default();
+    let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(1));
+    let deliver = |inc: Incoming| -> bool {
+        match inbox.try_send(inc) {
+            Ok(()) => true,
+            Err(std::sync::mpsc::TrySendError::Full(inc)) => {
+                counts.failed.fetch_add(1, Ordering::Relaxed);
+                let r = RenderResult {
+                    id: inc.req.id,
+                    status: RenderResult::STATUS_BUSY,
+                    message: format!("render inbox full ({INBOX} requests waiting)"),
+                    header: crate::msgs::std_msgs::Header {
+                        stamp: inc.req.scene_time.clone(),
+                        frame_id: "world".into(),
+                    },
+                    ..Default::default()
+                };
+                tracing::info!("render request {} refused: {}", r.id, r.message);
+                outputs.answer(&inc.origin, r);
+                true
+            }
+            Err(std::sync::mpsc::TrySendError::Disconnected(_)) => false,
+        }
+    };
+    let lost = |what: &str, n: u64| {
+        if n > 0 {
+            counts.lost.fetch_add(n, Ordering::Relaxed);
+            tracing::warn!("{n} {what} lost by the transport before this node read them (a gap in the client's sequence numbers)");
+        }
+    };
+    let ran = rt.run(|turn| {
+        let mut flow = crate::nodes::runtime::Flow::Idle;
+        loop {
+            match inputs.requests.take_seed(RawSeed) {
+                Ok(Some((raw, info))) => {
+                    flow = crate::nodes::runtime::Flow::Busy;
+                    lost("render requests", gaps.skipped(&info));
+                    match decode_body::<RenderRequest>(&raw.0) {
+                        Ok(req) => {
+                            let arrived = arrival(&info, turn.now);
+                            if !deliver(Incoming {
+                                req,
+                                origin: Origin::Topic,
+                                arrived,
+                            }) {
+                                return Ok(crate::nodes::runtime::Flow::Stop);
+                            }
+                        }
+                        Err(e) => {
+                            counts.malformed.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!("malformed {RENDER_REQUEST_TOPIC} sample ignored: {e}");
+                        }
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    counts.malformed.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!("unreadable {RENDER_REQUEST_TOPIC} sample ignored: {e:?}");
+                }
+            }
+        }
+        loop {
+            match inputs.service.take_seed(RawSeed) {
+                Ok(Some((raw, info))) => {
+                    flow = crate::nodes::runtime::Flow::Busy;
+                    lost("service requests", service_gaps.skipped(&info));
+                    match split_request::<RenderServiceRequest>(&raw.0) {
+                        Ok((id, req)) => {
+                            let arrived = arrival(&info, turn.now);
+                            let inc = Incoming {
+                                req: req.request,
+                                origin: Origin::Service(id),
+                                arrived,
+                            };
+                            if !deliver(inc) {
+                                return Ok(crate::nodes::runtime::Flow::Stop);
+                            }
+                        }
+                        Err(e) => {
+                            counts.malformed.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!("malformed {RENDER_SERVICE} request ignored: {e}");
+                        }
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    counts.malformed.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!("unreadable {RENDER_SERVICE} request ignored: {e:?}");
+                }
+            }
+        }
+        Ok::<_, std::convert::Infallible>(flow)
+    });
+    if let Err(e) = ran {
+        match e {}
+    }
+}
+
+/// Starts the render loop: a reader thread that takes every request as it arrives, and
+/// the render thread that serves them in order from the snapshots; both end when `stop`
+/// is set.
 pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
     ctx: &Context,
     node: &mut Node,
@@ -165,7 +350,20 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
     stop: Arc<AtomicBool>,
     counts: Arc<RenderLoopCounts>,
 ) -> Result<JoinHandle<RenderCounts>, RosError> {
-    let ep = endpoints(ctx, node)?;
+    let (inputs, outputs) = endpoints(ctx, node)?;
+    let outputs = Arc::new(outputs);
+    let (inbox_tx, inbox) = std::sync::mpsc::sync_channel::<Incoming>(INBOX);
+    let thread_err = |e: std::io::Error| RosError::Create {
+        what: "render thread".into(),
+        detail: e.to_string(),
+    };
+    {
+        let (outputs, stop, counts) = (outputs.clone(), stop.clone(), counts.clone());
+        std::thread::Builder::new()
+            .name("render-in".into())
+            .spawn(move || read_requests(inputs, outputs, inbox_tx, stop, counts))
+            .map_err(thread_err)?;
+    }
     let handle = std::thread::Builder::new()
         .name("render".into())
         .spawn(move || {
@@ -184,85 +382,21 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                 );
             }
             let mut origins: std::collections::VecDeque<Origin> = Default::default();
-            let answer = |origin: &Origin, r: RenderResult| match origin {
-                Origin::Topic => publish(&ep.results, r, RENDER_RESULT_TOPIC),
-                Origin::Service(id) => publish_raw(
-                    &ep.service.writer,
-                    with_request_id(id, &RenderServiceResponse { result: r }),
-                    RENDER_SERVICE,
-                ),
-            };
             // the node runtime's loop, on this thread, ending with the node's stop
             let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(2));
             let ran = rt.run(|_| {
                 let mut busy = false;
-                // Take every waiting request first (refusals are answered at once).
-                loop {
-                    match ep.requests.take_seed(RawSeed) {
-                        Ok(Some((raw, _info))) => {
-                            busy = true;
-                            match decode_body::<RenderRequest>(&raw.0) {
-                                Ok(req) => match server.submit(req, Instant::now()) {
-                                    Some(r) => {
-                                        counts.failed.fetch_add(1, Ordering::Relaxed);
-                                        tracing::info!(
-                                            "render request {} refused: {}",
-                                            r.id,
-                                            r.message
-                                        );
-                                        publish(&ep.results, r, RENDER_RESULT_TOPIC);
-                                    }
-                                    // queued: its answer goes back the way it came, in
-                                    // queue order with the service's requests
-                                    None => origins.push_back(Origin::Topic),
-                                },
-                                Err(e) => {
-                                    counts.malformed.fetch_add(1, Ordering::Relaxed);
-                                    tracing::warn!(
-                                        "malformed {RENDER_REQUEST_TOPIC} sample ignored: {e}"
-                                    );
-                                }
-                            }
+                // Take every request read so far (refusals are answered at once).
+                while let Ok(inc) = inbox.try_recv() {
+                    busy = true;
+                    match server.submit(inc.req, inc.arrived) {
+                        Some(r) => {
+                            counts.failed.fetch_add(1, Ordering::Relaxed);
+                            tracing::info!("render request {} refused: {}", r.id, r.message);
+                            outputs.answer(&inc.origin, r);
                         }
-                        Ok(None) => break,
-                        Err(e) => {
-                            counts.malformed.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!(
-                                "unreadable {RENDER_REQUEST_TOPIC} sample ignored: {e:?}"
-                            );
-                        }
-                    }
-                }
-                loop {
-                    match ep.service.reader.take_seed(RawSeed) {
-                        Ok(Some((raw, _info))) => {
-                            busy = true;
-                            match split_request::<RenderServiceRequest>(&raw.0) {
-                                Ok((id, req)) => match server.submit(req.request, Instant::now()) {
-                                    Some(r) => {
-                                        counts.failed.fetch_add(1, Ordering::Relaxed);
-                                        tracing::info!(
-                                            "service request {} refused: {}",
-                                            r.id,
-                                            r.message
-                                        );
-                                        answer(&Origin::Service(id), r);
-                                    }
-                                    None => origins.push_back(Origin::Service(id)),
-                                },
-                                Err(e) => {
-                                    counts.malformed.fetch_add(1, Ordering::Relaxed);
-                                    tracing::warn!(
-                                        "malformed {RENDER_SERVICE} request ignored: {e}"
-                                    );
-                                }
-                            }
-                        }
-                        Ok(None) => break,
-                        Err(e) => {
-                            counts.malformed.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("unreadable {RENDER_SERVICE} request ignored: {e:?}");
-                        }
+                        // queued: its answer goes back the way it came, in queue order
+                        None => origins.push_back(inc.origin),
                     }
                 }
                 let next = match &pool {
@@ -275,13 +409,18 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                     if r.status == RenderResult::STATUS_OK {
                         counts.ok.fetch_add(1, Ordering::Relaxed);
                         counts.record_render(r.model_step);
-                        publish(&ep.images, r.image.clone(), RENDER_IMAGE_TOPIC);
+                        publish(&outputs.images, r.image.clone(), RENDER_IMAGE_TOPIC);
                     } else {
                         counts.failed.fetch_add(1, Ordering::Relaxed);
                     }
                     // one line per refusal; successes are counted in the 1 Hz status line
                     if r.status == RenderResult::STATUS_OK {
-                        tracing::debug!("render {} answered in {:.1} ms", r.id, r.latency_ms);
+                        tracing::debug!(
+                            "render {} answered in {:.1} ms ({:.1} ms waiting)",
+                            r.id,
+                            r.latency_ms,
+                            r.waited_ms
+                        );
                     } else {
                         tracing::info!(
                             "render {} refused (status {}, {:.1} ms): {}",
@@ -291,7 +430,7 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                             r.message
                         );
                     }
-                    answer(&origin, r);
+                    outputs.answer(&origin, r);
                 }
                 Ok::<_, std::convert::Infallible>(if busy {
                     crate::nodes::runtime::Flow::Busy
@@ -304,10 +443,7 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
             }
             server.counts()
         })
-        .map_err(|e| RosError::Create {
-            what: "render thread".into(),
-            detail: e.to_string(),
-        })?;
+        .map_err(thread_err)?;
     Ok(handle)
 }
 

@@ -99,6 +99,7 @@ class RenderResult(IdlStruct, typename="stitch4d.msg.dds_.RenderResult_"):
     latency_ms: types.float64
     image: Image
     depth: Image
+    waited_ms: types.float64
 
 
 # msgs/msg/ReconStatus.msg.
@@ -327,6 +328,7 @@ def main():
                 height=s.image.height,
                 encoding=s.image.encoding,
                 latency_ms=s.latency_ms,
+                waited_ms=s.waited_ms,
                 round_trip_ms=(time.time() - t_sent) * 1e3,
                 model_step=s.model_step,
             )

@@ -28,7 +28,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 REPO = Path(__file__).resolve().parents[2]
 PROJECT_TYPES = ["SceneInfo", "EvalView", "RenderRequest", "RenderResult", "ReconStatus",
-                 "CameraFrame", "BridgeView", "FrameSet", "SynthesisSource"]
+                 "CameraFrame", "BridgeView", "FrameSet", "RigPlan", "SynthesisSource"]
 KNOWN = [
     "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "rosgraph_msgs/msg/Clock",
     "sensor_msgs/msg/Image",
@@ -42,7 +42,8 @@ KNOWN = [
     "diagnostic_msgs/msg/DiagnosticArray",
     "stitch4d/msg/SceneInfo", "stitch4d/msg/EvalView", "stitch4d/msg/RenderRequest",
     "stitch4d/msg/RenderResult", "stitch4d/msg/ReconStatus", "stitch4d/msg/CameraFrame",
-    "stitch4d/msg/BridgeView", "stitch4d/msg/FrameSet", "stitch4d/msg/SynthesisSource",
+    "stitch4d/msg/BridgeView", "stitch4d/msg/FrameSet", "stitch4d/msg/RigPlan",
+    "stitch4d/msg/SynthesisSource",
 ]
 
 

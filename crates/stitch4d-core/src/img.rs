@@ -218,6 +218,48 @@ impl ImageF32 {
         Some(out)
     }
 
+    /// Box-filter resample to `w`×`h`: each output pixel averages the input area it
+    /// covers, with fractional edge weights (any ratio, up or down; the same image when
+    /// the size is already `w`×`h`). For evaluation targets and for a camera that changed
+    /// resolution (its frames are brought back to the stream's size).
+    pub fn resample_box(&self, w: usize, h: usize) -> ImageF32 {
+        if self.width == w && self.height == h {
+            return self.clone();
+        }
+        let (sx, sy) = (self.width as f64 / w as f64, self.height as f64 / h as f64);
+        let c = self.channels;
+        let mut out = ImageF32::new(w, h, c);
+        let span = |i: usize, s: f64, n: usize| {
+            let (a, b) = (i as f64 * s, (i + 1) as f64 * s);
+            let lo = a.floor() as usize;
+            let hi = (b.ceil() as usize).min(n);
+            (a, b, lo, hi)
+        };
+        for oy in 0..h {
+            let (ya, yb, y0, y1) = span(oy, sy, self.height);
+            for ox in 0..w {
+                let (xa, xb, x0, x1) = span(ox, sx, self.width);
+                let mut acc = vec![0.0f64; c];
+                let mut wsum = 0.0;
+                for y in y0..y1 {
+                    let wy = (yb.min(y as f64 + 1.0) - ya.max(y as f64)).max(0.0);
+                    for x in x0..x1 {
+                        let wx = (xb.min(x as f64 + 1.0) - xa.max(x as f64)).max(0.0);
+                        let wgt = wx * wy;
+                        for (k, a) in acc.iter_mut().enumerate() {
+                            *a += wgt * self.get(x, y, k) as f64;
+                        }
+                        wsum += wgt;
+                    }
+                }
+                for (k, a) in acc.iter().enumerate() {
+                    out.set(ox, oy, k, (a / wsum.max(1e-12)) as f32);
+                }
+            }
+        }
+        out
+    }
+
     /// Every pixel repeated as an `f`×`f` block (the inverse of a box downsample's
     /// grid, for masks: values stay what they were).
     pub fn block_upsample(&self, f: usize) -> ImageF32 {

@@ -609,46 +609,6 @@ fn stereo_ranges(
     Ok(out)
 }
 
-/// Box-filter resample of an image to `w`×`h` (each output pixel averages the input area
-/// it covers, with fractional edge weights).
-pub fn resample_box(img: &ImageF32, w: usize, h: usize) -> ImageF32 {
-    if img.width == w && img.height == h {
-        return img.clone();
-    }
-    let (sx, sy) = (img.width as f64 / w as f64, img.height as f64 / h as f64);
-    let c = img.channels;
-    let mut out = ImageF32::new(w, h, c);
-    let span = |i: usize, s: f64, n: usize| {
-        let (a, b) = (i as f64 * s, (i + 1) as f64 * s);
-        let lo = a.floor() as usize;
-        let hi = (b.ceil() as usize).min(n);
-        (a, b, lo, hi)
-    };
-    for oy in 0..h {
-        let (ya, yb, y0, y1) = span(oy, sy, img.height);
-        for ox in 0..w {
-            let (xa, xb, x0, x1) = span(ox, sx, img.width);
-            let mut acc = vec![0.0f64; c];
-            let mut wsum = 0.0;
-            for y in y0..y1 {
-                let wy = (yb.min(y as f64 + 1.0) - ya.max(y as f64)).max(0.0);
-                for x in x0..x1 {
-                    let wx = (xb.min(x as f64 + 1.0) - xa.max(x as f64)).max(0.0);
-                    let wgt = wx * wy;
-                    for (k, a) in acc.iter_mut().enumerate() {
-                        *a += wgt * img.get(x, y, k) as f64;
-                    }
-                    wsum += wgt;
-                }
-            }
-            for (k, a) in acc.iter().enumerate() {
-                out.set(ox, oy, k, (a / wsum.max(1e-12)) as f32);
-            }
-        }
-    }
-    out
-}
-
 /// Pinhole intrinsics for the image resized to `w`×`h` (continuous coordinates scale;
 /// pixel centres stay at i + 0.5).
 pub fn scale_intrinsics(p: &Pinhole, w: usize, h: usize) -> Pinhole {
@@ -698,7 +658,7 @@ pub fn seen_targets(
                 pose,
             },
             time: frame_time(v.frame as usize, frames),
-            image: resample_box(&image, size, h),
+            image: image.resample_box(size, h),
             frame: v.frame as usize,
             heading: v.heading as usize,
         });
@@ -984,11 +944,12 @@ mod tests {
         for (i, v) in img.data.iter_mut().enumerate() {
             *v = (i % 7) as f32;
         }
-        let small = resample_box(&img, 4, 3);
+        let small = img.resample_box(4, 3);
         let mean = |i: &ImageF32| i.data.iter().sum::<f32>() / i.data.len() as f32;
         assert!((mean(&small) - mean(&img)).abs() < 1e-4);
         let flat = ImageF32::from_vec(5, 5, 1, vec![0.25; 25]).unwrap();
-        assert!(resample_box(&flat, 3, 3)
+        assert!(flat
+            .resample_box(3, 3)
             .data
             .iter()
             .all(|v| (v - 0.25).abs() < 1e-6));

@@ -329,10 +329,117 @@ fn unproject_erp(
     out
 }
 
-/// What is fixed for a rig once its camera poses are known: the seam boundaries, the
-/// bridge poses (the MVBM plan), the perspective view specs and the panorama size. The
-/// offline builder and the live nodes (`nodes::bridge`, `nodes::recon`) prepare every
-/// frame set through it, so both paths cut the same views from the same depth.
+/// The part of a rig plan that the stage which synthesises bridges fixes, and sends to
+/// whoever trains on its sets (latched: `/stitch4d/rig_plan` between the nodes, an `Arc`
+/// in one process): camera poses, panorama size, camera height and the bridge poses. A
+/// trainer cuts its views from this instead of planning the rig again, so bridge indices
+/// agree whatever the two sides' settings ([`RigPlan::with_geometry`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigGeometry {
+    /// Training camera poses, trajectory order.
+    pub poses: Vec<Pose>,
+    /// Size of every panorama of the rig.
+    pub erp: Erp,
+    /// Camera height above the ground (metres), for the depth's ground prior.
+    pub camera_height_m: Option<f64>,
+    /// The bridge poses (MVBM plan); empty for methods without bridges.
+    pub bridges: Vec<BridgePose>,
+}
+
+impl RigGeometry {
+    /// Plans the bridges of `poses` (only when `with_bridges`, there are ≥ 2 cameras and
+    /// `bridges_per_segment > 0`).
+    pub fn plan(
+        poses: Vec<Pose>,
+        erp: Erp,
+        camera_height_m: Option<f64>,
+        cfg: &MethodConfig,
+        with_bridges: bool,
+    ) -> Result<Self, MethodError> {
+        check_poses(&poses)?;
+        let bridges = if with_bridges && poses.len() >= 2 && cfg.bridges_per_segment > 0 {
+            plan_bridges(
+                &poses,
+                &BridgePlanParams {
+                    per_segment: cfg.bridges_per_segment,
+                    offset_m: cfg.bridge_offset_m,
+                },
+            )?
+        } else {
+            Vec::new()
+        };
+        let g = Self {
+            poses,
+            erp,
+            camera_height_m: camera_height_m.filter(|h| h.is_finite() && *h > 0.0),
+            bridges,
+        };
+        g.validate()?;
+        Ok(g)
+    }
+
+    /// Checks a geometry that came from elsewhere (a message): finite poses, a panorama
+    /// size, bridges between cameras of the rig at a fraction in (0, 1) with finite poses.
+    pub fn validate(&self) -> Result<(), MethodError> {
+        check_poses(&self.poses)?;
+        if self.erp.width == 0 || self.erp.height == 0 {
+            return Err(MethodError::BadInput(format!(
+                "rig panoramas of {}x{} px",
+                self.erp.width, self.erp.height
+            )));
+        }
+        if let Some(h) = self
+            .camera_height_m
+            .filter(|h| !(h.is_finite() && *h > 0.0))
+        {
+            return Err(MethodError::BadInput(format!(
+                "camera height {h} m is not a positive number"
+            )));
+        }
+        let n = self.poses.len();
+        for (i, b) in self.bridges.iter().enumerate() {
+            if b.endpoints.iter().any(|&c| c >= n) || b.endpoints[0] == b.endpoints[1] {
+                return Err(MethodError::BadInput(format!(
+                    "bridge {i}: endpoints {:?} are not two cameras of the rig of {n}",
+                    b.endpoints
+                )));
+            }
+            if !(b.fraction > 0.0 && b.fraction < 1.0) {
+                return Err(MethodError::BadInput(format!(
+                    "bridge {i}: fraction {} is not inside (0, 1)",
+                    b.fraction
+                )));
+            }
+            if !(b.pose.translation.is_finite() && b.pose.rotation.is_finite()) {
+                return Err(MethodError::BadInput(format!(
+                    "bridge {i}: pose is not finite"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_poses(poses: &[Pose]) -> Result<(), MethodError> {
+    if poses.is_empty() {
+        return Err(MethodError::BadInput("rig has no cameras".into()));
+    }
+    if let Some(c) = poses
+        .iter()
+        .position(|p| !(p.translation.is_finite() && p.rotation.is_finite()))
+    {
+        return Err(MethodError::BadInput(format!(
+            "camera {c}: pose is not finite"
+        )));
+    }
+    Ok(())
+}
+
+/// What is fixed for a rig once its camera poses are known: the [`RigGeometry`] (seam
+/// boundaries follow from its poses), and the perspective views the trainer cuts, which
+/// are this side's own settings. The offline builder and the live nodes
+/// (`nodes::bridge`, `nodes::recon`) prepare every frame set through it, so both paths
+/// cut the same views from the same depth.
 #[derive(Clone, Debug)]
 pub struct RigPlan {
     /// Training camera poses (noised when `pose_noise > 0`), trajectory order.
@@ -364,30 +471,24 @@ impl RigPlan {
         cfg: &MethodConfig,
         with_bridges: bool,
     ) -> Result<Self, MethodError> {
-        if poses.is_empty() {
-            return Err(MethodError::BadInput("rig has no cameras".into()));
-        }
-        if let Some(c) = poses
-            .iter()
-            .position(|p| !(p.translation.is_finite() && p.rotation.is_finite()))
-        {
-            return Err(MethodError::BadInput(format!(
-                "camera {c}: pose is not finite"
-            )));
-        }
+        Self::with_geometry(
+            RigGeometry::plan(poses, erp, camera_height_m, cfg, with_bridges)?,
+            cfg,
+        )
+    }
+
+    /// The plan of a rig whose geometry was fixed elsewhere (the bridge stage's, sent):
+    /// `cfg` only chooses the views cut from it.
+    pub fn with_geometry(g: RigGeometry, cfg: &MethodConfig) -> Result<Self, MethodError> {
+        g.validate()?;
+        let RigGeometry {
+            poses,
+            erp,
+            camera_height_m,
+            bridges,
+        } = g;
         let locations: Vec<DVec3> = poses.iter().map(|p| p.translation).collect();
         let bounds = boundaries(&locations);
-        let bridges = if with_bridges && poses.len() >= 2 && cfg.bridges_per_segment > 0 {
-            plan_bridges(
-                &poses,
-                &BridgePlanParams {
-                    per_segment: cfg.bridges_per_segment,
-                    offset_m: cfg.bridge_offset_m,
-                },
-            )?
-        } else {
-            Vec::new()
-        };
         let specs_of = |size: usize| {
             let specs = view_set(&ViewSetParams {
                 size,
@@ -416,10 +517,20 @@ impl RigPlan {
             samplings,
             bridge_cut_own,
             erp,
-            camera_height_m: camera_height_m.filter(|h| h.is_finite() && *h > 0.0),
+            camera_height_m,
             init_stride: cfg.init_stride,
             init_max_depth: cfg.init_max_depth,
         })
+    }
+
+    /// The part of the plan that is sent to the trainer.
+    pub fn geometry(&self) -> RigGeometry {
+        RigGeometry {
+            poses: self.poses.clone(),
+            erp: self.erp,
+            camera_height_m: self.camera_height_m,
+            bridges: self.bridges.clone(),
+        }
     }
 
     pub fn num_cameras(&self) -> usize {

@@ -43,8 +43,8 @@ pub use crate::train::seam::{
 };
 pub use dataset::{
     build_training_set, read_scene, set_bridges, set_depth, set_depth_with_history, set_views,
-    FrameDepth, RigPlan, SampleView, SceneFrames, SetImages, SetViews, StereoDepth, TrainView,
-    TrainingSet, ViewSelection,
+    FrameDepth, RigGeometry, RigPlan, SampleView, SceneFrames, SetImages, SetViews, StereoDepth,
+    TrainView, TrainingSet, ViewSelection,
 };
 pub use mvjom::{
     engine_config, feed_training_set, frame_input, rig_of, run_config, set_frame_input,

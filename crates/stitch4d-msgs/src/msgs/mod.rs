@@ -170,6 +170,7 @@ pub fn msg_text(ty: &str) -> Option<&'static str> {
         "stitch4d/msg/CameraFrame" => stitch4d::CAMERA_FRAME_MSG,
         "stitch4d/msg/BridgeView" => stitch4d::BRIDGE_VIEW_MSG,
         "stitch4d/msg/FrameSet" => stitch4d::FRAME_SET_MSG,
+        "stitch4d/msg/RigPlan" => stitch4d::RIG_PLAN_MSG,
         "stitch4d/msg/SynthesisSource" => stitch4d::SYNTHESIS_SOURCE_MSG,
         _ => return None,
     })
@@ -205,6 +206,7 @@ pub const KNOWN_TYPES: &[&str] = &[
     "stitch4d/msg/CameraFrame",
     "stitch4d/msg/BridgeView",
     "stitch4d/msg/FrameSet",
+    "stitch4d/msg/RigPlan",
     "stitch4d/msg/SynthesisSource",
 ];
 
@@ -243,6 +245,7 @@ pub fn decode_known(type_name: &str, data: &[u8]) -> Option<Result<(), DecodeErr
         "stitch4d/msg/CameraFrame" => d::<stitch4d::CameraFrame>(data),
         "stitch4d/msg/BridgeView" => d::<stitch4d::BridgeView>(data),
         "stitch4d/msg/FrameSet" => d::<stitch4d::FrameSet>(data),
+        "stitch4d/msg/RigPlan" => d::<stitch4d::RigPlan>(data),
         "stitch4d/msg/SynthesisSource" => d::<stitch4d::SynthesisSource>(data),
         _ => return None,
     })

@@ -1,7 +1,7 @@
 //! Owns the mirrors of the project package `stitch4d` (`msgs/msg/*.msg`, included verbatim
 //! here so the `.msg` files stay the single source of truth): `SceneInfo`, `EvalView`,
 //! `RenderRequest`, `RenderResult`, `ReconStatus`, the node-to-node frames `CameraFrame`,
-//! `BridgeView`, `FrameSet`, `SynthesisSource`; the service `Render`
+//! `BridgeView`, `FrameSet`, `RigPlan`, `SynthesisSource`; the service `Render`
 //! (`msgs/srv/Render.srv`: a `RenderRequest` in, a `RenderResult` out) and the service
 //! `SynthesizeView` (`msgs/srv/SynthesizeView.srv`: endpoint frames in, a bridge out).
 
@@ -27,6 +27,8 @@ pub const CAMERA_FRAME_MSG: &str = include_str!("../../../../msgs/msg/CameraFram
 pub const BRIDGE_VIEW_MSG: &str = include_str!("../../../../msgs/msg/BridgeView.msg");
 /// `msgs/msg/FrameSet.msg`.
 pub const FRAME_SET_MSG: &str = include_str!("../../../../msgs/msg/FrameSet.msg");
+/// `msgs/msg/RigPlan.msg`.
+pub const RIG_PLAN_MSG: &str = include_str!("../../../../msgs/msg/RigPlan.msg");
 /// `msgs/srv/Render.srv`.
 pub const RENDER_SRV: &str = include_str!("../../../../msgs/srv/Render.srv");
 /// `msgs/msg/SynthesisSource.msg`.
@@ -138,6 +140,8 @@ ros_message! {
         pub image: Image,
         /// 32FC1 depth in metres (empty unless requested and OK).
         pub depth: Image,
+        /// Arrival to the start of the render (ms), part of `latency_ms`.
+        pub waited_ms: f64,
     }
 }
 
@@ -201,6 +205,25 @@ ros_message! {
         pub static_age_s: f64,
         pub skipped_busy: u64,
         pub skipped_warmup: u64,
+    }
+}
+
+ros_message! {
+    /// The rig as the bridge node planned it (bridge → reconstruction node, latched;
+    /// `msgs/msg/RigPlan.msg`): the i-th entry of each `bridge_*` array is bridge i.
+    pub struct RigPlan = "stitch4d/msg/RigPlan" {
+        pub header: Header,
+        pub poses: Vec<Pose>,
+        pub erp_width: u32,
+        pub erp_height: u32,
+        /// Metres above the ground; 0 = unknown.
+        pub camera_height_m: f64,
+        pub bridge_segment: Vec<u32>,
+        pub bridge_index: Vec<u32>,
+        pub bridge_camera_a: Vec<u32>,
+        pub bridge_camera_b: Vec<u32>,
+        pub bridge_fraction: Vec<f64>,
+        pub bridge_poses: Vec<Pose>,
     }
 }
 
@@ -393,7 +416,24 @@ mod tests {
                 "model_step",
                 "latency_ms",
                 "image",
-                "depth"
+                "depth",
+                "waited_ms"
+            ]
+        );
+        assert_eq!(
+            names(RigPlan::TYPE, RIG_PLAN_MSG),
+            [
+                "header",
+                "poses",
+                "erp_width",
+                "erp_height",
+                "camera_height_m",
+                "bridge_segment",
+                "bridge_index",
+                "bridge_camera_a",
+                "bridge_camera_b",
+                "bridge_fraction",
+                "bridge_poses"
             ]
         );
         assert_eq!(

@@ -5,28 +5,71 @@
 use crate::geometry::Pose;
 use crate::img::ImageF32;
 
+/// Frames of one size in a row that make it a live stream's size: its first size, and a
+/// sustained change later ([`FrameCheck::observe_size`]).
+pub const CONFIRM_FRAMES: usize = 3;
+
+/// Default of [`FrameCheck::max_stamp_jump_s`].
+pub const DEFAULT_MAX_STAMP_JUMP_S: f64 = 30.0;
+
+/// What [`FrameCheck::observe_size`] makes of a frame's size.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SizeVerdict {
+    /// The stream's (input) size.
+    Stream,
+    /// Not (yet) the stream's size: the `n`-th frame of it in a row, of [`CONFIRM_FRAMES`]
+    /// that adopt it. `stream`: the size in force (`None`: the stream has none yet).
+    Unconfirmed {
+        n: usize,
+        stream: Option<(usize, usize)>,
+    },
+    /// Adopted with this frame, replacing `from` (`None`: the stream's first size). The
+    /// stream's output size stays the first one: frames of a later size are resampled to
+    /// it by the caller, so nothing downstream sees a camera change size.
+    Adopted { from: Option<(usize, usize)> },
+}
+
 /// The checks every camera frame passes before use, live and offline (the recording
-/// import runs the same ones): stamps strictly increasing per camera, a 2:1
-/// equirectangular RGB panorama of a fixed size, finite pixels, a finite unit-quaternion
-/// pose (or the configured fixed pose).
-#[derive(Clone, Debug, Default)]
+/// import runs the same ones): stamps strictly increasing per camera and not jumping
+/// ahead of the stream (or of the node's clock, live) by more than
+/// [`FrameCheck::max_stamp_jump_s`], a 2:1 equirectangular RGB panorama of the stream's
+/// size, finite pixels, a finite unit-quaternion pose within the scene radius (or the
+/// configured fixed pose). A refused frame never moves the stream's state.
+#[derive(Clone, Debug)]
 pub struct FrameCheck {
     /// The pose used when a frame brings none.
     pub fixed_pose: Option<Pose>,
-    /// (width, height) of the stream, fixed by its first accepted frame.
+    /// Largest step ahead (s) of a stamp over the stream's newest, or over the node's
+    /// clock when given ([`FrameCheck::accept_at`]): a frame stamped years ahead is
+    /// refused and does not become the stream's newest. A stream that really resumed
+    /// later (a paused camera) is followed after [`CONFIRM_FRAMES`] frames in a row that
+    /// continue from the new time.
+    pub max_stamp_jump_s: f64,
+    /// (width, height) of the frames the stream hands on, fixed by its first adopted size.
     size: Option<(usize, usize)>,
-    /// (width, height) and where it was declared (e.g. `/scene/info`), when known up front.
+    /// (width, height) the camera sends now (differs from `size` after a sustained change).
+    input_size: Option<(usize, usize)>,
+    /// A size other than `input_size` seen in the last frames, and how many in a row.
+    pending_size: Option<((usize, usize), usize)>,
+    /// (width, height) and where it was declared (e.g. `/scene/info`), when known up front:
+    /// then the first frame's size is checked against it, and no other is adopted.
     declared: Option<(usize, usize, String)>,
     last_stamp: Option<i64>,
+    /// Stamps past the jump limit seen in a row: the newest and the count.
+    pending_jump: Option<(i64, usize)>,
 }
 
 impl FrameCheck {
     pub fn new(fixed_pose: Option<Pose>) -> Self {
         Self {
             fixed_pose,
+            max_stamp_jump_s: DEFAULT_MAX_STAMP_JUMP_S,
             size: None,
+            input_size: None,
+            pending_size: None,
             declared: None,
             last_stamp: None,
+            pending_jump: None,
         }
     }
 
@@ -34,6 +77,11 @@ impl FrameCheck {
     pub fn declared_size(mut self, width: usize, height: usize, source: &str) -> Self {
         self.declared = Some((width, height, source.to_string()));
         self
+    }
+
+    /// The size frames are handed on at (the stream's first adopted size).
+    pub fn stream_size(&self) -> Option<(usize, usize)> {
+        self.size
     }
 
     /// Checks a frame; an accepted frame becomes the stream's newest (its stamp and size
@@ -44,16 +92,61 @@ impl FrameCheck {
         rgb: &ImageF32,
         pose: Option<Pose>,
     ) -> Result<Pose, String> {
-        let pose = self.validate(stamp_ns, rgb, pose)?;
-        self.size = Some((rgb.width, rgb.height));
+        self.accept_at(stamp_ns, rgb, pose, None)
+    }
+
+    /// [`FrameCheck::accept`] with the node's clock (`now_ns`, ns since the Unix epoch):
+    /// a stamp more than `max_stamp_jump_s` ahead of it is refused as well.
+    pub fn accept_at(
+        &mut self,
+        stamp_ns: i64,
+        rgb: &ImageF32,
+        pose: Option<Pose>,
+        now_ns: Option<i64>,
+    ) -> Result<Pose, String> {
+        self.check_stamp(stamp_ns, now_ns)?;
+        let pose = self.validate(rgb, pose)?;
+        if self.size.is_none() {
+            self.size = Some((rgb.width, rgb.height));
+        }
+        if self.input_size.is_none() {
+            self.input_size = self.size;
+        }
         self.last_stamp = Some(stamp_ns);
+        self.pending_jump = None;
         Ok(pose)
     }
 
-    /// Would a frame of `w` × `h` fit the stream (the limits, 2:1, the declared size, the
-    /// stream's size)? The check of [`FrameCheck::accept`] that needs no pixels, for a
-    /// caller that can read the size before decoding (a compressed image's header).
-    pub fn check_size(&self, w: usize, h: usize) -> Result<(), String> {
+    /// Follows a live stream's size, frame by frame, before anything is decoded (the size
+    /// a message declares): the first size counts once [`CONFIRM_FRAMES`] frames in a row
+    /// have it (a stray first frame of 2×1 cannot fix a camera's size), and a later size is
+    /// adopted, reported, after as many in a row (a camera that really changed resolution
+    /// is not refused forever). With a declared size, only that size is taken. Errors:
+    /// what no stream may have (the limits, not 2:1, not the declared size).
+    pub fn observe_size(&mut self, w: usize, h: usize) -> Result<SizeVerdict, String> {
+        self.size_rules(w, h)?;
+        if self.declared.is_some() || self.input_size == Some((w, h)) {
+            self.pending_size = None;
+            return Ok(SizeVerdict::Stream);
+        }
+        let n = match self.pending_size {
+            Some((p, n)) if p == (w, h) => n + 1,
+            _ => 1,
+        };
+        if n < CONFIRM_FRAMES {
+            self.pending_size = Some(((w, h), n));
+            return Ok(SizeVerdict::Unconfirmed {
+                n,
+                stream: self.input_size,
+            });
+        }
+        self.pending_size = None;
+        let from = self.input_size.replace((w, h));
+        Ok(SizeVerdict::Adopted { from })
+    }
+
+    /// The size rules that need no stream: the limits, 2:1, the declared size.
+    fn size_rules(&self, w: usize, h: usize) -> Result<(), String> {
         crate::limits::get().check_image(w as u64, h as u64)?;
         if w != 2 * h {
             return Err(format!(
@@ -65,6 +158,14 @@ impl FrameCheck {
                 return Err(format!("panorama {w}x{h}, {source} declares {dw}x{dh}"));
             }
         }
+        Ok(())
+    }
+
+    /// Would a frame of `w` × `h` fit the stream (the limits, 2:1, the declared size, the
+    /// stream's size)? The check of [`FrameCheck::accept`] that needs no pixels, for a
+    /// caller that can read the size before decoding (a compressed image's header).
+    pub fn check_size(&self, w: usize, h: usize) -> Result<(), String> {
+        self.size_rules(w, h)?;
         if let Some((sw, sh)) = self.size {
             if (w, h) != (sw, sh) {
                 return Err(format!(
@@ -75,20 +176,53 @@ impl FrameCheck {
         Ok(())
     }
 
-    /// The frame's pose, or why the frame is refused.
-    fn validate(&self, stamp_ns: i64, rgb: &ImageF32, pose: Option<Pose>) -> Result<Pose, String> {
-        if let Some(last) = self.last_stamp {
-            if stamp_ns <= last {
+    /// The stamp rules: after the newest, not too far ahead of it or of the clock.
+    fn check_stamp(&mut self, stamp_ns: i64, now_ns: Option<i64>) -> Result<(), String> {
+        let limit_ns = (self.max_stamp_jump_s.max(0.0) * 1e9) as i64;
+        if let Some(now) = now_ns.filter(|n| *n > 0) {
+            if stamp_ns.saturating_sub(now) > limit_ns {
                 return Err(format!(
-                    "stamp {stamp_ns} ns is not after the previous frame's {last} ns ({})",
-                    if stamp_ns == last {
-                        "duplicate"
-                    } else {
-                        "out of order"
-                    }
+                    "stamp {stamp_ns} ns is {:.0} s ahead of this node's clock (more than {} s: a broken clock; the stream is unchanged)",
+                    stamp_ns.saturating_sub(now) as f64 * 1e-9,
+                    self.max_stamp_jump_s
                 ));
             }
         }
+        let Some(last) = self.last_stamp else {
+            return Ok(());
+        };
+        if stamp_ns <= last {
+            return Err(format!(
+                "stamp {stamp_ns} ns is not after the previous frame's {last} ns ({})",
+                if stamp_ns == last {
+                    "duplicate"
+                } else {
+                    "out of order"
+                }
+            ));
+        }
+        let ahead = stamp_ns.saturating_sub(last);
+        if ahead <= limit_ns {
+            return Ok(());
+        }
+        // a jump: followed only when the next frames continue from the new time
+        let n = match self.pending_jump {
+            Some((p, n)) if stamp_ns > p && stamp_ns - p <= limit_ns => n + 1,
+            _ => 1,
+        };
+        if n >= CONFIRM_FRAMES {
+            return Ok(());
+        }
+        self.pending_jump = Some((stamp_ns, n));
+        Err(format!(
+            "stamp {stamp_ns} ns is {:.1} s ahead of the stream's newest frame (more than {} s; followed after {CONFIRM_FRAMES} frames in a row from the new time, this is {n})",
+            ahead as f64 * 1e-9,
+            self.max_stamp_jump_s
+        ))
+    }
+
+    /// The frame's pose, or why the frame is refused.
+    fn validate(&self, rgb: &ImageF32, pose: Option<Pose>) -> Result<Pose, String> {
         let (w, h) = (rgb.width, rgb.height);
         self.check_size(w, h)?;
         if rgb.channels != 3 || rgb.data.len() != w * h * 3 {
@@ -150,5 +284,94 @@ mod tests {
             .check_size(32, 16)
             .unwrap_err()
             .contains("the stream's first was 16x8"));
+    }
+
+    #[test]
+    fn a_stamp_far_ahead_is_refused_and_the_stream_goes_on() {
+        let s = 1_000_000_000i64;
+        let mut c = FrameCheck::new(Some(Pose::new(DQuat::IDENTITY, DVec3::ZERO)));
+        let now = 1_766_000_000 * s;
+        c.accept_at(now - 10 * s, &frame(), None, Some(now))
+            .unwrap();
+        // a frame stamped 2038: ahead of the clock, refused, the stream unmoved
+        let e = c
+            .accept_at(2_153_000_000 * s, &frame(), None, Some(now))
+            .unwrap_err();
+        assert!(e.contains("ahead of this node's clock"), "{e}");
+        c.accept_at(now - 10 * s + s / 10, &frame(), None, Some(now))
+            .unwrap();
+        // ahead of the stream by more than the limit (no clock: offline)
+        let mut c = FrameCheck::new(Some(Pose::new(DQuat::IDENTITY, DVec3::ZERO)));
+        c.accept(100 * s, &frame(), None).unwrap();
+        let e = c.accept(100 * s + 3600 * s, &frame(), None).unwrap_err();
+        assert!(e.contains("3600.0 s ahead of the stream's newest"), "{e}");
+        c.accept(100 * s + s / 10, &frame(), None).unwrap();
+        // a stream that resumed an hour later is followed after CONFIRM_FRAMES in a row
+        let later = 100 * s + 3600 * s;
+        for k in 0..CONFIRM_FRAMES as i64 - 1 {
+            assert!(c.accept(later + k * s / 10, &frame(), None).is_err());
+        }
+        c.accept(later + (CONFIRM_FRAMES as i64 - 1) * s / 10, &frame(), None)
+            .unwrap();
+        c.accept(later + CONFIRM_FRAMES as i64 * s / 10, &frame(), None)
+            .unwrap();
+    }
+
+    #[test]
+    fn a_size_counts_after_frames_in_a_row_and_a_sustained_change_is_adopted() {
+        let mut c = FrameCheck::new(None);
+        // a stray first frame does not fix the size
+        assert_eq!(
+            c.observe_size(2, 1).unwrap(),
+            SizeVerdict::Unconfirmed { n: 1, stream: None }
+        );
+        assert_eq!(
+            c.observe_size(16, 8).unwrap(),
+            SizeVerdict::Unconfirmed { n: 1, stream: None }
+        );
+        assert_eq!(
+            c.observe_size(16, 8).unwrap(),
+            SizeVerdict::Unconfirmed { n: 2, stream: None }
+        );
+        assert_eq!(
+            c.observe_size(16, 8).unwrap(),
+            SizeVerdict::Adopted { from: None }
+        );
+        assert_eq!(c.observe_size(16, 8).unwrap(), SizeVerdict::Stream);
+        // one odd frame is not a change, and the count starts again after it
+        assert_eq!(
+            c.observe_size(32, 16).unwrap(),
+            SizeVerdict::Unconfirmed {
+                n: 1,
+                stream: Some((16, 8))
+            }
+        );
+        assert_eq!(c.observe_size(16, 8).unwrap(), SizeVerdict::Stream);
+        for n in 1..CONFIRM_FRAMES {
+            assert_eq!(
+                c.observe_size(32, 16).unwrap(),
+                SizeVerdict::Unconfirmed {
+                    n,
+                    stream: Some((16, 8))
+                }
+            );
+        }
+        assert_eq!(
+            c.observe_size(32, 16).unwrap(),
+            SizeVerdict::Adopted {
+                from: Some((16, 8))
+            }
+        );
+        assert!(c
+            .observe_size(16, 16)
+            .unwrap_err()
+            .contains("equirectangular"));
+        // declared: only that size
+        let mut d = FrameCheck::new(None).declared_size(16, 8, "/scene/info");
+        assert_eq!(d.observe_size(16, 8).unwrap(), SizeVerdict::Stream);
+        assert!(d
+            .observe_size(32, 16)
+            .unwrap_err()
+            .contains("declares 16x8"));
     }
 }
