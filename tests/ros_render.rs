@@ -198,3 +198,71 @@ fn peer_render_requests_over_dds_return_the_scene() {
         "the refusal is logged:\n{node_log}"
     );
 }
+
+/// A hostile client floods the render topic (issue 32, "silent loss under a flood"): 2000
+/// requests written back to back while the node trains. Every one must come back answered
+/// (rendered, or refused BUSY / past its deadline) or be counted by the node as lost by the
+/// transport (a gap in the client's sequence numbers, reported on /diagnostics): none may
+/// vanish without a trace.
+#[test]
+fn peer_a_flood_of_render_requests_is_answered_or_counted() {
+    let py = python();
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let e = evals
+        .iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap();
+    let stamp = scene.frames[e.frame].stamp_ns;
+    let req = Req {
+        id: 1,
+        json: request_json(1, stamp, &e.camera, 0.0),
+        truth: None,
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let req_file = write_requests(dir.path(), &[req]);
+    let out = dir.path().join("out");
+    let log = dir.path().join("recon.log");
+    let recon = env!("CARGO_BIN_EXE_stitch4d-recon");
+    let sent = 2000;
+    let script = format!(
+        "set -e; ip link set lo up; \
+         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+         CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
+           --min-step 20 --timeout 300 --flood {sent}; rc=$?; \
+         kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
+        bag = bag.display(),
+        log = log.display(),
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        py = py.display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        req = req_file.display(),
+        out = out.display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(st.success(), "the flood client failed ({st}):\n{node_log}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("flood.json")).unwrap()).unwrap();
+    eprintln!("flood of {sent} render requests: {report}");
+    let answered = report["answered"].as_u64().unwrap();
+    let lost = report["lost_counted"]
+        .as_u64()
+        .expect("the node's /diagnostics name the requests lost by the transport");
+    assert_eq!(
+        answered + lost,
+        sent,
+        "every request answered or counted lost: {report}\n{node_log}"
+    );
+    let ok = report["statuses"]["0"].as_u64().unwrap_or(0);
+    assert!(ok > 0, "some of the flood is rendered: {report}");
+    // SIGINT is a clean stop after it: the node reports what it served and what was lost
+    assert!(
+        node_log.contains("requests lost by the transport"),
+        "node log:\n{node_log}"
+    );
+}

@@ -244,6 +244,51 @@ def call_service(dp, qos, reqs, out, deadline):
     return done
 
 
+def flood(a, res_t, req_w, diag_r, base, deadline):
+    """A hostile client: --flood copies of one request written back to back (ids 1e6 + k),
+    then every reply collected until 5 s pass without one; with the node's own count of
+    requests the transport lost (its /diagnostics), what no one accounts for is known."""
+    fqos = Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)),
+        Policy.History.KeepLast(a.flood + 64),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+    res_r = DataReader(res_t.participant, res_t, qos=fqos)
+    while not res_r.get_matched_publications():
+        if time.time() > deadline:
+            print("no publisher on rt/stitch4d/render_result", file=sys.stderr)
+            return 2
+        time.sleep(0.05)
+    time.sleep(0.5)
+    first = 1_000_000
+    t0 = time.time()
+    for k in range(a.flood):
+        req_w.write(to_msg(dict(base, id=first + k)))
+    send_s = time.time() - t0
+    got, quiet = {}, time.time()
+    while time.time() < deadline and time.time() - quiet < 5.0 and len(got) < a.flood:
+        for s in res_r.take(512):
+            if first <= s.id < first + a.flood and s.id not in got:
+                got[s.id] = s.status
+                quiet = time.time()
+        time.sleep(0.002)
+    time.sleep(2.5)  # a /diagnostics message from after the flood (1 Hz)
+    lost = []
+    for d in diag_r.take(16):
+        for st in d.status:
+            for kv in st.values:
+                if kv.key == "requests lost by the transport":
+                    lost.append(int(kv.value))
+    statuses = {}
+    for v in got.values():
+        statuses[str(v)] = statuses.get(str(v), 0) + 1
+    report = dict(sent=a.flood, send_s=send_s, answered=len(got), statuses=statuses,
+                  lost_counted=max(lost) if lost else None)
+    print(f"flood: {report}", file=sys.stderr)
+    json.dump(report, open(os.path.join(a.out, "flood.json"), "w"), indent=1)
+    return 0
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--requests", required=True)
@@ -254,6 +299,9 @@ def main():
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--in-flight", type=int, default=4)
     ap.add_argument("--service-requests", help="JSON list sent through the /stitch4d/render service")
+    ap.add_argument("--flood", type=int, default=0,
+                    help="instead: write this many copies of the first request as fast as "
+                         "possible, then count what came back (<out>/flood.json)")
     a = ap.parse_args()
     reqs = json.load(open(a.requests))
     os.makedirs(a.out, exist_ok=True)
@@ -265,7 +313,8 @@ def main():
     )
     dp = DomainParticipant(0)
     req_w = DataWriter(dp, Topic(dp, "rt/stitch4d/render_request", RenderRequest, qos=qos), qos=qos)
-    res_r = DataReader(dp, Topic(dp, "rt/stitch4d/render_result", RenderResult, qos=qos), qos=qos)
+    res_t = Topic(dp, "rt/stitch4d/render_result", RenderResult, qos=qos)
+    res_r = DataReader(dp, res_t, qos=qos)
     sqos = Qos(
         Policy.Reliability.Reliable(duration(milliseconds=100)),
         Policy.History.KeepLast(4),
@@ -298,6 +347,9 @@ def main():
             return 2
         time.sleep(0.05)
     time.sleep(0.5)
+
+    if a.flood:
+        return flood(a, res_t, req_w, diag_r, reqs[0], deadline)
 
     # At most --in-flight requests outstanding, like a well-behaved client; a STATUS_BUSY
     # answer (5) is counted and the request sent again.
