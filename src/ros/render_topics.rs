@@ -451,6 +451,43 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
 mod tests {
     use super::*;
     use crate::msgs::RosMessage;
+    use ros2_client::{Gid, MessageInfo, ROSTime};
+
+    fn info(received_ns: Option<i64>, seq: i64, writer: u8) -> MessageInfo {
+        MessageInfo::new(
+            received_ns.map(ROSTime::from_nanos),
+            None,
+            seq,
+            Gid::from([writer; 16]),
+            None,
+        )
+    }
+
+    /// A request's wait counts from the transport's reception, not from when the render
+    /// loop took it (issue 32, item 8): one received 4 s ago has waited 4 s.
+    #[test]
+    fn a_request_has_waited_since_it_arrived() {
+        let now = Instant::now();
+        let wall = crate::nodes::bridge::wall_ns();
+        let at = arrival(&info(Some(wall - 4_000_000_000), 1, 1), now);
+        let waited = now.duration_since(at).as_secs_f64();
+        assert!((waited - 4.0).abs() < 0.05, "{waited}");
+        // no reception time, or one from the future (another host's clock): now
+        assert_eq!(arrival(&info(None, 1, 1), now), now);
+        assert_eq!(arrival(&info(Some(wall + 9_000_000_000), 1, 1), now), now);
+    }
+
+    /// Gaps in a client's sequence numbers are the requests the transport lost.
+    #[test]
+    fn sequence_gaps_count_what_the_transport_lost() {
+        let mut g = Gaps::default();
+        assert_eq!(g.skipped(&info(None, 1, 1)), 0);
+        assert_eq!(g.skipped(&info(None, 2, 1)), 0);
+        assert_eq!(g.skipped(&info(None, 7, 1)), 4);
+        // per writer: another client's numbers are its own
+        assert_eq!(g.skipped(&info(None, 1, 2)), 0);
+        assert_eq!(g.skipped(&info(None, 8, 1)), 0);
+    }
 
     /// The render service's halves are one-field structs: on the wire, after the request
     /// id, exactly the request's (result's) body, as the Cyclone mapping sends them.
