@@ -65,8 +65,16 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
     ] {
         assert!(logs.contains(needle), "{needle:?} missing:\n{tail}");
     }
-    // no node was killed or failed on the way out
+    // no node was killed or failed on the way out, and a clean run prints no ERROR line
+    // (issue 32: RustDDS's benign shutdown errors are filtered, `cli::init_logging`)
     assert!(!logs.contains("did not stop"), "{tail}");
+    let errors: Vec<&str> = logs.lines().filter(|l| l.contains(" ERROR ")).collect();
+    assert!(
+        errors.is_empty(),
+        "{} ERROR lines in a clean demo run:\n{}",
+        errors.len(),
+        errors.join("\n")
+    );
 
     let j: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("live.json")).unwrap()).unwrap();

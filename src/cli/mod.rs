@@ -366,6 +366,7 @@ pub fn error_text(e: &anyhow::Error) -> String {
 
 /// `tracing` to stderr, level from RUST_LOG (default info).
 pub fn init_logging() {
+    use tracing_subscriber::prelude::*;
     // Warnings of RustDDS 0.15.1 / ros2-client 0.12.1 that every participant prints on
     // a loopback-only graph and that say nothing wrong, shown as errors only (RUST_LOG
     // replaces the whole filter): the writer's "No locators for RtpsReaderProxy …" (a page
@@ -377,7 +378,9 @@ pub fn init_logging() {
     // than 256 fragments missing (a lossy link; the set is truncated to the RTPS bitmap's
     // 256 entries as the spec requires and repaired in later rounds): tens of MB of log per
     // minute, nothing lost
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+    let from_env = tracing_subscriber::EnvFilter::try_from_default_env().ok();
+    let quiet_shutdown = from_env.is_none();
+    let filter = from_env.unwrap_or_else(|| {
         tracing_subscriber::EnvFilter::new(
             "info,rustdds=warn,ros2_client=warn,rustdds::rtps::writer=error,\
              rustdds::network::udp_sender=error,rustdds::network::udp_listener=error,\
@@ -386,12 +389,73 @@ pub fn init_logging() {
     });
     // colour codes only on a terminal: logs piped to a file or another program stay plain
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let fmt = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_target(false)
-        .with_ansi(ansi)
+        .with_ansi(ansi);
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(quiet_shutdown.then_some(BenignShutdownNoise))
+        .with(fmt)
         .try_init();
+}
+
+/// Drops the two ERROR lines RustDDS 0.15.1 prints at every clean stop, which tell a user
+/// something failed when nothing did (issue 32): `leave_multicast_group: … No such device`
+/// (a listener leaving, at drop, a multicast group that the loopback-only graph never let it
+/// join; discovery ran over unicast) and `Cannot remove Writer|Reader … Disconnected`
+/// (an endpoint dropped after its participant's event loop has already ended: there is
+/// nothing left to remove it from). Only these exact messages from `rustdds` targets; any
+/// other error, and these when RUST_LOG is set, are shown.
+struct BenignShutdownNoise;
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for BenignShutdownNoise {
+    fn event_enabled(
+        &self,
+        event: &tracing::Event<'_>,
+        _ctx: tracing_subscriber::layer::Context<'_, S>,
+    ) -> bool {
+        if *event.metadata().level() != tracing::Level::ERROR {
+            return true;
+        }
+        let mut f = MessageAndTarget::default();
+        event.record(&mut f);
+        let target = f.target.as_deref().unwrap_or(event.metadata().target());
+        !(target.starts_with("rustdds") && is_benign_shutdown_message(&f.message))
+    }
+}
+
+/// The message texts [`BenignShutdownNoise`] drops.
+fn is_benign_shutdown_message(m: &str) -> bool {
+    (m.starts_with("leave_multicast_group:") && m.contains("No such device"))
+        || ((m.starts_with("Cannot remove Writer") || m.starts_with("Cannot remove Reader"))
+            && m.contains("Disconnected"))
+}
+
+/// An event's message, and its `log` target when it came from the `log` crate (RustDDS
+/// logs through `log`; `tracing-log` carries the target as a field).
+#[derive(Default)]
+struct MessageAndTarget {
+    message: String,
+    target: Option<String>,
+}
+
+impl tracing::field::Visit for MessageAndTarget {
+    fn record_str(&mut self, field: &tracing::field::Field, value: &str) {
+        match field.name() {
+            "message" => self.message = value.to_string(),
+            "log.target" => self.target = Some(value.to_string()),
+            _ => {}
+        }
+    }
+
+    fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+        match field.name() {
+            "message" => self.message = format!("{value:?}"),
+            "log.target" => self.target = Some(format!("{value:?}")),
+            _ => {}
+        }
+    }
 }
 
 /// A bag's file stem for output names ("bag" when the path has none).
@@ -403,6 +467,29 @@ pub fn bag_stem(path: &std::path::Path) -> String {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn only_the_benign_shutdown_errors_are_dropped() {
+        assert!(is_benign_shutdown_message(
+            "leave_multicast_group: Os { code: 19, kind: Uncategorized, message: \"No such device\" }"
+        ));
+        assert!(is_benign_shutdown_message(
+            "Cannot remove Writer GUID {01.0f} : TrySendError::Disconnected(..)"
+        ));
+        assert!(is_benign_shutdown_message(
+            "Cannot remove Reader GUID {01.0f} : TrySendError::Disconnected(..)"
+        ));
+        assert!(!is_benign_shutdown_message(
+            "leave_multicast_group: Os { code: 1, message: \"Operation not permitted\" }"
+        ));
+        assert!(!is_benign_shutdown_message(
+            "Cannot remove Writer GUID {01.0f} : TrySendError::Full(..)"
+        ));
+        assert!(!is_benign_shutdown_message(
+            "Failed to send message to socket"
+        ));
+    }
+
     use super::*;
 
     #[derive(Debug, thiserror::Error)]
