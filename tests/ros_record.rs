@@ -139,12 +139,18 @@ fn peer_record_of_a_replayed_recording_keeps_every_message() {
 fn a_replay_nobody_hears_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("replay.log");
+    let ingest_log = dir.path().join("ingest.log");
     let exe = env!("CARGO_BIN_EXE_stitch4d");
+    // the replay on domain 7; an ingest node on domain 0 with no bridge to hear it
     let script = format!(
-        "ip link set lo up; '{exe}' replay '{bag}' --delay 1 --domain-id 7 \
-         --topics /cam0/image_raw,/cam0/pose > '{log}' 2>&1",
+        "ip link set lo up; \
+         '{exe}' ingest --name cam0 --index 0 --image-topic /cam0/image_raw \
+           --pose-topic /cam0/pose --duration 12 > '{ingest_log}' 2>&1 & p=$!; \
+         '{exe}' replay '{bag}' --delay 1 --domain-id 7 \
+         --topics /cam0/image_raw,/cam0/pose > '{log}' 2>&1; wait $p",
         bag = repo().join("bags/intersection_s1.mcap").display(),
         log = log.display(),
+        ingest_log = ingest_log.display(),
     );
     let st = Command::new("unshare")
         .args(["-n", "sh", "-c", &script])
@@ -157,5 +163,16 @@ fn a_replay_nobody_hears_says_so() {
             && text.contains("DDS domain 7")
             && text.contains("no subscriber ever matched /cam0/image_raw, /cam0/pose"),
         "{text}"
+    );
+    // a node's output nobody subscribes to is reported once, after the grace
+    let ingest = std::fs::read_to_string(&ingest_log).unwrap();
+    assert_eq!(
+        ingest
+            .matches(
+                "no subscriber of /stitch4d/camera_frames matched after 10.0 s on DDS domain 0"
+            )
+            .count(),
+        1,
+        "{ingest}"
     );
 }

@@ -183,6 +183,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let malformed = AtomicU64::new(0);
     let (mut published, mut refused) = (0u64, 0u64);
     let mut log = Every::after(LOG_EVERY, Instant::now());
+    let mut unheard = ros::Unheard::new(Instant::now());
     let sets_lost = std::cell::Cell::new(0u64);
     // the rig plan goes out once (latched), before the first set made in it
     let plan_pub =
@@ -255,6 +256,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         while let Ok(ev) = done_rx.try_recv() {
             handle(ev, &mut published);
             work = Flow::Busy;
+        }
+        if unheard.due(turn.now, || out.subscribers(&node)) {
+            tracing::warn!(
+                "{}",
+                ros::unheard_message(ros::FRAME_SETS_TOPIC, ros::UNHEARD_GRACE.as_secs_f64(), &n.dds)
+            );
         }
         if log.due(turn.now) {
             let lost: u64 = sync.counts().iter().map(|c| c.dropped()).sum();

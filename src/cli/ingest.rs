@@ -111,6 +111,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let malformed = AtomicU64::new(0);
     let mut published = 0u64;
     let mut log = Every::after(LOG_EVERY, Instant::now());
+    let mut unheard = ros::Unheard::new(Instant::now());
     let mut pose: Option<Pose> = None;
     let mut topic_pose = false;
     let mut waiting: PoseWait<Frame> = PoseWait::default();
@@ -126,6 +127,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     };
     rt.run(|turn| {
+        if unheard.due(turn.now, || out.subscribers(&node)) {
+            tracing::warn!(
+                "{}",
+                ros::unheard_message(
+                    ros::CAMERA_FRAMES_TOPIC,
+                    ros::UNHEARD_GRACE.as_secs_f64(),
+                    &n.dds
+                )
+            );
+        }
         if let Some(sub) = &poses {
             for p in ros::take_all::<PoseStamped>(sub, "pose topic", &malformed) {
                 match p.pose.to_pose() {

@@ -171,13 +171,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let unheard = unmatched(&publishers, &node);
             if !unheard.is_empty() {
                 tracing::warn!(
-                    "no subscriber of {} matched after {:.1} s on DDS domain {} (interfaces \
-                     {:?}): nothing receives these messages; is the suite on the same \
-                     --domain-id and interfaces?",
-                    unheard.join(", "),
-                    a.delay,
-                    a.dds.domain_id,
-                    a.dds.interfaces
+                    "{}",
+                    ros::unheard_message(&unheard.join(", "), a.delay, &a.dds)
                 );
             }
         }

@@ -42,6 +42,52 @@ pub const FRAME_SETS_TOPIC: &str = "/stitch4d/frame_sets";
 /// the frame sets' bridges were planned in.
 pub const RIG_PLAN_TOPIC: &str = "/stitch4d/rig_plan";
 
+/// How long a publisher may go without a matched subscriber before its node says so.
+pub const UNHEARD_GRACE: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// The warning of a publisher nobody hears: a suite on another DDS domain or interface
+/// receives nothing, and without this the publisher's node would look healthy.
+pub fn unheard_message(topics: &str, waited_s: f64, dds: &DdsConfig) -> String {
+    format!(
+        "no subscriber of {topics} matched after {waited_s:.1} s on DDS domain {} \
+         (interfaces {:?}): nothing receives these messages; is the suite on the same \
+         --domain-id and interfaces?",
+        dds.domain_id, dds.interfaces
+    )
+}
+
+/// Warns once when a node's output has had no matched subscriber for [`UNHEARD_GRACE`]
+/// since the node started (ingest's camera frames, the bridge's frame sets).
+#[derive(Debug)]
+pub struct Unheard {
+    since: std::time::Instant,
+    warned: bool,
+}
+
+impl Unheard {
+    pub fn new(now: std::time::Instant) -> Self {
+        Self {
+            since: now,
+            warned: false,
+        }
+    }
+
+    /// True the first time the grace has passed and `subscribers()` (matched now; `None`:
+    /// the transport cannot tell) says none, when the caller should warn. Asked once: a
+    /// subscriber seen after the grace ends the watch.
+    pub fn due(
+        &mut self,
+        now: std::time::Instant,
+        subscribers: impl FnOnce() -> Option<usize>,
+    ) -> bool {
+        if self.warned || now.duration_since(self.since) < UNHEARD_GRACE {
+            return false;
+        }
+        self.warned = true;
+        subscribers() == Some(0)
+    }
+}
+
 /// Errors of the ROS glue.
 #[derive(Debug, thiserror::Error)]
 pub enum RosError {
@@ -239,6 +285,22 @@ pub fn take_all<M: crate::msgs::RosMessage>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unheard_publisher_is_reported_once_after_the_grace() {
+        let t0 = std::time::Instant::now();
+        let mut u = Unheard::new(t0);
+        assert!(!u.due(t0, || Some(0)), "within the grace");
+        let later = t0 + UNHEARD_GRACE;
+        assert!(u.due(later, || Some(0)));
+        assert!(!u.due(later, || Some(0)), "once");
+        let mut heard = Unheard::new(t0);
+        assert!(!heard.due(later, || Some(2)));
+        let mut shm = Unheard::new(t0);
+        assert!(!shm.due(later, || None), "a transport that cannot tell");
+        let m = unheard_message("/a", 10.0, &DdsConfig::default());
+        assert!(m.contains("/a") && m.contains("domain 0"), "{m}");
+    }
 
     #[test]
     fn dds_settings_are_checked() {

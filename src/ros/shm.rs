@@ -169,6 +169,14 @@ impl<M: RosMessage> FramePublisher<M> {
         }
     }
 
+    /// Matched subscribers (DDS); `None` over iceoryx2, which does not say here.
+    pub fn subscribers(&self, node: &Node) -> Option<usize> {
+        match self {
+            Self::Dds(p) => Some(p.get_subscription_count(node)),
+            Self::Shm { .. } => None,
+        }
+    }
+
     /// Publishes `msg`; an error says what failed.
     pub fn publish(&self, msg: M) -> Result<(), String> {
         match self {
