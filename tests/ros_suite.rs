@@ -133,9 +133,11 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
     );
     let status = assert_every_set_in(&out, scene.frames.len());
     let launch_log = std::fs::read_to_string(log("launch")).unwrap();
-    // cam1's peer also sent 4 broken frames (encoding, short data, not 2:1, a duplicate
-    // stamp): refused with the reason, nothing else lost
-    for (cam, refused) in [("cam0", 0), ("cam1", 4)] {
+    // cam1's peer also sent 7 broken frames (a 2x1 first frame, encoding, short data,
+    // not 2:1, a duplicate stamp, a stamp in 2038, another camera's frame_id) and a pose in
+    // another frame: refused with the reason, nothing else lost (issue 32: one bad frame
+    // cannot disable a camera)
+    for (cam, refused) in [("cam0", 0), ("cam1", 7)] {
         let want = format!(
             "camera {cam} stopped: {} frames published, {refused} refused",
             scene.frames.len()
@@ -147,6 +149,10 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
         "camera cam1: image size mismatch",
         "camera cam1: panorama 128x128 is not equirectangular",
         "camera cam1: stamp",
+        "its size was not confirmed by the next frame",
+        "ahead of this node's clock",
+        "image frame_id \"cam0\", this camera's images are \"cam1\"",
+        "camera cam1: pose refused: pose in frame \"map\"",
     ] {
         assert!(launch_log.contains(reason), "no {reason:?} in:\n{logs}");
     }

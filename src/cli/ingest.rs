@@ -139,7 +139,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         if let Some(sub) = &poses {
             for p in ros::take_all::<PoseStamped>(sub, "pose topic", &malformed) {
-                match p.pose.to_pose() {
+                let checked =
+                    crate::nodes::ingest::check_pose_frame(&p.header.frame_id, &n.world_frame)
+                        .and_then(|()| p.pose.to_pose().map_err(|e| e.to_string()));
+                match checked {
                     Ok(q) => {
                         pose = Some(q);
                         topic_pose = true;
@@ -208,10 +211,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .into_iter()
             .map(|f| match f {
                 Frame::Raw(m) => ingest
-                    .stamp_of(&m.header.stamp)
+                    .check_frame_id(&m.header.frame_id)
+                    .and_then(|()| ingest.stamp_of(&m.header.stamp))
                     .and_then(|t| ingest.push_image(t, &m, pose)),
                 Frame::Compressed(m) => ingest
-                    .stamp_of(&m.header.stamp)
+                    .check_frame_id(&m.header.frame_id)
+                    .and_then(|()| ingest.stamp_of(&m.header.stamp))
                     .and_then(|t| ingest.push_compressed(t, &m, pose)),
             })
             .collect();

@@ -16,6 +16,19 @@ use crate::ingest::{
 use crate::msgs::convert::{compressed_dimensions, compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
 
+/// A pose message's `frame_id` against the world frame poses must be in (empty: not
+/// said, taken as the world frame): a pose in `map` or `odom` is another frame, refused
+/// with the reason rather than used as if it were the world's.
+pub fn check_pose_frame(frame_id: &str, world: &str) -> Result<(), String> {
+    if frame_id.is_empty() || frame_id.trim_start_matches('/') == world.trim_start_matches('/') {
+        Ok(())
+    } else {
+        Err(format!(
+            "pose in frame {frame_id:?}, not the world frame {world:?} (--world-frame)"
+        ))
+    }
+}
+
 /// Frames of one camera held while its pose is not yet known, at most ([`PoseWait`]).
 pub const MAX_WAITING_FOR_POSE: usize = 16;
 
@@ -170,6 +183,8 @@ pub struct CameraIngest {
     /// (stamp, pose, panorama, wall clock of receipt) of frames whose mask is not out yet.
     waiting: VecDeque<(i64, Pose, ImageF32, i64)>,
     refused: u64,
+    /// The camera's image `frame_id`, from its first image that names one.
+    frame_id: Option<String>,
 }
 
 impl CameraIngest {
@@ -183,6 +198,7 @@ impl CameraIngest {
             unconfirmed: Vec::new(),
             waiting: VecDeque::new(),
             refused: 0,
+            frame_id: None,
         }
     }
 
@@ -193,6 +209,28 @@ impl CameraIngest {
     /// Frames refused so far.
     pub fn refused(&self) -> u64 {
         self.refused
+    }
+
+    /// An image's `frame_id`, checked against the stream's: the first non-empty one is the
+    /// camera's, and a frame naming another is refused, counted (two publishers on one
+    /// topic, or a topic remapped to the wrong camera). An empty `frame_id` says nothing.
+    pub fn check_frame_id(&mut self, frame_id: &str) -> Result<(), IngestNodeError> {
+        if frame_id.is_empty() {
+            return Ok(());
+        }
+        match &self.frame_id {
+            None => {
+                self.frame_id = Some(frame_id.to_string());
+                Ok(())
+            }
+            Some(f) if f == frame_id => Ok(()),
+            Some(f) => {
+                let msg = format!(
+                    "image frame_id {frame_id:?}, this camera's images are {f:?} (another publisher on the topic?)"
+                );
+                self.check(Err(msg))
+            }
+        }
     }
 
     /// A message's stamp in ns, checked (`Time::checked_nanos`: nanosec below 1e9, not
@@ -467,6 +505,25 @@ mod tests {
     }
 
     #[test]
+    fn frame_ids_that_disagree_are_refused_by_name() {
+        let mut ing = CameraIngest::new(cfg());
+        ing.check_frame_id("").unwrap();
+        ing.check_frame_id("cam0_optical").unwrap();
+        ing.check_frame_id("cam0_optical").unwrap();
+        let e = ing.check_frame_id("cam1_optical").unwrap_err().to_string();
+        assert!(
+            e.contains("\"cam1_optical\", this camera's images are \"cam0_optical\""),
+            "{e}"
+        );
+        assert_eq!(ing.refused(), 1);
+        assert!(check_pose_frame("world", "world").is_ok());
+        assert!(check_pose_frame("/world", "world").is_ok());
+        assert!(check_pose_frame("", "world").is_ok());
+        let e = check_pose_frame("map", "world").unwrap_err();
+        assert!(e.contains("\"map\", not the world frame \"world\""), "{e}");
+    }
+
+    #[test]
     fn a_broken_stamp_refuses_its_frame_counted() {
         use crate::msgs::builtin_interfaces::Time;
         let mut ing = CameraIngest::new(cfg());
@@ -591,7 +648,7 @@ mod tests {
         );
         // 2038: refused, counted, and the stream goes on at its own time
         let e = ing
-            .push(2_153_000_000 * s, frame(0.5), None)
+            .push(2_147_000_000 * s, frame(0.5), None)
             .unwrap_err()
             .to_string();
         assert!(e.contains("ahead of this node's clock"), "{e}");

@@ -10,10 +10,13 @@ Input: --frames DIR with frames.json ({"width", "height", "cameras": [names],
 on the wall clock (poses are published at 10 Hz from --base-ns − 1 s on, so every ingest
 node knows its pose before its first image).
 
-With --bad-camera C, camera C also sends what a broken driver might: before the stream an
-image in an unsupported encoding (yuv422), one whose data is cut short, one that is not
-equirectangular (square); after frame 0, frame 0 again (a duplicate stamp). The ingest
-node must refuse those four and lose nothing else.
+With --bad-camera C, camera C also sends what a broken driver might: before the stream a
+2x1 image (a stray first frame must not fix the stream's size), an image in an
+unsupported encoding (yuv422), one whose data is cut short, one that is not
+equirectangular (square); after frame 0, frame 0 again (a duplicate stamp); after frame 2,
+a frame stamped in 2038 (it must not move the stream); after frame 3, a frame with
+another camera's frame_id; and one pose in frame "map". The ingest node must refuse those
+seven frames (and the pose) and lose nothing else.
 """
 
 import argparse
@@ -89,6 +92,7 @@ def main():
             pose_w[c].write(pose_msg(c, t))
         if a.bad_camera is not None and t == a.base_ns - 500_000_000:
             b, d = a.bad_camera, frame_bytes(0, a.bad_camera)
+            img_w[b].write(image(b, t - 1, bytes(6), width=2, height=1))
             img_w[b].write(image(b, t, d, encoding="yuv422"))
             img_w[b].write(image(b, t + 1, d[: len(d) // 2]))
             img_w[b].write(image(b, t + 2, d[: 3 * h * h], width=h))
@@ -99,8 +103,18 @@ def main():
         for c in range(len(names)):
             pose_w[c].write(pose_msg(c, ns))
             img_w[c].write(image(c, ns, frame_bytes(f, c)))
-        if f == 0 and a.bad_camera is not None:
-            img_w[a.bad_camera].write(image(a.bad_camera, ns, frame_bytes(0, a.bad_camera)))
+        b = a.bad_camera
+        if f == 0 and b is not None:
+            img_w[b].write(image(b, ns, frame_bytes(0, b)))
+        if f == 2 and b is not None:
+            img_w[b].write(image(b, 2_147_000_000 * 1_000_000_000, frame_bytes(2, b)))
+            bad_pose = pose_msg(b, ns)
+            bad_pose.header.frame_id = "map"
+            pose_w[b].write(bad_pose)
+        if f == 3 and b is not None:
+            other = image(b, ns + 1, frame_bytes(3, b))
+            other.header.frame_id = names[(b + 1) % len(names)]
+            img_w[b].write(other)
     print(f"published {len(spec['offsets_ns'])} frames of {len(names)} cameras", file=sys.stderr)
     # keep the writers alive until reliable delivery is done
     time.sleep(3.0)

@@ -295,7 +295,7 @@ mod tests {
             .unwrap();
         // a frame stamped 2038: ahead of the clock, refused, the stream unmoved
         let e = c
-            .accept_at(2_153_000_000 * s, &frame(), None, Some(now))
+            .accept_at(2_147_000_000 * s, &frame(), None, Some(now))
             .unwrap_err();
         assert!(e.contains("ahead of this node's clock"), "{e}");
         c.accept_at(now - 10 * s + s / 10, &frame(), None, Some(now))
