@@ -16,9 +16,9 @@ use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{CubeFace, Erp, Pinhole, PinholeCamera, Pose};
-use crate::img::ImageF32;
 use crate::msgs::builtin_interfaces::Time;
-use crate::msgs::convert::{float_image, rgb8_image};
+use crate::msgs::convert::{float_image, rgb8_image, ImageDecodeError};
+use crate::msgs::sensor_msgs::Image;
 use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::{RenderRequest, RenderResult};
 use crate::recon::model::render_options;
@@ -285,38 +285,34 @@ impl<B: Backend<f32>> RenderServer<B> {
             Err((status, msg)) => return self.answer_error(&req, status, msg, arrived),
         };
         let snap = self.snapshots.load();
-        match self.render(&snap, &req, &view) {
-            Ok((color, depth)) => {
-                let header = Header {
-                    stamp: req.scene_time.clone(),
-                    frame_id: "world".into(),
-                };
-                let image = rgb8_image(header.clone(), &color);
-                let depth = depth.map(|d| float_image(header.clone(), &d)).transpose();
-                match (image, depth) {
-                    (Ok(image), Ok(depth)) => {
-                        let r = RenderResult {
-                            id: req.id,
-                            status: RenderResult::STATUS_OK,
-                            message: String::new(),
-                            header,
-                            model_step: snap.step,
-                            latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
-                            image,
-                            depth: depth.unwrap_or_default(),
-                            waited_ms: waited.as_secs_f64() * 1e3,
-                        };
-                        self.counts.count(r.status);
-                        r
-                    }
-                    (Err(e), _) | (_, Err(e)) => self.answer_error(
-                        &req,
-                        RenderResult::STATUS_INVALID_REQUEST,
-                        format!("render could not be encoded: {e}"),
-                        arrived,
-                    ),
+        let header = Header {
+            stamp: req.scene_time.clone(),
+            frame_id: "world".into(),
+        };
+        match self.render(&snap, &req, &view, &header) {
+            Ok((image, depth)) => match (image, depth.transpose()) {
+                (Ok(image), Ok(depth)) => {
+                    let r = RenderResult {
+                        id: req.id,
+                        status: RenderResult::STATUS_OK,
+                        message: String::new(),
+                        header,
+                        model_step: snap.step,
+                        latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
+                        image,
+                        depth: depth.unwrap_or_default(),
+                        waited_ms: waited.as_secs_f64() * 1e3,
+                    };
+                    self.counts.count(r.status);
+                    r
                 }
-            }
+                (Err(e), _) | (_, Err(e)) => self.answer_error(
+                    &req,
+                    RenderResult::STATUS_INVALID_REQUEST,
+                    format!("render could not be encoded: {e}"),
+                    arrived,
+                ),
+            },
             Err((status, msg)) => self.answer_error(&req, status, msg, arrived),
         }
     }
@@ -371,12 +367,21 @@ impl<B: Backend<f32>> RenderServer<B> {
         Ok(t)
     }
 
+    /// Renders the request's view as its messages: rgb8 and, when asked for, 32FC1 depth.
+    #[allow(clippy::type_complexity)]
     fn render(
         &mut self,
         snap: &Arc<Snapshot>,
         req: &RenderRequest,
         view: &RenderView,
-    ) -> Result<(ImageF32, Option<ImageF32>), (u8, String)> {
+        header: &Header,
+    ) -> Result<
+        (
+            Result<Image, ImageDecodeError>,
+            Option<Result<Image, ImageDecodeError>>,
+        ),
+        (u8, String),
+    > {
         let Some(model) = &snap.model else {
             return Err((
                 RenderResult::STATUS_NO_MODEL,
@@ -385,42 +390,40 @@ impl<B: Backend<f32>> RenderServer<B> {
         };
         let t = self.model_time(snap, &req.scene_time)?;
         let no_model = |e: String| (RenderResult::STATUS_NO_MODEL, e);
-        let mut one = |cam: &PinholeCamera| -> Result<(ImageF32, ImageF32), (u8, String)> {
-            let g = model
-                .model_for(cam, PerLocationRender::Union)
-                .ok_or_else(|| no_model("model without locations".into()))?;
-            let out = self
-                .backend
-                .forward(g, cam, t, &render_options(g.appearance))
-                .map_err(|e| no_model(format!("render failed: {e}")))?;
-            let st = &out.stats;
-            tracing::debug!(
-                "render {}×{}: {} Gaussians, {} visible, {} intersections; projection {:.1} ms, sort {:.1}, blend {:.1}",
-                cam.intrinsics.width,
-                cam.intrinsics.height,
-                g.len(),
-                st.visible,
-                st.intersections,
-                st.projection_ms,
-                st.sort_ms,
-                st.blend_ms
-            );
-            // Σ w·z / α where the accumulated opacity shows a surface; NaN elsewhere
-            // (REP 118: non-finite depth is "no measurement").
-            let mut depth = out.depth_image();
-            for (d, a) in depth.data.iter_mut().zip(&out.alpha) {
-                *d = if *a >= MIN_SURFACE_ALPHA {
-                    *d / *a
-                } else {
-                    f32::NAN
-                };
-            }
-            Ok((out.color_image(), depth))
-        };
         match view {
             RenderView::Pinhole(cam) => {
-                let (c, d) = one(cam)?;
-                Ok((c, req.want_depth.then_some(d)))
+                let g = model
+                    .model_for(cam, PerLocationRender::Union)
+                    .ok_or_else(|| no_model("model without locations".into()))?;
+                let (rgb, depth) = render_tiled(
+                    &mut self.backend,
+                    g,
+                    cam,
+                    t,
+                    &render_options(g.appearance),
+                    req.want_depth,
+                )
+                .map_err(|e| no_model(format!("render failed: {e}")))?;
+                let (w, h) = (cam.intrinsics.width as u32, cam.intrinsics.height as u32);
+                let image = Image {
+                    header: header.clone(),
+                    height: h,
+                    width: w,
+                    encoding: "rgb8".into(),
+                    is_bigendian: 0,
+                    step: w * 3,
+                    data: rgb,
+                };
+                let depth = depth.map(|data| Image {
+                    header: header.clone(),
+                    height: h,
+                    width: w,
+                    encoding: "32FC1".into(),
+                    is_bigendian: 0,
+                    step: w * 4,
+                    data,
+                });
+                Ok((Ok(image), depth.map(Ok)))
             }
             RenderView::Erp { erp, pose } => {
                 let size = (erp.height / 2).max(8);
@@ -441,8 +444,78 @@ impl<B: Backend<f32>> RenderServer<B> {
                     &render_options(g.appearance),
                 )
                 .map_err(|e| no_model(format!("render failed: {e}")))?;
-                Ok((r.color, req.want_depth.then_some(r.range)))
+                Ok((
+                    rgb8_image(header.clone(), &r.color),
+                    req.want_depth
+                        .then(|| float_image(header.clone(), &r.range)),
+                ))
             }
         }
     }
+}
+/// Widest side of one rasterised tile of a pinhole render: the rasterizer's per-pixel and
+/// per-intersection state is bounded by a tile, not by the request (a 2048² render held
+/// ≈ 400 MB in one pass, issue 32).
+pub const RENDER_TILE: usize = 512;
+
+/// Renders `cam` tile by tile (crops of the same pinhole: the same focal lengths, the
+/// principal point moved by the tile's offset, so each pixel sees exactly the rays it
+/// would in one pass) straight into the reply's buffers: rgb8 bytes and, when `want_depth`,
+/// little-endian 32FC1 depth (Σ w·z / α where the accumulated opacity shows a surface,
+/// NaN elsewhere: REP 118's "no measurement"). Transient memory: the two buffers (3 or 7
+/// bytes per pixel) and one tile's rasterizer state.
+pub fn render_tiled<B: Backend<f32>>(
+    backend: &mut B,
+    g: &crate::splat::Gaussians<f32>,
+    cam: &PinholeCamera,
+    t: f64,
+    opts: &crate::splat::RenderOptions<f32>,
+    want_depth: bool,
+) -> Result<(Vec<u8>, Option<Vec<u8>>), crate::splat::SplatError> {
+    let intr = cam.intrinsics;
+    let (w, h) = (intr.width, intr.height);
+    // every tile clamps the projection Jacobian at the whole image's frustum
+    let opts = crate::splat::RenderOptions {
+        jacobian_clamp_of: Some(intr),
+        ..opts.clone()
+    };
+    let opts = &opts;
+    let mut rgb = vec![0u8; w * h * 3];
+    let mut depth = want_depth.then(|| vec![0u8; w * h * 4]);
+    for ty in (0..h).step_by(RENDER_TILE) {
+        for tx in (0..w).step_by(RENDER_TILE) {
+            let (tw, th) = (RENDER_TILE.min(w - tx), RENDER_TILE.min(h - ty));
+            let sub = PinholeCamera {
+                intrinsics: Pinhole {
+                    width: tw,
+                    height: th,
+                    cx: intr.cx - tx as f64,
+                    cy: intr.cy - ty as f64,
+                    ..intr
+                },
+                pose: cam.pose,
+            };
+            let out = backend.forward(g, &sub, t, opts)?;
+            for y in 0..th {
+                let row = (ty + y) * w + tx;
+                for x in 0..tw {
+                    let (i, o) = (y * tw + x, row + x);
+                    for c in 0..3 {
+                        let v: f32 = out.color[i * 3 + c];
+                        rgb[o * 3 + c] = (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                    }
+                    if let Some(d) = depth.as_mut() {
+                        let a: f32 = out.alpha[i];
+                        let z = if a >= MIN_SURFACE_ALPHA {
+                            out.depth[i] / a
+                        } else {
+                            f32::NAN
+                        };
+                        d[o * 4..o * 4 + 4].copy_from_slice(&z.to_le_bytes());
+                    }
+                }
+            }
+        }
+    }
+    Ok((rgb, depth))
 }

@@ -340,3 +340,77 @@ fn the_gpu_backend_serves_the_same_renders_as_the_cpu_reference() {
         }
     }
 }
+
+/// A render in tiles is the render in one pass: every pixel sees the same rays (the crop's
+/// principal point moved by its offset). Many Gaussians across the tile seams, a size that
+/// is not a multiple of the tile, colour and depth compared pixel by pixel.
+#[test]
+fn a_render_in_tiles_is_the_render_in_one_pass() {
+    use crate::geometry::{Pinhole, PinholeCamera, Pose};
+    use crate::recon::model::render_options;
+    use crate::splat::Backend;
+    let mut g = Gaussians::<f32>::new(Appearance::Lite, false);
+    let mut rng = crate::util::Rng::new(7);
+    for _ in 0..400 {
+        let p = [
+            5.0 + 10.0 * rng.f64() as f32,
+            -6.0 + 12.0 * rng.f64() as f32,
+            -4.0 + 8.0 * rng.f64() as f32,
+        ];
+        let c = [rng.f64() as f32, rng.f64() as f32, rng.f64() as f32];
+        g.push(&Gaussian::isotropic(
+            p,
+            0.05 + 0.4 * rng.f64() as f32,
+            3.0,
+            &c,
+        ));
+    }
+    let (w, h) = (RENDER_TILE * 2 + 37, RENDER_TILE + 11);
+    // the identity body pose looks along +x (the convention of the tests above)
+    let cam = PinholeCamera {
+        intrinsics: Pinhole {
+            width: w,
+            height: h,
+            fx: 600.0,
+            fy: 600.0,
+            cx: w as f64 / 2.0,
+            cy: h as f64 / 2.0 + 3.0,
+        },
+        pose: Pose::new(glam::DQuat::IDENTITY, glam::DVec3::ZERO),
+    };
+    let opts = render_options(Appearance::Lite);
+    let mut b = CpuBackend::<f32>::new();
+    let (rgb, depth) = render_tiled(&mut b, &g, &cam, 0.5, &opts, true).unwrap();
+    let depth = depth.unwrap();
+    let whole = b.forward(&g, &cam, 0.5, &opts).unwrap();
+    let (mut worst_c, mut worst_d, mut covered) = (0i32, 0f32, 0usize);
+    for i in 0..w * h {
+        for c in 0..3 {
+            let v = (whole.color[i * 3 + c].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+            worst_c = worst_c.max((v as i32 - rgb[i * 3 + c] as i32).abs());
+        }
+        let d = f32::from_le_bytes(depth[i * 4..i * 4 + 4].try_into().unwrap());
+        let a = whole.alpha[i];
+        // float rounding of the moved principal point: the opacity test may flip only
+        // right at its threshold
+        let edge = (a - crate::splat::MIN_SURFACE_ALPHA).abs() < 1e-4;
+        if a >= crate::splat::MIN_SURFACE_ALPHA && !d.is_nan() {
+            covered += 1;
+            worst_d = worst_d.max((d - whole.depth[i] / a).abs());
+        } else if !edge {
+            assert!(
+                d.is_nan() && a < crate::splat::MIN_SURFACE_ALPHA,
+                "pixel {i}: depth {d} at opacity {a}"
+            );
+        }
+    }
+    assert!(
+        covered > w * h / 10,
+        "the Gaussians cover the seams: {covered} px"
+    );
+    eprintln!(
+        "tiled vs one pass: colour {worst_c} levels, depth {worst_d} m, {covered} px covered"
+    );
+    assert!(worst_c <= 1, "colour differs by {worst_c} levels");
+    assert!(worst_d < 1e-3, "depth differs by {worst_d} m");
+}

@@ -101,6 +101,8 @@ pub fn with_request_id<M: RosMessage>(id: &RequestId, msg: &M) -> WireBytes {
 pub struct ServiceEndpoints {
     pub writer: Publisher<WireBytes>,
     pub reader: Subscription<RawBody>,
+    /// The topic `writer` writes (a server may add writers of its own on it).
+    pub writer_topic: ros2_client::dds::rustdds::Topic,
 }
 
 /// The server's endpoints of `topics`.
@@ -161,6 +163,7 @@ fn endpoints(
         reader: node
             .create_subscription(&rt, None)
             .map_err(|e| err(read.0)(format!("{e:?}")))?,
+        writer_topic: wt,
     })
 }
 

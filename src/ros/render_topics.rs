@@ -79,19 +79,37 @@ struct Inputs {
 }
 
 /// What answers go out on (shared by the reader thread, which answers a full inbox at
-/// once, and the render thread).
+/// once, and the render thread). Each answer path has two writers on its topic: a reliable
+/// writer delivers its samples in order, so a small reply written after a 29 MB one waited
+/// for all of it (51 s, issue 32); replies of [`BULK_BYTES`] or more go through a writer
+/// of their own, and everything else never queues behind them. The bulk writers and the
+/// image topic keep one sample of history (a retained reply is memory the node holds).
 struct Outputs {
     results: Publisher<Wire<RenderResult>>,
+    results_bulk: Publisher<Wire<RenderResult>>,
     images: Publisher<Wire<Image>>,
     service: Publisher<super::wire::WireBytes>,
+    service_bulk: Publisher<super::wire::WireBytes>,
 }
+
+/// Replies with at least this many image bytes go through the bulk writers.
+const BULK_BYTES: usize = 256 << 10;
+
+/// History of the writers of small replies (at most `QUICK_DEPTH × BULK_BYTES` held).
+const QUICK_DEPTH: usize = 64;
 
 impl Outputs {
     fn answer(&self, origin: &Origin, r: RenderResult) {
+        let bulk = r.image.data.len() + r.depth.data.len() >= BULK_BYTES;
         match origin {
+            Origin::Topic if bulk => publish(&self.results_bulk, r, RENDER_RESULT_TOPIC),
             Origin::Topic => publish(&self.results, r, RENDER_RESULT_TOPIC),
             Origin::Service(id) => publish_raw(
-                &self.service,
+                if bulk {
+                    &self.service_bulk
+                } else {
+                    &self.service
+                },
                 with_request_id(id, &RenderServiceResponse { result: r }),
                 RENDER_SERVICE,
             ),
@@ -164,13 +182,20 @@ fn endpoints(ctx: &Context, node: &mut Node) -> Result<(Inputs, Outputs), RosErr
             .map_err(err(RENDER_REQUEST_TOPIC))?,
         service: service.reader,
     };
+    let one = Some(reliable_qos(1));
     let outputs = Outputs {
         results: node
-            .create_publisher(&res_t, None)
+            .create_publisher(&res_t, Some(reliable_qos(QUICK_DEPTH)))
+            .map_err(err(RENDER_RESULT_TOPIC))?,
+        results_bulk: node
+            .create_publisher(&res_t, one.clone())
             .map_err(err(RENDER_RESULT_TOPIC))?,
         images: node
-            .create_publisher(&img_t, None)
+            .create_publisher(&img_t, one.clone())
             .map_err(err(RENDER_IMAGE_TOPIC))?,
+        service_bulk: node
+            .create_publisher(&service.writer_topic, one)
+            .map_err(err(RENDER_SERVICE))?,
         service: service.writer,
     };
     Ok((inputs, outputs))

@@ -295,7 +295,7 @@ impl GpuBackend {
         let ctx = self.ctx.clone();
         let n = model.len();
         let fd = model.appearance.feature_dim();
-        let cam = Cam::<f32>::from_pinhole(camera);
+        let cam = Cam::<f32>::from_pinhole_clamped(camera, opts.jacobian_clamp_of.as_ref());
         let (w, h) = (cam.width, cam.height);
         let np = w * h;
         let tiles_x = w.div_ceil(TILE_SIZE);

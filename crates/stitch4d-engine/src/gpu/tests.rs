@@ -350,6 +350,7 @@ fn backward_matches_the_cpu_reference() {
         let opts = RenderOptions {
             background: (0..fd).map(|c| 0.1 * (c + 1) as f32).collect(),
             detach_dt: detach,
+            jacobian_clamp_of: None,
         };
         let mut cpu = CpuBackend::<f32>::new();
         let mut gpub = GpuBackend::new(ctx.clone());

@@ -324,6 +324,7 @@ impl EngineConfig {
                 Appearance::Full => Vec::new(),
             },
             detach_dt: self.detach_dt,
+            jacobian_clamp_of: None,
         }
     }
 

@@ -138,6 +138,7 @@ pub fn render_options(a: Appearance) -> RenderOptions<f32> {
             Appearance::Full => Vec::new(),
         },
         detach_dt: true,
+        jacobian_clamp_of: None,
     }
 }
 

@@ -30,6 +30,11 @@ pub struct RenderOptions<F> {
     /// SpacetimeGS's `Δt.detach()`: μ_t receives gradient only through the temporal
     /// opacity. `false` gives the exact gradient of the rendered image.
     pub detach_dt: bool,
+    /// The image whose frustum sets the projection Jacobian's clamp (gsplat clamps x/z and
+    /// y/z to 1.3 × the half field of view), when the camera is a crop of it: a large
+    /// render done in tiles then projects every splat exactly as in one pass. `None`: the
+    /// camera's own image.
+    pub jacobian_clamp_of: Option<crate::geometry::Pinhole>,
 }
 
 impl<F: Real> Default for RenderOptions<F> {
@@ -37,6 +42,7 @@ impl<F: Real> Default for RenderOptions<F> {
         Self {
             background: Vec::new(),
             detach_dt: true,
+            jacobian_clamp_of: None,
         }
     }
 }

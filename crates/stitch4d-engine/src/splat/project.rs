@@ -25,7 +25,7 @@
 use super::consts::*;
 use super::model::{Appearance, Gaussians};
 use super::Real;
-use crate::geometry::PinholeCamera;
+use crate::geometry::{Pinhole, PinholeCamera};
 
 pub type M3<F> = [[F; 3]; 3];
 
@@ -119,6 +119,18 @@ pub struct Cam<F> {
 }
 
 impl<F: Real> Cam<F> {
+    /// The camera of `cam` with the Jacobian clamp of `clamp_of`'s frustum (a crop of a
+    /// larger image: `RenderOptions::jacobian_clamp_of`), or its own when `None`.
+    pub fn from_pinhole_clamped(cam: &PinholeCamera, clamp_of: Option<&Pinhole>) -> Self {
+        let mut c = Self::from_pinhole(cam);
+        if let Some(k) = clamp_of {
+            let (x, y) = jacobian_limits(k);
+            c.lim_x = x;
+            c.lim_y = y;
+        }
+        c
+    }
+
     pub fn from_pinhole(cam: &PinholeCamera) -> Self {
         let w2o = cam.world_to_optical();
         let m = glam::DMat3::from_quat(w2o.rotation);
@@ -130,17 +142,7 @@ impl<F: Real> Cam<F> {
         }
         let k = &cam.intrinsics;
         let c = cam.centre();
-        let tanx = 0.5 * k.width as f64 / k.fx;
-        let tany = 0.5 * k.height as f64 / k.fy;
-        let m = JACOBIAN_CLAMP_MARGIN;
-        let lim_x = [
-            F::lit(k.cx / k.fx + m * tanx),
-            F::lit((k.width as f64 - k.cx) / k.fx + m * tanx),
-        ];
-        let lim_y = [
-            F::lit(k.cy / k.fy + m * tany),
-            F::lit((k.height as f64 - k.cy) / k.fy + m * tany),
-        ];
+        let (lim_x, lim_y) = jacobian_limits(k);
         Self {
             lim_x,
             lim_y,
@@ -583,6 +585,24 @@ pub fn backward_one<F: Real>(
         v_dt_opa + v_dt_other
     };
     out.t_center = -v_dt;
+}
+
+/// gsplat's clamp of the projection Jacobian for the image `k`: x/z and y/z limited to the
+/// image's extent plus `JACOBIAN_CLAMP_MARGIN` × its half field of view on each side.
+fn jacobian_limits<F: Real>(k: &Pinhole) -> ([F; 2], [F; 2]) {
+    let tanx = 0.5 * k.width as f64 / k.fx;
+    let tany = 0.5 * k.height as f64 / k.fy;
+    let m = JACOBIAN_CLAMP_MARGIN;
+    (
+        [
+            F::lit(k.cx / k.fx + m * tanx),
+            F::lit((k.width as f64 - k.cx) / k.fx + m * tanx),
+        ],
+        [
+            F::lit(k.cy / k.fy + m * tany),
+            F::lit((k.height as f64 - k.cy) / k.fy + m * tany),
+        ],
+    )
 }
 
 #[cfg(test)]

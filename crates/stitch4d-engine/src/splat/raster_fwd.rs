@@ -329,7 +329,7 @@ impl<F: Real> CpuBackend<F> {
     ) -> Result<(), SplatError> {
         super::check_render_inputs(model, camera, t, opts)?;
         let fd = model.appearance.feature_dim();
-        let cam = Cam::<F>::from_pinhole(camera);
+        let cam = Cam::<F>::from_pinhole_clamped(camera, opts.jacobian_clamp_of.as_ref());
         let (w, h) = (cam.width, cam.height);
         let n = model.len();
         let tf = F::lit(t);

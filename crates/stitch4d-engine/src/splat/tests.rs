@@ -45,6 +45,7 @@ fn single_isotropic_gaussian_centre_pixel_is_opacity_times_colour() {
     let opts = RenderOptions {
         background: bg.clone(),
         detach_dt: false,
+        jacobian_clamp_of: None,
     };
     let out = render(&m, &cam, 0.3, &opts).unwrap();
     let p = 7 * 32 + 10;
@@ -419,6 +420,7 @@ fn grad_check(appearance: Appearance, origin: bool, seeds: std::ops::Range<u64>)
             Appearance::Full => vec![0.1; 9],
         },
         detach_dt: false,
+        jacobian_clamp_of: None,
     };
     let t = 0.4;
     let (mut checked, mut skipped) = (0usize, 0usize);
@@ -516,6 +518,7 @@ fn detached_dt_changes_only_the_temporal_centre_gradient() {
         let opts = RenderOptions {
             background: vec![],
             detach_dt: detach,
+            jacobian_clamp_of: None,
         };
         b.forward(m, &cam, 0.4, &opts).unwrap();
         let mut g = m.zeros_like();
@@ -641,6 +644,7 @@ fn errors_on_bad_input() {
     let bad_bg = RenderOptions {
         background: vec![0.0; 2],
         detach_dt: true,
+        jacobian_clamp_of: None,
     };
     assert!(matches!(
         b.forward(&m, &cam, 0.5, &bad_bg),
@@ -727,6 +731,7 @@ fn empty_model_renders_background_and_has_zero_gradients() {
     let opts = RenderOptions {
         background: vec![0.25, 0.5, 0.75],
         detach_dt: true,
+        jacobian_clamp_of: None,
     };
     let out = b.forward(&m, &cam, 0.0, &opts).unwrap();
     assert!(out.color.chunks(3).all(|c| c == [0.25, 0.5, 0.75]));
@@ -758,6 +763,7 @@ fn empty_model_renders_background_and_has_zero_gradients() {
         &RenderOptions {
             background: bg,
             detach_dt: true,
+            jacobian_clamp_of: None,
         },
     )
     .unwrap();
@@ -794,6 +800,7 @@ fn gradients_match_finite_differences_with_jacobian_clamp() {
     let opts = RenderOptions {
         background: vec![],
         detach_dt: false,
+        jacobian_clamp_of: None,
     };
     let mut b = CpuBackend::<f64>::new();
     b.forward(&m, &cam, 0.5, &opts).unwrap();

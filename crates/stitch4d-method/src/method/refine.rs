@@ -113,6 +113,7 @@ pub fn fused_depth<B: Backend<f32>>(
     let opts = RenderOptions {
         background: vec![0.0; model.appearance.feature_dim()],
         detach_dt: true,
+        jacobian_clamp_of: None,
     };
     let mut out = Vec::with_capacity(set.depth.len());
     for (slot, maps) in set.depth.iter().enumerate() {
