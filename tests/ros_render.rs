@@ -88,7 +88,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
     let recon = env!("CARGO_BIN_EXE_stitch4d-recon");
     let script = format!(
         "set -e; ip link set lo up; \
-         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; set +e; \
          CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
            --min-step 60 --min-frames {frames} --timeout 400 --service-requests '{svc}'; rc=$?; \
          kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
@@ -228,7 +228,7 @@ fn peer_a_flood_of_render_requests_is_answered_or_counted() {
     let sent = 2000;
     let script = format!(
         "set -e; ip link set lo up; \
-         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; set +e; \
          CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
            --min-step 20 --timeout 300 --flood {sent}; rc=$?; \
          kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",

@@ -84,13 +84,6 @@ pub enum Command {
 /// subcommand.
 pub fn main() -> ExitCode {
     use clap::{CommandFactory, FromArgMatches};
-    let sub = std::env::args_os().nth(1);
-    if sub
-        .as_ref()
-        .is_some_and(|s| ["recon", "ingest", "bridge"].iter().any(|n| s == n))
-    {
-        give_freed_buffers_back();
-    }
     let mut top = Cli::command();
     top.build();
     let (argv, ros) = match resolve_ros_args(&top, std::env::args_os().collect(), None) {
@@ -274,41 +267,10 @@ fn node_command<A: clap::Args>(name: &'static str) -> clap::Command {
     cmd
 }
 
-/// glibc's malloc raises its mmap threshold after the first large buffer is freed (up to
-/// 32 MiB), so the 12–29 MB buffers a node keeps allocating (a large render and its
-/// reply, a burst of camera frames) then come from the heap and stay resident after they
-/// are freed (issue 32: a recon node's RSS kept every large render). A fixed threshold
-/// (`MALLOC_MMAP_THRESHOLD_`, read by glibc when the process starts) turns that off:
-/// buffers of 4 MiB or more are mapped on their own and returned when freed. A node
-/// re-executes itself once with it set (`exec` keeps the PID); if it cannot, it goes on
-/// as it is.
-fn give_freed_buffers_back() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    {
-        use std::os::unix::process::CommandExt;
-        const VAR: &str = "MALLOC_MMAP_THRESHOLD_";
-        if std::env::var_os(VAR).is_some() {
-            return;
-        }
-        let Ok(exe) = std::env::current_exe() else {
-            return;
-        };
-        let mut args = std::env::args_os();
-        let arg0 = args.next().unwrap_or_else(|| exe.clone().into_os_string());
-        // returns only if the exec failed
-        let _ = std::process::Command::new(&exe)
-            .arg0(arg0)
-            .args(args)
-            .env(VAR, (4u32 << 20).to_string())
-            .exec();
-    }
-}
-
 fn node_main<A: clap::Args + clap::FromArgMatches>(
     name: &'static str,
     wrap: fn(A) -> Command,
 ) -> ExitCode {
-    give_freed_buffers_back();
     let cmd = node_command::<A>(name);
     let sub = name.trim_start_matches("stitch4d-");
     let (argv, ros) = match resolve_ros_args(&cmd, std::env::args_os().collect(), Some(sub)) {

@@ -162,11 +162,27 @@ pub struct IngestConfig {
     pub max_stamp_jump_s: f64,
 }
 
-/// A frame held, undecoded where it can be, while its stream's size is not yet confirmed.
-enum Pending {
+/// A frame as it arrives (borrowed messages), and as it is held, undecoded where it can
+/// be, while its stream's size is not yet confirmed.
+enum Pending<'a> {
     Decoded(ImageF32),
-    Raw(Image),
-    Compressed(CompressedImage),
+    Raw(&'a Image),
+    Compressed(&'a CompressedImage),
+    HeldRaw(Image),
+    HeldCompressed(CompressedImage),
+}
+
+impl Pending<'_> {
+    /// The frame, owned (a copy of a borrowed message).
+    fn held(self) -> Pending<'static> {
+        match self {
+            Pending::Decoded(i) => Pending::Decoded(i),
+            Pending::Raw(m) => Pending::HeldRaw(m.clone()),
+            Pending::Compressed(m) => Pending::HeldCompressed(m.clone()),
+            Pending::HeldRaw(m) => Pending::HeldRaw(m),
+            Pending::HeldCompressed(m) => Pending::HeldCompressed(m),
+        }
+    }
 }
 
 /// One camera's ingest: validation, order, masks.
@@ -178,7 +194,7 @@ pub struct CameraIngest {
     /// Frames of a size not yet confirmed as the stream's (its first frames), oldest first:
     /// released in order once [`CONFIRM_FRAMES`] in a row agree, refused if another size
     /// comes first.
-    unconfirmed: Vec<(i64, Pending, Option<Pose>)>,
+    unconfirmed: Vec<(i64, Pending<'static>, Option<Pose>)>,
     /// Frames waiting for their mask (the first two), oldest first.
     /// (stamp, pose, panorama, wall clock of receipt) of frames whose mask is not out yet.
     waiting: VecDeque<(i64, Pose, ImageF32, i64)>,
@@ -250,11 +266,12 @@ impl CameraIngest {
         msg: &Image,
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
-        // the size the message declares, against the stream's, before any conversion
+        // the size the message declares, against the stream's, before any conversion; the
+        // message is copied only while the stream's size is not yet confirmed
         self.take(
             stamp_ns,
             (msg.width as usize, msg.height as usize),
-            || Pending::Raw(msg.clone()),
+            Pending::Raw(msg),
             pose,
         )
     }
@@ -269,7 +286,7 @@ impl CameraIngest {
         // a cut file and the header's size are refused before any pixel is decoded
         let dims = compressed_dimensions(msg).map_err(|e| e.to_string());
         let size = self.check(dims)?;
-        self.take(stamp_ns, size, || Pending::Compressed(msg.clone()), pose)
+        self.take(stamp_ns, size, Pending::Compressed(msg), pose)
     }
 
     /// A decoded panorama. Returns the frames now ready: none for the first two, which
@@ -282,7 +299,7 @@ impl CameraIngest {
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
         let size = (rgb.width, rgb.height);
-        self.take(stamp_ns, size, || Pending::Decoded(rgb), pose)
+        self.take(stamp_ns, size, Pending::Decoded(rgb), pose)
     }
 
     /// The size rules ([`FrameCheck::observe_size`]) before anything is decoded: a frame
@@ -293,13 +310,13 @@ impl CameraIngest {
         &mut self,
         stamp_ns: i64,
         (w, h): (usize, usize),
-        pending: impl FnOnce() -> Pending,
+        pending: Pending<'_>,
         pose: Option<Pose>,
     ) -> Result<Vec<CameraFrame>, IngestNodeError> {
         let verdict = self.check.observe_size(w, h);
         match self.check(verdict)? {
             SizeVerdict::Stream => {
-                let rgb = self.decode(pending())?;
+                let rgb = self.decode(pending)?;
                 self.push_decoded(stamp_ns, rgb, pose)
             }
             SizeVerdict::Unconfirmed { n, stream: None } => {
@@ -313,7 +330,7 @@ impl CameraIngest {
                         );
                     }
                 }
-                self.unconfirmed.push((stamp_ns, pending(), pose));
+                self.unconfirmed.push((stamp_ns, pending.held(), pose));
                 Ok(Vec::new())
             }
             SizeVerdict::Unconfirmed {
@@ -335,7 +352,7 @@ impl CameraIngest {
                 let last = held.len();
                 for (i, (stamp, p, pose)) in held
                     .into_iter()
-                    .chain(std::iter::once((stamp_ns, pending(), pose)))
+                    .chain(std::iter::once((stamp_ns, pending.held(), pose)))
                     .enumerate()
                 {
                     match self
@@ -355,14 +372,15 @@ impl CameraIngest {
 
     /// Decodes a held or arriving frame and brings it to the stream's size (a camera that
     /// changed resolution).
-    fn decode(&mut self, p: Pending) -> Result<ImageF32, IngestNodeError> {
-        let rgb = match p {
-            Pending::Decoded(rgb) => rgb,
-            Pending::Raw(msg) => self.check(image_to_rgb(&msg).map_err(|e| e.to_string()))?,
-            Pending::Compressed(msg) => {
-                self.check(compressed_to_rgb(&msg).map_err(|e| e.to_string()))?
-            }
+    fn decode(&mut self, p: Pending<'_>) -> Result<ImageF32, IngestNodeError> {
+        let decoded = match p {
+            Pending::Decoded(rgb) => Ok(rgb),
+            Pending::Raw(m) => image_to_rgb(m),
+            Pending::HeldRaw(m) => image_to_rgb(&m),
+            Pending::Compressed(m) => compressed_to_rgb(m),
+            Pending::HeldCompressed(m) => compressed_to_rgb(&m),
         };
+        let rgb = self.check(decoded.map_err(|e| e.to_string()))?;
         Ok(match self.check.stream_size() {
             Some((sw, sh)) if (rgb.width, rgb.height) != (sw, sh) => rgb.resample_box(sw, sh),
             _ => rgb,

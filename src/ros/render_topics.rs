@@ -268,7 +268,7 @@ fn read_requests(
 ) {
     let mut gaps = Gaps::default();
     let mut service_gaps = Gaps::default();
-    let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(1));
+    let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(5));
     let deliver = |inc: Incoming| -> bool {
         match inbox.try_send(inc) {
             Ok(()) => true,
