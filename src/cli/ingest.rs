@@ -112,6 +112,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut published = 0u64;
     let mut log = Every::after(LOG_EVERY, Instant::now());
     let mut unheard = ros::Unheard::new(Instant::now());
+    let mut image_gaps = ros::Gaps::default();
+    let mut lost_by_transport = 0u64;
     let mut pose: Option<Pose> = None;
     let mut topic_pose = false;
     let mut waiting: PoseWait<Frame> = PoseWait::default();
@@ -174,17 +176,22 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        let mut incoming: Vec<Frame> = if a.compressed {
-            ros::take_all::<CompressedImage>(&images, &a.image_topic, &malformed)
-                .into_iter()
-                .map(Frame::Compressed)
-                .collect()
+        // frames the transport dropped before this node read them (a camera faster than
+        // ingest: the best-effort reader's history overflows) are counted, not lost silently
+        let (mut incoming, lost): (Vec<Frame>, u64) = if a.compressed {
+            let (m, lost) = ros::take_all_counting_gaps::<CompressedImage>(
+                &images,
+                &a.image_topic,
+                &malformed,
+                &mut image_gaps,
+            );
+            (m.into_iter().map(Frame::Compressed).collect(), lost)
         } else {
-            ros::take_all::<Image>(&images, &a.image_topic, &malformed)
-                .into_iter()
-                .map(Frame::Raw)
-                .collect()
+            let (m, lost) =
+                ros::take_all_counting_gaps::<Image>(&images, &a.image_topic, &malformed, &mut image_gaps);
+            (m.into_iter().map(Frame::Raw).collect(), lost)
         };
+        lost_by_transport += lost;
         let work = if incoming.is_empty() {
             Flow::Idle
         } else {
@@ -228,7 +235,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         if log.due(turn.now) {
             tracing::info!(
-                "camera {}: {published} frames published, {} refused, {} malformed samples",
+                "camera {}: {published} frames published, {} refused, {} malformed samples, {lost_by_transport} lost by the transport",
                 a.name,
                 ingest.refused(),
                 malformed.load(Ordering::Relaxed)
@@ -237,7 +244,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Ok(work)
     })?;
     tracing::info!(
-        "camera {} stopped: {published} frames published, {} refused, {} malformed samples, {} dropped waiting for a pose",
+        "camera {} stopped: {published} frames published, {} refused, {} malformed samples, {} dropped waiting for a pose, {lost_by_transport} lost by the transport",
         a.name,
         ingest.refused(),
         malformed.load(Ordering::Relaxed),

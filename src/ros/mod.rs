@@ -256,6 +256,36 @@ pub fn subscription<M: crate::msgs::RosMessage>(
         .map_err(|e| create_err(topic)(format!("{e:?}")))
 }
 
+/// Follows each writer's sequence numbers on one subscription: a gap is samples the
+/// transport lost before this node read them (a reader history that overflowed, a
+/// best-effort datagram dropped), counted so that nothing is lost silently.
+#[derive(Default)]
+pub struct Gaps {
+    last: std::collections::HashMap<ros2_client::Gid, i64>,
+}
+
+impl Gaps {
+    /// How many samples of `info`'s writer were skipped before this one.
+    pub fn skipped(&mut self, info: &ros2_client::MessageInfo) -> u64 {
+        let seq = info.sequence_number();
+        let prev = self.last.insert(info.publisher_gid(), seq);
+        match prev {
+            Some(p) if seq > p + 1 => (seq - p - 1) as u64,
+            _ => 0,
+        }
+    }
+}
+
+/// [`take_all`], also counting in `gaps` the samples the transport lost before them.
+pub fn take_all_counting_gaps<M: crate::msgs::RosMessage>(
+    sub: &ros2_client::Subscription<wire::RawBody>,
+    topic: &str,
+    malformed: &std::sync::atomic::AtomicU64,
+    gaps: &mut Gaps,
+) -> (Vec<M>, u64) {
+    take_samples(sub, topic, malformed, Some(gaps))
+}
+
 /// Every sample waiting on `sub`, decoded as `M`; undecodable ones are logged (naming
 /// the topic) and counted in `malformed`.
 pub fn take_all<M: crate::msgs::RosMessage>(
@@ -263,17 +293,32 @@ pub fn take_all<M: crate::msgs::RosMessage>(
     topic: &str,
     malformed: &std::sync::atomic::AtomicU64,
 ) -> Vec<M> {
+    take_samples(sub, topic, malformed, None).0
+}
+
+fn take_samples<M: crate::msgs::RosMessage>(
+    sub: &ros2_client::Subscription<wire::RawBody>,
+    topic: &str,
+    malformed: &std::sync::atomic::AtomicU64,
+    mut gaps: Option<&mut Gaps>,
+) -> (Vec<M>, u64) {
     let mut out = Vec::new();
+    let mut lost = 0;
     loop {
         match sub.take_seed(wire::RawSeed) {
-            Ok(Some((raw, _))) => match wire::decode_body::<M>(&raw.0) {
-                Ok(m) => out.push(m),
-                Err(e) => {
-                    malformed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    tracing::warn!("malformed {topic} sample ignored: {e}");
+            Ok(Some((raw, info))) => {
+                if let Some(g) = gaps.as_deref_mut() {
+                    lost += g.skipped(&info);
                 }
-            },
-            Ok(None) => return out,
+                match wire::decode_body::<M>(&raw.0) {
+                    Ok(m) => out.push(m),
+                    Err(e) => {
+                        malformed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        tracing::warn!("malformed {topic} sample ignored: {e}");
+                    }
+                }
+            }
+            Ok(None) => return (out, lost),
             Err(e) => {
                 malformed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 tracing::warn!("unreadable {topic} sample ignored: {e:?}");

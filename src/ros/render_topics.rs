@@ -224,25 +224,6 @@ fn publish_raw<T: serde::Serialize>(p: &Publisher<T>, msg: T, what: &str) {
     tracing::warn!("publishing {what} gave up: the reliable writer stayed full for 1 s");
 }
 
-/// Follows each client's sequence numbers: a gap is requests the transport lost before
-/// this node read them (counted and logged: nothing is lost silently).
-#[derive(Default)]
-struct Gaps {
-    last: std::collections::HashMap<ros2_client::Gid, i64>,
-}
-
-impl Gaps {
-    /// How many samples of `info`'s writer were skipped before this one.
-    fn skipped(&mut self, info: &ros2_client::MessageInfo) -> u64 {
-        let seq = info.sequence_number();
-        let prev = self.last.insert(info.publisher_gid(), seq);
-        match prev {
-            Some(p) if seq > p + 1 => (seq - p - 1) as u64,
-            _ => 0,
-        }
-    }
-}
-
 /// When the transport received a sample, as an `Instant` (now when it does not say).
 fn arrival(info: &ros2_client::MessageInfo, now: Instant) -> Instant {
     let Some(t) = info.received_timestamp() else {
@@ -266,8 +247,8 @@ fn read_requests(
     stop: Arc<AtomicBool>,
     counts: Arc<RenderLoopCounts>,
 ) {
-    let mut gaps = Gaps::default();
-    let mut service_gaps = Gaps::default();
+    let mut gaps = super::Gaps::default();
+    let mut service_gaps = super::Gaps::default();
     let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(5));
     let deliver = |inc: Incoming| -> bool {
         match inbox.try_send(inc) {
@@ -505,7 +486,7 @@ mod tests {
     /// Gaps in a client's sequence numbers are the requests the transport lost.
     #[test]
     fn sequence_gaps_count_what_the_transport_lost() {
-        let mut g = Gaps::default();
+        let mut g = crate::ros::Gaps::default();
         assert_eq!(g.skipped(&info(None, 1, 1)), 0);
         assert_eq!(g.skipped(&info(None, 2, 1)), 0);
         assert_eq!(g.skipped(&info(None, 7, 1)), 4);
