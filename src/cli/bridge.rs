@@ -193,7 +193,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         for ev in &events {
             match ev {
                 StageEvent::Lost(_) => sets_lost.set(sets_lost.get() + 1),
-                StageEvent::Set(s) if plan_sent.as_ref() != Some(&s.rig) => {
+                StageEvent::Set(s)
+                    if !plan_sent.as_ref().is_some_and(|p| Arc::ptr_eq(p, &s.rig)) =>
+                {
                     match plan_pub.publish(Wire(rig_plan_msg(&s.rig, s.stamp_ns))) {
                         Ok(()) => {
                             tracing::info!("rig plan published on {}", ros::RIG_PLAN_TOPIC);

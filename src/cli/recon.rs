@@ -229,15 +229,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let mut work = Flow::Idle;
         if let (Some((sub, plan_sub)), Some(tx)) = (&graph_sub, &graph_tx) {
             for msg in ros::take_all::<RigPlanMsg>(plan_sub, ros::RIG_PLAN_TOPIC, &malformed_sets) {
-                match rig_plan_from_msg(&msg) {
-                    Ok(g) if plan.as_deref().is_some_and(|p| *p != g) => tracing::warn!(
-                        "a new rig plan ({} cameras, {} bridges) refused: this node trains in the first one ({} cameras, {} bridges); restart it to train in another rig",
-                        g.poses.len(),
-                        g.bridges.len(),
-                        plan.as_ref().map_or(0, |p| p.poses.len()),
-                        plan.as_ref().map_or(0, |p| p.bridges.len())
-                    ),
-                    Ok(g) if plan.is_none() => {
+                match (rig_plan_from_msg(&msg), &plan) {
+                    (Ok(g), None) => {
                         tracing::info!(
                             "rig plan received: {} cameras, {} bridges, panoramas {}x{}",
                             g.poses.len(),
@@ -247,8 +240,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                         );
                         plan = Some(Arc::new(g));
                     }
-                    Ok(_) => {}
-                    Err(e) => {
+                    (Ok(g), Some(p)) if **p != g => tracing::warn!(
+                        "a new rig plan ({} cameras, {} bridges) refused: this node trains in the first one ({} cameras, {} bridges); restart it to train in another rig",
+                        g.poses.len(),
+                        g.bridges.len(),
+                        p.poses.len(),
+                        p.bridges.len()
+                    ),
+                    (Ok(_), Some(_)) => {}
+                    (Err(e), _) => {
                         malformed_sets.fetch_add(1, Ordering::Relaxed);
                         tracing::warn!("rig plan refused: {e}");
                     }
@@ -256,13 +256,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
             // until the plan is known, sets wait in the subscription (keep-last)
             let sets = match &plan {
-                Some(_) => sub.take_all::<FrameSetMsg>(ros::FRAME_SETS_TOPIC, &malformed_sets),
+                Some(p) => sub
+                    .take_all::<FrameSetMsg>(ros::FRAME_SETS_TOPIC, &malformed_sets)
+                    .into_iter()
+                    .map(|m| (frame_set_from_msg(&m, p), m.index))
+                    .collect(),
                 None => Vec::new(),
             };
-            for msg in sets {
+            for (set, index) in sets {
                 work = Flow::Busy;
-                let Some(plan) = &plan else { break };
-                match frame_set_from_msg(&msg, plan) {
+                match set {
                     Ok(mut set) => {
                         if set.timing.bridge_published_ns == 0 {
                             // a bridge node that does not stamp its sets: from here on
@@ -281,7 +284,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     }
                     Err(e) => {
                         malformed_sets.fetch_add(1, Ordering::Relaxed);
-                        tracing::warn!("frame set {} refused: {e}", msg.index);
+                        tracing::warn!("frame set {} refused: {e}", index);
                     }
                 }
             }

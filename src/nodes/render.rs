@@ -290,29 +290,21 @@ impl<B: Backend<f32>> RenderServer<B> {
             frame_id: "world".into(),
         };
         match self.render(&snap, &req, &view, &header) {
-            Ok((image, depth)) => match (image, depth.transpose()) {
-                (Ok(image), Ok(depth)) => {
-                    let r = RenderResult {
-                        id: req.id,
-                        status: RenderResult::STATUS_OK,
-                        message: String::new(),
-                        header,
-                        model_step: snap.step,
-                        latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
-                        image,
-                        depth: depth.unwrap_or_default(),
-                        waited_ms: waited.as_secs_f64() * 1e3,
-                    };
-                    self.counts.count(r.status);
-                    r
-                }
-                (Err(e), _) | (_, Err(e)) => self.answer_error(
-                    &req,
-                    RenderResult::STATUS_INVALID_REQUEST,
-                    format!("render could not be encoded: {e}"),
-                    arrived,
-                ),
-            },
+            Ok((image, depth)) => {
+                let r = RenderResult {
+                    id: req.id,
+                    status: RenderResult::STATUS_OK,
+                    message: String::new(),
+                    header,
+                    model_step: snap.step,
+                    latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
+                    image,
+                    depth: depth.unwrap_or_default(),
+                    waited_ms: waited.as_secs_f64() * 1e3,
+                };
+                self.counts.count(r.status);
+                r
+            }
             Err((status, msg)) => self.answer_error(&req, status, msg, arrived),
         }
     }
@@ -368,20 +360,13 @@ impl<B: Backend<f32>> RenderServer<B> {
     }
 
     /// Renders the request's view as its messages: rgb8 and, when asked for, 32FC1 depth.
-    #[allow(clippy::type_complexity)]
     fn render(
         &mut self,
         snap: &Arc<Snapshot>,
         req: &RenderRequest,
         view: &RenderView,
         header: &Header,
-    ) -> Result<
-        (
-            Result<Image, ImageDecodeError>,
-            Option<Result<Image, ImageDecodeError>>,
-        ),
-        (u8, String),
-    > {
+    ) -> Result<(Image, Option<Image>), (u8, String)> {
         let Some(model) = &snap.model else {
             return Err((
                 RenderResult::STATUS_NO_MODEL,
@@ -423,7 +408,7 @@ impl<B: Backend<f32>> RenderServer<B> {
                     step: w * 4,
                     data,
                 });
-                Ok((Ok(image), depth.map(Ok)))
+                Ok((image, depth))
             }
             RenderView::Erp { erp, pose } => {
                 let size = (erp.height / 2).max(8);
@@ -444,11 +429,19 @@ impl<B: Backend<f32>> RenderServer<B> {
                     &render_options(g.appearance),
                 )
                 .map_err(|e| no_model(format!("render failed: {e}")))?;
-                Ok((
-                    rgb8_image(header.clone(), &r.color),
-                    req.want_depth
-                        .then(|| float_image(header.clone(), &r.range)),
-                ))
+                let encoded = |e: ImageDecodeError| {
+                    (
+                        RenderResult::STATUS_INVALID_REQUEST,
+                        format!("render could not be encoded: {e}"),
+                    )
+                };
+                let image = rgb8_image(header.clone(), &r.color).map_err(encoded)?;
+                let depth = req
+                    .want_depth
+                    .then(|| float_image(header.clone(), &r.range))
+                    .transpose()
+                    .map_err(encoded)?;
+                Ok((image, depth))
             }
         }
     }

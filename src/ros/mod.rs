@@ -283,7 +283,8 @@ pub fn take_all_counting_gaps<M: crate::msgs::RosMessage>(
     malformed: &std::sync::atomic::AtomicU64,
     gaps: &mut Gaps,
 ) -> (Vec<M>, u64) {
-    take_samples(sub, topic, malformed, Some(gaps))
+    let (got, lost) = take_with(sub, topic, malformed, Some(gaps), wire::decode_body::<M>);
+    (got.into_iter().map(|(m, _)| m).collect(), lost)
 }
 
 /// Every sample waiting on `sub`, decoded as `M`; undecodable ones are logged (naming
@@ -293,15 +294,21 @@ pub fn take_all<M: crate::msgs::RosMessage>(
     topic: &str,
     malformed: &std::sync::atomic::AtomicU64,
 ) -> Vec<M> {
-    take_samples(sub, topic, malformed, None).0
+    let (got, _) = take_with(sub, topic, malformed, None, wire::decode_body::<M>);
+    got.into_iter().map(|(m, _)| m).collect()
 }
 
-fn take_samples<M: crate::msgs::RosMessage>(
+/// The one reading loop of raw subscriptions: every sample waiting on `sub`, decoded by
+/// `decode`, with its `MessageInfo`; undecodable and unreadable samples are logged (naming
+/// `topic`) and counted in `malformed`; with `gaps`, also returns how many samples the
+/// transport lost before these.
+pub fn take_with<T, E: std::fmt::Display>(
     sub: &ros2_client::Subscription<wire::RawBody>,
     topic: &str,
     malformed: &std::sync::atomic::AtomicU64,
     mut gaps: Option<&mut Gaps>,
-) -> (Vec<M>, u64) {
+    decode: impl Fn(&[u8]) -> Result<T, E>,
+) -> (Vec<(T, ros2_client::MessageInfo)>, u64) {
     let mut out = Vec::new();
     let mut lost = 0;
     loop {
@@ -310,8 +317,8 @@ fn take_samples<M: crate::msgs::RosMessage>(
                 if let Some(g) = gaps.as_deref_mut() {
                     lost += g.skipped(&info);
                 }
-                match wire::decode_body::<M>(&raw.0) {
-                    Ok(m) => out.push(m),
+                match decode(&raw.0) {
+                    Ok(m) => out.push((m, info)),
                     Err(e) => {
                         malformed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         tracing::warn!("malformed {topic} sample ignored: {e}");

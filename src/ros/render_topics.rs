@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 use ros2_client::{Context, Node, Publisher, Subscription};
 
 use super::cyclone_service::{self, split_request, with_request_id, RequestId, ServiceTopics};
-use super::wire::{decode_body, RawBody, RawSeed, Wire};
+use super::wire::{decode_body, RawBody, Wire};
 use super::{
     reliable_qos, topic_name, type_name, RosError, RENDER_IMAGE_TOPIC, RENDER_REQUEST_TOPIC,
     RENDER_RESULT_TOPIC,
@@ -279,64 +279,43 @@ fn read_requests(
         }
     };
     let ran = rt.run(|turn| {
-        let mut flow = crate::nodes::runtime::Flow::Idle;
-        loop {
-            match inputs.requests.take_seed(RawSeed) {
-                Ok(Some((raw, info))) => {
-                    flow = crate::nodes::runtime::Flow::Busy;
-                    lost("render requests", gaps.skipped(&info));
-                    match decode_body::<RenderRequest>(&raw.0) {
-                        Ok(req) => {
-                            let arrived = arrival(&info, turn.now);
-                            if !deliver(Incoming {
-                                req,
-                                origin: Origin::Topic,
-                                arrived,
-                            }) {
-                                return Ok(crate::nodes::runtime::Flow::Stop);
-                            }
-                        }
-                        Err(e) => {
-                            counts.malformed.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("malformed {RENDER_REQUEST_TOPIC} sample ignored: {e}");
-                        }
-                    }
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    counts.malformed.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!("unreadable {RENDER_REQUEST_TOPIC} sample ignored: {e:?}");
-                }
-            }
-        }
-        loop {
-            match inputs.service.take_seed(RawSeed) {
-                Ok(Some((raw, info))) => {
-                    flow = crate::nodes::runtime::Flow::Busy;
-                    lost("service requests", service_gaps.skipped(&info));
-                    match split_request::<RenderServiceRequest>(&raw.0) {
-                        Ok((id, req)) => {
-                            let arrived = arrival(&info, turn.now);
-                            let inc = Incoming {
-                                req: req.request,
-                                origin: Origin::Service(id),
-                                arrived,
-                            };
-                            if !deliver(inc) {
-                                return Ok(crate::nodes::runtime::Flow::Stop);
-                            }
-                        }
-                        Err(e) => {
-                            counts.malformed.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("malformed {RENDER_SERVICE} request ignored: {e}");
-                        }
-                    }
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    counts.malformed.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!("unreadable {RENDER_SERVICE} request ignored: {e:?}");
-                }
+        let (topic, n) = super::take_with(
+            &inputs.requests,
+            RENDER_REQUEST_TOPIC,
+            &counts.malformed,
+            Some(&mut gaps),
+            decode_body::<RenderRequest>,
+        );
+        lost("render requests", n);
+        let (service, n) = super::take_with(
+            &inputs.service,
+            RENDER_SERVICE,
+            &counts.malformed,
+            Some(&mut service_gaps),
+            split_request::<RenderServiceRequest>,
+        );
+        lost("service requests", n);
+        let flow = if topic.is_empty() && service.is_empty() {
+            crate::nodes::runtime::Flow::Idle
+        } else {
+            crate::nodes::runtime::Flow::Busy
+        };
+        let incoming = topic
+            .into_iter()
+            .map(|(req, info)| (req, Origin::Topic, info))
+            .chain(
+                service
+                    .into_iter()
+                    .map(|((id, r), info)| (r.request, Origin::Service(id), info)),
+            );
+        for (req, origin, info) in incoming {
+            let arrived = arrival(&info, turn.now);
+            if !deliver(Incoming {
+                req,
+                origin,
+                arrived,
+            }) {
+                return Ok(crate::nodes::runtime::Flow::Stop);
             }
         }
         Ok::<_, std::convert::Infallible>(flow)
