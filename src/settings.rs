@@ -439,7 +439,9 @@ pub struct ReconSettings {
     pub set_queue: usize,
     /// Fraction of the steps that train one of the newest --recent-frames frames (the
     /// rest any frame of the window), so a long stream's newest frames are trained as
-    /// well as a short stream's (graph input; a bag replay trains uniformly, as offline).
+    /// well as a short stream's; a frame no step trained yet goes before both, so every
+    /// admitted set reaches the model within a few steps (graph input; a bag replay
+    /// trains uniformly, as offline).
     #[arg(long, default_value_t = 0.5)]
     pub recent_fraction: f64,
     /// How many of the newest frames --recent-fraction draws from.

@@ -77,6 +77,9 @@ fn a_long_stream_is_followed_at_camera_rate_with_flat_memory_and_a_prompt_stop()
     // capture → model p99 target ≤ 1.5 s; and it must not grow over the run
     let p99_end = r["latency"]["model_p99_ms"].as_f64().unwrap();
     assert!(p99_end > 0.0 && p99_end <= 3000.0, "model p99 {p99_end} ms");
+    // (2026-12-24: a set could wait 9.5 s on CI for its first step, untrained behind
+    // newer ones when steps slowed; a never-trained frame now goes first,
+    // `recon::engine::pick_frame`: p99 after the warm-up 250–520 ms here)
     // it must not grow over the run: the p50 over the last 100 sets (20 s at the admitted
     // 5/s) at mid-run and at the end is the trend; the p99 of 100 sets is not a trend
     // measure (one static-scene refresh, work beside the hot path, moves it by seconds:

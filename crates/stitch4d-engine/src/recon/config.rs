@@ -129,7 +129,8 @@ pub struct EngineConfig {
     pub recent: RecentSampling,
 }
 
-/// Steps shared between new and old frames on a stream: with probability `fraction` a
+/// Steps shared between new and old frames on a stream: a frame no step has trained yet
+/// is trained first (bounded latency to the model), then with probability `fraction` a
 /// step trains one of the newest `frames` frames of the pool, otherwise any frame. With
 /// uniform sampling alone, the k-th frame of a long stream gets 1/k of the steps on its
 /// arrival, so the newest frames — the ones a live viewer looks at — are the least

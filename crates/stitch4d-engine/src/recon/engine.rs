@@ -1013,17 +1013,27 @@ fn step_set<B: Backend<f32> + ResidentStep>(
 }
 
 /// The pool index a step trains (`RecentSampling`): frames are in arrival order, so the
-/// newest are at the end. With probability `fraction`, the least-trained of the newest
-/// `frames` frames (the newest among equals): a frame that just arrived is trained by the
-/// next such step, so its latency to the model is bounded by the step time, and the
-/// recent frames share those steps evenly. Otherwise (and always with `fraction` 0,
-/// exactly one `below(n)` draw, as offline) any frame, uniformly.
+/// newest are at the end. On a stream (`fraction` > 0) a frame no step has trained yet
+/// comes first, the newest such: every admitted frame is trained by one of the next steps
+/// whenever the steps outpace the arrivals, however slow they are. Drawing new frames only
+/// with probability `fraction` (as before 2026-12-24) let a frame drop out of the newest
+/// `frames` untrained whenever `fraction` × steps/s fell below the arrival rate (steps of
+/// 100 ms at 5 sets/s), and then wait for a uniform draw of a 50-frame window: seconds
+/// (CI measured a p99 of 9.5 s to the model). Otherwise, with probability `fraction`, the
+/// least-trained of the newest `frames` frames (the newest among equals), so the recent
+/// frames share those steps evenly; else (and always with `fraction` 0, exactly one
+/// `below(n)` draw, as offline) any frame, uniformly.
 fn pick_frame(
     pool: &[PoolFrame],
     recent: &crate::recon::config::RecentSampling,
     rng: &mut Rng,
 ) -> usize {
     let n = pool.len();
+    if recent.fraction > 0.0 {
+        if let Some(i) = pool.iter().rposition(|f| f.draws == 0) {
+            return i;
+        }
+    }
     if recent.fraction > 0.0 && recent.frames > 0 && rng.f64() < recent.fraction {
         let lo = n.saturating_sub(recent.frames);
         return (lo..n)
@@ -1033,3 +1043,7 @@ fn pick_frame(
     }
     rng.below(n)
 }
+
+#[cfg(test)]
+#[path = "engine_tests.rs"]
+mod tests;

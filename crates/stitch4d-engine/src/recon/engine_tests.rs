@@ -6,7 +6,7 @@
 use super::*;
 use crate::geometry::Pinhole;
 use crate::img::ImageF32;
-use crate::recon::{DrawnViews, LocatedPoints, LossTerm};
+use crate::recon::{DrawnViews, LocatedPoints, LossTerm, RecentSampling};
 use crate::splat::{CpuBackend, Gaussian};
 use crate::train::densify::DensifyConfig;
 use crate::train::init::{unproject, InitConfig, InitFrame};
@@ -1293,12 +1293,23 @@ fn every_check_of_a_frame_names_what_is_wrong() {
 /// loss on the device, seed 0 (Lite) clones one more Gaussian on the GPU and ends 0.22 dB
 /// higher, seeds 1–4 end 0.01–0.02 dB apart with equal counts, while the CPU alone spans
 /// 36.8–38.1 dB over seeds 0–4. One seed is a coin toss; four are a measurement.
+/// (Two tests, one per appearance, so that the two run side by side.)
 #[test]
-fn training_on_the_gpu_backend_reaches_the_cpu_psnr() {
+fn training_on_the_gpu_backend_reaches_the_cpu_psnr_lite() {
+    gpu_training_reaches_the_cpu_psnr(Appearance::Lite);
+}
+
+#[test]
+fn training_on_the_gpu_backend_reaches_the_cpu_psnr_full() {
+    gpu_training_reaches_the_cpu_psnr(Appearance::Full);
+}
+
+fn gpu_training_reaches_the_cpu_psnr(appearance: Appearance) {
     let Some(ctx) = crate::gpu::shared_test_context() else {
         return;
     };
-    for (appearance, steps) in [(Appearance::Lite, 150), (Appearance::Full, 150)] {
+    let steps = 150;
+    {
         let frame = toy_frame(0, 0.5, appearance);
         let seeds = 0..4u64;
         let (mut pc, mut pg) = (0.0, 0.0);
@@ -1463,4 +1474,98 @@ fn bridge_views_can_be_kept_out_of_the_densification_statistics() {
     assert!(n > 0, "the same draws counted when bridges densify");
     let (n, _) = run(1.0, false);
     assert!(n > 0, "real views always count");
+}
+
+/// Offline (`fraction` 0) a step's frame is exactly one `below(n)` draw, untrained
+/// frames or not; on a stream the newest untrained frame comes first, then the
+/// least-trained of the newest `frames`.
+#[test]
+fn a_stream_trains_each_new_frame_first_and_offline_draws_stay_uniform() {
+    let pool = |draws: &[u64]| -> Vec<PoolFrame> {
+        draws
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| {
+                let mut f = PoolFrame::new(i as u64, i as f32);
+                f.draws = d;
+                f
+            })
+            .collect()
+    };
+    let offline = RecentSampling {
+        fraction: 0.0,
+        frames: 10,
+    };
+    let p = pool(&[3, 0, 2, 0, 1]);
+    for seed in 0..20 {
+        let (mut a, mut b) = (Rng::new(seed), Rng::new(seed));
+        assert_eq!(pick_frame(&p, &offline, &mut a), b.below(p.len()));
+        assert_eq!(a.f64(), b.f64(), "one draw of the generator, no more");
+    }
+    let live = RecentSampling {
+        fraction: 0.5,
+        frames: 2,
+    };
+    let mut rng = Rng::new(1);
+    assert_eq!(pick_frame(&p, &live, &mut rng), 3, "the newest untrained");
+    assert_eq!(pick_frame(&pool(&[0, 5, 5, 5]), &live, &mut rng), 0);
+    // all trained: the recent branch picks the least-trained of the newest 2
+    let p = pool(&[1, 1, 4, 2]);
+    let picks: Vec<usize> = (0..200).map(|_| pick_frame(&p, &live, &mut rng)).collect();
+    let recent = picks.iter().filter(|&&i| i == 3).count();
+    assert!(
+        (70..=160).contains(&recent),
+        "about half the steps (+ a quarter of the uniform ones) on frame 3: {recent}"
+    );
+}
+
+/// The latency bound that makes a stream live: frames arriving at 5/s into a 50-frame
+/// window while steps run at 10/s, 8/s, 6/s (each step's time jittered ±50 %): every
+/// frame is trained within a second of its arrival. Before the untrained-first rule a
+/// frame could drop out of the newest `frames` untrained at 8 steps/s and wait seconds.
+/// Closer to the arrival rate (5.5 steps/s) the newest-first order leaves an older frame
+/// waiting behind short bursts (p99 ≈ 2.5 s): the admission rate has to stay below the
+/// step rate.
+#[test]
+fn every_new_frame_is_trained_soon_whenever_steps_outpace_arrivals() {
+    let live = RecentSampling {
+        fraction: 0.5,
+        frames: 10,
+    };
+    for steps_per_s in [10.0f64, 8.0, 6.0] {
+        let mut rng = Rng::new(7);
+        let mut jitter = Rng::new(11);
+        let mut pool: Vec<PoolFrame> = Vec::new();
+        let mut arrived: Vec<f64> = Vec::new();
+        let mut waits: Vec<f64> = Vec::new();
+        let (mut t, mut next) = (0.0f64, 0.0f64);
+        while t < 120.0 {
+            while next <= t {
+                pool.push(PoolFrame::new(arrived.len() as u64, next as f32));
+                arrived.push(next);
+                next += 0.2;
+                if pool.len() > 50 {
+                    pool.remove(0);
+                }
+            }
+            t += (0.5 + jitter.f64()) / steps_per_s;
+            let i = pick_frame(&pool, &live, &mut rng);
+            if pool[i].draws == 0 {
+                waits.push(t - arrived[pool[i].id as usize]);
+            }
+            pool[i].draws += 1;
+        }
+        let trained = waits.len();
+        waits.sort_by(f64::total_cmp);
+        let p99 = waits[(0.99 * trained as f64) as usize];
+        assert!(
+            trained + 2 >= arrived.len(),
+            "{steps_per_s} steps/s: {trained} of {} frames trained",
+            arrived.len()
+        );
+        assert!(
+            p99 < 1.0,
+            "{steps_per_s} steps/s: p99 {p99:.2} s from arrival to the first step"
+        );
+    }
 }
