@@ -437,6 +437,11 @@ pub struct ReconSettings {
     /// the model never falls behind its cameras while a burst gets through whole.
     #[arg(long, default_value_t = 32)]
     pub set_queue: usize,
+    /// Frames the model may hold that no training step has trained yet; a set from the
+    /// graph beyond that is skipped (counted as training busy), so a loaded host keeps its
+    /// latency to the model at a few steps and trains the newest sets. 0: no bound.
+    #[arg(long, default_value_t = 4)]
+    pub max_untrained: usize,
     /// Fraction of the steps that train one of the newest --recent-frames frames (the
     /// rest any frame of the window), so a long stream's newest frames are trained as
     /// well as a short stream's; a frame no step trained yet goes before both, so every

@@ -95,6 +95,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         backends: crate::gpu::BackendFactory::open(r.backend)?,
         admit_hz: r.admit_hz,
         admit_burst: r.admit_burst,
+        max_untrained: r.max_untrained,
         recent: crate::recon::RecentSampling {
             // a bag replay trains as the offline evaluation does (uniformly)
             fraction: if n.bag.is_some() {

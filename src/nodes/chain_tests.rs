@@ -8,7 +8,10 @@ use std::time::Duration;
 
 use super::bridge::{BridgeStage, BridgeStageConfig, PreparedSet, StageEvent};
 use super::ingest::{CameraIngest, IngestConfig};
-use super::recon::{prepare_bag_feed, run_bag_feed, ReconLive, ReconNodeConfig, SetFeeder};
+use super::recon::{
+    prepare_bag_feed, run_bag_feed, run_sets, spawn_replay_chain, ReconLive, ReconNodeConfig,
+    SetFeeder,
+};
 use crate::geometry::Erp;
 use crate::method::{MethodConfig, MethodKind, Profile, SceneFrames};
 use crate::recon::TimeMap;
@@ -240,6 +243,7 @@ fn the_node_replay_trains_on_every_frame() {
         admit_hz: 0.0,
         admit_burst: 1.0,
         recent: Default::default(),
+        max_untrained: 4,
     };
     let feed = prepare_bag_feed(&bag, &cfg).unwrap();
     let stop = AtomicBool::new(false);
@@ -264,4 +268,79 @@ fn the_node_replay_trains_on_every_frame() {
     assert_eq!(engine.frames() as u64, n);
     assert!(engine.steps() > 0 && engine.num_gaussians() > 0);
     assert!(live.latency_ms() >= 0.0);
+}
+
+/// A source that may skip (the graph's newest-wins queue) holding every set of a scene at
+/// once: the loop adds sets only while fewer than `max_untrained` frames wait for their
+/// first step, skips the rest as training busy, and trains what it took; a bound of 0
+/// takes every set. (A lossless channel is never skipped: the replay test above.)
+#[test]
+fn a_loop_behind_its_input_skips_sets_instead_of_falling_behind() {
+    let dir = tempfile::tempdir().unwrap();
+    let (bag, scene) = tiny_scene(dir.path());
+    let n = scene.frames.len() as u64;
+    assert!(n > 2, "the scene must have more sets than the bound");
+    for max_untrained in [2usize, 0] {
+        let cfg = ReconNodeConfig {
+            method: method(),
+            kind: MethodKind::Stitch4d,
+            rate_fps: 50.0,
+            window_s: None,
+            snapshot_every: 1,
+            checkpoint: None,
+            checkpoint_every_s: 30.0,
+            backends: Default::default(),
+            admit_hz: 0.0,
+            admit_burst: 1.0,
+            recent: crate::recon::RecentSampling {
+                fraction: 0.5,
+                frames: 10,
+            },
+            max_untrained,
+        };
+        let feed = prepare_bag_feed(&bag, &cfg).unwrap();
+        let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let chain_stop = Arc::new(AtomicBool::new(false));
+        let rx = spawn_replay_chain(feed.scene, &cfg, chain_stop, dropped.clone()).unwrap();
+        let queue = super::latest::LatestQueue::new(1000);
+        for set in rx.iter() {
+            queue.push(set);
+        }
+        assert_eq!(queue.len() as u64, n);
+        let (stop, live) = (AtomicBool::new(false), ReconLive::default());
+        let engine = std::thread::scope(|sc| {
+            sc.spawn(|| {
+                let t0 = std::time::Instant::now();
+                while live.steps.load(Ordering::Relaxed) < 10
+                    && t0.elapsed() < Duration::from_secs(300)
+                {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                stop.store(true, Ordering::Relaxed);
+            });
+            run_sets(
+                feed.trainer,
+                &queue,
+                &|| Vec::new(),
+                &dropped,
+                &cfg,
+                &stop,
+                None,
+                &live,
+            )
+            .unwrap()
+        });
+        let (took, busy) = (
+            live.frames_received.load(Ordering::Relaxed),
+            live.skipped_recon_busy.load(Ordering::Relaxed),
+        );
+        if max_untrained == 0 {
+            assert_eq!((took, busy), (n, 0), "no bound: every set");
+        } else {
+            assert_eq!(took, max_untrained as u64, "sets taken");
+            assert_eq!(busy, n - took, "every other set counted as training busy");
+        }
+        assert_eq!(engine.frames() as u64, took);
+        assert_eq!(engine.untrained_frames(), 0, "what it took, it trained");
+    }
 }

@@ -52,6 +52,13 @@ pub struct ReconNodeConfig {
     pub admit_burst: f64,
     /// How steps share between new and old frames on a stream (see `RecentSampling`).
     pub recent: crate::recon::RecentSampling,
+    /// Frames the model may hold that no step has trained yet; a set from a source that
+    /// may skip (the graph) arriving beyond that is skipped and counted as training busy
+    /// (`skipped_recon_busy`). Why: a loop that adds sets faster than it steps (a loaded
+    /// host: adding costs as much as a step) would otherwise fall behind without bound;
+    /// this keeps its latency to the model at a few steps and takes the newest sets.
+    /// 0: no bound (a lossless source, e.g. a bag replay, is never skipped).
+    pub max_untrained: usize,
 }
 
 /// Live figures of the training side (read by the status publisher).
@@ -144,6 +151,11 @@ pub trait SetSource {
     fn replaced(&self) -> u64 {
         0
     }
+    /// Whether the loop may skip a set it cannot train in time (false: every set is
+    /// trained, the producer waits instead).
+    fn may_skip(&self) -> bool {
+        false
+    }
 }
 
 impl SetSource for mpsc::Receiver<PreparedSet> {
@@ -158,6 +170,9 @@ impl SetSource for super::latest::LatestQueue<PreparedSet> {
     }
     fn replaced(&self) -> u64 {
         super::latest::LatestQueue::replaced(self)
+    }
+    fn may_skip(&self) -> bool {
+        true
     }
 }
 
@@ -447,7 +462,7 @@ pub fn prepare_bag_feed(bag: &Path, cfg: &ReconNodeConfig) -> Result<BagFeed, Me
 /// The replay and bridge-stage threads of a bag feed, wired with channels: frame `f` is
 /// handed to its cameras' ingest at `f / rate_fps` seconds; prepared sets come out of the
 /// returned receiver. Both threads end when `stop` is set or the bag is done.
-fn spawn_replay_chain(
+pub(crate) fn spawn_replay_chain(
     scene: SceneFrames,
     cfg: &ReconNodeConfig,
     stop: Arc<AtomicBool>,
@@ -617,6 +632,8 @@ pub fn run_sets(
     let mut latency = super::latency::LatencyTracker::default();
     let mut add_ms = 0.0f64;
     let mut admission = Admission::new(cfg.admit_hz, cfg.admit_burst);
+    // sets skipped because training was `max_untrained` frames behind
+    let mut behind = 0u64;
     let save = |engine: &mut Engine<SplatBackend>| {
         if let Some(p) = &cfg.checkpoint {
             match engine.save(p) {
@@ -636,6 +653,18 @@ pub fn run_sets(
                 .fetch_max(t.skipped_busy, Ordering::Relaxed);
             live.skipped_bridge_warmup
                 .fetch_max(t.skipped_warmup, Ordering::Relaxed);
+            if sets.may_skip()
+                && cfg.max_untrained > 0
+                && trainer.engine.untrained_frames() >= cfg.max_untrained
+            {
+                behind += 1;
+                tracing::debug!(
+                    "set {} skipped: {} frames not trained yet (max_untrained)",
+                    set.index,
+                    cfg.max_untrained
+                );
+                continue;
+            }
             if !admission.admit(set.stamp_ns) {
                 live.skipped_admission.fetch_add(1, Ordering::Relaxed);
                 tracing::debug!(
@@ -671,7 +700,7 @@ pub fn run_sets(
             live.frames_received.store(received, Ordering::Relaxed);
         }
         live.skipped_recon_busy
-            .store(sets.replaced(), Ordering::Relaxed);
+            .store(sets.replaced() + behind, Ordering::Relaxed);
         live.frames_dropped
             .store(dropped.load(Ordering::Relaxed), Ordering::Relaxed);
         for (step, at) in rendered() {

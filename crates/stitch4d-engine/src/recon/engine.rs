@@ -259,6 +259,16 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
         self.sets.iter().map(|s| s.pool.len()).max().unwrap_or(0)
     }
 
+    /// Frames in the pool that no step has trained yet (the most of any set): how far
+    /// training is behind its input.
+    pub fn untrained_frames(&self) -> usize {
+        self.sets
+            .iter()
+            .map(|s| s.pool.iter().filter(|f| f.draws == 0).count())
+            .max()
+            .unwrap_or(0)
+    }
+
     /// Ids of the frames in the pool (ascending).
     pub fn frame_ids(&self) -> Vec<u64> {
         let mut ids: Vec<u64> = self
