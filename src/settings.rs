@@ -408,6 +408,12 @@ pub struct ReconSettings {
     /// Render requests waiting at most (more are answered STATUS_BUSY).
     #[arg(long, default_value_t = 16)]
     pub render_queue: usize,
+    /// The node's memory for rendering, MB: a render's estimated peak (reply copies and
+    /// rasterizer state) plus the replies its writers still hold must fit, else the
+    /// request is refused (INVALID when it alone needs more, BUSY while held replies
+    /// leave too little). A 2048² render with depth needs ≈ 114 MB.
+    #[arg(long, default_value_t = 320)]
+    pub render_budget_mb: u64,
     /// Rasterizer for render requests: cpu (the reference), gpu (wgpu on the best adapter,
     /// a CPU adapter such as lavapipe included) or auto (a hardware GPU if present, else
     /// cpu). The chosen adapter is logged.
@@ -439,8 +445,9 @@ pub struct ReconSettings {
     pub set_queue: usize,
     /// Frames the model may hold that no training step has trained yet; a set from the
     /// graph beyond that is skipped (counted as training busy), so a loaded host keeps its
-    /// latency to the model at a few steps and trains the newest sets. 0: no bound.
-    #[arg(long, default_value_t = 4)]
+    /// latency to the model at a few steps and trains the newest sets; a burst of up to
+    /// this many (a short clip, sets repaired after a loss) still enters whole. 0: no bound.
+    #[arg(long, default_value_t = 16)]
     pub max_untrained: usize,
     /// Fraction of the steps that train one of the newest --recent-frames frames (the
     /// rest any frame of the window), so a long stream's newest frames are trained as
@@ -465,6 +472,11 @@ impl ReconSettings {
         if self.render_queue == 0 {
             return Err(SettingsError::Invalid(format!(
                 "{at}render_queue must be ≥ 1"
+            )));
+        }
+        if self.render_budget_mb == 0 {
+            return Err(SettingsError::Invalid(format!(
+                "{at}render_budget_mb must be ≥ 1"
             )));
         }
         at_least_zero(&format!("{at}admit_hz"), self.admit_hz)?;

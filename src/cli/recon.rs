@@ -164,6 +164,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let cloud_snapshots = snapshots.clone();
     let limits = RenderLimits {
         queue: r.render_queue.max(1),
+        budget_mb: r.render_budget_mb,
         ..Default::default()
     };
     let backend = crate::gpu::SplatBackend::open(r.render_backend)?;

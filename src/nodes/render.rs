@@ -40,6 +40,13 @@ pub struct RenderLimits {
     /// How far outside the model's time range a request may ask, as a fraction of that
     /// range (the motion model extrapolates poorly). Default 0.05.
     pub time_margin: f64,
+    /// The node's memory for rendering, MB: a render's estimate ([`render_bytes`]) plus
+    /// the replies the node's writers still hold must fit, checked before the render
+    /// starts. A request that alone needs more is `STATUS_INVALID_REQUEST`; one that fits
+    /// only once held replies are replaced is `STATUS_BUSY`. Default 320: every request
+    /// inside the default size limits fits beside the replies held after it (a 2048²
+    /// pinhole render with depth needs ≈ 114 MB, a 2896×1448 panorama with depth ≈ 257 MB).
+    pub budget_mb: u64,
 }
 
 impl Default for RenderLimits {
@@ -50,14 +57,17 @@ impl Default for RenderLimits {
             queue: 16,
             default_deadline_ms: 2000,
             time_margin: 0.05,
+            budget_mb: 320,
         }
     }
 }
 
 impl RenderLimits {
     pub fn validate(&self) -> Result<(), String> {
-        if self.max_side == 0 || self.max_pixels == 0 || self.queue == 0 {
-            return Err("render limits max_side, max_pixels and queue must be > 0".into());
+        if self.max_side == 0 || self.max_pixels == 0 || self.queue == 0 || self.budget_mb == 0 {
+            return Err(
+                "render limits max_side, max_pixels, queue and budget_mb must be > 0".into(),
+            );
         }
         if !(self.time_margin.is_finite() && self.time_margin >= 0.0) {
             return Err(format!(
@@ -111,6 +121,34 @@ struct Pending {
     arrived: Instant,
 }
 
+/// Rasterizer state per pixel of one pass (colour, alpha, depth, per-pixel lists and the
+/// tile intersections): a 2048² render in one pass raised the node's RSS by 455 MB
+/// (≈ 108 bytes per pixel, issue 32), 100 of them the rasterizer's.
+const RASTER_BYTES_PER_PX: u64 = 100;
+
+/// Copies of a reply alive while it is sent: the buffers, the message, its encoding.
+const REPLY_COPIES: u64 = 3;
+
+/// The memory a render of `view` needs at its peak, bytes (an estimate, calibrated on
+/// the measured peaks: 2048² pinhole with depth, tiled, +111 MB; estimated 114 MB): the
+/// reply's copies (rgb8, and 32FC1 when `want_depth`) plus the rasterizer's state of one
+/// pass — one [`RENDER_TILE`]² tile of a pinhole render; for a panorama one cube face,
+/// the six faces' outputs (20 bytes per pixel) and the float panorama (16 per pixel).
+pub fn render_bytes(view: &RenderView, want_depth: bool) -> u64 {
+    let reply = |px: u64| REPLY_COPIES * px * if want_depth { 7 } else { 3 };
+    match view {
+        RenderView::Pinhole(cam) => {
+            let px = (cam.intrinsics.width * cam.intrinsics.height) as u64;
+            reply(px) + px.min((RENDER_TILE * RENDER_TILE) as u64) * RASTER_BYTES_PER_PX
+        }
+        RenderView::Erp { erp, .. } => {
+            let px = (erp.width * erp.height) as u64;
+            let face = ((erp.height / 2).max(8) as u64).pow(2);
+            reply(px) + face * RASTER_BYTES_PER_PX + 6 * face * 20 + px * 16
+        }
+    }
+}
+
 /// Validates, queues and renders requests against the latest snapshot.
 pub struct RenderServer<B: Backend<f32>> {
     snapshots: SnapshotCell,
@@ -119,6 +157,8 @@ pub struct RenderServer<B: Backend<f32>> {
     limits: RenderLimits,
     queue: VecDeque<Pending>,
     counts: RenderCounts,
+    /// Bytes of replies the transport's writers still hold (it keeps this up to date).
+    held: Arc<std::sync::atomic::AtomicU64>,
 }
 
 fn invalid(msg: impl Into<String>) -> (u8, String) {
@@ -233,6 +273,7 @@ impl<B: Backend<f32>> RenderServer<B> {
             limits,
             queue: VecDeque::new(),
             counts: RenderCounts::default(),
+            held: Arc::default(),
         })
     }
 
@@ -244,11 +285,53 @@ impl<B: Backend<f32>> RenderServer<B> {
         self.queue.len()
     }
 
+    /// Where the transport reports the bytes of replies its writers still hold (history
+    /// kept for late readers and repairs), counted against `budget_mb`.
+    pub fn held_replies(&self) -> Arc<std::sync::atomic::AtomicU64> {
+        self.held.clone()
+    }
+
+    /// `Err` when `view` does not fit the node's render budget now.
+    fn check_budget(&self, view: &RenderView, want_depth: bool) -> Result<(), (u8, String)> {
+        let mb = |b: u64| b as f64 / (1u64 << 20) as f64;
+        let need = render_bytes(view, want_depth);
+        let budget = self.limits.budget_mb.saturating_mul(1 << 20);
+        if need > budget {
+            return Err(invalid(format!(
+                "this render needs ≈ {:.0} MB (reply and rasterizer), more than the node's render budget of {} MB (render budget_mb): ask for fewer pixels or no depth",
+                mb(need),
+                self.limits.budget_mb
+            )));
+        }
+        let held = self.held.load(std::sync::atomic::Ordering::Relaxed);
+        if held.saturating_add(need) > budget {
+            return Err((
+                RenderResult::STATUS_BUSY,
+                format!(
+                    "this render needs ≈ {:.0} MB and the node still holds {:.0} MB of earlier replies (render budget {} MB): try again later or smaller",
+                    mb(need),
+                    mb(held),
+                    self.limits.budget_mb
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Queues a request; answers at once (`Some`) when it is refused (queue full or
     /// invalid: a bad request never takes a queue slot).
     pub fn submit(&mut self, req: RenderRequest, now: Instant) -> Option<RenderResult> {
-        if let Err((status, msg)) = parse_request(&req, &self.limits) {
-            return Some(self.answer_error(&req, status, msg, now));
+        match parse_request(&req, &self.limits) {
+            Err((status, msg)) => return Some(self.answer_error(&req, status, msg, now)),
+            // more than the whole budget is refused at once (over what is free now is
+            // decided when its render would start)
+            Ok(view) => {
+                if let Err((status @ RenderResult::STATUS_INVALID_REQUEST, msg)) =
+                    self.check_budget(&view, req.want_depth)
+                {
+                    return Some(self.answer_error(&req, status, msg, now));
+                }
+            }
         }
         if self.queue.len() >= self.limits.queue {
             let msg = format!("render queue full ({} requests waiting)", self.queue.len());
@@ -284,6 +367,9 @@ impl<B: Backend<f32>> RenderServer<B> {
             Ok(v) => v,
             Err((status, msg)) => return self.answer_error(&req, status, msg, arrived),
         };
+        if let Err((status, msg)) = self.check_budget(&view, req.want_depth) {
+            return self.answer_error(&req, status, msg, arrived);
+        }
         let snap = self.snapshots.load();
         let header = Header {
             stamp: req.scene_time.clone(),

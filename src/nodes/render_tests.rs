@@ -287,6 +287,10 @@ fn bad_limits_are_refused() {
             time_margin: f64::NAN,
             ..Default::default()
         },
+        RenderLimits {
+            budget_mb: 0,
+            ..Default::default()
+        },
     ] {
         assert!(RenderServer::new(
             snapshot(true),
@@ -413,4 +417,75 @@ fn a_render_in_tiles_is_the_render_in_one_pass() {
     );
     assert!(worst_c <= 1, "colour differs by {worst_c} levels");
     assert!(worst_d < 1e-3, "depth differs by {worst_d} m");
+}
+
+/// The node's render budget: a request that alone needs more than the budget is refused
+/// at once as invalid, naming the budget (queue untouched); one that fits only once the
+/// replies the writers hold are replaced is BUSY when its render would start, and served
+/// once they are gone; the estimate grows with pixels and depth and covers a panorama's
+/// faces and float buffers.
+#[test]
+fn renders_over_the_node_budget_are_refused_with_the_reason() {
+    let mb = 1u64 << 20;
+    let pin = |w: usize, h: usize| {
+        RenderView::Pinhole(crate::geometry::PinholeCamera {
+            intrinsics: crate::geometry::Pinhole {
+                width: w,
+                height: h,
+                fx: 100.0,
+                fy: 100.0,
+                cx: 0.0,
+                cy: 0.0,
+            },
+            pose: crate::geometry::Pose::IDENTITY,
+        })
+    };
+    // the calibration: 2048² with depth ≈ 114 MB (measured peak +111 MB); without depth less
+    let big = render_bytes(&pin(2048, 2048), true);
+    assert!((100 * mb..130 * mb).contains(&big), "{}", big / mb);
+    assert!(render_bytes(&pin(2048, 2048), false) < big);
+    assert!(render_bytes(&pin(64, 64), true) < mb);
+    let erp = RenderView::Erp {
+        erp: crate::geometry::Erp::new(2896, 1448),
+        pose: crate::geometry::Pose::IDENTITY,
+    };
+    // the largest panorama inside the default limits fits the default budget beside the
+    // replies held after it (29 MB + 12.6 MB)
+    let pano = render_bytes(&erp, true);
+    assert!(pano > big, "{}", pano / mb);
+    assert!(
+        pano + 42 * mb <= RenderLimits::default().budget_mb * mb,
+        "{}",
+        pano / mb
+    );
+
+    let limits = RenderLimits {
+        budget_mb: 1,
+        ..Default::default()
+    };
+    let mut s = server(true, limits);
+    // 32×24 with depth fits 1 MB; 512² does not, whatever is held
+    ok(&s.serve(pinhole(), Instant::now()));
+    let too_big = RenderRequest {
+        width: 512,
+        height: 512,
+        cx: 255.5,
+        cy: 255.5,
+        ..pinhole()
+    };
+    let r = s.submit(too_big.clone(), Instant::now()).unwrap();
+    assert_eq!(r.status, RenderResult::STATUS_INVALID_REQUEST);
+    assert!(r.message.contains("render budget of 1 MB"), "{}", r.message);
+    assert_eq!(s.queued(), 0, "refused before it takes a queue slot");
+    // held replies leave too little: BUSY at the render's start, served once replaced
+    let held = s.held_replies();
+    held.store(mb - 1000, std::sync::atomic::Ordering::Relaxed);
+    assert!(s.submit(pinhole(), Instant::now()).is_none(), "queued");
+    let r = s.serve_next().unwrap();
+    assert_eq!(r.status, RenderResult::STATUS_BUSY, "{}", r.message);
+    assert!(r.message.contains("still holds 1 MB"), "{}", r.message);
+    held.store(0, std::sync::atomic::Ordering::Relaxed);
+    ok(&s.serve(pinhole(), Instant::now()));
+    assert_eq!(s.counts().busy, 1);
+    assert_eq!(s.counts().invalid, 1);
 }

@@ -90,6 +90,10 @@ struct Outputs {
     images: Publisher<Wire<Image>>,
     service: Publisher<super::wire::WireBytes>,
     service_bulk: Publisher<super::wire::WireBytes>,
+    /// Bytes of the last sample in each one-sample history (results_bulk, service_bulk,
+    /// images), and their sum, which the render server counts against its budget.
+    last: [std::sync::atomic::AtomicU64; 3],
+    held: Arc<std::sync::atomic::AtomicU64>,
 }
 
 /// Replies with at least this many image bytes go through the bulk writers.
@@ -100,20 +104,42 @@ const QUICK_DEPTH: usize = 64;
 
 impl Outputs {
     fn answer(&self, origin: &Origin, r: RenderResult) {
-        let bulk = r.image.data.len() + r.depth.data.len() >= BULK_BYTES;
+        let bytes = r.image.data.len() + r.depth.data.len();
+        let bulk = bytes >= BULK_BYTES;
         match origin {
-            Origin::Topic if bulk => publish(&self.results_bulk, r, RENDER_RESULT_TOPIC),
+            Origin::Topic if bulk => {
+                publish(&self.results_bulk, r, RENDER_RESULT_TOPIC);
+                self.holds(0, bytes);
+            }
             Origin::Topic => publish(&self.results, r, RENDER_RESULT_TOPIC),
-            Origin::Service(id) => publish_raw(
+            Origin::Service(id) => {
+                publish_raw(
+                    if bulk {
+                        &self.service_bulk
+                    } else {
+                        &self.service
+                    },
+                    with_request_id(id, &RenderServiceResponse { result: r }),
+                    RENDER_SERVICE,
+                );
                 if bulk {
-                    &self.service_bulk
-                } else {
-                    &self.service
-                },
-                with_request_id(id, &RenderServiceResponse { result: r }),
-                RENDER_SERVICE,
-            ),
+                    self.holds(1, bytes);
+                }
+            }
         }
+    }
+
+    fn image(&self, image: Image) {
+        let bytes = image.data.len();
+        publish(&self.images, image, RENDER_IMAGE_TOPIC);
+        self.holds(2, bytes);
+    }
+
+    /// One-sample history `i` now holds `bytes` (its previous sample replaced).
+    fn holds(&self, i: usize, bytes: usize) {
+        self.last[i].store(bytes as u64, Ordering::Relaxed);
+        let sum = self.last.iter().map(|b| b.load(Ordering::Relaxed)).sum();
+        self.held.store(sum, Ordering::Relaxed);
     }
 }
 
@@ -140,7 +166,11 @@ const INBOX: usize = 256;
 /// History depth of the request readers (the reader thread empties them every ms).
 const REQUEST_DEPTH: usize = 128;
 
-fn endpoints(ctx: &Context, node: &mut Node) -> Result<(Inputs, Outputs), RosError> {
+fn endpoints(
+    ctx: &Context,
+    node: &mut Node,
+    held: Arc<std::sync::atomic::AtomicU64>,
+) -> Result<(Inputs, Outputs), RosError> {
     let qos = reliable_qos(16);
     let in_qos = reliable_qos(REQUEST_DEPTH);
     let err = |what: &str| {
@@ -197,6 +227,8 @@ fn endpoints(ctx: &Context, node: &mut Node) -> Result<(Inputs, Outputs), RosErr
             .create_publisher(&service.writer_topic, one)
             .map_err(err(RENDER_SERVICE))?,
         service: service.writer,
+        last: Default::default(),
+        held,
     };
     Ok((inputs, outputs))
 }
@@ -335,7 +367,7 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
     stop: Arc<AtomicBool>,
     counts: Arc<RenderLoopCounts>,
 ) -> Result<JoinHandle<RenderCounts>, RosError> {
-    let (inputs, outputs) = endpoints(ctx, node)?;
+    let (inputs, outputs) = endpoints(ctx, node, server.held_replies())?;
     let outputs = Arc::new(outputs);
     let (inbox_tx, inbox) = std::sync::mpsc::sync_channel::<Incoming>(INBOX);
     let thread_err = |e: std::io::Error| RosError::Create {
@@ -394,7 +426,7 @@ pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
                     if r.status == RenderResult::STATUS_OK {
                         counts.ok.fetch_add(1, Ordering::Relaxed);
                         counts.record_render(r.model_step);
-                        publish(&outputs.images, r.image.clone(), RENDER_IMAGE_TOPIC);
+                        outputs.image(r.image.clone());
                     } else {
                         counts.failed.fetch_add(1, Ordering::Relaxed);
                     }
