@@ -227,11 +227,10 @@ fn a_silent_camera_leaves_sets_of_the_other_without_bridges() {
     assert_eq!(sets.last().unwrap().cameras, [0, 1]);
 }
 
-#[test]
-fn the_node_replay_trains_on_every_frame() {
-    let dir = tempfile::tempdir().unwrap();
-    let (bag, scene) = tiny_scene(dir.path());
-    let cfg = ReconNodeConfig {
+/// The reconstruction node's settings of these tests: every set admitted, a snapshot per
+/// step, no checkpoint.
+fn node_config(recent: crate::recon::RecentSampling, max_untrained: usize) -> ReconNodeConfig {
+    ReconNodeConfig {
         method: method(),
         kind: MethodKind::Stitch4d,
         rate_fps: 50.0,
@@ -242,9 +241,16 @@ fn the_node_replay_trains_on_every_frame() {
         backends: Default::default(),
         admit_hz: 0.0,
         admit_burst: 1.0,
-        recent: Default::default(),
-        max_untrained: 4,
-    };
+        recent,
+        max_untrained,
+    }
+}
+
+#[test]
+fn the_node_replay_trains_on_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let (bag, scene) = tiny_scene(dir.path());
+    let cfg = node_config(Default::default(), 4);
     let feed = prepare_bag_feed(&bag, &cfg).unwrap();
     let stop = AtomicBool::new(false);
     let live = ReconLive::default();
@@ -281,23 +287,11 @@ fn a_loop_behind_its_input_skips_sets_instead_of_falling_behind() {
     let n = scene.frames.len() as u64;
     assert!(n > 2, "the scene must have more sets than the bound");
     for max_untrained in [2usize, 0] {
-        let cfg = ReconNodeConfig {
-            method: method(),
-            kind: MethodKind::Stitch4d,
-            rate_fps: 50.0,
-            window_s: None,
-            snapshot_every: 1,
-            checkpoint: None,
-            checkpoint_every_s: 30.0,
-            backends: Default::default(),
-            admit_hz: 0.0,
-            admit_burst: 1.0,
-            recent: crate::recon::RecentSampling {
-                fraction: 0.5,
-                frames: 10,
-            },
-            max_untrained,
+        let recent = crate::recon::RecentSampling {
+            fraction: 0.5,
+            frames: 10,
         };
+        let cfg = node_config(recent, max_untrained);
         let feed = prepare_bag_feed(&bag, &cfg).unwrap();
         let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let chain_stop = Arc::new(AtomicBool::new(false));
