@@ -24,9 +24,41 @@ use ros_common::{
     result_by_id, score_renders, write_requests, Req,
 };
 
+/// Runs `stitch4d-recon` on `bag` and the Cyclone DDS render client
+/// (`tests/py/dds_render_client.py --requests REQ --out DIR/out CLIENT_ARGS`) beside it, in
+/// a network namespace of its own with only loopback (DESIGN.md's network rule); SIGINT to
+/// the node once the client ends. Returns the client's exit status and the node's log.
+fn run_client_against_recon(
+    bag: &std::path::Path,
+    dir: &std::path::Path,
+    req_file: &std::path::Path,
+    client_args: &str,
+) -> (std::process::ExitStatus, String) {
+    let log = dir.join("recon.log");
+    let script = format!(
+        "set -e; ip link set lo up; \
+         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; set +e; \
+         CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
+           {client_args}; rc=$?; \
+         kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
+        recon = env!("CARGO_BIN_EXE_stitch4d-recon"),
+        bag = bag.display(),
+        log = log.display(),
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        py = python().display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        req = req_file.display(),
+        out = dir.join("out").display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    (st, std::fs::read_to_string(&log).unwrap_or_default())
+}
+
 #[test]
 fn peer_render_requests_over_dds_return_the_scene() {
-    let py = python();
     let bag = repo().join("bags/intersection_s1.mcap");
     let scene = read_scene(&bag).unwrap();
     let evals = read_eval_views(&bag).unwrap();
@@ -83,30 +115,16 @@ fn peer_render_requests_over_dds_return_the_scene() {
     let service_file = dir.path().join("service.json");
     std::fs::write(&service_file, format!("[{erp}]")).unwrap();
     let out = dir.path().join("out");
-    let log = dir.path().join("recon.log");
-
-    let recon = env!("CARGO_BIN_EXE_stitch4d-recon");
-    let script = format!(
-        "set -e; ip link set lo up; \
-         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; set +e; \
-         CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
-           --min-step 60 --min-frames {frames} --timeout 400 --service-requests '{svc}'; rc=$?; \
-         kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
-        bag = bag.display(),
-        log = log.display(),
-        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
-        py = py.display(),
-        client = repo().join("tests/py/dds_render_client.py").display(),
-        req = req_file.display(),
-        out = out.display(),
-        svc = service_file.display(),
-        frames = scene.frames.len(),
+    let (st, node_log) = run_client_against_recon(
+        &bag,
+        dir.path(),
+        &req_file,
+        &format!(
+            "--min-step 60 --min-frames {} --timeout 400 --service-requests '{}'",
+            scene.frames.len(),
+            service_file.display()
+        ),
     );
-    let st = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .status()
-        .expect("unshare (util-linux) must exist");
-    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(
         st.success(),
         "the peer did not get every result ({st}); node log:\n{node_log}"
@@ -206,7 +224,6 @@ fn peer_render_requests_over_dds_return_the_scene() {
 /// vanish without a trace.
 #[test]
 fn peer_a_flood_of_render_requests_is_answered_or_counted() {
-    let py = python();
     let bag = repo().join("bags/intersection_s1.mcap");
     let scene = read_scene(&bag).unwrap();
     let evals = read_eval_views(&bag).unwrap();
@@ -223,28 +240,13 @@ fn peer_a_flood_of_render_requests_is_answered_or_counted() {
     let dir = tempfile::tempdir().unwrap();
     let req_file = write_requests(dir.path(), &[req]);
     let out = dir.path().join("out");
-    let log = dir.path().join("recon.log");
-    let recon = env!("CARGO_BIN_EXE_stitch4d-recon");
     let sent = 2000;
-    let script = format!(
-        "set -e; ip link set lo up; \
-         '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; set +e; \
-         CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
-           --min-step 20 --timeout 300 --flood {sent}; rc=$?; \
-         kill -INT $pid 2>/dev/null || true; wait $pid || true; exit $rc",
-        bag = bag.display(),
-        log = log.display(),
-        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
-        py = py.display(),
-        client = repo().join("tests/py/dds_render_client.py").display(),
-        req = req_file.display(),
-        out = out.display(),
+    let (st, node_log) = run_client_against_recon(
+        &bag,
+        dir.path(),
+        &req_file,
+        &format!("--min-step 20 --timeout 300 --flood {sent}"),
     );
-    let st = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .status()
-        .expect("unshare (util-linux) must exist");
-    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(st.success(), "the flood client failed ({st}):\n{node_log}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("flood.json")).unwrap()).unwrap();

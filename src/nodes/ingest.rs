@@ -6,6 +6,7 @@
 //! Every refusal names the camera and what was wrong, and leaves the stream as it was: a
 //! bad frame is lost on its own, never the frames around it.
 
+use std::borrow::Cow;
 use std::collections::VecDeque;
 
 use crate::geometry::Pose;
@@ -162,14 +163,12 @@ pub struct IngestConfig {
     pub max_stamp_jump_s: f64,
 }
 
-/// A frame as it arrives (borrowed messages), and as it is held, undecoded where it can
-/// be, while its stream's size is not yet confirmed.
+/// A frame as it arrives (a borrowed message), and as it is held, undecoded where it can
+/// be, while its stream's size is not yet confirmed (the message owned).
 enum Pending<'a> {
     Decoded(ImageF32),
-    Raw(&'a Image),
-    Compressed(&'a CompressedImage),
-    HeldRaw(Image),
-    HeldCompressed(CompressedImage),
+    Raw(Cow<'a, Image>),
+    Compressed(Cow<'a, CompressedImage>),
 }
 
 impl Pending<'_> {
@@ -177,10 +176,8 @@ impl Pending<'_> {
     fn held(self) -> Pending<'static> {
         match self {
             Pending::Decoded(i) => Pending::Decoded(i),
-            Pending::Raw(m) => Pending::HeldRaw(m.clone()),
-            Pending::Compressed(m) => Pending::HeldCompressed(m.clone()),
-            Pending::HeldRaw(m) => Pending::HeldRaw(m),
-            Pending::HeldCompressed(m) => Pending::HeldCompressed(m),
+            Pending::Raw(m) => Pending::Raw(Cow::Owned(m.into_owned())),
+            Pending::Compressed(m) => Pending::Compressed(Cow::Owned(m.into_owned())),
         }
     }
 }
@@ -271,7 +268,7 @@ impl CameraIngest {
         self.take(
             stamp_ns,
             (msg.width as usize, msg.height as usize),
-            Pending::Raw(msg),
+            Pending::Raw(Cow::Borrowed(msg)),
             pose,
         )
     }
@@ -286,7 +283,12 @@ impl CameraIngest {
         // a cut file and the header's size are refused before any pixel is decoded
         let dims = compressed_dimensions(msg).map_err(|e| e.to_string());
         let size = self.check(dims)?;
-        self.take(stamp_ns, size, Pending::Compressed(msg), pose)
+        self.take(
+            stamp_ns,
+            size,
+            Pending::Compressed(Cow::Borrowed(msg)),
+            pose,
+        )
     }
 
     /// A decoded panorama. Returns the frames now ready: none for the first two, which
@@ -375,10 +377,8 @@ impl CameraIngest {
     fn decode(&mut self, p: Pending<'_>) -> Result<ImageF32, IngestNodeError> {
         let decoded = match p {
             Pending::Decoded(rgb) => Ok(rgb),
-            Pending::Raw(m) => image_to_rgb(m),
-            Pending::HeldRaw(m) => image_to_rgb(&m),
-            Pending::Compressed(m) => compressed_to_rgb(m),
-            Pending::HeldCompressed(m) => compressed_to_rgb(&m),
+            Pending::Raw(m) => image_to_rgb(&m),
+            Pending::Compressed(m) => compressed_to_rgb(&m),
         };
         let rgb = self.check(decoded.map_err(|e| e.to_string()))?;
         Ok(match self.check.stream_size() {

@@ -211,16 +211,25 @@ def to_msg(r):
     )
 
 
+def wait_matched(matched, what, deadline):
+    """Waits until `matched()` is non-empty (then 0.5 s more, for the other side to see
+    us too); False, after printing `what`, when `deadline` passes first."""
+    while not matched():
+        if time.time() > deadline:
+            print(what, file=sys.stderr)
+            return False
+        time.sleep(0.05)
+    time.sleep(0.5)
+    return True
+
+
 def call_service(dp, qos, reqs, out, deadline):
     """Calls /stitch4d/render once per request, one at a time; returns result dicts."""
     w = DataWriter(dp, Topic(dp, "rq/stitch4d/renderRequest", RenderServiceRequest, qos=qos), qos=qos)
     rd = DataReader(dp, Topic(dp, "rr/stitch4d/renderReply", RenderServiceResponse, qos=qos), qos=qos)
-    while not (w.get_matched_subscriptions() and rd.get_matched_publications()):
-        if time.time() > deadline:
-            print("service endpoints not matched", file=sys.stderr)
-            return []
-        time.sleep(0.05)
-    time.sleep(0.5)
+    if not wait_matched(lambda: w.get_matched_subscriptions() and rd.get_matched_publications(),
+                        "service endpoints not matched", deadline):
+        return []
     done = []
     for seq, r in enumerate(reqs, start=1):
         t0 = time.time()
@@ -254,12 +263,9 @@ def flood(a, res_t, req_w, diag_r, base, deadline):
         Policy.DataRepresentation(use_cdrv0_representation=True),
     )
     res_r = DataReader(res_t.participant, res_t, qos=fqos)
-    while not res_r.get_matched_publications():
-        if time.time() > deadline:
-            print("no publisher on rt/stitch4d/render_result", file=sys.stderr)
-            return 2
-        time.sleep(0.05)
-    time.sleep(0.5)
+    if not wait_matched(res_r.get_matched_publications,
+                        "no publisher on rt/stitch4d/render_result", deadline):
+        return 2
     first = 1_000_000
     t0 = time.time()
     for k in range(a.flood):
@@ -341,12 +347,9 @@ def main():
         json.dump({"step": last.step, "frames_received": last.frames_received,
                    "frames_dropped": last.frames_dropped, "latency_ms": last.latency_ms}, f)
     # The request reader must be matched too before the first write.
-    while not req_w.get_matched_subscriptions():
-        if time.time() > deadline:
-            print("no subscriber on rt/stitch4d/render_request", file=sys.stderr)
-            return 2
-        time.sleep(0.05)
-    time.sleep(0.5)
+    if not wait_matched(req_w.get_matched_subscriptions,
+                        "no subscriber on rt/stitch4d/render_request", deadline):
+        return 2
 
     if a.flood:
         return flood(a, res_t, req_w, diag_r, reqs[0], deadline)
