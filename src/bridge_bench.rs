@@ -62,6 +62,7 @@ pub fn run_bridge_bench(
         .map(|pose| scene.render_erp(pose, t, p.erp(), 1))
         .collect();
     let inputs = DepthInputs {
+        frame_index: None,
         earlier: Vec::new(),
         cameras: poses
             .iter()

@@ -313,6 +313,7 @@ fn scene() -> (ImageF32, ImageF32) {
 
 fn inputs(img: &ImageF32, height: Option<f64>) -> DepthInputs {
     DepthInputs {
+        frame_index: None,
         earlier: Vec::new(),
         cameras: vec![DepthCamera {
             pose: pose(),
@@ -334,8 +335,8 @@ struct SparseReference {
 }
 
 impl DepthProvider for SparseReference {
-    fn name(&self) -> &str {
-        "sparse-reference"
+    fn name(&self) -> String {
+        "sparse-reference".into()
     }
     fn estimate_with_confidence(&self, inp: &DepthInputs) -> Result<Vec<DepthMap>, DepthError> {
         let mut rng = Rng::new(7);

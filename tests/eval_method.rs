@@ -289,8 +289,9 @@ fn profiles_are_pinned_to_their_published_values() {
 
 #[test]
 fn view_selections_keep_their_views_and_the_depth_names_itself() {
+    use stitch4d::depth::{DepthProvider, SphericalSweepStereo};
     use stitch4d::geometry::{Erp, ViewKind};
-    use stitch4d::method::dataset::{FrameDepth, StereoDepth, ViewSelection};
+    use stitch4d::method::dataset::ViewSelection;
     use stitch4d::method::RigPlan;
     let poses = vec![
         Pose::look_along(DVec3::new(0.0, 0.0, 2.5), DVec3::X),
@@ -310,8 +311,8 @@ fn view_selections_keep_their_views_and_the_depth_names_itself() {
         }
     }
     // the report names the depth that fed training
-    let name = StereoDepth::default().name();
-    assert!(name.starts_with("spherical-sweep-stereo ("), "{name}");
+    let name = SphericalSweepStereo::default().name();
+    assert!(name.starts_with("spherical-sweep-stereo"), "{name}");
     // seam weights must be finite and ≥ 0 (a negative finite one is refused too)
     let mut bad = MethodConfig::profile(Profile::Mini);
     bad.seam.lambda_seam = -1.0;

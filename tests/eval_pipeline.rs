@@ -6,9 +6,10 @@
 
 mod eval_common;
 use eval_common::{ci_config, tiny_bag};
+use stitch4d::depth::SphericalSweepStereo;
 use stitch4d::eval::protocol::{evaluate_scene, SuiteReport};
 use stitch4d::eval::report::write_reports;
-use stitch4d::method::{build_training_set, read_scene, StereoDepth};
+use stitch4d::method::{build_training_set, read_scene};
 
 /// Bands of every cell of the `ci` profile on the tiny bag (see the test).
 const CI_PSNR: (f64, f64) = (10.0, 15.0);
@@ -133,7 +134,7 @@ fn training_set_is_identical_without_gt_and_eval_topics() {
         &read_scene(&with).unwrap(),
         &frames,
         &cfg,
-        &StereoDepth::default(),
+        &SphericalSweepStereo::default(),
         true,
     )
     .unwrap();
@@ -141,7 +142,7 @@ fn training_set_is_identical_without_gt_and_eval_topics() {
         &read_scene(&without).unwrap(),
         &frames,
         &cfg,
-        &StereoDepth::default(),
+        &SphericalSweepStereo::default(),
         true,
     )
     .unwrap();

@@ -145,12 +145,13 @@ fn train_cli_writes_outputs_and_resumes() {
 /// trained on the held-out frames), fails.
 #[test]
 fn mvjom_loop_raises_held_out_psnr() {
+    use stitch4d::depth::SphericalSweepStereo;
     use stitch4d::eval::protocol::{
         cell_samples, read_eval_views, score_cells, split, Condition, Setting,
     };
     use stitch4d::method::{
         build_training_set, read_scene, train_method, MethodConfig, MethodKind, PerLocationRender,
-        Profile, StereoDepth,
+        Profile,
     };
     let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("bags/intersection_s1.mcap");
     let scene = read_scene(&bag).expect("scene");
@@ -158,7 +159,7 @@ fn mvjom_loop_raises_held_out_psnr() {
     assert_eq!(test, vec![3, 7]);
     let mut cfg = MethodConfig::profile(Profile::Mini).with_steps(MVJOM_STEPS);
     cfg.view_size = 32;
-    let set = build_training_set(&scene, &train, &cfg, &StereoDepth::default(), true)
+    let set = build_training_set(&scene, &train, &cfg, &SphericalSweepStereo::default(), true)
         .expect("training set");
     let evals = read_eval_views(&bag).expect("eval views");
     assert_eq!(cell_samples(&evals, Condition::Seen, &test).len(), 16);

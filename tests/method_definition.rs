@@ -16,8 +16,7 @@ mod eval_common;
 use eval_common::{ci_config, tiny_bag};
 use stitch4d::eval::protocol::{evaluate_scene, ProtocolError};
 use stitch4d::method::{
-    beta, build_training_set, read_scene, train_method, MethodKind, StereoDepth, TrainStats,
-    TrainingSet,
+    beta, build_training_set, read_scene, train_method, MethodKind, TrainStats, TrainingSet,
 };
 
 fn train_all() -> (
@@ -33,7 +32,7 @@ fn train_all() -> (
         &read_scene(&bag).unwrap(),
         &frames,
         &cfg,
-        &StereoDepth::default(),
+        &stitch4d::depth::SphericalSweepStereo::default(),
         true,
     )
     .unwrap();

@@ -584,7 +584,8 @@ fn cli_errors_print_their_cause_once() {
 
 #[test]
 fn one_camera_scenes_name_the_camera_count() {
-    use stitch4d::method::dataset::{build_training_set, read_scene, StereoDepth};
+    use stitch4d::depth::SphericalSweepStereo;
+    use stitch4d::method::dataset::{build_training_set, read_scene};
     use stitch4d::method::{MethodConfig, Profile};
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("one.mcap");
@@ -592,10 +593,16 @@ fn one_camera_scenes_name_the_camera_count() {
     let scene = read_scene(&p).unwrap();
     let mut cfg = MethodConfig::profile(Profile::Ci);
     cfg.view_size = 16;
-    let e = build_training_set(&scene, &[0, 1, 2], &cfg, &StereoDepth::default(), true)
-        .err()
-        .unwrap()
-        .to_string();
+    let e = build_training_set(
+        &scene,
+        &[0, 1, 2],
+        &cfg,
+        &SphericalSweepStereo::default(),
+        true,
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(
         e.contains("the scene has 1 camera") && e.contains("need ≥ 2 cameras"),
         "{e}"

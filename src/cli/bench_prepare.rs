@@ -10,7 +10,8 @@ use std::time::Instant;
 use anyhow::Context as _;
 use serde::Serialize;
 
-use crate::method::{read_scene, MethodConfig, MethodKind, Profile, StereoDepth};
+use crate::depth::SphericalSweepStereo;
+use crate::method::{read_scene, MethodConfig, MethodKind, Profile};
 use crate::metrics::psnr;
 use crate::nodes::bridge::{
     BridgeStageConfig, PreparedSet, SetPreparer, SetSync, StageEvent, SyncEvent, SyncedSet,
@@ -155,7 +156,7 @@ fn prepare_all(
     let statics = cfg.static_scene.enabled;
     let mut prep = SetPreparer::new(
         cfg,
-        Arc::new(StereoDepth::default()),
+        Arc::new(SphericalSweepStereo::default()),
         Synthesizer::Warp(synth),
     );
     let (mut out, mut times, mut warmup_ms) = (Vec::new(), Vec::new(), 0.0);

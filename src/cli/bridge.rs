@@ -123,7 +123,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let mut prep = SetPreparer::new(
         stage_cfg,
-        Arc::new(crate::method::StereoDepth::default()),
+        Arc::new(crate::depth::SphericalSweepStereo::default()),
         synth,
     );
     let rt = Runtime::new(IDLE, n.duration).with_signals();

@@ -2,13 +2,12 @@
 //! U-S4D protocol (settings full/temporal, conditions trajectory/seen, PSNR/SSIM/LPIPS);
 //! writes markdown tables, JSON and PNG contact sheets.
 
-use crate::depth::{MonoParams, OnnxMonoDepth};
+use crate::depth::{DepthProvider, MonoParams, OnnxMonoDepth};
 use crate::eval::online::{evaluate_online, OnlineConfig, OnlineSuite, DEFAULT_CHECKPOINTS_S};
 use crate::eval::protocol::{
     evaluate_scene_with_depth, load_lpips, DepthChoice, ProtocolConfig, Setting, SuiteReport,
 };
 use crate::eval::report::write_reports;
-use crate::method::dataset::{FrameDepth, MonoDepth};
 use crate::method::{AppearanceArg, MethodConfig, MethodKind, Profile, SeamConfig};
 use anyhow::Context;
 use clap::ValueEnum;
@@ -228,7 +227,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         bags = import_recordings(&bags, rig, &a.out.join("imported"))?;
     }
     let mono = match (a.depth, &a.mono_model) {
-        (DepthChoice::Mono, Some(p)) => Some(MonoDepth::new(
+        (DepthChoice::Mono, Some(p)) => Some(
             OnnxMonoDepth::load(
                 p,
                 MonoParams {
@@ -237,7 +236,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 },
             )
             .with_context(|| format!("loading mono-depth model {}", p.display()))?,
-        )),
+        ),
         (DepthChoice::Mono, None) => anyhow::bail!("--depth mono needs --mono-model PATH"),
         (_, Some(_)) => {
             tracing::warn!("--mono-model is ignored without --depth mono");
@@ -295,7 +294,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 &pcfg,
                 lpips.as_ref(),
                 &a.out,
-                mono.as_ref().map(|m| m as &dyn FrameDepth),
+                mono.as_ref().map(|m| m as &dyn DepthProvider),
             )
             .with_context(|| format!("evaluating {}", b.display()))?,
         );

@@ -171,6 +171,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     for &f in &frames {
         let inputs = DepthInputs {
+            frame_index: None,
             cameras: (0..ncam)
                 .map(|c| DepthCamera {
                     pose: scene.frames[f].cameras[c].pose,

@@ -17,7 +17,7 @@ use crate::eval::fit::{
 };
 use crate::gpu::BackendFactory;
 use crate::img::{contact_sheet, ImageF32};
-use crate::recon::{Engine, TrainedModel};
+use crate::recon::{Engine, StepEvent, TrainedModel};
 use crate::splat::{Appearance, Backend};
 use crate::train::ply::{self, PlyOptions};
 use anyhow::{bail, Context};
@@ -170,8 +170,10 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     let pb = crate::util::progress_bar(total, "train");
     pb.set_position(engine.steps().min(total));
     let mut last = None;
-    while engine.steps() < total {
-        let rep = engine.step()?;
+    engine.train_to(total, |engine, event| -> anyhow::Result<()> {
+        let StepEvent::After(rep) = event else {
+            return Ok(());
+        };
         pb.inc(1);
         if rep.step % cfg.log_every.max(1) == 0 {
             let msg = format!("loss {:.4}  {} gaussians", rep.loss, rep.gaussians);
@@ -182,8 +184,9 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         if (ce > 0 && rep.step % ce == 0) || rep.step == total {
             engine.save(&ckpt)?;
         }
-        last = Some(rep);
-    }
+        last = Some(rep.clone());
+        Ok(())
+    })?;
     pb.finish();
     if last.is_none() && !ckpt.exists() {
         engine.save(&ckpt)?;

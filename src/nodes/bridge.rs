@@ -24,12 +24,11 @@ use super::static_scene::{
     set_bridges_from_static, set_depth_from_static, StaticCache, StaticSceneConfig,
 };
 use crate::bridge::{BridgeView, DepthWarpSynthesizer, ViewSynthesizer};
-use crate::depth::DepthMap;
+use crate::depth::{DepthMap, DepthProvider, SphericalSweepStereo};
 use crate::geometry::{Erp, Pose};
 use crate::img::ImageF32;
 use crate::method::{
-    set_bridges, set_depth_with_history, FrameDepth, MethodConfig, MethodError, RigGeometry,
-    RigPlan, SetImages, StereoDepth,
+    set_bridges, set_depth_with_history, MethodConfig, MethodError, RigGeometry, RigPlan, SetImages,
 };
 use crate::sync::{CameraCounts, CameraEvent, CameraSync, SyncConfig, SyncError};
 
@@ -224,7 +223,7 @@ pub struct SetPreparer {
     /// The plan's geometry, what every prepared set carries.
     rig: Option<Arc<RigGeometry>>,
     moved_reported: Vec<bool>,
-    depth: Arc<dyn FrameDepth>,
+    depth: Arc<dyn DepthProvider>,
     synth: Box<dyn ViewSynthesizer>,
     /// The depth warp, when it is the synthesizer: the static scene keeps its bridges.
     warp: Option<DepthWarpSynthesizer>,
@@ -237,7 +236,7 @@ pub struct SetPreparer {
     skipped_warmup: u64,
     /// Set by the caller: sets it skipped because this preparer was busy.
     pub skipped_busy: u64,
-    /// The last prepared sets, newest first, bounded by `FrameDepth::history_frames`
+    /// The last prepared sets, newest first, bounded by `DepthProvider::history_frames`
     /// (per-set stereo only).
     history: VecDeque<SetImages>,
 }
@@ -251,7 +250,7 @@ pub enum Synthesizer {
 }
 
 impl SetPreparer {
-    pub fn new(cfg: BridgeStageConfig, depth: Arc<dyn FrameDepth>, synth: Synthesizer) -> Self {
+    pub fn new(cfg: BridgeStageConfig, depth: Arc<dyn DepthProvider>, synth: Synthesizer) -> Self {
         let (warp, synth): (Option<DepthWarpSynthesizer>, Box<dyn ViewSynthesizer>) = match synth {
             Synthesizer::Warp(w) => (Some(w.clone()), Box::new(w)),
             Synthesizer::Other(s) => (None, s),
@@ -566,14 +565,14 @@ impl BridgeStage {
         let synth = cfg.method.synthesizer();
         Self::with(
             cfg,
-            Arc::new(StereoDepth::default()),
+            Arc::new(SphericalSweepStereo::default()),
             Synthesizer::Warp(synth),
         )
     }
 
     pub fn with(
         mut cfg: BridgeStageConfig,
-        depth: Arc<dyn FrameDepth>,
+        depth: Arc<dyn DepthProvider>,
         synth: Synthesizer,
     ) -> Result<Self, SyncError> {
         cfg.static_scene.background_thread = false;

@@ -26,8 +26,9 @@ use crate::bridge::{
 };
 use crate::depth::background::{background_difference, median_background, with_dynamic_ranges};
 use crate::depth::DepthMap;
+use crate::depth::DepthProvider;
 use crate::img::ImageF32;
-use crate::method::{set_depth, FrameDepth, RigPlan, SetImages};
+use crate::method::{set_depth, RigPlan, SetImages};
 
 /// Settings of the static-scene cache (defaults documented on each field).
 #[derive(Clone, Debug, PartialEq)]
@@ -140,7 +141,7 @@ impl StaticCache {
         plan: &Arc<RigPlan>,
         set: &SetImages,
         stamp_ns: i64,
-        depth: &Arc<dyn FrameDepth>,
+        depth: &Arc<dyn DepthProvider>,
         warp: Option<&DepthWarpSynthesizer>,
     ) {
         let k = self.cfg.frames.max(1);
@@ -202,7 +203,7 @@ impl StaticCache {
         &mut self,
         plan: Arc<RigPlan>,
         reason: String,
-        depth: Arc<dyn FrameDepth>,
+        depth: Arc<dyn DepthProvider>,
         warp: Option<DepthWarpSynthesizer>,
     ) {
         self.generation += 1;
@@ -293,7 +294,7 @@ impl StaticCache {
     pub fn build_now(
         &mut self,
         plan: &Arc<RigPlan>,
-        depth: &Arc<dyn FrameDepth>,
+        depth: &Arc<dyn DepthProvider>,
         warp: Option<&DepthWarpSynthesizer>,
     ) -> bool {
         if self.building.is_some() || self.recent.iter().any(|s| s.is_empty()) {
@@ -314,7 +315,7 @@ fn build(
     stacks: &[Vec<(ImageF32, ImageF32, i64)>],
     generation: u64,
     reason: String,
-    depth: &dyn FrameDepth,
+    depth: &dyn DepthProvider,
     warp: Option<&DepthWarpSynthesizer>,
 ) -> BuildResult {
     let t = Instant::now();
@@ -427,17 +428,20 @@ mod tests {
     use super::*;
     use crate::depth::DepthInputs;
     use crate::geometry::{Erp, Pose};
-    use crate::method::{MethodConfig, MethodError, Profile};
+    use crate::method::{MethodConfig, Profile};
     use glam::DVec3;
 
     /// A depth provider that says 10 m everywhere and counts its calls.
     struct Flat(std::sync::atomic::AtomicUsize);
 
-    impl FrameDepth for Flat {
+    impl DepthProvider for Flat {
         fn name(&self) -> String {
             "flat".into()
         }
-        fn depth(&self, _f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
+        fn estimate_with_confidence(
+            &self,
+            inputs: &DepthInputs,
+        ) -> Result<Vec<DepthMap>, crate::depth::DepthError> {
             self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             Ok(inputs
                 .cameras
@@ -481,7 +485,7 @@ mod tests {
     fn the_static_scene_is_built_once_and_again_only_when_due() {
         let plan = plan();
         let flat = Arc::new(Flat(Default::default()));
-        let depth: Arc<dyn FrameDepth> = flat.clone();
+        let depth: Arc<dyn DepthProvider> = flat.clone();
         let warp = DepthWarpSynthesizer::default();
         let cfg = StaticSceneConfig {
             frames: 3,
@@ -542,7 +546,7 @@ mod tests {
     #[test]
     fn a_set_from_the_static_scene_has_its_moving_things_only() {
         let plan = plan();
-        let depth: Arc<dyn FrameDepth> = Arc::new(Flat(Default::default()));
+        let depth: Arc<dyn DepthProvider> = Arc::new(Flat(Default::default()));
         let warp = DepthWarpSynthesizer::default();
         let cfg = StaticSceneConfig {
             frames: 1,

@@ -70,6 +70,15 @@ pub struct FrameAdded {
     pub gaussians_pruned: usize,
 }
 
+/// What [`Engine::train_to`] tells its caller around each step.
+#[derive(Clone, Copy, Debug)]
+pub enum StepEvent<'a> {
+    /// A step is about to run; `steps` have been taken so far.
+    Before { steps: u64 },
+    /// A step has run.
+    After(&'a StepReport),
+}
+
 /// What one engine step measured (summed over the sets).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepReport {
@@ -559,6 +568,32 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
                 .iter()
                 .flat_map(|s| s.pool.iter().map(|f| f.id))
                 .max();
+        }
+        Ok(())
+    }
+
+    /// The one offline training loop (the fitting benchmark, `stitch4d train`, a method's
+    /// run): steps until the engine has taken `total` steps, telling `each` before every
+    /// step ([`StepEvent::Before`], where a caller may change the engine's input, e.g.
+    /// replace bridge views) and after it ([`StepEvent::After`], with the step's report:
+    /// progress, curves, checkpoints). Stops at the first error of a step or of `each`.
+    /// Streams, whose frames arrive while training, run their own loop (the node's
+    /// `run_sets`, the online replay's simulated clock): they differ in when frames come,
+    /// not in what a step is.
+    pub fn train_to<E: From<ReconError>>(
+        &mut self,
+        total: u64,
+        mut each: impl FnMut(&mut Self, StepEvent<'_>) -> Result<(), E>,
+    ) -> Result<(), E> {
+        while self.steps() < total {
+            each(
+                self,
+                StepEvent::Before {
+                    steps: self.steps(),
+                },
+            )?;
+            let report = self.step()?;
+            each(self, StepEvent::After(&report))?;
         }
         Ok(())
     }

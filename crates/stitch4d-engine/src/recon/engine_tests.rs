@@ -698,6 +698,56 @@ fn the_first_step_initialises_and_steps_are_counted() {
     assert!(e.num_gaussians() > 0);
 }
 
+/// `train_to` steps up to the total and no further, tells its caller before and after
+/// each step in turn (what a caller changes before a step is what the step trains on),
+/// continues a run from where it is, and stops at the caller's first error.
+#[test]
+fn train_to_steps_to_the_total_around_its_callers_hooks() {
+    let (mut e, _) = toy_engine(Appearance::Lite);
+    let mut seen = Vec::new();
+    e.train_to(3, |e, ev| -> Result<(), ReconError> {
+        seen.push(match ev {
+            StepEvent::Before { steps } => {
+                assert_eq!(steps, e.steps());
+                (false, steps)
+            }
+            StepEvent::After(r) => {
+                assert_eq!(r.step, e.steps());
+                (true, r.step)
+            }
+        });
+        Ok(())
+    })
+    .unwrap();
+    let want = vec![
+        (false, 0),
+        (true, 1),
+        (false, 1),
+        (true, 2),
+        (false, 2),
+        (true, 3),
+    ];
+    assert_eq!(seen, want);
+    // a second call continues to its own total; a total already reached does nothing
+    e.train_to(5, |_, _| -> Result<(), ReconError> { Ok(()) })
+        .unwrap();
+    assert_eq!(e.steps(), 5);
+    let mut called = false;
+    e.train_to(4, |_, _| -> Result<(), ReconError> {
+        called = true;
+        Ok(())
+    })
+    .unwrap();
+    assert!(!called && e.steps() == 5);
+    // an error of the caller's hook ends the loop before the step it was told about
+    let r = e.train_to(9, |e, ev| match ev {
+        StepEvent::Before { steps: 7 } => Err(ReconError::NoData(format!("stop at {}", e.steps()))),
+        _ => Ok(()),
+    });
+    assert!(matches!(r, Err(ReconError::NoData(m)) if m == "stop at 7"));
+    assert_eq!(e.steps(), 7);
+}
+
 /// The pool's frame ids, ascending, and the window's start: a frame exactly at the start
 /// joins, one before it is refused, and frames before the start leave.
 #[test]

@@ -45,7 +45,7 @@ pub use config::{
     EngineConfig, InterTerm, LossTerm, RealFractionRamp, RecentSampling, SetLayout, TimeMap,
     WindowConfig,
 };
-pub use engine::{Engine, FrameAdded, Rig, StepReport};
+pub use engine::{Engine, FrameAdded, Rig, StepEvent, StepReport};
 pub use model::{PerLocationModel, PerLocationRender, Snapshot, SnapshotCell, TrainedModel};
 pub use pool::{FrameInput, LocatedPoints, Observation};
 pub use stats::{loss_window, DrawnViews, SetStats, TrainStats};

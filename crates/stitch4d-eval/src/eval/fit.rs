@@ -41,7 +41,9 @@ use crate::img::ImageF32;
 use crate::method::TrainView;
 use crate::metrics::{self, MetricError};
 use crate::msgs::stitch4d::{SceneInfo, CONDITION_SEEN};
-use crate::recon::{Engine, EngineConfig, FrameInput, LocatedPoints, Observation, ReconError};
+use crate::recon::{
+    Engine, EngineConfig, FrameInput, LocatedPoints, Observation, ReconError, StepEvent,
+};
 use crate::splat::{Appearance, Backend, CpuBackend, Gaussians, RenderOptions, SplatError};
 use crate::train::init::{unproject, InitError, InitFrame, TimedPoint};
 use crate::train::resident::ResidentStep;
@@ -586,6 +588,7 @@ fn stereo_ranges(
             continue;
         }
         let inputs = DepthInputs {
+            frame_index: None,
             earlier: Vec::new(),
             cameras: set
                 .cameras
@@ -801,9 +804,16 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
     } else {
         indicatif::ProgressBar::hidden()
     };
-    while engine.steps() < total {
-        let t0 = Instant::now();
-        let rep = engine.step()?;
+    // training time excludes the curve's evaluations
+    let mut t0 = Instant::now();
+    engine.train_to(total, |engine, event| -> Result<(), FitError> {
+        let rep = match event {
+            StepEvent::Before { .. } => {
+                t0 = Instant::now();
+                return Ok(());
+            }
+            StepEvent::After(rep) => rep,
+        };
         seconds += t0.elapsed().as_secs_f64();
         pb.inc(1);
         if rep.step % cfg.log_every.max(1) == 0 {
@@ -811,9 +821,10 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
         }
         let at_sample = cfg.eval_every > 0 && rep.step % cfg.eval_every == 0;
         if at_sample || rep.step == total {
-            curve.push(sample(&model_now(&mut engine)?, rep.step, seconds)?);
+            curve.push(sample(&model_now(engine)?, rep.step, seconds)?);
         }
-    }
+        Ok(())
+    })?;
     pb.finish_and_clear();
     let model = &model_now(&mut engine)?;
     let seen_m = evaluate(

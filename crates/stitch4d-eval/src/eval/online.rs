@@ -21,9 +21,10 @@ use super::lpips::Lpips;
 use super::protocol::{
     cell_samples, read_eval_views, score_views, CellMetrics, Condition, EvalSample, ProtocolError,
 };
+use crate::depth::SphericalSweepStereo;
 use crate::method::{
     build_training_set, engine_config, frame_input, read_scene, rig_of, run_config, MethodConfig,
-    MethodKind, PerLocationRender, StereoDepth,
+    MethodKind, PerLocationRender,
 };
 use crate::plot::{palette, LinePlot, Series};
 use crate::recon::Engine;
@@ -209,7 +210,7 @@ pub fn evaluate_online(
         &scene,
         &all,
         &cfg.method,
-        &StereoDepth::default(),
+        &SphericalSweepStereo::default(),
         with_bridges,
     )?;
     let preprocessing_s = t0.elapsed().as_secs_f64();

@@ -18,13 +18,16 @@
 use super::lpips::Lpips;
 use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
 use crate::bridge::{check_disjoint, DEFAULT_EVAL_EPS};
-use crate::depth::{depth_errors, DepthInputs, DepthMap, DepthProvider, GroundTruthDepth};
+use crate::depth::{
+    depth_errors, DepthError, DepthInputs, DepthMap, DepthProvider, GroundTruthDepth,
+    SphericalSweepStereo,
+};
 use crate::geometry::{Pinhole, PinholeCamera};
 use crate::img::ImageF32;
 use crate::ingest::mask_iou;
 use crate::method::{
-    build_training_set, read_scene, train_method_with, FrameDepth, MethodConfig, MethodError,
-    MethodKind, PerLocationRender, StereoDepth, TrainStats, TrainedModel, TrainingSet,
+    build_training_set, read_scene, train_method_with, MethodConfig, MethodError, MethodKind,
+    PerLocationRender, TrainStats, TrainedModel, TrainingSet,
 };
 use crate::metrics;
 
@@ -357,17 +360,21 @@ struct GtFrameDepth<'a> {
     gt: &'a GroundTruth,
 }
 
-impl FrameDepth for GtFrameDepth<'_> {
+impl DepthProvider for GtFrameDepth<'_> {
     fn name(&self) -> String {
         "ground-truth depth (UPPER BOUND, not the protocol's estimated depth)".into()
     }
-    fn depth(&self, f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
+    /// The maps of the set's frame (`DepthInputs::frame_index`), one per camera.
+    fn estimate_with_confidence(&self, inputs: &DepthInputs) -> Result<Vec<DepthMap>, DepthError> {
+        let f = inputs.frame_index.ok_or_else(|| {
+            DepthError::BadInput("the ground-truth upper bound needs the set's frame index".into())
+        })?;
         let maps: Option<Vec<ImageF32>> = (0..inputs.cameras.len())
             .map(|c| self.gt.depth.get(&(f, c)).cloned())
             .collect();
         let maps = maps
-            .ok_or_else(|| MethodError::BadInput(format!("bag has no /gt depth for frame {f}")))?;
-        Ok(GroundTruthDepth::new(maps, 1000.0).estimate_with_confidence(inputs)?)
+            .ok_or_else(|| DepthError::BadInput(format!("bag has no /gt depth for frame {f}")))?;
+        GroundTruthDepth::new(maps, 1000.0).estimate_with_confidence(inputs)
     }
 }
 
@@ -849,13 +856,14 @@ pub fn evaluate_scene(
 }
 
 /// `evaluate_scene` with the provider for `DepthChoice::Mono` (loaded once per suite by
-/// the caller, e.g. `method::dataset::MonoDepth`); `None` makes `Mono` an error.
+/// the caller: `depth::OnnxMonoDepth`, aligned to the default stereo); `None` makes
+/// `Mono` an error.
 pub fn evaluate_scene_with_depth(
     bag: &Path,
     cfg: &ProtocolConfig,
     lpips: Option<&Lpips>,
     out_dir: &Path,
-    mono: Option<&dyn FrameDepth>,
+    mono: Option<&dyn DepthProvider>,
 ) -> Result<SceneReport, ProtocolError> {
     let start = Instant::now();
     let scene = read_scene(bag)?;
@@ -921,9 +929,9 @@ pub fn evaluate_scene_with_depth(
             input_warnings.push(w);
         }
     }
-    let stereo = StereoDepth::default();
+    let stereo = SphericalSweepStereo::default();
     let gt_depth = GtFrameDepth { gt: &gt };
-    let depth: &dyn FrameDepth = match cfg.depth {
+    let depth: &dyn DepthProvider = match cfg.depth {
         DepthChoice::Stereo => &stereo,
         DepthChoice::UpperBound => &gt_depth,
         DepthChoice::GroundSphere => {

@@ -1,5 +1,5 @@
 //! Owns the training-set builder: scene bag (training topics only) → frames kept by the
-//! setting → dynamic masks (`ingest`) → per-frame depth (`FrameDepth`, default
+//! setting → dynamic masks (`ingest`) → per-frame depth (`depth::DepthProvider`, default
 //! cross-location stereo) → bridge panoramas (`bridge`, MVBM) → perspective training views
 //! with seam weights β(δ) and bridge confidences, plus the depth-unprojected initial points.
 //!
@@ -14,10 +14,7 @@ use crate::bridge::{
     plan_bridges, BridgePlanParams, BridgePose, BridgeRequest, BridgeSource, BridgeView,
     ViewSynthesizer,
 };
-use crate::depth::{
-    DepthCamera, DepthInputs, DepthMap, DepthProvider, EarlierFrame, OnnxMonoDepth,
-    SphericalSweepStereo,
-};
+use crate::depth::{DepthCamera, DepthInputs, DepthMap, DepthProvider, EarlierFrame};
 use crate::geometry::{
     erp_to_pinhole, view_set, Erp, PinholeCamera, PinholeSampling, Pose, ViewKind, ViewSetParams,
     ViewSpec,
@@ -103,84 +100,6 @@ pub fn read_scene(path: &Path) -> Result<SceneFrames, MethodError> {
         frames,
         warnings,
     })
-}
-
-/// Depth for one frame set, by frame index (so a per-frame reference can be plugged in
-/// by the evaluation harness; estimators ignore the index).
-pub trait FrameDepth: Send + Sync {
-    /// Name for reports (e.g. "spherical-sweep-stereo").
-    fn name(&self) -> String;
-    fn depth(&self, frame_index: usize, inputs: &DepthInputs)
-        -> Result<Vec<DepthMap>, MethodError>;
-    /// How many earlier frame sets `depth` can use (`DepthInputs::earlier`); callers keep
-    /// at most this many.
-    fn history_frames(&self) -> usize {
-        0
-    }
-}
-
-/// The default: `depth::SphericalSweepStereo` across locations.
-#[derive(Clone, Debug, Default)]
-pub struct StereoDepth(pub SphericalSweepStereo);
-
-impl FrameDepth for StereoDepth {
-    fn name(&self) -> String {
-        format!("spherical-sweep-stereo ({})", self.0.name())
-    }
-    /// Matching runs at most at the panorama's own width (no upsampling of small inputs).
-    fn depth(&self, _f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
-        let w = inputs.cameras.first().map_or(0, |c| c.image.width);
-        let mut s = self.0.clone();
-        s.params.work_width = s.params.work_width.min(w.max(4));
-        Ok(s.estimate_with_confidence(inputs)?)
-    }
-    fn history_frames(&self) -> usize {
-        self.0.params.history_frames
-    }
-}
-
-/// A monocular ONNX model (`depth::mono`) whose faces are aligned to metric scale by the
-/// default stereo (`StereoDepth`, ground prior included), frame by frame.
-#[derive(Clone, Debug)]
-pub struct MonoDepth {
-    pub mono: Arc<OnnxMonoDepth>,
-    pub stereo: StereoDepth,
-}
-
-impl MonoDepth {
-    pub fn new(mono: OnnxMonoDepth) -> Self {
-        Self {
-            mono: Arc::new(mono),
-            stereo: StereoDepth::default(),
-        }
-    }
-}
-
-impl FrameDepth for MonoDepth {
-    fn name(&self) -> String {
-        format!(
-            "onnx-mono ({}) aligned per cube face by {}",
-            self.mono.model_path().display(),
-            self.stereo.name()
-        )
-    }
-    fn depth(&self, f: usize, inputs: &DepthInputs) -> Result<Vec<DepthMap>, MethodError> {
-        let reference = self.stereo.depth(f, inputs)?;
-        let (maps, fits) = self.mono.estimate_aligned(inputs, &reference)?;
-        let faces = fits.iter().map(Vec::len).sum::<usize>();
-        let fell_back = fits
-            .iter()
-            .flatten()
-            .filter(|x| x.degenerate.is_some())
-            .count();
-        if fell_back > 0 {
-            tracing::debug!("frame {f}: {fell_back} of {faces} cube faces use the reference depth");
-        }
-        Ok(maps)
-    }
-    fn history_frames(&self) -> usize {
-        self.stereo.history_frames()
-    }
 }
 
 /// One perspective training view cut from a panorama (real) or a bridge panorama
@@ -617,20 +536,20 @@ pub fn set_depth(
     plan: &RigPlan,
     set: &SetImages,
     frame_index: usize,
-    depth: &dyn FrameDepth,
+    depth: &dyn DepthProvider,
 ) -> Result<Vec<DepthMap>, MethodError> {
     set_depth_with_history(plan, set, &[], frame_index, depth)
 }
 
 /// `set_depth` with earlier sets of the same rig (newest first) for providers that
-/// aggregate over time (`FrameDepth::history_frames`); sets with another camera list are
+/// aggregate over time (`DepthProvider::history_frames`); sets with another camera list are
 /// skipped, and at most `history_frames` are passed.
 pub fn set_depth_with_history(
     plan: &RigPlan,
     set: &SetImages,
     earlier: &[&SetImages],
     frame_index: usize,
-    depth: &dyn FrameDepth,
+    depth: &dyn DepthProvider,
 ) -> Result<Vec<DepthMap>, MethodError> {
     set.validate(plan)?;
     let mut history = Vec::new();
@@ -648,6 +567,7 @@ pub fn set_depth_with_history(
         });
     }
     let inputs = DepthInputs {
+        frame_index: Some(frame_index),
         earlier: history,
         cameras: set
             .cameras
@@ -661,7 +581,7 @@ pub fn set_depth_with_history(
             })
             .collect(),
     };
-    let d = depth.depth(frame_index, &inputs)?;
+    let d = depth.estimate_with_confidence(&inputs)?;
     if d.len() != set.cameras.len() {
         return Err(MethodError::BadInput(format!(
             "depth provider returned {} maps for {} cameras",
@@ -846,7 +766,7 @@ pub fn build_training_set(
     scene: &SceneFrames,
     frames: &[usize],
     cfg: &MethodConfig,
-    depth: &dyn FrameDepth,
+    depth: &dyn DepthProvider,
     with_bridges: bool,
 ) -> Result<TrainingSet, MethodError> {
     cfg.validate()?;
@@ -1235,7 +1155,7 @@ mod tests {
         let n = scene.frames.len();
         let mut cfg = MethodConfig::profile(crate::method::Profile::Ci);
         cfg.view_size = 8;
-        let depth = StereoDepth::default();
+        let depth = crate::depth::SphericalSweepStereo::default();
         let build = |s: &SceneFrames, f: &[usize], bridges: bool| {
             build_training_set(s, f, &cfg, &depth, bridges).map(|_| ())
         };

@@ -8,7 +8,7 @@
 //!
 //! Ground truth never enters here: the builder reads bags through
 //! `training_reader::TrainingReader` (topic filter: `/scene/info`, `/cam*`, `/tf_static`).
-//! The ground-truth depth upper bound is a [`FrameDepth`] implementation that only the
+//! The ground-truth depth upper bound is a `depth::DepthProvider` that only the
 //! evaluation module constructs, and every report names the provider used.
 //!
 //! Methods (`--method`, the paper's Table 1 rows):
@@ -43,8 +43,8 @@ pub use crate::train::seam::{
 };
 pub use dataset::{
     build_training_set, read_scene, set_bridges, set_depth, set_depth_with_history, set_views,
-    FrameDepth, RigGeometry, RigPlan, SampleView, SceneFrames, SetImages, SetViews, StereoDepth,
-    TrainView, TrainingSet, ViewSelection,
+    RigGeometry, RigPlan, SampleView, SceneFrames, SetImages, SetViews, TrainView, TrainingSet,
+    ViewSelection,
 };
 pub use mvjom::{
     engine_config, feed_training_set, frame_input, rig_of, run_config, set_frame_input,

@@ -18,7 +18,7 @@ use super::dataset::{RigPlan, SampleView, SetViews, TrainingSet};
 use super::{MethodConfig, MethodError, MethodKind};
 use crate::recon::{
     loss_window, Engine, EngineConfig, FrameInput, InterTerm, LocatedPoints, LossTerm, Observation,
-    ReconError, Rig, SetLayout, TrainStats, TrainedModel,
+    ReconError, Rig, SetLayout, StepEvent, TrainStats, TrainedModel,
 };
 use crate::splat::Backend;
 use crate::train::init::InitConfig;
@@ -276,7 +276,10 @@ pub fn train_method_with(
         (Some(r), true) => r.at_steps.clone(),
         _ => Vec::new(),
     };
-    for step in 0..steps {
+    engine.train_to(steps, |engine, event| -> Result<(), MethodError> {
+        let StepEvent::Before { steps: step } = event else {
+            return Ok(());
+        };
         if let Some(round) = rounds.iter().position(|&s| s == step) {
             if let (Some(r), Some(TrainedModel::Joint(model))) =
                 (&cfg.depth_refine, engine.model()?)
@@ -296,8 +299,8 @@ pub fn train_method_with(
                 on_refine(round, step, &depth);
             }
         }
-        engine.step()?;
-    }
+        Ok(())
+    })?;
     let mut stats = engine.stats();
     stats.seconds = start.elapsed().as_secs_f64();
     let model = engine.into_model()?;
@@ -309,7 +312,8 @@ pub fn train_method_with(
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::method::dataset::{build_training_set, StereoDepth};
+    use crate::depth::SphericalSweepStereo;
+    use crate::method::dataset::build_training_set;
     use crate::method::test_scene::tiny_scene;
 
     use crate::method::test_scene::{tiny_config as cfg, tiny_training_set as training_set};
@@ -449,8 +453,14 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (_, scene) = tiny_scene(dir.path(), 4);
         let c = cfg().with_steps(2);
-        let ts =
-            build_training_set(&scene, &[0, 1, 3], &c, &StereoDepth::default(), false).unwrap();
+        let ts = build_training_set(
+            &scene,
+            &[0, 1, 3],
+            &c,
+            &SphericalSweepStereo::default(),
+            false,
+        )
+        .unwrap();
         assert!(ts.bridge_views.is_empty());
         for kind in [MethodKind::NoBridge, MethodKind::PerLocation] {
             let (_, stats) =

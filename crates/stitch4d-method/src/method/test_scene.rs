@@ -3,7 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 use super::TrainingSet;
-use super::{build_training_set, read_scene, MethodConfig, Profile, SceneFrames, StereoDepth};
+use super::{build_training_set, read_scene, MethodConfig, Profile, SceneFrames};
+use crate::depth::SphericalSweepStereo;
 use crate::scene::{EvalParams, SceneParams};
 use crate::synth::{write_scene_bag, SynthOptions};
 
@@ -50,7 +51,7 @@ pub fn tiny_training_set() -> TrainingSet {
         &scene,
         &[0, 1, 3],
         &tiny_config(),
-        &StereoDepth::default(),
+        &SphericalSweepStereo::default(),
         true,
     )
     .unwrap()

@@ -108,6 +108,7 @@ fn intersection_masks_iou() {
 
 fn depth_inputs(c: &Capture, f: usize, masks: Option<&[ImageF32]>) -> DepthInputs {
     DepthInputs {
+        frame_index: None,
         earlier: Vec::new(),
         cameras: c
             .poses

@@ -212,6 +212,7 @@ fn estimated_depth_bridges_and_dynamic_objects() {
     let raw = s.sources(t, None);
     // Stereo depth from the images (with the true masks standing in for estimated ones).
     let inputs = DepthInputs {
+        frame_index: None,
         earlier: Vec::new(),
         cameras: raw
             .iter()

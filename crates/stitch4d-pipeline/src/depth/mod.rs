@@ -96,6 +96,10 @@ pub struct DepthInputs {
     /// Earlier frame sets of the same cameras, newest first (may be empty; providers
     /// that do not aggregate over time ignore them).
     pub earlier: Vec<EarlierFrame>,
+    /// The set's frame index in its clip, when the caller knows it: a per-frame
+    /// reference (an evaluation harness's ground-truth upper bound) looks its maps up by
+    /// it; estimators ignore it.
+    pub frame_index: Option<usize>,
 }
 
 impl DepthInputs {
@@ -151,10 +155,18 @@ pub struct DepthMap {
     pub confidence: ImageF32,
 }
 
-/// Something that turns a frame set into per-camera ERP range maps.
+/// Something that turns a frame set into per-camera ERP range maps: the one depth
+/// interface of the pipeline, the method's training-set builder, the bridge node and the
+/// evaluation (its ground-truth upper bound is a provider too).
 pub trait DepthProvider: Send + Sync {
-    /// Short name for logs and reports.
-    fn name(&self) -> &str;
+    /// Name for logs and reports.
+    fn name(&self) -> String;
+
+    /// How many earlier frame sets `estimate_with_confidence` can use
+    /// (`DepthInputs::earlier`); callers keep at most this many.
+    fn history_frames(&self) -> usize {
+        0
+    }
 
     /// Range maps and confidences, one per camera, in input order.
     fn estimate_with_confidence(&self, inputs: &DepthInputs) -> Result<Vec<DepthMap>, DepthError>;
@@ -186,8 +198,8 @@ impl GroundTruthDepth {
 }
 
 impl DepthProvider for GroundTruthDepth {
-    fn name(&self) -> &str {
-        "ground-truth (upper bound)"
+    fn name(&self) -> String {
+        "ground-truth (upper bound)".into()
     }
 
     fn estimate_with_confidence(&self, inputs: &DepthInputs) -> Result<Vec<DepthMap>, DepthError> {
@@ -356,6 +368,7 @@ mod tests {
         assert!((e.abs_rel - 0.5 / 3.0).abs() < 1e-9);
         assert!((e.delta1 - 2.0 / 3.0).abs() < 1e-9);
         let inputs = DepthInputs {
+            frame_index: None,
             earlier: Vec::new(),
             cameras: vec![DepthCamera {
                 pose: Pose::IDENTITY,
@@ -380,6 +393,7 @@ mod tests {
         bad.cameras[0].height_above_ground = Some(-1.0);
         assert!(matches!(bad.validate(), Err(DepthError::BadInput(_))));
         assert!(DepthInputs {
+            frame_index: None,
             cameras: vec![],
             earlier: vec![]
         }

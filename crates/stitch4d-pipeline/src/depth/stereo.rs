@@ -835,8 +835,12 @@ fn bilinear_gray(g: &[f32], w: usize, h: usize, x: f64, y: f64, out: &mut [f32; 
 }
 
 impl DepthProvider for SphericalSweepStereo {
-    fn name(&self) -> &str {
-        "spherical-sweep-stereo+ground"
+    fn name(&self) -> String {
+        "spherical-sweep-stereo+ground".into()
+    }
+
+    fn history_frames(&self) -> usize {
+        self.params.history_frames
     }
 
     #[allow(clippy::needless_range_loop)] // per-pixel index over parallel buffers

@@ -38,6 +38,7 @@ fn stereo_on_analytic_street() {
         .map(|p| scene.render_erp(p, 0.0, erp, 2))
         .collect();
     let inputs = DepthInputs {
+        frame_index: None,
         earlier: Vec::new(),
         cameras: poses
             .iter()
@@ -223,6 +224,7 @@ fn confident_wall_matches(wall: &dyn Fn(f64, f64) -> f32, peak_ratio: f32) -> (u
     ];
     let renders: Vec<_> = poses.iter().map(|p| render_walls(p, erp, wall)).collect();
     let inputs = DepthInputs {
+        frame_index: None,
         cameras: poses
             .iter()
             .zip(&renders)
@@ -325,6 +327,7 @@ fn car_street_inputs(times: &[f64]) -> (DepthInputs, Vec<crate::ingest::test_sce
         )
         .collect();
     let inputs = DepthInputs {
+        frame_index: None,
         cameras: poses
             .iter()
             .zip(&current)

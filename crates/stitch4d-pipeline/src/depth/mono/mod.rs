@@ -318,7 +318,7 @@ impl OnnxMonoDepth {
         self.input_hw
     }
 
-    pub fn reference_name(&self) -> &str {
+    pub fn reference_name(&self) -> String {
         self.reference.name()
     }
 
@@ -638,14 +638,36 @@ impl OnnxMonoDepth {
 }
 
 impl DepthProvider for OnnxMonoDepth {
-    fn name(&self) -> &str {
-        &self.name
+    /// The model's file and the reference that sets its metric scale.
+    fn name(&self) -> String {
+        format!(
+            "{} aligned per cube face by {}",
+            self.name,
+            self.reference.name()
+        )
+    }
+
+    fn history_frames(&self) -> usize {
+        self.reference.history_frames()
     }
 
     /// Runs the reference provider, then aligns the model to it.
     fn estimate_with_confidence(&self, inputs: &DepthInputs) -> Result<Vec<DepthMap>, DepthError> {
         let reference = self.reference.estimate_with_confidence(inputs)?;
-        Ok(self.estimate_aligned(inputs, &reference)?.0)
+        let (maps, fits) = self.estimate_aligned(inputs, &reference)?;
+        let faces = fits.iter().map(Vec::len).sum::<usize>();
+        let fell_back = fits
+            .iter()
+            .flatten()
+            .filter(|x| x.degenerate.is_some())
+            .count();
+        if fell_back > 0 {
+            tracing::debug!(
+                "frame {:?}: {fell_back} of {faces} cube faces use the reference depth",
+                inputs.frame_index
+            );
+        }
+        Ok(maps)
     }
 }
 
