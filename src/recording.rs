@@ -1,7 +1,8 @@
 //! Owns reading recordings of real cameras: a bag made with `ros2 bag record` from camera
 //! drivers (standard types only, no `/scene/info`, no ground truth), described by a launch
 //! config's camera list (each camera's image topic and its pose source: a PoseStamped
-//! topic, a `/tf_static` frame, or a fixed pose). [`import`] turns it into a scene bag
+//! topic, a `/tf_static` frame, or a fixed pose) — its sections as the nodes' own
+//! settings types ([`RecordingRig`]; `cli::bag` reads the launch config file). [`import`] turns it into a scene bag
 //! (training topics only) so `train`, `eval`, `inspect` and `replay` read it through the
 //! one training reader.
 //!
@@ -34,7 +35,6 @@ use crate::bag::{BagError, BagReader, BagWriter, RawMessage, WriterOptions};
 use crate::geometry::Pose;
 use crate::img::ImageF32;
 use crate::ingest::FrameCheck;
-use crate::launch::LaunchConfig;
 use crate::msgs::convert::{compressed_to_rgb, image_to_rgb, rgb8_image};
 use crate::msgs::geometry_msgs::PoseStamped;
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
@@ -43,6 +43,7 @@ use crate::msgs::stitch4d::SceneInfo;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::msgs::RosMessage;
 use crate::nodes::ingest::PoseWait;
+use crate::settings::{BridgeSettings, CameraSettings};
 use crate::sync::{CameraEvent, CameraSync, SyncConfig};
 use crate::tf::StaticTree;
 
@@ -203,11 +204,41 @@ fn tmp_pose_topic(cam: usize) -> String {
     format!("/import/cam{cam}/pose")
 }
 
+/// What an import reads of a rig's description: its cameras (image topic, pose source),
+/// the world frame their `/tf_static` poses are given in, and the bridge settings' sync
+/// and camera height — a launch config's `cameras`, `world_frame` and `bridge` sections.
+#[derive(Clone, Copy, Debug)]
+pub struct RecordingRig<'a> {
+    pub cameras: &'a [CameraSettings],
+    pub world_frame: &'a str,
+    pub bridge: &'a BridgeSettings,
+}
+
+impl RecordingRig<'_> {
+    /// What the nodes would refuse of these sections, named by their config path.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.cameras.is_empty() {
+            return Err("cameras: at least one camera is needed".into());
+        }
+        for (i, c) in self.cameras.iter().enumerate() {
+            c.validate(&format!("cameras[{i}]."))
+                .map_err(|e| e.to_string())?;
+            if self.cameras[..i].iter().any(|o| o.name == c.name) {
+                return Err(format!("cameras[{i}].name {:?} appears twice", c.name));
+            }
+        }
+        if self.world_frame.is_empty() {
+            return Err("world_frame: empty".into());
+        }
+        self.bridge.validate("bridge.").map_err(|e| e.to_string())
+    }
+}
+
 /// Imports `recording` (an MCAP file or a rosbag2 directory) with the cameras of `cfg`
 /// into the scene bag `out` (`.mcap`: one file; otherwise a rosbag2 directory).
 pub fn import(
     recording: &Path,
-    cfg: &LaunchConfig,
+    cfg: &RecordingRig<'_>,
     out: &Path,
 ) -> Result<ImportReport, ImportError> {
     let rec = recording.display().to_string();
@@ -229,7 +260,7 @@ pub fn import(
     };
     let mut cams = Vec::with_capacity(cfg.cameras.len());
     let mut wanted: Vec<String> = Vec::new();
-    for c in &cfg.cameras {
+    for c in cfg.cameras {
         if !has(&c.image_topic) {
             return Err(fail(format!(
                 "camera {}: no messages on {}; the recording has: {}",
@@ -346,7 +377,7 @@ pub fn import(
             }
             for (c, cam) in cams.iter_mut().enumerate() {
                 if let PoseSource::Tf(f) = &cam.source {
-                    if let Ok(p) = tree.lookup(&cfg.world_frame, f) {
+                    if let Ok(p) = tree.lookup(cfg.world_frame, f) {
                         cam.pose = Some(p);
                         cam.report.poses += 1;
                         flush_waiting(c, cam, &mut sync, &mut tmp, &mut state)?;
@@ -640,7 +671,7 @@ fn on_event(
 fn write_scene(
     tmp_path: &Path,
     out: &Path,
-    cfg: &LaunchConfig,
+    cfg: &RecordingRig<'_>,
     names: &[String],
     state: &Pass,
     cams: &mut [Cam],

@@ -6,18 +6,21 @@
 //! Setting: `bags/intersection_s1.mcap`, location 0, 20 of the 120 views (the centre
 //! views) at 48 px over all 10 frames (200 views), 300 steps of batch 4, Lite appearance.
 //! Densification is capped at 12 000 Gaussians to keep the test at ~15 s.
-//! Measured (dev profile, 2 shared cores, 14 s wall): seen-view PSNR 12.73 dB at the
-//! initialisation → 31.19 dB after 300 steps (SSIM 0.915), held-out training-style views
-//! 31.25 dB. The bounds below are 3 dB under the measurement.
+//! Measured (dev profile, 2 shared cores, 8.5 s wall, 2026-12-24, the fit on the method's
+//! training-data pipeline): seen-view PSNR 13.74 dB at the initialisation → 30.72 dB after
+//! 300 steps (SSIM 0.903), held-out training-style views 30.69 dB (before the merge, with
+//! the benchmark's own per-view unprojection: 12.73 → 31.19 dB, held-out 31.25 dB). The
+//! bounds below are about 3 dB either side of the measurement.
 
 use std::path::Path;
 use stitch4d::eval::fit::{fit, load_views, scale_schedule, DepthChoice, FitConfig, FitError};
+use stitch4d::method::MethodError;
 
-/// Measured seen-view PSNR after 300 steps: 31.19 dB; bounds 3 dB either side (above:
-/// a result too good to be true, e.g. scoring the training views themselves).
-const SEEN_PSNR_MIN: f64 = 28.0;
-const SEEN_PSNR_MAX: f64 = 34.2;
-/// Minimum gain over the initialisation (measured 18.5 dB).
+/// Measured seen-view PSNR after 300 steps: 30.72 dB; bounds about 3 dB either side
+/// (above: a result too good to be true, e.g. scoring the training views themselves).
+const SEEN_PSNR_MIN: f64 = 27.7;
+const SEEN_PSNR_MAX: f64 = 33.7;
+/// Minimum gain over the initialisation (measured 17.0 dB).
 const SEEN_GAIN_MIN: f64 = 15.0;
 
 #[test]
@@ -86,7 +89,7 @@ fn bad_locations_and_sizes_are_rejected() {
     let missing = FitConfig::default();
     assert!(matches!(
         load_views(Path::new("/nonexistent/x.mcap"), &missing),
-        Err(FitError::Bag(_))
+        Err(FitError::Method(MethodError::Bag { .. }))
     ));
 }
 

@@ -116,7 +116,12 @@ pub fn import_with_rig(
     out: &std::path::Path,
 ) -> anyhow::Result<crate::recording::ImportReport> {
     let cfg = crate::launch::LaunchConfig::load(rig).map_err(anyhow::Error::msg)?;
-    let rep = crate::recording::import(recording, &cfg, out)
+    let rig = crate::recording::RecordingRig {
+        cameras: &cfg.cameras,
+        world_frame: &cfg.world_frame,
+        bridge: &cfg.bridge,
+    };
+    let rep = crate::recording::import(recording, &rig, out)
         .with_context(|| format!("importing {}", recording.display()))?;
     tracing::info!(
         "imported {} frame sets of {} cameras into {} ({} camera messages not used)",

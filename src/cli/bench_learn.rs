@@ -2,7 +2,9 @@
 //! a scene bag fitted from its 120 views per frame, with a table (or JSON) of PSNR vs
 //! iterations and wall time and the final seen / held-out metrics (`eval::fit`).
 //!
-//! Measured (dev profile, 2 shared cores under load ≈ 8, Lite, ground-sphere depth,
+//! Measured before the fit moved onto the method's training-data pipeline (2026-12-24;
+//! the one-location test of `tests/learns.rs` moved 31.19 → 30.72 dB with it, the figures
+//! below were not re-run) (dev profile, 2 shared cores under load ≈ 8, Lite, ground-sphere depth,
 //! `stitch4d bench-learn bags/intersection_s1.mcap --iterations 1000 --size 64
 //! --depth ground-sphere`):
 //! 1200 views, 46 080 → 59 993 Gaussians, 409 s of training; seen-view PSNR

@@ -12,8 +12,8 @@
 //! - `report.json` — settings, depth source, wall time, train / seen / held-out metrics.
 
 use crate::eval::fit::{
-    engine_config, evaluate, feed_scene, initial_points, load_views, lpips_from_env,
-    scale_schedule, seen_targets, DepthChoice, FitConfig,
+    engine_config, evaluate, feed_views, load_views, lpips_from_env, scale_schedule, seen_targets,
+    DepthChoice, FitConfig,
 };
 use crate::gpu::BackendFactory;
 use crate::img::{contact_sheet, ImageF32};
@@ -152,12 +152,8 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     } else {
         Engine::new(engine_config(&cfg), train_backend)?
     };
-    let points = if engine.is_initialised() {
-        Vec::new()
-    } else {
-        initial_points(&args.bag, &scene, &cfg)?
-    };
-    feed_scene(&mut engine, &scene, points)?;
+    let with_points = !engine.is_initialised();
+    feed_views(&mut engine, &scene, with_points)?;
     if !engine.is_initialised() {
         engine.initialise()?;
         tracing::info!(

@@ -10,7 +10,7 @@
 pub(crate) use stitch4d_bag::bag;
 pub(crate) use stitch4d_core::{geometry, img, limits, metrics, plot, util};
 pub(crate) use stitch4d_engine::{gpu, recon, splat, train};
-pub(crate) use stitch4d_method::{method, training_reader};
+pub(crate) use stitch4d_method::method;
 pub(crate) use stitch4d_msgs::msgs;
 pub(crate) use stitch4d_pipeline::{bridge, depth, ingest};
 

@@ -1,54 +1,56 @@
-//! Owns fitting the real views of scene-bag camera locations with the SpacetimeGS
-//! backbone (the reconstruction engine, `recon`, in its joint layout on real views only)
-//! and measuring that it learns: ERP → 120 perspective training views per frame
-//! (`geometry::view_set` + `erp_to_pinhole`), initial Gaussians from depth-unprojected
-//! points, the training loop with a PSNR-vs-iterations curve, and evaluation on the bag's
-//! "seen" evaluation views and on held-out training-style views.
+//! Owns the fitting benchmark: the SpacetimeGS backbone (the reconstruction engine,
+//! `recon`, in its joint layout on real views only) fitted to the real views of chosen
+//! camera locations of a scene bag, and the measurement that it learns: a PSNR-vs-steps
+//! curve, and evaluation on the bag's "seen" evaluation views and on held-out
+//! training-style views.
+//!
+//! Its training data comes from the method's one pipeline
+//! (`method::build_training_set_with`, without bridges): the same reader, dynamic masks,
+//! depth providers, view cut and unprojection as every method and the live nodes; the
+//! benchmark keeps the views at [`view_indices`] of the fitted locations, and the
+//! initial points of `init_frames` frames, and feeds them as the `no-bridge` method does
+//! (β = 1, no L_inter). What stays here is the benchmark's own: its config and schedule,
+//! the held-out views (the same panoramas cut in a turned view set, never trained on), the
+//! curve and the report.
 //!
 //! Depth for initialisation ([`DepthChoice`], the protocol's one choice):
-//! - `ground-sphere` (training path): a geometric prior needing no ground truth.
-//!   Rays going down hit the flat ground plane z = z_cam − camera height (the height is
-//!   in `/scene/info`); every other ray, and ground hits beyond the sphere, end on a
-//!   sphere of radius `far_m` around the camera. Optical depth of a pixel whose optical ray
-//!   is r = ((x−cx)/fx, (y−cy)/fy, 1), world direction d = R·r: ground z = h / (−d_z),
-//!   sphere z = R / ‖d‖. (The stereo/ground-prior `DepthProvider` of the method branch is
-//!   the intended replacement once merged.)
-//! - `stereo` (default, training path): the cross-location spherical plane-sweep stereo with ground prior
-//!   (`depth::SphericalSweepStereo`, default parameters) on every camera of the frame set,
-//!   keeping the fitted locations' range maps; unmatched pixels and ranges past the far
-//!   sphere fall back to the ground-sphere prior. Measured (intersection, location 0, 20
-//!   views at 48 px, 300 steps): seen-view PSNR at initialisation 17.8 dB (ground-sphere
-//!   12.7, upper-bound 13.1), after training 31.53 dB (ground-sphere 31.19, upper-bound
-//!   31.50) — seen views share the camera centre, so depth matters little there.
-//! - `upper-bound`: the bag's `/gt` depth, read through `bag::ground_truth` — an upper
-//!   bound only; every report names the depth source it used.
+//! - `ground-sphere` (training path): `depth::GroundSphereDepth`, a geometric prior
+//!   needing no ground truth: rays going down end on the flat ground at the camera height
+//!   of `/scene/info`, every other ray (and ground beyond it) on a sphere of radius
+//!   `far_m` around the camera.
+//! - `stereo` (default, training path): the cross-location spherical plane-sweep stereo
+//!   with ground prior (`depth::SphericalSweepStereo`, default parameters) on every camera
+//!   of each frame set; pixels with no range, or past the far sphere, take the
+//!   ground-sphere prior (`depth::FilledByPrior`).
+//! - `upper-bound`: the bag's `/gt` depth (the protocol's ground-truth provider), its
+//!   holes filled the same way — an upper bound only; every report names the depth
+//!   source it used.
 //!
 //! With several locations (`FitConfig::locations`) all their real views go into one
-//! engine; each location's prior uses its own far sphere, which disagree away from the
-//! cameras (plain joint fitting, not the Stitch4D method).
+//! engine (plain joint fitting, not the Stitch4D method).
 //!
 //! Ground-truth evaluation images are read only through `bag::ground_truth::EvalViewReader`
 //! into [`EvalTarget`], a type the engine does not accept.
 
-use crate::bag::ground_truth::{EvalViewReader, GroundTruthReader};
+use super::protocol::{read_ground_truth, GtFrameDepth, ProtocolError};
+use crate::bag::ground_truth::EvalViewReader;
 use crate::bag::BagError;
+use crate::depth::{DepthProvider, FilledByPrior, GroundSphereDepth, SphericalSweepStereo};
 use crate::eval::lpips::{Lpips, LpipsError};
 use crate::geometry::{
-    erp_range_to_pinhole_z, erp_to_pinhole, view_set, Pinhole, PinholeCamera, Pose, ViewSetParams,
-    ViewSpec,
+    erp_to_pinhole, view_set, Pinhole, PinholeCamera, Pose, ViewSetParams, ViewSpec,
 };
 use crate::img::ImageF32;
-use crate::method::TrainView;
+use crate::method::{
+    build_training_set_with, feed_training_set, read_scene, MethodConfig, MethodError, MethodKind,
+    TrainView, TrainingSet, ViewSelection,
+};
 use crate::metrics::{self, MetricError};
 use crate::msgs::stitch4d::{SceneInfo, CONDITION_SEEN};
-use crate::recon::{
-    Engine, EngineConfig, FrameInput, LocatedPoints, Observation, ReconError, StepEvent,
-};
+use crate::recon::{Engine, EngineConfig, ReconError, StepEvent};
 use crate::splat::{Appearance, Backend, CpuBackend, Gaussians, RenderOptions, SplatError};
-use crate::train::init::{unproject, InitError, InitFrame, TimedPoint};
 use crate::train::resident::ResidentStep;
-use crate::training_reader::TrainingReader;
-use glam::{DQuat, DVec3};
+use glam::DQuat;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
@@ -68,32 +70,29 @@ pub enum FitError {
     /// Occurs when the fit settings are unusable (sizes, counts).
     #[error("invalid fit config: {0}")]
     Config(String),
-    /// Occurs when the bag holds no frame of the requested locations.
-    #[error("the bag has no frames for locations {0:?}")]
-    NoFrames(Vec<usize>),
-    /// Occurs when the upper-bound (/gt) or stereo depth lacks a map for a frame.
-    #[error("{source_name} depth: no range map for camera {camera} at frame {frame}")]
-    MissingDepth {
-        source_name: &'static str,
-        camera: usize,
-        frame: usize,
-    },
-    /// Occurs when the stereo depth provider rejects its input.
-    #[error(transparent)]
-    Depth(#[from] crate::depth::DepthError),
     /// Occurs when an evaluation view message is malformed.
     #[error("evaluation view {index}: {detail}")]
     EvalView { index: usize, detail: String },
+    /// Occurs when the method's pipeline cannot build the training set.
+    #[error(transparent)]
+    Method(#[from] MethodError),
+    /// Occurs when the bag's ground truth (the upper bound) cannot be read.
+    #[error(transparent)]
+    Protocol(Box<ProtocolError>),
     #[error(transparent)]
     Recon(#[from] ReconError),
-    #[error(transparent)]
-    Init(#[from] InitError),
     #[error(transparent)]
     Render(#[from] SplatError),
     #[error(transparent)]
     Metric(#[from] MetricError),
     #[error(transparent)]
     Lpips(#[from] LpipsError),
+}
+
+impl From<ProtocolError> for FitError {
+    fn from(e: ProtocolError) -> Self {
+        FitError::Protocol(Box::new(e))
+    }
 }
 
 /// Where initialisation depth comes from (see the module docs): the protocol's one depth
@@ -132,8 +131,9 @@ pub struct FitConfig {
     pub checkpoint_every: u64,
     /// Progress-message interval in steps.
     pub log_every: u64,
-    /// Pixel stride of the initial points' unprojection (the engine's `init.max_points`,
-    /// `later_frames_keep`, `init_opacity` select and build them).
+    /// Panorama pixel stride of the initial points' unprojection (the method pipeline's
+    /// `init_stride`; the engine's `init.max_points`, `later_frames_keep`, `init_opacity`
+    /// select and build them).
     pub init_stride: usize,
     /// The engine (joint layout; its `extent_fallback_m` is replaced by `far_m / 3`).
     pub engine: EngineConfig,
@@ -194,28 +194,21 @@ pub fn scale_schedule(cfg: &mut FitConfig, iterations: u64) {
     cfg.checkpoint_every = (it / 10).max(1);
 }
 
-/// One location's panorama at one frame (ERP in [0, 1]).
-#[derive(Clone, Debug)]
-pub struct LocationFrame {
-    pub location: usize,
-    pub frame_index: usize,
-    /// Normalised time frame / (frames − 1) (0.5 for a single frame).
-    pub time: f32,
-    pub pose: Pose,
-    pub rgb: ImageF32,
-}
-
-/// The training-side data of the fitted locations.
+/// The training side of a fit: the method pipeline's training set restricted to the
+/// fitted locations (their real views at [`view_indices`], their initial points of the
+/// init frames), and the held-out views.
 #[derive(Clone, Debug)]
 pub struct SceneViews {
     pub info: SceneInfo,
-    pub frames: Vec<LocationFrame>,
-    /// The view specs in use (a subset of the 120).
-    pub specs: Vec<ViewSpec>,
-    /// Training views, frame-major then spec order.
+    /// The restricted training set (no bridges; `init_points` empty for locations not
+    /// fitted and outside the init frames).
+    pub set: TrainingSet,
+    /// The training views (`set.real`'s), frame-major, then location, then view order.
     pub views: Vec<TrainView>,
     /// Held-out training-style views (same panoramas, turned view set; never trained on).
     pub held_out: Vec<TrainView>,
+    /// The method settings the set was built with (and is fed with).
+    pub method: MethodConfig,
 }
 
 /// A ground-truth evaluation view (from `/eval/views`). Deliberately not a `TrainView`.
@@ -301,7 +294,31 @@ fn check_locations(info: &SceneInfo, locations: &[usize]) -> Result<(), FitError
     Ok(())
 }
 
-/// Reads the bag's training topics and cuts the views of `cfg.locations`.
+/// The frames whose points initialise the model: `k = init_frames` evenly spread over
+/// `n` (the first and the last among them).
+fn init_frame_indices(init_frames: usize, n: usize) -> Vec<usize> {
+    let k = init_frames.clamp(1, n.max(1));
+    (0..k)
+        .map(|i| if k == 1 { 0 } else { i * (n - 1) / (k - 1) })
+        .collect()
+}
+
+/// The method settings of the fit's training set: its view size and initial-point
+/// stride, the whole view set (cut down by [`view_indices`] afterwards), no pose noise.
+fn method_config(cfg: &FitConfig) -> MethodConfig {
+    MethodConfig {
+        view_size: cfg.view_size,
+        views: ViewSelection::All,
+        bridge_view_size: None,
+        pose_noise: 0.0,
+        init_stride: cfg.init_stride.max(1),
+        init_max_depth: cfg.engine.init.max_depth.max(cfg.far_m as f32 * 2.0),
+        ..MethodConfig::default()
+    }
+}
+
+/// Reads the bag's training topics through the method's pipeline and keeps the views and
+/// initial points of `cfg.locations` (module docs).
 pub fn load_views(bag: &Path, cfg: &FitConfig) -> Result<SceneViews, FitError> {
     if cfg.view_size < 8 || cfg.view_size > 1024 {
         return Err(FitError::Config(format!(
@@ -309,141 +326,39 @@ pub fn load_views(bag: &Path, cfg: &FitConfig) -> Result<SceneViews, FitError> {
             cfg.view_size
         )));
     }
-    let reader = TrainingReader::open(bag)?;
-    let info = reader.info().clone();
+    let scene = read_scene(bag)?;
+    let info = scene.info.clone();
     check_locations(&info, &cfg.locations)?;
-    let mut raw = Vec::new();
-    for set in reader {
-        let set = set?;
-        for cf in set.cameras {
-            if cfg.locations.contains(&cf.camera) {
-                raw.push((cf.camera, set.frame_index, cf.pose, cf.rgb));
-            }
-        }
+    let n = scene.frames.len();
+    if n < 3 {
+        return Err(FitError::Config(format!(
+            "the bag has {n} frame sets: the training pipeline's dynamic masks need at least 3"
+        )));
     }
-    if raw.is_empty() {
-        return Err(FitError::NoFrames(cfg.locations.clone()));
-    }
-    let n_frames = raw.iter().map(|r| r.1 + 1).max().unwrap_or(1);
-    let frames: Vec<LocationFrame> = raw
-        .into_iter()
-        .map(|(location, frame_index, pose, rgb)| LocationFrame {
-            location,
-            frame_index,
-            time: frame_time(frame_index, n_frames),
-            pose,
-            rgb,
-        })
-        .collect();
-    let params = ViewSetParams {
-        size: cfg.view_size,
-        ..Default::default()
-    };
-    let all = view_set(&params);
-    let specs: Vec<ViewSpec> = view_indices(cfg.views).iter().map(|&i| all[i]).collect();
-    let cut = |f: &LocationFrame, rot: DQuat, spec: &ViewSpec| TrainView {
-        camera: PinholeCamera {
-            intrinsics: spec.intrinsics,
-            pose: Pose::new(f.pose.rotation * rot, f.pose.translation),
-        },
-        time: f.time,
-        image: std::sync::Arc::new(erp_to_pinhole(&f.rgb, rot, &spec.intrinsics, false)),
-        weight_map: None,
-        view_weight: 1.0,
-        synthetic: false,
-    };
-    let views: Vec<TrainView> = frames
-        .iter()
-        .flat_map(|f| specs.iter().map(move |s| (f, s)))
-        .map(|(f, s)| cut(f, s.rotation, s))
-        .collect();
-    // held-out: centre views of the turned set, spread over directions and frames
-    let yaw = DQuat::from_rotation_z(HELD_OUT_YAW_DEG.to_radians());
-    let centres: Vec<&ViewSpec> = all
-        .iter()
-        .filter(|s| s.kind == crate::geometry::ViewKind::Centre)
-        .collect();
-    let mut held_out = Vec::new();
-    for &loc in &cfg.locations {
-        let lf: Vec<&LocationFrame> = frames.iter().filter(|f| f.location == loc).collect();
-        if lf.is_empty() {
-            return Err(FitError::NoFrames(vec![loc]));
-        }
-        for k in 0..cfg.held_out {
-            let s = centres[(k * 7) % centres.len()];
-            let f = lf[(k * 3) % lf.len()];
-            held_out.push(cut(f, yaw * s.rotation, s));
-        }
-    }
-    Ok(SceneViews {
-        info,
-        frames,
-        specs,
-        views,
-        held_out,
-    })
-}
-
-/// Optical-z depth of the ground-sphere prior for a pinhole camera (module docs).
-pub fn ground_sphere_depth(camera: &PinholeCamera, height: f64, far_m: f64) -> ImageF32 {
-    let intr = &camera.intrinsics;
-    let rot = camera.rot_world_optical();
-    let mut out = ImageF32::new(intr.width, intr.height, 1);
-    for y in 0..intr.height {
-        for x in 0..intr.width {
-            let r = intr.ray(x as f64 + 0.5, y as f64 + 0.5);
-            let d: DVec3 = rot * r;
-            let sphere = far_m / d.length();
-            let z = if d.z < -1e-6 && height > 0.0 {
-                (height / -d.z).min(sphere)
-            } else {
-                sphere
-            };
-            out.data[y * intr.width + x] = z as f32;
-        }
-    }
-    out
-}
-
-/// The initial points: unprojected from `cfg.init_frames` frames of every location (all
-/// selected views), with depth from `cfg.depth`, as (location, frame index, points).
-pub fn initial_points(
-    bag: &Path,
-    scene: &SceneViews,
-    cfg: &FitConfig,
-) -> Result<Vec<(usize, usize, Vec<TimedPoint>)>, FitError> {
-    let n_frames = scene
-        .frames
-        .iter()
-        .map(|f| f.frame_index + 1)
-        .max()
-        .unwrap_or(1);
-    let k = cfg.init_frames.clamp(1, n_frames);
-    let chosen: Vec<usize> = (0..k)
-        .map(|i| {
-            if k == 1 {
-                0
-            } else {
-                i * (n_frames - 1) / (k - 1)
-            }
-        })
-        .collect();
+    let prior = GroundSphereDepth { far_m: cfg.far_m };
     let gt = match cfg.depth {
-        DepthChoice::UpperBound => {
-            let mut maps = Vec::new();
-            for g in GroundTruthReader::open(bag)? {
-                let g = g?;
-                if chosen.contains(&g.frame_index) && cfg.locations.contains(&g.camera) {
-                    if let Some(d) = g.depth {
-                        maps.push((g.camera, g.frame_index, d));
-                    }
-                }
-            }
-            maps
+        DepthChoice::UpperBound => Some(read_ground_truth(bag)?),
+        _ => None,
+    };
+    let stereo;
+    let upper;
+    let depth: &dyn DepthProvider = match (cfg.depth, &gt) {
+        (DepthChoice::GroundSphere, _) => &prior,
+        (DepthChoice::Stereo, _) => {
+            stereo = FilledByPrior {
+                inner: SphericalSweepStereo::default(),
+                prior,
+            };
+            &stereo
         }
-        DepthChoice::Stereo => stereo_ranges(bag, &scene.info, &chosen, &cfg.locations)?,
-        DepthChoice::GroundSphere => Vec::new(),
-        DepthChoice::Mono => {
+        (DepthChoice::UpperBound, Some(gt)) => {
+            upper = FilledByPrior {
+                inner: GtFrameDepth { gt },
+                prior,
+            };
+            &upper
+        }
+        (DepthChoice::UpperBound, None) | (DepthChoice::Mono, _) => {
             return Err(FitError::Config(
                 "depth mono is the protocol's (stitch4d eval --depth mono); the fitting \
                  benchmark takes ground-sphere, stereo or upper-bound"
@@ -451,68 +366,68 @@ pub fn initial_points(
             ))
         }
     };
-    let height = scene.info.camera_height_m;
-    let mut depths = Vec::new();
-    let mut picks = Vec::new();
-    let per_frame = scene.specs.len();
-    for (fi, f) in scene.frames.iter().enumerate() {
-        if !chosen.contains(&f.frame_index) {
-            continue;
-        }
-        let range = match cfg.depth {
-            DepthChoice::UpperBound | DepthChoice::Stereo | DepthChoice::Mono => Some(
-                gt.iter()
-                    .find(|g| g.0 == f.location && g.1 == f.frame_index)
-                    .map(|g| &g.2)
-                    .ok_or(FitError::MissingDepth {
-                        source_name: cfg.depth.name(),
-                        camera: f.location,
-                        frame: f.frame_index,
-                    })?,
-            ),
-            DepthChoice::GroundSphere => None,
-        };
-        for (si, spec) in scene.specs.iter().enumerate() {
-            let vi = fi * per_frame + si;
-            let cam = &scene.views[vi].camera;
-            let depth = match range {
-                Some(r) => {
-                    let mut z = erp_range_to_pinhole_z(r, spec.rotation, &spec.intrinsics);
-                    // sky (no range) and anything past the far sphere end on the sphere
-                    let prior = ground_sphere_depth(cam, height, cfg.far_m);
-                    for (d, p) in z.data.iter_mut().zip(&prior.data) {
-                        if !d.is_finite() || *d <= 0.0 || *d > *p {
-                            *d = *p;
-                        }
-                    }
-                    z
-                }
-                None => ground_sphere_depth(cam, height, cfg.far_m),
-            };
-            depths.push(depth);
-            picks.push((fi, vi));
+    let method = method_config(cfg);
+    let kept = view_indices(cfg.views);
+    let frames: Vec<usize> = (0..n).collect();
+    let mut set = build_training_set_with(&scene, &frames, &method, depth, false, |plan| {
+        plan.keep_views(&kept)
+    })?;
+    set.real.retain(|v| cfg.locations.contains(&v.location));
+    let init_times: Vec<f32> = init_frame_indices(cfg.init_frames, n)
+        .into_iter()
+        .map(|f| set.frame_times[f])
+        .collect();
+    for (c, pts) in set.init_points.iter_mut().enumerate() {
+        if cfg.locations.contains(&c) {
+            pts.retain(|p| init_times.contains(&p.time));
+        } else {
+            pts.clear();
         }
     }
-    let mut init = cfg.engine.init.clone();
-    init.pixel_stride = cfg.init_stride;
-    init.max_depth = init.max_depth.max(cfg.far_m as f32 * 2.0);
-    let mut out: Vec<(usize, usize, Vec<TimedPoint>)> = Vec::new();
-    for (&(fi, vi), d) in picks.iter().zip(&depths) {
-        let f = &scene.frames[fi];
-        let frame = InitFrame {
-            camera: &scene.views[vi].camera,
-            time: scene.views[vi].time,
-            image: &scene.views[vi].image,
-            depth: d,
-            mask: None,
-        };
-        let pts = unproject(std::slice::from_ref(&frame), &init)?;
-        match out.last_mut() {
-            Some(last) if last.0 == f.location && last.1 == f.frame_index => last.2.extend(pts),
-            _ => out.push((f.location, f.frame_index, pts)),
+    let views: Vec<TrainView> = set.real.iter().map(|v| v.view.clone()).collect();
+    // held-out: centre views of the turned set, spread over directions and frames
+    let all = view_set(&ViewSetParams {
+        size: cfg.view_size,
+        fov_deg: method.view_fov_deg,
+        ..Default::default()
+    });
+    let yaw = DQuat::from_rotation_z(HELD_OUT_YAW_DEG.to_radians());
+    let centres: Vec<&ViewSpec> = all
+        .iter()
+        .filter(|s| s.kind == crate::geometry::ViewKind::Centre)
+        .collect();
+    let mut held_out = Vec::new();
+    for &loc in &cfg.locations {
+        let pose = set.camera_poses[loc];
+        for k in 0..cfg.held_out {
+            let s = centres[(k * 7) % centres.len()];
+            let slot = (k * 3) % set.frames.len();
+            let rot = yaw * s.rotation;
+            held_out.push(TrainView {
+                camera: PinholeCamera {
+                    intrinsics: s.intrinsics,
+                    pose: Pose::new(pose.rotation * rot, pose.translation),
+                },
+                time: set.frame_times[set.frames[slot]],
+                image: std::sync::Arc::new(erp_to_pinhole(
+                    &set.panoramas[slot][loc],
+                    rot,
+                    &s.intrinsics,
+                    false,
+                )),
+                weight_map: None,
+                view_weight: 1.0,
+                synthetic: false,
+            });
         }
     }
-    Ok(out)
+    Ok(SceneViews {
+        info,
+        set,
+        views,
+        held_out,
+        method,
+    })
 }
 
 /// The engine configuration of a fit (joint layout on real views; extent fallback
@@ -525,91 +440,23 @@ pub fn engine_config(cfg: &FitConfig) -> EngineConfig {
     e
 }
 
-/// Feeds the scene's views and initial points to `engine`, frame by frame (each frame
-/// with the views of all fitted locations).
-pub fn feed_scene<B: Backend<f32> + ResidentStep>(
+/// Feeds the fit's training set to `engine` frame by frame, as the `no-bridge` method
+/// feeds a built set (`method::feed_training_set`: real views with β = 1, each
+/// location's points of that frame); `with_points: false` feeds the views only (a
+/// resumed engine already holds its Gaussians).
+pub fn feed_views<B: Backend<f32> + ResidentStep>(
     engine: &mut Engine<B>,
     scene: &SceneViews,
-    points: Vec<(usize, usize, Vec<TimedPoint>)>,
+    with_points: bool,
 ) -> Result<(), FitError> {
-    let per_frame = scene.specs.len();
-    let mut ids: Vec<usize> = scene.frames.iter().map(|f| f.frame_index).collect();
-    ids.sort_unstable();
-    ids.dedup();
-    let mut points = points;
-    for id in ids {
-        let mut observations = Vec::new();
-        let mut time = 0.5;
-        for (fi, f) in scene.frames.iter().enumerate() {
-            if f.frame_index != id {
-                continue;
-            }
-            time = f.time;
-            for v in &scene.views[fi * per_frame..(fi + 1) * per_frame] {
-                observations.push(Observation {
-                    camera: v.camera,
-                    image: v.image.clone(),
-                    confidence: v.weight_map.clone(),
-                    beta: v.view_weight,
-                    location: f.location,
-                    synthetic: v.synthetic,
-                });
-            }
-        }
-        let (mine, rest): (Vec<_>, Vec<_>) = points.into_iter().partition(|p| p.1 == id);
-        points = rest;
-        engine.add_frame(FrameInput {
-            id: id as u64,
-            time,
-            observations,
-            points: mine
-                .into_iter()
-                .map(|(location, _, points)| LocatedPoints { location, points })
-                .collect(),
-        })?;
+    if with_points {
+        feed_training_set(engine, &scene.set, MethodKind::NoBridge, &scene.method)?;
+    } else {
+        let mut set = scene.set.clone();
+        set.init_points.iter_mut().for_each(Vec::clear);
+        feed_training_set(engine, &set, MethodKind::NoBridge, &scene.method)?;
     }
     Ok(())
-}
-
-/// ERP range maps `(camera, frame, range)` of `locations` at `frames` from
-/// `SphericalSweepStereo` run on all cameras of each frame set (training topics only).
-fn stereo_ranges(
-    bag: &Path,
-    info: &SceneInfo,
-    frames: &[usize],
-    locations: &[usize],
-) -> Result<Vec<(usize, usize, ImageF32)>, FitError> {
-    use crate::depth::{DepthCamera, DepthInputs, DepthProvider, SphericalSweepStereo};
-    let provider = SphericalSweepStereo::new(Default::default());
-    let mut out = Vec::new();
-    for set in TrainingReader::open(bag)? {
-        let set = set?;
-        if !frames.contains(&set.frame_index) {
-            continue;
-        }
-        let inputs = DepthInputs {
-            frame_index: None,
-            earlier: Vec::new(),
-            cameras: set
-                .cameras
-                .iter()
-                .map(|c| DepthCamera {
-                    pose: c.pose,
-                    image: c.rgb.clone(),
-                    dynamic_mask: None,
-                    height_above_ground: (info.camera_height_m > 0.0)
-                        .then_some(info.camera_height_m),
-                })
-                .collect(),
-        };
-        let maps = provider.estimate(&inputs)?;
-        for (c, m) in set.cameras.iter().zip(maps) {
-            if locations.contains(&c.camera) {
-                out.push((c.camera, set.frame_index, m));
-            }
-        }
-    }
-    Ok(out)
 }
 
 /// Pinhole intrinsics for the image resized to `w`×`h` (continuous coordinates scale;
@@ -740,11 +587,10 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
     };
     let seen = seen_targets(bag, &scene.info, &cfg.locations, eval_size)?;
     let lpips = lpips_from_env()?;
-    let points = initial_points(bag, &scene, cfg)?;
     let ecfg = engine_config(cfg);
     let opts = ecfg.render_options();
     let mut engine = Engine::new(ecfg, CpuBackend::new())?;
-    feed_scene(&mut engine, &scene, points)?;
+    feed_views(&mut engine, &scene, true)?;
     engine.initialise()?;
     let model_now = |e: &mut Engine<CpuBackend<f32>>| -> Result<Gaussians, FitError> {
         match e.model()? {
@@ -931,22 +777,10 @@ mod tests {
     use crate::util::Rng;
 
     #[test]
-    fn ground_sphere_depth_hits_the_ground_and_the_sphere() {
-        // camera 2 m up looking straight down: centre pixel hits the ground at z = 2
-        let down = PinholeCamera {
-            intrinsics: Pinhole::from_fov(9, 9, 60.0),
-            pose: Pose::look_along(DVec3::new(0.0, 0.0, 2.0), DVec3::new(0.0, 0.0, -1.0)),
-        };
-        let d = ground_sphere_depth(&down, 2.0, 30.0);
-        assert!((d.get(4, 4, 0) - 2.0).abs() < 1e-4, "{}", d.get(4, 4, 0));
-        // looking up: every pixel on the far sphere, optical z = R·cos(angle) ≤ R
-        let up = PinholeCamera {
-            pose: Pose::look_along(DVec3::ZERO, DVec3::Z),
-            ..down
-        };
-        let d = ground_sphere_depth(&up, 2.0, 30.0);
-        assert!((d.get(4, 4, 0) - 30.0).abs() < 1e-3);
-        assert!(d.get(0, 0, 0) < 30.0 && d.get(0, 0, 0) > 20.0);
+    fn init_frames_spread_from_first_to_last() {
+        assert_eq!(init_frame_indices(3, 10), vec![0, 4, 9]);
+        assert_eq!(init_frame_indices(1, 10), vec![0]);
+        assert_eq!(init_frame_indices(20, 4), vec![0, 1, 2, 3]);
     }
 
     #[test]

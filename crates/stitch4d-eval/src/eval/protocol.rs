@@ -325,12 +325,12 @@ fn attach_eval_masks(path: &Path, views: &mut [EvalSample]) -> Result<(), Protoc
 }
 
 /// Ground truth of a bag keyed by (frame, camera): range maps and dynamic masks.
-struct GroundTruth {
+pub(crate) struct GroundTruth {
     depth: BTreeMap<(usize, usize), ImageF32>,
     masks: BTreeMap<(usize, usize), ImageF32>,
 }
 
-fn read_ground_truth(path: &Path) -> Result<GroundTruth, ProtocolError> {
+pub(crate) fn read_ground_truth(path: &Path) -> Result<GroundTruth, ProtocolError> {
     let ps = path.display().to_string();
     let reader = GroundTruthReader::open(path).map_err(|source| ProtocolError::Bag {
         path: ps.clone(),
@@ -356,8 +356,8 @@ fn read_ground_truth(path: &Path) -> Result<GroundTruth, ProtocolError> {
 }
 
 /// The ground-truth depth upper bound as a per-frame provider (built here only).
-struct GtFrameDepth<'a> {
-    gt: &'a GroundTruth,
+pub(crate) struct GtFrameDepth<'a> {
+    pub(crate) gt: &'a GroundTruth,
 }
 
 impl DepthProvider for GtFrameDepth<'_> {

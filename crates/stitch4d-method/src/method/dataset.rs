@@ -456,6 +456,31 @@ impl RigPlan {
         self.poses.len()
     }
 
+    /// Keeps only the views at `indices` of the plan's view set (in that order), for real
+    /// and bridge panoramas alike.
+    pub fn keep_views(&mut self, indices: &[usize]) -> Result<(), MethodError> {
+        let n = self.specs.len();
+        if let Some(&i) = indices.iter().find(|&&i| i >= n) {
+            return Err(MethodError::BadInput(format!(
+                "view {i} is not in the plan's view set of {n}"
+            )));
+        }
+        let keep = |(specs, samplings): &mut (Vec<ViewSpec>, Vec<PinholeSampling>)| {
+            *specs = indices.iter().map(|&i| specs[i]).collect();
+            *samplings = indices.iter().map(|&i| samplings[i].clone()).collect();
+        };
+        let mut own = (
+            std::mem::take(&mut self.specs),
+            std::mem::take(&mut self.samplings),
+        );
+        keep(&mut own);
+        (self.specs, self.samplings) = own;
+        if let Some(b) = &mut self.bridge_cut_own {
+            keep(b);
+        }
+        Ok(())
+    }
+
     /// The view specs and samplings that cut bridge panoramas.
     pub fn bridge_cut(&self) -> (&[ViewSpec], &[PinholeSampling]) {
         match &self.bridge_cut_own {
@@ -769,6 +794,19 @@ pub fn build_training_set(
     depth: &dyn DepthProvider,
     with_bridges: bool,
 ) -> Result<TrainingSet, MethodError> {
+    build_training_set_with(scene, frames, cfg, depth, with_bridges, |_| Ok(()))
+}
+
+/// [`build_training_set`] with a change to the rig plan before any view is cut: the
+/// fitting benchmark (`eval::fit`) keeps a subset of the view set ([`RigPlan::keep_views`]).
+pub fn build_training_set_with(
+    scene: &SceneFrames,
+    frames: &[usize],
+    cfg: &MethodConfig,
+    depth: &dyn DepthProvider,
+    with_bridges: bool,
+    adjust_plan: impl FnOnce(&mut RigPlan) -> Result<(), MethodError>,
+) -> Result<TrainingSet, MethodError> {
     cfg.validate()?;
     let n_frames = scene.frames.len();
     let ncam = scene.info.num_cameras as usize;
@@ -821,13 +859,14 @@ pub fn build_training_set(
     };
     let poses = noised_poses(&true_poses, spacing, cfg.pose_noise, cfg.seed);
     let first = &scene.frames[frames[0]].cameras[0].rgb;
-    let plan = RigPlan::new(
+    let mut plan = RigPlan::new(
         poses,
         Erp::new(first.width, first.height),
         Some(scene.info.camera_height_m),
         cfg,
         with_bridges,
     )?;
+    adjust_plan(&mut plan)?;
 
     // dynamic masks per camera over the training frames only
     let t0 = Instant::now();

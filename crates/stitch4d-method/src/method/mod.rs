@@ -42,9 +42,9 @@ pub use crate::train::seam::{
     beta, boundaries, boundary_distance, gamma, inter_loss, Boundary, InterLoss,
 };
 pub use dataset::{
-    build_training_set, read_scene, set_bridges, set_depth, set_depth_with_history, set_views,
-    RigGeometry, RigPlan, SampleView, SceneFrames, SetImages, SetViews, TrainView, TrainingSet,
-    ViewSelection,
+    build_training_set, build_training_set_with, read_scene, set_bridges, set_depth,
+    set_depth_with_history, set_views, RigGeometry, RigPlan, SampleView, SceneFrames, SetImages,
+    SetViews, TrainView, TrainingSet, ViewSelection,
 };
 pub use mvjom::{
     engine_config, feed_training_set, frame_input, rig_of, run_config, set_frame_input,

@@ -2,7 +2,8 @@
 //! default cross-location spherical plane-sweep stereo with a ground-plane prior
 //! (`SphericalSweepStereo`, needs no weights), a user-supplied monocular ONNX model aligned
 //! per cube face to that stereo (`OnnxMonoDepth`), the ground-truth provider used only as an
-//! upper bound in evaluations (`GroundTruthDepth`), and depth error metrics (AbsRel, δ<1.25).
+//! upper bound in evaluations (`GroundTruthDepth`), the ground-and-far-sphere prior
+//! (`prior`), and depth error metrics (AbsRel, δ<1.25).
 //! Does not own images, masks (`ingest`) or view synthesis (`bridge`).
 //!
 //! All depth maps are ERP *range* maps (metres along the ray), the panorama's size, one
@@ -10,9 +11,11 @@
 
 pub mod background;
 pub mod mono;
+pub mod prior;
 pub mod stereo;
 
 pub use mono::{MonoError, MonoParams, OnnxMonoDepth};
+pub use prior::{FilledByPrior, GroundSphereDepth};
 pub use stereo::{SphericalSweepStereo, StereoParams};
 
 use crate::geometry::{Erp, Pose};
