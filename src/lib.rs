@@ -14,15 +14,15 @@ pub use stitch4d_eval::eval;
 pub use stitch4d_method::{method, training_reader};
 pub use stitch4d_msgs::{msgs, tf};
 pub use stitch4d_pipeline::{bridge, depth, ingest, sync};
-pub use stitch4d_scene::{scene, synth};
+pub use stitch4d_scene::{generate, scene};
 
 pub mod bridge_bench;
 pub mod cli;
 pub mod fuzz;
+#[cfg(test)]
+mod generate_tests;
 pub mod launch;
 pub mod nodes;
 pub mod recording;
 pub mod ros;
 pub mod settings;
-#[cfg(test)]
-mod synth_tests;

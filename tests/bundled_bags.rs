@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 use stitch4d::bag::ground_truth::{EvalViewReader, GroundTruthReader};
-use stitch4d::synth::{mini_preset, write_scene_bag};
+use stitch4d::generate::{mini_preset, write_scene_bag};
 use stitch4d::training_reader::TrainingReader;
 
 fn bags_dir() -> PathBuf {

@@ -256,7 +256,7 @@ fn a_three_camera_street_runs_end_to_end_with_cells_on_every_segment() {
     let mut opts = eval_common::tiny_opts(true);
     opts.scene.locations = 3;
     let bag = dir.path().join("three.mcap");
-    stitch4d::synth::write_scene_bag(&opts, &bag, &|_| {}).unwrap();
+    stitch4d::generate::write_scene_bag(&opts, &bag, &|_| {}).unwrap();
     let out = dir.path().join("out");
     let mut cfg = ci_config();
     cfg.methods = vec![MethodKind::Stitch4d, MethodKind::PerLocation];

@@ -31,9 +31,9 @@ pub enum Suite {
 fn generate_s2(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut out = Vec::new();
-    for (name, opts) in crate::synth::mini_scenes(2) {
+    for (name, opts) in crate::generate::mini_scenes(2) {
         let path = dir.join(&name);
-        let r = crate::synth::write_scene_bag(&opts, &path, &|_| {})
+        let r = crate::generate::write_scene_bag(&opts, &path, &|_| {})
             .with_context(|| format!("generating {}", path.display()))?;
         tracing::info!(
             "generated {} ({} eval views) in {:.1} s",

@@ -11,7 +11,7 @@ use crate::msgs::sensor_msgs::{CompressedImage, Image};
 use crate::msgs::stitch4d::CameraFrame as CameraFrameMsg;
 use crate::msgs::tf2_msgs::TFMessage;
 use crate::nodes::frame_msgs::camera_frame_msg;
-use crate::nodes::ingest::{CameraFrame, CameraIngest, IngestConfig, PoseWait};
+use crate::nodes::ingest::{CameraIngest, IngestConfig, IngestedFrame, PoseWait};
 use crate::nodes::runtime::{Every, Flow, Runtime};
 use crate::ros;
 use crate::settings::{pose_of, IngestNodeSettings};
@@ -117,7 +117,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut pose: Option<Pose> = None;
     let mut topic_pose = false;
     let mut waiting: PoseWait<Frame> = PoseWait::default();
-    let publish = |frames: Vec<CameraFrame>, published: &mut u64| {
+    let publish = |frames: Vec<IngestedFrame>, published: &mut u64| {
         for f in frames {
             match camera_frame_msg(&f, &a.name) {
                 Ok(m) => match out.publish(m) {

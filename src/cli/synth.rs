@@ -1,8 +1,8 @@
 //! `stitch4d synth`: generate a procedural U-S4D-style scene and write its rosbag2 MCAP
 //! bag (camera panoramas + poses, ground truth under /gt, evaluation views under /eval).
 
+use crate::generate::{image_count, mini_preset, write_scene_bag, SceneOptions};
 use crate::scene::{Area, EvalParams, SceneParams};
-use crate::synth::{image_count, mini_preset, write_scene_bag, SynthOptions};
 use anyhow::Context;
 use clap::ValueEnum;
 use std::path::PathBuf;
@@ -99,8 +99,8 @@ pub struct Args {
 }
 
 impl Args {
-    fn options(&self) -> SynthOptions {
-        SynthOptions {
+    fn options(&self) -> SceneOptions {
+        SceneOptions {
             scene: SceneParams {
                 area: self.area.into(),
                 seed: self.seed,
@@ -128,7 +128,7 @@ impl Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let jobs: Vec<(PathBuf, SynthOptions)> = match (args.preset, &args.out_dir, &args.out) {
+    let jobs: Vec<(PathBuf, SceneOptions)> = match (args.preset, &args.out_dir, &args.out) {
         (Some(Preset::Mini), Some(dir), _) => {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
             mini_preset()

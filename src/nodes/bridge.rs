@@ -1,4 +1,4 @@
-//! The bridge node's logic: the cameras' [`CameraFrame`]s are synchronised into frame sets
+//! The bridge node's logic: the cameras' [`IngestedFrame`]s are synchronised into frame sets
 //! ([`crate::sync::CameraSync`], message_filters' ApproximateTime), each set gets its
 //! cross-location depth and its bridge panoramas (MVBM), and goes out as a
 //! [`PreparedSet`] for the reconstruction node. Transport-free, like every node here.
@@ -32,7 +32,7 @@ use crate::method::{
 };
 use crate::sync::{CameraCounts, CameraEvent, CameraSync, SyncConfig, SyncError};
 
-use super::ingest::CameraFrame;
+use super::ingest::IngestedFrame;
 
 /// A pose change (metres) above which a camera is reported as moved.
 pub const RIG_TOLERANCE_M: f64 = 0.05;
@@ -119,7 +119,7 @@ pub enum StageEvent {
 #[derive(Clone, Debug)]
 pub struct SyncedSet {
     pub stamp_ns: i64,
-    pub members: Vec<CameraFrame>,
+    pub members: Vec<IngestedFrame>,
 }
 
 impl SyncedSet {
@@ -144,7 +144,7 @@ pub enum SyncEvent {
 /// cameras, `sync::CameraSync`).
 pub struct SetSync {
     names: Vec<String>,
-    sync: CameraSync<CameraFrame>,
+    sync: CameraSync<IngestedFrame>,
 }
 
 impl SetSync {
@@ -161,7 +161,7 @@ impl SetSync {
     }
 
     /// Adds one camera frame; returns the sets it completed and what was lost.
-    pub fn push(&mut self, frame: CameraFrame) -> Vec<SyncEvent> {
+    pub fn push(&mut self, frame: IngestedFrame) -> Vec<SyncEvent> {
         let (camera, stamp) = (frame.camera, frame.stamp_ns);
         match self.sync.add(camera, stamp, frame) {
             Ok(e) => self.handle(e),
@@ -179,7 +179,7 @@ impl SetSync {
         self.handle(e)
     }
 
-    fn handle(&mut self, events: Vec<CameraEvent<CameraFrame>>) -> Vec<SyncEvent> {
+    fn handle(&mut self, events: Vec<CameraEvent<IngestedFrame>>) -> Vec<SyncEvent> {
         let mut out = Vec::new();
         for ev in events {
             match ev {
@@ -598,7 +598,7 @@ impl BridgeStage {
     }
 
     /// Adds one camera frame; returns the sets it completed and anything lost.
-    pub fn push(&mut self, frame: CameraFrame) -> Vec<StageEvent> {
+    pub fn push(&mut self, frame: IngestedFrame) -> Vec<StageEvent> {
         let events = self.sync.push(frame);
         self.handle(events)
     }

@@ -1,4 +1,4 @@
-//! Owns the conversion between the node logic's frames ([`CameraFrame`], [`PreparedSet`],
+//! Owns the conversion between the node logic's frames ([`IngestedFrame`], [`PreparedSet`],
 //! [`RigGeometry`]) and their messages (`stitch4d/msg/CameraFrame`, `FrameSet`,
 //! `BridgeView`, `RigPlan`), both ways.
 //! Decoding checks everything a peer could get wrong (encodings, sizes, counts, poses)
@@ -18,7 +18,7 @@ use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d as m;
 
 use super::bridge::PreparedSet;
-use super::ingest::CameraFrame;
+use super::ingest::IngestedFrame;
 
 fn header(stamp_ns: i64, frame_id: &str) -> Header {
     Header::new(stamp_ns.max(0) as u64, frame_id)
@@ -57,7 +57,7 @@ fn pose_of(what: &str, p: &PoseMsg) -> Result<crate::geometry::Pose, String> {
 }
 
 /// A camera frame as its message (frame_id = the camera's name).
-pub fn camera_frame_msg(f: &CameraFrame, name: &str) -> Result<m::CameraFrame, String> {
+pub fn camera_frame_msg(f: &IngestedFrame, name: &str) -> Result<m::CameraFrame, String> {
     let h = header(f.stamp_ns, name);
     Ok(m::CameraFrame {
         header: h.clone(),
@@ -71,7 +71,7 @@ pub fn camera_frame_msg(f: &CameraFrame, name: &str) -> Result<m::CameraFrame, S
 }
 
 /// A camera frame from its message.
-pub fn camera_frame_from_msg(msg: &m::CameraFrame) -> Result<CameraFrame, String> {
+pub fn camera_frame_from_msg(msg: &m::CameraFrame) -> Result<IngestedFrame, String> {
     let name = &msg.header.frame_id;
     let rgb = dec(&format!("{name} image"), &msg.image, &["rgb8"])?;
     let mask = dec(&format!("{name} mask"), &msg.mask, &["mono8"])?;
@@ -81,7 +81,7 @@ pub fn camera_frame_from_msg(msg: &m::CameraFrame) -> Result<CameraFrame, String
             mask.width, mask.height, rgb.width, rgb.height
         ));
     }
-    Ok(CameraFrame {
+    Ok(IngestedFrame {
         camera: msg.camera as usize,
         stamp_ns: i64::try_from(msg.header.stamp.to_nanos())
             .map_err(|_| format!("{name}: stamp out of range"))?,
@@ -231,7 +231,7 @@ pub fn frame_set_msg(s: &PreparedSet, names: &[String]) -> Result<m::FrameSet, S
     let mut frames = Vec::with_capacity(s.cameras.len());
     for (i, &c) in s.cameras.iter().enumerate() {
         frames.push(camera_frame_msg(
-            &CameraFrame {
+            &IngestedFrame {
                 camera: c,
                 stamp_ns: s.stamp_ns,
                 pose: s.rig.poses.get(c).copied().ok_or("camera not in the rig")?,

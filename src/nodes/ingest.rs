@@ -1,6 +1,6 @@
 //! The ingest node's logic, one instance per camera: a camera's frames in (decoded
 //! `sensor_msgs/Image` or `CompressedImage`, a stamp, the camera's pose), validated and
-//! given their dynamic mask ([`CausalMasks`]), out as [`CameraFrame`]s for the frame-set
+//! given their dynamic mask ([`CausalMasks`]), out as [`IngestedFrame`]s for the frame-set
 //! stage ([`super::bridge`]). Nothing here knows about DDS or bags.
 //!
 //! Every refusal names the camera and what was wrong, and leaves the stream as it was: a
@@ -119,7 +119,7 @@ pub fn mask_factor(w: usize, h: usize, max_width: usize) -> usize {
 
 /// One camera's validated frame with its dynamic mask (1 = dynamic).
 #[derive(Clone, Debug)]
-pub struct CameraFrame {
+pub struct IngestedFrame {
     /// Rig index of the camera (launch-config order).
     pub camera: usize,
     pub stamp_ns: i64,
@@ -262,7 +262,7 @@ impl CameraIngest {
         stamp_ns: i64,
         msg: &Image,
         pose: Option<Pose>,
-    ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+    ) -> Result<Vec<IngestedFrame>, IngestNodeError> {
         // the size the message declares, against the stream's, before any conversion; the
         // message is copied only while the stream's size is not yet confirmed
         self.take(
@@ -279,7 +279,7 @@ impl CameraIngest {
         stamp_ns: i64,
         msg: &CompressedImage,
         pose: Option<Pose>,
-    ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+    ) -> Result<Vec<IngestedFrame>, IngestNodeError> {
         // a cut file and the header's size are refused before any pixel is decoded
         let dims = compressed_dimensions(msg).map_err(|e| e.to_string());
         let size = self.check(dims)?;
@@ -299,7 +299,7 @@ impl CameraIngest {
         stamp_ns: i64,
         rgb: ImageF32,
         pose: Option<Pose>,
-    ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+    ) -> Result<Vec<IngestedFrame>, IngestNodeError> {
         let size = (rgb.width, rgb.height);
         self.take(stamp_ns, size, Pending::Decoded(rgb), pose)
     }
@@ -314,7 +314,7 @@ impl CameraIngest {
         (w, h): (usize, usize),
         pending: Pending<'_>,
         pose: Option<Pose>,
-    ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+    ) -> Result<Vec<IngestedFrame>, IngestNodeError> {
         let verdict = self.check.observe_size(w, h);
         match self.check(verdict)? {
             SizeVerdict::Stream => {
@@ -394,7 +394,7 @@ impl CameraIngest {
         stamp_ns: i64,
         rgb: ImageF32,
         pose: Option<Pose>,
-    ) -> Result<Vec<CameraFrame>, IngestNodeError> {
+    ) -> Result<Vec<IngestedFrame>, IngestNodeError> {
         let received_ns = super::bridge::wall_ns();
         let checked = self
             .check
@@ -444,7 +444,7 @@ impl CameraIngest {
             .filter_map(|mask| {
                 let (stamp_ns, pose, rgb, received_ns) = self.waiting.pop_front()?;
                 let mask = if f > 1 { mask.block_upsample(f) } else { mask };
-                Some(CameraFrame {
+                Some(IngestedFrame {
                     camera: self.cfg.index,
                     stamp_ns,
                     pose,
@@ -586,7 +586,7 @@ mod tests {
         for t in [10, 20, 30] {
             ing.push(t, frame(0.5), None).unwrap();
         }
-        let err = |r: Result<Vec<CameraFrame>, IngestNodeError>| match r {
+        let err = |r: Result<Vec<IngestedFrame>, IngestNodeError>| match r {
             Err(e) => e.to_string(),
             Ok(v) => panic!("accepted {} frames", v.len()),
         };

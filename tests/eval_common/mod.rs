@@ -4,13 +4,13 @@
 
 use std::path::{Path, PathBuf};
 use stitch4d::eval::protocol::{DepthChoice, ProtocolConfig, Setting};
+use stitch4d::generate::{write_scene_bag, SceneOptions};
 use stitch4d::method::{MethodConfig, MethodKind, Profile};
 use stitch4d::scene::{EvalParams, SceneParams};
-use stitch4d::synth::{write_scene_bag, SynthOptions};
 
 /// Seed 4, 2 cameras 10 m apart, 10 frames; `gt` adds `/gt/*` and `/eval/views`.
-pub fn tiny_opts(gt: bool) -> SynthOptions {
-    SynthOptions {
+pub fn tiny_opts(gt: bool) -> SceneOptions {
+    SceneOptions {
         scene: SceneParams {
             seed: 4,
             erp_width: 64,

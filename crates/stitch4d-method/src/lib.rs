@@ -15,7 +15,7 @@ pub(crate) use stitch4d_msgs::msgs;
 pub(crate) use stitch4d_pipeline::{bridge, depth, ingest, sync};
 // the generator, for test scenes only
 #[cfg(any(test, feature = "test-support"))]
-pub(crate) use stitch4d_scene::{scene, synth};
+pub(crate) use stitch4d_scene::{generate, scene};
 
 pub mod method;
 pub mod training_reader;

@@ -1,6 +1,6 @@
 //! The procedural scene generator of stitch4d ([`scene`]): U-S4D-style streets with
 //! static layout, materials, moving agents, an exact ray tracer and the evaluation
-//! views; and [`synth`], which writes a generated scene as a scene bag (the bundled bags'
+//! views; and [`generate`], which writes a generated scene as a scene bag (the bundled bags'
 //! presets). A development tool — `stitch4d synth` makes the bundled bags with it, tests and
 //! benchmarks render from it — kept out of the pipeline's dependencies (the pipeline
 //! crates take it as a dev-dependency only), so the training path cannot read its ground
@@ -12,5 +12,5 @@ pub(crate) use stitch4d_bag::bag;
 pub(crate) use stitch4d_core::{geometry, img, util};
 pub(crate) use stitch4d_msgs::msgs;
 
+pub mod generate;
 pub mod scene;
-pub mod synth;

@@ -5,12 +5,12 @@
 use super::TrainingSet;
 use super::{build_training_set, read_scene, MethodConfig, Profile, SceneFrames};
 use crate::depth::SphericalSweepStereo;
+use crate::generate::{write_scene_bag, SceneOptions};
 use crate::scene::{EvalParams, SceneParams};
-use crate::synth::{write_scene_bag, SynthOptions};
 
 /// Writes `dir/tiny.mcap` with `frames` frames and reads it back.
 pub fn tiny_scene(dir: &std::path::Path, frames: usize) -> (std::path::PathBuf, SceneFrames) {
-    let opts = SynthOptions {
+    let opts = SceneOptions {
         scene: SceneParams {
             seed: 4,
             erp_width: 64,

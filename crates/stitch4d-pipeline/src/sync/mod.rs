@@ -79,14 +79,14 @@ impl SyncConfig {
 /// One synchronised frame set: every camera's message, or `None` for a camera that is
 /// silent.
 #[derive(Debug, Clone, PartialEq)]
-pub struct FrameSet<T> {
+pub struct SyncedSet<T> {
     /// Mean of the members' stamps (ns), the set's time.
     pub stamp: i64,
     /// Per camera (config order): stamp and payload.
     pub members: Vec<Option<(i64, T)>>,
 }
 
-impl<T> FrameSet<T> {
+impl<T> SyncedSet<T> {
     /// Largest minus smallest member stamp (ns).
     pub fn spread_ns(&self) -> i64 {
         let s = self.members.iter().flatten().map(|m| m.0);
@@ -100,7 +100,7 @@ impl<T> FrameSet<T> {
 /// What [`CameraSync::add`] produced, in order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CameraEvent<T> {
-    Set(FrameSet<T>),
+    Set(SyncedSet<T>),
     /// A message that will not be part of any set.
     Dropped {
         camera: usize,
@@ -357,7 +357,7 @@ impl<T> CameraSync<T> {
                         self.counts[cam].in_sets += 1;
                         members[cam] = Some((s, item));
                     }
-                    out.push(CameraEvent::Set(FrameSet {
+                    out.push(CameraEvent::Set(SyncedSet {
                         stamp: mean as i64,
                         members,
                     }));

@@ -4,13 +4,13 @@
 
 use crate::bag::ground_truth::EvalViewReader;
 use crate::bag::scene_bag::SceneBagWriter;
+use crate::generate::*;
 use crate::img::ImageF32;
 use crate::scene::{EvalParams, Scene, SceneParams};
-use crate::synth::*;
 use crate::training_reader::TrainingReader;
 
-fn tiny() -> SynthOptions {
-    SynthOptions {
+fn tiny() -> SceneOptions {
+    SceneOptions {
         scene: SceneParams {
             erp_width: 32,
             erp_height: 16,
@@ -24,7 +24,7 @@ fn tiny() -> SynthOptions {
             headings: 2,
             ..EvalParams::default()
         },
-        ..SynthOptions::default()
+        ..SceneOptions::default()
     }
 }
 
@@ -41,7 +41,7 @@ fn writes_a_readable_deterministic_bag() {
     assert_eq!(ra.eval_views, 2 * (2 * 2 + 2 * 2));
     assert_eq!(image_count(&opts).unwrap(), 2 * (2 + 8));
     // evaluation views on every 2nd frame: frame 0 only
-    let sparse = SynthOptions {
+    let sparse = SceneOptions {
         eval_every: 2,
         ..tiny()
     };
@@ -82,7 +82,7 @@ fn writes_a_readable_deterministic_bag() {
 #[test]
 fn evaluation_views_carry_their_dynamic_masks() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = SynthOptions {
+    let opts = SceneOptions {
         eval: EvalParams {
             size: 24,
             headings: 4,
@@ -105,7 +105,7 @@ fn evaluation_views_carry_their_dynamic_masks() {
     }
     assert!(set > 0, "some agent is in view");
     let b = dir.path().join("b.mcap");
-    let no_gt = SynthOptions {
+    let no_gt = SceneOptions {
         ground_truth: false,
         ..opts
     };

@@ -39,7 +39,7 @@ pub enum SynthError {
 /// What to generate: the scene, its capture and the evaluation views.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct SynthOptions {
+pub struct SceneOptions {
     pub scene: SceneParams,
     pub eval: EvalParams,
     /// Write `/gt/*` depth and masks (default true).
@@ -53,7 +53,7 @@ pub struct SynthOptions {
     pub eval_every: usize,
 }
 
-impl Default for SynthOptions {
+impl Default for SceneOptions {
     fn default() -> Self {
         Self {
             scene: SceneParams::default(),
@@ -69,18 +69,18 @@ impl Default for SynthOptions {
 /// The bundled mini suite (`bags/`): one scene per U-S4D area, 2 cameras 10 m apart,
 /// 10 frames at 10 fps, 256×128 panoramas, 96 px evaluation views with 4 headings.
 /// Regenerate with `stitch4d synth --preset mini --out-dir bags`.
-pub fn mini_preset() -> Vec<(String, SynthOptions)> {
+pub fn mini_preset() -> Vec<(String, SceneOptions)> {
     mini_scenes(1)
 }
 
 /// The mini suite's capture of every area with scene seed `seed`, named
 /// `<area>_s<seed>.mcap`: seed 1 is the bundled set ([`mini_preset`]), seed 2 the
 /// untuned twins `stitch4d eval --suite mini` generates (U-S4D's second scene per area).
-pub fn mini_scenes(seed: u64) -> Vec<(String, SynthOptions)> {
+pub fn mini_scenes(seed: u64) -> Vec<(String, SceneOptions)> {
     [Area::Intersection, Area::Residential, Area::Arterial]
         .into_iter()
         .map(|area| {
-            let opts = SynthOptions {
+            let opts = SceneOptions {
                 scene: SceneParams {
                     area,
                     seed,
@@ -92,7 +92,7 @@ pub fn mini_scenes(seed: u64) -> Vec<(String, SynthOptions)> {
                     size: 96,
                     ..EvalParams::default()
                 },
-                ..SynthOptions::default()
+                ..SceneOptions::default()
             };
             (format!("{}_s{seed}.mcap", area.name()), opts)
         })
@@ -194,7 +194,7 @@ pub struct SynthReport {
 /// Generates the scene of `opts` and writes its bag to `path` (atomically). `progress`
 /// is told after each rendered image (camera panoramas and evaluation views).
 pub fn write_scene_bag(
-    opts: &SynthOptions,
+    opts: &SceneOptions,
     path: &Path,
     progress: &dyn Fn(u64),
 ) -> Result<SynthReport, SynthError> {
@@ -248,7 +248,7 @@ pub fn write_scene_bag(
 }
 
 /// Number of images `write_scene_bag` renders (for progress bars).
-pub fn image_count(opts: &SynthOptions) -> Result<u64, SynthError> {
+pub fn image_count(opts: &SceneOptions) -> Result<u64, SynthError> {
     let scene = Scene::try_new(&opts.scene)?;
     let vps = if opts.eval_views {
         scene.eval_viewpoints(&opts.eval).len()
