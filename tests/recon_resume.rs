@@ -1,7 +1,9 @@
 //! A training process killed with SIGKILL mid-run leaves a checkpoint that loads, and
 //! `stitch4d train --resume` continues from it to the end (checkpoints are written to a
 //! temporary file, fsynced and renamed over the old one, so a kill at any moment leaves
-//! the old or the new checkpoint, never a torn one).
+//! the old or the new checkpoint, never a torn one). The kill lands at a random moment,
+//! so this test guards resuming, not atomicity: the deterministic crash points of a save
+//! are `tests/checkpoint_faults.rs`.
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;

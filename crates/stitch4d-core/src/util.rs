@@ -95,6 +95,36 @@ pub fn lower_thread_priority(nice: u8) {
     }
 }
 
+/// Environment variable naming a fault point at which the process aborts, for tests of
+/// what a crash leaves behind (`NAME` at its first hit, `NAME:K` at its K-th).
+pub const FAILPOINT_ENV: &str = "STITCH4D_FAILPOINT";
+
+/// A deterministic crash point (a "failpoint", after the FreeBSD/TiKV idiom): when
+/// [`FAILPOINT_ENV`] names `name`, the process aborts here — no unwinding, no destructors,
+/// no buffered output flushed, as a power cut or `SIGKILL` would leave it — at the hit the
+/// variable counts to. Unset (the normal case) it costs one environment lookup; it sits
+/// only on rare paths (a checkpoint's write and rename).
+pub fn failpoint(name: &str) {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static HITS: AtomicU64 = AtomicU64::new(0);
+    let Some(spec) = std::env::var_os(FAILPOINT_ENV) else {
+        return;
+    };
+    let spec = spec.to_string_lossy();
+    let (want, at) = match spec.split_once(':') {
+        Some((n, k)) => (n, k.parse::<u64>().unwrap_or(1)),
+        None => (spec.as_ref(), 1),
+    };
+    if want != name {
+        return;
+    }
+    let hit = HITS.fetch_add(1, Ordering::SeqCst) + 1;
+    if hit == at {
+        eprintln!("failpoint {name} (hit {hit}): aborting ({FAILPOINT_ENV})");
+        std::process::abort();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

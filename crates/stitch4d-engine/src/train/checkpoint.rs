@@ -8,7 +8,10 @@
 //! - metadata: `format` = `stitch4d-checkpoint`, `version` = `1`, `iteration`,
 //!   `appearance` (`Lite`/`Full`), `ray_origin_input`, `n_gaussians`, `extent` (f64 as
 //!   JSON), `adam_config` (JSON), `adam_steps` (JSON map group → step), `config` (the
-//!   caller's training config as JSON).
+//!   caller's training config as JSON), `data_crc32`: the CRC-32 of every tensor's bytes
+//!   in name order (safetensors has no checksum; a flipped bit in the data would
+//!   otherwise load as a different model). Files written before it was added (no key)
+//!   load unchecked, with a warning.
 //!
 //! Group names are `ParamGroup::name()`. f32 values are stored bit-exactly, f64 values
 //! through JSON's shortest round-trip form, so a save/load round trip is exact.
@@ -16,16 +19,25 @@
 //! # Atomicity
 //! [`save`] writes `<path>.tmp`, fsyncs it, renames it over `path` and fsyncs the
 //! directory (POSIX rename is atomic), so a crash leaves either the old or the new
-//! checkpoint, never a torn one. [`load`] never writes; any damaged file gives a
-//! [`CheckpointError`] (the safetensors parser bounds-checks every offset).
+//! checkpoint, never a torn one; a save that fails (a full disk, a missing directory)
+//! removes its temporary file and leaves the previous checkpoint as it was. [`load`]
+//! never writes; any damaged file gives a [`CheckpointError`] (the safetensors parser
+//! bounds-checks every offset, the CRC covers the data, and every parameter and Adam
+//! moment must be finite, second moments ≥ 0). Both crash points are failpoints
+//! (`util::failpoint`: `checkpoint.mid_write` after half the bytes, `checkpoint.before_rename`
+//! after the fsync), which the fault tests (`tests/checkpoint_faults.rs`) abort at.
 
 use super::adam::{Adam, AdamConfig, GroupState};
 use crate::splat::{Appearance, Gaussians, ParamGroup};
+use crate::util::failpoint;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+
+/// Metadata key of the tensor data's CRC-32 (module docs).
+const CRC_KEY: &str = "data_crc32";
 
 /// Value of the `format` metadata key.
 pub const FORMAT: &str = "stitch4d-checkpoint";
@@ -134,6 +146,15 @@ pub fn to_bytes(ck: &Checkpoint) -> Result<Vec<u8>, CheckpointError> {
     meta.insert("adam_config".to_string(), json(&ck.adam.config)?);
     meta.insert("adam_steps".to_string(), json(&steps)?);
     meta.insert("config".to_string(), json(&ck.config)?);
+    let mut names: Vec<&String> = owned.iter().map(|(n, _, _)| n).collect();
+    names.sort();
+    let mut crc = crc32fast::Hasher::new();
+    for n in names {
+        if let Some((_, _, data)) = owned.iter().find(|(m, _, _)| m == n) {
+            crc.update(data);
+        }
+    }
+    meta.insert(CRC_KEY.to_string(), crc.finalize().to_string());
     safetensors::serialize(views, Some(meta))
         .map_err(|e| CheckpointError::Invalid(format!("serialise: {e}")))
 }
@@ -158,14 +179,20 @@ pub fn save(path: &Path, ck: &Checkpoint) -> Result<(), CheckpointError> {
             source,
         }
     };
-    {
+    let written = (|| {
         let mut f = std::fs::File::create(&tmp).map_err(io("create temporary file", &tmp))?;
-        f.write_all(&bytes).map_err(io("write", &tmp))?;
+        let half = bytes.len() / 2;
+        f.write_all(&bytes[..half]).map_err(io("write", &tmp))?;
+        failpoint("checkpoint.mid_write");
+        f.write_all(&bytes[half..]).map_err(io("write", &tmp))?;
         f.sync_all().map_err(io("fsync", &tmp))?;
-    }
-    if let Err(e) = std::fs::rename(&tmp, path) {
+        failpoint("checkpoint.before_rename");
+        std::fs::rename(&tmp, path).map_err(io("rename into place", path))
+    })();
+    if let Err(e) = written {
+        // the previous checkpoint at `path` is untouched; leave no half-written file
         let _ = std::fs::remove_file(&tmp);
-        return Err(io("rename into place", path)(e));
+        return Err(e);
     }
     // Persist the rename itself; best effort where directories cannot be opened.
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -243,6 +270,32 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Checkpoint, CheckpointErr
     let steps: HashMap<String, u64> =
         parse_json(get("adam_steps")?).map_err(|e| bad("adam_steps", e))?;
     let config: serde_json::Value = parse_json(get("config")?).map_err(|e| bad("config", e))?;
+    match meta.get(CRC_KEY) {
+        Some(want) => {
+            let want: u32 = want.parse().map_err(|e| bad(CRC_KEY, format!("{e}")))?;
+            let mut names = st.names();
+            names.sort();
+            let mut crc = crc32fast::Hasher::new();
+            for n in names {
+                if let Ok(t) = st.tensor(n) {
+                    crc.update(t.data());
+                }
+            }
+            let got = crc.finalize();
+            if got != want {
+                return Err(CheckpointError::Corrupt {
+                    path: p(),
+                    detail: format!(
+                        "tensor data CRC-32 {got:08x}, the file records {want:08x}: the data was changed after it was written"
+                    ),
+                });
+            }
+        }
+        None => tracing::warn!(
+            "checkpoint {} has no {CRC_KEY} (written before checksums): its data is not verified",
+            path.display()
+        ),
+    }
 
     let mut model = Gaussians::new(appearance, ray_origin_input);
     let mlp_len = model.mlp_len();
@@ -275,6 +328,26 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Checkpoint, CheckpointErr
         model.group_vec_replace(g, values);
         let m = read(&format!("adam.m.{}", g.name()), &shape)?;
         let v = read(&format!("adam.v.{}", g.name()), &shape)?;
+        for (name, values, nonneg) in [("m", &m, false), ("v", &v, true)] {
+            if let Some(k) = values
+                .iter()
+                .position(|x| !x.is_finite() || (nonneg && *x < 0.0))
+            {
+                return Err(CheckpointError::Tensor {
+                    path: p(),
+                    name: format!("adam.{name}.{}", g.name()),
+                    detail: format!(
+                        "value {} at index {k} ({})",
+                        values[k],
+                        if nonneg {
+                            "second moments must be finite and ≥ 0"
+                        } else {
+                            "moments must be finite"
+                        }
+                    ),
+                });
+            }
+        }
         let step = *steps
             .get(g.name())
             .ok_or_else(|| bad("adam_steps", format!("no step for {}", g.name())))?;
@@ -426,6 +499,94 @@ mod tests {
         let err = save(&dir.path().join("nope/ck.safetensors"), &ck).unwrap_err();
         assert!(err.to_string().contains("nope"));
         assert_eq!(load(&path).unwrap(), ck);
+    }
+
+    /// `bytes` with tensor `name`'s f32 at `index` set to `value`, the CRC recomputed
+    /// (`fix_crc`) so that only the value itself is wrong, or left as it was.
+    fn with_value(bytes: &[u8], name: &str, index: usize, value: f32, fix_crc: bool) -> Vec<u8> {
+        let st = SafeTensors::deserialize(bytes).unwrap();
+        let (_, hdr) = SafeTensors::read_metadata(bytes).unwrap();
+        let mut meta = hdr.metadata().clone().unwrap();
+        let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = st
+            .tensors()
+            .into_iter()
+            .map(|(n, t)| (n, t.shape().to_vec(), t.data().to_vec()))
+            .collect();
+        let t = owned.iter_mut().find(|t| t.0 == name).unwrap();
+        t.2[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes());
+        if fix_crc {
+            owned.sort_by(|a, b| a.0.cmp(&b.0));
+            let mut crc = crc32fast::Hasher::new();
+            for t in &owned {
+                crc.update(&t.2);
+            }
+            meta.insert(CRC_KEY.into(), crc.finalize().to_string());
+        }
+        let views: Vec<(String, TensorView)> = owned
+            .iter()
+            .map(|(n, sh, d)| {
+                (
+                    n.clone(),
+                    TensorView::new(Dtype::F32, sh.clone(), d).unwrap(),
+                )
+            })
+            .collect();
+        safetensors::serialize(views, Some(meta)).unwrap()
+    }
+
+    /// A well-formed file whose tensors hold NaN or ±Inf (a parameter, a first moment), or a
+    /// negative second moment, is refused naming the tensor — even with a correct CRC;
+    /// a changed value with the CRC left as written is refused as changed data; a file
+    /// without the CRC key (written before it) still loads.
+    #[test]
+    fn non_finite_values_and_changed_data_inside_valid_tensors_are_refused() {
+        let path = Path::new("x.safetensors");
+        let ck = sample(Appearance::Full, 4, 3);
+        let bytes = to_bytes(&ck).unwrap();
+        assert_eq!(from_bytes(&bytes, path).unwrap(), ck);
+        for (name, index, value) in [
+            ("model.means", 5, f32::NAN),
+            ("model.opacity", 3, f32::INFINITY),
+            ("model.mlp", 0, f32::NEG_INFINITY),
+            ("adam.m.rotation", 2, f32::NAN),
+            ("adam.v.features", 7, f32::INFINITY),
+            ("adam.v.log_scale", 1, -1e-3),
+        ] {
+            let bad = with_value(&bytes, name, index, value, true);
+            let err = from_bytes(&bad, path).unwrap_err();
+            let want = if name.starts_with("model.") {
+                "model"
+            } else {
+                name
+            };
+            assert!(
+                matches!(&err, CheckpointError::Tensor { name: n, .. } if n == want),
+                "{name}[{index}] = {value}: {err}"
+            );
+        }
+        // one finite value changed, the CRC as written: the data is not what was saved
+        let flipped = with_value(&bytes, "model.means", 1, 12.5, false);
+        let err = from_bytes(&flipped, path).unwrap_err();
+        assert!(
+            matches!(&err, CheckpointError::Corrupt { detail, .. } if detail.contains("CRC-32")),
+            "{err}"
+        );
+        // a bit flipped in the file's data region (past the header), not via the parser
+        let header = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let mut raw = bytes.clone();
+        let mid = header + (raw.len() - header) / 2;
+        raw[mid] ^= 0x10;
+        assert!(matches!(
+            from_bytes(&raw, path),
+            Err(CheckpointError::Corrupt { .. })
+        ));
+        // a file from before the checksum: no key, same data → loads
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let (_, hdr) = SafeTensors::read_metadata(&bytes).unwrap();
+        let mut meta = hdr.metadata().clone().unwrap();
+        meta.remove(CRC_KEY);
+        let old = safetensors::serialize(st.tensors(), Some(meta)).unwrap();
+        assert_eq!(from_bytes(&old, path).unwrap(), ck);
     }
 
     #[test]
