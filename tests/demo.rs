@@ -11,7 +11,7 @@ use std::process::Command;
 use stitch4d::eval::protocol::{read_eval_views, Condition};
 
 mod ros_common;
-use ros_common::{mean_black_psnr, repo};
+use ros_common::{mean_black_psnr, repo, LIVE_SEEN_PSNR_MIN_DB};
 
 #[test]
 fn the_demo_replays_scores_reports_and_ends_by_itself() {
@@ -138,7 +138,7 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
         window_last["trajectory"]["psnr"].as_f64().unwrap_or(f64::NAN)
     );
     assert!(
-        psnr > 15.0 && psnr > black + 5.0,
+        psnr > LIVE_SEEN_PSNR_MIN_DB,
         "renders must show the scene: {psnr:.2} dB (black {black:.2} dB)"
     );
     let ssim = seen["ssim"].as_f64().unwrap();

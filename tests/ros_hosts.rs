@@ -22,7 +22,7 @@ use stitch4d::eval::protocol::{read_eval_views, Condition};
 mod ros_common;
 use ros_common::{
     assert_service_image, mean_black_psnr, our_log_lines, python, repo, request_json,
-    write_requests, Req,
+    write_requests, Req, LIVE_SEEN_PSNR_MIN_DB,
 };
 
 /// The last 25 of a log's own lines.
@@ -205,11 +205,13 @@ echo "$rc1 $rc2 $rc3" > $D/rc.txt
         r["answered_ok"].as_u64().unwrap(),
         r["lost"].as_u64().unwrap(),
     );
-    assert_eq!(
-        ok + lost + r["refused_count"].as_u64().unwrap(),
-        asked,
-        "{r:#}"
+    // (`asked = ok + lost + refused` holds by the client's construction; what the loss
+    // may not do is stop the answers or turn them into refusals)
+    assert!(
+        asked > 0 && ok > 0,
+        "no request answered during the loss: {r:#}"
     );
+    assert_eq!(r["refused_count"].as_u64(), Some(0), "{r:#}");
     eprintln!(
         "during the loss (40 s): {} frames in the model, {ok}/{asked} answered, {lost} lost",
         r["frames"].as_array().unwrap().len()
@@ -234,7 +236,7 @@ echo "$rc1 $rc2 $rc3" > $D/rc.txt
     );
     eprintln!("after the loss: seen PSNR {psnr:.2} dB over all 10 frames (black {black:.2} dB)");
     assert!(
-        psnr > 15.0 && psnr > black + 5.0,
+        psnr > LIVE_SEEN_PSNR_MIN_DB,
         "{psnr:.2} dB (black {black:.2})"
     );
     // the service reply of a full-size panorama crossed the 1500-byte-MTU link whole

@@ -21,7 +21,7 @@ use stitch4d::method::read_scene;
 mod ros_common;
 use ros_common::{
     assert_every_set_in, assert_service_image, python, read_results, repo, request_json,
-    result_by_id, score_renders, write_requests, Req,
+    result_by_id, score_renders, write_requests, Req, LIVE_SEEN_PSNR_MIN_DB,
 };
 
 /// Runs `stitch4d-recon` on `bag` and the Cyclone DDS render client
@@ -158,7 +158,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         rtt[rtt.len() - 1]
     );
     assert!(
-        mean > mean_black + 5.0 && mean > 15.0,
+        mean > LIVE_SEEN_PSNR_MIN_DB,
         "renders must show the scene: {mean:.2} dB (black {mean_black:.2} dB); node log:\n{node_log}"
     );
     let rtt = assert_service_image(&out, 512, 256);

@@ -28,6 +28,7 @@ mod ros_common;
 use ros_common::{
     assert_every_set_in, our_log_lines, python, read_results, repo, request_json, result_by_id,
     score_renders, shipped_config_as_test, shipped_config_with_test_preset, write_requests, Req,
+    LIVE_SEEN_PSNR_MIN_DB,
 };
 
 #[test]
@@ -171,7 +172,7 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
         reqs.len()
     );
     assert!(
-        mean > black + 5.0 && mean > 15.0,
+        mean > LIVE_SEEN_PSNR_MIN_DB,
         "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
     );
 }
@@ -305,7 +306,7 @@ fn replay_into_suite_and_score(
         reqs.len()
     );
     assert!(
-        mean > black + 5.0 && mean > 15.0,
+        mean > LIVE_SEEN_PSNR_MIN_DB,
         "renders must show the scene: {mean:.2} dB (black {black:.2} dB); logs:\n{logs}"
     );
     logs

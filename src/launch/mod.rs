@@ -810,6 +810,40 @@ bridge:
         );
     }
 
+    /// A node that must keep running and exits on its own is a failure even with exit 0
+    /// (an ingest, bridge or reconstruction node that quits early leaves the suite dead):
+    /// the launch names it with its status and stops the rest, and does not wait for the
+    /// client. The same node killed by a signal is named with the signal.
+    #[test]
+    fn a_node_that_must_run_and_exits_on_its_own_fails_the_launch_even_with_exit_0() {
+        let node = "trap 'exit 0' INT TERM; while :; do sleep 0.05; done";
+        for (script, want) in [
+            ("sleep 0.3; exit 0", "0"),
+            ("sleep 0.3; kill -9 $$", "SIGKILL"),
+        ] {
+            let nodes = [
+                sh("node", node, ExitRule::MustRun),
+                sh("early", script, ExitRule::MustRun),
+                // a client that would end the launch after ~15 s, stopping cleanly on SIGINT
+                sh(
+                    "client",
+                    "trap 'exit 0' INT TERM; i=0; while [ $i -lt 300 ]; do sleep 0.05; i=$((i+1)); done",
+                    ExitRule::EndsLaunch,
+                ),
+            ];
+            let t0 = Instant::now();
+            let out = supervise_sh(&nodes);
+            assert!(
+                matches!(&out, LaunchOutcome::NodeFailed { node, status } if node == "early" && status.contains(want)),
+                "{script}: {out:?}"
+            );
+            assert!(
+                t0.elapsed() < Duration::from_secs(5),
+                "{script}: the launch waited for the client instead of stopping"
+            );
+        }
+    }
+
     /// A node deaf to SIGINT (as a shell that inherited an ignored SIGINT is) stops
     /// cleanly on the SIGTERM that follows; one deaf to both is killed and reported.
     #[test]

@@ -255,11 +255,12 @@ fn the_node_replay_trains_on_every_frame() {
     let stop = AtomicBool::new(false);
     let live = ReconLive::default();
     let n = scene.frames.len() as u64;
-    // stops once every frame is in and 20 steps ran on them (at most 300 s)
+    // stops once every frame is in and trained and 20 steps ran (at most 300 s)
     let engine = std::thread::scope(|sc| {
         sc.spawn(|| {
             let t0 = std::time::Instant::now();
             while !(live.frames_received.load(Ordering::Relaxed) == n
+                && live.frames_trained.load(Ordering::Relaxed) == n
                 && live.steps.load(Ordering::Relaxed) >= 20)
                 && t0.elapsed() < Duration::from_secs(300)
             {
@@ -272,8 +273,12 @@ fn the_node_replay_trains_on_every_frame() {
     assert_eq!(live.frames_received.load(Ordering::Relaxed), n);
     assert_eq!(live.frames_dropped.load(Ordering::Relaxed), 0);
     assert_eq!(engine.frames() as u64, n);
-    assert!(engine.steps() > 0 && engine.num_gaussians() > 0);
-    assert!(live.latency_ms() >= 0.0);
+    assert!(engine.steps() >= 20 && engine.num_gaussians() > 0);
+    // every frame was trained, and its receipt → first step latency measured (the replay
+    // stamps each set's receipt as the graph's ingest does)
+    assert_eq!(live.frames_trained.load(Ordering::Relaxed), n);
+    let ms = live.latency_ms();
+    assert!(ms > 0.0 && ms < 300_000.0, "latency {ms} ms");
 }
 
 /// A source that may skip (the graph's newest-wins queue) holding every set of a scene at

@@ -17,6 +17,11 @@ const S: i64 = 1_000_000_000;
 /// One opaque red Gaussian 5 m ahead of the origin (body +x), scale 0.3 m, on a model
 /// covering scene time [100 s, 110 s] (model time [0, 1]).
 fn snapshot(model: bool) -> SnapshotCell {
+    snapshot_over(model, (0.0, 1.0))
+}
+
+/// [`snapshot`] with the model spanning `range` in model time.
+fn snapshot_over(model: bool, range: (f32, f32)) -> SnapshotCell {
     let mut g = Gaussians::<f32>::new(Appearance::Lite, false);
     g.push(&Gaussian::isotropic(
         [5.0, 0.0, 0.0],
@@ -26,7 +31,7 @@ fn snapshot(model: bool) -> SnapshotCell {
     ));
     SnapshotCell::new(Snapshot {
         step: 42,
-        time_range: Some((0.0, 1.0)),
+        time_range: Some(range),
         frames: 10,
         model: model.then_some(TrainedModel::Joint(g)),
     })
@@ -227,6 +232,39 @@ fn no_model_and_times_outside_the_model_are_refused() {
     let mut req = pinhole();
     req.scene_time = Time::from_nanos(110_400_000_000);
     ok(&s.serve(req, Instant::now()));
+}
+
+/// The margin is a fraction of the model's own time range, not of the clip's: a model
+/// spanning model time [0.2, 0.6] (scene 102–106 s) takes 5 % of 0.4 = 0.02 (0.2 s) on
+/// either side — 106.15 s and 101.85 s are served, 106.3 s and 101.7 s refused (an
+/// unscaled margin of 0.05 would serve them).
+#[test]
+fn the_time_margin_scales_with_the_models_time_range() {
+    let mut s = RenderServer::new(
+        snapshot_over(true, (0.2, 0.6)),
+        fixed_time_map(TimeMap::clip(100 * S, 110 * S)),
+        CpuBackend::new(),
+        RenderLimits::default(),
+    )
+    .unwrap();
+    let at = |ms: u64| {
+        let mut req = pinhole();
+        req.scene_time = Time::from_nanos(ms * 1_000_000);
+        req
+    };
+    for ms in [106_150, 101_850, 104_000] {
+        ok(&s.serve(at(ms), Instant::now()));
+    }
+    for ms in [106_300, 101_700] {
+        let r = s.serve(at(ms), Instant::now());
+        assert_eq!(
+            r.status,
+            RenderResult::STATUS_TIME_OUT_OF_RANGE,
+            "{ms} ms: {}",
+            r.message
+        );
+        assert!(r.message.contains("[102.000, 106.000]"), "{}", r.message);
+    }
 }
 
 #[test]

@@ -120,7 +120,14 @@ pub fn score_renders<'a>(
     (psnrs.iter().sum::<f64>() / n, mean_black_psnr(black))
 }
 
-/// Mean PSNR of a black image against each of `truths`: the floor a render must clear.
+/// The seen-view PSNR a live suite on the intersection bag must reach (ci profile, every
+/// set in): the runs measured 22.84 (`ros_render`), 23.18–23.43 (`ros_suite`), 23.12
+/// (`demo`, 9 frames at 50 s) and 23.39–23.40 dB (`ros_hosts`), so this is about 2.3 dB
+/// under the lowest — near enough that a model which learned half as much fails (a flat
+/// image of each view's mean colour scores ≈ 15.7 dB, black ≈ 10 dB).
+pub const LIVE_SEEN_PSNR_MIN_DB: f64 = 20.5;
+
+/// Mean PSNR of a black image against each of `truths` (reported beside the bound).
 pub fn mean_black_psnr<'a>(truths: impl IntoIterator<Item = &'a ImageF32>) -> f64 {
     let v: Vec<f64> = truths
         .into_iter()

@@ -366,6 +366,25 @@ mod tests {
         assert_eq!(m.pixel(1, 0), &[1.0, 1.0, 1.0]);
     }
 
+    /// Four-channel cameras: bgra8 is swapped to RGB like bgr8 and keeps its alpha last;
+    /// rgba8 is kept; `image_to_rgb` drops the alpha of both, and padding is skipped.
+    #[test]
+    fn four_channel_encodings_keep_rgb_order_and_drop_alpha() {
+        // 2x1, step 12 (4 bytes of padding): pixels (b, g, r, a) = (1, 2, 3, 4), (5, 6, 7, 8)
+        let d = vec![1, 2, 3, 4, 5, 6, 7, 8, 0xee, 0xee, 0xee, 0xee];
+        let f = |v: u8| v as f32 / 255.0;
+        let bgra = image_to_f32(&img("bgra8", 2, 1, 12, d.clone())).unwrap();
+        assert_eq!(bgra.channels, 4);
+        assert_eq!(bgra.data, [3, 2, 1, 4, 7, 6, 5, 8].map(f).to_vec());
+        let rgba = image_to_f32(&img("rgba8", 2, 1, 12, d.clone())).unwrap();
+        assert_eq!(rgba.data, [1, 2, 3, 4, 5, 6, 7, 8].map(f).to_vec());
+        let rgb = image_to_rgb(&img("bgra8", 2, 1, 12, d.clone())).unwrap();
+        assert_eq!(rgb.channels, 3);
+        assert_eq!(rgb.data, [3, 2, 1, 7, 6, 5].map(f).to_vec());
+        let rgb = image_to_rgb(&img("rgba8", 2, 1, 12, d)).unwrap();
+        assert_eq!(rgb.data, [1, 2, 3, 5, 6, 7].map(f).to_vec());
+    }
+
     #[test]
     fn float_big_and_little_endian() {
         let mut le = img("32FC1", 1, 1, 4, 2.5f32.to_le_bytes().to_vec());
