@@ -17,6 +17,7 @@ use std::process::Command;
 
 use stitch4d::eval::protocol::{read_eval_views, Condition};
 use stitch4d::method::read_scene;
+use stitch4d::metrics::psnr;
 
 mod ros_common;
 use ros_common::{
@@ -76,6 +77,27 @@ fn peer_render_requests_over_dds_return_the_scene() {
         });
     }
     assert!(reqs.len() >= 4, "the bag has {} seen views", reqs.len());
+    // The first seen view again, compressed: JPEG (quality 90) and PNG replies.
+    let (s0, first_seen) = evals
+        .iter()
+        .find(|e| e.condition == Condition::Seen)
+        .map(|e| (stamps[e.frame], e))
+        .unwrap();
+    for (id, fmt) in [
+        (3000u64, "\"jpeg\", \"jpeg_quality\": 90"),
+        (3001, "\"png\""),
+    ] {
+        let json = request_json(id, s0, &first_seen.camera, 0.0);
+        let json = format!(
+            "{}, \"image_format\": {fmt}}}",
+            json.trim_end().trim_end_matches('}')
+        );
+        reqs.push(Req {
+            id,
+            json,
+            truth: None,
+        });
+    }
     let e0 = &evals[0];
     // Bad requests: a NaN position, and a time 1000 s after the clip.
     reqs.push(Req {
@@ -120,7 +142,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         dir.path(),
         &req_file,
         &format!(
-            "--min-step 60 --min-frames {} --timeout 400 --service-requests '{}'",
+            "--min-step 300 --min-frames {} --timeout 400 --service-requests '{}'",
             scene.frames.len(),
             service_file.display()
         ),
@@ -142,6 +164,51 @@ fn peer_render_requests_over_dds_return_the_scene() {
     );
     let late = by_id(1001);
     assert_eq!(late["status"].as_u64(), Some(3), "{late}");
+    // compressed replies: no raw image, the codec named, the file decodes to the view at
+    // the size asked, shows the scene like the raw replies, and JPEG is the smaller
+    let truth = &first_seen.image;
+    let raw_bytes = (truth.width * truth.height * 3) as u64;
+    let (mut sizes, mut psnrs) = (Vec::new(), Vec::new());
+    for (id, codec, ext) in [(3000u64, "jpeg", "jpg"), (3001, "png", "png")] {
+        let r = by_id(id);
+        assert_eq!(r["status"].as_u64(), Some(0), "{r}");
+        assert_eq!(
+            r["width"].as_u64(),
+            Some(0),
+            "a compressed reply has no raw image: {r}"
+        );
+        assert_eq!(
+            r["compressed_format"].as_str(),
+            Some(format!("rgb8; {codec} compressed rgb8").as_str()),
+            "{r}"
+        );
+        let data = std::fs::read(out.join(format!("{id}.{ext}"))).unwrap();
+        assert_eq!(r["compressed_bytes"].as_u64(), Some(data.len() as u64));
+        let img = stitch4d::msgs::convert::compressed_to_rgb(
+            &stitch4d::msgs::sensor_msgs::CompressedImage {
+                header: Default::default(),
+                format: codec.into(),
+                data,
+            },
+        )
+        .unwrap();
+        assert_eq!((img.width, img.height), (truth.width, truth.height));
+        let p = psnr(&img, truth).unwrap();
+        // one view, not a mean of 80: 2 dB of slack under the suite's bound
+        assert!(p > LIVE_SEEN_PSNR_MIN_DB - 2.0, "{codec} reply: {p:.2} dB");
+        psnrs.push(p);
+        sizes.push(r["compressed_bytes"].as_u64().unwrap());
+        eprintln!(
+            "{codec} reply: {} bytes (raw {raw_bytes}), {p:.2} dB",
+            sizes[sizes.len() - 1]
+        );
+    }
+    assert!(
+        sizes[0] < raw_bytes / 3 && sizes[0] < sizes[1],
+        "{sizes:?} vs raw {raw_bytes}"
+    );
+    // JPEG at quality 90 costs little against the truth next to the lossless PNG
+    assert!((psnrs[0] - psnrs[1]).abs() < 1.0, "jpeg vs png: {psnrs:?}");
 
     let (mean, mean_black) = score_renders(&reqs, &by_id, &out);
     let mut rtt: Vec<f64> = results

@@ -28,3 +28,9 @@ bool want_depth
 # Give up when the render cannot start within this many milliseconds of arrival
 # (0: the node's default deadline).
 uint32 deadline_ms
+# How the render comes back: "" or "rgb8" raw in RenderResult.image (sensor_msgs/Image);
+# "jpeg" or "png" compressed in RenderResult.compressed_image (sensor_msgs/CompressedImage;
+# image is then empty). Depth, when asked for, is always raw 32FC1.
+string image_format
+# JPEG quality 1-100 (0: the node's default, 90); must be 0 for other formats.
+uint8 jpeg_quality

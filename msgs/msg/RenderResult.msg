@@ -33,3 +33,6 @@ sensor_msgs/Image depth
 # Milliseconds the request waited, from its arrival to the start of its render (part of
 # latency_ms; what a deadline refusal measured).
 float64 waited_ms
+# The render compressed as the request's image_format asked (format "jpeg" or "png",
+# header as image's); empty for raw replies and unless status is STATUS_OK.
+sensor_msgs/CompressedImage compressed_image

@@ -406,6 +406,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     cy: 127.5,
                     want_depth: false,
                     deadline_ms: 0,
+                    image_format: String::new(),
+                    jpeg_quality: 0,
                 };
                 if requests.publish(crate::ros::wire::Wire(req)).is_ok() {
                     sent.insert(next_id, Instant::now());

@@ -193,6 +193,8 @@ fn request(id: u64, size: u32, pose: &crate::geometry::Pose, stamp_ns: u64) -> R
         cy: (size as f64 - 1.0) / 2.0,
         want_depth: false,
         deadline_ms: 0,
+        image_format: String::new(),
+        jpeg_quality: 0,
     }
 }
 

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::{CubeFace, Erp, Pinhole, PinholeCamera, Pose};
 use crate::msgs::builtin_interfaces::Time;
-use crate::msgs::convert::{float_image, rgb8_image, ImageDecodeError};
+use crate::msgs::convert::{compress_rgb8, float_image, rgb8_image, ImageDecodeError};
 use crate::msgs::sensor_msgs::Image;
 use crate::msgs::std_msgs::Header;
 use crate::msgs::stitch4d::{RenderRequest, RenderResult};
@@ -165,12 +165,36 @@ fn invalid(msg: impl Into<String>) -> (u8, String) {
     (RenderResult::STATUS_INVALID_REQUEST, msg.into())
 }
 
+/// The compression a request asks for (`image_format`): `None` for a raw rgb8 reply,
+/// `Some("jpeg" | "png")` otherwise; anything else, or a JPEG quality for another format
+/// or above 100, is refused naming the field.
+pub fn reply_codec(req: &RenderRequest) -> Result<Option<&'static str>, (u8, String)> {
+    let codec = match req.image_format.as_str() {
+        "" | "rgb8" => None,
+        "jpeg" => Some("jpeg"),
+        "png" => Some("png"),
+        other => {
+            return Err(invalid(format!(
+                "image_format {other:?}: use \"\" or \"rgb8\" (raw), \"jpeg\" or \"png\""
+            )))
+        }
+    };
+    let q = req.jpeg_quality;
+    if q > 100 || (q != 0 && codec != Some("jpeg")) {
+        return Err(invalid(format!(
+            "jpeg_quality {q}: 1-100 for image_format \"jpeg\", 0 for the node's default or another format"
+        )));
+    }
+    Ok(codec)
+}
+
 /// Checks a request and converts it to a [`RenderView`] (ROS/OpenCV intrinsics → pixel
 /// centres at i + 0.5; pose quaternion must be unit within 1e-3).
 pub fn parse_request(
     req: &RenderRequest,
     limits: &RenderLimits,
 ) -> Result<RenderView, (u8, String)> {
+    reply_codec(req)?;
     let (w, h) = (req.width, req.height);
     if w == 0 || h == 0 {
         return Err(invalid(format!(
@@ -375,8 +399,24 @@ impl<B: Backend<f32>> RenderServer<B> {
             stamp: req.scene_time.clone(),
             frame_id: "world".into(),
         };
-        match self.render(&snap, &req, &view, &header) {
-            Ok((image, depth)) => {
+        let rendered = self
+            .render(&snap, &req, &view, &header)
+            .and_then(|(image, depth)| {
+                // validated at submit; a raw reply unless a codec was asked for
+                match reply_codec(&req)? {
+                    None => Ok((image, depth, Default::default())),
+                    Some(codec) => compress_rgb8(&image, codec, req.jpeg_quality)
+                        .map(|c| (Image::default(), depth, c))
+                        .map_err(|e| {
+                            (
+                                RenderResult::STATUS_INVALID_REQUEST,
+                                format!("render could not be compressed as {codec}: {e}"),
+                            )
+                        }),
+                }
+            });
+        match rendered {
+            Ok((image, depth, compressed_image)) => {
                 let r = RenderResult {
                     id: req.id,
                     status: RenderResult::STATUS_OK,
@@ -387,6 +427,7 @@ impl<B: Backend<f32>> RenderServer<B> {
                     image,
                     depth: depth.unwrap_or_default(),
                     waited_ms: waited.as_secs_f64() * 1e3,
+                    compressed_image,
                 };
                 self.counts.count(r.status);
                 r

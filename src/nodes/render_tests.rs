@@ -72,6 +72,8 @@ fn pinhole() -> RenderRequest {
         cy: 11.5,
         want_depth: true,
         deadline_ms: 0,
+        image_format: String::new(),
+        jpeg_quality: 0,
     }
 }
 
@@ -264,6 +266,50 @@ fn the_time_margin_scales_with_the_models_time_range() {
             r.message
         );
         assert!(r.message.contains("[102.000, 106.000]"), "{}", r.message);
+    }
+}
+
+/// `image_format` "jpeg" / "png": the reply carries the render compressed (the raw image
+/// empty), PNG decodes to exactly the raw reply's pixels, JPEG close to them and smaller;
+/// unknown formats and out-of-place qualities are refused naming the field, at submit.
+#[test]
+fn compressed_replies_carry_the_same_render() {
+    use crate::msgs::convert::compressed_to_rgb;
+    let mut s = server(true, RenderLimits::default());
+    let raw = s.serve(pinhole(), Instant::now());
+    ok(&raw);
+    assert!(raw.compressed_image.data.is_empty());
+    let raw_img = image_to_f32(&raw.image).unwrap();
+    let ask = |s: &mut RenderServer<CpuBackend<f32>>, fmt: &str, q: u8| {
+        let mut req = pinhole();
+        req.image_format = fmt.into();
+        req.jpeg_quality = q;
+        s.serve(req, Instant::now())
+    };
+    let png = ask(&mut s, "png", 0);
+    ok(&png);
+    assert!(png.image.data.is_empty() && png.image.width == 0);
+    assert_eq!(png.compressed_image.format, "rgb8; png compressed rgb8");
+    assert_eq!(compressed_to_rgb(&png.compressed_image).unwrap(), raw_img);
+    // depth stays raw beside a compressed colour image
+    assert_eq!(png.depth.encoding, "32FC1");
+    let jpg = ask(&mut s, "jpeg", 95);
+    ok(&jpg);
+    let back = compressed_to_rgb(&jpg.compressed_image).unwrap();
+    let p = crate::metrics::psnr(&back, &raw_img).unwrap();
+    assert!(p > 30.0, "jpeg at 95 vs raw: {p:.1} dB");
+    assert!(jpg.compressed_image.data.len() < raw.image.data.len());
+    for (fmt, q, field) in [
+        ("webp", 0, "image_format"),
+        ("png", 80, "jpeg_quality"),
+        ("jpeg", 101, "jpeg_quality"),
+    ] {
+        let mut req = pinhole();
+        req.image_format = fmt.into();
+        req.jpeg_quality = q;
+        let r = s.submit(req, Instant::now()).expect("refused at once");
+        assert_eq!(r.status, RenderResult::STATUS_INVALID_REQUEST, "{fmt} {q}");
+        assert!(r.message.contains(field), "{fmt} {q}: {}", r.message);
     }
 }
 

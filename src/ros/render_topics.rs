@@ -104,7 +104,7 @@ const QUICK_DEPTH: usize = 64;
 
 impl Outputs {
     fn answer(&self, origin: &Origin, r: RenderResult) {
-        let bytes = r.image.data.len() + r.depth.data.len();
+        let bytes = r.image.data.len() + r.depth.data.len() + r.compressed_image.data.len();
         let bulk = bytes >= BULK_BYTES;
         match origin {
             Origin::Topic if bulk => {

@@ -71,6 +71,13 @@ class Image(IdlStruct, typename="sensor_msgs.msg.dds_.Image_"):
     data: types.sequence[types.uint8]
 
 
+@dataclass
+class CompressedImage(IdlStruct, typename="sensor_msgs.msg.dds_.CompressedImage_"):
+    header: Header
+    format: str
+    data: types.sequence[types.uint8]
+
+
 # msgs/msg/RenderRequest.msg, field for field.
 @dataclass
 class RenderRequest(IdlStruct, typename="stitch4d.msg.dds_.RenderRequest_"):
@@ -86,6 +93,8 @@ class RenderRequest(IdlStruct, typename="stitch4d.msg.dds_.RenderRequest_"):
     cy: types.float64
     want_depth: bool
     deadline_ms: types.uint32
+    image_format: str
+    jpeg_quality: types.uint8
 
 
 # msgs/msg/RenderResult.msg.
@@ -100,6 +109,7 @@ class RenderResult(IdlStruct, typename="stitch4d.msg.dds_.RenderResult_"):
     image: Image
     depth: Image
     waited_ms: types.float64
+    compressed_image: CompressedImage
 
 
 # msgs/msg/ReconStatus.msg.
@@ -208,7 +218,18 @@ def to_msg(r):
         cy=r["cy"],
         want_depth=r.get("want_depth", False),
         deadline_ms=r.get("deadline_ms", 0),
+        image_format=r.get("image_format", ""),
+        jpeg_quality=r.get("jpeg_quality", 0),
     )
+
+
+def write_compressed(out, stem, c):
+    """Writes a reply's CompressedImage as <stem>.jpg / <stem>.png (nothing when empty)."""
+    if not c.data:
+        return
+    ext = "png" if "png" in c.format else "jpg"
+    with open(os.path.join(out, f"{stem}.{ext}"), "wb") as f:
+        f.write(bytes(c.data))
 
 
 def wait_matched(matched, what, deadline):
@@ -246,10 +267,13 @@ def call_service(dp, qos, reqs, out, deadline):
         res = got.result
         done.append(dict(id=res.id, status=res.status, message=res.message, width=res.image.width,
                          height=res.image.height, encoding=res.image.encoding,
-                         bytes=len(res.image.data), round_trip_ms=(time.time() - t0) * 1e3))
+                         bytes=len(res.image.data), compressed_format=res.compressed_image.format,
+                         compressed_bytes=len(res.compressed_image.data),
+                         round_trip_ms=(time.time() - t0) * 1e3))
         if res.image.data:
             with open(os.path.join(out, f"service_{res.id}.rgb"), "wb") as f:
                 f.write(bytes(res.image.data))
+        write_compressed(out, f"service_{res.id}", res.compressed_image)
     return done
 
 
@@ -390,6 +414,9 @@ def main():
             if s.image.data:
                 with open(os.path.join(a.out, f"{s.id}.rgb"), "wb") as f:
                     f.write(bytes(s.image.data))
+            results[s.id]["compressed_format"] = s.compressed_image.format
+            results[s.id]["compressed_bytes"] = len(s.compressed_image.data)
+            write_compressed(a.out, str(s.id), s.compressed_image)
         time.sleep(0.002)
     print(f"{len(results)} of {len(reqs)} results, {busy} busy answers", file=sys.stderr)
     json.dump(sorted(results.values(), key=lambda x: x["id"]), open(os.path.join(a.out, "results.json"), "w"), indent=1)

@@ -121,7 +121,8 @@ pub fn score_renders<'a>(
 }
 
 /// The seen-view PSNR a live suite on the intersection bag must reach (ci profile, every
-/// set in): the runs measured 22.84 (`ros_render`), 23.18–23.43 (`ros_suite`), 23.12
+/// set in): the runs measured 22.95–23.02 (`ros_render`, asked after 300 steps; 21.32 and
+/// 22.84 after 60, too early for a bound), 23.18–23.43 (`ros_suite`), 23.12
 /// (`demo`, 9 frames at 50 s) and 23.39–23.40 dB (`ros_hosts`), so this is about 2.3 dB
 /// under the lowest — near enough that a model which learned half as much fails (a flat
 /// image of each view's mean colour scores ≈ 15.7 dB, black ≈ 10 dB).

@@ -115,6 +115,8 @@ impl LiveViews {
             cy: k.cy - 0.5,
             want_depth: false,
             deadline_ms: 0,
+            image_format: String::new(),
+            jpeg_quality: 0,
         }
     }
 }

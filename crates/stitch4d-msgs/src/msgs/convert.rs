@@ -263,6 +263,59 @@ pub fn rgb8_image(header: Header, img: &ImageF32) -> Result<Image, ImageDecodeEr
     })
 }
 
+/// JPEG quality when a request leaves it to the node (`jpeg_quality` 0).
+pub const DEFAULT_JPEG_QUALITY: u8 = 90;
+
+/// An rgb8 `Image` compressed as a `CompressedImage` (image_transport's `compressed`
+/// layout: `format` names the codec as `rgb8; jpeg compressed rgb8` /
+/// `rgb8; png compressed rgb8`, the header is the image's). `codec` is `jpeg` or `png`;
+/// `quality` 1–100 applies to JPEG only (0: [`DEFAULT_JPEG_QUALITY`]).
+pub fn compress_rgb8(
+    img: &Image,
+    codec: &str,
+    quality: u8,
+) -> Result<CompressedImage, ImageDecodeError> {
+    use image::ImageEncoder;
+    if img.encoding != "rgb8" {
+        return Err(ImageDecodeError::UnsupportedEncoding(img.encoding.clone()));
+    }
+    let (w, h) = (img.width, img.height);
+    let row = w as usize * 3;
+    if img.step as usize != row || img.data.len() != row * h as usize {
+        return Err(ImageDecodeError::SizeMismatch(format!(
+            "rgb8 {w}x{h} with step {} and {} bytes",
+            img.step,
+            img.data.len()
+        )));
+    }
+    let err = |source| ImageDecodeError::Codec {
+        format: codec.to_string(),
+        source,
+    };
+    let mut data = Vec::new();
+    match codec {
+        "jpeg" => {
+            let q = if quality == 0 {
+                DEFAULT_JPEG_QUALITY
+            } else {
+                quality.min(100)
+            };
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, q)
+                .write_image(&img.data, w, h, image::ExtendedColorType::Rgb8)
+                .map_err(err)?
+        }
+        "png" => image::codecs::png::PngEncoder::new(&mut data)
+            .write_image(&img.data, w, h, image::ExtendedColorType::Rgb8)
+            .map_err(err)?,
+        other => return Err(ImageDecodeError::UnsupportedFormat(other.to_string())),
+    }
+    Ok(CompressedImage {
+        header: img.header.clone(),
+        format: format!("rgb8; {codec} compressed rgb8"),
+        data,
+    })
+}
+
 /// A little-endian 32FC1 `Image` from a 1-channel float image (e.g. range in metres).
 pub fn float_image(header: Header, img: &ImageF32) -> Result<Image, ImageDecodeError> {
     if img.channels != 1 {
@@ -383,6 +436,47 @@ mod tests {
         assert_eq!(rgb.data, [3, 2, 1, 7, 6, 5].map(f).to_vec());
         let rgb = image_to_rgb(&img("rgba8", 2, 1, 12, d)).unwrap();
         assert_eq!(rgb.data, [1, 2, 3, 5, 6, 7].map(f).to_vec());
+    }
+
+    /// A render compressed and decoded again: PNG gives the pixels back exactly, JPEG at
+    /// quality 95 within a few levels (PSNR > 35 dB on a smooth image) and smaller; the
+    /// format names the codec as image_transport does, and what cannot be compressed is
+    /// refused by name.
+    #[test]
+    fn compressed_renders_decode_to_the_raw_pixels() {
+        let (w, h) = (40usize, 24usize);
+        let mut f = ImageF32::new(w, h, 3);
+        for y in 0..h {
+            for x in 0..w {
+                f.set(x, y, 0, x as f32 / w as f32);
+                f.set(x, y, 1, y as f32 / h as f32);
+                f.set(x, y, 2, 0.5);
+            }
+        }
+        let raw = rgb8_image(Header::default(), &f).unwrap();
+        let png = compress_rgb8(&raw, "png", 0).unwrap();
+        assert_eq!(png.format, "rgb8; png compressed rgb8");
+        let back = compressed_to_rgb(&png).unwrap();
+        assert_eq!(back.to_u8(), raw.data);
+        let jpg = compress_rgb8(&raw, "jpeg", 95).unwrap();
+        assert_eq!(codec_of(&jpg.format), Some(image::ImageFormat::Jpeg));
+        assert!(jpg.data.len() < raw.data.len());
+        let back = compressed_to_rgb(&jpg).unwrap();
+        let p = stitch4d_core::metrics::psnr(&back, &image_to_rgb(&raw).unwrap()).unwrap();
+        assert!(p > 35.0, "jpeg at 95: {p:.1} dB");
+        assert!(matches!(
+            compress_rgb8(&raw, "webp", 0),
+            Err(ImageDecodeError::UnsupportedFormat(_))
+        ));
+        let mut bgr = raw.clone();
+        bgr.encoding = "bgr8".into();
+        assert!(compress_rgb8(&bgr, "png", 0).is_err());
+        bgr.encoding = "rgb8".into();
+        bgr.data.pop();
+        assert!(matches!(
+            compress_rgb8(&bgr, "png", 0),
+            Err(ImageDecodeError::SizeMismatch(_))
+        ));
     }
 
     #[test]

@@ -8,7 +8,7 @@
 use super::builtin_interfaces::Time;
 use super::geometry_msgs::Pose;
 use super::ros_message;
-use super::sensor_msgs::{CameraInfo, Image};
+use super::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use super::std_msgs::Header;
 
 /// `msgs/msg/SceneInfo.msg`.
@@ -113,6 +113,10 @@ ros_message! {
         pub want_depth: bool,
         /// Deadline from arrival to the start of the render (ms; 0 = node default).
         pub deadline_ms: u32,
+        /// Reply encoding: `""`/`rgb8` raw in `image`, `jpeg`/`png` in `compressed_image`.
+        pub image_format: String,
+        /// JPEG quality 1–100 (0: the node's default).
+        pub jpeg_quality: u8,
     }
 }
 
@@ -142,6 +146,8 @@ ros_message! {
         pub depth: Image,
         /// Arrival to the start of the render (ms), part of `latency_ms`.
         pub waited_ms: f64,
+        /// The render compressed as asked (`jpeg`/`png`; empty for raw replies).
+        pub compressed_image: CompressedImage,
     }
 }
 
@@ -403,7 +409,9 @@ mod tests {
                 "cx",
                 "cy",
                 "want_depth",
-                "deadline_ms"
+                "deadline_ms",
+                "image_format",
+                "jpeg_quality"
             ]
         );
         assert_eq!(
@@ -417,7 +425,8 @@ mod tests {
                 "latency_ms",
                 "image",
                 "depth",
-                "waited_ms"
+                "waited_ms",
+                "compressed_image"
             ]
         );
         assert_eq!(
