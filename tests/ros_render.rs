@@ -142,7 +142,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         dir.path(),
         &req_file,
         &format!(
-            "--min-step 300 --min-frames {} --timeout 400 --service-requests '{}'",
+            "--min-step 300 --min-frames {} --settle-steps 300 --timeout 400 --service-requests '{}'",
             scene.frames.len(),
             service_file.display()
         ),

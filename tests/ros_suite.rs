@@ -96,7 +96,7 @@ fn peer_cameras_feed_ingest_bridge_and_recon_whose_renders_show_the_scene() {
         "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; \
          '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
          '{py}' '{publisher}' --frames '{frames}' --base-ns {base_ns} --bad-camera 1 > '{lp}' 2>&1 & pp=$!; \
-         set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
+         set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --settle-steps 300 --timeout 400; rc=$?; \
          kill -INT $pl $pp 2>/dev/null; wait $pl; echo $? > '{lrc}'; wait; exit $rc",
         xml = xml.display(),
         exe = env!("CARGO_BIN_EXE_stitch4d"),
@@ -264,7 +264,7 @@ fn replay_into_suite_and_score(
         "set -e; ip link set lo up; export CYCLONEDDS_URI='file://{xml}'; side=''; {side}\
          '{exe}' launch '{cfg}' > '{ll}' 2>&1 & pl=$!; \
          '{exe}' replay '{rec}' --delay 3 {replay_args} > '{lr}' 2>&1 & pr=$!; \
-         set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --timeout 400; rc=$?; \
+         set +e; '{py}' '{client}' --requests '{req}' --out '{out}' --min-step 60 --min-frames {n} --settle-steps 300 --timeout 400; rc=$?; \
          kill -INT $pl $pr $side 2>/dev/null; wait; exit $rc",
         xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
         // a shipped config by name (with the test preset), or a file of the test's own

@@ -344,19 +344,77 @@ fn a_flood_is_bounded_by_the_queue_and_old_requests_miss_their_deadline() {
     late.deadline_ms = 1000;
     let arrived = Instant::now()
         .checked_sub(Duration::from_secs(3))
-        .unwrap_or_else(Instant::now);
+        .expect("the machine has been up for 3 s");
     let r = s.serve(late, arrived);
-    if arrived + Duration::from_secs(1) < Instant::now() {
+    assert_eq!(
+        r.status,
+        RenderResult::STATUS_DEADLINE_EXCEEDED,
+        "{}",
+        r.message
+    );
+    assert!(r.message.contains("deadline of 1000 ms"), "{}", r.message);
+    let c = s.counts();
+    assert_eq!((c.ok, c.busy), (3, 97));
+}
+
+/// The edges of the node's bounds: a queue of N takes N requests and answers the N+1-th
+/// BUSY; a request is rendered just inside its deadline and refused just past it (its own
+/// `deadline_ms` and the node's default alike); a pose quaternion within the 1e-3 norm
+/// tolerance either side of 1 is served, one just outside it refused naming the field.
+#[test]
+fn bounds_hold_at_their_edges() {
+    let limits = RenderLimits {
+        queue: 2,
+        default_deadline_ms: 300,
+        ..Default::default()
+    };
+    let mut s = server(true, limits);
+    let now = Instant::now();
+    assert!(s.submit(pinhole(), now).is_none());
+    assert!(s.submit(pinhole(), now).is_none());
+    let r = s
+        .submit(pinhole(), now)
+        .expect("the third is refused at once");
+    assert_eq!(r.status, RenderResult::STATUS_BUSY, "{}", r.message);
+    while s.serve_next().is_some() {}
+    let ago = |ms: u64| {
+        Instant::now()
+            .checked_sub(Duration::from_millis(ms))
+            .expect("the machine has been up for a second")
+    };
+    for (deadline, inside, past) in [(200u32, 100u64, 300u64), (0, 200, 400)] {
+        let mut req = pinhole();
+        req.deadline_ms = deadline;
+        ok(&s.serve(req.clone(), ago(inside)));
+        let r = s.serve(req, ago(past));
         assert_eq!(
             r.status,
             RenderResult::STATUS_DEADLINE_EXCEEDED,
-            "{}",
+            "deadline {deadline}: {}",
             r.message
         );
-        assert!(r.message.contains("deadline of 1000 ms"), "{}", r.message);
+        assert!(r.waited_ms >= past as f64, "{}", r.waited_ms);
     }
-    let c = s.counts();
-    assert_eq!((c.ok, c.busy), (3, 97));
+    for (norm, served) in [
+        (1.0009, true),
+        (0.9991, true),
+        (1.0011, false),
+        (0.9989, false),
+    ] {
+        let mut req = pinhole();
+        req.pose.orientation.w = norm;
+        let r = s.serve(req, Instant::now());
+        if served {
+            ok(&r);
+        } else {
+            assert_eq!(
+                r.status,
+                RenderResult::STATUS_INVALID_REQUEST,
+                "norm {norm}"
+            );
+            assert!(r.message.contains("unit quaternion"), "{}", r.message);
+        }
+    }
 }
 
 #[test]

@@ -326,6 +326,9 @@ def main():
     ap.add_argument("--min-step", type=int, default=1)
     ap.add_argument("--min-frames", type=int, default=0,
                     help="also wait until the status reports this many frame sets received")
+    ap.add_argument("--settle-steps", type=int, default=0,
+                    help="then wait this many more steps, so the newest frames are trained "
+                         "before the renders are scored")
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--in-flight", type=int, default=4)
     ap.add_argument("--service-requests", help="JSON list sent through the /stitch4d/render service")
@@ -364,6 +367,16 @@ def main():
         for s in st_r.take(16):
             step = max(step, s.step)
             frames = max(frames, s.frames_received)
+            last = s
+        time.sleep(0.05)
+    settled = step + a.settle_steps
+    while step < settled:
+        if time.time() > deadline:
+            print(f"timed out waiting for {a.settle_steps} steps after the frames were in "
+                  f"(step {step} of {settled})", file=sys.stderr)
+            return 2
+        for s in st_r.take(16):
+            step = max(step, s.step)
             last = s
         time.sleep(0.05)
     print(f"node at step {step}, {frames} frame sets in", file=sys.stderr)

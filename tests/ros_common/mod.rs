@@ -121,11 +121,12 @@ pub fn score_renders<'a>(
 }
 
 /// The seen-view PSNR a live suite on the intersection bag must reach (ci profile, every
-/// set in): the runs measured 22.95–23.02 (`ros_render`, asked after 300 steps; 21.32 and
-/// 22.84 after 60, too early for a bound), 23.18–23.43 (`ros_suite`), 23.12
-/// (`demo`, 9 frames at 50 s) and 23.39–23.40 dB (`ros_hosts`), so this is about 2.3 dB
+/// set in, and 300 steps after the last arrived — `dds_render_client.py --settle-steps`):
+/// measured 22.95–23.33 (`ros_render`), 22.66–22.91 (`ros_suite`'s four suites), 23.12
+/// (`demo`, 9 frames at 50 s) and 22.93–23.40 dB (`ros_hosts`), so this is about 2.2 dB
 /// under the lowest — near enough that a model which learned half as much fails (a flat
-/// image of each view's mean colour scores ≈ 15.7 dB, black ≈ 10 dB).
+/// image of each view's mean colour scores ≈ 15.7 dB, black ≈ 10 dB). Scored as soon as
+/// the last set was in, without the settling steps, one run gave 20.47 dB.
 pub const LIVE_SEEN_PSNR_MIN_DB: f64 = 20.5;
 
 /// Mean PSNR of a black image against each of `truths` (reported beside the bound).
