@@ -217,16 +217,7 @@ pub struct RecordingRig<'a> {
 impl RecordingRig<'_> {
     /// What the nodes would refuse of these sections, named by their config path.
     pub fn validate(&self) -> Result<(), String> {
-        if self.cameras.is_empty() {
-            return Err("cameras: at least one camera is needed".into());
-        }
-        for (i, c) in self.cameras.iter().enumerate() {
-            c.validate(&format!("cameras[{i}]."))
-                .map_err(|e| e.to_string())?;
-            if self.cameras[..i].iter().any(|o| o.name == c.name) {
-                return Err(format!("cameras[{i}].name {:?} appears twice", c.name));
-            }
-        }
+        crate::settings::validate_cameras(self.cameras)?;
         if self.world_frame.is_empty() {
             return Err("world_frame: empty".into());
         }

@@ -95,6 +95,23 @@ pub fn pose_of(p: &[f64; 7]) -> Result<crate::geometry::Pose, String> {
         .map_err(|e| e.to_string())
 }
 
+/// A rig's camera list as the nodes would refuse it (each camera's settings at
+/// `cameras[i].`, names unique, at least one): the launch and the recording import check
+/// the same list the same way.
+pub fn validate_cameras(cameras: &[CameraSettings]) -> Result<(), String> {
+    if cameras.is_empty() {
+        return Err("cameras: at least one camera is needed".into());
+    }
+    for (i, c) in cameras.iter().enumerate() {
+        c.validate(&format!("cameras[{i}]."))
+            .map_err(|e| e.to_string())?;
+        if cameras[..i].iter().any(|o| o.name == c.name) {
+            return Err(format!("cameras[{i}].name {:?} appears twice", c.name));
+        }
+    }
+    Ok(())
+}
+
 fn positive(what: &str, v: f64) -> Result<(), SettingsError> {
     if v.is_finite() && v > 0.0 && v < 1e9 {
         Ok(())

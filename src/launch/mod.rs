@@ -182,16 +182,7 @@ impl LaunchConfig {
     /// Everything the nodes would refuse at start, named before anything starts.
     pub fn validate(&self) -> Result<(), String> {
         self.dds.addresses().map_err(|e| e.to_string())?;
-        if self.cameras.is_empty() {
-            return Err("cameras: at least one camera is needed".into());
-        }
-        for (i, c) in self.cameras.iter().enumerate() {
-            c.validate(&format!("cameras[{i}]."))
-                .map_err(|e| e.to_string())?;
-            if self.cameras[..i].iter().any(|o| o.name == c.name) {
-                return Err(format!("cameras[{i}].name {:?} appears twice", c.name));
-            }
-        }
+        crate::settings::validate_cameras(&self.cameras)?;
         if self.shm_prefix.is_empty()
             || !self
                 .shm_prefix

@@ -358,27 +358,30 @@ def main():
     cloud_r = DataReader(dp, Topic(dp, "rt/stitch4d/gaussians", PointCloud2, qos=sqos), qos=sqos)
 
     deadline = time.time() + a.timeout
-    step, frames, last = -1, -1, None
-    while step < a.min_step or frames < a.min_frames:
-        if time.time() > deadline:
-            print(f"timed out waiting for status step >= {a.min_step} and frames >= "
-                  f"{a.min_frames} (last step {step}, frames {frames})", file=sys.stderr)
-            return 2
-        for s in st_r.take(16):
-            step = max(step, s.step)
-            frames = max(frames, s.frames_received)
-            last = s
-        time.sleep(0.05)
-    settled = step + a.settle_steps
-    while step < settled:
-        if time.time() > deadline:
-            print(f"timed out waiting for {a.settle_steps} steps after the frames were in "
-                  f"(step {step} of {settled})", file=sys.stderr)
-            return 2
-        for s in st_r.take(16):
-            step = max(step, s.step)
-            last = s
-        time.sleep(0.05)
+    seen = dict(step=-1, frames=-1, last=None)
+
+    def wait_status(done, what):
+        """Reads /stitch4d/status until `done()`; False (and why, on stderr) at the deadline."""
+        while not done():
+            if time.time() > deadline:
+                print(f"timed out waiting for {what} (last step {seen['step']}, frames "
+                      f"{seen['frames']})", file=sys.stderr)
+                return False
+            for s in st_r.take(16):
+                seen["step"] = max(seen["step"], s.step)
+                seen["frames"] = max(seen["frames"], s.frames_received)
+                seen["last"] = s
+            time.sleep(0.05)
+        return True
+
+    if not wait_status(lambda: seen["step"] >= a.min_step and seen["frames"] >= a.min_frames,
+                       f"status step >= {a.min_step} and frames >= {a.min_frames}"):
+        return 2
+    settled = seen["step"] + a.settle_steps
+    if not wait_status(lambda: seen["step"] >= settled,
+                       f"{a.settle_steps} steps after the frames were in"):
+        return 2
+    step, frames, last = seen["step"], seen["frames"], seen["last"]
     print(f"node at step {step}, {frames} frame sets in", file=sys.stderr)
     with open(os.path.join(a.out, "status.json"), "w") as f:
         json.dump({"step": last.step, "frames_received": last.frames_received,
