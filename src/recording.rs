@@ -7,8 +7,9 @@
 //! one training reader.
 //!
 //! The frames go through what the live suite does with them: the ingest node's checks
-//! (`ingest::FrameCheck`: 2:1 panorama of a fixed size, increasing stamps,
-//! finite unit-quaternion pose), the pose rule of the ingest node (the newest pose
+//! (`ingest::FrameCheck`: 2:1 panorama, increasing stamps, finite unit-quaternion pose;
+//! the stream's size adopted only once 3 frames in a row agree, `ingest::SizeGate`, so an
+//! odd first frame cannot fix it), the pose rule of the ingest node (the newest pose
 //! *received* before the image, in the bag's receive order; frames before a camera's first
 //! pose wait for it, `nodes::ingest::PoseWait`), and the bridge node's ApproximateTime sync
 //! (`sync::CameraSync`, settings from the config's `bridge` section). Each frame set is
@@ -34,7 +35,7 @@ use crate::bag::scene_bag::{camera_name, SceneBagWriter};
 use crate::bag::{BagError, BagReader, BagWriter, RawMessage, WriterOptions};
 use crate::geometry::Pose;
 use crate::img::ImageF32;
-use crate::ingest::FrameCheck;
+use crate::ingest::{FrameCheck, GateStep, SizeGate, CONFIRM_FRAMES};
 use crate::msgs::convert::{compressed_to_rgb, image_to_rgb, rgb8_image};
 use crate::msgs::geometry_msgs::PoseStamped;
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
@@ -171,6 +172,9 @@ struct Cam {
     pose: Option<Pose>,
     /// Frames before the first pose (the ingest node's rule).
     waiting: PoseWait<(i64, ImageF32, u64)>,
+    /// Frames whose size is not confirmed yet (the ingest node's rule, `ingest::SizeGate`):
+    /// (panorama, message index, pose).
+    gate: SizeGate<(ImageF32, u64, Option<Pose>)>,
     report: CameraImport,
     logged: BTreeMap<&'static str, u64>,
 }
@@ -304,6 +308,7 @@ pub fn import(
             check: FrameCheck::new(fixed),
             pose: None,
             waiting: PoseWait::default(),
+            gate: SizeGate::default(),
             report: CameraImport {
                 name: c.name.clone(),
                 image_topic: c.image_topic.clone(),
@@ -455,6 +460,15 @@ pub fn import(
         on_event(ev, &names, &mut tmp, &mut state)?;
     }
     for (c, cam) in cams.iter_mut().enumerate() {
+        // frames of a size that the recording ended before confirming
+        for (stamp, (_, index, _)) in cam.gate.release() {
+            refuse(
+                cam,
+                stamp,
+                index,
+                &format!("the recording ended before {CONFIRM_FRAMES} frames in a row confirmed its size"),
+            );
+        }
         if !cam.waiting.is_empty() {
             let n = cam.waiting.give_up();
             cam.report.dropped_waiting_for_pose = cam.waiting.dropped();
@@ -539,27 +553,82 @@ fn flush_waiting(
     }
     let frames: Vec<_> = cam.waiting.release().collect();
     for (stamp, rgb, index) in frames {
-        let pose = match cam.check.accept(stamp, &rgb, cam.pose) {
-            Ok(p) => p,
-            Err(e) => {
-                cam.report.refused += 1;
-                let msg = format!(
-                    "{} message {index} (stamp {stamp} ns): {e}",
-                    cam.report.image_topic
-                );
-                cam.log("refused", msg);
-                continue;
+        let (w, h) = (rgb.width, rgb.height);
+        match cam.gate.step(&mut cam.check, w, h) {
+            GateStep::Pass => admit(c, cam, sync, tmp, state, (stamp, rgb, index, cam.pose))?,
+            GateStep::Hold { dropped } => {
+                for s in dropped {
+                    cam.report.refused += 1;
+                    let msg = format!(
+                        "{} frame at {s} ns refused: its size was not confirmed by the next frame ({w}x{h})",
+                        cam.report.image_topic
+                    );
+                    cam.log("refused", msg);
+                }
+                let pose = cam.pose;
+                cam.gate.hold(stamp, (rgb, index, pose));
             }
-        };
-        let events =
-            sync.add(c, stamp, Synced { rgb, pose })
-                .map_err(|e| ImportError::Recording {
-                    path: cam.report.image_topic.clone(),
-                    detail: format!("sync: {e}"),
-                })?;
-        for ev in events {
-            on_event(ev, sync.names(), tmp, state)?;
+            GateStep::Refuse(e) => refuse(cam, stamp, index, &e),
+            GateStep::Release { from } => {
+                if let Some((fw, fh)) = from {
+                    tracing::warn!(
+                        "camera {}: its panoramas changed size from {fw}x{fh} to {w}x{h} ({CONFIRM_FRAMES} frames in a row); adopted, and resampled to the stream's size",
+                        cam.report.name
+                    );
+                }
+                let pose = cam.pose;
+                let held = cam.gate.release();
+                for (s, (rgb, i, p)) in held
+                    .into_iter()
+                    .chain(std::iter::once((stamp, (rgb, index, pose))))
+                {
+                    admit(c, cam, sync, tmp, state, (s, rgb, i, p))?;
+                }
+            }
         }
+    }
+    Ok(())
+}
+
+/// Counts and logs a refused frame.
+fn refuse(cam: &mut Cam, stamp: i64, index: u64, why: &str) {
+    cam.report.refused += 1;
+    let msg = format!(
+        "{} message {index} (stamp {stamp} ns): {why}",
+        cam.report.image_topic
+    );
+    cam.log("refused", msg);
+}
+
+/// A frame of the stream's (confirmed) size: brought to the stream's output size (a
+/// camera that changed resolution), checked, and synchronised.
+fn admit(
+    c: usize,
+    cam: &mut Cam,
+    sync: &mut CameraSync<Synced>,
+    tmp: &mut BagWriter,
+    state: &mut Pass,
+    (stamp, rgb, index, pose): (i64, ImageF32, u64, Option<Pose>),
+) -> Result<(), ImportError> {
+    let rgb = match cam.check.stream_size() {
+        Some((sw, sh)) if (rgb.width, rgb.height) != (sw, sh) => rgb.resample_box(sw, sh),
+        _ => rgb,
+    };
+    let pose = match cam.check.accept(stamp, &rgb, pose) {
+        Ok(p) => p,
+        Err(e) => {
+            refuse(cam, stamp, index, &e);
+            return Ok(());
+        }
+    };
+    let events = sync
+        .add(c, stamp, Synced { rgb, pose })
+        .map_err(|e| ImportError::Recording {
+            path: cam.report.image_topic.clone(),
+            detail: format!("sync: {e}"),
+        })?;
+    for ev in events {
+        on_event(ev, sync.names(), tmp, state)?;
     }
     Ok(())
 }

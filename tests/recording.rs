@@ -142,6 +142,36 @@ fn peer_recording_imports_to_the_bundled_frames_and_counts_the_bad_ones() {
     }
 }
 
+/// The import follows the ingest node's size rule (`ingest::SizeGate`): a camera whose
+/// first frame has another size (half the resolution, as a driver's odd first frame)
+/// is not fixed to it — that frame is refused when the next does not confirm it, and
+/// every real frame goes in. (Under the old rule, the first frame fixing the size, all
+/// ten of the camera's frames were refused and the import found no complete set.)
+#[test]
+fn peer_a_first_frame_of_another_size_does_not_fix_the_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("odd_rec");
+    let bag = repo().join("bags/intersection_s1.mcap");
+    run_py(
+        &python(),
+        &[
+            "record",
+            bag.to_str().unwrap(),
+            rec.to_str().unwrap(),
+            "odd-first",
+        ],
+        None,
+    );
+    let rep = import(&rec, &dir.path().join("odd.mcap"));
+    assert_eq!(rep["sets"], 10, "{rep:#}");
+    let back = &rep["cameras"].as_array().unwrap()[1];
+    assert_eq!(back["name"], "back");
+    // 10 frames, the repeated one and the odd first one; the last two refused
+    assert_eq!(back["images"], 12, "{back:#}");
+    assert_eq!(back["refused"], 2, "{back:#}");
+    assert_eq!(back["written"], 10, "{back:#}");
+}
+
 #[test]
 fn peer_our_rosbag2_directories_read_in_rosbags() {
     let dir = tempfile::tempdir().unwrap();

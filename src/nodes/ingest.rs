@@ -12,7 +12,7 @@ use std::collections::VecDeque;
 use crate::geometry::Pose;
 use crate::img::ImageF32;
 use crate::ingest::{
-    CausalMasks, DynamicMaskParams, FrameCheck, IngestError, SizeVerdict, CONFIRM_FRAMES,
+    CausalMasks, DynamicMaskParams, FrameCheck, GateStep, IngestError, SizeGate, CONFIRM_FRAMES,
 };
 use crate::msgs::convert::{compressed_dimensions, compressed_to_rgb, image_to_rgb};
 use crate::msgs::sensor_msgs::{CompressedImage, Image};
@@ -190,8 +190,8 @@ pub struct CameraIngest {
     check: FrameCheck,
     /// Frames of a size not yet confirmed as the stream's (its first frames), oldest first:
     /// released in order once [`CONFIRM_FRAMES`] in a row agree, refused if another size
-    /// comes first.
-    unconfirmed: Vec<(i64, Pending<'static>, Option<Pose>)>,
+    /// comes first (`ingest::SizeGate`, the rule the recording import uses too).
+    unconfirmed: SizeGate<(Pending<'static>, Option<Pose>)>,
     /// Frames waiting for their mask (the first two), oldest first.
     /// (stamp, pose, panorama, wall clock of receipt) of frames whose mask is not out yet.
     waiting: VecDeque<(i64, Pose, ImageF32, i64)>,
@@ -208,7 +208,7 @@ impl CameraIngest {
             check,
             cfg,
             masks: None,
-            unconfirmed: Vec::new(),
+            unconfirmed: SizeGate::default(),
             waiting: VecDeque::new(),
             refused: 0,
             frame_id: None,
@@ -315,33 +315,24 @@ impl CameraIngest {
         pending: Pending<'_>,
         pose: Option<Pose>,
     ) -> Result<Vec<IngestedFrame>, IngestNodeError> {
-        let verdict = self.check.observe_size(w, h);
-        match self.check(verdict)? {
-            SizeVerdict::Stream => {
+        match self.unconfirmed.step(&mut self.check, w, h) {
+            GateStep::Pass => {
                 let rgb = self.decode(pending)?;
                 self.push_decoded(stamp_ns, rgb, pose)
             }
-            SizeVerdict::Unconfirmed { n, stream: None } => {
-                if n == 1 {
-                    // another size than the held frames': theirs was not the stream's
-                    for (stamp, _, _) in std::mem::take(&mut self.unconfirmed) {
-                        self.refused += 1;
-                        tracing::warn!(
-                            "camera {}: frame at {stamp} ns refused: its size was not confirmed by the next frame ({w}x{h})",
-                            self.cfg.name
-                        );
-                    }
+            GateStep::Hold { dropped } => {
+                for stamp in dropped {
+                    self.refused += 1;
+                    tracing::warn!(
+                        "camera {}: frame at {stamp} ns refused: its size was not confirmed by the next frame ({w}x{h})",
+                        self.cfg.name
+                    );
                 }
-                self.unconfirmed.push((stamp_ns, pending.held(), pose));
+                self.unconfirmed.hold(stamp_ns, (pending.held(), pose));
                 Ok(Vec::new())
             }
-            SizeVerdict::Unconfirmed {
-                n,
-                stream: Some((sw, sh)),
-            } => self.check(Err(format!(
-                "panorama {w}x{h}, the stream's is {sw}x{sh} (this is {n} of the {CONFIRM_FRAMES} frames in a row that adopt a new size)"
-            ))),
-            SizeVerdict::Adopted { from } => {
+            GateStep::Refuse(why) => self.check(Err(why)),
+            GateStep::Release { from } => {
                 if let Some((fw, fh)) = from {
                     let (sw, sh) = self.check.stream_size().unwrap_or((fw, fh));
                     tracing::warn!(
@@ -349,12 +340,12 @@ impl CameraIngest {
                         self.cfg.name
                     );
                 }
-                let held = std::mem::take(&mut self.unconfirmed);
+                let held = self.unconfirmed.release();
                 let mut out = Vec::new();
                 let last = held.len();
-                for (i, (stamp, p, pose)) in held
+                for (i, (stamp, (p, pose))) in held
                     .into_iter()
-                    .chain(std::iter::once((stamp_ns, pending.held(), pose)))
+                    .chain(std::iter::once((stamp_ns, (pending.held(), pose))))
                     .enumerate()
                 {
                     match self

@@ -187,9 +187,10 @@ def quat_mul(a, b):
             aw * bw - ax * bx - ay * by - az * bz)
 
 
-def record(scene, outdir):
+def record(scene, outdir, odd_first=False):
     """A recording of the scene bag's two cameras as real drivers and `ros2 bag record`
-    would leave it:
+    would leave it (`odd_first`: "back" first sends one frame of another 2:1 size, half
+    the resolution, 50 ms before its first real one — a driver's odd first frame):
     - camera "front" (scene cam0): sensor_msgs/Image bgr8 on /front/image_raw, stamps
       jittered by -4..+4 ms; its pose on /front/pose (PoseStamped, 1 Hz), the first one
       received only after the camera's second image;
@@ -267,6 +268,14 @@ def record(scene, outdir):
         if i == 6:
             events.append((s1 + 25_000_000, 3, "/back/image_raw/compressed",
                            "sensor_msgs/msg/CompressedImage", c))
+        if i == 0 and odd_first:
+            px1 = np.frombuffer(rgb1, dtype=np.uint8).reshape(h1, w1, 3)
+            half = np.ascontiguousarray(px1[::2, ::2]).tobytes()
+            odd = T["sensor_msgs/msg/CompressedImage"](
+                header=Header(stamp=stamp(s1 - 50_000_000), frame_id="back"), format="png",
+                data=np.frombuffer(png_rgb8(w1 // 2, h1 // 2, half), dtype=np.uint8))
+            events.append((s1 - 30_000_000, 2, "/back/image_raw/compressed",
+                           "sensor_msgs/msg/CompressedImage", odd))
         if i == 4:
             hw, hh = w // 2, h // 2
             small = px[::2, ::2, ::-1][:hh, :hw].tobytes()
@@ -367,7 +376,7 @@ if __name__ == "__main__":
     elif cmd == "msgdefs":
         msgdefs()
     elif cmd == "record":
-        record(sys.argv[2], sys.argv[3])
+        record(sys.argv[2], sys.argv[3], odd_first=len(sys.argv) > 4 and sys.argv[4] == "odd-first")
     elif cmd == "readdir":
         readdir(sys.argv[2])
     else:

@@ -249,6 +249,82 @@ impl FrameCheck {
     }
 }
 
+/// What [`SizeGate::step`] tells the caller to do with a frame, from its size alone
+/// (before anything is decoded).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum GateStep {
+    /// The stream's size: use it now.
+    Pass,
+    /// Not confirmed yet (one of a stream's first frames): [`SizeGate::hold`] it.
+    /// `dropped`: the stamps of frames held before it, of another size that it did not
+    /// confirm — refused, the caller reports them.
+    Hold { dropped: Vec<i64> },
+    /// Refused: why (the size rules, or another size than the stream's).
+    Refuse(String),
+    /// This frame confirmed its size: use [`SizeGate::release`]'s held frames, then it, in
+    /// that order (a later size is resampled to [`FrameCheck::stream_size`]). `from`: the
+    /// size it replaced (`None`: the stream's first).
+    Release { from: Option<(usize, usize)> },
+}
+
+/// The one rule for a camera stream's image size, shared by the ingest node and the
+/// recording import: a stream's size is adopted only once [`CONFIRM_FRAMES`] frames in a
+/// row agree (its first frames are held until then, so one odd first frame cannot fix
+/// it), and a sustained change is adopted the same way rather than refusing the camera
+/// for ever ([`FrameCheck::observe_size`] decides; this holds the frames).
+#[derive(Debug)]
+pub struct SizeGate<T> {
+    held: Vec<(i64, T)>,
+}
+
+impl<T> Default for SizeGate<T> {
+    fn default() -> Self {
+        Self { held: Vec::new() }
+    }
+}
+
+impl<T> SizeGate<T> {
+    /// What to do with a frame of `w` × `h` stamped `stamp_ns` (module docs above).
+    pub fn step(&mut self, check: &mut FrameCheck, w: usize, h: usize) -> GateStep {
+        match check.observe_size(w, h) {
+            Err(e) => GateStep::Refuse(e),
+            Ok(SizeVerdict::Stream) => GateStep::Pass,
+            Ok(SizeVerdict::Unconfirmed { n, stream: None }) => GateStep::Hold {
+                // a first frame of another size than the held ones': theirs was not the
+                // stream's
+                dropped: if n == 1 {
+                    self.held.drain(..).map(|(s, _)| s).collect()
+                } else {
+                    Vec::new()
+                },
+            },
+            Ok(SizeVerdict::Unconfirmed {
+                n,
+                stream: Some((sw, sh)),
+            }) => GateStep::Refuse(format!(
+                "panorama {w}x{h}, the stream's is {sw}x{sh} (this is {n} of the {CONFIRM_FRAMES} frames in a row that adopt a new size)"
+            )),
+            Ok(SizeVerdict::Adopted { from }) => GateStep::Release { from },
+        }
+    }
+
+    /// Holds a frame [`GateStep::Hold`] asked for, after the ones held before it.
+    pub fn hold(&mut self, stamp_ns: i64, frame: T) {
+        self.held.push((stamp_ns, frame));
+    }
+
+    /// The held frames, oldest first (on [`GateStep::Release`]; at a stream's end, the
+    /// frames whose size was never confirmed).
+    pub fn release(&mut self) -> Vec<(i64, T)> {
+        std::mem::take(&mut self.held)
+    }
+
+    /// How many frames wait for their size to be confirmed.
+    pub fn held(&self) -> usize {
+        self.held.len()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -12,7 +12,9 @@ mod sliding_mode;
 #[cfg(test)]
 pub(crate) mod test_scene;
 
-pub use frame_check::{FrameCheck, SizeVerdict, CONFIRM_FRAMES, DEFAULT_MAX_STAMP_JUMP_S};
+pub use frame_check::{
+    FrameCheck, GateStep, SizeGate, SizeVerdict, CONFIRM_FRAMES, DEFAULT_MAX_STAMP_JUMP_S,
+};
 pub use masks::{dynamic_masks, mask_iou, Background, CausalMasks, DynamicMaskParams};
 
 use crate::geometry::{erp_to_pinhole, view_set, PinholeCamera, Pose, ViewSetParams};
