@@ -347,6 +347,44 @@ mod tests {
         assert!(c.accept(10, &frame(), Some(near)).is_ok());
     }
 
+    /// The gate holds a stream's first frames until three in a row agree, drops held
+    /// frames that the next frame's size does not confirm, refuses a single frame of another
+    /// size once the stream has one, and adopts a sustained change on its third frame.
+    #[test]
+    fn the_size_gate_confirms_a_size_before_it_fixes_the_stream() {
+        let mut c = FrameCheck::new(None);
+        let mut g = SizeGate::<u32>::default();
+        // an odd first frame (2x1), then the real size: the odd one is dropped
+        assert_eq!(g.step(&mut c, 2, 1), GateStep::Hold { dropped: vec![] });
+        g.hold(10, 0);
+        assert_eq!(g.step(&mut c, 16, 8), GateStep::Hold { dropped: vec![10] });
+        g.hold(20, 1);
+        assert_eq!(g.step(&mut c, 16, 8), GateStep::Hold { dropped: vec![] });
+        g.hold(30, 2);
+        assert_eq!(g.held(), 2);
+        assert_eq!(g.step(&mut c, 16, 8), GateStep::Release { from: None });
+        assert_eq!(g.release(), vec![(20, 1), (30, 2)]);
+        assert_eq!(g.held(), 0);
+        assert_eq!(g.step(&mut c, 16, 8), GateStep::Pass);
+        // one frame of another size is refused, and the stream goes on
+        assert!(matches!(g.step(&mut c, 32, 16), GateStep::Refuse(m) if m.contains("1 of the 3")));
+        assert_eq!(g.step(&mut c, 16, 8), GateStep::Pass);
+        // a sustained change: refused twice, adopted on the third
+        assert!(matches!(g.step(&mut c, 32, 16), GateStep::Refuse(_)));
+        assert!(matches!(g.step(&mut c, 32, 16), GateStep::Refuse(m) if m.contains("2 of the 3")));
+        assert_eq!(
+            g.step(&mut c, 32, 16),
+            GateStep::Release {
+                from: Some((16, 8))
+            }
+        );
+        assert!(g.release().is_empty());
+        // a size the rules refuse outright (not 2:1) never enters the gate
+        assert!(
+            matches!(g.step(&mut c, 30, 16), GateStep::Refuse(m) if m.contains("equirectangular"))
+        );
+    }
+
     #[test]
     fn the_size_check_needs_no_pixels() {
         let mut c = FrameCheck::new(Some(Pose::new(DQuat::IDENTITY, DVec3::ZERO)));
