@@ -188,6 +188,25 @@ pub fn reply_codec(req: &RenderRequest) -> Result<Option<&'static str>, (u8, Str
     Ok(codec)
 }
 
+/// The answer to a request refused with `status` (no image): the one form of a refusal,
+/// for the server and for the transport's reader when its inbox is full.
+pub fn refusal(req: &RenderRequest, status: u8, message: String, arrived: Instant) -> RenderResult {
+    RenderResult {
+        id: req.id,
+        status,
+        message,
+        header: Header {
+            stamp: req.scene_time.clone(),
+            frame_id: "world".into(),
+        },
+        model_step: 0,
+        latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
+        // a refusal is answered when it is decided: it waited all that time
+        waited_ms: arrived.elapsed().as_secs_f64() * 1e3,
+        ..Default::default()
+    }
+}
+
 /// Checks a request and converts it to a [`RenderView`] (ROS/OpenCV intrinsics → pixel
 /// centres at i + 0.5; pose quaternion must be unit within 1e-3).
 pub fn parse_request(
@@ -445,20 +464,7 @@ impl<B: Backend<f32>> RenderServer<B> {
     ) -> RenderResult {
         tracing::debug!("render request {}: {message}", req.id);
         self.counts.count(status);
-        RenderResult {
-            id: req.id,
-            status,
-            message,
-            header: Header {
-                stamp: req.scene_time.clone(),
-                frame_id: "world".into(),
-            },
-            model_step: 0,
-            latency_ms: arrived.elapsed().as_secs_f64() * 1e3,
-            // a refusal is answered when it is decided: it waited all that time
-            waited_ms: arrived.elapsed().as_secs_f64() * 1e3,
-            ..Default::default()
-        }
+        refusal(req, status, message, arrived)
     }
 
     /// Model time of a request, checked against the snapshot's range.

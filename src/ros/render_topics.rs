@@ -287,16 +287,12 @@ fn read_requests(
             Ok(()) => true,
             Err(std::sync::mpsc::TrySendError::Full(inc)) => {
                 counts.failed.fetch_add(1, Ordering::Relaxed);
-                let r = RenderResult {
-                    id: inc.req.id,
-                    status: RenderResult::STATUS_BUSY,
-                    message: format!("render inbox full ({INBOX} requests waiting)"),
-                    header: crate::msgs::std_msgs::Header {
-                        stamp: inc.req.scene_time.clone(),
-                        frame_id: "world".into(),
-                    },
-                    ..Default::default()
-                };
+                let r = crate::nodes::render::refusal(
+                    &inc.req,
+                    RenderResult::STATUS_BUSY,
+                    format!("render inbox full ({INBOX} requests waiting)"),
+                    inc.arrived,
+                );
                 tracing::info!("render request {} refused: {}", r.id, r.message);
                 outputs.answer(&inc.origin, r);
                 true
