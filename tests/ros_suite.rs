@@ -481,6 +481,20 @@ fn peer_bridges_come_from_a_remote_synthesis_service() {
     );
     assert_eq!(stats["requests"], total as u64, "one request per bridge");
     assert_eq!(stats["refused"], 1);
+    // the time each request carries: seconds since the bridge node's first set — one per
+    // set, 0.1 s apart (the bag's 10 fps), the first 0
+    let times: Vec<f64> = stats["times"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t.as_f64())
+        .collect();
+    assert_eq!(times.len(), sets.len(), "one time per set: {times:?}");
+    assert!(times[0].abs() < 1e-6, "{times:?}");
+    assert!(
+        times.windows(2).all(|w| (w[1] - w[0] - 0.1).abs() < 0.01),
+        "sets 0.1 s apart: {times:?}"
+    );
     assert_eq!(
         other, 1,
         "exactly the refused bridge came from the fallback"

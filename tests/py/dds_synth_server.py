@@ -118,6 +118,7 @@ def main():
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     stats = {"requests": 0, "served": 0, "refused": 0, "request_bytes_max": 0}
+    times = set()
     print(f"serving {a.service}", file=sys.stderr, flush=True)
     while not stop:
         got = rd.take(N=16)
@@ -126,6 +127,7 @@ def main():
             continue
         for req in got:
             stats["requests"] += 1
+            times.add(round(req.time, 6))
             size = sum(len(s.image.data) + len(s.range.data) + len(s.dynamic_mask.data)
                        + len(s.depth_confidence.data) for s in req.sources)
             stats["request_bytes_max"] = max(stats["request_bytes_max"], size)
@@ -145,6 +147,7 @@ def main():
                 image, confidence = empty(), empty()
             w.write(SynthesizeViewResponse(guid=req.guid, seq=req.seq, status=status, message=msg,
                                            image=image, confidence=confidence))
+    stats["times"] = sorted(times)
     json.dump(stats, open(a.stats, "w"), indent=1)
     print(f"stopped: {stats['requests']} requests, {stats['served']} served", file=sys.stderr)
 
