@@ -3,6 +3,10 @@
 //! the saved step and goes on training; a checkpoint that does not load stops the node with
 //! its path named and is left as it was.
 //!
+//! A SIGINT that lands while a checkpoint is being written (held open at a failpoint,
+//! `STITCH4D_FAILPOINT=checkpoint.before_rename:2:sleep=…`) lets the save finish: the node
+//! stops cleanly with exit 0 and leaves a whole checkpoint and no temporary file.
+//!
 //! The node opens DDS sockets, so every run is inside a network namespace of its own with
 //! only loopback (DESIGN.md's network rule); needs root for `unshare -n`.
 #![allow(clippy::unwrap_used)]
@@ -35,11 +39,9 @@ fn step_after(log: &str, marker: &str) -> Option<u64> {
         .ok()
 }
 
-#[test]
-fn sigkill_then_restart_resumes_from_the_checkpoint() {
-    let dir = tempfile::tempdir().unwrap();
-    let bag = dir.path().join("tiny.mcap");
-    // 3 frames, 64×32 panoramas: preparation takes seconds.
+/// A tiny scene bag in `dir`: 3 frames, 64×32 panoramas (preparation takes seconds).
+fn tiny_bag(dir: &std::path::Path) -> std::path::PathBuf {
+    let bag = dir.join("tiny.mcap");
     let st = Command::new(stitch4d())
         .args(["synth", "--out"])
         .arg(&bag)
@@ -58,6 +60,53 @@ fn sigkill_then_restart_resumes_from_the_checkpoint() {
         .status()
         .unwrap();
     assert!(st.success());
+    bag
+}
+
+#[test]
+fn sigint_while_a_checkpoint_is_written_lets_it_finish_and_stops_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path());
+    let ck = dir.path().join("recon.ckpt");
+    let log = dir.path().join("run.log");
+    let script = format!(
+        "STITCH4D_FAILPOINT=checkpoint.before_rename:2:sleep=3000 \
+         '{r}' '{b}' --profile ci --checkpoint '{c}' --checkpoint-every 1 > '{l}' 2>&1 & pid=$!; \
+         for i in $(seq 1500); do grep -q 'failpoint checkpoint.before_rename (hit 2)' '{l}' && break; sleep 0.1; done; \
+         kill -INT $pid; wait $pid; echo \"rc=$?\" >> '{l}'",
+        r = recon(),
+        b = bag.display(),
+        c = ck.display(),
+        l = log.display()
+    );
+    assert!(in_netns(&script).success());
+    let l = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        l.contains("(hit 2): sleeping 3000 ms"),
+        "the save was never held:\n{l}"
+    );
+    assert!(l.contains("rc=0"), "the node must stop cleanly:\n{l}");
+    assert!(l.contains("stopped after"), "{l}");
+    // the held save finished after the signal (a second "checkpoint saved" line)
+    assert!(
+        l.matches("checkpoint saved: step ").count() >= 2,
+        "the save in progress was not finished:\n{l}"
+    );
+    let last = step_after(&l, "checkpoint saved: step ").expect(&l);
+    let loaded = stitch4d::train::checkpoint::load(&ck).unwrap_or_else(|e| panic!("{e}\n{l}"));
+    assert_eq!(loaded.iteration, last, "the file is the last save logged");
+    let mut tmp = ck.as_os_str().to_owned();
+    tmp.push(".tmp");
+    assert!(
+        !std::path::Path::new(&tmp).exists(),
+        "a temporary file was left"
+    );
+}
+
+#[test]
+fn sigkill_then_restart_resumes_from_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path());
     let ck = dir.path().join("recon.ckpt");
     let (log1, log2) = (dir.path().join("run1.log"), dir.path().join("run2.log"));
     let run1 = format!(

@@ -95,15 +95,17 @@ pub fn lower_thread_priority(nice: u8) {
     }
 }
 
-/// Environment variable naming a fault point at which the process aborts, for tests of
-/// what a crash leaves behind (`NAME` at its first hit, `NAME:K` at its K-th).
+/// Environment variable naming a fault point, for tests of what a crash or a signal at
+/// that point leaves behind: `NAME` aborts at its first hit, `NAME:K` at its K-th,
+/// `NAME:K:sleep=MS` sleeps MS milliseconds there instead (a window to signal the process
+/// in).
 pub const FAILPOINT_ENV: &str = "STITCH4D_FAILPOINT";
 
-/// A deterministic crash point (a "failpoint", after the FreeBSD/TiKV idiom): when
-/// [`FAILPOINT_ENV`] names `name`, the process aborts here — no unwinding, no destructors,
-/// no buffered output flushed, as a power cut or `SIGKILL` would leave it — at the hit the
-/// variable counts to. Unset (the normal case) it costs one environment lookup; it sits
-/// only on rare paths (a checkpoint's write and rename).
+/// A deterministic fault point (a "failpoint", after the FreeBSD/TiKV idiom): when
+/// [`FAILPOINT_ENV`] names `name`, at the hit it counts to the process aborts — no
+/// unwinding, no destructors, no buffered output flushed, as a power cut or `SIGKILL`
+/// would leave it — or sleeps, when the spec says so. Unset (the normal case) it costs
+/// one environment lookup; it sits only on rare paths (a checkpoint's write and rename).
 pub fn failpoint(name: &str) {
     use std::sync::atomic::{AtomicU64, Ordering};
     static HITS: AtomicU64 = AtomicU64::new(0);
@@ -111,17 +113,31 @@ pub fn failpoint(name: &str) {
         return;
     };
     let spec = spec.to_string_lossy();
-    let (want, at) = match spec.split_once(':') {
-        Some((n, k)) => (n, k.parse::<u64>().unwrap_or(1)),
-        None => (spec.as_ref(), 1),
-    };
-    if want != name {
+    let mut parts = spec.split(':');
+    if parts.next() != Some(name) {
         return;
     }
+    let at = parts
+        .next()
+        .and_then(|k| k.parse::<u64>().ok())
+        .unwrap_or(1);
+    let sleep_ms = parts
+        .next()
+        .and_then(|a| a.strip_prefix("sleep="))
+        .and_then(|ms| ms.parse::<u64>().ok());
     let hit = HITS.fetch_add(1, Ordering::SeqCst) + 1;
-    if hit == at {
-        eprintln!("failpoint {name} (hit {hit}): aborting ({FAILPOINT_ENV})");
-        std::process::abort();
+    if hit != at {
+        return;
+    }
+    match sleep_ms {
+        Some(ms) => {
+            eprintln!("failpoint {name} (hit {hit}): sleeping {ms} ms ({FAILPOINT_ENV})");
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
+        None => {
+            eprintln!("failpoint {name} (hit {hit}): aborting ({FAILPOINT_ENV})");
+            std::process::abort();
+        }
     }
 }
 
