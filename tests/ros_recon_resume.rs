@@ -103,6 +103,40 @@ fn sigint_while_a_checkpoint_is_written_lets_it_finish_and_stops_cleanly() {
     );
 }
 
+/// A SIGINT before the node has any input (held at the `recon.before_input` failpoint,
+/// after its signal handlers are in and its DDS participant is up): it prepares nothing
+/// more than it must, takes no step, writes no checkpoint, and stops cleanly with exit 0.
+#[test]
+fn sigint_before_any_input_stops_cleanly_without_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path());
+    let ck = dir.path().join("recon.ckpt");
+    let log = dir.path().join("run.log");
+    let script = format!(
+        "STITCH4D_FAILPOINT=recon.before_input:1:sleep=1500 \
+         '{r}' '{b}' --profile ci --checkpoint '{c}' --checkpoint-every 1 > '{l}' 2>&1 & pid=$!; \
+         for i in $(seq 600); do grep -q 'failpoint recon.before_input (hit 1)' '{l}' && break; sleep 0.05; done; \
+         kill -INT $pid; wait $pid; echo \"rc=$?\" >> '{l}'",
+        r = recon(),
+        b = bag.display(),
+        c = ck.display(),
+        l = log.display()
+    );
+    assert!(in_netns(&script).success());
+    let l = std::fs::read_to_string(&log).unwrap();
+    assert!(l.contains("(hit 1): sleeping 1500 ms"), "never held:\n{l}");
+    assert!(l.contains("rc=0"), "the node must stop cleanly:\n{l}");
+    assert_eq!(
+        step_after(&l, "stopped after "),
+        Some(0),
+        "no step after the signal:\n{l}"
+    );
+    assert!(
+        !ck.exists(),
+        "a checkpoint was written for a run that never trained:\n{l}"
+    );
+}
+
 #[test]
 fn sigkill_then_restart_resumes_from_the_checkpoint() {
     let dir = tempfile::tempdir().unwrap();

@@ -116,6 +116,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let live = Arc::new(ReconLive::default());
     let duration = n.duration.map(Duration::from_secs_f64);
     // the training side: a bag replay, or frame sets from the graph
+    // a window for the tests of a signal that lands before the node has any data
+    crate::util::failpoint("recon.before_input");
     let (render_src, source) = match &n.bag {
         Some(bag) => {
             let t0 = Instant::now();
