@@ -63,16 +63,23 @@ fn tiny_bag(dir: &std::path::Path) -> std::path::PathBuf {
     bag
 }
 
-#[test]
-fn sigint_while_a_checkpoint_is_written_lets_it_finish_and_stops_cleanly() {
-    let dir = tempfile::tempdir().unwrap();
-    let bag = tiny_bag(dir.path());
-    let ck = dir.path().join("recon.ckpt");
-    let log = dir.path().join("run.log");
+/// Runs the node on `bag` with `--checkpoint` (every second) in its own netns, holding it
+/// at `point`'s `hit`-th hit for `sleep_ms` (a failpoint), sends SIGINT once it is held,
+/// and returns the checkpoint's path and the node's log with its exit status last
+/// (`rc=N`).
+fn sigint_while_held(
+    dir: &std::path::Path,
+    bag: &std::path::Path,
+    point: &str,
+    hit: u32,
+    sleep_ms: u32,
+) -> (std::path::PathBuf, String) {
+    let ck = dir.join("recon.ckpt");
+    let log = dir.join("run.log");
     let script = format!(
-        "STITCH4D_FAILPOINT=checkpoint.before_rename:2:sleep=3000 \
+        "STITCH4D_FAILPOINT={point}:{hit}:sleep={sleep_ms} \
          '{r}' '{b}' --profile ci --checkpoint '{c}' --checkpoint-every 1 > '{l}' 2>&1 & pid=$!; \
-         for i in $(seq 1500); do grep -q 'failpoint checkpoint.before_rename (hit 2)' '{l}' && break; sleep 0.1; done; \
+         for i in $(seq 1500); do grep -q 'failpoint {point} (hit {hit})' '{l}' && break; sleep 0.1; done; \
          kill -INT $pid; wait $pid; echo \"rc=$?\" >> '{l}'",
         r = recon(),
         b = bag.display(),
@@ -80,7 +87,14 @@ fn sigint_while_a_checkpoint_is_written_lets_it_finish_and_stops_cleanly() {
         l = log.display()
     );
     assert!(in_netns(&script).success());
-    let l = std::fs::read_to_string(&log).unwrap();
+    (ck, std::fs::read_to_string(&log).unwrap())
+}
+
+#[test]
+fn sigint_while_a_checkpoint_is_written_lets_it_finish_and_stops_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path());
+    let (ck, l) = sigint_while_held(dir.path(), &bag, "checkpoint.before_rename", 2, 3000);
     assert!(
         l.contains("(hit 2): sleeping 3000 ms"),
         "the save was never held:\n{l}"
@@ -110,20 +124,7 @@ fn sigint_while_a_checkpoint_is_written_lets_it_finish_and_stops_cleanly() {
 fn sigint_before_any_input_stops_cleanly_without_a_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let bag = tiny_bag(dir.path());
-    let ck = dir.path().join("recon.ckpt");
-    let log = dir.path().join("run.log");
-    let script = format!(
-        "STITCH4D_FAILPOINT=recon.before_input:1:sleep=1500 \
-         '{r}' '{b}' --profile ci --checkpoint '{c}' --checkpoint-every 1 > '{l}' 2>&1 & pid=$!; \
-         for i in $(seq 600); do grep -q 'failpoint recon.before_input (hit 1)' '{l}' && break; sleep 0.05; done; \
-         kill -INT $pid; wait $pid; echo \"rc=$?\" >> '{l}'",
-        r = recon(),
-        b = bag.display(),
-        c = ck.display(),
-        l = log.display()
-    );
-    assert!(in_netns(&script).success());
-    let l = std::fs::read_to_string(&log).unwrap();
+    let (ck, l) = sigint_while_held(dir.path(), &bag, "recon.before_input", 1, 1500);
     assert!(l.contains("(hit 1): sleeping 1500 ms"), "never held:\n{l}");
     assert!(l.contains("rc=0"), "the node must stop cleanly:\n{l}");
     assert_eq!(

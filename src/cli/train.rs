@@ -134,7 +134,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         cfg.view_size,
         cfg.locations
     );
-    let scene = load_views(&args.bag, &cfg)?;
+    let mut scene = load_views(&args.bag, &cfg)?;
     let total = cfg.iterations;
     // One device for training and the contact sheet / evaluation renders.
     let backends = BackendFactory::open(args.backend)?;
@@ -152,8 +152,10 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     } else {
         Engine::new(engine_config(&cfg), train_backend)?
     };
-    let with_points = !engine.is_initialised();
-    feed_views(&mut engine, &scene, with_points)?;
+    if engine.is_initialised() {
+        scene.drop_points();
+    }
+    feed_views(&mut engine, &scene)?;
     if !engine.is_initialised() {
         engine.initialise()?;
         tracing::info!(

@@ -442,21 +442,21 @@ pub fn engine_config(cfg: &FitConfig) -> EngineConfig {
 
 /// Feeds the fit's training set to `engine` frame by frame, as the `no-bridge` method
 /// feeds a built set (`method::feed_training_set`: real views with β = 1, each
-/// location's points of that frame); `with_points: false` feeds the views only (a
-/// resumed engine already holds its Gaussians).
+/// location's points of that frame).
 pub fn feed_views<B: Backend<f32> + ResidentStep>(
     engine: &mut Engine<B>,
     scene: &SceneViews,
-    with_points: bool,
 ) -> Result<(), FitError> {
-    if with_points {
-        feed_training_set(engine, &scene.set, MethodKind::NoBridge, &scene.method)?;
-    } else {
-        let mut set = scene.set.clone();
-        set.init_points.iter_mut().for_each(Vec::clear);
-        feed_training_set(engine, &set, MethodKind::NoBridge, &scene.method)?;
-    }
+    feed_training_set(engine, &scene.set, MethodKind::NoBridge, &scene.method)?;
     Ok(())
+}
+
+impl SceneViews {
+    /// Drops the initial points, for an engine that already holds its Gaussians (resumed
+    /// from a checkpoint): only the views are fed then.
+    pub fn drop_points(&mut self) {
+        self.set.init_points.iter_mut().for_each(Vec::clear);
+    }
 }
 
 /// Pinhole intrinsics for the image resized to `w`×`h` (continuous coordinates scale;
@@ -590,7 +590,7 @@ pub fn fit(bag: &Path, cfg: &FitConfig, progress: bool) -> Result<FitReport, Fit
     let ecfg = engine_config(cfg);
     let opts = ecfg.render_options();
     let mut engine = Engine::new(ecfg, CpuBackend::new())?;
-    feed_views(&mut engine, &scene, true)?;
+    feed_views(&mut engine, &scene)?;
     engine.initialise()?;
     let model_now = |e: &mut Engine<CpuBackend<f32>>| -> Result<Gaussians, FitError> {
         match e.model()? {
