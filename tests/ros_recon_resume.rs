@@ -206,3 +206,28 @@ fn sigkill_then_restart_resumes_from_the_checkpoint() {
     );
     assert_eq!(std::fs::read(&ck).unwrap(), b"not a checkpoint");
 }
+
+/// A SIGINT while a frame set is entering the model (held at the `recon.mid_set` failpoint
+/// of the second set, after its views and points are made and before the engine takes
+/// them): the set finishes entering, is in the model the node stops with, and the node
+/// saves a whole checkpoint and exits 0.
+#[test]
+fn sigint_while_a_set_enters_the_model_keeps_it_and_stops_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = tiny_bag(dir.path());
+    let (ck, l) = sigint_while_held(dir.path(), &bag, "recon.mid_set", 2, 2000);
+    assert!(l.contains("(hit 2): sleeping 2000 ms"), "never held:\n{l}");
+    assert!(l.contains("rc=0"), "the node must stop cleanly:\n{l}");
+    let stopped = step_after(&l, "stopped after ").expect(&l);
+    let frames = step_after(&l, " steps with ").expect(&l);
+    assert!(
+        frames >= 2,
+        "the set held at the signal was lost ({frames} frames in the model):\n{l}"
+    );
+    assert!(stopped > 0, "{l}");
+    let loaded = stitch4d::train::checkpoint::load(&ck).unwrap_or_else(|e| panic!("{e}\n{l}"));
+    assert_eq!(
+        loaded.iteration, stopped,
+        "the checkpoint is the stop's:\n{l}"
+    );
+}

@@ -335,3 +335,65 @@ fn peer_a_flood_of_render_requests_is_answered_or_counted() {
         "node log:\n{node_log}"
     );
 }
+
+/// A SIGINT while a render is in progress (held at the `render.mid` failpoint, after the
+/// request was validated and before the splatting): the render finishes, its reply reaches
+/// the client, and the node stops cleanly with exit 0, counting it served.
+#[test]
+fn peer_sigint_mid_render_answers_the_render_in_progress_and_stops_cleanly() {
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let e = evals
+        .iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap();
+    let req = Req {
+        id: 7,
+        json: request_json(7, scene.frames[e.frame].stamp_ns, &e.camera, 0.0),
+        truth: None,
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let req_file = write_requests(dir.path(), &[req]);
+    let (log, out) = (dir.path().join("recon.log"), dir.path().join("out"));
+    let script = format!(
+        "ip link set lo up; \
+         STITCH4D_FAILPOINT=render.mid:1:sleep=2500 '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+         CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
+           --min-step 5 --timeout 120 2> '{log}.client' & cpid=$!; \
+         for i in $(seq 1500); do grep -q 'failpoint render.mid (hit 1)' '{log}' && break; sleep 0.1; done; \
+         kill -INT $pid; wait $pid; echo \"rc=$?\" >> '{log}'; wait $cpid; echo \"client rc=$?\" >> '{log}'",
+        recon = env!("CARGO_BIN_EXE_stitch4d-recon"),
+        bag = bag.display(),
+        log = log.display(),
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        py = python().display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        req = req_file.display(),
+        out = out.display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    assert!(st.success());
+    let l = std::fs::read_to_string(&log).unwrap();
+    let client = std::fs::read_to_string(dir.path().join("recon.log.client")).unwrap_or_default();
+    assert!(
+        l.contains("failpoint render.mid (hit 1): sleeping 2500 ms"),
+        "the render was never held:\n{l}\nclient:\n{client}"
+    );
+    assert!(l.contains("rc=0"), "the node must stop cleanly:\n{l}");
+    assert!(
+        l.contains("renders: 1 ok, 0 refused"),
+        "the render in progress must be served:\n{l}"
+    );
+    assert!(l.contains("client rc=0"), "client:\n{client}\nnode:\n{l}");
+    let results = read_results(&out);
+    let r = result_by_id(&results, 7);
+    assert_eq!(r["status"], 0, "{r}");
+    assert!(
+        r["waited_ms"].as_f64().unwrap() < 2000.0 && r["latency_ms"].as_f64().unwrap() >= 2500.0,
+        "the reply is the held render's (2.5 s in the render, not in the queue): {r}"
+    );
+}

@@ -379,8 +379,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .join()
         .map_err(|_| anyhow::anyhow!("the render thread panicked"))?;
     tracing::info!(
-        "stopped after {} steps; renders: {} ok, {} refused, {} malformed requests, {} requests lost by the transport",
+        "stopped after {} steps with {} frames in the model; renders: {} ok, {} refused, {} malformed requests, {} requests lost by the transport",
         engine.steps(),
+        engine.frames(),
         served.ok,
         served.failed(),
         counts.malformed.load(Ordering::Relaxed),

@@ -34,7 +34,11 @@ fn stage(scene: &SceneFrames, silence_ms: f64) -> BridgeStage {
 }
 
 fn stage_with(scene: &SceneFrames, silence_ms: f64, lower_bound_ms: f64) -> BridgeStage {
-    BridgeStage::new(BridgeStageConfig {
+    BridgeStage::new(stage_config(scene, silence_ms, lower_bound_ms)).unwrap()
+}
+
+fn stage_config(scene: &SceneFrames, silence_ms: f64, lower_bound_ms: f64) -> BridgeStageConfig {
+    BridgeStageConfig {
         cameras: vec!["cam0".into(), "cam1".into()],
         sync: SyncConfig {
             inter_message_lower_bound_ms: lower_bound_ms,
@@ -51,8 +55,7 @@ fn stage_with(scene: &SceneFrames, silence_ms: f64, lower_bound_ms: f64) -> Brid
             ..Default::default()
         },
         warmup_bytes: super::bridge::DEFAULT_WARMUP_BYTES,
-    })
-    .unwrap()
+    }
 }
 
 /// Runs every frame (camera `skip` absent from frames 4..7; camera c stamped
@@ -341,5 +344,87 @@ fn a_loop_behind_its_input_skips_sets_instead_of_falling_behind() {
         }
         assert_eq!(engine.frames() as u64, took);
         assert_eq!(engine.untrained_frames(), 0, "what it took, it trained");
+    }
+}
+
+/// Per-set stereo (no static scene) with a depth provider that aggregates earlier sets:
+/// the bridge stage hands each set's estimate the previous sets, newest first, at most
+/// `history_frames` of them (the non-default history path of the bridge node).
+#[test]
+fn per_set_depth_gets_the_earlier_sets_newest_first_up_to_its_history() {
+    use crate::depth::{DepthError, DepthInputs, DepthMap, DepthProvider};
+    use std::sync::Mutex;
+
+    /// Records, per estimate, its frame index and the first pixel of each earlier set's
+    /// first image, then answers with the default stereo.
+    struct Recording {
+        inner: crate::depth::SphericalSweepStereo,
+        seen: Mutex<Vec<(Option<usize>, Vec<[f32; 3]>)>>,
+    }
+    impl DepthProvider for Recording {
+        fn name(&self) -> String {
+            "recording".into()
+        }
+        fn history_frames(&self) -> usize {
+            2
+        }
+        fn estimate_with_confidence(
+            &self,
+            inputs: &DepthInputs,
+        ) -> Result<Vec<DepthMap>, DepthError> {
+            let firsts = inputs
+                .earlier
+                .iter()
+                .map(|e| {
+                    [
+                        e.images[0].data[0],
+                        e.images[0].data[1],
+                        e.images[0].data[2],
+                    ]
+                })
+                .collect();
+            self.seen.lock().unwrap().push((inputs.frame_index, firsts));
+            self.inner.estimate_with_confidence(inputs)
+        }
+    }
+
+    let dir = tempfile::tempdir().unwrap();
+    let (_, scene) = tiny_scene(dir.path());
+    let depth = Arc::new(Recording {
+        inner: Default::default(),
+        seen: Mutex::new(Vec::new()),
+    });
+    let mut cfg = stage_config(&scene, 2000.0, 50.0);
+    cfg.static_scene.enabled = false;
+    let mut st = BridgeStage::with(
+        cfg,
+        depth.clone(),
+        super::bridge::Synthesizer::Warp(method().synthesizer()),
+    )
+    .unwrap();
+    let sets = run_chain(&scene, &mut st, None, 0);
+    assert_eq!(sets.len(), scene.frames.len());
+    let seen = depth.seen.lock().unwrap().clone();
+    assert_eq!(seen.len(), sets.len(), "one estimate per set");
+    // camera 0's first pixel of every set, in order
+    let first_of = |s: &PreparedSet| {
+        let d = &s.rgb[0].data;
+        [d[0], d[1], d[2]]
+    };
+    for (k, (index, earlier)) in seen.iter().enumerate() {
+        assert_eq!(*index, Some(k), "frame index of estimate {k}");
+        assert_eq!(
+            earlier.len(),
+            k.min(2),
+            "earlier sets given to estimate {k}"
+        );
+        for (j, e) in earlier.iter().enumerate() {
+            assert_eq!(
+                *e,
+                first_of(&sets[k - 1 - j]),
+                "estimate {k}: earlier set {j} must be set {} (newest first)",
+                k - 1 - j
+            );
+        }
     }
 }

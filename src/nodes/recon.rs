@@ -397,6 +397,8 @@ impl Trainer {
         let index = set.index;
         let input = feeder.input(set).map_err(|e| e.to_string())?;
         let views_ms = t.elapsed().as_secs_f64() * 1e3;
+        // a window for the process tests: a signal while a set is entering the model
+        crate::util::failpoint("recon.mid_set");
         let t = Instant::now();
         let added = self.engine.add_frame(input).map_err(|e| e.to_string())?;
         tracing::debug!(

@@ -413,6 +413,8 @@ impl<B: Backend<f32>> RenderServer<B> {
         if let Err((status, msg)) = self.check_budget(&view, req.want_depth) {
             return self.answer_error(&req, status, msg, arrived);
         }
+        // a window for the process tests: a signal while a render is in progress
+        crate::util::failpoint("render.mid");
         let snap = self.snapshots.load();
         let header = Header {
             stamp: req.scene_time.clone(),

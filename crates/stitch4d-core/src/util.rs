@@ -105,7 +105,8 @@ pub const FAILPOINT_ENV: &str = "STITCH4D_FAILPOINT";
 /// [`FAILPOINT_ENV`] names `name`, at the hit it counts to the process aborts — no
 /// unwinding, no destructors, no buffered output flushed, as a power cut or `SIGKILL`
 /// would leave it — or sleeps, when the spec says so. Unset (the normal case) it costs
-/// one environment lookup; it sits only on rare paths (a checkpoint's write and rename).
+/// one environment lookup; it sits only where that is noise (a checkpoint's write and
+/// rename, a set entering the model, a render).
 pub fn failpoint(name: &str) {
     use std::sync::atomic::{AtomicU64, Ordering};
     static HITS: AtomicU64 = AtomicU64::new(0);

@@ -554,3 +554,76 @@ fn a_camera_that_never_sends_is_reported_silent() {
         sets.len()
     );
 }
+
+/// The sets a two-topic policy with `max_interval_ns = max` makes of topic 0 at 0 and
+/// topic 1 at `spread`, then both topics at 10 s (which settles the first candidate).
+fn sets_at_spread(max: i64, spread: i64) -> (Vec<Vec<i64>>, usize) {
+    let cfg = ApproxTimeConfig {
+        queue_size: 10,
+        max_interval_ns: Some(max),
+        ..Default::default()
+    };
+    let mut p = ApproximateTime::new(2, cfg).unwrap();
+    let (mut sets, mut no_match) = (Vec::new(), 0);
+    for (k, (t, topic)) in [(0, 0), (spread, 1), (10 * S, 0), (10 * S, 1)]
+        .into_iter()
+        .enumerate()
+    {
+        for e in p.add(topic, t, k).unwrap() {
+            match e {
+                SyncEvent::Set { stamps, .. } => sets.push(stamps),
+                SyncEvent::Dropped {
+                    reason: DropReason::NoMatch,
+                    ..
+                } => no_match += 1,
+                _ => {}
+            }
+        }
+    }
+    (sets, no_match)
+}
+
+#[test]
+fn max_interval_is_inclusive_at_its_limit() {
+    // a spread of exactly the limit is a set; one nanosecond more is not
+    let m = 50 * MS;
+    let (at, dropped_at) = sets_at_spread(m, m);
+    assert_eq!(at.first(), Some(&vec![0, m]), "{at:?}");
+    assert_eq!(dropped_at, 0);
+    let (over, dropped_over) = sets_at_spread(m, m + 1);
+    assert!(
+        over.iter().all(|s| s[1] - s[0] <= m),
+        "a set wider than the limit: {over:?}"
+    );
+    assert!(!over.contains(&vec![0, m + 1]), "{over:?}");
+    // neither first message has a partner within the limit (the next ones are at 10 s)
+    assert_eq!(
+        dropped_over, 2,
+        "both first messages are dropped as NoMatch"
+    );
+    assert_eq!(over, vec![vec![10 * S, 10 * S]]);
+}
+
+#[test]
+fn a_camera_is_silent_only_past_the_timeout() {
+    // camera 1 sends once at 0, camera 0 goes on: silent when camera 0's newest stamp is
+    // more than the timeout ahead of camera 1's, not at exactly the timeout
+    let cfg = SyncConfig {
+        silence_timeout_ms: 500.0,
+        max_interval_ms: None,
+        ..Default::default()
+    };
+    let silent = |last: i64| {
+        let (_, events, s) = feed(2, cfg.clone(), &[(0, 1), (0, 0), (last, 0)]);
+        let evented = events
+            .iter()
+            .any(|e| matches!(e, CameraEvent::Silent { camera: 1, .. }));
+        assert_eq!(evented, s.silent_cameras() == vec![1], "{events:?}");
+        evented
+    };
+    assert!(
+        !silent(500 * MS),
+        "exactly the timeout behind is not silent"
+    );
+    assert!(silent(500 * MS + 1), "one nanosecond past it is");
+}
