@@ -129,6 +129,9 @@ impl Runtime {
     /// SIGINT and SIGTERM stop the loop (a clean stop).
     pub fn with_signals(self) -> Self {
         install_stop_signals(&self.stop);
+        // a window for the process tests: a signal after the handlers are in and before
+        // the node has joined the graph
+        crate::util::failpoint("node.before_graph");
         self
     }
 
