@@ -397,3 +397,72 @@ fn peer_sigint_mid_render_answers_the_render_in_progress_and_stops_cleanly() {
         "the reply is the held render's (2.5 s in the render, not in the queue): {r}"
     );
 }
+
+/// A small render is not held up by a large one (issue 32, head-of-line): a 2048² JPEG
+/// render (seconds of CPU beside training, a small reply) and a 64² one sent right after
+/// it. The two run on separate lanes, so the small reply comes back while the large render
+/// is still running, in well under the large one's time.
+#[test]
+fn peer_a_small_render_is_not_held_up_by_a_large_one() {
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let e = evals
+        .iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap();
+    let stamp = scene.frames[e.frame].stamp_ns;
+    let sized = |side: usize| {
+        let mut cam = e.camera;
+        let s = side as f64 / cam.intrinsics.width as f64;
+        cam.intrinsics = stitch4d::geometry::Pinhole {
+            width: side,
+            height: side,
+            fx: cam.intrinsics.fx * s,
+            fy: cam.intrinsics.fy * s,
+            cx: side as f64 / 2.0,
+            cy: side as f64 / 2.0,
+        };
+        cam
+    };
+    let large = request_json(1, stamp, &sized(2048), 0.0);
+    let large = format!(
+        "{}, \"image_format\": \"jpeg\"}}",
+        large.trim_end().trim_end_matches('}')
+    );
+    let reqs = [
+        Req {
+            id: 1,
+            json: large,
+            truth: None,
+        },
+        Req {
+            id: 2,
+            json: request_json(2, stamp, &sized(64), 0.0),
+            truth: None,
+        },
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let req_file = write_requests(dir.path(), &reqs);
+    let (st, node_log) =
+        run_client_against_recon(&bag, dir.path(), &req_file, "--min-step 20 --timeout 180");
+    assert!(st.success(), "client failed ({st}):\n{node_log}");
+    let results = read_results(&dir.path().join("out"));
+    let (big, small) = (result_by_id(&results, 1), result_by_id(&results, 2));
+    eprintln!("large: {big}\nsmall: {small}");
+    assert_eq!(big["status"], 0, "{big}");
+    assert_eq!(small["status"], 0, "{small}");
+    let ms = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+    assert!(
+        ms(big, "latency_ms") >= 300.0,
+        "the large render must take long enough to hold a queue up: {big}"
+    );
+    assert!(
+        ms(small, "round_trip_ms") < ms(big, "latency_ms"),
+        "the small reply came back after the large render finished: {small}\n{big}"
+    );
+    assert!(
+        ms(small, "latency_ms") <= 250.0,
+        "the small render waited (target ≤ 100 ms from arrival to reply): {small}"
+    );
+}

@@ -169,12 +169,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         budget_mb: r.render_budget_mb,
         ..Default::default()
     };
-    let backend = crate::gpu::SplatBackend::open(r.render_backend)?;
-    tracing::info!("render requests on the {} backend", backend.name());
-    let server =
-        RenderServer::new(snapshots, time_map, backend, limits).map_err(anyhow::Error::msg)?;
+    let backends = crate::gpu::BackendFactory::open(r.render_backend)?;
+    tracing::info!("render requests on the {} backend", backends.name());
+    // two lanes (small renders, large ones), a backend each on one GPU context
+    let quick = RenderServer::new(snapshots, time_map, backends.make(), limits)
+        .map_err(anyhow::Error::msg)?;
+    let large = quick.lane(backends.make());
     let counts = Arc::new(RenderLoopCounts::default());
-    let render = spawn_render_loop(&ctx, &mut node, server, stop.clone(), counts.clone())?;
+    let render = spawn_render_loop(&ctx, &mut node, quick, large, stop.clone(), counts.clone())?;
     let status_pub =
         ros::publisher::<ReconStatus>(&mut node, ros::STATUS_TOPIC, &ros::reliable_qos(4))?;
     let cloud_pub =
@@ -375,9 +377,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let engine = train
         .join()
         .map_err(|_| anyhow::anyhow!("the training thread panicked"))??;
-    let served = render
-        .join()
-        .map_err(|_| anyhow::anyhow!("the render thread panicked"))?;
+    let served = render.join().map_err(anyhow::Error::msg)?;
     tracing::info!(
         "stopped after {} steps with {} frames in the model; renders: {} ok, {} refused, {} malformed requests, {} requests lost by the transport",
         engine.steps(),

@@ -9,6 +9,7 @@
 //! the ROS node, the service and the tests drive the same [`RenderServer`].
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -95,6 +96,16 @@ impl RenderCounts {
         self.invalid + self.no_model + self.time_out_of_range + self.deadline_exceeded + self.busy
     }
 
+    /// Adds `other`'s counts (the node's total over its lanes).
+    pub fn add(&mut self, other: &RenderCounts) {
+        self.ok += other.ok;
+        self.invalid += other.invalid;
+        self.no_model += other.no_model;
+        self.time_out_of_range += other.time_out_of_range;
+        self.deadline_exceeded += other.deadline_exceeded;
+        self.busy += other.busy;
+    }
+
     fn count(&mut self, status: u8) {
         match status {
             RenderResult::STATUS_OK => self.ok += 1,
@@ -149,7 +160,65 @@ pub fn render_bytes(view: &RenderView, want_depth: bool) -> u64 {
     }
 }
 
-/// Validates, queues and renders requests against the latest snapshot.
+/// The render memory of a node, shared by its render lanes: the bytes of replies the
+/// transport's writers still hold (the transport keeps that up to date) and the estimates
+/// of the renders running now (each lane reserves its render's before it starts).
+#[derive(Debug, Default)]
+pub struct RenderMemory {
+    held: Arc<AtomicU64>,
+    in_flight: AtomicU64,
+}
+
+/// A running render's share of [`RenderMemory`], given back when it is dropped.
+pub(crate) struct Reservation {
+    memory: Arc<RenderMemory>,
+    bytes: u64,
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        self.memory
+            .in_flight
+            .fetch_sub(self.bytes, Ordering::AcqRel);
+    }
+}
+
+impl RenderMemory {
+    /// Reserves `need` bytes when held replies, running renders and `need` fit in
+    /// `budget`; otherwise the bytes in use now (held, running).
+    pub(crate) fn reserve(
+        self: &Arc<Self>,
+        need: u64,
+        budget: u64,
+    ) -> Result<Reservation, (u64, u64)> {
+        let mut running = self.in_flight.load(Ordering::Acquire);
+        loop {
+            let held = self.held.load(Ordering::Relaxed);
+            if held.saturating_add(running).saturating_add(need) > budget {
+                return Err((held, running));
+            }
+            match self.in_flight.compare_exchange_weak(
+                running,
+                running + need,
+                Ordering::AcqRel,
+                Ordering::Acquire,
+            ) {
+                Ok(_) => {
+                    return Ok(Reservation {
+                        memory: self.clone(),
+                        bytes: need,
+                    })
+                }
+                Err(now) => running = now,
+            }
+        }
+    }
+}
+
+/// Validates, queues and renders requests against the latest snapshot: one render lane
+/// (one queue, one backend, renders one at a time). A node runs two
+/// ([`RenderServer::lane`]), so that small renders never wait behind a large one; they
+/// share the limits and the render memory.
 pub struct RenderServer<B: Backend<f32>> {
     snapshots: SnapshotCell,
     time_map: TimeMapCell,
@@ -157,8 +226,17 @@ pub struct RenderServer<B: Backend<f32>> {
     limits: RenderLimits,
     queue: VecDeque<Pending>,
     counts: RenderCounts,
-    /// Bytes of replies the transport's writers still hold (it keeps this up to date).
-    held: Arc<std::sync::atomic::AtomicU64>,
+    memory: Arc<RenderMemory>,
+}
+
+/// Renders of more pixels than one [`RENDER_TILE`]² tile are *large*: a node serves them
+/// on a lane of their own (a 2048² render takes seconds on a CPU; a 64² one, milliseconds).
+pub fn is_large_render(req: &RenderRequest) -> bool {
+    (req.width as u64) * (req.height as u64) > (RENDER_TILE * RENDER_TILE) as u64
+}
+
+fn mb(bytes: u64) -> f64 {
+    bytes as f64 / (1u64 << 20) as f64
 }
 
 fn invalid(msg: impl Into<String>) -> (u8, String) {
@@ -316,8 +394,22 @@ impl<B: Backend<f32>> RenderServer<B> {
             limits,
             queue: VecDeque::new(),
             counts: RenderCounts::default(),
-            held: Arc::default(),
+            memory: Arc::default(),
         })
+    }
+
+    /// Another lane of the same node: the same snapshots, limits and render memory, a
+    /// queue, counts and backend of its own.
+    pub fn lane(&self, backend: B) -> Self {
+        Self {
+            snapshots: self.snapshots.clone(),
+            time_map: self.time_map.clone(),
+            backend,
+            limits: self.limits.clone(),
+            queue: VecDeque::new(),
+            counts: RenderCounts::default(),
+            memory: self.memory.clone(),
+        }
     }
 
     pub fn counts(&self) -> RenderCounts {
@@ -330,35 +422,50 @@ impl<B: Backend<f32>> RenderServer<B> {
 
     /// Where the transport reports the bytes of replies its writers still hold (history
     /// kept for late readers and repairs), counted against `budget_mb`.
-    pub fn held_replies(&self) -> Arc<std::sync::atomic::AtomicU64> {
-        self.held.clone()
+    pub fn held_replies(&self) -> Arc<AtomicU64> {
+        self.memory.held.clone()
     }
 
-    /// `Err` when `view` does not fit the node's render budget now.
-    fn check_budget(&self, view: &RenderView, want_depth: bool) -> Result<(), (u8, String)> {
-        let mb = |b: u64| b as f64 / (1u64 << 20) as f64;
+    /// The render memory this lane shares with the node's other lane.
+    pub fn memory(&self) -> Arc<RenderMemory> {
+        self.memory.clone()
+    }
+
+    /// `Err` when `view` can never fit the node's render budget (the request is invalid).
+    fn check_budget(&self, view: &RenderView, want_depth: bool) -> Result<u64, (u8, String)> {
         let need = render_bytes(view, want_depth);
-        let budget = self.limits.budget_mb.saturating_mul(1 << 20);
-        if need > budget {
+        if need > self.budget_bytes() {
             return Err(invalid(format!(
                 "this render needs ≈ {:.0} MB (reply and rasterizer), more than the node's render budget of {} MB (render budget_mb): ask for fewer pixels or no depth",
                 mb(need),
                 self.limits.budget_mb
             )));
         }
-        let held = self.held.load(std::sync::atomic::Ordering::Relaxed);
-        if held.saturating_add(need) > budget {
-            return Err((
-                RenderResult::STATUS_BUSY,
-                format!(
-                    "this render needs ≈ {:.0} MB and the node still holds {:.0} MB of earlier replies (render budget {} MB): try again later or smaller",
-                    mb(need),
-                    mb(held),
-                    self.limits.budget_mb
-                ),
-            ));
-        }
-        Ok(())
+        Ok(need)
+    }
+
+    fn budget_bytes(&self) -> u64 {
+        self.limits.budget_mb.saturating_mul(1 << 20)
+    }
+
+    /// Reserves `view`'s memory for its render, or `STATUS_BUSY` naming what holds the
+    /// budget now (earlier replies still held, renders running on the other lane).
+    fn reserve(&self, view: &RenderView, want_depth: bool) -> Result<Reservation, (u8, String)> {
+        let need = self.check_budget(view, want_depth)?;
+        self.memory
+            .reserve(need, self.budget_bytes())
+            .map_err(|(held, running)| {
+                (
+                    RenderResult::STATUS_BUSY,
+                    format!(
+                        "this render needs ≈ {:.0} MB and the node still holds {:.0} MB of earlier replies and {:.0} MB of renders running (render budget {} MB): try again later or smaller",
+                        mb(need),
+                        mb(held),
+                        mb(running),
+                        self.limits.budget_mb
+                    ),
+                )
+            })
     }
 
     /// Queues a request; answers at once (`Some`) when it is refused (queue full or
@@ -369,9 +476,7 @@ impl<B: Backend<f32>> RenderServer<B> {
             // more than the whole budget is refused at once (over what is free now is
             // decided when its render would start)
             Ok(view) => {
-                if let Err((status @ RenderResult::STATUS_INVALID_REQUEST, msg)) =
-                    self.check_budget(&view, req.want_depth)
-                {
+                if let Err((status, msg)) = self.check_budget(&view, req.want_depth) {
                     return Some(self.answer_error(&req, status, msg, now));
                 }
             }
@@ -410,9 +515,11 @@ impl<B: Backend<f32>> RenderServer<B> {
             Ok(v) => v,
             Err((status, msg)) => return self.answer_error(&req, status, msg, arrived),
         };
-        if let Err((status, msg)) = self.check_budget(&view, req.want_depth) {
-            return self.answer_error(&req, status, msg, arrived);
-        }
+        // held until the render is done (the reply then counts as held by the transport)
+        let _reserved = match self.reserve(&view, req.want_depth) {
+            Ok(r) => r,
+            Err((status, msg)) => return self.answer_error(&req, status, msg, arrived),
+        };
         // a window for the process tests: a signal while a render is in progress
         crate::util::failpoint("render.mid");
         let snap = self.snapshots.load();

@@ -631,3 +631,54 @@ fn renders_over_the_node_budget_are_refused_with_the_reason() {
     assert_eq!(s.counts().busy, 1);
     assert_eq!(s.counts().invalid, 1);
 }
+
+/// The node's two lanes share one render memory: a render running on one lane counts
+/// against the budget of the other (BUSY naming it), and its share comes back when it
+/// ends; a large request is one of more pixels than one tile.
+#[test]
+fn two_lanes_share_the_render_memory_and_split_by_size() {
+    let mb = 1u64 << 20;
+    let limits = RenderLimits {
+        budget_mb: 1,
+        ..Default::default()
+    };
+    let mut quick = server(true, limits);
+    let mut large = quick.lane(CpuBackend::new());
+    assert!(std::sync::Arc::ptr_eq(&quick.memory(), &large.memory()));
+    assert!(std::sync::Arc::ptr_eq(
+        &quick.held_replies(),
+        &large.held_replies()
+    ));
+    // a render running on the large lane that leaves too little for the small one
+    let running = large.memory().reserve(mb - 1000, mb).ok().unwrap();
+    let r = quick.serve(pinhole(), Instant::now());
+    assert_eq!(r.status, RenderResult::STATUS_BUSY, "{}", r.message);
+    assert!(
+        r.message.contains("1 MB of renders running"),
+        "{}",
+        r.message
+    );
+    // nothing more may be reserved past the budget meanwhile
+    assert!(large.memory().reserve(2000, mb).is_err());
+    drop(running);
+    let r = quick.serve(pinhole(), Instant::now());
+    assert_eq!(r.status, RenderResult::STATUS_OK, "{}", r.message);
+    // the lane's own render gave its share back: the whole budget is free again
+    let all = large.memory().reserve(mb, mb);
+    assert!(all.is_ok(), "a render's reservation outlived it");
+    drop(all);
+    let r = large.serve(pinhole(), Instant::now());
+    assert_eq!(r.status, RenderResult::STATUS_OK, "{}", r.message);
+    assert_eq!((quick.counts().ok, quick.counts().busy), (1, 1));
+    assert_eq!((large.counts().ok, large.counts().busy), (1, 0));
+
+    let sized = |w: u32, h: u32| RenderRequest {
+        width: w,
+        height: h,
+        ..pinhole()
+    };
+    assert!(!is_large_render(&sized(512, 512)), "one tile");
+    assert!(is_large_render(&sized(513, 512)));
+    assert!(is_large_render(&sized(1024, 512)));
+    assert!(!is_large_render(&sized(64, 64)));
+}

@@ -1,7 +1,9 @@
 //! The render service on the graph: `/stitch4d/render_request` in, `/stitch4d/render_result`
 //! (and the colour on `/stitch4d/render/image`) out, and the service `/stitch4d/render`
-//! (`stitch4d/srv/Render`), all served by one [`RenderServer`] (one queue, one limit) from
-//! the engine's snapshots on a thread of its own, so renders never wait for a training step.
+//! (`stitch4d/srv/Render`), all served from the engine's snapshots by two render lanes
+//! ([`RenderServer`]s sharing one set of limits and one render memory) on threads of their
+//! own: renders never wait for a training step, and a small render never waits for a
+//! large one.
 //!
 //! **The service and RustDDS 0.15.1.** ros2-client's `Server` puts inline QoS on every
 //! reply, and RustDDS 0.15.1 writes a malformed DATA_FRAG for a fragmented sample with
@@ -272,10 +274,17 @@ fn arrival(info: &ros2_client::MessageInfo, now: Instant) -> Instant {
 /// The reader thread: every request sample is taken as soon as it arrives, decoded, and
 /// handed to the render thread through the bounded inbox; a full inbox is answered BUSY
 /// here and now, a malformed sample and a transport gap are counted and logged.
+/// Where the reader thread hands requests to: the lane of small renders, and the lane
+/// of large ones.
+struct Inboxes {
+    quick: std::sync::mpsc::SyncSender<Incoming>,
+    large: std::sync::mpsc::SyncSender<Incoming>,
+}
+
 fn read_requests(
     inputs: Inputs,
     outputs: Arc<Outputs>,
-    inbox: std::sync::mpsc::SyncSender<Incoming>,
+    inboxes: Inboxes,
     stop: Arc<AtomicBool>,
     counts: Arc<RenderLoopCounts>,
 ) {
@@ -283,6 +292,11 @@ fn read_requests(
     let mut service_gaps = super::Gaps::default();
     let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(5));
     let deliver = |inc: Incoming| -> bool {
+        let inbox = if crate::nodes::render::is_large_render(&inc.req) {
+            &inboxes.large
+        } else {
+            &inboxes.quick
+        };
         match inbox.try_send(inc) {
             Ok(()) => true,
             Err(std::sync::mpsc::TrySendError::Full(inc)) => {
@@ -353,111 +367,156 @@ fn read_requests(
     }
 }
 
+/// The render loop's threads; [`RenderLoop::join`] waits for both lanes.
+pub struct RenderLoop {
+    lanes: Vec<JoinHandle<RenderCounts>>,
+}
+
+impl RenderLoop {
+    /// Waits for the lanes to end (after the node's stop) and sums what they answered.
+    pub fn join(self) -> Result<RenderCounts, String> {
+        let mut sum = RenderCounts::default();
+        for lane in self.lanes {
+            let c = lane
+                .join()
+                .map_err(|_| "a render thread panicked".to_string())?;
+            sum.add(&c);
+        }
+        Ok(sum)
+    }
+}
+
 /// Starts the render loop: a reader thread that takes every request as it arrives, and
-/// the render thread that serves them in order from the snapshots; both end when `stop`
-/// is set.
+/// two render lanes that serve them in order from the snapshots — `quick` for renders of
+/// at most one tile, `large` for the others ([`crate::nodes::render::is_large_render`]),
+/// so a small render never waits behind a large one (`large` is `quick.lane(…)`: they
+/// share the limits and the render memory). All end when `stop` is set.
 pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
     ctx: &Context,
     node: &mut Node,
-    mut server: RenderServer<B>,
+    quick: RenderServer<B>,
+    large: RenderServer<B>,
     stop: Arc<AtomicBool>,
     counts: Arc<RenderLoopCounts>,
-) -> Result<JoinHandle<RenderCounts>, RosError> {
-    let (inputs, outputs) = endpoints(ctx, node, server.held_replies())?;
+) -> Result<RenderLoop, RosError> {
+    let (inputs, outputs) = endpoints(ctx, node, quick.held_replies())?;
     let outputs = Arc::new(outputs);
-    let (inbox_tx, inbox) = std::sync::mpsc::sync_channel::<Incoming>(INBOX);
+    let (quick_tx, quick_inbox) = std::sync::mpsc::sync_channel::<Incoming>(INBOX);
+    let (large_tx, large_inbox) = std::sync::mpsc::sync_channel::<Incoming>(INBOX);
     let thread_err = |e: std::io::Error| RosError::Create {
         what: "render thread".into(),
         detail: e.to_string(),
     };
     {
         let (outputs, stop, counts) = (outputs.clone(), stop.clone(), counts.clone());
+        let inboxes = Inboxes {
+            quick: quick_tx,
+            large: large_tx,
+        };
         std::thread::Builder::new()
             .name("render-in".into())
-            .spawn(move || read_requests(inputs, outputs, inbox_tx, stop, counts))
+            .spawn(move || read_requests(inputs, outputs, inboxes, stop, counts))
             .map_err(thread_err)?;
     }
-    let handle = std::thread::Builder::new()
-        .name("render".into())
-        .spawn(move || {
-            // Renders run on a rayon pool of their own: on the global pool a render's
-            // tasks queue behind whatever parallel pass training has in flight (rayon
-            // workers drain their own deques before the injector), so a render waited
-            // for a whole training forward/backward; here the OS shares the cores.
-            let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .thread_name(|i| format!("render-{i}"))
-                .build();
-            if let Err(e) = &pool {
-                tracing::warn!(
-                    "render thread pool not created ({e}); rendering on the shared pool"
+    let mut lanes = Vec::new();
+    for (name, server, inbox) in [
+        ("render", quick, quick_inbox),
+        ("render-large", large, large_inbox),
+    ] {
+        let (outputs, stop, counts) = (outputs.clone(), stop.clone(), counts.clone());
+        lanes.push(
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(move || serve_lane(name, server, inbox, &outputs, stop, &counts))
+                .map_err(thread_err)?,
+        );
+    }
+    Ok(RenderLoop { lanes })
+}
+
+/// One render lane's thread: takes its inbox's requests into its server's queue
+/// (refusals answered at once) and serves the queue in order, until `stop`.
+fn serve_lane<B: Backend<f32> + Send>(
+    name: &str,
+    mut server: RenderServer<B>,
+    inbox: std::sync::mpsc::Receiver<Incoming>,
+    outputs: &Outputs,
+    stop: Arc<AtomicBool>,
+    counts: &RenderLoopCounts,
+) -> RenderCounts {
+    // Renders run on a rayon pool of their own: on the global pool a render's tasks
+    // queue behind whatever parallel pass training has in flight (rayon workers drain
+    // their own deques before the injector), so a render waited for a whole training
+    // forward/backward; here the OS shares the cores.
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name({
+            let name = name.to_string();
+            move |i| format!("{name}-{i}")
+        })
+        .build();
+    if let Err(e) = &pool {
+        tracing::warn!("{name} thread pool not created ({e}); rendering on the shared pool");
+    }
+    let mut origins: std::collections::VecDeque<Origin> = Default::default();
+    // the node runtime's loop, on this thread, ending with the node's stop
+    let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(2));
+    let ran = rt.run(|_| {
+        let mut busy = false;
+        // Take every request read so far (refusals are answered at once).
+        while let Ok(inc) = inbox.try_recv() {
+            busy = true;
+            match server.submit(inc.req, inc.arrived) {
+                Some(r) => {
+                    counts.failed.fetch_add(1, Ordering::Relaxed);
+                    tracing::info!("render request {} refused: {}", r.id, r.message);
+                    outputs.answer(&inc.origin, r);
+                }
+                // queued: its answer goes back the way it came, in queue order
+                None => origins.push_back(inc.origin),
+            }
+        }
+        let next = match &pool {
+            Ok(p) => p.install(|| server.serve_next()),
+            Err(_) => server.serve_next(),
+        };
+        if let Some(r) = next {
+            busy = true;
+            let origin = origins.pop_front().unwrap_or(Origin::Topic);
+            if r.status == RenderResult::STATUS_OK {
+                counts.ok.fetch_add(1, Ordering::Relaxed);
+                counts.record_render(r.model_step);
+                outputs.image(r.image.clone());
+                // one line per refusal; successes are counted in the 1 Hz status line
+                tracing::debug!(
+                    "render {} answered in {:.1} ms ({:.1} ms waiting, {name})",
+                    r.id,
+                    r.latency_ms,
+                    r.waited_ms
+                );
+            } else {
+                counts.failed.fetch_add(1, Ordering::Relaxed);
+                tracing::info!(
+                    "render {} refused (status {}, {:.1} ms): {}",
+                    r.id,
+                    r.status,
+                    r.latency_ms,
+                    r.message
                 );
             }
-            let mut origins: std::collections::VecDeque<Origin> = Default::default();
-            // the node runtime's loop, on this thread, ending with the node's stop
-            let rt = crate::nodes::runtime::Runtime::sharing(stop, Duration::from_millis(2));
-            let ran = rt.run(|_| {
-                let mut busy = false;
-                // Take every request read so far (refusals are answered at once).
-                while let Ok(inc) = inbox.try_recv() {
-                    busy = true;
-                    match server.submit(inc.req, inc.arrived) {
-                        Some(r) => {
-                            counts.failed.fetch_add(1, Ordering::Relaxed);
-                            tracing::info!("render request {} refused: {}", r.id, r.message);
-                            outputs.answer(&inc.origin, r);
-                        }
-                        // queued: its answer goes back the way it came, in queue order
-                        None => origins.push_back(inc.origin),
-                    }
-                }
-                let next = match &pool {
-                    Ok(p) => p.install(|| server.serve_next()),
-                    Err(_) => server.serve_next(),
-                };
-                if let Some(r) = next {
-                    busy = true;
-                    let origin = origins.pop_front().unwrap_or(Origin::Topic);
-                    if r.status == RenderResult::STATUS_OK {
-                        counts.ok.fetch_add(1, Ordering::Relaxed);
-                        counts.record_render(r.model_step);
-                        outputs.image(r.image.clone());
-                    } else {
-                        counts.failed.fetch_add(1, Ordering::Relaxed);
-                    }
-                    // one line per refusal; successes are counted in the 1 Hz status line
-                    if r.status == RenderResult::STATUS_OK {
-                        tracing::debug!(
-                            "render {} answered in {:.1} ms ({:.1} ms waiting)",
-                            r.id,
-                            r.latency_ms,
-                            r.waited_ms
-                        );
-                    } else {
-                        tracing::info!(
-                            "render {} refused (status {}, {:.1} ms): {}",
-                            r.id,
-                            r.status,
-                            r.latency_ms,
-                            r.message
-                        );
-                    }
-                    outputs.answer(&origin, r);
-                }
-                Ok::<_, std::convert::Infallible>(if busy {
-                    crate::nodes::runtime::Flow::Busy
-                } else {
-                    crate::nodes::runtime::Flow::Idle
-                })
-            });
-            if let Err(e) = ran {
-                match e {}
-            }
-            server.counts()
+            outputs.answer(&origin, r);
+        }
+        Ok::<_, std::convert::Infallible>(if busy {
+            crate::nodes::runtime::Flow::Busy
+        } else {
+            crate::nodes::runtime::Flow::Idle
         })
-        .map_err(thread_err)?;
-    Ok(handle)
+    });
+    if let Err(e) = ran {
+        match e {}
+    }
+    server.counts()
 }
 
 #[cfg(test)]
