@@ -466,3 +466,120 @@ fn peer_a_small_render_is_not_held_up_by_a_large_one() {
         "the small render waited (target ≤ 100 ms from arrival to reply): {small}"
     );
 }
+
+/// A large render's memory is bounded and given back (issue 32): with the malloc settings
+/// the launch gives its nodes (`launch::NODE_GLIBC_TUNABLES`), a 2048² pinhole render with
+/// depth (a 29 MB reply) raises the node's resident memory by at most 135 MB at its peak,
+/// and 6 s after the reply (past the transport's 4-s history cleaning) the node is back
+/// within 10 % of where it was; a second one does the same (nothing accumulates). The
+/// 29 MB reply itself arrives within 30 s (the vendored RustDDS's fragment repair).
+#[test]
+fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let e = evals
+        .iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap();
+    let stamp = scene.frames[e.frame].stamp_ns;
+    let sized = |side: usize| {
+        let mut cam = e.camera;
+        let s = side as f64 / cam.intrinsics.width as f64;
+        cam.intrinsics = stitch4d::geometry::Pinhole {
+            width: side,
+            height: side,
+            fx: cam.intrinsics.fx * s,
+            fy: cam.intrinsics.fy * s,
+            cx: side as f64 / 2.0,
+            cy: side as f64 / 2.0,
+        };
+        cam
+    };
+    let with =
+        |json: String, extra: &str| format!("{}, {extra}}}", json.trim_end().trim_end_matches('}'));
+    let dir = tempfile::tempdir().unwrap();
+    for sub in ["small", "large"] {
+        std::fs::create_dir_all(dir.path().join(sub)).unwrap();
+    }
+    let small = write_requests(
+        &dir.path().join("small"),
+        &[Req {
+            id: 1,
+            json: request_json(1, stamp, &sized(64), 0.0),
+            truth: None,
+        }],
+    );
+    let large = write_requests(
+        &dir.path().join("large"),
+        &[Req {
+            id: 2,
+            json: with(
+                request_json(2, stamp, &sized(2048), 0.0),
+                "\"want_depth\": true, \"deadline_ms\": 60000",
+            ),
+            truth: None,
+        }],
+    );
+    let log = dir.path().join("recon.log");
+    let script = format!(
+        "ip link set lo up; \
+         GLIBC_TUNABLES={tunables} '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+         kb() {{ grep \"^$1:\" /proc/$pid/status | tr -dc 0-9; }}; \
+         export CYCLONEDDS_URI='file://{xml}'; \
+         '{py}' '{client}' --requests '{small}' --out '{d}/warm' --min-step 30 --timeout 200 --in-flight 1 2> '{d}/c0.log'; \
+         echo \"rss_before=$(kb VmRSS)\"; \
+         for k in 1 2; do \
+           '{py}' '{client}' --requests '{large}' --out \"{d}/p$k\" --min-step 30 --timeout 200 2> \"{d}/c$k.log\"; \
+           echo \"client$k=$?\"; echo \"hwm$k=$(kb VmHWM)\"; sleep 6; echo \"rss_later$k=$(kb VmRSS)\"; \
+         done; \
+         kill -INT $pid; wait $pid; echo \"rc=$?\"",
+        tunables = stitch4d::launch::NODE_GLIBC_TUNABLES,
+        recon = env!("CARGO_BIN_EXE_stitch4d-recon"),
+        bag = bag.display(),
+        log = log.display(),
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        py = python().display(),
+        client = repo().join("tests/py/dds_render_client.py").display(),
+        small = small.display(),
+        large = large.display(),
+        d = dir.path().display(),
+    );
+    let out = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .output()
+        .expect("unshare (util-linux) must exist");
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
+    eprintln!("{text}");
+    let get = |k: &str| -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("{k}=")))
+            .and_then(|v| v.trim().parse::<f64>().ok())
+            .unwrap_or_else(|| panic!("no {k} in:\n{text}\nnode:\n{node_log}"))
+    };
+    assert_eq!(get("rc"), 0.0, "{node_log}");
+    let before = get("rss_before") / 1024.0;
+    for k in 1..=2 {
+        assert_eq!(get(&format!("client{k}")), 0.0, "client {k}:\n{text}");
+        let r = read_results(&dir.path().join(format!("p{k}")));
+        let r = result_by_id(&r, 2);
+        assert_eq!(r["status"], 0, "{r}");
+        assert_eq!(
+            (r["width"].as_u64(), r["height"].as_u64()),
+            (Some(2048), Some(2048))
+        );
+        let trip = r["round_trip_ms"].as_f64().unwrap();
+        assert!(trip < 30_000.0, "the 29 MB reply took {trip} ms");
+        let peak = get(&format!("hwm{k}")) / 1024.0 - before;
+        let later = get(&format!("rss_later{k}")) / 1024.0;
+        eprintln!(
+            "render {k}: RSS before {before:.0} MB, peak +{peak:.0} MB, 6 s after {later:.0} MB, round trip {trip:.0} ms"
+        );
+        assert!(peak <= 135.0, "peak rise {peak:.0} MB for one 2048² render");
+        assert!(
+            later <= before * 1.10,
+            "not given back: {later:.0} MB 6 s after, {before:.0} MB before"
+        );
+    }
+}

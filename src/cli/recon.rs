@@ -174,7 +174,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // two lanes (small renders, large ones), a backend each on one GPU context
     let quick = RenderServer::new(snapshots, time_map, backends.make(), limits)
         .map_err(anyhow::Error::msg)?;
-    let large = quick.lane(backends.make());
+    let large = quick.lane(backends.make()).renewing_backend({
+        let backends = backends.clone();
+        move || backends.make()
+    });
     let counts = Arc::new(RenderLoopCounts::default());
     let render = spawn_render_loop(&ctx, &mut node, quick, large, stop.clone(), counts.clone())?;
     let status_pub =

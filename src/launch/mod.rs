@@ -421,7 +421,7 @@ pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
 }
 
 /// The glibc malloc settings the launch gives its nodes (see [`supervise`]).
-pub const NODE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=33554432";
+pub const NODE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=4194304";
 
 /// How a supervised suite ended.
 #[derive(Debug, PartialEq, Eq)]
@@ -464,9 +464,10 @@ pub fn supervise(
         // glibc raises its mmap threshold (up to 32 MiB) after a large block is freed, so
         // the same buffers are mmapped in a node's first static-scene build and come from
         // the heap in its second, where they stay resident: memory jumps once, long after
-        // the start. The threshold fixed at that maximum from the start gives the steady
-        // state at once (a documented glibc tunable; a GLIBC_TUNABLES of the user's own is
-        // left as it is)
+        // the start, and a render reply's 12–29 MB buffers stayed in the node after it was
+        // sent (issue 32). A threshold fixed at 4 MiB from the start: every block that
+        // large is mmapped and given back when freed, the steady state comes at once (a
+        // documented glibc tunable; a GLIBC_TUNABLES of the user's own is left as it is)
         if std::env::var_os("GLIBC_TUNABLES").is_none() {
             cmd.env("GLIBC_TUNABLES", NODE_GLIBC_TUNABLES);
         }

@@ -227,6 +227,8 @@ pub struct RenderServer<B: Backend<f32>> {
     queue: VecDeque<Pending>,
     counts: RenderCounts,
     memory: Arc<RenderMemory>,
+    /// Makes a new backend after each large render (see [`RenderServer::renewing_backend`]).
+    renew: Option<Box<dyn Fn() -> B + Send>>,
 }
 
 /// Renders of more pixels than one [`RENDER_TILE`]² tile are *large*: a node serves them
@@ -395,7 +397,17 @@ impl<B: Backend<f32>> RenderServer<B> {
             queue: VecDeque::new(),
             counts: RenderCounts::default(),
             memory: Arc::default(),
+            renew: None,
         })
+    }
+
+    /// After each large render ([`is_large_render`]) the lane's backend is replaced by
+    /// `make()`'s: a backend keeps its rasterizer's scratch for the next render (one
+    /// tile's state, ≈ 26 MB at 512²), which a lane of small renders reuses and a lane of
+    /// rare large ones would only hold.
+    pub fn renewing_backend(mut self, make: impl Fn() -> B + Send + 'static) -> Self {
+        self.renew = Some(Box::new(make));
+        self
     }
 
     /// Another lane of the same node: the same snapshots, limits and render memory, a
@@ -409,6 +421,7 @@ impl<B: Backend<f32>> RenderServer<B> {
             queue: VecDeque::new(),
             counts: RenderCounts::default(),
             memory: self.memory.clone(),
+            renew: None,
         }
     }
 
@@ -492,7 +505,12 @@ impl<B: Backend<f32>> RenderServer<B> {
     /// Serves the oldest queued request (`None` when the queue is empty).
     pub fn serve_next(&mut self) -> Option<RenderResult> {
         let p = self.queue.pop_front()?;
-        Some(self.serve(p.req, p.arrived))
+        let large = is_large_render(&p.req);
+        let r = self.serve(p.req, p.arrived);
+        if let (true, Some(make)) = (large, &self.renew) {
+            self.backend = make();
+        }
+        Some(r)
     }
 
     /// Validates and renders one request now (the service path and the queue's worker).
