@@ -54,9 +54,16 @@ pub struct Args {
     /// Requests per second.
     #[arg(long, default_value_t = 5.0)]
     pub request_rate: f64,
-    /// Width and height of each render.
+    /// Width (and, without --height, height) of each render.
     #[arg(long, default_value_t = 256)]
     pub size: u32,
+    /// Height of each render (default: --size; `--size 1024 --height 512` is a
+    /// panorama-sized pinhole view).
+    #[arg(long)]
+    pub height: Option<u32>,
+    /// Reply encoding asked for: raw (rgb8 `Image`), jpeg or png (`CompressedImage`).
+    #[arg(long, default_value = "raw", value_parser = ["raw", "jpeg", "png"])]
+    pub image_format: String,
     /// Frame sets per second the node replays (training runs throughout).
     #[arg(long, default_value_t = 2.0)]
     pub replay_rate: f64,
@@ -105,6 +112,8 @@ fn spread(mut v: Vec<f64>) -> Spread {
 #[derive(Serialize, Debug)]
 struct RenderBench {
     size: u32,
+    height: u32,
+    image_format: String,
     requests: usize,
     request_rate: f64,
     answered: usize,
@@ -178,7 +187,8 @@ impl Drop for NodeChild {
     }
 }
 
-fn request(id: u64, size: u32, pose: &crate::geometry::Pose, stamp_ns: u64) -> RenderRequest {
+fn request(id: u64, a: &Args, pose: &crate::geometry::Pose, stamp_ns: u64) -> RenderRequest {
+    let (size, height) = (a.size, a.height.unwrap_or(a.size));
     let f = size as f64 / 2.0; // 90° horizontal field of view
     RenderRequest {
         id,
@@ -186,14 +196,18 @@ fn request(id: u64, size: u32, pose: &crate::geometry::Pose, stamp_ns: u64) -> R
         pose: PoseMsg::from(pose),
         projection: RenderRequest::PROJECTION_PINHOLE,
         width: size,
-        height: size,
+        height,
         fx: f,
         fy: f,
         cx: (size as f64 - 1.0) / 2.0,
-        cy: (size as f64 - 1.0) / 2.0,
+        cy: (height as f64 - 1.0) / 2.0,
         want_depth: false,
         deadline_ms: 0,
-        image_format: String::new(),
+        image_format: if a.image_format == "raw" {
+            String::new()
+        } else {
+            a.image_format.clone()
+        },
         jpeg_quality: 0,
     }
 }
@@ -208,8 +222,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             anyhow::bail!("{name} {v} must be > 0");
         }
     }
-    if a.requests == 0 || a.size == 0 || a.size > 4096 {
-        anyhow::bail!("--requests must be ≥ 1 and --size within 1..=4096");
+    if a.requests == 0
+        || a.size == 0
+        || a.size > 4096
+        || a.height.is_some_and(|h| h == 0 || h > 4096)
+    {
+        anyhow::bail!("--requests must be ≥ 1 and --size and --height within 1..=4096");
     }
     if a.transfer_width < 2 || a.transfer_width > 8192 {
         anyhow::bail!("--transfer-width must be within 2..=8192");
@@ -278,7 +296,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         if last_probe.is_none_or(|t| t.elapsed() > Duration::from_millis(500)) {
             probe += 1;
             requests
-                .publish(Wire(request(probe, a.size, &pose, stamp)))
+                .publish(Wire(request(probe, &a, &pose, stamp)))
                 .map_err(|e| anyhow::anyhow!("publishing a render request: {e}"))?;
             last_probe = Some(Instant::now());
         }
@@ -306,7 +324,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     loop {
         if next < a.requests && start.elapsed() >= period * next as u32 {
             requests
-                .publish(Wire(request(next as u64, a.size, &pose, stamp)))
+                .publish(Wire(request(next as u64, &a, &pose, stamp)))
                 .map_err(|e| anyhow::anyhow!("publishing a render request: {e}"))?;
             sent[next] = Some(Instant::now());
             next += 1;
@@ -344,6 +362,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let round = spread(ok.iter().filter_map(|&i| round_trip[i]).collect());
     let render = RenderBench {
         size: a.size,
+        height: a.height.unwrap_or(a.size),
+        image_format: a.image_format.clone(),
         requests: a.requests,
         request_rate: a.request_rate,
         answered: answered.len(),
@@ -395,8 +415,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let r = &b.render;
     println!(
-        "render over DDS, {0}×{0} pinhole, {1} requests at {2}/s while the node trains ({3}, profile {4}, {5} threads; first image after {6:.1} s)",
-        r.size, r.requests, r.request_rate, b.bag, b.profile, b.threads, r.warmup_s
+        "render over DDS, {0}×{7} pinhole as {8}, {1} requests at {2}/s while the node trains ({3}, profile {4}, {5} threads; first image after {6:.1} s)",
+        r.size, r.requests, r.request_rate, b.bag, b.profile, b.threads, r.warmup_s, r.height, r.image_format
     );
     println!(
         "{:<34} {:>8} {:>8} {:>8} {:>8}",
