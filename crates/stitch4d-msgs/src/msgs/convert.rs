@@ -549,6 +549,69 @@ mod tests {
         assert!(compressed_to_rgb(&msg).is_ok());
     }
 
+    /// A JPEG whose last bytes are not the end-of-image marker `FF D9` is cut: a `D9`
+    /// not preceded by `FF`, and an `FF` followed by another marker byte, are refused.
+    #[test]
+    fn a_jpeg_ends_with_ff_d9_and_nothing_else_will_do() {
+        let whole = encoded(image::ImageFormat::Jpeg, 16, 8);
+        let msg = |data: Vec<u8>| CompressedImage {
+            header: Header::default(),
+            format: "jpeg".into(),
+            data,
+        };
+        assert!(compressed_dimensions(&msg(whole.clone())).is_ok());
+        let n = whole.len();
+        assert_eq!(&whole[n - 2..], &[0xFF, 0xD9]);
+        // ... 12 D9: the marker's D9 without its FF
+        let mut no_ff = whole.clone();
+        no_ff[n - 2] = 0x12;
+        // ... FF D8: a marker that is not the end of the image
+        let mut other = whole.clone();
+        other[n - 1] = 0xD8;
+        for (what, data) in [("D9 without FF", no_ff), ("FF D8", other)] {
+            let e = compressed_dimensions(&msg(data)).unwrap_err();
+            assert!(
+                matches!(e, ImageDecodeError::Truncated { .. }),
+                "{what}: {e}"
+            );
+        }
+    }
+
+    /// Quality 0 asks for the default (90); other qualities are used as given.
+    #[test]
+    fn jpeg_quality_zero_is_the_default() {
+        let (w, h) = (48usize, 32usize);
+        let mut f = ImageF32::new(w, h, 3);
+        for (i, v) in f.data.iter_mut().enumerate() {
+            *v = ((i * 37) % 101) as f32 / 100.0;
+        }
+        let raw = rgb8_image(Header::default(), &f).unwrap();
+        let at = |q: u8| compress_rgb8(&raw, "jpeg", q).unwrap().data;
+        assert_eq!(at(0), at(DEFAULT_JPEG_QUALITY));
+        assert_ne!(at(0), at(10));
+        assert!(at(10).len() < at(0).len(), "quality 10 is smaller than 90");
+        assert_eq!(at(200), at(100), "above 100 is 100");
+    }
+
+    /// A mask becomes mono8 with 255 where it is above one half (0.5 itself is 0), sized
+    /// and stepped like the mask; a mask of more than one channel is refused.
+    #[test]
+    fn masks_become_mono8_above_one_half() {
+        let m = ImageF32::from_vec(3, 2, 1, vec![0.0, 0.5, 0.51, 1.0, 0.49, 2.0]).unwrap();
+        let img = mask_image(Header::default(), &m).unwrap();
+        assert_eq!(img.encoding, "mono8");
+        assert_eq!((img.width, img.height, img.step), (3, 2, 3));
+        assert_eq!(img.data, vec![0, 0, 255, 255, 0, 255]);
+        let rgb = ImageF32::new(3, 2, 3);
+        assert!(matches!(
+            mask_image(Header::default(), &rgb),
+            Err(ImageDecodeError::Channels {
+                expected: 1,
+                got: 3
+            })
+        ));
+    }
+
     #[test]
     fn png_round_trip_and_format_strings() {
         let mut src = ImageF32::new(3, 2, 3);
