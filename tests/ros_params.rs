@@ -140,3 +140,42 @@ fn an_unknown_or_invalid_parameter_stops_the_node_before_it_joins_the_graph() {
         assert!(e.contains(want), "{args:?}: {e}");
     }
 }
+
+/// `stitch4d launch --dry-run` prints one command line per node, each followed by the
+/// settings file it would be started with, which that node's own `--config` reads back;
+/// it starts nothing (no DDS participant: it runs outside any network namespace, and
+/// ends at once).
+#[test]
+fn a_dry_run_prints_every_node_with_its_settings_and_starts_nothing() {
+    let t0 = std::time::Instant::now();
+    let out = Command::new(exe("stitch4d"))
+        .args(["launch", "--dry-run"])
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/launch_configs/two_cameras.yaml"
+        ))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    assert!(t0.elapsed().as_secs_f64() < 10.0);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let commands: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with(exe("stitch4d").as_str()))
+        .collect();
+    let kinds: Vec<&str> = commands
+        .iter()
+        .map(|l| l.split_whitespace().nth(1).unwrap())
+        .collect();
+    assert_eq!(kinds, ["ingest", "ingest", "bridge", "recon"], "{text}");
+    for c in &commands {
+        let file = c.split_whitespace().last().unwrap();
+        assert!(c.contains("--config"), "{c}");
+        // the settings file is printed under its name (the files go with the dry run)
+        assert!(text.contains(&format!("\n# {file}\n")), "{file}:\n{text}");
+        assert!(!std::path::Path::new(file).exists(), "{file} left behind");
+    }
+    for want in ["name: cam0", "name: cam1", "- cam0", "cameras: 2"] {
+        assert!(text.contains(want), "{want}:\n{text}");
+    }
+}

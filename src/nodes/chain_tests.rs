@@ -428,3 +428,22 @@ fn per_set_depth_gets_the_earlier_sets_newest_first_up_to_its_history() {
         }
     }
 }
+
+/// A bridge stage for a method without bridges (`with_bridges: false`, what the bridge
+/// node sets for `no-bridge` and `per-location`): the rig is planned without bridges and
+/// every set comes out with its depth and no bridge view.
+#[test]
+fn a_method_without_bridges_plans_and_makes_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, scene) = tiny_scene(dir.path());
+    let mut cfg = stage_config(&scene, 2000.0, 50.0);
+    cfg.with_bridges = false;
+    let mut st = BridgeStage::new(cfg).unwrap();
+    let sets = run_chain(&scene, &mut st, None, 0);
+    assert_eq!(sets.len(), scene.frames.len());
+    assert!(st.plan().unwrap().bridges.is_empty(), "no bridge planned");
+    for s in &sets {
+        assert!(s.bridges.is_empty(), "set {} has bridges", s.index);
+        assert_eq!(s.depth.len(), 2, "set {} keeps its depth", s.index);
+    }
+}
