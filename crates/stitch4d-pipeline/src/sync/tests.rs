@@ -627,3 +627,666 @@ fn a_camera_is_silent_only_past_the_timeout() {
     );
     assert!(silent(500 * MS + 1), "one nanosecond past it is");
 }
+
+// ---- settings, names and reasons ----
+
+/// Each drop reason has its own name for logs and reports.
+#[test]
+fn drop_reasons_are_named() {
+    assert_eq!(DropReason::QueueFull.as_str(), "queue full");
+    assert_eq!(DropReason::NoMatch.as_str(), "no match within max interval");
+    assert_eq!(
+        DropReason::Superseded.as_str(),
+        "superseded by a better set"
+    );
+    assert_eq!(DropReason::Duplicate.as_str(), "duplicate stamp");
+    assert_eq!(
+        DropReason::OutOfOrder.as_str(),
+        "stamp older than the previous one"
+    );
+}
+
+/// The policy keeps the settings it was built with, also across `finish` (which swaps the
+/// rate bounds for its own search and must put them back).
+#[test]
+fn the_policy_reports_its_settings() {
+    let cfg = ApproxTimeConfig {
+        queue_size: 3,
+        max_interval_ns: Some(7 * MS),
+        age_penalty: 0.5,
+        inter_message_lower_bound_ns: vec![2 * MS, 0],
+    };
+    let mut p = ApproximateTime::<u8>::new(2, cfg.clone()).unwrap();
+    assert_eq!(p.config(), &cfg);
+    p.add(0, 0, 1).unwrap();
+    assert_eq!(p.finish().len(), 1);
+    assert_eq!(p.config(), &cfg);
+}
+
+/// Milliseconds become nanoseconds; NaN, infinite, negative and absurd (≥ 1e12 ms)
+/// values are refused with the field's name and the value.
+#[test]
+fn millisecond_settings_are_converted_and_bounded() {
+    assert_eq!(ms_to_ns("f", 0.0), Ok(0));
+    assert_eq!(ms_to_ns("f", 2.5), Ok(2_500_000));
+    assert_eq!(ms_to_ns("f", 40.0), Ok(40 * MS));
+    assert!(ms_to_ns("f", 999_999_999_999.0).is_ok());
+    let refused = |v: f64, shown: &str| {
+        assert_eq!(
+            ms_to_ns("some_ms", v),
+            Err(SyncError::BadConfig(format!(
+                "some_ms must be a finite number of ms ≥ 0, got {shown}"
+            )))
+        );
+    };
+    refused(f64::NAN, "NaN");
+    refused(f64::INFINITY, "inf");
+    refused(-1.0, "-1");
+    refused(-0.5, "-0.5");
+    refused(1e12, "1000000000000");
+}
+
+/// A camera network's settings become the policy's: the same queue size and age
+/// penalty, the max interval and the rate bound in ns, the bound repeated per camera.
+#[test]
+fn sync_settings_become_policy_settings() {
+    let cfg = SyncConfig {
+        queue_size: 3,
+        max_interval_ms: Some(12.5),
+        age_penalty: 0.25,
+        inter_message_lower_bound_ms: 40.0,
+        silence_timeout_ms: 900.0,
+    };
+    assert_eq!(
+        cfg.policy(3),
+        Ok(ApproxTimeConfig {
+            queue_size: 3,
+            max_interval_ns: Some(12_500_000),
+            age_penalty: 0.25,
+            inter_message_lower_bound_ns: vec![40 * MS; 3],
+        })
+    );
+    let unbounded = SyncConfig {
+        max_interval_ms: None,
+        ..cfg.clone()
+    };
+    assert_eq!(
+        unbounded.policy(2),
+        Ok(ApproxTimeConfig {
+            queue_size: 3,
+            max_interval_ns: None,
+            age_penalty: 0.25,
+            inter_message_lower_bound_ns: vec![40 * MS; 2],
+        })
+    );
+    // The synchroniser's policy is built from them.
+    let s = CameraSync::<u8>::new(cams(3), cfg.clone()).unwrap();
+    assert_eq!(s.policy.config(), &cfg.policy(3).unwrap());
+}
+
+/// A camera network with a bad millisecond setting is refused, naming the setting.
+#[test]
+fn bad_camera_settings_are_refused_by_name() {
+    let refused = |cfg: SyncConfig| CameraSync::<u8>::new(cams(2), cfg).err();
+    let msg = |what: &str, shown: &str| {
+        Some(SyncError::BadConfig(format!(
+            "{what} must be a finite number of ms ≥ 0, got {shown}"
+        )))
+    };
+    assert_eq!(
+        refused(SyncConfig {
+            max_interval_ms: Some(-1.0),
+            ..Default::default()
+        }),
+        msg("max_interval_ms", "-1")
+    );
+    assert_eq!(
+        refused(SyncConfig {
+            max_interval_ms: Some(1e12),
+            ..Default::default()
+        }),
+        msg("max_interval_ms", "1000000000000")
+    );
+    assert_eq!(
+        refused(SyncConfig {
+            inter_message_lower_bound_ms: -2.0,
+            ..Default::default()
+        }),
+        msg("inter_message_lower_bound_ms", "-2")
+    );
+    assert_eq!(
+        refused(SyncConfig {
+            inter_message_lower_bound_ms: f64::NAN,
+            ..Default::default()
+        }),
+        msg("inter_message_lower_bound_ms", "NaN")
+    );
+    assert_eq!(
+        refused(SyncConfig {
+            silence_timeout_ms: -3.0,
+            ..Default::default()
+        }),
+        msg("silence_timeout_ms", "-3")
+    );
+    assert_eq!(
+        refused(SyncConfig {
+            silence_timeout_ms: 0.0,
+            ..Default::default()
+        }),
+        Some(SyncError::BadConfig(
+            "silence_timeout_ms must be > 0".into()
+        ))
+    );
+    assert!(CameraSync::<u8>::new(cams(2), SyncConfig::default()).is_ok());
+}
+
+/// The synchroniser keeps its cameras' names in config order.
+#[test]
+fn the_synchroniser_knows_its_cameras_by_name() {
+    let names = vec!["left".to_string(), "right".into(), "rear".into()];
+    let s = CameraSync::<u8>::new(names.clone(), SyncConfig::default()).unwrap();
+    assert_eq!(s.names(), &names[..]);
+    assert_eq!(s.counts().len(), 3);
+}
+
+/// A set's spread is its latest minus its earliest member stamp; silent cameras do not
+/// count; one member or none spread 0.
+#[test]
+fn a_sets_spread_is_latest_minus_earliest_member() {
+    let set = SyncedSet {
+        stamp: 0,
+        members: vec![
+            Some((10 * MS, 'a')),
+            None,
+            Some((35 * MS, 'b')),
+            Some((20 * MS, 'c')),
+        ],
+    };
+    assert_eq!(set.spread_ns(), 25 * MS);
+    let negative = SyncedSet {
+        stamp: 0,
+        members: vec![Some((-7, 'a')), Some((5, 'b'))],
+    };
+    assert_eq!(negative.spread_ns(), 12);
+    let one = SyncedSet {
+        stamp: 0,
+        members: vec![None, Some((3 * S, 'a'))],
+    };
+    assert_eq!(one.spread_ns(), 0);
+    let none: SyncedSet<char> = SyncedSet {
+        stamp: 0,
+        members: vec![None, None],
+    };
+    assert_eq!(none.spread_ns(), 0);
+}
+
+/// `dropped()` is the sum of the five drop counts.
+#[test]
+fn dropped_is_the_sum_of_the_drop_counts() {
+    let c = CameraCounts {
+        received: 100,
+        in_sets: 50,
+        dropped_queue_full: 1,
+        dropped_no_match: 2,
+        dropped_superseded: 4,
+        dropped_duplicate: 8,
+        dropped_out_of_order: 16,
+        silent_periods: 32,
+    };
+    assert_eq!(c.dropped(), 31);
+    assert_eq!(CameraCounts::default().dropped(), 0);
+}
+
+// ---- counts, held messages, set stamps ----
+
+/// A stream that drops messages for every reason, each a different number of times: the
+/// synchroniser counts each camera's messages by fate exactly, reports each drop with
+/// its reason, and `held()` follows what the policy waits on.
+#[test]
+fn every_drop_is_counted_by_camera_and_reason() {
+    let cfg = SyncConfig {
+        queue_size: 4,
+        max_interval_ms: Some(50.0),
+        silence_timeout_ms: 10_000.0,
+        ..Default::default()
+    };
+    let mut s = CameraSync::new(cams(2), cfg).unwrap();
+    let mut events = Vec::new();
+    let mut add = |s: &mut CameraSync<usize>, cam: usize, ms: i64| {
+        let k = events.len();
+        let ev = s.add(cam, ms * MS, k).unwrap();
+        events.push(ev);
+    };
+    // cam0 sends 4 frames before cam1's first: the latest pairs, the 3 before it are
+    // superseded one by one (the set waits: cam0's next frame could be closer).
+    for ms in [0, 10, 20, 30] {
+        add(&mut s, 0, ms);
+    }
+    assert_eq!(s.held(), 4);
+    add(&mut s, 1, 35);
+    assert_eq!(s.held(), 2);
+    add(&mut s, 1, 34); // older than cam1's 35
+    add(&mut s, 0, 45); // completes (30, 35)
+    assert_eq!(s.held(), 1);
+    add(&mut s, 0, 45); // duplicates
+    add(&mut s, 0, 45);
+    for ms in [40, 30, 10, 44] {
+        add(&mut s, 0, ms); // older than cam0's 45
+    }
+    assert_eq!(s.held(), 1);
+    // cam1 jumps to 200 ms: cam0's 45 can match nothing within 50 ms.
+    add(&mut s, 1, 200);
+    assert_eq!(s.held(), 1);
+    for ms in [300, 400, 500] {
+        add(&mut s, 1, ms);
+    }
+    assert_eq!(s.held(), 4);
+    add(&mut s, 1, 600); // a 5th held: 200 is evicted
+    assert_eq!(s.held(), 4);
+    // cam0 at 600: cam1's 300..500 match nothing, 600 pairs.
+    add(&mut s, 0, 600);
+    assert_eq!(s.held(), 0);
+
+    let mut sets = Vec::new();
+    let mut drops = Vec::new();
+    for e in events.into_iter().flatten() {
+        match e {
+            CameraEvent::Set(fs) => sets.push(fs),
+            CameraEvent::Dropped {
+                camera,
+                stamp,
+                reason,
+                ..
+            } => drops.push((camera, stamp / MS, reason)),
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    use DropReason::*;
+    assert_eq!(
+        drops,
+        vec![
+            (0, 0, Superseded),
+            (0, 10, Superseded),
+            (0, 20, Superseded),
+            (1, 34, OutOfOrder),
+            (0, 45, Duplicate),
+            (0, 45, Duplicate),
+            (0, 40, OutOfOrder),
+            (0, 30, OutOfOrder),
+            (0, 10, OutOfOrder),
+            (0, 44, OutOfOrder),
+            (0, 45, NoMatch),
+            (1, 200, QueueFull),
+            (1, 300, NoMatch),
+            (1, 400, NoMatch),
+            (1, 500, NoMatch),
+        ]
+    );
+    assert_eq!(
+        sets,
+        vec![
+            SyncedSet {
+                stamp: 32_500_000,
+                members: vec![Some((30 * MS, 3)), Some((35 * MS, 4))],
+            },
+            SyncedSet {
+                stamp: 600 * MS,
+                members: vec![Some((600 * MS, 18)), Some((600 * MS, 17))],
+            },
+        ]
+    );
+    assert_eq!(sets[0].spread_ns(), 5 * MS);
+    assert_eq!(sets[1].spread_ns(), 0);
+    assert_eq!(
+        s.counts(),
+        &[
+            CameraCounts {
+                received: 12,
+                in_sets: 2,
+                dropped_queue_full: 0,
+                dropped_no_match: 1,
+                dropped_superseded: 3,
+                dropped_duplicate: 2,
+                dropped_out_of_order: 4,
+                silent_periods: 0,
+            },
+            CameraCounts {
+                received: 7,
+                in_sets: 2,
+                dropped_queue_full: 1,
+                dropped_no_match: 3,
+                dropped_superseded: 0,
+                dropped_duplicate: 0,
+                dropped_out_of_order: 1,
+                silent_periods: 0,
+            },
+        ]
+    );
+    assert_eq!(s.counts()[0].dropped(), 1 + 3 + 2 + 4);
+    assert_eq!(s.counts()[1].dropped(), 1 + 3 + 1);
+    // Every message is in a set or dropped.
+    for c in s.counts() {
+        assert_eq!(c.in_sets + c.dropped(), c.received);
+    }
+}
+
+/// A camera's repeated stamp is a duplicate, an older one is out of order; both are
+/// handed back with the message and leave the camera's last stamp as it was.
+#[test]
+fn a_cameras_repeated_and_older_stamps_are_told_apart() {
+    let mut s = CameraSync::new(cams(2), SyncConfig::default()).unwrap();
+    assert!(s.add(0, 100 * MS, 'a').unwrap().is_empty());
+    assert_eq!(
+        s.add(0, 100 * MS, 'b').unwrap(),
+        vec![CameraEvent::Dropped {
+            camera: 0,
+            stamp: 100 * MS,
+            item: 'b',
+            reason: DropReason::Duplicate
+        }]
+    );
+    assert_eq!(
+        s.add(0, 100 * MS - 1, 'c').unwrap(),
+        vec![CameraEvent::Dropped {
+            camera: 0,
+            stamp: 100 * MS - 1,
+            item: 'c',
+            reason: DropReason::OutOfOrder
+        }]
+    );
+    // Still a duplicate of 100 ms (the refused 100 ms − 1 ns did not become the last).
+    assert_eq!(
+        s.add(0, 100 * MS, 'd').unwrap(),
+        vec![CameraEvent::Dropped {
+            camera: 0,
+            stamp: 100 * MS,
+            item: 'd',
+            reason: DropReason::Duplicate
+        }]
+    );
+    assert_eq!(s.held(), 1);
+    let c = &s.counts()[0];
+    assert_eq!(
+        (c.received, c.dropped_duplicate, c.dropped_out_of_order),
+        (4, 2, 1)
+    );
+}
+
+/// A set's stamp is the mean of its members' stamps, rounded toward zero.
+#[test]
+fn a_sets_stamp_is_the_mean_of_its_members() {
+    let cfg = SyncConfig {
+        max_interval_ms: None,
+        ..Default::default()
+    };
+    // (1000 + 1003 + 1005) / 3 = 1002.67 ns
+    let (_, events, _) = feed(
+        3,
+        cfg.clone(),
+        &[(1000, 0), (1003, 1), (1005, 2), (2000, 0)],
+    );
+    let stamps: Vec<i64> = events
+        .iter()
+        .filter_map(|e| match e {
+            CameraEvent::Set(fs) => Some(fs.stamp),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(stamps, vec![1002]);
+    let (_, events, _) = feed(2, cfg, &[(10 * MS, 0), (13 * MS, 1), (40 * MS, 0)]);
+    assert!(
+        matches!(&events[..], [CameraEvent::Set(fs)] if fs.stamp == 11_500_000),
+        "{events:?}"
+    );
+}
+
+// ---- the end of a stream ----
+
+/// At the end of a stream the synchroniser publishes the set still waiting for proof and
+/// drops (and counts) the rest as NoMatch.
+#[test]
+fn finishing_a_camera_stream_publishes_the_waiting_set() {
+    let input = [
+        (0, 0),
+        (10 * MS, 1),
+        (30 * MS, 0),
+        (40 * MS, 1),
+        (60 * MS, 0),
+        (70 * MS, 1),
+        (80 * MS, 1),
+    ];
+    let (sets, _, mut s) = feed(2, SyncConfig::default(), &input);
+    assert_eq!(
+        sets,
+        vec![
+            vec![Some(0), Some(10 * MS)],
+            vec![Some(30 * MS), Some(40 * MS)]
+        ]
+    );
+    assert_eq!(s.held(), 3);
+    assert_eq!(
+        s.finish(),
+        vec![
+            CameraEvent::Set(SyncedSet {
+                stamp: 65 * MS,
+                members: vec![Some((60 * MS, 4)), Some((70 * MS, 5))],
+            }),
+            CameraEvent::Dropped {
+                camera: 1,
+                stamp: 80 * MS,
+                item: 6,
+                reason: DropReason::NoMatch
+            },
+        ]
+    );
+    assert_eq!(s.held(), 0);
+    assert_eq!(
+        (s.counts()[1].in_sets, s.counts()[1].dropped_no_match),
+        (3, 1)
+    );
+    assert!(s.finish().is_empty());
+}
+
+/// Adds `(time in S, topic)` in order to a fresh policy with `cfg`, then finishes it;
+/// returns the events of the adds and those of `finish`.
+fn run_and_finish(
+    topics: usize,
+    input: &[(i64, usize)],
+    cfg: ApproxTimeConfig,
+) -> (Vec<SyncEvent<usize>>, Vec<SyncEvent<usize>>) {
+    let mut p = ApproximateTime::new(topics, cfg).unwrap();
+    let mut added = Vec::new();
+    for (k, &(t, topic)) in input.iter().enumerate() {
+        added.extend(p.add(topic, t * S, k).unwrap());
+    }
+    let finished = p.finish();
+    assert_eq!(p.held(), 0);
+    (added, finished)
+}
+
+fn set(stamps: &[i64], items: &[usize]) -> SyncEvent<usize> {
+    SyncEvent::Set {
+        stamps: stamps.to_vec(),
+        items: items.to_vec(),
+    }
+}
+
+/// `finish` publishes the waiting candidate and then goes on forming sets from what is
+/// still held on every topic, instead of dropping it.
+#[test]
+fn finish_forms_every_set_it_still_can() {
+    // Topic 2's frame at 10 completes (0, 1, 10), which waits: topic 1 could still send
+    // a frame closer to 10. Each topic holds one more frame after it.
+    let input = [(0, 0), (12, 0), (1, 1), (2, 1), (10, 2), (11, 2)];
+    let (added, finished) = run_and_finish(3, &input, q(10));
+    assert!(added.is_empty(), "{added:?}");
+    assert_eq!(
+        finished,
+        vec![
+            set(&[0, S, 10 * S], &[0, 2, 4]),
+            set(&[12 * S, 2 * S, 11 * S], &[1, 3, 5]),
+        ]
+    );
+    // With nothing left on one topic the rest is dropped.
+    let (added, finished) = run_and_finish(2, &[(0, 0), (1, 1), (3, 1)], q(10));
+    assert!(added.is_empty(), "{added:?}");
+    assert_eq!(
+        finished,
+        vec![
+            set(&[0, S], &[0, 1]),
+            SyncEvent::Dropped {
+                topic: 1,
+                stamp: 3 * S,
+                item: 2,
+                reason: DropReason::NoMatch
+            }
+        ]
+    );
+}
+
+/// `finish` stands in a far-future stamp for every topic's next message; where the held
+/// stamps span even more than that, a set the search leaves waiting is still published.
+#[test]
+fn finish_publishes_a_set_left_waiting_by_its_own_search() {
+    const U: i64 = 100_000_000_000_000_000; // 1e17 ns
+    let input = [
+        (-60 * U, 0),
+        (70 * U, 0),
+        (-10 * U, 1),
+        (0, 1),
+        (10 * U, 2),
+        (20 * U, 2),
+    ];
+    let mut p = ApproximateTime::new(3, q(10)).unwrap();
+    for (k, &(t, topic)) in input.iter().enumerate() {
+        assert!(p.add(topic, t, k).unwrap().is_empty());
+    }
+    assert_eq!(p.held(), 6);
+    assert_eq!(
+        p.finish(),
+        vec![
+            set(&[-60 * U, -10 * U, 10 * U], &[0, 2, 4]),
+            set(&[70 * U, 0, 20 * U], &[1, 3, 5]),
+        ]
+    );
+    assert_eq!(p.held(), 0);
+}
+
+// ---- decisions at their boundaries ----
+
+/// Equal head stamps: the earliest is the lowest topic (so with a max interval it is
+/// the one dropped), the latest the highest (so it is the pivot, and a topic that just
+/// evicted a message can still be part of a set through a lower topic's tie).
+#[test]
+fn ties_between_heads_follow_the_topic_order() {
+    let cfg = ApproxTimeConfig {
+        queue_size: 10,
+        max_interval_ns: Some(5 * S),
+        ..Default::default()
+    };
+    let (sets, events) = run(3, &[(0, 0), (0, 1), (10, 2)], cfg);
+    assert!(sets.is_empty());
+    assert_eq!(
+        events,
+        vec![SyncEvent::Dropped {
+            topic: 0,
+            stamp: 0,
+            item: 0,
+            reason: DropReason::NoMatch
+        }]
+    );
+    // Topic 0 evicts 3 (queue size 1), then both topics are at 5.
+    let (sets, events) = run(2, &[(3, 0), (5, 0), (5, 1)], q(1));
+    assert_eq!(sets, pairs(&[(5, 5)]));
+    assert_eq!(
+        events,
+        vec![
+            SyncEvent::Dropped {
+                topic: 0,
+                stamp: 3 * S,
+                item: 0,
+                reason: DropReason::QueueFull
+            },
+            set(&[5 * S, 5 * S], &[1, 2]),
+        ]
+    );
+}
+
+/// A later set exactly as good as the candidate (no age penalty) does not replace it.
+#[test]
+fn an_equally_good_later_set_keeps_the_candidate() {
+    let cfg = ApproxTimeConfig {
+        queue_size: 10,
+        age_penalty: 0.0,
+        ..Default::default()
+    };
+    // (0, 5) spans 5; (10, 5) also spans 5.
+    let (sets, events) = run(2, &[(0, 0), (5, 1), (10, 0)], cfg);
+    assert_eq!(sets, pairs(&[(0, 5)]));
+    assert_eq!(events, vec![set(&[0, 5 * S], &[0, 1])]);
+}
+
+/// With rate bounds the policy waits while a future message on any topic could still
+/// form a better set: topic 0's next (≥ 1.5) could pair closer with topic 1's 1 than 0
+/// does, even though topic 1's own next is far off; topic 0's 3 settles it.
+#[test]
+fn rate_bounds_wait_while_another_topic_could_still_do_better() {
+    let cfg = ApproxTimeConfig {
+        queue_size: 10,
+        inter_message_lower_bound_ns: vec![3 * S / 2, 5 * S],
+        ..Default::default()
+    };
+    let (sets, events) = run(2, &[(0, 0), (1, 1)], cfg.clone());
+    assert!(sets.is_empty());
+    assert!(events.is_empty(), "{events:?}");
+    let (sets, events) = run(2, &[(0, 0), (1, 1), (3, 0)], cfg);
+    assert_eq!(sets, pairs(&[(0, 1)]));
+    assert_eq!(events, vec![set(&[0, S], &[0, 1])]);
+}
+
+/// The rate-bound search looks past a held message whose gain exactly equals the
+/// penalised extension (it cannot do strictly better), and publishes once the bounds
+/// show nothing can.
+#[test]
+fn rate_bounds_publish_when_a_held_message_only_ties() {
+    // Candidate (2, 1, 10) for pivot topic 2. Topic 1's next is ≥ 11 (1 s later end),
+    // a set starting at topic 0's 2 gains exactly 1 s: no better. Topic 0's next is ≥ 22:
+    // too late to help. So the set is published on topic 2's arrival.
+    let cfg = ApproxTimeConfig {
+        queue_size: 10,
+        age_penalty: 0.0,
+        inter_message_lower_bound_ns: vec![20 * S, 10 * S, 0],
+        ..Default::default()
+    };
+    let (sets, events) = run(3, &[(2, 0), (1, 1), (10, 2)], cfg);
+    assert_eq!(sets, vec![vec![2, 1, 10]]);
+    assert_eq!(events, vec![set(&[2 * S, S, 10 * S], &[0, 1, 2])]);
+}
+
+/// A search with the rate bounds that looked past a held message and then had to wait
+/// puts that message back: it is a head again, so the next message of the empty topic
+/// resumes the search and, being too late to help, settles the set.
+#[test]
+fn a_rate_bound_search_that_waits_restores_what_it_looked_past() {
+    // Candidate (2, 1, 10) for pivot topic 2; topic 1's next is ≥ 14. The search looks
+    // past topic 0's 2, then finds that topic 0's next could come at 10: wait.
+    let cfg = ApproxTimeConfig {
+        queue_size: 10,
+        inter_message_lower_bound_ns: vec![0, 13 * S, 0],
+        ..Default::default()
+    };
+    let (sets, events) = run(3, &[(2, 0), (1, 1), (10, 2)], cfg.clone());
+    assert!(sets.is_empty());
+    assert!(events.is_empty(), "{events:?}");
+    // Topic 1 at 19: any later set would span ≥ 9.9 > 9.
+    let mut p = ApproximateTime::new(3, cfg).unwrap();
+    for (k, (t, topic)) in [(2, 0), (1, 1), (10, 2)].into_iter().enumerate() {
+        assert!(p.add(topic, t * S, k).unwrap().is_empty());
+    }
+    assert_eq!(p.held(), 3);
+    assert_eq!(
+        p.add(1, 19 * S, 3).unwrap(),
+        vec![set(&[2 * S, S, 10 * S], &[0, 1, 2])]
+    );
+    assert_eq!(p.held(), 1);
+}
