@@ -82,7 +82,11 @@ fn a_crash_while_saving_leaves_the_previous_checkpoint_and_resume_finishes() {
             "{point}: the crash should leave its temporary file"
         );
         if point == "checkpoint.mid_write" {
-            assert!(left < full, "{point}: {left} of ~{full} bytes");
+            // half the second checkpoint: more than a quarter of the first, less than all
+            assert!(
+                left > full / 4 && left < full,
+                "{point}: {left} of ~{full} bytes"
+            );
             assert!(checkpoint::load(&tmp).is_err());
         }
         let o = train(&out, &["--iterations", "20", "--resume"], None);

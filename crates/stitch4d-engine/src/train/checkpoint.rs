@@ -466,6 +466,21 @@ mod tests {
         assert!(!dir.path().join("ck.safetensors.tmp").exists());
     }
 
+    /// A checkpoint of an optimiser that has not stepped yet (every moment exactly 0: a
+    /// second moment of 0 is valid, only a negative one is not) loads as saved.
+    #[test]
+    fn zero_moments_are_valid() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut ck = sample(Appearance::Lite, 4, 9);
+        ck.adam = Adam::new(ck.adam.config.clone(), ck.adam.extent, &ck.model);
+        for g in ParamGroup::ALL {
+            assert!(ck.adam.state(g).v.iter().all(|&v| v == 0.0));
+        }
+        let path = dir.path().join("fresh.safetensors");
+        save(&path, &ck).unwrap();
+        assert_eq!(load(&path).unwrap(), ck);
+    }
+
     #[test]
     fn damaged_files_are_errors_and_keep_the_good_checkpoint() {
         let dir = tempfile::tempdir().unwrap();
