@@ -9,7 +9,6 @@
 //! test re-runs itself under `unshare -n`, so it needs root).
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -20,7 +19,8 @@ use stitch4d::msgs::builtin_interfaces::Time;
 use stitch4d::msgs::std_msgs::Header;
 use stitch4d::msgs::RosMessage;
 
-const INSIDE: &str = "STITCH4D_TEST_IN_NETNS";
+mod ros_common;
+use ros_common::rerun_in_netns;
 
 /// Writes a body as it is under the encapsulation header `ID` names.
 struct Under<const ID: u8>;
@@ -43,17 +43,7 @@ impl<const ID: u8> SerializerAdapter<Vec<u8>> for Under<ID> {
 
 #[test]
 fn big_endian_and_parameter_list_samples_are_refused_by_name() {
-    if std::env::var_os(INSIDE).is_none() {
-        let me = std::env::current_exe().unwrap();
-        let script = format!(
-            "ip link set lo up && exec '{}' --exact big_endian_and_parameter_list_samples_are_refused_by_name --nocapture",
-            me.display()
-        );
-        let out = Command::new("unshare")
-            .args(["-n", "sh", "-c", &script])
-            .env(INSIDE, "1")
-            .output()
-            .expect("unshare (util-linux) must exist");
+    if let Some(out) = rerun_in_netns("big_endian_and_parameter_list_samples_are_refused_by_name") {
         let text = String::from_utf8_lossy(&out.stdout).to_string()
             + &String::from_utf8_lossy(&out.stderr);
         assert!(

@@ -13,7 +13,7 @@
 use std::process::Command;
 
 mod ros_common;
-use ros_common::{python, repo};
+use ros_common::{python, repo, value_of};
 
 #[test]
 fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
@@ -42,10 +42,7 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
     let node_log = std::fs::read_to_string(&log).unwrap_or_default();
     eprintln!("{text}");
     let get = |k: &str| -> f64 {
-        text.lines()
-            .find_map(|l| l.strip_prefix(&format!("{k}=")))
-            .and_then(|v| v.trim().parse::<f64>().ok())
-            .unwrap_or_else(|| panic!("no {k} in:\n{text}\nnode:\n{node_log}"))
+        value_of(&text, k).unwrap_or_else(|| panic!("no {k} in:\n{text}\nnode:\n{node_log}"))
     };
     assert_eq!(get("burst1"), 0.0, "{text}");
     assert_eq!(get("burst2"), 0.0, "{text}");

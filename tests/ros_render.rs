@@ -22,7 +22,8 @@ use stitch4d::metrics::psnr;
 mod ros_common;
 use ros_common::{
     assert_every_set_in, assert_service_image, python, read_results, repo, request_json,
-    result_by_id, score_renders, write_requests, Req, LIVE_SEEN_PSNR_MIN_DB,
+    result_by_id, score_renders, square_view, value_of, with_fields, write_requests, Req,
+    LIVE_SEEN_PSNR_MIN_DB,
 };
 
 /// Runs `stitch4d-recon` on `bag` and the Cyclone DDS render client
@@ -88,10 +89,7 @@ fn peer_render_requests_over_dds_return_the_scene() {
         (3001, "\"png\""),
     ] {
         let json = request_json(id, s0, &first_seen.camera, 0.0);
-        let json = format!(
-            "{}, \"image_format\": {fmt}}}",
-            json.trim_end().trim_end_matches('}')
-        );
+        let json = with_fields(json, &format!("\"image_format\": {fmt}"));
         reqs.push(Req {
             id,
             json,
@@ -412,23 +410,10 @@ fn peer_a_small_render_is_not_held_up_by_a_large_one() {
         .find(|e| e.condition == Condition::Seen)
         .unwrap();
     let stamp = scene.frames[e.frame].stamp_ns;
-    let sized = |side: usize| {
-        let mut cam = e.camera;
-        let s = side as f64 / cam.intrinsics.width as f64;
-        cam.intrinsics = stitch4d::geometry::Pinhole {
-            width: side,
-            height: side,
-            fx: cam.intrinsics.fx * s,
-            fy: cam.intrinsics.fy * s,
-            cx: side as f64 / 2.0,
-            cy: side as f64 / 2.0,
-        };
-        cam
-    };
-    let large = request_json(1, stamp, &sized(2048), 0.0);
-    let large = format!(
-        "{}, \"image_format\": \"jpeg\"}}",
-        large.trim_end().trim_end_matches('}')
+    let sized = |side: usize| square_view(&e.camera, side);
+    let large = with_fields(
+        request_json(1, stamp, &sized(2048), 0.0),
+        "\"image_format\": \"jpeg\"",
     );
     let reqs = [
         Req {
@@ -483,21 +468,7 @@ fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
         .find(|e| e.condition == Condition::Seen)
         .unwrap();
     let stamp = scene.frames[e.frame].stamp_ns;
-    let sized = |side: usize| {
-        let mut cam = e.camera;
-        let s = side as f64 / cam.intrinsics.width as f64;
-        cam.intrinsics = stitch4d::geometry::Pinhole {
-            width: side,
-            height: side,
-            fx: cam.intrinsics.fx * s,
-            fy: cam.intrinsics.fy * s,
-            cx: side as f64 / 2.0,
-            cy: side as f64 / 2.0,
-        };
-        cam
-    };
-    let with =
-        |json: String, extra: &str| format!("{}, {extra}}}", json.trim_end().trim_end_matches('}'));
+    let sized = |side: usize| square_view(&e.camera, side);
     let dir = tempfile::tempdir().unwrap();
     for sub in ["small", "large"] {
         std::fs::create_dir_all(dir.path().join(sub)).unwrap();
@@ -514,7 +485,7 @@ fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
         &dir.path().join("large"),
         &[Req {
             id: 2,
-            json: with(
+            json: with_fields(
                 request_json(2, stamp, &sized(2048), 0.0),
                 "\"want_depth\": true, \"deadline_ms\": 60000",
             ),
@@ -553,10 +524,7 @@ fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
     let node_log = std::fs::read_to_string(&log).unwrap_or_default();
     eprintln!("{text}");
     let get = |k: &str| -> f64 {
-        text.lines()
-            .find_map(|l| l.strip_prefix(&format!("{k}=")))
-            .and_then(|v| v.trim().parse::<f64>().ok())
-            .unwrap_or_else(|| panic!("no {k} in:\n{text}\nnode:\n{node_log}"))
+        value_of(&text, k).unwrap_or_else(|| panic!("no {k} in:\n{text}\nnode:\n{node_log}"))
     };
     assert_eq!(get("rc"), 0.0, "{node_log}");
     let before = get("rss_before") / 1024.0;

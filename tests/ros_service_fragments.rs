@@ -9,28 +9,22 @@
 //! test re-runs itself under `unshare -n`, so it needs root).
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ros2_client::service::ServiceMapping;
 use ros2_client::{Name, ServiceTypeName};
 
-const INSIDE: &str = "STITCH4D_TEST_IN_NETNS";
+mod ros_common;
+use ros_common::rerun_in_netns;
 
 #[test]
 fn an_enhanced_mapping_reply_of_many_datagrams_arrives_whole() {
-    if std::env::var_os(INSIDE).is_none() {
-        let me = std::env::current_exe().unwrap();
-        let script = format!(
-            "ip link set lo up && exec '{}' --exact an_enhanced_mapping_reply_of_many_datagrams_arrives_whole --nocapture",
-            me.display()
+    if let Some(out) = rerun_in_netns("an_enhanced_mapping_reply_of_many_datagrams_arrives_whole") {
+        assert!(
+            out.status.success(),
+            "the test inside the namespace failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
         );
-        let st = Command::new("unshare")
-            .args(["-n", "sh", "-c", &script])
-            .env(INSIDE, "1")
-            .status()
-            .expect("unshare (util-linux) must exist");
-        assert!(st.success(), "the test inside the namespace failed ({st})");
         return;
     }
     let name = Name::new("/", "big_reply_test").unwrap();

@@ -6,7 +6,6 @@
 //! `tests/ros_suite.rs`, `peer_bridges_come_from_a_remote_synthesis_service`.)
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
@@ -16,7 +15,8 @@ use stitch4d::geometry::{Erp, Pose};
 use stitch4d::img::ImageF32;
 use stitch4d::ros::synth_client::{RemoteSettings, RemoteSynthesizer};
 
-const INSIDE: &str = "STITCH4D_TEST_IN_NETNS";
+mod ros_common;
+use ros_common::rerun_in_netns;
 
 fn request() -> BridgeRequest {
     let src = |x: f64, shade: f32| {
@@ -44,18 +44,14 @@ fn request() -> BridgeRequest {
 
 #[test]
 fn without_a_server_bridges_come_from_the_depth_warp_and_the_service_is_paused() {
-    if std::env::var_os(INSIDE).is_none() {
-        let me = std::env::current_exe().unwrap();
-        let script = format!(
-            "ip link set lo up && exec '{}' --exact without_a_server_bridges_come_from_the_depth_warp_and_the_service_is_paused --nocapture",
-            me.display()
+    if let Some(out) = rerun_in_netns(
+        "without_a_server_bridges_come_from_the_depth_warp_and_the_service_is_paused",
+    ) {
+        assert!(
+            out.status.success(),
+            "the test inside the namespace failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
         );
-        let st = Command::new("unshare")
-            .args(["-n", "sh", "-c", &script])
-            .env(INSIDE, "1")
-            .status()
-            .expect("unshare (util-linux) must exist");
-        assert!(st.success(), "the test inside the namespace failed ({st})");
         return;
     }
     let ctx = stitch4d::ros::context(&Default::default()).unwrap();

@@ -206,3 +206,57 @@ pub fn result_by_id(results: &[serde_json::Value], id: u64) -> &serde_json::Valu
         .find(|r| r["id"].as_u64() == Some(id))
         .unwrap_or_else(|| panic!("no result for request {id}"))
 }
+
+/// For a test that runs its body inside a network namespace of its own with only
+/// loopback (DESIGN.md's network rule): outside one, re-runs this test binary's `test`
+/// under `unshare -n` and returns its output (the caller asserts on it and returns);
+/// inside, returns `None` and the caller goes on with its body.
+pub fn rerun_in_netns(test: &str) -> Option<std::process::Output> {
+    const INSIDE: &str = "STITCH4D_TEST_IN_NETNS";
+    if std::env::var_os(INSIDE).is_some() {
+        return None;
+    }
+    let me = std::env::current_exe().unwrap();
+    let script = format!(
+        "ip link set lo up && exec '{}' --exact {test} --nocapture",
+        me.display()
+    );
+    Some(
+        std::process::Command::new("unshare")
+            .args(["-n", "sh", "-c", &script])
+            .env(INSIDE, "1")
+            .output()
+            .expect("unshare (util-linux) must exist"),
+    )
+}
+
+/// The number after `key=` on a line of `text` (what the tests' shell scripts echo).
+pub fn value_of(text: &str, key: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(&format!("{key}=")))
+        .and_then(|v| v.trim().parse::<f64>().ok())
+}
+
+/// `cam` with a square image of `side` px, the same horizontal field of view, the
+/// principal point centred.
+pub fn square_view(
+    cam: &stitch4d::geometry::PinholeCamera,
+    side: usize,
+) -> stitch4d::geometry::PinholeCamera {
+    let mut cam = *cam;
+    let s = side as f64 / cam.intrinsics.width as f64;
+    cam.intrinsics = stitch4d::geometry::Pinhole {
+        width: side,
+        height: side,
+        fx: cam.intrinsics.fx * s,
+        fy: cam.intrinsics.fy * s,
+        cx: side as f64 / 2.0,
+        cy: side as f64 / 2.0,
+    };
+    cam
+}
+
+/// A request's JSON (as `request_json` writes it) with more fields.
+pub fn with_fields(json: String, extra: &str) -> String {
+    format!("{}, {extra}}}", json.trim_end().trim_end_matches('}'))
+}
