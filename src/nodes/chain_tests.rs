@@ -355,11 +355,12 @@ fn per_set_depth_gets_the_earlier_sets_newest_first_up_to_its_history() {
     use crate::depth::{DepthError, DepthInputs, DepthMap, DepthProvider};
     use std::sync::Mutex;
 
-    /// Records, per estimate, its frame index and the first pixel of each earlier set's
-    /// first image, then answers with the default stereo.
+    /// Per estimate: its frame index and the first pixel of each earlier set's first image.
+    type Seen = Vec<(Option<usize>, Vec<[f32; 3]>)>;
+    /// Records what each estimate was given, then answers with the default stereo.
     struct Recording {
         inner: crate::depth::SphericalSweepStereo,
-        seen: Mutex<Vec<(Option<usize>, Vec<[f32; 3]>)>>,
+        seen: Mutex<Seen>,
     }
     impl DepthProvider for Recording {
         fn name(&self) -> String {
