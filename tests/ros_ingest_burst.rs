@@ -3,8 +3,8 @@
 //! frame is accounted for in the node's closing line — published, refused, malformed,
 //! dropped waiting for a pose, or lost by the transport (sequence gaps) — and the node's
 //! memory after both bursts is bounded well below what it received (not back within
-//! 10 % of its start, the issue's target: not met). The node runs with the launch's
-//! malloc settings.
+//! 10 % of its start, the issue's target: not met). The node runs with the malloc
+//! settings the launch gives an ingest node (`launch::node_glibc_tunables`).
 //!
 //! In a network namespace of its own with only loopback (DESIGN.md's network rule); needs
 //! root for `unshare -n` and the venv with tests/py/requirements-dds.txt.
@@ -26,7 +26,7 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
          export CYCLONEDDS_URI='file://{xml}'; sleep 2; echo \"rss0=$(kb)\"; \
          for k in 1 2; do '{py}' '{burst}' --frames 1000 --rate 200; echo \"burst$k=$?\"; sleep 4; echo \"rss$k=$(kb)\"; done; \
          kill -INT $pid; wait $pid; echo \"rc=$?\"",
-        tunables = stitch4d::launch::NODE_GLIBC_TUNABLES,
+        tunables = stitch4d::launch::node_glibc_tunables(&["ingest".to_string()]),
         ingest = env!("CARGO_BIN_EXE_stitch4d-ingest"),
         params = repo().join("launch_configs/two_cameras.params.yaml").display(),
         log = log.display(),
@@ -70,13 +70,13 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
         "ingest RSS {:.0} MB before, {after1:.0} MB after one burst, {after2:.0} MB after two; {line}",
         get("rss0") / 1024.0
     );
-    // Two bursts are 196 MB of frames; the node holds less than a third of one burst
-    // after both (measured +28 to +49 MB over its 23 MB before: the allocator's retained
-    // pages, not frames — the figure does not grow burst by burst in proportion). It is
-    // not back within 10 % of where it started (issue 32's target; not met).
+    // Two bursts are 196 MB of frames; with the ingest node's malloc settings it holds
+    // +13.5 MB after both (measured 21 → 34.5 MB; +28 to +49 MB with the other nodes'
+    // 4-MiB threshold). Not back within 10 % of where it started (issue 32's target:
+    // missed by ≈ 11 MB).
     let rise = after2 - get("rss0") / 1024.0;
     assert!(
-        rise <= 64.0,
+        rise <= 32.0,
         "{rise:.0} MB more after two bursts ({after1:.0} MB after the first)"
     );
 }

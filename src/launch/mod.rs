@@ -420,8 +420,24 @@ pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
         .unwrap_or_default()
 }
 
-/// The glibc malloc settings the launch gives its nodes (see [`supervise`]).
+/// The glibc malloc settings the launch gives its nodes (see [`supervise`]): blocks of
+/// 4 MiB or more are mmapped, so a render reply's buffers go back to the OS when freed.
 pub const NODE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=4194304";
+
+/// An ingest node's: blocks of 64 KiB or more, so that its camera frames (a 256×128 rgb8
+/// frame is 98 KB) are given back after a burst (issue 32: 21 → 34 MB after two bursts of
+/// 1000 frames, against 21 → 55–70 MB at 4 MiB). Its per-frame allocations are few and
+/// large; the training and rendering nodes keep the larger threshold (their many
+/// mid-sized step buffers would each cost an mmap).
+pub const INGEST_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=65536";
+
+/// The malloc settings of the node a launch starts with `args` (its subcommand first).
+pub fn node_glibc_tunables(args: &[String]) -> &'static str {
+    match args.first().map(String::as_str) {
+        Some("ingest") => INGEST_GLIBC_TUNABLES,
+        _ => NODE_GLIBC_TUNABLES,
+    }
+}
 
 /// How a supervised suite ended.
 #[derive(Debug, PartialEq, Eq)]
@@ -469,7 +485,7 @@ pub fn supervise(
         // large is mmapped and given back when freed, the steady state comes at once (a
         // documented glibc tunable; a GLIBC_TUNABLES of the user's own is left as it is)
         if std::env::var_os("GLIBC_TUNABLES").is_none() {
-            cmd.env("GLIBC_TUNABLES", NODE_GLIBC_TUNABLES);
+            cmd.env("GLIBC_TUNABLES", node_glibc_tunables(&n.args));
         }
         match cmd.spawn() {
             Ok(c) => {
@@ -897,6 +913,24 @@ bridge:
             .validate()
             .unwrap_err()
             .contains("/nonexistent/limits.json"));
+    }
+
+    #[test]
+    fn ingest_nodes_get_a_lower_mmap_threshold_than_the_others() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg: LaunchConfig = serde_yaml::from_str(TWO).unwrap();
+        let nodes = cfg.nodes(dir.path()).unwrap();
+        let of = |kind: &str| {
+            nodes
+                .iter()
+                .filter(|n| n.args.first().map(String::as_str) == Some(kind))
+                .map(|n| node_glibc_tunables(&n.args))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(of("ingest"), [INGEST_GLIBC_TUNABLES; 2]);
+        assert_eq!(of("bridge"), [NODE_GLIBC_TUNABLES]);
+        assert_eq!(of("recon"), [NODE_GLIBC_TUNABLES]);
+        assert_ne!(INGEST_GLIBC_TUNABLES, NODE_GLIBC_TUNABLES);
     }
 
     #[test]
