@@ -453,7 +453,7 @@ fn peer_a_small_render_is_not_held_up_by_a_large_one() {
 }
 
 /// A large render's memory is bounded and given back (issue 32): with the malloc settings
-/// the launch gives its nodes (`launch::NODE_GLIBC_TUNABLES`), a 2048² pinhole render with
+/// the launch gives a reconstruction node (`launch::node_glibc_tunables`), a 2048² pinhole render with
 /// depth (a 29 MB reply) raises the node's resident memory by at most 135 MB at its peak,
 /// and 6 s after the reply (past the transport's 4-s history cleaning) the node is back
 /// within 10 % of where it was; a second one does the same (nothing accumulates). The
@@ -505,7 +505,7 @@ fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
            echo \"client$k=$?\"; echo \"hwm$k=$(kb VmHWM)\"; sleep 6; echo \"rss_later$k=$(kb VmRSS)\"; \
          done; \
          kill -INT $pid; wait $pid; echo \"rc=$?\"",
-        tunables = stitch4d::launch::NODE_GLIBC_TUNABLES,
+        tunables = stitch4d::launch::node_glibc_tunables(&["recon".to_string()]),
         recon = env!("CARGO_BIN_EXE_stitch4d-recon"),
         bag = bag.display(),
         log = log.display(),

@@ -420,21 +420,31 @@ pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
         .unwrap_or_default()
 }
 
-/// The glibc malloc settings the launch gives its nodes (see [`supervise`]): blocks of
-/// 4 MiB or more are mmapped, so a render reply's buffers go back to the OS when freed.
-pub const NODE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=4194304";
+/// The glibc malloc settings the launch gives a node (see [`supervise`]): the threshold
+/// above which glibc mmaps a block (and gives it back when it is freed), fixed so that a
+/// node's memory reaches its steady state at once. 32 MiB, glibc's own maximum, for the
+/// nodes without a better value (the bridge: its static-scene buffers stay resident
+/// between builds, so its RSS is flat; at 4 MiB it swung by half between builds, and the
+/// soak's ±10 % failed once at −16 %).
+pub const NODE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=33554432";
+
+/// The reconstruction node's: blocks of 4 MiB or more, so that a render reply's 12–29 MB
+/// buffers go back to the OS when the reply is sent (issue 32: back within 1 % of the RSS
+/// before a 2048² render with depth, against +76 MB kept).
+pub const RECON_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=4194304";
 
 /// An ingest node's: blocks of 64 KiB or more, so that its camera frames (a 256×128 rgb8
 /// frame is 98 KB) are given back after a burst (issue 32: 21 → 34 MB after two bursts of
 /// 1000 frames, against 21 → 55–70 MB at 4 MiB). Its per-frame allocations are few and
-/// large; the training and rendering nodes keep the larger threshold (their many
-/// mid-sized step buffers would each cost an mmap).
+/// large; the training node keeps the larger threshold (its many mid-sized step buffers
+/// would each cost an mmap).
 pub const INGEST_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=65536";
 
 /// The malloc settings of the node a launch starts with `args` (its subcommand first).
 pub fn node_glibc_tunables(args: &[String]) -> &'static str {
     match args.first().map(String::as_str) {
         Some("ingest") => INGEST_GLIBC_TUNABLES,
+        Some("recon") => RECON_GLIBC_TUNABLES,
         _ => NODE_GLIBC_TUNABLES,
     }
 }
@@ -480,10 +490,10 @@ pub fn supervise(
         // glibc raises its mmap threshold (up to 32 MiB) after a large block is freed, so
         // the same buffers are mmapped in a node's first static-scene build and come from
         // the heap in its second, where they stay resident: memory jumps once, long after
-        // the start, and a render reply's 12–29 MB buffers stayed in the node after it was
-        // sent (issue 32). A threshold fixed at 4 MiB from the start: every block that
-        // large is mmapped and given back when freed, the steady state comes at once (a
-        // documented glibc tunable; a GLIBC_TUNABLES of the user's own is left as it is)
+        // the start. A threshold fixed from the start gives the steady state at once, at
+        // a value per node (`node_glibc_tunables`: render replies and camera frames given
+        // back; a documented glibc tunable; a GLIBC_TUNABLES of the user's own is left as
+        // it is)
         if std::env::var_os("GLIBC_TUNABLES").is_none() {
             cmd.env("GLIBC_TUNABLES", node_glibc_tunables(&n.args));
         }
@@ -916,7 +926,7 @@ bridge:
     }
 
     #[test]
-    fn ingest_nodes_get_a_lower_mmap_threshold_than_the_others() {
+    fn ingest_and_recon_nodes_get_their_own_mmap_thresholds() {
         let dir = tempfile::tempdir().unwrap();
         let cfg: LaunchConfig = serde_yaml::from_str(TWO).unwrap();
         let nodes = cfg.nodes(dir.path()).unwrap();
@@ -929,8 +939,16 @@ bridge:
         };
         assert_eq!(of("ingest"), [INGEST_GLIBC_TUNABLES; 2]);
         assert_eq!(of("bridge"), [NODE_GLIBC_TUNABLES]);
-        assert_eq!(of("recon"), [NODE_GLIBC_TUNABLES]);
-        assert_ne!(INGEST_GLIBC_TUNABLES, NODE_GLIBC_TUNABLES);
+        assert_eq!(of("recon"), [RECON_GLIBC_TUNABLES]);
+        let all = [
+            INGEST_GLIBC_TUNABLES,
+            RECON_GLIBC_TUNABLES,
+            NODE_GLIBC_TUNABLES,
+        ];
+        assert!(all
+            .iter()
+            .all(|t| t.starts_with("glibc.malloc.mmap_threshold=")));
+        assert!(all[0] != all[1] && all[1] != all[2] && all[0] != all[2]);
     }
 
     #[test]
