@@ -59,6 +59,19 @@ fn run_client_against_recon(
     (st, std::fs::read_to_string(&log).unwrap_or_default())
 }
 
+/// The bundled intersection bag, and the stamp and camera of its first seen evaluation
+/// view (what the single-request tests ask for).
+fn first_seen_view() -> (std::path::PathBuf, u64, stitch4d::geometry::PinholeCamera) {
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = read_scene(&bag).unwrap();
+    let e = read_eval_views(&bag)
+        .unwrap()
+        .into_iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap();
+    (bag, scene.frames[e.frame].stamp_ns, e.camera)
+}
+
 #[test]
 fn peer_render_requests_over_dds_return_the_scene() {
     let bag = repo().join("bags/intersection_s1.mcap");
@@ -289,17 +302,10 @@ fn peer_render_requests_over_dds_return_the_scene() {
 /// vanish without a trace.
 #[test]
 fn peer_a_flood_of_render_requests_is_answered_or_counted() {
-    let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = read_scene(&bag).unwrap();
-    let evals = read_eval_views(&bag).unwrap();
-    let e = evals
-        .iter()
-        .find(|e| e.condition == Condition::Seen)
-        .unwrap();
-    let stamp = scene.frames[e.frame].stamp_ns;
+    let (bag, stamp, camera) = first_seen_view();
     let req = Req {
         id: 1,
-        json: request_json(1, stamp, &e.camera, 0.0),
+        json: request_json(1, stamp, &camera, 0.0),
         truth: None,
     };
     let dir = tempfile::tempdir().unwrap();
@@ -339,16 +345,10 @@ fn peer_a_flood_of_render_requests_is_answered_or_counted() {
 /// the client, and the node stops cleanly with exit 0, counting it served.
 #[test]
 fn peer_sigint_mid_render_answers_the_render_in_progress_and_stops_cleanly() {
-    let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = read_scene(&bag).unwrap();
-    let evals = read_eval_views(&bag).unwrap();
-    let e = evals
-        .iter()
-        .find(|e| e.condition == Condition::Seen)
-        .unwrap();
+    let (bag, stamp, camera) = first_seen_view();
     let req = Req {
         id: 7,
-        json: request_json(7, scene.frames[e.frame].stamp_ns, &e.camera, 0.0),
+        json: request_json(7, stamp, &camera, 0.0),
         truth: None,
     };
     let dir = tempfile::tempdir().unwrap();
@@ -402,15 +402,8 @@ fn peer_sigint_mid_render_answers_the_render_in_progress_and_stops_cleanly() {
 /// is still running, in well under the large one's time.
 #[test]
 fn peer_a_small_render_is_not_held_up_by_a_large_one() {
-    let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = read_scene(&bag).unwrap();
-    let evals = read_eval_views(&bag).unwrap();
-    let e = evals
-        .iter()
-        .find(|e| e.condition == Condition::Seen)
-        .unwrap();
-    let stamp = scene.frames[e.frame].stamp_ns;
-    let sized = |side: usize| square_view(&e.camera, side);
+    let (bag, stamp, camera) = first_seen_view();
+    let sized = |side: usize| square_view(&camera, side);
     let large = with_fields(
         request_json(1, stamp, &sized(2048), 0.0),
         "\"image_format\": \"jpeg\"",
@@ -460,15 +453,8 @@ fn peer_a_small_render_is_not_held_up_by_a_large_one() {
 /// 29 MB reply itself arrives within 30 s (the vendored RustDDS's fragment repair).
 #[test]
 fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
-    let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = read_scene(&bag).unwrap();
-    let evals = read_eval_views(&bag).unwrap();
-    let e = evals
-        .iter()
-        .find(|e| e.condition == Condition::Seen)
-        .unwrap();
-    let stamp = scene.frames[e.frame].stamp_ns;
-    let sized = |side: usize| square_view(&e.camera, side);
+    let (bag, stamp, camera) = first_seen_view();
+    let sized = |side: usize| square_view(&camera, side);
     let dir = tempfile::tempdir().unwrap();
     for sub in ["small", "large"] {
         std::fs::create_dir_all(dir.path().join(sub)).unwrap();
