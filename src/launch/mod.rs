@@ -895,6 +895,40 @@ bridge:
         );
     }
 
+    /// `launch --duration`: nodes that would run forever are stopped once the duration
+    /// has passed, not before it, and stopping them cleanly on SIGINT is a clean stop.
+    #[test]
+    fn the_duration_stops_a_suite_that_would_run_forever() {
+        let stop = AtomicBool::new(false);
+        let nodes = [
+            sh(
+                "a",
+                "trap 'exit 0' INT; while :; do sleep 0.05; done",
+                ExitRule::MustRun,
+            ),
+            sh(
+                "b",
+                "trap 'exit 0' INT; while :; do sleep 0.05; done",
+                ExitRule::MustRun,
+            ),
+        ];
+        let t0 = Instant::now();
+        let out = supervise(
+            Path::new("/bin/sh"),
+            &nodes,
+            &stop,
+            Some(Duration::from_millis(1500)),
+            Duration::from_secs(1),
+        )
+        .unwrap();
+        let took = t0.elapsed();
+        assert_eq!(out, LaunchOutcome::Stopped);
+        assert!(
+            took >= Duration::from_millis(1500) && took < Duration::from_secs(5),
+            "stopped after {took:?}"
+        );
+    }
+
     #[test]
     fn the_input_limits_reach_every_node() {
         let dir = tempfile::tempdir().unwrap();

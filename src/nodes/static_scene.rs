@@ -482,6 +482,42 @@ mod tests {
     }
 
     #[test]
+    fn a_refresh_period_of_zero_rebuilds_only_on_change() {
+        // `static_refresh_s: 0`: no scheduled rebuild however long the stream, one on a
+        // lasting change of the background
+        let plan = plan();
+        let flat = Arc::new(Flat(Default::default()));
+        let depth: Arc<dyn DepthProvider> = flat.clone();
+        let warp = DepthWarpSynthesizer::default();
+        let cfg = StaticSceneConfig {
+            frames: 3,
+            refresh_s: 0.0,
+            change_threshold: 0.08,
+            change_sets: 4,
+            background_thread: false,
+            ..StaticSceneConfig::default()
+        };
+        let mut cache = StaticCache::new(cfg, 2);
+        let ms = 1_000_000i64;
+        // 10 minutes of an unchanged background at 10 fps
+        for k in 0..6000 {
+            cache.observe(&plan, &set(0.3), k * 100 * ms, &depth, Some(&warp));
+        }
+        assert_eq!(cache.current().unwrap().generation, 1);
+        assert_eq!(flat.0.load(std::sync::atomic::Ordering::Relaxed), 1);
+        for k in 6000..6004 {
+            cache.observe(&plan, &set(0.6), k * 100 * ms, &depth, Some(&warp));
+        }
+        let changed = cache.current().unwrap();
+        assert_eq!(changed.generation, 2);
+        assert!(
+            changed.reason.starts_with("background changed"),
+            "{}",
+            changed.reason
+        );
+    }
+
+    #[test]
     fn the_static_scene_is_built_once_and_again_only_when_due() {
         let plan = plan();
         let flat = Arc::new(Flat(Default::default()));
