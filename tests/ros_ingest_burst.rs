@@ -6,6 +6,8 @@
 //! 10 % of its start, the issue's target: not met). The node runs with the malloc
 //! settings the launch gives an ingest node (`launch::node_glibc_tunables`).
 //!
+//! And a node started with `--limits FILE` refuses what is over those limits.
+//!
 //! In a network namespace of its own with only loopback (DESIGN.md's network rule); needs
 //! root for `unshare -n` and the venv with tests/py/requirements-dds.txt.
 #![allow(clippy::unwrap_used)]
@@ -78,5 +80,60 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
     assert!(
         rise <= 32.0,
         "{rise:.0} MB more after two bursts ({after1:.0} MB after the first)"
+    );
+}
+
+/// A node started with `--limits FILE` applies those limits to what it receives: with a
+/// widest image of 128 px, every 256×128 frame of a peer is refused naming the limit (and
+/// counted), none published; the node keeps running and stops cleanly.
+#[test]
+fn peer_a_node_started_with_a_limits_file_refuses_frames_over_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("ingest.log");
+    let limits = dir.path().join("limits.json");
+    std::fs::write(&limits, r#"{"max_image_width": 128}"#).unwrap();
+    let script = format!(
+        "ip link set lo up; \
+         '{ingest}' --limits '{limits}' --ros-args -p name:=cam0 --params-file '{params}' > '{log}' 2>&1 & pid=$!; \
+         export CYCLONEDDS_URI='file://{xml}'; sleep 2; \
+         '{py}' '{burst}' --frames 20 --rate 20; echo \"burst=$?\"; sleep 1; \
+         kill -INT $pid; wait $pid; echo \"rc=$?\"",
+        ingest = env!("CARGO_BIN_EXE_stitch4d-ingest"),
+        limits = limits.display(),
+        params = repo().join("launch_configs/two_cameras.params.yaml").display(),
+        log = log.display(),
+        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
+        py = python().display(),
+        burst = repo().join("tests/py/dds_burst.py").display(),
+    );
+    let out = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .output()
+        .expect("unshare (util-linux) must exist");
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
+    assert_eq!(value_of(&text, "burst"), Some(0.0), "{text}");
+    assert_eq!(value_of(&text, "rc"), Some(0.0), "{node_log}");
+    assert!(
+        node_log.contains("over the limit"),
+        "the refusal names the limit:\n{node_log}"
+    );
+    let line = node_log
+        .lines()
+        .find(|l| l.contains("camera cam0 stopped:"))
+        .unwrap_or_else(|| panic!("no closing line:\n{node_log}"));
+    // published, refused, malformed, dropped waiting for a pose, lost by the transport
+    let counts: Vec<u64> = line[line.find("stopped:").unwrap()..]
+        .split(|c: char| !c.is_ascii_digit())
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse().unwrap())
+        .collect();
+    assert_eq!(counts.len(), 5, "{line}");
+    assert_eq!(counts[0], 0, "nothing over the limit published: {line}");
+    assert!(counts[1] >= 1, "{line}");
+    assert_eq!(
+        counts[1] + counts[4],
+        20,
+        "every frame refused or counted lost: {line}"
     );
 }

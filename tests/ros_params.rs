@@ -179,3 +179,45 @@ fn a_dry_run_prints_every_node_with_its_settings_and_starts_nothing() {
         assert!(text.contains(want), "{want}:\n{text}");
     }
 }
+
+/// `backend: auto` / `render_backend: auto` on a node: a hardware GPU when there is one,
+/// else the CPU reference, said in the log; the node trains and serves on what it found
+/// and stops cleanly. (Where only a CPU adapter such as lavapipe exists, as on CI, auto
+/// means the CPU.)
+#[test]
+fn a_recon_node_with_backend_auto_says_what_it_found_and_trains() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("recon.log");
+    let script = format!(
+        "ip link set lo up; '{recon}' '{bag}' --profile ci --backend auto --render-backend auto \
+         --duration 20 > '{log}' 2>&1; echo \"rc=$?\" >> '{log}'",
+        recon = exe("recon"),
+        bag = concat!(env!("CARGO_MANIFEST_DIR"), "/bags/intersection_s1.mcap"),
+        log = log.display(),
+    );
+    let st = Command::new("unshare")
+        .args(["-n", "sh", "-c", &script])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    assert!(st.success());
+    let l = std::fs::read_to_string(&log).unwrap();
+    assert!(l.contains("rc=0"), "{l}");
+    let cpu = l.contains("training on the cpu backend");
+    let gpu = l.contains("training on the gpu (");
+    assert!(cpu ^ gpu, "the training backend is named once:\n{l}");
+    if cpu {
+        assert!(
+            l.contains("backend auto: CPU reference ("),
+            "why not a GPU is said:\n{l}"
+        );
+    }
+    assert!(l.contains("render requests on the "), "{l}");
+    let steps = l
+        .lines()
+        .rev()
+        .find_map(|x| x.split("stopped after ").nth(1))
+        .and_then(|x| x.split_whitespace().next())
+        .and_then(|x| x.parse::<u64>().ok())
+        .unwrap_or(0);
+    assert!(steps > 0, "it trained:\n{l}");
+}
