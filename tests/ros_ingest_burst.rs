@@ -12,45 +12,40 @@
 //! root for `unshare -n` and the venv with tests/py/requirements-dds.txt.
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
-
 mod ros_common;
-use ros_common::{python, repo, value_of};
+use ros_common::{netns_stdout, python, repo, value_of};
 
-#[test]
-fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
-    let dir = tempfile::tempdir().unwrap();
-    let log = dir.path().join("ingest.log");
+/// Runs one ingest node (`cam0` of two_cameras.params.yaml; `env` before it, `args` after
+/// its executable) in its own loopback-only netns with `$pid` its pid and the Cyclone peer's
+/// configuration exported, runs `body` after 2 s, then stops the node with SIGINT and
+/// echoes `rc=N`. Returns the script's stdout and the node's log.
+fn with_ingest(dir: &std::path::Path, env: &str, args: &str, body: &str) -> (String, String) {
+    let log = dir.join("ingest.log");
     let script = format!(
-        "ip link set lo up; \
-         GLIBC_TUNABLES={tunables} '{ingest}' --ros-args -p name:=cam0 --params-file '{params}' > '{log}' 2>&1 & pid=$!; \
-         kb() {{ grep \"^VmRSS:\" /proc/$pid/status | tr -dc 0-9; }}; \
-         export CYCLONEDDS_URI='file://{xml}'; sleep 2; echo \"rss0=$(kb)\"; \
-         for k in 1 2; do '{py}' '{burst}' --frames 1000 --rate 200; echo \"burst$k=$?\"; sleep 4; echo \"rss$k=$(kb)\"; done; \
+        "{env} '{ingest}' {args} --ros-args -p name:=cam0 --params-file '{params}' > '{log}' 2>&1 & pid=$!; \
+         export CYCLONEDDS_URI='file://{xml}'; sleep 2; {body}; \
          kill -INT $pid; wait $pid; echo \"rc=$?\"",
-        tunables = stitch4d::launch::node_glibc_tunables(&["ingest".to_string()]),
         ingest = env!("CARGO_BIN_EXE_stitch4d-ingest"),
         params = repo().join("launch_configs/two_cameras.params.yaml").display(),
         log = log.display(),
         xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
-        py = python().display(),
-        burst = repo().join("tests/py/dds_burst.py").display(),
     );
-    let out = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .output()
-        .expect("unshare (util-linux) must exist");
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
-    eprintln!("{text}");
-    let get = |k: &str| -> f64 {
-        value_of(&text, k).unwrap_or_else(|| panic!("no {k} in:\n{text}\nnode:\n{node_log}"))
-    };
-    assert_eq!(get("burst1"), 0.0, "{text}");
-    assert_eq!(get("burst2"), 0.0, "{text}");
-    assert_eq!(get("rc"), 0.0, "{node_log}");
-    // "camera cam0 stopped: P frames published, R refused, M malformed samples, W dropped
-    // waiting for a pose, L lost by the transport"
+    let text = netns_stdout(&script);
+    (text, std::fs::read_to_string(&log).unwrap_or_default())
+}
+
+/// The peer's burst command: `frames` frames at `rate` Hz.
+fn burst(frames: u32, rate: u32) -> String {
+    format!(
+        "'{}' '{}' --frames {frames} --rate {rate}",
+        python().display(),
+        repo().join("tests/py/dds_burst.py").display()
+    )
+}
+
+/// The node's closing line and its five counts: published, refused, malformed, dropped
+/// waiting for a pose, lost by the transport.
+fn closing_counts(node_log: &str) -> (String, Vec<u64>) {
     let line = node_log
         .lines()
         .find(|l| l.contains("camera cam0 stopped:"))
@@ -61,6 +56,33 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
         .map(|s| s.parse().unwrap())
         .collect();
     assert_eq!(counts.len(), 5, "{line}");
+    (line.to_string(), counts)
+}
+
+#[test]
+fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
+    let dir = tempfile::tempdir().unwrap();
+    let (text, node_log) = with_ingest(
+        dir.path(),
+        &format!(
+            "GLIBC_TUNABLES={}",
+            stitch4d::launch::node_glibc_tunables(&["ingest".to_string()])
+        ),
+        "",
+        &format!(
+            "kb() {{ grep \"^VmRSS:\" /proc/$pid/status | tr -dc 0-9; }}; echo \"rss0=$(kb)\"; \
+             for k in 1 2; do {}; echo \"burst$k=$?\"; sleep 4; echo \"rss$k=$(kb)\"; done",
+            burst(1000, 200)
+        ),
+    );
+    eprintln!("{text}");
+    let get = |k: &str| -> f64 {
+        value_of(&text, k).unwrap_or_else(|| panic!("no {k} in:\n{text}\nnode:\n{node_log}"))
+    };
+    assert_eq!(get("burst1"), 0.0, "{text}");
+    assert_eq!(get("burst2"), 0.0, "{text}");
+    assert_eq!(get("rc"), 0.0, "{node_log}");
+    let (line, counts) = closing_counts(&node_log);
     assert_eq!(
         counts.iter().sum::<u64>(),
         2000,
@@ -89,46 +111,21 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
 #[test]
 fn peer_a_node_started_with_a_limits_file_refuses_frames_over_them() {
     let dir = tempfile::tempdir().unwrap();
-    let log = dir.path().join("ingest.log");
     let limits = dir.path().join("limits.json");
     std::fs::write(&limits, r#"{"max_image_width": 128}"#).unwrap();
-    let script = format!(
-        "ip link set lo up; \
-         '{ingest}' --limits '{limits}' --ros-args -p name:=cam0 --params-file '{params}' > '{log}' 2>&1 & pid=$!; \
-         export CYCLONEDDS_URI='file://{xml}'; sleep 2; \
-         '{py}' '{burst}' --frames 20 --rate 20; echo \"burst=$?\"; sleep 1; \
-         kill -INT $pid; wait $pid; echo \"rc=$?\"",
-        ingest = env!("CARGO_BIN_EXE_stitch4d-ingest"),
-        limits = limits.display(),
-        params = repo().join("launch_configs/two_cameras.params.yaml").display(),
-        log = log.display(),
-        xml = repo().join("tests/py/cyclonedds-loopback.xml").display(),
-        py = python().display(),
-        burst = repo().join("tests/py/dds_burst.py").display(),
+    let (text, node_log) = with_ingest(
+        dir.path(),
+        "",
+        &format!("--limits '{}'", limits.display()),
+        &format!("{}; echo \"burst=$?\"; sleep 1", burst(20, 20)),
     );
-    let out = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .output()
-        .expect("unshare (util-linux) must exist");
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    let node_log = std::fs::read_to_string(&log).unwrap_or_default();
     assert_eq!(value_of(&text, "burst"), Some(0.0), "{text}");
     assert_eq!(value_of(&text, "rc"), Some(0.0), "{node_log}");
     assert!(
         node_log.contains("over the limit"),
         "the refusal names the limit:\n{node_log}"
     );
-    let line = node_log
-        .lines()
-        .find(|l| l.contains("camera cam0 stopped:"))
-        .unwrap_or_else(|| panic!("no closing line:\n{node_log}"));
-    // published, refused, malformed, dropped waiting for a pose, lost by the transport
-    let counts: Vec<u64> = line[line.find("stopped:").unwrap()..]
-        .split(|c: char| !c.is_ascii_digit())
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse().unwrap())
-        .collect();
-    assert_eq!(counts.len(), 5, "{line}");
+    let (line, counts) = closing_counts(&node_log);
     assert_eq!(counts[0], 0, "nothing over the limit published: {line}");
     assert!(counts[1] >= 1, "{line}");
     assert_eq!(

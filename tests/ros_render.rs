@@ -21,9 +21,9 @@ use stitch4d::metrics::psnr;
 
 mod ros_common;
 use ros_common::{
-    assert_every_set_in, assert_service_image, python, read_results, repo, request_json,
-    result_by_id, score_renders, square_view, value_of, with_fields, write_requests, Req,
-    LIVE_SEEN_PSNR_MIN_DB,
+    assert_every_set_in, assert_service_image, netns_stdout, python, read_results, repo,
+    request_json, result_by_id, score_renders, square_view, value_of, with_fields, write_requests,
+    Req, LIVE_SEEN_PSNR_MIN_DB,
 };
 
 /// Runs `stitch4d-recon` on `bag` and the Cyclone DDS render client
@@ -480,8 +480,7 @@ fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
     );
     let log = dir.path().join("recon.log");
     let script = format!(
-        "ip link set lo up; \
-         GLIBC_TUNABLES={tunables} '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+        "GLIBC_TUNABLES={tunables} '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
          kb() {{ grep \"^$1:\" /proc/$pid/status | tr -dc 0-9; }}; \
          export CYCLONEDDS_URI='file://{xml}'; \
          '{py}' '{client}' --requests '{small}' --out '{d}/warm' --min-step 30 --timeout 200 --in-flight 1 2> '{d}/c0.log'; \
@@ -502,11 +501,7 @@ fn peer_a_large_render_s_memory_is_bounded_and_given_back() {
         large = large.display(),
         d = dir.path().display(),
     );
-    let out = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .output()
-        .expect("unshare (util-linux) must exist");
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let text = netns_stdout(&script);
     let node_log = std::fs::read_to_string(&log).unwrap_or_default();
     eprintln!("{text}");
     let get = |k: &str| -> f64 {

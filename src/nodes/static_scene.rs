@@ -481,23 +481,28 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_refresh_period_of_zero_rebuilds_only_on_change() {
-        // `static_refresh_s: 0`: no scheduled rebuild however long the stream, one on a
-        // lasting change of the background
-        let plan = plan();
+    /// A cache of 3 background frames and 4 changed sets to a rebuild, refreshed every
+    /// `refresh_s`, with a counting flat depth.
+    fn cache_every(refresh_s: f64) -> (StaticCache, Arc<Flat>, Arc<dyn DepthProvider>) {
         let flat = Arc::new(Flat(Default::default()));
-        let depth: Arc<dyn DepthProvider> = flat.clone();
-        let warp = DepthWarpSynthesizer::default();
         let cfg = StaticSceneConfig {
             frames: 3,
-            refresh_s: 0.0,
+            refresh_s,
             change_threshold: 0.08,
             change_sets: 4,
             background_thread: false,
             ..StaticSceneConfig::default()
         };
-        let mut cache = StaticCache::new(cfg, 2);
+        (StaticCache::new(cfg, 2), flat.clone(), flat)
+    }
+
+    #[test]
+    fn a_refresh_period_of_zero_rebuilds_only_on_change() {
+        // `static_refresh_s: 0`: no scheduled rebuild however long the stream, one on a
+        // lasting change of the background
+        let plan = plan();
+        let (mut cache, flat, depth) = cache_every(0.0);
+        let warp = DepthWarpSynthesizer::default();
         let ms = 1_000_000i64;
         // 10 minutes of an unchanged background at 10 fps
         for k in 0..6000 {
@@ -520,18 +525,8 @@ mod tests {
     #[test]
     fn the_static_scene_is_built_once_and_again_only_when_due() {
         let plan = plan();
-        let flat = Arc::new(Flat(Default::default()));
-        let depth: Arc<dyn DepthProvider> = flat.clone();
+        let (mut cache, flat, depth) = cache_every(10.0);
         let warp = DepthWarpSynthesizer::default();
-        let cfg = StaticSceneConfig {
-            frames: 3,
-            refresh_s: 10.0,
-            change_threshold: 0.08,
-            change_sets: 4,
-            background_thread: false,
-            ..StaticSceneConfig::default()
-        };
-        let mut cache = StaticCache::new(cfg, 2);
         let calls = || flat.0.load(std::sync::atomic::Ordering::Relaxed);
         let ms = 1_000_000i64;
         // warm-up: nothing before 3 frames per camera

@@ -260,3 +260,13 @@ pub fn square_view(
 pub fn with_fields(json: String, extra: &str) -> String {
     format!("{}, {extra}}}", json.trim_end().trim_end_matches('}'))
 }
+
+/// Runs `script` with `sh` in a fresh network namespace with only loopback up
+/// (DESIGN.md's network rule) and returns what it wrote to stdout.
+pub fn netns_stdout(script: &str) -> String {
+    let out = std::process::Command::new("unshare")
+        .args(["-n", "sh", "-c", &format!("ip link set lo up; {script}")])
+        .output()
+        .expect("unshare (util-linux) must exist");
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
