@@ -436,6 +436,13 @@ pub struct ReconSettings {
     /// cpu). The chosen adapter is logged.
     #[arg(long, value_enum, default_value = "cpu")]
     pub render_backend: crate::gpu::BackendChoice,
+    /// Request mapping of the `/stitch4d/render` service: cyclone for clients on
+    /// rmw_cyclonedds_cpp (the request id as a payload prefix), enhanced for clients on
+    /// rmw_fastrtps_cpp, the default RMW of Humble and Jazzy (the id in the samples'
+    /// identities and inline QoS). A node speaks one: nothing in a request says which its
+    /// client uses. The render topics work with every client either way.
+    #[arg(long, value_enum, default_value = "cyclone")]
+    pub render_service_mapping: crate::ros::service_mapping::ServiceMapping,
     /// Rasterizer for training (same choices as --render-backend).
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: crate::gpu::BackendChoice,

@@ -48,6 +48,20 @@ export STITCH4D_REQUIRE_GPU=1
 weights="${STITCH4D_LPIPS_WEIGHTS:-$root/weights/lpips_alex_v0.1.safetensors}"
 export STITCH4D_LPIPS_WEIGHTS="$weights"
 
+# Disk: a build of every test with every feature is several GB (the CI run of stop 40 ran
+# out of disk mid-build). Incremental caches (GBs for the workspace crates, of no use to a
+# one-off run) and the workspace's line tables (a third of each test binary) are left out
+# here; set CARGO_INCREMENTAL / CARGO_PROFILE_DEV_DEBUG to keep them.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+export CARGO_PROFILE_DEV_DEBUG="${CARGO_PROFILE_DEV_DEBUG:-false}"
+target_dir="${CARGO_TARGET_DIR:-$root/target}"
+mkdir -p "$target_dir"
+free_kb=$(df -Pk "$target_dir" | awk 'NR==2 {print $4}')
+echo "== disk: $((free_kb / 1024 / 1024)) GiB free for $target_dir"
+if [ "$free_kb" -lt $((8 * 1024 * 1024)) ]; then
+  echo "warning: under 8 GiB free for $target_dir; a build from scratch needs about 8 GiB" >&2
+fi
+
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 # Every feature on (the `onnx` runtime of the monocular depth provider is off in a plain
@@ -61,3 +75,4 @@ cargo test --workspace --all-features --no-fail-fast 2>&1 | tee target/test.log
 echo "== cargo clippy + test -p stitch4d-pipeline (without the onnx feature)"
 cargo clippy -p stitch4d-pipeline --lib -q -- -D warnings
 cargo test -p stitch4d-pipeline --lib --no-fail-fast -q depth::mono 2>&1 | tee -a target/test.log
+echo "== disk: $(du -sh "$target_dir" | cut -f1) in $target_dir"

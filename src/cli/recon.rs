@@ -179,7 +179,20 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         move || backends.make()
     });
     let counts = Arc::new(RenderLoopCounts::default());
-    let render = spawn_render_loop(&ctx, &mut node, quick, large, stop.clone(), counts.clone())?;
+    let render = spawn_render_loop(
+        &ctx,
+        &mut node,
+        quick,
+        large,
+        r.render_service_mapping,
+        stop.clone(),
+        counts.clone(),
+    )?;
+    tracing::info!(
+        "render service {} in the {} request mapping",
+        crate::ros::render_topics::RENDER_SERVICE,
+        r.render_service_mapping.name()
+    );
     let status_pub =
         ros::publisher::<ReconStatus>(&mut node, ros::STATUS_TOPIC, &ros::reliable_qos(4))?;
     let cloud_pub =

@@ -13,6 +13,7 @@
 pub mod cyclone_service;
 pub mod params;
 pub mod render_topics;
+pub mod service_mapping;
 pub mod shm;
 pub mod synth_client;
 pub mod wire;

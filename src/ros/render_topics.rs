@@ -5,16 +5,12 @@
 //! own: renders never wait for a training step, and a small render never waits for a
 //! large one.
 //!
-//! **The service and RustDDS 0.15.1.** ros2-client's `Server` puts inline QoS on every
-//! reply, and RustDDS 0.15.1 writes a malformed DATA_FRAG for a fragmented sample with
-//! inline QoS, so a reply larger than one datagram (≈ 65 KB on loopback, ≈ 1.4 KB on a
-//! 1500-MTU link: any rendered image) never arrives (notes/ros2.md, "Services measured
-//! here"). We serve the service's DDS topics ourselves instead, in the Cyclone DDS request
-//! mapping (`rmw_cyclonedds_cpp`, [`cyclone_service`]): `rq/stitch4d/renderRequest`
-//! carries a 16-byte `{u64 writer guid, i64 sequence}` prefix before the request, echoed
-//! unchanged before the reply on `rr/stitch4d/renderReply`. No inline QoS, so large
-//! replies fragment like any topic sample. Peers on the Fast DDS default RMW (request id in inline QoS only)
-//! cannot be answered this way; that needs the RustDDS fix (not vendored yet).
+//! **The service.** We serve the service's DDS topics (`rq/stitch4d/renderRequest`,
+//! `rr/stitch4d/renderReply`) ourselves, with the project's codec, in the request mapping
+//! the node's settings name ([`ServiceMapping`]): the Cyclone DDS mapping (a 16-byte
+//! request-id prefix, [`cyclone_service`]; the default) or the Enhanced mapping of Fast
+//! DDS peers (the id in sample identities and inline QoS; a fragmented reply with inline
+//! QoS needs the vendored RustDDS's DATA_FRAG fix).
 //!
 //! A malformed request (bytes our codec cannot decode) is logged with the decoder's field
 //! and offset and counted; the loop keeps running.
@@ -26,7 +22,10 @@ use std::time::{Duration, Instant};
 
 use ros2_client::{Context, Node, Publisher, Subscription};
 
-use super::cyclone_service::{self, split_request, with_request_id, RequestId, ServiceTopics};
+use super::cyclone_service::ServiceTopics;
+use super::service_mapping::{
+    decode_request, reply_to, ReplyTo, ReplyWriter, SendError, ServiceMapping,
+};
 use super::wire::{decode_body, RawBody, Wire};
 use super::{
     reliable_qos, topic_name, type_name, RosError, RENDER_IMAGE_TOPIC, RENDER_REQUEST_TOPIC,
@@ -70,7 +69,7 @@ impl RenderLoopCounts {
     }
 }
 
-/// The `/stitch4d/render` service (Cyclone mapping, see the module docs).
+/// The `/stitch4d/render` service (in the mapping the settings name, see the module docs).
 pub const RENDER_SERVICE: &str = "/stitch4d/render";
 pub const RENDER_SERVICE_TYPE: &str = "stitch4d/srv/Render";
 
@@ -78,6 +77,7 @@ pub const RENDER_SERVICE_TYPE: &str = "stitch4d/srv/Render";
 struct Inputs {
     requests: Subscription<RawBody>,
     service: Subscription<RawBody>,
+    mapping: ServiceMapping,
 }
 
 /// What answers go out on (shared by the reader thread, which answers a full inbox at
@@ -90,8 +90,8 @@ struct Outputs {
     results: Publisher<Wire<RenderResult>>,
     results_bulk: Publisher<Wire<RenderResult>>,
     images: Publisher<Wire<Image>>,
-    service: Publisher<super::wire::WireBytes>,
-    service_bulk: Publisher<super::wire::WireBytes>,
+    service: ReplyWriter,
+    service_bulk: ReplyWriter,
     /// Bytes of the last sample in each one-sample history (results_bulk, service_bulk,
     /// images), and their sum, which the render server counts against its budget.
     last: [std::sync::atomic::AtomicU64; 3],
@@ -114,15 +114,15 @@ impl Outputs {
                 self.holds(0, bytes);
             }
             Origin::Topic => publish(&self.results, r, RENDER_RESULT_TOPIC),
-            Origin::Service(id) => {
-                publish_raw(
+            Origin::Service(to) => {
+                send_reply(
                     if bulk {
                         &self.service_bulk
                     } else {
                         &self.service
                     },
-                    with_request_id(id, &RenderServiceResponse { result: r }),
-                    RENDER_SERVICE,
+                    to,
+                    &RenderServiceResponse { result: r },
                 );
                 if bulk {
                     self.holds(1, bytes);
@@ -148,8 +148,8 @@ impl Outputs {
 /// Where a queued request's answer goes.
 enum Origin {
     Topic,
-    /// The service: the request-id prefix to echo.
-    Service(RequestId),
+    /// The service: whom the reply answers, in the service's mapping.
+    Service(ReplyTo),
 }
 
 /// A request read off the graph: where its answer goes and when it arrived (the
@@ -172,6 +172,7 @@ fn endpoints(
     ctx: &Context,
     node: &mut Node,
     held: Arc<std::sync::atomic::AtomicU64>,
+    mapping: ServiceMapping,
 ) -> Result<(Inputs, Outputs), RosError> {
     let qos = reliable_qos(16);
     let in_qos = reliable_qos(REQUEST_DEPTH);
@@ -203,16 +204,30 @@ fn endpoints(
             &qos,
         )
         .map_err(err(RENDER_IMAGE_TOPIC))?;
-    let service = cyclone_service::server(
-        ctx,
-        node,
-        &ServiceTopics::new(RENDER_SERVICE, RENDER_SERVICE_TYPE)?,
-    )?;
+    let service_topics = ServiceTopics::new(RENDER_SERVICE, RENDER_SERVICE_TYPE)?;
+    let dp = ctx.domain_participant();
+    let service_topic = |name: &str, ty: &str| {
+        dp.create_topic(
+            name.to_string(),
+            ty.to_string(),
+            &(&qos).into(),
+            ros2_client::dds::rustdds::TopicKind::NoKey,
+        )
+        .map_err(|e| RosError::Create {
+            what: name.to_string(),
+            detail: format!("{e:?}"),
+        })
+    };
+    let service_in = service_topic(&service_topics.request_topic, &service_topics.request_type)?;
+    let service_out = service_topic(&service_topics.reply_topic, &service_topics.response_type)?;
     let inputs = Inputs {
         requests: node
             .create_subscription(&req_t, None)
             .map_err(err(RENDER_REQUEST_TOPIC))?,
-        service: service.reader,
+        service: node
+            .create_subscription(&service_in, Some(in_qos.clone()))
+            .map_err(err(RENDER_SERVICE))?,
+        mapping,
     };
     let one = Some(reliable_qos(1));
     let outputs = Outputs {
@@ -225,10 +240,8 @@ fn endpoints(
         images: node
             .create_publisher(&img_t, one.clone())
             .map_err(err(RENDER_IMAGE_TOPIC))?,
-        service_bulk: node
-            .create_publisher(&service.writer_topic, one)
-            .map_err(err(RENDER_SERVICE))?,
-        service: service.writer,
+        service_bulk: ReplyWriter::new(ctx, node, &service_out, 1, mapping)?,
+        service: ReplyWriter::new(ctx, node, &service_out, QUICK_DEPTH, mapping)?,
         last: Default::default(),
         held,
     };
@@ -256,6 +269,28 @@ fn publish_raw<T: serde::Serialize>(p: &Publisher<T>, msg: T, what: &str) {
         }
     }
     tracing::warn!("publishing {what} gave up: the reliable writer stayed full for 1 s");
+}
+
+/// Sends a service reply, retrying while the reliable writer's window is full (bounded:
+/// ~1 s, as [`publish_raw`]).
+fn send_reply<M: RosMessage>(w: &ReplyWriter, to: &ReplyTo, msg: &M) {
+    let mut body = ReplyWriter::body(to, msg);
+    for _ in 0..10 {
+        match w.try_send(to, body) {
+            Ok(()) => return,
+            Err(SendError::WouldBlock(b)) => {
+                body = b;
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(SendError::Failed(e)) => {
+                tracing::warn!("publishing {RENDER_SERVICE} reply failed: {e}");
+                return;
+            }
+        }
+    }
+    tracing::warn!(
+        "publishing {RENDER_SERVICE} reply gave up: the reliable writer stayed full for 1 s"
+    );
 }
 
 /// When the transport received a sample, as an `Instant` (now when it does not say).
@@ -334,7 +369,7 @@ fn read_requests(
             RENDER_SERVICE,
             &counts.malformed,
             Some(&mut service_gaps),
-            split_request::<RenderServiceRequest>,
+            |body: &[u8]| decode_request::<RenderServiceRequest>(inputs.mapping, body),
         );
         lost("service requests", n);
         let flow = if topic.is_empty() && service.is_empty() {
@@ -345,11 +380,10 @@ fn read_requests(
         let incoming = topic
             .into_iter()
             .map(|(req, info)| (req, Origin::Topic, info))
-            .chain(
-                service
-                    .into_iter()
-                    .map(|((id, r), info)| (r.request, Origin::Service(id), info)),
-            );
+            .chain(service.into_iter().map(|((prefix, r), info)| {
+                let to = reply_to(prefix, &info);
+                (r.request, Origin::Service(to), info)
+            }));
         for (req, origin, info) in incoming {
             let arrived = arrival(&info, turn.now);
             if !deliver(Incoming {
@@ -391,15 +425,17 @@ impl RenderLoop {
 /// at most one tile, `large` for the others ([`crate::nodes::render::is_large_render`]),
 /// so a small render never waits behind a large one (`large` is `quick.lane(…)`: they
 /// share the limits and the render memory). All end when `stop` is set.
+#[allow(clippy::too_many_arguments)]
 pub fn spawn_render_loop<B: Backend<f32> + Send + 'static>(
     ctx: &Context,
     node: &mut Node,
     quick: RenderServer<B>,
     large: RenderServer<B>,
+    mapping: ServiceMapping,
     stop: Arc<AtomicBool>,
     counts: Arc<RenderLoopCounts>,
 ) -> Result<RenderLoop, RosError> {
-    let (inputs, outputs) = endpoints(ctx, node, quick.held_replies())?;
+    let (inputs, outputs) = endpoints(ctx, node, quick.held_replies(), mapping)?;
     let outputs = Arc::new(outputs);
     let (quick_tx, quick_inbox) = std::sync::mpsc::sync_channel::<Incoming>(INBOX);
     let (large_tx, large_inbox) = std::sync::mpsc::sync_channel::<Incoming>(INBOX);
@@ -523,6 +559,7 @@ fn serve_lane<B: Backend<f32> + Send>(
 mod tests {
     use super::*;
     use crate::msgs::RosMessage;
+    use crate::ros::cyclone_service::{self, split_request, with_request_id};
     use ros2_client::{Gid, MessageInfo, ROSTime};
 
     fn info(received_ns: Option<i64>, seq: i64, writer: u8) -> MessageInfo {
