@@ -3,7 +3,7 @@
 //! frame is accounted for in the node's closing line — published, refused, malformed,
 //! dropped waiting for a pose, or lost by the transport (sequence gaps) — and the node's
 //! memory after both bursts is bounded well below what it received (not back within
-//! 10 % of its start, the issue's target: not met). The node runs with the malloc
+//! 10 % of its start, the issue's target: not met), and it logs no ERROR line. The node runs with the malloc
 //! settings the launch gives an ingest node (`launch::node_glibc_tunables`).
 //!
 //! And a node started with `--limits FILE` refuses what is over those limits.
@@ -82,6 +82,13 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
     assert_eq!(get("burst1"), 0.0, "{text}");
     assert_eq!(get("burst2"), 0.0, "{text}");
     assert_eq!(get("rc"), 0.0, "{node_log}");
+    // no ERROR line: the node runs past the no-subscriber grace (nothing subscribes to its
+    // frames here), which it reports as a warning of its own
+    let errors: Vec<&str> = node_log.lines().filter(|l| l.contains(" ERROR ")).collect();
+    assert!(
+        errors.is_empty(),
+        "ERROR lines in a run where nothing failed: {errors:#?}"
+    );
     let (line, counts) = closing_counts(&node_log);
     assert_eq!(
         counts.iter().sum::<u64>(),
@@ -94,13 +101,14 @@ fn peer_a_burst_of_frames_is_accounted_for_and_memory_stays_bounded() {
         "ingest RSS {:.0} MB before, {after1:.0} MB after one burst, {after2:.0} MB after two; {line}",
         get("rss0") / 1024.0
     );
-    // Two bursts are 196 MB of frames; with the ingest node's malloc settings it holds
-    // +13.5 MB after both (measured 21 → 34.5 MB; +28 to +49 MB with the other nodes'
-    // 4-MiB threshold). Not back within 10 % of where it started (issue 32's target:
-    // missed by ≈ 11 MB).
+    // Two bursts are 196 MB of frames; with the ingest node's malloc settings and the
+    // vendored RustDDS's bounded caches (patches 7 and 8) it holds +8 MB after both
+    // (measured 21 → 29 MB, the same after one burst as after two; +13.5 MB before those
+    // patches, +28 to +49 MB with the other nodes' 4-MiB threshold). Not back within 10 %
+    // of where it started (issue 32's target: missed by ≈ 6 MB).
     let rise = after2 - get("rss0") / 1024.0;
     assert!(
-        rise <= 32.0,
+        rise <= 16.0,
         "{rise:.0} MB more after two bursts ({after1:.0} MB after the first)"
     );
 }

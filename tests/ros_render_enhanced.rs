@@ -137,8 +137,8 @@ fn an_enhanced_mapping_client_gets_its_render_from_the_recon_node() {
             nanosec: (t % 1_000_000_000) as u32,
         },
         pose: Pose {
-            position: [p.x as f64, p.y as f64, p.z as f64],
-            orientation: [q.x as f64, q.y as f64, q.z as f64, q.w as f64],
+            position: [p.x, p.y, p.z],
+            orientation: [q.x, q.y, q.z, q.w],
         },
         projection: 1,
         width: 256,

@@ -400,7 +400,8 @@ pub fn init_logging() {
         .try_init();
 }
 
-/// Drops the two ERROR lines RustDDS 0.15.1 prints at every clean stop, which tell a user
+/// Drops the two ERROR lines RustDDS 0.15.1 prints at every clean stop (and ros2-client's
+/// about a publisher nobody has matched yet, [`is_unmatched_count_message`]), which tell a user
 /// something failed when nothing did (issue 32): `leave_multicast_group: … No such device`
 /// (a listener leaving, at drop, a multicast group that the loopback-only graph never let it
 /// join; discovery ran over unicast) and `Cannot remove Writer|Reader … Disconnected`
@@ -421,8 +422,18 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for BenignShutdownNois
         let mut f = MessageAndTarget::default();
         event.record(&mut f);
         let target = f.target.as_deref().unwrap_or(event.metadata().target());
-        !(target.starts_with("rustdds") && is_benign_shutdown_message(&f.message))
+        !(target.starts_with("rustdds") && is_benign_shutdown_message(&f.message)
+            || target.starts_with("ros2_client") && is_unmatched_count_message(&f.message))
     }
+}
+
+/// ros2-client 0.12.1 logs an ERROR when asked for the subscription count of a publisher
+/// that no reader has matched yet (it keeps only matched ones in its table) and answers 0,
+/// which is right: such a publisher has no subscriber. Our own nodes ask exactly then,
+/// once, and say so themselves with a warning naming the topic and the domain
+/// (`ros::unheard_message`), so this line told a user of an ERROR where nothing failed.
+fn is_unmatched_count_message(m: &str) -> bool {
+    m.starts_with("get_subscription_count: Publisher") && m.ends_with("not known to node.")
 }
 
 /// The message texts [`BenignShutdownNoise`] drops.
@@ -487,6 +498,12 @@ mod tests {
         ));
         assert!(!is_benign_shutdown_message(
             "Failed to send message to socket"
+        ));
+        assert!(is_unmatched_count_message(
+            "get_subscription_count: Publisher GUID {01127d00c4662adee320a310 EntityId {[0, 0, 19] EntityKind::WRITER_NO_KEY_USER_DEFINED}} not known to node."
+        ));
+        assert!(!is_unmatched_count_message(
+            "get_publisher_count: Subscription GUID {01} not known to node."
         ));
     }
 
