@@ -423,9 +423,7 @@ pub fn value_name<V: clap::ValueEnum>(v: &V) -> String {
 /// The glibc malloc settings the launch gives a node (see [`supervise`]): the threshold
 /// above which glibc mmaps a block (and gives it back when it is freed), fixed so that a
 /// node's memory reaches its steady state at once. 32 MiB, glibc's own maximum, for the
-/// nodes without a better value (the bridge: its static-scene buffers stay resident
-/// between builds, so its RSS is flat; at 4 MiB it swung by half between builds, and the
-/// soak's ±10 % failed once at −16 %).
+/// nodes without a better value (replay, record).
 pub const NODE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=33554432";
 
 /// The reconstruction node's: blocks of 4 MiB or more, so that a render reply's 12–29 MB
@@ -440,11 +438,19 @@ pub const RECON_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=4194304";
 /// would each cost an mmap).
 pub const INGEST_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=65536";
 
+/// The bridge node's: blocks of 256 KiB or more. Each static-scene build runs on a thread
+/// of its own whose stereo buffers (hundreds of KB to MBs each) landed in malloc's heaps
+/// under the 32 MiB threshold and stayed there or not depending on what was allocated
+/// after them: its RSS wandered between 156 and 396 MB across one soak, and the soak's
+/// flat-memory check failed at −16 % and −22 % (issue 32).
+pub const BRIDGE_GLIBC_TUNABLES: &str = "glibc.malloc.mmap_threshold=262144";
+
 /// The malloc settings of the node a launch starts with `args` (its subcommand first).
 pub fn node_glibc_tunables(args: &[String]) -> &'static str {
     match args.first().map(String::as_str) {
         Some("ingest") => INGEST_GLIBC_TUNABLES,
         Some("recon") => RECON_GLIBC_TUNABLES,
+        Some("bridge") => BRIDGE_GLIBC_TUNABLES,
         _ => NODE_GLIBC_TUNABLES,
     }
 }
@@ -972,7 +978,7 @@ bridge:
                 .collect::<Vec<_>>()
         };
         assert_eq!(of("ingest"), [INGEST_GLIBC_TUNABLES; 2]);
-        assert_eq!(of("bridge"), [NODE_GLIBC_TUNABLES]);
+        assert_eq!(of("bridge"), [BRIDGE_GLIBC_TUNABLES]);
         assert_eq!(of("recon"), [RECON_GLIBC_TUNABLES]);
         let all = [
             INGEST_GLIBC_TUNABLES,
