@@ -203,5 +203,72 @@ mod tests {
         t.added(8, &SetTiming::default());
         t.stepped(4, &[8], 1600 * ms);
         assert_eq!((t.windows.ingest.len(), t.windows.model.len()), (1, 1));
+        assert!(!t.windows.model.is_empty() && !t.windows.render.is_empty());
+        assert_eq!(t.trained, 1, "one set trained");
+    }
+
+    /// A time of 0 is unknown on either side, alone or with the other known; a set whose
+    /// receipt is unknown is not waited for; a forgotten set is not timed; the waits are
+    /// bounded at exactly MAX_AWAITING, keeping the newest.
+    #[test]
+    fn unknown_times_are_left_out_and_the_waits_are_bounded() {
+        let ms = 1_000_000i64;
+        assert_eq!(ms_between(0, 5 * ms), None);
+        assert_eq!(ms_between(5 * ms, 0), None);
+        assert_eq!(ms_between(5 * ms, 7 * ms), Some(2.0));
+        let mut t = LatencyTracker::default();
+        // receipt known, ingest and bridge unknown: nothing for those two
+        t.added(
+            1,
+            &SetTiming {
+                received_ns: 1000 * ms,
+                ..SetTiming::default()
+            },
+        );
+        assert!(t.windows.ingest.is_empty() && t.windows.bridge.is_empty());
+        // receipt unknown: not waited for, so a step does not count it as trained
+        t.added(
+            2,
+            &SetTiming {
+                ingest_published_ns: 1005 * ms,
+                bridge_published_ns: 1010 * ms,
+                ..SetTiming::default()
+            },
+        );
+        assert!(t.windows.ingest.is_empty() && t.windows.bridge.is_empty());
+        // a forgotten set is not timed either
+        t.added(
+            3,
+            &SetTiming {
+                received_ns: 1001 * ms,
+                ..SetTiming::default()
+            },
+        );
+        t.forget(3);
+        t.stepped(1, &[1, 2, 3], 1100 * ms);
+        assert_eq!(t.trained, 1, "only set 1 was waited for");
+        assert_eq!(t.windows.model.len(), 1);
+        assert_eq!(t.windows.model.p50(), 100.0);
+        // bounds: MAX_AWAITING sets wait at most, the newest kept
+        let mut b = LatencyTracker::default();
+        let timing = |i: u64| SetTiming {
+            received_ns: (1000 + i as i64) * ms,
+            ..SetTiming::default()
+        };
+        for i in 0..(MAX_AWAITING as u64 + 5) {
+            b.added(i, &timing(i));
+        }
+        assert_eq!(b.awaiting_step.len(), MAX_AWAITING);
+        assert!(!b.awaiting_step.contains_key(&4) && b.awaiting_step.contains_key(&5));
+        let all: Vec<u64> = (0..(MAX_AWAITING as u64 + 5)).collect();
+        b.stepped(1, &all, 9_000_000 * ms);
+        assert_eq!(b.trained, MAX_AWAITING as u64);
+        assert_eq!(b.awaiting_render.len(), MAX_AWAITING);
+        // below the bound nothing is pushed out
+        let mut c = LatencyTracker::default();
+        c.added(1, &timing(1));
+        c.added(2, &timing(2));
+        c.stepped(1, &[1, 2], 2000 * ms);
+        assert_eq!((c.trained, c.awaiting_render.len()), (2, 2));
     }
 }

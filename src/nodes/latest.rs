@@ -145,6 +145,8 @@ mod tests {
         assert_eq!(q.push(3), Some(1));
         assert_eq!(q.push(4), Some(2));
         assert_eq!(q.replaced(), 2);
+        assert_eq!(q.len(), 2);
+        assert!(!q.is_empty() && !q.is_closed());
         assert_eq!(q.drain(), vec![3, 4]);
         assert!(q.is_empty());
         let one = LatestQueue::new(0); // capacity is at least 1: latest wins
@@ -160,6 +162,32 @@ mod tests {
         assert_eq!(aged.drop_older(|t| *t >= 6 - 2), vec![1, 2, 3]);
         assert_eq!(aged.replaced(), 3);
         assert_eq!(aged.drain(), vec![5, 6]);
+    }
+
+    /// `push_within` pushes out what is more than `max_lag_ns` older than the new input
+    /// (a lag of exactly `max_lag_ns` stays), then the oldest at capacity; all counted.
+    #[test]
+    fn push_within_bounds_the_queue_by_age_and_by_capacity() {
+        let q = LatestQueue::new(3);
+        let id = |t: &i64| *t;
+        assert!(q.push_within(10, 5, id).is_empty());
+        assert!(q.push_within(12, 5, id).is_empty());
+        // 16 − 10 = 6 > 5: out; 16 − 12 = 4: stays
+        assert_eq!(q.push_within(16, 5, id), vec![10]);
+        // 17 − 12 = 5: exactly the lag, stays
+        assert!(q.push_within(17, 5, id).is_empty());
+        assert_eq!(q.replaced(), 1);
+        // at capacity (12, 16, 17 waiting) a fourth within the lag pushes the oldest out
+        assert_eq!(q.push_within(17, 5, id), vec![12]);
+        assert_eq!(q.replaced(), 2);
+        assert_eq!(q.drain(), vec![16, 17, 17]);
+        // a far newer input pushes out everything older than the lag, oldest first
+        let far = LatestQueue::new(8);
+        for t in [1, 2, 3] {
+            far.push(t);
+        }
+        assert_eq!(far.push_within(100, 10, id), vec![1, 2, 3]);
+        assert_eq!((far.replaced(), far.drain()), (3, vec![100]));
     }
 
     #[test]

@@ -182,6 +182,18 @@ impl Runtime {
 mod tests {
     use super::*;
 
+    /// The wall clock is the system's, in ns since the Unix epoch (stamps compare with a
+    /// camera's and another host's).
+    #[test]
+    fn wall_ns_is_the_system_clock_in_nanoseconds() {
+        let before = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as i64;
+        let w = wall_ns();
+        assert!(w >= before && w - before < 1_000_000_000, "{w} vs {before}");
+    }
+
     #[test]
     fn a_tick_is_due_once_per_period_and_late_turns_do_not_pile_up() {
         let t0 = Instant::now();
