@@ -57,7 +57,9 @@ fn nodes() -> Vec<(&'static str, String, &'static str)> {
 
 /// Runs `cmd` (with `$d` a scratch directory) in its own loopback-only namespace, sends
 /// `signal` once `ready` is in its log (or after `after_s` when `ready` is empty), and
-/// returns the log with `rc=N` and the seconds from the signal to the exit appended.
+/// returns the log with `rc=N` and the seconds from the signal to the exit appended. A node
+/// still running 20 s after the signal is killed (and so fails the test instead of hanging
+/// it: a background job of `sh` ignores SIGINT unless the node handles it itself).
 fn signal_when(cmd: &str, env: &str, ready: &str, signal: &str, after_s: f64) -> String {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("node.log");
@@ -71,7 +73,9 @@ fn signal_when(cmd: &str, env: &str, ready: &str, signal: &str, after_s: f64) ->
     };
     let script = format!(
         "ip link set lo up; d='{d}'; {env} {cmd} > '{l}' 2>&1 & pid=$!; {wait}; \
-         t0=$(date +%s%N); kill -{signal} $pid; wait $pid; rc=$?; t1=$(date +%s%N); \
+         t0=$(date +%s%N); kill -{signal} $pid; \
+         (sleep 20; echo 'still running 20 s after the signal' >> '{l}'; kill -KILL $pid) & dog=$!; \
+         wait $pid; rc=$?; t1=$(date +%s%N); kill $dog 2>/dev/null; \
          echo \"rc=$rc\" >> '{l}'; echo \"took_ms=$(( (t1 - t0) / 1000000 ))\" >> '{l}'",
         d = dir.path().display(),
         l = log.display()
