@@ -78,7 +78,8 @@ mod tests {
     #[test]
     fn a_red_gaussian_becomes_one_red_point_where_it_is_at_that_time() {
         let mut g = Gaussians::new(Appearance::Lite, false);
-        let mut red = Gaussian::isotropic([1.0, 2.0, 3.0], 0.1, 0.9, &[1.0, 0.0, 0.0]);
+        // every channel set, so the packing's shifts and ors each show
+        let mut red = Gaussian::isotropic([1.0, 2.0, 3.0], 0.1, 0.9, &[1.0, 0.5, 0.25]);
         red.motion[0] = 2.0; // 2 m per model unit along x
         red.t_center = 0.25;
         g.push(&red);
@@ -86,6 +87,8 @@ mod tests {
         faded.t_center = 0.0;
         faded.t_scale = (0.01f32).ln(); // gone long before t = 0.5
         g.push(&faded);
+        let blue = Gaussian::isotropic([4.0, 5.0, 6.0], 0.1, 0.9, &[0.0, 0.0, 1.0]);
+        g.push(&blue);
         let snap = Snapshot {
             step: 3,
             time_range: Some((0.0, 0.5)),
@@ -95,13 +98,16 @@ mod tests {
         let c = gaussian_cloud(&snap, Header::new(7, "world")).unwrap();
         assert_eq!(
             (c.width, c.height, c.point_step, c.row_step),
-            (1, 1, 20, 20)
+            (2, 1, 20, 40)
         );
+        assert_eq!(c.data.len(), 40);
         let f = |k: usize| f32::from_le_bytes(c.data[4 * k..4 * k + 4].try_into().unwrap());
         let dt = 0.5 - red.t_center;
         assert!((f(0) - 1.5).abs() < 1e-5 && dt == 0.25, "x {}", f(0));
         assert_eq!((f(1), f(2)), (2.0, 3.0));
-        assert_eq!(f(3).to_bits(), 0x00FF_0000, "packed rgb");
+        assert_eq!(f(3).to_bits(), 0x00FF_8040, "packed rgb (255, 128, 64)");
+        assert_eq!((f(5), f(6), f(7)), (4.0, 5.0, 6.0), "the second point");
+        assert_eq!(f(8).to_bits(), 0x0000_00FF, "packed rgb (0, 0, 255)");
         let peak = 1.0 / (1.0 + (-0.9f32).exp());
         let want = peak * (-(0.25f32).powi(2)).exp();
         assert!((f(4) - want).abs() < 1e-6, "opacity {} vs {want}", f(4));

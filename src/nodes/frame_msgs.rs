@@ -528,6 +528,39 @@ mod tests {
         );
     }
 
+    /// The limits' edges: a plan of exactly `max_cameras` cameras passes that check, one
+    /// more is refused; a set's rig pose exactly 1e-6 m from the plan's is the plan's,
+    /// more is refused.
+    #[test]
+    fn a_plan_at_the_camera_limit_and_a_rig_pose_at_the_tolerance_pass() {
+        let g = rig();
+        let max = InputLimits::default().max_cameras as usize;
+        let mut at = rig_plan_msg(&g, 5);
+        while at.poses.len() < max {
+            let p = at.poses[1].clone();
+            at.poses.push(p);
+        }
+        if let Err(e) = rig_plan_from_msg(&at) {
+            assert!(!e.contains("more than the limit"), "{max} cameras: {e}");
+        }
+        let mut over = at.clone();
+        over.poses.push(at.poses[1].clone());
+        let e = rig_plan_from_msg(&over).unwrap_err();
+        assert!(e.contains("more than the limit of 64"), "{e}");
+        // the rig pose tolerance, 1e-6 m, inclusive
+        let plan = rig();
+        let set_msg = frame_set_msg(&set(), &[]).unwrap();
+        let mut edge = set_msg.clone();
+        edge.rig_poses[0].position.x += 1e-6;
+        let moved = pose_of("p", &edge.rig_poses[0]).unwrap();
+        assert_eq!(moved.translation.distance(plan.poses[0].translation), 1e-6);
+        assert_eq!(check_set_in_plan(&edge, &plan), Ok(()));
+        let mut past = set_msg;
+        past.rig_poses[0].position.x += 2e-6;
+        let e = check_set_in_plan(&past, &plan).unwrap_err();
+        assert!(e.contains("rig pose 0"), "{e}");
+    }
+
     #[test]
     fn a_rig_plan_survives_its_message_and_bad_ones_are_refused_by_name() {
         let g = rig();

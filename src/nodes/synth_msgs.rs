@@ -239,6 +239,30 @@ mod tests {
         }
     }
 
+    /// Images go out in the world frame; an optional image is absent only when it is
+    /// 0 × 0 with no data: one side 0, or bytes without a size, is malformed.
+    #[test]
+    fn images_are_in_the_world_frame_and_only_an_empty_one_is_absent() {
+        let msg = synthesis_request_msg(&request()).unwrap();
+        assert_eq!(msg.sources[0].image.header.frame_id, "world");
+        assert_eq!(msg.sources[0].range.header.frame_id, "world");
+        let none = Image::default();
+        assert!(dec_opt("m", &none, &["mono8"], 16, 8).unwrap().is_none());
+        for (w, h, data) in [(0, 8, vec![]), (16, 0, vec![]), (0, 0, vec![1u8; 4])] {
+            let odd = Image {
+                width: w,
+                height: h,
+                data,
+                ..Image::default()
+            };
+            assert!(
+                dec_opt("m", &odd, &["mono8"], 16, 8).is_err(),
+                "{w}x{h} with {} bytes",
+                odd.data.len()
+            );
+        }
+    }
+
     #[test]
     fn bad_requests_are_refused_by_name() {
         let good = synthesis_request_msg(&request()).unwrap();
