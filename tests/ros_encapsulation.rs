@@ -41,6 +41,30 @@ impl<const ID: u8> SerializerAdapter<Vec<u8>> for Under<ID> {
     }
 }
 
+/// Reads `sub` through the nodes' read path (`ros::take_with`) until `done(got, malformed)`
+/// or 10 s.
+fn take_headers(
+    sub: &ros2_client::Subscription<stitch4d::ros::wire::RawBody>,
+    topic: &str,
+    malformed: &AtomicU64,
+    done: impl Fn(&[Header], u64) -> bool,
+) -> Vec<Header> {
+    let mut got = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(10) && !done(&got, malformed.load(Ordering::Relaxed)) {
+        let (ok, _) = stitch4d::ros::take_with(
+            sub,
+            topic,
+            malformed,
+            None,
+            stitch4d::ros::wire::decode_body::<Header>,
+        );
+        got.extend(ok.into_iter().map(|(h, _)| h));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    got
+}
+
 #[test]
 fn big_endian_and_parameter_list_samples_are_refused_by_name() {
     if let Some(out) = rerun_in_netns("big_endian_and_parameter_list_samples_are_refused_by_name") {
@@ -104,21 +128,9 @@ fn big_endian_and_parameter_list_samples_are_refused_by_name() {
     pl.write(body(&header(2)), None).unwrap();
     le.write(body(&header(3)), None).unwrap();
     let malformed = AtomicU64::new(0);
-    let mut got = Vec::new();
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(10)
-        && (got.is_empty() || malformed.load(Ordering::Relaxed) < 2)
-    {
-        let (ok, _) = stitch4d::ros::take_with(
-            &sub,
-            topic,
-            &malformed,
-            None,
-            stitch4d::ros::wire::decode_body::<Header>,
-        );
-        got.extend(ok.into_iter().map(|(h, _)| h));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let got = take_headers(&sub, topic, &malformed, |got, bad| {
+        !got.is_empty() && bad >= 2
+    });
     assert_eq!(
         got,
         vec![header(3)],
@@ -206,19 +218,7 @@ fn a_data_sample_with_an_empty_payload_is_named_and_the_stream_goes_on() {
             .unwrap_or_else(|_| panic!("publish"));
     }
     let malformed = AtomicU64::new(0);
-    let mut got = Vec::new();
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(10) && got.len() < 3 {
-        let (ok, _) = stitch4d::ros::take_with(
-            &sub,
-            topic,
-            &malformed,
-            None,
-            stitch4d::ros::wire::decode_body::<Header>,
-        );
-        got.extend(ok.into_iter().map(|(h, _)| h));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let got = take_headers(&sub, topic, &malformed, |got, _| got.len() >= 3);
     assert_eq!(
         got,
         vec![header(1), header(2), header(3)],
