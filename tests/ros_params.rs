@@ -10,6 +10,9 @@
 
 use std::process::Command;
 
+mod ros_common;
+use ros_common::run_in_netns;
+
 fn exe(name: &str) -> String {
     match name {
         "stitch4d" => env!("CARGO_BIN_EXE_stitch4d").into(),
@@ -30,8 +33,7 @@ fn running_nodes_serve_their_settings_as_read_only_parameters() {
     // the recon node renamed (so the file's /stitch4d/recon section is not its own: the rig
     // size by -p), a setting by -p; an ingest node named by -p, the rest from the file
     let script = format!(
-        "ip link set lo up; \
-         '{recon}' --ros-args --params-file '{params}' -p render_queue:=4 -p cameras:=2 -r __node:=recon_a >> '{log}' 2>&1 & r=$!; \
+        "'{recon}' --ros-args --params-file '{params}' -p render_queue:=4 -p cameras:=2 -r __node:=recon_a >> '{log}' 2>&1 & r=$!; \
          '{ingest}' --ros-args -p name:=cam1 --params-file '{params}' >> '{log}' 2>&1 & i=$!; \
          p='{st}'; o='{out}'; \
          $p param list /stitch4d/recon_a > $o; echo \"list rc=$?\" >> $o; \
@@ -47,11 +49,7 @@ fn running_nodes_serve_their_settings_as_read_only_parameters() {
         out = out.display(),
         log = log.display(),
     );
-    let st = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .status()
-        .expect("unshare (util-linux) must exist");
-    assert!(st.success());
+    run_in_netns(&script);
     let text = std::fs::read_to_string(&out).unwrap();
     let logs = std::fs::read_to_string(&log).unwrap_or_default();
     let tail: String = logs.lines().rev().take(20).collect::<Vec<_>>().join("\n");
@@ -189,17 +187,13 @@ fn a_recon_node_with_backend_auto_says_what_it_found_and_trains() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("recon.log");
     let script = format!(
-        "ip link set lo up; '{recon}' '{bag}' --profile ci --backend auto --render-backend auto \
+        "'{recon}' '{bag}' --profile ci --backend auto --render-backend auto \
          --duration 20 > '{log}' 2>&1; echo \"rc=$?\" >> '{log}'",
         recon = exe("recon"),
         bag = concat!(env!("CARGO_MANIFEST_DIR"), "/bags/intersection_s1.mcap"),
         log = log.display(),
     );
-    let st = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .status()
-        .expect("unshare (util-linux) must exist");
-    assert!(st.success());
+    run_in_netns(&script);
     let l = std::fs::read_to_string(&log).unwrap();
     assert!(l.contains("rc=0"), "{l}");
     let cpu = l.contains("training on the cpu backend");

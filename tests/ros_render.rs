@@ -22,8 +22,8 @@ use stitch4d::metrics::psnr;
 mod ros_common;
 use ros_common::{
     assert_every_set_in, assert_service_image, netns_stdout, python, read_results, repo,
-    request_json, result_by_id, score_renders, square_view, value_of, with_fields, write_requests,
-    Req, LIVE_SEEN_PSNR_MIN_DB,
+    request_json, result_by_id, run_in_netns, score_renders, square_view, value_of, with_fields,
+    write_requests, Req, LIVE_SEEN_PSNR_MIN_DB,
 };
 
 /// Runs `stitch4d-recon` on `bag` and the Cyclone DDS render client
@@ -355,8 +355,7 @@ fn peer_sigint_mid_render_answers_the_render_in_progress_and_stops_cleanly() {
     let req_file = write_requests(dir.path(), &[req]);
     let (log, out) = (dir.path().join("recon.log"), dir.path().join("out"));
     let script = format!(
-        "ip link set lo up; \
-         STITCH4D_FAILPOINT=render.mid:1:sleep=2500 '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
+        "STITCH4D_FAILPOINT=render.mid:1:sleep=2500 '{recon}' '{bag}' --profile ci > '{log}' 2>&1 & pid=$!; \
          CYCLONEDDS_URI='file://{xml}' '{py}' '{client}' --requests '{req}' --out '{out}' \
            --min-step 5 --timeout 120 2> '{log}.client' & cpid=$!; \
          for i in $(seq 1500); do grep -q 'failpoint render.mid (hit 1)' '{log}' && break; sleep 0.1; done; \
@@ -370,11 +369,7 @@ fn peer_sigint_mid_render_answers_the_render_in_progress_and_stops_cleanly() {
         req = req_file.display(),
         out = out.display(),
     );
-    let st = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .status()
-        .expect("unshare (util-linux) must exist");
-    assert!(st.success());
+    run_in_netns(&script);
     let l = std::fs::read_to_string(&log).unwrap();
     let client = std::fs::read_to_string(dir.path().join("recon.log.client")).unwrap_or_default();
     assert!(

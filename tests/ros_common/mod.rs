@@ -262,6 +262,20 @@ pub fn with_fields(json: String, extra: &str) -> String {
 }
 
 /// Runs `script` with `sh` in a fresh network namespace with only loopback up
+/// (DESIGN.md's network rule); the script must succeed (its stdout and stderr are the
+/// test's).
+pub fn run_in_netns(script: &str) {
+    let st = std::process::Command::new("unshare")
+        .args(["-n", "sh", "-c", &format!("ip link set lo up; {script}")])
+        .status()
+        .expect("unshare (util-linux) must exist");
+    assert!(
+        st.success(),
+        "the script in the network namespace failed ({st})"
+    );
+}
+
+/// Runs `script` with `sh` in a fresh network namespace with only loopback up
 /// (DESIGN.md's network rule) and returns what it wrote to stdout.
 pub fn netns_stdout(script: &str) -> String {
     let out = std::process::Command::new("unshare")
