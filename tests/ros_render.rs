@@ -21,9 +21,9 @@ use stitch4d::metrics::psnr;
 
 mod ros_common;
 use ros_common::{
-    assert_every_set_in, assert_service_image, netns_stdout, python, read_results, repo,
-    request_json, result_by_id, run_in_netns, score_renders, square_view, value_of, with_fields,
-    write_requests, Req, LIVE_SEEN_PSNR_MIN_DB,
+    assert_every_set_in, assert_service_image, first_seen_view, netns_stdout, python, read_results,
+    repo, request_json, result_by_id, run_in_netns, score_renders, square_view, value_of,
+    with_fields, write_requests, Req, LIVE_SEEN_PSNR_MIN_DB,
 };
 
 /// Runs `stitch4d-recon` on `bag` and the Cyclone DDS render client
@@ -57,19 +57,6 @@ fn run_client_against_recon(
         .status()
         .expect("unshare (util-linux) must exist");
     (st, std::fs::read_to_string(&log).unwrap_or_default())
-}
-
-/// The bundled intersection bag, and the stamp and camera of its first seen evaluation
-/// view (what the single-request tests ask for).
-fn first_seen_view() -> (std::path::PathBuf, u64, stitch4d::geometry::PinholeCamera) {
-    let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = read_scene(&bag).unwrap();
-    let e = read_eval_views(&bag)
-        .unwrap()
-        .into_iter()
-        .find(|e| e.condition == Condition::Seen)
-        .unwrap();
-    (bag, scene.frames[e.frame].stamp_ns, e.camera)
 }
 
 #[test]

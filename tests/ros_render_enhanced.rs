@@ -15,11 +15,9 @@ use std::time::{Duration, Instant};
 use ros2_client::service::ServiceMapping;
 use ros2_client::{Name, ServiceTypeName};
 use serde::{Deserialize, Serialize};
-use stitch4d::eval::protocol::{read_eval_views, Condition};
-use stitch4d::method::read_scene;
 
 mod ros_common;
-use ros_common::{repo, rerun_in_netns};
+use ros_common::{first_seen_view, rerun_in_netns};
 
 /// `stitch4d/msg/RenderRequest` as serde structs, field for field (msgs/msg/RenderRequest.msg):
 /// what a client generated from the .msg files sends.
@@ -97,14 +95,8 @@ fn an_enhanced_mapping_client_gets_its_render_from_the_recon_node() {
         );
         return;
     }
-    let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = read_scene(&bag).unwrap();
     // a camera's own pose and time: the model has seen it from there
-    let seen = read_eval_views(&bag)
-        .unwrap()
-        .into_iter()
-        .find(|e| e.condition == Condition::Seen)
-        .unwrap();
+    let (bag, t, camera) = first_seen_view();
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("recon.log");
     let log_file = std::fs::File::create(&log).unwrap();
@@ -128,8 +120,7 @@ fn an_enhanced_mapping_client_gets_its_render_from_the_recon_node() {
             qos,
         )
         .unwrap();
-    let t = scene.frames[seen.frame].stamp_ns;
-    let (p, q) = (seen.camera.pose.translation, seen.camera.pose.rotation);
+    let (p, q) = (camera.pose.translation, camera.pose.rotation);
     let request = |id: u64| RenderRequest {
         id,
         scene_time: Time {

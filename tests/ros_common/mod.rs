@@ -284,3 +284,17 @@ pub fn netns_stdout(script: &str) -> String {
         .expect("unshare (util-linux) must exist");
     String::from_utf8_lossy(&out.stdout).to_string()
 }
+
+/// The bundled intersection bag, and the stamp and camera of its first seen evaluation
+/// view (what the single-request tests ask for: the model has seen it from there).
+pub fn first_seen_view() -> (PathBuf, u64, stitch4d::geometry::PinholeCamera) {
+    use stitch4d::eval::protocol::{read_eval_views, Condition};
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = stitch4d::method::read_scene(&bag).unwrap();
+    let e = read_eval_views(&bag)
+        .unwrap()
+        .into_iter()
+        .find(|e| e.condition == Condition::Seen)
+        .unwrap();
+    (bag, scene.frames[e.frame].stamp_ns, e.camera)
+}
