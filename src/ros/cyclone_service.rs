@@ -133,29 +133,39 @@ pub fn client(
     )
 }
 
+/// The raw DDS topic `name` of type `ty` a service's endpoints are made on (reliable, keep
+/// last 16; the endpoints set their own depths).
+pub fn service_topic(
+    ctx: &Context,
+    name: &str,
+    ty: &str,
+) -> Result<ros2_client::dds::rustdds::Topic, RosError> {
+    let dds_qos: ros2_client::dds::rustdds::QosPolicies = (&reliable_qos(16)).into();
+    ctx.domain_participant()
+        .create_topic(
+            name.to_string(),
+            ty.to_string(),
+            &dds_qos,
+            ros2_client::dds::rustdds::TopicKind::NoKey,
+        )
+        .map_err(|e| RosError::Create {
+            what: name.to_string(),
+            detail: format!("{e:?}"),
+        })
+}
+
 fn endpoints(
     ctx: &Context,
     node: &mut Node,
     write: (&str, &str),
     read: (&str, &str),
 ) -> Result<ServiceEndpoints, RosError> {
-    let dp = ctx.domain_participant();
-    let dds_qos: ros2_client::dds::rustdds::QosPolicies = (&reliable_qos(16)).into();
     let err = |name: &str| {
         let what = name.to_string();
         move |e: String| RosError::Create { what, detail: e }
     };
-    let topic = |(name, ty): (&str, &str)| {
-        dp.create_topic(
-            name.to_string(),
-            ty.to_string(),
-            &dds_qos,
-            ros2_client::dds::rustdds::TopicKind::NoKey,
-        )
-        .map_err(|e| err(name)(format!("{e:?}")))
-    };
-    let wt = topic(write)?;
-    let rt = topic(read)?;
+    let wt = service_topic(ctx, write.0, write.1)?;
+    let rt = service_topic(ctx, read.0, read.1)?;
     Ok(ServiceEndpoints {
         writer: node
             .create_publisher(&wt, None)

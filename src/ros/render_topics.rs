@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use ros2_client::{Context, Node, Publisher, Subscription};
 
-use super::cyclone_service::ServiceTopics;
+use super::cyclone_service::{self, ServiceTopics};
 use super::service_mapping::{
     decode_request, reply_to, ReplyTo, ReplyWriter, SendError, ServiceMapping,
 };
@@ -205,21 +205,16 @@ fn endpoints(
         )
         .map_err(err(RENDER_IMAGE_TOPIC))?;
     let service_topics = ServiceTopics::new(RENDER_SERVICE, RENDER_SERVICE_TYPE)?;
-    let dp = ctx.domain_participant();
-    let service_topic = |name: &str, ty: &str| {
-        dp.create_topic(
-            name.to_string(),
-            ty.to_string(),
-            &(&qos).into(),
-            ros2_client::dds::rustdds::TopicKind::NoKey,
-        )
-        .map_err(|e| RosError::Create {
-            what: name.to_string(),
-            detail: format!("{e:?}"),
-        })
-    };
-    let service_in = service_topic(&service_topics.request_topic, &service_topics.request_type)?;
-    let service_out = service_topic(&service_topics.reply_topic, &service_topics.response_type)?;
+    let service_in = cyclone_service::service_topic(
+        ctx,
+        &service_topics.request_topic,
+        &service_topics.request_type,
+    )?;
+    let service_out = cyclone_service::service_topic(
+        ctx,
+        &service_topics.reply_topic,
+        &service_topics.response_type,
+    )?;
     let inputs = Inputs {
         requests: node
             .create_subscription(&req_t, None)
