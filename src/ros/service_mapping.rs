@@ -241,6 +241,18 @@ mod tests {
         );
     }
 
+    /// The name logs give a mapping is its spelling in settings and on the command line.
+    #[test]
+    fn a_mapping_s_name_is_its_setting_s_spelling() {
+        use clap::ValueEnum;
+        for m in [ServiceMapping::Cyclone, ServiceMapping::Enhanced] {
+            let yaml = serde_yaml::to_string(&m).unwrap();
+            assert_eq!(yaml.trim(), m.name());
+            let cli = m.to_possible_value().unwrap();
+            assert_eq!(cli.get_name(), m.name());
+        }
+    }
+
     /// A reply body is the message's fields, behind the request id only in the Cyclone
     /// mapping.
     #[test]

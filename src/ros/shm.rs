@@ -335,4 +335,62 @@ mod tests {
         assert_eq!(malformed.load(Ordering::Relaxed), 1);
         assert!(service_name("x", "/a/b").is_ok());
     }
+
+    /// A subscriber that falls behind keeps the newest samples up to its topic's DDS
+    /// depth (the bridge's 64 camera frames, recon's 16 frame sets); older ones are
+    /// overwritten, not queued without bound.
+    #[test]
+    fn a_slow_subscriber_keeps_its_topic_s_depth_of_newest_samples() {
+        for (topic, depth) in [
+            (super::super::CAMERA_FRAMES_TOPIC, 64usize),
+            (super::super::FRAME_SETS_TOPIC, 16),
+        ] {
+            let prefix = format!("stitch4d_depth_{}_{depth}", std::process::id());
+            let node = shm_node().unwrap();
+            let service = open_service(&node, &prefix, topic).unwrap();
+            let sub = FrameSubscription::Shm {
+                _node: shm_node().unwrap(),
+                subscriber: service.subscriber_builder().create().unwrap(),
+            };
+            let publisher = FramePublisher::<CameraFrame>::Shm {
+                _node: shm_node().unwrap(),
+                publisher: service
+                    .publisher_builder()
+                    .initial_max_slice_len(1 << 10)
+                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                    .create()
+                    .unwrap(),
+                topic: topic.into(),
+                _m: std::marker::PhantomData,
+            };
+            let sent = 80u32;
+            for k in 0..sent {
+                let frame = CameraFrame {
+                    camera: k,
+                    ..Default::default()
+                };
+                publisher.publish(frame).unwrap();
+            }
+            let malformed = AtomicU64::new(0);
+            let got: Vec<u32> = sub
+                .take_all::<CameraFrame>(topic, &malformed)
+                .iter()
+                .map(|f| f.camera)
+                .collect();
+            let newest: Vec<u32> = (sent - depth as u32..sent).collect();
+            assert_eq!(got, newest, "{topic}");
+        }
+    }
+
+    /// Logs name the transport a topic's frames take.
+    #[test]
+    fn logs_name_the_frames_transport() {
+        let mut args = FramesArgs {
+            frames: FramesTransport::Dds,
+            shm_prefix: "p_".into(),
+        };
+        assert_eq!(describe(&args, "/t"), "/t");
+        args.frames = FramesTransport::Iceoryx2;
+        assert_eq!(describe(&args, "/t"), "iceoryx2 p_/t");
+    }
 }
