@@ -26,3 +26,4 @@ pub mod nodes;
 pub mod recording;
 pub mod ros;
 pub mod settings;
+pub mod web;

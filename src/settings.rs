@@ -570,6 +570,87 @@ impl ReconNodeSettings {
     }
 }
 
+/// The browser viewer's own settings (`stitch4d view`; the `viewer:` section of a launch
+/// config): where its page is served, how many pages may be open, the render sizes it
+/// asks the reconstruction node for.
+#[derive(clap::Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewerSettings {
+    /// Address the page is served on: loopback by default, so only this machine can open
+    /// it; give another address (e.g. 0.0.0.0:8080) to let others in.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub bind: String,
+    /// Pages open at once; another is refused (HTTP 503) until one closes.
+    #[arg(long, default_value_t = 4)]
+    pub max_clients: usize,
+    /// Width of the renders while the view moves (height: half of it).
+    #[arg(long, default_value_t = 512)]
+    pub draft_width: u32,
+    /// Width of the renders once the view rests (height: half of it).
+    #[arg(long, default_value_t = 1024)]
+    pub full_width: u32,
+    /// Page origins besides the viewer's own address that may open its WebSocket (e.g.
+    /// `https://viewer.example` behind a proxy); comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub allow_origin: Vec<String>,
+}
+
+impl ViewerSettings {
+    /// The address to serve on, or what is wrong with the settings.
+    pub fn validate(&self, at: &str) -> Result<std::net::SocketAddr, SettingsError> {
+        let bad = |m: String| SettingsError::Invalid(format!("{at}{m}"));
+        let addr: std::net::SocketAddr = self
+            .bind
+            .parse()
+            .map_err(|e| bad(format!("bind {:?} is not an address:port: {e}", self.bind)))?;
+        if self.max_clients == 0 {
+            return Err(bad("max_clients must be at least 1".into()));
+        }
+        for (name, w) in [
+            ("draft_width", self.draft_width),
+            ("full_width", self.full_width),
+        ] {
+            if !(16..=4096).contains(&w) || w % 2 != 0 {
+                return Err(bad(format!("{name} {w} must be even and in [16, 4096]")));
+            }
+        }
+        for o in &self.allow_origin {
+            if !(o.starts_with("http://") || o.starts_with("https://")) {
+                return Err(bad(format!(
+                    "allow_origin {o:?} is not an http:// or https:// origin"
+                )));
+            }
+        }
+        Ok(addr)
+    }
+}
+
+/// The viewer node's settings: its own, its run time and the transport.
+#[derive(clap::Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewNodeSettings {
+    #[command(flatten)]
+    pub viewer: ViewerSettings,
+    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub dds: DdsConfig,
+}
+
+impl ViewNodeSettings {
+    pub fn validate(&self) -> Result<std::net::SocketAddr, SettingsError> {
+        let addr = self.viewer.validate("")?;
+        if let Some(d) = self.duration {
+            positive("duration", d)?;
+        }
+        self.dds
+            .addresses()
+            .map_err(|e| SettingsError::Invalid(e.to_string()))?;
+        Ok(addr)
+    }
+}
+
 defaults_from_clap!(
     CameraSettings,
     IngestNodeSettings,
@@ -577,6 +658,8 @@ defaults_from_clap!(
     BridgeNodeSettings,
     ReconSettings,
     ReconNodeSettings,
+    ViewerSettings,
+    ViewNodeSettings,
 );
 
 #[cfg(test)]
@@ -607,6 +690,7 @@ mod tests {
         keys_are_flags::<IngestNodeSettings>();
         keys_are_flags::<BridgeNodeSettings>();
         keys_are_flags::<ReconNodeSettings>();
+        keys_are_flags::<ViewNodeSettings>();
         let b = BridgeSettings::default();
         assert_eq!((b.max_interval_ms, b.static_scene), (50.0, true));
         assert_eq!(ReconSettings::default().render_queue, 16);

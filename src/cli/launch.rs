@@ -35,6 +35,11 @@ pub struct Args {
     /// Print the node command lines and exit.
     #[arg(long)]
     pub dry_run: bool,
+    /// Also start the browser viewer (`stitch4d view`, http://127.0.0.1:8080/ unless the
+    /// config's `viewer:` section says otherwise); the suite then stays up after the
+    /// demo's report until stopped.
+    #[arg(long)]
+    pub viewer: bool,
     /// The launcher's own `--limits` file, passed on to the nodes when the config names
     /// none (set by `cli::main`, not a flag of its own).
     #[arg(skip)]
@@ -45,6 +50,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut cfg = LaunchConfig::load(&a.config).map_err(anyhow::Error::msg)?;
     if cfg.limits.is_none() {
         cfg.limits = a.inherited_limits.clone();
+    }
+    if a.viewer && cfg.viewer.is_none() {
+        cfg.viewer = Some(crate::settings::ViewerSettings::default());
+        cfg.validate().map_err(anyhow::Error::msg)?;
     }
     // each node's settings file, for the run (kept after it: what each node ran with)
     let dir = std::env::temp_dir().join(format!("stitch4d-launch-{}", std::process::id()));

@@ -234,6 +234,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         malformed: AtomicU64::new(0),
         last_status: None,
     };
+    // the scores, for viewers (`stitch4d view`'s status panel) and `ros2 topic echo`
+    let diag_pub = ros::publisher::<crate::msgs::diagnostic_msgs::DiagnosticArray>(
+        &mut node,
+        ros::DIAGNOSTICS_TOPIC,
+        &ros::reliable_qos(4),
+    )?;
     let stop = Arc::new(AtomicBool::new(false));
     install_stop_signals(&stop);
     let method = crate::launch::value_name(&a.method);
@@ -307,6 +313,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             psnr(&cells[0][0]),
             psnr(&cells[0][1])
         );
+        if let (Some(t), Some(v)) = (&cells[0][0], &cells[0][1]) {
+            let diag = scores_diagnostic(t.psnr, v.psnr, c);
+            if let Err(e) = diag_pub.publish(crate::ros::wire::Wire(diag)) {
+                tracing::debug!("scores not published: {e}");
+            }
+        }
         anytime.extend(points);
         requests.push(req);
         last_renders = renders;
@@ -426,4 +438,52 @@ fn markdown(r: &LiveReport, table: &str, sheets: &[String]) -> String {
         let _ = writeln!(s, "![{p}]({p})\n");
     }
     s
+}
+
+/// A checkpoint's scores as `diagnostic_msgs/DiagnosticArray` (read by the viewer:
+/// `nodes::viewer::live_psnr`).
+fn scores_diagnostic(
+    trajectory_db: f64,
+    seen_db: f64,
+    checkpoint_s: f64,
+) -> crate::msgs::diagnostic_msgs::DiagnosticArray {
+    use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+    use crate::nodes::viewer::{LIVE_EVAL_DIAGNOSTIC, LIVE_EVAL_KEYS};
+    let values = [trajectory_db, seen_db, checkpoint_s]
+        .iter()
+        .zip(LIVE_EVAL_KEYS)
+        .map(|(v, k)| KeyValue {
+            key: k.into(),
+            value: format!("{v:.4}"),
+        })
+        .collect();
+    DiagnosticArray {
+        header: crate::msgs::std_msgs::Header::new(
+            crate::nodes::runtime::wall_ns().max(0) as u64,
+            "",
+        ),
+        status: vec![DiagnosticStatus {
+            level: DiagnosticStatus::OK,
+            name: LIVE_EVAL_DIAGNOSTIC.into(),
+            message: format!(
+                "trajectory {trajectory_db:.2} dB, seen {seen_db:.2} dB at {checkpoint_s:.0} s"
+            ),
+            hardware_id: String::new(),
+            values,
+        }],
+    }
+}
+
+#[cfg(test)]
+mod scores_tests {
+    /// What the client publishes is what the viewer reads back.
+    #[test]
+    fn the_viewer_reads_the_scores_the_client_publishes() {
+        let d = super::scores_diagnostic(21.25, 23.5, 80.0);
+        let p = crate::nodes::viewer::live_psnr(&d).unwrap();
+        assert_eq!((p.trajectory_db, p.seen_db, p.at_s), (21.25, 23.5, 80.0));
+        let mut other = d.clone();
+        other.status[0].name = "another node".into();
+        assert_eq!(crate::nodes::viewer::live_psnr(&other), None);
+    }
 }

@@ -23,6 +23,7 @@ pub mod record;
 pub mod replay;
 pub mod synth;
 pub mod train;
+pub mod view;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -78,6 +79,7 @@ pub enum Command {
     Record(record::Args),
     /// Train the SpacetimeGS backbone on a scene bag's real views (checkpoints, PLY, PNG).
     Train(train::Args),
+    View(view::Args),
 }
 
 /// Parses the command line (with its `--ros-args`), sets up logging and runs the
@@ -205,6 +207,7 @@ fn resolve_node_settings(
         Command::Ingest(a) => one(a.config.as_deref(), &mut a.node, matches),
         Command::Bridge(a) => one(a.config.as_deref(), &mut a.node, matches),
         Command::Recon(a) => one(a.config.as_deref(), &mut a.node, matches),
+        Command::View(a) => one(a.config.as_deref(), &mut a.node, matches),
         _ => Ok(None),
     }
 }
@@ -336,6 +339,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Param(a) => param::run(a),
         Command::Replay(a) => replay::run(a),
         Command::Record(a) => record::run(a),
+        Command::View(a) => view::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -17,7 +17,7 @@ use crate::msgs::stitch4d::ReconStatus;
 use crate::msgs::stitch4d::{FrameSet as FrameSetMsg, RigPlan as RigPlanMsg};
 use crate::nodes::bridge::PreparedSet;
 use crate::nodes::cloud::gaussian_cloud;
-use crate::nodes::frame_msgs::{frame_set_from_msg, rig_plan_from_msg};
+use crate::nodes::frame_msgs::{frame_set_from_msg, rig_plan_from_msg, rig_plan_msg};
 use crate::nodes::latest::LatestQueue;
 use crate::nodes::recon::{
     prepare_bag_feed, render_side, run_bag_feed, run_sets, BagFeed, ReconLive, ReconNodeConfig,
@@ -198,6 +198,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let cloud_pub =
         ros::publisher::<PointCloud2>(&mut node, ros::GAUSSIANS_TOPIC, &ros::reliable_qos(1))?;
     let mut cloud_tick = Every::after(CLOUD_EVERY, Instant::now());
+    // A bag replay has no bridge node: this node says which rig its model is in (latched,
+    // for viewers). On the graph the bridge node publishes it.
+    let rig_pub = match n.bag {
+        Some(_) => Some(ros::publisher::<RigPlanMsg>(
+            &mut node,
+            ros::RIG_PLAN_TOPIC,
+            &ros::latched_qos(),
+        )?),
+        None => None,
+    };
+    let mut rig_sent = false;
     let diag_pub = ros::publisher::<DiagnosticArray>(
         &mut node,
         ros::DIAGNOSTICS_TOPIC,
@@ -309,6 +320,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                         tracing::warn!("frame set {} refused: {e}", index);
                     }
                 }
+            }
+        }
+        if let (Some(p), false, Some(g)) = (&rig_pub, rig_sent, live.rig.get()) {
+            rig_sent = true;
+            match p.publish(Wire(rig_plan_msg(g, turn.wall_ns))) {
+                Ok(()) => tracing::info!("rig plan published on {}", ros::RIG_PLAN_TOPIC),
+                Err(e) => tracing::warn!("rig plan not published: {e}"),
             }
         }
         // the Gaussian centres for rviz / Foxglove, every 2 s (a render-side read of the

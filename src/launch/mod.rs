@@ -19,7 +19,7 @@ use crate::ros::shm::FramesArgs;
 use crate::ros::DdsConfig;
 use crate::settings::{
     BridgeNodeSettings, BridgeSettings, CameraSettings, IngestNodeSettings, ReconNodeSettings,
-    ReconSettings,
+    ReconSettings, ViewNodeSettings, ViewerSettings,
 };
 
 /// A whole suite: the cameras (one ingest node each), the bridge node, the
@@ -69,6 +69,12 @@ pub struct LaunchConfig {
     /// node trains.
     #[serde(default)]
     pub demo: Option<DemoConfig>,
+    /// The browser viewer (default: none; `stitch4d launch --viewer` adds it with its
+    /// defaults): `stitch4d view` with these settings (the keys of `stitch4d view --help`,
+    /// `settings::ViewerSettings`). With a viewer, the demo's client finishing does not
+    /// end the launch: the suite stays up for the page until stopped.
+    #[serde(default)]
+    pub viewer: Option<ViewerSettings>,
 }
 
 /// The live demo: `stitch4d replay` publishes the bag's camera topics (the cameras'
@@ -196,6 +202,9 @@ impl LaunchConfig {
         }
         self.bridge.validate("bridge.").map_err(|e| e.to_string())?;
         self.recon.validate("recon.").map_err(|e| e.to_string())?;
+        if let Some(v) = &self.viewer {
+            v.validate("viewer.").map_err(|e| e.to_string())?;
+        }
         let pos = |what: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
@@ -334,6 +343,19 @@ impl LaunchConfig {
             "recon.yaml",
             serde_yaml::to_string(&recon),
         )?);
+        if let Some(v) = &self.viewer {
+            let view = ViewNodeSettings {
+                viewer: v.clone(),
+                duration: None,
+                dds: self.dds.clone(),
+            };
+            out.push(node(
+                "view".into(),
+                "view",
+                "view.yaml",
+                serde_yaml::to_string(&view),
+            )?);
+        }
         let r = &self.recon;
         // settings every client takes: DDS (the clients are tools with flags of their own)
         let mut dds = vec!["--domain-id".to_string(), self.dds.domain_id.to_string()];
@@ -371,7 +393,12 @@ impl LaunchConfig {
                 name: "live-eval".into(),
                 args,
                 settings: None,
-                exit: ExitRule::EndsLaunch,
+                // with a viewer the suite stays up for the page once the report is written
+                exit: if self.viewer.is_some() {
+                    ExitRule::MayFinish
+                } else {
+                    ExitRule::EndsLaunch
+                },
             });
         }
         if let Some(d) = &self.demo {
@@ -659,6 +686,9 @@ bridge:
             C::Recon(a) => {
                 serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap())
             }
+            C::View(a) => {
+                serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap())
+            }
             _ => panic!("{} is not a node", n.name),
         }
         .unwrap()
@@ -710,6 +740,45 @@ bridge:
         // settings, unchanged
         let b: crate::settings::BridgeNodeSettings = serde_json::from_value(s[2].clone()).unwrap();
         assert_eq!(b.bridge, cfg.bridge);
+    }
+
+    /// A `viewer:` section starts `stitch4d view` with its settings and the launch's DDS,
+    /// and keeps the suite up after the demo's client ends; bad viewer settings are named.
+    #[test]
+    fn a_viewer_section_adds_the_viewer_node_and_keeps_the_demo_running() {
+        let bag = concat!(env!("CARGO_MANIFEST_DIR"), "/bags/intersection_s1.mcap");
+        let text = format!(
+            "{TWO}dds:\n  domain_id: 3\nviewer:\n  bind: 127.0.0.1:9090\ndemo:\n  bag: {bag}\n"
+        );
+        let cfg: LaunchConfig = serde_yaml::from_str(&text).unwrap();
+        cfg.validate().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let nodes = cfg.nodes(dir.path()).unwrap();
+        let names: Vec<&str> = nodes.iter().map(|n| n.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "ingest cam0",
+                "ingest cam1",
+                "bridge",
+                "recon",
+                "view",
+                "live-eval",
+                "replay"
+            ]
+        );
+        let view = node_settings_of(&nodes[4]);
+        let v: ViewNodeSettings = serde_json::from_value(view).unwrap();
+        assert_eq!(
+            (v.viewer.bind.as_str(), v.dds.domain_id),
+            ("127.0.0.1:9090", 3)
+        );
+        assert_eq!(v.viewer.max_clients, ViewerSettings::default().max_clients);
+        assert_eq!(nodes[4].exit, ExitRule::MustRun);
+        assert_eq!(nodes[5].exit, ExitRule::MayFinish, "the client may finish");
+        let bad: LaunchConfig =
+            serde_yaml::from_str(&text.replace("127.0.0.1:9090", "nowhere")).unwrap();
+        assert!(bad.validate().unwrap_err().contains("viewer.bind"));
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //! | [`recon`] | the reconstruction node's training side: prepared sets in, engine steps, snapshots out |
 //! | [`render`] | validating, queueing and rendering `RenderRequest`s from engine snapshots |
 //! | [`runtime`] | the one event loop of every node process: inputs, ticks, outputs, stop |
+//! | [`viewer`] | the browser viewer's pages: their messages checked, their renders paced and routed |
 //!
 //! Synchronisation of camera streams is [`crate::sync`]; the reconstruction loop is
 //! [`crate::recon::Engine`].
@@ -32,6 +33,7 @@ mod render_tests;
 pub mod runtime;
 pub mod static_scene;
 pub mod synth_msgs;
+pub mod viewer;
 
 pub use render::{
     fixed_time_map, parse_request, RenderCounts, RenderLimits, RenderServer, RenderView,

@@ -94,6 +94,9 @@ pub struct ReconLive {
     pub add_ms_bits: AtomicU64,
     /// p50/p99 of each latency (ms), refreshed after every step.
     pub latency: std::sync::Mutex<LatencyFigures>,
+    /// The rig the model is trained in, once its first set is in (the node without a
+    /// bridge node of its own — a bag replay — publishes it for viewers).
+    pub rig: std::sync::OnceLock<Arc<RigGeometry>>,
 }
 
 /// p50 / p99 (ms) of the suite's latencies (`nodes::latency`), and how many sets each
@@ -679,7 +682,7 @@ pub fn run_sets(
             }
             // a set the engine refuses is lost on its own; the node goes on
             let t_add = Instant::now();
-            let (index, timing) = (set.index, set.timing.clone());
+            let (index, timing, rig) = (set.index, set.timing.clone(), set.rig.clone());
             let added = trainer.add(set, cfg);
             let ms = t_add.elapsed().as_secs_f64() * 1e3;
             add_ms = if add_ms == 0.0 {
@@ -693,6 +696,7 @@ pub fn run_sets(
                 dropped.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
+            live.rig.get_or_init(|| rig);
             latency.added(index, &timing);
             live.static_scene
                 .store(timing.static_scene, Ordering::Relaxed);
