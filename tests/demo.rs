@@ -68,6 +68,13 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
     // no node was killed or failed on the way out, and a clean run prints no ERROR line
     // (issue 32: RustDDS's benign shutdown errors are filtered, `cli::init_logging`)
     assert!(!logs.contains("did not stop"), "{tail}");
+    // every node's output was heard: no "no subscriber of … matched" warning (ingest and
+    // bridge nodes check theirs after a 10 s grace, the replay before it plays)
+    let unheard: Vec<&str> = logs
+        .lines()
+        .filter(|l| l.contains("no subscriber"))
+        .collect();
+    assert!(unheard.is_empty(), "in a full suite:\n{}", unheard.join("\n"));
     let errors: Vec<&str> = logs.lines().filter(|l| l.contains(" ERROR ")).collect();
     assert!(
         errors.is_empty(),
