@@ -74,7 +74,11 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
         .lines()
         .filter(|l| l.contains("no subscriber"))
         .collect();
-    assert!(unheard.is_empty(), "in a full suite:\n{}", unheard.join("\n"));
+    assert!(
+        unheard.is_empty(),
+        "in a full suite:\n{}",
+        unheard.join("\n")
+    );
     let errors: Vec<&str> = logs.lines().filter(|l| l.contains(" ERROR ")).collect();
     assert!(
         errors.is_empty(),

@@ -176,6 +176,23 @@ fn a_dry_run_prints_every_node_with_its_settings_and_starts_nothing() {
     for want in ["name: cam0", "name: cam1", "- cam0", "cameras: 2"] {
         assert!(text.contains(want), "{want}:\n{text}");
     }
+    // `--viewer` adds the browser viewer with its defaults
+    let out = Command::new(exe("stitch4d"))
+        .args(["launch", "--dry-run", "--viewer"])
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/launch_configs/two_cameras.yaml"
+        ))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let view: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with(&format!("{} view --config", exe("stitch4d"))))
+        .collect();
+    assert_eq!(view.len(), 1, "{text}");
+    assert!(text.contains("bind: 127.0.0.1:8080"), "{text}");
 }
 
 /// `backend: auto` / `render_backend: auto` on a node: a hardware GPU when there is one,

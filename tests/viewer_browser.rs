@@ -315,63 +315,88 @@ fn std_dev(a: &ImageF32) -> f64 {
     (a.data.iter().map(|v| (*v as f64 - m).powi(2)).sum::<f64>() / n).sqrt() * 255.0
 }
 
-/// Asks the reconstruction node directly over DDS for the full-size view of a frame's
-/// header (PNG), as any client would.
-fn direct_render(header: &Value) -> (ImageF32, u64) {
-    use stitch4d::msgs::stitch4d::{RenderRequest, RenderResult};
-    use stitch4d::nodes::viewer::{
-        render_request, ModelWindow, Projection, Quality, View, ViewerLimits,
-    };
-    use stitch4d::ros;
-    let ctx = ros::context(&ros::DdsConfig::default()).unwrap();
-    let mut node = ros::node(&ctx, "viewer_test_client").unwrap();
-    let qos = ros::reliable_qos(16);
-    let pubr = ros::publisher::<RenderRequest>(&mut node, ros::RENDER_REQUEST_TOPIC, &qos).unwrap();
-    let sub = ros::subscription::<RenderResult>(&mut node, ros::RENDER_RESULT_TOPIC, &qos).unwrap();
-    let p = &header["position"];
-    let pos = glam::DVec3::new(
-        p[0].as_f64().unwrap(),
-        p[1].as_f64().unwrap(),
-        p[2].as_f64().unwrap(),
-    );
-    let view = View {
-        pose: stitch4d::geometry::Pose {
-            rotation: stitch4d::nodes::viewer::look_rotation(
-                header["yaw"].as_f64().unwrap(),
-                header["pitch"].as_f64().unwrap(),
-            ),
-            translation: pos,
-        },
-        fov_deg: header["fov_deg"].as_f64().unwrap(),
-        projection: Projection::Pinhole,
-        time_ns: Some((header["time_s"].as_f64().unwrap() * 1e9).round() as u64),
-        moving: false,
-    };
-    let id = 77_000_001;
-    let req = render_request(
-        id,
-        &view,
-        Quality::Snapshot,
-        ModelWindow::default(),
-        &ViewerLimits::default(),
-    );
-    let malformed = std::sync::atomic::AtomicU64::new(0);
-    let t0 = Instant::now();
-    let mut last_sent = None::<Instant>;
-    loop {
-        // a few tries: the first may go out before the node's reader has matched ours
-        if last_sent.is_none_or(|t| t.elapsed() > Duration::from_secs(3)) {
-            assert!(pubr.publish(ros::wire::Wire(req.clone())).is_ok());
-            last_sent = Some(Instant::now());
+/// A render client of our own on the graph, made before it is needed so that discovery
+/// is done when the page's frame is compared.
+struct DirectClient {
+    _node: ros2_client::Node,
+    requests:
+        ros2_client::Publisher<stitch4d::ros::wire::Wire<stitch4d::msgs::stitch4d::RenderRequest>>,
+    results: ros2_client::Subscription<stitch4d::ros::wire::RawBody>,
+}
+
+impl DirectClient {
+    fn new() -> Self {
+        use stitch4d::msgs::stitch4d::{RenderRequest, RenderResult};
+        use stitch4d::ros;
+        let ctx = ros::context(&ros::DdsConfig::default()).unwrap();
+        let mut node = ros::node(&ctx, "viewer_test_client").unwrap();
+        let qos = ros::reliable_qos(16);
+        let requests =
+            ros::publisher::<RenderRequest>(&mut node, ros::RENDER_REQUEST_TOPIC, &qos).unwrap();
+        let results =
+            ros::subscription::<RenderResult>(&mut node, ros::RENDER_RESULT_TOPIC, &qos).unwrap();
+        Self {
+            _node: node,
+            requests,
+            results,
         }
-        for r in ros::take_all::<RenderResult>(&sub, ros::RENDER_RESULT_TOPIC, &malformed) {
-            if r.id == id {
-                assert_eq!(r.status, RenderResult::STATUS_OK, "{}", r.message);
-                return (decode_rgb(&r.compressed_image.data), r.model_step);
+    }
+
+    /// The full-size view of a frame's header (PNG), asked for directly over DDS, and the
+    /// model step it was rendered at.
+    fn render(&self, header: &Value) -> (ImageF32, u64) {
+        use stitch4d::msgs::stitch4d::RenderResult;
+        use stitch4d::nodes::viewer::{
+            render_request, ModelWindow, Projection, Quality, View, ViewerLimits,
+        };
+        use stitch4d::ros;
+        let p = &header["position"];
+        let pos = glam::DVec3::new(
+            p[0].as_f64().unwrap(),
+            p[1].as_f64().unwrap(),
+            p[2].as_f64().unwrap(),
+        );
+        let view = View {
+            pose: stitch4d::geometry::Pose {
+                rotation: stitch4d::nodes::viewer::look_rotation(
+                    header["yaw"].as_f64().unwrap(),
+                    header["pitch"].as_f64().unwrap(),
+                ),
+                translation: pos,
+            },
+            fov_deg: header["fov_deg"].as_f64().unwrap(),
+            projection: Projection::Pinhole,
+            time_ns: Some((header["time_s"].as_f64().unwrap() * 1e9).round() as u64),
+            moving: false,
+        };
+        let id = 77_000_001;
+        let req = render_request(
+            id,
+            &view,
+            Quality::Snapshot,
+            ModelWindow::default(),
+            &ViewerLimits::default(),
+        );
+        let malformed = std::sync::atomic::AtomicU64::new(0);
+        let t0 = Instant::now();
+        let mut last_sent = None::<Instant>;
+        loop {
+            // again after 3 s: a request before the node's reader matched ours is lost
+            if last_sent.is_none_or(|t| t.elapsed() > Duration::from_secs(3)) {
+                assert!(self.requests.publish(ros::wire::Wire(req.clone())).is_ok());
+                last_sent = Some(Instant::now());
             }
+            for r in
+                ros::take_all::<RenderResult>(&self.results, ros::RENDER_RESULT_TOPIC, &malformed)
+            {
+                if r.id == id {
+                    assert_eq!(r.status, RenderResult::STATUS_OK, "{}", r.message);
+                    return (decode_rgb(&r.compressed_image.data), r.model_step);
+                }
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "no direct render");
+            std::thread::sleep(Duration::from_millis(5));
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "no direct render");
-        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -449,7 +474,7 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
                 "--disable-background-networking",
                 "--disable-component-update",
                 "--disable-sync",
-                "--window-size=1440,900",
+                "--window-size=1440,1080",
                 &format!("--remote-debugging-port={DEVTOOLS_PORT}"),
                 &format!("--user-data-dir={}", profile.display()),
                 "about:blank",
@@ -469,6 +494,7 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
             .collect::<Vec<_>>()
             .join("\n")
     };
+    let direct = DirectClient::new();
     let mut cdp = Cdp::connect();
     let url = format!("http://{VIEWER}/");
     // the page before there is a model: it loads and waits
@@ -515,14 +541,14 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
     assert!(sd > 8.0, "a blank render (std dev {sd:.1} levels)");
 
     // the same pose and time asked for directly over DDS
-    let (direct, step) = direct_render(&h);
+    let (direct, step) = direct.render(&h);
     let p = psnr(&shown, &direct).unwrap();
     println!(
         "page vs direct render: {p:.2} dB (viewer step {}, direct step {step})",
         h["step"]
     );
     assert!(
-        p >= 28.0,
+        p >= 32.0,
         "the page's render differs from a direct one: {p:.2} dB"
     );
 
@@ -552,6 +578,20 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
         cdp.screenshot(&art, &format!("02_camera_{i}.png"));
     }
 
+    // a PNG snapshot of the current view: a full-size PNG render
+    cdp.eval("document.getElementById('snapshot').click()");
+    cdp.wait_for(
+        "!!window.stitch4dViewer.seen.lastSnapshot",
+        Duration::from_secs(30),
+    );
+    let snap = cdp.eval("window.stitch4dViewer.seen.lastSnapshot");
+    assert_eq!(snap["header"]["quality"], "snapshot", "{snap}");
+    assert!(
+        snap["header"]["format"].as_str().unwrap().contains("png"),
+        "{snap}"
+    );
+    assert!(snap["bytes"].as_u64().unwrap() > 10_000, "{snap}");
+
     // a drag changes the view; frames per second while dragging
     let still = cdp.canvas();
     let yaw0 = cdp
@@ -580,7 +620,12 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
         "while dragging: {} frames in {dragging:.1} s = {drag_fps:.1} frames/s (512×256 drafts)",
         f1 - f0
     );
+    let t_rest = Instant::now();
     let h = full_frame_after(&mut cdp, f1, "true", Duration::from_secs(30));
+    println!(
+        "full 1024×512 frame {:.0} ms after the drag ended (the page waits 120 ms of no input)",
+        t_rest.elapsed().as_secs_f64() * 1e3
+    );
     assert!(
         (h["yaw"].as_f64().unwrap() - yaw0).abs() > 0.05,
         "the drag did not turn the view"
@@ -645,7 +690,8 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
         "frames trained",
         "steps/s",
         "Gaussians",
-        "render p50 / p99",
+        "capture → first render",
+        "last render on the node",
         "renders ok / refused",
     ] {
         assert!(table.as_str().unwrap().contains(key), "{key}: {table}");

@@ -505,15 +505,16 @@
     const ms = (v) => (v > 0 ? v.toFixed(0) + " ms" : "—");
     const rows = [
       ["frames trained", s.frames_trained + " of " + s.frames_received],
-      ["capture → model p50 / p99", ms(s.model_p50_ms) + " / " + ms(s.model_p99_ms)],
+      ["capture → model", ms(s.model_p50_ms) + " / " + ms(s.model_p99_ms)],
       ["steps/s", s.steps_per_s.toFixed(1)],
       ["step", s.step],
       ["Gaussians", s.gaussians],
-      ["render p50 / p99", ms(s.render_p50_ms) + " / " + ms(s.render_p99_ms)],
+      ["capture → first render", ms(s.render_p50_ms) + " / " + ms(s.render_p99_ms)],
+      ["last render on the node", seen.lastFrame ? ms(+seen.lastFrame.header.latency_ms) : "—"],
       ["renders ok / refused", s.renders_ok + " / " + s.renders_failed],
-      ["this page: frames/s", fps().toFixed(1)],
-      ["this page: refused messages", seen.errors.length],
-      ["live PSNR (trajectory / seen)", s.live_psnr ? s.live_psnr.trajectory_db.toFixed(2) + " / " + s.live_psnr.seen_db.toFixed(2) + " dB at " + s.live_psnr.at_s.toFixed(0) + " s" : "not scored"],
+      ["frames/s on this page", fps().toFixed(1)],
+      ["messages refused", seen.errors.length],
+      ["live PSNR traj. / seen", s.live_psnr ? s.live_psnr.trajectory_db.toFixed(2) + " / " + s.live_psnr.seen_db.toFixed(2) + " dB at " + s.live_psnr.at_s.toFixed(0) + " s" : "not scored"],
       ["pages open", s.pages],
     ];
     const body = $("status").tBodies[0];

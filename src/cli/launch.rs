@@ -58,6 +58,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // each node's settings file, for the run (kept after it: what each node ran with)
     let dir = std::env::temp_dir().join(format!("stitch4d-launch-{}", std::process::id()));
     let nodes = cfg.nodes(&dir).map_err(anyhow::Error::msg)?;
+    if let Some(v) = &cfg.viewer {
+        tracing::info!(
+            "browser viewer on http://{}/{}",
+            v.bind,
+            if cfg.demo.is_some() {
+                " — the suite stays up after the demo's report until Ctrl-C"
+            } else {
+                ""
+            }
+        );
+    }
     let exe = std::env::current_exe().context("locating the stitch4d executable")?;
     if a.dry_run {
         for n in &nodes {

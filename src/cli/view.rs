@@ -87,8 +87,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ros::DIAGNOSTICS_TOPIC,
         &ros::reliable_qos(4),
     )?;
-    // request ids of this process: a random high base, apart from other clients' ids
-    let id_base = (random_u64() | (1 << 63)) & !0xffff_ffff;
+    // request ids of this process: a random base apart from other clients' small ids,
+    // below 2^53 so that a page's JavaScript reads them exactly
+    let id_base = (1u64 << 52) | ((random_u64() & 0xf_ffff) << 32);
     let hub = Arc::new(Mutex::new(ViewerHub::new(limits, id_base)));
     let web = WebServer::spawn(
         listener,

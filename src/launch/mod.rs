@@ -686,9 +686,7 @@ bridge:
             C::Recon(a) => {
                 serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap())
             }
-            C::View(a) => {
-                serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap())
-            }
+            C::View(a) => serde_json::to_value(resolve(&a.node, sub, a.config.as_deref()).unwrap()),
             _ => panic!("{} is not a node", n.name),
         }
         .unwrap()
