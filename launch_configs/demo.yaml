@@ -7,7 +7,10 @@
 # default documented in src/launch/mod.rs (`stitch4d launch --help`).
 #
 #   stitch4d launch launch_configs/demo.yaml
+#   stitch4d launch launch_configs/demo.yaml --viewer   # and open http://127.0.0.1:8080/
 #
+# `--viewer` (or a `viewer:` section, below) also starts the browser viewer
+# (`stitch4d view`); the suite then stays up after the report until Ctrl-C.
 # DDS stays on loopback (127.0.0.1): the demo sends nothing into your network. Run two
 # demos on one host with different domain ids.
 dds:
@@ -34,3 +37,6 @@ demo:
   checkpoints_s: [20, 40, 80, 120, 160]
   out: out/demo
   lpips_weights: weights/lpips_alex_v0.1.safetensors  # shipped, BSD (weights/README.md)
+# viewer:                             # the browser viewer, off unless given (or --viewer)
+#   bind: 127.0.0.1:8080              # loopback: only this machine can open the page
+#   max_clients: 4

@@ -275,11 +275,12 @@ fn accept_loop(
                     Err(e) => tracing::warn!("connection from {peer} not served: {e}"),
                 }
             }
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                std::thread::sleep(Duration::from_millis(20));
-            }
             Err(e) => {
-                tracing::debug!("accept: {e}");
+                // none waiting (the listener does not block), or a failed accept: the next
+                // look in 20 ms either way
+                if e.kind() != std::io::ErrorKind::WouldBlock {
+                    tracing::debug!("accept: {e}");
+                }
                 std::thread::sleep(Duration::from_millis(20));
             }
         }

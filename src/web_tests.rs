@@ -304,6 +304,56 @@ fn a_page_talks_to_the_hub_over_a_real_websocket() {
     assert!(closed);
     srv.join();
     assert_eq!(hub.lock().unwrap().clients(), 0, "the page left the hub");
+    // once joined, nothing listens any more
+    assert!(
+        TcpStream::connect(addr).is_err(),
+        "still listening after join"
+    );
+}
+
+/// A message over the hub's bound but within the WebSocket's is refused with an error and
+/// the page goes on; one over the WebSocket's bound closes the connection.
+#[test]
+fn message_sizes_are_bounded_twice() {
+    let (srv, hub, stop) = server(ViewerLimits::default());
+    let mut ws = open_page(srv.addr).unwrap();
+    let big = format!(
+        "{{\"type\": \"snapshot\", \"pad\": \"{}\"}}",
+        "x".repeat(20_000)
+    );
+    assert!(big.len() < MAX_WS_MESSAGE);
+    ws.send(Message::text(big)).unwrap();
+    let e = next_text(&mut ws);
+    assert!(e.contains("more than 4096"), "{e}");
+    assert_eq!(hub.lock().unwrap().clients(), 1, "the page goes on");
+    let huge = "x".repeat(MAX_WS_MESSAGE + 1);
+    // the server closes on it (the send itself may already fail)
+    let _ = ws.send(Message::text(huge));
+    let t0 = Instant::now();
+    let gone = loop {
+        match ws.read() {
+            Ok(Message::Close(_)) | Err(_) => break true,
+            Ok(_) => {}
+        }
+        if t0.elapsed() > Duration::from_secs(10) {
+            break false;
+        }
+    };
+    assert!(
+        gone,
+        "a message over {MAX_WS_MESSAGE} bytes did not close the page"
+    );
+    let t0 = Instant::now();
+    while hub.lock().unwrap().clients() > 0 && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(
+        hub.lock().unwrap().clients(),
+        0,
+        "the closed page left the hub"
+    );
+    stop.store(true, Ordering::Relaxed);
+    srv.join();
 }
 
 /// A request head that never ends is cut off at the bound, not read for ever.

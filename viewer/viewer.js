@@ -377,6 +377,8 @@
     drag = { x: e.clientX, y: e.clientY, pan: e.shiftKey || e.button === 2 };
   });
   canvas.addEventListener("pointerup", () => {
+    // the end of a drag is the view at rest: the full size at once, not after REST_MS
+    if (drag && state.moving && !state.playing) sendView(false);
     drag = null;
   });
   canvas.addEventListener("pointercancel", () => {
