@@ -623,7 +623,7 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
     let t_rest = Instant::now();
     let h = full_frame_after(&mut cdp, f1, "true", Duration::from_secs(30));
     println!(
-        "full 1024×512 frame {:.0} ms after the drag ended (the page waits 120 ms of no input)",
+        "full 1024×512 frame {:.0} ms after the drag ended (the draft in flight, then the full render)",
         t_rest.elapsed().as_secs_f64() * 1e3
     );
     assert!(
