@@ -290,17 +290,27 @@ fn accept_loop(
     }
 }
 
-/// Reads the request head: bytes up to and including the blank line, within the bounds.
+/// Where a request head ends in `buf` (after its blank line), if it has ended: a head
+/// must end within [`MAX_HEAD_BYTES`], and `buf` that long without an end is refused.
+pub fn head_end(buf: &[u8]) -> Result<Option<usize>, String> {
+    let over = || format!("a request head over {MAX_HEAD_BYTES} bytes");
+    match buf.windows(4).position(|w| w == b"\r\n\r\n") {
+        Some(p) if p + 4 <= MAX_HEAD_BYTES => Ok(Some(p + 4)),
+        Some(_) => Err(over()),
+        None if buf.len() >= MAX_HEAD_BYTES => Err(over()),
+        None => Ok(None),
+    }
+}
+
+/// Reads the request head (up to and including the blank line) within the bounds.
 fn read_head(stream: &mut TcpStream) -> Result<Vec<u8>, String> {
     let deadline = Instant::now() + HEAD_TIMEOUT;
     let mut buf = Vec::with_capacity(1024);
     let mut chunk = [0u8; 1024];
     loop {
-        if buf.windows(4).any(|w| w == b"\r\n\r\n") {
+        if let Some(end) = head_end(&buf)? {
+            buf.truncate(end);
             return Ok(buf);
-        }
-        if buf.len() > MAX_HEAD_BYTES {
-            return Err(format!("a request head over {MAX_HEAD_BYTES} bytes"));
         }
         let left = deadline.saturating_duration_since(Instant::now());
         if left.is_zero() {
@@ -385,7 +395,7 @@ fn serve_connection(
             let client = match joined {
                 Ok(c) => c,
                 Err(full) => {
-                    let why = format!("the viewer has {} pages open; close one", full.0);
+                    let why = format!("the viewer has {} page(s) open, its bound; close one", full.0);
                     tracing::warn!("page from {peer} refused: {why}");
                     let _ = respond(&mut stream, 503, "text/plain", why.as_bytes(), false);
                     return;

@@ -37,6 +37,33 @@ fn request_heads_are_parsed_or_refused_by_name() {
     assert!(parse_head(&[0xff, 0xfe]).unwrap_err().contains("UTF-8"));
 }
 
+/// A head may end exactly at the bound, not one byte later; a head that long without an
+/// end is refused at once (not after more reads or the timeout).
+#[test]
+fn a_request_head_ends_within_its_bound() {
+    let head = |len: usize| {
+        let mut h = b"GET / HTTP/1.1\r\nX: ".to_vec();
+        h.resize(len - 4, b'a');
+        h.extend_from_slice(b"\r\n\r\n");
+        h
+    };
+    assert_eq!(head_end(&head(MAX_HEAD_BYTES)), Ok(Some(MAX_HEAD_BYTES)));
+    let mut more = head(100);
+    more.extend_from_slice(b"websocket bytes");
+    assert_eq!(
+        head_end(&more),
+        Ok(Some(100)),
+        "what follows the head is not part of it"
+    );
+    assert!(head_end(&head(MAX_HEAD_BYTES + 1))
+        .unwrap_err()
+        .contains("over 8192"));
+    let open = vec![b'a'; MAX_HEAD_BYTES - 1];
+    assert_eq!(head_end(&open), Ok(None));
+    let open = vec![b'a'; MAX_HEAD_BYTES];
+    assert!(head_end(&open).is_err());
+}
+
 /// Only the viewer's own files are served; any other path, however spelled, is 404.
 #[test]
 fn only_the_viewer_s_assets_are_served() {
@@ -243,9 +270,33 @@ fn a_page_talks_to_the_hub_over_a_real_websocket() {
         addr,
         &format!("GET /../Cargo.toml HTTP/1.1\r\nHost: {addr}\r\n\r\n"),
     );
-    assert!(missing.starts_with("HTTP/1.1 404"), "{missing}");
+    assert!(
+        missing.starts_with("HTTP/1.1 404 Not Found\r\n"),
+        "{missing}"
+    );
+    let post = http(addr, &format!("POST / HTTP/1.1\r\nHost: {addr}\r\n\r\n"));
+    assert!(
+        post.starts_with("HTTP/1.1 405 Method Not Allowed\r\n"),
+        "{post}"
+    );
+    let other = http(addr, "GET / HTTP/1.1\r\nHost: evil.example\r\n\r\n");
+    assert!(
+        other.starts_with("HTTP/1.1 421 Misdirected Request\r\n"),
+        "{other}"
+    );
+    let v8 = http(
+        addr,
+        &format!(
+            "GET /ws HTTP/1.1\r\nHost: {addr}\r\nOrigin: http://{addr}\r\nUpgrade: websocket\r\n\
+             Connection: Upgrade\r\nSec-WebSocket-Version: 8\r\nSec-WebSocket-Key: a2V5a2V5a2V5a2V5a2V5a2V5\r\n\r\n"
+        ),
+    );
+    assert!(v8.starts_with("HTTP/1.1 426 Upgrade Required\r\n"), "{v8}");
     let garbage = http(addr, "\x16\x03\x01 not http\r\n\r\n");
-    assert!(garbage.starts_with("HTTP/1.1 400"), "{garbage}");
+    assert!(
+        garbage.starts_with("HTTP/1.1 400 Bad Request\r\n"),
+        "{garbage}"
+    );
 
     hub.lock().unwrap().set_status(
         Some(ModelWindow {
@@ -284,6 +335,18 @@ fn a_page_talks_to_the_hub_over_a_real_websocket() {
         Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 503),
         other => panic!("{:?}", other.map(|_| ())),
     }
+    let full = http(
+        addr,
+        &format!(
+            "GET /ws HTTP/1.1\r\nHost: {addr}\r\nOrigin: http://{addr}\r\nUpgrade: websocket\r\n\
+             Connection: Upgrade\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Key: a2V5a2V5a2V5a2V5a2V5a2V5\r\n\r\n"
+        ),
+    );
+    assert!(
+        full.starts_with("HTTP/1.1 503 Service Unavailable\r\n"),
+        "{full}"
+    );
+    assert!(full.contains("has 1 page(s) open"), "{full}");
     // an upgrade from another site's page
     let evil = http(
         addr,
@@ -292,7 +355,7 @@ fn a_page_talks_to_the_hub_over_a_real_websocket() {
              Connection: Upgrade\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Key: a2V5a2V5a2V5a2V5a2V5a2V5\r\n\r\n"
         ),
     );
-    assert!(evil.starts_with("HTTP/1.1 403"), "{evil}");
+    assert!(evil.starts_with("HTTP/1.1 403 Forbidden\r\n"), "{evil}");
     // stop: the page is closed and the server ends
     stop.store(true, Ordering::Relaxed);
     let closed = loop {
