@@ -395,7 +395,10 @@ fn serve_connection(
             let client = match joined {
                 Ok(c) => c,
                 Err(full) => {
-                    let why = format!("the viewer has {} page(s) open, its bound; close one", full.0);
+                    let why = format!(
+                        "the viewer has {} page(s) open, its bound; close one",
+                        full.0
+                    );
                     tracing::warn!("page from {peer} refused: {why}");
                     let _ = respond(&mut stream, 503, "text/plain", why.as_bytes(), false);
                     return;
