@@ -425,11 +425,9 @@ fn lock(hub: &Mutex<ViewerHub>) -> std::sync::MutexGuard<'_, ViewerHub> {
 /// One page's WebSocket: its messages to the hub, the hub's messages to it, until it
 /// closes, stops reading, or the viewer stops.
 fn page_loop(stream: TcpStream, client: u32, hub: &Mutex<ViewerHub>, stop: &AtomicBool) {
-    if stream.set_read_timeout(Some(POLL)).is_err()
-        || stream.set_write_timeout(Some(WRITE_TIMEOUT)).is_err()
-    {
-        return;
-    }
+    // non-zero timeouts on a TCP socket: these cannot fail (std: only a zero duration does)
+    let _ = stream.set_read_timeout(Some(POLL));
+    let _ = stream.set_write_timeout(Some(WRITE_TIMEOUT));
     let _ = stream.set_nodelay(true);
     let cfg = WebSocketConfig::default()
         .max_message_size(Some(MAX_WS_MESSAGE))

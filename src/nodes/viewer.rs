@@ -152,10 +152,9 @@ pub fn check_message(
             time_s,
             moving,
         } => {
+            // JSON numbers are finite (serde_json refuses 1e400 as out of range), so every
+            // number here is; only the bounds are checked
             let p = DVec3::from_array(position);
-            if !p.is_finite() || !yaw.is_finite() || !pitch.is_finite() {
-                return Err("position, yaw and pitch must be finite numbers".into());
-            }
             if p.length() > limits.max_distance_m {
                 return Err(format!(
                     "position {:.0} m from the origin, more than {:.0}",

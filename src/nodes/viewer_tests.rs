@@ -99,6 +99,18 @@ fn malformed_and_impossible_views_are_refused_by_name() {
         let e = check_message(text, &l, Some(window())).unwrap_err();
         assert!(e.contains(why), "{text}: {e}");
     }
+    // no JSON number is infinite or NaN: the parser refuses them before any check
+    let inf = view_json("").replace("\"yaw\":0.5", "\"yaw\":-1e999");
+    assert!(inf.contains("1e999"));
+    let e = check_message(&inf, &l, Some(window())).unwrap_err();
+    assert!(
+        e.contains("not a message") && e.contains("out of range"),
+        "{e}"
+    );
+    for nan in ["NaN", "Infinity"] {
+        let t = view_json("").replace("\"yaw\":0.5", &format!("\"yaw\":{nan}"));
+        assert!(check_message(&t, &l, Some(window())).is_err(), "{t}");
+    }
     let long = " ".repeat(l.max_message_bytes + 1);
     assert!(check_message(&long, &l, None)
         .unwrap_err()
