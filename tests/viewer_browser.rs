@@ -578,6 +578,31 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
         cdp.screenshot(&art, &format!("02_camera_{i}.png"));
     }
 
+    // the 360° mode: a full panorama from camera 1's place
+    let before = frames(&mut cdp);
+    cdp.eval(
+        "(() => { const p = document.getElementById('projection'); p.value = 'equirectangular'; p.dispatchEvent(new Event('change')); return true; })()",
+    );
+    full_frame_after(
+        &mut cdp,
+        before,
+        "h.projection === 'equirectangular'",
+        Duration::from_secs(30),
+    );
+    let pano = cdp.canvas();
+    assert!(std_dev(&pano) > 8.0, "a blank panorama");
+    cdp.screenshot(&art, "02_panorama.png");
+    let before = frames(&mut cdp);
+    cdp.eval(
+        "(() => { const p = document.getElementById('projection'); p.value = 'pinhole'; p.dispatchEvent(new Event('change')); return true; })()",
+    );
+    full_frame_after(
+        &mut cdp,
+        before,
+        "h.projection === 'pinhole'",
+        Duration::from_secs(30),
+    );
+
     // a PNG snapshot of the current view: a full-size PNG render
     cdp.eval("document.getElementById('snapshot').click()");
     cdp.wait_for(
