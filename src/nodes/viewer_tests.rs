@@ -135,6 +135,11 @@ fn the_field_of_view_s_bounds_are_inside() {
         );
     }
     assert!(checked(r#"{"pitch": 1.5707963267948966}"#).is_ok());
+    // exactly at the distance bound
+    assert!(checked(r#"{"position": [10000, 0, 0]}"#).is_ok());
+    // time 0 is a time on the cameras' clock (this window starts later)
+    let e = checked(r#"{"time_s": 0}"#).unwrap_err();
+    assert!(e.contains("outside the model's window"), "{e}");
 }
 
 fn view(moving: bool) -> View {
