@@ -45,6 +45,14 @@ fn nodes() -> Vec<(&'static str, String, &'static str)> {
             "stopped after 0 steps",
         ),
         (
+            "view",
+            format!(
+                "'{}' view --bind 127.0.0.1:0",
+                env!("CARGO_BIN_EXE_stitch4d")
+            ),
+            "viewer stopped",
+        ),
+        (
             "record",
             format!(
                 "'{}' record --out \"$d/rec\" /cam0/image_raw:sensor_msgs/msg/Image",
