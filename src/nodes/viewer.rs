@@ -199,7 +199,7 @@ fn check_time(t: f64, limits: &ViewerLimits, window: Option<ModelWindow>) -> Res
     let Some(w) = window else {
         return Err("no model yet: its time window is not known".into());
     };
-    let (lo, hi) = (w.start_ns as f64 * 1e-9, w.end_ns as f64 * 1e-9);
+    let (lo, hi) = (w.start_ns as f64 / 1e9, w.end_ns as f64 / 1e9);
     if t < lo - limits.time_slack_s || t > hi + limits.time_slack_s {
         return Err(format!(
             "time {t:.3} s outside the model's window [{lo:.3}, {hi:.3}] s"

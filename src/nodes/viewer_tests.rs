@@ -85,11 +85,18 @@ fn malformed_and_impossible_views_are_refused_by_name() {
         let e = checked(extra).unwrap_err();
         assert!(e.contains(why), "{extra}: {e}");
     }
-    // within the slack of the window: clamped to its edge
-    let Checked::View(v) = checked(r#"{"time_s": 14.9}"#).unwrap() else {
-        panic!()
-    };
-    assert_eq!(v.time_ns, Some(14_000_000_000));
+    // within the slack of the window (1 s), its ends included: clamped to its edge
+    for (t, at) in [(14.9, 14), (15.0, 14), (9.0, 10), (9.5, 10), (10.5, 10)] {
+        let Checked::View(v) = checked(&format!(r#"{{"time_s": {t}}}"#)).unwrap() else {
+            panic!()
+        };
+        let want = if t == 10.5 {
+            10_500_000_000
+        } else {
+            at * 1_000_000_000
+        };
+        assert_eq!(v.time_ns, Some(want), "{t}");
+    }
     let l = ViewerLimits::default();
     for (text, why) in [
         ("{", "not a message"),
