@@ -25,7 +25,7 @@ use stitch4d::img::ImageF32;
 use stitch4d::metrics::psnr;
 
 mod ros_common;
-use ros_common::{repo, rerun_in_netns};
+use ros_common::{repo, rerun_in_netns, RenderClient};
 
 const VIEWER: &str = "127.0.0.1:18080";
 const DEVTOOLS_PORT: u16 = 19222;
@@ -315,89 +315,40 @@ fn std_dev(a: &ImageF32) -> f64 {
     (a.data.iter().map(|v| (*v as f64 - m).powi(2)).sum::<f64>() / n).sqrt() * 255.0
 }
 
-/// A render client of our own on the graph, made before it is needed so that discovery
-/// is done when the page's frame is compared.
-struct DirectClient {
-    _node: ros2_client::Node,
-    requests:
-        ros2_client::Publisher<stitch4d::ros::wire::Wire<stitch4d::msgs::stitch4d::RenderRequest>>,
-    results: ros2_client::Subscription<stitch4d::ros::wire::RawBody>,
-}
-
-impl DirectClient {
-    fn new() -> Self {
-        use stitch4d::msgs::stitch4d::{RenderRequest, RenderResult};
-        use stitch4d::ros;
-        let ctx = ros::context(&ros::DdsConfig::default()).unwrap();
-        let mut node = ros::node(&ctx, "viewer_test_client").unwrap();
-        let qos = ros::reliable_qos(16);
-        let requests =
-            ros::publisher::<RenderRequest>(&mut node, ros::RENDER_REQUEST_TOPIC, &qos).unwrap();
-        let results =
-            ros::subscription::<RenderResult>(&mut node, ros::RENDER_RESULT_TOPIC, &qos).unwrap();
-        Self {
-            _node: node,
-            requests,
-            results,
-        }
-    }
-
-    /// The full-size view of a frame's header (PNG), asked for directly over DDS, and the
-    /// model step it was rendered at.
-    fn render(&self, header: &Value) -> (ImageF32, u64) {
-        use stitch4d::msgs::stitch4d::RenderResult;
-        use stitch4d::nodes::viewer::{
-            render_request, ModelWindow, Projection, Quality, View, ViewerLimits,
-        };
-        use stitch4d::ros;
-        let p = &header["position"];
-        let pos = glam::DVec3::new(
-            p[0].as_f64().unwrap(),
-            p[1].as_f64().unwrap(),
-            p[2].as_f64().unwrap(),
-        );
-        let view = View {
-            pose: stitch4d::geometry::Pose {
-                rotation: stitch4d::nodes::viewer::look_rotation(
-                    header["yaw"].as_f64().unwrap(),
-                    header["pitch"].as_f64().unwrap(),
-                ),
-                translation: pos,
-            },
-            fov_deg: header["fov_deg"].as_f64().unwrap(),
-            projection: Projection::Pinhole,
-            time_ns: Some((header["time_s"].as_f64().unwrap() * 1e9).round() as u64),
-            moving: false,
-        };
-        let id = 77_000_001;
-        let req = render_request(
-            id,
-            &view,
-            Quality::Snapshot,
-            ModelWindow::default(),
-            &ViewerLimits::default(),
-        );
-        let malformed = std::sync::atomic::AtomicU64::new(0);
-        let t0 = Instant::now();
-        let mut last_sent = None::<Instant>;
-        loop {
-            // again after 3 s: a request before the node's reader matched ours is lost
-            if last_sent.is_none_or(|t| t.elapsed() > Duration::from_secs(3)) {
-                assert!(self.requests.publish(ros::wire::Wire(req.clone())).is_ok());
-                last_sent = Some(Instant::now());
-            }
-            for r in
-                ros::take_all::<RenderResult>(&self.results, ros::RENDER_RESULT_TOPIC, &malformed)
-            {
-                if r.id == id {
-                    assert_eq!(r.status, RenderResult::STATUS_OK, "{}", r.message);
-                    return (decode_rgb(&r.compressed_image.data), r.model_step);
-                }
-            }
-            assert!(t0.elapsed() < Duration::from_secs(30), "no direct render");
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    }
+/// The full-size view of a frame's header (PNG), asked for directly over DDS, and the
+/// model step it was rendered at.
+fn direct_render(client: &RenderClient, header: &Value) -> (ImageF32, u64) {
+    use stitch4d::nodes::viewer::{
+        render_request, ModelWindow, Projection, Quality, View, ViewerLimits,
+    };
+    let p = &header["position"];
+    let pos = glam::DVec3::new(
+        p[0].as_f64().unwrap(),
+        p[1].as_f64().unwrap(),
+        p[2].as_f64().unwrap(),
+    );
+    let view = View {
+        pose: stitch4d::geometry::Pose {
+            rotation: stitch4d::nodes::viewer::look_rotation(
+                header["yaw"].as_f64().unwrap(),
+                header["pitch"].as_f64().unwrap(),
+            ),
+            translation: pos,
+        },
+        fov_deg: header["fov_deg"].as_f64().unwrap(),
+        projection: Projection::Pinhole,
+        time_ns: Some((header["time_s"].as_f64().unwrap() * 1e9).round() as u64),
+        moving: false,
+    };
+    let req = render_request(
+        77_000_001,
+        &view,
+        Quality::Snapshot,
+        ModelWindow::default(),
+        &ViewerLimits::default(),
+    );
+    let r = client.render(req);
+    (decode_rgb(&r.compressed_image.data), r.model_step)
 }
 
 fn artifacts() -> PathBuf {
@@ -494,7 +445,7 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
             .collect::<Vec<_>>()
             .join("\n")
     };
-    let direct = DirectClient::new();
+    let direct = RenderClient::new();
     let mut cdp = Cdp::connect();
     let url = format!("http://{VIEWER}/");
     // the page before there is a model: it loads and waits
@@ -541,7 +492,7 @@ fn the_viewer_page_shows_the_live_scene_in_a_browser() {
     assert!(sd > 8.0, "a blank render (std dev {sd:.1} levels)");
 
     // the same pose and time asked for directly over DDS
-    let (direct, step) = direct.render(&h);
+    let (direct, step) = direct_render(&direct, &h);
     let p = psnr(&shown, &direct).unwrap();
     println!(
         "page vs direct render: {p:.2} dB (viewer step {}, direct step {step})",

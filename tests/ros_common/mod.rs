@@ -298,3 +298,122 @@ pub fn first_seen_view() -> (PathBuf, u64, stitch4d::geometry::PinholeCamera) {
         .unwrap();
     (bag, scene.frames[e.frame].stamp_ns, e.camera)
 }
+
+/// A render client of our own on the graph (the project's codec over ros2-client): made
+/// before it is needed, so that discovery is done when it asks.
+pub struct RenderClient {
+    _node: ros2_client::Node,
+    requests:
+        ros2_client::Publisher<stitch4d::ros::wire::Wire<stitch4d::msgs::stitch4d::RenderRequest>>,
+    results: ros2_client::Subscription<stitch4d::ros::wire::RawBody>,
+    status: ros2_client::Subscription<stitch4d::ros::wire::RawBody>,
+    malformed: std::sync::atomic::AtomicU64,
+}
+
+impl RenderClient {
+    pub fn new() -> Self {
+        use stitch4d::msgs::stitch4d::{ReconStatus, RenderRequest, RenderResult};
+        use stitch4d::ros;
+        let ctx = ros::context(&ros::DdsConfig::default()).unwrap();
+        let mut node = ros::node(&ctx, "test_render_client").unwrap();
+        let qos = ros::reliable_qos(16);
+        let requests =
+            ros::publisher::<RenderRequest>(&mut node, ros::RENDER_REQUEST_TOPIC, &qos).unwrap();
+        let results =
+            ros::subscription::<RenderResult>(&mut node, ros::RENDER_RESULT_TOPIC, &qos).unwrap();
+        let status =
+            ros::subscription::<ReconStatus>(&mut node, ros::STATUS_TOPIC, &ros::reliable_qos(4))
+                .unwrap();
+        Self {
+            _node: node,
+            requests,
+            results,
+            status,
+            malformed: Default::default(),
+        }
+    }
+
+    /// The node's newest status once `ok` holds for it (within `within`).
+    pub fn wait_status(
+        &self,
+        ok: impl Fn(&stitch4d::msgs::stitch4d::ReconStatus) -> bool,
+        within: std::time::Duration,
+    ) -> stitch4d::msgs::stitch4d::ReconStatus {
+        use stitch4d::msgs::stitch4d::ReconStatus;
+        use stitch4d::ros;
+        let t0 = std::time::Instant::now();
+        loop {
+            let got =
+                ros::take_all::<ReconStatus>(&self.status, ros::STATUS_TOPIC, &self.malformed);
+            if let Some(s) = got.into_iter().next_back().filter(|s| ok(s)) {
+                return s;
+            }
+            assert!(t0.elapsed() < within, "no such status within {within:?}");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+
+    /// The reply to `req` (asked again every 3 s: a request before the node's reader has
+    /// matched ours is lost); fails after 60 s or on a refusal.
+    pub fn render(
+        &self,
+        req: stitch4d::msgs::stitch4d::RenderRequest,
+    ) -> stitch4d::msgs::stitch4d::RenderResult {
+        use std::time::{Duration, Instant};
+        use stitch4d::msgs::stitch4d::RenderResult;
+        use stitch4d::ros;
+        let t0 = Instant::now();
+        let mut last_sent = None::<Instant>;
+        loop {
+            if last_sent.is_none_or(|t| t.elapsed() > Duration::from_secs(3)) {
+                assert!(self.requests.publish(ros::wire::Wire(req.clone())).is_ok());
+                last_sent = Some(Instant::now());
+            }
+            for r in ros::take_all::<RenderResult>(
+                &self.results,
+                ros::RENDER_RESULT_TOPIC,
+                &self.malformed,
+            ) {
+                if r.id == req.id {
+                    assert_eq!(
+                        r.status,
+                        RenderResult::STATUS_OK,
+                        "request {}: {}",
+                        req.id,
+                        r.message
+                    );
+                    return r;
+                }
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "no reply to request {}",
+                req.id
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// The render request of a pinhole evaluation view `cam` at `stamp_ns` (raw rgb8), in the
+/// ROS conventions of msgs/msg/RenderRequest.msg.
+pub fn eval_view_request(
+    id: u64,
+    stamp_ns: u64,
+    cam: &stitch4d::geometry::PinholeCamera,
+) -> stitch4d::msgs::stitch4d::RenderRequest {
+    let i = cam.intrinsics;
+    stitch4d::msgs::stitch4d::RenderRequest {
+        id,
+        scene_time: stitch4d::msgs::builtin_interfaces::Time::from_nanos(stamp_ns),
+        pose: (&cam.pose).into(),
+        width: i.width as u32,
+        height: i.height as u32,
+        fx: i.fx,
+        fy: i.fy,
+        // internal pixel centres at i + 0.5 → ROS/OpenCV at integers
+        cx: i.cx - 0.5,
+        cy: i.cy - 0.5,
+        ..Default::default()
+    }
+}

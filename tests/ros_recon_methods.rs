@@ -1,0 +1,94 @@
+//! The reconstruction node with the other methods' engine layouts (`--method per-location`,
+//! `no-inter`; issue 33's settings audit): each trains on the bundled bag and answers
+//! render requests of every seen evaluation view, scored against the bag's ground truth
+//! with a bound near what was measured. Runs inside a network namespace of its own with
+//! only loopback (DESIGN.md's network rule; the test re-runs itself under `unshare -n`).
+#![allow(clippy::unwrap_used)]
+
+use std::process::{Child, Command};
+use std::time::Duration;
+
+use stitch4d::eval::protocol::{read_eval_views, Condition};
+use stitch4d::img::ImageF32;
+use stitch4d::metrics::psnr;
+
+mod ros_common;
+use ros_common::{eval_view_request, mean_black_psnr, repo, rerun_in_netns, RenderClient};
+
+struct Node(Child);
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Mean PSNR of a node training `method` on the bag over every seen evaluation view, once
+/// all frames are in and 300 steps are done.
+fn seen_psnr(method: &str) -> (f64, f64) {
+    let bag = repo().join("bags/intersection_s1.mcap");
+    let scene = stitch4d::method::read_scene(&bag).unwrap();
+    let evals = read_eval_views(&bag).unwrap();
+    let client = RenderClient::new();
+    let dir = tempfile::tempdir().unwrap();
+    let log = std::fs::File::create(dir.path().join("recon.log")).unwrap();
+    let _node = Node(
+        Command::new(env!("CARGO_BIN_EXE_stitch4d-recon"))
+            .args([bag.to_str().unwrap(), "--profile", "ci", "--method", method])
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap(),
+    );
+    let frames = scene.frames.len() as u64;
+    client.wait_status(
+        |s| s.frames_trained >= frames && s.step >= 300,
+        Duration::from_secs(300),
+    );
+    let seen: Vec<_> = evals
+        .iter()
+        .filter(|e| e.condition == Condition::Seen)
+        .collect();
+    let mut sum = 0.0;
+    for (k, e) in seen.iter().enumerate() {
+        let r = client.render(eval_view_request(
+            k as u64,
+            scene.frames[e.frame].stamp_ns,
+            &e.camera,
+        ));
+        let img = ImageF32::from_rgb8(
+            r.image.width as usize,
+            r.image.height as usize,
+            &r.image.data,
+        )
+        .unwrap();
+        sum += psnr(&img, &e.image).unwrap();
+    }
+    let black = mean_black_psnr(seen.iter().map(|e| &e.image));
+    (sum / seen.len() as f64, black)
+}
+
+#[test]
+fn a_node_trains_and_serves_the_other_methods() {
+    if let Some(out) = rerun_in_netns("a_node_trains_and_serves_the_other_methods") {
+        println!("{}", String::from_utf8_lossy(&out.stdout));
+        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "the test in its network namespace failed"
+        );
+        return;
+    }
+    // measured twice (2 cores, session 24): per-location 17.68 / 17.80 dB (its sets
+    // rendered as one union, as the protocol defines the baseline; the offline ci
+    // evaluation's 12 steps give 16.15), no-inter 22.89 / 22.89; a bound 2 dB below each
+    for (method, measured) in [("per-location", 17.7), ("no-inter", 22.9)] {
+        let (p, black) = seen_psnr(method);
+        println!("{method}: seen views {p:.2} dB (black {black:.2} dB)");
+        assert!(
+            p >= measured - 2.0,
+            "{method}: {p:.2} dB, measured {measured} before (black {black:.2})"
+        );
+    }
+}
