@@ -1,5 +1,6 @@
 //! The reconstruction node with the other methods' engine layouts (`--method per-location`,
-//! `no-inter`; issue 33's settings audit): each trains on the bundled bag and answers
+//! `no-inter`) and the shipped configs' profile (`--profile mini`; issue 33's settings
+//! audit): each trains on the bundled bag and answers
 //! render requests of every seen evaluation view, scored against the bag's ground truth
 //! with a bound near what was measured. Runs inside a network namespace of its own with
 //! only loopback (DESIGN.md's network rule; the test re-runs itself under `unshare -n`).
@@ -26,7 +27,7 @@ impl Drop for Node {
 
 /// Mean PSNR of a node training `method` on the bag over every seen evaluation view, once
 /// all frames are in and 300 steps are done.
-fn seen_psnr(method: &str) -> (f64, f64) {
+fn seen_psnr(method: &str, profile: &str, steps: u64) -> (f64, f64) {
     let bag = repo().join("bags/intersection_s1.mcap");
     let scene = stitch4d::method::read_scene(&bag).unwrap();
     let evals = read_eval_views(&bag).unwrap();
@@ -35,7 +36,13 @@ fn seen_psnr(method: &str) -> (f64, f64) {
     let log = std::fs::File::create(dir.path().join("recon.log")).unwrap();
     let _node = Node(
         Command::new(env!("CARGO_BIN_EXE_stitch4d-recon"))
-            .args([bag.to_str().unwrap(), "--profile", "ci", "--method", method])
+            .args([
+                bag.to_str().unwrap(),
+                "--profile",
+                profile,
+                "--method",
+                method,
+            ])
             .stdout(log.try_clone().unwrap())
             .stderr(log)
             .spawn()
@@ -43,7 +50,7 @@ fn seen_psnr(method: &str) -> (f64, f64) {
     );
     let frames = scene.frames.len() as u64;
     client.wait_status(
-        |s| s.frames_trained >= frames && s.step >= 300,
+        |s| s.frames_trained >= frames && s.step >= steps,
         Duration::from_secs(300),
     );
     let seen: Vec<_> = evals
@@ -80,15 +87,21 @@ fn a_node_trains_and_serves_the_other_methods() {
         );
         return;
     }
-    // measured twice (2 cores, session 24): per-location 17.68 / 17.80 dB (its sets
-    // rendered as one union, as the protocol defines the baseline; the offline ci
-    // evaluation's 12 steps give 16.15), no-inter 22.89 / 22.89; a bound 2 dB below each
-    for (method, measured) in [("per-location", 17.7), ("no-inter", 22.9)] {
-        let (p, black) = seen_psnr(method);
-        println!("{method}: seen views {p:.2} dB (black {black:.2} dB)");
+    // measured (2 cores, session 24; training beside a mutation run): per-location
+    // 17.25–17.80 dB (its sets rendered as one union, as the protocol defines the
+    // baseline; the offline ci evaluation's 12 steps give 16.15), no-inter 22.89–23.17,
+    // stitch4d with the shipped configs' profile `mini` (64-px views, 9 bridges per
+    // segment) after 100 steps 24.62; each bound 2 dB below
+    for (method, profile, steps, measured) in [
+        ("per-location", "ci", 300, 17.25),
+        ("no-inter", "ci", 300, 22.89),
+        ("stitch4d", "mini", 100, 24.62),
+    ] {
+        let (p, black) = seen_psnr(method, profile, steps);
+        println!("{method} --profile {profile}: seen views {p:.2} dB (black {black:.2} dB)");
         assert!(
             p >= measured - 2.0,
-            "{method}: {p:.2} dB, measured {measured} before (black {black:.2})"
+            "{method} --profile {profile}: {p:.2} dB, measured {measured} before (black {black:.2})"
         );
     }
 }
