@@ -200,6 +200,25 @@ fn a_session_drafts_while_moving_and_renders_full_once_at_rest() {
     );
 }
 
+/// A resting page's first image is a draft, and the full size of the same view follows
+/// without another message; then nothing until something changes.
+#[test]
+fn a_resting_page_gets_a_draft_then_the_full_size() {
+    let l = ViewerLimits::default();
+    let t0 = Instant::now();
+    let mut s = ViewSession::new(t0, &l);
+    s.apply(Checked::View(view(false)));
+    let (q, _) = s.next(t0, 1, &l).unwrap();
+    assert_eq!(q, Quality::Draft);
+    s.sent(1, q, t0);
+    assert!(s.answered(1, 1, true, t0));
+    let (q, _) = s.next(t0, 1, &l).unwrap();
+    assert_eq!(q, Quality::Full, "the full size of the same view");
+    s.sent(2, q, t0);
+    assert!(s.answered(2, 1, true, t0));
+    assert_eq!(s.next(t0, 1, &l), None);
+}
+
 /// A reply that never comes holds the page up for the reply timeout only; a late reply is
 /// not shown.
 #[test]
@@ -267,8 +286,16 @@ fn a_page_s_messages_are_held_to_its_rate() {
 fn render_requests_say_the_view_s_projection_size_and_time() {
     let l = ViewerLimits::default();
     let w = window();
-    let r = render_request(7, &view(true), Quality::Draft, w, &l);
+    let mut moved = view(true);
+    moved.pose = Pose {
+        rotation: look_rotation(0.7, -0.2),
+        translation: DVec3::new(3.0, -4.0, 1.5),
+    };
+    let r = render_request(7, &moved, Quality::Draft, w, &l);
     assert_eq!((r.id, r.width, r.height), (7, 512, 256));
+    let back = r.pose.to_pose().unwrap();
+    assert!(back.translation.distance(moved.pose.translation) < 1e-12);
+    assert!(back.rotation.dot(moved.pose.rotation).abs() > 1.0 - 1e-12);
     assert_eq!((r.image_format.as_str(), r.jpeg_quality), ("jpeg", 70));
     assert!((r.fx - 256.0).abs() < 1e-9 && (r.fy - 256.0).abs() < 1e-9);
     assert_eq!((r.cx, r.cy), (255.5, 127.5));
