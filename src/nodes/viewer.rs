@@ -542,10 +542,6 @@ impl ViewerHub {
         }
     }
 
-    pub fn limits(&self) -> &ViewerLimits {
-        &self.limits
-    }
-
     /// A new page; refused when `max_clients` are open. It is sent the latest rig, status
     /// and cloud first.
     pub fn join(&mut self, now: Instant) -> Result<u32, Full> {

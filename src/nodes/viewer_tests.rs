@@ -297,6 +297,10 @@ fn render_requests_say_the_view_s_projection_size_and_time() {
     assert!(back.translation.distance(moved.pose.translation) < 1e-12);
     assert!(back.rotation.dot(moved.pose.rotation).abs() > 1.0 - 1e-12);
     assert_eq!((r.image_format.as_str(), r.jpeg_quality), ("jpeg", 70));
+    assert_eq!(
+        r.deadline_ms, 500,
+        "a draft gives up early: the view moves on"
+    );
     assert!((r.fx - 256.0).abs() < 1e-9 && (r.fy - 256.0).abs() < 1e-9);
     assert_eq!((r.cx, r.cy), (255.5, 127.5));
     assert_eq!(r.scene_time.to_nanos(), w.end_ns);
@@ -305,6 +309,7 @@ fn render_requests_say_the_view_s_projection_size_and_time() {
     v.time_ns = Some(11_000_000_000);
     let r = render_request(8, &v, Quality::Full, w, &l);
     assert_eq!((r.width, r.height, r.jpeg_quality), (1024, 512, 90));
+    assert_eq!(r.deadline_ms, 3000);
     assert!((r.fx - 512.0 / 30f64.to_radians().tan()).abs() < 1e-9);
     assert_eq!(r.scene_time.to_nanos(), 11_000_000_000);
     v.projection = Projection::Equirectangular;
