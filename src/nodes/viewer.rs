@@ -629,10 +629,6 @@ impl ViewerHub {
         self.status = Some(text);
     }
 
-    pub fn window(&self) -> Option<ModelWindow> {
-        self.window
-    }
-
     /// The rig's cameras and bridges (sent to every page and kept for new ones).
     pub fn set_rig(&mut self, text: String) {
         self.broadcast(Outgoing::Text(text.clone()));

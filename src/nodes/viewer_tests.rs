@@ -355,6 +355,11 @@ fn the_hub_routes_replies_to_their_pages() {
     hub.message(a, &view_text(false), t0);
     hub.message(b, &view_text(true), t0);
     assert!(hub.due(t0).is_empty(), "no model yet");
+    // a window before the first step: still nothing to render
+    let mut early = window();
+    early.step = 0;
+    hub.set_status(Some(early), r#"{"type":"status"}"#.into());
+    assert!(hub.due(t0).is_empty(), "no step yet");
     hub.set_status(Some(window()), r#"{"type":"status"}"#.into());
     let reqs = hub.due(t0);
     assert_eq!(reqs.len(), 2);
@@ -368,9 +373,9 @@ fn the_hub_routes_replies_to_their_pages() {
     hub.result(&reply(rb.id, RenderResult::STATUS_BUSY), t0);
     let out_a = hub.take_outgoing(a).unwrap();
     let out_b = hub.take_outgoing(b).unwrap();
-    // the status text, then the render
-    assert_eq!(out_a.len(), 2, "{out_a:?}");
-    let Outgoing::Binary(m) = &out_a[1] else {
+    // the two status texts, then the render
+    assert_eq!(out_a.len(), 3, "{out_a:?}");
+    let Outgoing::Binary(m) = &out_a[2] else {
         panic!("{out_a:?}")
     };
     assert_eq!(m[0], FRAME_KIND_RENDER);
@@ -381,7 +386,7 @@ fn the_hub_routes_replies_to_their_pages() {
         (Some(ra.id), Some("draft"))
     );
     assert_eq!(&m[5 + hl..], &[0xff, 0xd8, ra.id as u8]);
-    assert!(matches!(&out_b[1], Outgoing::Text(t) if t.contains("render refused: busy")));
+    assert!(matches!(&out_b[2], Outgoing::Text(t) if t.contains("render refused: busy")));
     // the refused page asks again after a pause, not at once
     hub.message(a, &view_text(true), t0);
     let r = hub.due(t0);
