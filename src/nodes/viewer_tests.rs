@@ -401,6 +401,35 @@ fn the_hub_routes_replies_to_their_pages() {
     assert_eq!(hub.clients(), 1);
 }
 
+/// A render given up after the reply timeout is forgotten when the next one goes out: its
+/// late reply reaches no page, and nothing of it is kept.
+#[test]
+fn a_given_up_render_is_forgotten() {
+    let t0 = Instant::now();
+    let l = ViewerLimits::default();
+    let timeout = l.reply_timeout;
+    let mut hub = ViewerHub::new(l, 0);
+    hub.set_status(Some(window()), "s".into());
+    let a = hub.join(t0).unwrap();
+    hub.message(a, &view_text(false), t0);
+    let first = hub.due(t0)[0].id;
+    let later = t0 + timeout;
+    let second = hub.due(later)[0].id;
+    assert_ne!(first, second);
+    assert_eq!(hub.clients[&a].pending.len(), 1);
+    assert_eq!(hub.owner.len(), 1);
+    hub.take_outgoing(a);
+    hub.result(&reply(first, 0), later);
+    assert_eq!(
+        hub.take_outgoing(a).unwrap(),
+        [],
+        "the late reply is not shown"
+    );
+    hub.result(&reply(second, 0), later);
+    assert_eq!(hub.take_outgoing(a).unwrap().len(), 1);
+    assert!(hub.owner.is_empty() && hub.clients[&a].pending.is_empty());
+}
+
 /// At most `max_clients` pages; a new page is sent the rig, the status and the cloud.
 #[test]
 fn pages_are_bounded_and_start_with_the_latest_state() {
