@@ -577,3 +577,138 @@ fn the_cloud_message_carries_subsampled_centres_and_colours() {
     no_x.fields.remove(0);
     assert!(cloud_message(&no_x, 4).unwrap_err().contains("\"x\""));
 }
+
+/// The rig for the page: each camera and bridge with its place and heading (yaw, pitch of
+/// its forward axis), the bridges naming their cameras.
+#[test]
+fn the_rig_message_places_cameras_and_bridges() {
+    use crate::bridge::BridgePose;
+    use crate::method::RigGeometry;
+    let cam = |x: f64, yaw: f64| Pose {
+        rotation: look_rotation(yaw, 0.0),
+        translation: DVec3::new(x, 1.0, 2.5),
+    };
+    let rig = RigGeometry {
+        poses: vec![cam(0.0, 0.0), cam(10.0, 1.0)],
+        erp: crate::geometry::Erp::new(256, 128),
+        camera_height_m: Some(2.5),
+        bridges: vec![BridgePose {
+            segment: 0,
+            index: 0,
+            fraction: 0.25,
+            pose: cam(2.5, 0.25),
+            endpoints: [0, 1],
+        }],
+    };
+    let v: serde_json::Value = serde_json::from_str(&rig_message(&rig)).unwrap();
+    assert_eq!(v["type"], "rig");
+    let c = &v["cameras"];
+    assert_eq!(c.as_array().unwrap().len(), 2);
+    assert_eq!(
+        (c[0]["name"].as_str(), c[1]["name"].as_str()),
+        (Some("cam0"), Some("cam1"))
+    );
+    assert_eq!(c[1]["position"], serde_json::json!([10.0, 1.0, 2.5]));
+    assert!((c[1]["yaw"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+    assert!(c[1]["pitch"].as_f64().unwrap().abs() < 1e-12);
+    let b = &v["bridges"][0];
+    assert_eq!(b["between"], serde_json::json!([0, 1]));
+    assert_eq!(b["fraction"], 0.25);
+    assert_eq!(b["position"], serde_json::json!([2.5, 1.0, 2.5]));
+    assert!((b["yaw"].as_f64().unwrap() - 0.25).abs() < 1e-12);
+    assert_eq!(b["name"], "0–1 0.25");
+}
+
+/// The status for the page: the node's figures, its window in seconds, the measured rate,
+/// the live scores when given and the pages open; the window a page may ask for.
+#[test]
+fn the_status_message_and_the_model_window() {
+    use crate::msgs::stitch4d::ReconStatus;
+    let s = ReconStatus {
+        step: 42,
+        gaussians: 7,
+        frames_trained: 3,
+        frames_received: 4,
+        window_start: Time::from_nanos(10_500_000_000),
+        window_end: Time::from_nanos(12_250_000_000),
+        model_p50_ms: 1.5,
+        renders_failed: 2,
+        ..Default::default()
+    };
+    let psnr = LivePsnr {
+        trajectory_db: 21.0,
+        seen_db: 23.5,
+        at_s: 80.0,
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&status_message(&s, 9.5, Some(psnr), 2)).unwrap();
+    assert_eq!(v["type"], "status");
+    assert_eq!(
+        (v["step"].as_u64(), v["gaussians"].as_u64()),
+        (Some(42), Some(7))
+    );
+    assert_eq!(
+        (v["window_start_s"].as_f64(), v["window_end_s"].as_f64()),
+        (Some(10.5), Some(12.25))
+    );
+    assert_eq!(
+        (v["steps_per_s"].as_f64(), v["pages"].as_u64()),
+        (Some(9.5), Some(2))
+    );
+    assert_eq!(v["live_psnr"]["seen_db"], 23.5);
+    assert_eq!(
+        (v["model_p50_ms"].as_f64(), v["renders_failed"].as_u64()),
+        (Some(1.5), Some(2))
+    );
+    let none: serde_json::Value = serde_json::from_str(&status_message(&s, 0.0, None, 0)).unwrap();
+    assert!(none["live_psnr"].is_null());
+    assert_eq!(
+        model_window(&s),
+        Some(ModelWindow {
+            start_ns: 10_500_000_000,
+            end_ns: 12_250_000_000,
+            step: 42
+        })
+    );
+    // a window of one frame is a window
+    let mut one = s.clone();
+    one.window_start = one.window_end.clone();
+    assert_eq!(model_window(&one).map(|w| w.start_ns), Some(12_250_000_000));
+    // before the first frame, or backwards: none
+    let mut empty = s.clone();
+    empty.window_end = Time::from_nanos(0);
+    empty.window_start = Time::from_nanos(0);
+    assert_eq!(model_window(&empty), None);
+    let mut backwards = s.clone();
+    backwards.window_end = Time::from_nanos(10_000_000_000);
+    assert_eq!(model_window(&backwards), None);
+}
+
+/// A cloud whose points are exactly as long as its fields is read; big-endian data and a
+/// point step shorter than its fields are refused.
+#[test]
+fn cloud_layouts_are_checked() {
+    let pts = [[1.0f32, 2.0, 3.0], [4.0, 5.0, 6.0]];
+    let mut xyz = cloud(&pts, 0);
+    // x, y, z only, 12 bytes a point
+    xyz.fields.truncate(3);
+    xyz.point_step = 12;
+    xyz.data = pts.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+    let m = cloud_message(&xyz, 10).unwrap();
+    let hl = u32::from_le_bytes([m[1], m[2], m[3], m[4]]) as usize;
+    let body = &m[5 + hl..];
+    assert_eq!(body.len(), 2 * 15);
+    assert_eq!(&body[12..15], &[0x80, 0x80, 0x80], "grey without colours");
+    let y1 = f32::from_le_bytes([body[19], body[20], body[21], body[22]]);
+    assert_eq!(y1, 5.0);
+    let mut short = xyz.clone();
+    short.point_step = 11;
+    assert!(cloud_message(&short, 10)
+        .unwrap_err()
+        .contains("not readable"));
+    let mut big = xyz.clone();
+    big.is_bigendian = true;
+    assert!(cloud_message(&big, 10)
+        .unwrap_err()
+        .contains("not readable"));
+}
