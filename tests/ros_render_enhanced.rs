@@ -17,7 +17,7 @@ use ros2_client::{Name, ServiceTypeName};
 use serde::{Deserialize, Serialize};
 
 mod ros_common;
-use ros_common::{first_seen_view, rerun_in_netns};
+use ros_common::{first_seen_view, inside_netns};
 
 /// `stitch4d/msg/RenderRequest` as serde structs, field for field (msgs/msg/RenderRequest.msg):
 /// what a client generated from the .msg files sends.
@@ -85,14 +85,7 @@ impl ros2_client::Message for RenderResult {}
 
 #[test]
 fn an_enhanced_mapping_client_gets_its_render_from_the_recon_node() {
-    if let Some(out) =
-        rerun_in_netns("an_enhanced_mapping_client_gets_its_render_from_the_recon_node")
-    {
-        assert!(
-            out.status.success(),
-            "the test inside the namespace failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+    if !inside_netns("an_enhanced_mapping_client_gets_its_render_from_the_recon_node") {
         return;
     }
     // a camera's own pose and time: the model has seen it from there

@@ -15,16 +15,11 @@ use ros2_client::service::ServiceMapping;
 use ros2_client::{Name, ServiceTypeName};
 
 mod ros_common;
-use ros_common::rerun_in_netns;
+use ros_common::inside_netns;
 
 #[test]
 fn an_enhanced_mapping_reply_of_many_datagrams_arrives_whole() {
-    if let Some(out) = rerun_in_netns("an_enhanced_mapping_reply_of_many_datagrams_arrives_whole") {
-        assert!(
-            out.status.success(),
-            "the test inside the namespace failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+    if !inside_netns("an_enhanced_mapping_reply_of_many_datagrams_arrives_whole") {
         return;
     }
     let name = Name::new("/", "big_reply_test").unwrap();

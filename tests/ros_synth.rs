@@ -16,7 +16,7 @@ use stitch4d::img::ImageF32;
 use stitch4d::ros::synth_client::{RemoteSettings, RemoteSynthesizer};
 
 mod ros_common;
-use ros_common::rerun_in_netns;
+use ros_common::inside_netns;
 
 fn request() -> BridgeRequest {
     let src = |x: f64, shade: f32| {
@@ -44,14 +44,8 @@ fn request() -> BridgeRequest {
 
 #[test]
 fn without_a_server_bridges_come_from_the_depth_warp_and_the_service_is_paused() {
-    if let Some(out) = rerun_in_netns(
-        "without_a_server_bridges_come_from_the_depth_warp_and_the_service_is_paused",
-    ) {
-        assert!(
-            out.status.success(),
-            "the test inside the namespace failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+    if !inside_netns("without_a_server_bridges_come_from_the_depth_warp_and_the_service_is_paused")
+    {
         return;
     }
     let ctx = stitch4d::ros::context(&Default::default()).unwrap();

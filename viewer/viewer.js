@@ -226,28 +226,24 @@
     drawTop();
   }
 
+  // One button per place (a camera or a bridge view) that jumps the view to it.
+  function placeButtons(container, places, idPrefix, what) {
+    const box = $(container);
+    box.textContent = "";
+    places.forEach((c, i) => {
+      const b = document.createElement("button");
+      b.textContent = c.name;
+      b.id = idPrefix + i;
+      b.title = "jump to " + what + c.name;
+      b.onclick = () => jumpTo(c);
+      box.appendChild(b);
+    });
+  }
+
   function onRig(m) {
     seen.rig = m;
-    const cams = $("cam-buttons");
-    cams.textContent = "";
-    m.cameras.forEach((c, i) => {
-      const b = document.createElement("button");
-      b.textContent = c.name;
-      b.id = "camera-" + i;
-      b.title = "jump to " + c.name;
-      b.onclick = () => jumpTo(c);
-      cams.appendChild(b);
-    });
-    const brs = $("bridge-buttons");
-    brs.textContent = "";
-    m.bridges.forEach((c, i) => {
-      const b = document.createElement("button");
-      b.textContent = c.name;
-      b.id = "bridge-" + i;
-      b.title = "jump to the bridge view " + c.name;
-      b.onclick = () => jumpTo(c);
-      brs.appendChild(b);
-    });
+    placeButtons("cam-buttons", m.cameras, "camera-", "");
+    placeButtons("bridge-buttons", m.bridges, "bridge-", "the bridge view ");
     if (!placed && m.cameras.length > 0) {
       jumpTo(m.cameras[0]);
     }

@@ -230,6 +230,22 @@ pub fn rerun_in_netns(test: &str) -> Option<std::process::Output> {
     )
 }
 
+/// [`rerun_in_netns`] for a test whose outer run only needs the inner one to pass: false
+/// outside (the inner run's output printed, its success asserted: the caller returns),
+/// true inside (the caller goes on with its body).
+pub fn inside_netns(test: &str) -> bool {
+    let Some(out) = rerun_in_netns(test) else {
+        return true;
+    };
+    println!("{}", String::from_utf8_lossy(&out.stdout));
+    assert!(
+        out.status.success(),
+        "{test} failed inside its network namespace:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    false
+}
+
 /// The number after `key=` on a line of `text` (what the tests' shell scripts echo).
 pub fn value_of(text: &str, key: &str) -> Option<f64> {
     text.lines()
