@@ -682,3 +682,50 @@ fn two_lanes_share_the_render_memory_and_split_by_size() {
     assert!(is_large_render(&sized(1024, 512)));
     assert!(!is_large_render(&sized(64, 64)));
 }
+
+/// Every refusal counts as failed, each kind once; the node's total adds each lane's.
+#[test]
+fn failed_renders_are_the_sum_of_every_refusal() {
+    let c = RenderCounts {
+        ok: 100,
+        invalid: 1,
+        no_model: 20,
+        time_out_of_range: 300,
+        deadline_exceeded: 4000,
+        busy: 50000,
+    };
+    assert_eq!(c.failed(), 54321);
+    let mut total = c;
+    total.add(&c);
+    assert_eq!((total.ok, total.failed()), (200, 2 * 54321));
+}
+
+/// Each limit that must be positive is checked on its own; a time margin of 0 is allowed,
+/// a negative or non-finite one is not.
+#[test]
+fn render_limits_are_checked_one_by_one() {
+    assert!(RenderLimits::default().validate().is_ok());
+    let zeroed: [fn(&mut RenderLimits); 4] = [
+        |l| l.max_side = 0,
+        |l| l.max_pixels = 0,
+        |l| l.queue = 0,
+        |l| l.budget_mb = 0,
+    ];
+    for z in zeroed {
+        let mut l = RenderLimits::default();
+        z(&mut l);
+        assert!(l.validate().unwrap_err().contains("must be > 0"), "{l:?}");
+    }
+    for (m, ok) in [
+        (0.0, true),
+        (-0.01, false),
+        (f64::NAN, false),
+        (f64::INFINITY, false),
+    ] {
+        let l = RenderLimits {
+            time_margin: m,
+            ..Default::default()
+        };
+        assert_eq!(l.validate().is_ok(), ok, "time_margin {m}");
+    }
+}
