@@ -217,6 +217,8 @@ fn no_model_and_times_outside_the_model_are_refused() {
     let mut s = server(false, RenderLimits::default());
     let r = s.serve(pinhole(), Instant::now());
     assert_eq!(r.status, RenderResult::STATUS_NO_MODEL, "{}", r.message);
+    // counted as what it was
+    assert_eq!((s.counts().no_model, s.counts().failed()), (1, 1));
     let mut s = server(true, RenderLimits::default());
     for sec in [50u64, 111, 10_000] {
         let mut req = pinhole();
@@ -230,6 +232,7 @@ fn no_model_and_times_outside_the_model_are_refused() {
         );
         assert!(r.message.contains("[100.000, 110.000]"), "{}", r.message);
     }
+    assert_eq!(s.counts().time_out_of_range, 3);
     // Within the 5 % margin (110.4 s) is served.
     let mut req = pinhole();
     req.scene_time = Time::from_nanos(110_400_000_000);
@@ -355,6 +358,7 @@ fn a_flood_is_bounded_by_the_queue_and_old_requests_miss_their_deadline() {
     assert!(r.message.contains("deadline of 1000 ms"), "{}", r.message);
     let c = s.counts();
     assert_eq!((c.ok, c.busy), (3, 97));
+    assert_eq!(c.deadline_exceeded, 1);
 }
 
 /// The edges of the node's bounds: a queue of N takes N requests and answers the N+1-th
