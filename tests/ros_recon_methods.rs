@@ -9,12 +9,13 @@
 use std::process::{Child, Command};
 use std::time::Duration;
 
-use stitch4d::eval::protocol::{read_eval_views, Condition};
+use stitch4d::eval::live::LiveViews;
+use stitch4d::eval::protocol::Condition;
 use stitch4d::img::ImageF32;
 use stitch4d::metrics::psnr;
 
 mod ros_common;
-use ros_common::{eval_view_request, inside_netns, mean_black_psnr, repo, RenderClient};
+use ros_common::{inside_netns, mean_black_psnr, repo, RenderClient};
 
 struct Node(Child);
 
@@ -29,8 +30,7 @@ impl Drop for Node {
 /// all frames are in and 300 steps are done.
 fn seen_psnr(method: &str, profile: &str, steps: u64) -> (f64, f64) {
     let bag = repo().join("bags/intersection_s1.mcap");
-    let scene = stitch4d::method::read_scene(&bag).unwrap();
-    let evals = read_eval_views(&bag).unwrap();
+    let views = LiveViews::read(&bag).unwrap();
     let client = RenderClient::new();
     let dir = tempfile::tempdir().unwrap();
     let log = std::fs::File::create(dir.path().join("recon.log")).unwrap();
@@ -48,22 +48,19 @@ fn seen_psnr(method: &str, profile: &str, steps: u64) -> (f64, f64) {
             .spawn()
             .unwrap(),
     );
-    let frames = scene.frames.len() as u64;
+    let frames = views.stamps_ns.len() as u64;
     client.wait_status(
         |s| s.frames_trained >= frames && s.step >= steps,
         Duration::from_secs(300),
     );
-    let seen: Vec<_> = evals
-        .iter()
-        .filter(|e| e.condition == Condition::Seen)
+    let seen: Vec<usize> = (0..views.evals.len())
+        .filter(|&i| views.evals[i].condition == Condition::Seen)
         .collect();
     let mut sum = 0.0;
-    for (k, e) in seen.iter().enumerate() {
-        let r = client.render(eval_view_request(
-            k as u64,
-            scene.frames[e.frame].stamp_ns,
-            &e.camera,
-        ));
+    for (k, &i) in seen.iter().enumerate() {
+        // the demo client's request of that view (`eval::live`)
+        let r = client.render(views.request(i, k as u64));
+        let e = &views.evals[i];
         let img = ImageF32::from_rgb8(
             r.image.width as usize,
             r.image.height as usize,
@@ -72,7 +69,7 @@ fn seen_psnr(method: &str, profile: &str, steps: u64) -> (f64, f64) {
         .unwrap();
         sum += psnr(&img, &e.image).unwrap();
     }
-    let black = mean_black_psnr(seen.iter().map(|e| &e.image));
+    let black = mean_black_psnr(seen.iter().map(|&i| &views.evals[i].image));
     (sum / seen.len() as f64, black)
 }
 

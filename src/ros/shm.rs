@@ -274,6 +274,37 @@ mod tests {
     use crate::msgs::std_msgs::Header;
     use crate::msgs::stitch4d::CameraFrame;
 
+    /// A subscription and a publisher of `topic` under `prefix` in this process (each on an
+    /// iceoryx2 node of its own), and the node that opened the service.
+    fn shm_pair(
+        prefix: &str,
+        topic: &str,
+        initial_slice: usize,
+    ) -> (
+        iceoryx2::node::Node<ipc::Service>,
+        FrameSubscription,
+        FramePublisher<CameraFrame>,
+    ) {
+        let node = shm_node().unwrap();
+        let service = open_service(&node, prefix, topic).unwrap();
+        let sub = FrameSubscription::Shm {
+            _node: shm_node().unwrap(),
+            subscriber: service.subscriber_builder().create().unwrap(),
+        };
+        let publisher = FramePublisher::<CameraFrame>::Shm {
+            _node: shm_node().unwrap(),
+            publisher: service
+                .publisher_builder()
+                .initial_max_slice_len(initial_slice)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+                .unwrap(),
+            topic: topic.into(),
+            _m: std::marker::PhantomData,
+        };
+        (node, sub, publisher)
+    }
+
     /// Shared memory within one process (two iceoryx2 nodes): what goes in comes out,
     /// the same bytes as our codec's, in order; a sample that is not CDR is counted.
     #[test]
@@ -283,23 +314,7 @@ mod tests {
             shm_prefix: format!("stitch4d_test_{}", std::process::id()),
         };
         let topic = super::super::CAMERA_FRAMES_TOPIC;
-        let node = shm_node().unwrap();
-        let service = open_service(&node, &args.shm_prefix, topic).unwrap();
-        let sub = FrameSubscription::Shm {
-            _node: shm_node().unwrap(),
-            subscriber: service.subscriber_builder().create().unwrap(),
-        };
-        let publisher = FramePublisher::<CameraFrame>::Shm {
-            _node: shm_node().unwrap(),
-            publisher: service
-                .publisher_builder()
-                .initial_max_slice_len(16)
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .create()
-                .unwrap(),
-            topic: topic.into(),
-            _m: std::marker::PhantomData,
-        };
+        let (_node, sub, publisher) = shm_pair(&args.shm_prefix, topic, 16);
         let frames: Vec<CameraFrame> = (0..3)
             .map(|k| CameraFrame {
                 header: Header::new(k * 100, "cam0"),
@@ -346,23 +361,7 @@ mod tests {
             (super::super::FRAME_SETS_TOPIC, 16),
         ] {
             let prefix = format!("stitch4d_depth_{}_{depth}", std::process::id());
-            let node = shm_node().unwrap();
-            let service = open_service(&node, &prefix, topic).unwrap();
-            let sub = FrameSubscription::Shm {
-                _node: shm_node().unwrap(),
-                subscriber: service.subscriber_builder().create().unwrap(),
-            };
-            let publisher = FramePublisher::<CameraFrame>::Shm {
-                _node: shm_node().unwrap(),
-                publisher: service
-                    .publisher_builder()
-                    .initial_max_slice_len(1 << 10)
-                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                    .create()
-                    .unwrap(),
-                topic: topic.into(),
-                _m: std::marker::PhantomData,
-            };
+            let (_node, sub, publisher) = shm_pair(&prefix, topic, 1 << 10);
             let sent = 80u32;
             for k in 0..sent {
                 let frame = CameraFrame {

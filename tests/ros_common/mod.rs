@@ -410,26 +410,3 @@ impl RenderClient {
         }
     }
 }
-
-/// The render request of a pinhole evaluation view `cam` at `stamp_ns` (raw rgb8), in the
-/// ROS conventions of msgs/msg/RenderRequest.msg.
-pub fn eval_view_request(
-    id: u64,
-    stamp_ns: u64,
-    cam: &stitch4d::geometry::PinholeCamera,
-) -> stitch4d::msgs::stitch4d::RenderRequest {
-    let i = cam.intrinsics;
-    stitch4d::msgs::stitch4d::RenderRequest {
-        id,
-        scene_time: stitch4d::msgs::builtin_interfaces::Time::from_nanos(stamp_ns),
-        pose: (&cam.pose).into(),
-        width: i.width as u32,
-        height: i.height as u32,
-        fx: i.fx,
-        fy: i.fy,
-        // internal pixel centres at i + 0.5 → ROS/OpenCV at integers
-        cx: i.cx - 0.5,
-        cy: i.cy - 0.5,
-        ..Default::default()
-    }
-}
