@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_bridge;
 pub mod bench_ingest;
 pub mod bench_learn;
+pub mod bench_step;
 pub mod bench_live;
 pub mod bench_prepare;
 pub mod bench_ros;
@@ -59,6 +60,7 @@ pub enum Command {
     Bench(bench::Args),
     /// Benchmark learning: fit one location's 120 views, PSNR vs iterations and time.
     BenchLearn(bench_learn::Args),
+    BenchStep(bench_step::Args),
     BenchScene(bench_scene::Args),
     BenchBridge(bench_bridge::Args),
     BenchIngest(bench_ingest::Args),
@@ -320,6 +322,7 @@ fn dispatch(command: Command) -> ExitCode {
         Command::Bag(a) => bag::run(a),
         Command::Bench(a) => bench::run(a),
         Command::BenchLearn(a) => bench_learn::run(a),
+        Command::BenchStep(a) => bench_step::run(a),
         Command::BenchScene(a) => bench_scene::run(a),
         Command::BenchBridge(a) => bench_bridge::run(a),
         Command::BenchIngest(a) => bench_ingest::run(a),

@@ -32,7 +32,7 @@ pub use raster::{GpuBackend, Traffic};
 use crate::geometry::PinholeCamera;
 use crate::splat::{
     Backend, BackwardTimings, CpuBackend, Gaussians, Gradients, PixelGrads, RenderOptions,
-    RenderOutput, SplatError, ViewStats,
+    RenderOutput, SplatError, StageTotals, ViewStats,
 };
 use crate::train::adam::Adam;
 use crate::train::densify::DensifyStats;
@@ -191,6 +191,13 @@ impl Backend<f32> for SplatBackend {
         match self {
             Self::Cpu(b) => b.backward_timings(),
             Self::Gpu(b) => b.backward_timings(),
+        }
+    }
+
+    fn stage_totals(&self) -> Option<StageTotals> {
+        match self {
+            Self::Cpu(b) => b.stage_totals(),
+            Self::Gpu(b) => b.stage_totals(),
         }
     }
 }

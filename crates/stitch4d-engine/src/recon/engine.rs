@@ -28,7 +28,7 @@
 use super::config::{EngineConfig, InterTerm, SetLayout};
 use super::model::{PerLocationModel, Snapshot, SnapshotCell, TrainedModel};
 use super::pool::{FrameInput, Observation, PoolFrame};
-use super::stats::{SetStats, TrainStats};
+use super::stats::{SetStats, StepPhases, TrainStats};
 use super::ReconError;
 use crate::geometry::{view_set, Pinhole, PinholeCamera, Pose, ViewKind, ViewSetParams};
 use crate::splat::{Appearance, Backend, Gaussians, Gradients, RenderOptions};
@@ -48,6 +48,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::Arc;
+use std::time::Instant;
 
 /// The camera rig: training camera poses in trajectory order and the boundaries between
 /// consecutive locations (for the L_inter term).
@@ -91,6 +92,8 @@ pub struct StepReport {
     pub gaussians: usize,
     /// Ids of the frames this step trained (one per Gaussian set).
     pub frames_drawn: Vec<u64>,
+    /// Where the step's time went.
+    pub phases: StepPhases,
 }
 
 /// An optimised set after initialisation.
@@ -610,6 +613,7 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
                 Some(l) => format!("location {l}: no training views"),
             }));
         }
+        let clock = Instant::now();
         let opts = self.config.render_options();
         let n_sets = self.sets.len() as f64;
         let mut report = StepReport::default();
@@ -617,7 +621,7 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
             if self.resident.is_some_and(|i| i != j) {
                 self.release_resident()?;
             }
-            let (loss, inter, resident, frame) = step_set(
+            let done = step_set(
                 &mut self.sets[j],
                 &self.config,
                 &self.rig,
@@ -625,19 +629,25 @@ impl<B: Backend<f32> + ResidentStep> Engine<B> {
                 &opts,
                 self.steps,
             )?;
-            self.resident = resident.then_some(j);
-            report.loss += loss / n_sets;
-            report.inter += inter;
-            report.frames_drawn.push(frame);
+            self.resident = done.resident.then_some(j);
+            report.loss += done.loss / n_sets;
+            report.inter += done.inter;
+            report.frames_drawn.push(done.frame);
+            report.phases.add(&done.phases);
         }
         self.steps += 1;
+        let lap = Instant::now();
         self.prune_expired()?;
+        report.phases.prune_ms = ms_since(lap);
         report.step = self.steps;
         report.gaussians = self.num_gaussians();
         let every = self.config.snapshot_every;
         if every > 0 && self.steps.is_multiple_of(every) {
+            let lap = Instant::now();
             self.publish();
+            report.phases.snapshot_ms = ms_since(lap);
         }
+        report.phases.total_ms = ms_since(clock);
         Ok(report)
     }
 
@@ -937,8 +947,29 @@ fn inter_pair(
     ))
 }
 
-/// One step of one set; returns (step loss, L_inter value, whether the backend holds
-/// the set resident afterwards). The step is resident when the backend keeps the model
+/// Milliseconds since `t`.
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// What one set's step did.
+struct SetStepDone {
+    /// Step loss and its L_inter part.
+    loss: f64,
+    inter: f64,
+    /// Whether the backend holds the set resident afterwards.
+    resident: bool,
+    /// The frame it trained.
+    frame: u64,
+    phases: StepPhases,
+}
+
+/// The backend's stage clock now (zeros on a backend without one).
+fn stages<B: Backend<f32>>(b: &B) -> crate::splat::StageTotals {
+    b.stage_totals().unwrap_or_default()
+}
+
+/// One step of one set (`SetStepDone`). The step is resident when the backend keeps the model
 /// on its device (`train::resident`): gradients then accumulate there and Adam runs
 /// there; otherwise host gradients and `Adam::step`. Same draws, same losses either way.
 fn step_set<B: Backend<f32> + ResidentStep>(
@@ -948,7 +979,9 @@ fn step_set<B: Backend<f32> + ResidentStep>(
     backend: &mut B,
     opts: &RenderOptions<f32>,
     it: u64,
-) -> Result<(f64, f64, bool, u64), ReconError> {
+) -> Result<SetStepDone, ReconError> {
+    let mut phases = StepPhases::default();
+    let lap = Instant::now();
     let lambda_ssim = cfg.lambda_ssim();
     let Some(opt) = set.opt.as_mut() else {
         return Err(ReconError::NoData("set not initialised".into()));
@@ -960,10 +993,13 @@ fn step_set<B: Backend<f32> + ResidentStep>(
     } else if !resident {
         grads.fill_zero();
     }
+    phases.begin_ms = ms_since(lap);
+    let lap = Instant::now();
     let densify_stats = &mut opt.densifier.stats;
     let picked = pick_frame(&set.pool, &cfg.recent, &mut set.rng);
     let drawn = set.pool[picked].id;
     set.pool[picked].draws += 1;
+    phases.sample_ms = ms_since(lap);
     let batch = (|| -> Result<(f64, f64), ReconError> {
         let rng = &mut set.rng;
         let frame = &set.pool[picked];
@@ -971,6 +1007,7 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         let mut loss = 0.0;
         let real_fraction = cfg.real_fraction_at(it);
         for _ in 0..b {
+            let lap = Instant::now();
             let want_bridge = !frame.kinds[1].is_empty()
                 && (frame.kinds[0].is_empty() || rng.f64() >= real_fraction);
             let locs = &frame.kinds[usize::from(want_bridge)];
@@ -978,6 +1015,8 @@ fn step_set<B: Backend<f32> + ResidentStep>(
             let v = &list[rng.below(list.len())];
             set.stats
                 .record_draw(v.location, v.synthetic, v.beta as f64);
+            phases.sample_ms += ms_since(lap);
+            let (lap, before) = (Instant::now(), stages(backend));
             let target = ViewTarget {
                 image: &v.image,
                 weight_map: v.confidence.as_ref(),
@@ -998,11 +1037,18 @@ fn step_set<B: Backend<f32> + ResidentStep>(
             )? {
                 loss += l;
             }
+            let stage = stages(backend).since(&before);
+            phases.views_rest_ms += ms_since(lap) - stage.total_ms();
+            phases.add(&StepPhases {
+                views: stage,
+                ..StepPhases::default()
+            });
         }
         let mut inter = 0.0;
         if let Some(term) = cfg.inter() {
             if term.weight > 0.0 && it.is_multiple_of(term.every.max(1)) {
                 if let Some((c1, c2, delta)) = inter_pair(rig, term, rng) {
+                    let (lap, before) = (Instant::now(), stages(backend));
                     let t = frame.time as f64;
                     let weight = term.weight * gamma(delta, term.tau_m);
                     // Some: on the host; None: on the device, summed by finish_step
@@ -1011,11 +1057,14 @@ fn step_set<B: Backend<f32> + ResidentStep>(
                         inter = v;
                     }
                     set.stats.inter_pairs += 1;
+                    phases.inter = stages(backend).since(&before);
+                    phases.inter_rest_ms = ms_since(lap) - phases.inter.total_ms();
                 }
             }
         }
         Ok((loss, inter))
     })();
+    let lap = Instant::now();
     let updated = batch.and_then(|li| {
         let (mut loss, mut inter) = li;
         if resident {
@@ -1036,6 +1085,8 @@ fn step_set<B: Backend<f32> + ResidentStep>(
             return Err(e);
         }
     };
+    phases.adam_ms = ms_since(lap);
+    let lap = Instant::now();
     let mut still_resident = resident;
     if resident && opt.densifier.due(it + 1) {
         // densification reads and edits the model and the optimiser on the host
@@ -1045,6 +1096,7 @@ fn step_set<B: Backend<f32> + ResidentStep>(
     }
     opt.densifier
         .step(it + 1, model, &mut opt.adam, opt.extent, &mut set.rng)?;
+    phases.densify_ms = ms_since(lap);
     let w = cfg.stats_window.max(1) as usize;
     if set.first_losses.len() < w {
         set.first_losses.push(loss);
@@ -1054,7 +1106,13 @@ fn step_set<B: Backend<f32> + ResidentStep>(
         set.last_losses.pop_front();
     }
     set.stats.steps += 1;
-    Ok((loss, inter, still_resident, drawn))
+    Ok(SetStepDone {
+        loss,
+        inter,
+        resident: still_resident,
+        frame: drawn,
+        phases,
+    })
 }
 
 /// The pool index a step trains (`RecentSampling`): frames are in arrival order, so the

@@ -48,7 +48,7 @@ pub use config::{
 pub use engine::{Engine, FrameAdded, Rig, StepEvent, StepReport};
 pub use model::{PerLocationModel, PerLocationRender, Snapshot, SnapshotCell, TrainedModel};
 pub use pool::{FrameInput, LocatedPoints, Observation};
-pub use stats::{loss_window, DrawnViews, SetStats, TrainStats};
+pub use stats::{loss_window, DrawnViews, SetStats, StepPhases, TrainStats};
 
 /// Errors of the engine. Every input problem names what was wrong; none leaves the
 /// engine in a changed state.

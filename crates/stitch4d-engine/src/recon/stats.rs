@@ -80,3 +80,83 @@ impl SetStats {
         }
     }
 }
+
+/// Where one engine step's wall time went (ms, summed over the sets): what `stitch4d
+/// bench-step` reports per phase. The rasterizer stages come from the backend's own
+/// stage clock (`Backend::stage_totals`; all zero on a backend without one, whose render
+/// time then shows in the `*_rest_ms` fields).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct StepPhases {
+    /// Zeroing the gradient buffer, or the device's `begin_step`.
+    pub begin_ms: f64,
+    /// Drawing the frame and the batch views.
+    pub sample_ms: f64,
+    /// The batch views' rasterizer stages (forward and backward).
+    pub views: crate::splat::StageTotals,
+    /// The rest of the batch views' time: the loss (L1, D-SSIM, confidence, β), image
+    /// copies, gradient scaling and the densification statistics of each view.
+    pub views_rest_ms: f64,
+    /// The L_inter pair's rasterizer stages (three forwards, two backwards).
+    pub inter: crate::splat::StageTotals,
+    /// The rest of the L_inter pair's time (its loss and copies).
+    pub inter_rest_ms: f64,
+    /// The Adam update of every group (host, or `finish_step` on a device).
+    pub adam_ms: f64,
+    /// The densification schedule (clone, split, prune, opacity reset when due).
+    pub densify_ms: f64,
+    /// Pruning Gaussians whose temporal support left the window.
+    pub prune_ms: f64,
+    /// Publishing a snapshot (when due).
+    pub snapshot_ms: f64,
+    /// The whole step.
+    pub total_ms: f64,
+}
+
+impl StepPhases {
+    /// Adds `o` phase by phase (a sum over steps or sets).
+    pub fn add(&mut self, o: &StepPhases) {
+        self.begin_ms += o.begin_ms;
+        self.sample_ms += o.sample_ms;
+        self.views.add(&o.views);
+        self.views_rest_ms += o.views_rest_ms;
+        self.inter.add(&o.inter);
+        self.inter_rest_ms += o.inter_rest_ms;
+        self.adam_ms += o.adam_ms;
+        self.densify_ms += o.densify_ms;
+        self.prune_ms += o.prune_ms;
+        self.snapshot_ms += o.snapshot_ms;
+        self.total_ms += o.total_ms;
+    }
+
+    /// The phases as named rows (ms), in step order; the last row is the time no phase
+    /// accounts for (the step's own bookkeeping), so the rows sum to `total_ms`.
+    pub fn rows(&self) -> Vec<(&'static str, f64)> {
+        let v = &self.views;
+        let i = &self.inter;
+        let mut rows = vec![
+            ("gradient zeroing", self.begin_ms),
+            ("view sampling", self.sample_ms),
+            ("views: projection", v.projection_ms),
+            ("views: binning + sort", v.sort_ms),
+            ("views: raster forward", v.blend_ms),
+            ("views: loss + copies", self.views_rest_ms),
+            ("views: raster backward", v.raster_bwd_ms),
+            ("views: reduce", v.reduce_ms),
+            ("views: projection backward", v.project_bwd_ms),
+            ("L_inter: projection", i.projection_ms),
+            ("L_inter: binning + sort", i.sort_ms),
+            ("L_inter: raster forward", i.blend_ms),
+            ("L_inter: raster backward", i.raster_bwd_ms),
+            ("L_inter: reduce", i.reduce_ms),
+            ("L_inter: projection backward", i.project_bwd_ms),
+            ("L_inter: loss + copies", self.inter_rest_ms),
+            ("Adam", self.adam_ms),
+            ("densification", self.densify_ms),
+            ("window pruning", self.prune_ms),
+            ("snapshot", self.snapshot_ms),
+        ];
+        let accounted: f64 = rows.iter().map(|r| r.1).sum();
+        rows.push(("other", self.total_ms - accounted));
+        rows
+    }
+}

@@ -148,6 +148,102 @@ pub trait Backend<F: Real> {
     fn backward_timings(&self) -> Option<BackwardTimings> {
         None
     }
+
+    /// Wall time of every stage summed over all passes since the backend was made, where
+    /// the backend measures them (`stitch4d bench-step` splits a training step with the
+    /// differences; the default is `None`).
+    fn stage_totals(&self) -> Option<StageTotals> {
+        None
+    }
+}
+
+/// Wall time (ms) of the rasterizer's stages summed over every forward and backward pass
+/// of one backend: a caller takes the difference of two readings to time what ran in
+/// between.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct StageTotals {
+    pub forwards: u64,
+    pub backwards: u64,
+    /// Forward: per-Gaussian projection (time functions, EWA, culling).
+    pub projection_ms: f64,
+    /// Forward: tile binning, depth sort and the gather into intersection order.
+    pub sort_ms: f64,
+    /// Forward: the per-tile blend and (Full) the decoder pass.
+    pub blend_ms: f64,
+    /// Backward: per-pixel upstream gradients and the per-tile replay.
+    pub raster_bwd_ms: f64,
+    /// Backward: the per-Gaussian sum of intersection rows.
+    pub reduce_ms: f64,
+    /// Backward: projection and time backward, accumulated into the gradients.
+    pub project_bwd_ms: f64,
+    /// Forward counts summed over the passes: visible Gaussians, tile intersections and
+    /// (Gaussian, pixel) alpha evaluations.
+    pub visible: u64,
+    pub intersections: u64,
+    pub gaussian_pixel_evals: u64,
+}
+
+impl StageTotals {
+    /// `self − earlier`, stage by stage.
+    pub fn since(&self, earlier: &StageTotals) -> StageTotals {
+        StageTotals {
+            forwards: self.forwards.saturating_sub(earlier.forwards),
+            backwards: self.backwards.saturating_sub(earlier.backwards),
+            projection_ms: self.projection_ms - earlier.projection_ms,
+            sort_ms: self.sort_ms - earlier.sort_ms,
+            blend_ms: self.blend_ms - earlier.blend_ms,
+            raster_bwd_ms: self.raster_bwd_ms - earlier.raster_bwd_ms,
+            reduce_ms: self.reduce_ms - earlier.reduce_ms,
+            project_bwd_ms: self.project_bwd_ms - earlier.project_bwd_ms,
+            visible: self.visible.saturating_sub(earlier.visible),
+            intersections: self.intersections.saturating_sub(earlier.intersections),
+            gaussian_pixel_evals: self
+                .gaussian_pixel_evals
+                .saturating_sub(earlier.gaussian_pixel_evals),
+        }
+    }
+
+    /// Forward plus backward stage time.
+    pub fn total_ms(&self) -> f64 {
+        self.projection_ms
+            + self.sort_ms
+            + self.blend_ms
+            + self.raster_bwd_ms
+            + self.reduce_ms
+            + self.project_bwd_ms
+    }
+
+    pub(crate) fn add_forward(&mut self, s: &RenderStats) {
+        self.forwards += 1;
+        self.projection_ms += s.projection_ms;
+        self.sort_ms += s.sort_ms;
+        self.blend_ms += s.blend_ms + s.decode_ms;
+        self.visible += s.visible as u64;
+        self.intersections += s.intersections as u64;
+        self.gaussian_pixel_evals += s.gaussian_pixel_evals;
+    }
+
+    /// Adds `o` stage by stage (a sum over steps or sets).
+    pub fn add(&mut self, o: &StageTotals) {
+        self.forwards += o.forwards;
+        self.backwards += o.backwards;
+        self.projection_ms += o.projection_ms;
+        self.sort_ms += o.sort_ms;
+        self.blend_ms += o.blend_ms;
+        self.raster_bwd_ms += o.raster_bwd_ms;
+        self.reduce_ms += o.reduce_ms;
+        self.project_bwd_ms += o.project_bwd_ms;
+        self.visible += o.visible;
+        self.intersections += o.intersections;
+        self.gaussian_pixel_evals += o.gaussian_pixel_evals;
+    }
+
+    pub(crate) fn add_backward(&mut self, b: &BackwardTimings) {
+        self.backwards += 1;
+        self.raster_bwd_ms += b.pixel_ms + b.raster_ms;
+        self.reduce_ms += b.reduce_ms;
+        self.project_bwd_ms += b.project_ms;
+    }
 }
 
 /// Wall time of the stages of one backward pass, ms.
@@ -172,6 +268,7 @@ pub struct CpuBackend<F> {
     pub(crate) out: RenderOutput<F>,
     pub(crate) bw: BwdBuffers<F>,
     pub(crate) bw_timings: BackwardTimings,
+    pub(crate) totals: StageTotals,
 }
 
 /// Saved forward state (inputs and per-pixel results the backward pass replays).
@@ -228,6 +325,7 @@ impl<F: Real> CpuBackend<F> {
             out: RenderOutput::default(),
             bw: BwdBuffers::default(),
             bw_timings: BackwardTimings::default(),
+            totals: StageTotals::default(),
         }
     }
 
@@ -260,6 +358,10 @@ impl<F: Real> Backend<F> for CpuBackend<F> {
 
     fn backward_timings(&self) -> Option<BackwardTimings> {
         Some(self.bw_timings)
+    }
+
+    fn stage_totals(&self) -> Option<StageTotals> {
+        Some(self.totals)
     }
 }
 

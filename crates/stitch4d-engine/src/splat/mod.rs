@@ -48,7 +48,7 @@ mod tests;
 
 pub use backend::{
     render, Backend, BackwardTimings, CpuBackend, PixelGrads, RenderOptions, RenderOutput,
-    RenderStats, ViewStats,
+    RenderStats, StageTotals, ViewStats,
 };
 pub use model::{Appearance, Gaussian, Gaussians, Gradients, ParamGroup, MLP_HIDDEN};
 

@@ -241,6 +241,7 @@ impl<F: Real> CpuBackend<F> {
             .collect();
         timings.project_ms = lap() - t3;
         self.bw_timings = timings;
+        self.totals.add_backward(&timings);
         Ok(ViewStats { mean2d_grad_norm })
     }
 }

@@ -515,6 +515,7 @@ impl<F: Real> CpuBackend<F> {
             intersections: n_isect,
             gaussian_pixel_evals: evals,
         };
+        self.totals.add_forward(&out.stats);
         st.valid = true;
         Ok(())
     }
