@@ -200,6 +200,13 @@ impl Backend<f32> for SplatBackend {
             Self::Gpu(b) => b.stage_totals(),
         }
     }
+
+    fn swap_saved_forward(&mut self) -> bool {
+        match self {
+            Self::Cpu(b) => b.swap_saved_forward(),
+            Self::Gpu(b) => b.swap_saved_forward(),
+        }
+    }
 }
 
 impl ResidentStep for SplatBackend {

@@ -155,6 +155,15 @@ pub trait Backend<F: Real> {
     fn stage_totals(&self) -> Option<StageTotals> {
         None
     }
+
+    /// Exchanges the saved state of the last forward with a second one set aside, so a
+    /// pass can render two views and run `backward` of both without rendering either
+    /// again (the L_inter pair, `train::resident::host_inter_step`): forward A, swap,
+    /// forward B, backward B, swap, backward A. `false` (the default): the backend keeps
+    /// one state only and did nothing, so the caller renders A again.
+    fn swap_saved_forward(&mut self) -> bool {
+        false
+    }
 }
 
 /// Wall time (ms) of the rasterizer's stages summed over every forward and backward pass
@@ -269,6 +278,8 @@ pub struct CpuBackend<F> {
     pub(crate) bw: BwdBuffers<F>,
     pub(crate) bw_timings: BackwardTimings,
     pub(crate) totals: StageTotals,
+    /// The forward state set aside by `swap_saved_forward`.
+    pub(crate) st_aside: FwdState<F>,
 }
 
 /// Saved forward state (inputs and per-pixel results the backward pass replays).
@@ -315,7 +326,9 @@ pub(crate) struct BwdBuffers<F> {
     pub isect_grads: Vec<F>,
     pub splat_grads: Vec<Splat2DGrad<F>>,
     pub feat_grads: Vec<F>,
+    /// Per visible Gaussian (in id order): its parameter gradients, and its id.
     pub param_grads: Vec<super::project::GaussGrad<F>>,
+    pub visible_ids: Vec<u32>,
 }
 
 impl<F: Real> CpuBackend<F> {
@@ -326,6 +339,7 @@ impl<F: Real> CpuBackend<F> {
             bw: BwdBuffers::default(),
             bw_timings: BackwardTimings::default(),
             totals: StageTotals::default(),
+            st_aside: FwdState::default(),
         }
     }
 
@@ -362,6 +376,11 @@ impl<F: Real> Backend<F> for CpuBackend<F> {
 
     fn stage_totals(&self) -> Option<StageTotals> {
         Some(self.totals)
+    }
+
+    fn swap_saved_forward(&mut self) -> bool {
+        std::mem::swap(&mut self.st, &mut self.st_aside);
+        true
     }
 }
 

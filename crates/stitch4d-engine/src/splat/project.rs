@@ -235,7 +235,14 @@ struct Fwd<F> {
 
 /// Evaluates the time functions and the EWA projection of Gaussian `i` at time `t`;
 /// `None` when it is culled (behind the near plane, degenerate or transparent).
-fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Option<Fwd<F>> {
+/// `PRECULL`: with the off-screen test before the covariance (`off_screen_for_certain`;
+/// `false` only in the test that checks it changes nothing).
+fn forward_one<F: Real, const PRECULL: bool>(
+    g: &Gaussians<F>,
+    i: usize,
+    cam: &Cam<F>,
+    t: F,
+) -> Option<Fwd<F>> {
     let dt = t - g.t_center[i];
     let sig = sigmoid(g.opacity[i]);
     let rr = dt * (-g.t_scale[i]).exp();
@@ -259,6 +266,15 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     }
     let z = pc[2];
     if z.as_f64() < NEAR_PLANE || z.as_f64() > FAR_PLANE {
+        return None;
+    }
+    // Jacobian clamp of x/z, y/z (gsplat), needed by the cull below and by J.
+    let iz = F::one() / z;
+    let ux = pc[0] * iz;
+    let uy = pc[1] * iz;
+    let cux = ux.max(-cam.lim_x[0]).min(cam.lim_x[1]);
+    let cuy = uy.max(-cam.lim_y[0]).min(cam.lim_y[1]);
+    if PRECULL && off_screen_for_certain(g, i, cam, [ux, uy], [cux, cuy], iz) {
         return None;
     }
     let mut qraw = [F::zero(); 4];
@@ -287,11 +303,6 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     let wm = mat_mul(&cam.r, &mm);
     let cov_c = mat_mul(&wm, &transpose(&wm));
     // Jacobian with gsplat's clamp of x/z, y/z.
-    let iz = F::one() / z;
-    let ux = pc[0] * iz;
-    let uy = pc[1] * iz;
-    let cux = ux.max(-cam.lim_x[0]).min(cam.lim_x[1]);
-    let cuy = uy.max(-cam.lim_y[0]).min(cam.lim_y[1]);
     let clamped = [cux != ux, cuy != uy];
     let j = [
         [cam.fx * iz, F::zero(), -cam.fx * cux * iz],
@@ -327,9 +338,51 @@ fn forward_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Optio
     })
 }
 
+/// Whether Gaussian `i`, centred at normalised image coordinates `u` (clamped: `cu`) at
+/// inverse depth `iz`, is culled by `project_one`'s off-screen test whatever its
+/// rotation: the test before the covariance, so the ~80 % of a training view's Gaussians
+/// outside its frustum skip the rotation, the scales and the EWA products. Exact, not an
+/// approximation: the 2D variance along x is `J₀ Σ_c J₀ᵀ + blur ≤ ‖J₀‖²·max(scale)² +
+/// blur` (Σ_c's largest eigenvalue is the largest squared scale), so the box's
+/// half-width is at most `3.33·sqrt(that)`, plus 1 for its ceil; 1 % more covers
+/// rounding. Any NaN makes every comparison false and leaves the decision to
+/// `project_one`.
+#[inline(always)]
+fn off_screen_for_certain<F: Real>(
+    g: &Gaussians<F>,
+    i: usize,
+    cam: &Cam<F>,
+    u: [F; 2],
+    cu: [F; 2],
+    iz: F,
+) -> bool {
+    let ls = &g.log_scale[3 * i..3 * i + 3];
+    let smax = ls[0].max(ls[1]).max(ls[2]).as_f64().exp();
+    let var = 1.01 * smax * smax;
+    let iz = iz.as_f64();
+    let (fx, fy) = (cam.fx.as_f64(), cam.fy.as_f64());
+    let (cux, cuy) = (cu[0].as_f64(), cu[1].as_f64());
+    let jx2 = fx * fx * iz * iz * (1.0 + cux * cux);
+    let jy2 = fy * fy * iz * iz * (1.0 + cuy * cuy);
+    let rx = GAUSSIAN_EXTEND * (jx2 * var + BLUR_2D).sqrt() + 1.0;
+    let ry = GAUSSIAN_EXTEND * (jy2 * var + BLUR_2D).sqrt() + 1.0;
+    let mx = fx * u[0].as_f64() + cam.cx.as_f64();
+    let my = fy * u[1].as_f64() + cam.cy.as_f64();
+    mx + rx <= 0.0 || mx - rx >= cam.width as f64 || my + ry <= 0.0 || my - ry >= cam.height as f64
+}
+
 /// Projects Gaussian `i` at normalised time `t`; `None` when culled.
 pub fn project_one<F: Real>(g: &Gaussians<F>, i: usize, cam: &Cam<F>, t: F) -> Option<Splat2D<F>> {
-    let f = forward_one(g, i, cam, t)?;
+    project_one_with::<F, true>(g, i, cam, t)
+}
+
+fn project_one_with<F: Real, const PRECULL: bool>(
+    g: &Gaussians<F>,
+    i: usize,
+    cam: &Cam<F>,
+    t: F,
+) -> Option<Splat2D<F>> {
+    let f = forward_one::<F, PRECULL>(g, i, cam, t)?;
     let [s00, s01, s11] = f.cov2d;
     let det = s00 * s11 - s01 * s01;
     if det.as_f64().is_nan() || det.as_f64() <= 0.0 {
@@ -437,7 +490,7 @@ pub fn backward_one<F: Real>(
     out: &mut GaussGrad<F>,
 ) {
     *out = GaussGrad::default();
-    let Some(f) = forward_one(g, i, cam, t) else {
+    let Some(f) = forward_one::<F, true>(g, i, cam, t) else {
         return;
     };
     let zero = F::zero();
@@ -638,6 +691,97 @@ mod tests {
             qm[k] -= 1e-6;
             let fd = (lf(qp) - lf(qm)) / 2e-6;
             assert!((fd - an[k]).abs() < 1e-7, "{k}: {fd} vs {}", an[k]);
+        }
+    }
+
+    /// The off-screen test before the covariance changes no projection: on Gaussians
+    /// scattered around and behind pinhole cameras (wide, narrow, cropped with another
+    /// frustum's Jacobian clamp), of every size up to larger than the view, each is culled
+    /// with it exactly when without it, and a kept one is bit-identical; and the test does
+    /// cull most of those outside the frustum.
+    #[test]
+    fn the_early_off_screen_cull_changes_no_projection() {
+        use crate::geometry::{Pose, PinholeCamera};
+        use crate::splat::Gaussian;
+        use crate::util::Rng;
+        let mut rng = Rng::new(5);
+        let mut m = Gaussians::<f64>::new(Appearance::Lite, false);
+        for _ in 0..20_000 {
+            let mean = [
+                rng.range(-12.0, 12.0),
+                rng.range(-12.0, 12.0),
+                rng.range(-4.0, 4.0),
+            ];
+            let mut g = Gaussian::isotropic(mean, 0.1, rng.range(-5.0, 5.0), &[0.5; 3]);
+            for k in 0..3 {
+                g.log_scale[k] = rng.range(-6.0, 1.5);
+            }
+            for k in 0..4 {
+                g.rotation[k] = rng.normal();
+                g.omega[k] = 0.3 * rng.normal();
+            }
+            for k in 0..9 {
+                g.motion[k] = 0.5 * rng.normal();
+            }
+            g.t_center = rng.range(0.0, 1.0);
+            g.t_scale = rng.range(-1.0, 1.0);
+            m.push(&g);
+        }
+        let m32: Gaussians<f32> = m.cast();
+        let pose = Pose::new(
+            glam::DQuat::from_euler(glam::EulerRot::ZYX, 0.4, -0.2, 0.1),
+            glam::DVec3::new(0.3, -0.5, 0.2),
+        );
+        let cams = [
+            (Pinhole::from_fov(64, 64, 90.0), None),
+            (Pinhole::from_fov(48, 32, 30.0), None),
+            (Pinhole::from_fov(96, 96, 120.0), None),
+            (
+                Pinhole::from_fov(32, 32, 40.0),
+                Some(Pinhole::from_fov(128, 128, 120.0)),
+            ),
+        ];
+        let same = |a: &Option<Splat2D<f64>>, b: &Option<Splat2D<f64>>| match (a, b) {
+            (None, None) => true,
+            (Some(a), Some(b)) => {
+                a.mean == b.mean
+                    && a.conic == b.conic
+                    && a.opacity == b.opacity
+                    && a.depth == b.depth
+                    && a.radius == b.radius
+                    && a.extent == b.extent
+            }
+            _ => false,
+        };
+        for (k, clamp) in cams {
+            let pc = PinholeCamera {
+                intrinsics: k,
+                pose,
+            };
+            let cam = Cam::<f64>::from_pinhole_clamped(&pc, clamp.as_ref());
+            let cam32 = Cam::<f32>::from_pinhole_clamped(&pc, clamp.as_ref());
+            let (mut kept, mut early) = (0, 0);
+            for t in [0.2, 0.7] {
+                for i in 0..m.len() {
+                    let with = project_one_with::<f64, true>(&m, i, &cam, t);
+                    let without = project_one_with::<f64, false>(&m, i, &cam, t);
+                    assert!(same(&with, &without), "{k:?} Gaussian {i} t {t}");
+                    let w32 = project_one_with::<f32, true>(&m32, i, &cam32, t as f32);
+                    let o32 = project_one_with::<f32, false>(&m32, i, &cam32, t as f32);
+                    assert_eq!(w32.is_some(), o32.is_some(), "f32 {k:?} {i}");
+                    if let (Some(a), Some(b)) = (w32, o32) {
+                        assert_eq!((a.mean, a.conic, a.extent), (b.mean, b.conic, b.extent));
+                    }
+                    kept += usize::from(with.is_some());
+                    early += usize::from(
+                        without.is_none()
+                            && forward_one::<f64, false>(&m, i, &cam, t).is_some()
+                            && forward_one::<f64, true>(&m, i, &cam, t).is_none(),
+                    );
+                }
+            }
+            assert!(kept > 200, "{k:?}: {kept} kept");
+            assert!(early > 1_000, "{k:?}: {early} culled before the covariance");
         }
     }
 }

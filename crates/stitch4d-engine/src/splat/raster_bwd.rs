@@ -196,37 +196,38 @@ impl<F: Real> CpuBackend<F> {
         let t3 = lap();
         timings.reduce_ms = t3 - timings.raster_ms - timings.pixel_ms;
 
-        // 4. Projection and time backward per Gaussian (parallel), then accumulate.
-        bw.param_grads.clear();
-        bw.param_grads.resize(n, GaussGrad::default());
+        // 4. Projection and time backward per visible Gaussian (parallel), then
+        // accumulated in Gaussian order. Only the visible ones: a small view sees a
+        // fraction of the model, and the others have no gradient to add.
         let t = st.t;
         let detach = st.detach_dt;
         let visible = &st.visible;
+        bw.visible_ids.clear();
+        bw.visible_ids
+            .extend((0..n).filter(|&i| visible[i]).map(|i| i as u32));
+        bw.param_grads.clear();
+        bw.param_grads
+            .resize(bw.visible_ids.len(), GaussGrad::default());
         let sg = &bw.splat_grads;
         let fg = &bw.feat_grads;
         bw.param_grads
             .par_iter_mut()
-            .enumerate()
-            .for_each(|(i, out)| {
-                if visible[i] {
-                    backward_one(
-                        model,
-                        i,
-                        &cam,
-                        t,
-                        &sg[i],
-                        &fg[i * fd..(i + 1) * fd],
-                        detach,
-                        out,
-                    );
-                } else {
-                    *out = GaussGrad::default();
-                }
+            .zip(bw.visible_ids.par_iter())
+            .for_each(|(out, &i)| {
+                let i = i as usize;
+                backward_one(
+                    model,
+                    i,
+                    &cam,
+                    t,
+                    &sg[i],
+                    &fg[i * fd..(i + 1) * fd],
+                    detach,
+                    out,
+                );
             });
-        for (i, pg) in bw.param_grads.iter().enumerate() {
-            if visible[i] {
-                pg.add_to(grads, i);
-            }
+        for (pg, &i) in bw.param_grads.iter().zip(&bw.visible_ids) {
+            pg.add_to(grads, i as usize);
         }
         let mean2d_grad_norm = sg
             .iter()

@@ -833,3 +833,64 @@ fn gradients_match_finite_differences_with_jacobian_clamp() {
     }
     assert!(grads.means.iter().any(|v| v.abs() > 1e-3));
 }
+
+/// A backend that keeps one forward state (the default `swap_saved_forward`): the
+/// L_inter pass must render its first view again.
+struct OneSavedForward(CpuBackend<f32>);
+
+impl Backend<f32> for OneSavedForward {
+    fn forward(
+        &mut self,
+        model: &Gaussians<f32>,
+        camera: &PinholeCamera,
+        t: f64,
+        opts: &RenderOptions<f32>,
+    ) -> Result<&RenderOutput<f32>, SplatError> {
+        self.0.forward(model, camera, t, opts)
+    }
+
+    fn backward(
+        &mut self,
+        model: &Gaussians<f32>,
+        upstream: &PixelGrads<f32>,
+        grads: &mut Gradients<f32>,
+    ) -> Result<ViewStats<f32>, SplatError> {
+        self.0.backward(model, upstream, grads)
+    }
+}
+
+/// The L_inter pass with its first forward set aside (`swap_saved_forward`, two
+/// forwards) gives the bit-identical value and gradients of rendering that view again
+/// (three forwards), and a view rendered after it still trains correctly.
+#[test]
+fn inter_pass_with_a_kept_forward_equals_rendering_again() {
+    use crate::train::resident::host_inter_step;
+    let c1 = cam_x(40, 32, 70.0);
+    let mut c2 = c1;
+    c2.pose.translation.y += 0.15;
+    for appearance in [Appearance::Lite, Appearance::Full] {
+        let m: Gaussians<f32> = random_scene(11, 60, &c1, appearance, true, false).cast();
+        let opts = RenderOptions::default();
+        let mut kept = CpuBackend::<f32>::new();
+        let mut again = OneSavedForward(CpuBackend::new());
+        let (mut g1, mut g2) = (m.zeros_like(), m.zeros_like());
+        let v1 = host_inter_step(&mut kept, &m, &mut g1, &c1, &c2, 0.4, &opts, 0.7).unwrap();
+        let v2 = host_inter_step(&mut again, &m, &mut g2, &c1, &c2, 0.4, &opts, 0.7).unwrap();
+        assert_eq!(v1.to_bits(), v2.to_bits(), "{appearance:?}");
+        assert!(v1 > 0.0, "{appearance:?}: the two views differ");
+        assert_eq!(g1, g2, "{appearance:?}");
+        assert!(g1.means.iter().any(|g| *g != 0.0));
+        let t = kept.stage_totals().unwrap();
+        assert_eq!((t.forwards, t.backwards), (2, 2));
+        // after the pass, a forward and backward of another view are those of a fresh
+        // backend
+        let mut fresh = CpuBackend::<f32>::new();
+        let up = vec![0.1f32; 40 * 32 * 3];
+        let (mut ga, mut gb) = (m.zeros_like(), m.zeros_like());
+        kept.forward(&m, &c2, 0.3, &opts).unwrap();
+        kept.backward(&m, &PixelGrads::color_only(&up), &mut ga).unwrap();
+        fresh.forward(&m, &c2, 0.3, &opts).unwrap();
+        fresh.backward(&m, &PixelGrads::color_only(&up), &mut gb).unwrap();
+        assert_eq!(ga, gb, "{appearance:?}");
+    }
+}

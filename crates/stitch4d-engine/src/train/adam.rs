@@ -179,25 +179,47 @@ pub fn adam_update(
     let bc1 = 1.0 - beta1.powi(k);
     let bc2_sqrt = (1.0 - beta2.powi(k)).sqrt();
     let stride = col_scale.map_or(1, |c| c.len().max(1));
-    for (i, ((p, &g), (m, v))) in params
-        .iter_mut()
-        .zip(grads)
-        .zip(state.m.iter_mut().zip(state.v.iter_mut()))
-        .enumerate()
-    {
-        let g = g as f64;
-        let mi = beta1 * *m as f64 + (1.0 - beta1) * g;
-        let vi = beta2 * *v as f64 + (1.0 - beta2) * g * g;
-        *m = mi as f32;
-        *v = vi as f32;
-        let lr_i = match col_scale {
-            Some(c) => lr * c[i % stride],
-            None => lr,
-        };
-        let denom = vi.sqrt() / bc2_sqrt + eps;
-        *p = (*p as f64 - lr_i / bc1 * mi / denom) as f32;
+    // Element-wise, so chunks (whole rows each, for the column scale) run in parallel
+    // with results independent of the thread count; one chunk below ADAM_CHUNK elements
+    // (a pool hand-off costs more than the update of a small group).
+    let chunk = stride * ADAM_CHUNK.div_ceil(stride);
+    let update = |params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32]| {
+        for (i, ((p, &g), (m, v))) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(m.iter_mut().zip(v.iter_mut()))
+            .enumerate()
+        {
+            let g = g as f64;
+            let mi = beta1 * *m as f64 + (1.0 - beta1) * g;
+            let vi = beta2 * *v as f64 + (1.0 - beta2) * g * g;
+            *m = mi as f32;
+            *v = vi as f32;
+            let lr_i = match col_scale {
+                Some(c) => lr * c[i % stride],
+                None => lr,
+            };
+            let denom = vi.sqrt() / bc2_sqrt + eps;
+            *p = (*p as f64 - lr_i / bc1 * mi / denom) as f32;
+        }
+    };
+    let n = params.len().min(grads.len()).min(state.m.len()).min(state.v.len());
+    let (params, grads) = (&mut params[..n], &grads[..n]);
+    let (m, v) = (&mut state.m[..n], &mut state.v[..n]);
+    if n <= chunk {
+        update(params, grads, m, v);
+        return;
     }
+    use rayon::prelude::*;
+    params
+        .par_chunks_mut(chunk)
+        .zip(grads.par_chunks(chunk))
+        .zip(m.par_chunks_mut(chunk).zip(v.par_chunks_mut(chunk)))
+        .for_each(|((p, g), (m, v))| update(p, g, m, v));
 }
+
+/// Elements per parallel chunk of `adam_update`.
+const ADAM_CHUNK: usize = 16_384;
 
 /// Adam over all groups of a [`Gaussians`] model.
 #[derive(Clone, Debug, PartialEq)]

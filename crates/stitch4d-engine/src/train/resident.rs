@@ -71,7 +71,9 @@ pub struct DeviceLosses {
 
 /// The host inter-location step (`train::seam::inter_loss` of the renders at `c1` and
 /// `c2`, weight `weight`): both rendered and read back, the loss's gradients backward
-/// into `grads` (c2's first, then c1 rendered again for its own). Returns the value.
+/// into `grads`, c2's first, then c1's — from c1's forward set aside
+/// (`Backend::swap_saved_forward`), or rendered again where the backend keeps one
+/// forward only (same gradients either way). Returns the value.
 #[allow(clippy::too_many_arguments)]
 pub fn host_inter_step<B: Backend<f32> + ?Sized>(
     backend: &mut B,
@@ -84,10 +86,15 @@ pub fn host_inter_step<B: Backend<f32> + ?Sized>(
     weight: f64,
 ) -> Result<f64, ViewStepError> {
     let i1 = backend.forward(model, c1, t, opts)?.color_image();
+    let kept = backend.swap_saved_forward();
     let i2 = backend.forward(model, c2, t, opts)?.color_image();
     let il = inter_loss(&i1, &i2, weight)?;
     backend.backward(model, &PixelGrads::color_only(&il.grad2), grads)?;
-    backend.forward(model, c1, t, opts)?;
+    if kept {
+        backend.swap_saved_forward();
+    } else {
+        backend.forward(model, c1, t, opts)?;
+    }
     backend.backward(model, &PixelGrads::color_only(&il.grad1), grads)?;
     Ok(il.value)
 }
