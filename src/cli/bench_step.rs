@@ -69,8 +69,8 @@ pub struct Round {
     /// Wall time of the steps (s).
     pub train_s: f64,
     pub ms_per_step: f64,
-    /// (phase, ms per step), in step order; they sum to `ms_per_step`.
-    pub phases: Vec<(String, f64)>,
+    /// Phases in step order; they sum to `ms_per_step`.
+    pub phases: Vec<Phase>,
     /// Rasterizer passes per step (views and L_inter together).
     pub forwards_per_step: f64,
     pub backwards_per_step: f64,
@@ -81,6 +81,13 @@ pub struct Round {
     #[serde(default)]
     pub per_inter_pass: [f64; 3],
     pub final_loss: f64,
+}
+
+/// One phase of a step.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Phase {
+    pub phase: String,
+    pub ms_per_step: f64,
 }
 
 /// What one binary measured.
@@ -150,7 +157,10 @@ fn time_round(
         phases: sum
             .rows()
             .into_iter()
-            .map(|(k, v)| (k.to_string(), v / n))
+            .map(|(k, v)| Phase {
+                phase: k.to_string(),
+                ms_per_step: v / n,
+            })
             .collect(),
         forwards_per_step: (sum.views.forwards + sum.inter.forwards) as f64 / n,
         backwards_per_step: (sum.views.backwards + sum.inter.backwards) as f64 / n,
@@ -178,7 +188,13 @@ fn run_baseline(bin: &PathBuf, a: &Args, steps: u64) -> anyhow::Result<StepBench
         .arg(&a.bag)
         .args(["--profile", &profile, "--method", a.method.name()])
         .args(["--steps", &steps.to_string()])
-        .args(["--threads", &a.threads.to_string(), "--rounds", "1", "--json"])
+        .args([
+            "--threads",
+            &a.threads.to_string(),
+            "--rounds",
+            "1",
+            "--json",
+        ])
         .stderr(std::process::Stdio::inherit())
         .output()
         .with_context(|| format!("running the baseline {}", bin.display()))?;
@@ -220,7 +236,13 @@ fn table(this: &StepBench, base: Option<&StepBench>) -> String {
         this.rounds.len()
     );
     let b = base.and_then(|b| b.median());
-    let col = r.phases.iter().map(|p| p.0.len()).max().unwrap_or(5).max(14);
+    let col = r
+        .phases
+        .iter()
+        .map(|p| p.phase.chars().count())
+        .max()
+        .unwrap_or(5)
+        .max(14);
     match b {
         Some(_) => {
             let _ = writeln!(
@@ -234,7 +256,11 @@ fn table(this: &StepBench, base: Option<&StepBench>) -> String {
         }
     }
     let total = r.ms_per_step.max(1e-12);
-    let mut rows: Vec<(String, f64)> = r.phases.clone();
+    let mut rows: Vec<(String, f64)> = r
+        .phases
+        .iter()
+        .map(|p| (p.phase.clone(), p.ms_per_step))
+        .collect();
     rows.push(("step total".into(), r.ms_per_step));
     for (name, ms) in rows {
         let share = 100.0 * ms / total;
@@ -243,7 +269,10 @@ fn table(this: &StepBench, base: Option<&StepBench>) -> String {
                 let bms = if name == "step total" {
                     Some(br.ms_per_step)
                 } else {
-                    br.phases.iter().find(|p| p.0 == name).map(|p| p.1)
+                    br.phases
+                        .iter()
+                        .find(|p| p.phase == name)
+                        .map(|p| p.ms_per_step)
                 };
                 let (bcol, ratio) = match bms {
                     Some(v) => (
@@ -296,6 +325,11 @@ fn table(this: &StepBench, base: Option<&StepBench>) -> String {
 pub fn run(a: Args) -> anyhow::Result<()> {
     if a.threads == 0 || a.rounds == 0 {
         anyhow::bail!("--threads ≥ 1 and --rounds ≥ 1 are required");
+    }
+    if let Some(b) = &a.baseline {
+        if !b.is_file() {
+            anyhow::bail!("--baseline {}: no such binary", b.display());
+        }
     }
     let cfg = MethodConfig::profile(a.profile);
     cfg.validate()?;

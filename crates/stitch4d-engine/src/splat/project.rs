@@ -701,7 +701,7 @@ mod tests {
     /// cull most of those outside the frustum.
     #[test]
     fn the_early_off_screen_cull_changes_no_projection() {
-        use crate::geometry::{Pose, PinholeCamera};
+        use crate::geometry::{PinholeCamera, Pose};
         use crate::splat::Gaussian;
         use crate::util::Rng;
         let mut rng = Rng::new(5);

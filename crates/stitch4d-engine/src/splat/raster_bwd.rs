@@ -20,7 +20,7 @@ use super::consts::*;
 use super::decoder;
 use super::model::{Appearance, Gaussians, Gradients};
 use super::project::{backward_one, GaussGrad, Splat2D, Splat2DGrad};
-use super::raster_fwd::{row_consts, RowWalker, SpanConsts};
+use super::raster_fwd::{row_consts, RowWalker, SpanConsts, PAR_MIN_GAUSSIANS};
 use super::{Real, SplatError};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -213,6 +213,7 @@ impl<F: Real> CpuBackend<F> {
         bw.param_grads
             .par_iter_mut()
             .zip(bw.visible_ids.par_iter())
+            .with_min_len(PAR_MIN_GAUSSIANS / 4)
             .for_each(|(out, &i)| {
                 let i = i as usize;
                 backward_one(

@@ -31,6 +31,13 @@ use crate::geometry::PinholeCamera;
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// Fewest Gaussians (or intersections) per parallel task of the per-Gaussian loops, and
+/// fewest pixels per task of the per-pixel output loop: below these a pool hand-off
+/// costs more than the work it moves (a 64² training view of 30k Gaussians otherwise
+/// splits each loop into hundreds of tasks of microseconds).
+pub(crate) const PAR_MIN_GAUSSIANS: usize = 1024;
+pub(crate) const PAR_MIN_PIXELS: usize = 2048;
+
 /// Pixel index range of one splat's box clipped to the image, or `None` when empty.
 fn pixel_box(s: &Splat2D<impl Real>, w: usize, h: usize) -> Option<[i32; 4]> {
     let (mx, my) = (s.mean[0].as_f64(), s.mean[1].as_f64());
@@ -357,6 +364,7 @@ impl<F: Real> CpuBackend<F> {
             .zip(st.bbox.par_iter_mut())
             .zip(st.feats.par_chunks_mut(fd.max(1)))
             .enumerate()
+            .with_min_len(PAR_MIN_GAUSSIANS)
             .for_each(|(i, (((s, vis), bb), f))| {
                 *vis = false;
                 if let Some(p) = project_one(model, i, &cam, tf) {
@@ -386,6 +394,7 @@ impl<F: Real> CpuBackend<F> {
         st.isect
             .par_iter_mut()
             .zip(st.keys.par_iter())
+            .with_min_len(PAR_MIN_GAUSSIANS)
             .for_each(|(d, k)| *d = (*k & 0xFFFF_FFFF) as u32);
         // Gather per-intersection copies (independent loads, parallel).
         st.p_splats.resize(n_isect, Splat2D::default());
@@ -398,6 +407,7 @@ impl<F: Real> CpuBackend<F> {
                 .zip(st.p_bbox.par_iter_mut())
                 .zip(st.p_feats.par_chunks_mut(fd))
                 .zip(isect.par_iter())
+                .with_min_len(PAR_MIN_GAUSSIANS)
                 .for_each(|(((ps, pb), pf), &gid)| {
                     let g = gid as usize;
                     *ps = splats[g];
@@ -477,6 +487,7 @@ impl<F: Real> CpuBackend<F> {
             .zip(out.alpha.par_chunks_mut(w))
             .zip(out.depth.par_chunks_mut(w))
             .enumerate()
+            .with_min_len(PAR_MIN_PIXELS.div_ceil(w.max(1)))
             .for_each(|(y, ((col, al), de))| {
                 for x in 0..w {
                     let p = y * w + x;

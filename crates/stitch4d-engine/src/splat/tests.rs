@@ -888,9 +888,12 @@ fn inter_pass_with_a_kept_forward_equals_rendering_again() {
         let up = vec![0.1f32; 40 * 32 * 3];
         let (mut ga, mut gb) = (m.zeros_like(), m.zeros_like());
         kept.forward(&m, &c2, 0.3, &opts).unwrap();
-        kept.backward(&m, &PixelGrads::color_only(&up), &mut ga).unwrap();
+        kept.backward(&m, &PixelGrads::color_only(&up), &mut ga)
+            .unwrap();
         fresh.forward(&m, &c2, 0.3, &opts).unwrap();
-        fresh.backward(&m, &PixelGrads::color_only(&up), &mut gb).unwrap();
+        fresh
+            .backward(&m, &PixelGrads::color_only(&up), &mut gb)
+            .unwrap();
         assert_eq!(ga, gb, "{appearance:?}");
     }
 }

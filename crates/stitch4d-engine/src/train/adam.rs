@@ -199,11 +199,16 @@ pub fn adam_update(
                 Some(c) => lr * c[i % stride],
                 None => lr,
             };
+            // (lr/bc1)·m / (√v/√bc2 + ε), in this order of operations (the GPU's too)
             let denom = vi.sqrt() / bc2_sqrt + eps;
             *p = (*p as f64 - lr_i / bc1 * mi / denom) as f32;
         }
     };
-    let n = params.len().min(grads.len()).min(state.m.len()).min(state.v.len());
+    let n = params
+        .len()
+        .min(grads.len())
+        .min(state.m.len())
+        .min(state.v.len());
     let (params, grads) = (&mut params[..n], &grads[..n]);
     let (m, v) = (&mut state.m[..n], &mut state.v[..n]);
     if n <= chunk {
