@@ -374,6 +374,22 @@ impl CubeFace {
     pub fn intrinsics(size: usize) -> Pinhole {
         Pinhole::from_fov(size, size, 90.0)
     }
+
+    /// The pinhole of a face of `size` core pixels with `pad` more on every side (the
+    /// same focal length f = size/2, so the central `size` pixels are the 90° face):
+    /// the overlap `padded_cubemap_to_erp` blends across the face edges.
+    pub fn padded_intrinsics(size: usize, pad: usize) -> Pinhole {
+        let n = size + 2 * pad;
+        let f = 0.5 * size as f64;
+        Pinhole {
+            width: n,
+            height: n,
+            fx: f,
+            fy: f,
+            cx: 0.5 * n as f64,
+            cy: 0.5 * n as f64,
+        }
+    }
 }
 
 /// Six cubemap face images in `CubeFace::ALL` order.
@@ -641,9 +657,132 @@ pub fn cubemap_to_erp(cube: &Cubemap, erp: Erp) -> ImageF32 {
     out
 }
 
+/// Resamples a cubemap of padded faces (`CubeFace::padded_intrinsics(cube.size, pad)`:
+/// `cube.size + 2·pad` pixels a side) into an ERP image without seams: every direction
+/// takes each face that sees it within the padding, weighted by how far inside that
+/// face it lies — `w = clamp((1 + m − s) / 2m, 0, 1)` with `s = max(|x/z|, |y/z|)` the
+/// face's tangent coordinate (1 on its edge) and `m = 2·pad / size` the padding in those
+/// units — and the weights are normalised. On a face edge both faces weigh the same and
+/// the weight of each falls to 0 `pad` pixels beyond its edge, so a renderer whose faces
+/// disagree near an edge (an EWA splat linearised about two view directions, a Jacobian
+/// clamp) shows a gradual transition over 2·pad pixels instead of a step; a direction
+/// deep inside a face takes that face alone, bilinearly. `pad == 0` is `cubemap_to_erp`.
+pub fn padded_cubemap_to_erp(cube: &Cubemap, pad: usize, erp: Erp) -> ImageF32 {
+    if pad == 0 {
+        return cubemap_to_erp(cube, erp);
+    }
+    let ch = cube.faces.first().map(|f| f.channels).unwrap_or(3);
+    let mut out = ImageF32::new(erp.width, erp.height, ch);
+    let intr = CubeFace::padded_intrinsics(cube.size, pad);
+    let m = 2.0 * pad as f64 / cube.size.max(1) as f64;
+    let inv: Vec<DQuat> = CubeFace::ALL
+        .iter()
+        .map(|f| (f.rotation() * optical_to_body_rotation()).conjugate())
+        .collect();
+    let mut px = vec![0.0f32; ch];
+    let mut acc = vec![0.0f64; ch];
+    for v in 0..erp.height {
+        for u in 0..erp.width {
+            let d = erp.pixel_dir(u, v);
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            let mut wsum = 0.0;
+            for (fi, q) in inv.iter().enumerate() {
+                let p = *q * d;
+                if p.z <= 1e-9 {
+                    continue;
+                }
+                let s = (p.x / p.z).abs().max((p.y / p.z).abs());
+                let w = ((1.0 + m - s) / (2.0 * m)).clamp(0.0, 1.0);
+                let (Some(uv), Some(face)) = (intr.project(p), cube.faces.get(fi)) else {
+                    continue;
+                };
+                if w <= 0.0 {
+                    continue;
+                }
+                face.sample_bilinear(uv.x, uv.y, false, &mut px);
+                for (a, x) in acc.iter_mut().zip(&px) {
+                    *a += w * *x as f64;
+                }
+                wsum += w;
+            }
+            let i = out.idx(u, v, 0);
+            if wsum > 0.0 {
+                for (o, a) in out.data[i..i + ch].iter_mut().zip(&acc) {
+                    *o = (*a / wsum) as f32;
+                }
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Padded faces of a smooth function of the direction resample to that function
+    /// everywhere (also across the face edges); with faces that disagree by a constant
+    /// (face k holds f + 0.1·k), the padded resampling has no step at the face edges: the
+    /// largest column-to-column change at the ±45°, ±135° columns is at most the
+    /// blend's gradient, while the unpadded resampling jumps by the full disagreement.
+    #[test]
+    fn padded_faces_resample_without_seams() {
+        let (size, pad) = (32usize, 4usize);
+        let intr = CubeFace::padded_intrinsics(size, pad);
+        let n = size + 2 * pad;
+        let f = |d: DVec3| 0.5 + 0.3 * d.x - 0.2 * d.y + 0.1 * d.z * d.x;
+        let faces = |offset: f64, padded: bool| -> Cubemap {
+            let faces = CubeFace::ALL
+                .iter()
+                .enumerate()
+                .map(|(k, face)| {
+                    let (w, pin) = if padded {
+                        (n, intr)
+                    } else {
+                        (size, CubeFace::intrinsics(size))
+                    };
+                    let mut img = ImageF32::new(w, w, 1);
+                    let rot = face.rotation() * optical_to_body_rotation();
+                    for y in 0..w {
+                        for x in 0..w {
+                            let d = (rot * pin.ray(x as f64 + 0.5, y as f64 + 0.5)).normalize();
+                            img.set(x, y, 0, (f(d) + offset * k as f64) as f32);
+                        }
+                    }
+                    img
+                })
+                .collect();
+            Cubemap { size, faces }
+        };
+        let erp = Erp::new(128, 64);
+        let smooth = padded_cubemap_to_erp(&faces(0.0, true), pad, erp);
+        for v in 0..64 {
+            for u in 0..128 {
+                let want = f(erp.pixel_dir(u, v));
+                let got = smooth.get(u, v, 0) as f64;
+                assert!((got - want).abs() < 0.01, "({u}, {v}): {got} vs {want}");
+            }
+        }
+        // faces that disagree: the largest equatorial column step
+        let step = |img: &ImageF32, u: usize| {
+            (28..36)
+                .map(|v| (img.get(u + 1, v, 0) - img.get(u, v, 0)).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let padded = padded_cubemap_to_erp(&faces(0.1, true), pad, erp);
+        let plain = cubemap_to_erp(&faces(0.1, false), erp);
+        let seams = [15usize, 47, 79, 111];
+        let worst = |img: &ImageF32| seams.iter().map(|&u| step(img, u)).fold(0.0, f32::max);
+        assert!(
+            worst(&plain) > 0.09,
+            "the unpadded resampling steps at an edge"
+        );
+        assert!(
+            worst(&padded) < 0.05,
+            "padded: a step of {} at an edge",
+            worst(&padded)
+        );
+    }
 
     /// A sampling cuts the same view from every panorama of its size (the colour of a
     /// pixel is the panorama's at that pixel's direction), refuses other sizes, and the

@@ -52,7 +52,7 @@ pub use backend::{
 };
 pub use model::{Appearance, Gaussian, Gaussians, Gradients, ParamGroup, MLP_HIDDEN};
 
-use crate::geometry::{cubemap_to_erp, CubeFace, Cubemap, Erp, PinholeCamera, Pose};
+use crate::geometry::{padded_cubemap_to_erp, CubeFace, Cubemap, Erp, PinholeCamera, Pose};
 use crate::img::ImageF32;
 
 /// Accumulated opacity from which a rendered pixel counts as showing a surface: its depth
@@ -69,10 +69,26 @@ pub struct ErpRender {
     pub range: ImageF32,
 }
 
+/// Pixels beyond each edge of a cube face of `face_size` px that `render_erp` renders
+/// and blends across (1/16 of the face, at least 2: ~27 % more pixels per face). Chosen
+/// on `splat::tests::erp_render_has_no_steps_at_the_cube_face_edges` (256 × 128): with
+/// splats 3–8 m away the mean column step at the face edges fell from 0.016 (above every
+/// other column) to 0.0076 (below 90 % of them); 1/32 gave 0.0070, 1/8 0.0086. Splats
+/// 1.2–2.5 m away, large against their distance, still leave a step (0.134 unpadded →
+/// 0.028 at 1/16, 0.014 at 1/8): the faces' EWA linearisations disagree by more than a
+/// blend can hide.
+pub fn erp_face_pad(face_size: usize) -> usize {
+    (face_size / 16).max(2)
+}
+
 /// Renders a 360° panorama at `pano_pose` (body frame, as for cameras): the six cube faces
-/// (`CubeFace`, 90° pinholes of `face_size` px) are rasterized, then resampled to `erp`
-/// with `geometry::cubemap_to_erp` (bilinear within each face). Choose
-/// `face_size ≈ erp.width / 4` for about one face pixel per panorama pixel at the equator.
+/// (`CubeFace`, 90° pinholes of `face_size` px, each with `erp_face_pad(face_size)` more
+/// pixels beyond every edge) are rasterized, then resampled to `erp` with
+/// `geometry::padded_cubemap_to_erp`, which blends neighbouring faces across each edge:
+/// the EWA projection linearises a splat about each face's own view direction, so faces
+/// cut at their edges disagree there, and the panorama showed steps of up to 6.5 levels
+/// exactly at ±45° and ±135°. Choose `face_size ≈ erp.width / 4` for about one face pixel
+/// per panorama pixel at the equator.
 /// The range is the blended `Σ w·z` times each face pixel's ray length, resampled, then
 /// divided by the resampled alpha (so partly covered pixels are not pulled towards 0).
 pub fn render_erp<B: Backend<f32>>(
@@ -84,10 +100,12 @@ pub fn render_erp<B: Backend<f32>>(
     t: f64,
     opts: &RenderOptions<f32>,
 ) -> Result<ErpRender, SplatError> {
-    let intr = CubeFace::intrinsics(face_size);
-    let ray_len: Vec<f32> = (0..face_size * face_size)
+    let pad = erp_face_pad(face_size);
+    let intr = CubeFace::padded_intrinsics(face_size, pad);
+    let n = intr.width;
+    let ray_len: Vec<f32> = (0..n * n)
         .map(|i| {
-            let (x, y) = (i % face_size, i / face_size);
+            let (x, y) = (i % n, i / n);
             intr.ray(x as f64 + 0.5, y as f64 + 0.5).length() as f32
         })
         .collect();
@@ -107,11 +125,12 @@ pub fn render_erp<B: Backend<f32>>(
         ranges.push(r);
     }
     let resample = |faces: Vec<ImageF32>| {
-        cubemap_to_erp(
+        padded_cubemap_to_erp(
             &Cubemap {
                 size: face_size,
                 faces,
             },
+            pad,
             erp,
         )
     };

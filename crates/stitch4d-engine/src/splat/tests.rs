@@ -897,3 +897,71 @@ fn inter_pass_with_a_kept_forward_equals_rendering_again() {
         assert_eq!(ga, gb, "{appearance:?}");
     }
 }
+
+/// An ERP render is seamless: around a panorama ringed by large anisotropic Gaussians
+/// 3–8 m away, the mean column-to-column change at the face edges (±45°, ±135°) is below
+/// that of 90 % of the other columns. With faces cut at their edges (no padding) it was
+/// 0.016, above every other column (the 1024 × 512 replies: 2–6.5 levels at
+/// exactly those columns against a median of 0.25).
+#[test]
+fn erp_render_has_no_steps_at_the_cube_face_edges() {
+    let mut rng = Rng::new(3);
+    let mut m64 = Gaussians::<f64>::new(Appearance::Lite, false);
+    for k in 0..48 {
+        let az = k as f64 / 48.0 * std::f64::consts::TAU + rng.range(-0.05, 0.05);
+        let r = rng.range(3.0, 8.0);
+        let mut g = Gaussian::isotropic(
+            [r * az.cos(), r * az.sin(), rng.range(-0.3, 0.3)],
+            0.5,
+            1.5,
+            &[
+                rng.range(0.1, 0.9),
+                rng.range(0.1, 0.9),
+                rng.range(0.1, 0.9),
+            ],
+        );
+        g.log_scale = [
+            rng.range(-1.2, -0.2),
+            rng.range(-1.2, -0.2),
+            rng.range(-2.0, -0.8),
+        ];
+        for q in g.rotation.iter_mut() {
+            *q = rng.normal();
+        }
+        m64.push(&g);
+    }
+    let m: Gaussians<f32> = m64.cast();
+    let (w, h) = (256usize, 128usize);
+    let erp = Erp::new(w, h);
+    let mut b = CpuBackend::<f32>::new();
+    let pose = Pose::new(DQuat::IDENTITY, DVec3::ZERO);
+    let opts = RenderOptions {
+        background: vec![0.0; 3],
+        ..RenderOptions::default()
+    };
+    let r = render_erp(&mut b, &m, &pose, erp, w / 4, 0.5, &opts).unwrap();
+    // mean change from one column to the next over all rows, per column
+    let step = |u: usize| {
+        (0..h)
+            .map(|v| {
+                let (a, c) = (r.color.pixel(u, v), r.color.pixel((u + 1) % w, v));
+                (0..3).map(|k| (a[k] - c[k]).abs()).fold(0.0f32, f32::max)
+            })
+            .sum::<f32>()
+            / h as f32
+    };
+    // column u..u+1 crosses the edge at azimuth ±45°, ±135° (u = w/8 − 1 + k·w/4)
+    let seams: Vec<usize> = (0..4).map(|k| w / 8 - 1 + k * w / 4).collect();
+    let at_seams = seams.iter().map(|&u| step(u)).fold(0.0f32, f32::max);
+    let mut others: Vec<f32> = (0..w)
+        .filter(|u| seams.iter().all(|s| s.abs_diff(*u) > 2))
+        .map(step)
+        .collect();
+    others.sort_by(f32::total_cmp);
+    let p90 = others[others.len() * 9 / 10];
+    assert!(p90 > 0.001, "the scene has structure: {p90}");
+    assert!(
+        at_seams <= p90,
+        "a mean step of {at_seams} at a face edge; 90 % of the other columns have at most {p90}"
+    );
+}
