@@ -295,6 +295,35 @@ fn table(this: &StepBench, base: Option<&StepBench>) -> String {
             }
         }
     }
+    let list = |b: &StepBench| {
+        b.rounds
+            .iter()
+            .map(|r| format!("{:.1}", r.ms_per_step))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let fastest = |b: &StepBench| {
+        b.rounds
+            .iter()
+            .map(|r| r.ms_per_step)
+            .fold(f64::INFINITY, f64::min)
+    };
+    match base {
+        Some(bb) if !bb.rounds.is_empty() => {
+            let _ = writeln!(
+                s,
+                "rounds (ms/step, in order): this {}; baseline {}; fastest rounds {:.1} vs {:.1} ({:.2}×)",
+                list(this),
+                list(bb),
+                fastest(this),
+                fastest(bb),
+                fastest(bb) / fastest(this)
+            );
+        }
+        _ => {
+            let _ = writeln!(s, "rounds (ms/step, in order): {}", list(this));
+        }
+    }
     let _ = writeln!(
         s,
         "per forward pass: views {:.0} visible, {:.0} intersections, {:.0} alpha evaluations; L_inter {:.0}, {:.0}, {:.0}",
