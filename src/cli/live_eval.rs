@@ -344,12 +344,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     table.plot().render().save_png(&plot)?;
     let mut sheets = Vec::new();
     for cond in Condition::ALL {
-        let rows: Vec<(ImageF32, ImageF32)> = last_renders
+        // the views with the most dynamic pixels, then the first (`regions::sheet_picks`)
+        let answered: Vec<(&usize, &ImageF32)> = last_renders
             .iter()
             .filter(|(&v, _)| views.evals[v].condition == cond)
-            .take(a.sheet_views)
-            .map(|(&v, r)| (r.clone(), views.evals[v].image.clone()))
             .collect();
+        let masks: Vec<Option<&ImageF32>> = answered
+            .iter()
+            .map(|(&v, _)| views.evals[v].dynamic_mask.as_ref())
+            .collect();
+        let rows: Vec<(ImageF32, ImageF32)> =
+            crate::eval::regions::sheet_picks(&masks, a.sheet_views)
+                .into_iter()
+                .map(|k| {
+                    let (&v, r) = answered[k];
+                    (r.clone(), views.evals[v].image.clone())
+                })
+                .collect();
         if rows.is_empty() {
             continue;
         }

@@ -682,7 +682,8 @@ pub struct ScoredViews {
     /// The dynamic-region metrics of the samples with a mask of ≥
     /// [`super::regions::MIN_DYNAMIC_PIXELS`] dynamic pixels.
     pub dynamic: Vec<ViewMetrics>,
-    /// The first `sheet_views` (render, ground truth) pairs for the contact sheet.
+    /// The contact sheet's `sheet_views` (render, ground truth) pairs
+    /// (`regions::sheet_picks`: the most dynamic views, then the first).
     pub sheet: SheetRows,
 }
 
@@ -703,6 +704,8 @@ pub fn score_views(
         views: Vec::with_capacity(samples.len()),
         ..Default::default()
     };
+    let masks: Vec<Option<&ImageF32>> = samples.iter().map(|s| s.dynamic_mask.as_ref()).collect();
+    let picks = super::regions::sheet_picks(&masks, sheet_views);
     for (i, ev) in samples.iter().enumerate() {
         let t = *frame_times
             .get(ev.frame)
@@ -729,7 +732,7 @@ pub fn score_views(
                 }
             }
         }
-        if i < sheet_views {
+        if picks.binary_search(&i).is_ok() {
             out.sheet.push((r, ev.image.clone()));
         }
     }

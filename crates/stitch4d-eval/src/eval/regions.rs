@@ -132,6 +132,32 @@ pub fn dynamic_region_metrics_with_map(
     }))
 }
 
+/// Which of `masks.len()` evaluation views (each with its ground-truth dynamic mask, if
+/// any) go on a contact sheet of `k` rows: the ⌈k/2⌉ with the most dynamic pixels (at
+/// least [`MIN_DYNAMIC_PIXELS`]; ties to the earlier view), then the earliest others,
+/// in view order. The first views alone were mostly empty street: the moving agents,
+/// what a viewer looks for, showed on almost none.
+pub fn sheet_picks(masks: &[Option<&ImageF32>], k: usize) -> Vec<usize> {
+    let mut by_dynamic: Vec<(usize, usize)> = masks
+        .iter()
+        .enumerate()
+        .filter_map(|(i, m)| m.map(|m| (dynamic_pixels(m), i)))
+        .filter(|&(n, _)| n >= MIN_DYNAMIC_PIXELS)
+        .collect();
+    by_dynamic.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+    let mut picks: Vec<usize> = by_dynamic.iter().take(k.div_ceil(2)).map(|p| p.1).collect();
+    for i in 0..masks.len() {
+        if picks.len() >= k.min(masks.len()) {
+            break;
+        }
+        if !picks.contains(&i) {
+            picks.push(i);
+        }
+    }
+    picks.sort_unstable();
+    picks
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -230,5 +256,37 @@ mod tests {
         assert!(c.0 + c.2 <= 120 && c.1 == 0);
         assert_eq!(lpips_crop(&ImageF32::new(96, 96, 1)), None);
         assert_eq!(lpips_crop(&mask_with(31, 40, &[(3, 3)])), None);
+    }
+
+    /// A sheet takes the views with the most dynamic pixels for half its rows and the
+    /// earliest others for the rest, in view order; without masks, the first k.
+    #[test]
+    fn a_sheet_shows_the_most_dynamic_views() {
+        let mask = |n: usize| {
+            let mut m = ImageF32::new(16, 16, 1);
+            for v in m.data.iter_mut().take(n) {
+                *v = 1.0;
+            }
+            m
+        };
+        let ms = [
+            mask(0),
+            mask(40),
+            mask(5),
+            mask(200),
+            mask(90),
+            mask(90),
+            mask(20),
+        ];
+        let masks: Vec<Option<&ImageF32>> = ms.iter().map(Some).collect();
+        // 3 most dynamic: 3 (200), 4 and 5 (90, ties to the earlier: both fit); then 0, 1, 2
+        assert_eq!(sheet_picks(&masks, 6), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(sheet_picks(&masks, 4), vec![0, 1, 3, 4]);
+        assert_eq!(sheet_picks(&masks, 2), vec![0, 3]);
+        // below MIN_DYNAMIC_PIXELS (5) is not dynamic; more rows than views: all of them
+        assert_eq!(sheet_picks(&masks, 20), (0..7).collect::<Vec<_>>());
+        let none: Vec<Option<&ImageF32>> = vec![None; 5];
+        assert_eq!(sheet_picks(&none, 3), vec![0, 1, 2]);
+        assert!(sheet_picks(&none, 0).is_empty());
     }
 }
