@@ -928,8 +928,10 @@ bridge:
                 matches!(&out, LaunchOutcome::NodeFailed { node, status } if node == "early" && status.contains(want)),
                 "{script}: {out:?}"
             );
+            // the client alone would end it after ~15 s; a loaded machine (CI's 2 cores
+            // with the other tests of this binary beside it) once took just over 5 s
             assert!(
-                t0.elapsed() < Duration::from_secs(5),
+                t0.elapsed() < Duration::from_secs(10),
                 "{script}: the launch waited for the client instead of stopping"
             );
         }
@@ -991,13 +993,15 @@ bridge:
             &nodes,
             &stop,
             Some(Duration::from_millis(1500)),
-            Duration::from_secs(1),
+            // the grace before SIGTERM: 1 s once ran out on a loaded machine (the shell's
+            // SIGINT trap ran late), which this test must not mistake for a failure
+            Duration::from_secs(3),
         )
         .unwrap();
         let took = t0.elapsed();
         assert_eq!(out, LaunchOutcome::Stopped);
         assert!(
-            took >= Duration::from_millis(1500) && took < Duration::from_secs(5),
+            took >= Duration::from_millis(1500) && took < Duration::from_secs(8),
             "stopped after {took:?}"
         );
     }
