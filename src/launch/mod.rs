@@ -928,8 +928,9 @@ bridge:
                 matches!(&out, LaunchOutcome::NodeFailed { node, status } if node == "early" && status.contains(want)),
                 "{script}: {out:?}"
             );
-            // the client alone would end it after ~15 s; a loaded machine (CI's 2 cores
-            // with the other tests of this binary beside it) once took just over 5 s
+            // the client alone would end it after ~15 s; with SIGINT ignored from the
+            // start (a background job of a non-interactive shell) the nodes stop only on
+            // the SIGTERM after supervise_sh's 5-s grace
             assert!(
                 t0.elapsed() < Duration::from_secs(10),
                 "{script}: the launch waited for the client instead of stopping"
@@ -971,19 +972,22 @@ bridge:
     }
 
     /// `launch --duration`: nodes that would run forever are stopped once the duration
-    /// has passed, not before it, and stopping them cleanly on SIGINT is a clean stop.
+    /// has passed, not before it, and stopping them cleanly (exit 0 on the stop signal) is
+    /// a clean stop. The nodes trap SIGTERM too: a test run started as a background job of
+    /// a non-interactive shell inherits SIGINT ignored, and a shell cannot trap a signal
+    /// ignored on entry, so there the stop comes by the SIGTERM after the grace.
     #[test]
     fn the_duration_stops_a_suite_that_would_run_forever() {
         let stop = AtomicBool::new(false);
         let nodes = [
             sh(
                 "a",
-                "trap 'exit 0' INT; while :; do sleep 0.05; done",
+                "trap 'exit 0' INT TERM; while :; do sleep 0.05; done",
                 ExitRule::MustRun,
             ),
             sh(
                 "b",
-                "trap 'exit 0' INT; while :; do sleep 0.05; done",
+                "trap 'exit 0' INT TERM; while :; do sleep 0.05; done",
                 ExitRule::MustRun,
             ),
         ];
@@ -993,8 +997,6 @@ bridge:
             &nodes,
             &stop,
             Some(Duration::from_millis(1500)),
-            // the grace before SIGTERM: 1 s once ran out on a loaded machine (the shell's
-            // SIGINT trap ran late), which this test must not mistake for a failure
             Duration::from_secs(3),
         )
         .unwrap();
