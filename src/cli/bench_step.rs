@@ -12,10 +12,10 @@ use crate::depth::SphericalSweepStereo;
 use crate::eval::protocol::{split, Setting};
 use crate::gpu::BackendFactory;
 use crate::method::{
-    build_training_set, engine_config, feed_training_set, read_scene, run_config, MethodConfig,
-    MethodKind, Profile, TrainingSet,
+    build_training_set, initialised_engine, read_scene, MethodConfig, MethodKind, Profile,
+    TrainingSet,
 };
-use crate::recon::{Engine, StepPhases};
+use crate::recon::StepPhases;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -131,12 +131,7 @@ fn time_round(
     cfg: &MethodConfig,
     steps: u64,
 ) -> anyhow::Result<Round> {
-    let (run_cfg, _) = run_config(kind, cfg, set.num_cameras);
-    let mut ecfg = engine_config(kind, &run_cfg, set.num_cameras);
-    ecfg.extent_fallback_m = set.spacing_m.max(1.0);
-    let mut engine = Engine::new(ecfg, BackendFactory::cpu().make())?;
-    feed_training_set(&mut engine, set, kind, cfg)?;
-    engine.initialise()?;
+    let (mut engine, _) = initialised_engine(kind, set, cfg, BackendFactory::cpu().make())?;
     let gaussians_start = engine.num_gaussians();
     let mut sum = StepPhases::default();
     let mut final_loss = f64::NAN;

@@ -693,12 +693,12 @@ pub fn padded_cubemap_to_erp(cube: &Cubemap, pad: usize, erp: Erp) -> ImageF32 {
                 }
                 let s = (p.x / p.z).abs().max((p.y / p.z).abs());
                 let w = ((1.0 + m - s) / (2.0 * m)).clamp(0.0, 1.0);
-                let (Some(uv), Some(face)) = (intr.project(p), cube.faces.get(fi)) else {
-                    continue;
-                };
                 if w <= 0.0 {
                     continue;
                 }
+                let (Some(uv), Some(face)) = (intr.project(p), cube.faces.get(fi)) else {
+                    continue;
+                };
                 face.sample_bilinear(uv.x, uv.y, false, &mut px);
                 for (a, x) in acc.iter_mut().zip(&px) {
                     *a += w * *x as f64;

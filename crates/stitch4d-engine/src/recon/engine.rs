@@ -1039,10 +1039,7 @@ fn step_set<B: Backend<f32> + ResidentStep>(
             }
             let stage = stages(backend).since(&before);
             phases.views_rest_ms += ms_since(lap) - stage.total_ms();
-            phases.add(&StepPhases {
-                views: stage,
-                ..StepPhases::default()
-            });
+            phases.views.add(&stage);
         }
         let mut inter = 0.0;
         if let Some(term) = cfg.inter() {

@@ -47,8 +47,8 @@ pub use dataset::{
     SetViews, TrainView, TrainingSet, ViewSelection,
 };
 pub use mvjom::{
-    engine_config, feed_training_set, frame_input, rig_of, run_config, set_frame_input,
-    train_method, train_method_with,
+    engine_config, feed_training_set, frame_input, initialised_engine, rig_of, run_config,
+    set_frame_input, train_method, train_method_with,
 };
 
 use crate::splat::Appearance;

@@ -234,6 +234,24 @@ pub fn run_config(
     }
 }
 
+/// The engine of `kind`'s offline run on `set` (configured for the method, fed the whole
+/// set, initialised) and the step budget it trains for: what `train_method` trains, and
+/// what `stitch4d bench-step` times.
+pub fn initialised_engine<B: Backend<f32> + ResidentStep>(
+    kind: MethodKind,
+    set: &TrainingSet,
+    cfg: &MethodConfig,
+    backend: B,
+) -> Result<(Engine<B>, u64), MethodError> {
+    let (run_cfg, steps) = run_config(kind, cfg, set.num_cameras);
+    let mut ecfg = engine_config(kind, &run_cfg, set.num_cameras);
+    ecfg.extent_fallback_m = set.spacing_m.max(1.0);
+    let mut engine = Engine::new(ecfg, backend)?;
+    feed_training_set(&mut engine, set, kind, cfg)?;
+    engine.initialise()?;
+    Ok((engine, steps))
+}
+
 /// Trains `kind` on `set` offline: the engine configured for the method (rasterizing on a
 /// backend from `backends`), fed the whole training set, stepped for the method's budget
 /// (0 steps: the initial model).
@@ -266,12 +284,7 @@ pub fn train_method_with(
         )));
     }
     let start = Instant::now();
-    let (run_cfg, steps) = run_config(kind, cfg, set.num_cameras);
-    let mut ecfg = engine_config(kind, &run_cfg, set.num_cameras);
-    ecfg.extent_fallback_m = set.spacing_m.max(1.0);
-    let mut engine = Engine::new(ecfg, backends.make())?;
-    feed_training_set(&mut engine, set, kind, cfg)?;
-    engine.initialise()?;
+    let (mut engine, steps) = initialised_engine(kind, set, cfg, backends.make())?;
     let rounds: Vec<u64> = match (&cfg.depth_refine, kind.uses_bridges()) {
         (Some(r), true) => r.at_steps.clone(),
         _ => Vec::new(),
