@@ -8,7 +8,8 @@
 
 use std::process::Command;
 
-use stitch4d::eval::protocol::{read_eval_views, Condition};
+use stitch4d::eval::protocol::{flat_mean_colour, read_eval_views, Condition};
+use stitch4d::metrics::psnr;
 
 mod ros_common;
 use ros_common::{mean_black_psnr, repo, LIVE_SEEN_PSNR_MIN_DB};
@@ -126,9 +127,29 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
         last["asked"].as_u64().unwrap() as usize,
         views_of(Condition::Trajectory) + views_of(Condition::Seen)
     );
-    let points = j["anytime"].as_array().unwrap();
+    let all = j["anytime"].as_array().unwrap();
+    let (points, flat): (Vec<&serde_json::Value>, Vec<&serde_json::Value>) =
+        all.iter().partition(|p| p["method"] == "stitch4d");
     assert_eq!(points.len(), 4, "window and now per checkpoint");
+    assert_eq!(flat.len(), 4, "the flat reference beside each point");
+    assert!(
+        flat.iter().all(|p| p["method"] == "flat-mean-colour"),
+        "{all:?}"
+    );
     let window_last = points.iter().rfind(|p| p["scope"] == "window").unwrap();
+    // the flat reference of the same seen views, recomputed here
+    let flat_last = flat.iter().rfind(|p| p["scope"] == "window").unwrap();
+    let floor: Vec<f64> = evals
+        .iter()
+        .filter(|e| e.condition == Condition::Seen && frames.contains(&e.frame))
+        .map(|e| psnr(&flat_mean_colour(&e.image), &e.image).unwrap())
+        .collect();
+    let floor = floor.iter().sum::<f64>() / floor.len() as f64;
+    let got = flat_last["seen"]["psnr"].as_f64().unwrap();
+    assert!(
+        (got - floor).abs() < 1e-9,
+        "flat reference {got} vs {floor}"
+    );
     assert_eq!(window_last["seconds"], 50.0);
     // a black image over the same seen views, for the bound
     let black = mean_black_psnr(
@@ -151,6 +172,11 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
     assert!(
         psnr > LIVE_SEEN_PSNR_MIN_DB,
         "renders must show the scene: {psnr:.2} dB (black {black:.2} dB)"
+    );
+    // measured 23.1 dB against a 16.3 dB floor (the ci profile)
+    assert!(
+        psnr > floor + 4.0,
+        "seen views {psnr:.2} dB must clear each view's flat mean colour ({floor:.2} dB) by 4 dB"
     );
     let ssim = seen["ssim"].as_f64().unwrap();
     assert!(ssim > 0.3 && ssim <= 1.0, "{ssim}");

@@ -514,3 +514,50 @@ fn trajectories_of_several_segments_are_scored_per_segment() {
     );
     assert!(md.contains("full / segment 1 PSNR"), "{md}");
 }
+
+/// The flat reference: every view replaced by its own mean colour. A view half black, half
+/// colour c = (0.8, 0.4, 0.2) has mean c/2 and error ±c_k/2 at every pixel: PSNR
+/// −10·log10(mean_k (c_k/2)²) (a constant view would be its own mean, with no error).
+#[test]
+fn the_flat_reference_scores_each_view_against_its_own_mean_colour() {
+    use stitch4d::eval::protocol::{flat_mean_colour, score_cells_with};
+    let mut evals = scene_a();
+    let c = [0.8f32, 0.4, 0.2];
+    for e in &mut evals {
+        let img = &mut e.image;
+        for y in 0..H {
+            for x in 0..W {
+                for (k, ck) in c.iter().enumerate() {
+                    img.set(x, y, k, if x < W / 2 { 0.0 } else { *ck });
+                }
+            }
+        }
+    }
+    let flat = flat_mean_colour(&evals[0].image);
+    for (k, ck) in c.iter().enumerate() {
+        close(
+            flat.get(3, 5, k) as f64,
+            *ck as f64 / 2.0,
+            1e-7,
+            "mean colour",
+        );
+    }
+    let mse: f64 = c.iter().map(|v| (*v as f64 / 2.0).powi(2)).sum::<f64>() / 3.0;
+    let want = -10.0 * mse.log10();
+    let (cells, rows) = score_cells_with(
+        &mut |ev, _| Ok(flat_mean_colour(&ev.image)),
+        &evals,
+        &[1, 3],
+        &[0.0, 0.25, 0.5, 0.75],
+        None,
+        0,
+    )
+    .unwrap();
+    assert!(rows.is_empty(), "no sheet rows at sheet_views 0");
+    let ssim = stitch4d::metrics::ssim(&flat, &evals[0].image).unwrap();
+    for cond in ["trajectory", "seen"] {
+        close(cells[cond].psnr, want, 1e-4, cond);
+        close(cells[cond].ssim, ssim, 1e-12, cond);
+    }
+    assert_eq!(cells["trajectory"].views, 3);
+}

@@ -15,7 +15,7 @@ use crate::eval::live::{
     anytime_points, score_checkpoint, CheckpointRequests, LiveViews, NodeState,
 };
 use crate::eval::online::{AnytimePoint, OnlineReport};
-use crate::eval::protocol::{load_lpips, Condition};
+use crate::eval::protocol::{flat_mean_colour, load_lpips, Condition, FLAT_MEAN_COLOUR};
 use crate::img::ImageF32;
 use crate::method::{MethodKind, Profile};
 use crate::msgs::convert::image_to_rgb;
@@ -296,7 +296,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         req.node = node;
         req.frames = frames.clone();
         let cells = score_checkpoint(&views, &frames, &renders, lpips.as_ref())?;
-        let points = anytime_points(&views, &method, &req, &cells);
+        let mut points = anytime_points(&views, &method, &req, &cells);
+        // The floor on the same answered views: each view's own mean colour.
+        let flat: BTreeMap<usize, ImageF32> = renders
+            .keys()
+            .map(|&v| (v, flat_mean_colour(&views.evals[v].image)))
+            .collect();
+        let flat_cells = score_checkpoint(&views, &frames, &flat, None)?;
+        points.extend(anytime_points(&views, FLAT_MEAN_COLOUR, &req, &flat_cells));
         let psnr = |m: &Option<crate::eval::protocol::CellMetrics>| {
             m.as_ref()
                 .map_or("-".into(), |m| format!("{:.2} dB", m.psnr))
@@ -310,10 +317,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             req.asked,
             req.refused_count,
             req.lost,
-            psnr(&cells[0][0]),
-            psnr(&cells[0][1])
+            psnr(&cells[0][0].whole),
+            psnr(&cells[0][1].whole)
         );
-        if let (Some(t), Some(v)) = (&cells[0][0], &cells[0][1]) {
+        if let (Some(t), Some(v)) = (&cells[0][0].whole, &cells[0][1].whole) {
             let diag = scores_diagnostic(t.psnr, v.psnr, c);
             if let Err(e) = diag_pub.publish(crate::ros::wire::Wire(diag)) {
                 tracing::debug!("scores not published: {e}");
@@ -405,7 +412,8 @@ fn markdown(r: &LiveReport, table: &str, sheets: &[String]) -> String {
          (seconds after the client started) every evaluation view of the frames in the \
          node's window was requested over DDS and scored against the bag's ground truth. \
          `window`: all frames in the model; `now`: its newest frame with views of the \
-         condition. LPIPS {}.\n",
+         condition. LPIPS {}. Rows `{FLAT_MEAN_COLOUR}`: the same answered views, each \
+         replaced by its own mean colour (a floor, not a method; no LPIPS).\n",
         r.bag,
         r.replay_rate,
         r.method,

@@ -21,7 +21,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::lpips::Lpips;
-use super::online::AnytimePoint;
+use super::online::{AnytimePoint, ConditionCells};
 use super::protocol::{
     read_eval_views, view_metrics, CellMetrics, Condition, EvalSample, ProtocolError, ViewMetrics,
 };
@@ -121,36 +121,49 @@ impl LiveViews {
     }
 }
 
-/// The cells of one checkpoint: `[window, now]`, each `[trajectory, seen]` (absent when
-/// no answered view of the scope has the condition).
-pub type ScopeCells = [[Option<CellMetrics>; 2]; 2];
+/// The cells of one checkpoint: `[window, now]`, each `[trajectory, seen]` (a cell is
+/// absent when no answered view of the scope has the condition; its dynamic part when
+/// none of them has enough moving pixels).
+pub type ScopeCells = [[ConditionCells; 2]; 2];
 
 /// Scores the answered renders (`renders`: view index → image) of the frames `frames`
-/// (see the module docs for the scopes). Each view is scored once.
+/// (see the module docs for the scopes): each view once, whole and — with a ground-truth
+/// mask of enough moving pixels — its dynamic region (`regions::dynamic_region_metrics`).
 pub fn score_checkpoint(
     views: &LiveViews,
     frames: &[usize],
     renders: &BTreeMap<usize, ImageF32>,
     lpips: Option<&Lpips>,
 ) -> Result<ScopeCells, ProtocolError> {
-    let mut scored: BTreeMap<usize, ViewMetrics> = BTreeMap::new();
+    let mut scored: BTreeMap<usize, (ViewMetrics, Option<ViewMetrics>)> = BTreeMap::new();
     for (&v, img) in renders {
-        if frames.contains(&views.evals[v].frame) {
-            scored.insert(v, view_metrics(img, &views.evals[v].image, lpips)?);
+        let e = &views.evals[v];
+        if frames.contains(&e.frame) {
+            let dynamic = match &e.dynamic_mask {
+                Some(mask) => super::regions::dynamic_region_metrics(img, &e.image, mask, lpips)?,
+                None => None,
+            };
+            scored.insert(v, (view_metrics(img, &e.image, lpips)?, dynamic));
         }
     }
     let mut out: ScopeCells = Default::default();
     for (k, cond) in Condition::ALL.into_iter().enumerate() {
-        let of = |fs: &[usize]| -> Vec<ViewMetrics> {
-            scored
+        let of = |fs: &[usize]| -> ConditionCells {
+            let of_scope: Vec<&(ViewMetrics, Option<ViewMetrics>)> = scored
                 .iter()
                 .filter(|(&v, _)| {
                     views.evals[v].condition == cond && fs.contains(&views.evals[v].frame)
                 })
-                .map(|(_, m)| *m)
-                .collect()
+                .map(|(_, m)| m)
+                .collect();
+            let whole: Vec<ViewMetrics> = of_scope.iter().map(|m| m.0).collect();
+            let dynamic: Vec<ViewMetrics> = of_scope.iter().filter_map(|m| m.1).collect();
+            ConditionCells {
+                whole: CellMetrics::mean_of(&whole),
+                dynamic: CellMetrics::mean_of(&dynamic),
+            }
         };
-        out[0][k] = CellMetrics::mean_of(&of(frames));
+        out[0][k] = of(frames);
         let newest = frames.iter().rev().find(|&&f| {
             views
                 .evals
@@ -158,7 +171,7 @@ pub fn score_checkpoint(
                 .any(|e| e.condition == cond && e.frame == f)
         });
         if let Some(&f) = newest {
-            out[1][k] = CellMetrics::mean_of(&of(&[f]));
+            out[1][k] = of(&[f]);
         }
     }
     Ok(out)
@@ -238,8 +251,10 @@ pub fn anytime_points(
             gaussians: node.gaussians as usize,
             engine_mib: None,
             rss_mib: None,
-            trajectory: *trajectory,
-            seen: *seen,
+            trajectory: trajectory.whole,
+            seen: seen.whole,
+            trajectory_dynamic: trajectory.dynamic,
+            seen_dynamic: seen.dynamic,
         })
         .collect()
 }
@@ -350,22 +365,64 @@ mod tests {
         .collect();
         let cells = score_checkpoint(&v, &[0, 1, 2], &renders, None).unwrap();
         let [[wt, ws], [nt, ns]] = cells;
-        let (wt, ws) = (wt.unwrap(), ws.unwrap());
+        assert!(
+            wt.dynamic.is_none() && ws.dynamic.is_none(),
+            "no masks, no regions"
+        );
+        let (wt, ws) = (wt.whole.unwrap(), ws.whole.unwrap());
         assert_eq!((wt.views, ws.views), (1, 3));
         assert!((wt.psnr - 20.0).abs() < 1e-4, "{}", wt.psnr);
         assert!((ws.psnr - 80.0 / 3.0).abs() < 1e-3, "{}", ws.psnr);
         // now: the newest frame with trajectory views is 1, with seen views 2
-        assert_eq!(nt.unwrap().views, 1);
-        let ns = ns.unwrap();
+        assert_eq!(nt.whole.unwrap().views, 1);
+        let ns = ns.whole.unwrap();
         assert_eq!(ns.views, 1);
         assert!((ns.psnr - 40.0).abs() < 1e-3, "{}", ns.psnr);
         // a frame outside the window is not scored even when answered
         let cells = score_checkpoint(&v, &[2], &renders, None).unwrap();
-        assert!(cells[0][0].is_none() && cells[1][0].is_none());
-        assert_eq!(cells[0][1].unwrap().views, 1);
+        assert!(cells[0][0].whole.is_none() && cells[1][0].whole.is_none());
+        assert_eq!(cells[0][1].whole.unwrap().views, 1);
         // the newest frame's views all unanswered: `now` is absent, not another frame's
         let cells = score_checkpoint(&v, &[0, 1, 2, 3], &renders, None).unwrap();
-        assert!(cells[1][1].is_none() && cells[1][0].is_none());
-        assert_eq!(cells[0][1].unwrap().views, 3);
+        assert!(cells[1][1].whole.is_none() && cells[1][0].whole.is_none());
+        assert_eq!(cells[0][1].whole.unwrap().views, 3);
+    }
+
+    /// A view with a ground-truth mask adds its dynamic region to the cell: render off by
+    /// 0.1 on the 16 masked pixels only → region 20 dB, whole view 10·log10(2/0.01) dB.
+    #[test]
+    fn a_masked_view_adds_its_dynamic_region() {
+        let mut evals = vec![sample(Condition::Seen, 0, 0.5)];
+        let mut mask = ImageF32::new(8, 4, 1);
+        for y in 0..4 {
+            for x in 0..4 {
+                mask.set(x, y, 0, 1.0);
+            }
+        }
+        evals[0].dynamic_mask = Some(mask);
+        let v = LiveViews::new("toy".into(), evals, vec![0]).unwrap();
+        let mut render = ImageF32::from_vec(8, 4, 3, vec![0.5; 96]).unwrap();
+        for y in 0..4 {
+            for x in 0..4 {
+                for c in 0..3 {
+                    render.set(x, y, c, 0.6);
+                }
+            }
+        }
+        let renders: BTreeMap<usize, ImageF32> = [(0, render)].into_iter().collect();
+        let cells = score_checkpoint(&v, &[0], &renders, None).unwrap();
+        let seen = cells[0][1];
+        let (whole, dynamic) = (seen.whole.unwrap(), seen.dynamic.unwrap());
+        assert!((dynamic.psnr - 20.0).abs() < 1e-3, "{}", dynamic.psnr);
+        assert!(
+            (whole.psnr - 10.0 * 200f64.log10()).abs() < 1e-3,
+            "{}",
+            whole.psnr
+        );
+        assert_eq!((whole.views, dynamic.views), (1, 1));
+        assert!(cells[0][0].whole.is_none() && cells[0][0].dynamic.is_none());
+        let p = anytime_points(&v, "m", &CheckpointRequests::default(), &cells);
+        assert_eq!(p[0].seen_dynamic, Some(dynamic));
+        assert_eq!(p[0].seen, Some(whole));
     }
 }

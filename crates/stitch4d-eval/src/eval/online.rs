@@ -74,6 +74,19 @@ pub struct AnytimePoint {
     /// Absent when no frame of the scope has views of the condition.
     pub trajectory: Option<CellMetrics>,
     pub seen: Option<CellMetrics>,
+    /// The moving agents' pixels of the same views (`eval::regions`: ground-truth masks,
+    /// views with ≥ `regions::MIN_DYNAMIC_PIXELS` of them); absent without such views.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trajectory_dynamic: Option<CellMetrics>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seen_dynamic: Option<CellMetrics>,
+}
+
+/// One condition's cells at a checkpoint: its whole views and their dynamic regions.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ConditionCells {
+    pub whole: Option<CellMetrics>,
+    pub dynamic: Option<CellMetrics>,
 }
 
 /// Online reports of several bags: all points in one list (each names its scene), and
@@ -123,8 +136,8 @@ fn scope_cells(
     frame_times: &[f32],
     lpips: Option<&Lpips>,
     newest_only: bool,
-) -> Result<[Option<CellMetrics>; 2], ProtocolError> {
-    let mut out = [None, None];
+) -> Result<[ConditionCells; 2], ProtocolError> {
+    let mut out = [ConditionCells::default(); 2];
     for (k, cond) in Condition::ALL.into_iter().enumerate() {
         let frames: Vec<usize> = if newest_only {
             frames
@@ -146,7 +159,10 @@ fn scope_cells(
             0,
             &crate::gpu::BackendFactory::cpu(),
         )?;
-        out[k] = CellMetrics::mean_of(&scored.views);
+        out[k] = ConditionCells {
+            whole: CellMetrics::mean_of(&scored.views),
+            dynamic: CellMetrics::mean_of(&scored.dynamic),
+        };
     }
     Ok(out)
 }
@@ -263,7 +279,7 @@ pub fn evaluate_online(
                         Some(m) => {
                             scope_cells(m, &evals, &frames, &set.frame_times, lpips, newest_only)?
                         }
-                        None => [None, None],
+                        None => Default::default(),
                     };
                     let [trajectory, seen] = cells;
                     anytime.push(AnytimePoint {
@@ -278,8 +294,10 @@ pub fn evaluate_online(
                         gaussians: engine.num_gaussians(),
                         engine_mib: Some(engine.memory_bytes() as f64 / (1 << 20) as f64),
                         rss_mib: rss_mib(),
-                        trajectory,
-                        seen,
+                        trajectory: trajectory.whole,
+                        seen: seen.whole,
+                        trajectory_dynamic: trajectory.dynamic,
+                        seen_dynamic: seen.dynamic,
                     });
                 }
                 tracing::info!(
@@ -327,7 +345,7 @@ impl OnlineReport {
         );
         let _ = writeln!(
             s,
-            "{:<13} {:<6} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>9} {:>9} {:>10}",
+            "{:<16} {:<6} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>13} {:>9} {:>9} {:>10} {:>13}",
             "method",
             "scope",
             "seconds",
@@ -336,9 +354,11 @@ impl OnlineReport {
             "engine MiB",
             "traj PSNR",
             "traj LPIPS",
+            "traj dyn PSNR",
             "seen PSNR",
             "seen SSIM",
-            "seen LPIPS"
+            "seen LPIPS",
+            "seen dyn PSNR"
         );
         let f = |m: &Option<CellMetrics>, k: u8| match (m, k) {
             (Some(c), 0) => format!("{:.2}", c.psnr),
@@ -349,7 +369,7 @@ impl OnlineReport {
         for p in &self.anytime {
             let _ = writeln!(
                 s,
-                "{:<13} {:<6} {:>7.1} {:>6} {:>6} {:>10} {:>9} {:>10} {:>9} {:>9} {:>10}",
+                "{:<16} {:<6} {:>7.1} {:>6} {:>6} {:>10} {:>9} {:>10} {:>13} {:>9} {:>9} {:>10} {:>13}",
                 p.method,
                 p.scope,
                 p.seconds,
@@ -358,9 +378,11 @@ impl OnlineReport {
                 p.engine_mib.map_or("-".into(), |m| format!("{m:.1}")),
                 f(&p.trajectory, 0),
                 f(&p.trajectory, 2),
+                f(&p.trajectory_dynamic, 0),
                 f(&p.seen, 0),
                 f(&p.seen, 1),
-                f(&p.seen, 2)
+                f(&p.seen, 2),
+                f(&p.seen_dynamic, 0)
             );
         }
         s
@@ -368,8 +390,13 @@ impl OnlineReport {
 
     /// PSNR against the clock, one line per method and condition (window scope).
     pub fn plot(&self) -> LinePlot {
-        let mut methods: Vec<&str> = self.anytime.iter().map(|p| p.method.as_str()).collect();
-        methods.dedup();
+        // every method once, in order of appearance (live points alternate methods)
+        let mut methods: Vec<&str> = Vec::new();
+        for p in &self.anytime {
+            if !methods.contains(&p.method.as_str()) {
+                methods.push(&p.method);
+            }
+        }
         let mut series = Vec::new();
         for (i, m) in methods.iter().enumerate() {
             for (cond, pick) in [("trajectory", 0), ("seen", 1)] {

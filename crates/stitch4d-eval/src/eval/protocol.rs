@@ -700,6 +700,27 @@ pub fn score_views(
     backends: &crate::gpu::BackendFactory,
 ) -> Result<ScoredViews, ProtocolError> {
     let mut backend = backends.make();
+    score_views_with(
+        &mut |ev, t| Ok(model.render_as(&mut backend, &ev.camera, t, mode)?),
+        samples,
+        frame_times,
+        lpips,
+        sheet_views,
+    )
+}
+
+/// How a scored image is made for an evaluation sample at model time `t`.
+pub type RenderFn<'a> = dyn FnMut(&EvalSample, f32) -> Result<ImageF32, ProtocolError> + 'a;
+
+/// [`score_views`] with the images from `render` (a model's renders, or a reference such
+/// as [`flat_mean_colour`]).
+pub fn score_views_with(
+    render: &mut RenderFn<'_>,
+    samples: &[&EvalSample],
+    frame_times: &[f32],
+    lpips: Option<&Lpips>,
+    sheet_views: usize,
+) -> Result<ScoredViews, ProtocolError> {
     let mut out = ScoredViews {
         views: Vec::with_capacity(samples.len()),
         ..Default::default()
@@ -717,7 +738,7 @@ pub fn score_views(
                     frame_times.len()
                 ),
             })?;
-        let r = model.render_as(&mut backend, &ev.camera, t, mode)?;
+        let r = render(ev, t)?;
         match &ev.dynamic_mask {
             None => out.views.push(view_metrics(&r, &ev.image, lpips)?),
             Some(mask) => {
@@ -739,6 +760,31 @@ pub fn score_views(
     Ok(out)
 }
 
+/// Report name of the flat reference: each evaluation view replaced by one colour, the
+/// mean of its own ground truth (a floor that needs no model; a render that does not beat
+/// it by several dB has not reconstructed the view).
+pub const FLAT_MEAN_COLOUR: &str = "flat-mean-colour";
+
+/// The image of `gt`'s size filled with `gt`'s mean colour (per channel).
+pub fn flat_mean_colour(gt: &ImageF32) -> ImageF32 {
+    let (c, n) = (gt.channels, gt.width * gt.height);
+    if c == 0 || n == 0 {
+        return gt.clone();
+    }
+    let mut mean = vec![0.0f64; c];
+    for px in gt.data.chunks_exact(c) {
+        for (m, v) in mean.iter_mut().zip(px) {
+            *m += *v as f64;
+        }
+    }
+    let mean: Vec<f32> = mean.iter().map(|m| (m / n as f64) as f32).collect();
+    let mut out = gt.clone();
+    for px in out.data.chunks_exact_mut(c) {
+        px.copy_from_slice(&mean);
+    }
+    out
+}
+
 /// Condition name → cell metrics of `model` on the evaluation frames `test_frames`
 /// (conditions without views are absent), plus the contact-sheet rows of every condition.
 /// Views with ground-truth dynamic masks add the cells [`Condition::dynamic_name`] (only
@@ -757,19 +803,31 @@ pub fn score_cells(
     sheet_views: usize,
     backends: &crate::gpu::BackendFactory,
 ) -> Result<(BTreeMap<String, CellMetrics>, SheetRows), ProtocolError> {
+    let mut backend = backends.make();
+    score_cells_with(
+        &mut |ev, t| Ok(model.render_as(&mut backend, &ev.camera, t, mode)?),
+        evals,
+        test_frames,
+        frame_times,
+        lpips,
+        sheet_views,
+    )
+}
+
+/// [`score_cells`] with the images from `render` (see [`score_views_with`]).
+pub fn score_cells_with(
+    render: &mut RenderFn<'_>,
+    evals: &[EvalSample],
+    test_frames: &[usize],
+    frame_times: &[f32],
+    lpips: Option<&Lpips>,
+    sheet_views: usize,
+) -> Result<(BTreeMap<String, CellMetrics>, SheetRows), ProtocolError> {
     let mut cells = BTreeMap::new();
     let mut rows = Vec::new();
     for cond in Condition::ALL {
         let samples = cell_samples(evals, cond, test_frames);
-        let scored = score_views(
-            model,
-            mode,
-            &samples,
-            frame_times,
-            lpips,
-            sheet_views,
-            backends,
-        )?;
+        let scored = score_views_with(render, &samples, frame_times, lpips, sheet_views)?;
         rows.extend(scored.sheet);
         if let Some(m) = CellMetrics::mean_of(&scored.views) {
             cells.insert(cond.name().to_string(), m);
@@ -1100,6 +1158,22 @@ pub fn evaluate_scene_with_depth(
                     rep.sheets.push(rel.display().to_string());
                 }
             }
+        }
+        // The floor every method must clear: each view's own mean colour (PSNR and SSIM;
+        // no LPIPS, to keep the suite's budget).
+        let (flat, _) = score_cells_with(
+            &mut |ev, _| Ok(flat_mean_colour(&ev.image)),
+            &evals,
+            &test_frames,
+            &set.frame_times,
+            None,
+            0,
+        )?;
+        if !flat.is_empty() {
+            rep.metrics
+                .entry(FLAT_MEAN_COLOUR.into())
+                .or_default()
+                .insert(setting.name().into(), flat);
         }
         rep.timings.insert(setting.name().into(), tim);
     }

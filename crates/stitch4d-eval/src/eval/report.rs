@@ -8,7 +8,8 @@
 //! weights were given — never as 0.
 
 use super::protocol::{
-    CellMetrics, Cells, Condition, ProtocolError, Setting, SuiteReport, PER_LOCATION_NEAREST,
+    CellMetrics, Cells, Condition, ProtocolError, Setting, SuiteReport, FLAT_MEAN_COLOUR,
+    PER_LOCATION_NEAREST,
 };
 use crate::img::{contact_sheet, ImageF32};
 use crate::method::MethodKind;
@@ -112,12 +113,12 @@ fn table(cells: &Cells, key: fn(Condition) -> &'static str, label: &str) -> Stri
     let names = MethodKind::ALL
         .iter()
         .map(|m| m.name())
-        .chain([PER_LOCATION_NEAREST]);
+        .chain([PER_LOCATION_NEAREST, FLAT_MEAN_COLOUR]);
     for name in names {
         let Some(row) = cells.get(name) else {
             continue;
         };
-        let label = if name == PER_LOCATION_NEAREST {
+        let label = if name == PER_LOCATION_NEAREST || name == FLAT_MEAN_COLOUR {
             format!("*{name} (reference)*")
         } else {
             name.to_string()
@@ -281,6 +282,13 @@ pub fn markdown_report(suite: &SuiteReport, lpips_path: Option<&Path>) -> String
              frame (the paper's \"w/o MVJOM, MVBM\"). `per-location-nearest` (reference, \
              not a baseline) scores the same trained sets with each render using only the \
              set of the nearest location.\n",
+        );
+    }
+    if suite.mean.contains_key(FLAT_MEAN_COLOUR) {
+        s.push_str(
+            "\n`flat-mean-colour` (reference, not a method) scores each evaluation view \
+             replaced by one colour, the mean of its own ground truth: the floor a \
+             reconstruction must clear (PSNR and SSIM only).\n",
         );
     }
     if renders.contains(&"nearest") {
