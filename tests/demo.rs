@@ -165,7 +165,7 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
     );
     let psnr = seen["psnr"].as_f64().unwrap();
     eprintln!(
-        "demo: {} frames in the model at 50 s, seen PSNR {psnr:.2} dB (black {black:.2}), trajectory {:.2} dB",
+        "demo: {} frames in the model at 50 s, seen PSNR {psnr:.2} dB (black {black:.2}, flat mean colour {floor:.2}), trajectory {:.2} dB",
         frames.len(),
         window_last["trajectory"]["psnr"].as_f64().unwrap_or(f64::NAN)
     );

@@ -14,6 +14,7 @@ use crate::bridge::{
     plan_bridges, BridgePlanParams, BridgePose, BridgeRequest, BridgeSource, BridgeView,
     ViewSynthesizer,
 };
+use crate::depth::stereo::is_propagated_fill;
 use crate::depth::{DepthCamera, DepthInputs, DepthMap, DepthProvider, EarlierFrame};
 use crate::geometry::{
     erp_to_pinhole, view_set, Erp, PinholeCamera, PinholeSampling, Pose, ViewKind, ViewSetParams,
@@ -218,12 +219,38 @@ fn views_of(
         .collect()
 }
 
+/// Horizontal radius (metres) around the camera path in which a guessed range seeds no
+/// point ([`unproject_erp`]). Measured with 2 and 3 m (see there); 3 m is about a lane.
+pub const SEED_CORRIDOR_M: f64 = 3.0;
+
+/// Distance in the ground plane (x, y) from `p` to the segment `a`–`b`.
+fn horizontal_distance_to_segment(p: DVec3, a: DVec3, b: DVec3) -> f64 {
+    let ab = glam::DVec2::new(b.x - a.x, b.y - a.y);
+    let ap = glam::DVec2::new(p.x - a.x, p.y - a.y);
+    let t = (ap.dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
+    (ap - ab * t).length()
+}
+
 /// ERP range → coloured timed world points (every `stride`-th pixel, finite range ≤
-/// `max_depth`, depth confidence ≥ 0.05).
+/// `max_depth`, depth confidence ≥ 0.05), except where the stereo's column-propagation
+/// fill (`stereo::is_propagated_fill`, a guessed range) would put a point within
+/// [`SEED_CORRIDOR_M`] of the camera path (`path`: the segments between neighbouring
+/// cameras, where the bridge views and the trajectory between the cameras are). Along
+/// the street the baseline's epipoles make range unobservable, and guesses seeded there
+/// stood in mid-air between the cameras: a view on the path looked into near blobs (a
+/// 1024×512 panorama midway on a 20-m street, `stitch4d synth --spacing 20 --seed 7`,
+/// scored 0.7 dB above a flat image of its mean colour). Measured side by side on that
+/// street and intersection_s1 (`mini`, 600 steps, trajectory / seen PSNR): all guesses
+/// seeded 17.56 / 23.78 and 20.45 / 26.64 dB; none seeded 19.03 / 23.19 and 22.02 / 25.83
+/// (the façades they fill go missing from the seen views); none within 2 m 18.27 / 24.34
+/// and 22.26 / 27.21; within 3 m 18.80 / 24.42 and 22.31 / 26.86 (all with the
+/// propagation from non-ground pixels only). Guesses elsewhere (façades beside the street)
+/// are seeded: they are where the camera saw them, only their range is uncertain.
 fn unproject_erp(
     rgb: &ImageF32,
     d: &DepthMap,
     pose: &Pose,
+    path: &[(DVec3, DVec3)],
     time: f32,
     stride: usize,
     max_depth: f32,
@@ -234,12 +261,24 @@ fn unproject_erp(
         for u in (stride / 2..rgb.width).step_by(stride) {
             let i = v * rgb.width + u;
             let r = d.range.data[i];
-            if !(r.is_finite() && r > 0.0 && r <= max_depth) || d.confidence.data[i] < 0.05 {
+            if !(r.is_finite() && r > 0.0 && r <= max_depth) {
+                continue;
+            }
+            let c = d.confidence.data[i];
+            if c < 0.05 {
                 continue;
             }
             let dir = pose.rotation * erp.pixel_dir(u, v);
+            let pos = pose.translation + dir * r as f64;
+            if is_propagated_fill(c)
+                && path
+                    .iter()
+                    .any(|&(a, b)| horizontal_distance_to_segment(pos, a, b) < SEED_CORRIDOR_M)
+            {
+                continue;
+            }
             out.push(TimedPoint {
-                pos: pose.translation + dir * r as f64,
+                pos,
                 rgb: [rgb.data[i * 3], rgb.data[i * 3 + 1], rgb.data[i * 3 + 2]],
                 time,
             });
@@ -718,6 +757,11 @@ pub fn set_views(
     }
     // β(δ) is a property of the method (seam-aware ones only): `method::mvjom` sets it from
     // δ, so view_weight stays 1 here.
+    let path: Vec<(DVec3, DVec3)> = plan
+        .poses
+        .windows(2)
+        .map(|w| (w[0].translation, w[1].translation))
+        .collect();
     for (i, &c) in set.cameras.iter().enumerate() {
         out.points.push((
             c,
@@ -725,6 +769,7 @@ pub fn set_views(
                 &set.rgb[i],
                 &depth[i],
                 &plan.poses[c],
+                &path,
                 set.time,
                 plan.init_stride,
                 plan.init_max_depth,
@@ -979,7 +1024,7 @@ mod tests {
         range.set(10, 6, 0, f32::NAN);
         let pose = Pose::new(DQuat::from_rotation_z(0.3), DVec3::new(1.0, 2.0, 3.0));
         let d = DepthMap { range, confidence };
-        let pts = unproject_erp(&rgb, &d, &pose, 0.25, stride, 1e9);
+        let pts = unproject_erp(&rgb, &d, &pose, &[], 0.25, stride, 1e9);
         let want: Vec<(usize, usize)> = [2usize, 6]
             .iter()
             .flat_map(|&v| [2usize, 6, 10, 14].map(|u| (u, v)))
@@ -1003,20 +1048,83 @@ mod tests {
             assert_eq!(p.time, 0.25);
         }
         // a range cap drops what is farther
-        let near = unproject_erp(&rgb, &d, &pose, 0.25, stride, 50.0);
+        let near = unproject_erp(&rgb, &d, &pose, &[], 0.25, stride, 50.0);
         assert_eq!(near.len(), 3, "ranges 35, 43, 47 of row 2 are ≤ 50");
         // the bounds themselves: a range of 0 is no surface, a range at the cap and a
         // confidence of exactly 0.05 are kept
         let mut edge = d.clone();
         edge.range.set(2, 2, 0, 0.0);
         edge.confidence.set(14, 2, 0, 0.05);
-        let at_cap = unproject_erp(&rgb, &edge, &pose, 0.25, stride, 47.0);
+        let at_cap = unproject_erp(&rgb, &edge, &pose, &[], 0.25, stride, 47.0);
         let cells: Vec<[f32; 3]> = at_cap.iter().map(|p| p.rgb).collect();
         assert_eq!(
             cells,
             [[0.10, 0.02, 0.5], [0.14, 0.02, 0.5]],
             "(2, 2) dropped for range 0; (10, 2) at range 43 and (14, 2) at the cap 47 with confidence 0.05 kept"
         );
+    }
+
+    /// A guessed range (the column propagation's fill, also after bilinear upsampling)
+    /// seeds no point within `SEED_CORRIDOR_M` of the camera path; everywhere else, and
+    /// measured ranges (here the ground prior's) anywhere, seed as before.
+    #[test]
+    fn guessed_ranges_seed_no_points_on_the_camera_path() {
+        use crate::depth::stereo::{FILL_CONFIDENCE_GROUND, FILL_CONFIDENCE_PROPAGATED};
+        let (w, h, r) = (32, 16, 5.0f32);
+        let rgb = ImageF32::new(w, h, 3);
+        let mut range = ImageF32::new(w, h, 1);
+        range.data.fill(r);
+        let with = |c: f32| DepthMap {
+            range: range.clone(),
+            confidence: ImageF32::from_vec(w, h, 1, vec![c; w * h]).unwrap(),
+        };
+        // the path: from the camera (origin) 10 m along +x
+        let path = [(DVec3::ZERO, DVec3::new(10.0, 0.0, 0.0))];
+        let erp = Erp::new(w, h);
+        // horizontal distance to that segment, from the geometry of this case alone
+        let off_path = |d: DVec3| {
+            let p = d * r as f64;
+            let dist = if p.x >= 0.0 {
+                p.y.abs()
+            } else {
+                p.x.hypot(p.y)
+            };
+            dist >= SEED_CORRIDOR_M
+        };
+        let want: Vec<DVec3> = (0..h)
+            .flat_map(|v| (0..w).map(move |u| (u, v)))
+            .map(|(u, v)| erp.pixel_dir(u, v))
+            .filter(|d| off_path(*d))
+            .collect();
+        assert!(
+            !want.is_empty() && want.len() < w * h,
+            "the case has both kinds"
+        );
+        let upsampled = 0.3 * FILL_CONFIDENCE_PROPAGATED + 0.7 * FILL_CONFIDENCE_PROPAGATED;
+        for c in [FILL_CONFIDENCE_PROPAGATED, upsampled] {
+            let pts = unproject_erp(&rgb, &with(c), &Pose::IDENTITY, &path, 0.0, 1, 1e9);
+            assert_eq!(pts.len(), want.len(), "confidence {c}");
+            for (p, d) in pts.iter().zip(&want) {
+                assert!((p.pos - *d * r as f64).length() < 1e-5);
+            }
+        }
+        // a confidence just off the marker is a measurement: seeded on the path too
+        let near = FILL_CONFIDENCE_PROPAGATED + 2e-3;
+        for c in [FILL_CONFIDENCE_GROUND, near, 1.0] {
+            let pts = unproject_erp(&rgb, &with(c), &Pose::IDENTITY, &path, 0.0, 1, 1e9);
+            assert_eq!(pts.len(), w * h, "confidence {c}");
+        }
+        // no path (one camera): every guess is seeded
+        let pts = unproject_erp(
+            &rgb,
+            &with(FILL_CONFIDENCE_PROPAGATED),
+            &Pose::IDENTITY,
+            &[],
+            0.0,
+            1,
+            1e9,
+        );
+        assert_eq!(pts.len(), w * h);
     }
 
     /// Pose noise: none at 0; otherwise each camera moves exactly noise × spacing in a

@@ -33,8 +33,9 @@
 //!    range (with `facade_bound`, no farther than the vertical surface through the nearest
 //!    confident non-ground pixel above in the column); above it, "sky" (textureless
 //!    pixels connected to the zenith row through textureless pixels) gets `far_range`,
-//!    everything else the horizontal distance of the nearest confident pixel in its
-//!    column (façades are vertical). Dynamic pixels
+//!    everything else the horizontal distance of the nearest confident non-ground pixel
+//!    in its column (façades are vertical; a matched road pixel has no façade above it).
+//!    Dynamic pixels
 //!    (excluded from matching) get the horizontal distance of the ground just below
 //!    their blob's bottom in that column, i.e. objects stand upright on the road.
 //!
@@ -165,6 +166,16 @@ impl Default for StereoParams {
 pub const FILL_CONFIDENCE_GROUND: f32 = 0.25;
 pub const FILL_CONFIDENCE_PROPAGATED: f32 = 0.1;
 pub const FILL_CONFIDENCE_FAR: f32 = 0.05;
+
+/// Whether a depth confidence marks the column propagation's fill
+/// ([`FILL_CONFIDENCE_PROPAGATED`], within the rounding of the bilinear upsampling to the
+/// input size): the range of the nearest confident pixel in the column, extended as a
+/// vertical surface. A guess that keeps warps finite, not a measurement — near the
+/// baseline's epipoles (looking along the street, where range is unobservable) it puts a
+/// "wall" in mid-air between the cameras.
+pub fn is_propagated_fill(confidence: f32) -> bool {
+    (confidence - FILL_CONFIDENCE_PROPAGATED).abs() < 1e-3
+}
 
 /// The default provider (see the module docs).
 #[derive(Clone, Debug, Default)]
@@ -1083,11 +1094,18 @@ impl SphericalSweepStereo {
                     out_conf[i] = FILL_CONFIDENCE_GROUND;
                     continue;
                 }
+                // A matched road pixel is no façade: a vertical surface raised from it
+                // stood in mid-air over the street (the ground test of `facade_above`).
+                let on_ground = |j: usize| {
+                    cam.height
+                        .and_then(|hg| super::ground_range(hg, 0.0, cam.dirs[j].z, 1e-3))
+                        .is_some_and(|g| raw.range[j] as f64 > 0.9 * g)
+                };
                 let propagated = if !sky[i] && cos_el > 0.05 {
-                    // nearest confident pixel in the column, downward first
+                    // nearest confident non-ground pixel in the column, downward first
                     (v + 1..h)
                         .chain((0..v).rev())
-                        .find(|&vv| ok[vv * w + u])
+                        .find(|&vv| ok[vv * w + u] && !on_ground(vv * w + u))
                         .map(|vv| {
                             let j = vv * w + u;
                             let dzj = cam.dirs[j].z;

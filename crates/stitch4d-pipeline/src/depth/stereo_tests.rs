@@ -419,3 +419,55 @@ fn history_frames_aggregate_static_pixels_only() {
     assert!(s1.abs_rel <= s0.abs_rel + 0.005, "static depth kept");
     assert!(c1.abs_rel <= c0.abs_rel + 0.02, "the car is not smeared");
 }
+
+/// The column propagation raises a façade only from a matched non-ground pixel: with only
+/// a road pixel matched in a column, an unmatched textured pixel above the horizon gets
+/// the far range (it used to get a "wall" at the road pixel's horizontal distance, in
+/// mid-air over the street); with a matched façade pixel above, that façade's distance.
+#[test]
+fn the_column_fill_raises_no_facade_from_the_road() {
+    let (w, h, hg) = (16usize, 8usize, 2.5f64);
+    let erp = Erp::new(w, h);
+    let dirs: Vec<DVec3> = (0..h)
+        .flat_map(|v| (0..w).map(move |u| (u, v)))
+        .map(|(u, v)| erp.pixel_dir(u, v))
+        .collect();
+    let cam = WorkCam {
+        centre: DVec3::new(0.0, 0.0, hg),
+        rot: glam::DQuat::IDENTITY,
+        gray: vec![0.5; w * h],
+        dynamic: vec![false; w * h],
+        earlier: Vec::new(),
+        dirs: dirs.clone(),
+        height: Some(hg),
+    };
+    let (u, road, above, facade) = (5usize, 6usize, 3usize, 1usize);
+    let at = |v: usize| v * w + u;
+    let g = super::super::ground_range(hg, 0.0, dirs[at(road)].z, 1e-3).unwrap();
+    let mut range = vec![1.0f32; w * h];
+    let mut conf = vec![0.0f32; w * h];
+    range[at(road)] = g as f32;
+    conf[at(road)] = 1.0;
+    let raw = |range: &[f32], conf: &[f32]| Raw {
+        range: range.to_vec(),
+        conf: conf.to_vec(),
+        window_std: vec![1.0; w * h],
+    };
+    let stereo = SphericalSweepStereo::default();
+    let (r, c) = stereo.fill(&cam, &raw(&range, &conf), conf.clone(), erp);
+    assert_eq!(c[at(above)], FILL_CONFIDENCE_FAR, "no façade to propagate");
+    assert_eq!(r[at(above)], stereo.params.far_range);
+    assert_eq!(r[at(road)], g as f32, "the match itself stays");
+    // a matched façade pixel above the horizon, 8 m away: the fill takes its distance
+    range[at(facade)] = 8.0;
+    conf[at(facade)] = 1.0;
+    let (r, c) = stereo.fill(&cam, &raw(&range, &conf), conf.clone(), erp);
+    assert_eq!(c[at(above)], FILL_CONFIDENCE_PROPAGATED);
+    let horiz = |v: usize| (1.0 - dirs[at(v)].z.powi(2)).sqrt();
+    let want = 8.0 * horiz(facade) / horiz(above);
+    assert!(
+        (r[at(above)] as f64 - want).abs() < 1e-4,
+        "{} vs {want}",
+        r[at(above)]
+    );
+}
