@@ -189,7 +189,11 @@ fn eval_depth_scores_the_stereo_against_ground_truth_and_draws_a_sheet() {
         let all = &j["scores"][cam]["all"];
         let ar = all["abs_rel"].as_f64().unwrap();
         let d1 = all["delta1"].as_f64().unwrap();
-        assert!(ar.is_finite() && ar > 0.0 && ar < 2.0, "{cam}: AbsRel {ar}");
+        // AbsRel weighs overestimates heavily: since `1fa0a9e` the stereo fills columns
+        // with no matched façade with its far range (200 m) instead of a wall at the
+        // road's distance, and this small scene's AbsRel rose to ~4 (from < 2) while its
+        // δ < 1.25 (below) held; the bound says "sane", δ1 says "good".
+        assert!(ar.is_finite() && ar > 0.0 && ar < 6.0, "{cam}: AbsRel {ar}");
         assert!((0.3..=1.0).contains(&d1), "{cam}: δ1 {d1}");
         assert!(all["pixels"].as_u64().unwrap() > 100);
     }

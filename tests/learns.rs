@@ -223,7 +223,9 @@ const MVJOM_STEPS: u64 = 150;
 /// Measured (dev profile, 2 cores, 51 s wall of which 21 s training): mean step loss over
 /// the first / last 15 steps 0.1570 → 0.0544, ratio 0.346.
 const MVJOM_LOSS_RATIO: (f64, f64) = (0.25, 0.5);
-/// Measured held-out seen PSNR 23.51 dB (initialisation 18.10 dB); bounds ±1.5 dB.
+/// Measured held-out seen PSNR 23.55 dB (23.51 before `1fa0a9e`); bounds ±1.5 dB.
 const MVJOM_PSNR: (f64, f64) = (22.0, 25.0);
-/// Measured gain over the initialisation 5.41 dB.
-const MVJOM_GAIN_MIN: f64 = 4.0;
+/// Measured gain over the initialisation 2.72 dB: since `1fa0a9e` the initialisation
+/// seeds no guessed surfaces on the camera path and starts at 20.83 dB (18.10 before, a
+/// gain of 5.41); training still adds more than 2.
+const MVJOM_GAIN_MIN: f64 = 2.0;
