@@ -243,8 +243,9 @@ fn horizontal_distance_to_segment(p: DVec3, a: DVec3, b: DVec3) -> f64 {
 /// street and intersection_s1 (`mini`, 600 steps, trajectory / seen PSNR): all guesses
 /// seeded 17.56 / 23.78 and 20.45 / 26.64 dB; none seeded 19.03 / 23.19 and 22.02 / 25.83
 /// (the façades they fill go missing from the seen views); none within 2 m 18.27 / 24.34
-/// and 22.26 / 27.21; within 3 m 18.80 / 24.42 and 22.31 / 26.86 (all with the
-/// propagation from non-ground pixels only). Guesses elsewhere (façades beside the street)
+/// and 22.26 / 27.21; within 3 m 18.80 / 24.42 and 22.31 / 26.86 (the first two with the
+/// old column fill, the last two with the fill from non-ground pixels only; docs/RESULTS.md,
+/// "Between the cameras", has every variant). Guesses elsewhere (façades beside the street)
 /// are seeded: they are where the camera saw them, only their range is uncertain.
 fn unproject_erp(
     rgb: &ImageF32,
