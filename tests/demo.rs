@@ -173,7 +173,7 @@ fn the_demo_replays_scores_reports_and_ends_by_itself() {
         psnr > LIVE_SEEN_PSNR_MIN_DB,
         "renders must show the scene: {psnr:.2} dB (black {black:.2} dB)"
     );
-    // measured 23.1 dB against a 16.3 dB floor (the ci profile)
+    // measured 23.28 dB against a 16.46 dB floor (the ci profile, 50 s)
     assert!(
         psnr > floor + 4.0,
         "seen views {psnr:.2} dB must clear each view's flat mean colour ({floor:.2} dB) by 4 dB"

@@ -173,8 +173,12 @@ fn intersection_stereo_depth() {
         };
         let cf = depth_errors(&d.range, gt, Some(&confident), max_r).unwrap();
         // Measured (scene 3a5e001): overall AbsRel 0.664 / 0.677, δ1 0.728 / 0.733; ground
-        // 0.029 / 0.022.
-        assert!(all.abs_rel < 0.8 && all.delta1 > 0.65, "cam {i}: {all:?}");
+        // 0.029 / 0.022. Since `1fa0a9e` a column with no matched façade is filled with the
+        // far range instead of a wall at the road's distance (better renders between the
+        // cameras, docs/RESULTS.md "Between the cameras"), and AbsRel, which weighs those
+        // overestimates heavily, rose (cam 1: 0.885) while δ1 held (0.732): the AbsRel
+        // bound is 0.95, the δ1 and ground bounds are unchanged.
+        assert!(all.abs_rel < 0.95 && all.delta1 > 0.65, "cam {i}: {all:?}");
         assert!(gr.abs_rel < 0.04 && gr.delta1 > 0.97, "cam {i}: {gr:?}");
         assert!(
             all.abs_rel < 0.5 * eb.abs_rel,
