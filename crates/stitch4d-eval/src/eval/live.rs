@@ -23,7 +23,8 @@ use serde::Serialize;
 use super::lpips::Lpips;
 use super::online::{AnytimePoint, ConditionCells};
 use super::protocol::{
-    read_eval_views, view_metrics, CellMetrics, Condition, EvalSample, ProtocolError, ViewMetrics,
+    read_eval_views, view_and_region_metrics, CellMetrics, Condition, EvalSample, ProtocolError,
+    ViewMetrics,
 };
 use crate::img::ImageF32;
 use crate::method::read_scene;
@@ -139,11 +140,8 @@ pub fn score_checkpoint(
     for (&v, img) in renders {
         let e = &views.evals[v];
         if frames.contains(&e.frame) {
-            let dynamic = match &e.dynamic_mask {
-                Some(mask) => super::regions::dynamic_region_metrics(img, &e.image, mask, lpips)?,
-                None => None,
-            };
-            scored.insert(v, (view_metrics(img, &e.image, lpips)?, dynamic));
+            let m = view_and_region_metrics(img, &e.image, e.dynamic_mask.as_ref(), lpips)?;
+            scored.insert(v, m);
         }
     }
     let mut out: ScopeCells = Default::default();

@@ -626,6 +626,25 @@ pub fn view_metrics(
     view_metrics_given_ssim(render, gt, metrics::ssim(render, gt)?, lpips)
 }
 
+/// [`view_metrics`] of `render`, and with a ground-truth `mask` the metrics of its dynamic
+/// region (`regions::dynamic_region_metrics`; `None` below its pixel minimum), from one
+/// SSIM map for both.
+pub fn view_and_region_metrics(
+    render: &ImageF32,
+    gt: &ImageF32,
+    mask: Option<&ImageF32>,
+    lpips: Option<&Lpips>,
+) -> Result<(ViewMetrics, Option<ViewMetrics>), ProtocolError> {
+    let Some(mask) = mask else {
+        return Ok((view_metrics(render, gt, lpips)?, None));
+    };
+    let (ssim, map) = metrics::ssim_map(render, gt)?;
+    Ok((
+        view_metrics_given_ssim(render, gt, ssim, lpips)?,
+        super::regions::dynamic_region_metrics_with_map(render, gt, mask, &map, lpips)?,
+    ))
+}
+
 /// [`view_metrics`] with the view's SSIM already computed (e.g. with its map).
 fn view_metrics_given_ssim(
     render: &ImageF32,
@@ -739,20 +758,10 @@ pub fn score_views_with(
                 ),
             })?;
         let r = render(ev, t)?;
-        match &ev.dynamic_mask {
-            None => out.views.push(view_metrics(&r, &ev.image, lpips)?),
-            Some(mask) => {
-                // one SSIM map for the whole view's SSIM and the region's
-                let (ssim, map) = metrics::ssim_map(&r, &ev.image)?;
-                out.views
-                    .push(view_metrics_given_ssim(&r, &ev.image, ssim, lpips)?);
-                if let Some(d) = super::regions::dynamic_region_metrics_with_map(
-                    &r, &ev.image, mask, &map, lpips,
-                )? {
-                    out.dynamic.push(d);
-                }
-            }
-        }
+        let (whole, dynamic) =
+            view_and_region_metrics(&r, &ev.image, ev.dynamic_mask.as_ref(), lpips)?;
+        out.views.push(whole);
+        out.dynamic.extend(dynamic);
         if picks.binary_search(&i).is_ok() {
             out.sheet.push((r, ev.image.clone()));
         }
